@@ -1,0 +1,1 @@
+"""What every node shares: signal names, message schemas, keys, codec, session, node runner."""

@@ -1,0 +1,1 @@
+"""Running the rig: command line, run modes (inprocess, lockstep, realtime), launcher, tools."""

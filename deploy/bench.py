@@ -1,0 +1,28 @@
+"""``duallane bench NAME``: each benchmark prints a table and writes JSON (``--out``)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+
+BENCHMARKS: dict[str, tuple[str, str]] = {
+    "plant": ("plant.bench", "cost of one frame (plant + one lane), real-time factor at 100 Hz"),
+    "virtual": ("virtual_sensor.bench", "cost of one RTM-plus-tuner frame"),
+    "latency": ("deploy.benchmarks.latency", "sensor-to-actuator loop latency, five processes"),
+    "switching": ("deploy.benchmarks.switching", "fault onset to new lane's command applied"),
+    "throughput": ("deploy.benchmarks.throughput", "frames per second, inprocess and lockstep"),
+}
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="benchmark", metavar="NAME", required=True)
+    for name, (module, help_text) in BENCHMARKS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.add_argument("--out", default=None, help="write the result as JSON to this file")
+        p.add_argument("--quick", action="store_true", help="seconds, not minutes (for tests)")
+        importlib.import_module(module).configure(p)
+
+
+def main(args: argparse.Namespace) -> int:
+    module, _ = BENCHMARKS[args.benchmark]
+    return int(importlib.import_module(module).main(args) or 0)

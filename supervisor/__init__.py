@@ -1,0 +1,1 @@
+"""Residuals, thresholds, isolation, classification, lane health and the assignment decision."""

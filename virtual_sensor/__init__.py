@@ -1,0 +1,1 @@
+"""Real-time engine model (RTM) with a Kalman tuner: virtual copies of the measurements."""
