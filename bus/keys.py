@@ -1,8 +1,19 @@
-"""Key expressions of the public bus contract (DESIGN.md "The bus"), under a prefix."""
+"""Key expressions of the public bus contract (DESIGN.md "The bus"), under a prefix.
+
+:data:`KEY_TABLE` lists every data key with its message type and the origin its envelope
+must match (``src``, lane, channel); :meth:`Keys.catalog` gives the same under a prefix, and
+``docs/interfaces.md`` is generated from it (``python -m bus.schema --markdown``).
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Final
+
+from bus import messages as msg
+from bus.codec import KeyOrigin
+from bus.messages import Envelope
+from bus.signals import CHANNELS, LANES
 
 DEFAULT_PREFIX = "duallane/rig0"
 
@@ -57,9 +68,132 @@ class Keys:
     def inject_load(self) -> str:
         return self._k("inject/load")
 
+    @property
+    def inject_reset(self) -> str:
+        return self._k("inject/reset")
+
     def alive(self, node: str) -> str:
         return self._k(f"alive/{node}")
 
     @property
     def everything(self) -> str:
         return self._k("**")
+
+    def catalog(self) -> tuple[KeySpec, ...]:
+        """Every data key of the contract with its message type and expected origin."""
+        return tuple(
+            KeySpec(self._k(s.key), s.msg_type, s.origin, s.flow, s.what) for s in KEY_TABLE
+        )
+
+    def spec(self, key: str) -> KeySpec | None:
+        """The :class:`KeySpec` of a full key, or ``None`` if it is not a data key."""
+        for s in self.catalog():
+            if s.key == key:
+                return s
+        return None
+
+
+@dataclass(frozen=True, slots=True)
+class KeySpec:
+    """One key of the contract. ``key`` is relative to the prefix in :data:`KEY_TABLE`."""
+
+    key: str
+    msg_type: type[Envelope]
+    origin: KeyOrigin
+    flow: str
+    what: str
+
+
+def _spec(rest: str, tp: type[Envelope], origin: KeyOrigin, flow: str, what: str) -> KeySpec:
+    return KeySpec(rest, tp, origin, flow, what)
+
+
+KEY_TABLE: Final = (
+    *(
+        _spec(
+            f"plant/sensors/{c}",
+            msg.SensorFrame,
+            KeyOrigin(src="plant", channel=c),
+            "plant → all",
+            f"hardware channel {c}'s measured signals for frame k",
+        )
+        for c in CHANNELS
+    ),
+    _spec(
+        "plant/actuator",
+        msg.Actuator,
+        KeyOrigin(src="plant"),
+        "plant → all",
+        "fuel flow applied during frame k, which lane and epoch it came from",
+    ),
+    _spec(
+        "plant/truth",
+        msg.Truth,
+        KeyOrigin(src="plant"),
+        "plant → tools",
+        "true engine values, true health and active injected faults (never read by control)",
+    ),
+    *(
+        _spec(
+            f"lane/{lane}/command",
+            msg.LaneCommand,
+            KeyOrigin(src=f"lane_{lane}", lane=lane),
+            f"lane {lane} → plant",
+            f"lane {lane}'s fuel demand for frame k",
+        )
+        for lane in LANES
+    ),
+    *(
+        _spec(
+            f"lane/{lane}/status",
+            msg.LaneStatus,
+            KeyOrigin(src=f"lane_{lane}", lane=lane),
+            f"lane {lane} → supervisor",
+            f"lane {lane}'s heartbeat: role, mode, sources in use",
+        )
+        for lane in LANES
+    ),
+    _spec(
+        "virtual/estimate",
+        msg.VirtualEstimate,
+        KeyOrigin(src="virtual_sensor"),
+        "virtual_sensor → supervisor, lanes",
+        "virtual signals, health estimate, correction factors in use",
+    ),
+    _spec(
+        "supervisor/diagnosis",
+        msg.Diagnosis,
+        KeyOrigin(src="supervisor"),
+        "supervisor → tools",
+        "residuals and per-signal, per-channel state",
+    ),
+    _spec(
+        "supervisor/assignment",
+        msg.Assignment,
+        KeyOrigin(src="supervisor"),
+        "supervisor → plant, lanes, virtual_sensor",
+        "epoch, active lane, control mode, signal sources, tuner corrections",
+    ),
+    _spec(
+        "supervisor/event",
+        msg.Event,
+        KeyOrigin(),
+        "supervisor, plant → tools",
+        "discrete events with frame and both clocks",
+    ),
+    _spec(
+        "inject/fault",
+        msg.FaultRequest,
+        KeyOrigin(),
+        "tools → plant",
+        "a fault to inject (scenario fault schema); answered on supervisor/event",
+    ),
+    _spec(
+        "inject/load",
+        msg.LoadRequest,
+        KeyOrigin(),
+        "tools → plant",
+        "a load change request; answered on supervisor/event",
+    ),
+)
+"""The data keys of the public contract, relative to the prefix (DESIGN.md "The bus")."""

@@ -141,6 +141,19 @@ class LoadRequest(Envelope):
     ramp_s: float = 0.0
 
 
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ResetRequest(Envelope):
+    """Ask the supervisor to clear latched faults (key ``inject/reset``).
+
+    ``what``: ``"all"``, ``"sensors"``, ``"lanes"`` or one signal name; ``channel``: 1, 2 or
+    0 for both. A latched fault is cleared only when its residuals are back in band; the
+    answer is a ``reset_accepted`` / ``reset_rejected`` event.
+    """
+
+    what: str = "all"
+    channel: int = 0
+
+
 MESSAGE_TYPES: tuple[type[Envelope], ...] = (
     SensorFrame,
     Actuator,
@@ -153,4 +166,5 @@ MESSAGE_TYPES: tuple[type[Envelope], ...] = (
     Event,
     FaultRequest,
     LoadRequest,
+    ResetRequest,
 )
