@@ -195,5 +195,12 @@ KEY_TABLE: Final = (
         "tools → plant",
         "a load change request; answered on supervisor/event",
     ),
+    _spec(
+        "inject/reset",
+        msg.ResetRequest,
+        KeyOrigin(),
+        "tools → supervisor",
+        "clear latched faults whose residuals are back in band; answered on supervisor/event",
+    ),
 )
 """The data keys of the public contract, relative to the prefix (DESIGN.md "The bus")."""

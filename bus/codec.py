@@ -1,0 +1,528 @@
+"""Wire format of the bus: msgpack maps with the envelope, validated on the way in.
+
+Public API (stable; the launcher and outside tools rely on it)::
+
+    from bus.codec import encode, decode, Rejected, RejectCounter, Freshness
+    payload: bytes = encode(msg)          # msgpack map: envelope fields + message fields
+    msg = decode(payload, SensorFrame)    # the dataclass, or raises Rejected(reason, detail)
+    msg = decode(payload, SensorFrame, origin=KeyOrigin(src="plant", channel=1))
+
+Every message is one msgpack map (``use_bin_type=True``) whose keys are the dataclass field
+names of :mod:`bus.messages`; on zenoh it is put with the encoding :data:`ENCODING`.
+Tuples travel as arrays and are turned back into tuples by :func:`decode`.
+
+:func:`decode` never trusts its input. The schema is derived from the type hints of the
+message dataclass, plus the plausibility rules of :data:`FIELD_RULES`; every failure raises
+:class:`Rejected` with one of :data:`REASONS`:
+
+- ``too_large``: payload over :data:`MAX_PAYLOAD_BYTES`;
+- ``malformed``: not msgpack; ``not_a_map``: msgpack, but not a map;
+- ``wrong_version``: ``v`` absent or not :data:`bus.messages.SCHEMA_VERSION`;
+- ``missing_field`` / ``extra_field`` / ``wrong_type``: schema mismatch;
+- ``non_finite``: NaN or infinity anywhere, nested maps included;
+- ``out_of_range``: negative frame, time or epoch, a value beyond the plausibility bound
+  (a signal more than 10 spans outside its sensor range of :data:`bus.signals.SIGNAL_SPECS`,
+  so an out-of-range *sensor fault* still passes), kappa outside [0, 1], ...;
+- ``unknown_signal``: a per-signal map key that is not a known signal or health parameter;
+- ``wrong_lane``: a lane name other than ``A``/``B`` (or one that does not match the key);
+- ``bad_value``: an enumerated string (mode, role, source, state, ...) not in its set;
+- ``wrong_src`` / ``wrong_channel``: the envelope does not match the key it came on.
+
+Ordering is checked by :class:`Freshness` (``stale_frame``, ``stale_epoch``), which keeps
+per-key state and so lives in each node. :class:`RejectCounter` counts rejections by reason
+and key; callers count, they never let :class:`Rejected` escape a zenoh callback.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+import typing
+from collections.abc import Callable
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Any, Final, TypeVar
+
+import msgpack
+
+from bus import messages as m
+from bus.messages import SCHEMA_VERSION, Envelope
+from bus.signals import (
+    CHANNELS,
+    HEALTH_PARAMS,
+    LANES,
+    MODES,
+    ROLES,
+    SENSOR_STATES,
+    SIGNAL_SPECS,
+    SIGNALS,
+    SOURCES,
+)
+
+T = TypeVar("T", bound=Envelope)
+
+ENCODING: Final = "application/msgpack"
+MAX_PAYLOAD_BYTES: Final = 256 * 1024
+"""Larger payloads are rejected unread (the biggest real message is a few kB)."""
+MAX_STRING: Final = 1024
+MAX_DEPTH: Final = 8
+MAX_INT: Final = 2**53
+"""Integers beyond this do not survive a round trip through float-based tools."""
+
+REASONS: Final = (
+    "too_large",
+    "malformed",
+    "not_a_map",
+    "wrong_version",
+    "missing_field",
+    "extra_field",
+    "wrong_type",
+    "non_finite",
+    "out_of_range",
+    "unknown_signal",
+    "wrong_lane",
+    "bad_value",
+    "wrong_src",
+    "wrong_channel",
+    "stale_frame",
+    "stale_epoch",
+    "overflow",
+)
+"""Every rejection reason; ``overflow`` is counted by the runner when its queue is full."""
+
+# Measurements a frame may carry besides the redundant SIGNALS: (unit, plausible min, max).
+EXTRA_MEASUREMENTS: Final = {
+    "t0": ("K", 200.0, 350.0),
+    "p0": ("Pa", 5.0e4, 1.2e5),
+    "pe": ("W", 0.0, 3.0e7),
+    "t4": ("K", 200.0, 2000.0),
+    "t45": ("K", 200.0, 1600.0),
+    "p45": ("Pa", 0.0, 1.0e6),
+}
+"""Non-redundant measurements (docs/architecture.md "Sensor frames") and extra stations."""
+
+
+def _bounds(lo: float, hi: float) -> tuple[float, float]:
+    """Plausibility bound: ten spans beyond the calibrated range on either side."""
+    span = hi - lo
+    return lo - 10.0 * span, hi + 10.0 * span
+
+
+MEASUREMENT_BOUNDS: Final[dict[str, tuple[float, float]]] = {
+    **{n: _bounds(s.range_min, s.range_max) for n, s in SIGNAL_SPECS.items()},
+    **{n: _bounds(lo, hi) for n, (_, lo, hi) in EXTRA_MEASUREMENTS.items()},
+}
+"""Values beyond these are not a sensor fault but garbage on the bus."""
+
+ACTUATOR_SOURCES: Final = ("assigned", "other_lane", "hold", "shed")
+VIRTUAL_STATUSES: Final = ("init", "tuning", "frozen", "degraded")
+WF_BOUNDS: Final = MEASUREMENT_BOUNDS["wf"]
+HEALTH_BOUNDS: Final = (0.0, 10.0)
+INDEX_BOUNDS: Final = (-100.0, 900.0)  # I = 100*(h - 1) over HEALTH_BOUNDS
+RESIDUAL_MAX: Final = 1.0e9
+
+
+class Rejected(Exception):
+    """A payload that must not reach node logic; ``reason`` is one of :data:`REASONS`."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        self.reason, self.detail = reason, detail
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+
+
+# ---------------------------------------------------------------------------------------------
+# Encoding
+
+
+def to_map(msg: Envelope) -> dict[str, Any]:
+    """The message as a plain dict (field name -> value), in dataclass field order."""
+    try:
+        names = _ORDERED[type(msg)]
+    except KeyError:
+        raise TypeError(f"{type(msg).__name__} is not a bus message type") from None
+    return {name: getattr(msg, name) for name in names}
+
+
+def encode(msg: Envelope) -> bytes:
+    """Serialise one message as a msgpack map (tuples become arrays)."""
+    return msgpack.packb(to_map(msg), use_bin_type=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# Schema: one checker per field, compiled once per message type from its type hints.
+
+Checker = Callable[[Any, str], Any]
+
+
+def _fail(reason: str, where: str, what: str) -> typing.NoReturn:
+    raise Rejected(reason, f"{where}: {what}")
+
+
+def _check_float(lo: float = -math.inf, hi: float = math.inf) -> Checker:
+    def check(value: Any, where: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            _fail("wrong_type", where, f"expected a number, got {type(value).__name__}")
+        x = float(value)
+        if not math.isfinite(x):
+            _fail("non_finite", where, repr(x))
+        if not lo <= x <= hi:
+            _fail("out_of_range", where, f"{x!r} outside [{lo:g}, {hi:g}]")
+        return x
+
+    return check
+
+
+def _check_int(lo: int = -MAX_INT, hi: int = MAX_INT) -> Checker:
+    def check(value: Any, where: str) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            _fail("wrong_type", where, f"expected an integer, got {type(value).__name__}")
+        if not lo <= value <= hi:
+            _fail("out_of_range", where, f"{value} outside [{lo}, {hi}]")
+        return value
+
+    return check
+
+
+def _check_str(allowed: tuple[str, ...] | None = None, reason: str = "bad_value") -> Checker:
+    def check(value: Any, where: str) -> str:
+        if not isinstance(value, str):
+            _fail("wrong_type", where, f"expected a string, got {type(value).__name__}")
+        if len(value) > MAX_STRING:
+            _fail("out_of_range", where, f"string of {len(value)} characters")
+        if allowed is not None and value not in allowed:
+            _fail(reason, where, f"{value!r} not one of {', '.join(allowed)}")
+        return value
+
+    return check
+
+
+def _check_tuple(items: tuple[Checker, ...] | None, each: Checker | None = None) -> Checker:
+    """A fixed-length tuple (``items``) or a variable one (``each``), sent as an array."""
+
+    def check(value: Any, where: str) -> tuple[Any, ...]:
+        if not isinstance(value, list | tuple):
+            _fail("wrong_type", where, f"expected an array, got {type(value).__name__}")
+        if items is not None:
+            if len(value) != len(items):
+                _fail("wrong_type", where, f"expected {len(items)} items, got {len(value)}")
+            pairs = enumerate(zip(items, value, strict=True))
+            return tuple(c(v, f"{where}[{i}]") for i, (c, v) in pairs)
+        assert each is not None
+        if len(value) > 64:
+            _fail("out_of_range", where, f"array of {len(value)} items")
+        return tuple(each(v, f"{where}[{i}]") for i, v in enumerate(value))
+
+    return check
+
+
+def _check_dict(
+    value_check: Checker,
+    keys: tuple[str, ...] | None = None,
+    key_reason: str = "unknown_signal",
+    max_items: int = 64,
+) -> Checker:
+    """A map with string keys (from ``keys`` when given) and checked values."""
+
+    def check(value: Any, where: str) -> dict[str, Any]:
+        if not isinstance(value, dict):
+            _fail("wrong_type", where, f"expected a map, got {type(value).__name__}")
+        if len(value) > max_items:
+            _fail("out_of_range", where, f"map of {len(value)} items")
+        out: dict[str, Any] = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                _fail("wrong_type", where, f"map key {k!r} is not a string")
+            if keys is not None and k not in keys:
+                _fail(key_reason, f"{where}.{k}", "unknown name")
+            out[k] = value_check(v, f"{where}.{k}")
+        return out
+
+    return check
+
+
+def _check_measurements(value: Any, where: str) -> dict[str, float]:
+    """Per-signal readings: known names, finite, within :data:`MEASUREMENT_BOUNDS`."""
+    if not isinstance(value, dict):
+        _fail("wrong_type", where, f"expected a map, got {type(value).__name__}")
+    if len(value) > 64:
+        _fail("out_of_range", where, f"map of {len(value)} items")
+    out: dict[str, float] = {}
+    for k, v in value.items():
+        bounds = MEASUREMENT_BOUNDS.get(k) if isinstance(k, str) else None
+        if bounds is None:
+            _fail("unknown_signal", f"{where}.{k}", "not a measured signal")
+        out[k] = _check_float(*bounds)(v, f"{where}.{k}")
+    return out
+
+
+def _check_any(value: Any, where: str, depth: int = 0) -> Any:
+    """Free-form data (event details, fault specs): msgpack-native, finite, bounded."""
+    if depth > MAX_DEPTH:
+        _fail("out_of_range", where, "nested too deep")
+    if value is None or isinstance(value, bool | int):
+        if isinstance(value, int) and not isinstance(value, bool) and abs(value) > MAX_INT:
+            _fail("out_of_range", where, f"integer {value}")
+        return value
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            _fail("non_finite", where, repr(value))
+        return value
+    if isinstance(value, str):
+        if len(value) > MAX_STRING:
+            _fail("out_of_range", where, f"string of {len(value)} characters")
+        return value
+    if isinstance(value, bytes):
+        if len(value) > MAX_STRING:
+            _fail("out_of_range", where, f"{len(value)} bytes")
+        return value
+    if isinstance(value, list | tuple):
+        if len(value) > 256:
+            _fail("out_of_range", where, f"array of {len(value)} items")
+        return [_check_any(v, f"{where}[{i}]", depth + 1) for i, v in enumerate(value)]
+    if isinstance(value, dict):
+        if len(value) > 256:
+            _fail("out_of_range", where, f"map of {len(value)} items")
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                _fail("wrong_type", where, f"map key {k!r} is not a string")
+            out[k] = _check_any(v, f"{where}.{k}", depth + 1)
+        return out
+    _fail("wrong_type", where, f"unsupported {type(value).__name__}")
+
+
+_FINITE = _check_float()
+_NON_NEG = _check_float(0.0)
+_RESIDUAL = _check_float(0.0, RESIDUAL_MAX)
+_KAPPA = _check_float(0.0, 1.0)
+_WF = _check_float(*WF_BOUNDS)
+_LANE = _check_str(LANES, "wrong_lane")
+_MODE = _check_str(MODES)
+_ROLE = _check_str(ROLES)
+_SOURCE = _check_str(SOURCES)
+_STATE = _check_str(SENSOR_STATES)
+_COUNT = _check_int(0)
+
+FIELD_RULES: Final[dict[tuple[str, str], Checker]] = {
+    # envelope (every message type)
+    ("*", "k"): _COUNT,
+    ("*", "t"): _NON_NEG,
+    ("*", "t_wall"): _NON_NEG,
+    ("*", "src"): _check_str(),
+    ("*", "v"): _check_int(),
+    ("*", "epoch"): _COUNT,
+    ("*", "mode"): _MODE,
+    ("*", "role"): _ROLE,
+    ("*", "lane"): _LANE,
+    ("*", "limiter"): _check_str(),
+    ("SensorFrame", "channel"): _check_int(min(CHANNELS), max(CHANNELS)),
+    ("SensorFrame", "values"): _check_measurements,
+    ("Actuator", "wf_demand"): _WF,
+    ("Actuator", "wf_applied"): _WF,
+    ("Actuator", "lane"): _check_str((*LANES, ""), "wrong_lane"),
+    ("Actuator", "source"): _check_str(ACTUATOR_SOURCES),
+    ("Truth", "values"): _check_dict(_FINITE, max_items=128),
+    ("Truth", "health"): _check_dict(_check_float(*HEALTH_BOUNDS), HEALTH_PARAMS),
+    ("Truth", "faults"): lambda v, w: list(_check_tuple(None, _check_any)(v, w)),
+    ("LaneCommand", "wf_demand"): _WF,
+    ("LaneStatus", "sources"): _check_dict(_SOURCE, SIGNALS),
+    ("LaneStatus", "heartbeat"): _COUNT,
+    ("VirtualEstimate", "values"): _check_measurements,
+    ("VirtualEstimate", "health"): _check_dict(_check_float(*HEALTH_BOUNDS), HEALTH_PARAMS),
+    ("VirtualEstimate", "indices"): _check_dict(_check_float(*INDEX_BOUNDS), HEALTH_PARAMS),
+    ("VirtualEstimate", "kappa"): _check_dict(_KAPPA, SIGNALS),
+    ("VirtualEstimate", "status"): _check_str(VIRTUAL_STATUSES),
+    ("Diagnosis", "r_cc"): _check_dict(_RESIDUAL, SIGNALS),
+    ("Diagnosis", "r_a"): _check_dict(_check_tuple((_RESIDUAL, _RESIDUAL)), SIGNALS),
+    ("Diagnosis", "state"): _check_dict(_check_tuple((_STATE, _STATE)), SIGNALS),
+    ("Diagnosis", "extra"): _check_any,
+    ("Assignment", "active_lane"): _LANE,
+    ("Assignment", "sources"): _check_dict(
+        _check_dict(_SOURCE, SIGNALS), LANES, key_reason="wrong_lane"
+    ),
+    ("Assignment", "kappa"): _check_dict(_KAPPA, SIGNALS),
+    ("Assignment", "channels"): _check_dict(
+        _check_tuple(None, _check_int(min(CHANNELS), max(CHANNELS))), SIGNALS
+    ),
+    ("Event", "kind"): _check_str(),
+    ("Event", "detail"): _check_any,
+    ("FaultRequest", "fault"): _check_any,
+    ("LoadRequest", "load_frac"): _check_float(-10.0, 11.0),  # 10 spans around [0, 1]
+    ("LoadRequest", "ramp_s"): _check_float(0.0, 1.0e6),
+    ("ResetRequest", "what"): _check_str(("all", "sensors", "lanes", *SIGNALS)),
+    ("ResetRequest", "channel"): _check_int(0, max(CHANNELS)),
+}
+"""Plausibility rule per (message type, field); ``"*"`` applies to every type."""
+
+
+def _generic(tp: Any) -> Checker:
+    """A checker from the type hint alone, for fields without a specific rule."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if tp is float:
+        return _FINITE
+    if tp is int:
+        return _check_int()
+    if tp is str:
+        return _check_str()
+    if tp is Any:
+        return _check_any
+    if origin is dict:
+        return _check_dict(_generic(args[1]))
+    if origin is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            return _check_tuple(None, _generic(args[0]))
+        return _check_tuple(tuple(_generic(a) for a in args))
+    if origin is list:
+        inner = _generic(args[0])
+        return lambda v, w: list(_check_tuple(None, inner)(v, w))
+    raise TypeError(f"no codec rule for type {tp!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class _Schema:
+    cls: type[Envelope]
+    checks: tuple[tuple[str, bool, Checker], ...]  # (field, required, checker)
+    names: frozenset[str]
+
+
+def _build_schema(cls: type[Envelope]) -> _Schema:
+    hints = typing.get_type_hints(cls)
+    checks = []
+    for f in dataclasses.fields(cls):
+        required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+        rule = FIELD_RULES.get((cls.__name__, f.name)) or FIELD_RULES.get(("*", f.name))
+        checks.append((f.name, required, rule or _generic(hints[f.name])))
+    return _Schema(cls, tuple(checks), frozenset(n for n, _, _ in checks))
+
+
+_SCHEMAS: Final = MappingProxyType({c: _build_schema(c) for c in m.MESSAGE_TYPES})
+_ORDERED: Final = MappingProxyType(
+    {c: tuple(f.name for f in dataclasses.fields(c)) for c in m.MESSAGE_TYPES}
+)
+
+
+# ---------------------------------------------------------------------------------------------
+# Decoding
+
+
+@dataclass(frozen=True, slots=True)
+class KeyOrigin:
+    """What the key a payload came on implies about its envelope (``None``: anything)."""
+
+    src: str | None = None
+    lane: str | None = None
+    channel: int | None = None
+
+
+def unpack(payload: bytes | bytearray | memoryview) -> dict[str, Any]:
+    """msgpack bytes -> dict, or :class:`Rejected` (``too_large``, ``malformed``, ...)."""
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise Rejected("too_large", f"{len(payload)} bytes")
+    try:
+        obj = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+    except Exception as exc:  # msgpack raises several unrelated types on garbage
+        raise Rejected("malformed", type(exc).__name__) from None
+    if not isinstance(obj, dict):
+        raise Rejected("not_a_map", type(obj).__name__)
+    return obj
+
+
+def from_map(obj: dict[str, Any], cls: type[T], origin: KeyOrigin | None = None) -> T:
+    """Validate a decoded map against the schema of ``cls`` and build the message."""
+    schema: _Schema = _SCHEMAS[cls]
+    v = obj.get("v")
+    if isinstance(v, bool) or v != SCHEMA_VERSION:
+        raise Rejected("wrong_version", f"v={v!r}, expected {SCHEMA_VERSION}")
+    extra = [k for k in obj if k not in schema.names]
+    if extra:
+        raise Rejected("extra_field", ", ".join(map(str, extra[:5])))
+    kwargs: dict[str, Any] = {}
+    for name, required, check in schema.checks:
+        if name not in obj:
+            if required:
+                raise Rejected("missing_field", name)
+            continue
+        kwargs[name] = check(obj[name], name)
+    if origin is not None:
+        if origin.src is not None and kwargs["src"] != origin.src:
+            raise Rejected("wrong_src", f"src={kwargs['src']!r}, key expects {origin.src!r}")
+        if origin.lane is not None and kwargs.get("lane") != origin.lane:
+            raise Rejected("wrong_lane", f"lane={kwargs.get('lane')!r} on {origin.lane}'s key")
+        if origin.channel is not None and kwargs.get("channel") != origin.channel:
+            raise Rejected("wrong_channel", f"channel={kwargs.get('channel')!r}")
+    return cls(**kwargs)
+
+
+def decode(
+    payload: bytes | bytearray | memoryview, cls: type[T], origin: KeyOrigin | None = None
+) -> T:
+    """Bytes -> validated message of type ``cls``; raises :class:`Rejected` on anything bad."""
+    return from_map(unpack(payload), cls, origin)
+
+
+# ---------------------------------------------------------------------------------------------
+# Ordering and counting (per node)
+
+
+class Freshness:
+    """Rejects frames older than the newest seen on a key, and assignment epochs that go back.
+
+    Frames are tracked per ``(key, src)`` so that a key with two producers (events) works;
+    equal frames pass (several events in one frame). Only :class:`bus.messages.Assignment`
+    carries the epoch that is checked: an epoch lower than the newest assignment's is stale.
+    """
+
+    def __init__(self) -> None:
+        self._frame: dict[tuple[str, str], int] = {}
+        self._epoch = -1
+
+    def admit(self, key: str, msg: Envelope) -> None:
+        """Accept ``msg`` (and remember it) or raise ``Rejected('stale_frame'|'stale_epoch')``."""
+        slot = (key, msg.src)
+        newest = self._frame.get(slot, -1)
+        if msg.k < newest:
+            raise Rejected("stale_frame", f"frame {msg.k} after {newest}")
+        if isinstance(msg, m.Assignment):
+            if msg.epoch < self._epoch:
+                raise Rejected("stale_epoch", f"epoch {msg.epoch} after {self._epoch}")
+            self._epoch = msg.epoch
+        self._frame[slot] = msg.k
+
+    @property
+    def epoch(self) -> int:
+        """Newest assignment epoch admitted (-1 before the first)."""
+        return self._epoch
+
+
+class RejectCounter:
+    """Counts rejections by reason and by key; safe to call from zenoh callbacks."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._counts: dict[tuple[str, str], int] = {}
+
+    def count(self, reason: str, key: str, n: int = 1) -> None:
+        with self._lock:
+            self._counts[(reason, key)] = self._counts.get((reason, key), 0) + n
+
+    @property
+    def total(self) -> int:
+        with self._lock:
+            return sum(self._counts.values())
+
+    def by_reason(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        with self._lock:
+            for (reason, _), n in self._counts.items():
+                out[reason] = out.get(reason, 0) + n
+        return dict(sorted(out.items()))
+
+    def as_dict(self) -> dict[str, Any]:
+        """``{"total": n, "by_reason": {reason: n}, "by_key": {key: {reason: n}}}``."""
+        by_key: dict[str, dict[str, int]] = {}
+        with self._lock:
+            items = sorted(self._counts.items())
+        for (reason, key), n in items:
+            by_key.setdefault(key, {})[reason] = n
+        return {"total": sum(n for _, n in items), "by_reason": self.by_reason(), "by_key": by_key}

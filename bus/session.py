@@ -1,0 +1,171 @@
+"""Opening zenoh sessions for the rig: the ``local`` profile or a zenoh JSON5 config file.
+
+Public API (stable)::
+
+    from bus.session import open_session, SessionProfile
+    session = open_session(profile="local", endpoint="tcp/127.0.0.1:7447", listen=False)
+    session = open_session(config_file="deploy/zenoh/peers.json5")
+    ...
+    session.close()
+
+``local`` (the default, one machine): peer mode, multicast scouting off, the session either
+listens on ``endpoint`` (the rendezvous peer, normally the launcher or the first node) or
+connects to it and listens only on an ephemeral loopback port for the direct peer-to-peer
+links zenoh's gossip sets up. The endpoint must be a loopback TCP address.
+
+A config file (``zenoh.Config.from_file``) covers several hosts, a router per host and the
+secure profile (``deploy/zenoh/*.json5``); ``endpoint``/``listen`` then override its
+connect/listen endpoints when given.
+
+Failures a user can fix raise :class:`bus.errors.UserError` with one line: a malformed
+endpoint, a port already taken, a config file that does not exist or does not load. Open
+sessions only after spawning processes (never fork with a session open) and close them.
+"""
+
+from __future__ import annotations
+
+import enum
+import ipaddress
+import json
+import socket
+from pathlib import Path
+from typing import Final
+
+import zenoh
+
+from bus.errors import UserError
+
+DEFAULT_ENDPOINT: Final = "tcp/127.0.0.1:7447"
+CONFIG_DIR: Final = Path(__file__).resolve().parent.parent / "deploy" / "zenoh"
+"""Where the shipped zenoh config profiles live (``deploy/zenoh/<profile>.json5``)."""
+
+
+class SessionProfile(enum.StrEnum):
+    """Named ways to open a session. ``LOCAL`` is built in code; the others are files."""
+
+    LOCAL = "local"
+    PEERS = "peers"
+    ROUTER_PER_HOST = "router-per-host"
+    SECURE = "secure"
+
+
+def parse_endpoint(endpoint: str, *, loopback_only: bool = False) -> tuple[str, str, int]:
+    """``"tcp/127.0.0.1:7447"`` -> ``("tcp", "127.0.0.1", 7447)``; a bad one is a UserError."""
+    proto, sep, addr = endpoint.partition("/")
+    host, colon, port_s = addr.rpartition(":")
+    if not sep or not colon or proto not in ("tcp", "udp", "tls", "quic") or not host:
+        raise UserError(f"endpoint {endpoint!r}: expected <tcp|tls|udp|quic>/<host>:<port>")
+    try:
+        port = int(port_s)
+    except ValueError:
+        raise UserError(f"endpoint {endpoint!r}: port {port_s!r} is not a number") from None
+    if not 0 <= port <= 65535:
+        raise UserError(f"endpoint {endpoint!r}: port {port} outside 0..65535")
+    if loopback_only:
+        bare = host.strip("[]")
+        try:
+            is_loop = bare == "localhost" or ipaddress.ip_address(bare).is_loopback
+        except ValueError:
+            is_loop = False
+        if not is_loop or proto != "tcp":
+            raise UserError(
+                f"endpoint {endpoint!r}: the local profile takes a loopback TCP endpoint "
+                "(tcp/127.0.0.1:<port>); use --zenoh-config for other hosts"
+            )
+    return proto, host, port
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that was free a moment ago (for tests and the launcher's default)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def _port_taken(host: str, port: int) -> bool:
+    family = socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        try:
+            s.bind((host.strip("[]"), port))
+        except OSError:
+            return True
+    return False
+
+
+def local_config(endpoint: str = DEFAULT_ENDPOINT, listen: bool = False) -> zenoh.Config:
+    """The ``local`` profile: peer, multicast scouting off, loopback only."""
+    _, host, _ = parse_endpoint(endpoint, loopback_only=True)
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
+        conf.insert_json5("connect/endpoints", "[]")
+    else:
+        # An ephemeral loopback listener, so gossip can link peers directly and nothing
+        # listens on the other interfaces (zenoh's default is tcp/[::]:0).
+        loop = "[::1]" if ":" in host.strip("[]") else "127.0.0.1"
+        conf.insert_json5("listen/endpoints", json.dumps([f"tcp/{loop}:0"]))
+        conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    return conf
+
+
+def file_config(
+    config_file: str | Path, endpoint: str | None = None, listen: bool = False
+) -> zenoh.Config:
+    """A zenoh JSON5 config file, optionally with the endpoint overridden."""
+    path = Path(config_file)
+    if not path.is_file():
+        # A bare profile name resolves to the shipped file.
+        shipped = CONFIG_DIR / f"{config_file}.json5"
+        if shipped.is_file():
+            path = shipped
+        else:
+            raise UserError(f"zenoh config {str(config_file)!r}: file not found")
+    try:
+        conf = zenoh.Config.from_file(str(path))
+    except Exception as exc:  # zenoh raises ZError/ValueError with a multi-line text
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise UserError(f"zenoh config {str(path)!r} does not load: {first}") from None
+    if endpoint is not None:
+        parse_endpoint(endpoint)
+        key = "listen/endpoints" if listen else "connect/endpoints"
+        conf.insert_json5(key, json.dumps([endpoint]))
+    return conf
+
+
+def open_session(
+    profile: str | SessionProfile = SessionProfile.LOCAL,
+    endpoint: str | None = None,
+    listen: bool = False,
+    config_file: str | Path | None = None,
+) -> zenoh.Session:
+    """Open a zenoh session; see the module docstring. The caller closes it.
+
+    ``endpoint`` defaults to :data:`DEFAULT_ENDPOINT` for ``local``; with a config file it
+    overrides the file's listen (``listen=True``) or connect endpoints only when given.
+    """
+    profile = str(profile)
+    if config_file is None and profile != SessionProfile.LOCAL:
+        config_file = profile  # a shipped profile by name
+    if config_file is None:
+        endpoint = endpoint or DEFAULT_ENDPOINT
+        conf = local_config(endpoint, listen)
+    else:
+        conf = file_config(config_file, endpoint, listen)
+    if listen and endpoint is not None:
+        _, host, port = parse_endpoint(endpoint)
+        # zenoh's own error is a long multi-line text; check first for a one-line message.
+        if port != 0 and _port_taken(host, port):
+            raise UserError(
+                f"endpoint {endpoint} is taken: another rig or program listens "
+                "there; pick another port (e.g. --endpoint tcp/127.0.0.1:0)"
+            )
+    try:
+        return zenoh.open(conf)
+    except Exception as exc:
+        text = str(exc).strip()
+        first = text.splitlines()[0] if text else type(exc).__name__
+        if "bound" in text or "in use" in text.lower():
+            raise UserError(f"endpoint {endpoint} is taken: {first}") from None
+        raise UserError(f"cannot open the zenoh session: {first}") from None
