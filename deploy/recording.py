@@ -1,0 +1,232 @@
+"""Recording a rig's bus traffic to MCAP and reading it back.
+
+One MCAP channel per key expression, schema-less, message encoding ``msgpack``: the payload is
+stored exactly as it went over zenoh, so a recording replays byte for byte and any MCAP viewer
+can open it. Each message has two clocks (epoch nanoseconds):
+
+- ``log_time``: when the recorder received it;
+- ``publish_time``: the zenoh timestamp of the sample when the publisher's session stamps its
+  samples, else the log time.
+
+The rig's key prefix is stored in the file's ``duallane`` metadata record so that tools can
+strip it again.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from bus.codec import Rejected, decode
+from bus.errors import UserError
+from bus.keys import KEY_TABLE, KeySpec
+
+MESSAGE_ENCODING = "msgpack"
+METADATA_NAME = "duallane"
+PROFILE = ""  # no registered MCAP profile fits msgpack payloads
+
+
+@dataclass(frozen=True, slots=True)
+class RecordedMessage:
+    """One bus message as recorded: full key, raw payload and both clocks [ns since epoch]."""
+
+    key: str
+    payload: bytes
+    log_time_ns: int
+    publish_time_ns: int
+
+
+_SPECS: dict[str, KeySpec] = {s.key: s for s in KEY_TABLE}
+
+
+def decode_bus(key: str, payload: bytes) -> Any:
+    """Decode a payload seen on ``key`` (relative to the prefix), as the nodes would.
+
+    Raises :class:`bus.codec.Rejected` for a key outside the contract or a bad payload.
+    """
+    spec = _SPECS.get(key)
+    if spec is None:
+        raise Rejected("unknown_key", key)
+    return decode(payload, spec.msg_type, spec.origin)
+
+
+def decoded_stream(
+    messages: Iterable[RecordedMessage], prefix: str, rejects: dict[str, int] | None = None
+) -> Iterator[tuple[str, Any, RecordedMessage]]:
+    """``(key after the prefix, message, record)`` for every decodable message under ``prefix``.
+
+    What does not decode is counted per key in ``rejects`` (if given) and skipped.
+    """
+    head = prefix.rstrip("/") + "/"
+    for rec in messages:
+        if not rec.key.startswith(head):
+            continue
+        key = rec.key[len(head):]
+        try:
+            msg = decode_bus(key, rec.payload)
+        except Rejected:
+            if rejects is not None:
+                rejects[key] = rejects.get(key, 0) + 1
+            continue
+        yield key, msg, rec
+
+
+class McapWriter:
+    """Append bus messages to an MCAP file, one schema-less channel per key.
+
+    Not thread-safe: one thread writes (see :class:`BusRecorder`).
+    """
+
+    def __init__(self, path: str | Path, *, metadata: dict[str, str] | None = None) -> None:
+        self.path = Path(path)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._fh: IO[bytes] = self.path.open("wb")
+        except OSError as exc:
+            raise UserError(f"cannot write recording {self.path}: {exc.strerror}") from None
+        self._writer = Writer(self._fh, compression=CompressionType.LZ4)
+        self._writer.start(profile=PROFILE, library="duallane")
+        if metadata:
+            self._writer.add_metadata(METADATA_NAME, dict(metadata))
+        self._channels: dict[str, int] = {}
+        self._sequence = 0
+        self.count = 0
+        self._closed = False
+
+    def write(self, msg: RecordedMessage) -> None:
+        channel = self._channels.get(msg.key)
+        if channel is None:
+            channel = self._writer.register_channel(msg.key, MESSAGE_ENCODING, schema_id=0)
+            self._channels[msg.key] = channel
+        self._sequence += 1
+        self._writer.add_message(
+            channel, log_time=msg.log_time_ns, data=msg.payload,
+            publish_time=msg.publish_time_ns, sequence=self._sequence,
+        )
+        self.count += 1
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.finish()
+        finally:
+            self._fh.close()
+
+    def __enter__(self) -> McapWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def read_metadata(path: str | Path) -> dict[str, str]:
+    """The ``duallane`` metadata record of a recording (empty if it has none)."""
+    with _open(path) as fh:
+        for record in make_reader(fh).iter_metadata():
+            if record.name == METADATA_NAME:
+                return dict(record.metadata)
+    return {}
+
+
+def read_recording(path: str | Path) -> Iterator[RecordedMessage]:
+    """Every message of a recording in log-time order."""
+    with _open(path) as fh:
+        reader = make_reader(fh)
+        try:
+            for _schema, channel, message in reader.iter_messages(log_time_order=True):
+                yield RecordedMessage(
+                    channel.topic, bytes(message.data), message.log_time, message.publish_time
+                )
+        except Exception as exc:  # mcap raises assorted errors on a damaged file
+            raise UserError(f"{path}: not a readable MCAP recording ({exc})") from None
+
+
+def _open(path: str | Path) -> IO[bytes]:
+    p = Path(path)
+    try:
+        fh = p.open("rb")
+    except OSError as exc:
+        raise UserError(f"cannot open recording {p}: {exc.strerror}") from None
+    if fh.read(8) != b"\x89MCAP0\r\n":
+        fh.close()
+        raise UserError(f"{p}: not an MCAP file")
+    fh.seek(0)
+    return fh
+
+
+def sample_to_message(sample: Any, log_time_ns: int) -> RecordedMessage:
+    """A zenoh ``Sample`` as a :class:`RecordedMessage` (publish time from its timestamp)."""
+    ts = sample.timestamp
+    publish = ts.get_time_as_ntp64().as_nanos() if ts is not None else log_time_ns
+    return RecordedMessage(str(sample.key_expr), sample.payload.to_bytes(), log_time_ns, publish)
+
+
+class BusRecorder:
+    """Subscribe to ``key_expr`` on an open zenoh session and write every sample to MCAP.
+
+    The zenoh callback only stamps and enqueues; a writer thread does the file work, so a slow
+    disk never stalls the session. ``on_message`` (optional) sees every message in the writer
+    thread, e.g. to follow a run's progress.
+    """
+
+    def __init__(
+        self,
+        session: Any,
+        key_expr: str,
+        path: str | Path,
+        *,
+        metadata: dict[str, str] | None = None,
+        on_message: Callable[[RecordedMessage], None] | None = None,
+    ) -> None:
+        self._queue: queue.SimpleQueue[RecordedMessage | None] = queue.SimpleQueue()
+        self._writer = McapWriter(path, metadata=metadata)
+        self._on_message = on_message
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
+        self._thread.start()
+        self._subscriber = session.declare_subscriber(key_expr, self._enqueue)
+
+    @property
+    def count(self) -> int:
+        return self._writer.count
+
+    def _enqueue(self, sample: Any) -> None:
+        self._queue.put(sample_to_message(sample, time.time_ns()))
+
+    def _drain(self) -> None:
+        while (msg := self._queue.get()) is not None:
+            if self._error is not None:
+                continue
+            try:
+                self._writer.write(msg)
+                if self._on_message is not None:
+                    self._on_message(msg)
+            except Exception as exc:  # keep draining so close() never blocks
+                self._error = exc
+
+    def close(self) -> None:
+        """Stop subscribing, write what is queued, and finish the file."""
+        with contextlib.suppress(Exception):  # the session may already be closed
+            self._subscriber.undeclare()
+        self._queue.put(None)
+        self._thread.join()
+        self._writer.close()
+        if self._error is not None:
+            raise self._error
+
+    def __enter__(self) -> BusRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

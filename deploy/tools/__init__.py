@@ -1,0 +1,1 @@
+"""Outside tools for a running rig: inject, monitor, record, report, replay."""

@@ -1,0 +1,65 @@
+"""What every tool shares: bus options, opening a session, finding the rig."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Any
+
+from bus.errors import UserError
+from bus.keys import DEFAULT_PREFIX, Keys
+from bus.session import DEFAULT_ENDPOINT, open_session
+
+
+def add_bus_options(parser: argparse.ArgumentParser, *, listen: bool = False) -> None:
+    parser.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
+                        help=f"zenoh endpoint of the rig (default {DEFAULT_ENDPOINT})")
+    parser.add_argument("--prefix", default=DEFAULT_PREFIX,
+                        help=f"key prefix of the rig (default {DEFAULT_PREFIX})")
+    parser.add_argument("--config", default=None, metavar="FILE",
+                        help="a zenoh config file (JSON5) instead of the local profile")
+    if listen:
+        parser.add_argument("--listen", action="store_true",
+                            help="listen on the endpoint instead of connecting to it")
+
+
+def check_prefix(prefix: str) -> str:
+    if not prefix or prefix.startswith("/") or prefix.endswith("/") or any(
+        c in prefix for c in "*$?#"
+    ):
+        raise UserError(f"prefix: expected a key like {DEFAULT_PREFIX} (no wildcards, "
+                        f"no leading or trailing '/'), got {prefix!r}")
+    return prefix
+
+
+def open_tool_session(args: argparse.Namespace) -> Any:
+    """Open the tool's zenoh session as ``args`` say (connect to the rig by default)."""
+    check_prefix(args.prefix)
+    return open_session(profile="local", endpoint=args.endpoint,
+                        listen=bool(getattr(args, "listen", False)), config_file=args.config)
+
+
+def alive_nodes(session: Any, keys: Keys, timeout_s: float = 1.0) -> list[str]:
+    """Node ids whose liveliness token is present under the rig's prefix."""
+    head = keys.alive("")
+    found = set()
+    for reply in session.liveliness().get(keys.alive("*"), timeout=timeout_s):
+        if reply.ok is not None:
+            found.add(str(reply.ok.key_expr)[len(head):])
+    return sorted(found)
+
+
+def wait_for_rig(session: Any, keys: Keys, timeout_s: float) -> list[str]:
+    """Wait until at least the plant is alive; raise a clear error if no rig answers."""
+    end = time.monotonic() + timeout_s
+    while True:
+        nodes = alive_nodes(session, keys, timeout_s=min(1.0, max(0.1, timeout_s)))
+        if "plant" in nodes:
+            return nodes
+        if time.monotonic() >= end:
+            raise UserError(
+                f"no rig at {keys.prefix} (no plant alive within {timeout_s:g} s); "
+                "is `duallane run ... --mode realtime` running with the same "
+                "--endpoint and --prefix?"
+            )
+        time.sleep(0.2)

@@ -1,0 +1,47 @@
+"""``duallane record OUT.mcap [--duration S]``: record a running rig's messages to MCAP."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from bus.errors import UserError
+from bus.keys import Keys
+from deploy.recording import BusRecorder
+from deploy.tools.common import add_bus_options, open_tool_session, wait_for_rig
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("out", type=Path, help="MCAP file to write")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop after S seconds (default: until Ctrl-C)")
+    parser.add_argument("--wait-s", type=float, default=5.0,
+                        help="how long to wait for a rig to answer (default 5)")
+    parser.add_argument("--no-wait", action="store_true",
+                        help="record at once, even before any node is alive")
+    add_bus_options(parser, listen=True)
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.duration is not None and not args.duration > 0:
+        raise UserError(f"--duration: expected a positive number of seconds, got {args.duration}")
+    keys = Keys(args.prefix)
+    session = open_tool_session(args)
+    try:
+        if not args.no_wait:
+            wait_for_rig(session, keys, args.wait_s)
+        meta = {"prefix": args.prefix, "endpoint": args.endpoint, "mode": "recorded"}
+        recorder = BusRecorder(session, keys.everything, args.out, metadata=meta)
+        try:
+            end = None if args.duration is None else time.monotonic() + args.duration
+            while end is None or time.monotonic() < end:
+                time.sleep(0.05 if end is None else max(0.0, min(0.05, end - time.monotonic())))
+        except KeyboardInterrupt:
+            pass
+        finally:
+            recorder.close()
+        print(f"{args.out}: {recorder.count} messages")
+    finally:
+        session.close()
+    return 0
