@@ -1,0 +1,203 @@
+"""Supervisor configuration and the thresholds file.
+
+Two frozen dataclasses:
+
+- :class:`SupervisorConfig`: how residual indications are confirmed (persistence, filtering,
+  hysteresis per fault class), lane-health deadlines, the critical time. Hand-written, loadable
+  from a TOML table with :func:`load_supervisor_config`.
+- :class:`Thresholds`: per-signal noise, measured analytical-residual spread and the thresholds
+  (seed 1 eqs. 6–9). Written by ``duallane calibrate`` into ``supervisor/thresholds.toml`` and
+  loaded with :func:`load_thresholds`, which validates every field and names file and field in
+  its errors.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from bus.config import load_dataclass, read_toml
+from bus.errors import ConfigError
+from bus.signals import SIGNALS
+
+DEFAULT_THRESHOLDS_PATH = Path(__file__).with_name("thresholds.toml")
+
+
+@dataclass(frozen=True, slots=True)
+class Confirmation:
+    """How one fault class turns per-sample threshold crossings into a confirmed fault.
+
+    - ``persistence``: consecutive frames the (filtered) indication must hold [frames].
+    - ``filter_tau_s``: time constant of the first-order low-pass applied to the signed residual
+      before it is compared with the threshold [s]; 0 = no filtering.
+    - ``hysteresis``: the persistence counter is reset only when the residual falls below
+      ``hysteresis * threshold``; between that and the threshold the count is held.
+    """
+
+    persistence: int = 5
+    filter_tau_s: float = 0.0
+    hysteresis: float = 0.8
+
+    def __post_init__(self) -> None:
+        if self.persistence < 1:
+            raise ValueError(f"persistence must be >= 1 frame, got {self.persistence}")
+        if self.filter_tau_s < 0.0:
+            raise ValueError(f"filter_tau_s must be >= 0 s, got {self.filter_tau_s}")
+        if not 0.0 < self.hysteresis <= 1.0:
+            raise ValueError(f"hysteresis must be in (0, 1], got {self.hysteresis}")
+
+
+@dataclass(frozen=True, slots=True)
+class LaneHealthConfig:
+    """Deadlines that turn a silent, hung or misbehaving lane into a lane fault.
+
+    - ``command_deadline_frames``: a lane whose latest command is older than this is *stopped*.
+    - ``heartbeat_deadline_frames``: a lane whose heartbeat has not risen for this long *hangs*.
+    - ``invalid_persistence``: consecutive invalid commands (NaN/inf, out of the fuel range,
+      wrong frame or epoch) before the lane is declared faulty.
+    - ``epoch_grace_frames``: a command may carry an epoch issued up to this many frames ago
+      (a lane reacts to an assignment one frame later; more in realtime mode).
+    - ``startup_grace_frames``: no lane or virtual-sensor deadline is enforced before this frame.
+    """
+
+    command_deadline_frames: int = 5
+    heartbeat_deadline_frames: int = 10
+    invalid_persistence: int = 2
+    epoch_grace_frames: int = 5
+    startup_grace_frames: int = 5
+
+    def __post_init__(self) -> None:
+        for name in ("command_deadline_frames", "heartbeat_deadline_frames",
+                     "invalid_persistence", "epoch_grace_frames"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.startup_grace_frames < 0:
+            raise ValueError("startup_grace_frames must be >= 0")
+
+
+@dataclass(frozen=True, slots=True)
+class SupervisorConfig:
+    """Everything about the supervisor that is not a measured threshold.
+
+    Defaults: hard faults confirmed after 3 frames on the raw residual (30 ms at 100 Hz) so
+    confirmation plus one frame of switching fits the 100 ms critical time; soft faults after
+    0.5 s of a residual low-passed with 0.3 s (drifts are slow, model error is not white);
+    cross-check disagreement after 3 frames. See docs/diagnosis.md for the false-alarm rates.
+    """
+
+    frame_rate_hz: float = 100.0
+    hard: Confirmation = field(default_factory=lambda: Confirmation(3, 0.0, 0.8))
+    soft: Confirmation = field(default_factory=lambda: Confirmation(50, 0.3, 0.8))
+    cross_check: Confirmation = field(default_factory=lambda: Confirmation(3, 0.0, 0.8))
+    lane: LaneHealthConfig = field(default_factory=LaneHealthConfig)
+    virtual_stale_frames: int = 5
+    virtual_ready_status: tuple[str, ...] = ("tuning", "frozen", "degraded")
+    wf_command_max: float = 2.0  # kg/s, a command above this is invalid
+    initial_lane: str = "A"
+    conservative_on_virtual: bool = True
+    critical_time_s: float = 0.1  # fault confirmation + switching budget, hard faults
+
+    def __post_init__(self) -> None:
+        if not (self.frame_rate_hz > 0.0 and math.isfinite(self.frame_rate_hz)):
+            raise ValueError(f"frame_rate_hz must be > 0, got {self.frame_rate_hz}")
+        if self.initial_lane not in ("A", "B"):
+            raise ValueError(f"initial_lane must be 'A' or 'B', got {self.initial_lane!r}")
+        if self.virtual_stale_frames < 1:
+            raise ValueError("virtual_stale_frames must be >= 1")
+        if not self.wf_command_max > 0.0:
+            raise ValueError("wf_command_max must be > 0")
+        if not self.critical_time_s > 0.0:
+            raise ValueError("critical_time_s must be > 0")
+
+
+@dataclass(frozen=True, slots=True)
+class SignalThresholds:
+    """Thresholds of one signal, in its own unit (``sigma*``) or normalised (``tau*``, ``cc``).
+
+    - ``sigma``: per-channel sensor noise standard deviation (plant sensor config).
+    - ``sigma_a``: spread of the analytical residual z - z_v in fault-free runs over loads and
+      transients (noise plus model error, seed 1 eq. 6), measured by ``duallane calibrate``.
+    - ``tau_min``, ``tau_max``: soft and hard thresholds on r_a = |z - z_v| / sigma_a.
+    - ``cc_threshold``: threshold on r_cc = |z1 - z2| / sigma (seed 1 eq. 9: 4.5).
+    """
+
+    sigma: float
+    sigma_a: float
+    tau_min: float
+    tau_max: float
+    cc_threshold: float = 4.5
+
+
+@dataclass(frozen=True, slots=True)
+class Thresholds:
+    """The thresholds file: one :class:`SignalThresholds` per signal, plus provenance."""
+
+    signals: dict[str, SignalThresholds]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+def validate_thresholds(th: Thresholds, path: str = "<thresholds>") -> Thresholds:
+    """Check every signal is present and every value is usable; raise ConfigError naming it."""
+    for name in SIGNALS:
+        if name not in th.signals:
+            raise ConfigError(path, f"signals.{name}", "a table for every signal", "missing")
+    for name, s in th.signals.items():
+        if name not in SIGNALS:
+            raise ConfigError(path, f"signals.{name}", "one of " + ", ".join(SIGNALS),
+                              "unknown signal")
+        for fld in ("sigma", "sigma_a", "tau_min", "tau_max", "cc_threshold"):
+            value = getattr(s, fld)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ConfigError(path, f"signals.{name}.{fld}", "a finite number > 0", value)
+        if not s.tau_max > s.tau_min:
+            raise ConfigError(path, f"signals.{name}.tau_max",
+                              f"a number > tau_min ({s.tau_min})", s.tau_max)
+    return th
+
+
+def load_thresholds(path: str | Path = DEFAULT_THRESHOLDS_PATH) -> Thresholds:
+    """Read and validate a thresholds file written by ``duallane calibrate``."""
+    p = str(path)
+    table = read_toml(path)
+    th = load_dataclass(Thresholds, table, p)
+    return validate_thresholds(th, p)
+
+
+def load_supervisor_config(table: dict[str, Any], path: str) -> SupervisorConfig:
+    """Build a :class:`SupervisorConfig` from a TOML table (e.g. a scenario's ``[supervisor]``)."""
+    return load_dataclass(SupervisorConfig, table, path)
+
+
+def thresholds_to_toml(th: Thresholds) -> str:
+    """Serialise thresholds as TOML (the inverse of :func:`load_thresholds`)."""
+    lines = ["# Written by `duallane calibrate`; see docs/diagnosis.md for the derivation.", ""]
+    if th.meta:
+        lines.append("[meta]")
+        for key, value in th.meta.items():
+            lines.append(f"{key} = {_toml_value(value)}")
+        lines.append("")
+    for name in SIGNALS:
+        s = th.signals[name]
+        lines.append(f"[signals.{name}]")
+        for fld in ("sigma", "sigma_a", "tau_min", "tau_max", "cc_threshold"):
+            lines.append(f"{fld} = {_toml_value(getattr(s, fld))}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return repr(float(f"{value:.6g}"))
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + " }"
+    raise TypeError(f"cannot write {type(value).__name__} to TOML")

@@ -1,0 +1,284 @@
+"""Per-signal fault detection, isolation and classification (seed 1 "Sensor fault diagnosis").
+
+:class:`SignalDiagnoser` holds one signal's filters, persistence counters and latched states.
+Each frame it takes the two channels' readings and the virtual value and returns a
+:class:`SignalStep`: residuals, the state of each channel (``ok``/``soft``/``hard``) and what
+changed. Isolation follows DESIGN.md "Diagnosis":
+
+- triplex (both channels live, virtual available): a channel is a candidate when the
+  cross-check residual is over its threshold and that channel's analytical residual is over
+  tau_min (soft) or tau_max (hard). If only one channel is over, it is the faulty one; if both
+  are over, the classification decides: both hard -> both hard (the signal goes virtual), one
+  hard -> that one, both soft -> the larger residual. When the channels agree (cross-check in
+  band) but both are over the analytical threshold, the fault is common to both channels
+  (the two-channel drift of seed 1 Fig. 6–8) and both become candidates.
+- duplex (one channel left after the other was declared hard, virtual available): the
+  analytical residual alone.
+- no virtual estimate: cross-check only; a confirmed disagreement is detected but cannot be
+  isolated (``unresolved``).
+
+Out-of-range (or non-finite) readings are hard faults at once. States latch until
+:meth:`SignalDiagnoser.reset`, which is refused while the residuals are out of band.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from bus.signals import SIGNAL_SPECS
+from supervisor.config import SignalThresholds, SupervisorConfig
+from supervisor.residuals import in_range, lowpass_alpha
+
+STATE_RANK = {"ok": 0, "soft": 1, "hard": 2}
+NOT_AVAILABLE = math.nan  # a residual that cannot be computed (no reading, no virtual value)
+
+
+@dataclass(frozen=True, slots=True)
+class Isolation:
+    """A channel newly declared faulty."""
+
+    channel: int
+    state: str  # "soft" | "hard"
+    reason: str  # "triplex" | "common_mode" | "duplex" | "out_of_range"
+    r_a: float  # residual that was compared (filtered for its class)
+
+
+@dataclass(frozen=True, slots=True)
+class SignalStep:
+    """What one frame of diagnosis found for one signal."""
+
+    r_cc: float  # raw cross-check residual, NaN without both readings
+    r_a: tuple[float, float]  # raw analytical residual per channel, NaN if not computable
+    r_a_soft: tuple[float, float]  # residual after the soft-class filter (drives kappa)
+    state: tuple[str, str]
+    confirmed: bool = False  # a fault in this signal was confirmed this frame (first time)
+    confirmed_by: str = ""  # "cross_check" | "soft" | "hard" | "out_of_range"
+    isolated: tuple[Isolation, ...] = ()
+    unresolved: bool = False  # cross-check confirmed without a virtual value (first time)
+
+
+@dataclass
+class _Counter:
+    """Consecutive-frame persistence with hysteresis on the release."""
+
+    count: int = 0
+
+    def update(self, candidate: bool, release: bool) -> int:
+        if candidate:
+            self.count += 1
+        elif release:
+            self.count = 0
+        return self.count
+
+
+@dataclass
+class _Filter:
+    """First-order low-pass on a signed residual; starts at the first sample."""
+
+    alpha: float
+    y: float | None = None
+
+    def update(self, x: float) -> float:
+        self.y = x if self.y is None else self.y + self.alpha * (x - self.y)
+        return self.y
+
+    def clear(self) -> None:
+        self.y = None
+
+
+@dataclass
+class SignalDiagnoser:
+    """Diagnosis state of one signal across both channels; call :meth:`step` every frame."""
+
+    name: str
+    th: SignalThresholds
+    config: SupervisorConfig
+    state: list[str] = field(default_factory=lambda: ["ok", "ok"])
+    fault_confirmed: bool = False  # since the last reset
+    unresolved: bool = False  # cross-check disagreement without a virtual value
+    last_r_cc: float = NOT_AVAILABLE
+    last_r_soft: list[float] = field(default_factory=lambda: [NOT_AVAILABLE, NOT_AVAILABLE])
+    last_in_range: list[bool] = field(default_factory=lambda: [True, True])
+
+    def __post_init__(self) -> None:
+        dt = 1.0 / self.config.frame_rate_hz
+        cc, soft, hard = self.config.cross_check, self.config.soft, self.config.hard
+        self._cc_filter = _Filter(lowpass_alpha(cc.filter_tau_s, dt))
+        self._soft_filter = [_Filter(lowpass_alpha(soft.filter_tau_s, dt)) for _ in range(2)]
+        self._hard_filter = [_Filter(lowpass_alpha(hard.filter_tau_s, dt)) for _ in range(2)]
+        self._cc_count = _Counter()
+        self._soft_count = [_Counter(), _Counter()]
+        self._hard_count = [_Counter(), _Counter()]
+        self._spec = SIGNAL_SPECS[self.name]
+
+    # -- one frame ---------------------------------------------------------------------------
+    def step(self, z: tuple[float | None, float | None], z_virtual: float | None) -> SignalStep:
+        """Diagnose one frame. ``z`` per channel (None = no reading this frame)."""
+        th, cfg = self.th, self.config
+        isolated: list[Isolation] = []
+        confirmed_by = ""
+
+        valid = [False, False]
+        for i in range(2):
+            zi = z[i]
+            if zi is None:
+                continue
+            if not in_range(zi, self._spec.range_min, self._spec.range_max):
+                self.last_in_range[i] = False
+                if self.state[i] != "hard":
+                    self.state[i] = "hard"
+                    isolated.append(Isolation(i + 1, "hard", "out_of_range", NOT_AVAILABLE))
+                    confirmed_by = confirmed_by or "out_of_range"
+                continue
+            self.last_in_range[i] = True
+            valid[i] = True
+
+        # Residuals (raw for the record, filtered per class for the decisions).
+        r_cc = NOT_AVAILABLE
+        r_cc_f = NOT_AVAILABLE
+        if valid[0] and valid[1]:
+            d = z[0] - z[1]  # type: ignore[operator]
+            r_cc = abs(d) / th.sigma
+            r_cc_f = abs(self._cc_filter.update(d)) / th.sigma
+        have_virtual = z_virtual is not None
+        r_a = [NOT_AVAILABLE, NOT_AVAILABLE]
+        r_soft = [NOT_AVAILABLE, NOT_AVAILABLE]
+        r_hard = [NOT_AVAILABLE, NOT_AVAILABLE]
+        for i in range(2):
+            if valid[i] and have_virtual:
+                e = z[i] - z_virtual  # type: ignore[operator]
+                r_a[i] = abs(e) / th.sigma_a
+                r_soft[i] = abs(self._soft_filter[i].update(e)) / th.sigma_a
+                r_hard[i] = abs(self._hard_filter[i].update(e)) / th.sigma_a
+        self.last_r_cc = r_cc_f
+        self.last_r_soft = list(r_soft)
+
+        live = [valid[i] and self.state[i] != "hard" for i in range(2)]
+        hard_cand, soft_cand, reason = _candidates(
+            r_cc_f, r_soft, r_hard, live, have_virtual,
+            th.cc_threshold, th.tau_min, th.tau_max)
+        # The same pattern with the release thresholds: while it holds, counts are kept.
+        hard_hold, soft_hold, _ = _candidates(
+            r_cc_f, r_soft, r_hard, live, have_virtual,
+            cfg.cross_check.hysteresis * th.cc_threshold,
+            cfg.soft.hysteresis * th.tau_min, cfg.hard.hysteresis * th.tau_max)
+        cc_over = r_cc_f > th.cc_threshold
+
+        # Cross-check persistence: confirms that the signal has a fault (which channel is the
+        # analytical residual's job, or impossible without a virtual value).
+        unresolved_now = False
+        cc_conf = cfg.cross_check
+        if live[0] and live[1]:
+            n = self._cc_count.update(cc_over, r_cc_f < cc_conf.hysteresis * th.cc_threshold)
+            if n >= cc_conf.persistence:
+                confirmed_by = confirmed_by or "cross_check"
+                if not have_virtual and not self.unresolved:
+                    self.unresolved = unresolved_now = True
+        else:
+            self._cc_count.count = 0
+
+        for i in range(2):
+            if not live[i]:
+                self._hard_count[i].count = 0
+                self._soft_count[i].count = 0
+                continue
+            self._hard_count[i].update(hard_cand[i], not hard_hold[i])
+            self._soft_count[i].update(soft_cand[i] or hard_cand[i],
+                                       not (soft_hold[i] or hard_hold[i]))
+        if reason[0] == reason[1] == "common_mode":
+            # One fault seen by both channels: confirm them together.
+            for counters in (self._hard_count, self._soft_count):
+                n = max(c.count for c in counters)
+                for c in counters:
+                    c.count = n
+        for i in range(2):
+            if not live[i]:
+                continue
+            nh, ns = self._hard_count[i].count, self._soft_count[i].count
+            if nh >= cfg.hard.persistence:
+                self.state[i] = "hard"
+                isolated.append(Isolation(i + 1, "hard", reason[i], r_hard[i]))
+                confirmed_by = confirmed_by or "hard"
+            elif ns >= cfg.soft.persistence and self.state[i] == "ok":
+                self.state[i] = "soft"
+                isolated.append(Isolation(i + 1, "soft", reason[i], r_soft[i]))
+                confirmed_by = confirmed_by or "soft"
+
+        confirmed_now = bool(confirmed_by) and not self.fault_confirmed
+        if confirmed_now:
+            self.fault_confirmed = True
+        return SignalStep(
+            r_cc=r_cc,
+            r_a=(r_a[0], r_a[1]),
+            r_a_soft=(r_soft[0], r_soft[1]),
+            state=(self.state[0], self.state[1]),
+            confirmed=confirmed_now,
+            confirmed_by=confirmed_by if confirmed_now else "",
+            isolated=tuple(isolated),
+            unresolved=unresolved_now,
+        )
+
+    # -- reset ------------------------------------------------------------------------------
+    def in_band(self, channel: int) -> tuple[bool, str]:
+        """Whether a latched channel may be cleared now, and why not."""
+        i = channel - 1
+        if not self.last_in_range[i]:
+            return False, "reading out of range"
+        r = self.last_r_soft[i]
+        if r > self.th.tau_min:
+            return False, f"analytical residual {r:.2f} > tau_min {self.th.tau_min:.2f}"
+        if self.last_r_cc > self.th.cc_threshold:
+            return False, f"cross-check residual {self.last_r_cc:.2f} > {self.th.cc_threshold}"
+        if math.isnan(r) and math.isnan(self.last_r_cc):
+            return False, "no residual to check against"
+        return True, ""
+
+    def reset(self, channel: int) -> None:
+        """Clear one channel's latched state, counters and filters (caller checked in_band)."""
+        i = channel - 1
+        self.state[i] = "ok"
+        self._soft_count[i].count = 0
+        self._hard_count[i].count = 0
+        self._soft_filter[i].clear()
+        self._hard_filter[i].clear()
+        self._cc_count.count = 0
+        if self.state == ["ok", "ok"]:
+            self.fault_confirmed = False
+            self.unresolved = False
+
+
+def _candidates(
+    r_cc: float, r_soft: list[float], r_hard: list[float], live: list[bool],
+    have_virtual: bool, cc_thr: float, tau_min: float, tau_max: float,
+) -> tuple[list[bool], list[bool], list[str]]:
+    """Which channels the isolation rules point at this frame: (hard, soft, reason)."""
+    hard = [False, False]
+    soft = [False, False]
+    reason = ["", ""]
+    if not have_virtual:
+        return hard, soft, reason
+    if live[0] and live[1]:
+        over_h = [r_hard[i] > tau_max for i in range(2)]
+        over_s = [r_soft[i] > tau_min for i in range(2)]
+        if r_cc > cc_thr:
+            if over_h[0] or over_h[1]:
+                hard = over_h
+            elif over_s[0] and over_s[1]:
+                soft[0 if r_soft[0] >= r_soft[1] else 1] = True
+            else:
+                soft = over_s
+            reason = ["triplex", "triplex"]
+        elif over_h[0] and over_h[1]:
+            hard = [True, True]
+            reason = ["common_mode", "common_mode"]
+        elif over_s[0] and over_s[1]:
+            soft = [True, True]
+            reason = ["common_mode", "common_mode"]
+    else:
+        for i in range(2):
+            if live[i]:
+                hard[i] = r_hard[i] > tau_max
+                soft[i] = r_soft[i] > tau_min
+                reason[i] = "duplex"
+    return hard, soft, reason

@@ -1,0 +1,414 @@
+"""The supervisor node: diagnosis, lane health and the assignment (seed 1 "Dual lane control").
+
+``Supervisor(config, thresholds).step(SupervisorInputs) -> SupervisorOutputs`` once per frame,
+after the lanes and the virtual sensor (docs/architecture.md "One frame"). No I/O, no clock.
+
+Decisions, published in :class:`bus.messages.Assignment` with an epoch that rises whenever the
+active lane, the mode, a signal source or a tuner channel set changes (kappa varies
+continuously and does not bump the epoch):
+
+- active lane: a lane fault (stopped, hung, invalid command) or a hard fault in the active
+  lane's channel moves control to the other lane if that lane has no lane fault and no hard
+  fault in its own channel;
+- per-signal source per lane: own channel unless it is hard, then the other channel unless
+  that is hard too, then the virtual value;
+- mode: conservative while a soft fault is latched, while the virtual estimate is missing
+  (cross-check only), while a cross-check disagreement cannot be isolated, or (configurable)
+  while the active lane controls on a virtual value;
+- tuner: per signal the usable channels (not hard; the clean ones when there are any) and the
+  correction factor kappa (seed 1 eq. 28) from their filtered analytical residuals.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from bus.messages import (
+    Actuator,
+    Assignment,
+    Diagnosis,
+    Event,
+    LaneCommand,
+    LaneStatus,
+    ResetRequest,
+    SensorFrame,
+    VirtualEstimate,
+)
+from bus.signals import LANE_CHANNEL, LANES, SIGNALS
+from supervisor.config import SupervisorConfig, Thresholds
+from supervisor.logic import SignalDiagnoser, SignalStep
+from supervisor.residuals import correction_factor
+
+SRC = "supervisor"
+
+
+@dataclass(frozen=True, slots=True)
+class SupervisorInputs:
+    """What the supervisor sees at frame k (the latest of each, None when nothing arrived)."""
+
+    sensors: tuple[SensorFrame | None, SensorFrame | None]
+    virtual: VirtualEstimate | None = None
+    lane_commands: dict[str, LaneCommand | None] = field(default_factory=dict)
+    lane_status: dict[str, LaneStatus | None] = field(default_factory=dict)
+    actuator: Actuator | None = None
+    requests: list[Any] = field(default_factory=list)  # ResetRequest; others are ignored
+
+
+@dataclass(frozen=True, slots=True)
+class SupervisorOutputs:
+    diagnosis: Diagnosis
+    assignment: Assignment
+    events: list[Event]
+
+
+@dataclass
+class _LaneWatch:
+    """Liveliness, heartbeat and command validity of one lane."""
+
+    last_cmd_k: int = -1
+    last_cmd_frame_seen: int = -1  # supervisor frame at which a fresh command last arrived
+    last_hb: int = -1
+    last_hb_rise: int = -1
+    invalid_run: int = 0
+    last_invalid: str = ""
+    fault: str = ""  # "" | "stopped" | "hung" | "invalid"
+
+
+def _finite(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+class Supervisor:
+    """Residuals, isolation, lane health and the assignment; see the module docstring."""
+
+    def __init__(self, config: SupervisorConfig, thresholds: Thresholds) -> None:
+        self.config = config
+        self.thresholds = thresholds
+        self.diag = {s: SignalDiagnoser(s, thresholds.signals[s], config) for s in SIGNALS}
+        self.lanes = {lane: _LaneWatch() for lane in LANES}
+        self.k = -1
+        self.epoch = 0
+        self.epoch_history: list[tuple[int, int]] = []  # (frame issued, epoch)
+        self.active_lane = config.initial_lane
+        self.mode = "normal"
+        self.sources: dict[str, dict[str, str]] = {
+            lane: dict.fromkeys(SIGNALS, "own") for lane in LANES}
+        self.channels: dict[str, tuple[int, ...]] = dict.fromkeys(SIGNALS, (1, 2))
+        self.virtual_ok = False
+        self.virtual_seen = False
+        self.no_healthy_lane_reported = False
+
+    # -- helpers -------------------------------------------------------------------------
+    def _event(self, kind: str, t_wall: float, **detail: Any) -> Event:
+        return Event(k=self.k, t=self.k / self.config.frame_rate_hz, src=SRC, t_wall=t_wall,
+                     kind=kind, detail=detail)
+
+    def _epoch_at(self, frame: int) -> int:
+        """Epoch in force after the supervisor's step at ``frame`` (0 before any)."""
+        e = 0
+        for k_issued, epoch in self.epoch_history:
+            if k_issued > frame:
+                break
+            e = epoch
+        return e
+
+    def _frame_index(self, inputs: SupervisorInputs) -> tuple[int, float]:
+        ks = [f.k for f in inputs.sensors if f is not None]
+        walls = [f.t_wall for f in inputs.sensors if f is not None]
+        k = max(ks) if ks else self.k + 1
+        return max(k, self.k + 1), (max(walls) if walls else 0.0)
+
+    # -- one frame -------------------------------------------------------------------------
+    def step(self, inputs: SupervisorInputs) -> SupervisorOutputs:
+        self.k, t_wall = self._frame_index(inputs)
+        cfg = self.config
+        events: list[Event] = []
+        if self.k == 0 or not self.epoch_history:
+            events.append(self._event("supervisor_started", t_wall, thresholds={
+                s: {"sigma": th.sigma, "sigma_a": th.sigma_a, "tau_min": th.tau_min,
+                    "tau_max": th.tau_max, "cc_threshold": th.cc_threshold}
+                for s, th in self.thresholds.signals.items()},
+                critical_time_s=cfg.critical_time_s, frame_rate_hz=cfg.frame_rate_hz))
+
+        virtual = self._check_virtual(inputs.virtual, events, t_wall)
+        steps = self._diagnose(inputs, virtual, events, t_wall)
+        self._check_lanes(inputs, events, t_wall)
+        self._handle_requests(inputs.requests, events, t_wall)
+        self._decide(events, t_wall, virtual is not None)
+        kappa = self._kappa(virtual is not None)
+
+        t = self.k / cfg.frame_rate_hz
+        diagnosis = Diagnosis(
+            k=self.k, t=t, src=SRC, t_wall=t_wall,
+            r_cc={s: _pub(st.r_cc) for s, st in steps.items()},
+            r_a={s: (_pub(st.r_a[0]), _pub(st.r_a[1])) for s, st in steps.items()},
+            state={s: (d.state[0], d.state[1]) for s, d in self.diag.items()},
+            extra={
+                "virtual": virtual is not None,
+                "r_a_filtered": {s: [_pub(st.r_a_soft[0]), _pub(st.r_a_soft[1])]
+                                 for s, st in steps.items()},
+                "lane_fault": {lane: w.fault for lane, w in self.lanes.items()},
+                "unresolved": [s for s, d in self.diag.items() if d.unresolved],
+            },
+        )
+        assignment = Assignment(
+            k=self.k, t=t, src=SRC, t_wall=t_wall, epoch=self.epoch,
+            active_lane=self.active_lane, mode=self.mode,
+            sources={lane: dict(src) for lane, src in self.sources.items()},
+            kappa=kappa, channels=dict(self.channels),
+        )
+        return SupervisorOutputs(diagnosis, assignment, events)
+
+    # -- virtual estimate ------------------------------------------------------------------
+    def _check_virtual(self, v: VirtualEstimate | None, events: list[Event],
+                       t_wall: float) -> VirtualEstimate | None:
+        cfg = self.config
+        ok = (v is not None and self.k - v.k <= cfg.virtual_stale_frames
+              and v.status in cfg.virtual_ready_status)
+        if ok and not self.virtual_ok:
+            self.virtual_seen = True
+            if self.k > cfg.lane.startup_grace_frames or self.epoch_history:
+                events.append(self._event("virtual_restored", t_wall,
+                                          status=v.status))  # type: ignore[union-attr]
+        elif not ok and self.virtual_ok:
+            why = ("no estimate" if v is None else
+                   f"stale (frame {v.k})" if self.k - v.k > cfg.virtual_stale_frames else
+                   f"status {v.status}")
+            events.append(self._event("virtual_lost", t_wall, reason=why,
+                                      fallback="cross-check only, conservative mode"))
+        self.virtual_ok = ok
+        return v if ok else None
+
+    # -- sensor diagnosis ------------------------------------------------------------------
+    def _diagnose(self, inputs: SupervisorInputs, virtual: VirtualEstimate | None,
+                  events: list[Event], t_wall: float) -> dict[str, SignalStep]:
+        frames = inputs.sensors
+        steps: dict[str, SignalStep] = {}
+        for s, d in self.diag.items():
+            z: list[float | None] = [None, None]
+            for i in range(2):
+                f = frames[i] if i < len(frames) else None
+                if f is not None:
+                    value = f.values.get(s)
+                    z[i] = float(value) if _finite(value) else math.nan
+            zv = None
+            if virtual is not None:
+                value = virtual.values.get(s)
+                zv = float(value) if _finite(value) else None
+            st = d.step((z[0], z[1]), zv)
+            steps[s] = st
+            if st.confirmed:
+                events.append(self._event("fault_confirmed", t_wall, signal=s,
+                                          by=st.confirmed_by, r_cc=_pub(st.r_cc),
+                                          r_a=[_pub(st.r_a[0]), _pub(st.r_a[1])]))
+            for iso in st.isolated:
+                events.append(self._event("fault_isolated", t_wall, signal=s,
+                                          channel=iso.channel, state=iso.state,
+                                          reason=iso.reason, r=_pub(iso.r_a)))
+            if st.unresolved:
+                events.append(self._event("crosscheck_unresolved", t_wall, signal=s,
+                                          r_cc=_pub(st.r_cc),
+                                          note="no virtual value: channel not isolated"))
+        return steps
+
+    # -- lane health -----------------------------------------------------------------------
+    def _check_lanes(self, inputs: SupervisorInputs, events: list[Event],
+                     t_wall: float) -> None:
+        cfg = self.config.lane
+        for lane in LANES:
+            w = self.lanes[lane]
+            cmd = inputs.lane_commands.get(lane)
+            status = inputs.lane_status.get(lane)
+            if cmd is not None and cmd.k != w.last_cmd_k:
+                why = self._invalid_command(lane, cmd, w)
+                w.last_cmd_k = max(w.last_cmd_k, cmd.k)
+                w.last_cmd_frame_seen = self.k
+                if why:
+                    w.invalid_run += 1
+                    w.last_invalid = why
+                else:
+                    w.invalid_run = 0
+            if status is not None and status.heartbeat != w.last_hb:
+                w.last_hb = status.heartbeat
+                w.last_hb_rise = self.k
+            if w.fault or self.k < cfg.startup_grace_frames:
+                continue
+            fault, detail = "", ""
+            if w.invalid_run >= cfg.invalid_persistence:
+                fault, detail = "invalid", w.last_invalid
+            elif self.k - w.last_cmd_frame_seen > cfg.command_deadline_frames:
+                fault = "stopped"
+                detail = f"no command since frame {w.last_cmd_k}"
+            elif self.k - w.last_hb_rise > cfg.heartbeat_deadline_frames:
+                fault = "hung"
+                detail = f"heartbeat {w.last_hb} unchanged since frame {w.last_hb_rise}"
+            if fault:
+                w.fault = fault
+                events.append(self._event("lane_fault", t_wall, lane=lane, fault=fault,
+                                          detail=detail, active=(lane == self.active_lane)))
+
+    def _invalid_command(self, lane: str, cmd: LaneCommand, w: _LaneWatch) -> str:
+        """Why a fresh command is invalid, or '' when it is fine."""
+        if cmd.lane != lane:
+            return f"command names lane {cmd.lane!r}"
+        if not _finite(cmd.wf_demand):
+            return f"wf_demand {cmd.wf_demand!r} not finite"
+        if not 0.0 <= cmd.wf_demand <= self.config.wf_command_max:
+            return f"wf_demand {cmd.wf_demand:g} kg/s out of range"
+        if cmd.k > self.k:
+            return f"frame {cmd.k} from the future (now {self.k})"
+        if cmd.k < w.last_cmd_k:
+            return f"frame {cmd.k} older than the previous command ({w.last_cmd_k})"
+        # The lane acts on the assignment of an earlier frame: accept any epoch in force
+        # within the grace window, never one not issued yet.
+        newest = self.epoch
+        oldest = self._epoch_at(self.k - 1 - self.config.lane.epoch_grace_frames)
+        if cmd.epoch > newest:
+            return f"epoch {cmd.epoch} not issued (current {newest})"
+        if self.epoch_history and cmd.epoch < oldest:
+            return f"epoch {cmd.epoch} outdated (oldest accepted {oldest})"
+        return ""
+
+    def _lane_usable(self, lane: str) -> bool:
+        return not self.lanes[lane].fault
+
+    def _channel_clean(self, lane: str) -> bool:
+        i = LANE_CHANNEL[lane] - 1
+        return all(d.state[i] != "hard" for d in self.diag.values())
+
+    # -- reset requests --------------------------------------------------------------------
+    def _handle_requests(self, requests: list[Any], events: list[Event], t_wall: float) -> None:
+        for req in requests:
+            if not isinstance(req, ResetRequest):
+                continue
+            what, ch = req.what, req.channel
+            if what not in ("all", "sensors", "lanes", *SIGNALS) or ch not in (0, 1, 2):
+                events.append(self._event("reset_rejected", t_wall, what=what, channel=ch,
+                                          reason="unknown target"))
+                continue
+            accepted: list[str] = []
+            rejected: dict[str, str] = {}
+            if what != "lanes":
+                signals = SIGNALS if what in ("all", "sensors") else (what,)
+                for s in signals:
+                    d = self.diag[s]
+                    for c in (1, 2) if ch == 0 else (ch,):
+                        if d.state[c - 1] == "ok":
+                            continue
+                        ok, why = d.in_band(c)
+                        if ok:
+                            d.reset(c)
+                            accepted.append(f"{s}/{c}")
+                        else:
+                            rejected[f"{s}/{c}"] = why
+                    if d.unresolved and d.state == ["ok", "ok"]:
+                        d.unresolved = False
+                        accepted.append(f"{s}/cross_check")
+            if what in ("all", "lanes"):
+                for lane, w in self.lanes.items():
+                    if not w.fault:
+                        continue
+                    fresh = (self.k - w.last_cmd_frame_seen <= self.config.lane.
+                             command_deadline_frames and w.invalid_run == 0 and
+                             self.k - w.last_hb_rise <= self.config.lane.heartbeat_deadline_frames)
+                    if fresh:
+                        w.fault = ""
+                        accepted.append(f"lane_{lane}")
+                    else:
+                        rejected[f"lane_{lane}"] = f"lane still {w.fault}"
+            kind = "reset_rejected" if rejected and not accepted else "reset_accepted"
+            events.append(self._event(kind, t_wall, what=what, channel=ch,
+                                      cleared=accepted, refused=rejected))
+
+    # -- decisions -------------------------------------------------------------------------
+    def _decide(self, events: list[Event], t_wall: float, have_virtual: bool) -> None:
+        cfg = self.config
+        old = (self.active_lane, self.mode,
+               {lane: dict(s) for lane, s in self.sources.items()}, dict(self.channels))
+
+        # Active lane.
+        active, other = self.active_lane, "B" if self.active_lane == "A" else "A"
+        reason = ""
+        if self.lanes[active].fault:
+            reason = f"lane {active} {self.lanes[active].fault}"
+        elif not self._channel_clean(active):
+            hard = [s for s, d in self.diag.items() if d.state[LANE_CHANNEL[active] - 1] == "hard"]
+            reason = f"hard fault on channel {LANE_CHANNEL[active]}: " + ", ".join(hard)
+        if reason:
+            if (self._lane_usable(other) and self._channel_clean(other)) or (
+                    self.lanes[active].fault and self._lane_usable(other)):
+                self.active_lane = other
+                self.no_healthy_lane_reported = False
+                events.append(self._event("lane_switched", t_wall, frm=active, to=other,
+                                          reason=reason, epoch=self.epoch + 1))
+            elif self.lanes[active].fault and not self.no_healthy_lane_reported:
+                self.no_healthy_lane_reported = True
+                events.append(self._event("no_healthy_lane", t_wall, active=active,
+                                          reason=reason, other=self.lanes[other].fault or
+                                          "hard faults on its channel"))
+
+        # Per-signal sources and tuner channels.
+        for lane in LANES:
+            own = LANE_CHANNEL[lane] - 1
+            for s, d in self.diag.items():
+                if d.state[own] != "hard":
+                    src = "own"
+                elif d.state[1 - own] != "hard":
+                    src = "other"
+                elif have_virtual:
+                    src = "virtual"
+                else:
+                    src = self.sources[lane][s]  # nothing better: keep what it had
+                if src != self.sources[lane][s]:
+                    events.append(self._event("source_changed", t_wall, lane=lane, signal=s,
+                                              frm=self.sources[lane][s], to=src))
+                    self.sources[lane][s] = src
+        for s, d in self.diag.items():
+            clean = tuple(c for c in (1, 2) if d.state[c - 1] == "ok")
+            usable = tuple(c for c in (1, 2) if d.state[c - 1] != "hard")
+            self.channels[s] = clean or usable
+
+        # Mode.
+        why: list[str] = [f"soft fault {s}" for s, d in self.diag.items() if "soft" in d.state]
+        startup = self.k <= max(cfg.lane.startup_grace_frames, cfg.virtual_stale_frames)
+        if not have_virtual and (self.virtual_seen or not startup):
+            why.append("no virtual estimate")
+        why += [f"cross-check {s} unresolved" for s, d in self.diag.items() if d.unresolved]
+        if cfg.conservative_on_virtual:
+            why += [f"{s} on virtual" for s, src in self.sources[self.active_lane].items()
+                    if src == "virtual"]
+        mode = "conservative" if why else "normal"
+        if mode != self.mode:
+            events.append(self._event("mode_changed", t_wall, frm=self.mode, to=mode,
+                                      reason="; ".join(why) or "faults cleared"))
+            self.mode = mode
+
+        new = (self.active_lane, self.mode, self.sources, self.channels)
+        if new != old or not self.epoch_history:
+            self.epoch += 1
+            self.epoch_history.append((self.k, self.epoch))
+            events.append(self._event("decision", t_wall, epoch=self.epoch,
+                                      active_lane=self.active_lane, mode=self.mode))
+
+    def _kappa(self, have_virtual: bool) -> dict[str, float]:
+        """Correction factor per signal (seed 1 eq. 28) over the tuner's usable channels."""
+        out: dict[str, float] = {}
+        for s, d in self.diag.items():
+            chans = self.channels[s]
+            if not chans:
+                out[s] = 0.0
+                continue
+            if not have_virtual:
+                out[s] = 1.0
+                continue
+            ks = [correction_factor(d.last_r_soft[c - 1], d.th.tau_min, d.th.tau_max)
+                  for c in chans if not math.isnan(d.last_r_soft[c - 1])]
+            out[s] = min(ks) if ks else 1.0
+        return out
+
+
+def _pub(x: float) -> float:
+    """A residual as published: the codec wants finite, non-negative numbers (0 = not computed)."""
+    return 0.0 if not math.isfinite(x) else min(x, 1.0e9)

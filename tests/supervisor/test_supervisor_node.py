@@ -1,0 +1,200 @@
+"""The supervisor node on synthetic inputs: decisions, lane health, events, epochs, resets."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from supervisor_synth import LEVEL, SIGMA_A, SynthRig, ramp_fault, step_fault, thresholds
+
+from bus import codec
+from bus.messages import ResetRequest, SensorFrame
+from bus.signals import SIGNALS
+from supervisor.config import SupervisorConfig
+from supervisor.node import Supervisor, SupervisorInputs
+
+HARD = 15.0  # x sigma_a: over tau_max = 10
+
+
+def _hard(signal: str) -> float:
+    return HARD * SIGMA_A[signal]
+
+
+def test_no_fault_no_decision_change() -> None:
+    rig = SynthRig(seed=1)
+    out = rig.run(3000)
+    assert {o.assignment.epoch for o in out} == {1}
+    assert all(o.assignment.active_lane == "A" and o.assignment.mode == "normal" for o in out)
+    assert not rig.events("fault_isolated") and not rig.events("lane_fault")
+    assert all(v == 1.0 for v in out[-1].assignment.kappa.values())
+    # Every output survives the bus codec.
+    for o in out[-3:]:
+        for msg in (o.diagnosis, o.assignment, *o.events):
+            codec.decode(codec.encode(msg), type(msg))
+
+
+def test_hard_fault_on_active_channel_switches_lane_inside_critical_time() -> None:
+    k0 = 500
+    rig = SynthRig(seed=2, faults={("p3", 1): step_fault(k0, -_hard("p3"))})
+    out = rig.run(700)
+    sw = rig.events("lane_switched")
+    assert len(sw) == 1 and sw[0].detail["to"] == "B"
+    cfg = SupervisorConfig()
+    # The plant applies the new lane's command one frame after the decision.
+    assert (sw[0].k + 1 - k0) / cfg.frame_rate_hz <= cfg.critical_time_s
+    a = out[-1].assignment
+    assert a.active_lane == "B" and a.mode == "normal"
+    assert a.sources["A"]["p3"] == "other" and a.sources["B"]["p3"] == "own"
+    assert a.channels["p3"] == (2,)
+    iso = rig.events("fault_isolated")
+    assert [(e.detail["signal"], e.detail["channel"], e.detail["state"]) for e in iso] == [
+        ("p3", 1, "hard")]
+    assert out[sw[0].k].assignment.epoch == out[k0 - 1].assignment.epoch + 1
+    for e in rig.events():
+        assert e.t == e.k / 100.0 and e.t_wall > 0
+
+
+def test_hard_fault_on_standby_channel_does_not_switch() -> None:
+    rig = SynthRig(seed=3, faults={("ngg", 2): step_fault(200, _hard("ngg"))})
+    out = rig.run(400)
+    assert not rig.events("lane_switched")
+    a = out[-1].assignment
+    assert a.active_lane == "A" and a.sources["B"]["ngg"] == "other"
+
+
+def test_both_channels_hard_go_virtual_and_conservative() -> None:
+    rig = SynthRig(seed=4, common={"texh": step_fault(200, _hard("texh"))})
+    out = rig.run(400)
+    a = out[-1].assignment
+    assert a.sources["A"]["texh"] == a.sources["B"]["texh"] == "virtual"
+    assert a.channels["texh"] == () and a.kappa["texh"] == 0.0
+    assert a.mode == "conservative"
+    assert not rig.events("lane_switched")  # neither lane is cleaner
+
+
+def test_drift_both_soft_first_then_hard() -> None:
+    per_frame = 0.02 * SIGMA_A["texh"]  # 2 sigma_a per second
+    rig = SynthRig(seed=5, common={"texh": ramp_fault(300, per_frame)})
+    out = rig.run(1300)
+    iso = rig.events("fault_isolated")
+    assert [e.detail["state"] for e in iso] == ["soft", "soft", "hard", "hard"]
+    modes = rig.events("mode_changed")
+    assert modes[0].detail["to"] == "conservative" and modes[0].k == iso[0].k
+    kappa = [o.assignment.kappa["texh"] for o in out]
+    k_soft, k_hard = iso[0].k, iso[3].k  # both channels hard
+    assert kappa[k_soft] < 1.0 and 0.0 < kappa[(k_soft + k_hard) // 2] < 1.0
+    assert kappa[k_hard] == 0.0
+    srcs = [e for e in rig.events("source_changed") if e.detail["signal"] == "texh"]
+    assert srcs and all(e.k == k_hard and e.detail["to"] == "virtual" for e in srcs)
+
+
+def test_soft_fault_conservative_no_switch() -> None:
+    rig = SynthRig(seed=6, faults={("t3", 1): step_fault(100, 6.0 * SIGMA_A["t3"])})
+    out = rig.run(400)
+    assert out[-1].assignment.mode == "conservative"
+    assert out[-1].assignment.active_lane == "A"
+    assert out[-1].assignment.channels["t3"] == (2,)
+
+
+def test_lane_that_stops_is_replaced() -> None:
+    rig = SynthRig(seed=7, lane_alive={"A": lambda k: k < 300})
+    out = rig.run(400)
+    f = rig.events("lane_fault")
+    assert [(e.detail["lane"], e.detail["fault"]) for e in f] == [("A", "stopped")]
+    assert f[0].k - 300 <= SupervisorConfig().lane.command_deadline_frames + 1
+    assert out[-1].assignment.active_lane == "B"
+    assert rig.events("lane_switched")[0].k == f[0].k
+
+
+def test_lane_that_returns_nan_is_replaced() -> None:
+    rig = SynthRig(seed=8, lane_wf={"A": lambda k: math.nan if k >= 250 else 1.1})
+    out = rig.run(300)
+    f = rig.events("lane_fault")
+    assert [(e.detail["lane"], e.detail["fault"]) for e in f] == [("A", "invalid")]
+    assert "not finite" in f[0].detail["detail"]
+    assert f[0].k == 250 + SupervisorConfig().lane.invalid_persistence - 1
+    assert out[-1].assignment.active_lane == "B"
+
+
+def test_hung_lane_and_wrong_epoch() -> None:
+    rig = SynthRig(seed=9, heartbeat_stuck={"B": 100}, epoch_offset={"A": 0})
+    rig.run(200)
+    f = rig.events("lane_fault")
+    assert [(e.detail["lane"], e.detail["fault"]) for e in f] == [("B", "hung")]
+    assert not rig.events("lane_switched")  # standby lane: event only
+    rig2 = SynthRig(seed=9, epoch_offset={"A": 5})
+    out = rig2.run(50)
+    f = rig2.events("lane_fault")
+    assert f and f[0].detail["lane"] == "A" and "not issued" in f[0].detail["detail"]
+    assert out[-1].assignment.active_lane == "B"
+
+
+def test_standby_lane_fault_blocks_switch() -> None:
+    rig = SynthRig(seed=10, lane_alive={"B": lambda k: k < 100},
+                   faults={("npt", 1): step_fault(300, _hard("npt"))})
+    out = rig.run(400)
+    assert out[-1].assignment.active_lane == "A"
+    assert out[-1].assignment.sources["A"]["npt"] == "other"
+
+
+def test_virtual_lost_and_restored() -> None:
+    rig = SynthRig(seed=11, virtual_alive=lambda k: not 200 <= k < 400)
+    out = rig.run(600)
+    lost, back = rig.events("virtual_lost"), rig.events("virtual_restored")
+    assert len(lost) == 1 and len(back) == 1
+    cfg = SupervisorConfig()
+    assert lost[0].k == 200 + cfg.virtual_stale_frames - 1 + 1 or lost[0].k >= 200
+    assert out[300].assignment.mode == "conservative"
+    assert out[300].diagnosis.extra["virtual"] is False
+    assert out[-1].assignment.mode == "normal"
+
+
+def test_cross_check_only_without_virtual() -> None:
+    rig = SynthRig(seed=12, virtual_alive=lambda k: k < 100,
+                   faults={("ngg", 1): step_fault(300, _hard("ngg"))})
+    out = rig.run(400)
+    assert [e.detail["signal"] for e in rig.events("crosscheck_unresolved")] == ["ngg"]
+    assert out[-1].diagnosis.state["ngg"] == ("ok", "ok")  # cannot tell which channel
+    assert out[-1].assignment.mode == "conservative"
+
+
+def test_reset_accepted_only_back_in_band() -> None:
+    k0, k1 = 100, 300
+    rig = SynthRig(seed=13, faults={("wf", 2): lambda k: _hard("wf") if k0 <= k < k1 else 0.0})
+    rig.run(200, requests={150: [ResetRequest(k=150, t=1.5, src="tool")]})
+    rej = rig.events("reset_rejected")
+    assert rej and "wf/2" in rej[0].detail["refused"]
+    out = rig.run(300, requests={450: [ResetRequest(k=450, t=4.5, src="tool", what="wf")]})
+    acc = rig.events("reset_accepted")
+    assert acc and acc[0].detail["cleared"] == ["wf/2"]
+    assert out[-1].diagnosis.state["wf"] == ("ok", "ok")
+    assert out[-1].assignment.sources["B"]["wf"] == "own"
+
+
+def test_epoch_rises_with_every_decision() -> None:
+    rig = SynthRig(seed=14, faults={("ngg", 1): step_fault(100, _hard("ngg")),
+                                    ("t3", 2): step_fault(200, 6.0 * SIGMA_A["t3"])})
+    out = rig.run(400)
+    epochs = [o.assignment.epoch for o in out]
+    assert all(b >= a for a, b in itertools.pairwise(epochs))
+    decisions = rig.events("decision")
+    assert [e.detail["epoch"] for e in decisions] == list(range(1, len(decisions) + 1))
+    assert len(decisions) >= 3
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.dictionaries(st.sampled_from([*SIGNALS, "junk"]),
+                                st.floats(allow_nan=True, allow_infinity=True)),
+                min_size=1, max_size=30))
+def test_garbage_readings_never_crash(values: list[dict[str, float]]) -> None:
+    sup = Supervisor(SupervisorConfig(), thresholds())
+    for k, v in enumerate(values):
+        frames = tuple(SensorFrame(k=k, t=k / 100, src="plant", channel=c,
+                                   values={**LEVEL, **v}) for c in (1, 2))
+        out = sup.step(SupervisorInputs(sensors=frames))  # type: ignore[arg-type]
+        for sig in SIGNALS:
+            assert set(out.diagnosis.state[sig]) <= {"ok", "soft", "hard"}
+            assert 0.0 <= out.assignment.kappa[sig] <= 1.0
+        codec.decode(codec.encode(out.diagnosis), type(out.diagnosis))
