@@ -1,0 +1,196 @@
+"""The fault timing chain of a run, from its message stream (for summary.json).
+
+``fault_timing(stream)`` is a pure function over the ``(key, message)`` pairs of a run (any
+mode: docs/architecture.md "A run's output"). For every injected sensor fault it reports, as
+frames and as seconds after onset:
+
+1. ``onset``: the plant's ``fault_injected`` event (or the fault's first appearance in
+   ``plant/truth``);
+2. ``first_crossing``: first frame whose published residuals cross a threshold for that
+   signal (cross-check over its threshold, or the faulty channel's analytical residual over
+   tau_min; thresholds from the supervisor's ``supervisor_started`` event);
+3. ``confirmed``: the supervisor's ``fault_confirmed`` event for the signal;
+4. ``isolated``: the first ``fault_isolated`` event on one of the fault's channels (all
+   isolations of the signal are listed);
+5. ``decision``: the first assignment with a higher epoch at or after the isolation;
+6. ``applied``: the first ``plant/actuator`` frame applying a command issued under that
+   epoch (from the new lane, if the decision switched lanes);
+
+and whether onset-to-applied fits the critical time (hard faults; default 100 ms). Lane faults
+get the same chain from the ``lane_fault`` event on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from typing import Any
+
+from bus.messages import Actuator, Assignment, Diagnosis, Event, Truth
+
+DEFAULT_CRITICAL_TIME_S = 0.1
+DEFAULT_FRAME_RATE_HZ = 100.0
+
+
+def _fault_of(detail: dict[str, Any]) -> dict[str, Any]:
+    inner = detail.get("fault")
+    return inner if isinstance(inner, dict) else detail
+
+
+def _channels(fault: dict[str, Any]) -> tuple[int, ...]:
+    ch = str(fault.get("channel", "both"))
+    return (1, 2) if ch not in ("1", "2") else (int(ch),)
+
+
+def _same_fault(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    keys = ("signal", "kind", "channel", "start_s")
+    return all(str(a.get(k)) == str(b.get(k)) for k in keys)
+
+
+def fault_timing(stream: Iterable[tuple[str, Any]], critical_time_s: float | None = None,
+                 frame_rate_hz: float | None = None) -> dict[str, Any]:
+    """Timing chain of every injected sensor fault and lane fault; see the module docstring.
+
+    Returns ``{"frame_rate_hz", "critical_time_s", "faults": [...], "lane_faults": [...]}``.
+    """
+    diagnoses: list[Diagnosis] = []
+    assignments: list[Assignment] = []
+    actuators: list[Actuator] = []
+    sup_events: list[Event] = []
+    injected: list[tuple[int, float, float, dict[str, Any]]] = []  # (k, t, t_wall, fault)
+    from_truth: list[tuple[int, float, float, dict[str, Any]]] = []
+    thresholds: dict[str, dict[str, float]] = {}
+    rate, crit = frame_rate_hz, critical_time_s
+    for _key, msg in stream:
+        if isinstance(msg, Diagnosis):
+            diagnoses.append(msg)
+        elif isinstance(msg, Assignment):
+            assignments.append(msg)
+        elif isinstance(msg, Actuator):
+            actuators.append(msg)
+        elif isinstance(msg, Event):
+            if msg.kind == "fault_injected":
+                f = _fault_of(msg.detail)
+                if "signal" in f:
+                    injected.append((msg.k, msg.t, msg.t_wall, f))
+            elif msg.src == "supervisor":
+                sup_events.append(msg)
+                if msg.kind == "supervisor_started":
+                    thresholds = dict(msg.detail.get("thresholds", {}))
+                    rate = rate or msg.detail.get("frame_rate_hz")
+                    crit = crit or msg.detail.get("critical_time_s")
+        elif isinstance(msg, Truth):
+            for f in msg.faults:
+                if isinstance(f, dict) and "signal" in f and not any(
+                        _same_fault(f, g) for *_, g in from_truth):
+                    from_truth.append((msg.k, msg.t, msg.t_wall, f))
+    rate = float(rate or DEFAULT_FRAME_RATE_HZ)
+    crit = float(crit or DEFAULT_CRITICAL_TIME_S)
+    injected += [x for x in from_truth if not any(_same_fault(x[3], g) for *_, g in injected)]
+    injected.sort(key=lambda x: x[0])
+
+    faults = [_chain(k, tw, f, diagnoses, assignments, actuators, sup_events, thresholds,
+                     rate, crit) for k, _t, tw, f in injected]
+    lane_faults = [_lane_chain(e, assignments, actuators, sup_events, rate, crit)
+                   for e in sup_events if e.kind == "lane_fault"]
+    return {"frame_rate_hz": rate, "critical_time_s": crit, "faults": faults,
+            "lane_faults": lane_faults}
+
+
+def _first(items: Iterable[Any]) -> Any:
+    return next(iter(items), None)
+
+
+def _decision_and_applied(k_from: int, assignments: list[Assignment],
+                          actuators: list[Actuator], sup_events: list[Event]
+                          ) -> tuple[Assignment | None, Actuator | None, str]:
+    before = _first(a for a in reversed(assignments) if a.k < k_from)
+    e0 = before.epoch if before is not None else 0
+    lane0 = before.active_lane if before is not None else ""
+    dec = _first(a for a in assignments if a.k >= k_from and a.epoch > e0)
+    if dec is None:
+        return None, None, ""
+    switched = dec.active_lane if dec.active_lane != lane0 and lane0 else ""
+    app = _first(x for x in actuators if x.k > dec.k and x.epoch >= dec.epoch
+                 and (not switched or x.lane == switched))
+    return dec, app, switched
+
+
+def _chain(k0: int, tw0: float, fault: dict[str, Any], diagnoses: list[Diagnosis],
+           assignments: list[Assignment], actuators: list[Actuator], sup_events: list[Event],
+           thresholds: dict[str, dict[str, float]], rate: float, crit: float) -> dict[str, Any]:
+    sig = str(fault.get("signal"))
+    chans = _channels(fault)
+    th = thresholds.get(sig)
+    cross = None
+    if th is not None:
+        cross = _first(d for d in diagnoses if d.k >= k0 and (
+            d.r_cc.get(sig, 0.0) > th["cc_threshold"] or any(
+                d.r_a.get(sig, (0.0, 0.0))[c - 1] > th["tau_min"] for c in chans)))
+    conf = _first(e for e in sup_events if e.kind == "fault_confirmed" and e.k >= k0
+                  and e.detail.get("signal") == sig)
+    isolations = [e for e in sup_events if e.kind == "fault_isolated" and e.k >= k0
+                  and e.detail.get("signal") == sig]
+    iso = _first(e for e in isolations if e.detail.get("channel") in chans)
+    out: dict[str, Any] = {
+        "signal": sig, "channel": fault.get("channel", "both"), "kind": fault.get("kind"),
+        "fault": fault, "onset_k": k0,
+        "first_crossing_k": cross.k if cross else None,
+        "confirmed_k": conf.k if conf else None,
+        "isolated_k": iso.k if iso else None,
+        "isolated_channel": iso.detail.get("channel") if iso else None,
+        "isolated_state": iso.detail.get("state") if iso else None,
+        "isolations": [{"k": e.k, "channel": e.detail.get("channel"),
+                        "state": e.detail.get("state"), "reason": e.detail.get("reason")}
+                       for e in isolations],
+        "decision_k": None, "decision_epoch": None, "switched_to": "", "applied_k": None,
+    }
+    if iso is not None:
+        dec, app, switched = _decision_and_applied(iso.k, assignments, actuators, sup_events)
+        if dec is not None:
+            out.update(decision_k=dec.k, decision_epoch=dec.epoch, switched_to=switched,
+                       decision_mode=dec.mode)
+        if app is not None:
+            out["applied_k"] = app.k
+            out["applied_wall_s"] = app.t_wall - tw0 if tw0 and app.t_wall else None
+    for name in ("first_crossing", "confirmed", "isolated", "decision", "applied"):
+        k = out[f"{name}_k"]
+        out[f"{name}_s"] = None if k is None else (k - k0) / rate
+    hard = out["isolated_state"] == "hard"
+    out["critical_time_s"] = crit
+    out["fits_critical_time"] = (out["applied_s"] is not None and
+                                 out["applied_s"] <= crit + 1e-9) if hard else None
+    return out
+
+
+def _lane_chain(e: Event, assignments: list[Assignment], actuators: list[Actuator],
+                sup_events: list[Event], rate: float, crit: float) -> dict[str, Any]:
+    dec, app, switched = _decision_and_applied(e.k, assignments, actuators, sup_events)
+    out: dict[str, Any] = {"lane": e.detail.get("lane"), "fault": e.detail.get("fault"),
+                           "detail": e.detail.get("detail"), "detected_k": e.k,
+                           "switched_to": switched,
+                           "decision_k": dec.k if dec else None,
+                           "applied_k": app.k if app else None}
+    out["applied_s"] = None if app is None else (app.k - e.k) / rate
+    return out
+
+
+def summary_lines(timing: dict[str, Any]) -> list[str]:
+    """A few human-readable lines for the run summary printout."""
+    lines = []
+    for f in timing["faults"]:
+        def ms(x: float | None) -> str:
+            return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else \
+                f"{1000 * x:.0f} ms"
+        lines.append(
+            f"{f['signal']}/{f['channel']} {f['kind']} @k={f['onset_k']}: crossing "
+            f"{ms(f['first_crossing_s'])}, confirmed {ms(f['confirmed_s'])}, isolated "
+            f"{ms(f['isolated_s'])} ({f['isolated_state'] or '-'}), decision "
+            f"{ms(f['decision_s'])}, applied {ms(f['applied_s'])}"
+            + ("" if f["fits_critical_time"] is None else
+               f", within {1000 * f['critical_time_s']:.0f} ms: "
+               f"{'yes' if f['fits_critical_time'] else 'NO'}"))
+    for lf in timing["lane_faults"]:
+        lines.append(f"lane {lf['lane']} {lf['fault']} @k={lf['detected_k']}: switched to "
+                     f"{lf['switched_to'] or '-'}, applied k={lf['applied_k']}")
+    return lines

@@ -1,0 +1,65 @@
+"""The fault timing chain over a synthetic message stream."""
+
+from __future__ import annotations
+
+from supervisor_synth import SIGMA_A, SynthRig, step_fault
+
+from bus.messages import Actuator, Event
+from supervisor.timing import fault_timing, summary_lines
+
+
+def _stream(rig: SynthRig, n: int, fault: dict, k0: int, actuator_delay: int = 1) -> list:
+    """Supervisor outputs plus what a plant would publish: the fault event, the actuator."""
+    out = rig.run(n)
+    stream: list = []
+    for k, o in enumerate(out):
+        if k >= actuator_delay:
+            a = out[k - actuator_delay].assignment
+            stream.append(("p/plant/actuator", Actuator(
+                k=k, t=k / 100, src="plant", t_wall=1000 + k / 100, wf_demand=1.1,
+                wf_applied=1.1, lane=a.active_lane, epoch=a.epoch, source="assigned")))
+        if k == k0:
+            stream.append(("p/supervisor/event", Event(
+                k=k, t=k / 100, src="plant", t_wall=1000 + k / 100, kind="fault_injected",
+                detail={"fault": fault})))
+        stream.append(("p/supervisor/diagnosis", o.diagnosis))
+        stream.append(("p/supervisor/assignment", o.assignment))
+        stream += [("p/supervisor/event", e) for e in o.events]
+    return stream
+
+
+def test_hard_fault_chain_in_order_and_within_critical_time() -> None:
+    k0 = 300
+    rig = SynthRig(seed=21, faults={("texh", 1): step_fault(k0, 20 * SIGMA_A["texh"])})
+    fault = {"type": "sensor", "signal": "texh", "kind": "bias", "channel": "1",
+             "start_s": 3.0, "value": 20 * SIGMA_A["texh"]}
+    tm = fault_timing(_stream(rig, 400, fault, k0))
+    (f,) = tm["faults"]
+    assert f["onset_k"] == k0
+    assert f["first_crossing_k"] == k0  # a step of 20 sigma_a crosses at once
+    assert k0 <= f["first_crossing_k"] <= f["confirmed_k"] <= f["isolated_k"]
+    assert f["isolated_k"] <= f["decision_k"] < f["applied_k"]
+    assert f["applied_k"] == f["decision_k"] + 1
+    assert (f["isolated_channel"], f["isolated_state"], f["switched_to"]) == (1, "hard", "B")
+    assert f["fits_critical_time"] is True
+    assert f["applied_s"] == (f["applied_k"] - k0) / 100
+    assert "within 100 ms: yes" in summary_lines(tm)[0]
+
+
+def test_slow_actuation_misses_the_critical_time() -> None:
+    k0 = 300
+    rig = SynthRig(seed=22, faults={("ngg", 1): step_fault(k0, 20 * SIGMA_A["ngg"])})
+    fault = {"signal": "ngg", "kind": "bias", "channel": 1, "start_s": 3.0}
+    tm = fault_timing(_stream(rig, 400, fault, k0, actuator_delay=12))
+    (f,) = tm["faults"]
+    assert f["fits_critical_time"] is False
+    assert f["applied_k"] - f["decision_k"] == 12
+
+
+def test_lane_fault_chain_and_no_faults() -> None:
+    rig = SynthRig(seed=23, lane_alive={"A": lambda k: k < 200})
+    tm = fault_timing(_stream(rig, 300, {"param": "pt_eff"}, 10))
+    assert tm["faults"] == []  # a component fault has no sensor chain
+    (lf,) = tm["lane_faults"]
+    assert lf["lane"] == "A" and lf["fault"] == "stopped" and lf["switched_to"] == "B"
+    assert lf["applied_k"] == lf["decision_k"] + 1
