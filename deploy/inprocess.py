@@ -1,0 +1,260 @@
+"""The in-process rig: every node in one process, stepped in the frame order of
+docs/architecture.md "One frame", each publication handed to a sink ``(key, msg) -> None``.
+
+:func:`build_rig` composes the plant and both lanes, and the virtual sensor and supervisor
+when asked for. Those two are *slots*: a callable that takes the :class:`RigFrame` built so
+far and returns its node's output, so wiring a node in is a few lines in
+:func:`_virtual_slot` / :func:`_supervisor_slot`. Without a supervisor the rig uses a fixed
+assignment (lane A active, normal mode, own sources, epoch 0), published once at frame 0.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from bus.config import load_dataclass
+from bus.keys import Keys
+from bus.messages import (
+    Actuator,
+    Assignment,
+    Diagnosis,
+    Envelope,
+    Event,
+    FaultRequest,
+    LaneCommand,
+    LaneStatus,
+    LoadRequest,
+    SensorFrame,
+    Truth,
+    VirtualEstimate,
+)
+from bus.signals import LANE_CHANNEL, LANES, SIGNALS
+from plant.node import Plant, PlantInputs
+from plant.scenario import Scenario
+
+Sink = Callable[[str, Envelope], None]
+
+
+@dataclass(slots=True)
+class RigFrame:
+    """Everything published in one frame so far, plus the latest earlier messages."""
+
+    k: int
+    sensors: tuple[SensorFrame, SensorFrame]
+    actuator: Actuator
+    truth: Truth
+    assignment: Assignment | None  # latest, frame <= k-1 (what lanes and plant act on)
+    virtual_prev: VirtualEstimate | None  # latest, frame <= k-1 (what lanes see)
+    requests: list[Any] = field(default_factory=list)  # requests for the supervisor
+    commands: dict[str, LaneCommand] = field(default_factory=dict)
+    statuses: dict[str, LaneStatus] = field(default_factory=dict)
+    virtual: VirtualEstimate | None = None  # frame k (what the supervisor sees)
+    diagnosis: Diagnosis | None = None
+    new_assignment: Assignment | None = None
+    events: list[Event] = field(default_factory=list)
+
+
+LaneSlot = Callable[[RigFrame], tuple[LaneCommand, LaneStatus]]
+VirtualSlot = Callable[[RigFrame], VirtualEstimate | None]
+SupervisorSlot = Callable[[RigFrame], tuple[Diagnosis | None, Assignment | None, list[Event]]]
+
+
+def fixed_assignment(t_wall: float = 0.0) -> Assignment:
+    """Lane A active, normal mode, every lane on its own channel, epoch 0."""
+    own = {s: "own" for s in SIGNALS}
+    return Assignment(k=0, t=0.0, src="rig", t_wall=t_wall, epoch=0, active_lane="A",
+                      mode="normal", sources={lane: dict(own) for lane in LANES},
+                      kappa={s: 1.0 for s in SIGNALS}, channels={s: (1, 2) for s in SIGNALS})
+
+
+class Rig:
+    """Steps the nodes of one rig in frame order; see the module docstring."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        plant: Plant,
+        lanes: dict[str, LaneSlot],
+        *,
+        virtual: VirtualSlot | None = None,
+        supervisor: SupervisorSlot | None = None,
+        keys: Keys | None = None,
+        sink: Sink | None = None,
+    ) -> None:
+        self.scenario = scenario
+        self.plant = plant
+        self.lanes = lanes
+        self.virtual = virtual
+        self.supervisor = supervisor
+        self.keys = keys or Keys()
+        self.sink: Sink = sink or (lambda key, msg: None)
+        self.assignment: Assignment | None = None if supervisor else fixed_assignment()
+        self.virtual_estimate: VirtualEstimate | None = None
+        self.commands: dict[str, LaneCommand | None] = {}
+        self._plant_requests: list[FaultRequest | LoadRequest] = []
+        self._other_requests: list[Any] = []
+        self.frame: RigFrame | None = None
+
+    @property
+    def k(self) -> int:
+        """Index of the next frame to run."""
+        return 0 if self.frame is None else self.frame.k + 1
+
+    def inject(self, request: Any) -> None:
+        """Queue a request for the next frame: fault/load requests go to the plant, the rest
+        (e.g. a supervisor reset) to the supervisor. Published on the bus as they are applied."""
+        if isinstance(request, FaultRequest | LoadRequest):
+            self._plant_requests.append(request)
+        else:
+            self._other_requests.append(request)
+
+    def step(self) -> RigFrame:
+        """Run one frame: plant, lanes, virtual sensor, supervisor."""
+        keys, sink = self.keys, self.sink
+        plant_requests, self._plant_requests = self._plant_requests, []
+        other_requests, self._other_requests = self._other_requests, []
+        for req in plant_requests:
+            sink(keys.inject_load if isinstance(req, LoadRequest) else keys.inject_fault, req)
+        # 1. plant, on the frame-(k-1) commands and assignment
+        out = self.plant.step(PlantInputs(commands=self.commands, assignment=self.assignment,
+                                          requests=plant_requests))
+        fr = RigFrame(k=out.actuator.k, sensors=out.sensors, actuator=out.actuator,
+                      truth=out.truth, assignment=self.assignment,
+                      virtual_prev=self.virtual_estimate, requests=other_requests)
+        if fr.k == 0 and self.assignment is not None and self.supervisor is None:
+            sink(keys.assignment, self.assignment)
+        sink(keys.sensors(1), out.sensors[0])
+        sink(keys.sensors(2), out.sensors[1])
+        sink(keys.actuator, out.actuator)
+        sink(keys.truth, out.truth)
+        for ev in out.events:
+            sink(keys.event, ev)
+        fr.events.extend(out.events)
+        # 2. lanes, on sensors(k), assignment and estimate of frame <= k-1
+        for name, lane in self.lanes.items():
+            cmd, status = lane(fr)
+            fr.commands[name] = cmd
+            fr.statuses[name] = status
+            sink(keys.lane_command(name), cmd)
+            sink(keys.lane_status(name), status)
+        # 3. virtual sensor, on sensors(k), actuator(k), latest assignment
+        if self.virtual is not None:
+            fr.virtual = self.virtual(fr)
+            if fr.virtual is not None:
+                sink(keys.virtual, fr.virtual)
+                self.virtual_estimate = fr.virtual
+        # 4. supervisor, on sensors(k), estimate(k), lane commands and status (k)
+        if self.supervisor is not None:
+            diagnosis, assignment, events = self.supervisor(fr)
+            fr.diagnosis, fr.new_assignment = diagnosis, assignment
+            if diagnosis is not None:
+                sink(keys.diagnosis, diagnosis)
+            if assignment is not None:
+                sink(keys.assignment, assignment)
+                self.assignment = assignment
+            for ev in events:
+                sink(keys.event, ev)
+            fr.events.extend(events)
+        # 5. the plant's next step applies command(k) of the lane assignment(k) names
+        self.commands = dict(fr.commands)
+        self.frame = fr
+        return fr
+
+    def run(self, frames: int | None = None,
+            progress: Callable[[int, int], None] | None = None) -> int:
+        """Run ``frames`` frames (default: the whole scenario); ``progress(done, total)`` is
+        called about every 10 % of the frames. Returns the number of frames run."""
+        total = self.scenario.frames if frames is None else frames
+        for i in range(total):
+            self.step()
+            if progress is not None and _tenth(i + 1, total):
+                progress(i + 1, total)
+        return total
+
+
+# --------------------------------------------------------------------------------- factory
+
+
+def build_rig(
+    scenario: Scenario,
+    *,
+    with_virtual: bool = False,
+    with_supervisor: bool = False,
+    sink: Sink | None = None,
+    keys: Keys | None = None,
+    clock: Callable[[], float] = time.time,
+) -> Rig:
+    """The rig for ``scenario``: plant, lanes A and B, and optionally the virtual sensor and
+    the supervisor (their slots are built by :func:`_virtual_slot` / :func:`_supervisor_slot`).
+    """
+    plant = Plant(scenario, clock=clock)
+    lanes = {name: _lane_slot(name, scenario) for name in LANES}
+    virtual = _virtual_slot(scenario) if with_virtual else None
+    supervisor = _supervisor_slot(scenario) if with_supervisor else None
+    return Rig(scenario, plant, lanes, virtual=virtual, supervisor=supervisor, keys=keys,
+               sink=sink)
+
+
+def _lane_slot(name: str, scenario: Scenario) -> LaneSlot:
+    from lanes.config import LaneConfig
+    from lanes.lane import Lane, LaneInputs
+
+    config = load_dataclass(LaneConfig, scenario.lanes, scenario.path or scenario.name,
+                            prefix="lanes")
+    lane = Lane(name, config)
+    own_i = LANE_CHANNEL[name] - 1
+
+    def step(fr: RigFrame) -> tuple[LaneCommand, LaneStatus]:
+        out = lane.step(LaneInputs(own=fr.sensors[own_i], other=fr.sensors[1 - own_i],
+                                   virtual=fr.virtual_prev, assignment=fr.assignment,
+                                   actuator=fr.actuator))
+        return out.command, out.status
+
+    return step
+
+
+def _virtual_slot(scenario: Scenario) -> VirtualSlot:
+    """The virtual sensor's slot (wired by the virtual sensor's owner)."""
+    from bus.errors import UserError
+
+    raise UserError("the virtual sensor is not wired into the in-process rig yet")
+
+
+def _supervisor_slot(scenario: Scenario) -> SupervisorSlot:
+    """The supervisor's slot (wired by the supervisor's owner)."""
+    from bus.errors import UserError
+
+    raise UserError("the supervisor is not wired into the in-process rig yet")
+
+
+def run_scenario(
+    scenario: Scenario,
+    sink: Sink,
+    *,
+    with_virtual: bool = False,
+    with_supervisor: bool = False,
+    requests: Sequence[tuple[int, Any]] = (),
+    progress: Callable[[int, int], None] | None = None,
+) -> Rig:
+    """Run the whole scenario in process; ``requests`` are ``(frame, request)`` injections."""
+    rig = build_rig(scenario, with_virtual=with_virtual, with_supervisor=with_supervisor,
+                    sink=sink)
+    pending = sorted(requests, key=lambda r: r[0])
+    total = scenario.frames
+    i = 0
+    for k in range(total):
+        while i < len(pending) and pending[i][0] <= k:
+            rig.inject(pending[i][1])
+            i += 1
+        rig.step()
+        if progress is not None and _tenth(k + 1, total):
+            progress(k + 1, total)
+    return rig
+
+
+def _tenth(done: int, total: int) -> bool:
+    """True when ``done`` frames first reach another tenth of ``total``."""
+    return done * 10 // total != (done - 1) * 10 // total

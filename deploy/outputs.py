@@ -1,0 +1,266 @@
+"""A run's outputs, derived from its message stream (docs/architecture.md "A run's output").
+
+:class:`RunRecorder` is a sink ``(key, msg)``: it flattens every message into columns per key
+(envelope ``k``, ``t``, ``t_wall``, then every scalar field; maps become ``field.name``,
+tuples ``field.name.0``) and keeps events apart. From it:
+
+- ``timeseries.npz``: one array per key and column, named ``<key>:<column>`` with the key
+  relative to the rig prefix (``plant/truth:values.npt``); strings (lane, source, limiter)
+  are kept as unicode arrays;
+- ``events.jsonl``: one JSON object per event (``k``, ``t``, ``t_wall``, ``src``, ``kind``,
+  ``detail``);
+- ``summary.json``: a dict built by the functions of :data:`SUMMARY_PARTS`, each taking the
+  :class:`RunData` and returning some fields (append a function to add fields).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field, fields, is_dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bus.keys import Keys
+from bus.messages import Envelope, Event
+
+SEP = ":"
+"""Separator between key and column in ``timeseries.npz`` names."""
+
+
+def flatten(msg: Any) -> dict[str, Any]:
+    """Scalar columns of one message (numbers, bools, strings); lists are left out."""
+    row: dict[str, Any] = {}
+    if is_dataclass(msg):
+        items: Iterable[tuple[str, Any]] = ((f.name, getattr(msg, f.name)) for f in fields(msg))
+    elif isinstance(msg, Mapping):
+        items = msg.items()
+    else:
+        return row
+    for name, value in items:
+        _flatten_into(row, str(name), value)
+    return row
+
+
+def _flatten_into(row: dict[str, Any], name: str, value: Any) -> None:
+    if isinstance(value, bool | int | float | str):
+        row[name] = value
+    elif isinstance(value, Mapping):
+        for k, v in value.items():
+            _flatten_into(row, f"{name}.{k}", v)
+    elif isinstance(value, tuple):
+        for i, v in enumerate(value):
+            _flatten_into(row, f"{name}.{i}", v)
+
+
+class RunRecorder:
+    """The sink that keeps a run's stream: rows per key, and the events."""
+
+    def __init__(self, keys: Keys | None = None) -> None:
+        self.keys = keys or Keys()
+        self._prefix = self.keys.prefix + "/"
+        self.rows: dict[str, list[dict[str, Any]]] = {}
+        self.events: list[dict[str, Any]] = []
+        self.messages = 0
+
+    def relative(self, key: str) -> str:
+        return key[len(self._prefix):] if key.startswith(self._prefix) else key
+
+    def __call__(self, key: str, msg: Envelope) -> None:
+        self.messages += 1
+        rel = self.relative(key)
+        if isinstance(msg, Event):
+            self.events.append({"k": msg.k, "t": msg.t, "t_wall": msg.t_wall, "src": msg.src,
+                                "kind": msg.kind, "detail": msg.detail})
+            return
+        self.rows.setdefault(rel, []).append(flatten(msg))
+
+    def timeseries(self) -> dict[str, dict[str, np.ndarray]]:
+        """Columns per key; a column missing from some rows is NaN (numbers) or "" there."""
+        out: dict[str, dict[str, np.ndarray]] = {}
+        for key, rows in self.rows.items():
+            names: dict[str, None] = {}
+            for r in rows:
+                names.update(dict.fromkeys(r))
+            cols: dict[str, np.ndarray] = {}
+            for name in names:
+                values = [r.get(name) for r in rows]
+                cols[name] = _column(values)
+            out[key] = cols
+        return out
+
+
+def _column(values: list[Any]) -> np.ndarray:
+    present = [v for v in values if v is not None]
+    if present and all(isinstance(v, str) for v in present):
+        return np.array(["" if v is None else v for v in values], dtype=str)
+    if all(isinstance(v, bool) for v in present):
+        return np.array([bool(v) for v in values], dtype=bool)
+    if all(isinstance(v, int) and not isinstance(v, bool) for v in present) and \
+            len(present) == len(values):
+        return np.array(values, dtype=np.int64)
+    return np.array([math.nan if not isinstance(v, int | float) else float(v)
+                     for v in values], dtype=float)
+
+
+def save_timeseries(ts: Mapping[str, Mapping[str, np.ndarray]], path: Path) -> None:
+    arrays = {f"{key}{SEP}{col}": arr for key, cols in ts.items() for col, arr in cols.items()}
+    np.savez_compressed(path, **arrays)  # type: ignore[arg-type]
+
+
+def load_timeseries(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
+    """Read ``timeseries.npz`` back into ``{key: {column: array}}``."""
+    out: dict[str, dict[str, np.ndarray]] = {}
+    with np.load(path, allow_pickle=False) as data:
+        for name in data.files:
+            key, _, col = name.rpartition(SEP)
+            out.setdefault(key, {})[col] = data[name]
+    return out
+
+
+def save_events(events: Iterable[Mapping[str, Any]], path: Path) -> None:
+    with path.open("w", encoding="utf-8") as fh:
+        for ev in events:
+            fh.write(json.dumps(_finite(dict(ev)), default=_json_default, allow_nan=False) + "\n")
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, tuple | set):
+        return list(obj)
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return repr(obj)
+
+
+def _finite(x: Any) -> Any:
+    """JSON has no NaN: non-finite floats become None, recursively."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite(v) for v in x]
+    return x
+
+
+# ---------------------------------------------------------------------------------- summary
+
+
+@dataclass(frozen=True, slots=True)
+class RunData:
+    """What the summary functions read: the time series, the events and run facts."""
+
+    ts: Mapping[str, Mapping[str, np.ndarray]]
+    events: list[dict[str, Any]]
+    meta: Mapping[str, Any] = field(default_factory=dict)
+
+    def col(self, key: str, column: str) -> np.ndarray | None:
+        return self.ts.get(key, {}).get(column)
+
+
+RECOVERY_BAND_FRAC = 0.005
+"""Speed recovery: Npt back within this fraction of its pre-step value, and staying there."""
+
+
+def summary_run(d: RunData) -> dict[str, Any]:
+    t = d.col("plant/truth", "t")
+    return {**dict(d.meta), "frames": 0 if t is None else len(t),
+            "simulated_s": 0.0 if t is None or len(t) == 0 else float(t[-1])}
+
+
+def summary_speed(d: RunData) -> dict[str, Any]:
+    t, npt = d.col("plant/truth", "t"), d.col("plant/truth", "values.npt")
+    if t is None or npt is None or len(npt) == 0:
+        return {}
+    return {"npt_peak_rpm": float(np.max(npt)), "npt_min_rpm": float(np.min(npt)),
+            "load_steps": load_step_recovery(t, npt, d.events)}
+
+
+def load_step_recovery(t: np.ndarray, npt: np.ndarray, events: list[dict[str, Any]],
+                       band_frac: float = RECOVERY_BAND_FRAC) -> list[dict[str, Any]]:
+    """Per load change: the Npt excursion and the time until Npt is back within ``band_frac``
+    of its value just before the change (and stays there until the next change or the end);
+    ``recovery_s`` is None when it never settles."""
+    steps = [e for e in events if e["kind"] == "load_change"]
+    out = []
+    for i, e in enumerate(steps):
+        t0 = float(e["t"])
+        t1 = float(steps[i + 1]["t"]) if i + 1 < len(steps) else float(t[-1]) + 1.0
+        before = (t < t0) & (t >= t0 - 1.0)
+        i0 = int(np.searchsorted(t, t0))
+        ref = float(np.mean(npt[before])) if np.any(before) else float(npt[max(i0 - 1, 0)])
+        window = (t >= t0) & (t < t1)
+        tw, nw = t[window], npt[window]
+        if len(nw) == 0:
+            continue
+        dev = nw - ref
+        outside = np.abs(dev) > band_frac * abs(ref)
+        if not np.any(outside):
+            rec: float | None = 0.0
+        elif outside[-1]:
+            rec = None
+        else:
+            last = int(np.nonzero(outside)[0][-1])
+            rec = float(tw[last + 1] - t0)
+        j = int(np.argmax(np.abs(dev)))
+        out.append({"t_s": t0, "frac": e["detail"].get("frac"), "npt_ref_rpm": ref,
+                    "peak_deviation_rpm": float(dev[j]),
+                    "peak_deviation_pct": float(100.0 * dev[j] / ref) if ref else None,
+                    "recovery_s": rec})
+    return out
+
+
+def summary_fuel(d: RunData) -> dict[str, Any]:
+    src = d.col("plant/actuator", "source")
+    out: dict[str, Any] = {}
+    if src is not None:
+        names, counts = np.unique(src, return_counts=True)
+        out["fuel_source_frames"] = {str(n): int(c) for n, c in zip(names, counts, strict=True)}
+    for lane in ("A", "B"):
+        lim = d.col(f"lane/{lane}/command", "limiter")
+        if lim is not None:
+            names, counts = np.unique(lim, return_counts=True)
+            out.setdefault("limiter_frames", {})[lane] = {
+                str(n): int(c) for n, c in zip(names, counts, strict=True)}
+    return out
+
+
+def summary_faults(d: RunData) -> dict[str, Any]:
+    return {"faults": [{"t_s": e["t"], **e["detail"].get("fault", {})}
+                       for e in d.events if e["kind"] == "fault_injected"]}
+
+
+def summary_events(d: RunData) -> dict[str, Any]:
+    counts: dict[str, int] = {}
+    for e in d.events:
+        counts[e["kind"]] = counts.get(e["kind"], 0) + 1
+    return {"event_counts": counts}
+
+
+SUMMARY_PARTS: list[Callable[[RunData], dict[str, Any]]] = [
+    summary_run, summary_speed, summary_fuel, summary_faults, summary_events]
+"""The summary is the union of these functions' dicts, in order."""
+
+
+def build_summary(d: RunData) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for part in SUMMARY_PARTS:
+        out.update(part(d))
+    return _finite(out)
+
+
+def write_outputs(rec: RunRecorder, out_dir: Path, meta: Mapping[str, Any]) -> dict[str, Path]:
+    """Write ``timeseries.npz``, ``events.jsonl`` and ``summary.json`` into ``out_dir``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ts = rec.timeseries()
+    paths = {"timeseries": out_dir / "timeseries.npz", "events": out_dir / "events.jsonl",
+             "summary": out_dir / "summary.json"}
+    save_timeseries(ts, paths["timeseries"])
+    save_events(rec.events, paths["events"])
+    summary = build_summary(RunData(ts=ts, events=rec.events, meta=meta))
+    paths["summary"].write_text(json.dumps(summary, indent=2, default=_json_default) + "\n",
+                                encoding="utf-8")
+    return paths

@@ -1,0 +1,114 @@
+"""``duallane run SCENARIO --mode inprocess --out DIR``: run a scenario and write its outputs.
+
+Outputs in DIR (default ``runs/<scenario name>``): ``timeseries.npz``, ``events.jsonl``,
+``summary.json`` and PNG plots (``npt.png``, ``fuel.png``, ``signals.png``), all derived from
+the run's message stream by :mod:`deploy.outputs` and :mod:`deploy.plots`.
+
+``--mode lockstep|realtime`` hands over to :func:`deploy.launcher.run_distributed`
+(``run_distributed(scenario, args) -> int``), which runs the nodes as processes over zenoh.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from bus.errors import UserError
+from plant.scenario import Scenario, load_scenario
+
+MODES = ("inprocess", "lockstep", "realtime")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", help="scenario name (scenarios/<name>.toml) or a TOML path")
+    parser.add_argument("--mode", choices=MODES, default="inprocess",
+                        help="inprocess (default, one process), lockstep or realtime (zenoh)")
+    parser.add_argument("--out", default=None, help="output directory (default runs/<name>)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="override the scenario's duration_s")
+    parser.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    parser.add_argument("--with-virtual", action="store_true",
+                        help="include the virtual sensor node")
+    parser.add_argument("--with-supervisor", action="store_true",
+                        help="include the supervisor node (else a fixed assignment: lane A)")
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+
+
+def prepare_scenario(args: argparse.Namespace) -> Scenario:
+    """Load the scenario and apply the command-line overrides (bad values: UserError)."""
+    sc = load_scenario(args.scenario)
+    if args.duration is not None:
+        if not (math.isfinite(args.duration) and args.duration > 0.0):
+            raise UserError(f"--duration: expected a duration > 0 s, got {args.duration!r}")
+        sc = sc.with_duration(args.duration)
+    if args.seed is not None:
+        if args.seed < 0:
+            raise UserError(f"--seed: expected an integer >= 0, got {args.seed}")
+        sc = dataclasses.replace(sc, seed=args.seed)
+    return sc
+
+
+def main(args: argparse.Namespace) -> int:
+    scenario = prepare_scenario(args)
+    if args.mode != "inprocess":
+        from deploy.launcher import run_distributed
+
+        return int(run_distributed(scenario, args) or 0)
+    out_dir = Path(args.out) if args.out else Path("runs") / scenario.name
+    result = run_inprocess(scenario, out_dir, with_virtual=args.with_virtual,
+                           with_supervisor=args.with_supervisor, plots=not args.no_plots,
+                           progress=not args.quiet)
+    print(f"{scenario.name}: {result['frames']} frames in {result['wall_s']:.2f} s "
+          f"(x{result['realtime_factor']:.0f} real time) -> {out_dir}")
+    return 0
+
+
+def _progress(name: str, t_start: float):  # type: ignore[no-untyped-def]
+    def report(done: int, total: int) -> None:
+        pct = 100.0 * done / total
+        print(f"{name}: {pct:5.1f} % ({done}/{total} frames, {time.perf_counter() - t_start:.1f}"
+              " s)", file=sys.stderr, flush=True)
+
+    return report
+
+
+def run_inprocess(
+    scenario: Scenario,
+    out_dir: Path,
+    *,
+    with_virtual: bool = False,
+    with_supervisor: bool = False,
+    plots: bool = True,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """Run ``scenario`` in process and write its outputs to ``out_dir``.
+
+    Returns facts about the run (frames, wall time, real-time factor, output paths).
+    """
+    from deploy.inprocess import run_scenario
+    from deploy.outputs import RunRecorder, write_outputs
+
+    rec = RunRecorder()
+    t0 = time.perf_counter()
+    run_scenario(scenario, rec, with_virtual=with_virtual, with_supervisor=with_supervisor,
+                 progress=_progress(scenario.name, t0) if progress else None)
+    wall = time.perf_counter() - t0
+    meta = {"scenario": scenario.name, "description": scenario.description,
+            "scenario_path": scenario.path, "seed": scenario.seed, "mode": "inprocess",
+            "duration_s": scenario.duration_s, "frame_rate_hz": scenario.frame_rate_hz,
+            "wall_s": wall}
+    paths: dict[str, Any] = dict(write_outputs(rec, out_dir, meta))
+    if plots:
+        from deploy.plots import plot_run
+
+        paths["plots"] = plot_run(paths["timeseries"], out_dir)
+    frames = scenario.frames
+    return {"frames": frames, "wall_s": wall,
+            "realtime_factor": scenario.duration_s / wall if wall > 0 else math.inf,
+            "paths": paths}

@@ -1,0 +1,370 @@
+"""The plant node: engine, fuel valve, load, two sensor channels and fault injection.
+
+``Plant(scenario).step(PlantInputs) -> PlantOutputs`` follows docs/architecture.md "One
+frame". Frame 0 is the engine trimmed at the scenario's initial load and true health. Every
+later frame k chooses the fuel demand from the frame-(k-1) lane commands and the latest
+assignment -- the assigned lane's fresh, valid command, else the other lane's, else the last
+good demand held (fail-fixed) for ``PlantConfig.hold_s``, else the safe minimum -- moves the
+valve, advances the engine from t(k-1) to t(k) and samples both channels at t(k).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from bus.errors import ConfigError
+from bus.messages import (
+    Actuator,
+    Assignment,
+    Event,
+    FaultRequest,
+    LaneCommand,
+    LoadRequest,
+    SensorFrame,
+    Truth,
+)
+from bus.signals import LANES, SIGNALS
+from plant.actuator import FuelValve
+from plant.engine import Ambient, EngineModel, EngineParams, Health
+from plant.faults import (
+    ComponentFault,
+    SensorFault,
+    health_at,
+    no_effects,
+    parse_fault,
+    resolve_sensor_fault,
+    sensor_fault_effects,
+)
+from plant.scenario import LOAD_FRAC_MAX, LoadChange, Scenario, load_at
+from plant.sensors import MEASURED, SLOT, SensorBank
+
+SRC = "plant"
+HEALTH_LO, HEALTH_HI = 0.3, 1.5  # the engine model's accepted range of health multipliers
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PlantInputs:
+    commands: Mapping[str, LaneCommand | None] = field(default_factory=dict)
+    assignment: Assignment | None = None
+    requests: Sequence[FaultRequest | LoadRequest] = ()
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PlantOutputs:
+    sensors: tuple[SensorFrame, SensorFrame]
+    actuator: Actuator
+    truth: Truth
+    events: list[Event]
+
+
+def _other(lane: str) -> str:
+    return "B" if lane == "A" else "A"
+
+
+class Plant:
+    """The "real" engine and its instrumentation; see the module docstring.
+
+    ``model``/``params`` default to ``EngineModel(EngineParams())``; ``clock`` gives ``t_wall``
+    (never used by the logic).
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        *,
+        params: EngineParams | None = None,
+        model: Any = None,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        self.scenario = scenario
+        self.params = params or EngineParams()
+        self.model = model if model is not None else EngineModel(self.params)
+        self.clock = clock
+        self.dt_s = scenario.dt_s
+        self.ambient = Ambient(t0_k=scenario.ambient.t0_k, p0_pa=scenario.ambient.p0_pa)
+        self.base_health = scenario.health.as_dict()
+        cfg = scenario.plant
+        wf_full = self.params.wf_full_load_kgps
+        self.valve = FuelValve.build(scenario.actuator, wf_full, self.dt_s)
+        self.wf_max_kgps = self.valve.wf_max_kgps
+        self.wf_shed_kgps = cfg.shed_frac * wf_full
+        self.max_age_frames = cfg.max_age_frames
+        self.hold_frames = round(cfg.hold_s / self.dt_s)
+        # Full-load values: the reference of faults given in percent.
+        op_full = self.model.trim(self.params.rated_power_w, self.ambient, Health())
+        self.full_load = {s: float(op_full.outputs[s]) for s in SIGNALS}
+        self.full_load["wf"] = float(op_full.wf_kgps)
+        self.sensors = SensorBank(scenario.sensors, self.dt_s, scenario.seed)
+        self._n_slots = len(MEASURED)
+        self._no_effects = no_effects(self._n_slots)
+        # Faults: scheduled ones are resolved now (percentages -> units) and wait for start.
+        self.sensor_faults: list[SensorFault] = [
+            resolve_sensor_fault(f, self.full_load) for f in scenario.sensor_faults]
+        self.component_faults: list[ComponentFault] = list(scenario.component_faults)
+        self._announced: set[tuple[str, int]] = set()
+        self._latched: dict[int, tuple[float, float]] = {}
+        self.load_changes: list[LoadChange] = list(scenario.load.changes)
+        self._announced_loads: set[int] = set()
+        self.k = 0
+        self.x: tuple[float, ...] = ()
+        self.wf_kgps = 0.0  # valve output
+        self.demand_kgps = 0.0
+        self.last_good_kgps = 0.0
+        self.last_good_k = 0
+        self.last_epoch = 0
+        self.source = ("trim", "")
+        self.outputs: dict[str, float] = {}
+        self._flameout_said = False
+
+    # ----------------------------------------------------------------------- frame logic
+
+    @property
+    def t_s(self) -> float:
+        # k / rate (not k * dt) so that scheduled times like 20.0 s fall exactly on a frame.
+        return self.k / self.scenario.frame_rate_hz
+
+    def load_frac(self, t_s: float) -> float:
+        return load_at(t_s, self.scenario.load.initial_frac, self.load_changes)
+
+    def health(self, t_s: float) -> dict[str, float]:
+        h = health_at(t_s, self.base_health, self.component_faults)
+        return {p: min(max(v, HEALTH_LO), HEALTH_HI) for p, v in h.items()}
+
+    def step(self, inputs: PlantInputs) -> PlantOutputs:
+        """Frame ``self.k``: the trimmed state on the first call, one frame period later after."""
+        events: list[Event] = []
+        t_wall = self.clock()
+        if not self.x:
+            self._trim()
+            t = 0.0
+            self._requests(inputs.requests, t, t_wall, events)
+            self._scheduled(t, t_wall, events)
+            readings = self._sample(t, advance=False)
+            actuator = Actuator(k=0, t=0.0, src=SRC, t_wall=t_wall, wf_demand=self.demand_kgps,
+                                wf_applied=self.wf_kgps, lane="", epoch=0, source="trim")
+            return self._outputs(readings, actuator, t, t_wall, events)
+        self.k += 1
+        t = self.t_s
+        self._requests(inputs.requests, t, t_wall, events)
+        self._scheduled(t, t_wall, events)
+        demand, lane, epoch, source, reason = self._choose(inputs)
+        if (source, lane) != self.source:
+            events.append(self._event(
+                "fuel_source_changed", t, t_wall, source=source, lane=lane,
+                previous_source=self.source[0], previous_lane=self.source[1], reason=reason,
+                wf_demand=demand))
+            self.source = (source, lane)
+        self.demand_kgps = demand
+        self.wf_kgps = self.valve.step(self.wf_kgps, demand)
+        load_w = self.load_frac(t) * self.params.rated_power_w
+        health = Health.from_mapping(self.health(t))
+        self.x, out = self.model.step(self.x, self.wf_kgps, load_w, self.ambient, health,
+                                      self.dt_s)
+        self.outputs = dict(out)
+        if out.get("flameout") and not self._flameout_said:
+            events.append(self._event("flameout", t, t_wall, wf=self.wf_kgps))
+            self._flameout_said = True
+        readings = self._sample(t, advance=True)
+        actuator = Actuator(k=self.k, t=t, src=SRC, t_wall=t_wall, wf_demand=demand,
+                            wf_applied=self.wf_kgps, lane=lane, epoch=epoch, source=source)
+        return self._outputs(readings, actuator, t, t_wall, events)
+
+    def _trim(self) -> None:
+        load_w = self.scenario.load.initial_frac * self.params.rated_power_w
+        op = self.model.trim(load_w, self.ambient, Health.from_mapping(self.health(0.0)))
+        self.x = tuple(op.x)
+        self.wf_kgps = self.demand_kgps = self.last_good_kgps = float(op.wf_kgps)
+        self.outputs = dict(op.outputs)
+        self.sensors.reset(self._true_vector())
+
+    def _choose(self, inputs: PlantInputs) -> tuple[float, str, int, str, str]:
+        """Fuel demand, lane, epoch, source and the reason for it (the fallback chain)."""
+        assigned = inputs.assignment.active_lane if inputs.assignment is not None else "A"
+        if assigned not in LANES:
+            assigned = "A"
+        reasons = []
+        for lane, source in ((assigned, "assigned"), (_other(assigned), "other_lane")):
+            cmd = inputs.commands.get(lane)
+            why = self._reject_reason(lane, cmd)
+            if why is None:
+                assert cmd is not None
+                self.last_good_kgps = float(cmd.wf_demand)
+                self.last_good_k = self.k
+                self.last_epoch = int(cmd.epoch)
+                return self.last_good_kgps, lane, self.last_epoch, source, "; ".join(reasons)
+            reasons.append(f"lane {lane}: {why}")
+        why = "; ".join(reasons)
+        if self.k - self.last_good_k <= self.hold_frames:
+            return self.last_good_kgps, "", self.last_epoch, "hold", why
+        return self.wf_shed_kgps, "", self.last_epoch, "shed", why
+
+    def _reject_reason(self, lane: str, cmd: LaneCommand | None) -> str | None:
+        if cmd is None:
+            return "no command"
+        if not isinstance(cmd, LaneCommand):
+            return f"not a lane command ({type(cmd).__name__})"
+        if cmd.lane != lane:
+            return f"command names lane {cmd.lane!r}"
+        if not isinstance(cmd.k, int) or cmd.k > self.k - 1:
+            return f"frame {cmd.k!r} from the future"
+        if self.k - 1 - cmd.k > self.max_age_frames:
+            return f"stale (frame {cmd.k}, expected {self.k - 1})"
+        wf = cmd.wf_demand
+        if isinstance(wf, bool) or not isinstance(wf, int | float) or not math.isfinite(wf):
+            return f"fuel demand not a finite number ({wf!r})"
+        if not 0.0 <= wf <= self.wf_max_kgps:
+            return f"fuel demand {wf} outside [0, {self.wf_max_kgps:.4g}] kg/s"
+        return None
+
+    # ------------------------------------------------------------------ faults and loads
+
+    def _scheduled(self, t: float, t_wall: float, events: list[Event]) -> None:
+        """Announce faults and load changes that start or end at this frame."""
+        eps = 0.5 * self.dt_s
+        for i, f in enumerate(self.sensor_faults):
+            self._announce(("s", i), f, f.start_s, f.end_s, t, t_wall, events)
+            if (f.kind == "stuck" and f.value is None and f.active(t)
+                    and i not in self._latched):
+                last = self.sensors.last
+                j = SLOT[f.signal]
+                self._latched[i] = (float(last[0, j]), float(last[1, j]))
+        for i, cf in enumerate(self.component_faults):
+            self._announce(("c", i), cf, cf.start_s, cf.end_s, t, t_wall, events)
+        for i, c in enumerate(self.load_changes):
+            if i not in self._announced_loads and c.t_s <= t + eps:
+                self._announced_loads.add(i)
+                if c.t_s > 0.0 or self.k > 0:
+                    events.append(self._event("load_change", t, t_wall, t_s=c.t_s, frac=c.frac,
+                                              ramp_s=c.ramp_s))
+
+    def _announce(self, key: tuple[str, int], f: SensorFault | ComponentFault, start: float,
+                  end: float | None, t: float, t_wall: float, events: list[Event]) -> None:
+        if key not in self._announced and f.active(t):
+            self._announced.add(key)
+            events.append(self._event("fault_injected", t, t_wall, fault=f.as_dict()))
+        elif key in self._announced and end is not None and t >= end:
+            self._announced.discard(key)
+            self._announced.add((key[0] + "_ended", key[1]))
+            events.append(self._event("fault_cleared", t, t_wall, fault=f.as_dict()))
+
+    def _requests(self, requests: Sequence[Any], t: float, t_wall: float,
+                  events: list[Event]) -> None:
+        for req in requests:
+            try:
+                self._apply_request(req, t, t_wall, events)
+            except (ConfigError, ValueError, TypeError, KeyError) as exc:
+                events.append(self._event("request_rejected", t, t_wall, reason=str(exc),
+                                          request=_describe(req)))
+
+    def _apply_request(self, req: Any, t: float, t_wall: float, events: list[Event]) -> None:
+        if isinstance(req, LoadRequest):
+            frac, ramp = req.load_frac, req.ramp_s
+            for name, v in (("load_frac", frac), ("ramp_s", ramp)):
+                if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                    raise ValueError(f"inject/load: field '{name}': expected a finite number, "
+                                     f"got {v!r}")
+            if not 0.0 <= frac <= LOAD_FRAC_MAX:
+                raise ValueError(f"inject/load: field 'load_frac': expected a fraction in "
+                                 f"[0, {LOAD_FRAC_MAX}], got {frac!r}")
+            if ramp < 0.0:
+                raise ValueError(f"inject/load: field 'ramp_s': expected >= 0 s, got {ramp!r}")
+            # Insert after every change already started so the schedule stays sorted.
+            change = LoadChange(t_s=t, frac=float(frac), ramp_s=float(ramp))
+            later = [c for c in self.load_changes if c.t_s > t]
+            self.load_changes = [c for c in self.load_changes if c.t_s <= t] + [change] + later
+            self._announced_loads = set(range(len(self.load_changes) - len(later)))
+            events.append(self._event("load_change", t, t_wall, t_s=t, frac=float(frac),
+                                      ramp_s=float(ramp), requested=True))
+            return
+        if not isinstance(req, FaultRequest):
+            raise TypeError(f"expected a FaultRequest or LoadRequest, got {type(req).__name__}")
+        spec = req.fault
+        if not isinstance(spec, Mapping):
+            raise TypeError(f"inject/fault: 'fault' must be a table, got {type(spec).__name__}")
+        spec = dict(spec)
+        spec.setdefault("start_s", t)
+        fault = parse_fault(spec, "inject/fault", "fault")
+        if fault.start_s < t - 0.5 * self.dt_s:
+            fault = dataclasses.replace(fault, start_s=t)
+            if fault.end_s is not None and fault.end_s <= t:
+                raise ValueError("inject/fault: field 'fault.end_s': expected a time after "
+                                 f"the current time {t} s, got {fault.end_s!r}")
+        if isinstance(fault, SensorFault):
+            self.sensor_faults.append(resolve_sensor_fault(fault, self.full_load))
+            i = len(self.sensor_faults) - 1
+            self._announce(("s", i), self.sensor_faults[i], fault.start_s, fault.end_s, t,
+                           t_wall, events)
+        else:
+            self.component_faults.append(fault)
+            i = len(self.component_faults) - 1
+            self._announce(("c", i), fault, fault.start_s, fault.end_s, t, t_wall, events)
+
+    def active_faults(self, t: float) -> list[dict[str, Any]]:
+        out = [f.as_dict() for f in self.sensor_faults if f.active(t)]
+        out += [f.as_dict() for f in self.component_faults if t >= f.start_s and (
+            f.kind == "deterioration" or f.end_s is None or t < f.end_s)]
+        return out
+
+    # ------------------------------------------------------------------- sensors, output
+
+    def _true_vector(self) -> np.ndarray:
+        o = self.outputs
+        vec = np.empty(self._n_slots)
+        for i, s in enumerate(SIGNALS):
+            vec[i] = o[s]
+        vec[SLOT["wf"]] = self.wf_kgps
+        vec[SLOT["t0"]] = self.ambient.t0_k
+        vec[SLOT["p0"]] = self.ambient.p0_pa
+        vec[SLOT["pe"]] = o.get("pe", 0.0)
+        return vec
+
+    def _sample(self, t: float, advance: bool) -> np.ndarray:
+        if self.sensor_faults:
+            effects = sensor_fault_effects(self.sensor_faults, t, SLOT, self._n_slots,
+                                           self._latched)
+        else:
+            effects = self._no_effects
+        return self.sensors.sample(self._true_vector(), effects, advance=advance)
+
+    def _outputs(self, readings: np.ndarray, actuator: Actuator, t: float, t_wall: float,
+                 events: list[Event]) -> PlantOutputs:
+        rows = readings.tolist()
+        frames = tuple(
+            SensorFrame(k=self.k, t=t, src=SRC, t_wall=t_wall, channel=c + 1,
+                        values=dict(zip(MEASURED, rows[c], strict=True)))
+            for c in (0, 1))
+        values = {k: float(v) for k, v in self.outputs.items()
+                  if isinstance(v, int | float) and not isinstance(v, bool)}
+        values["wf"] = self.wf_kgps
+        values["t0"] = self.ambient.t0_k
+        values["p0"] = self.ambient.p0_pa
+        frac = self.load_frac(t)
+        values["load_frac"] = frac
+        values["load_w"] = frac * self.params.rated_power_w
+        truth = Truth(k=self.k, t=t, src=SRC, t_wall=t_wall, values=values,
+                      health=self.health(t), faults=self.active_faults(t))
+        return PlantOutputs(sensors=frames, actuator=actuator, truth=truth,  # type: ignore[arg-type]
+                            events=events)
+
+    def _event(self, kind: str, t: float, t_wall: float, **detail: Any) -> Event:
+        return Event(k=self.k, t=t, src=SRC, t_wall=t_wall, kind=kind, detail=detail)
+
+
+def _describe(req: Any) -> dict[str, Any]:
+    """A JSON-friendly picture of a (possibly malformed) request for the rejection event."""
+    if isinstance(req, FaultRequest):
+        return {"type": "fault", "fault": req.fault if isinstance(req.fault, dict) else
+                repr(req.fault)}
+    if isinstance(req, LoadRequest):
+        return {"type": "load", "load_frac": repr(req.load_frac), "ramp_s": repr(req.ramp_s)}
+    return {"type": type(req).__name__, "repr": repr(req)[:200]}
+
+
+__all__ = ["Plant", "PlantInputs", "PlantOutputs"]

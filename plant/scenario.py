@@ -1,0 +1,286 @@
+"""Scenarios: what a run does (TOML in ``scenarios/``, documented in docs/scenarios.md).
+
+A scenario gives the run length and frame rate, the seed, ambient conditions, the true
+engine health, a load schedule (steps and ramps, fractions of rated power), sensor and
+component faults, and optional settings tables for the plant, sensors, actuator, lanes,
+virtual sensor and supervisor. :func:`load_scenario` validates everything; every error is a
+:class:`bus.errors.ConfigError` naming the file, the field and what was expected.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from bus.config import load_dataclass, read_toml
+from bus.errors import ConfigError
+from bus.signals import HEALTH_PARAMS
+from plant.actuator import ActuatorConfig
+from plant.faults import ComponentFault, SensorFault, parse_component_fault, parse_sensor_fault
+from plant.sensors import SensorConfig, load_sensor_config
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+"""Where scenario names resolve (``no_fault`` -> ``scenarios/no_fault.toml``)."""
+
+LOAD_FRAC_MAX = 1.2
+"""Largest load a schedule or request may ask for, fraction of rated power."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class AmbientConfig:
+    """Ambient conditions (ISO defaults)."""
+
+    t0_k: float = 288.15
+    p0_pa: float = 101_325.0
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class HealthConfig:
+    """True engine health, multipliers on nominal (seed 1 eq. 12); 1.0 = new engine."""
+
+    comp_eff: float = 1.0
+    comp_flow: float = 1.0
+    ct_eff: float = 1.0
+    ct_flow: float = 1.0
+    comb_eff: float = 1.0
+    pt_eff: float = 1.0
+
+    def as_dict(self) -> dict[str, float]:
+        return {p: getattr(self, p) for p in HEALTH_PARAMS}
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class LoadChange:
+    """From ``t_s`` the load moves to ``frac`` of rated power, linearly over ``ramp_s``."""
+
+    t_s: float
+    frac: float
+    ramp_s: float = 0.0
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class LoadSchedule:
+    initial_frac: float = 1.0
+    changes: tuple[LoadChange, ...] = ()
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PlantConfig:
+    """Fuel-source fallback of the plant (docs/architecture.md "One frame").
+
+    ``max_age_frames``: a command for frame k-1-n is still fresh for n <= this (0 in
+    inprocess/lockstep; realtime runs may allow 1-2). ``hold_s``: how long the last good fuel
+    flow is held (fail-fixed) when no lane gives a fresh, valid command, before shedding to
+    ``shed_frac`` of full-load fuel flow (a safe minimum that keeps the flame alight).
+    """
+
+    max_age_frames: int = 0
+    hold_s: float = 0.5
+    shed_frac: float = 0.3
+
+    def __post_init__(self) -> None:
+        if self.max_age_frames < 0:
+            raise ValueError(f"max_age_frames must be >= 0, got {self.max_age_frames}")
+        if self.hold_s < 0.0:
+            raise ValueError(f"hold_s must be >= 0 s, got {self.hold_s}")
+        if not 0.0 < self.shed_frac <= 1.0:
+            raise ValueError(f"shed_frac must be in (0, 1], got {self.shed_frac}")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Scenario:
+    name: str
+    description: str
+    duration_s: float
+    seed: int
+    frame_rate_hz: float = 100.0
+    ambient: AmbientConfig = field(default_factory=AmbientConfig)
+    health: HealthConfig = field(default_factory=HealthConfig)
+    load: LoadSchedule = field(default_factory=LoadSchedule)
+    sensor_faults: tuple[SensorFault, ...] = ()
+    component_faults: tuple[ComponentFault, ...] = ()
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+    actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    # Settings of the other nodes, validated by their owners when the rig builds them.
+    lanes: dict[str, Any] = field(default_factory=dict)
+    virtual_sensor: dict[str, Any] = field(default_factory=dict)
+    supervisor: dict[str, Any] = field(default_factory=dict)
+    path: str = ""
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / self.frame_rate_hz
+
+    @property
+    def frames(self) -> int:
+        """Frames in the run, frame 0 (the trimmed state) included."""
+        return round(self.duration_s * self.frame_rate_hz) + 1
+
+    def with_duration(self, duration_s: float) -> Scenario:
+        if not (math.isfinite(duration_s) and duration_s > 0.0):
+            raise ConfigError(self.path or self.name, "duration_s", "a duration > 0 s", duration_s)
+        return dataclasses.replace(self, duration_s=duration_s)
+
+
+_SIMPLE = {"name", "description", "duration_s", "seed", "frame_rate_hz"}
+_TABLES = {"ambient": AmbientConfig, "health": HealthConfig, "actuator": ActuatorConfig,
+           "plant": PlantConfig}
+_NODE_TABLES = {"lanes", "virtual_sensor", "supervisor"}
+_KNOWN = _SIMPLE | set(_TABLES) | _NODE_TABLES | {"load", "sensor_faults", "component_faults",
+                                                  "sensors"}
+
+
+def resolve_scenario_path(name_or_path: str) -> Path:
+    """A scenario name (``no_fault``) resolves to ``scenarios/<name>.toml``; a path stays."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists() or "/" in name_or_path:
+        return p
+    return SCENARIO_DIR / f"{name_or_path}.toml"
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Read and validate a scenario file (or a scenario name, see :func:`resolve_scenario_path`)."""
+    path = resolve_scenario_path(str(name_or_path))
+    return scenario_from_table(read_toml(path), str(path))
+
+
+def _array_of_tables(value: Any, path: str, where: str) -> list[Mapping[str, Any]]:
+    if not isinstance(value, list):
+        raise ConfigError(path, where, "an array of tables", value)
+    for i, item in enumerate(value):
+        if not isinstance(item, Mapping):
+            raise ConfigError(path, f"{where}[{i}]", "a table", item)
+    return value
+
+
+def _check_non_finite(value: Any, path: str, where: str) -> None:
+    """TOML allows ``nan`` and ``inf``; no scenario field may hold one (node tables included)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(path, where, "a finite number", value)
+    if isinstance(value, Mapping):
+        for k, v in value.items():
+            _check_non_finite(v, path, f"{where}.{k}" if where else str(k))
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            _check_non_finite(v, path, f"{where}[{i}]")
+
+
+def scenario_from_table(table: Mapping[str, Any], path: str) -> Scenario:
+    """Build a :class:`Scenario` from a parsed TOML table; ``path`` names it in errors."""
+    for key in table:
+        if key not in _KNOWN:
+            raise ConfigError(path, key, "a scenario field: one of " + ", ".join(sorted(_KNOWN)),
+                              "unknown field")
+    _check_non_finite(dict(table), path, "")
+    simple = {k: table[k] for k in _SIMPLE if k in table}
+    kw: dict[str, Any] = {}
+    for name, cls in _TABLES.items():
+        if name in table:
+            if not isinstance(table[name], Mapping):
+                raise ConfigError(path, name, f"a table ({cls.__name__})", table[name])
+            kw[name] = load_dataclass(cls, dict(table[name]), path, prefix=name)
+    for name in _NODE_TABLES:
+        if name in table:
+            if not isinstance(table[name], Mapping):
+                raise ConfigError(path, name, "a table", table[name])
+            kw[name] = dict(table[name])
+    if "sensors" in table:
+        kw["sensors"] = load_sensor_config(table["sensors"], path)
+    if "load" in table:
+        kw["load"] = _load_schedule(table["load"], path)
+    if "sensor_faults" in table:
+        items = _array_of_tables(table["sensor_faults"], path, "sensor_faults")
+        kw["sensor_faults"] = tuple(parse_sensor_fault(t, path, f"sensor_faults[{i}]")
+                                    for i, t in enumerate(items))
+    if "component_faults" in table:
+        items = _array_of_tables(table["component_faults"], path, "component_faults")
+        kw["component_faults"] = tuple(parse_component_fault(t, path, f"component_faults[{i}]")
+                                       for i, t in enumerate(items))
+    # The simple fields go through load_dataclass for type checks; tables are already built.
+    sc = load_dataclass(Scenario, simple, path)
+    sc = dataclasses.replace(sc, path=path, **kw)
+    _check_scenario(sc, path)
+    return sc
+
+
+def _load_schedule(value: Any, path: str) -> LoadSchedule:
+    if not isinstance(value, Mapping):
+        raise ConfigError(path, "load", "a table (initial_frac, changes)", value)
+    data = dict(value)
+    changes = data.pop("changes", [])
+    _array_of_tables(changes, path, "load.changes")
+    sched = load_dataclass(LoadSchedule, data, path, prefix="load")
+    items = tuple(load_dataclass(LoadChange, dict(c), path, prefix=f"load.changes[{i}]")
+                  for i, c in enumerate(changes))
+    return dataclasses.replace(sched, changes=items)
+
+
+def _check_load_frac(frac: float, path: str, where: str) -> None:
+    if not 0.0 <= frac <= LOAD_FRAC_MAX:
+        raise ConfigError(path, where, f"a load fraction in [0, {LOAD_FRAC_MAX}]", frac)
+
+
+def _check_scenario(sc: Scenario, path: str) -> None:
+    if not sc.name:
+        raise ConfigError(path, "name", "a non-empty string", sc.name)
+    if sc.duration_s <= 0.0:
+        raise ConfigError(path, "duration_s", "a duration > 0 s", sc.duration_s)
+    if not 1.0 <= sc.frame_rate_hz <= 10_000.0:
+        raise ConfigError(path, "frame_rate_hz", "a frame rate in [1, 10000] Hz", sc.frame_rate_hz)
+    if sc.seed < 0:
+        raise ConfigError(path, "seed", "an integer >= 0", sc.seed)
+    if not 150.0 <= sc.ambient.t0_k <= 350.0:
+        raise ConfigError(path, "ambient.t0_k", "an ambient temperature in [150, 350] K",
+                          sc.ambient.t0_k)
+    if not 30_000.0 <= sc.ambient.p0_pa <= 120_000.0:
+        raise ConfigError(path, "ambient.p0_pa", "an ambient pressure in [30000, 120000] Pa",
+                          sc.ambient.p0_pa)
+    for p in HEALTH_PARAMS:
+        v = getattr(sc.health, p)
+        if not 0.5 <= v <= 1.5:
+            raise ConfigError(path, f"health.{p}", "a health multiplier in [0.5, 1.5]", v)
+    _check_load_frac(sc.load.initial_frac, path, "load.initial_frac")
+    last = -1.0
+    for i, c in enumerate(sc.load.changes):
+        where = f"load.changes[{i}]"
+        if c.t_s < 0.0:
+            raise ConfigError(path, f"{where}.t_s", "a time >= 0 s", c.t_s)
+        if c.t_s < last:
+            raise ConfigError(path, f"{where}.t_s", f"a time >= the previous change ({last} s)",
+                              c.t_s)
+        if c.ramp_s < 0.0:
+            raise ConfigError(path, f"{where}.ramp_s", "a ramp time >= 0 s", c.ramp_s)
+        _check_load_frac(c.frac, path, f"{where}.frac")
+        last = c.t_s
+
+
+# --------------------------------------------------------------------------------- the load
+
+
+def load_at(t_s: float, initial_frac: float, changes: Sequence[LoadChange]) -> float:
+    """Load fraction of rated power at ``t_s``; ``changes`` sorted by ``t_s``.
+
+    Each change starts from whatever the load is at its ``t_s`` (so a change during a ramp
+    continues from the ramp's current value).
+    """
+    v0 = initial_frac  # load at the start of the current segment
+    cur: LoadChange | None = None
+    for c in changes:
+        if c.t_s > t_s:
+            break
+        v0 = _segment(v0, cur, c.t_s)
+        cur = c
+    return _segment(v0, cur, t_s)
+
+
+def _segment(v0: float, c: LoadChange | None, t_s: float) -> float:
+    if c is None:
+        return v0
+    if c.ramp_s <= 0.0:
+        return c.frac
+    return v0 + (c.frac - v0) * min(1.0, (t_s - c.t_s) / c.ramp_s)

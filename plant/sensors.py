@@ -1,0 +1,264 @@
+"""Engine instrumentation on two hardware channels (seed 1, eqs. 29-32).
+
+Every reading is ``Z_m = g(Z, u) + v`` (eq. 29): a systematic part ``g`` (lag, dead time,
+bias, scale, temperature coupling) plus zero-mean white Gaussian noise ``v`` added at the
+sensor output, so the reading's standard deviation about its clean value is the configured
+sigma. Models, by kind:
+
+- ``speed`` probe: first-order lag with dead time, ``G(s) = e^{-s C_D} / (1 + s C_L)``
+  (eq. 30), plus noise.
+- ``thermocouple``: lag + bias + white noise, ``T_m = T + b + v`` (eq. 31, ``T`` lagged). The
+  exhaust rake averages ``elements`` thermocouples, each with its own noise of sigma
+  ``sigma``; the averaged reading's sigma is ``sigma / sqrt(elements)``.
+- ``pressure`` transducer: lag + bias + scale with temperature coupling + noise,
+  ``P_m = P (1 + s + k (T - T_ref)) + b + v`` (eq. 32), ``T`` the lagged true value of
+  ``temp_signal``.
+- ``flow`` meter (fuel) and ``plain`` (ambient, electrical power): lag + noise.
+
+Lags are discretised exactly for an input sampled at the frame, ``y_k = a y_{k-1} +
+(1 - a) u_k`` with ``a = exp(-dt / C_L)``. Dead time is quantised to whole frames
+(``round(C_D / dt)``).
+
+Default parameters (per channel; sigmas are about 0.05-0.2 % of the full-load value of a
+10-25 MW twin-shaft engine, lags from public engine models):
+
+======  ============  =======  ========  ====================================  ==============
+signal  kind          lag [s]  dead [s]  sigma (per channel, at the output)    note
+======  ============  =======  ========  ====================================  ==============
+ngg     speed         0.02     0.01      5 rpm (~0.05 % of ~10 000 rpm)
+npt     speed         0.02     0.01      3 rpm (~0.05 % of ~6 000 rpm)
+p3      pressure      0.04     0         1500 Pa (~0.1 % of ~1.5 MPa)          k = 5e-6 /K
+t3      thermocouple  0.7      0         0.7 K (~0.1 % of ~700 K)
+texh    thermocouple  0.7      0         1.5 K per element, 6 elements ->      rake average
+                                         0.61 K (~0.08 % of ~760 K)
+wf      flow          0.05     0         0.001 kg/s (~0.1 % of ~1.1 kg/s)
+t0      plain         0.7      0         0.2 K                                 non-redundant
+p0      pressure      0.04     0         50 Pa                                 non-redundant
+pe      plain         0.02     0         20 kW (0.1 % of 20 MW)                non-redundant
+======  ============  =======  ========  ====================================  ==============
+
+The non-redundant ``t0``, ``p0`` and ``pe`` come from one instrument each: both channel frames
+carry the same reading.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any, Literal
+
+import numpy as np
+
+from bus.config import load_dataclass
+from bus.errors import ConfigError
+from bus.signals import SIGNALS
+
+SensorKind = Literal["speed", "thermocouple", "pressure", "flow", "plain"]
+
+NON_REDUNDANT: tuple[str, ...] = ("t0", "p0", "pe")
+MEASURED: tuple[str, ...] = (*SIGNALS, *NON_REDUNDANT)
+"""Every sensor slot, in array order: the six redundant signals, then ``t0``, ``p0``, ``pe``."""
+SLOT: dict[str, int] = {name: i for i, name in enumerate(MEASURED)}
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SensorSpec:
+    """One instrument (the same on both channels; the noise of each channel is independent)."""
+
+    kind: SensorKind
+    lag_s: float  # first-order lag time constant C_L [s]; 0 = none
+    sigma: float  # per-element noise standard deviation [signal units]
+    dead_s: float = 0.0  # dead time C_D [s], quantised to whole frames
+    elements: int = 1  # thermocouples averaged in a rake
+    bias: tuple[float, float] = (0.0, 0.0)  # calibration bias b per channel [signal units]
+    scale: float = 0.0  # calibration scale error s (fraction)
+    temp_coeff_per_k: float = 0.0  # pressure: temperature coupling k [1/K]
+    temp_ref_k: float = 600.0  # pressure: temperature at which the coupling is zero [K]
+    temp_signal: str = ""  # pressure: which true temperature the transducer sees
+
+    @property
+    def sigma_out(self) -> float:
+        """Standard deviation of the reading (the rake average for several elements)."""
+        return self.sigma / math.sqrt(self.elements)
+
+
+DEFAULT_SPECS: Mapping[str, SensorSpec] = MappingProxyType({
+    "ngg": SensorSpec(kind="speed", lag_s=0.02, dead_s=0.01, sigma=5.0),
+    "npt": SensorSpec(kind="speed", lag_s=0.02, dead_s=0.01, sigma=3.0),
+    "p3": SensorSpec(kind="pressure", lag_s=0.04, sigma=1500.0, temp_coeff_per_k=5e-6,
+                     temp_signal="t3"),
+    "t3": SensorSpec(kind="thermocouple", lag_s=0.7, sigma=0.7),
+    "texh": SensorSpec(kind="thermocouple", lag_s=0.7, sigma=1.5, elements=6),
+    "wf": SensorSpec(kind="flow", lag_s=0.05, sigma=0.001),
+    "t0": SensorSpec(kind="plain", lag_s=0.7, sigma=0.2),
+    "p0": SensorSpec(kind="pressure", lag_s=0.04, sigma=50.0),
+    "pe": SensorSpec(kind="plain", lag_s=0.02, sigma=20_000.0),
+})
+"""Default instrument of every measured signal (the table of the module docstring)."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SensorConfig:
+    """Instrumentation of both channels; see the module docstring for the defaults' origin."""
+
+    ngg: SensorSpec = field(default=DEFAULT_SPECS["ngg"])
+    npt: SensorSpec = field(default=DEFAULT_SPECS["npt"])
+    p3: SensorSpec = field(default=DEFAULT_SPECS["p3"])
+    t3: SensorSpec = field(default=DEFAULT_SPECS["t3"])
+    texh: SensorSpec = field(default=DEFAULT_SPECS["texh"])
+    wf: SensorSpec = field(default=DEFAULT_SPECS["wf"])
+    t0: SensorSpec = field(default=DEFAULT_SPECS["t0"])
+    p0: SensorSpec = field(default=DEFAULT_SPECS["p0"])
+    pe: SensorSpec = field(default=DEFAULT_SPECS["pe"])
+
+    def spec(self, signal: str) -> SensorSpec:
+        return getattr(self, signal)
+
+    def sigma(self, signal: str) -> float:
+        """Per-channel noise standard deviation of ``signal``'s reading [signal units]."""
+        return self.spec(signal).sigma_out
+
+    def sigmas(self) -> dict[str, float]:
+        """:meth:`sigma` of every measured signal."""
+        return {s: self.sigma(s) for s in MEASURED}
+
+
+def load_sensor_config(
+    table: Mapping[str, Any], path: str, prefix: str = "sensors"
+) -> SensorConfig:
+    """Build a :class:`SensorConfig` from a TOML table whose sub-tables override the defaults.
+
+    ``[sensors.texh] lag_s = 1.0`` changes only the exhaust thermocouple lag.
+    """
+    if not isinstance(table, Mapping):
+        raise ConfigError(path, prefix, "a table of per-signal sensor settings", table)
+    default = SensorConfig()
+    changes: dict[str, SensorSpec] = {}
+    for name, sub in table.items():
+        where = f"{prefix}.{name}"
+        if name not in MEASURED:
+            raise ConfigError(path, where, "one of " + ", ".join(MEASURED), "unknown signal")
+        if not isinstance(sub, Mapping):
+            raise ConfigError(path, where, "a table (sensor settings)", sub)
+        base = {f.name: getattr(default.spec(name), f.name)
+                for f in dataclasses.fields(SensorSpec)}
+        spec = load_dataclass(SensorSpec, {**base, **sub}, path, prefix=where)
+        _check_spec(spec, path, where)
+        changes[name] = spec
+    return dataclasses.replace(default, **changes)
+
+
+def _check_spec(s: SensorSpec, path: str, where: str) -> None:
+    if s.lag_s < 0.0:
+        raise ConfigError(path, f"{where}.lag_s", "a time constant >= 0 s", s.lag_s)
+    if s.dead_s < 0.0:
+        raise ConfigError(path, f"{where}.dead_s", "a dead time >= 0 s", s.dead_s)
+    if s.sigma < 0.0:
+        raise ConfigError(path, f"{where}.sigma", "a standard deviation >= 0", s.sigma)
+    if s.elements < 1:
+        raise ConfigError(path, f"{where}.elements", "an integer >= 1", s.elements)
+    if len(s.bias) != 2:
+        raise ConfigError(path, f"{where}.bias", "two numbers (channel 1, channel 2)", s.bias)
+    if s.temp_signal and s.temp_signal not in MEASURED:
+        raise ConfigError(path, f"{where}.temp_signal", "one of " + ", ".join(MEASURED),
+                          s.temp_signal)
+
+
+def channel_generators(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
+    """One independent generator per hardware channel, derived from the scenario seed."""
+    ss1, ss2 = np.random.SeedSequence(seed).spawn(2)
+    return np.random.default_rng(ss1), np.random.default_rng(ss2)
+
+
+class SensorBank:
+    """Both channels' instruments; :meth:`sample` turns true values into two readings per frame.
+
+    State: the dead-time ring buffer and the lag outputs (shared by the channels, whose
+    lags see the same true input), plus one noise generator per channel.
+    """
+
+    def __init__(self, config: SensorConfig, dt_s: float, seed: int) -> None:
+        self.config = config
+        self.dt_s = dt_s
+        specs = [config.spec(s) for s in MEASURED]
+        n = len(specs)
+        self._a = np.array([math.exp(-dt_s / s.lag_s) if s.lag_s > 0.0 else 0.0 for s in specs])
+        self._b = 1.0 - self._a
+        self._delay = np.array([round(s.dead_s / dt_s) for s in specs], dtype=np.intp)
+        self._depth = int(self._delay.max()) + 1
+        self._cols = np.arange(n)
+        self._bias = np.array([s.bias for s in specs]).T.copy()  # (2, n)
+        self._scale = np.array([s.scale for s in specs])
+        self._k_temp = np.array([s.temp_coeff_per_k for s in specs])
+        self._t_ref = np.array([s.temp_ref_k for s in specs])
+        self._temp_idx = np.array([SLOT[s.temp_signal] if s.temp_signal else i
+                                   for i, s in enumerate(specs)], dtype=np.intp)
+        self._has_temp = bool(np.any(self._k_temp != 0.0))
+        # Noise: one standard-normal draw per element; W maps elements to slots so that a rake
+        # slot gets the mean of its elements' noises.
+        n_elem = sum(s.elements for s in specs)
+        w = np.zeros((n_elem, n))
+        e = 0
+        for i, s in enumerate(specs):
+            for _ in range(s.elements):
+                w[e, i] = s.sigma / s.elements
+                e += 1
+        self._w = w
+        self._n_elem = n_elem
+        self.sigma_out = np.array([s.sigma_out for s in specs])
+        self._rng = channel_generators(seed)
+        self._buf = np.zeros((self._depth, n))
+        self._ptr = 0
+        self._y = np.zeros(n)
+        self._last = np.zeros((2, n))
+
+    def reset(self, true: np.ndarray) -> None:
+        """Start in steady state at the true values (frame 0 = trimmed engine)."""
+        self._buf[:] = true
+        self._y = np.array(true, dtype=float)
+        self._ptr = 0
+
+    @property
+    def last(self) -> np.ndarray:
+        """The readings of the latest frame, shape (2 channels, slots); do not modify."""
+        return self._last
+
+    def clean(self, true: np.ndarray) -> np.ndarray:
+        """Advance dead time and lags by one frame; the noise-free, fault-free lagged values."""
+        self._ptr = (self._ptr + 1) % self._depth
+        self._buf[self._ptr] = true
+        delayed = self._buf[(self._ptr - self._delay) % self._depth, self._cols]
+        self._y = self._a * self._y + self._b * delayed
+        return self._y
+
+    def noise(self) -> np.ndarray:
+        """This frame's output noise, shape (2, slots): one draw per channel."""
+        z = np.empty((2, self._n_elem))
+        z[0] = self._rng[0].standard_normal(self._n_elem)
+        z[1] = self._rng[1].standard_normal(self._n_elem)
+        return z @ self._w
+
+    def sample(self, true: np.ndarray, effects: Any = None, advance: bool = True) -> np.ndarray:
+        """Readings of both channels for one frame, shape (2, slots), from the true values.
+
+        ``effects`` is a :class:`plant.faults.FaultEffects` (or None). ``advance=False``
+        samples the current lag state without stepping it (frame 0).
+        """
+        y = self.clean(true) if advance else self._y
+        base = y * (1.0 + self._scale)
+        if self._has_temp:
+            base = base + y * self._k_temp * (y[self._temp_idx] - self._t_ref)
+        v = self.noise()
+        if effects is None:
+            out = base + self._bias + v
+        else:
+            out = base * (1.0 + effects.scale) + self._bias + effects.add + v * effects.noise_factor
+            if effects.any_override:
+                out = np.where(np.isnan(effects.override), out, effects.override)
+        # Non-redundant instruments: one reading, shown on both channels.
+        out[1, len(SIGNALS):] = out[0, len(SIGNALS):]
+        self._last = out
+        return out
