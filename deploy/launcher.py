@@ -1,0 +1,444 @@
+"""The multi-process rig: one OS process per node, a recorder, and the run's outputs.
+
+``duallane run SCENARIO --mode lockstep|realtime --out DIR`` comes here
+(:func:`run_distributed`). The launcher
+
+1. checks that the endpoint's port is free, then spawns one ``duallane node NAME`` process per
+   node of :data:`NODES` whose package is installed (spawn first: no process is forked while a
+   zenoh session is open);
+2. opens its own zenoh session listening on the endpoint: on one machine it is the rendezvous
+   peer every node connects to (no router binary, multicast scouting off);
+3. records every message on ``<prefix>/**`` to ``DIR/recording.mcap``;
+4. waits for the plant to finish the scenario, lets the other nodes finish, then derives the
+   same outputs as an inprocess run from the recorded stream, plus what only a distributed run
+   has (latency, late frames, per-node rejects and exit codes) in ``summary.json``.
+
+On Ctrl-C (SIGINT) or SIGTERM every child gets SIGTERM, then SIGKILL after a grace period.
+Children also get SIGTERM from the kernel if the launcher itself dies (Linux), so no process is
+left behind. ``DIR/pids.json`` lists the children while the rig runs (for tests and tools).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import ctypes
+import importlib.util
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from bus.errors import UserError
+from bus.keys import DEFAULT_PREFIX, Keys
+from bus.session import DEFAULT_ENDPOINT, open_session, parse_endpoint
+from deploy.recording import BusRecorder, RecordedMessage, decoded_stream, read_recording
+
+MODES = ("lockstep", "realtime")
+
+
+@dataclass(frozen=True, slots=True)
+class NodeSpec:
+    """A node of the rig: its id and the package that must be installed to run it."""
+
+    name: str
+    package: str
+
+
+NODES: tuple[NodeSpec, ...] = (
+    NodeSpec("plant", "plant.node"),
+    NodeSpec("lane_A", "lanes.lane"),
+    NodeSpec("lane_B", "lanes.lane"),
+    NodeSpec("virtual_sensor", "virtual_sensor.node"),
+    NodeSpec("supervisor", "supervisor.node"),
+)
+"""Every node the launcher knows; those whose package is missing are left out."""
+
+DRIVER = "plant"  # the node whose exit ends the run
+
+
+def available_nodes(specs: Sequence[NodeSpec] = NODES) -> list[str]:
+    """Ids of the nodes whose package is installed, in :data:`NODES` order."""
+    found = []
+    for spec in specs:
+        try:
+            ok = importlib.util.find_spec(spec.package) is not None
+        except ModuleNotFoundError:
+            ok = False
+        if ok:
+            found.append(spec.name)
+    return found
+
+
+@dataclass(frozen=True, slots=True)
+class DistributedOptions:
+    """What a distributed run needs; the defaults are those of ``duallane run``."""
+
+    scenario: Path
+    mode: str
+    out: Path
+    endpoint: str = DEFAULT_ENDPOINT
+    prefix: str = DEFAULT_PREFIX
+    nodes: tuple[str, ...] | None = None  # None: every available node
+    grace_s: float = 3.0  # SIGTERM -> SIGKILL, and how long nodes may linger after the plant
+    timeout_s: float = 900.0  # wall-clock limit of the whole run
+    quiet: bool = False
+    node_program: tuple[str, ...] = ()  # replaces ``python -m deploy.cli node`` (wrappers, tests)
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise UserError(f"mode: expected one of {', '.join(MODES)}, got {self.mode!r}")
+        if self.grace_s <= 0 or self.timeout_s <= 0:
+            raise UserError("grace and timeout must be positive")
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace | DistributedOptions) -> DistributedOptions:
+        """Accept ``duallane run``'s parsed arguments (missing attributes take defaults)."""
+        if isinstance(args, DistributedOptions):
+            return args
+        kw: dict[str, Any] = {}
+        for name in ("endpoint", "prefix", "grace_s", "timeout_s", "quiet"):
+            value = getattr(args, name, None)
+            if value is not None:
+                kw[name] = value
+        nodes = getattr(args, "nodes", None)
+        if nodes:
+            kw["nodes"] = tuple(nodes.split(",")) if isinstance(nodes, str) else tuple(nodes)
+        return cls(scenario=Path(args.scenario), mode=args.mode, out=Path(args.out), **kw)
+
+
+def check_port_free(endpoint: str) -> None:
+    """Fail before spawning anything if the endpoint's port is taken: otherwise the nodes
+    would join whatever listens there (another rig, perhaps on the same prefix)."""
+    _, host, port = parse_endpoint(endpoint, loopback_only=True)
+    family = socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        try:
+            s.bind((host.strip("[]"), port))
+        except OSError as exc:
+            raise UserError(
+                f"endpoint {endpoint} is taken ({exc.strerror}): another rig or program "
+                "listens there; pick another port with --endpoint"
+            ) from None
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec
+    with contextlib.suppress(Exception):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def node_command(name: str, opts: DistributedOptions) -> list[str]:
+    """The command line of one node process (``duallane node ...``)."""
+    program = opts.node_program or (sys.executable, "-m", "deploy.cli", "node")
+    return [
+        *program, name,
+        "--scenario", str(opts.scenario),
+        "--mode", opts.mode,
+        "--endpoint", opts.endpoint,
+        "--prefix", opts.prefix,
+    ]
+
+
+@dataclass
+class Child:
+    """One node process and what became of it."""
+
+    name: str
+    proc: subprocess.Popen[bytes]
+    log: Path
+    returncode: int | None = None
+    ended_s: float | None = None  # seconds after start
+    signalled: str | None = None  # "SIGTERM"/"SIGKILL" when the launcher had to stop it
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def poll(self, t0: float) -> int | None:
+        if self.returncode is None:
+            rc = self.proc.poll()
+            if rc is not None:
+                self.returncode, self.ended_s = rc, time.monotonic() - t0
+        return self.returncode
+
+
+@dataclass
+class Launcher:
+    """Spawn, watch and stop the node processes of one distributed run."""
+
+    opts: DistributedOptions
+    children: dict[str, Child] = field(default_factory=dict)
+    deaths: list[dict[str, Any]] = field(default_factory=list)  # children that died mid-run
+    t0: float = 0.0
+
+    def say(self, text: str) -> None:
+        if not self.opts.quiet:
+            print(text, flush=True)
+
+    def spawn(self) -> None:
+        names = list(self.opts.nodes) if self.opts.nodes else available_nodes()
+        unknown = sorted(set(names) - {s.name for s in NODES})
+        if unknown:
+            raise UserError(f"nodes: unknown {', '.join(unknown)}; "
+                            f"known: {', '.join(s.name for s in NODES)}")
+        if DRIVER not in names:
+            raise UserError(f"nodes: the rig cannot run without the {DRIVER} node")
+        logs = self.opts.out / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.t0 = time.monotonic()
+        try:
+            for name in names:
+                log = logs / f"{name}.log"
+                with log.open("wb") as fh:
+                    proc = subprocess.Popen(
+                        node_command(name, self.opts), stdin=subprocess.DEVNULL, stdout=fh,
+                        stderr=subprocess.STDOUT, env=env,
+                        # own process group: the terminal's Ctrl-C reaches the launcher only,
+                        # which then stops the children in order
+                        start_new_session=True,
+                        preexec_fn=_die_with_parent if sys.platform == "linux" else None,
+                    )
+                self.children[name] = Child(name, proc, log)
+        except BaseException:
+            self.stop()
+            raise
+        self._write_pids()
+
+    def _write_pids(self) -> None:
+        pids = {"launcher": os.getpid(), **{n: c.pid for n, c in self.children.items()}}
+        (self.opts.out / "pids.json").write_text(json.dumps(pids, indent=1) + "\n")
+
+    def poll(self) -> None:
+        """Note children that ended; report those that died before the plant finished."""
+        driver_done = self.children[DRIVER].returncode is not None
+        for child in self.children.values():
+            if child.returncode is None and child.poll(self.t0) is not None and (
+                child.returncode != 0 and not driver_done
+            ):
+                self.deaths.append({"node": child.name, "returncode": child.returncode,
+                                    "at_s": round(child.ended_s or 0.0, 3)})
+                self.say(f"node {child.name} died (exit code {child.returncode}, "
+                         f"log {child.log})")
+
+    def running(self) -> list[Child]:
+        self.poll()
+        return [c for c in self.children.values() if c.returncode is None]
+
+    def wait(self, poll_s: float = 0.05) -> bool:
+        """Wait for the plant to finish, then for the others (up to the grace period).
+
+        Returns False on the run's timeout.
+        """
+        deadline = self.t0 + self.opts.timeout_s
+        while self.children[DRIVER].poll(self.t0) is None:
+            self.poll()
+            if time.monotonic() > deadline:
+                self.say(f"run timed out after {self.opts.timeout_s:g} s")
+                return False
+            time.sleep(poll_s)
+        self.poll()
+        linger = time.monotonic() + self.opts.grace_s
+        while self.running() and time.monotonic() < linger:
+            time.sleep(poll_s)
+        return True
+
+    def stop(self) -> None:
+        """SIGTERM every running child, SIGKILL after the grace period, reap them all."""
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            alive = [c for c in self.children.values() if c.poll(self.t0) is None]
+            if not alive:
+                break
+            for c in alive:
+                with contextlib.suppress(ProcessLookupError):
+                    c.proc.send_signal(sig)
+                    c.signalled = sig.name
+            end = time.monotonic() + self.opts.grace_s
+            while any(c.poll(self.t0) is None for c in alive) and time.monotonic() < end:
+                time.sleep(0.02)
+        for c in self.children.values():
+            if c.returncode is None:  # SIGKILL cannot be refused; reap it
+                c.proc.wait()
+                c.poll(self.t0)
+        with contextlib.suppress(OSError):
+            (self.opts.out / "pids.json").unlink()
+
+    def exit_codes(self) -> dict[str, dict[str, Any]]:
+        return {
+            n: {"returncode": c.returncode, "stopped_by": c.signalled,
+                "ended_s": None if c.ended_s is None else round(c.ended_s, 3)}
+            for n, c in self.children.items()
+        }
+
+
+@contextlib.contextmanager
+def _signals_raise_interrupt() -> Iterator[None]:
+    """Treat SIGTERM like Ctrl-C so both shut the rig down the same way."""
+    def handler(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def open_rendezvous(endpoint: str) -> Any:
+    """The launcher's zenoh session: a peer listening on ``endpoint``, scouting off."""
+    return open_session(profile="local", endpoint=endpoint, listen=True)
+
+
+def run_distributed(args: argparse.Namespace | DistributedOptions) -> int:
+    """Run a scenario with one process per node; write the run's outputs to ``opts.out``."""
+    opts = DistributedOptions.from_args(args)
+    if not opts.scenario.is_file():
+        raise UserError(f"scenario {opts.scenario}: no such file")
+    opts.out.mkdir(parents=True, exist_ok=True)
+    check_port_free(opts.endpoint)
+    launcher = Launcher(opts)
+    recording = opts.out / "recording.mcap"
+    completed = interrupted = False
+    with _signals_raise_interrupt():
+        try:
+            launcher.spawn()
+            launcher.say(f"rig {opts.prefix} on {opts.endpoint}: "
+                         f"{', '.join(launcher.children)} ({opts.mode})")
+            session = open_rendezvous(opts.endpoint)
+            try:
+                meta = {"prefix": opts.prefix, "mode": opts.mode, "scenario": str(opts.scenario),
+                        "endpoint": opts.endpoint}
+                with BusRecorder(session, f"{opts.prefix}/**", recording, metadata=meta):
+                    completed = launcher.wait()
+            finally:
+                session.close()
+        except KeyboardInterrupt:
+            interrupted = True
+            launcher.say("interrupted: stopping the rig")
+        finally:
+            launcher.stop()
+    codes = launcher.exit_codes()
+    extra = {"mode": opts.mode, "endpoint": opts.endpoint, "nodes": codes,
+             "node_deaths": launcher.deaths, "completed": completed,
+             "interrupted": interrupted}
+    if recording.exists():
+        facts = write_outputs(recording, opts, extra)
+        launcher.say(f"outputs in {opts.out} ({facts['messages']} messages recorded)")
+    if interrupted:
+        return 130
+    if not completed or codes[DRIVER]["returncode"] != 0:
+        launcher.say(f"run failed: plant exit code {codes[DRIVER]['returncode']}; "
+                     f"see {opts.out / 'logs'}")
+        return 1
+    return 0
+
+
+# --- outputs -----------------------------------------------------------------------------
+
+
+def write_outputs(recording: Path, opts: DistributedOptions, extra: dict[str, Any]) -> dict:
+    """Derive the run's outputs from its recording, as an inprocess run does from its sink;
+    ``summary.json`` gets the distributed-only facts under ``distributed``. Returns them."""
+    from deploy.outputs import RunRecorder
+    from deploy.outputs import write_outputs as write_run_outputs
+
+    rejects: dict[str, int] = {}
+    sink = RunRecorder(Keys(opts.prefix))
+    stats = StreamStats()
+    for key, msg, rec in decoded_stream(read_recording(recording), opts.prefix, rejects):
+        sink(rec.key, msg)
+        stats.add(key, msg, rec)
+    distributed = {**extra, "messages": sink.messages, "recorder_rejects": rejects,
+                   **stats.result(), "node_rejects": node_rejects(opts.out)}
+    meta = {"mode": opts.mode, "scenario": str(opts.scenario), "distributed": distributed}
+    write_run_outputs(sink, opts.out, meta)
+    return distributed
+
+
+def _percentiles(values: list[float]) -> dict[str, float | int | None]:
+    if not values:
+        return {"n": 0, "p50": None, "p99": None, "p99_9": None, "max": None}
+    import numpy as np
+
+    a = np.asarray(values)
+    p50, p99, p999 = (float(x) for x in np.percentile(a, [50.0, 99.0, 99.9]))
+    return {"n": len(values), "p50": p50, "p99": p99, "p99_9": p999, "max": float(a.max())}
+
+
+SEQUENCED = ("plant/sensors/1", "plant/sensors/2", "plant/actuator", "plant/truth",
+             "lane/A/command", "lane/B/command", "lane/A/status", "lane/B/status",
+             "virtual/estimate", "supervisor/diagnosis")
+"""Keys with exactly one message per frame: gaps are lost messages."""
+
+
+class StreamStats:
+    """Latency, late frames, lost and out-of-order messages of a recorded stream.
+
+    Latency of frame k: from the wall time at which sensors(k) were sampled (``t_wall``) to
+    the arrival, at the recorder (the launcher's session, same host), of the frame-k command
+    of the lane whose command the plant applied next (``actuator(k+1).lane``). A frame is late
+    when the plant did not apply the assigned lane's command (``source != "assigned"``): it
+    had to fall back to the other lane, hold or shed.
+    """
+
+    def __init__(self) -> None:
+        self.sample_wall: dict[int, float] = {}
+        self.cmd_arrival: dict[tuple[str, int], float] = {}
+        self.applied: dict[int, tuple[str, str]] = {}  # k -> (lane, source)
+        self._last_k: dict[str, int] = {}
+        self._frames: dict[str, set[int]] = {}
+        self.out_of_order: dict[str, int] = {}
+
+    def add(self, key: str, msg: Any, rec: RecordedMessage) -> None:
+        k = msg.k
+        if key == "plant/sensors/1":
+            self.sample_wall[k] = msg.t_wall
+        elif key.endswith("/command"):
+            self.cmd_arrival.setdefault((msg.lane, k), rec.log_time_ns * 1e-9)
+        elif key == "plant/actuator":
+            self.applied[k] = (msg.lane, msg.source)
+        if key in SEQUENCED:
+            if k < self._last_k.get(key, -1):
+                self.out_of_order[key] = self.out_of_order.get(key, 0) + 1
+            self._last_k[key] = max(k, self._last_k.get(key, -1))
+            self._frames.setdefault(key, set()).add(k)
+
+    def latencies_ms(self) -> list[float]:
+        out = []
+        for k, (lane, _) in sorted(self.applied.items()):
+            arrival = self.cmd_arrival.get((lane, k - 1))
+            sampled = self.sample_wall.get(k - 1, 0.0)
+            if arrival is not None and sampled > 0.0:
+                out.append((arrival - sampled) * 1e3)
+        return out
+
+    def result(self) -> dict[str, Any]:
+        # frame 0 is the trimmed initial state: nothing was commanded yet
+        late = sum(1 for k, (_, src) in self.applied.items() if k > 0 and src != "assigned")
+        lost = {key: (max(ks) - min(ks) + 1) - len(ks) for key, ks in self._frames.items()}
+        return {
+            "latency_ms": _percentiles(self.latencies_ms()),
+            "late_frames": late,
+            "frames": len(self.applied),
+            "lost_messages": {k: n for k, n in sorted(lost.items()) if n},
+            "out_of_order": dict(sorted(self.out_of_order.items())),
+        }
+
+
+def node_rejects(out: Path) -> dict[str, Any]:
+    """Per-node reject counters the nodes wrote on exit (``DIR/nodes/<node>.json``)."""
+    found: dict[str, Any] = {}
+    for path in sorted((out / "nodes").glob("*.json")):
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        found[path.stem] = data.get("rejects", data) if isinstance(data, dict) else data
+    return found

@@ -1,0 +1,213 @@
+"""Launcher process management with stand-in nodes: completion, deaths, Ctrl-C, taken port.
+
+The stand-ins (this file run as a script) speak the real bus but no engine: the plant sends
+frames, lane A answers each with a command, the others only wait. They let these tests check
+the launcher itself; the five real nodes are tested in test_distributed*.py.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from bus.errors import UserError
+from bus.session import free_port
+from deploy.launcher import DistributedOptions, run_distributed
+from deploy.recording import read_recording
+
+HERE = Path(__file__).resolve()
+
+
+def _opts(tmp_path: Path, **kw: object) -> DistributedOptions:
+    scenario = tmp_path / "stub.toml"
+    scenario.write_text('name = "stub"\n')
+    base: dict[str, object] = dict(
+        scenario=scenario, mode="realtime", out=tmp_path / "out",
+        endpoint=f"tcp/127.0.0.1:{free_port()}", prefix="test/launcher",
+        node_program=(sys.executable, str(HERE)), grace_s=1.0, timeout_s=60.0, quiet=True,
+        nodes=("plant", "lane_A", "lane_B"),
+    )
+    base.update(kw)
+    return DistributedOptions(**base)  # type: ignore[arg-type]
+
+
+def _gone(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split(") ", 1)[1].startswith("Z")  # a zombie is dead
+    except FileNotFoundError:
+        return True
+
+
+def _wait_gone(pids: list[int], timeout_s: float = 10.0) -> list[int]:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        left = [p for p in pids if not _gone(p)]
+        if not left:
+            return []
+        time.sleep(0.05)
+    return [p for p in pids if not _gone(p)]
+
+
+def test_run_completes_records_and_stops_lingering_nodes(tmp_path: Path,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("STUB_FRAMES", "30")
+    opts = _opts(tmp_path)
+    assert run_distributed(opts) == 0
+    out = opts.out
+    summary = json.loads((out / "summary.json").read_text())
+    dist = summary["distributed"]
+    assert dist["completed"] and not dist["interrupted"] and dist["node_deaths"] == []
+    assert dist["nodes"]["plant"]["returncode"] == 0
+    # lane B only waits: the launcher stopped it after the grace period
+    assert dist["nodes"]["lane_B"]["stopped_by"] == "SIGTERM"
+    assert dist["frames"] == 30 and dist["late_frames"] == 0
+    lat = dist["latency_ms"]
+    assert lat["n"] == 29 and 0.0 < lat["p50"] <= lat["p99"] <= lat["max"] < 1000.0
+    keys = {r.key for r in read_recording(out / "recording.mcap")}
+    assert {"test/launcher/plant/sensors/1", "test/launcher/lane/A/command"} <= keys
+    assert (out / "events.jsonl").exists() and (out / "timeseries.npz").exists()
+    assert not (out / "pids.json").exists()
+    assert (out / "logs" / "plant.log").exists()
+
+
+def test_a_node_that_dies_is_reported_and_the_run_goes_on(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setenv("STUB_FRAMES", "60")
+    monkeypatch.setenv("STUB_DIE", "lane_B")
+    opts = _opts(tmp_path, quiet=False)
+    assert run_distributed(opts) == 0
+    dist = json.loads((opts.out / "summary.json").read_text())["distributed"]
+    assert [d["node"] for d in dist["node_deaths"]] == ["lane_B"]
+    assert dist["node_deaths"][0]["returncode"] == 3
+    assert "node lane_B died (exit code 3" in capsys.readouterr().out
+
+
+def test_sigint_to_the_launcher_leaves_no_process_behind(tmp_path: Path) -> None:
+    opts = _opts(tmp_path, grace_s=0.5)
+    code = (
+        "import sys; from pathlib import Path; from deploy.launcher import *; "
+        f"sys.exit(run_distributed(DistributedOptions(scenario=Path({str(opts.scenario)!r}), "
+        f"mode='realtime', out=Path({str(opts.out)!r}), endpoint={opts.endpoint!r}, "
+        f"prefix={opts.prefix!r}, node_program={opts.node_program!r}, grace_s=0.5, "
+        "nodes=('plant', 'lane_A', 'lane_B'))))"
+    )
+    env = dict(os.environ, STUB_FRAMES="1000000", STUB_IGNORE_TERM="lane_B")
+    launcher = subprocess.Popen([sys.executable, "-c", code], env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        pids_file = opts.out / "pids.json"
+        end = time.monotonic() + 30
+        while not pids_file.exists() and time.monotonic() < end:
+            time.sleep(0.05)
+        pids = json.loads(pids_file.read_text())
+        time.sleep(2.0)  # let the rig run a little
+        launcher.send_signal(signal.SIGINT)
+        out, _ = launcher.communicate(timeout=30)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    assert launcher.returncode == 130, out.decode()
+    children = [pid for name, pid in pids.items() if name != "launcher"]
+    assert len(children) == 3
+    assert _wait_gone(children) == []
+    summary = json.loads((opts.out / "summary.json").read_text())["distributed"]
+    assert summary["interrupted"] and not summary["completed"]
+    assert summary["nodes"]["lane_B"]["stopped_by"] == "SIGKILL"  # it ignored SIGTERM
+
+
+def test_a_taken_port_is_a_clear_error_and_starts_nothing(tmp_path: Path) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        opts = _opts(tmp_path, endpoint=f"tcp/127.0.0.1:{port}")
+        with pytest.raises(UserError, match="taken"):
+            run_distributed(opts)
+    assert not (opts.out / "logs").exists()
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"mode": "inprocess"}, "mode"),
+    ({"nodes": ("plant", "lane_C")}, "unknown lane_C"),
+    ({"nodes": ("lane_A",)}, "plant"),
+])
+def test_bad_options_are_user_errors(tmp_path: Path, kw: dict[str, object], match: str) -> None:
+    with pytest.raises(UserError, match=match):
+        run_distributed(_opts(tmp_path, **kw))
+
+
+# --------------------------------------------------------------------- the stand-in nodes
+
+
+def _stub(argv: list[str]) -> int:
+    import argparse
+
+    from bus.codec import encode
+    from bus.keys import Keys
+    from bus.messages import Actuator, LaneCommand, SensorFrame
+    from bus.session import open_session
+
+    p = argparse.ArgumentParser()
+    p.add_argument("name")
+    for opt in ("--scenario", "--mode", "--endpoint", "--prefix"):
+        p.add_argument(opt)
+    args = p.parse_args(argv)
+    if args.name == os.environ.get("STUB_DIE"):
+        time.sleep(0.5)
+        return 3
+    if args.name == os.environ.get("STUB_IGNORE_TERM"):
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    keys = Keys(args.prefix)
+    session = open_session(endpoint=args.endpoint)
+    token = session.liveliness().declare_token(keys.alive(args.name))
+    try:
+        if args.name == "lane_A":
+            def answer(sample: object) -> None:
+                from bus.codec import decode
+                f = decode(sample.payload.to_bytes(), SensorFrame)  # type: ignore[attr-defined]
+                session.put(keys.lane_command("A"), encode(LaneCommand(
+                    k=f.k, t=f.t, src="lane_A", t_wall=f.t_wall, lane="A", wf_demand=0.5,
+                    mode="normal", role="active", epoch=0, limiter="speed")))
+
+            session.declare_subscriber(keys.sensors(1), answer)
+            while True:
+                time.sleep(0.1)
+        if args.name != "plant":
+            while True:
+                time.sleep(0.1)
+        pub = session.declare_publisher(keys.sensors(1))
+        end = time.monotonic() + 20
+        while not pub.matching_status.matching and time.monotonic() < end:
+            time.sleep(0.02)  # the launcher's recorder, once connected
+        while "lane_A" not in {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in
+                               session.liveliness().get(keys.alive("*"), timeout=1.0) if r.ok}:
+            time.sleep(0.05)
+        time.sleep(0.3)
+        for k in range(int(os.environ.get("STUB_FRAMES", "20"))):
+            source = "assigned" if k else "hold"
+            session.put(keys.actuator, encode(Actuator(
+                k=k, t=k * 0.02, src="plant", t_wall=time.time(), wf_demand=0.5,
+                wf_applied=0.5, lane="A" if k else "", epoch=0, source=source)))
+            pub.put(encode(SensorFrame(k=k, t=k * 0.02, src="plant", t_wall=time.time(),
+                                       channel=1, values={"ngg": 9000.0})))
+            time.sleep(0.02)
+        time.sleep(0.3)
+        return 0
+    finally:
+        token.undeclare()
+        session.close()
+
+
+if __name__ == "__main__":
+    sys.exit(_stub(sys.argv[1:]))
