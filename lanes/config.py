@@ -1,0 +1,182 @@
+"""Lane configuration: gains, limits, schedules and frame rate, for both setting sets.
+
+Defaults are consistent with the engine design point of ``plant.engine`` (``EngineParams()``);
+``docs/control.md`` tabulates them with the reason for each number, and the lane tests check
+them against the engine's steady operating line. Gains are per unit: fuel in fractions of
+full-load fuel flow, speeds in fractions of their reference, so ``kp = 20`` means a 1 % speed
+error asks for 20 % of full-load fuel.
+
+Load from TOML with :func:`load_lane_config` (a ``[lane]`` table, or the whole file); every
+field is optional and falls back to the default below.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from itertools import pairwise
+from pathlib import Path
+from typing import Any
+
+from bus.config import load_dataclass, read_toml
+from bus.signals import LANES, MODES
+
+T_STD_K = 288.15
+"""Reference temperature for corrected speed Ngg/sqrt(T0/288.15) [K]."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class LaneSettings:
+    """One setting set (normal or conservative): loop gains, limits, schedule margins.
+
+    Loops are PI in velocity form; ``*_kp`` is per-unit fuel per per-unit error, ``*_ki`` the
+    same per second. Limiter loops compete only within ``*_band`` (per unit) of their limit.
+    """
+
+    gov_kp: float = 12.0
+    """Speed governor proportional gain [pu fuel / pu Npt]."""
+    gov_ki: float = 6.0
+    """Speed governor integral gain [pu fuel / (pu Npt s)]."""
+    ngg_max_rpm: float = 10_450.0
+    """Gas-generator speed limit [rpm]."""
+    ngg_kp: float = 4.0
+    ngg_ki: float = 8.0
+    ngg_band: float = 0.03
+    p3_max_pa: float = 1.75e6
+    """Compressor delivery pressure (CDP) limit [Pa, absolute]."""
+    p3_kp: float = 1.0
+    p3_ki: float = 3.0
+    p3_band: float = 0.05
+    texh_max_k: float = 800.0
+    """Exhaust temperature limit, on the measured (lagged) thermocouple rake [K]."""
+    texh_kp: float = 1.0
+    texh_ki: float = 0.5
+    texh_band: float = 0.05
+    accel_margin: float = 0.30
+    """Acceleration schedule = (1 + margin) x steady-line Wf/P3 (surge/over-temperature side)."""
+    decel_margin: float = 0.50
+    """Deceleration schedule = (1 - margin) x steady-line Wf/P3, floored at the LBO line."""
+
+    def __post_init__(self) -> None:
+        for name in ("gov_kp", "ngg_kp", "p3_kp", "texh_kp", "gov_ki", "ngg_ki", "p3_ki",
+                     "texh_ki"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        for name in ("ngg_ki", "p3_ki", "texh_ki"):
+            if getattr(self, name) <= 0.0:
+                raise ValueError(f"{name} must be > 0 (a limiter loop needs integral action)")
+        for name in ("ngg_max_rpm", "p3_max_pa", "texh_max_k"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        for name in ("ngg_band", "p3_band", "texh_band"):
+            v = getattr(self, name)
+            if not (0.0 < v <= 1.0):
+                raise ValueError(f"{name} must be in (0, 1], got {v!r}")
+        if not (0.0 <= self.accel_margin <= 2.0):
+            raise ValueError(f"accel_margin must be in [0, 2], got {self.accel_margin!r}")
+        if not (0.0 <= self.decel_margin < 1.0):
+            raise ValueError(f"decel_margin must be in [0, 1), got {self.decel_margin!r}")
+
+
+def _conservative() -> LaneSettings:
+    return LaneSettings(
+        gov_kp=8.0,
+        gov_ki=3.0,
+        ngg_max_rpm=10_300.0,
+        ngg_kp=3.0,
+        ngg_ki=6.0,
+        p3_max_pa=1.70e6,
+        p3_kp=1.0,
+        p3_ki=3.0,
+        texh_max_k=790.0,
+        texh_kp=0.8,
+        texh_ki=0.4,
+        accel_margin=0.15,
+        decel_margin=0.40,
+    )
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class LaneConfig:
+    """Everything a lane needs; ``normal`` and ``conservative`` are the two setting sets."""
+
+    frame_rate_hz: float = 100.0
+    """Nominal frame rate; dt comes from frame times when they are plausible, else 1/rate."""
+    npt_ref_rpm: float = 6_000.0
+    """Power-turbine speed reference [rpm] (rated speed)."""
+    npt_rated_rpm: float = 6_000.0
+    """Rated power-turbine speed: the per-unit base of the governor [rpm]."""
+    ngg_design_rpm: float = 10_000.0
+    """Design gas-generator speed: the per-unit base of the Ngg loop [rpm]."""
+    droop: float = 0.0
+    """Speed droop [pu speed per pu fuel between no-load and full-load fuel]; 0 = isochronous."""
+    wf_full_load_kgps: float = 1.0
+    """Full-load fuel flow: the per-unit base of every loop [kg/s]."""
+    wf_no_load_kgps: float = 0.25
+    """Fuel flow at rated speed and no load, the zero of the droop line [kg/s]."""
+    wf_min_kgps: float = 0.05
+    """Absolute fuel-flow floor [kg/s] (the decel schedule normally stays above it)."""
+    wf_max_kgps: float = 1.4
+    """Absolute fuel-flow ceiling [kg/s]."""
+    op_line_ngc_rpm: tuple[float, ...] = (6_000.0, 8_000.0, 9_000.0, 10_000.0, 10_500.0)
+    """Steady operating line: corrected gas-generator speed breakpoints [rpm]."""
+    op_line_wf_p3: tuple[float, ...] = (0.40, 0.42, 0.46, 0.55, 0.60)
+    """Steady operating line: Wf/P3 at each breakpoint [kg/s per MPa]."""
+    lbo_wf_p3: float = 0.15
+    """Lean blow-out line Wf/P3 [kg/s per MPa]; the decel schedule never goes below it."""
+    lbo_margin: float = 0.15
+    """Margin kept above the lean blow-out line by the decel schedule (fraction)."""
+    normal: LaneSettings = field(default_factory=LaneSettings)
+    conservative: LaneSettings = field(default_factory=_conservative)
+    mode_blend_s: float = 2.0
+    """Time over which the schedules move to the other set's after a mode change [s]."""
+    default_active: str = "A"
+    """Active lane before the first assignment arrives."""
+    max_other_age_frames: int = 2
+    """The other channel's frame is used only if at most this many frames older than own."""
+    max_virtual_age_frames: int = 3
+    """The virtual estimate is used only if at most this many frames older than own."""
+
+    def __post_init__(self) -> None:
+        for name in ("frame_rate_hz", "npt_ref_rpm", "npt_rated_rpm", "ngg_design_rpm",
+                     "wf_full_load_kgps", "wf_max_kgps", "lbo_wf_p3"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        if not (0.0 <= self.droop <= 0.2):
+            raise ValueError(f"droop must be in [0, 0.2], got {self.droop!r}")
+        if not (0.0 <= self.wf_min_kgps < self.wf_max_kgps):
+            raise ValueError("need 0 <= wf_min_kgps < wf_max_kgps")
+        if not (0.0 <= self.wf_no_load_kgps < self.wf_full_load_kgps):
+            raise ValueError("need 0 <= wf_no_load_kgps < wf_full_load_kgps")
+        if not (0.0 <= self.lbo_margin <= 1.0):
+            raise ValueError(f"lbo_margin must be in [0, 1], got {self.lbo_margin!r}")
+        if self.mode_blend_s < 0.0 or not math.isfinite(self.mode_blend_s):
+            raise ValueError(f"mode_blend_s must be >= 0, got {self.mode_blend_s!r}")
+        if self.default_active not in LANES:
+            raise ValueError(f"default_active must be one of {LANES}, got {self.default_active!r}")
+        if self.max_other_age_frames < 0 or self.max_virtual_age_frames < 0:
+            raise ValueError("max_*_age_frames must be >= 0")
+        x, y = self.op_line_ngc_rpm, self.op_line_wf_p3
+        if len(x) != len(y) or len(x) < 2:
+            raise ValueError("op_line_ngc_rpm and op_line_wf_p3 need the same length, >= 2")
+        if any(not (b > a) for a, b in pairwise(x)):
+            raise ValueError("op_line_ngc_rpm must strictly increase")
+        if any(not (math.isfinite(v) and v > 0.0) for v in y):
+            raise ValueError("op_line_wf_p3 values must be finite and > 0")
+        floor = self.lbo_wf_p3 * (1.0 + self.lbo_margin)
+        for mode in MODES:
+            s: LaneSettings = getattr(self, mode)
+            if any(v * (1.0 + s.accel_margin) <= floor for v in y):
+                raise ValueError(f"{mode}: accel schedule must stay above the decel floor")
+            if any(v * (1.0 - s.decel_margin) >= v * (1.0 + s.accel_margin) for v in y):
+                raise ValueError(f"{mode}: decel schedule must stay below the accel schedule")
+
+
+def load_lane_config(path: str | Path, table: str = "lane") -> LaneConfig:
+    """Read a ``LaneConfig`` from the ``[table]`` of a TOML file (the whole file if absent)."""
+    data: dict[str, Any] = read_toml(path)
+    section = data.get(table, data) if table else data
+    return load_dataclass(LaneConfig, section, str(path), prefix=table if table in data else "")

@@ -1,0 +1,276 @@
+"""Closed-loop evaluation of the lanes against an engine model, without the bus or the CLI.
+
+The engine is passed in (``lanes`` does not import ``plant``): anything with the
+``plant.engine.EngineModel`` methods ``trim(load_w, ambient, health)`` and
+``step(x, wf_kgps, load_w, ambient, health, dt_s) -> (x, out)``. The loop is deliberately
+small: both lanes, a first-order fuel valve with a slew limit (the plant's default valve),
+first-order sensor lags (DESIGN.md defaults) and an identical reading on both channels unless
+``channel_offsets`` says otherwise.
+
+Example (the numbers in docs/control.md)::
+
+    from plant.engine import Ambient, EngineModel, EngineParams, Health
+    from lanes.evaluation import load_step_response
+    r = load_step_response(EngineModel(EngineParams()), Ambient(), Health(), 1.0, 0.1)
+    print(r.summary())
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from bus.messages import Actuator, Assignment, SensorFrame
+from bus.signals import LANES, SIGNALS
+from lanes.config import LaneConfig
+from lanes.lane import Lane, LaneInputs, LaneOutputs, decel_schedule
+
+SENSOR_LAG_S: dict[str, float] = {"ngg": 0.02, "npt": 0.02, "p3": 0.04, "t3": 0.7,
+                                  "texh": 0.7, "wf": 0.04}
+"""First-order sensor lags [s] (DESIGN.md defaults: speed 0.02, pressure 0.04, TC 0.7)."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ValveModel:
+    """Fuel valve: first-order lag then slew limit, in fractions of full-load fuel flow."""
+
+    tau_s: float = 0.05
+    rate_frac_per_s: float = 4.0
+    wf_max_frac: float = 1.5
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Switch:
+    """At time ``t_s`` the assignment changes: ``active_lane`` and/or ``mode``."""
+
+    t_s: float
+    active_lane: str | None = None
+    mode: str | None = None
+
+
+@dataclass(slots=True)
+class Trace:
+    """Per-frame record of a closed-loop run (true engine values, not sensor readings)."""
+
+    t_s: list[float] = field(default_factory=list)
+    load_w: list[float] = field(default_factory=list)
+    npt_rpm: list[float] = field(default_factory=list)
+    ngg_rpm: list[float] = field(default_factory=list)
+    p3_pa: list[float] = field(default_factory=list)
+    texh_k: list[float] = field(default_factory=list)
+    wf_applied: list[float] = field(default_factory=list)
+    wf_demand: list[float] = field(default_factory=list)  # demand the valve was given
+    wf_cmd: dict[str, list[float]] = field(default_factory=lambda: {n: [] for n in LANES})
+    limiter: list[str] = field(default_factory=list)  # limiter of the applied command
+    active: list[str] = field(default_factory=list)
+    flameout: list[bool] = field(default_factory=list)
+    decel_floor: list[float] = field(default_factory=list)  # decel schedule at true Ngc, P3
+
+
+def closed_loop(
+    model: Any,
+    ambient: Any,
+    health: Any,
+    load_frac: Callable[[float], float],
+    duration_s: float,
+    *,
+    config: LaneConfig | None = None,
+    load0_frac: float | None = None,
+    mode: str = "normal",
+    switches: Sequence[Switch] = (),
+    valve: ValveModel | None = None,
+    channel_offsets: Mapping[str, float] | None = None,
+    rated_power_w: float | None = None,
+) -> Trace:
+    """Run lanes A and B on ``model`` for ``duration_s`` with load ``load_frac(t)`` [pu].
+
+    The engine is trimmed at ``load0_frac`` (default ``load_frac(0)``). The plant applies the
+    command of the assignment's active lane from the previous frame, as in
+    docs/architecture.md. ``channel_offsets`` adds a fraction to every channel-2 reading
+    (e.g. ``{"p3": 0.002}``) so the two lanes do not see identical values.
+    """
+    cfg = config if config is not None else LaneConfig()
+    valve = valve if valve is not None else ValveModel()
+    params = getattr(model, "params", None)
+    rated = rated_power_w if rated_power_w is not None else float(params.rated_power_w)
+    dt = 1.0 / cfg.frame_rate_hz
+    wf_full = cfg.wf_full_load_kgps
+    a_valve = math.exp(-dt / valve.tau_s) if valve.tau_s > 0 else 0.0
+    step_max = valve.rate_frac_per_s * wf_full * dt
+    wf_top = valve.wf_max_frac * wf_full
+    offs = dict(channel_offsets or {})
+    dec_table = decel_schedule(cfg, mode)
+
+    l0 = load_frac(0.0) if load0_frac is None else load0_frac
+    op = model.trim(l0 * rated, ambient, health)
+    x = op.x
+    out = dict(op.outputs)
+    wf = float(op.wf_kgps)
+    meas = {s: float(out[s]) for s in SIGNALS}
+    lanes = {n: Lane(n, cfg) for n in LANES}
+    active, cur_mode, epoch = cfg.default_active, mode, 0
+    pending = sorted(switches, key=lambda s: s.t_s)
+    lane_a = {n: (1.0 - math.exp(-dt / lag)) for n, lag in SENSOR_LAG_S.items()}
+    amb = {"t0": float(ambient.t0_k), "p0": float(ambient.p0_pa)}
+    act = Actuator(k=0, t=0.0, src="plant", wf_demand=wf, wf_applied=wf, lane="", epoch=0,
+                   source="hold")
+    assignment = Assignment(k=0, t=0.0, src="supervisor", epoch=epoch, active_lane=active,
+                            mode=cur_mode, sources={}, kappa={}, channels={})
+    tr = Trace()
+    n_frames = round(duration_s * cfg.frame_rate_hz)
+    demand = wf
+    outs: dict[str, LaneOutputs] = {}
+    for k in range(n_frames + 1):
+        t = k * dt
+        if k > 0:
+            # Plant: apply the previous frame's command of the assigned lane, then advance.
+            demand = min(max(outs[active].command.wf_demand, 0.0), wf_top)
+            target = a_valve * wf + (1.0 - a_valve) * demand
+            wf = min(max(wf + min(max(target - wf, -step_max), step_max), 0.0), wf_top)
+            x, out = model.step(x, wf, load_frac(t) * rated, ambient, health, dt)
+            for s in SIGNALS:
+                meas[s] += lane_a[s] * (float(out[s]) - meas[s])
+            act = Actuator(k=k, t=t, src="plant", wf_demand=demand, wf_applied=wf, lane=active,
+                           epoch=epoch, source="assigned")
+        ch1 = dict(meas, **amb, pe=float(out.get("pe", 0.0)))
+        ch2 = {s: v * (1.0 + offs.get(s, 0.0)) for s, v in ch1.items()}
+        frames = {"A": SensorFrame(k=k, t=t, src="plant", channel=1, values=ch1),
+                  "B": SensorFrame(k=k, t=t, src="plant", channel=2, values=ch2)}
+        outs = {}
+        for n, lane in lanes.items():
+            other = frames["B" if n == "A" else "A"]
+            outs[n] = lane.step(LaneInputs(own=frames[n], other=other, virtual=None,
+                                           assignment=assignment, actuator=act))
+        # Supervisor stand-in: scheduled switches take effect from this frame's decision.
+        while pending and pending[0].t_s <= t + 1e-9:
+            sw = pending.pop(0)
+            active = sw.active_lane or active
+            cur_mode = sw.mode or cur_mode
+            epoch += 1
+            assignment = Assignment(k=k, t=t, src="supervisor", epoch=epoch,
+                                    active_lane=active, mode=cur_mode, sources={}, kappa={},
+                                    channels={})
+        ngc = float(out["ngg"]) * math.sqrt(288.15 / float(ambient.t0_k))
+        tr.t_s.append(t)
+        tr.load_w.append(load_frac(t) * rated)
+        tr.npt_rpm.append(float(out["npt"]))
+        tr.ngg_rpm.append(float(out["ngg"]))
+        tr.p3_pa.append(float(out["p3"]))
+        tr.texh_k.append(float(out["texh"]))
+        tr.wf_applied.append(wf)
+        tr.wf_demand.append(demand)
+        for n in LANES:
+            tr.wf_cmd[n].append(outs[n].command.wf_demand)
+        tr.limiter.append(outs[active].command.limiter)
+        tr.active.append(active)
+        tr.flameout.append(bool(out.get("flameout", False)))
+        tr.decel_floor.append(dec_table(ngc) * float(out["p3"]) * 1e-6)
+    return tr
+
+
+@dataclass(frozen=True, slots=True)
+class StepResponse:
+    """Figures of merit of one block load step, from the true engine values."""
+
+    load_from: float
+    load_to: float
+    mode: str
+    npt_peak_frac: float  # max Npt / rated after the step
+    npt_dip_frac: float  # min Npt / rated after the step
+    recovery_s: float  # step to the last time |Npt/rated - 1| > tolerance (inf if never back)
+    tolerance: float
+    flameout: bool
+    min_decel_margin_frac: float  # min (wf_applied - decel floor) / wf_full after the step
+    limiters: dict[str, float]  # limiter -> seconds in charge after the step
+    trace: Trace
+
+    def summary(self) -> str:
+        lim = ", ".join(f"{k} {v:.2f} s" for k, v in sorted(self.limiters.items()))
+        return (f"{self.mode}: load {self.load_from:.0%} -> {self.load_to:.0%}: "
+                f"Npt peak {100 * self.npt_peak_frac:.2f} %, dip {100 * self.npt_dip_frac:.2f} "
+                f"%, back within {100 * self.tolerance:.0f} % after {self.recovery_s:.2f} s, "
+                f"flame-out {'YES' if self.flameout else 'no'}, "
+                f"min margin over decel {100 * self.min_decel_margin_frac:.2f} % Wf_full; "
+                f"in charge: {lim}")
+
+
+def load_step_response(
+    model: Any,
+    ambient: Any,
+    health: Any,
+    load_from: float,
+    load_to: float,
+    *,
+    config: LaneConfig | None = None,
+    mode: str = "normal",
+    t_step_s: float = 1.0,
+    duration_s: float = 25.0,
+    tolerance: float = 0.01,
+    npt_rated_rpm: float | None = None,
+    rated_power_w: float | None = None,
+) -> StepResponse:
+    """Block load step ``load_from`` -> ``load_to`` [pu of rated] at ``t_step_s``."""
+    cfg = config if config is not None else LaneConfig()
+    params = getattr(model, "params", None)
+    n_rated = npt_rated_rpm if npt_rated_rpm is not None else float(params.npt_rated_rpm)
+
+    def load(t: float) -> float:
+        return load_from if t < t_step_s else load_to
+
+    tr = closed_loop(model, ambient, health, load, duration_s, config=cfg, mode=mode,
+                     rated_power_w=rated_power_w)
+    dt = 1.0 / cfg.frame_rate_hz
+    i0 = next(i for i, t in enumerate(tr.t_s) if t >= t_step_s)
+    npt = [v / n_rated for v in tr.npt_rpm[i0:]]
+    last_out = max((i for i, v in enumerate(npt) if abs(v - 1.0) > tolerance), default=-1)
+    recovery = math.inf if last_out == len(npt) - 1 else (last_out + 1) * dt
+    limiters: dict[str, float] = {}
+    for name in tr.limiter[i0:]:
+        limiters[name] = limiters.get(name, 0.0) + dt
+    margin = min((w - f) / cfg.wf_full_load_kgps
+                 for w, f in zip(tr.wf_applied[i0:], tr.decel_floor[i0:], strict=True))
+    return StepResponse(load_from=load_from, load_to=load_to, mode=mode,
+                        npt_peak_frac=max(npt), npt_dip_frac=min(npt), recovery_s=recovery,
+                        tolerance=tolerance, flameout=any(tr.flameout[i0:]),
+                        min_decel_margin_frac=margin, limiters=limiters, trace=tr)
+
+
+OP_LINE_LOADS: tuple[float, ...] = (0.0, 0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8,
+                                    0.9, 1.0, 1.1, 1.2)
+"""Load fractions at which :func:`operating_line` trims the engine."""
+
+
+@dataclass(frozen=True, slots=True)
+class OperatingLine:
+    """The engine's steady operating line at rated Npt, as the lane's schedules see it."""
+
+    load_frac: tuple[float, ...]
+    ngc_rpm: tuple[float, ...]  # corrected gas-generator speed
+    wf_p3: tuple[float, ...]  # kg/s per MPa
+    lbo_wf_p3: tuple[float, ...]  # Wf/P3 at the lean blow-out fuel-air ratio, kg/s per MPa
+    wf_kgps: tuple[float, ...]
+    ngg_rpm: tuple[float, ...]
+    p3_pa: tuple[float, ...]
+    texh_k: tuple[float, ...]
+
+
+def operating_line(model: Any, ambient: Any, health: Any,
+                   loads: Sequence[float] = OP_LINE_LOADS) -> OperatingLine:
+    """Trim ``model`` at each load fraction; the source of the schedule defaults."""
+    p = model.params
+    cols: dict[str, list[float]] = {k: [] for k in OperatingLine.__slots__}
+    for lf in loads:
+        op = model.trim(lf * p.rated_power_w, ambient, health)
+        o = op.outputs
+        p3 = float(o["p3"])
+        cols["load_frac"].append(float(lf))
+        cols["ngc_rpm"].append(float(o["ngg"]) * math.sqrt(288.15 / float(ambient.t0_k)))
+        cols["wf_p3"].append(float(op.wf_kgps) / p3 * 1e6)
+        cols["lbo_wf_p3"].append(float(p.far_lbo) * float(o["w_air"]) / p3 * 1e6)
+        cols["wf_kgps"].append(float(op.wf_kgps))
+        cols["ngg_rpm"].append(float(o["ngg"]))
+        cols["p3_pa"].append(p3)
+        cols["texh_k"].append(float(o["texh"]))
+    return OperatingLine(**{k: tuple(v) for k, v in cols.items()})

@@ -1,0 +1,441 @@
+"""The controller lane: Npt governor, min/max limiter selection, source selection, tracking.
+
+One class, two instances: lane A reads hardware channel 1, lane B channel 2
+(``bus.signals.LANE_CHANNEL``). ``Lane.step(LaneInputs) -> LaneOutputs`` has no I/O and no
+clock: time comes from the frames, dt from the frame times (or the configured frame rate).
+
+Control law (``docs/control.md`` has the block diagram in words and the numbers):
+
+* every loop is a PI in velocity form sharing one state, the last command ``u``:
+  ``c_j = u + kp_j (e_j - e_j_prev) + ki_j dt e_j``. This is a positional PI whose integrator
+  is back-calculated every frame to ``u - kp_j e_j`` (full tracking): no loop winds up while
+  another is in charge, and taking control back is bumpless;
+* loops: speed governor on Npt (isochronous, droop optional), Ngg max, CDP (P3) max, exhaust
+  temperature max; limiter loops compete only within a band of their limit, so a limiter far
+  from its limit never slows the governor down;
+* schedules: acceleration and deceleration Wf/P3 versus corrected speed
+  Ngg/sqrt(T0/288.15), built from the steady operating line with margins;
+* selection: ``u = min(gov, ngg_max, p3_max, texh_max, accel)``, then ``max(u, decel)`` (the
+  decel schedule, which prevents flame-out, overrides the max limiters), then the absolute
+  ``wf_min``/``wf_max`` clamps. ``LaneCommand.limiter`` names the winner.
+
+A lane whose command is not the one the plant applies (``Actuator.lane`` names another lane,
+or none) tracks the applied demand ``Actuator.wf_demand``: its ``u`` is set to it every frame,
+so whenever it takes over, its first command differs from the previous one by one frame's
+increment only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from bus.messages import (
+    Actuator,
+    Assignment,
+    LaneCommand,
+    LaneStatus,
+    SensorFrame,
+    VirtualEstimate,
+)
+from bus.signals import LANE_CHANNEL, LANES, MODES, SIGNAL_SPECS, SIGNALS, SOURCES
+from lanes.config import T_STD_K, LaneConfig, LaneSettings
+from lanes.schedule import Table
+
+CONTROL_SIGNALS = ("npt", "ngg", "p3", "texh")
+"""Signals the control law uses; each is selected per the assignment with fallback."""
+
+LIMITERS = ("speed", "ngg_max", "p3_max", "texh_max", "accel", "decel", "wf_min", "wf_max",
+            "tracking", "hold")
+"""Values of ``LaneCommand.limiter``: the loop in charge ("tracking" = not applied, following
+the applied demand; "hold" = no valid speed reading yet, holding the last command)."""
+
+_SRC_INDEX = {"own": 0, "other": 1, "virtual": 2}
+_T0_RANGE = (180.0, 340.0)  # K, plausible ambient for the correction; else hold
+_WF_TRACK_MAX = SIGNAL_SPECS["wf"].range_max
+
+
+@dataclass(frozen=True, slots=True)
+class LaneInputs:
+    own: SensorFrame
+    other: SensorFrame | None = None
+    virtual: VirtualEstimate | None = None
+    assignment: Assignment | None = None
+    actuator: Actuator | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class LaneOutputs:
+    command: LaneCommand
+    status: LaneStatus
+
+
+class _Params:
+    """One setting set turned into absolute units for the hot path."""
+
+    __slots__ = ("acc", "dec", "gov_ki", "gov_kp", "ngg_band", "ngg_inv", "ngg_ki", "ngg_kp",
+                 "p3_band", "p3_inv", "p3_ki", "p3_kp", "texh_band", "texh_inv", "texh_ki",
+                 "texh_kp")
+
+    def __init__(self, cfg: LaneConfig, s: LaneSettings) -> None:
+        w = cfg.wf_full_load_kgps
+        self.gov_kp, self.gov_ki = s.gov_kp * w, s.gov_ki * w
+        self.ngg_kp, self.ngg_ki, self.ngg_band = s.ngg_kp * w, s.ngg_ki * w, s.ngg_band
+        self.p3_kp, self.p3_ki, self.p3_band = s.p3_kp * w, s.p3_ki * w, s.p3_band
+        self.texh_kp, self.texh_ki, self.texh_band = s.texh_kp * w, s.texh_ki * w, s.texh_band
+        self.ngg_inv = 1.0 / s.ngg_max_rpm
+        self.p3_inv = 1.0 / s.p3_max_pa
+        self.texh_inv = 1.0 / s.texh_max_k
+        line = Table(cfg.op_line_ngc_rpm, cfg.op_line_wf_p3)
+        floor = cfg.lbo_wf_p3 * (1.0 + cfg.lbo_margin)
+        # Schedules in kg/s per Pa so that limit = table(ngc) * p3 directly.
+        self.acc = line.scaled((1.0 + s.accel_margin) * 1e-6)
+        self.dec = line.scaled(1.0 - s.decel_margin).floored(floor).scaled(1e-6)
+
+
+def accel_schedule(cfg: LaneConfig, mode: str = "normal") -> Table:
+    """Acceleration schedule Wf/P3 [kg/s per MPa] versus corrected Ngg [rpm] of a set."""
+    return _Params(cfg, getattr(cfg, mode)).acc.scaled(1e6)
+
+
+def decel_schedule(cfg: LaneConfig, mode: str = "normal") -> Table:
+    """Deceleration schedule Wf/P3 [kg/s per MPa] versus corrected Ngg [rpm] of a set."""
+    return _Params(cfg, getattr(cfg, mode)).dec.scaled(1e6)
+
+
+class Lane:
+    """One controller lane. ``Lane("A", LaneConfig())`` reads channel 1."""
+
+    def __init__(self, name: str, config: LaneConfig | None = None) -> None:
+        if name not in LANES:
+            raise ValueError(f"lane name must be one of {LANES}, got {name!r}")
+        self.name = name
+        self.channel = LANE_CHANNEL[name]
+        self.config = cfg = config if config is not None else LaneConfig()
+        self._src = f"lane_{name}"
+        self._params = {m: _Params(cfg, getattr(cfg, m)) for m in MODES}
+        self._dt_nom = 1.0 / cfg.frame_rate_hz
+        self._dt_max = 5.0 * self._dt_nom
+        self._npt_ref = cfg.npt_ref_rpm
+        self._npt_inv = 1.0 / cfg.npt_rated_rpm
+        self._droop = cfg.droop
+        self._wf_nl = cfg.wf_no_load_kgps
+        self._wf_span_inv = 1.0 / (cfg.wf_full_load_kgps - cfg.wf_no_load_kgps)
+        self._wf_min, self._wf_max = cfg.wf_min_kgps, cfg.wf_max_kgps
+        self._blend_rate = 1.0 / cfg.mode_blend_s if cfg.mode_blend_s > 0.0 else math.inf
+        self._max_other_age = cfg.max_other_age_frames
+        self._max_virtual_age = cfg.max_virtual_age_frames
+        self._ranges = tuple(
+            (s, SIGNAL_SPECS[s].range_min, SIGNAL_SPECS[s].range_max) for s in CONTROL_SIGNALS
+        )
+        # Assignment state.
+        self._assignment: Any = None
+        self._epoch = 0
+        self._assign_version = 0
+        self._active = cfg.default_active
+        self._mode = "normal"
+        self._assigned: dict[str, str] = dict.fromkeys(SIGNALS, "own")
+        self._chains: tuple[tuple[int, ...], ...] = ()
+        self._set_chains()
+        self.rejected_assignments = 0
+        # Control state.
+        self._p = self._params["normal"]
+        self._blend_from: _Params | None = None
+        self._blend_w = 1.0
+        self._u: float | None = None
+        self._e_gov = 0.0
+        self._e_ngg = self._e_p3 = self._e_texh = math.inf
+        self._good: list[float | None] = [None] * len(CONTROL_SIGNALS)
+        self._good_src: list[str] = ["own"] * len(CONTROL_SIGNALS)
+        self._t0_good = T_STD_K
+        self._t_prev: float | None = None
+        self._k = -1
+        self._heartbeat = 0
+        self._used: tuple[tuple[str, ...], int] = ((), -1)
+        self._npt_was_held = False
+        self._sources: dict[str, str] = {}
+        self._fallbacks: dict[str, str] = {}
+        self.rejected_readings = 0
+
+    # -- assignment ---------------------------------------------------------------------------
+
+    def _set_chains(self) -> None:
+        # Fallback goes down own -> other -> virtual from the assigned source, then hold: the
+        # supervisor moved a signal down the chain because the earlier sources are bad.
+        self._chains = tuple(
+            tuple(range(_SRC_INDEX[self._assigned[s]], 3)) for s in CONTROL_SIGNALS
+        )
+
+    def _take_assignment(self, a: Any) -> None:
+        self._assignment = a
+        try:
+            epoch = a.epoch
+            if isinstance(epoch, bool) or not isinstance(epoch, int) or epoch < self._epoch:
+                self.rejected_assignments += 1
+                return
+            active, mode, sources = a.active_lane, a.mode, a.sources
+        except AttributeError:
+            self.rejected_assignments += 1
+            return
+        ok = True
+        if active in LANES:
+            self._active = active
+        else:
+            ok = False
+        if mode in MODES:
+            if mode != self._mode:
+                self._switch_mode(mode)
+        else:
+            ok = False
+        mine = sources.get(self.name) if isinstance(sources, dict) else None
+        if isinstance(mine, dict):
+            for s in SIGNALS:
+                src = mine.get(s, "own")
+                if src in SOURCES:
+                    self._assigned[s] = src
+                else:
+                    ok = False
+            self._set_chains()
+        elif sources is not None and not isinstance(sources, dict):
+            ok = False
+        self._epoch = epoch
+        self._assign_version += 1
+        if not ok:
+            self.rejected_assignments += 1
+
+    def _switch_mode(self, mode: str) -> None:
+        old = self._p
+        new = self._params[mode]
+        self._mode = mode
+        self._p = new
+        self._blend_from = old
+        self._blend_w = 0.0
+        # Re-express the limiter loops' previous errors against the new limits, so a lower
+        # limit acts through the integral term only: no proportional kick.
+        g, _, p3, tx = self._good
+        if g is not None and self._e_ngg != math.inf:
+            self._e_ngg = 1.0 - g * new.ngg_inv
+        if p3 is not None and self._e_p3 != math.inf:
+            self._e_p3 = 1.0 - p3 * new.p3_inv
+        if tx is not None and self._e_texh != math.inf:
+            self._e_texh = 1.0 - tx * new.texh_inv
+
+    # -- one frame ----------------------------------------------------------------------------
+
+    def step(self, inputs: LaneInputs) -> LaneOutputs:
+        own = inputs.own
+        a = inputs.assignment
+        if a is not None and a is not self._assignment:
+            self._take_assignment(a)
+
+        # Time.
+        try:
+            k, t, t_wall = own.k, own.t, own.t_wall
+            own_vals = own.values
+        except AttributeError:
+            k, t, t_wall, own_vals = self._k + 1, math.nan, 0.0, None
+        if t != t:  # NaN: continue the lane's own time line
+            t = (self._t_prev if self._t_prev is not None else 0.0) + self._dt_nom
+        t_prev = self._t_prev
+        dt = self._dt_nom
+        if t_prev is not None:
+            d = t - t_prev
+            if 0.0 < d <= self._dt_max:
+                dt = d
+            elif d == 0.0:
+                dt = 0.0  # the same frame again: no integration
+        self._t_prev = t
+        self._k = k
+
+        # Sources: own, the other channel (cross-lane link), the virtual estimate.
+        other_vals = virt_vals = None
+        o = inputs.other
+        if o is not None:
+            try:
+                if 0 <= k - o.k <= self._max_other_age:
+                    other_vals = o.values
+            except (AttributeError, TypeError):
+                pass
+        v = inputs.virtual
+        if v is not None:
+            try:
+                if 0 <= k - v.k <= self._max_virtual_age:
+                    virt_vals = v.values
+            except (AttributeError, TypeError):
+                pass
+        tables = (own_vals, other_vals, virt_vals)
+
+        # Per-signal selection with fallback; validated readings only.
+        good = self._good
+        good_src = self._good_src
+        used: list[str] = []
+        chains = self._chains
+        for i, (name, lo, hi) in enumerate(self._ranges):
+            found = False
+            for idx in chains[i]:
+                vals = tables[idx]
+                if vals is None:
+                    continue
+                try:
+                    x = vals.get(name)
+                    if x is not None and lo <= x <= hi:
+                        good[i] = float(x)
+                        good_src[i] = SOURCES[idx]
+                        used.append(SOURCES[idx])
+                        found = True
+                        break
+                except (AttributeError, TypeError, ValueError):
+                    pass
+                self.rejected_readings += 1
+            if not found:
+                used.append("hold")
+        npt, ngg, p3, texh = good
+        npt_h, ngg_h, p3_h, texh_h = (s == "hold" for s in used)
+        t0 = None
+        for vals in (own_vals, other_vals):
+            if vals is not None:
+                try:
+                    x = vals.get("t0")
+                    if x is not None and _T0_RANGE[0] <= x <= _T0_RANGE[1]:
+                        t0 = float(x)
+                        break
+                except (AttributeError, TypeError, ValueError):
+                    pass
+        if t0 is None:
+            t0 = self._t0_good
+        else:
+            self._t0_good = t0
+
+        # Tracking: the applied demand, unless the plant is applying this lane's command.
+        act = inputs.actuator
+        track: float | None = None
+        controlling = True
+        if act is not None:
+            try:
+                wd = act.wf_demand
+                if 0.0 <= wd <= _WF_TRACK_MAX:
+                    track = float(wd)
+                controlling = act.lane == self.name
+            except (AttributeError, TypeError):
+                controlling = True
+
+        u = self._u
+        first = u is None
+        if u is None:  # first frame: start from what the plant applies, else the fuel meter
+            u = track
+            if u is None and own_vals is not None:
+                try:
+                    x = own_vals.get("wf")
+                    if x is not None and 0.0 <= x <= _WF_TRACK_MAX:
+                        u = float(x)
+                except (AttributeError, TypeError, ValueError):
+                    pass
+            if u is None:
+                u = self._wf_min
+            u = min(max(u, self._wf_min), self._wf_max)
+
+        p = self._p
+        limiter = "speed"
+        # Speed governor; a held (unverifiable) speed holds the fuel: fail-fixed.
+        if npt is not None and not npt_h:
+            e = (self._npt_ref - npt) * self._npt_inv
+            if self._droop:
+                e -= self._droop * (u - self._wf_nl) * self._wf_span_inv
+            ep = e if (first or self._npt_was_held) else self._e_gov
+            cmd = u + p.gov_kp * (e - ep) + p.gov_ki * dt * e
+            self._e_gov = e
+        else:
+            cmd = u
+            limiter = "hold"
+        self._npt_was_held = npt_h
+        # Limiter loops (velocity-form PI, active within their band). On a held reading a
+        # loop near its limit only forbids more fuel.
+        if ngg is not None:
+            e = 1.0 - ngg * p.ngg_inv
+            if e <= p.ngg_band:
+                if ngg_h:
+                    c = u
+                else:
+                    ep = self._e_ngg
+                    c = u + (p.ngg_kp * (e - ep) if ep <= p.ngg_band else 0.0) + p.ngg_ki * dt * e
+                if c < cmd:
+                    cmd, limiter = c, "ngg_max"
+            self._e_ngg = e
+        if p3 is not None:
+            e = 1.0 - p3 * p.p3_inv
+            if e <= p.p3_band:
+                if p3_h:
+                    c = u
+                else:
+                    ep = self._e_p3
+                    c = u + (p.p3_kp * (e - ep) if ep <= p.p3_band else 0.0) + p.p3_ki * dt * e
+                if c < cmd:
+                    cmd, limiter = c, "p3_max"
+            self._e_p3 = e
+        if texh is not None:
+            e = 1.0 - texh * p.texh_inv
+            if e <= p.texh_band:
+                if texh_h:
+                    c = u
+                else:
+                    ep = self._e_texh
+                    c = u + (p.texh_kp * (e - ep) if ep <= p.texh_band else 0.0) + (
+                        p.texh_ki * dt * e)
+                if c < cmd:
+                    cmd, limiter = c, "texh_max"
+            self._e_texh = e
+        # Acceleration / deceleration schedules on Wf/P3 versus corrected speed.
+        if ngg is not None and p3 is not None:
+            ngc = ngg * math.sqrt(T_STD_K / t0)
+            acc = p.acc(ngc) * p3
+            dec = p.dec(ngc) * p3
+            bf = self._blend_from
+            if bf is not None:
+                w = self._blend_w + self._blend_rate * dt
+                if w >= 1.0:
+                    self._blend_from = None
+                    self._blend_w = 1.0
+                else:
+                    self._blend_w = w
+                    acc = bf.acc(ngc) * p3 * (1.0 - w) + acc * w
+                    dec = bf.dec(ngc) * p3 * (1.0 - w) + dec * w
+            if acc < cmd:
+                cmd, limiter = acc, "accel"
+            if dec > cmd:
+                cmd, limiter = dec, "decel"
+        if cmd < self._wf_min:
+            cmd, limiter = self._wf_min, "wf_min"
+        elif cmd > self._wf_max:
+            cmd, limiter = self._wf_max, "wf_max"
+        if not controlling:
+            cmd = u if track is None else min(max(track, self._wf_min), self._wf_max)
+            limiter = "tracking"
+        if cmd != cmd:  # unreachable with validated inputs; never publish NaN
+            cmd, limiter = u, "hold"
+        self._u = cmd
+
+        self._heartbeat += 1
+        key = (tuple(used), self._assign_version)
+        if key != self._used:
+            self._used = key
+            used_t = key[0]
+            srcs = dict(self._assigned)
+            fb: dict[str, str] = {}
+            for i, s in enumerate(CONTROL_SIGNALS):
+                srcs[s] = good_src[i] if used_t[i] == "hold" else used_t[i]
+                if used_t[i] != self._assigned[s]:
+                    fb[s] = used_t[i]
+            self._sources, self._fallbacks = srcs, fb
+        role = "active" if self._active == self.name else "standby"
+        src = self._src
+        command = LaneCommand(
+            k=k, t=t, src=src, t_wall=t_wall, lane=self.name, wf_demand=cmd, mode=self._mode,
+            role=role, epoch=self._epoch, limiter=limiter,
+        )
+        status = LaneStatus(
+            k=k, t=t, src=src, t_wall=t_wall, lane=self.name, role=role, mode=self._mode,
+            epoch=self._epoch, sources=self._sources, heartbeat=self._heartbeat,
+            limiter=limiter, fallbacks=self._fallbacks,
+        )
+        return LaneOutputs(command, status)

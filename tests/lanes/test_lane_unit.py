@@ -1,0 +1,286 @@
+"""Lane behaviour on hand-made frames: sources, fallback, validation, roles, heartbeat, epochs."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bus.messages import Actuator, Assignment, SensorFrame, VirtualEstimate
+from bus.signals import SIGNAL_SPECS, SIGNALS
+from lanes import Lane, LaneConfig, LaneInputs, LaneOutputs
+
+CFG = LaneConfig()
+N_REF = CFG.npt_ref_rpm
+WF0 = 0.6 * CFG.wf_full_load_kgps
+
+
+def values(**over: float) -> dict[str, float]:
+    v = {"ngg": 0.9 * CFG.ngg_design_rpm, "npt": N_REF, "p3": 1.2e6, "t3": 650.0,
+         "texh": 700.0, "wf": WF0, "t0": 288.15, "p0": 101325.0, "pe": 8e6}
+    v.update(over)
+    return v
+
+
+def frame(k: int, channel: int = 1, **over: float) -> SensorFrame:
+    return SensorFrame(k=k, t=k / CFG.frame_rate_hz, src="plant", channel=channel,
+                       values=values(**over))
+
+
+def virtual(k: int, **over: float) -> VirtualEstimate:
+    return VirtualEstimate(k=k, t=k / CFG.frame_rate_hz, src="virtual_sensor",
+                           values=values(**over), health={}, indices={}, kappa={},
+                           status="tuning")
+
+
+def actuator(k: int, lane: str = "A", wf: float = WF0) -> Actuator:
+    return Actuator(k=k, t=k / CFG.frame_rate_hz, src="plant", wf_demand=wf, wf_applied=wf,
+                    lane=lane, epoch=0, source="assigned")
+
+
+def make_assignment(epoch: int, active: str = "A", mode: str = "normal",
+               sources: dict[str, dict[str, str]] | None = None) -> Assignment:
+    return Assignment(k=0, t=0.0, src="supervisor", epoch=epoch, active_lane=active, mode=mode,
+                      sources=sources or {}, kappa={}, channels={})
+
+
+def run(
+    lane: Lane,
+    n: int,
+    k0: int = 0,
+    *,
+    own_fn: Callable[[int], SensorFrame] = frame,
+    other_fn: Callable[[int], SensorFrame | None] = lambda k: None,
+    virtual_fn: Callable[[int], VirtualEstimate | None] = lambda k: None,
+    act_fn: Callable[[int], Actuator | None] = actuator,
+    assignment: Assignment | None = None,
+) -> LaneOutputs:
+    """Step ``lane`` over frames k0 .. k0+n-1 and return the last outputs."""
+    out = None
+    for k in range(k0, k0 + n):
+        out = lane.step(LaneInputs(own=own_fn(k), other=other_fn(k), virtual=virtual_fn(k),
+                                   assignment=assignment, actuator=act_fn(k)))
+    assert out is not None
+    return out
+
+
+def test_lane_names_and_channels() -> None:
+    assert Lane("A").channel == 1 and Lane("B").channel == 2
+    with pytest.raises(ValueError):
+        Lane("C")
+
+
+def test_steady_inputs_hold_fuel_and_report_speed_loop() -> None:
+    lane = Lane("A")
+    out = run(lane, 50)
+    assert out.command.limiter == "speed"
+    assert out.command.wf_demand == pytest.approx(WF0, rel=1e-9)
+    assert out.status.heartbeat == 50
+    assert out.status.sources == dict.fromkeys(SIGNALS, "own")
+    assert out.status.fallbacks == {}
+
+
+def test_governor_direction_underspeed_adds_fuel_overspeed_removes() -> None:
+    slow = run(Lane("A"), 20, own_fn=lambda k: frame(k, npt=0.99 * N_REF))
+    fast = run(Lane("A"), 20, own_fn=lambda k: frame(k, npt=1.01 * N_REF))
+    assert slow.command.wf_demand > WF0 > fast.command.wf_demand
+
+
+def test_heartbeat_increments_and_epoch_follows_latest_assignment() -> None:
+    lane = Lane("B")
+    beats = []
+    for k, ep in enumerate((0, 0, 3, 3, 2, 5)):  # 2 after 3 is an old assignment: ignored
+        out = lane.step(LaneInputs(own=frame(k, 2), assignment=make_assignment(ep, active="A"),
+                                   actuator=actuator(k)))
+        beats.append(out.status.heartbeat)
+        assert out.command.epoch == out.status.epoch
+    assert beats == [1, 2, 3, 4, 5, 6]
+    assert out.command.epoch == 5
+    assert lane.rejected_assignments == 1
+    assert out.command.role == "standby"
+
+
+def test_assignment_selects_other_channel_and_virtual_per_signal() -> None:
+    lane = Lane("A")
+    a = make_assignment(1, sources={"A": {"npt": "other", "p3": "virtual"}})
+    out = run(lane, 3, assignment=a, other_fn=lambda k: frame(k, 2),
+              virtual_fn=lambda k: virtual(k - 1))
+    assert out.status.sources["npt"] == "other"
+    assert out.status.sources["p3"] == "virtual"
+    assert out.status.sources["ngg"] == "own"
+    assert out.status.fallbacks == {}
+
+
+def test_selected_source_value_is_the_one_used() -> None:
+    # Own channel reads overspeed, the other channel reads rated: on "other" the lane must hold
+    # fuel; on "own" it must cut it.
+    def own(k: int) -> SensorFrame:
+        return frame(k, npt=1.02 * N_REF)
+
+    use_other = run(Lane("A"), 20, own_fn=own, other_fn=lambda k: frame(k, 2),
+                    assignment=make_assignment(1, sources={"A": {"npt": "other"}}))
+    use_own = run(Lane("A"), 20, own_fn=own, other_fn=lambda k: frame(k, 2))
+    assert use_other.command.wf_demand == pytest.approx(WF0, rel=1e-9)
+    assert use_own.command.wf_demand < WF0
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, -5.0, 1e9, None, "fast"])
+def test_bad_own_reading_falls_back_to_other_channel(bad: object) -> None:
+    lane = Lane("A")
+    run(lane, 5)
+    vals = values()
+    if bad is None:
+        del vals["npt"]
+    else:
+        vals["npt"] = bad  # type: ignore[assignment]
+    own = SensorFrame(k=5, t=0.05, src="plant", channel=1, values=vals)
+    out = lane.step(LaneInputs(own=own, other=frame(5, 2, npt=0.99 * N_REF),
+                               actuator=actuator(5)))
+    assert out.status.sources["npt"] == "other"
+    assert out.status.fallbacks == {"npt": "other"}
+    assert out.command.wf_demand > WF0  # the other channel's underspeed is acted on
+    assert math.isfinite(out.command.wf_demand)
+
+
+def test_fallback_chain_other_then_virtual_then_hold() -> None:
+    lane = Lane("A")
+    run(lane, 5, own_fn=lambda k: frame(k, npt=1.0 * N_REF))
+    nan_own = frame(5, npt=math.nan)
+    out = lane.step(LaneInputs(own=nan_own, other=frame(5, 2, npt=math.inf),
+                               virtual=virtual(4), actuator=actuator(5)))
+    assert out.status.fallbacks == {"npt": "virtual"}
+    # Nothing valid any more: hold the last good value, and hold the fuel (fail-fixed).
+    wf_before = out.command.wf_demand
+    for k in range(6, 200):
+        out = lane.step(LaneInputs(own=frame(k, npt=math.nan), other=None, virtual=None,
+                                   actuator=actuator(k, wf=wf_before)))
+    assert out.status.fallbacks == {"npt": "hold"}
+    assert out.status.sources["npt"] == "virtual"  # where the held value came from
+    assert out.command.limiter == "hold"
+    assert out.command.wf_demand == pytest.approx(wf_before, rel=1e-12)
+    # The reading comes back: normal control resumes, no jump.
+    out = lane.step(LaneInputs(own=frame(200), actuator=actuator(200, wf=wf_before)))
+    assert out.status.fallbacks == {}
+    assert abs(out.command.wf_demand - wf_before) < 1e-3 * CFG.wf_full_load_kgps
+
+
+def test_assigned_virtual_does_not_fall_back_to_hardware() -> None:
+    # The supervisor moved npt to virtual because both channels are bad: if the virtual
+    # estimate disappears the lane holds rather than trusting a channel it was told to drop.
+    lane = Lane("A")
+    a = make_assignment(1, sources={"A": {"npt": "virtual"}})
+    run(lane, 5, assignment=a, virtual_fn=lambda k: virtual(k - 1))
+    out = lane.step(LaneInputs(own=frame(5, npt=0.5 * N_REF), other=frame(5, 2),
+                               virtual=None, assignment=a, actuator=actuator(5)))
+    assert out.status.fallbacks == {"npt": "hold"}
+    assert out.command.limiter == "hold"
+
+
+def test_stale_other_and_virtual_frames_are_not_used() -> None:
+    lane = Lane("A")
+    a = make_assignment(1, sources={"A": {"npt": "other", "ngg": "virtual"}})
+    out = run(lane, 3, k0=100, assignment=a, other_fn=lambda k: frame(k - 10, 2),
+              virtual_fn=lambda k: virtual(k - 10))
+    assert out.status.fallbacks == {"npt": "hold", "ngg": "hold"}
+
+
+def test_nan_burst_does_not_poison_the_integrator() -> None:
+    clean, dirty = Lane("A"), Lane("A")
+    for k in range(300):
+        bad = 100 <= k < 150
+        o = frame(k, npt=0.995 * N_REF)
+        d = frame(k, npt=math.nan if bad else 0.995 * N_REF, p3=math.inf if bad else 1.2e6)
+        a = actuator(k, lane="A")
+        oc = clean.step(LaneInputs(own=o, actuator=a))
+        od = dirty.step(LaneInputs(own=d, actuator=a))
+        assert math.isfinite(od.command.wf_demand)
+    # The dirty lane held during the burst, so it is behind by at most the burst's integral;
+    # it never ran away and it converges to the same trajectory shape.
+    assert abs(od.command.wf_demand - oc.command.wf_demand) < 0.1 * CFG.wf_full_load_kgps
+    assert od.status.fallbacks == {}
+
+
+def test_out_of_range_reading_is_rejected_and_counted() -> None:
+    lane = Lane("A")
+    run(lane, 3)
+    before = lane.rejected_readings
+    hi = SIGNAL_SPECS["npt"].range_max
+    out = lane.step(LaneInputs(own=frame(3, npt=hi * 1.5), actuator=actuator(3)))
+    assert lane.rejected_readings > before
+    assert out.status.fallbacks == {"npt": "hold"}
+
+
+def test_standby_tracks_applied_demand() -> None:
+    lane = Lane("B")
+    a = make_assignment(1, active="A")
+    wf_applied = 0.7 * CFG.wf_full_load_kgps
+    out = run(lane, 30, assignment=a, own_fn=lambda k: frame(k, 2, npt=0.97 * N_REF),
+              act_fn=lambda k: actuator(k, lane="A", wf=wf_applied))
+    assert out.command.role == "standby"
+    assert out.command.limiter == "tracking"
+    assert out.command.wf_demand == pytest.approx(wf_applied)
+
+
+def test_lane_whose_command_is_applied_controls_even_if_assigned_standby() -> None:
+    # The plant fell back to this lane's command (the assigned lane went silent).
+    lane = Lane("B")
+    out = run(lane, 30, assignment=make_assignment(1, active="A"),
+              own_fn=lambda k: frame(k, 2, npt=0.98 * N_REF),
+              act_fn=lambda k: actuator(k, lane="B"))
+    assert out.command.role == "standby"
+    assert out.command.limiter != "tracking"
+    assert out.command.wf_demand > WF0
+
+
+def test_mode_follows_assignment() -> None:
+    lane = Lane("A")
+    out = run(lane, 3, assignment=make_assignment(2, mode="conservative"))
+    assert out.command.mode == out.status.mode == "conservative"
+
+
+def test_invalid_assignment_fields_are_ignored() -> None:
+    lane = Lane("A")
+    bad = make_assignment(4, active="Z", mode="reckless", sources={"A": {"npt": "psychic"}})
+    out = run(lane, 3, assignment=bad)
+    assert out.command.role == "active" and out.command.mode == "normal"
+    assert out.status.sources["npt"] == "own"
+    assert lane.rejected_assignments >= 1
+
+
+def test_frame_zero_starts_from_applied_fuel() -> None:
+    lane = Lane("A")
+    act0 = Actuator(k=0, t=0.0, src="plant", wf_demand=0.5, wf_applied=0.5, lane="",
+                    epoch=0, source="hold")
+    out = lane.step(LaneInputs(own=frame(0), actuator=act0))
+    assert out.command.wf_demand == pytest.approx(0.5)
+
+
+_reading = st.one_of(st.none(), st.floats(allow_nan=True, allow_infinity=True),
+                     st.sampled_from([0.0, -1.0, 1e12]))
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.dictionaries(st.sampled_from([*SIGNALS, "t0"]), _reading), min_size=1,
+                max_size=30),
+       st.one_of(st.none(), st.floats(allow_nan=True, allow_infinity=True)))
+def test_command_always_finite_and_in_range(frames: list[dict], wf_act: float | None) -> None:
+    lane = Lane("A")
+    for k, over in enumerate(frames):
+        vals = values()
+        for s, v in over.items():
+            if v is None:
+                vals.pop(s, None)
+            else:
+                vals[s] = v
+        own = SensorFrame(k=k, t=k * 0.01, src="plant", channel=1, values=vals)
+        act = None if wf_act is None else Actuator(
+            k=k, t=k * 0.01, src="plant", wf_demand=wf_act, wf_applied=0.0,
+            lane="A" if k % 3 else "B", epoch=0, source="assigned")
+        out = lane.step(LaneInputs(own=own, other=own, virtual=None, actuator=act))
+        wf = out.command.wf_demand
+        assert math.isfinite(wf)
+        assert CFG.wf_min_kgps <= wf <= CFG.wf_max_kgps
+        assert set(out.status.sources.values()) <= {"own", "other", "virtual"}
