@@ -83,6 +83,8 @@ class LaneStatus(Envelope):
     sources: dict[str, str]  # signal -> "own" | "other" | "virtual"
     heartbeat: int  # increments every frame the lane computes
     limiter: str
+    fallbacks: dict[str, str] = field(default_factory=dict)  # signal -> "other" | "virtual" |
+    # "hold" for signals not on their assigned source (missing/invalid reading); empty = none
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
