@@ -1,0 +1,493 @@
+"""Run one node's ``step()`` over zenoh: subscriptions in, publications out, in one loop.
+
+Public API (stable; ``duallane node`` and the launcher use it)::
+
+    from bus.runner import run_node, NodeBinding, RunnerConfig, NodeReport
+    report = run_node("lane_A", scenario_path="scenarios/no_fault.toml", mode="lockstep",
+                      session=session, keys=Keys(prefix), stop=threading.Event(),
+                      binding=NodeBinding(node, LaneInputs))
+    report.as_dict()   # JSON-ready: frames, timeouts, late frames, step times, rejects, ...
+
+``binding`` pairs the node object (``step(inputs) -> outputs``, docs/architecture.md) with
+the constructor of its inputs dataclass; ``deploy.node.build_binding`` builds it from a
+scenario the way the in-process rig does. ``scenario_path`` gives the run's length and frame
+rate (``duration_s``, ``frame_rate_hz``) unless ``frames``/``frame_rate_hz`` are passed.
+
+How it works:
+
+- Zenoh callbacks only enqueue ``(key, bytes)`` on a bounded :class:`queue.Queue` (a full
+  queue counts an ``overflow`` reject); the loop decodes (:func:`bus.codec.decode`, against
+  the key's origin), filters order (:class:`bus.codec.Freshness`), counts every rejection
+  (:class:`bus.codec.RejectCounter`) and never lets bad input reach the node.
+- Start: subscribers, then publishers, then the liveliness token ``alive/<node>``. The plant
+  waits until every other node of the run (``nodes``) and ``wait_for`` show a token, so no
+  frame is published before its readers exist.
+- ``lockstep``: each node waits, with ``RunnerConfig.lockstep_timeout_s``, for exactly the
+  inputs of :mod:`bus.adapters` (frame order of docs/architecture.md). A node whose token
+  is gone is not waited for. ``realtime``: the plant paces frame k at ``t0 + k/rate`` on the
+  monotonic clock and counts late frames (outputs published after the frame's period
+  ended); the others step on their trigger, wait ``gather_frac`` of a frame for the rest
+  and use the newest of everything (skipping to the newest frame when behind).
+- Stop: after the last frame, on ``stop`` (SIGINT/SIGTERM), or when the plant's token goes
+  away. The node publishes a ``node_report`` event (its counters) on ``supervisor/event``,
+  then undeclares the token, publishers and subscribers. The session belongs to the caller,
+  who closes it (``deploy.node`` does).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import queue
+import threading
+import time
+import traceback
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Final, Literal
+
+import zenoh
+
+from bus.adapters import Store, Wiring, missing, wiring
+from bus.codec import ENCODING, Freshness, RejectCounter, Rejected, decode, encode
+from bus.config import read_toml
+from bus.errors import ConfigError
+from bus.keys import Keys, KeySpec
+from bus.messages import Envelope, Event
+from bus.signals import NODES
+
+Mode = Literal["lockstep", "realtime"]
+MODES: Final = ("lockstep", "realtime")
+DRIVER: Final = "plant"
+_ALIVE: Final = "\0alive"  # inbox tag of liveliness changes (never a key)
+
+CONTROL_KEYS_PRIORITY: Final = zenoh.Priority.DATA_HIGH
+
+
+@dataclass(frozen=True, slots=True)
+class RunnerConfig:
+    """Timing of the node loop. Defaults suit one machine at 100 Hz."""
+
+    lockstep_timeout_s: float = 2.0
+    """Longest wait for one frame's inputs in lockstep; then the node steps with what it has."""
+    startup_timeout_s: float = 30.0
+    """How long the plant waits for the other nodes' tokens (and they for the plant's)."""
+    gather_frac: float = 0.5
+    """Realtime: fraction of a frame a node waits for the rest of its inputs after its trigger."""
+    queue_size: int = 20_000
+    """Inbox bound; arrivals beyond it are dropped and counted (``overflow``)."""
+    linger_s: float = 0.2
+    """After the last publication, time left for it to leave before undeclaring."""
+    history_frames: int = 32
+    """Frames kept per key for lockstep matching."""
+    max_requests: int = 64
+    """Pending inject requests kept between two steps; more are counted ``overflow``."""
+
+    def __post_init__(self) -> None:
+        for name in ("lockstep_timeout_s", "startup_timeout_s", "linger_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v}")
+        if not 0.0 <= self.gather_frac <= 1.0:
+            raise ValueError(f"gather_frac must be in [0, 1], got {self.gather_frac}")
+        if self.queue_size < 1 or self.history_frames < 2 or self.max_requests < 1:
+            raise ValueError("queue_size, history_frames and max_requests must be positive")
+
+
+@dataclass(frozen=True, slots=True)
+class NodeBinding:
+    """A node object and the constructor of its inputs (``make_inputs(**kwargs)``)."""
+
+    node: Any
+    make_inputs: Callable[..., Any]
+
+
+@dataclass
+class NodeReport:
+    """What one node did; the launcher writes it into ``summary.json``."""
+
+    node: str
+    mode: str
+    frames_total: int
+    frames_stepped: int = 0
+    first_frame: int | None = None
+    last_frame: int | None = None
+    timeouts: int = 0  # lockstep frames stepped without all their inputs
+    skipped: int = 0  # realtime frames passed over to catch up
+    late_frames: int = 0  # plant, realtime: outputs published after the frame's period
+    max_lateness_ms: float = 0.0
+    step_us: dict[str, float] = field(default_factory=dict)
+    rejects: dict[str, Any] = field(default_factory=dict)
+    step_errors: int = 0
+    first_error: str = ""
+    missing_peers: list[str] = field(default_factory=list)
+    stopped_by: str = ""  # "end", "stop", "plant_gone", "no_plant"
+    wall_s: float = 0.0
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def scenario_timing(path: str | Path) -> tuple[int, float]:
+    """``(frames, frame_rate_hz)`` of a scenario file: frame 0 plus ``duration_s * rate``."""
+    table = read_toml(path)
+    rate = table.get("frame_rate_hz", 100.0)
+    dur = table.get("duration_s")
+    if isinstance(rate, bool) or not isinstance(rate, int | float) or not rate > 0:
+        raise ConfigError(str(path), "frame_rate_hz", "a number > 0", rate)
+    if isinstance(dur, bool) or not isinstance(dur, int | float) or not dur > 0:
+        raise ConfigError(str(path), "duration_s", "a duration > 0 s", dur)
+    if not (math.isfinite(rate) and math.isfinite(dur)):
+        raise ConfigError(str(path), "duration_s", "finite numbers", dur)
+    return round(dur * rate) + 1, float(rate)
+
+
+def _stats_us(samples: Sequence[float]) -> dict[str, float]:
+    if not samples:
+        return {}
+    s = sorted(samples)
+    n = len(s)
+
+    def q(p: float) -> float:
+        return round(s[min(n - 1, int(p * n))] * 1e6, 1)
+
+    return {
+        "mean": round(sum(s) / n * 1e6, 1),
+        "p50": q(0.5),
+        "p99": q(0.99),
+        "max": round(s[-1] * 1e6, 1),
+    }
+
+
+class _Runner:
+    def __init__(
+        self,
+        name: str,
+        mode: Mode,
+        session: zenoh.Session,
+        keys: Keys,
+        stop: threading.Event,
+        binding: NodeBinding,
+        nodes: Iterable[str],
+        frames: int,
+        rate_hz: float,
+        config: RunnerConfig,
+        wait_for: Sequence[str],
+        clock: Callable[[], float],
+    ) -> None:
+        self.name, self.mode, self.session, self.keys = name, mode, session, keys
+        self.stop, self.binding, self.config, self.clock = stop, binding, config, clock
+        self.lockstep = mode == "lockstep"
+        self.frames, self.dt = frames, 1.0 / rate_hz
+        self.nodes = tuple(dict.fromkeys(nodes))
+        self.wait_for = tuple(wait_for)
+        self.wiring: Wiring = wiring(name, keys)
+        self.specs: dict[str, KeySpec] = {s.key: s for s in keys.catalog()}
+        self.store = Store(config.history_frames)
+        self.fresh = Freshness()
+        self.rejects = RejectCounter()
+        self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue(config.queue_size)
+        self.requests: list[Envelope] = []
+        self.alive: set[str] = set()
+        self.plant_seen = False
+        self.plant_gone = False
+        self.report = NodeReport(node=name, mode=mode, frames_total=frames)
+        self.step_times: list[float] = []
+        self._entities: list[Any] = []
+        self._pubs: dict[str, Any] = {}
+        self._token: Any = None
+
+    # -- zenoh side (callbacks only enqueue) ----------------------------------------------
+
+    def _data_cb(self, key: str) -> Callable[[zenoh.Sample], None]:
+        inbox, rejects = self.inbox, self.rejects
+
+        def cb(sample: zenoh.Sample) -> None:
+            try:
+                inbox.put_nowait((key, sample.payload.to_bytes()))
+            except queue.Full:
+                rejects.count("overflow", key)
+            except Exception:  # a callback must never raise into zenoh
+                rejects.count("malformed", key)
+
+        return cb
+
+    def _alive_cb(self, sample: zenoh.Sample) -> None:
+        try:
+            node = str(sample.key_expr).rsplit("/", 1)[-1]
+            self.inbox.put_nowait((_ALIVE, (node, sample.kind == zenoh.SampleKind.PUT)))
+        except Exception:
+            self.rejects.count("overflow", self.keys.alive("*"))
+
+    def open(self) -> None:
+        w = self.wiring
+        for key in dict.fromkeys((*w.subscriptions, *w.request_keys)):
+            self._entities.append(self.session.declare_subscriber(key, self._data_cb(key)))
+        self._entities.append(
+            self.session.liveliness().declare_subscriber(
+                self.keys.alive("*"), self._alive_cb, history=True
+            )
+        )
+        control = {
+            self.keys.sensors(1),
+            self.keys.sensors(2),
+            self.keys.actuator,
+            self.keys.assignment,
+            *(self.keys.lane_command(x) for x in "AB"),
+        }
+        for key in dict.fromkeys([*(p.key for p in w.outputs), self.keys.event]):
+            self._pubs[key] = self.session.declare_publisher(
+                key,
+                encoding=zenoh.Encoding(ENCODING),
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                priority=CONTROL_KEYS_PRIORITY if key in control else zenoh.Priority.DATA,
+                express=key in control,
+            )
+        self._token = self.session.liveliness().declare_token(self.keys.alive(self.name))
+
+    def close(self) -> None:
+        for obj in (self._token, *self._pubs.values(), *self._entities):
+            if obj is None:
+                continue
+            with contextlib.suppress(Exception):  # already gone with a closed session
+                obj.undeclare()
+        self._token, self._pubs, self._entities = None, {}, []
+
+    # -- inbox processing ----------------------------------------------------------------
+
+    def _admit(self, key: str, payload: bytes) -> None:
+        spec = self.specs.get(key)
+        if spec is None:
+            return
+        try:
+            msg = decode(payload, spec.msg_type, spec.origin)
+            if key in self.wiring.request_keys:
+                if len(self.requests) >= self.config.max_requests:
+                    raise Rejected("overflow", "too many pending requests")
+                self.requests.append(msg)
+                return
+            if msg.k >= self.frames:
+                raise Rejected("out_of_range", f"frame {msg.k} beyond the run's {self.frames}")
+            self.fresh.admit(key, msg)
+        except Rejected as r:
+            self.rejects.count(r.reason, key)
+            return
+        self.store.add(key, msg)
+
+    def _handle(self, item: tuple[str, Any]) -> None:
+        tag, data = item
+        if tag == _ALIVE:
+            node, up = data
+            if up:
+                self.alive.add(node)
+                self.plant_seen |= node == DRIVER
+            else:
+                self.alive.discard(node)
+                self.plant_gone |= node == DRIVER and self.plant_seen
+        else:
+            self._admit(tag, data)
+
+    def pump(self, timeout: float) -> None:
+        """Process arrivals: block up to ``timeout`` for the first, then drain."""
+        try:
+            item = (
+                self.inbox.get(timeout=max(0.0, timeout))
+                if timeout > 0
+                else self.inbox.get_nowait()
+            )
+        except queue.Empty:
+            return
+        self._handle(item)
+        while True:
+            try:
+                item = self.inbox.get_nowait()
+            except queue.Empty:
+                return
+            self._handle(item)
+
+    def wait_until(self, done: Callable[[], bool], deadline: float) -> bool:
+        while not done():
+            now = self.clock()
+            if now >= deadline or self.stop.is_set():
+                return done()
+            self.pump(min(deadline - now, 0.05))
+        return True
+
+    def present(self) -> set[str]:
+        return {n for n in self.nodes if n == self.name or n in self.alive}
+
+    # -- one step ------------------------------------------------------------------------
+
+    def step(self, k: int) -> None:
+        kwargs = self.wiring.assemble(self.store, k, self.lockstep, self.requests)
+        self.requests = []
+        t_start = time.perf_counter()
+        try:
+            outputs = self.binding.node.step(self.binding.make_inputs(**kwargs))
+            pubs = [(key, encode(msg)) for key, msg in self.wiring.publications(outputs)]
+        except Exception as exc:  # a node bug must not take the rig's transport down
+            self.report.step_errors += 1
+            if not self.report.first_error:
+                self.report.first_error = (
+                    f"frame {k}: "
+                    + "".join(traceback.format_exception_only(type(exc), exc)).strip()
+                )
+            return
+        finally:
+            self.step_times.append(time.perf_counter() - t_start)
+        for key, payload in pubs:
+            self._pubs[key].put(payload)
+        r = self.report
+        r.frames_stepped += 1
+        r.first_frame = k if r.first_frame is None else r.first_frame
+        r.last_frame = k
+
+    # -- loops ---------------------------------------------------------------------------
+
+    def run_plant(self) -> None:
+        cfg = self.config
+        wanted = [n for n in self.nodes if n != self.name] + list(self.wait_for)
+        self.wait_until(
+            lambda: all(n in self.alive for n in wanted), self.clock() + cfg.startup_timeout_s
+        )
+        self.report.missing_peers = [n for n in wanted if n not in self.alive]
+        t0 = self.clock()
+        for k in range(self.frames):
+            if self.stop.is_set():
+                self.report.stopped_by = "stop"
+                return
+            if self.lockstep:
+                self._wait_inputs(k, cfg.lockstep_timeout_s, count=True)
+            else:
+                deadline = t0 + k * self.dt
+                while (now := self.clock()) < deadline and not self.stop.is_set():
+                    self.pump(deadline - now)
+            self.pump(0.0)
+            self.step(k)
+            if not self.lockstep:
+                lateness = self.clock() - (t0 + k * self.dt)
+                if lateness > self.dt:
+                    self.report.late_frames += 1
+                self.report.max_lateness_ms = max(
+                    self.report.max_lateness_ms, round(lateness * 1e3, 3)
+                )
+        if self.lockstep:  # let the last frame's replies arrive before leaving
+            self._wait_inputs(self.frames, cfg.lockstep_timeout_s, count=False)
+        self.report.stopped_by = "end"
+
+    def _wait_inputs(self, k: int, timeout_s: float, count: bool) -> None:
+        def complete() -> bool:
+            return not missing(self.store, self.wiring.needs(k, self.present()))
+
+        if not self.wait_until(complete, self.clock() + timeout_s) and count:
+            self.report.timeouts += 1
+
+    def run_follower(self) -> None:
+        cfg = self.config
+        if not self.wait_until(lambda: self.plant_seen, self.clock() + cfg.startup_timeout_s):
+            self.report.stopped_by = "stop" if self.stop.is_set() else "no_plant"
+            return
+        trigger = self.wiring.trigger
+        assert trigger is not None
+        last = -1
+        while True:
+            if self.stop.is_set():
+                self.report.stopped_by = "stop"
+                return
+            pending = [f for f in self.store.frames(trigger) if f > last]
+            if not pending:
+                if self.plant_gone:
+                    self.pump(0.0)
+                    if not [f for f in self.store.frames(trigger) if f > last]:
+                        self.report.stopped_by = "plant_gone"
+                        return
+                    continue
+                self.pump(0.05)
+                continue
+            k = min(pending) if self.lockstep else max(pending)
+            if not self.lockstep and last >= 0:
+                self.report.skipped += max(0, k - last - 1)
+            wait = cfg.lockstep_timeout_s if self.lockstep else cfg.gather_frac * self.dt
+            self._wait_inputs(k, wait, count=self.lockstep)
+            self.step(k)
+            last = k
+            if k >= self.frames - 1:
+                self.report.stopped_by = "end"
+                return
+
+    def publish_report(self) -> None:
+        r = self.report
+        k = r.last_frame if r.last_frame is not None else 0
+        detail = {key: value for key, value in r.as_dict().items() if key != "node"}
+        ev = Event(
+            k=k, t=k * self.dt, src=self.name, t_wall=time.time(), kind="node_report", detail=detail
+        )
+        with contextlib.suppress(Exception):  # reporting must not fail the shutdown
+            self._pubs[self.keys.event].put(encode(ev))
+
+
+def run_node(
+    name: str,
+    *,
+    scenario_path: str | Path | None,
+    mode: Mode | str,
+    session: zenoh.Session,
+    keys: Keys,
+    stop: threading.Event,
+    binding: NodeBinding,
+    nodes: Iterable[str] = NODES,
+    frames: int | None = None,
+    frame_rate_hz: float | None = None,
+    config: RunnerConfig | None = None,
+    wait_for: Sequence[str] = (),
+    clock: Callable[[], float] = time.monotonic,
+) -> NodeReport:
+    """Run node ``name`` until the run ends, ``stop`` is set or the plant goes away.
+
+    ``nodes``: the node ids in this run (lockstep waits only for them; the plant waits for
+    their tokens before frame 0). ``wait_for``: more liveliness names the plant waits for
+    (e.g. a recorder's ``alive/recorder``). Returns the :class:`NodeReport`; never raises
+    for bad bus input.
+    """
+    if name not in NODES:
+        raise ValueError(f"unknown node {name!r}; expected one of {', '.join(NODES)}")
+    if mode not in MODES:
+        raise ValueError(f"unknown mode {mode!r}; expected one of {', '.join(MODES)}")
+    if frames is None or frame_rate_hz is None:
+        if scenario_path is None:
+            raise ValueError("give scenario_path, or both frames and frame_rate_hz")
+        f, r = scenario_timing(scenario_path)
+        frames = f if frames is None else frames
+        frame_rate_hz = r if frame_rate_hz is None else frame_rate_hz
+    runner = _Runner(
+        name,
+        mode,
+        session,
+        keys,
+        stop,
+        binding,
+        nodes,
+        frames,
+        frame_rate_hz,
+        config or RunnerConfig(),
+        wait_for,
+        clock,
+    )  # type: ignore[arg-type]
+    t0 = time.monotonic()
+    runner.open()
+    try:
+        if name == DRIVER:
+            runner.run_plant()
+        else:
+            runner.run_follower()
+        time.sleep(runner.config.linger_s)
+    finally:
+        rep = runner.report
+        rep.step_us = _stats_us(runner.step_times)
+        rep.rejects = runner.rejects.as_dict()
+        rep.wall_s = round(time.monotonic() - t0, 3)
+        runner.publish_report()
+        time.sleep(min(runner.config.linger_s, 0.05))
+        runner.close()
+    return rep
