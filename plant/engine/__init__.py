@@ -1,0 +1,19 @@
+"""Component-based twin-shaft gas-turbine model, shared by the plant and the virtual sensor.
+
+See docs/engine.md for the structure, equations, design point and operating line.
+"""
+
+from plant.engine.model import OUTPUT_KEYS, STATE_NAMES, EngineModel, Sizing, TrimError
+from plant.engine.params import Ambient, EngineParams, Health, OperatingPoint
+
+__all__ = [
+    "OUTPUT_KEYS",
+    "STATE_NAMES",
+    "Ambient",
+    "EngineModel",
+    "EngineParams",
+    "Health",
+    "OperatingPoint",
+    "Sizing",
+    "TrimError",
+]
