@@ -23,7 +23,8 @@ get the same chain from the ``lane_fault`` event on.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 from bus.messages import Actuator, Assignment, Diagnosis, Event, Truth
@@ -47,52 +48,121 @@ def _same_fault(a: dict[str, Any], b: dict[str, Any]) -> bool:
     return all(str(a.get(k)) == str(b.get(k)) for k in keys)
 
 
+@dataclass(frozen=True, slots=True)
+class _Diag:
+    k: int
+    r_cc: dict[str, float]
+    r_a: dict[str, tuple[float, float]]
+
+
+@dataclass(frozen=True, slots=True)
+class _Assign:
+    k: int
+    epoch: int
+    active_lane: str
+    mode: str
+
+
+@dataclass(frozen=True, slots=True)
+class _Act:
+    k: int
+    epoch: int
+    lane: str
+    t_wall: float
+
+
+@dataclass(frozen=True, slots=True)
+class _Ev:
+    k: int
+    t_wall: float
+    src: str
+    kind: str
+    detail: dict[str, Any]
+
+
 def fault_timing(stream: Iterable[tuple[str, Any]], critical_time_s: float | None = None,
                  frame_rate_hz: float | None = None) -> dict[str, Any]:
     """Timing chain of every injected sensor fault and lane fault; see the module docstring.
 
     Returns ``{"frame_rate_hz", "critical_time_s", "faults": [...], "lane_faults": [...]}``.
     """
-    diagnoses: list[Diagnosis] = []
-    assignments: list[Assignment] = []
-    actuators: list[Actuator] = []
-    sup_events: list[Event] = []
-    injected: list[tuple[int, float, float, dict[str, Any]]] = []  # (k, t, t_wall, fault)
-    from_truth: list[tuple[int, float, float, dict[str, Any]]] = []
-    thresholds: dict[str, dict[str, float]] = {}
-    rate, crit = frame_rate_hz, critical_time_s
+    diags: list[_Diag] = []
+    assigns: list[_Assign] = []
+    acts: list[_Act] = []
+    events: list[_Ev] = []
+    truth_faults: list[tuple[int, float, dict[str, Any]]] = []
     for _key, msg in stream:
         if isinstance(msg, Diagnosis):
-            diagnoses.append(msg)
+            diags.append(_Diag(msg.k, msg.r_cc, msg.r_a))
         elif isinstance(msg, Assignment):
-            assignments.append(msg)
+            assigns.append(_Assign(msg.k, msg.epoch, msg.active_lane, msg.mode))
         elif isinstance(msg, Actuator):
-            actuators.append(msg)
+            acts.append(_Act(msg.k, msg.epoch, msg.lane, msg.t_wall))
         elif isinstance(msg, Event):
-            if msg.kind == "fault_injected":
-                f = _fault_of(msg.detail)
-                if "signal" in f:
-                    injected.append((msg.k, msg.t, msg.t_wall, f))
-            elif msg.src == "supervisor":
-                sup_events.append(msg)
-                if msg.kind == "supervisor_started":
-                    thresholds = dict(msg.detail.get("thresholds", {}))
-                    rate = rate or msg.detail.get("frame_rate_hz")
-                    crit = crit or msg.detail.get("critical_time_s")
+            events.append(_Ev(msg.k, msg.t_wall, msg.src, msg.kind, dict(msg.detail)))
         elif isinstance(msg, Truth):
-            for f in msg.faults:
-                if isinstance(f, dict) and "signal" in f and not any(
-                        _same_fault(f, g) for *_, g in from_truth):
-                    from_truth.append((msg.k, msg.t, msg.t_wall, f))
+            truth_faults += [(msg.k, msg.t_wall, f) for f in msg.faults if isinstance(f, dict)]
+    return _timing(diags, assigns, acts, events, truth_faults, critical_time_s, frame_rate_hz)
+
+
+def fault_timing_from_run(ts: Mapping[str, Mapping[str, Any]], events: Iterable[Mapping[str, Any]],
+                          critical_time_s: float | None = None,
+                          frame_rate_hz: float | None = None) -> dict[str, Any]:
+    """The same chain from a run's flattened time series (key -> column -> array, keys
+    relative to the prefix, as in ``timeseries.npz``) and its event dicts."""
+    from bus.signals import SIGNALS
+
+    diags: list[_Diag] = []
+    d = ts.get("supervisor/diagnosis", {})
+    if "k" in d:
+        cols = {s: (d.get(f"r_cc.{s}"), d.get(f"r_a.{s}.0"), d.get(f"r_a.{s}.1"))
+                for s in SIGNALS}
+        for i, k in enumerate(d["k"]):
+            r_cc = {s: float(c[0][i]) for s, c in cols.items() if c[0] is not None}
+            r_a = {s: (float(c[1][i]), float(c[2][i])) for s, c in cols.items()
+                   if c[1] is not None and c[2] is not None}
+            diags.append(_Diag(int(k), r_cc, r_a))
+    a = ts.get("supervisor/assignment", {})
+    assigns = [_Assign(int(k), int(e), str(lane), str(mode)) for k, e, lane, mode in zip(
+        a.get("k", ()), a.get("epoch", ()), a.get("active_lane", ()), a.get("mode", ()),
+        strict=False)]
+    x = ts.get("plant/actuator", {})
+    acts = [_Act(int(k), int(e), str(lane), float(tw)) for k, e, lane, tw in zip(
+        x.get("k", ()), x.get("epoch", ()), x.get("lane", ()), x.get("t_wall", ()),
+        strict=False)]
+    evs = [_Ev(int(e["k"]), float(e.get("t_wall") or 0.0), str(e.get("src", "")),
+               str(e.get("kind", "")), dict(e.get("detail") or {})) for e in events]
+    return _timing(diags, assigns, acts, evs, [], critical_time_s, frame_rate_hz)
+
+
+def _timing(diags: list[_Diag], assigns: list[_Assign], acts: list[_Act], events: list[_Ev],
+            truth_faults: list[tuple[int, float, dict[str, Any]]],
+            critical_time_s: float | None, frame_rate_hz: float | None) -> dict[str, Any]:
+    injected: list[tuple[int, float, dict[str, Any]]] = []  # (k, t_wall, fault)
+    sup_events: list[_Ev] = []
+    thresholds: dict[str, dict[str, float]] = {}
+    rate, crit = frame_rate_hz, critical_time_s
+    for ev in events:
+        if ev.kind == "fault_injected":
+            f = _fault_of(ev.detail)
+            if "signal" in f:
+                injected.append((ev.k, ev.t_wall, f))
+        elif ev.src == "supervisor":
+            sup_events.append(ev)
+            if ev.kind == "supervisor_started":
+                thresholds = dict(ev.detail.get("thresholds", {}))
+                rate = rate or ev.detail.get("frame_rate_hz")
+                crit = crit or ev.detail.get("critical_time_s")
+    for k, tw, f in truth_faults:  # faults seen only in plant/truth
+        if "signal" in f and not any(_same_fault(f, g) for *_, g in injected):
+            injected.append((k, tw, f))
     rate = float(rate or DEFAULT_FRAME_RATE_HZ)
     crit = float(crit or DEFAULT_CRITICAL_TIME_S)
-    injected += [x for x in from_truth if not any(_same_fault(x[3], g) for *_, g in injected)]
     injected.sort(key=lambda x: x[0])
-
-    faults = [_chain(k, tw, f, diagnoses, assignments, actuators, sup_events, thresholds,
-                     rate, crit) for k, _t, tw, f in injected]
-    lane_faults = [_lane_chain(e, assignments, actuators, sup_events, rate, crit)
-                   for e in sup_events if e.kind == "lane_fault"]
+    faults = [_chain(k, tw, f, diags, assigns, acts, sup_events, thresholds, rate, crit)
+              for k, tw, f in injected]
+    lane_faults = [_lane_chain(e, assigns, acts, rate) for e in sup_events
+                   if e.kind == "lane_fault"]
     return {"frame_rate_hz": rate, "critical_time_s": crit, "faults": faults,
             "lane_faults": lane_faults}
 
@@ -101,9 +171,8 @@ def _first(items: Iterable[Any]) -> Any:
     return next(iter(items), None)
 
 
-def _decision_and_applied(k_from: int, assignments: list[Assignment],
-                          actuators: list[Actuator], sup_events: list[Event]
-                          ) -> tuple[Assignment | None, Actuator | None, str]:
+def _decision_and_applied(k_from: int, assignments: list[_Assign], actuators: list[_Act]
+                          ) -> tuple[_Assign | None, _Act | None, str]:
     before = _first(a for a in reversed(assignments) if a.k < k_from)
     e0 = before.epoch if before is not None else 0
     lane0 = before.active_lane if before is not None else ""
@@ -116,8 +185,8 @@ def _decision_and_applied(k_from: int, assignments: list[Assignment],
     return dec, app, switched
 
 
-def _chain(k0: int, tw0: float, fault: dict[str, Any], diagnoses: list[Diagnosis],
-           assignments: list[Assignment], actuators: list[Actuator], sup_events: list[Event],
+def _chain(k0: int, tw0: float, fault: dict[str, Any], diagnoses: list[_Diag],
+           assignments: list[_Assign], actuators: list[_Act], sup_events: list[_Ev],
            thresholds: dict[str, dict[str, float]], rate: float, crit: float) -> dict[str, Any]:
     sig = str(fault.get("signal"))
     chans = _channels(fault)
@@ -146,7 +215,7 @@ def _chain(k0: int, tw0: float, fault: dict[str, Any], diagnoses: list[Diagnosis
         "decision_k": None, "decision_epoch": None, "switched_to": "", "applied_k": None,
     }
     if iso is not None:
-        dec, app, switched = _decision_and_applied(iso.k, assignments, actuators, sup_events)
+        dec, app, switched = _decision_and_applied(iso.k, assignments, actuators)
         if dec is not None:
             out.update(decision_k=dec.k, decision_epoch=dec.epoch, switched_to=switched,
                        decision_mode=dec.mode)
@@ -163,9 +232,9 @@ def _chain(k0: int, tw0: float, fault: dict[str, Any], diagnoses: list[Diagnosis
     return out
 
 
-def _lane_chain(e: Event, assignments: list[Assignment], actuators: list[Actuator],
-                sup_events: list[Event], rate: float, crit: float) -> dict[str, Any]:
-    dec, app, switched = _decision_and_applied(e.k, assignments, actuators, sup_events)
+def _lane_chain(e: _Ev, assignments: list[_Assign], actuators: list[_Act],
+                rate: float) -> dict[str, Any]:
+    dec, app, switched = _decision_and_applied(e.k, assignments, actuators)
     out: dict[str, Any] = {"lane": e.detail.get("lane"), "fault": e.detail.get("fault"),
                            "detail": e.detail.get("detail"), "detected_k": e.k,
                            "switched_to": switched,

@@ -5,7 +5,8 @@ from __future__ import annotations
 from supervisor_synth import SIGMA_A, SynthRig, step_fault
 
 from bus.messages import Actuator, Event
-from supervisor.timing import fault_timing, summary_lines
+from deploy.outputs import RunRecorder
+from supervisor.timing import fault_timing, fault_timing_from_run, summary_lines
 
 
 def _stream(rig: SynthRig, n: int, fault: dict, k0: int, actuator_delay: int = 1) -> list:
@@ -15,16 +16,16 @@ def _stream(rig: SynthRig, n: int, fault: dict, k0: int, actuator_delay: int = 1
     for k, o in enumerate(out):
         if k >= actuator_delay:
             a = out[k - actuator_delay].assignment
-            stream.append(("p/plant/actuator", Actuator(
+            stream.append(("duallane/rig0/plant/actuator", Actuator(
                 k=k, t=k / 100, src="plant", t_wall=1000 + k / 100, wf_demand=1.1,
                 wf_applied=1.1, lane=a.active_lane, epoch=a.epoch, source="assigned")))
         if k == k0:
-            stream.append(("p/supervisor/event", Event(
+            stream.append(("duallane/rig0/supervisor/event", Event(
                 k=k, t=k / 100, src="plant", t_wall=1000 + k / 100, kind="fault_injected",
                 detail={"fault": fault})))
-        stream.append(("p/supervisor/diagnosis", o.diagnosis))
-        stream.append(("p/supervisor/assignment", o.assignment))
-        stream += [("p/supervisor/event", e) for e in o.events]
+        stream.append(("duallane/rig0/supervisor/diagnosis", o.diagnosis))
+        stream.append(("duallane/rig0/supervisor/assignment", o.assignment))
+        stream += [("duallane/rig0/supervisor/event", e) for e in o.events]
     return stream
 
 
@@ -44,6 +45,21 @@ def test_hard_fault_chain_in_order_and_within_critical_time() -> None:
     assert f["fits_critical_time"] is True
     assert f["applied_s"] == (f["applied_k"] - k0) / 100
     assert "within 100 ms: yes" in summary_lines(tm)[0]
+
+
+def test_same_chain_from_the_flattened_run() -> None:
+    k0 = 200
+    rig = SynthRig(seed=24, faults={("wf", 2): step_fault(k0, 20 * SIGMA_A["wf"])},
+                   lane_alive={"A": lambda k: k < 300})
+    fault = {"signal": "wf", "kind": "bias", "channel": "2", "start_s": 2.0}
+    stream = _stream(rig, 400, fault, k0)
+    rec = RunRecorder()
+    for key, msg in stream:
+        rec(key, msg)
+    a, b = fault_timing(stream), fault_timing_from_run(rec.timeseries(), rec.events)
+    assert a == b
+    assert a["faults"][0]["isolated_channel"] == 2 and a["faults"][0]["switched_to"] == ""
+    assert a["lane_faults"][0]["switched_to"] == "B"
 
 
 def test_slow_actuation_misses_the_critical_time() -> None:
