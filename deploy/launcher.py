@@ -86,7 +86,9 @@ class DistributedOptions:
     out: Path
     endpoint: str = DEFAULT_ENDPOINT
     prefix: str = DEFAULT_PREFIX
-    nodes: tuple[str, ...] | None = None  # None: every available node
+    nodes: tuple[str, ...] | None = None  # None: plant and lanes (see nodes_for)
+    duration_s: float | None = None  # overrides of the scenario file, passed to every node
+    seed: int | None = None
     grace_s: float = 3.0  # SIGTERM -> SIGKILL, and how long nodes may linger after the plant
     timeout_s: float = 900.0  # wall-clock limit of the whole run
     quiet: bool = False
@@ -95,23 +97,41 @@ class DistributedOptions:
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise UserError(f"mode: expected one of {', '.join(MODES)}, got {self.mode!r}")
-        if self.grace_s <= 0 or self.timeout_s <= 0:
+        if not (self.grace_s > 0 and self.timeout_s > 0):
             raise UserError("grace and timeout must be positive")
 
     @classmethod
-    def from_args(cls, args: argparse.Namespace | DistributedOptions) -> DistributedOptions:
-        """Accept ``duallane run``'s parsed arguments (missing attributes take defaults)."""
-        if isinstance(args, DistributedOptions):
-            return args
+    def from_args(cls, scenario: Any, args: argparse.Namespace) -> DistributedOptions:
+        """Options from ``duallane run``'s scenario (a loaded Scenario) and arguments."""
+        path = Path(getattr(scenario, "path", "") or str(scenario))
+        name = getattr(scenario, "name", path.stem)
+        out = Path(args.out) if getattr(args, "out", None) else Path("runs") / name
         kw: dict[str, Any] = {}
-        for name in ("endpoint", "prefix", "grace_s", "timeout_s", "quiet"):
-            value = getattr(args, name, None)
+        for name_ in ("endpoint", "prefix", "quiet", "seed"):
+            value = getattr(args, name_, None)
             if value is not None:
-                kw[name] = value
-        nodes = getattr(args, "nodes", None)
-        if nodes:
-            kw["nodes"] = tuple(nodes.split(",")) if isinstance(nodes, str) else tuple(nodes)
-        return cls(scenario=Path(args.scenario), mode=args.mode, out=Path(args.out), **kw)
+                kw[name_] = value
+        if getattr(args, "duration", None) is not None:
+            kw["duration_s"] = float(args.duration)
+        duration = kw.get("duration_s") or getattr(scenario, "duration_s", None)
+        if isinstance(duration, int | float):
+            # realtime runs take their duration; lockstep ones at least ~10x less
+            kw["timeout_s"] = 120.0 + 2.0 * float(duration)
+        kw["nodes"] = nodes_for(bool(getattr(args, "with_virtual", False)),
+                                bool(getattr(args, "with_supervisor", False)))
+        return cls(scenario=path, mode=args.mode, out=out, **kw)
+
+
+def nodes_for(with_virtual: bool, with_supervisor: bool) -> tuple[str, ...]:
+    """The node ids of a run: plant and lanes, plus the optional ones asked for (as the
+    in-process rig composes them, so both modes run the same nodes)."""
+    wanted = ["plant", "lane_A", "lane_B"]
+    for name, on in (("virtual_sensor", with_virtual), ("supervisor", with_supervisor)):
+        if on:
+            if name not in available_nodes():
+                raise UserError(f"the {name} node is not installed in this build")
+            wanted.append(name)
+    return tuple(wanted)
 
 
 def check_port_free(endpoint: str) -> None:
@@ -134,7 +154,7 @@ def _die_with_parent() -> None:  # runs in the child between fork and exec
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
-def node_command(name: str, opts: DistributedOptions) -> list[str]:
+def node_command(name: str, opts: DistributedOptions, nodes: Sequence[str]) -> list[str]:
     """The command line of one node process (``duallane node ...``)."""
     program = opts.node_program or (sys.executable, "-m", "deploy.cli", "node")
     return [
@@ -143,6 +163,9 @@ def node_command(name: str, opts: DistributedOptions) -> list[str]:
         "--mode", opts.mode,
         "--endpoint", opts.endpoint,
         "--prefix", opts.prefix,
+        "--nodes", ",".join(nodes),
+        *(("--duration", repr(opts.duration_s)) if opts.duration_s is not None else ()),
+        *(("--seed", str(opts.seed)) if opts.seed is not None else ()),
     ]
 
 
@@ -183,7 +206,7 @@ class Launcher:
             print(text, flush=True)
 
     def spawn(self) -> None:
-        names = list(self.opts.nodes) if self.opts.nodes else available_nodes()
+        names = list(self.opts.nodes or nodes_for(False, False))
         unknown = sorted(set(names) - {s.name for s in NODES})
         if unknown:
             raise UserError(f"nodes: unknown {', '.join(unknown)}; "
@@ -199,7 +222,7 @@ class Launcher:
                 log = logs / f"{name}.log"
                 with log.open("wb") as fh:
                     proc = subprocess.Popen(
-                        node_command(name, self.opts), stdin=subprocess.DEVNULL, stdout=fh,
+                        node_command(name, self.opts, names), stdin=subprocess.DEVNULL, stdout=fh,
                         stderr=subprocess.STDOUT, env=env,
                         # own process group: the terminal's Ctrl-C reaches the launcher only,
                         # which then stops the children in order
@@ -296,9 +319,15 @@ def open_rendezvous(endpoint: str) -> Any:
     return open_session(profile="local", endpoint=endpoint, listen=True)
 
 
-def run_distributed(args: argparse.Namespace | DistributedOptions) -> int:
-    """Run a scenario with one process per node; write the run's outputs to ``opts.out``."""
-    opts = DistributedOptions.from_args(args)
+def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions) -> int:
+    """Run a scenario with one process per node; write the run's outputs to the out dir.
+
+    ``scenario`` is the loaded :class:`plant.scenario.Scenario` (its file is what the nodes
+    load) and ``args`` the parsed ``duallane run`` arguments, or ready
+    :class:`DistributedOptions` (then ``scenario`` is not used).
+    """
+    opts = args if isinstance(args, DistributedOptions) else DistributedOptions.from_args(
+        scenario, args)
     if not opts.scenario.is_file():
         raise UserError(f"scenario {opts.scenario}: no such file")
     opts.out.mkdir(parents=True, exist_ok=True)
@@ -343,20 +372,43 @@ def run_distributed(args: argparse.Namespace | DistributedOptions) -> int:
 # --- outputs -----------------------------------------------------------------------------
 
 
+NODE_REPORT = "node_report"
+"""Event kind of a node's counters, published by the runner as the node stops."""
+
+
 def write_outputs(recording: Path, opts: DistributedOptions, extra: dict[str, Any]) -> dict:
-    """Derive the run's outputs from its recording, as an inprocess run does from its sink;
-    ``summary.json`` gets the distributed-only facts under ``distributed``. Returns them."""
+    """Derive the run's outputs from its recording, as an inprocess run does from its sink.
+
+    The nodes' ``node_report`` events are transport facts, not the run's events: they go to
+    ``summary.json`` under ``distributed`` (with latency, late frames, rejects, exit codes)
+    rather than into ``events.jsonl``, so that both modes give the same events. Returns the
+    ``distributed`` part.
+    """
     from deploy.outputs import RunRecorder
     from deploy.outputs import write_outputs as write_run_outputs
 
     rejects: dict[str, int] = {}
     sink = RunRecorder(Keys(opts.prefix))
     stats = StreamStats()
+    reports: dict[str, Any] = {}
     for key, msg, rec in decoded_stream(read_recording(recording), opts.prefix, rejects):
+        if key == "supervisor/event" and msg.kind == NODE_REPORT:
+            reports[msg.src] = msg.detail
+            continue
         sink(rec.key, msg)
         stats.add(key, msg, rec)
-    distributed = {**extra, "messages": sink.messages, "recorder_rejects": rejects,
-                   **stats.result(), "node_rejects": node_rejects(opts.out)}
+    plant = reports.get(DRIVER, {})
+    distributed = {
+        **extra,
+        "messages": sink.messages,
+        **stats.result(),
+        "late_frames": plant.get("late_frames"),  # realtime: plant outputs after their period
+        "max_lateness_ms": plant.get("max_lateness_ms"),
+        "lockstep_timeouts": {n: r.get("timeouts") for n, r in sorted(reports.items())},
+        "node_rejects": {n: r.get("rejects", {}).get("total") for n, r in sorted(reports.items())},
+        "recorder_rejects": rejects,
+        "node_reports": reports,
+    }
     meta = {"mode": opts.mode, "scenario": str(opts.scenario), "distributed": distributed}
     write_run_outputs(sink, opts.out, meta)
     return distributed
@@ -383,9 +435,9 @@ class StreamStats:
 
     Latency of frame k: from the wall time at which sensors(k) were sampled (``t_wall``) to
     the arrival, at the recorder (the launcher's session, same host), of the frame-k command
-    of the lane whose command the plant applied next (``actuator(k+1).lane``). A frame is late
-    when the plant did not apply the assigned lane's command (``source != "assigned"``): it
-    had to fall back to the other lane, hold or shed.
+    of the lane whose command the plant applied next (``actuator(k+1).lane``). A fallback
+    frame is one in which the plant did not apply the assigned lane's command
+    (``source != "assigned"``): it used the other lane's, held or shed.
     """
 
     def __init__(self) -> None:
@@ -421,24 +473,12 @@ class StreamStats:
 
     def result(self) -> dict[str, Any]:
         # frame 0 is the trimmed initial state: nothing was commanded yet
-        late = sum(1 for k, (_, src) in self.applied.items() if k > 0 and src != "assigned")
+        fallback = sum(1 for k, (_, src) in self.applied.items() if k > 0 and src != "assigned")
         lost = {key: (max(ks) - min(ks) + 1) - len(ks) for key, ks in self._frames.items()}
         return {
             "latency_ms": _percentiles(self.latencies_ms()),
-            "late_frames": late,
+            "fallback_frames": fallback,
             "frames": len(self.applied),
             "lost_messages": {k: n for k, n in sorted(lost.items()) if n},
             "out_of_order": dict(sorted(self.out_of_order.items())),
         }
-
-
-def node_rejects(out: Path) -> dict[str, Any]:
-    """Per-node reject counters the nodes wrote on exit (``DIR/nodes/<node>.json``)."""
-    found: dict[str, Any] = {}
-    for path in sorted((out / "nodes").glob("*.json")):
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, ValueError):
-            continue
-        found[path.stem] = data.get("rejects", data) if isinstance(data, dict) else data
-    return found

@@ -1,10 +1,10 @@
 """``duallane monitor``: a live terminal view of a running rig (plain ANSI redraw).
 
 Shows the nodes alive, the active lane, control mode and epoch, per-signal readings, states,
-residuals and sources, the frame rate, late frames (the plant fell back from the assigned
-lane's command), messages the monitor rejected, and the last events. ``--once`` prints one
-view and exits; ``--duration S`` redraws for S seconds. Without a terminal it prints plain
-text (the last view only).
+residuals and sources, the frame rate, fallback frames (the assigned lane's command was not
+there in time and the plant fell back), messages the monitor rejected, and the last events.
+``--once`` prints one view and exits; ``--duration S`` redraws for S seconds. Without a
+terminal it prints plain text (the last view only).
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ class RigView:
     latest: dict[str, Any] = field(default_factory=dict)  # key after prefix -> message
     alive: set[str] = field(default_factory=set)
     rejects: dict[str, int] = field(default_factory=dict)
-    late_frames: int = 0
+    fallback_frames: int = 0
     frames: int = 0
     events: deque[Any] = field(default_factory=lambda: deque(maxlen=6))
     _frame_times: deque[float] = field(default_factory=lambda: deque(maxlen=400))
@@ -60,7 +60,7 @@ class RigView:
             self.frames += 1
             self._frame_times.append(now)
         elif key == "plant/actuator" and getattr(msg, "k", 0) > 0 and msg.source != "assigned":
-            self.late_frames += 1
+            self.fallback_frames += 1
         elif key == "supervisor/event":
             self.events.append(msg)
 
@@ -86,7 +86,7 @@ class RigView:
                  f"   alive: {', '.join(sorted(self.alive)) or '-'}"]
         if s1 is not None:
             lines.append(f"frame {s1.k}  t = {s1.t:.2f} s  rate {self.frame_rate(now):.1f} Hz  "
-                         f"late frames {self.late_frames}")
+                         f"fallback frames {self.fallback_frames}")
         else:
             lines.append("no sensor frame yet")
         if asg is not None:

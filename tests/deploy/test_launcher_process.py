@@ -61,7 +61,7 @@ def test_run_completes_records_and_stops_lingering_nodes(tmp_path: Path,
                                                          monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("STUB_FRAMES", "30")
     opts = _opts(tmp_path)
-    assert run_distributed(opts) == 0
+    assert run_distributed(None, opts) == 0
     out = opts.out
     summary = json.loads((out / "summary.json").read_text())
     dist = summary["distributed"]
@@ -69,7 +69,7 @@ def test_run_completes_records_and_stops_lingering_nodes(tmp_path: Path,
     assert dist["nodes"]["plant"]["returncode"] == 0
     # lane B only waits: the launcher stopped it after the grace period
     assert dist["nodes"]["lane_B"]["stopped_by"] == "SIGTERM"
-    assert dist["frames"] == 30 and dist["late_frames"] == 0
+    assert dist["frames"] == 30 and dist["fallback_frames"] == 0
     lat = dist["latency_ms"]
     assert lat["n"] == 29 and 0.0 < lat["p50"] <= lat["p99"] <= lat["max"] < 1000.0
     keys = {r.key for r in read_recording(out / "recording.mcap")}
@@ -85,7 +85,7 @@ def test_a_node_that_dies_is_reported_and_the_run_goes_on(
     monkeypatch.setenv("STUB_FRAMES", "60")
     monkeypatch.setenv("STUB_DIE", "lane_B")
     opts = _opts(tmp_path, quiet=False)
-    assert run_distributed(opts) == 0
+    assert run_distributed(None, opts) == 0
     dist = json.loads((opts.out / "summary.json").read_text())["distributed"]
     assert [d["node"] for d in dist["node_deaths"]] == ["lane_B"]
     assert dist["node_deaths"][0]["returncode"] == 3
@@ -96,7 +96,7 @@ def test_sigint_to_the_launcher_leaves_no_process_behind(tmp_path: Path) -> None
     opts = _opts(tmp_path, grace_s=0.5)
     code = (
         "import sys; from pathlib import Path; from deploy.launcher import *; "
-        f"sys.exit(run_distributed(DistributedOptions(scenario=Path({str(opts.scenario)!r}), "
+        f"sys.exit(run_distributed(None, DistributedOptions(scenario=Path({str(opts.scenario)!r}), "
         f"mode='realtime', out=Path({str(opts.out)!r}), endpoint={opts.endpoint!r}, "
         f"prefix={opts.prefix!r}, node_program={opts.node_program!r}, grace_s=0.5, "
         "nodes=('plant', 'lane_A', 'lane_B'))))"
@@ -133,7 +133,7 @@ def test_a_taken_port_is_a_clear_error_and_starts_nothing(tmp_path: Path) -> Non
         port = s.getsockname()[1]
         opts = _opts(tmp_path, endpoint=f"tcp/127.0.0.1:{port}")
         with pytest.raises(UserError, match="taken"):
-            run_distributed(opts)
+            run_distributed(None, opts)
     assert not (opts.out / "logs").exists()
 
 
@@ -144,7 +144,7 @@ def test_a_taken_port_is_a_clear_error_and_starts_nothing(tmp_path: Path) -> Non
 ])
 def test_bad_options_are_user_errors(tmp_path: Path, kw: dict[str, object], match: str) -> None:
     with pytest.raises(UserError, match=match):
-        run_distributed(_opts(tmp_path, **kw))
+        run_distributed(None, _opts(tmp_path, **kw))
 
 
 # --------------------------------------------------------------------- the stand-in nodes
@@ -160,7 +160,7 @@ def _stub(argv: list[str]) -> int:
 
     p = argparse.ArgumentParser()
     p.add_argument("name")
-    for opt in ("--scenario", "--mode", "--endpoint", "--prefix"):
+    for opt in ("--scenario", "--mode", "--endpoint", "--prefix", "--nodes"):
         p.add_argument(opt)
     args = p.parse_args(argv)
     if args.name == os.environ.get("STUB_DIE"):

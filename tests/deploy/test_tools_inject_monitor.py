@@ -66,7 +66,7 @@ def test_answers_are_matched_to_their_request() -> None:
     assert not inject.is_answer("load", _event("load_change", frac=0.2), load)  # scheduled
 
 
-def test_monitor_view_shows_lane_states_late_frames_and_rejects() -> None:
+def test_monitor_view_shows_lane_states_fallback_frames_and_rejects() -> None:
     view = RigView("duallane/rig0", alive={"plant", "lane_A"})
     vals = {s: 1.0 for s in SIGNALS}
     for k in range(10):
@@ -85,7 +85,7 @@ def test_monitor_view_shows_lane_states_late_frames_and_rejects() -> None:
     view.reject("lane/A/command")
     text = view.render(now=0.09)
     assert "active lane B" in text and "conservative" in text and "epoch 2" in text
-    assert "late frames 2" in text
+    assert "fallback frames 2" in text
     assert "rejected messages: 1" in text and "lane/A/command 1" in text
     p3 = next(line for line in text.splitlines() if line.startswith("p3 "))
     assert "12.50" in p3 and "hard/ok" in p3 and "-/virtual" in p3
