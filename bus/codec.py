@@ -328,6 +328,7 @@ FIELD_RULES: Final[dict[tuple[str, str], Checker]] = {
     ("LaneCommand", "wf_demand"): _WF,
     ("LaneStatus", "sources"): _check_dict(_SOURCE, SIGNALS),
     ("LaneStatus", "heartbeat"): _COUNT,
+    ("LaneStatus", "fallbacks"): _check_dict(_check_str((*SOURCES, "hold")), SIGNALS),
     ("VirtualEstimate", "values"): _check_measurements,
     ("VirtualEstimate", "health"): _check_dict(_check_float(*HEALTH_BOUNDS), HEALTH_PARAMS),
     ("VirtualEstimate", "indices"): _check_dict(_check_float(*INDEX_BOUNDS), HEALTH_PARAMS),

@@ -1,0 +1,323 @@
+"""Codec: round trip of every message type, and every rejection reason."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from typing import Any
+
+import msgpack
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bus import messages as m
+from bus.codec import (
+    MAX_PAYLOAD_BYTES,
+    MEASUREMENT_BOUNDS,
+    REASONS,
+    Freshness,
+    KeyOrigin,
+    RejectCounter,
+    Rejected,
+    decode,
+    encode,
+    to_map,
+)
+from bus.signals import HEALTH_PARAMS, LANES, MODES, ROLES, SENSOR_STATES, SIGNAL_SPECS, SIGNALS
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+non_neg = st.floats(min_value=0.0, max_value=1e9, allow_nan=False)
+count = st.integers(min_value=0, max_value=2**40)
+signals = st.sampled_from(SIGNALS)
+health = st.dictionaries(st.sampled_from(HEALTH_PARAMS), st.floats(0.5, 1.5))
+kappa = st.dictionaries(signals, st.floats(0.0, 1.0))
+text = st.text(max_size=20)
+any_value = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**50), 2**50) | finite | text,
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(text, inner, max_size=4),
+    max_leaves=10,
+)
+
+
+def _measurements() -> st.SearchStrategy[dict[str, float]]:
+    # Readings anywhere in a wide band around the sensor range: faults must pass.
+    def one(name: str) -> st.SearchStrategy[float]:
+        lo, hi = MEASUREMENT_BOUNDS[name]
+        return st.floats(lo, hi)
+
+    return st.fixed_dictionaries({}, optional={n: one(n) for n in MEASUREMENT_BOUNDS})
+
+
+FIELD_STRATEGIES: dict[str, st.SearchStrategy[Any]] = {
+    "k": count,
+    "t": non_neg,
+    "t_wall": non_neg,
+    "src": text,
+    "v": st.just(m.SCHEMA_VERSION),
+    "epoch": count,
+    "heartbeat": count,
+    "mode": st.sampled_from(MODES),
+    "role": st.sampled_from(ROLES),
+    "lane": st.sampled_from(LANES),
+    "active_lane": st.sampled_from(LANES),
+    "limiter": text,
+    "channel": st.sampled_from((1, 2)),
+    "wf_demand": st.floats(0.0, 2.0),
+    "wf_applied": st.floats(0.0, 2.0),
+    "source": st.sampled_from(("assigned", "other_lane", "hold", "shed")),
+    "kind": text,
+    "detail": st.dictionaries(text, any_value, max_size=4),
+    "extra": st.dictionaries(text, any_value, max_size=4),
+    "fault": st.dictionaries(text, any_value, max_size=4),
+    "faults": st.lists(st.dictionaries(text, any_value, max_size=3), max_size=3),
+    "health": health,
+    "indices": st.dictionaries(st.sampled_from(HEALTH_PARAMS), st.floats(-50.0, 50.0)),
+    "kappa": kappa,
+    "status": st.sampled_from(("init", "tuning", "frozen", "degraded")),
+    "r_cc": st.dictionaries(signals, st.floats(0.0, 1e6)),
+    "r_a": st.dictionaries(signals, st.tuples(st.floats(0.0, 1e6), st.floats(0.0, 1e6))),
+    "state": st.dictionaries(
+        signals, st.tuples(st.sampled_from(SENSOR_STATES), st.sampled_from(SENSOR_STATES))
+    ),
+    "channels": st.dictionaries(signals, st.lists(st.sampled_from((1, 2)), max_size=2).map(tuple)),
+    "load_frac": st.floats(0.0, 1.0),
+    "ramp_s": st.floats(0.0, 100.0),
+    "what": st.sampled_from(("all", "sensors", "lanes", *SIGNALS)),
+}
+SOURCE_MAP = st.dictionaries(signals, st.sampled_from(("own", "other", "virtual")))
+TYPE_FIELD_STRATEGIES: dict[tuple[str, str], st.SearchStrategy[Any]] = {
+    ("SensorFrame", "values"): _measurements(),
+    ("VirtualEstimate", "values"): _measurements(),
+    ("Truth", "values"): st.dictionaries(text, finite, max_size=6),
+    ("LaneStatus", "sources"): SOURCE_MAP,
+    ("LaneStatus", "fallbacks"): st.dictionaries(
+        signals, st.sampled_from(("other", "virtual", "hold"))
+    ),
+    ("Assignment", "sources"): st.dictionaries(st.sampled_from(LANES), SOURCE_MAP),
+    ("ResetRequest", "channel"): st.sampled_from((0, 1, 2)),
+}
+
+
+def message_strategy(cls: type[m.Envelope]) -> st.SearchStrategy[m.Envelope]:
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        strat = TYPE_FIELD_STRATEGIES.get((cls.__name__, f.name))
+        if strat is None:
+            strat = FIELD_STRATEGIES.get(f.name)
+        assert strat is not None, f"no test strategy for {cls.__name__}.{f.name}: add one"
+        kwargs[f.name] = strat
+    return st.builds(cls, **kwargs)
+
+
+any_message = st.sampled_from(m.MESSAGE_TYPES).flatmap(message_strategy)
+
+
+@settings(max_examples=300, deadline=None)
+@given(any_message)
+def test_round_trip_every_message_type(msg: m.Envelope) -> None:
+    payload = encode(msg)
+    assert isinstance(msgpack.unpackb(payload, raw=False), dict)
+    assert decode(payload, type(msg)) == msg
+
+
+@pytest.mark.parametrize("cls", m.MESSAGE_TYPES, ids=lambda c: c.__name__)
+@settings(max_examples=25, deadline=None)
+@given(data=st.data())
+def test_each_type_round_trips_with_every_field(cls: type[m.Envelope], data: st.DataObject) -> None:
+    msg = data.draw(message_strategy(cls))
+    assert decode(encode(msg), cls) == msg
+    assert set(to_map(msg)) == {f.name for f in dataclasses.fields(cls)}
+
+
+def _sensor(**over: Any) -> dict[str, Any]:
+    base = to_map(
+        m.SensorFrame(
+            k=5, t=0.05, src="plant", t_wall=1.0, channel=1, values={"ngg": 9000.0, "t0": 288.15}
+        )
+    )
+    base.update(over)
+    return base
+
+
+def _pack(obj: Any) -> bytes:
+    return msgpack.packb(obj, use_bin_type=True)
+
+
+def _reason(
+    payload: bytes, cls: type[m.Envelope] = m.SensorFrame, origin: KeyOrigin | None = None
+) -> str:
+    with pytest.raises(Rejected) as info:
+        decode(payload, cls, origin)
+    return info.value.reason
+
+
+def _assignment(**over: Any) -> dict[str, Any]:
+    base = to_map(
+        m.Assignment(
+            k=3,
+            t=0.03,
+            src="supervisor",
+            epoch=2,
+            active_lane="A",
+            mode="normal",
+            sources={"A": {"p3": "own"}},
+            kappa={"p3": 1.0},
+            channels={"p3": (1, 2)},
+        )
+    )
+    base.update(over)
+    return base
+
+
+BAD_PAYLOADS: list[tuple[str, bytes, type[m.Envelope]]] = [
+    ("too_large", b"\x80" * (MAX_PAYLOAD_BYTES + 1), m.SensorFrame),
+    ("malformed", b"\xc1\xc1\xc1", m.SensorFrame),
+    ("malformed", _pack(_sensor())[:-3], m.SensorFrame),
+    ("not_a_map", _pack([1, 2, 3]), m.SensorFrame),
+    ("wrong_version", _pack(_sensor(v=2)), m.SensorFrame),
+    ("wrong_version", _pack({k: v for k, v in _sensor().items() if k != "v"}), m.SensorFrame),
+    ("missing_field", _pack({k: v for k, v in _sensor().items() if k != "values"}), m.SensorFrame),
+    ("extra_field", _pack(_sensor(speed=3.0)), m.SensorFrame),
+    ("wrong_type", _pack(_sensor(k="5")), m.SensorFrame),
+    ("wrong_type", _pack(_sensor(k=5.0)), m.SensorFrame),
+    ("wrong_type", _pack(_sensor(k=True)), m.SensorFrame),
+    ("wrong_type", _pack(_sensor(values=[1.0])), m.SensorFrame),
+    ("wrong_type", _pack(_sensor(values={"ngg": "fast"})), m.SensorFrame),
+    ("non_finite", _pack(_sensor(values={"ngg": math.nan})), m.SensorFrame),
+    ("non_finite", _pack(_sensor(t=math.inf)), m.SensorFrame),
+    ("out_of_range", _pack(_sensor(values={"ngg": 1e12})), m.SensorFrame),
+    ("out_of_range", _pack(_sensor(k=-1)), m.SensorFrame),
+    ("out_of_range", _pack(_sensor(t=-0.01)), m.SensorFrame),
+    ("out_of_range", _pack(_sensor(channel=3)), m.SensorFrame),
+    ("out_of_range", _pack(_sensor(k=2**60)), m.SensorFrame),
+    ("unknown_signal", _pack(_sensor(values={"rpm": 1.0})), m.SensorFrame),
+    ("out_of_range", _pack(_assignment(epoch=-2)), m.Assignment),
+    ("out_of_range", _pack(_assignment(kappa={"p3": 1.5})), m.Assignment),
+    ("unknown_signal", _pack(_assignment(kappa={"nope": 0.5})), m.Assignment),
+    ("wrong_lane", _pack(_assignment(active_lane="C")), m.Assignment),
+    ("wrong_lane", _pack(_assignment(sources={"C": {}})), m.Assignment),
+    ("bad_value", _pack(_assignment(mode="turbo")), m.Assignment),
+    ("bad_value", _pack(_assignment(sources={"A": {"p3": "guess"}})), m.Assignment),
+    (
+        "non_finite",
+        _pack(
+            {
+                **to_map(m.Event(k=1, t=0.0, src="plant", kind="x")),
+                "detail": {"a": [1.0, {"b": math.nan}]},
+            }
+        ),
+        m.Event,
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("reason", "payload", "cls"),
+    BAD_PAYLOADS,
+    ids=[f"{r}-{i}" for i, (r, _, _) in enumerate(BAD_PAYLOADS)],
+)
+def test_bad_payload_is_rejected_with_its_reason(
+    reason: str, payload: bytes, cls: type[m.Envelope]
+) -> None:
+    assert _reason(payload, cls) == reason
+
+
+def test_out_of_range_sensor_fault_still_passes() -> None:
+    # A reading outside the calibrated range is a sensor fault for the supervisor, not garbage.
+    spec = SIGNAL_SPECS["texh"]
+    for value in (spec.range_max * 1.5, spec.range_min - 150.0, -10.0):
+        msg = decode(_pack(_sensor(values={"texh": value})), m.SensorFrame)
+        assert msg.values["texh"] == value
+
+
+def test_origin_checks() -> None:
+    lane_cmd = to_map(
+        m.LaneCommand(
+            k=1,
+            t=0.0,
+            src="lane_A",
+            lane="A",
+            wf_demand=0.5,
+            mode="normal",
+            role="active",
+            epoch=0,
+            limiter="speed",
+        )
+    )
+    origin = KeyOrigin(src="lane_B", lane="B")
+    assert _reason(_pack(lane_cmd), m.LaneCommand, origin) == "wrong_src"
+    assert _reason(_pack({**lane_cmd, "src": "lane_B"}), m.LaneCommand, origin) == "wrong_lane"
+    assert (
+        _reason(_pack(_sensor()), m.SensorFrame, KeyOrigin(src="plant", channel=2))
+        == "wrong_channel"
+    )
+    assert decode(_pack(_sensor()), m.SensorFrame, KeyOrigin(src="plant", channel=1)).k == 5
+
+
+def test_float_fields_accept_integers_and_return_floats() -> None:
+    msg = decode(_pack(_sensor(t=1, values={"ngg": 9000})), m.SensorFrame)
+    assert isinstance(msg.t, float) and isinstance(msg.values["ngg"], float)
+
+
+def test_freshness_rejects_old_frames_and_epochs() -> None:
+    f = Freshness()
+    s = m.SensorFrame(k=10, t=0.1, src="plant", channel=1, values={})
+    f.admit("s1", s)
+    f.admit("s1", s)  # the same frame again is not older
+    f.admit("s2", dataclasses.replace(s, k=3))  # per key
+    with pytest.raises(Rejected) as info:
+        f.admit("s1", dataclasses.replace(s, k=9))
+    assert info.value.reason == "stale_frame"
+    a = m.Assignment(
+        k=4,
+        t=0.04,
+        src="supervisor",
+        epoch=3,
+        active_lane="B",
+        mode="normal",
+        sources={},
+        kappa={},
+        channels={},
+    )
+    f.admit("asg", a)
+    with pytest.raises(Rejected) as info:
+        f.admit("asg", dataclasses.replace(a, k=5, epoch=2))
+    assert info.value.reason == "stale_epoch"
+    f.admit("asg", dataclasses.replace(a, k=6, epoch=3))
+    assert f.epoch == 3
+
+
+def test_reject_counter_by_reason_and_key() -> None:
+    c = RejectCounter()
+    for _, payload, cls in BAD_PAYLOADS:
+        try:
+            decode(payload, cls)
+        except Rejected as r:
+            c.count(r.reason, f"key/{cls.__name__}")
+    d = c.as_dict()
+    assert d["total"] == len(BAD_PAYLOADS)
+    expected: dict[str, int] = {}
+    for reason, _, _ in BAD_PAYLOADS:
+        expected[reason] = expected.get(reason, 0) + 1
+    assert d["by_reason"] == dict(sorted(expected.items()))
+    assert sum(d["by_key"]["key/Assignment"].values()) == sum(
+        1 for _, _, cls in BAD_PAYLOADS if cls is m.Assignment
+    )
+    assert set(d["by_reason"]) <= set(REASONS)
+
+
+@pytest.mark.parametrize("cls", m.MESSAGE_TYPES, ids=lambda c: c.__name__)
+@settings(max_examples=5, deadline=None)
+@given(data=st.data())
+def test_schema_follows_type_hints(cls: type[m.Envelope], data: st.DataObject) -> None:
+    # Every typed field of every type is checked: garbage in any one of them is rejected.
+    hints = typing.get_type_hints(cls)
+    msg = data.draw(message_strategy(cls))
+    for f in dataclasses.fields(cls):
+        if hints[f.name] is Any or f.name in ("detail", "extra", "fault"):
+            continue  # free-form maps: any msgpack-native map is fine
+        bad = {**to_map(msg), f.name: {"\0": b"\xff" * 2000}}
+        with pytest.raises(Rejected):
+            decode(_pack(bad), cls)
