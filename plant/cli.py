@@ -60,15 +60,6 @@ def _health(text: str) -> Health:
         raise UserError(f"--health: {exc}") from None
 
 
-def shaft_power_errors(model: EngineModel, out: dict[str, float]) -> tuple[float, float]:
-    """Relative shaft power balance errors (gas generator, power-turbine train)."""
-    p = model.params
-    gg = (p.eta_mech_gg * out["pw_ct"] - out["pw_comp"]) / max(out["pw_comp"], 1.0)
-    demand = out["pe"] / (p.eta_gearbox * p.eta_generator) + out["pw_loss"]
-    pt = (out["pw_pt"] - demand) / max(out["pw_pt"], 1.0)
-    return gg, pt
-
-
 def _table(header: Sequence[str], rows: Sequence[Sequence[str]], markdown: bool) -> str:
     if markdown:
         lines = ["| " + " | ".join(header) + " |",
@@ -98,7 +89,7 @@ def _operating_line_text(model: EngineModel, ops: Sequence[OperatingPoint],
     rows = []
     for op in ops:
         o = op.outputs
-        gg, pt = shaft_power_errors(model, o)
+        gg, pt = model.shaft_power_errors(o)
         eta = o["pe"] / (op.wf_kgps * p.fuel_lhv_j_per_kg) if op.wf_kgps > 0 else math.nan
         rows.append((
             f"{100 * op.load_w / p.rated_power_w:.1f}", f"{op.load_w / 1e6:.2f}",

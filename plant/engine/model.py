@@ -184,16 +184,15 @@ class EngineModel:
          eta_ct_d, eta_pt_d, k_load, loss_r, inv_eta_train, eta_m, j_gg, j_pt, rv3, rv45,
          om_gg_min, om_pt_min) = self._c
         ngg, npt, p3, p45, flame = x
+        # Negative demands mean "none"; non-finite or absurd ones are a caller's bug.
         if not (0.0 <= wf < 1e3):
-            if wf < 0.0:
-                wf = 0.0
-            else:
-                raise ValueError(f"wf_kgps must be finite, got {wf!r}")
+            if not -1e3 < wf < 0.0:
+                raise ValueError(f"wf_kgps must be finite and below 1000 kg/s, got {wf!r}")
+            wf = 0.0
         if not (0.0 <= load_w < 1e12):
-            if load_w < 0.0:
-                load_w = 0.0
-            else:
-                raise ValueError(f"load_w must be finite, got {load_w!r}")
+            if not -1e12 < load_w < 0.0:
+                raise ValueError(f"load_w must be finite and below 1e12 W, got {load_w!r}")
+            load_w = 0.0
         if ngg < 0.0:
             ngg = 0.0
         if npt < 0.0:
@@ -336,6 +335,17 @@ class EngineModel:
             x = (ngg, npt, p3, p45, flame)
             e = ev(x, wf_kgps, load_w, ambient, health)
         return x, self._outputs(e)
+
+    def shaft_power_errors(self, out: dict[str, float]) -> tuple[float, float]:
+        """Relative shaft power balance errors of ``outputs`` (gas generator, PT train):
+        (eta_mech CT power - compressor power) / compressor power and
+        (PT power - pe / (eta_gearbox eta_generator) - train losses) / PT power.
+        Both are zero at a steady state."""
+        p = self.params
+        gg = (p.eta_mech_gg * out["pw_ct"] - out["pw_comp"]) / max(out["pw_comp"], 1.0)
+        demand = out["pe"] / (p.eta_gearbox * p.eta_generator) + out["pw_loss"]
+        pt = (out["pw_pt"] - demand) / max(out["pw_pt"], 1.0)
+        return gg, pt
 
     # ------------------------------------------------------------------ steady state
     def design_state(self) -> tuple[float, ...]:

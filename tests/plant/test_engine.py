@@ -8,7 +8,6 @@ import math
 import pytest
 
 from bus.signals import HEALTH_PARAMS, SIGNAL_SPECS
-from plant.cli import shaft_power_errors
 from plant.engine import Ambient, EngineModel, EngineParams, Health, TrimError
 from plant.engine.gas import (
     AIR_CP_COEFFS,
@@ -48,7 +47,7 @@ def test_gas_polynomials_match_the_published_coefficients() -> None:
 @pytest.mark.parametrize("frac", [0.0, 0.15, 0.5, 0.85, 1.0])
 def test_trim_balances_shafts_and_zeroes_derivatives(model: EngineModel, frac: float) -> None:
     op = model.trim(RATED * frac)
-    gg, pt = shaft_power_errors(model, op.outputs)
+    gg, pt = model.shaft_power_errors(op.outputs)
     assert abs(gg) < 1e-3 and abs(pt) < 1e-3
     # Compressor power = CT power x mechanical efficiency, explicitly.
     o = op.outputs
