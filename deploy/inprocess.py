@@ -224,10 +224,20 @@ def _virtual_slot(scenario: Scenario) -> VirtualSlot:
 
 
 def _supervisor_slot(scenario: Scenario) -> SupervisorSlot:
-    """The supervisor's slot (wired by the supervisor's owner)."""
-    from bus.errors import UserError
+    """The supervisor's slot: ``supervisor.node.make_supervisor`` on the scenario's
+    ``[supervisor]`` table (thresholds from ``supervisor/thresholds.toml`` by default)."""
+    from supervisor.node import SupervisorInputs, make_supervisor
 
-    raise UserError("the supervisor is not wired into the in-process rig yet")
+    sup = make_supervisor(scenario.supervisor, scenario.path or scenario.name,
+                          frame_rate_hz=scenario.frame_rate_hz)
+
+    def step(fr: RigFrame) -> tuple[Diagnosis | None, Assignment | None, list[Event]]:
+        out = sup.step(SupervisorInputs(
+            sensors=fr.sensors, virtual=fr.virtual, lane_commands=dict(fr.commands),
+            lane_status=dict(fr.statuses), actuator=fr.actuator, requests=fr.requests))
+        return out.diagnosis, out.assignment, out.events
+
+    return step
 
 
 def run_scenario(

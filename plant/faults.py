@@ -38,8 +38,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
-import numpy as np
-
 from bus.config import load_dataclass
 from bus.errors import ConfigError
 from bus.signals import HEALTH_PARAMS, SIGNAL_SPECS, SIGNALS
@@ -226,26 +224,22 @@ def resolve_sensor_fault(f: SensorFault, full_load: Mapping[str, float]) -> Sens
 
 @dataclass(frozen=True, slots=True)
 class FaultEffects:
-    """What the active sensor faults do to one frame, per channel (rows) and sensor slot.
+    """What the active sensor faults do to one frame, per channel (index 0, 1) and slot.
 
-    ``reading = base * (1 + scale) + add + sigma * noise_factor * z``, then ``override``
-    (where not NaN) replaces the reading.
+    ``reading = base * (1 + scale) + add + noise * noise_factor``, then ``override`` (slot ->
+    value) replaces the reading. Plain lists: the per-frame path is small-vector Python.
     """
 
-    add: np.ndarray
-    scale: np.ndarray
-    noise_factor: np.ndarray
-    override: np.ndarray
-    any_override: bool
+    add: tuple[list[float], list[float]]
+    scale: tuple[list[float], list[float]]
+    noise_factor: tuple[list[float], list[float]]
+    override: tuple[dict[int, float], dict[int, float]]
 
 
 def no_effects(n_slots: int) -> FaultEffects:
-    """Effects of an empty fault list (arrays read-only so the object can be shared)."""
-    arrays = [np.zeros((2, n_slots)), np.zeros((2, n_slots)), np.ones((2, n_slots)),
-              np.full((2, n_slots), np.nan)]
-    for a in arrays:
-        a.flags.writeable = False
-    return FaultEffects(*arrays, any_override=False)
+    """Effects of an empty fault list."""
+    return FaultEffects(([0.0] * n_slots, [0.0] * n_slots), ([0.0] * n_slots, [0.0] * n_slots),
+                        ([1.0] * n_slots, [1.0] * n_slots), ({}, {}))
 
 
 def sensor_fault_effects(
@@ -254,39 +248,34 @@ def sensor_fault_effects(
     slot: Mapping[str, int],
     n_slots: int,
     latched: Mapping[int, tuple[float, float]] | None = None,
-) -> FaultEffects:
-    """Combined effects at ``t_s`` of resolved faults (see :func:`resolve_sensor_fault`).
+) -> FaultEffects | None:
+    """Combined effects at ``t_s`` of resolved faults (see :func:`resolve_sensor_fault`);
+    None when no fault is active.
 
     ``slot`` maps a signal to its column; ``latched[i]`` is the (ch1, ch2) reading a
     ``stuck`` fault ``faults[i]`` without a value holds (taken when it became active).
     """
-    add = np.zeros((2, n_slots))
-    scale = np.zeros((2, n_slots))
-    factor = np.ones((2, n_slots))
-    override = np.full((2, n_slots), np.nan)
-    any_override = False
-    for i, f in enumerate(faults):
-        if not f.active(t_s):
-            continue
+    active = [(i, f) for i, f in enumerate(faults) if f.active(t_s)]
+    if not active:
+        return None
+    e = no_effects(n_slots)
+    for i, f in active:
         j = slot[f.signal]
         for c in f.channels:
             if f.kind == "bias":
-                add[c, j] += f.value or 0.0
+                e.add[c][j] += f.value or 0.0
             elif f.kind == "drift":
-                add[c, j] += (f.value or 0.0) * (t_s - f.start_s)
+                e.add[c][j] += (f.value or 0.0) * (t_s - f.start_s)
             elif f.kind == "scale":
-                scale[c, j] += f.value or 0.0
+                e.scale[c][j] += f.value or 0.0
             elif f.kind == "noise":
-                factor[c, j] *= f.value if f.value is not None else 1.0
+                e.noise_factor[c][j] *= f.value if f.value is not None else 1.0
             elif f.kind in ("stuck", "out_of_range"):
                 if f.value is not None:
-                    override[c, j] = f.value
+                    e.override[c][j] = f.value
                 elif latched is not None and i in latched:
-                    override[c, j] = latched[i][c]
-                else:
-                    continue
-                any_override = True
-    return FaultEffects(add, scale, factor, override, any_override)
+                    e.override[c][j] = latched[i][c]
+    return e
 
 
 def health_at(

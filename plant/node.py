@@ -17,8 +17,6 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
 from bus.errors import ConfigError
 from bus.messages import (
     Actuator,
@@ -32,12 +30,11 @@ from bus.messages import (
 )
 from bus.signals import LANES, SIGNALS
 from plant.actuator import FuelValve
-from plant.engine import Ambient, EngineModel, EngineParams, Health
+from plant.engine import Ambient, EngineModel, EngineParams, Health, TrimError
 from plant.faults import (
     ComponentFault,
     SensorFault,
     health_at,
-    no_effects,
     parse_fault,
     resolve_sensor_fault,
     sensor_fault_effects,
@@ -103,7 +100,6 @@ class Plant:
         self.full_load["wf"] = float(op_full.wf_kgps)
         self.sensors = SensorBank(scenario.sensors, self.dt_s, scenario.seed)
         self._n_slots = len(MEASURED)
-        self._no_effects = no_effects(self._n_slots)
         # Faults: scheduled ones are resolved now (percentages -> units) and wait for start.
         self.sensor_faults: list[SensorFault] = [
             resolve_sensor_fault(f, self.full_load) for f in scenario.sensor_faults]
@@ -122,6 +118,8 @@ class Plant:
         self.source = ("trim", "")
         self.outputs: dict[str, float] = {}
         self._flameout_said = False
+        self._health_cache: tuple[dict[str, float], Health] = ({}, Health())
+        self._load_frac = scenario.load.initial_frac
 
     # ----------------------------------------------------------------------- frame logic
 
@@ -134,8 +132,16 @@ class Plant:
         return load_at(t_s, self.scenario.load.initial_frac, self.load_changes)
 
     def health(self, t_s: float) -> dict[str, float]:
+        """True health multipliers at ``t_s`` (clamped to the engine model's range)."""
         h = health_at(t_s, self.base_health, self.component_faults)
         return {p: min(max(v, HEALTH_LO), HEALTH_HI) for p, v in h.items()}
+
+    def _health_now(self, t_s: float) -> tuple[dict[str, float], Health]:
+        """Health at ``t_s`` as a dict and an engine ``Health``; cached while unchanged."""
+        h = self.health(t_s) if self.component_faults else self.base_health
+        if h != self._health_cache[0]:
+            self._health_cache = (dict(h), Health.from_mapping(h))
+        return self._health_cache
 
     def step(self, inputs: PlantInputs) -> PlantOutputs:
         """Frame ``self.k``: the trimmed state on the first call, one frame period later after."""
@@ -163,8 +169,9 @@ class Plant:
             self.source = (source, lane)
         self.demand_kgps = demand
         self.wf_kgps = self.valve.step(self.wf_kgps, demand)
-        load_w = self.load_frac(t) * self.params.rated_power_w
-        health = Health.from_mapping(self.health(t))
+        self._load_frac = self.load_frac(t)
+        load_w = self._load_frac * self.params.rated_power_w
+        _, health = self._health_now(t)
         self.x, out = self.model.step(self.x, self.wf_kgps, load_w, self.ambient, health,
                                       self.dt_s)
         self.outputs = dict(out)
@@ -177,8 +184,13 @@ class Plant:
         return self._outputs(readings, actuator, t, t_wall, events)
 
     def _trim(self) -> None:
-        load_w = self.scenario.load.initial_frac * self.params.rated_power_w
-        op = self.model.trim(load_w, self.ambient, Health.from_mapping(self.health(0.0)))
+        self._load_frac = self.load_frac(0.0)
+        load_w = self._load_frac * self.params.rated_power_w
+        try:
+            op = self.model.trim(load_w, self.ambient, self._health_now(0.0)[1])
+        except TrimError as exc:
+            raise ConfigError(self.scenario.path or self.scenario.name, "load.initial_frac",
+                              "a load and health the engine can be trimmed at", str(exc)) from None
         self.x = tuple(op.x)
         self.wf_kgps = self.demand_kgps = self.last_good_kgps = float(op.wf_kgps)
         self.outputs = dict(op.outputs)
@@ -234,7 +246,7 @@ class Plant:
                     and i not in self._latched):
                 last = self.sensors.last
                 j = SLOT[f.signal]
-                self._latched[i] = (float(last[0, j]), float(last[1, j]))
+                self._latched[i] = (last[0][j], last[1][j])
         for i, cf in enumerate(self.component_faults):
             self._announce(("c", i), cf, cf.start_s, cf.end_s, t, t_wall, events)
         for i, c in enumerate(self.load_changes):
@@ -314,42 +326,38 @@ class Plant:
 
     # ------------------------------------------------------------------- sensors, output
 
-    def _true_vector(self) -> np.ndarray:
+    def _true_vector(self) -> list[float]:
+        """True values in sensor-slot order (``plant.sensors.MEASURED``)."""
         o = self.outputs
-        vec = np.empty(self._n_slots)
-        for i, s in enumerate(SIGNALS):
-            vec[i] = o[s]
+        vec = [o[s] for s in SIGNALS]
         vec[SLOT["wf"]] = self.wf_kgps
-        vec[SLOT["t0"]] = self.ambient.t0_k
-        vec[SLOT["p0"]] = self.ambient.p0_pa
-        vec[SLOT["pe"]] = o.get("pe", 0.0)
+        vec += [self.ambient.t0_k, self.ambient.p0_pa, o.get("pe", 0.0)]
         return vec
 
-    def _sample(self, t: float, advance: bool) -> np.ndarray:
+    def _sample(self, t: float, advance: bool) -> list[list[float]]:
+        effects = None
         if self.sensor_faults:
             effects = sensor_fault_effects(self.sensor_faults, t, SLOT, self._n_slots,
                                            self._latched)
-        else:
-            effects = self._no_effects
         return self.sensors.sample(self._true_vector(), effects, advance=advance)
 
-    def _outputs(self, readings: np.ndarray, actuator: Actuator, t: float, t_wall: float,
+    def _outputs(self, rows: list[list[float]], actuator: Actuator, t: float, t_wall: float,
                  events: list[Event]) -> PlantOutputs:
-        rows = readings.tolist()
         frames = tuple(
             SensorFrame(k=self.k, t=t, src=SRC, t_wall=t_wall, channel=c + 1,
                         values=dict(zip(MEASURED, rows[c], strict=True)))
             for c in (0, 1))
-        values = {k: float(v) for k, v in self.outputs.items()
-                  if isinstance(v, int | float) and not isinstance(v, bool)}
+        values = dict(self.outputs)  # the engine model's outputs are all floats
         values["wf"] = self.wf_kgps
         values["t0"] = self.ambient.t0_k
         values["p0"] = self.ambient.p0_pa
-        frac = self.load_frac(t)
+        frac = self._load_frac
         values["load_frac"] = frac
         values["load_w"] = frac * self.params.rated_power_w
+        health, _ = self._health_now(t)
+        faults = self.active_faults(t) if self.sensor_faults or self.component_faults else []
         truth = Truth(k=self.k, t=t, src=SRC, t_wall=t_wall, values=values,
-                      health=self.health(t), faults=self.active_faults(t))
+                      health=dict(health), faults=faults)
         return PlantOutputs(sensors=frames, actuator=actuator, truth=truth,  # type: ignore[arg-type]
                             events=events)
 

@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Literal
@@ -173,32 +173,35 @@ def channel_generators(seed: int) -> tuple[np.random.Generator, np.random.Genera
     return np.random.default_rng(ss1), np.random.default_rng(ss2)
 
 
+NOISE_BLOCK_FRAMES = 256
+"""Frames of noise drawn per generator call (same seed, same stream: runs stay bit-exact)."""
+
+
 class SensorBank:
     """Both channels' instruments; :meth:`sample` turns true values into two readings per frame.
 
-    State: the dead-time ring buffer and the lag outputs (shared by the channels, whose
-    lags see the same true input), plus one noise generator per channel.
+    State: the dead-time ring buffer and the lag outputs (shared by the channels, whose lags
+    see the same true input), plus one noise generator per channel. The per-frame path is
+    plain Python on lists of nine floats (numpy's per-call overhead dominates at this size);
+    the noise is drawn with numpy in blocks of :data:`NOISE_BLOCK_FRAMES` frames.
     """
 
     def __init__(self, config: SensorConfig, dt_s: float, seed: int) -> None:
         self.config = config
         self.dt_s = dt_s
         specs = [config.spec(s) for s in MEASURED]
-        n = len(specs)
-        self._a = np.array([math.exp(-dt_s / s.lag_s) if s.lag_s > 0.0 else 0.0 for s in specs])
-        self._b = 1.0 - self._a
-        self._delay = np.array([round(s.dead_s / dt_s) for s in specs], dtype=np.intp)
-        self._depth = int(self._delay.max()) + 1
-        self._cols = np.arange(n)
-        self._bias = np.array([s.bias for s in specs]).T.copy()  # (2, n)
-        self._scale = np.array([s.scale for s in specs])
-        self._k_temp = np.array([s.temp_coeff_per_k for s in specs])
-        self._t_ref = np.array([s.temp_ref_k for s in specs])
-        self._temp_idx = np.array([SLOT[s.temp_signal] if s.temp_signal else i
-                                   for i, s in enumerate(specs)], dtype=np.intp)
-        self._has_temp = bool(np.any(self._k_temp != 0.0))
-        # Noise: one standard-normal draw per element; W maps elements to slots so that a rake
-        # slot gets the mean of its elements' noises.
+        n = self.n = len(specs)
+        self._a = [math.exp(-dt_s / s.lag_s) if s.lag_s > 0.0 else 0.0 for s in specs]
+        self._b = [1.0 - a for a in self._a]
+        self._delay = [round(s.dead_s / dt_s) for s in specs]
+        self._depth = max(self._delay) + 1
+        self._bias = [[s.bias[c] for s in specs] for c in (0, 1)]
+        self._gain = [1.0 + s.scale for s in specs]
+        # Pressure transducers: (slot, temperature slot, k, T_ref) of eq. 32's coupling.
+        self._temp = [(i, SLOT[s.temp_signal], s.temp_coeff_per_k, s.temp_ref_k)
+                      for i, s in enumerate(specs) if s.temp_signal and s.temp_coeff_per_k]
+        # Noise: one standard-normal number per element; W maps elements to slots so that a
+        # rake slot gets the mean of its elements' noises (each of sigma ``s.sigma``).
         n_elem = sum(s.elements for s in specs)
         w = np.zeros((n_elem, n))
         e = 0
@@ -208,57 +211,79 @@ class SensorBank:
                 e += 1
         self._w = w
         self._n_elem = n_elem
-        self.sigma_out = np.array([s.sigma_out for s in specs])
+        self.sigma_out = [s.sigma_out for s in specs]
         self._rng = channel_generators(seed)
-        self._buf = np.zeros((self._depth, n))
+        self._noise: list[list[list[float]]] = [[], []]
+        self._noise_i = NOISE_BLOCK_FRAMES
+        self._buf = [[0.0] * n for _ in range(self._depth)]
         self._ptr = 0
-        self._y = np.zeros(n)
-        self._last = np.zeros((2, n))
+        self._y = [0.0] * n
+        self._last: list[list[float]] = [[0.0] * n, [0.0] * n]
 
-    def reset(self, true: np.ndarray) -> None:
+    def reset(self, true: Sequence[float]) -> None:
         """Start in steady state at the true values (frame 0 = trimmed engine)."""
-        self._buf[:] = true
-        self._y = np.array(true, dtype=float)
+        self._buf = [[float(v) for v in true] for _ in range(self._depth)]
+        self._y = [float(v) for v in true]
         self._ptr = 0
 
     @property
-    def last(self) -> np.ndarray:
-        """The readings of the latest frame, shape (2 channels, slots); do not modify."""
+    def last(self) -> list[list[float]]:
+        """The readings of the latest frame, [channel 1 list, channel 2 list]; do not modify."""
         return self._last
 
-    def clean(self, true: np.ndarray) -> np.ndarray:
+    def clean(self, true: Sequence[float]) -> list[float]:
         """Advance dead time and lags by one frame; the noise-free, fault-free lagged values."""
-        self._ptr = (self._ptr + 1) % self._depth
-        self._buf[self._ptr] = true
-        delayed = self._buf[(self._ptr - self._delay) % self._depth, self._cols]
-        self._y = self._a * self._y + self._b * delayed
+        depth = self._depth
+        if depth > 1:
+            self._ptr = ptr = (self._ptr + 1) % depth
+            self._buf[ptr] = list(true)
+            buf = self._buf
+            delayed = [buf[(ptr - d) % depth][i] for i, d in enumerate(self._delay)]
+        else:
+            delayed = true
+        self._y = [a * y + b * u for a, b, y, u in zip(self._a, self._b, self._y, delayed,
+                                                       strict=True)]
         return self._y
 
-    def noise(self) -> np.ndarray:
-        """This frame's output noise, shape (2, slots): one draw per channel."""
-        z = np.empty((2, self._n_elem))
-        z[0] = self._rng[0].standard_normal(self._n_elem)
-        z[1] = self._rng[1].standard_normal(self._n_elem)
-        return z @ self._w
+    def noise(self) -> tuple[list[float], list[float]]:
+        """This frame's output noise of channel 1 and channel 2 (per slot)."""
+        i = self._noise_i
+        if i >= NOISE_BLOCK_FRAMES:
+            for c in (0, 1):
+                z = self._rng[c].standard_normal((NOISE_BLOCK_FRAMES, self._n_elem))
+                self._noise[c] = (z @ self._w).tolist()
+            i = 0
+        self._noise_i = i + 1
+        return self._noise[0][i], self._noise[1][i]
 
-    def sample(self, true: np.ndarray, effects: Any = None, advance: bool = True) -> np.ndarray:
-        """Readings of both channels for one frame, shape (2, slots), from the true values.
+    def sample(self, true: Sequence[float], effects: Any = None,
+               advance: bool = True) -> list[list[float]]:
+        """Readings of both channels for one frame, [channel 1, channel 2], from true values.
 
-        ``effects`` is a :class:`plant.faults.FaultEffects` (or None). ``advance=False``
-        samples the current lag state without stepping it (frame 0).
+        ``effects`` is a :class:`plant.faults.FaultEffects` (or None for no fault).
+        ``advance=False`` samples the current lag state without stepping it (frame 0).
         """
         y = self.clean(true) if advance else self._y
-        base = y * (1.0 + self._scale)
-        if self._has_temp:
-            base = base + y * self._k_temp * (y[self._temp_idx] - self._t_ref)
-        v = self.noise()
+        base = [g * v for g, v in zip(self._gain, y, strict=True)]
+        for i, j, k, t_ref in self._temp:
+            base[i] += y[i] * k * (y[j] - t_ref)
+        v1, v2 = self.noise()
+        b1, b2 = self._bias
         if effects is None:
-            out = base + self._bias + v
+            out1 = [x + b + v for x, b, v in zip(base, b1, v1, strict=True)]
+            out2 = [x + b + v for x, b, v in zip(base, b2, v2, strict=True)]
         else:
-            out = base * (1.0 + effects.scale) + self._bias + effects.add + v * effects.noise_factor
-            if effects.any_override:
-                out = np.where(np.isnan(effects.override), out, effects.override)
+            rows = []
+            for c, bias, v in ((0, b1, v1), (1, b2, v2)):
+                row = [x * (1.0 + s) + b + a + n * f for x, s, b, a, n, f in zip(
+                    base, effects.scale[c], bias, effects.add[c], v, effects.noise_factor[c],
+                    strict=True)]
+                for j, val in effects.override[c].items():
+                    row[j] = val
+                rows.append(row)
+            out1, out2 = rows
         # Non-redundant instruments: one reading, shown on both channels.
-        out[1, len(SIGNALS):] = out[0, len(SIGNALS):]
-        self._last = out
-        return out
+        nr = len(SIGNALS)
+        out2[nr:] = out1[nr:]
+        self._last = [out1, out2]
+        return self._last

@@ -1,0 +1,108 @@
+"""``duallane bench plant``: the cost of one frame (plant + one lane) and the real-time factor.
+
+The frame is what the in-process rig does for one lane: ``Plant.step`` (fallback chain, valve,
+engine step, both sensor channels, message construction) then ``Lane.step`` on channel 1,
+whose command feeds the next plant step. The run follows the ``no_fault`` manoeuvre (a block
+load rejection and acceptance) so transients are in the numbers, not only steady frames.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from plant.scenario import LoadChange, LoadSchedule, Scenario
+
+FRAME_RATE_HZ = 100.0
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--frames", type=int, default=None,
+                        help="frames to time (default 6000, 600 with --quick)")
+    parser.add_argument("--profile", action="store_true",
+                        help="also print the top functions of a cProfile of the frame")
+
+
+def bench_scenario(frames: int) -> Scenario:
+    """Full load, rejection to 10 % at a third of the run, acceptance at two thirds."""
+    dur = frames / FRAME_RATE_HZ
+    load = LoadSchedule(initial_frac=1.0, changes=(LoadChange(t_s=round(dur / 3, 2), frac=0.1),
+                                                   LoadChange(t_s=round(2 * dur / 3, 2), frac=1.0)))
+    return Scenario(name="bench_plant", description="bench plant", duration_s=dur, seed=1,
+                    frame_rate_hz=FRAME_RATE_HZ, load=load)
+
+
+def run_bench(frames: int) -> dict[str, Any]:
+    """Time ``frames`` frames; returns the statistics (microseconds per frame)."""
+    from bus.messages import LaneCommand
+    from lanes.lane import Lane, LaneInputs
+    from plant.node import Plant, PlantInputs
+
+    sc = bench_scenario(frames)
+    plant = Plant(sc)
+    lane = Lane("A")
+    commands: dict[str, LaneCommand | None] = {}
+    per_frame = np.empty(frames)
+    clock = time.perf_counter_ns
+    for i in range(frames):
+        t0 = clock()
+        out = plant.step(PlantInputs(commands=commands))
+        lo = lane.step(LaneInputs(own=out.sensors[0], other=out.sensors[1],
+                                  actuator=out.actuator))
+        commands = {"A": lo.command}
+        per_frame[i] = clock() - t0
+    us = per_frame[1:] / 1000.0  # frame 0 is the trim, not a frame of the loop
+    mean = float(us.mean())
+    return {
+        "benchmark": "plant",
+        "frames": frames,
+        "frame_rate_hz": FRAME_RATE_HZ,
+        "mean_us": mean,
+        "p50_us": float(np.percentile(us, 50)),
+        "p99_us": float(np.percentile(us, 99)),
+        "max_us": float(us.max()),
+        "realtime_factor": 1e6 / FRAME_RATE_HZ / mean,
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+    }
+
+
+def profile(frames: int, top: int = 15) -> str:
+    import cProfile
+    import io
+    import pstats
+
+    pr = cProfile.Profile()
+    pr.enable()
+    run_bench(frames)
+    pr.disable()
+    buf = io.StringIO()
+    pstats.Stats(pr, stream=buf).sort_stats("tottime").print_stats(top)
+    return buf.getvalue()
+
+
+def main(args: argparse.Namespace) -> int:
+    from bus.errors import UserError
+
+    frames = args.frames if args.frames is not None else (600 if args.quick else 6000)
+    if frames < 10:
+        raise UserError(f"--frames: expected at least 10 frames, got {frames}")
+    res = run_bench(frames)
+    print(f"bench plant: {res['frames']} frames (plant + lane A, seed 1 manoeuvre)")
+    print(f"  per frame  mean {res['mean_us']:8.1f} us   p50 {res['p50_us']:8.1f} us   "
+          f"p99 {res['p99_us']:8.1f} us   max {res['max_us']:8.1f} us")
+    print(f"  real-time factor at {FRAME_RATE_HZ:.0f} Hz: x{res['realtime_factor']:.0f}")
+    if args.profile:
+        print(profile(min(frames, 3000)))
+    if args.out:
+        Path(args.out).write_text(json.dumps(res, indent=2) + "\n", encoding="utf-8")
+    return 0
+
+
+__all__ = ["bench_scenario", "run_bench"]
