@@ -115,7 +115,7 @@ MEASUREMENT_BOUNDS: Final[dict[str, tuple[float, float]]] = {
 }
 """Values beyond these are not a sensor fault but garbage on the bus."""
 
-ACTUATOR_SOURCES: Final = ("assigned", "other_lane", "hold", "shed")
+ACTUATOR_SOURCES: Final = ("trim", "assigned", "other_lane", "hold", "shed")
 VIRTUAL_STATUSES: Final = ("init", "tuning", "frozen", "degraded")
 WF_BOUNDS: Final = MEASUREMENT_BOUNDS["wf"]
 HEALTH_BOUNDS: Final = (0.0, 10.0)

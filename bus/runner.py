@@ -54,7 +54,7 @@ from bus.codec import ENCODING, Freshness, RejectCounter, Rejected, decode, enco
 from bus.config import read_toml
 from bus.errors import ConfigError
 from bus.keys import Keys, KeySpec
-from bus.messages import Envelope, Event
+from bus.messages import Assignment, Envelope, Event
 from bus.signals import NODES
 
 Mode = Literal["lockstep", "realtime"]
@@ -175,6 +175,7 @@ class _Runner:
         config: RunnerConfig,
         wait_for: Sequence[str],
         clock: Callable[[], float],
+        default_assignment: Assignment | None = None,
     ) -> None:
         self.name, self.mode, self.session, self.keys = name, mode, session, keys
         self.stop, self.binding, self.config, self.clock = stop, binding, config, clock
@@ -182,6 +183,9 @@ class _Runner:
         self.frames, self.dt = frames, 1.0 / rate_hz
         self.nodes = tuple(dict.fromkeys(nodes))
         self.wait_for = tuple(wait_for)
+        # Without a supervisor in the run the nodes act on the rig's fixed assignment, as
+        # the in-process rig does; with one, on what it publishes.
+        self.default_assignment = None if "supervisor" in self.nodes else default_assignment
         self.wiring: Wiring = wiring(name, keys)
         self.specs: dict[str, KeySpec] = {s.key: s for s in keys.catalog()}
         self.store = Store(config.history_frames)
@@ -321,6 +325,8 @@ class _Runner:
 
     def step(self, k: int) -> None:
         kwargs = self.wiring.assemble(self.store, k, self.lockstep, self.requests)
+        if self.default_assignment is not None and kwargs.get("assignment", 0) is None:
+            kwargs["assignment"] = self.default_assignment
         self.requests = []
         t_start = time.perf_counter()
         try:
@@ -442,13 +448,15 @@ def run_node(
     config: RunnerConfig | None = None,
     wait_for: Sequence[str] = (),
     clock: Callable[[], float] = time.monotonic,
+    default_assignment: Assignment | None = None,
 ) -> NodeReport:
     """Run node ``name`` until the run ends, ``stop`` is set or the plant goes away.
 
     ``nodes``: the node ids in this run (lockstep waits only for them; the plant waits for
     their tokens before frame 0). ``wait_for``: more liveliness names the plant waits for
-    (e.g. a recorder's ``alive/recorder``). Returns the :class:`NodeReport`; never raises
-    for bad bus input.
+    (e.g. a recorder's ``alive/recorder``). ``default_assignment``: what the nodes act on
+    when no supervisor is in the run (the in-process rig's fixed assignment). Returns the
+    :class:`NodeReport`; never raises for bad bus input.
     """
     if name not in NODES:
         raise ValueError(f"unknown node {name!r}; expected one of {', '.join(NODES)}")
@@ -462,7 +470,7 @@ def run_node(
         frame_rate_hz = r if frame_rate_hz is None else frame_rate_hz
     runner = _Runner(
         name,
-        mode,
+        mode,  # type: ignore[arg-type]
         session,
         keys,
         stop,
@@ -473,7 +481,8 @@ def run_node(
         config or RunnerConfig(),
         wait_for,
         clock,
-    )  # type: ignore[arg-type]
+        default_assignment,
+    )
     t0 = time.monotonic()
     runner.open()
     try:

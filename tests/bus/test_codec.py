@@ -66,7 +66,7 @@ FIELD_STRATEGIES: dict[str, st.SearchStrategy[Any]] = {
     "channel": st.sampled_from((1, 2)),
     "wf_demand": st.floats(0.0, 2.0),
     "wf_applied": st.floats(0.0, 2.0),
-    "source": st.sampled_from(("assigned", "other_lane", "hold", "shed")),
+    "source": st.sampled_from(("trim", "assigned", "other_lane", "hold", "shed")),
     "kind": text,
     "detail": st.dictionaries(text, any_value, max_size=4),
     "extra": st.dictionaries(text, any_value, max_size=4),

@@ -1,0 +1,256 @@
+"""``duallane node NAME --scenario FILE``: run one node of the rig in this process.
+
+::
+
+    duallane node NAME --scenario FILE [--mode lockstep|realtime] [--prefix P]
+                  [--endpoint E] [--zenoh-config FILE] [--listen] [--nodes a,b,...]
+                  [--wait-for NAME ...] [--duration S] [--report FILE]
+
+The node runs until the scenario's last frame, SIGINT/SIGTERM, or (not the plant) the
+plant's liveliness token going away; then it exits 0 and prints its report as JSON (to
+stdout, or to ``--report FILE``). Exit 1 when the node could not do its job (no plant
+seen, or a step raised); 2 for bad input (name, file, config) with one line on stderr.
+
+``--nodes`` names the nodes of the run (default: every node whose package is installed);
+the plant waits for their tokens before frame 0 and lockstep waits only for them.
+``--zenoh-config`` takes a zenoh JSON5 file or a shipped profile name (``peers``,
+``router-per-host``, ``secure``; see ``deploy/zenoh/``); ``--endpoint`` then overrides
+its connect (or, with ``--listen``, listen) endpoints.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from bus.errors import UserError
+from bus.keys import DEFAULT_PREFIX, Keys
+from bus.runner import MODES, NodeBinding, RunnerConfig, run_node
+from bus.session import DEFAULT_ENDPOINT, open_session
+from bus.signals import NODES
+
+NODE_PACKAGES: dict[str, str] = {
+    "plant": "plant.node",
+    "lane_A": "lanes.lane",
+    "lane_B": "lanes.lane",
+    "virtual_sensor": "virtual_sensor.node",
+    "supervisor": "supervisor.node",
+}
+"""The module each node's class lives in; a node whose module is missing is not in the run."""
+
+
+def installed_nodes() -> list[str]:
+    """Node ids whose package is importable, in :data:`bus.signals.NODES` order."""
+    out = []
+    for name in NODES:
+        try:
+            found = importlib.util.find_spec(NODE_PACKAGES[name]) is not None
+        except ModuleNotFoundError:
+            found = False
+        if found:
+            out.append(name)
+    return out
+
+
+def _bind_plant(scenario: Any) -> NodeBinding:
+    from plant.node import Plant, PlantInputs
+
+    return NodeBinding(Plant(scenario, clock=time.time), PlantInputs)
+
+
+def _bind_lane(lane: str) -> Callable[[Any], NodeBinding]:
+    def bind(scenario: Any) -> NodeBinding:
+        from bus.config import load_dataclass
+        from lanes.config import LaneConfig
+        from lanes.lane import Lane, LaneInputs
+
+        # As the in-process rig builds it (deploy.inprocess._lane_slot).
+        config = load_dataclass(
+            LaneConfig, scenario.lanes, scenario.path or scenario.name, prefix="lanes"
+        )
+        return NodeBinding(Lane(lane, config), LaneInputs)
+
+    return bind
+
+
+def _bind_virtual(scenario: Any) -> NodeBinding:
+    from virtual_sensor.config import load_virtual_config
+    from virtual_sensor.node import VirtualInputs, VirtualSensor
+
+    config = load_virtual_config(scenario.virtual_sensor, scenario.path or scenario.name)
+    return NodeBinding(VirtualSensor(config), VirtualInputs)
+
+
+def _bind_supervisor(scenario: Any) -> NodeBinding:
+    from supervisor.config import load_supervisor_config, load_thresholds
+    from supervisor.node import Supervisor, SupervisorInputs
+
+    config = load_supervisor_config(scenario.supervisor, scenario.path or scenario.name)
+    return NodeBinding(Supervisor(config, load_thresholds()), SupervisorInputs)
+
+
+BINDERS: dict[str, Callable[[Any], NodeBinding]] = {
+    "plant": _bind_plant,
+    "lane_A": _bind_lane("A"),
+    "lane_B": _bind_lane("B"),
+    "virtual_sensor": _bind_virtual,
+    "supervisor": _bind_supervisor,
+}
+
+
+def build_binding(name: str, scenario: Any) -> NodeBinding:
+    """The node object for ``name`` built from a loaded scenario, with its inputs class."""
+    if name not in BINDERS:
+        raise UserError(f"unknown node {name!r}; expected one of {', '.join(NODES)}")
+    try:
+        return BINDERS[name](scenario)
+    except ModuleNotFoundError as exc:
+        raise UserError(f"node {name}: its package is not installed ({exc.name})") from None
+
+
+def fixed_assignment() -> Any:
+    """The in-process rig's assignment when no supervisor runs (lane A, normal, own)."""
+    from deploy.inprocess import fixed_assignment as rig_fixed
+
+    return rig_fixed()
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("name", metavar="NAME", help=f"node id: {', '.join(NODES)}")
+    parser.add_argument("--scenario", required=True, help="scenario file or name")
+    parser.add_argument("--mode", default="lockstep", help="lockstep (default) or realtime")
+    parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix of the rig")
+    parser.add_argument(
+        "--endpoint", default=None, help=f"zenoh endpoint (default {DEFAULT_ENDPOINT})"
+    )
+    parser.add_argument("--zenoh-config", default=None, help="zenoh JSON5 file or profile")
+    parser.add_argument("--listen", action="store_true", help="listen on the endpoint")
+    parser.add_argument(
+        "--nodes", default=None, help="comma-separated node ids of the run (default: installed)"
+    )
+    parser.add_argument(
+        "--wait-for",
+        action="append",
+        default=[],
+        help="plant only: another liveliness name (alive/NAME) to wait for before frame 0",
+    )
+    parser.add_argument("--duration", type=float, default=None, help="override duration_s")
+    parser.add_argument("--timeout", type=float, default=None, help="lockstep wait per frame [s]")
+    parser.add_argument("--startup-timeout", type=float, default=None, help="wait for peers [s]")
+    parser.add_argument("--report", default=None, help="write the JSON report to this file")
+
+
+def _check_prefix(prefix: str) -> str:
+    chunks = prefix.split("/")
+    if not prefix or any(not c or c in ("*", "**") or any(x in c for x in "*$?#") for c in chunks):
+        raise UserError(f"prefix {prefix!r}: expected chunks like 'duallane/rig0', no wildcards")
+    return prefix
+
+
+def _parse_nodes(text: str | None, name: str) -> tuple[str, ...]:
+    if text is None:
+        nodes = installed_nodes()
+    else:
+        nodes = [n.strip() for n in text.split(",") if n.strip()]
+        unknown = [n for n in nodes if n not in NODES]
+        if unknown:
+            raise UserError(f"--nodes: unknown {', '.join(unknown)}; known: {', '.join(NODES)}")
+    if name not in nodes:
+        nodes.append(name)
+    return tuple(n for n in NODES if n in nodes)
+
+
+@contextmanager
+def _stop_on_signals(stop: threading.Event) -> Iterator[None]:
+    def handler(signum: int, frame: object) -> None:
+        stop.set()
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def main(args: argparse.Namespace) -> int:
+    name = args.name
+    if name not in NODES:
+        raise UserError(f"unknown node {name!r}; expected one of {', '.join(NODES)}")
+    if args.mode not in MODES:
+        raise UserError(f"--mode {args.mode!r}: expected lockstep or realtime")
+    prefix = _check_prefix(args.prefix)
+    nodes = _parse_nodes(args.nodes, name)
+    from plant.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None:
+        scenario = scenario.with_duration(args.duration)
+    overrides: dict[str, float] = {}
+    for opt, field_name in (
+        ("timeout", "lockstep_timeout_s"),
+        ("startup_timeout", "startup_timeout_s"),
+    ):
+        value = getattr(args, opt)
+        if value is not None:
+            if not (value >= 0.0 and value < float("inf")):
+                raise UserError(f"--{opt.replace('_', '-')}: expected seconds >= 0, got {value}")
+            overrides[field_name] = value
+    config = RunnerConfig(**overrides)  # type: ignore[arg-type]
+    binding = build_binding(name, scenario)
+    default_assignment = fixed_assignment() if "supervisor" not in nodes else None
+    report_path = Path(args.report) if args.report else None
+    if report_path is not None and report_path.parent and not report_path.parent.exists():
+        report_path.parent.mkdir(parents=True, exist_ok=True)
+
+    stop = threading.Event()
+    with _stop_on_signals(stop):
+        session = open_session(
+            profile="local",
+            endpoint=args.endpoint,
+            listen=args.listen,
+            config_file=args.zenoh_config,
+        )
+        try:
+            report = run_node(
+                name,
+                scenario_path=scenario.path or None,
+                mode=args.mode,
+                session=session,
+                keys=Keys(prefix),
+                stop=stop,
+                binding=binding,
+                nodes=nodes,
+                frames=scenario.frames,
+                frame_rate_hz=scenario.frame_rate_hz,
+                config=config,
+                wait_for=tuple(args.wait_for),
+                default_assignment=default_assignment,
+            )
+        finally:
+            session.close()
+    data = report.as_dict()
+    text = json.dumps(data, indent=2, sort_keys=True)
+    if report_path is not None:
+        report_path.write_text(text + "\n")
+    else:
+        print(text)
+    if report.stopped_by == "no_plant":
+        print(f"duallane node {name}: no plant seen on {prefix}", file=sys.stderr)
+        return 1
+    if report.step_errors:
+        print(
+            f"duallane node {name}: {report.step_errors} step errors; first: {report.first_error}",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
