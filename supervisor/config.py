@@ -175,9 +175,16 @@ def thresholds_to_toml(th: Thresholds) -> str:
     lines = ["# Written by `duallane calibrate`; see docs/diagnosis.md for the derivation.", ""]
     if th.meta:
         lines.append("[meta]")
+        tables = {k: v for k, v in th.meta.items() if isinstance(v, dict)}
         for key, value in th.meta.items():
-            lines.append(f"{key} = {_toml_value(value)}")
+            if key not in tables:
+                lines.append(f"{key} = {_toml_value(value)}")
         lines.append("")
+        for key, table in tables.items():
+            lines.append(f"[meta.{key}]")
+            for sub, value in table.items():
+                lines.append(f"{sub} = {_toml_value(value)}")
+            lines.append("")
     for name in SIGNALS:
         s = th.signals[name]
         lines.append(f"[signals.{name}]")
@@ -193,6 +200,8 @@ def _toml_value(value: Any) -> str:
     if isinstance(value, int):
         return str(value)
     if isinstance(value, float):
+        if not math.isfinite(value):
+            return "inf" if value > 0 else ("-inf" if value < 0 else "nan")
         return repr(float(f"{value:.6g}"))
     if isinstance(value, str):
         return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'

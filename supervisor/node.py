@@ -412,3 +412,24 @@ class Supervisor:
 def _pub(x: float) -> float:
     """A residual as published: the codec wants finite, non-negative numbers (0 = not computed)."""
     return 0.0 if not math.isfinite(x) else min(x, 1.0e9)
+
+
+def make_supervisor(table: dict[str, Any], path: str,
+                    frame_rate_hz: float | None = None) -> Supervisor:
+    """A Supervisor from a scenario's ``[supervisor]`` table.
+
+    The table holds :class:`SupervisorConfig` fields plus an optional ``thresholds`` key: the
+    thresholds file to load (default ``supervisor/thresholds.toml``, relative paths from the
+    current directory). ``frame_rate_hz`` defaults to the scenario's.
+    """
+    from bus.errors import ConfigError
+    from supervisor.config import DEFAULT_THRESHOLDS_PATH, load_supervisor_config, load_thresholds
+
+    table = dict(table)
+    th_path = table.pop("thresholds", str(DEFAULT_THRESHOLDS_PATH))
+    if not isinstance(th_path, str):
+        raise ConfigError(path, "supervisor.thresholds", "a file path (string)", th_path)
+    if frame_rate_hz is not None:
+        table.setdefault("frame_rate_hz", frame_rate_hz)
+    config = load_supervisor_config(table, path)
+    return Supervisor(config, load_thresholds(th_path))
