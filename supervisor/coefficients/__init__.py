@@ -1,0 +1,69 @@
+"""Steady-state model-coefficient diagnostics (seed 2): probing, RLS, E, τ, projections, δ.
+
+Public API:
+
+- :class:`~supervisor.coefficients.model.Structure`, :class:`PolynomialModel`,
+  :func:`fit_least_squares` (eq. 2).
+- :func:`~supervisor.coefficients.probing.probe` with :class:`ProbingConfig` (§2.1.1).
+- :class:`~supervisor.coefficients.rls.RecursiveLeastSquares`, :class:`SteadyPointAdapter`
+  (§2.3.3).
+- :func:`~supervisor.coefficients.diagnosis.error_vector`, :func:`threshold_from_calibrations`,
+  :func:`structure_directions`, :func:`projections`, :func:`isolate`, :func:`fault_size`
+  (eqs. 7–15).
+- :func:`~supervisor.coefficients.monitor.calibrate` and :class:`CoefficientMonitor`: the
+  online object the supervisor calls (result dict for ``Diagnosis.extra["coefficients"]``).
+"""
+
+from supervisor.coefficients.diagnosis import (
+    BIAS,
+    Assessment,
+    assess,
+    error_vector,
+    fault_size,
+    isolate,
+    projections,
+    structure_directions,
+    threshold_from_calibrations,
+)
+from supervisor.coefficients.model import PolynomialModel, Structure, fit_least_squares
+from supervisor.coefficients.monitor import (
+    Calibration,
+    CoefficientMonitor,
+    MonitorConfig,
+    calibrate,
+    signature_call,
+)
+from supervisor.coefficients.probing import ProbingConfig, ProbingResult, probe
+from supervisor.coefficients.rls import (
+    AdapterConfig,
+    RecursiveLeastSquares,
+    SteadyDetector,
+    SteadyPointAdapter,
+)
+
+__all__ = [
+    "BIAS",
+    "AdapterConfig",
+    "Assessment",
+    "Calibration",
+    "CoefficientMonitor",
+    "MonitorConfig",
+    "PolynomialModel",
+    "ProbingConfig",
+    "ProbingResult",
+    "RecursiveLeastSquares",
+    "SteadyDetector",
+    "SteadyPointAdapter",
+    "Structure",
+    "assess",
+    "calibrate",
+    "error_vector",
+    "fault_size",
+    "fit_least_squares",
+    "isolate",
+    "probe",
+    "projections",
+    "signature_call",
+    "structure_directions",
+    "threshold_from_calibrations",
+]

@@ -1,0 +1,203 @@
+"""Coefficient diagnostics applied to the twin-shaft engine.
+
+Steady-state models of ``p3`` (CDP), ``texh``, ``wf`` and ``ngg`` against electrical power
+``pe`` and ambient temperature ``t0``. Why those inputs: with the power turbine held at rated
+speed by the generator, a steady point of a healthy engine is fixed by two things, load and
+ambient, so only two inputs vary independently. ``(ngg, wf, t0)`` together are collinear at
+steady state (ngg follows from wf and t0) and cannot be identified; ``pe`` and ``t0`` are
+single, non-redundant instruments that no fault case here touches.
+
+The code here needs the engine only as a *steady map*: a callable
+``steady(load_w, t0_k, health) -> outputs`` (``health`` a mapping of health multipliers,
+e.g. ``{"comp_flow": 0.97}``), so it does not import the plant; tests and the CLI pass
+``plant.engine.EngineModel.trim`` wrapped in one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bus.errors import UserError
+from supervisor.coefficients.model import Structure
+from supervisor.coefficients.monitor import (
+    Calibration,
+    CoefficientMonitor,
+    MonitorConfig,
+    calibrate,
+)
+from supervisor.coefficients.probing import ProbingConfig, ProbingResult, probe
+from supervisor.coefficients.rls import AdapterConfig
+
+SteadyMap = Callable[[float, float, Mapping[str, float]], Mapping[str, float]]
+
+INPUTS = ("pe", "t0")
+OUTPUTS = ("p3", "texh", "wf", "ngg")
+
+
+@dataclass(frozen=True)
+class EngineStudy:
+    """Envelope, noise and sizes of the engine study.
+
+    - ``load_w``, ``t0_k``: operating envelope (electrical load, ambient temperature).
+    - ``scales``, ``offsets``: input normalisation ``(u - offset) / scale`` (pe, t0).
+    - ``sigma``: per-sample noise of each measured signal (the plant's channel sigmas).
+    - ``samples_per_point``: samples averaged per steady point (ensemble average, §2.3.3).
+    - ``calibrations``, ``calibration_points``: healthy runs for H and τ (eq. 10); every run
+      visits the same grid of points (like the paper's five runs of the 106 FTP points), so
+      τ reflects measurement noise, not where the points fell.
+    - ``kappa``, ``min_tau``: τ = max(κ‖σ‖₂, min_tau).
+    """
+
+    load_w: tuple[float, float] = (6.0e6, 14.0e6)
+    t0_k: tuple[float, float] = (268.0, 303.0)
+    scales: tuple[float, float] = (4.0e6, 17.5)
+    offsets: tuple[float, float] = (10.0e6, 285.5)
+    sigma: dict[str, float] = field(default_factory=lambda: {
+        "p3": 1500.0, "texh": 0.61, "wf": 0.001, "ngg": 5.0, "pe": 20_000.0, "t0": 0.2})
+    samples_per_point: int = 200
+    calibrations: int = 5
+    calibration_points: int = 49
+    kappa: float = 2.0
+    min_tau: float = 0.0
+    outputs: tuple[str, ...] = OUTPUTS
+
+
+def measure(
+    steady: SteadyMap, load_w: float, t0_k: float, health: Mapping[str, float],
+    bias: Mapping[str, float], study: EngineStudy, rng: np.random.Generator,
+) -> dict[str, float]:
+    """Ensemble-averaged measurements at one steady point (true value × (1 + bias) + noise)."""
+    out = steady(load_w, t0_k, health)
+    vals = {}
+    n = study.samples_per_point
+    for name in (*INPUTS, *study.outputs):
+        true = float(out[name])
+        sd = study.sigma.get(name, 0.0) / np.sqrt(n)
+        vals[name] = true * (1.0 + bias.get(name, 0.0)) + float(rng.normal(0.0, sd))
+    return vals
+
+
+def grid_points(study: EngineStudy, n: int) -> NDArray[np.float64]:
+    """About ``n`` points on a square grid over the envelope (load, t0)."""
+    k = max(2, round(np.sqrt(n)))
+    a, b = np.meshgrid(np.linspace(*study.load_w, k), np.linspace(*study.t0_k, k))
+    return np.column_stack([a.ravel(), b.ravel()])
+
+
+def random_points(study: EngineStudy, n: int, rng: np.random.Generator) -> NDArray[np.float64]:
+    lo = np.array([study.load_w[0], study.t0_k[0]])
+    hi = np.array([study.load_w[1], study.t0_k[1]])
+    return lo + (hi - lo) * rng.random((n, 2))
+
+
+def probe_output(
+    steady: SteadyMap, output: str, study: EngineStudy, duration_s: float = 10 * np.pi,
+) -> ProbingResult:
+    """System probing of one output on the steady map (slow sinusoids in load and t0)."""
+    mid = [0.5 * sum(study.load_w), 0.5 * sum(study.t0_k)]
+    amp = [0.5 * (study.load_w[1] - study.load_w[0]), 0.5 * (study.t0_k[1] - study.t0_k[0])]
+    cfg = ProbingConfig(offsets=tuple(mid), amplitudes=tuple(amp), omegas_rad_s=(10.0, 6.0),
+                        duration_s=duration_s, settle_s=0.0, fs_hz=20.0, snr_db=15.0,
+                        range_db=60.0, max_rounds=2)
+
+    def simulate(t: NDArray, u: NDArray) -> NDArray:
+        return np.array([float(steady(float(a), float(b), {})[output]) for a, b in u])
+
+    # The steady map is the system: pe equals the load at steady state.
+    return probe(simulate, INPUTS, cfg, study.scales, study.offsets)
+
+
+def default_structure(study: EngineStudy) -> Structure:
+    """The structure probing finds for every output of the engine (see docs/coefficients.md)."""
+    return Structure.from_names(INPUTS, ("1", "pe", "pe^2", "t0", "pe*t0", "t0^2"),
+                                study.scales, study.offsets)
+
+
+def calibrate_engine(
+    steady: SteadyMap, study: EngineStudy, structures: Mapping[str, Structure] | None,
+    rng: np.random.Generator,
+) -> list[Calibration]:
+    """Repeated healthy calibrations of each output's model (eq. 10)."""
+    runs: dict[str, list[tuple[NDArray, NDArray]]] = {o: [] for o in study.outputs}
+    pts = grid_points(study, study.calibration_points)
+    for _ in range(study.calibrations):
+        meas = [measure(steady, a, b, {}, {}, study, rng) for a, b in pts]
+        u = np.array([[m[i] for i in INPUTS] for m in meas])
+        for o in study.outputs:
+            runs[o].append((u, np.array([m[o] for m in meas])))
+    out = []
+    for o in study.outputs:
+        s = (structures or {}).get(o) or default_structure(study)
+        out.append(calibrate(o, s, runs[o], study.kappa, study.min_tau))
+    return out
+
+
+def monitor_config() -> MonitorConfig:
+    """Monitor settings for the engine: adapt when the model is off by more than 0.2 %."""
+    return MonitorConfig(adapter=AdapterConfig(tolerance=0.002, prior_points=10.0,
+                                               min_move=0.05), delta_window=20)
+
+
+def run_case(
+    steady: SteadyMap, calibrations: Sequence[Calibration], study: EngineStudy,
+    health: Mapping[str, float], bias: Mapping[str, float], n_points: int,
+    rng: np.random.Generator, config: MonitorConfig | None = None,
+    signatures: Mapping[str, Mapping[str, float]] | None = None,
+) -> list[dict[str, Any]]:
+    """Feed a fresh monitor ``n_points`` random steady points of one case; all results."""
+    for name in bias:
+        if name not in (*INPUTS, *study.outputs):
+            raise UserError(f"bias on unknown signal {name!r}")
+    mon = CoefficientMonitor(calibrations, config or monitor_config(), signatures=signatures)
+    results = []
+    for a, b in random_points(study, n_points, rng):
+        results.append(mon.update(measure(steady, a, b, health, bias, study, rng)))
+    return results
+
+
+#: The engine cases: a sensor bias and the component fault whose residual looks like it.
+CASES: dict[str, dict[str, dict[str, float]]] = {
+    "healthy": {"health": {}, "bias": {}},
+    "p3_bias": {"health": {}, "bias": {"p3": -0.007}},
+    "compressor_fouling": {"health": {"comp_flow": 0.97, "comp_eff": 0.98}, "bias": {}},
+    "texh_bias": {"health": {}, "bias": {"texh": 0.011}},
+    "pt_efficiency": {"health": {"pt_eff": 0.97}, "bias": {}},
+    "fouling_and_p3_bias": {"health": {"comp_flow": 0.97, "comp_eff": 0.98},
+                            "bias": {"p3": 0.01}},
+}
+
+#: Component faults whose δ signatures the monitor knows (health multipliers).
+COMPONENT_FAULTS: dict[str, dict[str, float]] = {
+    "compressor_fouling": {"comp_flow": 0.97, "comp_eff": 0.98},
+    "ct_efficiency": {"ct_eff": 0.98},
+    "ct_flow": {"ct_flow": 0.98},
+    "pt_efficiency": {"pt_eff": 0.97},
+}
+
+
+def component_signatures(
+    steady: SteadyMap, study: EngineStudy,
+    faults: Mapping[str, Mapping[str, float]] | None = None, n_points: int = 9,
+) -> dict[str, dict[str, float]]:
+    """Mean δ of every modelled output under each component fault (noise-free steady map).
+
+    At a fixed load and ambient a component fault changes each output by almost the same
+    fraction everywhere in the envelope, so its mean δ over a few grid points is its
+    signature on the set of models.
+    """
+    pts = grid_points(study, n_points)
+    base = [steady(a, b, {}) for a, b in pts]
+    out = {}
+    for name, health in (faults or COMPONENT_FAULTS).items():
+        sig = {}
+        faulty = [steady(a, b, health) for a, b in pts]
+        for o in study.outputs:
+            sig[o] = float(np.mean([f[o] / h[o] - 1.0 for f, h in zip(faulty, base,
+                                                                       strict=True)]))
+        out[name] = sig
+    return out

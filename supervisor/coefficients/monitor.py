@@ -1,0 +1,323 @@
+"""Online coefficient diagnostics over several steady-state models (seed 2, §2.2–2.3).
+
+:func:`calibrate` turns repeated healthy calibrations of one model into a
+:class:`Calibration` (healthy coefficients H, threshold τ of eq. 10, the information matrix
+that weights the RLS prior, the fit error that sets the adaptation tolerance).
+
+:class:`CoefficientMonitor` holds one adapted model per output signal. ``update(values)``
+takes one steady point (ensemble-averaged measurements by name), adapts each model at most
+once there (§2.3.3), and returns a plain result dict (floats, strings, lists, dicts: ready for
+``Diagnosis.extra["coefficients"]``). ``step(values)`` takes raw samples, detects steady
+stretches and calls ``update`` with their averages.
+
+The cross-model call is this project's addition to the paper: a sensor bias scales one
+model (the bias direction) and leaves the models of the other signals alone; a component
+fault moves the models of every signal it affects. On an engine whose operating point is fixed
+by load and ambient, a component fault changes each output almost by the same fraction
+everywhere, so inside one model it points to the bias direction too; only the other models
+tell it apart.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from bus.errors import UserError
+from supervisor.coefficients.diagnosis import (
+    BIAS,
+    assess,
+    fault_size,
+    structure_directions,
+    threshold_from_calibrations,
+)
+from supervisor.coefficients.model import PolynomialModel, Structure, fit_least_squares
+from supervisor.coefficients.rls import AdapterConfig, SteadyDetector, SteadyPointAdapter
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A healthy model and what the monitor needs to judge changes of it.
+
+    - ``output``: the measured signal the model predicts.
+    - ``model``: healthy coefficients H (mean over the calibrations, eq. 5).
+    - ``tau``: detection threshold (eq. 10).
+    - ``information``: mean ``φ φᵀ`` over the calibration points (weights the RLS prior).
+    - ``fit_error``: RMS relative error of the healthy model on the calibration points.
+    - ``spread``: per-coefficient σ over the calibrations, normalised by |H| (units of E).
+    """
+
+    output: str
+    model: PolynomialModel
+    tau: float
+    information: tuple[tuple[float, ...], ...]
+    fit_error: float
+    spread: tuple[float, ...] = field(default=())
+
+    def as_dict(self) -> dict[str, Any]:
+        s = self.model.structure
+        return {
+            "output": self.output, "inputs": list(s.inputs), "regressors": list(s.names),
+            "scales": list(s.scales), "offsets": list(s.offsets),
+            "coefficients": list(self.model.coefficients), "tau": self.tau,
+            "fit_error": self.fit_error, "spread": list(self.spread),
+        }
+
+
+def calibrate(
+    output: str,
+    structure: Structure,
+    runs: Sequence[tuple[ArrayLike, ArrayLike]],
+    kappa: float = 1.0,
+    min_tau: float = 0.0,
+) -> Calibration:
+    """Fit ``structure`` to each healthy run ``(u, y)``; H = mean, τ = κ‖σ‖₂ (eq. 10).
+
+    ``min_tau`` floors τ (the paper rounds 0.06 up to 0.1).
+    """
+    if len(runs) < 2:
+        raise UserError("calibration needs at least two healthy runs (eq. 10)")
+    coefs, infos, errs = [], [], []
+    for u, y in runs:
+        m = fit_least_squares(structure, u, y)
+        coefs.append(m.vector)
+        phi = structure.matrix(u)
+        infos.append(phi.T @ phi / phi.shape[0])
+        yy = np.asarray(y, dtype=float)
+        errs.append((m.predict(u) - yy) / yy)
+    h, tau = threshold_from_calibrations(np.array(coefs), kappa, normalised=True)
+    spread = np.std(np.array(coefs), axis=0, ddof=1) / np.abs(h)
+    model = PolynomialModel(structure, tuple(float(c) for c in h))
+    info = np.mean(infos, axis=0)
+    fit_error = float(np.sqrt(np.mean(np.concatenate(errs) ** 2)))
+    return Calibration(output, model, max(tau, min_tau),
+                       tuple(tuple(float(x) for x in row) for row in info), fit_error,
+                       tuple(float(x) for x in spread))
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    """Settings of :class:`CoefficientMonitor`.
+
+    - ``adapter``: RLS and gating settings (its ``tolerance`` is a floor).
+    - ``tolerance_factor``: the adaptation tolerance of a model is
+      ``max(adapter.tolerance, tolerance_factor · fit_error)``, so a model is not adapted to
+      its own approximation error.
+    - ``delta_window``: δ is averaged over this many latest steady points (eq. 15).
+    - ``steady_window``: samples per ensemble average in :meth:`CoefficientMonitor.step`.
+    - ``steady_band``: per input, the range within a window that still counts as steady
+      (same units as the input); inputs not named are not checked.
+    - ``bias_floor``: with component signatures, a leftover δ above this on one model (after
+      removing the isolated component) is called a sensor bias on top of the component fault.
+    """
+
+    adapter: AdapterConfig = field(default_factory=AdapterConfig)
+    tolerance_factor: float = 3.0
+    delta_window: int = 20
+    steady_window: int = 50
+    steady_band: dict[str, float] = field(default_factory=dict)
+    bias_floor: float = 0.004
+
+    def __post_init__(self) -> None:
+        if self.delta_window < 1:
+            raise ValueError(f"delta_window must be >= 1, got {self.delta_window}")
+        if self.steady_window < 2:
+            raise ValueError(f"steady_window must be >= 2, got {self.steady_window}")
+        if not self.tolerance_factor >= 0.0:
+            raise ValueError(f"tolerance_factor must be >= 0, got {self.tolerance_factor}")
+
+
+class _Tracked:
+    """One model: its calibration, adapter, directions and recent δ."""
+
+    def __init__(self, cal: Calibration, cfg: MonitorConfig,
+                 directions: Mapping[str, ArrayLike] | None) -> None:
+        tol = max(cfg.adapter.tolerance, cfg.tolerance_factor * cal.fit_error)
+        acfg = AdapterConfig(cfg.adapter.forgetting, tol, cfg.adapter.prior_points,
+                             cfg.adapter.min_move)
+        self.cal = cal
+        self.adapter = SteadyPointAdapter(cal.model, np.array(cal.information), acfg)
+        self.directions = (dict(directions) if directions is not None
+                           else structure_directions(cal.model.structure))
+        self.deltas: deque[float] = deque(maxlen=cfg.delta_window)
+        self.tolerance = tol
+
+
+class CoefficientMonitor:
+    """Adapted steady-state models of several signals and the call they add up to."""
+
+    def __init__(
+        self,
+        calibrations: Sequence[Calibration],
+        config: MonitorConfig | None = None,
+        directions: Mapping[str, Mapping[str, ArrayLike]] | None = None,
+        signatures: Mapping[str, Mapping[str, float]] | None = None,
+    ) -> None:
+        if not calibrations:
+            raise UserError("the monitor needs at least one calibrated model")
+        self.config = config or MonitorConfig()
+        outs = [c.output for c in calibrations]
+        if len(set(outs)) != len(outs):
+            raise UserError(f"two models for the same output in {outs}")
+        dirs = directions or {}
+        self._models = {c.output: _Tracked(c, self.config, dirs.get(c.output))
+                        for c in calibrations}
+        self.signatures = {k: dict(v) for k, v in (signatures or {}).items()}
+        for name, sig in self.signatures.items():
+            unknown = [o for o in sig if o not in self._models]
+            if unknown:
+                raise UserError(f"signature {name!r} names unmodelled outputs {unknown}")
+        names: list[str] = []
+        for c in calibrations:
+            names += [i for i in c.model.structure.inputs if i not in names]
+        self.inputs = tuple(names)
+        band = [self.config.steady_band.get(n, math.inf) for n in self.inputs]
+        self._detector = SteadyDetector(self.config.steady_window, band)
+        self.points = 0
+        self.rejected = 0
+        self._last: dict[str, Any] = self._result([], {})
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        return tuple(self._models)
+
+    def adapted(self, output: str) -> PolynomialModel:
+        return self._models[output].adapter.adapted
+
+    def update(self, values: Mapping[str, float]) -> dict[str, Any]:
+        """One steady point: adapt (at most once per point), assess, return the result."""
+        clean = {k: float(v) for k, v in values.items()
+                 if isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)}
+        updated: list[str] = []
+        skipped: dict[str, str] = {}
+        used = False
+        for out, tr in self._models.items():
+            s = tr.cal.model.structure
+            need = (*s.inputs, out)
+            missing = [n for n in need if n not in clean]
+            if missing:
+                skipped[out] = "missing or non-finite: " + ", ".join(missing)
+                continue
+            u = np.array([clean[n] for n in s.inputs])
+            y = clean[out]
+            y_h = float(tr.cal.model.predict(u)[0])
+            if y_h == 0.0 or y == 0.0:
+                skipped[out] = "zero output"
+                continue
+            used = True
+            tr.deltas.append(float(fault_size(y, y_h)))
+            if tr.adapter.offer(u, y):
+                updated.append(out)
+        if used:
+            self.points += 1
+        else:
+            self.rejected += 1
+        self._last = self._result(updated, skipped)
+        return self._last
+
+    def step(self, values: Mapping[str, float]) -> dict[str, Any] | None:
+        """One raw sample; returns a fresh result when a steady window closed, else None.
+
+        Samples with a missing or non-finite input or output restart the window.
+        """
+        try:
+            u = [float(values[n]) for n in self.inputs]
+            y = [float(values[o]) for o in self._models]
+        except (KeyError, TypeError, ValueError):
+            self._detector.push([math.nan], [math.nan])
+            return None
+        point = self._detector.push(u, y)
+        if point is None:
+            return None
+        avg = dict(zip(self.inputs, (float(x) for x in point[0]), strict=True))
+        avg.update(zip(self._models, (float(x) for x in point[1]), strict=True))
+        return self.update(avg)
+
+    def result(self) -> dict[str, Any]:
+        """The latest result (the same dict ``update`` returned last)."""
+        return self._last
+
+    def _result(self, updated: list[str], skipped: dict[str, str]) -> dict[str, Any]:
+        models: dict[str, Any] = {}
+        detected: list[str] = []
+        for out, tr in self._models.items():
+            a = assess(tr.cal.model.vector, tr.adapter.rls.theta, tr.cal.tau, tr.directions)
+            d = a.as_dict()
+            d.pop("E")
+            d["E"] = [round(x, 6) for x in a.e]
+            d["delta"] = tr.deltas[-1] if tr.deltas else None
+            d["delta_mean"] = float(np.mean(tr.deltas)) if tr.deltas else None
+            d["updates"] = tr.adapter.updates
+            d["tolerance"] = tr.tolerance
+            models[out] = d
+            if a.detected:
+                detected.append(out)
+        out: dict[str, Any] = {
+            "call": "healthy", "signal": None, "delta": None, "component": None,
+            "size": None, "detected": detected, "points": self.points, "updated": updated,
+            "skipped": skipped, "models": models,
+        }
+        if not detected:
+            return out
+        if self.signatures:
+            deltas = {o: (m["delta_mean"] or 0.0) for o, m in models.items()}
+            out.update(signature_call(deltas, self.signatures, self.config.bias_floor))
+        elif len(detected) == 1 and models[detected[0]]["isolated"] == BIAS:
+            out.update(call="sensor_bias", signal=detected[0],
+                       delta=models[detected[0]]["delta_mean"])
+        else:
+            out["call"] = "component"
+        return out
+
+
+def signature_call(
+    deltas: Mapping[str, float],
+    signatures: Mapping[str, Mapping[str, float]],
+    bias_floor: float,
+) -> dict[str, Any]:
+    """Cross-model isolation: eqs. 12–13 applied to the vector of δ over the models.
+
+    Directions: one unit vector per output (a bias of that one sensor moves only its own
+    model; |projection|, the sign of a bias is free) and one unit signature per component
+    fault (the δ pattern the fault produces on every model; signed, a degradation has a
+    sign). The largest projection is the call. When it is a component fault, what is left of
+    δ after removing that component is checked for a sensor bias on top (a combined fault):
+    the largest leftover above ``bias_floor`` names the sensor.
+    """
+    names = list(deltas)
+    d = np.array([deltas[o] for o in names], dtype=float)
+    proj: dict[str, float] = {}
+    for i, o in enumerate(names):
+        proj[f"{BIAS}:{o}"] = float(abs(d[i]))
+    units = {}
+    for comp, sig in signatures.items():
+        v = np.array([sig.get(o, 0.0) for o in names], dtype=float)
+        n = float(np.linalg.norm(v))
+        if n == 0.0:
+            continue
+        units[comp] = v / n
+        proj[comp] = float(d @ units[comp])
+    best = max(proj, key=lambda k: proj[k])
+    res: dict[str, Any] = {"signature_projections": proj}
+    if best.startswith(f"{BIAS}:"):
+        sig_name = best.split(":", 1)[1]
+        res.update(call="sensor_bias", signal=sig_name, delta=float(deltas[sig_name]))
+        return res
+    res.update(call="component", component=best, size=proj[best])
+    left = d - proj[best] * units[best]
+    k = int(np.argmax(np.abs(left)))
+    if abs(left[k]) > bias_floor:
+        res.update(call="component+sensor_bias", signal=names[k], delta=float(left[k]))
+    return res
+
+
+def result_vector(result: Mapping[str, Any], key: str) -> NDArray[np.float64]:
+    """``result["models"][out][key]`` for every model, in monitor order (for signatures)."""
+    return np.array([m[key] if m[key] is not None else np.nan
+                     for m in result["models"].values()], dtype=float)
