@@ -1,0 +1,190 @@
+"""Node runner over zenoh: lockstep equals the in-process frame order, realtime paces, and
+garbage from a rogue session changes nothing but the reject counters."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import bus_toy as toy
+import pytest
+from bus_harness import RigResult, run_toy_rig
+from bus_rogue import MARK, Rogue
+
+from bus.keys import Keys
+from bus.messages import Envelope, Event
+from bus.runner import RunnerConfig, scenario_timing
+from bus.session import free_port
+from bus.signals import NODES
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent.parent
+
+
+def _rig_stream(result: RigResult) -> dict[str, list[Envelope]]:
+    """The rig's own messages per key (rogue and node reports left out), wall clock zeroed."""
+    out: dict[str, list[Envelope]] = defaultdict(list)
+    for key, msg in result.stream:
+        if msg.t_wall == MARK or (isinstance(msg, Event) and msg.kind == "node_report"):
+            continue
+        out[key].append(toy.strip_wall(msg))
+    return out
+
+
+def _reference(frames: int, nodes: tuple[str, ...], keys: Keys) -> dict[str, list[Envelope]]:
+    out: dict[str, list[Envelope]] = defaultdict(list)
+    for key, msg in toy.reference_run(frames, nodes, keys):
+        out[key].append(toy.strip_wall(msg))
+    return out
+
+
+@pytest.mark.parametrize(
+    "nodes",
+    [
+        NODES,
+        ("plant", "lane_A", "lane_B"),
+        ("plant", "lane_A", "lane_B", "virtual_sensor"),
+    ],
+    ids=["all", "plant+lanes", "no-supervisor"],
+)
+def test_lockstep_equals_inprocess_frame_order(nodes: tuple[str, ...]) -> None:
+    frames = 40
+    keys = Keys(f"test/lockstep{free_port()}")
+    result = run_toy_rig(frames, nodes, "lockstep", keys=keys)
+    got, want = _rig_stream(result), _reference(frames, nodes, keys)
+    assert set(got) == set(want)
+    for key in want:
+        # Same messages, in the same order per key: each input came from the right frame.
+        assert got[key] == want[key], key
+    for name, rep in result.reports.items():
+        assert rep.frames_stepped == frames, name
+        assert rep.timeouts == 0 and rep.step_errors == 0, name
+        assert rep.stopped_by == "end", name
+        assert rep.rejects["total"] == 0, name
+
+
+def test_node_reports_are_published_as_events() -> None:
+    keys = Keys(f"test/reports{free_port()}")
+    result = run_toy_rig(10, ("plant", "lane_A", "lane_B"), "lockstep", keys=keys)
+    reports = {
+        m.src: m.detail
+        for _, m in result.stream
+        if isinstance(m, Event) and m.kind == "node_report"
+    }
+    assert set(reports) == {"plant", "lane_A", "lane_B"}
+    assert reports["plant"]["frames_stepped"] == 10
+    assert reports["lane_A"]["rejects"]["total"] == 0
+
+
+def test_realtime_paces_frames_on_the_clock() -> None:
+    frames, rate = 50, 100.0
+    t0 = time.monotonic()
+    result = run_toy_rig(frames, NODES, "realtime", rate_hz=rate)
+    elapsed = time.monotonic() - t0
+    plant = result.reports["plant"]
+    assert plant.frames_stepped == frames and plant.stopped_by == "end"
+    # Frame k is not started before t0 + k/rate: the run cannot be faster than the clock.
+    assert elapsed >= (frames - 1) / rate
+    for name in ("lane_A", "lane_B", "virtual_sensor", "supervisor"):
+        rep = result.reports[name]
+        assert rep.step_errors == 0 and rep.last_frame == frames - 1, name
+        assert rep.frames_stepped + rep.skipped >= frames - 1, name
+    assert plant.max_lateness_ms >= 0.0 and plant.late_frames <= frames
+
+
+def test_garbage_from_a_rogue_changes_nothing_but_the_counters() -> None:
+    frames = 60
+    keys = Keys(f"test/rogue{free_port()}")
+    rogues: list[Rogue] = []
+
+    def attack(session, keys):  # type: ignore[no-untyped-def]
+        rogue = Rogue(session, keys, after=20)
+        rogues.append(rogue)
+        rogue.attack(rounds=2, last_frame=frames - 1)
+
+    result = run_toy_rig(frames, NODES, "lockstep", keys=keys, during=attack)
+    got, want = _rig_stream(result), _reference(frames, NODES, keys)
+    for key in want:
+        assert got[key] == want[key], key
+    reasons: set[str] = set()
+    for name, rep in result.reports.items():
+        assert rep.frames_stepped == frames and rep.step_errors == 0, name
+        assert rep.rejects["total"] > 0, name
+        reasons |= set(rep.rejects["by_reason"])
+    # Every kind of garbage the rogue sent to a key some node reads was counted as such.
+    assert {
+        "malformed",
+        "not_a_map",
+        "wrong_version",
+        "missing_field",
+        "extra_field",
+        "wrong_type",
+        "non_finite",
+        "out_of_range",
+        "too_large",
+        "unknown_signal",
+        "wrong_lane",
+        "wrong_src",
+        "wrong_channel",
+        "bad_value",
+        "stale_frame",
+        "stale_epoch",
+    } <= reasons
+    plant = result.reports["plant"].rejects["by_key"]
+    assert keys.inject_fault in plant and keys.lane_command("A") in plant
+
+
+def test_scenario_timing_reads_frames_and_rate(tmp_path: Path) -> None:
+    p = tmp_path / "s.toml"
+    p.write_text('name = "x"\nduration_s = 2.5\nframe_rate_hz = 50\n')
+    assert scenario_timing(p) == (126, 50.0)
+    p.write_text('name = "x"\nduration_s = -1\n')
+    with pytest.raises(Exception, match="duration_s"):
+        scenario_timing(p)
+
+
+def test_runner_config_validates() -> None:
+    with pytest.raises(ValueError):
+        RunnerConfig(gather_frac=2.0)
+    with pytest.raises(ValueError):
+        RunnerConfig(lockstep_timeout_s=float("nan"))
+
+
+SCRIPT = textwrap.dedent("""
+    import sys, threading
+    sys.path.insert(0, {here!r})
+    from bus_harness import run_toy_rig
+    from bus_rogue import Rogue
+    from bus.keys import Keys
+    keys = Keys("test/exit{port}")
+    def attack(session, keys):
+        Rogue(session, keys, after=5).attack(rounds=1)
+    r = run_toy_rig(15, ("plant", "lane_A", "lane_B"), "lockstep", keys=keys,
+                    endpoint="tcp/127.0.0.1:{port}", during=attack)
+    assert all(rep.frames_stepped == 15 for rep in r.reports.values())
+    extra = [t.name for t in threading.enumerate() if t is not threading.main_thread()]
+    print("threads", extra)
+""")
+
+
+def test_interpreter_exits_and_nothing_is_left_behind() -> None:
+    port = free_port()
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run(
+        [sys.executable, "-c", SCRIPT.format(here=str(HERE), port=port)],
+        capture_output=True,
+        text=True,
+        timeout=90,
+        env=env,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "threads []" in proc.stdout
+    with socket.socket() as s:  # the rendezvous port is free again
+        s.bind(("127.0.0.1", port))
