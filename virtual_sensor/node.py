@@ -1,0 +1,350 @@
+"""The virtual-sensor node: RTM + Kalman tuner + compensation (seed 1, eqs. 13–28, 33).
+
+``VirtualSensor(config).step(VirtualInputs) -> VirtualEstimate`` once per frame, after the
+plant (docs/architecture.md, "One frame"). Per frame:
+
+1. Validate the readings (non-finite or out-of-range values are rejected and counted) and
+   average, per signal, the channels the assignment allows.
+2. Step the RTM (:mod:`virtual_sensor.rtm`) from the previous frame with the applied fuel
+   flow, ambient and load demand, under the tuned health; pass its outputs through the
+   sensor lags: the virtual values.
+3. Accumulate the innovations (measurement average minus virtual value) of the tuned signals.
+   Every ``tuner_divider`` frames the Kalman tuner updates on the block mean, with its gains
+   and transitions scaled by the correction factors (eqs. 20–27), and the RTM state and lag
+   states are moved along the health change (the state correction of eq. 13).
+4. Refresh H (one trim per frame) when the load moved or it is old.
+
+It never reads ``plant/truth``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from bus.messages import Actuator, Assignment, SensorFrame, VirtualEstimate
+from bus.signals import HEALTH_PARAMS, SIGNAL_SPECS, SIGNALS
+from plant.engine import Ambient, EngineModel, EngineParams, Health, TrimError
+from virtual_sensor.compensation import parameter_factors
+from virtual_sensor.config import TUNED_SIGNALS, VirtualConfig
+from virtual_sensor.observability import informs_table
+from virtual_sensor.rtm import (
+    N_CORRECTED_STATES,
+    Sensitivity,
+    SensorLags,
+    sensitivity,
+    sensitivity_steps,
+)
+from virtual_sensor.tuner import KalmanTuner
+
+SRC = "virtual_sensor"
+AUX_RANGES: Mapping[str, tuple[float, float]] = {
+    "t0": (200.0, 350.0), "p0": (3.0e4, 1.2e5), "pe": (0.0, 1.0e9)}
+"""Accepted ranges of the non-redundant readings the RTM uses (ambient, electrical power)."""
+_TUNED_IDX = np.array([SIGNALS.index(s) for s in TUNED_SIGNALS], dtype=np.intp)
+_WF = SIGNALS.index("wf")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class VirtualInputs:
+    """One frame's inputs. ``kappa`` (signal -> factor) overrides the assignment's factors."""
+
+    sensors: tuple[SensorFrame | None, SensorFrame | None]
+    actuator: Actuator | None = None
+    assignment: Assignment | None = None
+    kappa: Mapping[str, float] | None = None
+
+
+def _finite_in(v: object, lo: float, hi: float) -> float | None:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return None
+    v = float(v)
+    return v if math.isfinite(v) and lo <= v <= hi else None
+
+
+class VirtualSensor:
+    """RTM with a Kalman health tuner; see the module docstring. No I/O, no clock."""
+
+    def __init__(self, config: VirtualConfig | None = None, params: EngineParams | None = None,
+                 model: EngineModel | None = None) -> None:
+        self.config = config or VirtualConfig()
+        cfg = self.config
+        self.model = model if model is not None else EngineModel(params or EngineParams())
+        self.dt_s = cfg.dt_s
+        self.informs = dict(cfg.informs) if cfg.informs is not None else informs_table(
+            self.model, cfg)
+        p0 = np.array([cfg.p0_std[p] for p in HEALTH_PARAMS])
+        q = np.array([cfg.q_std[p] for p in HEALTH_PARAMS])
+        self.tuner = KalmanTuner(np.ones(len(HEALTH_PARAMS)), p0, q, cfg.health_bounds,
+                                 cfg.gate)
+        self.health = Health()
+        self.lags = SensorLags(cfg.lag_s, cfg.dead_s, self.dt_s)
+        self._sigma2 = np.array([cfg.sigma[s] ** 2 for s in TUNED_SIGNALS])
+        self._model2 = np.array([cfg.model_sigma[s] ** 2 for s in TUNED_SIGNALS])
+        self.x: tuple[float, ...] = ()
+        self.sens: Sensitivity | None = None
+        self._job: Iterator[Sensitivity | None] | None = None
+        self._sens_t = -math.inf
+        self._t = 0.0
+        self._k = -1
+        self._ambient = Ambient()
+        self._load_w = 0.0
+        self._wf = 0.0
+        self._pe_prev = math.nan
+        self._pe_a = math.exp(-self.dt_s / cfg.pe_lag_s) if cfg.pe_lag_s > 0.0 else 0.0
+        self._ngg_prev = math.nan
+        self._ngg_rate = 0.0
+        self._acc = np.zeros(len(TUNED_SIGNALS))
+        self._acc_n = np.zeros(len(TUNED_SIGNALS))
+        self._acc_ch = np.zeros(len(TUNED_SIGNALS))
+        self._acc_rate2 = 0.0
+        self._frames_in_block = 0
+        self.kappa: dict[str, float] = dict.fromkeys(SIGNALS, 1.0)
+        self.lam = np.ones(len(HEALTH_PARAMS))
+        self.values: dict[str, float] = {}
+        self.status = "init"
+        self.rejected: dict[str, int] = dict.fromkeys((*SIGNALS, *AUX_RANGES, "actuator"), 0)
+        self.reinits = 0
+        self.sens_failures = 0
+
+    # ------------------------------------------------------------------ inputs
+    def _measure(self, inputs: VirtualInputs) -> tuple[dict[str, float], dict[str, int]]:
+        """Channel averages of the allowed, valid readings; and how many channels each used."""
+        frames = inputs.sensors if isinstance(inputs.sensors, tuple | list) else ()
+        allowed = inputs.assignment.channels if inputs.assignment is not None else None
+        avg: dict[str, float] = {}
+        count: dict[str, int] = {}
+        for s in (*SIGNALS, *AUX_RANGES):
+            if s in AUX_RANGES:
+                lo, hi = AUX_RANGES[s]
+                chans: tuple[int, ...] = (1, 2)
+            else:
+                spec = SIGNAL_SPECS[s]
+                lo, hi = spec.range_min, spec.range_max
+                chans = tuple(allowed.get(s, (1, 2))) if isinstance(allowed, Mapping) else (1, 2)
+            total, n = 0.0, 0
+            for c, frame in enumerate(frames[:2], start=1):
+                if c not in chans or not isinstance(frame, SensorFrame):
+                    continue
+                values = frame.values if isinstance(frame.values, Mapping) else {}
+                if s not in values:
+                    continue
+                v = _finite_in(values[s], lo, hi)
+                if v is None:
+                    self.rejected[s] += 1
+                    continue
+                total += v
+                n += 1
+            if n:
+                avg[s] = total / n
+                count[s] = n
+            if s in AUX_RANGES and n == 2:
+                # Non-redundant instruments: both frames carry the same reading.
+                count[s] = 1
+        return avg, count
+
+    def _factors(self, inputs: VirtualInputs) -> dict[str, float]:
+        source = inputs.kappa
+        if source is None and inputs.assignment is not None:
+            source = inputs.assignment.kappa
+        kappa = dict.fromkeys(SIGNALS, 1.0)
+        if isinstance(source, Mapping):
+            for s, v in source.items():
+                if s in kappa:
+                    f = _finite_in(v, -math.inf, math.inf)
+                    kappa[s] = 0.0 if f is None else min(1.0, max(0.0, f))
+        return kappa
+
+    def _fuel(self, inputs: VirtualInputs, avg: Mapping[str, float]) -> float:
+        act = inputs.actuator
+        if act is not None:
+            wf = _finite_in(getattr(act, "wf_applied", None), 0.0, SIGNAL_SPECS["wf"].range_max)
+            if wf is not None:
+                return wf
+            self.rejected["actuator"] += 1
+        return avg.get("wf", self._wf)
+
+    def _load(self, avg: Mapping[str, float]) -> float:
+        """Island load demand from measured pe and PT speed through the model's load law."""
+        p = self.model.params
+        pe = avg.get("pe")
+        if pe is None:
+            return self._load_w
+        pe_m, a = pe, self._pe_a
+        if a > 0.0 and math.isfinite(self._pe_prev):
+            pe = max((pe_m - a * self._pe_prev) / (1.0 - a), 0.0)
+        self._pe_prev = pe_m
+        npt = avg.get("npt")
+        if npt is None or npt < 0.3 * p.npt_rated_rpm:
+            npt = self.x[1] if self.x else p.npt_rated_rpm
+        u = max(npt / p.npt_rated_rpm, 0.3)
+        return pe / u ** p.load_speed_exponent
+
+    # ------------------------------------------------------------------ RTM
+    def _initialise(self, avg: Mapping[str, float]) -> bool:
+        p = self.model.params
+        npt = avg.get("npt", p.npt_rated_rpm)
+        npt = min(max(npt, 0.31 * p.npt_rated_rpm), 1.29 * p.npt_rated_rpm)
+        load = min(max(self._load_w, 0.0), 3.0 * p.rated_power_w)
+        try:
+            op = self.model.trim(load, self._ambient, self.health, npt_rpm=npt)
+            sens = sensitivity(self.model, load, npt, self._ambient, self.health,
+                               TUNED_SIGNALS, self.config.fd_step)
+        except TrimError:
+            return False
+        self.x = tuple(op.x)
+        self.sens = sens
+        self._sens_t = self._t
+        raw = np.array([op.outputs[s] for s in SIGNALS])
+        raw[_WF] = self._wf
+        self.lags.reset(raw)
+        self._ngg_prev = self.x[0]
+        self._clear_block()
+        return True
+
+    def _step_rtm(self) -> np.ndarray | None:
+        try:
+            x, out = self.model.step(self.x, self._wf, self._load_w, self._ambient,
+                                     self.health, self.dt_s)
+        except (ValueError, ZeroDivisionError, OverflowError):
+            return None
+        raw = np.array([out[s] for s in SIGNALS])
+        raw[_WF] = self._wf
+        if out["flameout"] > 0.5 or not np.all(np.isfinite(raw)) or not all(
+                math.isfinite(v) for v in x):
+            return None
+        self._ngg_rate = (x[0] - self.x[0]) / self.dt_s
+        self.x = x
+        return self.lags.step(raw)
+
+    def _refresh_sensitivity(self) -> None:
+        cfg, p = self.config, self.model.params
+        if self._job is None:
+            assert self.sens is not None
+            moved = abs(self._load_w - self.sens.load_w) > cfg.h_refresh_load_frac * \
+                p.rated_power_w
+            if not (moved or self._t - self._sens_t >= cfg.h_refresh_s):
+                return
+            npt = min(max(self.x[1], 0.31 * p.npt_rated_rpm), 1.29 * p.npt_rated_rpm)
+            self._job = sensitivity_steps(self.model, self._load_w, npt, self._ambient,
+                                          self.health, TUNED_SIGNALS, cfg.fd_step)
+            self._sens_t = self._t
+        try:
+            result = next(self._job)
+        except (TrimError, StopIteration):
+            self.sens_failures += 1
+            self._job = None
+            return
+        if result is not None:
+            self.sens = result
+            self._job = None
+
+    # ------------------------------------------------------------------ tuner
+    def _clear_block(self) -> None:
+        self._acc[:] = 0.0
+        self._acc_n[:] = 0.0
+        self._acc_ch[:] = 0.0
+        self._acc_rate2 = 0.0
+        self._frames_in_block = 0
+
+    def _accumulate(self, v: np.ndarray, avg: Mapping[str, float],
+                    count: Mapping[str, int]) -> None:
+        for i, s in enumerate(TUNED_SIGNALS):
+            m = avg.get(s)
+            if m is None:
+                continue
+            self._acc[i] += m - v[_TUNED_IDX[i]]
+            self._acc_n[i] += 1.0
+            self._acc_ch[i] += count[s]
+        self._acc_rate2 += self._ngg_rate * self._ngg_rate
+        self._frames_in_block += 1
+
+    def _tune(self) -> None:
+        cfg = self.config
+        assert self.sens is not None
+        self.lam = parameter_factors(self.kappa, self.informs)
+        self.tuner.predict(self.lam)
+        kap = np.array([self.kappa[s] for s in TUNED_SIGNALS])
+        use = (self._acc_n > 0) & (kap > 0.0)
+        if use.any():
+            n = np.where(use, self._acc_n, 1.0)
+            nu = self._acc / n
+            n_ch = self._acc_ch / n
+            rate2 = self._acc_rate2 / max(self._frames_in_block, 1)
+            transient = 1.0 + rate2 / cfg.transient_ngg_rpm_per_s ** 2
+            R = (self._sigma2 / np.maximum(n_ch, 1.0) / n + self._model2) * transient
+            R = R / np.where(use, kap, 1.0) ** 2
+            before = self.tuner.psi.copy()
+            self.tuner.update(nu[use], self.sens.H[use], R[use], self.lam)
+            self._correct(self.tuner.psi - before)
+        self._clear_block()
+
+    def _correct(self, dpsi: np.ndarray) -> None:
+        """Move the RTM to the new health (eq. 13: correction of the state variables)."""
+        if not np.any(dpsi):
+            return
+        assert self.sens is not None
+        self.health = Health.from_tuple(tuple(float(v) for v in self.tuner.psi))
+        dx = self.sens.Sx @ dpsi
+        x = list(self.x)
+        for i in range(N_CORRECTED_STATES):
+            x[i] = max(x[i] + float(dx[i]), 1.0)
+        self.x = tuple(x)
+        dy = np.zeros(len(SIGNALS))
+        dy[_TUNED_IDX] = self.sens.H @ dpsi
+        self.lags.shift(dy)
+
+    # ------------------------------------------------------------------ frame
+    def step(self, inputs: VirtualInputs) -> VirtualEstimate:
+        """One frame: see the module docstring."""
+        ref = next((f for f in (*inputs.sensors[:2], inputs.actuator) if f is not None), None)
+        k = int(ref.k) if ref is not None and isinstance(ref.k, int) else self._k + 1
+        self._k = k
+        self._t = float(ref.t) if ref is not None and isinstance(ref.t, int | float) \
+            else k * self.dt_s
+        t_wall = float(getattr(ref, "t_wall", 0.0)) if ref is not None else 0.0
+        avg, count = self._measure(inputs)
+        self.kappa = self._factors(inputs)
+        if "t0" in avg and "p0" in avg:
+            self._ambient = Ambient(t0_k=avg["t0"], p0_pa=avg["p0"])
+        self._wf = self._fuel(inputs, avg)
+        self._load_w = self._load(avg)
+        if not self.x:
+            if self._initialise(avg):
+                self.status = "tuning"
+                v = self.lags.y
+            else:
+                self.status = "init"
+                v = np.array([avg.get(s, math.nan) for s in SIGNALS])
+        else:
+            v = self._step_rtm()
+            if v is None:
+                self.reinits += 1
+                self.x = ()
+                self._job = None
+                v = self.lags.y
+                self.status = "init"
+            else:
+                self._accumulate(v, avg, count)
+                if self._frames_in_block >= self.config.tuner_divider:
+                    self._tune()
+                self._refresh_sensitivity()
+                self.status = self._status(avg)
+        self.values = {s: float(v[i]) for i, s in enumerate(SIGNALS)}
+        psi = self.tuner.psi
+        health = {p: float(psi[i]) for i, p in enumerate(HEALTH_PARAMS)}
+        return VirtualEstimate(
+            k=k, t=self._t, src=SRC, t_wall=t_wall, values=self.values, health=health,
+            indices={p: 100.0 * (h - 1.0) for p, h in health.items()},
+            kappa=dict(self.kappa), status=self.status)
+
+    def _status(self, avg: Mapping[str, float]) -> str:
+        if not np.any(self.lam > 0.0):
+            return "frozen"
+        if any(s not in avg for s in TUNED_SIGNALS) or any(
+                self.kappa[s] < 1.0 for s in SIGNALS):
+            return "degraded"
+        return "tuning"
