@@ -33,28 +33,28 @@ class LaneSettings:
     same per second. Limiter loops compete only within ``*_band`` (per unit) of their limit.
     """
 
-    gov_kp: float = 12.0
+    gov_kp: float = 20.0
     """Speed governor proportional gain [pu fuel / pu Npt]."""
-    gov_ki: float = 6.0
+    gov_ki: float = 12.0
     """Speed governor integral gain [pu fuel / (pu Npt s)]."""
-    ngg_max_rpm: float = 10_450.0
+    ngg_max_rpm: float = 11_650.0
     """Gas-generator speed limit [rpm]."""
-    ngg_kp: float = 4.0
-    ngg_ki: float = 8.0
-    ngg_band: float = 0.03
-    p3_max_pa: float = 1.75e6
+    ngg_kp: float = 3.0
+    ngg_ki: float = 4.0
+    ngg_band: float = 0.02
+    p3_max_pa: float = 1.85e6
     """Compressor delivery pressure (CDP) limit [Pa, absolute]."""
-    p3_kp: float = 1.0
-    p3_ki: float = 3.0
-    p3_band: float = 0.05
-    texh_max_k: float = 800.0
+    p3_kp: float = 3.0
+    p3_ki: float = 4.0
+    p3_band: float = 0.03
+    texh_max_k: float = 840.0
     """Exhaust temperature limit, on the measured (lagged) thermocouple rake [K]."""
-    texh_kp: float = 1.0
-    texh_ki: float = 0.5
-    texh_band: float = 0.05
-    accel_margin: float = 0.30
+    texh_kp: float = 2.0
+    texh_ki: float = 3.0
+    texh_band: float = 0.03
+    accel_margin: float = 0.50
     """Acceleration schedule = (1 + margin) x steady-line Wf/P3 (surge/over-temperature side)."""
-    decel_margin: float = 0.50
+    decel_margin: float = 0.60
     """Deceleration schedule = (1 - margin) x steady-line Wf/P3, floored at the LBO line."""
 
     def __post_init__(self) -> None:
@@ -82,19 +82,19 @@ class LaneSettings:
 
 def _conservative() -> LaneSettings:
     return LaneSettings(
-        gov_kp=8.0,
-        gov_ki=3.0,
-        ngg_max_rpm=10_300.0,
-        ngg_kp=3.0,
-        ngg_ki=6.0,
-        p3_max_pa=1.70e6,
-        p3_kp=1.0,
+        gov_kp=16.0,
+        gov_ki=8.0,
+        ngg_max_rpm=11_450.0,
+        ngg_kp=2.0,
+        ngg_ki=3.0,
+        p3_max_pa=1.76e6,
+        p3_kp=2.0,
         p3_ki=3.0,
-        texh_max_k=790.0,
-        texh_kp=0.8,
-        texh_ki=0.4,
-        accel_margin=0.15,
-        decel_margin=0.40,
+        texh_max_k=815.0,
+        texh_kp=1.5,
+        texh_ki=2.0,
+        accel_margin=0.25,
+        decel_margin=0.60,
     )
 
 
@@ -104,29 +104,36 @@ class LaneConfig:
 
     frame_rate_hz: float = 100.0
     """Nominal frame rate; dt comes from frame times when they are plausible, else 1/rate."""
-    npt_ref_rpm: float = 6_000.0
+    npt_ref_rpm: float = 7_500.0
     """Power-turbine speed reference [rpm] (rated speed)."""
-    npt_rated_rpm: float = 6_000.0
+    npt_rated_rpm: float = 7_500.0
     """Rated power-turbine speed: the per-unit base of the governor [rpm]."""
-    ngg_design_rpm: float = 10_000.0
+    ngg_design_rpm: float = 11_200.0
     """Design gas-generator speed: the per-unit base of the Ngg loop [rpm]."""
     droop: float = 0.0
     """Speed droop [pu speed per pu fuel between no-load and full-load fuel]; 0 = isochronous."""
-    wf_full_load_kgps: float = 1.0
+    wf_full_load_kgps: float = 0.875
     """Full-load fuel flow: the per-unit base of every loop [kg/s]."""
-    wf_no_load_kgps: float = 0.25
+    wf_no_load_kgps: float = 0.088
     """Fuel flow at rated speed and no load, the zero of the droop line [kg/s]."""
-    wf_min_kgps: float = 0.05
+    wf_min_kgps: float = 0.04
     """Absolute fuel-flow floor [kg/s] (the decel schedule normally stays above it)."""
-    wf_max_kgps: float = 1.4
+    wf_max_kgps: float = 1.25
     """Absolute fuel-flow ceiling [kg/s]."""
-    op_line_ngc_rpm: tuple[float, ...] = (6_000.0, 8_000.0, 9_000.0, 10_000.0, 10_500.0)
+    op_line_ngc_rpm: tuple[float, ...] = (
+        5_780.0, 6_540.0, 7_130.0, 7_740.0, 8_500.0, 9_040.0, 9_470.0, 9_840.0, 10_170.0,
+        10_460.0, 10_720.0, 10_970.0, 11_200.0, 11_420.0, 11_620.0)
     """Steady operating line: corrected gas-generator speed breakpoints [rpm]."""
-    op_line_wf_p3: tuple[float, ...] = (0.40, 0.42, 0.46, 0.55, 0.60)
+    op_line_wf_p3: tuple[float, ...] = (
+        0.293, 0.306, 0.321, 0.341, 0.371, 0.396, 0.417, 0.436, 0.454, 0.470, 0.485, 0.499,
+        0.513, 0.526, 0.539)
     """Steady operating line: Wf/P3 at each breakpoint [kg/s per MPa]."""
-    lbo_wf_p3: float = 0.15
-    """Lean blow-out line Wf/P3 [kg/s per MPa]; the decel schedule never goes below it."""
-    lbo_margin: float = 0.15
+    lbo_wf_p3: tuple[float, ...] = (
+        0.177, 0.177, 0.176, 0.173, 0.168, 0.165, 0.162, 0.159, 0.157, 0.155, 0.152, 0.146,
+        0.131, 0.131, 0.131)
+    """Lean blow-out line Wf/P3 [kg/s per MPa] at the ``op_line_ngc_rpm`` breakpoints, along
+    a deceleration (``lanes.evaluation.lbo_line``); the decel schedule never goes below it."""
+    lbo_margin: float = 0.10
     """Margin kept above the lean blow-out line by the decel schedule (fraction)."""
     normal: LaneSettings = field(default_factory=LaneSettings)
     conservative: LaneSettings = field(default_factory=_conservative)
@@ -141,7 +148,7 @@ class LaneConfig:
 
     def __post_init__(self) -> None:
         for name in ("frame_rate_hz", "npt_ref_rpm", "npt_rated_rpm", "ngg_design_rpm",
-                     "wf_full_load_kgps", "wf_max_kgps", "lbo_wf_p3"):
+                     "wf_full_load_kgps", "wf_max_kgps"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
@@ -166,13 +173,19 @@ class LaneConfig:
             raise ValueError("op_line_ngc_rpm must strictly increase")
         if any(not (math.isfinite(v) and v > 0.0) for v in y):
             raise ValueError("op_line_wf_p3 values must be finite and > 0")
-        floor = self.lbo_wf_p3 * (1.0 + self.lbo_margin)
+        lbo = self.lbo_wf_p3
+        if len(lbo) != len(x):
+            raise ValueError("lbo_wf_p3 needs one value per op_line_ngc_rpm breakpoint")
+        if any(not (math.isfinite(v) and v > 0.0) for v in lbo):
+            raise ValueError("lbo_wf_p3 values must be finite and > 0")
+        if any(b >= v for b, v in zip(lbo, y, strict=True)):
+            raise ValueError("the lean blow-out line must lie below the steady operating line")
         for mode in MODES:
             s: LaneSettings = getattr(self, mode)
-            if any(v * (1.0 + s.accel_margin) <= floor for v in y):
-                raise ValueError(f"{mode}: accel schedule must stay above the decel floor")
-            if any(v * (1.0 - s.decel_margin) >= v * (1.0 + s.accel_margin) for v in y):
-                raise ValueError(f"{mode}: decel schedule must stay below the accel schedule")
+            for v, b in zip(y, lbo, strict=True):
+                if v * (1.0 + s.accel_margin) <= max(v * (1.0 - s.decel_margin),
+                                                     b * (1.0 + self.lbo_margin)):
+                    raise ValueError(f"{mode}: accel schedule must stay above the decel schedule")
 
 
 def load_lane_config(path: str | Path, table: str = "lane") -> LaneConfig:

@@ -274,3 +274,50 @@ def operating_line(model: Any, ambient: Any, health: Any,
         cols["p3_pa"].append(p3)
         cols["texh_k"].append(float(o["texh"]))
     return OperatingLine(**{k: tuple(v) for k, v in cols.items()})
+
+
+def lbo_line(model: Any, ambient: Any, health: Any, ngc_rpm: Sequence[float], *,
+             load0_frac: float = 1.0, load_frac: float = 0.0, dt_s: float = 0.01,
+             far_margin: float = 0.02, max_s: float = 60.0) -> tuple[float, ...]:
+    """Lean blow-out line in Wf/P3 [kg/s per MPa] at the breakpoints ``ngc_rpm``.
+
+    Blow-out is a fuel-air-ratio limit (``far >= far_lbo`` with the compressor flow). In
+    Wf/P3 terms it depends on where the engine is on its compressor speed line: along a
+    deceleration P3 falls faster than the flow, so W/P3, hence the blow-out Wf/P3, is higher
+    than on the steady line. This follows the worst case: from ``load0_frac`` the fuel is cut
+    to ``(1 + far_margin) * far_lbo`` times the compressor flow every step, with the load at
+    ``load_frac``, and the spool runs down; the line is ``far_lbo * W/P3`` along that path
+    (interpolated at each breakpoint; breakpoints above or below the path take its end value).
+    """
+    p = model.params
+    far_lbo = float(p.far_lbo)
+    op = model.trim(load0_frac * p.rated_power_w, ambient, health)
+    x, out = op.x, dict(op.outputs)
+    corr = math.sqrt(288.15 / float(ambient.t0_k))
+    path: list[tuple[float, float]] = []
+    t = 0.0
+    while t < max_s:
+        w = float(out["w_air"])
+        ngc = float(out["ngg"]) * corr
+        path.append((ngc, far_lbo * w / float(out["p3"]) * 1e6))
+        if ngc <= min(ngc_rpm) or out.get("flameout", 0.0) > 0.5:
+            break
+        x, out = model.step(x, (1.0 + far_margin) * far_lbo * w, load_frac * p.rated_power_w,
+                            ambient, health, dt_s)
+        t += dt_s
+    path.sort()
+    xs = [a for a, _ in path]
+    ys = [b for _, b in path]
+    from bisect import bisect_left
+
+    result = []
+    for n in ngc_rpm:
+        i = bisect_left(xs, n)
+        if i <= 0:
+            result.append(ys[0])
+        elif i >= len(xs):
+            result.append(ys[-1])
+        else:
+            f = (n - xs[i - 1]) / (xs[i] - xs[i - 1]) if xs[i] > xs[i - 1] else 0.0
+            result.append(ys[i - 1] + f * (ys[i] - ys[i - 1]))
+    return tuple(result)

@@ -87,11 +87,12 @@ class _Params:
         self.ngg_inv = 1.0 / s.ngg_max_rpm
         self.p3_inv = 1.0 / s.p3_max_pa
         self.texh_inv = 1.0 / s.texh_max_k
-        line = Table(cfg.op_line_ngc_rpm, cfg.op_line_wf_p3)
-        floor = cfg.lbo_wf_p3 * (1.0 + cfg.lbo_margin)
         # Schedules in kg/s per Pa so that limit = table(ngc) * p3 directly.
-        self.acc = line.scaled((1.0 + s.accel_margin) * 1e-6)
-        self.dec = line.scaled(1.0 - s.decel_margin).floored(floor).scaled(1e-6)
+        x, y, lbo = cfg.op_line_ngc_rpm, cfg.op_line_wf_p3, cfg.lbo_wf_p3
+        k_lbo = 1.0 + cfg.lbo_margin
+        self.acc = Table(x, [v * (1.0 + s.accel_margin) * 1e-6 for v in y])
+        self.dec = Table(x, [max(v * (1.0 - s.decel_margin), b * k_lbo) * 1e-6
+                             for v, b in zip(y, lbo, strict=True)])
 
 
 def accel_schedule(cfg: LaneConfig, mode: str = "normal") -> Table:
@@ -145,7 +146,9 @@ class Lane:
         self._blend_w = 1.0
         self._u: float | None = None
         self._e_gov = 0.0
-        self._e_ngg = self._e_p3 = self._e_texh = math.inf
+        self._e_ngg = self._e_p3 = self._e_texh = 0.0
+        self._on_ngg = self._on_p3 = self._on_texh = False
+        self._own_limiter = "speed"
         self._good: list[float | None] = [None] * len(CONTROL_SIGNALS)
         self._good_src: list[str] = ["own"] * len(CONTROL_SIGNALS)
         self._t0_good = T_STD_K
@@ -214,11 +217,11 @@ class Lane:
         # Re-express the limiter loops' previous errors against the new limits, so a lower
         # limit acts through the integral term only: no proportional kick.
         g, _, p3, tx = self._good
-        if g is not None and self._e_ngg != math.inf:
+        if g is not None:
             self._e_ngg = 1.0 - g * new.ngg_inv
-        if p3 is not None and self._e_p3 != math.inf:
+        if p3 is not None:
             self._e_p3 = 1.0 - p3 * new.p3_inv
-        if tx is not None and self._e_texh != math.inf:
+        if tx is not None:
             self._e_texh = 1.0 - tx * new.texh_inv
 
     # -- one frame ----------------------------------------------------------------------------
@@ -349,41 +352,56 @@ class Lane:
             cmd = u
             limiter = "hold"
         self._npt_was_held = npt_h
-        # Limiter loops (velocity-form PI, active within their band). On a held reading a
-        # loop near its limit only forbids more fuel.
+        # Limiter loops (velocity-form PI). A loop competes within its band of the limit, and
+        # keeps competing while it is in charge, so it never drops out of the selection while
+        # the fuel rests on it (that would step the fuel to the next candidate). A loop that
+        # just started competing contributes no proportional step. On a held reading a loop
+        # near its limit only forbids more fuel.
+        prev = self._own_limiter
         if ngg is not None:
             e = 1.0 - ngg * p.ngg_inv
-            if e <= p.ngg_band:
+            if e <= p.ngg_band or prev == "ngg_max":
                 if ngg_h:
                     c = u
                 else:
-                    ep = self._e_ngg
-                    c = u + (p.ngg_kp * (e - ep) if ep <= p.ngg_band else 0.0) + p.ngg_ki * dt * e
+                    c = u + p.ngg_ki * dt * e
+                    if self._on_ngg:
+                        c += p.ngg_kp * (e - self._e_ngg)
+                self._on_ngg = True
                 if c < cmd:
                     cmd, limiter = c, "ngg_max"
+            else:
+                self._on_ngg = False
             self._e_ngg = e
         if p3 is not None:
             e = 1.0 - p3 * p.p3_inv
-            if e <= p.p3_band:
+            if e <= p.p3_band or prev == "p3_max":
                 if p3_h:
                     c = u
                 else:
-                    ep = self._e_p3
-                    c = u + (p.p3_kp * (e - ep) if ep <= p.p3_band else 0.0) + p.p3_ki * dt * e
+                    c = u + p.p3_ki * dt * e
+                    if self._on_p3:
+                        c += p.p3_kp * (e - self._e_p3)
+                self._on_p3 = True
                 if c < cmd:
                     cmd, limiter = c, "p3_max"
+            else:
+                self._on_p3 = False
             self._e_p3 = e
         if texh is not None:
             e = 1.0 - texh * p.texh_inv
-            if e <= p.texh_band:
+            if e <= p.texh_band or prev == "texh_max":
                 if texh_h:
                     c = u
                 else:
-                    ep = self._e_texh
-                    c = u + (p.texh_kp * (e - ep) if ep <= p.texh_band else 0.0) + (
-                        p.texh_ki * dt * e)
+                    c = u + p.texh_ki * dt * e
+                    if self._on_texh:
+                        c += p.texh_kp * (e - self._e_texh)
+                self._on_texh = True
                 if c < cmd:
                     cmd, limiter = c, "texh_max"
+            else:
+                self._on_texh = False
             self._e_texh = e
         # Acceleration / deceleration schedules on Wf/P3 versus corrected speed.
         if ngg is not None and p3 is not None:
@@ -408,6 +426,7 @@ class Lane:
             cmd, limiter = self._wf_min, "wf_min"
         elif cmd > self._wf_max:
             cmd, limiter = self._wf_max, "wf_max"
+        self._own_limiter = limiter  # what this lane's law selects, even while tracking
         if not controlling:
             cmd = u if track is None else min(max(track, self._wf_min), self._wf_max)
             limiter = "tracking"
