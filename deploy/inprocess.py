@@ -217,25 +217,33 @@ def _lane_slot(name: str, scenario: Scenario) -> LaneSlot:
 
 
 def _virtual_slot(scenario: Scenario) -> VirtualSlot:
-    """The virtual sensor's slot (wired by the virtual sensor's owner)."""
-    from bus.errors import UserError
+    """The virtual sensor on sensors(k), actuator(k) and the assignment of frame <= k-1."""
+    from virtual_sensor.config import load_virtual_config
+    from virtual_sensor.node import VirtualInputs, VirtualSensor
 
-    raise UserError("the virtual sensor is not wired into the in-process rig yet")
+    table = {"frame_rate_hz": scenario.frame_rate_hz, **scenario.virtual_sensor}
+    vs = VirtualSensor(load_virtual_config(table, scenario.path or scenario.name))
+
+    def step(fr: RigFrame) -> VirtualEstimate | None:
+        return vs.step(VirtualInputs(sensors=fr.sensors, actuator=fr.actuator,
+                                     assignment=fr.assignment))
+
+    return step
 
 
 def _supervisor_slot(scenario: Scenario) -> SupervisorSlot:
-    """The supervisor's slot: ``supervisor.node.make_supervisor`` on the scenario's
-    ``[supervisor]`` table (thresholds from ``supervisor/thresholds.toml`` by default)."""
+    """The supervisor on sensors(k), estimate(k), lane commands and status of frame k."""
     from supervisor.node import SupervisorInputs, make_supervisor
 
-    sup = make_supervisor(scenario.supervisor, scenario.path or scenario.name,
+    sup = make_supervisor(dict(scenario.supervisor), scenario.path or scenario.name,
                           frame_rate_hz=scenario.frame_rate_hz)
 
     def step(fr: RigFrame) -> tuple[Diagnosis | None, Assignment | None, list[Event]]:
-        out = sup.step(SupervisorInputs(
-            sensors=fr.sensors, virtual=fr.virtual, lane_commands=dict(fr.commands),
-            lane_status=dict(fr.statuses), actuator=fr.actuator, requests=fr.requests))
-        return out.diagnosis, out.assignment, out.events
+        out = sup.step(SupervisorInputs(sensors=fr.sensors, virtual=fr.virtual,
+                                        lane_commands=dict(fr.commands),
+                                        lane_status=dict(fr.statuses), actuator=fr.actuator,
+                                        requests=list(fr.requests)))
+        return out.diagnosis, out.assignment, list(out.events)
 
     return step
 
@@ -248,10 +256,11 @@ def run_scenario(
     with_supervisor: bool = False,
     requests: Sequence[tuple[int, Any]] = (),
     progress: Callable[[int, int], None] | None = None,
+    keys: Keys | None = None,
 ) -> Rig:
     """Run the whole scenario in process; ``requests`` are ``(frame, request)`` injections."""
     rig = build_rig(scenario, with_virtual=with_virtual, with_supervisor=with_supervisor,
-                    sink=sink)
+                    sink=sink, keys=keys)
     pending = sorted(requests, key=lambda r: r[0])
     total = scenario.frames
     i = 0

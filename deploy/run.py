@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from bus.errors import UserError
+from bus.keys import DEFAULT_PREFIX, Keys
 from plant.scenario import Scenario, load_scenario
 
 MODES = ("inprocess", "lockstep", "realtime")
@@ -36,6 +37,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="include the virtual sensor node")
     parser.add_argument("--with-supervisor", action="store_true",
                         help="include the supervisor node (else a fixed assignment: lane A)")
+    parser.add_argument("--full", action="store_true",
+                        help="the full rig: same as --with-virtual --with-supervisor")
+    parser.add_argument("--prefix", default=None,
+                        help=f"key prefix of the rig (default {DEFAULT_PREFIX})")
+    parser.add_argument("--endpoint", default=None,
+                        help="lockstep/realtime: the zenoh endpoint the launcher listens on "
+                             "(default tcp/127.0.0.1:7447)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
@@ -56,16 +64,20 @@ def prepare_scenario(args: argparse.Namespace) -> Scenario:
 
 def main(args: argparse.Namespace) -> int:
     scenario = prepare_scenario(args)
+    if args.full:
+        args.with_virtual = args.with_supervisor = True
     if args.mode != "inprocess":
         from deploy.launcher import run_distributed
 
         return int(run_distributed(scenario, args) or 0)
     out_dir = Path(args.out) if args.out else Path("runs") / scenario.name
+    if args.endpoint is not None:
+        raise UserError("--endpoint: only for --mode lockstep or realtime")
     result = run_inprocess(scenario, out_dir, with_virtual=args.with_virtual,
                            with_supervisor=args.with_supervisor, plots=not args.no_plots,
-                           progress=not args.quiet)
+                           progress=not args.quiet, prefix=args.prefix or DEFAULT_PREFIX)
     print(f"{scenario.name}: {result['frames']} frames in {result['wall_s']:.2f} s "
-          f"(x{result['realtime_factor']:.0f} real time) -> {out_dir}")
+          f"(x{result['realtime_factor']:.1f} real time) -> {out_dir}")
     return 0
 
 
@@ -86,6 +98,7 @@ def run_inprocess(
     with_supervisor: bool = False,
     plots: bool = True,
     progress: bool = False,
+    prefix: str = DEFAULT_PREFIX,
 ) -> dict[str, Any]:
     """Run ``scenario`` in process and write its outputs to ``out_dir``.
 
@@ -94,14 +107,18 @@ def run_inprocess(
     from deploy.inprocess import run_scenario
     from deploy.outputs import RunRecorder, write_outputs
 
-    rec = RunRecorder()
+    keys = Keys(prefix)
+    rec = RunRecorder(keys)
     t0 = time.perf_counter()
     run_scenario(scenario, rec, with_virtual=with_virtual, with_supervisor=with_supervisor,
-                 progress=_progress(scenario.name, t0) if progress else None)
+                 progress=_progress(scenario.name, t0) if progress else None, keys=keys)
     wall = time.perf_counter() - t0
     meta = {"scenario": scenario.name, "description": scenario.description,
             "scenario_path": scenario.path, "seed": scenario.seed, "mode": "inprocess",
             "duration_s": scenario.duration_s, "frame_rate_hz": scenario.frame_rate_hz,
+            "prefix": prefix,
+            "nodes": ["plant", "lane_A", "lane_B"] + (["virtual_sensor"] if with_virtual else [])
+            + (["supervisor"] if with_supervisor else []),
             "wall_s": wall}
     paths: dict[str, Any] = dict(write_outputs(rec, out_dir, meta))
     if plots:
