@@ -18,6 +18,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     what.add_argument("--operating-line", action="store_true",
                       help="print the steady operating line from idle (0 %% load at rated "
                            "PT speed) to full load")
+    what.add_argument("--timing", action="store_true",
+                      help="time step/derivatives/outputs/trim with timeit (per call)")
     parser.add_argument("--markdown", action="store_true", help="print Markdown tables")
     parser.add_argument("--points", type=int, default=10,
                         help="number of loads on the operating line (default 10)")
@@ -138,6 +140,25 @@ def _design_point_text(model: EngineModel, markdown: bool) -> str:
     return _table(("quantity", "value", "unit"), rows, markdown)
 
 
+def timing(model: EngineModel, repeat: int = 5, number: int = 2000) -> dict[str, float]:
+    """Best-of-``repeat`` cost per call [s] of the hot-path methods at 80 % load, 100 Hz."""
+    import timeit
+
+    op = model.trim(0.8 * model.params.rated_power_w)
+    amb, h = Ambient(), Health()
+    x, wf, load = op.x, op.wf_kgps, op.load_w
+    calls = {
+        "step (dt 10 ms)": lambda: model.step(x, wf, load, amb, h, 0.01),
+        "derivatives": lambda: model.derivatives(x, wf, load, amb, h),
+        "outputs": lambda: model.outputs(x, wf, load, amb, h),
+    }
+    result = {name: min(timeit.repeat(f, repeat=repeat, number=number)) / number
+              for name, f in calls.items()}
+    result["trim (80 % load)"] = min(timeit.repeat(
+        lambda: model.trim(0.8 * model.params.rated_power_w), repeat=3, number=5)) / 5
+    return result
+
+
 def main(args: argparse.Namespace) -> int:
     if args.points < 2 or args.points > 200:
         raise UserError(f"--points: expected 2..200, got {args.points}")
@@ -152,6 +173,9 @@ def main(args: argparse.Namespace) -> int:
     model = EngineModel(_params(args.params))
     if args.design_point:
         print(_design_point_text(model, args.markdown))
+    elif args.timing:
+        rows = [(name, f"{1e6 * t:.1f}") for name, t in timing(model).items()]
+        print(_table(("call", "us per call (best of 5)"), rows, args.markdown))
     else:
         ops = operating_line(model, ambient, health, args.npt_rpm, args.points)
         print(_operating_line_text(model, ops, args.markdown))

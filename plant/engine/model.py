@@ -264,10 +264,11 @@ class EngineModel:
         j43 = c45 * dw4_dp3
         j44 = c45 * (dw4_dp45 - dw45_dp45)
         flameout = 0.0 if lit else 1.0
-        return (dngg, dnpt, dp3, dp45, j33, j34, j43, j44, flameout,
+        # Derivatives, Jacobian terms, then the outputs in OUTPUT_KEYS order.
+        return (dngg, dnpt, dp3, dp45, j33, j34, j43, j44,
                 ngg, npt, p0, p2, p3, p4, p45, p5, t0, t2, t3, t4, t45, t5, wf, w2, w4, w45,
                 far, pr, n_rel, eta_c, eta_ct, eta_pt, pw_comp, pw_ct, pw_pt, pw_loss, pe,
-                load_w)
+                load_w, flameout)
 
     def derivatives(self, x: tuple[float, ...], wf_kgps: float, load_w: float,
                     ambient: Ambient = _DESIGN_AMBIENT, health: Health = _NOMINAL
@@ -284,14 +285,7 @@ class EngineModel:
 
     @staticmethod
     def _outputs(e: tuple[float, ...]) -> dict[str, float]:
-        return {
-            "ngg": e[9], "npt": e[10], "p0": e[11], "p2": e[12], "p3": e[13], "p4": e[14],
-            "p45": e[15], "p5": e[16], "t0": e[17], "t2": e[18], "t3": e[19], "t4": e[20],
-            "t45": e[21], "texh": e[22], "wf": e[23], "w_air": e[24], "w4": e[25],
-            "w45": e[26], "far": e[27], "pr": e[28], "nc_rel": e[29], "eta_comp": e[30],
-            "eta_ct": e[31], "eta_pt": e[32], "pw_comp": e[33], "pw_ct": e[34],
-            "pw_pt": e[35], "pw_loss": e[36], "pe": e[37], "load_w": e[38], "flameout": e[8],
-        }
+        return dict(zip(OUTPUT_KEYS, e[8:], strict=False))  # lengths fixed by _eval
 
     def step(self, x: tuple[float, ...], wf_kgps: float, load_w: float,
              ambient: Ambient = _DESIGN_AMBIENT, health: Health = _NOMINAL,
@@ -310,7 +304,7 @@ class EngineModel:
         ngg, npt, p3, p45, flame = x
         e = ev(x, wf_kgps, load_w, ambient, health)
         for _ in range(n_sub):
-            if e[8] > 0.5:
+            if e[-1] > 0.5:
                 flame = 0.0
             a11 = 1.0 - h * e[4]
             a12 = -h * e[5]

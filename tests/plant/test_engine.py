@@ -180,3 +180,16 @@ def test_bad_params_are_refused() -> None:
         EngineParams(pr_design=math.nan)
     with pytest.raises(ValueError, match="eta_ct_design"):
         EngineParams(eta_ct_design=1.2)
+
+
+def test_outputs_have_the_documented_keys(model: EngineModel) -> None:
+    from plant.engine import OUTPUT_KEYS, STATE_NAMES
+
+    out = model.outputs(model.design_state(), 0.8, 1e7)
+    assert tuple(out) == OUTPUT_KEYS
+    required = {"ngg", "npt", "p2", "p3", "p4", "p45", "p5", "t2", "t3", "t4", "t45", "texh",
+                "wf", "w_air", "far", "pw_comp", "pw_ct", "pw_pt", "pe", "flameout"}
+    assert required <= set(out)
+    assert model.state_names == STATE_NAMES
+    assert STATE_NAMES[:2] == ("ngg_rpm", "npt_rpm")
+    assert len(model.derivatives(model.design_state(), 0.8, 1e7)) == len(STATE_NAMES)
