@@ -240,8 +240,19 @@ def summary_events(d: RunData) -> dict[str, Any]:
     return {"event_counts": counts}
 
 
+def summary_fault_timing(d: RunData) -> dict[str, Any]:
+    """Per injected fault: onset, crossing, confirmation, isolation, decision, applied
+    (``supervisor.timing``); only for runs with a supervisor."""
+    if "supervisor/diagnosis" not in d.ts:
+        return {}
+    from supervisor.timing import fault_timing_from_run
+
+    return {"fault_timing": fault_timing_from_run(d.ts, d.events)}
+
+
 SUMMARY_PARTS: list[Callable[[RunData], dict[str, Any]]] = [
-    summary_run, summary_speed, summary_fuel, summary_faults, summary_events]
+    summary_run, summary_speed, summary_fuel, summary_faults, summary_events,
+    summary_fault_timing]
 """The summary is the union of these functions' dicts, in order."""
 
 

@@ -50,7 +50,21 @@ def plot_run(timeseries: str | Path, out_dir: str | Path | None = None) -> list[
         fig.savefig(p, dpi=110)
         plt.close(fig)
         paths.append(p)
+    paths += _plot_supervisor(ts, ts_path.parent / "events.jsonl", out)
     return paths
+
+
+def _plot_supervisor(ts: Series, events_path: Path, out: Path) -> list[Path]:
+    """The supervisor's residual, state and decision plots (``supervisor.plots``)."""
+    import json
+
+    from supervisor.plots import plot_supervisor
+
+    events = []
+    if events_path.exists():
+        with events_path.open(encoding="utf-8") as fh:
+            events = [json.loads(line) for line in fh if line.strip()]
+    return plot_supervisor(ts, events, out)
 
 
 def _plot_npt(plt, ts: Series):  # type: ignore[no-untyped-def]

@@ -147,7 +147,7 @@ class Supervisor:
             state={s: (d.state[0], d.state[1]) for s, d in self.diag.items()},
             extra={
                 "virtual": virtual is not None,
-                "r_a_filtered": {s: [_pub(st.r_a_soft[0]), _pub(st.r_a_soft[1])]
+                "r_a_filtered": {s: (_pub(st.r_a_soft[0]), _pub(st.r_a_soft[1]))
                                  for s, st in steps.items()},
                 "lane_fault": {lane: w.fault for lane, w in self.lanes.items()},
                 "unresolved": [s for s, d in self.diag.items() if d.unresolved],

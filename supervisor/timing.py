@@ -13,8 +13,8 @@ frames and as seconds after onset:
 4. ``isolated``: the first ``fault_isolated`` event on one of the fault's channels (all
    isolations of the signal are listed);
 5. ``decision``: the first assignment with a higher epoch at or after the isolation;
-6. ``applied``: the first ``plant/actuator`` frame applying a command issued under that
-   epoch (from the new lane, if the decision switched lanes);
+6. ``applied``: the first ``plant/actuator`` frame applying the new lane's command (if the
+   decision switched lanes), else a command issued under the new epoch;
 
 and whether onset-to-applied fits the critical time (hard faults; default 100 ms). Lane faults
 get the same chain from the ``lane_fault`` event on.
@@ -180,8 +180,10 @@ def _decision_and_applied(k_from: int, assignments: list[_Assign], actuators: li
     if dec is None:
         return None, None, ""
     switched = dec.active_lane if dec.active_lane != lane0 and lane0 else ""
-    app = _first(x for x in actuators if x.k > dec.k and x.epoch >= dec.epoch
-                 and (not switched or x.lane == switched))
+    # A switch is applied with the new lane's first command (computed as standby, under the
+    # previous epoch); any other decision once a command issued under the new epoch is in.
+    app = _first(x for x in actuators if x.k > dec.k and (
+        x.lane == switched if switched else x.epoch >= dec.epoch))
     return dec, app, switched
 
 

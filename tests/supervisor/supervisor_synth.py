@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bus.messages import LaneCommand, LaneStatus, SensorFrame, VirtualEstimate
+from bus.messages import Actuator, Event, LaneCommand, LaneStatus, SensorFrame, VirtualEstimate
 from bus.signals import SIGNALS
 from supervisor.config import SignalThresholds, SupervisorConfig, Thresholds
 from supervisor.node import Supervisor, SupervisorInputs, SupervisorOutputs
@@ -119,3 +119,26 @@ class SynthRig:
 
     def events(self, kind: str | None = None) -> list:
         return [e for o in self.outputs for e in o.events if kind is None or e.kind == kind]
+
+
+def bus_stream(rig: SynthRig, n: int, fault: dict, k0: int, actuator_delay: int = 1,
+               epoch_lag: int = 0) -> list:
+    """Supervisor outputs plus what a plant would publish: the fault event, the actuator."""
+    out = rig.run(n)
+    stream: list = []
+    for k, o in enumerate(out):
+        if k >= actuator_delay:
+            a = out[k - actuator_delay].assignment
+            # epoch_lag: the applied command was computed under an older assignment
+            e = out[max(k - actuator_delay - epoch_lag, 0)].assignment.epoch
+            stream.append(("duallane/rig0/plant/actuator", Actuator(
+                k=k, t=k / 100, src="plant", t_wall=1000 + k / 100, wf_demand=1.1,
+                wf_applied=1.1, lane=a.active_lane, epoch=e, source="assigned")))
+        if k == k0:
+            stream.append(("duallane/rig0/supervisor/event", Event(
+                k=k, t=k / 100, src="plant", t_wall=1000 + k / 100, kind="fault_injected",
+                detail={"fault": fault})))
+        stream.append(("duallane/rig0/supervisor/diagnosis", o.diagnosis))
+        stream.append(("duallane/rig0/supervisor/assignment", o.assignment))
+        stream += [("duallane/rig0/supervisor/event", e) for e in o.events]
+    return stream

@@ -2,31 +2,10 @@
 
 from __future__ import annotations
 
-from supervisor_synth import SIGMA_A, SynthRig, step_fault
+from supervisor_synth import SIGMA_A, SynthRig, bus_stream, step_fault
 
-from bus.messages import Actuator, Event
 from deploy.outputs import RunRecorder
 from supervisor.timing import fault_timing, fault_timing_from_run, summary_lines
-
-
-def _stream(rig: SynthRig, n: int, fault: dict, k0: int, actuator_delay: int = 1) -> list:
-    """Supervisor outputs plus what a plant would publish: the fault event, the actuator."""
-    out = rig.run(n)
-    stream: list = []
-    for k, o in enumerate(out):
-        if k >= actuator_delay:
-            a = out[k - actuator_delay].assignment
-            stream.append(("duallane/rig0/plant/actuator", Actuator(
-                k=k, t=k / 100, src="plant", t_wall=1000 + k / 100, wf_demand=1.1,
-                wf_applied=1.1, lane=a.active_lane, epoch=a.epoch, source="assigned")))
-        if k == k0:
-            stream.append(("duallane/rig0/supervisor/event", Event(
-                k=k, t=k / 100, src="plant", t_wall=1000 + k / 100, kind="fault_injected",
-                detail={"fault": fault})))
-        stream.append(("duallane/rig0/supervisor/diagnosis", o.diagnosis))
-        stream.append(("duallane/rig0/supervisor/assignment", o.assignment))
-        stream += [("duallane/rig0/supervisor/event", e) for e in o.events]
-    return stream
 
 
 def test_hard_fault_chain_in_order_and_within_critical_time() -> None:
@@ -34,7 +13,7 @@ def test_hard_fault_chain_in_order_and_within_critical_time() -> None:
     rig = SynthRig(seed=21, faults={("texh", 1): step_fault(k0, 20 * SIGMA_A["texh"])})
     fault = {"type": "sensor", "signal": "texh", "kind": "bias", "channel": "1",
              "start_s": 3.0, "value": 20 * SIGMA_A["texh"]}
-    tm = fault_timing(_stream(rig, 400, fault, k0))
+    tm = fault_timing(bus_stream(rig, 400, fault, k0))
     (f,) = tm["faults"]
     assert f["onset_k"] == k0
     assert f["first_crossing_k"] == k0  # a step of 20 sigma_a crosses at once
@@ -52,7 +31,7 @@ def test_same_chain_from_the_flattened_run() -> None:
     rig = SynthRig(seed=24, faults={("wf", 2): step_fault(k0, 20 * SIGMA_A["wf"])},
                    lane_alive={"A": lambda k: k < 300})
     fault = {"signal": "wf", "kind": "bias", "channel": "2", "start_s": 2.0}
-    stream = _stream(rig, 400, fault, k0)
+    stream = bus_stream(rig, 400, fault, k0)
     rec = RunRecorder()
     for key, msg in stream:
         rec(key, msg)
@@ -62,11 +41,20 @@ def test_same_chain_from_the_flattened_run() -> None:
     assert a["lane_faults"][0]["switched_to"] == "B"
 
 
+def test_switch_applied_with_the_new_lanes_first_command() -> None:
+    # The plant's actuator reports the epoch the command was computed under: one frame old.
+    k0 = 300
+    rig = SynthRig(seed=25, faults={("npt", 1): step_fault(k0, 20 * SIGMA_A["npt"])})
+    fault = {"signal": "npt", "kind": "bias", "channel": "1", "start_s": 3.0}
+    (f,) = fault_timing(bus_stream(rig, 400, fault, k0, epoch_lag=1))["faults"]
+    assert f["switched_to"] == "B" and f["applied_k"] == f["decision_k"] + 1
+
+
 def test_slow_actuation_misses_the_critical_time() -> None:
     k0 = 300
     rig = SynthRig(seed=22, faults={("ngg", 1): step_fault(k0, 20 * SIGMA_A["ngg"])})
     fault = {"signal": "ngg", "kind": "bias", "channel": 1, "start_s": 3.0}
-    tm = fault_timing(_stream(rig, 400, fault, k0, actuator_delay=12))
+    tm = fault_timing(bus_stream(rig, 400, fault, k0, actuator_delay=12))
     (f,) = tm["faults"]
     assert f["fits_critical_time"] is False
     assert f["applied_k"] - f["decision_k"] == 12
@@ -74,7 +62,7 @@ def test_slow_actuation_misses_the_critical_time() -> None:
 
 def test_lane_fault_chain_and_no_faults() -> None:
     rig = SynthRig(seed=23, lane_alive={"A": lambda k: k < 200})
-    tm = fault_timing(_stream(rig, 300, {"param": "pt_eff"}, 10))
+    tm = fault_timing(bus_stream(rig, 300, {"param": "pt_eff"}, 10))
     assert tm["faults"] == []  # a component fault has no sensor chain
     (lf,) = tm["lane_faults"]
     assert lf["lane"] == "A" and lf["fault"] == "stopped" and lf["switched_to"] == "B"
