@@ -92,6 +92,7 @@ class Plant:
         self.valve = FuelValve.build(scenario.actuator, wf_full, self.dt_s)
         self.wf_max_kgps = self.valve.wf_max_kgps
         self.wf_shed_kgps = cfg.shed_frac * wf_full
+        self.shed_step_kgps = cfg.shed_rate_frac_per_s * wf_full * self.dt_s
         self.max_age_frames = cfg.max_age_frames
         self.hold_frames = round(cfg.hold_s / self.dt_s)
         # Full-load values: the reference of faults given in percent.
@@ -215,7 +216,10 @@ class Plant:
         why = "; ".join(reasons)
         if self.k - self.last_good_k <= self.hold_frames:
             return self.last_good_kgps, "", self.last_epoch, "hold", why
-        return self.wf_shed_kgps, "", self.last_epoch, "shed", why
+        # Shed: ramp down from the demand applied so far (never up) to the safe minimum.
+        demand = max(min(self.demand_kgps, self.demand_kgps - self.shed_step_kgps),
+                     min(self.wf_shed_kgps, self.demand_kgps))
+        return demand, "", self.last_epoch, "shed", why
 
     def _reject_reason(self, lane: str, cmd: LaneCommand | None) -> str | None:
         if cmd is None:

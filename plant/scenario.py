@@ -74,13 +74,16 @@ class PlantConfig:
 
     ``max_age_frames``: a command for frame k-1-n is still fresh for n <= this (0 in
     inprocess/lockstep; realtime runs may allow 1-2). ``hold_s``: how long the last good fuel
-    flow is held (fail-fixed) when no lane gives a fresh, valid command, before shedding to
-    ``shed_frac`` of full-load fuel flow (a safe minimum that keeps the flame alight).
+    demand is held (fail-fixed) when no lane gives a fresh, valid command. Then the plant
+    sheds: the demand falls at ``shed_rate_frac_per_s`` (full-load flows per second, slow
+    enough for the air flow to follow, so the flame stays in) down to ``shed_frac`` of
+    full-load fuel flow (above the no-load fuel flow at rated speed, about 0.1).
     """
 
     max_age_frames: int = 0
     hold_s: float = 0.5
-    shed_frac: float = 0.3
+    shed_frac: float = 0.15
+    shed_rate_frac_per_s: float = 0.1
 
     def __post_init__(self) -> None:
         if self.max_age_frames < 0:
@@ -89,6 +92,8 @@ class PlantConfig:
             raise ValueError(f"hold_s must be >= 0 s, got {self.hold_s}")
         if not 0.0 < self.shed_frac <= 1.0:
             raise ValueError(f"shed_frac must be in (0, 1], got {self.shed_frac}")
+        if self.shed_rate_frac_per_s <= 0.0:
+            raise ValueError(f"shed_rate_frac_per_s must be > 0, got {self.shed_rate_frac_per_s}")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from typing import Any
 
@@ -56,7 +57,8 @@ def test_frame0_is_the_trimmed_state(plant0: tuple[Plant, PlantOutputs]) -> None
 
 
 def test_fallback_chain_assigned_other_hold_shed_and_back() -> None:
-    sc = dataclasses.replace(scenario(), plant=PlantConfig(hold_s=0.05, shed_frac=0.3))
+    sc = dataclasses.replace(scenario(), plant=PlantConfig(hold_s=0.05, shed_frac=0.3,
+                                                           shed_rate_frac_per_s=10.0))
     p = Plant(sc)
     p.step(PlantInputs())
     wf0 = p.wf_kgps
@@ -77,10 +79,15 @@ def test_fallback_chain_assigned_other_hold_shed_and_back() -> None:
     reason = next(e for e in out.events if e.kind == "fuel_source_changed").detail["reason"]
     assert "not a finite number" in reason and "stale" in reason
     # no command for longer than hold_s (5 frames) -> shed to the safe minimum
-    sources = [p.step(PlantInputs()).actuator for _ in range(6)]
+    sources = [p.step(PlantInputs()).actuator for _ in range(15)]
     assert [a.source for a in sources[:4]] == ["hold"] * 4
-    assert sources[-1].source == "shed"
-    assert sources[-1].wf_demand == pytest.approx(0.3 * p.params.wf_full_load_kgps)
+    assert {a.source for a in sources[4:]} == {"shed"}
+    # shedding ramps down at the configured rate to the safe minimum, never below it
+    wf_full = p.params.wf_full_load_kgps
+    demands = [a.wf_demand for a in sources[3:]]
+    assert demands[1] == pytest.approx(demands[0] - 10.0 * wf_full * 0.01)
+    assert all(b <= a for a, b in itertools.pairwise(demands))
+    assert demands[-1] == pytest.approx(0.3 * wf_full) and min(demands) >= 0.3 * wf_full - 1e-12
     # a fresh command from A again -> assigned, with an event
     out = p.step(PlantInputs(commands={"A": cmd("A", p.k, wf0)}))
     assert (out.actuator.source, out.actuator.lane) == ("assigned", "A")
