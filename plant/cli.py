@@ -141,7 +141,12 @@ def _design_point_text(model: EngineModel, markdown: bool) -> str:
 
 
 def timing(model: EngineModel, repeat: int = 5, number: int = 2000) -> dict[str, float]:
-    """Best-of-``repeat`` cost per call [s] of the hot-path methods at 80 % load, 100 Hz."""
+    """Best-of-``repeat`` CPU time per call [s] of the hot-path methods at 80 % load, 100 Hz.
+
+    CPU time (``time.process_time``) rather than wall time, so a busy machine inflates the
+    numbers less (it still does: caches and frequency are shared).
+    """
+    import time
     import timeit
 
     op = model.trim(0.8 * model.params.rated_power_w)
@@ -152,10 +157,12 @@ def timing(model: EngineModel, repeat: int = 5, number: int = 2000) -> dict[str,
         "derivatives": lambda: model.derivatives(x, wf, load, amb, h),
         "outputs": lambda: model.outputs(x, wf, load, amb, h),
     }
-    result = {name: min(timeit.repeat(f, repeat=repeat, number=number)) / number
+    clock = time.process_time
+    result = {name: min(timeit.repeat(f, repeat=repeat, number=number, timer=clock)) / number
               for name, f in calls.items()}
     result["trim (80 % load)"] = min(timeit.repeat(
-        lambda: model.trim(0.8 * model.params.rated_power_w), repeat=3, number=5)) / 5
+        lambda: model.trim(0.8 * model.params.rated_power_w), repeat=3, number=5,
+        timer=clock)) / 5
     return result
 
 
@@ -175,7 +182,7 @@ def main(args: argparse.Namespace) -> int:
         print(_design_point_text(model, args.markdown))
     elif args.timing:
         rows = [(name, f"{1e6 * t:.1f}") for name, t in timing(model).items()]
-        print(_table(("call", "us per call (best of 5)"), rows, args.markdown))
+        print(_table(("call", "CPU us per call (best of 5)"), rows, args.markdown))
     else:
         ops = operating_line(model, ambient, health, args.npt_rpm, args.points)
         print(_operating_line_text(model, ops, args.markdown))

@@ -386,8 +386,10 @@ class EngineModel:
             return z
 
         frac = load / p.rated_power_w
-        z = solve([0.82 + 0.18 * frac, 0.45 + 0.55 * frac, 0.5 + 0.5 * frac,
-                   0.3 + 0.7 * frac])
+        # Initial guess: the shape of the nominal operating line (relative to design).
+        f = min(max(frac, 0.0), 1.5)
+        z = solve([0.52 + 0.48 * f ** 0.5, 0.175 + 0.825 * f ** 0.7,
+                   0.28 + 0.72 * f ** 0.8, 0.1 + 0.9 * f ** 0.85])
         if z is None:
             # Continuation in load from the design point.
             z = [1.0, 1.0, 1.0, 1.0]
