@@ -122,6 +122,12 @@ def file_config(
             path = shipped
         else:
             raise UserError(f"zenoh config {str(config_file)!r}: file not found")
+    if "@CA@" in path.read_text(errors="replace"):
+        raise UserError(
+            f"zenoh config {str(path)!r} is the secure template: generate certificates and "
+            "per-identity configs with `python -m deploy.secure.certs DIR`, then pass "
+            "--zenoh-config DIR/<identity>.json5"
+        )
     try:
         conf = zenoh.Config.from_file(str(path))
     except Exception as exc:  # zenoh raises ZError/ValueError with a multi-line text

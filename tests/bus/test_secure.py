@@ -1,0 +1,118 @@
+"""Secure profile on loopback: mTLS plus access control by certificate common name."""
+
+from __future__ import annotations
+
+import shutil
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from bus.errors import UserError
+from bus.keys import Keys
+from bus.session import free_port, open_session
+from deploy.secure.certs import generate
+
+pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")
+
+PREFIX = "sec/rig"
+
+
+@pytest.fixture(scope="module")
+def pki(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    base = tmp_path_factory.mktemp("pki")
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    configs = generate(base / "rig", endpoint=endpoint, prefix=PREFIX)
+    # Same common name as a lane, but a CA the rig does not trust.
+    foreign = generate(
+        base / "foreign",
+        ["plant", "lane_A"],
+        endpoint=endpoint,
+        prefix=PREFIX,
+        ca_name="someone-else",
+    )
+    return {**configs, "foreign_lane_A": foreign["lane_A"]}
+
+
+class Inbox:
+    def __init__(self) -> None:
+        self.got: dict[str, set[str]] = defaultdict(set)
+        self.lock = threading.Lock()
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        with self.lock:
+            self.got[str(sample.key_expr)].add(sample.payload.to_bytes().decode())
+
+    def has(self, key: str, who: str) -> bool:
+        with self.lock:
+            return who in self.got[key]
+
+
+def _wait(cond, timeout: float = 15.0) -> bool:  # type: ignore[no-untyped-def]
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_only_allowed_identities_command_assign_or_inject(pki: dict[str, Path]) -> None:
+    keys = Keys(PREFIX)
+    plant = open_session(config_file=pki["plant"])
+    clients: dict[str, zenoh.Session] = {}
+    subs = []
+    try:
+        at_plant = Inbox()
+        for key in (keys.lane_command("A"), keys.assignment, keys.inject_fault):
+            subs.append(plant.declare_subscriber(key, at_plant))
+        for who in ("lane_A", "lane_B", "supervisor", "tool", "observer", "foreign_lane_A"):
+            clients[who] = open_session(config_file=pki[who])
+        at_lane = Inbox()
+        subs.append(clients["lane_A"].declare_subscriber(keys.sensors(1), at_lane))
+
+        # The plant's data reaches an allowed reader once the links are up.
+        def plant_heard() -> bool:
+            plant.put(keys.sensors(1), "plant")
+            return at_lane.has(keys.sensors(1), "plant")
+
+        assert _wait(plant_heard), "mTLS link between the plant and lane A never came up"
+
+        def everyone_puts() -> None:
+            for who, s in clients.items():
+                for key in (keys.lane_command("A"), keys.assignment, keys.inject_fault):
+                    s.put(key, who)
+                if who != "lane_A":  # a session's own puts reach its own subscribers
+                    s.put(keys.sensors(1), who)
+
+        # Repeat until every allowed message arrived, then give the others time to show up.
+        def allowed_arrived() -> bool:
+            everyone_puts()
+            return (
+                at_plant.has(keys.lane_command("A"), "lane_A")
+                and at_plant.has(keys.assignment, "supervisor")
+                and at_plant.has(keys.inject_fault, "tool")
+            )
+
+        assert _wait(allowed_arrived)
+        everyone_puts()
+        time.sleep(0.5)
+        assert at_plant.got[keys.lane_command("A")] == {"lane_A"}
+        assert at_plant.got[keys.assignment] == {"supervisor"}
+        assert at_plant.got[keys.inject_fault] == {"tool"}
+        # Nobody but the plant may publish sensor frames, not even a lane.
+        assert at_lane.got[keys.sensors(1)] == {"plant"}
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        for s in clients.values():
+            s.close()
+        plant.close()
+
+
+def test_template_is_not_a_config() -> None:
+    with pytest.raises(UserError, match="secure template"):
+        open_session(profile="secure")
