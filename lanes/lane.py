@@ -20,9 +20,10 @@ Control law (``docs/control.md`` has the block diagram in words and the numbers)
   ``wf_min``/``wf_max`` clamps. ``LaneCommand.limiter`` names the winner.
 
 A lane whose command is not the one the plant applies (``Actuator.lane`` names another lane,
-or none) tracks the applied demand ``Actuator.wf_demand``: its ``u`` is set to it every frame,
-so whenever it takes over, its first command differs from the previous one by one frame's
-increment only.
+or none) tracks the applied demand ``Actuator.wf_demand``: its state ``u`` is reset to it
+every frame (the integrators back-calculated), and its command is that plus this frame's
+increment of its own law, i.e. what it would send if it were in charge. A switch then steps
+the applied fuel only by the difference between the two lanes' increments in one frame.
 """
 
 from __future__ import annotations
@@ -47,9 +48,9 @@ CONTROL_SIGNALS = ("npt", "ngg", "p3", "texh")
 """Signals the control law uses; each is selected per the assignment with fallback."""
 
 LIMITERS = ("speed", "ngg_max", "p3_max", "texh_max", "accel", "decel", "wf_min", "wf_max",
-            "tracking", "hold")
-"""Values of ``LaneCommand.limiter``: the loop in charge ("tracking" = not applied, following
-the applied demand; "hold" = no valid speed reading yet, holding the last command)."""
+            "hold")
+"""Values of ``LaneCommand.limiter``: the loop in charge ("hold" = no valid speed reading,
+holding the last command). A standby lane names the loop its own law selects."""
 
 _SRC_INDEX = {"own": 0, "other": 1, "virtual": 2}
 _T0_RANGE = (180.0, 340.0)  # K, plausible ambient for the correction; else hold
@@ -216,7 +217,7 @@ class Lane:
         self._blend_w = 0.0
         # Re-express the limiter loops' previous errors against the new limits, so a lower
         # limit acts through the integral term only: no proportional kick.
-        g, _, p3, tx = self._good
+        _, g, p3, tx = self._good
         if g is not None:
             self._e_ngg = 1.0 - g * new.ngg_inv
         if p3 is not None:
@@ -325,7 +326,11 @@ class Lane:
 
         u = self._u
         first = u is None
-        if u is None:  # first frame: start from what the plant applies, else the fuel meter
+        if not controlling and track is not None:
+            # Back-calculation: the state of every loop is the applied demand, so this lane's
+            # command is what it would send in charge from here (bumpless take-over).
+            u = min(max(track, self._wf_min), self._wf_max)
+        elif u is None:  # first frame: start from what the plant applies, else the fuel meter
             u = track
             if u is None and own_vals is not None:
                 try:
@@ -426,10 +431,7 @@ class Lane:
             cmd, limiter = self._wf_min, "wf_min"
         elif cmd > self._wf_max:
             cmd, limiter = self._wf_max, "wf_max"
-        self._own_limiter = limiter  # what this lane's law selects, even while tracking
-        if not controlling:
-            cmd = u if track is None else min(max(track, self._wf_min), self._wf_max)
-            limiter = "tracking"
+        self._own_limiter = limiter
         if cmd != cmd:  # unreachable with validated inputs; never publish NaN
             cmd, limiter = u, "hold"
         self._u = cmd

@@ -214,14 +214,25 @@ def test_out_of_range_reading_is_rejected_and_counted() -> None:
 
 
 def test_standby_tracks_applied_demand() -> None:
+    # Underspeed on the standby's channel: in charge it would add fuel every frame; as standby
+    # its state is reset to the applied demand each frame, so it offers the applied demand
+    # plus one frame's increment, and that offer does not grow.
     lane = Lane("B")
     a = make_assignment(1, active="A")
     wf_applied = 0.7 * CFG.wf_full_load_kgps
-    out = run(lane, 30, assignment=a, own_fn=lambda k: frame(k, 2, npt=0.97 * N_REF),
-              act_fn=lambda k: actuator(k, lane="A", wf=wf_applied))
+    offers = []
+    for k in range(40):
+        out = lane.step(LaneInputs(own=frame(k, 2, npt=0.97 * N_REF), assignment=a,
+                                   actuator=actuator(k, lane="A", wf=wf_applied)))
+        offers.append(out.command.wf_demand)
     assert out.command.role == "standby"
-    assert out.command.limiter == "tracking"
-    assert out.command.wf_demand == pytest.approx(wf_applied)
+    assert offers[-1] > wf_applied
+    assert offers[-1] - wf_applied < 0.01 * CFG.wf_full_load_kgps
+    assert offers[-1] == pytest.approx(offers[10], rel=1e-12)
+    # In charge (its own command applied) the same lane keeps adding fuel.
+    free = run(Lane("B"), 40, own_fn=lambda k: frame(k, 2, npt=0.97 * N_REF),
+               act_fn=lambda k: actuator(k, lane="B"))
+    assert free.command.wf_demand > offers[-1] + 0.01 * CFG.wf_full_load_kgps
 
 
 def test_lane_whose_command_is_applied_controls_even_if_assigned_standby() -> None:
@@ -231,8 +242,7 @@ def test_lane_whose_command_is_applied_controls_even_if_assigned_standby() -> No
               own_fn=lambda k: frame(k, 2, npt=0.98 * N_REF),
               act_fn=lambda k: actuator(k, lane="B"))
     assert out.command.role == "standby"
-    assert out.command.limiter != "tracking"
-    assert out.command.wf_demand > WF0
+    assert out.command.wf_demand > WF0 + 0.01 * CFG.wf_full_load_kgps
 
 
 def test_mode_follows_assignment() -> None:
