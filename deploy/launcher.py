@@ -4,7 +4,7 @@
 (:func:`run_distributed`). The launcher
 
 1. checks that the endpoint's port is free, then spawns one ``duallane node NAME`` process per
-   node of :data:`NODES` whose package is installed (spawn first: no process is forked while a
+   node of the run (``deploy.node.NODE_PACKAGES``; spawn first: no process is forked while a
    zenoh session is open);
 2. opens its own zenoh session listening on the endpoint: on one machine it is the rendezvous
    peer every node connects to (no router binary, multicast scouting off);
@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import ctypes
-import importlib.util
 import json
 import os
 import signal
@@ -39,42 +38,15 @@ from typing import Any
 from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX, Keys
 from bus.session import DEFAULT_ENDPOINT, open_session, parse_endpoint
+from bus.signals import NODES
+from deploy.node import installed_nodes
 from deploy.recording import BusRecorder, RecordedMessage, decoded_stream, read_recording
 
 MODES = ("lockstep", "realtime")
 
 
-@dataclass(frozen=True, slots=True)
-class NodeSpec:
-    """A node of the rig: its id and the package that must be installed to run it."""
-
-    name: str
-    package: str
-
-
-NODES: tuple[NodeSpec, ...] = (
-    NodeSpec("plant", "plant.node"),
-    NodeSpec("lane_A", "lanes.lane"),
-    NodeSpec("lane_B", "lanes.lane"),
-    NodeSpec("virtual_sensor", "virtual_sensor.node"),
-    NodeSpec("supervisor", "supervisor.node"),
-)
-"""Every node the launcher knows; those whose package is missing are left out."""
-
 DRIVER = "plant"  # the node whose exit ends the run
-
-
-def available_nodes(specs: Sequence[NodeSpec] = NODES) -> list[str]:
-    """Ids of the nodes whose package is installed, in :data:`NODES` order."""
-    found = []
-    for spec in specs:
-        try:
-            ok = importlib.util.find_spec(spec.package) is not None
-        except ModuleNotFoundError:
-            ok = False
-        if ok:
-            found.append(spec.name)
-    return found
+RECORDER = "recorder"  # the launcher's liveliness name: the plant waits for it before frame 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -87,11 +59,11 @@ class DistributedOptions:
     endpoint: str = DEFAULT_ENDPOINT
     prefix: str = DEFAULT_PREFIX
     nodes: tuple[str, ...] | None = None  # None: plant and lanes (see nodes_for)
-    duration_s: float | None = None  # overrides of the scenario file, passed to every node
-    seed: int | None = None
+    duration_s: float | None = None  # override of the scenario file, passed to every node
     grace_s: float = 3.0  # SIGTERM -> SIGKILL, and how long nodes may linger after the plant
     timeout_s: float = 900.0  # wall-clock limit of the whole run
     quiet: bool = False
+    plots: bool = True
     node_program: tuple[str, ...] = ()  # replaces ``python -m deploy.cli node`` (wrappers, tests)
 
     def __post_init__(self) -> None:
@@ -107,10 +79,14 @@ class DistributedOptions:
         name = getattr(scenario, "name", path.stem)
         out = Path(args.out) if getattr(args, "out", None) else Path("runs") / name
         kw: dict[str, Any] = {}
-        for name_ in ("endpoint", "prefix", "quiet", "seed"):
+        if getattr(args, "seed", None) is not None:
+            raise UserError("--seed: the node processes read the seed from the scenario file; "
+                            "set `seed` there for a lockstep or realtime run")
+        for name_ in ("endpoint", "prefix", "quiet"):
             value = getattr(args, name_, None)
             if value is not None:
                 kw[name_] = value
+        kw["plots"] = not getattr(args, "no_plots", False)
         if getattr(args, "duration", None) is not None:
             kw["duration_s"] = float(args.duration)
         duration = kw.get("duration_s") or getattr(scenario, "duration_s", None)
@@ -128,7 +104,7 @@ def nodes_for(with_virtual: bool, with_supervisor: bool) -> tuple[str, ...]:
     wanted = ["plant", "lane_A", "lane_B"]
     for name, on in (("virtual_sensor", with_virtual), ("supervisor", with_supervisor)):
         if on:
-            if name not in available_nodes():
+            if name not in installed_nodes():
                 raise UserError(f"the {name} node is not installed in this build")
             wanted.append(name)
     return tuple(wanted)
@@ -164,8 +140,9 @@ def node_command(name: str, opts: DistributedOptions, nodes: Sequence[str]) -> l
         "--endpoint", opts.endpoint,
         "--prefix", opts.prefix,
         "--nodes", ",".join(nodes),
+        "--wait-for", RECORDER,
+        "--report", str(opts.out / "nodes" / f"{name}.json"),
         *(("--duration", repr(opts.duration_s)) if opts.duration_s is not None else ()),
-        *(("--seed", str(opts.seed)) if opts.seed is not None else ()),
     ]
 
 
@@ -207,14 +184,17 @@ class Launcher:
 
     def spawn(self) -> None:
         names = list(self.opts.nodes or nodes_for(False, False))
-        unknown = sorted(set(names) - {s.name for s in NODES})
+        unknown = sorted(set(names) - set(NODES))
         if unknown:
-            raise UserError(f"nodes: unknown {', '.join(unknown)}; "
-                            f"known: {', '.join(s.name for s in NODES)}")
+            raise UserError(f"nodes: unknown {', '.join(unknown)}; known: {', '.join(NODES)}")
         if DRIVER not in names:
             raise UserError(f"nodes: the rig cannot run without the {DRIVER} node")
         logs = self.opts.out / "logs"
         logs.mkdir(parents=True, exist_ok=True)
+        reports = self.opts.out / "nodes"
+        reports.mkdir(exist_ok=True)
+        for stale in reports.glob("*.json"):  # an earlier run's, in the same directory
+            stale.unlink()
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.t0 = time.monotonic()
         try:
@@ -248,8 +228,9 @@ class Launcher:
             ):
                 self.deaths.append({"node": child.name, "returncode": child.returncode,
                                     "at_s": round(child.ended_s or 0.0, 3)})
-                self.say(f"node {child.name} died (exit code {child.returncode}, "
-                         f"log {child.log})")
+                # a warning, not progress: printed even when quiet
+                print(f"node {child.name} died (exit code {child.returncode}, "
+                      f"log {child.log})", file=sys.stderr, flush=True)
 
     def running(self) -> list[Child]:
         self.poll()
@@ -295,7 +276,7 @@ class Launcher:
 
     def exit_codes(self) -> dict[str, dict[str, Any]]:
         return {
-            n: {"returncode": c.returncode, "stopped_by": c.signalled,
+            n: {"pid": c.pid, "returncode": c.returncode, "stopped_by": c.signalled,
                 "ended_s": None if c.ended_s is None else round(c.ended_s, 3)}
             for n, c in self.children.items()
         }
@@ -345,7 +326,11 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
                 meta = {"prefix": opts.prefix, "mode": opts.mode, "scenario": str(opts.scenario),
                         "endpoint": opts.endpoint}
                 with BusRecorder(session, f"{opts.prefix}/**", recording, metadata=meta):
-                    completed = launcher.wait()
+                    token = session.liveliness().declare_token(Keys(opts.prefix).alive(RECORDER))
+                    try:
+                        completed = launcher.wait()
+                    finally:
+                        token.undeclare()
             finally:
                 session.close()
         except KeyboardInterrupt:
@@ -379,7 +364,8 @@ NODE_REPORT = "node_report"
 def write_outputs(recording: Path, opts: DistributedOptions, extra: dict[str, Any]) -> dict:
     """Derive the run's outputs from its recording, as an inprocess run does from its sink.
 
-    The nodes' ``node_report`` events are transport facts, not the run's events: they go to
+    The nodes' reports (``DIR/nodes/<node>.json``, or their ``node_report`` events for a node
+    that could not write one) are transport facts, not the run's events: they go to
     ``summary.json`` under ``distributed`` (with latency, late frames, rejects, exit codes)
     rather than into ``events.jsonl``, so that both modes give the same events. Returns the
     ``distributed`` part.
@@ -391,12 +377,21 @@ def write_outputs(recording: Path, opts: DistributedOptions, extra: dict[str, An
     sink = RunRecorder(Keys(opts.prefix))
     stats = StreamStats()
     reports: dict[str, Any] = {}
+    events: list[tuple[str, Any]] = []
     for key, msg, rec in decoded_stream(read_recording(recording), opts.prefix, rejects):
-        if key == "supervisor/event" and msg.kind == NODE_REPORT:
-            reports[msg.src] = msg.detail
+        if key == "supervisor/event":
+            if msg.kind == NODE_REPORT:
+                reports[msg.src] = msg.detail
+            else:
+                events.append((rec.key, msg))
             continue
         sink(rec.key, msg)
         stats.add(key, msg, rec)
+    # Arrival order is causal within a frame but a node may publish frame k+1's events before
+    # a slower node's frame-k ones arrive: a stable sort by frame restores the frame order.
+    for full_key, ev in sorted(events, key=lambda e: e[1].k):
+        sink(full_key, ev)
+    reports.update(read_node_reports(opts.out / "nodes"))
     plant = reports.get(DRIVER, {})
     distributed = {
         **extra,
@@ -410,7 +405,11 @@ def write_outputs(recording: Path, opts: DistributedOptions, extra: dict[str, An
         "node_reports": reports,
     }
     meta = {"mode": opts.mode, "scenario": str(opts.scenario), "distributed": distributed}
-    write_run_outputs(sink, opts.out, meta)
+    paths = write_run_outputs(sink, opts.out, meta)
+    if opts.plots:
+        from deploy.plots import plot_run
+
+        plot_run(paths["timeseries"], opts.out)
     return distributed
 
 
@@ -482,3 +481,16 @@ class StreamStats:
             "lost_messages": {k: n for k, n in sorted(lost.items()) if n},
             "out_of_order": dict(sorted(self.out_of_order.items())),
         }
+
+
+def read_node_reports(folder: Path) -> dict[str, Any]:
+    """The JSON reports the nodes wrote on exit (``duallane node --report FILE``)."""
+    found: dict[str, Any] = {}
+    for path in sorted(folder.glob("*.json")):
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue  # a node killed while writing: its event, if any, stands
+        if isinstance(data, dict):
+            found[path.stem] = data
+    return found

@@ -33,6 +33,7 @@ def _opts(tmp_path: Path, **kw: object) -> DistributedOptions:
         scenario=scenario, mode="realtime", out=tmp_path / "out",
         endpoint=f"tcp/127.0.0.1:{free_port()}", prefix="test/launcher",
         node_program=(sys.executable, str(HERE)), grace_s=1.0, timeout_s=60.0, quiet=True,
+        plots=False,
         nodes=("plant", "lane_A", "lane_B"),
     )
     base.update(kw)
@@ -70,6 +71,7 @@ def test_run_completes_records_and_stops_lingering_nodes(tmp_path: Path,
     # lane B only waits: the launcher stopped it after the grace period
     assert dist["nodes"]["lane_B"]["stopped_by"] == "SIGTERM"
     assert dist["frames"] == 30 and dist["fallback_frames"] == 0
+    assert dist["late_frames"] == 0 and dist["node_rejects"] == {"plant": 0}
     lat = dist["latency_ms"]
     assert lat["n"] == 29 and 0.0 < lat["p50"] <= lat["p99"] <= lat["max"] < 1000.0
     keys = {r.key for r in read_recording(out / "recording.mcap")}
@@ -89,7 +91,7 @@ def test_a_node_that_dies_is_reported_and_the_run_goes_on(
     dist = json.loads((opts.out / "summary.json").read_text())["distributed"]
     assert [d["node"] for d in dist["node_deaths"]] == ["lane_B"]
     assert dist["node_deaths"][0]["returncode"] == 3
-    assert "node lane_B died (exit code 3" in capsys.readouterr().out
+    assert "node lane_B died (exit code 3" in capsys.readouterr().err
 
 
 def test_sigint_to_the_launcher_leaves_no_process_behind(tmp_path: Path) -> None:
@@ -160,7 +162,8 @@ def _stub(argv: list[str]) -> int:
 
     p = argparse.ArgumentParser()
     p.add_argument("name")
-    for opt in ("--scenario", "--mode", "--endpoint", "--prefix", "--nodes"):
+    for opt in ("--scenario", "--mode", "--endpoint", "--prefix", "--nodes", "--wait-for",
+                "--report"):
         p.add_argument(opt)
     args = p.parse_args(argv)
     if args.name == os.environ.get("STUB_DIE"):
@@ -203,6 +206,8 @@ def _stub(argv: list[str]) -> int:
                                        channel=1, values={"ngg": 9000.0})))
             time.sleep(0.02)
         time.sleep(0.3)
+        Path(args.report).write_text(json.dumps({"node": "plant", "late_frames": 0,
+                                                 "rejects": {"total": 0}}))
         return 0
     finally:
         token.undeclare()

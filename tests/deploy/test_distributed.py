@@ -1,0 +1,268 @@
+"""The five-process rig with the real nodes: lockstep runs, inprocess equivalence, garbage on
+the bus, tools against a running realtime rig, Ctrl-C, and a lane killed mid-run."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from bus.keys import Keys
+from bus.session import free_port
+from deploy.node import installed_nodes
+from deploy.recording import decoded_stream, read_recording
+
+OPTIONAL = [n for n in ("virtual_sensor", "supervisor") if n in installed_nodes()]
+WITH = [f"--with-{'virtual' if n == 'virtual_sensor' else n}" for n in OPTIONAL]
+TRANSPORT_EVENTS = {"node_report"}
+
+SCENARIO = """
+name = "dist_short"
+description = "distributed test: load step, then a hard p3 bias on channel 1"
+duration_s = {duration}
+frame_rate_hz = 100.0
+seed = 7
+
+[load]
+initial_frac = 1.0
+changes = [{{ t_s = 0.3, frac = 0.6 }}]
+"""
+FAULT = """
+[[sensor_faults]]
+signal = "p3"
+channel = "1"
+kind = "bias"
+start_s = 0.6
+value_pct = -20.0
+"""
+
+
+def _scenario(tmp_path: Path, duration: float = 1.0, fault: bool = True) -> Path:
+    p = tmp_path / "dist_short.toml"
+    p.write_text(SCENARIO.format(duration=duration) + (FAULT if fault else ""))
+    return p
+
+
+def _duallane(*argv: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "deploy.cli", *argv], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def _run(scenario: Path, out: Path, mode: str, *extra: str,
+         prefix: str | None = None) -> subprocess.CompletedProcess[str]:
+    argv = ["run", str(scenario), "--mode", mode, "--out", str(out), "--no-plots", "--quiet",
+            *WITH, *extra]
+    if mode != "inprocess":
+        argv += ["--endpoint", f"tcp/127.0.0.1:{free_port()}",
+                 "--prefix", prefix or f"test/d{free_port()}"]
+    return _duallane(*argv)
+
+
+def _events(out: Path) -> list[tuple[int, str, str, str]]:
+    rows = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    return [(e["k"], e["src"], e["kind"], json.dumps(e["detail"], sort_keys=True))
+            for e in rows if e["kind"] not in TRANSPORT_EVENTS]
+
+
+def _gone(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split(") ", 1)[1].startswith("Z")
+    except FileNotFoundError:
+        return True
+
+
+def _assert_all_gone(pids: list[int], timeout_s: float = 10.0) -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and not all(_gone(p) for p in pids):
+        time.sleep(0.05)
+    assert [p for p in pids if not _gone(p)] == []
+
+
+@pytest.fixture(scope="module")
+def lockstep_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """One lockstep run and the inprocess run of the same scenario, shared by the tests."""
+    tmp = tmp_path_factory.mktemp("lockstep")
+    scenario = _scenario(tmp)
+    res = _run(scenario, tmp / "lockstep", "lockstep")
+    ref = _run(scenario, tmp / "inprocess", "inprocess")
+    return {"tmp": tmp, "scenario": scenario, "res": res, "ref": ref}
+
+
+def test_lockstep_run_finishes_writes_outputs_and_leaves_no_process(
+        lockstep_run: dict[str, Any]) -> None:
+    res, out = lockstep_run["res"], lockstep_run["tmp"] / "lockstep"
+    assert res.returncode == 0, res.stdout + res.stderr
+    for name in ("recording.mcap", "events.jsonl", "summary.json", "timeseries.npz"):
+        assert (out / name).is_file(), name
+    dist = json.loads((out / "summary.json").read_text())["distributed"]
+    assert set(dist["nodes"]) == {"plant", "lane_A", "lane_B", *OPTIONAL}
+    assert all(n["returncode"] == 0 for n in dist["nodes"].values()), dist["nodes"]
+    assert dist["node_deaths"] == [] and dist["completed"]
+    assert dist["frames"] == 101 and dist["lost_messages"] == {} and dist["out_of_order"] == {}
+    assert set(dist["node_reports"]) == set(dist["nodes"])
+    assert all(v == 0 for v in dist["lockstep_timeouts"].values()), dist["lockstep_timeouts"]
+    _assert_all_gone([n["pid"] for n in dist["nodes"].values()])
+
+
+def test_lockstep_gives_the_inprocess_events_at_the_same_frames(
+        lockstep_run: dict[str, Any]) -> None:
+    assert lockstep_run["ref"].returncode == 0, lockstep_run["ref"].stderr
+    tmp = lockstep_run["tmp"]
+    ref, got = _events(tmp / "inprocess"), _events(tmp / "lockstep")
+    assert {kind for _, _, kind, _ in ref} >= {"load_change", "fault_injected"}
+    assert got == ref
+
+
+def test_garbage_on_every_key_does_not_change_a_lockstep_run(
+        lockstep_run: dict[str, Any]) -> None:
+    """A rogue session publishes garbage on every key while a lockstep run proceeds."""
+    garbage = pytest.importorskip("bus_garbage", reason="garbage generator not in tests/bus yet")
+    tmp, scenario = lockstep_run["tmp"], lockstep_run["scenario"]
+    prefix = f"test/g{free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    out = tmp / "garbage"
+    run = subprocess.Popen(
+        [sys.executable, "-m", "deploy.cli", "run", str(scenario), "--mode", "lockstep",
+         "--out", str(out), "--no-plots", "--quiet", "--endpoint", endpoint,
+         "--prefix", prefix, *WITH],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    from bus.session import open_session
+
+    try:
+        while not (out / "pids.json").exists() and run.poll() is None:
+            time.sleep(0.05)
+        session = open_session(endpoint=endpoint)
+        try:
+            keys = Keys(prefix)
+            sent = 0
+            while run.poll() is None:
+                for key, payload in garbage.garbage_for_every_key(keys):
+                    session.put(key, payload)
+                    sent += 1
+                time.sleep(0.005)
+        finally:
+            session.close()
+        output, _ = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    assert run.returncode == 0, output
+    assert sent > 0
+    assert _events(out) == _events(tmp / "lockstep")
+    dist = json.loads((out / "summary.json").read_text())["distributed"]
+    assert sum(v or 0 for v in dist["node_rejects"].values()) > 0  # garbage was seen...
+    assert dist["frames"] == 101  # ...and lost nothing
+
+
+def _start_realtime(tmp: Path, duration: float, prefix: str, endpoint: str, fault: bool = True
+                    ) -> tuple[subprocess.Popen[str], dict[str, int], Path]:
+    out = tmp / "realtime"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "deploy.cli", "run", str(_scenario(tmp, duration, fault)), "--mode",
+         "realtime", "--out", str(out), "--no-plots", "--quiet", "--endpoint", endpoint,
+         "--prefix", prefix, *WITH],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    end = time.monotonic() + 60
+    while not (out / "pids.json").exists():
+        assert proc.poll() is None and time.monotonic() < end, proc.communicate()[0]
+        time.sleep(0.05)
+    pids = json.loads((out / "pids.json").read_text())
+    return proc, pids, out
+
+
+def test_tools_against_a_running_rig_and_ctrl_c(tmp_path: Path) -> None:
+    """inject is answered (accepted and rejected), monitor and record see the rig; then
+    Ctrl-C of the launcher leaves no process behind."""
+    prefix, endpoint = f"test/t{free_port()}", f"tcp/127.0.0.1:{free_port()}"
+    proc, pids, out = _start_realtime(tmp_path, 60.0, prefix, endpoint)
+    bus = ["--endpoint", endpoint, "--prefix", prefix]
+    try:
+        ok = _duallane("inject", "fault", "--signal", "t3", "--channel", "2", "--type", "bias",
+                       "--value", "3.0", "--timeout-s", "20", *bus, timeout=60)
+        assert ok.returncode == 0, ok.stdout + ok.stderr
+        assert ok.stdout.startswith("accepted: fault_injected")
+        # passes the local checks, but its end lies before the rig's current time
+        late = _duallane("inject", "fault", "--signal", "t3", "--type", "bias", "--value", "1",
+                         "--end-s", "0.01", "--timeout-s", "20", *bus, timeout=60)
+        assert late.returncode == 2 and late.stdout.startswith("rejected: request_rejected")
+        load = _duallane("inject", "load", "--frac", "0.8", "--ramp-s", "1", *bus, timeout=60)
+        assert load.returncode == 0 and "load_change" in load.stdout
+        mon = _duallane("monitor", "--once", *bus, timeout=60)
+        assert mon.returncode == 0, mon.stderr
+        assert "plant" in mon.stdout and "frame " in mon.stdout
+        rec = _duallane("record", str(tmp_path / "live.mcap"), "--duration", "1", *bus,
+                        timeout=60)
+        assert rec.returncode == 0, rec.stderr
+        keys = {r.key for r in read_recording(tmp_path / "live.mcap")}
+        assert Keys(prefix).sensors(1) in keys
+        proc.send_signal(signal.SIGINT)
+        output, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, output
+    _assert_all_gone([pid for name, pid in pids.items() if name != "launcher"])
+    assert (out / "summary.json").exists() and (out / "recording.mcap").exists()
+
+
+def test_inject_without_a_rig_exits_2() -> None:
+    res = _duallane("inject", "load", "--frac", "0.5", "--timeout-s", "1",
+                    "--endpoint", f"tcp/127.0.0.1:{free_port()}", timeout=60)
+    assert res.returncode == 2 and "no rig" in res.stderr
+
+
+@pytest.mark.skipif("supervisor" not in OPTIONAL, reason="the supervisor node has not landed")
+@pytest.mark.parametrize("victim", ["active", "standby"])
+def test_killing_a_lane_in_realtime(tmp_path: Path, victim: str) -> None:
+    """kill -9 of the active lane: the supervisor moves control to the other lane within the
+    critical time and the plant is never longer than its watchdog without a valid command.
+    Killing the standby: no switch, an alarm."""
+    from plant.scenario import PlantConfig
+    from supervisor.config import SupervisorConfig
+
+    prefix, endpoint = f"test/k{free_port()}", f"tcp/127.0.0.1:{free_port()}"
+    proc, pids, out = _start_realtime(tmp_path, 8.0, prefix, endpoint, fault=False)
+    lane = "lane_A" if victim == "active" else "lane_B"  # lane A is active at the start
+    try:
+        summary_file = out / "nodes" / "plant.json"
+        time.sleep(5.0)  # startup, then a few seconds of frames
+        assert not summary_file.exists(), "the run ended before the kill"
+        os.kill(pids[lane], signal.SIGKILL)
+        output, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, output
+    assert f"node {lane} died (exit code -9" in output
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    faults = [e for e in events if e["kind"] == "lane_fault"]
+    switches = [e for e in events if e["kind"] == "lane_switched"]
+    letter = lane[-1]
+    assert [f["detail"]["lane"] for f in faults] == [letter], faults
+    stream = list(decoded_stream(read_recording(out / "recording.mcap"), prefix))
+    last_cmd = max(m.k for k, m, _ in stream if k == f"lane/{letter}/command")
+    if victim == "standby":
+        assert switches == []
+        return
+    assert len(switches) == 1 and switches[0]["detail"]["to"] == "B"
+    rate = 100.0
+    critical_s = SupervisorConfig().critical_time_s
+    # from lane A's last command to the assignment naming lane B
+    assert (switches[0]["k"] - last_cmd) / rate <= critical_s, (switches[0]["k"], last_cmd)
+    # the plant's fallback chain: never longer than its watchdog (hold) without a valid command
+    sources = [m.source for k, m, _ in stream if k == "plant/actuator" and m.k > 0]
+    assert "shed" not in sources
+    hold_frames = round(PlantConfig().hold_s * rate)
+    runs = "".join("h" if s == "hold" else "." for s in sources).split(".")
+    assert max(len(r) for r in runs) < hold_frames
