@@ -166,7 +166,8 @@ class EngineModel:
             1.0 / p.npt_rated_rpm, s.wch_design, s.przero_design_m1, p.comp_line_exponent,
             p.comp_flow_speed_exponent, p.comp_pr_speed_exponent, p.comp_r_design,
             p.comp_eff_speed_coeff, p.comp_eff_line_coeff, p.eta_comp_design,
-            p.fuel_lhv_j_per_kg * p.comb_eff_design, p.far_lbo, p.comb_loss_design_frac,
+            p.fuel_lhv_j_per_kg * p.comb_eff_design, p.far_lbo, p.far_stoich,
+            p.comb_loss_design_frac,
             s.wc3_design, s.k_ct, s.k_pt, p.stodola_linear_frac, s.dh_ct_design,
             s.dh_pt_design, p.eta_ct_design, p.eta_pt_design, p.load_speed_exponent,
             p.train_loss_rated_frac * p.rated_power_w, 1.0 / (p.eta_gearbox * p.eta_generator),
@@ -180,9 +181,9 @@ class EngineModel:
               h: Health) -> tuple[float, ...]:
         """Everything at one state: derivatives, Jacobian terms, stations and powers."""
         (dp_in, dp_exh, inv_ngg_d, inv_npt_r, wch_d, prz_m1, m_line, kw, kp, r_d, ea, eb,
-         eta_c_d, heat_per_wf, far_lbo, dp_comb_d, wc3_d, k_ct, k_pt, s_lin, dh_ct_d, dh_pt_d,
-         eta_ct_d, eta_pt_d, k_load, loss_r, inv_eta_train, eta_m, j_gg, j_pt, rv3, rv45,
-         om_gg_min, om_pt_min) = self._c
+         eta_c_d, heat_per_wf, far_lbo, far_st, dp_comb_d, wc3_d, k_ct, k_pt, s_lin, dh_ct_d,
+         dh_pt_d, eta_ct_d, eta_pt_d, k_load, loss_r, inv_eta_train, eta_m, j_gg, j_pt, rv3,
+         rv45, om_gg_min, om_pt_min) = self._c
         ngg, npt, p3, p45, flame = x
         # Negative demands mean "none"; non-finite or absurd ones are a caller's bug.
         if not (0.0 <= wf < 1e3):
@@ -224,7 +225,10 @@ class EngineModel:
         w2_safe = w2 if w2 > 1e-3 else 1e-3
         far = wf / w2_safe
         lit = flame > 0.5 and far >= far_lbo and wf > 0.0
-        heat = heat_per_wf * h.comb_eff * wf if lit else 0.0
+        # Fuel beyond stoichiometric finds no oxygen: caps T4 when a compressor near zero
+        # flow is over-fuelled.
+        burnt = wf if far <= far_st else far_st * w2_safe
+        heat = heat_per_wf * h.comb_eff * burnt if lit else 0.0
         t4, _ = combustor_t_out_k(t3, w2, wf, far, heat)
         wc3 = w2 * math.sqrt(t3) / p3 / wc3_d
         loss = dp_comb_d * wc3 * wc3

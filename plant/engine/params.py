@@ -131,6 +131,8 @@ class EngineParams:
     """Combustion efficiency (multiplied by the comb_eff health parameter)."""
     far_lbo: float = 0.0045
     """Lean blow-out fuel-air ratio (overall, Wf / W3); below it the flame goes out."""
+    far_stoich: float = 0.058
+    """Stoichiometric fuel-air ratio of natural gas; fuel beyond it does not burn."""
 
     # --- turbines
     eta_ct_design: float = 0.88
@@ -176,6 +178,7 @@ class EngineParams:
             "comp_eff_line_coeff": (0.0, 10.0), "inlet_loss_frac": (0.0, 0.2),
             "exhaust_loss_frac": (0.0, 0.2), "comb_loss_design_frac": (0.0, 0.2),
             "comb_eff_design": (0.5, 1.0), "far_lbo": (0.0, 0.05),
+            "far_stoich": (0.03, 0.1),
             "eta_ct_design": (0.5, 0.98), "eta_pt_design": (0.5, 0.98),
             "stodola_linear_frac": (1e-4, 0.5), "eta_mech_gg": (0.8, 1.0),
             "eta_gearbox": (0.8, 1.0), "eta_generator": (0.8, 1.0),

@@ -114,6 +114,17 @@ def test_lean_blow_out_is_latched(model: EngineModel) -> None:
     assert xs[-1][0] < op.x[0] - 500.0
 
 
+def test_over_fuelling_burns_at_most_stoichiometric(model: EngineModel) -> None:
+    p = model.params
+    x = model.design_state()
+    for _ in range(300):
+        x, out = model.step(x, 3.0 * p.wf_full_load_kgps, p.rated_power_w, dt_s=DT)
+        # Adiabatic flame temperature bound: all the heat of a stoichiometric mixture.
+        bound = out["t3"] + p.far_stoich * p.fuel_lhv_j_per_kg / 1100.0
+        assert out["t4"] < bound
+    assert out["ngg"] > p.ngg_design_rpm and out["flameout"] == 0.0
+
+
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
 def test_non_finite_inputs_are_refused(model: EngineModel, bad: float) -> None:
     x = model.design_state()
