@@ -50,6 +50,7 @@ def run_bench(frames: int) -> dict[str, Any]:
     commands: dict[str, LaneCommand | None] = {}
     per_frame = np.empty(frames)
     clock = time.perf_counter_ns
+    cpu0 = time.process_time_ns()
     for i in range(frames):
         t0 = clock()
         out = plant.step(PlantInputs(commands=commands))
@@ -57,6 +58,7 @@ def run_bench(frames: int) -> dict[str, Any]:
                                   actuator=out.actuator))
         commands = {"A": lo.command}
         per_frame[i] = clock() - t0
+    cpu_us = (time.process_time_ns() - cpu0) / 1000.0 / frames
     us = per_frame[1:] / 1000.0  # frame 0 is the trim, not a frame of the loop
     mean = float(us.mean())
     return {
@@ -68,6 +70,10 @@ def run_bench(frames: int) -> dict[str, Any]:
         "p99_us": float(np.percentile(us, 99)),
         "max_us": float(us.max()),
         "realtime_factor": 1e6 / FRAME_RATE_HZ / mean,
+        # CPU time of this process per frame: less sensitive to other load on the machine
+        "cpu_mean_us": cpu_us,
+        "realtime_factor_cpu": 1e6 / FRAME_RATE_HZ / cpu_us,
+        "realtime_factor_p50": 1e6 / FRAME_RATE_HZ / float(np.percentile(us, 50)),
         "python": platform.python_version(),
         "machine": platform.machine(),
     }
@@ -97,7 +103,9 @@ def main(args: argparse.Namespace) -> int:
     print(f"bench plant: {res['frames']} frames (plant + lane A, seed 1 manoeuvre)")
     print(f"  per frame  mean {res['mean_us']:8.1f} us   p50 {res['p50_us']:8.1f} us   "
           f"p99 {res['p99_us']:8.1f} us   max {res['max_us']:8.1f} us")
-    print(f"  real-time factor at {FRAME_RATE_HZ:.0f} Hz: x{res['realtime_factor']:.0f}")
+    print(f"  CPU time per frame {res['cpu_mean_us']:.1f} us (this process only)")
+    print(f"  real-time factor at {FRAME_RATE_HZ:.0f} Hz: x{res['realtime_factor']:.0f} (mean), "
+          f"x{res['realtime_factor_p50']:.0f} (p50), x{res['realtime_factor_cpu']:.0f} (CPU)")
     if args.profile:
         print(profile(min(frames, 3000)))
     if args.out:

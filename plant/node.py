@@ -121,6 +121,7 @@ class Plant:
         self._flameout_said = False
         self._health_cache: tuple[dict[str, float], Health] = ({}, Health())
         self._load_frac = scenario.load.initial_frac
+        self._fault_dicts: dict[SensorFault | ComponentFault, dict[str, Any]] = {}
 
     # ----------------------------------------------------------------------- frame logic
 
@@ -323,10 +324,17 @@ class Plant:
             self._announce(("c", i), fault, fault.start_s, fault.end_s, t, t_wall, events)
 
     def active_faults(self, t: float) -> list[dict[str, Any]]:
-        out = [f.as_dict() for f in self.sensor_faults if f.active(t)]
-        out += [f.as_dict() for f in self.component_faults if t >= f.start_s and (
+        """The faults acting at ``t``, as specified (sensor faults in signal units)."""
+        out = [self._as_dict(f) for f in self.sensor_faults if f.active(t)]
+        out += [self._as_dict(f) for f in self.component_faults if t >= f.start_s and (
             f.kind == "deterioration" or f.end_s is None or t < f.end_s)]
         return out
+
+    def _as_dict(self, f: SensorFault | ComponentFault) -> dict[str, Any]:
+        d = self._fault_dicts.get(f)
+        if d is None:
+            d = self._fault_dicts[f] = f.as_dict()
+        return dict(d)
 
     # ------------------------------------------------------------------- sensors, output
 

@@ -197,6 +197,8 @@ class SensorBank:
         self._depth = max(self._delay) + 1
         self._bias = [[s.bias[c] for s in specs] for c in (0, 1)]
         self._gain = [1.0 + s.scale for s in specs]
+        self._unit_gain = all(g == 1.0 for g in self._gain)
+        self._no_bias = all(b == 0.0 for row in self._bias for b in row)
         # Pressure transducers: (slot, temperature slot, k, T_ref) of eq. 32's coupling.
         self._temp = [(i, SLOT[s.temp_signal], s.temp_coeff_per_k, s.temp_ref_k)
                       for i, s in enumerate(specs) if s.temp_signal and s.temp_coeff_per_k]
@@ -264,12 +266,18 @@ class SensorBank:
         ``advance=False`` samples the current lag state without stepping it (frame 0).
         """
         y = self.clean(true) if advance else self._y
-        base = [g * v for g, v in zip(self._gain, y, strict=True)]
-        for i, j, k, t_ref in self._temp:
-            base[i] += y[i] * k * (y[j] - t_ref)
+        # Fewest passes over the lists: this is the plant's per-frame hot path.
+        base = y if self._unit_gain else [g * v for g, v in zip(self._gain, y, strict=True)]
+        if self._temp:
+            base = list(base)
+            for i, j, k, t_ref in self._temp:
+                base[i] += y[i] * k * (y[j] - t_ref)
         v1, v2 = self.noise()
         b1, b2 = self._bias
-        if effects is None:
+        if effects is None and self._no_bias:
+            out1 = [x + v for x, v in zip(base, v1, strict=True)]
+            out2 = [x + v for x, v in zip(base, v2, strict=True)]
+        elif effects is None:
             out1 = [x + b + v for x, b, v in zip(base, b1, v1, strict=True)]
             out2 = [x + b + v for x, b, v in zip(base, b2, v2, strict=True)]
         else:
