@@ -74,6 +74,12 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[str]], markdown: bool)
     return "\n".join(lines)
 
 
+def _pct6(frac: float) -> str:
+    """A fraction as % with 6 decimals, without solver noise or a '-0.000000'."""
+    pct = 100.0 * frac
+    return f"{pct if abs(pct) >= 5e-7 else 0.0:.6f}"
+
+
 def operating_line(model: EngineModel, ambient: Ambient, health: Health,
                    npt_rpm: float | None, points: int) -> list[OperatingPoint]:
     """Steady states at ``points`` loads evenly spaced from 0 to rated power."""
@@ -98,7 +104,7 @@ def _operating_line_text(model: EngineModel, ops: Sequence[OperatingPoint],
             f"{o['ngg']:.0f}", f"{o['npt']:.0f}", f"{op.wf_kgps:.4f}", f"{o['w_air']:.2f}",
             f"{o['pr']:.2f}", f"{o['t3']:.1f}", f"{o['t4']:.1f}", f"{o['t45']:.1f}",
             f"{o['texh']:.1f}", f"{o['p3'] / 1e3:.1f}", f"{o['pe'] / 1e6:.3f}",
-            f"{100 * eta:.2f}", f"{100 * gg:.1e}", f"{100 * pt:.1e}",
+            f"{100 * eta:.2f}", _pct6(gg), _pct6(pt),
         ))
     return _table(header, rows, markdown)
 

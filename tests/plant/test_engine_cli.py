@@ -60,3 +60,15 @@ def test_no_action_is_an_argparse_error() -> None:
     with pytest.raises(SystemExit) as exc:
         main(["engine"])
     assert exc.value.code == 2
+
+
+def test_docs_carry_the_current_operating_line(capsys: pytest.CaptureFixture[str]) -> None:
+    """docs/engine.md pastes the output of the command; it must not drift from the model."""
+    from pathlib import Path
+
+    doc = Path(__file__).resolve().parents[2] / "docs" / "engine.md"
+    assert main(["engine", "--operating-line", "--markdown"]) == 0
+    table = capsys.readouterr().out.strip()
+    assert table in doc.read_text()
+    assert main(["engine", "--design-point", "--markdown"]) == 0
+    assert capsys.readouterr().out.strip() in doc.read_text()
