@@ -201,3 +201,31 @@ def component_signatures(
                                                                        strict=True)]))
         out[name] = sig
     return out
+
+
+def engine_cases(
+    steady: SteadyMap, study: EngineStudy | None = None, n_points: int = 40, seed: int = 3,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Calibrate, then run every case of :data:`CASES`; a JSON-ready summary.
+
+    For each case the residual-only view is given too: the δ of the faulty signal's own model
+    against the healthy one, which is all a residual check sees (it is the same for a sensor
+    bias and the component fault that mimics it).
+    """
+    st = study or EngineStudy()
+    say = progress or (lambda _msg: None)
+    rng = np.random.default_rng(seed)
+    say(f"engine: {st.calibrations} healthy calibrations of {st.calibration_points} points")
+    cals = calibrate_engine(steady, st, None, rng)
+    say("engine: component-fault signatures")
+    sigs = component_signatures(steady, st)
+    cases = {}
+    for name, case in CASES.items():
+        say(f"engine case {name}: {n_points} steady points")
+        res = run_case(steady, cals, st, case["health"], case["bias"], n_points, rng,
+                       signatures=sigs)
+        cases[name] = res[-1]
+    return {"outputs": list(st.outputs), "calibrations": [c.as_dict() for c in cals],
+            "signatures": sigs, "cases": cases,
+            "case_definitions": {k: dict(v) for k, v in CASES.items()}}

@@ -159,19 +159,37 @@ class IntakeAirPath:
         """MAF reading [g/s] at times ``t`` for input history ``u`` (n, 2), from steady start.
 
         The manifold ODE is integrated semi-implicitly (pumping is linear in P_m) with
-        ``substeps`` steps per sample, inputs held over a sample.
+        ``substeps`` steps per sample, inputs held over a sample. Scalar arithmetic: this loop
+        is the cost of a probing run.
         """
-        p = self.p
+        p, f = self.p, self.faults
+        g = p.gamma
         c = R_AIR * p.t_man_k / p.v_man_m3
         k_pump = p.eta_vol * p.v_disp_m3 * 1000.0 / 120.0 / (R_AIR * p.t_man_k)
+        crit = (2.0 / (g + 1.0)) ** (g / (g - 1.0))
+        choked = math.sqrt(g * (2.0 / (g + 1.0)) ** ((g + 1.0) / (g - 1.0)))
+        e1, e2, e3 = 1.0 / g, (g - 1.0) / g, 2.0 * g / (g - 1.0)
+        k_flow = p.p_atm_pa / math.sqrt(R_AIR * p.t_amb_k)
+        k_leak = p.leak_cd * f.leak_after_m2 * k_flow
+
+        def gfun(pm: float) -> float:
+            x = min(max(pm / p.p_atm_pa, 0.0), 1.0)
+            if x <= crit:
+                return choked
+            return x ** e1 * math.sqrt(max(e3 * (1.0 - x ** e2), 0.0))
+
         pm = float(self.steady_pm_pa(u[0, 0], u[0, 1]))
-        out = np.empty(len(t))
+        th = np.empty(len(t))
         dts = np.diff(t, prepend=t[0])
         for i in range(len(t)):
             a, n = float(u[i, 0]), float(u[i, 1])
+            cd = (p.beta0 + p.beta1_per_krpm * n) * (
+                p.gamma0 + p.gamma1_per_rad * a + p.gamma2_per_rad2 * a * a)
+            k_th = cd * p.a0_m2 * (1.0 - math.cos(a + p.alpha0_rad)) * k_flow
             h = dts[i] / substeps
-            for _ in range(substeps if h > 0 else 0):
-                inflow = float(self.throttle_kg_s(a, n, pm) + self.leak_after_kg_s(pm))
-                pm = (pm + h * c * inflow) / (1.0 + h * c * k_pump * n)
-            out[i] = float(self.reading_g_s(self.throttle_kg_s(a, n, pm)))
-        return out
+            if h > 0:
+                for _ in range(substeps):
+                    gm = gfun(pm)
+                    pm = (pm + h * c * (k_th + k_leak) * gm) / (1.0 + h * c * k_pump * n)
+            th[i] = k_th * gfun(pm)
+        return self.reading_g_s(th)
