@@ -57,12 +57,16 @@ def _flatten_into(row: dict[str, Any], name: str, value: Any) -> None:
 
 
 class RunRecorder:
-    """The sink that keeps a run's stream: rows per key, and the events."""
+    """The sink that keeps a run's stream: messages per key, and the events.
+
+    Messages are kept as they come (cheap during the run); :meth:`timeseries` turns them into
+    columns field by field.
+    """
 
     def __init__(self, keys: Keys | None = None) -> None:
         self.keys = keys or Keys()
         self._prefix = self.keys.prefix + "/"
-        self.rows: dict[str, list[dict[str, Any]]] = {}
+        self.by_key: dict[str, list[Any]] = {}
         self.events: list[dict[str, Any]] = []
         self.messages = 0
 
@@ -76,21 +80,51 @@ class RunRecorder:
             self.events.append({"k": msg.k, "t": msg.t, "t_wall": msg.t_wall, "src": msg.src,
                                 "kind": msg.kind, "detail": msg.detail})
             return
-        self.rows.setdefault(rel, []).append(flatten(msg))
+        self.by_key.setdefault(rel, []).append(msg)
+
+    @property
+    def rows(self) -> dict[str, list[dict[str, Any]]]:
+        """Every message flattened (one dict per message), per key."""
+        return {key: [flatten(m) for m in msgs] for key, msgs in self.by_key.items()}
 
     def timeseries(self) -> dict[str, dict[str, np.ndarray]]:
         """Columns per key; a column missing from some rows is NaN (numbers) or "" there."""
         out: dict[str, dict[str, np.ndarray]] = {}
-        for key, rows in self.rows.items():
-            names: dict[str, None] = {}
-            for r in rows:
-                names.update(dict.fromkeys(r))
-            cols: dict[str, np.ndarray] = {}
-            for name in names:
-                values = [r.get(name) for r in rows]
-                cols[name] = _column(values)
-            out[key] = cols
+        for key, msgs in self.by_key.items():
+            cols: dict[str, list[Any]] = {}
+            first = msgs[0]
+            if is_dataclass(first) and all(type(m) is type(first) for m in msgs):
+                for f in fields(first):
+                    _field_columns(cols, f.name, [getattr(m, f.name) for m in msgs])
+            else:
+                rows = [flatten(m) for m in msgs]
+                names = dict.fromkeys(n for r in rows for n in r)
+                cols = {n: [r.get(n) for r in rows] for n in names}
+            out[key] = {name: _column(values) for name, values in cols.items()}
         return out
+
+
+_SCALAR = (bool, int, float, str)
+
+
+def _field_columns(cols: dict[str, list[Any]], name: str, values: list[Any]) -> None:
+    """Columns of one field over all messages: scalars as they are, maps and tuples per entry
+    (``name.key``, ``name.0``), lists and other values left out."""
+    if all(v is None or isinstance(v, _SCALAR) for v in values):
+        if any(v is not None for v in values):
+            cols[name] = values
+        return
+    if all(v is None or isinstance(v, Mapping) for v in values):
+        keys = dict.fromkeys(k for v in values if v is not None for k in v)
+        for k in keys:
+            _field_columns(cols, f"{name}.{k}",
+                           [None if v is None else v.get(k) for v in values])
+        return
+    if all(v is None or isinstance(v, tuple) for v in values):
+        width = max(len(v) for v in values if v is not None)
+        for i in range(width):
+            _field_columns(cols, f"{name}.{i}",
+                           [v[i] if v is not None and i < len(v) else None for v in values])
 
 
 def _column(values: list[Any]) -> np.ndarray:
@@ -228,6 +262,27 @@ def summary_fuel(d: RunData) -> dict[str, Any]:
     return out
 
 
+def summary_decel_margin(d: RunData) -> dict[str, Any]:
+    """Smallest margin of the applied fuel demand over the lanes' deceleration schedule
+    (normal settings, the flame-out side), ``(wf - wf_decel) / wf_decel`` in %, with the
+    schedule evaluated on the true Ngg, T0 and P3 of each frame."""
+    truth, act = d.ts.get("plant/truth", {}), d.ts.get("plant/actuator", {})
+    need = ("values.ngg", "values.t0", "values.p3")
+    if not all(c in truth for c in need) or "wf_demand" not in act or len(act["t"]) < 2:
+        return {}
+    from bus.config import load_dataclass
+    from lanes.config import T_STD_K, LaneConfig
+    from lanes.lane import decel_schedule
+
+    cfg = load_dataclass(LaneConfig, dict(d.meta.get("lanes", {})), "lanes", prefix="lanes")
+    dec = decel_schedule(cfg, "normal")
+    ngc = truth["values.ngg"] / np.sqrt(truth["values.t0"] / T_STD_K)
+    wf_dec = np.array([dec(float(x)) for x in ngc]) * truth["values.p3"] * 1e-6
+    margin = 100.0 * (act["wf_demand"] - wf_dec) / wf_dec
+    i = int(np.argmin(margin[1:])) + 1  # frame 0 is the trim, not a lane's command
+    return {"decel_margin_min_pct": float(margin[i]), "decel_margin_min_t_s": float(act["t"][i])}
+
+
 def summary_faults(d: RunData) -> dict[str, Any]:
     return {"faults": [{"t_s": e["t"], **e["detail"].get("fault", {})}
                        for e in d.events if e["kind"] == "fault_injected"]}
@@ -251,7 +306,8 @@ def summary_fault_timing(d: RunData) -> dict[str, Any]:
 
 
 SUMMARY_PARTS: list[Callable[[RunData], dict[str, Any]]] = [
-    summary_run, summary_speed, summary_fuel, summary_faults, summary_events,
+    summary_run, summary_speed, summary_fuel, summary_decel_margin, summary_faults,
+    summary_events,
     summary_fault_timing]
 """The summary is the union of these functions' dicts, in order."""
 

@@ -116,7 +116,7 @@ def run_inprocess(
     meta = {"scenario": scenario.name, "description": scenario.description,
             "scenario_path": scenario.path, "seed": scenario.seed, "mode": "inprocess",
             "duration_s": scenario.duration_s, "frame_rate_hz": scenario.frame_rate_hz,
-            "prefix": prefix,
+            "prefix": prefix, "lanes": dict(scenario.lanes),
             "nodes": ["plant", "lane_A", "lane_B"] + (["virtual_sensor"] if with_virtual else [])
             + (["supervisor"] if with_supervisor else []),
             "wall_s": wall}

@@ -92,7 +92,7 @@ def stream(seed: int, frames: int = 60) -> dict[str, dict[str, np.ndarray]]:
     rec = RunRecorder()
     run_scenario(sc, rec, requests=[(20, FaultRequest(k=0, t=0.0, src="t", fault={
         "signal": "ngg", "kind": "noise", "value": 3.0}))])
-    assert len(rec.rows["plant/truth"]) == frames
+    assert len(rec.by_key["plant/truth"]) == frames
     return rec.timeseries()
 
 
@@ -143,4 +143,4 @@ def test_shipped_scenario_runs_a_few_frames() -> None:
     sc = load_scenario("single_channel_hard").with_duration(0.05)
     rec = RunRecorder()
     run_scenario(sc, rec)
-    assert len(rec.rows["plant/truth"]) == 6
+    assert len(rec.by_key["plant/truth"]) == 6
