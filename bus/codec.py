@@ -41,6 +41,7 @@ import threading
 import typing
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from types import MappingProxyType
 from typing import Any, Final, TypeVar
 
@@ -155,6 +156,21 @@ def encode(msg: Envelope) -> bytes:
 Checker = Callable[[Any, str], Any]
 
 
+def _doc(check: Checker, text: str) -> Checker:
+    """Attach what a checker accepts (``check.accepts``), for docs/interfaces.md."""
+    check.accepts = text  # type: ignore[attr-defined]
+    return check
+
+
+def accepts(check: Checker) -> str:
+    """Plain-words description of the values ``check`` lets through."""
+    return str(getattr(check, "accepts", ""))
+
+
+def _num(x: float) -> str:
+    return f"{x:.6g}"
+
+
 def _fail(reason: str, where: str, what: str) -> typing.NoReturn:
     raise Rejected(reason, f"{where}: {what}")
 
@@ -170,7 +186,11 @@ def _check_float(lo: float = -math.inf, hi: float = math.inf) -> Checker:
             _fail("out_of_range", where, f"{x!r} outside [{lo:g}, {hi:g}]")
         return x
 
-    return check
+    if math.isinf(lo) and math.isinf(hi):
+        return _doc(check, "finite number")
+    if math.isinf(hi):
+        return _doc(check, f"number ≥ {_num(lo)}")
+    return _doc(check, f"number in [{_num(lo)}, {_num(hi)}]")
 
 
 def _check_int(lo: int = -MAX_INT, hi: int = MAX_INT) -> Checker:
@@ -181,7 +201,11 @@ def _check_int(lo: int = -MAX_INT, hi: int = MAX_INT) -> Checker:
             _fail("out_of_range", where, f"{value} outside [{lo}, {hi}]")
         return value
 
-    return check
+    if lo == -MAX_INT and hi == MAX_INT:
+        return _doc(check, "integer")
+    if hi == MAX_INT:
+        return _doc(check, f"integer ≥ {lo}")
+    return _doc(check, f"integer in [{lo}, {hi}]")
 
 
 def _check_str(allowed: tuple[str, ...] | None = None, reason: str = "bad_value") -> Checker:
@@ -194,7 +218,9 @@ def _check_str(allowed: tuple[str, ...] | None = None, reason: str = "bad_value"
             _fail(reason, where, f"{value!r} not one of {', '.join(allowed)}")
         return value
 
-    return check
+    if allowed is None:
+        return _doc(check, f"string (≤ {MAX_STRING} characters)")
+    return _doc(check, "one of " + ", ".join(f'"{a}"' for a in allowed))
 
 
 def _check_tuple(items: tuple[Checker, ...] | None, each: Checker | None = None) -> Checker:
@@ -213,7 +239,9 @@ def _check_tuple(items: tuple[Checker, ...] | None, each: Checker | None = None)
             _fail("out_of_range", where, f"array of {len(value)} items")
         return tuple(each(v, f"{where}[{i}]") for i, v in enumerate(value))
 
-    return check
+    if items is not None:
+        return _doc(check, "array [" + "; ".join(accepts(c) for c in items) + "]")
+    return _doc(check, f"array (≤ 64) of {accepts(each)}")  # type: ignore[arg-type]
 
 
 def _check_dict(
@@ -238,9 +266,11 @@ def _check_dict(
             out[k] = value_check(v, f"{where}.{k}")
         return out
 
-    return check
+    names = "string" if keys is None else "/".join(keys)
+    return _doc(check, f"map {names} → {accepts(value_check)}")
 
 
+@partial(_doc, text="map signal → number within 10 spans of its sensor range (see below)")
 def _check_measurements(value: Any, where: str) -> dict[str, float]:
     """Per-signal readings: known names, finite, within :data:`MEASUREMENT_BOUNDS`."""
     if not isinstance(value, dict):
@@ -256,6 +286,7 @@ def _check_measurements(value: Any, where: str) -> dict[str, float]:
     return out
 
 
+@partial(_doc, text="free-form msgpack data: finite numbers, bounded size and depth")
 def _check_any(value: Any, where: str, depth: int = 0) -> Any:
     """Free-form data (event details, fault specs): msgpack-native, finite, bounded."""
     if depth > MAX_DEPTH:
@@ -310,7 +341,7 @@ FIELD_RULES: Final[dict[tuple[str, str], Checker]] = {
     ("*", "t"): _NON_NEG,
     ("*", "t_wall"): _NON_NEG,
     ("*", "src"): _check_str(),
-    ("*", "v"): _check_int(),
+    ("*", "v"): _doc(_check_int(), f"{SCHEMA_VERSION} (schema version; anything else is rejected)"),
     ("*", "epoch"): _COUNT,
     ("*", "mode"): _MODE,
     ("*", "role"): _ROLE,
@@ -324,7 +355,9 @@ FIELD_RULES: Final[dict[tuple[str, str], Checker]] = {
     ("Actuator", "source"): _check_str(ACTUATOR_SOURCES),
     ("Truth", "values"): _check_dict(_FINITE, max_items=128),
     ("Truth", "health"): _check_dict(_check_float(*HEALTH_BOUNDS), HEALTH_PARAMS),
-    ("Truth", "faults"): lambda v, w: list(_check_tuple(None, _check_any)(v, w)),
+    ("Truth", "faults"): _doc(
+        lambda v, w: list(_check_tuple(None, _check_any)(v, w)), "array of fault maps"
+    ),
     ("LaneCommand", "wf_demand"): _WF,
     ("LaneStatus", "sources"): _check_dict(_SOURCE, SIGNALS),
     ("LaneStatus", "heartbeat"): _COUNT,
@@ -376,7 +409,9 @@ def _generic(tp: Any) -> Checker:
         return _check_tuple(tuple(_generic(a) for a in args))
     if origin is list:
         inner = _generic(args[0])
-        return lambda v, w: list(_check_tuple(None, inner)(v, w))
+        return _doc(
+            lambda v, w: list(_check_tuple(None, inner)(v, w)), f"array of {accepts(inner)}"
+        )
     raise TypeError(f"no codec rule for type {tp!r}")
 
 

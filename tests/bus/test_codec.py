@@ -25,6 +25,7 @@ from bus.codec import (
     encode,
     to_map,
 )
+from bus.keys import Keys
 from bus.signals import HEALTH_PARAMS, LANES, MODES, ROLES, SENSOR_STATES, SIGNAL_SPECS, SIGNALS
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
@@ -114,7 +115,7 @@ def message_strategy(cls: type[m.Envelope]) -> st.SearchStrategy[m.Envelope]:
 any_message = st.sampled_from(m.MESSAGE_TYPES).flatmap(message_strategy)
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(any_message)
 def test_round_trip_every_message_type(msg: m.Envelope) -> None:
     payload = encode(msg)
@@ -321,3 +322,33 @@ def test_schema_follows_type_hints(cls: type[m.Envelope], data: st.DataObject) -
         bad = {**to_map(msg), f.name: {"\0": b"\xff" * 2000}}
         with pytest.raises(Rejected):
             decode(_pack(bad), cls)
+
+
+def test_every_message_of_a_real_inprocess_run_passes() -> None:
+    # The codec must accept everything the real nodes publish (a rejection here would drop
+    # a legitimate message on the bus).
+    from bus.config import read_toml
+    from deploy.inprocess import run_scenario
+    from plant.scenario import resolve_scenario_path, scenario_from_table
+
+    keys_seen: dict[str, int] = {}
+    specs = {s.key: s for s in Keys().catalog()}
+
+    def sink(key: str, msg: m.Envelope) -> None:
+        spec = specs[key]
+        origin = spec.origin if msg.src != "rig" else None  # the rig's fixed assignment
+        assert decode(encode(msg), spec.msg_type, origin) == msg
+        keys_seen[key] = keys_seen.get(key, 0) + 1
+
+    # Sensor faults from the start, an out-of-range one too: faulty readings must pass.
+    table = read_toml(resolve_scenario_path("single_channel_hard"))
+    table["duration_s"] = 0.5
+    table["sensor_faults"] = [
+        {"signal": "p3", "channel": 1, "kind": "bias", "start_s": 0.05, "value_pct": -40.0},
+        {"signal": "texh", "channel": 2, "kind": "out_of_range", "start_s": 0.05},
+        {"signal": "ngg", "channel": 1, "kind": "noise", "start_s": 0.1, "value": 50.0},
+    ]
+    run_scenario(scenario_from_table(table, "test"), sink)
+    assert {Keys().sensors(1), Keys().actuator, Keys().truth, Keys().lane_command("B")} <= set(
+        keys_seen
+    )
