@@ -56,17 +56,23 @@ def _flatten_into(row: dict[str, Any], name: str, value: Any) -> None:
             _flatten_into(row, f"{name}.{i}", v)
 
 
-class RunRecorder:
-    """The sink that keeps a run's stream: messages per key, and the events.
+CHUNK_MESSAGES = 2048
+"""Messages of one key kept as objects before they are packed into column arrays."""
 
-    Messages are kept as they come (cheap during the run); :meth:`timeseries` turns them into
-    columns field by field.
+
+class RunRecorder:
+    """The sink that keeps a run's stream: columns per key, and the events.
+
+    Messages are kept as they come and packed into column arrays every
+    :data:`CHUNK_MESSAGES` messages of a key, so long runs hold arrays, not objects.
     """
 
     def __init__(self, keys: Keys | None = None) -> None:
         self.keys = keys or Keys()
         self._prefix = self.keys.prefix + "/"
-        self.by_key: dict[str, list[Any]] = {}
+        self.by_key: dict[str, list[Any]] = {}  # messages not yet packed
+        self._chunks: dict[str, list[tuple[int, dict[str, np.ndarray]]]] = {}
+        self.counts: dict[str, int] = {}
         self.events: list[dict[str, Any]] = []
         self.messages = 0
 
@@ -80,28 +86,55 @@ class RunRecorder:
             self.events.append({"k": msg.k, "t": msg.t, "t_wall": msg.t_wall, "src": msg.src,
                                 "kind": msg.kind, "detail": msg.detail})
             return
-        self.by_key.setdefault(rel, []).append(msg)
+        self.counts[rel] = self.counts.get(rel, 0) + 1
+        pending = self.by_key.setdefault(rel, [])
+        pending.append(msg)
+        if len(pending) >= CHUNK_MESSAGES:
+            self._pack(rel)
 
-    @property
-    def rows(self) -> dict[str, list[dict[str, Any]]]:
-        """Every message flattened (one dict per message), per key."""
-        return {key: [flatten(m) for m in msgs] for key, msgs in self.by_key.items()}
+    def _pack(self, key: str) -> None:
+        msgs = self.by_key.get(key)
+        if msgs:
+            self._chunks.setdefault(key, []).append((len(msgs), _columns(msgs)))
+            self.by_key[key] = []
 
     def timeseries(self) -> dict[str, dict[str, np.ndarray]]:
         """Columns per key; a column missing from some rows is NaN (numbers) or "" there."""
-        out: dict[str, dict[str, np.ndarray]] = {}
-        for key, msgs in self.by_key.items():
-            cols: dict[str, list[Any]] = {}
-            first = msgs[0]
-            if is_dataclass(first) and all(type(m) is type(first) for m in msgs):
-                for f in fields(first):
-                    _field_columns(cols, f.name, [getattr(m, f.name) for m in msgs])
-            else:
-                rows = [flatten(m) for m in msgs]
-                names = dict.fromkeys(n for r in rows for n in r)
-                cols = {n: [r.get(n) for r in rows] for n in names}
-            out[key] = {name: _column(values) for name, values in cols.items()}
-        return out
+        for key in list(self.by_key):
+            self._pack(key)
+        return {key: _concat(chunks) for key, chunks in self._chunks.items()}
+
+
+def _columns(msgs: list[Any]) -> dict[str, np.ndarray]:
+    cols: dict[str, list[Any]] = {}
+    first = msgs[0]
+    if is_dataclass(first) and all(type(m) is type(first) for m in msgs):
+        for f in fields(first):
+            _field_columns(cols, f.name, [getattr(m, f.name) for m in msgs])
+    else:
+        rows = [flatten(m) for m in msgs]
+        names = dict.fromkeys(n for r in rows for n in r)
+        cols = {n: [r.get(n) for r in rows] for n in names}
+    return {name: _column(values) for name, values in cols.items()}
+
+
+def _concat(chunks: list[tuple[int, dict[str, np.ndarray]]]) -> dict[str, np.ndarray]:
+    if len(chunks) == 1:
+        return chunks[0][1]
+    names = dict.fromkeys(n for _, cols in chunks for n in cols)
+    out: dict[str, np.ndarray] = {}
+    for name in names:
+        parts = [cols.get(name) for _, cols in chunks]
+        if all(p is not None for p in parts):
+            out[name] = np.concatenate(parts)  # type: ignore[arg-type]
+            continue
+        text = any(p is not None and p.dtype.kind == "U" for p in parts)
+        out[name] = np.concatenate([
+            p if p is not None and text == (p.dtype.kind == "U") and p.dtype.kind != "b"
+            else (np.full(n, "") if text else np.full(n, np.nan)) if p is None
+            else p.astype(str if text else float)
+            for (n, _), p in zip(chunks, parts, strict=True)])
+    return out
 
 
 _SCALAR = (bool, int, float, str)

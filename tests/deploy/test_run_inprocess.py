@@ -92,7 +92,7 @@ def stream(seed: int, frames: int = 60) -> dict[str, dict[str, np.ndarray]]:
     rec = RunRecorder()
     run_scenario(sc, rec, requests=[(20, FaultRequest(k=0, t=0.0, src="t", fault={
         "signal": "ngg", "kind": "noise", "value": 3.0}))])
-    assert len(rec.by_key["plant/truth"]) == frames
+    assert rec.counts["plant/truth"] == frames
     return rec.timeseries()
 
 
@@ -143,4 +143,32 @@ def test_shipped_scenario_runs_a_few_frames() -> None:
     sc = load_scenario("single_channel_hard").with_duration(0.05)
     rec = RunRecorder()
     run_scenario(sc, rec)
-    assert len(rec.by_key["plant/truth"]) == 6
+    assert rec.counts["plant/truth"] == 6
+
+
+def test_recorder_packs_chunks_without_changing_the_columns(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import deploy.outputs as outputs
+    from bus.messages import Actuator, SensorFrame
+
+    def feed(rec: RunRecorder) -> dict[str, dict[str, np.ndarray]]:
+        for k in range(25):
+            values = {"ngg": float(k)} if k < 12 else {"ngg": float(k), "npt": 2.0 * k}
+            rec("duallane/rig0/plant/sensors/1", SensorFrame(k=k, t=k / 100, src="plant",
+                                                             channel=1, values=values))
+            rec("duallane/rig0/plant/actuator", Actuator(
+                k=k, t=k / 100, src="plant", wf_demand=0.5, wf_applied=0.5,
+                lane="A" if k % 3 else "", epoch=k, source="assigned"))
+        return rec.timeseries()
+
+    whole = feed(RunRecorder())
+    monkeypatch.setattr(outputs, "CHUNK_MESSAGES", 5)
+    chunked = feed(RunRecorder())
+    for key in whole:
+        assert whole[key].keys() == chunked[key].keys()
+        for col in whole[key]:
+            a, b = whole[key][col], chunked[key][col]
+            assert a.dtype.kind == b.dtype.kind, (key, col)
+            np.testing.assert_array_equal(a, b)
+    npt = whole["plant/sensors/1"]["values.npt"]
+    assert np.isnan(npt[:12]).all() and npt[12] == 24.0
