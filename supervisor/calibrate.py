@@ -181,7 +181,7 @@ def derive(runs: list[dict[str, Any]], config: SupervisorConfig | None = None
             "hard_reachable": bool(hard_r > tau_max),
             "false_alarms_per_h_hard": hard_per_h, "false_alarms_per_h_soft": soft_per_h,
         }
-    th = Thresholds(signals=signals)
+    th = Thresholds(signals=signals, settle_s=WARMUP_S)
     replay = replay_campaign(runs, th, cfg)
     hours = sum(r["frames"] for r in runs) / rate / 3600.0
     report = {"stats": stats, "replay_confirmed": replay, "hours": hours,

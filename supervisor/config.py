@@ -135,11 +135,17 @@ class Thresholds:
     """The thresholds file: one :class:`SignalThresholds` per signal, plus provenance."""
 
     signals: dict[str, SignalThresholds]
+    settle_s: float = 0.0
+    """Tuning time after the virtual estimate is first ready before its residuals are used
+    for isolation: the calibration discards the same warm-up, so the thresholds only hold
+    after it. Until then the supervisor works on the cross-check alone."""
     meta: dict[str, Any] = field(default_factory=dict)
 
 
 def validate_thresholds(th: Thresholds, path: str = "<thresholds>") -> Thresholds:
     """Check every signal is present and every value is usable; raise ConfigError naming it."""
+    if not (math.isfinite(th.settle_s) and th.settle_s >= 0.0):
+        raise ConfigError(path, "settle_s", "a time >= 0 s", th.settle_s)
     for name in SIGNALS:
         if name not in th.signals:
             raise ConfigError(path, f"signals.{name}", "a table for every signal", "missing")
@@ -172,7 +178,8 @@ def load_supervisor_config(table: dict[str, Any], path: str) -> SupervisorConfig
 
 def thresholds_to_toml(th: Thresholds) -> str:
     """Serialise thresholds as TOML (the inverse of :func:`load_thresholds`)."""
-    lines = ["# Written by `duallane calibrate`; see docs/diagnosis.md for the derivation.", ""]
+    lines = ["# Written by `duallane calibrate`; see docs/diagnosis.md for the derivation.", "",
+             f"settle_s = {_toml_value(float(th.settle_s))}", ""]
     if th.meta:
         lines.append("[meta]")
         tables = {k: v for k, v in th.meta.items() if isinstance(v, dict)}

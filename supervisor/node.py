@@ -98,6 +98,8 @@ class Supervisor:
         self.channels: dict[str, tuple[int, ...]] = dict.fromkeys(SIGNALS, (1, 2))
         self.virtual_ok = False
         self.virtual_seen = False
+        self.virtual_ready_k: int | None = None  # first frame with a usable estimate
+        self.settle_frames = round(thresholds.settle_s * config.frame_rate_hz)
         self.no_healthy_lane_reported = False
 
     # -- helpers -------------------------------------------------------------------------
@@ -133,7 +135,9 @@ class Supervisor:
                 critical_time_s=cfg.critical_time_s, frame_rate_hz=cfg.frame_rate_hz))
 
         virtual = self._check_virtual(inputs.virtual, events, t_wall)
-        steps = self._diagnose(inputs, virtual, events, t_wall)
+        settling = self.virtual_ready_k is None or (
+            self.k < self.virtual_ready_k + self.settle_frames)
+        steps = self._diagnose(inputs, None if settling else virtual, events, t_wall)
         self._check_lanes(inputs, events, t_wall)
         self._handle_requests(inputs.requests, events, t_wall)
         self._decide(events, t_wall, virtual is not None)
@@ -147,6 +151,7 @@ class Supervisor:
             state={s: (d.state[0], d.state[1]) for s, d in self.diag.items()},
             extra={
                 "virtual": virtual is not None,
+                "settling": settling,
                 "r_a_filtered": {s: (_pub(st.r_a_soft[0]), _pub(st.r_a_soft[1]))
                                  for s, st in steps.items()},
                 "lane_fault": {lane: w.fault for lane, w in self.lanes.items()},
@@ -167,6 +172,8 @@ class Supervisor:
         cfg = self.config
         ok = (v is not None and self.k - v.k <= cfg.virtual_stale_frames
               and v.status in cfg.virtual_ready_status)
+        if ok and self.virtual_ready_k is None:
+            self.virtual_ready_k = self.k
         if ok and not self.virtual_ok:
             self.virtual_seen = True
             if self.k > cfg.lane.startup_grace_frames or self.epoch_history:

@@ -198,3 +198,18 @@ def test_garbage_readings_never_crash(values: list[dict[str, float]]) -> None:
             assert set(out.diagnosis.state[sig]) <= {"ok", "soft", "hard"}
             assert 0.0 <= out.assignment.kappa[sig] <= 1.0
         codec.decode(codec.encode(out.diagnosis), type(out.diagnosis))
+
+
+def test_no_isolation_while_the_tuner_settles() -> None:
+    import dataclasses
+
+    th = dataclasses.replace(thresholds(), settle_s=2.0)
+    rig = SynthRig(seed=15, th=th, faults={("t3", 1): step_fault(50, _hard("t3"))})
+    out = rig.run(300)
+    assert out[100].diagnosis.extra["settling"] is True
+    assert out[100].diagnosis.state["t3"] == ("ok", "ok")  # cross-check only
+    assert [e.detail["signal"] for e in rig.events("crosscheck_unresolved")] == ["t3"]
+    iso = rig.events("fault_isolated")
+    assert [(e.detail["channel"], e.detail["state"]) for e in iso] == [(1, "hard")]
+    # Confirmed with the usual persistence, counted from the first frame after settling.
+    assert iso[0].k == 200 + SupervisorConfig().hard.persistence - 1
