@@ -229,10 +229,12 @@ class Plant:
             return f"not a lane command ({type(cmd).__name__})"
         if cmd.lane != lane:
             return f"command names lane {cmd.lane!r}"
-        if not isinstance(cmd.k, int) or cmd.k > self.k - 1:
+        if isinstance(cmd.k, bool) or not isinstance(cmd.k, int) or cmd.k > self.k - 1:
             return f"frame {cmd.k!r} from the future"
         if self.k - 1 - cmd.k > self.max_age_frames:
             return f"stale (frame {cmd.k}, expected {self.k - 1})"
+        if isinstance(cmd.epoch, bool) or not isinstance(cmd.epoch, int):
+            return f"epoch not an integer ({cmd.epoch!r})"
         wf = cmd.wf_demand
         if isinstance(wf, bool) or not isinstance(wf, int | float) or not math.isfinite(wf):
             return f"fuel demand not a finite number ({wf!r})"

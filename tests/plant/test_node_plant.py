@@ -125,11 +125,14 @@ def test_invalid_demand_is_rejected(bad: Any, why: str) -> None:
     assert why in next(e for e in out.events if e.kind == "fuel_source_changed").detail["reason"]
 
 
-def test_future_and_mislabelled_commands_are_not_fresh() -> None:
+def test_future_mislabelled_and_malformed_commands_are_not_used() -> None:
     p = Plant(scenario())
     p.step(PlantInputs())
     wf0 = p.wf_kgps
     out = p.step(PlantInputs(commands={"A": cmd("A", 5, wf0), "B": cmd("A", 0, wf0)}))
+    assert out.actuator.source == "hold"
+    bad_epoch = dataclasses.replace(cmd("A", 1, wf0), epoch="7")  # type: ignore[arg-type]
+    out = p.step(PlantInputs(commands={"A": bad_epoch, "B": "junk"}))  # type: ignore[dict-item]
     assert out.actuator.source == "hold"
 
 

@@ -16,7 +16,8 @@ from plant.scenario import (
     resolve_scenario_path,
 )
 
-SHIPPED = ("no_fault", "texh_drift_both", "cdp_texh_abrupt", "single_channel_hard")
+SHIPPED = ("no_fault", "texh_drift_both", "cdp_texh_abrupt", "single_channel_hard",
+           "combined_component_sensor")
 
 GOOD = """\
 name = "t"
@@ -44,7 +45,7 @@ def test_shipped_scenarios_follow_the_seed1_manoeuvre(name: str) -> None:
     reject, accept = (c.t_s for c in sc.load.changes)
     # at least 10 s for each transient to settle before the next event
     assert reject >= 5.0 and accept - reject >= 20.0 and sc.duration_s - accept >= 10.0
-    for f in sc.sensor_faults:
+    for f in (*sc.sensor_faults, *sc.component_faults):
         assert reject + 10.0 <= f.start_s <= accept - 10.0, f  # in the steady state between
 
 
