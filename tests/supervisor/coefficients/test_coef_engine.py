@@ -1,0 +1,81 @@
+"""Coefficient diagnostics on the engine model: sensor bias vs the component fault that
+produces the same residual."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import pytest
+
+from plant.engine import Ambient, EngineModel, EngineParams, Health
+from supervisor.coefficients.engine import (
+    CASES,
+    EngineStudy,
+    calibrate_engine,
+    component_signatures,
+    run_case,
+)
+
+
+@pytest.fixture(scope="module")
+def setup() -> dict[str, Any]:
+    model = EngineModel(EngineParams())
+
+    def steady(load_w: float, t0_k: float, health: Mapping[str, float]) -> Mapping[str, float]:
+        return model.trim(load_w, Ambient(t0_k=t0_k), Health(**health)).outputs
+
+    st = EngineStudy()
+    rng = np.random.default_rng(11)
+    cals = calibrate_engine(steady, st, None, rng)
+    sigs = component_signatures(steady, st)
+    results = {}
+    for name, case in CASES.items():
+        res = run_case(steady, cals, st, case["health"], case["bias"], 40, rng,
+                       signatures=sigs)
+        results[name] = res[-1]
+    return {"results": results, "sigs": sigs}
+
+
+def test_healthy_engine_raises_nothing(setup: dict[str, Any]) -> None:
+    r = setup["results"]["healthy"]
+    assert r["call"] == "healthy" and r["detected"] == []
+
+
+def test_residual_alone_cannot_tell_cdp_bias_from_fouling(setup: dict[str, Any]) -> None:
+    bias = setup["results"]["p3_bias"]["models"]["p3"]["delta_mean"]
+    foul = setup["results"]["compressor_fouling"]["models"]["p3"]["delta_mean"]
+    assert bias < -0.005 and foul < -0.005
+    assert abs(bias - foul) < 0.001  # same p3 residual against the healthy model
+
+
+@pytest.mark.parametrize(("case", "signal", "size"), [("p3_bias", "p3", -0.007),
+                                                      ("texh_bias", "texh", 0.011)])
+def test_sensor_bias_is_called_on_its_signal(setup: dict[str, Any], case: str, signal: str,
+                                             size: float) -> None:
+    r = setup["results"][case]
+    assert r["call"] == "sensor_bias" and r["signal"] == signal
+    assert r["detected"] == [signal]
+    assert r["delta"] == pytest.approx(size, abs=0.001)
+
+
+@pytest.mark.parametrize("case", ["compressor_fouling", "pt_efficiency"])
+def test_component_fault_is_not_called_a_sensor_bias(setup: dict[str, Any], case: str) -> None:
+    r = setup["results"][case]
+    assert r["call"] == "component" and r["component"] == case
+    assert len(r["detected"]) >= 2 and r["signal"] is None
+
+
+def test_combined_fault_names_both(setup: dict[str, Any]) -> None:
+    r = setup["results"]["fouling_and_p3_bias"]
+    assert r["call"] == "component+sensor_bias"
+    assert r["component"] == "compressor_fouling" and r["signal"] == "p3"
+    assert r["delta"] == pytest.approx(CASES["fouling_and_p3_bias"]["bias"]["p3"], abs=0.003)
+
+
+def test_texh_bias_and_pt_loss_look_alike_on_texh(setup: dict[str, Any]) -> None:
+    res = setup["results"]
+    a = res["texh_bias"]["models"]["texh"]["delta_mean"]
+    b = res["pt_efficiency"]["models"]["texh"]["delta_mean"]
+    assert abs(a - b) < 0.002 and res["texh_bias"]["call"] != res["pt_efficiency"]["call"]
