@@ -400,6 +400,7 @@ def write_outputs(recording: Path, opts: DistributedOptions, extra: dict[str, An
         "late_frames": plant.get("late_frames"),  # realtime: plant outputs after their period
         "max_lateness_ms": plant.get("max_lateness_ms"),
         "lockstep_timeouts": {n: r.get("timeouts") for n, r in sorted(reports.items())},
+        "skipped_frames": {n: r.get("skipped") for n, r in sorted(reports.items())},
         "node_rejects": {n: r.get("rejects", {}).get("total") for n, r in sorted(reports.items())},
         "recorder_rejects": rejects,
         "node_reports": reports,
@@ -423,10 +424,9 @@ def _percentiles(values: list[float]) -> dict[str, float | int | None]:
     return {"n": len(values), "p50": p50, "p99": p99, "p99_9": p999, "max": float(a.max())}
 
 
-SEQUENCED = ("plant/sensors/1", "plant/sensors/2", "plant/actuator", "plant/truth",
-             "lane/A/command", "lane/B/command", "lane/A/status", "lane/B/status",
-             "virtual/estimate", "supervisor/diagnosis")
-"""Keys with exactly one message per frame: gaps are lost messages."""
+SEQUENCED = ("plant/sensors/1", "plant/sensors/2", "plant/actuator", "plant/truth")
+"""The plant publishes these once per frame: a missing frame is a lost message. (In
+realtime the other nodes skip frames to catch up; their reports count those.)"""
 
 
 class StreamStats:

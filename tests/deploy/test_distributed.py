@@ -163,11 +163,32 @@ def test_garbage_on_every_key_does_not_change_a_lockstep_run(
     assert dist["frames"] == 101  # ...and lost nothing
 
 
-def _start_realtime(tmp: Path, duration: float, prefix: str, endpoint: str, fault: bool = True
+# Realtime on a shared 2-core machine: 50 Hz keeps five Python processes on time. The
+# supervisor's frame rate and critical time follow (its deadlines count frames), and the plant
+# takes a command one frame old as fresh (PlantConfig.max_age_frames, "realtime may allow 1-2").
+REALTIME = """
+name = "dist_realtime"
+description = "distributed test, realtime at 50 Hz, no fault"
+duration_s = {duration}
+frame_rate_hz = 50.0
+seed = 7
+
+[plant]
+max_age_frames = 1
+
+[supervisor]
+frame_rate_hz = 50.0
+critical_time_s = 0.2
+"""
+
+
+def _start_realtime(tmp: Path, duration: float, prefix: str, endpoint: str
                     ) -> tuple[subprocess.Popen[str], dict[str, int], Path]:
     out = tmp / "realtime"
+    scenario = tmp / "dist_realtime.toml"
+    scenario.write_text(REALTIME.format(duration=duration))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "deploy.cli", "run", str(_scenario(tmp, duration, fault)), "--mode",
+        [sys.executable, "-m", "deploy.cli", "run", str(scenario), "--mode",
          "realtime", "--out", str(out), "--no-plots", "--quiet", "--endpoint", endpoint,
          "--prefix", prefix, *WITH],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -177,6 +198,27 @@ def _start_realtime(tmp: Path, duration: float, prefix: str, endpoint: str, faul
         time.sleep(0.05)
     pids = json.loads((out / "pids.json").read_text())
     return proc, pids, out
+
+
+def _wait_for_frame(endpoint: str, prefix: str, k: int, timeout_s: float = 60.0) -> None:
+    """Block until the running rig's plant has published frame ``k``."""
+    from bus.codec import decode
+    from bus.messages import SensorFrame
+    from bus.session import open_session
+
+    seen: list[int] = []
+    session = open_session(endpoint=endpoint)
+    try:
+        sub = session.declare_subscriber(
+            Keys(prefix).sensors(1),
+            lambda s: seen.append(decode(s.payload.to_bytes(), SensorFrame).k))
+        end = time.monotonic() + timeout_s
+        while not (seen and seen[-1] >= k):
+            assert time.monotonic() < end, f"no frame {k} within {timeout_s} s"
+            time.sleep(0.02)
+        sub.undeclare()
+    finally:
+        session.close()
 
 
 def test_tools_against_a_running_rig_and_ctrl_c(tmp_path: Path) -> None:
@@ -227,16 +269,16 @@ def test_killing_a_lane_in_realtime(tmp_path: Path, victim: str) -> None:
     """kill -9 of the active lane: the supervisor moves control to the other lane within the
     critical time and the plant is never longer than its watchdog without a valid command.
     Killing the standby: no switch, an alarm."""
-    from plant.scenario import PlantConfig
-    from supervisor.config import SupervisorConfig
+    from plant.scenario import load_scenario
+    from supervisor.config import load_supervisor_config
 
     prefix, endpoint = f"test/k{free_port()}", f"tcp/127.0.0.1:{free_port()}"
-    proc, pids, out = _start_realtime(tmp_path, 8.0, prefix, endpoint, fault=False)
+    proc, pids, out = _start_realtime(tmp_path, 8.0, prefix, endpoint)
+    sc = load_scenario(tmp_path / "dist_realtime.toml")
+    critical_s = load_supervisor_config(sc.supervisor, sc.path).critical_time_s
     lane = "lane_A" if victim == "active" else "lane_B"  # lane A is active at the start
     try:
-        summary_file = out / "nodes" / "plant.json"
-        time.sleep(5.0)  # startup, then a few seconds of frames
-        assert not summary_file.exists(), "the run ended before the kill"
+        _wait_for_frame(endpoint, prefix, 100)  # two seconds into the run
         os.kill(pids[lane], signal.SIGKILL)
         output, _ = proc.communicate(timeout=120)
     finally:
@@ -256,13 +298,12 @@ def test_killing_a_lane_in_realtime(tmp_path: Path, victim: str) -> None:
         assert switches == []
         return
     assert len(switches) == 1 and switches[0]["detail"]["to"] == "B"
-    rate = 100.0
-    critical_s = SupervisorConfig().critical_time_s
     # from lane A's last command to the assignment naming lane B
-    assert (switches[0]["k"] - last_cmd) / rate <= critical_s, (switches[0]["k"], last_cmd)
+    k_switch = switches[0]["k"]
+    assert (k_switch - last_cmd) / sc.frame_rate_hz <= critical_s, (k_switch, last_cmd)
     # the plant's fallback chain: never longer than its watchdog (hold) without a valid command
     sources = [m.source for k, m, _ in stream if k == "plant/actuator" and m.k > 0]
     assert "shed" not in sources
-    hold_frames = round(PlantConfig().hold_s * rate)
+    hold_frames = round(sc.plant.hold_s * sc.frame_rate_hz)
     runs = "".join("h" if s == "hold" else "." for s in sources).split(".")
     assert max(len(r) for r in runs) < hold_frames
