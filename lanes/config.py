@@ -33,9 +33,9 @@ class LaneSettings:
     same per second. Limiter loops compete only within ``*_band`` (per unit) of their limit.
     """
 
-    gov_kp: float = 20.0
+    gov_kp: float = 50.0
     """Speed governor proportional gain [pu fuel / pu Npt]."""
-    gov_ki: float = 12.0
+    gov_ki: float = 30.0
     """Speed governor integral gain [pu fuel / (pu Npt s)]."""
     ngg_max_rpm: float = 11_650.0
     """Gas-generator speed limit [rpm]."""
@@ -80,22 +80,25 @@ class LaneSettings:
             raise ValueError(f"decel_margin must be in [0, 1), got {self.decel_margin!r}")
 
 
-def _conservative() -> LaneSettings:
-    return LaneSettings(
-        gov_kp=16.0,
-        gov_ki=8.0,
-        ngg_max_rpm=11_450.0,
-        ngg_kp=2.0,
-        ngg_ki=3.0,
-        p3_max_pa=1.76e6,
-        p3_kp=2.0,
-        p3_ki=3.0,
-        texh_max_k=815.0,
-        texh_kp=1.5,
-        texh_ki=2.0,
-        accel_margin=0.25,
-        decel_margin=0.60,
-    )
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ConservativeSettings(LaneSettings):
+    """The conservative set (seed 1, Fig. 4-5): response traded for margin. Lower gains, lower
+    limits, a reduced acceleration schedule; the same flame-out protection. A partial TOML
+    table changes only the fields it names, the rest keep these defaults."""
+
+    gov_kp: float = 35.0
+    gov_ki: float = 15.0
+    ngg_max_rpm: float = 11_450.0
+    ngg_kp: float = 2.0
+    ngg_ki: float = 3.0
+    p3_max_pa: float = 1.76e6
+    p3_kp: float = 2.0
+    p3_ki: float = 3.0
+    texh_max_k: float = 815.0
+    texh_kp: float = 1.5
+    texh_ki: float = 2.0
+    accel_margin: float = 0.25
+    decel_margin: float = 0.60
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -110,6 +113,16 @@ class LaneConfig:
     """Rated power-turbine speed: the per-unit base of the governor [rpm]."""
     ngg_design_rpm: float = 11_200.0
     """Design gas-generator speed: the per-unit base of the Ngg loop [rpm]."""
+    npt_filter_s: float = 0.1
+    """Filter on the selected Npt reading [s] (probe noise against governor lag); every
+    filter is two cascaded first-order stages of half this time constant."""
+    ngg_filter_s: float = 0.05
+    """Filter on the selected Ngg reading [s]."""
+    p3_filter_s: float = 0.05
+    """Filter on the selected P3 reading [s] (the decel schedule uses the unfiltered one)."""
+    texh_filter_s: float = 0.1
+    """Filter on the selected exhaust temperature [s] (small beside the 0.7 s thermocouple
+    lag)."""
     droop: float = 0.0
     """Speed droop [pu speed per pu fuel between no-load and full-load fuel]; 0 = isochronous."""
     wf_full_load_kgps: float = 0.875
@@ -136,7 +149,7 @@ class LaneConfig:
     lbo_margin: float = 0.10
     """Margin kept above the lean blow-out line by the decel schedule (fraction)."""
     normal: LaneSettings = field(default_factory=LaneSettings)
-    conservative: LaneSettings = field(default_factory=_conservative)
+    conservative: ConservativeSettings = field(default_factory=ConservativeSettings)
     mode_blend_s: float = 2.0
     """Time over which the schedules move to the other set's after a mode change [s]."""
     default_active: str = "A"
@@ -152,6 +165,10 @@ class LaneConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        for name in ("npt_filter_s", "ngg_filter_s", "p3_filter_s", "texh_filter_s"):
+            v = getattr(self, name)
+            if not (0.0 <= v <= 2.0):
+                raise ValueError(f"{name} must be in [0, 2] s, got {v!r}")
         if not (0.0 <= self.droop <= 0.2):
             raise ValueError(f"droop must be in [0, 0.2], got {self.droop!r}")
         if not (0.0 <= self.wf_min_kgps < self.wf_max_kgps):

@@ -122,6 +122,7 @@ class Lane:
         self._npt_ref = cfg.npt_ref_rpm
         self._npt_inv = 1.0 / cfg.npt_rated_rpm
         self._droop = cfg.droop
+        self._taus = (cfg.npt_filter_s, cfg.ngg_filter_s, cfg.p3_filter_s, cfg.texh_filter_s)
         self._wf_nl = cfg.wf_no_load_kgps
         self._wf_span_inv = 1.0 / (cfg.wf_full_load_kgps - cfg.wf_no_load_kgps)
         self._wf_min, self._wf_max = cfg.wf_min_kgps, cfg.wf_max_kgps
@@ -158,6 +159,9 @@ class Lane:
         self._heartbeat = 0
         self._used: tuple[tuple[str, ...], int] = ((), -1)
         self._npt_was_held = False
+        self._filt: list[float | None] = [None] * len(CONTROL_SIGNALS)
+        self._stage: list[float] = [0.0] * len(CONTROL_SIGNALS)
+        self._was_held = [False] * len(CONTROL_SIGNALS)
         self._sources: dict[str, str] = {}
         self._fallbacks: dict[str, str] = {}
         self.rejected_readings = 0
@@ -217,7 +221,7 @@ class Lane:
         self._blend_w = 0.0
         # Re-express the limiter loops' previous errors against the new limits, so a lower
         # limit acts through the integral term only: no proportional kick.
-        _, g, p3, tx = self._good
+        _, g, p3, tx = self._filt
         if g is not None:
             self._e_ngg = 1.0 - g * new.ngg_inv
         if p3 is not None:
@@ -294,8 +298,32 @@ class Lane:
                 self.rejected_readings += 1
             if not found:
                 used.append("hold")
-        npt, ngg, p3, texh = good
-        npt_h, ngg_h, p3_h, texh_h = (s == "hold" for s in used)
+        npt_h, ngg_h, p3_h, texh_h = held = [s == "hold" for s in used]
+        # First-order filters on the selected readings: keep the probe noise out of the
+        # proportional terms (and so out of the fuel and out of the lane-to-lane bump). A
+        # filter restarts on the first reading after a hold.
+        filt = self._filt
+        stage = self._stage
+        taus = self._taus
+        was = self._was_held
+        for i in range(4):
+            x = good[i]
+            if x is None or held[i]:
+                continue
+            f = filt[i]
+            tau = taus[i]
+            if f is None or was[i] or tau <= 0.0:
+                filt[i] = stage[i] = x
+            else:
+                # Two cascaded first-order stages of tau/2: about the lag of one stage of tau
+                # but half the noise on the frame-to-frame increments.
+                a = dt / (0.5 * tau + dt)
+                m = stage[i] + (x - stage[i]) * a
+                stage[i] = m
+                filt[i] = f + (m - f) * a
+        self._was_held = held
+        npt, ngg, p3, texh = filt
+        ngg_raw, p3_raw = good[1], good[2]
         t0 = None
         for vals in (own_vals, other_vals):
             if vals is not None:
@@ -347,10 +375,11 @@ class Lane:
         limiter = "speed"
         # Speed governor; a held (unverifiable) speed holds the fuel: fail-fixed.
         if npt is not None and not npt_h:
+            restart = first or self._npt_was_held
             e = (self._npt_ref - npt) * self._npt_inv
             if self._droop:
                 e -= self._droop * (u - self._wf_nl) * self._wf_span_inv
-            ep = e if (first or self._npt_was_held) else self._e_gov
+            ep = e if restart else self._e_gov
             cmd = u + p.gov_kp * (e - ep) + p.gov_ki * dt * e
             self._e_gov = e
         else:
@@ -409,10 +438,10 @@ class Lane:
                 self._on_texh = False
             self._e_texh = e
         # Acceleration / deceleration schedules on Wf/P3 versus corrected speed.
-        if ngg is not None and p3 is not None:
-            ngc = ngg * math.sqrt(T_STD_K / t0)
-            acc = p.acc(ngc) * p3
-            dec = p.dec(ngc) * p3
+        if ngg_raw is not None and p3_raw is not None:
+            ngc = ngg_raw * math.sqrt(T_STD_K / t0)
+            acc = p.acc(ngc) * p3  # filtered: lags a rising P3, so errs low (safe side)
+            dec = p.dec(ngc) * p3_raw  # unfiltered: a filtered falling P3 would err high
             bf = self._blend_from
             if bf is not None:
                 w = self._blend_w + self._blend_rate * dt
@@ -422,7 +451,7 @@ class Lane:
                 else:
                     self._blend_w = w
                     acc = bf.acc(ngc) * p3 * (1.0 - w) + acc * w
-                    dec = bf.dec(ngc) * p3 * (1.0 - w) + dec * w
+                    dec = bf.dec(ngc) * p3_raw * (1.0 - w) + dec * w
             if acc < cmd:
                 cmd, limiter = acc, "accel"
             if dec > cmd:
