@@ -376,7 +376,34 @@ class Plant:
                             events=events)
 
     def _event(self, kind: str, t: float, t_wall: float, **detail: Any) -> Event:
-        return Event(k=self.k, t=t, src=SRC, t_wall=t_wall, kind=kind, detail=detail)
+        return Event(k=self.k, t=t, src=SRC, t_wall=t_wall, kind=kind, detail=_safe(detail))
+
+
+_MAX_TEXT = 300
+_MAX_ITEMS = 32
+
+
+def _safe(value: Any, depth: int = 0) -> Any:
+    """Event details fit any transport: finite numbers, short strings, small shallow maps.
+
+    A rejected request's detail echoes untrusted input (NaN, huge strings, odd types), so it
+    is reduced here rather than refused by the codec later."""
+    if value is None or isinstance(value, bool):
+        return value
+    if isinstance(value, int):
+        return value if abs(value) <= 2**53 else repr(value)[:_MAX_TEXT]
+    if isinstance(value, float):
+        return value if math.isfinite(value) else repr(value)
+    if isinstance(value, str):
+        return value[:_MAX_TEXT]
+    if depth >= 4:
+        return repr(value)[:_MAX_TEXT]
+    if isinstance(value, Mapping):
+        return {str(k)[:_MAX_TEXT]: _safe(v, depth + 1)
+                for k, v in list(value.items())[:_MAX_ITEMS]}
+    if isinstance(value, list | tuple):
+        return [_safe(v, depth + 1) for v in value[:_MAX_ITEMS]]
+    return repr(value)[:_MAX_TEXT]
 
 
 def _describe(req: Any) -> dict[str, Any]:

@@ -8,7 +8,8 @@ from typing import Any
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bus.messages import FaultRequest, LaneCommand, LoadRequest
+from bus.codec import decode, encode
+from bus.messages import Event, FaultRequest, LaneCommand, LoadRequest
 from bus.signals import HEALTH_PARAMS, SIGNALS
 from plant.faults import SENSOR_FAULT_KINDS
 from plant.node import Plant, PlantInputs
@@ -76,3 +77,5 @@ def test_arbitrary_requests_and_commands_never_raise(frames: list) -> None:
         assert a.source in ("assigned", "other_lane", "hold", "shed")
         assert all(math.isfinite(v) for ch in out.sensors for v in ch.values.values())
         assert 0.0 <= out.truth.values["load_frac"] <= 1.2
+        for ev in out.events:  # every event encodes on the bus
+            decode(encode(ev), Event)
