@@ -36,6 +36,11 @@ class VirtualConfig:
     dead_s: dict[str, float] = field(default_factory=lambda: dict(
         ngg=0.01, npt=0.01, p3=0.0, t3=0.0, texh=0.0, wf=0.0))
     """Sensor dead time per signal [s], quantised to whole frames."""
+    p3_temp_coeff_per_k: float = 5e-6
+    """CDP transducer temperature coupling k of seed 1 eq. 32, ``P_m = P (1 + k (T3 - T_ref))``
+    with the lagged T3 (a datasheet characteristic, unlike the unknown calibration bias)."""
+    p3_temp_ref_k: float = 600.0
+    """Temperature at which the CDP coupling is zero [K]."""
     pe_lag_s: float = 0.02
     """Lag of the electrical-power transducer [s]; the RTM inverts it (exact discrete
     inverse of the first-order lag) so a block load step reaches the RTM's shaft on time."""
@@ -54,11 +59,24 @@ class VirtualConfig:
     held tight: its signature is the one direction the five measurements cannot separate
     (docs/virtual_sensor.md, observability), and it is the parameter that degrades least."""
     q_std: dict[str, float] = field(default_factory=lambda: dict(
-        comp_eff=2e-4, comp_flow=2e-4, ct_eff=2e-4, ct_flow=2e-4, comb_eff=1e-5, pt_eff=2e-4))
-    """Process noise per tuner update per health parameter [multiplier] (random walk)."""
+        comp_eff=3e-5, comp_flow=3e-5, ct_eff=3e-5, ct_flow=3e-5, comb_eff=1.5e-6,
+        pt_eff=3e-5))
+    """Process noise per tuner update per health parameter [multiplier] (random walk) once
+    tracking: slow enough that a drifting sensor shows in its residual before the tuner has
+    explained it away (docs/virtual_sensor.md, "Tuning")."""
+    acquire_s: float = 25.0
+    """Acquisition phase after start-up [s]: the process noise is ``acquire_q_factor`` times
+    larger, so an engine that is far from nominal is acquired quickly."""
+    acquire_q_factor: float = 7.0
+    """Process-noise standard-deviation multiplier during acquisition."""
+    rollback_s: float = 15.0
+    """When compensation starts for a parameter (its factor leaves 1), the parameter is reset
+    to its value this long ago [s]: a soft fault is confirmed only after the tuner has begun
+    to explain it away, and this undoes that ("initial PT efficiency underestimation is
+    corrected once the sensor soft failure is detected", seed 1). 0 = no roll-back."""
     health_bounds: tuple[float, float] = (0.85, 1.10)
     """Tuned multipliers are clipped to this range."""
-    gate: float = 6.0
+    gate: float = 15.0
     """Innovations beyond this many predicted standard deviations are rejected (counted)."""
     h_refresh_s: float = 30.0
     """The sensitivity matrix H is recomputed at least this often [s] ..."""
@@ -104,6 +122,12 @@ class VirtualConfig:
         lo, hi = self.health_bounds
         _check(0.3 <= lo < 1.0 < hi <= 1.5, "health_bounds",
                "(low, high) with 0.3 <= low < 1 < high <= 1.5", self.health_bounds)
+        _check(math.isfinite(self.acquire_s) and self.acquire_s >= 0.0, "acquire_s",
+               "a duration >= 0 s", self.acquire_s)
+        _check(math.isfinite(self.acquire_q_factor) and self.acquire_q_factor >= 1.0,
+               "acquire_q_factor", "a factor >= 1", self.acquire_q_factor)
+        _check(math.isfinite(self.rollback_s) and self.rollback_s >= 0.0, "rollback_s",
+               "a duration >= 0 s", self.rollback_s)
         _check(self.gate > 0.0, "gate", "a positive number", self.gate)
         _check(self.h_refresh_s > 0.0, "h_refresh_s", "a positive time [s]", self.h_refresh_s)
         _check(self.h_refresh_load_frac > 0.0, "h_refresh_load_frac", "a positive fraction",

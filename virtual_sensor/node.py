@@ -20,6 +20,7 @@ It never reads ``plant/truth``.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
@@ -46,6 +47,8 @@ AUX_RANGES: Mapping[str, tuple[float, float]] = {
 """Accepted ranges of the non-redundant readings the RTM uses (ambient, electrical power)."""
 _TUNED_IDX = np.array([SIGNALS.index(s) for s in TUNED_SIGNALS], dtype=np.intp)
 _WF = SIGNALS.index("wf")
+_P3 = SIGNALS.index("p3")
+_T3 = SIGNALS.index("t3")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -89,6 +92,7 @@ class VirtualSensor:
         self._job: Iterator[Sensitivity | None] | None = None
         self._sens_t = -math.inf
         self._t = 0.0
+        self._t_start = math.nan
         self._k = -1
         self._ambient = Ambient()
         self._load_w = 0.0
@@ -104,6 +108,11 @@ class VirtualSensor:
         self._frames_in_block = 0
         self.kappa: dict[str, float] = dict.fromkeys(SIGNALS, 1.0)
         self.lam = np.ones(len(HEALTH_PARAMS))
+        # Tuned health after each update, for the roll-back on compensation onset.
+        period_s = cfg.tuner_divider * self.dt_s
+        self._history: deque[np.ndarray] = deque(
+            maxlen=max(1, round(cfg.rollback_s / period_s)) + 1)
+        self.rollbacks = 0
         self.values: dict[str, float] = {}
         self.status = "init"
         self.rejected: dict[str, int] = dict.fromkeys((*SIGNALS, *AUX_RANGES, "actuator"), 0)
@@ -198,6 +207,8 @@ class VirtualSensor:
         self.x = tuple(op.x)
         self.sens = sens
         self._sens_t = self._t
+        if not math.isfinite(self._t_start):
+            self._t_start = self._t
         raw = np.array([op.outputs[s] for s in SIGNALS])
         raw[_WF] = self._wf
         self.lags.reset(raw)
@@ -218,7 +229,14 @@ class VirtualSensor:
             return None
         self._ngg_rate = (x[0] - self.x[0]) / self.dt_s
         self.x = x
-        return self.lags.step(raw)
+        return self._sensor_model(self.lags.step(raw))
+
+    def _sensor_model(self, lagged: np.ndarray) -> np.ndarray:
+        """Known systematic sensor characteristics on top of the lags (eq. 32, CDP)."""
+        v = lagged.copy()
+        cfg = self.config
+        v[_P3] *= 1.0 + cfg.p3_temp_coeff_per_k * (v[_T3] - cfg.p3_temp_ref_k)
+        return v
 
     def _refresh_sensitivity(self) -> None:
         cfg, p = self.config, self.model.params
@@ -265,8 +283,16 @@ class VirtualSensor:
     def _tune(self) -> None:
         cfg = self.config
         assert self.sens is not None
-        self.lam = parameter_factors(self.kappa, self.informs)
-        self.tuner.predict(self.lam)
+        lam = parameter_factors(self.kappa, self.informs)
+        onset = (lam < 1.0) & (self.lam >= 1.0)
+        self.lam = lam
+        if cfg.rollback_s > 0.0 and onset.any() and self._history:
+            before = self.tuner.psi.copy()
+            self.tuner.psi[onset] = self._history[0][onset]
+            self.rollbacks += 1
+            self._correct(self.tuner.psi - before)
+        acquiring = self._t - self._t_start < cfg.acquire_s
+        self.tuner.predict(self.lam, cfg.acquire_q_factor ** 2 if acquiring else 1.0)
         kap = np.array([self.kappa[s] for s in TUNED_SIGNALS])
         use = (self._acc_n > 0) & (kap > 0.0)
         if use.any():
@@ -280,6 +306,7 @@ class VirtualSensor:
             before = self.tuner.psi.copy()
             self.tuner.update(nu[use], self.sens.H[use], R[use], self.lam)
             self._correct(self.tuner.psi - before)
+        self._history.append(self.tuner.psi.copy())
         self._clear_block()
 
     def _correct(self, dpsi: np.ndarray) -> None:
@@ -315,7 +342,7 @@ class VirtualSensor:
         if not self.x:
             if self._initialise(avg):
                 self.status = "tuning"
-                v = self.lags.y
+                v = self._sensor_model(self.lags.y)
             else:
                 self.status = "init"
                 v = np.array([avg.get(s, math.nan) for s in SIGNALS])
@@ -325,7 +352,7 @@ class VirtualSensor:
                 self.reinits += 1
                 self.x = ()
                 self._job = None
-                v = self.lags.y
+                v = self._sensor_model(self.lags.y)
                 self.status = "init"
             else:
                 self._accumulate(v, avg, count)

@@ -42,9 +42,10 @@ class KalmanTuner:
         self.updates = 0
         self.gated = 0
 
-    def predict(self, lam: np.ndarray) -> None:
-        """Time update: uncertainty grows by ``lambda * Q`` (eq. 26 on the transition)."""
-        self.P[np.diag_indices_from(self.P)] += lam * self._q_diag
+    def predict(self, lam: np.ndarray, q_scale: float = 1.0) -> None:
+        """Time update: uncertainty grows by ``lambda * Q`` (eq. 26 on the transition);
+        ``q_scale`` multiplies Q (acquisition phase)."""
+        self.P[np.diag_indices_from(self.P)] += lam * self._q_diag * q_scale
         self._limit()
 
     def update(self, nu: np.ndarray, H: np.ndarray, R: np.ndarray, lam: np.ndarray) -> np.ndarray:

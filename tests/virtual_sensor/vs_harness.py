@@ -26,7 +26,7 @@ from virtual_sensor.config import TUNED_SIGNALS, VirtualConfig
 from virtual_sensor.node import VirtualInputs, VirtualSensor
 from virtual_sensor.rtm import SensorLags
 
-MISMATCHED_PLANT = EngineParams(inlet_loss_frac=0.012, exhaust_loss_frac=0.028)
+MISMATCHED_PLANT = EngineParams(inlet_loss_frac=0.0115, exhaust_loss_frac=0.0285)
 """The "real" engine: duct and combustor losses a few tenths of a percent off the RTM's."""
 
 DETERIORATED = {"comp_eff": 0.98, "comp_flow": 0.98, "ct_eff": 0.985, "pt_eff": 0.99}
@@ -34,6 +34,9 @@ DETERIORATED = {"comp_eff": 0.98, "comp_flow": 0.98, "ct_eff": 0.985, "pt_eff": 
 BIASES = {"ngg": [4.0, -3.0], "npt": [-2.0, 2.0], "p3": [1200.0, -800.0],
           "t3": [0.5, -0.4], "texh": [0.4, -0.5]}
 """Calibration biases per channel, within one sigma of each instrument."""
+
+
+_P3, _T3 = SIGNALS.index("p3"), SIGNALS.index("t3")
 
 
 class Governor:
@@ -74,12 +77,14 @@ class Trace:
 
 def scenario(duration_s: float, load: Mapping[str, Any], health: Mapping[str, float],
              sensor_faults: Sequence[Mapping[str, Any]] = (), seed: int = 7,
-             biases: Mapping[str, Sequence[float]] = BIASES) -> Any:
+             biases: Mapping[str, Sequence[float]] = BIASES,
+             component_faults: Sequence[Mapping[str, Any]] = ()) -> Any:
     table = {
         "name": "virtual_sensor_test", "description": "", "duration_s": duration_s,
         "seed": seed, "load": dict(load), "health": dict(health),
         "sensors": {s: {"bias": list(b)} for s, b in biases.items()},
         "sensor_faults": [dict(f) for f in sensor_faults],
+        "component_faults": [dict(f) for f in component_faults],
     }
     return scenario_from_table(table, "<test>")
 
@@ -126,7 +131,8 @@ def run(sc: Any, *, config: VirtualConfig | None = None,
     gov = Governor(out.actuator.wf_applied, p.npt_rated_rpm, 0.22 * p.wf_full_load_kgps,
                    1.4 * p.wf_full_load_kgps, sc.dt_s)
     trace = Trace()
-    # The plant's instruments without noise, bias or faults: what "true" means for a reading.
+    # The plant's instruments without noise, calibration bias or faults (lag, dead time and
+    # the CDP temperature coupling kept): what "true" means for a reading.
     spec = sc.sensors
     lags = SensorLags({s: spec.spec(s).lag_s for s in SIGNALS},
                       {s: spec.spec(s).dead_s for s in SIGNALS}, sc.dt_s)
@@ -138,7 +144,9 @@ def run(sc: Any, *, config: VirtualConfig | None = None,
             frames = mutate(k, frames)
         t = out.truth.t
         true_now = np.array([out.truth.values[s] for s in SIGNALS])
-        lagged = lags.step(true_now) if k else lags.y
+        lagged = (lags.step(true_now) if k else lags.y).copy()
+        p3s = spec.spec("p3")
+        lagged[_P3] *= 1.0 + p3s.temp_coeff_per_k * (lagged[_T3] - p3s.temp_ref_k)
         assignment = None
         if channels is not None:
             assignment = Assignment(k=k, t=t, src="supervisor", epoch=1, active_lane="A",
