@@ -137,10 +137,27 @@ def calibrate_engine(
     return out
 
 
-def monitor_config() -> MonitorConfig:
-    """Monitor settings for the engine: adapt when the model is off by more than 0.2 %."""
+def monitor_config(frame_rate_hz: float = 100.0) -> MonitorConfig:
+    """Monitor settings for the engine: adapt when the model is off by more than 0.2 %.
+
+    For :meth:`CoefficientMonitor.step` (one call per frame): a steady point is 2 s of frames
+    in which the electrical power stays within 100 kW and ambient within 0.5 K.
+    """
     return MonitorConfig(adapter=AdapterConfig(tolerance=0.002, prior_points=10.0,
-                                               min_move=0.05), delta_window=20)
+                                               min_move=0.05), delta_window=20,
+                         steady_window=max(2, round(2.0 * frame_rate_hz)),
+                         steady_band={"pe": 100_000.0, "t0": 0.5})
+
+
+def build_monitor(
+    steady: SteadyMap, study: EngineStudy | None = None, seed: int = 0,
+    frame_rate_hz: float = 100.0,
+) -> CoefficientMonitor:
+    """A calibrated engine monitor with the component signatures (what a run wires in)."""
+    st = study or EngineStudy()
+    cals = calibrate_engine(steady, st, None, np.random.default_rng(seed))
+    return CoefficientMonitor(cals, monitor_config(frame_rate_hz),
+                              signatures=component_signatures(steady, st))
 
 
 def run_case(

@@ -20,16 +20,18 @@ tell it apart.
 
 from __future__ import annotations
 
+import json
 import math
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from bus.errors import UserError
+from bus.errors import ConfigError, UserError
 from supervisor.coefficients.diagnosis import (
     BIAS,
     assess,
@@ -67,7 +69,83 @@ class Calibration:
             "scales": list(s.scales), "offsets": list(s.offsets),
             "coefficients": list(self.model.coefficients), "tau": self.tau,
             "fit_error": self.fit_error, "spread": list(self.spread),
+            "information": [list(r) for r in self.information],
         }
+
+
+def calibration_from_dict(d: Any, where: str = "<calibration>") -> Calibration:
+    """Inverse of :meth:`Calibration.as_dict`; errors name the field (ConfigError)."""
+    if not isinstance(d, dict):
+        raise ConfigError(where, "<table>", "a table", type(d).__name__)
+
+    def get(key: str, kind: type) -> Any:
+        if key not in d:
+            raise ConfigError(where, key, f"a value ({kind.__name__})", "missing")
+        v = d[key]
+        if kind is float:
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise ConfigError(where, key, "a finite number", v)
+            return float(v)
+        if kind is list:
+            if not isinstance(v, list):
+                raise ConfigError(where, key, "a list", v)
+            return v
+        if not isinstance(v, kind):
+            raise ConfigError(where, key, f"a {kind.__name__}", v)
+        return v
+
+    def numbers(key: str) -> tuple[float, ...]:
+        v = get(key, list)
+        if not all(isinstance(x, int | float) and not isinstance(x, bool)
+                   and math.isfinite(x) for x in v):
+            raise ConfigError(where, key, "a list of finite numbers", v)
+        return tuple(float(x) for x in v)
+
+    inputs = get("inputs", list)
+    if not all(isinstance(x, str) for x in inputs):
+        raise ConfigError(where, "inputs", "a list of names", inputs)
+    regs = get("regressors", list)
+    try:
+        structure = Structure.from_names(inputs, regs, numbers("scales"), numbers("offsets"))
+        model = PolynomialModel(structure, numbers("coefficients"))
+    except UserError as exc:
+        raise ConfigError(where, "regressors/coefficients", str(exc)) from None
+    n = len(structure)
+    info = get("information", list)
+    if len(info) != n or not all(isinstance(r, list) and len(r) == n for r in info):
+        raise ConfigError(where, "information", f"a {n}x{n} matrix", "wrong shape")
+    rows = [numbers_of(r, where) for r in info]
+    tau = get("tau", float)
+    if tau <= 0.0:
+        raise ConfigError(where, "tau", "a positive number", tau)
+    return Calibration(get("output", str), model, tau, tuple(rows), get("fit_error", float),
+                       numbers("spread") if "spread" in d else ())
+
+
+def numbers_of(row: list[Any], where: str) -> tuple[float, ...]:
+    if not all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+               for x in row):
+        raise ConfigError(where, "information", "finite numbers", row)
+    return tuple(float(x) for x in row)
+
+
+def save_calibrations(path: str | Path, calibrations: Sequence[Calibration]) -> None:
+    """Write calibrations as JSON (one list), for a supervisor that has no engine model."""
+    Path(path).write_text(json.dumps([c.as_dict() for c in calibrations], indent=1))
+
+
+def load_calibrations(path: str | Path) -> list[Calibration]:
+    """Read :func:`save_calibrations` output; a bad file is a ConfigError naming the field."""
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(str(p), "<file>", "an existing JSON file", "not found") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(str(p), "<file>", "valid JSON", str(exc)) from None
+    if not isinstance(data, list) or not data:
+        raise ConfigError(str(p), "<file>", "a non-empty list of calibrations")
+    return [calibration_from_dict(d, f"{p}[{i}]") for i, d in enumerate(data)]
 
 
 def calibrate(

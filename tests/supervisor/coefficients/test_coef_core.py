@@ -219,3 +219,42 @@ def test_signature_call_separates_bias_component_and_both() -> None:
     assert comp["call"] == "component" and comp["component"] == "fouling"
     both = signature_call({"p": 0.001, "t": 0.024, "w": 0.015}, sigs, 0.004)  # 3 x fouling + p +1 %
     assert both["call"] == "component+sensor_bias" and both["signal"] == "p"
+
+
+def test_calibrations_round_trip_through_a_file(tmp_path) -> None:
+    from supervisor.coefficients import load_calibrations, save_calibrations
+
+    rng = np.random.default_rng(6)
+    cal = _calibrated(rng)
+    path = tmp_path / "cal.json"
+    save_calibrations(path, [cal])
+    back = load_calibrations(path)[0]
+    assert back.model.structure == cal.model.structure
+    assert np.allclose(back.model.vector, cal.model.vector) and back.tau == cal.tau
+    point = {"a": 1.3, "b": 0.9, "y": 1.05 * float(S.matrix([1.3, 0.9])[0] @ TRUE)}
+    assert CoefficientMonitor([back]).update(point) == CoefficientMonitor([cal]).update(point)
+
+
+def test_bad_calibration_files_name_the_problem(tmp_path) -> None:
+    import json
+
+    from bus.errors import ConfigError
+    from supervisor.coefficients import load_calibrations, save_calibrations
+
+    with pytest.raises(ConfigError, match="not found"):
+        load_calibrations(tmp_path / "missing.json")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(ConfigError, match="valid JSON"):
+        load_calibrations(bad)
+    save_calibrations(bad, [_calibrated(np.random.default_rng(7))])
+    data = json.loads(bad.read_text())
+    data[0]["tau"] = float("nan")
+    bad.write_text(json.dumps(data))
+    with pytest.raises(ConfigError, match="tau"):
+        load_calibrations(bad)
+    data[0]["tau"] = 0.1
+    data[0]["information"] = [[1.0]]
+    bad.write_text(json.dumps(data))
+    with pytest.raises(ConfigError, match="information"):
+        load_calibrations(bad)

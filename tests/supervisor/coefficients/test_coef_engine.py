@@ -79,3 +79,21 @@ def test_texh_bias_and_pt_loss_look_alike_on_texh(setup: dict[str, Any]) -> None
     a = res["texh_bias"]["models"]["texh"]["delta_mean"]
     b = res["pt_efficiency"]["models"]["texh"]["delta_mean"]
     assert abs(a - b) < 0.002 and res["texh_bias"]["call"] != res["pt_efficiency"]["call"]
+
+
+def test_per_frame_step_uses_only_steady_stretches() -> None:
+    from supervisor.coefficients.engine import build_monitor
+
+    model = EngineModel(EngineParams())
+
+    def steady(load_w: float, t0_k: float, health: Mapping[str, float]) -> Mapping[str, float]:
+        return model.trim(load_w, Ambient(t0_k=t0_k), Health(**health)).outputs
+
+    mon = build_monitor(steady, frame_rate_hz=10.0)  # 20-frame windows
+    rng = np.random.default_rng(12)
+    op = dict(steady(10e6, 288.15, {}))
+    ramp = [mon.step({**op, "pe": 8e6 + 1e5 * k}) for k in range(40)]  # 1 MW/s: never steady
+    assert all(r is None for r in ramp) and mon.points == 0
+    out = [mon.step({k: v + rng.normal(0, 1e-4 * abs(v)) for k, v in op.items()})
+           for _ in range(20)]
+    assert out[-1] is not None and mon.points == 1 and out[-1]["call"] == "healthy"
