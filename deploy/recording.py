@@ -26,7 +26,7 @@ from typing import IO, Any
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from bus.codec import Rejected, decode
+from bus.codec import Freshness, Rejected, decode
 from bus.errors import UserError
 from bus.keys import KEY_TABLE, KeySpec
 
@@ -62,17 +62,22 @@ def decode_bus(key: str, payload: bytes) -> Any:
 def decoded_stream(
     messages: Iterable[RecordedMessage], prefix: str, rejects: dict[str, int] | None = None
 ) -> Iterator[tuple[str, Any, RecordedMessage]]:
-    """``(key after the prefix, message, record)`` for every decodable message under ``prefix``.
+    """``(key after the prefix, message, record)`` for every message under ``prefix`` that a
+    node would admit: it decodes, and its frame (and assignment epoch) is not older than what
+    came before on its key (:class:`bus.codec.Freshness`), so garbage or stale messages from
+    a rogue publisher do not become part of the run.
 
-    What does not decode is counted per key in ``rejects`` (if given) and skipped.
+    What is left out is counted per key in ``rejects`` (if given).
     """
     head = prefix.rstrip("/") + "/"
+    fresh = Freshness()
     for rec in messages:
         if not rec.key.startswith(head):
             continue
         key = rec.key[len(head):]
         try:
             msg = decode_bus(key, rec.payload)
+            fresh.admit(key, msg)
         except Rejected:
             if rejects is not None:
                 rejects[key] = rejects.get(key, 0) + 1

@@ -124,7 +124,11 @@ def test_lockstep_gives_the_inprocess_events_at_the_same_frames(
 def test_garbage_on_every_key_does_not_change_a_lockstep_run(
         lockstep_run: dict[str, Any]) -> None:
     """A rogue session publishes garbage on every key while a lockstep run proceeds."""
-    garbage = pytest.importorskip("bus_garbage", reason="garbage generator not in tests/bus yet")
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bus"))
+    from bus_rogue import Rogue
+
+    from bus.session import open_session
+
     tmp, scenario = lockstep_run["tmp"], lockstep_run["scenario"]
     prefix = f"test/g{free_port()}"
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -134,20 +138,13 @@ def test_garbage_on_every_key_does_not_change_a_lockstep_run(
          "--out", str(out), "--no-plots", "--quiet", "--endpoint", endpoint,
          "--prefix", prefix, *WITH],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    from bus.session import open_session
-
     try:
         while not (out / "pids.json").exists() and run.poll() is None:
             time.sleep(0.05)
         session = open_session(endpoint=endpoint)
         try:
-            keys = Keys(prefix)
-            sent = 0
-            while run.poll() is None:
-                for key, payload in garbage.garbage_for_every_key(keys):
-                    session.put(key, payload)
-                    sent += 1
-                time.sleep(0.005)
+            rogue = Rogue(session, Keys(prefix), after=20)
+            rogue.attack(rounds=3, last_frame=100, timeout_s=60.0)
         finally:
             session.close()
         output, _ = run.communicate(timeout=120)
@@ -156,11 +153,12 @@ def test_garbage_on_every_key_does_not_change_a_lockstep_run(
             run.kill()
             run.wait()
     assert run.returncode == 0, output
-    assert sent > 0
+    assert sum(rogue.sent.values()) > 100
     assert _events(out) == _events(tmp / "lockstep")
     dist = json.loads((out / "summary.json").read_text())["distributed"]
     assert sum(v or 0 for v in dist["node_rejects"].values()) > 0  # garbage was seen...
-    assert dist["frames"] == 101  # ...and lost nothing
+    assert dist["recorder_rejects"] != {}
+    assert dist["frames"] == 101 and dist["lost_messages"] == {}  # ...and nothing was lost
 
 
 # Realtime on a shared 2-core machine: 50 Hz keeps five Python processes on time. The
