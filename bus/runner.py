@@ -24,7 +24,9 @@ How it works:
   frame is published before its readers exist.
 - ``lockstep``: each node waits, with ``RunnerConfig.lockstep_timeout_s``, for exactly the
   inputs of :mod:`bus.adapters` (frame order of docs/architecture.md). A node whose token
-  is gone is not waited for. ``realtime``: the plant paces frame k at ``t0 + k/rate`` on the
+  is gone is not waited for, nor one that let a wait time out until it is heard from
+  again. An inputs dataclass with an ``alive`` field also gets ``{node: token present}``
+  for the other nodes of the run. ``realtime``: the plant paces frame k at ``t0 + k/rate`` on the
   monotonic clock and counts late frames (outputs published after the frame's period
   ended); the others step on their trigger, wait ``gather_frac`` of a frame for the rest
   and use the newest of everything (skipping to the newest frame when behind).
@@ -194,6 +196,8 @@ class _Runner:
         self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue(config.queue_size)
         self.requests: list[Envelope] = []
         self.alive: set[str] = set()
+        self.late: set[str] = set()
+        self._wants_alive = "alive" in getattr(binding.make_inputs, "__dataclass_fields__", {})
         self.plant_seen = False
         self.plant_gone = False
         self.report = NodeReport(node=name, mode=mode, frames_total=frames)
@@ -277,6 +281,7 @@ class _Runner:
         except Rejected as r:
             self.rejects.count(r.reason, key)
             return
+        self.late.discard(msg.src)
         self.store.add(key, msg)
 
     def _handle(self, item: tuple[str, Any]) -> None:
@@ -319,7 +324,8 @@ class _Runner:
         return True
 
     def present(self) -> set[str]:
-        return {n for n in self.nodes if n == self.name or n in self.alive}
+        """Nodes to wait for: in the run, alive, and not late (see :meth:`_wait_inputs`)."""
+        return {n for n in self.nodes if n == self.name or (n in self.alive and n not in self.late)}
 
     # -- one step ------------------------------------------------------------------------
 
@@ -327,6 +333,8 @@ class _Runner:
         kwargs = self.wiring.assemble(self.store, k, self.lockstep, self.requests)
         if self.default_assignment is not None and kwargs.get("assignment", 0) is None:
             kwargs["assignment"] = self.default_assignment
+        if self._wants_alive:
+            kwargs["alive"] = {n: n in self.alive for n in self.nodes if n != self.name}
         self.requests = []
         t_start = time.perf_counter()
         try:
@@ -386,8 +394,16 @@ class _Runner:
         def complete() -> bool:
             return not missing(self.store, self.wiring.needs(k, self.present()))
 
-        if not self.wait_until(complete, self.clock() + timeout_s) and count:
+        if self.wait_until(complete, self.clock() + timeout_s):
+            return
+        if count:
             self.report.timeouts += 1
+        # A node that let a wait time out (hung, or far behind) is not waited for again
+        # until something from it arrives: a hung lane costs one timeout, not one per frame.
+        gone = set(missing(self.store, self.wiring.needs(k, self.present())))
+        for need in self.wiring.need_list:
+            if (need.key, k + need.offset) in gone:
+                self.late.add(need.node)
 
     def run_follower(self) -> None:
         cfg = self.config

@@ -69,9 +69,11 @@ def run_toy_rig(
     config: RunnerConfig | None = None,
     during: Any = None,
     rate_hz: float = 100.0,
+    overrides: dict[str, tuple[Any, type]] | None = None,
 ) -> RigResult:
     """Run the toy nodes ``nodes`` for ``frames`` frames; ``during(session, keys)`` runs in
-    the main thread while the rig runs (e.g. a rogue publisher)."""
+    the main thread while the rig runs (e.g. a rogue publisher); ``overrides`` replaces
+    toy nodes by ``(node, inputs class)``."""
     keys = keys or Keys(f"test/rig{free_port()}")
     endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
     config = config or RunnerConfig(lockstep_timeout_s=2.0, startup_timeout_s=10.0, linger_s=0.1)
@@ -84,7 +86,7 @@ def run_toy_rig(
     recorder = Recorder(hub, keys)
     try:
         for name in nodes:
-            node, inputs = toy.build(name)
+            node, inputs = (overrides or {}).get(name) or toy.build(name)
             built[name] = node
             session = open_session(endpoint=endpoint)
             sessions.append(session)

@@ -186,5 +186,38 @@ def test_interpreter_exits_and_nothing_is_left_behind() -> None:
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "threads []" in proc.stdout
-    with socket.socket() as s:  # the rendezvous port is free again
+    with socket.socket() as s:  # nothing listens on the rendezvous port any more
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # TIME_WAIT is fine
         s.bind(("127.0.0.1", port))
+        s.listen()
+
+
+class HangingLane(toy.ToyLane):
+    """A lane whose step blocks once, like a process that hangs and comes back."""
+
+    def __init__(self, name: str, at_frame: int, hang_s: float) -> None:
+        super().__init__(name)
+        self.at_frame, self.hang_s = at_frame, hang_s
+
+    def step(self, i: toy.LaneIn) -> toy.LaneOut:
+        if i.own.k == self.at_frame:
+            time.sleep(self.hang_s)
+        return super().step(i)
+
+
+def test_a_hung_node_costs_one_timeout_not_one_per_frame() -> None:
+    frames, timeout = 40, 0.3
+    config = RunnerConfig(lockstep_timeout_s=timeout, startup_timeout_s=10.0, linger_s=0.1)
+    hang = HangingLane("B", at_frame=10, hang_s=2.0)
+    result = run_toy_rig(
+        frames,
+        ("plant", "lane_A", "lane_B"),
+        "lockstep",
+        config=config,
+        overrides={"lane_B": (hang, toy.LaneIn)},
+    )
+    plant = result.reports["plant"]
+    assert plant.frames_stepped == frames and plant.stopped_by == "end"
+    # While lane B hangs (2 s, ~7 timeouts' worth) the plant waited for it once.
+    assert 1 <= plant.timeouts <= 2
+    assert result.reports["lane_B"].frames_stepped == frames
