@@ -38,7 +38,9 @@ pe      plain         0.02     0         20 kW (0.1 % of 20 MW)                n
 ======  ============  =======  ========  ====================================  ==============
 
 The non-redundant ``t0``, ``p0`` and ``pe`` come from one instrument each: both channel frames
-carry the same reading.
+carry the same reading. Readings of the six redundant signals saturate one sensor span outside
+their calibrated range (the transducer's electrical limit), so no fault, however large, puts
+an implausible number on the bus.
 """
 
 from __future__ import annotations
@@ -54,7 +56,7 @@ import numpy as np
 
 from bus.config import load_dataclass
 from bus.errors import ConfigError
-from bus.signals import SIGNALS
+from bus.signals import SIGNAL_SPECS, SIGNALS
 
 SensorKind = Literal["speed", "thermocouple", "pressure", "flow", "plain"]
 
@@ -173,6 +175,10 @@ def channel_generators(seed: int) -> tuple[np.random.Generator, np.random.Genera
     return np.random.default_rng(ss1), np.random.default_rng(ss2)
 
 
+SATURATION_SPANS = 1.0
+"""Readings of the six redundant signals saturate this many sensor spans (``range_max -
+range_min`` of ``bus.signals.SIGNAL_SPECS``) outside the calibrated range."""
+
 NOISE_BLOCK_FRAMES = 256
 """Frames of noise drawn per generator call (same seed, same stream: runs stay bit-exact)."""
 
@@ -197,6 +203,9 @@ class SensorBank:
         self._depth = max(self._delay) + 1
         self._bias = [[s.bias[c] for s in specs] for c in (0, 1)]
         self._gain = [1.0 + s.scale for s in specs]
+        spans = [SIGNAL_SPECS[s] for s in SIGNALS]
+        self._sat_lo = [p.range_min - SATURATION_SPANS * (p.range_max - p.range_min) for p in spans]
+        self._sat_hi = [p.range_max + SATURATION_SPANS * (p.range_max - p.range_min) for p in spans]
         self._unit_gain = all(g == 1.0 for g in self._gain)
         self._no_bias = all(b == 0.0 for row in self._bias for b in row)
         # Pressure transducers: (slot, temperature slot, k, T_ref) of eq. 32's coupling.
@@ -290,8 +299,16 @@ class SensorBank:
                     row[j] = val
                 rows.append(row)
             out1, out2 = rows
-        # Non-redundant instruments: one reading, shown on both channels.
+        # A transducer's output saturates at its electrical limits (SATURATION_SPANS beyond
+        # the calibrated range), whatever the fault.
+        lo, hi = self._sat_lo, self._sat_hi
         nr = len(SIGNALS)
+        for row in (out1, out2):
+            for i in range(nr):
+                v = row[i]
+                if not lo[i] <= v <= hi[i]:
+                    row[i] = lo[i] if v < lo[i] or v != v else hi[i]
+        # Non-redundant instruments: one reading, shown on both channels.
         out2[nr:] = out1[nr:]
         self._last = [out1, out2]
         return self._last

@@ -20,7 +20,14 @@ from plant.faults import (
     resolve_sensor_fault,
     sensor_fault_effects,
 )
-from plant.sensors import DEFAULT_SPECS, MEASURED, SLOT, SensorBank, SensorConfig
+from plant.sensors import (
+    DEFAULT_SPECS,
+    MEASURED,
+    SATURATION_SPANS,
+    SLOT,
+    SensorBank,
+    SensorConfig,
+)
 
 DT = 0.01
 TRUE = [10_000.0, 7_000.0, 1.5e6, 690.0, 770.0, 0.8, 288.15, 101_325.0, 1.5e7]
@@ -200,3 +207,13 @@ def test_bad_component_fault_names_the_field(table: dict, field: str) -> None:
     with pytest.raises(ConfigError) as exc:
         parse_component_fault(table, "x", "c")
     assert exc.value.field == field
+
+
+def test_huge_fault_saturates_at_the_electrical_limit() -> None:
+    spec = SIGNAL_SPECS["p3"]
+    span = spec.range_max - spec.range_min
+    up = fault(signal="p3", kind="bias", channel=1, start_s=0.0, value=1e9)
+    down = fault(signal="p3", kind="bias", channel=2, start_s=0.0, value=-1e9)
+    _, r = readings([up, down], 2)
+    np.testing.assert_array_equal(r[:, 0, SLOT["p3"]], spec.range_max + SATURATION_SPANS * span)
+    np.testing.assert_array_equal(r[:, 1, SLOT["p3"]], spec.range_min - SATURATION_SPANS * span)

@@ -9,7 +9,15 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bus.codec import decode, encode
-from bus.messages import Event, FaultRequest, LaneCommand, LoadRequest
+from bus.messages import (
+    Actuator,
+    Event,
+    FaultRequest,
+    LaneCommand,
+    LoadRequest,
+    SensorFrame,
+    Truth,
+)
 from bus.signals import HEALTH_PARAMS, SIGNALS
 from plant.faults import SENSOR_FAULT_KINDS
 from plant.node import Plant, PlantInputs
@@ -77,5 +85,8 @@ def test_arbitrary_requests_and_commands_never_raise(frames: list) -> None:
         assert a.source in ("assigned", "other_lane", "hold", "shed")
         assert all(math.isfinite(v) for ch in out.sensors for v in ch.values.values())
         assert 0.0 <= out.truth.values["load_frac"] <= 1.2
-        for ev in out.events:  # every event encodes on the bus
-            decode(encode(ev), Event)
+        # every message is valid on the bus, however wild the injected faults
+        for msg, cls in ((out.sensors[0], SensorFrame), (out.sensors[1], SensorFrame),
+                         (out.actuator, Actuator), (out.truth, Truth),
+                         *((ev, Event) for ev in out.events)):
+            decode(encode(msg), cls)
