@@ -87,6 +87,10 @@ class VirtualSensor:
         self.lags = SensorLags(cfg.lag_s, cfg.dead_s, self.dt_s)
         self._sigma2 = np.array([cfg.sigma[s] ** 2 for s in TUNED_SIGNALS])
         self._model2 = np.array([cfg.model_sigma[s] ** 2 for s in TUNED_SIGNALS])
+        design = self.model.outputs(self.model.design_state(),
+                                    self.model.params.wf_full_load_kgps,
+                                    self.model.params.rated_power_w)
+        self._fallback = {s: float(design[s]) for s in SIGNALS}
         self.x: tuple[float, ...] = ()
         self.sens: Sensitivity | None = None
         self._job: Iterator[Sensitivity | None] | None = None
@@ -345,7 +349,8 @@ class VirtualSensor:
                 v = self._sensor_model(self.lags.y)
             else:
                 self.status = "init"
-                v = np.array([avg.get(s, math.nan) for s in SIGNALS])
+                # No model yet: echo the readings (design values where none), always finite.
+                v = np.array([avg.get(s, self._fallback[s]) for s in SIGNALS])
         else:
             v = self._step_rtm()
             if v is None:
