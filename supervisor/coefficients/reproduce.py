@@ -78,8 +78,11 @@ class IntakeStudy:
 
 
 def monitor_config() -> MonitorConfig:
-    """Adapt when the model is off by more than 1 %; the prior weighs as 30 steady points."""
-    return MonitorConfig(adapter=AdapterConfig(tolerance=0.01, prior_points=30.0,
+    """Adapt when the model is off by more than 1 %; the prior weighs as two calibrations
+    (212 steady points): lighter, and the first pass over the cycle throws a healthy model's
+    coefficients about (‖E‖ up to 0.4 at 30 points); heavier, and a fault is followed slowly.
+    """
+    return MonitorConfig(adapter=AdapterConfig(tolerance=0.01, prior_points=212.0,
                                                min_move=0.02),
                          tolerance_factor=0.0, delta_window=100)
 

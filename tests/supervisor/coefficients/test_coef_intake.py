@@ -46,8 +46,9 @@ def test_alpha2n_lines_are_seen_but_neglected_like_the_paper(study: dict[str, An
 
 
 def test_healthy_engine_is_not_flagged(study: dict[str, Any]) -> None:
-    f = study["cases"]["healthy"]["final"]
-    assert not f["detected"] and f["norm_E"] < f["tau"]
+    r = study["cases"]["healthy"]
+    assert not r["final"]["detected"]
+    assert max(r["history"]["norm_E"]) < r["final"]["tau"]  # not even on the way
 
 
 def test_maf_bias_is_isolated_and_sized(study: dict[str, Any]) -> None:
