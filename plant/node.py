@@ -39,7 +39,7 @@ from plant.faults import (
     resolve_sensor_fault,
     sensor_fault_effects,
 )
-from plant.scenario import LOAD_FRAC_MAX, LoadChange, Scenario, load_at
+from plant.scenario import LOAD_FRAC_MAX, LoadChange, Scenario, ambient_at, load_at
 from plant.sensors import MEASURED, SLOT, SensorBank
 
 SRC = "plant"
@@ -173,6 +173,8 @@ class Plant:
         self.wf_kgps = self.valve.step(self.wf_kgps, demand)
         self._load_frac = self.load_frac(t)
         load_w = self._load_frac * self.params.rated_power_w
+        if self.scenario.ambient.changes:
+            self._set_ambient(t)
         _, health = self._health_now(t)
         self.x, out = self.model.step(self.x, self.wf_kgps, load_w, self.ambient, health,
                                       self.dt_s)
@@ -185,7 +187,13 @@ class Plant:
                             wf_applied=self.wf_kgps, lane=lane, epoch=epoch, source=source)
         return self._outputs(readings, actuator, t, t_wall, events)
 
+    def _set_ambient(self, t: float) -> None:
+        t0, p0 = ambient_at(t, self.scenario.ambient)
+        if (t0, p0) != (self.ambient.t0_k, self.ambient.p0_pa):
+            self.ambient = Ambient(t0_k=t0, p0_pa=p0)
+
     def _trim(self) -> None:
+        self._set_ambient(0.0)
         self._load_frac = self.load_frac(0.0)
         load_w = self._load_frac * self.params.rated_power_w
         try:

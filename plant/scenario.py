@@ -31,11 +31,22 @@ LOAD_FRAC_MAX = 1.2
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class AmbientChange:
+    """From ``t_s`` the ambient moves to ``t0_k`` and/or ``p0_pa``, linearly over ``ramp_s``."""
+
+    t_s: float
+    t0_k: float | None = None
+    p0_pa: float | None = None
+    ramp_s: float = 0.0
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class AmbientConfig:
-    """Ambient conditions (ISO defaults)."""
+    """Ambient conditions (ISO defaults), optionally changing during the run."""
 
     t0_k: float = 288.15
     p0_pa: float = 101_325.0
+    changes: tuple[AmbientChange, ...] = ()
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -225,6 +236,15 @@ def _load_schedule(value: Any, path: str) -> LoadSchedule:
     return dataclasses.replace(sched, changes=items)
 
 
+def _check_ambient(t0_k: float | None, p0_pa: float | None, path: str, where: str) -> None:
+    # The engine model's accepted ambient range, a little inside it.
+    if t0_k is not None and not 220.0 <= t0_k <= 340.0:
+        raise ConfigError(path, f"{where}.t0_k", "an ambient temperature in [220, 340] K", t0_k)
+    if p0_pa is not None and not 40_000.0 <= p0_pa <= 110_000.0:
+        raise ConfigError(path, f"{where}.p0_pa", "an ambient pressure in [40000, 110000] Pa",
+                          p0_pa)
+
+
 def _check_load_frac(frac: float, path: str, where: str) -> None:
     if not 0.0 <= frac <= LOAD_FRAC_MAX:
         raise ConfigError(path, where, f"a load fraction in [0, {LOAD_FRAC_MAX}]", frac)
@@ -239,12 +259,21 @@ def _check_scenario(sc: Scenario, path: str) -> None:
         raise ConfigError(path, "frame_rate_hz", "a frame rate in [1, 10000] Hz", sc.frame_rate_hz)
     if sc.seed < 0:
         raise ConfigError(path, "seed", "an integer >= 0", sc.seed)
-    if not 150.0 <= sc.ambient.t0_k <= 350.0:
-        raise ConfigError(path, "ambient.t0_k", "an ambient temperature in [150, 350] K",
-                          sc.ambient.t0_k)
-    if not 30_000.0 <= sc.ambient.p0_pa <= 120_000.0:
-        raise ConfigError(path, "ambient.p0_pa", "an ambient pressure in [30000, 120000] Pa",
-                          sc.ambient.p0_pa)
+    _check_ambient(sc.ambient.t0_k, sc.ambient.p0_pa, path, "ambient")
+    last = -1.0
+    for i, a in enumerate(sc.ambient.changes):
+        where = f"ambient.changes[{i}]"
+        if a.t_s < 0.0:
+            raise ConfigError(path, f"{where}.t_s", "a time >= 0 s", a.t_s)
+        if a.t_s < last:
+            raise ConfigError(path, f"{where}.t_s", f"a time >= the previous change ({last} s)",
+                              a.t_s)
+        if a.ramp_s < 0.0:
+            raise ConfigError(path, f"{where}.ramp_s", "a ramp time >= 0 s", a.ramp_s)
+        if a.t0_k is None and a.p0_pa is None:
+            raise ConfigError(path, f"{where}.t0_k", "t0_k and/or p0_pa", "neither")
+        _check_ambient(a.t0_k, a.p0_pa, path, where)
+        last = a.t_s
     for p in HEALTH_PARAMS:
         v = getattr(sc.health, p)
         if not 0.5 <= v <= 1.5:
@@ -267,25 +296,43 @@ def _check_scenario(sc: Scenario, path: str) -> None:
 # --------------------------------------------------------------------------------- the load
 
 
-def load_at(t_s: float, initial_frac: float, changes: Sequence[LoadChange]) -> float:
-    """Load fraction of rated power at ``t_s``; ``changes`` sorted by ``t_s``.
+def schedule_at(t_s: float, initial: float,
+                changes: Sequence[tuple[float, float, float]]) -> float:
+    """Value at ``t_s`` of a schedule of ``(t_s, target, ramp_s)`` changes sorted by time.
 
-    Each change starts from whatever the load is at its ``t_s`` (so a change during a ramp
-    continues from the ramp's current value).
+    Each change starts from whatever the value is at its time (so a change during a ramp
+    continues from the ramp's current value) and reaches its target after ``ramp_s``.
     """
-    v0 = initial_frac  # load at the start of the current segment
-    cur: LoadChange | None = None
+    v0 = initial  # value at the start of the current segment
+    cur: tuple[float, float, float] | None = None
     for c in changes:
-        if c.t_s > t_s:
+        if c[0] > t_s:
             break
-        v0 = _segment(v0, cur, c.t_s)
+        v0 = _segment(v0, cur, c[0])
         cur = c
     return _segment(v0, cur, t_s)
 
 
-def _segment(v0: float, c: LoadChange | None, t_s: float) -> float:
+def _segment(v0: float, c: tuple[float, float, float] | None, t_s: float) -> float:
     if c is None:
         return v0
-    if c.ramp_s <= 0.0:
-        return c.frac
-    return v0 + (c.frac - v0) * min(1.0, (t_s - c.t_s) / c.ramp_s)
+    t_c, target, ramp = c
+    if ramp <= 0.0:
+        return target
+    return v0 + (target - v0) * min(1.0, (t_s - t_c) / ramp)
+
+
+def load_at(t_s: float, initial_frac: float, changes: Sequence[LoadChange]) -> float:
+    """Load fraction of rated power at ``t_s``; ``changes`` sorted by ``t_s``."""
+    return schedule_at(t_s, initial_frac, [(c.t_s, c.frac, c.ramp_s) for c in changes])
+
+
+def ambient_at(t_s: float, ambient: AmbientConfig) -> tuple[float, float]:
+    """Ambient (T0 [K], P0 [Pa]) at ``t_s``; each quantity follows the changes that name it."""
+    if not ambient.changes:
+        return ambient.t0_k, ambient.p0_pa
+    t0 = schedule_at(t_s, ambient.t0_k, [(c.t_s, c.t0_k, c.ramp_s) for c in ambient.changes
+                                          if c.t0_k is not None])
+    p0 = schedule_at(t_s, ambient.p0_pa, [(c.t_s, c.p0_pa, c.ramp_s) for c in ambient.changes
+                                           if c.p0_pa is not None])
+    return t0, p0

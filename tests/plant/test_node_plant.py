@@ -234,3 +234,16 @@ def test_same_seed_identical_different_seed_different() -> None:
     a, b, c = readings(21), readings(21), readings(22)
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a, c)
+
+
+def test_ambient_ramp_reaches_engine_and_sensors() -> None:
+    sc = scenario(ambient={"t0_k": 288.15, "changes": [{"t_s": 0.0, "t0_k": 298.15,
+                                                        "ramp_s": 0.5}]})
+    p = Plant(sc)
+    outs = [p.step(PlantInputs(commands={"A": cmd("A", k - 1, 0.87)})) for k in range(101)]
+    t0 = [o.truth.values["t0"] for o in outs]
+    assert t0[0] == pytest.approx(288.15) and t0[25] == pytest.approx(293.15)
+    assert t0[-1] == pytest.approx(298.15)
+    # the engine sees it (compressor delivery temperature rises) and so does the T0 sensor
+    assert outs[-1].truth.values["t3"] > outs[0].truth.values["t3"] + 5.0
+    assert 293.0 < outs[-1].sensors[0].values["t0"] < 298.15  # lagging, 0.7 s

@@ -11,6 +11,7 @@ from deploy.cli import main as cli
 from plant.scenario import (
     SCENARIO_DIR,
     LoadChange,
+    ambient_at,
     load_at,
     load_scenario,
     resolve_scenario_path,
@@ -57,6 +58,17 @@ def test_name_resolves_to_repo_scenarios_and_path_stays(tmp_path: Path) -> None:
     assert load_scenario(p).sensor_faults[0].signal == "t3"
 
 
+def test_ambient_schedule_moves_each_quantity_it_names(tmp_path: Path) -> None:
+    p = tmp_path / "amb.toml"
+    p.write_text(GOOD + "[ambient]\nt0_k = 288.0\nchanges = [\n"
+                 "  { t_s = 1.0, t0_k = 298.0, ramp_s = 10.0 },\n"
+                 "  { t_s = 2.0, p0_pa = 95000.0 },\n]\n")
+    amb = load_scenario(p).ambient
+    assert ambient_at(0.5, amb) == (288.0, 101_325.0)
+    assert ambient_at(6.0, amb) == pytest.approx((293.0, 95_000.0))
+    assert ambient_at(20.0, amb) == pytest.approx((298.0, 95_000.0))
+
+
 def test_load_schedule_steps_ramps_and_changes_mid_ramp() -> None:
     ch = (LoadChange(t_s=1.0, frac=0.1), LoadChange(t_s=2.0, frac=0.9, ramp_s=4.0),
           LoadChange(t_s=4.0, frac=0.5, ramp_s=1.0))
@@ -85,6 +97,11 @@ BAD = {
     "unknown_health": (GOOD + "[health]\nfan_eff = 1.0\n", "health.fan_eff"),
     "zero_duration": (GOOD.replace('duration_s = 1.0', 'duration_s = 0.0'), "duration_s"),
     "not_toml": ("name = \n", "<file>"),
+    "ambient_too_hot": (GOOD + "[ambient]\nt0_k = 400.0\n", "ambient.t0_k"),
+    "ambient_change_empty": (GOOD + "[ambient]\nchanges = [{ t_s = 1.0 }]\n",
+                             "ambient.changes[0].t0_k"),
+    "ambient_change_bad_p0": (GOOD + "[ambient]\nchanges = [{ t_s = 1.0, p0_pa = 1.0 }]\n",
+                              "ambient.changes[0].p0_pa"),
 }
 
 
