@@ -1,0 +1,22 @@
+"""``duallane bench lane`` runs and writes its JSON (the numbers themselves are not asserted)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from deploy.cli import main
+
+
+def test_bench_lane_writes_json(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "lane.json"
+    assert main(["bench", "lane", "--frames", "200", "--out", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["frames_per_lane"] == 200
+    assert 0.0 < r["us_per_step_p50"] <= r["us_per_step_p99"] <= r["us_per_step_max"]
+    assert "lane step" in capsys.readouterr().out
+
+
+def test_bench_lane_rejects_bad_frames(capsys) -> None:
+    assert main(["bench", "lane", "--frames", "0"]) == 2
+    assert "--frames" in capsys.readouterr().err
