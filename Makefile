@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/duallane demo
+	$(BIN)/duallane demo --mode realtime
 
 test: $(STAMP)
 	$(BIN)/ruff check .

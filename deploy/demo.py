@@ -25,6 +25,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="override the scenario's duration_s")
     parser.add_argument("--plant-only", action="store_true",
                         help="plant and lanes only (fixed assignment: lane A)")
+    parser.add_argument("--mode", choices=("inprocess", "lockstep", "realtime"),
+                        default="inprocess", help="inprocess (default) or five processes over "
+                        "zenoh on loopback (lockstep, realtime)")
 
 
 def summary_table(summary: dict[str, Any]) -> list[str]:
@@ -54,6 +57,10 @@ def main(args: argparse.Namespace) -> int:
         sc = sc.with_duration(args.duration)
     out_dir = Path(args.out) if args.out else Path("runs") / "demo"
     full = not args.plant_only
+    if args.mode != "inprocess":
+        from deploy.launcher import demo_distributed
+
+        return demo_distributed(sc, out_dir, args.mode, full, summary_table)
     res = run_inprocess(sc, out_dir, with_virtual=full, with_supervisor=full, plots=True,
                         progress=True)
     summary = json.loads(res["paths"]["summary"].read_text(encoding="utf-8"))

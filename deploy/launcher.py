@@ -30,14 +30,14 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX, Keys
-from bus.session import DEFAULT_ENDPOINT, open_session, parse_endpoint
+from bus.session import DEFAULT_ENDPOINT, free_port, open_session, parse_endpoint
 from bus.signals import NODES
 from deploy.node import installed_nodes
 from deploy.recording import BusRecorder, RecordedMessage, decoded_stream, read_recording
@@ -309,8 +309,11 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
     """
     opts = args if isinstance(args, DistributedOptions) else DistributedOptions.from_args(
         scenario, args)
-    if not opts.scenario.is_file():
-        raise UserError(f"scenario {opts.scenario}: no such file")
+    from plant.scenario import load_scenario
+
+    sc = load_scenario(opts.scenario)  # what every node will load: fail here, not five times
+    if opts.duration_s is not None:
+        sc = sc.with_duration(opts.duration_s)
     opts.out.mkdir(parents=True, exist_ok=True)
     check_port_free(opts.endpoint)
     launcher = Launcher(opts)
@@ -339,11 +342,15 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
         finally:
             launcher.stop()
     codes = launcher.exit_codes()
-    extra = {"mode": opts.mode, "endpoint": opts.endpoint, "nodes": codes,
+    run_meta = {"scenario": sc.name, "description": sc.description,
+                "scenario_path": sc.path, "seed": sc.seed, "mode": opts.mode,
+                "duration_s": sc.duration_s, "frame_rate_hz": sc.frame_rate_hz,
+                "wall_s": time.monotonic() - launcher.t0}
+    extra = {"endpoint": opts.endpoint, "prefix": opts.prefix, "nodes": codes,
              "node_deaths": launcher.deaths, "completed": completed,
              "interrupted": interrupted}
     if recording.exists():
-        facts = write_outputs(recording, opts, extra)
+        facts = write_outputs(recording, opts, run_meta, extra)
         launcher.say(f"outputs in {opts.out} ({facts['messages']} messages recorded)")
     if interrupted:
         return 130
@@ -354,6 +361,47 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
     return 0
 
 
+# --- demo ------------------------------------------------------------------------------
+
+
+def demo_distributed(scenario: Any, out: Path, mode: str, full: bool,
+                     table: Callable[[dict[str, Any]], list[str]]) -> int:
+    """``duallane demo --mode lockstep|realtime``: the reference run as five processes on
+    loopback, then the demo's summary table (``table``), the distributed facts and the plots."""
+    opts = DistributedOptions(
+        scenario=Path(scenario.path), mode=mode, out=out, duration_s=scenario.duration_s,
+        nodes=nodes_for(full, full), timeout_s=120.0 + 2.0 * scenario.duration_s,
+        endpoint=f"tcp/127.0.0.1:{free_port()}")
+    t0 = time.monotonic()
+    rc = run_distributed(scenario, opts)
+    wall = time.monotonic() - t0
+    summary_path = out / "summary.json"
+    if not summary_path.exists():
+        return rc or 1
+    summary = json.loads(summary_path.read_text(encoding="utf-8"))
+    d = summary.get("distributed", {})
+    lat = d.get("latency_ms", {})
+    print(f"duallane demo: {scenario.name} ({scenario.description}), {mode}, "
+          f"{len(d.get('nodes', {}))} processes")
+    print("\n".join(table(summary)))
+
+    def ms(x: float | None) -> str:
+        return "-" if x is None else f"{x:.1f}"
+
+    print(f"  sensor -> command latency [ms]  p50 {ms(lat.get('p50'))}, p99 {ms(lat.get('p99'))}, "
+          f"max {ms(lat.get('max'))} over {lat.get('n', 0)} frames")
+    print(f"  late frames (plant)  {d.get('late_frames')}; fallback frames "
+          f"{d.get('fallback_frames')}; rejected messages "
+          f"{sum(v or 0 for v in d.get('node_rejects', {}).values())}")
+    for death in d.get("node_deaths", []):
+        print(f"  node {death['node']} died: exit code {death['returncode']}")
+    print(f"  {summary.get('frames', 0)} frames in {wall:.1f} s wall clock")
+    for png in sorted(out.glob("*.png")):
+        print(f"  plot: {png}")
+    print(f"  outputs: {out}")
+    return rc
+
+
 # --- outputs -----------------------------------------------------------------------------
 
 
@@ -361,7 +409,8 @@ NODE_REPORT = "node_report"
 """Event kind of a node's counters, published by the runner as the node stops."""
 
 
-def write_outputs(recording: Path, opts: DistributedOptions, extra: dict[str, Any]) -> dict:
+def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str, Any],
+                  extra: dict[str, Any]) -> dict:
     """Derive the run's outputs from its recording, as an inprocess run does from its sink.
 
     The nodes' reports (``DIR/nodes/<node>.json``, or their ``node_report`` events for a node
@@ -405,7 +454,7 @@ def write_outputs(recording: Path, opts: DistributedOptions, extra: dict[str, An
         "recorder_rejects": rejects,
         "node_reports": reports,
     }
-    meta = {"mode": opts.mode, "scenario": str(opts.scenario), "distributed": distributed}
+    meta = {**run_meta, "distributed": distributed}
     paths = write_run_outputs(sink, opts.out, meta)
     if opts.plots:
         from deploy.plots import plot_run

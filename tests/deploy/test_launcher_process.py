@@ -28,7 +28,8 @@ HERE = Path(__file__).resolve()
 
 def _opts(tmp_path: Path, **kw: object) -> DistributedOptions:
     scenario = tmp_path / "stub.toml"
-    scenario.write_text('name = "stub"\n')
+    scenario.write_text('name = "stub"\ndescription = "stand-in nodes"\nduration_s = 1.0\n'
+                        'seed = 1\n')
     base: dict[str, object] = dict(
         scenario=scenario, mode="realtime", out=tmp_path / "out",
         endpoint=f"tcp/127.0.0.1:{free_port()}", prefix="test/launcher",
