@@ -483,7 +483,8 @@ class StreamStats:
 
     Latency of frame k: from the wall time at which sensors(k) were sampled (``t_wall``) to
     the arrival, at the recorder (the launcher's session, same host), of the frame-k command
-    of the lane whose command the plant applied next (``actuator(k+1).lane``). A fallback
+    of the lane whose command the plant applied next (``actuator(k+1).lane``, or the last
+    lane it applied when it had to hold), however late it came. A fallback
     frame is one in which the plant did not apply the assigned lane's command
     (``source != "assigned"``): it used the other lane's, held or shed.
     """
@@ -512,7 +513,10 @@ class StreamStats:
 
     def latencies_ms(self) -> list[float]:
         out = []
-        for k, (lane, _) in sorted(self.applied.items()):
+        lane = ""
+        for k, (applied_lane, _) in sorted(self.applied.items()):
+            # when the plant held or shed, the lane in charge is still the last one it used
+            lane = applied_lane or lane
             arrival = self.cmd_arrival.get((lane, k - 1))
             sampled = self.sample_wall.get(k - 1, 0.0)
             if arrival is not None and sampled > 0.0:

@@ -1,0 +1,82 @@
+"""Benchmarks of the multi-process rig (``duallane bench latency|switching|throughput``).
+
+Each module has ``configure(parser)`` and ``main(args)`` (registered in ``deploy/bench.py``),
+prints a table and writes its result as JSON with ``--out``. Results carry the machine's CPU
+count and load average: on a shared machine the numbers are pessimistic.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from bus.errors import UserError
+from bus.signals import NODES
+
+
+def machine() -> dict[str, Any]:
+    """What the numbers depend on: CPUs and how busy they were."""
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+    return {"cpus": os.cpu_count(), "load_avg_1_5_15": [round(x, 2) for x in load]}
+
+
+def full_rig() -> tuple[str, ...]:
+    """Every node whose package is installed (the full rig when all have landed)."""
+    from deploy.node import installed_nodes
+
+    found = installed_nodes()
+    return tuple(n for n in NODES if n in found)
+
+
+def write_json(result: dict[str, Any], out: str | None) -> None:
+    if not out:
+        return
+    try:
+        Path(out).write_text(json.dumps(result, indent=2, default=str) + "\n", encoding="utf-8")
+    except OSError as exc:
+        raise UserError(f"--out {out}: {exc.strerror}") from None
+
+
+def print_table(title: str, rows: Sequence[tuple[str, Any]]) -> None:
+    print(title)
+    width = max(len(name) for name, _ in rows)
+    for name, value in rows:
+        print(f"  {name:<{width}}  {value}")
+
+
+def fmt_ms(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f} ms"
+
+
+@contextmanager
+def workdir(keep: str | None) -> Iterator[Path]:
+    """Where a benchmark's runs go: ``keep`` if given, else a temporary folder."""
+    if keep:
+        path = Path(keep)
+        path.mkdir(parents=True, exist_ok=True)
+        yield path
+        return
+    with tempfile.TemporaryDirectory(prefix="duallane-bench-") as tmp:
+        yield Path(tmp)
+
+
+def rig_scenario(folder: Path, name: str, *, duration_s: float, rate_hz: float, seed: int = 1,
+                 extra: str = "") -> Path:
+    """A scenario file for a benchmark run: full load, a block load rejection to 50 % at a
+    third of the run, at ``rate_hz`` (the supervisor's frame rate follows)."""
+    text = (
+        f'name = "{name}"\n'
+        f'description = "benchmark run, {rate_hz:g} Hz"\n'
+        f"duration_s = {duration_s!r}\nframe_rate_hz = {rate_hz!r}\nseed = {seed}\n\n"
+        "[load]\ninitial_frac = 1.0\n"
+        f"changes = [{{ t_s = {round(duration_s / 3, 2)!r}, frac = 0.5 }}]\n\n"
+        f"[supervisor]\nframe_rate_hz = {rate_hz!r}\n" + extra
+    )
+    path = folder / f"{name}.toml"
+    path.write_text(text, encoding="utf-8")
+    return path

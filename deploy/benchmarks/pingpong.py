@@ -1,0 +1,103 @@
+"""Raw zenoh-python ping-pong between two processes: the floor under the rig's latency.
+
+The echo side runs as ``python -m deploy.benchmarks.pingpong ENDPOINT PING PONG``: it
+connects to ``ENDPOINT`` and republishes every sample from ``PING`` on ``PONG``. The pinger
+(:func:`ping_pong`) listens on the endpoint, spawns the echo process first (no fork with a
+session open), and times round trips with the publisher settings of the rig's control keys
+(express, high priority, blocking congestion control).
+"""
+
+from __future__ import annotations
+
+import signal
+import struct
+import subprocess
+import sys
+import threading
+import time
+from typing import Any
+
+import zenoh
+
+from bus.session import free_port, open_session
+
+
+def _publisher(session: zenoh.Session, key: str) -> Any:
+    return session.declare_publisher(
+        key, congestion_control=zenoh.CongestionControl.BLOCK,
+        priority=zenoh.Priority.DATA_HIGH, express=True)
+
+
+def echo(endpoint: str, ping: str, pong: str) -> int:
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    session = open_session(endpoint=endpoint)
+    try:
+        pub = _publisher(session, pong)
+        sub = session.declare_subscriber(ping, lambda s: pub.put(s.payload.to_bytes()))
+        while not stop.wait(0.1):
+            pass
+        sub.undeclare()
+        pub.undeclare()
+    finally:
+        session.close()
+    return 0
+
+
+def ping_pong(count: int, payload_bytes: int, timeout_s: float = 1.0) -> dict[str, Any]:
+    """``count`` round trips of a ``payload_bytes`` payload; RTTs in ms and lost pings."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    base = f"bench/pingpong{free_port()}"
+    ping, pong = f"{base}/ping", f"{base}/pong"
+    child = subprocess.Popen([sys.executable, "-m", "deploy.benchmarks.pingpong", endpoint,
+                              ping, pong], stdin=subprocess.DEVNULL)
+    rtts: list[float] = []
+    lost = 0
+    try:
+        session = open_session(endpoint=endpoint, listen=True)
+        try:
+            got = threading.Event()
+            arrival = [0]
+
+            def on_pong(sample: zenoh.Sample) -> None:
+                arrival[0] = time.perf_counter_ns()
+                got.set()
+
+            sub = session.declare_subscriber(pong, on_pong)
+            pub = _publisher(session, ping)
+            pad = bytes(max(0, payload_bytes - 8))
+            # warm up until the echo answers (it connects with zenoh's retry period)
+            end = time.monotonic() + 30.0
+            while True:
+                got.clear()
+                pub.put(struct.pack("<q", -1) + pad)
+                if got.wait(0.2):
+                    break
+                if time.monotonic() > end or child.poll() is not None:
+                    raise RuntimeError("the ping-pong echo process never answered")
+            for i in range(count + 20):
+                got.clear()
+                t0 = time.perf_counter_ns()
+                pub.put(struct.pack("<q", i) + pad)
+                if not got.wait(timeout_s):
+                    lost += 1
+                    continue
+                if i >= 20:  # the first ones still warm the links
+                    rtts.append((arrival[0] - t0) * 1e-6)
+            sub.undeclare()
+            pub.undeclare()
+        finally:
+            session.close()
+    finally:
+        child.terminate()
+        try:
+            child.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+    return {"count": len(rtts), "lost": lost, "payload_bytes": max(8, payload_bytes),
+            "rtt_ms": rtts}
+
+
+if __name__ == "__main__":
+    sys.exit(echo(*sys.argv[1:4]))
