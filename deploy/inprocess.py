@@ -5,7 +5,9 @@ docs/architecture.md "One frame", each publication handed to a sink ``(key, msg)
 when asked for. Those two are *slots*: a callable that takes the :class:`RigFrame` built so
 far and returns its node's output, so wiring a node in is a few lines in
 :func:`_virtual_slot` / :func:`_supervisor_slot`. Without a supervisor the rig uses a fixed
-assignment (lane A active, normal mode, own sources, epoch 0), published once at frame 0.
+assignment (lane A active, normal mode, own sources, epoch 0) that every node applies locally
+and nobody publishes (as in a distributed run without a supervisor, so both give the same
+stream).
 """
 
 from __future__ import annotations
@@ -124,8 +126,6 @@ class Rig:
         fr = RigFrame(k=out.actuator.k, sensors=out.sensors, actuator=out.actuator,
                       truth=out.truth, assignment=self.assignment,
                       virtual_prev=self.virtual_estimate, requests=other_requests)
-        if fr.k == 0 and self.assignment is not None and self.supervisor is None:
-            sink(keys.assignment, self.assignment)
         sink(keys.sensors(1), out.sensors[0])
         sink(keys.sensors(2), out.sensors[1])
         sink(keys.actuator, out.actuator)

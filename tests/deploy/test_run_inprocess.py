@@ -118,7 +118,7 @@ def test_rig_frame_order_and_fixed_assignment() -> None:
     frame1 = [key for key, msg in seen if msg.k == 1]
     assert frame1[:4] == [keys.sensors(1), keys.sensors(2), keys.actuator, keys.truth]
     assert frame1.index(keys.lane_command("A")) > frame1.index(keys.truth)
-    assert [key for key, _ in seen].count(keys.assignment) == 1  # fixed, published once
+    assert keys.assignment not in [key for key, _ in seen]  # fixed, applied, not published
     # the plant applied lane A's frame-0 command at frame 1
     cmd0 = next(m for key, m in seen if key == keys.lane_command("A") and m.k == 0)
     act1 = next(m for key, m in seen if key == keys.actuator and m.k == 1)
