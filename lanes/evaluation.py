@@ -67,6 +67,7 @@ class Trace:
     active: list[str] = field(default_factory=list)
     flameout: list[bool] = field(default_factory=list)
     decel_floor: list[float] = field(default_factory=list)  # decel schedule at true Ngc, P3
+    far: list[float] = field(default_factory=list)  # true fuel-air ratio (if the model says)
 
 
 def closed_loop(
@@ -167,6 +168,7 @@ def closed_loop(
         tr.active.append(active)
         tr.flameout.append(bool(out.get("flameout", False)))
         tr.decel_floor.append(dec_table(ngc) * float(out["p3"]) * 1e-6)
+        tr.far.append(float(out.get("far", math.nan)))
     return tr
 
 
@@ -183,6 +185,7 @@ class StepResponse:
     tolerance: float
     flameout: bool
     min_decel_margin_frac: float  # min (wf_applied - decel floor) / wf_full after the step
+    min_far_over_lbo: float  # min true fuel-air ratio / blow-out ratio after the step
     limiters: dict[str, float]  # limiter -> seconds in charge after the step
     trace: Trace
 
@@ -192,7 +195,8 @@ class StepResponse:
                 f"Npt peak {100 * self.npt_peak_frac:.2f} %, dip {100 * self.npt_dip_frac:.2f} "
                 f"%, back within {100 * self.tolerance:.0f} % after {self.recovery_s:.2f} s, "
                 f"flame-out {'YES' if self.flameout else 'no'}, "
-                f"min margin over decel {100 * self.min_decel_margin_frac:.2f} % Wf_full; "
+                f"min margin over decel {100 * self.min_decel_margin_frac:.2f} % Wf_full, "
+                f"min FAR/FAR_lbo {self.min_far_over_lbo:.3f}; "
                 f"in charge: {lim}")
 
 
@@ -231,10 +235,13 @@ def load_step_response(
         limiters[name] = limiters.get(name, 0.0) + dt
     margin = min((w - f) / cfg.wf_full_load_kgps
                  for w, f in zip(tr.wf_applied[i0:], tr.decel_floor[i0:], strict=True))
+    far_lbo = float(getattr(params, "far_lbo", math.nan))
+    far_ratio = min((f / far_lbo for f in tr.far[i0:] if f == f), default=math.nan)
     return StepResponse(load_from=load_from, load_to=load_to, mode=mode,
                         npt_peak_frac=max(npt), npt_dip_frac=min(npt), recovery_s=recovery,
                         tolerance=tolerance, flameout=any(tr.flameout[i0:]),
-                        min_decel_margin_frac=margin, limiters=limiters, trace=tr)
+                        min_decel_margin_frac=margin, min_far_over_lbo=far_ratio,
+                        limiters=limiters, trace=tr)
 
 
 OP_LINE_LOADS: tuple[float, ...] = (0.0, 0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8,
@@ -321,3 +328,24 @@ def lbo_line(model: Any, ambient: Any, health: Any, ngc_rpm: Sequence[float], *,
             f = (n - xs[i - 1]) / (xs[i] - xs[i - 1]) if xs[i] > xs[i - 1] else 0.0
             result.append(ys[i - 1] + f * (ys[i] - ys[i - 1]))
     return tuple(result)
+
+
+def step_table(model: Any, ambient: Any, health: Any, config: LaneConfig | None = None) -> str:
+    """The load-step figures of docs/control.md as a markdown table (both setting sets)."""
+    rows = ["| set | step | Npt peak [%] | Npt dip [%] | back within 1 % [s] | flame-out "
+            "| min fuel over decel [% Wf_full] | min FAR / FAR_lbo | max Ngg [rpm] | max P3 [MPa] "
+            "| max Texh [K] | in charge (s) |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for mode in ("normal", "conservative"):
+        for a, b in ((1.0, 0.1), (0.1, 1.0)):
+            r = load_step_response(model, ambient, health, a, b, config=config, mode=mode)
+            tr = r.trace
+            lim = ", ".join(f"{k} {v:.1f}" for k, v in sorted(r.limiters.items()) if v >= 0.05)
+            rows.append(
+                f"| {mode} | {a:.0%} → {b:.0%} | {100 * r.npt_peak_frac:.1f} "
+                f"| {100 * r.npt_dip_frac:.1f} | {r.recovery_s:.1f} "
+                f"| {'yes' if r.flameout else 'no'} | {100 * r.min_decel_margin_frac:.2f} "
+                f"| {r.min_far_over_lbo:.2f} "
+                f"| {max(tr.ngg_rpm):.0f} | {max(tr.p3_pa) / 1e6:.3f} | {max(tr.texh_k):.0f} "
+                f"| {lim} |")
+    return "\n".join(rows)

@@ -52,6 +52,7 @@ def test_load_rejection_overspeed_flameout_and_recovery() -> None:
     # The fuel never went under the deceleration schedule (evaluated on true values; the
     # lane sees lagged sensors, so a hair of tolerance).
     assert r.min_decel_margin_frac > -0.002
+    assert r.min_far_over_lbo > 1.05  # the true fuel-air ratio kept clear of blow-out
     assert r.recovery_s < 10.0
     assert r.limiters.get("decel", 0.0) > 0.5  # the decel schedule is what held the fuel up
 

@@ -26,7 +26,7 @@ CFG = LaneConfig()
 W_FULL = CFG.wf_full_load_kgps
 N_RATED = EngineParams().npt_rated_rpm
 RATE = 100.0
-K_REJ, K_ACC, DURATION = 200, 1700, 34.0
+K_REJ, K_ACC, DURATION = 200, 1700, 40.0
 BUMP_MAX = 0.005 * W_FULL
 
 
@@ -161,3 +161,31 @@ def test_lane_outputs_are_valid_bus_messages(normal: RigRun) -> None:
             assert codec.decode(codec.encode(status), LaneStatus) == status
             assert status.heartbeat == k + 1
             assert status.fallbacks == {}
+
+
+def summary(run: RigRun, mode: str) -> str:
+    """The figures docs/control.md quotes for the rig (``python tests/lanes/test_lane_rig.py``)."""
+    n = len(run.npt)
+    far_lbo = EngineParams().far_lbo
+    min_far = min(v["far"] for v in run.truth[K_REJ:K_ACC]) / far_lbo
+    return (f"| {mode} | {100 * max(run.npt[K_REJ:K_ACC]):.1f} "
+            f"| {recovery_s(run.npt, K_REJ, K_ACC):.1f} | {min_far:.2f} "
+            f"| {100 * min(run.npt[K_ACC:]):.1f} | {recovery_s(run.npt, K_ACC, n):.1f} "
+            f"| {max(v['p3'] for v in run.truth[K_ACC:]) / 1e6:.3f} "
+            f"| {max(v['ngg'] for v in run.truth[K_ACC:]):.0f} "
+            f"| {max(v['texh'] for v in run.truth[K_ACC:]):.0f} |")
+
+
+if __name__ == "__main__":
+    print("| set | rejection: Npt peak [%] | back within 1 % [s] | min FAR / FAR_lbo "
+          "| acceptance: Npt dip [%] | back within 1 % [s] | max P3 [MPa] | max Ngg [rpm] "
+          "| max Texh [K] |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for m in ("normal", "conservative"):
+        print(summary(run_rig(m), m))
+    sw = run_rig("normal", switch_frames=SWITCHES)
+    for ks in SWITCHES:
+        old, new = sw.active[ks - 1], sw.active[ks]
+        bump = abs(sw.commands[ks][new].wf_demand - sw.commands[ks][old].wf_demand)
+        print(f"switch {old}->{new} at t={ks / RATE:.2f} s ({sw.commands[ks][old].limiter} in "
+              f"charge): bump {100 * bump / W_FULL:.3f} % of full-load fuel")
