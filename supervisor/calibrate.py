@@ -145,11 +145,12 @@ def derive(runs: list[dict[str, Any]], config: SupervisorConfig | None = None
     stats: dict[str, Any] = {}
     for j, s in enumerate(SIGNALS):
         e_all, ef_all, d_all = [], [], []
+        skip = round(3.0 * cfg.soft.filter_tau_s * rate)  # the filter's start-up transient
         for r in runs:
             for c in range(2):
                 e = r["z"][:, c, j] - r["zv"][:, j]
                 e_all.append(e)
-                ef_all.append(_lowpass(e, a_soft))
+                ef_all.append(_lowpass(e, a_soft)[skip:])
             d_all.append(r["z"][:, 0, j] - r["z"][:, 1, j])
         e, ef, d = (np.concatenate(x) for x in (e_all, ef_all, d_all))
         sigma_a = float(np.sqrt(np.mean(e ** 2)))

@@ -81,15 +81,16 @@ class LaneHealthConfig:
 class SupervisorConfig:
     """Everything about the supervisor that is not a measured threshold.
 
-    Defaults: hard faults confirmed after 3 frames on the raw residual (30 ms at 100 Hz) so
+    Defaults: hard faults confirmed after 3 consecutive frames on the raw residual (30 ms at
+    100 Hz, no hysteresis hold) so
     confirmation plus one frame of switching fits the 100 ms critical time; soft faults after
-    0.5 s of a residual low-passed with 0.3 s (drifts are slow, model error is not white);
+    1 s of a residual low-passed with 1 s (drifts are slow; transient model error is short);
     cross-check disagreement after 3 frames. See docs/diagnosis.md for the false-alarm rates.
     """
 
     frame_rate_hz: float = 100.0
-    hard: Confirmation = field(default_factory=lambda: Confirmation(3, 0.0, 0.8))
-    soft: Confirmation = field(default_factory=lambda: Confirmation(50, 0.3, 0.8))
+    hard: Confirmation = field(default_factory=lambda: Confirmation(3, 0.0, 1.0))
+    soft: Confirmation = field(default_factory=lambda: Confirmation(100, 1.0, 0.8))
     cross_check: Confirmation = field(default_factory=lambda: Confirmation(3, 0.0, 0.8))
     lane: LaneHealthConfig = field(default_factory=LaneHealthConfig)
     virtual_stale_frames: int = 5

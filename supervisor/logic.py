@@ -110,6 +110,8 @@ class SignalDiagnoser:
         self._cc_count = _Counter()
         self._soft_count = [_Counter(), _Counter()]
         self._hard_count = [_Counter(), _Counter()]
+        self._hard_reason = ["", ""]  # isolation rule behind each running count
+        self._soft_reason = ["", ""]
         self._spec = SIGNAL_SPECS[self.name]
 
     # -- one frame ---------------------------------------------------------------------------
@@ -159,7 +161,7 @@ class SignalDiagnoser:
             r_cc_f, r_soft, r_hard, live, have_virtual,
             th.cc_threshold, th.tau_min, th.tau_max)
         # The same pattern with the release thresholds: while it holds, counts are kept.
-        hard_hold, soft_hold, _ = _candidates(
+        hard_hold, soft_hold, hold_reason = _candidates(
             r_cc_f, r_soft, r_hard, live, have_virtual,
             cfg.cross_check.hysteresis * th.cc_threshold,
             cfg.soft.hysteresis * th.tau_min, cfg.hard.hysteresis * th.tau_max)
@@ -183,9 +185,18 @@ class SignalDiagnoser:
                 self._hard_count[i].count = 0
                 self._soft_count[i].count = 0
                 continue
-            self._hard_count[i].update(hard_cand[i], not hard_hold[i])
-            self._soft_count[i].update(soft_cand[i] or hard_cand[i],
-                                       not (soft_hold[i] or hard_hold[i]))
+            # A count is held only while the relaxed pattern points the same way (same rule):
+            # otherwise isolated cross-check noise crossings during a common-mode drift
+            # would add up to a one-channel fault.
+            for counter, cand, hold, last in (
+                    (self._hard_count[i], hard_cand[i], hard_hold[i] and
+                     hold_reason[i] == self._hard_reason[i], self._hard_reason),
+                    (self._soft_count[i], soft_cand[i] or hard_cand[i],
+                     (soft_hold[i] or hard_hold[i]) and hold_reason[i] == self._soft_reason[i],
+                     self._soft_reason)):
+                counter.update(cand, not hold)
+                if cand:
+                    last[i] = reason[i]
         if reason[0] == reason[1] == "common_mode":
             # One fault seen by both channels: confirm them together.
             for counters in (self._hard_count, self._soft_count):

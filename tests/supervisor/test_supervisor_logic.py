@@ -113,7 +113,7 @@ def test_soft_bias_is_soft_and_takes_longer() -> None:
     d = _diagnoser()
     rng = np.random.default_rng(4)
     _feed(d, 100, rng)
-    steps = _feed(d, 200, rng, b2=12.0)  # r_a = 6: between tau_min and tau_max
+    steps = _feed(d, 400, rng, b2=12.0)  # r_a = 6: between tau_min and tau_max
     iso = [(i, x) for i, s in enumerate(steps) for x in s.isolated]
     assert [(x.channel, x.state) for _, x in iso] == [(2, "soft")]
     assert iso[0][0] >= SupervisorConfig().soft.persistence - 1
@@ -158,7 +158,7 @@ def test_duplex_after_one_channel_failed() -> None:
     rng = np.random.default_rng(8)
     _feed(d, 20, rng, b1=40.0)
     assert d.state == ["hard", "ok"]
-    steps = _feed(d, 200, rng, b1=40.0, b2=-12.0)  # r_a 6: soft on the remaining channel
+    steps = _feed(d, 400, rng, b1=40.0, b2=-12.0)  # r_a 6: soft on the remaining channel
     iso = [x for s in steps for x in s.isolated]
     assert [(x.channel, x.state, x.reason) for x in iso] == [(2, "soft", "duplex")]
 
@@ -186,3 +186,23 @@ def test_reset_only_when_back_in_band() -> None:
     d.reset(1)
     assert d.state == ["ok", "ok"]
 
+
+
+def test_sporadic_cross_check_noise_does_not_split_a_common_mode_fault() -> None:
+    # Both channels drift together; every 7th frame channel 1 carries a one-frame spike that
+    # puts the cross-check over its threshold. The spikes must not add up to a hard fault on
+    # channel 1 alone: the fault stays common to both channels.
+    d = _diagnoser()
+    rng = np.random.default_rng(11)
+    _feed(d, 100, rng)
+    iso = []
+    for k in range(1500):
+        drift = 0.02 * k
+        spike = 6.0 if k % 7 == 0 else 0.0
+        st = d.step((700 + drift + spike + 0.3 * rng.normal(), 700 + drift + 0.3 * rng.normal()),
+                    700.0)
+        iso += [(x.channel, x.state, x.reason) for x in st.isolated]
+    assert ("hard" in {s for _, s, _ in iso})
+    hard = [x for x in iso if x[1] == "hard"]
+    assert {c for c, _, _ in hard} == {1, 2}
+    assert all(r == "common_mode" for _, _, r in hard), iso

@@ -1,0 +1,198 @@
+"""Acceptance campaigns on the in-process rig: fork a running rig, inject, judge.
+
+:func:`fork` deep-copies a rig including the node objects its slots close over (a plain
+``copy.deepcopy`` shares closures), so one base run can be continued many times from the
+same instant, each with its own fault.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import types
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from bus.config import read_toml
+from bus.messages import Actuator, Event, FaultRequest, Truth
+from bus.signals import SIGNALS
+from deploy.inprocess import Rig, build_rig
+from plant.scenario import Scenario, resolve_scenario_path, scenario_from_table
+
+MANOEUVRE = {"initial_frac": 1.0, "changes": [{"t_s": 5.0, "frac": 0.1},
+                                              {"t_s": 13.0, "frac": 1.0}]}
+"""Seed 1's block load rejection and acceptance, compressed so that runs stay short."""
+
+
+@dataclass
+class Tape:
+    """The sink: what the judges need from the stream."""
+
+    events: list[Event] = field(default_factory=list)
+    actuator: list[Actuator] = field(default_factory=list)
+    truth: list[Truth] = field(default_factory=list)
+    assignment: list[Any] = field(default_factory=list)
+
+    def __call__(self, key: str, msg: Any) -> None:
+        if isinstance(msg, Event):
+            self.events.append(msg)
+        elif isinstance(msg, Actuator):
+            self.actuator.append(msg)
+        elif isinstance(msg, Truth):
+            self.truth.append(msg)
+        elif key.endswith("supervisor/assignment"):
+            self.assignment.append(msg)
+
+    def clear(self) -> None:
+        for f in dataclasses.fields(self):
+            getattr(self, f.name).clear()
+
+    def kinds(self, kind: str, src: str = "supervisor") -> list[Event]:
+        return [e for e in self.events if e.kind == kind and e.src == src]
+
+
+def scenario(seed: int, duration_s: float, health: dict[str, float] | None = None,
+             load: dict[str, Any] | None = None, base: str = "no_fault") -> Scenario:
+    table = dict(read_toml(resolve_scenario_path(base)))
+    table.pop("sensor_faults", None)
+    table.update(name=f"campaign_{seed}", seed=seed, duration_s=duration_s,
+                 load=load or MANOEUVRE)
+    if health:
+        table["health"] = health
+    return scenario_from_table(table, "campaign")
+
+
+def make_rig(sc: Scenario) -> tuple[Rig, Tape]:
+    tape = Tape()
+    return build_rig(sc, with_virtual=True, with_supervisor=True, sink=tape), tape
+
+
+def _copy_function(f: types.FunctionType, memo: dict[int, Any]) -> types.FunctionType:
+    cells = None
+    if f.__closure__:
+        cells = tuple(types.CellType(copy.deepcopy(c.cell_contents, memo))
+                      for c in f.__closure__)
+    g = types.FunctionType(f.__code__, f.__globals__, f.__name__, f.__defaults__, cells)
+    g.__kwdefaults__ = f.__kwdefaults__
+    return g
+
+
+def fork(rig: Rig) -> tuple[Rig, Tape]:
+    """An independent copy of ``rig`` (node state, RNGs, slots) with an empty tape."""
+    memo: dict[int, Any] = {}
+    slots = [*rig.lanes.values(), rig.virtual, rig.supervisor]
+    for f in slots:
+        if isinstance(f, types.FunctionType):
+            memo[id(f)] = _copy_function(f, memo)
+    new = copy.deepcopy(rig, memo)
+    tape = new.sink
+    assert isinstance(tape, Tape)
+    tape.clear()
+    return new, tape
+
+
+def inject(rig: Rig, fault: dict[str, Any]) -> None:
+    k = rig.k
+    rig.inject(FaultRequest(k=k, t=k / rig.scenario.frame_rate_hz, src="campaign",
+                            fault=fault))
+
+
+@dataclass(frozen=True)
+class HardCase:
+    signal: str
+    channel: int
+    pct: float  # signed bias, % of full-load value
+    fork_t: float
+
+
+def hard_case_result(base: Rig, case: HardCase, frames: int, ref: Tape | None) -> dict[str, Any]:
+    """Inject one hard bias into a fork of ``base`` and judge the response."""
+    rig, tape = fork(base)
+    active = base.assignment.active_lane if base.assignment else "A"
+    inject(rig, {"signal": case.signal, "kind": "bias", "channel": str(case.channel),
+                 "value_pct": case.pct})
+    for _ in range(frames):
+        rig.step()
+    onset = next(e.k for e in tape.events if e.kind == "fault_injected")
+    iso = tape.kinds("fault_isolated")
+    isolated = [(e.detail["signal"], e.detail["channel"], e.detail["state"]) for e in iso]
+    out: dict[str, Any] = {"case": dataclasses.asdict(case), "onset": onset,
+                           "isolated": isolated,
+                           "right": isolated == [(case.signal, case.channel, "hard")],
+                           "active": active}
+    own = {"A": 1, "B": 2}[active]
+    if case.channel == own:
+        other = "B" if active == "A" else "A"
+        switch = next((a for a in tape.actuator if a.lane == other), None)
+        out["switch_k"] = None if switch is None else switch.k
+        if switch is not None:
+            wf = {a.k: a.wf_demand for a in tape.actuator}
+            k = switch.k
+            out["switch_s"] = (k - onset) / rig.scenario.frame_rate_hz
+            out["fuel_step"] = abs(wf[k] - wf[k - 1]) if k - 1 in wf else None
+            # The same step with the manoeuvre's own fuel slope taken out.
+            out["fuel_bump"] = (abs(wf[k] - 2 * wf[k - 1] + wf[k - 2])
+                                if k - 2 in wf else None)
+    npt = np.array([t.values["npt"] for t in tape.truth])
+    out["npt_min"], out["npt_max"] = float(npt.min()), float(npt.max())
+    if ref is not None:
+        npt_ref = np.array([t.values["npt"] for t in ref.truth])
+        n = min(len(npt), len(npt_ref))
+        out["npt_dev"] = float(np.max(np.abs(npt[:n] - npt_ref[:n])))
+    return out
+
+
+def hard_campaign(seed: int, n_forks: int, cases_per_fork: int, frames: int = 60,
+                  duration_s: float = 20.0) -> dict[str, Any]:
+    """One base manoeuvre; forks at random instants (half of them inside transients)."""
+    rng = np.random.default_rng(seed)
+    sc = scenario(seed, duration_s)
+    base, _ = make_rig(sc)
+    rate = sc.frame_rate_hz
+    changes = [c["t_s"] for c in MANOEUVRE["changes"]]
+    times = sorted(
+        [float(rng.uniform(4.0, duration_s - 2.0)) for _ in range(n_forks - n_forks // 2)]
+        + [float(rng.choice(changes) + rng.uniform(0.0, 2.0)) for _ in range(n_forks // 2)])
+    results = []
+    full_load = dict(base.plant.full_load)
+    for t_fork in times:
+        while base.k < round(t_fork * rate):
+            base.step()
+        ref_rig, ref = fork(base)
+        for _ in range(frames):
+            ref_rig.step()
+        for _ in range(cases_per_fork):
+            case = HardCase(signal=str(rng.choice(SIGNALS)), channel=int(rng.integers(1, 3)),
+                            pct=float(rng.uniform(5.0, 15.0) * rng.choice([-1.0, 1.0])),
+                            fork_t=base.k / rate)
+            results.append(hard_case_result(base, case, frames, ref))
+    return {"seed": seed, "results": results, "full_load": full_load}
+
+
+def no_fault_run(seed: int, duration_s: float = 16.0) -> dict[str, Any]:
+    """A fault-free manoeuvre on an engine deteriorated by a seed-dependent amount."""
+    rng = np.random.default_rng(10_000 + seed)
+    d = float(rng.uniform(0.0, 0.015))
+    health = {"comp_eff": 1 - d, "comp_flow": 1 - 0.8 * d, "ct_eff": 1 - 0.6 * d,
+              "ct_flow": 1 + 0.5 * d, "comb_eff": 1.0, "pt_eff": 1 - d}
+    sc = scenario(seed, duration_s, health=health)
+    rig, tape = make_rig(sc)
+    rig.run()
+    return {"seed": seed, "deterioration": d,
+            "isolated": [(e.k, e.detail) for e in tape.kinds("fault_isolated")],
+            "switched": [(e.k, e.detail) for e in tape.kinds("lane_switched")],
+            "lane_faults": [(e.k, e.detail) for e in tape.kinds("lane_fault")],
+            "confirmed": [(e.k, e.detail) for e in tape.kinds("fault_confirmed")],
+            "modes": sorted({a.mode for a in tape.assignment})}
+
+
+def run_file_scenario(name: str, duration_s: float | None = None) -> Tape:
+    table = dict(read_toml(resolve_scenario_path(name)))
+    sc = scenario_from_table(table, name)
+    if duration_s is not None:
+        sc = sc.with_duration(duration_s)
+    rig, tape = make_rig(sc)
+    rig.run()
+    return tape
