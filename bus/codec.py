@@ -175,8 +175,18 @@ def _fail(reason: str, where: str, what: str) -> typing.NoReturn:
     raise Rejected(reason, f"{where}: {what}")
 
 
+def _nested(check: Checker, value: Any, where: str, sub: str) -> Any:
+    """``check(value)`` inside container ``where``; the path is built only on failure."""
+    try:
+        return check(value, sub)
+    except Rejected as r:
+        raise Rejected(r.reason, f"{where}{'' if sub.startswith('[') else '.'}{r.detail}") from None
+
+
 def _check_float(lo: float = -math.inf, hi: float = math.inf) -> Checker:
     def check(value: Any, where: str) -> float:
+        if type(value) is float and lo <= value <= hi and math.isfinite(value):
+            return value
         if isinstance(value, bool) or not isinstance(value, int | float):
             _fail("wrong_type", where, f"expected a number, got {type(value).__name__}")
         x = float(value)
@@ -233,11 +243,11 @@ def _check_tuple(items: tuple[Checker, ...] | None, each: Checker | None = None)
             if len(value) != len(items):
                 _fail("wrong_type", where, f"expected {len(items)} items, got {len(value)}")
             pairs = enumerate(zip(items, value, strict=True))
-            return tuple(c(v, f"{where}[{i}]") for i, (c, v) in pairs)
+            return tuple(_nested(c, v, where, f"[{i}]") for i, (c, v) in pairs)
         assert each is not None
         if len(value) > 64:
             _fail("out_of_range", where, f"array of {len(value)} items")
-        return tuple(each(v, f"{where}[{i}]") for i, v in enumerate(value))
+        return tuple(_nested(each, v, where, "[]") for v in value)
 
     if items is not None:
         return _doc(check, "array [" + "; ".join(accepts(c) for c in items) + "]")
@@ -263,7 +273,7 @@ def _check_dict(
                 _fail("wrong_type", where, f"map key {k!r} is not a string")
             if keys is not None and k not in keys:
                 _fail(key_reason, f"{where}.{k}", "unknown name")
-            out[k] = value_check(v, f"{where}.{k}")
+            out[k] = _nested(value_check, v, where, k)
         return out
 
     names = "string" if keys is None else "/".join(keys)
@@ -282,7 +292,11 @@ def _check_measurements(value: Any, where: str) -> dict[str, float]:
         bounds = MEASUREMENT_BOUNDS.get(k) if isinstance(k, str) else None
         if bounds is None:
             _fail("unknown_signal", f"{where}.{k}", "not a measured signal")
-        out[k] = _check_float(*bounds)(v, f"{where}.{k}")
+        # The common case inline (hot path: every sensor frame); the checker explains failures.
+        if type(v) is float and bounds[0] <= v <= bounds[1]:
+            out[k] = v
+        else:
+            out[k] = _nested(_check_float(*bounds), v, where, k)
     return out
 
 

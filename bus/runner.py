@@ -244,11 +244,21 @@ class _Runner:
             self.keys.assignment,
             *(self.keys.lane_command(x) for x in "AB"),
         }
+        # Control traffic and events never drop; in realtime, what only tools read (truth,
+        # diagnosis) drops under congestion rather than stall the loop behind a slow tool.
+        keep = control | {
+            self.keys.event,
+            *(self.keys.lane_status(x) for x in "AB"),
+            self.keys.virtual,
+        }
         for key in dict.fromkeys([*(p.key for p in w.outputs), self.keys.event]):
+            block = self.lockstep or key in keep
             self._pubs[key] = self.session.declare_publisher(
                 key,
                 encoding=zenoh.Encoding(ENCODING),
-                congestion_control=zenoh.CongestionControl.BLOCK,
+                congestion_control=zenoh.CongestionControl.BLOCK
+                if block
+                else zenoh.CongestionControl.DROP,
                 priority=CONTROL_KEYS_PRIORITY if key in control else zenoh.Priority.DATA,
                 express=key in control,
             )
