@@ -66,17 +66,19 @@ def workdir(keep: str | None) -> Iterator[Path]:
 
 
 def rig_scenario(folder: Path, name: str, *, duration_s: float, rate_hz: float, seed: int = 1,
-                 extra: str = "") -> Path:
-    """A scenario file for a benchmark run: full load, a block load rejection to 50 % at a
-    third of the run, at ``rate_hz`` (the supervisor's frame rate follows)."""
-    text = (
-        f'name = "{name}"\n'
-        f'description = "benchmark run, {rate_hz:g} Hz"\n'
-        f"duration_s = {duration_s!r}\nframe_rate_hz = {rate_hz!r}\nseed = {seed}\n\n"
-        "[load]\ninitial_frac = 1.0\n"
-        f"changes = [{{ t_s = {round(duration_s / 3, 2)!r}, frac = 0.5 }}]\n\n"
-        f"[supervisor]\nframe_rate_hz = {rate_hz!r}\n" + extra
-    )
+                 load_step: bool = True, extra: str = "") -> Path:
+    """A scenario file for a benchmark run at ``rate_hz``: full load, with ``load_step`` a
+    block load rejection to 50 % at a third of the run; ``extra`` is appended (TOML tables).
+
+    Every node's frame rate follows ``rate_hz`` (each has its own ``frame_rate_hz``).
+    """
+    lines = [f'name = "{name}"', f'description = "benchmark run, {rate_hz:g} Hz"',
+             f"duration_s = {duration_s!r}", f"frame_rate_hz = {rate_hz!r}", f"seed = {seed}",
+             "", "[load]", "initial_frac = 1.0"]
+    if load_step:
+        lines.append(f"changes = [{{ t_s = {round(duration_s / 3, 2)!r}, frac = 0.5 }}]")
+    for table in ("lanes", "virtual_sensor", "supervisor"):
+        lines += ["", f"[{table}]", f"frame_rate_hz = {rate_hz!r}"]
     path = folder / f"{name}.toml"
-    path.write_text(text, encoding="utf-8")
+    path.write_text("\n".join(lines) + "\n" + extra, encoding="utf-8")
     return path

@@ -161,9 +161,10 @@ def test_garbage_on_every_key_does_not_change_a_lockstep_run(
     assert dist["frames"] == 101 and dist["lost_messages"] == {}  # ...and nothing was lost
 
 
-# Realtime on a shared 2-core machine: 50 Hz keeps five Python processes on time. The
-# supervisor's frame rate and critical time follow (its deadlines count frames), and the plant
-# takes a command one frame old as fresh (PlantConfig.max_age_frames, "realtime may allow 1-2").
+# Realtime on a shared 2-core machine: 50 Hz keeps five Python processes on time. Every
+# node's frame rate and the supervisor's critical time follow (its deadlines count frames);
+# the plant takes a command one frame old as fresh (PlantConfig.max_age_frames, "realtime
+# may allow 1-2").
 REALTIME = """
 name = "dist_realtime"
 description = "distributed test, realtime at 50 Hz, no fault"
@@ -173,6 +174,12 @@ seed = 7
 
 [plant]
 max_age_frames = 1
+
+[lanes]
+frame_rate_hz = 50.0
+
+[virtual_sensor]
+frame_rate_hz = 50.0
 
 [supervisor]
 frame_rate_hz = 50.0
