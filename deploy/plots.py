@@ -120,17 +120,13 @@ def _plot_fuel(plt, ts: Series):  # type: ignore[no-untyped-def]
     lim = _applied_limiter(ts)
     if lim is not None and len(t) > 1:
         tl, names = lim
-        dt = float(np.median(np.diff(tl)))
-        seen: set[str] = set()
-        start = 0
-        for i in range(1, len(names) + 1):
-            if i == len(names) or names[i] != names[start]:
-                n = str(names[start]) or "(none)"
-                colour = _LIMITER_COLOURS.get(n, "#eeeeee")
-                ax.axvspan(tl[start] - dt / 2, tl[i - 1] + dt / 2, color=colour, lw=0,
-                           label=n if n not in seen else None)
-                seen.add(n)
-                start = i
+        # One filled band collection per limiter (not one patch per segment: limiters can
+        # change every frame, and thousands of patches make the plot slow).
+        for n in dict.fromkeys(names.tolist()):
+            label = str(n) or "(none)"
+            ax.fill_between(tl, 0.0, 1.0, where=names == n, step="mid", lw=0,
+                            color=_LIMITER_COLOURS.get(label, "#eeeeee"), label=label,
+                            transform=ax.get_xaxis_transform())
     ax.plot(t, act["wf_demand"], "k", lw=1.0, label="demand")
     ax.plot(t, act["wf_applied"], "C3", lw=0.8, label="applied (valve)")
     ax.set_xlabel("time [s]")
