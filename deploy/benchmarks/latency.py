@@ -36,9 +36,9 @@ from deploy.benchmarks import (
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float, default=100.0, help="frame rate [Hz] (default 100)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
-                        help="seconds of realtime run (default 30, --quick 3)")
+                        help="seconds of realtime run (default 30, --quick 2)")
     parser.add_argument("--pings", type=int, default=None,
-                        help="ping-pong round trips (default 2000, --quick 200)")
+                        help="ping-pong round trips (default 2000, --quick 100)")
     parser.add_argument("--keep", default=None, metavar="DIR",
                         help="keep the run's outputs in DIR (default: a temporary folder)")
 
@@ -93,8 +93,8 @@ def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None
 
 
 def main(args: argparse.Namespace) -> int:
-    duration = args.duration if args.duration is not None else (3.0 if args.quick else 30.0)
-    pings = args.pings if args.pings is not None else (200 if args.quick else 2000)
+    duration = args.duration if args.duration is not None else (2.0 if args.quick else 30.0)
+    pings = args.pings if args.pings is not None else (100 if args.quick else 2000)
     if not 1.0 <= args.rate <= 1000.0:
         raise UserError(f"--rate: expected 1..1000 Hz, got {args.rate}")
     if not duration > 0 or pings < 10:
