@@ -365,10 +365,11 @@ class Plant:
 
     def _outputs(self, rows: list[list[float]], actuator: Actuator, t: float, t_wall: float,
                  events: list[Event]) -> PlantOutputs:
-        frames = tuple(
-            SensorFrame(k=self.k, t=t, src=SRC, t_wall=t_wall, channel=c + 1,
-                        values=dict(zip(MEASURED, rows[c], strict=True)))
-            for c in (0, 1))
+        k = self.k
+        frames = (SensorFrame(k=k, t=t, src=SRC, t_wall=t_wall, channel=1,
+                              values=dict(zip(MEASURED, rows[0], strict=True))),
+                  SensorFrame(k=k, t=t, src=SRC, t_wall=t_wall, channel=2,
+                              values=dict(zip(MEASURED, rows[1], strict=True))))
         values = dict(self.outputs)  # the engine model's outputs are all floats
         values["wf"] = self.wf_kgps
         values["t0"] = self.ambient.t0_k
@@ -378,10 +379,9 @@ class Plant:
         values["load_w"] = frac * self.params.rated_power_w
         health, _ = self._health_now(t)
         faults = self.active_faults(t) if self.sensor_faults or self.component_faults else []
-        truth = Truth(k=self.k, t=t, src=SRC, t_wall=t_wall, values=values,
+        truth = Truth(k=k, t=t, src=SRC, t_wall=t_wall, values=values,
                       health=dict(health), faults=faults)
-        return PlantOutputs(sensors=frames, actuator=actuator, truth=truth,  # type: ignore[arg-type]
-                            events=events)
+        return PlantOutputs(sensors=frames, actuator=actuator, truth=truth, events=events)
 
     def _event(self, kind: str, t: float, t_wall: float, **detail: Any) -> Event:
         return Event(k=self.k, t=t, src=SRC, t_wall=t_wall, kind=kind, detail=_safe(detail))
