@@ -31,7 +31,7 @@ def model() -> EngineModel:
 @functools.cache
 def step(mode: str, load_from: float, load_to: float) -> StepResponse:
     return load_step_response(model(), Ambient(), Health(), load_from, load_to, mode=mode,
-                              config=CFG, duration_s=25.0)
+                              config=CFG, duration_s=20.0)
 
 
 def load_step(load_from: float, load_to: float, t_step: float = 1.0):

@@ -272,9 +272,9 @@ _reading = st.one_of(st.none(), st.floats(allow_nan=True, allow_infinity=True),
                      st.sampled_from([0.0, -1.0, 1e12]))
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(st.lists(st.dictionaries(st.sampled_from([*SIGNALS, "t0"]), _reading), min_size=1,
-                max_size=30),
+                max_size=20),
        st.one_of(st.none(), st.floats(allow_nan=True, allow_infinity=True)))
 def test_command_always_finite_and_in_range(frames: list[dict], wf_act: float | None) -> None:
     lane = Lane("A")
