@@ -208,8 +208,8 @@ class Plant:
 
     def _choose(self, inputs: PlantInputs) -> tuple[float, str, int, str, str]:
         """Fuel demand, lane, epoch, source and the reason for it (the fallback chain)."""
-        assigned = inputs.assignment.active_lane if inputs.assignment is not None else "A"
-        if assigned not in LANES:
+        assigned = getattr(inputs.assignment, "active_lane", "A")
+        if not isinstance(assigned, str) or assigned not in LANES:
             assigned = "A"
         reasons = []
         for lane, source in ((assigned, "assigned"), (_other(assigned), "other_lane")):
@@ -220,7 +220,9 @@ class Plant:
                 self.last_good_kgps = float(cmd.wf_demand)
                 self.last_good_k = self.k
                 self.last_epoch = int(cmd.epoch)
-                return self.last_good_kgps, lane, self.last_epoch, source, "; ".join(reasons)
+                why = "; ".join(reasons) or (f"assignment names lane {lane}"
+                                             if source == "assigned" else "")
+                return self.last_good_kgps, lane, self.last_epoch, source, why
             reasons.append(f"lane {lane}: {why}")
         why = "; ".join(reasons)
         if self.k - self.last_good_k <= self.hold_frames:
@@ -237,8 +239,10 @@ class Plant:
             return f"not a lane command ({type(cmd).__name__})"
         if cmd.lane != lane:
             return f"command names lane {cmd.lane!r}"
-        if isinstance(cmd.k, bool) or not isinstance(cmd.k, int) or cmd.k > self.k - 1:
-            return f"frame {cmd.k!r} from the future"
+        if isinstance(cmd.k, bool) or not isinstance(cmd.k, int):
+            return f"frame index not an integer ({cmd.k!r})"
+        if cmd.k > self.k - 1:
+            return f"frame {cmd.k} from the future"
         if self.k - 1 - cmd.k > self.max_age_frames:
             return f"stale (frame {cmd.k}, expected {self.k - 1})"
         if isinstance(cmd.epoch, bool) or not isinstance(cmd.epoch, int):
@@ -257,7 +261,9 @@ class Plant:
         eps = 0.5 * self.dt_s
         for i, f in enumerate(self.sensor_faults):
             self._announce(("s", i), f, f.start_s, f.end_s, t, t_wall, events)
-            if (f.kind == "stuck" and f.value is None and f.active(t)
+            # Stuck at the current value: hold the latest reading (from frame 1 on, frame 0
+            # being the first reading there is).
+            if (f.kind == "stuck" and f.value is None and f.active(t) and self.k > 0
                     and i not in self._latched):
                 last = self.sensors.last
                 j = SLOT[f.signal]

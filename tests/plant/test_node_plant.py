@@ -247,3 +247,23 @@ def test_ambient_ramp_reaches_engine_and_sensors() -> None:
     # the engine sees it (compressor delivery temperature rises) and so does the T0 sensor
     assert outs[-1].truth.values["t3"] > outs[0].truth.values["t3"] + 5.0
     assert 293.0 < outs[-1].sensors[0].values["t0"] < 298.15  # lagging, 0.7 s
+
+
+def test_stuck_from_frame0_holds_the_first_reading() -> None:
+    sc = scenario(sensor_faults=[{"signal": "t3", "kind": "stuck", "start_s": 0.0}])
+    p = Plant(sc)
+    outs = [p.step(PlantInputs(commands={"A": cmd("A", k - 1, 0.87)})) for k in range(5)]
+    held = [o.sensors[1].values["t3"] for o in outs]
+    assert held[0] > 600.0 and len(set(held)) == 1
+
+
+def test_source_change_by_assignment_says_so() -> None:
+    p = Plant(scenario())
+    p.step(PlantInputs())
+    wf0 = p.wf_kgps
+    p.step(PlantInputs(commands={"A": cmd("A", 0, wf0)}))
+    out = p.step(PlantInputs(commands={"A": cmd("A", 1, wf0), "B": cmd("B", 1, wf0)},
+                             assignment=assignment("B")))
+    ev = next(e for e in out.events if e.kind == "fuel_source_changed")
+    assert (ev.detail["previous_lane"], ev.detail["lane"]) == ("A", "B")
+    assert ev.detail["reason"] == "assignment names lane B"
