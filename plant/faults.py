@@ -196,7 +196,8 @@ def parse_fault(table: Mapping[str, Any], path: str, where: str) -> Fault:
 # ------------------------------------------------------------------------------- resolution
 
 
-def resolve_sensor_fault(f: SensorFault, full_load: Mapping[str, float]) -> SensorFault:
+def resolve_sensor_fault(f: SensorFault, full_load: Mapping[str, float], path: str = "<fault>",
+                         where: str = "fault") -> SensorFault:
     """Express the fault in signal units: ``value_pct`` -> ``value``; default out-of-range level.
 
     ``full_load`` maps each signal to its full-load value (the reference for percentages).
@@ -214,8 +215,9 @@ def resolve_sensor_fault(f: SensorFault, full_load: Mapping[str, float]) -> Sens
             f = dataclasses.replace(
                 f, value=spec.range_max + OUT_OF_RANGE_MARGIN * (spec.range_max - spec.range_min))
         elif spec.range_min <= f.value <= spec.range_max:
-            raise ConfigError("<fault>", "value",
-                              f"a reading outside [{spec.range_min}, {spec.range_max}]", f.value)
+            raise ConfigError(path, f"{where}.value_pct",
+                              f"a reading outside the sensor range [{spec.range_min}, "
+                              f"{spec.range_max}] (after % of full load)", f.value)
     return f
 
 

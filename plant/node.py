@@ -102,8 +102,10 @@ class Plant:
         self.sensors = SensorBank(scenario.sensors, self.dt_s, scenario.seed)
         self._n_slots = len(MEASURED)
         # Faults: scheduled ones are resolved now (percentages -> units) and wait for start.
+        where = scenario.path or scenario.name
         self.sensor_faults: list[SensorFault] = [
-            resolve_sensor_fault(f, self.full_load) for f in scenario.sensor_faults]
+            resolve_sensor_fault(f, self.full_load, where, f"sensor_faults[{i}]")
+            for i, f in enumerate(scenario.sensor_faults)]
         self.component_faults: list[ComponentFault] = list(scenario.component_faults)
         self._announced: set[tuple[str, int]] = set()
         self._latched: dict[int, tuple[float, float]] = {}
@@ -330,7 +332,7 @@ class Plant:
                 raise ValueError("inject/fault: field 'fault.end_s': expected a time after "
                                  f"the current time {t} s, got {fault.end_s!r}")
         if isinstance(fault, SensorFault):
-            self.sensor_faults.append(resolve_sensor_fault(fault, self.full_load))
+            self.sensor_faults.append(resolve_sensor_fault(fault, self.full_load, "inject/fault"))
             i = len(self.sensor_faults) - 1
             self._announce(("s", i), self.sensor_faults[i], fault.start_s, fault.end_s, t,
                            t_wall, events)

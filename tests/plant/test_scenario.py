@@ -125,6 +125,17 @@ def test_bad_scenario_is_one_line_and_exit_2(case: str, tmp_path: Path,
     assert not out_dir.exists()  # nothing was run, nothing written
 
 
+def test_out_of_range_pct_inside_the_range_is_exit_2(tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    p = tmp_path / "oor.toml"
+    p.write_text(GOOD.replace('kind = "bias"', 'kind = "out_of_range"')
+                 .replace("value = 3.0", "value_pct = 50.0"))
+    code = cli(["run", str(p), "--out", str(tmp_path / "o"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and "'sensor_faults[0].value_pct'" in err and str(p) in err
+    assert len(err.strip().splitlines()) == 1
+
+
 def test_missing_scenario_file_is_exit_2(tmp_path: Path,
                                          capsys: pytest.CaptureFixture[str]) -> None:
     code = cli(["run", str(tmp_path / "nope.toml"), "--quiet"])
