@@ -54,7 +54,7 @@ class VirtualConfig:
     tuner_divider: int = 10
     """The tuner updates every this many frames on the mean innovation of the block."""
     p0_std: dict[str, float] = field(default_factory=lambda: dict(
-        comp_eff=0.03, comp_flow=0.03, ct_eff=0.03, ct_flow=0.03, comb_eff=0.002, pt_eff=0.03))
+        comp_eff=0.03, comp_flow=0.03, ct_eff=0.03, ct_flow=0.03, comb_eff=0.001, pt_eff=0.03))
     """Prior standard deviation per health parameter [multiplier]. Combustion efficiency is
     held tight: its signature is the one direction the five measurements cannot separate
     (docs/virtual_sensor.md, observability), and it is the parameter that degrades least."""

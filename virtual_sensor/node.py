@@ -12,7 +12,7 @@ plant (docs/architecture.md, "One frame"). Per frame:
    Every ``tuner_divider`` frames the Kalman tuner updates on the block mean, with its gains
    and transitions scaled by the correction factors (eqs. 20–27), and the RTM state and lag
    states are moved along the health change (the state correction of eq. 13).
-4. Refresh H (one trim per frame) when the load moved or it is old.
+4. Re-linearise H at the current state when the load moved or H is old.
 
 It never reads ``plant/truth``.
 """
@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,19 +32,14 @@ from plant.engine import Ambient, EngineModel, EngineParams, Health, TrimError
 from virtual_sensor.compensation import parameter_factors
 from virtual_sensor.config import TUNED_SIGNALS, VirtualConfig
 from virtual_sensor.observability import informs_table
-from virtual_sensor.rtm import (
-    N_CORRECTED_STATES,
-    Sensitivity,
-    SensorLags,
-    sensitivity,
-    sensitivity_steps,
-)
+from virtual_sensor.rtm import N_CORRECTED_STATES, Sensitivity, SensorLags, linear_sensitivity
 from virtual_sensor.tuner import KalmanTuner
 
 SRC = "virtual_sensor"
 AUX_RANGES: Mapping[str, tuple[float, float]] = {
     "t0": (200.0, 350.0), "p0": (3.0e4, 1.2e5), "pe": (0.0, 1.0e9)}
 """Accepted ranges of the non-redundant readings the RTM uses (ambient, electrical power)."""
+_BOTH = (1, 2)
 _TUNED_IDX = np.array([SIGNALS.index(s) for s in TUNED_SIGNALS], dtype=np.intp)
 _WF = SIGNALS.index("wf")
 _P3 = SIGNALS.index("p3")
@@ -93,7 +88,6 @@ class VirtualSensor:
         self._fallback = {s: float(design[s]) for s in SIGNALS}
         self.x: tuple[float, ...] = ()
         self.sens: Sensitivity | None = None
-        self._job: Iterator[Sensitivity | None] | None = None
         self._sens_t = -math.inf
         self._t = 0.0
         self._t_start = math.nan
@@ -119,44 +113,57 @@ class VirtualSensor:
         self.rollbacks = 0
         self.values: dict[str, float] = {}
         self.status = "init"
+        self._ranges: dict[str, tuple[float, float]] = {
+            **{s: (SIGNAL_SPECS[s].range_min, SIGNAL_SPECS[s].range_max) for s in SIGNALS},
+            **AUX_RANGES}
         self.rejected: dict[str, int] = dict.fromkeys((*SIGNALS, *AUX_RANGES, "actuator"), 0)
         self.reinits = 0
         self.sens_failures = 0
 
     # ------------------------------------------------------------------ inputs
     def _measure(self, inputs: VirtualInputs) -> tuple[dict[str, float], dict[str, int]]:
-        """Channel averages of the allowed, valid readings; and how many channels each used."""
+        """Channel averages of the allowed, valid readings; and how many channels each used.
+
+        A reading is valid when it is a real number within the signal's range (NaN and
+        infinities fail the range test); anything else is rejected and counted.
+        """
         frames = inputs.sensors if isinstance(inputs.sensors, tuple | list) else ()
-        allowed = inputs.assignment.channels if inputs.assignment is not None else None
+        maps: list[Mapping[str, object] | None] = [None, None]
+        for c, frame in enumerate(frames[:2]):
+            if isinstance(frame, SensorFrame) and isinstance(frame.values, dict):
+                maps[c] = frame.values
+        allowed = inputs.assignment.channels if isinstance(inputs.assignment, Assignment) \
+            else None
+        if not isinstance(allowed, dict):
+            allowed = {}
         avg: dict[str, float] = {}
         count: dict[str, int] = {}
-        for s in (*SIGNALS, *AUX_RANGES):
-            if s in AUX_RANGES:
-                lo, hi = AUX_RANGES[s]
-                chans: tuple[int, ...] = (1, 2)
-            else:
-                spec = SIGNAL_SPECS[s]
-                lo, hi = spec.range_min, spec.range_max
-                chans = tuple(allowed.get(s, (1, 2))) if isinstance(allowed, Mapping) else (1, 2)
+        rejected = self.rejected
+        for s, (lo, hi) in self._ranges.items():
+            chans = allowed.get(s, _BOTH) if s in SIGNAL_SPECS else _BOTH
+            if not isinstance(chans, tuple | list):
+                chans = _BOTH
             total, n = 0.0, 0
-            for c, frame in enumerate(frames[:2], start=1):
-                if c not in chans or not isinstance(frame, SensorFrame):
+            for c in (1, 2):
+                values = maps[c - 1]
+                if values is None or c not in chans:
                     continue
-                values = frame.values if isinstance(frame.values, Mapping) else {}
-                if s not in values:
+                v = values.get(s)
+                if v is None and s not in values:
                     continue
-                v = _finite_in(values[s], lo, hi)
-                if v is None:
-                    self.rejected[s] += 1
+                if type(v) is not float and (isinstance(v, bool) or not isinstance(
+                        v, int | float)):
+                    rejected[s] += 1
                     continue
-                total += v
+                if not lo <= v <= hi:  # type: ignore[operator]
+                    rejected[s] += 1
+                    continue
+                total += v  # type: ignore[operator]
                 n += 1
             if n:
                 avg[s] = total / n
-                count[s] = n
-            if s in AUX_RANGES and n == 2:
                 # Non-redundant instruments: both frames carry the same reading.
-                count[s] = 1
+                count[s] = 1 if s in AUX_RANGES else n
         return avg, count
 
     def _factors(self, inputs: VirtualInputs) -> dict[str, float]:
@@ -204,8 +211,8 @@ class VirtualSensor:
         load = min(max(self._load_w, 0.0), 3.0 * p.rated_power_w)
         try:
             op = self.model.trim(load, self._ambient, self.health, npt_rpm=npt)
-            sens = sensitivity(self.model, load, npt, self._ambient, self.health,
-                               TUNED_SIGNALS, self.config.fd_step)
+            sens = linear_sensitivity(self.model, op.x, op.wf_kgps, load, self._ambient,
+                                      self.health, TUNED_SIGNALS)
         except TrimError:
             return False
         self.x = tuple(op.x)
@@ -243,26 +250,19 @@ class VirtualSensor:
         return v
 
     def _refresh_sensitivity(self) -> None:
+        """Re-linearise at the current state when the load moved or H is old (one frame)."""
         cfg, p = self.config, self.model.params
-        if self._job is None:
-            assert self.sens is not None
-            moved = abs(self._load_w - self.sens.load_w) > cfg.h_refresh_load_frac * \
-                p.rated_power_w
-            if not (moved or self._t - self._sens_t >= cfg.h_refresh_s):
-                return
-            npt = min(max(self.x[1], 0.31 * p.npt_rated_rpm), 1.29 * p.npt_rated_rpm)
-            self._job = sensitivity_steps(self.model, self._load_w, npt, self._ambient,
-                                          self.health, TUNED_SIGNALS, cfg.fd_step)
-            self._sens_t = self._t
-        try:
-            result = next(self._job)
-        except (TrimError, StopIteration):
-            self.sens_failures += 1
-            self._job = None
+        assert self.sens is not None
+        moved = abs(self._load_w - self.sens.load_w) > cfg.h_refresh_load_frac * \
+            p.rated_power_w
+        if not (moved or self._t - self._sens_t >= cfg.h_refresh_s):
             return
-        if result is not None:
-            self.sens = result
-            self._job = None
+        self._sens_t = self._t
+        try:
+            self.sens = linear_sensitivity(self.model, self.x, self._wf, self._load_w,
+                                           self._ambient, self.health, TUNED_SIGNALS)
+        except TrimError:
+            self.sens_failures += 1
 
     # ------------------------------------------------------------------ tuner
     def _clear_block(self) -> None:
@@ -356,7 +356,6 @@ class VirtualSensor:
             if v is None:
                 self.reinits += 1
                 self.x = ()
-                self._job = None
                 v = self._sensor_model(self.lags.y)
                 self.status = "init"
             else:

@@ -127,3 +127,52 @@ class SensorLags:
         of eq. 13 applied to what the sensors would have read)."""
         self._buf += delta
         self.y = self.y + delta
+
+
+def linear_sensitivity(model: EngineModel, x: Sequence[float], wf_kgps: float, load_w: float,
+                       ambient: Ambient, health: Health, signals: Sequence[str],
+                       step: float = 1e-4) -> Sensitivity:
+    """Quasi-steady sensitivity by linearising the dynamic model at state ``x``.
+
+    With ``f`` the state derivatives and ``g`` the outputs, at fixed fuel flow and load:
+    ``Sx = -(df/dx)^-1 df/dh`` (where the state settles after a health change) and
+    ``H = dg/dx Sx + dg/dh``. Forward differences of the public ``derivatives`` and
+    ``outputs``: 11 evaluations of each, no trim, so it fits in one frame. At a steady state it
+    equals :func:`sensitivity`; during a transient it is the quasi-steady direction at the
+    current point. Raises :class:`plant.engine.TrimError` when df/dx is singular.
+    """
+    signals = tuple(signals)
+    n = N_CORRECTED_STATES
+    x0 = tuple(float(v) for v in x)
+    base_h = health.as_tuple()
+
+    def evaluate(xs: tuple[float, ...], h: Health) -> tuple[np.ndarray, np.ndarray]:
+        d = model.derivatives(xs, wf_kgps, load_w, ambient, h)
+        o = model.outputs(xs, wf_kgps, load_w, ambient, h)
+        return np.array(d[:n]), np.array([o[s] for s in signals])
+
+    f0, y0 = evaluate(x0, health)
+    A = np.empty((n, n))
+    C = np.empty((len(signals), n))
+    for i in range(n):
+        dx = step * max(abs(x0[i]), 1.0)
+        xs = list(x0)
+        xs[i] += dx
+        f, y = evaluate(tuple(xs), health)
+        A[:, i] = (f - f0) / dx
+        C[:, i] = (y - y0) / dx
+    B = np.empty((n, len(HEALTH_PARAMS)))
+    D = np.empty((len(signals), len(HEALTH_PARAMS)))
+    for j, name in enumerate(HEALTH_PARAMS):
+        dh = -step if base_h[j] - step >= 0.3 else step
+        f, y = evaluate(x0, health.replace(**{name: base_h[j] + dh}))
+        B[:, j] = (f - f0) / dh
+        D[:, j] = (y - y0) / dh
+    try:
+        Sx = -np.linalg.solve(A, B)
+    except np.linalg.LinAlgError:
+        raise TrimError("linear_sensitivity: singular state Jacobian") from None
+    H = C @ Sx + D
+    if not (np.all(np.isfinite(H)) and np.all(np.isfinite(Sx))):
+        raise TrimError("linear_sensitivity: non-finite sensitivity")
+    return Sensitivity(signals, H, Sx, float(load_w), base_h)

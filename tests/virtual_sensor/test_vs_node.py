@@ -150,3 +150,30 @@ def test_observability_cli_prints_the_tables(capsys) -> None:
     assert observability.main(["--load", "1.0"]) == 0
     out = capsys.readouterr().out
     assert "Compensation table" in out and "comb_eff" in out
+
+
+def test_bench_virtual_runs_and_writes_json(tmp_path) -> None:
+    import json
+
+    from deploy.cli import main
+
+    out = tmp_path / "virtual.json"
+    assert main(["bench", "virtual", "--quick", "--seconds", "1", "--out", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["frames"] == 100 and r["tuner_updates"] >= 9
+    assert 0.0 < r["p50_ms"] <= r["p99_ms"] <= r["max_ms"]
+    assert main(["bench", "virtual", "--seconds", "-1"]) == 2
+
+
+def test_linearised_sensitivity_matches_trimmed_differences() -> None:
+    from plant.engine import Ambient, EngineModel, Health
+    from virtual_sensor.rtm import linear_sensitivity, sensitivity
+
+    model = EngineModel()
+    h = Health(comp_eff=0.98, ct_flow=1.01, pt_eff=0.99)
+    op = model.trim(10e6, Ambient(), h)
+    a = sensitivity(model, 10e6, op.x[1], Ambient(), h, TUNED_SIGNALS)
+    b = linear_sensitivity(model, op.x, op.wf_kgps, 10e6, Ambient(), h, TUNED_SIGNALS)
+    scale = np.abs(a.H).max(axis=1, keepdims=True)
+    assert np.abs(a.H - b.H).max() / scale.max() < 5e-3
+    assert np.all(np.abs(a.H - b.H) / scale < 1e-2)
