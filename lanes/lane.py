@@ -118,7 +118,8 @@ class Lane:
         self._src = f"lane_{name}"
         self._params = {m: _Params(cfg, getattr(cfg, m)) for m in MODES}
         self._dt_nom = 1.0 / cfg.frame_rate_hz
-        self._dt_max = 5.0 * self._dt_nom
+        # Frame times decide dt; a gap (late or lost frames) integrates at most this much.
+        self._dt_max = max(5.0 * self._dt_nom, 0.1)
         self._npt_ref = cfg.npt_ref_rpm
         self._npt_inv = 1.0 / cfg.npt_rated_rpm
         self._droop = cfg.droop
@@ -251,6 +252,8 @@ class Lane:
             d = t - t_prev
             if 0.0 < d <= self._dt_max:
                 dt = d
+            elif d > self._dt_max:
+                dt = self._dt_max
             elif d == 0.0:
                 dt = 0.0  # the same frame again: no integration
         self._t_prev = t

@@ -294,3 +294,21 @@ def test_command_always_finite_and_in_range(frames: list[dict], wf_act: float | 
         assert math.isfinite(wf)
         assert CFG.wf_min_kgps <= wf <= CFG.wf_max_kgps
         assert set(out.status.sources.values()) <= {"own", "other", "virtual"}
+
+
+@pytest.mark.parametrize("rate", [10.0, 50.0, 200.0])
+def test_dt_comes_from_frame_times(rate: float) -> None:
+    # One second of the same underspeed at another frame rate integrates the same fuel as at
+    # the configured 100 Hz (the lane is not told the rate, it reads the frame times).
+    def fuel_after_1s(r: float) -> float:
+        lane = Lane("A")
+        out = None
+        for k in range(round(r) + 1):
+            own = SensorFrame(k=k, t=k / r, src="plant", channel=1,
+                              values=values(npt=0.995 * N_REF))
+            out = lane.step(LaneInputs(own=own, actuator=actuator(k)))
+        assert out is not None
+        return out.command.wf_demand - WF0  # the actuator keeps reporting the same demand
+
+    assert fuel_after_1s(rate) > 0.0
+    assert fuel_after_1s(rate) == pytest.approx(fuel_after_1s(100.0), rel=0.05)
