@@ -73,12 +73,22 @@ def main(args: argparse.Namespace) -> int:
     out_dir = Path(args.out) if args.out else Path("runs") / scenario.name
     if args.endpoint is not None:
         raise UserError("--endpoint: only for --mode lockstep or realtime")
+    make_out_dir(out_dir)
     result = run_inprocess(scenario, out_dir, with_virtual=args.with_virtual,
                            with_supervisor=args.with_supervisor, plots=not args.no_plots,
                            progress=not args.quiet, prefix=args.prefix or DEFAULT_PREFIX)
     print(f"{scenario.name}: {result['frames']} frames in {result['wall_s']:.2f} s "
           f"(x{result['realtime_factor']:.1f} real time) -> {out_dir}")
     return 0
+
+
+def make_out_dir(out_dir: Path) -> None:
+    """Create the output directory before the run, so a bad ``--out`` costs nothing."""
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--out {out_dir}: cannot create the directory "
+                        f"({exc.strerror or exc})") from None
 
 
 def _progress(name: str, t_start: float):  # type: ignore[no-untyped-def]

@@ -136,6 +136,16 @@ def test_out_of_range_pct_inside_the_range_is_exit_2(tmp_path: Path,
     assert len(err.strip().splitlines()) == 1
 
 
+def test_unwritable_out_is_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    p = tmp_path / "good.toml"
+    p.write_text(GOOD)
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    code = cli(["run", str(p), "--out", str(blocker / "sub"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--out" in err and len(err.strip().splitlines()) == 1
+
+
 def test_missing_scenario_file_is_exit_2(tmp_path: Path,
                                          capsys: pytest.CaptureFixture[str]) -> None:
     code = cli(["run", str(tmp_path / "nope.toml"), "--quiet"])
