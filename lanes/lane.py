@@ -17,7 +17,12 @@ Control law (``docs/control.md`` has the block diagram in words and the numbers)
   Ngg/sqrt(T0/288.15), built from the steady operating line with margins;
 * selection: ``u = min(gov, ngg_max, p3_max, texh_max, accel)``, then ``max(u, decel)`` (the
   decel schedule, which prevents flame-out, overrides the max limiters), then the absolute
-  ``wf_min``/``wf_max`` clamps. ``LaneCommand.limiter`` names the winner.
+  ``wf_min``/``wf_max`` clamps. ``LaneCommand.limiter`` names the winner;
+* inputs: per signal the assignment's source (own channel, other channel, virtual), falling
+  down own -> other -> virtual from there, then holding the last good value; readings are
+  accepted only finite and inside the transducer range. The loops see them through a
+  two-stage low-pass filter (probe noise would otherwise go straight into the fuel through
+  the proportional terms); a held reading never drives an integrator.
 
 A lane whose command is not the one the plant applies (``Actuator.lane`` names another lane,
 or none) tracks the applied demand ``Actuator.wf_demand``: its state ``u`` is reset to it
