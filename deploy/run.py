@@ -120,8 +120,14 @@ def run_inprocess(
     keys = Keys(prefix)
     rec = RunRecorder(keys)
     t0 = time.perf_counter()
-    run_scenario(scenario, rec, with_virtual=with_virtual, with_supervisor=with_supervisor,
-                 progress=_progress(scenario.name, t0) if progress else None, keys=keys)
+    interrupted = False
+    try:
+        run_scenario(scenario, rec, with_virtual=with_virtual, with_supervisor=with_supervisor,
+                     progress=_progress(scenario.name, t0) if progress else None, keys=keys)
+    except KeyboardInterrupt:
+        # Keep what ran: the outputs of the frames so far are written, then the interrupt
+        # goes on (exit code 130).
+        interrupted = True
     wall = time.perf_counter() - t0
     meta = {"scenario": scenario.name, "description": scenario.description,
             "scenario_path": scenario.path, "seed": scenario.seed, "mode": "inprocess",
@@ -129,8 +135,12 @@ def run_inprocess(
             "prefix": prefix, "lanes": dict(scenario.lanes),
             "nodes": ["plant", "lane_A", "lane_B"] + (["virtual_sensor"] if with_virtual else [])
             + (["supervisor"] if with_supervisor else []),
-            "wall_s": wall}
+            "wall_s": wall, "interrupted": interrupted}
     paths: dict[str, Any] = dict(write_outputs(rec, out_dir, meta))
+    if interrupted:
+        print(f"{scenario.name}: interrupted; the frames so far are in {out_dir}",
+              file=sys.stderr)
+        raise KeyboardInterrupt
     if plots:
         from deploy.plots import plot_run
 

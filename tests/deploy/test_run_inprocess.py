@@ -172,3 +172,23 @@ def test_recorder_packs_chunks_without_changing_the_columns(
             np.testing.assert_array_equal(a, b)
     npt = whole["plant/sensors/1"]["values.npt"]
     assert np.isnan(npt[:12]).all() and npt[12] == 24.0
+
+
+def test_interrupted_run_keeps_the_frames_so_far(tmp_path: Path,
+                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    import deploy.inprocess as inprocess
+
+    real_step = inprocess.Rig.step
+
+    def step(self: inprocess.Rig) -> inprocess.RigFrame:
+        if self.k == 40:
+            raise KeyboardInterrupt
+        return real_step(self)
+
+    monkeypatch.setattr(inprocess.Rig, "step", step)
+    sc = tmp_path / "short.toml"
+    sc.write_text(SHORT)
+    out = tmp_path / "o"
+    assert cli(["run", str(sc), "--out", str(out), "--quiet"]) == 130
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] is True and summary["frames"] == 40
