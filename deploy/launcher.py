@@ -31,7 +31,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -43,8 +43,6 @@ from deploy.node import installed_nodes
 from deploy.recording import BusRecorder, RecordedMessage, decoded_stream, read_recording
 
 MODES = ("lockstep", "realtime")
-
-
 DRIVER = "plant"  # the node whose exit ends the run
 RECORDER = "recorder"  # the launcher's liveliness name: the plant waits for it before frame 0
 
@@ -61,7 +59,7 @@ class DistributedOptions:
     nodes: tuple[str, ...] | None = None  # None: plant and lanes (see nodes_for)
     duration_s: float | None = None  # override of the scenario file, passed to every node
     grace_s: float = 3.0  # SIGTERM -> SIGKILL, and how long nodes may linger after the plant
-    timeout_s: float = 900.0  # wall-clock limit of the whole run
+    timeout_s: float | None = None  # wall-clock limit of the run; None: see run_timeout_s
     quiet: bool = False
     plots: bool = True
     node_program: tuple[str, ...] = ()  # replaces ``python -m deploy.cli node`` (wrappers, tests)
@@ -69,7 +67,7 @@ class DistributedOptions:
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise UserError(f"mode: expected one of {', '.join(MODES)}, got {self.mode!r}")
-        if not (self.grace_s > 0 and self.timeout_s > 0):
+        if not (self.grace_s > 0 and (self.timeout_s is None or self.timeout_s > 0)):
             raise UserError("grace and timeout must be positive")
 
     @classmethod
@@ -89,10 +87,6 @@ class DistributedOptions:
         kw["plots"] = not getattr(args, "no_plots", False)
         if getattr(args, "duration", None) is not None:
             kw["duration_s"] = float(args.duration)
-        duration = kw.get("duration_s") or getattr(scenario, "duration_s", None)
-        if isinstance(duration, int | float):
-            # realtime runs take their duration; lockstep ones at least ~10x less
-            kw["timeout_s"] = 120.0 + 2.0 * float(duration)
         kw["nodes"] = nodes_for(bool(getattr(args, "with_virtual", False)),
                                 bool(getattr(args, "with_supervisor", False)))
         return cls(scenario=path, mode=args.mode, out=out, **kw)
@@ -108,6 +102,14 @@ def nodes_for(with_virtual: bool, with_supervisor: bool) -> tuple[str, ...]:
                 raise UserError(f"the {name} node is not installed in this build")
             wanted.append(name)
     return tuple(wanted)
+
+
+def run_timeout_s(mode: str, duration_s: float, frames: int) -> float:
+    """A safety net, not a pace: realtime runs take their duration; a lockstep frame never
+    waits more than the runner's per-frame timeout, and is normally milliseconds."""
+    if mode == "realtime":
+        return 120.0 + 2.0 * duration_s
+    return 300.0 + 0.5 * frames
 
 
 def check_port_free(endpoint: str) -> None:
@@ -241,7 +243,7 @@ class Launcher:
 
         Returns False on the run's timeout.
         """
-        deadline = self.t0 + self.opts.timeout_s
+        deadline = self.t0 + (self.opts.timeout_s or float("inf"))
         while self.children[DRIVER].poll(self.t0) is None:
             self.poll()
             if time.monotonic() > deadline:
@@ -314,6 +316,8 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
     sc = load_scenario(opts.scenario)  # what every node will load: fail here, not five times
     if opts.duration_s is not None:
         sc = sc.with_duration(opts.duration_s)
+    if opts.timeout_s is None:
+        opts = replace(opts, timeout_s=run_timeout_s(opts.mode, sc.duration_s, sc.frames))
     opts.out.mkdir(parents=True, exist_ok=True)
     check_port_free(opts.endpoint)
     launcher = Launcher(opts)
@@ -370,8 +374,7 @@ def demo_distributed(scenario: Any, out: Path, mode: str, full: bool,
     loopback, then the demo's summary table (``table``), the distributed facts and the plots."""
     opts = DistributedOptions(
         scenario=Path(scenario.path), mode=mode, out=out, duration_s=scenario.duration_s,
-        nodes=nodes_for(full, full), timeout_s=120.0 + 2.0 * scenario.duration_s,
-        endpoint=f"tcp/127.0.0.1:{free_port()}")
+        nodes=nodes_for(full, full), endpoint=f"tcp/127.0.0.1:{free_port()}")
     t0 = time.monotonic()
     rc = run_distributed(scenario, opts)
     wall = time.monotonic() - t0

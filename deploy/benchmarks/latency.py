@@ -63,7 +63,7 @@ def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None
         opts = DistributedOptions(
             scenario=scenario, mode="realtime", out=out, nodes=full_rig(),
             endpoint=f"tcp/127.0.0.1:{free_port()}", prefix=f"bench/latency{free_port()}",
-            quiet=True, plots=False, timeout_s=120.0 + 2.0 * duration_s)
+            quiet=True, plots=False)
         rc = run_distributed(None, opts)
         if not (out / "summary.json").exists():
             raise UserError(f"the benchmark run wrote no summary (exit code {rc}); "

@@ -101,8 +101,7 @@ def run(trials: int, mode: str, rate_hz: float, keep: str | None) -> dict[str, A
             prefix = f"bench/switching{free_port()}"
             opts = DistributedOptions(
                 scenario=scenario, mode=mode, out=out, nodes=full_rig(), prefix=prefix,
-                endpoint=f"tcp/127.0.0.1:{free_port()}", quiet=True, plots=False,
-                timeout_s=120.0 + 2.0 * duration_s)
+                endpoint=f"tcp/127.0.0.1:{free_port()}", quiet=True, plots=False)
             rc = run_distributed(None, opts)
             trial = {"trial": i, "seed": i + 1, "exit_code": rc}
             if (out / "events.jsonl").exists():

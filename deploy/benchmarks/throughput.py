@@ -68,8 +68,7 @@ def lockstep(duration_s: float, keep: str | None) -> dict[str, Any]:
         opts = DistributedOptions(
             scenario=Path(sc.path), mode="lockstep", out=out,
             nodes=full_rig(), duration_s=duration_s, prefix=prefix,
-            endpoint=f"tcp/127.0.0.1:{free_port()}", quiet=True, plots=False,
-            timeout_s=120.0 + 20.0 * duration_s)
+            endpoint=f"tcp/127.0.0.1:{free_port()}", quiet=True, plots=False)
         rc = run_distributed(None, opts)
         times = [r.log_time_ns for r in read_recording(out / "recording.mcap")
                  if r.key == f"{prefix}/plant/sensors/1"]
