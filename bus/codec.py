@@ -300,7 +300,10 @@ def _check_measurements(value: Any, where: str) -> dict[str, float]:
     return out
 
 
-@partial(_doc, text="free-form msgpack data: finite numbers, bounded size and depth")
+@partial(
+    _doc,
+    text="free-form msgpack data: finite numbers, bounded size and depth; arrays decode as tuples",
+)
 def _check_any(value: Any, where: str, depth: int = 0) -> Any:
     """Free-form data (event details, fault specs): msgpack-native, finite, bounded."""
     if depth > MAX_DEPTH:
@@ -324,7 +327,8 @@ def _check_any(value: Any, where: str, depth: int = 0) -> Any:
     if isinstance(value, list | tuple):
         if len(value) > 256:
             _fail("out_of_range", where, f"array of {len(value)} items")
-        return [_check_any(v, f"{where}[{i}]", depth + 1) for i, v in enumerate(value)]
+        # Arrays come back as tuples (fixed records, as the nodes write them).
+        return tuple(_check_any(v, f"{where}[{i}]", depth + 1) for i, v in enumerate(value))
     if isinstance(value, dict):
         if len(value) > 256:
             _fail("out_of_range", where, f"map of {len(value)} items")

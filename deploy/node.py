@@ -86,16 +86,22 @@ def _bind_virtual(scenario: Any) -> NodeBinding:
     from virtual_sensor.config import load_virtual_config
     from virtual_sensor.node import VirtualInputs, VirtualSensor
 
-    config = load_virtual_config(scenario.virtual_sensor, scenario.path or scenario.name)
+    # As the in-process rig builds it (deploy.inprocess._virtual_slot).
+    table = {"frame_rate_hz": scenario.frame_rate_hz, **scenario.virtual_sensor}
+    config = load_virtual_config(table, scenario.path or scenario.name)
     return NodeBinding(VirtualSensor(config), VirtualInputs)
 
 
 def _bind_supervisor(scenario: Any) -> NodeBinding:
-    from supervisor.config import load_supervisor_config, load_thresholds
-    from supervisor.node import Supervisor, SupervisorInputs
+    from supervisor.node import SupervisorInputs, make_supervisor
 
-    config = load_supervisor_config(scenario.supervisor, scenario.path or scenario.name)
-    return NodeBinding(Supervisor(config, load_thresholds()), SupervisorInputs)
+    # As the in-process rig builds it (deploy.inprocess._supervisor_slot).
+    sup = make_supervisor(
+        dict(scenario.supervisor),
+        scenario.path or scenario.name,
+        frame_rate_hz=scenario.frame_rate_hz,
+    )
+    return NodeBinding(sup, SupervisorInputs)
 
 
 BINDERS: dict[str, Callable[[Any], NodeBinding]] = {

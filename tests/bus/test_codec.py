@@ -37,7 +37,7 @@ kappa = st.dictionaries(signals, st.floats(0.0, 1.0))
 text = st.text(max_size=20)
 any_value = st.recursive(
     st.none() | st.booleans() | st.integers(-(2**50), 2**50) | finite | text,
-    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(text, inner, max_size=4),
+    lambda inner: st.lists(inner, max_size=4).map(tuple) | st.dictionaries(text, inner, max_size=4),
     max_leaves=10,
 )
 
@@ -324,6 +324,25 @@ def test_schema_follows_type_hints(cls: type[m.Envelope], data: st.DataObject) -
             decode(_pack(bad), cls)
 
 
+def _tuples(value: Any) -> Any:
+    if isinstance(value, list | tuple):
+        return tuple(_tuples(v) for v in value)
+    if isinstance(value, dict):
+        return {k: _tuples(v) for k, v in value.items()}
+    return value
+
+
+def _free_form_as_decoded(msg: m.Envelope) -> m.Envelope:
+    """``msg`` with arrays inside free-form fields as tuples (the documented decoding)."""
+    free = {"detail", "extra", "fault"}
+    changes = {
+        f.name: _tuples(getattr(msg, f.name)) for f in dataclasses.fields(msg) if f.name in free
+    }
+    if isinstance(msg, m.Truth):
+        changes["faults"] = [_tuples(f) for f in msg.faults]
+    return dataclasses.replace(msg, **changes)
+
+
 def test_every_message_of_a_real_inprocess_run_passes() -> None:
     # The codec must accept everything the real nodes publish (a rejection here would drop
     # a legitimate message on the bus).
@@ -337,7 +356,7 @@ def test_every_message_of_a_real_inprocess_run_passes() -> None:
     def sink(key: str, msg: m.Envelope) -> None:
         spec = specs[key]
         origin = spec.origin if msg.src != "rig" else None  # the rig's fixed assignment
-        assert decode(encode(msg), spec.msg_type, origin) == msg
+        assert decode(encode(msg), spec.msg_type, origin) == _free_form_as_decoded(msg)
         keys_seen[key] = keys_seen.get(key, 0) + 1
 
     # Sensor faults from the start, an out-of-range one too: faulty readings must pass.
@@ -348,7 +367,5 @@ def test_every_message_of_a_real_inprocess_run_passes() -> None:
         {"signal": "texh", "channel": 2, "kind": "out_of_range", "start_s": 0.05},
         {"signal": "ngg", "channel": 1, "kind": "noise", "start_s": 0.1, "value": 50.0},
     ]
-    run_scenario(scenario_from_table(table, "test"), sink)
-    assert {Keys().sensors(1), Keys().actuator, Keys().truth, Keys().lane_command("B")} <= set(
-        keys_seen
-    )
+    run_scenario(scenario_from_table(table, "test"), sink, with_virtual=True, with_supervisor=True)
+    assert {s.key for s in Keys().catalog() if s.key.split("/")[-2] != "inject"} <= set(keys_seen)
