@@ -223,8 +223,12 @@ class Lane:
         new = self._params[mode]
         self._mode = mode
         self._p = new
-        self._blend_from = old
-        self._blend_w = 0.0
+        if self._blend_from is new:
+            # Back before the blend finished: the same line between the two sets, walked
+            # back from where it is (no step).
+            self._blend_from, self._blend_w = old, 1.0 - self._blend_w
+        else:
+            self._blend_from, self._blend_w = old, 0.0
         # Re-express the limiter loops' previous errors against the new limits, so a lower
         # limit acts through the integral term only: no proportional kick.
         _, g, p3, tx = self._filt

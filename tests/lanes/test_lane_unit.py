@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from itertools import pairwise
 
 import pytest
 from hypothesis import given, settings
@@ -312,3 +313,59 @@ def test_dt_comes_from_frame_times(rate: float) -> None:
 
     assert fuel_after_1s(rate) > 0.0
     assert fuel_after_1s(rate) == pytest.approx(fuel_after_1s(100.0), rel=0.05)
+
+
+def _schedules(ngg: float, p3: float, mode: str = "normal") -> tuple[float, float]:
+    from lanes.lane import accel_schedule, decel_schedule
+
+    return (accel_schedule(CFG, mode)(ngg) * p3 * 1e-6, decel_schedule(CFG, mode)(ngg) * p3 * 1e-6)
+
+
+def test_deep_underspeed_is_held_to_the_accel_schedule() -> None:
+    lane = Lane("A")
+    out = run(lane, 60, own_fn=lambda k: frame(k, npt=0.8 * N_REF))
+    acc, _ = _schedules(values()["ngg"], values()["p3"])
+    assert out.command.limiter == "accel"
+    assert out.command.wf_demand == pytest.approx(acc, rel=1e-6)
+
+
+def test_decel_schedule_overrides_the_max_limiters() -> None:
+    # Exhaust far over its limit and overspeed: both want the fuel gone, the decel schedule
+    # (flame-out protection) holds it up.
+    lane = Lane("A")
+    out = run(lane, 300, own_fn=lambda k: frame(k, npt=1.05 * N_REF, texh=1000.0))
+    _, dec = _schedules(values()["ngg"], values()["p3"])
+    assert out.command.limiter == "decel"
+    assert out.command.wf_demand == pytest.approx(dec, rel=1e-6)
+
+
+def test_limiter_in_charge_near_its_limit() -> None:
+    lane = Lane("A")
+    ngg_hi = CFG.normal.ngg_max_rpm * 1.002
+    out = run(lane, 200, own_fn=lambda k: frame(k, npt=0.99 * N_REF, ngg=ngg_hi))
+    assert out.command.limiter == "ngg_max"
+    assert out.command.wf_demand < WF0  # over the limit: fuel comes off despite underspeed
+
+
+def test_held_limiter_input_near_its_limit_forbids_more_fuel() -> None:
+    lane = Lane("A")
+    near = CFG.normal.ngg_max_rpm * 0.995
+    run(lane, 20, own_fn=lambda k: frame(k, ngg=near))
+    before = lane.step(LaneInputs(own=frame(20, ngg=near), actuator=actuator(20))).command
+    out = run(lane, 50, k0=21, own_fn=lambda k: frame(k, npt=0.98 * N_REF, ngg=math.nan))
+    assert out.status.fallbacks == {"ngg": "hold"}
+    assert out.command.wf_demand <= before.wf_demand + 1e-12
+
+
+def test_mode_switch_back_mid_blend_does_not_step() -> None:
+    lane = Lane("A")
+    out = run(lane, 20, own_fn=lambda k: frame(k, npt=0.8 * N_REF))
+    assert out.command.limiter == "accel"  # the schedules differ most between the sets
+    cmds = [out.command.wf_demand]
+    for k, mode in ((20, "conservative"), (21, "conservative"), (22, "normal"), (23, "normal")):
+        epoch = k - 19
+        out = lane.step(LaneInputs(own=frame(k, npt=0.8 * N_REF), actuator=actuator(k),
+                                   assignment=make_assignment(epoch, mode=mode)))
+        cmds.append(out.command.wf_demand)
+    steps = [abs(b - a) for a, b in pairwise(cmds)]
+    assert max(steps) < 0.005 * CFG.wf_full_load_kgps
