@@ -208,6 +208,7 @@ class SensorBank:
         self._sat_hi = [p.range_max + SATURATION_SPANS * (p.range_max - p.range_min) for p in spans]
         self._unit_gain = all(g == 1.0 for g in self._gain)
         self._no_bias = all(b == 0.0 for row in self._bias for b in row)
+        self._plain = self._unit_gain and self._no_bias
         # Pressure transducers: (slot, temperature slot, k, T_ref) of eq. 32's coupling.
         self._temp = [(i, SLOT[s.temp_signal], s.temp_coeff_per_k, s.temp_ref_k)
                       for i, s in enumerate(specs) if s.temp_signal and s.temp_coeff_per_k]
@@ -299,16 +300,18 @@ class SensorBank:
                     row[j] = val
                 rows.append(row)
             out1, out2 = rows
-        # A transducer's output saturates at its electrical limits (SATURATION_SPANS beyond
-        # the calibrated range), whatever the fault.
-        lo, hi = self._sat_lo, self._sat_hi
-        nr = len(SIGNALS)
-        for row in (out1, out2):
-            for i in range(nr):
-                v = row[i]
-                if not lo[i] <= v <= hi[i]:
-                    row[i] = lo[i] if v < lo[i] or v != v else hi[i]
+        if effects is not None or not self._plain:
+            # A transducer's output saturates at its electrical limits (SATURATION_SPANS
+            # beyond the calibrated range), whatever the fault or calibration error. (Noise
+            # alone cannot get there: nothing to check on a plain frame.)
+            lo, hi = self._sat_lo, self._sat_hi
+            for row in (out1, out2):
+                for i in range(len(lo)):
+                    v = row[i]
+                    if not lo[i] <= v <= hi[i]:
+                        row[i] = lo[i] if v < lo[i] or v != v else hi[i]
         # Non-redundant instruments: one reading, shown on both channels.
+        nr = len(SIGNALS)
         out2[nr:] = out1[nr:]
         self._last = [out1, out2]
         return self._last
