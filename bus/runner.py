@@ -85,6 +85,9 @@ class RunnerConfig:
     """Frames kept per key for lockstep matching."""
     max_requests: int = 64
     """Pending inject requests kept between two steps; more are counted ``overflow``."""
+    check_outputs: bool = True
+    """Decode every publication as a receiver would and count what it would reject
+    (``NodeReport.output_rejects``): a node/contract mismatch shows at its source."""
 
     def __post_init__(self) -> None:
         for name in ("lockstep_timeout_s", "startup_timeout_s", "linger_s"):
@@ -121,6 +124,7 @@ class NodeReport:
     max_lateness_ms: float = 0.0
     step_us: dict[str, float] = field(default_factory=dict)
     rejects: dict[str, Any] = field(default_factory=dict)
+    output_rejects: dict[str, Any] = field(default_factory=dict)  # own messages (a bug)
     step_errors: int = 0
     first_error: str = ""
     missing_peers: list[str] = field(default_factory=list)
@@ -193,6 +197,7 @@ class _Runner:
         self.store = Store(config.history_frames)
         self.fresh = Freshness()
         self.rejects = RejectCounter()
+        self.out_rejects = RejectCounter()
         self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue(config.queue_size)
         self.requests: list[Envelope] = []
         self.alive: set[str] = set()
@@ -362,10 +367,20 @@ class _Runner:
             self.step_times.append(time.perf_counter() - t_start)
         for key, payload in pubs:
             self._pubs[key].put(payload)
+        if self.config.check_outputs:
+            self._check_outputs(pubs)
         r = self.report
         r.frames_stepped += 1
         r.first_frame = k if r.first_frame is None else r.first_frame
         r.last_frame = k
+
+    def _check_outputs(self, pubs: list[tuple[str, bytes]]) -> None:
+        for key, payload in pubs:
+            spec = self.specs[key]
+            try:
+                decode(payload, spec.msg_type, spec.origin)
+            except Rejected as r:
+                self.out_rejects.count(r.reason, key)
 
     # -- loops ---------------------------------------------------------------------------
 
@@ -521,6 +536,7 @@ def run_node(
         rep = runner.report
         rep.step_us = _stats_us(runner.step_times)
         rep.rejects = runner.rejects.as_dict()
+        rep.output_rejects = runner.out_rejects.as_dict()
         rep.wall_s = round(time.monotonic() - t0, 3)
         runner.publish_report()
         time.sleep(min(runner.config.linger_s, 0.05))

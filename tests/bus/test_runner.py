@@ -3,6 +3,7 @@ garbage from a rogue session changes nothing but the reject counters."""
 
 from __future__ import annotations
 
+import math
 import os
 import socket
 import subprocess
@@ -10,6 +11,7 @@ import sys
 import textwrap
 import time
 from collections import defaultdict
+from dataclasses import replace
 from pathlib import Path
 
 import bus_toy as toy
@@ -221,3 +223,31 @@ def test_a_hung_node_costs_one_timeout_not_one_per_frame() -> None:
     # While lane B hangs (2 s, ~7 timeouts' worth) the plant waited for it once.
     assert 1 <= plant.timeouts <= 2
     assert result.reports["lane_B"].frames_stepped == frames
+
+
+class NaNLane(toy.ToyLane):
+    """A lane with a bug: one frame's command is NaN."""
+
+    def step(self, i: toy.LaneIn) -> toy.LaneOut:
+        out = super().step(i)
+        if i.own.k == 5:
+            out = toy.LaneOut(replace(out.command, wf_demand=math.nan), out.status)
+        return out
+
+
+def test_a_bad_output_is_counted_by_sender_and_receiver() -> None:
+    config = RunnerConfig(lockstep_timeout_s=0.3, startup_timeout_s=10.0, linger_s=0.1)
+    keys = Keys(f"test/nan{free_port()}")
+    result = run_toy_rig(
+        12,
+        ("plant", "lane_A", "lane_B"),
+        "lockstep",
+        keys=keys,
+        config=config,
+        overrides={"lane_B": (NaNLane("B"), toy.LaneIn)},
+    )
+    key = keys.lane_command("B")
+    assert result.reports["lane_B"].output_rejects["by_key"] == {key: {"non_finite": 1}}
+    assert result.reports["plant"].rejects["by_key"] == {key: {"non_finite": 1}}
+    assert result.reports["lane_A"].output_rejects["total"] == 0
+    assert result.reports["plant"].frames_stepped == 12
