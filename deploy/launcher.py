@@ -219,7 +219,9 @@ class Launcher:
 
     def _write_pids(self) -> None:
         pids = {"launcher": os.getpid(), **{n: c.pid for n, c in self.children.items()}}
-        (self.opts.out / "pids.json").write_text(json.dumps(pids, indent=1) + "\n")
+        tmp = self.opts.out / "pids.json.tmp"
+        tmp.write_text(json.dumps(pids, indent=1) + "\n")
+        tmp.replace(self.opts.out / "pids.json")  # atomic: readers never see half a file
 
     def poll(self) -> None:
         """Note children that ended; report those that died before the plant finished."""
