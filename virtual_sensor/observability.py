@@ -134,10 +134,10 @@ def report(model: EngineModel, config: VirtualConfig,
         lines += ["", "Compensation table (signal informs):", ""]
         lines += [f"- `{s}`: " + (", ".join(ps) if ps else "none") for s, ps in table.items()]
         lines.append("")
-    lines += [f"### Table used by the tuner (union over loads {', '.join(map(str, load_fracs))})",
-              ""]
+    lines += ["### Table used by the tuner (union over loads "
+              f"{', '.join(map(str, INFORMS_LOADS))})", ""]
     lines += [f"- `{s}`: " + (", ".join(ps) if ps else "none")
-              for s, ps in informs_table(model, config, load_fracs).items()]
+              for s, ps in informs_table(model, config).items()]
     return "\n".join(lines)
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 
 import numpy as np
 import pytest
@@ -96,6 +97,8 @@ def texh_runs() -> dict[str, dict]:
 
 
 def test_texh_drift_compensation_stops_pt_eff_following(texh_runs: dict, tmp_path) -> None:
+    """Seed 1 "Progressive Texh fault"; set DUALLANE_PLOT_DIR to keep the Fig. 7-8 plots."""
+    plot_dir = os.environ.get("DUALLANE_PLOT_DIR") or tmp_path
     w, wo = texh_runs["with"], texh_runs["without"]
     at_start = _window(w, 28.0, 30.0)
     end = _window(w, 75.0, 80.0)
@@ -120,7 +123,7 @@ def test_texh_drift_compensation_stops_pt_eff_following(texh_runs: dict, tmp_pat
     for name, tr in texh_runs.items():
         idx = {p: 100.0 * (tr["health"][p] - 1.0) for p in HEALTH_PARAMS}
         true = {p: 100.0 * (tr["true_health"][p] - 1.0) for p in HEALTH_PARAMS}
-        paths = write_tuner_plots(tr["t"], idx, tr["kappa"], tmp_path, prefix=f"{name}_",
+        paths = write_tuner_plots(tr["t"], idx, tr["kappa"], plot_dir, prefix=f"{name}_",
                                   title=f"texh drift, {name} compensation", true_indices=true,
                                   events={"drift": 30.0})
         assert all(p.stat().st_size > 10_000 for p in paths)
