@@ -113,7 +113,10 @@ def test_sigint_to_the_launcher_leaves_no_process_behind(tmp_path: Path) -> None
         while not pids_file.exists() and time.monotonic() < end:
             time.sleep(0.05)
         pids = json.loads(pids_file.read_text())
-        time.sleep(2.0)  # let the rig run a little
+        ready = [opts.out / "nodes" / f"{n}.ready" for n in ("plant", "lane_A", "lane_B")]
+        while not all(r.exists() for r in ready) and time.monotonic() < end:
+            time.sleep(0.05)
+        time.sleep(1.0)  # let the rig run a little
         launcher.send_signal(signal.SIGINT)
         out, _ = launcher.communicate(timeout=30)
     finally:
@@ -172,6 +175,7 @@ def _stub(argv: list[str]) -> int:
         return 3
     if args.name == os.environ.get("STUB_IGNORE_TERM"):
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    Path(args.report).with_suffix(".ready").touch()  # signal handling is in place
     keys = Keys(args.prefix)
     session = open_session(endpoint=args.endpoint)
     token = session.liveliness().declare_token(keys.alive(args.name))
