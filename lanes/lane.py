@@ -389,11 +389,14 @@ class Lane:
         if npt is not None and not npt_h:
             restart = first or self._npt_was_held
             e = (self._npt_ref - npt) * self._npt_inv
-            if self._droop:
-                e -= self._droop * (u - self._wf_nl) * self._wf_span_inv
             ep = e if restart else self._e_gov
-            cmd = u + p.gov_kp * (e - ep) + p.gov_ki * dt * e
             self._e_gov = e
+            ei = e
+            if self._droop:
+                # Droop through the integral term only: fed through kp the command would
+                # feed back on itself within the frame (unstable for kp * droop > ~1).
+                ei -= self._droop * (u - self._wf_nl) * self._wf_span_inv
+            cmd = u + p.gov_kp * (e - ep) + p.gov_ki * dt * ei
         else:
             cmd = u
             limiter = "hold"

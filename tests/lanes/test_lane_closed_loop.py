@@ -7,6 +7,7 @@ plant's frame order); the acceptance through the Plant node and the in-process r
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 
@@ -137,3 +138,14 @@ def test_mode_switch_is_bumpless(load_from: float, load_to: float, t_switch: flo
         d_sw = tr.wf_demand[k + 1] - tr.wf_demand[k]
         d_ref = ref.wf_demand[k + 1] - ref.wf_demand[k]
         assert abs(d_sw - d_ref) <= BUMP_MAX, k
+
+
+def test_droop_option_settles_speed_on_the_droop_line() -> None:
+    droop = 0.04
+    cfg = dataclasses.replace(CFG, droop=droop)
+    tr = closed_loop(model(), Ambient(), Health(), lambda t: 0.6, 30.0, config=cfg,
+                     load0_frac=0.6)
+    u = tr.wf_demand[-1]
+    expected = 1.0 - droop * (u - cfg.wf_no_load_kgps) / (W_FULL - cfg.wf_no_load_kgps)
+    assert tr.npt_rpm[-1] / cfg.npt_rated_rpm == pytest.approx(expected, abs=0.002)
+    assert expected < 0.985  # the speed really moved off rated
