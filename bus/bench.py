@@ -1,0 +1,214 @@
+"""``duallane bench bus``: CPU cost of the codec per message type, and per frame of the rig.
+
+Messages are representative of the rig's (every signal, both lanes, the plant's extra
+stations); each is encoded and decoded with full validation (:func:`bus.codec.decode`
+against the key's origin) many times and the best of three CPU-time runs is kept, which is
+the least sensitive to other load on the machine. The per-frame line adds one encode per
+publication and one decode per subscriber that reads it (docs/interfaces.md frame order).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from bus import messages as m
+from bus.codec import decode, encode
+from bus.keys import Keys
+from bus.signals import HEALTH_PARAMS, LANES, SIGNALS
+
+READERS: dict[str, int] = {
+    "plant/sensors/1": 4,  # both lanes, virtual sensor, supervisor
+    "plant/sensors/2": 4,
+    "plant/actuator": 4,
+    "plant/truth": 0,
+    "lane/A/command": 2,  # plant, supervisor
+    "lane/B/command": 2,
+    "lane/A/status": 1,
+    "lane/B/status": 1,
+    "virtual/estimate": 3,  # both lanes, supervisor
+    "supervisor/diagnosis": 0,
+    "supervisor/assignment": 3,  # plant, both lanes (and the virtual sensor)
+}
+"""Subscribers of each key inside the rig (tools not counted)."""
+
+
+def sample_messages() -> dict[str, m.Envelope]:
+    """One message per per-frame key, filled like the rig's (key relative to the prefix)."""
+    t, k, tw = 12.34, 1234, 1.7e9
+    values = {
+        "ngg": 11000.0,
+        "npt": 6000.0,
+        "p3": 1.6e6,
+        "t3": 680.0,
+        "texh": 780.0,
+        "wf": 1.2,
+        "t0": 288.15,
+        "p0": 101325.0,
+        "pe": 1.8e7,
+    }
+    own = {s: "own" for s in SIGNALS}
+    out: dict[str, m.Envelope] = {
+        f"plant/sensors/{c}": m.SensorFrame(
+            k=k, t=t, src="plant", t_wall=tw, channel=c, values=values
+        )
+        for c in (1, 2)
+    }
+    out["plant/actuator"] = m.Actuator(
+        k=k,
+        t=t,
+        src="plant",
+        t_wall=tw,
+        wf_demand=1.2,
+        wf_applied=1.19,
+        lane="A",
+        epoch=3,
+        source="assigned",
+    )
+    out["plant/truth"] = m.Truth(
+        k=k,
+        t=t,
+        src="plant",
+        t_wall=tw,
+        values={**values, "t4": 1400.0, "t45": 1100.0, "p45": 4e5},
+        health={h: 1.0 for h in HEALTH_PARAMS},
+        faults=[{"signal": "p3", "channel": 1, "kind": "bias", "value": -1.6e5, "start_s": 30.0}],
+    )
+    for lane in LANES:
+        src = f"lane_{lane}"
+        out[f"lane/{lane}/command"] = m.LaneCommand(
+            k=k,
+            t=t,
+            src=src,
+            t_wall=tw,
+            lane=lane,
+            wf_demand=1.2,
+            mode="normal",
+            role="active" if lane == "A" else "standby",
+            epoch=3,
+            limiter="speed",
+        )
+        out[f"lane/{lane}/status"] = m.LaneStatus(
+            k=k,
+            t=t,
+            src=src,
+            t_wall=tw,
+            lane=lane,
+            role="active",
+            mode="normal",
+            epoch=3,
+            sources=own,
+            heartbeat=k,
+            limiter="speed",
+        )
+    out["virtual/estimate"] = m.VirtualEstimate(
+        k=k,
+        t=t,
+        src="virtual_sensor",
+        t_wall=tw,
+        values=values,
+        health={h: 1.0 for h in HEALTH_PARAMS},
+        indices={h: 0.0 for h in HEALTH_PARAMS},
+        kappa={s: 1.0 for s in SIGNALS},
+        status="tuning",
+    )
+    out["supervisor/diagnosis"] = m.Diagnosis(
+        k=k,
+        t=t,
+        src="supervisor",
+        t_wall=tw,
+        r_cc={s: 0.5 for s in SIGNALS},
+        r_a={s: (0.4, 0.6) for s in SIGNALS},
+        state={s: ("ok", "ok") for s in SIGNALS},
+    )
+    out["supervisor/assignment"] = m.Assignment(
+        k=k,
+        t=t,
+        src="supervisor",
+        t_wall=tw,
+        epoch=3,
+        active_lane="A",
+        mode="normal",
+        sources={lane: dict(own) for lane in LANES},
+        kappa={s: 1.0 for s in SIGNALS},
+        channels={s: (1, 2) for s in SIGNALS},
+    )
+    return out
+
+
+def _cpu_us(fn: Callable[[], Any], n: int) -> float:
+    best = float("inf")
+    for _ in range(3):
+        t0 = time.process_time()
+        for _ in range(n):
+            fn()
+        best = min(best, (time.process_time() - t0) / n)
+    return best * 1e6
+
+
+def run_bench(n: int) -> dict[str, Any]:
+    keys = Keys()
+    specs = {s.key: s for s in keys.catalog()}
+    rows = []
+    frame_us = 0.0
+    for rel, msg in sample_messages().items():
+        spec = specs[f"{keys.prefix}/{rel}"]
+        payload = encode(msg)
+        assert decode(payload, spec.msg_type, spec.origin) == msg
+        enc = _cpu_us(lambda msg=msg: encode(msg), n)
+        dec = _cpu_us(lambda p=payload, s=spec: decode(p, s.msg_type, s.origin), n)
+        rows.append(
+            {
+                "key": rel,
+                "type": type(msg).__name__,
+                "bytes": len(payload),
+                "encode_us": round(enc, 2),
+                "decode_us": round(dec, 2),
+            }
+        )
+        frame_us += enc + READERS[rel] * dec
+    return {
+        "benchmark": "bus",
+        "iterations": n,
+        "messages": rows,
+        "frame_codec_cpu_us": round(frame_us, 1),
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+    }
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--iterations",
+        type=int,
+        default=None,
+        help="encode/decode calls per message (default 20000, 2000 with --quick)",
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    from bus.errors import UserError
+
+    n = args.iterations if args.iterations is not None else (2000 if args.quick else 20000)
+    if n < 10:
+        raise UserError(f"--iterations: expected at least 10, got {n}")
+    res = run_bench(n)
+    print(f"bench bus: codec CPU time per call (best of 3 x {n})")
+    print(f"  {'key':24s} {'type':16s} {'bytes':>6s} {'encode us':>10s} {'decode us':>10s}")
+    for r in res["messages"]:
+        print(
+            f"  {r['key']:24s} {r['type']:16s} {r['bytes']:6d} {r['encode_us']:10.2f} "
+            f"{r['decode_us']:10.2f}"
+        )
+    print(
+        f"  one frame of the five-node rig (each publication encoded once, decoded by each "
+        f"reader): {res['frame_codec_cpu_us']:.0f} us CPU in total"
+    )
+    if args.out:
+        Path(args.out).write_text(json.dumps(res, indent=2) + "\n", encoding="utf-8")
+    return 0
