@@ -5,8 +5,9 @@ Each trial runs the full rig as five processes (``--mode realtime``, the default
 pressure, channel 1, reading 10 % low. From the recording:
 
 - confirmation: fault onset (the plant's ``fault_injected`` frame) to ``fault_confirmed``;
-- switching: confirmation to the plant applying lane B's command (first ``actuator`` frame
-  with lane B as the assigned source);
+- switch: the first assignment naming lane B (and the reason the supervisor gave);
+- switching: that assignment to the plant applying lane B's command (first ``actuator``
+  frame with lane B as the assigned source);
 - total, in simulated time (frames / rate) and, in realtime, wall time (sensor sample of the
   onset frame to that actuator frame's sample), against the supervisor's critical time.
 
@@ -47,7 +48,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def measure(out: Path, prefix: str, rate_hz: float, wall_clock: bool) -> dict[str, Any]:
     """The switching chain of one run, from its outputs (``wall_clock``: a realtime run,
-    whose sample times mean something)."""
+    whose sample times mean something).
+
+    The switch is the first assignment after the onset that names lane B, its reason the
+    ``lane_switched`` event of that frame (if recorded).
+    """
     from deploy.recording import decoded_stream, read_recording
 
     events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
@@ -55,27 +60,37 @@ def measure(out: Path, prefix: str, rate_hz: float, wall_clock: bool) -> dict[st
     if onset is None:
         return {"switched": False, "why": "no fault_injected event"}
     k0 = onset["k"]
-    confirmed = next((e for e in events if e["kind"] == "fault_confirmed" and e["k"] >= k0
-                      and e["detail"].get("signal") == "p3"), None)
-    switched = next((e for e in events if e["kind"] == "lane_switched" and e["k"] >= k0), None)
+    confirmed = next((e["k"] for e in events if e["kind"] == "fault_confirmed"
+                      and e["k"] >= k0 and e["detail"].get("signal") == "p3"), None)
     wall: dict[int, float] = {}
-    applied_k = None
+    switch_k = applied_k = None
     for key, msg, _ in decoded_stream(read_recording(out / "recording.mcap"), prefix):
         if key == "plant/sensors/1":
             wall[msg.k] = msg.t_wall
+        elif (key == "supervisor/assignment" and switch_k is None and msg.k >= k0
+              and msg.active_lane == "B"):
+            switch_k = msg.k
         elif (key == "plant/actuator" and applied_k is None and msg.k > k0
               and msg.lane == "B" and msg.source == "assigned"):
             applied_k = msg.k
     res: dict[str, Any] = {"onset_frame": k0, "switched": applied_k is not None}
+    reason = next((e["detail"].get("reason") for e in events
+                   if e["kind"] == "lane_switched" and e["k"] == switch_k), None)
+    if reason is not None:
+        res["reason"] = reason
+
+    def ms(frames: int) -> float:
+        return frames / rate_hz * 1e3
+
     if confirmed is not None:
-        res["confirmation_ms"] = (confirmed["k"] - k0) / rate_hz * 1e3
-    if switched is not None:
-        res["switch_frame"] = switched["k"]
+        res["confirmation_ms"] = ms(confirmed - k0)
+    if switch_k is not None:
+        res["switch_frame"] = switch_k
     if applied_k is not None:
         res["applied_frame"] = applied_k
-        res["total_ms"] = (applied_k - k0) / rate_hz * 1e3
-        if confirmed is not None:
-            res["switching_ms"] = (applied_k - confirmed["k"]) / rate_hz * 1e3
+        res["total_ms"] = ms(applied_k - k0)
+        if switch_k is not None:
+            res["switching_ms"] = ms(applied_k - switch_k)
         if wall_clock and k0 in wall and applied_k in wall:
             res["total_wall_ms"] = (wall[applied_k] - wall[k0]) * 1e3
     return res
@@ -106,6 +121,11 @@ def run(trials: int, mode: str, rate_hz: float, keep: str | None) -> dict[str, A
             trial = {"trial": i, "seed": i + 1, "exit_code": rc}
             if (out / "events.jsonl").exists():
                 trial.update(measure(out, prefix, rate_hz, wall_clock=mode == "realtime"))
+                dist = json.loads((out / "summary.json").read_text())["distributed"]
+                # a rig that cannot keep real time explains a trial without a switch
+                trial["late_frames"] = dist["late_frames"]
+                trial["lane_faults"] = sum(1 for line in (out / "events.jsonl").open()
+                                           if '"kind": "lane_fault"' in line)
             results.append(trial)
     return {"benchmark": "switching", "mode": mode, "rate_hz": rate_hz, "trials": results,
             "critical_time_s": critical_s, "machine": machine(),
@@ -148,8 +168,10 @@ def main(args: argparse.Namespace) -> int:
         f"bench switching: hard p3 fault on lane A's channel, {args.mode}, {args.rate:g} Hz, "
         f"{trials} trial(s); machine {res['machine']}",
         [("switched to lane B", f"{s['switched']} of {s['of']}"),
+         ("late frames per trial", [t.get("late_frames") for t in res["trials"]]),
+         ("lane faults per trial", [t.get("lane_faults") for t in res["trials"]]),
          ("onset -> confirmed", fmt(s["confirmation_ms"])),
-         ("confirmed -> lane B applied", fmt(s["switching_ms"])),
+         ("assignment B -> lane B applied", fmt(s["switching_ms"])),
          ("onset -> lane B applied (sim)", fmt(s["total_ms"])),
          ("onset -> lane B applied (wall)", fmt(s["total_wall_ms"])),
          ("critical time", "-" if crit is None else f"{crit * 1e3:.0f} ms"),

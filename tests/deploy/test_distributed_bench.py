@@ -35,8 +35,9 @@ def test_switching_quick_reports_each_step_of_the_chain(
     (trial,) = res["trials"]
     assert trial["exit_code"] == 0 and trial["onset_frame"] == 300
     # lockstep is deterministic: the hard fault on lane A's channel moves control to lane B
-    assert trial["switched"] and trial["total_ms"] == pytest.approx(
-        trial["confirmation_ms"] + trial["switching_ms"])
+    assert trial["switched"] and trial["reason"].startswith("hard fault on channel 1")
+    assert trial["confirmation_ms"] <= trial["total_ms"]
+    assert trial["switching_ms"] <= trial["total_ms"]
     assert res["summary"]["within_critical_time"] in (0, 1)
     assert "onset -> lane B applied (sim)" in capsys.readouterr().out
 
