@@ -40,12 +40,14 @@ class RigRun:
     active: list[str] = field(default_factory=list)  # lane whose command frame k decides
 
 
-def run_rig(mode: str = "normal", switch_frames: tuple[int, ...] = (), seed: int = 1) -> RigRun:
+def run_rig(mode: str = "normal", switch_frames: tuple[int, ...] = (), seed: int = 1,
+            duration_s: float = DURATION, sensor_faults: tuple[dict, ...] = ()) -> RigRun:
     table = {
         "name": "lane_acceptance", "description": "rejection then acceptance",
-        "duration_s": DURATION, "seed": seed, "frame_rate_hz": RATE,
+        "duration_s": duration_s, "seed": seed, "frame_rate_hz": RATE,
         "load": {"initial_frac": 1.0, "changes": [{"t_s": K_REJ / RATE, "frac": 0.1},
                                                   {"t_s": K_ACC / RATE, "frac": 1.0}]},
+        "sensor_faults": list(sensor_faults),
     }
     scenario = scenario_from_table(table, "<lane acceptance>")
     rig = build_rig(scenario, sink=lambda key, msg: None)
@@ -151,6 +153,21 @@ def test_lane_switches_through_the_rig_are_bumpless() -> None:
     assert {"speed", "decel", "accel"} <= seen
     assert seen & {"texh_max", "p3_max", "ngg_max"}
     assert max(run.npt[K_REJ:K_ACC]) <= 1.10
+
+
+def test_own_speed_probe_out_of_range_falls_back_to_the_other_channel() -> None:
+    # Lane A's Npt probe fails out of range at 1 s; the rejection at 2 s is still caught,
+    # on channel 2's reading through the cross-lane link.
+    fault = {"signal": "npt", "channel": 1, "kind": "out_of_range", "start_s": 1.0}
+    run = run_rig("normal", duration_s=6.0, sensor_faults=(fault,))
+    k_fault = round(1.0 * RATE)
+    assert run.statuses[k_fault - 5]["A"].fallbacks == {}
+    for k in range(k_fault + 5, len(run.npt)):
+        assert run.statuses[k]["A"].fallbacks == {"npt": "other"}
+        assert run.statuses[k]["A"].sources["npt"] == "other"
+        assert run.statuses[k]["B"].fallbacks == {}
+    assert max(run.npt[K_REJ:]) <= 1.10
+    assert max(v["flameout"] for v in run.truth) == 0.0
 
 
 def test_lane_outputs_are_valid_bus_messages(normal: RigRun) -> None:
