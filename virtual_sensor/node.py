@@ -344,7 +344,8 @@ class VirtualSensor:
         self._wf = self._fuel(inputs, avg)
         self._load_w = self._load(avg)
         if not self.x:
-            if self._initialise(avg):
+            # The first trim needs the load (electrical power) and PT speed readings.
+            if "pe" in avg and "npt" in avg and self._initialise(avg):
                 self.status = "tuning"
                 v = self._sensor_model(self.lags.y)
             else:

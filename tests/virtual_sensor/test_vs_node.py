@@ -177,3 +177,20 @@ def test_linearised_sensitivity_matches_trimmed_differences() -> None:
     scale = np.abs(a.H).max(axis=1, keepdims=True)
     assert np.abs(a.H - b.H).max() / scale.max() < 5e-3
     assert np.all(np.abs(a.H - b.H) / scale < 1e-2)
+
+
+def test_estimates_pass_the_bus_codec(vs_and_frames) -> None:
+    from bus.codec import decode, encode
+    from bus.messages import VirtualEstimate
+
+    vs = VirtualSensor()
+    good = vs_and_frames[1]
+    # Frame 0 without any usable reading still gives a finite, valid estimate ...
+    est0 = vs.step(VirtualInputs(sensors=(None, None)))
+    assert est0.status == "init"
+    # ... and so do normal frames.
+    for k in range(3):
+        est = vs.step(VirtualInputs(sensors=_frames(good, k)))
+        back = decode(encode(est), VirtualEstimate)
+        assert back.values == est.values and back.status == est.status
+    decode(encode(est0), VirtualEstimate)
