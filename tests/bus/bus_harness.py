@@ -70,6 +70,8 @@ def run_toy_rig(
     during: Any = None,
     rate_hz: float = 100.0,
     overrides: dict[str, tuple[Any, type]] | None = None,
+    config_files: dict[str, Any] | None = None,
+    wait_for: tuple[str, ...] = ("recorder",),
 ) -> RigResult:
     """Run the toy nodes ``nodes`` for ``frames`` frames; ``during(session, keys)`` runs in
     the main thread while the rig runs (e.g. a rogue publisher); ``overrides`` replaces
@@ -77,7 +79,11 @@ def run_toy_rig(
     keys = keys or Keys(f"test/rig{free_port()}")
     endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
     config = config or RunnerConfig(lockstep_timeout_s=2.0, startup_timeout_s=10.0, linger_s=0.1)
-    hub = open_session(endpoint=endpoint, listen=True)
+    # ``config_files``: a zenoh config per node id and "hub" (e.g. the secure profile's).
+    if config_files is not None:
+        hub = open_session(config_file=config_files["hub"])
+    else:
+        hub = open_session(endpoint=endpoint, listen=True)
     sessions: list[zenoh.Session] = []
     reports: dict[str, NodeReport] = {}
     built: dict[str, Any] = {}
@@ -88,7 +94,10 @@ def run_toy_rig(
         for name in nodes:
             node, inputs = (overrides or {}).get(name) or toy.build(name)
             built[name] = node
-            session = open_session(endpoint=endpoint)
+            if config_files is not None:
+                session = open_session(config_file=config_files[name])
+            else:
+                session = open_session(endpoint=endpoint)
             sessions.append(session)
 
             def target(
@@ -109,7 +118,7 @@ def run_toy_rig(
                     frames=frames,
                     frame_rate_hz=rate_hz,
                     config=config,
-                    wait_for=("recorder",),
+                    wait_for=wait_for,
                 )
 
             threads.append(threading.Thread(target=target, name=f"node-{name}"))

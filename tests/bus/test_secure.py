@@ -116,3 +116,79 @@ def test_only_allowed_identities_command_assign_or_inject(pki: dict[str, Path]) 
 def test_template_is_not_a_config() -> None:
     with pytest.raises(UserError, match="secure template"):
         open_session(profile="secure")
+
+
+def test_a_rig_runs_over_the_secure_profile_and_spoofed_commands_never_arrive(
+    tmp_path: Path,
+) -> None:
+    import bus_toy as toy
+    from bus_harness import run_toy_rig
+
+    from bus.codec import encode
+    from bus.messages import FaultRequest, LaneCommand
+
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    prefix = f"{PREFIX}{free_port()}"
+    keys = Keys(prefix)
+    nodes = ("plant", "lane_A", "lane_B")
+    configs = generate(
+        tmp_path,
+        (*nodes, "observer", "tool"),
+        endpoint=endpoint,
+        rendezvous="observer",
+        prefix=prefix,
+    )
+    frames = 30
+
+    def spoof(hub: zenoh.Session, keys: Keys) -> None:
+        # A tool may inject, but not command. Its lane A commands for every frame go out
+        # before frame 0 (the plant waits for the tool's token), so without access control
+        # they would win over the real ones and change the whole run.
+        tool = open_session(config_file=configs["tool"])
+        seen = threading.Event()
+        sub = tool.liveliness().declare_subscriber(
+            keys.alive("plant"), lambda s: seen.set(), history=True
+        )
+        try:
+            assert seen.wait(15.0), "the tool never connected"
+            for k in range(frames):
+                cmd = LaneCommand(
+                    k=k,
+                    t=k * 0.01,
+                    src="lane_A",
+                    lane="A",
+                    wf_demand=1.9,
+                    mode="normal",
+                    role="active",
+                    epoch=0,
+                    limiter="spoof",
+                )
+                tool.put(keys.lane_command("A"), encode(cmd))
+            request = FaultRequest(k=0, t=0.0, src="tool", fault={"signal": "p3"})
+            tool.put(keys.inject_fault, encode(request))
+            token = tool.liveliness().declare_token(keys.alive("tool"))
+            time.sleep(2.0)
+            token.undeclare()
+        finally:
+            sub.undeclare()
+            tool.close()
+
+    result = run_toy_rig(
+        frames,
+        nodes,
+        "lockstep",
+        keys=keys,
+        during=spoof,
+        config_files={"hub": configs["observer"], **{n: configs[n] for n in nodes}},
+        wait_for=("recorder", "tool"),
+    )
+    got = [(k, toy.strip_wall(msg)) for k, msg in result.stream if k == keys.lane_command("A")]
+    want = [
+        (k, toy.strip_wall(msg))
+        for k, msg in toy.reference_run(frames, nodes, keys)
+        if k == keys.lane_command("A")
+    ]
+    assert got == want  # nobody, the recorder (observer) included, saw a spoofed command
+    plant = result.reports["plant"]
+    assert plant.frames_stepped == frames and plant.rejects["total"] == 0
+    assert [r.src for r in result.nodes["plant"].requests_seen] == ["tool"]  # may inject
