@@ -188,6 +188,23 @@ def load_timeseries(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
     return out
 
 
+def save_csv(ts: Mapping[str, Mapping[str, np.ndarray]], folder: Path) -> list[Path]:
+    """One CSV file per key (``plant/truth`` -> ``plant_truth.csv``), a column per field."""
+    import csv
+
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for key, cols in ts.items():
+        p = folder / (key.replace("/", "_") + ".csv")
+        names = list(cols)
+        with p.open("w", newline="", encoding="utf-8") as fh:
+            w = csv.writer(fh)
+            w.writerow(names)
+            w.writerows(zip(*(cols[n].tolist() for n in names), strict=True))
+        paths.append(p)
+    return paths
+
+
 def save_events(events: Iterable[Mapping[str, Any]], path: Path) -> None:
     with path.open("w", encoding="utf-8") as fh:
         for ev in events:

@@ -45,6 +45,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="lockstep/realtime: the zenoh endpoint the launcher listens on "
                              "(default tcp/127.0.0.1:7447)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    parser.add_argument("--csv", action="store_true",
+                        help="also write the time series as CSV, one file per key (csv/)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
 
@@ -76,7 +78,8 @@ def main(args: argparse.Namespace) -> int:
     make_out_dir(out_dir)
     result = run_inprocess(scenario, out_dir, with_virtual=args.with_virtual,
                            with_supervisor=args.with_supervisor, plots=not args.no_plots,
-                           progress=not args.quiet, prefix=args.prefix or DEFAULT_PREFIX)
+                           progress=not args.quiet, prefix=args.prefix or DEFAULT_PREFIX,
+                           csv=args.csv)
     print(f"{scenario.name}: {result['frames']} frames in {result['wall_s']:.2f} s "
           f"(x{result['realtime_factor']:.1f} real time) -> {out_dir}")
     return 0
@@ -109,6 +112,7 @@ def run_inprocess(
     plots: bool = True,
     progress: bool = False,
     prefix: str = DEFAULT_PREFIX,
+    csv: bool = False,
 ) -> dict[str, Any]:
     """Run ``scenario`` in process and write its outputs to ``out_dir``.
 
@@ -141,6 +145,10 @@ def run_inprocess(
         print(f"{scenario.name}: interrupted; the frames so far are in {out_dir}",
               file=sys.stderr)
         raise KeyboardInterrupt
+    if csv:
+        from deploy.outputs import load_timeseries, save_csv
+
+        paths["csv"] = save_csv(load_timeseries(paths["timeseries"]), out_dir / "csv")
     if plots:
         from deploy.plots import plot_run
 

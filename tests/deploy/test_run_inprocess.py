@@ -86,6 +86,24 @@ def test_progress_lines_on_stderr(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert not (tmp_path / "o" / "npt.png").exists()
 
 
+def test_csv_export_matches_the_timeseries(tmp_path: Path) -> None:
+    import csv
+
+    sc = tmp_path / "short.toml"
+    sc.write_text(SHORT)
+    out = tmp_path / "o"
+    assert cli(["run", str(sc), "--out", str(out), "--no-plots", "--quiet", "--csv",
+                "--duration", "0.2"]) == 0
+    ts = load_timeseries(out / "timeseries.npz")
+    with (out / "csv" / "plant_truth.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 21
+    np.testing.assert_allclose([float(r["values.npt"]) for r in rows],
+                               ts["plant/truth"]["values.npt"])
+    with (out / "csv" / "plant_actuator.csv").open() as fh:
+        assert {r["source"] for r in csv.DictReader(fh)} == {"trim", "assigned"}
+
+
 def stream(seed: int, frames: int = 60) -> dict[str, dict[str, np.ndarray]]:
     sc = scenario_from_table({"name": "d", "description": "", "duration_s": 0.59,
                               "seed": seed}, "d")
