@@ -1,5 +1,9 @@
 """Seed 2 reproduced: Table 2 from Table 1, then the simulated intake air path.
 
+The cycle's steady points are reached with the engine speed free (dynamometer in absorption
+mode, :meth:`IntakeAirPath.free_speed`), as on an engine whose speed follows its torque;
+system probing holds speed with the dynamometer, as in the paper.
+
 :func:`intake_study` runs the whole chain on :mod:`supervisor.coefficients.intake`:
 system probing (PSDs, identified structure), five healthy calibrations (H, τ), and online
 adaptation under a 10 % MAF bias, a leak after the throttle and a leak before it
@@ -19,15 +23,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from bus.errors import UserError
 from supervisor.coefficients.diagnosis import (
     BIAS,
+    error_vector,
     isolate,
     projections,
     structure_directions,
     unit,
 )
-from supervisor.coefficients.intake import IntakeAirPath, IntakeFaults
-from supervisor.coefficients.model import Structure
+from supervisor.coefficients.intake import IntakeAirPath, IntakeFaults, SteadyState
+from supervisor.coefficients.model import Structure, fit_least_squares
 from supervisor.coefficients.monitor import (
     Calibration,
     CoefficientMonitor,
@@ -54,7 +60,12 @@ class IntakeStudy:
     - ``calibrations``, ``calibration_points``: five runs of 106 points, as in the paper.
     - ``kappa``, ``min_tau``: τ = max(κ‖σ‖₂, min_tau) (paper: ‖σ‖ = 0.06 rounded to 0.1).
     - ``points_per_case``: steady points visited after each fault.
-    - ``faults``: the three cases.
+    - ``faults``: the cases (a 10 % MAF bias; leaks after the throttle of a half-inch and a
+      3/8-inch hole; leaks before it of a 3/4-inch and a half-inch hole).
+    - ``speed_mode``: ``absorption`` (default): a cycle point is a throttle angle and a
+      dynamometer load setting (the one that holds the healthy engine at the point's speed),
+      so a fault that changes the torque changes the speed; ``held``: the dynamometer holds
+      the point's speed whatever the fault.
     """
 
     tps_rad: tuple[float, float] = (0.30, 0.80)
@@ -71,10 +82,17 @@ class IntakeStudy:
     points_per_case: int = 300
     faults: dict[str, IntakeFaults] = field(default_factory=lambda: {
         "maf_bias_10pct": IntakeFaults(maf_bias=0.10),
-        "leak_after_throttle": IntakeFaults(leak_after_m2=1.27e-4),
-        "leak_before_throttle": IntakeFaults(leak_before_per_kg_s=1.0),
+        "leak_after_0.5in": IntakeFaults(leak_after_m2=1.27e-4),
+        "leak_after_0.375in": IntakeFaults(leak_after_m2=7.1e-5),
+        "leak_before_0.75in": IntakeFaults(leak_before_m2=2.85e-4),
+        "leak_before_0.5in": IntakeFaults(leak_before_m2=1.27e-4),
     })
     seed: int = 2
+    speed_mode: str = "absorption"
+
+    def __post_init__(self) -> None:
+        if self.speed_mode not in ("absorption", "held"):
+            raise UserError(f"speed_mode must be 'absorption' or 'held', got {self.speed_mode!r}")
 
 
 def monitor_config() -> MonitorConfig:
@@ -119,16 +137,32 @@ def probe_intake(study: IntakeStudy) -> ProbingResult:
     return probe(IntakeAirPath().simulate, INPUTS, cfg, scales, study.probe_offsets)
 
 
+def cycle_steady(study: IntakeStudy, faults: IntakeFaults) -> SteadyState:
+    """Steady states of an air path with ``faults`` at the cycle's points.
+
+    A cycle point is a throttle angle and a dynamometer load setting, the setting that holds
+    the *healthy* engine at the point's speed (``absorption`` mode: a fault moves the speed),
+    or the point's speed itself (``held`` mode: the dynamometer holds speed).
+    """
+    u = cycle_points(study)
+    if study.speed_mode == "held":
+        return IntakeAirPath(faults=faults).held_speed(u)
+    settings = IntakeAirPath().load_setting_nm(u)
+    return IntakeAirPath(faults=faults).free_speed(u[:, 0], settings)
+
+
+def _measured(st: SteadyState) -> NDArray[np.float64]:
+    return np.column_stack([st.tps_rad, st.rpm_krpm])
+
+
 def calibrate_intake(study: IntakeStudy, structure: Structure,
                      rng: np.random.Generator) -> Calibration:
     """Five healthy calibrations over the cycle's points (eq. 10)."""
-    plant = IntakeAirPath()
+    st = cycle_steady(study, IntakeFaults())
     sd = study.maf_noise_g_s / np.sqrt(study.samples_per_point)
-    runs = []
-    u = cycle_points(study)
-    for _ in range(study.calibrations):
-        y = plant.steady_maf_g_s(u) + rng.normal(0.0, sd, len(u))
-        runs.append((u, y))
+    u = _measured(st)
+    runs = [(u, st.reading_g_s + rng.normal(0.0, sd, len(u)))
+            for _ in range(study.calibrations)]
     return calibrate("maf", structure, runs, study.kappa, study.min_tau)
 
 
@@ -137,15 +171,17 @@ def run_intake_case(
     directions: dict[str, NDArray[np.float64]],
 ) -> dict[str, Any]:
     """Visit ``points_per_case`` steady points of a faulty air path; history and final."""
-    plant = IntakeAirPath(faults=faults)
+    st = cycle_steady(study, faults)
+    if not np.all(np.isfinite(st.rpm_krpm)):
+        raise UserError(f"faults {faults}: the engine cannot hold every cycle point")
     mon = CoefficientMonitor([cal], monitor_config(), directions={"maf": directions})
     # The cycle repeated in order from a random start: every point weighs alike, as in
     # the calibrations, so the healthy approximation error does not move the coefficients.
-    pts = cycle_points(study)
-    start = int(rng.integers(0, len(pts)))
-    u = pts[(start + np.arange(study.points_per_case)) % len(pts)]
+    start = int(rng.integers(0, len(st.rpm_krpm)))
+    idx = (start + np.arange(study.points_per_case)) % len(st.rpm_krpm)
+    u = _measured(st)[idx]
     sd = study.maf_noise_g_s / np.sqrt(study.samples_per_point)
-    y = plant.steady_maf_g_s(u) + rng.normal(0.0, sd, len(u))
+    y = st.reading_g_s[idx] + rng.normal(0.0, sd, len(idx))
     hist: dict[str, list[float]] = {"norm_E": [], "delta": [], "delta_mean": []}
     res: dict[str, Any] = {}
     for (a, n), yy in zip(u, y, strict=True):
@@ -155,8 +191,48 @@ def run_intake_case(
         hist["delta"].append(m["delta"])
         hist["delta_mean"].append(m["delta_mean"])
     m = res["models"]["maf"]
+    healthy = cycle_steady(study, IntakeFaults())
+    # What an exact adaptation would give: the batch fit of the noise-free faulty map.
+    u_all = _measured(st)
+    batch = error_vector(cal.model.vector,
+                         fit_least_squares(cal.model.structure, u_all, st.reading_g_s).vector)
+    # The same batch fit with uncentred inputs (rad, krpm; no offsets): E is not invariant
+    # to input offsets, and there the healthy rpm coefficient nearly cancels against tps·rpm.
+    raw = Structure(cal.model.structure.inputs, cal.model.structure.regressors)
+    healthy_u = _measured(healthy)
+    h_raw = fit_least_squares(raw, healthy_u, healthy.reading_g_s).vector
+    e_raw = error_vector(h_raw, fit_least_squares(raw, u_all, st.reading_g_s).vector)
+    raw_dirs = paper_style_directions(raw)
+    # How the fault's fractional effect on the MAF map varies across the envelope: δ
+    # against the healthy map at the same (tps, rpm), regressed on tps and rpm, each
+    # scaled to the envelope's span (so a slope is the change of δ across the envelope).
+    dl = st.reading_g_s / IntakeAirPath().held_speed(u_all).reading_g_s - 1.0
+    span = np.array([np.ptp(study.tps_rad), np.ptp(study.rpm_krpm)])
+    z = np.column_stack([np.ones(len(dl)), (u_all - u_all.mean(axis=0)) / span])
+    slopes, *_ = np.linalg.lstsq(z, dl, rcond=None)
     return {"final": m, "history": hist,
-            "adapted": list(mon.adapted("maf").coefficients)}
+            "adapted": list(mon.adapted("maf").coefficients),
+            "physics": {
+                "speed_change_krpm": _span(st.rpm_krpm - healthy.rpm_krpm),
+                "trim": _span(st.trim),
+                "leak_before_share": _span(st.leak_before_kg_s / st.maf_kg_s),
+                "leak_after_share": _span(st.leak_after_kg_s / st.cylinders_kg_s),
+                "maf_change": _span(st.reading_g_s / healthy.reading_g_s - 1.0),
+                "delta_vs_healthy_map": _span(dl),
+                "delta_slope_tps": float(slopes[1]),
+                "delta_slope_rpm": float(slopes[2]),
+                "points": {"tps": u_all[:, 0].tolist(), "rpm": u_all[:, 1].tolist(),
+                           "delta": dl.tolist()},
+            },
+            "batch": {"E": batch.tolist(), "projections": projections(batch, directions),
+                      "isolated": isolate(projections(batch, directions))},
+            "batch_uncentred": {"H": h_raw.tolist(), "E": e_raw.tolist(),
+                                "projections": projections(e_raw, raw_dirs),
+                                "isolated": isolate(projections(e_raw, raw_dirs))}}
+
+
+def _span(v: NDArray[np.float64]) -> list[float]:
+    return [float(np.min(v)), float(np.max(v))]
 
 
 def intake_study(study: IntakeStudy | None = None,
@@ -196,6 +272,7 @@ def intake_study(study: IntakeStudy | None = None,
                                 for p in r.peaks]} for r in pr.runs],
         },
         "calibration": cal.as_dict(),
+        "speed_mode": st.speed_mode,
         "directions": {k: {n: list(map(float, v)) for n, v in d.items()}
                        for k, d in dir_sets.items()},
         "cases": cases,
@@ -220,16 +297,35 @@ def _summary_md(table: dict[str, Any], intake: dict[str, Any] | None,
                   f"(eq. 17: `{', '.join(pr['eq17'])}`).", "",
                   f"Healthy fit error (RMS): {100 * intake['calibration']['fit_error']:.2f} %; "
                   f"τ = {intake['calibration']['tau']:.3f}.", "",
+                  f"Speed mode: {intake.get('speed_mode', 'absorption')}.", "",
                   "| case | ‖E‖ | detected | projections (bias / before / after) | isolated "
-                  "| isolated, eq. 11 directions | δ (mean, last 100) |",
-                  "| --- | --- | --- | --- | --- | --- | --- |"]
+                  "| isolated, eq. 11 directions | batch fit isolated "
+                  "| batch fit, uncentred inputs | δ (mean, last 100) |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         for case, r in intake["cases"].items():
             f = r["final"]
             p = f["projections"]
+            iso = r["batch"]["isolated"] if f["detected"] else "–"
+            raw = r["batch_uncentred"]["isolated"] if f["detected"] else "–"
             lines.append(f"| {case} | {f['norm_E']:.3f} | {f['detected']} | "
                          f"{p[BIAS]:.3f} / {p[LEAK_BEFORE]:.3f} / {p[LEAK_AFTER]:.3f} | "
-                         f"{f['isolated']} | {r['eq11']['isolated']} | "
+                         f"{f['isolated'] or '–'} | {r['eq11']['isolated'] or '–'} | "
+                         f"{iso} | {raw} | "
                          f"{f['delta_mean']:+.4f} |")
+        lines += ["", "Physics at the cycle's points (min … max):", "",
+                  "| case | speed change [rpm] | fuel trim | bypass share (before) "
+                  "| leak / cylinder air (after) | δ vs healthy map | δ slope across tps / rpm |",
+                  "| --- | --- | --- | --- | --- | --- | --- |"]
+
+        def rng_(v: list[float], k: float = 1.0, fmt: str = ".3f") -> str:
+            return f"{k * v[0]:{fmt}} … {k * v[1]:{fmt}}"
+
+        for case, r in intake["cases"].items():
+            ph = r["physics"]
+            lines.append(f"| {case} | {rng_(ph['speed_change_krpm'], 1000.0, '.0f')} | "
+                         f"{rng_(ph['trim'])} | {rng_(ph['leak_before_share'])} | "
+                         f"{rng_(ph['leak_after_share'])} | {rng_(ph['delta_vs_healthy_map'])} | "
+                         f"{ph['delta_slope_tps']:+.3f} / {ph['delta_slope_rpm']:+.3f} |")
     if engine:
         lines += ["", "## Engine cases", "",
                   "| case | call | component | signal | δ of signal | models detected |",
@@ -297,6 +393,20 @@ def write_outputs(out: Path, intake: dict[str, Any] | None,
         files.append(out / "delta_over_time.png")
         fig.savefig(files[-1], dpi=110)
         plt.close(fig)
+        leaks = [c for c in intake["cases"] if c.startswith("leak")]
+        if leaks:
+            fig, axes = plt.subplots(1, len(leaks), figsize=(3.2 * len(leaks), 3.2),
+                                     sharey=True, squeeze=False)
+            for ax, c in zip(axes[0], leaks, strict=True):
+                pts = intake["cases"][c]["physics"]["points"]
+                sc = ax.scatter(pts["tps"], pts["delta"], c=pts["rpm"], s=8, cmap="viridis")
+                ax.set_title(c, fontsize=8)
+                ax.set_xlabel("tps [rad]")
+            axes[0][0].set_ylabel("δ against the healthy map")
+            fig.colorbar(sc, ax=axes[0].tolist(), label="rpm [krpm]")
+            files.append(out / "leak_maps.png")
+            fig.savefig(files[-1], dpi=110)
+            plt.close(fig)
     if engine:
         summary["engine"] = engine
         fig, ax = plt.subplots(figsize=(8, 3.5))
