@@ -4,7 +4,9 @@ The inputs are synthetic bus messages, built before timing: two noisy channels m
 a transient that brings every loop into play (governor, the limiter bands, the schedules), a
 virtual estimate, the actuator, and assignments that switch the active lane, the mode and one
 signal's source during the run. Both lanes are timed, so active and standby frames are in the
-numbers. Timing covers ``step`` only (the inputs dataclass included), one call at a time.
+numbers. Timing covers ``step`` only (the inputs dataclass included), one call at a time;
+the CPU time of the timing thread is reported too (wall-clock samples on a shared machine
+include waiting for a core).
 """
 
 from __future__ import annotations
@@ -76,13 +78,18 @@ def run_bench(frames: int) -> dict[str, Any]:
     gc.collect()
     gc.disable()  # the inputs are many small objects; a collection is not the lane's cost
     try:
+        cpu0 = time.thread_time_ns()
         _timed(data, lanes, per_step, clock)
+        cpu_ns = time.thread_time_ns() - cpu0
     finally:
         gc.enable()
     both = np.concatenate(list(per_step.values())) / 1000.0
     return {
         "benchmark": "lane",
         "frames_per_lane": frames,
+        # CPU time of this thread per step (the timer calls included): what the step costs
+        # when the machine is shared and wall-clock samples include waiting for a core.
+        "cpu_us_per_step": cpu_ns / 1000.0 / (len(LANES) * frames),
         "us_per_step_mean": float(both.mean()),
         "us_per_step_p50": float(np.percentile(both, 50)),
         "us_per_step_p90": float(np.percentile(both, 90)),
@@ -113,7 +120,8 @@ def main(args: argparse.Namespace) -> int:
 
         raise UserError(f"--frames must be > 0, got {frames}")
     r = run_bench(frames)
-    print(f"lane step: p50 {r['us_per_step_p50']:.1f} us, p90 {r['us_per_step_p90']:.1f} us, "
+    print(f"lane step: CPU {r['cpu_us_per_step']:.1f} us; wall p50 {r['us_per_step_p50']:.1f} us, "
+          f"p90 {r['us_per_step_p90']:.1f} us, "
           f"p99 {r['us_per_step_p99']:.1f} us, mean {r['us_per_step_mean']:.1f} us, "
           f"max {r['us_per_step_max']:.1f} us "
           f"(target <= {r['target_us']:.0f} us; {frames} frames x 2 lanes)")

@@ -129,15 +129,14 @@ class Lane:
         self._npt_inv = 1.0 / cfg.npt_rated_rpm
         self._droop = cfg.droop
         self._taus = (cfg.npt_filter_s, cfg.ngg_filter_s, cfg.p3_filter_s, cfg.texh_filter_s)
+        self._coef_dt = -1.0
+        self._coef: tuple[float, ...] = ()
         self._wf_nl = cfg.wf_no_load_kgps
         self._wf_span_inv = 1.0 / (cfg.wf_full_load_kgps - cfg.wf_no_load_kgps)
         self._wf_min, self._wf_max = cfg.wf_min_kgps, cfg.wf_max_kgps
         self._blend_rate = 1.0 / cfg.mode_blend_s if cfg.mode_blend_s > 0.0 else math.inf
         self._max_other_age = cfg.max_other_age_frames
         self._max_virtual_age = cfg.max_virtual_age_frames
-        self._ranges = tuple(
-            (s, SIGNAL_SPECS[s].range_min, SIGNAL_SPECS[s].range_max) for s in CONTROL_SIGNALS
-        )
         # Assignment state.
         self._assignment: Any = None
         self._epoch = 0
@@ -145,7 +144,7 @@ class Lane:
         self._active = cfg.default_active
         self._mode = "normal"
         self._assigned: dict[str, str] = dict.fromkeys(SIGNALS, "own")
-        self._chains: tuple[tuple[int, ...], ...] = ()
+        self._plan: tuple[tuple[int, str, float, float, tuple[int, ...]], ...] = ()
         self._set_chains()
         self.rejected_assignments = 0
         # Control state.
@@ -177,8 +176,10 @@ class Lane:
     def _set_chains(self) -> None:
         # Fallback goes down own -> other -> virtual from the assigned source, then hold: the
         # supervisor moved a signal down the chain because the earlier sources are bad.
-        self._chains = tuple(
-            tuple(range(_SRC_INDEX[self._assigned[s]], 3)) for s in CONTROL_SIGNALS
+        self._plan = tuple(
+            (i, s, SIGNAL_SPECS[s].range_min, SIGNAL_SPECS[s].range_max,
+             tuple(range(_SRC_INDEX[self._assigned[s]], 3)))
+            for i, s in enumerate(CONTROL_SIGNALS)
         )
 
     def _take_assignment(self, a: Any) -> None:
@@ -286,54 +287,53 @@ class Lane:
                 pass
         tables = (own_vals, other_vals, virt_vals)
 
-        # Per-signal selection with fallback; validated readings only.
+        # Per-signal selection with fallback; validated readings only. Each selected reading
+        # goes through a filter for the loops: two cascaded first-order stages of tau/2, about
+        # the lag of one stage of tau but half the noise on frame-to-frame increments, which
+        # keeps probe noise out of the proportional terms (out of the fuel, out of the
+        # lane-to-lane bump). A filter restarts on the first reading after a hold.
         good = self._good
         good_src = self._good_src
+        filt = self._filt
+        stage = self._stage
+        held = self._was_held  # updated in place: previous frame's on entry, this frame's after
+        if dt != self._coef_dt:
+            self._coef_dt = dt
+            self._coef = tuple(dt / (0.5 * tau + dt) if tau > 0.0 and dt > 0.0 else
+                               (1.0 if tau <= 0.0 else 0.0) for tau in self._taus)
+        coef = self._coef
         used: list[str] = []
-        chains = self._chains
-        for i, (name, lo, hi) in enumerate(self._ranges):
-            found = False
-            for idx in chains[i]:
+        for i, name, lo, hi, chain in self._plan:
+            for idx in chain:
                 vals = tables[idx]
                 if vals is None:
                     continue
                 try:
                     x = vals.get(name)
                     if x is not None and lo <= x <= hi:
-                        good[i] = float(x)
-                        good_src[i] = SOURCES[idx]
-                        used.append(SOURCES[idx])
-                        found = True
                         break
                 except (AttributeError, TypeError, ValueError):
                     pass
                 self.rejected_readings += 1
-            if not found:
+            else:
                 used.append("hold")
-        npt_h, ngg_h, p3_h, texh_h = held = [s == "hold" for s in used]
-        # First-order filters on the selected readings: keep the probe noise out of the
-        # proportional terms (and so out of the fuel and out of the lane-to-lane bump). A
-        # filter restarts on the first reading after a hold.
-        filt = self._filt
-        stage = self._stage
-        taus = self._taus
-        was = self._was_held
-        for i in range(4):
-            x = good[i]
-            if x is None or held[i]:
+                held[i] = True
                 continue
+            x = float(x)
+            src = SOURCES[idx]
+            good[i] = x
+            good_src[i] = src
+            used.append(src)
             f = filt[i]
-            tau = taus[i]
-            if f is None or was[i] or tau <= 0.0:
+            c = coef[i]
+            if f is None or held[i] or c >= 1.0:
                 filt[i] = stage[i] = x
             else:
-                # Two cascaded first-order stages of tau/2: about the lag of one stage of tau
-                # but half the noise on the frame-to-frame increments.
-                a = dt / (0.5 * tau + dt)
-                m = stage[i] + (x - stage[i]) * a
+                m = stage[i] + (x - stage[i]) * c
                 stage[i] = m
-                filt[i] = f + (m - f) * a
-        self._was_held = held
+                filt[i] = f + (m - f) * c
+            held[i] = False
+        npt_h, ngg_h, p3_h, texh_h = held
         npt, ngg, p3, texh = filt
         ngg_raw, p3_raw = good[1], good[2]
         t0 = None
