@@ -331,7 +331,9 @@ class VirtualSensor:
     # ------------------------------------------------------------------ frame
     def step(self, inputs: VirtualInputs) -> VirtualEstimate:
         """One frame: see the module docstring."""
-        ref = next((f for f in (*inputs.sensors[:2], inputs.actuator) if f is not None), None)
+        sensors = inputs.sensors if isinstance(inputs.sensors, tuple | list) else ()
+        ref = next((f for f in (*sensors[:2], inputs.actuator)
+                    if isinstance(f, SensorFrame | Actuator)), None)
         k = int(ref.k) if ref is not None and isinstance(ref.k, int) else self._k + 1
         self._k = k
         self._t = float(ref.t) if ref is not None and isinstance(ref.t, int | float) \

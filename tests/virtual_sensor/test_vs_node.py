@@ -69,6 +69,8 @@ def test_garbage_frames_are_rejected_and_counted(vs_and_frames) -> None:
                                                       lane="A", epoch=0, source="assigned")))
         assert all(math.isfinite(v) for v in est.values.values())
         assert all(math.isfinite(v) for v in est.health.values())
+    est = vs.step(VirtualInputs(sensors=None))  # type: ignore[arg-type]
+    assert all(math.isfinite(v) for v in est.values.values())
     for s in ("ngg", "p3", "t3", "texh", "npt"):
         assert vs.rejected[s] >= 1, s
     assert vs.rejected["actuator"] >= 1
