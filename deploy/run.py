@@ -2,7 +2,8 @@
 
 Outputs in DIR (default ``runs/<scenario name>``): ``timeseries.npz``, ``events.jsonl``,
 ``summary.json`` and PNG plots (``npt.png``, ``fuel.png``, ``signals.png``), all derived from
-the run's message stream by :mod:`deploy.outputs` and :mod:`deploy.plots`.
+the run's message stream by :mod:`deploy.outputs` and :mod:`deploy.plots`; with ``--record``
+also ``recording.mcap`` (the stream, bus-encoded), with ``--csv`` a CSV file per key.
 
 ``--mode lockstep|realtime`` hands over to :func:`deploy.launcher.run_distributed`
 (``run_distributed(scenario, args) -> int``), which runs the nodes as processes over zenoh.
@@ -15,6 +16,7 @@ import dataclasses
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +47,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="lockstep/realtime: the zenoh endpoint the launcher listens on "
                              "(default tcp/127.0.0.1:7447)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    parser.add_argument("--record", action="store_true",
+                        help="inprocess: also record the message stream to recording.mcap "
+                             "(as a distributed run does; `duallane report` redraws from it)")
     parser.add_argument("--csv", action="store_true",
                         help="also write the time series as CSV, one file per key (csv/)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
@@ -79,7 +84,7 @@ def main(args: argparse.Namespace) -> int:
     result = run_inprocess(scenario, out_dir, with_virtual=args.with_virtual,
                            with_supervisor=args.with_supervisor, plots=not args.no_plots,
                            progress=not args.quiet, prefix=args.prefix or DEFAULT_PREFIX,
-                           csv=args.csv)
+                           csv=args.csv, record=args.record)
     print(f"{scenario.name}: {result['frames']} frames in {result['wall_s']:.2f} s "
           f"(x{result['realtime_factor']:.1f} real time) -> {out_dir}")
     return 0
@@ -92,6 +97,26 @@ def make_out_dir(out_dir: Path) -> None:
     except OSError as exc:
         raise UserError(f"--out {out_dir}: cannot create the directory "
                         f"({exc.strerror or exc})") from None
+
+
+def _recording_sink(path: Path, rec: Callable[[str, Any], None], prefix: str,
+                    scenario: Scenario) -> tuple[Any, Callable[[str, Any], None]]:
+    """An MCAP writer and a sink that feeds both it (bus encoding) and ``rec``."""
+    from bus.codec import encode
+    from deploy.recording import McapWriter, RecordedMessage
+
+    writer = McapWriter(path, metadata={"prefix": prefix, "mode": "inprocess",
+                                        "scenario": scenario.path or scenario.name})
+    last = [0]
+
+    def sink(key: str, msg: Any) -> None:
+        rec(key, msg)
+        # Strictly increasing log times keep the publication order on read-back.
+        now = max(time.time_ns(), last[0] + 1)
+        last[0] = now
+        writer.write(RecordedMessage(key, encode(msg), now, now))
+
+    return writer, sink
 
 
 def _progress(name: str, t_start: float):  # type: ignore[no-untyped-def]
@@ -113,6 +138,7 @@ def run_inprocess(
     progress: bool = False,
     prefix: str = DEFAULT_PREFIX,
     csv: bool = False,
+    record: bool = False,
 ) -> dict[str, Any]:
     """Run ``scenario`` in process and write its outputs to ``out_dir``.
 
@@ -123,15 +149,22 @@ def run_inprocess(
 
     keys = Keys(prefix)
     rec = RunRecorder(keys)
+    sink: Callable[[str, Any], None] = rec
+    writer = None
+    if record:
+        writer, sink = _recording_sink(out_dir / "recording.mcap", rec, prefix, scenario)
     t0 = time.perf_counter()
     interrupted = False
     try:
-        run_scenario(scenario, rec, with_virtual=with_virtual, with_supervisor=with_supervisor,
+        run_scenario(scenario, sink, with_virtual=with_virtual, with_supervisor=with_supervisor,
                      progress=_progress(scenario.name, t0) if progress else None, keys=keys)
     except KeyboardInterrupt:
         # Keep what ran: the outputs of the frames so far are written, then the interrupt
         # goes on (exit code 130).
         interrupted = True
+    finally:
+        if writer is not None:
+            writer.close()
     wall = time.perf_counter() - t0
     meta = {"scenario": scenario.name, "description": scenario.description,
             "scenario_path": scenario.path, "seed": scenario.seed, "mode": "inprocess",

@@ -210,3 +210,21 @@ def test_interrupted_run_keeps_the_frames_so_far(tmp_path: Path,
     assert cli(["run", str(sc), "--out", str(out), "--quiet"]) == 130
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] is True and summary["frames"] == 40
+
+
+def test_record_writes_the_stream_as_the_bus_carries_it(tmp_path: Path) -> None:
+    from deploy.recording import decode_bus, read_metadata, read_recording
+
+    sc = tmp_path / "short.toml"
+    sc.write_text(SHORT)
+    out = tmp_path / "o"
+    assert cli(["run", str(sc), "--out", str(out), "--no-plots", "--quiet", "--record",
+                "--duration", "0.2", "--prefix", "lab/r9"]) == 0
+    assert read_metadata(out / "recording.mcap")["prefix"] == "lab/r9"
+    msgs = list(read_recording(out / "recording.mcap"))
+    keys = [m.key.removeprefix("lab/r9/") for m in msgs]
+    assert keys.count("plant/truth") == 21 and keys[:2] == ["plant/sensors/1", "plant/sensors/2"]
+    for m, key in zip(msgs, keys, strict=True):
+        decode_bus(key, m.payload)  # every message valid under the bus contract
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == 21
