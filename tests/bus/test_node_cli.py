@@ -85,10 +85,17 @@ def test_plant_alone_runs_to_the_end_and_reports(tmp_path: Path) -> None:
     assert data["rejects"]["total"] == 0
 
 
-def test_sigint_stops_a_node_cleanly() -> None:
+def test_sigint_stops_a_node_cleanly_and_its_token_goes_away() -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     prefix = f"cli/rig{free_port()}"
+    keys = Keys(prefix)
     watcher = open_session(endpoint=endpoint, listen=True)  # the node connects to it
+    changes: list[bool] = []
+    frames: list[int] = []
+    live = watcher.liveliness().declare_subscriber(
+        keys.alive("plant"), lambda s: changes.append(s.kind == zenoh.SampleKind.PUT), history=True
+    )
+    sub = watcher.declare_subscriber(keys.actuator, lambda s: frames.append(1))
     proc = _node(
         "plant",
         "--scenario",
@@ -104,63 +111,36 @@ def test_sigint_stops_a_node_cleanly() -> None:
         "--prefix",
         prefix,
     )
-    frames: list[int] = []
-    sub = watcher.declare_subscriber(Keys(prefix).actuator, lambda s: frames.append(1))
     try:
         end = time.monotonic() + 60.0
         while not frames and time.monotonic() < end and proc.poll() is None:
             time.sleep(0.05)
         assert frames, "the plant never published"
+        assert changes == [True]
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=30)
+        end = time.monotonic() + 10.0
+        while len(changes) < 2 and time.monotonic() < end:
+            time.sleep(0.05)
     finally:
         sub.undeclare()
+        live.undeclare()
         watcher.close()
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, err
     data = json.loads(out)
     assert data["stopped_by"] == "stop" and 0 < data["frames_stepped"] < data["frames_total"]
+    assert changes == [True, False]
 
 
-def test_liveliness_token_goes_away_with_the_node() -> None:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    prefix = f"cli/rig{free_port()}"
-    keys = Keys(prefix)
-    watcher = open_session(endpoint=endpoint, listen=True)
-    proc = _node(
-        "plant",
-        "--scenario",
-        "no_fault",
-        "--mode",
-        "realtime",
-        "--duration",
-        "300",
-        "--nodes",
-        "plant",
-        "--endpoint",
-        endpoint,
-        "--prefix",
-        prefix,
-    )
-    changes: list[bool] = []
-    sub = watcher.liveliness().declare_subscriber(
-        keys.alive("plant"), lambda s: changes.append(s.kind == zenoh.SampleKind.PUT), history=True
-    )
-    try:
-        end = time.monotonic() + 60.0
-        while not changes and time.monotonic() < end:
-            time.sleep(0.05)
-        assert changes == [True]
-        proc.send_signal(signal.SIGTERM)
-        proc.communicate(timeout=30)
-        assert proc.returncode == 0
-        end = time.monotonic() + 10.0
-        while len(changes) < 2 and time.monotonic() < end:
-            time.sleep(0.05)
-        assert changes == [True, False]
-    finally:
-        sub.undeclare()
-        watcher.close()
-        if proc.poll() is None:
-            proc.kill()
+def test_sigterm_sets_the_stop_event() -> None:
+    import threading
+
+    from deploy.node import _stop_on_signals
+
+    stop = threading.Event()
+    with _stop_on_signals(stop):
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert stop.wait(5.0)
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
