@@ -97,7 +97,6 @@ class VirtualSensor:
         self._wf = 0.0
         self._pe_prev = math.nan
         self._pe_a = math.exp(-self.dt_s / cfg.pe_lag_s) if cfg.pe_lag_s > 0.0 else 0.0
-        self._ngg_prev = math.nan
         self._ngg_rate = 0.0
         self._acc = np.zeros(len(TUNED_SIGNALS))
         self._acc_n = np.zeros(len(TUNED_SIGNALS))
@@ -223,7 +222,6 @@ class VirtualSensor:
         raw = np.array([op.outputs[s] for s in SIGNALS])
         raw[_WF] = self._wf
         self.lags.reset(raw)
-        self._ngg_prev = self.x[0]
         self._clear_block()
         return True
 
