@@ -112,24 +112,24 @@ class NodeBinding:
 class NodeReport:
     """What one node did; the launcher writes it into ``summary.json``."""
 
-    node: str
-    mode: str
-    frames_total: int
-    frames_stepped: int = 0
-    first_frame: int | None = None
-    last_frame: int | None = None
+    node: str  # node id
+    mode: str  # "lockstep" | "realtime"
+    frames_total: int  # frames in the run (frame 0 included)
+    frames_stepped: int = 0  # frames this node computed
+    first_frame: int | None = None  # first frame computed
+    last_frame: int | None = None  # last frame computed
     timeouts: int = 0  # lockstep frames stepped without all their inputs
     skipped: int = 0  # realtime frames passed over to catch up
     late_frames: int = 0  # plant, realtime: outputs published after the frame's period
-    max_lateness_ms: float = 0.0
-    step_us: dict[str, float] = field(default_factory=dict)
-    rejects: dict[str, Any] = field(default_factory=dict)
+    max_lateness_ms: float = 0.0  # plant, realtime: worst publish time after the deadline
+    step_us: dict[str, float] = field(default_factory=dict)  # step + encode: mean/p50/p99/max
+    rejects: dict[str, Any] = field(default_factory=dict)  # received: total/by_reason/by_key
     output_rejects: dict[str, Any] = field(default_factory=dict)  # own messages (a bug)
-    step_errors: int = 0
-    first_error: str = ""
-    missing_peers: list[str] = field(default_factory=list)
-    stopped_by: str = ""  # "end", "stop", "plant_gone", "no_plant"
-    wall_s: float = 0.0
+    step_errors: int = 0  # steps that raised (the frame is not published)
+    first_error: str = ""  # the first of them, one line
+    missing_peers: list[str] = field(default_factory=list)  # plant: tokens not seen at start
+    stopped_by: str = ""  # "end", "stop" (signal), "plant_gone", "no_plant"
+    wall_s: float = 0.0  # wall time in the runner [s]
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -155,6 +155,19 @@ def message_section(cls: type[m.Envelope]) -> list[str]:
     return out
 
 
+def report_table() -> list[str]:
+    from bus.runner import NodeReport
+
+    comments = _field_comments(NodeReport)
+    hints = typing.get_type_hints(NodeReport)
+    rows = ["| field | type | meaning |", "| --- | --- | --- |"]
+    for f in dataclasses.fields(NodeReport):
+        rows.append(
+            f"| `{f.name}` | `{_type_name(hints[f.name])}` | {_escape(comments.get(f.name, ''))} |"
+        )
+    return rows
+
+
 def measurements_table() -> list[str]:
     rows = [
         "| name | unit | what | sensor range | accepted on the bus |",
@@ -218,6 +231,13 @@ def markdown(prefix: str = DEFAULT_PREFIX) -> str:
     for cls in m.MESSAGE_TYPES:
         lines += message_section(cls)
     lines += [
+        "## Node reports",
+        "",
+        "Each node's counters, in the `detail` of its `node_report` event (published when it "
+        "stops) and in the JSON `duallane node` prints or writes (`--report`).",
+        "",
+        *report_table(),
+        "",
         "## Measurements",
         "",
         "Keys of `SensorFrame.values` and `VirtualEstimate.values`. A reading outside "
