@@ -2,7 +2,9 @@
 
 Each trial runs the full rig as five processes (``--mode realtime``, the default, or
 ``lockstep``) with a hard fault on the active lane's own channel: compressor delivery
-pressure, channel 1, reading 10 % low. From the recording:
+pressure, channel 1, reading 10 % low, 2 s after the supervisor's settling time (the
+thresholds file's ``settle_s``: before it, the virtual sensor is not used). From the
+recording:
 
 - confirmation: fault onset (the plant's ``fault_injected`` frame) to ``fault_confirmed``;
 - switch: the first assignment naming lane B (and the reason the supervisor gave);
@@ -99,9 +101,12 @@ def measure(out: Path, prefix: str, rate_hz: float, wall_clock: bool) -> dict[st
 def run(trials: int, mode: str, rate_hz: float, keep: str | None) -> dict[str, Any]:
     from deploy.launcher import DistributedOptions, run_distributed
     from plant.scenario import load_scenario
-    from supervisor.config import load_supervisor_config
+    from supervisor.config import load_supervisor_config, load_thresholds
 
-    start_s, duration_s = 3.0, 4.0  # steady full load, the fault once every node is settled
+    # steady full load; the fault once the supervisor uses the virtual sensor (its settling
+    # time after start-up, from the thresholds file) and the virtual sensor is tuning
+    start_s = load_thresholds().settle_s + 2.0
+    duration_s = start_s + 1.0
     results = []
     critical_s = None
     with workdir(keep) as folder:

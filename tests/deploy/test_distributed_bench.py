@@ -31,9 +31,13 @@ def test_latency_quick_reports_the_loop_and_the_ping_pong(
 
 def test_switching_quick_reports_each_step_of_the_chain(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from supervisor.config import load_thresholds
+
     res = _bench(tmp_path, "switching", "--mode", "lockstep")
     (trial,) = res["trials"]
-    assert trial["exit_code"] == 0 and trial["onset_frame"] == 300
+    # the fault comes 2 s after the supervisor's settling time, at 100 Hz
+    assert trial["exit_code"] == 0
+    assert trial["onset_frame"] == round((load_thresholds().settle_s + 2.0) * 100)
     # lockstep is deterministic: the hard fault on lane A's channel moves control to lane B
     assert trial["switched"] and trial["reason"].startswith("hard fault on channel 1")
     assert trial["confirmation_ms"] <= trial["total_ms"]
