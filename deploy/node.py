@@ -198,7 +198,10 @@ def main(args: argparse.Namespace) -> int:
     nodes = _parse_nodes(args.nodes, name)
     from plant.scenario import load_scenario
 
-    scenario = load_scenario(args.scenario)
+    try:
+        scenario = load_scenario(args.scenario)
+    except OSError as exc:  # a directory, no permission, ...
+        raise UserError(f"scenario {args.scenario!r}: cannot read it ({exc.strerror})") from None
     if args.duration is not None:
         scenario = scenario.with_duration(args.duration)
     overrides: dict[str, float] = {}
@@ -215,8 +218,12 @@ def main(args: argparse.Namespace) -> int:
     binding = build_binding(name, scenario)
     default_assignment = fixed_assignment() if "supervisor" not in nodes else None
     report_path = Path(args.report) if args.report else None
-    if report_path is not None and report_path.parent and not report_path.parent.exists():
-        report_path.parent.mkdir(parents=True, exist_ok=True)
+    if report_path is not None:  # fail before the run, not after it
+        try:
+            report_path.parent.mkdir(parents=True, exist_ok=True)
+            report_path.touch()
+        except OSError as exc:
+            raise UserError(f"--report {args.report!r}: cannot write it ({exc.strerror})") from None
 
     stop = threading.Event()
     with _stop_on_signals(stop):
@@ -246,9 +253,16 @@ def main(args: argparse.Namespace) -> int:
             session.close()
     data = report.as_dict()
     text = json.dumps(data, indent=2, sort_keys=True)
+    written = False
     if report_path is not None:
-        report_path.write_text(text + "\n")
-    else:
+        try:
+            report_path.write_text(text + "\n")
+            written = True
+        except OSError as exc:  # keep the report: print it instead
+            print(
+                f"duallane node {name}: --report: {exc.strerror}; report on stdout", file=sys.stderr
+            )
+    if not written:
         print(text)
     if report.stopped_by == "no_plant":
         print(f"duallane node {name}: no plant seen on {prefix}", file=sys.stderr)

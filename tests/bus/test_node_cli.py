@@ -41,6 +41,18 @@ def test_bad_input_is_one_line_and_exit_2(
     assert match in err and len(err.splitlines()) == 1, err
 
 
+def test_unreadable_scenario_and_unwritable_report(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["node", "plant", "--scenario", str(tmp_path)]) == 2
+    assert "cannot read" in capsys.readouterr().err
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    argv = ["node", "plant", "--scenario", "no_fault", "--report", str(blocker / "r.json")]
+    assert main(argv) == 2
+    assert "--report" in capsys.readouterr().err
+
+
 def test_bad_zenoh_config_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bad = tmp_path / "z.json5"
     bad.write_text("{ mode: 'peer', listen: 12 }")
