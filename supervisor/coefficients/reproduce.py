@@ -403,6 +403,7 @@ def write_outputs(out: Path, intake: dict[str, Any] | None,
                 ax.set_title(c, fontsize=8)
                 ax.set_xlabel("tps [rad]")
             axes[0][0].set_ylabel("δ against the healthy map")
+            fig.subplots_adjust(bottom=0.17, left=0.08, right=0.86, wspace=0.08)
             fig.colorbar(sc, ax=axes[0].tolist(), label="rpm [krpm]")
             files.append(out / "leak_maps.png")
             fig.savefig(files[-1], dpi=110)
