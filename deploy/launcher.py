@@ -299,11 +299,6 @@ def _signals_raise_interrupt() -> Iterator[None]:
         signal.signal(signal.SIGTERM, old)
 
 
-def open_rendezvous(endpoint: str) -> Any:
-    """The launcher's zenoh session: a peer listening on ``endpoint``, scouting off."""
-    return open_session(profile="local", endpoint=endpoint, listen=True)
-
-
 def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions) -> int:
     """Run a scenario with one process per node; write the run's outputs to the out dir.
 
@@ -311,10 +306,10 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
     load) and ``args`` the parsed ``duallane run`` arguments, or ready
     :class:`DistributedOptions` (then ``scenario`` is not used).
     """
-    opts = args if isinstance(args, DistributedOptions) else DistributedOptions.from_args(
-        scenario, args)
     from plant.scenario import load_scenario
 
+    opts = args if isinstance(args, DistributedOptions) else DistributedOptions.from_args(
+        scenario, args)
     sc = load_scenario(opts.scenario)  # what every node will load: fail here, not five times
     if opts.duration_s is not None:
         sc = sc.with_duration(opts.duration_s)
@@ -324,13 +319,15 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
     check_port_free(opts.endpoint)
     launcher = Launcher(opts)
     recording = opts.out / "recording.mcap"
+    recording.unlink(missing_ok=True)  # an earlier run's must not pass for this one's
     completed = interrupted = False
     with _signals_raise_interrupt():
         try:
             launcher.spawn()
             launcher.say(f"rig {opts.prefix} on {opts.endpoint}: "
                          f"{', '.join(launcher.children)} ({opts.mode})")
-            session = open_rendezvous(opts.endpoint)
+            # the rendezvous peer: listening on the endpoint, multicast scouting off
+            session = open_session(profile="local", endpoint=opts.endpoint, listen=True)
             try:
                 meta = {"prefix": opts.prefix, "mode": opts.mode, "scenario": str(opts.scenario),
                         "endpoint": opts.endpoint}
@@ -468,7 +465,8 @@ def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str,
     return distributed
 
 
-def _percentiles(values: list[float]) -> dict[str, float | int | None]:
+def percentiles_ms(values: list[float]) -> dict[str, float | int | None]:
+    """``n``, ``p50``, ``p99``, ``p99_9`` and ``max`` of a list of durations [ms]."""
     if not values:
         return {"n": 0, "p50": None, "p99": None, "p99_9": None, "max": None}
     import numpy as np
@@ -533,7 +531,7 @@ class StreamStats:
         fallback = sum(1 for k, (_, src) in self.applied.items() if k > 0 and src != "assigned")
         lost = {key: (max(ks) - min(ks) + 1) - len(ks) for key, ks in self._frames.items()}
         return {
-            "latency_ms": _percentiles(self.latencies_ms()),
+            "latency_ms": percentiles_ms(self.latencies_ms()),
             "fallback_frames": fallback,
             "frames": len(self.applied),
             "lost_messages": {k: n for k, n in sorted(lost.items()) if n},

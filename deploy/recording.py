@@ -18,9 +18,10 @@ import contextlib
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 from typing import IO, Any
 
 from mcap.reader import make_reader
@@ -45,7 +46,7 @@ class RecordedMessage:
     publish_time_ns: int
 
 
-_SPECS: dict[str, KeySpec] = {s.key: s for s in KEY_TABLE}
+_SPECS: Mapping[str, KeySpec] = MappingProxyType({s.key: s for s in KEY_TABLE})
 
 
 def decode_bus(key: str, payload: bytes) -> Any:

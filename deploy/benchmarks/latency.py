@@ -18,8 +18,6 @@ import json
 import statistics
 from typing import Any
 
-import numpy as np
-
 from bus.errors import UserError
 from bus.session import free_port
 from deploy.benchmarks import (
@@ -43,18 +41,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="keep the run's outputs in DIR (default: a temporary folder)")
 
 
-def percentiles_ms(values: list[float]) -> dict[str, float | None]:
-    if not values:
-        return {"p50": None, "p99": None, "p99_9": None, "max": None}
-    a = np.asarray(values)
-    p50, p99, p999 = (float(x) for x in np.percentile(a, [50.0, 99.0, 99.9]))
-    return {"p50": p50, "p99": p99, "p99_9": p999, "max": float(a.max())}
-
-
 def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None
         ) -> dict[str, Any]:
     from deploy.benchmarks.pingpong import ping_pong
-    from deploy.launcher import DistributedOptions, run_distributed
+    from deploy.launcher import DistributedOptions, percentiles_ms, run_distributed
     from deploy.recording import read_recording
 
     with workdir(keep) as folder:

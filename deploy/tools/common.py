@@ -24,12 +24,10 @@ def add_bus_options(parser: argparse.ArgumentParser, *, listen: bool = False) ->
 
 
 def check_prefix(prefix: str) -> str:
-    if not prefix or prefix.startswith("/") or prefix.endswith("/") or any(
-        c in prefix for c in "*$?#"
-    ):
-        raise UserError(f"prefix: expected a key like {DEFAULT_PREFIX} (no wildcards, "
-                        f"no leading or trailing '/'), got {prefix!r}")
-    return prefix
+    """The prefix, if it is a valid rig prefix (the rule of ``duallane node``)."""
+    from deploy.node import _check_prefix
+
+    return _check_prefix(prefix)
 
 
 def open_tool_session(args: argparse.Namespace) -> Any:

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from test_launcher_process import _wait_gone
 
 from bus.keys import Keys
 from bus.session import free_port
@@ -71,21 +72,6 @@ def _events(out: Path) -> list[tuple[int, str, str, str]]:
             for e in rows if e["kind"] not in TRANSPORT_EVENTS]
 
 
-def _gone(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().split(") ", 1)[1].startswith("Z")
-    except FileNotFoundError:
-        return True
-
-
-def _assert_all_gone(pids: list[int], timeout_s: float = 10.0) -> None:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end and not all(_gone(p) for p in pids):
-        time.sleep(0.05)
-    assert [p for p in pids if not _gone(p)] == []
-
-
 @pytest.fixture(scope="module")
 def lockstep_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """One lockstep run and the inprocess run of the same scenario, shared by the tests."""
@@ -109,7 +95,7 @@ def test_lockstep_run_finishes_writes_outputs_and_leaves_no_process(
     assert dist["frames"] == 101 and dist["lost_messages"] == {} and dist["out_of_order"] == {}
     assert set(dist["node_reports"]) == set(dist["nodes"])
     assert all(v == 0 for v in dist["lockstep_timeouts"].values()), dist["lockstep_timeouts"]
-    _assert_all_gone([n["pid"] for n in dist["nodes"].values()])
+    assert _wait_gone([n["pid"] for n in dist["nodes"].values()]) == []
 
 
 def test_lockstep_gives_the_inprocess_events_at_the_same_frames(
@@ -258,7 +244,7 @@ def test_tools_against_a_running_rig_and_ctrl_c(tmp_path: Path) -> None:
             proc.kill()
             proc.wait()
     assert proc.returncode == 130, output
-    _assert_all_gone([pid for name, pid in pids.items() if name != "launcher"])
+    assert _wait_gone([pid for name, pid in pids.items() if name != "launcher"]) == []
     assert (out / "summary.json").exists() and (out / "recording.mcap").exists()
 
 
