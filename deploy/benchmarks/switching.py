@@ -66,15 +66,21 @@ def measure(out: Path, prefix: str, rate_hz: float, wall_clock: bool) -> dict[st
                       and e["k"] >= k0 and e["detail"].get("signal") == "p3"), None)
     wall: dict[int, float] = {}
     switch_k = applied_k = None
+    active_at_onset = "A"
     for key, msg, _ in decoded_stream(read_recording(out / "recording.mcap"), prefix):
         if key == "plant/sensors/1":
             wall[msg.k] = msg.t_wall
+        elif key == "supervisor/assignment" and msg.k < k0:
+            active_at_onset = msg.active_lane
         elif (key == "supervisor/assignment" and switch_k is None and msg.k >= k0
               and msg.active_lane == "B"):
             switch_k = msg.k
         elif (key == "plant/actuator" and applied_k is None and msg.k > k0
               and msg.lane == "B" and msg.source == "assigned"):
             applied_k = msg.k
+    if active_at_onset != "A":
+        # the rig had already left lane A (a lane fault before the onset): nothing to time
+        return {"onset_frame": k0, "switched": False, "why": "lane B active before the fault"}
     res: dict[str, Any] = {"onset_frame": k0, "switched": applied_k is not None}
     reason = next((e["detail"].get("reason") for e in events
                    if e["kind"] == "lane_switched" and e["k"] == switch_k), None)
