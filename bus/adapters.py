@@ -29,7 +29,7 @@ the latest of everything it has.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Final
 
@@ -292,14 +292,3 @@ def wiring(node: str, keys: Keys | None = None) -> Wiring:
 def missing(store: Store, needs: Sequence[tuple[str, int]]) -> list[tuple[str, int]]:
     """The ``(key, frame)`` pairs of ``needs`` not in ``store`` yet."""
     return [(key, k) for key, k in needs if not store.has(key, k)]
-
-
-def frame_of(outputs: Mapping[str, Any] | Any) -> int | None:
-    """Frame index of a node's outputs (the ``k`` of the first message), for reports."""
-    for attr in ("actuator", "command", "assignment", "k"):
-        obj = getattr(outputs, attr, None)
-        if isinstance(obj, int):
-            return obj
-        if obj is not None and hasattr(obj, "k"):
-            return int(obj.k)
-    return None
