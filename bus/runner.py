@@ -44,6 +44,7 @@ import queue
 import threading
 import time
 import traceback
+from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -149,21 +150,35 @@ def scenario_timing(path: str | Path) -> tuple[int, float]:
     return round(dur * rate) + 1, float(rate)
 
 
-def _stats_us(samples: Sequence[float]) -> dict[str, float]:
-    if not samples:
-        return {}
-    s = sorted(samples)
-    n = len(s)
+class StepTimes:
+    """Step durations: exact mean and max, percentiles over the latest ``keep`` samples
+    (a day at 100 Hz would otherwise hold millions of floats)."""
 
-    def q(p: float) -> float:
-        return round(s[min(n - 1, int(p * n))] * 1e6, 1)
+    def __init__(self, keep: int = 100_000) -> None:
+        self._recent: deque[float] = deque(maxlen=keep)
+        self._n, self._sum, self._max = 0, 0.0, 0.0
 
-    return {
-        "mean": round(sum(s) / n * 1e6, 1),
-        "p50": q(0.5),
-        "p99": q(0.99),
-        "max": round(s[-1] * 1e6, 1),
-    }
+    def add(self, seconds: float) -> None:
+        self._recent.append(seconds)
+        self._n += 1
+        self._sum += seconds
+        self._max = max(self._max, seconds)
+
+    def summary_us(self) -> dict[str, float]:
+        """``{"mean", "p50", "p99", "max"}`` in microseconds (empty before the first step)."""
+        if not self._n:
+            return {}
+        s = sorted(self._recent)
+
+        def q(p: float) -> float:
+            return round(s[min(len(s) - 1, int(p * len(s)))] * 1e6, 1)
+
+        return {
+            "mean": round(self._sum / self._n * 1e6, 1),
+            "p50": q(0.5),
+            "p99": q(0.99),
+            "max": round(self._max * 1e6, 1),
+        }
 
 
 class _Runner:
@@ -206,7 +221,7 @@ class _Runner:
         self.plant_seen = False
         self.plant_gone = False
         self.report = NodeReport(node=name, mode=mode, frames_total=frames)
-        self.step_times: list[float] = []
+        self.step_times = StepTimes()
         self._entities: list[Any] = []
         self._pubs: dict[str, Any] = {}
         self._token: Any = None
@@ -364,7 +379,7 @@ class _Runner:
                 )
             return
         finally:
-            self.step_times.append(time.perf_counter() - t_start)
+            self.step_times.add(time.perf_counter() - t_start)
         for key, payload in pubs:
             self._pubs[key].put(payload)
         if self.config.check_outputs:
@@ -534,7 +549,7 @@ def run_node(
         time.sleep(runner.config.linger_s)
     finally:
         rep = runner.report
-        rep.step_us = _stats_us(runner.step_times)
+        rep.step_us = runner.step_times.summary_us()
         rep.rejects = runner.rejects.as_dict()
         rep.output_rejects = runner.out_rejects.as_dict()
         rep.wall_s = round(time.monotonic() - t0, 3)

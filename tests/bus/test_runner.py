@@ -251,3 +251,15 @@ def test_a_bad_output_is_counted_by_sender_and_receiver() -> None:
     assert result.reports["plant"].rejects["by_key"] == {key: {"non_finite": 1}}
     assert result.reports["lane_A"].output_rejects["total"] == 0
     assert result.reports["plant"].frames_stepped == 12
+
+
+def test_step_times_keep_exact_mean_and_max_and_bounded_memory() -> None:
+    from bus.runner import StepTimes
+
+    st = StepTimes(keep=10)
+    for i in range(100):
+        st.add(i * 1e-6)
+    s = st.summary_us()
+    assert s["mean"] == 49.5 and s["max"] == 99.0
+    assert 90.0 <= s["p50"] <= 99.0  # percentiles over the latest 10 only
+    assert StepTimes().summary_us() == {}
