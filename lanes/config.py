@@ -150,6 +150,11 @@ class LaneConfig:
     """Margin kept above the lean blow-out line by the decel schedule (fraction)."""
     normal: LaneSettings = field(default_factory=LaneSettings)
     conservative: ConservativeSettings = field(default_factory=ConservativeSettings)
+    track_gate_frac: float = 0.015
+    """Standby tracking gate [fraction of full-load fuel]: the applied demand is tracked at
+    once while it stays this close to the lane's own offer (healthy lanes: < 0.5 %)."""
+    track_slow_s: float = 2.0
+    """Past the gate, the standby follows the applied demand with this time constant [s]."""
     mode_blend_s: float = 2.0
     """Time over which the schedules move to the other set's after a mode change [s]."""
     default_active: str = "A"
@@ -177,6 +182,10 @@ class LaneConfig:
             raise ValueError("need 0 <= wf_no_load_kgps < wf_full_load_kgps")
         if not (0.0 <= self.lbo_margin <= 1.0):
             raise ValueError(f"lbo_margin must be in [0, 1], got {self.lbo_margin!r}")
+        if not (0.0 < self.track_gate_frac <= 1.0):
+            raise ValueError(f"track_gate_frac must be in (0, 1], got {self.track_gate_frac!r}")
+        if not (0.0 < self.track_slow_s <= 600.0):
+            raise ValueError(f"track_slow_s must be in (0, 600] s, got {self.track_slow_s!r}")
         if self.mode_blend_s < 0.0 or not math.isfinite(self.mode_blend_s):
             raise ValueError(f"mode_blend_s must be >= 0, got {self.mode_blend_s!r}")
         if self.default_active not in LANES:

@@ -28,7 +28,11 @@ A lane whose command is not the one the plant applies (``Actuator.lane`` names a
 or none) tracks the applied demand ``Actuator.wf_demand``: its state ``u`` is reset to it
 every frame (the integrators back-calculated), and its command is that plus this frame's
 increment of its own law, i.e. what it would send if it were in charge. A switch then steps
-the applied fuel only by the difference between the two lanes' increments in one frame.
+the applied fuel only by the difference between the two lanes' increments in one frame. When
+the applied demand leaves the lane's own offer by more than ``track_gate_frac`` of full-load
+fuel in one frame (healthy lanes differ by a tenth of that), the lane in charge is doing what
+this lane's law would not, most likely on a faulty reading: it is then followed only slowly
+(``track_slow_s``), so a switch away from it undoes the move instead of inheriting it.
 """
 
 from __future__ import annotations
@@ -134,6 +138,8 @@ class Lane:
         self._wf_nl = cfg.wf_no_load_kgps
         self._wf_span_inv = 1.0 / (cfg.wf_full_load_kgps - cfg.wf_no_load_kgps)
         self._wf_min, self._wf_max = cfg.wf_min_kgps, cfg.wf_max_kgps
+        self._gate = cfg.track_gate_frac * cfg.wf_full_load_kgps
+        self._track_slow_inv = 1.0 / cfg.track_slow_s
         self._blend_rate = 1.0 / cfg.mode_blend_s if cfg.mode_blend_s > 0.0 else math.inf
         self._max_other_age = cfg.max_other_age_frames
         self._max_virtual_age = cfg.max_virtual_age_frames
@@ -170,6 +176,7 @@ class Lane:
         self._sources: dict[str, str] = {}
         self._fallbacks: dict[str, str] = {}
         self.rejected_readings = 0
+        self.gated_frames = 0  # standby frames that followed the applied demand only slowly
 
     # -- assignment ---------------------------------------------------------------------------
 
@@ -368,8 +375,17 @@ class Lane:
         first = u is None
         if not controlling and track is not None:
             # Back-calculation: the state of every loop is the applied demand, so this lane's
-            # command is what it would send in charge from here (bumpless take-over).
-            u = min(max(track, self._wf_min), self._wf_max)
+            # command is what it would send in charge from here (bumpless take-over). Unless
+            # the applied demand left this lane's own offer by more than the gate in one
+            # frame: then the lane in charge is doing something this lane's law does not
+            # (a faulty reading, most likely, which is what a switch is for), and it is only
+            # followed slowly, so a switch undoes the move instead of inheriting it.
+            tc = min(max(track, self._wf_min), self._wf_max)
+            if u is None or -self._gate <= tc - u <= self._gate:
+                u = tc
+            else:
+                u += (tc - u) * min(1.0, dt * self._track_slow_inv)
+                self.gated_frames += 1
         elif u is None:  # first frame: start from what the plant applies, else the fuel meter
             u = track
             if u is None and own_vals is not None:
