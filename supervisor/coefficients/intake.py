@@ -146,15 +146,20 @@ def _root(f: Fn, lo: NDArray[np.float64], hi: NDArray[np.float64],
           iters: int = 24) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Root of a function decreasing from ``lo`` to ``hi``, vectorised (Illinois regula falsi:
     bracketed like bisection, superlinear like the secant). Returns the root and whether the
-    bracket held; where it did not, the end nearer to a root (``lo`` if ``f(lo) <= 0``)."""
+    bracket held; where it did not, the end nearer to a root (``lo`` if ``f(lo) <= 0``).
+    Stops early once no root moves by more than 1e-12 of the widest bracket."""
     a, b = lo.astype(float).copy(), hi.astype(float).copy()
     fa, fb = f(a), f(b)
     ok = (fa > 0) & (fb < 0)
     side = np.zeros(a.shape, dtype=int)
     c = np.where(fa <= 0, a, b)
+    tol = 1e-12 * np.max(np.abs(hi - lo), initial=1.0)
     for _ in range(iters):
         den = np.where(ok, fb - fa, -1.0)
+        prev = c
         c = np.clip(b - fb * (b - a) / den, a, b)
+        if np.all(np.abs(c - prev) <= tol):
+            break  # every root moved by less than 1e-12 of the bracket: converged
         fc = f(c)
         fc = np.where(ok, fc, 0.0)
         low = fc > 0  # c replaces a
@@ -197,6 +202,8 @@ class IntakeAirPath:
 
     def _orifice_kg_s(self, area_m2: float, p_down: ArrayLike) -> NDArray[np.float64]:
         p = self.p
+        if area_m2 == 0.0:  # no hole: skip the flow function (the solvers' inner loop)
+            return np.zeros(np.shape(p_down))
         return (p.leak_cd * area_m2 * p.p_atm_pa / math.sqrt(R_AIR * p.t_amb_k)
                 * flow_function(np.asarray(p_down) / p.p_atm_pa, p.gamma))
 

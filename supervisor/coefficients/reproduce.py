@@ -155,10 +155,10 @@ def _measured(st: SteadyState) -> NDArray[np.float64]:
     return np.column_stack([st.tps_rad, st.rpm_krpm])
 
 
-def calibrate_intake(study: IntakeStudy, structure: Structure,
-                     rng: np.random.Generator) -> Calibration:
+def calibrate_intake(study: IntakeStudy, structure: Structure, rng: np.random.Generator,
+                     healthy: SteadyState | None = None) -> Calibration:
     """Five healthy calibrations over the cycle's points (eq. 10)."""
-    st = cycle_steady(study, IntakeFaults())
+    st = healthy if healthy is not None else cycle_steady(study, IntakeFaults())
     sd = study.maf_noise_g_s / np.sqrt(study.samples_per_point)
     u = _measured(st)
     runs = [(u, st.reading_g_s + rng.normal(0.0, sd, len(u)))
@@ -168,10 +168,13 @@ def calibrate_intake(study: IntakeStudy, structure: Structure,
 
 def run_intake_case(
     study: IntakeStudy, cal: Calibration, faults: IntakeFaults, rng: np.random.Generator,
-    directions: dict[str, NDArray[np.float64]],
+    directions: dict[str, NDArray[np.float64]], healthy: SteadyState | None = None,
 ) -> dict[str, Any]:
-    """Visit ``points_per_case`` steady points of a faulty air path; history and final."""
-    st = cycle_steady(study, faults)
+    """Visit ``points_per_case`` steady points of a faulty air path; history and final.
+
+    ``healthy``: the healthy engine's :func:`cycle_steady` (computed when not given)."""
+    no_fault = faults == IntakeFaults()
+    st = healthy if healthy is not None and no_fault else cycle_steady(study, faults)
     if not np.all(np.isfinite(st.rpm_krpm)):
         raise UserError(f"faults {faults}: the engine cannot hold every cycle point")
     mon = CoefficientMonitor([cal], monitor_config(), directions={"maf": directions})
@@ -191,7 +194,8 @@ def run_intake_case(
         hist["delta"].append(m["delta"])
         hist["delta_mean"].append(m["delta_mean"])
     m = res["models"]["maf"]
-    healthy = cycle_steady(study, IntakeFaults())
+    if healthy is None:
+        healthy = cycle_steady(study, IntakeFaults())
     # What an exact adaptation would give: the batch fit of the noise-free faulty map.
     u_all = _measured(st)
     batch = error_vector(cal.model.vector,
@@ -246,14 +250,15 @@ def intake_study(study: IntakeStudy | None = None,
     structure = pr.structure
     say(f"structure: {', '.join(structure.names)}")
     say(f"calibrating: {st.calibrations} runs of {st.calibration_points} steady points")
-    cal = calibrate_intake(st, structure, rng)
+    healthy = cycle_steady(st, IntakeFaults())
+    cal = calibrate_intake(st, structure, rng, healthy)
     dir_sets = {"paper_style": paper_style_directions(structure),
                 "eq11": structure_directions(structure)}
     cases: dict[str, Any] = {}
     for i, (name, faults) in enumerate({"healthy": IntakeFaults(), **st.faults}.items()):
         say(f"case {name}: {st.points_per_case} steady points")
         r = run_intake_case(st, cal, faults, np.random.default_rng([st.seed, i]),
-                            dir_sets["paper_style"])
+                            dir_sets["paper_style"], healthy)
         # The same adapted coefficients judged with the eq. 11 directions.
         e = r["final"]["E"]
         proj = projections(e, dir_sets["eq11"])
