@@ -264,7 +264,7 @@ def test_killing_a_lane_in_realtime(tmp_path: Path, victim: str) -> None:
     from supervisor.config import load_supervisor_config
 
     prefix, endpoint = f"test/k{free_port()}", f"tcp/127.0.0.1:{free_port()}"
-    proc, pids, out = _start_realtime(tmp_path, 8.0, prefix, endpoint)
+    proc, pids, out = _start_realtime(tmp_path, 5.0, prefix, endpoint)
     sc = load_scenario(tmp_path / "dist_realtime.toml")
     critical_s = load_supervisor_config(sc.supervisor, sc.path).critical_time_s
     lane = "lane_A" if victim == "active" else "lane_B"  # lane A is active at the start
