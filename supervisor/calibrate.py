@@ -7,7 +7,7 @@ The campaign runs the in-process rig (plant, lanes, virtual sensor; no superviso
 reconfigures the tuner) fault-free over several cases, each with its own recorded seeds:
 
 - ``manoeuvre``: seed 1's block load rejection (100 % -> 10 %) and acceptance (-> 100 %);
-- ``ramps``: part-load ramps and steps between 30 % and 90 %;
+- ``ramps``: ramps and steps between 30 % and 90 % load;
 - ``deteriorated``: the manoeuvre on an engine a few points down in every health parameter
   (inside the tuner's range).
 
@@ -56,18 +56,21 @@ MARGIN = 1.25
 """Thresholds sit this factor above the largest fault-free residual of the campaign."""
 HARD_BIAS_FRAC = 0.05
 """The smallest bias that must be a hard fault: 5 % of the signal's full-load value."""
-WARMUP_S = 3.0
-"""Frames before this time after the virtual estimate is ready are not used (tuner settling)."""
+WARMUP_S = 10.0
+"""Frames before this time after the virtual estimate is ready are not used: the tuner,
+started from a nominal engine, needs about 10 s at full load to settle on a 1 %-deteriorated
+engine (power-turbine efficiency is the slowest); a load transient before that turns the
+unsettled estimate into tens of sigma_a of model error."""
 BASE_SEED = 1000
 
 CASES: dict[str, dict[str, Any]] = {
     "manoeuvre": {"load": {"initial_frac": 1.0, "changes": [
-        {"t_s": 8.0, "frac": 0.1}, {"t_s": 28.0, "frac": 1.0}]}},
-    "ramps": {"load": {"initial_frac": 0.5, "changes": [
-        {"t_s": 6.0, "frac": 0.9, "ramp_s": 8.0}, {"t_s": 20.0, "frac": 0.3, "ramp_s": 10.0},
-        {"t_s": 34.0, "frac": 0.7}]}},
+        {"t_s": 14.0, "frac": 0.1}, {"t_s": 30.0, "frac": 1.0}]}},
+    "ramps": {"load": {"initial_frac": 1.0, "changes": [
+        {"t_s": 12.0, "frac": 0.5, "ramp_s": 4.0}, {"t_s": 20.0, "frac": 0.9, "ramp_s": 8.0},
+        {"t_s": 30.0, "frac": 0.3, "ramp_s": 6.0}, {"t_s": 38.0, "frac": 0.7}]}},
     "deteriorated": {"load": {"initial_frac": 1.0, "changes": [
-        {"t_s": 8.0, "frac": 0.1}, {"t_s": 28.0, "frac": 1.0}]},
+        {"t_s": 14.0, "frac": 0.1}, {"t_s": 30.0, "frac": 1.0}]},
         "health": {"comp_eff": 0.98, "comp_flow": 0.98, "ct_eff": 0.985, "ct_flow": 1.01,
                    "comb_eff": 0.995, "pt_eff": 0.985}},
 }

@@ -13,7 +13,7 @@ changed. Isolation follows DESIGN.md "Diagnosis":
   band) but both are over the analytical threshold, the fault is common to both channels
   (the two-channel drift of seed 1 Fig. 6–8) and both become candidates.
 - duplex (one channel left after the other was declared hard, virtual available): the
-  analytical residual alone.
+  analytical residual alone, low-passed with the soft filter for both classes.
 - no virtual estimate: cross-check only; a confirmed disagreement is detected but cannot be
   isolated (``unresolved``).
 
@@ -287,9 +287,13 @@ def _candidates(
             soft = [True, True]
             reason = ["common_mode", "common_mode"]
     else:
+        # Duplex: only the model judges, and its error peaks for a few frames in fast
+        # transients; both classes use the filtered residual (a real hard step is many
+        # tau_max high and gets through the filter within a few frames). No lane switch
+        # hangs on this: the other channel is already hard.
         for i in range(2):
             if live[i]:
-                hard[i] = r_hard[i] > tau_max
+                hard[i] = r_soft[i] > tau_max
                 soft[i] = r_soft[i] > tau_min
                 reason[i] = "duplex"
     return hard, soft, reason

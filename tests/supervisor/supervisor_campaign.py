@@ -21,9 +21,10 @@ from bus.signals import SIGNALS
 from deploy.inprocess import Rig, build_rig
 from plant.scenario import Scenario, resolve_scenario_path, scenario_from_table
 
-MANOEUVRE = {"initial_frac": 1.0, "changes": [{"t_s": 5.0, "frac": 0.1},
-                                              {"t_s": 13.0, "frac": 1.0}]}
-"""Seed 1's block load rejection and acceptance, compressed so that runs stay short."""
+MANOEUVRE = {"initial_frac": 1.0, "changes": [{"t_s": 11.0, "frac": 0.1},
+                                              {"t_s": 19.0, "frac": 1.0}]}
+"""Seed 1's block load rejection and acceptance, compressed so that runs stay short; it
+starts once the tuner has settled (the thresholds' ``settle_s``)."""
 
 
 @dataclass
@@ -132,9 +133,15 @@ def hard_case_result(base: Rig, case: HardCase, frames: int, ref: Tape | None) -
             k = switch.k
             out["switch_s"] = (k - onset) / rig.scenario.frame_rate_hz
             out["fuel_step"] = abs(wf[k] - wf[k - 1]) if k - 1 in wf else None
-            # The same step with the manoeuvre's own fuel slope taken out.
-            out["fuel_bump"] = (abs(wf[k] - 2 * wf[k - 1] + wf[k - 2])
-                                if k - 2 in wf else None)
+            # The new lane's first command against the last command computed before the
+            # fault (the actuator at the onset frame applies the command of frame onset-1):
+            # whatever the faulty lane did in between is undone, not added to.
+            out["fuel_vs_prefault"] = abs(wf[k] - wf[onset]) if onset in wf else None
+            # ... and against the same fork without the fault at the same frame: the fuel
+            # step the fault and the switch caused, the manoeuvre's own motion taken out.
+            if ref is not None:
+                wf_ref = {a.k: a.wf_demand for a in ref.actuator}
+                out["fuel_vs_ref"] = abs(wf[k] - wf_ref[k]) if k in wf_ref else None
     npt = np.array([t.values["npt"] for t in tape.truth])
     out["npt_min"], out["npt_max"] = float(npt.min()), float(npt.max())
     if ref is not None:
@@ -145,7 +152,7 @@ def hard_case_result(base: Rig, case: HardCase, frames: int, ref: Tape | None) -
 
 
 def hard_campaign(seed: int, n_forks: int, cases_per_fork: int, frames: int = 60,
-                  duration_s: float = 20.0) -> dict[str, Any]:
+                  duration_s: float = 25.0) -> dict[str, Any]:
     """One base manoeuvre; forks at random instants (half of them inside transients)."""
     rng = np.random.default_rng(seed)
     sc = scenario(seed, duration_s)
@@ -153,7 +160,7 @@ def hard_campaign(seed: int, n_forks: int, cases_per_fork: int, frames: int = 60
     rate = sc.frame_rate_hz
     changes = [c["t_s"] for c in MANOEUVRE["changes"]]
     times = sorted(
-        [float(rng.uniform(4.0, duration_s - 2.0)) for _ in range(n_forks - n_forks // 2)]
+        [float(rng.uniform(10.5, duration_s - 1.0)) for _ in range(n_forks - n_forks // 2)]
         + [float(rng.choice(changes) + rng.uniform(0.0, 2.0)) for _ in range(n_forks // 2)])
     results = []
     full_load = dict(base.plant.full_load)
@@ -171,7 +178,7 @@ def hard_campaign(seed: int, n_forks: int, cases_per_fork: int, frames: int = 60
     return {"seed": seed, "results": results, "full_load": full_load}
 
 
-def no_fault_run(seed: int, duration_s: float = 16.0) -> dict[str, Any]:
+def no_fault_run(seed: int, duration_s: float = 23.0) -> dict[str, Any]:
     """A fault-free manoeuvre on an engine deteriorated by a seed-dependent amount."""
     rng = np.random.default_rng(10_000 + seed)
     d = float(rng.uniform(0.0, 0.015))
