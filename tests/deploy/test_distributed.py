@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from test_launcher_process import _wait_gone
+from test_launcher_process import _reap, _wait_gone
 
 from bus.keys import Keys
 from bus.session import free_port
@@ -135,9 +135,7 @@ def test_garbage_on_every_key_does_not_change_a_lockstep_run(
             session.close()
         output, _ = run.communicate(timeout=120)
     finally:
-        if run.poll() is None:
-            run.kill()
-            run.wait()
+        _reap(run)
     assert run.returncode == 0, output
     assert sum(rogue.sent.values()) > 100
     assert _events(out) == _events(tmp / "lockstep")
@@ -240,9 +238,7 @@ def test_tools_against_a_running_rig_and_ctrl_c(tmp_path: Path) -> None:
         proc.send_signal(signal.SIGINT)
         output, _ = proc.communicate(timeout=60)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        _reap(proc)
     assert proc.returncode == 130, output
     assert _wait_gone([pid for name, pid in pids.items() if name != "launcher"]) == []
     assert (out / "summary.json").exists() and (out / "recording.mcap").exists()
@@ -273,9 +269,7 @@ def test_killing_a_lane_in_realtime(tmp_path: Path, victim: str) -> None:
         os.kill(pids[lane], signal.SIGKILL)
         output, _ = proc.communicate(timeout=120)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        _reap(proc)
     assert proc.returncode == 0, output
     assert f"node {lane} died (exit code -9" in output
     events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]

@@ -15,6 +15,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -47,6 +48,13 @@ def _gone(pid: int) -> bool:
             return fh.read().split(") ", 1)[1].startswith("Z")  # a zombie is dead
     except FileNotFoundError:
         return True
+
+
+def _reap(proc: subprocess.Popen[Any]) -> None:
+    """Kill ``proc`` if the test failed before it ended, and wait for it."""
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
 
 
 def _wait_gone(pids: list[int], timeout_s: float = 10.0) -> list[int]:
@@ -120,9 +128,7 @@ def test_sigint_to_the_launcher_leaves_no_process_behind(tmp_path: Path) -> None
         launcher.send_signal(signal.SIGINT)
         out, _ = launcher.communicate(timeout=30)
     finally:
-        if launcher.poll() is None:
-            launcher.kill()
-            launcher.wait()
+        _reap(launcher)
     assert launcher.returncode == 130, out.decode()
     children = [pid for name, pid in pids.items() if name != "launcher"]
     assert len(children) == 3
