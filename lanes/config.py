@@ -153,8 +153,9 @@ class LaneConfig:
     track_gate_frac: float = 0.015
     """Standby tracking gate [fraction of full-load fuel]: the applied demand is tracked at
     once while it stays this close to the lane's own offer (healthy lanes: < 0.5 %)."""
-    track_slow_s: float = 2.0
-    """Past the gate, the standby follows the applied demand with this time constant [s]."""
+    track_hold_s: float = 0.5
+    """Past the gate, the standby runs on its own offer for this long before it tracks the
+    applied demand again [s] (5 x the supervisor's 0.1 s confirmation-plus-switch budget)."""
     mode_blend_s: float = 2.0
     """Time over which the schedules move to the other set's after a mode change [s]."""
     default_active: str = "A"
@@ -184,8 +185,8 @@ class LaneConfig:
             raise ValueError(f"lbo_margin must be in [0, 1], got {self.lbo_margin!r}")
         if not (0.0 < self.track_gate_frac <= 1.0):
             raise ValueError(f"track_gate_frac must be in (0, 1], got {self.track_gate_frac!r}")
-        if not (0.0 < self.track_slow_s <= 600.0):
-            raise ValueError(f"track_slow_s must be in (0, 600] s, got {self.track_slow_s!r}")
+        if not (0.0 <= self.track_hold_s <= 60.0):
+            raise ValueError(f"track_hold_s must be in [0, 60] s, got {self.track_hold_s!r}")
         if self.mode_blend_s < 0.0 or not math.isfinite(self.mode_blend_s):
             raise ValueError(f"mode_blend_s must be >= 0, got {self.mode_blend_s!r}")
         if self.default_active not in LANES:

@@ -31,8 +31,10 @@ increment of its own law, i.e. what it would send if it were in charge. A switch
 the applied fuel only by the difference between the two lanes' increments in one frame. When
 the applied demand leaves the lane's own offer by more than ``track_gate_frac`` of full-load
 fuel in one frame (healthy lanes differ by a tenth of that), the lane in charge is doing what
-this lane's law would not, most likely on a faulty reading: it is then followed only slowly
-(``track_slow_s``), so a switch away from it undoes the move instead of inheriting it.
+this lane's law would not, most likely on a faulty reading: for ``track_hold_s`` (several
+times the supervisor's confirmation-plus-switch budget) the lane then runs on its own offer,
+so a switch away from the faulty lane undoes the move instead of inheriting it; if no switch
+came by then, the move was genuine and is tracked again.
 """
 
 from __future__ import annotations
@@ -139,7 +141,9 @@ class Lane:
         self._wf_span_inv = 1.0 / (cfg.wf_full_load_kgps - cfg.wf_no_load_kgps)
         self._wf_min, self._wf_max = cfg.wf_min_kgps, cfg.wf_max_kgps
         self._gate = cfg.track_gate_frac * cfg.wf_full_load_kgps
-        self._track_slow_inv = 1.0 / cfg.track_slow_s
+        self._track_hold = cfg.track_hold_s
+        self._gated_left = 0.0
+        self._gated_started = False
         self._blend_rate = 1.0 / cfg.mode_blend_s if cfg.mode_blend_s > 0.0 else math.inf
         self._max_other_age = cfg.max_other_age_frames
         self._max_virtual_age = cfg.max_virtual_age_frames
@@ -378,14 +382,23 @@ class Lane:
             # command is what it would send in charge from here (bumpless take-over). Unless
             # the applied demand left this lane's own offer by more than the gate in one
             # frame: then the lane in charge is doing something this lane's law does not
-            # (a faulty reading, most likely, which is what a switch is for), and it is only
-            # followed slowly, so a switch undoes the move instead of inheriting it.
+            # (a faulty reading, most likely, which is what a switch is for): for a while this
+            # lane runs on its own offer, so a switch undoes the move instead of inheriting it.
             tc = min(max(track, self._wf_min), self._wf_max)
             if u is None or -self._gate <= tc - u <= self._gate:
                 u = tc
+                self._gated_started = False
+            elif self._gated_left <= 0.0 and self._gated_started:
+                # The spell is over and the applied demand still differs: it was a genuine
+                # move (no switch came), track it again.
+                u = tc
+                self._gated_started = False
             else:
-                u += (tc - u) * min(1.0, dt * self._track_slow_inv)
-                self.gated_frames += 1
+                if not self._gated_started:
+                    self._gated_started = True
+                    self._gated_left = self._track_hold
+                self._gated_left -= dt
+                self.gated_frames += 1  # u stays this lane's own previous offer
         elif u is None:  # first frame: start from what the plant applies, else the fuel meter
             u = track
             if u is None and own_vals is not None:
@@ -398,6 +411,8 @@ class Lane:
             if u is None:
                 u = self._wf_min
             u = min(max(u, self._wf_min), self._wf_max)
+        if controlling:
+            self._gated_started = False
 
         p = self._p
         limiter = "speed"

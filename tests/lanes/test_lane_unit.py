@@ -373,17 +373,19 @@ def test_mode_switch_back_mid_blend_does_not_step() -> None:
 
 def test_standby_does_not_inherit_an_implausible_move_of_the_active_lane() -> None:
     # The active lane's demand jumps by 30 % of full-load fuel in one frame (a faulty reading
-    # on its channel) while this lane's own readings are steady: it follows only slowly, so a
-    # switch a few frames later lands near the pre-fault fuel.
+    # on its channel) while this lane's own readings are steady: it runs on its own offer for
+    # a while, so a switch a few frames later lands on the pre-fault fuel.
     lane = Lane("B")
     a = make_assignment(1, active="A")
     run(lane, 30, assignment=a, own_fn=lambda k: frame(k, 2), act_fn=lambda k: actuator(k))
     jump = WF0 + 0.3 * CFG.wf_full_load_kgps
     out = run(lane, 3, k0=30, assignment=a, own_fn=lambda k: frame(k, 2),
               act_fn=lambda k: actuator(k, wf=jump))
-    assert abs(out.command.wf_demand - WF0) < 0.005 * CFG.wf_full_load_kgps
+    assert abs(out.command.wf_demand - WF0) < 0.001 * CFG.wf_full_load_kgps
     assert lane.gated_frames == 3
-    # A steady new level is eventually followed (the gate is not a latch).
-    out = run(lane, 2000, k0=33, assignment=a, own_fn=lambda k: frame(k, 2),
+    # No switch came: after track_hold_s the new level is tracked (the gate is not a latch).
+    n_hold = round(CFG.track_hold_s * CFG.frame_rate_hz)
+    out = run(lane, n_hold, k0=33, assignment=a, own_fn=lambda k: frame(k, 2),
               act_fn=lambda k: actuator(k, wf=jump))
     assert out.command.wf_demand == pytest.approx(jump, abs=0.002 * CFG.wf_full_load_kgps)
+    assert lane.gated_frames < n_hold + 3
