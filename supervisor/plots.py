@@ -72,6 +72,8 @@ def _mark_faults(ax, events: list[Mapping[str, Any]], signal: str | None = None)
 
 
 def _residuals(plt, ts: Series, events, th):  # type: ignore[no-untyped-def]
+    from matplotlib.ticker import FixedLocator, FormatStrFormatter
+
     d = ts["supervisor/diagnosis"]
     t = d["t"]
     fig, axes = plt.subplots(len(SIGNALS), 1, figsize=(10, 2.0 * len(SIGNALS)), sharex=True)
@@ -89,7 +91,10 @@ def _residuals(plt, ts: Series, events, th):  # type: ignore[no-untyped-def]
         if "cc_threshold" in ts_:
             ax.axhline(ts_["cc_threshold"], color="0.3", ls="-.", lw=0.8, label="cc threshold")
         _mark_faults(ax, events, s)
-        ax.set_yscale("symlog", linthresh=10.0)
+        ax.set_yscale("symlog", linthresh=10.0)  # linear up to 10, so thresholds read well
+        ax.set_ylim(bottom=0.0)
+        ax.yaxis.set_major_locator(FixedLocator([0, 2, 4, 6, 8, 10, 100, 1000, 10000]))
+        ax.yaxis.set_major_formatter(FormatStrFormatter("%g"))
         ax.set_ylabel(s)
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper left", fontsize=7, ncol=6)
