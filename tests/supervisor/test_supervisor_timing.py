@@ -67,3 +67,25 @@ def test_lane_fault_chain_and_no_faults() -> None:
     (lf,) = tm["lane_faults"]
     assert lf["lane"] == "A" and lf["fault"] == "stopped" and lf["switched_to"] == "B"
     assert lf["applied_k"] == lf["decision_k"] + 1
+
+
+def test_run_outputs_carry_the_timing_chain_and_plots(tmp_path) -> None:
+    import json
+
+    from bus.config import read_toml
+    from deploy.run import run_inprocess
+    from plant.scenario import resolve_scenario_path, scenario_from_table
+
+    table = dict(read_toml(resolve_scenario_path("single_channel_hard")))
+    table.update(duration_s=12.0, load={"initial_frac": 1.0})
+    table["sensor_faults"] = [{"signal": "p3", "channel": 1, "kind": "bias", "start_s": 11.0,
+                               "value_pct": -10.0}]
+    sc = scenario_from_table(table, "timing-test")
+    run_inprocess(sc, tmp_path, with_virtual=True, with_supervisor=True)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    (f,) = summary["fault_timing"]["faults"]
+    assert (f["signal"], f["isolated_channel"], f["isolated_state"]) == ("p3", 1, "hard")
+    assert f["switched_to"] == "B" and f["fits_critical_time"] is True
+    assert f["onset_k"] == 1100 and f["applied_s"] <= 0.1
+    for name in ("residuals.png", "states.png", "decisions.png"):
+        assert (tmp_path / name).stat().st_size > 10_000
