@@ -98,7 +98,7 @@ class Supervisor:
         self.channels: dict[str, tuple[int, ...]] = dict.fromkeys(SIGNALS, (1, 2))
         self.virtual_ok = False
         self.virtual_seen = False
-        self.virtual_ready_k: int | None = None  # first frame with a usable estimate
+        self.virtual_ready_k: int | None = None  # frame the estimate last became usable
         self.settle_frames = round(thresholds.settle_s * config.frame_rate_hz)
         self.no_healthy_lane_reported = False
 
@@ -172,9 +172,10 @@ class Supervisor:
         cfg = self.config
         ok = (v is not None and self.k - v.k <= cfg.virtual_stale_frames
               and v.status in cfg.virtual_ready_status)
-        if ok and self.virtual_ready_k is None:
-            self.virtual_ready_k = self.k
         if ok and not self.virtual_ok:
+            # (Re)start the settle time: after a dropout the estimate may have been
+            # re-initialised from a nominal engine.
+            self.virtual_ready_k = self.k
             self.virtual_seen = True
             if self.k > cfg.lane.startup_grace_frames or self.epoch_history:
                 events.append(self._event("virtual_restored", t_wall,

@@ -213,3 +213,15 @@ def test_no_isolation_while_the_tuner_settles() -> None:
     assert [(e.detail["channel"], e.detail["state"]) for e in iso] == [(1, "hard")]
     # Confirmed with the usual persistence, counted from the first frame after settling.
     assert iso[0].k == 200 + SupervisorConfig().hard.persistence - 1
+
+
+def test_settle_time_restarts_after_a_virtual_dropout() -> None:
+    import dataclasses
+
+    th = dataclasses.replace(thresholds(), settle_s=1.0)
+    rig = SynthRig(seed=16, th=th, virtual_alive=lambda k: not 300 <= k < 320)
+    out = rig.run(600)
+    assert out[250].diagnosis.extra["settling"] is False
+    back = rig.events("virtual_restored")[0].k
+    assert out[back + 50].diagnosis.extra["settling"] is True
+    assert out[back + 100].diagnosis.extra["settling"] is False
