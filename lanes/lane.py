@@ -58,6 +58,9 @@ from lanes.schedule import Table
 CONTROL_SIGNALS = ("npt", "ngg", "p3", "texh")
 """Signals the control law uses; each is selected per the assignment with fallback."""
 
+LIMIT_LOOPS = ("ngg_max", "p3_max", "texh_max")
+"""Max-limiter loops, on CONTROL_SIGNALS[1:] in this order."""
+
 LIMITERS = ("speed", "ngg_max", "p3_max", "texh_max", "accel", "decel", "wf_min", "wf_max",
             "hold")
 """Values of ``LaneCommand.limiter``: the loop in charge ("hold" = no valid speed reading,
@@ -86,19 +89,17 @@ class LaneOutputs:
 class _Params:
     """One setting set turned into absolute units for the hot path."""
 
-    __slots__ = ("acc", "dec", "gov_ki", "gov_kp", "ngg_band", "ngg_inv", "ngg_ki", "ngg_kp",
-                 "p3_band", "p3_inv", "p3_ki", "p3_kp", "texh_band", "texh_inv", "texh_ki",
-                 "texh_kp")
+    __slots__ = ("acc", "dec", "gov_ki", "gov_kp", "limits")
 
     def __init__(self, cfg: LaneConfig, s: LaneSettings) -> None:
         w = cfg.wf_full_load_kgps
         self.gov_kp, self.gov_ki = s.gov_kp * w, s.gov_ki * w
-        self.ngg_kp, self.ngg_ki, self.ngg_band = s.ngg_kp * w, s.ngg_ki * w, s.ngg_band
-        self.p3_kp, self.p3_ki, self.p3_band = s.p3_kp * w, s.p3_ki * w, s.p3_band
-        self.texh_kp, self.texh_ki, self.texh_band = s.texh_kp * w, s.texh_ki * w, s.texh_band
-        self.ngg_inv = 1.0 / s.ngg_max_rpm
-        self.p3_inv = 1.0 / s.p3_max_pa
-        self.texh_inv = 1.0 / s.texh_max_k
+        # Max-limiter loops in LIMIT_LOOPS order: (1 / limit, band, kp, ki).
+        self.limits = (
+            (1.0 / s.ngg_max_rpm, s.ngg_band, s.ngg_kp * w, s.ngg_ki * w),
+            (1.0 / s.p3_max_pa, s.p3_band, s.p3_kp * w, s.p3_ki * w),
+            (1.0 / s.texh_max_k, s.texh_band, s.texh_kp * w, s.texh_ki * w),
+        )
         # Schedules in kg/s per Pa so that limit = table(ngc) * p3 directly.
         x, y, lbo = cfg.op_line_ngc_rpm, cfg.op_line_wf_p3, cfg.lbo_wf_p3
         k_lbo = 1.0 + cfg.lbo_margin
@@ -163,8 +164,8 @@ class Lane:
         self._blend_w = 1.0
         self._u: float | None = None
         self._e_gov = 0.0
-        self._e_ngg = self._e_p3 = self._e_texh = 0.0
-        self._on_ngg = self._on_p3 = self._on_texh = False
+        self._e_lim = [0.0] * len(LIMIT_LOOPS)  # previous error of each max-limiter loop
+        self._on_lim = [False] * len(LIMIT_LOOPS)  # loop competing in the previous frame
         self._own_limiter = "speed"
         self._good: list[float | None] = [None] * len(CONTROL_SIGNALS)
         self._good_src: list[str] = ["own"] * len(CONTROL_SIGNALS)
@@ -243,13 +244,10 @@ class Lane:
             self._blend_from, self._blend_w = old, 0.0
         # Re-express the limiter loops' previous errors against the new limits, so a lower
         # limit acts through the integral term only: no proportional kick.
-        _, g, p3, tx = self._filt
-        if g is not None:
-            self._e_ngg = 1.0 - g * new.ngg_inv
-        if p3 is not None:
-            self._e_p3 = 1.0 - p3 * new.p3_inv
-        if tx is not None:
-            self._e_texh = 1.0 - tx * new.texh_inv
+        for j, (inv, _, _, _) in enumerate(new.limits):
+            x = self._filt[j + 1]
+            if x is not None:
+                self._e_lim[j] = 1.0 - x * inv
 
     # -- one frame ----------------------------------------------------------------------------
 
@@ -344,8 +342,8 @@ class Lane:
                 stage[i] = m
                 filt[i] = f + (m - f) * c
             held[i] = False
-        npt_h, ngg_h, p3_h, texh_h = held
-        npt, ngg, p3, texh = filt
+        npt_h = held[0]
+        npt, p3 = filt[0], filt[2]
         ngg_raw, p3_raw = good[1], good[2]
         t0 = None
         for vals in (own_vals, other_vals):
@@ -438,51 +436,26 @@ class Lane:
         # just started competing contributes no proportional step. On a held reading a loop
         # near its limit only forbids more fuel.
         prev = self._own_limiter
-        if ngg is not None:
-            e = 1.0 - ngg * p.ngg_inv
-            if e <= p.ngg_band or prev == "ngg_max":
-                if ngg_h:
+        e_lim, on_lim = self._e_lim, self._on_lim
+        for j, (inv, band, kp, ki) in enumerate(p.limits):
+            x = filt[j + 1]
+            if x is None:
+                continue
+            name = LIMIT_LOOPS[j]
+            e = 1.0 - x * inv
+            if e <= band or prev == name:
+                if held[j + 1]:
                     c = u
                 else:
-                    c = u + p.ngg_ki * dt * e
-                    if self._on_ngg:
-                        c += p.ngg_kp * (e - self._e_ngg)
-                self._on_ngg = True
+                    c = u + ki * dt * e
+                    if on_lim[j]:
+                        c += kp * (e - e_lim[j])
+                on_lim[j] = True
                 if c < cmd:
-                    cmd, limiter = c, "ngg_max"
+                    cmd, limiter = c, name
             else:
-                self._on_ngg = False
-            self._e_ngg = e
-        if p3 is not None:
-            e = 1.0 - p3 * p.p3_inv
-            if e <= p.p3_band or prev == "p3_max":
-                if p3_h:
-                    c = u
-                else:
-                    c = u + p.p3_ki * dt * e
-                    if self._on_p3:
-                        c += p.p3_kp * (e - self._e_p3)
-                self._on_p3 = True
-                if c < cmd:
-                    cmd, limiter = c, "p3_max"
-            else:
-                self._on_p3 = False
-            self._e_p3 = e
-        if texh is not None:
-            e = 1.0 - texh * p.texh_inv
-            if e <= p.texh_band or prev == "texh_max":
-                if texh_h:
-                    c = u
-                else:
-                    c = u + p.texh_ki * dt * e
-                    if self._on_texh:
-                        c += p.texh_kp * (e - self._e_texh)
-                self._on_texh = True
-                if c < cmd:
-                    cmd, limiter = c, "texh_max"
-            else:
-                self._on_texh = False
-            self._e_texh = e
+                on_lim[j] = False
+            e_lim[j] = e
         # Acceleration / deceleration schedules on Wf/P3 versus corrected speed.
         if ngg_raw is not None and p3_raw is not None:
             ngc = ngg_raw * math.sqrt(T_STD_K / t0)
