@@ -245,6 +245,21 @@ def _check_ambient(t0_k: float | None, p0_pa: float | None, path: str, where: st
                           p0_pa)
 
 
+def _check_schedule(changes: Sequence[Any], path: str, where: str) -> None:
+    """Times of a change list are >= 0 and in order; ramps are >= 0."""
+    last = -1.0
+    for i, c in enumerate(changes):
+        at = f"{where}[{i}]"
+        if c.t_s < 0.0:
+            raise ConfigError(path, f"{at}.t_s", "a time >= 0 s", c.t_s)
+        if c.t_s < last:
+            raise ConfigError(path, f"{at}.t_s", f"a time >= the previous change ({last} s)",
+                              c.t_s)
+        if c.ramp_s < 0.0:
+            raise ConfigError(path, f"{at}.ramp_s", "a ramp time >= 0 s", c.ramp_s)
+        last = c.t_s
+
+
 def _check_load_frac(frac: float, path: str, where: str) -> None:
     if not 0.0 <= frac <= LOAD_FRAC_MAX:
         raise ConfigError(path, where, f"a load fraction in [0, {LOAD_FRAC_MAX}]", frac)
@@ -260,37 +275,20 @@ def _check_scenario(sc: Scenario, path: str) -> None:
     if sc.seed < 0:
         raise ConfigError(path, "seed", "an integer >= 0", sc.seed)
     _check_ambient(sc.ambient.t0_k, sc.ambient.p0_pa, path, "ambient")
-    last = -1.0
+    _check_schedule(sc.ambient.changes, path, "ambient.changes")
     for i, a in enumerate(sc.ambient.changes):
         where = f"ambient.changes[{i}]"
-        if a.t_s < 0.0:
-            raise ConfigError(path, f"{where}.t_s", "a time >= 0 s", a.t_s)
-        if a.t_s < last:
-            raise ConfigError(path, f"{where}.t_s", f"a time >= the previous change ({last} s)",
-                              a.t_s)
-        if a.ramp_s < 0.0:
-            raise ConfigError(path, f"{where}.ramp_s", "a ramp time >= 0 s", a.ramp_s)
         if a.t0_k is None and a.p0_pa is None:
             raise ConfigError(path, f"{where}.t0_k", "t0_k and/or p0_pa", "neither")
         _check_ambient(a.t0_k, a.p0_pa, path, where)
-        last = a.t_s
     for p in HEALTH_PARAMS:
         v = getattr(sc.health, p)
         if not 0.5 <= v <= 1.5:
             raise ConfigError(path, f"health.{p}", "a health multiplier in [0.5, 1.5]", v)
     _check_load_frac(sc.load.initial_frac, path, "load.initial_frac")
-    last = -1.0
+    _check_schedule(sc.load.changes, path, "load.changes")
     for i, c in enumerate(sc.load.changes):
-        where = f"load.changes[{i}]"
-        if c.t_s < 0.0:
-            raise ConfigError(path, f"{where}.t_s", "a time >= 0 s", c.t_s)
-        if c.t_s < last:
-            raise ConfigError(path, f"{where}.t_s", f"a time >= the previous change ({last} s)",
-                              c.t_s)
-        if c.ramp_s < 0.0:
-            raise ConfigError(path, f"{where}.ramp_s", "a ramp time >= 0 s", c.ramp_s)
-        _check_load_frac(c.frac, path, f"{where}.frac")
-        last = c.t_s
+        _check_load_frac(c.frac, path, f"load.changes[{i}].frac")
 
 
 # --------------------------------------------------------------------------------- the load
