@@ -28,6 +28,12 @@ def read_toml(path: str | Path) -> dict[str, Any]:
             return tomllib.load(fh)
     except FileNotFoundError:
         raise ConfigError(str(p), "<file>", "an existing TOML file", "not found") from None
+    except IsADirectoryError:
+        raise ConfigError(str(p), "<file>", "a TOML file", "a directory") from None
+    except OSError as exc:
+        raise ConfigError(str(p), "<file>", "a readable TOML file", exc.strerror) from None
+    except UnicodeDecodeError:
+        raise ConfigError(str(p), "<file>", "UTF-8 text", "undecodable bytes") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(str(p), "<file>", "valid TOML", str(exc)) from None
 
