@@ -9,7 +9,8 @@ import pytest
 
 from bus.errors import UserError
 from bus.signals import SIGNALS
-from supervisor.calibrate import MARGIN, TAU_MIN_FLOOR, configure, derive, main
+from deploy.calibrate import configure, main
+from supervisor.calibrate import MARGIN, TAU_MIN_FLOOR, derive
 from supervisor.config import SupervisorConfig, load_thresholds, thresholds_to_toml
 
 LEVEL = np.array([10_000.0, 6_000.0, 1.5e6, 700.0, 760.0, 1.1])

@@ -10,13 +10,13 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from bus.errors import UserError
+from plant.engine import Ambient, EngineModel, EngineParams, Health
 from supervisor.coefficients.paper import LEAK_AFTER, LEAK_BEFORE, MAF_BIAS, table2
 
 
@@ -41,13 +41,12 @@ def _print_table() -> None:
 
 
 def _engine_steady() -> Any:
-    """The engine's steady map, loaded when the engine cases run (the diagnostics themselves
-    never import the plant; this entry point is the one place that wires them to it)."""
-    eng = importlib.import_module("plant.engine")
-    model = eng.EngineModel(eng.EngineParams())
+    """The engine's steady map (the diagnostics in supervisor/ never import the plant; the
+    command wires them to it)."""
+    model = EngineModel(EngineParams())
 
     def steady(load_w: float, t0_k: float, health: Mapping[str, float]) -> Mapping[str, float]:
-        return model.trim(load_w, eng.Ambient(t0_k=t0_k), eng.Health(**health)).outputs
+        return model.trim(load_w, Ambient(t0_k=t0_k), Health(**health)).outputs
 
     return steady
 
