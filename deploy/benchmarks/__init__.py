@@ -82,3 +82,16 @@ def rig_scenario(folder: Path, name: str, *, duration_s: float, rate_hz: float, 
     path = folder / f"{name}.toml"
     path.write_text("\n".join(lines) + "\n" + extra, encoding="utf-8")
     return path
+
+
+def png_path(args: Any) -> Path | None:
+    """Where a benchmark's histogram goes: ``--png``, else ``--out`` with ``.png``, else none.
+    Checked before the run: a folder that is not there fails now, not after minutes."""
+    png = getattr(args, "png", None) or (
+        str(Path(args.out).with_suffix(".png")) if getattr(args, "out", None) else None)
+    if png is None:
+        return None
+    path = Path(png)
+    if not path.parent.is_dir():
+        raise UserError(f"--png {png}: folder {path.parent} does not exist")
+    return path

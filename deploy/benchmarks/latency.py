@@ -1,14 +1,23 @@
 """``duallane bench latency --rate HZ --duration S``: the rig's loop latency, five processes.
 
-A realtime run of the full rig (the nodes that are installed) on loopback; per frame, from
+A realtime run of the full rig (the nodes that are installed) on loopback. Per frame k, from
 the wall time at which the plant sampled sensors(k) to the arrival of the frame-k command of
 the lane the plant applied next (measured at the launcher's session, on the same host; the
-plant applies it at its next tick): p50, p99, p99.9, max. Also the plant's late frames
-(outputs published after their period), fallback frames (no fresh assigned command in time),
-and lost or out-of-order messages on the plant's per-frame keys. Then, in the same
+plant applies it at its next tick): p50, p99, p99.9, max. Two kinds of lateness, counted
+apart:
+
+- **loop deadline misses**: the applied lane's frame-k command was not in before the plant
+  sampled frame k+1 (deadline = one frame), or never came; and the plant's own view of it,
+  **fallback frames** (it had no fresh assigned command and used the other lane's, held or
+  shed);
+- **plant late frames**: the plant published its frame's outputs after the frame's period.
+
+Also lost or out-of-order messages on the plant's per-frame keys. Then, in the same
 invocation, a raw zenoh-python ping-pong between two processes with the sensor frame's
-payload size: the rig's path (plant -> lane -> launcher) is two hops, like one round trip,
-so ``ratio = rig p50 / ping-pong RTT p50`` is what the node logic and runner add.
+payload size, twice: back to back (the transport's floor) and paced at the frame rate (the
+floor with the wake-ups a paced loop pays). The rig's path (plant -> lane -> launcher) is two
+hops, like one round trip: ``ratio = rig / ping-pong`` is what the node logic, the codec and
+the runner add to zenoh. ``--out FILE`` writes JSON and a histogram PNG next to it.
 """
 
 from __future__ import annotations
@@ -16,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+from pathlib import Path
 from typing import Any
 
 from bus.errors import UserError
@@ -24,11 +34,15 @@ from deploy.benchmarks import (
     fmt_ms,
     full_rig,
     machine,
+    png_path,
     print_table,
     rig_scenario,
     workdir,
     write_json,
 )
+
+P99_TARGET_MS = 1.0  # the issue's targets at 100 Hz
+RATIO_TARGET = 3.0
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -36,50 +50,135 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="seconds of realtime run (default 30, --quick 2)")
     parser.add_argument("--pings", type=int, default=None,
-                        help="ping-pong round trips (default 2000, --quick 100)")
+                        help="round trips per ping-pong (default 2000, --quick 100)")
+    parser.add_argument("--png", default=None, help="histogram file (default: --out's .png)")
     parser.add_argument("--keep", default=None, metavar="DIR",
                         help="keep the run's outputs in DIR (default: a temporary folder)")
+
+
+def loop_deadlines(sample_wall: dict[int, float], cmd_arrival: dict[tuple[str, int], float],
+                   applied: dict[int, tuple[str, str]]) -> dict[str, Any]:
+    """Frames whose applied lane's command missed the one-frame deadline.
+
+    For frame k >= 1 the lane in charge is ``applied[k + 1]``'s (or the last lane applied
+    while the plant held); its frame-k command must arrive (``cmd_arrival``, wall seconds)
+    before the plant samples frame k+1 (``sample_wall[k + 1]``). Frames without a k+1 sample
+    (the last) are not judged. Returns the count, those never answered, and the worst
+    overrun past the deadline [ms].
+    """
+    missed = never = 0
+    worst = 0.0
+    lane = ""
+    judged = 0
+    for k1, (applied_lane, _) in sorted(applied.items()):
+        lane = applied_lane or lane
+        k = k1 - 1
+        if k < 1 or k1 not in sample_wall or not lane:
+            continue
+        judged += 1
+        arrival = cmd_arrival.get((lane, k))
+        if arrival is None:
+            missed += 1
+            never += 1
+        elif arrival > sample_wall[k1]:
+            missed += 1
+            worst = max(worst, (arrival - sample_wall[k1]) * 1e3)
+    return {"judged": judged, "missed": missed, "never_arrived": never,
+            "max_overrun_ms": worst}
 
 
 def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None
         ) -> dict[str, Any]:
     from deploy.benchmarks.pingpong import ping_pong
-    from deploy.launcher import DistributedOptions, percentiles_ms, run_distributed
-    from deploy.recording import read_recording
+    from deploy.launcher import DistributedOptions, StreamStats, percentiles_ms, run_distributed
+    from deploy.recording import decoded_stream, read_recording
 
     with workdir(keep) as folder:
         scenario = rig_scenario(folder, "bench_latency", duration_s=duration_s, rate_hz=rate_hz)
         out = folder / "run"
+        prefix = f"bench/latency{free_port()}"
         opts = DistributedOptions(
             scenario=scenario, mode="realtime", out=out, nodes=full_rig(),
-            endpoint=f"tcp/127.0.0.1:{free_port()}", prefix=f"bench/latency{free_port()}",
-            quiet=True, plots=False)
+            endpoint=f"tcp/127.0.0.1:{free_port()}", prefix=prefix, quiet=True, plots=False)
         rc = run_distributed(None, opts)
         if not (out / "summary.json").exists():
             raise UserError(f"the benchmark run wrote no summary (exit code {rc}); "
                             f"see {out / 'logs'}")
         dist = json.loads((out / "summary.json").read_text())["distributed"]
-        sizes = [len(r.payload) for r in read_recording(out / "recording.mcap")
-                 if r.key.endswith("/plant/sensors/1")]
+        stats = StreamStats()
+        sizes = []
+        for key, msg, rec in decoded_stream(read_recording(out / "recording.mcap"), prefix):
+            stats.add(key, msg, rec)
+            if key == "plant/sensors/1":
+                sizes.append(len(rec.payload))
+    latencies = stats.latencies_ms()
+    deadlines = loop_deadlines(stats.sample_wall, stats.cmd_arrival, stats.applied)
     payload = round(statistics.mean(sizes)) if sizes else 256
-    pp = ping_pong(pings, payload)
-    rtt = percentiles_ms(pp["rtt_ms"])
-    lat = dist["latency_ms"]
-    ratio = (lat["p50"] / rtt["p50"]) if lat.get("p50") and rtt["p50"] else None
+    floors = {}
+    for name, pace in (("back_to_back", None), ("paced", rate_hz)):
+        pp = ping_pong(pings, payload, rate_hz=pace)
+        floors[name] = {"round_trips": pp["count"], "lost": pp["lost"], "rate_hz": pace,
+                        "payload_bytes": pp["payload_bytes"],
+                        "rtt_ms": percentiles_ms(pp["rtt_ms"]), "samples_ms": pp["rtt_ms"]}
+    lat = percentiles_ms(latencies)
+    ratios = {}
+    for name, f in floors.items():
+        for q in ("p50", "p99"):
+            a, b = lat.get(q), f["rtt_ms"][q]
+            ratios[f"{q}_to_{name}"] = (a / b) if a and b else None
     return {
         "benchmark": "latency", "rate_hz": rate_hz, "duration_s": duration_s,
         "nodes": list(opts.nodes or ()), "exit_code": rc, "machine": machine(),
         "rig": {
-            "latency_ms": lat, "frames": dist["frames"], "late_frames": dist["late_frames"],
-            "max_lateness_ms": dist["max_lateness_ms"],
+            "latency_ms": lat, "frames": dist["frames"],
+            "loop_deadline": deadlines,
             "fallback_frames": dist["fallback_frames"],
+            "plant_late_frames": dist["late_frames"],
+            "plant_max_lateness_ms": dist["max_lateness_ms"],
             "lost_messages": dist["lost_messages"], "out_of_order": dist["out_of_order"],
             "skipped_frames": dist["skipped_frames"], "node_deaths": dist["node_deaths"],
+            "samples_ms": latencies,
         },
-        "ping_pong": {"round_trips": pp["count"], "lost": pp["lost"],
-                      "payload_bytes": pp["payload_bytes"], "rtt_ms": rtt},
-        "ratio_rig_p50_to_rtt_p50": ratio,
+        "ping_pong": floors,
+        "ratios": ratios,
+        "targets": targets(rate_hz, lat, deadlines, dist["late_frames"], ratios),
     }
+
+
+def targets(rate_hz: float, lat: dict[str, Any], deadlines: dict[str, Any],
+            plant_late: int | None, ratios: dict[str, float | None]) -> dict[str, bool | None]:
+    """The issue's targets (stated for 100 Hz; judged at any rate, for the record)."""
+    r = ratios.get("p50_to_paced")
+    return {"no_late_frame": deadlines["missed"] == 0 and not plant_late,
+            "p99_at_most_1_ms": None if lat["p99"] is None else lat["p99"] <= P99_TARGET_MS,
+            "ratio_at_most_3": None if r is None else r <= RATIO_TARGET}
+
+
+def plot(res: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    series = [("rig: sensor -> command", res["rig"]["samples_ms"]),
+              ("ping-pong, paced", res["ping_pong"]["paced"]["samples_ms"]),
+              ("ping-pong, back to back", res["ping_pong"]["back_to_back"]["samples_ms"])]
+    values = [v for _, s in series for v in s if v > 0]
+    if values:
+        bins = np.logspace(np.log10(min(values)), np.log10(max(values)) + 1e-9, 60)
+        for label, s in series:
+            if s:
+                ax.hist(s, bins=bins, histtype="step", label=f"{label} (n={len(s)})")
+    ax.axvline(1e3 / res["rate_hz"], color="k", ls="--", lw=1, label="one frame")
+    ax.axvline(P99_TARGET_MS, color="r", ls=":", lw=1, label="p99 target")
+    ax.set(xscale="log", yscale="log", xlabel="ms", ylabel="frames / round trips",
+           title=f"latency, realtime {res['rate_hz']:g} Hz, {res['duration_s']:g} s")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -89,30 +188,51 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(f"--rate: expected 1..1000 Hz, got {args.rate}")
     if not duration > 0 or pings < 10:
         raise UserError("--duration must be > 0 s and --pings at least 10")
+    png = png_path(args)
     res = run(args.rate, duration, pings, args.keep)
-    rig, pp = res["rig"], res["ping_pong"]
-    lat, rtt = rig["latency_ms"], pp["rtt_ms"]
+    rig, pp, ratios = res["rig"], res["ping_pong"], res["ratios"]
+    lat, dl = rig["latency_ms"], rig["loop_deadline"]
+
+    def ratio(name: str) -> str:
+        r = ratios[name]
+        return "-" if r is None else f"{r:.1f}"
+
+    def yes(x: bool | None) -> str:
+        return "-" if x is None else ("met" if x else "NOT met")
+
+    rows: list[tuple[str, Any]] = [
+        ("sensor -> command  p50", fmt_ms(lat["p50"])),
+        ("                   p99", fmt_ms(lat["p99"])),
+        ("                   p99.9", fmt_ms(lat["p99_9"])),
+        ("                   max", fmt_ms(lat["max"])),
+        ("frames / measured", f"{rig['frames']} / {lat['n']}"),
+        ("loop deadline misses (cmd k after sample k+1)",
+         f"{dl['missed']} of {dl['judged']} ({dl['never_arrived']} never came; worst "
+         f"overrun {dl['max_overrun_ms']:.2f} ms)"),
+        ("fallback frames (plant had no fresh command)", rig["fallback_frames"]),
+        ("plant late frames (outputs after the period)",
+         f"{rig['plant_late_frames']} (max lateness {rig['plant_max_lateness_ms']} ms)"),
+        ("lost / out of order", f"{sum(rig['lost_messages'].values())} / "
+                                f"{sum(rig['out_of_order'].values())}"),
+        ("frames skipped by nodes", rig["skipped_frames"]),
+    ]
+    for name, label in (("back_to_back", "back to back"), ("paced", f"paced {args.rate:g} Hz")):
+        f = pp[name]
+        rtt = f["rtt_ms"]
+        rows += [(f"ping-pong {label} ({f['payload_bytes']} B) RTT p50 / p99 / max",
+                  f"{fmt_ms(rtt['p50'])} / {fmt_ms(rtt['p99'])} / {fmt_ms(rtt['max'])} "
+                  f"({f['round_trips']} round trips, {f['lost']} lost)"),
+                 (f"ratio rig / {label}  p50, p99", f"{ratio('p50_to_' + name)}, "
+                                                   f"{ratio('p99_to_' + name)}")]
+    t = res["targets"]
+    rows += [("target: no late frame", yes(t["no_late_frame"])),
+             ("target: p99 <= 1 ms", yes(t["p99_at_most_1_ms"])),
+             ("target: ratio p50 / paced RTT p50 <= 3", yes(t["ratio_at_most_3"]))]
     print_table(
         f"bench latency: realtime, {args.rate:g} Hz, {duration:g} s, {len(res['nodes'])} "
-        f"processes ({', '.join(res['nodes'])}); machine {res['machine']}",
-        [
-            ("sensor -> command  p50", fmt_ms(lat["p50"])),
-            ("                   p99", fmt_ms(lat["p99"])),
-            ("                   p99.9", fmt_ms(lat["p99_9"])),
-            ("                   max", fmt_ms(lat["max"])),
-            ("frames / measured", f"{rig['frames']} / {lat['n']}"),
-            ("late frames (plant)", f"{rig['late_frames']} (max lateness "
-                                    f"{rig['max_lateness_ms']} ms)"),
-            ("fallback frames", rig["fallback_frames"]),
-            ("lost / out of order", f"{sum(rig['lost_messages'].values())} / "
-                                    f"{sum(rig['out_of_order'].values())}"),
-            ("frames skipped by nodes", rig["skipped_frames"]),
-            (f"zenoh ping-pong RTT ({pp['payload_bytes']} B)  p50", fmt_ms(rtt["p50"])),
-            ("                   p99", fmt_ms(rtt["p99"])),
-            ("                   max", fmt_ms(rtt["max"])),
-            ("ping-pong lost", pp["lost"]),
-            ("ratio rig p50 / RTT p50", "-" if res["ratio_rig_p50_to_rtt_p50"] is None
-             else f"{res['ratio_rig_p50_to_rtt_p50']:.1f}"),
-        ])
+        f"processes ({', '.join(res['nodes'])}); machine {res['machine']}", rows)
     write_json(res, args.out)
+    if png is not None:
+        plot(res, png)
+        print(f"histogram: {png}")
     return 0

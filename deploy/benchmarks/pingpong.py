@@ -44,8 +44,14 @@ def echo(endpoint: str, ping: str, pong: str) -> int:
     return 0
 
 
-def ping_pong(count: int, payload_bytes: int, timeout_s: float = 1.0) -> dict[str, Any]:
-    """``count`` round trips of a ``payload_bytes`` payload; RTTs in ms and lost pings."""
+def ping_pong(count: int, payload_bytes: int, timeout_s: float = 1.0,
+              rate_hz: float | None = None) -> dict[str, Any]:
+    """``count`` round trips of a ``payload_bytes`` payload; RTTs in ms and lost pings.
+
+    Back to back (``rate_hz`` None: the next ping as soon as the pong is in), or paced, one
+    ping per ``1 / rate_hz`` seconds like the rig's frames: both processes then sleep between
+    pings, and wake-up costs (scheduler, caches) are part of the round trip, as in the rig.
+    """
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     base = f"bench/pingpong{free_port()}"
     ping, pong = f"{base}/ping", f"{base}/pong"
@@ -75,7 +81,14 @@ def ping_pong(count: int, payload_bytes: int, timeout_s: float = 1.0) -> dict[st
                     break
                 if time.monotonic() > end or child.poll() is not None:
                     raise RuntimeError("the ping-pong echo process never answered")
+            period_ns = round(1e9 / rate_hz) if rate_hz else 0
+            next_ns = time.perf_counter_ns()
             for i in range(count + 20):
+                if period_ns:  # on the frame grid, not drifting with the round trips
+                    next_ns += period_ns
+                    wait_ns = next_ns - time.perf_counter_ns()
+                    if wait_ns > 0:
+                        time.sleep(wait_ns * 1e-9)
                 got.clear()
                 t0 = time.perf_counter_ns()
                 pub.put(struct.pack("<q", i) + pad)
@@ -96,7 +109,7 @@ def ping_pong(count: int, payload_bytes: int, timeout_s: float = 1.0) -> dict[st
             child.kill()
             child.wait()
     return {"count": len(rtts), "lost": lost, "payload_bytes": max(8, payload_bytes),
-            "rtt_ms": rtts}
+            "rate_hz": rate_hz, "rtt_ms": rtts}
 
 
 if __name__ == "__main__":

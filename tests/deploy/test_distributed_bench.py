@@ -1,4 +1,4 @@
-"""Each benchmark's quick mode runs the multi-process rig and reports (not the numbers)."""
+"""Each benchmark's quick mode runs and reports (not the numbers); the pure helpers."""
 
 from __future__ import annotations
 
@@ -16,34 +16,83 @@ def _bench(tmp_path: Path, name: str, *extra: str) -> dict:
     return json.loads(out.read_text())
 
 
-def test_latency_quick_reports_the_loop_and_the_ping_pong(
+def test_latency_quick_reports_the_loop_both_floors_and_a_histogram(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     res = _bench(tmp_path, "latency")
-    assert res["rig"]["frames"] == 201  # 2 s at 100 Hz, frame 0 included
-    lat = res["rig"]["latency_ms"]
-    assert lat["n"] > 0 and lat["p50"] <= lat["p99"] <= lat["p99_9"] <= lat["max"]
-    pp = res["ping_pong"]
-    assert pp["round_trips"] + pp["lost"] == 100 and pp["payload_bytes"] > 100
-    assert res["ratio_rig_p50_to_rtt_p50"] > 0
+    rig = res["rig"]
+    assert rig["frames"] == 201  # 2 s at 100 Hz, frame 0 included
+    lat = rig["latency_ms"]
+    assert lat["n"] == len(rig["samples_ms"]) > 0
+    assert lat["p50"] <= lat["p99"] <= lat["p99_9"] <= lat["max"]
+    dl = rig["loop_deadline"]
+    assert 0 <= dl["never_arrived"] <= dl["missed"] <= dl["judged"] <= 200
+    # a command that arrived later than one frame after its sample missed the deadline
+    assert dl["missed"] >= sum(1 for v in rig["samples_ms"] if v > 10.0 + 5.0)
+    for name in ("back_to_back", "paced"):
+        pp = res["ping_pong"][name]
+        assert pp["round_trips"] + pp["lost"] == 100 and pp["payload_bytes"] > 100
+    assert res["ping_pong"]["paced"]["rate_hz"] == 100.0
+    assert res["ratios"]["p50_to_paced"] > 0
+    assert (tmp_path / "latency.png").stat().st_size > 0
     text = capsys.readouterr().out
-    assert "sensor -> command  p50" in text and "zenoh ping-pong RTT" in text
+    assert "loop deadline misses" in text and "plant late frames" in text
+    assert "ping-pong paced 100 Hz" in text
 
 
-def test_switching_quick_reports_each_step_of_the_chain(
+def test_loop_deadline_counts_late_and_missing_commands() -> None:
+    from deploy.benchmarks.latency import loop_deadlines
+
+    sample = {k: k * 0.01 for k in range(6)}  # 100 Hz
+    applied = {k: ("A", "assigned") for k in range(6)}
+    applied[4] = ("", "hold")  # the plant held: lane A is still in charge
+    arrival = {("A", 1): 0.015,  # in time
+               ("A", 2): 0.032,  # 2 ms after sample 3
+               # frame 3's command never came
+               ("B", 3): 0.035,  # the other lane's does not count
+               ("A", 4): 0.049}
+    res = loop_deadlines(sample, arrival, applied)
+    assert res == {"judged": 4, "missed": 2, "never_arrived": 1,
+                   "max_overrun_ms": pytest.approx(2.0)}
+
+
+def test_switching_quick_times_a_random_sensor_fault_and_a_lane_kill(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from supervisor.config import load_thresholds
 
-    res = _bench(tmp_path, "switching", "--mode", "lockstep")
-    (trial,) = res["trials"]
-    # the fault comes 2 s after the supervisor's settling time, at 100 Hz
-    assert trial["exit_code"] == 0
-    assert trial["onset_frame"] == round((load_thresholds().settle_s + 2.0) * 100)
-    # lockstep is deterministic: the hard fault on lane A's channel moves control to lane B
-    assert trial["switched"] and trial["reason"].startswith("hard fault on channel 1")
-    assert trial["confirmation_ms"] <= trial["total_ms"]
-    assert trial["switching_ms"] <= trial["total_ms"]
-    assert res["summary"]["within_critical_time"] in (0, 1)
-    assert "onset -> lane B applied (sim)" in capsys.readouterr().out
+    res = _bench(tmp_path, "switching", "--seed", "3")
+    settle = load_thresholds().settle_s
+    (trial,) = res["sensor_trials"]
+    # a random hard bias after the settling time, 5-15 % of full load
+    assert settle + 1.0 <= trial["start_s"] <= settle + 3.0
+    assert 5.0 <= abs(trial["value_pct"]) <= 15.0
+    assert trial["onset_k"] == round(trial["start_s"] * 100)
+    # in process the chain is deterministic and ordered; a hard fault moves control to B
+    assert trial["isolated_state"] == "hard" and trial["switched"]
+    steps = [trial[f"{s}_ms"] for s in ("confirmed", "isolated", "decision", "applied")]
+    assert steps == sorted(steps) and trial["fuel_step"] is not None
+    (kill,) = res["kill_trials"]
+    assert kill["killed_lane"] in ("A", "B") and kill["kill_frame"] >= 200
+    if not kill.get("lane_faults_before"):
+        # the supervisor saw the killed lane stop, and the other lane took over
+        assert kill["switched"] and 0 < kill["detected_ms"] <= kill["applied_ms"]
+    assert (tmp_path / "switching.png").stat().st_size > 0
+    text = capsys.readouterr().out
+    assert "onset -> applied" in text and "kill -> applied" in text
+
+
+def test_switching_draws_differ_but_repeat_with_the_seed() -> None:
+    import numpy as np
+
+    from deploy.benchmarks.switching import draw_fault
+
+    def draws(seed: int) -> list[dict]:
+        rng = np.random.default_rng(seed)
+        return [draw_fault(rng, 10.0, 100.0) for _ in range(20)]
+
+    a = draws(1)
+    assert a == draws(1) and a != draws(2)
+    assert len({d["signal"] for d in a}) > 1 and {d["value_pct"] > 0 for d in a} == {True, False}
+    assert all(11.0 <= d["start_s"] <= 13.0 and 5.0 <= abs(d["value_pct"]) <= 15.0 for d in a)
 
 
 def test_throughput_quick_reports_both_modes_and_a_profile(
@@ -56,7 +105,9 @@ def test_throughput_quick_reports_both_modes_and_a_profile(
     assert "cProfile of the in-process rig" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("argv", [["latency", "--rate", "0"], ["switching", "--trials", "0"],
+@pytest.mark.parametrize("argv", [["latency", "--rate", "0"],
+                                  ["switching", "--trials", "0", "--kills", "0"],
+                                  ["switching", "--out", "/nonexistent/dir/x.json"],
                                   ["throughput", "--duration", "-1"]])
 def test_bad_arguments_exit_2(argv: list[str]) -> None:
     assert duallane(["bench", *argv]) == 2
