@@ -52,8 +52,33 @@ def inprocess(duration_s: float, profile_top: int) -> dict[str, Any]:
             "tottime_s": round(tottime, 4), "cumtime_s": round(cumtime, 4)}
            for (path, line, func), (_, calls, tottime, cumtime, _) in
            sorted(rows, key=lambda kv: kv[1][2], reverse=True)[:profile_top]]
+    by_part: dict[str, float] = {}
+    for (path, _, _), (_, _, tottime, _, _) in rows:
+        part = where(path)
+        by_part[part] = by_part.get(part, 0.0) + tottime
+    total = sum(by_part.values()) or 1.0
+    parts = [{"part": p, "tottime_s": round(t, 4), "share": round(t / total, 4)}
+             for p, t in sorted(by_part.items(), key=lambda kv: kv[1], reverse=True)]
     return {"frames": sc.frames, "wall_s": wall, "frames_per_s": sc.frames / wall,
-            "realtime_factor": sc.duration_s / wall, "profile_top": top}
+            "realtime_factor": sc.duration_s / wall, "profile_top": top,
+            "profile_by_part": parts}
+
+
+PARTS = ("bus", "plant", "lanes", "virtual_sensor", "supervisor", "deploy")
+
+
+def where(path: str) -> str:
+    """The part of the system a profiled function belongs to: a project package, numpy or
+    scipy, or the rest (the Python runtime and the standard library)."""
+    parts = Path(path).parts
+    for lib in ("numpy", "scipy"):
+        if lib in parts:
+            return lib
+    if "site-packages" not in parts:
+        for i in range(len(parts) - 1, -1, -1):  # the innermost project package wins
+            if parts[i] in PARTS:
+                return parts[i]
+    return "python / other"
 
 
 def lockstep(duration_s: float, keep: str | None) -> dict[str, Any]:
@@ -99,6 +124,9 @@ def main(args: argparse.Namespace) -> int:
          ("lockstep   frames/s", f"{ls['frames_per_s']:.0f}"),
          ("           real-time factor", f"x{ls['realtime_factor']:.2f}"),
          ("lockstep / inprocess", f"{ls['frames_per_s'] / ip['frames_per_s']:.2f}")])
+    print("\ncProfile of the in-process rig, own time by part:")
+    for row in ip["profile_by_part"]:
+        print(f"  {row['tottime_s']:8.3f} s  {100 * row['share']:5.1f} %  {row['part']}")
     print(f"\ncProfile of the in-process rig, top {args.top} by own time:")
     for row in ip["profile_top"]:
         print(f"  {row['tottime_s']:8.3f} s own  {row['cumtime_s']:8.3f} s cum  "

@@ -102,6 +102,9 @@ def test_throughput_quick_reports_both_modes_and_a_profile(
     for mode in ("inprocess", "lockstep"):
         assert res[mode]["frames_per_s"] > 0 and res[mode]["realtime_factor"] > 0
     assert len(res["inprocess"]["profile_top"]) == 5
+    parts = {p["part"]: p["share"] for p in res["inprocess"]["profile_by_part"]}
+    assert {"plant", "lanes", "supervisor", "virtual_sensor"} <= set(parts)
+    assert sum(parts.values()) == pytest.approx(1.0, abs=1e-3)
     assert "cProfile of the in-process rig" in capsys.readouterr().out
 
 
