@@ -33,9 +33,12 @@ class LaneSettings:
     same per second. Limiter loops compete only within ``*_band`` (per unit) of their limit.
     """
 
-    gov_kp: float = 50.0
-    """Speed governor proportional gain [pu fuel / pu Npt]."""
-    gov_ki: float = 30.0
+    gov_kp: float = 40.0
+    """Speed governor proportional gain [pu fuel / pu Npt]. With ``gov_ki`` and the Npt
+    filter, chosen for damping at full load, where the loop gain is highest: after a 2 %
+    load step a fuel swing decays to about 0.2 of itself per cycle (0.7 with 50 / 30 and a
+    0.1 s filter, which rang for 15 s on probe noise)."""
+    gov_ki: float = 20.0
     """Speed governor integral gain [pu fuel / (pu Npt s)]."""
     ngg_max_rpm: float = 11_650.0
     """Gas-generator speed limit [rpm]."""
@@ -113,7 +116,7 @@ class LaneConfig:
     """Rated power-turbine speed: the per-unit base of the governor [rpm]."""
     ngg_design_rpm: float = 11_200.0
     """Design gas-generator speed: the per-unit base of the Ngg loop [rpm]."""
-    npt_filter_s: float = 0.1
+    npt_filter_s: float = 0.05
     """Filter on the selected Npt reading [s] (probe noise against governor lag); every
     filter is two cascaded first-order stages of half this time constant."""
     ngg_filter_s: float = 0.05
