@@ -17,7 +17,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from bus.config import load_dataclass
 from bus.keys import Keys
 from bus.messages import (
     Actuator,
@@ -34,6 +33,7 @@ from bus.messages import (
     VirtualEstimate,
 )
 from bus.signals import LANE_CHANNEL, LANES, SIGNALS
+from deploy.nodes import make_node
 from plant.node import Plant, PlantInputs
 from plant.scenario import Scenario
 
@@ -190,7 +190,7 @@ def build_rig(
     """The rig for ``scenario``: plant, lanes A and B, and optionally the virtual sensor and
     the supervisor (their slots are built by :func:`_virtual_slot` / :func:`_supervisor_slot`).
     """
-    plant = Plant(scenario, clock=clock)
+    plant = make_node("plant", scenario, clock=clock).node
     lanes = {name: _lane_slot(name, scenario) for name in LANES}
     virtual = _virtual_slot(scenario) if with_virtual else None
     supervisor = _supervisor_slot(scenario) if with_supervisor else None
@@ -199,18 +199,15 @@ def build_rig(
 
 
 def _lane_slot(name: str, scenario: Scenario) -> LaneSlot:
-    from lanes.config import LaneConfig
-    from lanes.lane import Lane, LaneInputs
-
-    config = load_dataclass(LaneConfig, scenario.lanes, scenario.path or scenario.name,
-                            prefix="lanes")
-    lane = Lane(name, config)
+    """Lane ``name`` on sensors(k), actuator(k), assignment and estimate of frame <= k-1."""
+    b = make_node(f"lane_{name}", scenario)
+    lane, make_inputs = b.node, b.make_inputs
     own_i = LANE_CHANNEL[name] - 1
 
     def step(fr: RigFrame) -> tuple[LaneCommand, LaneStatus]:
-        out = lane.step(LaneInputs(own=fr.sensors[own_i], other=fr.sensors[1 - own_i],
-                                   virtual=fr.virtual_prev, assignment=fr.assignment,
-                                   actuator=fr.actuator))
+        out = lane.step(make_inputs(own=fr.sensors[own_i], other=fr.sensors[1 - own_i],
+                                    virtual=fr.virtual_prev, assignment=fr.assignment,
+                                    actuator=fr.actuator))
         return out.command, out.status
 
     return step
@@ -218,31 +215,26 @@ def _lane_slot(name: str, scenario: Scenario) -> LaneSlot:
 
 def _virtual_slot(scenario: Scenario) -> VirtualSlot:
     """The virtual sensor on sensors(k), actuator(k) and the assignment of frame <= k-1."""
-    from virtual_sensor.config import load_virtual_config
-    from virtual_sensor.node import VirtualInputs, VirtualSensor
-
-    table = {"frame_rate_hz": scenario.frame_rate_hz, **scenario.virtual_sensor}
-    vs = VirtualSensor(load_virtual_config(table, scenario.path or scenario.name))
+    b = make_node("virtual_sensor", scenario)
+    vs, make_inputs = b.node, b.make_inputs
 
     def step(fr: RigFrame) -> VirtualEstimate | None:
-        return vs.step(VirtualInputs(sensors=fr.sensors, actuator=fr.actuator,
-                                     assignment=fr.assignment))
+        return vs.step(make_inputs(sensors=fr.sensors, actuator=fr.actuator,
+                                   assignment=fr.assignment))
 
     return step
 
 
 def _supervisor_slot(scenario: Scenario) -> SupervisorSlot:
     """The supervisor on sensors(k), estimate(k), lane commands and status of frame k."""
-    from supervisor.node import SupervisorInputs, make_supervisor
-
-    sup = make_supervisor(dict(scenario.supervisor), scenario.path or scenario.name,
-                          frame_rate_hz=scenario.frame_rate_hz)
+    b = make_node("supervisor", scenario)
+    sup, make_inputs = b.node, b.make_inputs
 
     def step(fr: RigFrame) -> tuple[Diagnosis | None, Assignment | None, list[Event]]:
-        out = sup.step(SupervisorInputs(sensors=fr.sensors, virtual=fr.virtual,
-                                        lane_commands=dict(fr.commands),
-                                        lane_status=dict(fr.statuses), actuator=fr.actuator,
-                                        requests=list(fr.requests)))
+        out = sup.step(make_inputs(sensors=fr.sensors, virtual=fr.virtual,
+                                   lane_commands=dict(fr.commands),
+                                   lane_status=dict(fr.statuses), actuator=fr.actuator,
+                                   requests=list(fr.requests)))
         return out.diagnosis, out.assignment, list(out.events)
 
     return step

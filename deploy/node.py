@@ -27,7 +27,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -37,6 +37,7 @@ from bus.keys import DEFAULT_PREFIX, Keys
 from bus.runner import MODES, NodeBinding, RunnerConfig, run_node
 from bus.session import DEFAULT_ENDPOINT, open_session
 from bus.signals import NODES
+from deploy.nodes import make_node
 
 NODE_PACKAGES: dict[str, str] = {
     "plant": "plant.node",
@@ -61,64 +62,12 @@ def installed_nodes() -> list[str]:
     return out
 
 
-def _bind_plant(scenario: Any) -> NodeBinding:
-    from plant.node import Plant, PlantInputs
-
-    return NodeBinding(Plant(scenario, clock=time.time), PlantInputs)
-
-
-def _bind_lane(lane: str) -> Callable[[Any], NodeBinding]:
-    def bind(scenario: Any) -> NodeBinding:
-        from bus.config import load_dataclass
-        from lanes.config import LaneConfig
-        from lanes.lane import Lane, LaneInputs
-
-        # As the in-process rig builds it (deploy.inprocess._lane_slot).
-        config = load_dataclass(
-            LaneConfig, scenario.lanes, scenario.path or scenario.name, prefix="lanes"
-        )
-        return NodeBinding(Lane(lane, config), LaneInputs)
-
-    return bind
-
-
-def _bind_virtual(scenario: Any) -> NodeBinding:
-    from virtual_sensor.config import load_virtual_config
-    from virtual_sensor.node import VirtualInputs, VirtualSensor
-
-    # As the in-process rig builds it (deploy.inprocess._virtual_slot).
-    table = {"frame_rate_hz": scenario.frame_rate_hz, **scenario.virtual_sensor}
-    config = load_virtual_config(table, scenario.path or scenario.name)
-    return NodeBinding(VirtualSensor(config), VirtualInputs)
-
-
-def _bind_supervisor(scenario: Any) -> NodeBinding:
-    from supervisor.node import SupervisorInputs, make_supervisor
-
-    # As the in-process rig builds it (deploy.inprocess._supervisor_slot).
-    sup = make_supervisor(
-        dict(scenario.supervisor),
-        scenario.path or scenario.name,
-        frame_rate_hz=scenario.frame_rate_hz,
-    )
-    return NodeBinding(sup, SupervisorInputs)
-
-
-BINDERS: dict[str, Callable[[Any], NodeBinding]] = {
-    "plant": _bind_plant,
-    "lane_A": _bind_lane("A"),
-    "lane_B": _bind_lane("B"),
-    "virtual_sensor": _bind_virtual,
-    "supervisor": _bind_supervisor,
-}
-
-
 def build_binding(name: str, scenario: Any) -> NodeBinding:
     """The node object for ``name`` built from a loaded scenario, with its inputs class."""
-    if name not in BINDERS:
+    if name not in NODES:
         raise UserError(f"unknown node {name!r}; expected one of {', '.join(NODES)}")
     try:
-        return BINDERS[name](scenario)
+        return make_node(name, scenario, clock=time.time)
     except ModuleNotFoundError as exc:
         raise UserError(f"node {name}: its package is not installed ({exc.name})") from None
 
