@@ -87,8 +87,12 @@ class RunnerConfig:
     max_requests: int = 64
     """Pending inject requests kept between two steps; more are counted ``overflow``."""
     check_outputs: bool = True
-    """Decode every publication as a receiver would and count what it would reject
-    (``NodeReport.output_rejects``): a node/contract mismatch shows at its source."""
+    """Decode publications as a receiver would and count what it would reject
+    (``NodeReport.output_rejects``): a node/contract mismatch shows at its source. Every
+    frame in lockstep; in realtime (where it would cost CPU the other nodes need) the first
+    ``check_frames`` frames stepped, then one in ``check_frames``."""
+    check_frames: int = 100
+    """Realtime output checks: all of the first ``check_frames`` frames, then every one in it."""
 
     def __post_init__(self) -> None:
         for name in ("lockstep_timeout_s", "startup_timeout_s", "linger_s"):
@@ -97,6 +101,8 @@ class RunnerConfig:
                 raise ValueError(f"{name} must be finite and >= 0, got {v}")
         if not 0.0 <= self.gather_frac <= 1.0:
             raise ValueError(f"gather_frac must be in [0, 1], got {self.gather_frac}")
+        if self.check_frames < 1:
+            raise ValueError(f"check_frames must be >= 1, got {self.check_frames}")
         if self.queue_size < 1 or self.history_frames < 2 or self.max_requests < 1:
             raise ValueError("queue_size, history_frames and max_requests must be positive")
 
@@ -124,6 +130,9 @@ class NodeReport:
     late_frames: int = 0  # plant, realtime: outputs published after the frame's period
     max_lateness_ms: float = 0.0  # plant, realtime: worst publish time after the deadline
     step_us: dict[str, float] = field(default_factory=dict)  # step + encode: mean/p50/p99/max
+    publish_us: dict[str, float] = field(default_factory=dict)  # one frame's puts: mean/p50/...
+    decode_us: dict[str, float] = field(default_factory=dict)  # one received message: mean/p50/...
+    cpu_s: float = 0.0  # CPU time of the whole process (all threads) during the run [s]
     rejects: dict[str, Any] = field(default_factory=dict)  # received: total/by_reason/by_key
     output_rejects: dict[str, Any] = field(default_factory=dict)  # own messages (a bug)
     step_errors: int = 0  # steps that raised (the frame is not published)
@@ -222,6 +231,8 @@ class _Runner:
         self.plant_gone = False
         self.report = NodeReport(node=name, mode=mode, frames_total=frames)
         self.step_times = StepTimes()
+        self.put_times = StepTimes()
+        self.decode_times = StepTimes()
         self._entities: list[Any] = []
         self._pubs: dict[str, Any] = {}
         self._token: Any = None
@@ -279,8 +290,10 @@ class _Runner:
                 congestion_control=zenoh.CongestionControl.BLOCK
                 if block
                 else zenoh.CongestionControl.DROP,
+                # Not ``express``: an express put writes to every peer link from the calling
+                # thread (about 1 ms for a frame's four puts to five peers on a busy 2-core
+                # machine, against 0.1 ms batched) and the round trip is no faster.
                 priority=CONTROL_KEYS_PRIORITY if key in control else zenoh.Priority.DATA,
-                express=key in control,
             )
         self._token = self.session.liveliness().declare_token(self.keys.alive(self.name))
 
@@ -298,8 +311,10 @@ class _Runner:
         spec = self.specs.get(key)
         if spec is None:
             return
+        t_start = time.perf_counter()
         try:
             msg = decode(payload, spec.msg_type, spec.origin)
+            self.decode_times.add(time.perf_counter() - t_start)
             if key in self.wiring.request_keys:
                 if len(self.requests) >= self.config.max_requests:
                     raise Rejected("overflow", "too many pending requests")
@@ -380,14 +395,23 @@ class _Runner:
             return
         finally:
             self.step_times.add(time.perf_counter() - t_start)
+        t_put = time.perf_counter()
         for key, payload in pubs:
             self._pubs[key].put(payload)
-        if self.config.check_outputs:
+        self.put_times.add(time.perf_counter() - t_put)
+        if self._checks_outputs():
             self._check_outputs(pubs)
         r = self.report
         r.frames_stepped += 1
         r.first_frame = k if r.first_frame is None else r.first_frame
         r.last_frame = k
+
+    def _checks_outputs(self) -> bool:
+        cfg = self.config
+        if not cfg.check_outputs:
+            return False
+        n = self.report.frames_stepped  # before this frame is counted
+        return self.lockstep or n < cfg.check_frames or n % cfg.check_frames == 0
 
     def _check_outputs(self, pubs: list[tuple[str, bytes]]) -> None:
         for key, payload in pubs:
@@ -430,9 +454,18 @@ class _Runner:
             self._wait_inputs(self.frames, cfg.lockstep_timeout_s, count=False)
         self.report.stopped_by = "end"
 
+    def _needs(self, k: int) -> list[tuple[str, int]]:
+        needs = self.wiring.needs(k, self.present())
+        if self.lockstep:
+            return needs
+        # Realtime never waits for an earlier frame's input (the newest one is used): only
+        # for what frame k itself produces upstream (the rest of the plant's burst, and for
+        # the supervisor the estimate and lane outputs computed from it).
+        return [(key, f) for key, f in needs if f >= k]
+
     def _wait_inputs(self, k: int, timeout_s: float, count: bool) -> None:
         def complete() -> bool:
-            return not missing(self.store, self.wiring.needs(k, self.present()))
+            return not missing(self.store, self._needs(k))
 
         if self.wait_until(complete, self.clock() + timeout_s):
             return
@@ -440,7 +473,7 @@ class _Runner:
             self.report.timeouts += 1
         # A node that let a wait time out (hung, or far behind) is not waited for again
         # until something from it arrives: a hung lane costs one timeout, not one per frame.
-        gone = set(missing(self.store, self.wiring.needs(k, self.present())))
+        gone = set(missing(self.store, self._needs(k)))
         for need in self.wiring.need_list:
             if (need.key, k + need.offset) in gone:
                 self.late.add(need.node)
@@ -539,7 +572,7 @@ def run_node(
         clock,
         default_assignment,
     )
-    t0 = time.monotonic()
+    t0, cpu0 = time.monotonic(), time.process_time()
     runner.open()
     try:
         if name == DRIVER:
@@ -550,9 +583,12 @@ def run_node(
     finally:
         rep = runner.report
         rep.step_us = runner.step_times.summary_us()
+        rep.publish_us = runner.put_times.summary_us()
+        rep.decode_us = runner.decode_times.summary_us()
         rep.rejects = runner.rejects.as_dict()
         rep.output_rejects = runner.out_rejects.as_dict()
         rep.wall_s = round(time.monotonic() - t0, 3)
+        rep.cpu_s = round(time.process_time() - cpu0, 3)
         runner.publish_report()
         time.sleep(min(runner.config.linger_s, 0.05))
         runner.close()

@@ -45,7 +45,8 @@ def test_unreadable_scenario_and_unwritable_report(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     assert main(["node", "plant", "--scenario", str(tmp_path)]) == 2
-    assert "cannot read" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "directory" in err and len(err.strip().splitlines()) == 1, err
     blocker = tmp_path / "file"
     blocker.write_text("")
     argv = ["node", "plant", "--scenario", "no_fault", "--report", str(blocker / "r.json")]

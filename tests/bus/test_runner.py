@@ -21,7 +21,7 @@ from bus_rogue import MARK, Rogue
 
 from bus.keys import Keys
 from bus.messages import Envelope, Event
-from bus.runner import RunnerConfig, scenario_timing
+from bus.runner import RunnerConfig, _Runner, scenario_timing
 from bus.session import free_port
 from bus.signals import NODES
 
@@ -98,6 +98,54 @@ def test_realtime_paces_frames_on_the_clock() -> None:
         assert rep.step_errors == 0 and rep.last_frame == frames - 1, name
         assert rep.frames_stepped + rep.skipped >= frames - 1, name
     assert plant.max_lateness_ms >= 0.0 and plant.late_frames <= frames
+    # Where the time goes: process CPU, the frame's puts, and (followers) decoding.
+    for name, rep in result.reports.items():
+        assert rep.cpu_s > 0.0 and set(rep.publish_us) == {"mean", "p50", "p99", "max"}, name
+        assert rep.publish_us["max"] >= rep.publish_us["p50"] > 0.0, name
+        if name != "plant":
+            assert rep.decode_us["p50"] > 0.0, name
+
+
+def _runner(name: str, mode: str, config: RunnerConfig | None = None) -> _Runner:
+    """A runner that is never opened (no session): its frame bookkeeping only."""
+    import threading
+
+    from bus.runner import NodeBinding
+
+    runner = _Runner(name, mode, None, Keys("test/needs"), threading.Event(),  # type: ignore[arg-type]
+                     NodeBinding(object(), dict), NODES, 100, 100.0, config or RunnerConfig(),
+                     (), time.monotonic)
+    runner.alive = set(NODES)
+    return runner
+
+
+@pytest.mark.parametrize("name", ["lane_A", "lane_B", "virtual_sensor", "supervisor"])
+def test_realtime_never_waits_for_an_earlier_frame(name: str) -> None:
+    """Realtime steps on the trigger with the newest of the rest: of what lockstep waits
+    for, only frame k's own upstream outputs remain (the assignment and estimate of k-1,
+    which a late supervisor or estimator would hold up, are not waited for)."""
+    k = 7
+    lock, rt = _runner(name, "lockstep")._needs(k), _runner(name, "realtime")._needs(k)
+    assert set(rt) == {(key, f) for key, f in lock if f == k}
+    assert all(f == k for _, f in rt)
+    keys = Keys("test/needs")
+    if name.startswith("lane"):
+        assert (keys.assignment, k - 1) in lock and (keys.virtual, k - 1) in lock
+        assert not any(key in (keys.assignment, keys.virtual) for key, _ in rt)
+
+
+def test_realtime_checks_outputs_on_a_sample_of_frames() -> None:
+    cfg = RunnerConfig(check_frames=10)
+    rt, lock = _runner("lane_A", "realtime", cfg), _runner("lane_A", "lockstep", cfg)
+    checked = []
+    for n in range(100):
+        rt.report.frames_stepped = lock.report.frames_stepped = n
+        assert lock._checks_outputs()
+        if rt._checks_outputs():
+            checked.append(n)
+    assert checked == [*range(10), 10, 20, 30, 40, 50, 60, 70, 80, 90]
+    off = _runner("lane_A", "lockstep", RunnerConfig(check_outputs=False))
+    assert not off._checks_outputs()
 
 
 def test_garbage_from_a_rogue_changes_nothing_but_the_counters() -> None:
@@ -154,6 +202,8 @@ def test_scenario_timing_reads_frames_and_rate(tmp_path: Path) -> None:
 def test_runner_config_validates() -> None:
     with pytest.raises(ValueError):
         RunnerConfig(gather_frac=2.0)
+    with pytest.raises(ValueError, match="check_frames"):
+        RunnerConfig(check_frames=0)
     with pytest.raises(ValueError):
         RunnerConfig(lockstep_timeout_s=float("nan"))
 
