@@ -359,11 +359,15 @@ def plot(res: dict[str, Any], path: Path) -> None:
             ax.axvline(crit * 1e3, color="k", ls="--", lw=1, label="critical time")
         ax.set(title=title, xlabel="ms (frames / rate)", ylabel="fraction of trials")
         ax.legend(fontsize=7)
-    steps_pct = [t["fuel_step"]["pct"] for t in res["sensor_trials"] + res["kill_trials"]
-                 if t.get("fuel_step")]
-    axes[2].hist(steps_pct, bins=max(5, len(steps_pct) // 2))
-    axes[2].set(title="fuel step at the switch", xlabel="% of the demand before",
+    switches = [t["fuel_step"] for t in res["sensor_trials"] + res["kill_trials"]
+                if t.get("fuel_step")]
+    for name, label in (("pct", "step at the switch"), ("vs_onset_pct", "new lane vs before")):
+        v = [f[name] for f in switches if name in f]
+        if v:
+            axes[2].hist(v, bins=max(5, len(v) // 2), histtype="step", label=label)
+    axes[2].set(title="fuel demand at the switch", xlabel="% of the demand before",
                 ylabel="switches")
+    axes[2].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
