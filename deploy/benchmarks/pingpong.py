@@ -4,7 +4,7 @@ The echo side runs as ``python -m deploy.benchmarks.pingpong ENDPOINT PING PONG`
 connects to ``ENDPOINT`` and republishes every sample from ``PING`` on ``PONG``. The pinger
 (:func:`ping_pong`) listens on the endpoint, spawns the echo process first (no fork with a
 session open), and times round trips with the publisher settings of the rig's control keys
-(express, high priority, blocking congestion control).
+(high priority, blocking congestion control, not express).
 """
 
 from __future__ import annotations
@@ -23,9 +23,13 @@ from bus.session import free_port, open_session
 
 
 def _publisher(session: zenoh.Session, key: str) -> Any:
+    # the settings of the rig's control keys (bus/runner.py): blocking, high priority, not
+    # express (batched), so the floor is the transport as the rig uses it
+    from bus.runner import CONTROL_KEYS_PRIORITY
+
     return session.declare_publisher(
         key, congestion_control=zenoh.CongestionControl.BLOCK,
-        priority=zenoh.Priority.DATA_HIGH, express=True)
+        priority=CONTROL_KEYS_PRIORITY, express=False)
 
 
 def echo(endpoint: str, ping: str, pong: str) -> int:
