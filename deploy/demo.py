@@ -1,7 +1,9 @@
 """``duallane demo``: the reference lab run, in process, with a summary table and the plots.
 
-The reference is ``single_channel_hard`` (seed 1's manoeuvre with a hard CDP fault on lane A's
-channel) on the full rig: plant, both lanes, virtual sensor and supervisor.
+The reference is ``scenarios/demo.toml``: ``single_channel_hard`` (seed 1's manoeuvre with a
+hard CDP fault on lane A's channel at 30 s) shortened to 60 s, so ``make demo`` (five processes
+in realtime) ends in about a minute; on the full rig: plant, both lanes, virtual sensor and
+supervisor.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from typing import Any
 from deploy.run import run_inprocess
 from plant.scenario import load_scenario
 
-REFERENCE = "single_channel_hard"
+REFERENCE = "demo"
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
