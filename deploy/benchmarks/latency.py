@@ -87,6 +87,21 @@ def loop_deadlines(sample_wall: dict[int, float], cmd_arrival: dict[tuple[str, i
             "max_overrun_ms": worst}
 
 
+def node_costs(reports: dict[str, Any]) -> dict[str, dict[str, float | None]]:
+    """Per node, from its report: CPU used (share of one core over the run), the step's
+    p50/p99 [us] and frames skipped: what the rate asks of the machine, node by node."""
+    out: dict[str, dict[str, float | None]] = {}
+    for name, r in sorted(reports.items()):
+        if not isinstance(r, dict):
+            continue
+        wall, cpu = r.get("wall_s") or 0.0, r.get("cpu_s")
+        step = r.get("step_us") or {}
+        out[name] = {"cpu_core_share": (cpu / wall) if cpu is not None and wall > 0 else None,
+                     "step_p50_us": step.get("p50"), "step_p99_us": step.get("p99"),
+                     "skipped": r.get("skipped")}
+    return out
+
+
 def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None
         ) -> dict[str, Any]:
     from deploy.benchmarks.pingpong import ping_pong
@@ -138,6 +153,7 @@ def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None
             "lost_messages": dist["lost_messages"], "out_of_order": dist["out_of_order"],
             "skipped_frames": dist["skipped_frames"], "node_deaths": dist["node_deaths"],
             "samples_ms": latencies,
+            "node_costs": node_costs(dist.get("node_reports", {})),
         },
         "ping_pong": floors,
         "ratios": ratios,
@@ -224,6 +240,16 @@ def main(args: argparse.Namespace) -> int:
                   f"({f['round_trips']} round trips, {f['lost']} lost)"),
                  (f"ratio rig / {label}  p50, p99", f"{ratio('p50_to_' + name)}, "
                                                    f"{ratio('p99_to_' + name)}")]
+    costs = rig["node_costs"]
+    if costs:
+        cpu = [c["cpu_core_share"] for c in costs.values() if c["cpu_core_share"] is not None]
+        rows.append(("CPU of the node processes (cores)",
+                     f"{sum(cpu):.2f} of {res['machine']['cpus']}" if cpu else "-"))
+        for name, c in costs.items():
+            share = c["cpu_core_share"]
+            rows.append((f"  {name}", f"cpu {'-' if share is None else f'{share:.2f}'} core, "
+                                      f"step p50 {_us(c['step_p50_us'])} p99 "
+                                      f"{_us(c['step_p99_us'])}, skipped {c['skipped']}"))
     t = res["targets"]
     rows += [("target: no late frame", yes(t["no_late_frame"])),
              ("target: p99 <= 1 ms", yes(t["p99_at_most_1_ms"])),
@@ -236,3 +262,7 @@ def main(args: argparse.Namespace) -> int:
         plot(res, png)
         print(f"histogram: {png}")
     return 0
+
+
+def _us(x: float | None) -> str:
+    return "-" if x is None else f"{x:.0f} us"

@@ -32,6 +32,10 @@ def test_latency_quick_reports_the_loop_both_floors_and_a_histogram(
         pp = res["ping_pong"][name]
         assert pp["round_trips"] + pp["lost"] == 100 and pp["payload_bytes"] > 100
     assert res["ping_pong"]["paced"]["rate_hz"] == 100.0
+    # every node's report gives what it cost: CPU share of a core, step times
+    costs = rig["node_costs"]
+    assert set(costs) == set(res["nodes"])
+    assert all(0.0 < c["cpu_core_share"] <= res["machine"]["cpus"] for c in costs.values())
     assert res["ratios"]["p50_to_paced"] > 0
     assert (tmp_path / "latency.png").stat().st_size > 0
     text = capsys.readouterr().out
