@@ -54,7 +54,11 @@ class LaneHealthConfig:
     """Deadlines that turn a silent, hung or misbehaving lane into a lane fault.
 
     - ``command_deadline_frames``: a lane whose latest command is older than this is *stopped*.
-    - ``heartbeat_deadline_frames``: a lane whose heartbeat has not risen for this long *hangs*.
+      10 frames (100 ms at 100 Hz): well above the scheduling jitter of a realtime rig on a
+      loaded machine (a few late frames are not a dead lane), well inside the plant's hold of
+      the last good command (0.5 s), so a dead lane is still replaced before any shedding.
+    - ``heartbeat_deadline_frames``: a lane whose heartbeat has not risen for this long *hangs*
+      (twice the command deadline: a hang also needs the commands to keep coming).
     - ``invalid_persistence``: consecutive invalid commands (NaN/inf, out of the fuel range,
       wrong frame or epoch) before the lane is declared faulty.
     - ``epoch_grace_frames``: a command may carry an epoch issued up to this many frames ago
@@ -62,8 +66,8 @@ class LaneHealthConfig:
     - ``startup_grace_frames``: no lane or virtual-sensor deadline is enforced before this frame.
     """
 
-    command_deadline_frames: int = 5
-    heartbeat_deadline_frames: int = 10
+    command_deadline_frames: int = 10
+    heartbeat_deadline_frames: int = 20
     invalid_persistence: int = 2
     epoch_grace_frames: int = 5
     startup_grace_frames: int = 5

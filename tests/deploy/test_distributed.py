@@ -254,7 +254,7 @@ def test_inject_without_a_rig_exits_2() -> None:
 @pytest.mark.parametrize("victim", ["active", "standby"])
 def test_killing_a_lane_in_realtime(tmp_path: Path, victim: str) -> None:
     """kill -9 of the active lane: the supervisor moves control to the other lane within the
-    critical time and the plant is never longer than its watchdog without a valid command.
+    lane-health deadline and the plant is never longer than its watchdog without a valid command.
     Killing the standby: no switch, an alarm."""
     from plant.scenario import load_scenario
     from supervisor.config import load_supervisor_config
@@ -262,7 +262,7 @@ def test_killing_a_lane_in_realtime(tmp_path: Path, victim: str) -> None:
     prefix, endpoint = f"test/k{free_port()}", f"tcp/127.0.0.1:{free_port()}"
     proc, pids, out = _start_realtime(tmp_path, 5.0, prefix, endpoint)
     sc = load_scenario(tmp_path / "dist_realtime.toml")
-    critical_s = load_supervisor_config(sc.supervisor, sc.path).critical_time_s
+    deadline = load_supervisor_config(sc.supervisor, sc.path).lane.command_deadline_frames
     lane = "lane_A" if victim == "active" else "lane_B"  # lane A is active at the start
     try:
         _wait_for_frame(endpoint, prefix, 100)  # two seconds into the run
@@ -283,9 +283,10 @@ def test_killing_a_lane_in_realtime(tmp_path: Path, victim: str) -> None:
         assert switches == []
         return
     assert len(switches) == 1 and switches[0]["detail"]["to"] == "B"
-    # from lane A's last command to the assignment naming lane B
+    # from lane A's last command to the assignment naming lane B: the lane-health deadline,
+    # the frame that declares the fault, and up to two frames of realtime delivery
     k_switch = switches[0]["k"]
-    assert (k_switch - last_cmd) / sc.frame_rate_hz <= critical_s, (k_switch, last_cmd)
+    assert k_switch - last_cmd <= deadline + 3, (k_switch, last_cmd)
     # the plant's fallback chain: never longer than its watchdog (hold) without a valid command
     sources = [m.source for k, m, _ in stream if k == "plant/actuator" and m.k > 0]
     assert "shed" not in sources
