@@ -102,6 +102,25 @@ def node_costs(reports: dict[str, Any]) -> dict[str, dict[str, float | None]]:
     return out
 
 
+def split_latency(stats: Any, sensors_in: dict[int, float]) -> dict[str, Any]:
+    """The loop's latency in two parts, both seen at the recorder: sample -> sensors arrive
+    (the plant's step, publish and one hop) and sensors arrive -> the applied lane's command
+    arrives (the lane's receive, wait for its inputs, step, publish and one hop)."""
+    from deploy.launcher import percentiles_ms
+
+    plant_part, lane_part = [], []
+    lane = ""
+    for k1, (applied_lane, _) in sorted(stats.applied.items()):
+        lane = applied_lane or lane
+        k = k1 - 1
+        arrival, sampled = stats.cmd_arrival.get((lane, k)), stats.sample_wall.get(k, 0.0)
+        if k in sensors_in and sampled > 0.0 and arrival is not None:  # the frames timed
+            plant_part.append((sensors_in[k] - sampled) * 1e3)
+            lane_part.append((arrival - sensors_in[k]) * 1e3)
+    return {"sample_to_sensors_ms": percentiles_ms(plant_part),
+            "sensors_to_command_ms": percentiles_ms(lane_part)}
+
+
 def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None
         ) -> dict[str, Any]:
     from deploy.benchmarks.pingpong import ping_pong
@@ -122,11 +141,14 @@ def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None
         dist = json.loads((out / "summary.json").read_text())["distributed"]
         stats = StreamStats()
         sizes = []
+        sensors_in: dict[int, float] = {}  # frame -> arrival of sensors/1 at the recorder [s]
         for key, msg, rec in decoded_stream(read_recording(out / "recording.mcap"), prefix):
             stats.add(key, msg, rec)
             if key == "plant/sensors/1":
                 sizes.append(len(rec.payload))
+                sensors_in.setdefault(msg.k, rec.log_time_ns * 1e-9)
     latencies = stats.latencies_ms()
+    split = split_latency(stats, sensors_in)
     deadlines = loop_deadlines(stats.sample_wall, stats.cmd_arrival, stats.applied)
     payload = round(statistics.mean(sizes)) if sizes else 256
     floors = {}
@@ -145,7 +167,7 @@ def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None
         "benchmark": "latency", "rate_hz": rate_hz, "duration_s": duration_s,
         "nodes": list(opts.nodes or ()), "exit_code": rc, "machine": machine(),
         "rig": {
-            "latency_ms": lat, "frames": dist["frames"],
+            "latency_ms": lat, "latency_split": split, "frames": dist["frames"],
             "loop_deadline": deadlines,
             "fallback_frames": dist["fallback_frames"],
             "plant_late_frames": dist["late_frames"],
@@ -221,6 +243,10 @@ def main(args: argparse.Namespace) -> int:
         ("                   p99", fmt_ms(lat["p99"])),
         ("                   p99.9", fmt_ms(lat["p99_9"])),
         ("                   max", fmt_ms(lat["max"])),
+        ("  of which sample -> sensors at recorder  p50, p99",
+         _p50_p99(rig["latency_split"]["sample_to_sensors_ms"])),
+        ("  and sensors -> command at recorder  p50, p99",
+         _p50_p99(rig["latency_split"]["sensors_to_command_ms"])),
         ("frames / measured", f"{rig['frames']} / {lat['n']}"),
         ("loop deadline misses (cmd k after sample k+1)",
          f"{dl['missed']} of {dl['judged']} ({dl['never_arrived']} never came; worst "
@@ -266,3 +292,7 @@ def main(args: argparse.Namespace) -> int:
 
 def _us(x: float | None) -> str:
     return "-" if x is None else f"{x:.0f} us"
+
+
+def _p50_p99(p: dict[str, Any]) -> str:
+    return f"{fmt_ms(p['p50'])}, {fmt_ms(p['p99'])}"

@@ -24,6 +24,9 @@ def test_latency_quick_reports_the_loop_both_floors_and_a_histogram(
     lat = rig["latency_ms"]
     assert lat["n"] == len(rig["samples_ms"]) > 0
     assert lat["p50"] <= lat["p99"] <= lat["p99_9"] <= lat["max"]
+    # the two parts (sample -> sensors, sensors -> command) cover the same frames
+    split = rig["latency_split"]
+    assert split["sensors_to_command_ms"]["n"] == split["sample_to_sensors_ms"]["n"] == lat["n"]
     dl = rig["loop_deadline"]
     assert 0 <= dl["never_arrived"] <= dl["missed"] <= dl["judged"] <= 200
     # a command that arrived later than one frame after its sample missed the deadline
