@@ -89,7 +89,8 @@ def loop_deadlines(sample_wall: dict[int, float], cmd_arrival: dict[tuple[str, i
 
 def node_costs(reports: dict[str, Any]) -> dict[str, dict[str, float | None]]:
     """Per node, from its report: CPU used (share of one core over the run), the step's
-    p50/p99 [us] and frames skipped: what the rate asks of the machine, node by node."""
+    p50/p99, one frame's puts and one message's decode (p50) [us], frames skipped: what the
+    rate asks of the machine, node by node."""
     out: dict[str, dict[str, float | None]] = {}
     for name, r in sorted(reports.items()):
         if not isinstance(r, dict):
@@ -98,6 +99,8 @@ def node_costs(reports: dict[str, Any]) -> dict[str, dict[str, float | None]]:
         step = r.get("step_us") or {}
         out[name] = {"cpu_core_share": (cpu / wall) if cpu is not None and wall > 0 else None,
                      "step_p50_us": step.get("p50"), "step_p99_us": step.get("p99"),
+                     "publish_p50_us": (r.get("publish_us") or {}).get("p50"),
+                     "decode_p50_us": (r.get("decode_us") or {}).get("p50"),
                      "skipped": r.get("skipped")}
     return out
 
@@ -275,7 +278,9 @@ def main(args: argparse.Namespace) -> int:
             share = c["cpu_core_share"]
             rows.append((f"  {name}", f"cpu {'-' if share is None else f'{share:.2f}'} core, "
                                       f"step p50 {_us(c['step_p50_us'])} p99 "
-                                      f"{_us(c['step_p99_us'])}, skipped {c['skipped']}"))
+                                      f"{_us(c['step_p99_us'])}, publish p50 "
+                                      f"{_us(c['publish_p50_us'])}, decode p50 "
+                                      f"{_us(c['decode_p50_us'])}, skipped {c['skipped']}"))
     t = res["targets"]
     rows += [("target: no late frame", yes(t["no_late_frame"])),
              ("target: p99 <= 1 ms", yes(t["p99_at_most_1_ms"])),
