@@ -226,11 +226,15 @@ class _Killer:
 def kill_trial(i: int, rng: np.random.Generator, rate_hz: float, folder: Path
                ) -> dict[str, Any]:
     from deploy.launcher import DistributedOptions, run_distributed
+    from plant.scenario import load_scenario
+    from supervisor.config import load_supervisor_config
     from supervisor.timing import fault_timing
 
     kill_k = round(float(rng.uniform(*KILL_WINDOW_S)) * rate_hz)
     scenario = rig_scenario(folder, f"bench_kill_{i}", duration_s=KILL_WINDOW_S[1] + 2.0,
                             rate_hz=rate_hz, seed=100 + i, load_step=False)
+    sc = load_scenario(scenario)
+    deadline = load_supervisor_config(sc.supervisor, sc.path).lane.command_deadline_frames
     out, prefix = folder / f"kill{i}", f"bench/kill{free_port()}"
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     killer = _Killer(out, endpoint, prefix, kill_k)
@@ -242,7 +246,10 @@ def kill_trial(i: int, rng: np.random.Generator, rate_hz: float, folder: Path
     finally:
         killer.stop.set()
         killer.thread.join(timeout=10)
-    trial: dict[str, Any] = {"trial": i, "kill_frame_planned": kill_k, "exit_code": rc}
+    # the supervisor declares a lane stopped after this many frames without a command: the
+    # floor under kill -> detected
+    trial: dict[str, Any] = {"trial": i, "kill_frame_planned": kill_k, "exit_code": rc,
+                             "command_deadline_ms": deadline / rate_hz * 1e3}
     if not killer.done.is_set():
         return {**trial, "switched": False, "why": "the lane was not killed"}
     kill = killer.result
@@ -312,6 +319,8 @@ def summarize(trials: list[dict[str, Any]], steps: tuple[str, ...]) -> dict[str,
                                           and "vs_onset_pct" in t["fuel_step"]])
     crit = next((t["critical_time_s"] for t in trials if t.get("critical_time_s")), None)
     out["critical_time_s"] = crit
+    out["command_deadline_ms"] = next((t["command_deadline_ms"] for t in trials
+                                       if "command_deadline_ms" in t), None)
     if crit is not None:
         out["within_critical_time"] = sum(1 for v in vals("applied_ms") if v <= crit * 1e3 + 1e-6)
     return out
@@ -407,6 +416,8 @@ def main(args: argparse.Namespace) -> int:
              ("  new lane's fuel vs before kill [%]", _fmt(kk["new_lane_vs_onset_pct"])),
              ("  within the critical time", f"{kk.get('within_critical_time', '-')} of "
                                            f"{kk['timed']}"),
+             ("  supervisor's lane command deadline", "-" if kk["command_deadline_ms"] is None
+              else f"{kk['command_deadline_ms']:.0f} ms"),
              ("critical time", "-" if crit is None else f"{crit * 1e3:.0f} ms")]
     print_table(f"bench switching: {args.rate:g} Hz, seed {args.seed}; machine "
                 f"{res['machine']}", rows)
