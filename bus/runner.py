@@ -28,8 +28,10 @@ How it works:
   again. An inputs dataclass with an ``alive`` field also gets ``{node: token present}``
   for the other nodes of the run. ``realtime``: the plant paces frame k at ``t0 + k/rate`` on the
   monotonic clock and counts late frames (outputs published after the frame's period
-  ended); the others step on their trigger, wait ``gather_frac`` of a frame for the rest
-  and use the newest of everything (skipping to the newest frame when behind).
+  ended); the others step on their trigger, wait at most ``gather_frac`` of a frame for
+  the rest of that frame's upstream outputs (never for an earlier frame's) and use the
+  newest of everything else; a follower a few frames behind steps each of them in order
+  (``catch_up_frames``), one further behind skips to the newest frame.
 - Stop: after the last frame, on ``stop`` (SIGINT/SIGTERM), or when the plant's token goes
   away. The node publishes a ``node_report`` event (its counters) on ``supervisor/event``,
   then undeclares the token, publishers and subscribers. The session belongs to the caller,
@@ -77,7 +79,12 @@ class RunnerConfig:
     startup_timeout_s: float = 30.0
     """How long the plant waits for the other nodes' tokens (and they for the plant's)."""
     gather_frac: float = 0.5
-    """Realtime: fraction of a frame a node waits for the rest of its inputs after its trigger."""
+    """Realtime: longest wait after the trigger, as a fraction of a frame, for the other inputs
+    of the same frame (never for an earlier frame's: the newest of those is used)."""
+    catch_up_frames: int = 10
+    """Realtime: a follower behind by fewer frames than this steps each of them in order (its
+    logic advances one frame per step: an estimator or controller that passed frames over
+    would lose that time); further behind it skips to the newest (``NodeReport.skipped``)."""
     queue_size: int = 20_000
     """Inbox bound; arrivals beyond it are dropped and counted (``overflow``)."""
     linger_s: float = 0.2
@@ -103,6 +110,8 @@ class RunnerConfig:
             raise ValueError(f"gather_frac must be in [0, 1], got {self.gather_frac}")
         if self.check_frames < 1:
             raise ValueError(f"check_frames must be >= 1, got {self.check_frames}")
+        if not 1 <= self.catch_up_frames <= self.history_frames:
+            raise ValueError("catch_up_frames must be in [1, history_frames]")
         if self.queue_size < 1 or self.history_frames < 2 or self.max_requests < 1:
             raise ValueError("queue_size, history_frames and max_requests must be positive")
 
@@ -490,6 +499,8 @@ class _Runner:
             if self.stop.is_set():
                 self.report.stopped_by = "stop"
                 return
+            if not self.lockstep:
+                self.pump(0.0)  # the newest arrivals decide between catching up and skipping
             pending = [f for f in self.store.frames(trigger) if f > last]
             if not pending:
                 if self.plant_gone:
@@ -500,7 +511,8 @@ class _Runner:
                     continue
                 self.pump(0.05)
                 continue
-            k = min(pending) if self.lockstep else max(pending)
+            first, newest = min(pending), max(pending)
+            k = first if self.lockstep or newest - first < cfg.catch_up_frames else newest
             if not self.lockstep and last >= 0:
                 self.report.skipped += max(0, k - last - 1)
             wait = cfg.lockstep_timeout_s if self.lockstep else cfg.gather_frac * self.dt

@@ -204,6 +204,8 @@ def test_runner_config_validates() -> None:
         RunnerConfig(gather_frac=2.0)
     with pytest.raises(ValueError, match="check_frames"):
         RunnerConfig(check_frames=0)
+    with pytest.raises(ValueError, match="catch_up_frames"):
+        RunnerConfig(catch_up_frames=33)
     with pytest.raises(ValueError):
         RunnerConfig(lockstep_timeout_s=float("nan"))
 
@@ -273,6 +275,23 @@ def test_a_hung_node_costs_one_timeout_not_one_per_frame() -> None:
     # While lane B hangs (2 s, ~7 timeouts' worth) the plant waited for it once.
     assert 1 <= plant.timeouts <= 2
     assert result.reports["lane_B"].frames_stepped == frames
+
+
+@pytest.mark.parametrize("catch_up", [30, 1])
+def test_a_realtime_follower_a_few_frames_behind_steps_each_of_them(catch_up: int) -> None:
+    """Lane B stalls for 40 ms (4 frames at 100 Hz): it then steps every frame it missed, in
+    order, so its logic loses no time; with ``catch_up_frames=1`` it skips to the newest."""
+    frames = 40
+    config = RunnerConfig(startup_timeout_s=10.0, linger_s=0.1, catch_up_frames=catch_up)
+    hang = HangingLane("B", at_frame=10, hang_s=0.04)
+    result = run_toy_rig(frames, ("plant", "lane_A", "lane_B"), "realtime", config=config,
+                         overrides={"lane_B": (hang, toy.LaneIn)})
+    rep = result.reports["lane_B"]
+    assert rep.step_errors == 0 and rep.last_frame == frames - 1
+    if catch_up > 1:
+        assert rep.skipped == 0 and rep.frames_stepped == frames
+    else:
+        assert rep.skipped >= 2 and rep.frames_stepped + rep.skipped == frames
 
 
 class NaNLane(toy.ToyLane):
