@@ -153,12 +153,12 @@ class LaneConfig:
     """Margin kept above the lean blow-out line by the decel schedule (fraction)."""
     normal: LaneSettings = field(default_factory=LaneSettings)
     conservative: ConservativeSettings = field(default_factory=ConservativeSettings)
-    track_gate_frac: float = 0.015
-    """Standby tracking gate [fraction of full-load fuel]: the applied demand is tracked at
-    once while it stays this close to the lane's own offer (healthy lanes: < 0.5 %)."""
-    track_hold_s: float = 0.5
-    """Past the gate, the standby runs on its own offer for this long before it tracks the
-    applied demand again [s] (5 x the supervisor's 0.1 s confirmation-plus-switch budget)."""
+    transfer_rate_per_s: float = 0.4
+    """Standby offer and take-over ramp [fraction of full-load fuel per second; 0.4 %/frame
+    at 100 Hz]: a standby's command is its law's, limited to one frame of this ramp from the
+    applied demand, so a switch at any moment steps the fuel by at most that much (the limit is
+    0.5 %); what the new lane's law moved beyond it is taken out at this rate after the
+    switch."""
     mode_blend_s: float = 2.0
     """Time over which the schedules move to the other set's after a mode change [s]."""
     default_active: str = "A"
@@ -186,10 +186,9 @@ class LaneConfig:
             raise ValueError("need 0 <= wf_no_load_kgps < wf_full_load_kgps")
         if not (0.0 <= self.lbo_margin <= 1.0):
             raise ValueError(f"lbo_margin must be in [0, 1], got {self.lbo_margin!r}")
-        if not (0.0 < self.track_gate_frac <= 1.0):
-            raise ValueError(f"track_gate_frac must be in (0, 1], got {self.track_gate_frac!r}")
-        if not (0.0 <= self.track_hold_s <= 60.0):
-            raise ValueError(f"track_hold_s must be in [0, 60] s, got {self.track_hold_s!r}")
+        if not (0.0 < self.transfer_rate_per_s <= 100.0):
+            raise ValueError("transfer_rate_per_s must be in (0, 100] per s, got "
+                             f"{self.transfer_rate_per_s!r}")
         if self.mode_blend_s < 0.0 or not math.isfinite(self.mode_blend_s):
             raise ValueError(f"mode_blend_s must be >= 0, got {self.mode_blend_s!r}")
         if self.default_active not in LANES:

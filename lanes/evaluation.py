@@ -68,7 +68,7 @@ class Trace:
     flameout: list[bool] = field(default_factory=list)
     decel_floor: list[float] = field(default_factory=list)  # decel schedule at true Ngc, P3
     far: list[float] = field(default_factory=list)  # true fuel-air ratio (if the model says)
-    gated_frames: dict[str, int] = field(default_factory=dict)  # per lane, see Lane docs
+    transfer_frames: dict[str, int] = field(default_factory=dict)  # per lane, see Lane
 
 
 def closed_loop(
@@ -170,7 +170,7 @@ def closed_loop(
         tr.flameout.append(bool(out.get("flameout", False)))
         tr.decel_floor.append(dec_table(ngc) * float(out["p3"]) * 1e-6)
         tr.far.append(float(out.get("far", math.nan)))
-    tr.gated_frames = {n: lane.gated_frames for n, lane in lanes.items()}
+    tr.transfer_frames = {n: lane.transfer_frames for n, lane in lanes.items()}
     return tr
 
 

@@ -26,15 +26,12 @@ Control law (``docs/control.md`` has the block diagram in words and the numbers)
 
 A lane whose command is not the one the plant applies (``Actuator.lane`` names another lane,
 or none) tracks the applied demand ``Actuator.wf_demand``: its state ``u`` is reset to it
-every frame (the integrators back-calculated), and its command is that plus this frame's
-increment of its own law, i.e. what it would send if it were in charge. A switch then steps
-the applied fuel only by the difference between the two lanes' increments in one frame. When
-the applied demand leaves the lane's own offer by more than ``track_gate_frac`` of full-load
-fuel in one frame (healthy lanes differ by a tenth of that), the lane in charge is doing what
-this lane's law would not, most likely on a faulty reading: for ``track_hold_s`` (several
-times the supervisor's confirmation-plus-switch budget) the lane then runs on its own offer,
-so a switch away from the faulty lane undoes the move instead of inheriting it; if no switch
-came by then, the move was genuine and is tracked again.
+every frame (the integrators back-calculated), so its law continues from what the plant
+applies. Its command is that law's, limited to one frame of ``transfer_rate_per_s`` from the
+applied demand: a switch at any moment steps the fuel by at most that ramp. After the switch
+the new lane's loops act at their normal rate, from the applied demand (a faulty lane's
+excursion included); only what its law moved beyond the ramp in the switching frame is kept
+as an offset, taken out at the ramp rate.
 """
 
 from __future__ import annotations
@@ -141,10 +138,8 @@ class Lane:
         self._wf_nl = cfg.wf_no_load_kgps
         self._wf_span_inv = 1.0 / (cfg.wf_full_load_kgps - cfg.wf_no_load_kgps)
         self._wf_min, self._wf_max = cfg.wf_min_kgps, cfg.wf_max_kgps
-        self._gate = cfg.track_gate_frac * cfg.wf_full_load_kgps
-        self._track_hold = cfg.track_hold_s
-        self._gated_left = 0.0
-        self._gated_started = False
+        self._transfer_rate = cfg.transfer_rate_per_s * cfg.wf_full_load_kgps
+        self._offset = 0.0  # published command minus the law's, during a take-over
         self._blend_rate = 1.0 / cfg.mode_blend_s if cfg.mode_blend_s > 0.0 else math.inf
         self._max_other_age = cfg.max_other_age_frames
         self._max_virtual_age = cfg.max_virtual_age_frames
@@ -181,7 +176,7 @@ class Lane:
         self._sources: dict[str, str] = {}
         self._fallbacks: dict[str, str] = {}
         self.rejected_readings = 0
-        self.gated_frames = 0  # standby frames that followed the applied demand only slowly
+        self.transfer_frames = 0  # frames whose command differed from the law's (ramp)
 
     # -- assignment ---------------------------------------------------------------------------
 
@@ -377,26 +372,9 @@ class Lane:
         first = u is None
         if not controlling and track is not None:
             # Back-calculation: the state of every loop is the applied demand, so this lane's
-            # command is what it would send in charge from here (bumpless take-over). Unless
-            # the applied demand left this lane's own offer by more than the gate in one
-            # frame: then the lane in charge is doing something this lane's law does not
-            # (a faulty reading, most likely, which is what a switch is for): for a while this
-            # lane runs on its own offer, so a switch undoes the move instead of inheriting it.
-            tc = min(max(track, self._wf_min), self._wf_max)
-            if u is None or -self._gate <= tc - u <= self._gate:
-                u = tc
-                self._gated_started = False
-            elif self._gated_left <= 0.0 and self._gated_started:
-                # The spell is over and the applied demand still differs: it was a genuine
-                # move (no switch came), track it again.
-                u = tc
-                self._gated_started = False
-            else:
-                if not self._gated_started:
-                    self._gated_started = True
-                    self._gated_left = self._track_hold
-                self._gated_left -= dt
-                self.gated_frames += 1  # u stays this lane's own previous offer
+            # law continues from what the plant applies (bumpless take-over, even from a
+            # faulty lane's excursion: the loops then bring the fuel back at their own rate).
+            u = min(max(track, self._wf_min), self._wf_max)
         elif u is None:  # first frame: start from what the plant applies, else the fuel meter
             u = track
             if u is None and own_vals is not None:
@@ -409,8 +387,6 @@ class Lane:
             if u is None:
                 u = self._wf_min
             u = min(max(u, self._wf_min), self._wf_max)
-        if controlling:
-            self._gated_started = False
 
         p = self._p
         limiter = "speed"
@@ -484,6 +460,24 @@ class Lane:
             cmd, limiter = u, "hold"
         self._u = cmd
 
+        # Transfer: a standby offers its law's command limited to one frame's ramp from the
+        # applied demand, so a switch at any moment steps the fuel by at most that ramp (a
+        # fast transient, or a law far from a faulty lane's excursion, moves it by more).
+        # Once in charge, the part its law moved beyond the ramp is an offset that the ramp
+        # takes down frame by frame, while the law itself keeps its normal rate.
+        r = self._transfer_rate * dt
+        out = cmd
+        if not controlling and track is not None:
+            out = min(max(cmd, u - r), u + r)
+            self._offset = out - cmd
+        elif controlling and self._offset != 0.0:
+            d = self._offset
+            d = d - r if d > r else (d + r if d < -r else 0.0)
+            self._offset = d
+            out = min(max(cmd + d, self._wf_min), self._wf_max)
+        if out != cmd:
+            self.transfer_frames += 1
+
         self._heartbeat += 1
         key = (tuple(used), self._assign_version)
         if key != self._used:
@@ -499,7 +493,7 @@ class Lane:
         role = "active" if self._active == self.name else "standby"
         src = self._src
         command = LaneCommand(
-            k=k, t=t, src=src, t_wall=t_wall, lane=self.name, wf_demand=cmd, mode=self._mode,
+            k=k, t=t, src=src, t_wall=t_wall, lane=self.name, wf_demand=out, mode=self._mode,
             role=role, epoch=self._epoch, limiter=limiter,
         )
         status = LaneStatus(

@@ -20,6 +20,8 @@ from plant.engine import Ambient, EngineModel, EngineParams, Health
 CFG = LaneConfig()
 W_FULL = CFG.wf_full_load_kgps
 BUMP_MAX = 0.005 * W_FULL  # 0.5 % of full-load fuel flow
+RAMP = CFG.transfer_rate_per_s * W_FULL / CFG.frame_rate_hz  # standby offer, per frame
+NPT_DEV_MAX = 0.002 * CFG.npt_rated_rpm  # what a switch may cost in speed
 # Channel 2 reads slightly differently from channel 1, as two healthy channels do.
 OFFSETS = {"npt": 0.0005, "ngg": -0.001, "p3": 0.003, "texh": 0.004}
 
@@ -108,21 +110,30 @@ def test_lane_switch_is_bumpless(load_from: float, load_to: float, t_switch: flo
                      t_switch + 1.0, config=CFG, channel_offsets=OFFSETS,
                      switches=[Switch(t_s=t_switch, active_lane="B")])
     assert tr.active[ks] == "B" and tr.active[ks - 1] == "A"
-    # What the plant applies after the switch (B's command of frame ks) against what it
-    # would have applied without it (A's command of frame ks).
+    # The applied demand steps by at most 0.5 % of full-load fuel at the switch (the plant
+    # applies B's command of frame ks instead of A's) ...
+    assert abs(tr.wf_demand[ks + 1] - tr.wf_demand[ks]) <= BUMP_MAX
+    # ... B's command is A's but for A's own motion in that frame beyond one ramp (a fast
+    # transient), which B's law makes up at the ramp rate ...
     bump = abs(tr.wf_cmd["B"][ks] - tr.wf_cmd["A"][ks])
-    assert bump <= BUMP_MAX
-    # And the applied demand does not step beyond its usual motion.
-    step_sw = abs(tr.wf_demand[ks + 1] - tr.wf_demand[ks])
-    step_ref = abs(ref.wf_demand[ks + 1] - ref.wf_demand[ks])
-    assert step_sw <= step_ref + BUMP_MAX
+    assert bump <= BUMP_MAX + max(0.0, abs(tr.wf_cmd["A"][ks] - tr.wf_demand[ks]) - RAMP)
+    # ... and the fuel and the speed stay with the run without a switch.
+    kr = ks + 1 + 20
+    assert abs(tr.wf_demand[kr] - ref.wf_demand[kr]) <= BUMP_MAX
+    assert npt_dev(tr, ref, ks) <= NPT_DEV_MAX
     # Switching back is bumpless too.
     tr2 = closed_loop(model(), Ambient(), Health(), load_step(load_from, load_to),
                       t_switch + 1.0, config=CFG, channel_offsets=OFFSETS,
                       switches=[Switch(t_s=t_switch, active_lane="B"),
                                 Switch(t_s=t_switch + 0.5, active_lane="A")])
     kb = ks + round(0.5 * CFG.frame_rate_hz)
-    assert abs(tr2.wf_cmd["A"][kb] - tr2.wf_cmd["B"][kb]) <= BUMP_MAX
+    assert abs(tr2.wf_demand[kb + 1] - tr2.wf_demand[kb]) <= BUMP_MAX
+    assert npt_dev(tr2, ref, ks) <= NPT_DEV_MAX
+
+
+def npt_dev(tr: Trace, ref: Trace, k0: int) -> float:
+    """Largest distance of the power-turbine speed [rpm] to the reference run from ``k0``."""
+    return max(abs(a - b) for a, b in zip(tr.npt_rpm[k0:], ref.npt_rpm[k0:], strict=False))
 
 
 @pytest.mark.parametrize(("load_from", "load_to", "t_switch"),

@@ -28,6 +28,7 @@ N_RATED = EngineParams().npt_rated_rpm
 RATE = 100.0
 K_REJ, K_ACC, DURATION = 200, 1700, 36.0
 BUMP_MAX = 0.005 * W_FULL
+RAMP = CFG.transfer_rate_per_s * W_FULL / RATE  # standby offer, per frame
 
 
 @dataclass
@@ -146,8 +147,13 @@ def test_lane_switches_through_the_rig_are_bumpless() -> None:
         assert new != old
         # The plant applies the new lane's command of frame ks instead of the old lane's.
         assert run.actuator[ks + 1].lane == new
+        # The applied demand steps by at most 0.5 % of full-load fuel; the new lane's command
+        # is the old lane's but for the old lane's own motion in that frame beyond one ramp.
+        step = abs(run.actuator[ks + 1].wf_demand - run.actuator[ks].wf_demand)
+        assert step <= BUMP_MAX, (ks, step / W_FULL)
         bump = abs(run.commands[ks][new].wf_demand - run.commands[ks][old].wf_demand)
-        assert bump <= BUMP_MAX, (ks, bump / W_FULL)
+        own = abs(run.commands[ks][old].wf_demand - run.actuator[ks].wf_demand)
+        assert bump <= BUMP_MAX + max(0.0, own - RAMP), (ks, bump / W_FULL)
         seen.add(run.commands[ks][old].limiter)
     # The moments covered steady control, the schedules and a limiter loop.
     assert {"speed", "decel", "accel"} <= seen

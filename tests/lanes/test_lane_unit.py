@@ -371,21 +371,58 @@ def test_mode_switch_back_mid_blend_does_not_step() -> None:
     assert max(steps) < 0.005 * CFG.wf_full_load_kgps
 
 
-def test_standby_does_not_inherit_an_implausible_move_of_the_active_lane() -> None:
-    # The active lane's demand jumps by 30 % of full-load fuel in one frame (a faulty reading
-    # on its channel) while this lane's own readings are steady: it runs on its own offer for
-    # a while, so a switch a few frames later lands on the pre-fault fuel.
+RAMP = CFG.transfer_rate_per_s * CFG.wf_full_load_kgps / CFG.frame_rate_hz  # per frame
+
+
+def test_standby_tracks_the_applied_demand_and_offers_it_within_one_ramp() -> None:
+    # The active lane's demand jumps by 30 % of full-load fuel (a faulty reading on its
+    # channel, say) while this lane's readings are steady: its state follows the applied
+    # demand (back-calculation), so its offer stays on it.
     lane = Lane("B")
     a = make_assignment(1, active="A")
     run(lane, 30, assignment=a, own_fn=lambda k: frame(k, 2), act_fn=lambda k: actuator(k))
     jump = WF0 + 0.3 * CFG.wf_full_load_kgps
     out = run(lane, 3, k0=30, assignment=a, own_fn=lambda k: frame(k, 2),
               act_fn=lambda k: actuator(k, wf=jump))
-    assert abs(out.command.wf_demand - WF0) < 0.001 * CFG.wf_full_load_kgps
-    assert lane.gated_frames == 3
-    # No switch came: after track_hold_s the new level is tracked (the gate is not a latch).
-    n_hold = round(CFG.track_hold_s * CFG.frame_rate_hz)
-    out = run(lane, n_hold, k0=33, assignment=a, own_fn=lambda k: frame(k, 2),
+    assert out.command.wf_demand == pytest.approx(jump, abs=0.001 * CFG.wf_full_load_kgps)
+    # A deep underspeed: its law wants far more fuel in one frame than the ramp allows; the
+    # offer is the applied demand plus one ramp.
+    out = run(lane, 3, k0=33, assignment=a, own_fn=lambda k: frame(k, 2, npt=0.7 * N_REF),
               act_fn=lambda k: actuator(k, wf=jump))
-    assert out.command.wf_demand == pytest.approx(jump, abs=0.002 * CFG.wf_full_load_kgps)
-    assert lane.gated_frames < n_hold + 3
+    assert out.command.wf_demand == pytest.approx(jump + RAMP, rel=1e-9)
+    assert lane.transfer_frames >= 3
+
+
+def _active_and_standby(n: int, own_fn: Callable[[int], SensorFrame]) -> tuple[Lane, Lane]:
+    a = make_assignment(1, active="A")
+    ref, lane = Lane("A"), Lane("B")
+    run(ref, n, assignment=a, own_fn=own_fn)
+    run(lane, n, assignment=a, own_fn=own_fn)
+    return ref, lane
+
+
+def test_switch_steps_at_most_one_ramp_then_the_law_keeps_its_rate() -> None:
+    # An overspeed appears at frame 30 on steady readings: the lane in charge cuts the fuel by
+    # far more than a ramp per frame. Lane B, standby until then, takes over on that frame:
+    # the applied demand steps by at most one ramp; then B's fuel falls at its law's rate
+    # plus the ramp, and joins the command of a lane that was in charge all along.
+    def over(k: int) -> SensorFrame:
+        return frame(k, 2, npt=(1.0 if k < 30 else 1.02) * N_REF)
+
+    ref, lane = _active_and_standby(30, over)
+    b = make_assignment(2, active="B")
+    applied = [WF0]
+    gap = []
+    for k in range(30, 60):
+        # The reference lane is told it is applied: it runs on its own law throughout.
+        r = ref.step(LaneInputs(own=over(k), assignment=b, actuator=actuator(k, lane="A")))
+        act = actuator(k, lane="B" if k > 30 else "A", wf=applied[-1])
+        cmd = lane.step(LaneInputs(own=over(k), assignment=b, actuator=act)).command.wf_demand
+        applied.append(cmd)
+        gap.append(cmd - r.command.wf_demand)
+    steps = [y - x for x, y in pairwise(applied)]
+    assert abs(steps[0]) <= RAMP * 1.001  # the switch
+    assert steps[1] < -2.0 * RAMP  # the law's own rate, not the ramp's
+    assert gap[0] > 2.0 * RAMP  # B lags the lane that was in charge by the law's cut ...
+    assert all(g2 <= g1 for g1, g2 in pairwise(gap))  # ... less every frame ...
+    assert abs(gap[-1]) < 1e-6 * CFG.wf_full_load_kgps  # ... until it has none
