@@ -142,6 +142,10 @@ def hard_case_result(base: Rig, case: HardCase, frames: int, ref: Tape | None) -
             if ref is not None:
                 wf_ref = {a.k: a.wf_demand for a in ref.actuator}
                 out["fuel_vs_ref"] = abs(wf[k] - wf_ref[k]) if k in wf_ref else None
+                # The fault-free fork's own frame-to-frame step there: the manoeuvre's motion
+                # (a fast rejection or acceleration moves the fuel by more than 0.5 %/frame).
+                out["fuel_step_ref"] = (abs(wf_ref[k] - wf_ref[k - 1])
+                                        if k in wf_ref and k - 1 in wf_ref else None)
     npt = np.array([t.values["npt"] for t in tape.truth])
     out["npt_min"], out["npt_max"] = float(npt.min()), float(npt.max())
     if ref is not None:
@@ -176,6 +180,29 @@ def hard_campaign(seed: int, n_forks: int, cases_per_fork: int, frames: int = 60
                             fork_t=base.k / rate)
             results.append(hard_case_result(base, case, frames, ref))
     return {"seed": seed, "results": results, "full_load": full_load}
+
+
+def fuel_step_summary(results: list[dict[str, Any]], wf_full_kgps: float,
+                      limit_frac: float = 0.005) -> dict[str, Any]:
+    """The fuel step at the switches of a hard campaign, both ways it is measured.
+
+    ``raw``: the frame-to-frame change of the applied demand at the frame the plant first
+    applies the new lane's command; ``excess``: that change beyond the fault-free fork's own
+    change at the same frame (the manoeuvre's motion); ``vs_ref``: the distance of the new
+    lane's first command to the fault-free fork's applied demand. Fractions of full-load fuel.
+    """
+    sw = [r for r in results if r.get("fuel_step") is not None]
+    raw = [r["fuel_step"] / wf_full_kgps for r in sw]
+    own = [(r.get("fuel_step_ref") or 0.0) / wf_full_kgps for r in sw]
+    excess = [max(0.0, x - o) for x, o in zip(raw, own, strict=True)]
+    vs_ref = [r["fuel_vs_ref"] / wf_full_kgps for r in sw if r.get("fuel_vs_ref") is not None]
+    return {"switches": len(sw),
+            "raw_max": max(raw, default=0.0), "raw_over": sum(x > limit_frac for x in raw),
+            "raw_over_own_motion": sum(x > limit_frac and o > limit_frac
+                                       for x, o in zip(raw, own, strict=True)),
+            "excess_max": max(excess, default=0.0),
+            "vs_ref_max": max(vs_ref, default=0.0),
+            "npt_dev_max_rpm": max((r["npt_dev"] for r in sw if "npt_dev" in r), default=0.0)}
 
 
 def no_fault_run(seed: int, duration_s: float = 23.0) -> dict[str, Any]:

@@ -15,6 +15,7 @@ from functools import cache
 import pytest
 from supervisor_campaign import (
     fork,
+    fuel_step_summary,
     hard_campaign,
     make_rig,
     no_fault_run,
@@ -66,14 +67,17 @@ def test_hard_fault_on_active_channel_switches_inside_critical_time() -> None:
 
 
 def test_fuel_step_at_the_switch_is_small() -> None:
-    # The new lane's first command against the same fork without the fault, same frame: the
-    # fuel step that the fault and the switch caused, the manoeuvre's own motion taken out.
-    # (The frame-to-frame step also undoes what the faulty lane commanded during the 30 ms of
-    # confirmation; it is reported by the campaign, not bounded here.)
+    # The raw frame-to-frame change of the applied demand at the frame the plant first applies
+    # the new lane's command: the standby offers the applied demand plus at most one frame of
+    # its transfer ramp, whatever the faulty lane did in the frames before confirmation.
     results, full_load = _hard_results()
-    steps = [r["fuel_vs_ref"] for r in results if r.get("fuel_vs_ref") is not None]
-    assert len(steps) >= 50
-    assert max(steps) <= FUEL_STEP_FRAC * full_load["wf"]
+    summary = fuel_step_summary(results, full_load["wf"], FUEL_STEP_FRAC)
+    assert summary["switches"] >= 50, summary
+    # The summary also gives the new lane's first command against the fault-free fork
+    # (``vs_ref``: the faulty lane's excursion, which the new lane's loops take out at their
+    # own rate); it is reported (``pytest -s``), not bounded.
+    print("fuel step at the switch:", summary)
+    assert summary["raw_max"] <= FUEL_STEP_FRAC, summary
 
 
 @cache
