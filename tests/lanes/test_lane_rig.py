@@ -26,7 +26,7 @@ CFG = LaneConfig()
 W_FULL = CFG.wf_full_load_kgps
 N_RATED = EngineParams().npt_rated_rpm
 RATE = 100.0
-K_REJ, K_ACC, DURATION = 200, 1700, 36.0
+K_REJ, K_ACC, DURATION = 200, 1700, 40.0
 BUMP_MAX = 0.005 * W_FULL
 RAMP = CFG.transfer_rate_per_s * W_FULL / RATE  # standby offer, per frame
 
