@@ -62,15 +62,18 @@ class LaneHealthConfig:
     - ``invalid_persistence``: consecutive invalid commands (NaN/inf, out of the fuel range,
       wrong frame or epoch) before the lane is declared faulty.
     - ``epoch_grace_frames``: a command may carry an epoch issued up to this many frames ago
-      (a lane reacts to an assignment one frame later; more in realtime mode).
-    - ``startup_grace_frames``: no lane or virtual-sensor deadline is enforced before this frame.
+      (a lane reacts to an assignment one frame later; in realtime, later by the supervisor's
+      own lag behind the plant plus delivery: as long as the command deadline, 10 frames).
+    - ``startup_grace_frames``: no lane or virtual-sensor deadline is enforced before this frame
+      (20: in realtime the first frames are the slowest, e.g. the estimator's initial trim, and
+      the first assignment can reach the lanes several frames after the supervisor's frame 0).
     """
 
     command_deadline_frames: int = 10
     heartbeat_deadline_frames: int = 20
     invalid_persistence: int = 2
-    epoch_grace_frames: int = 5
-    startup_grace_frames: int = 5
+    epoch_grace_frames: int = 10
+    startup_grace_frames: int = 20
 
     def __post_init__(self) -> None:
         for name in ("command_deadline_frames", "heartbeat_deadline_frames",
