@@ -211,7 +211,9 @@ class SupOut:
 
 class ToySupervisor:
     def __init__(self) -> None:
-        self.epoch = 0
+        # As the real supervisor: its first assignment is epoch 1, so the rogue's epoch-0
+        # assignment is stale from the start (not only after the first switch).
+        self.epoch = 1
         self.active = "A"
 
     def step(self, i: SupIn) -> SupOut:
