@@ -34,7 +34,8 @@ def _lane(lane: str) -> Callable[[Any, Callable[[], float]], NodeBinding]:
         from lanes.lane import Lane, LaneInputs
 
         config = load_dataclass(
-            LaneConfig, scenario.lanes, scenario.path or scenario.name, prefix="lanes"
+            LaneConfig, {"frame_rate_hz": scenario.frame_rate_hz, **scenario.lanes},
+            scenario.path or scenario.name, prefix="lanes"
         )
         return NodeBinding(Lane(lane, config), LaneInputs)
 
