@@ -25,13 +25,14 @@ How it works:
 - ``lockstep``: each node waits, with ``RunnerConfig.lockstep_timeout_s``, for exactly the
   inputs of :mod:`bus.adapters` (frame order of docs/architecture.md). A node whose token
   is gone is not waited for, nor one that let a wait time out until it is heard from
-  again. An inputs dataclass with an ``alive`` field also gets ``{node: token present}``
-  for the other nodes of the run. ``realtime``: the plant paces frame k at ``t0 + k/rate`` on the
-  monotonic clock and counts late frames (outputs published after the frame's period
-  ended); the others step on their trigger, wait at most ``gather_frac`` of a frame for
-  the rest of that frame's upstream outputs (never for an earlier frame's) and use the
-  newest of everything else; a follower a few frames behind steps each of them in order
-  (``catch_up_frames``), one further behind skips to the newest frame.
+  again. ``realtime``: an inputs dataclass with an ``alive`` field also gets
+  ``{node: token present}`` for the other nodes of the run; the plant paces frame k at
+  ``t0 + k/rate`` on the monotonic clock and counts late frames (outputs published after
+  the frame's period ended); the others step on their trigger, wait at most
+  ``gather_frac`` of a frame for the rest of that frame's upstream outputs (never for an
+  earlier frame's) and use the newest of everything else; a follower a few frames behind
+  steps each of them in order (``catch_up_frames``), one further behind skips to the newest
+  frame.
 - Stop: after the last frame, on ``stop`` (SIGINT/SIGTERM), or when the plant's token goes
   away. The node publishes a ``node_report`` event (its counters) on ``supervisor/event``,
   then undeclares the token, publishers and subscribers. The session belongs to the caller,
@@ -387,7 +388,9 @@ class _Runner:
         kwargs = self.wiring.assemble(self.store, k, self.lockstep, self.requests)
         if self.default_assignment is not None and kwargs.get("assignment", 0) is None:
             kwargs["assignment"] = self.default_assignment
-        if self._wants_alive:
+        if self._wants_alive and not self.lockstep:
+            # Realtime only: when a node's token goes is a matter of wall-clock timing, which
+            # lockstep must not depend on (its waits and timeouts find a dead node anyway).
             kwargs["alive"] = {n: n in self.alive for n in self.nodes if n != self.name}
         self.requests = []
         t_start = time.perf_counter()

@@ -54,6 +54,10 @@ class SupervisorInputs:
     lane_status: dict[str, LaneStatus | None] = field(default_factory=dict)
     actuator: Actuator | None = None
     requests: list[Any] = field(default_factory=list)  # ResetRequest; others are ignored
+    alive: dict[str, bool] | None = None
+    """Liveliness of the other nodes (``lane_A`` ...) over zenoh; None in process. A token
+    that was seen and is gone means the process died: a lane fault at once, without waiting
+    for the command deadline (a hung process keeps its token: the deadlines catch that)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,6 +78,7 @@ class _LaneWatch:
     invalid_run: int = 0
     last_invalid: str = ""
     fault: str = ""  # "" | "stopped" | "hung" | "invalid"
+    token_seen: bool = False  # its liveliness token was seen (zenoh runs only)
 
 
 def _finite(x: Any) -> bool:
@@ -244,7 +249,12 @@ class Supervisor:
             if w.fault or self.k < cfg.startup_grace_frames:
                 continue
             fault, detail = "", ""
-            if w.invalid_run >= cfg.invalid_persistence:
+            up = None if inputs.alive is None else inputs.alive.get(f"lane_{lane}")
+            if up:
+                w.token_seen = True
+            if up is False and w.token_seen:
+                fault, detail = "stopped", "liveliness token gone (process ended)"
+            elif w.invalid_run >= cfg.invalid_persistence:
                 fault, detail = "invalid", w.last_invalid
             elif self.k - w.last_cmd_frame_seen > cfg.command_deadline_frames:
                 fault = "stopped"

@@ -253,9 +253,9 @@ def test_inject_without_a_rig_exits_2() -> None:
 @pytest.mark.skipif("supervisor" not in OPTIONAL, reason="the supervisor node has not landed")
 @pytest.mark.parametrize("victim", ["active", "standby"])
 def test_killing_a_lane_in_realtime(tmp_path: Path, victim: str) -> None:
-    """kill -9 of the active lane: the supervisor moves control to the other lane within the
-    lane-health deadline and the plant is never longer than its watchdog without a valid command.
-    Killing the standby: no switch, an alarm."""
+    """kill -9 of the active lane: the supervisor moves control to the other lane inside the
+    critical time (liveliness) and the plant is never longer than its watchdog without a
+    valid command. Killing the standby: no switch, an alarm."""
     from plant.scenario import load_scenario
     from supervisor.config import load_supervisor_config
 
@@ -283,10 +283,13 @@ def test_killing_a_lane_in_realtime(tmp_path: Path, victim: str) -> None:
         assert switches == []
         return
     assert len(switches) == 1 and switches[0]["detail"]["to"] == "B"
-    # from lane A's last command to the assignment naming lane B: the lane-health deadline,
-    # the frame that declares the fault, and up to two frames of realtime delivery
+    # the killed process's liveliness token goes in milliseconds: the switch comes inside
+    # the critical time from lane A's last command, well before the command deadline
+    assert "liveliness" in faults[0]["detail"]["detail"], faults
     k_switch = switches[0]["k"]
-    assert k_switch - last_cmd <= deadline + 3, (k_switch, last_cmd)
+    critical_s = sc.supervisor["critical_time_s"]
+    assert (k_switch - last_cmd) / sc.frame_rate_hz <= critical_s, (k_switch, last_cmd)
+    assert k_switch - last_cmd < deadline, (k_switch, last_cmd)
     # the plant's fallback chain: never longer than its watchdog (hold) without a valid command
     sources = [m.source for k, m, _ in stream if k == "plant/actuator" and m.k > 0]
     assert "shed" not in sources

@@ -108,6 +108,39 @@ def test_lane_that_stops_is_replaced() -> None:
     assert rig.events("lane_switched")[0].k == f[0].k
 
 
+def test_a_lane_whose_liveliness_token_goes_is_replaced_at_once() -> None:
+    """Over zenoh a killed process's token vanishes in milliseconds: no command deadline."""
+    import dataclasses
+
+    rig = SynthRig(seed=7, lane_alive={"A": lambda k: k < 300})
+    for _ in range(400):
+        inp = rig.frame_inputs(rig.k)
+        alive = {"lane_A": rig.k < 300, "lane_B": True, "plant": True}
+        o = rig.sup.step(dataclasses.replace(inp, alive=alive))
+        rig.last_epoch = o.assignment.epoch
+        rig.outputs.append(o)
+        rig.k += 1
+    f = rig.events("lane_fault")
+    assert [(e.detail["lane"], e.detail["fault"], e.k) for e in f] == [("A", "stopped", 300)]
+    assert "liveliness" in f[0].detail["detail"]
+    assert rig.events("lane_switched")[0].k == 300
+    assert rig.outputs[-1].assignment.active_lane == "B"
+
+
+def test_a_token_never_seen_is_not_a_fault() -> None:
+    """Before a lane's token first shows (slow start), only the deadlines apply."""
+    import dataclasses
+
+    rig = SynthRig(seed=7)
+    for _ in range(200):
+        inp = rig.frame_inputs(rig.k)
+        o = rig.sup.step(dataclasses.replace(inp, alive={"lane_A": False}))
+        rig.last_epoch = o.assignment.epoch
+        rig.outputs.append(o)
+        rig.k += 1
+    assert rig.events("lane_fault") == []
+
+
 def test_lane_that_returns_nan_is_replaced() -> None:
     rig = SynthRig(seed=8, lane_wf={"A": lambda k: math.nan if k >= 250 else 1.1})
     out = rig.run(300)
