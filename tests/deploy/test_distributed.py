@@ -251,6 +251,32 @@ def test_inject_without_a_rig_exits_2() -> None:
 
 
 @pytest.mark.skipif("supervisor" not in OPTIONAL, reason="the supervisor node has not landed")
+def test_killing_the_virtual_sensor_in_realtime(tmp_path: Path) -> None:
+    """kill -9 of the virtual sensor: the supervisor falls back to cross-check only and the
+    conservative mode, says so, and keeps lane A."""
+    prefix, endpoint = f"test/v{free_port()}", f"tcp/127.0.0.1:{free_port()}"
+    proc, pids, out = _start_realtime(tmp_path, 5.0, prefix, endpoint)
+    try:
+        _wait_for_frame(endpoint, prefix, 100)
+        os.kill(pids["virtual_sensor"], signal.SIGKILL)
+        output, _ = proc.communicate(timeout=120)
+    finally:
+        _reap(proc)
+    assert proc.returncode == 0, output
+    assert "node virtual_sensor died (exit code -9" in output
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    lost = [e for e in events if e["kind"] == "virtual_lost"]
+    assert lost and lost[-1]["k"] >= 100, lost
+    after = [e for e in events if e["k"] >= lost[-1]["k"]]
+    assert not any(e["kind"] == "virtual_restored" for e in after)
+    modes = [e for e in events if e["kind"] == "mode_changed"]
+    assert modes and modes[-1]["detail"]["to"] == "conservative", modes
+    # losing the estimator is no reason to change lanes (a loaded machine may have raised a
+    # lane alarm at start-up; that is the lane-health test's business)
+    assert not any(e["kind"] in ("lane_switched", "lane_fault") for e in after), after
+
+
+@pytest.mark.skipif("supervisor" not in OPTIONAL, reason="the supervisor node has not landed")
 @pytest.mark.parametrize("victim", ["active", "standby"])
 def test_killing_a_lane_in_realtime(tmp_path: Path, victim: str) -> None:
     """kill -9 of the active lane: the supervisor moves control to the other lane inside the
