@@ -288,15 +288,20 @@ class Launcher:
 
 @contextlib.contextmanager
 def _signals_raise_interrupt() -> Iterator[None]:
-    """Treat SIGTERM like Ctrl-C so both shut the rig down the same way."""
+    """Treat SIGTERM like Ctrl-C so both shut the rig down the same way.
+
+    SIGINT is set explicitly too: a process started with SIGINT ignored (inherited from its
+    parent, e.g. a shell's background job or a test runner) would otherwise never see Ctrl-C.
+    """
     def handler(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
 
-    old = signal.signal(signal.SIGTERM, handler)
+    old = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions) -> int:
