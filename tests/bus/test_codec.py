@@ -369,3 +369,133 @@ def test_every_message_of_a_real_inprocess_run_passes() -> None:
     ]
     run_scenario(scenario_from_table(table, "test"), sink, with_virtual=True, with_supervisor=True)
     assert {s.key for s in Keys().catalog() if s.key.split("/")[-2] != "inject"} <= set(keys_seen)
+
+
+# Payloads written by the encoder of the first wire format (schema version 1), kept as bytes:
+# today's codec must write exactly these bytes and read them back as the same messages.
+GOLDEN: list[tuple[m.Envelope, str]] = [
+    (
+        m.SensorFrame(
+            k=1234,
+            t=12.34,
+            src="plant",
+            t_wall=1.7e9,
+            channel=2,
+            values={"ngg": 11000.0, "p3": 1.6e6, "t0": 288.15},
+        ),
+        "87a16bcd04d2a174cb4028ae147ae147aea3737263a5706c616e74a6745f77616c6ccb41d954fc40000000"
+        "a17601a76368616e6e656c02a676616c75657383a36e6767cb40c57c0000000000a27033cb41386a000000"
+        "0000a27430cb4072026666666666",
+    ),
+    (
+        m.Actuator(
+            k=7,
+            t=0.07,
+            src="plant",
+            t_wall=1.5,
+            wf_demand=1.2,
+            wf_applied=1.19,
+            lane="",
+            epoch=3,
+            source="hold",
+        ),
+        "8aa16b07a174cb3fb1eb851eb851eca3737263a5706c616e74a6745f77616c6ccb3ff8000000000000a176"
+        "01a977665f64656d616e64cb3ff3333333333333aa77665f6170706c696564cb3ff30a3d70a3d70aa46c61"
+        "6e65a0a565706f636803a6736f75726365a4686f6c64",
+    ),
+    (
+        m.LaneCommand(
+            k=8,
+            t=0.08,
+            src="lane_B",
+            lane="B",
+            wf_demand=0.5,
+            mode="conservative",
+            role="standby",
+            epoch=2,
+            limiter="texh_max",
+        ),
+        "8ba16b08a174cb3fb47ae147ae147ba3737263a66c616e655f42a6745f77616c6ccb0000000000000000a1"
+        "7601a46c616e65a142a977665f64656d616e64cb3fe0000000000000a46d6f6465ac636f6e736572766174"
+        "697665a4726f6c65a77374616e646279a565706f636802a76c696d69746572a8746578685f6d6178",
+    ),
+    (
+        m.LaneStatus(
+            k=9,
+            t=0.09,
+            src="lane_A",
+            lane="A",
+            role="active",
+            mode="normal",
+            epoch=1,
+            sources={"p3": "own", "ngg": "virtual"},
+            heartbeat=9,
+            limiter="speed",
+            fallbacks={"texh": "hold"},
+        ),
+        "8da16b09a174cb3fb70a3d70a3d70aa3737263a66c616e655f41a6745f77616c6ccb0000000000000000a1"
+        "7601a46c616e65a141a4726f6c65a6616374697665a46d6f6465a66e6f726d616ca565706f636801a7736f"
+        "757263657382a27033a36f776ea36e6767a77669727475616ca968656172746265617409a76c696d697465"
+        "72a57370656564a966616c6c6261636b7381a474657868a4686f6c64",
+    ),
+    (
+        m.Diagnosis(
+            k=3,
+            t=0.03,
+            src="supervisor",
+            r_cc={"p3": 0.5},
+            r_a={"p3": (0.25, 4.0)},
+            state={"p3": ("ok", "hard")},
+            extra={"c": (1, 2.5, None)},
+        ),
+        "89a16b03a174cb3f9eb851eb851eb8a3737263aa73757065727669736f72a6745f77616c6ccb0000000000"
+        "000000a17601a4725f636381a27033cb3fe0000000000000a3725f6181a2703392cb3fd000000000000"
+        "0cb4010000000000000a5737461746581a2703392a26f6ba468617264a5657874726181a1639301cb4004"
+        "000000000000c0",
+    ),
+    (
+        m.Assignment(
+            k=4,
+            t=0.04,
+            src="supervisor",
+            epoch=5,
+            active_lane="B",
+            mode="normal",
+            sources={"A": {"p3": "other"}},
+            kappa={"p3": 0.75},
+            channels={"p3": (2,)},
+        ),
+        "8ba16b04a174cb3fa47ae147ae147ba3737263aa73757065727669736f72a6745f77616c6ccb0000000000"
+        "000000a17601a565706f636805ab6163746976655f6c616e65a142a46d6f6465a66e6f726d616ca7736f75"
+        "7263657381a14181a27033a56f74686572a56b6170706181a27033cb3fe8000000000000a86368616e6e65"
+        "6c7381a270339102",
+    ),
+    (
+        m.Truth(
+            k=5,
+            t=0.05,
+            src="plant",
+            values={"t4": 1400.0},
+            health={},
+            faults=[{"signal": "p3", "value": -1.0}],
+        ),
+        "88a16b05a174cb3fa999999999999aa3737263a5706c616e74a6745f77616c6ccb0000000000000000a176"
+        "01a676616c75657381a27434cb4095e00000000000a66865616c746880a66661756c74739182a67369676e"
+        "616ca27033a576616c7565cbbff0000000000000",
+    ),
+    (
+        m.ResetRequest(k=0, t=0.0, src="tool"),
+        "87a16b00a174cb0000000000000000a3737263a4746f6f6ca6745f77616c6ccb0000000000000000a17601"
+        "a477686174a3616c6ca76368616e6e656c00",
+    ),
+]
+
+
+@pytest.mark.parametrize(("msg", "hexed"), GOLDEN, ids=lambda x: type(x).__name__)
+def test_wire_format_is_unchanged(msg: m.Envelope, hexed: str) -> None:
+    payload = bytes.fromhex(hexed)
+    assert encode(msg) == payload
+    back = decode(payload, type(msg))
+    assert back == msg
+    assert type(back) is type(msg)
+    assert all(type(getattr(back, n)) is type(getattr(msg, n)) for n in to_map(msg))
