@@ -2,9 +2,12 @@
 
 Messages are representative of the rig's (every signal, both lanes, the plant's extra
 stations); each is encoded and decoded with full validation (:func:`bus.codec.decode`
-against the key's origin) many times and the best of three CPU-time runs is kept, which is
-the least sensitive to other load on the machine. The per-frame line adds one encode per
-publication and one decode per subscriber that reads it (docs/interfaces.md frame order).
+against the key's origin) many times, every call timed on its own, and the p50 and p99 of
+those times are reported: the median is the cost of a call, hardly moved by other load on
+the machine, the p99 shows the preemptions and cache misses a node sees. The timer's own
+cost (one ``perf_counter_ns`` pair, printed) is included. The per-frame line adds, at p50,
+one encode per publication and one decode per subscriber that reads it (docs/interfaces.md
+frame order).
 """
 
 from __future__ import annotations
@@ -141,14 +144,29 @@ def sample_messages() -> dict[str, m.Envelope]:
     return out
 
 
-def _cpu_us(fn: Callable[[], Any], n: int) -> float:
-    best = float("inf")
-    for _ in range(3):
-        t0 = time.process_time()
-        for _ in range(n):
-            fn()
-        best = min(best, (time.process_time() - t0) / n)
-    return best * 1e6
+def _timer_overhead_us(n: int) -> float:
+    """p50 of an empty ``perf_counter_ns`` pair: what every timed call below includes."""
+    clock = time.perf_counter_ns
+    samples = []
+    for _ in range(n):
+        t0 = clock()
+        samples.append(clock() - t0)
+    samples.sort()
+    return samples[len(samples) // 2] / 1e3
+
+
+def _call_us(fn: Callable[[], Any], n: int) -> tuple[float, float]:
+    """(p50, p99) of ``n`` timed calls of ``fn`` [us], after a short warm-up."""
+    clock = time.perf_counter_ns
+    for _ in range(min(1000, n)):
+        fn()
+    samples = [0] * n
+    for i in range(n):
+        t0 = clock()
+        fn()
+        samples[i] = clock() - t0
+    samples.sort()
+    return samples[n // 2] / 1e3, samples[min(n - 1, (99 * n) // 100)] / 1e3
 
 
 def run_bench(n: int) -> dict[str, Any]:
@@ -160,21 +178,24 @@ def run_bench(n: int) -> dict[str, Any]:
         spec = specs[f"{keys.prefix}/{rel}"]
         payload = encode(msg)
         assert decode(payload, spec.msg_type, spec.origin) == msg
-        enc = _cpu_us(lambda msg=msg: encode(msg), n)
-        dec = _cpu_us(lambda p=payload, s=spec: decode(p, s.msg_type, s.origin), n)
+        enc50, enc99 = _call_us(lambda msg=msg: encode(msg), n)
+        dec50, dec99 = _call_us(lambda p=payload, s=spec: decode(p, s.msg_type, s.origin), n)
         rows.append(
             {
                 "key": rel,
                 "type": type(msg).__name__,
                 "bytes": len(payload),
-                "encode_us": round(enc, 2),
-                "decode_us": round(dec, 2),
+                "encode_us": round(enc50, 2),  # p50
+                "encode_p99_us": round(enc99, 2),
+                "decode_us": round(dec50, 2),  # p50
+                "decode_p99_us": round(dec99, 2),
             }
         )
-        frame_us += enc + READERS[rel] * dec
+        frame_us += enc50 + READERS[rel] * dec50
     return {
         "benchmark": "bus",
         "iterations": n,
+        "timer_overhead_us": round(_timer_overhead_us(n), 3),
         "messages": rows,
         "frame_codec_cpu_us": round(frame_us, 1),
         "python": platform.python_version(),
@@ -198,16 +219,22 @@ def main(args: argparse.Namespace) -> int:
     if n < 10:
         raise UserError(f"--iterations: expected at least 10, got {n}")
     res = run_bench(n)
-    print(f"bench bus: codec CPU time per call (best of 3 x {n})")
-    print(f"  {'key':24s} {'type':16s} {'bytes':>6s} {'encode us':>10s} {'decode us':>10s}")
+    print(
+        f"bench bus: codec time per call, p50 / p99 of {n} timed calls "
+        f"(timer overhead {res['timer_overhead_us']:.2f} us included)"
+    )
+    print(
+        f"  {'key':24s} {'type':16s} {'bytes':>6s} {'encode p50':>11s} {'p99':>7s} "
+        f"{'decode p50':>11s} {'p99':>7s}"
+    )
     for r in res["messages"]:
         print(
-            f"  {r['key']:24s} {r['type']:16s} {r['bytes']:6d} {r['encode_us']:10.2f} "
-            f"{r['decode_us']:10.2f}"
+            f"  {r['key']:24s} {r['type']:16s} {r['bytes']:6d} {r['encode_us']:11.2f} "
+            f"{r['encode_p99_us']:7.2f} {r['decode_us']:11.2f} {r['decode_p99_us']:7.2f}"
         )
     print(
         f"  one frame of the five-node rig (each publication encoded once, decoded by each "
-        f"reader): {res['frame_codec_cpu_us']:.0f} us CPU in total"
+        f"reader, at p50): {res['frame_codec_cpu_us']:.0f} us in total"
     )
     if args.out:
         Path(args.out).write_text(json.dumps(res, indent=2) + "\n", encoding="utf-8")
