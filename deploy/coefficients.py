@@ -5,6 +5,10 @@
   MAF bias and the two leaks; E, projections, δ over time): PNGs + summary.json/.md in OUT.
 - ``--engine OUT``: the engine cases (sensor bias vs component fault), same outputs; with
   ``--reproduce`` both go to one summary.
+- ``--calibration PATH``: the healthy engine models (H, τ), the component-fault signatures and
+  the envelope, as the JSON file the supervisor loads
+  (``supervisor/coefficients_engine.json`` is written by
+  ``duallane coefficients --calibration supervisor/coefficients_engine.json``).
 """
 
 from __future__ import annotations
@@ -27,6 +31,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="reproduce the paper on the simulated intake air path into OUT")
     parser.add_argument("--engine", metavar="OUT", default=None,
                         help="run the engine cases (sensor bias vs component fault) into OUT")
+    parser.add_argument("--calibration", metavar="PATH", default=None,
+                        help="write the engine calibration file the supervisor loads")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="noise seed of the --calibration runs (default 0)")
     parser.add_argument("--points", type=int, default=None,
                         help="steady points per case (default 300 intake, 40 engine)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -52,8 +60,8 @@ def _engine_steady() -> Any:
 
 
 def main(args: argparse.Namespace) -> int:
-    if not (args.table or args.reproduce or args.engine):
-        raise UserError("give --table, --reproduce OUT and/or --engine OUT")
+    if not (args.table or args.reproduce or args.engine or args.calibration):
+        raise UserError("give --table, --reproduce OUT, --engine OUT and/or --calibration PATH")
     if args.points is not None and args.points < 10:
         raise UserError(f"--points must be >= 10, got {args.points}")
 
@@ -63,6 +71,10 @@ def main(args: argparse.Namespace) -> int:
 
     if args.table:
         _print_table()
+    if args.calibration:
+        _write_calibration(Path(args.calibration), args.seed, say)
+        if not (args.reproduce or args.engine):
+            return 0
     from supervisor.coefficients.reproduce import IntakeStudy, intake_study, write_outputs
 
     for target in (args.reproduce, args.engine):
@@ -86,3 +98,20 @@ def main(args: argparse.Namespace) -> int:
         say(f"wrote {len(files)} files to {args.engine}")
         print(Path(args.engine, "summary.md").read_text())
     return 0
+
+
+def _write_calibration(path: Path, seed: int, say: Any) -> None:
+    from datetime import UTC, datetime
+
+    from supervisor.coefficients.engine import engine_calibration, save_engine_calibration
+
+    if path.is_dir():
+        raise UserError(f"--calibration {str(path)!r} is a directory, give a file path")
+    say("engine calibration: healthy runs on the steady map, component signatures")
+    cal = engine_calibration(_engine_steady(), seed=seed)
+    cal.meta.update(generated_by=f"duallane coefficients --calibration {path} --seed {seed}",
+                    generated_utc=datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"))
+    save_engine_calibration(path, cal)
+    say(f"wrote {path}")
+    for c in cal.calibrations:
+        print(f"{c.output:5s} tau {c.tau:.4g}  fit error {c.fit_error:.2e}")

@@ -85,6 +85,73 @@ class LaneHealthConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class CoefficientConfig:
+    """The online coefficient monitor (seed 2 applied to the engine; docs/diagnosis.md).
+
+    - ``enabled``: run it at all.
+    - ``calibration``: the calibration file (healthy H, τ, component signatures, envelope)
+      written by ``duallane coefficients --calibration``; "" = the shipped
+      ``supervisor/coefficients_engine.json``. Relative paths are from the current directory.
+      A missing or bad file turns the monitor off (an event says why); the supervisor runs on.
+    - ``block_s``: frames are averaged in blocks of this length (cheap per frame).
+    - ``window_blocks``: a steady point is this many consecutive blocks whose means stay
+      within the bands; its ensemble average is what the models see (§2.3.3).
+    - ``pe_band_w``, ``t0_band_k``: largest spread of the block means of electrical power and
+      ambient temperature within a steady window.
+    - ``output_trend``: per modelled output, the largest change between the means of the
+      first and the second half of the window, as a fraction of the value (an engine still
+      settling after a load change is not at a steady point). A trend, not a range: the
+      closed-loop fuel flow wanders by about ±1 % over half-second blocks at a constant load
+      (the governor acting on measurement noise), yet its 2 s mean is within 0.1 %.
+    - ``tolerance``: adapt a model only when it is off by more than this fraction (§2.3.3).
+    - ``prior_points``, ``min_move``, ``forgetting``: RLS prior weight in steady points,
+      the operating-point move (in model-scaled inputs) that makes a new point, λ.
+    - ``delta_window``: δ is averaged over this many latest steady points (eq. 15).
+    - ``delta_floor``: a model counts as detected when ‖E‖ > τ and its mean |δ| > this.
+    - ``bias_floor``: leftover δ that names a sensor bias on top of a component fault.
+    - ``common_mode``: when the residual logic deems neither channel of a signal usable (both
+      hard) but the two agree (cross-check below threshold), feed their mean: a bias on both
+      channels is precisely what the monitor is there to tell from a component fault.
+    """
+
+    enabled: bool = True
+    calibration: str = ""
+    block_s: float = 0.5
+    window_blocks: int = 4
+    pe_band_w: float = 100_000.0
+    t0_band_k: float = 0.5
+    output_trend: dict[str, float] = field(default_factory=lambda: {
+        "p3": 0.002, "texh": 0.002, "wf": 0.006, "ngg": 0.002})
+    tolerance: float = 0.003
+    prior_points: float = 10.0
+    min_move: float = 0.05
+    forgetting: float = 0.9997
+    delta_window: int = 6
+    delta_floor: float = 0.003
+    bias_floor: float = 0.004
+    common_mode: bool = True
+
+    def __post_init__(self) -> None:
+        for name, v in self.output_trend.items():
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"output_trend.{name} must be a finite number > 0, got {v}")
+        for name in ("block_s", "pe_band_w", "t0_band_k", "prior_points"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v}")
+        for name in ("tolerance", "min_move", "delta_floor", "bias_floor"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {v}")
+        if self.window_blocks < 2:
+            raise ValueError(f"window_blocks must be >= 2, got {self.window_blocks}")
+        if self.delta_window < 1:
+            raise ValueError(f"delta_window must be >= 1, got {self.delta_window}")
+        if not 0.0 < self.forgetting <= 1.0:
+            raise ValueError(f"forgetting must be in (0, 1], got {self.forgetting}")
+
+
+@dataclass(frozen=True, slots=True)
 class SupervisorConfig:
     """Everything about the supervisor that is not a measured threshold.
 
@@ -106,6 +173,7 @@ class SupervisorConfig:
     initial_lane: str = "A"
     conservative_on_virtual: bool = True
     critical_time_s: float = 0.1  # fault confirmation + switching budget, hard faults
+    coefficients: CoefficientConfig = field(default_factory=CoefficientConfig)
 
     def __post_init__(self) -> None:
         if not (self.frame_rate_hz > 0.0 and math.isfinite(self.frame_rate_hz)):

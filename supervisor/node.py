@@ -17,6 +17,12 @@ continuously and does not bump the epoch):
   while the active lane controls on a virtual value;
 - tuner: per signal the usable channels (not hard; the clean ones when there are any) and the
   correction factor kappa (seed 1 eq. 28) from their filtered analytical residuals.
+
+Besides, the coefficient monitor (seed 2, ``supervisor/coefficients/online.py``): steady-state
+models of p3, texh, wf and ngg against ``pe`` and ``t0``, fed each frame with the usable
+channels' mean and adapted at steady points; its summary goes in
+``Diagnosis.extra["coefficients"]`` and a change of its combined call is an event
+``coefficient_call``.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from bus.errors import UserError
 from bus.messages import (
     Actuator,
     Assignment,
@@ -37,6 +44,7 @@ from bus.messages import (
     VirtualEstimate,
 )
 from bus.signals import LANE_CHANNEL, LANES, SIGNALS
+from supervisor.coefficients.online import OnlineCoefficients
 from supervisor.config import SupervisorConfig, Thresholds
 from supervisor.logic import SignalDiagnoser, SignalStep
 from supervisor.residuals import correction_factor
@@ -106,6 +114,30 @@ class Supervisor:
         self.virtual_ready_k: int | None = None  # frame the estimate last became usable
         self.settle_frames = round(thresholds.settle_s * config.frame_rate_hz)
         self.no_healthy_lane_reported = False
+        self.coef: OnlineCoefficients | None = None
+        self.coef_status: dict[str, Any] = {}
+        self._start_coefficients()
+
+    def _start_coefficients(self) -> None:
+        """Load the calibration and build the monitor; any failure turns it off (an event)."""
+        from supervisor.coefficients.engine import (
+            DEFAULT_CALIBRATION_PATH,
+            load_engine_calibration,
+        )
+
+        cc = self.config.coefficients
+        path = cc.calibration or str(DEFAULT_CALIBRATION_PATH)
+        if not cc.enabled:
+            self.coef_status = {"state": "off", "reason": "disabled in the configuration"}
+            return
+        try:
+            cal = load_engine_calibration(path)
+            self.coef = OnlineCoefficients(cal, cc, self.config.frame_rate_hz)
+        except (UserError, ValueError) as exc:
+            self.coef_status = {"state": "off", "reason": str(exc), "calibration": path}
+            return
+        self.coef_status = {"state": "on", "calibration": path,
+                            "outputs": list(self.coef.outputs)}
 
     # -- helpers -------------------------------------------------------------------------
     def _event(self, kind: str, t_wall: float, **detail: Any) -> Event:
@@ -138,6 +170,7 @@ class Supervisor:
                     "tau_max": th.tau_max, "cc_threshold": th.cc_threshold}
                 for s, th in self.thresholds.signals.items()},
                 critical_time_s=cfg.critical_time_s, frame_rate_hz=cfg.frame_rate_hz))
+            events.append(self._event("coefficient_monitor", t_wall, **self.coef_status))
 
         virtual = self._check_virtual(inputs.virtual, events, t_wall)
         settling = self.virtual_ready_k is None or (
@@ -147,6 +180,8 @@ class Supervisor:
         self._handle_requests(inputs.requests, events, t_wall)
         self._decide(events, t_wall, virtual is not None)
         kappa = self._kappa(virtual is not None)
+        if self.coef is not None:
+            self._feed_coefficients(inputs.sensors, events, t_wall)
 
         t = self.k / cfg.frame_rate_hz
         diagnosis = Diagnosis(
@@ -161,6 +196,8 @@ class Supervisor:
                                  for s, st in steps.items()},
                 "lane_fault": {lane: w.fault for lane, w in self.lanes.items()},
                 "unresolved": [s for s, d in self.diag.items() if d.unresolved],
+                "coefficients": (self.coef_status if self.coef is None
+                                 else self.coef.summary),
             },
         )
         assignment = Assignment(
@@ -225,6 +262,43 @@ class Supervisor:
                                           r_cc=_pub(st.r_cc),
                                           note="no virtual value: channel not isolated"))
         return steps
+
+    # -- coefficient monitor ---------------------------------------------------------------
+    def _feed_coefficients(self, frames: tuple[SensorFrame | None, SensorFrame | None],
+                           events: list[Event], t_wall: float) -> None:
+        """One frame into the monitor: pe, t0 and each model's usable-channel mean."""
+        coef = self.coef
+        assert coef is not None
+        pe = t0 = math.nan
+        for f in frames:  # non-redundant: both frames carry the same reading
+            if f is not None:
+                v, w = f.values.get("pe"), f.values.get("t0")
+                if _finite(v) and _finite(w):
+                    pe, t0 = float(v), float(w)  # type: ignore[arg-type]
+                    break
+        ys: list[float | None] = []
+        common = self.config.coefficients.common_mode
+        for s in coef.outputs:
+            chans = self.channels.get(s, ())
+            if (not chans and common
+                    and self.diag[s].last_r_cc <= self.thresholds.signals[s].cc_threshold):
+                chans = (1, 2)  # both flagged but agreeing (filtered cross-check): common mode
+            total, n = 0.0, 0
+            for c in chans:
+                f = frames[c - 1] if c - 1 < len(frames) else None
+                v = None if f is None else f.values.get(s)
+                if _finite(v):
+                    total += v  # type: ignore[operator]
+                    n += 1
+            ys.append(total / n if n else None)
+        before = coef.call
+        if coef.push(pe, t0, ys) and coef.call != before:
+            r = coef.summary
+            events.append(self._event(
+                "coefficient_call", t_wall, call=r["call"], previous=before,
+                signal=r["signal"], delta=r["delta"], component=r["component"],
+                detected=r["detected"], points=r["points"],
+                deltas={o: m["delta"] for o, m in r["models"].items()}))
 
     # -- lane health -----------------------------------------------------------------------
     def _check_lanes(self, inputs: SupervisorInputs, events: list[Event],

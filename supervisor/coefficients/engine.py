@@ -15,20 +15,24 @@ e.g. ``{"comp_flow": 0.97}``), so it does not import the plant; tests and the CL
 
 from __future__ import annotations
 
+import json
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from bus.errors import UserError
+from bus.errors import ConfigError, UserError
 from supervisor.coefficients.model import Structure
 from supervisor.coefficients.monitor import (
     Calibration,
     CoefficientMonitor,
     MonitorConfig,
     calibrate,
+    calibration_from_dict,
 )
 from supervisor.coefficients.probing import ProbingConfig, ProbingResult, probe
 from supervisor.coefficients.rls import AdapterConfig
@@ -246,3 +250,111 @@ def engine_cases(
     return {"outputs": list(st.outputs), "calibrations": [c.as_dict() for c in cals],
             "signatures": sigs, "cases": cases,
             "case_definitions": {k: dict(v) for k, v in CASES.items()}}
+
+
+# ------------------------------------------------------------------ shipped calibration file
+
+#: The calibration the supervisor loads by default (``duallane coefficients --calibration``).
+DEFAULT_CALIBRATION_PATH = Path(__file__).resolve().parents[1] / "coefficients_engine.json"
+
+
+@dataclass(frozen=True)
+class EngineCalibration:
+    """What a supervisor without an engine model needs to run the engine monitor.
+
+    - ``calibrations``: one per output (healthy H, τ, information, fit error; eqs. 5, 10).
+    - ``signatures``: mean δ of every output under each known component fault.
+    - ``envelope``: per input, the (low, high) range the models were calibrated over; a
+      steady point outside it is not used (a polynomial is not trusted beyond its data).
+    - ``meta``: provenance (command, study settings); not used by the monitor.
+    """
+
+    calibrations: tuple[Calibration, ...]
+    signatures: dict[str, dict[str, float]]
+    envelope: dict[str, tuple[float, float]]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"meta": dict(self.meta),
+                "envelope": {k: list(v) for k, v in self.envelope.items()},
+                "signatures": {k: dict(v) for k, v in self.signatures.items()},
+                "calibrations": [c.as_dict() for c in self.calibrations]}
+
+    def monitor(self, config: MonitorConfig | None = None) -> CoefficientMonitor:
+        return CoefficientMonitor(self.calibrations, config or monitor_config(),
+                                  signatures=self.signatures)
+
+
+def engine_calibration(
+    steady: SteadyMap, study: EngineStudy | None = None, seed: int = 0,
+) -> EngineCalibration:
+    """Healthy calibrations (eq. 10) and component signatures from the steady map."""
+    st = study or EngineStudy()
+    cals = calibrate_engine(steady, st, None, np.random.default_rng(seed))
+    meta = {"inputs": list(INPUTS), "outputs": list(st.outputs), "seed": seed,
+            "calibrations": st.calibrations, "calibration_points": st.calibration_points,
+            "samples_per_point": st.samples_per_point, "kappa": st.kappa,
+            "sigma": dict(st.sigma), "component_faults": COMPONENT_FAULTS}
+    return EngineCalibration(tuple(cals), component_signatures(steady, st),
+                             {"pe": st.load_w, "t0": st.t0_k}, meta)
+
+
+def save_engine_calibration(path: str | Path, cal: EngineCalibration) -> None:
+    """Write ``cal`` as JSON (read back by :func:`load_engine_calibration`)."""
+    Path(path).write_text(json.dumps(cal.as_dict(), indent=1) + "\n")
+
+
+def load_engine_calibration(path: str | Path) -> EngineCalibration:
+    """Read and validate a calibration file; a bad one is a ConfigError naming the field."""
+    p = Path(path)
+    where = str(p)
+    try:
+        data = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(where, "<file>", "an existing JSON file", "not found") from None
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(where, "<file>", "a readable JSON file", str(exc)) from None
+    if not isinstance(data, dict):
+        raise ConfigError(where, "<file>", "a JSON object", type(data).__name__)
+    for key in ("calibrations", "signatures", "envelope"):
+        if key not in data:
+            raise ConfigError(where, key, "a value", "missing")
+    raw = data["calibrations"]
+    if not isinstance(raw, list) or not raw:
+        raise ConfigError(where, "calibrations", "a non-empty list of calibrations", raw)
+    cals = tuple(calibration_from_dict(d, f"{where}: calibrations[{i}]")
+                 for i, d in enumerate(raw))
+    outputs = [c.output for c in cals]
+    if len(set(outputs)) != len(outputs):
+        raise ConfigError(where, "calibrations", "one model per output", outputs)
+    inputs = sorted({i for c in cals for i in c.model.structure.inputs})
+    env_raw = data["envelope"]
+    if not isinstance(env_raw, dict):
+        raise ConfigError(where, "envelope", "a table of input -> [low, high]", env_raw)
+    envelope: dict[str, tuple[float, float]] = {}
+    for name in inputs:
+        v = env_raw.get(name)
+        if not (isinstance(v, list) and len(v) == 2 and all(_number(x) for x in v)
+                and v[0] < v[1]):
+            raise ConfigError(where, f"envelope.{name}", "[low, high] with low < high", v)
+        envelope[name] = (float(v[0]), float(v[1]))
+    sig_raw = data["signatures"]
+    if not isinstance(sig_raw, dict):
+        raise ConfigError(where, "signatures", "a table of fault -> {output: delta}", sig_raw)
+    sigs: dict[str, dict[str, float]] = {}
+    for name, sig in sig_raw.items():
+        if not isinstance(sig, dict) or not sig:
+            raise ConfigError(where, f"signatures.{name}", "a table output -> delta", sig)
+        for o, x in sig.items():
+            if o not in outputs:
+                raise ConfigError(where, f"signatures.{name}.{o}",
+                                  "one of " + ", ".join(outputs), "unmodelled output")
+            if not _number(x):
+                raise ConfigError(where, f"signatures.{name}.{o}", "a finite number", x)
+        sigs[name] = {o: float(x) for o, x in sig.items()}
+    meta = data.get("meta", {})
+    return EngineCalibration(cals, sigs, envelope, meta if isinstance(meta, dict) else {})
+
+
+def _number(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)

@@ -193,6 +193,9 @@ class MonitorConfig:
       (same units as the input); inputs not named are not checked.
     - ``bias_floor``: with component signatures, a leftover δ above this on one model (after
       removing the isolated component) is called a sensor bias on top of the component fault.
+    - ``delta_floor``: a model counts as detected only when, besides ‖E‖ > τ, its mean |δ|
+      exceeds this (0: ‖E‖ alone). On models whose small coefficients make E large after a
+      single update, this keeps one marginal adaptation from making a call on its own.
     """
 
     adapter: AdapterConfig = field(default_factory=AdapterConfig)
@@ -201,6 +204,7 @@ class MonitorConfig:
     steady_window: int = 50
     steady_band: dict[str, float] = field(default_factory=dict)
     bias_floor: float = 0.004
+    delta_floor: float = 0.0
 
     def __post_init__(self) -> None:
         if self.delta_window < 1:
@@ -209,6 +213,8 @@ class MonitorConfig:
             raise ValueError(f"steady_window must be >= 2, got {self.steady_window}")
         if not self.tolerance_factor >= 0.0:
             raise ValueError(f"tolerance_factor must be >= 0, got {self.tolerance_factor}")
+        if not self.delta_floor >= 0.0:
+            raise ValueError(f"delta_floor must be >= 0, got {self.delta_floor}")
 
 
 class _Tracked:
@@ -334,7 +340,8 @@ class CoefficientMonitor:
             d["updates"] = tr.adapter.updates
             d["tolerance"] = tr.tolerance
             models[out] = d
-            if a.detected:
+            floor = self.config.delta_floor
+            if a.detected and (floor == 0.0 or abs(d["delta_mean"] or 0.0) > floor):
                 detected.append(out)
         out: dict[str, Any] = {
             "call": "healthy", "signal": None, "delta": None, "component": None,

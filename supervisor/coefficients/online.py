@@ -1,0 +1,180 @@
+"""The engine coefficient monitor as the supervisor runs it, once per frame.
+
+Per frame the supervisor hands over electrical power ``pe``, ambient ``t0`` and one value per
+modelled output (the usable channels' mean, or None); :meth:`OnlineCoefficients.push` only
+adds them to block sums, so a frame costs a few additions. Every ``block_s`` the block means
+are kept; when the last ``window_blocks`` block means all lie within their bands, the window
+is a steady point (seed 2 §2.3.3): its ensemble average goes to
+:meth:`CoefficientMonitor.update`, which adapts each model at most once per operating point,
+and the summary and combined call are rebuilt. Only then does RLS and diagnosis run.
+
+Combined call (published as ``call``): ``healthy``, ``sensor_bias:<signal>`` (one model
+moved; δ is the bias), ``component`` (the models moved in the pattern of a component fault;
+``component`` names it) or ``both`` (a component fault and a sensor bias on top).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from typing import Any
+
+from supervisor.coefficients.engine import EngineCalibration
+from supervisor.coefficients.monitor import MonitorConfig
+from supervisor.coefficients.rls import AdapterConfig
+from supervisor.config import CoefficientConfig
+
+INPUT_NAMES = ("pe", "t0")
+
+
+def monitor_config(cfg: CoefficientConfig) -> MonitorConfig:
+    """The :class:`MonitorConfig` of the online monitor (steady detection is done here)."""
+    return MonitorConfig(
+        adapter=AdapterConfig(cfg.forgetting, cfg.tolerance, cfg.prior_points, cfg.min_move),
+        delta_window=cfg.delta_window,
+        bias_floor=cfg.bias_floor,
+        delta_floor=cfg.delta_floor,
+    )
+
+
+def combined_call(result: dict[str, Any]) -> str:
+    """The monitor's call in the published vocabulary (see the module docstring)."""
+    call = result["call"]
+    if call == "sensor_bias":
+        return f"sensor_bias:{result['signal']}"
+    if call == "component+sensor_bias":
+        return "both"
+    return str(call)
+
+
+class OnlineCoefficients:
+    """Block-averaged steady-point detection in front of a :class:`CoefficientMonitor`."""
+
+    def __init__(
+        self, calibration: EngineCalibration, cfg: CoefficientConfig, frame_rate_hz: float
+    ) -> None:
+        self.monitor = calibration.monitor(monitor_config(cfg))
+        self.outputs: tuple[str, ...] = self.monitor.outputs
+        missing = [n for n in self.monitor.inputs if n not in INPUT_NAMES]
+        if missing:
+            raise ValueError(
+                f"calibration models need inputs {missing}; online only "
+                f"{', '.join(INPUT_NAMES)} are fed"
+            )
+        self.cfg = cfg
+        self.envelope = calibration.envelope
+        self.block = max(1, round(cfg.block_s * frame_rate_hz))
+        n = 2 + len(self.outputs)
+        self._n = 0
+        self._sum = [0.0] * n
+        self._count = [0] * n
+        self._blocks: deque[list[float]] = deque(maxlen=cfg.window_blocks)
+        self._bands = [cfg.pe_band_w, cfg.t0_band_k]
+        self._trend = [cfg.output_trend.get(o, 0.002) for o in self.outputs]
+        self.points = 0
+        self.outside = 0
+        self.call = "healthy"
+        self.summary: dict[str, Any] = self._summary(self.monitor.result())
+
+    def restart(self) -> None:
+        """Drop the window (an input went missing: the next point starts afresh)."""
+        self._n = 0
+        self._sum = [0.0] * len(self._sum)
+        self._count = [0] * len(self._count)
+        self._blocks.clear()
+
+    def push(self, pe: float, t0: float, ys: Sequence[float | None]) -> bool:
+        """One frame; True when a steady point closed and :attr:`summary` was rebuilt."""
+        if not (math.isfinite(pe) and math.isfinite(t0)):
+            self.restart()
+            return False
+        s, c = self._sum, self._count
+        s[0] += pe
+        s[1] += t0
+        for i, y in enumerate(ys, 2):
+            if y is not None:
+                s[i] += y
+                c[i] += 1
+        self._n += 1
+        if self._n < self.block:
+            return False
+        return self._close_block()
+
+    def _close_block(self) -> bool:
+        n = self._n
+        # An output missing in part of a block is missing for the block (nan).
+        mean = [self._sum[0] / n, self._sum[1] / n] + [
+            self._sum[i] / n if self._count[i] == n else math.nan for i in range(2, len(self._sum))
+        ]
+        self._n = 0
+        self._sum = [0.0] * len(self._sum)
+        self._count = [0] * len(self._count)
+        self._blocks.append(mean)
+        if len(self._blocks) < self._blocks.maxlen:  # type: ignore[operator]
+            return False
+        cols = list(zip(*self._blocks, strict=True))
+        for i, band in enumerate(self._bands):
+            if max(cols[i]) - min(cols[i]) > band:
+                return False
+        point: dict[str, float] = {}
+        for i, name in enumerate(INPUT_NAMES):
+            point[name] = sum(cols[i]) / len(cols[i])
+        half = len(cols[0]) // 2
+        for j, name in enumerate(self.outputs, 2):
+            col = cols[j]
+            if any(math.isnan(x) for x in col):
+                continue  # not measured throughout: the monitor skips this model
+            avg = sum(col) / len(col)
+            first = sum(col[:half]) / half
+            second = sum(col[-half:]) / half
+            if abs(second - first) > self._trend[j - 2] * abs(avg):
+                return False  # still settling
+            point[name] = avg
+        self._blocks.clear()
+        for name, (lo, hi) in self.envelope.items():
+            if not lo <= point[name] <= hi:
+                self.outside += 1
+                self.summary["outside_envelope"] = self.outside
+                return False
+        self.points += 1
+        result = self.monitor.update(point)
+        self.call = combined_call(result)
+        self.summary = self._summary(result)
+        return True
+
+    def _summary(self, r: dict[str, Any]) -> dict[str, Any]:
+        """The JSON-ready dict for ``Diagnosis.extra["coefficients"]``."""
+        models = {}
+        for out, m in r["models"].items():
+            models[out] = {
+                "norm_E": _num(m["norm_E"]),
+                "tau": _num(m["tau"]),
+                "detected": out in r["detected"],
+                "isolated": m["isolated"],
+                "delta": _num(m["delta_mean"]),
+                "updates": int(m["updates"]),
+            }
+        out: dict[str, Any] = {
+            "state": "on",
+            "call": combined_call(r),
+            "signal": r["signal"],
+            "delta": _num(r["delta"]),
+            "component": r["component"],
+            "detected": list(r["detected"]),
+            "points": self.points,
+            "outside_envelope": self.outside,
+            "updated": list(r["updated"]),
+            "models": models,
+        }
+        if "signature_projections" in r:
+            out["projections"] = {k: _num(v) for k, v in r["signature_projections"].items()}
+        return out
+
+
+def _num(x: Any) -> float | None:
+    """A number as published: the codec wants finite floats (None when there is none)."""
+    if x is None:
+        return None
+    v = float(x)
+    return round(v, 6) if math.isfinite(v) else None
