@@ -166,9 +166,11 @@ def _plant(keys: Keys) -> Wiring:
             Need(keys.assignment, PREVIOUS, "supervisor"),
         ),
         outputs=(
+            # actuator first: a lane needs it and both channels, and steps when its own
+            # channel (the trigger) is in, so this order wakes it with the most in hand
+            Publication("actuator", keys.actuator),
             Publication("sensors.0", keys.sensors(1)),
             Publication("sensors.1", keys.sensors(2)),
-            Publication("actuator", keys.actuator),
             Publication("truth", keys.truth),
             Publication("events.*", keys.event),
         ),

@@ -42,7 +42,9 @@ How it works:
 from __future__ import annotations
 
 import contextlib
+import gc
 import math
+import os
 import queue
 import threading
 import time
@@ -145,11 +147,12 @@ class NodeReport:
     cpu_s: float = 0.0  # CPU time of the whole process (all threads) during the run [s]
     rejects: dict[str, Any] = field(default_factory=dict)  # received: total/by_reason/by_key
     output_rejects: dict[str, Any] = field(default_factory=dict)  # own messages (a bug)
-    step_errors: int = 0  # steps that raised (the frame is not published)
+    step_errors: int = 0  # steps that raised (nothing more of that frame is published)
     first_error: str = ""  # the first of them, one line
     missing_peers: list[str] = field(default_factory=list)  # plant: tokens not seen at start
     stopped_by: str = ""  # "end", "stop" (signal), "plant_gone", "no_plant"
     wall_s: float = 0.0  # wall time in the runner [s]
+    priority: str = "normal"  # scheduling the process ran under (deploy/priority.py)
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -394,9 +397,18 @@ class _Runner:
             kwargs["alive"] = {n: n in self.alive for n in self.nodes if n != self.name}
         self.requests = []
         t_start = time.perf_counter()
+        put_s = 0.0
+        pubs: list[tuple[str, bytes]] = []
         try:
             outputs = self.binding.node.step(self.binding.make_inputs(**kwargs))
-            pubs = [(key, encode(msg)) for key, msg in self.wiring.publications(outputs)]
+            # Encode and put one message at a time, in publication order (critical path
+            # first): the lanes get the sensors without waiting for the truth to be encoded.
+            for key, msg in self.wiring.publications(outputs):
+                payload = encode(msg)
+                t_put = time.perf_counter()
+                self._pubs[key].put(payload)
+                put_s += time.perf_counter() - t_put
+                pubs.append((key, payload))
         except Exception as exc:  # a node bug must not take the rig's transport down
             self.report.step_errors += 1
             if not self.report.first_error:
@@ -406,11 +418,8 @@ class _Runner:
                 )
             return
         finally:
-            self.step_times.add(time.perf_counter() - t_start)
-        t_put = time.perf_counter()
-        for key, payload in pubs:
-            self._pubs[key].put(payload)
-        self.put_times.add(time.perf_counter() - t_put)
+            self.step_times.add(time.perf_counter() - t_start - put_s)
+            self.put_times.add(put_s)
         if self._checks_outputs():
             self._check_outputs(pubs)
         r = self.report
@@ -537,6 +546,13 @@ class _Runner:
             self._pubs[self.keys.event].put(encode(ev))
 
 
+def _policy() -> str:
+    """The calling thread's scheduling, as the report gives it (deploy/priority.py sets it)."""
+    if hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) == os.SCHED_FIFO:
+        return f"SCHED_FIFO {os.sched_getparam(0).sched_priority}"
+    return "normal"
+
+
 def run_node(
     name: str,
     *,
@@ -588,7 +604,13 @@ def run_node(
         default_assignment,
     )
     t0, cpu0 = time.monotonic(), time.process_time()
+    runner.report.priority = _policy()
     runner.open()
+    if mode == "realtime":
+        # What the node built so far lives for the whole run: out of the collector's scans,
+        # so a full collection does not stall a frame for milliseconds.
+        gc.collect()
+        gc.freeze()
     try:
         if name == DRIVER:
             runner.run_plant()

@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from deploy.priority import add_priority_argument
 from deploy.run import run_inprocess
 from plant.scenario import load_scenario
 
@@ -30,6 +31,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", choices=("inprocess", "lockstep", "realtime"),
                         default="inprocess", help="inprocess (default) or five processes over "
                         "zenoh on loopback (lockstep, realtime)")
+    add_priority_argument(parser)
 
 
 def summary_table(summary: dict[str, Any]) -> list[str]:
@@ -62,7 +64,7 @@ def main(args: argparse.Namespace) -> int:
     if args.mode != "inprocess":
         from deploy.launcher import demo_distributed
 
-        return demo_distributed(sc, out_dir, args.mode, full, summary_table)
+        return demo_distributed(sc, out_dir, args.mode, full, summary_table, args.priority)
     res = run_inprocess(sc, out_dir, with_virtual=full, with_supervisor=full, plots=True,
                         progress=True)
     summary = json.loads(res["paths"]["summary"].read_text(encoding="utf-8"))

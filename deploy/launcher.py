@@ -40,6 +40,7 @@ from bus.keys import DEFAULT_PREFIX, Keys
 from bus.session import DEFAULT_ENDPOINT, free_port, open_session, parse_endpoint
 from bus.signals import NODES
 from deploy.node import installed_nodes
+from deploy.priority import NODE_PRIORITY, POLICIES, RECORDER_PRIORITY, use_fifo, use_normal
 from deploy.recording import BusRecorder, RecordedMessage, decoded_stream, read_recording
 
 MODES = ("lockstep", "realtime")
@@ -63,12 +64,22 @@ class DistributedOptions:
     quiet: bool = False
     plots: bool = True
     node_program: tuple[str, ...] = ()  # replaces ``python -m deploy.cli node`` (wrappers, tests)
+    priority: str = "normal"  # "fifo": realtime runs under SCHED_FIFO (deploy/priority.py)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise UserError(f"mode: expected one of {', '.join(MODES)}, got {self.mode!r}")
         if not (self.grace_s > 0 and (self.timeout_s is None or self.timeout_s > 0)):
             raise UserError("grace and timeout must be positive")
+        if self.priority not in POLICIES:
+            raise UserError(f"priority: expected one of {', '.join(POLICIES)}, "
+                            f"got {self.priority!r}")
+
+    @property
+    def fifo(self) -> bool:
+        """Real-time priorities in force: asked for, and a realtime run (lockstep has no
+        deadlines to keep)."""
+        return self.priority == "fifo" and self.mode == "realtime"
 
     @classmethod
     def from_args(cls, scenario: Any, args: argparse.Namespace) -> DistributedOptions:
@@ -80,7 +91,7 @@ class DistributedOptions:
         if getattr(args, "seed", None) is not None:
             raise UserError("--seed: the node processes read the seed from the scenario file; "
                             "set `seed` there for a lockstep or realtime run")
-        for name_ in ("endpoint", "prefix", "quiet"):
+        for name_ in ("endpoint", "prefix", "quiet", "priority"):
             value = getattr(args, name_, None)
             if value is not None:
                 kw[name_] = value
@@ -145,6 +156,7 @@ def node_command(name: str, opts: DistributedOptions, nodes: Sequence[str]) -> l
         "--wait-for", RECORDER,
         "--report", str(opts.out / "nodes" / f"{name}.json"),
         *(("--duration", repr(opts.duration_s)) if opts.duration_s is not None else ()),
+        *(("--rt-priority", str(NODE_PRIORITY[name])) if opts.fifo else ()),
     ]
 
 
@@ -326,11 +338,18 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
     recording = opts.out / "recording.mcap"
     recording.unlink(missing_ok=True)  # an earlier run's must not pass for this one's
     completed = interrupted = False
+    recorder_priority = "normal"
     with _signals_raise_interrupt():
         try:
             launcher.spawn()
             launcher.say(f"rig {opts.prefix} on {opts.endpoint}: "
                          f"{', '.join(launcher.children)} ({opts.mode})")
+            # the recorder stamps arrivals: under real-time priority too when the nodes are,
+            # set before its session opens so zenoh's threads inherit it
+            if opts.fifo:
+                recorder_priority = use_fifo(RECORDER_PRIORITY)
+                launcher.say(f"real-time priorities: nodes {NODE_PRIORITY} (SCHED_FIFO), "
+                             f"recorder {recorder_priority}")
             # the rendezvous peer: listening on the endpoint, multicast scouting off
             session = open_session(profile="local", endpoint=opts.endpoint, listen=True)
             try:
@@ -344,6 +363,7 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
                         token.undeclare()
             finally:
                 session.close()
+                use_normal()  # outputs and plots are not time-critical
         except KeyboardInterrupt:
             interrupted = True
             launcher.say("interrupted: stopping the rig")
@@ -355,6 +375,8 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
                 "duration_s": sc.duration_s, "frame_rate_hz": sc.frame_rate_hz,
                 "wall_s": time.monotonic() - launcher.t0}
     extra = {"endpoint": opts.endpoint, "prefix": opts.prefix, "nodes": codes,
+             "priority": {"asked": opts.priority if opts.fifo else "normal",
+                          "recorder": recorder_priority},
              "node_deaths": launcher.deaths, "completed": completed,
              "interrupted": interrupted}
     if recording.exists():
@@ -373,12 +395,12 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
 
 
 def demo_distributed(scenario: Any, out: Path, mode: str, full: bool,
-                     table: Callable[[dict[str, Any]], list[str]]) -> int:
+                     table: Callable[[dict[str, Any]], list[str]], priority: str = "fifo") -> int:
     """``duallane demo --mode lockstep|realtime``: the reference run as five processes on
     loopback, then the demo's summary table (``table``), the distributed facts and the plots."""
     opts = DistributedOptions(
         scenario=Path(scenario.path), mode=mode, out=out, duration_s=scenario.duration_s,
-        nodes=nodes_for(full, full), endpoint=f"tcp/127.0.0.1:{free_port()}")
+        nodes=nodes_for(full, full), endpoint=f"tcp/127.0.0.1:{free_port()}", priority=priority)
     t0 = time.monotonic()
     rc = run_distributed(scenario, opts)
     wall = time.monotonic() - t0

@@ -38,6 +38,7 @@ from bus.runner import MODES, NodeBinding, RunnerConfig, run_node
 from bus.session import DEFAULT_ENDPOINT, open_session
 from bus.signals import NODES
 from deploy.nodes import make_node
+from deploy.priority import use_fifo
 
 NODE_PACKAGES: dict[str, str] = {
     "plant": "plant.node",
@@ -102,6 +103,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--timeout", type=float, default=None, help="lockstep wait per frame [s]")
     parser.add_argument("--startup-timeout", type=float, default=None, help="wait for peers [s]")
     parser.add_argument("--report", default=None, help="write the JSON report to this file")
+    parser.add_argument(
+        "--rt-priority", type=int, default=None, metavar="N",
+        help="run under SCHED_FIFO at priority N (1-99; Linux, needs CAP_SYS_NICE); "
+        "refused -> normal priority, said on stderr and in the report",
+    )
 
 
 def _check_prefix(prefix: str) -> str:
@@ -174,7 +180,13 @@ def main(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise UserError(f"--report {args.report!r}: cannot write it ({exc.strerror})") from None
 
+    if args.rt_priority is not None and not 1 <= args.rt_priority <= 99:
+        raise UserError(f"--rt-priority: expected 1..99, got {args.rt_priority}")
     stop = threading.Event()
+    # before the session opens: zenoh's threads inherit the policy (deploy/priority.py)
+    priority = "normal" if args.rt_priority is None else use_fifo(args.rt_priority)
+    if args.rt_priority is not None and not priority.startswith("SCHED_FIFO"):
+        print(f"duallane node {name}: {priority}", file=sys.stderr)
     with _stop_on_signals(stop):
         session = open_session(
             profile="local",

@@ -22,6 +22,7 @@ from typing import Any
 
 from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX, Keys
+from deploy.priority import add_priority_argument
 from plant.scenario import Scenario, load_scenario
 
 MODES = ("inprocess", "lockstep", "realtime")
@@ -53,6 +54,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--csv", action="store_true",
                         help="also write the time series as CSV, one file per key (csv/)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    add_priority_argument(parser)
 
 
 def prepare_scenario(args: argparse.Namespace) -> Scenario:

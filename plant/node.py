@@ -185,9 +185,13 @@ class Plant:
             events.append(self._event("flameout", t, t_wall, wf=self.wf_kgps))
             self._flameout_said = True
         readings = self._sample(t, advance=True)
-        actuator = Actuator(k=self.k, t=t, src=SRC, t_wall=t_wall, wf_demand=demand,
+        # The frame's messages carry the moment the readings were formed: the time the
+        # emulation spends integrating the engine up to frame k is not part of a real loop's
+        # sensor-to-command latency (events keep the frame's start).
+        t_sample = self.clock()
+        actuator = Actuator(k=self.k, t=t, src=SRC, t_wall=t_sample, wf_demand=demand,
                             wf_applied=self.wf_kgps, lane=lane, epoch=epoch, source=source)
-        return self._outputs(readings, actuator, t, t_wall, events)
+        return self._outputs(readings, actuator, t, t_sample, events)
 
     def _set_ambient(self, t: float) -> None:
         t0, p0 = ambient_at(t, self.scenario.ambient)

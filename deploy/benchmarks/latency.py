@@ -40,6 +40,7 @@ from deploy.benchmarks import (
     workdir,
     write_json,
 )
+from deploy.priority import NODE_PRIORITY, add_priority_argument
 
 P99_TARGET_MS = 1.0  # the issue's targets at 100 Hz
 RATIO_TARGET = 3.0
@@ -54,6 +55,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--png", default=None, help="histogram file (default: --out's .png)")
     parser.add_argument("--keep", default=None, metavar="DIR",
                         help="keep the run's outputs in DIR (default: a temporary folder)")
+    add_priority_argument(parser)
 
 
 def loop_deadlines(sample_wall: dict[int, float], cmd_arrival: dict[tuple[str, int], float],
@@ -87,11 +89,11 @@ def loop_deadlines(sample_wall: dict[int, float], cmd_arrival: dict[tuple[str, i
             "max_overrun_ms": worst}
 
 
-def node_costs(reports: dict[str, Any]) -> dict[str, dict[str, float | None]]:
+def node_costs(reports: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """Per node, from its report: CPU used (share of one core over the run), the step's
     p50/p99, one frame's puts and one message's decode (p50) [us], frames skipped: what the
     rate asks of the machine, node by node."""
-    out: dict[str, dict[str, float | None]] = {}
+    out: dict[str, dict[str, Any]] = {}
     for name, r in sorted(reports.items()):
         if not isinstance(r, dict):
             continue
@@ -101,7 +103,7 @@ def node_costs(reports: dict[str, Any]) -> dict[str, dict[str, float | None]]:
                      "step_p50_us": step.get("p50"), "step_p99_us": step.get("p99"),
                      "publish_p50_us": (r.get("publish_us") or {}).get("p50"),
                      "decode_p50_us": (r.get("decode_us") or {}).get("p50"),
-                     "skipped": r.get("skipped")}
+                     "skipped": r.get("skipped"), "priority": r.get("priority", "normal")}
     return out
 
 
@@ -124,8 +126,8 @@ def split_latency(stats: Any, sensors_in: dict[int, float]) -> dict[str, Any]:
             "sensors_to_command_ms": percentiles_ms(lane_part)}
 
 
-def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None
-        ) -> dict[str, Any]:
+def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None,
+        priority: str = "fifo") -> dict[str, Any]:
     from deploy.benchmarks.pingpong import ping_pong
     from deploy.launcher import DistributedOptions, StreamStats, percentiles_ms, run_distributed
     from deploy.recording import decoded_stream, read_recording
@@ -136,7 +138,8 @@ def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None
         prefix = f"bench/latency{free_port()}"
         opts = DistributedOptions(
             scenario=scenario, mode="realtime", out=out, nodes=full_rig(),
-            endpoint=f"tcp/127.0.0.1:{free_port()}", prefix=prefix, quiet=True, plots=False)
+            endpoint=f"tcp/127.0.0.1:{free_port()}", prefix=prefix, quiet=True, plots=False,
+            priority=priority)
         rc = run_distributed(None, opts)
         if not (out / "summary.json").exists():
             raise UserError(f"the benchmark run wrote no summary (exit code {rc}); "
@@ -156,7 +159,9 @@ def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None
     payload = round(statistics.mean(sizes)) if sizes else 256
     floors = {}
     for name, pace in (("back_to_back", None), ("paced", rate_hz)):
-        pp = ping_pong(pings, payload, rate_hz=pace)
+        # both ends at the lanes' priority when the rig ran under it: the same footing
+        pp = ping_pong(pings, payload, rate_hz=pace,
+                       rt_priority=NODE_PRIORITY["lane_A"] if opts.fifo else None)
         floors[name] = {"round_trips": pp["count"], "lost": pp["lost"], "rate_hz": pace,
                         "payload_bytes": pp["payload_bytes"],
                         "rtt_ms": percentiles_ms(pp["rtt_ms"]), "samples_ms": pp["rtt_ms"]}
@@ -168,6 +173,7 @@ def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None
             ratios[f"{q}_to_{name}"] = (a / b) if a and b else None
     return {
         "benchmark": "latency", "rate_hz": rate_hz, "duration_s": duration_s,
+        "priority": dist.get("priority", {}),
         "nodes": list(opts.nodes or ()), "exit_code": rc, "machine": machine(),
         "rig": {
             "latency_ms": lat, "latency_split": split, "frames": dist["frames"],
@@ -230,7 +236,7 @@ def main(args: argparse.Namespace) -> int:
     if not duration > 0 or pings < 10:
         raise UserError("--duration must be > 0 s and --pings at least 10")
     png = png_path(args)
-    res = run(args.rate, duration, pings, args.keep)
+    res = run(args.rate, duration, pings, args.keep, args.priority)
     rig, pp, ratios = res["rig"], res["ping_pong"], res["ratios"]
     lat, dl = rig["latency_ms"], rig["loop_deadline"]
 
@@ -280,7 +286,8 @@ def main(args: argparse.Namespace) -> int:
                                       f"step p50 {_us(c['step_p50_us'])} p99 "
                                       f"{_us(c['step_p99_us'])}, publish p50 "
                                       f"{_us(c['publish_p50_us'])}, decode p50 "
-                                      f"{_us(c['decode_p50_us'])}, skipped {c['skipped']}"))
+                                      f"{_us(c['decode_p50_us'])}, skipped {c['skipped']}, "
+                                      f"{c.get('priority', 'normal')}"))
     t = res["targets"]
     rows += [("target: no late frame", yes(t["no_late_frame"])),
              ("target: p99 <= 1 ms", yes(t["p99_at_most_1_ms"])),

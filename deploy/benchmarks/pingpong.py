@@ -20,6 +20,7 @@ from typing import Any
 import zenoh
 
 from bus.session import free_port, open_session
+from deploy.priority import use_fifo, use_normal
 
 
 def _publisher(session: zenoh.Session, key: str) -> Any:
@@ -32,9 +33,11 @@ def _publisher(session: zenoh.Session, key: str) -> Any:
         priority=CONTROL_KEYS_PRIORITY, express=False)
 
 
-def echo(endpoint: str, ping: str, pong: str) -> int:
+def echo(endpoint: str, ping: str, pong: str, rt_priority: str = "") -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    if rt_priority:
+        use_fifo(int(rt_priority))  # before the session: zenoh's threads inherit it
     session = open_session(endpoint=endpoint)
     try:
         pub = _publisher(session, pong)
@@ -49,7 +52,7 @@ def echo(endpoint: str, ping: str, pong: str) -> int:
 
 
 def ping_pong(count: int, payload_bytes: int, timeout_s: float = 1.0,
-              rate_hz: float | None = None) -> dict[str, Any]:
+              rate_hz: float | None = None, rt_priority: int | None = None) -> dict[str, Any]:
     """``count`` round trips of a ``payload_bytes`` payload; RTTs in ms and lost pings.
 
     Back to back (``rate_hz`` None: the next ping as soon as the pong is in), or paced, one
@@ -60,10 +63,12 @@ def ping_pong(count: int, payload_bytes: int, timeout_s: float = 1.0,
     base = f"bench/pingpong{free_port()}"
     ping, pong = f"{base}/ping", f"{base}/pong"
     child = subprocess.Popen([sys.executable, "-m", "deploy.benchmarks.pingpong", endpoint,
-                              ping, pong], stdin=subprocess.DEVNULL)
+                              ping, pong, str(rt_priority or "")], stdin=subprocess.DEVNULL)
     rtts: list[float] = []
     lost = 0
     try:
+        if rt_priority:
+            use_fifo(rt_priority)
         session = open_session(endpoint=endpoint, listen=True)
         try:
             got = threading.Event()
@@ -105,6 +110,8 @@ def ping_pong(count: int, payload_bytes: int, timeout_s: float = 1.0,
             pub.undeclare()
         finally:
             session.close()
+            if rt_priority:
+                use_normal()
     finally:
         child.terminate()
         try:
@@ -117,4 +124,4 @@ def ping_pong(count: int, payload_bytes: int, timeout_s: float = 1.0,
 
 
 if __name__ == "__main__":
-    sys.exit(echo(*sys.argv[1:4]))
+    sys.exit(echo(*sys.argv[1:5]))

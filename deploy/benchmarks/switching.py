@@ -46,6 +46,7 @@ from deploy.benchmarks import (
     workdir,
     write_json,
 )
+from deploy.priority import add_priority_argument
 
 FAULT = """
 [[sensor_faults]]
@@ -73,6 +74,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float, default=100.0, help="frame rate [Hz] (default 100)")
     parser.add_argument("--seed", type=int, default=1, help="draws of the trials (default 1)")
     parser.add_argument("--png", default=None, help="histogram file (default: --out's .png)")
+    add_priority_argument(parser)
     parser.add_argument("--keep", default=None, metavar="DIR",
                         help="keep the runs' outputs in DIR (default: a temporary folder)")
 
@@ -119,7 +121,7 @@ def _wall(stream: list[tuple[str, Any]]) -> dict[int, float]:
 
 
 def sensor_trial(i: int, fault: dict[str, Any], mode: str, rate_hz: float, folder: Path,
-                 seed: int) -> dict[str, Any]:
+                 seed: int, priority: str = "fifo") -> dict[str, Any]:
     from supervisor.timing import fault_timing
 
     name = f"bench_switching_{i}"
@@ -140,7 +142,8 @@ def sensor_trial(i: int, fault: dict[str, Any], mode: str, rate_hz: float, folde
         out, prefix = folder / f"trial{i}", f"bench/switching{free_port()}"
         rc = run_distributed(None, DistributedOptions(
             scenario=scenario, mode=mode, out=out, nodes=full_rig(), prefix=prefix,
-            endpoint=f"tcp/127.0.0.1:{free_port()}", quiet=True, plots=False))
+            endpoint=f"tcp/127.0.0.1:{free_port()}", quiet=True, plots=False,
+            priority=priority))
         trial["exit_code"] = rc
         if not (out / "recording.mcap").exists():
             return {**trial, "switched": False, "why": f"no recording (exit code {rc})"}
@@ -223,8 +226,8 @@ class _Killer:
             session.close()
 
 
-def kill_trial(i: int, rng: np.random.Generator, rate_hz: float, folder: Path
-               ) -> dict[str, Any]:
+def kill_trial(i: int, rng: np.random.Generator, rate_hz: float, folder: Path,
+               priority: str = "fifo") -> dict[str, Any]:
     from deploy.launcher import DistributedOptions, run_distributed
     from plant.scenario import load_scenario
     from supervisor.config import load_supervisor_config
@@ -242,7 +245,7 @@ def kill_trial(i: int, rng: np.random.Generator, rate_hz: float, folder: Path
     try:
         rc = run_distributed(None, DistributedOptions(
             scenario=scenario, mode="realtime", out=out, nodes=full_rig(), prefix=prefix,
-            endpoint=endpoint, quiet=True, plots=False))
+            endpoint=endpoint, quiet=True, plots=False, priority=priority))
     finally:
         killer.stop.set()
         killer.thread.join(timeout=10)
@@ -330,17 +333,18 @@ SENSOR_STEPS = ("first_crossing", "confirmed", "isolated", "decision", "applied"
 KILL_STEPS = ("detected", "decision", "applied")
 
 
-def run(trials: int, kills: int, mode: str, rate_hz: float, seed: int, keep: str | None
-        ) -> dict[str, Any]:
+def run(trials: int, kills: int, mode: str, rate_hz: float, seed: int, keep: str | None,
+        priority: str = "fifo") -> dict[str, Any]:
     from supervisor.config import load_thresholds
 
     settle_s = load_thresholds().settle_s
     rng = np.random.default_rng(seed)
     with workdir(keep) as folder:
         sensor = [sensor_trial(i, draw_fault(rng, settle_s, rate_hz), mode, rate_hz, folder,
-                               seed * 1000 + i) for i in range(trials)]
-        killed = [kill_trial(i, rng, rate_hz, folder) for i in range(kills)]
+                               seed * 1000 + i, priority) for i in range(trials)]
+        killed = [kill_trial(i, rng, rate_hz, folder, priority) for i in range(kills)]
     return {"benchmark": "switching", "mode": mode, "rate_hz": rate_hz, "seed": seed,
+            "priority": priority,
             "settle_s": settle_s, "machine": machine(),
             "sensor_trials": sensor, "kill_trials": killed,
             "summary": {"sensor": summarize(sensor, SENSOR_STEPS),
@@ -395,7 +399,7 @@ def main(args: argparse.Namespace) -> int:
     if not 10.0 <= args.rate <= 1000.0:
         raise UserError(f"--rate: expected 10..1000 Hz, got {args.rate}")
     png = png_path(args)
-    res = run(trials, kills, args.mode, args.rate, args.seed, args.keep)
+    res = run(trials, kills, args.mode, args.rate, args.seed, args.keep, args.priority)
     s, kk = res["summary"]["sensor"], res["summary"]["kill"]
     crit = s.get("critical_time_s") or kk.get("critical_time_s")
     rows: list[tuple[str, Any]] = [

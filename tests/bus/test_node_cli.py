@@ -31,6 +31,8 @@ ROOT = Path(__file__).resolve().parent.parent.parent
         (["node", "plant", "--scenario", "no_fault", "--endpoint", "tcp/1.2.3.4:7447"], "loopback"),
         (["node", "plant", "--scenario", "no_fault", "--zenoh-config", "/nope.json5"], "not found"),
         (["node", "plant", "--scenario", "no_fault", "--timeout", "-1"], "--timeout"),
+        (["node", "plant", "--scenario", "no_fault", "--rt-priority", "0"], "--rt-priority"),
+        (["node", "plant", "--scenario", "no_fault", "--rt-priority", "100"], "1..99"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(

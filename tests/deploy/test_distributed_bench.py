@@ -80,8 +80,9 @@ def test_switching_quick_times_a_random_sensor_fault_and_a_lane_kill(
     (kill,) = res["kill_trials"]
     assert kill["killed_lane"] in ("A", "B") and kill["kill_frame"] >= 200
     if not kill.get("lane_faults_before"):
-        # the supervisor saw the killed lane stop, and the other lane took over
-        assert kill["switched"] and 0 < kill["detected_ms"] <= kill["applied_ms"]
+        # the supervisor saw the killed lane stop (its liveliness token can be gone by the
+        # kill's own frame), and the other lane's command reached the plant a frame later
+        assert kill["switched"] and 0 <= kill["detected_ms"] < kill["applied_ms"]
     assert (tmp_path / "switching.png").stat().st_size > 0
     text = capsys.readouterr().out
     assert "onset -> applied" in text and "kill -> applied" in text

@@ -153,6 +153,7 @@ def test_a_taken_port_is_a_clear_error_and_starts_nothing(tmp_path: Path) -> Non
     ({"mode": "inprocess"}, "mode"),
     ({"nodes": ("plant", "lane_C")}, "unknown lane_C"),
     ({"nodes": ("lane_A",)}, "plant"),
+    ({"priority": "high"}, "priority"),
 ])
 def test_bad_options_are_user_errors(tmp_path: Path, kw: dict[str, object], match: str) -> None:
     with pytest.raises(UserError, match=match):
@@ -173,7 +174,7 @@ def _stub(argv: list[str]) -> int:
     p = argparse.ArgumentParser()
     p.add_argument("name")
     for opt in ("--scenario", "--mode", "--endpoint", "--prefix", "--nodes", "--wait-for",
-                "--report"):
+                "--report", "--rt-priority"):
         p.add_argument(opt)
     args = p.parse_args(argv)
     if args.name == os.environ.get("STUB_DIE"):
