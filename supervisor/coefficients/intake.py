@@ -3,8 +3,10 @@
 Stations: ambient → air filter → MAF sensor → duct → throttle → manifold → cylinders, and the
 engine's crankshaft coupled to a dynamometer.
 
-- Air filter (with its housing): turbulent loss ``P_atm - P_u = k_f ṁ_MAF²`` (quadratic in
-  flow), so the throttle inlet pressure ``P_u`` falls with flow.
+- Air filter (with its housing): ``P_atm - P_u = k_lin ṁ_MAF + k_quad ṁ_MAF²``. A paper
+  element is a porous medium in creeping flow (Darcy: drop proportional to flow); the housing,
+  snorkel and MAF body add a smaller dynamic-head (quadratic) loss. The throttle inlet
+  pressure ``P_u`` falls with flow.
 - Throttle flow (eq. 20): ``ṁ_th = C_d(α, N) · P_u · A_th(α) / √(R T_a) · g(P_m / P_u)``.
 - Discharge coefficient (eq. 21): ``C_d = (β0 + β1 N)(γ0 + γ1 α + γ2 α²)``.
 - Throttle area (eq. 22): ``A_th = A0 (1 - cos(α + α0))``.
@@ -25,14 +27,22 @@ engine's crankshaft coupled to a dynamometer.
   For system probing the dynamometer holds speed instead (the paper perturbs speed at
   6 rad/s with it): :meth:`IntakeAirPath.simulate` takes speed as an input.
 
+Sensor voltages (:class:`Sensors`): the paper's model (eq. 16) relates the *voltages* V_MAF,
+V_TPS and V_RPM. The throttle potentiometer is affine in the plate angle, the speed signal
+proportional to speed, and the hot-wire MAF follows King's law (heat loss, hence the bridge
+voltage above its zero-flow value, grows as the square root of the mass flux).
+
 Faults:
 
-- MAF sensor bias: the reading is ``(1 + bias)`` times the flow through the sensor.
+- MAF sensor bias: ``maf_voltage_bias``, the sensor voltage times ``(1 + bias)`` (the paper's
+  10 % bias "added to V_MAF"); ``maf_bias``, the flow reading times ``(1 + bias)``.
 - Leak after the throttle: an orifice of area ``leak_after_m2`` from ambient into the
   manifold (eq. 23 flow function); the MAF does not see that air, the cylinders do.
 - Leak before the throttle: an orifice of area ``leak_before_m2`` from ambient into the duct
   between MAF and throttle (eq. 23 flow function, driven by the filter's pressure drop); the
-  throttle takes air from both.
+  throttle takes air from both. The hole passes ``ṁ ∝ √Δp`` while the mostly laminar filter
+  passes ``ṁ ≈ Δp / k_lin``, so the hole's share of the throttle flow is largest at low flow:
+  the MAF error is not a pure gain.
 """
 
 from __future__ import annotations
@@ -52,9 +62,10 @@ class IntakeParams:
     """A 4.6 L V-8 class engine on an eddy-current dynamometer (public textbook values, not
     the paper's engine). Areas in m², volumes in m³, pressures in Pa, temperatures in K.
 
-    - ``filter_k_pa_s2_kg2``: filter + housing loss ``Δp = k ṁ²``; 6.25e4 gives 2.5 kPa at
-      0.2 kg/s (a clean filter at rated flow, 2–3 kPa), about 1 kPa at the envelope's
-      largest flow.
+    - ``filter_lin_pa_s_kg``, ``filter_quad_pa_s2_kg2``: filter + housing loss
+      ``Δp = k_lin ṁ + k_quad ṁ²``; 1.0e4 and 1.25e4 give 2.0 + 0.5 = 2.5 kPa at 0.2 kg/s
+      (a clean paper element at the rated flow of a 4.6 L engine: 2–3 kPa, four fifths of it
+      the element's Darcy loss), 0.2 kPa at 0.02 kg/s, 1.5 kPa at 0.13 kg/s.
     - ``eta_ind``, ``q_lhv_j_kg``, ``afr_stoich``: gross indicated fuel conversion efficiency
       (0.36, part-load SI), gasoline heating value, stoichiometric air/fuel ratio.
     - ``p_exh_ratio``: exhaust back pressure / ambient (pumping loss).
@@ -82,7 +93,8 @@ class IntakeParams:
     v_disp_m3: float = 4.6e-3
     eta_vol: float = 0.85
     leak_cd: float = 0.8
-    filter_k_pa_s2_kg2: float = 6.25e4
+    filter_lin_pa_s_kg: float = 1.0e4
+    filter_quad_pa_s2_kg2: float = 1.25e4
     eta_ind: float = 0.36
     q_lhv_j_kg: float = 44.0e6
     afr_stoich: float = 14.7
@@ -95,15 +107,58 @@ class IntakeParams:
 
 
 @dataclass(frozen=True)
+class Sensors:
+    """Transfer functions of the three sensors of eq. 16 (typical automotive values, not the
+    paper's calibration, which it does not give).
+
+    - Throttle position: a potentiometer on a 5 V reference, ``tps_closed_v`` at the closed
+      plate (α = 0) to ``tps_wot_v`` at wide open (plate along the bore, α + α0 = π/2):
+      0.9 V and 4.5 V, the usual closed-throttle and wide-open readings.
+    - Engine speed: ``rpm_v_per_krpm`` volts per 1000 rpm, no offset (a frequency-to-voltage
+      converter); a pure scale, so it does not change E.
+    - MAF: ``V = maf_zero_v + (maf_full_v - maf_zero_v) √(ṁ / maf_full_g_s)`` (King's law,
+      ``n = 1/2``), 0.5 V at no flow to 4.5 V at 250 g/s, the full scale of a sensor for a
+      4.6 L engine (about 1.0 V at a 4 g/s idle).
+    """
+
+    tps_closed_v: float = 0.9
+    tps_wot_v: float = 4.5
+    rpm_v_per_krpm: float = 1.0
+    maf_zero_v: float = 0.5
+    maf_full_v: float = 4.5
+    maf_full_g_s: float = 250.0
+
+    def tps_gain_v_per_rad(self, alpha0_rad: float) -> float:
+        """Potentiometer gain: the closed-to-wide-open span over the plate's travel."""
+        return (self.tps_wot_v - self.tps_closed_v) / (0.5 * math.pi - alpha0_rad)
+
+    def maf_volts(self, flow_g_s: ArrayLike) -> NDArray[np.float64]:
+        """V_MAF for a mass flow [g/s] (King's law, square root)."""
+        q = np.maximum(np.asarray(flow_g_s, dtype=float), 0.0)
+        return self.maf_zero_v + (self.maf_full_v - self.maf_zero_v) * np.sqrt(
+            q / self.maf_full_g_s
+        )
+
+    def maf_flow_g_s(self, volts: ArrayLike) -> NDArray[np.float64]:
+        """Inverse of :meth:`maf_volts`: the flow the engine computer reads from V_MAF."""
+        x = np.maximum(np.asarray(volts, dtype=float) - self.maf_zero_v, 0.0)
+        return self.maf_full_g_s * (x / (self.maf_full_v - self.maf_zero_v)) ** 2
+
+
+@dataclass(frozen=True)
 class IntakeFaults:
     """Active faults; zero means healthy.
 
-    - ``maf_bias``: fractional MAF reading error (0.10 = +10 %).
+    - ``maf_voltage_bias``: fractional error of the MAF *voltage* (0.10 = +10 %, the paper's
+      bias "added to V_MAF"); the engine computer reads the flow through the transfer
+      function, so the flow it reads is off by more (about twice as much, square-root law).
+    - ``maf_bias``: fractional error of the flow reading (0.10 = +10 %).
     - ``leak_after_m2``: hole area into the manifold (half-inch hole ≈ 1.27e-4 m²).
     - ``leak_before_m2``: hole area into the duct between MAF and throttle.
     """
 
     maf_bias: float = 0.0
+    maf_voltage_bias: float = 0.0
     leak_after_m2: float = 0.0
     leak_before_m2: float = 0.0
 
@@ -111,7 +166,8 @@ class IntakeFaults:
 @dataclass(frozen=True)
 class SteadyState:
     """A steady operating point (arrays, one entry per point). Flows in kg/s, pressures in
-    Pa, speed in krpm, torque in N·m; ``trim`` is the closed-loop fuel trim (fraction)."""
+    Pa, speed in krpm, torque in N·m; ``trim`` is the closed-loop fuel trim (fraction);
+    ``reading_g_s`` the flow the engine computer reads, ``reading_v`` the MAF voltage."""
 
     tps_rad: NDArray[np.float64]
     rpm_krpm: NDArray[np.float64]
@@ -123,6 +179,7 @@ class SteadyState:
     leak_after_kg_s: NDArray[np.float64]
     cylinders_kg_s: NDArray[np.float64]
     reading_g_s: NDArray[np.float64]
+    reading_v: NDArray[np.float64]
     trim: NDArray[np.float64]
     torque_nm: NDArray[np.float64]
 
@@ -142,8 +199,9 @@ def flow_function(pr: ArrayLike, gamma: float) -> NDArray[np.float64]:
 Fn = Callable[[NDArray[np.float64]], NDArray[np.float64]]
 
 
-def _root(f: Fn, lo: NDArray[np.float64], hi: NDArray[np.float64],
-          iters: int = 24) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+def _root(
+    f: Fn, lo: NDArray[np.float64], hi: NDArray[np.float64], iters: int = 24
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Root of a function decreasing from ``lo`` to ``hi``, vectorised (Illinois regula falsi:
     bracketed like bisection, superlinear like the secant). Returns the root and whether the
     bracket held; where it did not, the end nearer to a root (``lo`` if ``f(lo) <= 0``).
@@ -175,10 +233,15 @@ class IntakeAirPath:
     """The eq. 20–23 air path on an engine and dynamometer: steady maps and time
     simulations; no I/O."""
 
-    def __init__(self, params: IntakeParams | None = None,
-                 faults: IntakeFaults | None = None) -> None:
+    def __init__(
+        self,
+        params: IntakeParams | None = None,
+        faults: IntakeFaults | None = None,
+        sensors: Sensors | None = None,
+    ) -> None:
         self.p = params or IntakeParams()
         self.faults = faults or IntakeFaults()
+        self.sensors = sensors or Sensors()
 
     # -- component laws -------------------------------------------------------------------
 
@@ -186,26 +249,38 @@ class IntakeAirPath:
         """C_d(α, N) of eq. 21."""
         p, a = self.p, np.asarray(alpha, dtype=float)
         return (p.beta0 + p.beta1_per_krpm * np.asarray(n_krpm)) * (
-            p.gamma0 + p.gamma1_per_rad * a + p.gamma2_per_rad2 * a * a)
+            p.gamma0 + p.gamma1_per_rad * a + p.gamma2_per_rad2 * a * a
+        )
 
     def area_m2(self, alpha: ArrayLike) -> NDArray[np.float64]:
         """A_th(α) of eq. 22."""
         return self.p.a0_m2 * (1.0 - np.cos(np.asarray(alpha, dtype=float) + self.p.alpha0_rad))
 
-    def throttle_kg_s(self, alpha: ArrayLike, n_krpm: ArrayLike, pm: ArrayLike,
-                      pu: ArrayLike | None = None) -> NDArray[np.float64]:
+    def throttle_kg_s(
+        self, alpha: ArrayLike, n_krpm: ArrayLike, pm: ArrayLike, pu: ArrayLike | None = None
+    ) -> NDArray[np.float64]:
         """ṁ_th of eq. 20 [kg/s] with inlet pressure ``pu`` (default ambient)."""
         p = self.p
         up = np.asarray(p.p_atm_pa if pu is None else pu, dtype=float)
-        return (self.discharge(alpha, n_krpm) * up * self.area_m2(alpha)
-                / math.sqrt(R_AIR * p.t_amb_k) * flow_function(np.asarray(pm) / up, p.gamma))
+        return (
+            self.discharge(alpha, n_krpm)
+            * up
+            * self.area_m2(alpha)
+            / math.sqrt(R_AIR * p.t_amb_k)
+            * flow_function(np.asarray(pm) / up, p.gamma)
+        )
 
     def _orifice_kg_s(self, area_m2: float, p_down: ArrayLike) -> NDArray[np.float64]:
         p = self.p
         if area_m2 == 0.0:  # no hole: skip the flow function (the solvers' inner loop)
             return np.zeros(np.shape(p_down))
-        return (p.leak_cd * area_m2 * p.p_atm_pa / math.sqrt(R_AIR * p.t_amb_k)
-                * flow_function(np.asarray(p_down) / p.p_atm_pa, p.gamma))
+        return (
+            p.leak_cd
+            * area_m2
+            * p.p_atm_pa
+            / math.sqrt(R_AIR * p.t_amb_k)
+            * flow_function(np.asarray(p_down) / p.p_atm_pa, p.gamma)
+        )
 
     def leak_after_kg_s(self, pm: ArrayLike) -> NDArray[np.float64]:
         """Flow from ambient through the manifold hole (eq. 23) [kg/s]."""
@@ -215,28 +290,53 @@ class IntakeAirPath:
         """Flow from ambient through the duct hole (eq. 23), driven by the filter drop."""
         return self._orifice_kg_s(self.faults.leak_before_m2, pu)
 
+    def filter_drop_pa(self, maf_kg_s: ArrayLike) -> NDArray[np.float64]:
+        """Filter + housing drop ``k_lin ṁ + k_quad ṁ²`` [Pa] for the flow through the MAF."""
+        m = np.maximum(np.asarray(maf_kg_s, dtype=float), 0.0)
+        return m * (self.p.filter_lin_pa_s_kg + self.p.filter_quad_pa_s2_kg2 * m)
+
     def filter_kg_s(self, pu: ArrayLike) -> NDArray[np.float64]:
-        """Flow through filter and MAF for a throttle inlet pressure ``pu`` [kg/s]."""
+        """Flow through filter and MAF for a throttle inlet pressure ``pu`` [kg/s] (the
+        positive root of ``k_quad ṁ² + k_lin ṁ = Δp``, in the form that has no cancellation)."""
         dp = np.maximum(self.p.p_atm_pa - np.asarray(pu, dtype=float), 0.0)
-        return np.sqrt(dp / self.p.filter_k_pa_s2_kg2)
+        k1, k2 = self.p.filter_lin_pa_s_kg, self.p.filter_quad_pa_s2_kg2
+        return 2.0 * dp / (k1 + np.sqrt(k1 * k1 + 4.0 * k2 * dp))
 
     def cylinders_kg_s(self, n_krpm: ArrayLike, pm: ArrayLike) -> NDArray[np.float64]:
         """Speed-density pumping [kg/s]."""
         p = self.p
-        return (p.eta_vol * p.v_disp_m3 * np.asarray(n_krpm) * 1000.0 / 120.0
-                * np.asarray(pm) / (R_AIR * p.t_man_k))
+        return (
+            p.eta_vol
+            * p.v_disp_m3
+            * np.asarray(n_krpm)
+            * 1000.0
+            / 120.0
+            * np.asarray(pm)
+            / (R_AIR * p.t_man_k)
+        )
 
     def reading_g_s(self, maf_kg_s: ArrayLike) -> NDArray[np.float64]:
-        """MAF sensor reading [g/s]: true flow through the sensor times (1 + bias)."""
-        return 1000.0 * (1.0 + self.faults.maf_bias) * np.asarray(maf_kg_s, dtype=float)
+        """Flow reading [g/s]: true flow through the sensor times (1 + ``maf_bias``), seen
+        through a voltage off by (1 + ``maf_voltage_bias``)."""
+        q = 1000.0 * (1.0 + self.faults.maf_bias) * np.asarray(maf_kg_s, dtype=float)
+        vb = self.faults.maf_voltage_bias
+        if vb == 0.0:  # the transfer function and its inverse cancel
+            return q
+        return self.sensors.maf_flow_g_s((1.0 + vb) * self.sensors.maf_volts(q))
 
     def friction_nm(self, n_krpm: ArrayLike) -> NDArray[np.float64]:
         a, b, c = self.p.fmep_kpa
         n = np.asarray(n_krpm, dtype=float)
         return 1000.0 * (a + b * n + c * n * n) * self.p.v_disp_m3 / (4.0 * math.pi)
 
-    def torque_nm(self, n_krpm: ArrayLike, pm: ArrayLike, cyl_kg_s: ArrayLike,
-                  reading_g_s: ArrayLike, trim: ArrayLike) -> NDArray[np.float64]:
+    def torque_nm(
+        self,
+        n_krpm: ArrayLike,
+        pm: ArrayLike,
+        cyl_kg_s: ArrayLike,
+        reading_g_s: ArrayLike,
+        trim: ArrayLike,
+    ) -> NDArray[np.float64]:
         """Brake torque [N·m]: indicated from the fuel burnt, less pumping and friction.
 
         The fuel burnt is the fuel injected, ``(1 + trim) reading / AFR``, up to what the
@@ -264,18 +364,24 @@ class IntakeAirPath:
     def _filter_x(self, q_kg_s: NDArray[np.float64]) -> NDArray[np.float64]:
         """√(filter drop) [√Pa] at which filter + duct leak pass ``q`` (the throttle flow).
 
-        Chord iterations on ``x/√k + ṁ_leak,before(x) = q``: the slope is nearly the
-        incompressible ``1/√k + c_b √(2/P_atm)`` (the drop is 1 % of P_atm), so each
-        iteration gains about two digits.
+        Solves ``ṁ_f(x) + ṁ_leak,before(x) = q`` by Newton's method in ``x = √Δp``: the
+        filter flow is convex in ``x`` (about ``x²/k_lin``) and the hole flow nearly linear
+        (``c_b √(2/P_atm) x``, the drop being 1–2 % of P_atm), so from the all-through-the-
+        filter drop, a point right of the root, the iterates fall monotonically onto it.
         """
         p = self.p
-        cb = p.leak_cd * self.faults.leak_before_m2 * p.p_atm_pa / math.sqrt(R_AIR * p.t_amb_k)
-        slope = 1.0 / math.sqrt(p.filter_k_pa_s2_kg2) + cb * math.sqrt(2.0 / p.p_atm_pa)
+        k1, k2 = p.filter_lin_pa_s_kg, p.filter_quad_pa_s2_kg2
         q = np.maximum(q_kg_s, 0.0)
-        x = q / slope
-        for _ in range(4):
-            got = x / math.sqrt(p.filter_k_pa_s2_kg2) + self.leak_before_kg_s(p.p_atm_pa - x * x)
-            x = np.maximum(x - (got - q) / slope, 0.0)
+        x = np.sqrt(self.filter_drop_pa(q))
+        if self.faults.leak_before_m2 == 0.0:
+            return x
+        cb = p.leak_cd * self.faults.leak_before_m2 * p.p_atm_pa / math.sqrt(R_AIR * p.t_amb_k)
+        slope_leak = cb * math.sqrt(2.0 / p.p_atm_pa)
+        for _ in range(8):
+            dp = x * x
+            got = self.filter_kg_s(p.p_atm_pa - dp) + self.leak_before_kg_s(p.p_atm_pa - dp)
+            slope = 2.0 * x / np.sqrt(k1 * k1 + 4.0 * k2 * dp) + slope_leak
+            x = np.maximum(x - (got - q) / np.maximum(slope, 1e-300), 0.0)
         return x
 
     def _inlet_pa(self, n: NDArray, pm: NDArray) -> NDArray[np.float64]:
@@ -285,27 +391,46 @@ class IntakeAirPath:
 
     def _manifold_net(self, alpha: NDArray, n: NDArray, pm: NDArray) -> NDArray:
         pu = self._inlet_pa(n, pm)
-        return (self.throttle_kg_s(alpha, n, pm, pu) + self.leak_after_kg_s(pm)
-                - self.cylinders_kg_s(n, pm))
+        return (
+            self.throttle_kg_s(alpha, n, pm, pu)
+            + self.leak_after_kg_s(pm)
+            - self.cylinders_kg_s(n, pm)
+        )
 
     def steady_pm_pa(self, alpha: ArrayLike, n_krpm: ArrayLike) -> NDArray[np.float64]:
         """Manifold pressure where inflow equals pumping, speed held (decreasing residual:
         a higher P_m cuts throttle and leak flow and raises pumping)."""
         a, n = np.broadcast_arrays(np.asarray(alpha, float), np.asarray(n_krpm, float))
-        pm, _ = _root(lambda pm: self._manifold_net(a, n, pm), np.full(a.shape, 100.0),
-                      np.full(a.shape, self.p.p_atm_pa * (1.0 - 1e-9)))
+        pm, _ = _root(
+            lambda pm: self._manifold_net(a, n, pm),
+            np.full(a.shape, 100.0),
+            np.full(a.shape, self.p.p_atm_pa * (1.0 - 1e-9)),
+        )
         return pm
 
-    def _state(self, a: NDArray, n: NDArray, pm: NDArray,
-               trim: NDArray | None = None) -> SteadyState:
+    def _state(
+        self, a: NDArray, n: NDArray, pm: NDArray, trim: NDArray | None = None
+    ) -> SteadyState:
         pu = self._inlet_pa(n, pm)
         maf = self.filter_kg_s(pu)
         cyl = self.cylinders_kg_s(n, pm)
         read = self.reading_g_s(maf)
         tr = self.trim_for(cyl, read) if trim is None else trim
-        return SteadyState(a, n, pm, pu, maf, self.throttle_kg_s(a, n, pm, pu),
-                           self.leak_before_kg_s(pu), self.leak_after_kg_s(pm), cyl, read,
-                           tr, self.torque_nm(n, pm, cyl, read, tr))
+        return SteadyState(
+            a,
+            n,
+            pm,
+            pu,
+            maf,
+            self.throttle_kg_s(a, n, pm, pu),
+            self.leak_before_kg_s(pu),
+            self.leak_after_kg_s(pm),
+            cyl,
+            read,
+            self.sensors.maf_volts(read),
+            tr,
+            self.torque_nm(n, pm, cyl, read, tr),
+        )
 
     def held_speed(self, u: ArrayLike) -> SteadyState:
         """Steady state with speed held by the dynamometer; ``u`` (n, 2) = (tps rad, krpm)."""
@@ -335,8 +460,12 @@ class IntakeAirPath:
         pm, _ = _root(deficit, np.full(n.shape, 100.0), np.full(n.shape, self.p.p_atm_pa))
         return pm
 
-    def free_speed(self, tps_rad: ArrayLike, setting_nm: ArrayLike,
-                   n_range_krpm: tuple[float, float] = (0.4, 8.0)) -> SteadyState:
+    def free_speed(
+        self,
+        tps_rad: ArrayLike,
+        setting_nm: ArrayLike,
+        n_range_krpm: tuple[float, float] = (0.4, 8.0),
+    ) -> SteadyState:
         """Steady state in absorption mode: the speed where brake torque meets the load curve.
 
         For a trial speed, the torque balance gives the manifold pressure (the cylinder air
@@ -345,8 +474,9 @@ class IntakeAirPath:
         load curve rising with speed). Points with no root in ``n_range_krpm`` (the engine
         cannot carry the load, or overspeeds) get NaN.
         """
-        a, s = np.broadcast_arrays(np.atleast_1d(np.asarray(tps_rad, float)),
-                                   np.atleast_1d(np.asarray(setting_nm, float)))
+        a, s = np.broadcast_arrays(
+            np.atleast_1d(np.asarray(tps_rad, float)), np.atleast_1d(np.asarray(setting_nm, float))
+        )
         a, s = a.copy(), s.copy()
 
         def net(n: NDArray) -> NDArray:
@@ -358,8 +488,9 @@ class IntakeAirPath:
 
     # -- time simulations -----------------------------------------------------------------
 
-    def simulate(self, t: NDArray[np.float64], u: NDArray[np.float64],
-                 substeps: int = 4) -> NDArray[np.float64]:
+    def simulate(
+        self, t: NDArray[np.float64], u: NDArray[np.float64], substeps: int = 4
+    ) -> NDArray[np.float64]:
         """MAF reading [g/s] at times ``t`` for input history ``u`` (n, 2) = (tps rad, krpm),
         speed held by the dynamometer (system probing), from a steady start.
 
@@ -379,13 +510,13 @@ class IntakeAirPath:
         sq_rt = math.sqrt(R_AIR * p.t_amb_k)
         k_leak_a = p.leak_cd * f.leak_after_m2 * p.p_atm_pa / sq_rt
         k_leak_b = p.leak_cd * f.leak_before_m2 * p.p_atm_pa / sq_rt
-        sq_kf = math.sqrt(p.filter_k_pa_s2_kg2)
+        k1, k2 = p.filter_lin_pa_s_kg, p.filter_quad_pa_s2_kg2
 
         def gfun(x: float) -> float:
             x = min(max(x, 0.0), 1.0)
             if x <= crit:
                 return choked
-            return x ** e1 * math.sqrt(max(e3 * (1.0 - x ** e2), 0.0))
+            return x**e1 * math.sqrt(max(e3 * (1.0 - x**e2), 0.0))
 
         st0 = self.held_speed(u[:1])
         pm = float(st0.pm_pa[0])
@@ -395,7 +526,8 @@ class IntakeAirPath:
         for i in range(len(t)):
             a, n = float(u[i, 0]), float(u[i, 1])
             cd = (p.beta0 + p.beta1_per_krpm * n) * (
-                p.gamma0 + p.gamma1_per_rad * a + p.gamma2_per_rad2 * a * a)
+                p.gamma0 + p.gamma1_per_rad * a + p.gamma2_per_rad2 * a * a
+            )
             k_th = cd * p.a0_m2 * (1.0 - math.cos(a + p.alpha0_rad)) / sq_rt
             h = dts[i] / substeps
             for _ in range(substeps if h > 0 else 1):
@@ -403,27 +535,34 @@ class IntakeAirPath:
                     pu = p.p_atm_pa - x * x
                     th = k_th * pu * gfun(pm / pu)
                     lb = k_leak_b * gfun(pu / p.p_atm_pa)
-                    x = max(sq_kf * (th - lb), 0.0)
+                    m = max(th - lb, 0.0)
+                    x = math.sqrt(m * (k1 + k2 * m))
                 if h > 0:
                     gm = gfun(pm / p.p_atm_pa)
                     pm = (pm + h * c * (th + k_leak_a * gm)) / (1.0 + h * c * k_pump * n)
-            maf[i] = x / sq_kf
+            maf[i] = m
         return self.reading_g_s(maf)
 
-    def settle(self, tps_rad: ArrayLike, setting_nm: ArrayLike, duration_s: float = 12.0,
-               dt_s: float = 2e-3, n0_krpm: float = 2.0) -> SteadyState:
+    def settle(
+        self,
+        tps_rad: ArrayLike,
+        setting_nm: ArrayLike,
+        duration_s: float = 12.0,
+        dt_s: float = 2e-3,
+        n0_krpm: float = 2.0,
+    ) -> SteadyState:
         """Time simulation in absorption mode from ``n0_krpm`` with zero trim (vectorised
         over points): speed from ``J dω/dt = T_e - T_load``, the manifold ODE, the lambda
         integrator ``d trim/dt = k (λ - 1)`` clamped to ±``trim_limit``. Returns the state
         at the end: a check of :meth:`free_speed` by settling."""
         p = self.p
-        a, s = np.broadcast_arrays(np.atleast_1d(np.asarray(tps_rad, float)),
-                                   np.atleast_1d(np.asarray(setting_nm, float)))
+        a, s = np.broadcast_arrays(
+            np.atleast_1d(np.asarray(tps_rad, float)), np.atleast_1d(np.asarray(setting_nm, float))
+        )
         a, s = a.copy(), s.copy()
         n = np.full(a.shape, n0_krpm)
         pm = self.steady_pm_pa(a, n)
         x = np.sqrt(p.p_atm_pa - self._inlet_pa(n, pm))  # √(filter drop)
-        sq_kf = math.sqrt(p.filter_k_pa_s2_kg2)
         trim = np.zeros(a.shape)
         c = R_AIR * p.t_man_k / p.v_man_m3
         k_pump = p.eta_vol * p.v_disp_m3 * 1000.0 / 120.0 / (R_AIR * p.t_man_k)
@@ -432,14 +571,17 @@ class IntakeAirPath:
             for _ in range(3):  # quasi-steady inlet pressure, as in simulate()
                 pu = p.p_atm_pa - x * x
                 th = self.throttle_kg_s(a, n, pm, pu)
-                x = np.maximum(sq_kf * (th - self.leak_before_kg_s(pu)), 0.0)
-            read = self.reading_g_s(x / sq_kf)
+                m = np.maximum(th - self.leak_before_kg_s(pu), 0.0)
+                x = np.sqrt(self.filter_drop_pa(m))
+            read = self.reading_g_s(m)
             cyl = self.cylinders_kg_s(n, pm)
             torque = self.torque_nm(n, pm, cyl, read, trim)
             lam = cyl / np.maximum((1.0 + trim) * read / 1000.0, 1e-9)
-            trim = np.clip(trim + dt_s * p.lambda_gain_per_s * (lam - 1.0),
-                           -p.trim_limit, p.trim_limit)
+            trim = np.clip(
+                trim + dt_s * p.lambda_gain_per_s * (lam - 1.0), -p.trim_limit, p.trim_limit
+            )
             pm = (pm + dt_s * c * (th + self.leak_after_kg_s(pm))) / (1.0 + dt_s * c * k_pump * n)
-            n = np.maximum(n + dt_s * (torque - self.load_nm(n, s)) / p.inertia_kg_m2
-                           * krpm_per_rad_s, 0.2)
+            n = np.maximum(
+                n + dt_s * (torque - self.load_nm(n, s)) / p.inertia_kg_m2 * krpm_per_rad_s, 0.2
+            )
         return self._state(a, n, pm, trim)

@@ -5,12 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from supervisor.coefficients.diagnosis import BIAS, error_vector
+from supervisor.coefficients.diagnosis import BIAS, error_vector, structure_directions
 from supervisor.coefficients.paper import (
+    EQ17,
     LEAK_AFTER,
     LEAK_BEFORE,
     NORMS,
     TABLE1_BIAS,
+    TABLE1_LEAK,
     TABLE1_NORMAL,
     TABLE2,
     paper_directions,
@@ -67,3 +69,16 @@ def test_directions_are_unit_vectors_of_eqs_25_to_27() -> None:
     assert np.count_nonzero(d[BIAS]) == 6
     assert list(np.nonzero(d[LEAK_BEFORE])[0]) == [0, 1, 2, 3]
     assert list(np.nonzero(d[LEAK_AFTER])[0]) == [4, 5]
+
+
+def test_eq11_on_eq17_gives_dir3_but_not_the_printed_dir2() -> None:
+    # Eq. 11 (1 where the regressor contains the path's input) gives eq. 27's Dir3 for the
+    # speed path exactly; for the throttle path it gives (0 1 1 1 0 1), not eq. 26's
+    # (1 1 1 1 0 0), and Table 2's Dir2 column is only reproduced with eq. 26 as printed.
+    d11 = structure_directions(EQ17)
+    printed = paper_directions()
+    assert np.allclose(d11["rpm"], printed[LEAK_AFTER])
+    assert list(np.nonzero(d11["tps"])[0]) == [1, 2, 3, 5]
+    e_leak = np.abs(error_vector(TABLE1_NORMAL, TABLE1_LEAK))
+    assert abs(e_leak @ printed[LEAK_BEFORE] - TABLE2["Dir2"]["E_leak"]) <= 0.005
+    assert abs(e_leak @ d11["tps"] - TABLE2["Dir2"]["E_leak"]) > 0.05
