@@ -346,8 +346,12 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
                          f"{', '.join(launcher.children)} ({opts.mode})")
             # the recorder stamps arrivals: under real-time priority too when the nodes are,
             # set before its session opens so zenoh's threads inherit it
+            switch = sys.getswitchinterval()
             if opts.fifo:
                 recorder_priority = use_fifo(RECORDER_PRIORITY)
+                # zenoh's threads stamp arrivals in Python: they must not wait the default
+                # 5 ms for the GIL while the recording writer holds it
+                sys.setswitchinterval(5e-4)
                 launcher.say(f"real-time priorities: nodes {NODE_PRIORITY} (SCHED_FIFO), "
                              f"recorder {recorder_priority}")
             # the rendezvous peer: listening on the endpoint, multicast scouting off
@@ -364,6 +368,7 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
             finally:
                 session.close()
                 use_normal()  # outputs and plots are not time-critical
+                sys.setswitchinterval(switch)
         except KeyboardInterrupt:
             interrupted = True
             launcher.say("interrupted: stopping the rig")

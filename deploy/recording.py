@@ -30,6 +30,7 @@ from mcap.writer import CompressionType, Writer
 from bus.codec import Freshness, Rejected, decode
 from bus.errors import UserError
 from bus.keys import KEY_TABLE, KeySpec
+from deploy.priority import use_normal
 
 MESSAGE_ENCODING = "msgpack"
 METADATA_NAME = "duallane"
@@ -211,6 +212,9 @@ class BusRecorder:
         self._queue.put(sample_to_message(sample, time.time_ns()))
 
     def _drain(self) -> None:
+        # Writing is never time-critical: under a real-time launcher this thread drops to
+        # normal priority, leaving the CPU to the nodes and to zenoh's threads, which stamp.
+        use_normal()
         while (msg := self._queue.get()) is not None:
             if self._error is not None:
                 continue
