@@ -687,6 +687,21 @@ def write_outputs(
         files.append(out / "coefficient_changes.png")
         fig.savefig(files[-1], dpi=110)
         plt.close(fig)
+        # The batch-fit E in the paper's voltage frame, with and without the TPS offset.
+        frames = ("voltage", "voltage_tps_0V")
+        fig, axes = plt.subplots(len(frames), 1, figsize=(8, 6), sharex=True)
+        for ax, conv in zip(axes, frames, strict=True):
+            for i, c in enumerate(cases):
+                e = intake["cases"][c]["batch"][conv]["E"]
+                ax.bar(np.arange(len(names)) + i * width, e, width, label=c)
+            ax.set_ylabel("E (batch fit)")
+            ax.set_title(f"Exact adaptation, {conv} frame", fontsize=9)
+        axes[-1].set_xticks(np.arange(len(names)) + 0.4 - width / 2, names, rotation=30)
+        axes[0].legend(fontsize=7)
+        fig.tight_layout()
+        files.append(out / "coefficient_changes_voltage.png")
+        fig.savefig(files[-1], dpi=110)
+        plt.close(fig)
         fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
         for c, per in intake["cases"].items():
             h = per["history"]
