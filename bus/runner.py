@@ -46,6 +46,7 @@ import gc
 import math
 import os
 import queue
+import sys
 import threading
 import time
 import traceback
@@ -63,7 +64,7 @@ from bus.config import read_toml
 from bus.errors import ConfigError
 from bus.keys import Keys, KeySpec
 from bus.messages import Assignment, Envelope, Event
-from bus.signals import NODES
+from bus.signals import LANES, NODES
 
 Mode = Literal["lockstep", "realtime"]
 MODES: Final = ("lockstep", "realtime")
@@ -141,7 +142,9 @@ class NodeReport:
     skipped: int = 0  # realtime frames passed over to catch up
     late_frames: int = 0  # plant, realtime: outputs published after the frame's period
     max_lateness_ms: float = 0.0  # plant, realtime: worst publish time after the deadline
-    step_us: dict[str, float] = field(default_factory=dict)  # step + encode: mean/p50/p99/max
+    loop_latency_us: dict[str, float] = field(default_factory=dict)  # plant: sample -> command
+    loop_misses: int = 0  # plant: frames applied without the assigned lane's previous command
+    step_us: dict[str, float] = field(default_factory=dict)  # step + encode: mean/p50/p99/p99_9/max
     publish_us: dict[str, float] = field(default_factory=dict)  # one frame's puts: mean/p50/...
     decode_us: dict[str, float] = field(default_factory=dict)  # one received message: mean/p50/...
     cpu_s: float = 0.0  # CPU time of the whole process (all threads) during the run [s]
@@ -187,7 +190,8 @@ class StepTimes:
         self._max = max(self._max, seconds)
 
     def summary_us(self) -> dict[str, float]:
-        """``{"mean", "p50", "p99", "max"}`` in microseconds (empty before the first step)."""
+        """``{"mean", "p50", "p99", "p99_9", "max"}`` in microseconds (empty before the first
+        step)."""
         if not self._n:
             return {}
         s = sorted(self._recent)
@@ -199,8 +203,41 @@ class StepTimes:
             "mean": round(self._sum / self._n * 1e6, 1),
             "p50": q(0.5),
             "p99": q(0.99),
+            "p99_9": q(0.999),
             "max": round(self._max * 1e6, 1),
         }
+
+
+class LoopLatency:
+    """The plant's view of the control loop: for each frame k+1, how long after sensors(k)
+    were sampled the frame-k command of the lane it applied arrived (zenoh's callback, the
+    plant's process). The plant applies that command at its tick k+1; this is the part of
+    the frame period the loop used. A frame whose applied lane had no frame-k command in is
+    a miss (the plant held, shed, or used the other lane)."""
+
+    def __init__(self, keys: Keys, keep: int = 64) -> None:
+        self.lane_of = {keys.lane_command(x): x for x in LANES}
+        self._arrival: dict[tuple[str, int], float] = {}
+        self._keep = keep
+        self.latency = StepTimes()
+        self.misses = 0
+
+    def arrived(self, key: str, msg: Any, t_arrival: float) -> None:
+        if msg.t_wall > 0.0:  # frame-bound: t_wall is sensors(k)'s sample time
+            self._arrival[(self.lane_of[key], msg.k)] = t_arrival - msg.t_wall
+            if len(self._arrival) > 2 * self._keep:
+                oldest = msg.k - self._keep
+                for item in [i for i in self._arrival if i[1] < oldest]:
+                    del self._arrival[item]
+
+    def applied(self, actuator: Any) -> None:
+        if actuator.k < 2:  # frame 1 applies the lanes' first command
+            return
+        latency = self._arrival.get((actuator.lane, actuator.k - 1))
+        if actuator.source != "assigned" or latency is None:
+            self.misses += 1
+        else:
+            self.latency.add(latency)
 
 
 class _Runner:
@@ -246,6 +283,7 @@ class _Runner:
         self.step_times = StepTimes()
         self.put_times = StepTimes()
         self.decode_times = StepTimes()
+        self.loop = LoopLatency(keys) if name == DRIVER else None
         self._entities: list[Any] = []
         self._pubs: dict[str, Any] = {}
         self._token: Any = None
@@ -257,7 +295,7 @@ class _Runner:
 
         def cb(sample: zenoh.Sample) -> None:
             try:
-                inbox.put_nowait((key, sample.payload.to_bytes()))
+                inbox.put_nowait((key, (sample.payload.to_bytes(), time.time())))
             except queue.Full:
                 rejects.count("overflow", key)
             except Exception:  # a callback must never raise into zenoh
@@ -320,7 +358,7 @@ class _Runner:
 
     # -- inbox processing ----------------------------------------------------------------
 
-    def _admit(self, key: str, payload: bytes) -> None:
+    def _admit(self, key: str, payload: bytes, t_arrival: float) -> None:
         spec = self.specs.get(key)
         if spec is None:
             return
@@ -341,8 +379,10 @@ class _Runner:
             return
         self.late.discard(msg.src)
         self.store.add(key, msg)
+        if self.loop is not None and key in self.loop.lane_of:
+            self.loop.arrived(key, msg, t_arrival)
 
-    def _handle(self, item: tuple[str, Any]) -> None:
+    def _handle(self, item: tuple[str, Any]) -> None:  # (key, (payload, arrival)) or alive
         tag, data = item
         if tag == _ALIVE:
             node, up = data
@@ -353,7 +393,7 @@ class _Runner:
                 self.alive.discard(node)
                 self.plant_gone |= node == DRIVER and self.plant_seen
         else:
-            self._admit(tag, data)
+            self._admit(tag, *data)
 
     def pump(self, timeout: float) -> None:
         """Process arrivals: block up to ``timeout`` for the first, then drain."""
@@ -409,6 +449,8 @@ class _Runner:
                 self._pubs[key].put(payload)
                 put_s += time.perf_counter() - t_put
                 pubs.append((key, payload))
+                if self.loop is not None and key == self.keys.actuator:
+                    self.loop.applied(msg)
         except Exception as exc:  # a node bug must not take the rig's transport down
             self.report.step_errors += 1
             if not self.report.first_error:
@@ -604,6 +646,7 @@ def run_node(
         default_assignment,
     )
     t0, cpu0 = time.monotonic(), time.process_time()
+    switch = sys.getswitchinterval()
     runner.report.priority = _policy()
     runner.open()
     if mode == "realtime":
@@ -611,6 +654,9 @@ def run_node(
         # so a full collection does not stall a frame for milliseconds.
         gc.collect()
         gc.freeze()
+        # zenoh's threads run the callbacks in Python: an arrival must not wait the default
+        # 5 ms for the GIL while the loop thread encodes a large message
+        sys.setswitchinterval(5e-4)
     try:
         if name == DRIVER:
             runner.run_plant()
@@ -622,6 +668,9 @@ def run_node(
         rep.step_us = runner.step_times.summary_us()
         rep.publish_us = runner.put_times.summary_us()
         rep.decode_us = runner.decode_times.summary_us()
+        if runner.loop is not None:
+            rep.loop_latency_us = runner.loop.latency.summary_us()
+            rep.loop_misses = runner.loop.misses
         rep.rejects = runner.rejects.as_dict()
         rep.output_rejects = runner.out_rejects.as_dict()
         rep.wall_s = round(time.monotonic() - t0, 3)
@@ -629,4 +678,6 @@ def run_node(
         runner.publish_report()
         time.sleep(min(runner.config.linger_s, 0.05))
         runner.close()
+        sys.setswitchinterval(switch)
+        gc.unfreeze()
     return rep

@@ -1,10 +1,12 @@
 """``duallane bench latency --rate HZ --duration S``: the rig's loop latency, five processes.
 
 A realtime run of the full rig (the nodes that are installed) on loopback. Per frame k, from
-the wall time at which the plant sampled sensors(k) to the arrival of the frame-k command of
-the lane the plant applied next (measured at the launcher's session, on the same host; the
-plant applies it at its next tick): p50, p99, p99.9, max. Two kinds of lateness, counted
-apart:
+the wall time at which the plant sampled sensors(k) (when the readings were formed) to the
+arrival of the frame-k command of the lane the plant applied next, seen two ways: **at the
+plant** (its runner stamps each command in zenoh's callback, ``bus.runner.LoopLatency``;
+this is the loop as the plant applies it at its next tick, and what the targets are judged
+on) and **at the recorder** (the launcher's session, same host, with the split plant side /
+lane side). p50, p99, p99.9, max. Lateness, counted apart:
 
 - **loop deadline misses**: the applied lane's frame-k command was not in before the plant
   sampled frame k+1 (deadline = one frame), or never came; and the plant's own view of it,
@@ -15,9 +17,11 @@ apart:
 Also lost or out-of-order messages on the plant's per-frame keys. Then, in the same
 invocation, a raw zenoh-python ping-pong between two processes with the sensor frame's
 payload size, twice: back to back (the transport's floor) and paced at the frame rate (the
-floor with the wake-ups a paced loop pays). The rig's path (plant -> lane -> launcher) is two
-hops, like one round trip: ``ratio = rig / ping-pong`` is what the node logic, the codec and
-the runner add to zenoh. ``--out FILE`` writes JSON and a histogram PNG next to it.
+floor with the wake-ups a paced loop pays), at the lanes' priority when the rig ran under
+real-time priorities (``--priority``, deploy/priority.py). The rig's path (plant -> lane ->
+plant) is two hops, like one round trip: ``ratio = rig / ping-pong`` is what the node
+logic, the codec and the runner add to zenoh. ``--out FILE`` writes JSON and a histogram
+PNG next to it.
 """
 
 from __future__ import annotations
@@ -166,10 +170,11 @@ def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None,
                         "payload_bytes": pp["payload_bytes"],
                         "rtt_ms": percentiles_ms(pp["rtt_ms"]), "samples_ms": pp["rtt_ms"]}
     lat = percentiles_ms(latencies)
+    at_plant = plant_view(dist.get("node_reports", {}).get("plant", {}))
     ratios = {}
     for name, f in floors.items():
         for q in ("p50", "p99"):
-            a, b = lat.get(q), f["rtt_ms"][q]
+            a, b = (at_plant if at_plant.get("n") else lat).get(q), f["rtt_ms"][q]
             ratios[f"{q}_to_{name}"] = (a / b) if a and b else None
     return {
         "benchmark": "latency", "rate_hz": rate_hz, "duration_s": duration_s,
@@ -177,6 +182,7 @@ def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None,
         "nodes": list(opts.nodes or ()), "exit_code": rc, "machine": machine(),
         "rig": {
             "latency_ms": lat, "latency_split": split, "frames": dist["frames"],
+            "at_plant_ms": at_plant,
             "loop_deadline": deadlines,
             "fallback_frames": dist["fallback_frames"],
             "plant_late_frames": dist["late_frames"],
@@ -188,8 +194,21 @@ def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None,
         },
         "ping_pong": floors,
         "ratios": ratios,
-        "targets": targets(rate_hz, lat, deadlines, dist["late_frames"], ratios),
+        "targets": targets(rate_hz, at_plant if at_plant.get("n") else lat, deadlines,
+                           dist["late_frames"], ratios),
     }
+
+
+def plant_view(report: dict[str, Any]) -> dict[str, Any]:
+    """The loop as the plant saw it (``bus.runner.LoopLatency``, in its node report): sensors(k)
+    sampled -> the applied lane's frame-k command in the plant's process [ms], and the frames
+    that had none."""
+    us = report.get("loop_latency_us") or {}
+    out: dict[str, Any] = {q: (us[q] * 1e-3 if q in us else None)
+                           for q in ("p50", "p99", "p99_9", "max")}
+    out["misses"] = report.get("loop_misses")
+    out["n"] = max(0, (report.get("frames_stepped") or 0) - 2 - (out["misses"] or 0)) if us else 0
+    return out
 
 
 def targets(rate_hz: float, lat: dict[str, Any], deadlines: dict[str, Any],
@@ -247,11 +266,17 @@ def main(args: argparse.Namespace) -> int:
     def yes(x: bool | None) -> str:
         return "-" if x is None else ("met" if x else "NOT met")
 
+    plant = rig["at_plant_ms"]
     rows: list[tuple[str, Any]] = [
-        ("sensor -> command  p50", fmt_ms(lat["p50"])),
-        ("                   p99", fmt_ms(lat["p99"])),
-        ("                   p99.9", fmt_ms(lat["p99_9"])),
-        ("                   max", fmt_ms(lat["max"])),
+        ("sensor -> command at the plant  p50", fmt_ms(plant["p50"])),
+        ("                                p99", fmt_ms(plant["p99"])),
+        ("                                p99.9", fmt_ms(plant["p99_9"])),
+        ("                                max", fmt_ms(plant["max"])),
+        ("  frames without the applied lane's command", plant["misses"]),
+        ("sensor -> command at the recorder  p50", fmt_ms(lat["p50"])),
+        ("                                   p99", fmt_ms(lat["p99"])),
+        ("                                   p99.9", fmt_ms(lat["p99_9"])),
+        ("                                   max", fmt_ms(lat["max"])),
         ("  of which sample -> sensors at recorder  p50, p99",
          _p50_p99(rig["latency_split"]["sample_to_sensors_ms"])),
         ("  and sensors -> command at recorder  p50, p99",

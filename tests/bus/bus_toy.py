@@ -8,6 +8,7 @@ equals the in-process reference only if every node saw exactly the same inputs.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -78,14 +79,17 @@ class ToyPlant:
             "t0": 288.15,
             "p0": 101325.0,
         }
-        s1 = SensorFrame(k=k, t=t, src="plant", channel=1, values=values)
+        now = time.time()  # the sample time, as the real plant stamps it
+        s1 = SensorFrame(k=k, t=t, src="plant", t_wall=now, channel=1, values=values)
         s2 = SensorFrame(
-            k=k, t=t, src="plant", channel=2, values={**values, "ngg": values["ngg"] + 1.0}
+            k=k, t=t, src="plant", t_wall=now, channel=2,
+            values={**values, "ngg": values["ngg"] + 1.0},
         )
         act = Actuator(
             k=k,
             t=t,
             src="plant",
+            t_wall=now,
             wf_demand=self.wf,
             wf_applied=self.wf,
             lane=lane,
@@ -135,6 +139,7 @@ class ToyLane:
             k=k,
             t=t,
             src=src,
+            t_wall=i.own.t_wall,
             lane=self.name,
             wf_demand=wf,
             mode="normal",

@@ -100,10 +100,16 @@ def test_realtime_paces_frames_on_the_clock() -> None:
     assert plant.max_lateness_ms >= 0.0 and plant.late_frames <= frames
     # Where the time goes: process CPU, the frame's puts, and (followers) decoding.
     for name, rep in result.reports.items():
-        assert rep.cpu_s > 0.0 and set(rep.publish_us) == {"mean", "p50", "p99", "max"}, name
+        assert rep.cpu_s > 0.0, name
+        assert set(rep.publish_us) == {"mean", "p50", "p99", "p99_9", "max"}, name
         assert rep.publish_us["max"] >= rep.publish_us["p50"] > 0.0, name
         if name != "plant":
             assert rep.decode_us["p50"] > 0.0, name
+    # The plant's view of the loop: each frame's applied command, stamped as it arrived.
+    loop = plant.loop_latency_us
+    assert loop and 0.0 < loop["p50"] <= loop["p99"] <= loop["max"]
+    assert loop["max"] < 1e6 / rate * 50  # arrivals are tied to their own frame's sample
+    assert plant.loop_misses <= frames
 
 
 def _runner(name: str, mode: str, config: RunnerConfig | None = None) -> _Runner:
