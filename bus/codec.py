@@ -42,7 +42,7 @@ import typing
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
-from types import MappingProxyType
+from types import MappingProxyType, MemberDescriptorType
 from typing import Any, Final, TypeVar
 
 import msgpack
@@ -139,15 +139,22 @@ class Rejected(Exception):
 def to_map(msg: Envelope) -> dict[str, Any]:
     """The message as a plain dict (field name -> value), in dataclass field order."""
     try:
-        names = _ORDERED[type(msg)]
+        as_map = _TO_MAP[type(msg)]
     except KeyError:
         raise TypeError(f"{type(msg).__name__} is not a bus message type") from None
-    return {name: getattr(msg, name) for name in names}
+    return as_map(msg)
 
 
 def encode(msg: Envelope) -> bytes:
     """Serialise one message as a msgpack map (tuples become arrays)."""
     return msgpack.packb(to_map(msg), use_bin_type=True)
+
+
+def _build_to_map(names: tuple[str, ...]) -> Callable[[Envelope], dict[str, Any]]:
+    """``lambda o: {"k": o.k, ...}`` for these fields: a dict display, no loop, no getattr."""
+    assert all(n.isidentifier() for n in names), names
+    text = "lambda o: {" + ", ".join(f"{n!r}: o.{n}" for n in names) + "}"
+    return eval(compile(text, "<bus.codec to_map>", "eval"))  # names checked above
 
 
 # ---------------------------------------------------------------------------------------------
@@ -159,6 +166,12 @@ Checker = Callable[[Any, str], Any]
 def _doc(check: Checker, text: str) -> Checker:
     """Attach what a checker accepts (``check.accepts``), for docs/interfaces.md."""
     check.accepts = text  # type: ignore[attr-defined]
+    return check
+
+
+def _shape(check: Checker, kind: str, *params: Any) -> Checker:
+    """Attach what a checker tests (``check.shape``), from which the fast decoders are built."""
+    check.shape = (kind, *params)  # type: ignore[attr-defined]
     return check
 
 
@@ -196,6 +209,7 @@ def _check_float(lo: float = -math.inf, hi: float = math.inf) -> Checker:
             _fail("out_of_range", where, f"{x!r} outside [{lo:g}, {hi:g}]")
         return x
 
+    _shape(check, "float", lo, hi)
     if math.isinf(lo) and math.isinf(hi):
         return _doc(check, "finite number")
     if math.isinf(hi):
@@ -211,6 +225,7 @@ def _check_int(lo: int = -MAX_INT, hi: int = MAX_INT) -> Checker:
             _fail("out_of_range", where, f"{value} outside [{lo}, {hi}]")
         return value
 
+    _shape(check, "int", lo, hi)
     if lo == -MAX_INT and hi == MAX_INT:
         return _doc(check, "integer")
     if hi == MAX_INT:
@@ -228,6 +243,7 @@ def _check_str(allowed: tuple[str, ...] | None = None, reason: str = "bad_value"
             _fail(reason, where, f"{value!r} not one of {', '.join(allowed)}")
         return value
 
+    _shape(check, "str", allowed)
     if allowed is None:
         return _doc(check, f"string (≤ {MAX_STRING} characters)")
     return _doc(check, "one of " + ", ".join(f'"{a}"' for a in allowed))
@@ -249,6 +265,7 @@ def _check_tuple(items: tuple[Checker, ...] | None, each: Checker | None = None)
             _fail("out_of_range", where, f"array of {len(value)} items")
         return tuple(_nested(each, v, where, "[]") for v in value)
 
+    _shape(check, "tuple", items, each)
     if items is not None:
         return _doc(check, "array [" + "; ".join(accepts(c) for c in items) + "]")
     return _doc(check, f"array (≤ 64) of {accepts(each)}")  # type: ignore[arg-type]
@@ -276,10 +293,12 @@ def _check_dict(
             out[k] = _nested(value_check, v, where, k)
         return out
 
+    _shape(check, "dict", value_check, keys, max_items)
     names = "string" if keys is None else "/".join(keys)
     return _doc(check, f"map {names} → {accepts(value_check)}")
 
 
+@partial(_shape, kind="measurements")
 @partial(_doc, text="map signal → number within 10 spans of its sensor range (see below)")
 def _check_measurements(value: Any, where: str) -> dict[str, float]:
     """Per-signal readings: known names, finite, within :data:`MEASUREMENT_BOUNDS`."""
@@ -454,6 +473,7 @@ _SCHEMAS: Final = MappingProxyType({c: _build_schema(c) for c in m.MESSAGE_TYPES
 _ORDERED: Final = MappingProxyType(
     {c: tuple(f.name for f in dataclasses.fields(c)) for c in m.MESSAGE_TYPES}
 )
+_TO_MAP: Final = MappingProxyType({c: _build_to_map(names) for c, names in _ORDERED.items()})
 
 
 # ---------------------------------------------------------------------------------------------
@@ -482,8 +502,12 @@ def unpack(payload: bytes | bytearray | memoryview) -> dict[str, Any]:
     return obj
 
 
-def from_map(obj: dict[str, Any], cls: type[T], origin: KeyOrigin | None = None) -> T:
-    """Validate a decoded map against the schema of ``cls`` and build the message."""
+def _from_map_checked(obj: dict[str, Any], cls: type[T], origin: KeyOrigin | None = None) -> T:
+    """The reference validation: every rule in order, the first failure raised with its detail.
+
+    The fast decoders below only ever accept what this accepts, and build the same message;
+    whatever they are not sure of comes here, so every rejection is raised by this function.
+    """
     schema: _Schema = _SCHEMAS[cls]
     v = obj.get("v")
     if isinstance(v, bool) or v != SCHEMA_VERSION:
@@ -506,6 +530,216 @@ def from_map(obj: dict[str, Any], cls: type[T], origin: KeyOrigin | None = None)
         if origin.channel is not None and kwargs.get("channel") != origin.channel:
             raise Rejected("wrong_channel", f"channel={kwargs.get('channel')!r}")
     return cls(**kwargs)
+
+
+# ---------------------------------------------------------------------------------------------
+# Fast decoders: one function per message type, generated once from the same checkers.
+#
+# Per call the reference path pays a Python call per field and per map entry, builds the
+# error path strings it might need and constructs the frozen dataclass through its keyword
+# __init__. A fast decoder is the same rules as straight-line code: exact-type tests and
+# chained comparisons inline, loops only over maps and arrays, the dataclass filled through
+# its slot descriptors. It never rejects: on anything unusual (a missing or optional field,
+# an int where a float is due, a value out of range, ...) it returns None and the reference
+# path decides, so reasons and details stay those of :func:`_from_map_checked`.
+
+_FLOAT_MAX: Final = 1.7976931348623157e308  # bounds clamped to it also reject inf and NaN
+
+
+class _FastSource:
+    """Source lines and constants of one generated decoder."""
+
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+        self.env: dict[str, Any] = {}
+        self._n = 0
+
+    def const(self, value: Any) -> str:
+        name = f"_c{len(self.env)}"
+        self.env[name] = value
+        return name
+
+    def var(self, stem: str) -> str:
+        self._n += 1
+        return f"{stem}{self._n}"
+
+    def add(self, indent: int, line: str) -> None:
+        self.lines.append("    " * indent + line)
+
+    def loop_body(self, check: Checker, src: str, indent: int, where: str) -> tuple[str, list[str]]:
+        """:meth:`value` for the body of a loop: its result and its lines, not yet added."""
+        mark = len(self.lines)
+        result = self.value(check, src, indent, where)
+        body = self.lines[mark:]
+        del self.lines[mark:]
+        return result, body
+
+    def value(self, check: Checker, src: str, indent: int, where: str) -> str:
+        """Emit the test of ``src`` against ``check``; returns the expression of its result.
+
+        The result is ``src`` itself when the checker returns its input unchanged.
+        """
+        shape = getattr(check, "shape", None)
+        kind = shape[0] if shape else None
+        if kind == "float":
+            lo, hi = self.const(max(-_FLOAT_MAX, shape[1])), self.const(min(_FLOAT_MAX, shape[2]))
+            self.add(indent, f"if type({src}) is not float or not {lo} <= {src} <= {hi}:")
+            self.add(indent + 1, "return None")
+            return src
+        if kind == "int":
+            lo, hi = self.const(shape[1]), self.const(shape[2])
+            self.add(indent, f"if type({src}) is not int or not {lo} <= {src} <= {hi}:")
+            self.add(indent + 1, "return None")
+            return src
+        if kind == "str":
+            if shape[1] is None:
+                cond = f"len({src}) > {MAX_STRING}"
+            else:
+                cond = f"{src} not in {self.const(frozenset(shape[1]))}"
+            self.add(indent, f"if type({src}) is not str or {cond}:")
+            self.add(indent + 1, "return None")
+            return src
+        if kind == "measurements":
+            bounds, k, v, b = (
+                self.const(MEASUREMENT_BOUNDS),
+                self.var("k"),
+                self.var("v"),
+                self.var("b"),
+            )
+            self.add(indent, f"if type({src}) is not dict or len({src}) > 64:")
+            self.add(indent + 1, "return None")
+            self.add(indent, f"for {k}, {v} in {src}.items():")
+            self.add(indent + 1, f"{b} = {bounds}.get({k})")
+            self.add(
+                indent + 1,
+                f"if {b} is None or type({v}) is not float or not {b}[0] <= {v} <= {b}[1]:",
+            )
+            self.add(indent + 2, "return None")
+            return f"dict({src})"
+        if kind == "dict":
+            return self._dict(src, indent, where, *shape[1:])
+        if kind == "tuple":
+            return self._tuple(src, indent, where, *shape[1:])
+        # Anything else (free-form data, ...): the checker itself; a Rejected means "defer".
+        out = self.var("r")
+        self.add(indent, f"{out} = {self.const(check)}({src}, {where!r})")
+        return out
+
+    def _dict(
+        self, src: str, indent: int, where: str, each: Checker, keys: Any, max_items: int
+    ) -> str:
+        self.add(indent, f"if type({src}) is not dict or len({src}) > {max_items}:")
+        self.add(indent + 1, "return None")
+        if keys is not None:  # a set of strings: other keys, strings or not, defer
+            self.add(indent, f"if not {src}.keys() <= {self.const(frozenset(keys))}:")
+            self.add(indent + 1, "return None")
+        k, v, out = self.var("k"), self.var("v"), self.var("d")
+        result, body = self.loop_body(each, v, indent + 1, where)
+        if result == v:  # values unchanged: test them, then copy the map
+            if keys is None:
+                self.add(indent, f"for {k}, {v} in {src}.items():")
+                self.add(indent + 1, f"if type({k}) is not str:")
+                self.add(indent + 2, "return None")
+            else:
+                self.add(indent, f"for {v} in {src}.values():")
+            self.lines += body
+            return f"dict({src})"
+        self.add(indent, f"{out} = {{}}")
+        self.add(indent, f"for {k}, {v} in {src}.items():")
+        if keys is None:
+            self.add(indent + 1, f"if type({k}) is not str:")
+            self.add(indent + 2, "return None")
+        self.lines += body
+        self.add(indent + 1, f"{out}[{k}] = {result}")
+        return out
+
+    def _tuple(self, src: str, indent: int, where: str, items: Any, each: Checker | None) -> str:
+        if items is not None:
+            self.add(indent, f"if type({src}) is not list or len({src}) != {len(items)}:")
+            self.add(indent + 1, "return None")
+            parts = []
+            for i, item in enumerate(items):
+                e = self.var("e")
+                self.add(indent, f"{e} = {src}[{i}]")
+                parts.append(self.value(item, e, indent, where))
+            return "(" + "".join(f"{p}, " for p in parts) + ")"
+        assert each is not None
+        self.add(indent, f"if type({src}) is not list or len({src}) > 64:")
+        self.add(indent + 1, "return None")
+        e = self.var("e")
+        result, body = self.loop_body(each, e, indent + 1, where)
+        if result != e:  # items that change (nested arrays): the checker builds them
+            out = self.var("r")
+            self.add(indent, f"{out} = {self.const(_tuple_checker(each))}({src}, {where!r})")
+            return out
+        self.add(indent, f"for {e} in {src}:")
+        self.lines += body
+        return f"tuple({src})"
+
+
+def _tuple_checker(each: Checker) -> Checker:
+    return _check_tuple(None, each)
+
+
+def _build_fast(cls: type[Envelope]) -> Callable[[dict[str, Any], KeyOrigin | None], Any]:
+    """Generate the fast decoder of ``cls``: ``(map, origin) -> message``, or None to defer."""
+    schema = _SCHEMAS[cls]
+    src = _FastSource()
+    names = [name for name, _, _ in schema.checks]
+    assert all(n.isidentifier() for n in names), names
+    src.add(1, f"if obj.keys() != {src.const(schema.names)}:  # optional fields absent: defer")
+    src.add(2, "return None")
+    src.add(1, "x = obj['v']")
+    src.add(1, f"if type(x) is not int or x != {src.const(SCHEMA_VERSION)}:")
+    src.add(2, "return None")
+    results = {"v": "x"}  # the version test is stricter than the field's own
+    for name, _, check in schema.checks:
+        if name == "v":
+            continue
+        var = f"f_{name}"
+        src.add(1, f"{var} = obj[{name!r}]")
+        results[name] = src.value(check, var, 1, name)
+    src.add(1, "if origin is not None:")
+    for attr in ("src", "lane", "channel"):
+        if attr in results:
+            test = f"origin.{attr} is not None and {results[attr]} != origin.{attr}"
+        else:  # the reference path rejects any expectation on a field the type lacks
+            test = f"origin.{attr} is not None"
+        src.add(2, f"if {test}:")
+        src.add(3, "return None")
+    slotted = all(isinstance(getattr(cls, n, None), MemberDescriptorType) for n in names)
+    if slotted and not hasattr(cls, "__post_init__"):
+        # What the frozen __init__ does, minus its argument handling: object.__new__, then
+        # each slot set through its descriptor (frozen classes block only __setattr__).
+        src.add(1, f"o = {src.const(object.__new__)}({src.const(cls)})")
+        for name in names:
+            src.add(1, f"{src.const(getattr(cls, name).__set__)}(o, {results[name]})")
+        src.add(1, "return o")
+    else:
+        args = ", ".join(f"{n}={results[n]}" for n in names)
+        src.add(1, f"return {src.const(cls)}({args})")
+    text = "def fast(obj, origin):\n" + "\n".join(src.lines) + "\n"
+    env = dict(src.env)
+    exec(compile(text, f"<bus.codec fast decoder of {cls.__name__}>", "exec"), env)
+    fast = env["fast"]
+    fast.source = text
+    return fast
+
+
+_FAST: Final = MappingProxyType({c: _build_fast(c) for c in m.MESSAGE_TYPES})
+
+
+def from_map(obj: dict[str, Any], cls: type[T], origin: KeyOrigin | None = None) -> T:
+    """Validate a decoded map against the schema of ``cls`` and build the message."""
+    fast = _FAST.get(cls)
+    if fast is not None:
+        try:
+            msg = fast(obj, origin)
+        except Exception:
+            msg = None
+        if msg is not None:
+            return msg
+    return _from_map_checked(obj, cls, origin)
 
 
 def decode(

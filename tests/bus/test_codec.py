@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import pickle
 import typing
 from typing import Any
 
@@ -14,6 +15,7 @@ from hypothesis import strategies as st
 
 from bus import messages as m
 from bus.codec import (
+    _FAST,
     MAX_PAYLOAD_BYTES,
     MEASUREMENT_BOUNDS,
     REASONS,
@@ -21,9 +23,11 @@ from bus.codec import (
     KeyOrigin,
     RejectCounter,
     Rejected,
+    _from_map_checked,
     decode,
     encode,
     to_map,
+    unpack,
 )
 from bus.keys import Keys
 from bus.signals import HEALTH_PARAMS, LANES, MODES, ROLES, SENSOR_STATES, SIGNAL_SPECS, SIGNALS
@@ -499,3 +503,267 @@ def test_wire_format_is_unchanged(msg: m.Envelope, hexed: str) -> None:
     assert back == msg
     assert type(back) is type(msg)
     assert all(type(getattr(back, n)) is type(getattr(msg, n)) for n in to_map(msg))
+
+
+# The fast decoders (one generated function per message type) must accept exactly what the
+# reference validation accepts, build the same message, and leave every rejection to it.
+
+JUNK_KEYS = st.sampled_from((*SIGNALS, *HEALTH_PARAMS, "t0", "A", "B", "C", "nope", "")) | (
+    st.integers(-3, 3)
+)
+junk = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**63), 2**64 - 1)
+    | st.floats()
+    | st.text(max_size=4),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(JUNK_KEYS, inner, max_size=3),
+    max_leaves=6,
+)
+ENUM_WORDS = (*LANES, *MODES, *ROLES, *SENSOR_STATES, "own", "other", "virtual", "hold", "", "C")
+EDGE_FLOATS = (math.inf, -math.inf, math.nan, -0.0, -1e-9, 0.0, 1.0, 1.5, -20.0, 1e7, 1e300)
+EDGE_INTS = (-1, 0, 1, 2, 3, 2**53, 2**53 + 1, 2**60, -(2**53) - 1)
+
+
+def near(value: Any) -> st.SearchStrategy[Any]:
+    """Values close to ``value``: the same type at or past its bounds, or a neighbouring type."""
+    if isinstance(value, bool) or value is None:
+        return junk
+    if isinstance(value, float):
+        return st.sampled_from((*EDGE_FLOATS, True, 1, 0, int(min(abs(value), 1e15)))) | (
+            st.floats() | st.floats(value - abs(value) * 20 - 1, value + abs(value) * 20 + 1)
+        )
+    if isinstance(value, int):
+        return st.sampled_from((*EDGE_INTS, True, False, float(value), value + 1)) | st.integers(
+            -(2**63), 2**63
+        )
+    if isinstance(value, str):
+        return st.sampled_from((*ENUM_WORDS, value + "x", "x" * 1025, b"A")) | st.text(max_size=3)
+    if isinstance(value, dict):
+        keys = sorted(value, key=str)
+        one = st.sampled_from(keys) if keys else JUNK_KEYS
+        sample = value[keys[0]] if keys else 1.0
+        return (
+            st.tuples(one, st.deferred(lambda: near(sample))).map(
+                lambda kv: {**value, kv[0]: kv[1]}
+            )
+            | st.tuples(JUNK_KEYS, st.just(sample)).map(lambda kv: {**value, kv[0]: kv[1]})
+            | st.just([*value.values()])
+        )
+    if isinstance(value, tuple | list):
+        if not value:
+            return st.sampled_from(([1], [1.0], [3], [True], ["ok"], [None], {}))
+        i = st.integers(0, len(value) - 1)
+        return (
+            st.tuples(i, st.deferred(lambda: near(value[0]))).map(
+                lambda iv: [*value[: iv[0]], iv[1], *value[iv[0] + 1 :]]
+            )
+            | st.just([*value, value[0]])
+            | st.just(list(value[:-1]))
+            | st.just({"0": value[0]})
+        )
+    return junk
+
+
+def _origin_of(cls: type[m.Envelope]) -> st.SearchStrategy[KeyOrigin | None]:
+    own = [s.origin for s in Keys().catalog() if s.msg_type is cls]
+    return st.sampled_from([None, *own]) | st.sampled_from(ALL_ORIGINS)
+
+
+ALL_ORIGINS = [None, *(s.origin for s in Keys().catalog())]
+
+
+def _outcome(fn: Any) -> tuple[Any, ...]:
+    try:
+        return ("ok", fn())
+    except Rejected as r:
+        return ("rejected", r.reason, r.detail)
+
+
+def _reference(payload: bytes, cls: type[m.Envelope], origin: KeyOrigin | None) -> tuple:
+    return _outcome(lambda: _from_map_checked(unpack(payload), cls, origin))
+
+
+@st.composite
+def mutated_map(
+    draw: st.DrawFn,
+) -> tuple[type[m.Envelope], dict[Any, Any], KeyOrigin | None]:
+    """A valid message's map with one thing changed (a value, a map entry, an item, a field
+    dropped or added), and a key origin: most often the type's own, sometimes any."""
+    msg = draw(any_message)
+    cls = type(msg)
+    obj: dict[Any, Any] = to_map(msg)
+    name = draw(st.sampled_from(sorted(obj)))
+    how = draw(st.sampled_from(("near", "near", "near", "nested", "junk", "delete", "extra")))
+    value = obj[name]
+    if how == "near":
+        obj[name] = draw(near(value))
+    elif how == "nested" and isinstance(value, dict) and value:
+        key = draw(st.sampled_from(sorted(value, key=str)))
+        obj[name] = {**value, key: draw(near(value[key]))}
+    elif how == "delete":
+        del obj[name]
+    elif how == "extra":
+        obj[draw(st.text(max_size=6) | st.integers(0, 3))] = draw(junk)
+    elif how != "none":
+        obj[name] = draw(junk)
+    return cls, obj, draw(_origin_of(cls))
+
+
+@settings(max_examples=1000, deadline=None)
+@given(mutated_map())
+def test_decode_matches_the_reference_validation_on_altered_payloads(
+    case: tuple[type[m.Envelope], dict[Any, Any], KeyOrigin | None],
+) -> None:
+    cls, obj, origin = case
+    payload = _pack(obj)
+    got = _outcome(lambda: decode(payload, cls, origin))
+    assert got == _reference(payload, cls, origin)
+    if got[0] == "ok":
+        assert all(
+            type(getattr(got[1], f.name))
+            is type(getattr(_reference(payload, cls, origin)[1], f.name))
+            for f in dataclasses.fields(cls)
+        )
+
+
+EDGE_VALUES: tuple[Any, ...] = (
+    *(None, True, False, b"A", "", "x" * 1025, *ENUM_WORDS[:-1]),
+    *EDGE_INTS,
+    *EDGE_FLOATS,
+    *([], [1.0], [1.0, 2.0], [1, 2], [1, 2.0], ["ok", "ok"], ["ok", 1], [1.0, 2.0, 3.0], [[1]]),
+    *({}, {"p3": 1.0}, {"nope": 1.0}, {1: 1.0}, {"p3": "own"}, {"A": {}}, {"p3": [1, 2]}),
+)
+EDGE_KEYS: tuple[Any, ...] = ("p3", "t0", "nope", "A", "C", "", 1, "x" * 1025)
+
+
+def _variants(value: Any, depth: int = 0) -> list[Any]:
+    """``value`` changed in one place: replaced by an edge value, or one entry/item of it
+    replaced (recursively), added or dropped."""
+    out = list(EDGE_VALUES)
+    if isinstance(value, dict):
+        for key, inner in value.items():
+            out += [{**value, key: w} for w in _variants(inner, depth + 1)]
+            rest = {k: v for k, v in value.items() if k != key}
+            out.append(rest)
+        sample = next(iter(value.values()), 1.0)
+        out += [{**value, key: sample} for key in EDGE_KEYS]
+        out.append({**value, **{f"k{i}": sample for i in range(129)}})  # more than any map
+    elif isinstance(value, tuple | list) and depth < 3:
+        items = list(value)
+        for i, inner in enumerate(items):
+            out += [[*items[:i], w, *items[i + 1 :]] for w in _variants(inner, depth + 1)]
+        out += [items[:-1], [*items, *items[:1]], items * 40]
+    return out
+
+
+def _sample_messages() -> list[m.Envelope]:
+    from bus.bench import sample_messages
+
+    return [
+        *sample_messages().values(),
+        *(msg for msg, _ in GOLDEN),
+        m.Event(k=2, t=0.02, src="supervisor", kind="x", detail={"a": [1.0, {"b": 2}]}),
+        m.FaultRequest(k=0, t=0.0, src="inject", fault={"signal": "p3", "value": 1.0}),
+        m.LoadRequest(k=0, t=0.0, src="inject", load_frac=0.5, ramp_s=2.0),
+    ]
+
+
+def test_decode_matches_the_reference_validation_field_by_field() -> None:
+    # Every field of every sample message, every map entry and array item in it, through a
+    # list of edge values (bounds, NaN, bools, wrong types, oversize): decode must answer
+    # exactly what the reference validation answers (message, or reason and detail).
+    checked, accepted = 0, 0
+    for msg in _sample_messages():
+        cls = type(msg)
+        origins = [None, *(s.origin for s in Keys().catalog() if s.msg_type is cls)]
+        origins += [KeyOrigin(src=msg.src, lane="A"), KeyOrigin(src=msg.src, channel=1)]
+        base = to_map(msg)
+        changed = [{k: v for k, v in base.items() if k != name} for name in base]
+        changed += [{**base, name: w} for name, value in base.items() for w in _variants(value)]
+        changed += [{**base, extra: 1.0} for extra in EDGE_KEYS]
+        for obj in changed:
+            payload = _pack(obj)
+            for origin in origins:
+                got = _outcome(lambda p=payload, c=cls, o=origin: decode(p, c, o))
+                assert got == _reference(payload, cls, origin), (cls.__name__, obj, origin)
+                checked += 1
+                accepted += got[0] == "ok"
+    # Enough of both outcomes that the comparison means something.
+    assert checked > 5000 and 0.05 < accepted / checked < 0.6, (checked, accepted)
+
+
+@settings(max_examples=200, deadline=None)
+@given(any_message, st.sampled_from(ALL_ORIGINS))
+def test_fast_decoder_takes_every_message_the_encoder_writes(
+    msg: m.Envelope, origin: KeyOrigin | None
+) -> None:
+    # Valid input never needs the reference path (else the fast path would buy nothing),
+    # and whatever it builds is the reference's message, origin checks included.
+    obj = unpack(encode(msg))
+    ref = _reference(encode(msg), type(msg), origin)
+    fast = _FAST[type(msg)](obj, origin)
+    if ref[0] == "ok":
+        assert fast is not None
+        assert fast == ref[1] == _free_form_as_decoded(msg)
+    else:
+        assert fast is None  # a mismatching origin: deferred, the reference names it
+
+
+def test_fast_built_messages_keep_frozen_dataclass_semantics() -> None:
+    from bus.bench import sample_messages
+
+    specs = {s.key: s for s in Keys().catalog()}
+    for rel, msg in sample_messages().items():
+        spec = specs[f"{Keys().prefix}/{rel}"]
+        obj = unpack(encode(msg))
+        fast = _FAST[type(msg)](obj, spec.origin)
+        assert fast is not None, rel
+        ref = _from_map_checked(unpack(encode(msg)), spec.msg_type, spec.origin)
+        assert fast == ref == msg and repr(fast) == repr(ref)
+        assert dataclasses.asdict(fast) == dataclasses.asdict(ref)
+        assert dataclasses.replace(fast) == fast
+        assert pickle.loads(pickle.dumps(fast)) == fast
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            fast.k = 0  # type: ignore[misc]
+        # The message owns its maps: changing the decoded map later does not reach it.
+        for name, value in obj.items():
+            if isinstance(value, dict):
+                assert getattr(fast, name) is not value
+                value.clear()
+        assert fast == msg
+
+
+def test_optional_fields_absent_get_their_defaults() -> None:
+    status = to_map(
+        m.LaneStatus(
+            k=1,
+            t=0.0,
+            src="lane_A",
+            lane="A",
+            role="active",
+            mode="normal",
+            epoch=0,
+            sources={},
+            heartbeat=1,
+            limiter="speed",
+        )
+    )
+    del status["fallbacks"], status["t_wall"]
+    msg = decode(_pack(status), m.LaneStatus)
+    assert msg.fallbacks == {} and msg.t_wall == 0.0
+    other = decode(_pack(status), m.LaneStatus)
+    assert other.fallbacks is not msg.fallbacks  # a fresh default each time
+
+
+@settings(max_examples=150, deadline=None)
+@given(any_message)
+def test_encode_writes_the_field_ordered_map(msg: m.Envelope) -> None:
+    fields = {f.name: getattr(msg, f.name) for f in dataclasses.fields(msg)}
+    assert to_map(msg) == fields and list(to_map(msg)) == list(fields)
+    assert encode(msg) == msgpack.packb(fields, use_bin_type=True)
+
+
+def test_encode_refuses_what_is_not_a_message() -> None:
+    with pytest.raises(TypeError, match="Envelope is not a bus message type"):
+        encode(m.Envelope(k=0, t=0.0, src="x"))
