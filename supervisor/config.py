@@ -103,11 +103,17 @@ class CoefficientConfig:
       settling after a load change is not at a steady point). A trend, not a range: the
       closed-loop fuel flow wanders by about ±1 % over half-second blocks at a constant load
       (the governor acting on measurement noise), yet its 2 s mean is within 0.1 %.
+    - ``condition_band_frac``: a steady point counts only when every held condition of the
+      calibration (the power-turbine speed) is within this fraction of its calibrated value.
     - ``tolerance``: adapt a model only when it is off by more than this fraction (§2.3.3).
     - ``prior_points``, ``min_move``, ``forgetting``: RLS prior weight in steady points,
       the operating-point move (in model-scaled inputs) that makes a new point, λ.
     - ``delta_window``: δ is averaged over this many latest steady points (eq. 15).
     - ``delta_floor``: a model counts as detected when ‖E‖ > τ and its mean |δ| > this.
+    - ``detect_delta``: a model also counts as detected when its mean |δ| exceeds this,
+      whatever ‖E‖ (see ``MonitorConfig.detect_delta``).
+    - ``min_points``: no call other than healthy before this many steady points (δ of the
+      first one or two is the noise of one 2 s average).
     - ``bias_floor``: leftover δ that names a sensor bias on top of a component fault.
     - ``common_mode``: when the residual logic deems neither channel of a signal usable (both
       hard) but the two agree (cross-check below threshold), feed their mean: a bias on both
@@ -122,12 +128,15 @@ class CoefficientConfig:
     t0_band_k: float = 0.5
     output_trend: dict[str, float] = field(default_factory=lambda: {
         "p3": 0.002, "texh": 0.002, "wf": 0.006, "ngg": 0.002})
+    condition_band_frac: float = 0.01
     tolerance: float = 0.003
     prior_points: float = 10.0
     min_move: float = 0.05
     forgetting: float = 0.9997
     delta_window: int = 6
     delta_floor: float = 0.003
+    detect_delta: float = 0.004
+    min_points: int = 3
     bias_floor: float = 0.004
     common_mode: bool = True
 
@@ -135,16 +144,19 @@ class CoefficientConfig:
         for name, v in self.output_trend.items():
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"output_trend.{name} must be a finite number > 0, got {v}")
-        for name in ("block_s", "pe_band_w", "t0_band_k", "prior_points"):
+        for name in ("block_s", "pe_band_w", "t0_band_k", "prior_points",
+                     "condition_band_frac"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v}")
-        for name in ("tolerance", "min_move", "delta_floor", "bias_floor"):
+        for name in ("tolerance", "min_move", "delta_floor", "detect_delta", "bias_floor"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v}")
         if self.window_blocks < 2:
             raise ValueError(f"window_blocks must be >= 2, got {self.window_blocks}")
+        if self.min_points < 1:
+            raise ValueError(f"min_points must be >= 1, got {self.min_points}")
         if self.delta_window < 1:
             raise ValueError(f"delta_window must be >= 1, got {self.delta_window}")
         if not 0.0 < self.forgetting <= 1.0:

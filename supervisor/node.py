@@ -136,6 +136,12 @@ class Supervisor:
         except (UserError, ValueError) as exc:
             self.coef_status = {"state": "off", "reason": str(exc), "calibration": path}
             return
+        unknown = [s for s in self.coef.fed if s not in self.diag]
+        if unknown:
+            self.coef = None
+            self.coef_status = {"state": "off", "calibration": path,
+                                "reason": f"models need unmeasured signals {unknown}"}
+            return
         self.coef_status = {"state": "on", "calibration": path,
                             "outputs": list(self.coef.outputs)}
 
@@ -278,7 +284,7 @@ class Supervisor:
                     break
         ys: list[float | None] = []
         common = self.config.coefficients.common_mode
-        for s in coef.outputs:
+        for s in coef.fed:
             chans = self.channels.get(s, ())
             if (not chans and common
                     and self.diag[s].last_r_cc <= self.thresholds.signals[s].cc_threshold):

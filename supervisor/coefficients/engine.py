@@ -266,17 +266,22 @@ class EngineCalibration:
     - ``signatures``: mean δ of every output under each known component fault.
     - ``envelope``: per input, the (low, high) range the models were calibrated over; a
       steady point outside it is not used (a polynomial is not trusted beyond its data).
+    - ``conditions``: measured signals the steady map holds fixed, with their value (the
+      power-turbine speed, held at rated by the generator); a steady point where one is off
+      is not on the map the models describe.
     - ``meta``: provenance (command, study settings); not used by the monitor.
     """
 
     calibrations: tuple[Calibration, ...]
     signatures: dict[str, dict[str, float]]
     envelope: dict[str, tuple[float, float]]
+    conditions: dict[str, float] = field(default_factory=dict)
     meta: dict[str, Any] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return {"meta": dict(self.meta),
                 "envelope": {k: list(v) for k, v in self.envelope.items()},
+                "conditions": dict(self.conditions),
                 "signatures": {k: dict(v) for k, v in self.signatures.items()},
                 "calibrations": [c.as_dict() for c in self.calibrations]}
 
@@ -295,8 +300,10 @@ def engine_calibration(
             "calibrations": st.calibrations, "calibration_points": st.calibration_points,
             "samples_per_point": st.samples_per_point, "kappa": st.kappa,
             "sigma": dict(st.sigma), "component_faults": COMPONENT_FAULTS}
+    mid = steady(0.5 * sum(st.load_w), 0.5 * sum(st.t0_k), {})
+    conditions = {"npt": float(mid["npt"])} if "npt" in mid else {}
     return EngineCalibration(tuple(cals), component_signatures(steady, st),
-                             {"pe": st.load_w, "t0": st.t0_k}, meta)
+                             {"pe": st.load_w, "t0": st.t0_k}, conditions, meta)
 
 
 def save_engine_calibration(path: str | Path, cal: EngineCalibration) -> None:
@@ -352,8 +359,16 @@ def load_engine_calibration(path: str | Path) -> EngineCalibration:
             if not _number(x):
                 raise ConfigError(where, f"signatures.{name}.{o}", "a finite number", x)
         sigs[name] = {o: float(x) for o, x in sig.items()}
+    cond_raw = data.get("conditions", {})
+    if not isinstance(cond_raw, dict):
+        raise ConfigError(where, "conditions", "a table of signal -> value", cond_raw)
+    for name, x in cond_raw.items():
+        if not (_number(x) and x > 0.0):
+            raise ConfigError(where, f"conditions.{name}", "a finite number > 0", x)
     meta = data.get("meta", {})
-    return EngineCalibration(cals, sigs, envelope, meta if isinstance(meta, dict) else {})
+    return EngineCalibration(cals, sigs, envelope,
+                             {k: float(v) for k, v in cond_raw.items()},
+                             meta if isinstance(meta, dict) else {})
 
 
 def _number(x: Any) -> bool:

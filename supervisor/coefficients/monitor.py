@@ -196,6 +196,10 @@ class MonitorConfig:
     - ``delta_floor``: a model counts as detected only when, besides ‖E‖ > τ, its mean |δ|
       exceeds this (0: ‖E‖ alone). On models whose small coefficients make E large after a
       single update, this keeps one marginal adaptation from making a call on its own.
+    - ``detect_delta``: a model whose mean |δ| exceeds this counts as detected whatever ‖E‖
+      (0: off). With few steady points, all at one ambient, the adapted coefficients are
+      not well determined: an offset bias, once RLS has followed it, moves mostly the
+      constant term and ‖E‖ can sink back below τ while the model is plainly off (eq. 15).
     """
 
     adapter: AdapterConfig = field(default_factory=AdapterConfig)
@@ -205,6 +209,7 @@ class MonitorConfig:
     steady_band: dict[str, float] = field(default_factory=dict)
     bias_floor: float = 0.004
     delta_floor: float = 0.0
+    detect_delta: float = 0.0
 
     def __post_init__(self) -> None:
         if self.delta_window < 1:
@@ -215,6 +220,8 @@ class MonitorConfig:
             raise ValueError(f"tolerance_factor must be >= 0, got {self.tolerance_factor}")
         if not self.delta_floor >= 0.0:
             raise ValueError(f"delta_floor must be >= 0, got {self.delta_floor}")
+        if not self.detect_delta >= 0.0:
+            raise ValueError(f"detect_delta must be >= 0, got {self.detect_delta}")
 
 
 class _Tracked:
@@ -340,8 +347,9 @@ class CoefficientMonitor:
             d["updates"] = tr.adapter.updates
             d["tolerance"] = tr.tolerance
             models[out] = d
-            floor = self.config.delta_floor
-            if a.detected and (floor == 0.0 or abs(d["delta_mean"] or 0.0) > floor):
+            floor, big = self.config.delta_floor, self.config.detect_delta
+            dm = abs(d["delta_mean"] or 0.0)
+            if (a.detected and (floor == 0.0 or dm > floor)) or (big > 0.0 and dm > big):
                 detected.append(out)
         out: dict[str, Any] = {
             "call": "healthy", "signal": None, "delta": None, "component": None,

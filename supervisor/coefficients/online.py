@@ -35,6 +35,7 @@ def monitor_config(cfg: CoefficientConfig) -> MonitorConfig:
         delta_window=cfg.delta_window,
         bias_floor=cfg.bias_floor,
         delta_floor=cfg.delta_floor,
+        detect_delta=cfg.detect_delta,
     )
 
 
@@ -64,8 +65,11 @@ class OnlineCoefficients:
             )
         self.cfg = cfg
         self.envelope = calibration.envelope
+        self.conditions = dict(calibration.conditions)
+        self.fed: tuple[str, ...] = (*self.outputs, *self.conditions)
+        """What :meth:`push` takes in ``ys``, in order: the outputs, then the held conditions."""
         self.block = max(1, round(cfg.block_s * frame_rate_hz))
-        n = 2 + len(self.outputs)
+        n = 2 + len(self.fed)
         self._n = 0
         self._sum = [0.0] * n
         self._count = [0] * n
@@ -74,6 +78,7 @@ class OnlineCoefficients:
         self._trend = [cfg.output_trend.get(o, 0.002) for o in self.outputs]
         self.points = 0
         self.outside = 0
+        self.off_map = 0
         self.call = "healthy"
         self.summary: dict[str, Any] = self._summary(self.monitor.result())
 
@@ -103,9 +108,13 @@ class OnlineCoefficients:
 
     def _close_block(self) -> bool:
         n = self._n
-        # An output missing in part of a block is missing for the block (nan).
+        # A signal missing in more than a fifth of a block is missing for the block (nan);
+        # fewer gaps (e.g. a frame whose cross-check exceeded its threshold while both
+        # channels are flagged) only thin its average.
+        need = 0.8 * n
         mean = [self._sum[0] / n, self._sum[1] / n] + [
-            self._sum[i] / n if self._count[i] == n else math.nan for i in range(2, len(self._sum))
+            self._sum[i] / self._count[i] if self._count[i] >= need else math.nan
+            for i in range(2, len(self._sum))
         ]
         self._n = 0
         self._sum = [0.0] * len(self._sum)
@@ -132,6 +141,12 @@ class OnlineCoefficients:
                 return False  # still settling
             point[name] = avg
         self._blocks.clear()
+        for j, value in enumerate(self.conditions.values(), 2 + len(self.outputs)):
+            avg = sum(cols[j]) / len(cols[j])  # nan when not measured throughout
+            if not abs(avg - value) <= self.cfg.condition_band_frac * value:
+                self.off_map += 1  # e.g. the PT off its rated speed: not the calibrated map
+                self.summary["off_map"] = self.off_map
+                return False
         for name, (lo, hi) in self.envelope.items():
             if not lo <= point[name] <= hi:
                 self.outside += 1
@@ -139,8 +154,10 @@ class OnlineCoefficients:
                 return False
         self.points += 1
         result = self.monitor.update(point)
-        self.call = combined_call(result)
         self.summary = self._summary(result)
+        if self.points < self.cfg.min_points:
+            self.summary.update(call="healthy", signal=None, delta=None, component=None)
+        self.call = self.summary["call"]
         return True
 
     def _summary(self, r: dict[str, Any]) -> dict[str, Any]:
@@ -164,6 +181,7 @@ class OnlineCoefficients:
             "detected": list(r["detected"]),
             "points": self.points,
             "outside_envelope": self.outside,
+            "off_map": self.off_map,
             "updated": list(r["updated"]),
             "models": models,
         }
