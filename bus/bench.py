@@ -8,6 +8,12 @@ the machine, the p99 shows the preemptions and cache misses a node sees. The tim
 cost (one ``perf_counter_ns`` pair, printed) is included. The per-frame line adds, at p50,
 one encode per publication and one decode per subscriber that reads it (docs/interfaces.md
 frame order).
+
+Back to back, every call finds the interpreter, msgpack and the codec in the CPU caches. A
+node of the realtime rig does not: it sleeps most of a frame period while other processes
+run, and its decode (``NodeReport.decode_us``) costs several times more. ``--cold`` writes
+:data:`COLD_FLUSH_BYTES` (more than the L2 caches of the development machine) before every
+timed call, which reproduces that figure.
 """
 
 from __future__ import annotations
@@ -155,13 +161,36 @@ def _timer_overhead_us(n: int) -> float:
     return samples[len(samples) // 2] / 1e3
 
 
-def _call_us(fn: Callable[[], Any], n: int) -> tuple[float, float]:
-    """(p50, p99) of ``n`` timed calls of ``fn`` [us], after a short warm-up."""
+COLD_FLUSH_BYTES = 8 << 20
+"""Memory written between the calls of ``--cold`` (one byte per 64-byte cache line)."""
+
+
+class _Flush:
+    """Evicts the CPU caches: writes one byte of every cache line of a large buffer."""
+
+    def __init__(self, size: int = COLD_FLUSH_BYTES) -> None:
+        self._buf = bytearray(size - size % 64)  # every slice below has size // 64 bytes
+        self._zeros = bytes(size // 64)
+        self._turn = 0
+
+    def __call__(self) -> None:
+        # Another byte of each line every time, so that the writes are never no-ops.
+        self._turn = (self._turn + 1) % 64
+        self._buf[self._turn :: 64] = self._zeros
+
+
+def _call_us(fn: Callable[[], Any], n: int, flush: _Flush | None = None) -> tuple[float, float]:
+    """(p50, p99) of ``n`` timed calls of ``fn`` [us], after a short warm-up.
+
+    With ``flush``, the caches are evicted before every call (not timed).
+    """
     clock = time.perf_counter_ns
     for _ in range(min(1000, n)):
         fn()
     samples = [0] * n
     for i in range(n):
+        if flush is not None:
+            flush()
         t0 = clock()
         fn()
         samples[i] = clock() - t0
@@ -169,7 +198,8 @@ def _call_us(fn: Callable[[], Any], n: int) -> tuple[float, float]:
     return samples[n // 2] / 1e3, samples[min(n - 1, (99 * n) // 100)] / 1e3
 
 
-def run_bench(n: int) -> dict[str, Any]:
+def run_bench(n: int, cold: bool = False) -> dict[str, Any]:
+    flush = _Flush() if cold else None
     keys = Keys()
     specs = {s.key: s for s in keys.catalog()}
     rows = []
@@ -178,8 +208,8 @@ def run_bench(n: int) -> dict[str, Any]:
         spec = specs[f"{keys.prefix}/{rel}"]
         payload = encode(msg)
         assert decode(payload, spec.msg_type, spec.origin) == msg
-        enc50, enc99 = _call_us(lambda msg=msg: encode(msg), n)
-        dec50, dec99 = _call_us(lambda p=payload, s=spec: decode(p, s.msg_type, s.origin), n)
+        enc50, enc99 = _call_us(lambda msg=msg: encode(msg), n, flush)
+        dec50, dec99 = _call_us(lambda p=payload, s=spec: decode(p, s.msg_type, s.origin), n, flush)
         rows.append(
             {
                 "key": rel,
@@ -195,6 +225,7 @@ def run_bench(n: int) -> dict[str, Any]:
     return {
         "benchmark": "bus",
         "iterations": n,
+        "cold": cold,
         "timer_overhead_us": round(_timer_overhead_us(n), 3),
         "messages": rows,
         "frame_codec_cpu_us": round(frame_us, 1),
@@ -208,19 +239,29 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--iterations",
         type=int,
         default=None,
-        help="encode/decode calls per message (default 20000, 2000 with --quick)",
+        help="encode/decode calls per message (default 20000, 2000 with --quick; "
+        "with --cold 1000 and 200)",
+    )
+    parser.add_argument(
+        "--cold",
+        action="store_true",
+        help="evict the CPU caches before every timed call, as a node that slept through a "
+        "frame period finds them (the realtime rig's decode_us)",
     )
 
 
 def main(args: argparse.Namespace) -> int:
     from bus.errors import UserError
 
-    n = args.iterations if args.iterations is not None else (2000 if args.quick else 20000)
+    n = args.iterations
+    if n is None:
+        n = (200 if args.quick else 1000) if args.cold else (2000 if args.quick else 20000)
     if n < 10:
         raise UserError(f"--iterations: expected at least 10, got {n}")
-    res = run_bench(n)
+    res = run_bench(n, cold=args.cold)
+    caches = ", caches evicted before each" if args.cold else ""
     print(
-        f"bench bus: codec time per call, p50 / p99 of {n} timed calls "
+        f"bench bus: codec time per call, p50 / p99 of {n} timed calls{caches} "
         f"(timer overhead {res['timer_overhead_us']:.2f} us included)"
     )
     print(
