@@ -28,6 +28,13 @@ message dataclass, plus the plausibility rules of :data:`FIELD_RULES`; every fai
 - ``bad_value``: an enumerated string (mode, role, source, state, ...) not in its set;
 - ``wrong_src`` / ``wrong_channel``: the envelope does not match the key it came on.
 
+Speed: every node decodes every message it reads, so :func:`decode` first tries a fast
+decoder generated per message type from the same checkers (straight-line exact-type tests,
+the frozen dataclass filled through its slots). It accepts only what the checkers accept
+and builds the same message; on anything else it steps aside and the checkers run in
+order, so every rejection, reason and detail, comes from them (``docs/performance.md``,
+"Codec").
+
 Ordering is checked by :class:`Freshness` (``stale_frame``, ``stale_epoch``), which keeps
 per-key state and so lives in each node. :class:`RejectCounter` counts rejections by reason
 and key; callers count, they never let :class:`Rejected` escape a zenoh callback.
@@ -37,6 +44,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 import threading
 import typing
 from collections.abc import Callable
@@ -170,7 +178,11 @@ def _doc(check: Checker, text: str) -> Checker:
 
 
 def _shape(check: Checker, kind: str, *params: Any) -> Checker:
-    """Attach what a checker tests (``check.shape``), from which the fast decoders are built."""
+    """Attach what a checker tests (``check.shape``), from which the fast decoders are built.
+
+    A checker whose test changes must change its shape (and :class:`_FastSource`) with it;
+    tests/bus/test_codec.py compares both paths field by field on edge values.
+    """
     check.shape = (kind, *params)  # type: ignore[attr-defined]
     return check
 
@@ -543,7 +555,7 @@ def _from_map_checked(obj: dict[str, Any], cls: type[T], origin: KeyOrigin | Non
 # an int where a float is due, a value out of range, ...) it returns None and the reference
 # path decides, so reasons and details stay those of :func:`_from_map_checked`.
 
-_FLOAT_MAX: Final = 1.7976931348623157e308  # bounds clamped to it also reject inf and NaN
+_FLOAT_MAX: Final = sys.float_info.max  # bounds clamped to it also reject inf and NaN
 
 
 class _FastSource:
@@ -670,15 +682,11 @@ class _FastSource:
         result, body = self.loop_body(each, e, indent + 1, where)
         if result != e:  # items that change (nested arrays): the checker builds them
             out = self.var("r")
-            self.add(indent, f"{out} = {self.const(_tuple_checker(each))}({src}, {where!r})")
+            self.add(indent, f"{out} = {self.const(_check_tuple(None, each))}({src}, {where!r})")
             return out
         self.add(indent, f"for {e} in {src}:")
         self.lines += body
         return f"tuple({src})"
-
-
-def _tuple_checker(each: Checker) -> Checker:
-    return _check_tuple(None, each)
 
 
 def _build_fast(cls: type[Envelope]) -> Callable[[dict[str, Any], KeyOrigin | None], Any]:
