@@ -258,3 +258,20 @@ def test_steady_points_close_once_per_window_and_tell_a_bias() -> None:
     assert math.isclose(mon.summary["delta"], -0.01, abs_tol=1e-3)
     assert mon.summary["models"]["p3"]["updates"] >= 1
     assert all(m["updates"] == 0 for o, m in mon.summary["models"].items() if o != "p3")
+
+
+def test_shipped_calibration_is_what_the_documented_command_writes(tmp_path: Path) -> None:
+    from deploy.cli import main
+
+    out = tmp_path / "cal.json"
+    assert main(["coefficients", "--calibration", str(out), "--quiet"]) == 0
+    new, shipped = load_engine_calibration(out), load_engine_calibration(DEFAULT_CALIBRATION_PATH)
+    for a, b in zip(new.calibrations, shipped.calibrations, strict=True):
+        assert a.output == b.output and a.tau == pytest.approx(b.tau, rel=1e-9)
+        assert a.model.coefficients == pytest.approx(b.model.coefficients, rel=1e-9)
+    assert set(new.signatures) == set(shipped.signatures)
+    for k, v in shipped.signatures.items():
+        assert new.signatures[k] == pytest.approx(v, rel=1e-9)
+    assert new.envelope == shipped.envelope and new.conditions == shipped.conditions
+    # Asked to write into a directory: a clear error, exit code 2.
+    assert main(["coefficients", "--calibration", str(tmp_path), "--quiet"]) == 2
