@@ -220,6 +220,7 @@ class LoopLatency:
         self._arrival: dict[tuple[str, int], float] = {}
         self._keep = keep
         self.latency = StepTimes()
+        self.measured = 0
         self.misses = 0
 
     def arrived(self, key: str, msg: Any, t_arrival: float) -> None:
@@ -238,6 +239,7 @@ class LoopLatency:
             self.misses += 1
         else:
             self.latency.add(latency)
+            self.measured += 1
 
 
 class _Runner:
@@ -669,7 +671,8 @@ def run_node(
         rep.publish_us = runner.put_times.summary_us()
         rep.decode_us = runner.decode_times.summary_us()
         if runner.loop is not None:
-            rep.loop_latency_us = runner.loop.latency.summary_us()
+            loop = runner.loop.latency.summary_us()
+            rep.loop_latency_us = {**loop, "n": runner.loop.measured} if loop else {}
             rep.loop_misses = runner.loop.misses
         rep.rejects = runner.rejects.as_dict()
         rep.output_rejects = runner.out_rejects.as_dict()

@@ -207,7 +207,7 @@ def plant_view(report: dict[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {q: (us[q] * 1e-3 if q in us else None)
                            for q in ("p50", "p99", "p99_9", "max")}
     out["misses"] = report.get("loop_misses")
-    out["n"] = max(0, (report.get("frames_stepped") or 0) - 2 - (out["misses"] or 0)) if us else 0
+    out["n"] = int(us.get("n", 0))
     return out
 
 
@@ -228,7 +228,7 @@ def plot(res: dict[str, Any], path: Path) -> None:
     import numpy as np
 
     fig, ax = plt.subplots(figsize=(8, 4))
-    series = [("rig: sensor -> command", res["rig"]["samples_ms"]),
+    series = [("rig: sensor -> command (at the recorder)", res["rig"]["samples_ms"]),
               ("ping-pong, paced", res["ping_pong"]["paced"]["samples_ms"]),
               ("ping-pong, back to back", res["ping_pong"]["back_to_back"]["samples_ms"])]
     values = [v for _, s in series for v in s if v > 0]
@@ -239,6 +239,9 @@ def plot(res: dict[str, Any], path: Path) -> None:
                 ax.hist(s, bins=bins, histtype="step", label=f"{label} (n={len(s)})")
     ax.axvline(1e3 / res["rate_hz"], color="k", ls="--", lw=1, label="one frame")
     ax.axvline(P99_TARGET_MS, color="r", ls=":", lw=1, label="p99 target")
+    p99 = res["rig"]["at_plant_ms"]["p99"]
+    if p99 is not None:
+        ax.axvline(p99, color="g", ls="-.", lw=1, label=f"p99 at the plant ({p99:.2f} ms)")
     ax.set(xscale="log", yscale="log", xlabel="ms", ylabel="frames / round trips",
            title=f"latency, realtime {res['rate_hz']:g} Hz, {res['duration_s']:g} s")
     ax.legend(fontsize=8)

@@ -27,6 +27,10 @@ def test_latency_quick_reports_the_loop_both_floors_and_a_histogram(
     # the two parts (sample -> sensors, sensors -> command) cover the same frames
     split = rig["latency_split"]
     assert split["sensors_to_command_ms"]["n"] == split["sample_to_sensors_ms"]["n"] == lat["n"]
+    # the plant's own view: the applied lane's commands, stamped as they reached it
+    plant = rig["at_plant_ms"]
+    assert plant["n"] + plant["misses"] == 199  # frames 2..200 apply a previous command
+    assert 0.0 < plant["p50"] <= plant["p99"] <= plant["p99_9"] <= plant["max"]
     dl = rig["loop_deadline"]
     assert 0 <= dl["never_arrived"] <= dl["missed"] <= dl["judged"] <= 200
     # a command that arrived later than one frame after its sample missed the deadline
@@ -43,6 +47,7 @@ def test_latency_quick_reports_the_loop_both_floors_and_a_histogram(
     assert (tmp_path / "latency.png").stat().st_size > 0
     text = capsys.readouterr().out
     assert "loop deadline misses" in text and "plant late frames" in text
+    assert "sensor -> command at the plant" in text
     assert "ping-pong paced 100 Hz" in text
 
 
