@@ -1,4 +1,4 @@
-"""``duallane bench bus``: CPU cost of the codec per message type, and per frame of the rig.
+"""``duallane bench bus``: time per call of the codec per message type, and per frame of the rig.
 
 Messages are representative of the rig's (every signal, both lanes, the plant's extra
 stations); each is encoded and decoded with full validation (:func:`bus.codec.decode`
