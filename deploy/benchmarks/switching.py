@@ -261,15 +261,17 @@ def kill_trial(i: int, rng: np.random.Generator, rate_hz: float, folder: Path,
         return {**trial, "switched": False, "why": f"no recording (exit code {rc})"}
     stream = _stream_of_run(out, prefix)
     wall = _wall(stream)
-    # the kill's frame: the first sampled at or after the kill
-    kill_k_seen = next((k for k in sorted(wall) if wall[k] >= kill["wall"]), None)
+    # the kill's frame: the one whose period it fell in (the last sampled before it); the
+    # supervisor's step of that frame may already miss the lane's liveliness token
+    before = [k for k in sorted(wall) if wall[k] <= kill["wall"]]
+    kill_k_seen = before[-1] if before else None
     trial["kill_frame"] = kill_k_seen
     summary = out / "summary.json"
     if summary.exists():
         trial["late_frames"] = json.loads(summary.read_text())["distributed"]["late_frames"]
     timing = fault_timing(stream, frame_rate_hz=rate_hz)
     chain = next((lf for lf in timing["lane_faults"] if lf["lane"] == kill["lane"]
-                  and kill_k_seen is not None and lf["detected_k"] >= kill_k_seen - 1), None)
+                  and kill_k_seen is not None and lf["detected_k"] >= kill_k_seen), None)
     if chain is None or kill_k_seen is None:
         return {**trial, "switched": False, "why": "no lane fault after the kill"}
     other = "B" if kill["lane"] == "A" else "A"
