@@ -33,8 +33,8 @@ def test_latency_quick_reports_the_loop_both_floors_and_a_histogram(
     assert 0.0 < plant["p50"] <= plant["p99"] <= plant["p99_9"] <= plant["max"]
     dl = rig["loop_deadline"]
     assert 0 <= dl["never_arrived"] <= dl["missed"] <= dl["judged"] <= 200
-    # a command that arrived later than one frame after its sample missed the deadline
-    assert dl["missed"] >= sum(1 for v in rig["samples_ms"] if v > 10.0 + 5.0)
+    # (which frames miss is test_loop_deadline_counts_late_and_missing_commands's: here the
+    # deadline moves with the plant's own sample times, late ones included)
     for name in ("back_to_back", "paced"):
         pp = res["ping_pong"][name]
         assert pp["round_trips"] + pp["lost"] == 100 and pp["payload_bytes"] > 100
