@@ -147,6 +147,7 @@ class NodeReport:
     step_us: dict[str, float] = field(default_factory=dict)  # step + encode: mean/p50/p99/p99_9/max
     publish_us: dict[str, float] = field(default_factory=dict)  # one frame's puts: mean/p50/...
     decode_us: dict[str, float] = field(default_factory=dict)  # one received message: mean/p50/...
+    react_us: dict[str, float] = field(default_factory=dict)  # trigger arrived -> first put
     cpu_s: float = 0.0  # CPU time of the whole process (all threads) during the run [s]
     rejects: dict[str, Any] = field(default_factory=dict)  # received: total/by_reason/by_key
     output_rejects: dict[str, Any] = field(default_factory=dict)  # own messages (a bug)
@@ -286,6 +287,9 @@ class _Runner:
         self.put_times = StepTimes()
         self.decode_times = StepTimes()
         self.loop = LoopLatency(keys) if name == DRIVER else None
+        # followers: when each frame's trigger arrived (wall), for react_us
+        self._triggered: dict[int, float] = {}
+        self.react_times = StepTimes()
         self._entities: list[Any] = []
         self._pubs: dict[str, Any] = {}
         self._token: Any = None
@@ -381,6 +385,10 @@ class _Runner:
             return
         self.late.discard(msg.src)
         self.store.add(key, msg)
+        if key == self.wiring.trigger:
+            self._triggered[msg.k] = t_arrival
+            if len(self._triggered) > self.config.history_frames:
+                del self._triggered[min(self._triggered)]
         if self.loop is not None and key in self.loop.lane_of:
             self.loop.arrived(key, msg, t_arrival)
 
@@ -450,6 +458,8 @@ class _Runner:
                 t_put = time.perf_counter()
                 self._pubs[key].put(payload)
                 put_s += time.perf_counter() - t_put
+                if not pubs and k in self._triggered:
+                    self.react_times.add(time.time() - self._triggered.pop(k))
                 pubs.append((key, payload))
                 if self.loop is not None and key == self.keys.actuator:
                     self.loop.applied(msg)
@@ -670,6 +680,7 @@ def run_node(
         rep.step_us = runner.step_times.summary_us()
         rep.publish_us = runner.put_times.summary_us()
         rep.decode_us = runner.decode_times.summary_us()
+        rep.react_us = runner.react_times.summary_us()
         if runner.loop is not None:
             loop = runner.loop.latency.summary_us()
             rep.loop_latency_us = {**loop, "n": runner.loop.measured} if loop else {}

@@ -31,9 +31,11 @@ NODE_PRIORITY: Final = {
     "supervisor": 20,
 }
 """``SCHED_FIFO`` priority of each node (1 lowest, 99 highest): critical path first."""
-RECORDER_PRIORITY: Final = 36
-"""The launcher's recorder is the measuring instrument: it stamps arrivals, so it must not
-wait behind the lanes it measures."""
+RECORDER_PRIORITY: Final = 30
+"""The launcher's recorder: above the diagnosis nodes, below the loop. It records every key,
+which at 500 Hz is a good part of a core; above the lanes it took 25 % of their frames
+(docs/performance.md). The loop is timed by the plant itself (``bus.runner.LoopLatency``);
+the recorder's stamps of a frame's sensors then wait behind the lanes' steps."""
 POLICIES: Final = ("fifo", "normal")
 """``--priority`` choices: ``fifo`` real-time priorities above, ``normal`` the default."""
 

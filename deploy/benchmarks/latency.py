@@ -107,7 +107,9 @@ def node_costs(reports: dict[str, Any]) -> dict[str, dict[str, Any]]:
                      "step_p50_us": step.get("p50"), "step_p99_us": step.get("p99"),
                      "publish_p50_us": (r.get("publish_us") or {}).get("p50"),
                      "decode_p50_us": (r.get("decode_us") or {}).get("p50"),
-                     "skipped": r.get("skipped"), "priority": r.get("priority", "normal")}
+                     "skipped": r.get("skipped"), "priority": r.get("priority", "normal"),
+                     "react_p50_us": (r.get("react_us") or {}).get("p50"),
+                     "react_p99_us": (r.get("react_us") or {}).get("p99")}
     return out
 
 
@@ -276,6 +278,8 @@ def main(args: argparse.Namespace) -> int:
         ("                                p99.9", fmt_ms(plant["p99_9"])),
         ("                                max", fmt_ms(plant["max"])),
         ("  frames without the applied lane's command", plant["misses"]),
+        ("  of which in lane A: own sensors in -> command out  p50, p99",
+         _react(rig["node_costs"].get("lane_A", {}))),
         ("sensor -> command at the recorder  p50", fmt_ms(lat["p50"])),
         ("                                   p99", fmt_ms(lat["p99"])),
         ("                                   p99.9", fmt_ms(lat["p99_9"])),
@@ -328,6 +332,11 @@ def main(args: argparse.Namespace) -> int:
         plot(res, png)
         print(f"histogram: {png}")
     return 0
+
+
+def _react(cost: dict[str, Any]) -> str:
+    p50, p99 = cost.get("react_p50_us"), cost.get("react_p99_us")
+    return "-" if p50 is None else f"{fmt_ms(p50 * 1e-3)}, {fmt_ms(p99 * 1e-3)}"
 
 
 def _us(x: float | None) -> str:

@@ -110,6 +110,10 @@ def test_realtime_paces_frames_on_the_clock() -> None:
     assert loop and 0.0 < loop["p50"] <= loop["p99"] <= loop["max"]
     assert loop["max"] < 1e6 / rate * 50  # arrivals are tied to their own frame's sample
     assert plant.loop_misses <= frames
+    # a lane's own part of it: its trigger arrived -> its command put
+    for lane in ("lane_A", "lane_B"):
+        react = result.reports[lane].react_us
+        assert react and 0.0 < react["p50"] <= react["max"] < loop["max"] + 1e6 / rate
 
 
 def _runner(name: str, mode: str, config: RunnerConfig | None = None) -> _Runner:

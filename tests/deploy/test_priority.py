@@ -18,8 +18,9 @@ def test_the_critical_path_outranks_the_nodes_read_a_frame_later() -> None:
     p = NODE_PRIORITY
     assert p["plant"] > p["lane_A"] == p["lane_B"] > p["virtual_sensor"]
     assert p["lane_A"] > p["supervisor"]
-    # the recorder stamps command arrivals: it must not queue behind the lanes it measures
-    assert p["lane_A"] < RECORDER_PRIORITY
+    # the recorder (every key, a good part of a core at high rates) gives way to the loop,
+    # not to the diagnosis nodes
+    assert p["virtual_sensor"] < RECORDER_PRIORITY < p["lane_A"]
     assert set(p) == set(NODES)
 
 
