@@ -7,6 +7,7 @@ the launcher itself; the five real nodes are tested in test_distributed*.py.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -14,6 +15,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +57,19 @@ def _reap(proc: subprocess.Popen[Any]) -> None:
     if proc.poll() is None:
         proc.kill()
         proc.wait()
+
+
+def _kill_stand_ins(pids: Iterable[int]) -> None:
+    """SIGKILL what is left of this file's stand-in nodes (a failed test must not leave the
+    one that ignores SIGTERM behind); a pid now used by another program is left alone."""
+    for pid in pids:
+        try:
+            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if str(HERE).encode() in cmdline:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
 
 
 def _wait_gone(pids: list[int], timeout_s: float = 10.0) -> list[int]:
@@ -115,6 +130,7 @@ def test_sigint_to_the_launcher_leaves_no_process_behind(tmp_path: Path) -> None
     env = dict(os.environ, STUB_FRAMES="1000000", STUB_IGNORE_TERM="lane_B")
     launcher = subprocess.Popen([sys.executable, "-c", code], env=env,
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    pids: dict[str, int] = {}
     try:
         pids_file = opts.out / "pids.json"
         end = time.monotonic() + 30
@@ -127,12 +143,14 @@ def test_sigint_to_the_launcher_leaves_no_process_behind(tmp_path: Path) -> None
         time.sleep(1.0)  # let the rig run a little
         launcher.send_signal(signal.SIGINT)
         out, _ = launcher.communicate(timeout=30)
+        children = [pid for name, pid in pids.items() if name != "launcher"]
+        left = _wait_gone(children)  # judged below, after the clean-up
     finally:
         _reap(launcher)
+        _kill_stand_ins(pid for name, pid in pids.items() if name != "launcher")
     assert launcher.returncode == 130, out.decode()
-    children = [pid for name, pid in pids.items() if name != "launcher"]
     assert len(children) == 3
-    assert _wait_gone(children) == []
+    assert left == []
     summary = json.loads((opts.out / "summary.json").read_text())["distributed"]
     assert summary["interrupted"] and not summary["completed"]
     assert summary["nodes"]["lane_B"]["stopped_by"] == "SIGKILL"  # it ignored SIGTERM
