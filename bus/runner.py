@@ -33,6 +33,12 @@ How it works:
   earlier frame's) and use the newest of everything else; a follower a few frames behind
   steps each of them in order (``catch_up_frames``), one further behind skips to the newest
   frame.
+- Timing: outputs are encoded and put one at a time in publication order (critical path
+  first). Every arrival is stamped (wall clock) in zenoh's callback: the plant's
+  :class:`LoopLatency` times each applied lane command from its frame's sample
+  (``NodeReport.loop_latency_us``, ``loop_misses``), a follower the time from its trigger's
+  arrival to its first put (``react_us``). In realtime the node's start-up objects are moved
+  out of the garbage collector's scans (``gc.freeze``) and the GIL switch interval is 0.5 ms.
 - Stop: after the last frame, on ``stop`` (SIGINT/SIGTERM), or when the plant's token goes
   away. The node publishes a ``node_report`` event (its counters) on ``supervisor/event``,
   then undeclares the token, publishers and subscribers. The session belongs to the caller,
@@ -233,7 +239,7 @@ class LoopLatency:
                     del self._arrival[item]
 
     def applied(self, actuator: Any) -> None:
-        if actuator.k < 2:  # frame 1 applies the lanes' first command
+        if actuator.k < 2:  # frame 1 applies the lanes' first command: their start-up, not the loop
             return
         latency = self._arrival.get((actuator.lane, actuator.k - 1))
         if actuator.source != "assigned" or latency is None:
