@@ -415,6 +415,7 @@ def demo_distributed(scenario: Any, out: Path, mode: str, full: bool,
     summary = json.loads(summary_path.read_text(encoding="utf-8"))
     d = summary.get("distributed", {})
     lat = d.get("latency_ms", {})
+    at_plant = d.get("loop_latency_ms") or {}
     print(f"duallane demo: {scenario.name} ({scenario.description}), {mode}, "
           f"{len(d.get('nodes', {}))} processes")
     print("\n".join(table(summary)))
@@ -422,8 +423,12 @@ def demo_distributed(scenario: Any, out: Path, mode: str, full: bool,
     def ms(x: float | None) -> str:
         return "-" if x is None else f"{x:.1f}"
 
-    print(f"  sensor -> command latency [ms]  p50 {ms(lat.get('p50'))}, p99 {ms(lat.get('p99'))}, "
-          f"max {ms(lat.get('max'))} over {lat.get('n', 0)} frames")
+    if at_plant:
+        print(f"  sensor -> command at the plant [ms]  p50 {ms(at_plant.get('p50'))}, "
+              f"p99 {ms(at_plant.get('p99'))}, max {ms(at_plant.get('max'))} over "
+              f"{at_plant.get('n', 0)} frames ({d.get('loop_misses')} without the lane's command)")
+    print(f"  sensor -> command at the recorder [ms]  p50 {ms(lat.get('p50'))}, "
+          f"p99 {ms(lat.get('p99'))}, max {ms(lat.get('max'))} over {lat.get('n', 0)} frames")
     print(f"  late frames (plant)  {d.get('late_frames')}; fallback frames "
           f"{d.get('fallback_frames')}; rejected messages "
           f"{sum(v or 0 for v in d.get('node_rejects', {}).values())}")
@@ -480,6 +485,8 @@ def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str,
         **extra,
         "messages": sink.messages,
         **stats.result(),
+        "loop_latency_ms": _ms_of_us(plant.get("loop_latency_us") or {}),  # the plant's view
+        "loop_misses": plant.get("loop_misses"),
         "late_frames": plant.get("late_frames"),  # realtime: plant outputs after their period
         "max_lateness_ms": plant.get("max_lateness_ms"),
         "lockstep_timeouts": {n: r.get("timeouts") for n, r in sorted(reports.items())},
@@ -495,6 +502,11 @@ def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str,
 
         plot_run(paths["timeseries"], opts.out)
     return distributed
+
+
+def _ms_of_us(summary: dict[str, Any]) -> dict[str, Any]:
+    """A runner timing summary in µs (``bus.runner.StepTimes``) in ms, ``n`` kept."""
+    return {q: (v if q == "n" else round(v * 1e-3, 3)) for q, v in summary.items()}
 
 
 def percentiles_ms(values: list[float]) -> dict[str, float | int | None]:
