@@ -78,6 +78,9 @@ DRIVER: Final = "plant"
 _ALIVE: Final = "\0alive"  # inbox tag of liveliness changes (never a key)
 
 CONTROL_KEYS_PRIORITY: Final = zenoh.Priority.DATA_HIGH
+REALTIME_SWITCH_INTERVAL_S: Final = 5e-4
+"""GIL switch interval of a realtime process: zenoh's threads run the callbacks (and stamp
+arrivals) in Python, and must not wait the default 5 ms while another thread holds the GIL."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -672,9 +675,7 @@ def run_node(
         # so a full collection does not stall a frame for milliseconds.
         gc.collect()
         gc.freeze()
-        # zenoh's threads run the callbacks in Python: an arrival must not wait the default
-        # 5 ms for the GIL while the loop thread encodes a large message
-        sys.setswitchinterval(5e-4)
+        sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
     try:
         if name == DRIVER:
             runner.run_plant()

@@ -37,6 +37,7 @@ from typing import Any
 
 from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX, Keys
+from bus.runner import REALTIME_SWITCH_INTERVAL_S
 from bus.session import DEFAULT_ENDPOINT, free_port, open_session, parse_endpoint
 from bus.signals import NODES
 from deploy.node import installed_nodes
@@ -349,9 +350,7 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
             switch = sys.getswitchinterval()
             if opts.fifo:
                 recorder_priority = use_fifo(RECORDER_PRIORITY)
-                # zenoh's threads stamp arrivals in Python: they must not wait the default
-                # 5 ms for the GIL while the recording writer holds it
-                sys.setswitchinterval(5e-4)
+                sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)  # the writer holds the GIL
                 launcher.say(f"real-time priorities: nodes {NODE_PRIORITY} (SCHED_FIFO), "
                              f"recorder {recorder_priority}")
             # the rendezvous peer: listening on the endpoint, multicast scouting off
@@ -506,7 +505,7 @@ def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str,
 
 def _ms_of_us(summary: dict[str, Any]) -> dict[str, Any]:
     """A runner timing summary in µs (``bus.runner.StepTimes``) in ms, ``n`` kept."""
-    return {q: (v if q == "n" else round(v * 1e-3, 3)) for q, v in summary.items()}
+    return {q: (v if q == "n" else round(v * 1e-3, 4)) for q, v in summary.items()}
 
 
 def percentiles_ms(values: list[float]) -> dict[str, float | int | None]:

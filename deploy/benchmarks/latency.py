@@ -172,7 +172,7 @@ def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None,
                         "payload_bytes": pp["payload_bytes"],
                         "rtt_ms": percentiles_ms(pp["rtt_ms"]), "samples_ms": pp["rtt_ms"]}
     lat = percentiles_ms(latencies)
-    at_plant = plant_view(dist.get("node_reports", {}).get("plant", {}))
+    at_plant = plant_view(dist)
     ratios = {}
     for name, f in floors.items():
         for q in ("p50", "p99"):
@@ -201,15 +201,14 @@ def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None,
     }
 
 
-def plant_view(report: dict[str, Any]) -> dict[str, Any]:
-    """The loop as the plant saw it (``bus.runner.LoopLatency``, in its node report): sensors(k)
-    sampled -> the applied lane's frame-k command in the plant's process [ms], and the frames
-    that had none."""
-    us = report.get("loop_latency_us") or {}
-    out: dict[str, Any] = {q: (us[q] * 1e-3 if q in us else None)
-                           for q in ("p50", "p99", "p99_9", "max")}
-    out["misses"] = report.get("loop_misses")
-    out["n"] = int(us.get("n", 0))
+def plant_view(dist: dict[str, Any]) -> dict[str, Any]:
+    """The loop as the plant saw it (``bus.runner.LoopLatency``; the run summary's
+    ``loop_latency_ms`` and ``loop_misses``): sensors(k) sampled -> the applied lane's frame-k
+    command in the plant's process [ms], and the frames that had none."""
+    ms = dist.get("loop_latency_ms") or {}
+    out: dict[str, Any] = {q: ms.get(q) for q in ("p50", "p99", "p99_9", "max")}
+    out["misses"] = dist.get("loop_misses")
+    out["n"] = int(ms.get("n", 0))
     return out
 
 
@@ -335,8 +334,9 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _react(cost: dict[str, Any]) -> str:
-    p50, p99 = cost.get("react_p50_us"), cost.get("react_p99_us")
-    return "-" if p50 is None else f"{fmt_ms(p50 * 1e-3)}, {fmt_ms(p99 * 1e-3)}"
+    if cost.get("react_p50_us") is None:
+        return "-"
+    return _p50_p99({q: cost[f"react_{q}_us"] * 1e-3 for q in ("p50", "p99")})
 
 
 def _us(x: float | None) -> str:
