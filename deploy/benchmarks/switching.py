@@ -404,25 +404,9 @@ def main(args: argparse.Namespace) -> int:
     res = run(trials, kills, args.mode, args.rate, args.seed, args.keep, args.priority)
     s, kk = res["summary"]["sensor"], res["summary"]["kill"]
     crit = s.get("critical_time_s") or kk.get("critical_time_s")
-    rows: list[tuple[str, Any]] = [
-        ("sensor trials: switched to B", f"{s['switched']} of {s['timed']} timed, "
-                                         f"{s['trials']} run "
-                                         f"({args.mode})")]
-    rows += [(f"  onset -> {step}", _fmt(s[f"{step}_ms"])) for step in SENSOR_STEPS]
-    rows += [("  onset -> applied (wall)", _fmt(s["applied_wall_ms"])),
-             ("  fuel step at the switch [%]", _fmt(s["fuel_step_pct"])),
-             ("  new lane's fuel vs before onset [%]", _fmt(s["new_lane_vs_onset_pct"])),
-             ("  within the critical time", f"{s.get('within_critical_time', '-')} of "
-                                           f"{s['timed']}"),
-             ("kill trials: switched", f"{kk['switched']} of {kk['timed']} timed, "
-                                  f"{kk['trials']} run (realtime)")]
-    rows += [(f"  kill -> {step}", _fmt(kk[f"{step}_ms"])) for step in KILL_STEPS]
-    rows += [("  kill -> applied (wall)", _fmt(kk["applied_wall_ms"])),
-             ("  fuel step at the switch [%]", _fmt(kk["fuel_step_pct"])),
-             ("  new lane's fuel vs before kill [%]", _fmt(kk["new_lane_vs_onset_pct"])),
-             ("  within the critical time", f"{kk.get('within_critical_time', '-')} of "
-                                           f"{kk['timed']}"),
-             ("  supervisor's lane command deadline", "-" if kk["command_deadline_ms"] is None
+    rows = _chain_rows("sensor trials: switched to B", args.mode, "onset", SENSOR_STEPS, s)
+    rows += _chain_rows("kill trials: switched", "realtime", "kill", KILL_STEPS, kk)
+    rows += [("  supervisor's lane command deadline", "-" if kk["command_deadline_ms"] is None
               else f"{kk['command_deadline_ms']:.0f} ms"),
              ("critical time", "-" if crit is None else f"{crit * 1e3:.0f} ms")]
     print_table(f"bench switching: {args.rate:g} Hz, seed {args.seed}; machine "
@@ -444,6 +428,19 @@ def main(args: argparse.Namespace) -> int:
         plot(res, png)
         print(f"histogram: {png}")
     return 0
+
+
+def _chain_rows(title: str, mode: str, start: str, steps: tuple[str, ...],
+                summary: dict[str, Any]) -> list[tuple[str, Any]]:
+    """The table rows of one kind of trial: the chain from ``start`` (onset or kill)."""
+    x = summary
+    return [(title, f"{x['switched']} of {x['timed']} timed, {x['trials']} run ({mode})"),
+            *((f"  {start} -> {step}", _fmt(x[f"{step}_ms"])) for step in steps),
+            (f"  {start} -> applied (wall)", _fmt(x["applied_wall_ms"])),
+            ("  fuel step at the switch [%]", _fmt(x["fuel_step_pct"])),
+            (f"  new lane's fuel vs before {start} [%]", _fmt(x["new_lane_vs_onset_pct"])),
+            ("  within the critical time", f"{x.get('within_critical_time', '-')} of "
+                                           f"{x['timed']}")]
 
 
 def _ms(x: float | None) -> str:
