@@ -37,7 +37,8 @@ which at 500 Hz is a good part of a core; above the lanes it took 25 % of their 
 (docs/performance.md). The loop is timed by the plant itself (``bus.runner.LoopLatency``);
 the recorder's stamps of a frame's sensors then wait behind the lanes' steps."""
 POLICIES: Final = ("fifo", "normal")
-"""``--priority`` choices: ``fifo`` real-time priorities above, ``normal`` the default."""
+"""``--priority`` choices: ``fifo`` the priorities above (the default of realtime runs),
+``normal`` the time-sharing scheduler."""
 
 
 def use_fifo(priority: int) -> str:
