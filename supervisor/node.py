@@ -44,6 +44,7 @@ from bus.messages import (
     VirtualEstimate,
 )
 from bus.signals import LANE_CHANNEL, LANES, SIGNALS
+from supervisor.coefficients.engine import DEFAULT_CALIBRATION_PATH, load_engine_calibration
 from supervisor.coefficients.online import OnlineCoefficients
 from supervisor.config import SupervisorConfig, Thresholds
 from supervisor.logic import SignalDiagnoser, SignalStep
@@ -120,11 +121,6 @@ class Supervisor:
 
     def _start_coefficients(self) -> None:
         """Load the calibration and build the monitor; any failure turns it off (an event)."""
-        from supervisor.coefficients.engine import (
-            DEFAULT_CALIBRATION_PATH,
-            load_engine_calibration,
-        )
-
         cc = self.config.coefficients
         path = cc.calibration or str(DEFAULT_CALIBRATION_PATH)
         if not cc.enabled:

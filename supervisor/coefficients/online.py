@@ -84,10 +84,13 @@ class OnlineCoefficients:
 
     def restart(self) -> None:
         """Drop the window (an input went missing: the next point starts afresh)."""
+        self._reset_block()
+        self._blocks.clear()
+
+    def _reset_block(self) -> None:
         self._n = 0
         self._sum = [0.0] * len(self._sum)
         self._count = [0] * len(self._count)
-        self._blocks.clear()
 
     def push(self, pe: float, t0: float, ys: Sequence[float | None]) -> bool:
         """One frame; True when a steady point closed and :attr:`summary` was rebuilt."""
@@ -116,9 +119,7 @@ class OnlineCoefficients:
             self._sum[i] / self._count[i] if self._count[i] >= need else math.nan
             for i in range(2, len(self._sum))
         ]
-        self._n = 0
-        self._sum = [0.0] * len(self._sum)
-        self._count = [0] * len(self._count)
+        self._reset_block()
         self._blocks.append(mean)
         if len(self._blocks) < self._blocks.maxlen:  # type: ignore[operator]
             return False
