@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, is_dataclass
+from operator import attrgetter, itemgetter
 from pathlib import Path
 from typing import Any
 
@@ -56,8 +57,10 @@ def _flatten_into(row: dict[str, Any], name: str, value: Any) -> None:
             _flatten_into(row, f"{name}.{i}", v)
 
 
-CHUNK_MESSAGES = 2048
-"""Messages of one key kept as objects before they are packed into column arrays."""
+CHUNK_MESSAGES = 256
+"""Messages of one key kept as objects before they are packed into column arrays. Small, so
+the objects held stay few: the garbage collector's full passes walk every one of them (with
+2048 they were a fifth of a long in-process run), and a chunk is packed while in cache."""
 
 
 class RunRecorder:
@@ -106,15 +109,19 @@ class RunRecorder:
 
 
 def _columns(msgs: list[Any]) -> dict[str, np.ndarray]:
-    cols: dict[str, list[Any]] = {}
+    cols: dict[str, Any] = {}
     first = msgs[0]
     if is_dataclass(first) and all(type(m) is type(first) for m in msgs):
-        for f in fields(first):
-            _field_columns(cols, f.name, [getattr(m, f.name) for m in msgs])
+        names = [f.name for f in fields(first)]
+        # One pass over the messages, transposed to one sequence per field.
+        rows = map(attrgetter(*names), msgs) if len(names) > 1 else ((
+            getattr(m, names[0]),) for m in msgs)
+        for name, values in zip(names, zip(*rows, strict=True), strict=True):
+            _field_columns(cols, name, values)
     else:
-        rows = [flatten(m) for m in msgs]
-        names = dict.fromkeys(n for r in rows for n in r)
-        cols = {n: [r.get(n) for r in rows] for n in names}
+        flat = [flatten(m) for m in msgs]
+        keys = dict.fromkeys(n for r in flat for n in r)
+        cols = {n: [r.get(n) for r in flat] for n in keys}
     return {name: _column(values) for name, values in cols.items()}
 
 
@@ -138,11 +145,41 @@ def _concat(chunks: list[tuple[int, dict[str, np.ndarray]]]) -> dict[str, np.nda
 
 
 _SCALAR = (bool, int, float, str)
+_DTYPES: dict[type, Any] = {float: float, int: np.int64, bool: bool, str: str}
+"""Column dtype of a field whose values are all of one exact scalar type (the fast path)."""
 
 
-def _field_columns(cols: dict[str, list[Any]], name: str, values: list[Any]) -> None:
+def _field_columns(cols: dict[str, Any], name: str, values: Sequence[Any]) -> None:
     """Columns of one field over all messages: scalars as they are, maps and tuples per entry
-    (``name.key``, ``name.0``), lists and other values left out."""
+    (``name.key``, ``name.0``), lists and other values left out.
+
+    Fast paths, for a field whose values all have one exact type (the common case): scalars
+    become their array at once, maps with the same keys and tuples of the same length are
+    transposed in one pass. Anything else takes the general path, with the same result."""
+    kinds = set(map(type, values))
+    if len(kinds) == 1:
+        kind = kinds.pop()
+        dtype = _DTYPES.get(kind)
+        if dtype is not None:
+            cols[name] = np.array(values, dtype=dtype)
+            return
+        if kind is list or kind is type(None):
+            return
+        width = len(values[0])
+        if kind in (dict, tuple) and width > 1 and set(map(len, values)) == {width}:
+            if kind is tuple:
+                for i, column in enumerate(zip(*values, strict=True)):
+                    _field_columns(cols, f"{name}.{i}", column)
+                return
+            keys = tuple(values[0])
+            try:  # same size and every key of the first: the same keys
+                rows = list(map(itemgetter(*keys), values))
+            except KeyError:
+                rows = None
+            if rows is not None:
+                for k, column in zip(keys, zip(*rows, strict=True), strict=True):
+                    _field_columns(cols, f"{name}.{k}", column)
+                return
     if all(v is None or isinstance(v, _SCALAR) for v in values):
         if any(v is not None for v in values):
             cols[name] = values
@@ -160,7 +197,9 @@ def _field_columns(cols: dict[str, list[Any]], name: str, values: list[Any]) -> 
                            [v[i] if v is not None and i < len(v) else None for v in values])
 
 
-def _column(values: list[Any]) -> np.ndarray:
+def _column(values: Sequence[Any] | np.ndarray) -> np.ndarray:
+    if isinstance(values, np.ndarray):
+        return values
     present = [v for v in values if v is not None]
     if present and all(isinstance(v, str) for v in present):
         return np.array(["" if v is None else v for v in values], dtype=str)
