@@ -156,15 +156,20 @@ class SignalDiagnoser:
         self.last_r_cc = r_cc_f
         self.last_r_soft = list(r_soft)
 
-        live = [valid[i] and self.state[i] != "hard" for i in range(2)]
+        live = [valid[0] and self.state[0] != "hard", valid[1] and self.state[1] != "hard"]
         hard_cand, soft_cand, reason = _candidates(
             r_cc_f, r_soft, r_hard, live, have_virtual,
             th.cc_threshold, th.tau_min, th.tau_max)
-        # The same pattern with the release thresholds: while it holds, counts are kept.
-        hard_hold, soft_hold, hold_reason = _candidates(
-            r_cc_f, r_soft, r_hard, live, have_virtual,
-            cfg.cross_check.hysteresis * th.cc_threshold,
-            cfg.soft.hysteresis * th.tau_min, cfg.hard.hysteresis * th.tau_max)
+        hard_count, soft_count = self._hard_count, self._soft_count
+        counting = (hard_count[0].count or hard_count[1].count or soft_count[0].count
+                    or soft_count[1].count)
+        if counting:
+            # The same pattern with the release thresholds: while it holds, counts are kept
+            # (with every count at zero there is nothing to keep).
+            hard_hold, soft_hold, hold_reason = _candidates(
+                r_cc_f, r_soft, r_hard, live, have_virtual,
+                cfg.cross_check.hysteresis * th.cc_threshold,
+                cfg.soft.hysteresis * th.tau_min, cfg.hard.hysteresis * th.tau_max)
         cc_over = r_cc_f > th.cc_threshold
 
         # Cross-check persistence: confirms that the signal has a fault (which channel is the
@@ -182,16 +187,26 @@ class SignalDiagnoser:
 
         for i in range(2):
             if not live[i]:
-                self._hard_count[i].count = 0
-                self._soft_count[i].count = 0
+                hard_count[i].count = 0
+                soft_count[i].count = 0
+                continue
+            hard_i, soft_i = hard_cand[i], soft_cand[i] or hard_cand[i]
+            if not counting:
+                # Every count at zero: a candidate starts one, the rest stay at zero.
+                if hard_i:
+                    hard_count[i].count = 1
+                    self._hard_reason[i] = reason[i]
+                if soft_i:
+                    soft_count[i].count = 1
+                    self._soft_reason[i] = reason[i]
                 continue
             # A count is held only while the relaxed pattern points the same way (same rule):
             # otherwise isolated cross-check noise crossings during a common-mode drift
             # would add up to a one-channel fault.
             for counter, cand, hold, last in (
-                    (self._hard_count[i], hard_cand[i], hard_hold[i] and
+                    (hard_count[i], hard_i, hard_hold[i] and
                      hold_reason[i] == self._hard_reason[i], self._hard_reason),
-                    (self._soft_count[i], soft_cand[i] or hard_cand[i],
+                    (soft_count[i], soft_i,
                      (soft_hold[i] or hard_hold[i]) and hold_reason[i] == self._soft_reason[i],
                      self._soft_reason)):
                 counter.update(cand, not hold)
@@ -270,8 +285,8 @@ def _candidates(
     if not have_virtual:
         return hard, soft, reason
     if live[0] and live[1]:
-        over_h = [r_hard[i] > tau_max for i in range(2)]
-        over_s = [r_soft[i] > tau_min for i in range(2)]
+        over_h = [r_hard[0] > tau_max, r_hard[1] > tau_max]
+        over_s = [r_soft[0] > tau_min, r_soft[1] > tau_min]
         if r_cc > cc_thr:
             if over_h[0] or over_h[1]:
                 hard = over_h

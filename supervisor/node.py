@@ -47,7 +47,7 @@ from bus.signals import LANE_CHANNEL, LANES, SIGNALS
 from supervisor.coefficients.engine import DEFAULT_CALIBRATION_PATH, load_engine_calibration
 from supervisor.coefficients.online import OnlineCoefficients
 from supervisor.config import SupervisorConfig, Thresholds
-from supervisor.logic import SignalDiagnoser, SignalStep
+from supervisor.logic import STATE_RANK, SignalDiagnoser, SignalStep
 from supervisor.residuals import correction_factor
 
 SRC = "supervisor"
@@ -92,6 +92,13 @@ class _LaneWatch:
 
 def _finite(x: Any) -> bool:
     return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _number(x: Any, missing: float | None) -> float | None:
+    """``x`` as a float when it is a finite number (not a bool), else ``missing``."""
+    if type(x) is float:  # what the plant sends: the check of _finite in one test
+        return x if math.isfinite(x) else missing
+    return float(x) if _finite(x) else missing
 
 
 class Supervisor:
@@ -186,20 +193,26 @@ class Supervisor:
             self._feed_coefficients(inputs.sensors, events, t_wall)
 
         t = self.k / cfg.frame_rate_hz
+        r_cc: dict[str, float] = {}
+        r_a: dict[str, tuple[float, float]] = {}
+        r_a_filtered: dict[str, tuple[float, float]] = {}
+        for s, st in steps.items():
+            r_cc[s] = _pub(st.r_cc)
+            r_a[s] = (_pub(st.r_a[0]), _pub(st.r_a[1]))
+            r_a_filtered[s] = (_pub(st.r_a_soft[0]), _pub(st.r_a_soft[1]))
         diagnosis = Diagnosis(
-            k=self.k, t=t, src=SRC, t_wall=t_wall,
-            r_cc={s: _pub(st.r_cc) for s, st in steps.items()},
-            r_a={s: (_pub(st.r_a[0]), _pub(st.r_a[1])) for s, st in steps.items()},
+            k=self.k, t=t, src=SRC, t_wall=t_wall, r_cc=r_cc, r_a=r_a,
             state={s: (d.state[0], d.state[1]) for s, d in self.diag.items()},
             extra={
                 "virtual": virtual is not None,
                 "settling": settling,
-                "r_a_filtered": {s: (_pub(st.r_a_soft[0]), _pub(st.r_a_soft[1]))
-                                 for s, st in steps.items()},
+                "r_a_filtered": r_a_filtered,
                 "lane_fault": {lane: w.fault for lane, w in self.lanes.items()},
                 "unresolved": [s for s, d in self.diag.items() if d.unresolved],
-                "coefficients": (self.coef_status if self.coef is None
-                                 else self.coef.summary),
+                # A copy: the monitor updates its counters in the summary in place, and a
+                # published message must keep the values of its frame.
+                "coefficients": dict(self.coef_status if self.coef is None
+                                     else self.coef.summary),
             },
         )
         assignment = Assignment(
@@ -237,19 +250,16 @@ class Supervisor:
     def _diagnose(self, inputs: SupervisorInputs, virtual: VirtualEstimate | None,
                   events: list[Event], t_wall: float) -> dict[str, SignalStep]:
         frames = inputs.sensors
+        values = [f.values if f is not None else None
+                  for f in (frames[i] if i < len(frames) else None for i in range(2))]
+        v1, v2 = values
+        vv = virtual.values if virtual is not None else None
         steps: dict[str, SignalStep] = {}
         for s, d in self.diag.items():
-            z: list[float | None] = [None, None]
-            for i in range(2):
-                f = frames[i] if i < len(frames) else None
-                if f is not None:
-                    value = f.values.get(s)
-                    z[i] = float(value) if _finite(value) else math.nan
-            zv = None
-            if virtual is not None:
-                value = virtual.values.get(s)
-                zv = float(value) if _finite(value) else None
-            st = d.step((z[0], z[1]), zv)
+            z1 = None if v1 is None else _number(v1.get(s), math.nan)
+            z2 = None if v2 is None else _number(v2.get(s), math.nan)
+            zv = None if vv is None else _number(vv.get(s), None)
+            st = d.step((z1, z2), zv)
             steps[s] = st
             if st.confirmed:
                 events.append(self._event("fault_confirmed", t_wall, signal=s,
@@ -419,8 +429,7 @@ class Supervisor:
     # -- decisions -------------------------------------------------------------------------
     def _decide(self, events: list[Event], t_wall: float, have_virtual: bool) -> None:
         cfg = self.config
-        old = (self.active_lane, self.mode,
-               {lane: dict(s) for lane, s in self.sources.items()}, dict(self.channels))
+        changed = False  # active lane, mode, a source or a tuner channel set
 
         # Active lane.
         active, other = self.active_lane, "B" if self.active_lane == "A" else "A"
@@ -434,6 +443,7 @@ class Supervisor:
             if (self._lane_usable(other) and self._channel_clean(other)) or (
                     self.lanes[active].fault and self._lane_usable(other)):
                 self.active_lane = other
+                changed = True
                 self.no_healthy_lane_reported = False
                 events.append(self._event("lane_switched", t_wall, frm=active, to=other,
                                           reason=reason, epoch=self.epoch + 1))
@@ -459,10 +469,12 @@ class Supervisor:
                     events.append(self._event("source_changed", t_wall, lane=lane, signal=s,
                                               frm=self.sources[lane][s], to=src))
                     self.sources[lane][s] = src
+                    changed = True
         for s, d in self.diag.items():
-            clean = tuple(c for c in (1, 2) if d.state[c - 1] == "ok")
-            usable = tuple(c for c in (1, 2) if d.state[c - 1] != "hard")
-            self.channels[s] = clean or usable
+            chans = _TUNER_CHANNELS[d.state[0], d.state[1]]
+            if chans != self.channels[s]:
+                self.channels[s] = chans
+                changed = True
 
         # Mode.
         why: list[str] = [f"soft fault {s}" for s, d in self.diag.items() if "soft" in d.state]
@@ -478,9 +490,9 @@ class Supervisor:
             events.append(self._event("mode_changed", t_wall, frm=self.mode, to=mode,
                                       reason="; ".join(why) or "faults cleared"))
             self.mode = mode
+            changed = True
 
-        new = (self.active_lane, self.mode, self.sources, self.channels)
-        if new != old or not self.epoch_history:
+        if changed or not self.epoch_history:
             self.epoch += 1
             self.epoch_history.append((self.k, self.epoch))
             events.append(self._event("decision", t_wall, epoch=self.epoch,
@@ -503,9 +515,23 @@ class Supervisor:
         return out
 
 
+def _tuner_channels(states: tuple[str, str]) -> tuple[int, ...]:
+    """The channels the tuner may use for a signal: the clean ones, else the usable ones."""
+    clean = tuple(c for c in (1, 2) if states[c - 1] == "ok")
+    usable = tuple(c for c in (1, 2) if states[c - 1] != "hard")
+    return clean or usable
+
+
+_TUNER_CHANNELS = {(a, b): _tuner_channels((a, b)) for a in STATE_RANK for b in STATE_RANK}
+""":func:`_tuner_channels` of every pair of channel states, looked up once per signal and
+frame."""
+
+
 def _pub(x: float) -> float:
     """A residual as published: the codec wants finite, non-negative numbers (0 = not computed)."""
-    return 0.0 if not math.isfinite(x) else min(x, 1.0e9)
+    if not math.isfinite(x):
+        return 0.0
+    return x if x <= 1.0e9 else 1.0e9
 
 
 def make_supervisor(table: dict[str, Any], path: str,

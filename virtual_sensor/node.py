@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,6 +41,8 @@ AUX_RANGES: Mapping[str, tuple[float, float]] = {
 """Accepted ranges of the non-redundant readings the RTM uses (ambient, electrical power)."""
 _BOTH = (1, 2)
 _TUNED_IDX = np.array([SIGNALS.index(s) for s in TUNED_SIGNALS], dtype=np.intp)
+_TUNED_POS = tuple(enumerate((s, SIGNALS.index(s)) for s in TUNED_SIGNALS))
+"""(i, (signal, index in SIGNALS)) per tuned signal, for the per-frame accumulation."""
 _WF = SIGNALS.index("wf")
 _P3 = SIGNALS.index("p3")
 _T3 = SIGNALS.index("t3")
@@ -98,13 +100,17 @@ class VirtualSensor:
         self._pe_prev = math.nan
         self._pe_a = math.exp(-self.dt_s / cfg.pe_lag_s) if cfg.pe_lag_s > 0.0 else 0.0
         self._ngg_rate = 0.0
-        self._acc = np.zeros(len(TUNED_SIGNALS))
-        self._acc_n = np.zeros(len(TUNED_SIGNALS))
-        self._acc_ch = np.zeros(len(TUNED_SIGNALS))
+        # Block sums per tuned signal, as float lists (added to every frame, read per block).
+        self._acc = [0.0] * len(TUNED_SIGNALS)
+        self._acc_n = [0.0] * len(TUNED_SIGNALS)
+        self._acc_ch = [0.0] * len(TUNED_SIGNALS)
         self._acc_rate2 = 0.0
         self._frames_in_block = 0
         self.kappa: dict[str, float] = dict.fromkeys(SIGNALS, 1.0)
         self.lam = np.ones(len(HEALTH_PARAMS))
+        self._frozen = False  # no parameter left to tune (every lambda is 0)
+        self._published: tuple[list[float], dict[str, float], dict[str, float]] = (
+            [], {}, {})  # tuned health as a list, and the health and indices maps made of it
         # Tuned health after each update, for the roll-back on compensation onset.
         period_s = cfg.tuner_divider * self.dt_s
         self._history: deque[np.ndarray] = deque(
@@ -115,6 +121,8 @@ class VirtualSensor:
         self._ranges: dict[str, tuple[float, float]] = {
             **{s: (SIGNAL_SPECS[s].range_min, SIGNAL_SPECS[s].range_max) for s in SIGNALS},
             **AUX_RANGES}
+        self._checks = tuple((s, lo, hi, s in SIGNAL_SPECS, s in AUX_RANGES)
+                             for s, (lo, hi) in self._ranges.items())
         self.rejected: dict[str, int] = dict.fromkeys((*SIGNALS, *AUX_RANGES, "actuator"), 0)
         self.reinits = 0
         self.sens_failures = 0
@@ -138,13 +146,13 @@ class VirtualSensor:
         avg: dict[str, float] = {}
         count: dict[str, int] = {}
         rejected = self.rejected
-        for s, (lo, hi) in self._ranges.items():
-            chans = allowed.get(s, _BOTH) if s in SIGNAL_SPECS else _BOTH
+        by_channel = ((1, maps[0]), (2, maps[1]))
+        for s, lo, hi, assignable, aux in self._checks:
+            chans = allowed.get(s, _BOTH) if assignable else _BOTH
             if not isinstance(chans, tuple | list):
                 chans = _BOTH
             total, n = 0.0, 0
-            for c in (1, 2):
-                values = maps[c - 1]
+            for c, values in by_channel:
                 if values is None or c not in chans:
                     continue
                 v = values.get(s)
@@ -162,7 +170,7 @@ class VirtualSensor:
             if n:
                 avg[s] = total / n
                 # Non-redundant instruments: both frames carry the same reading.
-                count[s] = 1 if s in AUX_RANGES else n
+                count[s] = 1 if aux else n
         return avg, count
 
     def _factors(self, inputs: VirtualInputs) -> dict[str, float]:
@@ -173,6 +181,9 @@ class VirtualSensor:
         if isinstance(source, Mapping):
             for s, v in source.items():
                 if s in kappa:
+                    if type(v) is float and 0.0 < v <= 1.0:  # the usual case, as it is
+                        kappa[s] = v
+                        continue
                     f = _finite_in(v, -math.inf, math.inf)
                     kappa[s] = 0.0 if f is None else min(1.0, max(0.0, f))
         return kappa
@@ -219,30 +230,30 @@ class VirtualSensor:
         self._sens_t = self._t
         if not math.isfinite(self._t_start):
             self._t_start = self._t
-        raw = np.array([op.outputs[s] for s in SIGNALS])
+        raw = [op.outputs[s] for s in SIGNALS]
         raw[_WF] = self._wf
         self.lags.reset(raw)
         self._clear_block()
         return True
 
-    def _step_rtm(self) -> np.ndarray | None:
+    def _step_rtm(self) -> list[float] | None:
         try:
             x, out = self.model.step(self.x, self._wf, self._load_w, self._ambient,
                                      self.health, self.dt_s)
         except (ValueError, ZeroDivisionError, OverflowError):
             return None
-        raw = np.array([out[s] for s in SIGNALS])
+        raw = [out[s] for s in SIGNALS]
         raw[_WF] = self._wf
-        if out["flameout"] > 0.5 or not np.all(np.isfinite(raw)) or not all(
-                math.isfinite(v) for v in x):
+        if out["flameout"] > 0.5 or not all(map(math.isfinite, raw)) or not all(
+                map(math.isfinite, x)):
             return None
         self._ngg_rate = (x[0] - self.x[0]) / self.dt_s
         self.x = x
         return self._sensor_model(self.lags.step(raw))
 
-    def _sensor_model(self, lagged: np.ndarray) -> np.ndarray:
+    def _sensor_model(self, lagged: Sequence[float]) -> list[float]:
         """Known systematic sensor characteristics on top of the lags (eq. 32, CDP)."""
-        v = lagged.copy()
+        v = list(lagged)
         cfg = self.config
         v[_P3] *= 1.0 + cfg.p3_temp_coeff_per_k * (v[_T3] - cfg.p3_temp_ref_k)
         return v
@@ -264,21 +275,23 @@ class VirtualSensor:
 
     # ------------------------------------------------------------------ tuner
     def _clear_block(self) -> None:
-        self._acc[:] = 0.0
-        self._acc_n[:] = 0.0
-        self._acc_ch[:] = 0.0
+        n = len(TUNED_SIGNALS)
+        self._acc = [0.0] * n
+        self._acc_n = [0.0] * n
+        self._acc_ch = [0.0] * n
         self._acc_rate2 = 0.0
         self._frames_in_block = 0
 
-    def _accumulate(self, v: np.ndarray, avg: Mapping[str, float],
+    def _accumulate(self, v: Sequence[float], avg: Mapping[str, float],
                     count: Mapping[str, int]) -> None:
-        for i, s in enumerate(TUNED_SIGNALS):
+        acc, acc_n, acc_ch = self._acc, self._acc_n, self._acc_ch
+        for i, (s, j) in _TUNED_POS:
             m = avg.get(s)
             if m is None:
                 continue
-            self._acc[i] += m - v[_TUNED_IDX[i]]
-            self._acc_n[i] += 1.0
-            self._acc_ch[i] += count[s]
+            acc[i] += m - v[j]
+            acc_n[i] += 1.0
+            acc_ch[i] += count[s]
         self._acc_rate2 += self._ngg_rate * self._ngg_rate
         self._frames_in_block += 1
 
@@ -288,6 +301,7 @@ class VirtualSensor:
         lam = parameter_factors(self.kappa, self.informs)
         onset = (lam < 1.0) & (self.lam >= 1.0)
         self.lam = lam
+        self._frozen = not np.any(lam > 0.0)
         if cfg.rollback_s > 0.0 and onset.any() and self._history:
             before = self.tuner.psi.copy()
             self.tuner.psi[onset] = self._history[0][onset]
@@ -296,11 +310,12 @@ class VirtualSensor:
         acquiring = self._t - self._t_start < cfg.acquire_s
         self.tuner.predict(self.lam, cfg.acquire_q_factor ** 2 if acquiring else 1.0)
         kap = np.array([self.kappa[s] for s in TUNED_SIGNALS])
-        use = (self._acc_n > 0) & (kap > 0.0)
+        acc_n = np.array(self._acc_n)
+        use = (acc_n > 0) & (kap > 0.0)
         if use.any():
-            n = np.where(use, self._acc_n, 1.0)
-            nu = self._acc / n
-            n_ch = self._acc_ch / n
+            n = np.where(use, acc_n, 1.0)
+            nu = np.array(self._acc) / n
+            n_ch = np.array(self._acc_ch) / n
             rate2 = self._acc_rate2 / max(self._frames_in_block, 1)
             transient = 1.0 + rate2 / cfg.transient_ngg_rpm_per_s ** 2
             R = (self._sigma2 / np.maximum(n_ch, 1.0) / n + self._model2) * transient
@@ -365,16 +380,25 @@ class VirtualSensor:
                     self._tune()
                 self._refresh_sensitivity()
                 self.status = self._status(avg)
-        self.values = {s: float(v[i]) for i, s in enumerate(SIGNALS)}
-        psi = self.tuner.psi
-        health = {p: float(psi[i]) for i, p in enumerate(HEALTH_PARAMS)}
+        self.values = dict(zip(SIGNALS, map(float, v), strict=True))
+        health, indices = self._health_maps()
         return VirtualEstimate(
             k=k, t=self._t, src=SRC, t_wall=t_wall, values=self.values, health=health,
-            indices={p: 100.0 * (h - 1.0) for p, h in health.items()},
-            kappa=dict(self.kappa), status=self.status)
+            indices=indices, kappa=dict(self.kappa), status=self.status)
+
+    def _health_maps(self) -> tuple[dict[str, float], dict[str, float]]:
+        """The tuned health and its indices as published (rebuilt only when the health moved:
+        it changes at tuner updates, a tenth of the frames or fewer)."""
+        psi = self.tuner.psi.tolist()
+        last, health, indices = self._published
+        if psi != last:
+            health = dict(zip(HEALTH_PARAMS, psi, strict=True))
+            indices = {p: 100.0 * (h - 1.0) for p, h in health.items()}
+            self._published = (psi, health, indices)
+        return dict(health), dict(indices)
 
     def _status(self, avg: Mapping[str, float]) -> str:
-        if not np.any(self.lam > 0.0):
+        if self._frozen:
             return "frozen"
         if any(s not in avg for s in TUNED_SIGNALS) or any(
                 self.kappa[s] < 1.0 for s in SIGNALS):

@@ -96,37 +96,44 @@ def sensitivity(model: EngineModel, load_w: float, npt_rpm: float, ambient: Ambi
 
 class SensorLags:
     """First-order lag with whole-frame dead time per signal (seed 1, eq. 30), discretised
-    exactly as the plant's instruments: ``y_k = a y_{k-1} + (1 - a) u_{k-d}``."""
+    exactly as the plant's instruments: ``y_k = a y_{k-1} + (1 - a) u_{k-d}``.
+
+    Plain float lists, not numpy: ten signals per frame cost less as scalar arithmetic than as
+    array calls, and the result is the same to the bit (the same IEEE operations per element).
+    """
 
     def __init__(self, lag_s: Mapping[str, float], dead_s: Mapping[str, float], dt_s: float,
                  signals: Sequence[str] = SIGNALS) -> None:
         self.signals = tuple(signals)
-        self._a = np.array([math.exp(-dt_s / lag_s[s]) if lag_s[s] > 0.0 else 0.0
-                            for s in self.signals])
-        self._delay = np.array([round(dead_s[s] / dt_s) for s in self.signals], dtype=np.intp)
-        self._depth = int(self._delay.max()) + 1
-        self._cols = np.arange(len(self.signals))
-        self._buf = np.zeros((self._depth, len(self.signals)))
+        self._a = [math.exp(-dt_s / lag_s[s]) if lag_s[s] > 0.0 else 0.0 for s in self.signals]
+        self._b = [1.0 - a for a in self._a]
+        self._delay = [round(dead_s[s] / dt_s) for s in self.signals]
+        self._depth = max(self._delay) + 1
+        n = len(self.signals)
+        self._buf = [[0.0] * n for _ in range(self._depth)]
         self._ptr = 0
-        self.y = np.zeros(len(self.signals))
+        self.y: list[float] = [0.0] * n
 
-    def reset(self, u: np.ndarray) -> None:
-        self._buf[:] = u
-        self.y = np.array(u, dtype=float)
+    def reset(self, u: Sequence[float]) -> None:
+        row = [float(v) for v in u]
+        self._buf = [list(row) for _ in range(self._depth)]
+        self.y = row
         self._ptr = 0
 
-    def step(self, u: np.ndarray) -> np.ndarray:
-        self._ptr = (self._ptr + 1) % self._depth
-        self._buf[self._ptr] = u
-        delayed = self._buf[(self._ptr - self._delay) % self._depth, self._cols]
-        self.y = self._a * self.y + (1.0 - self._a) * delayed
+    def step(self, u: Sequence[float]) -> list[float]:
+        depth, buf = self._depth, self._buf
+        self._ptr = ptr = (self._ptr + 1) % depth
+        buf[ptr] = [float(v) for v in u]
+        self.y = [a * y + b * buf[(ptr - d) % depth][j] for j, (a, b, d, y) in
+                  enumerate(zip(self._a, self._b, self._delay, self.y, strict=True))]
         return self.y
 
-    def shift(self, delta: np.ndarray) -> None:
+    def shift(self, delta: Sequence[float]) -> None:
         """Move the lag state and the dead-time history by ``delta`` (the state correction
         of eq. 13 applied to what the sensors would have read)."""
-        self._buf += delta
-        self.y = self.y + delta
+        d = [float(v) for v in delta]
+        self._buf = [[b + e for b, e in zip(row, d, strict=True)] for row in self._buf]
+        self.y = [y + e for y, e in zip(self.y, d, strict=True)]
 
 
 def linear_sensitivity(model: EngineModel, x: Sequence[float], wf_kgps: float, load_w: float,

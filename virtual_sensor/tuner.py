@@ -37,6 +37,8 @@ class KalmanTuner:
         self._p0_diag = np.asarray(p0_std, dtype=float) ** 2
         self.P = np.diag(self._p0_diag)
         self._q_diag = np.asarray(q_std, dtype=float) ** 2
+        self._diag = np.diag_indices(len(self.psi))
+        self._eye = np.eye(len(self.psi))
         self._low, self._high = bounds
         self._gate = gate
         self.updates = 0
@@ -45,7 +47,7 @@ class KalmanTuner:
     def predict(self, lam: np.ndarray, q_scale: float = 1.0) -> None:
         """Time update: uncertainty grows by ``lambda * Q`` (eq. 26 on the transition);
         ``q_scale`` multiplies Q (acquisition phase)."""
-        self.P[np.diag_indices_from(self.P)] += lam * self._q_diag * q_scale
+        self.P[self._diag] += lam * self._q_diag * q_scale
         self._limit()
 
     def update(self, nu: np.ndarray, H: np.ndarray, R: np.ndarray, lam: np.ndarray) -> np.ndarray:
@@ -72,7 +74,7 @@ class KalmanTuner:
         K = np.linalg.solve(S, PHt.T).T  # P H^T S^-1, (n, m)
         K *= lam[:, None]
         self.psi = self.psi + K @ nus
-        A = np.eye(len(self.psi)) - K @ Hs
+        A = self._eye - K @ Hs
         P = A @ self.P @ A.T + (K * Rs) @ K.T
         self.P = 0.5 * (P + P.T)
         self._limit()
@@ -82,13 +84,13 @@ class KalmanTuner:
     def _limit(self) -> None:
         """Clip the state to its bounds and cap the variances at the prior (keeps P PSD)."""
         np.clip(self.psi, self._low, self._high, out=self.psi)
-        d = np.diag(self.P).copy()
-        scale = np.ones_like(d)
+        d = self.P[self._diag]  # a copy (fancy indexing)
         big = d > self._p0_diag
-        scale[big] = np.sqrt(self._p0_diag[big] / d[big])
         neg = ~(d > 0)
-        scale[neg] = 0.0
         if big.any() or neg.any():
+            scale = np.ones_like(d)
+            scale[big] = np.sqrt(self._p0_diag[big] / d[big])
+            scale[neg] = 0.0
             self.P = self.P * np.outer(scale, scale)
             diag = np.where(neg, self._p0_diag * 1e-6, np.diag(self.P))
-            self.P[np.diag_indices_from(self.P)] = diag
+            self.P[self._diag] = diag
