@@ -73,6 +73,7 @@ class RunRecorder:
     def __init__(self, keys: Keys | None = None) -> None:
         self.keys = keys or Keys()
         self._prefix = self.keys.prefix + "/"
+        self._relative: dict[str, str] = {}  # key -> key relative to the prefix (a few keys)
         self.by_key: dict[str, list[Any]] = {}  # messages not yet packed
         self._chunks: dict[str, list[tuple[int, dict[str, np.ndarray]]]] = {}
         self.counts: dict[str, int] = {}
@@ -80,7 +81,11 @@ class RunRecorder:
         self.messages = 0
 
     def relative(self, key: str) -> str:
-        return key[len(self._prefix):] if key.startswith(self._prefix) else key
+        rel = self._relative.get(key)
+        if rel is None:
+            rel = self._relative[key] = (key[len(self._prefix):] if key.startswith(self._prefix)
+                                         else key)
+        return rel
 
     def __call__(self, key: str, msg: Envelope) -> None:
         self.messages += 1

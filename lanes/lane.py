@@ -212,13 +212,17 @@ class Lane:
             ok = False
         mine = sources.get(self.name) if isinstance(sources, dict) else None
         if isinstance(mine, dict):
+            changed = False
             for s in SIGNALS:
                 src = mine.get(s, "own")
                 if src in SOURCES:
-                    self._assigned[s] = src
+                    if src != self._assigned[s]:
+                        self._assigned[s] = src
+                        changed = True
                 else:
                     ok = False
-            self._set_chains()
+            if changed:  # the chains follow from the assigned sources alone
+                self._set_chains()
         elif sources is not None and not isinstance(sources, dict):
             ok = False
         self._epoch = epoch

@@ -298,9 +298,9 @@ class Supervisor:
             total, n = 0.0, 0
             for c in chans:
                 f = frames[c - 1] if c - 1 < len(frames) else None
-                v = None if f is None else f.values.get(s)
-                if _finite(v):
-                    total += v  # type: ignore[operator]
+                v = None if f is None else _number(f.values.get(s), None)
+                if v is not None:
+                    total += v
                     n += 1
             ys.append(total / n if n else None)
         before = coef.call

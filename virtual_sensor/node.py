@@ -331,7 +331,7 @@ class VirtualSensor:
         if not np.any(dpsi):
             return
         assert self.sens is not None
-        self.health = Health.from_tuple(tuple(float(v) for v in self.tuner.psi))
+        self.health = Health.from_tuple(tuple(self.tuner.psi.tolist()))
         dx = self.sens.Sx @ dpsi
         x = list(self.x)
         for i in range(N_CORRECTED_STATES):

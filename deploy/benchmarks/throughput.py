@@ -2,9 +2,13 @@
 lockstep, with a cProfile summary of the top functions of the in-process rig.
 
 Both modes run the reference manoeuvre (``scenarios/no_fault.toml``, shortened to
-``--duration``) with every installed node. Inprocess: frames / wall time of the whole run
-(outputs sink included). Lockstep: frames / wall time between the first and the last sensor
-frame at the recorder (start-up and output writing left out).
+``--duration``) with every installed node. Inprocess: frames / time of the frames, the outputs
+sink included and its columns packed (what a campaign case costs per frame once its worker
+has imported the code), in wall time and in the process's CPU time (per core: on a shared
+machine the wall time also counts other processes); building the rig (trim, calibration,
+sensitivities) is timed apart, and the first, cold build (imports) left out. Lockstep: frames
+/ wall time between the first and the last sensor frame at the recorder (start-up and output
+writing left out).
 """
 
 from __future__ import annotations
@@ -29,22 +33,40 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--top", type=int, default=15, help="functions in the profile (15)")
     parser.add_argument("--keep", default=None, metavar="DIR",
                         help="keep the lockstep run's outputs in DIR")
+    parser.add_argument("--repeat", type=int, default=1, metavar="N",
+                        help="timed in-process runs; the best is reported (1)")
+    parser.add_argument("--inprocess-only", action="store_true",
+                        help="skip the lockstep run")
 
 
-def inprocess(duration_s: float, profile_top: int) -> dict[str, Any]:
-    from deploy.inprocess import run_scenario
+def inprocess(duration_s: float, profile_top: int, repeat: int = 1) -> dict[str, Any]:
+    from deploy.inprocess import build_rig
     from deploy.outputs import RunRecorder
     from plant.scenario import load_scenario
 
     sc = load_scenario(REFERENCE).with_duration(duration_s)
     nodes = full_rig()
     kw = {"with_virtual": "virtual_sensor" in nodes, "with_supervisor": "supervisor" in nodes}
-    t0 = time.perf_counter()
-    run_scenario(sc, RunRecorder(), **kw)
-    wall = time.perf_counter() - t0
+
+    def run() -> dict[str, float]:
+        rec = RunRecorder()
+        w0 = time.perf_counter()
+        rig = build_rig(sc, sink=rec, **kw)
+        w1, c1 = time.perf_counter(), time.process_time()
+        rig.run()
+        rec.timeseries()
+        w2, c2 = time.perf_counter(), time.process_time()
+        return {"build_s": w1 - w0, "wall_s": w2 - w1, "cpu_s": c2 - c1}
+
+    build_rig(load_scenario(REFERENCE).with_duration(0.1), **kw).run()  # imports, caches
+    runs = [run() for _ in range(repeat)]
+    best = min(runs, key=lambda r: r["cpu_s"])
     prof = cProfile.Profile()
+    rec = RunRecorder()
+    rig = build_rig(sc, sink=rec, **kw)
     prof.enable()
-    run_scenario(sc, RunRecorder(), **kw)
+    rig.run()
+    rec.timeseries()
     prof.disable()
     # pstats keeps (primitive calls, calls, own time, cumulative time, callers) per function
     rows = pstats.Stats(prof).stats.items()  # type: ignore[attr-defined]
@@ -59,9 +81,13 @@ def inprocess(duration_s: float, profile_top: int) -> dict[str, Any]:
     total = sum(by_part.values()) or 1.0
     parts = [{"part": p, "tottime_s": round(t, 4), "share": round(t / total, 4)}
              for p, t in sorted(by_part.items(), key=lambda kv: kv[1], reverse=True)]
-    return {"frames": sc.frames, "wall_s": wall, "frames_per_s": sc.frames / wall,
-            "realtime_factor": sc.duration_s / wall, "profile_top": top,
-            "profile_by_part": parts}
+    return {"frames": sc.frames, "wall_s": best["wall_s"], "cpu_s": best["cpu_s"],
+            "build_s": best["build_s"], "frames_per_s": sc.frames / best["wall_s"],
+            "frames_per_cpu_s": sc.frames / best["cpu_s"],
+            "realtime_factor": sc.duration_s / best["wall_s"],
+            "realtime_factor_cpu": sc.duration_s / best["cpu_s"],
+            "runs": [{k: round(v, 4) for k, v in r.items()} for r in runs],
+            "profile_top": top, "profile_by_part": parts}
 
 
 PARTS = ("bus", "plant", "lanes", "virtual_sensor", "supervisor", "deploy")
@@ -112,18 +138,26 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(f"--duration: expected 0.1..3600 s, got {duration}")
     if not 1 <= args.top <= 100:
         raise UserError(f"--top: expected 1..100, got {args.top}")
-    ip = inprocess(duration, args.top)
-    ls = lockstep(duration, args.keep)
+    if not 1 <= args.repeat <= 100:
+        raise UserError(f"--repeat: expected 1..100, got {args.repeat}")
+    ip = inprocess(duration, args.top, args.repeat)
+    ls = None if args.inprocess_only else lockstep(duration, args.keep)
     res = {"benchmark": "throughput", "scenario": REFERENCE, "duration_s": duration,
            "nodes": list(full_rig()), "machine": machine(), "inprocess": ip, "lockstep": ls}
+    rows = [("inprocess  frames/s (wall)", f"{ip['frames_per_s']:.0f}"),
+            ("           frames/s per core (CPU time)", f"{ip['frames_per_cpu_s']:.0f}"),
+            ("           real-time factor (wall, CPU)",
+             f"x{ip['realtime_factor']:.2f}, x{ip['realtime_factor_cpu']:.2f}"),
+            ("           build of the rig", f"{ip['build_s']:.2f} s"),
+            ("           runs (wall, CPU s)", ", ".join(
+                f"{r['wall_s']:.2f}/{r['cpu_s']:.2f}" for r in ip["runs"]))]
+    if ls is not None:
+        rows += [("lockstep   frames/s", f"{ls['frames_per_s']:.0f}"),
+                 ("           real-time factor", f"x{ls['realtime_factor']:.2f}"),
+                 ("lockstep / inprocess", f"{ls['frames_per_s'] / ip['frames_per_s']:.2f}")]
     print_table(
         f"bench throughput: {REFERENCE}, {duration:g} s simulated, nodes "
-        f"{', '.join(res['nodes'])}; machine {res['machine']}",
-        [("inprocess  frames/s", f"{ip['frames_per_s']:.0f}"),
-         ("           real-time factor", f"x{ip['realtime_factor']:.2f}"),
-         ("lockstep   frames/s", f"{ls['frames_per_s']:.0f}"),
-         ("           real-time factor", f"x{ls['realtime_factor']:.2f}"),
-         ("lockstep / inprocess", f"{ls['frames_per_s'] / ip['frames_per_s']:.2f}")])
+        f"{', '.join(res['nodes'])}; machine {res['machine']}", rows)
     print("\ncProfile of the in-process rig, own time by part:")
     for row in ip["profile_by_part"]:
         print(f"  {row['tottime_s']:8.3f} s  {100 * row['share']:5.1f} %  {row['part']}")
