@@ -89,7 +89,7 @@ class RunRecorder:
 
     def __call__(self, key: str, msg: Envelope) -> None:
         self.messages += 1
-        rel = self.relative(key)
+        rel = self._relative.get(key) or self.relative(key)
         if isinstance(msg, Event):
             self.events.append({"k": msg.k, "t": msg.t, "t_wall": msg.t_wall, "src": msg.src,
                                 "kind": msg.kind, "detail": msg.detail})
