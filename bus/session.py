@@ -34,9 +34,10 @@ from typing import Final
 import zenoh
 
 from bus.errors import UserError
+from bus.resources import package_file
 
 DEFAULT_ENDPOINT: Final = "tcp/127.0.0.1:7447"
-CONFIG_DIR: Final = Path(__file__).resolve().parent.parent / "deploy" / "zenoh"
+CONFIG_DIR: Final = package_file("deploy", "zenoh")
 """Where the shipped zenoh config profiles live (``deploy/zenoh/<profile>.json5``)."""
 
 

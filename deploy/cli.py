@@ -2,18 +2,21 @@
 
 Each sub-command lives in the module of the role it belongs to and exposes two functions:
 ``configure(parser: argparse.ArgumentParser) -> None`` and ``main(args) -> int``. They are
-imported only when their command runs, so ``duallane --help`` stays fast.
+imported only when their command runs, so ``duallane --help`` stays fast. Exit codes:
+:class:`deploy.exitcodes.ExitCode`.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.metadata
 import sys
 import types
 from collections.abc import Sequence
 
 from bus.errors import UserError
+from deploy.exitcodes import ExitCode, exit_code_of
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("deploy.run", "run a scenario (inprocess, lockstep or realtime) and write its outputs"),
@@ -36,8 +39,17 @@ def _load(name: str) -> types.ModuleType:
     return importlib.import_module(module_name)
 
 
+def version() -> str:
+    """The installed distribution's version (package metadata)."""
+    try:
+        return importlib.metadata.version("duallane")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="duallane", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"duallane {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     wanted = next((a for a in argv if not a.startswith("-")), None)
     for name, (_, help_text) in COMMANDS.items():
@@ -53,15 +65,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
-        return 2
+        return ExitCode.USAGE
     try:
-        return int(_load(args.command).main(args) or 0)
+        return int(_load(args.command).main(args) or ExitCode.OK)
     except UserError as exc:
         print(f"duallane {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return exit_code_of(exc)
     except KeyboardInterrupt:
         print(f"duallane {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return ExitCode.INTERRUPTED
 
 
 if __name__ == "__main__":

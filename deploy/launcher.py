@@ -40,6 +40,7 @@ from bus.keys import DEFAULT_PREFIX, Keys
 from bus.runner import REALTIME_SWITCH_INTERVAL_S
 from bus.session import DEFAULT_ENDPOINT, free_port, open_session, parse_endpoint
 from bus.signals import NODES
+from deploy.exitcodes import ExitCode
 from deploy.node import installed_nodes
 from deploy.priority import NODE_PRIORITY, POLICIES, RECORDER_PRIORITY, use_fifo, use_normal
 from deploy.recording import BusRecorder, RecordedMessage, decoded_stream, read_recording
@@ -64,6 +65,7 @@ class DistributedOptions:
     timeout_s: float | None = None  # wall-clock limit of the run; None: see run_timeout_s
     quiet: bool = False
     plots: bool = True
+    csv: bool = False  # also the time series as CSV, one file per key (DIR/csv/)
     node_program: tuple[str, ...] = ()  # replaces ``python -m deploy.cli node`` (wrappers, tests)
     priority: str = "normal"  # "fifo": realtime runs under SCHED_FIFO (deploy/priority.py)
 
@@ -97,6 +99,7 @@ class DistributedOptions:
             if value is not None:
                 kw[name_] = value
         kw["plots"] = not getattr(args, "no_plots", False)
+        kw["csv"] = bool(getattr(args, "csv", False))
         if getattr(args, "duration", None) is not None:
             kw["duration_s"] = float(args.duration)
         kw["nodes"] = nodes_for(bool(getattr(args, "with_virtual", False)),
@@ -387,12 +390,12 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
         facts = write_outputs(recording, opts, run_meta, extra)
         launcher.say(f"outputs in {opts.out} ({facts['messages']} messages recorded)")
     if interrupted:
-        return 130
+        return ExitCode.INTERRUPTED
     if not completed or codes[DRIVER]["returncode"] != 0:
         launcher.say(f"run failed: plant exit code {codes[DRIVER]['returncode']}; "
                      f"see {opts.out / 'logs'}")
-        return 1
-    return 0
+        return ExitCode.RUN_FAILED
+    return ExitCode.OK
 
 
 # --- demo ------------------------------------------------------------------------------
@@ -496,6 +499,10 @@ def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str,
     }
     meta = {**run_meta, "distributed": distributed}
     paths = write_run_outputs(sink, opts.out, meta)
+    if opts.csv:
+        from deploy.outputs import load_timeseries, save_csv
+
+        save_csv(load_timeseries(paths["timeseries"]), opts.out / "csv")
     if opts.plots:
         from deploy.plots import plot_run
 

@@ -37,6 +37,7 @@ from bus.keys import DEFAULT_PREFIX, Keys
 from bus.runner import MODES, NodeBinding, RunnerConfig, run_node
 from bus.session import DEFAULT_ENDPOINT, open_session
 from bus.signals import NODES
+from deploy.exitcodes import ExitCode
 from deploy.nodes import make_node
 from deploy.priority import use_fifo
 
@@ -227,11 +228,11 @@ def main(args: argparse.Namespace) -> int:
         print(text)
     if report.stopped_by == "no_plant":
         print(f"duallane node {name}: no plant seen on {prefix}", file=sys.stderr)
-        return 1
+        return ExitCode.UNREACHABLE
     if report.step_errors:
         print(
             f"duallane node {name}: {report.step_errors} step errors; first: {report.first_error}",
             file=sys.stderr,
         )
-        return 1
-    return 0
+        return ExitCode.RUN_FAILED
+    return ExitCode.OK

@@ -3,7 +3,8 @@
 Outputs in DIR (default ``runs/<scenario name>``): ``timeseries.npz``, ``events.jsonl``,
 ``summary.json`` and PNG plots (``npt.png``, ``fuel.png``, ``signals.png``), all derived from
 the run's message stream by :mod:`deploy.outputs` and :mod:`deploy.plots`; with ``--record``
-also ``recording.mcap`` (the stream, bus-encoded), with ``--csv`` a CSV file per key.
+also ``recording.mcap`` (the stream, bus-encoded), with ``--csv`` a CSV file per key (every
+mode).
 
 ``--mode lockstep|realtime`` hands over to :func:`deploy.launcher.run_distributed`
 (``run_distributed(scenario, args) -> int``), which runs the nodes as processes over zenoh.

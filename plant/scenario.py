@@ -18,13 +18,14 @@ from typing import Any
 
 from bus.config import load_dataclass, read_toml
 from bus.errors import ConfigError
+from bus.resources import package_file
 from bus.signals import HEALTH_PARAMS
 from plant.actuator import ActuatorConfig
 from plant.faults import ComponentFault, SensorFault, parse_component_fault, parse_sensor_fault
 from plant.sensors import SensorConfig, load_sensor_config
 
-SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
-"""Where scenario names resolve (``no_fault`` -> ``scenarios/no_fault.toml``)."""
+SCENARIO_DIR = package_file("scenarios")
+"""Where scenario names resolve (``no_fault`` -> ``scenarios/no_fault.toml``, package data)."""
 
 LOAD_FRAC_MAX = 1.2
 """Largest load a schedule or request may ask for, fraction of rated power."""
@@ -152,11 +153,18 @@ _KNOWN = _SIMPLE | set(_TABLES) | _NODE_TABLES | {"load", "sensor_faults", "comp
 
 
 def resolve_scenario_path(name_or_path: str) -> Path:
-    """A scenario name (``no_fault``) resolves to ``scenarios/<name>.toml``; a path stays."""
+    """A scenario name (``no_fault``) resolves to the shipped ``scenarios/<name>.toml``; a path
+    (it ends in ``.toml``, exists or has a ``/``) stays as given, relative to the current
+    directory."""
     p = Path(name_or_path)
     if p.suffix == ".toml" or p.exists() or "/" in name_or_path:
         return p
-    return SCENARIO_DIR / f"{name_or_path}.toml"
+    shipped = SCENARIO_DIR / f"{name_or_path}.toml"
+    if not shipped.is_file():
+        names = ", ".join(sorted(f.stem for f in SCENARIO_DIR.glob("*.toml")))
+        raise ConfigError(name_or_path, "<scenario>", f"a TOML path or a shipped scenario: {names}",
+                          "not found")
+    return shipped
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:

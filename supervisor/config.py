@@ -20,9 +20,10 @@ from typing import Any
 
 from bus.config import load_dataclass, read_toml
 from bus.errors import ConfigError
+from bus.resources import package_file
 from bus.signals import SIGNALS
 
-DEFAULT_THRESHOLDS_PATH = Path(__file__).with_name("thresholds.toml")
+DEFAULT_THRESHOLDS_PATH = package_file("supervisor", "thresholds.toml")
 
 
 @dataclass(frozen=True, slots=True)

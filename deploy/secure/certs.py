@@ -26,8 +26,9 @@ from pathlib import Path
 
 from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX
+from bus.resources import package_file
 
-TEMPLATE = Path(__file__).resolve().parent.parent / "zenoh" / "secure.json5"
+TEMPLATE = package_file("deploy", "zenoh", "secure.json5")
 IDENTITIES = ("plant", "lane_A", "lane_B", "virtual_sensor", "supervisor", "tool", "observer")
 """Certificate common names the access-control rules of the template know."""
 DEFAULT_ENDPOINT = "tls/127.0.0.1:7447"

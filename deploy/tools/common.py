@@ -6,9 +6,9 @@ import argparse
 import time
 from typing import Any
 
-from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX, Keys
 from bus.session import DEFAULT_ENDPOINT, open_session
+from deploy.exitcodes import RigUnreachable
 
 
 def add_bus_options(parser: argparse.ArgumentParser, *, listen: bool = False) -> None:
@@ -55,7 +55,7 @@ def wait_for_rig(session: Any, keys: Keys, timeout_s: float) -> list[str]:
         if "plant" in nodes:
             return nodes
         if time.monotonic() >= end:
-            raise UserError(
+            raise RigUnreachable(
                 f"no rig at {keys.prefix} (no plant alive within {timeout_s:g} s); "
                 "is `duallane run ... --mode realtime` running with the same "
                 "--endpoint and --prefix?"

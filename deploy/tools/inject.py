@@ -9,7 +9,8 @@
 The request is checked here first (the scenario file's fault schema, ``plant.faults``), then
 published on ``inject/fault`` or ``inject/load``; the plant answers on ``supervisor/event``
 (``fault_injected`` / ``load_change`` when accepted, ``request_rejected`` otherwise). Exit code
-0 when accepted, 2 when rejected, when no rig answers, or on bad arguments.
+(:class:`deploy.exitcodes.ExitCode`): 0 accepted, 4 rejected, 3 no rig or no answer, 2 bad
+arguments.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from bus.errors import ConfigError, UserError
 from bus.keys import Keys
 from bus.messages import Event, FaultRequest, LoadRequest
 from bus.signals import HEALTH_PARAMS, SIGNALS
+from deploy.exitcodes import ExitCode, RigUnreachable
 from deploy.recording import decode_bus
 from deploy.tools.common import add_bus_options, open_tool_session, wait_for_rig
 
@@ -46,7 +48,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                    help="sensor: bias, drift, stuck, scale, noise, out_of_range; "
                    "component: step, deterioration")
     for name, what in (("value", "size in signal units (or the new health multiplier)"),
-                       ("value-pct", "size in % of the full-load value"),
+                       ("value-pct", "size in %% of the full-load value"),
                        ("factor", "component step: multiply the health parameter by this"),
                        ("rate-per-h", "component deterioration rate per hour"),
                        ("rate-per-s", "component deterioration rate per second"),
@@ -131,12 +133,12 @@ def main(args: argparse.Namespace) -> int:
     finally:
         session.close()
     if answer is None:
-        raise UserError(f"no answer from the plant within {args.timeout_s:g} s "
+        raise RigUnreachable(f"no answer from the plant within {args.timeout_s:g} s "
                         f"(request sent on {key})")
     detail = json.dumps(answer.detail, sort_keys=True, default=str)
     verdict = "rejected" if answer.kind == REJECTED else "accepted"
     print(f"{verdict}: {answer.kind} at frame {answer.k} (t = {answer.t:.3f} s) {detail}")
-    return 2 if verdict == "rejected" else 0
+    return ExitCode.REJECTED if verdict == "rejected" else ExitCode.OK
 
 
 def _wait_answer(events: queue.SimpleQueue[bytes], what: str,

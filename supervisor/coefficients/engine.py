@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bus.errors import ConfigError, UserError
+from bus.resources import package_file
 from supervisor.coefficients.model import Structure
 from supervisor.coefficients.monitor import (
     Calibration,
@@ -255,7 +256,7 @@ def engine_cases(
 # ------------------------------------------------------------------ shipped calibration file
 
 #: The calibration the supervisor loads by default (``duallane coefficients --calibration``).
-DEFAULT_CALIBRATION_PATH = Path(__file__).resolve().parents[1] / "coefficients_engine.json"
+DEFAULT_CALIBRATION_PATH = package_file("supervisor", "coefficients_engine.json")
 
 
 @dataclass(frozen=True)

@@ -228,7 +228,7 @@ def test_tools_against_a_running_rig_and_ctrl_c(tmp_path: Path) -> None:
         # passes the local checks, but its end lies before the rig's current time
         late = _duallane("inject", "fault", "--signal", "t3", "--type", "bias", "--value", "1",
                          "--end-s", "0.01", "--timeout-s", "20", *bus, timeout=60)
-        assert late.returncode == 2 and late.stdout.startswith("rejected: request_rejected")
+        assert late.returncode == 4 and late.stdout.startswith("rejected: request_rejected")
         load = _duallane("inject", "load", "--frac", "0.8", "--ramp-s", "1", *bus, timeout=60)
         assert load.returncode == 0 and "load_change" in load.stdout
         mon = _duallane("monitor", "--once", *bus, timeout=60)
@@ -248,10 +248,10 @@ def test_tools_against_a_running_rig_and_ctrl_c(tmp_path: Path) -> None:
     assert (out / "summary.json").exists() and (out / "recording.mcap").exists()
 
 
-def test_inject_without_a_rig_exits_2() -> None:
+def test_inject_without_a_rig_exits_3() -> None:
     res = _duallane("inject", "load", "--frac", "0.5", "--timeout-s", "1",
                     "--endpoint", f"tcp/127.0.0.1:{free_port()}", timeout=60)
-    assert res.returncode == 2 and "no rig" in res.stderr
+    assert res.returncode == 3 and "no rig" in res.stderr
 
 
 @pytest.mark.skipif("supervisor" not in OPTIONAL, reason="the supervisor node has not landed")

@@ -1,0 +1,41 @@
+"""The exit codes of every ``duallane`` command (docs/running.md "Exit codes").
+
+One code per kind of outcome, so a script can tell a typo from a rig that is not there or a
+request the rig refused. A :class:`bus.errors.UserError` ends a command with
+:attr:`ExitCode.USAGE` unless it names another code in ``exit_code`` (as
+:class:`RigUnreachable` does).
+"""
+
+from __future__ import annotations
+
+import enum
+
+from bus.errors import UserError
+
+
+class ExitCode(enum.IntEnum):
+    """What a ``duallane`` command's exit status means."""
+
+    OK = 0
+    """Done: the run completed, the request was accepted."""
+    RUN_FAILED = 1
+    """A run did not complete: the plant failed, a node had step errors, the run timed out."""
+    USAGE = 2
+    """Bad arguments or input (argparse's own code): a bad option, scenario or config file."""
+    UNREACHABLE = 3
+    """No rig answers at the endpoint and prefix (no plant alive, no answer in time)."""
+    REJECTED = 4
+    """The rig answered and refused the request (``request_rejected``)."""
+    INTERRUPTED = 130
+    """Stopped by Ctrl-C or SIGTERM (128 + SIGINT, the shell's convention)."""
+
+
+class RigUnreachable(UserError):
+    """No rig answers: nothing alive under the prefix, or no answer within the timeout."""
+
+    exit_code = ExitCode.UNREACHABLE
+
+
+def exit_code_of(exc: UserError) -> ExitCode:
+    """The exit code a command ends with when ``exc`` stops it."""
+    return ExitCode(getattr(exc, "exit_code", ExitCode.USAGE))
