@@ -30,6 +30,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "monitor": ("deploy.tools.monitor", "live terminal view of a running rig"),
     "record": ("deploy.tools.record", "record a running rig's messages to MCAP"),
     "report": ("deploy.tools.report", "redraw a run's plots from its recording"),
+    "export": ("deploy.export", "export a run or recording to CSV, Parquet or MATLAB"),
     "replay": ("deploy.tools.replay", "republish a recording with its original timing"),
 }
 

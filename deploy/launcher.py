@@ -43,7 +43,7 @@ from bus.signals import NODES
 from deploy.exitcodes import ExitCode
 from deploy.node import installed_nodes
 from deploy.priority import NODE_PRIORITY, POLICIES, RECORDER_PRIORITY, use_fifo, use_normal
-from deploy.recording import BusRecorder, RecordedMessage, decoded_stream, read_recording
+from deploy.recording import BusRecorder, RecordedMessage, recorded_run
 
 MODES = ("lockstep", "realtime")
 DRIVER = "plant"  # the node whose exit ends the run
@@ -446,10 +446,6 @@ def demo_distributed(scenario: Any, out: Path, mode: str, full: bool,
 # --- outputs -----------------------------------------------------------------------------
 
 
-NODE_REPORT = "node_report"
-"""Event kind of a node's counters, published by the runner as the node stops."""
-
-
 def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str, Any],
                   extra: dict[str, Any]) -> dict:
     """Derive the run's outputs from its recording, as an inprocess run does from its sink.
@@ -460,27 +456,11 @@ def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str,
     rather than into ``events.jsonl``, so that both modes give the same events. Returns the
     ``distributed`` part.
     """
-    from deploy.outputs import RunRecorder
     from deploy.outputs import write_outputs as write_run_outputs
 
     rejects: dict[str, int] = {}
-    sink = RunRecorder(Keys(opts.prefix))
     stats = StreamStats()
-    reports: dict[str, Any] = {}
-    events: list[tuple[str, Any]] = []
-    for key, msg, rec in decoded_stream(read_recording(recording), opts.prefix, rejects):
-        if key == "supervisor/event":
-            if msg.kind == NODE_REPORT:
-                reports[msg.src] = msg.detail
-            else:
-                events.append((rec.key, msg))
-            continue
-        sink(rec.key, msg)
-        stats.add(key, msg, rec)
-    # Arrival order is causal within a frame but a node may publish frame k+1's events before
-    # a slower node's frame-k ones arrive: a stable sort by frame restores the frame order.
-    for full_key, ev in sorted(events, key=lambda e: e[1].k):
-        sink(full_key, ev)
+    sink, reports = recorded_run(recording, opts.prefix, rejects, on_message=stats.add)
     reports.update(read_node_reports(opts.out / "nodes"))
     plant = reports.get(DRIVER, {})
     distributed = {

@@ -205,6 +205,15 @@ def save_csv(ts: Mapping[str, Mapping[str, np.ndarray]], folder: Path) -> list[P
     return paths
 
 
+def load_events(path: str | Path) -> list[dict[str, Any]]:
+    """Read ``events.jsonl`` back (an absent file: no events)."""
+    p = Path(path)
+    if not p.exists():
+        return []
+    with p.open(encoding="utf-8") as fh:
+        return [json.loads(line) for line in fh if line.strip()]
+
+
 def save_events(events: Iterable[Mapping[str, Any]], path: Path) -> None:
     with path.open("w", encoding="utf-8") as fh:
         for ev in events:
@@ -367,6 +376,60 @@ def build_summary(d: RunData) -> dict[str, Any]:
     for part in SUMMARY_PARTS:
         out.update(part(d))
     return _finite(out)
+
+
+def run_from_recording(path: str | Path, prefix: str | None = None) -> RunData:
+    """A run rebuilt from its MCAP recording, as the run built it (``meta``: the recording's
+    metadata, the path and what was left out); ``prefix`` defaults to the recording's own."""
+    from bus.errors import UserError
+    from deploy.recording import read_metadata, recorded_run
+
+    metadata = read_metadata(path)
+    prefix = prefix or metadata.get("prefix")
+    if not prefix:
+        raise UserError(f"{path}: the recording does not name its prefix; give --prefix")
+    rejects: dict[str, int] = {}
+    sink, _ = recorded_run(path, prefix, rejects)
+    if not sink.messages:
+        raise UserError(f"{path}: no message under the prefix {prefix!r}")
+    return RunData(ts=sink.timeseries(), events=sink.events,
+                   meta={**metadata, "prefix": prefix, "recording": str(path),
+                         "recorder_rejects": rejects})
+
+
+def load_run(source: str | Path, prefix: str | None = None) -> RunData:
+    """A run's outputs read back, from any mode's run directory or file:
+
+    - a run directory: its ``timeseries.npz``, ``events.jsonl`` and ``summary.json`` (as
+      ``meta``), or its ``recording.mcap`` when it has no time series;
+    - a ``timeseries.npz`` (``events.jsonl`` and ``summary.json`` beside it, if there);
+    - an MCAP recording (``duallane record``, a run's): :func:`run_from_recording`.
+    """
+    from bus.errors import UserError
+
+    src = Path(source)
+    if src.is_dir():
+        if (src / "timeseries.npz").is_file():
+            src = src / "timeseries.npz"
+        elif (src / "recording.mcap").is_file():
+            return run_from_recording(src / "recording.mcap", prefix)
+        else:
+            raise UserError(f"{source}: not a run directory (no timeseries.npz or "
+                            "recording.mcap)")
+    if not src.is_file():
+        raise UserError(f"{source}: no such run directory or file")
+    if src.suffix == ".mcap":
+        return run_from_recording(src, prefix)
+    if src.suffix != ".npz":
+        raise UserError(f"{source}: expected a run directory, a timeseries.npz or an .mcap "
+                        "recording")
+    try:
+        ts = load_timeseries(src)
+    except (OSError, ValueError) as exc:
+        raise UserError(f"{source}: not a readable time series ({exc})") from None
+    summary = src.parent / "summary.json"
+    meta = json.loads(summary.read_text(encoding="utf-8")) if summary.is_file() else {}
+    return RunData(ts=ts, events=load_events(src.parent / "events.jsonl"), meta=meta)
 
 
 def write_outputs(rec: RunRecorder, out_dir: Path, meta: Mapping[str, Any]) -> dict[str, Path]:

@@ -87,6 +87,46 @@ def decoded_stream(
         yield key, msg, rec
 
 
+NODE_REPORT = "node_report"
+"""Event kind of a node's counters, published by the runner as the node stops."""
+
+
+def recorded_run(
+    path: str | Path,
+    prefix: str,
+    rejects: dict[str, int] | None = None,
+    on_message: Callable[[str, Any, RecordedMessage], None] | None = None,
+) -> tuple[Any, dict[str, Any]]:
+    """A recording read back as a run's stream: a :class:`deploy.outputs.RunRecorder` fed
+    every admitted message (:func:`decoded_stream`), and the nodes' ``node_report`` events
+    (``{node: detail}``), which are transport facts, not the run's events.
+
+    Events are fed in frame order: arrival order is causal within a frame, but a node may
+    publish frame k+1's events before a slower node's frame-k ones arrive, so a stable sort by
+    frame restores the order an in-process run has. ``on_message(key, msg, record)`` sees
+    every other admitted message, in arrival order.
+    """
+    from bus.keys import Keys
+    from deploy.outputs import RunRecorder
+
+    sink = RunRecorder(Keys(prefix))
+    reports: dict[str, Any] = {}
+    events: list[tuple[str, Any]] = []
+    for key, msg, rec in decoded_stream(read_recording(path), prefix, rejects):
+        if key == "supervisor/event":
+            if msg.kind == NODE_REPORT:
+                reports[msg.src] = msg.detail
+            else:
+                events.append((rec.key, msg))
+            continue
+        sink(rec.key, msg)
+        if on_message is not None:
+            on_message(key, msg, rec)
+    for full_key, ev in sorted(events, key=lambda e: e[1].k):
+        sink(full_key, ev)
+    return sink, reports
+
+
 class McapWriter:
     """Append bus messages to an MCAP file, one schema-less channel per key.
 
