@@ -66,6 +66,7 @@ class DistributedOptions:
     quiet: bool = False
     plots: bool = True
     csv: bool = False  # also the time series as CSV, one file per key (DIR/csv/)
+    plot_format: str = "png"  # png or svg (deploy.plots.FORMATS)
     node_program: tuple[str, ...] = ()  # replaces ``python -m deploy.cli node`` (wrappers, tests)
     priority: str = "normal"  # "fifo": realtime runs under SCHED_FIFO (deploy/priority.py)
 
@@ -100,6 +101,7 @@ class DistributedOptions:
                 kw[name_] = value
         kw["plots"] = not getattr(args, "no_plots", False)
         kw["csv"] = bool(getattr(args, "csv", False))
+        kw["plot_format"] = getattr(args, "plot_format", None) or "png"
         if getattr(args, "duration", None) is not None:
             kw["duration_s"] = float(args.duration)
         kw["nodes"] = nodes_for(bool(getattr(args, "with_virtual", False)),
@@ -486,7 +488,7 @@ def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str,
     if opts.plots:
         from deploy.plots import plot_run
 
-        plot_run(paths["timeseries"], opts.out)
+        plot_run(paths["timeseries"], opts.out, events=sink.events, fmt=opts.plot_format)
     return distributed
 
 

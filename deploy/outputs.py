@@ -394,7 +394,7 @@ def run_from_recording(path: str | Path, prefix: str | None = None) -> RunData:
         raise UserError(f"{path}: no message under the prefix {prefix!r}")
     return RunData(ts=sink.timeseries(), events=sink.events,
                    meta={**metadata, "prefix": prefix, "recording": str(path),
-                         "recorder_rejects": rejects})
+                         "messages": sink.messages, "recorder_rejects": rejects})
 
 
 def load_run(source: str | Path, prefix: str | None = None) -> RunData:

@@ -23,6 +23,7 @@ from typing import Any
 
 from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX, Keys
+from deploy.plots import FORMATS
 from deploy.priority import add_priority_argument
 from plant.scenario import Scenario, load_scenario
 
@@ -48,7 +49,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--endpoint", default=None,
                         help="lockstep/realtime: the zenoh endpoint the launcher listens on "
                              "(default tcp/127.0.0.1:7447)")
-    parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    parser.add_argument("--no-plots", action="store_true", help="skip the plots")
+    parser.add_argument("--format", dest="plot_format", choices=FORMATS, default="png",
+                        help="file format of the plots (default png)")
     parser.add_argument("--record", action="store_true",
                         help="inprocess: also record the message stream to recording.mcap "
                              "(as a distributed run does; `duallane report` redraws from it)")
@@ -87,7 +90,7 @@ def main(args: argparse.Namespace) -> int:
     result = run_inprocess(scenario, out_dir, with_virtual=args.with_virtual,
                            with_supervisor=args.with_supervisor, plots=not args.no_plots,
                            progress=not args.quiet, prefix=args.prefix or DEFAULT_PREFIX,
-                           csv=args.csv, record=args.record)
+                           csv=args.csv, record=args.record, plot_format=args.plot_format)
     print(f"{scenario.name}: {result['frames']} frames in {result['wall_s']:.2f} s "
           f"(x{result['realtime_factor']:.1f} real time) -> {out_dir}")
     return 0
@@ -142,6 +145,7 @@ def run_inprocess(
     prefix: str = DEFAULT_PREFIX,
     csv: bool = False,
     record: bool = False,
+    plot_format: str = "png",
 ) -> dict[str, Any]:
     """Run ``scenario`` in process and write its outputs to ``out_dir``.
 
@@ -188,7 +192,8 @@ def run_inprocess(
     if plots:
         from deploy.plots import plot_run
 
-        paths["plots"] = plot_run(paths["timeseries"], out_dir)
+        paths["plots"] = plot_run(paths["timeseries"], out_dir, events=rec.events,
+                                  fmt=plot_format)
     frames = scenario.frames
     return {"frames": frames, "wall_s": wall,
             "realtime_factor": scenario.duration_s / wall if wall > 0 else math.inf,

@@ -41,8 +41,9 @@ def _thresholds(events: Iterable[Mapping[str, Any]]) -> dict[str, dict[str, floa
 
 
 def plot_supervisor(ts: Series, events: list[Mapping[str, Any]],
-                    out_dir: str | Path) -> list[Path]:
-    """Draw the supervisor's plots into ``out_dir``; see the module docstring."""
+                    out_dir: str | Path, fmt: str = "png") -> list[Path]:
+    """Draw the supervisor's plots into ``out_dir`` as ``fmt`` files (png, svg); see the
+    module docstring."""
     diag = ts.get("supervisor/diagnosis", {})
     if "t" not in diag or len(diag["t"]) == 0:
         return []
@@ -51,12 +52,12 @@ def plot_supervisor(ts: Series, events: list[Mapping[str, Any]],
     plt = _pyplot()
     th = _thresholds(events)
     paths = []
-    for name, draw in (("residuals.png", _residuals), ("states.png", _states),
-                       ("decisions.png", _decisions)):
+    for name, draw in (("residuals", _residuals), ("states", _states),
+                       ("decisions", _decisions)):
         fig = draw(plt, ts, events, th)
         if fig is None:
             continue
-        p = out / name
+        p = out / f"{name}.{fmt}"
         fig.savefig(p, dpi=100)
         plt.close(fig)
         paths.append(p)

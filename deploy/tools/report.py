@@ -2,8 +2,8 @@
 
 ``DIR`` is a run directory (its ``recording.mcap`` is read) or an MCAP file from
 ``duallane record``. The time series is rebuilt from the recorded stream exactly as a run
-builds it (``deploy.outputs``), written as ``timeseries.npz`` next to the plots, and drawn by
-``deploy.plots``.
+builds it (``deploy.outputs.run_from_recording``), written as ``timeseries.npz`` next to the
+plots, and drawn by ``deploy.plots`` with the recorded events marked.
 """
 
 from __future__ import annotations
@@ -12,8 +12,7 @@ import argparse
 from pathlib import Path
 
 from bus.errors import UserError
-from bus.keys import Keys
-from deploy.recording import decoded_stream, read_metadata, read_recording
+from deploy.plots import FORMATS
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -23,6 +22,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         "recording's directory)")
     parser.add_argument("--prefix", default=None,
                         help="key prefix of the recorded rig (default: from the recording)")
+    parser.add_argument("--format", dest="plot_format", choices=FORMATS, default="png",
+                        help="file format of the plots (default png)")
 
 
 def recording_path(source: Path) -> Path:
@@ -34,29 +35,22 @@ def recording_path(source: Path) -> Path:
 
 
 def main(args: argparse.Namespace) -> int:
-    from deploy.outputs import RunRecorder, save_timeseries
+    from deploy.outputs import run_from_recording, save_timeseries
     from deploy.plots import plot_run
 
     path = recording_path(args.source)
-    prefix = args.prefix or read_metadata(path).get("prefix")
-    if not prefix:
-        raise UserError(f"{path}: the recording does not name its prefix; give --prefix")
+    run = run_from_recording(path, args.prefix)
     out = args.out or path.parent
-    sink = RunRecorder(Keys(prefix))
-    rejects: dict[str, int] = {}
-    for _key, msg, rec in decoded_stream(read_recording(path), prefix, rejects):
-        sink(rec.key, msg)
-    if not sink.messages:
-        raise UserError(f"{path}: no message under the prefix {prefix!r}")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"cannot write to {out}: {exc.strerror}") from None
     ts_path = out / "timeseries.npz"
-    save_timeseries(sink.timeseries(), ts_path)
-    plots = plot_run(ts_path, out)
+    save_timeseries(run.ts, ts_path)
+    plots = plot_run(ts_path, out, events=run.events, fmt=args.plot_format)
+    rejects = run.meta["recorder_rejects"]
     skipped = f", {sum(rejects.values())} undecodable skipped" if rejects else ""
-    print(f"{sink.messages} messages from {path}{skipped}")
+    print(f"{run.meta['messages']} messages from {path}{skipped}")
     for p in plots:
         print(p)
     return 0

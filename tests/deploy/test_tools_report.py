@@ -30,7 +30,8 @@ def test_report_rebuilds_the_run_time_series_and_plots(tmp_path: Path) -> None:
             w.write(RecordedMessage(key, encode(msg), t, t))  # type: ignore[arg-type]
 
         run_scenario(sc, sink)
-    assert report.main(argparse.Namespace(source=run_dir, out=None, prefix=None)) == 0
+    assert report.main(argparse.Namespace(source=run_dir, out=None, prefix=None,
+                                          plot_format="png")) == 0
     ts = load_timeseries(run_dir / "timeseries.npz")
     want = direct.timeseries()
     for key in ("plant/truth", "plant/sensors/2", "lane/A/command"):
@@ -42,4 +43,5 @@ def test_report_rebuilds_the_run_time_series_and_plots(tmp_path: Path) -> None:
 
 def test_report_without_a_recording_is_a_user_error(tmp_path: Path) -> None:
     with pytest.raises(UserError, match="no recording"):
-        report.main(argparse.Namespace(source=tmp_path, out=None, prefix=None))
+        report.main(argparse.Namespace(source=tmp_path, out=None, prefix=None,
+                                          plot_format="png"))
