@@ -39,3 +39,9 @@ class RigUnreachable(UserError):
 def exit_code_of(exc: UserError) -> ExitCode:
     """The exit code a command ends with when ``exc`` stops it."""
     return ExitCode(getattr(exc, "exit_code", ExitCode.USAGE))
+
+
+class RunFailed(UserError):
+    """A run did not complete (the plant failed, a node had step errors, a timeout)."""
+
+    exit_code = ExitCode.RUN_FAILED

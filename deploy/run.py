@@ -134,6 +134,48 @@ def _progress(name: str, t_start: float):  # type: ignore[no-untyped-def]
     return report
 
 
+def simulate_inprocess(
+    scenario: Scenario,
+    *,
+    with_virtual: bool = False,
+    with_supervisor: bool = False,
+    progress: bool = False,
+    prefix: str = DEFAULT_PREFIX,
+    recording: Path | None = None,
+) -> tuple[Any, dict[str, Any]]:
+    """Run ``scenario`` in process into memory: the :class:`deploy.outputs.RunRecorder` that
+    kept the stream, and the run's facts (the ``meta`` of its summary). With ``recording``,
+    the stream also goes to that MCAP file, bus-encoded. Ctrl-C stops the run and keeps the
+    frames so far (``meta["interrupted"]``)."""
+    from deploy.inprocess import run_scenario
+    from deploy.outputs import RunRecorder
+
+    keys = Keys(prefix)
+    rec = RunRecorder(keys)
+    sink: Callable[[str, Any], None] = rec
+    writer = None
+    if recording is not None:
+        writer, sink = _recording_sink(recording, rec, prefix, scenario)
+    t0 = time.perf_counter()
+    interrupted = False
+    try:
+        run_scenario(scenario, sink, with_virtual=with_virtual, with_supervisor=with_supervisor,
+                     progress=_progress(scenario.name, t0) if progress else None, keys=keys)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        if writer is not None:
+            writer.close()
+    meta = {"scenario": scenario.name, "description": scenario.description,
+            "scenario_path": scenario.path, "seed": scenario.seed, "mode": "inprocess",
+            "duration_s": scenario.duration_s, "frame_rate_hz": scenario.frame_rate_hz,
+            "prefix": prefix, "lanes": dict(scenario.lanes),
+            "nodes": ["plant", "lane_A", "lane_B"] + (["virtual_sensor"] if with_virtual else [])
+            + (["supervisor"] if with_supervisor else []),
+            "wall_s": time.perf_counter() - t0, "interrupted": interrupted}
+    return rec, meta
+
+
 def run_inprocess(
     scenario: Scenario,
     out_dir: Path,
@@ -151,37 +193,15 @@ def run_inprocess(
 
     Returns facts about the run (frames, wall time, real-time factor, output paths).
     """
-    from deploy.inprocess import run_scenario
-    from deploy.outputs import RunRecorder, write_outputs
+    from deploy.outputs import write_outputs
 
-    keys = Keys(prefix)
-    rec = RunRecorder(keys)
-    sink: Callable[[str, Any], None] = rec
-    writer = None
-    if record:
-        writer, sink = _recording_sink(out_dir / "recording.mcap", rec, prefix, scenario)
-    t0 = time.perf_counter()
-    interrupted = False
-    try:
-        run_scenario(scenario, sink, with_virtual=with_virtual, with_supervisor=with_supervisor,
-                     progress=_progress(scenario.name, t0) if progress else None, keys=keys)
-    except KeyboardInterrupt:
-        # Keep what ran: the outputs of the frames so far are written, then the interrupt
-        # goes on (exit code 130).
-        interrupted = True
-    finally:
-        if writer is not None:
-            writer.close()
-    wall = time.perf_counter() - t0
-    meta = {"scenario": scenario.name, "description": scenario.description,
-            "scenario_path": scenario.path, "seed": scenario.seed, "mode": "inprocess",
-            "duration_s": scenario.duration_s, "frame_rate_hz": scenario.frame_rate_hz,
-            "prefix": prefix, "lanes": dict(scenario.lanes),
-            "nodes": ["plant", "lane_A", "lane_B"] + (["virtual_sensor"] if with_virtual else [])
-            + (["supervisor"] if with_supervisor else []),
-            "wall_s": wall, "interrupted": interrupted}
+    rec, meta = simulate_inprocess(scenario, with_virtual=with_virtual,
+                                   with_supervisor=with_supervisor, progress=progress,
+                                   prefix=prefix,
+                                   recording=out_dir / "recording.mcap" if record else None)
     paths: dict[str, Any] = dict(write_outputs(rec, out_dir, meta))
-    if interrupted:
+    if meta["interrupted"]:
+        # the outputs of the frames so far are written; the interrupt goes on (exit code 130)
         print(f"{scenario.name}: interrupted; the frames so far are in {out_dir}",
               file=sys.stderr)
         raise KeyboardInterrupt
@@ -194,7 +214,7 @@ def run_inprocess(
 
         paths["plots"] = plot_run(paths["timeseries"], out_dir, events=rec.events,
                                   fmt=plot_format)
-    frames = scenario.frames
-    return {"frames": frames, "wall_s": wall,
+    wall = meta["wall_s"]
+    return {"frames": scenario.frames, "wall_s": wall,
             "realtime_factor": scenario.duration_s / wall if wall > 0 else math.inf,
             "paths": paths}

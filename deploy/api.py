@@ -1,0 +1,196 @@
+"""Run a scenario from Python (a notebook, a script) and get its results in memory.
+
+::
+
+    from deploy.api import run
+
+    r = run("single_channel_hard", duration=40.0)            # the full rig, in process
+    r.summary["fault_timing"]                                 # what summary.json holds
+    t, npt = r.series("plant/truth", "t"), r.series("plant/truth", "values.npt")
+    [e["kind"] for e in r.events]                             # what events.jsonl holds
+
+Nothing is written to disk unless asked: ``out=DIR`` writes the outputs ``duallane run`` writes
+(time series, events, summary, and plots, CSV or a recording when asked for). A lockstep or
+realtime run needs its node processes to write their recording and reports somewhere: without
+``out`` that is a temporary folder, removed before :func:`run` returns.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bus.errors import UserError
+from bus.keys import DEFAULT_PREFIX
+from bus.signals import NODES
+from deploy.exitcodes import ExitCode, RunFailed
+from plant.scenario import Scenario, load_scenario
+
+MODES = ("inprocess", "lockstep", "realtime")
+LANE_NODES = ("lane_A", "lane_B")
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """A run's time series (``{key: {column: array}}``, as in ``timeseries.npz``), events
+    (as in ``events.jsonl``), summary (as in ``summary.json``), and the folder its outputs
+    were written to (None: in memory only)."""
+
+    timeseries: Mapping[str, Mapping[str, np.ndarray]]
+    events: list[dict[str, Any]]
+    summary: dict[str, Any]
+    out: Path | None = None
+
+    def series(self, key: str, column: str) -> np.ndarray:
+        """One column of one key (``"plant/truth"``, ``"values.npt"``)."""
+        if key not in self.timeseries:
+            raise KeyError(f"no key {key!r}; the run has {', '.join(sorted(self.timeseries))}")
+        cols = self.timeseries[key]
+        if column not in cols:
+            raise KeyError(f"{key} has no column {column!r}; it has {', '.join(sorted(cols))}")
+        return cols[column]
+
+    def events_of(self, *kinds: str) -> list[dict[str, Any]]:
+        """The events of these kinds, in frame order."""
+        return [e for e in self.events if e["kind"] in kinds]
+
+
+def _nodes(nodes: Sequence[str] | None, mode: str) -> tuple[str, ...]:
+    wanted = tuple(NODES) if nodes is None else tuple(dict.fromkeys(nodes))
+    unknown = sorted(set(wanted) - set(NODES))
+    if unknown:
+        raise UserError(f"nodes: unknown {', '.join(unknown)}; known: {', '.join(NODES)}")
+    if "plant" not in wanted:
+        raise UserError("nodes: a run needs the plant")
+    if mode == "inprocess" and not set(LANE_NODES) <= set(wanted):
+        raise UserError("nodes: an inprocess rig always has both lanes (lane_A, lane_B)")
+    return wanted
+
+
+def _scenario(scenario: str | Path | Scenario, duration: float | None,
+              seed: int | None) -> Scenario:
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    if duration is not None:
+        if not (math.isfinite(duration) and duration > 0.0):
+            raise UserError(f"duration: expected a duration > 0 s, got {duration!r}")
+        sc = sc.with_duration(duration)
+    if seed is not None:
+        if seed < 0:
+            raise UserError(f"seed: expected an integer >= 0, got {seed}")
+        sc = dataclasses.replace(sc, seed=seed)
+    return sc
+
+
+def run(
+    scenario: str | Path | Scenario,
+    *,
+    nodes: Sequence[str] | None = None,
+    duration: float | None = None,
+    mode: str = "inprocess",
+    seed: int | None = None,
+    out: str | Path | None = None,
+    plots: bool = False,
+    plot_format: str = "png",
+    csv: bool = False,
+    record: bool = False,
+    prefix: str = DEFAULT_PREFIX,
+    priority: str = "normal",
+    progress: bool = False,
+) -> RunResult:
+    """Run ``scenario`` (a name, a TOML path or a loaded :class:`plant.scenario.Scenario`).
+
+    - ``nodes``: the node ids to run (default: the full rig, ``bus.signals.NODES``); an
+      inprocess rig always has the plant and both lanes;
+    - ``duration`` [s] and ``seed`` override the scenario's (``seed``: inprocess only, the
+      node processes read it from the scenario file);
+    - ``mode``: ``inprocess`` (one process, as fast as it computes), ``lockstep`` or
+      ``realtime`` (one process per node over zenoh on a free loopback port);
+    - ``out``: write the run's outputs there, with ``plots`` (``plot_format`` png or svg),
+      ``csv`` and, inprocess, ``record`` (``recording.mcap``; distributed runs always record);
+    - ``priority``: realtime scheduling of the node processes (``fifo`` or ``normal``).
+
+    A run that does not complete raises :class:`deploy.exitcodes.RunFailed`; Ctrl-C raises
+    ``KeyboardInterrupt`` (with ``out``, the outputs of the frames so far are written first).
+    """
+    if mode not in MODES:
+        raise UserError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
+    wanted = _nodes(nodes, mode)
+    sc = _scenario(scenario, duration, seed)
+    out_dir = None if out is None else Path(out)
+    if out_dir is None and (plots or csv or record):
+        raise UserError("plots, csv and record write files: give out=DIR")
+    if mode == "inprocess":
+        return _run_inprocess(sc, wanted, out_dir, plots=plots, plot_format=plot_format,
+                              csv=csv, record=record, prefix=prefix, progress=progress)
+    if seed is not None:
+        raise UserError("seed: the node processes read the seed from the scenario file; set "
+                        "`seed` there for a lockstep or realtime run")
+    if not sc.path or not Path(sc.path).is_file():
+        raise UserError(f"scenario {sc.name!r}: a {mode} run needs it as a file (the node "
+                        "processes load it)")
+    if out_dir is not None:
+        return _run_distributed(sc, wanted, mode, out_dir, plots=plots,
+                                plot_format=plot_format, csv=csv, prefix=prefix,
+                                priority=priority, quiet=not progress)
+    with tempfile.TemporaryDirectory(prefix="duallane-run-") as tmp:
+        result = _run_distributed(sc, wanted, mode, Path(tmp), plots=False,
+                                  plot_format=plot_format, csv=False, prefix=prefix,
+                                  priority=priority, quiet=not progress)
+        return dataclasses.replace(result, out=None)
+
+
+def _run_inprocess(sc: Scenario, nodes: tuple[str, ...], out: Path | None, *, plots: bool,
+                   plot_format: str, csv: bool, record: bool, prefix: str,
+                   progress: bool) -> RunResult:
+    from deploy.outputs import RunData, build_summary, load_run
+    from deploy.run import make_out_dir, run_inprocess, simulate_inprocess
+
+    with_virtual, with_supervisor = "virtual_sensor" in nodes, "supervisor" in nodes
+    if out is not None:
+        make_out_dir(out)
+        run_inprocess(sc, out, with_virtual=with_virtual, with_supervisor=with_supervisor,
+                      plots=plots, progress=progress, prefix=prefix, csv=csv, record=record,
+                      plot_format=plot_format)
+        return _result(load_run(out), out)
+    rec, meta = simulate_inprocess(sc, with_virtual=with_virtual,
+                                   with_supervisor=with_supervisor, progress=progress,
+                                   prefix=prefix)
+    if meta["interrupted"]:
+        raise KeyboardInterrupt
+    ts = rec.timeseries()
+    return RunResult(timeseries=ts, events=rec.events,
+                     summary=build_summary(RunData(ts=ts, events=rec.events, meta=meta)))
+
+
+def _run_distributed(sc: Scenario, nodes: tuple[str, ...], mode: str, out: Path, *,
+                     plots: bool, plot_format: str, csv: bool, prefix: str, priority: str,
+                     quiet: bool) -> RunResult:
+    from bus.session import free_port
+    from deploy.launcher import DistributedOptions, run_distributed
+    from deploy.outputs import load_run
+
+    opts = DistributedOptions(scenario=Path(sc.path), mode=mode, out=out,
+                              endpoint=f"tcp/127.0.0.1:{free_port()}", prefix=prefix,
+                              nodes=nodes, duration_s=sc.duration_s, quiet=quiet, plots=plots,
+                              csv=csv, plot_format=plot_format, priority=priority)
+    rc = run_distributed(sc, opts)
+    if rc == ExitCode.INTERRUPTED:
+        raise KeyboardInterrupt
+    if rc != ExitCode.OK:
+        raise RunFailed(f"the {mode} run of {sc.name} failed (exit code {rc}); node logs in "
+                        f"{out / 'logs'}" + (" (a temporary folder: give out=DIR to keep "
+                                              "them)" if out.name.startswith("duallane-run-")
+                                              else ""))
+    return _result(load_run(out), out)
+
+
+def _result(data: Any, out: Path) -> RunResult:
+    return RunResult(timeseries=data.ts, events=list(data.events), summary=dict(data.meta),
+                     out=out)
