@@ -18,7 +18,6 @@ realtime run needs its node processes to write their recording and reports somew
 from __future__ import annotations
 
 import dataclasses
-import math
 import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -74,20 +73,6 @@ def _nodes(nodes: Sequence[str] | None, mode: str) -> tuple[str, ...]:
     return wanted
 
 
-def _scenario(scenario: str | Path | Scenario, duration: float | None,
-              seed: int | None) -> Scenario:
-    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
-    if duration is not None:
-        if not (math.isfinite(duration) and duration > 0.0):
-            raise UserError(f"duration: expected a duration > 0 s, got {duration!r}")
-        sc = sc.with_duration(duration)
-    if seed is not None:
-        if seed < 0:
-            raise UserError(f"seed: expected an integer >= 0, got {seed}")
-        sc = dataclasses.replace(sc, seed=seed)
-    return sc
-
-
 def run(
     scenario: str | Path | Scenario,
     *,
@@ -122,7 +107,10 @@ def run(
     if mode not in MODES:
         raise UserError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
     wanted = _nodes(nodes, mode)
-    sc = _scenario(scenario, duration, seed)
+    from deploy.run import with_overrides
+
+    sc = with_overrides(scenario if isinstance(scenario, Scenario) else load_scenario(scenario),
+                        duration, seed)
     out_dir = None if out is None else Path(out)
     if out_dir is None and (plots or csv or record):
         raise UserError("plots, csv and record write files: give out=DIR")

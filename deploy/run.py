@@ -63,15 +63,21 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def prepare_scenario(args: argparse.Namespace) -> Scenario:
     """Load the scenario and apply the command-line overrides (bad values: UserError)."""
-    sc = load_scenario(args.scenario)
-    if args.duration is not None:
-        if not (math.isfinite(args.duration) and args.duration > 0.0):
-            raise UserError(f"--duration: expected a duration > 0 s, got {args.duration!r}")
-        sc = sc.with_duration(args.duration)
-    if args.seed is not None:
-        if args.seed < 0:
-            raise UserError(f"--seed: expected an integer >= 0, got {args.seed}")
-        sc = dataclasses.replace(sc, seed=args.seed)
+    return with_overrides(load_scenario(args.scenario), args.duration, args.seed, "--")
+
+
+def with_overrides(sc: Scenario, duration: float | None, seed: int | None,
+                   flag: str = "") -> Scenario:
+    """``sc`` with its duration [s] and seed replaced where given; a bad value is a
+    UserError naming ``flag + "duration"`` or ``flag + "seed"``."""
+    if duration is not None:
+        if not (math.isfinite(duration) and duration > 0.0):
+            raise UserError(f"{flag}duration: expected a duration > 0 s, got {duration!r}")
+        sc = sc.with_duration(duration)
+    if seed is not None:
+        if seed < 0:
+            raise UserError(f"{flag}seed: expected an integer >= 0, got {seed}")
+        sc = dataclasses.replace(sc, seed=seed)
     return sc
 
 
