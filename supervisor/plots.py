@@ -6,8 +6,9 @@
 - ``decisions.png``: active lane, control mode and assignment epoch over time, with lane
   faults and lane switches marked.
 
-``plot_supervisor(ts, events, out_dir)`` returns the PNG paths; it draws nothing when the run
-had no supervisor. Thresholds come from the supervisor's ``supervisor_started`` event.
+``plot_supervisor(ts, events, out_dir, fmt)`` returns the paths (PNG, or SVG); it draws
+nothing when the run had no supervisor. Thresholds come from the supervisor's
+``supervisor_started`` event.
 """
 
 from __future__ import annotations
