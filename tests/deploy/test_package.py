@@ -56,6 +56,12 @@ def test_the_wheel_runs_from_an_empty_directory(tmp_path: Path) -> None:
     summary = json.loads((empty / "runs" / "no_fault" / "summary.json").read_text())
     assert summary["frames"] == load_scenario("no_fault").with_duration(2.0).frames
     assert summary["scenario_path"].startswith(str(site))
+    # a scenario file of the user's, by relative path
+    (empty / "mine.toml").write_text('name = "mine"\ndescription = "a user file"\n'
+                                     'duration_s = 0.5\nseed = 1\n')
+    _check([duallane, "run", "mine.toml", "--quiet", "--no-plots"], cwd=empty, env=env)
+    mine = json.loads((empty / "runs" / "mine" / "summary.json").read_text())
+    assert mine["scenario_path"] == "mine.toml" and mine["frames"] == 51
     # the full rig: the supervisor reads the shipped thresholds and calibration
     demo = _check([duallane, "demo", "--duration", "2"], cwd=empty, env=env)
     assert "duallane demo: demo" in demo.stdout

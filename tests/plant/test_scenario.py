@@ -58,6 +58,13 @@ def test_name_resolves_to_repo_scenarios_and_path_stays(tmp_path: Path) -> None:
     assert load_scenario(p).sensor_faults[0].signal == "t3"
 
 
+def test_an_unknown_name_lists_the_shipped_scenarios() -> None:
+    with pytest.raises(ConfigError, match="not found") as err:
+        resolve_scenario_path("no_such_scenario")
+    assert "no_fault" in str(err.value) and "single_channel_hard" in str(err.value)
+    assert len(str(err.value).splitlines()) == 1
+
+
 def test_ambient_schedule_moves_each_quantity_it_names(tmp_path: Path) -> None:
     p = tmp_path / "amb.toml"
     p.write_text(GOOD + "[ambient]\nt0_k = 288.0\nchanges = [\n"
