@@ -134,7 +134,7 @@ def main(args: argparse.Namespace) -> int:
         session.close()
     if answer is None:
         raise RigUnreachable(f"no answer from the plant within {args.timeout_s:g} s "
-                        f"(request sent on {key})")
+                             f"(request sent on {key})")
     detail = json.dumps(answer.detail, sort_keys=True, default=str)
     verdict = "rejected" if answer.kind == REJECTED else "accepted"
     print(f"{verdict}: {answer.kind} at frame {answer.k} (t = {answer.t:.3f} s) {detail}")
