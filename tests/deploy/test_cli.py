@@ -113,3 +113,13 @@ def test_no_rig_is_unreachable(capsys: pytest.CaptureFixture[str]) -> None:
             "--endpoint", f"tcp/127.0.0.1:{free_port()}"]
     assert main(argv) == ExitCode.UNREACHABLE
     assert "no rig" in capsys.readouterr().err
+
+
+def test_a_plant_that_fails_is_a_run_failure(tmp_path: Path,
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    from test_launcher_process import _opts
+
+    from deploy.launcher import run_distributed
+
+    monkeypatch.setenv("STUB_DIE", "plant")  # the stand-in plant exits 3 before frame 0
+    assert run_distributed(None, _opts(tmp_path)) == ExitCode.RUN_FAILED
