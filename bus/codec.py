@@ -97,8 +97,12 @@ REASONS: Final = (
     "stale_frame",
     "stale_epoch",
     "overflow",
+    "refused",
 )
-"""Every rejection reason; ``overflow`` is counted by the runner when its queue is full."""
+"""Every rejection reason; ``overflow`` is counted by the runner when its queue is full,
+``refused`` when a node would not carry out a well-formed request (``bus.requests``)."""
+MAX_REQUEST_ID: Final = 64
+"""Longest request ``id`` (characters): the node remembers recent ids, so they stay short."""
 
 # Measurements a frame may carry besides the redundant SIGNALS: (unit, plausible min, max).
 EXTRA_MEASUREMENTS: Final = {
@@ -372,6 +376,22 @@ def _check_any(value: Any, where: str, depth: int = 0) -> Any:
     _fail("wrong_type", where, f"unsupported {type(value).__name__}")
 
 
+def _check_bool(value: Any, where: str) -> bool:
+    if not isinstance(value, bool):
+        _fail("wrong_type", where, f"expected true or false, got {type(value).__name__}")
+    return value
+
+
+def _check_request_id(value: Any, where: str) -> str:
+    if not isinstance(value, str):
+        _fail("wrong_type", where, f"expected a string, got {type(value).__name__}")
+    if len(value) > MAX_REQUEST_ID:
+        _fail("out_of_range", where, f"id of {len(value)} characters")
+    return value
+
+
+_doc(_check_bool, "true or false")
+_doc(_check_request_id, f"string (≤ {MAX_REQUEST_ID} characters)")
 _FINITE = _check_float()
 _NON_NEG = _check_float(0.0)
 _RESIDUAL = _check_float(0.0, RESIDUAL_MAX)
@@ -435,6 +455,10 @@ FIELD_RULES: Final[dict[tuple[str, str], Checker]] = {
     ("LoadRequest", "ramp_s"): _check_float(0.0, 1.0e6),
     ("ResetRequest", "what"): _check_str(("all", "sensors", "lanes", *SIGNALS)),
     ("ResetRequest", "channel"): _check_int(0, max(CHANNELS)),
+    ("*", "id"): _check_request_id,
+    ("RequestReply", "accepted"): _check_bool,
+    ("RequestReply", "reason"): _check_str(("", *REASONS)),
+    ("RequestReply", "event"): _check_any,
 }
 """Plausibility rule per (message type, field); ``"*"`` applies to every type."""
 

@@ -186,21 +186,24 @@ KEY_TABLE: Final = (
         msg.FaultRequest,
         KeyOrigin(),
         "tools → plant",
-        "a fault to inject (scenario fault schema); answered on supervisor/event",
+        "a fault to inject (scenario fault schema); a get is answered by its reply "
+        "(RequestReply), a put on supervisor/event",
     ),
     _spec(
         "inject/load",
         msg.LoadRequest,
         KeyOrigin(),
         "tools → plant",
-        "a load change request; answered on supervisor/event",
+        "a load change request; a get is answered by its reply (RequestReply), a put on "
+        "supervisor/event",
     ),
     _spec(
         "inject/reset",
         msg.ResetRequest,
         KeyOrigin(),
         "tools → supervisor",
-        "clear latched faults whose residuals are back in band; answered on supervisor/event",
+        "clear latched faults whose residuals are back in band; a get is answered by its "
+        "reply (RequestReply), a put on supervisor/event",
     ),
 )
 """The data keys of the public contract, relative to the prefix (DESIGN.md "The bus")."""

@@ -133,6 +133,7 @@ class FaultRequest(Envelope):
     """A fault to inject (key ``inject/fault``); ``fault`` has the scenario file's fault schema."""
 
     fault: dict[str, Any]
+    id: str = ""  # the tool's request id: the same id twice is applied once, answered twice
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -141,6 +142,7 @@ class LoadRequest(Envelope):
 
     load_frac: float
     ramp_s: float = 0.0
+    id: str = ""  # the tool's request id: the same id twice is applied once, answered twice
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -154,6 +156,25 @@ class ResetRequest(Envelope):
 
     what: str = "all"
     channel: int = 0
+    id: str = ""  # the tool's request id: the same id twice is applied once, answered twice
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RequestReply(Envelope):
+    """The answer to a request sent with ``get`` on ``inject/*`` (the reply's payload).
+
+    ``k``/``t``: the frame at which the node applied (or refused) the request; ``src``: the
+    node that answered. ``event``: the event the request produced (``fault_injected``,
+    ``load_change``, ``reset_accepted``; ``request_rejected`` / ``reset_rejected`` when the node
+    refused it), an empty map when there is none (a fault that starts later, a request
+    rejected before it reached the node).
+    """
+
+    id: str = ""  # the request's id, echoed ("" when it had none)
+    accepted: bool  # true: the node carried the request out
+    reason: str = ""  # "" when accepted, else a rejection reason (the table below)
+    why: str = ""  # the rejection in words
+    event: dict[str, Any] = field(default_factory=dict)
 
 
 MESSAGE_TYPES: tuple[type[Envelope], ...] = (
@@ -169,4 +190,5 @@ MESSAGE_TYPES: tuple[type[Envelope], ...] = (
     FaultRequest,
     LoadRequest,
     ResetRequest,
+    RequestReply,
 )

@@ -69,7 +69,8 @@ from bus.codec import ENCODING, Freshness, RejectCounter, Rejected, decode, enco
 from bus.config import read_toml
 from bus.errors import ConfigError
 from bus.keys import Keys, KeySpec
-from bus.messages import Assignment, Envelope, Event
+from bus.messages import Assignment, Event
+from bus.requests import RequestDesk
 from bus.signals import LANES, NODES
 
 Mode = Literal["lockstep", "realtime"]
@@ -161,6 +162,9 @@ class NodeReport:
     rejects: dict[str, Any] = field(default_factory=dict)  # received: total/by_reason/by_key
     output_rejects: dict[str, Any] = field(default_factory=dict)  # own messages (a bug)
     step_errors: int = 0  # steps that raised (nothing more of that frame is published)
+    requests_answered: int = 0  # replies sent to requests made by get (bus/requests.py)
+    requests_repeated: int = 0  # requests whose id was known: answered, not applied again
+    reply_errors: int = 0  # replies zenoh would not send (the querier gave up or left)
     first_error: str = ""  # the first of them, one line
     missing_peers: list[str] = field(default_factory=list)  # plant: tokens not seen at start
     stopped_by: str = ""  # "end", "stop" (signal), "plant_gone", "no_plant"
@@ -285,7 +289,7 @@ class _Runner:
         self.rejects = RejectCounter()
         self.out_rejects = RejectCounter()
         self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue(config.queue_size)
-        self.requests: list[Envelope] = []
+        self.desk = RequestDesk(name, self.rejects, config.max_requests)
         self.alive: set[str] = set()
         self.late: set[str] = set()
         self._wants_alive = "alive" in getattr(binding.make_inputs, "__dataclass_fields__", {})
@@ -318,6 +322,24 @@ class _Runner:
 
         return cb
 
+    def _query_cb(self, key: str) -> Callable[[zenoh.Query], None]:
+        inbox, rejects = self.inbox, self.rejects
+
+        def cb(query: zenoh.Query) -> None:
+            # The inbox holds the Query until the loop has replied: it must not be finalized
+            # (garbage collected) unanswered.
+            try:
+                payload = query.payload
+                data = payload.to_bytes() if payload is not None else None
+                inbox.put_nowait((key, (data, time.time(), query)))
+            except queue.Full:
+                rejects.count("overflow", key)
+                self.desk.reject(query, key, "overflow", "the node's inbox is full", 0, 0.0)
+            except Exception:  # a callback must never raise into zenoh
+                rejects.count("malformed", key)
+
+        return cb
+
     def _alive_cb(self, sample: zenoh.Sample) -> None:
         try:
             node = str(sample.key_expr).rsplit("/", 1)[-1]
@@ -329,6 +351,8 @@ class _Runner:
         w = self.wiring
         for key in dict.fromkeys((*w.subscriptions, *w.request_keys)):
             self._entities.append(self.session.declare_subscriber(key, self._data_cb(key)))
+        for key in w.request_keys:  # the reliable path: a get, answered by a reply
+            self._entities.append(self.session.declare_queryable(key, self._query_cb(key)))
         self._entities.append(
             self.session.liveliness().declare_subscriber(
                 self.keys.alive("*"), self._alive_cb, history=True
@@ -364,6 +388,7 @@ class _Runner:
         self._token = self.session.liveliness().declare_token(self.keys.alive(self.name))
 
     def close(self) -> None:
+        self.answer_pending()
         for obj in (self._token, *self._pubs.values(), *self._entities):
             if obj is None:
                 continue
@@ -373,19 +398,40 @@ class _Runner:
 
     # -- inbox processing ----------------------------------------------------------------
 
-    def _admit(self, key: str, payload: bytes, t_arrival: float) -> None:
+    def _frame_now(self) -> tuple[int, float]:
+        k = self.report.last_frame if self.report.last_frame is not None else 0
+        return k, k * self.dt
+
+    def answer_pending(self) -> None:
+        """Answer the requests still pending: this node will not step again."""
+        self.desk.close(*self._frame_now())
+
+    def _admit_request(self, key: str, spec: KeySpec, payload: bytes | None,
+                       query: zenoh.Query | None) -> None:
+        try:
+            if payload is None:
+                raise Rejected("missing_field", "no payload: the request is the get's payload")
+            msg = decode(payload, spec.msg_type, spec.origin)
+            if not self.desk.offer(key, msg, query):
+                raise Rejected("overflow", "too many pending requests")
+        except Rejected as r:
+            self.rejects.count(r.reason, key)
+            if query is not None:
+                self.desk.reject(query, key, r.reason, r.detail, *self._frame_now())
+
+    def _admit(self, key: str, payload: bytes | None, t_arrival: float,
+               query: zenoh.Query | None = None) -> None:
         spec = self.specs.get(key)
         if spec is None:
             return
+        if key in self.wiring.request_keys:
+            self._admit_request(key, spec, payload, query)
+            return
+        assert payload is not None
         t_start = time.perf_counter()
         try:
             msg = decode(payload, spec.msg_type, spec.origin)
             self.decode_times.add(time.perf_counter() - t_start)
-            if key in self.wiring.request_keys:
-                if len(self.requests) >= self.config.max_requests:
-                    raise Rejected("overflow", "too many pending requests")
-                self.requests.append(msg)
-                return
             if msg.k >= self.frames:
                 raise Rejected("out_of_range", f"frame {msg.k} beyond the run's {self.frames}")
             self.fresh.admit(key, msg)
@@ -401,7 +447,8 @@ class _Runner:
         if self.loop is not None and key in self.loop.lane_of:
             self.loop.arrived(key, msg, t_arrival)
 
-    def _handle(self, item: tuple[str, Any]) -> None:  # (key, (payload, arrival)) or alive
+    def _handle(self, item: tuple[str, Any]) -> None:
+        # (key, (payload, arrival)), (key, (payload, arrival, query)) or a liveliness change
         tag, data = item
         if tag == _ALIVE:
             node, up = data
@@ -447,14 +494,14 @@ class _Runner:
     # -- one step ------------------------------------------------------------------------
 
     def step(self, k: int) -> None:
-        kwargs = self.wiring.assemble(self.store, k, self.lockstep, self.requests)
+        batch = self.desk.take()
+        kwargs = self.wiring.assemble(self.store, k, self.lockstep, self.desk.messages(batch))
         if self.default_assignment is not None and kwargs.get("assignment", 0) is None:
             kwargs["assignment"] = self.default_assignment
         if self._wants_alive and not self.lockstep:
             # Realtime only: when a node's token goes is a matter of wall-clock timing, which
             # lockstep must not depend on (its waits and timeouts find a dead node anyway).
             kwargs["alive"] = {n: n in self.alive for n in self.nodes if n != self.name}
-        self.requests = []
         t_start = time.perf_counter()
         put_s = 0.0
         pubs: list[tuple[str, bytes]] = []
@@ -479,10 +526,13 @@ class _Runner:
                     f"frame {k}: "
                     + "".join(traceback.format_exception_only(type(exc), exc)).strip()
                 )
+            self.desk.answer(batch, None, k, k * self.dt, missing=f"the node failed at frame {k}")
             return
         finally:
             self.step_times.add(time.perf_counter() - t_start - put_s)
             self.put_times.add(put_s)
+        if batch:  # after the frame's publications: the control loop does not wait for them
+            self.desk.answer(batch, getattr(outputs, "answers", None), k, k * self.dt)
         if self._checks_outputs():
             self._check_outputs(pubs)
         r = self.report
@@ -692,6 +742,10 @@ def run_node(
             loop = runner.loop.latency.summary_us()
             rep.loop_latency_us = {**loop, "n": runner.loop.measured} if loop else {}
             rep.loop_misses = runner.loop.misses
+        runner.answer_pending()
+        rep.requests_answered = runner.desk.replies
+        rep.requests_repeated = runner.desk.repeated
+        rep.reply_errors = runner.desk.reply_errors
         rep.rejects = runner.rejects.as_dict()
         rep.output_rejects = runner.out_rejects.as_dict()
         rep.wall_s = round(time.monotonic() - t0, 3)

@@ -46,6 +46,7 @@ FIELD_NOTES: Final[dict[str, str]] = {
     "ramp_s": "ramp time to the target [s]; 0 = step",
     "what": '`"all"`, `"sensors"`, `"lanes"` or one signal name',
     "epoch": "assignment epoch",
+    "event": "the event the request produced, as on `supervisor/event` (empty: none)",
 }
 """Meanings for fields that carry no comment in bus/messages.py."""
 TYPE_FIELD_NOTES: Final[dict[tuple[str, str], str]] = {
@@ -209,6 +210,9 @@ REASON_TEXT: Final[dict[str, str]] = {
     "stale_frame": "a frame older than the newest already seen on that key from that sender",
     "stale_epoch": "an assignment whose epoch is lower than the newest assignment's",
     "overflow": "the node's inbox or request queue was full (a flood): dropped unread",
+    "refused": "a well-formed request the node would not carry out (a fault that does not "
+    "parse, a load outside the envelope, a reset whose residuals are not back in band, a run "
+    "that ended first); the reply's `why` and event say why",
 }
 
 

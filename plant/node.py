@@ -28,6 +28,7 @@ from bus.messages import (
     SensorFrame,
     Truth,
 )
+from bus.requests import Answer
 from bus.signals import LANES, SIGNALS
 from plant.actuator import FuelValve
 from plant.engine import Ambient, EngineModel, EngineParams, Health, TrimError
@@ -59,6 +60,7 @@ class PlantOutputs:
     actuator: Actuator
     truth: Truth
     events: list[Event]
+    answers: list[Answer] = field(default_factory=list)  # one per inputs.requests, in order
 
 
 def _other(lane: str) -> str:
@@ -154,15 +156,15 @@ class Plant:
         if not self.x:
             self._trim()
             t = 0.0
-            self._requests(inputs.requests, t, t_wall, events)
+            answers = self._requests(inputs.requests, t, t_wall, events)
             self._scheduled(t, t_wall, events)
             readings = self._sample(t, advance=False)
             actuator = Actuator(k=0, t=0.0, src=SRC, t_wall=t_wall, wf_demand=self.demand_kgps,
                                 wf_applied=self.wf_kgps, lane="", epoch=0, source="trim")
-            return self._outputs(readings, actuator, t, t_wall, events)
+            return self._outputs(readings, actuator, t, t_wall, events, answers)
         self.k += 1
         t = self.t_s
-        self._requests(inputs.requests, t, t_wall, events)
+        answers = self._requests(inputs.requests, t, t_wall, events)
         self._scheduled(t, t_wall, events)
         demand, lane, epoch, source, reason = self._choose(inputs)
         if (source, lane) != self.source:
@@ -191,7 +193,7 @@ class Plant:
         t_sample = self.clock()
         actuator = Actuator(k=self.k, t=t, src=SRC, t_wall=t_sample, wf_demand=demand,
                             wf_applied=self.wf_kgps, lane=lane, epoch=epoch, source=source)
-        return self._outputs(readings, actuator, t, t_sample, events)
+        return self._outputs(readings, actuator, t, t_sample, events, answers)
 
     def _set_ambient(self, t: float) -> None:
         t0, p0 = ambient_at(t, self.scenario.ambient)
@@ -294,13 +296,21 @@ class Plant:
             events.append(self._event("fault_cleared", t, t_wall, fault=f.as_dict()))
 
     def _requests(self, requests: Sequence[Any], t: float, t_wall: float,
-                  events: list[Event]) -> None:
+                  events: list[Event]) -> list[Answer]:
+        """Apply the frame's requests; one answer each, with the event it produced (a fault
+        that starts later produces none yet)."""
+        answers = []
         for req in requests:
+            before = len(events)
             try:
                 self._apply_request(req, t, t_wall, events)
             except (ConfigError, ValueError, TypeError, KeyError) as exc:
                 events.append(self._event("request_rejected", t, t_wall, reason=str(exc),
                                           request=_describe(req)))
+                answers.append(Answer(False, events[-1], str(exc)))
+                continue
+            answers.append(Answer(True, events[before] if len(events) > before else None))
+        return answers
 
     def _apply_request(self, req: Any, t: float, t_wall: float, events: list[Event]) -> None:
         if isinstance(req, LoadRequest):
@@ -376,7 +386,7 @@ class Plant:
         return self.sensors.sample(self._true_vector(), effects, advance=advance)
 
     def _outputs(self, rows: list[list[float]], actuator: Actuator, t: float, t_wall: float,
-                 events: list[Event]) -> PlantOutputs:
+                 events: list[Event], answers: list[Answer]) -> PlantOutputs:
         k = self.k
         frames = (SensorFrame(k=k, t=t, src=SRC, t_wall=t_wall, channel=1,
                               values=dict(zip(MEASURED, rows[0], strict=True))),
@@ -393,7 +403,8 @@ class Plant:
         faults = self.active_faults(t) if self.sensor_faults or self.component_faults else []
         truth = Truth(k=k, t=t, src=SRC, t_wall=t_wall, values=values,
                       health=dict(health), faults=faults)
-        return PlantOutputs(sensors=frames, actuator=actuator, truth=truth, events=events)
+        return PlantOutputs(sensors=frames, actuator=actuator, truth=truth, events=events,
+                            answers=answers)
 
     def _event(self, kind: str, t: float, t_wall: float, **detail: Any) -> Event:
         return Event(k=self.k, t=t, src=SRC, t_wall=t_wall, kind=kind, detail=_safe(detail))

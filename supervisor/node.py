@@ -43,6 +43,7 @@ from bus.messages import (
     SensorFrame,
     VirtualEstimate,
 )
+from bus.requests import Answer
 from bus.signals import LANE_CHANNEL, LANES, SIGNALS
 from supervisor.coefficients.engine import DEFAULT_CALIBRATION_PATH, load_engine_calibration
 from supervisor.coefficients.online import OnlineCoefficients
@@ -74,6 +75,7 @@ class SupervisorOutputs:
     diagnosis: Diagnosis
     assignment: Assignment
     events: list[Event]
+    answers: list[Answer] = field(default_factory=list)  # one per inputs.requests, in order
 
 
 @dataclass
@@ -179,7 +181,7 @@ class Supervisor:
             self.k < self.virtual_ready_k + self.settle_frames)
         steps = self._diagnose(inputs, None if settling else virtual, events, t_wall)
         self._check_lanes(inputs, events, t_wall)
-        self._handle_requests(inputs.requests, events, t_wall)
+        answers = self._handle_requests(inputs.requests, events, t_wall)
         self._decide(events, t_wall, virtual is not None)
         kappa = self._kappa(virtual is not None)
         if self.coef is not None:
@@ -208,7 +210,7 @@ class Supervisor:
             sources={lane: dict(src) for lane, src in self.sources.items()},
             kappa=kappa, channels=dict(self.channels),
         )
-        return SupervisorOutputs(diagnosis, assignment, events)
+        return SupervisorOutputs(diagnosis, assignment, events, answers)
 
     # -- virtual estimate ------------------------------------------------------------------
     def _check_virtual(self, v: VirtualEstimate | None, events: list[Event],
@@ -373,14 +375,20 @@ class Supervisor:
         return all(d.state[i] != "hard" for d in self.diag.values())
 
     # -- reset requests --------------------------------------------------------------------
-    def _handle_requests(self, requests: list[Any], events: list[Event], t_wall: float) -> None:
+    def _handle_requests(self, requests: list[Any], events: list[Event],
+                         t_wall: float) -> list[Answer]:
+        """Reset requests: one answer each (accepted when something could be cleared or
+        nothing needed it; refused when every latched fault it names stays)."""
+        answers = []
         for req in requests:
             if not isinstance(req, ResetRequest):
+                answers.append(Answer(False, why=f"not a reset request ({type(req).__name__})"))
                 continue
             what, ch = req.what, req.channel
             if what not in ("all", "sensors", "lanes", *SIGNALS) or ch not in (0, 1, 2):
                 events.append(self._event("reset_rejected", t_wall, what=what, channel=ch,
                                           reason="unknown target"))
+                answers.append(Answer(False, events[-1], f"unknown target {what!r}/{ch!r}"))
                 continue
             accepted: list[str] = []
             rejected: dict[str, str] = {}
@@ -415,6 +423,10 @@ class Supervisor:
             kind = "reset_rejected" if rejected and not accepted else "reset_accepted"
             events.append(self._event(kind, t_wall, what=what, channel=ch,
                                       cleared=accepted, refused=rejected))
+            refused = "; ".join(f"{n}: {why}" for n, why in rejected.items())
+            answers.append(Answer(kind == "reset_accepted", events[-1],
+                                  "" if kind == "reset_accepted" else refused))
+        return answers
 
     # -- decisions -------------------------------------------------------------------------
     def _decide(self, events: list[Event], t_wall: float, have_virtual: bool) -> None:

@@ -90,6 +90,11 @@ FIELD_STRATEGIES: dict[str, st.SearchStrategy[Any]] = {
     "load_frac": st.floats(0.0, 1.0),
     "ramp_s": st.floats(0.0, 100.0),
     "what": st.sampled_from(("all", "sensors", "lanes", *SIGNALS)),
+    "id": st.text(max_size=64),
+    "accepted": st.booleans(),
+    "reason": st.sampled_from(("", *REASONS)),
+    "why": text,
+    "event": st.dictionaries(text, any_value, max_size=4),
 }
 SOURCE_MAP = st.dictionaries(signals, st.sampled_from(("own", "other", "virtual")))
 TYPE_FIELD_STRATEGIES: dict[tuple[str, str], st.SearchStrategy[Any]] = {
@@ -488,9 +493,9 @@ GOLDEN: list[tuple[m.Envelope, str]] = [
         "616ca27033a576616c7565cbbff0000000000000",
     ),
     (
-        m.ResetRequest(k=0, t=0.0, src="tool"),
-        "87a16b00a174cb0000000000000000a3737263a4746f6f6ca6745f77616c6ccb0000000000000000a17601"
-        "a477686174a3616c6ca76368616e6e656c00",
+        m.ResetRequest(k=0, t=0.0, src="tool"),  # the optional request id last: ""
+        "88a16b00a174cb0000000000000000a3737263a4746f6f6ca6745f77616c6ccb0000000000000000a17601"
+        "a477686174a3616c6ca76368616e6e656c00a26964a0",
     ),
 ]
 
