@@ -23,7 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "calibrate": ("deploy.calibrate", "measure fault-free residuals and write thresholds"),
     "coefficients": ("deploy.coefficients", "coefficient diagnostics (seed 2)"),
     "node": ("deploy.node", "run one node of the rig against a zenoh config"),
-    "inject": ("deploy.tools.inject", "send a fault or load request to a running rig"),
+    "inject": ("deploy.tools.inject", "send a fault, load or reset request to a running rig"),
     "monitor": ("deploy.tools.monitor", "live terminal view of a running rig"),
     "record": ("deploy.tools.record", "record a running rig's messages to MCAP"),
     "report": ("deploy.tools.report", "redraw a run's plots from its recording"),

@@ -1,40 +1,43 @@
-"""``duallane inject fault|load``: send a request to a running rig and print the plant's answer.
+"""``duallane inject fault|load|reset``: send a request to a running rig, print its answer.
 
 ::
 
     duallane inject fault --signal p3 --channel 1 --type bias --value-pct -10
     duallane inject fault --param comp_eff --type step --factor 0.97
     duallane inject load --frac 0.1 --ramp-s 5
+    duallane inject reset --what p3 --channel 1
 
 The request is checked here first (the scenario file's fault schema, ``plant.faults``), then
-published on ``inject/fault`` or ``inject/load``; the plant answers on ``supervisor/event``
-(``fault_injected`` / ``load_change`` when accepted, ``request_rejected`` otherwise). Exit code
-0 when accepted, 2 when rejected, when no rig answers, or on bad arguments.
+sent as the payload of a zenoh ``get`` on ``inject/fault``, ``inject/load`` or ``inject/reset``
+(:func:`bus.requests.request`); the reply is the answer of the plant (faults, loads) or the
+supervisor (resets), a :class:`bus.messages.RequestReply`. Every request carries an id
+(``--id``, else a random one), so the get may be repeated until the node answers and a
+request is still applied once, and running the command again with the same ``--id`` does
+not apply it twice. Exit code 0 when accepted, 2 when rejected, when no node answers, or on
+bad arguments.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import queue
-import time
+import uuid
 from typing import Any
 
-from bus.codec import ENCODING, Rejected, encode
+from bus.codec import MAX_REQUEST_ID, Rejected, encode
 from bus.errors import ConfigError, UserError
 from bus.keys import Keys
-from bus.messages import Event, FaultRequest, LoadRequest
+from bus.messages import FaultRequest, LoadRequest, RequestReply, ResetRequest
+from bus.requests import request
 from bus.signals import HEALTH_PARAMS, SIGNALS
-from deploy.recording import decode_bus
-from deploy.tools.common import add_bus_options, open_tool_session, wait_for_rig
+from deploy.tools.common import add_bus_options, alive_nodes, open_tool_session
 
 SRC = "inject"
-ACCEPTED = {"fault": ("fault_injected",), "load": ("load_change",)}
-REJECTED = "request_rejected"
+OWNER = {"fault": "plant", "load": "plant", "reset": "supervisor"}
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="what", metavar="fault|load", required=True)
+    sub = parser.add_subparsers(dest="what", metavar="fault|load|reset", required=True)
     f = sub.add_parser("fault", help="inject a sensor or component fault now")
     which = f.add_mutually_exclusive_group(required=True)
     which.add_argument("--signal", choices=SIGNALS, help="sensor fault on this signal")
@@ -56,9 +59,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
     ld = sub.add_parser("load", help="change the load (fraction of rated power)")
     ld.add_argument("--frac", type=float, required=True, help="target load, 0..1 of rated")
     ld.add_argument("--ramp-s", type=float, default=0.0, help="ramp time [s] (default: a step)")
-    for p in (f, ld):
+    rs = sub.add_parser("reset", help="ask the supervisor to clear latched faults")
+    rs.add_argument("--what", dest="target", default="all",
+                    choices=("all", "sensors", "lanes", *SIGNALS),
+                    help="what to clear (default all)")
+    rs.add_argument("--channel", type=int, choices=(0, 1, 2), default=0,
+                    help="sensor channel, 0 for both (default 0)")
+    for p in (f, ld, rs):
         p.add_argument("--timeout-s", type=float, default=5.0,
-                       help="how long to wait for the rig and its answer (default 5)")
+                       help="how long to wait for the answer (default 5)")
+        p.add_argument("--id", dest="request_id", default=None,
+                       help=f"request id (≤ {MAX_REQUEST_ID} characters; default: a random "
+                       "one): the same id again is answered, not applied again")
         add_bus_options(p)
 
 
@@ -83,74 +95,63 @@ def fault_spec(args: argparse.Namespace) -> dict[str, Any]:
     return spec
 
 
-def build_request(args: argparse.Namespace) -> FaultRequest | LoadRequest:
-    now = time.time()
+def request_id(args: argparse.Namespace) -> str:
+    rid = args.request_id if args.request_id is not None else f"{SRC}-{uuid.uuid4().hex}"
+    if not 0 < len(rid) <= MAX_REQUEST_ID:
+        raise UserError(f"--id: expected 1 to {MAX_REQUEST_ID} characters, got {len(rid)}")
+    return rid
+
+
+def build_request(args: argparse.Namespace) -> FaultRequest | LoadRequest | ResetRequest:
+    rid = request_id(args)
     if args.what == "fault":
-        return FaultRequest(k=0, t=0.0, src=SRC, t_wall=now, fault=fault_spec(args))
+        return FaultRequest(k=0, t=0.0, src=SRC, fault=fault_spec(args), id=rid)
+    if args.what == "reset":
+        return ResetRequest(k=0, t=0.0, src=SRC, what=args.target, channel=args.channel,
+                            id=rid)
     if not 0.0 <= args.frac <= 1.5:
         raise UserError(f"--frac: expected a fraction of rated power in [0, 1.5], got {args.frac}")
     if not args.ramp_s >= 0.0:
         raise UserError(f"--ramp-s: expected >= 0 s, got {args.ramp_s}")
-    return LoadRequest(k=0, t=0.0, src=SRC, t_wall=now, load_frac=args.frac, ramp_s=args.ramp_s)
+    return LoadRequest(k=0, t=0.0, src=SRC, load_frac=args.frac, ramp_s=args.ramp_s, id=rid)
 
 
-def is_answer(what: str, ev: Event, request: FaultRequest | LoadRequest) -> bool:
-    """Whether a plant event answers ``request`` (same kind of request, same target)."""
-    if ev.src != "plant":
-        return False
-    if ev.kind == REJECTED:
-        return ev.detail.get("request", {}).get("type") == what
-    if ev.kind not in ACCEPTED[what]:
-        return False
-    if isinstance(request, LoadRequest):
-        return bool(ev.detail.get("requested"))
-    fault = ev.detail.get("fault", {})
-    target = ("signal", "param", "kind", "channel")
-    return all(fault.get(n) == request.fault.get(n) for n in target if n in request.fault)
+def describe(reply: RequestReply) -> str:
+    """One line for the terminal: the verdict, the event (if any) and why."""
+    ev = reply.event
+    at = f"at frame {reply.k} (t = {reply.t:.3f} s)"
+    if reply.accepted:
+        what = ev.get("kind", "accepted, no event yet (it starts later)")
+        detail = json.dumps(ev.get("detail", {}), sort_keys=True, default=str)
+        return f"accepted: {what} {at} {detail}"
+    return f"rejected ({reply.reason}) {at}: {reply.why}"
 
 
 def main(args: argparse.Namespace) -> int:
     if not args.timeout_s > 0:
         raise UserError(f"--timeout-s: expected a positive number, got {args.timeout_s}")
     try:
-        request = build_request(args)
+        req = build_request(args)
     except ConfigError as exc:
         raise UserError(str(exc)) from None
     keys = Keys(args.prefix)
-    key = keys.inject_fault if args.what == "fault" else keys.inject_load
-    events: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+    key = {"fault": keys.inject_fault, "load": keys.inject_load,
+           "reset": keys.inject_reset}[args.what]
+    owner = OWNER[args.what]
     session = open_tool_session(args)
     try:
-        wait_for_rig(session, keys, args.timeout_s)
-        sub = session.declare_subscriber(keys.event, lambda s: events.put(s.payload.to_bytes()))
         try:
-            session.put(key, encode(request), encoding=ENCODING)
-            answer = _wait_answer(events, args.what, request, args.timeout_s)
-        finally:
-            sub.undeclare()
+            reply = request(session, key, encode(req), args.timeout_s)
+        except Rejected as exc:
+            raise UserError(f"the answer on {key} does not decode: {exc}") from None
+        alive = alive_nodes(session, keys) if reply is None else []
     finally:
         session.close()
-    if answer is None:
-        raise UserError(f"no answer from the plant within {args.timeout_s:g} s "
-                        f"(request sent on {key})")
-    detail = json.dumps(answer.detail, sort_keys=True, default=str)
-    verdict = "rejected" if answer.kind == REJECTED else "accepted"
-    print(f"{verdict}: {answer.kind} at frame {answer.k} (t = {answer.t:.3f} s) {detail}")
-    return 2 if verdict == "rejected" else 0
-
-
-def _wait_answer(events: queue.SimpleQueue[bytes], what: str,
-                 request: FaultRequest | LoadRequest, timeout_s: float) -> Event | None:
-    end = time.monotonic() + timeout_s
-    while (left := end - time.monotonic()) > 0:
-        try:
-            payload = events.get(timeout=left)
-        except queue.Empty:
-            return None
-        try:
-            ev = decode_bus("supervisor/event", payload)
-        except Rejected:
-            continue
-        if is_answer(what, ev, request):
-            return ev
-    return None
+    if reply is None:
+        why = ("it is alive but did not answer" if owner in alive else
+               f"no {owner} alive at {keys.prefix}; is `duallane run ... --mode realtime` "
+               "running with the same --endpoint and --prefix?")
+        raise UserError(f"no answer from the {owner} within {args.timeout_s:g} s on {key}: "
+                        f"{why}")
+    print(describe(reply))
+    return 0 if reply.accepted else 2

@@ -6,8 +6,9 @@ import argparse
 
 import pytest
 
+from bus.codec import to_map
 from bus.errors import UserError
-from bus.messages import Actuator, Assignment, Diagnosis, Event, LoadRequest, SensorFrame
+from bus.messages import Actuator, Assignment, Diagnosis, Event, RequestReply, SensorFrame
 from bus.signals import SIGNALS
 from deploy.cli import build_parser
 from deploy.tools import inject
@@ -45,25 +46,29 @@ def test_bad_requests_are_user_errors_before_anything_is_sent(argv: tuple[str, .
         inject.main(args)  # fails before opening a session: no rig is needed
 
 
-def _event(kind: str, **detail: object) -> Event:
-    return Event(k=5, t=0.05, src="plant", kind=kind, detail=dict(detail))
+def test_every_request_carries_an_id_and_a_given_one_is_kept() -> None:
+    load = inject.build_request(_parse("load", "--frac", "0.2"))
+    again = inject.build_request(_parse("load", "--frac", "0.2"))
+    assert load.id.startswith("inject-") and again.id != load.id  # random, so never reused
+    mine = inject.build_request(_parse("load", "--frac", "0.2", "--id", "retry-7"))
+    assert mine.id == "retry-7"
+    reset = inject.build_request(_parse("reset", "--what", "p3", "--channel", "1"))
+    assert (reset.what, reset.channel) == ("p3", 1)
+    with pytest.raises(UserError, match="--id"):
+        inject.build_request(_parse("load", "--frac", "0.2", "--id", "x" * 65))
 
 
-def test_answers_are_matched_to_their_request() -> None:
-    fault = inject.build_request(_parse("fault", "--signal", "p3", "--channel", "1",
-                                        "--type", "bias", "--value", "1000"))
-    mine = _event("fault_injected", fault={"type": "sensor", "signal": "p3", "kind": "bias",
-                                           "channel": "1", "value": 1000.0})
-    other = _event("fault_injected", fault={"type": "sensor", "signal": "t3", "kind": "bias",
-                                            "channel": "1", "value": 5.0})
-    assert inject.is_answer("fault", mine, fault)
-    assert not inject.is_answer("fault", other, fault)
-    assert inject.is_answer("fault", _event("request_rejected", request={"type": "fault"}), fault)
-    assert not inject.is_answer("fault", _event("request_rejected", request={"type": "load"}),
-                                fault)
-    load = LoadRequest(k=0, t=0.0, src="inject", load_frac=0.2)
-    assert inject.is_answer("load", _event("load_change", requested=True, frac=0.2), load)
-    assert not inject.is_answer("load", _event("load_change", frac=0.2), load)  # scheduled
+def test_the_answer_is_one_line_with_verdict_event_and_reason() -> None:
+    ev = Event(k=5, t=0.05, src="plant", kind="load_change", detail={"frac": 0.2})
+    ok = RequestReply(k=5, t=0.05, src="plant", id="a", accepted=True, event=to_map(ev))
+    assert inject.describe(ok).startswith("accepted: load_change at frame 5")
+    assert '"frac": 0.2' in inject.describe(ok)
+    later = RequestReply(k=5, t=0.05, src="plant", id="a", accepted=True)
+    assert "no event yet" in inject.describe(later)
+    no = RequestReply(k=5, t=0.05, src="plant", accepted=False, reason="refused",
+                      why="load outside the envelope")
+    assert inject.describe(no) == ("rejected (refused) at frame 5 (t = 0.050 s): "
+                                   "load outside the envelope")
 
 
 def test_monitor_view_shows_lane_states_fallback_frames_and_rejects() -> None:
