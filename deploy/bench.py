@@ -13,6 +13,8 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "latency": ("deploy.benchmarks.latency", "sensor-to-actuator loop latency, five processes"),
     "switching": ("deploy.benchmarks.switching", "fault onset to new lane's command applied"),
     "throughput": ("deploy.benchmarks.throughput", "frames per second, inprocess and lockstep"),
+    "requests": ("deploy.benchmarks.requests", "one-shot requests from outside processes: "
+                 "applied and answered, put against get"),
 }
 
 
