@@ -1,4 +1,4 @@
-"""Benchmarks of the multi-process rig (``duallane bench latency|switching|throughput``).
+"""Benchmarks of the multi-process rig (``duallane bench latency|switching|throughput|requests``).
 
 Each module has ``configure(parser)`` and ``main(args)`` (registered in ``deploy/bench.py``),
 prints a table and writes its result as JSON with ``--out``. Results carry the machine's CPU

@@ -98,6 +98,7 @@ def main(args: Any) -> int:
 
     from bus.errors import UserError
     from bus.session import free_port
+    from deploy.benchmarks import machine, write_json
 
     n = 3 if args.quick else args.n
     if n < 1:
@@ -163,8 +164,7 @@ def main(args: Any) -> int:
     for r in rows:
         ans = "—" if r["answered"] is None else f"{r['answered']} of {r['n']}"
         print(f"| {r['way']} | {r['applied']} of {r['n']} | {ans} | {r['s_per_process']} |")
-    if args.out:
-        Path(args.out).write_text(json.dumps({"endpoint": endpoint, "rows": rows}, indent=2))
+    write_json({"benchmark": "requests", "machine": machine(), "rows": rows}, args.out)
     return 0
 
 

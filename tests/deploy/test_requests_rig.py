@@ -2,9 +2,10 @@
 
 The rig is ``duallane run`` in realtime (launcher, plant, two lanes). Every tool here is a
 separate process that opens a zenoh session, sends one request as the payload of a get and
-closes (tests/deploy/requests_client.py: plain zenoh and msgpack, as docs/interfaces.md
-shows). A watcher process records ``supervisor/event``, so what was applied is checked from
-the plant's own events, not from the replies alone.
+closes, as a zenoh client (the one-shot tool of ``deploy/benchmarks/requests.py``: plain
+zenoh and msgpack, as docs/interfaces.md shows). A watcher process records
+``supervisor/event``, so what was applied is checked from the plant's own events, not from
+the replies alone.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import pytest
 from bus.session import free_port
 
 ROOT = Path(__file__).resolve().parent.parent.parent
-CLIENT = Path(__file__).resolve().parent / "requests_client.py"
+TOOL = [sys.executable, "-m", "deploy.benchmarks.requests"]
 AT_ONCE = 5  # one-shot processes running at a time (the machine has 2 cores)
 
 
@@ -55,8 +56,8 @@ def _request(**fields: Any) -> str:
 
 
 def _get(rig: Rig, rest: str, request: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, str(CLIENT), "get", rig.endpoint, rig.key(rest),
-                             request], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen([*TOOL, "get", "client", rig.endpoint, rig.key(rest), request],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def _answer(proc: subprocess.Popen[str]) -> dict[str, Any] | None:
@@ -80,8 +81,8 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
     try:
         r = Rig(endpoint, prefix, tmp / "events.jsonl")
         watcher = subprocess.Popen(
-            [sys.executable, str(CLIENT), "watch", endpoint, r.key("supervisor/event"),
-             str(r.events)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+            [*TOOL, "watch", endpoint, r.key("supervisor/event"), str(r.events)],
+            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         assert watcher.stdout is not None and watcher.stdout.readline().startswith("watching")
         # `duallane inject` waits for the rig: it repeats its get (same id) until answered.
         warm = subprocess.run(
