@@ -19,7 +19,13 @@ How it works:
   queue counts an ``overflow`` reject); the loop decodes (:func:`bus.codec.decode`, against
   the key's origin), filters order (:class:`bus.codec.Freshness`), counts every rejection
   (:class:`bus.codec.RejectCounter`) and never lets bad input reach the node.
-- Start: subscribers, then publishers, then the liveliness token ``alive/<node>``. The plant
+- Requests (``Wiring.request_keys``: the plant's ``inject/fault`` and ``inject/load``, the
+  supervisor's ``inject/reset``): a subscriber for bare puts and a queryable for gets on
+  each. The query callback only enqueues the ``Query`` (kept referenced until replied); the
+  loop decodes it, the next step gets the request, and the reply (the node's answer) goes
+  out after that step's publications; see :mod:`bus.requests`.
+- Start: subscribers (and queryables), then publishers, then the liveliness token
+  ``alive/<node>``. The plant
   waits until every other node of the run (``nodes``) and ``wait_for`` show a token, so no
   frame is published before its readers exist.
 - ``lockstep``: each node waits, with ``RunnerConfig.lockstep_timeout_s``, for exactly the
