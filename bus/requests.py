@@ -53,7 +53,9 @@ class RequestDesk:
 
     ``rejects``: the node's counter; every request the node refuses is counted there as
     ``refused`` on its key (rejections before the node, e.g. a payload that does not decode,
-    are counted by the caller that found them).
+    are counted by the caller that found them). A request the node gave no answer to (it
+    stopped or failed first, or it does not answer requests) is answered ``refused`` with
+    why, and not counted: it was not bad input.
     """
 
     def __init__(self, node: str, rejects: RejectCounter, max_pending: int = 64,
@@ -111,6 +113,8 @@ class RequestDesk:
             a = answers[i] if i < len(answers) and isinstance(answers[i], Answer) else None
             if a is None:
                 a = Answer(False, why=missing)
+            elif not a.accepted:
+                self.rejects.count("refused", item.key)
             rid = getattr(item.msg, "id", "")
             reply = RequestReply(
                 k=k, t=t, src=self.node, t_wall=time.time(), id=rid, accepted=a.accepted,
@@ -118,8 +122,6 @@ class RequestDesk:
                 event=to_map(a.event) if a.event is not None else {},
             )
             payload = encode(reply)
-            if not a.accepted:
-                self.rejects.count("refused", item.key)
             if rid:
                 ident = (item.key, rid)
                 self._by_id.pop(ident, None)

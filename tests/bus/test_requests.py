@@ -62,8 +62,8 @@ def test_each_request_is_answered_in_order_and_its_query_dropped() -> None:
     assert first.event["detail"] == {"frac": 0.2} and first.reason == ""
     assert (second.accepted, second.reason, second.why) == (False, "refused", "too much")
     assert all(q.dropped for q in queries) and desk.replies == 2
-    # the put had no answer from the node: refused, and every refusal is counted
-    assert rejects.as_dict()["by_key"] == {KEY: {"refused": 2}}
+    # the node's refusal is counted; the put it gave no answer to is not (not bad input)
+    assert rejects.as_dict()["by_key"] == {KEY: {"refused": 1}}
 
 
 def test_a_known_id_is_answered_again_and_never_applied_again() -> None:
@@ -112,7 +112,7 @@ def test_closing_refuses_what_is_still_pending() -> None:
     (reply,) = q.replies
     assert not reply.accepted and reply.reason == "refused" and "ended" in reply.why
     assert (reply.src, reply.k, reply.id) == ("supervisor", 99, "late")
-    assert rejects.total == 1
+    assert rejects.total == 0  # not bad input: the node stopped first
 
 
 @pytest.mark.parametrize(("mode", "frames"), [("lockstep", 1000), ("realtime", 400)])
