@@ -69,7 +69,7 @@ class RequestDesk:
         self._answered: OrderedDict[tuple[str, str], bytes] = OrderedDict()
         self.replies = 0  # replies sent
         self.repeated = 0  # requests whose id was already known (not applied again)
-        self.reply_errors = 0  # replies zenoh would not send (querier gone, session closing)
+        self.reply_errors = 0  # replies zenoh refused to send (a session closing)
 
     def offer(self, key: str, msg: Envelope, query: Any = None) -> bool:
         """Admit a decoded request (``query``: its zenoh query, ``None`` for a put).
@@ -148,8 +148,8 @@ class RequestDesk:
         try:
             query.reply(key, payload, encoding=ENCODING)
             self.replies += 1
-        except Exception:  # the querier gave up (timeout) or the session is closing
-            self.reply_errors += 1
+        except Exception:  # the session is closing (a querier that gave up costs nothing:
+            self.reply_errors += 1  # zenoh drops a late reply silently)
         finally:
             # Dropping finalizes the query: the querier's get ends now, not at its timeout.
             with contextlib.suppress(Exception):

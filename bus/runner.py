@@ -170,7 +170,7 @@ class NodeReport:
     step_errors: int = 0  # steps that raised (nothing more of that frame is published)
     requests_answered: int = 0  # replies sent to requests made by get (bus/requests.py)
     requests_repeated: int = 0  # requests whose id was known: answered, not applied again
-    reply_errors: int = 0  # replies zenoh would not send (the querier gave up or left)
+    reply_errors: int = 0  # replies zenoh refused to send (the session closing)
     first_error: str = ""  # the first of them, one line
     missing_peers: list[str] = field(default_factory=list)  # plant: tokens not seen at start
     stopped_by: str = ""  # "end", "stop" (signal), "plant_gone", "no_plant"
@@ -409,8 +409,18 @@ class _Runner:
         return k, k * self.dt
 
     def answer_pending(self) -> None:
-        """Answer the requests still pending: this node will not step again."""
-        self.desk.close(*self._frame_now())
+        """Answer the requests still pending, and the gets still in the inbox: this node
+        will not step again."""
+        k, t = self._frame_now()
+        self.desk.close(k, t)
+        while True:
+            try:
+                key, data = self.inbox.get_nowait()
+            except queue.Empty:
+                return
+            if len(data) == 3 and data[2] is not None:  # (payload, arrival, query)
+                self.desk.reject(data[2], key, "refused",
+                                 "the node stopped before the request was applied", k, t)
 
     def _admit_request(self, key: str, spec: KeySpec, payload: bytes | None,
                        query: zenoh.Query | None) -> None:
