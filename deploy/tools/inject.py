@@ -149,8 +149,8 @@ def main(args: argparse.Namespace) -> int:
         session.close()
     if reply is None:
         why = ("it is alive but did not answer" if owner in alive else
-               f"no {owner} alive at {keys.prefix}; is `duallane run ... --mode realtime` "
-               "running with the same --endpoint and --prefix?")
+               f"no rig at {keys.prefix} (no {owner} alive); is `duallane run ... --mode "
+               "realtime` running with the same --endpoint and --prefix?")
         raise UserError(f"no answer from the {owner} within {args.timeout_s:g} s on {key}: "
                         f"{why}")
     print(describe(reply))
