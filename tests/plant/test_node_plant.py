@@ -181,13 +181,22 @@ def test_fault_and_load_requests_are_validated() -> None:
     rejected = [e for e in out.events if e.kind == "request_rejected"]
     assert len(rejected) == len(bad)
     assert all(e.detail["reason"] for e in rejected)
+    # one answer per request, in order: refused, with the event that says so
+    assert [a.accepted for a in out.answers] == [False] * len(bad)
+    assert [a.event for a in out.answers] == rejected
+    assert [a.why for a in out.answers] == [e.detail["reason"] for e in rejected]
     assert "signal" in rejected[0].detail["reason"]
     assert p.sensor_faults == [] and p.load_frac(p.t_s) == 1.0
     good = [FaultRequest(k=0, t=0.0, src="tool", fault={"signal": "t3", "kind": "bias",
                                                         "channel": "2", "value": 20.0}),
             LoadRequest(k=0, t=0.0, src="tool", load_frac=0.6, ramp_s=2.0)]
-    out = p.step(PlantInputs(commands={"A": cmd("A", p.k, wf0)}, requests=good))
+    later = FaultRequest(k=0, t=0.0, src="tool", fault={"signal": "p3", "kind": "bias",
+                                                        "value": 1.0, "start_s": 99.0})
+    out = p.step(PlantInputs(commands={"A": cmd("A", p.k, wf0)}, requests=[*good, later]))
     assert kinds(out).count("fault_injected") == 1 and "load_change" in kinds(out)
+    assert [a.accepted for a in out.answers] == [True, True, True]
+    assert [a.event.kind if a.event else None for a in out.answers] == [
+        "fault_injected", "load_change", None]  # the later fault has no event yet
     assert out.truth.faults and out.truth.faults[0]["signal"] == "t3"
     t_req = out.truth.t
     for _ in range(50):

@@ -196,12 +196,16 @@ def test_cross_check_only_without_virtual() -> None:
 def test_reset_accepted_only_back_in_band() -> None:
     k0, k1 = 100, 300
     rig = SynthRig(seed=13, faults={("wf", 2): lambda k: _hard("wf") if k0 <= k < k1 else 0.0})
-    rig.run(200, requests={150: [ResetRequest(k=150, t=1.5, src="tool")]})
+    out = rig.run(200, requests={150: [ResetRequest(k=150, t=1.5, src="tool")]})
     rej = rig.events("reset_rejected")
     assert rej and "wf/2" in rej[0].detail["refused"]
+    (no,) = next(o.answers for o in out if o.answers)  # the answer a get's reply carries
+    assert not no.accepted and no.event is rej[0] and no.why.startswith("wf/2: ")
     out = rig.run(300, requests={450: [ResetRequest(k=450, t=4.5, src="tool", what="wf")]})
     acc = rig.events("reset_accepted")
     assert acc and acc[0].detail["cleared"] == ["wf/2"]
+    (yes,) = next(o.answers for o in out if o.answers)
+    assert yes.accepted and yes.event is acc[0] and yes.why == ""
     assert out[-1].diagnosis.state["wf"] == ("ok", "ok")
     assert out[-1].assignment.sources["B"]["wf"] == "own"
 
