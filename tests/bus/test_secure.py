@@ -113,6 +113,44 @@ def test_only_allowed_identities_command_assign_or_inject(pki: dict[str, Path]) 
         plant.close()
 
 
+def test_only_the_tool_asks_and_only_the_plant_answers_a_get(pki: dict[str, Path]) -> None:
+    keys = Keys(PREFIX)
+    sessions = {who: open_session(config_file=pki[who]) for who in ("plant", "lane_A", "tool")}
+    asked: dict[str, set[str]] = defaultdict(set)  # answerer -> who asked it
+
+    def answer_as(who: str):  # type: ignore[no-untyped-def]
+        def cb(query: zenoh.Query) -> None:
+            with query:
+                if query.payload is not None:
+                    asked[who].add(query.payload.to_bytes().decode())
+                query.reply(keys.inject_fault, who)
+
+        return cb
+
+    # lane A stands in for a spoofer that would answer the tool's requests
+    queryables = [sessions[who].declare_queryable(keys.inject_fault, answer_as(who))
+                  for who in ("plant", "lane_A")]
+    answers: dict[str, set[str]] = defaultdict(set)
+
+    def ask(who: str) -> None:
+        for reply in sessions[who].get(keys.inject_fault, payload=who, timeout=2.0):
+            if reply.ok is not None:
+                answers[who].add(reply.ok.payload.to_bytes().decode())
+
+    try:
+        assert _wait(lambda: ask("tool") or "plant" in answers["tool"]), "no answer to the tool"
+        ask("lane_A")
+        ask("tool")
+        assert answers["tool"] == {"plant"}  # never the spoofer's answer
+        assert asked["plant"] == {"tool"}  # lane A may not ask (inject)
+        assert "plant" not in answers["lane_A"]
+    finally:
+        for q in queryables:
+            q.undeclare()
+        for s in sessions.values():
+            s.close()
+
+
 def test_template_is_not_a_config() -> None:
     with pytest.raises(UserError, match="secure template"):
         open_session(profile="secure")
