@@ -157,18 +157,20 @@ class RequestDesk:
 
 
 def request(session: Any, key: str, payload: bytes, timeout_s: float,
-            retry_s: float = 0.2) -> RequestReply | None:
+            retry_s: float = 0.2, attempt_s: float = 2.0) -> RequestReply | None:
     """Send one request by ``get`` on ``key``; the node's decoded reply, or ``None`` if none
     came within ``timeout_s``.
 
     A session that has just opened may not yet know the node's queryable (zenoh finalizes
-    such a get at once, with no reply): the get is then repeated every ``retry_s``. Give
-    the request an ``id`` so that a repeat can never apply it twice. Raises
-    :class:`bus.codec.Rejected` when the reply does not decode.
+    such a get at once, with no reply): the get is then repeated every ``retry_s``, and one
+    that has no reply after ``attempt_s`` is repeated too. Give the request an ``id`` so
+    that a repeat can never apply it twice (a repeat of a request still pending joins it).
+    Raises :class:`bus.codec.Rejected` when the reply does not decode.
     """
     end = time.monotonic() + timeout_s
     while (left := end - time.monotonic()) > 0:
-        for reply in session.get(key, payload=payload, encoding=ENCODING, timeout=left):
+        for reply in session.get(key, payload=payload, encoding=ENCODING,
+                                 timeout=min(left, attempt_s)):
             if reply.ok is not None:
                 return decode(reply.ok.payload.to_bytes(), RequestReply)
         time.sleep(max(0.0, min(retry_s, end - time.monotonic())))
