@@ -1,6 +1,8 @@
 """One-shot requests from outside processes against a running multi-process rig.
 
-The rig is ``duallane run`` in realtime (launcher, plant, two lanes). Every tool here is a
+The rig is ``duallane run`` in realtime (launcher, plant, two lanes; at 20 Hz, which is
+light on a shared machine and leaves little recording to turn into outputs at the end: a
+request is applied at the next frame whatever the rate). Every tool here is a
 separate process that opens a zenoh session, sends one request as the payload of a get and
 closes, as a zenoh client (the one-shot tool of ``deploy/benchmarks/requests.py``: plain
 zenoh and msgpack, as docs/interfaces.md shows). A watcher process records
@@ -25,6 +27,7 @@ from typing import Any
 import pytest
 
 from bus.session import free_port
+from deploy.benchmarks import rig_scenario
 
 ROOT = Path(__file__).resolve().parent.parent.parent
 TOOL = [sys.executable, "-m", "deploy.benchmarks.requests"]
@@ -72,9 +75,10 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     prefix = f"test/requests{free_port()}"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    scenario = rig_scenario(tmp, "requests", duration_s=600.0, rate_hz=20.0, load_step=False)
     launcher = subprocess.Popen(
-        [sys.executable, "-m", "deploy.cli", "run", "no_fault", "--mode", "realtime",
-         "--duration", "300", "--endpoint", endpoint, "--prefix", prefix, "--out",
+        [sys.executable, "-m", "deploy.cli", "run", str(scenario), "--mode", "realtime",
+         "--endpoint", endpoint, "--prefix", prefix, "--out",
          str(tmp / "out"), "--no-plots", "--quiet", "--priority", "normal"],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
     watcher = None
