@@ -101,9 +101,6 @@ class RequestDesk:
         batch, self.pending = self.pending, []
         return batch
 
-    def messages(self, batch: list[_Pending]) -> list[Envelope]:
-        return [p.msg for p in batch]
-
     def answer(self, batch: list[_Pending], answers: Any, k: int, t: float,
                missing: str = "the node gave no answer") -> None:
         """Reply to every query of ``batch`` with the node's ``answers`` (one per request,

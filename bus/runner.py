@@ -25,9 +25,8 @@ How it works:
   loop decodes it, the next step gets the request, and the reply (the node's answer) goes
   out after that step's publications; see :mod:`bus.requests`.
 - Start: subscribers (and queryables), then publishers, then the liveliness token
-  ``alive/<node>``. The plant
-  waits until every other node of the run (``nodes``) and ``wait_for`` show a token, so no
-  frame is published before its readers exist.
+  ``alive/<node>``. The plant waits until every other node of the run (``nodes``) and
+  ``wait_for`` show a token, so no frame is published before its readers exist.
 - ``lockstep``: each node waits, with ``RunnerConfig.lockstep_timeout_s``, for exactly the
   inputs of :mod:`bus.adapters` (frame order of docs/architecture.md). A node whose token
   is gone is not waited for, nor one that let a wait time out until it is heard from
@@ -168,10 +167,10 @@ class NodeReport:
     rejects: dict[str, Any] = field(default_factory=dict)  # received: total/by_reason/by_key
     output_rejects: dict[str, Any] = field(default_factory=dict)  # own messages (a bug)
     step_errors: int = 0  # steps that raised (nothing more of that frame is published)
+    first_error: str = ""  # the first of them, one line
     requests_answered: int = 0  # replies sent to requests made by get (bus/requests.py)
     requests_repeated: int = 0  # requests whose id was known: answered, not applied again
     reply_errors: int = 0  # replies zenoh refused to send (the session closing)
-    first_error: str = ""  # the first of them, one line
     missing_peers: list[str] = field(default_factory=list)  # plant: tokens not seen at start
     stopped_by: str = ""  # "end", "stop" (signal), "plant_gone", "no_plant"
     wall_s: float = 0.0  # wall time in the runner [s]
@@ -511,7 +510,7 @@ class _Runner:
 
     def step(self, k: int) -> None:
         batch = self.desk.take()
-        kwargs = self.wiring.assemble(self.store, k, self.lockstep, self.desk.messages(batch))
+        kwargs = self.wiring.assemble(self.store, k, self.lockstep, [p.msg for p in batch])
         if self.default_assignment is not None and kwargs.get("assignment", 0) is None:
             kwargs["assignment"] = self.default_assignment
         if self._wants_alive and not self.lockstep:

@@ -55,7 +55,7 @@ def test_each_request_is_answered_in_order_and_its_query_dropped() -> None:
     assert desk.offer(KEY, _load(0.3), queries[1])
     assert desk.offer(KEY, _load(0.4))  # a bare put: applied, nobody to reply to
     batch = desk.take()
-    assert [m.load_frac for m in desk.messages(batch)] == [0.2, 0.3, 0.4]
+    assert [p.msg.load_frac for p in batch] == [0.2, 0.3, 0.4]
     desk.answer(batch, [Answer(True, _event(0.2)), Answer(False, why="too much")], 7, 0.07)
     first, second = queries[0].replies[0], queries[1].replies[0]
     assert (first.accepted, first.id, first.k, first.src) == (True, "a", 7, "plant")
