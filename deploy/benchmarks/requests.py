@@ -1,7 +1,8 @@
 """One-shot requests from outside processes: how many a realtime rig applies, per way of sending.
 
-``duallane bench requests`` starts a realtime rig (``duallane run no_fault``: launcher, plant,
-two lanes) and a watcher of ``supervisor/event``, then for each way of sending runs ``--n``
+``duallane bench requests`` starts a realtime rig (``duallane run``: launcher, plant, two
+lanes, at ``--rate`` Hz) and a watcher of ``supervisor/event``, then for each way of sending
+runs ``--n``
 separate processes, one after the other, that each open a zenoh session, send one load
 request and close:
 
@@ -81,6 +82,8 @@ def watch(endpoint: str, key: str, out: str) -> None:
 
 def configure(parser: Any) -> None:
     parser.add_argument("--n", type=int, default=20, help="processes per way (default 20)")
+    parser.add_argument("--rate", type=float, default=100.0,
+                        help="the rig's frame rate [Hz] (default 100; --quick: 20)")
 
 
 def _run(cmd: list[str], timeout_s: float = 120.0) -> tuple[int, str]:
@@ -98,22 +101,26 @@ def main(args: Any) -> int:
 
     from bus.errors import UserError
     from bus.session import free_port
-    from deploy.benchmarks import machine, write_json
+    from deploy.benchmarks import machine, rig_scenario, write_json
 
     n = 3 if args.quick else args.n
+    rate = 20.0 if args.quick else args.rate
     if n < 1:
         raise UserError(f"--n: expected at least 1, got {n}")
+    if not 1.0 <= rate <= 1000.0:
+        raise UserError(f"--rate: expected 1 to 1000 Hz, got {rate:g}")
     endpoint, prefix = f"tcp/127.0.0.1:{free_port()}", f"bench/requests{free_port()}"
     me = [sys.executable, "-m", "deploy.benchmarks.requests"]
     cli = [sys.executable, "-m", "deploy.cli"]
     key = f"{prefix}/inject/load"
     with tempfile.TemporaryDirectory(prefix="bench-requests-") as tmp:
         events = Path(tmp) / "events.jsonl"
+        scenario = rig_scenario(Path(tmp), "requests", duration_s=3600.0, rate_hz=rate,
+                                load_step=False)
         rig = subprocess.Popen(
-            [*cli, "run", "no_fault", "--mode", "realtime", "--duration", "3600", "--endpoint",
-             endpoint, "--prefix", prefix, "--out", str(Path(tmp) / "run"), "--no-plots",
-             "--quiet", "--priority", "normal"], stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL)
+            [*cli, "run", str(scenario), "--mode", "realtime", "--endpoint", endpoint,
+             "--prefix", prefix, "--out", str(Path(tmp) / "run"), "--no-plots", "--quiet",
+             "--priority", "normal"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         watcher = subprocess.Popen([*me, "watch", endpoint, f"{prefix}/supervisor/event",
                                     str(events)], stdout=subprocess.PIPE, text=True)
         rows = []
@@ -164,7 +171,8 @@ def main(args: Any) -> int:
     for r in rows:
         ans = "—" if r["answered"] is None else f"{r['answered']} of {r['n']}"
         print(f"| {r['way']} | {r['applied']} of {r['n']} | {ans} | {r['s_per_process']} |")
-    write_json({"benchmark": "requests", "machine": machine(), "rows": rows}, args.out)
+    write_json({"benchmark": "requests", "rate_hz": rate, "machine": machine(), "rows": rows},
+               args.out)
     return 0
 
 

@@ -121,9 +121,22 @@ def test_throughput_quick_reports_both_modes_and_a_profile(
     assert "cProfile of the in-process rig" in capsys.readouterr().out
 
 
+def test_requests_quick_counts_applied_and_answered_per_way(tmp_path: Path) -> None:
+    res = _bench(tmp_path, "requests")
+    rows = {r["way"]: r for r in res["rows"]}
+    assert list(rows) == ["put peer", "put client", "get peer", "get client", "duallane inject"]
+    assert all(r["n"] == 3 and 0 <= r["applied"] <= 3 for r in rows.values())
+    # the ways docs/interfaces.md recommends: every request applied and answered
+    for way in ("get client", "duallane inject"):
+        assert rows[way]["applied"] == rows[way]["answered"] == 3, rows[way]
+    assert rows["put client"]["answered"] is None  # a put has no answer
+    assert res["rate_hz"] == 20.0 and res["machine"]["cpus"]
+
+
 @pytest.mark.parametrize("argv", [["latency", "--rate", "0"],
                                   ["switching", "--trials", "0", "--kills", "0"],
                                   ["switching", "--out", "/nonexistent/dir/x.json"],
-                                  ["throughput", "--duration", "-1"]])
+                                  ["throughput", "--duration", "-1"],
+                                  ["requests", "--n", "0"], ["requests", "--rate", "0"]])
 def test_bad_arguments_exit_2(argv: list[str]) -> None:
     assert duallane(["bench", *argv]) == 2
