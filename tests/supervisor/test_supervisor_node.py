@@ -262,3 +262,19 @@ def test_settle_time_restarts_after_a_virtual_dropout() -> None:
     back = rig.events("virtual_restored")[0].k
     assert out[back + 50].diagnosis.extra["settling"] is True
     assert out[back + 100].diagnosis.extra["settling"] is False
+
+
+def test_each_diagnosis_keeps_the_coefficient_counters_of_its_frame() -> None:
+    # The monitor counts rejected steady windows in its summary in place; a published
+    # message must keep the count of its own frame (as an encoded one does).
+    from bus.messages import Diagnosis
+    from deploy.inprocess import run_scenario
+    from plant.scenario import load_scenario
+
+    diagnoses: list[Diagnosis] = []
+    run_scenario(load_scenario("no_fault").with_duration(6.0),
+                 lambda key, msg: diagnoses.append(msg) if isinstance(msg, Diagnosis) else None,
+                 with_virtual=True, with_supervisor=True)
+    counts = [d.extra["coefficients"]["outside_envelope"] + d.extra["coefficients"]["off_map"]
+              + d.extra["coefficients"]["points"] for d in diagnoses]
+    assert counts == sorted(counts) and counts[0] < counts[-1]

@@ -1,0 +1,41 @@
+"""The recorder's column packing: its fast paths give what the general path gives."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from bus.messages import Diagnosis
+from deploy import outputs
+
+
+def _general(msgs: list[Any]) -> dict[str, np.ndarray]:
+    """The same messages through the general path only (as mappings, not dataclasses)."""
+    rows = [{"k": m.k, "t": m.t, "src": m.src, "t_wall": m.t_wall, "v": m.v, "r_cc": m.r_cc,
+             "r_a": m.r_a, "state": m.state, "extra": m.extra} for m in msgs]
+    return outputs._columns(rows)
+
+
+def test_fast_paths_match_the_general_path_on_uniform_and_mixed_fields() -> None:
+    msgs = []
+    for k in range(12):
+        extra: dict[str, Any] = {
+            "flag": k % 2 == 0,                        # one exact type: bool
+            "mixed": k if k % 3 else 0.5,              # int and float: float column
+            "maybe": None if k < 4 else float(k),      # None then float: NaN first
+            "lane": {"A": "", "B": "stopped"} if k % 4 else {"A": "x"},  # keys vary
+            "chans": (1, 2) if k % 5 else (1,),        # tuple lengths vary
+            "gone": [k],                               # lists are left out
+        }
+        msgs.append(Diagnosis(k=k, t=k / 100, src="supervisor",
+                              r_cc={"ngg": 0.1 * k, "npt": 1.0},
+                              r_a={"ngg": (0.1, 0.2 * k)}, state={"ngg": ("ok", "soft")},
+                              extra=extra))
+    fast, general = outputs._columns(msgs), _general(msgs)
+    assert fast.keys() == general.keys()
+    assert "extra.gone" not in fast and fast["extra.flag"].dtype == bool
+    assert fast["extra.chans.1"].dtype.kind == "f" and np.isnan(fast["extra.chans.1"][5])
+    for name in fast:
+        assert fast[name].dtype == general[name].dtype, name
+        np.testing.assert_array_equal(fast[name], general[name])
