@@ -209,6 +209,7 @@ def _lane(keys: Keys, lane: str) -> Wiring:
         outputs=(
             Publication("command", keys.lane_command(lane)),
             Publication("status", keys.lane_status(lane)),
+            Publication("events.*", keys.event),
         ),
         assembler=assemble,
     )

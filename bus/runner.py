@@ -166,6 +166,7 @@ class NodeReport:
     stopped_by: str = ""  # "end", "stop" (signal), "plant_gone", "no_plant"
     wall_s: float = 0.0  # wall time in the runner [s]
     priority: str = "normal"  # scheduling the process ran under (deploy/priority.py)
+    resumed_epoch: int | None = None  # supervisor: epoch of the retained assignment it resumed
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -302,6 +303,7 @@ class _Runner:
         self._entities: list[Any] = []
         self._pubs: dict[str, Any] = {}
         self._token: Any = None
+        self.retained: bytes | None = None  # plant: the newest admitted assignment, as received
 
     # -- zenoh side (callbacks only enqueue) ----------------------------------------------
 
@@ -371,6 +373,40 @@ class _Runner:
                 obj.undeclare()
         self._token, self._pubs, self._entities = None, {}, []
 
+    # -- the retained assignment (a supervisor restarted into a running rig) -------------
+
+    def serve_retained(self) -> None:
+        """Plant: answer queries on ``supervisor/assignment`` with the newest assignment it
+        admitted (none before the first), so a restarted supervisor resumes from it."""
+        def cb(query: zenoh.Query) -> None:
+            payload = self.retained
+            with contextlib.suppress(Exception):  # a callback must never raise into zenoh
+                if payload is not None:
+                    query.reply(self.keys.assignment, payload, encoding=zenoh.Encoding(ENCODING))
+
+        self._entities.append(self.session.declare_queryable(self.keys.assignment, cb))
+
+    def fetch_retained(self, timeout_s: float = 1.0) -> Assignment | None:
+        """Supervisor: the rig's retained assignment (highest epoch of the valid replies), or
+        None on a fresh rig; a bad reply is counted like any bad input."""
+        spec = self.specs[self.keys.assignment]
+        best: Assignment | None = None
+        try:
+            replies = self.session.get(self.keys.assignment, timeout=timeout_s)
+            for reply in replies:
+                if reply.ok is None:
+                    continue
+                try:
+                    msg = decode(reply.ok.payload.to_bytes(), Assignment, spec.origin)
+                except Rejected as r:
+                    self.rejects.count(r.reason, self.keys.assignment)
+                    continue
+                if best is None or msg.epoch > best.epoch:
+                    best = msg
+        except zenoh.ZError:
+            return None
+        return best
+
     # -- inbox processing ----------------------------------------------------------------
 
     def _admit(self, key: str, payload: bytes, t_arrival: float) -> None:
@@ -394,6 +430,8 @@ class _Runner:
             return
         self.late.discard(msg.src)
         self.store.add(key, msg)
+        if key == self.keys.assignment:
+            self.retained = payload
         if key == self.wiring.trigger:
             self._triggered[msg.k] = t_arrival
             if len(self._triggered) > self.config.history_frames:
@@ -670,6 +708,13 @@ def run_node(
     switch = sys.getswitchinterval()
     runner.report.priority = _policy()
     runner.open()
+    if name == DRIVER:
+        runner.serve_retained()
+    elif name == "supervisor" and hasattr(binding.node, "resume"):
+        retained = runner.fetch_retained()
+        if retained is not None:
+            binding.node.resume(retained)
+            runner.report.resumed_epoch = retained.epoch
     if mode == "realtime":
         # What the node built so far lives for the whole run: out of the collector's scans,
         # so a full collection does not stall a frame for milliseconds.

@@ -44,7 +44,7 @@ def _inputs(cfg: LaneConfig, frames: int, seed: int = 1) -> list[dict[str, Any]]
                                                 ("B", "conservative", "other"),
                                                 ("A", "normal", "virtual"))):
         src = dict(own_src, p3=p3_src)
-        assignments.append(Assignment(k=0, t=0.0, src="supervisor", epoch=i + 1,
+        assignments.append(Assignment(k=0, t=0.0, src="rig", epoch=i + 1,
                                       active_lane=active, mode=mode,
                                       sources={n: src for n in LANES}, kappa={}, channels={}))
     out = []

@@ -167,6 +167,10 @@ class LaneConfig:
     """The other channel's frame is used only if at most this many frames older than own."""
     max_virtual_age_frames: int = 3
     """The virtual estimate is used only if at most this many frames older than own."""
+    supervisor_deadline_frames: int = 10
+    """The supervisor is lost when its newest assignment is older than this many frames (or
+    its liveliness token is gone): the lane holds the last assignment in conservative mode
+    (``bus.supervision``)."""
 
     def __post_init__(self) -> None:
         for name in ("frame_rate_hz", "npt_ref_rpm", "npt_rated_rpm", "ngg_design_rpm",
@@ -195,6 +199,9 @@ class LaneConfig:
             raise ValueError(f"default_active must be one of {LANES}, got {self.default_active!r}")
         if self.max_other_age_frames < 0 or self.max_virtual_age_frames < 0:
             raise ValueError("max_*_age_frames must be >= 0")
+        if self.supervisor_deadline_frames < 1:
+            raise ValueError("supervisor_deadline_frames must be >= 1, got "
+                             f"{self.supervisor_deadline_frames!r}")
         x, y = self.op_line_ngc_rpm, self.op_line_wf_p3
         if len(x) != len(y) or len(x) < 2:
             raise ValueError("op_line_ngc_rpm and op_line_wf_p3 need the same length, >= 2")

@@ -91,7 +91,10 @@ def closed_loop(
     The engine is trimmed at ``load0_frac`` (default ``load_frac(0)``). The plant applies the
     command of the assignment's active lane from the previous frame, as in
     docs/architecture.md. ``channel_offsets`` adds a fraction to every channel-2 reading
-    (e.g. ``{"p3": 0.002}``) so the two lanes do not see identical values.
+    (e.g. ``{"p3": 0.002}``) so the two lanes do not see identical values. The scheduled
+    switches stand in for the supervisor; their assignments are the rig's (``src="rig"``),
+    so the lanes' supervisor watch (``bus.supervision``) does not take them for a supervisor
+    that stopped publishing.
     """
     cfg = config if config is not None else LaneConfig()
     valve = valve if valve is not None else ValveModel()
@@ -118,7 +121,7 @@ def closed_loop(
     amb = {"t0": float(ambient.t0_k), "p0": float(ambient.p0_pa)}
     act = Actuator(k=0, t=0.0, src="plant", wf_demand=wf, wf_applied=wf, lane="", epoch=0,
                    source="hold")
-    assignment = Assignment(k=0, t=0.0, src="supervisor", epoch=epoch, active_lane=active,
+    assignment = Assignment(k=0, t=0.0, src="rig", epoch=epoch, active_lane=active,
                             mode=cur_mode, sources={}, kappa={}, channels={})
     tr = Trace()
     n_frames = round(duration_s * cfg.frame_rate_hz)
@@ -151,7 +154,7 @@ def closed_loop(
             active = sw.active_lane or active
             cur_mode = sw.mode or cur_mode
             epoch += 1
-            assignment = Assignment(k=k, t=t, src="supervisor", epoch=epoch,
+            assignment = Assignment(k=k, t=t, src="rig", epoch=epoch,
                                     active_lane=active, mode=cur_mode, sources={}, kappa={},
                                     channels={})
         ngc = float(out["ngg"]) * math.sqrt(288.15 / float(ambient.t0_k))

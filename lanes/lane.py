@@ -37,18 +37,20 @@ as an offset, taken out at the ramp rate.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from bus.messages import (
     Actuator,
     Assignment,
+    Event,
     LaneCommand,
     LaneStatus,
     SensorFrame,
     VirtualEstimate,
 )
 from bus.signals import LANE_CHANNEL, LANES, MODES, SIGNAL_SPECS, SIGNALS, SOURCES
+from bus.supervision import SupervisorWatch
 from lanes.config import T_STD_K, LaneConfig, LaneSettings
 from lanes.schedule import Table
 
@@ -75,12 +77,15 @@ class LaneInputs:
     virtual: VirtualEstimate | None = None
     assignment: Assignment | None = None
     actuator: Actuator | None = None
+    alive: dict[str, bool] | None = None
+    """Liveliness of the other nodes over zenoh (realtime); None in process and lockstep."""
 
 
 @dataclass(frozen=True, slots=True)
 class LaneOutputs:
     command: LaneCommand
     status: LaneStatus
+    events: list[Event] = field(default_factory=list)  # supervisor_lost / supervisor_back
 
 
 class _Params:
@@ -153,6 +158,7 @@ class Lane:
         self._plan: tuple[tuple[int, str, float, float, tuple[int, ...]], ...] = ()
         self._set_chains()
         self.rejected_assignments = 0
+        self.watch = SupervisorWatch(self._src, cfg.frame_rate_hz, cfg.supervisor_deadline_frames)
         # Control state.
         self._p = self._params["normal"]
         self._blend_from: _Params | None = None
@@ -272,6 +278,12 @@ class Lane:
                 dt = 0.0  # the same frame again: no integration
         self._t_prev = t
         self._k = k
+        # Supervisor lost: hold its last assignment, on the conservative settings; its next
+        # assignment (taken above) sets the mode again.
+        events = self.watch.step(k, a if a is not None else self._assignment, inputs.alive,
+                                 t_wall)
+        if self.watch.lost and self._mode != "conservative":
+            self._switch_mode("conservative")
 
         # Sources: own, the other channel (cross-lane link), the virtual estimate.
         other_vals = virt_vals = None
@@ -501,4 +513,4 @@ class Lane:
             epoch=self._epoch, sources=self._sources, heartbeat=self._heartbeat,
             limiter=limiter, fallbacks=self._fallbacks,
         )
-        return LaneOutputs(command, status)
+        return LaneOutputs(command, status, events)

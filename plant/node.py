@@ -29,6 +29,7 @@ from bus.messages import (
     Truth,
 )
 from bus.signals import LANES, SIGNALS
+from bus.supervision import SupervisorWatch
 from plant.actuator import FuelValve
 from plant.engine import Ambient, EngineModel, EngineParams, Health, TrimError
 from plant.faults import (
@@ -51,6 +52,7 @@ class PlantInputs:
     commands: Mapping[str, LaneCommand | None] = field(default_factory=dict)
     assignment: Assignment | None = None
     requests: Sequence[FaultRequest | LoadRequest] = ()
+    alive: Mapping[str, bool] | None = None  # other nodes' liveliness (realtime over zenoh)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -94,6 +96,7 @@ class Plant:
         self.wf_shed_kgps = cfg.shed_frac * wf_full
         self.shed_step_kgps = cfg.shed_rate_frac_per_s * wf_full * self.dt_s
         self.max_age_frames = cfg.max_age_frames
+        self.watch = SupervisorWatch(SRC, scenario.frame_rate_hz, cfg.supervisor_deadline_frames)
         self.hold_frames = round(cfg.hold_s / self.dt_s)
         # Full-load values: the reference of faults given in percent.
         op_full = self.model.trim(self.params.rated_power_w, self.ambient, Health())
@@ -164,6 +167,8 @@ class Plant:
         t = self.t_s
         self._requests(inputs.requests, t, t_wall, events)
         self._scheduled(t, t_wall, events)
+        # The last assignment is kept whatever the watch says: the plant holds it.
+        events += self.watch.step(self.k, inputs.assignment, inputs.alive, t_wall)
         demand, lane, epoch, source, reason = self._choose(inputs)
         if (source, lane) != self.source:
             events.append(self._event(

@@ -89,12 +89,16 @@ class PlantConfig:
     sheds: the demand falls at ``shed_rate_frac_per_s`` (full-load flows per second, slow
     enough for the air flow to follow, so the flame stays in) down to ``shed_frac`` of
     full-load fuel flow (above the no-load fuel flow at rated speed, about 0.1).
+    ``supervisor_deadline_frames``: the supervisor is lost when its newest assignment is older
+    than this (or its token is gone); the plant says so (``supervisor_lost``) and keeps
+    applying the last assignment (``bus.supervision``).
     """
 
     max_age_frames: int = 0
     hold_s: float = 0.5
     shed_frac: float = 0.15
     shed_rate_frac_per_s: float = 0.1
+    supervisor_deadline_frames: int = 10
 
     def __post_init__(self) -> None:
         if self.max_age_frames < 0:
@@ -105,6 +109,9 @@ class PlantConfig:
             raise ValueError(f"shed_frac must be in (0, 1], got {self.shed_frac}")
         if self.shed_rate_frac_per_s <= 0.0:
             raise ValueError(f"shed_rate_frac_per_s must be > 0, got {self.shed_rate_frac_per_s}")
+        if self.supervisor_deadline_frames < 1:
+            raise ValueError("supervisor_deadline_frames must be >= 1, got "
+                             f"{self.supervisor_deadline_frames}")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

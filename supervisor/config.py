@@ -67,6 +67,14 @@ class LaneHealthConfig:
     - ``startup_grace_frames``: no lane or virtual-sensor deadline is enforced before this frame
       (20: in realtime the first frames are the slowest, e.g. the estimator's initial trim, and
       the first assignment can reach the lanes several frames after the supervisor's frame 0).
+      Counted from the supervisor's first frame, so a supervisor restarted into a running rig
+      gets the same grace.
+    - ``rejoin_holdoff_frames``: a *stopped* or *hung* lane whose commands and heartbeat are
+      fresh again (and whose token, where known, is back) for this many consecutive frames
+      rejoins: its fault clears (event ``lane_rejoined``) and it is the standby (control only
+      moves on a fault, never back by itself). 100 frames (1 s at 100 Hz): a link or process
+      that flaps faster never gets its lane back, so control cannot flap with it. An
+      *invalid* lane stays latched until a reset (``inject/reset``).
     """
 
     command_deadline_frames: int = 10
@@ -74,10 +82,11 @@ class LaneHealthConfig:
     invalid_persistence: int = 2
     epoch_grace_frames: int = 10
     startup_grace_frames: int = 20
+    rejoin_holdoff_frames: int = 100
 
     def __post_init__(self) -> None:
         for name in ("command_deadline_frames", "heartbeat_deadline_frames",
-                     "invalid_persistence", "epoch_grace_frames"):
+                     "invalid_persistence", "epoch_grace_frames", "rejoin_holdoff_frames"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.startup_grace_frames < 0:

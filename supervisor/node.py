@@ -88,6 +88,7 @@ class _LaneWatch:
     last_invalid: str = ""
     fault: str = ""  # "" | "stopped" | "hung" | "invalid"
     token_seen: bool = False  # its liveliness token was seen (zenoh runs only)
+    fresh_since: int = -1  # faulted lane: frame since which it is fresh again (-1: it is not)
 
 
 def _finite(x: Any) -> bool:
@@ -103,6 +104,7 @@ class Supervisor:
         self.diag = {s: SignalDiagnoser(s, thresholds.signals[s], config) for s in SIGNALS}
         self.lanes = {lane: _LaneWatch() for lane in LANES}
         self.k = -1
+        self.first_k = -1  # first frame stepped (a restarted supervisor's is not 0)
         self.epoch = 0
         self.epoch_history: list[tuple[int, int]] = []  # (frame issued, epoch)
         self.active_lane = config.initial_lane
@@ -161,11 +163,40 @@ class Supervisor:
         k = max(ks) if ks else self.k + 1
         return max(k, self.k + 1), (max(walls) if walls else 0.0)
 
+    # -- restart -----------------------------------------------------------------------------
+    def resume(self, retained: Assignment) -> None:
+        """Start from the rig's retained assignment (a restart into a running rig): its
+        active lane, mode, sources and channels, and its epoch, so that the first decision
+        goes out with an epoch above it (the lanes and the plant refuse lower ones)."""
+        if self.first_k >= 0:
+            return  # only before the first step
+        self.epoch = max(self.epoch, retained.epoch)
+        if retained.active_lane in LANES:
+            self.active_lane = retained.active_lane
+        self.mode = retained.mode
+        for lane in LANES:
+            mine = retained.sources.get(lane, {})
+            self.sources[lane].update({s: v for s, v in mine.items() if s in SIGNALS})
+        self.channels.update({s: tuple(c) for s, c in retained.channels.items() if s in SIGNALS})
+
+    def _epoch_seen(self, inputs: SupervisorInputs) -> int:
+        """Newest epoch the rig acts on (actuator, lane commands and status): 0 at a start."""
+        epochs = [getattr(inputs.actuator, "epoch", 0)]
+        for msgs in (inputs.lane_commands, inputs.lane_status):
+            epochs += [getattr(m, "epoch", 0) for m in msgs.values() if m is not None]
+        return max((e for e in epochs if isinstance(e, int) and not isinstance(e, bool)),
+                   default=0)
+
     # -- one frame -------------------------------------------------------------------------
     def step(self, inputs: SupervisorInputs) -> SupervisorOutputs:
         self.k, t_wall = self._frame_index(inputs)
         cfg = self.config
         events: list[Event] = []
+        if self.first_k < 0:
+            self.first_k = self.k
+            # Joined a running rig without its retained assignment: at least go above the
+            # epoch it acts on.
+            self.epoch = max(self.epoch, self._epoch_seen(inputs))
         if self.k == 0 or not self.epoch_history:
             events.append(self._event("supervisor_started", t_wall, thresholds={
                 s: {"sigma": th.sigma, "sigma_a": th.sigma_a, "tau_min": th.tau_min,
@@ -322,12 +353,15 @@ class Supervisor:
             if status is not None and status.heartbeat != w.last_hb:
                 w.last_hb = status.heartbeat
                 w.last_hb_rise = self.k
-            if w.fault or self.k < cfg.startup_grace_frames:
-                continue
-            fault, detail = "", ""
             up = None if inputs.alive is None else inputs.alive.get(f"lane_{lane}")
             if up:
                 w.token_seen = True
+            if w.fault:
+                self._maybe_rejoin(lane, w, up, events, t_wall)
+                continue
+            if self.k < self.first_k + cfg.startup_grace_frames:
+                continue
+            fault, detail = "", ""
             if up is False and w.token_seen:
                 fault, detail = "stopped", "liveliness token gone (process ended)"
             elif w.invalid_run >= cfg.invalid_persistence:
@@ -342,6 +376,27 @@ class Supervisor:
                 w.fault = fault
                 events.append(self._event("lane_fault", t_wall, lane=lane, fault=fault,
                                           detail=detail, active=(lane == self.active_lane)))
+
+    def _maybe_rejoin(self, lane: str, w: _LaneWatch, up: bool | None, events: list[Event],
+                      t_wall: float) -> None:
+        """A stopped or hung lane that is fresh again for the hold-off rejoins as standby."""
+        cfg = self.config.lane
+        # Fresh: a new command and a heartbeat rise within the last 2 frames (realtime lets
+        # a frame's command miss the supervisor's gather now and then).
+        fresh = (w.fault in ("stopped", "hung") and up is not False and w.invalid_run == 0
+                 and self.k - w.last_cmd_frame_seen <= 2
+                 and self.k - w.last_hb_rise <= 2)
+        if not fresh:
+            w.fresh_since = -1
+            return
+        if w.fresh_since < 0:
+            w.fresh_since = self.k
+        if self.k - w.fresh_since >= cfg.rejoin_holdoff_frames:
+            events.append(self._event("lane_rejoined", t_wall, lane=lane, fault=w.fault,
+                                      fresh_frames=self.k - w.fresh_since,
+                                      role="active" if lane == self.active_lane else "standby"))
+            w.fault, w.fresh_since = "", -1
+            self.no_healthy_lane_reported = False
 
     def _invalid_command(self, lane: str, cmd: LaneCommand, w: _LaneWatch) -> str:
         """Why a fresh command is invalid, or '' when it is fine."""
