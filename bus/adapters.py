@@ -131,7 +131,8 @@ class Wiring:
             obj = outputs
             head, _, tail = p.attr.partition(".")
             if head:
-                obj = getattr(obj, head)
+                # a node without the optional event list (e.g. a lane stand-in) publishes none
+                obj = getattr(obj, head, None) if tail == "*" else getattr(obj, head)
             if tail == "*":
                 out.extend((p.key, e) for e in obj or ())
             elif tail:

@@ -13,6 +13,8 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "latency": ("deploy.benchmarks.latency", "sensor-to-actuator loop latency, five processes"),
     "switching": ("deploy.benchmarks.switching", "fault onset to new lane's command applied"),
     "throughput": ("deploy.benchmarks.throughput", "frames per second, inprocess and lockstep"),
+    "fuzz": ("deploy.benchmarks.fuzz", "hypothesis-made bad payloads on a live lockstep rig"),
+    "faults": ("deploy.benchmarks.faults", "node hangs, kills and restarts on a realtime rig"),
 }
 
 

@@ -151,6 +151,14 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(f"--mode {args.mode!r}: expected lockstep or realtime")
     prefix = _check_prefix(args.prefix)
     nodes = _parse_nodes(args.nodes, name)
+    if args.rt_priority is not None and not 1 <= args.rt_priority <= 99:
+        raise UserError(f"--rt-priority: expected 1..99, got {args.rt_priority}")
+    # Before the node's imports and set-up, which take seconds of CPU: a node restarted
+    # beside a realtime rig under SCHED_FIFO would otherwise start on what the rig leaves;
+    # and before the session opens, so zenoh's threads inherit it (deploy/priority.py).
+    priority = "normal" if args.rt_priority is None else use_fifo(args.rt_priority)
+    if args.rt_priority is not None and not priority.startswith("SCHED_FIFO"):
+        print(f"duallane node {name}: {priority}", file=sys.stderr)
     from plant.scenario import load_scenario
 
     try:
@@ -180,13 +188,7 @@ def main(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise UserError(f"--report {args.report!r}: cannot write it ({exc.strerror})") from None
 
-    if args.rt_priority is not None and not 1 <= args.rt_priority <= 99:
-        raise UserError(f"--rt-priority: expected 1..99, got {args.rt_priority}")
     stop = threading.Event()
-    # before the session opens: zenoh's threads inherit the policy (deploy/priority.py)
-    priority = "normal" if args.rt_priority is None else use_fifo(args.rt_priority)
-    if args.rt_priority is not None and not priority.startswith("SCHED_FIFO"):
-        print(f"duallane node {name}: {priority}", file=sys.stderr)
     with _stop_on_signals(stop):
         session = open_session(
             profile="local",

@@ -107,6 +107,10 @@ class Supervisor:
         self.first_k = -1  # first frame stepped (a restarted supervisor's is not 0)
         self.epoch = 0
         self.epoch_history: list[tuple[int, int]] = []  # (frame issued, epoch)
+        # (step issued, epoch): the epoch grace counts frames this supervisor stepped, so
+        # frames it never saw (a hang, a skip to the newest) do not outdate the lanes' epoch
+        self._epoch_steps: list[tuple[int, int]] = []
+        self.steps = 0  # frames stepped
         self.active_lane = config.initial_lane
         self.mode = "normal"
         self.sources: dict[str, dict[str, str]] = {
@@ -148,11 +152,11 @@ class Supervisor:
         return Event(k=self.k, t=self.k / self.config.frame_rate_hz, src=SRC, t_wall=t_wall,
                      kind=kind, detail=detail)
 
-    def _epoch_at(self, frame: int) -> int:
-        """Epoch in force after the supervisor's step at ``frame`` (0 before any)."""
+    def _epoch_at(self, step: int) -> int:
+        """Epoch in force after the supervisor's step number ``step`` (0 before any)."""
         e = 0
-        for k_issued, epoch in self.epoch_history:
-            if k_issued > frame:
+        for s_issued, epoch in self._epoch_steps:
+            if s_issued > step:
                 break
             e = epoch
         return e
@@ -192,6 +196,7 @@ class Supervisor:
         self.k, t_wall = self._frame_index(inputs)
         cfg = self.config
         events: list[Event] = []
+        self.steps += 1
         if self.first_k < 0:
             self.first_k = self.k
             # Joined a running rig without its retained assignment: at least go above the
@@ -413,7 +418,7 @@ class Supervisor:
         # The lane acts on the assignment of an earlier frame: accept any epoch in force
         # within the grace window, never one not issued yet.
         newest = self.epoch
-        oldest = self._epoch_at(self.k - 1 - self.config.lane.epoch_grace_frames)
+        oldest = self._epoch_at(self.steps - 2 - self.config.lane.epoch_grace_frames)
         if cmd.epoch > newest:
             return f"epoch {cmd.epoch} not issued (current {newest})"
         if self.epoch_history and cmd.epoch < oldest:
@@ -538,6 +543,7 @@ class Supervisor:
         if new != old or not self.epoch_history:
             self.epoch += 1
             self.epoch_history.append((self.k, self.epoch))
+            self._epoch_steps.append((self.steps - 1, self.epoch))
             events.append(self._event("decision", t_wall, epoch=self.epoch,
                                       active_lane=self.active_lane, mode=self.mode))
 

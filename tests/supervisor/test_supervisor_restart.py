@@ -60,3 +60,15 @@ def test_restart_without_retained_assignment_goes_above_the_epoch_in_use() -> No
                    epoch=12, source="assigned")
     o = rig.sup.step(dataclasses.replace(inp, actuator=act))
     assert o.assignment.epoch == 13
+
+
+def test_a_hung_supervisor_does_not_outdate_the_lanes_epoch() -> None:
+    """After SIGCONT the supervisor skips to the newest frame: the epoch grace counts frames
+    it stepped, so the lanes' commands on the epoch issued just before the hang are valid."""
+    rig = SynthRig(seed=5, virtual_alive=lambda k: k < 300)
+    rig.run(301)  # frame 300: the estimate is gone, a new epoch (conservative mode)
+    assert rig.events("mode_changed")[-1].k == 300
+    rig.epoch_offset = {"A": -1, "B": -1}  # the lanes never saw it before the hang
+    rig.k += 100  # hung for a second
+    rig.run(3)
+    assert rig.events("lane_fault") == []

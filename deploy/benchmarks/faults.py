@@ -1,0 +1,411 @@
+"""``duallane bench faults [--faults a,b,...]``: node faults on a realtime rig, and what it did.
+
+One realtime five-process run (``duallane run`` through the launcher). A controller thread
+watches the rig's frames on its own zenoh session and, at planned frames, acts on the node
+processes: ``hang`` (SIGSTOP, then SIGCONT after the hang), ``kill`` (SIGKILL) and
+``restart`` (``duallane node NAME`` started into the running rig, the command the launcher
+gives that node). The faults run one after the other, one slot of :data:`SLOT_S` each, from
+:data:`FIRST_S` on (after the virtual sensor's settling). Each becomes a row of the table in
+docs/reliability.md: fault, expected behaviour, measured from the run's recording:
+
+- *detected*: the fault's frame (the last sensors sampled before the action) to the first
+  event that names it (``supervisor_lost`` from the plant, ``lane_fault``, ``virtual_lost``);
+- *switched*: to the ``lane_switched`` decision, and to the first frame the plant applied the
+  other lane's command (``plant/actuator``), active lane faults only;
+- *fallback frames*: frames of the slot in which the plant did not apply the assigned lane's
+  command (it used the other lane's, held or shed);
+- *lost*: frames of the slot without the node's output (assignment, command, estimate) and
+  plant frames missing from the recording;
+- *recovered*: the hang's end or the restart to ``supervisor_back``, ``lane_rejoined`` or
+  ``virtual_restored`` (a restart's includes the new process's start-up).
+
+The node processes' scheduling follows ``--priority`` as in ``duallane run``, a restarted
+node's too. Results carry the machine's load: on a shared machine the
+detection times are pessimistic, frames are what the rig did.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Final
+
+from bus.errors import UserError
+from bus.session import free_port
+from deploy.benchmarks import full_rig, machine, rig_scenario, workdir, write_json
+from deploy.priority import add_priority_argument
+
+FIRST_S: Final = 3.0  # first fault: after the virtual sensor settled
+SLOT_S: Final = 3.5  # one fault, its recovery and the lane rejoin hold-off (1 s)
+RESTART_S: Final = 12.0
+"""More slot for a restart: a node process takes seconds to start (imports: about 2.5 s of
+CPU for the supervisor), many more on a loaded machine beside a realtime rig."""
+TAIL_S: Final = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class Fault:
+    """A planned fault: ``action`` on ``target`` for ``hold_s``, and what the rig must do."""
+
+    name: str
+    action: str  # "hang" | "kill_restart"
+    target: str  # node id, or "active_lane" / "standby_lane" (resolved at the fault)
+    hold_s: float  # hang length, or kill -> restart
+    expected: str
+
+
+FAULTS: Final = {f.name: f for f in (
+    Fault("supervisor_hang", "hang", "supervisor", 1.0,
+          "plant and lanes raise supervisor_lost (assignment deadline); lanes hold the last "
+          "assignment in conservative mode; supervisor_back on SIGCONT; no fallback frame"),
+    Fault("supervisor_kill_restart", "kill_restart", "supervisor", 1.0,
+          "supervisor_lost at once (token gone); the launcher keeps the rig and records the "
+          "death; the restarted supervisor resumes the retained assignment, epoch above it"),
+    Fault("active_lane_hang", "hang", "active_lane", 0.5,
+          "the plant takes the other lane's command from the next frame (fallback chain); "
+          "lane_fault + lane_switched at the command deadline; the lane rejoins as standby "
+          "after the hold-off"),
+    Fault("standby_lane_hang", "hang", "standby_lane", 0.5,
+          "lane_fault (alarm, no switch); no fallback frame; rejoins as standby"),
+    Fault("active_lane_kill_restart", "kill_restart", "active_lane", 1.0,
+          "lane_fault at once (token gone), switch; the restarted lane rejoins as standby"),
+    Fault("virtual_hang", "hang", "virtual_sensor", 1.0,
+          "virtual_lost, conservative mode, cross-check only; virtual_restored after it"),
+    Fault("virtual_kill_restart", "kill_restart", "virtual_sensor", 1.0,
+          "virtual_lost; the restarted virtual sensor re-acquires (virtual_restored)"),
+)}
+QUICK: Final = ("supervisor_hang", "supervisor_kill_restart", "active_lane_hang")
+NODE_OUTPUT: Final = {"supervisor": "supervisor/assignment", "virtual_sensor": "virtual/estimate",
+                      "lane_A": "lane/A/command", "lane_B": "lane/B/command"}
+
+
+class Controller:
+    """Acts the planned faults on the rig's processes at their frames (own zenoh session)."""
+
+    def __init__(self, out: Path, endpoint: str, prefix: str, rate_hz: float,
+                 plan: list[tuple[int, Fault]], restart_command: Any) -> None:
+        self.out, self.endpoint, self.prefix, self.rate = out, endpoint, prefix, rate_hz
+        self.plan, self.restart_command = plan, restart_command
+        self.stop = threading.Event()
+        self.k = -1
+        self.active = "A"
+        self.log: list[dict[str, Any]] = []  # what was done, when (wall clock)
+        self.restarted: list[subprocess.Popen[bytes]] = []
+        self.stopped: set[int] = set()  # pids under SIGSTOP
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _signal(self, pid: int, sig: signal.Signals) -> None:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, sig)
+        if sig == signal.SIGSTOP:
+            self.stopped.add(pid)
+        elif sig == signal.SIGCONT:
+            self.stopped.discard(pid)
+
+    def _run(self) -> None:
+        from bus.codec import unpack
+        from bus.session import open_session
+
+        pids_file = self.out / "pids.json"
+        while not pids_file.exists() and not self.stop.wait(0.05):
+            pass
+        if self.stop.is_set():
+            return
+        pids: dict[str, int] = json.loads(pids_file.read_text())
+        session = open_session(endpoint=self.endpoint)
+
+        def on_sensors(sample: Any) -> None:
+            with contextlib.suppress(Exception):
+                self.k = max(self.k, int(unpack(sample.payload.to_bytes())["k"]))
+
+        def on_assignment(sample: Any) -> None:
+            with contextlib.suppress(Exception):
+                self.active = str(unpack(sample.payload.to_bytes())["active_lane"])
+
+        subs = [session.declare_subscriber(f"{self.prefix}/plant/sensors/1", on_sensors),
+                session.declare_subscriber(f"{self.prefix}/supervisor/assignment",
+                                           on_assignment)]
+        # (frame, step, fault, node): the second step of each fault at its end
+        todo: list[tuple[int, int, Fault, str]] = [(k, 0, f, "") for k, f in self.plan]
+        try:
+            while todo and not self.stop.wait(0.002):
+                todo.sort(key=lambda x: x[0])
+                k_at, step, fault, node = todo[0]
+                if self.k < k_at:
+                    continue
+                todo.pop(0)
+                if step == 0:
+                    node = self._resolve(fault.target)
+                    pid = pids[node]
+                    sig = signal.SIGSTOP if fault.action == "hang" else signal.SIGKILL
+                    self._signal(pid, sig)
+                    todo.append((self.k + round(fault.hold_s * self.rate), 1, fault, node))
+                    what = "stop" if fault.action == "hang" else "kill"
+                elif fault.action == "hang":
+                    self._signal(pids[node], signal.SIGCONT)
+                    what = "cont"
+                else:
+                    # The child execs at once (no preexec hook: subprocess uses vfork), so the
+                    # open session is not carried into it.
+                    log = (self.out / "logs" / f"{node}.restart.log").open("wb")
+                    proc = subprocess.Popen(self.restart_command(node), stdin=subprocess.DEVNULL,
+                                            stdout=log, stderr=subprocess.STDOUT,
+                                            start_new_session=True,
+                                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+                    log.close()
+                    self.restarted.append(proc)
+                    pids[node] = proc.pid
+                    what = "restart"
+                self.log.append({"fault": fault.name, "node": node, "what": what,
+                                 "wall": time.time(), "seen_k": self.k})
+        finally:
+            for s in subs:
+                s.undeclare()
+            session.close()
+            for pid in list(self.stopped):  # never leave a process stopped
+                self._signal(pid, signal.SIGCONT)
+
+    def _resolve(self, target: str) -> str:
+        if target == "active_lane":
+            return f"lane_{self.active}"
+        if target == "standby_lane":
+            return f"lane_{'B' if self.active == 'A' else 'A'}"
+        return target
+
+    def cleanup(self, grace_s: float = 10.0) -> None:
+        """Wait for the restarted nodes (they stop when the plant's token goes), then kill."""
+        for proc in self.restarted:
+            try:
+                proc.wait(timeout=grace_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def slot_s(fault: Fault) -> float:
+    """Run time given to one fault: its hold, its recovery, a restart's start-up."""
+    return SLOT_S + fault.hold_s + (RESTART_S if fault.action == "kill_restart" else 0.0)
+
+
+def plan_faults(names: list[str], rate_hz: float) -> tuple[list[tuple[int, Fault]], float]:
+    """(frame, fault) of each fault, one slot each, and the run's duration [s]."""
+    plan, t = [], FIRST_S
+    for n in names:
+        plan.append((round(t * rate_hz), FAULTS[n]))
+        t += slot_s(FAULTS[n])
+    return plan, t + TAIL_S
+
+
+def _frame_of(wall: dict[int, float], t: float) -> int | None:
+    before = [k for k, w in wall.items() if w <= t]
+    return max(before) if before else None
+
+
+def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
+            plan: list[tuple[int, Fault]]) -> list[dict[str, Any]]:
+    """One row per fault from the recording and the controller's log (module docstring)."""
+    from deploy.recording import decoded_stream, read_recording
+
+    wall: dict[int, float] = {}
+    acts: dict[int, Any] = {}
+    frames: dict[str, set[int]] = {}
+    events: list[Any] = []
+    epochs: list[tuple[int, int]] = []  # (frame, epoch) of each assignment
+    for key, msg, _ in decoded_stream(read_recording(out / "recording.mcap"), prefix, {}):
+        if key == "plant/sensors/1":
+            wall[msg.k] = msg.t_wall
+        elif key == "plant/actuator":
+            acts[msg.k] = msg
+        elif key == "supervisor/event":
+            events.append(msg)
+            continue
+        if key == "supervisor/assignment":
+            epochs.append((msg.k, msg.epoch))
+        frames.setdefault(key, set()).add(msg.k)
+    ms = 1e3 / rate_hz
+    rows = []
+    for k_plan, fault in plan:
+        acts_of = [e for e in log if e["fault"] == fault.name]
+        start = next((e for e in acts_of if e["what"] in ("stop", "kill")), None)
+        end = next((e for e in acts_of if e["what"] in ("cont", "restart")), None)
+        row: dict[str, Any] = {"fault": fault.name, "expected": fault.expected,
+                               "hold_s": fault.hold_s}
+        if start is None:
+            rows.append({**row, "why": "not acted (the rig did not reach its frame)"})
+            continue
+        node = start["node"]
+        k0 = _frame_of(wall, start["wall"])
+        k1 = _frame_of(wall, end["wall"]) if end else None
+        slot_end = k_plan + round(slot_s(fault) * rate_hz)
+        row.update(node=node, fault_frame=k0, end_frame=k1)
+        if k0 is None:
+            rows.append({**row, "why": "no frame before the fault"})
+            continue
+        in_slot = [e for e in events if k0 <= e.k < slot_end]
+
+        def first(kind: str, _in: list[Any] = in_slot, **match: Any) -> Any:
+            return next((e for e in _in if e.kind == kind and all(
+                e.detail.get(a) == b for a, b in match.items())), None)
+
+        lane = node[-1] if node.startswith("lane_") else None
+        if node == "supervisor":
+            det = [e for e in in_slot if e.kind == "supervisor_lost"]
+            back = next((e for e in in_slot if e.kind == "supervisor_back" and e.src == "plant"),
+                        None)
+            row["lost_by"] = sorted({e.src for e in det})
+            det_e = next((e for e in det if e.src == "plant"), None)
+            before = [ep for k, ep in epochs if k < k0]
+            after = [ep for k, ep in epochs if k1 is not None and k >= k1]
+            row.update(epoch_before=max(before) if before else None,
+                       epoch_after=min(after) if after else None)
+        elif node == "virtual_sensor":
+            det_e = first("virtual_lost")
+            back = first("virtual_restored")
+        else:
+            det_e = first("lane_fault", lane=lane)
+            back = first("lane_rejoined", lane=lane)
+            sw = first("lane_switched", frm=lane)
+            row["switched_ms"] = None if sw is None else (sw.k - k0) * ms
+            applied = next((k for k in range(k0 + 1, slot_end) if k in acts
+                            and acts[k].source == "assigned" and acts[k].lane != lane), None)
+            other = next((k for k in range(k0 + 1, slot_end) if k in acts
+                          and acts[k].lane not in ("", lane)), None)
+            row["other_lane_applied_ms"] = None if other is None else (other - k0) * ms
+            row["assigned_other_ms"] = None if applied is None else (applied - k0) * ms
+            if back is not None:
+                row["rejoined_role"] = back.detail.get("role")
+        row["detected_ms"] = None if det_e is None else (det_e.k - k0) * ms
+        row["recovered_ms"] = (None if back is None or k1 is None else (back.k - k1) * ms)
+        row["fallback_frames"] = sum(1 for k in range(k0, slot_end)
+                                     if k in acts and acts[k].source != "assigned")
+        row["shed_frames"] = sum(1 for k in range(k0, slot_end)
+                                 if k in acts and acts[k].source == "shed")
+        key = NODE_OUTPUT.get(node)
+        if key is not None:
+            got = frames.get(key, set())
+            row["frames_without_output"] = sum(1 for k in range(k0, slot_end) if k not in got)
+        row["plant_frames_lost"] = sum(1 for k in range(k0, slot_end) if k not in acts)
+        row["events"] = sorted({f"{e.src}:{e.kind}" for e in in_slot
+                                if e.kind != "node_report"})
+        rows.append(row)
+    return rows
+
+
+def run(names: list[str], rate_hz: float, keep: str | None,
+        priority: str = "fifo") -> dict[str, Any]:
+    from deploy.launcher import DistributedOptions, node_command, run_distributed
+
+    plan, duration = plan_faults(names, rate_hz)
+    with workdir(keep) as folder:
+        scenario = rig_scenario(folder, "bench_faults", duration_s=duration, rate_hz=rate_hz,
+                                load_step=False)
+        out, prefix = folder / "faults", f"bench/faults{free_port()}"
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        opts = DistributedOptions(scenario=scenario, mode="realtime", out=out, nodes=full_rig(),
+                                  prefix=prefix, endpoint=endpoint, quiet=True, plots=False,
+                                  priority=priority)
+
+        def restart_command(node: str) -> list[str]:
+            cmd = node_command(node, DistributedOptions(
+                scenario=scenario, mode="realtime", out=out, nodes=full_rig(), prefix=prefix,
+                endpoint=endpoint, priority=priority), full_rig())
+            i = cmd.index("--report")
+            cmd[i + 1] = str(out / "restarts" / f"{node}.json")
+            return cmd
+
+        ctl = Controller(out, endpoint, prefix, rate_hz, plan, restart_command)
+        ctl.thread.start()
+        try:
+            rc = run_distributed(None, opts)
+        finally:
+            ctl.stop.set()
+            ctl.thread.join(timeout=10)
+            ctl.cleanup()
+        summary = json.loads((out / "summary.json").read_text()) if (
+            out / "summary.json").exists() else {}
+        dist = summary.get("distributed", {})
+        rows = analyse(out, prefix, rate_hz, ctl.log, plan) if (
+            out / "recording.mcap").exists() else []
+        restarts = {}
+        for p in sorted((out / "restarts").glob("*.json")) if (out / "restarts").is_dir() else ():
+            with contextlib.suppress(ValueError, OSError):
+                r = json.loads(p.read_text())
+                restarts[p.stem] = {k: r.get(k) for k in (
+                    "first_frame", "last_frame", "frames_stepped", "stopped_by",
+                    "resumed_epoch", "step_errors")}
+    return {"benchmark": "faults", "rate_hz": rate_hz, "priority": priority,
+            "machine": machine(), "exit_code": rc, "faults": names, "actions": ctl.log,
+            "rows": rows, "restarted_nodes": restarts,
+            "node_deaths": dist.get("node_deaths"), "completed": dist.get("completed"),
+            "late_frames": dist.get("late_frames"), "frames": dist.get("frames"),
+            "lost_messages": dist.get("lost_messages"),
+            "fallback_frames": dist.get("fallback_frames")}
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--faults", default=None,
+                        help=f"comma-separated, in order (default all: {', '.join(FAULTS)}; "
+                        f"--quick: {', '.join(QUICK)})")
+    parser.add_argument("--rate", type=float, default=100.0, help="frame rate [Hz]")
+    parser.add_argument("--keep", default=None, help="keep the run in this folder")
+    add_priority_argument(parser)
+
+
+def _ms(x: float | None) -> str:
+    return "-" if x is None else f"{x:.0f} ms"
+
+
+def table_rows(res: dict[str, Any]) -> list[str]:
+    """The markdown table of docs/reliability.md, one row per fault."""
+    out = ["| fault | expected | detected | switch (plant / decision) | fallback frames | "
+           "lost | recovered |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    for r in res["rows"]:
+        if "why" in r:
+            out.append(f"| {r['fault']} | {r['expected']} | {r['why']} | | | | |")
+            continue
+        switch = "-"
+        if "other_lane_applied_ms" in r:
+            switch = f"{_ms(r['other_lane_applied_ms'])} / {_ms(r.get('switched_ms'))}"
+        lost = f"{r.get('frames_without_output', '-')} frames of {r['node']}"
+        lost += f", plant {r['plant_frames_lost']}"
+        rec = _ms(r.get("recovered_ms"))
+        if r.get("rejoined_role"):
+            rec += f" ({r['rejoined_role']})"
+        if r.get("epoch_after") is not None:
+            rec += f", epoch {r['epoch_before']} -> {r['epoch_after']}"
+        held = f"{r['fallback_frames']}" + (f" ({r['shed_frames']} shed)" if r["shed_frames"]
+                                            else "")
+        out.append(f"| {r['fault']} ({r['hold_s']:g} s) | {r['expected']} | "
+                   f"{_ms(r.get('detected_ms'))} | {switch} | {held} | {lost} | {rec} |")
+    return out
+
+
+def main(args: argparse.Namespace) -> int:
+    names = (args.faults.split(",") if args.faults else list(QUICK if args.quick else FAULTS))
+    names = [n.strip() for n in names if n.strip()]
+    unknown = [n for n in names if n not in FAULTS]
+    if unknown or not names:
+        raise UserError(f"--faults: unknown {', '.join(unknown) or '(none given)'}; "
+                        f"known: {', '.join(FAULTS)}")
+    if not 10.0 <= args.rate <= 1000.0:
+        raise UserError(f"--rate: expected 10..1000 Hz, got {args.rate}")
+    res = run(names, args.rate, args.keep, args.priority)
+    print(f"bench faults: {args.rate:g} Hz, realtime, machine {res['machine']}; "
+          f"{res['frames']} frames, {res['late_frames']} late, exit code {res['exit_code']}")
+    print("\n".join(table_rows(res)))
+    for d in res["node_deaths"] or ():
+        print(f"  launcher: node {d['node']} died at {d['at_s']} s (exit code "
+              f"{d['returncode']}); the rig ran on")
+    for node, r in res["restarted_nodes"].items():
+        print(f"  restarted {node}: frames {r['first_frame']}..{r['last_frame']}, "
+              f"resumed epoch {r['resumed_epoch']}, stopped by {r['stopped_by']}")
+    write_json(res, args.out)
+    return 0 if res["exit_code"] == 0 else 1

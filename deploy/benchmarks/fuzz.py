@@ -1,0 +1,346 @@
+"""``duallane bench fuzz --payloads N``: hypothesis-made bad payloads on every subscribed key of
+a live lockstep rig; the run must not change.
+
+1. A clean lockstep run of the full rig (every installed node) on a short scenario; its
+   recording gives one real message per key, the base of the mutations.
+2. ``N`` payloads from hypothesis strategies (:func:`payloads`): per payload a key that some
+   node of the run subscribes to and one to three mutations of its base message (a field
+   replaced by any msgpack value -- NaN, huge integers, strings, bytes, nested lists and
+   maps --, a field dropped, a field added, the map replaced by another value, random
+   bytes, a truncated encoding). Only payloads the codec rejects are kept (a mutation that
+   happens to be valid could rightly change the run), each with the reason the codec gives.
+3. The same lockstep run again while a rogue session publishes the payloads, paced, from
+   frame 20 until 100 frames before the end.
+
+The result: the exit code and step errors of every node (0 crashes), whether the rig's own
+messages -- assignments, actuator frames, lane commands, events -- are identical to the clean
+run's (decisions identical), and every node's rejects by reason against the expected count
+(each payload counted once by every node subscribed to its key).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any, Final
+
+import msgpack
+
+from bus.codec import Rejected, decode
+from bus.errors import UserError
+from bus.keys import Keys
+from bus.session import free_port
+from deploy.benchmarks import full_rig, machine, rig_scenario, workdir, write_json
+
+START_FRAME: Final = 20
+END_MARGIN: Final = 100  # frames before the end at which the rogue stops (in-flight margin)
+BATCH: Final = 20  # payloads per hypothesis example
+COMPARED: Final = ("plant/actuator", "supervisor/assignment", "lane/A/command",
+                   "lane/B/command", "virtual/estimate", "supervisor/event")
+
+
+def subscribers(keys: Keys, nodes: tuple[str, ...]) -> dict[str, list[str]]:
+    """Full key -> the nodes of the run that decode it (subscriptions and request keys)."""
+    from bus.adapters import wiring
+
+    out: dict[str, list[str]] = {}
+    for n in nodes:
+        w = wiring(n, keys)
+        for key in dict.fromkeys((*w.subscriptions, *w.request_keys)):
+            out.setdefault(key, []).append(n)
+    return out
+
+
+def bases(recording: Path, keys: Keys, subscribed: dict[str, list[str]]) -> dict[str, dict]:
+    """One message map per subscribed key: from the clean run (frame 10 or the first after),
+    or made up for the request keys nobody published on."""
+    from deploy.recording import read_recording
+
+    found: dict[str, dict] = {}
+    for rec in read_recording(recording):
+        if rec.key in subscribed and rec.key not in found:
+            with contextlib.suppress(Exception):
+                m = msgpack.unpackb(rec.payload, raw=False)
+                if isinstance(m, dict) and m.get("k", 0) >= 10:
+                    found[rec.key] = m
+    env = {"v": 1, "k": 30, "t": 0.3, "src": "tool", "t_wall": 0.0}
+    made = {keys.inject_fault: {**env, "fault": {"signal": "p3", "channel": "1", "kind": "bias",
+                                                 "value_pct": 5.0}},
+            keys.inject_load: {**env, "load_frac": 0.5, "ramp_s": 0.0},
+            keys.inject_reset: {**env, "what": "all", "channel": 0}}
+    for key in subscribed:
+        if key not in found and key in made:
+            found[key] = made[key]
+    return found
+
+
+def payloads(n: int, base: dict[str, dict], seed: int = 0) -> list[tuple[str, bytes, str]]:
+    """``n`` rejected payloads ``(key, bytes, reason)`` from hypothesis (module docstring)."""
+    try:
+        from hypothesis import HealthCheck, Phase, given, settings
+        from hypothesis import strategies as st
+    except ModuleNotFoundError:
+        raise UserError("bench fuzz needs hypothesis: pip install 'duallane[test]'") from None
+    from bus.keys import Keys as _Keys
+
+    specs = {s.key: s for s in _Keys(_prefix_of(base)).catalog()}
+    leaf = st.one_of(st.none(), st.booleans(), st.integers(-(2**64), 2**64 - 1),
+                     st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=12),
+                     st.binary(max_size=12))
+    value = st.recursive(leaf, lambda c: st.lists(c, max_size=4)
+                         | st.dictionaries(st.text(max_size=6), c, max_size=4), max_leaves=6)
+    keys = sorted(base)
+
+    def mutation(key: str) -> Any:
+        fields = sorted(base[key])
+        return st.one_of(
+            st.tuples(st.just("replace"), st.sampled_from(fields), value),
+            st.tuples(st.just("drop"), st.sampled_from(fields)),
+            st.tuples(st.just("add"), st.text(min_size=1, max_size=8), value),
+            st.tuples(st.just("nested"), st.sampled_from(fields), st.text(max_size=6), value),
+            st.tuples(st.just("top"), value),
+            st.tuples(st.just("bytes"), st.binary(max_size=48)),
+            st.tuples(st.just("truncate"), st.integers(1, 64)),
+        )
+
+    one = st.sampled_from(keys).flatmap(
+        lambda key: st.tuples(st.just(key), st.lists(mutation(key), min_size=1, max_size=3)))
+    out: list[tuple[str, bytes, str]] = []
+
+    @settings(max_examples=max(1, 4 * n // BATCH), database=None, deadline=None,
+              phases=[Phase.generate], suppress_health_check=list(HealthCheck), derandomize=True)
+    @given(st.lists(one, min_size=1, max_size=BATCH))
+    def collect(batch: list[tuple[str, list[tuple]]]) -> None:
+        for key, muts in batch:
+            if len(out) >= n:
+                return
+            payload = _apply(base[key], muts)
+            try:
+                decode(payload, specs[key].msg_type, specs[key].origin)
+            except Rejected as r:
+                out.append((key, payload, r.reason))
+
+    del seed  # derandomized: the same payloads every time (hypothesis' own seed)
+    collect()
+    return out
+
+
+def _prefix_of(base: dict[str, dict]) -> str:
+    key = next(iter(base))
+    for tail in ("/plant/", "/lane/", "/virtual/", "/supervisor/", "/inject/"):
+        if tail in key:
+            return key.split(tail)[0]
+    raise ValueError(f"not a rig key: {key}")
+
+
+def _apply(msg: dict[str, Any], muts: list[tuple]) -> bytes:
+    obj: Any = dict(msg)
+    raw: bytes | None = None
+    for m in muts:
+        kind = m[0]
+        if kind == "bytes":
+            return m[1]
+        if not isinstance(obj, dict):
+            break
+        if kind == "replace":
+            obj[m[1]] = m[2]
+        elif kind == "drop":
+            obj.pop(m[1], None)
+        elif kind == "add":
+            obj[m[1]] = m[2]
+        elif kind == "nested":
+            inner = obj.get(m[1])
+            obj[m[1]] = {**inner, m[2]: m[3]} if isinstance(inner, dict) else {m[2]: m[3]}
+        elif kind == "top":
+            obj = m[1]
+        elif kind == "truncate":
+            raw = _pack(obj)
+            raw = raw[: max(0, len(raw) - m[1])]
+    return raw if raw is not None else _pack(obj)
+
+
+def _pack(obj: Any) -> bytes:
+    try:
+        return msgpack.packb(obj, use_bin_type=True)
+    except (OverflowError, ValueError, TypeError):
+        return msgpack.packb(repr(obj)[:200], use_bin_type=True)  # a non-map
+
+
+class Fuzzer:
+    """Publishes the payloads from its own session, paced, between two frames of the run."""
+
+    def __init__(self, endpoint: str, keys: Keys, items: list[tuple[str, bytes, str]],
+                 last_frame: int) -> None:
+        self.endpoint, self.keys, self.items = endpoint, keys, items
+        self.last_frame = last_frame
+        self.k = -1
+        self.sent: list[tuple[str, str]] = []
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        from bus.codec import unpack
+        from bus.session import open_session
+
+        session = open_session(endpoint=self.endpoint)
+
+        def on_sensors(sample: Any) -> None:
+            with contextlib.suppress(Exception):
+                self.k = max(self.k, int(unpack(sample.payload.to_bytes())["k"]))
+
+        sub = session.declare_subscriber(self.keys.sensors(1), on_sensors)
+        pubs: dict[str, Any] = {}
+        try:
+            while self.k < START_FRAME and not self.stop.wait(0.01):
+                pass
+            for i, (key, payload, reason) in enumerate(self.items):
+                if self.stop.is_set() or self.k >= self.last_frame - END_MARGIN:
+                    break
+                if key not in pubs:
+                    pubs[key] = session.declare_publisher(key)
+                pubs[key].put(payload)
+                self.sent.append((key, reason))
+                if i % 50 == 49:
+                    time.sleep(0.002)  # paced: the nodes' inboxes never overflow
+        finally:
+            for p in (sub, *pubs.values()):
+                p.undeclare()
+            session.close()
+
+
+def _own_stream(recording: Path, prefix: str) -> dict[str, list[Any]]:
+    """The rig's own messages on the compared keys, wall-clock stamps left out."""
+    from deploy.recording import read_recording
+
+    out: dict[str, list[Any]] = {k: [] for k in COMPARED}
+    for rec in read_recording(recording):
+        tail = rec.key[len(prefix) + 1:]
+        if tail not in out:
+            continue
+        try:
+            m = msgpack.unpackb(rec.payload, raw=False)
+        except Exception:
+            continue  # a rogue's, or anything that is not the rig's own
+        if not isinstance(m, dict) or m.get("kind") == "node_report":
+            continue
+        m.pop("t_wall", None)
+        if isinstance(m.get("detail"), dict):
+            m["detail"].pop("t_wall", None)
+        out[tail].append(m)
+    for key in out:  # arrival order between producers of one key is not the rig's decision
+        out[key].sort(key=lambda m: json.dumps(m, sort_keys=True, default=repr))
+    return out
+
+
+def _run_rig(scenario: Path, out: Path, nodes: tuple[str, ...],
+             tails: list[tuple[str, bytes, str]], frames: int) -> dict[str, Any]:
+    """One lockstep run on a prefix of its own; ``tails``: payloads keyed after the prefix
+    (``/plant/actuator``), none for the clean run."""
+    from deploy.launcher import DistributedOptions, run_distributed
+
+    prefix, endpoint = f"bench/fuzz{free_port()}", f"tcp/127.0.0.1:{free_port()}"
+    opts = DistributedOptions(scenario=scenario, mode="lockstep", out=out, nodes=nodes,
+                              prefix=prefix, endpoint=endpoint, quiet=True, plots=False)
+    items = [(prefix + tail, p, r) for tail, p, r in tails]
+    fz = Fuzzer(endpoint, Keys(prefix), items, frames) if items else None
+    if fz is not None:
+        fz.thread.start()
+    try:
+        rc = run_distributed(None, opts)
+    finally:
+        if fz is not None:
+            fz.stop.set()
+            fz.thread.join(timeout=30)
+    dist = json.loads((out / "summary.json").read_text())["distributed"]
+    return {"rc": rc, "prefix": prefix, "dist": dist, "sent": fz.sent if fz else [],
+            "stream": _own_stream(out / "recording.mcap", prefix)}
+
+
+def run(n: int, keep: str | None, seed: int = 0) -> dict[str, Any]:
+    nodes = full_rig()
+    with workdir(keep) as folder:
+        # long enough for the rogue to get its payloads out while the rig runs
+        duration = max(4.0, round(n / 4000.0, 1))
+        scenario = rig_scenario(folder, "bench_fuzz", duration_s=duration, rate_hz=100.0)
+        frames = round(duration * 100.0) + 1
+        t0 = time.monotonic()
+        clean = _run_rig(scenario, folder / "clean", nodes, [], frames)
+        keys = Keys(clean["prefix"])
+        subs = subscribers(keys, nodes)
+        base = bases(folder / "clean" / "recording.mcap", keys, subs)
+        t1 = time.monotonic()
+        items = payloads(n, base, seed)
+        t_gen = time.monotonic() - t1
+        # the fuzzed run has its own prefix: the payloads go by key after the prefix
+        tails = [(k[len(clean["prefix"]):], p, r) for k, p, r in items]
+        fuzzed = _run_rig(scenario, folder / "fuzzed", nodes, tails, frames)
+        wall = time.monotonic() - t0
+    return _verdict(n, nodes, clean, fuzzed, subs, clean["prefix"], t_gen, wall)
+
+
+def _verdict(n: int, nodes: tuple[str, ...], clean: dict[str, Any], fuzzed: dict[str, Any],
+             subs: dict[str, list[str]], clean_prefix: str, t_gen: float,
+             wall: float) -> dict[str, Any]:
+    p = fuzzed["prefix"]
+    sent = fuzzed["sent"]
+    by_reason = Counter(r for _, r in sent)
+    expected: Counter[str] = Counter()
+    for key, reason in sent:
+        expected[reason] += len(subs.get(clean_prefix + key[len(p):], []))
+    reports = fuzzed["dist"].get("node_reports", {})
+    counted: Counter[str] = Counter()
+    for name in nodes:
+        counted.update(reports.get(name, {}).get("rejects", {}).get("by_reason", {}))
+    clean_rejects = {n_: r.get("rejects", {}).get("total")
+                     for n_, r in clean["dist"].get("node_reports", {}).items()}
+    crashes = {name: {"returncode": fuzzed["dist"]["nodes"][name]["returncode"],
+                      "step_errors": reports.get(name, {}).get("step_errors")}
+               for name in nodes}
+    same = {key: clean["stream"][key] == fuzzed["stream"][key] for key in COMPARED}
+    return {
+        "benchmark": "fuzz", "payloads_asked": n, "payloads_made": sum(by_reason.values()),
+        "generation_s": round(t_gen, 1), "wall_s": round(wall, 1), "machine": machine(),
+        "nodes": list(nodes), "sent": len(sent), "sent_by_reason": dict(sorted(by_reason.items())),
+        "keys": len({k for k, _ in sent}),
+        "expected_rejects": dict(sorted(expected.items())),
+        "counted_rejects": dict(sorted(counted.items())),
+        "all_counted": counted == expected,
+        "clean_run_rejects": clean_rejects,
+        "crashes": sum(1 for c in crashes.values() if c["returncode"] != 0 or c["step_errors"]),
+        "nodes_exit": crashes, "identical": same, "decisions_identical": all(same.values()),
+        "frames": {"clean": clean["dist"].get("frames"), "fuzzed": fuzzed["dist"].get("frames")},
+        "lockstep_timeouts": fuzzed["dist"].get("lockstep_timeouts"),
+        "exit_codes": {"clean": clean["rc"], "fuzzed": fuzzed["rc"]},
+    }
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--payloads", type=int, default=None,
+                        help="bad payloads to send (default 100000; --quick 2000)")
+    parser.add_argument("--keep", default=None, help="keep both runs in this folder")
+
+
+def main(args: argparse.Namespace) -> int:
+    n = args.payloads if args.payloads is not None else (2000 if args.quick else 100_000)
+    if not 1 <= n <= 10_000_000 or not math.isfinite(n):
+        raise UserError(f"--payloads: expected 1..10000000, got {n}")
+    res = run(n, args.keep)
+    print(f"bench fuzz: {res['sent']} bad payloads on {res['keys']} keys to a lockstep rig of "
+          f"{len(res['nodes'])} nodes ({res['generation_s']} s to generate, {res['wall_s']} s "
+          f"in all); machine {res['machine']}")
+    print(f"  crashes {res['crashes']}; decisions identical to the clean run: "
+          f"{res['decisions_identical']} {res['identical']}")
+    print(f"  rejects counted = expected: {res['all_counted']}")
+    for reason in sorted(set(res["expected_rejects"]) | set(res["counted_rejects"])):
+        print(f"    {reason:<14} sent {res['sent_by_reason'].get(reason, 0):>7}  expected "
+              f"{res['expected_rejects'].get(reason, 0):>7}  counted "
+              f"{res['counted_rejects'].get(reason, 0):>7}")
+    write_json(res, args.out)
+    ok = res["crashes"] == 0 and res["decisions_identical"] and res["all_counted"]
+    return 0 if ok else 1
