@@ -3,8 +3,9 @@ a live lockstep rig; the run must not change.
 
 1. A clean lockstep run of the full rig (every installed node) on a short scenario; its
    recording gives one real message per key, the base of the mutations.
-2. ``N`` payloads from hypothesis strategies (:func:`payloads`): per payload a key that some
-   node of the run subscribes to and one to three mutations of its base message (a field
+2. ``N`` payloads from hypothesis strategies (:func:`payloads`): sets of one to three
+   mutations, each set applied to the base message of every key that some node of the run
+   subscribes to (a field
    replaced by any msgpack value -- NaN, huge integers, strings, bytes, nested lists and
    maps --, a field dropped, a field added, the map replaced by another value, random
    bytes, a truncated encoding). Only payloads the codec rejects are kept (a mutation that
@@ -80,7 +81,7 @@ def bases(recording: Path, keys: Keys, subscribed: dict[str, list[str]]) -> dict
     return found
 
 
-def payloads(n: int, base: dict[str, dict], seed: int = 0) -> list[tuple[str, bytes, str]]:
+def payloads(n: int, base: dict[str, dict]) -> list[tuple[str, bytes, str]]:
     """``n`` rejected payloads ``(key, bytes, reason)`` from hypothesis (module docstring)."""
     try:
         from hypothesis import HealthCheck, Phase, given, settings
@@ -93,42 +94,55 @@ def payloads(n: int, base: dict[str, dict], seed: int = 0) -> list[tuple[str, by
     leaf = st.one_of(st.none(), st.booleans(), st.integers(-(2**64), 2**64 - 1),
                      st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=12),
                      st.binary(max_size=12))
-    value = st.recursive(leaf, lambda c: st.lists(c, max_size=4)
-                         | st.dictionaries(st.text(max_size=6), c, max_size=4), max_leaves=6)
+    value = st.recursive(leaf, lambda c: st.lists(c, max_size=3)
+                         | st.dictionaries(st.text(max_size=6), c, max_size=3), max_leaves=4)
+    # near-valid values: what slips past a type check and must be caught by a range check
+    number = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
+                       st.sampled_from([-1, -1e300, 1e300, 2**62, 0.5, 1e9]))
+    word = st.sampled_from(["A", "B", "C", "", "own", "other", "virtual", "hold", "turbo",
+                            "conservative", "plant", "lane_A", "lane_B", "supervisor", "ngg",
+                            "warp", "tuning"])
     keys = sorted(base)
-
-    def mutation(key: str) -> Any:
-        fields = sorted(base[key])
-        return st.one_of(
-            st.tuples(st.just("replace"), st.sampled_from(fields), value),
-            st.tuples(st.just("drop"), st.sampled_from(fields)),
-            st.tuples(st.just("add"), st.text(min_size=1, max_size=8), value),
-            st.tuples(st.just("nested"), st.sampled_from(fields), st.text(max_size=6), value),
-            st.tuples(st.just("top"), value),
-            st.tuples(st.just("bytes"), st.binary(max_size=48)),
-            st.tuples(st.just("truncate"), st.integers(1, 64)),
-        )
-
-    one = st.sampled_from(keys).flatmap(
-        lambda key: st.tuples(st.just(key), st.lists(mutation(key), min_size=1, max_size=3)))
+    # A mutation names a field by index (modulo the message's field count), so one set of
+    # mutations applies to every key: each example is a batch of sets, each set is applied
+    # to every key in turn (generation is the slow part, not publishing).
+    field = st.integers(0, 63)
+    mutation = st.one_of(
+        st.tuples(st.just("replace"), field, value),
+        st.tuples(st.just("drop"), field),
+        st.tuples(st.just("add"), st.text(min_size=1, max_size=8), value),
+        st.tuples(st.just("nested"), field, st.text(max_size=6), value),
+        st.tuples(st.just("replace"), field, number | word),
+        st.tuples(st.just("deep"), field, field, number | word),
+        st.tuples(st.just("top"), value),
+        st.tuples(st.just("bytes"), st.binary(max_size=48)),
+        st.tuples(st.just("truncate"), st.integers(1, 64)),
+    )
     out: list[tuple[str, bytes, str]] = []
 
-    @settings(max_examples=max(1, 4 * n // BATCH), database=None, deadline=None,
-              phases=[Phase.generate], suppress_health_check=list(HealthCheck), derandomize=True)
-    @given(st.lists(one, min_size=1, max_size=BATCH))
-    def collect(batch: list[tuple[str, list[tuple]]]) -> None:
-        for key, muts in batch:
-            if len(out) >= n:
-                return
-            payload = _apply(base[key], muts)
-            try:
-                decode(payload, specs[key].msg_type, specs[key].origin)
-            except Rejected as r:
-                out.append((key, payload, r.reason))
+    @settings(max_examples=max(10, 2 * n), database=None,
+              deadline=None, phases=[Phase.generate], suppress_health_check=list(HealthCheck),
+              derandomize=True)
+    @given(st.lists(st.lists(mutation, min_size=1, max_size=3), min_size=1, max_size=BATCH))
+    def collect(batch: list[list[tuple]]) -> None:
+        for muts in batch:
+            for key in keys:
+                if len(out) >= n:
+                    raise _Enough
+                payload = _apply(base[key], muts)
+                try:
+                    decode(payload, specs[key].msg_type, specs[key].origin)
+                except Rejected as r:
+                    out.append((key, payload, r.reason))
 
-    del seed  # derandomized: the same payloads every time (hypothesis' own seed)
-    collect()
-    return out
+    # derandomized: the same payloads every run
+    with contextlib.suppress(_Enough):
+        collect()
+    return out[:n]
+
+
+class _Enough(Exception):
+    """Stops hypothesis once enough payloads are made (it would run all its examples)."""
 
 
 def _prefix_of(base: dict[str, dict]) -> str:
@@ -141,9 +155,12 @@ def _prefix_of(base: dict[str, dict]) -> str:
 
 def _apply(msg: dict[str, Any], muts: list[tuple]) -> bytes:
     obj: Any = dict(msg)
+    names = sorted(msg)
     raw: bytes | None = None
     for m in muts:
         kind = m[0]
+        if kind in ("replace", "drop", "nested", "deep"):
+            m = (kind, names[m[1] % len(names)], *m[2:])
         if kind == "bytes":
             return m[1]
         if not isinstance(obj, dict):
@@ -157,6 +174,15 @@ def _apply(msg: dict[str, Any], muts: list[tuple]) -> bytes:
         elif kind == "nested":
             inner = obj.get(m[1])
             obj[m[1]] = {**inner, m[2]: m[3]} if isinstance(inner, dict) else {m[2]: m[3]}
+        elif kind == "deep":  # a value inside a nested map or list
+            inner = obj.get(m[1])
+            if isinstance(inner, dict) and inner:
+                ks = sorted(inner, key=str)
+                obj[m[1]] = {**inner, ks[m[2] % len(ks)]: m[3]}
+            elif isinstance(inner, list | tuple) and inner:
+                obj[m[1]] = [m[3] if i == m[2] % len(inner) else x for i, x in enumerate(inner)]
+            else:
+                obj[m[1]] = m[3]
         elif kind == "top":
             obj = m[1]
         elif kind == "truncate":
@@ -215,24 +241,18 @@ class Fuzzer:
 
 
 def _own_stream(recording: Path, prefix: str) -> dict[str, list[Any]]:
-    """The rig's own messages on the compared keys, wall-clock stamps left out."""
-    from deploy.recording import read_recording
+    """The rig's own messages on the compared keys (what a node admits: the rogue's are all
+    rejected), wall-clock stamps left out."""
+    from bus.codec import to_map
+    from deploy.recording import decoded_stream, read_recording
 
     out: dict[str, list[Any]] = {k: [] for k in COMPARED}
-    for rec in read_recording(recording):
-        tail = rec.key[len(prefix) + 1:]
-        if tail not in out:
+    for key, msg, _ in decoded_stream(read_recording(recording), prefix):
+        if key not in out or getattr(msg, "kind", "") == "node_report":
             continue
-        try:
-            m = msgpack.unpackb(rec.payload, raw=False)
-        except Exception:
-            continue  # a rogue's, or anything that is not the rig's own
-        if not isinstance(m, dict) or m.get("kind") == "node_report":
-            continue
+        m = to_map(msg)
         m.pop("t_wall", None)
-        if isinstance(m.get("detail"), dict):
-            m["detail"].pop("t_wall", None)
-        out[tail].append(m)
+        out[key].append(m)
     for key in out:  # arrival order between producers of one key is not the rig's decision
         out[key].sort(key=lambda m: json.dumps(m, sort_keys=True, default=repr))
     return out
@@ -262,7 +282,7 @@ def _run_rig(scenario: Path, out: Path, nodes: tuple[str, ...],
             "stream": _own_stream(out / "recording.mcap", prefix)}
 
 
-def run(n: int, keep: str | None, seed: int = 0) -> dict[str, Any]:
+def run(n: int, keep: str | None) -> dict[str, Any]:
     nodes = full_rig()
     with workdir(keep) as folder:
         # long enough for the rogue to get its payloads out while the rig runs
@@ -275,7 +295,7 @@ def run(n: int, keep: str | None, seed: int = 0) -> dict[str, Any]:
         subs = subscribers(keys, nodes)
         base = bases(folder / "clean" / "recording.mcap", keys, subs)
         t1 = time.monotonic()
-        items = payloads(n, base, seed)
+        items = payloads(n, base)
         t_gen = time.monotonic() - t1
         # the fuzzed run has its own prefix: the payloads go by key after the prefix
         tails = [(k[len(clean["prefix"]):], p, r) for k, p, r in items]
