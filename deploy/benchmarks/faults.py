@@ -379,7 +379,7 @@ def table_rows(res: dict[str, Any]) -> list[str]:
         rec = _ms(r.get("recovered_ms"))
         if r.get("rejoined_role"):
             rec += f" ({r['rejoined_role']})"
-        if r.get("epoch_after") is not None:
+        if r.get("epoch_after") is not None and r["fault"].endswith("_restart"):
             rec += f", epoch {r['epoch_before']} -> {r['epoch_after']}"
         held = f"{r['fallback_frames']}" + (f" ({r['shed_frames']} shed)" if r["shed_frames"]
                                             else "")
