@@ -142,6 +142,7 @@ class Controller:
                 if self.k < k_at:
                     continue
                 todo.pop(0)
+                t_act = time.time()  # before the signal: this process is busy recording
                 if step == 0:
                     node = self._resolve(fault.target)
                     pid = pids[node]
@@ -165,7 +166,7 @@ class Controller:
                     pids[node] = proc.pid
                     what = "restart"
                 self.log.append({"fault": fault.name, "node": node, "what": what,
-                                 "wall": time.time(), "seen_k": self.k})
+                                 "wall": t_act, "seen_k": self.k})
         finally:
             for s in subs:
                 s.undeclare()
@@ -219,6 +220,7 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
     frames: dict[str, set[int]] = {}
     events: list[Any] = []
     epochs: list[tuple[int, int]] = []  # (frame, epoch) of each assignment
+    active: list[tuple[int, str]] = []  # (frame, active lane) of each assignment
     for key, msg, _ in decoded_stream(read_recording(out / "recording.mcap"), prefix, {}):
         if key == "plant/sensors/1":
             wall[msg.k] = msg.t_wall
@@ -229,9 +231,16 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
             continue
         if key == "supervisor/assignment":
             epochs.append((msg.k, msg.epoch))
+            active.append((msg.k, msg.active_lane))
         frames.setdefault(key, set()).add(msg.k)
     ms = 1e3 / rate_hz
-    rows = []
+    # before the first fault: what the rig does anyway (a loaded machine misses frames)
+    quiet = range(round(rate_hz), plan[0][0]) if plan else range(0)
+    rows: list[dict[str, Any]] = [{
+        "fault": "none (before the first fault)", "expected": "no fallback frame",
+        "frames": len(quiet),
+        "fallback_frames": sum(1 for k in quiet if k in acts and acts[k].source != "assigned"),
+        "plant_frames_lost": sum(1 for k in quiet if k not in acts)}]
     for k_plan, fault in plan:
         acts_of = [e for e in log if e["fault"] == fault.name]
         start = next((e for e in acts_of if e["what"] in ("stop", "kill")), None)
@@ -272,14 +281,14 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
         else:
             det_e = first("lane_fault", lane=lane)
             back = first("lane_rejoined", lane=lane)
-            sw = first("lane_switched", frm=lane)
-            row["switched_ms"] = None if sw is None else (sw.k - k0) * ms
-            applied = next((k for k in range(k0 + 1, slot_end) if k in acts
-                            and acts[k].source == "assigned" and acts[k].lane != lane), None)
-            other = next((k for k in range(k0 + 1, slot_end) if k in acts
-                          and acts[k].lane not in ("", lane)), None)
-            row["other_lane_applied_ms"] = None if other is None else (other - k0) * ms
-            row["assigned_other_ms"] = None if applied is None else (applied - k0) * ms
+            assigned = [a for k, a in active if k < k0]
+            was_active = bool(assigned) and assigned[-1] == lane
+            if was_active:
+                sw = first("lane_switched", frm=lane)
+                row["switched_ms"] = None if sw is None else (sw.k - k0) * ms
+                other = next((k for k in range(k0 + 1, slot_end) if k in acts
+                              and acts[k].lane not in ("", lane)), None)
+                row["other_lane_applied_ms"] = None if other is None else (other - k0) * ms
             if back is not None:
                 row["rejoined_role"] = back.detail.get("role")
         row["detected_ms"] = None if det_e is None else (det_e.k - k0) * ms
@@ -368,6 +377,10 @@ def table_rows(res: dict[str, Any]) -> list[str]:
     out = ["| fault | expected | detected | switch (plant / decision) | fallback frames | "
            "lost | recovered |", "| --- | --- | --- | --- | --- | --- | --- |"]
     for r in res["rows"]:
+        if "frames" in r:  # the baseline
+            out.append(f"| {r['fault']}, {r['frames']} frames | {r['expected']} | - | - | "
+                       f"{r['fallback_frames']} | plant {r['plant_frames_lost']} | - |")
+            continue
         if "why" in r:
             out.append(f"| {r['fault']} | {r['expected']} | {r['why']} | | | | |")
             continue

@@ -23,6 +23,11 @@ def fault_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     return faults.run(list(faults.QUICK), 100.0, str(tmp), priority="fifo")
 
 
+def test_the_rig_before_the_faults(fault_run: dict[str, Any]) -> None:
+    base = fault_run["rows"][0]
+    assert base["frames"] == round((faults.FIRST_S - 1.0) * 100) and base["plant_frames_lost"] == 0
+
+
 def _row(res: dict[str, Any], name: str) -> dict[str, Any]:
     return next(r for r in res["rows"] if r["fault"] == name)
 
