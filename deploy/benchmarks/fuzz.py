@@ -211,14 +211,17 @@ class Fuzzer:
         self.thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self) -> None:
-        from bus.codec import unpack
+        from bus.messages import SensorFrame
         from bus.session import open_session
 
         session = open_session(endpoint=self.endpoint)
+        origin = self.keys.spec(self.keys.sensors(1)).origin  # type: ignore[union-attr]
 
         def on_sensors(sample: Any) -> None:
-            with contextlib.suppress(Exception):
-                self.k = max(self.k, int(unpack(sample.payload.to_bytes())["k"]))
+            # the session also hears its own garbage on this key: only a valid frame counts
+            with contextlib.suppress(Rejected):
+                msg = decode(sample.payload.to_bytes(), SensorFrame, origin)
+                self.k = max(self.k, msg.k)
 
         sub = session.declare_subscriber(self.keys.sensors(1), on_sensors)
         pubs: dict[str, Any] = {}
