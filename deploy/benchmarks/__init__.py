@@ -33,6 +33,16 @@ def full_rig() -> tuple[str, ...]:
     return tuple(n for n in NODES if n in found)
 
 
+def wait_for_pids(out: Path, stop: Any) -> dict[str, int] | None:
+    """The rig's ``pids.json`` (node -> pid) once the launcher has written it into ``out``,
+    or None when ``stop`` (a ``threading.Event``) is set first."""
+    pids_file = out / "pids.json"
+    while not pids_file.exists():
+        if stop.wait(0.05):
+            return None
+    return json.loads(pids_file.read_text())
+
+
 def write_json(result: dict[str, Any], out: str | None) -> None:
     if not out:
         return

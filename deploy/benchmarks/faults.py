@@ -40,7 +40,7 @@ from typing import Any, Final
 
 from bus.errors import UserError
 from bus.session import free_port
-from deploy.benchmarks import full_rig, machine, rig_scenario, workdir, write_json
+from deploy.benchmarks import full_rig, machine, rig_scenario, wait_for_pids, workdir, write_json
 from deploy.priority import add_priority_argument
 
 FIRST_S: Final = 3.0  # first fault: after the virtual sensor settled
@@ -114,12 +114,9 @@ class Controller:
         from bus.codec import unpack
         from bus.session import open_session
 
-        pids_file = self.out / "pids.json"
-        while not pids_file.exists() and not self.stop.wait(0.05):
-            pass
-        if self.stop.is_set():
+        pids = wait_for_pids(self.out, self.stop)
+        if pids is None:
             return
-        pids: dict[str, int] = json.loads(pids_file.read_text())
         session = open_session(endpoint=self.endpoint)
 
         def on_sensors(sample: Any) -> None:

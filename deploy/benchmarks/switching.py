@@ -43,6 +43,7 @@ from deploy.benchmarks import (
     png_path,
     print_table,
     rig_scenario,
+    wait_for_pids,
     workdir,
     write_json,
 )
@@ -188,12 +189,9 @@ class _Killer:
         from bus.codec import unpack
         from bus.session import open_session
 
-        pids_file = self.out / "pids.json"
-        while not pids_file.exists() and not self.stop.wait(0.05):
-            pass
-        if self.stop.is_set():
+        pids = wait_for_pids(self.out, self.stop)
+        if pids is None:
             return
-        pids = json.loads(pids_file.read_text())
         active = ["A"]
         session = open_session(endpoint=self.endpoint)
         try:

@@ -12,9 +12,9 @@ import pytest
 from deploy.benchmarks import faults, fuzz
 from deploy.node import installed_nodes
 
-pytestmark = pytest.mark.skipif(
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(
     not {"supervisor", "virtual_sensor"} <= set(installed_nodes()),
-    reason="needs the full rig (supervisor and virtual sensor installed)")
+    reason="needs the full rig (supervisor and virtual sensor installed)")]
 
 
 @pytest.fixture(scope="module")
