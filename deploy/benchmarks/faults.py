@@ -34,7 +34,7 @@ import signal
 import subprocess
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Final
 
@@ -193,12 +193,15 @@ def slot_s(fault: Fault) -> float:
     return SLOT_S + fault.hold_s + (RESTART_S if fault.action == "kill_restart" else 0.0)
 
 
-def plan_faults(names: list[str], rate_hz: float) -> tuple[list[tuple[int, Fault]], float]:
-    """(frame, fault) of each fault, one slot each, and the run's duration [s]."""
+def plan_faults(names: list[str], rate_hz: float,
+                hold_s: float | None = None) -> tuple[list[tuple[int, Fault]], float]:
+    """(frame, fault) of each fault, one slot each, and the run's duration [s];
+    ``hold_s`` replaces every fault's hang or kill-to-restart time."""
     plan, t = [], FIRST_S
     for n in names:
-        plan.append((round(t * rate_hz), FAULTS[n]))
-        t += slot_s(FAULTS[n])
+        f = FAULTS[n] if hold_s is None else replace(FAULTS[n], hold_s=hold_s)
+        plan.append((round(t * rate_hz), f))
+        t += slot_s(f)
     return plan, t + TAIL_S
 
 
@@ -306,10 +309,10 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
 
 
 def run(names: list[str], rate_hz: float, keep: str | None,
-        priority: str = "fifo") -> dict[str, Any]:
+        priority: str = "fifo", hold_s: float | None = None) -> dict[str, Any]:
     from deploy.launcher import DistributedOptions, node_command, run_distributed
 
-    plan, duration = plan_faults(names, rate_hz)
+    plan, duration = plan_faults(names, rate_hz, hold_s)
     with workdir(keep) as folder:
         scenario = rig_scenario(folder, "bench_faults", duration_s=duration, rate_hz=rate_hz,
                                 load_step=False)
@@ -361,6 +364,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help=f"comma-separated, in order (default all: {', '.join(FAULTS)}; "
                         f"--quick: {', '.join(QUICK)})")
     parser.add_argument("--rate", type=float, default=100.0, help="frame rate [Hz]")
+    parser.add_argument("--hold", type=float, default=None, metavar="S",
+                        help="every fault's hang (or kill-to-restart) time, 0.1..30 s "
+                        "(default: each fault's own, 0.5-1 s)")
     parser.add_argument("--keep", default=None, help="keep the run in this folder")
     add_priority_argument(parser)
 
@@ -407,7 +413,9 @@ def main(args: argparse.Namespace) -> int:
                         f"known: {', '.join(FAULTS)}")
     if not 10.0 <= args.rate <= 1000.0:
         raise UserError(f"--rate: expected 10..1000 Hz, got {args.rate}")
-    res = run(names, args.rate, args.keep, args.priority)
+    if args.hold is not None and not 0.1 <= args.hold <= 30.0:
+        raise UserError(f"--hold: expected 0.1..30 s, got {args.hold}")
+    res = run(names, args.rate, args.keep, args.priority, args.hold)
     print(f"bench faults: {args.rate:g} Hz, realtime, machine {res['machine']}; "
           f"{res['frames']} frames, {res['late_frames']} late, exit code {res['exit_code']}")
     print("\n".join(table_rows(res)))
