@@ -178,7 +178,7 @@ KEY_TABLE: Final = (
         "supervisor/event",
         msg.Event,
         KeyOrigin(),
-        "supervisor, plant → tools",
+        "supervisor, plant, lanes → tools",
         "discrete events with frame and both clocks",
     ),
     _spec(
