@@ -10,8 +10,8 @@ a live lockstep rig; the run must not change.
    maps --, a field dropped, a field added, the map replaced by another value, random
    bytes, a truncated encoding). Only payloads the codec rejects are kept (a mutation that
    happens to be valid could rightly change the run), each with the reason the codec gives.
-3. The same lockstep run again while a rogue session publishes the payloads, paced, from
-   frame 20 until 100 frames before the end.
+3. The same lockstep run again while a rogue session publishes the payloads, the same
+   share each frame, from frame 20 until 100 frames before the end.
 
 The result: the exit code and step errors of every node (0 crashes), whether the rig's own
 messages -- assignments, actuator frames, lane commands, events -- are identical to the clean
@@ -226,17 +226,20 @@ class Fuzzer:
         sub = session.declare_subscriber(self.keys.sensors(1), on_sensors)
         pubs: dict[str, Any] = {}
         try:
-            while self.k < START_FRAME and not self.stop.wait(0.01):
-                pass
+            # Paced by the rig's frames: the same share of the payloads every frame, so the
+            # nodes' inboxes never fill up (an overflow would drop the rig's own messages too).
+            window = max(1, self.last_frame - END_MARGIN - START_FRAME)
+            per_frame = -(-len(self.items) // window)
             for i, (key, payload, reason) in enumerate(self.items):
+                due = START_FRAME + i // per_frame
+                while self.k < due and not self.stop.wait(0.001):
+                    pass
                 if self.stop.is_set() or self.k >= self.last_frame - END_MARGIN:
                     break
                 if key not in pubs:
                     pubs[key] = session.declare_publisher(key)
                 pubs[key].put(payload)
                 self.sent.append((key, reason))
-                if i % 50 == 49:
-                    time.sleep(0.002)  # paced: the nodes' inboxes never overflow
         finally:
             for p in (sub, *pubs.values()):
                 p.undeclare()
