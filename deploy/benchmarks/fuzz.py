@@ -341,7 +341,8 @@ def _verdict(n: int, nodes: tuple[str, ...], clean: dict[str, Any], fuzzed: dict
         "crashes": sum(1 for c in crashes.values() if c["returncode"] != 0 or c["step_errors"]),
         "nodes_exit": crashes, "identical": same, "decisions_identical": all(same.values()),
         "frames": {"clean": clean["dist"].get("frames"), "fuzzed": fuzzed["dist"].get("frames")},
-        "lockstep_timeouts": fuzzed["dist"].get("lockstep_timeouts"),
+        "lockstep_timeouts": {"clean": clean["dist"].get("lockstep_timeouts"),
+                              "fuzzed": fuzzed["dist"].get("lockstep_timeouts")},
         "exit_codes": {"clean": clean["rc"], "fuzzed": fuzzed["rc"]},
     }
 
