@@ -25,6 +25,7 @@ import argparse
 import contextlib
 import json
 import math
+import multiprocessing
 import threading
 import time
 from collections import Counter
@@ -199,7 +200,10 @@ def _pack(obj: Any) -> bytes:
 
 
 class Fuzzer:
-    """Publishes the payloads from its own session, paced, between two frames of the run."""
+    """Publishes the payloads from its own session, paced, between two frames of the run.
+
+    Runs in a process of its own (:func:`_rogue_main`): in the launcher's process it would
+    take the interpreter from the recorder, whose recording the verdict is read from."""
 
     def __init__(self, endpoint: str, keys: Keys, items: list[tuple[str, bytes, str]],
                  last_frame: int) -> None:
@@ -208,9 +212,8 @@ class Fuzzer:
         self.k = -1
         self.sent: list[tuple[str, str]] = []
         self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
 
-    def _run(self) -> None:
+    def run(self) -> None:
         from bus.messages import SensorFrame
         from bus.session import open_session
 
@@ -246,6 +249,18 @@ class Fuzzer:
             session.close()
 
 
+def _rogue_main(endpoint: str, prefix: str, items: list[tuple[str, bytes, str]],
+                last_frame: int, result: str) -> None:
+    """The rogue process: publish, then write what was sent (``[[key, reason], ...]``) to
+    ``result``; SIGTERM ends the publishing early (the run ended)."""
+    import signal
+
+    fz = Fuzzer(endpoint, Keys(prefix), items, last_frame)
+    signal.signal(signal.SIGTERM, lambda *_: fz.stop.set())
+    fz.run()
+    Path(result).write_text(json.dumps(fz.sent))
+
+
 def _own_stream(recording: Path, prefix: str) -> dict[str, list[Any]]:
     """The rig's own messages on the compared keys (what a node admits: the rogue's are all
     rejected), wall-clock stamps left out."""
@@ -274,17 +289,24 @@ def _run_rig(scenario: Path, out: Path, nodes: tuple[str, ...],
     opts = DistributedOptions(scenario=scenario, mode="lockstep", out=out, nodes=nodes,
                               prefix=prefix, endpoint=endpoint, quiet=True, plots=False)
     items = [(prefix + tail, p, r) for tail, p, r in tails]
-    fz = Fuzzer(endpoint, Keys(prefix), items, frames) if items else None
-    if fz is not None:
-        fz.thread.start()
+    result = out.parent / f"{out.name}.sent.json"
+    rogue = None
+    if items:  # spawned before any session of this process opens
+        rogue = multiprocessing.get_context("spawn").Process(
+            target=_rogue_main, args=(endpoint, prefix, items, frames, str(result)))
+        rogue.start()
     try:
         rc = run_distributed(None, opts)
     finally:
-        if fz is not None:
-            fz.stop.set()
-            fz.thread.join(timeout=30)
+        if rogue is not None:
+            rogue.terminate()  # SIGTERM: it stops publishing and writes what it sent
+            rogue.join(timeout=60)
+            if rogue.is_alive():
+                rogue.kill()
+                rogue.join()
+    sent = [tuple(x) for x in json.loads(result.read_text())] if result.exists() else []
     dist = json.loads((out / "summary.json").read_text())["distributed"]
-    return {"rc": rc, "prefix": prefix, "dist": dist, "sent": fz.sent if fz else [],
+    return {"rc": rc, "prefix": prefix, "dist": dist, "sent": sent,
             "stream": _own_stream(out / "recording.mcap", prefix)}
 
 
