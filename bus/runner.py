@@ -39,6 +39,10 @@ How it works:
   (``NodeReport.loop_latency_us``, ``loop_misses``), a follower the time from its trigger's
   arrival to its first put (``react_us``). In realtime the node's start-up objects are moved
   out of the garbage collector's scans (``gc.freeze``) and the GIL switch interval is 0.5 ms.
+- Restarts: the plant answers zenoh queries on ``supervisor/assignment`` with the newest
+  assignment it admitted (:meth:`_Runner.serve_retained`); a supervisor asks for it before
+  its first frame and hands it to ``node.resume`` (:meth:`_Runner.fetch_retained`), so a
+  supervisor started into a running rig continues its epochs (``NodeReport.resumed_epoch``).
 - Stop: after the last frame, on ``stop`` (SIGINT/SIGTERM), or when the plant's token goes
   away. The node publishes a ``node_report`` event (its counters) on ``supervisor/event``,
   then undeclares the token, publishers and subscribers. The session belongs to the caller,
