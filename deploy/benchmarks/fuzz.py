@@ -314,7 +314,7 @@ def run(n: int, keep: str | None) -> dict[str, Any]:
     nodes = full_rig()
     with workdir(keep) as folder:
         # long enough for the rogue to get its payloads out while the rig runs
-        duration = max(4.0, round(n / 4000.0, 1))
+        duration = max(4.0, round(n / 2000.0, 1))
         scenario = rig_scenario(folder, "bench_fuzz", duration_s=duration, rate_hz=100.0)
         frames = round(duration * 100.0) + 1
         t0 = time.monotonic()
