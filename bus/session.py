@@ -82,14 +82,28 @@ def free_port(host: str = "127.0.0.1") -> int:
         return int(s.getsockname()[1])
 
 
-def _port_taken(host: str, port: int) -> bool:
-    family = socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET
+def check_port_free(endpoint: str, *, loopback_only: bool = False) -> None:
+    """Raise a one-line :class:`UserError` if something listens on ``endpoint``'s TCP port.
+
+    The probe binds with ``SO_REUSEADDR``, as zenoh's own listener does: a TIME_WAIT socket
+    left by the previous run on that port does not block it, a listening socket does (Linux
+    refuses the bind then, whatever the options). Port 0 and UDP-based endpoints are not
+    checked (zenoh picks the port, or nothing listens).
+    """
+    proto, host, port = parse_endpoint(endpoint, loopback_only=loopback_only)
+    if port == 0 or proto not in ("tcp", "tls"):
+        return
+    bare = host.strip("[]")
+    family = socket.AF_INET6 if ":" in bare else socket.AF_INET
     with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
-            s.bind((host.strip("[]"), port))
-        except OSError:
-            return True
-    return False
+            s.bind((bare, port))
+        except OSError as exc:
+            raise UserError(
+                f"endpoint {endpoint} is taken ({exc.strerror}): another rig or program "
+                "listens there; pick another port (e.g. --endpoint tcp/127.0.0.1:0)"
+            ) from None
 
 
 def local_config(endpoint: str = DEFAULT_ENDPOINT, listen: bool = False) -> zenoh.Config:
@@ -160,13 +174,8 @@ def open_session(
     else:
         conf = file_config(config_file, endpoint, listen)
     if listen and endpoint is not None:
-        _, host, port = parse_endpoint(endpoint)
         # zenoh's own error is a long multi-line text; check first for a one-line message.
-        if port != 0 and _port_taken(host, port):
-            raise UserError(
-                f"endpoint {endpoint} is taken: another rig or program listens "
-                "there; pick another port (e.g. --endpoint tcp/127.0.0.1:0)"
-            )
+        check_port_free(endpoint)
     try:
         return zenoh.open(conf)
     except Exception as exc:

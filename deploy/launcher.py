@@ -26,7 +26,6 @@ import ctypes
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -38,7 +37,7 @@ from typing import Any
 from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX, Keys
 from bus.runner import REALTIME_SWITCH_INTERVAL_S
-from bus.session import DEFAULT_ENDPOINT, free_port, open_session, parse_endpoint
+from bus.session import DEFAULT_ENDPOINT, check_port_free, free_port, open_session
 from bus.signals import NODES
 from deploy.node import installed_nodes
 from deploy.priority import NODE_PRIORITY, POLICIES, RECORDER_PRIORITY, use_fifo, use_normal
@@ -122,21 +121,6 @@ def run_timeout_s(mode: str, duration_s: float, frames: int) -> float:
     if mode == "realtime":
         return 120.0 + 2.0 * duration_s
     return 300.0 + 0.5 * frames
-
-
-def check_port_free(endpoint: str) -> None:
-    """Fail before spawning anything if the endpoint's port is taken: otherwise the nodes
-    would join whatever listens there (another rig, perhaps on the same prefix)."""
-    _, host, port = parse_endpoint(endpoint, loopback_only=True)
-    family = socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET
-    with socket.socket(family, socket.SOCK_STREAM) as s:
-        try:
-            s.bind((host.strip("[]"), port))
-        except OSError as exc:
-            raise UserError(
-                f"endpoint {endpoint} is taken ({exc.strerror}): another rig or program "
-                "listens there; pick another port with --endpoint"
-            ) from None
 
 
 def _die_with_parent() -> None:  # runs in the child between fork and exec
@@ -334,7 +318,9 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
     if opts.timeout_s is None:
         opts = replace(opts, timeout_s=run_timeout_s(opts.mode, sc.duration_s, sc.frames))
     opts.out.mkdir(parents=True, exist_ok=True)
-    check_port_free(opts.endpoint)
+    # fail before spawning anything: on a taken port the nodes would join whatever listens
+    # there (another rig, perhaps on the same prefix)
+    check_port_free(opts.endpoint, loopback_only=True)
     launcher = Launcher(opts)
     recording = opts.out / "recording.mcap"
     recording.unlink(missing_ok=True)  # an earlier run's must not pass for this one's

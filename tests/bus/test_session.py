@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 
 from bus.errors import UserError
-from bus.session import CONFIG_DIR, free_port, open_session, parse_endpoint
+from bus.session import CONFIG_DIR, check_port_free, free_port, open_session, parse_endpoint
+from deploy.launcher import DistributedOptions, run_distributed
 
 
 def test_endpoint_taken_is_a_clear_error() -> None:
@@ -31,6 +32,69 @@ def test_endpoint_taken_by_another_program() -> None:
         port = s.getsockname()[1]
         with pytest.raises(UserError, match="taken"):
             open_session(endpoint=f"tcp/127.0.0.1:{port}", listen=True)
+
+
+def _tcp_states(port: int) -> set[str]:
+    """Kernel states (hex codes of /proc/net/tcp) of the IPv4 sockets bound to ``port``."""
+    states = set()
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        local, state = line.split()[1], line.split()[3]
+        if int(local.rsplit(":", 1)[1], 16) == port:
+            states.add(state)
+    return states
+
+
+TIME_WAIT = "06"
+
+
+def _leave_time_wait() -> int:
+    """A port on which nothing listens but a TIME_WAIT socket is left: the listening side
+    closes its accepted connection first, so the TIME_WAIT lands on the listening port (as a
+    rig's rendezvous peer leaves it when the nodes' links go at the end of a run)."""
+    with socket.socket() as listener:
+        # as zenoh's listener binds (tokio sets SO_REUSEADDR); its accepted sockets inherit it
+        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        listener.bind(("127.0.0.1", 0))
+        listener.listen()
+        port = listener.getsockname()[1]
+        client = socket.create_connection(("127.0.0.1", port))
+        conn, _ = listener.accept()
+        conn.close()  # the active close: this side goes to TIME_WAIT
+        time.sleep(0.05)
+        client.close()
+    end = time.monotonic() + 5.0
+    while TIME_WAIT not in _tcp_states(port) and time.monotonic() < end:
+        time.sleep(0.01)
+    return port
+
+
+@pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="needs Linux /proc/net/tcp")
+def test_a_time_wait_leftover_is_not_a_taken_port() -> None:
+    port = _leave_time_wait()
+    assert _tcp_states(port) == {TIME_WAIT}
+    with socket.socket() as plain, pytest.raises(OSError):  # what a bare bind() makes of it
+        plain.bind(("127.0.0.1", port))
+    endpoint = f"tcp/127.0.0.1:{port}"
+    check_port_free(endpoint, loopback_only=True)  # the launcher's check, before spawning
+    session = open_session(endpoint=endpoint, listen=True)  # and the session's
+    session.close()
+
+
+def test_a_listening_port_is_taken_for_the_launcher_too(tmp_path: Path) -> None:
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # no loophole for the probe
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+        with pytest.raises(UserError, match="taken") as info:
+            check_port_free(endpoint)
+        assert "\n" not in str(info.value)
+        # the launcher refuses before it spawns a node
+        with pytest.raises(UserError, match="taken"):
+            run_distributed(None, DistributedOptions(
+                scenario=Path("scenarios/no_fault.toml"), mode="lockstep",
+                out=tmp_path, endpoint=endpoint))
+        assert not (tmp_path / "logs").exists()
 
 
 @pytest.mark.parametrize(
