@@ -2,8 +2,8 @@
 
 The reference is ``scenarios/demo.toml``: ``single_channel_hard`` (seed 1's manoeuvre with a
 hard CDP fault on lane A's channel at 30 s) shortened to 60 s, so ``make demo`` (five processes
-in realtime) ends in about a minute; on the full rig: plant, both lanes, virtual sensor and
-supervisor.
+in realtime) ends in about a minute; on the full rig (plant, both lanes, virtual sensor and
+supervisor) unless ``--nodes`` names a part of it.
 """
 
 from __future__ import annotations
@@ -13,6 +13,9 @@ import json
 from pathlib import Path
 from typing import Any
 
+from bus.errors import UserError
+from bus.signals import NODES
+from deploy.nodes import add_nodes_argument
 from deploy.priority import add_priority_argument
 from deploy.run import run_inprocess
 from plant.scenario import load_scenario
@@ -26,11 +29,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=None, help="output directory (default runs/demo)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="override the scenario's duration_s")
+    add_nodes_argument(parser)
     parser.add_argument("--plant-only", action="store_true",
-                        help="plant and lanes only (fixed assignment: lane A)")
+                        help="short for --nodes plant,lane_A,lane_B (fixed assignment: lane A)")
     parser.add_argument("--mode", choices=("inprocess", "lockstep", "realtime"),
-                        default="inprocess", help="inprocess (default) or five processes over "
-                        "zenoh on loopback (lockstep, realtime)")
+                        default="inprocess", help="inprocess (default) or one process per node "
+                        "over zenoh on loopback (lockstep, realtime)")
     add_priority_argument(parser)
 
 
@@ -60,13 +64,16 @@ def main(args: argparse.Namespace) -> int:
     if args.duration is not None:
         sc = sc.with_duration(args.duration)
     out_dir = Path(args.out) if args.out else Path("runs") / "demo"
-    full = not args.plant_only
+    nodes = args.nodes
+    if args.plant_only:
+        if nodes != NODES:
+            raise UserError("--plant-only and --nodes: give one of them")
+        nodes = ("plant", "lane_A", "lane_B")
     if args.mode != "inprocess":
         from deploy.launcher import demo_distributed
 
-        return demo_distributed(sc, out_dir, args.mode, full, summary_table, args.priority)
-    res = run_inprocess(sc, out_dir, with_virtual=full, with_supervisor=full, plots=True,
-                        progress=True)
+        return demo_distributed(sc, out_dir, args.mode, nodes, summary_table, args.priority)
+    res = run_inprocess(sc, out_dir, nodes=nodes, plots=True, progress=True)
     summary = json.loads(res["paths"]["summary"].read_text(encoding="utf-8"))
     print(f"duallane demo: {sc.name} ({sc.description})")
     print("\n".join(summary_table(summary)))

@@ -1,8 +1,9 @@
 """The in-process rig: every node in one process, stepped in the frame order of
 docs/architecture.md "One frame", each publication handed to a sink ``(key, msg) -> None``.
 
-:func:`build_rig` composes the plant and both lanes, and the virtual sensor and supervisor
-when asked for. Those two are *slots*: a callable that takes the :class:`RigFrame` built so
+:func:`build_rig` composes the plant and its lanes (both by default), and the virtual sensor
+and supervisor when asked for (``duallane run`` asks for the full rig unless ``--nodes``
+names a part of it). Those two are *slots*: a callable that takes the :class:`RigFrame` built so
 far and returns its node's output, so wiring a node in is a few lines in
 :func:`_virtual_slot` / :func:`_supervisor_slot`. Without a supervisor the rig uses a fixed
 assignment (lane A active, normal mode, own sources, epoch 0) that every node applies locally
@@ -183,18 +184,20 @@ def build_rig(
     *,
     with_virtual: bool = False,
     with_supervisor: bool = False,
+    lanes: Sequence[str] = LANES,
     sink: Sink | None = None,
     keys: Keys | None = None,
     clock: Callable[[], float] = time.time,
 ) -> Rig:
-    """The rig for ``scenario``: plant, lanes A and B, and optionally the virtual sensor and
-    the supervisor (their slots are built by :func:`_virtual_slot` / :func:`_supervisor_slot`).
+    """The rig for ``scenario``: plant, ``lanes`` (default A and B), and optionally the
+    virtual sensor and the supervisor (their slots are built by :func:`_virtual_slot` /
+    :func:`_supervisor_slot`).
     """
     plant = make_node("plant", scenario, clock=clock).node
-    lanes = {name: _lane_slot(name, scenario) for name in LANES}
+    slots = {name: _lane_slot(name, scenario) for name in LANES if name in lanes}
     virtual = _virtual_slot(scenario) if with_virtual else None
     supervisor = _supervisor_slot(scenario) if with_supervisor else None
-    return Rig(scenario, plant, lanes, virtual=virtual, supervisor=supervisor, keys=keys,
+    return Rig(scenario, plant, slots, virtual=virtual, supervisor=supervisor, keys=keys,
                sink=sink)
 
 
@@ -246,13 +249,14 @@ def run_scenario(
     *,
     with_virtual: bool = False,
     with_supervisor: bool = False,
+    lanes: Sequence[str] = LANES,
     requests: Sequence[tuple[int, Any]] = (),
     progress: Callable[[int, int], None] | None = None,
     keys: Keys | None = None,
 ) -> Rig:
     """Run the whole scenario in process; ``requests`` are ``(frame, request)`` injections."""
     rig = build_rig(scenario, with_virtual=with_virtual, with_supervisor=with_supervisor,
-                    sink=sink, keys=keys)
+                    lanes=lanes, sink=sink, keys=keys)
     pending = sorted(requests, key=lambda r: r[0])
     total = scenario.frames
     i = 0

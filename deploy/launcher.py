@@ -39,7 +39,7 @@ from bus.keys import DEFAULT_PREFIX, Keys
 from bus.runner import REALTIME_SWITCH_INTERVAL_S
 from bus.session import DEFAULT_ENDPOINT, check_port_free, free_port, open_session
 from bus.signals import NODES
-from deploy.node import installed_nodes
+from deploy.nodes import nodes_from_args, parse_nodes
 from deploy.priority import NODE_PRIORITY, POLICIES, RECORDER_PRIORITY, use_fifo, use_normal
 from deploy.recording import BusRecorder, RecordedMessage, decoded_stream, read_recording
 
@@ -57,7 +57,7 @@ class DistributedOptions:
     out: Path
     endpoint: str = DEFAULT_ENDPOINT
     prefix: str = DEFAULT_PREFIX
-    nodes: tuple[str, ...] | None = None  # None: plant and lanes (see nodes_for)
+    nodes: tuple[str, ...] = NODES  # the full rig; a part: see deploy.nodes.parse_nodes
     duration_s: float | None = None  # override of the scenario file, passed to every node
     grace_s: float = 3.0  # SIGTERM -> SIGKILL, and how long nodes may linger after the plant
     timeout_s: float | None = None  # wall-clock limit of the run; None: see run_timeout_s
@@ -98,21 +98,8 @@ class DistributedOptions:
         kw["plots"] = not getattr(args, "no_plots", False)
         if getattr(args, "duration", None) is not None:
             kw["duration_s"] = float(args.duration)
-        kw["nodes"] = nodes_for(bool(getattr(args, "with_virtual", False)),
-                                bool(getattr(args, "with_supervisor", False)))
+        kw["nodes"] = nodes_from_args(args)
         return cls(scenario=path, mode=args.mode, out=out, **kw)
-
-
-def nodes_for(with_virtual: bool, with_supervisor: bool) -> tuple[str, ...]:
-    """The node ids of a run: plant and lanes, plus the optional ones asked for (as the
-    in-process rig composes them, so both modes run the same nodes)."""
-    wanted = ["plant", "lane_A", "lane_B"]
-    for name, on in (("virtual_sensor", with_virtual), ("supervisor", with_supervisor)):
-        if on:
-            if name not in installed_nodes():
-                raise UserError(f"the {name} node is not installed in this build")
-            wanted.append(name)
-    return tuple(wanted)
 
 
 def run_timeout_s(mode: str, duration_s: float, frames: int) -> float:
@@ -182,12 +169,10 @@ class Launcher:
             print(text, flush=True)
 
     def spawn(self) -> None:
-        names = list(self.opts.nodes or nodes_for(False, False))
-        unknown = sorted(set(names) - set(NODES))
-        if unknown:
-            raise UserError(f"nodes: unknown {', '.join(unknown)}; known: {', '.join(NODES)}")
-        if DRIVER not in names:
-            raise UserError(f"nodes: the rig cannot run without the {DRIVER} node")
+        try:
+            names = list(parse_nodes(self.opts.nodes))
+        except UserError as exc:
+            raise UserError(f"nodes: {exc}") from None
         logs = self.opts.out / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         reports = self.opts.out / "nodes"
@@ -203,9 +188,11 @@ class Launcher:
                     proc = subprocess.Popen(
                         node_command(name, self.opts, names), stdin=subprocess.DEVNULL, stdout=fh,
                         stderr=subprocess.STDOUT, env=env,
-                        # own process group: the terminal's Ctrl-C reaches the launcher only,
-                        # which then stops the children in order
-                        start_new_session=True,
+                        # own process group in the launcher's session: the terminal's Ctrl-C
+                        # reaches the launcher only, which then stops the children in order;
+                        # whoever started the launcher in a session of its own can reap the
+                        # whole rig by that session
+                        process_group=0,
                         preexec_fn=_die_with_parent if sys.platform == "linux" else None,
                     )
                 self.children[name] = Child(name, proc, log)
@@ -384,13 +371,14 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
 # --- demo ------------------------------------------------------------------------------
 
 
-def demo_distributed(scenario: Any, out: Path, mode: str, full: bool,
+def demo_distributed(scenario: Any, out: Path, mode: str, nodes: Sequence[str],
                      table: Callable[[dict[str, Any]], list[str]], priority: str = "fifo") -> int:
-    """``duallane demo --mode lockstep|realtime``: the reference run as five processes on
-    loopback, then the demo's summary table (``table``), the distributed facts and the plots."""
+    """``duallane demo --mode lockstep|realtime``: the reference run as one process per node
+    on loopback, then the demo's summary table (``table``), the distributed facts and the
+    plots."""
     opts = DistributedOptions(
         scenario=Path(scenario.path), mode=mode, out=out, duration_s=scenario.duration_s,
-        nodes=nodes_for(full, full), endpoint=f"tcp/127.0.0.1:{free_port()}", priority=priority)
+        nodes=tuple(nodes), endpoint=f"tcp/127.0.0.1:{free_port()}", priority=priority)
     t0 = time.monotonic()
     rc = run_distributed(scenario, opts)
     wall = time.monotonic() - t0

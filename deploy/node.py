@@ -11,7 +11,7 @@ plant's liveliness token going away; then it exits 0 and prints its report as JS
 stdout, or to ``--report FILE``). Exit 1 when the node could not do its job (no plant
 seen, or a step raised); 2 for bad input (name, file, config) with one line on stderr.
 
-``--nodes`` names the nodes of the run (default: every node whose package is installed);
+``--nodes`` names the nodes of the run (default: the full rig, :data:`bus.signals.NODES`);
 the plant waits for their tokens before frame 0 and lockstep waits only for them.
 ``--zenoh-config`` takes a zenoh JSON5 file or a shipped profile name (``peers``,
 ``router-per-host``, ``secure``; see ``deploy/zenoh/``); ``--endpoint`` then overrides
@@ -21,7 +21,6 @@ its connect (or, with ``--listen``, listen) endpoints.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import signal
 import sys
@@ -37,30 +36,8 @@ from bus.keys import DEFAULT_PREFIX, Keys
 from bus.runner import MODES, NodeBinding, RunnerConfig, run_node
 from bus.session import DEFAULT_ENDPOINT, open_session
 from bus.signals import NODES
-from deploy.nodes import make_node
+from deploy.nodes import make_node, parse_nodes
 from deploy.priority import use_fifo
-
-NODE_PACKAGES: dict[str, str] = {
-    "plant": "plant.node",
-    "lane_A": "lanes.lane",
-    "lane_B": "lanes.lane",
-    "virtual_sensor": "virtual_sensor.node",
-    "supervisor": "supervisor.node",
-}
-"""The module each node's class lives in; a node whose module is missing is not in the run."""
-
-
-def installed_nodes() -> list[str]:
-    """Node ids whose package is importable, in :data:`bus.signals.NODES` order."""
-    out = []
-    for name in NODES:
-        try:
-            found = importlib.util.find_spec(NODE_PACKAGES[name]) is not None
-        except ModuleNotFoundError:
-            found = False
-        if found:
-            out.append(name)
-    return out
 
 
 def build_binding(name: str, scenario: Any) -> NodeBinding:
@@ -91,7 +68,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--zenoh-config", default=None, help="zenoh JSON5 file or profile")
     parser.add_argument("--listen", action="store_true", help="listen on the endpoint")
     parser.add_argument(
-        "--nodes", default=None, help="comma-separated node ids of the run (default: installed)"
+        "--nodes", default=None,
+        help="comma-separated node ids of the run (default: the full rig, all five)"
     )
     parser.add_argument(
         "--wait-for",
@@ -118,16 +96,12 @@ def _check_prefix(prefix: str) -> str:
 
 
 def _parse_nodes(text: str | None, name: str) -> tuple[str, ...]:
-    if text is None:
-        nodes = installed_nodes()
-    else:
-        nodes = [n.strip() for n in text.split(",") if n.strip()]
-        unknown = [n for n in nodes if n not in NODES]
-        if unknown:
-            raise UserError(f"--nodes: unknown {', '.join(unknown)}; known: {', '.join(NODES)}")
-    if name not in nodes:
-        nodes.append(name)
-    return tuple(n for n in NODES if n in nodes)
+    """The run's nodes from ``--nodes`` (default the full rig), this node among them."""
+    try:
+        nodes = NODES if text is None else parse_nodes(text, rig=False)
+    except UserError as exc:
+        raise UserError(f"--nodes: {exc}") from None
+    return tuple(n for n in NODES if n in nodes or n == name)
 
 
 @contextmanager

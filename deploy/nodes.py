@@ -9,14 +9,19 @@ call :func:`make_node`, so a node is configured the same way whatever the run mo
 
 Node classes are imported on demand: a node whose package is not installed raises
 ``ModuleNotFoundError`` only when it is built.
+
+A run is the full rig (:data:`bus.signals.NODES`) unless ``--nodes`` names a part of it
+(:func:`add_nodes_argument`, :func:`parse_nodes`).
 """
 
 from __future__ import annotations
 
+import argparse
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
+from bus.errors import UserError
 from bus.runner import NodeBinding
 from bus.signals import NODES
 
@@ -81,3 +86,49 @@ def make_node(name: str, scenario: Any, *, clock: Callable[[], float] = time.tim
     if maker is None:
         raise ValueError(f"unknown node {name!r}; expected one of {', '.join(NODES)}")
     return maker(scenario, clock)
+
+
+def parse_nodes(text: str | Iterable[str], *, rig: bool = True) -> tuple[str, ...]:
+    """``"plant,lane_A,lane_B"`` (or the names) -> the node ids in :data:`NODES` order.
+
+    UserError for an unknown name, and with ``rig`` for a set that cannot run a scenario:
+    the plant and at least one lane are needed.
+    """
+    names = [n.strip() for n in text.split(",")] if isinstance(text, str) else list(text)
+    names = [n for n in names if n]
+    unknown = [n for n in names if n not in NODES]
+    if unknown:
+        raise UserError(f"unknown {', '.join(unknown)}; known: {', '.join(NODES)}")
+    if rig and ("plant" not in names or not {"lane_A", "lane_B"} & set(names)):
+        raise UserError(f"{','.join(names) or 'no node'}: a rig needs the plant and at least "
+                        "one lane (e.g. plant,lane_A,lane_B)")
+    return tuple(n for n in NODES if n in names)
+
+
+def add_nodes_argument(parser: argparse.ArgumentParser) -> None:
+    """``--nodes a,b,...`` of the commands that run a rig: the full rig by default; a bad
+    list is a usage error (exit 2)."""
+    def nodes_type(text: str) -> tuple[str, ...]:
+        try:
+            return parse_nodes(text)
+        except UserError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    parser.add_argument(
+        "--nodes", type=nodes_type, default=NODES, metavar="a,b,...",
+        help=f"the nodes of the run (default: the full rig, {','.join(NODES)}); a partial rig, "
+        "e.g. plant,lane_A,lane_B (without a supervisor: fixed assignment, lane A)",
+    )
+
+
+def nodes_from_args(args: argparse.Namespace) -> tuple[str, ...]:
+    """The nodes of a ``duallane run``: ``--nodes`` (default the full rig), plus what
+    ``--full``, ``--with-virtual`` and ``--with-supervisor`` add (older spellings, no-ops on
+    the full rig)."""
+    nodes = set(getattr(args, "nodes", NODES))
+    if getattr(args, "full", False):
+        nodes.update(NODES)
+    for flag, name in (("with_virtual", "virtual_sensor"), ("with_supervisor", "supervisor")):
+        if getattr(args, flag, False):
+            nodes.add(name)
+    return tuple(n for n in NODES if n in nodes)

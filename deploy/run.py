@@ -16,12 +16,14 @@ import dataclasses
 import math
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX, Keys
+from bus.signals import LANES, NODES
+from deploy.nodes import add_nodes_argument, nodes_from_args, parse_nodes
 from deploy.priority import add_priority_argument
 from plant.scenario import Scenario, load_scenario
 
@@ -36,12 +38,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="override the scenario's duration_s")
     parser.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
-    parser.add_argument("--with-virtual", action="store_true",
-                        help="include the virtual sensor node")
-    parser.add_argument("--with-supervisor", action="store_true",
-                        help="include the supervisor node (else a fixed assignment: lane A)")
+    add_nodes_argument(parser)
     parser.add_argument("--full", action="store_true",
-                        help="the full rig: same as --with-virtual --with-supervisor")
+                        help="the full rig: the default already (kept for older commands)")
+    # older spellings that add one node each; the full rig is the default now
+    parser.add_argument("--with-virtual", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--with-supervisor", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--prefix", default=None,
                         help=f"key prefix of the rig (default {DEFAULT_PREFIX})")
     parser.add_argument("--endpoint", default=None,
@@ -73,8 +75,6 @@ def prepare_scenario(args: argparse.Namespace) -> Scenario:
 
 def main(args: argparse.Namespace) -> int:
     scenario = prepare_scenario(args)
-    if args.full:
-        args.with_virtual = args.with_supervisor = True
     if args.mode != "inprocess":
         from deploy.launcher import run_distributed
 
@@ -83,8 +83,7 @@ def main(args: argparse.Namespace) -> int:
     if args.endpoint is not None:
         raise UserError("--endpoint: only for --mode lockstep or realtime")
     make_out_dir(out_dir)
-    result = run_inprocess(scenario, out_dir, with_virtual=args.with_virtual,
-                           with_supervisor=args.with_supervisor, plots=not args.no_plots,
+    result = run_inprocess(scenario, out_dir, nodes=nodes_from_args(args), plots=not args.no_plots,
                            progress=not args.quiet, prefix=args.prefix or DEFAULT_PREFIX,
                            csv=args.csv, record=args.record)
     print(f"{scenario.name}: {result['frames']} frames in {result['wall_s']:.2f} s "
@@ -134,21 +133,22 @@ def run_inprocess(
     scenario: Scenario,
     out_dir: Path,
     *,
-    with_virtual: bool = False,
-    with_supervisor: bool = False,
+    nodes: Sequence[str] = NODES,
     plots: bool = True,
     progress: bool = False,
     prefix: str = DEFAULT_PREFIX,
     csv: bool = False,
     record: bool = False,
 ) -> dict[str, Any]:
-    """Run ``scenario`` in process and write its outputs to ``out_dir``.
+    """Run ``scenario`` in process with ``nodes`` (default the full rig; checked by
+    :func:`deploy.nodes.parse_nodes`) and write its outputs to ``out_dir``.
 
     Returns facts about the run (frames, wall time, real-time factor, output paths).
     """
     from deploy.inprocess import run_scenario
     from deploy.outputs import RunRecorder, write_outputs
 
+    nodes = parse_nodes(nodes)
     keys = Keys(prefix)
     rec = RunRecorder(keys)
     sink: Callable[[str, Any], None] = rec
@@ -158,7 +158,9 @@ def run_inprocess(
     t0 = time.perf_counter()
     interrupted = False
     try:
-        run_scenario(scenario, sink, with_virtual=with_virtual, with_supervisor=with_supervisor,
+        run_scenario(scenario, sink, with_virtual="virtual_sensor" in nodes,
+                     with_supervisor="supervisor" in nodes,
+                     lanes=[lane for lane in LANES if f"lane_{lane}" in nodes],
                      progress=_progress(scenario.name, t0) if progress else None, keys=keys)
     except KeyboardInterrupt:
         # Keep what ran: the outputs of the frames so far are written, then the interrupt
@@ -172,8 +174,7 @@ def run_inprocess(
             "scenario_path": scenario.path, "seed": scenario.seed, "mode": "inprocess",
             "duration_s": scenario.duration_s, "frame_rate_hz": scenario.frame_rate_hz,
             "prefix": prefix, "lanes": dict(scenario.lanes),
-            "nodes": ["plant", "lane_A", "lane_B"] + (["virtual_sensor"] if with_virtual else [])
-            + (["supervisor"] if with_supervisor else []),
+            "nodes": list(nodes),
             "wall_s": wall, "interrupted": interrupted}
     paths: dict[str, Any] = dict(write_outputs(rec, out_dir, meta))
     if interrupted:

@@ -26,11 +26,8 @@ def machine() -> dict[str, Any]:
 
 
 def full_rig() -> tuple[str, ...]:
-    """Every node whose package is installed (the full rig when all have landed)."""
-    from deploy.node import installed_nodes
-
-    found = installed_nodes()
-    return tuple(n for n in NODES if n in found)
+    """The nodes a benchmark runs: the full rig."""
+    return NODES
 
 
 def write_json(result: dict[str, Any], out: str | None) -> None:

@@ -10,7 +10,6 @@ import pytest
 
 from bus.errors import UserError
 from bus.session import CONFIG_DIR, check_port_free, free_port, open_session, parse_endpoint
-from deploy.launcher import DistributedOptions, run_distributed
 
 
 def test_endpoint_taken_is_a_clear_error() -> None:
@@ -80,7 +79,7 @@ def test_a_time_wait_leftover_is_not_a_taken_port() -> None:
     session.close()
 
 
-def test_a_listening_port_is_taken_for_the_launcher_too(tmp_path: Path) -> None:
+def test_a_listener_with_so_reuseaddr_still_takes_its_port() -> None:
     with socket.socket() as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # no loophole for the probe
         s.bind(("127.0.0.1", 0))
@@ -89,12 +88,6 @@ def test_a_listening_port_is_taken_for_the_launcher_too(tmp_path: Path) -> None:
         with pytest.raises(UserError, match="taken") as info:
             check_port_free(endpoint)
         assert "\n" not in str(info.value)
-        # the launcher refuses before it spawns a node
-        with pytest.raises(UserError, match="taken"):
-            run_distributed(None, DistributedOptions(
-                scenario=Path("scenarios/no_fault.toml"), mode="lockstep",
-                out=tmp_path, endpoint=endpoint))
-        assert not (tmp_path / "logs").exists()
 
 
 @pytest.mark.parametrize(

@@ -17,11 +17,9 @@ from test_launcher_process import _reap, _wait_gone
 
 from bus.keys import Keys
 from bus.session import free_port
-from deploy.node import installed_nodes
+from bus.signals import NODES
 from deploy.recording import decoded_stream, read_recording
 
-OPTIONAL = [n for n in ("virtual_sensor", "supervisor") if n in installed_nodes()]
-WITH = [f"--with-{'virtual' if n == 'virtual_sensor' else n}" for n in OPTIONAL]
 TRANSPORT_EVENTS = {"node_report"}
 
 SCENARIO = """
@@ -52,14 +50,21 @@ def _scenario(tmp_path: Path, duration: float = 1.0, fault: bool = True) -> Path
 
 
 def _duallane(*argv: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "deploy.cli", *argv], capture_output=True,
-                          text=True, timeout=timeout)
+    """``duallane ARGV`` to its end; on a timeout its whole session is reaped (_reap)."""
+    proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", *argv], text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    finally:
+        _reap(proc)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
 def _run(scenario: Path, out: Path, mode: str, *extra: str,
          prefix: str | None = None) -> subprocess.CompletedProcess[str]:
     argv = ["run", str(scenario), "--mode", mode, "--out", str(out), "--no-plots", "--quiet",
-            *WITH, *extra]
+            *extra]
     if mode != "inprocess":
         argv += ["--endpoint", f"tcp/127.0.0.1:{free_port()}",
                  "--prefix", prefix or f"test/d{free_port()}"]
@@ -89,7 +94,7 @@ def test_lockstep_run_finishes_writes_outputs_and_leaves_no_process(
     for name in ("recording.mcap", "events.jsonl", "summary.json", "timeseries.npz"):
         assert (out / name).is_file(), name
     dist = json.loads((out / "summary.json").read_text())["distributed"]
-    assert set(dist["nodes"]) == {"plant", "lane_A", "lane_B", *OPTIONAL}
+    assert tuple(dist["nodes"]) == NODES  # the full rig, by default
     assert all(n["returncode"] == 0 for n in dist["nodes"].values()), dist["nodes"]
     assert dist["node_deaths"] == [] and dist["completed"]
     assert dist["frames"] == 101 and dist["lost_messages"] == {} and dist["out_of_order"] == {}
@@ -126,8 +131,8 @@ def test_garbage_on_every_key_does_not_change_a_lockstep_run(
     run = subprocess.Popen(
         [sys.executable, "-m", "deploy.cli", "run", str(scenario), "--mode", "lockstep",
          "--out", str(out), "--no-plots", "--quiet", "--endpoint", endpoint,
-         "--prefix", prefix, *WITH],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+         "--prefix", prefix],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     try:
         while not (out / "pids.json").exists() and run.poll() is None:
             time.sleep(0.05)
@@ -139,8 +144,9 @@ def test_garbage_on_every_key_does_not_change_a_lockstep_run(
             session.close()
         output, _ = run.communicate(timeout=120)
     finally:
-        _reap(run)
+        killed = _reap(run)
     assert run.returncode == 0, output
+    assert killed == []
     assert sum(rogue.sent.values()) > 100
     assert _events(out) == _events(tmp / "lockstep")
     dist = json.loads((out / "summary.json").read_text())["distributed"]
@@ -183,11 +189,13 @@ def _start_realtime(tmp: Path, duration: float, prefix: str, endpoint: str
     proc = subprocess.Popen(
         [sys.executable, "-m", "deploy.cli", "run", str(scenario), "--mode",
          "realtime", "--out", str(out), "--no-plots", "--quiet", "--endpoint", endpoint,
-         "--prefix", prefix, *WITH],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+         "--prefix", prefix],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     end = time.monotonic() + 60
     while not (out / "pids.json").exists():
-        assert proc.poll() is None and time.monotonic() < end, proc.communicate()[0]
+        if proc.poll() is not None or time.monotonic() > end:
+            _reap(proc)
+            raise AssertionError(f"no pids.json within 60 s: {proc.communicate()[0]}")
         time.sleep(0.05)
     pids = json.loads((out / "pids.json").read_text())
     return proc, pids, out
@@ -241,10 +249,11 @@ def test_tools_against_a_running_rig_and_ctrl_c(tmp_path: Path) -> None:
         assert Keys(prefix).sensors(1) in keys
         proc.send_signal(signal.SIGINT)
         output, _ = proc.communicate(timeout=60)
+        left = _wait_gone([pid for name, pid in pids.items() if name != "launcher"])
     finally:
-        _reap(proc)
+        killed = _reap(proc)
     assert proc.returncode == 130, output
-    assert _wait_gone([pid for name, pid in pids.items() if name != "launcher"]) == []
+    assert left == [] and killed == []
     assert (out / "summary.json").exists() and (out / "recording.mcap").exists()
 
 
@@ -254,7 +263,6 @@ def test_inject_without_a_rig_exits_2() -> None:
     assert res.returncode == 2 and "no rig" in res.stderr
 
 
-@pytest.mark.skipif("supervisor" not in OPTIONAL, reason="the supervisor node has not landed")
 def test_killing_the_virtual_sensor_in_realtime(tmp_path: Path) -> None:
     """kill -9 of the virtual sensor: the supervisor falls back to cross-check only and the
     conservative mode, says so, and keeps lane A."""
@@ -265,8 +273,8 @@ def test_killing_the_virtual_sensor_in_realtime(tmp_path: Path) -> None:
         os.kill(pids["virtual_sensor"], signal.SIGKILL)
         output, _ = proc.communicate(timeout=120)
     finally:
-        _reap(proc)
-    assert proc.returncode == 0, output
+        killed = _reap(proc)
+    assert proc.returncode == 0 and killed == [], output
     assert "node virtual_sensor died (exit code -9" in output
     events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
     lost = [e for e in events if e["kind"] == "virtual_lost"]
@@ -280,7 +288,6 @@ def test_killing_the_virtual_sensor_in_realtime(tmp_path: Path) -> None:
     assert not any(e["kind"] in ("lane_switched", "lane_fault") for e in after), after
 
 
-@pytest.mark.skipif("supervisor" not in OPTIONAL, reason="the supervisor node has not landed")
 @pytest.mark.parametrize("victim", ["active", "standby"])
 def test_killing_a_lane_in_realtime(tmp_path: Path, victim: str) -> None:
     """kill -9 of the active lane: the supervisor moves control to the other lane inside the
@@ -299,8 +306,8 @@ def test_killing_a_lane_in_realtime(tmp_path: Path, victim: str) -> None:
         os.kill(pids[lane], signal.SIGKILL)
         output, _ = proc.communicate(timeout=120)
     finally:
-        _reap(proc)
-    assert proc.returncode == 0, output
+        killed = _reap(proc)
+    assert proc.returncode == 0 and killed == [], output
     assert f"node {lane} died (exit code -9" in output
     events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
     faults = [e for e in events if e["kind"] == "lane_fault"]

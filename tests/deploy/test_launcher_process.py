@@ -15,7 +15,6 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -52,24 +51,42 @@ def _gone(pid: int) -> bool:
         return True
 
 
-def _reap(proc: subprocess.Popen[Any]) -> None:
-    """Kill ``proc`` if the test failed before it ended, and wait for it."""
-    if proc.poll() is None:
-        proc.kill()
-        proc.wait()
-
-
-def _kill_stand_ins(pids: Iterable[int]) -> None:
-    """SIGKILL what is left of this file's stand-in nodes (a failed test must not leave the
-    one that ignores SIGTERM behind); a pid now used by another program is left alone."""
-    for pid in pids:
+def _session_groups(sid: int) -> dict[int, list[int]]:
+    """Live (not zombie) processes of session ``sid`` by process group."""
+    groups: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
-            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
-        except OSError:
-            continue
-        if str(HERE).encode() in cmdline:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGKILL)
+            fields = stat.read_text().rsplit(") ", 1)[1].split()
+        except (OSError, IndexError):
+            continue  # gone meanwhile
+        state, pgid, session = fields[0], int(fields[2]), int(fields[3])
+        if session == sid and state != "Z":
+            groups.setdefault(pgid, []).append(int(stat.parent.name))
+    return groups
+
+
+def _reap(proc: subprocess.Popen[Any], settle_s: float = 10.0) -> list[int]:
+    """On a test's way out, however it ends: stop a launcher started with
+    ``start_new_session=True`` and everything left of its session, and wait for it.
+
+    The launcher is killed if it still runs (a test that timed out: it cannot clean up, and a
+    node that ignores SIGTERM would outlive it); its nodes, each in its own process group in
+    the launcher's session, get ``settle_s`` to end on their own (a clean run has nothing
+    left), then every group of the session gets SIGKILL (``kill -- -PGID``). Returns the pids
+    that had to be killed that way.
+    """
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)  # the launcher's own group (pgid == its pid)
+        proc.wait()
+    end = time.monotonic() + settle_s
+    while _session_groups(proc.pid) and time.monotonic() < end:
+        time.sleep(0.05)
+    left = _session_groups(proc.pid)
+    for pgid in left:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(pgid, signal.SIGKILL)
+    return sorted(pid for pids in left.values() for pid in pids)
 
 
 def _wait_gone(pids: list[int], timeout_s: float = 10.0) -> list[int]:
@@ -118,8 +135,11 @@ def test_a_node_that_dies_is_reported_and_the_run_goes_on(
     assert "node lane_B died (exit code 3" in capsys.readouterr().err
 
 
-def test_sigint_to_the_launcher_leaves_no_process_behind(tmp_path: Path) -> None:
-    opts = _opts(tmp_path, grace_s=0.5)
+def _start_stub_launcher(opts: DistributedOptions
+                         ) -> tuple[subprocess.Popen[bytes], dict[str, int]]:
+    """A launcher process (its own session) running the stand-ins until stopped, lane B
+    deaf to SIGTERM; returns it once every stand-in has its signal handling in place, with
+    the stand-ins' pids by name."""
     code = (
         "import sys; from pathlib import Path; from deploy.launcher import *; "
         f"sys.exit(run_distributed(None, DistributedOptions(scenario=Path({str(opts.scenario)!r}), "
@@ -128,29 +148,36 @@ def test_sigint_to_the_launcher_leaves_no_process_behind(tmp_path: Path) -> None
         "nodes=('plant', 'lane_A', 'lane_B'))))"
     )
     env = dict(os.environ, STUB_FRAMES="1000000", STUB_IGNORE_TERM="lane_B")
-    launcher = subprocess.Popen([sys.executable, "-c", code], env=env,
+    launcher = subprocess.Popen([sys.executable, "-c", code], env=env, start_new_session=True,
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    pids: dict[str, int] = {}
     try:
         pids_file = opts.out / "pids.json"
+        ready = [opts.out / "nodes" / f"{n}.ready" for n in ("plant", "lane_A", "lane_B")]
         end = time.monotonic() + 30
-        while not pids_file.exists() and time.monotonic() < end:
+        while not (pids_file.exists() and all(r.exists() for r in ready)):
+            if launcher.poll() is not None or time.monotonic() > end:
+                raise AssertionError(f"stand-ins not ready (launcher: {launcher.poll()})")
             time.sleep(0.05)
         pids = json.loads(pids_file.read_text())
-        ready = [opts.out / "nodes" / f"{n}.ready" for n in ("plant", "lane_A", "lane_B")]
-        while not all(r.exists() for r in ready) and time.monotonic() < end:
-            time.sleep(0.05)
+    except BaseException:
+        _reap(launcher)
+        raise
+    return launcher, {name: pid for name, pid in pids.items() if name != "launcher"}
+
+
+def test_sigint_to_the_launcher_leaves_no_process_behind(tmp_path: Path) -> None:
+    opts = _opts(tmp_path, grace_s=0.5)
+    launcher, children = _start_stub_launcher(opts)
+    try:
         time.sleep(1.0)  # let the rig run a little
         launcher.send_signal(signal.SIGINT)
         out, _ = launcher.communicate(timeout=30)
-        children = [pid for name, pid in pids.items() if name != "launcher"]
-        left = _wait_gone(children)  # judged below, after the clean-up
+        left = _wait_gone(list(children.values()))  # judged below, after the clean-up
     finally:
-        _reap(launcher)
-        _kill_stand_ins(pid for name, pid in pids.items() if name != "launcher")
+        killed = _reap(launcher)
     assert launcher.returncode == 130, out.decode()
     assert len(children) == 3
-    assert left == []
+    assert left == [] and killed == []
     summary = json.loads((opts.out / "summary.json").read_text())["distributed"]
     assert summary["interrupted"] and not summary["completed"]
     assert summary["nodes"]["lane_B"]["stopped_by"] == "SIGKILL"  # it ignored SIGTERM
@@ -165,6 +192,18 @@ def test_a_taken_port_is_a_clear_error_and_starts_nothing(tmp_path: Path) -> Non
         with pytest.raises(UserError, match="taken"):
             run_distributed(None, opts)
     assert not (opts.out / "logs").exists()
+
+
+def test_reaping_a_launcher_killed_mid_run_leaves_no_stand_in(tmp_path: Path) -> None:
+    """What a test's clean-up does when it times out: the launcher gets SIGKILL and cannot
+    stop its nodes; the kernel's SIGTERM (PR_SET_PDEATHSIG) does not stop lane B, which
+    ignores it. Reaping the launcher's session stops every stand-in all the same."""
+    opts = _opts(tmp_path, grace_s=0.5)
+    launcher, children = _start_stub_launcher(opts)
+    killed = _reap(launcher, settle_s=2.0)
+    assert launcher.returncode == -signal.SIGKILL
+    assert killed == [children["lane_B"]]  # the others stopped on the kernel's SIGTERM
+    assert _wait_gone(list(children.values())) == []
 
 
 @pytest.mark.parametrize("kw, match", [
