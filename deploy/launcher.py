@@ -3,9 +3,10 @@
 ``duallane run SCENARIO --mode lockstep|realtime --out DIR`` comes here
 (:func:`run_distributed`). The launcher
 
-1. checks that the endpoint's port is free, then spawns one ``duallane node NAME`` process per
-   node of the run (``deploy.node.NODE_PACKAGES``; spawn first: no process is forked while a
-   zenoh session is open);
+1. checks that nothing listens on the endpoint's port, then spawns one ``duallane node NAME``
+   process per node of the run (the full rig unless ``nodes`` names a part of it; spawn
+   first: no process is forked while a zenoh session is open), each in its own process group
+   in the launcher's session;
 2. opens its own zenoh session listening on the endpoint: on one machine it is the rendezvous
    peer every node connects to (no router binary, multicast scouting off);
 3. records every message on ``<prefix>/**`` to ``DIR/recording.mcap``;

@@ -1,6 +1,6 @@
 """``duallane bench latency --rate HZ --duration S``: the rig's loop latency, five processes.
 
-A realtime run of the full rig (the nodes that are installed) on loopback. Per frame k, from
+A realtime run of the full rig on loopback. Per frame k, from
 the wall time at which the plant sampled sensors(k) (when the readings were formed) to the
 arrival of the frame-k command of the lane the plant applied next, seen two ways: **at the
 plant** (its runner stamps each command in zenoh's callback, ``bus.runner.LoopLatency``;

@@ -2,7 +2,7 @@
 lockstep, with a cProfile summary of the top functions of the in-process rig.
 
 Both modes run the reference manoeuvre (``scenarios/no_fault.toml``, shortened to
-``--duration``) with every installed node. Inprocess: frames / wall time of the whole run
+``--duration``) on the full rig. Inprocess: frames / wall time of the whole run
 (outputs sink included). Lockstep: frames / wall time between the first and the last sensor
 frame at the recorder (start-up and output writing left out).
 """
