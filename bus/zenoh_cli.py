@@ -1,8 +1,12 @@
-"""msgpack codec for ``zenoh-cli``: ``zenoh-cli subscribe -k 'duallane/rig0/**' --decoder msgpack``.
+"""msgpack codec for zenoh-cli (PyPI ``zenoh-cli``, executable ``zenoh``)::
+
+    zenoh --connect tcp/127.0.0.1:7447 --cfg scouting/multicast/enabled:false \\
+        subscribe -k 'duallane/rig0/**' --decoder msgpack --line '{key} {value}'
 
 Registered through the ``zenoh_cli.codecs.decoders`` / ``encoders`` entry points in
 pyproject.toml, so installing duallane next to zenoh-cli is enough. Payloads are shown as one
-line of JSON; bytes (never sent by the rig) as their hex string.
+line of JSON; bytes (never sent by the rig) as their hex string. docs/interfaces.md has the
+commands.
 """
 
 from __future__ import annotations
