@@ -22,23 +22,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         p = sub.add_parser(name, help=help_text, description=help_text)
         p.add_argument("--out", default=None, help="write the result as JSON to this file")
         p.add_argument("--quick", action="store_true", help="seconds, not minutes (for tests)")
-        try:
-            mod = importlib.import_module(module)
-        except ModuleNotFoundError as exc:
-            if not module.startswith(str(exc.name)):
-                raise
-            continue  # not in this build yet: ``main`` says so if it is asked for
-        mod.configure(p)
+        importlib.import_module(module).configure(p)
 
 
 def main(args: argparse.Namespace) -> int:
     module, _ = BENCHMARKS[args.benchmark]
-    try:
-        mod = importlib.import_module(module)
-    except ModuleNotFoundError as exc:
-        if not module.startswith(str(exc.name)):
-            raise
-        from bus.errors import UserError
-
-        raise UserError(f"benchmark {args.benchmark!r} is not available in this build") from None
-    return int(mod.main(args) or 0)
+    return int(importlib.import_module(module).main(args) or 0)

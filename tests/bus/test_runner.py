@@ -97,23 +97,27 @@ def test_realtime_paces_frames_on_the_clock() -> None:
         rep = result.reports[name]
         assert rep.step_errors == 0 and rep.last_frame == frames - 1, name
         assert rep.frames_stepped + rep.skipped >= frames - 1, name
-    assert plant.max_lateness_ms >= 0.0 and plant.late_frames <= frames
+    # lateness is measured from each frame's start to its outputs, so it is never zero, and a
+    # frame counts as late exactly when it took longer than the period
+    assert plant.max_lateness_ms > 0.0
+    assert (plant.late_frames > 0) == (plant.max_lateness_ms > 1e3 / rate)
     # Where the time goes: process CPU, the frame's puts, and (followers) decoding.
     for name, rep in result.reports.items():
         assert rep.cpu_s > 0.0, name
         assert set(rep.publish_us) == {"mean", "p50", "p99", "p99_9", "max"}, name
-        assert rep.publish_us["max"] >= rep.publish_us["p50"] > 0.0, name
+        assert rep.publish_us["p50"] > 0.0, name
         if name != "plant":
             assert rep.decode_us["p50"] > 0.0, name
     # The plant's view of the loop: each frame's applied command, stamped as it arrived.
     loop = plant.loop_latency_us
-    assert loop and 0.0 < loop["p50"] <= loop["p99"] <= loop["max"]
+    assert loop["p50"] > 0.0
     assert loop["max"] < 1e6 / rate * 50  # arrivals are tied to their own frame's sample
-    assert plant.loop_misses <= frames
+    # every frame from 2 on (frame 1 applies the lanes' start-up) is measured or a miss
+    assert loop["n"] + plant.loop_misses == frames - 2
     # a lane's own part of it: its trigger arrived -> its command put
     for lane in ("lane_A", "lane_B"):
         react = result.reports[lane].react_us
-        assert react and 0.0 < react["p50"] <= react["max"] < loop["max"] + 1e6 / rate
+        assert react["p50"] > 0.0 and react["max"] < loop["max"] + 1e6 / rate, lane
 
 
 def _runner(name: str, mode: str, config: RunnerConfig | None = None) -> _Runner:

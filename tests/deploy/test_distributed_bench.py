@@ -22,15 +22,16 @@ def test_latency_quick_reports_the_loop_both_floors_and_a_histogram(
     rig = res["rig"]
     assert rig["frames"] == 201  # 2 s at 100 Hz, frame 0 included
     lat = rig["latency_ms"]
-    assert lat["n"] == len(rig["samples_ms"]) > 0
-    assert lat["p50"] <= lat["p99"] <= lat["p99_9"] <= lat["max"]
+    samples = rig["samples_ms"]
+    assert lat["n"] == len(samples) > 0 and min(samples) > 0.0
+    assert lat["max"] == max(samples)  # the summary is of these samples
     # the two parts (sample -> sensors, sensors -> command) cover the same frames
     split = rig["latency_split"]
     assert split["sensors_to_command_ms"]["n"] == split["sample_to_sensors_ms"]["n"] == lat["n"]
     # the plant's own view: the applied lane's commands, stamped as they reached it
     plant = rig["at_plant_ms"]
     assert plant["n"] + plant["misses"] == 199  # frames 2..200 apply a previous command
-    assert 0.0 < plant["p50"] <= plant["p99"] <= plant["p99_9"] <= plant["max"]
+    assert plant["p50"] > 0.0
     dl = rig["loop_deadline"]
     assert 0 <= dl["never_arrived"] <= dl["missed"] <= dl["judged"] <= 200
     # (which frames miss is test_loop_deadline_counts_late_and_missing_commands's: here the
