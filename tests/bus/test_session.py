@@ -79,6 +79,27 @@ def test_a_time_wait_leftover_is_not_a_taken_port() -> None:
     session.close()
 
 
+@pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="needs Linux /proc/net/tcp")
+def test_the_next_run_listens_where_the_last_rendezvous_peer_closed_first() -> None:
+    """The run-after-run case with zenoh itself: the launcher's listening session closes
+    before a node's, so the TIME_WAIT stays on the rig's port; the check and zenoh's own
+    listener take the port all the same."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    hub = open_session(endpoint=endpoint, listen=True)
+    node = open_session(endpoint=endpoint)
+    time.sleep(0.3)  # the link is up
+    hub.close()
+    time.sleep(0.3)
+    node.close()
+    port = parse_endpoint(endpoint)[2]
+    end = time.monotonic() + 5.0
+    while TIME_WAIT not in _tcp_states(port) and time.monotonic() < end:
+        time.sleep(0.01)
+    assert TIME_WAIT in _tcp_states(port)
+    check_port_free(endpoint, loopback_only=True)
+    open_session(endpoint=endpoint, listen=True).close()
+
+
 def test_a_listener_with_so_reuseaddr_still_takes_its_port() -> None:
     with socket.socket() as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # no loophole for the probe
