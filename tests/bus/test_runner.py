@@ -114,10 +114,12 @@ def test_realtime_paces_frames_on_the_clock() -> None:
     assert loop["max"] < 1e6 / rate * 50  # arrivals are tied to their own frame's sample
     # every frame from 2 on (frame 1 applies the lanes' start-up) is measured or a miss
     assert loop["n"] + plant.loop_misses == frames - 2
-    # a lane's own part of it: its trigger arrived -> its command put
+    # a lane's own part of it: its trigger arrived -> its command put, inside the loop of the
+    # same frame (medians: one stalled frame on a loaded machine is a miss for the plant,
+    # not part of its loop figures, but it is in the lane's)
     for lane in ("lane_A", "lane_B"):
         react = result.reports[lane].react_us
-        assert react["p50"] > 0.0 and react["max"] < loop["max"] + 1e6 / rate, lane
+        assert 0.0 < react["p50"] < loop["p50"] + 1e6 / rate, lane
 
 
 def _runner(name: str, mode: str, config: RunnerConfig | None = None) -> _Runner:
