@@ -177,8 +177,9 @@ def test_virtual_lost_and_restored() -> None:
     out = rig.run(600)
     lost, back = rig.events("virtual_lost"), rig.events("virtual_restored")
     assert len(lost) == 1 and len(back) == 1
-    cfg = SupervisorConfig()
-    assert lost[0].k == 200 + cfg.virtual_stale_frames - 1 + 1 or lost[0].k >= 200
+    # no estimate handed in is a loss at once (staleness counts only for old estimates)
+    assert lost[0].k == 200 and lost[0].detail["reason"] == "no estimate"
+    assert back[0].k == 400
     assert out[300].assignment.mode == "conservative"
     assert out[300].diagnosis.extra["virtual"] is False
     assert out[-1].assignment.mode == "normal"
