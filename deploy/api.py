@@ -30,6 +30,7 @@ from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX
 from bus.signals import NODES
 from deploy.exitcodes import ExitCode, RunFailed
+from deploy.nodes import parse_nodes
 from plant.scenario import Scenario, load_scenario
 
 MODES = ("inprocess", "lockstep", "realtime")
@@ -61,16 +62,11 @@ class RunResult:
         return [e for e in self.events if e["kind"] in kinds]
 
 
-def _nodes(nodes: Sequence[str] | None, mode: str) -> tuple[str, ...]:
-    wanted = tuple(NODES) if nodes is None else tuple(dict.fromkeys(nodes))
-    unknown = sorted(set(wanted) - set(NODES))
-    if unknown:
-        raise UserError(f"nodes: unknown {', '.join(unknown)}; known: {', '.join(NODES)}")
-    if "plant" not in wanted:
-        raise UserError("nodes: a run needs the plant")
-    if mode == "inprocess" and not set(LANE_NODES) <= set(wanted):
-        raise UserError("nodes: an inprocess rig always has both lanes (lane_A, lane_B)")
-    return wanted
+def _nodes(nodes: Sequence[str] | None) -> tuple[str, ...]:
+    try:
+        return NODES if nodes is None else parse_nodes(nodes)
+    except UserError as exc:
+        raise UserError(f"nodes: {exc}") from None
 
 
 def run(
@@ -106,7 +102,7 @@ def run(
     """
     if mode not in MODES:
         raise UserError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
-    wanted = _nodes(nodes, mode)
+    wanted = _nodes(nodes)
     from deploy.run import with_overrides
 
     sc = with_overrides(scenario if isinstance(scenario, Scenario) else load_scenario(scenario),
@@ -140,16 +136,13 @@ def _run_inprocess(sc: Scenario, nodes: tuple[str, ...], out: Path | None, *, pl
     from deploy.outputs import RunData, build_summary, load_run
     from deploy.run import make_out_dir, run_inprocess, simulate_inprocess
 
-    with_virtual, with_supervisor = "virtual_sensor" in nodes, "supervisor" in nodes
     if out is not None:
         make_out_dir(out)
-        run_inprocess(sc, out, with_virtual=with_virtual, with_supervisor=with_supervisor,
-                      plots=plots, progress=progress, prefix=prefix, csv=csv, record=record,
+        run_inprocess(sc, out, nodes=nodes, plots=plots, progress=progress, prefix=prefix,
+                      csv=csv, record=record,
                       plot_format=plot_format)
         return _result(load_run(out), out)
-    rec, meta = simulate_inprocess(sc, with_virtual=with_virtual,
-                                   with_supervisor=with_supervisor, progress=progress,
-                                   prefix=prefix)
+    rec, meta = simulate_inprocess(sc, nodes=nodes, progress=progress, prefix=prefix)
     if meta["interrupted"]:
         raise KeyboardInterrupt
     ts = rec.timeseries()

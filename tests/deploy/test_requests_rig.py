@@ -1,8 +1,8 @@
 """One-shot requests from outside processes against a running multi-process rig.
 
-The rig is ``duallane run`` in realtime (launcher, plant, two lanes; at 20 Hz, which is
-light on a shared machine and leaves little recording to turn into outputs at the end: a
-request is applied at the next frame whatever the rate). Every tool here is a
+The rig is ``duallane run --nodes plant,lane_A,lane_B`` in realtime (launcher, plant, two
+lanes; at 20 Hz, which is light on a shared machine and leaves little recording to turn into
+outputs at the end: a request is applied at the next frame whatever the rate). Every tool here is a
 separate process that opens a zenoh session, sends one request as the payload of a get and
 closes, as a zenoh client (the one-shot tool of ``deploy/benchmarks/requests.py``: plain
 zenoh and msgpack, as docs/interfaces.md shows). A watcher process records
@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from test_launcher_process import _reap
 
 from bus.session import free_port
 from deploy.benchmarks import rig_scenario
@@ -79,8 +80,10 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
     launcher = subprocess.Popen(
         [sys.executable, "-m", "deploy.cli", "run", str(scenario), "--mode", "realtime",
          "--endpoint", endpoint, "--prefix", prefix, "--out",
-         str(tmp / "out"), "--no-plots", "--quiet", "--priority", "normal"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
+         str(tmp / "out"), "--no-plots", "--quiet", "--priority", "normal",
+         "--nodes", "plant,lane_A,lane_B"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT,
+        start_new_session=True)
     watcher = None
     try:
         r = Rig(endpoint, prefix, tmp / "events.jsonl")
@@ -108,6 +111,7 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.communicate()
+        _reap(launcher)  # and whatever is left of its nodes
 
 
 def test_fifty_one_shot_requests_are_all_answered_and_applied(rig: Rig) -> None:
