@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("deploy.demo", "the reference lab run with a summary table and plots"),
     "engine": ("plant.cli", "engine model: design point and steady operating line"),
     "bench": ("deploy.bench", "benchmarks: plant, virtual, latency, switching, throughput"),
+    "campaign": ("deploy.campaign.cli", "Monte-Carlo campaign over an envelope, scored diagnosis"),
     "calibrate": ("deploy.calibrate", "measure fault-free residuals and write thresholds"),
     "coefficients": ("deploy.coefficients", "coefficient diagnostics (seed 2)"),
     "node": ("deploy.node", "run one node of the rig against a zenoh config"),

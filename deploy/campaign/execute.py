@@ -1,0 +1,184 @@
+"""Running a campaign's cases: in process, in parallel, on a Dask ``distributed`` client.
+
+One code path: :func:`open_client` gives a client either on a ``LocalCluster`` of worker
+processes (the default, ``--workers N``) or on a running cluster (``--scheduler ADDR``, from
+``dask scheduler`` / ``dask worker``). A task is :func:`run_case` on a plain dict (the case's
+scenario TOML text and its case record), so a worker needs the project installed, not the
+output directory, and opens no zenoh session. Results are appended to ``OUT/results.jsonl``
+as they finish, one JSON line per case; a rerun skips the cases whose row matches the case
+file (same TOML), so an interrupted campaign continues where it stopped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+import tomllib
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from bus.errors import UserError
+from bus.keys import Keys
+from deploy.campaign.generate import Case
+from deploy.campaign.score import COMPONENT_LOSS, Truth, score_case
+from plant.scenario import scenario_from_table
+
+RESULTS = "results.jsonl"
+SESSIONS = "sessions.jsonl"
+
+
+def case_job(case: Case) -> dict[str, Any]:
+    """The task payload of one case: plain data, nothing that needs the output directory."""
+    text = case.toml()
+    return {"name": case.name, "toml": text, "sha": _sha(text), "info": case.info()}
+
+
+def _sha(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+class _Recorder:
+    """The sink of one in-process run: events, and the few truth series the scorer needs."""
+
+    def __init__(self, keys: Keys, first_fault_s: float | None, dt_s: float) -> None:
+        self.event_key, self.truth_key, self.act_key = keys.event, keys.truth, keys.actuator
+        self.events: list[dict[str, Any]] = []
+        self.npt: list[float] = []
+        self.wf: list[float] = []
+        self.t_component: float | None = None
+        self.k_fault = None if first_fault_s is None else round(first_fault_s / dt_s)
+        self.reading: dict[str, float] = {}
+
+    def __call__(self, key: str, msg: Any) -> None:
+        if key == self.truth_key:
+            self.npt.append(float(msg.values["npt"]))
+            if self.t_component is None and min(msg.health.values()) <= 1.0 - COMPONENT_LOSS:
+                self.t_component = float(msg.t)
+            if msg.k == self.k_fault:
+                self.reading = {s: float(v) for s, v in msg.values.items()}
+        elif key == self.act_key:
+            self.wf.append(float(msg.wf_demand))
+        elif key == self.event_key:
+            detail = {k: v for k, v in msg.detail.items() if k != "thresholds"}
+            self.events.append({"k": msg.k, "t": msg.t, "src": msg.src, "kind": msg.kind,
+                                "detail": detail})
+
+
+def simulate(scenario: Any, sink: Callable[[str, Any], None]) -> None:
+    """The one call into the rig: the full in-process rig (plant, lanes, virtual sensor,
+    supervisor) of ``duallane run --full``."""
+    from deploy.inprocess import run_scenario
+
+    run_scenario(scenario, sink, with_virtual=True, with_supervisor=True)
+
+
+def run_case(job: dict[str, Any]) -> dict[str, Any]:
+    """Run and score one case (a Dask task); a failing case gives a row with ``error``."""
+    info = job["info"]
+    t_wall, t_cpu = time.perf_counter(), time.process_time()
+    try:
+        sc = scenario_from_table(tomllib.loads(job["toml"]), f"{job['name']}.toml")
+        starts = [f["start_s"] for f in info.get("faults", ())]
+        if "t_component_fault" in info:
+            starts.append(info["t_component_fault"])
+        rec = _Recorder(Keys(), min(starts) if starts else None, sc.dt_s)
+        simulate(sc, rec)
+        truth = Truth(duration_s=sc.duration_s, dt_s=sc.dt_s, t_component=rec.t_component,
+                      npt=rec.npt, wf_demand=rec.wf, wf_full_kgps=info.get("wf_full_kgps", 1.0),
+                      reading=rec.reading)
+        row = score_case(rec.events, truth, info)
+    except Exception as exc:  # a broken case is a result, not the end of the campaign
+        row = {"name": job["name"], "index": info.get("index", -1),
+               "fault_class": info.get("fault_class", ""), "error": f"{type(exc).__name__}: {exc}"}
+        sc = None
+    row["sha"] = job["sha"]
+    row["sim_s"] = sc.duration_s if sc is not None else 0.0
+    row["wall_s"] = round(time.perf_counter() - t_wall, 3)
+    row["cpu_s"] = round(time.process_time() - t_cpu, 3)
+    row["worker_pid"] = os.getpid()
+    return row
+
+
+def read_results(out: Path) -> dict[str, dict[str, Any]]:
+    """The rows of ``OUT/results.jsonl`` by case name (a torn last line is skipped)."""
+    rows: dict[str, dict[str, Any]] = {}
+    p = out / RESULTS
+    if not p.exists():
+        return rows
+    for line in p.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue  # a line cut by a hard kill; that case runs again
+        rows[row["name"]] = row
+    return rows
+
+
+def open_client(workers: int | None, scheduler: str | None) -> tuple[Any, Any]:
+    """A Dask client and the LocalCluster it owns (None with ``scheduler``)."""
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise UserError("duallane campaign needs the 'cluster' extra: "
+                        "pip install 'duallane[cluster]'") from None
+    if scheduler:
+        try:
+            return Client(scheduler, timeout="10s"), None
+        except OSError as exc:
+            raise UserError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+    n = workers or os.cpu_count() or 1
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                           dashboard_address=None, scheduler_port=0, host="127.0.0.1")
+    return Client(cluster), cluster
+
+
+def execute(jobs: list[dict[str, Any]], out: Path, *, workers: int | None = None,
+            scheduler: str | None = None,
+            on_done: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Run the jobs not finished yet, appending rows; returns this session's record.
+
+    Ctrl-C cancels what is queued and keeps what finished (``interrupted`` in the record).
+    """
+    done = read_results(out)
+    pending = [j for j in jobs if done.get(j["name"], {}).get("sha") != j["sha"]]
+    session: dict[str, Any] = {"started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ",
+                                                            time.gmtime()),
+                               "cases_run": 0, "sim_s": 0.0, "interrupted": False,
+                               "scheduler": scheduler or "local"}
+    if not pending:
+        session.update(workers=0, wall_s=0.0)
+        return session
+    t0 = time.perf_counter()
+    client, cluster = open_client(workers, scheduler)
+    futures: list[Any] = []
+    try:
+        from distributed import as_completed
+
+        session["workers"] = len(client.scheduler_info()["workers"])
+        session["startup_s"] = round(time.perf_counter() - t0, 3)
+        futures = [client.submit(run_case, j, key=f"case-{j['name']}-{j['sha']}", pure=False)
+                   for j in pending]
+        with (out / RESULTS).open("a") as fh:
+            for fut in as_completed(futures):
+                row = fut.result()
+                fh.write(json.dumps(row) + "\n")
+                fh.flush()
+                session["cases_run"] += 1
+                session["sim_s"] += row["sim_s"]
+                if on_done is not None:
+                    on_done(row)
+    except KeyboardInterrupt:
+        session["interrupted"] = True
+        for f in futures:
+            f.cancel()
+    finally:
+        session["wall_s"] = round(time.perf_counter() - t0, 3)
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    with (out / SESSIONS).open("a") as fh:
+        fh.write(json.dumps(session) + "\n")
+    return session

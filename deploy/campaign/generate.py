@@ -1,0 +1,289 @@
+"""Cases of a campaign: drawn from the spec, one ordinary scenario TOML each.
+
+Case ``i`` draws everything from its own generator, ``numpy.random.default_rng(
+SeedSequence(spec.seed, spawn_key=(i,)))`` (the i-th child of the master seed), in a fixed
+order, so a case does not depend on ``n_cases`` or on any other case: the same spec gives the
+same files, and ``--cases N`` runs the first N of them. Each case is written to
+``OUT/cases/<name>.toml``; ``duallane run OUT/cases/<name>.toml --full`` reruns it alone.
+Beside the scenario, :class:`Case` keeps what the scorer needs: the fault class and each
+injected fault's size in multiples of tau_min*sigma_a.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bus.signals import HEALTH_PARAMS
+from deploy.campaign.spec import SIZED, CampaignSpec, FaultClass
+from plant.engine import Ambient, EngineModel, EngineParams, Health
+from supervisor.config import DEFAULT_THRESHOLDS_PATH, Thresholds, load_thresholds
+
+
+@dataclass(frozen=True, slots=True)
+class Case:
+    """One generated case: its scenario table and what the scorer needs beside it."""
+
+    index: int
+    name: str
+    fault_class: str
+    table: dict[str, Any]  # the scenario, as written to the TOML file
+    faults: list[dict[str, Any]] = field(default_factory=list)  # sensor faults + size_tau
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def toml(self) -> str:
+        return to_toml(self.table)
+
+    def info(self) -> dict[str, Any]:
+        """What travels with the case to the scorer (JSON-ready)."""
+        return {"index": self.index, "name": self.name, "fault_class": self.fault_class,
+                "faults": self.faults, **self.meta}
+
+
+def thresholds_of(spec: CampaignSpec) -> Thresholds:
+    """The thresholds the cases' supervisor uses (its ``[supervisor] thresholds`` or default)."""
+    return load_thresholds(spec.supervisor.get("thresholds", DEFAULT_THRESHOLDS_PATH))
+
+
+def iso_full_load() -> dict[str, float]:
+    """Each signal's trimmed value at rated power, ISO ambient, new engine (signal units)."""
+    params = EngineParams()
+    op = EngineModel(params).trim(params.rated_power_w, Ambient(), Health())
+    out = {s: float(v) for s, v in op.outputs.items()}
+    out["wf"] = float(op.wf_kgps)
+    return out
+
+
+def generate(spec: CampaignSpec, n: int | None = None) -> list[Case]:
+    """The first ``n`` cases of the spec (default ``spec.n_cases``)."""
+    th = thresholds_of(spec)
+    full = iso_full_load()
+    return [make_case(spec, i, th, full) for i in range(spec.n_cases if n is None else n)]
+
+
+def write_cases(cases: list[Case], out: Path) -> list[Path]:
+    """Write ``OUT/cases/<name>.toml`` for every case; returns the paths."""
+    d = out / "cases"
+    d.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for c in cases:
+        p = d / f"{c.name}.toml"
+        p.write_text(c.toml())
+        paths.append(p)
+    return paths
+
+
+def _u(rng: np.random.Generator, r: tuple[float, ...]) -> float:
+    return float(rng.uniform(r[0], r[1])) if r[1] > r[0] else float(r[0])
+
+
+def _sig(x: float) -> float:
+    """Six significant digits: the files stay readable and the written value is the truth."""
+    return float(f"{x:.6g}")
+
+
+def make_case(spec: CampaignSpec, i: int, th: Thresholds, full: dict[str, float]) -> Case:
+    """Case ``i``: ambient, health, load profile, fault class and faults, scenario seed."""
+    rng = np.random.default_rng(np.random.SeedSequence(spec.seed, spawn_key=(i,)))
+    name = f"{spec.name}_{i:05d}"
+    amb = spec.ambient
+    ambient: dict[str, Any] = {"t0_k": round(_u(rng, amb.t0_k), 2),
+                               "p0_pa": round(_u(rng, amb.p0_kpa) * 1e3, 0)}
+    if rng.random() < amb.change_prob:
+        t0 = min(340.0, max(220.0, ambient["t0_k"] + _u(rng, amb.change_t0_k)))
+        p0 = min(110e3, max(40e3, ambient["p0_pa"] + _u(rng, amb.change_p0_kpa) * 1e3))
+        ambient["changes"] = [{"t_s": round(_u(rng, (0.0, spec.duration_s)), 2),
+                               "t0_k": round(t0, 2), "p0_pa": round(p0, 0),
+                               "ramp_s": round(_u(rng, amb.change_ramp_s), 2)}]
+    health = {p: round(1.0 - _u(rng, spec.deterioration[p]) / 100.0, 5)
+              for p in HEALTH_PARAMS if p in spec.deterioration}
+    load = _load_profile(spec, rng)
+
+    weights = spec.weights()
+    fc = spec.classes[int(rng.choice(len(weights), p=weights))]
+    t_f = round(_u(rng, spec.timing.start_s), 2)
+    sensor: list[dict[str, Any]] = []
+    component: list[dict[str, Any]] = []
+    infos: list[dict[str, Any]] = []
+    delay = round(_u(rng, spec.timing.second_delay_s), 2)
+
+    def add(kind: str, signal: str, channel: int, start: float) -> None:
+        f, info = _sensor_fault(spec, fc, kind, signal, channel, start, rng, th, full)
+        sensor.append(f)
+        infos.append(info)
+
+    signals = list(fc.signals)
+    if fc.name == "fault_free":
+        pass
+    elif fc.name in ("bias", "drift", "stuck", "scale", "noise", "out_of_range"):
+        add(fc.name, signals[int(rng.integers(len(signals)))], int(rng.integers(1, 3)), t_f)
+        if fc.name == "stuck":
+            _load_move(spec, fc, load, t_f, rng)
+    elif fc.name == "two_signals":
+        a, b = rng.choice(len(signals), size=2, replace=False)
+        add(_kind(fc, rng), signals[int(a)], int(rng.integers(1, 3)), t_f)
+        add(_kind(fc, rng), signals[int(b)], int(rng.integers(1, 3)), round(t_f + delay, 2))
+    elif fc.name == "second_channel":
+        s, ch = signals[int(rng.integers(len(signals)))], int(rng.integers(1, 3))
+        add(_kind(fc, rng), s, ch, t_f)
+        add(_kind(fc, rng), s, 3 - ch, round(t_f + delay, 2))
+    if fc.name in ("component", "component_sensor"):
+        component.append(_component_fault(fc, t_f, rng))
+        if fc.name == "component_sensor":
+            add(_kind(fc, rng), signals[int(rng.integers(len(signals)))],
+                int(rng.integers(1, 3)), round(t_f + delay, 2))
+
+    table: dict[str, Any] = {
+        "name": name,
+        "description": f"campaign {spec.name} case {i}: {fc.name}",
+        "duration_s": spec.duration_s,
+        "frame_rate_hz": spec.frame_rate_hz,
+        "seed": int(rng.integers(0, 2**31 - 1)),
+        "ambient": ambient,
+    }
+    if health:
+        table["health"] = health
+    table["load"] = load
+    if sensor:
+        table["sensor_faults"] = sensor
+    if component:
+        table["component_faults"] = component
+    if spec.supervisor:
+        table["supervisor"] = dict(spec.supervisor)
+    # Each sensor's tau_min*sigma_a, for the scorer's size bands.
+    tau_sigma = {s: t.tau_min * t.sigma_a for s, t in th.signals.items()}
+    meta = {"tau_sigma": tau_sigma, "tau_ratio": {s: t.tau_max / t.tau_min
+                                                   for s, t in th.signals.items()},
+            "drift_ramp_s": spec.timing.drift_ramp_s,
+            "band_edges_tau": list(spec.timing.band_edges_tau), "wf_full_kgps": full["wf"]}
+    if component:
+        meta["t_component_fault"] = t_f
+    return Case(index=i, name=name, fault_class=fc.name, table=table, faults=infos, meta=meta)
+
+
+def _kind(fc: FaultClass, rng: np.random.Generator) -> str:
+    return fc.kinds[int(rng.integers(len(fc.kinds)))]
+
+
+def _sensor_fault(spec: CampaignSpec, fc: FaultClass, kind: str, signal: str, channel: int,
+                  start: float, rng: np.random.Generator, th: Thresholds,
+                  full: dict[str, float]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The scenario entry of one sensor fault and its truth record (size in tau units)."""
+    f: dict[str, Any] = {"signal": signal, "channel": channel, "kind": kind, "start_s": start}
+    tau_sigma = th.signals[signal].tau_min * th.signals[signal].sigma_a
+    info: dict[str, Any] = {"signal": signal, "channel": channel, "kind": kind,
+                            "start_s": start, "size_tau": None}
+    if kind in SIZED:
+        sign = 1.0 if rng.random() < 0.5 else -1.0
+        ramp = spec.timing.drift_ramp_s if kind == "drift" else 1.0
+        if fc.size_pct is not None:
+            size = _u(rng, fc.size_pct)
+            f["value_pct"] = _sig(sign * size / ramp)
+            size_tau = size / 100.0 * full[signal] / tau_sigma
+        else:
+            size_tau = _u(rng, fc.size_tau)  # type: ignore[arg-type]
+            units = sign * size_tau * tau_sigma
+            f["value"] = _sig(units / full[signal] if kind == "scale" else units / ramp)
+        info["size_tau"] = round(size_tau, 4)
+    elif kind == "noise":
+        f["value"] = round(_u(rng, fc.noise_factor), 3)
+    return f, info
+
+
+def _component_fault(fc: FaultClass, t_f: float, rng: np.random.Generator) -> dict[str, Any]:
+    param = fc.params[int(rng.integers(len(fc.params)))]
+    loss = _u(rng, fc.loss_pct) / 100.0
+    kind = fc.component_kinds[int(rng.integers(len(fc.component_kinds)))]
+    if kind == "step":
+        return {"param": param, "kind": "step", "start_s": t_f, "factor": round(1.0 - loss, 5)}
+    span = max(_u(rng, fc.deterioration_s), 0.01)
+    return {"param": param, "kind": "deterioration", "start_s": t_f,
+            "end_s": round(t_f + span, 2), "rate_per_s": _sig(-loss / round(span, 2))}
+
+
+def _load_profile(spec: CampaignSpec, rng: np.random.Generator) -> dict[str, Any]:
+    """Initial load and a number of steps and ramps at random times, within the bounds."""
+    ld = spec.load
+    frac = round(_u(rng, ld.initial_frac), 3)
+    n_steps = int(rng.integers(ld.steps[0], ld.steps[1] + 1))
+    n_ramps = int(rng.integers(ld.ramps[0], ld.ramps[1] + 1))
+    kinds = ["step"] * n_steps + ["ramp"] * n_ramps
+    rng.shuffle(kinds)
+    changes: list[dict[str, Any]] = []
+    t = ld.start_s + _u(rng, (0.0, ld.spacing_s))
+    level = frac
+    for kind in kinds:
+        if t >= spec.duration_s:
+            break
+        level = _next_level(level, _u(rng, ld.step_frac), ld.min_frac, ld.max_frac, rng)
+        c: dict[str, Any] = {"t_s": round(t, 2), "frac": level}
+        if kind == "ramp":
+            c["ramp_s"] = round(_u(rng, ld.ramp_s), 2)
+        changes.append(c)
+        t += ld.spacing_s + _u(rng, (0.0, ld.spacing_s))
+    return {"initial_frac": frac, "changes": changes}
+
+
+def _next_level(level: float, size: float, lo: float, hi: float,
+                rng: np.random.Generator) -> float:
+    """``level`` moved by ``size`` up or down at random, the other way if that leaves [lo, hi]."""
+    sign = 1.0 if rng.random() < 0.5 else -1.0
+    target = level + sign * size
+    if not lo <= target <= hi:
+        target = level - sign * size
+    return round(min(hi, max(lo, target)), 3)
+
+
+def _load_move(spec: CampaignSpec, fc: FaultClass, load: dict[str, Any], t_f: float,
+               rng: np.random.Generator) -> None:
+    """A load move after a stuck fault (a stuck reading only shows when the engine moves)."""
+    t = round(t_f + _u(rng, fc.load_delay_s), 2)
+    changes = load["changes"]
+    before = [c for c in changes if c["t_s"] <= t]
+    level = before[-1]["frac"] if before else load["initial_frac"]
+    move = {"t_s": t, "frac": _next_level(level, _u(rng, fc.load_move_frac),
+                                          spec.load.min_frac, spec.load.max_frac, rng)}
+    changes.append(move)
+    changes.sort(key=lambda c: c["t_s"])
+
+
+# ------------------------------------------------------------------------- TOML writing
+
+
+def to_toml(table: dict[str, Any]) -> str:
+    """A scenario table as TOML: scalars first, then tables, then arrays of tables."""
+    lines: list[str] = []
+    scalars = {k: v for k, v in table.items() if not isinstance(v, dict | list)
+               or (isinstance(v, list) and not all(isinstance(x, dict) for x in v))}
+    for k, v in scalars.items():
+        lines.append(f"{k} = {_value(v)}")
+    for k, v in table.items():
+        if isinstance(v, dict):
+            lines += ["", f"[{k}]"] + [f"{kk} = {_value(vv)}" for kk, vv in v.items()]
+    for k, v in table.items():
+        if isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            for item in v:
+                lines += ["", f"[[{k}]]"] + [f"{kk} = {_value(vv)}" for kk, vv in item.items()]
+    return "\n".join(lines) + "\n"
+
+
+def _value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            raise ValueError(f"cannot write {v!r} to a scenario")
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(f"cannot write {type(v).__name__} to a scenario")

@@ -1,0 +1,370 @@
+"""The campaign report: ``OUT/report.json``, ``OUT/report.md`` and PNGs from the result rows.
+
+:func:`summarise` is pure (rows and session records in, a JSON-ready dict out); everything but
+its ``throughput`` part depends only on the rows, sorted by case index, so an interrupted and
+resumed campaign reports the same as one run in one go. Definitions: docs/campaigns.md.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter, defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.stats import chi2
+
+from deploy.campaign.spec import FAULT_CLASSES, ONE_CHANNEL
+
+PERCENTILES = (50, 90, 99)
+WORST_N = 10
+
+
+def poisson_upper(n: int, exposure_h: float, conf: float = 0.95) -> float | None:
+    """One-sided upper confidence bound of a Poisson rate [per hour] (3/T when n = 0)."""
+    if exposure_h <= 0.0:
+        return None
+    return float(chi2.ppf(conf, 2 * (n + 1)) / 2.0 / exposure_h)
+
+
+def cohen_kappa(matrix: Sequence[Sequence[int]]) -> float | None:
+    """Cohen's kappa of a square confusion matrix (rows truth, columns call)."""
+    m = np.asarray(matrix, dtype=float)
+    n = m.sum()
+    if n == 0:
+        return None
+    po = np.trace(m) / n
+    pe = float((m.sum(axis=0) * m.sum(axis=1)).sum()) / (n * n)
+    return None if pe >= 1.0 else float((po - pe) / (1.0 - pe))
+
+
+def _pct(values: Sequence[float]) -> dict[str, float | int | None]:
+    v = [x for x in values if x is not None]
+    out: dict[str, float | int | None] = {"n": len(v)}
+    for p in PERCENTILES:
+        out[f"p{p}"] = round(float(np.percentile(v, p)), 4) if v else None
+    out["max"] = round(max(v), 4) if v else None
+    return out
+
+
+def _rate(n: int, hours: float) -> dict[str, Any]:
+    return {"count": n, "exposure_h": round(hours, 5),
+            "per_h": round(n / hours, 4) if hours > 0 else None,
+            "upper95_per_h": None if hours <= 0 else round(poisson_upper(n, hours), 4)}
+
+
+def _ratio(a: int, b: int) -> float | None:
+    return round(a / b, 4) if b else None
+
+
+def summarise(rows: Sequence[dict[str, Any]], sessions: Sequence[dict[str, Any]] = (),
+              meta: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The report as a dict (see the module docstring)."""
+    rows = sorted(rows, key=lambda r: r["index"])
+    ok = [r for r in rows if "error" not in r]
+    faults = [(r["fault_class"], f) for r in ok for f in r["faults"]]
+    hours = sum(r["duration_s"] for r in ok) / 3600.0
+
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
+    for cls, f in faults:
+        groups[(cls, f["band"])].append(f)
+    order = {c: i for i, c in enumerate(FAULT_CLASSES)}
+    by_band = []
+    for (cls, band), fs in sorted(groups.items(), key=lambda kv: (order.get(kv[0][0], 99),
+                                                                  _band_key(kv[0][1]))):
+        scored = [f for f in fs if f["class_ok"] is not None]
+        by_band.append({
+            "class": cls, "band": band, "faults": len(fs),
+            "detection_rate": _ratio(sum(f["detected"] for f in fs), len(fs)),
+            "isolation_accuracy": _ratio(sum(f["isolated"] for f in fs), len(fs)),
+            "class_accuracy": _ratio(sum(bool(f["class_ok"]) for f in scored), len(scored)),
+            "detection_p50_s": _pct([f["detection_latency_s"] for f in fs])["p50"],
+        })
+    by_class = []
+    for cls in FAULT_CLASSES:
+        rs = [r for r in ok if r["fault_class"] == cls]
+        if not rs:
+            continue
+        by_class.append({
+            "class": cls, "cases": len(rs),
+            "detected": _ratio(sum(bool(r["detected"]) for r in rs if r["faults"]),
+                               sum(1 for r in rs if r["faults"])),
+            "isolated": _ratio(sum(bool(r["isolated"]) for r in rs if r["faults"]),
+                               sum(1 for r in rs if r["faults"])),
+            "wrong_isolations": sum(r["wrong_isolations"] for r in rs),
+            "false_alarms": sum(r["false_alarms"] for r in rs),
+            "coef_ok": _ratio(sum(r["coef_ok"] for r in rs), len(rs)),
+        })
+
+    # Confusion: one-channel cases (truth signal/channel) and fault-free cases (truth none).
+    pairs = [(f"{r['faults'][0]['signal']}/{r['faults'][0]['channel']}",
+              r["first_isolation_after_fault"]) for r in ok if r["fault_class"] in ONE_CHANNEL]
+    pairs += [("none", r["first_isolation"]) for r in ok if r["fault_class"] == "fault_free"]
+    labels = sorted({a for a, _ in pairs} | {b for _, b in pairs}, key=_label_key)
+    idx = {lab: i for i, lab in enumerate(labels)}
+    matrix = [[0] * len(labels) for _ in labels]
+    for a, b in pairs:
+        matrix[idx[a]][idx[b]] += 1
+
+    coef = Counter((r["coef_expected"], r["coef_call"]) for r in ok)
+    sensor = [f for _, f in faults]
+    hard = [f for f in sensor if f["expected_class"] == "hard"]
+    soft = [f for f in sensor if f["expected_class"] == "soft"]
+    needed = [f for f in sensor if f["switch_needed"]]
+    summary: dict[str, Any] = {
+        "campaign": {**(meta or {}), "cases": len(rows), "errors": len(rows) - len(ok),
+                     "engine_hours": round(hours, 5),
+                     "error_cases": [r["name"] for r in rows if "error" in r]},
+        "headline": {
+            "sensor_faults": len(sensor),
+            "detection_rate": _ratio(sum(f["detected"] for f in sensor), len(sensor)),
+            "isolation_accuracy": _ratio(sum(f["isolated"] for f in sensor), len(sensor)),
+            "hard_detection_rate": _ratio(sum(f["detected"] for f in hard), len(hard)),
+            "soft_detection_rate": _ratio(sum(f["detected"] for f in soft), len(soft)),
+            "wrong_isolations": sum(r["wrong_isolations"] for r in ok),
+            "kappa": None if (k := cohen_kappa(matrix)) is None else round(k, 4),
+            "switches_needed": len(needed),
+            "switches_in_time": sum(bool(f["switch_in_time"]) for f in needed),
+            "coef_accuracy": _ratio(sum(r["coef_ok"] for r in ok), len(ok)),
+        },
+        "by_class": by_class,
+        "by_class_band": by_band,
+        "confusion": {"labels": labels, "matrix": matrix},
+        "latency_s": {
+            "detection_all": _pct([f["detection_latency_s"] for f in sensor]),
+            "detection_hard": _pct([f["detection_latency_s"] for f in hard]),
+            "detection_soft": _pct([f["detection_latency_s"] for f in soft]),
+            "isolation_all": _pct([f["isolation_latency_s"] for f in sensor]),
+            "switch": _pct([f["switch_latency_s"] for f in needed]),
+        },
+        "false_alarms": {
+            "residual_logic": _rate(sum(r["false_alarms"] for r in ok),
+                                    sum(r["fault_free_s"] for r in ok) / 3600.0),
+            "coefficient_monitor": _rate(sum(r["coef_false_alarms"] for r in ok),
+                                         sum(r["coef_healthy_s"] for r in ok) / 3600.0),
+        },
+        "coefficient_calls": [{"truth": t, "call": c, "cases": n}
+                              for (t, c), n in sorted(coef.items())],
+        "control": {
+            "fuel_step_at_switch_pct": _pct([r["fuel_step_pct"] for r in ok]),
+            "npt_excursion_pct": _pct([r["npt_excursion_pct"] for r in ok]),
+        },
+        "worst": worst_cases(rows, (meta or {}).get("out", "OUT")),
+        "throughput": throughput(rows, sessions),
+    }
+    return summary
+
+
+def _band_key(band: str) -> float:
+    if band == "n/a":
+        return math.inf
+    return float(band.lstrip(">=").split("-")[0])
+
+
+def _label_key(label: str) -> tuple[int, str]:
+    return (1, "") if label == "none" else (0, label)
+
+
+def badness(r: dict[str, Any]) -> tuple[float, list[str]]:
+    """How bad a case went, and why (for the worst-case list)."""
+    if "error" in r:
+        return 100.0, [r["error"]]
+    score, why = 0.0, []
+    for f in r["faults"]:
+        what = f"{f['kind']} {f['signal']}/{f['channel']}"
+        if not f["detected"]:
+            w = 10.0 if f["expected_class"] == "hard" else 3.0
+            score += w
+            why.append(f"missed {what}")
+        elif not f["isolated"]:
+            score += 2.0
+            why.append(f"not isolated {what}")
+        if f["switch_needed"] and not f["switch_in_time"]:
+            score += 8.0
+            lat = f["switch_latency_s"]
+            why.append(f"switch {'missing' if lat is None else f'late ({lat:g} s)'}")
+        score += min(f["detection_latency_s"] or 0.0, 10.0) / 10.0
+    if r["wrong_isolations"]:
+        score += 5.0 * r["wrong_isolations"]
+        why.append("wrong isolation " + ", ".join(r["wrong"]))
+    if r["false_alarms"]:
+        score += 5.0 * r["false_alarms"]
+        why.append(f"{r['false_alarms']} false alarm(s)")
+    if not r["coef_ok"]:
+        score += 1.0
+        why.append(f"coefficient call {r['coef_call']} (truth {r['coef_expected']})")
+    return score, why
+
+
+def worst_cases(rows: Sequence[dict[str, Any]], out: str) -> list[dict[str, Any]]:
+    scored = [(badness(r), r) for r in rows]
+    scored = [x for x in scored if x[0][0] > 1.0]
+    scored.sort(key=lambda x: (-x[0][0], x[1]["index"]))
+    return [{"name": r["name"], "class": r["fault_class"], "score": round(s, 3),
+             "why": "; ".join(why),
+             "rerun": f"duallane run {out}/cases/{r['name']}.toml --full"}
+            for (s, why), r in scored[:WORST_N]]
+
+
+def throughput(rows: Sequence[dict[str, Any]],
+               sessions: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Engine-hours per wall-hour of the sessions, and per worker from the case timings."""
+    sim = sum(s.get("sim_s", 0.0) for s in sessions)
+    wall = sum(s.get("wall_s", 0.0) for s in sessions)
+    case_sim = sum(r.get("sim_s", 0.0) for r in rows)
+    case_wall = sum(r.get("wall_s", 0.0) for r in rows)
+    return {
+        "sessions": list(sessions),
+        "engine_hours_per_wall_hour": round(sim / wall, 3) if wall > 0 else None,
+        "engine_hours_per_worker_hour": round(case_sim / case_wall, 3) if case_wall else None,
+    }
+
+
+# ------------------------------------------------------------------------------- writing
+
+
+def write_report(out: Path, summary: dict[str, Any], rows: Sequence[dict[str, Any]]) -> None:
+    (out / "report.json").write_text(json.dumps(summary, indent=1) + "\n")
+    (out / "report.md").write_text(markdown(summary))
+    plot(out, summary, rows)
+
+
+def _f(x: Any, digits: int = 3) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        return f"{x:.{digits}g}"
+    return str(x)
+
+
+def markdown(s: dict[str, Any]) -> str:
+    c, h, fa = s["campaign"], s["headline"], s["false_alarms"]
+    lat = s["latency_s"]
+    tp = s["throughput"]
+    res, coef = fa["residual_logic"], fa["coefficient_monitor"]
+    lines = [
+        f"# Campaign {c.get('name', '')}", "",
+        f"{c['cases']} cases ({c['errors']} failed), {c['engine_hours']:.3f} engine-hours; "
+        f"spec `{c.get('spec', '')}`.", "",
+        "| metric | value |", "| --- | --- |",
+        f"| sensor faults | {h['sensor_faults']} |",
+        f"| detection rate (all / hard / soft) | {_f(h['detection_rate'])} / "
+        f"{_f(h['hard_detection_rate'])} / {_f(h['soft_detection_rate'])} |",
+        f"| isolation accuracy (signal + channel) | {_f(h['isolation_accuracy'])} |",
+        f"| wrong isolations | {h['wrong_isolations']} |",
+        f"| Cohen's kappa (one-channel + fault-free cases) | {_f(h['kappa'])} |",
+        f"| detection latency p50 / p90 / max [s] | {_f(lat['detection_all']['p50'])} / "
+        f"{_f(lat['detection_all']['p90'])} / {_f(lat['detection_all']['max'])} |",
+        f"| needed switches in critical time | {h['switches_in_time']} / "
+        f"{h['switches_needed']} |",
+        f"| false alarms, residual logic [/engine-h] | {res['count']} in "
+        f"{res['exposure_h']:.3f} h: {_f(res['per_h'])} (95 % upper {_f(res['upper95_per_h'])}) |",
+        f"| false alarms, coefficient monitor [/engine-h] | {coef['count']} in "
+        f"{coef['exposure_h']:.3f} h: {_f(coef['per_h'])} (95 % upper "
+        f"{_f(coef['upper95_per_h'])}) |",
+        f"| coefficient-monitor calls right | {_f(h['coef_accuracy'])} |",
+        f"| engine-hours per wall-hour (per worker) | {_f(tp['engine_hours_per_wall_hour'])} "
+        f"({_f(tp['engine_hours_per_worker_hour'])}) |",
+        "", "## Per fault class and size band", "",
+        "Size bands in multiples of each signal's tau_min*sigma_a.", "",
+        "| class | band | faults | detected | isolated | class right | detection p50 [s] |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    lines += [f"| {b['class']} | {b['band']} | {b['faults']} | {_f(b['detection_rate'])} | "
+              f"{_f(b['isolation_accuracy'])} | {_f(b['class_accuracy'])} | "
+              f"{_f(b['detection_p50_s'])} |" for b in s["by_class_band"]]
+    lines += ["", "## Per case class", "",
+              "| class | cases | all detected | all isolated | wrong isolations | false alarms "
+              "| coefficient call right |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    lines += [f"| {b['class']} | {b['cases']} | {_f(b['detected'])} | {_f(b['isolated'])} | "
+              f"{b['wrong_isolations']} | {b['false_alarms']} | {_f(b['coef_ok'])} |"
+              for b in s["by_class"]]
+    labels, m = s["confusion"]["labels"], s["confusion"]["matrix"]
+    lines += ["", "## Confusion matrix (rows: true signal/channel, columns: first isolation)",
+              "", "| true \\ isolated | " + " | ".join(labels) + " |",
+              "| --- |" + " --- |" * len(labels)]
+    lines += [f"| {lab} | " + " | ".join(str(x) for x in row) + " |"
+              for lab, row in zip(labels, m, strict=True)]
+    lines += ["", "## Latency [s]", "", "| what | n | p50 | p90 | p99 | max |",
+              "| --- | --- | --- | --- | --- | --- |"]
+    lines += [f"| {k} | {v['n']} | {_f(v['p50'])} | {_f(v['p90'])} | {_f(v['p99'])} | "
+              f"{_f(v['max'])} |" for k, v in lat.items()]
+    ctl = s["control"]
+    lines += ["", "## Control", "", "| what | n | p50 | p90 | max |",
+              "| --- | --- | --- | --- | --- |"]
+    lines += [f"| {k} | {v['n']} | {_f(v['p50'])} | {_f(v['p90'])} | {_f(v['max'])} |"
+              for k, v in ctl.items()]
+    lines += ["", "## Coefficient monitor calls", "", "| truth | final call | cases |",
+              "| --- | --- | --- |"]
+    lines += [f"| {x['truth']} | {x['call']} | {x['cases']} |" for x in s["coefficient_calls"]]
+    lines += ["", "## Worst cases", "", "| case | class | why | rerun |",
+              "| --- | --- | --- | --- |"]
+    lines += [f"| {w['name']} | {w['class']} | {w['why']} | `{w['rerun']}` |"
+              for w in s["worst"]]
+    lines += ["", "## Throughput", "", "| started (UTC) | workers | scheduler | cases | "
+              "engine-h | wall [s] | engine-h per wall-h |",
+              "| --- | --- | --- | --- | --- | --- | --- |"]
+    for ses in tp["sessions"]:
+        ratio = ses["sim_s"] / ses["wall_s"] if ses.get("wall_s") else None
+        lines.append(f"| {ses['started_utc']} | {ses.get('workers', 0)} | {ses['scheduler']} | "
+                     f"{ses['cases_run']} | {ses['sim_s'] / 3600:.4f} | {ses['wall_s']:.1f} | "
+                     f"{_f(ratio)} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(out: Path, s: dict[str, Any], rows: Sequence[dict[str, Any]]) -> None:
+    """detection.png, confusion.png, latency.png (skipped without matplotlib)."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return
+    bands = s["by_class_band"]
+    if bands:
+        fig, ax = plt.subplots(figsize=(max(6.0, 0.45 * len(bands)), 4.0))
+        x = np.arange(len(bands))
+        ax.bar(x - 0.2, [b["detection_rate"] or 0.0 for b in bands], 0.4, label="detected")
+        ax.bar(x + 0.2, [b["isolation_accuracy"] or 0.0 for b in bands], 0.4, label="isolated")
+        ax.set_xticks(x, [f"{b['class']}\n{b['band']}" for b in bands], rotation=60,
+                      fontsize=7)
+        ax.set_ylim(0, 1.05)
+        ax.set_ylabel("fraction of faults")
+        ax.set_title("per class and size band (tau_min*sigma_a)")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(out / "detection.png", dpi=110)
+        plt.close(fig)
+    labels, m = s["confusion"]["labels"], np.asarray(s["confusion"]["matrix"])
+    if labels:
+        fig, ax = plt.subplots(figsize=(1.0 + 0.5 * len(labels), 1.0 + 0.45 * len(labels)))
+        ax.imshow(m, cmap="Blues")
+        for i in range(len(labels)):
+            for j in range(len(labels)):
+                if m[i, j]:
+                    ax.text(j, i, str(m[i, j]), ha="center", va="center", fontsize=7)
+        ax.set_xticks(range(len(labels)), labels, rotation=90, fontsize=7)
+        ax.set_yticks(range(len(labels)), labels, fontsize=7)
+        ax.set_xlabel("first isolation")
+        ax.set_ylabel("true fault")
+        ax.set_title(f"confusion, kappa {_f(s['headline']['kappa'])}")
+        fig.tight_layout()
+        fig.savefig(out / "confusion.png", dpi=110)
+        plt.close(fig)
+    det = [f["detection_latency_s"] for r in rows if "error" not in r for f in r["faults"]]
+    fig, ax = plt.subplots(figsize=(6.0, 3.5))
+    v = sorted(x for x in det if x is not None)
+    if v:
+        ax.step(v, np.arange(1, len(v) + 1) / len(v), where="post")
+        if v[0] > 0.0:
+            ax.set_xscale("log")
+    ax.set_xlabel("detection latency [s]")
+    ax.set_ylabel("fraction of detected faults")
+    fig.tight_layout()
+    fig.savefig(out / "latency.png", dpi=110)
+    plt.close(fig)
+
