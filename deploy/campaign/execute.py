@@ -13,7 +13,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
+import signal
+import threading
 import time
 import tomllib
 from collections.abc import Callable
@@ -130,8 +133,17 @@ def open_client(workers: int | None, scheduler: str | None) -> tuple[Any, Any]:
         except OSError as exc:
             raise UserError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
     n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           dashboard_address=None, scheduler_port=0, host="127.0.0.1")
+    logging.getLogger("distributed").setLevel(logging.ERROR)  # cancelled-task chatter on Ctrl-C
+    # Worker processes inherit an ignored SIGINT: Ctrl-C reaches the whole process group,
+    # and only this process should act on it (cancel, close the cluster, keep the rows).
+    main = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               dashboard_address=":0", scheduler_port=0, host="127.0.0.1")
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGINT, old)
     return Client(cluster), cluster
 
 
@@ -140,7 +152,8 @@ def execute(jobs: list[dict[str, Any]], out: Path, *, workers: int | None = None
             on_done: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Run the jobs not finished yet, appending rows; returns this session's record.
 
-    Ctrl-C cancels what is queued and keeps what finished (``interrupted`` in the record).
+    Ctrl-C (or SIGTERM) cancels what is queued and keeps what finished (``interrupted`` in
+    the record).
     """
     done = read_results(out)
     pending = [j for j in jobs if done.get(j["name"], {}).get("sha") != j["sha"]]
@@ -154,6 +167,7 @@ def execute(jobs: list[dict[str, Any]], out: Path, *, workers: int | None = None
     t0 = time.perf_counter()
     client, cluster = open_client(workers, scheduler)
     futures: list[Any] = []
+    old_term = _term_as_interrupt()
     try:
         from distributed import as_completed
 
@@ -175,6 +189,8 @@ def execute(jobs: list[dict[str, Any]], out: Path, *, workers: int | None = None
         for f in futures:
             f.cancel()
     finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
         session["wall_s"] = round(time.perf_counter() - t0, 3)
         client.close()
         if cluster is not None:
@@ -182,3 +198,14 @@ def execute(jobs: list[dict[str, Any]], out: Path, *, workers: int | None = None
     with (out / SESSIONS).open("a") as fh:
         fh.write(json.dumps(session) + "\n")
     return session
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def _term_as_interrupt() -> Any:
+    """SIGTERM (a batch system or ``kill``) stops like Ctrl-C; returns the old handler."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, _raise_interrupt)

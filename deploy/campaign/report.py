@@ -216,10 +216,13 @@ def throughput(rows: Sequence[dict[str, Any]],
     wall = sum(s.get("wall_s", 0.0) for s in sessions)
     case_sim = sum(r.get("sim_s", 0.0) for r in rows)
     case_wall = sum(r.get("wall_s", 0.0) for r in rows)
+    case_cpu = sum(r.get("cpu_s", 0.0) for r in rows)
     return {
         "sessions": list(sessions),
         "engine_hours_per_wall_hour": round(sim / wall, 3) if wall > 0 else None,
         "engine_hours_per_worker_hour": round(case_sim / case_wall, 3) if case_wall else None,
+        # CPU time of the worker processes: what a free core would give (load-independent)
+        "engine_hours_per_cpu_hour": round(case_sim / case_cpu, 3) if case_cpu else None,
     }
 
 
@@ -266,8 +269,9 @@ def markdown(s: dict[str, Any]) -> str:
         f"{coef['exposure_h']:.3f} h: {_f(coef['per_h'])} (95 % upper "
         f"{_f(coef['upper95_per_h'])}) |",
         f"| coefficient-monitor calls right | {_f(h['coef_accuracy'])} |",
-        f"| engine-hours per wall-hour (per worker) | {_f(tp['engine_hours_per_wall_hour'])} "
-        f"({_f(tp['engine_hours_per_worker_hour'])}) |",
+        f"| engine-hours per wall-hour (per worker; per worker CPU-hour) | "
+        f"{_f(tp['engine_hours_per_wall_hour'])} ({_f(tp['engine_hours_per_worker_hour'])}; "
+        f"{_f(tp['engine_hours_per_cpu_hour'])}) |",
         "", "## Per fault class and size band", "",
         "Size bands in multiples of each signal's tau_min*sigma_a.", "",
         "| class | band | faults | detected | isolated | class right | detection p50 [s] |",

@@ -1,0 +1,173 @@
+"""Scoring of campaign cases on synthetic event streams (deploy/campaign/score.py, report.py)."""
+
+from __future__ import annotations
+
+import pytest
+
+from deploy.campaign.report import badness, cohen_kappa, poisson_upper, summarise
+from deploy.campaign.score import Truth, coefficient_truth, score_case, size_band
+
+TAU_RATIO = {"ngg": 1.79, "npt": 1.78, "p3": 1.72, "t3": 1.78, "texh": 2.22, "wf": 1.75}
+
+
+def ev(t: float, kind: str, src: str = "supervisor", **detail) -> dict:
+    return {"k": round(t * 100), "t": t, "src": src, "kind": kind, "detail": detail}
+
+
+def start() -> list[dict]:
+    return [ev(0.0, "supervisor_started", critical_time_s=0.1),
+            ev(0.0, "decision", epoch=1, active_lane="A", mode="normal")]
+
+
+def stream(*events: dict) -> list[dict]:
+    return [*start(), *events]
+
+
+def info(faults: list[dict], cls: str = "bias") -> dict:
+    return {"name": "c", "index": 0, "fault_class": cls, "faults": faults,
+            "tau_ratio": TAU_RATIO, "band_edges_tau": [1.0, 2.0, 5.0, 20.0]}
+
+
+def hard_p3_ch1(start_s: float = 20.0) -> dict:
+    return {"signal": "p3", "channel": 1, "kind": "bias", "start_s": start_s, "size_tau": 10.0}
+
+
+TRUTH = Truth(duration_s=40.0, dt_s=0.01)
+
+
+def test_a_hard_fault_isolated_and_switched_in_time_scores_clean():
+    events = stream(
+        ev(20.02, "fault_confirmed", signal="p3", by="cross_check"),
+        ev(20.02, "fault_isolated", signal="p3", channel=1, state="hard", reason="triplex"),
+        ev(20.02, "lane_switched", frm="A", to="B"),
+    )
+    r = score_case(events, TRUTH, info([hard_p3_ch1()]))
+    f = r["faults"][0]
+    assert f["detected"] and f["isolated"] and f["class_ok"]
+    assert f["detection_latency_s"] == pytest.approx(0.02)
+    assert f["switch_needed"] and f["switch_in_time"]
+    assert r["wrong_isolations"] == 0 and r["false_alarms"] == 0
+    assert r["first_isolation_after_fault"] == "p3/1"
+    assert badness(r)[0] < 1.0
+
+
+def test_a_miss_is_scored_as_a_miss():
+    # the supervisor saw nothing after the fault; an event before it does not count
+    events = stream(ev(5.0, "fault_confirmed", signal="p3", by="cross_check"))
+    r = score_case(events, TRUTH, info([hard_p3_ch1()]))
+    f = r["faults"][0]
+    assert not f["detected"] and not f["isolated"]
+    assert f["detection_latency_s"] is None
+    assert f["switch_needed"] and f["switch_in_time"] is False
+    assert r["detected"] is False
+    assert r["false_alarms"] == 1  # the early event was before any fault: a false alarm
+    assert "missed bias p3/1" in badness(r)[1]
+
+
+def test_a_wrong_isolation_names_the_wrong_channel():
+    events = stream(
+        ev(20.05, "fault_confirmed", signal="p3", by="cross_check"),
+        ev(20.05, "fault_isolated", signal="p3", channel=2, state="hard", reason="triplex"),
+    )
+    r = score_case(events, TRUTH, info([hard_p3_ch1()]))
+    assert r["faults"][0]["detected"] and not r["faults"][0]["isolated"]
+    assert r["wrong_isolations"] == 1 and r["wrong"] == ["p3/2"]
+    assert r["first_isolation_after_fault"] == "p3/2"
+    assert r["false_alarms"] == 0
+
+
+def test_false_alarms_are_episodes_in_the_fault_free_time():
+    events = stream(
+        ev(12.0, "fault_confirmed", signal="texh", by="soft"),
+        ev(12.0, "fault_isolated", signal="texh", channel=1, state="soft", reason="triplex"),
+        ev(12.01, "mode_changed", frm="normal", to="conservative"),
+        ev(30.0, "mode_changed", frm="conservative", to="normal"),
+    )
+    r = score_case(events, TRUTH, info([], cls="fault_free"))
+    assert r["false_alarms"] == 2  # 12.0-12.01 is one episode, 30.0 another
+    assert r["fault_free_s"] == 40.0
+    assert r["first_isolation"] == "texh/1"
+    assert r["detected"] is None
+
+
+def test_a_late_switch_is_not_in_time():
+    events = stream(
+        ev(20.05, "fault_isolated", signal="p3", channel=1, state="hard", reason="triplex"),
+        ev(20.5, "lane_switched", frm="A", to="B"),
+    )
+    r = score_case(events, TRUTH, info([hard_p3_ch1()]))
+    f = r["faults"][0]
+    assert f["switch_needed"] and f["switch_latency_s"] == pytest.approx(0.5)
+    assert f["switch_in_time"] is False
+    assert any("late" in w for w in badness(r)[1])
+
+
+def test_no_switch_needed_on_the_standby_channel_or_for_a_soft_fault():
+    standby = dict(hard_p3_ch1(), channel=2)
+    soft = dict(hard_p3_ch1(), size_tau=1.2)
+    r = score_case(start(), TRUTH, info([standby, soft]))
+    assert [f["switch_needed"] for f in r["faults"]] == [False, False]
+    assert [f["expected_class"] for f in r["faults"]] == ["hard", "soft"]
+    assert [f["band"] for f in r["faults"]] == ["5-20", "1-2"]
+
+
+def test_the_soft_class_is_checked_against_the_size():
+    events = stream(
+        ev(21.0, "fault_isolated", signal="p3", channel=1, state="soft", reason="triplex"))
+    r = score_case(events, TRUTH, info([hard_p3_ch1()]))
+    assert r["faults"][0]["isolated"] and r["faults"][0]["class_ok"] is False
+
+
+def test_coefficient_truth_and_false_alarms():
+    both = [{"signal": "p3", "channel": 1, "kind": "bias", "start_s": 10.0},
+            {"signal": "p3", "channel": 2, "kind": "drift", "start_s": 15.0}]
+    assert coefficient_truth(12.0, both, None) == "healthy"
+    assert coefficient_truth(16.0, both, None) == "sensor_bias:p3"
+    assert coefficient_truth(16.0, both, 14.0) == "both"
+    assert coefficient_truth(5.0, [], 0.0) == "component"
+    events = stream(ev(8.0, "coefficient_call", call="sensor_bias:wf"),
+                        ev(30.0, "coefficient_call", call="component"))
+    r = score_case(events, Truth(duration_s=40.0, dt_s=0.01, t_component=20.0),
+                   info([], cls="fault_free"))
+    assert r["coef_false_alarms"] == 1  # the call at 8 s; at 30 s the engine is deteriorated
+    assert r["coef_healthy_s"] == 20.0
+    assert r["coef_call"] == "component" and r["coef_ok"]
+
+
+def test_fuel_step_and_npt_excursion_from_the_truth_series():
+    wf = [0.5] * 2001 + [0.52] + [0.52] * 2000  # +0.02 kg/s at frame 2001
+    npt = [7500.0] * 2100 + [7575.0] * 1902  # +1 % 1 s after the fault
+    truth = Truth(duration_s=40.0, dt_s=0.01, npt=npt, wf_demand=wf, wf_full_kgps=1.0)
+    events = stream(ev(20.0, "lane_switched", frm="A", to="B"))
+    r = score_case(events, truth, info([hard_p3_ch1()]))
+    assert r["fuel_step_pct"] == pytest.approx(2.0)
+    assert r["npt_excursion_pct"] == pytest.approx(1.0)
+
+
+def test_size_bands():
+    assert size_band(None, [1, 2]) == "n/a"
+    assert size_band(0.5, [1, 2]) == "0-1"
+    assert size_band(2.0, [1, 2]) == ">=2"
+
+
+def test_kappa_and_poisson_bound():
+    assert cohen_kappa([[5, 0], [0, 5]]) == pytest.approx(1.0)
+    assert cohen_kappa([[5, 5], [5, 5]]) == pytest.approx(0.0)
+    assert poisson_upper(0, 1.0) == pytest.approx(2.996, abs=1e-3)  # the 3/T rule
+    assert poisson_upper(0, 10.0) == pytest.approx(0.2996, abs=1e-4)
+    assert poisson_upper(4, 1.0) == pytest.approx(9.154, abs=1e-3)
+
+
+def test_summary_counts_and_confusion():
+    ok = score_case(stream(ev(20.02, "fault_isolated", signal="p3", channel=1,
+                                  state="hard", reason="triplex")), TRUTH, info([hard_p3_ch1()]))
+    miss = dict(score_case(start(), TRUTH, info([hard_p3_ch1()])), index=1, name="m")
+    free = dict(score_case(start(), TRUTH, info([], cls="fault_free")), index=2, name="f")
+    s = summarise([free, miss, ok], meta={"out": "OUT"})
+    assert s["headline"]["detection_rate"] == 0.5
+    assert s["confusion"]["labels"] == ["p3/1", "none"]
+    assert s["confusion"]["matrix"] == [[1, 1], [0, 1]]
+    assert s["false_alarms"]["residual_logic"]["exposure_h"] == pytest.approx(
+        (20.0 + 20.0 + 40.0) / 3600.0, abs=1e-5)
+    assert s["worst"][0]["name"] == "m"
+    assert s["worst"][0]["rerun"] == "duallane run OUT/cases/m.toml --full"
