@@ -267,29 +267,30 @@ def load_supervisor_config(table: dict[str, Any], path: str) -> SupervisorConfig
 def thresholds_to_toml(th: Thresholds) -> str:
     """Serialise thresholds as TOML (the inverse of :func:`load_thresholds`)."""
     lines = ["# Written by `duallane calibrate`; see docs/diagnosis.md for the derivation.", "",
-             f"settle_s = {_toml_value(float(th.settle_s))}", ""]
+             f"settle_s = {toml_value(float(th.settle_s))}", ""]
     if th.meta:
         lines.append("[meta]")
         tables = {k: v for k, v in th.meta.items() if isinstance(v, dict)}
         for key, value in th.meta.items():
             if key not in tables:
-                lines.append(f"{key} = {_toml_value(value)}")
+                lines.append(f"{key} = {toml_value(value)}")
         lines.append("")
         for key, table in tables.items():
             lines.append(f"[meta.{key}]")
             for sub, value in table.items():
-                lines.append(f"{sub} = {_toml_value(value)}")
+                lines.append(f"{sub} = {toml_value(value)}")
             lines.append("")
     for name in SIGNALS:
         s = th.signals[name]
         lines.append(f"[signals.{name}]")
         for fld in ("sigma", "sigma_a", "tau_min", "tau_max", "cc_threshold"):
-            lines.append(f"{fld} = {_toml_value(getattr(s, fld))}")
+            lines.append(f"{fld} = {toml_value(getattr(s, fld))}")
         lines.append("")
     return "\n".join(lines)
 
 
-def _toml_value(value: Any) -> str:
+def toml_value(value: Any) -> str:
+    """One TOML value (floats to 6 significant digits); also writes campaign case files."""
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, int):
@@ -301,7 +302,7 @@ def _toml_value(value: Any) -> str:
     if isinstance(value, str):
         return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(value, list | tuple):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
     if isinstance(value, dict):
-        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + " }"
+        return "{ " + ", ".join(f"{k} = {toml_value(v)}" for k, v in value.items()) + " }"
     raise TypeError(f"cannot write {type(value).__name__} to TOML")

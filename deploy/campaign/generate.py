@@ -11,7 +11,6 @@ injected fault's size in multiples of tau_min*sigma_a.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,7 +20,7 @@ import numpy as np
 from bus.signals import HEALTH_PARAMS
 from deploy.campaign.spec import SIZED, CampaignSpec, FaultClass
 from plant.engine import Ambient, EngineModel, EngineParams, Health
-from supervisor.config import DEFAULT_THRESHOLDS_PATH, Thresholds, load_thresholds
+from supervisor.config import DEFAULT_THRESHOLDS_PATH, Thresholds, load_thresholds, toml_value
 
 
 @dataclass(frozen=True, slots=True)
@@ -260,30 +259,12 @@ def to_toml(table: dict[str, Any]) -> str:
     scalars = {k: v for k, v in table.items() if not isinstance(v, dict | list)
                or (isinstance(v, list) and not all(isinstance(x, dict) for x in v))}
     for k, v in scalars.items():
-        lines.append(f"{k} = {_value(v)}")
+        lines.append(f"{k} = {toml_value(v)}")
     for k, v in table.items():
         if isinstance(v, dict):
-            lines += ["", f"[{k}]"] + [f"{kk} = {_value(vv)}" for kk, vv in v.items()]
+            lines += ["", f"[{k}]"] + [f"{kk} = {toml_value(vv)}" for kk, vv in v.items()]
     for k, v in table.items():
         if isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
             for item in v:
-                lines += ["", f"[[{k}]]"] + [f"{kk} = {_value(vv)}" for kk, vv in item.items()]
+                lines += ["", f"[[{k}]]"] + [f"{kk} = {toml_value(vv)}" for kk, vv in item.items()]
     return "\n".join(lines) + "\n"
-
-
-def _value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if not math.isfinite(v):
-            raise ValueError(f"cannot write {v!r} to a scenario")
-        return repr(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{k} = {_value(x)}" for k, x in v.items()) + " }"
-    raise TypeError(f"cannot write {type(v).__name__} to a scenario")
