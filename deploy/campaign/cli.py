@@ -15,9 +15,10 @@ from pathlib import Path
 from typing import Any
 
 from bus.errors import UserError
-from deploy.campaign.execute import SESSIONS, case_job, execute, read_results
+from deploy.campaign.execute import SESSIONS, case_job, execute, finished, read_results
 from deploy.campaign.generate import generate, write_cases
 from deploy.campaign.report import summarise, write_report
+from deploy.campaign.score import score_row
 from deploy.campaign.spec import load_spec
 
 
@@ -53,18 +54,18 @@ def main(args: argparse.Namespace) -> int:
     write_cases(cases, out)
     jobs = [case_job(c) for c in cases]
     done = read_results(out)
-    todo = sum(1 for j in jobs if done.get(j["name"], {}).get("sha") != j["sha"])
+    todo = sum(1 for j in jobs if not finished(done, j))
     if todo:
         print(f"duallane campaign: {todo} of {len(jobs)} cases to run "
               f"({len(jobs) - todo} already done) -> {out}", file=sys.stderr)
     session = _run(jobs, out, args, todo)
     rows_by_name = read_results(out)
-    rows = [rows_by_name[j["name"]] for j in jobs
-            if rows_by_name.get(j["name"], {}).get("sha") == j["sha"]]
+    rows = [rows_by_name[j["name"]] for j in jobs if finished(rows_by_name, j)]
     meta = {"name": spec.name, "spec": str(args.spec), "out": str(out),
             "planned_cases": len(jobs)}
-    summary = summarise(rows, _sessions(out), meta)
-    write_report(out, summary, rows)
+    scored = [score_row(r) for r in rows]
+    summary = summarise(scored, _sessions(out), meta)
+    write_report(out, summary, scored)
     h = summary["headline"]
     print(f"duallane campaign: {len(rows)}/{len(jobs)} cases, "
           f"{summary['campaign']['engine_hours']:.3f} engine-h; detection "

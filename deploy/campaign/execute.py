@@ -5,12 +5,14 @@ processes (the default, ``--workers N``) or on a running cluster (``--scheduler 
 ``dask scheduler`` / ``dask worker``). A task is :func:`run_case` on a plain dict (the case's
 scenario TOML text and its case record), so a worker needs the project installed, not the
 output directory, and opens no zenoh session. Results are appended to ``OUT/results.jsonl``
-as they finish, one JSON line per case; a rerun skips the cases whose row matches the case
+as they finish, one JSON line per case (its events and the truth windows the scorer
+reads; scoring happens when the report is built); a rerun skips the cases whose row matches the case
 file (same TOML), so an interrupted campaign continues where it stopped.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -26,11 +28,13 @@ from typing import Any
 from bus.errors import UserError
 from bus.keys import Keys
 from deploy.campaign.generate import Case
-from deploy.campaign.score import COMPONENT_LOSS, Truth, score_case
+from deploy.campaign.score import COMPONENT_LOSS, first_fault_s, truth_from_series
 from plant.scenario import scenario_from_table
 
 RESULTS = "results.jsonl"
 SESSIONS = "sessions.jsonl"
+ROW_VERSION = 2
+"""Rows of another version (or of another case file) are run again."""
 
 
 def case_job(case: Case) -> dict[str, Any]:
@@ -44,24 +48,20 @@ def _sha(text: str) -> str:
 
 
 class _Recorder:
-    """The sink of one in-process run: events, and the few truth series the scorer needs."""
+    """The sink of one in-process run: events, and the truth series the scorer cuts from."""
 
-    def __init__(self, keys: Keys, first_fault_s: float | None, dt_s: float) -> None:
+    def __init__(self, keys: Keys) -> None:
         self.event_key, self.truth_key, self.act_key = keys.event, keys.truth, keys.actuator
         self.events: list[dict[str, Any]] = []
         self.npt: list[float] = []
         self.wf: list[float] = []
         self.t_component: float | None = None
-        self.k_fault = None if first_fault_s is None else round(first_fault_s / dt_s)
-        self.reading: dict[str, float] = {}
 
     def __call__(self, key: str, msg: Any) -> None:
         if key == self.truth_key:
             self.npt.append(float(msg.values["npt"]))
             if self.t_component is None and min(msg.health.values()) <= 1.0 - COMPONENT_LOSS:
                 self.t_component = float(msg.t)
-            if msg.k == self.k_fault:
-                self.reading = {s: float(v) for s, v in msg.values.items()}
         elif key == self.act_key:
             self.wf.append(float(msg.wf_demand))
         elif key == self.event_key:
@@ -79,26 +79,27 @@ def simulate(scenario: Any, sink: Callable[[str, Any], None]) -> None:
 
 
 def run_case(job: dict[str, Any]) -> dict[str, Any]:
-    """Run and score one case (a Dask task); a failing case gives a row with ``error``."""
+    """Run one case (a Dask task): its events and truth windows, or ``error`` if it failed.
+
+    The row is scored when the report is built (:func:`deploy.campaign.score.score_row`), so
+    a change of the scoring needs no rerun.
+    """
     info = job["info"]
     t_wall, t_cpu = time.perf_counter(), time.process_time()
+    row: dict[str, Any] = {"name": job["name"], "index": info.get("index", -1),
+                           "fault_class": info.get("fault_class", ""), "sha": job["sha"],
+                           "row_v": ROW_VERSION}
     try:
         sc = scenario_from_table(tomllib.loads(job["toml"]), f"{job['name']}.toml")
-        starts = [f["start_s"] for f in info.get("faults", ())]
-        if "t_component_fault" in info:
-            starts.append(info["t_component_fault"])
-        rec = _Recorder(Keys(), min(starts) if starts else None, sc.dt_s)
+        t_first = first_fault_s(info)
+        rec = _Recorder(Keys())
         simulate(sc, rec)
-        truth = Truth(duration_s=sc.duration_s, dt_s=sc.dt_s, t_component=rec.t_component,
-                      npt=rec.npt, wf_demand=rec.wf, wf_full_kgps=info.get("wf_full_kgps", 1.0),
-                      reading=rec.reading)
-        row = score_case(rec.events, truth, info)
+        truth = truth_from_series(sc.duration_s, sc.dt_s, rec.t_component, rec.npt, rec.wf,
+                                  info.get("wf_full_kgps", 1.0), rec.events, t_first)
+        row.update(info=info, events=rec.events, truth=dataclasses.asdict(truth),
+                   sim_s=sc.duration_s)
     except Exception as exc:  # a broken case is a result, not the end of the campaign
-        row = {"name": job["name"], "index": info.get("index", -1),
-               "fault_class": info.get("fault_class", ""), "error": f"{type(exc).__name__}: {exc}"}
-        sc = None
-    row["sha"] = job["sha"]
-    row["sim_s"] = sc.duration_s if sc is not None else 0.0
+        row.update(error=f"{type(exc).__name__}: {exc}", sim_s=0.0)
     row["wall_s"] = round(time.perf_counter() - t_wall, 3)
     row["cpu_s"] = round(time.process_time() - t_cpu, 3)
     row["worker_pid"] = os.getpid()
@@ -118,6 +119,12 @@ def read_results(out: Path) -> dict[str, dict[str, Any]]:
             continue  # a line cut by a hard kill; that case runs again
         rows[row["name"]] = row
     return rows
+
+
+def finished(rows: dict[str, dict[str, Any]], job: dict[str, Any]) -> bool:
+    """Whether ``rows`` hold this job's result (same case file, current row version)."""
+    row = rows.get(job["name"], {})
+    return row.get("sha") == job["sha"] and row.get("row_v") == ROW_VERSION
 
 
 def open_client(workers: int | None, scheduler: str | None) -> tuple[Any, Any]:
@@ -156,7 +163,7 @@ def execute(jobs: list[dict[str, Any]], out: Path, *, workers: int | None = None
     the record).
     """
     done = read_results(out)
-    pending = [j for j in jobs if done.get(j["name"], {}).get("sha") != j["sha"]]
+    pending = [j for j in jobs if not finished(done, j)]
     session: dict[str, Any] = {"started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ",
                                                             time.gmtime()),
                                "cases_run": 0, "sim_s": 0.0, "interrupted": False,

@@ -114,6 +114,8 @@ def summarise(rows: Sequence[dict[str, Any]], sessions: Sequence[dict[str, Any]]
     hard = [f for f in sensor if f["expected_class"] == "hard"]
     soft = [f for f in sensor if f["expected_class"] == "soft"]
     needed = [f for f in sensor if f["switch_needed"]]
+    masked = [f for f in sensor if f.get("masked")]
+    unmasked = [f for f in sensor if not f.get("masked")]
     summary: dict[str, Any] = {
         "campaign": {**(meta or {}), "cases": len(rows), "errors": len(rows) - len(ok),
                      "engine_hours": round(hours, 5),
@@ -122,6 +124,9 @@ def summarise(rows: Sequence[dict[str, Any]], sessions: Sequence[dict[str, Any]]
             "sensor_faults": len(sensor),
             "detection_rate": _ratio(sum(f["detected"] for f in sensor), len(sensor)),
             "isolation_accuracy": _ratio(sum(f["isolated"] for f in sensor), len(sensor)),
+            "masked_faults": len(masked),
+            "unmasked_detection_rate": _ratio(sum(f["detected"] for f in unmasked),
+                                              len(unmasked)),
             "hard_detection_rate": _ratio(sum(f["detected"] for f in hard), len(hard)),
             "soft_detection_rate": _ratio(sum(f["detected"] for f in soft), len(soft)),
             "wrong_isolations": sum(r["wrong_isolations"] for r in ok),
@@ -178,7 +183,7 @@ def badness(r: dict[str, Any]) -> tuple[float, list[str]]:
         if not f["detected"]:
             w = 10.0 if f["expected_class"] == "hard" else 3.0
             score += w
-            why.append(f"missed {what}")
+            why.append(f"missed {what}" + (" (masked)" if f.get("masked") else ""))
         elif not f["isolated"]:
             score += 2.0
             why.append(f"not isolated {what}")
@@ -256,6 +261,8 @@ def markdown(s: dict[str, Any]) -> str:
         f"| sensor faults | {h['sensor_faults']} |",
         f"| detection rate (all / hard / soft) | {_f(h['detection_rate'])} / "
         f"{_f(h['hard_detection_rate'])} / {_f(h['soft_detection_rate'])} |",
+        f"| faults masked (channel isolated before the fault) / detection rate of the "
+        f"others | {h['masked_faults']} / {_f(h['unmasked_detection_rate'])} |",
         f"| isolation accuracy (signal + channel) | {_f(h['isolation_accuracy'])} |",
         f"| wrong isolations | {h['wrong_isolations']} |",
         f"| Cohen's kappa (one-channel + fault-free cases) | {_f(h['kappa'])} |",

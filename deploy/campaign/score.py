@@ -5,7 +5,7 @@
 - ``events``: the run's ``supervisor/event`` messages as dicts (``k``, ``t``, ``src``,
   ``kind``, ``detail``), in order;
 - ``truth``: what the run's ``plant/truth`` and ``plant/actuator`` streams say that the events
-  do not (:class:`Truth`);
+  do not (:class:`Truth`, cut from the run's series by :func:`truth_from_series`);
 - ``info``: the case record of :meth:`deploy.campaign.generate.Case.info` (fault class,
   each sensor fault with signal, channel, kind, start and size in tau_min*sigma_a);
 
@@ -32,7 +32,9 @@ and returns one JSON-ready result row. Definitions (docs/campaigns.md "Scoring")
 - the *fuel step at a switch*: the largest frame-to-frame change of the fuel demand in the
   5 frames from the switch, % of full-load fuel flow; the *Npt excursion*: the largest
   deviation of the true power-turbine speed within 5 s of the first fault's start, % of its
-  value at the start.
+  value at the start;
+- a fault is *masked* when its signal and channel were isolated before it started (states
+  latch, so the supervisor cannot report it again).
 """
 
 from __future__ import annotations
@@ -59,15 +61,43 @@ DEFAULT_CRITICAL_S = 0.1
 
 @dataclass(frozen=True, slots=True)
 class Truth:
-    """What the plant's truth and actuator streams tell the scorer about one run."""
+    """What the plant's truth and actuator streams tell the scorer about one run: only the
+    windows the scoring reads (:func:`truth_from_series` cuts them from the whole run)."""
 
     duration_s: float
     dt_s: float
     t_component: float | None = None  # first time a health parameter is >= 1 % below new
-    npt: Sequence[float] = ()  # true power-turbine speed per frame [rpm]
-    wf_demand: Sequence[float] = ()  # applied fuel demand per frame [kg/s]
+    npt: Sequence[float] = ()  # true power-turbine speed [rpm] from frame npt_k0 on
+    npt_k0: int = 0
+    wf_windows: dict[int, Sequence[float]] = field(default_factory=dict)
+    """Per lane-switch frame k, the fuel demand [kg/s] of frames k-1 .. k+SWITCH_FRAMES."""
     wf_full_kgps: float = 1.0
-    reading: dict[str, float] = field(default_factory=dict)  # true signals at the first fault
+
+
+def truth_from_series(duration_s: float, dt_s: float, t_component: float | None,
+                      npt: Sequence[float], wf_demand: Sequence[float], wf_full_kgps: float,
+                      events: Sequence[dict[str, Any]], t_first: float) -> Truth:
+    """The :class:`Truth` of a run from its whole Npt and fuel-demand series (one per frame)."""
+    windows = {}
+    for e in events:
+        if e["kind"] == "lane_switched":
+            k = int(e["k"])
+            windows[k] = list(wf_demand[max(k - 1, 0):k + 1 + SWITCH_FRAMES])
+    k0 = round(t_first / dt_s) if math.isfinite(t_first) else len(npt)
+    return Truth(duration_s=duration_s, dt_s=dt_s, t_component=t_component,
+                 npt=list(npt[k0:k0 + round(WINDOW_NPT_S / dt_s) + 1]), npt_k0=k0,
+                 wf_windows=windows, wf_full_kgps=wf_full_kgps)
+
+
+def truth_from_json(d: dict[str, Any]) -> Truth:
+    """A :class:`Truth` read back from a results row (JSON turns frame keys into strings)."""
+    return Truth(**{**d, "wf_windows": {int(k): v for k, v in d["wf_windows"].items()}})
+
+
+def first_fault_s(info: dict[str, Any]) -> float:
+    """Start of the case's first fault (sensor or component), inf without any."""
+    return min([float(f["start_s"]) for f in info.get("faults", ())]
+               + [float(info.get("t_component_fault", math.inf))])
 
 
 def expected_class(fault: dict[str, Any], tau_ratio: dict[str, float]) -> str | None:
@@ -144,7 +174,7 @@ def score_case(events: Sequence[dict[str, Any]], truth: Truth,
                      if started else DEFAULT_CRITICAL_S)
     decisions = _of(sup, "decision")
     initial_lane = decisions[0]["detail"].get("active_lane", "A") if decisions else "A"
-    t_first = min([f["start_s"] for f in faults] + [info.get("t_component_fault", math.inf)])
+    t_first = first_fault_s(info)
     t_free = min(t_first, truth.duration_s)
 
     isolations = _of(sup, "fault_isolated")
@@ -158,8 +188,11 @@ def score_case(events: Sequence[dict[str, Any]], truth: Truth,
         det_t = min([e["t"] for e in iso[:1] + conf[:1]], default=None)
         exp = expected_class(f, tau_ratio)
         got = iso[0]["detail"]["state"] if iso else None
+        # Isolations latch: a channel declared faulty before the fault cannot report it again.
+        masked = any(e["t"] < t0 and e["detail"]["signal"] == s
+                     and int(e["detail"]["channel"]) == ch for e in isolations)
         row: dict[str, Any] = {
-            "signal": s, "channel": ch, "kind": f["kind"], "start_s": t0,
+            "signal": s, "channel": ch, "kind": f["kind"], "start_s": t0, "masked": masked,
             "size_tau": f.get("size_tau"), "band": size_band(f.get("size_tau"), edges),
             "expected_class": exp, "detected": det_t is not None,
             "isolated": bool(iso), "isolated_class": got,
@@ -238,20 +271,26 @@ def _healthy_time(faults: Sequence[dict[str, Any]], truth: Truth) -> float:
 
 
 def _fuel_step(truth: Truth, k: int) -> float | None:
-    wf = truth.wf_demand
-    if not wf or k + 1 >= len(wf):
+    w = truth.wf_windows.get(k, ())
+    if len(w) < 2:
         return None
-    top = min(len(wf), k + 1 + SWITCH_FRAMES)
-    step = max(abs(wf[j] - wf[j - 1]) for j in range(max(k, 1), top))
+    step = max(abs(w[j] - w[j - 1]) for j in range(1, len(w)))
     return round(100.0 * step / truth.wf_full_kgps, 4)
 
 
 def _npt_excursion(truth: Truth, t0: float) -> float | None:
-    if not truth.npt or not math.isfinite(t0):
+    if not truth.npt or not math.isfinite(t0) or round(t0 / truth.dt_s) != truth.npt_k0:
         return None
-    k0 = round(t0 / truth.dt_s)
-    if k0 >= len(truth.npt):
-        return None
-    ref = truth.npt[k0]
-    seg = truth.npt[k0:k0 + round(WINDOW_NPT_S / truth.dt_s) + 1]
-    return round(100.0 * max(abs(x - ref) for x in seg) / ref, 4)
+    ref = truth.npt[0]
+    return round(100.0 * max(abs(x - ref) for x in truth.npt) / ref, 4)
+
+
+TIMING = ("sim_s", "wall_s", "cpu_s", "worker_pid")
+
+
+def score_row(row: dict[str, Any]) -> dict[str, Any]:
+    """The scored row of a results line (:mod:`deploy.campaign.execute`); errors pass through."""
+    timing = {k: row[k] for k in TIMING if k in row}
+    if "error" in row:
+        return {k: row[k] for k in ("name", "index", "fault_class", "error")} | timing
+    return score_case(row["events"], truth_from_json(row["truth"]), row["info"]) | timing

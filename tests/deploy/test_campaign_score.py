@@ -5,7 +5,13 @@ from __future__ import annotations
 import pytest
 
 from deploy.campaign.report import badness, cohen_kappa, poisson_upper, summarise
-from deploy.campaign.score import Truth, coefficient_truth, score_case, size_band
+from deploy.campaign.score import (
+    Truth,
+    coefficient_truth,
+    score_case,
+    size_band,
+    truth_from_series,
+)
 
 TAU_RATIO = {"ngg": 1.79, "npt": 1.78, "p3": 1.72, "t3": 1.78, "texh": 2.22, "wf": 1.75}
 
@@ -137,11 +143,15 @@ def test_coefficient_truth_and_false_alarms():
 def test_fuel_step_and_npt_excursion_from_the_truth_series():
     wf = [0.5] * 2001 + [0.52] + [0.52] * 2000  # +0.02 kg/s at frame 2001
     npt = [7500.0] * 2100 + [7575.0] * 1902  # +1 % 1 s after the fault
-    truth = Truth(duration_s=40.0, dt_s=0.01, npt=npt, wf_demand=wf, wf_full_kgps=1.0)
     events = stream(ev(20.0, "lane_switched", frm="A", to="B"))
+    truth = truth_from_series(40.0, 0.01, None, npt, wf, 1.0, events, 20.0)
+    assert truth.npt_k0 == 2000 and len(truth.npt) == 501  # only the windows are kept
+    assert list(truth.wf_windows) == [2000] and len(truth.wf_windows[2000]) == 7
     r = score_case(events, truth, info([hard_p3_ch1()]))
     assert r["fuel_step_pct"] == pytest.approx(2.0)
     assert r["npt_excursion_pct"] == pytest.approx(1.0)
+    late = truth_from_series(40.0, 0.01, None, npt, [0.5] * 4002, 1.0, events, 20.0)
+    assert score_case(events, late, info([hard_p3_ch1()]))["fuel_step_pct"] == 0.0
 
 
 def test_size_bands():
@@ -171,3 +181,15 @@ def test_summary_counts_and_confusion():
         (20.0 + 20.0 + 40.0) / 3600.0, abs=1e-5)
     assert s["worst"][0]["name"] == "m"
     assert s["worst"][0]["rerun"] == "duallane run OUT/cases/m.toml --full"
+
+
+def test_a_fault_on_a_channel_isolated_before_it_is_masked():
+    events = stream(
+        ev(12.0, "fault_isolated", signal="p3", channel=1, state="hard", reason="common_mode"))
+    r = score_case(events, TRUTH, info([hard_p3_ch1()]))
+    f = r["faults"][0]
+    assert f["masked"] and not f["detected"]
+    assert r["false_alarms"] == 1
+    s = summarise([r])
+    assert s["headline"]["masked_faults"] == 1
+    assert s["headline"]["unmasked_detection_rate"] is None
