@@ -14,7 +14,9 @@ from pathlib import Path
 import pytest
 
 from bus.session import free_port
+from deploy.campaign.execute import ROW_VERSION
 from deploy.campaign.generate import generate, thresholds_of, write_cases
+from deploy.campaign.score import score_row
 from deploy.campaign.spec import load_spec
 from deploy.cli import main
 from plant.scenario import load_scenario
@@ -158,7 +160,8 @@ def test_a_small_campaign_end_to_end_locally(local_run):
     report = json.loads((out / "report.json").read_text())
     assert report["campaign"]["cases"] == 4 and report["campaign"]["errors"] == 0
     assert report["campaign"]["engine_hours"] == pytest.approx(4 * 2.0 / 3600, abs=1e-5)
-    for r in rows.values():
+    assert all(len(r["events"]) > 0 and r["row_v"] == ROW_VERSION for r in rows.values())
+    for r in map(score_row, rows.values()):
         for f in r["faults"]:  # hard faults: the cross-check sees them at once
             assert f["detected"] and f["detection_latency_s"] < 0.2
             if f["kind"] == "out_of_range":
