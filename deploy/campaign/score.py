@@ -15,8 +15,8 @@ and returns one JSON-ready result row. Definitions (docs/campaigns.md "Scoring")
   ``fault_isolated`` of its signal and channel at or after its start; *isolated* by a
   ``fault_isolated`` of its signal and channel; its *class* is right when the first such
   isolation's state is the expected one (bias and scale: hard when the size is at least
-  tau_max/tau_min multiples of tau_min*sigma_a, else soft; out of range: hard; drift, stuck
-  and noise: not scored);
+  tau_max/tau_min multiples of tau_min*sigma_a, soft from 1 multiple, none below; out of
+  range: hard; drift, stuck and noise: not scored);
 - a *wrong isolation* is a ``fault_isolated`` after the first fault's start whose signal and
   channel carry no active sensor fault;
 - a *false alarm* is an episode (alarm events less than 1 s apart form one) of
@@ -105,9 +105,10 @@ def expected_class(fault: dict[str, Any], tau_ratio: dict[str, float]) -> str | 
     kind = fault["kind"]
     if kind == "out_of_range":
         return "hard"
-    if kind in ("bias", "scale") and fault.get("size_tau") is not None:
-        return "hard" if fault["size_tau"] >= tau_ratio[fault["signal"]] else "soft"
-    return None
+    size = fault.get("size_tau")
+    if kind in ("bias", "scale") and size is not None and size >= 1.0:
+        return "hard" if size >= tau_ratio[fault["signal"]] else "soft"
+    return None  # below tau_min (not expected to be seen) or not defined by size
 
 
 def size_band(size_tau: float | None, edges: Sequence[float]) -> str:

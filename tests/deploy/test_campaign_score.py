@@ -111,10 +111,11 @@ def test_a_late_switch_is_not_in_time():
 def test_no_switch_needed_on_the_standby_channel_or_for_a_soft_fault():
     standby = dict(hard_p3_ch1(), channel=2)
     soft = dict(hard_p3_ch1(), size_tau=1.2)
-    r = score_case(start(), TRUTH, info([standby, soft]))
-    assert [f["switch_needed"] for f in r["faults"]] == [False, False]
-    assert [f["expected_class"] for f in r["faults"]] == ["hard", "soft"]
-    assert [f["band"] for f in r["faults"]] == ["5-20", "1-2"]
+    tiny = dict(hard_p3_ch1(), size_tau=0.5)  # below tau_min: no class expected
+    r = score_case(start(), TRUTH, info([standby, soft, tiny]))
+    assert [f["switch_needed"] for f in r["faults"]] == [False, False, False]
+    assert [f["expected_class"] for f in r["faults"]] == ["hard", "soft", None]
+    assert [f["band"] for f in r["faults"]] == ["5-20", "1-2", "0-1"]
 
 
 def test_the_soft_class_is_checked_against_the_size():
