@@ -13,8 +13,8 @@ sent as the payload of a zenoh ``get`` on ``inject/fault``, ``inject/load`` or `
 supervisor (resets), a :class:`bus.messages.RequestReply`. Every request carries an id
 (``--id``, else a random one), so the get may be repeated until the node answers and a
 request is still applied once, and running the command again with the same ``--id`` does
-not apply it twice. Exit code 0 when accepted, 2 when rejected, when no node answers, or on
-bad arguments.
+not apply it twice. Exit code (:class:`deploy.exitcodes.ExitCode`): 0 accepted, 4 rejected,
+3 when no node answers, 2 bad arguments.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from bus.keys import Keys
 from bus.messages import FaultRequest, LoadRequest, RequestReply, ResetRequest
 from bus.requests import request
 from bus.signals import HEALTH_PARAMS, SIGNALS
+from deploy.exitcodes import ExitCode, RigUnreachable
 from deploy.tools.common import add_bus_options, alive_nodes, open_tool_session
 
 SRC = "inject"
@@ -49,7 +50,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                    help="sensor: bias, drift, stuck, scale, noise, out_of_range; "
                    "component: step, deterioration")
     for name, what in (("value", "size in signal units (or the new health multiplier)"),
-                       ("value-pct", "size in % of the full-load value"),
+                       ("value-pct", "size in %% of the full-load value"),
                        ("factor", "component step: multiply the health parameter by this"),
                        ("rate-per-h", "component deterioration rate per hour"),
                        ("rate-per-s", "component deterioration rate per second"),
@@ -151,7 +152,7 @@ def main(args: argparse.Namespace) -> int:
         why = ("it is alive but did not answer" if owner in alive else
                f"no rig at {keys.prefix} (no {owner} alive); is `duallane run ... --mode "
                "realtime` running with the same --endpoint and --prefix?")
-        raise UserError(f"no answer from the {owner} within {args.timeout_s:g} s on {key}: "
-                        f"{why}")
+        raise RigUnreachable(f"no answer from the {owner} within {args.timeout_s:g} s on {key}: "
+                             f"{why}")
     print(describe(reply))
-    return 0 if reply.accepted else 2
+    return ExitCode.OK if reply.accepted else ExitCode.REJECTED
