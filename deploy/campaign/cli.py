@@ -20,6 +20,7 @@ from deploy.campaign.generate import generate, write_cases
 from deploy.campaign.report import summarise, write_report
 from deploy.campaign.score import score_row
 from deploy.campaign.spec import load_spec
+from deploy.exitcodes import ExitCode
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -74,8 +75,8 @@ def main(args: argparse.Namespace) -> int:
     if session.get("interrupted"):
         print("duallane campaign: interrupted; rerun the same command to continue",
               file=sys.stderr)
-        return 130
-    return 1 if summary["campaign"]["errors"] else 0
+        return ExitCode.INTERRUPTED
+    return ExitCode.RUN_FAILED if summary["campaign"]["errors"] else ExitCode.OK
 
 
 def _run(jobs: list[dict[str, Any]], out: Path, args: argparse.Namespace,
