@@ -3,9 +3,10 @@
 ``duallane run SCENARIO --mode lockstep|realtime --out DIR`` comes here
 (:func:`run_distributed`). The launcher
 
-1. checks that the endpoint's port is free, then spawns one ``duallane node NAME`` process per
-   node of the run (``deploy.node.NODE_PACKAGES``; spawn first: no process is forked while a
-   zenoh session is open);
+1. checks that nothing listens on the endpoint's port, then spawns one ``duallane node NAME``
+   process per node of the run (the full rig unless ``nodes`` names a part of it; spawn
+   first: no process is forked while a zenoh session is open), each in its own process group
+   in the launcher's session;
 2. opens its own zenoh session listening on the endpoint: on one machine it is the rendezvous
    peer every node connects to (no router binary, multicast scouting off);
 3. records every message on ``<prefix>/**`` to ``DIR/recording.mcap``;
@@ -26,7 +27,6 @@ import ctypes
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -38,11 +38,12 @@ from typing import Any
 from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX, Keys
 from bus.runner import REALTIME_SWITCH_INTERVAL_S
-from bus.session import DEFAULT_ENDPOINT, free_port, open_session, parse_endpoint
+from bus.session import DEFAULT_ENDPOINT, check_port_free, free_port, open_session
 from bus.signals import NODES
-from deploy.node import installed_nodes
+from deploy.exitcodes import ExitCode
+from deploy.nodes import nodes_from_args, parse_nodes
 from deploy.priority import NODE_PRIORITY, POLICIES, RECORDER_PRIORITY, use_fifo, use_normal
-from deploy.recording import BusRecorder, RecordedMessage, decoded_stream, read_recording
+from deploy.recording import BusRecorder, RecordedMessage, recorded_run
 
 MODES = ("lockstep", "realtime")
 DRIVER = "plant"  # the node whose exit ends the run
@@ -58,12 +59,14 @@ class DistributedOptions:
     out: Path
     endpoint: str = DEFAULT_ENDPOINT
     prefix: str = DEFAULT_PREFIX
-    nodes: tuple[str, ...] | None = None  # None: plant and lanes (see nodes_for)
+    nodes: tuple[str, ...] = NODES  # the full rig; a part: see deploy.nodes.parse_nodes
     duration_s: float | None = None  # override of the scenario file, passed to every node
     grace_s: float = 3.0  # SIGTERM -> SIGKILL, and how long nodes may linger after the plant
     timeout_s: float | None = None  # wall-clock limit of the run; None: see run_timeout_s
     quiet: bool = False
     plots: bool = True
+    csv: bool = False  # also the time series as CSV, one file per key (DIR/csv/)
+    plot_format: str = "png"  # png or svg (deploy.plots.FORMATS)
     node_program: tuple[str, ...] = ()  # replaces ``python -m deploy.cli node`` (wrappers, tests)
     priority: str = "normal"  # "fifo": realtime runs under SCHED_FIFO (deploy/priority.py)
 
@@ -97,23 +100,12 @@ class DistributedOptions:
             if value is not None:
                 kw[name_] = value
         kw["plots"] = not getattr(args, "no_plots", False)
+        kw["csv"] = bool(getattr(args, "csv", False))
+        kw["plot_format"] = getattr(args, "plot_format", None) or "png"
         if getattr(args, "duration", None) is not None:
             kw["duration_s"] = float(args.duration)
-        kw["nodes"] = nodes_for(bool(getattr(args, "with_virtual", False)),
-                                bool(getattr(args, "with_supervisor", False)))
+        kw["nodes"] = nodes_from_args(args)
         return cls(scenario=path, mode=args.mode, out=out, **kw)
-
-
-def nodes_for(with_virtual: bool, with_supervisor: bool) -> tuple[str, ...]:
-    """The node ids of a run: plant and lanes, plus the optional ones asked for (as the
-    in-process rig composes them, so both modes run the same nodes)."""
-    wanted = ["plant", "lane_A", "lane_B"]
-    for name, on in (("virtual_sensor", with_virtual), ("supervisor", with_supervisor)):
-        if on:
-            if name not in installed_nodes():
-                raise UserError(f"the {name} node is not installed in this build")
-            wanted.append(name)
-    return tuple(wanted)
 
 
 def run_timeout_s(mode: str, duration_s: float, frames: int) -> float:
@@ -122,21 +114,6 @@ def run_timeout_s(mode: str, duration_s: float, frames: int) -> float:
     if mode == "realtime":
         return 120.0 + 2.0 * duration_s
     return 300.0 + 0.5 * frames
-
-
-def check_port_free(endpoint: str) -> None:
-    """Fail before spawning anything if the endpoint's port is taken: otherwise the nodes
-    would join whatever listens there (another rig, perhaps on the same prefix)."""
-    _, host, port = parse_endpoint(endpoint, loopback_only=True)
-    family = socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET
-    with socket.socket(family, socket.SOCK_STREAM) as s:
-        try:
-            s.bind((host.strip("[]"), port))
-        except OSError as exc:
-            raise UserError(
-                f"endpoint {endpoint} is taken ({exc.strerror}): another rig or program "
-                "listens there; pick another port with --endpoint"
-            ) from None
 
 
 def _die_with_parent() -> None:  # runs in the child between fork and exec
@@ -198,12 +175,10 @@ class Launcher:
             print(text, flush=True)
 
     def spawn(self) -> None:
-        names = list(self.opts.nodes or nodes_for(False, False))
-        unknown = sorted(set(names) - set(NODES))
-        if unknown:
-            raise UserError(f"nodes: unknown {', '.join(unknown)}; known: {', '.join(NODES)}")
-        if DRIVER not in names:
-            raise UserError(f"nodes: the rig cannot run without the {DRIVER} node")
+        try:
+            names = list(parse_nodes(self.opts.nodes))
+        except UserError as exc:
+            raise UserError(f"nodes: {exc}") from None
         logs = self.opts.out / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         reports = self.opts.out / "nodes"
@@ -219,9 +194,11 @@ class Launcher:
                     proc = subprocess.Popen(
                         node_command(name, self.opts, names), stdin=subprocess.DEVNULL, stdout=fh,
                         stderr=subprocess.STDOUT, env=env,
-                        # own process group: the terminal's Ctrl-C reaches the launcher only,
-                        # which then stops the children in order
-                        start_new_session=True,
+                        # own process group in the launcher's session: the terminal's Ctrl-C
+                        # reaches the launcher only, which then stops the children in order;
+                        # whoever started the launcher in a session of its own can reap the
+                        # whole rig by that session
+                        process_group=0,
                         preexec_fn=_die_with_parent if sys.platform == "linux" else None,
                     )
                 self.children[name] = Child(name, proc, log)
@@ -334,7 +311,9 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
     if opts.timeout_s is None:
         opts = replace(opts, timeout_s=run_timeout_s(opts.mode, sc.duration_s, sc.frames))
     opts.out.mkdir(parents=True, exist_ok=True)
-    check_port_free(opts.endpoint)
+    # fail before spawning anything: on a taken port the nodes would join whatever listens
+    # there (another rig, perhaps on the same prefix)
+    check_port_free(opts.endpoint, loopback_only=True)
     launcher = Launcher(opts)
     recording = opts.out / "recording.mcap"
     recording.unlink(missing_ok=True)  # an earlier run's must not pass for this one's
@@ -387,24 +366,25 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
         facts = write_outputs(recording, opts, run_meta, extra)
         launcher.say(f"outputs in {opts.out} ({facts['messages']} messages recorded)")
     if interrupted:
-        return 130
+        return ExitCode.INTERRUPTED
     if not completed or codes[DRIVER]["returncode"] != 0:
         launcher.say(f"run failed: plant exit code {codes[DRIVER]['returncode']}; "
                      f"see {opts.out / 'logs'}")
-        return 1
-    return 0
+        return ExitCode.RUN_FAILED
+    return ExitCode.OK
 
 
 # --- demo ------------------------------------------------------------------------------
 
 
-def demo_distributed(scenario: Any, out: Path, mode: str, full: bool,
+def demo_distributed(scenario: Any, out: Path, mode: str, nodes: Sequence[str],
                      table: Callable[[dict[str, Any]], list[str]], priority: str = "fifo") -> int:
-    """``duallane demo --mode lockstep|realtime``: the reference run as five processes on
-    loopback, then the demo's summary table (``table``), the distributed facts and the plots."""
+    """``duallane demo --mode lockstep|realtime``: the reference run as one process per node
+    on loopback, then the demo's summary table (``table``), the distributed facts and the
+    plots."""
     opts = DistributedOptions(
         scenario=Path(scenario.path), mode=mode, out=out, duration_s=scenario.duration_s,
-        nodes=nodes_for(full, full), endpoint=f"tcp/127.0.0.1:{free_port()}", priority=priority)
+        nodes=tuple(nodes), endpoint=f"tcp/127.0.0.1:{free_port()}", priority=priority)
     t0 = time.monotonic()
     rc = run_distributed(scenario, opts)
     wall = time.monotonic() - t0
@@ -443,10 +423,6 @@ def demo_distributed(scenario: Any, out: Path, mode: str, full: bool,
 # --- outputs -----------------------------------------------------------------------------
 
 
-NODE_REPORT = "node_report"
-"""Event kind of a node's counters, published by the runner as the node stops."""
-
-
 def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str, Any],
                   extra: dict[str, Any]) -> dict:
     """Derive the run's outputs from its recording, as an inprocess run does from its sink.
@@ -457,27 +433,11 @@ def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str,
     rather than into ``events.jsonl``, so that both modes give the same events. Returns the
     ``distributed`` part.
     """
-    from deploy.outputs import RunRecorder
     from deploy.outputs import write_outputs as write_run_outputs
 
     rejects: dict[str, int] = {}
-    sink = RunRecorder(Keys(opts.prefix))
     stats = StreamStats()
-    reports: dict[str, Any] = {}
-    events: list[tuple[str, Any]] = []
-    for key, msg, rec in decoded_stream(read_recording(recording), opts.prefix, rejects):
-        if key == "supervisor/event":
-            if msg.kind == NODE_REPORT:
-                reports[msg.src] = msg.detail
-            else:
-                events.append((rec.key, msg))
-            continue
-        sink(rec.key, msg)
-        stats.add(key, msg, rec)
-    # Arrival order is causal within a frame but a node may publish frame k+1's events before
-    # a slower node's frame-k ones arrive: a stable sort by frame restores the frame order.
-    for full_key, ev in sorted(events, key=lambda e: e[1].k):
-        sink(full_key, ev)
+    sink, reports = recorded_run(recording, opts.prefix, rejects, on_message=stats.add)
     reports.update(read_node_reports(opts.out / "nodes"))
     plant = reports.get(DRIVER, {})
     distributed = {
@@ -496,10 +456,14 @@ def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str,
     }
     meta = {**run_meta, "distributed": distributed}
     paths = write_run_outputs(sink, opts.out, meta)
+    if opts.csv:
+        from deploy.outputs import load_timeseries, save_csv
+
+        save_csv(load_timeseries(paths["timeseries"]), opts.out / "csv")
     if opts.plots:
         from deploy.plots import plot_run
 
-        plot_run(paths["timeseries"], opts.out)
+        plot_run(paths["timeseries"], opts.out, events=sink.events, fmt=opts.plot_format)
     return distributed
 
 

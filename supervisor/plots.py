@@ -6,8 +6,9 @@
 - ``decisions.png``: active lane, control mode and assignment epoch over time, with lane
   faults and lane switches marked.
 
-``plot_supervisor(ts, events, out_dir)`` returns the PNG paths; it draws nothing when the run
-had no supervisor. Thresholds come from the supervisor's ``supervisor_started`` event.
+``plot_supervisor(ts, events, out_dir, fmt)`` returns the paths (PNG, or SVG); it draws
+nothing when the run had no supervisor. Thresholds come from the supervisor's
+``supervisor_started`` event.
 """
 
 from __future__ import annotations
@@ -41,8 +42,9 @@ def _thresholds(events: Iterable[Mapping[str, Any]]) -> dict[str, dict[str, floa
 
 
 def plot_supervisor(ts: Series, events: list[Mapping[str, Any]],
-                    out_dir: str | Path) -> list[Path]:
-    """Draw the supervisor's plots into ``out_dir``; see the module docstring."""
+                    out_dir: str | Path, fmt: str = "png") -> list[Path]:
+    """Draw the supervisor's plots into ``out_dir`` as ``fmt`` files (png, svg); see the
+    module docstring."""
     diag = ts.get("supervisor/diagnosis", {})
     if "t" not in diag or len(diag["t"]) == 0:
         return []
@@ -51,12 +53,12 @@ def plot_supervisor(ts: Series, events: list[Mapping[str, Any]],
     plt = _pyplot()
     th = _thresholds(events)
     paths = []
-    for name, draw in (("residuals.png", _residuals), ("states.png", _states),
-                       ("decisions.png", _decisions)):
+    for name, draw in (("residuals", _residuals), ("states", _states),
+                       ("decisions", _decisions)):
         fig = draw(plt, ts, events, th)
         if fig is None:
             continue
-        p = out / name
+        p = out / f"{name}.{fmt}"
         fig.savefig(p, dpi=100)
         plt.close(fig)
         paths.append(p)
