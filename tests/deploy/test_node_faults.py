@@ -10,11 +10,8 @@ from typing import Any
 import pytest
 
 from deploy.benchmarks import faults, fuzz
-from deploy.node import installed_nodes
 
-pytestmark = [pytest.mark.slow, pytest.mark.skipif(
-    not {"supervisor", "virtual_sensor"} <= set(installed_nodes()),
-    reason="needs the full rig (supervisor and virtual sensor installed)")]
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
