@@ -3,9 +3,10 @@
 ``duallane run SCENARIO --mode lockstep|realtime --out DIR`` comes here
 (:func:`run_distributed`). The launcher
 
-1. checks that the endpoint's port is free, then spawns one ``duallane node NAME`` process per
-   node of the run (``deploy.node.NODE_PACKAGES``; spawn first: no process is forked while a
-   zenoh session is open);
+1. checks that nothing listens on the endpoint's port, then spawns one ``duallane node NAME``
+   process per node of the run (the full rig unless ``nodes`` names a part of it; spawn
+   first: no process is forked while a zenoh session is open), each in its own process group
+   in the launcher's session;
 2. opens its own zenoh session listening on the endpoint: on one machine it is the rendezvous
    peer every node connects to (no router binary, multicast scouting off);
 3. records every message on ``<prefix>/**`` to ``DIR/recording.mcap``;
@@ -26,7 +27,6 @@ import ctypes
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -38,10 +38,10 @@ from typing import Any
 from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX, Keys
 from bus.runner import REALTIME_SWITCH_INTERVAL_S
-from bus.session import DEFAULT_ENDPOINT, free_port, open_session, parse_endpoint
+from bus.session import DEFAULT_ENDPOINT, check_port_free, free_port, open_session
 from bus.signals import NODES
 from deploy.exitcodes import ExitCode
-from deploy.node import installed_nodes
+from deploy.nodes import nodes_from_args, parse_nodes
 from deploy.priority import NODE_PRIORITY, POLICIES, RECORDER_PRIORITY, use_fifo, use_normal
 from deploy.recording import BusRecorder, RecordedMessage, recorded_run
 
@@ -59,7 +59,7 @@ class DistributedOptions:
     out: Path
     endpoint: str = DEFAULT_ENDPOINT
     prefix: str = DEFAULT_PREFIX
-    nodes: tuple[str, ...] | None = None  # None: plant and lanes (see nodes_for)
+    nodes: tuple[str, ...] = NODES  # the full rig; a part: see deploy.nodes.parse_nodes
     duration_s: float | None = None  # override of the scenario file, passed to every node
     grace_s: float = 3.0  # SIGTERM -> SIGKILL, and how long nodes may linger after the plant
     timeout_s: float | None = None  # wall-clock limit of the run; None: see run_timeout_s
@@ -104,21 +104,8 @@ class DistributedOptions:
         kw["plot_format"] = getattr(args, "plot_format", None) or "png"
         if getattr(args, "duration", None) is not None:
             kw["duration_s"] = float(args.duration)
-        kw["nodes"] = nodes_for(bool(getattr(args, "with_virtual", False)),
-                                bool(getattr(args, "with_supervisor", False)))
+        kw["nodes"] = nodes_from_args(args)
         return cls(scenario=path, mode=args.mode, out=out, **kw)
-
-
-def nodes_for(with_virtual: bool, with_supervisor: bool) -> tuple[str, ...]:
-    """The node ids of a run: plant and lanes, plus the optional ones asked for (as the
-    in-process rig composes them, so both modes run the same nodes)."""
-    wanted = ["plant", "lane_A", "lane_B"]
-    for name, on in (("virtual_sensor", with_virtual), ("supervisor", with_supervisor)):
-        if on:
-            if name not in installed_nodes():
-                raise UserError(f"the {name} node is not installed in this build")
-            wanted.append(name)
-    return tuple(wanted)
 
 
 def run_timeout_s(mode: str, duration_s: float, frames: int) -> float:
@@ -127,21 +114,6 @@ def run_timeout_s(mode: str, duration_s: float, frames: int) -> float:
     if mode == "realtime":
         return 120.0 + 2.0 * duration_s
     return 300.0 + 0.5 * frames
-
-
-def check_port_free(endpoint: str) -> None:
-    """Fail before spawning anything if the endpoint's port is taken: otherwise the nodes
-    would join whatever listens there (another rig, perhaps on the same prefix)."""
-    _, host, port = parse_endpoint(endpoint, loopback_only=True)
-    family = socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET
-    with socket.socket(family, socket.SOCK_STREAM) as s:
-        try:
-            s.bind((host.strip("[]"), port))
-        except OSError as exc:
-            raise UserError(
-                f"endpoint {endpoint} is taken ({exc.strerror}): another rig or program "
-                "listens there; pick another port with --endpoint"
-            ) from None
 
 
 def _die_with_parent() -> None:  # runs in the child between fork and exec
@@ -203,12 +175,10 @@ class Launcher:
             print(text, flush=True)
 
     def spawn(self) -> None:
-        names = list(self.opts.nodes or nodes_for(False, False))
-        unknown = sorted(set(names) - set(NODES))
-        if unknown:
-            raise UserError(f"nodes: unknown {', '.join(unknown)}; known: {', '.join(NODES)}")
-        if DRIVER not in names:
-            raise UserError(f"nodes: the rig cannot run without the {DRIVER} node")
+        try:
+            names = list(parse_nodes(self.opts.nodes))
+        except UserError as exc:
+            raise UserError(f"nodes: {exc}") from None
         logs = self.opts.out / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         reports = self.opts.out / "nodes"
@@ -224,9 +194,11 @@ class Launcher:
                     proc = subprocess.Popen(
                         node_command(name, self.opts, names), stdin=subprocess.DEVNULL, stdout=fh,
                         stderr=subprocess.STDOUT, env=env,
-                        # own process group: the terminal's Ctrl-C reaches the launcher only,
-                        # which then stops the children in order
-                        start_new_session=True,
+                        # own process group in the launcher's session: the terminal's Ctrl-C
+                        # reaches the launcher only, which then stops the children in order;
+                        # whoever started the launcher in a session of its own can reap the
+                        # whole rig by that session
+                        process_group=0,
                         preexec_fn=_die_with_parent if sys.platform == "linux" else None,
                     )
                 self.children[name] = Child(name, proc, log)
@@ -339,7 +311,9 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
     if opts.timeout_s is None:
         opts = replace(opts, timeout_s=run_timeout_s(opts.mode, sc.duration_s, sc.frames))
     opts.out.mkdir(parents=True, exist_ok=True)
-    check_port_free(opts.endpoint)
+    # fail before spawning anything: on a taken port the nodes would join whatever listens
+    # there (another rig, perhaps on the same prefix)
+    check_port_free(opts.endpoint, loopback_only=True)
     launcher = Launcher(opts)
     recording = opts.out / "recording.mcap"
     recording.unlink(missing_ok=True)  # an earlier run's must not pass for this one's
@@ -403,13 +377,14 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
 # --- demo ------------------------------------------------------------------------------
 
 
-def demo_distributed(scenario: Any, out: Path, mode: str, full: bool,
+def demo_distributed(scenario: Any, out: Path, mode: str, nodes: Sequence[str],
                      table: Callable[[dict[str, Any]], list[str]], priority: str = "fifo") -> int:
-    """``duallane demo --mode lockstep|realtime``: the reference run as five processes on
-    loopback, then the demo's summary table (``table``), the distributed facts and the plots."""
+    """``duallane demo --mode lockstep|realtime``: the reference run as one process per node
+    on loopback, then the demo's summary table (``table``), the distributed facts and the
+    plots."""
     opts = DistributedOptions(
         scenario=Path(scenario.path), mode=mode, out=out, duration_s=scenario.duration_s,
-        nodes=nodes_for(full, full), endpoint=f"tcp/127.0.0.1:{free_port()}", priority=priority)
+        nodes=tuple(nodes), endpoint=f"tcp/127.0.0.1:{free_port()}", priority=priority)
     t0 = time.monotonic()
     rc = run_distributed(scenario, opts)
     wall = time.monotonic() - t0

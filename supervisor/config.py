@@ -68,6 +68,14 @@ class LaneHealthConfig:
     - ``startup_grace_frames``: no lane or virtual-sensor deadline is enforced before this frame
       (20: in realtime the first frames are the slowest, e.g. the estimator's initial trim, and
       the first assignment can reach the lanes several frames after the supervisor's frame 0).
+      Counted from the supervisor's first frame, so a supervisor restarted into a running rig
+      gets the same grace.
+    - ``rejoin_holdoff_frames``: a *stopped* or *hung* lane whose commands and heartbeat are
+      fresh again (and whose token, where known, is back) for this many consecutive frames
+      rejoins: its fault clears (event ``lane_rejoined``) and it is the standby (control only
+      moves on a fault, never back by itself). 100 frames (1 s at 100 Hz): a link or process
+      that flaps faster never gets its lane back, so control cannot flap with it. An
+      *invalid* lane stays latched until a reset (``inject/reset``).
     """
 
     command_deadline_frames: int = 10
@@ -75,10 +83,11 @@ class LaneHealthConfig:
     invalid_persistence: int = 2
     epoch_grace_frames: int = 10
     startup_grace_frames: int = 20
+    rejoin_holdoff_frames: int = 100
 
     def __post_init__(self) -> None:
         for name in ("command_deadline_frames", "heartbeat_deadline_frames",
-                     "invalid_persistence", "epoch_grace_frames"):
+                     "invalid_persistence", "epoch_grace_frames", "rejoin_holdoff_frames"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.startup_grace_frames < 0:
@@ -268,29 +277,30 @@ def load_supervisor_config(table: dict[str, Any], path: str) -> SupervisorConfig
 def thresholds_to_toml(th: Thresholds) -> str:
     """Serialise thresholds as TOML (the inverse of :func:`load_thresholds`)."""
     lines = ["# Written by `duallane calibrate`; see docs/diagnosis.md for the derivation.", "",
-             f"settle_s = {_toml_value(float(th.settle_s))}", ""]
+             f"settle_s = {toml_value(float(th.settle_s))}", ""]
     if th.meta:
         lines.append("[meta]")
         tables = {k: v for k, v in th.meta.items() if isinstance(v, dict)}
         for key, value in th.meta.items():
             if key not in tables:
-                lines.append(f"{key} = {_toml_value(value)}")
+                lines.append(f"{key} = {toml_value(value)}")
         lines.append("")
         for key, table in tables.items():
             lines.append(f"[meta.{key}]")
             for sub, value in table.items():
-                lines.append(f"{sub} = {_toml_value(value)}")
+                lines.append(f"{sub} = {toml_value(value)}")
             lines.append("")
     for name in SIGNALS:
         s = th.signals[name]
         lines.append(f"[signals.{name}]")
         for fld in ("sigma", "sigma_a", "tau_min", "tau_max", "cc_threshold"):
-            lines.append(f"{fld} = {_toml_value(getattr(s, fld))}")
+            lines.append(f"{fld} = {toml_value(getattr(s, fld))}")
         lines.append("")
     return "\n".join(lines)
 
 
-def _toml_value(value: Any) -> str:
+def toml_value(value: Any) -> str:
+    """One TOML value (floats to 6 significant digits); also writes campaign case files."""
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, int):
@@ -302,7 +312,7 @@ def _toml_value(value: Any) -> str:
     if isinstance(value, str):
         return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(value, list | tuple):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
     if isinstance(value, dict):
-        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + " }"
+        return "{ " + ", ".join(f"{k} = {toml_value(v)}" for k, v in value.items()) + " }"
     raise TypeError(f"cannot write {type(value).__name__} to TOML")

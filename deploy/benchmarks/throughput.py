@@ -2,7 +2,7 @@
 lockstep, with a cProfile summary of the top functions of the in-process rig.
 
 Both modes run the reference manoeuvre (``scenarios/no_fault.toml``, shortened to
-``--duration``) with every installed node. Inprocess: frames / time of the frames, the outputs
+``--duration``) on the full rig. Inprocess: frames / time of the frames, the outputs
 sink included and its columns packed (what a campaign case costs per frame once its worker
 has imported the code), in wall time and in the process's CPU time (per core: on a shared
 machine the wall time also counts other processes); building the rig (trim, calibration,

@@ -100,7 +100,7 @@ def test_lockstep_in_memory(scenario: Path, tmp_path: Path,
 
 @pytest.mark.parametrize(("kw", "match"), [
     ({"nodes": ["plant", "lane_C"]}, "unknown lane_C"),
-    ({"nodes": ["plant", "lane_A"]}, "both lanes"),
+    ({"nodes": ["plant"]}, "at least one lane"),
     ({"nodes": ["lane_A", "lane_B"]}, "needs the plant"),
     ({"mode": "fast"}, "mode"),
     ({"duration": -1.0}, "duration"),
