@@ -1,150 +1,401 @@
 """Message types exchanged by the nodes; the same types go on the bus (see docs/interfaces.md).
 
+Every message is a frozen :class:`msgspec.Struct`. The types, ``Literal`` sets and
+:class:`msgspec.Meta` bounds below are the contract: the codec (:mod:`bus.codec`) decodes
+with them, and the JSON Schema and the field tables of docs/interfaces.md are generated from
+them (:mod:`bus.contract`). What types cannot say (origin against key, free-form data) is
+the codec's one post-check.
+
 Every message carries the envelope: ``v`` schema version, ``k`` frame index, ``t`` simulated
 time [s], ``src`` node id. Messages that belong to a frame also carry ``t_wall`` [s, epoch
 wall clock]: when that frame's sensors were sampled, so latency can be measured end to end.
 In ``inprocess`` mode ``t_wall`` is the wall clock too; it is never used by node logic, so
 runs stay deterministic.
 
-Per-signal maps are keyed by the names in :data:`bus.signals.SIGNALS`; per-lane maps by
-``"A"``/``"B"``; per-channel pairs are ``(channel 1, channel 2)``.
+Per-signal values are structs with one field per signal of :data:`bus.signals.SIGNALS`
+(absent fields are :data:`msgspec.UNSET` and are not sent); they read like the maps they
+are on the wire (``v["p3"]``, ``v.get``, ``in``, ``items()``, ``len``), and a constructor
+given a plain dict for one of them converts it. Per-lane maps are keyed by ``"A"``/``"B"``;
+per-channel pairs are ``(channel 1, channel 2)``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Any
+from collections.abc import Iterator, Mapping
+from typing import Annotated, Any, ClassVar, Final, Literal
 
-SCHEMA_VERSION = 1
+from msgspec import UNSET, Meta, Struct, UnsetType, field
+from msgspec.structs import force_setattr
+
+from bus.signals import (
+    SIGNAL_SPECS,
+    HealthParam,
+    Lane,
+    Mode,
+    Role,
+    SensorState,
+    SignalName,
+    Source,
+)
+
+SCHEMA_VERSION: Final = 1
+MAX_STRING: Final = 1024
+MAX_INT: Final = 2**53
+"""Integers beyond this do not survive a round trip through float-based tools."""
+FLOAT_MAX: Final = 1.7976931348623157e308
+"""Largest finite float: a bound of ±FLOAT_MAX lets every number through but NaN and inf."""
+
+# Measurements a frame may carry besides the redundant SIGNALS: (unit, plausible min, max).
+EXTRA_MEASUREMENTS: Final = {
+    "t0": ("K", 200.0, 350.0),
+    "p0": ("Pa", 5.0e4, 1.2e5),
+    "pe": ("W", 0.0, 3.0e7),
+    "t4": ("K", 200.0, 2000.0),
+    "t45": ("K", 200.0, 1600.0),
+    "p45": ("Pa", 0.0, 1.0e6),
+}
+"""Non-redundant measurements (docs/architecture.md "Sensor frames") and extra stations."""
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class Envelope:
-    k: int
-    t: float
-    src: str
-    t_wall: float = 0.0
-    v: int = SCHEMA_VERSION
+def _bounds(lo: float, hi: float) -> tuple[float, float]:
+    """Plausibility bound: ten spans beyond the calibrated range on either side."""
+    span = hi - lo
+    return lo - 10.0 * span, hi + 10.0 * span
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class SensorFrame(Envelope):
+MEASUREMENT_BOUNDS: Final[dict[str, tuple[float, float]]] = {
+    **{n: _bounds(s.range_min, s.range_max) for n, s in SIGNAL_SPECS.items()},
+    **{n: _bounds(lo, hi) for n, (_, lo, hi) in EXTRA_MEASUREMENTS.items()},
+}
+"""Values beyond these are not a sensor fault but garbage on the bus."""
+
+HEALTH_BOUNDS: Final = (0.0, 10.0)
+INDEX_BOUNDS: Final = (-100.0, 900.0)  # I = 100*(h - 1) over HEALTH_BOUNDS
+RESIDUAL_MAX: Final = 1.0e9
+
+# Field types: the bounds every decoded value is checked against (NaN and inf fail them all).
+Finite = Annotated[float, Meta(ge=-FLOAT_MAX, le=FLOAT_MAX)]
+NonNeg = Annotated[float, Meta(ge=0.0, le=FLOAT_MAX)]
+Count = Annotated[int, Meta(ge=0, le=MAX_INT)]
+Text = Annotated[str, Meta(max_length=MAX_STRING)]
+Kappa = Annotated[float, Meta(ge=0.0, le=1.0)]
+Residual = Annotated[float, Meta(ge=0.0, le=RESIDUAL_MAX)]
+Health = Annotated[float, Meta(ge=HEALTH_BOUNDS[0], le=HEALTH_BOUNDS[1])]
+HealthIndex = Annotated[float, Meta(ge=INDEX_BOUNDS[0], le=INDEX_BOUNDS[1])]
+FuelFlow = Annotated[float, Meta(ge=MEASUREMENT_BOUNDS["wf"][0], le=MEASUREMENT_BOUNDS["wf"][1])]
+ChannelNo = Annotated[int, Meta(ge=1, le=2)]
+Fallback = Literal["other", "virtual", "hold"]
+ActuatorSource = Literal["trim", "assigned", "other_lane", "hold", "shed"]
+VirtualStatus = Literal["init", "tuning", "frozen", "degraded"]
+ResetWhat = Literal["all", "sensors", "lanes"] | SignalName
+FreeForm = Annotated[dict[str, Any], Meta(max_length=256)]
+
+
+def _reading(name: str) -> Any:
+    """The type of one measurement: a number within its plausibility bound."""
+    lo, hi = MEASUREMENT_BOUNDS[name]
+    return Annotated[float, Meta(ge=lo, le=hi)]
+
+
+class PerSignal(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Base of the per-signal structs: read access like the map they are on the wire.
+
+    Fields that are :data:`msgspec.UNSET` are absent: not a key, not sent.
+    """
+
+    def __getitem__(self, name: str) -> Any:
+        value = getattr(self, name, UNSET) if isinstance(name, str) else UNSET
+        if value is UNSET:
+            raise KeyError(name)
+        return value
+
+    def get(self, name: str, default: Any = None) -> Any:
+        value = getattr(self, name, UNSET) if isinstance(name, str) else UNSET
+        return default if value is UNSET else value
+
+    def __contains__(self, name: object) -> bool:
+        return isinstance(name, str) and getattr(self, name, UNSET) is not UNSET
+
+    def keys(self) -> list[str]:
+        return [n for n in self.__struct_fields__ if getattr(self, n) is not UNSET]
+
+    def values(self) -> list[Any]:
+        return [v for n in self.__struct_fields__ if (v := getattr(self, n)) is not UNSET]
+
+    def items(self) -> list[tuple[str, Any]]:
+        return [(n, v) for n in self.__struct_fields__ if (v := getattr(self, n)) is not UNSET]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.keys())
+
+    def __len__(self) -> int:
+        return sum(getattr(self, n) is not UNSET for n in self.__struct_fields__)
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, dict):  # equal to the map it stands for
+            return dict(self.items()) == other
+        return Struct.__eq__(self, other)
+
+    __hash__ = Struct.__hash__
+
+
+Mapping.register(PerSignal)  # isinstance(x, Mapping) holds, as it did for the dicts
+
+
+class Measurements(PerSignal, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Readings per signal, each within ten spans of its sensor range (SIGNAL_SPECS)."""
+
+    ngg: _reading("ngg") | UnsetType = UNSET
+    npt: _reading("npt") | UnsetType = UNSET
+    p3: _reading("p3") | UnsetType = UNSET
+    t3: _reading("t3") | UnsetType = UNSET
+    texh: _reading("texh") | UnsetType = UNSET
+    wf: _reading("wf") | UnsetType = UNSET
+    t0: _reading("t0") | UnsetType = UNSET
+    p0: _reading("p0") | UnsetType = UNSET
+    pe: _reading("pe") | UnsetType = UNSET
+    t4: _reading("t4") | UnsetType = UNSET
+    t45: _reading("t45") | UnsetType = UNSET
+    p45: _reading("p45") | UnsetType = UNSET
+
+
+class SignalSources(PerSignal, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Where each signal is read from: ``own`` channel, the ``other`` lane's, ``virtual``."""
+
+    ngg: Source | UnsetType = UNSET
+    npt: Source | UnsetType = UNSET
+    p3: Source | UnsetType = UNSET
+    t3: Source | UnsetType = UNSET
+    texh: Source | UnsetType = UNSET
+    wf: Source | UnsetType = UNSET
+
+
+class SignalFallbacks(PerSignal, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Signals not on their assigned source, and what is used instead."""
+
+    ngg: Fallback | UnsetType = UNSET
+    npt: Fallback | UnsetType = UNSET
+    p3: Fallback | UnsetType = UNSET
+    t3: Fallback | UnsetType = UNSET
+    texh: Fallback | UnsetType = UNSET
+    wf: Fallback | UnsetType = UNSET
+
+
+class SignalKappa(PerSignal, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Tuner correction factor per signal, 0..1 (seed 1 eq. 28)."""
+
+    ngg: Kappa | UnsetType = UNSET
+    npt: Kappa | UnsetType = UNSET
+    p3: Kappa | UnsetType = UNSET
+    t3: Kappa | UnsetType = UNSET
+    texh: Kappa | UnsetType = UNSET
+    wf: Kappa | UnsetType = UNSET
+
+
+class SignalResiduals(PerSignal, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """A normalised residual per signal."""
+
+    ngg: Residual | UnsetType = UNSET
+    npt: Residual | UnsetType = UNSET
+    p3: Residual | UnsetType = UNSET
+    t3: Residual | UnsetType = UNSET
+    texh: Residual | UnsetType = UNSET
+    wf: Residual | UnsetType = UNSET
+
+
+ResidualPair = tuple[Residual, Residual]
+StatePair = tuple[SensorState, SensorState]
+Channels = Annotated[tuple[ChannelNo, ...], Meta(max_length=64)]
+
+
+class SignalResidualPairs(PerSignal, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """A normalised residual per signal and channel, (channel 1, channel 2)."""
+
+    ngg: ResidualPair | UnsetType = UNSET
+    npt: ResidualPair | UnsetType = UNSET
+    p3: ResidualPair | UnsetType = UNSET
+    t3: ResidualPair | UnsetType = UNSET
+    texh: ResidualPair | UnsetType = UNSET
+    wf: ResidualPair | UnsetType = UNSET
+
+
+class SignalStates(PerSignal, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Sensor state per signal and channel, (channel 1, channel 2)."""
+
+    ngg: StatePair | UnsetType = UNSET
+    npt: StatePair | UnsetType = UNSET
+    p3: StatePair | UnsetType = UNSET
+    t3: StatePair | UnsetType = UNSET
+    texh: StatePair | UnsetType = UNSET
+    wf: StatePair | UnsetType = UNSET
+
+
+class SignalChannels(PerSignal, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Hardware channels the tuner may use, per signal."""
+
+    ngg: Channels | UnsetType = UNSET
+    npt: Channels | UnsetType = UNSET
+    p3: Channels | UnsetType = UNSET
+    t3: Channels | UnsetType = UNSET
+    texh: Channels | UnsetType = UNSET
+    wf: Channels | UnsetType = UNSET
+
+
+def _per_signal(cls: type[PerSignal], value: Any) -> Any:
+    """A plain dict given to a constructor becomes the struct ``cls`` (unchecked, as built)."""
+    return cls(**value) if type(value) is dict else value
+
+
+class Envelope(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Fields every message carries (docs/interfaces.md "Envelope")."""
+
+    # Declared first so that encoded messages start with it (the codec's version check).
+    v: Literal[1] = SCHEMA_VERSION
+    k: Count
+    t: NonNeg
+    src: Text
+    t_wall: NonNeg = 0.0
+
+    # Per-signal fields and their struct: dicts passed to the constructor are converted.
+    _PER_SIGNAL: ClassVar[tuple[tuple[str, type[PerSignal]], ...]] = ()
+
+    def __post_init__(self) -> None:
+        for name, cls in self._PER_SIGNAL:
+            value = getattr(self, name)
+            if type(value) is dict:
+                force_setattr(self, name, cls(**value))
+
+
+class SensorFrame(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """One hardware channel's readings for frame k (key ``plant/sensors/<channel>``)."""
 
-    channel: int
-    values: dict[str, float]
+    channel: ChannelNo
+    values: Measurements
+
+    _PER_SIGNAL: ClassVar = (("values", Measurements),)
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class Actuator(Envelope):
+class Actuator(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Fuel flow the plant applied during frame k (key ``plant/actuator``).
 
     ``source`` says where it came from: ``"assigned"`` (the lane the assignment names),
     ``"other_lane"`` (fallback to the other lane's fresh command), ``"hold"`` (last good
-    value, fail-fixed) or ``"shed"`` (safe minimum).
+    value, fail-fixed), ``"shed"`` (safe minimum) or ``"trim"`` (the initial trim).
     """
 
-    wf_demand: float  # kg/s, what the actuator was told
-    wf_applied: float  # kg/s, actuator output after its lag
-    lane: str  # "A", "B" or "" when no lane's command was used
-    epoch: int  # assignment epoch the command was issued under
-    source: str
+    wf_demand: FuelFlow  # kg/s, what the actuator was told
+    wf_applied: FuelFlow  # kg/s, actuator output after its lag
+    lane: Literal["A", "B", ""]  # "" when no lane's command was used
+    epoch: Count  # assignment epoch the command was issued under
+    source: ActuatorSource
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class Truth(Envelope):
+class Truth(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """True engine values and active faults (key ``plant/truth``); never read by control."""
 
-    values: dict[str, float]  # true signals plus extra stations (t4, t45, p45, power_w, load_w)
-    health: dict[str, float]  # true health multipliers
-    faults: list[dict[str, Any]] = field(default_factory=list)  # active faults, as specified
+    # true signals plus extra stations (t4, t45, p45, power_w, load_w)
+    values: Annotated[dict[Text, Finite], Meta(max_length=128)]
+    health: dict[HealthParam, Health]  # true health multipliers
+    faults: Annotated[list[FreeForm], Meta(max_length=64)] = field(default_factory=list)
+    # active faults, as specified
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class LaneCommand(Envelope):
+class LaneCommand(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """A lane's fuel demand for frame k (key ``lane/<A|B>/command``)."""
 
-    lane: str
-    wf_demand: float  # kg/s
-    mode: str  # "normal" | "conservative"
-    role: str  # "active" | "standby"
-    epoch: int  # assignment epoch this lane last acted on
-    limiter: str  # loop in charge: "speed", "ngg_max", "accel", "decel", "p3_max", "texh_max", ...
+    lane: Lane
+    wf_demand: FuelFlow  # kg/s
+    mode: Mode
+    role: Role
+    epoch: Count  # assignment epoch this lane last acted on
+    limiter: Text  # loop in charge: "speed", "ngg_max", "accel", "decel", "p3_max", ...
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class LaneStatus(Envelope):
+class LaneStatus(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Heartbeat of a lane (key ``lane/<A|B>/status``)."""
 
-    lane: str
-    role: str
-    mode: str
-    epoch: int
-    sources: dict[str, str]  # signal -> "own" | "other" | "virtual"
-    heartbeat: int  # increments every frame the lane computes
-    limiter: str
-    fallbacks: dict[str, str] = field(default_factory=dict)  # signal -> "other" | "virtual" |
-    # "hold" for signals not on their assigned source (missing/invalid reading); empty = none
+    lane: Lane
+    role: Role
+    mode: Mode
+    epoch: Count
+    sources: SignalSources  # signal -> "own" | "other" | "virtual"
+    heartbeat: Count  # increments every frame the lane computes
+    limiter: Text
+    fallbacks: SignalFallbacks = field(default_factory=SignalFallbacks)  # signal -> "other" |
+    # "virtual" | "hold" for signals not on their assigned source (missing/invalid reading);
+    # empty = none
+
+    _PER_SIGNAL: ClassVar = (("sources", SignalSources), ("fallbacks", SignalFallbacks))
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class VirtualEstimate(Envelope):
+class VirtualEstimate(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Virtual signals and tuner state (key ``virtual/estimate``)."""
 
-    values: dict[str, float]  # virtual measurement of every signal, sensor lag included
-    health: dict[str, float]  # estimated health multipliers
-    indices: dict[str, float]  # health indices I = 100*(h - 1) [%] (seed 1 eq. 33)
-    kappa: dict[str, float]  # correction factor in use per signal (seed 1 eq. 28)
-    status: str  # "init" | "tuning" | "frozen" | "degraded"
+    values: Measurements  # virtual measurement of every signal, sensor lag included
+    health: dict[HealthParam, Health]  # estimated health multipliers
+    indices: dict[HealthParam, HealthIndex]  # health indices I = 100*(h - 1) [%] (seed 1 eq. 33)
+    kappa: SignalKappa  # correction factor in use per signal (seed 1 eq. 28)
+    status: VirtualStatus
+
+    _PER_SIGNAL: ClassVar = (("values", Measurements), ("kappa", SignalKappa))
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class Diagnosis(Envelope):
+class Diagnosis(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Residuals and per-signal, per-channel state (key ``supervisor/diagnosis``)."""
 
-    r_cc: dict[str, float]  # cross-check residual |z1 - z2| / sigma, per signal
-    r_a: dict[str, tuple[float, float]]  # analytical residual per channel, normalised
-    state: dict[str, tuple[str, str]]  # "ok" | "soft" | "hard" per channel
-    extra: dict[str, Any] = field(default_factory=dict)  # e.g. coefficient diagnostics
+    r_cc: SignalResiduals  # cross-check residual |z1 - z2| / sigma, per signal
+    r_a: SignalResidualPairs  # analytical residual per channel, normalised
+    state: SignalStates  # "ok" | "soft" | "hard" per channel
+    extra: FreeForm = field(default_factory=dict)  # e.g. coefficient diagnostics
+
+    _PER_SIGNAL: ClassVar = (
+        ("r_cc", SignalResiduals),
+        ("r_a", SignalResidualPairs),
+        ("state", SignalStates),
+    )
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class Assignment(Envelope):
+class Assignment(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """The supervisor's decision (key ``supervisor/assignment``); epoch rises with every change."""
 
-    epoch: int
-    active_lane: str  # "A" | "B"
-    mode: str  # "normal" | "conservative"
-    sources: dict[str, dict[str, str]]  # lane -> signal -> "own" | "other" | "virtual"
-    kappa: dict[str, float]  # tuner correction factor per signal, 0..1
-    channels: dict[str, tuple[int, ...]]  # signal -> hardware channels the tuner may use
+    epoch: Count
+    active_lane: Lane
+    mode: Mode
+    sources: dict[Lane, SignalSources]  # lane -> signal -> "own" | "other" | "virtual"
+    kappa: SignalKappa  # tuner correction factor per signal, 0..1
+    channels: SignalChannels  # signal -> hardware channels the tuner may use
+
+    _PER_SIGNAL: ClassVar = (("kappa", SignalKappa), ("channels", SignalChannels))
+
+    def __post_init__(self) -> None:
+        Envelope.__post_init__(self)
+        if any(type(s) is dict for s in self.sources.values()):
+            force_setattr(
+                self, "sources", {n: _per_signal(SignalSources, s) for n, s in self.sources.items()}
+            )
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class Event(Envelope):
+class Event(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """A discrete event (key ``supervisor/event``): fault injected, detected, confirmed, ..."""
 
-    kind: str
-    detail: dict[str, Any] = field(default_factory=dict)
+    kind: Text
+    detail: FreeForm = field(default_factory=dict)
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class FaultRequest(Envelope):
+class FaultRequest(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """A fault to inject (key ``inject/fault``); ``fault`` has the scenario file's fault schema."""
 
-    fault: dict[str, Any]
+    fault: FreeForm
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class LoadRequest(Envelope):
+class LoadRequest(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """A load change (key ``inject/load``): target fraction of rated power, optional ramp."""
 
-    load_frac: float
-    ramp_s: float = 0.0
+    load_frac: Annotated[float, Meta(ge=-10.0, le=11.0)]  # 10 spans around [0, 1]
+    ramp_s: Annotated[float, Meta(ge=0.0, le=1.0e6)] = 0.0
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class ResetRequest(Envelope):
+class ResetRequest(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Ask the supervisor to clear latched faults (key ``inject/reset``).
 
     ``what``: ``"all"``, ``"sensors"``, ``"lanes"`` or one signal name; ``channel``: 1, 2 or
@@ -152,8 +403,8 @@ class ResetRequest(Envelope):
     answer is a ``reset_accepted`` / ``reset_rejected`` event.
     """
 
-    what: str = "all"
-    channel: int = 0
+    what: ResetWhat = "all"
+    channel: Annotated[int, Meta(ge=0, le=2)] = 0
 
 
 MESSAGE_TYPES: tuple[type[Envelope], ...] = (

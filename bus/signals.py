@@ -7,26 +7,32 @@ transducer is calibrated for; a reading outside it is an out-of-range fault, not
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Final, Literal
+from typing import Final, Literal, get_args
 
-SIGNALS: Final = ("ngg", "npt", "p3", "t3", "texh", "wf")
+# Each Literal is the type the bus messages use (bus/messages.py); the tuple next to it is
+# the same set for code that iterates, so neither can drift from the other.
+SignalName = Literal["ngg", "npt", "p3", "t3", "texh", "wf"]
+SIGNALS: Final[tuple[str, ...]] = get_args(SignalName)
 """Measured signals, each on hardware channel 1 and channel 2."""
 
-HEALTH_PARAMS: Final = ("comp_eff", "comp_flow", "ct_eff", "ct_flow", "comb_eff", "pt_eff")
+HealthParam = Literal["comp_eff", "comp_flow", "ct_eff", "ct_flow", "comb_eff", "pt_eff"]
+HEALTH_PARAMS: Final[tuple[str, ...]] = get_args(HealthParam)
 """Health parameters (seed 1, eq. 12), multipliers on nominal, 1.0 = new engine."""
 
-LANES: Final = ("A", "B")
+Lane = Literal["A", "B"]
+LANES: Final[tuple[str, ...]] = get_args(Lane)
 LANE_CHANNEL: Final = {"A": 1, "B": 2}
-CHANNELS: Final = (1, 2)
+Channel = Literal[1, 2]
+CHANNELS: Final[tuple[int, ...]] = get_args(Channel)
 
 Source = Literal["own", "other", "virtual"]
-SOURCES: Final = ("own", "other", "virtual")
+SOURCES: Final[tuple[str, ...]] = get_args(Source)
 Mode = Literal["normal", "conservative"]
-MODES: Final = ("normal", "conservative")
+MODES: Final[tuple[str, ...]] = get_args(Mode)
 Role = Literal["active", "standby"]
-ROLES: Final = ("active", "standby")
+ROLES: Final[tuple[str, ...]] = get_args(Role)
 SensorState = Literal["ok", "soft", "hard"]
-SENSOR_STATES: Final = ("ok", "soft", "hard")
+SENSOR_STATES: Final[tuple[str, ...]] = get_args(SensorState)
 
 NODES: Final = ("plant", "lane_A", "lane_B", "virtual_sensor", "supervisor")
 

@@ -18,11 +18,12 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass, field, fields, is_dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from msgspec import Struct
 
 from bus.keys import Keys
 from bus.messages import Envelope, Event
@@ -34,8 +35,8 @@ SEP = ":"
 def flatten(msg: Any) -> dict[str, Any]:
     """Scalar columns of one message (numbers, bools, strings); lists are left out."""
     row: dict[str, Any] = {}
-    if is_dataclass(msg):
-        items: Iterable[tuple[str, Any]] = ((f.name, getattr(msg, f.name)) for f in fields(msg))
+    if isinstance(msg, Struct):
+        items: Iterable[tuple[str, Any]] = ((n, getattr(msg, n)) for n in msg.__struct_fields__)
     elif isinstance(msg, Mapping):
         items = msg.items()
     else:
@@ -108,9 +109,9 @@ class RunRecorder:
 def _columns(msgs: list[Any]) -> dict[str, np.ndarray]:
     cols: dict[str, list[Any]] = {}
     first = msgs[0]
-    if is_dataclass(first) and all(type(m) is type(first) for m in msgs):
-        for f in fields(first):
-            _field_columns(cols, f.name, [getattr(m, f.name) for m in msgs])
+    if isinstance(first, Struct) and all(type(m) is type(first) for m in msgs):
+        for name in first.__struct_fields__:
+            _field_columns(cols, name, [getattr(m, name) for m in msgs])
     else:
         rows = [flatten(m) for m in msgs]
         names = dict.fromkeys(n for r in rows for n in r)

@@ -189,42 +189,22 @@ class Lane:
             for i, s in enumerate(CONTROL_SIGNALS)
         )
 
-    def _take_assignment(self, a: Any) -> None:
+    def _take_assignment(self, a: Assignment) -> None:
+        """Follow a newer assignment; its shape was checked when it was decoded."""
         self._assignment = a
-        try:
-            epoch = a.epoch
-            if isinstance(epoch, bool) or not isinstance(epoch, int) or epoch < self._epoch:
-                self.rejected_assignments += 1
-                return
-            active, mode, sources = a.active_lane, a.mode, a.sources
-        except AttributeError:
+        if a.epoch < self._epoch:
             self.rejected_assignments += 1
             return
-        ok = True
-        if active in LANES:
-            self._active = active
-        else:
-            ok = False
-        if mode in MODES:
-            if mode != self._mode:
-                self._switch_mode(mode)
-        else:
-            ok = False
-        mine = sources.get(self.name) if isinstance(sources, dict) else None
-        if isinstance(mine, dict):
+        self._active = a.active_lane
+        if a.mode != self._mode:
+            self._switch_mode(a.mode)
+        mine = a.sources.get(self.name)
+        if mine is not None:
             for s in SIGNALS:
-                src = mine.get(s, "own")
-                if src in SOURCES:
-                    self._assigned[s] = src
-                else:
-                    ok = False
+                self._assigned[s] = mine.get(s, "own")
             self._set_chains()
-        elif sources is not None and not isinstance(sources, dict):
-            ok = False
-        self._epoch = epoch
+        self._epoch = a.epoch
         self._assign_version += 1
-        if not ok:
-            self.rejected_assignments += 1
 
     def _switch_mode(self, mode: str) -> None:
         old = self._p

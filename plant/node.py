@@ -28,7 +28,7 @@ from bus.messages import (
     SensorFrame,
     Truth,
 )
-from bus.signals import LANES, SIGNALS
+from bus.signals import SIGNALS
 from plant.actuator import FuelValve
 from plant.engine import Ambient, EngineModel, EngineParams, Health, TrimError
 from plant.faults import (
@@ -214,18 +214,16 @@ class Plant:
 
     def _choose(self, inputs: PlantInputs) -> tuple[float, str, int, str, str]:
         """Fuel demand, lane, epoch, source and the reason for it (the fallback chain)."""
-        assigned = getattr(inputs.assignment, "active_lane", "A")
-        if not isinstance(assigned, str) or assigned not in LANES:
-            assigned = "A"
+        assigned = "A" if inputs.assignment is None else inputs.assignment.active_lane
         reasons = []
         for lane, source in ((assigned, "assigned"), (_other(assigned), "other_lane")):
             cmd = inputs.commands.get(lane)
-            why = self._reject_reason(lane, cmd)
+            why = self._reject_reason(cmd)
             if why is None:
                 assert cmd is not None
-                self.last_good_kgps = float(cmd.wf_demand)
+                self.last_good_kgps = cmd.wf_demand
                 self.last_good_k = self.k
-                self.last_epoch = int(cmd.epoch)
+                self.last_epoch = cmd.epoch
                 why = "; ".join(reasons) or (f"assignment names lane {lane}"
                                              if source == "assigned" else "")
                 return self.last_good_kgps, lane, self.last_epoch, source, why
@@ -238,25 +236,16 @@ class Plant:
                      min(self.wf_shed_kgps, self.demand_kgps))
         return demand, "", self.last_epoch, "shed", why
 
-    def _reject_reason(self, lane: str, cmd: LaneCommand | None) -> str | None:
+    def _reject_reason(self, cmd: LaneCommand | None) -> str | None:
+        """Why a lane's command cannot be applied now (its shape was checked when decoded)."""
         if cmd is None:
             return "no command"
-        if not isinstance(cmd, LaneCommand):
-            return f"not a lane command ({type(cmd).__name__})"
-        if cmd.lane != lane:
-            return f"command names lane {cmd.lane!r}"
-        if isinstance(cmd.k, bool) or not isinstance(cmd.k, int):
-            return f"frame index not an integer ({cmd.k!r})"
         if cmd.k > self.k - 1:
             return f"frame {cmd.k} from the future"
         if self.k - 1 - cmd.k > self.max_age_frames:
             return f"stale (frame {cmd.k}, expected {self.k - 1})"
-        if isinstance(cmd.epoch, bool) or not isinstance(cmd.epoch, int):
-            return f"epoch not an integer ({cmd.epoch!r})"
         wf = cmd.wf_demand
-        if isinstance(wf, bool) or not isinstance(wf, int | float) or not math.isfinite(wf):
-            return f"fuel demand not a finite number ({wf!r})"
-        if not 0.0 <= wf <= self.wf_max_kgps:
+        if not 0.0 <= wf <= self.wf_max_kgps:  # NaN, from a node in this process, fails too
             return f"fuel demand {wf} outside [0, {self.wf_max_kgps:.4g}] kg/s"
         return None
 

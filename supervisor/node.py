@@ -311,7 +311,7 @@ class Supervisor:
             cmd = inputs.lane_commands.get(lane)
             status = inputs.lane_status.get(lane)
             if cmd is not None and cmd.k != w.last_cmd_k:
-                why = self._invalid_command(lane, cmd, w)
+                why = self._invalid_command(cmd, w)
                 w.last_cmd_k = max(w.last_cmd_k, cmd.k)
                 w.last_cmd_frame_seen = self.k
                 if why:
@@ -343,13 +343,10 @@ class Supervisor:
                 events.append(self._event("lane_fault", t_wall, lane=lane, fault=fault,
                                           detail=detail, active=(lane == self.active_lane)))
 
-    def _invalid_command(self, lane: str, cmd: LaneCommand, w: _LaneWatch) -> str:
-        """Why a fresh command is invalid, or '' when it is fine."""
-        if cmd.lane != lane:
-            return f"command names lane {cmd.lane!r}"
-        if not _finite(cmd.wf_demand):
-            return f"wf_demand {cmd.wf_demand!r} not finite"
-        if not 0.0 <= cmd.wf_demand <= self.config.wf_command_max:
+    def _invalid_command(self, cmd: LaneCommand, w: _LaneWatch) -> str:
+        """Why a fresh command is invalid, or '' when it is fine (its shape was checked when
+        it was decoded; these are the limits and the state it must agree with)."""
+        if not 0.0 <= cmd.wf_demand <= self.config.wf_command_max:  # NaN fails too
             return f"wf_demand {cmd.wf_demand:g} kg/s out of range"
         if cmd.k > self.k:
             return f"frame {cmd.k} from the future (now {self.k})"

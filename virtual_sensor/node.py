@@ -129,11 +129,11 @@ class VirtualSensor:
         frames = inputs.sensors if isinstance(inputs.sensors, tuple | list) else ()
         maps: list[Mapping[str, object] | None] = [None, None]
         for c, frame in enumerate(frames[:2]):
-            if isinstance(frame, SensorFrame) and isinstance(frame.values, dict):
+            if isinstance(frame, SensorFrame) and isinstance(frame.values, Mapping):
                 maps[c] = frame.values
         allowed = inputs.assignment.channels if isinstance(inputs.assignment, Assignment) \
             else None
-        if not isinstance(allowed, dict):
+        if not isinstance(allowed, Mapping):
             allowed = {}
         avg: dict[str, float] = {}
         count: dict[str, int] = {}

@@ -11,11 +11,11 @@ from __future__ import annotations
 import math
 import random
 import threading
-from dataclasses import replace
 from typing import Any
 
 import msgpack
 import zenoh
+from msgspec.structs import replace
 
 from bus.codec import MAX_PAYLOAD_BYTES, to_map
 from bus.keys import Keys

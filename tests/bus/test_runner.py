@@ -11,13 +11,13 @@ import sys
 import textwrap
 import time
 from collections import defaultdict
-from dataclasses import replace
 from pathlib import Path
 
 import bus_toy as toy
 import pytest
 from bus_harness import RigResult, run_toy_rig
 from bus_rogue import MARK, Rogue
+from msgspec.structs import replace
 
 from bus.keys import Keys
 from bus.messages import Envelope, Event

@@ -8,10 +8,10 @@ several moments.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 
+import msgspec
 import pytest
 
 from bus import codec
@@ -56,7 +56,7 @@ def run_rig(mode: str = "normal", switch_frames: tuple[int, ...] = (), seed: int
     base = fixed_assignment()
     if mode != "normal":
         epoch += 1
-        rig.assignment = dataclasses.replace(base, epoch=epoch, mode=mode)
+        rig.assignment = msgspec.structs.replace(base, epoch=epoch, mode=mode)
     run = RigRun()
     for k in range(scenario.frames):
         fr = rig.step()
@@ -68,7 +68,7 @@ def run_rig(mode: str = "normal", switch_frames: tuple[int, ...] = (), seed: int
         if k in switch_frames:  # a supervisor stand-in: the decision of frame k
             epoch += 1
             active = "B" if active == "A" else "A"
-            rig.assignment = dataclasses.replace(base, k=k, t=k / RATE, epoch=epoch,
+            rig.assignment = msgspec.structs.replace(base, k=k, t=k / RATE, epoch=epoch,
                                                  active_lane=active, mode=mode)
         run.active.append(active)
     return run

@@ -252,15 +252,6 @@ def test_mode_follows_assignment() -> None:
     assert out.command.mode == out.status.mode == "conservative"
 
 
-def test_invalid_assignment_fields_are_ignored() -> None:
-    lane = Lane("A")
-    bad = make_assignment(4, active="Z", mode="reckless", sources={"A": {"npt": "psychic"}})
-    out = run(lane, 3, assignment=bad)
-    assert out.command.role == "active" and out.command.mode == "normal"
-    assert out.status.sources["npt"] == "own"
-    assert lane.rejected_assignments >= 1
-
-
 def test_frame_zero_starts_from_applied_fuel() -> None:
     lane = Lane("A")
     act0 = Actuator(k=0, t=0.0, src="plant", wf_demand=0.5, wf_applied=0.5, lane="",

@@ -5,10 +5,11 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import msgpack
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bus.codec import decode, encode
+from bus.codec import Rejected, decode, encode
 from bus.messages import (
     Actuator,
     Event,
@@ -28,7 +29,7 @@ SCENARIO = scenario_from_table({"name": "fuzz", "description": "", "duration_s":
 
 anything = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6),
                      st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=6),
-                     st.lists(st.integers(), max_size=2))
+                     st.lists(st.integers(-10**6, 10**6), max_size=2))
 fault_keys = st.sampled_from(["type", "signal", "param", "kind", "channel", "start_s", "end_s",
                               "value", "value_pct", "factor", "rate_per_h", "rate_per_s",
                               "bogus"])
@@ -55,18 +56,24 @@ requests = st.lists(st.one_of(
     anything), max_size=4)
 
 
-def command(k: Any, wf: Any, lane: Any, epoch: Any) -> LaneCommand:
-    return LaneCommand(k=k, t=0.0, src="fuzz", lane=lane, wf_demand=wf, mode="normal",
-                       role="active", epoch=epoch, limiter="speed")
+def command(k: Any, wf: Any, lane: Any, epoch: Any) -> LaneCommand | None:
+    """A command as a node gets it: through the decoder, so garbage never arrives (None)."""
+    payload = msgpack.packb({"v": 1, "k": k, "t": 0.0, "src": "fuzz", "lane": lane,
+                             "wf_demand": wf, "mode": "normal", "role": "active",
+                             "epoch": epoch, "limiter": "speed"})
+    try:
+        return decode(payload, LaneCommand)
+    except Rejected:
+        return None
 
 
 commands = st.dictionaries(
-    st.sampled_from(["A", "B", "C"]),
-    st.one_of(st.none(), anything, st.builds(
+    st.sampled_from(["A", "B"]),
+    st.one_of(st.none(), st.builds(
         command, st.one_of(st.integers(-2, 4), anything),
         st.one_of(st.floats(-1.0, 3.0), anything), st.sampled_from(["A", "B", "x"]),
         st.one_of(st.integers(0, 3), anything))),
-    max_size=3)
+    max_size=2)
 
 
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])

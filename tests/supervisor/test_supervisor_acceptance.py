@@ -7,11 +7,11 @@ the load transients) and injects 10 random hard biases per fork (signal, channel
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from concurrent.futures import ProcessPoolExecutor
 from functools import cache
 
+import msgspec
 import pytest
 from supervisor_campaign import (
     fork,
@@ -146,7 +146,7 @@ def _lane_fault_run(kind: str) -> tuple[list, list, int]:
         if kind == "stop":  # keeps repeating its last command and heartbeat
             last.setdefault("out", (cmd, status))
             return last["out"]
-        return dataclasses.replace(cmd, wf_demand=math.nan), status
+        return msgspec.structs.replace(cmd, wf_demand=math.nan), status
 
     rig.lanes["A"] = broken
     for _ in range(200):
