@@ -2,7 +2,8 @@
 
 :data:`KEY_TABLE` lists every data key with its message type and the origin its envelope
 must match (``src``, lane, channel); :meth:`Keys.catalog` gives the same under a prefix, and
-``docs/interfaces.md`` is generated from it (``python -m bus.schema --markdown``).
+``docs/interfaces.md`` and ``docs/interfaces.schema.json`` are generated from it
+(``python -m bus.contract --write-docs``).
 """
 
 from __future__ import annotations

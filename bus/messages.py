@@ -89,6 +89,8 @@ ActuatorSource = Literal["trim", "assigned", "other_lane", "hold", "shed"]
 VirtualStatus = Literal["init", "tuning", "frozen", "degraded"]
 ResetWhat = Literal["all", "sensors", "lanes"] | SignalName
 FreeForm = Annotated[dict[str, Any], Meta(max_length=256)]
+TrueValues = Annotated[dict[Text, Finite], Meta(max_length=128)]
+FaultList = Annotated[list[FreeForm], Meta(max_length=64)]
 
 
 def _reading(name: str) -> Any:
@@ -293,11 +295,9 @@ class Actuator(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
 class Truth(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """True engine values and active faults (key ``plant/truth``); never read by control."""
 
-    # true signals plus extra stations (t4, t45, p45, power_w, load_w)
-    values: Annotated[dict[Text, Finite], Meta(max_length=128)]
+    values: TrueValues  # true signals plus extra stations (t4, t45, p45, power_w, load_w)
     health: dict[HealthParam, Health]  # true health multipliers
-    faults: Annotated[list[FreeForm], Meta(max_length=64)] = field(default_factory=list)
-    # active faults, as specified
+    faults: FaultList = field(default_factory=list)  # active faults, as specified
 
 
 class LaneCommand(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):

@@ -2,28 +2,35 @@
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import signal
 import subprocess
 import sys
 from pathlib import Path
 
+from bus import codec
 from bus import messages as m
+from bus.bench import sample_messages
+from bus.contract import json_schema, markdown, schema_document, stale_files
 from bus.keys import Keys
-from bus.schema import BEGIN, END, markdown
 from bus.session import free_port
 
 ROOT = Path(__file__).resolve().parent.parent.parent
 DOC = ROOT / "docs" / "interfaces.md"
 
 
-def test_generated_part_of_the_doc_is_current() -> None:
-    text = DOC.read_text()
-    start, end = text.index(BEGIN), text.index(END) + len(END)
-    assert text[start:end] + "\n" == markdown(), (
-        "docs/interfaces.md is stale: run python -m bus.schema --write docs/interfaces.md"
-    )
+def test_generated_docs_and_schema_are_current() -> None:
+    assert stale_files() == [], "stale: run python -m bus.contract --write-docs"
+
+
+def test_a_changed_table_or_schema_is_stale(tmp_path: Path) -> None:
+    doc, schema = tmp_path / "interfaces.md", tmp_path / "interfaces.schema.json"
+    doc.write_text(DOC.read_text().replace("| `k` | `Count` |", "| `k` | `int` |", 1))
+    schema.write_text((ROOT / "docs" / "interfaces.schema.json").read_text())
+    assert stale_files(doc, schema) == [doc]
+    doc.write_text(DOC.read_text())
+    schema.write_text(schema.read_text().replace('"maximum": 1.0', '"maximum": 2.0', 1))
+    assert stale_files(doc, schema) == [schema]
 
 
 def test_doc_names_every_key_and_field() -> None:
@@ -33,8 +40,30 @@ def test_doc_names_every_key_and_field() -> None:
         assert f"`{spec.key[len(keys.prefix) + 1 :]}`" in text
     for cls in m.MESSAGE_TYPES:
         section = text.split(f"### {cls.__name__}\n", 1)[1].split("\n### ", 1)[0]
-        for f in dataclasses.fields(cls):
-            assert f"| `{f.name}` |" in section, (cls.__name__, f.name)
+        for name in cls.__struct_fields__:
+            assert f"| `{name}` |" in section, (cls.__name__, name)
+
+
+def test_schema_of_a_key_pins_its_origin_and_describes_real_messages() -> None:
+    schema = json_schema("lane/B/command")
+    assert schema["properties"]["src"]["const"] == "lane_B"
+    assert schema["properties"]["lane"]["const"] == "B"
+    assert json_schema(m.LaneCommand)["properties"]["lane"]["enum"] == ["A", "B"]
+    assert json_schema("duallane/rig0/plant/sensors/2")["properties"]["channel"]["const"] == 2
+    doc = schema_document()
+    for rel, msg in sample_messages().items():
+        body = doc["keys"][rel]
+        wire = set(codec.to_map(msg))
+        assert set(body["required"]) <= wire <= set(body["properties"]), rel
+    values = doc["$defs"]["Measurements"]["properties"]
+    lo, hi = m.MEASUREMENT_BOUNDS["p3"]
+    assert (values["p3"]["minimum"], values["p3"]["maximum"]) == (lo, hi)
+    try:
+        json_schema("plant/nothing")
+    except KeyError:
+        pass
+    else:
+        raise AssertionError("a key outside the contract has no schema")
 
 
 def test_hook_example_reads_sensors_and_injects_a_fault() -> None:
