@@ -164,10 +164,9 @@ def decode(
 def _post_check(msg: Envelope, payload: Any, origin: KeyOrigin | None) -> None:
     """What the types cannot express: ``v`` present, origin against key, free-form data."""
     # The constructor defaults v, so the decoder does too; the wire must carry it. encode()
-    # writes it first (right after a fixmap or map16 header); anything else is unpacked.
-    head = payload[0]
-    at = 1 if 0x80 <= head <= 0x8F else 3
-    if payload[at : at + 2] != _V_KEY and "v" not in unpack(payload):
+    # writes it first, right after the map header (messages have < 16 fields: one byte);
+    # a map from another encoder is unpacked to look.
+    if payload[1:3] != _V_KEY and "v" not in unpack(payload):
         raise Rejected("wrong_version", f"v missing, expected {SCHEMA_VERSION}")
     if origin is not None:
         if origin.src is not None and msg.src != origin.src:

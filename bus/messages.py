@@ -87,7 +87,7 @@ ChannelNo = Annotated[int, Meta(ge=1, le=2)]
 Fallback = Literal["other", "virtual", "hold"]
 ActuatorSource = Literal["trim", "assigned", "other_lane", "hold", "shed"]
 VirtualStatus = Literal["init", "tuning", "frozen", "degraded"]
-ResetWhat = Literal["all", "sensors", "lanes"] | SignalName
+ResetWhat = Literal["all", "sensors", "lanes", SignalName]
 FreeForm = Annotated[dict[str, Any], Meta(max_length=256)]
 TrueValues = Annotated[dict[Text, Finite], Meta(max_length=128)]
 FaultList = Annotated[list[FreeForm], Meta(max_length=64)]
