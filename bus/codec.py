@@ -151,6 +151,8 @@ def decode(
     """Bytes -> validated message of type ``cls``; raises :class:`Rejected` on anything bad."""
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise Rejected("too_large", f"{len(payload)} bytes")
+    if type(payload) is not bytes:
+        payload = bytes(payload)
     try:
         msg = _DECODERS[cls].decode(payload)
     except msgspec.ValidationError as exc:
@@ -161,12 +163,12 @@ def decode(
     return msg
 
 
-def _post_check(msg: Envelope, payload: Any, origin: KeyOrigin | None) -> None:
+def _post_check(msg: Envelope, payload: bytes, origin: KeyOrigin | None) -> None:
     """What the types cannot express: ``v`` present, origin against key, free-form data."""
     # The constructor defaults v, so the decoder does too; the wire must carry it. encode()
     # writes it first, right after the map header (messages have < 16 fields: one byte);
     # a map from another encoder is unpacked to look.
-    if payload[1:3] != _V_KEY and "v" not in unpack(payload):
+    if not payload.startswith(_V_KEY, 1) and "v" not in unpack(payload):
         raise Rejected("wrong_version", f"v missing, expected {SCHEMA_VERSION}")
     if origin is not None:
         if origin.src is not None and msg.src != origin.src:

@@ -22,7 +22,7 @@ per-channel pairs are ``(channel 1, channel 2)``.
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
-from typing import Annotated, Any, ClassVar, Final, Literal
+from typing import Annotated, Any, Final, Literal
 
 from msgspec import UNSET, Meta, Struct, UnsetType, field
 from msgspec.structs import force_setattr
@@ -243,9 +243,13 @@ class SignalChannels(PerSignal, frozen=True, kw_only=True, forbid_unknown_fields
     wf: Channels | UnsetType = UNSET
 
 
-def _per_signal(cls: type[PerSignal], value: Any) -> Any:
-    """A plain dict given to a constructor becomes the struct ``cls`` (unchecked, as built)."""
-    return cls(**value) if type(value) is dict else value
+def _convert(msg: Struct, name: str, cls: type[PerSignal]) -> None:
+    """A plain dict given to a constructor becomes the struct ``cls`` (as built, unchecked:
+    the decoder checks what comes from outside). Every ``__post_init__`` below does this for
+    its per-signal fields; decoded messages pay one type test per field."""
+    value = getattr(msg, name)
+    if type(value) is dict:
+        force_setattr(msg, name, cls(**value))
 
 
 class Envelope(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -258,15 +262,6 @@ class Envelope(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     src: Text
     t_wall: NonNeg = 0.0
 
-    # Per-signal fields and their struct: dicts passed to the constructor are converted.
-    _PER_SIGNAL: ClassVar[tuple[tuple[str, type[PerSignal]], ...]] = ()
-
-    def __post_init__(self) -> None:
-        for name, cls in self._PER_SIGNAL:
-            value = getattr(self, name)
-            if type(value) is dict:
-                force_setattr(self, name, cls(**value))
-
 
 class SensorFrame(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """One hardware channel's readings for frame k (key ``plant/sensors/<channel>``)."""
@@ -274,7 +269,9 @@ class SensorFrame(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=Tru
     channel: ChannelNo
     values: Measurements
 
-    _PER_SIGNAL: ClassVar = (("values", Measurements),)
+    def __post_init__(self) -> None:
+        if type(self.values) is dict:  # the hot path (every frame, every reader): inline
+            force_setattr(self, "values", Measurements(**self.values))
 
 
 class Actuator(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -325,7 +322,9 @@ class LaneStatus(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True
     # "virtual" | "hold" for signals not on their assigned source (missing/invalid reading);
     # empty = none
 
-    _PER_SIGNAL: ClassVar = (("sources", SignalSources), ("fallbacks", SignalFallbacks))
+    def __post_init__(self) -> None:
+        _convert(self, "sources", SignalSources)
+        _convert(self, "fallbacks", SignalFallbacks)
 
 
 class VirtualEstimate(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -337,7 +336,9 @@ class VirtualEstimate(Envelope, frozen=True, kw_only=True, forbid_unknown_fields
     kappa: SignalKappa  # correction factor in use per signal (seed 1 eq. 28)
     status: VirtualStatus
 
-    _PER_SIGNAL: ClassVar = (("values", Measurements), ("kappa", SignalKappa))
+    def __post_init__(self) -> None:
+        _convert(self, "values", Measurements)
+        _convert(self, "kappa", SignalKappa)
 
 
 class Diagnosis(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -348,11 +349,10 @@ class Diagnosis(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True)
     state: SignalStates  # "ok" | "soft" | "hard" per channel
     extra: FreeForm = field(default_factory=dict)  # e.g. coefficient diagnostics
 
-    _PER_SIGNAL: ClassVar = (
-        ("r_cc", SignalResiduals),
-        ("r_a", SignalResidualPairs),
-        ("state", SignalStates),
-    )
+    def __post_init__(self) -> None:
+        _convert(self, "r_cc", SignalResiduals)
+        _convert(self, "r_a", SignalResidualPairs)
+        _convert(self, "state", SignalStates)
 
 
 class Assignment(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -365,14 +365,13 @@ class Assignment(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True
     kappa: SignalKappa  # tuner correction factor per signal, 0..1
     channels: SignalChannels  # signal -> hardware channels the tuner may use
 
-    _PER_SIGNAL: ClassVar = (("kappa", SignalKappa), ("channels", SignalChannels))
-
     def __post_init__(self) -> None:
-        Envelope.__post_init__(self)
+        _convert(self, "kappa", SignalKappa)
+        _convert(self, "channels", SignalChannels)
         if any(type(s) is dict for s in self.sources.values()):
-            force_setattr(
-                self, "sources", {n: _per_signal(SignalSources, s) for n, s in self.sources.items()}
-            )
+            force_setattr(self, "sources", {
+                n: SignalSources(**s) if type(s) is dict else s for n, s in self.sources.items()
+            })
 
 
 class Event(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
