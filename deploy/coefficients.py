@@ -21,7 +21,6 @@ from typing import Any
 
 from bus.errors import UserError
 from plant.engine import Ambient, EngineModel, EngineParams, Health
-from supervisor.coefficients.paper import LEAK_AFTER, LEAK_BEFORE, MAF_BIAS, table2
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -41,6 +40,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def _print_table() -> None:
+    from studies.paper import LEAK_AFTER, LEAK_BEFORE, MAF_BIAS, table2  # the study, lazily
+
     print("vector  |E|   Dir1(bias) Dir2(before) Dir3(after) isolated")
     for name, r in table2().items():
         p = r["projections"]
@@ -75,7 +76,7 @@ def main(args: argparse.Namespace) -> int:
         _write_calibration(Path(args.calibration), args.seed, say)
         if not (args.reproduce or args.engine):
             return 0
-    from supervisor.coefficients.reproduce import IntakeStudy, intake_study, write_outputs
+    from studies.reproduce import IntakeStudy, intake_study, write_outputs
 
     for target in (args.reproduce, args.engine):
         if target is not None and Path(target).exists() and not Path(target).is_dir():

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from bus.errors import UserError
+from studies.paper import EQ17
 from supervisor.coefficients import (
     BIAS,
     AdapterConfig,
@@ -30,7 +31,6 @@ from supervisor.coefficients import (
     structure_directions,
     threshold_from_calibrations,
 )
-from supervisor.coefficients.paper import EQ17
 
 S = Structure.from_names(("a", "b"), ("1", "a", "a^2", "a*b"))
 TRUE = np.array([1.0, 2.0, 0.5, 0.8])

@@ -7,21 +7,21 @@ from typing import Any
 import numpy as np
 import pytest
 
-from supervisor.coefficients.diagnosis import BIAS
-from supervisor.coefficients.intake import (
+from studies.intake import (
     IntakeAirPath,
     IntakeFaults,
     IntakeParams,
     Sensors,
     flow_function,
 )
-from supervisor.coefficients.paper import EQ17, LEAK_AFTER, LEAK_BEFORE, TABLE1_NORMAL
-from supervisor.coefficients.reproduce import (
+from studies.paper import EQ17, LEAK_AFTER, LEAK_BEFORE, TABLE1_NORMAL
+from studies.reproduce import (
     IntakeStudy,
     batch_calls,
     cycle_steady,
     intake_study,
 )
+from supervisor.coefficients.diagnosis import BIAS
 
 HALF_INCH = 1.27e-4  # m²
 THREE_QUARTER_INCH = 2.85e-4  # m²

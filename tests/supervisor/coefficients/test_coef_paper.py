@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from supervisor.coefficients.diagnosis import BIAS, error_vector, structure_directions
-from supervisor.coefficients.paper import (
+from studies.paper import (
     EQ17,
     LEAK_AFTER,
     LEAK_BEFORE,
@@ -18,6 +17,7 @@ from supervisor.coefficients.paper import (
     paper_directions,
     table2,
 )
+from supervisor.coefficients.diagnosis import BIAS, error_vector, structure_directions
 
 DIRS = {"Dir1": BIAS, "Dir2": LEAK_BEFORE, "Dir3": LEAK_AFTER}
 

@@ -13,7 +13,7 @@ coefficients give a steady E; the paper's convention is run over every seed too,
 case reports the batch-fit isolation (an exact adaptation) under each convention
 (:data:`CONVENTIONS`).
 
-:func:`intake_study` runs the whole chain on :mod:`supervisor.coefficients.intake`:
+:func:`intake_study` runs the whole chain on :mod:`studies.intake`:
 system probing (PSDs, identified structure), five healthy calibrations (H, τ), and online
 adaptation under a 10 % MAF bias, a leak after the throttle and a leak before it
 (E, ‖E‖, projections, isolation, δ over time), for the main seed and again for each of
@@ -33,6 +33,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bus.errors import UserError
+from studies.intake import (
+    IntakeAirPath,
+    IntakeFaults,
+    IntakeParams,
+    Sensors,
+    SteadyState,
+)
+from studies.paper import EQ17, LEAK_AFTER, LEAK_BEFORE, table2
 from supervisor.coefficients.diagnosis import (
     BIAS,
     error_vector,
@@ -41,13 +49,6 @@ from supervisor.coefficients.diagnosis import (
     structure_directions,
     unit,
 )
-from supervisor.coefficients.intake import (
-    IntakeAirPath,
-    IntakeFaults,
-    IntakeParams,
-    Sensors,
-    SteadyState,
-)
 from supervisor.coefficients.model import Powers, Structure, fit_least_squares
 from supervisor.coefficients.monitor import (
     Calibration,
@@ -55,7 +56,6 @@ from supervisor.coefficients.monitor import (
     MonitorConfig,
     calibrate,
 )
-from supervisor.coefficients.paper import EQ17, LEAK_AFTER, LEAK_BEFORE, table2
 from supervisor.coefficients.probing import ProbingConfig, ProbingResult, probe
 from supervisor.coefficients.rls import AdapterConfig
 

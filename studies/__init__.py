@@ -1,0 +1,10 @@
+"""Studies: reproductions of the papers on models of their own, outside the runtime.
+
+- :mod:`studies.paper`: the seed-2 paper's data (Table 1, eq. 17, direction vectors).
+- :mod:`studies.intake`: the simulated intake air path of the seed-2 paper.
+- :mod:`studies.reproduce`: the whole seed-2 chain on it (probing, calibration, faults).
+
+They use the general coefficient diagnostics of :mod:`supervisor.coefficients`; no runtime
+module (bus, plant, lanes, virtual_sensor, supervisor, deploy) imports them, except the
+``duallane coefficients`` command, lazily (tests/supervisor/coefficients/test_coef_cli.py).
+"""
