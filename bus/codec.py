@@ -45,7 +45,7 @@ import math
 import re
 import threading
 from dataclasses import dataclass
-from typing import Any, Final, TypeVar
+from typing import Any, Final, TypeVar, get_args
 
 import msgpack
 import msgspec
@@ -53,6 +53,7 @@ from msgspec.structs import force_setattr
 
 from bus import messages as m
 from bus.messages import MAX_INT, MAX_STRING, SCHEMA_VERSION, Envelope
+from bus.messages import MAX_REQUEST_ID as MAX_REQUEST_ID  # re-exported for the tools
 
 T = TypeVar("T", bound=Envelope)
 
@@ -63,32 +64,16 @@ MAX_DEPTH: Final = 8
 MAX_ITEMS: Final = 256
 """Bounds of free-form data (event details, fault specs): nesting depth, items per level."""
 
-REASONS: Final = (
-    "too_large",
-    "malformed",
-    "not_a_map",
-    "wrong_version",
-    "missing_field",
-    "extra_field",
-    "wrong_type",
-    "non_finite",
-    "out_of_range",
-    "unknown_signal",
-    "wrong_lane",
-    "bad_value",
-    "wrong_src",
-    "wrong_channel",
-    "stale_frame",
-    "stale_epoch",
-    "overflow",
-)
-"""Every rejection reason; ``overflow`` is counted by the runner when its queue is full."""
+REASONS: Final[tuple[str, ...]] = get_args(m.RejectReason)
+"""Every rejection reason; ``overflow`` is counted by the runner when its queue is full,
+``refused`` when a node would not carry out a well-formed request (``bus.requests``)."""
 
 FREE_FORM: Final[dict[type[Envelope], tuple[str, ...]]] = {
     m.Truth: ("faults",),
     m.Diagnosis: ("extra",),
     m.Event: ("detail",),
     m.FaultRequest: ("fault",),
+    m.RequestReply: ("event",),
 }
 """Fields typed ``Any`` inside: the post-check walks them."""
 LANE_FIELDS: Final = frozenset({"lane", "active_lane"})

@@ -39,6 +39,30 @@ from bus.signals import (
 )
 
 SCHEMA_VERSION: Final = 1
+MAX_REQUEST_ID: Final = 64
+"""Longest request ``id`` (characters): the node remembers recent ids, so they stay short."""
+
+RejectReason = Literal[
+    "too_large",
+    "malformed",
+    "not_a_map",
+    "wrong_version",
+    "missing_field",
+    "extra_field",
+    "wrong_type",
+    "non_finite",
+    "out_of_range",
+    "unknown_signal",
+    "wrong_lane",
+    "bad_value",
+    "wrong_src",
+    "wrong_channel",
+    "stale_frame",
+    "stale_epoch",
+    "overflow",
+    "refused",
+]
+"""Every rejection reason (``bus.codec.REASONS``, docs/interfaces.md "Rejection reasons")."""
 MAX_STRING: Final = 1024
 MAX_INT: Final = 2**53
 """Integers beyond this do not survive a round trip through float-based tools."""
@@ -89,6 +113,7 @@ ActuatorSource = Literal["trim", "assigned", "other_lane", "hold", "shed"]
 VirtualStatus = Literal["init", "tuning", "frozen", "degraded"]
 ResetWhat = Literal["all", "sensors", "lanes", SignalName]
 FreeForm = Annotated[dict[str, Any], Meta(max_length=256)]
+RequestId = Annotated[str, Meta(max_length=MAX_REQUEST_ID)]
 TrueValues = Annotated[dict[Text, Finite], Meta(max_length=128)]
 FaultList = Annotated[list[FreeForm], Meta(max_length=64)]
 
@@ -385,6 +410,7 @@ class FaultRequest(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=Tr
     """A fault to inject (key ``inject/fault``); ``fault`` has the scenario file's fault schema."""
 
     fault: FreeForm
+    id: RequestId = ""  # the tool's request id: the same id twice is applied once, answered twice
 
 
 class LoadRequest(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -392,6 +418,7 @@ class LoadRequest(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=Tru
 
     load_frac: Annotated[float, Meta(ge=-10.0, le=11.0)]  # 10 spans around [0, 1]
     ramp_s: Annotated[float, Meta(ge=0.0, le=1.0e6)] = 0.0
+    id: RequestId = ""  # the tool's request id: the same id twice is applied once, answered twice
 
 
 class ResetRequest(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -404,6 +431,24 @@ class ResetRequest(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=Tr
 
     what: ResetWhat = "all"
     channel: Annotated[int, Meta(ge=0, le=2)] = 0
+    id: RequestId = ""  # the tool's request id: the same id twice is applied once, answered twice
+
+
+class RequestReply(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """The answer to a request sent with ``get`` on ``inject/*`` (the reply's payload).
+
+    ``k``/``t``: the frame at which the node applied (or refused) the request; ``src``: the
+    node that answered. ``event``: the event the request produced (``fault_injected``,
+    ``load_change``, ``reset_accepted``; ``request_rejected`` / ``reset_rejected`` when the node
+    refused it), an empty map when there is none (a fault that starts later, a request
+    rejected before it reached the node).
+    """
+
+    id: RequestId = ""  # the request's id, echoed ("" when it had none)
+    accepted: bool  # true: the node carried the request out
+    reason: Literal["", RejectReason] = ""  # "" when accepted, else a rejection reason
+    why: Text = ""  # the rejection in words
+    event: FreeForm = field(default_factory=dict)
 
 
 MESSAGE_TYPES: tuple[type[Envelope], ...] = (
@@ -419,4 +464,5 @@ MESSAGE_TYPES: tuple[type[Envelope], ...] = (
     FaultRequest,
     LoadRequest,
     ResetRequest,
+    RequestReply,
 )

@@ -3,7 +3,8 @@
 Outputs in DIR (default ``runs/<scenario name>``): ``timeseries.npz``, ``events.jsonl``,
 ``summary.json`` and PNG plots (``npt.png``, ``fuel.png``, ``signals.png``), all derived from
 the run's message stream by :mod:`deploy.outputs` and :mod:`deploy.plots`; with ``--record``
-also ``recording.mcap`` (the stream, bus-encoded), with ``--csv`` a CSV file per key.
+also ``recording.mcap`` (the stream, bus-encoded), with ``--csv`` a CSV file per key (every
+mode).
 
 ``--mode lockstep|realtime`` hands over to :func:`deploy.launcher.run_distributed`
 (``run_distributed(scenario, args) -> int``), which runs the nodes as processes over zenoh.
@@ -16,12 +17,15 @@ import dataclasses
 import math
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX, Keys
+from bus.signals import LANES, NODES
+from deploy.nodes import add_nodes_argument, nodes_from_args, parse_nodes
+from deploy.plots import FORMATS
 from deploy.priority import add_priority_argument
 from plant.scenario import Scenario, load_scenario
 
@@ -36,18 +40,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="override the scenario's duration_s")
     parser.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
-    parser.add_argument("--with-virtual", action="store_true",
-                        help="include the virtual sensor node")
-    parser.add_argument("--with-supervisor", action="store_true",
-                        help="include the supervisor node (else a fixed assignment: lane A)")
+    add_nodes_argument(parser)
     parser.add_argument("--full", action="store_true",
-                        help="the full rig: same as --with-virtual --with-supervisor")
+                        help="the full rig: the default already (kept for older commands)")
+    # older spellings that add one node each; the full rig is the default now
+    parser.add_argument("--with-virtual", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--with-supervisor", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--prefix", default=None,
                         help=f"key prefix of the rig (default {DEFAULT_PREFIX})")
     parser.add_argument("--endpoint", default=None,
                         help="lockstep/realtime: the zenoh endpoint the launcher listens on "
                              "(default tcp/127.0.0.1:7447)")
-    parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    parser.add_argument("--no-plots", action="store_true", help="skip the plots")
+    parser.add_argument("--format", dest="plot_format", choices=FORMATS, default="png",
+                        help="file format of the plots (default png)")
     parser.add_argument("--record", action="store_true",
                         help="inprocess: also record the message stream to recording.mcap "
                              "(as a distributed run does; `duallane report` redraws from it)")
@@ -59,22 +65,26 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def prepare_scenario(args: argparse.Namespace) -> Scenario:
     """Load the scenario and apply the command-line overrides (bad values: UserError)."""
-    sc = load_scenario(args.scenario)
-    if args.duration is not None:
-        if not (math.isfinite(args.duration) and args.duration > 0.0):
-            raise UserError(f"--duration: expected a duration > 0 s, got {args.duration!r}")
-        sc = sc.with_duration(args.duration)
-    if args.seed is not None:
-        if args.seed < 0:
-            raise UserError(f"--seed: expected an integer >= 0, got {args.seed}")
-        sc = dataclasses.replace(sc, seed=args.seed)
+    return with_overrides(load_scenario(args.scenario), args.duration, args.seed, "--")
+
+
+def with_overrides(sc: Scenario, duration: float | None, seed: int | None,
+                   flag: str = "") -> Scenario:
+    """``sc`` with its duration [s] and seed replaced where given; a bad value is a
+    UserError naming ``flag + "duration"`` or ``flag + "seed"``."""
+    if duration is not None:
+        if not (math.isfinite(duration) and duration > 0.0):
+            raise UserError(f"{flag}duration: expected a duration > 0 s, got {duration!r}")
+        sc = sc.with_duration(duration)
+    if seed is not None:
+        if seed < 0:
+            raise UserError(f"{flag}seed: expected an integer >= 0, got {seed}")
+        sc = dataclasses.replace(sc, seed=seed)
     return sc
 
 
 def main(args: argparse.Namespace) -> int:
     scenario = prepare_scenario(args)
-    if args.full:
-        args.with_virtual = args.with_supervisor = True
     if args.mode != "inprocess":
         from deploy.launcher import run_distributed
 
@@ -83,10 +93,9 @@ def main(args: argparse.Namespace) -> int:
     if args.endpoint is not None:
         raise UserError("--endpoint: only for --mode lockstep or realtime")
     make_out_dir(out_dir)
-    result = run_inprocess(scenario, out_dir, with_virtual=args.with_virtual,
-                           with_supervisor=args.with_supervisor, plots=not args.no_plots,
+    result = run_inprocess(scenario, out_dir, nodes=nodes_from_args(args), plots=not args.no_plots,
                            progress=not args.quiet, prefix=args.prefix or DEFAULT_PREFIX,
-                           csv=args.csv, record=args.record)
+                           csv=args.csv, record=args.record, plot_format=args.plot_format)
     print(f"{scenario.name}: {result['frames']} frames in {result['wall_s']:.2f} s "
           f"(x{result['realtime_factor']:.1f} real time) -> {out_dir}")
     return 0
@@ -130,53 +139,73 @@ def _progress(name: str, t_start: float):  # type: ignore[no-untyped-def]
     return report
 
 
+def simulate_inprocess(
+    scenario: Scenario,
+    *,
+    nodes: Sequence[str] = NODES,
+    progress: bool = False,
+    prefix: str = DEFAULT_PREFIX,
+    recording: Path | None = None,
+) -> tuple[Any, dict[str, Any]]:
+    """Run ``scenario`` in process with ``nodes`` (default the full rig; checked by
+    :func:`deploy.nodes.parse_nodes`) into memory: the :class:`deploy.outputs.RunRecorder` that
+    kept the stream, and the run's facts (the ``meta`` of its summary). With ``recording``,
+    the stream also goes to that MCAP file, bus-encoded. Ctrl-C stops the run and keeps the
+    frames so far (``meta["interrupted"]``)."""
+    from deploy.inprocess import run_scenario
+    from deploy.outputs import RunRecorder
+
+    nodes = parse_nodes(nodes)
+    keys = Keys(prefix)
+    rec = RunRecorder(keys)
+    sink: Callable[[str, Any], None] = rec
+    writer = None
+    if recording is not None:
+        writer, sink = _recording_sink(recording, rec, prefix, scenario)
+    t0 = time.perf_counter()
+    interrupted = False
+    try:
+        run_scenario(scenario, sink, with_virtual="virtual_sensor" in nodes,
+                     with_supervisor="supervisor" in nodes,
+                     lanes=[lane for lane in LANES if f"lane_{lane}" in nodes],
+                     progress=_progress(scenario.name, t0) if progress else None, keys=keys)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        if writer is not None:
+            writer.close()
+    meta = {"scenario": scenario.name, "description": scenario.description,
+            "scenario_path": scenario.path, "seed": scenario.seed, "mode": "inprocess",
+            "duration_s": scenario.duration_s, "frame_rate_hz": scenario.frame_rate_hz,
+            "prefix": prefix, "lanes": dict(scenario.lanes),
+            "nodes": list(nodes),
+            "wall_s": time.perf_counter() - t0, "interrupted": interrupted}
+    return rec, meta
+
+
 def run_inprocess(
     scenario: Scenario,
     out_dir: Path,
     *,
-    with_virtual: bool = False,
-    with_supervisor: bool = False,
+    nodes: Sequence[str] = NODES,
     plots: bool = True,
     progress: bool = False,
     prefix: str = DEFAULT_PREFIX,
     csv: bool = False,
     record: bool = False,
+    plot_format: str = "png",
 ) -> dict[str, Any]:
-    """Run ``scenario`` in process and write its outputs to ``out_dir``.
+    """Run ``scenario`` in process with ``nodes`` and write its outputs to ``out_dir``.
 
     Returns facts about the run (frames, wall time, real-time factor, output paths).
     """
-    from deploy.inprocess import run_scenario
-    from deploy.outputs import RunRecorder, write_outputs
+    from deploy.outputs import write_outputs
 
-    keys = Keys(prefix)
-    rec = RunRecorder(keys)
-    sink: Callable[[str, Any], None] = rec
-    writer = None
-    if record:
-        writer, sink = _recording_sink(out_dir / "recording.mcap", rec, prefix, scenario)
-    t0 = time.perf_counter()
-    interrupted = False
-    try:
-        run_scenario(scenario, sink, with_virtual=with_virtual, with_supervisor=with_supervisor,
-                     progress=_progress(scenario.name, t0) if progress else None, keys=keys)
-    except KeyboardInterrupt:
-        # Keep what ran: the outputs of the frames so far are written, then the interrupt
-        # goes on (exit code 130).
-        interrupted = True
-    finally:
-        if writer is not None:
-            writer.close()
-    wall = time.perf_counter() - t0
-    meta = {"scenario": scenario.name, "description": scenario.description,
-            "scenario_path": scenario.path, "seed": scenario.seed, "mode": "inprocess",
-            "duration_s": scenario.duration_s, "frame_rate_hz": scenario.frame_rate_hz,
-            "prefix": prefix, "lanes": dict(scenario.lanes),
-            "nodes": ["plant", "lane_A", "lane_B"] + (["virtual_sensor"] if with_virtual else [])
-            + (["supervisor"] if with_supervisor else []),
-            "wall_s": wall, "interrupted": interrupted}
+    rec, meta = simulate_inprocess(scenario, nodes=nodes, progress=progress, prefix=prefix,
+                                   recording=out_dir / "recording.mcap" if record else None)
     paths: dict[str, Any] = dict(write_outputs(rec, out_dir, meta))
-    if interrupted:
+    if meta["interrupted"]:
+        # the outputs of the frames so far are written; the interrupt goes on (exit code 130)
         print(f"{scenario.name}: interrupted; the frames so far are in {out_dir}",
               file=sys.stderr)
         raise KeyboardInterrupt
@@ -187,8 +216,9 @@ def run_inprocess(
     if plots:
         from deploy.plots import plot_run
 
-        paths["plots"] = plot_run(paths["timeseries"], out_dir)
-    frames = scenario.frames
-    return {"frames": frames, "wall_s": wall,
+        paths["plots"] = plot_run(paths["timeseries"], out_dir, events=rec.events,
+                                  fmt=plot_format)
+    wall = meta["wall_s"]
+    return {"frames": scenario.frames, "wall_s": wall,
             "realtime_factor": scenario.duration_s / wall if wall > 0 else math.inf,
             "paths": paths}

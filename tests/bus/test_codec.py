@@ -207,7 +207,8 @@ def test_each_rejection_reason_and_its_cause(reason: str, payload: Any, key: str
 
 
 def test_every_decoder_reason_is_reachable() -> None:
-    runner_only = {"stale_frame", "stale_epoch", "overflow"}  # Freshness; the runner's queue
+    # Freshness; the runner's queue; a node refusing a well-formed request
+    runner_only = {"stale_frame", "stale_epoch", "overflow", "refused"}
     assert {r for r, _, _ in CASES} == set(REASONS) - runner_only
 
 

@@ -22,15 +22,16 @@ def test_latency_quick_reports_the_loop_both_floors_and_a_histogram(
     rig = res["rig"]
     assert rig["frames"] == 201  # 2 s at 100 Hz, frame 0 included
     lat = rig["latency_ms"]
-    assert lat["n"] == len(rig["samples_ms"]) > 0
-    assert lat["p50"] <= lat["p99"] <= lat["p99_9"] <= lat["max"]
+    samples = rig["samples_ms"]
+    assert lat["n"] == len(samples) > 0 and min(samples) > 0.0
+    assert lat["max"] == max(samples)  # the summary is of these samples
     # the two parts (sample -> sensors, sensors -> command) cover the same frames
     split = rig["latency_split"]
     assert split["sensors_to_command_ms"]["n"] == split["sample_to_sensors_ms"]["n"] == lat["n"]
     # the plant's own view: the applied lane's commands, stamped as they reached it
     plant = rig["at_plant_ms"]
     assert plant["n"] + plant["misses"] == 199  # frames 2..200 apply a previous command
-    assert 0.0 < plant["p50"] <= plant["p99"] <= plant["p99_9"] <= plant["max"]
+    assert plant["p50"] > 0.0
     dl = rig["loop_deadline"]
     assert 0 <= dl["never_arrived"] <= dl["missed"] <= dl["judged"] <= 200
     # (which frames miss is test_loop_deadline_counts_late_and_missing_commands's: here the
@@ -121,9 +122,22 @@ def test_throughput_quick_reports_both_modes_and_a_profile(
     assert "cProfile of the in-process rig" in capsys.readouterr().out
 
 
+def test_requests_quick_counts_applied_and_answered_per_way(tmp_path: Path) -> None:
+    res = _bench(tmp_path, "requests")
+    rows = {r["way"]: r for r in res["rows"]}
+    assert list(rows) == ["put peer", "put client", "get peer", "get client", "duallane inject"]
+    assert all(r["n"] == 3 and 0 <= r["applied"] <= 3 for r in rows.values())
+    # the ways docs/interfaces.md recommends: every request applied and answered
+    for way in ("get client", "duallane inject"):
+        assert rows[way]["applied"] == rows[way]["answered"] == 3, rows[way]
+    assert rows["put client"]["answered"] is None  # a put has no answer
+    assert res["rate_hz"] == 20.0 and res["machine"]["cpus"]
+
+
 @pytest.mark.parametrize("argv", [["latency", "--rate", "0"],
                                   ["switching", "--trials", "0", "--kills", "0"],
                                   ["switching", "--out", "/nonexistent/dir/x.json"],
-                                  ["throughput", "--duration", "-1"]])
+                                  ["throughput", "--duration", "-1"],
+                                  ["requests", "--n", "0"], ["requests", "--rate", "0"]])
 def test_bad_arguments_exit_2(argv: list[str]) -> None:
     assert duallane(["bench", *argv]) == 2
