@@ -131,7 +131,8 @@ class Wiring:
             obj = outputs
             head, _, tail = p.attr.partition(".")
             if head:
-                obj = getattr(obj, head)
+                # a node without the optional event list (e.g. a lane stand-in) publishes none
+                obj = getattr(obj, head, None) if tail == "*" else getattr(obj, head)
             if tail == "*":
                 out.extend((p.key, e) for e in obj or ())
             elif tail:
@@ -209,6 +210,7 @@ def _lane(keys: Keys, lane: str) -> Wiring:
         outputs=(
             Publication("command", keys.lane_command(lane)),
             Publication("status", keys.lane_status(lane)),
+            Publication("events.*", keys.event),
         ),
         assembler=assemble,
     )

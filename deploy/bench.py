@@ -15,6 +15,8 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "throughput": ("deploy.benchmarks.throughput", "frames per second, inprocess and lockstep"),
     "requests": ("deploy.benchmarks.requests", "one-shot requests from outside processes: "
                  "applied and answered, put against get"),
+    "fuzz": ("deploy.benchmarks.fuzz", "hypothesis-made bad payloads on a live lockstep rig"),
+    "faults": ("deploy.benchmarks.faults", "node hangs, kills and restarts on a realtime rig"),
 }
 
 
