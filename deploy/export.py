@@ -139,8 +139,12 @@ def matlab_name(text: str, taken: set[str]) -> str:
 def _mat_column(arr: np.ndarray) -> np.ndarray:
     """A column vector; text becomes a char matrix, a row per value padded with spaces (as
     MATLAB pads; ``cellstr`` in MATLAB trims it). Not a cell array: scipy writes those a cell
-    at a time, minutes for a long run."""
-    return np.asarray(arr).reshape(-1, 1)
+    at a time, minutes for a long run. A column of empty texts is one space wide: a char
+    matrix of width 0 reads back as no rows at all."""
+    arr = np.asarray(arr)
+    if arr.dtype.kind == "U" and not np.char.str_len(arr).any():
+        arr = np.full(arr.shape, " ", dtype="<U1")
+    return arr.reshape(-1, 1)
 
 
 def _cell(values: list[str]) -> np.ndarray:
