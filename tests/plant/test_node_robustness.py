@@ -83,9 +83,12 @@ def test_arbitrary_requests_and_commands_never_raise(frames: list) -> None:
     p.step(PlantInputs())
     for reqs, cmds in frames:
         out = p.step(PlantInputs(commands=cmds, requests=reqs))
-        answered = [e for e in out.events if e.kind in ("request_rejected", "fault_injected",
-                                                        "load_change")]
-        assert len(answered) >= len(reqs)  # every request gets an answer
+        # every request gets an answer; a refusal also says why on the bus (a fault that
+        # starts later has its fault_injected event when it starts)
+        assert len(out.answers) == len(reqs)
+        for ans in out.answers:
+            assert ans.accepted or (ans.why and ans.event is not None
+                                    and ans.event.kind == "request_rejected")
         a = out.actuator
         assert math.isfinite(a.wf_demand) and 0.0 <= a.wf_demand <= p.wf_max_kgps
         assert p.valve.wf_min_kgps <= a.wf_applied <= p.valve.wf_max_kgps
