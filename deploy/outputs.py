@@ -18,12 +18,13 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field, fields, is_dataclass
+from dataclasses import dataclass, field
 from operator import attrgetter, itemgetter
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from msgspec import Struct
 
 from bus.keys import Keys
 from bus.messages import Envelope, Event
@@ -35,8 +36,8 @@ SEP = ":"
 def flatten(msg: Any) -> dict[str, Any]:
     """Scalar columns of one message (numbers, bools, strings); lists are left out."""
     row: dict[str, Any] = {}
-    if is_dataclass(msg):
-        items: Iterable[tuple[str, Any]] = ((f.name, getattr(msg, f.name)) for f in fields(msg))
+    if isinstance(msg, Struct):
+        items: Iterable[tuple[str, Any]] = ((n, getattr(msg, n)) for n in msg.__struct_fields__)
     elif isinstance(msg, Mapping):
         items = msg.items()
     else:
@@ -116,8 +117,8 @@ class RunRecorder:
 def _columns(msgs: list[Any]) -> dict[str, np.ndarray]:
     cols: dict[str, Any] = {}
     first = msgs[0]
-    if is_dataclass(first) and all(type(m) is type(first) for m in msgs):
-        names = [f.name for f in fields(first)]
+    if isinstance(first, Struct) and all(type(m) is type(first) for m in msgs):
+        names = list(first.__struct_fields__)
         # One pass over the messages, transposed to one sequence per field.
         rows = map(attrgetter(*names), msgs) if len(names) > 1 else ((
             getattr(m, names[0]),) for m in msgs)
