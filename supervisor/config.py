@@ -185,6 +185,20 @@ class SupervisorConfig:
     initial_lane: str = "A"
     conservative_on_virtual: bool = True
     critical_time_s: float = 0.1  # fault confirmation + switching budget, hard faults
+    soft_cross_check: float = 3.0
+    """Threshold on the channel difference low-passed with the soft filter, in sigma: a slow
+    disagreement that the per-sample threshold of 4.5 misses (the filtered difference of two
+    healthy channels has a spread of 0.1 sigma; the smallest soft bias to isolate,
+    1.3 x tau_min * sigma_a, is 3.9-4.8 sigma). Above it the analytical residuals place the
+    fault (docs/diagnosis.md, "Soft faults")."""
+    unplaced_s: float = 2.0
+    """A slow disagreement that isolation cannot place for this long is reported
+    (``crosscheck_unresolved``) and acted on as unresolved (conservative mode)."""
+    common_mode_protected: tuple[str, ...] = ("npt",)
+    """Signals that never go to virtual on both channels on a common-mode indication (both
+    channels agree, the model does not): the governed speed, whose virtual replacement would
+    close the governor loop on the model. The indication is reported instead
+    (``model_disagreement``)."""
     coefficients: CoefficientConfig = field(default_factory=CoefficientConfig)
 
     def __post_init__(self) -> None:
@@ -198,6 +212,10 @@ class SupervisorConfig:
             raise ValueError("wf_command_max must be > 0")
         if not self.critical_time_s > 0.0:
             raise ValueError("critical_time_s must be > 0")
+        if not (math.isfinite(self.soft_cross_check) and self.soft_cross_check > 0.0):
+            raise ValueError(f"soft_cross_check must be > 0, got {self.soft_cross_check}")
+        if not (math.isfinite(self.unplaced_s) and self.unplaced_s > 0.0):
+            raise ValueError(f"unplaced_s must be > 0 s, got {self.unplaced_s}")
 
 
 @dataclass(frozen=True, slots=True)

@@ -105,6 +105,11 @@ class SignalDiagnoser:
         dt = 1.0 / self.config.frame_rate_hz
         cc, soft, hard = self.config.cross_check, self.config.soft, self.config.hard
         self._cc_filter = _Filter(lowpass_alpha(cc.filter_tau_s, dt))
+        self._ccs_filter = _Filter(lowpass_alpha(soft.filter_tau_s, dt))
+        self._unplaced = 0
+        self._unplaced_frames = max(1, round(self.config.unplaced_s * self.config.frame_rate_hz))
+        self.common_pattern = False  # both channels agree and both disagree with the model
+        self.model_disagreement = False  # ... and that was not counted as a fault
         self._soft_filter = [_Filter(lowpass_alpha(soft.filter_tau_s, dt)) for _ in range(2)]
         self._hard_filter = [_Filter(lowpass_alpha(hard.filter_tau_s, dt)) for _ in range(2)]
         self._cc_count = _Counter()
@@ -115,8 +120,14 @@ class SignalDiagnoser:
         self._spec = SIGNAL_SPECS[self.name]
 
     # -- one frame ---------------------------------------------------------------------------
-    def step(self, z: tuple[float | None, float | None], z_virtual: float | None) -> SignalStep:
-        """Diagnose one frame. ``z`` per channel (None = no reading this frame)."""
+    def step(self, z: tuple[float | None, float | None], z_virtual: float | None,
+             model_wide: bool = False) -> SignalStep:
+        """Diagnose one frame. ``z`` per channel (None = no reading this frame).
+
+        ``model_wide``: other signals' channels disagree with the model too (the supervisor
+        counts :attr:`common_pattern` over the signals): a common-mode indication is then the
+        model's error, not this sensor's fault, and is not counted.
+        """
         th, cfg = self.th, self.config
         isolated: list[Isolation] = []
         confirmed_by = ""
@@ -153,18 +164,42 @@ class SignalDiagnoser:
                 r_a[i] = abs(e) / th.sigma_a
                 r_soft[i] = abs(self._soft_filter[i].update(e)) / th.sigma_a
                 r_hard[i] = abs(self._hard_filter[i].update(e)) / th.sigma_a
+        # The channel difference low-passed like the soft class: a slow disagreement that
+        # the per-sample cross-check threshold (set for raw noise) is too coarse to see.
+        r_ccs = NOT_AVAILABLE
+        e_soft = [NOT_AVAILABLE, NOT_AVAILABLE]
+        if valid[0] and valid[1]:
+            r_ccs = abs(self._ccs_filter.update(z[0] - z[1])) / th.sigma  # type: ignore[operator]
+        for i in range(2):
+            y = self._soft_filter[i].y
+            if valid[i] and have_virtual and y is not None:
+                e_soft[i] = y / th.sigma_a
         self.last_r_cc = r_cc_f
         self.last_r_soft = list(r_soft)
 
         live = [valid[i] and self.state[i] != "hard" for i in range(2)]
+        # Two agreeing channels beat the model: a common-mode indication counts only for a
+        # signal whose virtual replacement leaves the control law alone, and only when the
+        # model does not disagree with other signals at the same time (docs/diagnosis.md,
+        # "Common mode").
+        common_ok = not model_wide and self.name not in cfg.common_mode_protected
+        soft_cc = (cfg.soft_cross_check, th.sigma / th.sigma_a)
         hard_cand, soft_cand, reason = _candidates(
             r_cc_f, r_soft, r_hard, live, have_virtual,
-            th.cc_threshold, th.tau_min, th.tau_max)
+            th.cc_threshold, th.tau_min, th.tau_max, r_ccs, e_soft, soft_cc)
         # The same pattern with the release thresholds: while it holds, counts are kept.
         hard_hold, soft_hold, hold_reason = _candidates(
             r_cc_f, r_soft, r_hard, live, have_virtual,
             cfg.cross_check.hysteresis * th.cc_threshold,
-            cfg.soft.hysteresis * th.tau_min, cfg.hard.hysteresis * th.tau_max)
+            cfg.soft.hysteresis * th.tau_min, cfg.hard.hysteresis * th.tau_max,
+            r_ccs, e_soft, (cfg.soft.hysteresis * cfg.soft_cross_check, soft_cc[1]))
+        self.common_pattern = reason[0] == "common_mode"
+        self.model_disagreement = self.common_pattern and not common_ok
+        if not common_ok:
+            for cand, why in ((hard_cand, reason), (soft_cand, reason),
+                              (hard_hold, hold_reason), (soft_hold, hold_reason)):
+                if why[0] == "common_mode":
+                    cand[0] = cand[1] = False
         cc_over = r_cc_f > th.cc_threshold
 
         # Cross-check persistence: confirms that the signal has a fault (which channel is the
@@ -216,6 +251,17 @@ class SignalDiagnoser:
                 isolated.append(Isolation(i + 1, "soft", reason[i], r_soft[i]))
                 confirmed_by = confirmed_by or "soft"
 
+        # A slow disagreement of the channels that isolation cannot place (both channels
+        # still ok): after ``unplaced_s`` it is reported, never left silent.
+        unplaced = (have_virtual and live[0] and live[1] and self.state == ["ok", "ok"]
+                    and r_ccs > cfg.soft_cross_check)
+        self._unplaced = self._unplaced + 1 if unplaced else 0
+        if self._unplaced >= self._unplaced_frames and not self.unresolved:
+            self.unresolved = unresolved_now = True
+            confirmed_by = confirmed_by or "cross_check"
+        if self.unresolved and have_virtual and self.state != ["ok", "ok"]:
+            self.unresolved = False  # placed after all: the isolation says where
+
         confirmed_now = bool(confirmed_by) and not self.fault_confirmed
         if confirmed_now:
             self.fault_confirmed = True
@@ -254,6 +300,8 @@ class SignalDiagnoser:
         self._soft_filter[i].clear()
         self._hard_filter[i].clear()
         self._cc_count.count = 0
+        self._ccs_filter.clear()
+        self._unplaced = 0
         if self.state == ["ok", "ok"]:
             self.fault_confirmed = False
             self.unresolved = False
@@ -262,8 +310,15 @@ class SignalDiagnoser:
 def _candidates(
     r_cc: float, r_soft: list[float], r_hard: list[float], live: list[bool],
     have_virtual: bool, cc_thr: float, tau_min: float, tau_max: float,
+    r_ccs: float = NOT_AVAILABLE, e_soft: list[float] | None = None,
+    soft_cc: tuple[float, float] = (math.inf, 1.0),
 ) -> tuple[list[bool], list[bool], list[str]]:
-    """Which channels the isolation rules point at this frame: (hard, soft, reason)."""
+    """Which channels the isolation rules point at this frame: (hard, soft, reason).
+
+    ``r_ccs`` is the soft-filtered channel difference over sigma, ``e_soft`` the signed
+    soft-filtered analytical residuals over sigma_a, ``soft_cc`` the threshold on ``r_ccs``
+    and sigma / sigma_a (see :func:`_place_soft`).
+    """
     hard = [False, False]
     soft = [False, False]
     reason = ["", ""]
@@ -286,6 +341,13 @@ def _candidates(
         elif over_s[0] and over_s[1]:
             soft = [True, True]
             reason = ["common_mode", "common_mode"]
+        if not any(hard) and not any(soft) and e_soft is not None and r_ccs > soft_cc[0]:
+            # A slow disagreement with no residual over tau_min: the channel further from
+            # the model, when that is clear.
+            i = _place_soft(r_ccs * soft_cc[1], e_soft, tau_min)
+            if i is not None:
+                soft[i] = True
+                reason = ["triplex", "triplex"]
     else:
         # Duplex: only the model judges, and its error peaks for a few frames in fast
         # transients; both classes use the filtered residual (a real hard step is many
@@ -297,3 +359,22 @@ def _candidates(
                 soft[i] = r_soft[i] > tau_min
                 reason[i] = "duplex"
     return hard, soft, reason
+
+
+def _place_soft(gap: float, e: list[float], tau_min: float) -> int | None:
+    """The channel a slow two-channel disagreement belongs to, or None when it cannot be placed.
+
+    ``gap`` is the filtered channel difference and ``e`` the signed filtered analytical
+    residuals, all over sigma_a. The model error is common to both channels' residuals, so it
+    does not change their difference: the healthy channel is the one that agrees with the
+    model (within tau_min, the calibrated bound of the filtered model error) and the faulty
+    one stands at least half the disagreement further off. A model error that opposes the
+    bias by more than a quarter of it leaves the call open.
+    """
+    if any(math.isnan(x) for x in e):
+        return None
+    i = 0 if abs(e[0]) >= abs(e[1]) else 1
+    far, near = abs(e[i]), abs(e[1 - i])
+    if near <= tau_min and far - near >= 0.5 * gap:
+        return i
+    return None

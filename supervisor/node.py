@@ -115,6 +115,7 @@ class Supervisor:
         self.virtual_ready_k: int | None = None  # frame the estimate last became usable
         self.settle_frames = round(thresholds.settle_s * config.frame_rate_hz)
         self.no_healthy_lane_reported = False
+        self.model_disagreement: list[str] = []  # signals reported in the latest episode
         self.coef: OnlineCoefficients | None = None
         self.coef_status: dict[str, Any] = {}
         self._start_coefficients()
@@ -198,6 +199,7 @@ class Supervisor:
                                  for s, st in steps.items()},
                 "lane_fault": {lane: w.fault for lane, w in self.lanes.items()},
                 "unresolved": [s for s, d in self.diag.items() if d.unresolved],
+                "model_disagreement": list(self.model_disagreement),
                 "coefficients": (self.coef_status if self.coef is None
                                  else self.coef.summary),
             },
@@ -238,6 +240,11 @@ class Supervisor:
                   events: list[Event], t_wall: float) -> dict[str, SignalStep]:
         frames = inputs.sensors
         steps: dict[str, SignalStep] = {}
+        # The model disagrees with more than one signal on both (agreeing) channels: that is
+        # the model's error (an unsettled or rolled-back estimate, an operating point it does
+        # not know), and no signal is declared common-mode on it (previous frame's patterns).
+        pattern = sorted(s for s, d in self.diag.items() if d.common_pattern)
+        model_wide = len(pattern) >= 2
         for s, d in self.diag.items():
             z: list[float | None] = [None, None]
             for i in range(2):
@@ -249,7 +256,7 @@ class Supervisor:
             if virtual is not None:
                 value = virtual.values.get(s)
                 zv = float(value) if _finite(value) else None
-            st = d.step((z[0], z[1]), zv)
+            st = d.step((z[0], z[1]), zv, model_wide)
             steps[s] = st
             if st.confirmed:
                 events.append(self._event("fault_confirmed", t_wall, signal=s,
@@ -260,9 +267,19 @@ class Supervisor:
                                           channel=iso.channel, state=iso.state,
                                           reason=iso.reason, r=_pub(iso.r_a)))
             if st.unresolved:
+                note = ("the analytical residuals do not place it: conservative mode"
+                        if zv is not None else "no virtual value: channel not isolated")
                 events.append(self._event("crosscheck_unresolved", t_wall, signal=s,
-                                          r_cc=_pub(st.r_cc),
-                                          note="no virtual value: channel not isolated"))
+                                          r_cc=_pub(st.r_cc), note=note))
+        disagreeing = sorted(s for s, d in self.diag.items()
+                             if d.common_pattern and (model_wide or d.model_disagreement))
+        if any(s not in self.model_disagreement for s in disagreeing):
+            events.append(self._event(
+                "model_disagreement", t_wall, signals=disagreeing,
+                reason=("several signals at once: the model, not the sensors"
+                        if len(disagreeing) >= 2 else
+                        "channels agree; a protected signal is not overruled by the model")))
+        self.model_disagreement = disagreeing
         return steps
 
     # -- coefficient monitor ---------------------------------------------------------------

@@ -308,7 +308,10 @@ class VirtualSensor:
             before = self.tuner.psi.copy()
             self.tuner.update(nu[use], self.sens.H[use], R[use], self.lam)
             self._correct(self.tuner.psi - before)
-        self._history.append(self.tuner.psi.copy())
+        if not acquiring:
+            # Only acquired estimates are roll-back targets: an estimate from the acquisition
+            # (a nominal engine at start-up) is further from the engine than the current one.
+            self._history.append(self.tuner.psi.copy())
         self._clear_block()
 
     def _correct(self, dpsi: np.ndarray) -> None:

@@ -206,3 +206,68 @@ def test_sporadic_cross_check_noise_does_not_split_a_common_mode_fault() -> None
     hard = [x for x in iso if x[1] == "hard"]
     assert {c for c, _, _ in hard} == {1, 2}
     assert all(r == "common_mode" for _, _, r in hard), iso
+
+
+def _feed_model(d: SignalDiagnoser, n: int, rng, b1=0.0, b2=0.0, model_error=0.0,
+                model_wide=False, level=700.0):
+    """Channels with biases b1, b2 against a virtual value off by ``model_error``."""
+    steps = []
+    for _ in range(n):
+        z1 = level + rng.normal() + b1
+        z2 = level + rng.normal() + b2
+        steps.append(d.step((z1, z2), level - model_error, model_wide))
+    return steps
+
+
+@pytest.mark.parametrize("channel", [1, 2])
+def test_small_soft_bias_below_the_per_sample_cross_check_is_isolated(channel: int) -> None:
+    # Envelope case: a bias of 1.3 x tau_min * sigma_a is 4.1 sigma on ngg, under the raw
+    # cross-check threshold of 4.5, and a model error of 1 sigma_a against it keeps the faulty
+    # channel's residual under tau_min: before the filtered cross-check nothing was declared.
+    d = _diagnoser()
+    rng = np.random.default_rng(11)
+    _feed_model(d, 100, rng, model_error=2.0)
+    bias = 1.3 * 4.0 * 2.0 * 0.8  # 4.2 sigma, 4.2 sigma_a: r_a = |4.2 - 1| < tau_min
+    steps = _feed_model(d, 300, rng, b1=bias if channel == 1 else 0.0,
+                        b2=bias if channel == 2 else 0.0, model_error=-2.0)
+    iso = [(i, x.channel, x.state) for i, s in enumerate(steps) for x in s.isolated]
+    assert [x[1:] for x in iso] == [(channel, "soft")]
+    assert iso[0][0] <= 300  # within 3 s at 100 Hz
+    assert not any(s.unresolved for s in steps)
+
+
+def test_disagreement_that_cannot_be_placed_is_reported() -> None:
+    # Model error opposing the bias by half of it: both channels are as far from the model,
+    # so isolation cannot say which one; after unplaced_s it is reported, not left silent.
+    d = _diagnoser()
+    rng = np.random.default_rng(12)
+    _feed_model(d, 100, rng)
+    steps = _feed_model(d, 400, rng, b1=6.0, model_error=-3.0)  # e = +1.5, -1.5 sigma_a
+    assert d.state == ["ok", "ok"]
+    unres = [i for i, s in enumerate(steps) if s.unresolved]
+    assert len(unres) == 1 and d.unresolved
+    assert unres[0] >= SupervisorConfig().unplaced_s * 100 - 1
+
+
+def test_protected_signal_is_not_overruled_by_the_model() -> None:
+    # Both npt channels agree; the model is off by far more than tau_max: no fault.
+    th = SignalThresholds(sigma=1.0, sigma_a=2.0, tau_min=4.0, tau_max=10.0)
+    d = SignalDiagnoser("npt", th, SupervisorConfig())
+    rng = np.random.default_rng(13)
+    steps = _feed_model(d, 300, rng, model_error=40.0)
+    assert d.state == ["ok", "ok"] and not any(s.isolated for s in steps)
+    assert d.model_disagreement and d.common_pattern
+    other = _diagnoser()  # the same on texh is a common-mode fault
+    _feed_model(other, 300, rng, model_error=40.0)
+    assert other.state == ["hard", "hard"]
+
+
+def test_model_wide_disagreement_declares_no_common_mode() -> None:
+    d = _diagnoser()
+    rng = np.random.default_rng(14)
+    steps = _feed_model(d, 300, rng, model_error=40.0, model_wide=True)
+    assert d.state == ["ok", "ok"] and not any(s.isolated for s in steps)
+    # A one-channel fault is still isolated while the model is off elsewhere (cross-check).
+    d = _diagnoser()
+    steps = _feed_model(d, 20, rng, b1=60.0, model_error=8.0, model_wide=True)
+    assert [(x.channel, x.state) for s in steps for x in s.isolated] == [(1, "hard")]
