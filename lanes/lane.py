@@ -13,8 +13,8 @@ Control law (``docs/control.md`` has the block diagram in words and the numbers)
 * loops: speed governor on Npt (isochronous, droop optional), Ngg max, CDP (P3) max, exhaust
   temperature max; limiter loops compete only within a band of their limit, so a limiter far
   from its limit never slows the governor down;
-* schedules: acceleration and deceleration Wf/P3 versus corrected speed
-  Ngg/sqrt(T0/288.15), built from the steady operating line with margins;
+* schedules: acceleration and deceleration Wf/(P3 sqrt(theta)) versus corrected speed
+  Ngg/sqrt(theta), theta = T0/288.15 K, built from the steady operating line with margins;
 * selection: ``u = min(gov, ngg_max, p3_max, texh_max, accel)``, then ``max(u, decel)`` (the
   decel schedule, which prevents flame-out, overrides the max limiters), then the absolute
   ``wf_min``/``wf_max`` clamps. ``LaneCommand.limiter`` names the winner;
@@ -432,11 +432,14 @@ class Lane:
             else:
                 on_lim[j] = False
             e_lim[j] = e
-        # Acceleration / deceleration schedules on Wf/P3 versus corrected speed.
+        # Acceleration / deceleration schedules in corrected quantities:
+        # Wf / (delta sqrt(theta)) over P3 / delta = Wf / (P3 sqrt(theta)) versus
+        # Ngg / sqrt(theta), so the limit on Wf is table(Ngc) * sqrt(theta) * P3.
         if ngg_raw is not None and p3_raw is not None:
-            ngc = ngg_raw * math.sqrt(T_STD_K / t0)
-            acc = p.acc(ngc) * p3  # filtered: lags a rising P3, so errs low (safe side)
-            dec = p.dec(ngc) * p3_raw  # unfiltered: a filtered falling P3 would err high
+            root_theta = math.sqrt(t0 / T_STD_K)
+            ngc = ngg_raw / root_theta
+            acc = p.acc(ngc) * root_theta * p3  # filtered: lags a rising P3, errs low (safe)
+            dec = p.dec(ngc) * root_theta * p3_raw  # unfiltered: a filtered fall errs high
             bf = self._blend_from
             if bf is not None:
                 w = self._blend_w + self._blend_rate * dt
@@ -445,8 +448,8 @@ class Lane:
                     self._blend_w = 1.0
                 else:
                     self._blend_w = w
-                    acc = bf.acc(ngc) * p3 * (1.0 - w) + acc * w
-                    dec = bf.dec(ngc) * p3_raw * (1.0 - w) + dec * w
+                    acc = bf.acc(ngc) * root_theta * p3 * (1.0 - w) + acc * w
+                    dec = bf.dec(ngc) * root_theta * p3_raw * (1.0 - w) + dec * w
             if acc < cmd:
                 cmd, limiter = acc, "accel"
             if dec > cmd:

@@ -23,6 +23,7 @@ from bus.errors import ConfigError
 from bus.signals import SIGNALS
 
 DEFAULT_THRESHOLDS_PATH = Path(__file__).with_name("thresholds.toml")
+ENVELOPE_READINGS = ("t0", "p0", "pe")  # non-redundant readings that place the operating point
 
 
 @dataclass(frozen=True, slots=True)
@@ -194,6 +195,12 @@ class SupervisorConfig:
     unplaced_s: float = 2.0
     """A slow disagreement that isolation cannot place for this long is reported
     (``crosscheck_unresolved``) and acted on as unresolved (conservative mode)."""
+    envelope_filter_s: float = 1.0
+    """Low-pass time constant of t0, p0 and pe before they are compared with the calibrated
+    envelope of the thresholds file [s]."""
+    envelope_margin: float = 0.02
+    """A reading is outside the envelope once beyond it by this fraction of its width; back
+    inside once within it (hysteresis)."""
     common_mode_protected: tuple[str, ...] = ("npt",)
     """Signals that never go to virtual on both channels on a common-mode indication (both
     channels agree, the model does not): the governed speed, whose virtual replacement would
@@ -214,6 +221,10 @@ class SupervisorConfig:
             raise ValueError("critical_time_s must be > 0")
         if not (math.isfinite(self.soft_cross_check) and self.soft_cross_check > 0.0):
             raise ValueError(f"soft_cross_check must be > 0, got {self.soft_cross_check}")
+        if not (math.isfinite(self.envelope_filter_s) and self.envelope_filter_s >= 0.0):
+            raise ValueError(f"envelope_filter_s must be >= 0 s, got {self.envelope_filter_s}")
+        if not (math.isfinite(self.envelope_margin) and self.envelope_margin >= 0.0):
+            raise ValueError(f"envelope_margin must be >= 0, got {self.envelope_margin}")
         if not (math.isfinite(self.unplaced_s) and self.unplaced_s > 0.0):
             raise ValueError(f"unplaced_s must be > 0 s, got {self.unplaced_s}")
 
@@ -245,6 +256,11 @@ class Thresholds:
     """Tuning time after the virtual estimate is first ready before its residuals are used
     for isolation: the calibration discards the same warm-up, so the thresholds only hold
     after it. Until then the supervisor works on the cross-check alone."""
+    envelope: dict[str, tuple[float, float]] = field(default_factory=dict)
+    """The operating envelope the thresholds were measured over: per non-redundant reading
+    (``t0`` [K], ``p0`` [Pa], ``pe`` [W]) the lowest and highest value seen in the frames
+    used. Outside it the model error is unmeasured: an event, and no common-mode
+    declarations (docs/diagnosis.md, "Operating envelope")."""
     meta: dict[str, Any] = field(default_factory=dict)
 
 
@@ -252,6 +268,14 @@ def validate_thresholds(th: Thresholds, path: str = "<thresholds>") -> Threshold
     """Check every signal is present and every value is usable; raise ConfigError naming it."""
     if not (math.isfinite(th.settle_s) and th.settle_s >= 0.0):
         raise ConfigError(path, "settle_s", "a time >= 0 s", th.settle_s)
+    for name, rng in th.envelope.items():
+        if name not in ENVELOPE_READINGS:
+            raise ConfigError(path, f"envelope.{name}", "one of " + ", ".join(ENVELOPE_READINGS),
+                              "unknown reading")
+        if not (isinstance(rng, tuple | list) and len(rng) == 2
+                and all(isinstance(x, int | float) and math.isfinite(x) for x in rng)
+                and rng[0] < rng[1]):
+            raise ConfigError(path, f"envelope.{name}", "[low, high] with low < high", rng)
     for name in SIGNALS:
         if name not in th.signals:
             raise ConfigError(path, f"signals.{name}", "a table for every signal", "missing")
@@ -298,6 +322,11 @@ def thresholds_to_toml(th: Thresholds) -> str:
             for sub, value in table.items():
                 lines.append(f"{sub} = {_toml_value(value)}")
             lines.append("")
+    if th.envelope:
+        lines.append("[envelope]  # lowest and highest reading in the frames used")
+        for name, (lo, hi) in th.envelope.items():
+            lines.append(f"{name} = {_toml_value([float(lo), float(hi)])}")
+        lines.append("")
     for name in SIGNALS:
         s = th.signals[name]
         lines.append(f"[signals.{name}]")

@@ -121,12 +121,13 @@ class SignalDiagnoser:
 
     # -- one frame ---------------------------------------------------------------------------
     def step(self, z: tuple[float | None, float | None], z_virtual: float | None,
-             model_wide: bool = False) -> SignalStep:
+             model_unproven: bool = False) -> SignalStep:
         """Diagnose one frame. ``z`` per channel (None = no reading this frame).
 
-        ``model_wide``: other signals' channels disagree with the model too (the supervisor
-        counts :attr:`common_pattern` over the signals): a common-mode indication is then the
-        model's error, not this sensor's fault, and is not counted.
+        ``model_unproven``: a disagreement with the model is no evidence against two agreeing
+        channels now (the model disagrees with other signals too, or the engine runs outside
+        the envelope the thresholds were measured over): common-mode indications are not
+        counted.
         """
         th, cfg = self.th, self.config
         isolated: list[Isolation] = []
@@ -182,7 +183,7 @@ class SignalDiagnoser:
         # signal whose virtual replacement leaves the control law alone, and only when the
         # model does not disagree with other signals at the same time (docs/diagnosis.md,
         # "Common mode").
-        common_ok = not model_wide and self.name not in cfg.common_mode_protected
+        common_ok = not model_unproven and self.name not in cfg.common_mode_protected
         soft_cc = (cfg.soft_cross_check, th.sigma / th.sigma_a)
         hard_cand, soft_cand, reason = _candidates(
             r_cc_f, r_soft, r_hard, live, have_virtual,

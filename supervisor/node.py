@@ -48,7 +48,7 @@ from supervisor.coefficients.engine import DEFAULT_CALIBRATION_PATH, load_engine
 from supervisor.coefficients.online import OnlineCoefficients
 from supervisor.config import SupervisorConfig, Thresholds
 from supervisor.logic import SignalDiagnoser, SignalStep
-from supervisor.residuals import correction_factor
+from supervisor.residuals import correction_factor, lowpass_alpha
 
 SRC = "supervisor"
 
@@ -116,6 +116,9 @@ class Supervisor:
         self.settle_frames = round(thresholds.settle_s * config.frame_rate_hz)
         self.no_healthy_lane_reported = False
         self.model_disagreement: list[str] = []  # signals reported in the latest episode
+        self.outside: dict[str, float] = {}  # envelope readings outside their range (value)
+        self._env_alpha = lowpass_alpha(config.envelope_filter_s, 1.0 / config.frame_rate_hz)
+        self._env_y: dict[str, float] = {}
         self.coef: OnlineCoefficients | None = None
         self.coef_status: dict[str, Any] = {}
         self._start_coefficients()
@@ -175,6 +178,7 @@ class Supervisor:
                 critical_time_s=cfg.critical_time_s, frame_rate_hz=cfg.frame_rate_hz))
             events.append(self._event("coefficient_monitor", t_wall, **self.coef_status))
 
+        self._check_envelope(inputs.sensors, events, t_wall)
         virtual = self._check_virtual(inputs.virtual, events, t_wall)
         settling = self.virtual_ready_k is None or (
             self.k < self.virtual_ready_k + self.settle_frames)
@@ -200,6 +204,7 @@ class Supervisor:
                 "lane_fault": {lane: w.fault for lane, w in self.lanes.items()},
                 "unresolved": [s for s, d in self.diag.items() if d.unresolved],
                 "model_disagreement": list(self.model_disagreement),
+                "outside_envelope": sorted(self.outside),
                 "coefficients": (self.coef_status if self.coef is None
                                  else self.coef.summary),
             },
@@ -211,6 +216,41 @@ class Supervisor:
             kappa=kappa, channels=dict(self.channels),
         )
         return SupervisorOutputs(diagnosis, assignment, events)
+
+    # -- operating envelope ----------------------------------------------------------------
+    def _check_envelope(self, frames: tuple[SensorFrame | None, SensorFrame | None],
+                        events: list[Event], t_wall: float) -> None:
+        """Low-passed t0, p0, pe against the calibrated envelope: an event on leaving it.
+
+        A reading is outside once its filtered value is beyond the range by more than
+        ``envelope_margin`` of the range's width, and back inside once within the range.
+        """
+        env = self.thresholds.envelope
+        if not env:
+            return
+        margin = self.config.envelope_margin
+        for name, (lo, hi) in env.items():
+            x = None
+            for f in frames:  # non-redundant: both frames carry the same reading
+                v = None if f is None else f.values.get(name)
+                if _finite(v):
+                    x = float(v)  # type: ignore[arg-type]
+                    break
+            if x is None:
+                continue
+            y = self._env_y.get(name)
+            y = x if y is None else y + self._env_alpha * (x - y)
+            self._env_y[name] = y
+            tol = margin * (hi - lo)
+            if name not in self.outside and not lo - tol <= y <= hi + tol:
+                self.outside[name] = y
+                events.append(self._event(
+                    "outside_envelope", t_wall, reading=name, value=y, low=lo, high=hi,
+                    action="no common-mode declarations until back inside"))
+            elif name in self.outside and lo <= y <= hi:
+                del self.outside[name]
+                events.append(self._event("inside_envelope", t_wall, reading=name, value=y,
+                                          low=lo, high=hi))
 
     # -- virtual estimate ------------------------------------------------------------------
     def _check_virtual(self, v: VirtualEstimate | None, events: list[Event],
@@ -256,7 +296,7 @@ class Supervisor:
             if virtual is not None:
                 value = virtual.values.get(s)
                 zv = float(value) if _finite(value) else None
-            st = d.step((z[0], z[1]), zv, model_wide)
+            st = d.step((z[0], z[1]), zv, model_wide or bool(self.outside))
             steps[s] = st
             if st.confirmed:
                 events.append(self._event("fault_confirmed", t_wall, signal=s,
@@ -288,12 +328,13 @@ class Supervisor:
         """One frame into the monitor: pe, t0 and each model's usable-channel mean."""
         coef = self.coef
         assert coef is not None
-        pe = t0 = math.nan
+        pe = t0 = p0 = math.nan
         for f in frames:  # non-redundant: both frames carry the same reading
             if f is not None:
-                v, w = f.values.get("pe"), f.values.get("t0")
+                v, w, x = f.values.get("pe"), f.values.get("t0"), f.values.get("p0")
                 if _finite(v) and _finite(w):
                     pe, t0 = float(v), float(w)  # type: ignore[arg-type]
+                    p0 = float(x) if _finite(x) else math.nan  # type: ignore[arg-type]
                     break
         ys: list[float | None] = []
         common = self.config.coefficients.common_mode
@@ -311,7 +352,7 @@ class Supervisor:
                     n += 1
             ys.append(total / n if n else None)
         before = coef.call
-        if coef.push(pe, t0, ys) and coef.call != before:
+        if coef.push(pe, t0, ys, p0) and coef.call != before:
             r = coef.summary
             events.append(self._event(
                 "coefficient_call", t_wall, call=r["call"], previous=before,

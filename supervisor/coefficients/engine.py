@@ -1,7 +1,8 @@
 """Coefficient diagnostics applied to the twin-shaft engine.
 
 Steady-state models of ``p3`` (CDP), ``texh``, ``wf`` and ``ngg`` against electrical power
-``pe`` and ambient temperature ``t0``. Why those inputs: with the power turbine held at rated
+``pe`` and ambient temperature ``t0``, in corrected quantities
+(``EngineStudy.corrected``). Why those inputs: with the power turbine held at rated
 speed by the generator, a steady point of a healthy engine is fixed by two things, load and
 ambient, so only two inputs vary independently. ``(ngg, wf, t0)`` together are collinear at
 steady state (ngg follows from wf and t0) and cannot be identified; ``pe`` and ``t0`` are
@@ -36,6 +37,7 @@ from supervisor.coefficients.monitor import (
 )
 from supervisor.coefficients.probing import ProbingConfig, ProbingResult, probe
 from supervisor.coefficients.rls import AdapterConfig
+from supervisor.corrected import corrected
 
 SteadyMap = Callable[[float, float, Mapping[str, float]], Mapping[str, float]]
 
@@ -69,6 +71,10 @@ class EngineStudy:
     kappa: float = 2.0
     min_tau: float = 0.0
     outputs: tuple[str, ...] = OUTPUTS
+    corrected: bool = True
+    """Models in corrected quantities (``supervisor.corrected``): pe / (delta sqrt(theta))
+    against t0, outputs p3 / delta, texh / theta, wf / (delta sqrt(theta)), ngg / sqrt(theta).
+    The steady map is run at ISO pressure; the correction carries the models to any p0."""
 
 
 def measure(
@@ -83,6 +89,9 @@ def measure(
         true = float(out[name])
         sd = study.sigma.get(name, 0.0) / np.sqrt(n)
         vals[name] = true * (1.0 + bias.get(name, 0.0)) + float(rng.normal(0.0, sd))
+    if study.corrected:
+        t0 = vals["t0"]
+        vals = {k: (v if k == "t0" else corrected(k, v, t0)) for k, v in vals.items()}
     return vals
 
 
@@ -269,6 +278,10 @@ class EngineCalibration:
     - ``conditions``: measured signals the steady map holds fixed, with their value (the
       power-turbine speed, held at rated by the generator); a steady point where one is off
       is not on the map the models describe.
+    - ``corrected``: the models are in corrected quantities (``EngineStudy.corrected``); the
+      online monitor then refers pe and the outputs to ISO ambient before it averages them.
+      The envelope of ``pe`` is in corrected power then; conditions stay physical (the
+      generator holds the physical power-turbine speed).
     - ``meta``: provenance (command, study settings); not used by the monitor.
     """
 
@@ -277,9 +290,10 @@ class EngineCalibration:
     envelope: dict[str, tuple[float, float]]
     conditions: dict[str, float] = field(default_factory=dict)
     meta: dict[str, Any] = field(default_factory=dict)
+    corrected: bool = False
 
     def as_dict(self) -> dict[str, Any]:
-        return {"meta": dict(self.meta),
+        return {"meta": dict(self.meta), "corrected": self.corrected,
                 "envelope": {k: list(v) for k, v in self.envelope.items()},
                 "conditions": dict(self.conditions),
                 "signatures": {k: dict(v) for k, v in self.signatures.items()},
@@ -303,7 +317,8 @@ def engine_calibration(
     mid = steady(0.5 * sum(st.load_w), 0.5 * sum(st.t0_k), {})
     conditions = {"npt": float(mid["npt"])} if "npt" in mid else {}
     return EngineCalibration(tuple(cals), component_signatures(steady, st),
-                             {"pe": st.load_w, "t0": st.t0_k}, conditions, meta)
+                             {"pe": st.load_w, "t0": st.t0_k}, conditions, meta,
+                             corrected=st.corrected)
 
 
 def save_engine_calibration(path: str | Path, cal: EngineCalibration) -> None:
@@ -366,9 +381,12 @@ def load_engine_calibration(path: str | Path) -> EngineCalibration:
         if not (_number(x) and x > 0.0):
             raise ConfigError(where, f"conditions.{name}", "a finite number > 0", x)
     meta = data.get("meta", {})
+    corr = data.get("corrected", False)
+    if not isinstance(corr, bool):
+        raise ConfigError(where, "corrected", "true or false", corr)
     return EngineCalibration(cals, sigs, envelope,
                              {k: float(v) for k, v in cond_raw.items()},
-                             meta if isinstance(meta, dict) else {})
+                             meta if isinstance(meta, dict) else {}, corrected=corr)
 
 
 def _number(x: Any) -> bool:

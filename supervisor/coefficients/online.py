@@ -24,6 +24,7 @@ from supervisor.coefficients.engine import EngineCalibration
 from supervisor.coefficients.monitor import MonitorConfig
 from supervisor.coefficients.rls import AdapterConfig
 from supervisor.config import CoefficientConfig
+from supervisor.corrected import P_STD_PA, divisor, finite_ambient
 
 INPUT_NAMES = ("pe", "t0")
 
@@ -68,6 +69,8 @@ class OnlineCoefficients:
         self.conditions = dict(calibration.conditions)
         self.fed: tuple[str, ...] = (*self.outputs, *self.conditions)
         """What :meth:`push` takes in ``ys``, in order: the outputs, then the held conditions."""
+        self._div: tuple[str, ...] | None = self.outputs if calibration.corrected else None
+        """Outputs referred to ISO ambient before averaging (None: physical models)."""
         self.block = max(1, round(cfg.block_s * frame_rate_hz))
         n = 2 + len(self.fed)
         self._n = 0
@@ -92,11 +95,23 @@ class OnlineCoefficients:
         self._sum = [0.0] * len(self._sum)
         self._count = [0] * len(self._count)
 
-    def push(self, pe: float, t0: float, ys: Sequence[float | None]) -> bool:
-        """One frame; True when a steady point closed and :attr:`summary` was rebuilt."""
+    def push(self, pe: float, t0: float, ys: Sequence[float | None],
+             p0: float = P_STD_PA) -> bool:
+        """One frame; True when a steady point closed and :attr:`summary` was rebuilt.
+
+        Physical readings in (``p0`` the ambient pressure [Pa]); with a corrected calibration
+        ``pe`` and the outputs are referred to ISO ambient here, conditions are not.
+        """
         if not (math.isfinite(pe) and math.isfinite(t0)):
             self.restart()
             return False
+        if self._div is not None:
+            if not finite_ambient(t0, p0):
+                self.restart()
+                return False
+            pe = pe / divisor("pe", t0, p0)
+            ys = [y if y is None or i >= len(self._div) else y / divisor(self._div[i], t0, p0)
+                  for i, y in enumerate(ys)]
         s, c = self._sum, self._count
         s[0] += pe
         s[1] += t0

@@ -6,9 +6,10 @@ supervisor, then scored: false alarms, isolations right or wrong, silent confirm
 
 Kinds of case (:func:`make_case`):
 
-- ``fault_free``: t0 240-320 K, p0 85-105 kPa, load 10-100 % with steps and ramps (at most
-  what the engine can carry there, :func:`capability`), each tracked health parameter 0-4 %
-  worse than new;
+- ``fault_free``: a case of ``duallane calibrate --envelope``
+  (:func:`deploy.calibrate.envelope_case`): t0 240-320 K, p0 85-105 kPa, load 10-100 % with
+  steps and ramps (at most what the engine can carry there), each tracked health parameter
+  0-4 % worse than new;
 - ``soft``: the same plus a bias of 1.3-2.5 x tau_min * sigma_a on one channel of texh, ngg
   or t3;
 - ``sequence``: a texh bias on channel 1, then one on channel 2 a few seconds later;
@@ -23,16 +24,13 @@ from typing import Any
 import numpy as np
 
 from bus.messages import Event
+from deploy.calibrate import DETERIORATION_SIGN, Envelope, capability, envelope_case
 from deploy.inprocess import run_scenario
 from plant.scenario import Scenario, scenario_from_table
 from supervisor.config import Thresholds, load_thresholds
 
 SETTLE_S = 12.0
 """Load moves and faults start after this: the virtual estimate is ready and settled."""
-
-DETERIORATION = {  # sign of a deterioration per health parameter (flow capacity of the
-    "comp_eff": -1.0, "comp_flow": -1.0, "ct_eff": -1.0,  # turbine opens up as it erodes)
-    "ct_flow": 1.0, "comb_eff": -1.0, "pt_eff": -1.0}
 
 SOFT_SIGNALS = ("texh", "ngg", "t3")
 KINDS = ("fault_free", "soft", "sequence", "hot_day")
@@ -48,40 +46,6 @@ class Case:
 
     def scenario(self) -> Scenario:
         return scenario_from_table(self.table, self.name)
-
-
-def capability(t0_k: float, p0_pa: float, health: dict[str, float]) -> float:
-    """A load fraction the engine can carry at this ambient and health (rough, on the safe
-    side): power lapses with delta / theta^2 once the temperature limiters hold it, and by
-    about twice the mean deterioration. Above it the power turbine decays (the plant has no
-    underspeed load shedding), which is a control limit, not a diagnosis case."""
-    theta, delta = t0_k / 288.15, p0_pa / 101_325.0
-    det = float(np.mean([abs(v - 1.0) for v in health.values()]))
-    return min(1.0, 0.85 * delta / theta ** 2 * (1.0 - 2.0 * det))
-
-
-def _load(rng: np.random.Generator, duration_s: float, moves: int,
-          top: float = 1.0) -> dict[str, Any]:
-    """Steps of at most 30 % of rated and ramps of 2-8 s between 10 % and ``top``."""
-    frac = initial = float(rng.uniform(0.1, top))
-    changes = []
-    t = SETTLE_S + float(rng.uniform(0.0, 2.0))
-    for _ in range(moves):
-        if t > duration_s - 4.0:
-            break
-        new = float(rng.uniform(max(0.1, frac - 0.3), min(top, frac + 0.3)))
-        frac = new
-        ch: dict[str, Any] = {"t_s": round(t, 2), "frac": round(new, 3)}
-        if rng.random() < 0.5:
-            ch["ramp_s"] = round(float(rng.uniform(2.0, 8.0)), 2)
-        changes.append(ch)
-        t += float(rng.uniform(5.0, 10.0)) + ch.get("ramp_s", 0.0)
-    return {"initial_frac": round(initial, 3), "changes": changes}
-
-
-def _health(rng: np.random.Generator, most: float = 0.04) -> dict[str, float]:
-    return {p: round(1.0 + s * float(rng.uniform(0.0, most)), 4)
-            for p, s in DETERIORATION.items()}
 
 
 def _table(name: str, seed: int, duration_s: float, t0: float, p0: float,
@@ -107,15 +71,15 @@ def make_case(kind: str, seed: int, th: Thresholds | None = None,
     name = f"envelope_{kind}_{seed}"
     if kind == "hot_day":
         t0, p0 = float(rng.uniform(308.0, 318.0)), float(rng.uniform(90_000.0, 92_000.0))
-        health = {p: round(1.0 + 0.025 * s, 4) for p, s in DETERIORATION.items()}
+        health = {p: round(1.0 + 0.025 * s, 4) for p, s in DETERIORATION_SIGN.items()}
         top = capability(t0, p0, health)
         low = float(rng.uniform(0.2, top - 0.2))
         load = {"initial_frac": round(low, 3),
                 "changes": [{"t_s": SETTLE_S + 3.0, "frac": round(min(top, low + 0.3), 3)}]}
         return Case(name, kind, _table(name, seed, duration_s, t0, p0, health, load, []))
-    t0, p0 = float(rng.uniform(240.0, 320.0)), float(rng.uniform(85_000.0, 105_000.0))
-    health = _health(rng)
-    load = _load(rng, duration_s, moves=3, top=capability(t0, p0, health))
+    drawn = envelope_case(rng, Envelope(start_s=SETTLE_S), duration_s)
+    t0, p0 = drawn["ambient"]["t0_k"], drawn["ambient"]["p0_pa"]
+    health, load = drawn["health"], drawn["load"]
     faults: list[dict[str, Any]] = []
     meta: dict[str, Any] = {}
     if kind == "soft":
