@@ -258,3 +258,40 @@ def test_settle_time_restarts_after_a_virtual_dropout() -> None:
     back = rig.events("virtual_restored")[0].k
     assert out[back + 50].diagnosis.extra["settling"] is True
     assert out[back + 100].diagnosis.extra["settling"] is False
+
+
+def test_outside_the_calibrated_envelope_is_an_event_and_no_common_mode() -> None:
+    # Envelope case: a 310 K day on thresholds measured at ISO ambient. The supervisor says
+    # it is outside, and a disagreement of both agreeing texh channels with the model is not
+    # declared there (the model error is unmeasured); back inside, the same is a fault.
+    import dataclasses
+
+    th = dataclasses.replace(thresholds(), envelope={"t0": (280.0, 296.0)})
+    size = HARD * SIGMA_A["texh"]
+    rig = SynthRig(seed=21, th=th, common={"texh": lambda k: size if 300 <= k < 700 or
+                                           k >= 1200 else 0.0})
+
+    def run(n: int, t0: float) -> list:
+        out = []
+        for _ in range(n):
+            inp = rig.frame_inputs(rig.k)
+            frames = tuple(dataclasses.replace(f, values={**f.values, "t0": t0})
+                           for f in inp.sensors)
+            o = rig.sup.step(dataclasses.replace(inp, sensors=frames))
+            rig.last_epoch = o.assignment.epoch
+            out.append(o)
+            rig.k += 1
+        rig.outputs += out
+        return out
+
+    run(100, 288.0)
+    out = run(900, 310.0)  # common texh error from frame 300 to 700: not a fault out here
+    ev = rig.events("outside_envelope")
+    assert [(e.detail["reading"], e.k) for e in ev] == [("t0", ev[0].k)] and ev[0].k < 400
+    assert out[-1].diagnosis.extra["outside_envelope"] == ["t0"]
+    assert not rig.events("fault_isolated")
+    assert rig.events("model_disagreement")
+    run(300, 288.0)  # back inside; the common error returns at frame 1200
+    assert [e.detail["reading"] for e in rig.events("inside_envelope")] == ["t0"]
+    iso = [(e.detail["signal"], e.detail["reason"]) for e in rig.events("fault_isolated")]
+    assert iso == [("texh", "common_mode"), ("texh", "common_mode")]

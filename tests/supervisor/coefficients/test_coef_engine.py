@@ -97,3 +97,33 @@ def test_per_frame_step_uses_only_steady_stretches() -> None:
     out = [mon.step({k: v + rng.normal(0, 1e-4 * abs(v)) for k, v in op.items()})
            for _ in range(20)]
     assert out[-1] is not None and mon.points == 1 and out[-1]["call"] == "healthy"
+
+
+def test_shipped_models_hold_at_reduced_ambient_pressure() -> None:
+    # Envelope case: at 91 kPa the physical p3, wf and pe are 10 % below their ISO values at
+    # the same corrected point; the monitor used to read that as sensor_bias:p3 or both.
+    # In corrected quantities the healthy models predict the engine within the monitor's
+    # detection threshold (0.4 %; what is left is the engine's own departure from
+    # similarity, up to 0.34 % on wf at 86 kPa), and the same point read physically is
+    # several percent off.
+    from supervisor.coefficients.engine import load_engine_calibration
+    from supervisor.corrected import corrected, divisor
+
+    cal = load_engine_calibration("supervisor/coefficients_engine.json")
+    assert cal.corrected
+    model = EngineModel(EngineParams())
+    worst_corr = 0.0
+    worst_raw = 0.0
+    for t0, p0, pe_c in ((300.0, 91_000.0, 9.0e6), (275.0, 86_000.0, 12.0e6),
+                         (290.0, 104_000.0, 7.0e6)):
+        load = pe_c * divisor("pe", t0, p0)
+        out = model.trim(load, Ambient(t0_k=t0, p0_pa=p0), Health()).outputs
+        for c in cal.calibrations:
+            y_model = float(c.model.predict([pe_c, t0])[0])
+            y_corr = corrected(c.output, float(out[c.output]), t0, p0)
+            worst_corr = max(worst_corr, abs(y_corr / y_model - 1.0))
+            y_iso = float(c.model.predict([corrected("pe", load, t0), t0])[0])
+            y_raw = corrected(c.output, float(out[c.output]), t0)  # p0 ignored
+            worst_raw = max(worst_raw, abs(y_raw / y_iso - 1.0))
+    assert worst_corr < 0.004, worst_corr
+    assert worst_raw > 0.02, worst_raw
