@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import itertools
 
 import numpy as np
 import pytest
@@ -76,3 +77,50 @@ def test_bad_arguments(argv: list[str]) -> None:
     configure(p)
     with pytest.raises(UserError):
         main(p.parse_args(argv))
+
+
+def test_envelope_cases_stay_in_the_envelope_and_under_capability() -> None:
+    from deploy.calibrate import Envelope, capability, case_scenario
+
+    env = Envelope()
+    seen_t0, seen_p0 = [], []
+    assert case_scenario("envelope", 3, 30.0) == case_scenario("envelope", 3, 30.0)
+    for seed in range(15):
+        sc = case_scenario("envelope", seed, 30.0)
+        t0, p0 = sc.ambient.t0_k, sc.ambient.p0_pa
+        seen_t0.append(t0)
+        seen_p0.append(p0)
+        assert env.t0_k[0] <= t0 <= env.t0_k[1] and env.p0_pa[0] <= p0 <= env.p0_pa[1]
+        health = sc.health.as_dict()
+        assert all(1.0 - env.deterioration <= v <= 1.0 + env.deterioration
+                   for v in health.values())
+        top = max(capability(t0, p0, health), env.load_frac[0] + 0.05)
+        fracs = [sc.load.initial_frac] + [c.frac for c in sc.load.changes]
+        assert all(env.load_frac[0] <= f <= top + 1e-9 for f in fracs), fracs
+        assert all(abs(b - a) <= env.step_frac + 1e-9 for a, b in itertools.pairwise(fracs))
+    assert max(seen_t0) - min(seen_t0) > 40.0 and max(seen_p0) - min(seen_p0) > 10_000.0
+    # Capability: a new engine at ISO carries 85 % in this rough, safe-side rule; a hot,
+    # thin, old day much less.
+    assert capability(288.15, 101_325.0, {}) == pytest.approx(0.85)
+    assert capability(320.0, 85_000.0, {"comp_eff": 0.96}) < 0.6
+
+
+def test_thresholds_record_the_envelope_the_frames_covered(monkeypatch, tmp_path) -> None:
+    import deploy.calibrate as cal
+
+    runs = _runs(n_runs=2, n=1500)
+    runs[0]["envelope"] = {"t0": (250.0, 260.0), "p0": (90_000.0, 95_000.0)}
+    runs[1]["envelope"] = {"t0": (300.0, 310.0), "p0": (86_000.0, 88_000.0),
+                           "pe": (2.0e6, 9.0e6)}
+    it = iter(runs)
+    monkeypatch.setattr(cal, "run_case", lambda job: next(it))
+    th, _ = cal.calibrate([1, 2], 30.0, workers=1, envelope=cal.Envelope())
+    assert th.envelope == {"t0": (250.0, 310.0), "p0": (86_000.0, 95_000.0),
+                           "pe": (2.0e6, 9.0e6)}
+    assert th.meta["cases"] == ["envelope"] and th.meta["envelope_drawn"]["t0_k"] == [240, 320]
+    p = tmp_path / "th.toml"
+    p.write_text(thresholds_to_toml(th))
+    assert load_thresholds(p).envelope == th.envelope
+    p.write_text(thresholds_to_toml(th).replace("t0 = [250.0, 310.0]", "t0 = [310.0, 250.0]"))
+    with pytest.raises(Exception, match=r"envelope\.t0"):
+        load_thresholds(p)
