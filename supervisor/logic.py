@@ -108,6 +108,7 @@ class SignalDiagnoser:
         self._ccs_filter = _Filter(lowpass_alpha(soft.filter_tau_s, dt))
         self._unplaced = 0
         self._unplaced_frames = max(1, round(self.config.unplaced_s * self.config.frame_rate_hz))
+        self.last_r_ccs = NOT_AVAILABLE  # soft-filtered channel difference over sigma
         self.common_pattern = False  # both channels agree and both disagree with the model
         self.model_disagreement = False  # ... and that was not counted as a fault
         self._soft_filter = [_Filter(lowpass_alpha(soft.filter_tau_s, dt)) for _ in range(2)]
@@ -127,7 +128,7 @@ class SignalDiagnoser:
         ``model_unproven``: a disagreement with the model is no evidence against two agreeing
         channels now (the model disagrees with other signals too, or the engine runs outside
         the envelope the thresholds were measured over): common-mode indications are not
-        counted.
+        counted, and in duplex the model alone declares only hard faults.
         """
         th, cfg = self.th, self.config
         isolated: list[Isolation] = []
@@ -171,6 +172,7 @@ class SignalDiagnoser:
         e_soft = [NOT_AVAILABLE, NOT_AVAILABLE]
         if valid[0] and valid[1]:
             r_ccs = abs(self._ccs_filter.update(z[0] - z[1])) / th.sigma  # type: ignore[operator]
+        self.last_r_ccs = r_ccs
         for i in range(2):
             y = self._soft_filter[i].y
             if valid[i] and have_virtual and y is not None:
@@ -187,13 +189,14 @@ class SignalDiagnoser:
         soft_cc = (cfg.soft_cross_check, th.sigma / th.sigma_a)
         hard_cand, soft_cand, reason = _candidates(
             r_cc_f, r_soft, r_hard, live, have_virtual,
-            th.cc_threshold, th.tau_min, th.tau_max, r_ccs, e_soft, soft_cc)
+            th.cc_threshold, th.tau_min, th.tau_max, r_ccs, e_soft, soft_cc, not model_unproven)
         # The same pattern with the release thresholds: while it holds, counts are kept.
         hard_hold, soft_hold, hold_reason = _candidates(
             r_cc_f, r_soft, r_hard, live, have_virtual,
             cfg.cross_check.hysteresis * th.cc_threshold,
             cfg.soft.hysteresis * th.tau_min, cfg.hard.hysteresis * th.tau_max,
-            r_ccs, e_soft, (cfg.soft.hysteresis * cfg.soft_cross_check, soft_cc[1]))
+            r_ccs, e_soft, (cfg.soft.hysteresis * cfg.soft_cross_check, soft_cc[1]),
+            not model_unproven)
         self.common_pattern = reason[0] == "common_mode"
         self.model_disagreement = self.common_pattern and not common_ok
         if not common_ok:
@@ -312,13 +315,14 @@ def _candidates(
     r_cc: float, r_soft: list[float], r_hard: list[float], live: list[bool],
     have_virtual: bool, cc_thr: float, tau_min: float, tau_max: float,
     r_ccs: float = NOT_AVAILABLE, e_soft: list[float] | None = None,
-    soft_cc: tuple[float, float] = (math.inf, 1.0),
+    soft_cc: tuple[float, float] = (math.inf, 1.0), duplex_soft: bool = True,
 ) -> tuple[list[bool], list[bool], list[str]]:
     """Which channels the isolation rules point at this frame: (hard, soft, reason).
 
     ``r_ccs`` is the soft-filtered channel difference over sigma, ``e_soft`` the signed
     soft-filtered analytical residuals over sigma_a, ``soft_cc`` the threshold on ``r_ccs``
-    and sigma / sigma_a (see :func:`_place_soft`).
+    and sigma / sigma_a (see :func:`_place_soft`). ``duplex_soft``: whether the model alone
+    may declare a soft fault on the last channel (not while the model is unproven).
     """
     hard = [False, False]
     soft = [False, False]
@@ -357,7 +361,7 @@ def _candidates(
         for i in range(2):
             if live[i]:
                 hard[i] = r_soft[i] > tau_max
-                soft[i] = r_soft[i] > tau_min
+                soft[i] = r_soft[i] > tau_min and duplex_soft
                 reason[i] = "duplex"
     return hard, soft, reason
 

@@ -552,6 +552,12 @@ class Supervisor:
             if not chans:
                 out[s] = 0.0
                 continue
+            if len(chans) == 2 and d.last_r_ccs > self.config.soft_cross_check:
+                # The channels disagree and isolation has not placed it yet: the tuner would
+                # follow their mean, move the model half-way to the bad one and leave both
+                # equally far from it. Out of the tuner until placed.
+                out[s] = 0.0
+                continue
             if not have_virtual:
                 out[s] = 1.0
                 continue

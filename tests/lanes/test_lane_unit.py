@@ -329,6 +329,19 @@ def test_deep_underspeed_is_held_to_the_accel_schedule() -> None:
     assert out.command.wf_demand == pytest.approx(acc, rel=1e-6)
 
 
+@pytest.mark.parametrize("t0", [240.0, 320.0])
+def test_accel_schedule_is_in_corrected_quantities(t0: float) -> None:
+    # Envelope case: on a 320 K day the plain Wf/P3 schedule held the fuel 5.4 % below the
+    # corrected one (slow loading on hot days), on a 240 K day 9.6 % above it (less surge
+    # margin). The limit is Wf / (P3 sqrt(theta)) at Ngg / sqrt(theta).
+    lane = Lane("A")
+    out = run(lane, 60, own_fn=lambda k: frame(k, npt=0.8 * N_REF, t0=t0))
+    root = math.sqrt(t0 / 288.15)
+    acc, _ = _schedules(values()["ngg"] / root, values()["p3"])
+    assert out.command.limiter == "accel"
+    assert out.command.wf_demand == pytest.approx(acc * root, rel=1e-6)
+
+
 def test_decel_schedule_overrides_the_max_limiters() -> None:
     # Exhaust far over its limit and overspeed: both want the fuel gone, the decel schedule
     # (flame-out protection) holds it up.
