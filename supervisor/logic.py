@@ -373,13 +373,15 @@ def _place_soft(gap: float, e: list[float], tau_min: float) -> int | None:
     residuals, all over sigma_a. The model error is common to both channels' residuals, so it
     does not change their difference: the healthy channel is the one that agrees with the
     model (within tau_min, the calibrated bound of the filtered model error) and the faulty
-    one stands at least half the disagreement further off. A model error that opposes the
-    bias by more than a quarter of it leaves the call open.
+    one stands at least a quarter of the disagreement further off. A model displaced
+    towards the faulty channel by more than 3/8 of the bias leaves the call open; it would
+    take 5/8 to place it wrongly, more than a tuner that follows both channels' mean can
+    move it (1/2).
     """
     if any(math.isnan(x) for x in e):
         return None
     i = 0 if abs(e[0]) >= abs(e[1]) else 1
     far, near = abs(e[i]), abs(e[1 - i])
-    if near <= tau_min and far - near >= 0.5 * gap:
+    if near <= tau_min and far - near >= 0.25 * gap:
         return i
     return None
