@@ -40,9 +40,10 @@ from bus.keys import DEFAULT_PREFIX, Keys
 from bus.runner import REALTIME_SWITCH_INTERVAL_S
 from bus.session import DEFAULT_ENDPOINT, free_port, open_session, parse_endpoint
 from bus.signals import NODES
+from deploy.exitcodes import ExitCode
 from deploy.node import installed_nodes
 from deploy.priority import NODE_PRIORITY, POLICIES, RECORDER_PRIORITY, use_fifo, use_normal
-from deploy.recording import BusRecorder, RecordedMessage, decoded_stream, read_recording
+from deploy.recording import BusRecorder, RecordedMessage, recorded_run
 
 MODES = ("lockstep", "realtime")
 DRIVER = "plant"  # the node whose exit ends the run
@@ -64,6 +65,8 @@ class DistributedOptions:
     timeout_s: float | None = None  # wall-clock limit of the run; None: see run_timeout_s
     quiet: bool = False
     plots: bool = True
+    csv: bool = False  # also the time series as CSV, one file per key (DIR/csv/)
+    plot_format: str = "png"  # png or svg (deploy.plots.FORMATS)
     node_program: tuple[str, ...] = ()  # replaces ``python -m deploy.cli node`` (wrappers, tests)
     priority: str = "normal"  # "fifo": realtime runs under SCHED_FIFO (deploy/priority.py)
 
@@ -97,6 +100,8 @@ class DistributedOptions:
             if value is not None:
                 kw[name_] = value
         kw["plots"] = not getattr(args, "no_plots", False)
+        kw["csv"] = bool(getattr(args, "csv", False))
+        kw["plot_format"] = getattr(args, "plot_format", None) or "png"
         if getattr(args, "duration", None) is not None:
             kw["duration_s"] = float(args.duration)
         kw["nodes"] = nodes_for(bool(getattr(args, "with_virtual", False)),
@@ -387,12 +392,12 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
         facts = write_outputs(recording, opts, run_meta, extra)
         launcher.say(f"outputs in {opts.out} ({facts['messages']} messages recorded)")
     if interrupted:
-        return 130
+        return ExitCode.INTERRUPTED
     if not completed or codes[DRIVER]["returncode"] != 0:
         launcher.say(f"run failed: plant exit code {codes[DRIVER]['returncode']}; "
                      f"see {opts.out / 'logs'}")
-        return 1
-    return 0
+        return ExitCode.RUN_FAILED
+    return ExitCode.OK
 
 
 # --- demo ------------------------------------------------------------------------------
@@ -443,10 +448,6 @@ def demo_distributed(scenario: Any, out: Path, mode: str, full: bool,
 # --- outputs -----------------------------------------------------------------------------
 
 
-NODE_REPORT = "node_report"
-"""Event kind of a node's counters, published by the runner as the node stops."""
-
-
 def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str, Any],
                   extra: dict[str, Any]) -> dict:
     """Derive the run's outputs from its recording, as an inprocess run does from its sink.
@@ -457,27 +458,11 @@ def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str,
     rather than into ``events.jsonl``, so that both modes give the same events. Returns the
     ``distributed`` part.
     """
-    from deploy.outputs import RunRecorder
     from deploy.outputs import write_outputs as write_run_outputs
 
     rejects: dict[str, int] = {}
-    sink = RunRecorder(Keys(opts.prefix))
     stats = StreamStats()
-    reports: dict[str, Any] = {}
-    events: list[tuple[str, Any]] = []
-    for key, msg, rec in decoded_stream(read_recording(recording), opts.prefix, rejects):
-        if key == "supervisor/event":
-            if msg.kind == NODE_REPORT:
-                reports[msg.src] = msg.detail
-            else:
-                events.append((rec.key, msg))
-            continue
-        sink(rec.key, msg)
-        stats.add(key, msg, rec)
-    # Arrival order is causal within a frame but a node may publish frame k+1's events before
-    # a slower node's frame-k ones arrive: a stable sort by frame restores the frame order.
-    for full_key, ev in sorted(events, key=lambda e: e[1].k):
-        sink(full_key, ev)
+    sink, reports = recorded_run(recording, opts.prefix, rejects, on_message=stats.add)
     reports.update(read_node_reports(opts.out / "nodes"))
     plant = reports.get(DRIVER, {})
     distributed = {
@@ -496,10 +481,14 @@ def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str,
     }
     meta = {**run_meta, "distributed": distributed}
     paths = write_run_outputs(sink, opts.out, meta)
+    if opts.csv:
+        from deploy.outputs import load_timeseries, save_csv
+
+        save_csv(load_timeseries(paths["timeseries"]), opts.out / "csv")
     if opts.plots:
         from deploy.plots import plot_run
 
-        plot_run(paths["timeseries"], opts.out)
+        plot_run(paths["timeseries"], opts.out, events=sink.events, fmt=opts.plot_format)
     return distributed
 
 
