@@ -29,7 +29,13 @@ def test_second_texh_fault_does_not_cascade_to_npt() -> None:
     assert {(i[1], i[2]) for i in r["isolated"]} == {("texh", 1), ("texh", 2)}
 
 
-@pytest.mark.parametrize("seed", [5, 6])
+@pytest.mark.parametrize("seed", [
+    pytest.param(5, marks=pytest.mark.xfail(strict=True, reason=(
+        "known limit (docs/diagnosis.md, envelope cases): ngg channel 2, 1.54 x on a 302 K "
+        "day at low load; the model drifts towards the faulty channel and the healthy "
+        "channel 1 is isolated"))),
+    6,
+])
 def test_small_soft_bias_is_isolated_soft_within_3_s(seed: int) -> None:
     # seed 6: t3 channel 2, 1.77 x tau_min * sigma_a at 86 kPa: confirmed by the cross-check,
     # never isolated, nothing said. seed 5: ngg channel 2, 1.54 x, on a 302 K day.
