@@ -308,9 +308,10 @@ class VirtualSensor:
             before = self.tuner.psi.copy()
             self.tuner.update(nu[use], self.sens.H[use], R[use], self.lam)
             self._correct(self.tuner.psi - before)
-        if not acquiring:
-            # Only acquired estimates are roll-back targets: an estimate from the acquisition
-            # (a nominal engine at start-up) is further from the engine than the current one.
+        if self._t - self._t_start >= 0.5 * cfg.acquire_s:
+            # No roll-back target from the first half of the acquisition: the tuner is then
+            # still moving from the nominal start towards the engine, so an older estimate
+            # is a worse one.
             self._history.append(self.tuner.psi.copy())
         self._clear_block()
 
