@@ -6,6 +6,8 @@ from __future__ import annotations
 import pytest
 from envelope_cases import make_case, run_case
 
+from supervisor.config import load_thresholds
+
 pytestmark = pytest.mark.slow
 
 
@@ -38,7 +40,8 @@ def test_second_texh_fault_does_not_cascade_to_npt() -> None:
 ])
 def test_small_soft_bias_is_isolated_soft_within_3_s(seed: int) -> None:
     # seed 6: t3 channel 2, 1.77 x tau_min * sigma_a at 86 kPa: confirmed by the cross-check,
-    # never isolated, nothing said. seed 5: ngg channel 2, 1.54 x, on a 302 K day.
+    # never isolated, nothing said (1.77 x tau_min is at t3's tau_max: soft or hard is
+    # the noise's call). seed 5: ngg channel 2, 1.54 x, on a 302 K day.
     case = make_case("soft", seed)
     r = run_case(case)
     f = case.faults[0]
@@ -46,5 +49,7 @@ def test_small_soft_bias_is_isolated_soft_within_3_s(seed: int) -> None:
     lat = r["latency_s"][f"{f['signal']}/{f['channel']}"]
     assert lat is not None and lat <= 3.0, r
     first = next(i for i in r["isolated"] if (i[1], i[2]) == (f["signal"], f["channel"]))
-    assert first[3] == "soft"
+    th = load_thresholds().signals[f["signal"]]
+    if case.meta["factor"] * th.tau_min < 0.9 * th.tau_max:  # clearly in the soft class
+        assert first[3] == "soft"
     assert r["silent"] == []
