@@ -17,12 +17,14 @@ import dataclasses
 import math
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX, Keys
+from bus.signals import LANES, NODES
+from deploy.nodes import add_nodes_argument, nodes_from_args, parse_nodes
 from deploy.plots import FORMATS
 from deploy.priority import add_priority_argument
 from plant.scenario import Scenario, load_scenario
@@ -38,12 +40,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="override the scenario's duration_s")
     parser.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
-    parser.add_argument("--with-virtual", action="store_true",
-                        help="include the virtual sensor node")
-    parser.add_argument("--with-supervisor", action="store_true",
-                        help="include the supervisor node (else a fixed assignment: lane A)")
+    add_nodes_argument(parser)
     parser.add_argument("--full", action="store_true",
-                        help="the full rig: same as --with-virtual --with-supervisor")
+                        help="the full rig: the default already (kept for older commands)")
+    # older spellings that add one node each; the full rig is the default now
+    parser.add_argument("--with-virtual", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--with-supervisor", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--prefix", default=None,
                         help=f"key prefix of the rig (default {DEFAULT_PREFIX})")
     parser.add_argument("--endpoint", default=None,
@@ -83,8 +85,6 @@ def with_overrides(sc: Scenario, duration: float | None, seed: int | None,
 
 def main(args: argparse.Namespace) -> int:
     scenario = prepare_scenario(args)
-    if args.full:
-        args.with_virtual = args.with_supervisor = True
     if args.mode != "inprocess":
         from deploy.launcher import run_distributed
 
@@ -93,8 +93,7 @@ def main(args: argparse.Namespace) -> int:
     if args.endpoint is not None:
         raise UserError("--endpoint: only for --mode lockstep or realtime")
     make_out_dir(out_dir)
-    result = run_inprocess(scenario, out_dir, with_virtual=args.with_virtual,
-                           with_supervisor=args.with_supervisor, plots=not args.no_plots,
+    result = run_inprocess(scenario, out_dir, nodes=nodes_from_args(args), plots=not args.no_plots,
                            progress=not args.quiet, prefix=args.prefix or DEFAULT_PREFIX,
                            csv=args.csv, record=args.record, plot_format=args.plot_format)
     print(f"{scenario.name}: {result['frames']} frames in {result['wall_s']:.2f} s "
@@ -143,19 +142,20 @@ def _progress(name: str, t_start: float):  # type: ignore[no-untyped-def]
 def simulate_inprocess(
     scenario: Scenario,
     *,
-    with_virtual: bool = False,
-    with_supervisor: bool = False,
+    nodes: Sequence[str] = NODES,
     progress: bool = False,
     prefix: str = DEFAULT_PREFIX,
     recording: Path | None = None,
 ) -> tuple[Any, dict[str, Any]]:
-    """Run ``scenario`` in process into memory: the :class:`deploy.outputs.RunRecorder` that
+    """Run ``scenario`` in process with ``nodes`` (default the full rig; checked by
+    :func:`deploy.nodes.parse_nodes`) into memory: the :class:`deploy.outputs.RunRecorder` that
     kept the stream, and the run's facts (the ``meta`` of its summary). With ``recording``,
     the stream also goes to that MCAP file, bus-encoded. Ctrl-C stops the run and keeps the
     frames so far (``meta["interrupted"]``)."""
     from deploy.inprocess import run_scenario
     from deploy.outputs import RunRecorder
 
+    nodes = parse_nodes(nodes)
     keys = Keys(prefix)
     rec = RunRecorder(keys)
     sink: Callable[[str, Any], None] = rec
@@ -165,7 +165,9 @@ def simulate_inprocess(
     t0 = time.perf_counter()
     interrupted = False
     try:
-        run_scenario(scenario, sink, with_virtual=with_virtual, with_supervisor=with_supervisor,
+        run_scenario(scenario, sink, with_virtual="virtual_sensor" in nodes,
+                     with_supervisor="supervisor" in nodes,
+                     lanes=[lane for lane in LANES if f"lane_{lane}" in nodes],
                      progress=_progress(scenario.name, t0) if progress else None, keys=keys)
     except KeyboardInterrupt:
         interrupted = True
@@ -176,8 +178,7 @@ def simulate_inprocess(
             "scenario_path": scenario.path, "seed": scenario.seed, "mode": "inprocess",
             "duration_s": scenario.duration_s, "frame_rate_hz": scenario.frame_rate_hz,
             "prefix": prefix, "lanes": dict(scenario.lanes),
-            "nodes": ["plant", "lane_A", "lane_B"] + (["virtual_sensor"] if with_virtual else [])
-            + (["supervisor"] if with_supervisor else []),
+            "nodes": list(nodes),
             "wall_s": time.perf_counter() - t0, "interrupted": interrupted}
     return rec, meta
 
@@ -186,8 +187,7 @@ def run_inprocess(
     scenario: Scenario,
     out_dir: Path,
     *,
-    with_virtual: bool = False,
-    with_supervisor: bool = False,
+    nodes: Sequence[str] = NODES,
     plots: bool = True,
     progress: bool = False,
     prefix: str = DEFAULT_PREFIX,
@@ -195,15 +195,13 @@ def run_inprocess(
     record: bool = False,
     plot_format: str = "png",
 ) -> dict[str, Any]:
-    """Run ``scenario`` in process and write its outputs to ``out_dir``.
+    """Run ``scenario`` in process with ``nodes`` and write its outputs to ``out_dir``.
 
     Returns facts about the run (frames, wall time, real-time factor, output paths).
     """
     from deploy.outputs import write_outputs
 
-    rec, meta = simulate_inprocess(scenario, with_virtual=with_virtual,
-                                   with_supervisor=with_supervisor, progress=progress,
-                                   prefix=prefix,
+    rec, meta = simulate_inprocess(scenario, nodes=nodes, progress=progress, prefix=prefix,
                                    recording=out_dir / "recording.mcap" if record else None)
     paths: dict[str, Any] = dict(write_outputs(rec, out_dir, meta))
     if meta["interrupted"]:

@@ -1,9 +1,9 @@
 """One-shot requests from outside processes: how many a realtime rig applies, per way of sending.
 
-``duallane bench requests`` starts a realtime rig (``duallane run``: launcher, plant, two
-lanes, at ``--rate`` Hz) and a watcher of ``supervisor/event``, then for each way of sending
-runs ``--n``
-separate processes, one after the other, that each open a zenoh session, send one load
+``duallane bench requests`` starts a realtime rig (``duallane run --nodes
+plant,lane_A,lane_B``: launcher, plant, two lanes, at ``--rate`` Hz) and a watcher of
+``supervisor/event``, then for each way of sending runs ``--n`` separate processes, one
+after the other, that each open a zenoh session, send one load
 request and close:
 
 - ``put``, as a peer or as a client: the bare put of ``inject/load``;
@@ -120,7 +120,8 @@ def main(args: Any) -> int:
         rig = subprocess.Popen(
             [*cli, "run", str(scenario), "--mode", "realtime", "--endpoint", endpoint,
              "--prefix", prefix, "--out", str(Path(tmp) / "run"), "--no-plots", "--quiet",
-             "--priority", "normal"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+             "--priority", "normal", "--nodes", "plant,lane_A,lane_B"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         watcher = subprocess.Popen([*me, "watch", endpoint, f"{prefix}/supervisor/event",
                                     str(events)], stdout=subprocess.PIPE, text=True)
         rows = []
