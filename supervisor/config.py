@@ -326,7 +326,7 @@ def thresholds_to_toml(th: Thresholds) -> str:
     if th.envelope:
         lines.append("[envelope]  # lowest and highest reading in the frames used")
         for name, (lo, hi) in th.envelope.items():
-            lines.append(f"{name} = {_toml_value([float(lo), float(hi)])}")
+            lines.append(f"{name} = {toml_value([float(lo), float(hi)])}")
         lines.append("")
     for name in SIGNALS:
         s = th.signals[name]
