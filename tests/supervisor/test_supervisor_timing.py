@@ -81,7 +81,7 @@ def test_run_outputs_carry_the_timing_chain_and_plots(tmp_path) -> None:
     table["sensor_faults"] = [{"signal": "p3", "channel": 1, "kind": "bias", "start_s": 11.0,
                                "value_pct": -10.0}]
     sc = scenario_from_table(table, "timing-test")
-    run_inprocess(sc, tmp_path, with_virtual=True, with_supervisor=True)
+    run_inprocess(sc, tmp_path)
     summary = json.loads((tmp_path / "summary.json").read_text())
     (f,) = summary["fault_timing"]["faults"]
     assert (f["signal"], f["isolated_channel"], f["isolated_state"]) == ("p3", 1, "hard")
