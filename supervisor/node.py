@@ -49,7 +49,7 @@ from supervisor.coefficients.engine import DEFAULT_CALIBRATION_PATH, load_engine
 from supervisor.coefficients.online import OnlineCoefficients
 from supervisor.config import SupervisorConfig, Thresholds
 from supervisor.logic import STATE_RANK, SignalDiagnoser, SignalStep
-from supervisor.residuals import correction_factor
+from supervisor.residuals import correction_factor, lowpass_alpha
 
 SRC = "supervisor"
 
@@ -130,6 +130,10 @@ class Supervisor:
         self.virtual_ready_k: int | None = None  # frame the estimate last became usable
         self.settle_frames = round(thresholds.settle_s * config.frame_rate_hz)
         self.no_healthy_lane_reported = False
+        self.model_disagreement: list[str] = []  # signals reported in the latest episode
+        self.outside: dict[str, float] = {}  # envelope readings outside their range (value)
+        self._env_alpha = lowpass_alpha(config.envelope_filter_s, 1.0 / config.frame_rate_hz)
+        self._env_y: dict[str, float] = {}
         self.coef: OnlineCoefficients | None = None
         self.coef_status: dict[str, Any] = {}
         self._start_coefficients()
@@ -219,6 +223,7 @@ class Supervisor:
                 critical_time_s=cfg.critical_time_s, frame_rate_hz=cfg.frame_rate_hz))
             events.append(self._event("coefficient_monitor", t_wall, **self.coef_status))
 
+        self._check_envelope(inputs.sensors, events, t_wall)
         virtual = self._check_virtual(inputs.virtual, events, t_wall)
         settling = self.virtual_ready_k is None or (
             self.k < self.virtual_ready_k + self.settle_frames)
@@ -247,6 +252,8 @@ class Supervisor:
                 "r_a_filtered": r_a_filtered,
                 "lane_fault": {lane: w.fault for lane, w in self.lanes.items()},
                 "unresolved": [s for s, d in self.diag.items() if d.unresolved],
+                "model_disagreement": list(self.model_disagreement),
+                "outside_envelope": sorted(self.outside),
                 # A copy: the monitor updates its counters in the summary in place, and a
                 # published message must keep the values of its frame.
                 "coefficients": dict(self.coef_status if self.coef is None
@@ -260,6 +267,41 @@ class Supervisor:
             kappa=kappa, channels=dict(self.channels),
         )
         return SupervisorOutputs(diagnosis, assignment, events, answers)
+
+    # -- operating envelope ----------------------------------------------------------------
+    def _check_envelope(self, frames: tuple[SensorFrame | None, SensorFrame | None],
+                        events: list[Event], t_wall: float) -> None:
+        """Low-passed t0, p0, pe against the calibrated envelope: an event on leaving it.
+
+        A reading is outside once its filtered value is beyond the range by more than
+        ``envelope_margin`` of the range's width, and back inside once within the range.
+        """
+        env = self.thresholds.envelope
+        if not env:
+            return
+        margin = self.config.envelope_margin
+        for name, (lo, hi) in env.items():
+            x = None
+            for f in frames:  # non-redundant: both frames carry the same reading
+                v = None if f is None else f.values.get(name)
+                if _finite(v):
+                    x = float(v)  # type: ignore[arg-type]
+                    break
+            if x is None:
+                continue
+            y = self._env_y.get(name)
+            y = x if y is None else y + self._env_alpha * (x - y)
+            self._env_y[name] = y
+            tol = margin * (hi - lo)
+            if name not in self.outside and not lo - tol <= y <= hi + tol:
+                self.outside[name] = y
+                events.append(self._event(
+                    "outside_envelope", t_wall, reading=name, value=y, low=lo, high=hi,
+                    action="no common-mode declarations until back inside"))
+            elif name in self.outside and lo <= y <= hi:
+                del self.outside[name]
+                events.append(self._event("inside_envelope", t_wall, reading=name, value=y,
+                                          low=lo, high=hi))
 
     # -- virtual estimate ------------------------------------------------------------------
     def _check_virtual(self, v: VirtualEstimate | None, events: list[Event],
@@ -293,11 +335,16 @@ class Supervisor:
         v1, v2 = values
         vv = virtual.values if virtual is not None else None
         steps: dict[str, SignalStep] = {}
+        # The model disagrees with more than one signal on both (agreeing) channels: that is
+        # the model's error (an unsettled or rolled-back estimate, an operating point it does
+        # not know), and no signal is declared common-mode on it (previous frame's patterns).
+        pattern = sorted(s for s, d in self.diag.items() if d.common_pattern)
+        model_wide = len(pattern) >= 2
         for s, d in self.diag.items():
             z1 = None if v1 is None else _number(v1.get(s), math.nan)
             z2 = None if v2 is None else _number(v2.get(s), math.nan)
             zv = None if vv is None else _number(vv.get(s), None)
-            st = d.step((z1, z2), zv)
+            st = d.step((z1, z2), zv, model_wide or bool(self.outside))
             steps[s] = st
             if st.confirmed:
                 events.append(self._event("fault_confirmed", t_wall, signal=s,
@@ -308,9 +355,19 @@ class Supervisor:
                                           channel=iso.channel, state=iso.state,
                                           reason=iso.reason, r=_pub(iso.r_a)))
             if st.unresolved:
+                note = ("the analytical residuals do not place it: conservative mode"
+                        if zv is not None else "no virtual value: channel not isolated")
                 events.append(self._event("crosscheck_unresolved", t_wall, signal=s,
-                                          r_cc=_pub(st.r_cc),
-                                          note="no virtual value: channel not isolated"))
+                                          r_cc=_pub(st.r_cc), note=note))
+        disagreeing = sorted(s for s, d in self.diag.items()
+                             if d.common_pattern and (model_wide or d.model_disagreement))
+        if any(s not in self.model_disagreement for s in disagreeing):
+            events.append(self._event(
+                "model_disagreement", t_wall, signals=disagreeing,
+                reason=("several signals at once: the model, not the sensors"
+                        if len(disagreeing) >= 2 else
+                        "channels agree; a protected signal is not overruled by the model")))
+        self.model_disagreement = disagreeing
         return steps
 
     # -- coefficient monitor ---------------------------------------------------------------
@@ -319,12 +376,13 @@ class Supervisor:
         """One frame into the monitor: pe, t0 and each model's usable-channel mean."""
         coef = self.coef
         assert coef is not None
-        pe = t0 = math.nan
+        pe = t0 = p0 = math.nan
         for f in frames:  # non-redundant: both frames carry the same reading
             if f is not None:
-                v, w = f.values.get("pe"), f.values.get("t0")
+                v, w, x = f.values.get("pe"), f.values.get("t0"), f.values.get("p0")
                 if _finite(v) and _finite(w):
                     pe, t0 = float(v), float(w)  # type: ignore[arg-type]
+                    p0 = float(x) if _finite(x) else math.nan  # type: ignore[arg-type]
                     break
         ys: list[float | None] = []
         common = self.config.coefficients.common_mode
@@ -342,7 +400,7 @@ class Supervisor:
                     n += 1
             ys.append(total / n if n else None)
         before = coef.call
-        if coef.push(pe, t0, ys) and coef.call != before:
+        if coef.push(pe, t0, ys, p0) and coef.call != before:
             r = coef.summary
             events.append(self._event(
                 "coefficient_call", t_wall, call=r["call"], previous=before,
@@ -574,6 +632,12 @@ class Supervisor:
         for s, d in self.diag.items():
             chans = self.channels[s]
             if not chans:
+                out[s] = 0.0
+                continue
+            if len(chans) == 2 and d.last_r_ccs > self.config.soft_cross_check:
+                # The channels disagree and isolation has not placed it yet: the tuner would
+                # follow their mean, move the model half-way to the bad one and leave both
+                # equally far from it. Out of the tuner until placed.
                 out[s] = 0.0
                 continue
             if not have_virtual:
