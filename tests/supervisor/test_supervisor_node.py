@@ -271,6 +271,8 @@ def test_outside_the_calibrated_envelope_is_an_event_and_no_common_mode() -> Non
     # declared there (the model error is unmeasured); back inside, the same is a fault.
     import dataclasses
 
+    import msgspec
+
     th = dataclasses.replace(thresholds(), envelope={"t0": (280.0, 296.0)})
     size = HARD * SIGMA_A["texh"]
     rig = SynthRig(seed=21, th=th, common={"texh": lambda k: size if 300 <= k < 700 or
@@ -280,7 +282,7 @@ def test_outside_the_calibrated_envelope_is_an_event_and_no_common_mode() -> Non
         out = []
         for _ in range(n):
             inp = rig.frame_inputs(rig.k)
-            frames = tuple(dataclasses.replace(f, values={**f.values, "t0": t0})
+            frames = tuple(msgspec.structs.replace(f, values={**f.values, "t0": t0})
                            for f in inp.sensors)
             o = rig.sup.step(dataclasses.replace(inp, sensors=frames))
             rig.last_epoch = o.assignment.epoch
