@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from bus.config import read_toml
+from bus.corrected import P_STD_PA, T_STD_K
 from bus.errors import UserError
 from bus.signals import SIGNALS
 from deploy.inprocess import build_rig
@@ -82,7 +83,7 @@ def capability(t0_k: float, p0_pa: float, health: dict[str, float]) -> float:
     Above it the power turbine decays (there is no underspeed load shedding): a control
     limit, not a case for diagnosis.
     """
-    theta, delta = t0_k / 288.15, p0_pa / 101_325.0
+    theta, delta = t0_k / T_STD_K, p0_pa / P_STD_PA
     det = float(np.mean([abs(v - 1.0) for v in health.values()])) if health else 0.0
     return min(1.0, 0.85 * delta / theta ** 2 * (1.0 - 2.0 * det))
 

@@ -375,7 +375,8 @@ def summary_decel_margin(d: RunData) -> dict[str, Any]:
     if not all(c in truth for c in need) or "wf_demand" not in act or len(act["t"]) < 2:
         return {}
     from bus.config import load_dataclass
-    from lanes.config import T_STD_K, LaneConfig
+    from bus.corrected import T_STD_K
+    from lanes.config import LaneConfig
     from lanes.lane import decel_schedule
 
     cfg = load_dataclass(LaneConfig, dict(d.meta.get("lanes", {})), "lanes", prefix="lanes")

@@ -21,9 +21,6 @@ from typing import Any
 from bus.config import load_dataclass, read_toml
 from bus.signals import LANES, MODES
 
-T_STD_K = 288.15
-"""Reference temperature for corrected speed Ngg/sqrt(T0/288.15) [K]."""
-
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class LaneSettings:

@@ -22,6 +22,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from bus.corrected import T_STD_K
 from bus.messages import Actuator, Assignment, SensorFrame
 from bus.signals import LANES, SIGNALS
 from lanes.config import LaneConfig
@@ -157,7 +158,7 @@ def closed_loop(
             assignment = Assignment(k=k, t=t, src="rig", epoch=epoch,
                                     active_lane=active, mode=cur_mode, sources={}, kappa={},
                                     channels={})
-        ngc = float(out["ngg"]) * math.sqrt(288.15 / float(ambient.t0_k))
+        ngc = float(out["ngg"]) * math.sqrt(T_STD_K / float(ambient.t0_k))
         tr.t_s.append(t)
         tr.load_w.append(load_frac(t) * rated)
         tr.npt_rpm.append(float(out["npt"]))
@@ -278,7 +279,7 @@ def operating_line(model: Any, ambient: Any, health: Any,
         o = op.outputs
         p3 = float(o["p3"])
         cols["load_frac"].append(float(lf))
-        cols["ngc_rpm"].append(float(o["ngg"]) * math.sqrt(288.15 / float(ambient.t0_k)))
+        cols["ngc_rpm"].append(float(o["ngg"]) * math.sqrt(T_STD_K / float(ambient.t0_k)))
         cols["wf_p3"].append(float(op.wf_kgps) / p3 * 1e6)
         cols["lbo_wf_p3"].append(float(p.far_lbo) * float(o["w_air"]) / p3 * 1e6)
         cols["wf_kgps"].append(float(op.wf_kgps))
@@ -305,7 +306,7 @@ def lbo_line(model: Any, ambient: Any, health: Any, ngc_rpm: Sequence[float], *,
     far_lbo = float(p.far_lbo)
     op = model.trim(load0_frac * p.rated_power_w, ambient, health)
     x, out = op.x, dict(op.outputs)
-    corr = math.sqrt(288.15 / float(ambient.t0_k))
+    corr = math.sqrt(T_STD_K / float(ambient.t0_k))
     path: list[tuple[float, float]] = []
     t = 0.0
     while t < max_s:

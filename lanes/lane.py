@@ -40,6 +40,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from bus.corrected import T_STD_K
 from bus.messages import (
     Actuator,
     Assignment,
@@ -51,7 +52,7 @@ from bus.messages import (
 )
 from bus.signals import LANE_CHANNEL, LANES, MODES, SIGNAL_SPECS, SIGNALS, SOURCES
 from bus.supervision import SupervisorWatch
-from lanes.config import T_STD_K, LaneConfig, LaneSettings
+from lanes.config import LaneConfig, LaneSettings
 from lanes.schedule import Table
 
 CONTROL_SIGNALS = ("npt", "ngg", "p3", "texh")

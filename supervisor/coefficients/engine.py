@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from bus.corrected import corrected
 from bus.errors import ConfigError, UserError
 from bus.resources import package_file
 from supervisor.coefficients.model import Structure
@@ -38,7 +39,6 @@ from supervisor.coefficients.monitor import (
 )
 from supervisor.coefficients.probing import ProbingConfig, ProbingResult, probe
 from supervisor.coefficients.rls import AdapterConfig
-from supervisor.corrected import corrected
 
 SteadyMap = Callable[[float, float, Mapping[str, float]], Mapping[str, float]]
 
@@ -73,7 +73,7 @@ class EngineStudy:
     min_tau: float = 0.0
     outputs: tuple[str, ...] = OUTPUTS
     corrected: bool = True
-    """Models in corrected quantities (``supervisor.corrected``): pe / (delta sqrt(theta))
+    """Models in corrected quantities (``bus.corrected``): pe / (delta sqrt(theta))
     against t0, outputs p3 / delta, texh / theta, wf / (delta sqrt(theta)), ngg / sqrt(theta).
     The steady map is run at ISO pressure; the correction carries the models to any p0."""
 

@@ -20,11 +20,11 @@ from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
+from bus.corrected import P_STD_PA, divisor, finite_ambient
 from supervisor.coefficients.engine import EngineCalibration
 from supervisor.coefficients.monitor import MonitorConfig
 from supervisor.coefficients.rls import AdapterConfig
 from supervisor.config import CoefficientConfig
-from supervisor.corrected import P_STD_PA, divisor, finite_ambient
 
 INPUT_NAMES = ("pe", "t0")
 

@@ -106,8 +106,8 @@ def test_shipped_models_hold_at_reduced_ambient_pressure() -> None:
     # detection threshold (0.4 %; what is left is the engine's own departure from
     # similarity, up to 0.34 % on wf at 86 kPa), and the same point read physically is
     # several percent off.
+    from bus.corrected import corrected, divisor
     from supervisor.coefficients.engine import DEFAULT_CALIBRATION_PATH, load_engine_calibration
-    from supervisor.corrected import corrected, divisor
 
     cal = load_engine_calibration(DEFAULT_CALIBRATION_PATH)
     assert cal.corrected

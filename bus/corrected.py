@@ -3,8 +3,9 @@
 theta = T0 / 288.15 K and delta = p0 / 101.325 kPa. At the same corrected operating point an
 engine runs at the same corrected values on any day: speeds N / sqrt(theta), pressures
 p / delta, temperatures T / theta, fuel flow Wf / (delta sqrt(theta)), power
-P / (delta sqrt(theta)). Every steady map and model-based expectation of the supervisor is
-written in them, so that a hot day or a low ambient pressure is not read as a fault.
+P / (delta sqrt(theta)). Every steady map and model-based expectation (the lanes'
+schedules, the supervisor's models) is written in them, so that a hot day or a low ambient
+pressure is not read as a fault.
 """
 
 from __future__ import annotations
