@@ -43,7 +43,7 @@ from bus.signals import NODES
 from deploy.exitcodes import ExitCode
 from deploy.nodes import nodes_from_args, parse_nodes
 from deploy.priority import NODE_PRIORITY, POLICIES, RECORDER_PRIORITY, use_fifo, use_normal
-from deploy.recording import BusRecorder, RecordedMessage, recorded_run
+from deploy.recording import ENCODINGS, BusRecorder, RecordedMessage, recorded_run
 
 MODES = ("lockstep", "realtime")
 DRIVER = "plant"  # the node whose exit ends the run
@@ -69,12 +69,16 @@ class DistributedOptions:
     plot_format: str = "png"  # png or svg (deploy.plots.FORMATS)
     node_program: tuple[str, ...] = ()  # replaces ``python -m deploy.cli node`` (wrappers, tests)
     priority: str = "normal"  # "fifo": realtime runs under SCHED_FIFO (deploy/priority.py)
+    encoding: str = "json"  # message encoding of recording.mcap (deploy.recording.ENCODINGS)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise UserError(f"mode: expected one of {', '.join(MODES)}, got {self.mode!r}")
         if not (self.grace_s > 0 and (self.timeout_s is None or self.timeout_s > 0)):
             raise UserError("grace and timeout must be positive")
+        if self.encoding not in ENCODINGS:
+            raise UserError(f"encoding: expected one of {', '.join(ENCODINGS)}, "
+                            f"got {self.encoding!r}")
         if self.priority not in POLICIES:
             raise UserError(f"priority: expected one of {', '.join(POLICIES)}, "
                             f"got {self.priority!r}")
@@ -95,7 +99,7 @@ class DistributedOptions:
         if getattr(args, "seed", None) is not None:
             raise UserError("--seed: the node processes read the seed from the scenario file; "
                             "set `seed` there for a lockstep or realtime run")
-        for name_ in ("endpoint", "prefix", "quiet", "priority"):
+        for name_ in ("endpoint", "prefix", "quiet", "priority", "encoding"):
             value = getattr(args, name_, None)
             if value is not None:
                 kw[name_] = value
@@ -319,6 +323,7 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
     recording.unlink(missing_ok=True)  # an earlier run's must not pass for this one's
     completed = interrupted = False
     recorder_priority = "normal"
+    left_out: dict[str, int] = {}
     with _signals_raise_interrupt():
         try:
             launcher.spawn()
@@ -337,12 +342,14 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
             try:
                 meta = {"prefix": opts.prefix, "mode": opts.mode, "scenario": str(opts.scenario),
                         "endpoint": opts.endpoint}
-                with BusRecorder(session, f"{opts.prefix}/**", recording, metadata=meta):
+                with BusRecorder(session, f"{opts.prefix}/**", recording, metadata=meta,
+                                 encoding=opts.encoding) as recorder:
                     token = session.liveliness().declare_token(Keys(opts.prefix).alive(RECORDER))
                     try:
                         completed = launcher.wait()
                     finally:
                         token.undeclare()
+                left_out = recorder.rejected
             finally:
                 session.close()
                 use_normal()  # outputs and plots are not time-critical
@@ -361,6 +368,7 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
              "priority": {"asked": opts.priority if opts.fifo else "normal",
                           "recorder": recorder_priority},
              "node_deaths": launcher.deaths, "completed": completed,
+             "recording_left_out": left_out,
              "interrupted": interrupted}
     if recording.exists():
         facts = write_outputs(recording, opts, run_meta, extra)

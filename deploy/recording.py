@@ -1,8 +1,17 @@
 """Recording a rig's bus traffic to MCAP and reading it back.
 
-One MCAP channel per key expression, schema-less, message encoding ``msgpack``: the payload is
-stored exactly as it went over zenoh, so a recording replays byte for byte and any MCAP viewer
-can open it. Each message has two clocks (epoch nanoseconds):
+One MCAP channel per key expression. Each channel of a key in the bus contract carries that
+key's JSON Schema (schema encoding ``jsonschema``, from :func:`bus.contract.json_schema`), and
+its messages are encoded one of two ways (:data:`ENCODINGS`):
+
+- ``json`` (default): each message as plain JSON of the same map as the wire, which Foxglove
+  and PlotJuggler decode and plot. Only messages the bus contract admits are written (there is
+  no schema for anything else); the rest are counted in :attr:`McapWriter.rejected`.
+- ``msgpack``: the payload exactly as it went over zenoh, garbage included, so a recording
+  replays byte for byte. A key outside the contract gets a schema-less channel.
+
+:func:`read_recording` gives the bus (msgpack) payload for either encoding, so replay, report
+and export read both. Each message has two clocks (epoch nanoseconds):
 
 - ``log_time``: when the recorder received it;
 - ``publish_time``: the zenoh timestamp of the sample when the publisher's session stamps its
@@ -15,6 +24,7 @@ strip it again.
 from __future__ import annotations
 
 import contextlib
+import json
 import queue
 import threading
 import time
@@ -22,19 +32,21 @@ from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
-from typing import IO, Any
+from typing import IO, Any, Final
 
-from mcap.reader import make_reader
-from mcap.writer import CompressionType, Writer
+import msgspec
 
 from bus.codec import Freshness, Rejected, decode
+from bus.contract import json_schema
 from bus.errors import UserError
-from bus.keys import KEY_TABLE, KeySpec
+from bus.keys import DEFAULT_PREFIX, KEY_TABLE, Keys, KeySpec
 from deploy.priority import use_normal
 
-MESSAGE_ENCODING = "msgpack"
+ENCODINGS: Final = ("json", "msgpack")
+"""Message encodings of a recording's channels; the first is the default."""
+SCHEMA_ENCODING: Final = "jsonschema"
 METADATA_NAME = "duallane"
-PROFILE = ""  # no registered MCAP profile fits msgpack payloads
+PROFILE = ""  # no registered MCAP profile fits bus messages
 
 
 @dataclass(frozen=True, slots=True)
@@ -128,18 +140,30 @@ def recorded_run(
 
 
 class McapWriter:
-    """Append bus messages to an MCAP file, one schema-less channel per key.
+    """Append bus messages to an MCAP file, one channel per key, with its JSON Schema.
 
-    Not thread-safe: one thread writes (see :class:`BusRecorder`).
+    ``encoding`` is ``json`` or ``msgpack`` (see the module docstring). The rig's key prefix,
+    which the schemas and the JSON encoding need, is ``metadata["prefix"]`` (default
+    :data:`bus.keys.DEFAULT_PREFIX`). Not thread-safe: one thread writes (see
+    :class:`BusRecorder`).
     """
 
-    def __init__(self, path: str | Path, *, metadata: dict[str, str] | None = None) -> None:
+    def __init__(self, path: str | Path, *, metadata: dict[str, str] | None = None,
+                 encoding: str = ENCODINGS[0]) -> None:
+        if encoding not in ENCODINGS:
+            raise UserError(f"--encoding: expected one of {', '.join(ENCODINGS)}, "
+                            f"got {encoding!r}")
         self.path = Path(path)
+        self.encoding = encoding
+        self._prefix = (metadata or {}).get("prefix", DEFAULT_PREFIX)
+        self._specs = {spec.key: spec for spec in Keys(self._prefix).catalog()}
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._fh: IO[bytes] = self.path.open("wb")
         except OSError as exc:
             raise UserError(f"cannot write recording {self.path}: {exc.strerror}") from None
+        from mcap.writer import CompressionType, Writer  # the `record` extra: imported on use
+
         self._writer = Writer(self._fh, compression=CompressionType.LZ4)
         self._writer.start(profile=PROFILE, library="duallane")
         if metadata:
@@ -147,16 +171,41 @@ class McapWriter:
         self._channels: dict[str, int] = {}
         self._sequence = 0
         self.count = 0
+        self.rejected: dict[str, int] = {}
+        """json: messages left out, per full key (outside the contract, or not admitted)."""
         self._closed = False
 
-    def write(self, msg: RecordedMessage) -> None:
-        channel = self._channels.get(msg.key)
+    def _channel(self, key: str, spec: KeySpec | None) -> int:
+        channel = self._channels.get(key)
         if channel is None:
-            channel = self._writer.register_channel(msg.key, MESSAGE_ENCODING, schema_id=0)
-            self._channels[msg.key] = channel
+            schema_id = 0  # schema-less: only a msgpack recording keeps keys outside the contract
+            if spec is not None:
+                schema = json.dumps(json_schema(key, self._prefix), separators=(",", ":"))
+                schema_id = self._writer.register_schema(
+                    f"duallane.{spec.msg_type.__name__}", SCHEMA_ENCODING, schema.encode())
+            channel = self._writer.register_channel(key, self.encoding, schema_id=schema_id)
+            self._channels[key] = channel
+        return channel
+
+    def write(self, msg: RecordedMessage, decoded: Any = None) -> None:
+        """Write one message; ``decoded`` is its message struct, if the caller has it (saves
+        decoding the payload again for JSON)."""
+        spec = self._specs.get(msg.key)
+        data = msg.payload
+        if self.encoding == "json":
+            try:
+                if spec is None:
+                    raise Rejected("unknown_key", msg.key)
+                if decoded is None:
+                    decoded = decode(msg.payload, spec.msg_type, spec.origin)
+            except Rejected:
+                self.rejected[msg.key] = self.rejected.get(msg.key, 0) + 1
+                return
+            data = msgspec.json.encode(decoded)
+        channel = self._channel(msg.key, spec)
         self._sequence += 1
         self._writer.add_message(
-            channel, log_time=msg.log_time_ns, data=msg.payload,
+            channel, log_time=msg.log_time_ns, data=data,
             publish_time=msg.publish_time_ns, sequence=self._sequence,
         )
         self.count += 1
@@ -179,6 +228,8 @@ class McapWriter:
 
 def read_metadata(path: str | Path) -> dict[str, str]:
     """The ``duallane`` metadata record of a recording (empty if it has none)."""
+    from mcap.reader import make_reader
+
     with _open(path) as fh:
         for record in make_reader(fh).iter_metadata():
             if record.name == METADATA_NAME:
@@ -187,16 +238,30 @@ def read_metadata(path: str | Path) -> dict[str, str]:
 
 
 def read_recording(path: str | Path) -> Iterator[RecordedMessage]:
-    """Every message of a recording in log-time order."""
+    """Every message of a recording in log-time order, with its bus (msgpack) payload.
+
+    A ``json`` message becomes the msgpack map of the same JSON map, which is the bytes the
+    bus carried; JSON that does not parse is passed on as it is, for the bus decoder to reject.
+    """
+    from mcap.reader import make_reader
+
     with _open(path) as fh:
         reader = make_reader(fh)
         try:
             for _schema, channel, message in reader.iter_messages(log_time_order=True):
-                yield RecordedMessage(
-                    channel.topic, bytes(message.data), message.log_time, message.publish_time
-                )
+                data = bytes(message.data)
+                if channel.message_encoding == "json":
+                    data = _json_to_msgpack(data)
+                yield RecordedMessage(channel.topic, data, message.log_time, message.publish_time)
         except Exception as exc:  # mcap raises assorted errors on a damaged file
             raise UserError(f"{path}: not a readable MCAP recording ({exc})") from None
+
+
+def _json_to_msgpack(data: bytes) -> bytes:
+    try:
+        return msgspec.msgpack.encode(msgspec.json.decode(data))
+    except msgspec.DecodeError:
+        return data
 
 
 def _open(path: str | Path) -> IO[bytes]:
@@ -235,9 +300,10 @@ class BusRecorder:
         *,
         metadata: dict[str, str] | None = None,
         on_message: Callable[[RecordedMessage], None] | None = None,
+        encoding: str = ENCODINGS[0],
     ) -> None:
         self._queue: queue.SimpleQueue[RecordedMessage | None] = queue.SimpleQueue()
-        self._writer = McapWriter(path, metadata=metadata)
+        self._writer = McapWriter(path, metadata=metadata, encoding=encoding)
         self._on_message = on_message
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
@@ -247,6 +313,11 @@ class BusRecorder:
     @property
     def count(self) -> int:
         return self._writer.count
+
+    @property
+    def rejected(self) -> dict[str, int]:
+        """Messages a ``json`` recording left out, per full key (:attr:`McapWriter.rejected`)."""
+        return self._writer.rejected
 
     def _enqueue(self, sample: Any) -> None:
         self._queue.put(sample_to_message(sample, time.time_ns()))

@@ -3,8 +3,8 @@
 Outputs in DIR (default ``runs/<scenario name>``): ``timeseries.npz``, ``events.jsonl``,
 ``summary.json`` and PNG plots (``npt.png``, ``fuel.png``, ``signals.png``), all derived from
 the run's message stream by :mod:`deploy.outputs` and :mod:`deploy.plots`; with ``--record``
-also ``recording.mcap`` (the stream, bus-encoded), with ``--csv`` a CSV file per key (every
-mode).
+also ``recording.mcap`` (the stream; ``--encoding json|msgpack``), with ``--csv`` a CSV file
+per key (every mode).
 
 ``--mode lockstep|realtime`` hands over to :func:`deploy.launcher.run_distributed`
 (``run_distributed(scenario, args) -> int``), which runs the nodes as processes over zenoh.
@@ -27,6 +27,7 @@ from bus.signals import LANES, NODES
 from deploy.nodes import add_nodes_argument, nodes_from_args, parse_nodes
 from deploy.plots import FORMATS
 from deploy.priority import add_priority_argument
+from deploy.recording import ENCODINGS
 from plant.scenario import Scenario, load_scenario
 
 MODES = ("inprocess", "lockstep", "realtime")
@@ -57,6 +58,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record", action="store_true",
                         help="inprocess: also record the message stream to recording.mcap "
                              "(as a distributed run does; `duallane report` redraws from it)")
+    parser.add_argument("--encoding", choices=ENCODINGS, default=ENCODINGS[0],
+                        help="message encoding of recording.mcap: json (default; Foxglove and "
+                             "PlotJuggler plot it) or msgpack (the bus payloads, byte for byte)")
     parser.add_argument("--csv", action="store_true",
                         help="also write the time series as CSV, one file per key (csv/)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
@@ -95,7 +99,8 @@ def main(args: argparse.Namespace) -> int:
     make_out_dir(out_dir)
     result = run_inprocess(scenario, out_dir, nodes=nodes_from_args(args), plots=not args.no_plots,
                            progress=not args.quiet, prefix=args.prefix or DEFAULT_PREFIX,
-                           csv=args.csv, record=args.record, plot_format=args.plot_format)
+                           csv=args.csv, record=args.record, plot_format=args.plot_format,
+                           encoding=args.encoding)
     print(f"{scenario.name}: {result['frames']} frames in {result['wall_s']:.2f} s "
           f"(x{result['realtime_factor']:.1f} real time) -> {out_dir}")
     return 0
@@ -111,13 +116,14 @@ def make_out_dir(out_dir: Path) -> None:
 
 
 def _recording_sink(path: Path, rec: Callable[[str, Any], None], prefix: str,
-                    scenario: Scenario) -> tuple[Any, Callable[[str, Any], None]]:
-    """An MCAP writer and a sink that feeds both it (bus encoding) and ``rec``."""
+                    scenario: Scenario, encoding: str) -> tuple[Any, Callable[[str, Any], None]]:
+    """An MCAP writer (message ``encoding``) and a sink that feeds both it and ``rec``."""
     from bus.codec import encode
     from deploy.recording import McapWriter, RecordedMessage
 
     writer = McapWriter(path, metadata={"prefix": prefix, "mode": "inprocess",
-                                        "scenario": scenario.path or scenario.name})
+                                        "scenario": scenario.path or scenario.name},
+                        encoding=encoding)
     last = [0]
 
     def sink(key: str, msg: Any) -> None:
@@ -125,7 +131,7 @@ def _recording_sink(path: Path, rec: Callable[[str, Any], None], prefix: str,
         # Strictly increasing log times keep the publication order on read-back.
         now = max(time.time_ns(), last[0] + 1)
         last[0] = now
-        writer.write(RecordedMessage(key, encode(msg), now, now))
+        writer.write(RecordedMessage(key, encode(msg), now, now), msg)
 
     return writer, sink
 
@@ -146,11 +152,13 @@ def simulate_inprocess(
     progress: bool = False,
     prefix: str = DEFAULT_PREFIX,
     recording: Path | None = None,
+    encoding: str = ENCODINGS[0],
 ) -> tuple[Any, dict[str, Any]]:
     """Run ``scenario`` in process with ``nodes`` (default the full rig; checked by
     :func:`deploy.nodes.parse_nodes`) into memory: the :class:`deploy.outputs.RunRecorder` that
     kept the stream, and the run's facts (the ``meta`` of its summary). With ``recording``,
-    the stream also goes to that MCAP file, bus-encoded. Ctrl-C stops the run and keeps the
+    the stream also goes to that MCAP file, its messages ``encoding`` (json or msgpack,
+    :data:`deploy.recording.ENCODINGS`). Ctrl-C stops the run and keeps the
     frames so far (``meta["interrupted"]``)."""
     from deploy.inprocess import run_scenario
     from deploy.outputs import RunRecorder
@@ -161,7 +169,7 @@ def simulate_inprocess(
     sink: Callable[[str, Any], None] = rec
     writer = None
     if recording is not None:
-        writer, sink = _recording_sink(recording, rec, prefix, scenario)
+        writer, sink = _recording_sink(recording, rec, prefix, scenario, encoding)
     t0 = time.perf_counter()
     interrupted = False
     try:
@@ -194,6 +202,7 @@ def run_inprocess(
     csv: bool = False,
     record: bool = False,
     plot_format: str = "png",
+    encoding: str = ENCODINGS[0],
 ) -> dict[str, Any]:
     """Run ``scenario`` in process with ``nodes`` and write its outputs to ``out_dir``.
 
@@ -202,7 +211,8 @@ def run_inprocess(
     from deploy.outputs import write_outputs
 
     rec, meta = simulate_inprocess(scenario, nodes=nodes, progress=progress, prefix=prefix,
-                                   recording=out_dir / "recording.mcap" if record else None)
+                                   recording=out_dir / "recording.mcap" if record else None,
+                                   encoding=encoding)
     paths: dict[str, Any] = dict(write_outputs(rec, out_dir, meta))
     if meta["interrupted"]:
         # the outputs of the frames so far are written; the interrupt goes on (exit code 130)

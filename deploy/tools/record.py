@@ -1,4 +1,5 @@
-"""``duallane record OUT.mcap [--duration S]``: record a running rig's messages to MCAP."""
+"""``duallane record OUT.mcap [--duration S] [--encoding json|msgpack]``: record a running
+rig's messages to MCAP (see :mod:`deploy.recording`)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from pathlib import Path
 
 from bus.errors import UserError
 from bus.keys import Keys
-from deploy.recording import BusRecorder
+from deploy.recording import ENCODINGS, BusRecorder
 from deploy.tools.common import add_bus_options, open_tool_session, wait_for_rig
 
 
@@ -20,6 +21,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="how long to wait for a rig to answer (default 5)")
     parser.add_argument("--no-wait", action="store_true",
                         help="record at once, even before any node is alive")
+    parser.add_argument("--encoding", choices=ENCODINGS, default=ENCODINGS[0],
+                        help="message encoding: json (default; Foxglove and PlotJuggler plot "
+                             "it) or msgpack (the bus payloads, byte for byte)")
     add_bus_options(parser, listen=True)
 
 
@@ -32,7 +36,8 @@ def main(args: argparse.Namespace) -> int:
         if not args.no_wait:
             wait_for_rig(session, keys, args.wait_s)
         meta = {"prefix": args.prefix, "endpoint": args.endpoint, "mode": "recorded"}
-        recorder = BusRecorder(session, keys.everything, args.out, metadata=meta)
+        recorder = BusRecorder(session, keys.everything, args.out, metadata=meta,
+                               encoding=args.encoding)
         try:
             end = None if args.duration is None else time.monotonic() + args.duration
             while end is None or time.monotonic() < end:
@@ -41,7 +46,9 @@ def main(args: argparse.Namespace) -> int:
             pass
         finally:
             recorder.close()
-        print(f"{args.out}: {recorder.count} messages")
+        left_out = sum(recorder.rejected.values())
+        print(f"{args.out}: {recorder.count} messages"
+              + (f" ({left_out} outside the bus contract left out)" if left_out else ""))
     finally:
         session.close()
     return 0

@@ -41,11 +41,13 @@ def _messages(keys: Keys, n: int) -> list[RecordedMessage]:
     return out
 
 
-def test_file_round_trip_keeps_payloads_clocks_and_metadata(tmp_path: Path) -> None:
+@pytest.mark.parametrize("encoding", ["json", "msgpack"])
+def test_file_round_trip_keeps_payloads_clocks_and_metadata(tmp_path: Path,
+                                                            encoding: str) -> None:
     keys = Keys("lab/r1")
     msgs = _messages(keys, 20)
     path = tmp_path / "sub" / "rec.mcap"
-    with McapWriter(path, metadata={"prefix": "lab/r1"}) as w:
+    with McapWriter(path, metadata={"prefix": "lab/r1"}, encoding=encoding) as w:
         for m in msgs:
             w.write(m)
     assert read_metadata(path) == {"prefix": "lab/r1"}
@@ -124,7 +126,8 @@ def test_replay_republishes_with_original_spacing(tmp_path: Path) -> None:
     time.sleep(0.3)  # let the replayer open its listening session first
     session = open_session(endpoint=endpoint)
     try:
-        with BusRecorder(session, dst_keys.everything, tmp_path / "dst.mcap") as recorder:
+        with BusRecorder(session, dst_keys.everything, tmp_path / "dst.mcap",
+                         metadata={"prefix": dst_keys.prefix}) as recorder:
             player.join(timeout=30)
             deadline = time.monotonic() + 5
             while recorder.count < len(msgs) and time.monotonic() < deadline:
