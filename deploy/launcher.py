@@ -9,7 +9,8 @@
    in the launcher's session;
 2. opens its own zenoh session listening on the endpoint: on one machine it is the rendezvous
    peer every node connects to (no router binary, multicast scouting off);
-3. records every message on ``<prefix>/**`` to ``DIR/recording.mcap``;
+3. records every message on ``<prefix>/**`` to ``DIR/recording.mcap`` (:mod:`deploy.recording`;
+   JSON messages by default, ``--encoding msgpack`` for the bus payloads);
 4. waits for the plant to finish the scenario, lets the other nodes finish, then derives the
    same outputs as an inprocess run from the recorded stream, plus what only a distributed run
    has (latency, late frames, per-node rejects and exit codes) in ``summary.json``.
@@ -368,10 +369,9 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
              "priority": {"asked": opts.priority if opts.fifo else "normal",
                           "recorder": recorder_priority},
              "node_deaths": launcher.deaths, "completed": completed,
-             "recording_left_out": left_out,
              "interrupted": interrupted}
     if recording.exists():
-        facts = write_outputs(recording, opts, run_meta, extra)
+        facts = write_outputs(recording, opts, run_meta, extra, left_out)
         launcher.say(f"outputs in {opts.out} ({facts['messages']} messages recorded)")
     if interrupted:
         return ExitCode.INTERRUPTED
@@ -432,20 +432,25 @@ def demo_distributed(scenario: Any, out: Path, mode: str, nodes: Sequence[str],
 
 
 def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str, Any],
-                  extra: dict[str, Any]) -> dict:
+                  extra: dict[str, Any], left_out: dict[str, int] | None = None) -> dict:
     """Derive the run's outputs from its recording, as an inprocess run does from its sink.
 
     The nodes' reports (``DIR/nodes/<node>.json``, or their ``node_report`` events for a node
     that could not write one) are transport facts, not the run's events: they go to
     ``summary.json`` under ``distributed`` (with latency, late frames, rejects, exit codes)
     rather than into ``events.jsonl``, so that both modes give the same events. Returns the
-    ``distributed`` part.
+    ``distributed`` part. ``left_out`` (per full key) is what a JSON recording did not write
+    because the contract rejects it; it counts in ``recorder_rejects`` with what reading
+    the recording rejects.
     """
     from deploy.outputs import write_outputs as write_run_outputs
 
     rejects: dict[str, int] = {}
     stats = StreamStats()
     sink, reports = recorded_run(recording, opts.prefix, rejects, on_message=stats.add)
+    for key, n in (left_out or {}).items():
+        rel = key.removeprefix(opts.prefix.rstrip("/") + "/")
+        rejects[rel] = rejects.get(rel, 0) + n
     reports.update(read_node_reports(opts.out / "nodes"))
     plant = reports.get(DRIVER, {})
     distributed = {
