@@ -23,6 +23,7 @@ strip it again.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import queue
@@ -47,6 +48,13 @@ ENCODINGS: Final = ("json", "msgpack")
 SCHEMA_ENCODING: Final = "jsonschema"
 METADATA_NAME = "duallane"
 PROFILE = ""  # no registered MCAP profile fits bus messages
+
+
+def add_encoding_argument(parser: argparse.ArgumentParser) -> None:
+    """``--encoding json|msgpack``: the message encoding of the recording a command writes."""
+    parser.add_argument("--encoding", choices=ENCODINGS, default=ENCODINGS[0],
+                        help="message encoding of the recording: json (default; Foxglove and "
+                             "PlotJuggler plot it) or msgpack (the bus payloads, byte for byte)")
 
 
 @dataclass(frozen=True, slots=True)

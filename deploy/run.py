@@ -27,7 +27,7 @@ from bus.signals import LANES, NODES
 from deploy.nodes import add_nodes_argument, nodes_from_args, parse_nodes
 from deploy.plots import FORMATS
 from deploy.priority import add_priority_argument
-from deploy.recording import ENCODINGS
+from deploy.recording import ENCODINGS, add_encoding_argument
 from plant.scenario import Scenario, load_scenario
 
 MODES = ("inprocess", "lockstep", "realtime")
@@ -58,9 +58,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record", action="store_true",
                         help="inprocess: also record the message stream to recording.mcap "
                              "(as a distributed run does; `duallane report` redraws from it)")
-    parser.add_argument("--encoding", choices=ENCODINGS, default=ENCODINGS[0],
-                        help="message encoding of recording.mcap: json (default; Foxglove and "
-                             "PlotJuggler plot it) or msgpack (the bus payloads, byte for byte)")
+    add_encoding_argument(parser)
     parser.add_argument("--csv", action="store_true",
                         help="also write the time series as CSV, one file per key (csv/)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")

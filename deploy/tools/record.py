@@ -9,7 +9,7 @@ from pathlib import Path
 
 from bus.errors import UserError
 from bus.keys import Keys
-from deploy.recording import ENCODINGS, BusRecorder
+from deploy.recording import BusRecorder, add_encoding_argument
 from deploy.tools.common import add_bus_options, open_tool_session, wait_for_rig
 
 
@@ -21,9 +21,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="how long to wait for a rig to answer (default 5)")
     parser.add_argument("--no-wait", action="store_true",
                         help="record at once, even before any node is alive")
-    parser.add_argument("--encoding", choices=ENCODINGS, default=ENCODINGS[0],
-                        help="message encoding: json (default; Foxglove and PlotJuggler plot "
-                             "it) or msgpack (the bus payloads, byte for byte)")
+    add_encoding_argument(parser)
     add_bus_options(parser, listen=True)
 
 

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 import pytest
+from mcap.reader import make_reader
 
 from bus.codec import encode
 from bus.errors import UserError
@@ -79,13 +80,14 @@ def test_not_an_mcap_file_is_a_user_error(tmp_path: Path) -> None:
         list(read_recording(tmp_path / "missing.mcap"))
 
 
-def test_bus_recorder_records_what_is_published(tmp_path: Path) -> None:
+@pytest.mark.parametrize("encoding", ["json", "msgpack"])
+def test_bus_recorder_records_what_is_published(tmp_path: Path, encoding: str) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     keys = Keys("test/rec")
     listener = open_session(endpoint=endpoint, listen=True)
     try:
         recorder = BusRecorder(listener, keys.everything, tmp_path / "r.mcap",
-                               metadata={"prefix": keys.prefix})
+                               metadata={"prefix": keys.prefix}, encoding=encoding)
         talker = open_session(endpoint=endpoint)
         try:
             pub = talker.declare_publisher(keys.sensors(1))
@@ -107,6 +109,10 @@ def test_bus_recorder_records_what_is_published(tmp_path: Path) -> None:
     recs = list(read_recording(tmp_path / "r.mcap"))
     assert [r.payload for r in recs] == payloads
     assert {r.key for r in recs} == {keys.sensors(1)}
+    with (tmp_path / "r.mcap").open("rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    assert [c.message_encoding for c in summary.channels.values()] == [encoding]
     assert all(r.log_time_ns > 0 and r.publish_time_ns > 0 for r in recs)
 
 
