@@ -162,6 +162,18 @@ def json_schema(
         body = dict(defs[key_or_type.__name__])
     else:
         raise TypeError(f"{key_or_type!r} is not a bus message type")
+    return _self_contained(body, defs)
+
+
+def key_schemas(prefix: str = DEFAULT_PREFIX) -> dict[str, dict[str, Any]]:
+    """:func:`json_schema` of every key of the contract, by full key, built in one go (the
+    schemas take a while to build: a recording needs them all at once)."""
+    _, defs = _components()
+    return {s.key: _self_contained(_key_schema(s, defs, prefix), defs)
+            for s in Keys(prefix).catalog()}
+
+
+def _self_contained(body: dict[str, Any], defs: dict[str, Any]) -> dict[str, Any]:
     used = {d for d in defs if f'"#/$defs/{d}"' in json.dumps(body)}
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",

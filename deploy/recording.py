@@ -38,7 +38,7 @@ from typing import IO, Any, Final
 import msgspec
 
 from bus.codec import Freshness, Rejected, decode
-from bus.contract import json_schema
+from bus.contract import key_schemas
 from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX, KEY_TABLE, Keys, KeySpec
 from deploy.priority import use_normal
@@ -177,6 +177,7 @@ class McapWriter:
         if metadata:
             self._writer.add_metadata(METADATA_NAME, dict(metadata))
         self._channels: dict[str, int] = {}
+        self._schemas: dict[str, dict[str, Any]] | None = None  # built with the first channel
         self._sequence = 0
         self.count = 0
         self.rejected: dict[str, int] = {}
@@ -188,7 +189,9 @@ class McapWriter:
         if channel is None:
             schema_id = 0  # schema-less: only a msgpack recording keeps keys outside the contract
             if spec is not None:
-                schema = json.dumps(json_schema(key, self._prefix), separators=(",", ":"))
+                if self._schemas is None:
+                    self._schemas = key_schemas(self._prefix)
+                schema = json.dumps(self._schemas[key], separators=(",", ":"))
                 schema_id = self._writer.register_schema(
                     f"duallane.{spec.msg_type.__name__}", SCHEMA_ENCODING, schema.encode())
             channel = self._writer.register_channel(key, self.encoding, schema_id=schema_id)
