@@ -4,6 +4,8 @@ contract, messages are JSON (default) or the bus's msgpack, and both read back a
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +19,7 @@ from bus.codec import encode
 from bus.contract import json_schema
 from bus.keys import Keys
 from bus.messages import Event, SensorFrame
+from bus.session import free_port
 from deploy.cli import main as cli
 from deploy.outputs import load_events, load_run, load_timeseries
 from deploy.recording import ENCODINGS, McapWriter, RecordedMessage, read_recording
@@ -111,24 +114,35 @@ def test_what_the_contract_rejects_is_left_out_of_json_and_kept_in_msgpack(
             "duallane.SensorFrame"
 
 
+RUNS = [("inprocess", "json"), ("inprocess", "msgpack"), ("lockstep", "json")]
+
+
 @pytest.fixture(scope="module")
-def recorded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """One short in-process run per encoding, recorded."""
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, str], Path]:
+    """One short recorded run per (mode, encoding) of :data:`RUNS`."""
     tmp = tmp_path_factory.mktemp("schemas")
     scenario = tmp / "schemas_short.toml"
     scenario.write_text(SCENARIO)
     out = {}
-    for encoding in ENCODINGS:
-        out[encoding] = tmp / encoding
-        assert cli(["run", str(scenario), "--out", str(out[encoding]), "--no-plots",
-                    "--quiet", "--record", "--encoding", encoding, "--prefix", "lab/s1"]) == 0
+    for mode, encoding in RUNS:
+        out[mode, encoding] = tmp / f"{mode}_{encoding}"
+        argv = ["run", str(scenario), "--mode", mode, "--out", str(out[mode, encoding]),
+                "--no-plots", "--quiet", "--encoding", encoding, "--prefix", "lab/s1"]
+        if mode == "inprocess":
+            assert cli([*argv, "--record"]) == 0
+            continue
+        argv += ["--endpoint", f"tcp/127.0.0.1:{free_port()}", "--priority", "normal"]
+        res = subprocess.run([sys.executable, "-m", "deploy.cli", *argv], capture_output=True,
+                             text=True, timeout=180)
+        assert res.returncode == 0, res.stdout + res.stderr
     return out
 
 
-@pytest.mark.parametrize("encoding", ENCODINGS)
+@pytest.mark.parametrize(("mode", "encoding"), RUNS)
 def test_a_run_recording_validates_and_reads_back_as_the_run(
-        recorded: dict[str, Path], encoding: str, tmp_path: Path) -> None:
-    run_dir = recorded[encoding]
+        recorded: dict[tuple[str, str], Path], mode: str, encoding: str,
+        tmp_path: Path) -> None:
+    run_dir = recorded[mode, encoding]
     counts = _check_file(run_dir / "recording.mcap", encoding, "lab/s1")
     frames = json.loads((run_dir / "summary.json").read_text())["frames"]
     assert frames > 10 and counts["lab/s1/plant/truth"] == frames  # one per frame
