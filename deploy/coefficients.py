@@ -5,10 +5,13 @@
   MAF bias and the two leaks; E, projections, δ over time): PNGs + summary.json/.md in OUT.
 - ``--engine OUT``: the engine cases (sensor bias vs component fault), same outputs; with
   ``--reproduce`` both go to one summary.
-- ``--calibration PATH``: the healthy engine models (H, τ), the component-fault signatures and
-  the envelope, as the JSON file the supervisor loads
-  (``supervisor/coefficients_engine.json`` is written by
-  ``duallane coefficients --calibration supervisor/coefficients_engine.json``).
+- ``--calibration PATH``: the healthy engine models (H, τ) fitted on the steady map over the
+  envelope, the component sensitivities and the envelope, as the JSON file the supervisor
+  loads; with ``--campaign OUT`` also the spread of δ̄ per model, measured on the steady
+  points of a fault-free new-engine campaign (``duallane campaign
+  campaigns/coefficients_calibration.toml --out OUT``). The shipped
+  ``supervisor/coefficients_engine.json`` is written by ``duallane coefficients
+  --calibration supervisor/coefficients_engine.json --campaign runs/coefcal``.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from bus.errors import UserError
-from plant.engine import Ambient, EngineModel, EngineParams, Health
+from plant.engine import Ambient, EngineModel, EngineParams, Health, TrimError
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -32,6 +35,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="run the engine cases (sensor bias vs component fault) into OUT")
     parser.add_argument("--calibration", metavar="PATH", default=None,
                         help="write the engine calibration file the supervisor loads")
+    parser.add_argument("--campaign", metavar="OUT", default=None,
+                        help="with --calibration: measure the spread of the models' mean "
+                             "fault size on this fault-free campaign's steady points")
     parser.add_argument("--seed", type=int, default=0,
                         help="noise seed of the --calibration runs (default 0)")
     parser.add_argument("--points", type=int, default=None,
@@ -54,8 +60,12 @@ def _engine_steady() -> Any:
     command wires them to it)."""
     model = EngineModel(EngineParams())
 
-    def steady(load_w: float, t0_k: float, health: Mapping[str, float]) -> Mapping[str, float]:
-        return model.trim(load_w, Ambient(t0_k=t0_k), Health(**health)).outputs
+    def steady(load_w: float, t0_k: float, p0_pa: float,
+               health: Mapping[str, float]) -> Mapping[str, float] | None:
+        try:
+            return model.trim(load_w, Ambient(t0_k=t0_k, p0_pa=p0_pa), Health(**health)).outputs
+        except TrimError:
+            return None  # no steady state there: left out of the grid
 
     return steady
 
@@ -72,8 +82,10 @@ def main(args: argparse.Namespace) -> int:
 
     if args.table:
         _print_table()
+    if args.campaign and not args.calibration:
+        raise UserError("--campaign needs --calibration PATH (the file to write)")
     if args.calibration:
-        _write_calibration(Path(args.calibration), args.seed, say)
+        _write_calibration(Path(args.calibration), args.seed, args.campaign, say)
         if not (args.reproduce or args.engine):
             return 0
     from studies.reproduce import IntakeStudy, intake_study, write_outputs
@@ -101,18 +113,59 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_calibration(path: Path, seed: int, say: Any) -> None:
+def _write_calibration(path: Path, seed: int, campaign: str | None, say: Any) -> None:
     from datetime import UTC, datetime
 
-    from supervisor.coefficients.engine import engine_calibration, save_engine_calibration
+    from supervisor.coefficients.engine import (
+        engine_calibration,
+        save_engine_calibration,
+        spread_from_points,
+        with_spread,
+    )
+    from supervisor.config import CoefficientConfig
 
     if path.is_dir():
         raise UserError(f"--calibration {str(path)!r} is a directory, give a file path")
-    say("engine calibration: healthy runs on the steady map, component signatures")
+    points = campaign_points(Path(campaign)) if campaign else None
+    say("engine calibration: healthy runs on the steady map, component sensitivities")
     cal = engine_calibration(_engine_steady(), seed=seed)
-    cal.meta.update(generated_by=f"duallane coefficients --calibration {path} --seed {seed}",
+    cmd = f"duallane coefficients --calibration {path} --seed {seed}"
+    if points is not None:
+        cc = CoefficientConfig()
+        spread = spread_from_points(cal, points.values(), cc.delta_window, cc.min_points)
+        say(f"spread of the mean fault size from {spread['runs']} runs, "
+            f"{spread['points']} steady points of {campaign}")
+        cal = with_spread(cal, spread["sigma"], {"spread": {**spread, "campaign": campaign}})
+        cmd += f" --campaign {campaign}"
+    cal.meta.update(generated_by=cmd,
                     generated_utc=datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"))
     save_engine_calibration(path, cal)
     say(f"wrote {path}")
     for c in cal.calibrations:
-        print(f"{c.output:5s} tau {c.tau:.4g}  fit error {c.fit_error:.2e}")
+        print(f"{c.output:5s} tau {c.tau:.4g}  fit error {c.fit_error:.2e}  "
+              f"spread of the mean fault size {c.delta_sigma:.2e}")
+
+
+def campaign_points(out: Path) -> dict[str, list[dict[str, float]]]:
+    """Per fault-free case of campaign ``out``, its steady points on the map
+    (``coefficient_point`` events not ``off_map``) in order; a case with faults, an error or a
+    deteriorated engine is a UserError (the spread is that of a new engine)."""
+    from deploy.campaign.execute import read_results
+
+    rows = read_results(out)
+    if not rows:
+        raise UserError(f"--campaign {str(out)!r}: no results.jsonl rows (run duallane "
+                        "campaign first)")
+    cases: dict[str, list[dict[str, float]]] = {}
+    for name, row in sorted(rows.items()):
+        if "error" in row:
+            raise UserError(f"--campaign {out}: case {name} failed ({row['error']})")
+        info = row["info"]
+        if info.get("faults") or info.get("t_component_fault") is not None:
+            raise UserError(f"--campaign {out}: case {name} is not fault-free")
+        if row["truth"].get("t_component") is not None:
+            raise UserError(f"--campaign {out}: case {name} is not a new engine")
+        cases[name] = [e["detail"] for e in row["events"]
+                       if e["kind"] == "coefficient_point"
+                       and e["detail"].get("status") in ("used", "outside_envelope")]
+    return cases

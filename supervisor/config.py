@@ -120,12 +120,11 @@ class CoefficientConfig:
     - ``prior_points``, ``min_move``, ``forgetting``: RLS prior weight in steady points,
       the operating-point move (in model-scaled inputs) that makes a new point, λ.
     - ``delta_window``: δ is averaged over this many latest steady points (eq. 15).
-    - ``delta_floor``: a model counts as detected when ‖E‖ > τ and its mean |δ| > this.
-    - ``detect_delta``: a model also counts as detected when its mean |δ| exceeds this,
-      whatever ‖E‖ (see ``MonitorConfig.detect_delta``).
     - ``min_points``: no call other than healthy before this many steady points (δ of the
       first one or two is the noise of one 2 s average).
-    - ``bias_floor``: leftover δ that names a sensor bias on top of a component fault.
+    - ``detect_sigma``, ``bias_sigma``, ``signature_error``: the cross-model call's
+      thresholds in units of the calibrated spread of δ̄
+      (``supervisor.coefficients.components.CallConfig``).
     - ``common_mode``: when the residual logic deems neither channel of a signal usable (both
       hard) but the two agree (cross-check below threshold), feed their mean: a bias on both
       channels is precisely what the monitor is there to tell from a component fault.
@@ -145,10 +144,10 @@ class CoefficientConfig:
     min_move: float = 0.05
     forgetting: float = 0.9997
     delta_window: int = 6
-    delta_floor: float = 0.003
-    detect_delta: float = 0.004
     min_points: int = 3
-    bias_floor: float = 0.004
+    detect_sigma: float = 5.0
+    bias_sigma: float = 5.0
+    signature_error: float = 0.05
     common_mode: bool = True
 
     def __post_init__(self) -> None:
@@ -160,7 +159,7 @@ class CoefficientConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v}")
-        for name in ("tolerance", "min_move", "delta_floor", "detect_delta", "bias_floor"):
+        for name in ("tolerance", "min_move", "detect_sigma", "bias_sigma", "signature_error"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v}")

@@ -400,7 +400,11 @@ class Supervisor:
                     n += 1
             ys.append(total / n if n else None)
         before = coef.call
-        if coef.push(pe, t0, ys, p0) and coef.call != before:
+        changed = coef.push(pe, t0, ys, p0) and coef.call != before
+        point = coef.take_point()
+        if point is not None:
+            events.append(self._event("coefficient_point", t_wall, **point))
+        if changed:
             r = coef.summary
             events.append(self._event(
                 "coefficient_call", t_wall, call=r["call"], previous=before,

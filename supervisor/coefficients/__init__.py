@@ -12,8 +12,11 @@ Public API:
   (eqs. 7–15).
 - :func:`~supervisor.coefficients.monitor.calibrate` and :class:`CoefficientMonitor`: the
   online object the supervisor calls (result dict for ``Diagnosis.extra["coefficients"]``).
+- :class:`~supervisor.coefficients.components.Sensitivities`, :func:`component_call`: the
+  cross-model call (component deterioration, sensor bias, both).
 """
 
+from supervisor.coefficients.components import CallConfig, Sensitivities, component_call
 from supervisor.coefficients.diagnosis import (
     BIAS,
     Assessment,
@@ -34,7 +37,6 @@ from supervisor.coefficients.monitor import (
     calibration_from_dict,
     load_calibrations,
     save_calibrations,
-    signature_call,
 )
 from supervisor.coefficients.probing import ProbingConfig, ProbingResult, probe
 from supervisor.coefficients.rls import (
@@ -49,18 +51,21 @@ __all__ = [
     "AdapterConfig",
     "Assessment",
     "Calibration",
+    "CallConfig",
     "CoefficientMonitor",
     "MonitorConfig",
     "PolynomialModel",
     "ProbingConfig",
     "ProbingResult",
     "RecursiveLeastSquares",
+    "Sensitivities",
     "SteadyDetector",
     "SteadyPointAdapter",
     "Structure",
     "assess",
     "calibrate",
     "calibration_from_dict",
+    "component_call",
     "error_vector",
     "fault_size",
     "fit_least_squares",
@@ -69,7 +74,6 @@ __all__ = [
     "probe",
     "projections",
     "save_calibrations",
-    "signature_call",
     "structure_directions",
     "threshold_from_calibrations",
 ]

@@ -32,6 +32,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from bus.errors import ConfigError, UserError
+from supervisor.coefficients.components import (
+    CallConfig,
+    Sensitivities,
+    component_call,
+    mean_matrix,
+)
 from supervisor.coefficients.diagnosis import (
     BIAS,
     assess,
@@ -53,6 +59,9 @@ class Calibration:
     - ``information``: mean ``φ φᵀ`` over the calibration points (weights the RLS prior).
     - ``fit_error``: RMS relative error of the healthy model on the calibration points.
     - ``spread``: per-coefficient σ over the calibrations, normalised by |H| (units of E).
+    - ``delta_sigma``: spread of the mean fault size δ̄ (eq. 15, over ``delta_window`` points)
+      of a new engine, measured on fault-free runs across the envelope; the unit of the
+      cross-model call (:mod:`supervisor.coefficients.components`). 0: not measured.
     """
 
     output: str
@@ -61,6 +70,7 @@ class Calibration:
     information: tuple[tuple[float, ...], ...]
     fit_error: float
     spread: tuple[float, ...] = field(default=())
+    delta_sigma: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:
         s = self.model.structure
@@ -69,6 +79,7 @@ class Calibration:
             "scales": list(s.scales), "offsets": list(s.offsets),
             "coefficients": list(self.model.coefficients), "tau": self.tau,
             "fit_error": self.fit_error, "spread": list(self.spread),
+            "delta_sigma": self.delta_sigma,
             "information": [list(r) for r in self.information],
         }
 
@@ -118,8 +129,11 @@ def calibration_from_dict(d: Any, where: str = "<calibration>") -> Calibration:
     tau = get("tau", float)
     if tau <= 0.0:
         raise ConfigError(where, "tau", "a positive number", tau)
+    sigma = get("delta_sigma", float) if "delta_sigma" in d else 0.0
+    if sigma < 0.0:
+        raise ConfigError(where, "delta_sigma", "a number >= 0", sigma)
     return Calibration(get("output", str), model, tau, tuple(rows), get("fit_error", float),
-                       numbers("spread") if "spread" in d else ())
+                       numbers("spread") if "spread" in d else (), sigma)
 
 
 def numbers_of(row: list[Any], where: str) -> tuple[float, ...]:
@@ -187,12 +201,14 @@ class MonitorConfig:
     - ``tolerance_factor``: the adaptation tolerance of a model is
       ``max(adapter.tolerance, tolerance_factor · fit_error)``, so a model is not adapted to
       its own approximation error.
-    - ``delta_window``: δ is averaged over this many latest steady points (eq. 15).
+    - ``delta_window``: δ̄ is the median δ over this many latest steady points (eq. 15).
     - ``steady_window``: samples per ensemble average in :meth:`CoefficientMonitor.step`.
     - ``steady_band``: per input, the range within a window that still counts as steady
       (same units as the input); inputs not named are not checked.
-    - ``bias_floor``: with component signatures, a leftover δ above this on one model (after
-      removing the isolated component) is called a sensor bias on top of the component fault.
+    - ``call``: thresholds of the cross-model call when the monitor has sensitivities
+      (:class:`supervisor.coefficients.components.CallConfig`).
+    - ``baseline_points``: δ̄ after this many points is the engine as found, against which
+      the cross-model call also tests the change (0: no baseline).
     - ``delta_floor``: a model counts as detected only when, besides ‖E‖ > τ, its mean |δ|
       exceeds this (0: ‖E‖ alone). On models whose small coefficients make E large after a
       single update, this keeps one marginal adaptation from making a call on its own.
@@ -207,7 +223,8 @@ class MonitorConfig:
     delta_window: int = 20
     steady_window: int = 50
     steady_band: dict[str, float] = field(default_factory=dict)
-    bias_floor: float = 0.004
+    call: CallConfig = field(default_factory=CallConfig)
+    baseline_points: int = 3
     delta_floor: float = 0.0
     detect_delta: float = 0.0
 
@@ -248,7 +265,7 @@ class CoefficientMonitor:
         calibrations: Sequence[Calibration],
         config: MonitorConfig | None = None,
         directions: Mapping[str, Mapping[str, ArrayLike]] | None = None,
-        signatures: Mapping[str, Mapping[str, float]] | None = None,
+        sensitivities: Sensitivities | None = None,
     ) -> None:
         if not calibrations:
             raise UserError("the monitor needs at least one calibrated model")
@@ -259,11 +276,14 @@ class CoefficientMonitor:
         dirs = directions or {}
         self._models = {c.output: _Tracked(c, self.config, dirs.get(c.output))
                         for c in calibrations}
-        self.signatures = {k: dict(v) for k, v in (signatures or {}).items()}
-        for name, sig in self.signatures.items():
-            unknown = [o for o in sig if o not in self._models]
-            if unknown:
-                raise UserError(f"signature {name!r} names unmodelled outputs {unknown}")
+        self.sensitivities = sensitivities
+        if sensitivities is not None and sensitivities.outputs != tuple(outs):
+            raise UserError(f"sensitivities are for outputs {list(sensitivities.outputs)}, "
+                            f"the models for {outs}")
+        # Without a measured spread, twice the model's fit error (at least 0.05 %).
+        self.sigma = [c.delta_sigma or max(2.0 * c.fit_error, 5e-4) for c in calibrations]
+        self._loads: deque[float] = deque(maxlen=self.config.delta_window)
+        self.baseline: list[float] | None = None
         names: list[str] = []
         for c in calibrations:
             names += [i for i in c.model.structure.inputs if i not in names]
@@ -307,6 +327,8 @@ class CoefficientMonitor:
                 updated.append(out)
         if used:
             self.points += 1
+            if self.sensitivities is not None and self.sensitivities.input in clean:
+                self._loads.append(clean[self.sensitivities.input])
         else:
             self.rejected += 1
         self._last = self._result(updated, skipped)
@@ -343,7 +365,7 @@ class CoefficientMonitor:
             d.pop("E")
             d["E"] = [round(x, 6) for x in a.e]
             d["delta"] = tr.deltas[-1] if tr.deltas else None
-            d["delta_mean"] = float(np.mean(tr.deltas)) if tr.deltas else None
+            d["delta_mean"] = window_delta(tr.deltas) if tr.deltas else None
             d["updates"] = tr.adapter.updates
             d["tolerance"] = tr.tolerance
             models[out] = d
@@ -356,12 +378,20 @@ class CoefficientMonitor:
             "size": None, "detected": detected, "points": self.points, "updated": updated,
             "skipped": skipped, "models": models,
         }
+        sens = self.sensitivities
+        if sens is not None:
+            deltas = [m["delta_mean"] or 0.0 for m in models.values()]
+            if not self._loads:
+                return out
+            if self.baseline is None and 0 < self.config.baseline_points <= self.points:
+                self.baseline = list(deltas)
+            c = component_call(deltas, mean_matrix(sens, list(self._loads)), sens,
+                               self.sigma, self.config.call, self.baseline)
+            out.update(c, baseline=self.baseline)
+            return out
         if not detected:
             return out
-        if self.signatures:
-            deltas = {o: (m["delta_mean"] or 0.0) for o, m in models.items()}
-            out.update(signature_call(deltas, self.signatures, self.config.bias_floor))
-        elif len(detected) == 1 and models[detected[0]]["isolated"] == BIAS:
+        if len(detected) == 1 and models[detected[0]]["isolated"] == BIAS:
             out.update(call="sensor_bias", signal=detected[0],
                        delta=models[detected[0]]["delta_mean"])
         else:
@@ -369,48 +399,13 @@ class CoefficientMonitor:
         return out
 
 
-def signature_call(
-    deltas: Mapping[str, float],
-    signatures: Mapping[str, Mapping[str, float]],
-    bias_floor: float,
-) -> dict[str, Any]:
-    """Cross-model isolation: eqs. 12–13 applied to the vector of δ over the models.
-
-    Directions: one unit vector per output (a bias of that one sensor moves only its own
-    model; |projection|, the sign of a bias is free) and one unit signature per component
-    fault (the δ pattern the fault produces on every model; signed, a degradation has a
-    sign). The largest projection is the call. When it is a component fault, what is left of
-    δ after removing that component is checked for a sensor bias on top (a combined fault):
-    the largest leftover above ``bias_floor`` names the sensor.
-    """
-    names = list(deltas)
-    d = np.array([deltas[o] for o in names], dtype=float)
-    proj: dict[str, float] = {}
-    for i, o in enumerate(names):
-        proj[f"{BIAS}:{o}"] = float(abs(d[i]))
-    units = {}
-    for comp, sig in signatures.items():
-        v = np.array([sig.get(o, 0.0) for o in names], dtype=float)
-        n = float(np.linalg.norm(v))
-        if n == 0.0:
-            continue
-        units[comp] = v / n
-        proj[comp] = float(d @ units[comp])
-    best = max(proj, key=lambda k: proj[k])
-    res: dict[str, Any] = {"signature_projections": proj}
-    if best.startswith(f"{BIAS}:"):
-        sig_name = best.split(":", 1)[1]
-        res.update(call="sensor_bias", signal=sig_name, delta=float(deltas[sig_name]))
-        return res
-    res.update(call="component", component=best, size=proj[best])
-    left = d - proj[best] * units[best]
-    k = int(np.argmax(np.abs(left)))
-    if abs(left[k]) > bias_floor:
-        res.update(call="component+sensor_bias", signal=names[k], delta=float(left[k]))
-    return res
+def window_delta(deltas: Sequence[float]) -> float:
+    """δ̄ of a model: the median δ (eq. 15) over its latest points. A median, not a mean, so
+    that one point taken while the engine was still settling does not carry the window."""
+    return float(np.median(np.asarray(deltas, dtype=float)))
 
 
 def result_vector(result: Mapping[str, Any], key: str) -> NDArray[np.float64]:
-    """``result["models"][out][key]`` for every model, in monitor order (for signatures)."""
+    """``result["models"][out][key]`` for every model, in monitor order."""
     return np.array([m[key] if m[key] is not None else np.nan
                      for m in result["models"].values()], dtype=float)

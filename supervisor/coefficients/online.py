@@ -21,12 +21,14 @@ from collections.abc import Sequence
 from typing import Any
 
 from bus.corrected import P_STD_PA, divisor, finite_ambient
-from supervisor.coefficients.engine import EngineCalibration
+from supervisor.coefficients.components import CallConfig
+from supervisor.coefficients.engine import EngineCalibration, model_inputs
 from supervisor.coefficients.monitor import MonitorConfig
 from supervisor.coefficients.rls import AdapterConfig
 from supervisor.config import CoefficientConfig
 
-INPUT_NAMES = ("pe", "t0")
+INPUT_NAMES = ("pe", "spe", "t0", "p0")
+"""What a steady point offers the models: (corrected) power, its square root, ambient."""
 
 
 def monitor_config(cfg: CoefficientConfig) -> MonitorConfig:
@@ -34,9 +36,8 @@ def monitor_config(cfg: CoefficientConfig) -> MonitorConfig:
     return MonitorConfig(
         adapter=AdapterConfig(cfg.forgetting, cfg.tolerance, cfg.prior_points, cfg.min_move),
         delta_window=cfg.delta_window,
-        bias_floor=cfg.bias_floor,
-        delta_floor=cfg.delta_floor,
-        detect_delta=cfg.detect_delta,
+        call=CallConfig(cfg.detect_sigma, cfg.bias_sigma, cfg.signature_error),
+        baseline_points=cfg.min_points,
     )
 
 
@@ -72,7 +73,7 @@ class OnlineCoefficients:
         self._div: tuple[str, ...] | None = self.outputs if calibration.corrected else None
         """Outputs referred to ISO ambient before averaging (None: physical models)."""
         self.block = max(1, round(cfg.block_s * frame_rate_hz))
-        n = 2 + len(self.fed)
+        n = _OUT + len(self.fed)
         self._n = 0
         self._sum = [0.0] * n
         self._count = [0] * n
@@ -83,6 +84,8 @@ class OnlineCoefficients:
         self.outside = 0
         self.off_map = 0
         self.call = "healthy"
+        self.point: dict[str, Any] | None = None
+        """The latest steady window (inputs, outputs, what became of it) until taken."""
         self.summary: dict[str, Any] = self._summary(self.monitor.result())
 
     def restart(self) -> None:
@@ -115,7 +118,8 @@ class OnlineCoefficients:
         s, c = self._sum, self._count
         s[0] += pe
         s[1] += t0
-        for i, y in enumerate(ys, 2):
+        s[2] += p0 if math.isfinite(p0) else P_STD_PA
+        for i, y in enumerate(ys, _OUT):
             if y is not None:
                 s[i] += y
                 c[i] += 1
@@ -130,9 +134,9 @@ class OnlineCoefficients:
         # fewer gaps (e.g. a frame whose cross-check exceeded its threshold while both
         # channels are flagged) only thin its average.
         need = 0.8 * n
-        mean = [self._sum[0] / n, self._sum[1] / n] + [
+        mean = [self._sum[i] / n for i in range(_OUT)] + [
             self._sum[i] / self._count[i] if self._count[i] >= need else math.nan
-            for i in range(2, len(self._sum))
+            for i in range(_OUT, len(self._sum))
         ]
         self._reset_block()
         self._blocks.append(mean)
@@ -142,34 +146,40 @@ class OnlineCoefficients:
         for i, band in enumerate(self._bands):
             if max(cols[i]) - min(cols[i]) > band:
                 return False
-        point: dict[str, float] = {}
-        for i, name in enumerate(INPUT_NAMES):
-            point[name] = sum(cols[i]) / len(cols[i])
+        pe, t0, p0 = (sum(cols[i]) / len(cols[i]) for i in range(_OUT))
+        point: dict[str, float] = model_inputs(pe, t0, p0)
         half = len(cols[0]) // 2
-        for j, name in enumerate(self.outputs, 2):
+        for j, name in enumerate(self.outputs, _OUT):
             col = cols[j]
             if any(math.isnan(x) for x in col):
                 continue  # not measured throughout: the monitor skips this model
             avg = sum(col) / len(col)
             first = sum(col[:half]) / half
             second = sum(col[-half:]) / half
-            if abs(second - first) > self._trend[j - 2] * abs(avg):
+            if abs(second - first) > self._trend[j - _OUT] * abs(avg):
                 return False  # still settling
             point[name] = avg
         self._blocks.clear()
-        for j, value in enumerate(self.conditions.values(), 2 + len(self.outputs)):
+        record: dict[str, Any] = {k: _num(v) for k, v in point.items()}
+        self.point = record
+        for j, (name, value) in enumerate(self.conditions.items(), _OUT + len(self.outputs)):
             avg = sum(cols[j]) / len(cols[j])  # nan when not measured throughout
+            record[name] = _num(avg)
             if not abs(avg - value) <= self.cfg.condition_band_frac * value:
                 self.off_map += 1  # e.g. the PT off its rated speed: not the calibrated map
                 self.summary["off_map"] = self.off_map
+                record["status"] = "off_map"
                 return False
         for name, (lo, hi) in self.envelope.items():
-            if not lo <= point[name] <= hi:
+            if name in point and not lo <= point[name] <= hi:
                 self.outside += 1
                 self.summary["outside_envelope"] = self.outside
+                record["status"] = "outside_envelope"
                 return False
+        record["status"] = "used"
         self.points += 1
         result = self.monitor.update(point)
+        record["deltas"] = {o: _num(m["delta"]) for o, m in result["models"].items()}
         self.summary = self._summary(result)
         if self.points < self.cfg.min_points:
             self.summary.update(call="healthy", signal=None, delta=None, component=None)
@@ -201,9 +211,22 @@ class OnlineCoefficients:
             "updated": list(r["updated"]),
             "models": models,
         }
-        if "signature_projections" in r:
-            out["projections"] = {k: _num(v) for k, v in r["signature_projections"].items()}
+        if r.get("z") is not None:
+            out["z"] = {k: _num(v) for k, v in r["z"].items()}
+            out["residual"] = _num(r.get("residual"))
+            out["health"] = (None if r.get("health") is None
+                             else {k: _num(v) for k, v in r["health"].items()})
         return out
+
+
+    def take_point(self) -> dict[str, Any] | None:
+        """The latest steady window's record (once; None when no window closed since)."""
+        point, self.point = self.point, None
+        return point
+
+
+_OUT = 3
+"""Block sums start with the three inputs (corrected pe, t0, p0); then what is fed."""
 
 
 def _num(x: Any) -> float | None:

@@ -27,7 +27,6 @@ from supervisor.coefficients import (
     isolate,
     probe,
     projections,
-    signature_call,
     structure_directions,
     threshold_from_calibrations,
 )
@@ -209,16 +208,6 @@ def test_monitor_step_averages_steady_samples() -> None:
     out = [mon.step({"a": 1.0, "b": 1.2, "y": float(S.matrix([1.0, 1.2])[0] @ TRUE)})
            for _ in range(10)]
     assert out[:9] == [None] * 9 and out[9] is not None and mon.points == 1
-
-
-def test_signature_call_separates_bias_component_and_both() -> None:
-    sigs = {"fouling": {"p": -0.3, "t": 0.8, "w": 0.5}}
-    assert signature_call({"p": -0.01, "t": 0.0, "w": 0.0}, sigs, 0.004)["call"] == \
-        "sensor_bias"
-    comp = signature_call({"p": -0.003, "t": 0.008, "w": 0.005}, sigs, 0.004)
-    assert comp["call"] == "component" and comp["component"] == "fouling"
-    both = signature_call({"p": 0.001, "t": 0.024, "w": 0.015}, sigs, 0.004)  # 3 x fouling + p +1 %
-    assert both["call"] == "component+sensor_bias" and both["signal"] == "p"
 
 
 def test_calibrations_round_trip_through_a_file(tmp_path) -> None:
