@@ -134,6 +134,9 @@ def summarise(rows: Sequence[dict[str, Any]], sessions: Sequence[dict[str, Any]]
             "switches_needed": len(needed),
             "switches_in_time": sum(bool(f["switch_in_time"]) for f in needed),
             "coef_accuracy": _ratio(sum(r["coef_ok"] for r in ok), len(ok)),
+            "coef_wrong_bias_calls": sum(r.get("coef_wrong_bias_calls", 0) for r in ok),
+            "coef_cases_with_wrong_bias_calls": sum(bool(r.get("coef_wrong_bias_calls"))
+                                                    for r in ok),
         },
         "by_class": by_class,
         "by_class_band": by_band,
@@ -276,6 +279,8 @@ def markdown(s: dict[str, Any]) -> str:
         f"{coef['exposure_h']:.3f} h: {_f(coef['per_h'])} (95 % upper "
         f"{_f(coef['upper95_per_h'])}) |",
         f"| coefficient-monitor calls right | {_f(h['coef_accuracy'])} |",
+        f"| coefficient-monitor bias calls naming a signal without a bias on both channels "
+        f"(cases) | {h['coef_wrong_bias_calls']} ({h['coef_cases_with_wrong_bias_calls']}) |",
         f"| engine-hours per wall-hour (per worker; per worker CPU-hour) | "
         f"{_f(tp['engine_hours_per_wall_hour'])} ({_f(tp['engine_hours_per_worker_hour'])}; "
         f"{_f(tp['engine_hours_per_cpu_hour'])}) |",

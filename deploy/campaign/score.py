@@ -22,10 +22,13 @@ and returns one JSON-ready result row. Definitions (docs/campaigns.md "Scoring")
 - a *false alarm* is an episode (alarm events less than 1 s apart form one) of
   ``fault_confirmed``, ``fault_isolated``, ``crosscheck_unresolved``, ``lane_switched`` or
   ``mode_changed`` before any fault is active; the exposure is that fault-free time;
-- the coefficient monitor's truth is ``component`` once any health parameter is at least 1 %
-  below new, ``sensor_bias:<signal>`` while an offset fault (bias, drift, scale) acts on both
-  channels of a signal it models, ``both`` for the two at once, else ``healthy``; a call
-  other than ``healthy`` while the truth is healthy is a coefficient false alarm;
+- the coefficient monitor's truth is ``sensor_bias:<signal>`` while an offset fault (bias,
+  drift, scale) acts on both channels of a signal it models, ``both`` when besides a
+  component fault (a health change during the run) has started, else ``component`` once any
+  health parameter is at least 1 % below new, else ``healthy``: the wear an engine brings to
+  the run is its state, not a second fault on top of a bias; a call other than ``healthy``
+  while the truth is healthy is a coefficient false alarm, and a ``sensor_bias`` or ``both``
+  call naming a signal that has no such fault at the time is a wrong bias call;
 - a *needed switch*: a fault expected hard on the channel of the lane active at its start;
   it is *in time* when ``lane_switched`` follows within the critical time (the supervisor's
   ``critical_time_s``, from its ``supervisor_started`` event);
@@ -145,22 +148,34 @@ def active_lane_at(events: Sequence[dict[str, Any]], t: float, initial: str = "A
     return lane
 
 
-def coefficient_truth(t: float, faults: Sequence[dict[str, Any]],
-                      t_component: float | None) -> str:
-    """The coefficient monitor's expected call at ``t`` (see the module docstring)."""
-    component = t_component is not None and t >= t_component
+def common_biases(t: float, faults: Sequence[dict[str, Any]]) -> list[str]:
+    """Modelled signals with an offset fault on both channels at ``t``."""
     both: dict[str, set[int]] = {}
     for f in faults:
         if f["kind"] in OFFSET_KINDS and f["signal"] in COEF_SIGNALS and f["start_s"] <= t:
             both.setdefault(f["signal"], set()).add(int(f["channel"]))
-    biased = sorted(s for s, ch in both.items() if ch == {1, 2})
-    if component and biased:
-        return "both"
-    if component:
-        return "component"
+    return sorted(s for s, ch in both.items() if ch == {1, 2})
+
+
+def coefficient_truth(t: float, faults: Sequence[dict[str, Any]],
+                      t_component: float | None,
+                      t_component_fault: float | None = None) -> str:
+    """The coefficient monitor's expected call at ``t`` (see the module docstring)."""
+    biased = common_biases(t, faults)
     if biased:
-        return f"sensor_bias:{biased[0]}"
+        new_fault = t_component_fault is not None and t >= t_component_fault
+        return "both" if new_fault else f"sensor_bias:{biased[0]}"
+    if t_component is not None and t >= t_component:
+        return "component"
     return "healthy"
+
+
+def _wrong_bias_call(e: dict[str, Any], faults: Sequence[dict[str, Any]]) -> bool:
+    """A ``sensor_bias``/``both`` call whose signal has no offset fault on both channels."""
+    call = str(e["detail"].get("call", ""))
+    if not (call.startswith("sensor_bias") or call == "both"):
+        return False
+    return e["detail"].get("signal") not in common_biases(e["t"], faults)
 
 
 def score_case(events: Sequence[dict[str, Any]], truth: Truth,
@@ -219,11 +234,12 @@ def score_case(events: Sequence[dict[str, Any]], truth: Truth,
     alarms = [e["t"] for e in sup if e["kind"] in ALARM_KINDS and e["t"] < t_free]
 
     calls = _of(sup, "coefficient_call")
+    t_cf = info.get("t_component_fault")
     coef_fa = [e for e in calls if e["detail"].get("call") != "healthy"
-               and coefficient_truth(e["t"], faults, truth.t_component) == "healthy"]
+               and coefficient_truth(e["t"], faults, truth.t_component, t_cf) == "healthy"]
     coef_exposure = _healthy_time(faults, truth)
     coef_call = calls[-1]["detail"].get("call", "healthy") if calls else "healthy"
-    coef_expected = coefficient_truth(truth.duration_s, faults, truth.t_component)
+    coef_expected = coefficient_truth(truth.duration_s, faults, truth.t_component, t_cf)
 
     fuel_steps = [_fuel_step(truth, e["k"]) for e in _of(sup, "lane_switched")]
     fuel_steps = [x for x in fuel_steps if x is not None]
@@ -246,6 +262,7 @@ def score_case(events: Sequence[dict[str, Any]], truth: Truth,
         "coef_expected": coef_expected,
         "coef_ok": coef_call == coef_expected,
         "coef_false_alarms": len(coef_fa),
+        "coef_wrong_bias_calls": sum(_wrong_bias_call(e, faults) for e in calls),
         "coef_healthy_s": round(coef_exposure, 6),
         "lane_switches": len(_of(sup, "lane_switched")),
         "fuel_step_pct": max(fuel_steps) if fuel_steps else None,

@@ -26,13 +26,15 @@ itself within the noise and ``both`` when it is not.
 (several losses at once) lies inside the component set, and so does a small sensor bias on
 top of it: against the new engine it cannot be seen. What can be seen is a *change*: wear
 does not move within a run, a bias or a component fault appears. So the monitor also keeps
-a baseline, δ̄ once it has ``baseline_points`` points (the engine as found), and tests the
-change δ̄ − baseline the same way, against new losses only (h ≥ 0 from the baseline) with
-the spread of a difference (√2 σ): a change that no new loss explains and one sensor's bias
-does is ``sensor_bias`` (the wear that was there is not a new fault), with a new loss too
-``both``. Directions in which a single bias cannot be told from a health loss (an ngg bias
-upwards looks like a compressor flow loss, a fuel-flow bias upwards like a combustion
-efficiency loss) are called component: the models cannot say more there.
+a baseline, δ̄ once it has ``baseline_points`` points (the engine as found) with its
+sensitivity matrix, and fits both windows together: the same losses at each window's load
+(the sensitivities change with load, so δ̄ of a worn engine does too) plus new losses only
+after. A change that no new loss explains and one sensor's bias does is ``sensor_bias``
+(the wear that was there is not a new fault), with a new loss too ``both``.
+
+Directions in which a single bias cannot be told from a health loss (an ngg bias upwards
+looks like a compressor flow loss, a fuel-flow bias upwards like a combustion efficiency
+loss) are called component: the models cannot say more there.
 """
 
 from __future__ import annotations
@@ -133,37 +135,42 @@ class CallConfig:
 
 def _fit(s: NDArray[np.float64], d: NDArray[np.float64], sigma: NDArray[np.float64],
          lo: NDArray[np.float64], hi: NDArray[np.float64], err: float, ridge: float,
-         ) -> tuple[NDArray[np.float64], float, float, NDArray[np.float64]]:
-    """Bounded weighted least squares of ``d ≈ s x``; the weights include ``err`` × the fitted
-    component effect (two passes). ``ridge``: a loss (or bias) of this size costs one unit
-    of whitened residual, so that of equally good fits the smallest is taken (a fuel-flow
-    bias and a combustion loss cancel exactly). Returns x, the whitened residual norm (ridge
-    rows excluded), the cost (ridge rows included) and the weights."""
+         uncertain: NDArray[np.float64] | None = None,
+         ) -> tuple[NDArray[np.float64], float, float]:
+    """Bounded weighted least squares of ``d ≈ s x``.
+
+    The weights include ``err`` × the fitted effect of the uncertain part of the model
+    (``uncertain @ x``, default ``s @ x``; two passes). ``ridge``: a loss (or bias) of this
+    size costs one unit of whitened residual, so that of equally good fits the smallest is
+    taken (a fuel-flow bias and a combustion loss cancel exactly). Returns x, the whitened
+    residual norm (ridge rows excluded) and the cost (ridge rows included)."""
     n = s.shape[1]
+    u = s if uncertain is None else uncertain
     w = 1.0 / sigma
     x = np.zeros(n)
     reg = np.eye(n) / ridge
     for _ in range(2):
         a = np.vstack([s * w[:, None], reg])
         x = lsq_linear(a, np.concatenate([d * w, np.zeros(n)]), bounds=(lo, hi)).x
-        w = 1.0 / np.sqrt(sigma ** 2 + (err * (s @ x)) ** 2)
+        w = 1.0 / np.sqrt(sigma ** 2 + (err * (u @ x)) ** 2)
     r = float(np.linalg.norm((d - s @ x) * w))
-    return x, r, float(np.hypot(r, np.linalg.norm(x / ridge))), w
+    return x, r, float(np.hypot(r, np.linalg.norm(x / ridge)))
 
 
 def component_call(
     deltas: Sequence[float], s: NDArray[np.float64], sens: Sensitivities,
-    sigma: Sequence[float], cfg: CallConfig, baseline: Sequence[float] | None = None,
+    sigma: Sequence[float], cfg: CallConfig,
+    baseline: tuple[Sequence[float], NDArray[np.float64]] | None = None,
 ) -> dict[str, Any]:
     """The call for mean fault sizes ``deltas`` (one per output, ``sens.outputs`` order) with
     sensitivity matrix ``s`` (mean over the points behind ``deltas``) and spreads ``sigma``;
-    ``baseline``: δ̄ of the engine as found (None: not yet known).
+    ``baseline``: δ̄ of the engine as found and its sensitivity matrix (None: not yet known).
 
     Returns ``call`` (``healthy``, ``component``, ``sensor_bias``, ``component+sensor_bias``),
-    ``signal``/``delta`` (the bias), ``component`` (the module with the largest share of the
-    fitted effect), ``health`` (fitted loss per parameter), ``z`` (|δ̄|/σ per output),
-    ``residual`` (whitened norm left after the component fit) and ``since`` (``new`` or
-    ``baseline``: which test found the bias).
+    ``signal``/``delta`` (the bias), ``component`` (the module that alone explains the losses
+    best, ``several`` when none does), ``health`` (fitted loss per parameter), ``z``
+    (|δ̄|/σ per output), ``residual`` (whitened norm left after the component fit) and
+    ``since`` (``new`` or ``baseline``: which test found the bias).
     """
     d = np.asarray(deltas, dtype=float)
     sg = np.asarray(sigma, dtype=float)
@@ -179,21 +186,68 @@ def component_call(
         return res
     lo = np.array([b[0] for b in sens.bounds])
     hi = np.array([b[1] for b in sens.bounds])
-    h, r0, _, _ = _fit(s, d, sg, lo, hi, cfg.signature_error, cfg.ridge)
+    h, r0, _ = _fit(s, d, sg, lo, hi, cfg.signature_error, cfg.ridge)
     res["residual"] = r0
     res.update(call="component", **_components(h, s, sg, sens, d, cfg, lo, hi))
     if r0 > cfg.bias_sigma:
         res.update(_bias(d, s, sg, lo, hi, cfg, sens), since="new")
     elif baseline is not None:
-        change = d - np.asarray(baseline, dtype=float)
-        sd = sg * np.sqrt(2.0)
-        if float(np.max(np.abs(change) / sd)) > cfg.detect_sigma:
-            _, rc, _, _ = _fit(s, change, sd, np.maximum(lo, 0.0), hi, cfg.signature_error,
-                               cfg.ridge)
-            if rc > cfg.bias_sigma:
-                res.update(_bias(change, s, sd, np.maximum(lo, 0.0), hi, cfg, sens),
-                           since="baseline")
+        change = _change(np.asarray(baseline[0], dtype=float), np.asarray(baseline[1]), d, s,
+                         sg, lo, hi, cfg, sens)
+        if change is not None:
+            res.update(change, since="baseline")
     return res
+
+
+def _change(d0: NDArray[np.float64], s0: NDArray[np.float64], d: NDArray[np.float64],
+            s: NDArray[np.float64], sg: NDArray[np.float64], lo: NDArray[np.float64],
+            hi: NDArray[np.float64], cfg: CallConfig, sens: Sensitivities,
+            ) -> dict[str, Any] | None:
+    """A sensor bias since the baseline, or None. Both windows are fitted together: the same
+    losses h at their own loads (S depends on the load), plus new losses only after
+    (``[d0; d] ≈ [[S0, 0], [S, S]] [h; Δh]``, Δh ≥ 0). When that leaves more than
+    ``bias_sigma``, the sensor whose bias in the later window explains it: alone (same h,
+    no new losses) ``sensor_bias``, with new losses beyond the noise ``both``."""
+    m, n = s.shape
+    y = np.concatenate([d0, d])
+    sig = np.concatenate([sg, sg])
+    same = np.vstack([s0, s])
+    new = np.block([[s0, np.zeros_like(s0)], [s, s]])
+    # What is uncertain is what changed: the effect of the same losses at another load and
+    # the new losses (an error common to both windows cancels).
+    zero = np.zeros_like(s0)
+    unc_same = np.vstack([zero, s - s0])
+    unc_new = np.block([[zero, zero], [s - s0, s]])
+    lo2, hi2 = np.concatenate([lo, np.zeros(n)]), np.concatenate([hi, hi])
+    _, r, _ = _fit(new, y, sig, lo2, hi2, cfg.signature_error, cfg.ridge, unc_new)
+    if r <= cfg.bias_sigma:
+        return None
+    fits = []
+    for a, unc, low, high in ((same, unc_same, lo, hi), (new, unc_new, lo2, hi2)):
+        best: tuple[float, float, int, NDArray[np.float64]] | None = None
+        for j in range(m):
+            e = np.zeros((2 * m, 1))
+            e[m + j, 0] = 1.0
+            x, rj, cost = _fit(np.hstack([a, e]), y, sig, np.append(low, -np.inf),
+                               np.append(high, np.inf), cfg.signature_error, cfg.ridge,
+                               np.hstack([unc, np.zeros((2 * m, 1))]))
+            if best is None or cost < best[0]:
+                best = (cost, rj, j, x)
+        assert best is not None
+        fits.append(best)
+    _, r_same, j, x = fits[0]
+    if r_same <= cfg.bias_sigma:
+        return {"call": "sensor_bias", "signal": sens.outputs[j], "delta": float(x[-1]),
+                "component": None, "size": None, "health": None}
+    _, _, j, x = fits[1]
+    dh = x[n:2 * n]
+    out: dict[str, Any] = {"signal": sens.outputs[j], "delta": float(x[-1])}
+    if float(np.max(np.abs(s @ dh) / sg, initial=0.0)) > cfg.detect_sigma:
+        out.update(call="component+sensor_bias",
+                   **_components(dh, s, sg, sens, s @ dh, cfg, np.zeros(n), hi))
+    else:
+        out.update(call="sensor_bias", component=None, size=None, health=None)
+    return out
 
 
 def _bias(d: NDArray[np.float64], s: NDArray[np.float64], sg: NDArray[np.float64],
@@ -212,8 +266,9 @@ def _bias(d: NDArray[np.float64], s: NDArray[np.float64], sg: NDArray[np.float64
     for j in range(len(outs)):
         e = np.zeros((len(outs), 1))
         e[j, 0] = 1.0
-        x, _, cost, _ = _fit(np.hstack([s, e]), d, sg, np.append(lo, -np.inf),
-                             np.append(hi, np.inf), cfg.signature_error, cfg.ridge)
+        x, _, cost = _fit(np.hstack([s, e]), d, sg, np.append(lo, -np.inf),
+                          np.append(hi, np.inf), cfg.signature_error, cfg.ridge,
+                          np.hstack([s, np.zeros((len(outs), 1))]))
         if best is None or cost < best[0]:
             best = (cost, j, x)
     assert best is not None
@@ -238,8 +293,8 @@ def _components(h: NDArray[np.float64], s: NDArray[np.float64], sigma: NDArray[n
     best, best_r = "several", math.inf
     for mod in dict.fromkeys(sens.modules):
         cols = [i for i, m in enumerate(sens.modules) if m == mod]
-        _, r, _, _ = _fit(s[:, cols], d, sigma, lo[cols], hi[cols], cfg.signature_error,
-                          cfg.ridge)
+        _, r, _ = _fit(s[:, cols], d, sigma, lo[cols], hi[cols], cfg.signature_error,
+                       cfg.ridge)
         if r < best_r:
             best, best_r = mod, r
     return {"component": best if best_r <= cfg.bias_sigma else "several",

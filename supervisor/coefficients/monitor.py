@@ -283,7 +283,7 @@ class CoefficientMonitor:
         # Without a measured spread, twice the model's fit error (at least 0.05 %).
         self.sigma = [c.delta_sigma or max(2.0 * c.fit_error, 5e-4) for c in calibrations]
         self._loads: deque[float] = deque(maxlen=self.config.delta_window)
-        self.baseline: list[float] | None = None
+        self.baseline: tuple[list[float], NDArray[np.float64]] | None = None
         names: list[str] = []
         for c in calibrations:
             names += [i for i in c.model.structure.inputs if i not in names]
@@ -383,11 +383,12 @@ class CoefficientMonitor:
             deltas = [m["delta_mean"] or 0.0 for m in models.values()]
             if not self._loads:
                 return out
+            s = mean_matrix(sens, list(self._loads))
             if self.baseline is None and 0 < self.config.baseline_points <= self.points:
-                self.baseline = list(deltas)
-            c = component_call(deltas, mean_matrix(sens, list(self._loads)), sens,
-                               self.sigma, self.config.call, self.baseline)
-            out.update(c, baseline=self.baseline)
+                self.baseline = (list(deltas), s)
+            out.update(component_call(deltas, s, sens, self.sigma, self.config.call,
+                                      self.baseline),
+                       baseline=None if self.baseline is None else self.baseline[0])
             return out
         if not detected:
             return out

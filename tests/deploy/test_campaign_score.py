@@ -130,7 +130,10 @@ def test_coefficient_truth_and_false_alarms():
             {"signal": "p3", "channel": 2, "kind": "drift", "start_s": 15.0}]
     assert coefficient_truth(12.0, both, None) == "healthy"
     assert coefficient_truth(16.0, both, None) == "sensor_bias:p3"
-    assert coefficient_truth(16.0, both, 14.0) == "both"
+    # A bias on a worn engine is a sensor bias; with a component fault in the run, both.
+    assert coefficient_truth(16.0, both, 14.0) == "sensor_bias:p3"
+    assert coefficient_truth(16.0, both, 14.0, 15.0) == "both"
+    assert coefficient_truth(14.0, both, 14.0, 15.0) == "component"
     assert coefficient_truth(5.0, [], 0.0) == "component"
     events = stream(ev(8.0, "coefficient_call", call="sensor_bias:wf"),
                         ev(30.0, "coefficient_call", call="component"))
@@ -139,6 +142,11 @@ def test_coefficient_truth_and_false_alarms():
     assert r["coef_false_alarms"] == 1  # the call at 8 s; at 30 s the engine is deteriorated
     assert r["coef_healthy_s"] == 20.0
     assert r["coef_call"] == "component" and r["coef_ok"]
+    assert r["coef_wrong_bias_calls"] == 1  # wf has no bias
+    events = stream(ev(17.0, "coefficient_call", call="sensor_bias:p3", signal="p3"),
+                    ev(30.0, "coefficient_call", call="both", signal="texh"))
+    r = score_case(events, Truth(duration_s=40.0, dt_s=0.01, t_component=0.0), info(both))
+    assert r["coef_wrong_bias_calls"] == 1 and r["coef_expected"] == "sensor_bias:p3"
 
 
 def test_fuel_step_and_npt_excursion_from_the_truth_series():

@@ -26,9 +26,10 @@ def _worn(rng: np.random.Generator) -> np.ndarray:
     return np.array([rng.uniform(0.0, 0.01 if p == "comb_eff" else 0.04) for p in SENS.params])
 
 
-def _call(d: np.ndarray, baseline: np.ndarray | None = None) -> dict:
+def _call(d: np.ndarray, baseline: np.ndarray | None = None, base_load: float = LOAD) -> dict:
     return component_call(list(d), SENS.matrix(LOAD), SENS, list(SIGMA), CFG,
-                          None if baseline is None else list(baseline))
+                          None if baseline is None else (list(baseline),
+                                                         SENS.matrix(base_load)))
 
 
 def _noise(rng: np.random.Generator) -> np.ndarray:
@@ -94,6 +95,20 @@ def test_a_bias_on_top_of_a_worn_engine_is_a_sensor_bias(signal: str, size: floa
         r = _call(worn + bias + _noise(rng), baseline=worn + _noise(rng))
         assert r["call"] == "sensor_bias" and r["signal"] == signal, r
         assert r["since"] == "baseline"
+
+
+def test_a_worn_engine_at_another_load_is_no_change() -> None:
+    # The sensitivities depend on the load: the same wear gives another δ̄ at 35 % load than
+    # at 95 %; against the baseline that is not a bias.
+    rng = np.random.default_rng(6)
+    for _ in range(30):
+        h = _worn(rng)
+        for lo, hi in ((2.3, 3.75), (3.75, 2.3)):
+            d0 = SENS.matrix(lo) @ h + _noise(rng)
+            d1 = SENS.matrix(hi) @ h + _noise(rng)
+            r = component_call(list(d1), SENS.matrix(hi), SENS, list(SIGMA), CFG,
+                               (list(d0), SENS.matrix(lo)))
+            assert r["call"] == "component", (h, r)
 
 
 def test_a_new_component_fault_on_a_worn_engine_stays_component() -> None:
