@@ -145,8 +145,8 @@ class CoefficientConfig:
     forgetting: float = 0.9997
     delta_window: int = 6
     min_points: int = 3
-    detect_sigma: float = 5.0
-    bias_sigma: float = 5.0
+    detect_sigma: float = 6.0
+    bias_sigma: float = 6.0
     signature_error: float = 0.05
     common_mode: bool = True
 

@@ -126,6 +126,12 @@ def make_case(spec: CampaignSpec, i: int, th: Thresholds, full: dict[str, float]
         a, b = rng.choice(len(signals), size=2, replace=False)
         add(_kind(fc, rng), signals[int(a)], int(rng.integers(1, 3)), t_f)
         add(_kind(fc, rng), signals[int(b)], int(rng.integers(1, 3)), round(t_f + delay, 2))
+    elif fc.name == "common_mode":
+        f, info = _sensor_fault(spec, fc, _kind(fc, rng), signals[int(rng.integers(len(signals)))],
+                                1, t_f, rng, th, full)
+        for ch in (1, 2):
+            sensor.append({**f, "channel": ch})
+            infos.append({**info, "channel": ch})
     elif fc.name == "second_channel":
         s, ch = signals[int(rng.integers(len(signals)))], int(rng.integers(1, 3))
         add(_kind(fc, rng), s, ch, t_f)

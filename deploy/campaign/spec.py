@@ -24,8 +24,11 @@ ONE_CHANNEL = ("bias", "drift", "stuck", "scale", "noise", "out_of_range")
 """Classes with one fault on one channel of one signal (the class names the kind)."""
 MULTI = ("two_signals", "second_channel")
 """Two sensor faults: on two different signals / on both channels of one signal, in turn."""
+COMMON = ("common_mode",)
+"""One offset fault, the same on both channels of one signal at once (what the coefficient
+monitor tells from a component fault)."""
 COMPONENT = ("component", "component_sensor")
-FAULT_CLASSES = ("fault_free", *ONE_CHANNEL, *MULTI, *COMPONENT)
+FAULT_CLASSES = ("fault_free", *ONE_CHANNEL, *MULTI, *COMMON, *COMPONENT)
 SIZED = ("bias", "drift", "scale")
 """Sensor fault kinds that take a size (``size_pct`` or ``size_tau``)."""
 
@@ -44,6 +47,7 @@ CLASS_FIELDS: dict[str, set[str]] = {
     "out_of_range": _COMMON | _SENSOR,
     "two_signals": _COMMON | _SENSOR | _SIZE | _KINDS,
     "second_channel": _COMMON | _SENSOR | _SIZE | _KINDS,
+    "common_mode": _COMMON | _SENSOR | _SIZE | {"kinds"},
     "component": _COMMON | _COMP,
     "component_sensor": _COMMON | _SENSOR | _SIZE | _KINDS | _COMP,
 }
@@ -219,7 +223,10 @@ def _fault_class(name: str, value: Any, path: str) -> FaultClass:
                         ("load_delay_s", 0.0, 1e6), ("loss_pct", 0.0, 50.0),
                         ("deterioration_s", 0.0, 1e6)):
         _range(getattr(fc, fld), path, f"{where}.{fld}", lo=lo, hi=hi)
-    sized = name in SIZED or (name in (*MULTI, "component_sensor")
+    if name in COMMON and any(k not in SIZED for k in fc.kinds):
+        raise ConfigError(path, f"{where}.kinds", "offset kinds from " + ", ".join(SIZED),
+                          list(fc.kinds))
+    sized = name in SIZED or (name in (*MULTI, *COMMON, "component_sensor")
                               and any(k in SIZED for k in fc.kinds))
     if fc.size_pct is not None and fc.size_tau is not None:
         raise ConfigError(path, f"{where}.size_tau", "size_pct or size_tau, not both", "both")

@@ -119,8 +119,8 @@ class CallConfig:
       fits: of fits that explain δ̄ equally well the smallest losses are taken.
     """
 
-    detect_sigma: float = 5.0
-    bias_sigma: float = 5.0
+    detect_sigma: float = 6.0
+    bias_sigma: float = 6.0
     signature_error: float = 0.05
     ridge: float = 0.1
 

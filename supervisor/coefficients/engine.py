@@ -351,9 +351,13 @@ def engine_calibration(
             "sigma": dict(st.sigma), "sensitivity_loss": st.loss}
     mid = steady(st.load_w[1] / 2.0, sum(st.t0_k) / 2.0, P_STD_PA, {})
     conditions = {"npt": float(mid["npt"])} if mid is not None and "npt" in mid else {}
-    spe = tuple(math.sqrt(x / LOAD_UNIT_W) for x in st.load_w)
+    # The corrected power the grid covered (a cold day at low pressure takes the physical
+    # full load to 1.3 times the corrected one).
+    spe = [m["spe"] for a, b, c in grid_points(st)
+           if (m := measure(steady, a, b, c, {}, {}, dataclasses.replace(st, sigma={}),
+                            np.random.default_rng(0))) is not None]
     return EngineCalibration(tuple(cals), component_sensitivities(steady, st),
-                             {"spe": spe, "t0": st.t0_k, "p0": st.p0_pa},  # type: ignore[dict-item]
+                             {"spe": (min(spe), max(spe)), "t0": st.t0_k, "p0": st.p0_pa},
                              conditions, meta, corrected=True)
 
 
