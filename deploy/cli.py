@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "node": ("deploy.node", "run one node of the rig against a zenoh config"),
     "inject": ("deploy.tools.inject", "send a fault, load or reset request to a running rig"),
     "monitor": ("deploy.tools.monitor", "live terminal view of a running rig"),
+    "foxglove": ("deploy.tools.foxglove", "serve a running rig to Foxglove (WebSocket protocol)"),
     "record": ("deploy.tools.record", "record a running rig's messages to MCAP"),
     "report": ("deploy.tools.report", "redraw a run's plots from its recording"),
     "export": ("deploy.export", "export a run or recording to CSV, Parquet or MATLAB"),

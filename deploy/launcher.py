@@ -71,12 +71,17 @@ class DistributedOptions:
     node_program: tuple[str, ...] = ()  # replaces ``python -m deploy.cli node`` (wrappers, tests)
     priority: str = "normal"  # "fifo": realtime runs under SCHED_FIFO (deploy/priority.py)
     encoding: str = "json"  # message encoding of recording.mcap (deploy.recording.ENCODINGS)
+    external: tuple[str, ...] = ()  # nodes left to outside processes (deploy/external.py)
+    external_timeout_s: float = 60.0  # how long the run waits for them before it starts
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise UserError(f"mode: expected one of {', '.join(MODES)}, got {self.mode!r}")
         if not (self.grace_s > 0 and (self.timeout_s is None or self.timeout_s > 0)):
             raise UserError("grace and timeout must be positive")
+        if not self.external_timeout_s > 0:
+            raise UserError(f"--external-timeout: expected seconds > 0, "
+                            f"got {self.external_timeout_s}")
         if self.encoding not in ENCODINGS:
             raise UserError(f"encoding: expected one of {', '.join(ENCODINGS)}, "
                             f"got {self.encoding!r}")
@@ -110,6 +115,11 @@ class DistributedOptions:
         if getattr(args, "duration", None) is not None:
             kw["duration_s"] = float(args.duration)
         kw["nodes"] = nodes_from_args(args)
+        if getattr(args, "external", None):
+            from deploy.external import parse_external
+
+            kw["external"] = parse_external(args.external, kw["nodes"])
+            kw["external_timeout_s"] = float(args.external_timeout)
         return cls(scenario=path, mode=args.mode, out=out, **kw)
 
 
@@ -140,6 +150,8 @@ def node_command(name: str, opts: DistributedOptions, nodes: Sequence[str]) -> l
         "--report", str(opts.out / "nodes" / f"{name}.json"),
         *(("--duration", repr(opts.duration_s)) if opts.duration_s is not None else ()),
         *(("--rt-priority", str(NODE_PRIORITY[name])) if opts.fifo else ()),
+        # the plant starts once the recorder is there, which waits for the external nodes
+        *(("--startup-timeout", repr(opts.external_timeout_s + 30.0)) if opts.external else ()),
     ]
 
 
@@ -193,7 +205,7 @@ class Launcher:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.t0 = time.monotonic()
         try:
-            for name in names:
+            for name in (n for n in names if n not in self.opts.external):
                 log = logs / f"{name}.log"
                 with log.open("wb") as fh:
                     proc = subprocess.Popen(
@@ -345,6 +357,12 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
                         "endpoint": opts.endpoint}
                 with BusRecorder(session, f"{opts.prefix}/**", recording, metadata=meta,
                                  encoding=opts.encoding) as recorder:
+                    if opts.external:
+                        from deploy.external import wait_for_external
+
+                        wait_for_external(session, Keys(opts.prefix).alive, opts.external,
+                                          opts.external_timeout_s,
+                                          f"{opts.endpoint}, prefix {opts.prefix}")
                     token = session.liveliness().declare_token(Keys(opts.prefix).alive(RECORDER))
                     try:
                         completed = launcher.wait()
@@ -369,6 +387,7 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
              "priority": {"asked": opts.priority if opts.fifo else "normal",
                           "recorder": recorder_priority},
              "node_deaths": launcher.deaths, "completed": completed,
+             "external": list(opts.external),
              "interrupted": interrupted}
     if recording.exists():
         facts = write_outputs(recording, opts, run_meta, extra, left_out)

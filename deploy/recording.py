@@ -147,6 +147,18 @@ def recorded_run(
     return sink, reports
 
 
+def channel_schema(spec: KeySpec, schemas: Mapping[str, dict[str, Any]]) -> tuple[str, bytes]:
+    """Name (``duallane.<MessageType>``) and JSON text of the schema of a contract key's
+    channel, from :func:`bus.contract.key_schemas` (recordings and the live Foxglove view)."""
+    text = json.dumps(schemas[spec.key], separators=(",", ":"))
+    return f"duallane.{spec.msg_type.__name__}", text.encode()
+
+
+def json_message(msg: Any) -> bytes:
+    """A decoded bus message as the JSON of the same map as the wire (a ``json`` channel)."""
+    return msgspec.json.encode(msg)
+
+
 class McapWriter:
     """Append bus messages to an MCAP file, one channel per key, with its JSON Schema.
 
@@ -191,9 +203,8 @@ class McapWriter:
             if spec is not None:
                 if self._schemas is None:
                     self._schemas = key_schemas(self._prefix)
-                schema = json.dumps(self._schemas[key], separators=(",", ":"))
-                schema_id = self._writer.register_schema(
-                    f"duallane.{spec.msg_type.__name__}", SCHEMA_ENCODING, schema.encode())
+                name, schema = channel_schema(spec, self._schemas)
+                schema_id = self._writer.register_schema(name, SCHEMA_ENCODING, schema)
             channel = self._writer.register_channel(key, self.encoding, schema_id=schema_id)
             self._channels[key] = channel
         return channel
@@ -212,7 +223,7 @@ class McapWriter:
             except Rejected:
                 self.rejected[msg.key] = self.rejected.get(msg.key, 0) + 1
                 return
-            data = msgspec.json.encode(decoded)
+            data = json_message(decoded)
         channel = self._channel(msg.key, spec)
         self._sequence += 1
         self._writer.add_message(

@@ -24,6 +24,7 @@ from typing import Any
 from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX, Keys
 from bus.signals import LANES, NODES
+from deploy.external import add_external_arguments
 from deploy.nodes import add_nodes_argument, nodes_from_args, parse_nodes
 from deploy.plots import FORMATS
 from deploy.priority import add_priority_argument
@@ -63,6 +64,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="also write the time series as CSV, one file per key (csv/)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     add_priority_argument(parser)
+    add_external_arguments(parser)
 
 
 def prepare_scenario(args: argparse.Namespace) -> Scenario:
@@ -94,6 +96,8 @@ def main(args: argparse.Namespace) -> int:
     out_dir = Path(args.out) if args.out else Path("runs") / scenario.name
     if args.endpoint is not None:
         raise UserError("--endpoint: only for --mode lockstep or realtime")
+    if args.external:
+        raise UserError("--external: only for --mode lockstep or realtime")
     make_out_dir(out_dir)
     result = run_inprocess(scenario, out_dir, nodes=nodes_from_args(args), plots=not args.no_plots,
                            progress=not args.quiet, prefix=args.prefix or DEFAULT_PREFIX,
