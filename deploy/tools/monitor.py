@@ -242,11 +242,11 @@ def _switch_text(chain: dict[str, Any] | None) -> str:
 
     if "lane" in chain:  # a lane fault's chain starts at its detection
         return (f"to lane {chain['switched_to']} on lane {chain['lane']} {chain['fault']} "
-                f"(k={chain['detected_k']}): decision k={chain['decision_k']}, "
+                f"(detected k={chain['detected_k']})\n  decision k={chain['decision_k']}, "
                 f"applied {ms('applied')}")
     fits = chain.get("fits_critical_time")
     return (f"to lane {chain['switched_to']} on {chain['signal']}/{chain['channel']} "
-            f"{chain['kind']} (onset k={chain['onset_k']}): confirmed {ms('confirmed')}, "
+            f"{chain['kind']} (onset k={chain['onset_k']})\n  confirmed {ms('confirmed')}, "
             f"isolated {ms('isolated')}, decision {ms('decision')}, applied {ms('applied')}"
             + ("" if fits is None else
                f", within {1000 * chain['critical_time_s']:.0f} ms: {'yes' if fits else 'NO'}"))

@@ -48,7 +48,8 @@ with zenoh.open(conf) as session:
     u, e_prev, t_prev, heartbeat = None, 0.0, None, 0
     while True:
         try:
-            frame = msgpack.unpackb(frames.get(timeout=3.0))
+            # the rig may wait for other nodes before its first frame; then frames every dt
+            frame = msgpack.unpackb(frames.get(timeout=120.0 if t_prev is None else 3.0))
         except queue.Empty:
             break  # the plant has stopped
         a, act = latest.get("assignment", {}), latest.get("actuator")
