@@ -122,6 +122,7 @@ def main(args: argparse.Namespace) -> int:
         sub = session.declare_subscriber(
             keys.everything,
             lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes(), time.time_ns())))
+        t0, cpu0 = time.monotonic(), time.process_time()
         try:
             host = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
             print(f"serving {args.prefix} for Foxglove on ws://{host}:{server.port} "
@@ -140,7 +141,8 @@ def main(args: argparse.Namespace) -> int:
             server.stop()
             bridge.close()
         left_out = sum(bridge.rejected.values())
-        print(f"{bridge.forwarded} messages forwarded"
+        print(f"{bridge.forwarded} messages forwarded in {time.monotonic() - t0:.1f} s "
+              f"(CPU {time.process_time() - cpu0:.1f} s)"
               + (f", {left_out} left out (outside the bus contract or not decodable)"
                  if left_out else ""), file=sys.stderr)
     finally:
