@@ -5,7 +5,8 @@ lane_B` (docs/running.md, "Bring your own lane"), following docs/interfaces.md: 
 `alive/lane_B`, reads its channel's sensors, the assignment and the actuator, and answers every
 frame k with `lane/B/command` and `lane/B/status` (its heartbeat), both of frame k.
 Active, a PI law governs the power-turbine speed; standby, it tracks the fuel demand the plant
-applies, so that a switch to it is bumpless. It stops when no frame came for 3 s.
+applies, so that a switch to it is bumpless. It stops when the frames stop for 3 s. A sketch:
+it trusts what it reads, where a real lane validates its input (docs/interfaces.md).
     python docs/examples/lane.py [ENDPOINT] [PREFIX] [LANE]
 """
 
@@ -33,7 +34,11 @@ frames = queue.SimpleQueue()  # callbacks only store or enqueue; the loop below 
 
 
 def keep(name):
-    return lambda sample: latest.__setitem__(name, msgpack.unpackb(sample.payload.to_bytes()))
+    def store(sample):  # the newest only: a higher epoch, then a later frame
+        msg, old = msgpack.unpackb(sample.payload.to_bytes()), latest.get(name)
+        if old is None or (msg["epoch"], msg["k"]) >= (old["epoch"], old["k"]):
+            latest[name] = msg
+    return store
 
 
 with zenoh.open(conf) as session:

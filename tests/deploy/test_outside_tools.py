@@ -218,6 +218,32 @@ def test_monitor_looks_at_the_live_rig(live_rig: Any) -> None:
     assert 20.0 < float(row.split()[1]) < 80.0, row  # a 50 Hz rig
 
 
+def test_bridge_forwards_what_the_contract_admits_and_counts_the_rest() -> None:
+    import socket
+
+    import foxglove
+
+    from bus.codec import encode
+    from deploy.tools.foxglove import FoxgloveBridge, start_server
+
+    context = foxglove.Context()
+    bridge = FoxgloveBridge("duallane/rig0", context)
+    assert bridge.channels["duallane/rig0/lane/B/status"].schema_name() == "duallane.LaneStatus"
+    frame = encode(_frame(3))
+    assert bridge.publish("duallane/rig0/plant/sensors/1", frame, 1)
+    assert not bridge.publish("duallane/rig0/plant/sensors/2", frame, 1)  # channel 1's frame
+    assert not bridge.publish("duallane/rig0/plant/sensors/1", b"\xc1", 1)  # not msgpack
+    assert not bridge.publish("duallane/rig0/lane/C/command", frame, 1)  # not a key
+    assert bridge.forwarded == 1
+    assert bridge.rejected == {"plant/sensors/2": 1, "plant/sensors/1": 1, "lane/C/command": 1}
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        with pytest.raises(UserError, match=r"cannot serve on 127\.0\.0\.1"):
+            start_server(context, "127.0.0.1", taken.getsockname()[1])
+    bridge.close()
+
+
 def test_bridge_without_a_rig_exits_3() -> None:
     res = _duallane("foxglove", "--endpoint", f"tcp/127.0.0.1:{free_port()}", "--wait-s", "1",
                     timeout=60)
