@@ -24,11 +24,12 @@ from __future__ import annotations
 from collections.abc import Iterator, Mapping
 from typing import Annotated, Any, Final, Literal
 
-from msgspec import UNSET, Meta, Struct, UnsetType, field
+from msgspec import UNSET, Meta, Struct, UnsetType, defstruct, field
 from msgspec.structs import force_setattr
 
 from bus.signals import (
     SIGNAL_SPECS,
+    SIGNALS,
     HealthParam,
     Lane,
     Mode,
@@ -169,103 +170,63 @@ class PerSignal(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
 Mapping.register(PerSignal)  # isinstance(x, Mapping) holds, as it did for the dicts
 
 
-class Measurements(PerSignal, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Readings per signal, each within ten spans of its sensor range (SIGNAL_SPECS)."""
-
-    ngg: _reading("ngg") | UnsetType = UNSET
-    npt: _reading("npt") | UnsetType = UNSET
-    p3: _reading("p3") | UnsetType = UNSET
-    t3: _reading("t3") | UnsetType = UNSET
-    texh: _reading("texh") | UnsetType = UNSET
-    wf: _reading("wf") | UnsetType = UNSET
-    t0: _reading("t0") | UnsetType = UNSET
-    p0: _reading("p0") | UnsetType = UNSET
-    pe: _reading("pe") | UnsetType = UNSET
-    t4: _reading("t4") | UnsetType = UNSET
-    t45: _reading("t45") | UnsetType = UNSET
-    p45: _reading("p45") | UnsetType = UNSET
+def _per_signal(name: str, doc: str, types: Mapping[str, Any]) -> type[PerSignal]:
+    """A per-signal struct ``name``: one optional field per key of ``types``, of that type."""
+    cls = defstruct(
+        name,
+        [(signal, kind | UnsetType, UNSET) for signal, kind in types.items()],
+        bases=(PerSignal,),
+        module=__name__,
+        frozen=True,
+        kw_only=True,
+        forbid_unknown_fields=True,
+    )
+    cls.__doc__ = doc
+    return cls
 
 
-class SignalSources(PerSignal, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Where each signal is read from: ``own`` channel, the ``other`` lane's, ``virtual``."""
-
-    ngg: Source | UnsetType = UNSET
-    npt: Source | UnsetType = UNSET
-    p3: Source | UnsetType = UNSET
-    t3: Source | UnsetType = UNSET
-    texh: Source | UnsetType = UNSET
-    wf: Source | UnsetType = UNSET
-
-
-class SignalFallbacks(PerSignal, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Signals not on their assigned source, and what is used instead."""
-
-    ngg: Fallback | UnsetType = UNSET
-    npt: Fallback | UnsetType = UNSET
-    p3: Fallback | UnsetType = UNSET
-    t3: Fallback | UnsetType = UNSET
-    texh: Fallback | UnsetType = UNSET
-    wf: Fallback | UnsetType = UNSET
-
-
-class SignalKappa(PerSignal, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Tuner correction factor per signal, 0..1 (seed 1 eq. 28)."""
-
-    ngg: Kappa | UnsetType = UNSET
-    npt: Kappa | UnsetType = UNSET
-    p3: Kappa | UnsetType = UNSET
-    t3: Kappa | UnsetType = UNSET
-    texh: Kappa | UnsetType = UNSET
-    wf: Kappa | UnsetType = UNSET
-
-
-class SignalResiduals(PerSignal, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """A normalised residual per signal."""
-
-    ngg: Residual | UnsetType = UNSET
-    npt: Residual | UnsetType = UNSET
-    p3: Residual | UnsetType = UNSET
-    t3: Residual | UnsetType = UNSET
-    texh: Residual | UnsetType = UNSET
-    wf: Residual | UnsetType = UNSET
+def _each(kind: Any) -> dict[str, Any]:
+    return dict.fromkeys(SIGNALS, kind)
 
 
 ResidualPair = tuple[Residual, Residual]
 StatePair = tuple[SensorState, SensorState]
 Channels = Annotated[tuple[ChannelNo, ...], Meta(max_length=64)]
 
-
-class SignalResidualPairs(PerSignal, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """A normalised residual per signal and channel, (channel 1, channel 2)."""
-
-    ngg: ResidualPair | UnsetType = UNSET
-    npt: ResidualPair | UnsetType = UNSET
-    p3: ResidualPair | UnsetType = UNSET
-    t3: ResidualPair | UnsetType = UNSET
-    texh: ResidualPair | UnsetType = UNSET
-    wf: ResidualPair | UnsetType = UNSET
-
-
-class SignalStates(PerSignal, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Sensor state per signal and channel, (channel 1, channel 2)."""
-
-    ngg: StatePair | UnsetType = UNSET
-    npt: StatePair | UnsetType = UNSET
-    p3: StatePair | UnsetType = UNSET
-    t3: StatePair | UnsetType = UNSET
-    texh: StatePair | UnsetType = UNSET
-    wf: StatePair | UnsetType = UNSET
-
-
-class SignalChannels(PerSignal, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Hardware channels the tuner may use, per signal."""
-
-    ngg: Channels | UnsetType = UNSET
-    npt: Channels | UnsetType = UNSET
-    p3: Channels | UnsetType = UNSET
-    t3: Channels | UnsetType = UNSET
-    texh: Channels | UnsetType = UNSET
-    wf: Channels | UnsetType = UNSET
+Measurements = _per_signal(
+    "Measurements",
+    "Readings per signal, each within ten spans of its sensor range (SIGNAL_SPECS).",
+    {name: _reading(name) for name in (*SIGNALS, *EXTRA_MEASUREMENTS)},
+)
+SignalSources = _per_signal(
+    "SignalSources",
+    "Where each signal is read from: ``own`` channel, the ``other`` lane's, ``virtual``.",
+    _each(Source),
+)
+SignalFallbacks = _per_signal(
+    "SignalFallbacks",
+    "Signals not on their assigned source, and what is used instead.",
+    _each(Fallback),
+)
+SignalKappa = _per_signal(
+    "SignalKappa", "Tuner correction factor per signal, 0..1 (seed 1 eq. 28).", _each(Kappa)
+)
+SignalResiduals = _per_signal(
+    "SignalResiduals", "A normalised residual per signal.", _each(Residual)
+)
+SignalResidualPairs = _per_signal(
+    "SignalResidualPairs",
+    "A normalised residual per signal and channel, (channel 1, channel 2).",
+    _each(ResidualPair),
+)
+SignalStates = _per_signal(
+    "SignalStates",
+    "Sensor state per signal and channel, (channel 1, channel 2).",
+    _each(StatePair),
+)
+SignalChannels = _per_signal(
+    "SignalChannels", "Hardware channels the tuner may use, per signal.", _each(Channels)
+)
 
 
 def _convert(msg: Struct, name: str, cls: type[PerSignal]) -> None:
@@ -394,9 +355,11 @@ class Assignment(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True
         _convert(self, "kappa", SignalKappa)
         _convert(self, "channels", SignalChannels)
         if any(type(s) is dict for s in self.sources.values()):
-            force_setattr(self, "sources", {
-                n: SignalSources(**s) if type(s) is dict else s for n, s in self.sources.items()
-            })
+            force_setattr(
+                self,
+                "sources",
+                {n: SignalSources(**s) if type(s) is dict else s for n, s in self.sources.items()},
+            )
 
 
 class Event(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
