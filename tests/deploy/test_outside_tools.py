@@ -119,104 +119,7 @@ def test_external_is_refused_in_process() -> None:
     assert res.returncode == 2 and "--external: only for --mode lockstep or realtime" in res.stderr
 
 
-# --- a live rig: the Foxglove bridge and the monitor ---------------------------------------
-
-@pytest.fixture(scope="module")
-def live_rig(tmp_path_factory: pytest.TempPathFactory) -> Any:
-    """The full rig in realtime at 50 Hz for the tools to look at; Ctrl-C at the end."""
-    tmp = tmp_path_factory.mktemp("live")
-    prefix, endpoint = f"test/o{free_port()}", f"tcp/127.0.0.1:{free_port()}"
-    proc, _pids, _out = _start_realtime(tmp, 60.0, prefix, endpoint)
-    try:
-        _wait_for_frame(endpoint, prefix, 20)
-        yield ["--endpoint", endpoint, "--prefix", prefix], prefix
-        proc.send_signal(signal.SIGINT)
-        proc.communicate(timeout=60)
-    finally:
-        _reap(proc)
-
-
-def _foxglove_messages(url: str, topics: list[str], n: int, timeout_s: float = 60.0
-                       ) -> tuple[str, dict[str, Any], dict[str, list[Any]]]:
-    """Connect to ``url`` as a Foxglove WebSocket client, subscribe to ``topics`` and collect
-    ``n`` decoded messages of each: (subprotocol, advertised channels by topic, messages)."""
-    from websockets.sync.client import connect
-
-    end = time.monotonic() + timeout_s
-    while True:
-        try:
-            ws = connect(url, subprotocols=SUBPROTOCOLS, open_timeout=5)  # type: ignore[arg-type]
-            break
-        except OSError:
-            assert time.monotonic() < end, f"no Foxglove server at {url}"
-            time.sleep(0.3)
-    with ws:
-        ops: list[str] = []
-        channels: dict[str, Any] = {}
-        while not channels:
-            msg = json.loads(ws.recv(timeout=30))
-            ops.append(msg["op"])
-            if msg["op"] == "advertise":
-                channels = {c["topic"]: c for c in msg["channels"]}
-        assert ops[0] == "serverInfo"
-        subs = {i: channels[t] for i, t in enumerate(topics)}
-        ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-            {"id": i, "channelId": c["id"]} for i, c in subs.items()]}))
-        got: dict[str, list[Any]] = {t: [] for t in topics}
-        while min(len(v) for v in got.values()) < n:
-            assert time.monotonic() < end, {t: len(v) for t, v in got.items()}
-            frame = ws.recv(timeout=30)
-            if isinstance(frame, bytes) and frame[0] == 0x01:  # message data
-                _, sub_id, _log_time = struct.unpack_from("<BIQ", frame)
-                got[subs[sub_id]["topic"]].append(json.loads(frame[13:]))
-        return str(ws.subprotocol), channels, got
-
-
-def test_foxglove_bridge_serves_the_live_rig(live_rig: Any) -> None:
-    import jsonschema
-
-    bus, prefix = live_rig
-    port = free_port()
-    bridge = subprocess.Popen(
-        [sys.executable, "-m", "deploy.cli", "foxglove", *bus, "--port", str(port),
-         "--duration", "60"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        start_new_session=True)
-    try:
-        topics = [f"{prefix}/plant/sensors/1", f"{prefix}/lane/A/command",
-                  f"{prefix}/supervisor/assignment"]
-        proto, channels, got = _foxglove_messages(f"ws://127.0.0.1:{port}", topics, 5)
-    finally:
-        bridge.send_signal(signal.SIGINT)
-        out, err = bridge.communicate(timeout=30)
-        _reap(bridge)
-    assert proto in SUBPROTOCOLS
-    assert f"ws://127.0.0.1:{port}" in out and bridge.returncode == 0, err
-    assert f"{prefix}/plant/truth" in channels and f"{prefix}/inject/fault" in channels
-    for topic, msgs in got.items():
-        ch = channels[topic]
-        assert ch["encoding"] == "json" and ch["schemaEncoding"] == "jsonschema"
-        validator = jsonschema.Draft202012Validator(json.loads(ch["schema"]))
-        for msg in msgs:
-            validator.validate(msg)
-    assert channels[topics[0]]["schemaName"] == "duallane.SensorFrame"
-    assert {m["channel"] for m in got[topics[0]]} == {1}
-    assert all(m["lane"] == "A" and m["src"] == "lane_A" for m in got[topics[1]])
-    assert all(m["active_lane"] in ("A", "B") for m in got[topics[2]])
-    ks = [m["k"] for m in got[topics[0]]]
-    assert ks == sorted(ks) and ks[-1] > ks[0]  # live frames, in order
-
-
-def test_monitor_looks_at_the_live_rig(live_rig: Any) -> None:
-    bus, _ = live_rig
-    mon = _duallane("monitor", "--once", *bus, timeout=60)
-    assert mon.returncode == 0, mon.stderr
-    text = mon.stdout
-    assert "active lane A" in text, text
-    lat = re.search(r"loop latency sensor -> command: p50 ([\d.]+) ms  p99 ([\d.]+) ms", text)
-    assert lat and 0.0 < float(lat[1]) <= float(lat[2]), text
-    row = next(line for line in text.splitlines() if line.startswith("plant/sensors/1"))
-    assert 20.0 < float(row.split()[1]) < 80.0, row  # a 50 Hz rig
-
+# --- the Foxglove bridge without a rig ---------------------------------------------------
 
 def test_bridge_forwards_what_the_contract_admits_and_counts_the_rest() -> None:
     import socket
@@ -319,3 +222,100 @@ def test_no_outside_lane_stops_the_rig_with_exit_3(tmp_path: Path) -> None:
     assert proc.returncode == 3, err
     assert "no process took the place of lane_B within 3 s" in err and endpoint in err
     assert killed == []  # the launcher stopped every node it had started
+
+
+# --- last, a live rig (it runs until the module ends): the Foxglove bridge and the monitor
+
+@pytest.fixture(scope="module")
+def live_rig(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """The full rig in realtime at 50 Hz for the tools to look at."""
+    tmp = tmp_path_factory.mktemp("live")
+    prefix, endpoint = f"test/o{free_port()}", f"tcp/127.0.0.1:{free_port()}"
+    proc, _pids, _out = _start_realtime(tmp, 60.0, prefix, endpoint)
+    try:
+        _wait_for_frame(endpoint, prefix, 20)
+        yield ["--endpoint", endpoint, "--prefix", prefix], prefix
+    finally:
+        _reap(proc)  # the run's outputs are not needed: the whole rig is killed
+
+
+def _foxglove_messages(url: str, topics: list[str], n: int, timeout_s: float = 60.0
+                       ) -> tuple[str, dict[str, Any], dict[str, list[Any]]]:
+    """Connect to ``url`` as a Foxglove WebSocket client, subscribe to ``topics`` and collect
+    ``n`` decoded messages of each: (subprotocol, advertised channels by topic, messages)."""
+    from websockets.sync.client import connect
+
+    end = time.monotonic() + timeout_s
+    while True:
+        try:
+            ws = connect(url, subprotocols=SUBPROTOCOLS, open_timeout=5)  # type: ignore[arg-type]
+            break
+        except OSError:
+            assert time.monotonic() < end, f"no Foxglove server at {url}"
+            time.sleep(0.3)
+    with ws:
+        ops: list[str] = []
+        channels: dict[str, Any] = {}
+        while not channels:
+            msg = json.loads(ws.recv(timeout=30))
+            ops.append(msg["op"])
+            if msg["op"] == "advertise":
+                channels = {c["topic"]: c for c in msg["channels"]}
+        assert ops[0] == "serverInfo"
+        subs = {i: channels[t] for i, t in enumerate(topics)}
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": i, "channelId": c["id"]} for i, c in subs.items()]}))
+        got: dict[str, list[Any]] = {t: [] for t in topics}
+        while min(len(v) for v in got.values()) < n:
+            assert time.monotonic() < end, {t: len(v) for t, v in got.items()}
+            frame = ws.recv(timeout=30)
+            if isinstance(frame, bytes) and frame[0] == 0x01:  # message data
+                _, sub_id, _log_time = struct.unpack_from("<BIQ", frame)
+                got[subs[sub_id]["topic"]].append(json.loads(frame[13:]))
+        return str(ws.subprotocol), channels, got
+
+
+def test_foxglove_bridge_serves_the_live_rig(live_rig: Any) -> None:
+    import jsonschema
+
+    bus, prefix = live_rig
+    port = free_port()
+    bridge = subprocess.Popen(
+        [sys.executable, "-m", "deploy.cli", "foxglove", *bus, "--port", str(port),
+         "--duration", "60"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True)
+    try:
+        topics = [f"{prefix}/plant/sensors/1", f"{prefix}/lane/A/command",
+                  f"{prefix}/supervisor/assignment"]
+        proto, channels, got = _foxglove_messages(f"ws://127.0.0.1:{port}", topics, 5)
+    finally:
+        bridge.send_signal(signal.SIGINT)
+        out, err = bridge.communicate(timeout=30)
+        _reap(bridge)
+    assert proto in SUBPROTOCOLS
+    assert f"ws://127.0.0.1:{port}" in out and bridge.returncode == 0, err
+    assert f"{prefix}/plant/truth" in channels and f"{prefix}/inject/fault" in channels
+    for topic, msgs in got.items():
+        ch = channels[topic]
+        assert ch["encoding"] == "json" and ch["schemaEncoding"] == "jsonschema"
+        validator = jsonschema.Draft202012Validator(json.loads(ch["schema"]))
+        for msg in msgs:
+            validator.validate(msg)
+    assert channels[topics[0]]["schemaName"] == "duallane.SensorFrame"
+    assert {m["channel"] for m in got[topics[0]]} == {1}
+    assert all(m["lane"] == "A" and m["src"] == "lane_A" for m in got[topics[1]])
+    assert all(m["active_lane"] in ("A", "B") for m in got[topics[2]])
+    ks = [m["k"] for m in got[topics[0]]]
+    assert ks == sorted(ks) and ks[-1] > ks[0]  # live frames, in order
+
+
+def test_monitor_looks_at_the_live_rig(live_rig: Any) -> None:
+    bus, _ = live_rig
+    mon = _duallane("monitor", "--once", *bus, timeout=60)
+    assert mon.returncode == 0, mon.stderr
+    text = mon.stdout
+    assert "active lane A" in text, text
+    lat = re.search(r"loop latency sensor -> command: p50 ([\d.]+) ms  p99 ([\d.]+) ms", text)
+    assert lat and 0.0 < float(lat[1]) <= float(lat[2]), text
+    row = next(line for line in text.splitlines() if line.startswith("plant/sensors/1"))
+    assert 20.0 < float(row.split()[1]) < 80.0, row  # a 50 Hz rig
