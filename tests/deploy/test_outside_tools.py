@@ -314,7 +314,7 @@ def test_monitor_looks_at_the_live_rig(live_rig: Any) -> None:
     mon = _duallane("monitor", "--once", *bus, timeout=60)
     assert mon.returncode == 0, mon.stderr
     text = mon.stdout
-    assert "active lane A" in text, text
+    assert re.search(r"active lane [AB]  mode (normal|conservative)  epoch \d+", text), text
     lat = re.search(r"loop latency sensor -> command: p50 ([\d.]+) ms  p99 ([\d.]+) ms", text)
     assert lat and 0.0 < float(lat[1]) <= float(lat[2]), text
     row = next(line for line in text.splitlines() if line.startswith("plant/sensors/1"))
