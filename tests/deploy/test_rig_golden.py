@@ -1,0 +1,84 @@
+"""The in-process full rig's numbers are pinned: a short deterministic run's every time-series
+column and every event, bit for bit, against a digest taken before the rig was sped up.
+
+A speed-up must leave this digest alone. Only a change meant to alter results (a physics,
+controller, tuner or diagnosis change, new thresholds or a new message field) may update it;
+regenerate it with ``.venv/bin/python tests/deploy/test_rig_golden.py`` and say in the commit
+why the numbers moved. The digest covers floats to the last bit, so it holds for one platform
+(numpy build and libm); on another, regenerate it from the commit before the change under test.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from deploy.inprocess import run_scenario
+from deploy.outputs import RunRecorder
+from plant.scenario import scenario_from_table
+
+ROOT = Path(__file__).resolve().parents[2]
+
+# After the supervisor's settling time (10 s): a hard CDP bias on lane A's channel (a lane
+# switch), a texh drift on channel 2 and a compressor fouling step, around two load moves.
+GOLDEN = """\
+name = "golden"
+description = "load moves, a component fault, a hard bias and a drift"
+duration_s = 22.0
+frame_rate_hz = 100.0
+seed = 11
+[load]
+initial_frac = 0.9
+changes = [{ t_s = 4.0, frac = 0.6 }, { t_s = 16.0, frac = 0.8, ramp_s = 3.0 }]
+[[component_faults]]
+param = "comp_eff"
+kind = "step"
+start_s = 6.0
+factor = 0.985
+[[sensor_faults]]
+signal = "p3"
+channel = 1
+kind = "bias"
+start_s = 12.5
+value_pct = -8.0
+[[sensor_faults]]
+signal = "texh"
+channel = 2
+kind = "drift"
+start_s = 14.0
+value_pct = 0.1
+"""
+
+DIGEST = "6c0d84368cf15936b3cae6d1298eb1a205182727e34526bd57dd449f143770c7"
+
+
+def digest() -> str:
+    """SHA-256 of the golden run: every column of every key (wall-clock stamps left out) and
+    every event (its wall-clock stamp left out, file paths relative to the repository)."""
+    sc = scenario_from_table(tomllib.loads(GOLDEN), "golden.toml")
+    rec = RunRecorder()
+    run_scenario(sc, rec, with_virtual=True, with_supervisor=True)
+    h = hashlib.sha256()
+    for key, cols in sorted(rec.timeseries().items()):
+        for name, col in sorted(cols.items()):
+            if name == "t_wall":
+                continue
+            h.update(f"{key}:{name}:{col.dtype.str}:{col.shape}".encode())
+            h.update(np.ascontiguousarray(col).tobytes() if col.dtype != object
+                     else repr(col.tolist()).encode())
+    for ev in rec.events:
+        ev = {k: v for k, v in ev.items() if k != "t_wall"}
+        h.update(json.dumps(ev, sort_keys=True, default=repr).replace(str(ROOT), "").encode())
+    return h.hexdigest()
+
+
+def test_full_rig_numbers_are_unchanged() -> None:
+    assert digest() == DIGEST
+
+
+if __name__ == "__main__":
+    print(digest())
