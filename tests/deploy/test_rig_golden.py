@@ -53,18 +53,19 @@ start_s = 14.0
 value_pct = 0.1
 """
 
-DIGEST = "6c0d84368cf15936b3cae6d1298eb1a205182727e34526bd57dd449f143770c7"
+DIGEST = "60cc6274a578227620f555a63f09d8a98ca2662b039cd6443fd4cec97a4d133e"
 
 
 def digest() -> str:
-    """SHA-256 of the golden run: every column of every key (wall-clock stamps left out) and
-    every event (its wall-clock stamp left out, file paths relative to the repository)."""
+    """SHA-256 of the golden run: every column of every key in the order the outputs hold
+    them (wall-clock stamps left out) and every event (its wall-clock stamp left out, file
+    paths relative to the repository)."""
     sc = scenario_from_table(tomllib.loads(GOLDEN), "golden.toml")
     rec = RunRecorder()
     run_scenario(sc, rec, with_virtual=True, with_supervisor=True)
     h = hashlib.sha256()
-    for key, cols in sorted(rec.timeseries().items()):
-        for name, col in sorted(cols.items()):
+    for key, cols in rec.timeseries().items():
+        for name, col in cols.items():
             if name == "t_wall":
                 continue
             h.update(f"{key}:{name}:{col.dtype.str}:{col.shape}".encode())
