@@ -24,10 +24,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from msgspec import Struct
+from msgspec import UNSET, Struct
 
 from bus.keys import Keys
-from bus.messages import Envelope, Event
+from bus.messages import Envelope, Event, PerSignal
 
 SEP = ":"
 """Separator between key and column in ``timeseries.npz`` names."""
@@ -160,8 +160,9 @@ def _field_columns(cols: dict[str, Any], name: str, values: Sequence[Any]) -> No
     (``name.key``, ``name.0``), lists and other values left out.
 
     Fast paths, for a field whose values all have one exact type (the common case): scalars
-    become their array at once, maps with the same keys and tuples of the same length are
-    transposed in one pass. Anything else takes the general path, with the same result."""
+    become their array at once, maps with the same keys, per-signal structs and tuples of the
+    same length are transposed in one pass. Anything else takes the general path, with the
+    same result."""
     kinds = set(map(type, values))
     if len(kinds) == 1:
         kind = kinds.pop()
@@ -170,6 +171,9 @@ def _field_columns(cols: dict[str, Any], name: str, values: Sequence[Any]) -> No
             cols[name] = np.array(values, dtype=dtype)
             return
         if kind is list or kind is type(None):
+            return
+        if issubclass(kind, PerSignal):
+            _per_signal_columns(cols, name, kind, values)
             return
         width = len(values[0])
         if kind in (dict, tuple) and width > 1 and set(map(len, values)) == {width}:
@@ -201,6 +205,26 @@ def _field_columns(cols: dict[str, Any], name: str, values: Sequence[Any]) -> No
         for i in range(width):
             _field_columns(cols, f"{name}.{i}",
                            [v[i] if v is not None and i < len(v) else None for v in values])
+
+
+def _per_signal_columns(cols: dict[str, Any], name: str, kind: type[PerSignal],
+                        values: Sequence[PerSignal]) -> None:
+    """The general path's columns of a field of per-signal structs of one type, from one
+    transposition: an entry unset in every message is no column, one unset in some is None
+    there, and the columns come in the order the general path finds them (by the first
+    message that sets each, then in field order)."""
+    fields = kind.__struct_fields__
+    rows = map(attrgetter(*fields), values) if len(fields) > 1 else (
+        (getattr(v, fields[0]),) for v in values)
+    found = []
+    for j, column in enumerate(zip(*rows, strict=True)):
+        first = next((i for i, v in enumerate(column) if v is not UNSET), -1)
+        if first >= 0:
+            found.append((first, j, column))
+    for first, j, column in sorted(found):
+        if UNSET in column:
+            column = tuple(None if v is UNSET else v for v in column)
+        _field_columns(cols, f"{name}.{fields[j]}", column)
 
 
 def _column(values: Sequence[Any] | np.ndarray) -> np.ndarray:
