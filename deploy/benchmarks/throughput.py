@@ -9,14 +9,24 @@ machine the wall time also counts other processes); building the rig (trim, cali
 sensitivities) is timed apart, and the first, cold build (imports) left out. Lockstep: frames
 / wall time between the first and the last sensor frame at the recorder (start-up and output
 writing left out).
+
+``--baseline TREE`` times another source tree of the project (e.g. ``git worktree add
+/tmp/base COMMIT``) against this one: in-process runs, each in a fresh process, alternating
+the two trees, every run timed by the same function (:func:`timed_run`, its source handed to
+the child) so that only the code measured differs.
 """
 
 from __future__ import annotations
 
 import argparse
 import cProfile
+import inspect
+import json
+import os
 import pstats
-import time
+import statistics
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +47,35 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="timed in-process runs; the best is reported (1)")
     parser.add_argument("--inprocess-only", action="store_true",
                         help="skip the lockstep run")
+    parser.add_argument("--baseline", default=None, metavar="TREE",
+                        help="also time the in-process rig of the project's source tree TREE "
+                        "against this one, alternating, --repeat runs each (at least 2)")
+
+
+def timed_run(scenario: str, duration_s: float, warm_up: bool = False) -> dict[str, float]:
+    """One in-process run of the full rig on ``scenario`` shortened to ``duration_s``: wall
+    and CPU seconds of its frames (the outputs sink included, its columns packed) and of the
+    rig's build. ``warm_up``: a 0.1 s run first (imports, caches), as a campaign worker has.
+
+    Self-contained (its imports inside): ``--baseline`` runs its source in another tree."""
+    import time
+
+    from deploy.inprocess import build_rig
+    from deploy.outputs import RunRecorder
+    from plant.scenario import load_scenario
+
+    kw = {"with_virtual": True, "with_supervisor": True}
+    if warm_up:
+        build_rig(load_scenario(scenario).with_duration(0.1), **kw).run()
+    sc = load_scenario(scenario).with_duration(duration_s)
+    rec = RunRecorder()
+    w0 = time.perf_counter()
+    rig = build_rig(sc, sink=rec, **kw)
+    w1, c1 = time.perf_counter(), time.process_time()
+    rig.run()
+    rec.timeseries()
+    w2, c2 = time.perf_counter(), time.process_time()
+    return {"frames": sc.frames, "build_s": w1 - w0, "wall_s": w2 - w1, "cpu_s": c2 - c1}
 
 
 def inprocess(duration_s: float, profile_top: int, repeat: int = 1) -> dict[str, Any]:
@@ -47,19 +86,7 @@ def inprocess(duration_s: float, profile_top: int, repeat: int = 1) -> dict[str,
     sc = load_scenario(REFERENCE).with_duration(duration_s)
     nodes = full_rig()
     kw = {"with_virtual": "virtual_sensor" in nodes, "with_supervisor": "supervisor" in nodes}
-
-    def run() -> dict[str, float]:
-        rec = RunRecorder()
-        w0 = time.perf_counter()
-        rig = build_rig(sc, sink=rec, **kw)
-        w1, c1 = time.perf_counter(), time.process_time()
-        rig.run()
-        rec.timeseries()
-        w2, c2 = time.perf_counter(), time.process_time()
-        return {"build_s": w1 - w0, "wall_s": w2 - w1, "cpu_s": c2 - c1}
-
-    build_rig(load_scenario(REFERENCE).with_duration(0.1), **kw).run()  # imports, caches
-    runs = [run() for _ in range(repeat)]
+    runs = [timed_run(REFERENCE, duration_s, warm_up=i == 0) for i in range(repeat)]
     best = min(runs, key=lambda r: r["cpu_s"])
     prof = cProfile.Profile()
     rec = RunRecorder()
@@ -88,6 +115,48 @@ def inprocess(duration_s: float, profile_top: int, repeat: int = 1) -> dict[str,
             "realtime_factor_cpu": sc.duration_s / best["cpu_s"],
             "runs": [{k: round(v, 4) for k, v in r.items()} for r in runs],
             "profile_top": top, "profile_by_part": parts}
+
+
+def against_baseline(baseline: Path, duration_s: float, rounds: int) -> dict[str, Any]:
+    """``rounds`` pairs of in-process runs of this tree and ``baseline``, each run in a fresh
+    process of this interpreter with its tree first on the path, in the order ABBA ABBA...
+    (neither tree always first); frames per CPU second per run, best and median per tree,
+    and the median of the pairs' ratios."""
+    here = Path(__file__).resolve().parents[2]
+    code = (inspect.getsource(timed_run) + "\nimport json, sys\nprint(json.dumps(timed_run("
+            "sys.argv[1], float(sys.argv[2]), warm_up=True)))\n")
+
+    def run(tree: Path) -> float:
+        env = {**os.environ, "PYTHONPATH": str(tree)}
+        proc = subprocess.run([sys.executable, "-c", code, REFERENCE, str(duration_s)],
+                              cwd=tree, env=env, capture_output=True, text=True, check=False)
+        if proc.returncode != 0:
+            tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+            raise UserError(f"--baseline: the run in {tree} failed: {tail}")
+        r = json.loads(proc.stdout.strip().splitlines()[-1])
+        return r["frames"] / r["cpu_s"]
+
+    this: list[float] = []
+    base: list[float] = []
+    for i in range(rounds):
+        order = ((here, this), (baseline, base)) if i % 2 == 0 else (
+            (baseline, base), (here, this))
+        for tree, out in order:
+            out.append(run(tree))
+    ratios = [a / b for a, b in zip(this, base, strict=True)]
+    return {"baseline": str(baseline), "tree": str(here), "rounds": rounds,
+            "frames_per_cpu_s": {"tree": [round(x) for x in this],
+                                 "baseline": [round(x) for x in base]},
+            "best": {"tree": max(this), "baseline": max(base)},
+            "median": {"tree": statistics.median(this), "baseline": statistics.median(base)},
+            "ratio_median": statistics.median(ratios), "ratio_range": [min(ratios), max(ratios)]}
+
+
+def load_rate() -> float:
+    """Frame rate of the reference manoeuvre, Hz."""
+    from plant.scenario import load_scenario
+
+    return load_scenario(REFERENCE).frame_rate_hz
 
 
 PARTS = ("bus", "plant", "lanes", "virtual_sensor", "supervisor", "deploy")
@@ -140,10 +209,18 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(f"--top: expected 1..100, got {args.top}")
     if not 1 <= args.repeat <= 100:
         raise UserError(f"--repeat: expected 1..100, got {args.repeat}")
+    baseline = None
+    if args.baseline is not None:
+        baseline = Path(args.baseline).resolve()
+        if not (baseline / "deploy" / "inprocess.py").is_file():
+            raise UserError(f"--baseline {args.baseline}: expected a source tree of the "
+                            "project (no deploy/inprocess.py there)")
     ip = inprocess(duration, args.top, args.repeat)
     ls = None if args.inprocess_only else lockstep(duration, args.keep)
+    vs = None if baseline is None else against_baseline(baseline, duration, max(2, args.repeat))
     res = {"benchmark": "throughput", "scenario": REFERENCE, "duration_s": duration,
-           "nodes": list(full_rig()), "machine": machine(), "inprocess": ip, "lockstep": ls}
+           "nodes": list(full_rig()), "machine": machine(), "inprocess": ip, "lockstep": ls,
+           "against_baseline": vs}
     rows = [("inprocess  frames/s (wall)", f"{ip['frames_per_s']:.0f}"),
             ("           frames/s per core (CPU time)", f"{ip['frames_per_cpu_s']:.0f}"),
             ("           real-time factor (wall, CPU)",
@@ -155,6 +232,18 @@ def main(args: argparse.Namespace) -> int:
         rows += [("lockstep   frames/s", f"{ls['frames_per_s']:.0f}"),
                  ("           real-time factor", f"x{ls['realtime_factor']:.2f}"),
                  ("lockstep / inprocess", f"{ls['frames_per_s'] / ip['frames_per_s']:.2f}")]
+    if vs is not None:
+        rate = load_rate()
+        for name in ("tree", "baseline"):
+            rows.append((f"{'this tree' if name == 'tree' else 'baseline':<10} frames/s per "
+                         "core, best / median",
+                         f"{vs['best'][name]:.0f} (x{vs['best'][name] / rate:.1f}) / "
+                         f"{vs['median'][name]:.0f} (x{vs['median'][name] / rate:.1f}); runs "
+                         + ", ".join(map(str, vs["frames_per_cpu_s"][name]))))
+        lo, hi = vs["ratio_range"]
+        rows.append(("this tree / baseline (median of pairs)",
+                     f"{vs['ratio_median']:.2f} (range {lo:.2f}-{hi:.2f}, {vs['rounds']} pairs; "
+                     f"baseline {vs['baseline']})"))
     print_table(
         f"bench throughput: {REFERENCE}, {duration:g} s simulated, nodes "
         f"{', '.join(res['nodes'])}; machine {res['machine']}", rows)
