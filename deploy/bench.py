@@ -13,6 +13,9 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "latency": ("deploy.benchmarks.latency", "sensor-to-actuator loop latency, five processes"),
     "switching": ("deploy.benchmarks.switching", "fault onset to new lane's command applied"),
     "throughput": ("deploy.benchmarks.throughput", "frames per second, inprocess and lockstep"),
+    "campaign": ("deploy.benchmarks.campaign", "campaign engine-hours per wall-hour: 1 and 2 "
+                 "local workers, a 2-worker Dask cluster on loopback, a larger cluster "
+                 "projected"),
     "requests": ("deploy.benchmarks.requests", "one-shot requests from outside processes: "
                  "applied and answered, put against get"),
     "fuzz": ("deploy.benchmarks.fuzz", "hypothesis-made bad payloads on a live lockstep rig"),

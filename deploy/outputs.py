@@ -221,7 +221,7 @@ def _per_signal_columns(cols: dict[str, Any], name: str, kind: type[PerSignal],
         first = next((i for i, v in enumerate(column) if v is not UNSET), -1)
         if first >= 0:
             found.append((first, j, column))
-    for first, j, column in sorted(found):
+    for _, j, column in sorted(found):
         if UNSET in column:
             column = tuple(None if v is UNSET else v for v in column)
         _field_columns(cols, f"{name}.{fields[j]}", column)
