@@ -134,10 +134,55 @@ def test_requests_quick_counts_applied_and_answered_per_way(tmp_path: Path) -> N
     assert res["rate_hz"] == 20.0 and res["machine"]["cpus"]
 
 
-@pytest.mark.parametrize("argv", [["latency", "--rate", "0"],
+@pytest.mark.parametrize("argv", [["latency", "--rate", "0"], ["campaign", "--cases", "0"],
                                   ["switching", "--trials", "0", "--kills", "0"],
                                   ["switching", "--out", "/nonexistent/dir/x.json"],
                                   ["throughput", "--duration", "-1"],
                                   ["requests", "--n", "0"], ["requests", "--rate", "0"]])
 def test_bad_arguments_exit_2(argv: list[str]) -> None:
     assert duallane(["bench", *argv]) == 2
+
+
+TINY_CAMPAIGN = """\
+name = "tiny"
+description = "two cases of 1 s for the campaign benchmark's test"
+n_cases = 2
+seed = 3
+duration_s = 1.0
+[load]
+initial_frac = [0.6, 1.0]
+start_s = 0.2
+spacing_s = 0.3
+[timing]
+start_s = [0.4, 0.6]
+[faults.fault_free]
+weight = 1
+[faults.bias]
+weight = 1
+size_tau = [20.0, 40.0]
+"""
+
+
+def test_campaign_quick_measures_three_configurations_and_projects(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    spec = tmp_path / "tiny.toml"
+    spec.write_text(TINY_CAMPAIGN)
+    res = _bench(tmp_path, "campaign", "--spec", str(spec), "--project", "8")
+    runs = res["runs"]
+    assert list(runs) == ["local_1", "local_2", "dask_2"]
+    assert [runs[n]["workers"] for n in runs] == [1, 2, 2]
+    assert runs["dask_2"]["scheduler"].startswith("tcp://127.0.0.1:")
+    for r in runs.values():
+        # every case ran, on at most as many processes as there were workers
+        assert r["cases"] == 2 and 1 <= r["processes"] <= r["workers"]
+        assert r["engine_hours"] == pytest.approx(2 / 3600)
+        assert r["engine_hours_per_wall_hour"] == pytest.approx(
+            r["engine_hours"] * 3600 / r["run_s"])
+        assert 0.0 < r["busy"] <= 1.0
+    assert res["ratio_to_local_1"]["local_1"] == 1.0
+    proj = res["projection"]
+    assert proj["cores"] == 8 and proj["cases"] == 80 and proj["tail_share"] == 1.0
+    d = runs["dask_2"]
+    assert proj["engine_hours_per_wall_hour"] == pytest.approx(8 * d["per_worker"] * d["busy"])
+    text = capsys.readouterr().out
+    assert "dask loopback, 2 workers" in text and "projection, 8 cores" in text
