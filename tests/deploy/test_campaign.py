@@ -13,7 +13,6 @@ from pathlib import Path
 
 import pytest
 
-from bus.session import free_port
 from deploy.campaign.execute import ROW_VERSION
 from deploy.campaign.generate import generate, thresholds_of, write_cases
 from deploy.campaign.score import score_row
@@ -181,55 +180,21 @@ def test_a_rerun_with_nothing_left_gives_the_same_report(local_run):
     assert len(after["throughput"]["sessions"]) == 1  # nothing ran
 
 
-def _wait_port(port: int, timeout: float = 60.0) -> None:
-    import socket
-
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.2)
-    raise TimeoutError(f"no scheduler on port {port}")
-
-
 def test_the_same_campaign_on_a_dask_scheduler_with_two_workers(local_run, tmp_path):
-    from distributed import Client
+    from deploy.benchmarks.campaign import loopback_cluster
 
     _, spec, local = local_run
-    port = free_port()
-    addr = f"tcp://127.0.0.1:{port}"
-    procs = [subprocess.Popen([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1",
-                               "--port", str(port), "--no-dashboard"],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
-    try:
-        _wait_port(port)
-        for _ in range(2):
-            procs.append(subprocess.Popen(
-                [str(BIN / "dask"), "worker", addr, "--nworkers", "1", "--nthreads", "1",
-                 "--no-dashboard", "--host", "127.0.0.1"],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        with Client(addr, timeout="30s") as c:
-            c.wait_for_workers(2, timeout=120)
+    with loopback_cluster(2) as addr:
         out = tmp_path / "cluster"
         rc = main(["campaign", str(spec), "--out", str(out), "--scheduler", addr, "--quiet"])
-        assert rc == 0
-        report = json.loads((out / "report.json").read_text())
-        session = report["throughput"]["sessions"][0]
-        assert session["scheduler"] == addr and session["workers"] == 2
-        assert len({r["worker_pid"] for r in map(json.loads, (out / "results.jsonl")
-                                                 .read_text().splitlines())}) <= 2
-        assert result_rows(out) == result_rows(local)
-        assert comparable(report) == comparable(json.loads((local / "report.json").read_text()))
-    finally:
-        for p in reversed(procs):
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+    assert rc == 0
+    report = json.loads((out / "report.json").read_text())
+    session = report["throughput"]["sessions"][0]
+    assert session["scheduler"] == addr and session["workers"] == 2
+    assert len({r["worker_pid"] for r in map(json.loads, (out / "results.jsonl")
+                                             .read_text().splitlines())}) <= 2
+    assert result_rows(out) == result_rows(local)
+    assert comparable(report) == comparable(json.loads((local / "report.json").read_text()))
 
 
 def test_ctrl_c_keeps_what_finished_and_a_rerun_gives_the_same_report(local_run, tmp_path):
