@@ -13,8 +13,10 @@ stream).
 
 from __future__ import annotations
 
+import gc
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -169,11 +171,37 @@ class Rig:
         """Run ``frames`` frames (default: the whole scenario); ``progress(done, total)`` is
         called about every 10 % of the frames. Returns the number of frames run."""
         total = self.scenario.frames if frames is None else frames
-        for i in range(total):
-            self.step()
-            if progress is not None and _tenth(i + 1, total):
-                progress(i + 1, total)
+        with rare_collections():
+            for i in range(total):
+                self.step()
+                if progress is not None and _tenth(i + 1, total):
+                    progress(i + 1, total)
         return total
+
+
+YOUNG_THRESHOLD = 10_000
+"""Allocations between the garbage collector's young-generation passes during a run (700 by
+default): a frame makes and drops hundreds of small containers, almost none in cycles."""
+
+
+@contextmanager
+def rare_collections() -> Iterator[None]:
+    """The garbage collector's passes made rare for a run: what exists before it (modules,
+    the built rig) is frozen out of the full passes, which otherwise walk it all again, and the
+    young generation is collected every :data:`YOUNG_THRESHOLD` allocations. Both are
+    restored after (a freeze made by someone else is theirs to undo). About 6 % of a run's
+    CPU time goes to the collector without this, about 1 % with it; no result depends on it."""
+    old = gc.get_threshold()
+    ours = gc.get_freeze_count() == 0
+    if ours:
+        gc.freeze()
+    gc.set_threshold(max(old[0], YOUNG_THRESHOLD), *old[1:])
+    try:
+        yield
+    finally:
+        gc.set_threshold(*old)
+        if ours:
+            gc.unfreeze()
 
 
 # --------------------------------------------------------------------------------- factory
@@ -260,13 +288,14 @@ def run_scenario(
     pending = sorted(requests, key=lambda r: r[0])
     total = scenario.frames
     i = 0
-    for k in range(total):
-        while i < len(pending) and pending[i][0] <= k:
-            rig.inject(pending[i][1])
-            i += 1
-        rig.step()
-        if progress is not None and _tenth(k + 1, total):
-            progress(k + 1, total)
+    with rare_collections():
+        for k in range(total):
+            while i < len(pending) and pending[i][0] <= k:
+                rig.inject(pending[i][1])
+                i += 1
+            rig.step()
+            if progress is not None and _tenth(k + 1, total):
+                progress(k + 1, total)
     return rig
 
 
