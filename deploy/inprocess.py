@@ -189,8 +189,8 @@ def rare_collections() -> Iterator[None]:
     """The garbage collector's passes made rare for a run: what exists before it (modules,
     the built rig) is frozen out of the full passes, which otherwise walk it all again, and the
     young generation is collected every :data:`YOUNG_THRESHOLD` allocations. Both are
-    restored after (a freeze made by someone else is theirs to undo). About 6 % of a run's
-    CPU time goes to the collector without this, about 1 % with it; no result depends on it."""
+    restored after (a freeze made by someone else is theirs to undo). No result depends on it
+    (docs/performance.md, "Throughput", says what it saves)."""
     old = gc.get_threshold()
     ours = gc.get_freeze_count() == 0
     if ours:
