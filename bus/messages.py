@@ -137,7 +137,10 @@ class PerSignal(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
         return value
 
     def get(self, name: str, default: Any = None) -> Any:
-        value = getattr(self, name, UNSET) if isinstance(name, str) else UNSET
+        try:  # the hot path: nodes read their signals with it, by name
+            value = getattr(self, name)
+        except (AttributeError, TypeError):  # not a field; not a string
+            return default
         return default if value is UNSET else value
 
     def __contains__(self, name: object) -> bool:
