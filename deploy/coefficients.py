@@ -12,6 +12,9 @@
   campaigns/coefficients_calibration.toml --out OUT``). The shipped
   ``supervisor/coefficients_engine.json`` is written by ``duallane coefficients
   --calibration supervisor/coefficients_engine.json --campaign runs/coefcal``.
+- ``--replay OUT [OUT ...]``: the monitor's calls on campaigns' recorded steady points with
+  the shipped calibration, scored as the campaign scores them (a changed calibration or
+  rule needs no rerun of the rig: the monitor's calls feed nothing back into the run).
 """
 
 from __future__ import annotations
@@ -38,6 +41,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--campaign", metavar="OUT", default=None,
                         help="with --calibration: measure the spread of the models' mean "
                              "fault size on this fault-free campaign's steady points")
+    parser.add_argument("--replay", metavar="OUT", nargs="+", default=None,
+                        help="score the monitor's calls on these campaigns' recorded steady "
+                             "points with the shipped calibration")
     parser.add_argument("--seed", type=int, default=0,
                         help="noise seed of the --calibration runs (default 0)")
     parser.add_argument("--points", type=int, default=None,
@@ -71,8 +77,9 @@ def _engine_steady() -> Any:
 
 
 def main(args: argparse.Namespace) -> int:
-    if not (args.table or args.reproduce or args.engine or args.calibration):
-        raise UserError("give --table, --reproduce OUT, --engine OUT and/or --calibration PATH")
+    if not (args.table or args.reproduce or args.engine or args.calibration or args.replay):
+        raise UserError("give --table, --reproduce OUT, --engine OUT, --calibration PATH "
+                        "and/or --replay OUT")
     if args.points is not None and args.points < 10:
         raise UserError(f"--points must be >= 10, got {args.points}")
 
@@ -86,8 +93,10 @@ def main(args: argparse.Namespace) -> int:
         raise UserError("--campaign needs --calibration PATH (the file to write)")
     if args.calibration:
         _write_calibration(Path(args.calibration), args.seed, args.campaign, say)
-        if not (args.reproduce or args.engine):
-            return 0
+    if args.replay:
+        print(replay_table([replay(Path(o)) for o in args.replay]))
+    if not (args.reproduce or args.engine):
+        return 0
     from studies.reproduce import IntakeStudy, intake_study, write_outputs
 
     for target in (args.reproduce, args.engine):
@@ -169,3 +178,63 @@ def campaign_points(out: Path) -> dict[str, list[dict[str, float]]]:
                        if e["kind"] == "coefficient_point"
                        and e["detail"].get("status") in ("used", "outside_envelope")]
     return cases
+
+
+def replay(out: Path) -> list[dict[str, Any]]:
+    """The scored rows of campaign ``out`` with the monitor's calls recomputed from the
+    recorded ``coefficient_point`` events (shipped calibration, default settings)."""
+    from deploy.campaign.execute import read_results
+    from deploy.campaign.score import score_case, truth_from_json
+    from supervisor.coefficients.engine import DEFAULT_CALIBRATION_PATH, load_engine_calibration
+    from supervisor.coefficients.online import OnlineCoefficients
+    from supervisor.config import CoefficientConfig
+
+    rows = read_results(out)
+    if not rows:
+        raise UserError(f"--replay {str(out)!r}: no results.jsonl rows (run duallane campaign "
+                        "first)")
+    cal = load_engine_calibration(DEFAULT_CALIBRATION_PATH)
+    scored = []
+    for _, row in sorted(rows.items(), key=lambda kv: kv[1].get("index", -1)):
+        if "error" in row:
+            continue
+        mon = OnlineCoefficients(cal, CoefficientConfig(), 100.0)
+        events = [e for e in row["events"] if e["kind"] != "coefficient_call"]
+        for e in row["events"]:
+            d = e["detail"]
+            if e["kind"] != "coefficient_point" or d.get("status") == "off_map":
+                continue
+            point = {k: float(v) for k, v in d.items()
+                     if isinstance(v, int | float) and not isinstance(v, bool)}
+            before = mon.call
+            if mon.offer(point) and mon.call != before:
+                r = mon.summary
+                events.append({"k": e["k"], "t": e["t"], "src": e["src"],
+                               "kind": "coefficient_call",
+                               "detail": {"call": r["call"], "previous": before,
+                                          "signal": r["signal"], "delta": r["delta"],
+                                          "component": r["component"],
+                                          "points": r["points"]}})
+        events.sort(key=lambda e: e["k"])
+        scored.append(score_case(events, truth_from_json(row["truth"]), row["info"]))
+    return scored
+
+
+def replay_table(campaigns: list[list[dict[str, Any]]]) -> str:
+    """Markdown: per fault class the coefficient calls right and the wrong bias calls, then
+    the calls against truth."""
+    from collections import Counter
+
+    rows = [r for c in campaigns for r in c]
+    lines = ["| class | cases | calls right | cases with a wrong bias call | false alarms |",
+             "| --- | --- | --- | --- | --- |"]
+    for cls in sorted({r["fault_class"] for r in rows}):
+        rs = [r for r in rows if r["fault_class"] == cls]
+        lines.append(f"| {cls} | {len(rs)} | {sum(r['coef_ok'] for r in rs)} "
+                     f"({100.0 * sum(r['coef_ok'] for r in rs) / len(rs):.1f} %) | "
+                     f"{sum(bool(r['coef_wrong_bias_calls']) for r in rs)} | "
+                     f"{sum(r['coef_false_alarms'] for r in rs)} |")
+    pairs = Counter((r["coef_expected"], r["coef_call"]) for r in rows)
+    lines += ["", "| truth | call | cases |", "| --- | --- | --- |"]
+    lines += [f"| {t} | {c} | {n} |" for (t, c), n in sorted(pairs.items())]
+    return "\n".join(lines)

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from bus.corrected import P_STD_PA, divisor, finite_ambient
@@ -170,16 +170,24 @@ class OnlineCoefficients:
                 self.summary["off_map"] = self.off_map
                 record["status"] = "off_map"
                 return False
+        return self.offer(point, record)
+
+    def offer(self, point: Mapping[str, float], record: dict[str, Any] | None = None) -> bool:
+        """A steady point on the map (model inputs and outputs): used when inside the
+        calibrated envelope (True: the summary and call are rebuilt), else only counted.
+        ``record`` receives its status and, when used, each model's δ. Replaying a run's
+        ``coefficient_point`` events through this gives the calls the run made."""
+        rec = {} if record is None else record
         for name, (lo, hi) in self.envelope.items():
             if name in point and not lo <= point[name] <= hi:
                 self.outside += 1
                 self.summary["outside_envelope"] = self.outside
-                record["status"] = "outside_envelope"
+                rec["status"] = "outside_envelope"
                 return False
-        record["status"] = "used"
+        rec["status"] = "used"
         self.points += 1
         result = self.monitor.update(point)
-        record["deltas"] = {o: _num(m["delta"]) for o, m in result["models"].items()}
+        rec["deltas"] = {o: _num(m["delta"]) for o, m in result["models"].items()}
         self.summary = self._summary(result)
         if self.points < self.cfg.min_points:
             self.summary.update(call="healthy", signal=None, delta=None, component=None)

@@ -17,6 +17,7 @@ from typing import Any
 import pytest
 
 from bus import codec
+from bus.corrected import P_STD_PA, divisor
 from bus.errors import ConfigError
 from bus.messages import Diagnosis, Event, SensorFrame
 from bus.signals import SIGNALS
@@ -25,6 +26,7 @@ from plant.scenario import load_scenario
 from supervisor.coefficients.engine import (
     DEFAULT_CALIBRATION_PATH,
     load_engine_calibration,
+    model_inputs,
 )
 from supervisor.coefficients.online import OnlineCoefficients
 from supervisor.config import CoefficientConfig, SupervisorConfig, load_thresholds
@@ -90,8 +92,8 @@ def test_sensor_bias_on_both_channels_is_called_a_sensor_bias(
 @pytest.mark.parametrize(
     ("scenario", "component", "moved"),
     [
-        ("coef_compressor_fouling", "compressor_fouling", ("p3", "texh", "wf")),
-        ("coef_pt_efficiency", "pt_efficiency", ("p3", "texh", "wf")),
+        ("coef_compressor_fouling", "compressor", ("p3", "texh", "wf")),
+        ("coef_pt_efficiency", "power_turbine", ("p3", "texh", "wf")),
     ],
 )
 def test_component_fault_is_called_a_component_fault(
@@ -105,8 +107,9 @@ def test_component_fault_is_called_a_component_fault(
     # Several models moved, each by more than noise: the pattern is what tells it from a bias.
     for out in moved:
         assert abs(final["models"][out]["delta"]) > 0.001, (out, final["models"][out])
-    proj = final["projections"]
-    assert proj[component] == max(proj.values())
+    # Explained by losses within their bounds: nothing is left for a sensor bias.
+    assert final["residual"] <= CoefficientConfig().bias_sigma
+    assert max(final["health"].values()) > 0.005
 
 
 @pytest.mark.parametrize(
@@ -138,8 +141,8 @@ def test_healthy_runs_stay_healthy(scenario: str) -> None:
         # The monitor did run: about one steady point per load level, all in the envelope.
         assert final["points"] >= 8 and final["outside_envelope"] == 0, final
     else:
-        # The seed 1 manoeuvre (100 % and 10 % load) lies outside the models' envelope.
-        assert final["points"] <= 2 and final["outside_envelope"] >= 5, final
+        # The seed 1 manoeuvre (100 % and 10 % load) lies inside the envelope now.
+        assert final["points"] >= 5 and final["outside_envelope"] == 0, final
 
 
 def test_coefficients_are_on_every_diagnosis_and_pass_the_codec() -> None:
@@ -154,6 +157,15 @@ def test_coefficients_are_on_every_diagnosis_and_pass_the_codec() -> None:
         assert set(m) == {"norm_E", "tau", "detected", "isolated", "delta", "updates"}
     started = [e for e in run["events"] if e.kind == "coefficient_monitor"]
     assert len(started) == 1 and started[0].detail["state"] == "on"
+    # Every steady window is an event with what the models saw (a campaign's calibration
+    # reads them); the used ones carry each model's delta at that point.
+    points = [e for e in run["events"] if e.kind == "coefficient_point"]
+    used = [e for e in points if e.detail["status"] == "used"]
+    assert len(used) == c["points"] and len(points) >= len(used)
+    for e in used:
+        assert {"pe", "spe", "t0", "p0", "p3", "texh", "wf", "ngg", "npt"} <= set(e.detail)
+        assert set(e.detail["deltas"]) == {"p3", "texh", "wf", "ngg"}
+        codec.decode(codec.encode(e), Event)
 
 
 # ------------------------------------------------------------------ without the rig
@@ -190,29 +202,40 @@ def test_bad_calibration_file_names_file_and_field(tmp_path: Path) -> None:
     assert str(bad) in str(exc.value) and "calibrations[1]" in str(exc.value)
     assert "'tau'" in str(exc.value)
     data = json.loads(DEFAULT_CALIBRATION_PATH.read_text())
-    data["signatures"]["pt_efficiency"]["npt"] = 0.01
+    del data["sensitivities"]["coefficients"]["pt_eff"]
     bad.write_text(json.dumps(data))
-    with pytest.raises(ConfigError, match=r"signatures\.pt_efficiency\.npt"):
+    with pytest.raises(ConfigError, match=r"sensitivities\.pt_eff"):
         load_engine_calibration(bad)
     data = json.loads(DEFAULT_CALIBRATION_PATH.read_text())
-    data["envelope"]["pe"] = [14e6, 6e6]
+    data["calibrations"][0]["delta_sigma"] = -1.0
     bad.write_text(json.dumps(data))
-    with pytest.raises(ConfigError, match=r"envelope\.pe"):
+    with pytest.raises(ConfigError, match=r"delta_sigma"):
+        load_engine_calibration(bad)
+    data = json.loads(DEFAULT_CALIBRATION_PATH.read_text())
+    data["envelope"]["spe"] = [4.0, 2.0]
+    bad.write_text(json.dumps(data))
+    with pytest.raises(ConfigError, match=r"envelope\.spe"):
         load_engine_calibration(bad)
     # The supervisor does not crash on it: the monitor is off and says why.
     sup = Supervisor(
         SupervisorConfig(coefficients=CoefficientConfig(calibration=str(bad))), load_thresholds()
     )
-    assert sup.coef is None and "envelope.pe" in sup.coef_status["reason"]
+    assert sup.coef is None and "envelope.spe" in sup.coef_status["reason"]
 
 
 def test_shipped_calibration_covers_the_engine_models() -> None:
     cal = load_engine_calibration(DEFAULT_CALIBRATION_PATH)
     assert [c.output for c in cal.calibrations] == ["p3", "texh", "wf", "ngg"]
-    assert {"compressor_fouling", "pt_efficiency"} <= set(cal.signatures)
-    assert cal.envelope["pe"][0] < cal.envelope["pe"][1]
+    assert set(cal.sensitivities.params) == {"comp_eff", "comp_flow", "comb_eff", "ct_eff",
+                                             "ct_flow", "pt_eff"}
+    # The envelope of the campaigns: 240-320 K, 85-105 kPa, 10-100 % load (corrected).
+    assert cal.envelope["t0"] == (240.0, 320.0) and cal.envelope["p0"] == (85e3, 105e3)
+    assert cal.envelope["spe"][0] < 1.25 and cal.envelope["spe"][1] > 4.0
     for c in cal.calibrations:
         assert c.tau > 0.0 and c.fit_error < 0.002
+        # The spread of the mean fault size was measured on a fault-free campaign.
+        assert 0.0 < c.delta_sigma < 0.002
+    assert cal.meta["spread"]["runs"] >= 30
 
 
 def _feed(
@@ -223,9 +246,11 @@ def _feed(
     frames: int,
     bias: dict[str, float],
 ) -> list[int]:
-    """Frames of the healthy models' own outputs at (pe, t0), times (1 + bias); returns the
-    frames at which a steady point closed."""
-    ys = [float(models[o].predict([pe, t0])[0]) * (1.0 + bias.get(o, 0.0)) for o in mon.outputs]
+    """Frames of the healthy models' own outputs at (pe, t0, ISO pressure), times (1 + bias);
+    returns the frames at which a steady point closed."""
+    point = model_inputs(pe / divisor("pe", t0, P_STD_PA), t0, P_STD_PA)
+    ys = [float(models[o].predict([[point[i] for i in models[o].structure.inputs]])[0])
+          * divisor(o, t0, P_STD_PA) * (1.0 + bias.get(o, 0.0)) for o in mon.outputs]
     ys += [mon.conditions[c] * (1.0 + bias.get(c, 0.0)) for c in mon.conditions]
     return [i for i in range(frames) if mon.push(pe, t0, ys)]
 
@@ -244,7 +269,7 @@ def test_steady_points_close_once_per_window_and_tell_a_bias() -> None:
     for i in range(2 * window):
         assert not mon.push(9e6 + 2000.0 * i, 288.15, [1.0] * len(mon.fed))
     # A point outside the envelope is counted, not used.
-    _feed(mon, models, 3e6, 288.15, window, {})
+    _feed(mon, models, 1e6, 288.15, window, {})
     assert mon.summary["points"] == 3 and mon.summary["outside_envelope"] == 1
     # So is a point with the power turbine off its rated speed (not the calibrated map).
     assert mon.fed == ("p3", "texh", "wf", "ngg", "npt")
@@ -261,6 +286,9 @@ def test_steady_points_close_once_per_window_and_tell_a_bias() -> None:
 
 
 def test_shipped_calibration_is_what_the_documented_command_writes(tmp_path: Path) -> None:
+    # The models, sensitivities and envelope come from the steady map (the command without
+    # --campaign writes them alone); the spread of the mean fault size from the campaign
+    # named in the file, whose results are not part of the repository.
     from deploy.cli import main
 
     out = tmp_path / "cal.json"
@@ -269,9 +297,12 @@ def test_shipped_calibration_is_what_the_documented_command_writes(tmp_path: Pat
     for a, b in zip(new.calibrations, shipped.calibrations, strict=True):
         assert a.output == b.output and a.tau == pytest.approx(b.tau, rel=1e-9)
         assert a.model.coefficients == pytest.approx(b.model.coefficients, rel=1e-9)
-    assert set(new.signatures) == set(shipped.signatures)
-    for k, v in shipped.signatures.items():
-        assert new.signatures[k] == pytest.approx(v, rel=1e-9)
+        assert a.delta_sigma == 0.0 < b.delta_sigma
+    assert new.sensitivities == shipped.sensitivities
     assert new.envelope == shipped.envelope and new.conditions == shipped.conditions
-    # Asked to write into a directory: a clear error, exit code 2.
+    assert "--campaign" in shipped.meta["generated_by"]
+    # Asked to write into a directory: a clear error, exit code 2; so is a campaign
+    # directory without results.
     assert main(["coefficients", "--calibration", str(tmp_path), "--quiet"]) == 2
+    assert main(["coefficients", "--calibration", str(out), "--campaign", str(tmp_path),
+                 "--quiet"]) == 2
