@@ -193,7 +193,7 @@ def component_call(
         res.update(_bias(d, s, sg, lo, hi, cfg, sens), since="new")
     elif baseline is not None:
         change = _change(np.asarray(baseline[0], dtype=float), np.asarray(baseline[1]), d, s,
-                         sg, lo, hi, cfg, sens)
+                         sg, lo, hi, cfg, sens, r0)
         if change is not None:
             res.update(change, since="baseline")
     return res
@@ -201,14 +201,22 @@ def component_call(
 
 def _change(d0: NDArray[np.float64], s0: NDArray[np.float64], d: NDArray[np.float64],
             s: NDArray[np.float64], sg: NDArray[np.float64], lo: NDArray[np.float64],
-            hi: NDArray[np.float64], cfg: CallConfig, sens: Sensitivities,
+            hi: NDArray[np.float64], cfg: CallConfig, sens: Sensitivities, r_now: float,
             ) -> dict[str, Any] | None:
     """A sensor bias since the baseline, or None. Both windows are fitted together: the same
     losses h at their own loads (S depends on the load), plus new losses only after
-    (``[d0; d] ≈ [[S0, 0], [S, S]] [h; Δh]``, Δh ≥ 0). When that leaves more than
-    ``bias_sigma``, the sensor whose bias in the later window explains it: alone (same h,
+    (``[d0; d] ≈ [[S0, 0], [S, S]] [h; Δh]``, Δh ≥ 0). What counts is the excess of that
+    fit's residual over the two windows' own fits (a misfit both windows share, such as a
+    bias already there at the baseline, is no change). When the excess is more than
+    ``bias_sigma``, the sensor whose bias in the later window takes it away: alone (same h,
     no new losses) ``sensor_bias``, with new losses beyond the noise ``both``."""
     m, n = s.shape
+    _, r_base, _ = _fit(s0, d0, sg, lo, hi, cfg.signature_error, cfg.ridge)
+    own = float(np.hypot(r_base, r_now))
+
+    def excess(r: float) -> float:
+        return float(np.sqrt(max(r * r - own * own, 0.0)))
+
     y = np.concatenate([d0, d])
     sig = np.concatenate([sg, sg])
     same = np.vstack([s0, s])
@@ -220,7 +228,7 @@ def _change(d0: NDArray[np.float64], s0: NDArray[np.float64], d: NDArray[np.floa
     unc_new = np.block([[zero, zero], [s - s0, s]])
     lo2, hi2 = np.concatenate([lo, np.zeros(n)]), np.concatenate([hi, hi])
     _, r, _ = _fit(new, y, sig, lo2, hi2, cfg.signature_error, cfg.ridge, unc_new)
-    if r <= cfg.bias_sigma:
+    if excess(r) <= cfg.bias_sigma:
         return None
     fits = []
     for a, unc, low, high in ((same, unc_same, lo, hi), (new, unc_new, lo2, hi2)):
@@ -236,7 +244,7 @@ def _change(d0: NDArray[np.float64], s0: NDArray[np.float64], d: NDArray[np.floa
         assert best is not None
         fits.append(best)
     _, r_same, j, x = fits[0]
-    if r_same <= cfg.bias_sigma:
+    if excess(r_same) <= cfg.bias_sigma:
         return {"call": "sensor_bias", "signal": sens.outputs[j], "delta": float(x[-1]),
                 "component": None, "size": None, "health": None}
     _, _, j, x = fits[1]

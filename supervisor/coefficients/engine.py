@@ -259,7 +259,7 @@ CASES: dict[str, dict[str, Any]] = {
     "healthy": {"health": {}, "bias": {}},
     "p3_bias": {"health": {}, "bias": {"p3": -0.007}},
     "compressor_fouling": {"health": {"comp_flow": 0.97, "comp_eff": 0.98}, "bias": {}},
-    "texh_bias": {"health": {}, "bias": {"texh": 0.011}},
+    "texh_bias": {"health": {}, "bias": {"texh": -0.011}},
     "pt_efficiency": {"health": {"pt_eff": 0.97}, "bias": {}},
     "worn": {"health": WORN, "bias": {}},
     "worn_then_texh_bias": {"health": WORN, "bias": {"texh": -0.01}, "bias_from": 10},

@@ -280,8 +280,9 @@ class CoefficientMonitor:
         if sensitivities is not None and sensitivities.outputs != tuple(outs):
             raise UserError(f"sensitivities are for outputs {list(sensitivities.outputs)}, "
                             f"the models for {outs}")
-        # Without a measured spread, twice the model's fit error (at least 0.05 %).
-        self.sigma = [c.delta_sigma or max(2.0 * c.fit_error, 5e-4) for c in calibrations]
+        # Without a measured spread, twice the model's fit error (at least 0.02 %; on the rig
+        # the measured spread is 0.7-1.6 times that).
+        self.sigma = [c.delta_sigma or max(2.0 * c.fit_error, 2e-4) for c in calibrations]
         self._loads: deque[float] = deque(maxlen=self.config.delta_window)
         self.baseline: tuple[list[float], NDArray[np.float64]] | None = None
         names: list[str] = []

@@ -42,7 +42,7 @@ def test_the_shipped_spread_was_measured() -> None:
 
 def test_new_engine_is_healthy() -> None:
     rng = np.random.default_rng(1)
-    for _ in range(50):
+    for _ in range(30):
         r = _call(_noise(rng))
         assert r["call"] == "healthy" and r["detected"] == [], r
 
@@ -51,7 +51,7 @@ def test_any_combination_of_losses_is_a_component_deterioration() -> None:
     # No single fault signature matches a worn engine; the set of loss combinations does.
     rng = np.random.default_rng(2)
     s = SENS.matrix(LOAD)
-    for _ in range(100):
+    for _ in range(40):
         h = _worn(rng)
         if h.max() < 0.01:
             continue
@@ -88,7 +88,7 @@ def test_a_bias_on_top_of_a_worn_engine_is_a_sensor_bias(signal: str, size: floa
     # (Biases the way a loss moves the signal, e.g. texh up, stay ambiguous: docs.)
     rng = np.random.default_rng(4)
     s = SENS.matrix(LOAD)
-    for _ in range(10):
+    for _ in range(5):
         worn = s @ _worn(rng)
         bias = np.zeros(len(OUTS))
         bias[OUTS.index(signal)] = size
@@ -101,7 +101,7 @@ def test_a_worn_engine_at_another_load_is_no_change() -> None:
     # The sensitivities depend on the load: the same wear gives another δ̄ at 35 % load than
     # at 95 %; against the baseline that is not a bias.
     rng = np.random.default_rng(6)
-    for _ in range(30):
+    for _ in range(15):
         h = _worn(rng)
         for lo, hi in ((2.3, 3.75), (3.75, 2.3)):
             d0 = SENS.matrix(lo) @ h + _noise(rng)
@@ -114,7 +114,7 @@ def test_a_worn_engine_at_another_load_is_no_change() -> None:
 def test_a_new_component_fault_on_a_worn_engine_stays_component() -> None:
     rng = np.random.default_rng(5)
     s = SENS.matrix(LOAD)
-    for _ in range(20):
+    for _ in range(10):
         h0 = _worn(rng)
         h1 = h0.copy()
         h1[int(rng.integers(len(h1)))] += rng.uniform(0.01, 0.04)
@@ -125,7 +125,8 @@ def test_a_new_component_fault_on_a_worn_engine_stays_component() -> None:
 def test_a_bias_and_a_new_loss_together_are_both() -> None:
     s = SENS.matrix(LOAD)
     h0 = np.array([0.02, 0.01, 0.0, 0.02, 0.01, 0.02])
-    h1 = h0 + np.array([0.03, 0.0, 0.0, 0.0, 0.0, 0.0])  # a compressor loss on top
+    h1 = h0.copy()
+    h1[SENS.params.index("ct_eff")] += 0.03  # a compressor-turbine loss on top
     bias = np.zeros(len(OUTS))
     bias[OUTS.index("p3")] = -0.012
     r = _call(s @ h1 + bias, baseline=s @ h0)

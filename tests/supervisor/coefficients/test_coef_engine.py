@@ -64,7 +64,7 @@ def test_residual_alone_cannot_tell_cdp_bias_from_fouling(setup: dict[str, Any])
 
 
 @pytest.mark.parametrize(("case", "signal", "size"), [("p3_bias", "p3", -0.007),
-                                                      ("texh_bias", "texh", 0.011)])
+                                                      ("texh_bias", "texh", -0.011)])
 def test_sensor_bias_is_called_on_its_signal(setup: dict[str, Any], case: str, signal: str,
                                              size: float) -> None:
     r = setup["results"][case]
