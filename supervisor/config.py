@@ -147,7 +147,7 @@ class CoefficientConfig:
     min_points: int = 3
     detect_sigma: float = 6.0
     bias_sigma: float = 6.0
-    signature_error: float = 0.05
+    signature_error: float = 0.03
     common_mode: bool = True
 
     def __post_init__(self) -> None:

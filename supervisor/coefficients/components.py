@@ -121,7 +121,7 @@ class CallConfig:
 
     detect_sigma: float = 6.0
     bias_sigma: float = 6.0
-    signature_error: float = 0.05
+    signature_error: float = 0.03
     ridge: float = 0.1
 
     def __post_init__(self) -> None:
