@@ -53,7 +53,7 @@ start_s = 14.0
 value_pct = 0.1
 """
 
-DIGEST = "60cc6274a578227620f555a63f09d8a98ca2662b039cd6443fd4cec97a4d133e"
+DIGEST = "0f62f79ed5f4290bd91fa68155231a9134d941de6a5c4fe1faece4e183dcb804"
 
 
 def digest() -> str:
