@@ -143,30 +143,12 @@ def test_bad_arguments_exit_2(argv: list[str]) -> None:
     assert duallane(["bench", *argv]) == 2
 
 
-TINY_CAMPAIGN = """\
-name = "tiny"
-description = "two cases of 1 s for the campaign benchmark's test"
-n_cases = 2
-seed = 3
-duration_s = 1.0
-[load]
-initial_frac = [0.6, 1.0]
-start_s = 0.2
-spacing_s = 0.3
-[timing]
-start_s = [0.4, 0.6]
-[faults.fault_free]
-weight = 1
-[faults.bias]
-weight = 1
-size_tau = [20.0, 40.0]
-"""
-
-
 def test_campaign_quick_measures_three_configurations_and_projects(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from tests.deploy.test_campaign import TINY  # cases of 2 s
+
     spec = tmp_path / "tiny.toml"
-    spec.write_text(TINY_CAMPAIGN)
+    spec.write_text(TINY)
     res = _bench(tmp_path, "campaign", "--spec", str(spec), "--project", "8")
     runs = res["runs"]
     assert list(runs) == ["local_1", "local_2", "dask_2"]
@@ -175,7 +157,7 @@ def test_campaign_quick_measures_three_configurations_and_projects(
     for r in runs.values():
         # every case ran, on at most as many processes as there were workers
         assert r["cases"] == 2 and 1 <= r["processes"] <= r["workers"]
-        assert r["engine_hours"] == pytest.approx(2 / 3600)
+        assert r["engine_hours"] == pytest.approx(2 * 2.0 / 3600)
         assert r["engine_hours_per_wall_hour"] == pytest.approx(
             r["engine_hours"] * 3600 / r["run_s"])
         assert 0.0 < r["busy"] <= 1.0
