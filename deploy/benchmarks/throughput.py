@@ -22,6 +22,7 @@ import argparse
 import cProfile
 import inspect
 import json
+import math
 import os
 import pstats
 import statistics
@@ -57,7 +58,10 @@ def timed_run(scenario: str, duration_s: float, warm_up: bool = False) -> dict[s
     and CPU seconds of its frames (the outputs sink included, its columns packed) and of the
     rig's build. ``warm_up``: a 0.1 s run first (imports, caches), as a campaign worker has.
 
-    Self-contained (its imports inside): ``--baseline`` runs its source in another tree."""
+    Also the garbage collector's passes during the frames (young, middle, full) and their
+    CPU seconds. Self-contained (its imports inside): ``--baseline`` runs its source in
+    another tree."""
+    import gc
     import time
 
     from deploy.inprocess import build_rig
@@ -69,13 +73,28 @@ def timed_run(scenario: str, duration_s: float, warm_up: bool = False) -> dict[s
         build_rig(load_scenario(scenario).with_duration(0.1), **kw).run()
     sc = load_scenario(scenario).with_duration(duration_s)
     rec = RunRecorder()
+    passes, gc_s, started = [0, 0, 0], [0.0], [0.0]
+
+    def count(phase: str, info: dict) -> None:
+        if phase == "start":
+            started[0] = time.process_time()
+        else:
+            passes[info["generation"]] += 1
+            gc_s[0] += time.process_time() - started[0]
+
     w0 = time.perf_counter()
     rig = build_rig(sc, sink=rec, **kw)
+    gc.callbacks.append(count)
     w1, c1 = time.perf_counter(), time.process_time()
-    rig.run()
-    rec.timeseries()
-    w2, c2 = time.perf_counter(), time.process_time()
-    return {"frames": sc.frames, "build_s": w1 - w0, "wall_s": w2 - w1, "cpu_s": c2 - c1}
+    try:
+        rig.run()
+        rec.timeseries()
+    finally:
+        w2, c2 = time.perf_counter(), time.process_time()
+        gc.callbacks.remove(count)
+    return {"frames": sc.frames, "build_s": w1 - w0, "wall_s": w2 - w1, "cpu_s": c2 - c1,
+            "gc_s": gc_s[0], "gc_young": passes[0], "gc_middle": passes[1],
+            "gc_full": passes[2]}
 
 
 def inprocess(duration_s: float, profile_top: int, repeat: int = 1) -> dict[str, Any]:
@@ -113,6 +132,8 @@ def inprocess(duration_s: float, profile_top: int, repeat: int = 1) -> dict[str,
             "frames_per_cpu_s": sc.frames / best["cpu_s"],
             "realtime_factor": sc.duration_s / best["wall_s"],
             "realtime_factor_cpu": sc.duration_s / best["cpu_s"],
+            "gc_share": best["gc_s"] / best["cpu_s"],
+            "gc_passes": [best["gc_young"], best["gc_middle"], best["gc_full"]],
             "runs": [{k: round(v, 4) for k, v in r.items()} for r in runs],
             "profile_top": top, "profile_by_part": parts}
 
@@ -126,29 +147,28 @@ def against_baseline(baseline: Path, duration_s: float, rounds: int) -> dict[str
     code = (inspect.getsource(timed_run) + "\nimport json, sys\nprint(json.dumps(timed_run("
             "sys.argv[1], float(sys.argv[2]), warm_up=True)))\n")
 
-    def run(tree: Path) -> float:
+    def run(tree: Path) -> dict[str, Any]:
         env = {**os.environ, "PYTHONPATH": str(tree)}
         proc = subprocess.run([sys.executable, "-c", code, REFERENCE, str(duration_s)],
                               cwd=tree, env=env, capture_output=True, text=True, check=False)
         if proc.returncode != 0:
             tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
             raise UserError(f"--baseline: the run in {tree} failed: {tail}")
-        r = json.loads(proc.stdout.strip().splitlines()[-1])
-        return r["frames"] / r["cpu_s"]
+        return json.loads(proc.stdout.strip().splitlines()[-1])
 
-    this: list[float] = []
-    base: list[float] = []
+    runs: dict[str, list[dict[str, Any]]] = {"tree": [], "baseline": []}
     for i in range(rounds):
-        order = ((here, this), (baseline, base)) if i % 2 == 0 else (
-            (baseline, base), (here, this))
-        for tree, out in order:
-            out.append(run(tree))
-    ratios = [a / b for a, b in zip(this, base, strict=True)]
+        for name in ("tree", "baseline") if i % 2 == 0 else ("baseline", "tree"):
+            runs[name].append(run(here if name == "tree" else baseline))
+    rates = {name: [r["frames"] / r["cpu_s"] for r in rs] for name, rs in runs.items()}
+    ratios = [a / b for a, b in zip(rates["tree"], rates["baseline"], strict=True)]
     return {"baseline": str(baseline), "tree": str(here), "rounds": rounds,
-            "frames_per_cpu_s": {"tree": [round(x) for x in this],
-                                 "baseline": [round(x) for x in base]},
-            "best": {"tree": max(this), "baseline": max(base)},
-            "median": {"tree": statistics.median(this), "baseline": statistics.median(base)},
+            "frames_per_cpu_s": {n: [round(x) for x in r] for n, r in rates.items()},
+            "best": {n: max(r) for n, r in rates.items()},
+            "median": {n: statistics.median(r) for n, r in rates.items()},
+            "gc_share_median": {n: statistics.median(r.get("gc_s", math.nan) / r["cpu_s"]
+                                                     for r in rs) for n, rs in runs.items()},
+            "runs": runs,
             "ratio_median": statistics.median(ratios), "ratio_range": [min(ratios), max(ratios)]}
 
 
@@ -227,7 +247,10 @@ def main(args: argparse.Namespace) -> int:
              f"x{ip['realtime_factor']:.2f}, x{ip['realtime_factor_cpu']:.2f}"),
             ("           build of the rig", f"{ip['build_s']:.2f} s"),
             ("           runs (wall, CPU s)", ", ".join(
-                f"{r['wall_s']:.2f}/{r['cpu_s']:.2f}" for r in ip["runs"]))]
+                f"{r['wall_s']:.2f}/{r['cpu_s']:.2f}" for r in ip["runs"])),
+            ("           garbage collector (best run)",
+             f"{100 * ip['gc_share']:.1f} % of the CPU; passes young/middle/full "
+             + "/".join(map(str, ip["gc_passes"])))]
     if ls is not None:
         rows += [("lockstep   frames/s", f"{ls['frames_per_s']:.0f}"),
                  ("           real-time factor", f"x{ls['realtime_factor']:.2f}"),
@@ -240,6 +263,9 @@ def main(args: argparse.Namespace) -> int:
                          f"{vs['best'][name]:.0f} (x{vs['best'][name] / rate:.1f}) / "
                          f"{vs['median'][name]:.0f} (x{vs['median'][name] / rate:.1f}); runs "
                          + ", ".join(map(str, vs["frames_per_cpu_s"][name]))))
+        rows.append(("garbage collector's share of the CPU (median)",
+                     f"this tree {100 * vs['gc_share_median']['tree']:.1f} %, baseline "
+                     f"{100 * vs['gc_share_median']['baseline']:.1f} %"))
         lo, hi = vs["ratio_range"]
         rows.append(("this tree / baseline (median of pairs)",
                      f"{vs['ratio_median']:.2f} (range {lo:.2f}-{hi:.2f}, {vs['rounds']} pairs; "

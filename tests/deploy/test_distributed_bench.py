@@ -116,6 +116,8 @@ def test_throughput_quick_reports_both_modes_and_a_profile(
     for mode in ("inprocess", "lockstep"):
         assert res[mode]["frames_per_s"] > 0 and res[mode]["realtime_factor"] > 0
     assert len(res["inprocess"]["profile_top"]) == 5
+    # the collector's passes during the frames are counted and timed
+    assert 0.0 <= res["inprocess"]["gc_share"] < 1.0 and len(res["inprocess"]["gc_passes"]) == 3
     parts = {p["part"]: p["share"] for p in res["inprocess"]["profile_by_part"]}
     assert {"plant", "lanes", "supervisor", "virtual_sensor"} <= set(parts)
     assert sum(parts.values()) == pytest.approx(1.0, abs=1e-3)
