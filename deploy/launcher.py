@@ -71,6 +71,11 @@ class DistributedOptions:
     node_program: tuple[str, ...] = ()  # replaces ``python -m deploy.cli node`` (wrappers, tests)
     priority: str = "normal"  # "fifo": realtime runs under SCHED_FIFO (deploy/priority.py)
     encoding: str = "json"  # message encoding of recording.mcap (deploy.recording.ENCODINGS)
+    # Several hosts (deploy/netns.py): a zenoh config file or profile for the launcher's
+    # session and every node, ``endpoint`` then the launcher's listen address on any host;
+    # and per node a command its own goes after (``ip netns exec NS``: the node's host).
+    zenoh_config: str | None = None
+    node_prefix: dict[str, tuple[str, ...]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -130,7 +135,7 @@ def node_command(name: str, opts: DistributedOptions, nodes: Sequence[str]) -> l
     """The command line of one node process (``duallane node ...``)."""
     program = opts.node_program or (sys.executable, "-m", "deploy.cli", "node")
     return [
-        *program, name,
+        *opts.node_prefix.get(name, ()), *program, name,
         "--scenario", str(opts.scenario),
         "--mode", opts.mode,
         "--endpoint", opts.endpoint,
@@ -140,6 +145,7 @@ def node_command(name: str, opts: DistributedOptions, nodes: Sequence[str]) -> l
         "--report", str(opts.out / "nodes" / f"{name}.json"),
         *(("--duration", repr(opts.duration_s)) if opts.duration_s is not None else ()),
         *(("--rt-priority", str(NODE_PRIORITY[name])) if opts.fifo else ()),
+        *(("--zenoh-config", opts.zenoh_config) if opts.zenoh_config else ()),
     ]
 
 
@@ -318,7 +324,7 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
     opts.out.mkdir(parents=True, exist_ok=True)
     # fail before spawning anything: on a taken port the nodes would join whatever listens
     # there (another rig, perhaps on the same prefix)
-    check_port_free(opts.endpoint, loopback_only=True)
+    check_port_free(opts.endpoint, loopback_only=opts.zenoh_config is None)
     launcher = Launcher(opts)
     recording = opts.out / "recording.mcap"
     recording.unlink(missing_ok=True)  # an earlier run's must not pass for this one's
@@ -339,7 +345,8 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
                 launcher.say(f"real-time priorities: nodes {NODE_PRIORITY} (SCHED_FIFO), "
                              f"recorder {recorder_priority}")
             # the rendezvous peer: listening on the endpoint, multicast scouting off
-            session = open_session(profile="local", endpoint=opts.endpoint, listen=True)
+            session = open_session(endpoint=opts.endpoint, listen=True,
+                                   config_file=opts.zenoh_config)
             try:
                 meta = {"prefix": opts.prefix, "mode": opts.mode, "scenario": str(opts.scenario),
                         "endpoint": opts.endpoint}

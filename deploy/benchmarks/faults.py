@@ -41,6 +41,7 @@ from typing import Any, Final
 from bus.errors import UserError
 from bus.session import free_port
 from deploy.benchmarks import full_rig, machine, rig_scenario, wait_for_pids, workdir, write_json
+from deploy.netns import Layout, NetnsRig, unavailable
 from deploy.priority import add_priority_argument
 
 FIRST_S: Final = 3.0  # first fault: after the virtual sensor settled
@@ -56,10 +57,16 @@ class Fault:
     """A planned fault: ``action`` on ``target`` for ``hold_s``, and what the rig must do."""
 
     name: str
-    action: str  # "hang" | "kill_restart"
+    action: str  # "hang" | "kill_restart" | "cut" | "loss" (the last two: deploy/netns.py)
     target: str  # node id, or "active_lane" / "standby_lane" (resolved at the fault)
-    hold_s: float  # hang length, or kill -> restart
+    hold_s: float  # hang length, kill -> restart, or cut/loss -> restore
     expected: str
+    percent: float = 0.0  # loss: packets dropped in each direction [%]
+
+    @property
+    def on_link(self) -> bool:
+        """A fault of the node's network link: the rig runs on hosts in namespaces."""
+        return self.action in ("cut", "loss")
 
 
 FAULTS: Final = {f.name: f for f in (
@@ -81,25 +88,44 @@ FAULTS: Final = {f.name: f for f in (
           "virtual_lost, conservative mode, cross-check only; virtual_restored after it"),
     Fault("virtual_kill_restart", "kill_restart", "virtual_sensor", 1.0,
           "virtual_lost; the restarted virtual sensor re-acquires (virtual_restored)"),
+    Fault("active_lane_partition", "cut", "active_lane", 1.0,
+          "handled like a crash: the plant takes the other lane's command from the next "
+          "frame; lane_fault + lane_switched inside the critical time (100 ms); once the "
+          "link is back the lane rejoins as standby after the hold-off"),
+    Fault("standby_lane_partition", "cut", "standby_lane", 1.0,
+          "lane_fault (alarm, no switch); no fallback frame; rejoins as standby after the "
+          "hold-off once the link is back"),
+    Fault("standby_lane_loss", "loss", "standby_lane", 3.0,
+          "its late commands (TCP retransmissions) are flagged: lane_fault at each "
+          "deadline miss; no fallback frame; rejoins as standby after the loss",
+          percent=5.0),
+    Fault("virtual_partition", "cut", "virtual_sensor", 1.0,
+          "virtual_lost, conservative mode, cross-check only; virtual_restored after it"),
 )}
 QUICK: Final = ("supervisor_hang", "supervisor_kill_restart", "active_lane_hang")
+LINK_FAULTS: Final = tuple(n for n, f in FAULTS.items() if f.on_link)
+RENDEZVOUS_PORT: Final = 7447  # the launcher's, on the plant's host (a namespace of the run)
 NODE_OUTPUT: Final = {"supervisor": "supervisor/assignment", "virtual_sensor": "virtual/estimate",
                       "lane_A": "lane/A/command", "lane_B": "lane/B/command"}
+OUTPUT_KEYS: Final = frozenset(NODE_OUTPUT.values())
 
 
 class Controller:
     """Acts the planned faults on the rig's processes at their frames (own zenoh session)."""
 
     def __init__(self, out: Path, endpoint: str, prefix: str, rate_hz: float,
-                 plan: list[tuple[int, Fault]], restart_command: Any) -> None:
+                 plan: list[tuple[int, Fault]], restart_command: Any,
+                 hosts: NetnsRig | None = None, zenoh_config: str | None = None) -> None:
         self.out, self.endpoint, self.prefix, self.rate = out, endpoint, prefix, rate_hz
         self.plan, self.restart_command = plan, restart_command
+        self.hosts, self.zenoh_config = hosts, zenoh_config
         self.stop = threading.Event()
         self.k = -1
         self.active = "A"
         self.log: list[dict[str, Any]] = []  # what was done, when (wall clock)
         self.restarted: list[subprocess.Popen[bytes]] = []
         self.stopped: set[int] = set()  # pids under SIGSTOP
+        self.faulted: set[str] = set()  # nodes whose link is cut or lossy
         self.thread = threading.Thread(target=self._run, daemon=True)
 
     def _signal(self, pid: int, sig: signal.Signals) -> None:
@@ -117,7 +143,7 @@ class Controller:
         pids = wait_for_pids(self.out, self.stop)
         if pids is None:
             return
-        session = open_session(endpoint=self.endpoint)
+        session = open_session(endpoint=self.endpoint, config_file=self.zenoh_config)
 
         def on_sensors(sample: Any) -> None:
             with contextlib.suppress(Exception):
@@ -142,11 +168,24 @@ class Controller:
                 t_act = time.time()  # before the signal: this process is busy recording
                 if step == 0:
                     node = self._resolve(fault.target)
-                    pid = pids[node]
-                    sig = signal.SIGSTOP if fault.action == "hang" else signal.SIGKILL
-                    self._signal(pid, sig)
                     todo.append((self.k + round(fault.hold_s * self.rate), 1, fault, node))
-                    what = "stop" if fault.action == "hang" else "kill"
+                    what = {"hang": "stop", "kill_restart": "kill"}.get(fault.action,
+                                                                        fault.action)
+                    if fault.on_link and self.hosts is not None:
+                        self.faulted.add(node)
+                        if fault.action == "cut":
+                            self.hosts.cut(node)
+                        else:
+                            self.hosts.loss(node, fault.percent)
+                        t_act = time.time()  # the rule is in from now
+                    else:
+                        sig = signal.SIGSTOP if fault.action == "hang" else signal.SIGKILL
+                        self._signal(pids[node], sig)
+                elif fault.on_link and self.hosts is not None:
+                    self.hosts.restore(node)
+                    self.faulted.discard(node)
+                    t_act = time.time()
+                    what = "restore"
                 elif fault.action == "hang":
                     self._signal(pids[node], signal.SIGCONT)
                     what = "cont"
@@ -170,6 +209,9 @@ class Controller:
             session.close()
             for pid in list(self.stopped):  # never leave a process stopped
                 self._signal(pid, signal.SIGCONT)
+            for node in list(self.faulted):  # nor a link cut
+                if self.hosts is not None:
+                    self.hosts.restore(node)
 
     def _resolve(self, target: str) -> str:
         if target == "active_lane":
@@ -216,12 +258,15 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
     from deploy.recording import decoded_stream, read_recording
 
     wall: dict[int, float] = {}
+    arrived: dict[str, dict[int, float]] = {}  # node output key -> frame -> arrival [s]
     acts: dict[int, Any] = {}
     frames: dict[str, set[int]] = {}
     events: list[Any] = []
     epochs: list[tuple[int, int]] = []  # (frame, epoch) of each assignment
     active: list[tuple[int, str]] = []  # (frame, active lane) of each assignment
-    for key, msg, _ in decoded_stream(read_recording(out / "recording.mcap"), prefix, {}):
+    for key, msg, rec in decoded_stream(read_recording(out / "recording.mcap"), prefix, {}):
+        if key in OUTPUT_KEYS:
+            arrived.setdefault(key, {}).setdefault(msg.k, rec.log_time_ns * 1e-9)
         if key == "plant/sensors/1":
             wall[msg.k] = msg.t_wall
         elif key == "plant/actuator":
@@ -234,17 +279,25 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
             active.append((msg.k, msg.active_lane))
         frames.setdefault(key, set()).add(msg.k)
     ms = 1e3 / rate_hz
+
+    def late(key: str, frames: range) -> int:
+        """Outputs of ``frames`` on ``key`` that reached the recorder (the plant's host) more
+        than a frame period after their frame's sensors were sampled."""
+        got = arrived.get(key, {})
+        return sum(1 for k in frames if k in got and k in wall and got[k] - wall[k] > 1.0 / rate_hz)
+
     # before the first fault: what the rig does anyway (a loaded machine misses frames)
     quiet = range(round(rate_hz), plan[0][0]) if plan else range(0)
     rows: list[dict[str, Any]] = [{
         "fault": "none (before the first fault)", "expected": "no fallback frame",
         "frames": len(quiet),
         "fallback_frames": sum(1 for k in quiet if k in acts and acts[k].source != "assigned"),
+        "late_lane_commands": sum(late(NODE_OUTPUT[n], quiet) for n in ("lane_A", "lane_B")),
         "plant_frames_lost": sum(1 for k in quiet if k not in acts)}]
     for k_plan, fault in plan:
         acts_of = [e for e in log if e["fault"] == fault.name]
-        start = next((e for e in acts_of if e["what"] in ("stop", "kill")), None)
-        end = next((e for e in acts_of if e["what"] in ("cont", "restart")), None)
+        start = next((e for e in acts_of if e["what"] in ("stop", "kill", "cut", "loss")), None)
+        end = next((e for e in acts_of if e["what"] in ("cont", "restart", "restore")), None)
         row: dict[str, Any] = {"fault": fault.name, "expected": fault.expected,
                                "hold_s": fault.hold_s}
         if start is None:
@@ -259,6 +312,8 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
             rows.append({**row, "why": "no frame before the fault"})
             continue
         in_slot = [e for e in events if k0 <= e.k < slot_end]
+        # recovery is counted from the fault's end (a lossy lane can rejoin between misses)
+        after_end = [e for e in in_slot if k1 is not None and e.k >= k1]
 
         def first(kind: str, _in: list[Any] = in_slot, **match: Any) -> Any:
             return next((e for e in _in if e.kind == kind and all(
@@ -277,10 +332,10 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
                        epoch_after=min(after) if after else None)
         elif node == "virtual_sensor":
             det_e = first("virtual_lost")
-            back = first("virtual_restored")
+            back = first("virtual_restored", after_end)
         else:
             det_e = first("lane_fault", lane=lane)
-            back = first("lane_rejoined", lane=lane)
+            back = first("lane_rejoined", after_end, lane=lane)
             assigned = [a for k, a in active if k < k0]
             was_active = bool(assigned) and assigned[-1] == lane
             if was_active:
@@ -291,6 +346,8 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
                 row["other_lane_applied_ms"] = None if other is None else (other - k0) * ms
             if back is not None:
                 row["rejoined_role"] = back.detail.get("role")
+            row["lane_faults"] = sum(1 for e in in_slot if e.kind == "lane_fault"
+                                     and e.detail.get("lane") == lane)
         row["detected_ms"] = None if det_e is None else (det_e.k - k0) * ms
         row["recovered_ms"] = (None if back is None or k1 is None else (back.k - k1) * ms)
         row["fallback_frames"] = sum(1 for k in range(k0, slot_end)
@@ -301,6 +358,7 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
         if key is not None:
             got = frames.get(key, set())
             row["frames_without_output"] = sum(1 for k in range(k0, slot_end) if k not in got)
+            row["late_outputs"] = late(key, range(k0, slot_end))
         row["plant_frames_lost"] = sum(1 for k in range(k0, slot_end) if k not in acts)
         row["events"] = sorted({f"{e.src}:{e.kind}" for e in in_slot
                                 if e.kind != "node_report"})
@@ -310,27 +368,39 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
 
 def run(names: list[str], rate_hz: float, keep: str | None,
         priority: str = "fifo", hold_s: float | None = None) -> dict[str, Any]:
+    """The run and its rows. With a link fault among ``names`` the whole rig runs on hosts
+    in network namespaces (:mod:`deploy.netns`, the default layout, peers profile), and this
+    process on the plant's host: call it in a process that has opened no zenoh session yet
+    (the CLI), so that zenoh's threads start there too."""
     from deploy.launcher import DistributedOptions, node_command, run_distributed
 
     plan, duration = plan_faults(names, rate_hz, hold_s)
-    with workdir(keep) as folder:
+    on_hosts = any(FAULTS[n].on_link for n in names)
+    with workdir(keep) as folder, contextlib.ExitStack() as stack:
         scenario = rig_scenario(folder, "bench_faults", duration_s=duration, rate_hz=rate_hz,
                                 load_step=False)
         out, prefix = folder / "faults", f"bench/faults{free_port()}"
-        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        hosts: NetnsRig | None = None
+        rig_kw: dict[str, Any] = {}
+        if on_hosts:
+            hosts = stack.enter_context(NetnsRig(Layout(name=f"bf{os.getpid() % 10**6}")))
+            stack.enter_context(hosts.entered("plant"))
+            endpoint = f"tcp/{hosts.address('plant')}:{RENDEZVOUS_PORT}"
+            rig_kw = {"zenoh_config": "peers", "node_prefix": hosts.node_prefixes()}
+        else:
+            endpoint = f"tcp/127.0.0.1:{free_port()}"
         opts = DistributedOptions(scenario=scenario, mode="realtime", out=out, nodes=full_rig(),
                                   prefix=prefix, endpoint=endpoint, quiet=True, plots=False,
-                                  priority=priority)
+                                  priority=priority, **rig_kw)
 
         def restart_command(node: str) -> list[str]:
-            cmd = node_command(node, DistributedOptions(
-                scenario=scenario, mode="realtime", out=out, nodes=full_rig(), prefix=prefix,
-                endpoint=endpoint, priority=priority), full_rig())
+            cmd = node_command(node, opts, full_rig())
             i = cmd.index("--report")
             cmd[i + 1] = str(out / "restarts" / f"{node}.json")
             return cmd
 
-        ctl = Controller(out, endpoint, prefix, rate_hz, plan, restart_command)
+        ctl = Controller(out, endpoint, prefix, rate_hz, plan, restart_command, hosts,
+                         rig_kw.get("zenoh_config"))
         ctl.thread.start()
         try:
             rc = run_distributed(None, opts)
@@ -352,6 +422,8 @@ def run(names: list[str], rate_hz: float, keep: str | None,
                     "resumed_epoch", "step_errors")}
     return {"benchmark": "faults", "rate_hz": rate_hz, "priority": priority,
             "machine": machine(), "exit_code": rc, "faults": names, "actions": ctl.log,
+            "hosts": None if hosts is None else {
+                h: hosts.address(h) for h in hosts.layout.host_names},
             "rows": rows, "restarted_nodes": restarts,
             "node_deaths": dist.get("node_deaths"), "completed": dist.get("completed"),
             "late_frames": dist.get("late_frames"), "frames": dist.get("frames"),
@@ -415,6 +487,13 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(f"--rate: expected 10..1000 Hz, got {args.rate}")
     if args.hold is not None and not 0.1 <= args.hold <= 30.0:
         raise UserError(f"--hold: expected 0.1..30 s, got {args.hold}")
+    why = unavailable() if any(FAULTS[n].on_link for n in names) else None
+    if why and args.faults:
+        raise UserError(f"--faults {', '.join(n for n in names if FAULTS[n].on_link)}: "
+                        f"link faults run the rig in network namespaces: {why}")
+    if why:
+        print(f"bench faults: without {', '.join(LINK_FAULTS)} ({why})")
+        names = [n for n in names if not FAULTS[n].on_link]
     res = run(names, args.rate, args.keep, args.priority, args.hold)
     print(f"bench faults: {args.rate:g} Hz, realtime, machine {res['machine']}; "
           f"{res['frames']} frames, {res['late_frames']} late, exit code {res['exit_code']}")

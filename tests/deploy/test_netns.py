@@ -43,7 +43,7 @@ def test_layout_links_cut_loss_and_teardown(netns_rig: NetnsRig) -> None:
     assert connects(rig, "tool", "lane_A")
     rig.loss("lane_A", 60)  # a connection needs 3 packets through: most attempts fail
     tries = [connects(rig, "tool", "lane_A") for _ in range(12)]
-    assert 0 < tries.count(False) and "numgen random mod 100 < 60" in rig.run(
+    assert False in tries and "numgen random mod 100 < 60" in rig.run(
         "lane_A", ["nft", "list", "ruleset"]).stdout
     rig.restore("lane_A")
     assert connects(rig, "tool", "lane_A")
