@@ -376,15 +376,13 @@ class _Runner:
             self.keys.assignment,
             *(self.keys.lane_command(x) for x in "AB"),
         }
-        # Control traffic and events never drop; in realtime, what only tools read (truth,
-        # diagnosis) drops under congestion rather than stall the loop behind a slow tool.
-        keep = control | {
-            self.keys.event,
-            *(self.keys.lane_status(x) for x in "AB"),
-            self.keys.virtual,
-        }
+        # Lockstep blocks: every message must arrive. Realtime never blocks: a put waits
+        # for room on every peer's link, and a cut link fills the kernel's buffer and
+        # zenoh's queue within about 2 s, after which a blocking put stalls the loop, and
+        # with it the rig, until zenoh closes that link (5 s). Dropping only drops for the
+        # full link: a peer that reads nothing gets nothing; the others get every message.
         for key in dict.fromkeys([*(p.key for p in w.outputs), self.keys.event]):
-            block = self.lockstep or key in keep
+            block = self.lockstep
             self._pubs[key] = self.session.declare_publisher(
                 key,
                 encoding=zenoh.Encoding(ENCODING),
