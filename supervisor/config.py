@@ -56,11 +56,16 @@ class LaneHealthConfig:
     """Deadlines that turn a silent, hung or misbehaving lane into a lane fault.
 
     - ``command_deadline_frames``: a lane whose latest command is older than this is *stopped*.
-      10 frames (100 ms at 100 Hz): well above the scheduling jitter of a realtime rig on a
-      loaded machine (a few late frames are not a dead lane), well inside the plant's hold of
-      the last good command (0.5 s), so a dead lane is still replaced before any shedding.
+      The fault (and the switch, decided in the same step) lands at the frame after the
+      deadline passed: a lane that hangs, or whose link is cut, just after its frame-k
+      command is switched at frame k + 7 + 1, 80 ms at 100 Hz, 20 ms (two frames of the
+      supervisor's own lateness) inside the 100 ms critical time (``critical_time_s``);
+      10 frames made that 110 ms. 7 frames (70 ms) stays above the scheduling jitter of a
+      realtime rig on a loaded machine (a few late frames are not a dead lane; measured in
+      docs/reliability.md) and well inside the plant's hold of the last good command
+      (0.5 s), so a dead lane is still replaced before any shedding.
     - ``heartbeat_deadline_frames``: a lane whose heartbeat has not risen for this long *hangs*
-      (twice the command deadline: a hang also needs the commands to keep coming).
+      (longer than the command deadline: a hang also needs the commands to keep coming).
     - ``invalid_persistence``: consecutive invalid commands (NaN/inf, out of the fuel range,
       wrong frame or epoch) before the lane is declared faulty.
     - ``epoch_grace_frames``: a command may carry an epoch issued up to this many frames ago
@@ -79,7 +84,7 @@ class LaneHealthConfig:
       *invalid* lane stays latched until a reset (``inject/reset``).
     """
 
-    command_deadline_frames: int = 10
+    command_deadline_frames: int = 7
     heartbeat_deadline_frames: int = 20
     invalid_persistence: int = 2
     epoch_grace_frames: int = 10
