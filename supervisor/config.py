@@ -82,6 +82,12 @@ class LaneHealthConfig:
       moves on a fault, never back by itself). 100 frames (1 s at 100 Hz): a link or process
       that flaps faster never gets its lane back, so control cannot flap with it. An
       *invalid* lane stays latched until a reset (``inject/reset``).
+    - ``late_alarm_frames``: a healthy lane whose frame-k command is not in the
+      supervisor's frame k (gathered as the plant gathers it for frame k+1) this many
+      times within one
+      hold-off window is flagged (``lane_late``, an alarm; control does not move): a lossy
+      link whose retransmissions stay inside the command deadline, or a lane that cannot
+      keep up. 3: a loaded machine misses a frame now and then.
     """
 
     command_deadline_frames: int = 7
@@ -90,10 +96,12 @@ class LaneHealthConfig:
     epoch_grace_frames: int = 10
     startup_grace_frames: int = 20
     rejoin_holdoff_frames: int = 100
+    late_alarm_frames: int = 3
 
     def __post_init__(self) -> None:
         for name in ("command_deadline_frames", "heartbeat_deadline_frames",
-                     "invalid_persistence", "epoch_grace_frames", "rejoin_holdoff_frames"):
+                     "invalid_persistence", "epoch_grace_frames", "rejoin_holdoff_frames",
+                     "late_alarm_frames"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.startup_grace_frames < 0:

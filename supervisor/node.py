@@ -28,6 +28,7 @@ channels' mean and adapted at steady points; its summary goes in
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -91,6 +92,9 @@ class _LaneWatch:
     fault: str = ""  # "" | "stopped" | "hung" | "invalid"
     token_seen: bool = False  # its liveliness token was seen (zenoh runs only)
     fresh_since: int = -1  # faulted lane: frame since which it is fresh again (-1: it is not)
+    checked_k: int = -1  # the frame of the previous check
+    misses: deque[int] = field(default_factory=deque)  # frames its command was late at
+    late_flagged: bool = False  # lane_late raised for the misses in the window
 
 
 def _finite(x: Any) -> bool:
@@ -434,6 +438,7 @@ class Supervisor:
             if w.fault:
                 self._maybe_rejoin(lane, w, up, events, t_wall)
                 continue
+            self._count_misses(lane, w, cmd, events, t_wall)
             if self.k < self.first_k + cfg.startup_grace_frames:
                 continue
             fault, detail = "", ""
@@ -451,6 +456,29 @@ class Supervisor:
                 w.fault = fault
                 events.append(self._event("lane_fault", t_wall, lane=lane, fault=fault,
                                           detail=detail, active=(lane == self.active_lane)))
+
+    def _count_misses(self, lane: str, w: _LaneWatch, cmd: LaneCommand | None,
+                      events: list[Event], t_wall: float) -> None:
+        """A healthy lane whose frame-k command is not in the supervisor's frame k (which
+        gathers it, as the plant does for frame k+1) missed its deadline;
+        ``late_alarm_frames`` misses within ``rejoin_holdoff_frames`` raise
+        ``lane_late`` (an alarm: control moves only at the command deadline). Only frames
+        that follow the supervisor's previous one count: after its own skip every lane
+        looks late."""
+        cfg = self.config.lane
+        contiguous, w.checked_k = self.k == w.checked_k + 1, self.k
+        if (contiguous and self.k >= self.first_k + cfg.startup_grace_frames
+                and (cmd is None or cmd.k < self.k)):
+            w.misses.append(self.k)
+        while w.misses and w.misses[0] <= self.k - cfg.rejoin_holdoff_frames:
+            w.misses.popleft()
+        if len(w.misses) >= cfg.late_alarm_frames and not w.late_flagged:
+            w.late_flagged = True
+            events.append(self._event("lane_late", t_wall, lane=lane, missed=len(w.misses),
+                                      window_frames=cfg.rejoin_holdoff_frames,
+                                      active=(lane == self.active_lane)))
+        elif not w.misses:
+            w.late_flagged = False
 
     def _maybe_rejoin(self, lane: str, w: _LaneWatch, up: bool | None, events: list[Event],
                       t_wall: float) -> None:

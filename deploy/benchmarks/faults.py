@@ -335,6 +335,11 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
             back = first("virtual_restored", after_end)
         else:
             det_e = first("lane_fault", lane=lane)
+            late_e = first("lane_late", lane=lane)
+            row["late_flagged_ms"] = None if late_e is None else (late_e.k - k0) * ms
+            if fault.action == "loss" and late_e is not None and (
+                    det_e is None or late_e.k < det_e.k):
+                det_e = late_e  # a lossy lane is flagged before (or without) a lane fault
             back = first("lane_rejoined", after_end, lane=lane)
             assigned = [a for k, a in active if k < k0]
             was_active = bool(assigned) and assigned[-1] == lane
