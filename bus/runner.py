@@ -180,6 +180,7 @@ class NodeReport:
     wall_s: float = 0.0  # wall time in the runner [s]
     priority: str = "normal"  # scheduling the process ran under (deploy/priority.py)
     resumed_epoch: int | None = None  # supervisor: epoch of the retained assignment it resumed
+    published: dict[str, int] = field(default_factory=dict)  # puts per key (after the prefix)
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -591,6 +592,9 @@ class _Runner:
         if self._checks_outputs():
             self._check_outputs(pubs)
         r = self.report
+        for key, _ in pubs:
+            rel = key.removeprefix(self.keys.prefix + "/")
+            r.published[rel] = r.published.get(rel, 0) + 1
         r.frames_stepped += 1
         r.first_frame = k if r.first_frame is None else r.first_frame
         r.last_frame = k

@@ -472,6 +472,7 @@ def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str,
         "skipped_frames": {n: r.get("skipped") for n, r in sorted(reports.items())},
         "node_rejects": {n: r.get("rejects", {}).get("total") for n, r in sorted(reports.items())},
         "recorder_rejects": rejects,
+        "recording_gaps": recording_gaps(reports, stats.recorded),
         "node_reports": reports,
     }
     meta = {**run_meta, "distributed": distributed}
@@ -526,9 +527,11 @@ class StreamStats:
         self._last_k: dict[str, int] = {}
         self._frames: dict[str, set[int]] = {}
         self.out_of_order: dict[str, int] = {}
+        self.recorded: dict[str, int] = {}  # messages per key
 
     def add(self, key: str, msg: Any, rec: RecordedMessage) -> None:
         k = msg.k
+        self.recorded[key] = self.recorded.get(key, 0) + 1
         if key == "plant/sensors/1":
             self.sample_wall[k] = msg.t_wall
         elif key.endswith("/command"):
@@ -564,6 +567,22 @@ class StreamStats:
             "lost_messages": {k: n for k, n in sorted(lost.items()) if n},
             "out_of_order": dict(sorted(self.out_of_order.items())),
         }
+
+
+CONTROL_KEYS = ("plant/sensors/1", "plant/sensors/2", "plant/actuator", "lane/A/command",
+                "lane/B/command", "supervisor/assignment", "virtual/estimate")
+
+
+def recording_gaps(reports: dict[str, Any], recorded: dict[str, int]) -> dict[str, int | None]:
+    """Per control key: messages its node says it published (``published`` of its report)
+    that the recording does not have; None when no report says (a node killed mid-run).
+    More recorded than reported (a restarted node's, reported elsewhere) is no gap."""
+    published: dict[str, int] = {}
+    for report in reports.values():
+        for key, n in (report.get("published") or {}).items():
+            published[key] = published.get(key, 0) + n
+    return {key: (max(0, published[key] - recorded.get(key, 0)) if key in published else None)
+            for key in CONTROL_KEYS}
 
 
 def read_node_reports(folder: Path) -> dict[str, Any]:

@@ -30,3 +30,9 @@ def netns_rig() -> Iterator[NetnsRig]:
     netns_or_skip()
     with NetnsRig(Layout(name=f"t{os.getpid() % 10**7}", extra=("tool",))) as rig:
         yield rig
+
+
+@pytest.fixture(scope="module")
+def netns_ready() -> None:
+    """Skip the module, with the reason, unless namespaces and nft can be used here."""
+    netns_or_skip()
