@@ -4,20 +4,31 @@ One realtime five-process run (``duallane run`` through the launcher). A control
 watches the rig's frames on its own zenoh session and, at planned frames, acts on the node
 processes: ``hang`` (SIGSTOP, then SIGCONT after the hang), ``kill`` (SIGKILL) and
 ``restart`` (``duallane node NAME`` started into the running rig, the command the launcher
-gives that node). The faults run one after the other, one slot of :data:`SLOT_S` each, from
-:data:`FIRST_S` on (after the virtual sensor's settling). Each becomes a row of the table in
-docs/reliability.md: fault, expected behaviour, measured from the run's recording:
+gives that node), or on their links: ``cut`` (nft drop-all on the node's host, then
+restored) and ``loss`` (nft random loss in both directions). With a link fault in the run
+the whole rig runs on four hosts, network namespaces made for it and removed after it
+(:mod:`deploy.netns`: plant and supervisor on one, each lane and the virtual sensor on its
+own; the ``peers`` zenoh profile, the launcher listening on the plant host's address), and
+this process on the plant's host; without root the link faults are left out of the default
+list, and named ones refused. The faults run one after the other, one slot of
+:data:`SLOT_S` each, from :data:`FIRST_S` on (after the virtual sensor's settling). Each
+becomes a row of the table in docs/reliability.md: fault, expected behaviour, measured from
+the run's recording:
 
-- *detected*: the fault's frame (the last sensors sampled before the action) to the first
-  event that names it (``supervisor_lost`` from the plant, ``lane_fault``, ``virtual_lost``);
+- *detected*: the fault's frame (the last sensors sampled before the action; after a link
+  fault's rule is in) to the first event that names it (``supervisor_lost`` from the plant,
+  ``lane_fault``, ``virtual_lost``; for loss also ``lane_late``, whose own time is given for
+  every lane fault);
 - *switched*: to the ``lane_switched`` decision, and to the first frame the plant applied the
   other lane's command (``plant/actuator``), active lane faults only;
 - *fallback frames*: frames of the slot in which the plant did not apply the assigned lane's
   command (it used the other lane's, held or shed);
-- *lost*: frames of the slot without the node's output (assignment, command, estimate) and
-  plant frames missing from the recording;
-- *recovered*: the hang's end or the restart to ``supervisor_back``, ``lane_rejoined`` or
-  ``virtual_restored`` (a restart's includes the new process's start-up).
+- *lost*: frames of the slot without the node's output (assignment, command, estimate),
+  its outputs that reached the recorder (on the plant's host) more than a frame period after
+  their frame's sensors were sampled (*late*), and plant frames missing from the recording;
+- *recovered*: the hang's end, the restart or the link's restore to ``supervisor_back``,
+  ``lane_rejoined`` or ``virtual_restored`` (a restart's includes the new process's
+  start-up; a restored link's, TCP's retransmission back-off).
 
 The node processes' scheduling follows ``--priority`` as in ``duallane run``, a restarted
 node's too. Results carry the machine's load: on a shared machine the
@@ -96,8 +107,9 @@ FAULTS: Final = {f.name: f for f in (
           "lane_fault (alarm, no switch); no fallback frame; rejoins as standby after the "
           "hold-off once the link is back"),
     Fault("standby_lane_loss", "loss", "standby_lane", 3.0,
-          "its late commands (TCP retransmissions) are flagged: lane_fault at each "
-          "deadline miss; no fallback frame; rejoins as standby after the loss",
+          "commands late by TCP retransmissions are flagged: lane_late (3 missed frames "
+          "within 1 s), lane_fault if one is held past the command deadline; no switch, "
+          "no fallback frame",
           percent=5.0),
     Fault("virtual_partition", "cut", "virtual_sensor", 1.0,
           "virtual_lost, conservative mode, cross-check only; virtual_restored after it"),
@@ -459,7 +471,8 @@ def table_rows(res: dict[str, Any]) -> list[str]:
     for r in res["rows"]:
         if "frames" in r:  # the baseline
             out.append(f"| {r['fault']}, {r['frames']} frames | {r['expected']} | - | - | "
-                       f"{r['fallback_frames']} | plant {r['plant_frames_lost']} | - |")
+                       f"{r['fallback_frames']} | {r['late_lane_commands']} lane commands "
+                       f"late, plant {r['plant_frames_lost']} | - |")
             continue
         if "why" in r:
             out.append(f"| {r['fault']} | {r['expected']} | {r['why']} | | | | |")
@@ -468,7 +481,13 @@ def table_rows(res: dict[str, Any]) -> list[str]:
         if "other_lane_applied_ms" in r:
             switch = f"{_ms(r['other_lane_applied_ms'])} / {_ms(r.get('switched_ms'))}"
         lost = f"{r.get('frames_without_output', '-')} frames of {r['node']}"
+        if r.get("late_outputs"):
+            lost += f" ({r['late_outputs']} late)"
         lost += f", plant {r['plant_frames_lost']}"
+        detected = _ms(r.get("detected_ms"))
+        if r.get("late_flagged_ms") is not None and r.get("late_flagged_ms") != r.get(
+                "detected_ms"):
+            detected += f" (lane_late {_ms(r['late_flagged_ms'])})"
         rec = _ms(r.get("recovered_ms"))
         if r.get("rejoined_role"):
             rec += f" ({r['rejoined_role']})"
@@ -477,7 +496,7 @@ def table_rows(res: dict[str, Any]) -> list[str]:
         held = f"{r['fallback_frames']}" + (f" ({r['shed_frames']} shed)" if r["shed_frames"]
                                             else "")
         out.append(f"| {r['fault']} ({r['hold_s']:g} s) | {r['expected']} | "
-                   f"{_ms(r.get('detected_ms'))} | {switch} | {held} | {lost} | {rec} |")
+                   f"{detected} | {switch} | {held} | {lost} | {rec} |")
     return out
 
 
