@@ -178,6 +178,7 @@ class Controller:
                     continue
                 todo.pop(0)
                 t_act = time.time()  # before the signal: this process is busy recording
+                t_done = None  # link faults: when their nft call returned
                 if step == 0:
                     node = self._resolve(fault.target)
                     todo.append((self.k + round(fault.hold_s * self.rate), 1, fault, node))
@@ -189,14 +190,14 @@ class Controller:
                             self.hosts.cut(node)
                         else:
                             self.hosts.loss(node, fault.percent)
-                        t_act = time.time()  # the rule is in from now
+                        t_done = time.time()  # the rule is in, from some time before
                     else:
                         sig = signal.SIGSTOP if fault.action == "hang" else signal.SIGKILL
                         self._signal(pids[node], sig)
                 elif fault.on_link and self.hosts is not None:
                     self.hosts.restore(node)
                     self.faulted.discard(node)
-                    t_act = time.time()
+                    t_done = time.time()
                     what = "restore"
                 elif fault.action == "hang":
                     self._signal(pids[node], signal.SIGCONT)
@@ -214,7 +215,8 @@ class Controller:
                     pids[node] = proc.pid
                     what = "restart"
                 self.log.append({"fault": fault.name, "node": node, "what": what,
-                                 "wall": t_act, "seen_k": self.k})
+                                 "wall": t_act, "seen_k": self.k,
+                                 **({"done_wall": t_done} if t_done is not None else {})})
         finally:
             for s in subs:
                 s.undeclare()
@@ -317,6 +319,14 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
             continue
         node = start["node"]
         k0 = _frame_of(wall, start["wall"])
+        key = NODE_OUTPUT.get(start["node"])
+        if start["what"] == "cut" and k0 is not None and key and end is not None:
+            # The nft call takes tens of ms on a loaded machine, and the cut is in somewhere
+            # within it: its frame is that of the node's last output to reach the plant's
+            # host before the restore, between the frames of the call's start and end.
+            got = [k for k, t in arrived.get(key, {}).items() if t < end["wall"]]
+            k_done = _frame_of(wall, start["done_wall"]) or k0
+            k0 = min(max(max(got, default=k0), k0), k_done)
         k1 = _frame_of(wall, end["wall"]) if end else None
         slot_end = k_plan + round(slot_s(fault) * rate_hz)
         row.update(node=node, fault_frame=k0, end_frame=k1)

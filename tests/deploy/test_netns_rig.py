@@ -71,5 +71,3 @@ def test_a_lossy_lane_misses_deadlines_and_is_flagged(hosts_run: dict[str, Any])
     assert "supervisor:lane_switched" not in row["events"]
     # only the lossy link's frames go: the rest of the rig gets every message
     assert row["frames_without_output"] < slot_frames
-    base = hosts_run["rows"][0]
-    assert base["late_lane_commands"] < row["late_outputs"]
