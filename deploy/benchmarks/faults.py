@@ -61,6 +61,10 @@ RESTART_S: Final = 12.0
 """More slot for a restart: a node process takes seconds to start (imports: about 2.5 s of
 CPU for the supervisor), many more on a loaded machine beside a realtime rig."""
 TAIL_S: Final = 1.0
+LINK_S: Final = 3.0
+"""More slot for a link fault: a restored link carries data again only at each TCP
+connection's next retransmission, whose back-off after a cut of a second or more is
+seconds on a loaded machine (its timeout grows with the jitter it measured)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -246,7 +250,8 @@ class Controller:
 
 def slot_s(fault: Fault) -> float:
     """Run time given to one fault: its hold, its recovery, a restart's start-up."""
-    return SLOT_S + fault.hold_s + (RESTART_S if fault.action == "kill_restart" else 0.0)
+    return (SLOT_S + fault.hold_s + (RESTART_S if fault.action == "kill_restart" else 0.0)
+            + (LINK_S if fault.on_link else 0.0))
 
 
 def plan_faults(names: list[str], rate_hz: float,
