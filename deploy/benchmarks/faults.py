@@ -339,6 +339,13 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
             rows.append({**row, "why": "no frame before the fault"})
             continue
         in_slot = [e for e in events if k0 <= e.k < slot_end]
+        # lanes latched faulty when the fault came (a loaded machine's stall can do that):
+        # that fault then meets a rig that has no healthy lane to switch to
+        faulty: dict[str, bool] = {}
+        for e in events:
+            if e.k < k0 and e.kind in ("lane_fault", "lane_rejoined"):
+                faulty[e.detail.get("lane")] = e.kind == "lane_fault"
+        row["lanes_faulty_before"] = sorted(lane for lane, f in faulty.items() if f)
         # recovery is counted from the fault's end (a lossy lane can rejoin between misses)
         after_end = [e for e in in_slot if k1 is not None and e.k >= k1]
 
