@@ -185,7 +185,6 @@ class Controller:
                 t_done = None  # link faults: when their nft call returned
                 if step == 0:
                     node = self._resolve(fault.target)
-                    todo.append((self.k + round(fault.hold_s * self.rate), 1, fault, node))
                     what = {"hang": "stop", "kill_restart": "kill"}.get(fault.action,
                                                                         fault.action)
                     if fault.on_link and self.hosts is not None:
@@ -198,6 +197,8 @@ class Controller:
                     else:
                         sig = signal.SIGSTOP if fault.action == "hang" else signal.SIGKILL
                         self._signal(pids[node], sig)
+                    # the hold counts from the fault being in (an nft call takes its time)
+                    todo.append((self.k + round(fault.hold_s * self.rate), 1, fault, node))
                 elif fault.on_link and self.hosts is not None:
                     self.hosts.restore(node)
                     self.faulted.discard(node)
