@@ -508,9 +508,9 @@ def table_rows(res: dict[str, Any]) -> list[str]:
             lost += f" ({r['late_outputs']} late)"
         lost += f", plant {r['plant_frames_lost']}"
         detected = _ms(r.get("detected_ms"))
-        if r.get("late_flagged_ms") is not None and r.get("late_flagged_ms") != r.get(
-                "detected_ms"):
-            detected += f" (lane_late {_ms(r['late_flagged_ms'])})"
+        late_ms, det_ms = r.get("late_flagged_ms"), r.get("detected_ms")
+        if late_ms is not None and det_ms is not None and late_ms < det_ms:
+            detected += f" (lane_late {_ms(late_ms)})"  # the alarm before the fault
         rec = _ms(r.get("recovered_ms"))
         if r.get("rejoined_role"):
             rec += f" ({r['rejoined_role']})"
