@@ -1,13 +1,15 @@
 """The rig on four hosts (network namespaces, the peers profile): the active lane's link
 cut, then the standby's, then 5 % random loss on the standby's (``duallane bench faults``
-with the link faults, realtime, SCHED_FIFO). Each fault is acted at a planned frame and
-measured from the run's recording."""
+with the link faults, realtime, SCHED_FIFO), beside a busy loop per core at normal
+priority. Each fault is acted at a planned frame and measured from the run's recording."""
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
+import time
 from typing import Any
 
 import pytest
@@ -24,12 +26,34 @@ HOLDOFF_MS = 1000.0  # rejoin_holdoff_frames at 100 Hz
 def hosts_run(netns_ready: None, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     tmp = tmp_path_factory.mktemp("netns_rig")
     out = tmp / "faults.json"
-    # its own process: it moves into the plant's namespace before any zenoh session opens
-    proc = subprocess.run(
+    # its own process: it moves into the plant's namespace before a zenoh session opens
+    bench = subprocess.Popen(
         [sys.executable, "-m", "deploy.cli", "bench", "faults", "--faults", ",".join(FAULTS),
-         "--keep", str(tmp), "--out", str(out)], capture_output=True, text=True, timeout=300)
-    assert out.exists(), proc.stderr[-2000:]
-    return json.loads(out.read_text())
+         "--keep", str(tmp), "--out", str(out)], stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE, text=True)
+    pids = tmp / "faults" / "pids.json"  # there while the rig's processes run
+    busy: list[subprocess.Popen[bytes]] = []
+    try:
+        while bench.poll() is None and not busy:
+            if pids.exists():  # the rig is up: a busy loop per core beside it
+                busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+                        for _ in range(os.cpu_count() or 1)]
+            time.sleep(0.05)
+        while bench.poll() is None and pids.exists():
+            time.sleep(0.05)
+    finally:
+        for p in busy:
+            p.kill()
+            p.wait()
+    try:
+        _, err = bench.communicate(timeout=300)
+    except subprocess.TimeoutExpired:
+        bench.kill()  # its layout goes with the next one's start (deploy.netns.sweep_stale)
+        raise
+    assert busy, "the rig never started"
+    assert out.exists(), err[-2000:]
+    summary = json.loads((tmp / "faults" / "summary.json").read_text())
+    return {**json.loads(out.read_text()), "summary": summary["distributed"]}
 
 
 def _row(res: dict[str, Any], name: str) -> dict[str, Any]:
@@ -81,3 +105,14 @@ def test_a_lossy_lane_misses_deadlines_and_is_flagged(hosts_run: dict[str, Any])
     assert "supervisor:lane_switched" not in row["events"]
     # only the lossy link's frames go: the rest of the rig gets every message
     assert row["frames_without_output"] < slot_frames
+
+
+def test_the_recording_has_every_control_message(hosts_run: dict[str, Any]) -> None:
+    d = hosts_run["summary"]
+    gaps = d["recording_gaps"]
+    assert None not in gaps.values(), gaps  # every node reported what it published
+    for key in ("plant/sensors/1", "plant/sensors/2", "plant/actuator"):
+        # two counts that must agree: published minus recorded, holes in the frame sequence
+        assert gaps[key] == d["lost_messages"].get(key, 0)
+    assert d["node_reports"]["plant"]["published"]["plant/actuator"] == d["frames"]
+    assert sum(gaps.values()) == 0, gaps
