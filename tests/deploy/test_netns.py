@@ -69,3 +69,20 @@ def test_leftovers_of_a_killed_run_are_removed(netns_rig: NetnsRig) -> None:
         assert stale not in sweep_stale()
     finally:
         busy.unlink()
+
+
+def test_without_root_it_says_why_and_layouts_check_their_names(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import deploy.netns as netns
+
+    monkeypatch.setattr(netns.os, "geteuid", lambda: 1000)
+    assert netns.unavailable() == "network namespaces need root"
+    monkeypatch.setattr(netns.shutil, "which", lambda name: None)
+    with pytest.raises(UserError, match="nft is not installed"):
+        netns.ensure_nft()
+    for bad in ("", "Rig", "a-b", "toolongname"):
+        with pytest.raises(UserError, match="layout name"):
+            Layout(name=bad)
+    with pytest.raises(UserError, match="must differ"):
+        Layout(extra=("plant",))
+    assert Layout(extra=("tool",)).address("tool") == "10.201.0.5"
