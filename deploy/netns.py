@@ -12,7 +12,7 @@ restores their links, adds random loss, and always removes it again::
         rig.address("plant")            # "10.201.0.1": the plant host's address
         rig.host_of("supervisor")       # "plant": the host a node runs on
         rig.command("lane_A", ["duallane", "node", "lane_A", ...])  # argv on lane_A's host
-        proc = rig.popen("tool", ["ping", "-c1", rig.address("lane_B")])
+        proc = rig.popen("tool", ["sleep", "60"])  # subprocess.Popen on that host
         rig.run("lane_A", ["true"])     # subprocess.run on that host, output captured
         rig.cut("lane_A")               # nft drop-all on the host: its link carries nothing
         rig.cut("lane_A", how="down")   # or the link itself down (the bridge's end)
@@ -20,6 +20,8 @@ restores their links, adds random loss, and always removes it again::
         rig.loss("lane_B", 5.0)         # each direction drops 5 % of packets at random
         with rig.entered("plant"):      # this thread (and what it starts) on the plant host
             ...
+        rig.node_prefixes()             # node -> ("ip", "netns", "exec", ns): for the launcher
+        rig.teardown()                  # what __exit__ does (safe to call twice)
 
 Hosts (and nodes, which name their host) are the arguments of every method. What is made,
 for a layout named ``N``:
@@ -34,11 +36,15 @@ for a layout named ``N``:
 
 Teardown always runs (``__exit__``, on errors and Ctrl-C too): every process still in the
 layout's namespaces is killed (they were started there by the layout's user), then the
-namespaces go, and with them the veths and the bridge. ``__enter__`` first removes what a
-killed earlier run of the same layout name left (namespaces ``N-*``); a layout whose owner
-(``/run/duallane-netns/N.pid``) is still alive is refused with a :class:`UserError`, so
-two users pick two names. Nft is needed for cut and loss: :func:`ensure_nft` installs the
-Debian package ``nftables`` when it is missing and this process is root.
+namespaces go, and with them the veths and the bridge. ``__enter__`` first removes every
+layout whose owner process (``/run/duallane-netns/<name>.pid``) is gone
+(:func:`sweep_stale`: a run killed before its teardown) and what is left under its own
+name; a layout whose owner is alive is refused with a :class:`UserError`, so two users
+pick two names (the tests and ``duallane bench faults`` put their process id in it). Nft
+is needed for cut and loss: :func:`ensure_nft` installs the Debian package ``nftables``
+when it is missing and this process is root. The pytest fixture ``netns_rig``
+(``tests/deploy/conftest.py``) gives a test the default layout plus a ``tool`` host, or
+skips it with the reason.
 """
 
 from __future__ import annotations
