@@ -18,7 +18,9 @@ secure profile (``deploy/zenoh/*.json5``); ``endpoint``/``listen`` then override
 connect/listen endpoints when given.
 
 Failures a user can fix raise :class:`bus.errors.UserError` with one line: a malformed
-endpoint, a port already taken, a config file that does not exist or does not load. Open
+endpoint, a port already taken, a config file that does not exist or does not load, a TLS
+certificate or key the config names that is missing, expired, not yet valid, not signed by
+its CA or not a pair (:mod:`bus.tls`, checked before the session opens). Open
 sessions only after spawning processes (never fork with a session open) and close them.
 """
 
@@ -35,6 +37,7 @@ import zenoh
 
 from bus.errors import UserError
 from bus.resources import package_file
+from bus.tls import check_tls_section
 
 DEFAULT_ENDPOINT: Final = "tcp/127.0.0.1:7447"
 CONFIG_DIR: Final = package_file("deploy", "zenoh")
@@ -152,6 +155,9 @@ def file_config(
         parse_endpoint(endpoint)
         key = "listen/endpoints" if listen else "connect/endpoints"
         conf.insert_json5(key, json.dumps([endpoint]))
+    # zenoh reads the TLS files only when a link comes up: check them now, in one line each
+    check_tls_section(json.loads(conf.get_json("transport/link/tls")) or {},
+                      f"zenoh config {str(path)!r}")
     return conf
 
 

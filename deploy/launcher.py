@@ -39,7 +39,13 @@ from typing import Any
 from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX, Keys
 from bus.runner import REALTIME_SWITCH_INTERVAL_S
-from bus.session import DEFAULT_ENDPOINT, check_port_free, free_port, open_session
+from bus.session import (
+    DEFAULT_ENDPOINT,
+    check_port_free,
+    free_port,
+    open_session,
+    parse_endpoint,
+)
 from bus.signals import NODES
 from deploy.exitcodes import ExitCode
 from deploy.nodes import nodes_from_args, parse_nodes
@@ -71,6 +77,7 @@ class DistributedOptions:
     node_program: tuple[str, ...] = ()  # replaces ``python -m deploy.cli node`` (wrappers, tests)
     priority: str = "normal"  # "fifo": realtime runs under SCHED_FIFO (deploy/priority.py)
     encoding: str = "json"  # message encoding of recording.mcap (deploy.recording.ENCODINGS)
+    secure: Path | None = None  # the secure profile: the PKI folder (deploy.secure.certs)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -104,6 +111,8 @@ class DistributedOptions:
             value = getattr(args, name_, None)
             if value is not None:
                 kw[name_] = value
+        if getattr(args, "secure", None):
+            kw["secure"] = Path(args.secure)
         kw["plots"] = not getattr(args, "no_plots", False)
         kw["csv"] = bool(getattr(args, "csv", False))
         kw["plot_format"] = getattr(args, "plot_format", None) or "png"
@@ -111,6 +120,14 @@ class DistributedOptions:
             kw["duration_s"] = float(args.duration)
         kw["nodes"] = nodes_from_args(args)
         return cls(scenario=path, mode=args.mode, out=out, **kw)
+
+
+def secure_endpoint(endpoint: str) -> str:
+    """The secure profile's endpoint: ``tls/``, the same host and port as ``tcp/`` would be."""
+    proto, host, port = parse_endpoint(endpoint)
+    if proto not in ("tcp", "tls"):
+        raise UserError(f"--secure: endpoint {endpoint!r}: expected tls/<host>:<port>")
+    return f"tls/{host}:{port}"
 
 
 def run_timeout_s(mode: str, duration_s: float, frames: int) -> float:
@@ -133,7 +150,8 @@ def node_command(name: str, opts: DistributedOptions, nodes: Sequence[str]) -> l
         *program, name,
         "--scenario", str(opts.scenario),
         "--mode", opts.mode,
-        "--endpoint", opts.endpoint,
+        *(("--zenoh-config", str(opts.secure / f"{name}.json5")) if opts.secure
+          else ("--endpoint", opts.endpoint)),
         "--prefix", opts.prefix,
         "--nodes", ",".join(nodes),
         "--wait-for", RECORDER,
@@ -316,9 +334,18 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
     if opts.timeout_s is None:
         opts = replace(opts, timeout_s=run_timeout_s(opts.mode, sc.duration_s, sc.frames))
     opts.out.mkdir(parents=True, exist_ok=True)
+    if opts.secure:
+        opts = replace(opts, endpoint=secure_endpoint(opts.endpoint))
     # fail before spawning anything: on a taken port the nodes would join whatever listens
     # there (another rig, perhaps on the same prefix)
-    check_port_free(opts.endpoint, loopback_only=True)
+    check_port_free(opts.endpoint, loopback_only=not opts.secure)
+    recorder_config = None
+    if opts.secure:
+        from deploy.secure.certs import RECORDER_CONFIG, rig_configs
+
+        configs = rig_configs(opts.secure, parse_nodes(opts.nodes), endpoint=opts.endpoint,
+                              prefix=opts.prefix)
+        recorder_config = configs[RECORDER_CONFIG]
     launcher = Launcher(opts)
     recording = opts.out / "recording.mcap"
     recording.unlink(missing_ok=True)  # an earlier run's must not pass for this one's
@@ -339,7 +366,8 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
                 launcher.say(f"real-time priorities: nodes {NODE_PRIORITY} (SCHED_FIFO), "
                              f"recorder {recorder_priority}")
             # the rendezvous peer: listening on the endpoint, multicast scouting off
-            session = open_session(profile="local", endpoint=opts.endpoint, listen=True)
+            session = (open_session(config_file=recorder_config) if recorder_config else
+                       open_session(profile="local", endpoint=opts.endpoint, listen=True))
             try:
                 meta = {"prefix": opts.prefix, "mode": opts.mode, "scenario": str(opts.scenario),
                         "endpoint": opts.endpoint}
@@ -366,6 +394,7 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
                 "duration_s": sc.duration_s, "frame_rate_hz": sc.frame_rate_hz,
                 "wall_s": time.monotonic() - launcher.t0}
     extra = {"endpoint": opts.endpoint, "prefix": opts.prefix, "nodes": codes,
+             "secure": str(opts.secure) if opts.secure else None,
              "priority": {"asked": opts.priority if opts.fifo else "normal",
                           "recorder": recorder_priority},
              "node_deaths": launcher.deaths, "completed": completed,

@@ -52,6 +52,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--endpoint", default=None,
                         help="lockstep/realtime: the zenoh endpoint the launcher listens on "
                              "(default tcp/127.0.0.1:7447)")
+    parser.add_argument("--secure", default=None, metavar="DIR",
+                        help="lockstep/realtime: the secure profile (mTLS, access control by "
+                             "certificate); makes or reuses the test PKI in DIR "
+                             "(docs/security.md)")
     parser.add_argument("--no-plots", action="store_true", help="skip the plots")
     parser.add_argument("--format", dest="plot_format", choices=FORMATS, default="png",
                         help="file format of the plots (default png)")
@@ -92,8 +96,9 @@ def main(args: argparse.Namespace) -> int:
 
         return int(run_distributed(scenario, args) or 0)
     out_dir = Path(args.out) if args.out else Path("runs") / scenario.name
-    if args.endpoint is not None:
-        raise UserError("--endpoint: only for --mode lockstep or realtime")
+    if args.endpoint is not None or args.secure is not None:
+        flag = "--endpoint" if args.endpoint is not None else "--secure"
+        raise UserError(f"{flag}: only for --mode lockstep or realtime")
     make_out_dir(out_dir)
     result = run_inprocess(scenario, out_dir, nodes=nodes_from_args(args), plots=not args.no_plots,
                            progress=not args.quiet, prefix=args.prefix or DEFAULT_PREFIX,
