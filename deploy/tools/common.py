@@ -12,15 +12,24 @@ from deploy.exitcodes import RigUnreachable
 
 
 def add_bus_options(parser: argparse.ArgumentParser, *, listen: bool = False) -> None:
-    parser.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
-                        help=f"zenoh endpoint of the rig (default {DEFAULT_ENDPOINT})")
+    parser.add_argument("--endpoint", default=None,
+                        help=f"zenoh endpoint of the rig (default {DEFAULT_ENDPOINT}; with "
+                             "--zenoh-config, the file's unless given)")
     parser.add_argument("--prefix", default=DEFAULT_PREFIX,
                         help=f"key prefix of the rig (default {DEFAULT_PREFIX})")
-    parser.add_argument("--config", default=None, metavar="FILE",
-                        help="a zenoh config file (JSON5) instead of the local profile")
+    add_zenoh_config_option(parser)
     if listen:
         parser.add_argument("--listen", action="store_true",
                             help="listen on the endpoint instead of connecting to it")
+
+
+def add_zenoh_config_option(parser: argparse.ArgumentParser) -> None:
+    """``--zenoh-config FILE`` (also ``--config``): a zenoh JSON5 file instead of the local
+    profile, e.g. an identity of the secure profile (``DIR/tool.json5``)."""
+    parser.add_argument("--zenoh-config", "--config", dest="config", default=None,
+                        metavar="FILE",
+                        help="a zenoh config file (JSON5) instead of the local profile, "
+                             "e.g. DIR/tool.json5 of the secure profile")
 
 
 def check_prefix(prefix: str) -> str:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from bus.errors import UserError
 from bus.keys import Keys
+from bus.session import DEFAULT_ENDPOINT
 from deploy.recording import BusRecorder, add_encoding_argument
 from deploy.tools.common import add_bus_options, open_tool_session, wait_for_rig
 
@@ -33,7 +34,8 @@ def main(args: argparse.Namespace) -> int:
     try:
         if not args.no_wait:
             wait_for_rig(session, keys, args.wait_s)
-        meta = {"prefix": args.prefix, "endpoint": args.endpoint, "mode": "recorded"}
+        where = args.endpoint or args.config or DEFAULT_ENDPOINT
+        meta = {"prefix": args.prefix, "endpoint": where, "mode": "recorded"}
         recorder = BusRecorder(session, keys.everything, args.out, metadata=meta,
                                encoding=args.encoding)
         try:

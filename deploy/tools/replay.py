@@ -14,7 +14,12 @@ from typing import Any
 
 from bus.errors import UserError
 from deploy.recording import read_metadata, read_recording
-from deploy.tools.common import DEFAULT_ENDPOINT, check_prefix, open_tool_session
+from deploy.tools.common import (
+    DEFAULT_ENDPOINT,
+    add_zenoh_config_option,
+    check_prefix,
+    open_tool_session,
+)
 
 ENCODING = "application/msgpack"
 
@@ -29,7 +34,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="connect to the endpoint instead of listening on it")
     parser.add_argument("--prefix", default=None,
                         help="publish under this prefix (default: the recorded one)")
-    parser.add_argument("--config", default=None, metavar="FILE", help="a zenoh config file")
+    add_zenoh_config_option(parser)
     parser.add_argument("--wait-s", type=float, default=5.0,
                         help="wait up to this long for a subscriber before starting (default 5)")
 

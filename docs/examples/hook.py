@@ -3,22 +3,36 @@
 Prints channel 1's gas-generator speed, then injects a -10 % bias on channel 1's CDP the
 reliable way: the request is the payload of a get on inject/fault, the plant's reply is the
 answer (docs/interfaces.md, "Requests").
-    python docs/examples/hook.py [ENDPOINT] [PREFIX]
+    python docs/examples/hook.py [ENDPOINT] [PREFIX] [--zenoh-config FILE]
+
+With ``--zenoh-config`` (e.g. ``DIR/tool.json5`` of ``duallane run --secure DIR``) the
+session is the file's: its certificate is the tool's identity, and its endpoints are used
+unless ENDPOINT is given.
 """
 
+import argparse
 import sys
 import time
 
 import msgpack
 import zenoh
 
-endpoint = sys.argv[1] if len(sys.argv) > 1 else "tcp/127.0.0.1:7447"
-prefix = sys.argv[2] if len(sys.argv) > 2 else "duallane/rig0"
-conf = zenoh.Config()
-# A client: the peer it connects to (the rig's rendezvous peer) routes for it from the start.
-conf.insert_json5("mode", '"client"')
-conf.insert_json5("scouting/multicast/enabled", "false")
-conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
+cli = argparse.ArgumentParser(description="read a running rig's sensors, inject a fault")
+cli.add_argument("endpoint", nargs="?", default=None, help="default tcp/127.0.0.1:7447")
+cli.add_argument("prefix", nargs="?", default="duallane/rig0")
+cli.add_argument("--zenoh-config", default=None, metavar="FILE", help="a zenoh JSON5 config")
+args = cli.parse_args()
+prefix = args.prefix
+if args.zenoh_config:
+    conf = zenoh.Config.from_file(args.zenoh_config)
+else:
+    conf = zenoh.Config()
+    # A client: the peer it connects to (the rig's rendezvous peer) routes for it at once.
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    args.endpoint = args.endpoint or "tcp/127.0.0.1:7447"
+if args.endpoint:
+    conf.insert_json5("connect/endpoints", f'["{args.endpoint}"]')
 conf.insert_json5("connect/timeout_ms", "30000")  # the rig may still be starting: keep trying
 frames = []
 with zenoh.open(conf) as session:
