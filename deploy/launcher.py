@@ -78,6 +78,11 @@ class DistributedOptions:
     priority: str = "normal"  # "fifo": realtime runs under SCHED_FIFO (deploy/priority.py)
     encoding: str = "json"  # message encoding of recording.mcap (deploy.recording.ENCODINGS)
     secure: Path | None = None  # the secure profile: the PKI folder (deploy.secure.certs)
+    # Several hosts (deploy/netns.py): a zenoh config file or profile for the launcher's
+    # session and every node, ``endpoint`` then the launcher's listen address on any host;
+    # and per node a command its own goes after (``ip netns exec NS``: the node's host).
+    zenoh_config: str | None = None
+    node_prefix: dict[str, tuple[str, ...]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -87,6 +92,8 @@ class DistributedOptions:
         if self.encoding not in ENCODINGS:
             raise UserError(f"encoding: expected one of {', '.join(ENCODINGS)}, "
                             f"got {self.encoding!r}")
+        if self.secure and self.zenoh_config:
+            raise UserError("--secure makes each node's zenoh config: no --zenoh-config with it")
         if self.priority not in POLICIES:
             raise UserError(f"priority: expected one of {', '.join(POLICIES)}, "
                             f"got {self.priority!r}")
@@ -147,7 +154,7 @@ def node_command(name: str, opts: DistributedOptions, nodes: Sequence[str]) -> l
     """The command line of one node process (``duallane node ...``)."""
     program = opts.node_program or (sys.executable, "-m", "deploy.cli", "node")
     return [
-        *program, name,
+        *opts.node_prefix.get(name, ()), *program, name,
         "--scenario", str(opts.scenario),
         "--mode", opts.mode,
         *(("--zenoh-config", str(opts.secure / f"{name}.json5")) if opts.secure
@@ -158,6 +165,7 @@ def node_command(name: str, opts: DistributedOptions, nodes: Sequence[str]) -> l
         "--report", str(opts.out / "nodes" / f"{name}.json"),
         *(("--duration", repr(opts.duration_s)) if opts.duration_s is not None else ()),
         *(("--rt-priority", str(NODE_PRIORITY[name])) if opts.fifo else ()),
+        *(("--zenoh-config", opts.zenoh_config) if opts.zenoh_config else ()),
     ]
 
 
@@ -338,14 +346,14 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
         opts = replace(opts, endpoint=secure_endpoint(opts.endpoint))
     # fail before spawning anything: on a taken port the nodes would join whatever listens
     # there (another rig, perhaps on the same prefix)
-    check_port_free(opts.endpoint, loopback_only=not opts.secure)
-    recorder_config = None
+    check_port_free(opts.endpoint, loopback_only=not (opts.secure or opts.zenoh_config))
+    recorder_config = opts.zenoh_config
     if opts.secure:
         from deploy.secure.certs import RECORDER_CONFIG, rig_configs
 
         configs = rig_configs(opts.secure, parse_nodes(opts.nodes), endpoint=opts.endpoint,
                               prefix=opts.prefix)
-        recorder_config = configs[RECORDER_CONFIG]
+        recorder_config = str(configs[RECORDER_CONFIG])
     launcher = Launcher(opts)
     recording = opts.out / "recording.mcap"
     recording.unlink(missing_ok=True)  # an earlier run's must not pass for this one's
@@ -366,8 +374,9 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
                 launcher.say(f"real-time priorities: nodes {NODE_PRIORITY} (SCHED_FIFO), "
                              f"recorder {recorder_priority}")
             # the rendezvous peer: listening on the endpoint, multicast scouting off
-            session = (open_session(config_file=recorder_config) if recorder_config else
-                       open_session(profile="local", endpoint=opts.endpoint, listen=True))
+            # (the secure profile's recorder config listens on it already)
+            session = open_session(endpoint=None if opts.secure else opts.endpoint,
+                                   listen=True, config_file=recorder_config)
             try:
                 meta = {"prefix": opts.prefix, "mode": opts.mode, "scenario": str(opts.scenario),
                         "endpoint": opts.endpoint}
