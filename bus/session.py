@@ -180,6 +180,9 @@ def open_session(
         conf = local_config(endpoint, listen)
     else:
         conf = file_config(config_file, endpoint, listen)
+    # RUST_LOG, when set, turns on zenoh's own log (stdout): TLS handshakes refused,
+    # access-control denials (docs/security.md, "Seeing refusals")
+    zenoh.try_init_log_from_env()
     if listen and endpoint is not None:
         # zenoh's own error is a long multi-line text; check first for a one-line message.
         check_port_free(endpoint)

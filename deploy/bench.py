@@ -16,6 +16,8 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "requests": ("deploy.benchmarks.requests", "one-shot requests from outside processes: "
                  "applied and answered, put against get"),
     "fuzz": ("deploy.benchmarks.fuzz", "hypothesis-made bad payloads on a live lockstep rig"),
+    "tls": ("deploy.benchmarks.tls", "sensor-to-command latency and node CPU, TLS against "
+            "plain TCP, back to back"),
     "faults": ("deploy.benchmarks.faults", "node hangs, kills and restarts on a realtime rig"),
 }
 

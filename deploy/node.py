@@ -34,7 +34,7 @@ from typing import Any
 from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX, Keys
 from bus.runner import MODES, NodeBinding, RunnerConfig, run_node
-from bus.session import DEFAULT_ENDPOINT, open_session
+from bus.session import DEFAULT_ENDPOINT, file_config, open_session
 from bus.signals import NODES
 from deploy.exitcodes import ExitCode
 from deploy.nodes import make_node, parse_nodes
@@ -131,6 +131,8 @@ def main(args: argparse.Namespace) -> int:
     # Before the node's imports and set-up, which take seconds of CPU: a node restarted
     # beside a realtime rig under SCHED_FIFO would otherwise start on what the rig leaves;
     # and before the session opens, so zenoh's threads inherit it (deploy/priority.py).
+    if args.zenoh_config is not None:  # a bad file or certificate fails now, not after set-up
+        file_config(args.zenoh_config, args.endpoint, args.listen)
     priority = "normal" if args.rt_priority is None else use_fifo(args.rt_priority)
     if args.rt_priority is not None and not priority.startswith("SCHED_FIFO"):
         print(f"duallane node {name}: {priority}", file=sys.stderr)

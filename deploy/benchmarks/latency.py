@@ -133,7 +133,10 @@ def split_latency(stats: Any, sensors_in: dict[int, float]) -> dict[str, Any]:
 
 
 def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None,
-        priority: str = "fifo") -> dict[str, Any]:
+        priority: str = "fifo", secure: bool = False) -> dict[str, Any]:
+    """One realtime run of the full rig and (``pings`` > 0) the ping-pong floors; with
+    ``secure`` the rig runs under the secure profile (mTLS and access control, a test PKI
+    made in the run's folder)."""
     from deploy.benchmarks.pingpong import ping_pong
     from deploy.launcher import DistributedOptions, StreamStats, percentiles_ms, run_distributed
     from deploy.recording import decoded_stream, read_recording
@@ -144,8 +147,9 @@ def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None,
         prefix = f"bench/latency{free_port()}"
         opts = DistributedOptions(
             scenario=scenario, mode="realtime", out=out, nodes=full_rig(),
-            endpoint=f"tcp/127.0.0.1:{free_port()}", prefix=prefix, quiet=True, plots=False,
-            priority=priority)
+            endpoint=f"{'tls' if secure else 'tcp'}/127.0.0.1:{free_port()}", prefix=prefix,
+            quiet=True, plots=False, priority=priority,
+            secure=folder / "pki" if secure else None)
         rc = run_distributed(None, opts)
         if not (out / "summary.json").exists():
             raise UserError(f"the benchmark run wrote no summary (exit code {rc}); "
@@ -164,7 +168,7 @@ def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None,
     deadlines = loop_deadlines(stats.sample_wall, stats.cmd_arrival, stats.applied)
     payload = round(statistics.mean(sizes)) if sizes else 256
     floors = {}
-    for name, pace in (("back_to_back", None), ("paced", rate_hz)):
+    for name, pace in (("back_to_back", None), ("paced", rate_hz)) if pings else ():
         # both ends at the lanes' priority when the rig ran under it: the same footing
         pp = ping_pong(pings, payload, rate_hz=pace,
                        rt_priority=NODE_PRIORITY["lane_A"] if opts.fifo else None)

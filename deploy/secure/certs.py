@@ -214,11 +214,12 @@ def generate(
 
     ``rendezvous`` listens on ``endpoint``; the others connect to it and listen on an
     ephemeral port of the endpoint's host (for direct peer links), or on ``listen[identity]``
-    when given. Every certificate names ``hosts`` and the endpoint's host. With ``reuse``, a
-    CA and certificates already in ``out`` that are valid for another hour (signed by that
-    CA, key pairs, naming the hosts) are kept and only what is missing or not valid is made
-    again (a new CA makes every certificate again); ``made`` collects what was made.
-    The configs are always written anew.
+    when given (e.g. its own host's address, each node on a host of its own). Every
+    certificate names ``hosts`` and the endpoint's host. With ``reuse``, a CA and
+    certificates already in ``out`` that are valid for another hour (signed by that CA, key
+    pairs, naming the hosts) are kept and only what is missing or not valid is made again
+    (a new CA makes every certificate again); ``made`` collects what was made. The configs
+    are always written anew.
     """
     out = Path(out)
     if not endpoint.startswith("tls/"):
@@ -238,7 +239,7 @@ def generate(
             own_listen, connect = [endpoint], []
         else:
             own_listen, connect = [f"tls/{host}:0"], [endpoint]
-        if listen is not None and identity in listen:
+        if identity != rendezvous and listen is not None and identity in listen:
             own_listen = list(listen[identity])
         configs[identity] = render_config(
             out, identity, listen=own_listen, connect=connect, prefix=prefix

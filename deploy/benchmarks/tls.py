@@ -1,0 +1,103 @@
+"""``duallane bench tls --rate HZ --duration S``: what the secure profile costs the loop.
+
+The realtime run of ``duallane bench latency`` (the full rig on loopback, five processes),
+over plain TCP and under the secure profile (TLS with mutual authentication and access
+control by certificate; ``duallane run --secure``), back to back in one invocation, ``--repeat``
+pairs (alternating which goes first, so a drift in the machine's load hits both alike).
+Per run: sensor -> command latency at the plant (p50, p99, max), the loop's deadline misses,
+fallback and late frames, and the CPU of the five node processes (sum, in cores, from their
+reports; the launcher's recorder is not in it). Then per pair the differences TLS - TCP, and
+their median over the pairs. No ping-pong: ``duallane bench latency`` has the floors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+from pathlib import Path
+from typing import Any
+
+from bus.errors import UserError
+from deploy.benchmarks import fmt_ms, machine, print_table, write_json
+from deploy.priority import add_priority_argument
+
+PROFILES = ("tcp", "tls")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--rate", type=float, default=100.0, help="frame rate [Hz] (default 100)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="seconds of each realtime run (default 20, --quick 2)")
+    parser.add_argument("--repeat", type=int, default=None,
+                        help="pairs of runs, TCP and TLS (default 2, --quick 1)")
+    parser.add_argument("--keep", default=None, metavar="DIR",
+                        help="keep the runs' outputs in DIR/<pair>-<profile> (default: none)")
+    add_priority_argument(parser)
+
+
+def summarise(res: dict[str, Any]) -> dict[str, Any]:
+    """The figures compared, from one ``deploy.benchmarks.latency.run`` result."""
+    rig = res["rig"]
+    plant = rig["at_plant_ms"]
+    cpu = [c["cpu_core_share"] for c in rig["node_costs"].values()
+           if c["cpu_core_share"] is not None]
+    return {"p50_ms": plant["p50"], "p99_ms": plant["p99"], "max_ms": plant["max"],
+            "frames": rig["frames"], "deadline_misses": rig["loop_deadline"]["missed"],
+            "fallback_frames": rig["fallback_frames"], "late_frames": rig["plant_late_frames"],
+            "node_cpu_cores": sum(cpu) if cpu else None,
+            "node_cpu": {n: c["cpu_core_share"] for n, c in rig["node_costs"].items()},
+            "node_deaths": rig["node_deaths"], "exit_code": res["exit_code"]}
+
+
+def run(rate_hz: float, duration_s: float, repeat: int, keep: str | None = None,
+        priority: str = "fifo") -> dict[str, Any]:
+    from deploy.benchmarks.latency import run as latency_run
+
+    pairs = []
+    for i in range(repeat):
+        order = PROFILES if i % 2 == 0 else PROFILES[::-1]
+        pair = {}
+        for profile in order:
+            where = str(Path(keep) / f"{i}-{profile}") if keep else None
+            pair[profile] = summarise(latency_run(rate_hz, duration_s, 0, where, priority,
+                                                  secure=profile == "tls"))
+        pairs.append(pair)
+    deltas = {q: [p["tls"][q] - p["tcp"][q] for p in pairs
+                  if p["tls"][q] is not None and p["tcp"][q] is not None]
+              for q in ("p50_ms", "p99_ms", "node_cpu_cores")}
+    return {"benchmark": "tls", "rate_hz": rate_hz, "duration_s": duration_s,
+            "repeat": repeat, "priority": priority, "machine": machine(), "pairs": pairs,
+            "median_delta_tls_minus_tcp": {q: statistics.median(v) if v else None
+                                           for q, v in deltas.items()}}
+
+
+def main(args: argparse.Namespace) -> int:
+    duration = args.duration if args.duration is not None else (2.0 if args.quick else 20.0)
+    repeat = args.repeat if args.repeat is not None else (1 if args.quick else 2)
+    if not 1.0 <= args.rate <= 1000.0:
+        raise UserError(f"--rate: expected 1..1000 Hz, got {args.rate}")
+    if not duration > 0 or repeat < 1:
+        raise UserError("--duration must be > 0 s and --repeat at least 1")
+    res = run(args.rate, duration, repeat, args.keep, args.priority)
+
+    def cores(x: float | None) -> str:
+        return "-" if x is None else f"{x:.2f}"
+
+    rows: list[tuple[str, Any]] = []
+    for i, pair in enumerate(res["pairs"]):
+        for profile in PROFILES:
+            r = pair[profile]
+            rows.append((f"pair {i + 1} {profile.upper()}: sensor -> command at the plant "
+                         "p50 / p99 / max",
+                         f"{fmt_ms(r['p50_ms'])} / {fmt_ms(r['p99_ms'])} / {fmt_ms(r['max_ms'])}"))
+            rows.append(("    deadline misses, fallback, late frames; node CPU (cores)",
+                         f"{r['deadline_misses']}, {r['fallback_frames']}, {r['late_frames']} "
+                         f"of {r['frames']}; {cores(r['node_cpu_cores'])}"))
+    d = res["median_delta_tls_minus_tcp"]
+    rows += [("median TLS - TCP: p50", fmt_ms(d["p50_ms"])),
+             ("                  p99", fmt_ms(d["p99_ms"])),
+             ("                  node CPU (cores)", cores(d["node_cpu_cores"]))]
+    print_table(f"bench tls: realtime, {args.rate:g} Hz, {duration:g} s per run, {repeat} "
+                f"pair(s), priority {args.priority}; machine {res['machine']}", rows)
+    write_json(res, args.out)
+    return 0
