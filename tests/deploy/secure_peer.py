@@ -18,6 +18,7 @@ the samples it read, the answers it got to its injections.
 from __future__ import annotations
 
 import json
+import socket
 import sys
 import threading
 import time
@@ -91,12 +92,11 @@ class Reader:
     def __call__(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         raw = sample.payload.to_bytes()
-        # a session reads its own puts too: keep only the rig's messages
-        keep = key in (self.keys.assignment, self.keys.virtual, self.keys.sensors(1)) and (
-            msgpack.unpackb(raw).get("t_wall") != MARK)
+        if msgpack.unpackb(raw).get("t_wall") == MARK:
+            return  # a session reads its own puts too: count only the rig's messages
         with self.lock:
             self.samples += 1
-            if keep:
+            if key in (self.keys.assignment, self.keys.virtual, self.keys.sensors(1)):
                 self.last[key] = raw
 
     def latest(self, key: str, cls: type) -> Any:
@@ -113,8 +113,23 @@ def _answers(session: zenoh.Session, key: str, payload: bytes, timeout_s: float)
     return got
 
 
+def _wait_listening(config: str, timeout_s: float = 600.0) -> None:
+    """Until the endpoint the config connects to accepts TCP connections (the rendezvous is
+    up, so a refusal is zenoh's, not the kernel's)."""
+    endpoint = json.loads(zenoh.Config.from_file(config).get_json("connect/endpoints"))[0]
+    host, _, port = endpoint.split("/", 1)[1].rpartition(":")
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        try:
+            socket.create_connection((host, int(port)), timeout=1.0).close()
+            return
+        except OSError:
+            time.sleep(0.2)
+
+
 def refused(config: str, keys: Keys, wait_s: float = 4.0) -> dict[str, Any]:
     """A session that should not get in: its peers, what it read, answers it got."""
+    _wait_listening(config)
     session = _open(config)
     reader = Reader(keys)
     sub = session.declare_subscriber(keys.everything, reader)
@@ -123,7 +138,8 @@ def refused(config: str, keys: Keys, wait_s: float = 4.0) -> dict[str, Any]:
         peers = 0
         while time.monotonic() < end and not peers:
             spoof = LaneCommand(k=0, t=0.0, src="lane_A", lane="A", wf_demand=1.9,
-                                mode="normal", role="active", epoch=0, limiter="spoof")
+                                mode="normal", role="active", epoch=0, limiter="spoof",
+                                t_wall=MARK)
             session.put(keys.lane_command("A"), encode(spoof))
             peers = len(list(session.info.peers_zid()))
             time.sleep(0.2)
@@ -158,7 +174,7 @@ def forgeries(reader: Reader, keys: Keys, n: int, inject: bool) -> list[tuple[st
         out.append((keys.virtual, encode(replace(e, k=e.k + 1, t_wall=MARK,
                                                       values=type(e.values)(**off)))))
     if inject:
-        fault = FaultRequest(k=k, t=k * 0.01, src="tool", id=f"forged-{n}",
+        fault = FaultRequest(k=k, t=k * 0.01, src="tool", id=f"forged-{n}", t_wall=MARK,
                              fault={"signal": "p3", "channel": 1, "kind": "bias",
                                     "value_pct": -30.0})
         out.append((keys.inject_fault, encode(fault)))
@@ -186,13 +202,18 @@ def attack(prefix: str, nocert: str, foreign: str, observer: str, tool: str) -> 
             target=lambda: (_until_plant_gone(sessions["tool"], keys, 600.0), done.set()),
             daemon=True)
         watcher.start()
-        # the one injection the tool may make: a fault that starts after the run
+        # the one injection the tool may make, once the run is on: a fault that starts
+        # after the run (the plant answers from its next frame)
         late = FaultRequest(k=0, t=0.0, src="tool", id="late-fault",
                             fault={"signal": "p3", "channel": 2, "kind": "bias",
                                    "value_pct": 5.0, "start_s": 1.0e5})
-        answers["tool"] += _answers(sessions["tool"], keys.inject_fault, encode(late), 10.0)
+        asker = threading.Thread(target=lambda: answers["tool"].extend(
+            _answers(sessions["tool"], keys.inject_fault, encode(late), 120.0)), daemon=True)
         rounds = 0
         while not done.is_set():
+            if asker.ident is None and readers["tool"].latest(
+                    keys.sensors(1), SensorFrame) is not None:
+                asker.start()
             for who, s in sessions.items():
                 for key, payload in forgeries(readers[who], keys, rounds, who == "observer"):
                     s.put(key, payload)
@@ -206,6 +227,8 @@ def attack(prefix: str, nocert: str, foreign: str, observer: str, tool: str) -> 
             rounds += 1
             time.sleep(0.005)
         watcher.join()
+        if asker.ident is not None:
+            asker.join(120.0)
         token.undeclare()
     finally:
         for sub in subs:

@@ -181,7 +181,7 @@ critical_time_s = 0.2
 """
 
 
-def _start_realtime(tmp: Path, duration: float, prefix: str, endpoint: str
+def _start_realtime(tmp: Path, duration: float, prefix: str, endpoint: str, *extra: str
                     ) -> tuple[subprocess.Popen[str], dict[str, int], Path]:
     out = tmp / "realtime"
     scenario = tmp / "dist_realtime.toml"
@@ -189,7 +189,7 @@ def _start_realtime(tmp: Path, duration: float, prefix: str, endpoint: str
     proc = subprocess.Popen(
         [sys.executable, "-m", "deploy.cli", "run", str(scenario), "--mode",
          "realtime", "--out", str(out), "--no-plots", "--quiet", "--endpoint", endpoint,
-         "--prefix", prefix],
+         "--prefix", prefix, *extra],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     end = time.monotonic() + 60
     while not (out / "pids.json").exists():

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from test_distributed import _scenario
 
 from bus.keys import Keys
 from bus.signals import NODES
@@ -28,24 +29,6 @@ PEER = Path(__file__).with_name("secure_peer.py")
 PREFIX = "sec/netns"
 # zenoh logs refused TLS handshakes at WARN and access-control verdicts at TRACE
 ZENOH_LOG = "warn,zenoh::net::routing::interceptor::access_control=trace"
-SCENARIO = """
-name = "secure_netns"
-description = "secure rig test: load step, then a hard p3 bias on channel 1 (a lane switch)"
-duration_s = 2.0
-frame_rate_hz = 100.0
-seed = 7
-
-[load]
-initial_frac = 1.0
-changes = [{ t_s = 0.3, frac = 0.6 }]
-
-[[sensor_faults]]
-signal = "p3"
-channel = "1"
-kind = "bias"
-start_s = 0.6
-value_pct = -20.0
-"""
 
 
 def _without_certificate(config: Path, out: Path) -> Path:
@@ -92,7 +75,7 @@ def _decisions(stream: list[tuple[str, Any]]) -> dict[str, list[Any]]:
             out["assignment"].append(fields(msg, "k", "epoch", "active_lane", "mode",
                                             "sources", "kappa", "channels"))
         elif key == "plant/actuator":
-            out["actuator"].append(fields(msg, "k", "lane", "source", "wf"))
+            out["actuator"].append(fields(msg, "k", "lane", "source", "epoch", "wf_demand"))
         elif key.endswith("/command"):
             out[key.removesuffix("/command")].append(
                 fields(msg, "k", "wf_demand", "mode", "role", "epoch"))
@@ -121,8 +104,9 @@ def test_secure_rig_across_hosts_refuses_or_ignores_every_attacker(
     rig = netns_rig
     endpoint = f"tls/{rig.address('plant')}:7447"
     configs = _pki(rig, tmp_path, endpoint)
-    scenario = tmp_path / "secure_netns.toml"
-    scenario.write_text(SCENARIO)
+    # a load step, then a hard p3 bias: the supervisor decides (conservative mode, a new
+    # epoch) while the attackers send assignments naming the other lane
+    scenario = _scenario(tmp_path, duration=2.0)
     env = dict(os.environ, RUST_LOG=ZENOH_LOG)
     logs = {name: tmp_path / f"{name}.log" for name in NODES}
     procs: dict[str, subprocess.Popen[Any]] = {}
@@ -158,11 +142,11 @@ def test_secure_rig_across_hosts_refuses_or_ignores_every_attacker(
     assert attacked["tool"]["samples"] > 100 and attacked["tool"]["sent"] > 100
     assert [(a["src"], a["accepted"]) for a in attacked["tool"]["answers"]] == [("plant", True)]
 
-    # decisions: those of the same scenario in process (the rig unattacked), lane switch
+    # decisions: those of the same scenario in process (the rig unattacked), the fault's
     # included; no forged command, assignment or estimate reached any node
     got = _decisions([(k, m) for k, m, _ in decoded_stream(read_recording(recording), PREFIX)])
     want = _reference(scenario)
-    assert any(e[2] == "lane_switched" for e in want["events"])
+    assert any(e[2] == "decision" and e[0] > 0 for e in want["events"])  # a new epoch
     assert got == want
     reports = {n: json.loads((tmp_path / f"{n}.json").read_text()) for n in NODES}
     assert {n: r["rejects"]["total"] for n, r in reports.items()} == dict.fromkeys(NODES, 0)
