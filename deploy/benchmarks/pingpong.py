@@ -1,7 +1,8 @@
 """Raw zenoh-python ping-pong between two processes: the floor under the rig's latency.
 
 The echo side runs as ``python -m deploy.benchmarks.pingpong ENDPOINT PING PONG``: it
-connects to ``ENDPOINT`` and republishes every sample from ``PING`` on ``PONG``. The pinger
+connects to ``ENDPOINT`` (or opens the zenoh config file it names, ``*.json5``) and
+republishes every sample from ``PING`` on ``PONG``. The pinger
 (:func:`ping_pong`) listens on the endpoint, spawns the echo process first (no fork with a
 session open), and times round trips with the publisher settings of the rig's control keys
 (high priority, blocking congestion control, not express).
@@ -15,6 +16,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -38,7 +40,8 @@ def echo(endpoint: str, ping: str, pong: str, rt_priority: str = "") -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     if rt_priority:
         use_fifo(int(rt_priority))  # before the session: zenoh's threads inherit it
-    session = open_session(endpoint=endpoint)
+    session = (open_session(config_file=endpoint) if endpoint.endswith(".json5")
+               else open_session(endpoint=endpoint))
     try:
         pub = _publisher(session, pong)
         sub = session.declare_subscriber(ping, lambda s: pub.put(s.payload.to_bytes()))
@@ -52,24 +55,35 @@ def echo(endpoint: str, ping: str, pong: str, rt_priority: str = "") -> int:
 
 
 def ping_pong(count: int, payload_bytes: int, timeout_s: float = 1.0,
-              rate_hz: float | None = None, rt_priority: int | None = None) -> dict[str, Any]:
+              rate_hz: float | None = None, rt_priority: int | None = None,
+              secure: Path | None = None) -> dict[str, Any]:
     """``count`` round trips of a ``payload_bytes`` payload; RTTs in ms and lost pings.
 
     Back to back (``rate_hz`` None: the next ping as soon as the pong is in), or paced, one
     ping per ``1 / rate_hz`` seconds like the rig's frames: both processes then sleep between
     pings, and wake-up costs (scheduler, caches) are part of the round trip, as in the rig.
+    With ``secure`` (a folder for a test PKI) both ends run under the secure profile, as the
+    plant (ping) and lane A (pong).
     """
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
     base = f"bench/pingpong{free_port()}"
-    ping, pong = f"{base}/ping", f"{base}/pong"
-    child = subprocess.Popen([sys.executable, "-m", "deploy.benchmarks.pingpong", endpoint,
+    ping, pong = f"{base}/plant/ping", f"{base}/lane/A/pong"
+    if secure is None:
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        own, echo_at = {"endpoint": endpoint, "listen": True}, endpoint
+    else:
+        from deploy.secure.certs import generate
+
+        configs = generate(secure, ("plant", "lane_A"), endpoint=f"tls/127.0.0.1:{free_port()}",
+                           prefix=base, reuse=True)
+        own, echo_at = {"config_file": configs["plant"]}, str(configs["lane_A"])
+    child = subprocess.Popen([sys.executable, "-m", "deploy.benchmarks.pingpong", echo_at,
                               ping, pong, str(rt_priority or "")], stdin=subprocess.DEVNULL)
     rtts: list[float] = []
     lost = 0
     try:
         if rt_priority:
             use_fifo(rt_priority)
-        session = open_session(endpoint=endpoint, listen=True)
+        session = open_session(**own)
         try:
             got = threading.Event()
             arrival = [0]

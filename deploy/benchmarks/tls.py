@@ -7,7 +7,9 @@ pairs (alternating which goes first, so a drift in the machine's load hits both 
 Per run: sensor -> command latency at the plant (p50, p99, max), the loop's deadline misses,
 fallback and late frames, and the CPU of the five node processes (sum, in cores, from their
 reports; the launcher's recorder is not in it). Then per pair the differences TLS - TCP, and
-their median over the pairs. No ping-pong: ``duallane bench latency`` has the floors.
+their median over the pairs. Last, the transport alone: the raw zenoh ping-pong of ``bench
+latency`` (two processes, the sensor frame's size), back to back and paced at the rate,
+over TCP and over TLS with mTLS and access control: RTT p50 / p99.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from deploy.benchmarks import fmt_ms, machine, print_table, write_json
 from deploy.priority import add_priority_argument
 
 PROFILES = ("tcp", "tls")
+PAYLOAD_BYTES = 175  # a sensor frame's msgpack payload (bench latency measures it)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -30,6 +33,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="seconds of each realtime run (default 20, --quick 2)")
     parser.add_argument("--repeat", type=int, default=None,
                         help="pairs of runs, TCP and TLS (default 2, --quick 1)")
+    parser.add_argument("--pings", type=int, default=None,
+                        help="round trips per ping-pong (default 2000, --quick 100)")
     parser.add_argument("--keep", default=None, metavar="DIR",
                         help="keep the runs' outputs in DIR/<pair>-<profile> (default: none)")
     add_priority_argument(parser)
@@ -49,8 +54,28 @@ def summarise(res: dict[str, Any]) -> dict[str, Any]:
             "node_deaths": rig["node_deaths"], "exit_code": res["exit_code"]}
 
 
+def ping_pongs(rate_hz: float, pings: int, priority: str) -> dict[str, Any]:
+    """RTT percentiles [ms] of the raw ping-pong, back to back and paced, TCP and TLS."""
+    import tempfile
+
+    from deploy.benchmarks.pingpong import ping_pong
+    from deploy.launcher import percentiles_ms
+    from deploy.priority import NODE_PRIORITY
+
+    rt = NODE_PRIORITY["lane_A"] if priority == "fifo" else None
+    out: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory(prefix="duallane-tls-") as tmp:
+        for pace_name, pace in (("back_to_back", None), ("paced", rate_hz)):
+            for profile in PROFILES:
+                pp = ping_pong(pings, PAYLOAD_BYTES, rate_hz=pace, rt_priority=rt,
+                               secure=Path(tmp) if profile == "tls" else None)
+                out[f"{pace_name}_{profile}"] = {"lost": pp["lost"],
+                                                 **percentiles_ms(pp["rtt_ms"])}
+    return out
+
+
 def run(rate_hz: float, duration_s: float, repeat: int, keep: str | None = None,
-        priority: str = "fifo") -> dict[str, Any]:
+        priority: str = "fifo", pings: int = 0) -> dict[str, Any]:
     from deploy.benchmarks.latency import run as latency_run
 
     pairs = []
@@ -68,17 +93,19 @@ def run(rate_hz: float, duration_s: float, repeat: int, keep: str | None = None,
     return {"benchmark": "tls", "rate_hz": rate_hz, "duration_s": duration_s,
             "repeat": repeat, "priority": priority, "machine": machine(), "pairs": pairs,
             "median_delta_tls_minus_tcp": {q: statistics.median(v) if v else None
-                                           for q, v in deltas.items()}}
+                                           for q, v in deltas.items()},
+            "ping_pong_ms": ping_pongs(rate_hz, pings, priority) if pings else {}}
 
 
 def main(args: argparse.Namespace) -> int:
     duration = args.duration if args.duration is not None else (2.0 if args.quick else 20.0)
     repeat = args.repeat if args.repeat is not None else (1 if args.quick else 2)
+    pings = args.pings if args.pings is not None else (100 if args.quick else 2000)
     if not 1.0 <= args.rate <= 1000.0:
         raise UserError(f"--rate: expected 1..1000 Hz, got {args.rate}")
-    if not duration > 0 or repeat < 1:
-        raise UserError("--duration must be > 0 s and --repeat at least 1")
-    res = run(args.rate, duration, repeat, args.keep, args.priority)
+    if not duration > 0 or repeat < 1 or pings < 0:
+        raise UserError("--duration must be > 0 s, --repeat at least 1, --pings >= 0")
+    res = run(args.rate, duration, repeat, args.keep, args.priority, pings)
 
     def cores(x: float | None) -> str:
         return "-" if x is None else f"{x:.2f}"
@@ -97,6 +124,10 @@ def main(args: argparse.Namespace) -> int:
     rows += [("median TLS - TCP: p50", fmt_ms(d["p50_ms"])),
              ("                  p99", fmt_ms(d["p99_ms"])),
              ("                  node CPU (cores)", cores(d["node_cpu_cores"]))]
+    for name, pp in res["ping_pong_ms"].items():
+        rows.append((f"ping-pong {name.replace('_', ' ')} ({PAYLOAD_BYTES} B) RTT p50 / p99",
+                     f"{fmt_ms(pp['p50'])} / {fmt_ms(pp['p99'])} ({pp['n']} round trips, "
+                     f"{pp['lost']} lost)"))
     print_table(f"bench tls: realtime, {args.rate:g} Hz, {duration:g} s per run, {repeat} "
                 f"pair(s), priority {args.priority}; machine {res['machine']}", rows)
     write_json(res, args.out)
