@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -141,3 +142,22 @@ def test_requests_quick_counts_applied_and_answered_per_way(tmp_path: Path) -> N
                                   ["requests", "--n", "0"], ["requests", "--rate", "0"]])
 def test_bad_arguments_exit_2(argv: list[str]) -> None:
     assert duallane(["bench", *argv]) == 2
+
+
+def test_tls_quick_runs_the_rig_and_the_ping_pong_both_ways(tmp_path: Path) -> None:
+    if shutil.which("openssl") is None:
+        pytest.skip("needs openssl")
+    res = _bench(tmp_path, "tls", "--priority", "normal", "--pings", "20",
+                 "--keep", str(tmp_path / "runs"))
+    (pair,) = res["pairs"]
+    for profile in ("tcp", "tls"):
+        assert pair[profile]["exit_code"] == 0 and pair[profile]["frames"] == 201
+        assert pair[profile]["p50_ms"] > 0.0 and pair[profile]["node_cpu_cores"] > 0.0
+    summary = json.loads((tmp_path / "runs" / "0-tls" / "run" / "summary.json").read_text())
+    assert summary["distributed"]["endpoint"].startswith("tls/")  # the TLS run was TLS
+    assert (tmp_path / "runs" / "0-tls" / "pki" / "lane_A.json5").exists()
+    delta = res["median_delta_tls_minus_tcp"]["p50_ms"]
+    assert delta == pair["tls"]["p50_ms"] - pair["tcp"]["p50_ms"]
+    assert sorted(res["ping_pong_ms"]) == sorted(
+        f"{pace}_{p}" for pace in ("back_to_back", "paced") for p in ("tcp", "tls"))
+    assert all(0 < v["n"] <= 20 for v in res["ping_pong_ms"].values())
