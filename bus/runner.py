@@ -180,6 +180,7 @@ class NodeReport:
     wall_s: float = 0.0  # wall time in the runner [s]
     priority: str = "normal"  # scheduling the process ran under (deploy/priority.py)
     resumed_epoch: int | None = None  # supervisor: epoch of the retained assignment it resumed
+    published: dict[str, int] = field(default_factory=dict)  # puts per key (after the prefix)
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -376,15 +377,13 @@ class _Runner:
             self.keys.assignment,
             *(self.keys.lane_command(x) for x in "AB"),
         }
-        # Control traffic and events never drop; in realtime, what only tools read (truth,
-        # diagnosis) drops under congestion rather than stall the loop behind a slow tool.
-        keep = control | {
-            self.keys.event,
-            *(self.keys.lane_status(x) for x in "AB"),
-            self.keys.virtual,
-        }
+        # Lockstep blocks: every message must arrive. Realtime never blocks: a put waits
+        # for room on every peer's link, and a cut link fills the kernel's buffer and
+        # zenoh's queue within about 2 s, after which a blocking put stalls the loop, and
+        # with it the rig, until zenoh closes that link (5 s). Dropping only drops for the
+        # full link: a peer that reads nothing gets nothing; the others get every message.
         for key in dict.fromkeys([*(p.key for p in w.outputs), self.keys.event]):
-            block = self.lockstep or key in keep
+            block = self.lockstep
             self._pubs[key] = self.session.declare_publisher(
                 key,
                 encoding=zenoh.Encoding(ENCODING),
@@ -593,6 +592,9 @@ class _Runner:
         if self._checks_outputs():
             self._check_outputs(pubs)
         r = self.report
+        for key, _ in pubs:
+            rel = key.removeprefix(self.keys.prefix + "/")
+            r.published[rel] = r.published.get(rel, 0) + 1
         r.frames_stepped += 1
         r.first_frame = k if r.first_frame is None else r.first_frame
         r.last_frame = k

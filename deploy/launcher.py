@@ -39,7 +39,13 @@ from typing import Any
 from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX, Keys
 from bus.runner import REALTIME_SWITCH_INTERVAL_S
-from bus.session import DEFAULT_ENDPOINT, check_port_free, free_port, open_session
+from bus.session import (
+    DEFAULT_ENDPOINT,
+    check_port_free,
+    free_port,
+    open_session,
+    parse_endpoint,
+)
 from bus.signals import NODES
 from deploy.exitcodes import ExitCode
 from deploy.nodes import nodes_from_args, parse_nodes
@@ -71,6 +77,12 @@ class DistributedOptions:
     node_program: tuple[str, ...] = ()  # replaces ``python -m deploy.cli node`` (wrappers, tests)
     priority: str = "normal"  # "fifo": realtime runs under SCHED_FIFO (deploy/priority.py)
     encoding: str = "json"  # message encoding of recording.mcap (deploy.recording.ENCODINGS)
+    secure: Path | None = None  # the secure profile: the PKI folder (deploy.secure.certs)
+    # Several hosts (deploy/netns.py): a zenoh config file or profile for the launcher's
+    # session and every node, ``endpoint`` then the launcher's listen address on any host;
+    # and per node a command its own goes after (``ip netns exec NS``: the node's host).
+    zenoh_config: str | None = None
+    node_prefix: dict[str, tuple[str, ...]] = field(default_factory=dict)
     external: tuple[str, ...] = ()  # nodes left to outside processes (deploy/external.py)
     external_timeout_s: float = 60.0  # how long the run waits for them before it starts
 
@@ -85,6 +97,8 @@ class DistributedOptions:
         if self.encoding not in ENCODINGS:
             raise UserError(f"encoding: expected one of {', '.join(ENCODINGS)}, "
                             f"got {self.encoding!r}")
+        if self.secure and self.zenoh_config:
+            raise UserError("--secure makes each node's zenoh config: no --zenoh-config with it")
         if self.priority not in POLICIES:
             raise UserError(f"priority: expected one of {', '.join(POLICIES)}, "
                             f"got {self.priority!r}")
@@ -109,6 +123,8 @@ class DistributedOptions:
             value = getattr(args, name_, None)
             if value is not None:
                 kw[name_] = value
+        if getattr(args, "secure", None):
+            kw["secure"] = Path(args.secure)
         kw["plots"] = not getattr(args, "no_plots", False)
         kw["csv"] = bool(getattr(args, "csv", False))
         kw["plot_format"] = getattr(args, "plot_format", None) or "png"
@@ -121,6 +137,14 @@ class DistributedOptions:
             kw["external"] = parse_external(args.external, kw["nodes"])
             kw["external_timeout_s"] = float(args.external_timeout)
         return cls(scenario=path, mode=args.mode, out=out, **kw)
+
+
+def secure_endpoint(endpoint: str) -> str:
+    """The secure profile's endpoint: ``tls/``, the same host and port as ``tcp/`` would be."""
+    proto, host, port = parse_endpoint(endpoint)
+    if proto not in ("tcp", "tls"):
+        raise UserError(f"--secure: endpoint {endpoint!r}: expected tls/<host>:<port>")
+    return f"tls/{host}:{port}"
 
 
 def run_timeout_s(mode: str, duration_s: float, frames: int) -> float:
@@ -140,16 +164,18 @@ def node_command(name: str, opts: DistributedOptions, nodes: Sequence[str]) -> l
     """The command line of one node process (``duallane node ...``)."""
     program = opts.node_program or (sys.executable, "-m", "deploy.cli", "node")
     return [
-        *program, name,
+        *opts.node_prefix.get(name, ()), *program, name,
         "--scenario", str(opts.scenario),
         "--mode", opts.mode,
-        "--endpoint", opts.endpoint,
+        *(("--zenoh-config", str(opts.secure / f"{name}.json5")) if opts.secure
+          else ("--endpoint", opts.endpoint)),
         "--prefix", opts.prefix,
         "--nodes", ",".join(nodes),
         "--wait-for", RECORDER,
         "--report", str(opts.out / "nodes" / f"{name}.json"),
         *(("--duration", repr(opts.duration_s)) if opts.duration_s is not None else ()),
         *(("--rt-priority", str(NODE_PRIORITY[name])) if opts.fifo else ()),
+        *(("--zenoh-config", opts.zenoh_config) if opts.zenoh_config else ()),
         # the plant starts once the recorder is there, which waits for the external nodes
         *(("--startup-timeout", repr(opts.external_timeout_s + 30.0)) if opts.external else ()),
     ]
@@ -328,9 +354,18 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
     if opts.timeout_s is None:
         opts = replace(opts, timeout_s=run_timeout_s(opts.mode, sc.duration_s, sc.frames))
     opts.out.mkdir(parents=True, exist_ok=True)
+    if opts.secure:
+        opts = replace(opts, endpoint=secure_endpoint(opts.endpoint))
     # fail before spawning anything: on a taken port the nodes would join whatever listens
     # there (another rig, perhaps on the same prefix)
-    check_port_free(opts.endpoint, loopback_only=True)
+    check_port_free(opts.endpoint, loopback_only=not (opts.secure or opts.zenoh_config))
+    recorder_config = opts.zenoh_config
+    if opts.secure:
+        from deploy.secure.certs import RECORDER_CONFIG, rig_configs
+
+        configs = rig_configs(opts.secure, parse_nodes(opts.nodes), endpoint=opts.endpoint,
+                              prefix=opts.prefix)
+        recorder_config = str(configs[RECORDER_CONFIG])
     launcher = Launcher(opts)
     recording = opts.out / "recording.mcap"
     recording.unlink(missing_ok=True)  # an earlier run's must not pass for this one's
@@ -351,7 +386,9 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
                 launcher.say(f"real-time priorities: nodes {NODE_PRIORITY} (SCHED_FIFO), "
                              f"recorder {recorder_priority}")
             # the rendezvous peer: listening on the endpoint, multicast scouting off
-            session = open_session(profile="local", endpoint=opts.endpoint, listen=True)
+            # (the secure profile's recorder config listens on it already)
+            session = open_session(endpoint=None if opts.secure else opts.endpoint,
+                                   listen=True, config_file=recorder_config)
             try:
                 meta = {"prefix": opts.prefix, "mode": opts.mode, "scenario": str(opts.scenario),
                         "endpoint": opts.endpoint}
@@ -384,6 +421,7 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
                 "duration_s": sc.duration_s, "frame_rate_hz": sc.frame_rate_hz,
                 "wall_s": time.monotonic() - launcher.t0}
     extra = {"endpoint": opts.endpoint, "prefix": opts.prefix, "nodes": codes,
+             "secure": str(opts.secure) if opts.secure else None,
              "priority": {"asked": opts.priority if opts.fifo else "normal",
                           "recorder": recorder_priority},
              "node_deaths": launcher.deaths, "completed": completed,
@@ -484,6 +522,7 @@ def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str,
         "skipped_frames": {n: r.get("skipped") for n, r in sorted(reports.items())},
         "node_rejects": {n: r.get("rejects", {}).get("total") for n, r in sorted(reports.items())},
         "recorder_rejects": rejects,
+        "recording_gaps": recording_gaps(reports, stats.recorded),
         "node_reports": reports,
     }
     meta = {**run_meta, "distributed": distributed}
@@ -538,9 +577,11 @@ class StreamStats:
         self._last_k: dict[str, int] = {}
         self._frames: dict[str, set[int]] = {}
         self.out_of_order: dict[str, int] = {}
+        self.recorded: dict[str, int] = {}  # messages per key
 
     def add(self, key: str, msg: Any, rec: RecordedMessage) -> None:
         k = msg.k
+        self.recorded[key] = self.recorded.get(key, 0) + 1
         if key == "plant/sensors/1":
             self.sample_wall[k] = msg.t_wall
         elif key.endswith("/command"):
@@ -576,6 +617,22 @@ class StreamStats:
             "lost_messages": {k: n for k, n in sorted(lost.items()) if n},
             "out_of_order": dict(sorted(self.out_of_order.items())),
         }
+
+
+CONTROL_KEYS = ("plant/sensors/1", "plant/sensors/2", "plant/actuator", "lane/A/command",
+                "lane/B/command", "supervisor/assignment", "virtual/estimate")
+
+
+def recording_gaps(reports: dict[str, Any], recorded: dict[str, int]) -> dict[str, int | None]:
+    """Per control key: messages its node says it published (``published`` of its report)
+    that the recording does not have; None when no report says (a node killed mid-run).
+    More recorded than reported (a restarted node's, reported elsewhere) is no gap."""
+    published: dict[str, int] = {}
+    for report in reports.values():
+        for key, n in (report.get("published") or {}).items():
+            published[key] = published.get(key, 0) + n
+    return {key: (max(0, published[key] - recorded.get(key, 0)) if key in published else None)
+            for key in CONTROL_KEYS}
 
 
 def read_node_reports(folder: Path) -> dict[str, Any]:

@@ -4,20 +4,31 @@ One realtime five-process run (``duallane run`` through the launcher). A control
 watches the rig's frames on its own zenoh session and, at planned frames, acts on the node
 processes: ``hang`` (SIGSTOP, then SIGCONT after the hang), ``kill`` (SIGKILL) and
 ``restart`` (``duallane node NAME`` started into the running rig, the command the launcher
-gives that node). The faults run one after the other, one slot of :data:`SLOT_S` each, from
-:data:`FIRST_S` on (after the virtual sensor's settling). Each becomes a row of the table in
-docs/reliability.md: fault, expected behaviour, measured from the run's recording:
+gives that node), or on their links: ``cut`` (nft drop-all on the node's host, then
+restored) and ``loss`` (nft random loss in both directions). With a link fault in the run
+the whole rig runs on four hosts, network namespaces made for it and removed after it
+(:mod:`deploy.netns`: plant and supervisor on one, each lane and the virtual sensor on its
+own; the ``peers`` zenoh profile, the launcher listening on the plant host's address), and
+this process on the plant's host; without root the link faults are left out of the default
+list, and named ones refused. The faults run one after the other, one slot of
+:data:`SLOT_S` each, from :data:`FIRST_S` on (after the virtual sensor's settling). Each
+becomes a row of the table in docs/reliability.md: fault, expected behaviour, measured from
+the run's recording:
 
-- *detected*: the fault's frame (the last sensors sampled before the action) to the first
-  event that names it (``supervisor_lost`` from the plant, ``lane_fault``, ``virtual_lost``);
+- *detected*: the fault's frame (the last sensors sampled before the action; after a link
+  fault's rule is in) to the first event that names it (``supervisor_lost`` from the plant,
+  ``lane_fault``, ``virtual_lost``; for loss also ``lane_late``, whose own time is given for
+  every lane fault);
 - *switched*: to the ``lane_switched`` decision, and to the first frame the plant applied the
   other lane's command (``plant/actuator``), active lane faults only;
 - *fallback frames*: frames of the slot in which the plant did not apply the assigned lane's
   command (it used the other lane's, held or shed);
-- *lost*: frames of the slot without the node's output (assignment, command, estimate) and
-  plant frames missing from the recording;
-- *recovered*: the hang's end or the restart to ``supervisor_back``, ``lane_rejoined`` or
-  ``virtual_restored`` (a restart's includes the new process's start-up).
+- *lost*: frames of the slot without the node's output (assignment, command, estimate),
+  its outputs that reached the recorder (on the plant's host) more than a frame period after
+  their frame's sensors were sampled (*late*), and plant frames missing from the recording;
+- *recovered*: the hang's end, the restart or the link's restore to ``supervisor_back``,
+  ``lane_rejoined`` or ``virtual_restored`` (a restart's includes the new process's
+  start-up; a restored link's, TCP's retransmission back-off).
 
 The node processes' scheduling follows ``--priority`` as in ``duallane run``, a restarted
 node's too. Results carry the machine's load: on a shared machine the
@@ -41,6 +52,7 @@ from typing import Any, Final
 from bus.errors import UserError
 from bus.session import free_port
 from deploy.benchmarks import full_rig, machine, rig_scenario, wait_for_pids, workdir, write_json
+from deploy.netns import Layout, NetnsRig, unavailable
 from deploy.priority import add_priority_argument
 
 FIRST_S: Final = 3.0  # first fault: after the virtual sensor settled
@@ -49,6 +61,10 @@ RESTART_S: Final = 12.0
 """More slot for a restart: a node process takes seconds to start (imports: about 2.5 s of
 CPU for the supervisor), many more on a loaded machine beside a realtime rig."""
 TAIL_S: Final = 1.0
+LINK_S: Final = 3.0
+"""More slot for a link fault: a restored link carries data again only at each TCP
+connection's next retransmission, whose back-off after a cut of a second or more is
+seconds on a loaded machine (its timeout grows with the jitter it measured)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -56,10 +72,16 @@ class Fault:
     """A planned fault: ``action`` on ``target`` for ``hold_s``, and what the rig must do."""
 
     name: str
-    action: str  # "hang" | "kill_restart"
+    action: str  # "hang" | "kill_restart" | "cut" | "loss" (the last two: deploy/netns.py)
     target: str  # node id, or "active_lane" / "standby_lane" (resolved at the fault)
-    hold_s: float  # hang length, or kill -> restart
+    hold_s: float  # hang length, kill -> restart, or cut/loss -> restore
     expected: str
+    percent: float = 0.0  # loss: packets dropped in each direction [%]
+
+    @property
+    def on_link(self) -> bool:
+        """A fault of the node's network link: the rig runs on hosts in namespaces."""
+        return self.action in ("cut", "loss")
 
 
 FAULTS: Final = {f.name: f for f in (
@@ -81,25 +103,45 @@ FAULTS: Final = {f.name: f for f in (
           "virtual_lost, conservative mode, cross-check only; virtual_restored after it"),
     Fault("virtual_kill_restart", "kill_restart", "virtual_sensor", 1.0,
           "virtual_lost; the restarted virtual sensor re-acquires (virtual_restored)"),
+    Fault("active_lane_partition", "cut", "active_lane", 1.0,
+          "handled like a crash: the plant takes the other lane's command from the next "
+          "frame; lane_fault + lane_switched inside the critical time (100 ms); once the "
+          "link is back the lane rejoins as standby after the hold-off"),
+    Fault("standby_lane_partition", "cut", "standby_lane", 1.0,
+          "lane_fault (alarm, no switch); no fallback frame; rejoins as standby after the "
+          "hold-off once the link is back"),
+    Fault("standby_lane_loss", "loss", "standby_lane", 3.0,
+          "commands late by TCP retransmissions are flagged: lane_late (3 missed frames "
+          "within 1 s), lane_fault if one is held past the command deadline; no switch, "
+          "no fallback frame",
+          percent=5.0),
+    Fault("virtual_partition", "cut", "virtual_sensor", 1.0,
+          "virtual_lost, conservative mode, cross-check only; virtual_restored after it"),
 )}
 QUICK: Final = ("supervisor_hang", "supervisor_kill_restart", "active_lane_hang")
+LINK_FAULTS: Final = tuple(n for n, f in FAULTS.items() if f.on_link)
+RENDEZVOUS_PORT: Final = 7447  # the launcher's, on the plant's host (a namespace of the run)
 NODE_OUTPUT: Final = {"supervisor": "supervisor/assignment", "virtual_sensor": "virtual/estimate",
                       "lane_A": "lane/A/command", "lane_B": "lane/B/command"}
+OUTPUT_KEYS: Final = frozenset(NODE_OUTPUT.values())
 
 
 class Controller:
     """Acts the planned faults on the rig's processes at their frames (own zenoh session)."""
 
     def __init__(self, out: Path, endpoint: str, prefix: str, rate_hz: float,
-                 plan: list[tuple[int, Fault]], restart_command: Any) -> None:
+                 plan: list[tuple[int, Fault]], restart_command: Any,
+                 hosts: NetnsRig | None = None, zenoh_config: str | None = None) -> None:
         self.out, self.endpoint, self.prefix, self.rate = out, endpoint, prefix, rate_hz
         self.plan, self.restart_command = plan, restart_command
+        self.hosts, self.zenoh_config = hosts, zenoh_config
         self.stop = threading.Event()
         self.k = -1
         self.active = "A"
         self.log: list[dict[str, Any]] = []  # what was done, when (wall clock)
         self.restarted: list[subprocess.Popen[bytes]] = []
         self.stopped: set[int] = set()  # pids under SIGSTOP
+        self.faulted: set[str] = set()  # nodes whose link is cut or lossy
         self.thread = threading.Thread(target=self._run, daemon=True)
 
     def _signal(self, pid: int, sig: signal.Signals) -> None:
@@ -117,7 +159,7 @@ class Controller:
         pids = wait_for_pids(self.out, self.stop)
         if pids is None:
             return
-        session = open_session(endpoint=self.endpoint)
+        session = open_session(endpoint=self.endpoint, config_file=self.zenoh_config)
 
         def on_sensors(sample: Any) -> None:
             with contextlib.suppress(Exception):
@@ -140,13 +182,28 @@ class Controller:
                     continue
                 todo.pop(0)
                 t_act = time.time()  # before the signal: this process is busy recording
+                t_done = None  # link faults: when their nft call returned
                 if step == 0:
                     node = self._resolve(fault.target)
-                    pid = pids[node]
-                    sig = signal.SIGSTOP if fault.action == "hang" else signal.SIGKILL
-                    self._signal(pid, sig)
+                    what = {"hang": "stop", "kill_restart": "kill"}.get(fault.action,
+                                                                        fault.action)
+                    if fault.on_link and self.hosts is not None:
+                        self.faulted.add(node)
+                        if fault.action == "cut":
+                            self.hosts.cut(node)
+                        else:
+                            self.hosts.loss(node, fault.percent)
+                        t_done = time.time()  # the rule is in, from some time before
+                    else:
+                        sig = signal.SIGSTOP if fault.action == "hang" else signal.SIGKILL
+                        self._signal(pids[node], sig)
+                    # the hold counts from the fault being in (an nft call takes its time)
                     todo.append((self.k + round(fault.hold_s * self.rate), 1, fault, node))
-                    what = "stop" if fault.action == "hang" else "kill"
+                elif fault.on_link and self.hosts is not None:
+                    self.hosts.restore(node)
+                    self.faulted.discard(node)
+                    t_done = time.time()
+                    what = "restore"
                 elif fault.action == "hang":
                     self._signal(pids[node], signal.SIGCONT)
                     what = "cont"
@@ -163,13 +220,17 @@ class Controller:
                     pids[node] = proc.pid
                     what = "restart"
                 self.log.append({"fault": fault.name, "node": node, "what": what,
-                                 "wall": t_act, "seen_k": self.k})
+                                 "wall": t_act, "seen_k": self.k,
+                                 **({"done_wall": t_done} if t_done is not None else {})})
         finally:
             for s in subs:
                 s.undeclare()
             session.close()
             for pid in list(self.stopped):  # never leave a process stopped
                 self._signal(pid, signal.SIGCONT)
+            for node in list(self.faulted):  # nor a link cut
+                if self.hosts is not None:
+                    self.hosts.restore(node)
 
     def _resolve(self, target: str) -> str:
         if target == "active_lane":
@@ -190,7 +251,8 @@ class Controller:
 
 def slot_s(fault: Fault) -> float:
     """Run time given to one fault: its hold, its recovery, a restart's start-up."""
-    return SLOT_S + fault.hold_s + (RESTART_S if fault.action == "kill_restart" else 0.0)
+    return (SLOT_S + fault.hold_s + (RESTART_S if fault.action == "kill_restart" else 0.0)
+            + (LINK_S if fault.on_link else 0.0))
 
 
 def plan_faults(names: list[str], rate_hz: float,
@@ -216,12 +278,15 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
     from deploy.recording import decoded_stream, read_recording
 
     wall: dict[int, float] = {}
+    arrived: dict[str, dict[int, float]] = {}  # node output key -> frame -> arrival [s]
     acts: dict[int, Any] = {}
     frames: dict[str, set[int]] = {}
     events: list[Any] = []
     epochs: list[tuple[int, int]] = []  # (frame, epoch) of each assignment
     active: list[tuple[int, str]] = []  # (frame, active lane) of each assignment
-    for key, msg, _ in decoded_stream(read_recording(out / "recording.mcap"), prefix, {}):
+    for key, msg, rec in decoded_stream(read_recording(out / "recording.mcap"), prefix, {}):
+        if key in OUTPUT_KEYS:
+            arrived.setdefault(key, {}).setdefault(msg.k, rec.log_time_ns * 1e-9)
         if key == "plant/sensors/1":
             wall[msg.k] = msg.t_wall
         elif key == "plant/actuator":
@@ -234,17 +299,25 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
             active.append((msg.k, msg.active_lane))
         frames.setdefault(key, set()).add(msg.k)
     ms = 1e3 / rate_hz
+
+    def late(key: str, frames: range) -> int:
+        """Outputs of ``frames`` on ``key`` that reached the recorder (the plant's host) more
+        than a frame period after their frame's sensors were sampled."""
+        got = arrived.get(key, {})
+        return sum(1 for k in frames if k in got and k in wall and got[k] - wall[k] > 1.0 / rate_hz)
+
     # before the first fault: what the rig does anyway (a loaded machine misses frames)
     quiet = range(round(rate_hz), plan[0][0]) if plan else range(0)
     rows: list[dict[str, Any]] = [{
         "fault": "none (before the first fault)", "expected": "no fallback frame",
         "frames": len(quiet),
         "fallback_frames": sum(1 for k in quiet if k in acts and acts[k].source != "assigned"),
+        "late_lane_commands": sum(late(NODE_OUTPUT[n], quiet) for n in ("lane_A", "lane_B")),
         "plant_frames_lost": sum(1 for k in quiet if k not in acts)}]
     for k_plan, fault in plan:
         acts_of = [e for e in log if e["fault"] == fault.name]
-        start = next((e for e in acts_of if e["what"] in ("stop", "kill")), None)
-        end = next((e for e in acts_of if e["what"] in ("cont", "restart")), None)
+        start = next((e for e in acts_of if e["what"] in ("stop", "kill", "cut", "loss")), None)
+        end = next((e for e in acts_of if e["what"] in ("cont", "restart", "restore")), None)
         row: dict[str, Any] = {"fault": fault.name, "expected": fault.expected,
                                "hold_s": fault.hold_s}
         if start is None:
@@ -252,6 +325,14 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
             continue
         node = start["node"]
         k0 = _frame_of(wall, start["wall"])
+        key = NODE_OUTPUT.get(start["node"])
+        if start["what"] == "cut" and k0 is not None and key and end is not None:
+            # The nft call takes tens of ms on a loaded machine, and the cut is in somewhere
+            # within it: its frame is that of the node's last output to reach the plant's
+            # host before the restore, between the frames of the call's start and end.
+            got = [k for k, t in arrived.get(key, {}).items() if t < end["wall"]]
+            k_done = _frame_of(wall, start["done_wall"]) or k0
+            k0 = min(max(max(got, default=k0), k0), k_done)
         k1 = _frame_of(wall, end["wall"]) if end else None
         slot_end = k_plan + round(slot_s(fault) * rate_hz)
         row.update(node=node, fault_frame=k0, end_frame=k1)
@@ -259,6 +340,15 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
             rows.append({**row, "why": "no frame before the fault"})
             continue
         in_slot = [e for e in events if k0 <= e.k < slot_end]
+        # lanes latched faulty when the fault came (a loaded machine's stall can do that):
+        # that fault then meets a rig that has no healthy lane to switch to
+        faulty: dict[str, bool] = {}
+        for e in events:
+            if e.k < k0 and e.kind in ("lane_fault", "lane_rejoined"):
+                faulty[e.detail.get("lane")] = e.kind == "lane_fault"
+        row["lanes_faulty_before"] = sorted(lane for lane, f in faulty.items() if f)
+        # recovery is counted from the fault's end (a lossy lane can rejoin between misses)
+        after_end = [e for e in in_slot if k1 is not None and e.k >= k1]
 
         def first(kind: str, _in: list[Any] = in_slot, **match: Any) -> Any:
             return next((e for e in _in if e.kind == kind and all(
@@ -277,10 +367,15 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
                        epoch_after=min(after) if after else None)
         elif node == "virtual_sensor":
             det_e = first("virtual_lost")
-            back = first("virtual_restored")
+            back = first("virtual_restored", after_end)
         else:
             det_e = first("lane_fault", lane=lane)
-            back = first("lane_rejoined", lane=lane)
+            late_e = first("lane_late", lane=lane)
+            row["late_flagged_ms"] = None if late_e is None else (late_e.k - k0) * ms
+            if fault.action == "loss" and late_e is not None and (
+                    det_e is None or late_e.k < det_e.k):
+                det_e = late_e  # a lossy lane is flagged before (or without) a lane fault
+            back = first("lane_rejoined", after_end, lane=lane)
             assigned = [a for k, a in active if k < k0]
             was_active = bool(assigned) and assigned[-1] == lane
             if was_active:
@@ -291,6 +386,8 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
                 row["other_lane_applied_ms"] = None if other is None else (other - k0) * ms
             if back is not None:
                 row["rejoined_role"] = back.detail.get("role")
+            row["lane_faults"] = sum(1 for e in in_slot if e.kind == "lane_fault"
+                                     and e.detail.get("lane") == lane)
         row["detected_ms"] = None if det_e is None else (det_e.k - k0) * ms
         row["recovered_ms"] = (None if back is None or k1 is None else (back.k - k1) * ms)
         row["fallback_frames"] = sum(1 for k in range(k0, slot_end)
@@ -301,6 +398,7 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
         if key is not None:
             got = frames.get(key, set())
             row["frames_without_output"] = sum(1 for k in range(k0, slot_end) if k not in got)
+            row["late_outputs"] = late(key, range(k0, slot_end))
         row["plant_frames_lost"] = sum(1 for k in range(k0, slot_end) if k not in acts)
         row["events"] = sorted({f"{e.src}:{e.kind}" for e in in_slot
                                 if e.kind != "node_report"})
@@ -310,27 +408,39 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
 
 def run(names: list[str], rate_hz: float, keep: str | None,
         priority: str = "fifo", hold_s: float | None = None) -> dict[str, Any]:
+    """The run and its rows. With a link fault among ``names`` the whole rig runs on hosts
+    in network namespaces (:mod:`deploy.netns`, the default layout, peers profile), and this
+    process on the plant's host: call it in a process that has opened no zenoh session yet
+    (the CLI), so that zenoh's threads start there too."""
     from deploy.launcher import DistributedOptions, node_command, run_distributed
 
     plan, duration = plan_faults(names, rate_hz, hold_s)
-    with workdir(keep) as folder:
+    on_hosts = any(FAULTS[n].on_link for n in names)
+    with workdir(keep) as folder, contextlib.ExitStack() as stack:
         scenario = rig_scenario(folder, "bench_faults", duration_s=duration, rate_hz=rate_hz,
                                 load_step=False)
         out, prefix = folder / "faults", f"bench/faults{free_port()}"
-        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        hosts: NetnsRig | None = None
+        rig_kw: dict[str, Any] = {}
+        if on_hosts:
+            hosts = stack.enter_context(NetnsRig(Layout(name=f"bf{os.getpid() % 10**6}")))
+            stack.enter_context(hosts.entered("plant"))
+            endpoint = f"tcp/{hosts.address('plant')}:{RENDEZVOUS_PORT}"
+            rig_kw = {"zenoh_config": "peers", "node_prefix": hosts.node_prefixes()}
+        else:
+            endpoint = f"tcp/127.0.0.1:{free_port()}"
         opts = DistributedOptions(scenario=scenario, mode="realtime", out=out, nodes=full_rig(),
                                   prefix=prefix, endpoint=endpoint, quiet=True, plots=False,
-                                  priority=priority)
+                                  priority=priority, **rig_kw)
 
         def restart_command(node: str) -> list[str]:
-            cmd = node_command(node, DistributedOptions(
-                scenario=scenario, mode="realtime", out=out, nodes=full_rig(), prefix=prefix,
-                endpoint=endpoint, priority=priority), full_rig())
+            cmd = node_command(node, opts, full_rig())
             i = cmd.index("--report")
             cmd[i + 1] = str(out / "restarts" / f"{node}.json")
             return cmd
 
-        ctl = Controller(out, endpoint, prefix, rate_hz, plan, restart_command)
+        ctl = Controller(out, endpoint, prefix, rate_hz, plan, restart_command, hosts,
+                         rig_kw.get("zenoh_config"))
         ctl.thread.start()
         try:
             rc = run_distributed(None, opts)
@@ -352,6 +462,8 @@ def run(names: list[str], rate_hz: float, keep: str | None,
                     "resumed_epoch", "step_errors")}
     return {"benchmark": "faults", "rate_hz": rate_hz, "priority": priority,
             "machine": machine(), "exit_code": rc, "faults": names, "actions": ctl.log,
+            "hosts": None if hosts is None else {
+                h: hosts.address(h) for h in hosts.layout.host_names},
             "rows": rows, "restarted_nodes": restarts,
             "node_deaths": dist.get("node_deaths"), "completed": dist.get("completed"),
             "late_frames": dist.get("late_frames"), "frames": dist.get("frames"),
@@ -382,7 +494,8 @@ def table_rows(res: dict[str, Any]) -> list[str]:
     for r in res["rows"]:
         if "frames" in r:  # the baseline
             out.append(f"| {r['fault']}, {r['frames']} frames | {r['expected']} | - | - | "
-                       f"{r['fallback_frames']} | plant {r['plant_frames_lost']} | - |")
+                       f"{r['fallback_frames']} | {r['late_lane_commands']} lane commands "
+                       f"late, plant {r['plant_frames_lost']} | - |")
             continue
         if "why" in r:
             out.append(f"| {r['fault']} | {r['expected']} | {r['why']} | | | | |")
@@ -391,7 +504,13 @@ def table_rows(res: dict[str, Any]) -> list[str]:
         if "other_lane_applied_ms" in r:
             switch = f"{_ms(r['other_lane_applied_ms'])} / {_ms(r.get('switched_ms'))}"
         lost = f"{r.get('frames_without_output', '-')} frames of {r['node']}"
+        if r.get("late_outputs"):
+            lost += f" ({r['late_outputs']} late)"
         lost += f", plant {r['plant_frames_lost']}"
+        detected = _ms(r.get("detected_ms"))
+        late_ms, det_ms = r.get("late_flagged_ms"), r.get("detected_ms")
+        if late_ms is not None and det_ms is not None and late_ms < det_ms:
+            detected += f" (lane_late {_ms(late_ms)})"  # the alarm before the fault
         rec = _ms(r.get("recovered_ms"))
         if r.get("rejoined_role"):
             rec += f" ({r['rejoined_role']})"
@@ -400,7 +519,7 @@ def table_rows(res: dict[str, Any]) -> list[str]:
         held = f"{r['fallback_frames']}" + (f" ({r['shed_frames']} shed)" if r["shed_frames"]
                                             else "")
         out.append(f"| {r['fault']} ({r['hold_s']:g} s) | {r['expected']} | "
-                   f"{_ms(r.get('detected_ms'))} | {switch} | {held} | {lost} | {rec} |")
+                   f"{detected} | {switch} | {held} | {lost} | {rec} |")
     return out
 
 
@@ -415,6 +534,13 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(f"--rate: expected 10..1000 Hz, got {args.rate}")
     if args.hold is not None and not 0.1 <= args.hold <= 30.0:
         raise UserError(f"--hold: expected 0.1..30 s, got {args.hold}")
+    why = unavailable() if any(FAULTS[n].on_link for n in names) else None
+    if why and args.faults:
+        raise UserError(f"--faults {', '.join(n for n in names if FAULTS[n].on_link)}: "
+                        f"link faults run the rig in network namespaces: {why}")
+    if why:
+        print(f"bench faults: without {', '.join(LINK_FAULTS)} ({why})")
+        names = [n for n in names if not FAULTS[n].on_link]
     res = run(names, args.rate, args.keep, args.priority, args.hold)
     print(f"bench faults: {args.rate:g} Hz, realtime, machine {res['machine']}; "
           f"{res['frames']} frames, {res['late_frames']} late, exit code {res['exit_code']}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -170,3 +171,22 @@ def test_campaign_quick_measures_three_configurations_and_projects(
     assert proj["engine_hours_per_wall_hour"] == pytest.approx(8 * d["per_worker"] * d["busy"])
     text = capsys.readouterr().out
     assert "dask loopback, 2 workers" in text and "projection, 8 cores" in text
+
+
+def test_tls_quick_runs_the_rig_and_the_ping_pong_both_ways(tmp_path: Path) -> None:
+    if shutil.which("openssl") is None:
+        pytest.skip("needs openssl")
+    res = _bench(tmp_path, "tls", "--priority", "normal", "--pings", "20",
+                 "--keep", str(tmp_path / "runs"))
+    (pair,) = res["pairs"]
+    for profile in ("tcp", "tls"):
+        assert pair[profile]["exit_code"] == 0 and pair[profile]["frames"] == 201
+        assert pair[profile]["p50_ms"] > 0.0 and pair[profile]["node_cpu_cores"] > 0.0
+    summary = json.loads((tmp_path / "runs" / "0-tls" / "run" / "summary.json").read_text())
+    assert summary["distributed"]["endpoint"].startswith("tls/")  # the TLS run was TLS
+    assert (tmp_path / "runs" / "0-tls" / "pki" / "lane_A.json5").exists()
+    delta = res["median_delta_tls_minus_tcp"]["p50_ms"]
+    assert delta == pair["tls"]["p50_ms"] - pair["tcp"]["p50_ms"]
+    assert sorted(res["ping_pong_ms"]) == sorted(
+        f"{pace}_{p}" for pace in ("back_to_back", "paced") for p in ("tcp", "tls"))
+    assert all(0 < v["n"] <= 20 for v in res["ping_pong_ms"].values())
