@@ -39,3 +39,24 @@ def test_fast_paths_match_the_general_path_on_uniform_and_mixed_fields() -> None
     for name in fast:
         assert fast[name].dtype == general[name].dtype, name
         np.testing.assert_array_equal(fast[name], general[name])
+
+
+def test_per_signal_structs_with_entries_unset_in_some_messages() -> None:
+    # texh is set from frame 3 on, ngg (earlier in field order) from frame 5: the general path
+    # orders the columns by first appearance, and leaves NaN where an entry is unset
+    msgs = [Diagnosis(k=k, t=k / 100, src="supervisor",
+                      r_cc={**({"ngg": 0.5 * k} if k >= 5 else {}),
+                            **({"texh": 1.0 + k} if k >= 3 else {}), "wf": 2.0},
+                      r_a={"p3": (0.1, 0.2)} if k % 2 else {},
+                      state={"ngg": ("ok", "hard" if k > 6 else "ok")})
+            for k in range(9)]
+    fast, general = outputs._columns(msgs), _general(msgs)
+    assert fast.keys() == general.keys()
+    for field in ("r_cc.", "r_a.", "state."):  # each field's columns in the same order
+        assert [n for n in fast if n.startswith(field)] == [
+            n for n in general if n.startswith(field)]
+    assert [n for n in fast if n.startswith("r_cc.")] == ["r_cc.wf", "r_cc.texh", "r_cc.ngg"]
+    assert np.isnan(fast["r_cc.ngg"][:5]).all() and fast["r_cc.ngg"][5] == 2.5
+    for name in fast:
+        assert fast[name].dtype == general[name].dtype, name
+        np.testing.assert_array_equal(fast[name], general[name])
