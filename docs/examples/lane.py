@@ -7,27 +7,37 @@ frame k with `lane/B/command` and `lane/B/status` (its heartbeat), both of frame
 Active, a PI law governs the power-turbine speed; standby, it tracks the fuel demand the plant
 applies, so that a switch to it is bumpless. It stops when the frames stop for 3 s. A sketch:
 it trusts what it reads, where a real lane validates its input (docs/interfaces.md).
-    python docs/examples/lane.py [ENDPOINT] [PREFIX] [LANE]
+    python docs/examples/lane.py [ENDPOINT] [PREFIX] [LANE] [--zenoh-config FILE]
+
+With ``--zenoh-config`` (``DIR/lane_B.json5`` of a rig run with ``--secure DIR``) the session
+is the file's, its certificate the lane's identity (docs/security.md).
 """
 
+import argparse
 import queue
-import sys
 
 import msgpack
 import zenoh
 
-endpoint = sys.argv[1] if len(sys.argv) > 1 else "tcp/127.0.0.1:7447"
-prefix = sys.argv[2] if len(sys.argv) > 2 else "duallane/rig0"
-lane = sys.argv[3] if len(sys.argv) > 3 else "B"
+cli = argparse.ArgumentParser(description="a lane of your own")
+cli.add_argument("endpoint", nargs="?", default="tcp/127.0.0.1:7447")
+cli.add_argument("prefix", nargs="?", default="duallane/rig0")
+cli.add_argument("lane", nargs="?", default="B", choices=("A", "B"))
+cli.add_argument("--zenoh-config", default=None, metavar="FILE", help="a zenoh JSON5 config")
+args = cli.parse_args()
+endpoint, prefix, lane = args.endpoint, args.prefix, args.lane
 src, channel = f"lane_{lane}", {"A": 1, "B": 2}[lane]
 NPT_REF, WF_FULL = 7500.0, 0.875  # rated power-turbine speed [rpm], full-load fuel [kg/s]
 KP, KI = 10.0, 5.0  # PI gains: per-unit fuel per per-unit speed error (and per second)
 WF_MIN, WF_MAX = 0.04, 1.25  # fuel demand clamps [kg/s]
 
-conf = zenoh.Config()
-conf.insert_json5("mode", '"client"')  # the rig's rendezvous peer routes for a client
-conf.insert_json5("scouting/multicast/enabled", "false")
-conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
+if args.zenoh_config:
+    conf = zenoh.Config.from_file(args.zenoh_config)
+else:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')  # the rig's rendezvous peer routes for a client
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
 conf.insert_json5("connect/timeout_ms", "30000")
 latest = {}  # newest assignment and actuator, as msgpack maps
 frames = queue.SimpleQueue()  # callbacks only store or enqueue; the loop below does the work
