@@ -1,30 +1,36 @@
 """``duallane calibrate``: run the fault-free campaign and write the thresholds file.
 
-The campaign runs the in-process rig (plant, lanes, virtual sensor; no supervisor, so nothing
-reconfigures the tuner) over the cases of :data:`CASES`, each with recorded seeds, and hands
-the readings to :func:`supervisor.calibrate.derive` (the derivation is documented there and in
+The cases come from the campaign engine (:mod:`deploy.campaign`): a campaign spec
+(default ``campaigns/calibration.toml``, fault-free cases drawn from the operating envelope)
+generates them into ``DATA/cases/``, and they run on the campaign's executor (local worker
+processes or a Dask cluster), each on the in-process rig with plant, lanes and virtual
+sensor and no supervisor, so nothing reconfigures the tuner. Per case the frames used (after
+the virtual sensor's settle time) are kept in ``DATA/frames/<case>.npz``: the residual
+e = z - z_v of both channels, the virtual values and the envelope readings (t0, p0, pe), at
+the full frame rate, so a different sigma_a model is refitted from them without running the
+engine again (:func:`load_runs`). Rerunning the command runs only the cases not stored yet.
+The readings go to :func:`supervisor.calibrate.derive` (documented there and in
 docs/diagnosis.md).
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import math
 import time
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+import tomllib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from bus.config import read_toml
-from bus.corrected import P_STD_PA, T_STD_K
 from bus.errors import UserError
 from bus.signals import SIGNALS
+from deploy.campaign.execute import case_job, execute, finished, read_results
+from deploy.campaign.generate import generate, write_cases
+from deploy.campaign.spec import CampaignSpec, load_spec
 from deploy.inprocess import build_rig
-from plant.scenario import resolve_scenario_path, scenario_from_table
+from plant.scenario import scenario_from_table
 from supervisor.calibrate import MARGIN, TAU_MAX_RATIO, TAU_MIN_FLOOR, WARMUP_S, derive
 from supervisor.config import (
     DEFAULT_THRESHOLDS_PATH,
@@ -34,203 +40,168 @@ from supervisor.config import (
     thresholds_to_toml,
 )
 
-BASE_SEED = 1000
-
-CASES: dict[str, dict[str, Any]] = {
-    "manoeuvre": {"load": {"initial_frac": 1.0, "changes": [
-        {"t_s": 14.0, "frac": 0.1}, {"t_s": 30.0, "frac": 1.0}]}},
-    "ramps": {"load": {"initial_frac": 1.0, "changes": [
-        {"t_s": 12.0, "frac": 0.5, "ramp_s": 4.0}, {"t_s": 20.0, "frac": 0.9, "ramp_s": 8.0},
-        {"t_s": 30.0, "frac": 0.3, "ramp_s": 6.0}, {"t_s": 38.0, "frac": 0.7}]}},
-    "deteriorated": {"load": {"initial_frac": 1.0, "changes": [
-        {"t_s": 14.0, "frac": 0.1}, {"t_s": 30.0, "frac": 1.0}]},
-        "health": {"comp_eff": 0.98, "comp_flow": 0.98, "ct_eff": 0.985, "ct_flow": 1.01,
-                   "comb_eff": 0.995, "pt_eff": 0.985}},
-}
+DEFAULT_SPEC = Path(__file__).resolve().parents[1] / "campaigns" / "calibration.toml"
+DEFAULT_DATA = Path("runs") / "calibration"
+FRAMES = "frames"
+ROW_VERSION = 101
+"""Version of a calibration row (and its frames file); other versions run again."""
 
 
-ENVELOPE_CASE = "envelope"
-"""A case drawn at random from :class:`Envelope` per seed (``--envelope``)."""
+def calibration_case(job: dict[str, Any]) -> dict[str, Any]:
+    """Run one fault-free case (a campaign task): the frames used, as arrays, in ``arrays``.
 
-DETERIORATION_SIGN = {"comp_eff": -1.0, "comp_flow": -1.0, "ct_eff": -1.0, "ct_flow": 1.0,
-                      "comb_eff": -1.0, "pt_eff": -1.0}
-"""Direction in which each health parameter deteriorates (an eroded turbine passes more)."""
-
-
-@dataclass(frozen=True)
-class Envelope:
-    """Where fault-free calibration cases are drawn from (DESIGN.md "Operating envelope").
-
-    Ambient ``t0_k`` [K] and ``p0_pa`` [Pa], load ``load_frac`` (fractions of rated power,
-    capped by :func:`capability`), ``deterioration`` (largest loss per tracked health
-    parameter, fraction), load moves start at ``start_s`` and come every 5-10 s, steps of at
-    most ``step_frac``, ramps of 2-8 s.
+    Frames used: the virtual estimate ready, from ``WARMUP_S`` after it was first ready.
+    ``e`` (frames, 2, signals) = z - z_v per channel, ``zv`` (frames, signals), ``amb``
+    (frames, 3) = t0, p0, pe, ``k`` the frame index; float32 except ``k``.
     """
-
-    t0_k: tuple[float, float] = (240.0, 320.0)
-    p0_pa: tuple[float, float] = (85_000.0, 105_000.0)
-    load_frac: tuple[float, float] = (0.1, 1.0)
-    deterioration: float = 0.04
-    step_frac: float = 0.3
-    start_s: float = 12.0
-
-
-def capability(t0_k: float, p0_pa: float, health: dict[str, float]) -> float:
-    """A load fraction the engine can carry at this ambient and health (rough, safe side).
-
-    Once the temperature limiters hold it, the power lapses about as delta / theta^2
-    (theta = T0/288.15 K, delta = p0/101.325 kPa) and by about twice the mean deterioration.
-    Above it the power turbine decays (there is no underspeed load shedding): a control
-    limit, not a case for diagnosis.
-    """
-    theta, delta = t0_k / T_STD_K, p0_pa / P_STD_PA
-    det = float(np.mean([abs(v - 1.0) for v in health.values()])) if health else 0.0
-    return min(1.0, 0.85 * delta / theta ** 2 * (1.0 - 2.0 * det))
-
-
-def envelope_load(rng: np.random.Generator, env: Envelope, duration_s: float, top: float,
-                  moves: int = 3) -> dict[str, Any]:
-    """A load schedule of ``env``: a random level, then steps and ramps up to ``top``."""
-    lo = env.load_frac[0]
-    top = max(lo + 0.05, min(env.load_frac[1], top))
-    frac = initial = float(rng.uniform(lo, top))
-    changes = []
-    t = env.start_s + float(rng.uniform(0.0, 2.0))
-    for _ in range(moves):
-        if t > duration_s - 4.0:
-            break
-        frac = float(rng.uniform(max(lo, frac - env.step_frac), min(top, frac + env.step_frac)))
-        ch: dict[str, Any] = {"t_s": round(t, 2), "frac": round(frac, 3)}
-        if rng.random() < 0.5:
-            ch["ramp_s"] = round(float(rng.uniform(2.0, 8.0)), 2)
-        changes.append(ch)
-        t += float(rng.uniform(5.0, 10.0)) + ch.get("ramp_s", 0.0)
-    return {"initial_frac": round(initial, 3), "changes": changes}
-
-
-def envelope_case(rng: np.random.Generator, env: Envelope, duration_s: float) -> dict[str, Any]:
-    """The ambient, health and load tables of one random fault-free case of ``env``."""
-    t0 = float(rng.uniform(*env.t0_k))
-    p0 = float(rng.uniform(*env.p0_pa))
-    health = {p: round(1.0 + s * float(rng.uniform(0.0, env.deterioration)), 4)
-              for p, s in DETERIORATION_SIGN.items()}
-    return {"ambient": {"t0_k": t0, "p0_pa": p0}, "health": health,
-            "load": envelope_load(rng, env, duration_s, capability(t0, p0, health))}
-
-
-def case_scenario(case: str, seed: int, duration_s: float, base: str = "no_fault",
-                  envelope: Envelope | None = None) -> Any:
-    """The fault-free scenario of one calibration case."""
-    table = dict(read_toml(resolve_scenario_path(base)))
-    table.pop("sensor_faults", None)
-    table.pop("component_faults", None)
-    if case == ENVELOPE_CASE:
-        table.update(envelope_case(np.random.default_rng([12, seed]), envelope or Envelope(),
-                                   duration_s))
-    else:
-        table.update(CASES[case])
-    table.update(name=f"calibrate_{case}", seed=seed, duration_s=duration_s)
-    return scenario_from_table(table, f"calibrate:{case}")
-
-
-def run_case(job: tuple[str, int, float] | tuple[str, int, float, Envelope]) -> dict[str, Any]:
-    """Run one case fault-free; the readings of both channels and the virtual values, and
-    the range of the envelope readings (t0, p0, pe) over the frames used."""
-    case, seed, duration_s = job[:3]
-    sc = case_scenario(case, seed, duration_s, envelope=job[3] if len(job) > 3 else None)
+    t_wall = time.perf_counter()
+    sc = scenario_from_table(tomllib.loads(job["toml"]), f"{job['name']}.toml")
     rig = build_rig(sc, with_virtual=True)
-    cfg = SupervisorConfig()
+    ready_status = SupervisorConfig().virtual_ready_status
     n = sc.frames
     z = np.full((n, 2, len(SIGNALS)), np.nan)
     zv = np.full((n, len(SIGNALS)), np.nan)
-    ready = np.zeros(n, dtype=bool)
     amb = np.full((n, len(ENVELOPE_READINGS)), np.nan)
+    ready = np.zeros(n, dtype=bool)
     for k in range(n):
         fr = rig.step()
         for c in range(2):
-            z[k, c] = [fr.sensors[c].values.get(s, np.nan) for s in SIGNALS]
-        amb[k] = [fr.sensors[0].values.get(s, np.nan) for s in ENVELOPE_READINGS]
+            vals = fr.sensors[c].values
+            z[k, c] = [vals.get(s, np.nan) for s in SIGNALS]
+        vals = fr.sensors[0].values
+        amb[k] = [vals.get(s, np.nan) for s in ENVELOPE_READINGS]
         v = fr.virtual
-        if v is not None and v.status in cfg.virtual_ready_status:
+        if v is not None and v.status in ready_status:
             zv[k] = [v.values.get(s, np.nan) for s in SIGNALS]
             ready[k] = True
     first = int(np.argmax(ready)) if ready.any() else n
     use = np.zeros(n, dtype=bool)
     use[first + round(WARMUP_S * sc.frame_rate_hz):] = True
     use &= ready
-    env = {s: (float(np.nanmin(amb[use, i])), float(np.nanmax(amb[use, i])))
-           for i, s in enumerate(ENVELOPE_READINGS) if np.isfinite(amb[use, i]).any()}
-    return {"case": case, "seed": seed, "z": z[use], "zv": zv[use], "frames": int(use.sum()),
-            "envelope": env,
-            "full_load": dict(rig.plant.full_load), "sigmas": {
-                s: sc.sensors.sigma(s) for s in SIGNALS}, "rate": sc.frame_rate_hz}
+    arrays = {"e": (z[use] - zv[use][:, None, :]).astype(np.float32),
+              "zv": zv[use].astype(np.float32), "amb": amb[use].astype(np.float32),
+              "k": np.flatnonzero(use).astype(np.int32)}
+    return {"name": job["name"], "sha": job["sha"], "row_v": ROW_VERSION,
+            "index": job["info"].get("index", -1), "frames": int(use.sum()),
+            "rate": sc.frame_rate_hz, "sim_s": sc.duration_s,
+            "full_load": {s: float(v) for s, v in rig.plant.full_load.items()},
+            "sigmas": {s: sc.sensors.sigma(s) for s in SIGNALS},
+            "wall_s": round(time.perf_counter() - t_wall, 3), "arrays": arrays}
 
 
-def calibrate(seeds: list[int], duration_s: float, workers: int = 2,
-              cases: tuple[str, ...] = tuple(CASES), envelope: Envelope | None = None,
+def _store(data: Path) -> Callable[[dict[str, Any]], dict[str, Any]]:
+    """The campaign executor's ``store``: a row's arrays to ``DATA/frames/<case>.npz``."""
+    d = data / FRAMES
+    d.mkdir(parents=True, exist_ok=True)
+
+    def store(row: dict[str, Any]) -> dict[str, Any]:
+        arrays = row.pop("arrays")
+        tmp = d / f"{row['name']}.tmp.npz"
+        np.savez(tmp, **arrays)
+        tmp.replace(d / f"{row['name']}.npz")  # the row is written only after its frames
+        return row
+
+    return store
+
+
+def load_runs(data: Path, jobs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The stored runs of ``jobs`` (rows with their frames), in case order; a job without a
+    finished row or frames file is left out."""
+    rows = read_results(data)
+    runs = []
+    for j in jobs:
+        p = data / FRAMES / f"{j['name']}.npz"
+        if not (finished(rows, j, ROW_VERSION) and p.exists()):
+            continue
+        with np.load(p) as f:
+            runs.append({**rows[j["name"]], **{k: f[k] for k in f.files}})
+    return runs
+
+
+def run_envelope(runs: list[dict[str, Any]]) -> dict[str, tuple[float, float]]:
+    """Lowest and highest envelope reading (t0, p0, pe) over the frames used."""
+    env = {}
+    for i, s in enumerate(ENVELOPE_READINGS):
+        vals = [r["amb"][:, i] for r in runs if len(r["amb"])]
+        x = np.concatenate(vals) if vals else np.array([])
+        x = x[np.isfinite(x)]
+        if len(x):
+            env[s] = (float(f"{np.min(x):.6g}"), float(f"{np.max(x):.6g}"))  # as written
+    return env
+
+
+def calibrate(spec: CampaignSpec, data: Path, n_cases: int | None = None,
+              workers: int | None = 2, scheduler: str | None = None,
               ) -> tuple[Thresholds, dict[str, Any]]:
-    """Run the campaign (cases x seeds) and derive the thresholds; with ``envelope`` the
-    cases are ``envelope`` cases drawn from it, one per seed. The thresholds file records
-    the envelope the frames used actually covered."""
-    if envelope is not None:
-        cases = (ENVELOPE_CASE,)
-    jobs: list[Any] = [(case, seed, duration_s, envelope or Envelope())
-                       for case in cases for seed in seeds]
-    if workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            runs = list(pool.map(run_case, jobs))
-    else:
-        runs = [run_case(j) for j in jobs]
+    """Run the spec's cases not stored in ``data`` yet, then derive the thresholds from all
+    stored cases of the first ``n_cases``. The file records the envelope drawn (the spec's)
+    and the one the frames used covered."""
+    data.mkdir(parents=True, exist_ok=True)
+    cases = generate(spec, n_cases)
+    if any(c.fault_class != "fault_free" for c in cases):
+        raise UserError(f"{spec.path}: faults: expected only the fault_free class "
+                        "for a calibration")
+    write_cases(cases, data)
+    jobs = [case_job(c) for c in cases]
+    session = execute(jobs, data, workers=workers, scheduler=scheduler,
+                      task=calibration_case, store=_store(data), row_version=ROW_VERSION)
+    runs = load_runs(data, jobs)
+    if session.get("interrupted"):
+        raise KeyboardInterrupt
+    if len(runs) < len(jobs):
+        raise UserError(f"{data}: {len(jobs) - len(runs)} of {len(jobs)} cases have no "
+                        "stored frames; rerun to complete them")
     th, report = derive(runs)
-    covered = {s: (min(r["envelope"][s][0] for r in runs if s in r["envelope"]),
-                   max(r["envelope"][s][1] for r in runs if s in r["envelope"]))
-               for s in ENVELOPE_READINGS if any(s in r["envelope"] for r in runs)}
+    env = run_envelope(runs)
+    a, ld = spec.ambient, spec.load
     meta = {
         "generated_by": "duallane calibrate",
         "generated_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "cases": list(cases), "seeds": list(seeds), "duration_s": duration_s,
-        "frames": report["frames"], "hours": round(report["hours"], 4),
+        "spec": Path(spec.path).name, "spec_seed": spec.seed, "cases": len(runs),
+        "duration_s": spec.duration_s, "frames": report["frames"],
+        "hours": round(report["hours"], 4),
         "margin": MARGIN, "tau_min_floor": TAU_MIN_FLOOR, "tau_max_ratio": TAU_MAX_RATIO,
         "warmup_s": WARMUP_S,
         "false_alarms_per_engine_hour": report["false_alarms_per_engine_hour"],
         "replay_faults_confirmed": sum(report["replay_confirmed"].values()),
+        "envelope_drawn": {"t0_k": list(a.t0_k), "p0_kpa": list(a.p0_kpa),
+                           "load_frac": [ld.min_frac, ld.max_frac],
+                           "capability_cap": ld.capability_cap,
+                           **{f"loss_pct_{p}": list(v) for p, v in spec.deterioration.items()}},
         "stats": {s: {k: (round(v, 6) if isinstance(v, float) else v)
                       for k, v in st.items()} for s, st in report["stats"].items()},
     }
-    if envelope is not None:
-        meta["envelope_drawn"] = {k: (list(v) if isinstance(v, tuple) else v)
-                                  for k, v in dataclasses.asdict(envelope).items()}
-    return dataclasses.replace(th, meta=meta, envelope=covered), report
+    report["session"] = session
+    return Thresholds(signals=th.signals, settle_s=th.settle_s, envelope=env, meta=meta), report
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--seeds", type=int, default=3,
-                        help="seeds per case (seeds BASE..BASE+N-1 are used and recorded)")
-    parser.add_argument("--base-seed", type=int, default=BASE_SEED)
-    parser.add_argument("--duration", type=float, default=45.0, help="seconds per case")
-    parser.add_argument("--workers", type=int, default=2, help="processes (default 2)")
-    parser.add_argument("--envelope", action="store_true",
-                        help="draw one fault-free case per seed from the operating envelope "
-                        "(t0 240-320 K, p0 85-105 kPa, load 10-100 %%, deterioration up to "
-                        "4 %%) instead of the fixed cases")
+    parser.add_argument("spec", nargs="?", default=str(DEFAULT_SPEC),
+                        help="campaign spec of fault-free cases (default "
+                        "campaigns/calibration.toml)")
+    parser.add_argument("--data", default=str(DEFAULT_DATA),
+                        help="directory for the cases, their rows and frames (resumable; "
+                        "default runs/calibration)")
+    parser.add_argument("--cases", type=int, default=None, metavar="N",
+                        help="the first N cases of the spec (default its n_cases)")
+    parser.add_argument("--workers", type=int, default=2, help="local processes (default 2)")
+    parser.add_argument("--scheduler", default=None, metavar="ADDR",
+                        help="a running Dask scheduler instead of local workers")
     parser.add_argument("--out", default=str(DEFAULT_THRESHOLDS_PATH),
                         help="thresholds file to write (default supervisor/thresholds.toml)")
 
 
 def main(args: argparse.Namespace) -> int:
-    if args.seeds < 1:
-        raise UserError(f"--seeds: expected an integer >= 1, got {args.seeds}")
-    if not (math.isfinite(args.duration) and args.duration > WARMUP_S + 5.0):
-        raise UserError(f"--duration: expected more than {WARMUP_S + 5.0} s, got {args.duration}")
+    if args.cases is not None and args.cases < 1:
+        raise UserError(f"--cases: expected an integer >= 1, got {args.cases}")
     if args.workers < 1:
         raise UserError(f"--workers: expected an integer >= 1, got {args.workers}")
     out = Path(args.out)
     if out.exists() and out.is_dir():
         raise UserError(f"--out: {out} is a directory")
-    seeds = list(range(args.base_seed, args.base_seed + args.seeds))
+    spec = load_spec(args.spec)
     t0 = time.monotonic()
-    th, report = calibrate(seeds, args.duration, args.workers,
-                           envelope=Envelope() if args.envelope else None)
+    th, report = calibrate(spec, Path(args.data), args.cases, args.workers, args.scheduler)
     tmp = out.with_name(out.name + ".tmp")
     tmp.write_text(thresholds_to_toml(th), encoding="utf-8")
     tmp.replace(out)  # never leave a half-written thresholds file
@@ -242,11 +213,11 @@ def main(args: argparse.Namespace) -> int:
         print(f"{s:6} {t.sigma:10.4g} {t.sigma_a:10.4g} {t.tau_min:8.2f} {t.tau_max:8.2f} "
               f"{st['r_max']:7.2f} {st['hard_bias_5pct_r']:9.1f} "
               f"{st['sigma_cc_measured']:13.4g}{flag}")
-    cases = ENVELOPE_CASE if args.envelope else ", ".join(CASES)
-    print(f"{report['frames']} frames ({report['hours']:.3f} h) from cases {cases} "
-          f"x seeds {seeds}; replay: {sum(report['replay_confirmed'].values())} faults "
-          f"confirmed; modelled false alarms {report['false_alarms_per_engine_hour']:.2e} "
-          f"per engine-hour; {time.monotonic() - t0:.0f} s")
+    print(f"{report['frames']} frames ({report['hours']:.3f} h) from {th.meta['cases']} "
+          f"cases of {args.spec} ({report['session']['cases_run']} run now); replay: "
+          f"{sum(report['replay_confirmed'].values())} faults confirmed; modelled false "
+          f"alarms {report['false_alarms_per_engine_hour']:.2e} per engine-hour; "
+          f"{time.monotonic() - t0:.0f} s")
     print("envelope covered: " + ", ".join(f"{k} {lo:.6g}..{hi:.6g}"
                                            for k, (lo, hi) in th.envelope.items()))
     print(f"wrote {out}")

@@ -5,12 +5,8 @@ error of the tuned real-time model (seed 1 eq. 6, y = y_mdl + Delta y + epsilon)
 error is not white: it grows in transients and with the operating point. So it is measured.
 The campaign (``duallane calibrate``, ``deploy/calibrate.py``) runs the in-process rig
 (plant, lanes, virtual sensor; no supervisor, so nothing reconfigures the tuner) fault-free
-over several cases, each with its own recorded seeds:
-
-- ``manoeuvre``: seed 1's block load rejection (100 % -> 10 %) and acceptance (-> 100 %);
-- ``ramps``: ramps and steps between 30 % and 90 % load;
-- ``deteriorated``: the manoeuvre on an engine a few points down in every health parameter
-  (inside the tuner's range).
+over cases drawn by the campaign engine from the operating envelope
+(``campaigns/calibration.toml``: ambient, load steps and ramps, deterioration).
 
 For every signal it computes, over both channels and all cases, the residual e = z - z_v:
 sigma_a = RMS(e) (bias, model error and noise together); the largest raw |e| / sigma_a and
@@ -71,7 +67,11 @@ def _q(x: float) -> float:
 
 def derive(runs: list[dict[str, Any]], config: SupervisorConfig | None = None
            ) -> tuple[Thresholds, dict[str, Any]]:
-    """Thresholds and a report from the runs of :func:`run_case` (see the module docstring)."""
+    """Thresholds and a report from fault-free runs (see the module docstring).
+
+    A run is a mapping with ``e`` (frames, 2, signals): z - z_v per channel, ``zv`` (frames,
+    signals), ``frames``, ``rate`` [Hz], ``sigmas`` and ``full_load`` per signal (what
+    ``deploy.calibrate.calibration_case`` stores)."""
     cfg = config or SupervisorConfig()
     if not runs or sum(r["frames"] for r in runs) == 0:
         raise UserError("calibration produced no usable frames (is the virtual sensor ready?)")
@@ -86,10 +86,10 @@ def derive(runs: list[dict[str, Any]], config: SupervisorConfig | None = None
         skip = round(3.0 * cfg.soft.filter_tau_s * rate)  # the filter's start-up transient
         for r in runs:
             for c in range(2):
-                e = r["z"][:, c, j] - r["zv"][:, j]
+                e = np.asarray(r["e"][:, c, j], dtype=float)
                 e_all.append(e)
                 ef_all.append(_lowpass(e, a_soft)[skip:])
-            d_all.append(r["z"][:, 0, j] - r["z"][:, 1, j])
+            d_all.append(np.asarray(r["e"][:, 0, j] - r["e"][:, 1, j], dtype=float))
         e, ef, d = (np.concatenate(x) for x in (e_all, ef_all, d_all))
         sigma_a = float(np.sqrt(np.mean(e ** 2)))
         if not sigma_a > 0.0:
@@ -138,7 +138,8 @@ def replay_campaign(runs: list[dict[str, Any]], th: Thresholds,
     for r in runs:
         for j, s in enumerate(SIGNALS):
             d = SignalDiagnoser(s, th.signals[s], config)
-            z, zv = r["z"][:, :, j], r["zv"][:, j]
+            zv = np.asarray(r["zv"][:, j], dtype=float)
+            z = zv[:, None] + np.asarray(r["e"][:, :, j], dtype=float)
             for k in range(len(zv)):
                 st = d.step((float(z[k, 0]), float(z[k, 1])), float(zv[k]))
                 out[s] += len(st.isolated)

@@ -121,10 +121,11 @@ def read_results(out: Path) -> dict[str, dict[str, Any]]:
     return rows
 
 
-def finished(rows: dict[str, dict[str, Any]], job: dict[str, Any]) -> bool:
+def finished(rows: dict[str, dict[str, Any]], job: dict[str, Any],
+             row_version: int = ROW_VERSION) -> bool:
     """Whether ``rows`` hold this job's result (same case file, current row version)."""
     row = rows.get(job["name"], {})
-    return row.get("sha") == job["sha"] and row.get("row_v") == ROW_VERSION
+    return row.get("sha") == job["sha"] and row.get("row_v") == row_version
 
 
 def open_client(workers: int | None, scheduler: str | None) -> tuple[Any, Any]:
@@ -156,14 +157,19 @@ def open_client(workers: int | None, scheduler: str | None) -> tuple[Any, Any]:
 
 def execute(jobs: list[dict[str, Any]], out: Path, *, workers: int | None = None,
             scheduler: str | None = None,
-            on_done: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+            on_done: Callable[[dict[str, Any]], None] | None = None,
+            task: Callable[[dict[str, Any]], dict[str, Any]] = run_case,
+            store: Callable[[dict[str, Any]], dict[str, Any]] | None = None,
+            row_version: int = ROW_VERSION) -> dict[str, Any]:
     """Run the jobs not finished yet, appending rows; returns this session's record.
 
-    Ctrl-C (or SIGTERM) cancels what is queued and keeps what finished (``interrupted`` in
-    the record).
+    ``task`` runs one job on a worker (default :func:`run_case`, ``row_version`` its rows'
+    version); ``store`` turns its row into the JSON line (e.g. after saving arrays beside
+    it). Ctrl-C (or SIGTERM) cancels what is queued and keeps what finished (``interrupted``
+    in the record).
     """
     done = read_results(out)
-    pending = [j for j in jobs if not finished(done, j)]
+    pending = [j for j in jobs if not finished(done, j, row_version)]
     session: dict[str, Any] = {"started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ",
                                                             time.gmtime()),
                                "cases_run": 0, "sim_s": 0.0, "interrupted": False,
@@ -180,11 +186,13 @@ def execute(jobs: list[dict[str, Any]], out: Path, *, workers: int | None = None
 
         session["workers"] = len(client.scheduler_info()["workers"])
         session["startup_s"] = round(time.perf_counter() - t0, 3)
-        futures = [client.submit(run_case, j, key=f"case-{j['name']}-{j['sha']}", pure=False)
+        futures = [client.submit(task, j, key=f"case-{j['name']}-{j['sha']}", pure=False)
                    for j in pending]
         with (out / RESULTS).open("a") as fh:
             for fut in as_completed(futures):
                 row = fut.result()
+                if store is not None:
+                    row = store(row)
                 fh.write(json.dumps(row) + "\n")
                 fh.flush()
                 session["cases_run"] += 1

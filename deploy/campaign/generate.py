@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from bus.corrected import P_STD_PA, T_STD_K
 from bus.signals import HEALTH_PARAMS
 from deploy.campaign.spec import SIZED, CampaignSpec, FaultClass
 from plant.engine import Ambient, EngineModel, EngineParams, Health
@@ -100,7 +101,12 @@ def make_case(spec: CampaignSpec, i: int, th: Thresholds, full: dict[str, float]
                                "ramp_s": round(_u(rng, amb.change_ramp_s), 2)}]
     health = {p: round(1.0 - _u(rng, spec.deterioration[p]) / 100.0, 5)
               for p in HEALTH_PARAMS if p in spec.deterioration}
-    load = _load_profile(spec, rng)
+    top = spec.load.max_frac
+    if spec.load.capability_cap:
+        days = [(ambient["t0_k"], ambient["p0_pa"]), *((c["t0_k"], c["p0_pa"])
+                                                       for c in ambient.get("changes", []))]
+        top = max(spec.load.min_frac, min([top, *(capability(t, p, health) for t, p in days)]))
+    load = _load_profile(spec, rng, top)
 
     weights = spec.weights()
     fc = spec.classes[int(rng.choice(len(weights), p=weights))]
@@ -121,7 +127,7 @@ def make_case(spec: CampaignSpec, i: int, th: Thresholds, full: dict[str, float]
     elif fc.name in ("bias", "drift", "stuck", "scale", "noise", "out_of_range"):
         add(fc.name, signals[int(rng.integers(len(signals)))], int(rng.integers(1, 3)), t_f)
         if fc.name == "stuck":
-            _load_move(spec, fc, load, t_f, rng)
+            _load_move(spec, fc, load, t_f, rng, top)
     elif fc.name == "two_signals":
         a, b = rng.choice(len(signals), size=2, replace=False)
         add(_kind(fc, rng), signals[int(a)], int(rng.integers(1, 3)), t_f)
@@ -204,10 +210,24 @@ def _component_fault(fc: FaultClass, t_f: float, rng: np.random.Generator) -> di
             "end_s": round(t_f + span, 2), "rate_per_s": _sig(-loss / round(span, 2))}
 
 
-def _load_profile(spec: CampaignSpec, rng: np.random.Generator) -> dict[str, Any]:
-    """Initial load and a number of steps and ramps at random times, within the bounds."""
+def capability(t0_k: float, p0_pa: float, health: dict[str, float]) -> float:
+    """A load fraction the engine can carry at this ambient and health (rough, safe side).
+
+    Once the temperature limiters hold it, the power lapses about as delta / theta^2
+    (theta = T0/288.15 K, delta = p0/101.325 kPa) and by about twice the mean deterioration.
+    Above it the power turbine decays (there is no underspeed load shedding): a control
+    limit, not a case for diagnosis.
+    """
+    theta, delta = t0_k / T_STD_K, p0_pa / P_STD_PA
+    det = float(np.mean([abs(v - 1.0) for v in health.values()])) if health else 0.0
+    return min(1.0, 0.85 * delta / theta ** 2 * (1.0 - 2.0 * det))
+
+
+def _load_profile(spec: CampaignSpec, rng: np.random.Generator, top: float) -> dict[str, Any]:
+    """Initial load and a number of steps and ramps at random times, within the bounds
+    (levels at most ``top``)."""
     ld = spec.load
-    frac = round(_u(rng, ld.initial_frac), 3)
+    frac = round(_u(rng, (min(ld.initial_frac[0], top), min(ld.initial_frac[1], top))), 3)
     n_steps = int(rng.integers(ld.steps[0], ld.steps[1] + 1))
     n_ramps = int(rng.integers(ld.ramps[0], ld.ramps[1] + 1))
     kinds = ["step"] * n_steps + ["ramp"] * n_ramps
@@ -218,7 +238,7 @@ def _load_profile(spec: CampaignSpec, rng: np.random.Generator) -> dict[str, Any
     for kind in kinds:
         if t >= spec.duration_s:
             break
-        level = _next_level(level, _u(rng, ld.step_frac), ld.min_frac, ld.max_frac, rng)
+        level = _next_level(level, _u(rng, ld.step_frac), ld.min_frac, top, rng)
         c: dict[str, Any] = {"t_s": round(t, 2), "frac": level}
         if kind == "ramp":
             c["ramp_s"] = round(_u(rng, ld.ramp_s), 2)
@@ -238,14 +258,14 @@ def _next_level(level: float, size: float, lo: float, hi: float,
 
 
 def _load_move(spec: CampaignSpec, fc: FaultClass, load: dict[str, Any], t_f: float,
-               rng: np.random.Generator) -> None:
+               rng: np.random.Generator, top: float) -> None:
     """A load move after a stuck fault (a stuck reading only shows when the engine moves)."""
     t = round(t_f + _u(rng, fc.load_delay_s), 2)
     changes = load["changes"]
     before = [c for c in changes if c["t_s"] <= t]
     level = before[-1]["frac"] if before else load["initial_frac"]
     move = {"t_s": t, "frac": _next_level(level, _u(rng, fc.load_move_frac),
-                                          spec.load.min_frac, spec.load.max_frac, rng)}
+                                          spec.load.min_frac, top, rng)}
     changes.append(move)
     changes.sort(key=lambda c: c["t_s"])
 

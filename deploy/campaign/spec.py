@@ -75,6 +75,7 @@ class LoadEnvelope:
     ramp_s: tuple[float, ...] = (2.0, 20.0)  # ramp time
     spacing_s: float = 8.0  # least time between the starts of two changes
     start_s: float = 5.0  # no change before this
+    capability_cap: bool = False  # levels capped at what the engine carries (generate.capability)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -6,10 +6,10 @@ supervisor, then scored: false alarms, isolations right or wrong, silent confirm
 
 Kinds of case (:func:`make_case`):
 
-- ``fault_free``: a case of ``duallane calibrate --envelope``
-  (:func:`deploy.calibrate.envelope_case`): t0 240-320 K, p0 85-105 kPa, load 10-100 % with
-  steps and ramps (at most what the engine can carry there), each tracked health parameter
-  0-4 % worse than new;
+- ``fault_free``: :func:`envelope_case`: t0 240-320 K, p0 85-105 kPa, load 10-100 % with
+  steps and ramps (at most what the engine can carry there,
+  :func:`deploy.campaign.generate.capability`), each tracked health parameter 0-4 % worse
+  than new;
 - ``soft``: the same plus a bias of 1.3-2.5 x tau_min * sigma_a on one channel of texh, ngg
   or t3;
 - ``sequence``: a texh bias on channel 1, then one on channel 2 a few seconds later;
@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from bus.messages import Event
-from deploy.calibrate import DETERIORATION_SIGN, Envelope, capability, envelope_case
+from deploy.campaign.generate import capability
 from deploy.inprocess import run_scenario
 from plant.scenario import Scenario, scenario_from_table
 from supervisor.config import Thresholds, load_thresholds
@@ -33,6 +33,55 @@ SETTLE_S = 12.0
 """Load moves and faults start after this: the virtual estimate is ready and settled."""
 
 SOFT_SIGNALS = ("texh", "ngg", "t3")
+
+DETERIORATION_SIGN = {"comp_eff": -1.0, "comp_flow": -1.0, "ct_eff": -1.0, "ct_flow": 1.0,
+                      "comb_eff": -1.0, "pt_eff": -1.0}
+"""Direction in which each health parameter deteriorates (an eroded turbine passes more)."""
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """Where the cases are drawn from: ambient ``t0_k`` [K] and ``p0_pa`` [Pa], load
+    ``load_frac`` (fractions of rated power, capped by ``capability``), ``deterioration``
+    (largest loss per tracked health parameter, fraction); load moves start at ``start_s``
+    and come every 5-10 s, steps of at most ``step_frac``, ramps of 2-8 s."""
+
+    t0_k: tuple[float, float] = (240.0, 320.0)
+    p0_pa: tuple[float, float] = (85_000.0, 105_000.0)
+    load_frac: tuple[float, float] = (0.1, 1.0)
+    deterioration: float = 0.04
+    step_frac: float = 0.3
+    start_s: float = 12.0
+
+
+def envelope_load(rng: np.random.Generator, env: Envelope, duration_s: float, top: float,
+                  moves: int = 3) -> dict[str, Any]:
+    """A load schedule of ``env``: a random level, then steps and ramps up to ``top``."""
+    lo = env.load_frac[0]
+    top = max(lo + 0.05, min(env.load_frac[1], top))
+    frac = initial = float(rng.uniform(lo, top))
+    changes = []
+    t = env.start_s + float(rng.uniform(0.0, 2.0))
+    for _ in range(moves):
+        if t > duration_s - 4.0:
+            break
+        frac = float(rng.uniform(max(lo, frac - env.step_frac), min(top, frac + env.step_frac)))
+        ch: dict[str, Any] = {"t_s": round(t, 2), "frac": round(frac, 3)}
+        if rng.random() < 0.5:
+            ch["ramp_s"] = round(float(rng.uniform(2.0, 8.0)), 2)
+        changes.append(ch)
+        t += float(rng.uniform(5.0, 10.0)) + ch.get("ramp_s", 0.0)
+    return {"initial_frac": round(initial, 3), "changes": changes}
+
+
+def envelope_case(rng: np.random.Generator, env: Envelope, duration_s: float) -> dict[str, Any]:
+    """The ambient, health and load tables of one random fault-free case of ``env``."""
+    t0 = float(rng.uniform(*env.t0_k))
+    p0 = float(rng.uniform(*env.p0_pa))
+    health = {p: round(1.0 + s * float(rng.uniform(0.0, env.deterioration)), 4)
+              for p, s in DETERIORATION_SIGN.items()}
+    return {"ambient": {"t0_k": t0, "p0_pa": p0}, "health": health,
+            "load": envelope_load(rng, env, duration_s, capability(t0, p0, health))}
 KINDS = ("fault_free", "soft", "sequence", "hot_day")
 
 

@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import argparse
-import itertools
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from bus.errors import UserError
 from bus.signals import SIGNALS
-from deploy.calibrate import configure, main
+from deploy.calibrate import calibrate, configure, load_runs, main
+from deploy.campaign.execute import case_job, read_results
+from deploy.campaign.generate import capability, generate
+from deploy.campaign.spec import load_spec, spec_from_table
 from supervisor.calibrate import MARGIN, TAU_MIN_FLOOR, derive
 from supervisor.config import SupervisorConfig, load_thresholds, thresholds_to_toml
 
@@ -28,7 +31,7 @@ def _runs(n_runs: int = 3, n: int = 3000, model_err: float = 3.0) -> list[dict]:
         zv = LEVEL + np.zeros((n, 1))
         z = np.stack([LEVEL + err + SIGMA * rng.standard_normal((n, 6)) for _ in range(2)],
                      axis=1)
-        runs.append({"case": "synthetic", "seed": r, "z": z, "zv": zv, "frames": n,
+        runs.append({"e": z - zv[:, None, :], "zv": zv, "frames": n,
                      "full_load": dict(zip(SIGNALS, LEVEL.tolist(), strict=True)),
                      "sigmas": dict(zip(SIGNALS, SIGMA.tolist(), strict=True)), "rate": 100.0})
     return runs
@@ -39,7 +42,7 @@ def test_derivation_covers_the_campaign_with_margin() -> None:
     th, report = derive(runs)
     for j, s in enumerate(SIGNALS):
         t, st = th.signals[s], report["stats"][s]
-        e = np.concatenate([r["z"][:, c, j] - r["zv"][:, j] for r in runs for c in range(2)])
+        e = np.concatenate([r["e"][:, c, j] for r in runs for c in range(2)])
         assert t.sigma_a == pytest.approx(np.sqrt(np.mean(e ** 2)))
         assert t.tau_min >= TAU_MIN_FLOOR and t.tau_max > t.tau_min
         assert t.tau_max >= MARGIN * st["r_max"] - 1e-9  # above every fault-free sample
@@ -71,7 +74,7 @@ def test_no_frames_is_a_user_error() -> None:
         derive([{**_runs(1, 10)[0], "frames": 0}], SupervisorConfig())
 
 
-@pytest.mark.parametrize("argv", [["--seeds", "0"], ["--duration", "2"], ["--workers", "0"]])
+@pytest.mark.parametrize("argv", [["--cases", "0"], ["--workers", "0"]])
 def test_bad_arguments(argv: list[str]) -> None:
     p = argparse.ArgumentParser()
     configure(p)
@@ -79,25 +82,24 @@ def test_bad_arguments(argv: list[str]) -> None:
         main(p.parse_args(argv))
 
 
-def test_envelope_cases_stay_in_the_envelope_and_under_capability() -> None:
-    from deploy.calibrate import Envelope, capability, case_scenario
-
-    env = Envelope()
+def test_calibration_spec_stays_in_the_envelope_and_under_capability() -> None:
+    spec = load_spec(Path(__file__).resolve().parents[2] / "campaigns" / "calibration.toml")
+    assert spec.load.capability_cap and [c.name for c in spec.classes] == ["fault_free"]
     seen_t0, seen_p0 = [], []
-    assert case_scenario("envelope", 3, 30.0) == case_scenario("envelope", 3, 30.0)
-    for seed in range(15):
-        sc = case_scenario("envelope", seed, 30.0)
-        t0, p0 = sc.ambient.t0_k, sc.ambient.p0_pa
-        seen_t0.append(t0)
-        seen_p0.append(p0)
-        assert env.t0_k[0] <= t0 <= env.t0_k[1] and env.p0_pa[0] <= p0 <= env.p0_pa[1]
-        health = sc.health.as_dict()
-        assert all(1.0 - env.deterioration <= v <= 1.0 + env.deterioration
-                   for v in health.values())
-        top = max(capability(t0, p0, health), env.load_frac[0] + 0.05)
-        fracs = [sc.load.initial_frac] + [c.frac for c in sc.load.changes]
-        assert all(env.load_frac[0] <= f <= top + 1e-9 for f in fracs), fracs
-        assert all(abs(b - a) <= env.step_frac + 1e-9 for a, b in itertools.pairwise(fracs))
+    for case in generate(spec, 30):
+        amb = case.table["ambient"]
+        days = [amb, *amb.get("changes", [])]
+        seen_t0.append(amb["t0_k"])
+        seen_p0.append(amb["p0_pa"])
+        assert 240.0 <= amb["t0_k"] <= 320.0 and 85e3 <= amb["p0_pa"] <= 105e3
+        health = case.table["health"]
+        assert all(0.96 <= v <= 1.0 for v in health.values())
+        top = max(spec.load.min_frac, min(capability(d["t0_k"], d["p0_pa"], health)
+                                          for d in days))
+        load = case.table["load"]
+        fracs = [load["initial_frac"]] + [c["frac"] for c in load["changes"]]
+        assert all(0.1 <= f <= top + 5e-4 for f in fracs), (fracs, top)  # 3 decimals
+        assert len(load["changes"]) >= 2  # steps and ramps in every case
     assert max(seen_t0) - min(seen_t0) > 40.0 and max(seen_p0) - min(seen_p0) > 10_000.0
     # Capability: a new engine at ISO carries 85 % in this rough, safe-side rule; a hot,
     # thin, old day much less.
@@ -105,22 +107,43 @@ def test_envelope_cases_stay_in_the_envelope_and_under_capability() -> None:
     assert capability(320.0, 85_000.0, {"comp_eff": 0.96}) < 0.6
 
 
-def test_thresholds_record_the_envelope_the_frames_covered(monkeypatch, tmp_path) -> None:
-    import deploy.calibrate as cal
+SMALL = {"name": "calsmall", "description": "two short cases", "n_cases": 2, "seed": 7,
+         "duration_s": 24.0, "ambient": {"t0_k": [250.0, 310.0], "p0_kpa": [88.0, 102.0]},
+         "load": {"initial_frac": [0.3, 0.7], "steps": [1, 1], "ramps": [0, 1],
+                  "start_s": 12.0, "spacing_s": 5.0, "capability_cap": True},
+         "deterioration": {"comp_eff": [0.0, 4.0], "pt_eff": [0.0, 4.0]},
+         "timing": {"start_s": [14.0, 20.0]}, "faults": {"fault_free": {"weight": 1}}}
 
-    runs = _runs(n_runs=2, n=1500)
-    runs[0]["envelope"] = {"t0": (250.0, 260.0), "p0": (90_000.0, 95_000.0)}
-    runs[1]["envelope"] = {"t0": (300.0, 310.0), "p0": (86_000.0, 88_000.0),
-                           "pe": (2.0e6, 9.0e6)}
-    it = iter(runs)
-    monkeypatch.setattr(cal, "run_case", lambda job: next(it))
-    th, _ = cal.calibrate([1, 2], 30.0, workers=1, envelope=cal.Envelope())
-    assert th.envelope == {"t0": (250.0, 310.0), "p0": (86_000.0, 95_000.0),
-                           "pe": (2.0e6, 9.0e6)}
-    assert th.meta["cases"] == ["envelope"] and th.meta["envelope_drawn"]["t0_k"] == [240, 320]
+
+def test_calibrate_runs_campaign_cases_and_keeps_the_frames(tmp_path) -> None:
+    spec = spec_from_table(SMALL, "calsmall.toml")
+    data = tmp_path / "cal"
+    th, report = calibrate(spec, data, workers=1)
+    assert report["session"]["cases_run"] == 2
+    jobs = [case_job(c) for c in generate(spec)]
+    runs = load_runs(data, jobs)
+    assert [r["name"] for r in runs] == [j["name"] for j in jobs]
+    assert (data / "cases" / "calsmall_00000.toml").exists()
+    for r in runs:  # frames after the settle time only, residuals finite and small
+        assert r["frames"] == len(r["e"]) == len(r["zv"]) == len(r["amb"]) > 500
+        assert r["k"][0] >= 10.0 * r["rate"] and np.isfinite(r["e"]).all()
+    # The file records the envelope the frames covered: each case's ambient.
+    t0s = [c.table["ambient"]["t0_k"] for c in generate(spec)]
+    assert th.envelope["t0"][0] == pytest.approx(min(t0s), abs=1.0)
+    assert th.envelope["t0"][1] == pytest.approx(max(t0s), abs=1.0)
+    assert th.meta["cases"] == 2 and th.meta["hours"] == pytest.approx(
+        sum(r["frames"] for r in runs) / 100.0 / 3600.0, abs=1e-4)
+    assert th.meta["envelope_drawn"]["t0_k"] == [250.0, 310.0]
+    # A second call runs nothing and refits the same thresholds from the stored frames.
+    again, rep2 = calibrate(spec, data, workers=1)
+    assert rep2["session"]["cases_run"] == 0
+    assert again.signals == th.signals and len(read_results(data)) == 2
     p = tmp_path / "th.toml"
     p.write_text(thresholds_to_toml(th))
     assert load_thresholds(p).envelope == th.envelope
-    p.write_text(thresholds_to_toml(th).replace("t0 = [250.0, 310.0]", "t0 = [310.0, 250.0]"))
-    with pytest.raises(Exception, match=r"envelope\.t0"):
-        load_thresholds(p)
+
+
+def test_a_spec_with_faults_is_refused(tmp_path) -> None:
+    table = {**SMALL, "faults": {"noise": {"weight": 1}}}
+    with pytest.raises(UserError, match="fault_free"):
+        calibrate(spec_from_table(table, "x.toml"), tmp_path, workers=1)
