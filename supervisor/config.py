@@ -216,6 +216,16 @@ class SupervisorConfig:
     channels agree, the model does not): the governed speed, whose virtual replacement would
     close the governor loop on the model. The indication is reported instead
     (``model_disagreement``)."""
+    duplex_witness: float = 0.5
+    """Duplex (one channel hard): while the hard channel still reads in range it witnesses
+    the live one: a fault on the live channel moves their difference, a model error does
+    not. The model may then declare the live channel only when the filtered difference has
+    moved, since the first channel went hard, by at least this fraction of the threshold
+    (x sigma_a) in the direction of the live channel's residual (docs/diagnosis.md,
+    "Duplex")."""
+    witness_settle_s: float = 0.5
+    """The witness's reference is the mean raw difference over this time after the first
+    channel went hard; until then the model alone declares nothing in duplex."""
     coefficients: CoefficientConfig = field(default_factory=CoefficientConfig)
 
     def __post_init__(self) -> None:
@@ -229,6 +239,10 @@ class SupervisorConfig:
             raise ValueError("wf_command_max must be > 0")
         if not self.critical_time_s > 0.0:
             raise ValueError("critical_time_s must be > 0")
+        if not (math.isfinite(self.duplex_witness) and self.duplex_witness >= 0.0):
+            raise ValueError(f"duplex_witness must be >= 0, got {self.duplex_witness}")
+        if not (math.isfinite(self.witness_settle_s) and self.witness_settle_s >= 0.0):
+            raise ValueError(f"witness_settle_s must be >= 0 s, got {self.witness_settle_s}")
         if not (math.isfinite(self.soft_cross_check) and self.soft_cross_check > 0.0):
             raise ValueError(f"soft_cross_check must be > 0, got {self.soft_cross_check}")
         if not (math.isfinite(self.envelope_filter_s) and self.envelope_filter_s >= 0.0):

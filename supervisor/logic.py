@@ -119,6 +119,10 @@ class SignalDiagnoser:
         self._hard_reason = ["", ""]  # isolation rule behind each running count
         self._soft_reason = ["", ""]
         self._spec = SIGNAL_SPECS[self.name]
+        self._witness_frames = max(1, round(self.config.witness_settle_s
+                                            * self.config.frame_rate_hz))
+        self._witness_sum = 0.0  # raw z1 - z2 summed since the first channel went hard
+        self._witness_n = 0
 
     # -- one frame ---------------------------------------------------------------------------
     def step(self, z: tuple[float | None, float | None], z_virtual: float | None,
@@ -181,6 +185,7 @@ class SignalDiagnoser:
         self.last_r_soft = list(r_soft)
 
         live = [valid[i] and self.state[i] != "hard" for i in range(2)]
+        witness = self._witness(z, valid, live, e_soft)
         # Two agreeing channels beat the model: a common-mode indication counts only for a
         # signal whose virtual replacement leaves the control law alone, and only when the
         # model does not disagree with other signals at the same time (docs/diagnosis.md,
@@ -189,14 +194,15 @@ class SignalDiagnoser:
         soft_cc = (cfg.soft_cross_check, th.sigma / th.sigma_a)
         hard_cand, soft_cand, reason = _candidates(
             r_cc_f, r_soft, r_hard, live, have_virtual,
-            th.cc_threshold, th.tau_min, th.tau_max, r_ccs, e_soft, soft_cc, not model_unproven)
+            th.cc_threshold, th.tau_min, th.tau_max, r_ccs, e_soft, soft_cc, not model_unproven,
+            witness, cfg.duplex_witness)
         # The same pattern with the release thresholds: while it holds, counts are kept.
         hard_hold, soft_hold, hold_reason = _candidates(
             r_cc_f, r_soft, r_hard, live, have_virtual,
             cfg.cross_check.hysteresis * th.cc_threshold,
             cfg.soft.hysteresis * th.tau_min, cfg.hard.hysteresis * th.tau_max,
             r_ccs, e_soft, (cfg.soft.hysteresis * cfg.soft_cross_check, soft_cc[1]),
-            not model_unproven)
+            not model_unproven, witness, cfg.duplex_witness)
         self.common_pattern = reason[0] == "common_mode"
         self.model_disagreement = self.common_pattern and not common_ok
         if not common_ok:
@@ -280,6 +286,31 @@ class SignalDiagnoser:
             unresolved=unresolved_now,
         )
 
+    def _witness(self, z: tuple[float | None, float | None], valid: list[bool],
+                 live: list[bool], e_soft: list[float]) -> list[float | None]:
+        """Per live channel in duplex, how far the hard channel saw it move (signed, over
+        sigma_a, the sign of its own change): None when there is no witness (not duplex, or
+        the hard channel reads nothing in range), NaN while the reference settles."""
+        out: list[float | None] = [None, None]
+        if not (live[0] != live[1] and self.state.count("hard") == 1
+                and valid[0] and valid[1]):
+            if self.state.count("hard") != 1:
+                self._witness_sum, self._witness_n = 0.0, 0
+            return out
+        j = 0 if live[0] else 1
+        if self._witness_n < self._witness_frames:
+            self._witness_sum += z[0] - z[1]  # type: ignore[operator]
+            self._witness_n += 1
+            out[j] = math.nan
+            return out
+        y = self._ccs_filter.y
+        if y is None or math.isnan(e_soft[j]):
+            out[j] = math.nan
+            return out
+        moved = y - self._witness_sum / self._witness_n  # of z1 - z2: +z1, -z2
+        out[j] = (moved if j == 0 else -moved) / self.th.sigma_a
+        return out
+
     # -- reset ------------------------------------------------------------------------------
     def in_band(self, channel: int) -> tuple[bool, str]:
         """Whether a latched channel may be cleared now, and why not."""
@@ -306,6 +337,7 @@ class SignalDiagnoser:
         self._cc_count.count = 0
         self._ccs_filter.clear()
         self._unplaced = 0
+        self._witness_sum, self._witness_n = 0.0, 0
         if self.state == ["ok", "ok"]:
             self.fault_confirmed = False
             self.unresolved = False
@@ -316,6 +348,7 @@ def _candidates(
     have_virtual: bool, cc_thr: float, tau_min: float, tau_max: float,
     r_ccs: float = NOT_AVAILABLE, e_soft: list[float] | None = None,
     soft_cc: tuple[float, float] = (math.inf, 1.0), duplex_soft: bool = True,
+    witness: list[float | None] | None = None, witness_frac: float = 0.5,
 ) -> tuple[list[bool], list[bool], list[str]]:
     """Which channels the isolation rules point at this frame: (hard, soft, reason).
 
@@ -323,6 +356,9 @@ def _candidates(
     soft-filtered analytical residuals over sigma_a, ``soft_cc`` the threshold on ``r_ccs``
     and sigma / sigma_a (see :func:`_place_soft`). ``duplex_soft``: whether the model alone
     may declare a soft fault on the last channel (not while the model is unproven).
+    ``witness``: per channel, how far the hard channel saw the live one move (over sigma_a;
+    None: no witness, NaN: not settled); in duplex a threshold counts only when the witness
+    saw at least ``witness_frac`` of it, the same way (:meth:`SignalDiagnoser._witness`).
     """
     hard = [False, False]
     soft = [False, False]
@@ -360,10 +396,21 @@ def _candidates(
         # hangs on this: the other channel is already hard.
         for i in range(2):
             if live[i]:
-                hard[i] = r_soft[i] > tau_max
-                soft[i] = r_soft[i] > tau_min and duplex_soft
+                w = None if witness is None else witness[i]
+                hard[i] = r_soft[i] > tau_max and _witnessed(w, e_soft, i, witness_frac * tau_max)
+                soft[i] = (r_soft[i] > tau_min and duplex_soft
+                           and _witnessed(w, e_soft, i, witness_frac * tau_min))
                 reason[i] = "duplex"
     return hard, soft, reason
+
+
+def _witnessed(w: float | None, e_soft: list[float] | None, i: int, least: float) -> bool:
+    """Whether the witness allows a duplex declaration of channel ``i`` (see _candidates)."""
+    if w is None:
+        return True
+    if math.isnan(w) or e_soft is None or math.isnan(e_soft[i]):
+        return False
+    return abs(w) >= least and w * e_soft[i] > 0.0
 
 
 def _place_soft(gap: float, e: list[float], tau_min: float) -> int | None:

@@ -156,11 +156,37 @@ def test_without_virtual_a_disagreement_is_unresolved() -> None:
 def test_duplex_after_one_channel_failed() -> None:
     d = _diagnoser()
     rng = np.random.default_rng(8)
-    _feed(d, 20, rng, b1=40.0)
+    _feed(d, 100, rng, b1=40.0)
     assert d.state == ["hard", "ok"]
     steps = _feed(d, 400, rng, b1=40.0, b2=-12.0)  # r_a 6: soft on the remaining channel
     iso = [x for s in steps for x in s.isolated]
     assert [(x.channel, x.state, x.reason) for x in iso] == [(2, "soft", "duplex")]
+
+
+def _model_error_after_hard(d: SignalDiagnoser, rng, ch1) -> list:
+    """Channel 1 hard on a bias, then the model walks 30 (r_a 15 > tau_max) off the healthy
+    channel 2; ``ch1(z)`` is what channel 1 reads."""
+    _feed(d, 100, rng)
+    _feed(d, 100, rng, b1=40.0)
+    assert d.state == ["hard", "ok"]
+    steps = []
+    for k in range(600):
+        z = 700.0 + rng.normal()
+        steps.append(d.step((ch1(z + 40.0), 700.0 + rng.normal()), z - min(30.0, 0.1 * k)))
+    return [x for s in steps for x in s.isolated]
+
+
+def test_duplex_model_error_is_not_a_fault_while_the_hard_channel_witnesses() -> None:
+    # The hard channel still reads (biased): its difference to channel 2 does not move, so
+    # the model's error alone does not take the last channel (soft seed 14 of the envelope).
+    iso = _model_error_after_hard(_diagnoser(), np.random.default_rng(12), lambda z: z)
+    assert iso == []
+
+
+def test_duplex_without_a_witness_is_the_model_alone() -> None:
+    # Channel 1 out of range: no witness; the model's residual decides, as before.
+    iso = _model_error_after_hard(_diagnoser(), np.random.default_rng(13), lambda z: 5000.0)
+    assert [(x.channel, x.state, x.reason) for x in iso][-1] == (2, "hard", "duplex")
 
 
 def test_model_error_on_one_channel_alone_is_not_a_fault() -> None:
