@@ -13,7 +13,11 @@ sigma_a = RMS(e) (bias, model error and noise together); the largest raw |e| / s
 the largest |e_f| / sigma_a of the residual low-passed with the soft class's filter. Then
 
     tau_min = max(TAU_MIN_FLOOR, MARGIN * max |e_f| / sigma_a)
-    tau_max = max(TAU_MAX_RATIO * tau_min, MARGIN * max |e| / sigma_a)
+    tau_max = max(TAU_MAX_RATIO * tau_min, MARGIN * max |e|_3 / sigma_a)
+
+where |e|_3 is the least |e| of three consecutive frames (the hard class's persistence: a
+fault-free run must stay over tau_max that long to be declared; a single-frame jump of the
+model does not decide the threshold).
 
 and it checks the result: the campaign is replayed through the supervisor's own diagnosis
 logic with the new thresholds (no fault may be confirmed), the false-alarm rate per
@@ -60,6 +64,14 @@ def _lowpass(x: np.ndarray, alpha: float) -> np.ndarray:
     return y
 
 
+def _persistent(a: np.ndarray, n: int) -> np.ndarray:
+    """The least of every ``n`` consecutive values: what a run of ``n`` frames over a
+    threshold must exceed (the hard class's persistence)."""
+    if n <= 1 or len(a) < n:
+        return a if n <= 1 else np.zeros(1)
+    return np.lib.stride_tricks.sliding_window_view(a, n).min(axis=1)
+
+
 def _q(x: float) -> float:
     """Upper tail of the standard normal, P(N(0,1) > x)."""
     return 0.5 * math.erfc(x / math.sqrt(2.0))
@@ -82,22 +94,24 @@ def derive(runs: list[dict[str, Any]], config: SupervisorConfig | None = None
     signals: dict[str, SignalThresholds] = {}
     stats: dict[str, Any] = {}
     for j, s in enumerate(SIGNALS):
-        e_all, ef_all, d_all = [], [], []
+        e_all, ef_all, d_all, ep_all = [], [], [], []
         skip = round(3.0 * cfg.soft.filter_tau_s * rate)  # the filter's start-up transient
         for r in runs:
             for c in range(2):
                 e = np.asarray(r["e"][:, c, j], dtype=float)
                 e_all.append(e)
                 ef_all.append(_lowpass(e, a_soft)[skip:])
+                ep_all.append(_persistent(np.abs(e), cfg.hard.persistence))
             d_all.append(np.asarray(r["e"][:, 0, j] - r["e"][:, 1, j], dtype=float))
         e, ef, d = (np.concatenate(x) for x in (e_all, ef_all, d_all))
         sigma_a = float(np.sqrt(np.mean(e ** 2)))
         if not sigma_a > 0.0:
             raise UserError(f"signal {s}: the analytical residual is identically zero")
         r_max = float(np.max(np.abs(e)) / sigma_a)
+        r_hard_max = float(np.max(np.concatenate(ep_all)) / sigma_a)
         rf_max = float(np.max(np.abs(ef)) / sigma_a)
         tau_min = max(TAU_MIN_FLOOR, MARGIN * rf_max)
-        tau_max = max(TAU_MAX_RATIO * tau_min, MARGIN * r_max)
+        tau_max = max(TAU_MAX_RATIO * tau_min, MARGIN * r_hard_max)
         sigma = float(sigmas[s])
         signals[s] = SignalThresholds(sigma=sigma, sigma_a=sigma_a, tau_min=tau_min,
                                       tau_max=tau_max)
@@ -112,7 +126,8 @@ def derive(runs: list[dict[str, Any]], config: SupervisorConfig | None = None
         soft_per_h = 3600.0 / window_s * p_soft
         stats[s] = {
             "sigma_a": sigma_a, "mean": float(np.mean(e)), "std": std_e,
-            "std_filtered": std_ef, "r_max": r_max, "r_filtered_max": rf_max,
+            "std_filtered": std_ef, "r_max": r_max, "r_hard_max": r_hard_max,
+            "r_filtered_max": rf_max,
             "r_p999": float(np.quantile(np.abs(e), 0.999) / sigma_a),
             "sigma_cc_measured": float(np.std(d) / math.sqrt(2.0)), "sigma": sigma,
             "r_cc_max": float(np.max(np.abs(d)) / sigma) if sigma > 0 else math.inf,

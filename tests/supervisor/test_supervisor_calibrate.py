@@ -45,7 +45,8 @@ def test_derivation_covers_the_campaign_with_margin() -> None:
         e = np.concatenate([r["e"][:, c, j] for r in runs for c in range(2)])
         assert t.sigma_a == pytest.approx(np.sqrt(np.mean(e ** 2)))
         assert t.tau_min >= TAU_MIN_FLOOR and t.tau_max > t.tau_min
-        assert t.tau_max >= MARGIN * st["r_max"] - 1e-9  # above every fault-free sample
+        assert t.tau_max >= MARGIN * st["r_hard_max"] - 1e-9  # above every 3-frame run
+        assert st["r_hard_max"] <= st["r_max"]
         assert st["sigma_cc_measured"] == pytest.approx(SIGMA[j], rel=0.05)
         assert st["hard_reachable"]  # 5 % of full load is far above these residuals
     assert sum(report["replay_confirmed"].values()) == 0
@@ -147,3 +148,15 @@ def test_a_spec_with_faults_is_refused(tmp_path) -> None:
     table = {**SMALL, "faults": {"noise": {"weight": 1}}}
     with pytest.raises(UserError, match="fault_free"):
         calibrate(spec_from_table(table, "x.toml"), tmp_path, workers=1)
+
+
+def test_a_one_frame_model_jump_does_not_set_tau_max() -> None:
+    base, _ = derive(_runs())
+    spiked = _runs()
+    spiked[0]["e"][500, 0, 1] += 40.0 * SIGMA[1]  # one frame, 40 sigma, on npt
+    one, rep = derive(spiked)
+    assert rep["stats"]["npt"]["r_max"] > 20.0
+    assert one.signals["npt"].tau_max == pytest.approx(base.signals["npt"].tau_max, rel=0.05)
+    spiked[0]["e"][500:503, 0, 1] += 40.0 * SIGMA[1]  # three frames: the hard class's run
+    three, _ = derive(spiked)
+    assert three.signals["npt"].tau_max > 3.0 * base.signals["npt"].tau_max
