@@ -223,9 +223,10 @@ class SupervisorConfig:
     moved, since the first channel went hard, by at least this fraction of the threshold
     (x sigma_a) in the direction of the live channel's residual (docs/diagnosis.md,
     "Duplex")."""
-    witness_settle_s: float = 0.5
-    """The witness's reference is the mean raw difference over this time after the first
-    channel went hard; until then the model alone declares nothing in duplex."""
+    witness_settle_s: float = 1.0
+    """The witness's reference is a line fitted to the raw difference over this time after
+    the first channel went hard (its slope kept when significant: a drifting hard channel);
+    until then the model alone declares nothing in duplex."""
     coefficients: CoefficientConfig = field(default_factory=CoefficientConfig)
 
     def __post_init__(self) -> None:

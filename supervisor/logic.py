@@ -119,10 +119,9 @@ class SignalDiagnoser:
         self._hard_reason = ["", ""]  # isolation rule behind each running count
         self._soft_reason = ["", ""]
         self._spec = SIGNAL_SPECS[self.name]
-        self._witness_frames = max(1, round(self.config.witness_settle_s
-                                            * self.config.frame_rate_hz))
-        self._witness_sum = 0.0  # raw z1 - z2 summed since the first channel went hard
-        self._witness_n = 0
+        self._witness_ref = _Trend(max(2, round(self.config.witness_settle_s
+                                                * self.config.frame_rate_hz)))
+        self._ccs_lag = 1.0 / lowpass_alpha(soft.filter_tau_s, dt) - 1.0  # frames
 
     # -- one frame ---------------------------------------------------------------------------
     def step(self, z: tuple[float | None, float | None], z_virtual: float | None,
@@ -295,19 +294,17 @@ class SignalDiagnoser:
         if not (live[0] != live[1] and self.state.count("hard") == 1
                 and valid[0] and valid[1]):
             if self.state.count("hard") != 1:
-                self._witness_sum, self._witness_n = 0.0, 0
+                self._witness_ref.clear()
             return out
         j = 0 if live[0] else 1
-        if self._witness_n < self._witness_frames:
-            self._witness_sum += z[0] - z[1]  # type: ignore[operator]
-            self._witness_n += 1
-            out[j] = math.nan
-            return out
+        ref = self._witness_ref
+        expected = ref.step(z[0] - z[1], math.sqrt(2.0) * self.th.sigma,  # type: ignore[operator]
+                            self._ccs_lag)
         y = self._ccs_filter.y
-        if y is None or math.isnan(e_soft[j]):
+        if expected is None or y is None or math.isnan(e_soft[j]):
             out[j] = math.nan
             return out
-        moved = y - self._witness_sum / self._witness_n  # of z1 - z2: +z1, -z2
+        moved = y - expected  # of z1 - z2: +z1, -z2
         out[j] = (moved if j == 0 else -moved) / self.th.sigma_a
         return out
 
@@ -337,10 +334,45 @@ class SignalDiagnoser:
         self._cc_count.count = 0
         self._ccs_filter.clear()
         self._unplaced = 0
-        self._witness_sum, self._witness_n = 0.0, 0
+        self._witness_ref.clear()
         if self.state == ["ok", "ok"]:
             self.fault_confirmed = False
             self.unresolved = False
+
+
+@dataclass
+class _Trend:
+    """The duplex witness's reference: a straight line fitted to the raw channel difference
+    over its first ``frames`` frames, so that a hard channel that keeps drifting does not
+    read as a move of the live one. The slope is kept only when it is significant (3 x its
+    standard error for white noise of ``sigma``); a bias or noise fault has none."""
+
+    frames: int
+    n: int = 0
+    sums: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0])  # m, m2, d, md
+    line: tuple[float, float] | None = None  # (d at m = 0, per frame)
+
+    def clear(self) -> None:
+        self.n, self.sums, self.line = 0, [0.0, 0.0, 0.0, 0.0], None
+
+    def step(self, d: float, sigma: float, lag: float) -> float | None:
+        """Add frame ``d``; the line's value ``lag`` frames back, or None while fitting."""
+        m = self.n
+        self.n += 1
+        if self.line is None:
+            sm, sm2, sd, smd = self.sums
+            self.sums = [sm + m, sm2 + m * m, sd + d, smd + m * d]
+            if self.n < self.frames:
+                return None
+            sm, sm2, sd, smd = self.sums
+            n = float(self.n)
+            sxx = sm2 - sm * sm / n
+            slope = (smd - sm * sd / n) / sxx
+            if abs(slope) < 3.0 * sigma / math.sqrt(sxx):
+                slope = 0.0
+            self.line = ((sd - slope * sm) / n, slope)
+        a, b = self.line
+        return a + b * (m - lag)
 
 
 def _candidates(

@@ -18,30 +18,30 @@ def test_hot_day_deteriorated_load_step_declares_nothing() -> None:
     r = run_case(make_case("hot_day", 0))
     assert r["isolated"] == [] and r["switched"] == [], r["isolated"]
     assert r["modes"] == ["normal"]
-    assert r["envelope_events"]  # the shipped thresholds were measured at ISO ambient
+    assert r["envelope_events"] == []  # inside the envelope the thresholds were measured over
 
 
-def test_second_texh_fault_does_not_cascade_to_npt() -> None:
-    # texh channel 1, then channel 2: texh goes virtual, kappa 0, the PT efficiency freezes
-    # and the model's npt drifts; npt used to be declared hard on both channels.
-    case = make_case("sequence", 1)
+@pytest.mark.parametrize("seed", [1, 3])
+def test_second_texh_fault_does_not_cascade_to_npt(seed: int) -> None:
+    # seed 1: texh channel 1, then channel 2: texh goes virtual, kappa 0, the PT efficiency
+    # freezes and the model's npt drifts; npt used to be declared hard on both channels.
+    # seed 3: the healthy channel 2 was declared hard in duplex on the model's error alone
+    # before its own fault started (the duplex witness, docs/diagnosis.md).
+    case = make_case("sequence", seed)
     r = run_case(case)
     assert r["wrong"] == [], r["isolated"]
     assert all(lat is not None for lat in r["latency_s"].values()), r["latency_s"]
     assert {(i[1], i[2]) for i in r["isolated"]} == {("texh", 1), ("texh", 2)}
 
 
-@pytest.mark.parametrize("seed", [
-    pytest.param(5, marks=pytest.mark.xfail(strict=True, reason=(
-        "known limit (docs/diagnosis.md, envelope cases): ngg channel 2, 1.54 x on a 302 K "
-        "day at low load; the model drifts towards the faulty channel and the healthy "
-        "channel 1 is isolated"))),
-    6,
-])
+@pytest.mark.parametrize("seed", [5, 6, 14])
 def test_small_soft_bias_is_isolated_soft_within_3_s(seed: int) -> None:
     # seed 6: t3 channel 2, 1.77 x tau_min * sigma_a at 86 kPa: confirmed by the cross-check,
     # never isolated, nothing said (1.77 x tau_min is at t3's tau_max: soft or hard is
-    # the noise's call). seed 5: ngg channel 2, 1.54 x, on a 302 K day.
+    # the noise's call). seed 5: ngg channel 2, 1.54 x, on a 302 K day: with the ISO
+    # thresholds the model drifted towards the faulty channel and the healthy channel 1 was
+    # isolated. seed 14: texh channel 1, 2.4 x, 301 K: channel 1 hard, then the healthy
+    # channel 2 hard in duplex on the model's error alone (the duplex witness).
     case = make_case("soft", seed)
     r = run_case(case)
     f = case.faults[0]

@@ -297,3 +297,20 @@ def test_model_wide_disagreement_declares_no_common_mode() -> None:
     d = _diagnoser()
     steps = _feed_model(d, 20, rng, b1=60.0, model_error=8.0, model_wide=True)
     assert [(x.channel, x.state) for s in steps for x in s.isolated] == [(1, "hard")]
+
+
+def test_duplex_witness_follows_a_drifting_hard_channel() -> None:
+    # Channel 1 drifts (2.5 sigma_a/s) until hard, and keeps drifting; 3 s later channel 2
+    # gets a bias the same way, smaller than the drift's progress since: a witness that took
+    # the hard channel as fixed would see channel 2 move the other way and refuse it.
+    d = _diagnoser()
+    rng = np.random.default_rng(14)
+    _feed(d, 100, rng)
+    drift = lambda k: 0.05 * k  # noqa: E731
+    steps = _feed(d, 1200, rng, b1=drift)
+    assert d.state == ["hard", "ok"]
+    k_hard = next(i for i, s in enumerate(steps) for x in s.isolated if x.state == "hard")
+    assert k_hard < 1200 - 300  # the witness's reference is fitted
+    later = _feed(d, 400, rng, b1=lambda k: drift(k + 1200), b2=lambda k: 12.0 * (k >= 100))
+    iso = [(x.channel, x.state, x.reason) for s in later for x in s.isolated]
+    assert iso == [(2, "soft", "duplex")], iso
