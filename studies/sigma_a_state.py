@@ -6,7 +6,8 @@ power last moved) and by operating point (corrected load, ambient t0). Per bin a
 the RMS of e and the largest |e_f| (e low-passed with the soft filter) and |e| (raw), over
 the global sigma_a of the thresholds file. Prints a markdown table and writes a PNG.
 
-    .venv/bin/python -m studies.sigma_a_state runs/calibration docs/diagnosis_sigma_a.png
+    .venv/bin/python -m studies.sigma_a_state runs/calibration docs/diagnosis_sigma_a.png \
+        campaigns/calibration.toml [N]      # the first N cases (default all stored)
 """
 
 from __future__ import annotations
@@ -44,9 +45,10 @@ def since_moving_s(pe_w: np.ndarray, k: np.ndarray, rate_hz: float, rated_w: flo
     return (np.arange(len(pe)) - last) / rate_hz
 
 
-def main(data: str, png: str | None = None, spec_path: str = "campaigns/calibration.toml") -> None:
+def main(data: str, png: str | None = None, spec_path: str = "campaigns/calibration.toml",
+         n_cases: str | None = None) -> None:
     spec = load_spec(spec_path)
-    jobs = [case_job(c) for c in generate(spec)]
+    jobs = [case_job(c) for c in generate(spec, None if n_cases is None else int(n_cases))]
     runs = load_runs(Path(data), jobs)
     written = Path(data) / "thresholds.toml"
     th = load_thresholds(written) if written.exists() else load_thresholds()
