@@ -77,8 +77,8 @@ def _q(x: float) -> float:
     return 0.5 * math.erfc(x / math.sqrt(2.0))
 
 
-def derive(runs: list[dict[str, Any]], config: SupervisorConfig | None = None
-           ) -> tuple[Thresholds, dict[str, Any]]:
+def derive(runs: list[dict[str, Any]], config: SupervisorConfig | None = None,
+           replay: bool = True) -> tuple[Thresholds, dict[str, Any]]:
     """Thresholds and a report from fault-free runs (see the module docstring).
 
     A run is a mapping with ``e`` (frames, 2, signals): z - z_v per channel, ``zv`` (frames,
@@ -136,9 +136,9 @@ def derive(runs: list[dict[str, Any]], config: SupervisorConfig | None = None
             "false_alarms_per_h_hard": hard_per_h, "false_alarms_per_h_soft": soft_per_h,
         }
     th = Thresholds(signals=signals, settle_s=WARMUP_S)
-    replay = replay_campaign(runs, th, cfg)
+    replayed = replay_campaign(runs, th, cfg) if replay else {}
     hours = sum(r["frames"] for r in runs) / rate / 3600.0
-    report = {"stats": stats, "replay_confirmed": replay, "hours": hours,
+    report = {"stats": stats, "replay_confirmed": replayed, "hours": hours,
               "frames": sum(r["frames"] for r in runs),
               "false_alarms_per_engine_hour": sum(
                   2 * (v["false_alarms_per_h_hard"] + v["false_alarms_per_h_soft"])
