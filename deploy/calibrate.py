@@ -74,19 +74,43 @@ def calibration_case(job: dict[str, Any]) -> dict[str, Any]:
         if v is not None and v.status in ready_status:
             zv[k] = [v.values.get(s, np.nan) for s in SIGNALS]
             ready[k] = True
-    first = int(np.argmax(ready)) if ready.any() else n
-    use = np.zeros(n, dtype=bool)
-    use[first + round(WARMUP_S * sc.frame_rate_hz):] = True
-    use &= ready
+    use = settled(ready, round(WARMUP_S * sc.frame_rate_hz))
     arrays = {"e": (z[use] - zv[use][:, None, :]).astype(np.float32),
               "zv": zv[use].astype(np.float32), "amb": amb[use].astype(np.float32),
               "k": np.flatnonzero(use).astype(np.int32)}
-    return {"name": job["name"], "sha": job["sha"], "row_v": ROW_VERSION,
+    return {"name": job["name"], "sha": job["sha"], "row_v": ROW_VERSION, "resettled": True,
             "index": job["info"].get("index", -1), "frames": int(use.sum()),
             "rate": sc.frame_rate_hz, "sim_s": sc.duration_s,
             "full_load": {s: float(v) for s, v in rig.plant.full_load.items()},
             "sigmas": {s: sc.sensors.sigma(s) for s in SIGNALS},
             "wall_s": round(time.perf_counter() - t_wall, 3), "arrays": arrays}
+
+
+def settled(ready: np.ndarray, warm: int) -> np.ndarray:
+    """Frames the supervisor judges with the analytical residual: the estimate usable, and
+    at least ``warm`` frames since it (last) became usable (the supervisor restarts its
+    settle time after every dropout)."""
+    start = np.flatnonzero(ready & ~np.r_[False, ready[:-1]])  # first frame of each run
+    since = np.arange(len(ready)) - np.maximum.accumulate(
+        np.where(np.isin(np.arange(len(ready)), start), np.arange(len(ready)), 0))
+    return ready & (since >= warm)
+
+
+def _resettle(k: np.ndarray, warm: int) -> np.ndarray:
+    """For rows stored with only the first settle time cut: frames within ``warm`` after a
+    gap in ``k`` (the estimate came back after a dropout) are left out as well."""
+    gap = np.r_[False, np.diff(k) > 1]
+    starts = np.where(gap, k, -(10 ** 9))
+    return k >= np.maximum.accumulate(starts) + warm
+
+
+def engine_held(run: dict[str, Any], npt_rated_rpm: float = 7500.0) -> bool:
+    """Whether the lanes held the engine (the measured power-turbine speed stayed above half
+    its rated value): a case they could not hold (a flameout on a cold day after a large
+    load step) is a control limit, not a calibration case."""
+    j = SIGNALS.index("npt")
+    npt = run["zv"][:, j] + run["e"][:, :, j].mean(axis=1)
+    return bool(len(npt) == 0 or np.nanmin(npt) >= 0.5 * npt_rated_rpm)
 
 
 def _store(data: Path) -> Callable[[dict[str, Any]], dict[str, Any]]:
@@ -114,7 +138,12 @@ def load_runs(data: Path, jobs: list[dict[str, Any]]) -> list[dict[str, Any]]:
         if not (finished(rows, j, ROW_VERSION) and p.exists()):
             continue
         with np.load(p) as f:
-            runs.append({**rows[j["name"]], **{k: f[k] for k in f.files}})
+            run = {**rows[j["name"]], **{k: f[k] for k in f.files}}
+        if not run.get("resettled"):
+            keep = _resettle(run["k"], round(WARMUP_S * run["rate"]))
+            run.update({a: run[a][keep] for a in ("e", "zv", "amb", "k")},
+                       frames=int(keep.sum()))
+        runs.append(run)
     return runs
 
 
@@ -151,6 +180,8 @@ def calibrate(spec: CampaignSpec, data: Path, n_cases: int | None = None,
     if len(runs) < len(jobs):
         raise UserError(f"{data}: {len(jobs) - len(runs)} of {len(jobs)} cases have no "
                         "stored frames; rerun to complete them")
+    limit = [r["name"] for r in runs if not engine_held(r)]
+    runs = [r for r in runs if r["name"] not in limit]
     th, report = derive(runs)
     env = run_envelope(runs)
     a, ld = spec.ambient, spec.load
@@ -158,6 +189,7 @@ def calibrate(spec: CampaignSpec, data: Path, n_cases: int | None = None,
         "generated_by": "duallane calibrate",
         "generated_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "spec": Path(spec.path).name, "spec_seed": spec.seed, "cases": len(runs),
+        "control_limit_cases": limit,
         "duration_s": spec.duration_s, "frames": report["frames"],
         "hours": round(report["hours"], 4),
         "margin": MARGIN, "tau_min_floor": TAU_MIN_FLOOR, "tau_max_ratio": TAU_MAX_RATIO,

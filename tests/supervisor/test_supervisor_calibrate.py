@@ -160,3 +160,15 @@ def test_a_one_frame_model_jump_does_not_set_tau_max() -> None:
     spiked[0]["e"][500:503, 0, 1] += 40.0 * SIGMA[1]  # three frames: the hard class's run
     three, _ = derive(spiked)
     assert three.signals["npt"].tau_max > 3.0 * base.signals["npt"].tau_max
+
+
+def test_settle_time_restarts_after_a_dropout_and_unheld_engines_are_left_out() -> None:
+    from deploy.calibrate import engine_held, settled
+
+    ready = np.r_[np.zeros(5), np.ones(20), np.zeros(3), np.ones(20)].astype(bool)
+    use = settled(ready, 10)
+    assert np.flatnonzero(use).tolist() == list(range(15, 25)) + list(range(38, 48))
+    run = {"zv": np.full((4, 6), 7500.0), "e": np.zeros((4, 2, 6))}
+    assert engine_held(run)
+    run["zv"][2, 1] = 0.0  # the power turbine stopped: a flameout, a control limit
+    assert not engine_held(run)
