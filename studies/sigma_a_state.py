@@ -19,7 +19,7 @@ import numpy as np
 
 from bus.corrected import P_STD_PA, T_STD_K
 from bus.signals import SIGNALS
-from deploy.calibrate import load_runs
+from deploy.calibrate import engine_held, load_runs
 from deploy.campaign.execute import case_job
 from deploy.campaign.generate import generate
 from deploy.campaign.spec import load_spec
@@ -49,7 +49,7 @@ def main(data: str, png: str | None = None, spec_path: str = "campaigns/calibrat
          n_cases: str | None = None) -> None:
     spec = load_spec(spec_path)
     jobs = [case_job(c) for c in generate(spec, None if n_cases is None else int(n_cases))]
-    runs = load_runs(Path(data), jobs)
+    runs = [r for r in load_runs(Path(data), jobs) if engine_held(r)]  # as calibrate does
     written = Path(data) / "thresholds.toml"
     th = load_thresholds(written) if written.exists() else load_thresholds()
     rated = EngineParams().rated_power_w
