@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -202,22 +203,29 @@ def test_ctrl_c_keeps_what_finished_and_a_rerun_gives_the_same_report(local_run,
     out = tmp_path / "resumed"
     cmd = [str(BIN / "duallane"), "campaign", str(spec), "--out", str(out), "--workers", "1",
            "--quiet"]
-    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
     results = out / "results.jsonl"
-    try:
-        t_end = time.monotonic() + 180
-        while time.monotonic() < t_end and proc.poll() is None:
-            if results.exists() and results.read_text().count("\n") >= 1:
-                break
-            time.sleep(0.1)
-        assert proc.poll() is None, "the campaign ended before it could be interrupted"
-        os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does
-        _, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+    for _attempt in range(3):  # a loaded machine may hand back every row at once: try again
+        shutil.rmtree(out, ignore_errors=True)
+        proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, text=True)
+        try:
+            t_end = time.monotonic() + 180
+            while time.monotonic() < t_end and proc.poll() is None:
+                if results.exists() and results.read_text().count("\n") >= 1:
+                    break
+                time.sleep(0.02)
+            if proc.poll() is not None:
+                proc.communicate()
+                continue  # the campaign ended before it could be interrupted
+            os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does
+            _, err = proc.communicate(timeout=120)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        break
+    else:
+        pytest.fail("the campaign ended before it could be interrupted, three times")
     assert proc.returncode == 130, err
     assert "interrupted" in err
     kept = results.read_text().count("\n")
