@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -116,6 +117,8 @@ def test_throughput_quick_reports_both_modes_and_a_profile(
     for mode in ("inprocess", "lockstep"):
         assert res[mode]["frames_per_s"] > 0 and res[mode]["realtime_factor"] > 0
     assert len(res["inprocess"]["profile_top"]) == 5
+    # the collector's passes during the frames are counted and timed
+    assert 0.0 <= res["inprocess"]["gc_share"] < 1.0 and len(res["inprocess"]["gc_passes"]) == 3
     parts = {p["part"]: p["share"] for p in res["inprocess"]["profile_by_part"]}
     assert {"plant", "lanes", "supervisor", "virtual_sensor"} <= set(parts)
     assert sum(parts.values()) == pytest.approx(1.0, abs=1e-3)
@@ -134,10 +137,56 @@ def test_requests_quick_counts_applied_and_answered_per_way(tmp_path: Path) -> N
     assert res["rate_hz"] == 20.0 and res["machine"]["cpus"]
 
 
-@pytest.mark.parametrize("argv", [["latency", "--rate", "0"],
+@pytest.mark.parametrize("argv", [["latency", "--rate", "0"], ["campaign", "--cases", "0"],
                                   ["switching", "--trials", "0", "--kills", "0"],
                                   ["switching", "--out", "/nonexistent/dir/x.json"],
                                   ["throughput", "--duration", "-1"],
                                   ["requests", "--n", "0"], ["requests", "--rate", "0"]])
 def test_bad_arguments_exit_2(argv: list[str]) -> None:
     assert duallane(["bench", *argv]) == 2
+
+
+def test_campaign_quick_measures_three_configurations_and_projects(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from tests.deploy.test_campaign import TINY  # cases of 2 s
+
+    spec = tmp_path / "tiny.toml"
+    spec.write_text(TINY)
+    res = _bench(tmp_path, "campaign", "--spec", str(spec), "--project", "8")
+    runs = res["runs"]
+    assert list(runs) == ["local_1", "local_2", "dask_2"]
+    assert [runs[n]["workers"] for n in runs] == [1, 2, 2]
+    assert runs["dask_2"]["scheduler"].startswith("tcp://127.0.0.1:")
+    for r in runs.values():
+        # every case ran, on at most as many processes as there were workers
+        assert r["cases"] == 2 and 1 <= r["processes"] <= r["workers"]
+        assert r["engine_hours"] == pytest.approx(2 * 2.0 / 3600)
+        assert r["engine_hours_per_wall_hour"] == pytest.approx(
+            r["engine_hours"] * 3600 / r["run_s"])
+        assert 0.0 < r["busy"] <= 1.0
+    assert res["ratio_to_local_1"]["local_1"] == 1.0
+    proj = res["projection"]
+    assert proj["cores"] == 8 and proj["cases"] == 80 and proj["tail_share"] == 1.0
+    d = runs["dask_2"]
+    assert proj["engine_hours_per_wall_hour"] == pytest.approx(8 * d["per_worker"] * d["busy"])
+    text = capsys.readouterr().out
+    assert "dask loopback, 2 workers" in text and "projection, 8 cores" in text
+
+
+def test_tls_quick_runs_the_rig_and_the_ping_pong_both_ways(tmp_path: Path) -> None:
+    if shutil.which("openssl") is None:
+        pytest.skip("needs openssl")
+    res = _bench(tmp_path, "tls", "--priority", "normal", "--pings", "20",
+                 "--keep", str(tmp_path / "runs"))
+    (pair,) = res["pairs"]
+    for profile in ("tcp", "tls"):
+        assert pair[profile]["exit_code"] == 0 and pair[profile]["frames"] == 201
+        assert pair[profile]["p50_ms"] > 0.0 and pair[profile]["node_cpu_cores"] > 0.0
+    summary = json.loads((tmp_path / "runs" / "0-tls" / "run" / "summary.json").read_text())
+    assert summary["distributed"]["endpoint"].startswith("tls/")  # the TLS run was TLS
+    assert (tmp_path / "runs" / "0-tls" / "pki" / "lane_A.json5").exists()
+    delta = res["median_delta_tls_minus_tcp"]["p50_ms"]
+    assert delta == pair["tls"]["p50_ms"] - pair["tcp"]["p50_ms"]
+    assert sorted(res["ping_pong_ms"]) == sorted(
+        f"{pace}_{p}" for pace in ("back_to_back", "paced") for p in ("tcp", "tls"))
+    assert all(0 < v["n"] <= 20 for v in res["ping_pong_ms"].values())
