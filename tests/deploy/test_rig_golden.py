@@ -53,7 +53,7 @@ start_s = 14.0
 value_pct = 0.1
 """
 
-DIGEST = "60cc6274a578227620f555a63f09d8a98ca2662b039cd6443fd4cec97a4d133e"
+DIGEST = "c6e0650b18c292f359179eefaaaffc58e7da2ccbfd1f1d2258a1985cdb1ce2b3"
 
 
 def digest() -> str:
