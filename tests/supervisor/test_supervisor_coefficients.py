@@ -82,9 +82,12 @@ def test_sensor_bias_on_both_channels_is_called_a_sensor_bias(
         if out != signal:
             assert abs(m["delta"]) < 0.003, (out, m)
     assert final["models"][signal]["updates"] >= 1
-    # The residual logic alone sees a common-mode fault on both channels of the signal:
-    # it cannot say whether the sensor or the engine changed.
-    assert any("ok" not in st for st in run["states"][signal]), run["states"][signal]
+    # The residual logic alone sees a common-mode fault on both channels of the signal when
+    # the bias is over its envelope-wide tau_min * sigma_a (texh +1.1 %), and nothing when
+    # it is under (p3 -0.7 %: 12 kPa against 10 kPa, less what the tuner absorbs); either
+    # way it cannot say whether the sensor or the engine changed.
+    flagged = any("ok" not in st for st in run["states"][signal])
+    assert flagged == (scenario == "coef_texh_bias"), run["states"][signal]
 
 
 @pytest.mark.parametrize(
