@@ -53,7 +53,7 @@ start_s = 14.0
 value_pct = 0.1
 """
 
-DIGEST = "0f62f79ed5f4290bd91fa68155231a9134d941de6a5c4fe1faece4e183dcb804"
+DIGEST = "c6e0650b18c292f359179eefaaaffc58e7da2ccbfd1f1d2258a1985cdb1ce2b3"
 
 
 def digest() -> str:
