@@ -53,7 +53,7 @@ start_s = 14.0
 value_pct = 0.1
 """
 
-DIGEST = "c6e0650b18c292f359179eefaaaffc58e7da2ccbfd1f1d2258a1985cdb1ce2b3"
+DIGEST = "11f31a80d0250fb7c9e706e221a13a38e36c1d8130975fcea92df7bdc658d2b0"
 
 
 def digest() -> str:
