@@ -16,7 +16,9 @@ from __future__ import annotations
 import argparse
 import math
 import queue
+import signal
 import sys
+import threading
 import time
 from typing import Any
 
@@ -123,20 +125,24 @@ def main(args: argparse.Namespace) -> int:
             keys.everything,
             lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes(), time.time_ns())))
         t0, cpu0 = time.monotonic(), time.process_time()
+        stop = threading.Event()
+        # Ctrl-C and SIGTERM end the loop between messages, never inside the SDK's calls.
+        previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                    for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
             host = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
             print(f"serving {args.prefix} for Foxglove on ws://{host}:{server.port} "
                   f"({len(bridge.channels)} channels)", flush=True)
             end = time.monotonic() + (args.duration if args.duration else math.inf)
-            while time.monotonic() < end:
+            while time.monotonic() < end and not stop.is_set():
                 try:
                     key, payload, t_ns = inbox.get(timeout=0.05)
                 except queue.Empty:
                     continue
                 bridge.publish(key, payload, t_ns)
-        except KeyboardInterrupt:
-            pass
         finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
             sub.undeclare()
             server.stop()
             bridge.close()

@@ -198,8 +198,13 @@ def test_the_same_campaign_on_a_dask_scheduler_with_two_workers(local_run, tmp_p
     assert comparable(report) == comparable(json.loads((local / "report.json").read_text()))
 
 
-def test_ctrl_c_keeps_what_finished_and_a_rerun_gives_the_same_report(local_run, tmp_path):
-    _, spec, local = local_run
+def test_ctrl_c_keeps_what_finished_and_a_rerun_gives_the_same_report(tmp_path):
+    # Longer cases than TINY's, so that an interrupt after the first row lands mid-campaign.
+    text = TINY.replace("n_cases = 4", "n_cases = 3")
+    text = text.replace("duration_s = 2.0", "duration_s = 30.0")
+    spec = write(tmp_path, text)
+    local = tmp_path / "reference"
+    assert main(["campaign", str(spec), "--out", str(local), "--workers", "2", "--quiet"]) == 0
     out = tmp_path / "resumed"
     cmd = [str(BIN / "duallane"), "campaign", str(spec), "--out", str(out), "--workers", "1",
            "--quiet"]
@@ -229,9 +234,9 @@ def test_ctrl_c_keeps_what_finished_and_a_rerun_gives_the_same_report(local_run,
     assert proc.returncode == 130, err
     assert "interrupted" in err
     kept = results.read_text().count("\n")
-    assert 1 <= kept < 4
+    assert 1 <= kept < 3
     assert main(["campaign", str(spec), "--out", str(out), "--workers", "2", "--quiet"]) == 0
     assert result_rows(out) == result_rows(local)
     report = json.loads((out / "report.json").read_text())
     assert comparable(report) == comparable(json.loads((local / "report.json").read_text()))
-    assert sum(s["cases_run"] for s in report["throughput"]["sessions"]) == 4
+    assert sum(s["cases_run"] for s in report["throughput"]["sessions"]) == 3
