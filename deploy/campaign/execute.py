@@ -180,32 +180,42 @@ def execute(jobs: list[dict[str, Any]], out: Path, *, workers: int | None = None
     t0 = time.perf_counter()
     client, cluster = open_client(workers, scheduler)
     futures: list[Any] = []
-    old_term = _term_as_interrupt()
+    stop = threading.Event()
+    old_handlers = _stop_on_signals(stop)
     try:
-        from distributed import as_completed
+        from distributed import wait
 
         session["workers"] = len(client.scheduler_info()["workers"])
         session["startup_s"] = round(time.perf_counter() - t0, 3)
         futures = [client.submit(task, j, key=f"case-{j['name']}-{j['sha']}", pure=False)
                    for j in pending]
+        remaining = set(futures)
         with (out / RESULTS).open("a") as fh:
-            for fut in as_completed(futures):
-                row = fut.result()
-                if store is not None:
-                    row = store(row)
-                fh.write(json.dumps(row) + "\n")
-                fh.flush()
-                session["cases_run"] += 1
-                session["sim_s"] += row["sim_s"]
-                if on_done is not None:
-                    on_done(row)
+            while remaining and not stop.is_set():
+                try:
+                    finished_now, remaining = wait(list(remaining), timeout=0.2,
+                                                   return_when="FIRST_COMPLETED")
+                except TimeoutError:
+                    continue
+                for fut in sorted(finished_now, key=futures.index):
+                    row = fut.result()
+                    if store is not None:
+                        row = store(row)
+                    fh.write(json.dumps(row) + "\n")
+                    fh.flush()
+                    session["cases_run"] += 1
+                    session["sim_s"] += row["sim_s"]
+                    if on_done is not None:
+                        on_done(row)
     except KeyboardInterrupt:
-        session["interrupted"] = True
-        for f in futures:
-            f.cancel()
+        stop.set()
     finally:
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
+        if stop.is_set():
+            session["interrupted"] = True
+            for f in futures:
+                f.cancel()
+        for sig, handler in old_handlers.items():
+            signal.signal(sig, handler)
         session["wall_s"] = round(time.perf_counter() - t0, 3)
         client.close()
         if cluster is not None:
@@ -215,12 +225,11 @@ def execute(jobs: list[dict[str, Any]], out: Path, *, workers: int | None = None
     return session
 
 
-def _raise_interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
-
-
-def _term_as_interrupt() -> Any:
-    """SIGTERM (a batch system or ``kill``) stops like Ctrl-C; returns the old handler."""
+def _stop_on_signals(stop: threading.Event) -> dict[int, Any]:
+    """Ctrl-C and SIGTERM (a batch system, ``kill``) set ``stop``; the loop checks it between
+    waits, so the interrupt is never lost inside the cluster client's own calls. Returns the
+    old handlers (none off the main thread, where handlers cannot be set)."""
     if threading.current_thread() is not threading.main_thread():
-        return None
-    return signal.signal(signal.SIGTERM, _raise_interrupt)
+        return {}
+    return {sig: signal.signal(sig, lambda *_: stop.set())
+            for sig in (signal.SIGINT, signal.SIGTERM)}
