@@ -208,9 +208,11 @@ class _Killer:
                     if k >= self.kill_k:
                         lane = active[0]
                         pid = pids[f"lane_{lane}"]
+                        # stamped before the signal: a preempted thread would otherwise stamp
+                        # it late, after the supervisor already saw the lane gone
+                        wall = time.time()
                         os.kill(pid, signal.SIGKILL)
-                        self.result = {"lane": lane, "pid": pid, "seen_k": k,
-                                       "wall": time.time()}
+                        self.result = {"lane": lane, "pid": pid, "seen_k": k, "wall": wall}
                         self.done.set()
 
             subs = [session.declare_subscriber(f"{self.prefix}/supervisor/assignment",
