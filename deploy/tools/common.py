@@ -11,6 +11,16 @@ from bus.session import DEFAULT_ENDPOINT, open_session
 from deploy.exitcodes import RigUnreachable
 
 
+def add_run_options(parser: argparse.ArgumentParser, verb: str) -> None:
+    """``--duration``, ``--wait-s`` and ``--no-wait`` of a tool that ``verb``s a live rig."""
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop after S seconds (default: until Ctrl-C)")
+    parser.add_argument("--wait-s", type=float, default=5.0,
+                        help="how long to wait for a rig to answer (default 5)")
+    parser.add_argument("--no-wait", action="store_true",
+                        help=f"{verb} at once, even before any node is alive")
+
+
 def add_bus_options(parser: argparse.ArgumentParser, *, listen: bool = False) -> None:
     parser.add_argument("--endpoint", default=None,
                         help=f"zenoh endpoint of the rig (default {DEFAULT_ENDPOINT}; with "

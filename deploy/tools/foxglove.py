@@ -27,7 +27,7 @@ from bus.contract import key_schemas
 from bus.errors import UserError
 from bus.keys import Keys
 from deploy.recording import SCHEMA_ENCODING, channel_schema, decode_bus, json_message
-from deploy.tools.common import add_bus_options, open_tool_session, wait_for_rig
+from deploy.tools.common import add_bus_options, add_run_options, open_tool_session, wait_for_rig
 
 DEFAULT_WS_HOST = "127.0.0.1"
 DEFAULT_WS_PORT = 8765
@@ -39,12 +39,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "0.0.0.0 to reach it from another machine)")
     parser.add_argument("--port", type=int, default=DEFAULT_WS_PORT,
                         help=f"WebSocket port (default {DEFAULT_WS_PORT}; 0 picks a free one)")
-    parser.add_argument("--duration", type=float, default=None, metavar="S",
-                        help="stop after S seconds (default: until Ctrl-C)")
-    parser.add_argument("--wait-s", type=float, default=5.0,
-                        help="how long to wait for a rig to answer (default 5)")
-    parser.add_argument("--no-wait", action="store_true",
-                        help="serve at once, even before any node is alive")
+    add_run_options(parser, "serve")
     add_bus_options(parser)
 
 

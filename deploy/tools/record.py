@@ -11,17 +11,12 @@ from bus.errors import UserError
 from bus.keys import Keys
 from bus.session import DEFAULT_ENDPOINT
 from deploy.recording import BusRecorder, add_encoding_argument
-from deploy.tools.common import add_bus_options, open_tool_session, wait_for_rig
+from deploy.tools.common import add_bus_options, add_run_options, open_tool_session, wait_for_rig
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("out", type=Path, help="MCAP file to write")
-    parser.add_argument("--duration", type=float, default=None, metavar="S",
-                        help="stop after S seconds (default: until Ctrl-C)")
-    parser.add_argument("--wait-s", type=float, default=5.0,
-                        help="how long to wait for a rig to answer (default 5)")
-    parser.add_argument("--no-wait", action="store_true",
-                        help="record at once, even before any node is alive")
+    add_run_options(parser, "record")
     add_encoding_argument(parser)
     add_bus_options(parser, listen=True)
 
