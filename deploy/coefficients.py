@@ -225,13 +225,18 @@ def replay_table(campaigns: list[list[dict[str, Any]]]) -> str:
     the calls against truth."""
     from collections import Counter
 
+    from deploy.campaign.score import UNDETERMINED
+
     rows = [r for c in campaigns for r in c]
-    lines = ["| class | cases | calls right | cases with a wrong bias call | false alarms |",
-             "| --- | --- | --- | --- | --- |"]
+    lines = ["| class | cases | undetermined | calls right (of the cases with a call) "
+             "| cases with a wrong bias call | false alarms |",
+             "| --- | --- | --- | --- | --- | --- |"]
     for cls in sorted({r["fault_class"] for r in rows}):
         rs = [r for r in rows if r["fault_class"] == cls]
-        lines.append(f"| {cls} | {len(rs)} | {sum(r['coef_ok'] for r in rs)} "
-                     f"({100.0 * sum(r['coef_ok'] for r in rs) / len(rs):.1f} %) | "
+        called = [r for r in rs if r["coef_call"] != UNDETERMINED]
+        right = sum(r["coef_ok"] for r in called)
+        share = f"{100.0 * right / len(called):.1f} %" if called else "-"
+        lines.append(f"| {cls} | {len(rs)} | {len(rs) - len(called)} | {right} ({share}) | "
                      f"{sum(bool(r['coef_wrong_bias_calls']) for r in rs)} | "
                      f"{sum(r['coef_false_alarms'] for r in rs)} |")
     pairs = Counter((r["coef_expected"], r["coef_call"]) for r in rows)

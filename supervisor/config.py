@@ -217,6 +217,16 @@ class SupervisorConfig:
     unplaced_s: float = 2.0
     """A slow disagreement that isolation cannot place for this long is reported
     (``crosscheck_unresolved``) and acted on as unresolved (conservative mode)."""
+    noise_ratio: float = 4.0
+    """A channel whose estimated noise variance is over this many sigma^2 while the other
+    channel's is under half of it is the noisy one (a zero-mean noise fault, which moves
+    neither filtered residual): a soft candidate while the two estimates add up to more
+    than ``noise_ratio`` + 1 (two healthy channels: 2). The estimate splits the variance of
+    the frame-to-frame changes of the channel difference between the channels with each
+    channel's analytical residual, so the model's error cancels (docs/diagnosis.md, "Noise
+    faults")."""
+    noise_filter_s: float = 1.0
+    """Time constant of the running noise-variance estimates [s]."""
     envelope_filter_s: float = 1.0
     """Low-pass time constant of t0, p0 and pe before they are compared with the calibrated
     envelope of the thresholds file [s]."""
@@ -262,6 +272,10 @@ class SupervisorConfig:
             raise ValueError(f"envelope_filter_s must be >= 0 s, got {self.envelope_filter_s}")
         if not (math.isfinite(self.envelope_margin) and self.envelope_margin >= 0.0):
             raise ValueError(f"envelope_margin must be >= 0, got {self.envelope_margin}")
+        if not (math.isfinite(self.noise_ratio) and self.noise_ratio > 2.0):
+            raise ValueError(f"noise_ratio must be > 2 (sigma^2), got {self.noise_ratio}")
+        if not (math.isfinite(self.noise_filter_s) and self.noise_filter_s > 0.0):
+            raise ValueError(f"noise_filter_s must be > 0 s, got {self.noise_filter_s}")
         if not (math.isfinite(self.unplaced_s) and self.unplaced_s > 0.0):
             raise ValueError(f"unplaced_s must be > 0 s, got {self.unplaced_s}")
 

@@ -40,7 +40,7 @@ class Isolation:
 
     channel: int
     state: str  # "soft" | "hard"
-    reason: str  # "triplex" | "common_mode" | "duplex" | "out_of_range"
+    reason: str  # "triplex" | "common_mode" | "noise" | "duplex" | "out_of_range"
     r_a: float  # residual that was compared (filtered for its class)
 
 
@@ -122,6 +122,8 @@ class SignalDiagnoser:
         self._witness_ref = _Trend(max(2, round(self.config.witness_settle_s
                                                 * self.config.frame_rate_hz)))
         self._ccs_lag = 1.0 / lowpass_alpha(soft.filter_tau_s, dt) - 1.0  # frames
+        self._noise = _NoiseSplit(lowpass_alpha(self.config.noise_filter_s, dt),
+                                  2.0 * self.th.sigma * self.th.sigma)
 
     # -- one frame ---------------------------------------------------------------------------
     def step(self, z: tuple[float | None, float | None], z_virtual: float | None,
@@ -182,6 +184,10 @@ class SignalDiagnoser:
                 e_soft[i] = y / th.sigma_a
         self.last_r_cc = r_cc_f
         self.last_r_soft = list(r_soft)
+        q = self._noise.step(z, z_virtual, valid, have_virtual)
+        # The channels' difference is noisier than two healthy channels' (its variance, free
+        # of the model's error, 2 sigma^2 when healthy): a noise fault in one or both.
+        noisy = q[0] + q[1] > cfg.noise_ratio + 1.0
 
         live = [valid[i] and self.state[i] != "hard" for i in range(2)]
         witness = self._witness(z, valid, live, e_soft)
@@ -202,6 +208,10 @@ class SignalDiagnoser:
             cfg.soft.hysteresis * th.tau_min, cfg.hard.hysteresis * th.tau_max,
             r_ccs, e_soft, (cfg.soft.hysteresis * cfg.soft_cross_check, soft_cc[1]),
             not model_unproven, witness, cfg.duplex_witness)
+        if live[0] and live[1] and noisy:
+            _place_noise(q, cfg.noise_ratio, hard_cand, soft_cand, reason)
+            _place_noise(q, cfg.soft.hysteresis * cfg.noise_ratio, hard_hold, soft_hold,
+                         hold_reason)
         self.common_pattern = reason[0] == "common_mode"
         self.model_disagreement = self.common_pattern and not common_ok
         if not common_ok:
@@ -260,10 +270,11 @@ class SignalDiagnoser:
                 isolated.append(Isolation(i + 1, "soft", reason[i], r_soft[i]))
                 confirmed_by = confirmed_by or "soft"
 
-        # A slow disagreement of the channels that isolation cannot place (both channels
-        # still ok): after ``unplaced_s`` it is reported, never left silent.
+        # A disagreement of the channels that isolation cannot place (both channels still
+        # ok), slow (the filtered difference) or noisy: after ``unplaced_s`` it is reported,
+        # never left silent.
         unplaced = (have_virtual and live[0] and live[1] and self.state == ["ok", "ok"]
-                    and r_ccs > cfg.soft_cross_check)
+                    and (r_ccs > cfg.soft_cross_check or noisy))
         self._unplaced = self._unplaced + 1 if unplaced else 0
         if self._unplaced >= self._unplaced_frames and not self.unresolved:
             self.unresolved = unresolved_now = True
@@ -333,11 +344,64 @@ class SignalDiagnoser:
         self._hard_filter[i].clear()
         self._cc_count.count = 0
         self._ccs_filter.clear()
+        self._noise.clear()
         self._unplaced = 0
         self._witness_ref.clear()
         if self.state == ["ok", "ok"]:
             self.fault_confirmed = False
             self.unresolved = False
+
+
+class _NoiseSplit:
+    """Each channel's noise variance over sigma^2, with the model's error cancelled.
+
+    With e_i = z_i - z_v = n_i + m (m the model's error, common to both channels) and
+    frame-to-frame changes De_i, the difference Dd = De_1 - De_2 = Dn_1 - Dn_2 holds no m, and
+    E[De_1 Dd] = 2 var(n_1), E[-De_2 Dd] = 2 var(n_2) for white noise: the part of m's change
+    that enters is uncorrelated with the channels' noise and averages out. Frame changes
+    rather than the deviation from a low-passed residual, because a model error that moves
+    quickly (the estimate snapping back after a transient) then enters for one frame, not
+    for the filter's time constant. Both estimates start at 1 (healthy).
+    """
+
+    __slots__ = ("_last", "alpha", "norm", "q")
+
+    def __init__(self, alpha: float, norm: float) -> None:
+        self.alpha, self.norm = alpha, norm  # norm = 2 sigma^2
+        self.q = [1.0, 1.0]
+        self._last: tuple[float, float] | None = None
+
+    def clear(self) -> None:
+        self.q = [1.0, 1.0]
+        self._last = None
+
+    def step(self, z: tuple[float | None, float | None], z_virtual: float | None,
+             valid: list[bool], have_virtual: bool) -> list[float]:
+        if not (valid[0] and valid[1] and have_virtual):
+            self._last = None
+            return self.q
+        e1 = z[0] - z_virtual  # type: ignore[operator]
+        e2 = z[1] - z_virtual  # type: ignore[operator]
+        last, self._last = self._last, (e1, e2)
+        if last is not None:
+            d1, d2 = e1 - last[0], e2 - last[1]
+            dd = d1 - d2
+            a, q = self.alpha, self.q
+            q[0] += a * (d1 * dd / self.norm - q[0])
+            q[1] += a * (-d2 * dd / self.norm - q[1])
+        return self.q
+
+
+def _place_noise(q: list[float], ratio: float, hard: list[bool], soft: list[bool],
+                 reason: list[str]) -> None:
+    """A noisy channel as a soft candidate (reason ``noise``) when no other rule points at
+    either channel: its variance over ``ratio`` sigma^2 and the other's under half of it."""
+    if any(hard) or any(soft):
+        return
+    for i in range(2):
+        if q[i] > ratio and q[1 - i] < 0.5 * ratio:
+            soft[i] = True
+            reason[i] = "noise"
 
 
 @dataclass

@@ -323,10 +323,11 @@ class VirtualSensor:
             before = self.tuner.psi.copy()
             self.tuner.update(nu[use], self.sens.H[use], R[use], self.lam)
             self._correct(self.tuner.psi - before)
-        if self._t - self._t_start >= 0.5 * cfg.acquire_s:
-            # No roll-back target from the first half of the acquisition: the tuner is then
-            # still moving from the nominal start towards the engine, so an older estimate
-            # is a worse one.
+        if self._t - self._t_start >= cfg.acquire_s:
+            # No roll-back target from the acquisition: the tuner is then still moving from
+            # the nominal start towards the engine, so an older estimate is a worse one, and
+            # a roll-back to it jumps the model (state correction, eq. 13) by far more than
+            # the error it undoes.
             self._history.append(self.tuner.psi.copy())
         self._clear_block()
 

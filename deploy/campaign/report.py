@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from scipy.stats import chi2
 
+from deploy.campaign.score import UNDETERMINED
 from deploy.campaign.spec import FAULT_CLASSES, ONE_CHANNEL
 
 PERCENTILES = (50, 90, 99)
@@ -60,6 +61,17 @@ def _ratio(a: int, b: int) -> float | None:
     return round(a / b, 4) if b else None
 
 
+def _determined(r: dict[str, Any]) -> bool:
+    """Whether the coefficient monitor made a call in this case (docs/campaigns.md)."""
+    return r.get("coef_call") != UNDETERMINED
+
+
+def _coef_accuracy(rows: Sequence[dict[str, Any]]) -> float | None:
+    """Coefficient calls right among the cases with a call."""
+    called = [r for r in rows if _determined(r)]
+    return _ratio(sum(r["coef_ok"] for r in called), len(called))
+
+
 def summarise(rows: Sequence[dict[str, Any]], sessions: Sequence[dict[str, Any]] = (),
               meta: dict[str, Any] | None = None) -> dict[str, Any]:
     """The report as a dict (see the module docstring)."""
@@ -96,7 +108,7 @@ def summarise(rows: Sequence[dict[str, Any]], sessions: Sequence[dict[str, Any]]
                                sum(1 for r in rs if r["faults"])),
             "wrong_isolations": sum(r["wrong_isolations"] for r in rs),
             "false_alarms": sum(r["false_alarms"] for r in rs),
-            "coef_ok": _ratio(sum(r["coef_ok"] for r in rs), len(rs)),
+            "coef_ok": _coef_accuracy(rs),
         })
 
     # Confusion: one-channel cases (truth signal/channel) and fault-free cases (truth none).
@@ -133,7 +145,8 @@ def summarise(rows: Sequence[dict[str, Any]], sessions: Sequence[dict[str, Any]]
             "kappa": None if (k := cohen_kappa(matrix)) is None else round(k, 4),
             "switches_needed": len(needed),
             "switches_in_time": sum(bool(f["switch_in_time"]) for f in needed),
-            "coef_accuracy": _ratio(sum(r["coef_ok"] for r in ok), len(ok)),
+            "coef_accuracy": _coef_accuracy(ok),
+            "coef_undetermined": sum(not _determined(r) for r in ok),
             "coef_wrong_bias_calls": sum(r.get("coef_wrong_bias_calls", 0) for r in ok),
             "coef_cases_with_wrong_bias_calls": sum(bool(r.get("coef_wrong_bias_calls"))
                                                     for r in ok),
@@ -201,7 +214,7 @@ def badness(r: dict[str, Any]) -> tuple[float, list[str]]:
     if r["false_alarms"]:
         score += 5.0 * r["false_alarms"]
         why.append(f"{r['false_alarms']} false alarm(s)")
-    if not r["coef_ok"]:
+    if not r["coef_ok"] and _determined(r):
         score += 1.0
         why.append(f"coefficient call {r['coef_call']} (truth {r['coef_expected']})")
     return score, why
@@ -278,7 +291,8 @@ def markdown(s: dict[str, Any]) -> str:
         f"| false alarms, coefficient monitor [/engine-h] | {coef['count']} in "
         f"{coef['exposure_h']:.3f} h: {_f(coef['per_h'])} (95 % upper "
         f"{_f(coef['upper95_per_h'])}) |",
-        f"| coefficient-monitor calls right | {_f(h['coef_accuracy'])} |",
+        f"| coefficient-monitor calls right (of the cases with a call; undetermined) | "
+        f"{_f(h['coef_accuracy'])} ({h['coef_undetermined']}) |",
         f"| coefficient-monitor bias calls naming a signal without a bias on both channels "
         f"(cases) | {h['coef_wrong_bias_calls']} ({h['coef_cases_with_wrong_bias_calls']}) |",
         f"| engine-hours per wall-hour (per worker; per worker CPU-hour) | "

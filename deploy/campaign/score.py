@@ -26,7 +26,9 @@ and returns one JSON-ready result row. Definitions (docs/campaigns.md "Scoring")
   drift, scale) acts on both channels of a signal it models, ``both`` when besides a
   component fault (a health change during the run) has started, else ``component`` once any
   health parameter is at least 1 % below new, else ``healthy``: the wear an engine brings to
-  the run is its state, not a second fault on top of a bias; a call other than ``healthy``
+  the run is its state, not a second fault on top of a bias; the call of a case is the last
+  one; ``undetermined`` (fewer steady points than the monitor needs for a call) is neither
+  right nor wrong and counted apart; a call other than ``healthy`` or ``undetermined``
   while the truth is healthy is a coefficient false alarm, and a ``sensor_bias`` or ``both``
   call naming a signal that has no such fault at the time is a wrong bias call;
 - a *needed switch*: a fault expected hard on the channel of the lane active at its start;
@@ -57,6 +59,8 @@ COMPONENT_LOSS = 0.01
 COEF_SIGNALS = ("p3", "texh", "wf", "ngg")
 """The signals the coefficient monitor models (supervisor/coefficients/online.py)."""
 OFFSET_KINDS = ("bias", "drift", "scale")
+UNDETERMINED = "undetermined"
+"""The coefficient monitor's call before it has enough steady points (online.py)."""
 WINDOW_NPT_S = 5.0
 SWITCH_FRAMES = 5
 DEFAULT_CRITICAL_S = 0.1
@@ -235,10 +239,10 @@ def score_case(events: Sequence[dict[str, Any]], truth: Truth,
 
     calls = _of(sup, "coefficient_call")
     t_cf = info.get("t_component_fault")
-    coef_fa = [e for e in calls if e["detail"].get("call") != "healthy"
+    coef_fa = [e for e in calls if e["detail"].get("call") not in ("healthy", UNDETERMINED)
                and coefficient_truth(e["t"], faults, truth.t_component, t_cf) == "healthy"]
     coef_exposure = _healthy_time(faults, truth)
-    coef_call = calls[-1]["detail"].get("call", "healthy") if calls else "healthy"
+    coef_call = calls[-1]["detail"].get("call", UNDETERMINED) if calls else UNDETERMINED
     coef_expected = coefficient_truth(truth.duration_s, faults, truth.t_component, t_cf)
 
     fuel_steps = [_fuel_step(truth, e["k"]) for e in _of(sup, "lane_switched")]

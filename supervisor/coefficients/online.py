@@ -8,7 +8,9 @@ is a steady point (seed 2 §2.3.3): its ensemble average goes to
 :meth:`CoefficientMonitor.update`, which adapts each model at most once per operating point,
 and the summary and combined call are rebuilt. Only then does RLS and diagnosis run.
 
-Combined call (published as ``call``): ``healthy``, ``sensor_bias:<signal>`` (one model
+Combined call (published as ``call``): ``undetermined`` (fewer than ``min_points`` steady
+points inside the calibrated envelope so far: no call either way), ``healthy``,
+``sensor_bias:<signal>`` (one model
 moved; δ is the bias), ``component`` (the models moved in the pattern of a component fault;
 ``component`` names it) or ``both`` (a component fault and a sensor bias on top).
 """
@@ -28,6 +30,8 @@ from supervisor.coefficients.rls import AdapterConfig
 from supervisor.config import CoefficientConfig
 
 INPUT_NAMES = ("pe", "spe", "t0", "p0")
+UNDETERMINED = "undetermined"
+"""The call before ``min_points`` steady points: the monitor has not seen enough to say."""
 """What a steady point offers the models: (corrected) power, its square root, ambient."""
 
 
@@ -83,10 +87,11 @@ class OnlineCoefficients:
         self.points = 0
         self.outside = 0
         self.off_map = 0
-        self.call = "healthy"
         self.point: dict[str, Any] | None = None
         """The latest steady window (inputs, outputs, what became of it) until taken."""
         self.summary: dict[str, Any] = self._summary(self.monitor.result())
+        self.summary.update(call=UNDETERMINED)
+        self.call = UNDETERMINED
 
     def restart(self) -> None:
         """Drop the window (an input went missing: the next point starts afresh)."""
@@ -190,7 +195,7 @@ class OnlineCoefficients:
         rec["deltas"] = {o: _num(m["delta"]) for o, m in result["models"].items()}
         self.summary = self._summary(result)
         if self.points < self.cfg.min_points:
-            self.summary.update(call="healthy", signal=None, delta=None, component=None)
+            self.summary.update(call=UNDETERMINED, signal=None, delta=None, component=None)
         self.call = self.summary["call"]
         return True
 

@@ -149,6 +149,22 @@ def test_coefficient_truth_and_false_alarms():
     assert r["coef_wrong_bias_calls"] == 1 and r["coef_expected"] == "sensor_bias:p3"
 
 
+def test_an_undetermined_coefficient_call_is_neither_right_nor_a_false_alarm():
+    from deploy.campaign.report import summarise
+
+    worn = Truth(duration_s=40.0, dt_s=0.01, t_component=0.0)
+    none = score_case(stream(), worn, info([], cls="fault_free"))
+    assert none["coef_call"] == "undetermined" and not none["coef_ok"]
+    called = score_case(stream(ev(20.0, "coefficient_call", call="component",
+                                  previous="undetermined")), worn, info([], cls="fault_free"))
+    assert called["coef_ok"] and called["coef_false_alarms"] == 0
+    wrong = score_case(stream(ev(20.0, "coefficient_call", call="healthy",
+                                 previous="undetermined")), worn, info([], cls="fault_free"))
+    assert not wrong["coef_ok"]
+    h = summarise([none, called, wrong])["headline"]
+    assert h["coef_accuracy"] == 0.5 and h["coef_undetermined"] == 1
+
+
 def test_fuel_step_and_npt_excursion_from_the_truth_series():
     wf = [0.5] * 2001 + [0.52] + [0.52] * 2000  # +0.02 kg/s at frame 2001
     npt = [7500.0] * 2100 + [7575.0] * 1902  # +1 % 1 s after the fault

@@ -53,7 +53,7 @@ start_s = 14.0
 value_pct = 0.1
 """
 
-DIGEST = "11f31a80d0250fb7c9e706e221a13a38e36c1d8130975fcea92df7bdc658d2b0"
+DIGEST = "d368eb0b00d597922c6123bcd6b00a4b49ab4d1b498c507f98e8477d24b9f660"
 
 
 def digest() -> str:

@@ -122,23 +122,26 @@ def test_the_call_is_published_as_an_event_after_the_fault(scenario: str) -> Non
     run = _run(scenario)
     calls = _calls(run)
     assert calls, "no coefficient_call event"
-    first = calls[0]
-    assert first.t >= FAULT_START_S and first.detail["previous"] == "healthy"
+    # The first call is the monitor's first judgement (undetermined -> healthy, before the
+    # fault); the first other call comes after the fault.
+    assert calls[0].detail["previous"] == "undetermined"
+    first = next(c for c in calls if c.detail["call"] != "healthy")
+    assert first.t >= FAULT_START_S
     assert calls[-1].detail["call"] == run["coef"][-1]["call"]
     for ev in calls:
         assert set(ev.detail) >= {"call", "previous", "signal", "delta", "component", "points"}
         codec.decode(codec.encode(ev), Event)
     # The event's call is the one published on the diagnosis of the same frame.
     k0 = run["coef"][0]
-    assert k0["call"] == "healthy"
+    assert k0["call"] == "undetermined"
     assert run["coef"][first.k]["call"] == first.detail["call"]
 
 
 @pytest.mark.parametrize("scenario", ["coef_healthy", "no_fault"])
 def test_healthy_runs_stay_healthy(scenario: str) -> None:
     run = _run(scenario)
-    assert all(c["call"] == "healthy" for c in run["coef"])
-    assert not _calls(run)
+    assert all(c["call"] in ("undetermined", "healthy") for c in run["coef"])
+    assert [c.detail["call"] for c in _calls(run)] in ([], ["healthy"])
     final = run["coef"][-1]
     if scenario == "coef_healthy":
         # The monitor did run: about one steady point per load level, all in the envelope.

@@ -314,3 +314,61 @@ def test_duplex_witness_follows_a_drifting_hard_channel() -> None:
     later = _feed(d, 400, rng, b1=lambda k: drift(k + 1200), b2=lambda k: 12.0 * (k >= 100))
     iso = [(x.channel, x.state, x.reason) for s in later for x in s.isolated]
     assert iso == [(2, "soft", "duplex")], iso
+
+
+def _feed_noisy(d: SignalDiagnoser, n: int, rng, factor=(1.0, 1.0), model=None, level=700.0):
+    """Zero-mean channels with noise ``factor`` x sigma, against a virtual value off by
+    ``model(frame)`` (the model's error, common to both channels)."""
+    steps = []
+    for k in range(n):
+        z1 = level + factor[0] * rng.normal()
+        z2 = level + factor[1] * rng.normal()
+        steps.append(d.step((z1, z2), level - (model(k) if model else 0.0)))
+    return steps
+
+
+def _wandering_model(rng, n: int) -> list[float]:
+    # A model error that jumps and swings within tau_min: jumps of up to 8 sigma (4 sigma_a)
+    # every 1.5 s and a 1 Hz swing of 1.5 sigma_a, as in fast transients.
+    jumps = np.repeat(rng.uniform(-4.0, 4.0, n // 150 + 1), 150)[:n]
+    return list(jumps + 3.0 * np.sin(2 * np.pi * np.arange(n) / 100.0))
+
+
+@pytest.mark.parametrize("channel", [1, 2])
+@pytest.mark.parametrize("factor", [3.0, 6.0])
+def test_noise_fault_is_placed_on_its_channel(channel: int, factor: float) -> None:
+    # A zero-mean noise fault moves neither filtered residual; the split of the channel
+    # difference's variance places it, through a model error that moves fast.
+    d = _diagnoser()
+    rng = np.random.default_rng(21 + channel)
+    model = _wandering_model(rng, 1000)
+    _feed_noisy(d, 300, rng, model=lambda k: model[k])
+    f = (factor, 1.0) if channel == 1 else (1.0, factor)
+    steps = _feed_noisy(d, 700, rng, factor=f, model=lambda k: model[300 + k])
+    iso = [(i, x.channel, x.state, x.reason) for i, s in enumerate(steps) for x in s.isolated]
+    assert iso and iso[0][1] == channel
+    assert all(x[1] == channel for x in iso)
+    assert iso[0][0] < 500  # within 5 s at 100 Hz (cross-check confirmation + 1 s)
+    assert any(s.confirmed for s in steps)
+    assert d.state[2 - channel] == "ok"
+
+
+def test_noise_split_ignores_a_moving_model_on_healthy_channels() -> None:
+    d = _diagnoser()
+    rng = np.random.default_rng(31)
+    model = _wandering_model(rng, 6000)
+    steps = _feed_noisy(d, 6000, rng, model=lambda k: model[k])
+    assert max(d._noise.q) < 2.0
+    assert not any(x.reason == "noise" for s in steps for x in s.isolated)
+
+
+def test_noisy_disagreement_not_placed_is_reported() -> None:
+    # Both channels equally noisy (3 x sigma): the cross-check confirms, the split cannot say
+    # which: reported as unresolved after unplaced_s, never left silent.
+    d = _diagnoser()
+    rng = np.random.default_rng(32)
+    _feed_noisy(d, 200, rng)
+    steps = _feed_noisy(d, 800, rng, factor=(3.0, 3.0))
+    assert any(s.confirmed for s in steps)
+    assert d.state == ["ok", "ok"]
+    assert sum(s.unresolved for s in steps) == 1

@@ -132,23 +132,25 @@ def test_texh_drift_compensation_stops_pt_eff_following(texh_runs: dict, tmp_pat
 def test_cdp_hard_fault_freezes_cdp_parameters_pt_eff_still_tracks() -> None:
     sc = scenario(70.0, {"initial_frac": 1.0}, {},
                   sensor_faults=[{"signal": "p3", "channel": "both", "kind": "bias",
-                                  "start_s": 25.0, "value_pct": -10.0}],
+                                  "start_s": 28.0, "value_pct": -10.0}],
                   component_faults=[{"param": "pt_eff", "kind": "step", "start_s": 35.0,
                                      "value": 0.99}])
     # The supervisor has isolated the CDP sensors; only their factor is fed.
     sigma_a = {"p3": math.hypot(CFG.sigma["p3"] / math.sqrt(2.0), CFG.model_sigma["p3"])}
     tr, vs = run(sc, kappa_fn=KappaFromResiduals(sigma_a), every=5)
-    assert tr["kappa"]["p3"][_window(tr, 26.0, 70.0)].max() == 0.0
+    assert tr["kappa"]["p3"][_window(tr, 29.0, 70.0)].max() == 0.0
     frozen = vs.informs["p3"]
     assert frozen and "pt_eff" not in frozen
-    after = _window(tr, 25.5, 70.0)
+    after = _window(tr, 28.5, 70.0)
     for p in frozen:
         assert np.ptp(tr["health"][p][after]) < 1e-4, p
     m = _window(tr, 65.0, 70.0)
     assert abs(100.0 * float(np.mean(tr["health"]["pt_eff"][m]) - 0.99)) < 0.3
     before = _window(tr, 30.0, 35.0)
     assert float(np.mean(tr["health"]["pt_eff"][before])) > 0.995  # it did move
-    pre = _window(tr, 23.0, 25.0)
-    for p in frozen:  # and they hold the values from before the fault
+    pre = _window(tr, 26.0, 28.0)
+    # and they hold the values from before the fault (the fault comes after the tuner's
+    # acquisition: no roll-back target before it ends)
+    for p in frozen:
         assert abs(float(np.mean(tr["health"][p][after]) - np.mean(tr["health"][p][pre]))) \
             < 5e-4, p
