@@ -9,7 +9,7 @@ Kinds of case (:func:`make_case`):
 - ``fault_free``: :func:`envelope_case`: t0 240-320 K, p0 85-105 kPa, load 10-100 % with
   steps and ramps (at most what the engine can carry there,
   :func:`deploy.campaign.generate.capability`), each tracked health parameter 0-4 % worse
-  than new;
+  than new (combustion efficiency 0-1 %, as in the campaign specs and the calibration);
 - ``soft``: the same plus a bias of 1.3-2.5 x tau_min * sigma_a on one channel of texh, ngg
   or t3;
 - ``sequence``: a texh bias on channel 1, then one on channel 2 a few seconds later;
@@ -43,13 +43,15 @@ DETERIORATION_SIGN = {"comp_eff": -1.0, "comp_flow": -1.0, "ct_eff": -1.0, "ct_f
 class Envelope:
     """Where the cases are drawn from: ambient ``t0_k`` [K] and ``p0_pa`` [Pa], load
     ``load_frac`` (fractions of rated power, capped by ``capability``), ``deterioration``
-    (largest loss per tracked health parameter, fraction); load moves start at ``start_s``
+    (largest loss per tracked health parameter, fraction; combustion efficiency at most
+    ``comb_eff_loss``, as in the campaign specs); load moves start at ``start_s``
     and come every 5-10 s, steps of at most ``step_frac``, ramps of 2-8 s."""
 
     t0_k: tuple[float, float] = (240.0, 320.0)
     p0_pa: tuple[float, float] = (85_000.0, 105_000.0)
     load_frac: tuple[float, float] = (0.1, 1.0)
     deterioration: float = 0.04
+    comb_eff_loss: float = 0.01
     step_frac: float = 0.3
     start_s: float = 12.0
 
@@ -78,8 +80,9 @@ def envelope_case(rng: np.random.Generator, env: Envelope, duration_s: float) ->
     """The ambient, health and load tables of one random fault-free case of ``env``."""
     t0 = float(rng.uniform(*env.t0_k))
     p0 = float(rng.uniform(*env.p0_pa))
-    health = {p: round(1.0 + s * float(rng.uniform(0.0, env.deterioration)), 4)
-              for p, s in DETERIORATION_SIGN.items()}
+    health = {p: round(1.0 + s * float(rng.uniform(
+        0.0, env.comb_eff_loss if p == "comb_eff" else env.deterioration)), 4)
+        for p, s in DETERIORATION_SIGN.items()}
     return {"ambient": {"t0_k": t0, "p0_pa": p0}, "health": health,
             "load": envelope_load(rng, env, duration_s, capability(t0, p0, health))}
 KINDS = ("fault_free", "soft", "sequence", "hot_day")
