@@ -399,14 +399,13 @@ def summary_decel_margin(d: RunData) -> dict[str, Any]:
     if not all(c in truth for c in need) or "wf_demand" not in act or len(act["t"]) < 2:
         return {}
     from bus.config import load_dataclass
-    from bus.corrected import T_STD_K
     from lanes.config import LaneConfig
-    from lanes.lane import decel_schedule
+    from lanes.lane import decel_floor
 
     cfg = load_dataclass(LaneConfig, dict(d.meta.get("lanes", {})), "lanes", prefix="lanes")
-    dec = decel_schedule(cfg, "normal")
-    ngc = truth["values.ngg"] / np.sqrt(truth["values.t0"] / T_STD_K)
-    wf_dec = np.array([dec(float(x)) for x in ngc]) * truth["values.p3"] * 1e-6
+    floor = decel_floor(cfg, "normal")
+    wf_dec = np.array([floor(float(n), float(p), float(t)) for n, p, t in zip(
+        truth["values.ngg"], truth["values.p3"], truth["values.t0"], strict=True)])
     margin = 100.0 * (act["wf_demand"] - wf_dec) / wf_dec
     i = int(np.argmin(margin[1:])) + 1  # frame 0 is the trim, not a lane's command
     return {"decel_margin_min_pct": float(margin[i]), "decel_margin_min_t_s": float(act["t"][i])}

@@ -26,7 +26,7 @@ from bus.corrected import T_STD_K
 from bus.messages import Actuator, Assignment, SensorFrame
 from bus.signals import LANES, SIGNALS
 from lanes.config import LaneConfig
-from lanes.lane import Lane, LaneInputs, LaneOutputs, decel_schedule
+from lanes.lane import Lane, LaneInputs, LaneOutputs, decel_floor
 
 SENSOR_LAG_S: dict[str, float] = {"ngg": 0.02, "npt": 0.02, "p3": 0.04, "t3": 0.7,
                                   "texh": 0.7, "wf": 0.04}
@@ -107,7 +107,7 @@ def closed_loop(
     step_max = valve.rate_frac_per_s * wf_full * dt
     wf_top = valve.wf_max_frac * wf_full
     offs = dict(channel_offsets or {})
-    dec_table = decel_schedule(cfg, mode)
+    floor = decel_floor(cfg, mode)
 
     l0 = load_frac(0.0) if load0_frac is None else load0_frac
     op = model.trim(l0 * rated, ambient, health)
@@ -158,7 +158,6 @@ def closed_loop(
             assignment = Assignment(k=k, t=t, src="rig", epoch=epoch,
                                     active_lane=active, mode=cur_mode, sources={}, kappa={},
                                     channels={})
-        ngc = float(out["ngg"]) * math.sqrt(T_STD_K / float(ambient.t0_k))
         tr.t_s.append(t)
         tr.load_w.append(load_frac(t) * rated)
         tr.npt_rpm.append(float(out["npt"]))
@@ -172,7 +171,7 @@ def closed_loop(
         tr.limiter.append(outs[active].command.limiter)
         tr.active.append(active)
         tr.flameout.append(bool(out.get("flameout", False)))
-        tr.decel_floor.append(dec_table(ngc) * float(out["p3"]) * 1e-6)
+        tr.decel_floor.append(floor(float(out["ngg"]), float(out["p3"]), float(ambient.t0_k)))
         tr.far.append(float(out.get("far", math.nan)))
     tr.transfer_frames = {n: lane.transfer_frames for n, lane in lanes.items()}
     return tr

@@ -37,6 +37,7 @@ as an offset, taken out at the ramp rate.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -92,7 +93,7 @@ class LaneOutputs:
 class _Params:
     """One setting set turned into absolute units for the hot path."""
 
-    __slots__ = ("acc", "dec", "gov_ki", "gov_kp", "limits")
+    __slots__ = ("acc", "dec", "gov_ki", "gov_kp", "lbo", "limits")
 
     def __init__(self, cfg: LaneConfig, s: LaneSettings) -> None:
         w = cfg.wf_full_load_kgps
@@ -107,8 +108,20 @@ class _Params:
         x, y, lbo = cfg.op_line_ngc_rpm, cfg.op_line_wf_p3, cfg.lbo_wf_p3
         k_lbo = 1.0 + cfg.lbo_margin
         self.acc = Table(x, [v * (1.0 + s.accel_margin) * 1e-6 for v in y])
-        self.dec = Table(x, [max(v * (1.0 - s.decel_margin), b * k_lbo) * 1e-6
-                             for v, b in zip(y, lbo, strict=True)])
+        self.dec = Table(x, [v * (1.0 - s.decel_margin) * 1e-6 for v in y])
+        self.lbo = Table(x, [b * k_lbo * 1e-6 for b in lbo])
+
+    def decel(self, ngc: float, root_theta: float) -> float:
+        """Deceleration floor on Wf / P3 [kg/s per Pa] at corrected speed ``ngc``.
+
+        The margin below the steady line is in corrected ratio units (times sqrt(theta),
+        as the steady line itself). The blow-out floor is not: blow-out is a fixed fuel-air
+        ratio, Wf = far_lbo W, and at a given corrected speed W / P3 goes as 1 / sqrt(theta)
+        (W sqrt(theta) / delta and P3 / delta are fixed), so the ISO line is divided by
+        sqrt(theta). In corrected units it is 1 / theta higher on a cold day: 20 % at 240 K,
+        twice the margin kept above it, and cold-day load rejections blew the flame out.
+        """
+        return max(self.dec(ngc) * root_theta, self.lbo(ngc) / root_theta)
 
 
 def accel_schedule(cfg: LaneConfig, mode: str = "normal") -> Table:
@@ -116,9 +129,23 @@ def accel_schedule(cfg: LaneConfig, mode: str = "normal") -> Table:
     return _Params(cfg, getattr(cfg, mode)).acc.scaled(1e6)
 
 
-def decel_schedule(cfg: LaneConfig, mode: str = "normal") -> Table:
-    """Deceleration schedule Wf/P3 [kg/s per MPa] versus corrected Ngg [rpm] of a set."""
-    return _Params(cfg, getattr(cfg, mode)).dec.scaled(1e6)
+def decel_schedule(cfg: LaneConfig, mode: str = "normal") -> Callable[[float], float]:
+    """Deceleration schedule Wf/P3 [kg/s per MPa] versus corrected Ngg [rpm] of a set, at ISO
+    (elsewhere :func:`decel_floor`: its blow-out floor does not scale like the rest)."""
+    p = _Params(cfg, getattr(cfg, mode))
+    return lambda ngc: p.decel(ngc, 1.0) * 1e6
+
+
+def decel_floor(cfg: LaneConfig, mode: str = "normal") -> Callable[[float, float, float], float]:
+    """The deceleration schedule of a set as the lane applies it: ``floor(ngg_rpm, p3_pa,
+    t0_k)`` -> the fuel floor [kg/s] (``_Params.decel``)."""
+    p = _Params(cfg, getattr(cfg, mode))
+
+    def floor(ngg_rpm: float, p3_pa: float, t0_k: float) -> float:
+        root_theta = math.sqrt(t0_k / T_STD_K)
+        return p.decel(ngg_rpm / root_theta, root_theta) * p3_pa
+
+    return floor
 
 
 class Lane:
@@ -437,7 +464,7 @@ class Lane:
             root_theta = math.sqrt(t0 / T_STD_K)
             ngc = ngg_raw / root_theta
             acc = p.acc(ngc) * root_theta * p3  # filtered: lags a rising P3, errs low (safe)
-            dec = p.dec(ngc) * root_theta * p3_raw  # unfiltered: a filtered fall errs high
+            dec = p.decel(ngc, root_theta) * p3_raw  # unfiltered: a filtered fall errs high
             bf = self._blend_from
             if bf is not None:
                 w = self._blend_w + self._blend_rate * dt
@@ -447,7 +474,7 @@ class Lane:
                 else:
                     self._blend_w = w
                     acc = bf.acc(ngc) * root_theta * p3 * (1.0 - w) + acc * w
-                    dec = bf.dec(ngc) * root_theta * p3_raw * (1.0 - w) + dec * w
+                    dec = bf.decel(ngc, root_theta) * p3_raw * (1.0 - w) + dec * w
             if acc < cmd:
                 cmd, limiter = acc, "accel"
             if dec > cmd:

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from bus.messages import Actuator, Assignment, SensorFrame, VirtualEstimate
 from bus.signals import SIGNAL_SPECS, SIGNALS
 from lanes import Lane, LaneConfig, LaneInputs, LaneOutputs
+from lanes.schedule import Table
 
 CFG = LaneConfig()
 N_REF = CFG.npt_ref_rpm
@@ -331,6 +332,25 @@ def test_accel_schedule_is_in_corrected_quantities(t0: float) -> None:
     acc, _ = _schedules(values()["ngg"] / root, values()["p3"])
     assert out.command.limiter == "accel"
     assert out.command.wf_demand == pytest.approx(acc * root, rel=1e-6)
+
+
+@pytest.mark.parametrize("t0", [240.0, 288.15, 320.0])
+def test_blow_out_floor_is_a_fuel_air_ratio(t0: float) -> None:
+    # Envelope case: 241 K, a load rejection from 44 % to 21 %: with the blow-out floor in
+    # corrected ratio units (times sqrt(theta)) the fuel went to the floor and the flame blew
+    # out (it is 1 / theta higher in those units). At a corrected speed the floor is the ISO
+    # line divided by sqrt(theta).
+    from lanes.lane import decel_floor
+
+    root = math.sqrt(t0 / 288.15)
+    ngg, p3 = 0.6 * CFG.ngg_design_rpm * root, 0.5e6
+    lbo = Table(CFG.op_line_ngc_rpm, CFG.lbo_wf_p3)(ngg / root) * 1e-6 * p3
+    floor = decel_floor(CFG)(ngg, p3, t0)
+    assert floor >= lbo * (1.0 + CFG.lbo_margin) / root * (1.0 - 1e-9)
+    lane = Lane("A")
+    out = run(lane, 300, own_fn=lambda k: frame(k, npt=1.05 * N_REF, ngg=ngg, p3=p3, t0=t0))
+    assert out.command.limiter == "decel"
+    assert out.command.wf_demand == pytest.approx(floor, rel=1e-6)
 
 
 def test_decel_schedule_overrides_the_max_limiters() -> None:
