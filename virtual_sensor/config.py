@@ -74,11 +74,8 @@ class VirtualConfig:
     to its value this long ago [s]: a soft fault is confirmed only after the tuner has begun
     to explain it away, and this undoes that ("initial PT efficiency underestimation is
     corrected once the sensor soft failure is detected", seed 1). 0 = no roll-back."""
-    health_bounds: tuple[float, float] = (0.90, 1.03)
-    """Tuned multipliers are clipped to this range: an engine in service is within a few
-    percent of new (the envelope: up to 4 % deterioration). Wider bounds let the tuner's
-    acquisition at low load on a cold day wander to unphysical combinations (compressor flow
-    14 % low, PT efficiency 10 % above new: 48 sigma_a of model error on ngg)."""
+    health_bounds: tuple[float, float] = (0.85, 1.10)
+    """Tuned multipliers are clipped to this range."""
     gate: float = 15.0
     """Innovations beyond this many predicted standard deviations are rejected (counted)."""
     h_refresh_s: float = 30.0
