@@ -122,6 +122,7 @@ class SignalDiagnoser:
         self._witness_ref = _Trend(max(2, round(self.config.witness_settle_s
                                                 * self.config.frame_rate_hz)))
         self._ccs_lag = 1.0 / lowpass_alpha(soft.filter_tau_s, dt) - 1.0  # frames
+        self._agreed = False  # both channels agreed with the model since it last came back
         self._noise = _NoiseSplit(lowpass_alpha(self.config.noise_filter_s, dt),
                                   2.0 * self.th.sigma * self.th.sigma)
 
@@ -184,6 +185,10 @@ class SignalDiagnoser:
                 e_soft[i] = y / th.sigma_a
         self.last_r_cc = r_cc_f
         self.last_r_soft = list(r_soft)
+        if not have_virtual:
+            self._agreed = False
+        elif valid[0] and valid[1] and r_soft[0] < th.tau_min and r_soft[1] < th.tau_min:
+            self._agreed = True
         q = self._noise.step(z, z_virtual, valid, have_virtual)
         # The channels' difference is noisier than two healthy channels' (its variance, free
         # of the model's error, 2 sigma^2 when healthy): a noise fault in one or both.
@@ -192,10 +197,12 @@ class SignalDiagnoser:
         live = [valid[i] and self.state[i] != "hard" for i in range(2)]
         witness = self._witness(z, valid, live, e_soft)
         # Two agreeing channels beat the model: a common-mode indication counts only for a
-        # signal whose virtual replacement leaves the control law alone, and only when the
-        # model does not disagree with other signals at the same time (docs/diagnosis.md,
-        # "Common mode").
-        common_ok = not model_unproven and self.name not in cfg.common_mode_protected
+        # signal whose virtual replacement leaves the control law alone, only when the
+        # model does not disagree with other signals at the same time, and only after both
+        # channels were seen to agree with the model (a departure witnessed, not a model
+        # that never fitted this signal; docs/diagnosis.md, "Common mode").
+        common_ok = (not model_unproven and self._agreed
+                     and self.name not in cfg.common_mode_protected)
         soft_cc = (cfg.soft_cross_check, th.sigma / th.sigma_a)
         hard_cand, soft_cand, reason = _candidates(
             r_cc_f, r_soft, r_hard, live, have_virtual,

@@ -283,7 +283,8 @@ def test_protected_signal_is_not_overruled_by_the_model() -> None:
     steps = _feed_model(d, 300, rng, model_error=40.0)
     assert d.state == ["ok", "ok"] and not any(s.isolated for s in steps)
     assert d.model_disagreement and d.common_pattern
-    other = _diagnoser()  # the same on texh is a common-mode fault
+    other = _diagnoser()  # the same on texh is a common-mode fault (once seen agreeing)
+    _feed_model(other, 100, rng)
     _feed_model(other, 300, rng, model_error=40.0)
     assert other.state == ["hard", "hard"]
 
@@ -372,3 +373,23 @@ def test_noisy_disagreement_not_placed_is_reported() -> None:
     assert any(s.confirmed for s in steps)
     assert d.state == ["ok", "ok"]
     assert sum(s.unresolved for s in steps) == 1
+
+
+def test_common_mode_needs_a_witnessed_departure() -> None:
+    # Both channels agree and the model is off from the first frame it is judged (an
+    # estimate that never fitted this signal): no common-mode declaration. The same offset
+    # arising after the channels agreed with the model is one.
+    d = _diagnoser()
+    rng = np.random.default_rng(41)
+    steps = _feed_model(d, 400, rng, model_error=40.0)
+    assert d.state == ["ok", "ok"] and not any(s.isolated for s in steps)
+    assert d.model_disagreement
+    d = _diagnoser()
+    _feed_model(d, 100, rng)
+    _feed_model(d, 400, rng, model_error=40.0)
+    assert d.state == ["hard", "hard"]
+    # After the estimate drops out and comes back, agreement must be seen again.
+    d.reset(1), d.reset(2)
+    _feed(d, 5, rng, virtual=False)
+    steps = _feed_model(d, 400, rng, model_error=40.0)
+    assert not any(s.isolated for s in steps)
