@@ -11,6 +11,7 @@ pressure is not read as a fault.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 T_STD_K = 288.15
 P_STD_PA = 101_325.0
@@ -26,8 +27,17 @@ EXPONENTS: dict[str, tuple[float, float]] = {
 
 def divisor(name: str, t0_k: float, p0_pa: float) -> float:
     """delta^a theta^b of ``name`` (1 for a quantity that is not corrected)."""
-    a, b = EXPONENTS.get(name, (0.0, 0.0))
-    return (p0_pa / P_STD_PA) ** a * (t0_k / T_STD_K) ** b
+    return divisors((name,), t0_k, p0_pa)[0]
+
+
+def divisors(names: Sequence[str], t0_k: float, p0_pa: float) -> list[float]:
+    """:func:`divisor` of each of ``names`` at one ambient (delta and theta formed once)."""
+    delta, theta = p0_pa / P_STD_PA, t0_k / T_STD_K
+    return [delta ** a * theta ** b for a, b in map(_exponents, names)]
+
+
+def _exponents(name: str) -> tuple[float, float]:
+    return EXPONENTS.get(name, (0.0, 0.0))
 
 
 def corrected(name: str, value: float, t0_k: float, p0_pa: float = P_STD_PA) -> float:

@@ -48,6 +48,8 @@ from bus.messages import (
     LaneCommand,
     LaneStatus,
     SensorFrame,
+    SignalFallbacks,
+    SignalSources,
     VirtualEstimate,
 )
 from bus.signals import LANE_CHANNEL, LANES, MODES, SIGNAL_SPECS, SIGNALS, SOURCES
@@ -151,6 +153,7 @@ class Lane:
         self._max_virtual_age = cfg.max_virtual_age_frames
         # Assignment state.
         self._assignment: Any = None
+        self._mine: Any = None  # the sources of this lane in the latest assignment taken
         self._epoch = 0
         self._assign_version = 0
         self._active = cfg.default_active
@@ -180,8 +183,8 @@ class Lane:
         self._filt: list[float | None] = [None] * len(CONTROL_SIGNALS)
         self._stage: list[float] = [0.0] * len(CONTROL_SIGNALS)
         self._was_held = [False] * len(CONTROL_SIGNALS)
-        self._sources: dict[str, str] = {}
-        self._fallbacks: dict[str, str] = {}
+        self._sources = SignalSources()
+        self._fallbacks = SignalFallbacks()
         self.rejected_readings = 0
         self.transfer_frames = 0  # frames whose command differed from the law's (ramp)
 
@@ -206,17 +209,19 @@ class Lane:
         if a.mode != self._mode:
             self._switch_mode(a.mode)
         mine = a.sources.get(self.name)
-        if mine is not None:
+        # The supervisor sends the same (immutable) sources while they hold: nothing new.
+        if mine is not None and mine is not self._mine:
+            self._mine = mine
             changed = False
             for s in SIGNALS:
                 src = mine.get(s, "own")
                 if src != self._assigned[s]:
                     self._assigned[s] = src
                     changed = True
-            if changed:  # the chains follow from the assigned sources alone
+            if changed:  # the chains and the published sources follow from them alone
                 self._set_chains()
+                self._assign_version += 1
         self._epoch = a.epoch
-        self._assign_version += 1
 
     def _switch_mode(self, mode: str) -> None:
         old = self._p
@@ -490,7 +495,8 @@ class Lane:
                 srcs[s] = good_src[i] if used_t[i] == "hold" else used_t[i]
                 if used_t[i] != self._assigned[s]:
                     fb[s] = used_t[i]
-            self._sources, self._fallbacks = srcs, fb
+            # Published as structs, made once per change (not by every status message).
+            self._sources, self._fallbacks = SignalSources(**srcs), SignalFallbacks(**fb)
         role = "active" if self._active == self.name else "standby"
         src = self._src
         command = LaneCommand(

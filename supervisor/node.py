@@ -30,18 +30,23 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from operator import attrgetter
 from typing import Any
 
 from bus.errors import UserError
 from bus.messages import (
+    RESIDUAL_MAX,
     Actuator,
     Assignment,
     Diagnosis,
     Event,
     LaneCommand,
     LaneStatus,
+    PerSignal,
     ResetRequest,
     SensorFrame,
+    SignalChannels,
+    SignalSources,
     VirtualEstimate,
 )
 from bus.requests import Answer
@@ -49,7 +54,7 @@ from bus.signals import LANE_CHANNEL, LANES, SIGNALS
 from supervisor.coefficients.engine import DEFAULT_CALIBRATION_PATH, load_engine_calibration
 from supervisor.coefficients.online import OnlineCoefficients
 from supervisor.config import SupervisorConfig, Thresholds
-from supervisor.logic import STATE_RANK, SignalDiagnoser, SignalStep
+from supervisor.logic import STATE_RANK, SignalDiagnoser
 from supervisor.residuals import correction_factor, lowpass_alpha
 
 SRC = "supervisor"
@@ -108,6 +113,27 @@ def _number(x: Any, missing: float | None) -> float | None:
     return float(x) if _finite(x) else missing
 
 
+_SIGNAL_FIELDS = attrgetter(*SIGNALS)
+
+
+def _readings(values: Any, missing: float | None) -> tuple[float | None, ...] | None:
+    """Every signal of SIGNALS in a frame's values, each as :func:`_number` reads it (None
+    without values). A per-signal struct is read in one call (absent fields are UNSET, which
+    :func:`_number` turns into ``missing`` like an absent key)."""
+    if values is None:
+        return None
+    raw = (_SIGNAL_FIELDS(values) if isinstance(values, PerSignal)
+           else [values.get(s) for s in SIGNALS])
+    # x - x == 0.0: a finite float, returned as it is (the float path of _number inline).
+    return tuple([x if type(x) is float and x - x == 0.0 else _number(x, missing)
+                  for x in raw])
+
+
+_ALL_OWN = dict.fromkeys(SIGNALS, "own")
+_BOTH_CHANNELS = dict.fromkeys(SIGNALS, (1, 2))
+_INF = math.inf
+
+
 class Supervisor:
     """Residuals, isolation, lane health and the assignment; see the module docstring."""
 
@@ -140,6 +166,13 @@ class Supervisor:
         self._env_y: dict[str, float] = {}
         self.coef: OnlineCoefficients | None = None
         self.coef_status: dict[str, Any] = {}
+        # This frame's readings per channel, in SIGNALS order (NaN: none), for the monitor.
+        self._z: tuple[tuple[float | None, ...] | None, tuple[float | None, ...] | None] = (
+            None, None)
+        # The assignment's per-signal structs, kept while the maps they were made of hold.
+        self._sources_msg: dict[str, tuple[dict[str, str], SignalSources]] = {}
+        self._channels_msg: tuple[dict[str, tuple[int, ...]], SignalChannels] | None = None
+        self._fed_index: tuple[int, ...] = ()  # per monitored signal its index in SIGNALS
         self._start_coefficients()
 
     def _start_coefficients(self) -> None:
@@ -161,6 +194,7 @@ class Supervisor:
             self.coef_status = {"state": "off", "calibration": path,
                                 "reason": f"models need unmeasured signals {unknown}"}
             return
+        self._fed_index = tuple(SIGNALS.index(s) for s in self.coef.fed)
         self.coef_status = {"state": "on", "calibration": path,
                             "outputs": list(self.coef.outputs)}
 
@@ -231,7 +265,8 @@ class Supervisor:
         virtual = self._check_virtual(inputs.virtual, events, t_wall)
         settling = self.virtual_ready_k is None or (
             self.k < self.virtual_ready_k + self.settle_frames)
-        steps = self._diagnose(inputs, None if settling else virtual, events, t_wall)
+        r_cc, r_a, r_a_filtered = self._diagnose(inputs, None if settling else virtual,
+                                                 events, t_wall)
         self._check_lanes(inputs, events, t_wall)
         answers = self._handle_requests(inputs.requests, events, t_wall)
         self._decide(events, t_wall, virtual is not None)
@@ -240,22 +275,20 @@ class Supervisor:
             self._feed_coefficients(inputs.sensors, events, t_wall)
 
         t = self.k / cfg.frame_rate_hz
-        r_cc: dict[str, float] = {}
-        r_a: dict[str, tuple[float, float]] = {}
-        r_a_filtered: dict[str, tuple[float, float]] = {}
-        for s, st in steps.items():
-            r_cc[s] = _pub(st.r_cc)
-            r_a[s] = (_pub(st.r_a[0]), _pub(st.r_a[1]))
-            r_a_filtered[s] = (_pub(st.r_a_soft[0]), _pub(st.r_a_soft[1]))
+        state: dict[str, tuple[str, str]] = {}
+        unresolved: list[str] = []
+        for s, d in self.diag.items():
+            state[s] = (d.state[0], d.state[1])
+            if d.unresolved:
+                unresolved.append(s)
         diagnosis = Diagnosis(
-            k=self.k, t=t, src=SRC, t_wall=t_wall, r_cc=r_cc, r_a=r_a,
-            state={s: (d.state[0], d.state[1]) for s, d in self.diag.items()},
+            k=self.k, t=t, src=SRC, t_wall=t_wall, r_cc=r_cc, r_a=r_a, state=state,
             extra={
                 "virtual": virtual is not None,
                 "settling": settling,
                 "r_a_filtered": r_a_filtered,
                 "lane_fault": {lane: w.fault for lane, w in self.lanes.items()},
-                "unresolved": [s for s, d in self.diag.items() if d.unresolved],
+                "unresolved": unresolved,
                 "model_disagreement": list(self.model_disagreement),
                 "outside_envelope": sorted(self.outside),
                 # A copy: the monitor updates its counters in the summary in place, and a
@@ -267,10 +300,25 @@ class Supervisor:
         assignment = Assignment(
             k=self.k, t=t, src=SRC, t_wall=t_wall, epoch=self.epoch,
             active_lane=self.active_lane, mode=self.mode,
-            sources={lane: dict(src) for lane, src in self.sources.items()},
-            kappa=kappa, channels=dict(self.channels),
+            sources={lane: self._sources_struct(lane, src) for lane, src in self.sources.items()},
+            kappa=kappa, channels=self._channels_struct(),
         )
         return SupervisorOutputs(diagnosis, assignment, events, answers)
+
+    def _sources_struct(self, lane: str, sources: dict[str, str]) -> SignalSources:
+        """``sources`` as the assignment's struct: the previous frame's (immutable) while
+        the map is unchanged, which is most frames."""
+        held = self._sources_msg.get(lane)
+        if held is None or held[0] != sources:
+            held = self._sources_msg[lane] = (dict(sources), SignalSources(**sources))
+        return held[1]
+
+    def _channels_struct(self) -> SignalChannels:
+        """The tuner channels as the assignment's struct, kept like :meth:`_sources_struct`."""
+        held = self._channels_msg
+        if held is None or held[0] != self.channels:
+            held = self._channels_msg = (dict(self.channels), SignalChannels(**self.channels))
+        return held[1]
 
     # -- operating envelope ----------------------------------------------------------------
     def _check_envelope(self, frames: tuple[SensorFrame | None, SensorFrame | None],
@@ -332,24 +380,37 @@ class Supervisor:
 
     # -- sensor diagnosis ------------------------------------------------------------------
     def _diagnose(self, inputs: SupervisorInputs, virtual: VirtualEstimate | None,
-                  events: list[Event], t_wall: float) -> dict[str, SignalStep]:
+                  events: list[Event], t_wall: float
+                  ) -> tuple[dict[str, float], dict[str, tuple[float, float]],
+                             dict[str, tuple[float, float]]]:
+        """Step every signal's diagnoser; its events; the published residuals (r_cc, r_a and
+        the soft-filtered r_a per signal)."""
         frames = inputs.sensors
         values = [f.values if f is not None else None
                   for f in (frames[i] if i < len(frames) else None for i in range(2))]
-        v1, v2 = values
-        vv = virtual.values if virtual is not None else None
-        steps: dict[str, SignalStep] = {}
+        self._z = z1s, z2s = _readings(values[0], math.nan), _readings(values[1], math.nan)
+        zvs = _readings(virtual.values if virtual is not None else None, None)
+        r_cc: dict[str, float] = {}
+        r_a: dict[str, tuple[float, float]] = {}
+        r_f: dict[str, tuple[float, float]] = {}
         # The model disagrees with more than one signal on both (agreeing) channels: that is
         # the model's error (an unsettled or rolled-back estimate, an operating point it does
         # not know), and no signal is declared common-mode on it (previous frame's patterns).
-        pattern = sorted(s for s, d in self.diag.items() if d.common_pattern)
-        model_wide = len(pattern) >= 2
-        for s, d in self.diag.items():
-            z1 = None if v1 is None else _number(v1.get(s), math.nan)
-            z2 = None if v2 is None else _number(v2.get(s), math.nan)
-            zv = None if vv is None else _number(vv.get(s), None)
-            st = d.step((z1, z2), zv, model_wide or bool(self.outside))
-            steps[s] = st
+        model_wide = sum(d.common_pattern for d in self.diag.values()) >= 2
+        unproven = model_wide or bool(self.outside)
+        for j, (s, d) in enumerate(self.diag.items()):
+            zv = None if zvs is None else zvs[j]
+            st = d.step((None if z1s is None else z1s[j], None if z2s is None else z2s[j]), zv,
+                        unproven)
+            # As _pub publishes them; the inline test passes what it returns unchanged.
+            x = st.r_cc
+            r_cc[s] = x if 0.0 <= x <= RESIDUAL_MAX else _pub(x)
+            x, y = st.r_a
+            r_a[s] = (x if 0.0 <= x <= RESIDUAL_MAX else _pub(x),
+                      y if 0.0 <= y <= RESIDUAL_MAX else _pub(y))
+            x, y = st.r_a_soft
+            r_f[s] = (x if 0.0 <= x <= RESIDUAL_MAX else _pub(x),
+                      y if 0.0 <= y <= RESIDUAL_MAX else _pub(y))
             if st.confirmed:
                 events.append(self._event("fault_confirmed", t_wall, signal=s,
                                           by=st.confirmed_by, r_cc=_pub(st.r_cc),
@@ -372,7 +433,7 @@ class Supervisor:
                         if len(disagreeing) >= 2 else
                         "channels agree; a protected signal is not overruled by the model")))
         self.model_disagreement = disagreeing
-        return steps
+        return r_cc, r_a, r_f
 
     # -- coefficient monitor ---------------------------------------------------------------
     def _feed_coefficients(self, frames: tuple[SensorFrame | None, SensorFrame | None],
@@ -390,16 +451,17 @@ class Supervisor:
                     break
         ys: list[float | None] = []
         common = self.config.coefficients.common_mode
-        for s in coef.fed:
+        z = self._z  # the frame's readings (NaN: none), as _diagnose read them
+        for s, j in zip(coef.fed, self._fed_index, strict=True):
             chans = self.channels.get(s, ())
             if (not chans and common
                     and self.diag[s].last_r_cc <= self.thresholds.signals[s].cc_threshold):
                 chans = (1, 2)  # both flagged but agreeing (filtered cross-check): common mode
             total, n = 0.0, 0
             for c in chans:
-                f = frames[c - 1] if c - 1 < len(frames) else None
-                v = None if f is None else _number(f.values.get(s), None)
-                if v is not None:
+                zc = z[c - 1] if c - 1 < len(z) else None
+                v = None if zc is None else zc[j]
+                if v is not None and v == v:
                     total += v
                     n += 1
             ys.append(total / n if n else None)
@@ -589,13 +651,26 @@ class Supervisor:
     def _decide(self, events: list[Event], t_wall: float, have_virtual: bool) -> None:
         cfg = self.config
         changed = False  # active lane, mode, a source or a tuner channel set
+        any_hard, all_ok = False, True
+        soft: list[str] = []
+        unresolved: list[str] = []
+        for s, d in self.diag.items():
+            st = d.state
+            if "hard" in st:
+                any_hard = True
+            if "soft" in st:
+                soft.append(s)
+            if all_ok and st != ["ok", "ok"]:
+                all_ok = False
+            if d.unresolved:
+                unresolved.append(s)
 
         # Active lane.
         active, other = self.active_lane, "B" if self.active_lane == "A" else "A"
         reason = ""
         if self.lanes[active].fault:
             reason = f"lane {active} {self.lanes[active].fault}"
-        elif not self._channel_clean(active):
+        elif any_hard and not self._channel_clean(active):
             hard = [s for s, d in self.diag.items() if d.state[LANE_CHANNEL[active] - 1] == "hard"]
             reason = f"hard fault on channel {LANE_CHANNEL[active]}: " + ", ".join(hard)
         if reason:
@@ -612,8 +687,12 @@ class Supervisor:
                                           reason=reason, other=self.lanes[other].fault or
                                           "hard faults on its channel"))
 
-        # Per-signal sources and tuner channels.
+        # Per-signal sources and tuner channels (with no hard channel every source is "own",
+        # and with every channel ok every signal tunes on both: nothing to look at signal by
+        # signal when that is what they are).
         for lane in LANES:
+            if not any_hard and self.sources[lane] == _ALL_OWN:
+                continue
             own = LANE_CHANNEL[lane] - 1
             for s, d in self.diag.items():
                 if d.state[own] != "hard":
@@ -629,19 +708,20 @@ class Supervisor:
                                               frm=self.sources[lane][s], to=src))
                     self.sources[lane][s] = src
                     changed = True
-        for s, d in self.diag.items():
-            chans = _TUNER_CHANNELS[d.state[0], d.state[1]]
-            if chans != self.channels[s]:
-                self.channels[s] = chans
-                changed = True
+        if not (all_ok and self.channels == _BOTH_CHANNELS):
+            for s, d in self.diag.items():
+                chans = _TUNER_CHANNELS[d.state[0], d.state[1]]
+                if chans != self.channels[s]:
+                    self.channels[s] = chans
+                    changed = True
 
         # Mode.
-        why: list[str] = [f"soft fault {s}" for s, d in self.diag.items() if "soft" in d.state]
+        why: list[str] = [f"soft fault {s}" for s in soft]
         startup = self.k <= max(cfg.lane.startup_grace_frames, cfg.virtual_stale_frames)
         if not have_virtual and (self.virtual_seen or not startup):
             why.append("no virtual estimate")
-        why += [f"cross-check {s} unresolved" for s, d in self.diag.items() if d.unresolved]
-        if cfg.conservative_on_virtual:
+        why += [f"cross-check {s} unresolved" for s in unresolved]
+        if cfg.conservative_on_virtual and any_hard:
             why += [f"{s} on virtual" for s, src in self.sources[self.active_lane].items()
                     if src == "virtual"]
         mode = "conservative" if why else "normal"
@@ -661,12 +741,13 @@ class Supervisor:
     def _kappa(self, have_virtual: bool) -> dict[str, float]:
         """Correction factor per signal (seed 1 eq. 28) over the tuner's usable channels."""
         out: dict[str, float] = {}
+        soft_cc = self.config.soft_cross_check
         for s, d in self.diag.items():
             chans = self.channels[s]
             if not chans:
                 out[s] = 0.0
                 continue
-            if len(chans) == 2 and d.last_r_ccs > self.config.soft_cross_check:
+            if len(chans) == 2 and d.last_r_ccs > soft_cc:
                 # The channels disagree and isolation has not placed it yet: the tuner would
                 # follow their mean, move the model half-way to the bad one and leave both
                 # equally far from it. Out of the tuner until placed.
@@ -675,9 +756,18 @@ class Supervisor:
             if not have_virtual:
                 out[s] = 1.0
                 continue
-            ks = [correction_factor(d.last_r_soft[c - 1], d.th.tau_min, d.th.tau_max)
-                  for c in chans if not math.isnan(d.last_r_soft[c - 1])]
-            out[s] = min(ks) if ks else 1.0
+            # The least factor over the channels with a residual (1 when none has one);
+            # a residual within tau_min gives 1 without the call.
+            tau_min, tau_max = d.th.tau_min, d.th.tau_max
+            least = 1.0
+            for c in chans:
+                r = d.last_r_soft[c - 1]
+                if r != r or -_INF < r <= tau_min:
+                    continue
+                f = correction_factor(r, tau_min, tau_max)
+                if f < least:
+                    least = f
+            out[s] = least
         return out
 
 
@@ -697,7 +787,7 @@ def _pub(x: float) -> float:
     """A residual as published: the codec wants finite, non-negative numbers (0 = not computed)."""
     if not math.isfinite(x):
         return 0.0
-    return x if x <= 1.0e9 else 1.0e9
+    return x if x <= RESIDUAL_MAX else RESIDUAL_MAX
 
 
 def make_supervisor(table: dict[str, Any], path: str,

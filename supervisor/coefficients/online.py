@@ -20,7 +20,7 @@ from collections import deque
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from bus.corrected import P_STD_PA, divisor, finite_ambient
+from bus.corrected import P_STD_PA, divisors, finite_ambient
 from supervisor.coefficients.components import CallConfig
 from supervisor.coefficients.engine import EngineCalibration, model_inputs
 from supervisor.coefficients.monitor import MonitorConfig
@@ -72,6 +72,7 @@ class OnlineCoefficients:
         """What :meth:`push` takes in ``ys``, in order: the outputs, then the held conditions."""
         self._div: tuple[str, ...] | None = self.outputs if calibration.corrected else None
         """Outputs referred to ISO ambient before averaging (None: physical models)."""
+        self._div_names = ("pe", *self.outputs)
         self.block = max(1, round(cfg.block_s * frame_rate_hz))
         n = _OUT + len(self.fed)
         self._n = 0
@@ -112,9 +113,10 @@ class OnlineCoefficients:
             if not finite_ambient(t0, p0):
                 self.restart()
                 return False
-            pe = pe / divisor("pe", t0, p0)
-            ys = [y if y is None or i >= len(self._div) else y / divisor(self._div[i], t0, p0)
-                  for i, y in enumerate(ys)]
+            div = divisors(self._div_names, t0, p0)  # pe, then the outputs
+            pe = pe / div[0]
+            n_div = len(self._div)
+            ys = [y if y is None or i >= n_div else y / div[i + 1] for i, y in enumerate(ys)]
         s, c = self._sum, self._count
         s[0] += pe
         s[1] += t0
