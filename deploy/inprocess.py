@@ -95,6 +95,13 @@ class Rig:
         self.virtual = virtual
         self.supervisor = supervisor
         self.keys = keys or Keys()
+        k = self.keys
+        # The keys a frame publishes on, formed once.
+        self._sensor_keys = (k.sensors(1), k.sensors(2))
+        self._lane_keys = {name: (k.lane_command(name), k.lane_status(name)) for name in lanes}
+        self._actuator_key, self._truth_key, self._event_key = k.actuator, k.truth, k.event
+        self._virtual_key, self._diagnosis_key = k.virtual, k.diagnosis
+        self._assignment_key = k.assignment
         self.sink: Sink = sink or (lambda key, msg: None)
         self.assignment: Assignment | None = None if supervisor else fixed_assignment()
         self.virtual_estimate: VirtualEstimate | None = None
@@ -118,7 +125,7 @@ class Rig:
 
     def step(self) -> RigFrame:
         """Run one frame: plant, lanes, virtual sensor, supervisor."""
-        keys, sink = self.keys, self.sink
+        keys, sink, event_key = self.keys, self.sink, self._event_key
         plant_requests, self._plant_requests = self._plant_requests, []
         other_requests, self._other_requests = self._other_requests, []
         for req in plant_requests:
@@ -129,37 +136,38 @@ class Rig:
         fr = RigFrame(k=out.actuator.k, sensors=out.sensors, actuator=out.actuator,
                       truth=out.truth, assignment=self.assignment,
                       virtual_prev=self.virtual_estimate, requests=other_requests)
-        sink(keys.sensors(1), out.sensors[0])
-        sink(keys.sensors(2), out.sensors[1])
-        sink(keys.actuator, out.actuator)
-        sink(keys.truth, out.truth)
+        sink(self._sensor_keys[0], out.sensors[0])
+        sink(self._sensor_keys[1], out.sensors[1])
+        sink(self._actuator_key, out.actuator)
+        sink(self._truth_key, out.truth)
         for ev in out.events:
-            sink(keys.event, ev)
+            sink(event_key, ev)
         fr.events.extend(out.events)
         # 2. lanes, on sensors(k), assignment and estimate of frame <= k-1
         for name, lane in self.lanes.items():
             cmd, status = lane(fr)
             fr.commands[name] = cmd
             fr.statuses[name] = status
-            sink(keys.lane_command(name), cmd)
-            sink(keys.lane_status(name), status)
+            command_key, status_key = self._lane_keys[name]
+            sink(command_key, cmd)
+            sink(status_key, status)
         # 3. virtual sensor, on sensors(k), actuator(k), latest assignment
         if self.virtual is not None:
             fr.virtual = self.virtual(fr)
             if fr.virtual is not None:
-                sink(keys.virtual, fr.virtual)
+                sink(self._virtual_key, fr.virtual)
                 self.virtual_estimate = fr.virtual
         # 4. supervisor, on sensors(k), estimate(k), lane commands and status (k)
         if self.supervisor is not None:
             diagnosis, assignment, events = self.supervisor(fr)
             fr.diagnosis, fr.new_assignment = diagnosis, assignment
             if diagnosis is not None:
-                sink(keys.diagnosis, diagnosis)
+                sink(self._diagnosis_key, diagnosis)
             if assignment is not None:
-                sink(keys.assignment, assignment)
+                sink(self._assignment_key, assignment)
                 self.assignment = assignment
             for ev in events:
-                sink(keys.event, ev)
+                sink(event_key, ev)
             fr.events.extend(events)
         # 5. the plant's next step applies command(k) of the lane assignment(k) names
         self.commands = dict(fr.commands)

@@ -23,10 +23,12 @@ import math
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from operator import attrgetter
 
 import numpy as np
+from msgspec import UNSET
 
-from bus.messages import Actuator, Assignment, SensorFrame, VirtualEstimate
+from bus.messages import Actuator, Assignment, PerSignal, SensorFrame, VirtualEstimate
 from bus.signals import HEALTH_PARAMS, SIGNAL_SPECS, SIGNALS
 from plant.engine import Ambient, EngineModel, EngineParams, Health, TrimError
 from virtual_sensor.compensation import parameter_factors
@@ -123,6 +125,9 @@ class VirtualSensor:
             **AUX_RANGES}
         self._checks = tuple((s, lo, hi, s in SIGNAL_SPECS, s in AUX_RANGES)
                              for s, (lo, hi) in self._ranges.items())
+        self._read_checked = attrgetter(*self._ranges)
+        # The assignment's channels object last seen, and the channels per check it gives.
+        self._allowed: tuple[object, tuple[object, ...]] = (None, ())
         self.rejected: dict[str, int] = dict.fromkeys((*SIGNALS, *AUX_RANGES, "actuator"), 0)
         self.reinits = 0
         self.sens_failures = 0
@@ -135,28 +140,23 @@ class VirtualSensor:
         infinities fail the range test); anything else is rejected and counted.
         """
         frames = inputs.sensors if isinstance(inputs.sensors, tuple | list) else ()
-        maps: list[Mapping[str, object] | None] = [None, None]
+        # Per channel the checked readings in _checks order, UNSET where there is none.
+        rows: list[tuple[object, ...] | None] = [None, None]
         for c, frame in enumerate(frames[:2]):
             if isinstance(frame, SensorFrame) and isinstance(frame.values, Mapping):
-                maps[c] = frame.values
-        allowed = inputs.assignment.channels if isinstance(inputs.assignment, Assignment) \
-            else None
-        if not isinstance(allowed, Mapping):
-            allowed = {}
+                rows[c] = self._row(frame.values)
         avg: dict[str, float] = {}
         count: dict[str, int] = {}
         rejected = self.rejected
-        by_channel = ((1, maps[0]), (2, maps[1]))
-        for s, lo, hi, assignable, aux in self._checks:
-            chans = allowed.get(s, _BOTH) if assignable else _BOTH
-            if not isinstance(chans, tuple | list):
-                chans = _BOTH
+        by_channel = ((1, rows[0]), (2, rows[1]))
+        for (s, lo, hi, _, aux), chans, j in zip(self._checks, self._channels_of(inputs),
+                                                range(len(self._checks)), strict=True):
             total, n = 0.0, 0
-            for c, values in by_channel:
-                if values is None or c not in chans:
+            for c, row in by_channel:
+                if row is None or c not in chans:
                     continue
-                v = values.get(s)
-                if v is None and s not in values:
+                v = row[j]
+                if v is UNSET:
                     continue
                 if type(v) is not float and (isinstance(v, bool) or not isinstance(
                         v, int | float)):
@@ -172,6 +172,33 @@ class VirtualSensor:
                 # Non-redundant instruments: both frames carry the same reading.
                 count[s] = 1 if aux else n
         return avg, count
+
+    def _row(self, values: Mapping[str, object]) -> tuple[object, ...]:
+        """The readings of ``_checks`` in one frame's values, UNSET where absent (a
+        per-signal struct in one call)."""
+        if isinstance(values, PerSignal):
+            try:
+                return self._read_checked(values)  # type: ignore[no-any-return]
+            except AttributeError:  # another struct, without some of the fields
+                pass
+        return tuple(values.get(s, UNSET) for s in self._ranges)
+
+    def _channels_of(self, inputs: VirtualInputs) -> tuple[object, ...]:
+        """Per reading of ``_checks`` the channels the assignment allows (both for the
+        non-redundant ones, and where it names none or no sequence); worked out again only
+        when the assignment's channels object changes."""
+        allowed = inputs.assignment.channels if isinstance(inputs.assignment, Assignment) \
+            else None
+        if not isinstance(allowed, Mapping):
+            allowed = {}
+        seen, chans = self._allowed
+        if allowed is not seen or not chans:
+            chans = tuple(_BOTH if not assignable else ch if isinstance(
+                ch := allowed.get(s, _BOTH), tuple | list) else _BOTH
+                for s, _, _, assignable, _ in self._checks)
+            # A dict may change in place: only an immutable per-signal struct is kept.
+            self._allowed = (allowed if isinstance(allowed, PerSignal) else None, chans)
+        return chans
 
     def _factors(self, inputs: VirtualInputs) -> dict[str, float]:
         source = inputs.kappa
