@@ -76,8 +76,9 @@ class RunRecorder:
         self._prefix = self.keys.prefix + "/"
         self._relative: dict[str, str] = {}  # key -> key relative to the prefix (a few keys)
         self.by_key: dict[str, list[Any]] = {}  # messages not yet packed
+        self._pending: dict[str, tuple[str, list[Any]]] = {}  # key -> (relative, by_key's list)
         self._chunks: dict[str, list[tuple[int, dict[str, np.ndarray]]]] = {}
-        self.counts: dict[str, int] = {}
+        self._packed: dict[str, int] = {}  # messages packed per relative key
         self.events: list[dict[str, Any]] = []
         self.messages = 0
 
@@ -88,24 +89,32 @@ class RunRecorder:
                                          else key)
         return rel
 
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages recorded per key (relative to the prefix), events apart."""
+        return {rel: self._packed.get(rel, 0) + len(msgs) for rel, msgs in self.by_key.items()}
+
     def __call__(self, key: str, msg: Envelope) -> None:
         self.messages += 1
-        rel = self._relative.get(key) or self.relative(key)
         if isinstance(msg, Event):
             self.events.append({"k": msg.k, "t": msg.t, "t_wall": msg.t_wall, "src": msg.src,
                                 "kind": msg.kind, "detail": msg.detail})
             return
-        self.counts[rel] = self.counts.get(rel, 0) + 1
-        pending = self.by_key.setdefault(rel, [])
+        held = self._pending.get(key)
+        if held is None:
+            rel = self.relative(key)
+            held = self._pending[key] = (rel, self.by_key.setdefault(rel, []))
+        pending = held[1]
         pending.append(msg)
         if len(pending) >= CHUNK_MESSAGES:
-            self._pack(rel)
+            self._pack(held[0])
 
     def _pack(self, key: str) -> None:
         msgs = self.by_key.get(key)
         if msgs:
             self._chunks.setdefault(key, []).append((len(msgs), _columns(msgs)))
-            self.by_key[key] = []
+            self._packed[key] = self._packed.get(key, 0) + len(msgs)
+            msgs.clear()  # the same list stays the key's pending one
 
     def timeseries(self) -> dict[str, dict[str, np.ndarray]]:
         """Columns per key; a column missing from some rows is NaN (numbers) or "" there."""
@@ -153,6 +162,7 @@ def _concat(chunks: list[tuple[int, dict[str, np.ndarray]]]) -> dict[str, np.nda
 _SCALAR = (bool, int, float, str)
 _DTYPES: dict[type, Any] = {float: float, int: np.int64, bool: bool, str: str}
 """Column dtype of a field whose values are all of one exact scalar type (the fast path)."""
+_FLOAT64 = np.dtype(np.float64)
 
 
 def _field_columns(cols: dict[str, Any], name: str, values: Sequence[Any]) -> None:
@@ -163,9 +173,23 @@ def _field_columns(cols: dict[str, Any], name: str, values: Sequence[Any]) -> No
     become their array at once, maps with the same keys, per-signal structs and tuples of the
     same length are transposed in one pass. Anything else takes the general path, with the
     same result."""
+    if type(values[0]) is float:
+        # Most fields: numpy's own type discovery, without a type test per value first. A
+        # flat float64 array means numbers only (floats, with perhaps ints or bools among
+        # them), and then the general path's float(v) per value is that same array.
+        try:
+            arr = np.array(values)
+        except (ValueError, TypeError, OverflowError):
+            arr = None
+        if arr is not None and arr.dtype == _FLOAT64 and arr.ndim == 1:
+            cols[name] = arr
+            return
     kinds = set(map(type, values))
     if len(kinds) == 1:
         kind = kinds.pop()
+        if kind is str and len(set(values)) == 1:
+            cols[name] = np.full(len(values), values[0])  # a constant: no pass per value
+            return
         dtype = _DTYPES.get(kind)
         if dtype is not None:
             cols[name] = np.array(values, dtype=dtype)
