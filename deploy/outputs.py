@@ -174,14 +174,8 @@ def _field_columns(cols: dict[str, Any], name: str, values: Sequence[Any]) -> No
     same length are transposed in one pass. Anything else takes the general path, with the
     same result."""
     if type(values[0]) is float:
-        # Most fields: numpy's own type discovery, without a type test per value first. A
-        # flat float64 array means numbers only (floats, with perhaps ints or bools among
-        # them), and then the general path's float(v) per value is that same array.
-        try:
-            arr = np.array(values)
-        except (ValueError, TypeError, OverflowError):
-            arr = None
-        if arr is not None and arr.dtype == _FLOAT64 and arr.ndim == 1:
+        arr = _float_column(values)
+        if arr is not None:
             cols[name] = arr
             return
     kinds = set(map(type, values))
@@ -231,6 +225,20 @@ def _field_columns(cols: dict[str, Any], name: str, values: Sequence[Any]) -> No
                            [v[i] if v is not None and i < len(v) else None for v in values])
 
 
+def _float_column(values: Sequence[Any]) -> np.ndarray | None:
+    """The column of a field that holds numbers only, or None when it may hold anything else.
+
+    Most fields are floats: this is numpy's own type discovery, without a type test per value
+    first. A flat float64 array means numbers only (floats, with perhaps ints or bools among
+    them; anything else, UNSET or None included, makes it an object or text array), and the
+    general path's float(v) per value gives that same array."""
+    try:
+        arr = np.array(values)
+    except (ValueError, TypeError, OverflowError):
+        return None
+    return arr if arr.dtype == _FLOAT64 and arr.ndim == 1 else None
+
+
 def _per_signal_columns(cols: dict[str, Any], name: str, kind: type[PerSignal],
                         values: Sequence[PerSignal]) -> None:
     """The general path's columns of a field of per-signal structs of one type, from one
@@ -242,10 +250,16 @@ def _per_signal_columns(cols: dict[str, Any], name: str, kind: type[PerSignal],
         (getattr(v, fields[0]),) for v in values)
     found = []
     for j, column in enumerate(zip(*rows, strict=True)):
-        first = next((i for i, v in enumerate(column) if v is not UNSET), -1)
+        first = 0 if column[0] is not UNSET else next(
+            (i for i, v in enumerate(column) if v is not UNSET), -1)
         if first >= 0:
             found.append((first, j, column))
-    for _, j, column in sorted(found):
+    for first, j, column in sorted(found):
+        if first == 0 and type(column[0]) is float:  # set in every message, most often
+            arr = _float_column(column)
+            if arr is not None:
+                cols[f"{name}.{fields[j]}"] = arr
+                continue
         if UNSET in column:
             column = tuple(None if v is UNSET else v for v in column)
         _field_columns(cols, f"{name}.{fields[j]}", column)
