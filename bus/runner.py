@@ -303,7 +303,9 @@ class _Runner:
         self.desk = RequestDesk(name, self.rejects, config.max_requests)
         self.alive: set[str] = set()
         self.late: set[str] = set()
-        self._wants_alive = "alive" in getattr(binding.make_inputs, "__dataclass_fields__", {})
+        fields = (getattr(binding.make_inputs, "__struct_fields__", ())
+                  or getattr(binding.make_inputs, "__dataclass_fields__", {}))
+        self._wants_alive = "alive" in fields
         self.plant_seen = False
         self.plant_gone = False
         self.report = NodeReport(node=name, mode=mode, frames_total=frames)

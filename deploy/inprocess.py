@@ -17,8 +17,10 @@ import gc
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from typing import Any
+
+import msgspec
+from msgspec import Struct
 
 from bus.keys import Keys
 from bus.messages import (
@@ -43,9 +45,9 @@ from plant.scenario import Scenario
 Sink = Callable[[str, Envelope], None]
 
 
-@dataclass(slots=True)
-class RigFrame:
-    """Everything published in one frame so far, plus the latest earlier messages."""
+class RigFrame(Struct):
+    """Everything published in one frame so far, plus the latest earlier messages (a struct:
+    one is built every frame)."""
 
     k: int
     sensors: tuple[SensorFrame, SensorFrame]
@@ -53,13 +55,13 @@ class RigFrame:
     truth: Truth
     assignment: Assignment | None  # latest, frame <= k-1 (what lanes and plant act on)
     virtual_prev: VirtualEstimate | None  # latest, frame <= k-1 (what lanes see)
-    requests: list[Any] = field(default_factory=list)  # requests for the supervisor
-    commands: dict[str, LaneCommand] = field(default_factory=dict)
-    statuses: dict[str, LaneStatus] = field(default_factory=dict)
+    requests: list[Any] = msgspec.field(default_factory=list)  # requests for the supervisor
+    commands: dict[str, LaneCommand] = msgspec.field(default_factory=dict)
+    statuses: dict[str, LaneStatus] = msgspec.field(default_factory=dict)
     virtual: VirtualEstimate | None = None  # frame k (what the supervisor sees)
     diagnosis: Diagnosis | None = None
     new_assignment: Assignment | None = None
-    events: list[Event] = field(default_factory=list)
+    events: list[Event] = msgspec.field(default_factory=list)
 
 
 LaneSlot = Callable[[RigFrame], tuple[LaneCommand, LaneStatus]]
@@ -270,11 +272,11 @@ def _supervisor_slot(scenario: Scenario) -> SupervisorSlot:
     sup, make_inputs = b.node, b.make_inputs
 
     def step(fr: RigFrame) -> tuple[Diagnosis | None, Assignment | None, list[Event]]:
+        # The frame's maps as they are: nothing changes them after the lanes' step.
         out = sup.step(make_inputs(sensors=fr.sensors, virtual=fr.virtual,
-                                   lane_commands=dict(fr.commands),
-                                   lane_status=dict(fr.statuses), actuator=fr.actuator,
-                                   requests=list(fr.requests)))
-        return out.diagnosis, out.assignment, list(out.events)
+                                   lane_commands=fr.commands, lane_status=fr.statuses,
+                                   actuator=fr.actuator, requests=fr.requests))
+        return out.diagnosis, out.assignment, out.events
 
     return step
 

@@ -37,8 +37,10 @@ as an offset, taken out at the ramp rate.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from typing import Any
+
+import msgspec
+from msgspec import Struct
 
 from bus.corrected import T_STD_K
 from bus.messages import (
@@ -73,8 +75,9 @@ _T0_RANGE = (180.0, 340.0)  # K, plausible ambient for the correction; else hold
 _WF_TRACK_MAX = SIGNAL_SPECS["wf"].range_max
 
 
-@dataclass(frozen=True, slots=True)
-class LaneInputs:
+class LaneInputs(Struct, frozen=True):
+    """One frame's inputs (a struct: one is built every frame)."""
+
     own: SensorFrame
     other: SensorFrame | None = None
     virtual: VirtualEstimate | None = None
@@ -84,11 +87,10 @@ class LaneInputs:
     """Liveliness of the other nodes over zenoh (realtime); None in process and lockstep."""
 
 
-@dataclass(frozen=True, slots=True)
-class LaneOutputs:
+class LaneOutputs(Struct, frozen=True):
     command: LaneCommand
     status: LaneStatus
-    events: list[Event] = field(default_factory=list)  # supervisor_lost / supervisor_back
+    events: list[Event] = msgspec.field(default_factory=list)  # supervisor_lost / _back
 
 
 class _Params:

@@ -14,8 +14,10 @@ import dataclasses
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
 from typing import Any
+
+import msgspec
+from msgspec import Struct
 
 from bus.errors import ConfigError
 from bus.messages import (
@@ -48,21 +50,21 @@ SRC = "plant"
 HEALTH_LO, HEALTH_HI = 0.3, 1.5  # the engine model's accepted range of health multipliers
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class PlantInputs:
-    commands: Mapping[str, LaneCommand | None] = field(default_factory=dict)
+class PlantInputs(Struct, frozen=True, kw_only=True):
+    """One frame's inputs (a struct: one is built every frame)."""
+
+    commands: Mapping[str, LaneCommand | None] = msgspec.field(default_factory=dict)
     assignment: Assignment | None = None
     requests: Sequence[FaultRequest | LoadRequest] = ()
     alive: Mapping[str, bool] | None = None  # other nodes' liveliness (realtime over zenoh)
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class PlantOutputs:
+class PlantOutputs(Struct, frozen=True, kw_only=True):
     sensors: tuple[SensorFrame, SensorFrame]
     actuator: Actuator
     truth: Truth
     events: list[Event]
-    answers: list[Answer] = field(default_factory=list)  # one per inputs.requests, in order
+    answers: list[Answer] = msgspec.field(default_factory=list)  # one per request, in order
 
 
 def _other(lane: str) -> str:

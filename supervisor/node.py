@@ -33,6 +33,9 @@ from dataclasses import dataclass, field
 from operator import attrgetter
 from typing import Any
 
+import msgspec
+from msgspec import Struct
+
 from bus.errors import UserError
 from bus.messages import (
     RESIDUAL_MAX,
@@ -60,28 +63,27 @@ from supervisor.residuals import correction_factor, lowpass_alpha
 SRC = "supervisor"
 
 
-@dataclass(frozen=True, slots=True)
-class SupervisorInputs:
-    """What the supervisor sees at frame k (the latest of each, None when nothing arrived)."""
+class SupervisorInputs(Struct, frozen=True):
+    """What the supervisor sees at frame k (the latest of each, None when nothing arrived).
+    (A struct: one is built every frame.)"""
 
     sensors: tuple[SensorFrame | None, SensorFrame | None]
     virtual: VirtualEstimate | None = None
-    lane_commands: dict[str, LaneCommand | None] = field(default_factory=dict)
-    lane_status: dict[str, LaneStatus | None] = field(default_factory=dict)
+    lane_commands: dict[str, LaneCommand | None] = msgspec.field(default_factory=dict)
+    lane_status: dict[str, LaneStatus | None] = msgspec.field(default_factory=dict)
     actuator: Actuator | None = None
-    requests: list[Any] = field(default_factory=list)  # ResetRequest; others are ignored
+    requests: list[Any] = msgspec.field(default_factory=list)  # ResetRequest; others ignored
     alive: dict[str, bool] | None = None
     """Liveliness of the other nodes (``lane_A`` ...) over zenoh; None in process. A token
     that was seen and is gone means the process died: a lane fault at once, without waiting
     for the command deadline (a hung process keeps its token: the deadlines catch that)."""
 
 
-@dataclass(frozen=True, slots=True)
-class SupervisorOutputs:
+class SupervisorOutputs(Struct, frozen=True):
     diagnosis: Diagnosis
     assignment: Assignment
     events: list[Event]
-    answers: list[Answer] = field(default_factory=list)  # one per inputs.requests, in order
+    answers: list[Answer] = msgspec.field(default_factory=list)  # one per request, in order
 
 
 @dataclass
@@ -335,9 +337,8 @@ class Supervisor:
         for name, (lo, hi) in env.items():
             x = None
             for f in frames:  # non-redundant: both frames carry the same reading
-                v = None if f is None else f.values.get(name)
-                if _finite(v):
-                    x = float(v)  # type: ignore[arg-type]
+                x = None if f is None else _number(f.values.get(name), None)
+                if x is not None:
                     break
             if x is None:
                 continue
@@ -393,6 +394,7 @@ class Supervisor:
         r_cc: dict[str, float] = {}
         r_a: dict[str, tuple[float, float]] = {}
         r_f: dict[str, tuple[float, float]] = {}
+        disagreeing: list[str] = []
         # The model disagrees with more than one signal on both (agreeing) channels: that is
         # the model's error (an unsettled or rolled-back estimate, an operating point it does
         # not know), and no signal is declared common-mode on it (previous frame's patterns).
@@ -424,9 +426,10 @@ class Supervisor:
                         if zv is not None else "no virtual value: channel not isolated")
                 events.append(self._event("crosscheck_unresolved", t_wall, signal=s,
                                           r_cc=_pub(st.r_cc), note=note))
-        disagreeing = sorted(s for s, d in self.diag.items()
-                             if d.common_pattern and (model_wide or d.model_disagreement))
-        if any(s not in self.model_disagreement for s in disagreeing):
+            if d.common_pattern and (model_wide or d.model_disagreement):
+                disagreeing.append(s)
+        disagreeing.sort()
+        if disagreeing and any(s not in self.model_disagreement for s in disagreeing):
             events.append(self._event(
                 "model_disagreement", t_wall, signals=disagreeing,
                 reason=("several signals at once: the model, not the sensors"

@@ -22,11 +22,10 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from operator import attrgetter
 
 import numpy as np
-from msgspec import UNSET
+from msgspec import UNSET, Struct
 
 from bus.messages import Actuator, Assignment, PerSignal, SensorFrame, VirtualEstimate
 from bus.signals import HEALTH_PARAMS, SIGNAL_SPECS, SIGNALS
@@ -50,9 +49,9 @@ _P3 = SIGNALS.index("p3")
 _T3 = SIGNALS.index("t3")
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class VirtualInputs:
-    """One frame's inputs. ``kappa`` (signal -> factor) overrides the assignment's factors."""
+class VirtualInputs(Struct, frozen=True, kw_only=True):
+    """One frame's inputs. ``kappa`` (signal -> factor) overrides the assignment's factors.
+    (A struct: one is built every frame.)"""
 
     sensors: tuple[SensorFrame | None, SensorFrame | None]
     actuator: Actuator | None = None

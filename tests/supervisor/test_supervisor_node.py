@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import math
 
+import msgspec
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from supervisor_synth import LEVEL, SIGMA_A, SynthRig, ramp_fault, step_fault, thresholds
@@ -110,13 +111,12 @@ def test_lane_that_stops_is_replaced() -> None:
 
 def test_a_lane_whose_liveliness_token_goes_is_replaced_at_once() -> None:
     """Over zenoh a killed process's token vanishes in milliseconds: no command deadline."""
-    import dataclasses
 
     rig = SynthRig(seed=7, lane_alive={"A": lambda k: k < 300})
     for _ in range(400):
         inp = rig.frame_inputs(rig.k)
         alive = {"lane_A": rig.k < 300, "lane_B": True, "plant": True}
-        o = rig.sup.step(dataclasses.replace(inp, alive=alive))
+        o = rig.sup.step(msgspec.structs.replace(inp, alive=alive))
         rig.last_epoch = o.assignment.epoch
         rig.outputs.append(o)
         rig.k += 1
@@ -129,12 +129,11 @@ def test_a_lane_whose_liveliness_token_goes_is_replaced_at_once() -> None:
 
 def test_a_token_never_seen_is_not_a_fault() -> None:
     """Before a lane's token first shows (slow start), only the deadlines apply."""
-    import dataclasses
 
     rig = SynthRig(seed=7)
     for _ in range(200):
         inp = rig.frame_inputs(rig.k)
-        o = rig.sup.step(dataclasses.replace(inp, alive={"lane_A": False}))
+        o = rig.sup.step(msgspec.structs.replace(inp, alive={"lane_A": False}))
         rig.last_epoch = o.assignment.epoch
         rig.outputs.append(o)
         rig.k += 1
@@ -284,7 +283,7 @@ def test_outside_the_calibrated_envelope_is_an_event_and_no_common_mode() -> Non
             inp = rig.frame_inputs(rig.k)
             frames = tuple(msgspec.structs.replace(f, values={**f.values, "t0": t0})
                            for f in inp.sensors)
-            o = rig.sup.step(dataclasses.replace(inp, sensors=frames))
+            o = rig.sup.step(msgspec.structs.replace(inp, sensors=frames))
             rig.last_epoch = o.assignment.epoch
             out.append(o)
             rig.k += 1

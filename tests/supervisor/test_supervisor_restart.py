@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import dataclasses
+import msgspec
 
 from bus.messages import Actuator, Assignment
 from bus.signals import SIGNALS
@@ -58,7 +58,7 @@ def test_restart_without_retained_assignment_goes_above_the_epoch_in_use() -> No
     inp = rig.frame_inputs(rig.k)
     act = Actuator(k=800, t=8.0, src="plant", wf_demand=1.1, wf_applied=1.1, lane="A",
                    epoch=12, source="assigned")
-    o = rig.sup.step(dataclasses.replace(inp, actuator=act))
+    o = rig.sup.step(msgspec.structs.replace(inp, actuator=act))
     assert o.assignment.epoch == 13
 
 
