@@ -26,6 +26,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from msgspec import Struct
+
 from bus.signals import SIGNAL_SPECS
 from supervisor.config import SignalThresholds, SupervisorConfig
 from supervisor.residuals import in_range, lowpass_alpha
@@ -44,9 +46,8 @@ class Isolation:
     r_a: float  # residual that was compared (filtered for its class)
 
 
-@dataclass(frozen=True, slots=True)
-class SignalStep:
-    """What one frame of diagnosis found for one signal."""
+class SignalStep(Struct, frozen=True):
+    """What one frame of diagnosis found for one signal (a struct: six are built a frame)."""
 
     r_cc: float  # raw cross-check residual, NaN without both readings
     r_a: tuple[float, float]  # raw analytical residual per channel, NaN if not computable
