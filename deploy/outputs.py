@@ -19,7 +19,8 @@ import json
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from operator import attrgetter, itemgetter
+from itertools import repeat
+from operator import attrgetter, is_, itemgetter
 from pathlib import Path
 from typing import Any
 
@@ -172,8 +173,16 @@ def _field_columns(cols: dict[str, Any], name: str, values: Sequence[Any]) -> No
     Fast paths, for a field whose values all have one exact type (the common case): scalars
     become their array at once, maps with the same keys, per-signal structs and tuples of the
     same length are transposed in one pass. Anything else takes the general path, with the
-    same result."""
-    if type(values[0]) is float:
+    same result. A field that holds one object in every message (a map or struct a node keeps
+    while it holds, an interned string) has its columns worked out once and repeated."""
+    first, n = values[0], len(values)
+    if n > 1 and all(map(is_, values, repeat(first, n))):
+        one: dict[str, Any] = {}
+        _field_columns(one, name, (first,))
+        for col_name, col in one.items():
+            cols[col_name] = np.repeat(col, n) if isinstance(col, np.ndarray) else list(col) * n
+        return
+    if type(first) is float:
         arr = _float_column(values)
         if arr is not None:
             cols[name] = arr
