@@ -17,8 +17,10 @@ import gc
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from typing import Any
+
+import msgspec
+from msgspec import Struct
 
 from bus.keys import Keys
 from bus.messages import (
@@ -43,9 +45,9 @@ from plant.scenario import Scenario
 Sink = Callable[[str, Envelope], None]
 
 
-@dataclass(slots=True)
-class RigFrame:
-    """Everything published in one frame so far, plus the latest earlier messages."""
+class RigFrame(Struct):
+    """Everything published in one frame so far, plus the latest earlier messages (a struct:
+    one is built every frame)."""
 
     k: int
     sensors: tuple[SensorFrame, SensorFrame]
@@ -53,13 +55,13 @@ class RigFrame:
     truth: Truth
     assignment: Assignment | None  # latest, frame <= k-1 (what lanes and plant act on)
     virtual_prev: VirtualEstimate | None  # latest, frame <= k-1 (what lanes see)
-    requests: list[Any] = field(default_factory=list)  # requests for the supervisor
-    commands: dict[str, LaneCommand] = field(default_factory=dict)
-    statuses: dict[str, LaneStatus] = field(default_factory=dict)
+    requests: list[Any] = msgspec.field(default_factory=list)  # requests for the supervisor
+    commands: dict[str, LaneCommand] = msgspec.field(default_factory=dict)
+    statuses: dict[str, LaneStatus] = msgspec.field(default_factory=dict)
     virtual: VirtualEstimate | None = None  # frame k (what the supervisor sees)
     diagnosis: Diagnosis | None = None
     new_assignment: Assignment | None = None
-    events: list[Event] = field(default_factory=list)
+    events: list[Event] = msgspec.field(default_factory=list)
 
 
 LaneSlot = Callable[[RigFrame], tuple[LaneCommand, LaneStatus]]
@@ -95,6 +97,13 @@ class Rig:
         self.virtual = virtual
         self.supervisor = supervisor
         self.keys = keys or Keys()
+        k = self.keys
+        # The keys a frame publishes on, formed once.
+        self._sensor_keys = (k.sensors(1), k.sensors(2))
+        self._lane_keys = {name: (k.lane_command(name), k.lane_status(name)) for name in lanes}
+        self._actuator_key, self._truth_key, self._event_key = k.actuator, k.truth, k.event
+        self._virtual_key, self._diagnosis_key = k.virtual, k.diagnosis
+        self._assignment_key = k.assignment
         self.sink: Sink = sink or (lambda key, msg: None)
         self.assignment: Assignment | None = None if supervisor else fixed_assignment()
         self.virtual_estimate: VirtualEstimate | None = None
@@ -118,7 +127,7 @@ class Rig:
 
     def step(self) -> RigFrame:
         """Run one frame: plant, lanes, virtual sensor, supervisor."""
-        keys, sink = self.keys, self.sink
+        keys, sink, event_key = self.keys, self.sink, self._event_key
         plant_requests, self._plant_requests = self._plant_requests, []
         other_requests, self._other_requests = self._other_requests, []
         for req in plant_requests:
@@ -129,37 +138,38 @@ class Rig:
         fr = RigFrame(k=out.actuator.k, sensors=out.sensors, actuator=out.actuator,
                       truth=out.truth, assignment=self.assignment,
                       virtual_prev=self.virtual_estimate, requests=other_requests)
-        sink(keys.sensors(1), out.sensors[0])
-        sink(keys.sensors(2), out.sensors[1])
-        sink(keys.actuator, out.actuator)
-        sink(keys.truth, out.truth)
+        sink(self._sensor_keys[0], out.sensors[0])
+        sink(self._sensor_keys[1], out.sensors[1])
+        sink(self._actuator_key, out.actuator)
+        sink(self._truth_key, out.truth)
         for ev in out.events:
-            sink(keys.event, ev)
+            sink(event_key, ev)
         fr.events.extend(out.events)
         # 2. lanes, on sensors(k), assignment and estimate of frame <= k-1
         for name, lane in self.lanes.items():
             cmd, status = lane(fr)
             fr.commands[name] = cmd
             fr.statuses[name] = status
-            sink(keys.lane_command(name), cmd)
-            sink(keys.lane_status(name), status)
+            command_key, status_key = self._lane_keys[name]
+            sink(command_key, cmd)
+            sink(status_key, status)
         # 3. virtual sensor, on sensors(k), actuator(k), latest assignment
         if self.virtual is not None:
             fr.virtual = self.virtual(fr)
             if fr.virtual is not None:
-                sink(keys.virtual, fr.virtual)
+                sink(self._virtual_key, fr.virtual)
                 self.virtual_estimate = fr.virtual
         # 4. supervisor, on sensors(k), estimate(k), lane commands and status (k)
         if self.supervisor is not None:
             diagnosis, assignment, events = self.supervisor(fr)
             fr.diagnosis, fr.new_assignment = diagnosis, assignment
             if diagnosis is not None:
-                sink(keys.diagnosis, diagnosis)
+                sink(self._diagnosis_key, diagnosis)
             if assignment is not None:
-                sink(keys.assignment, assignment)
+                sink(self._assignment_key, assignment)
                 self.assignment = assignment
             for ev in events:
-                sink(keys.event, ev)
+                sink(event_key, ev)
             fr.events.extend(events)
         # 5. the plant's next step applies command(k) of the lane assignment(k) names
         self.commands = dict(fr.commands)
@@ -262,11 +272,11 @@ def _supervisor_slot(scenario: Scenario) -> SupervisorSlot:
     sup, make_inputs = b.node, b.make_inputs
 
     def step(fr: RigFrame) -> tuple[Diagnosis | None, Assignment | None, list[Event]]:
+        # The frame's maps as they are: nothing changes them after the lanes' step.
         out = sup.step(make_inputs(sensors=fr.sensors, virtual=fr.virtual,
-                                   lane_commands=dict(fr.commands),
-                                   lane_status=dict(fr.statuses), actuator=fr.actuator,
-                                   requests=list(fr.requests)))
-        return out.diagnosis, out.assignment, list(out.events)
+                                   lane_commands=fr.commands, lane_status=fr.statuses,
+                                   actuator=fr.actuator, requests=fr.requests))
+        return out.diagnosis, out.assignment, out.events
 
     return step
 
