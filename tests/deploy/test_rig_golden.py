@@ -53,7 +53,7 @@ start_s = 14.0
 value_pct = 0.1
 """
 
-DIGEST = "d368eb0b00d597922c6123bcd6b00a4b49ab4d1b498c507f98e8477d24b9f660"
+DIGEST = "6c45f15b588ecaf62178c5d911cf64954845b11070ef63a955d54b7e19efceaf"
 
 
 def digest() -> str:
