@@ -84,12 +84,11 @@ def test_sensor_bias_on_both_channels_is_called_a_sensor_bias(
         if out != signal:
             assert abs(m["delta"]) < 0.003, (out, m)
     assert final["models"][signal]["updates"] >= 1
-    # The residual logic alone sees a common-mode fault on both channels of the signal when
-    # the bias is over its envelope-wide tau_min * sigma_a (texh +1.1 %), and nothing when
-    # it is under (p3 -0.7 %: 12 kPa against 10 kPa, less what the tuner absorbs); either
-    # way it cannot say whether the sensor or the engine changed.
-    flagged = any("ok" not in st for st in run["states"][signal])
-    assert flagged == (scenario == "coef_texh_bias"), run["states"][signal]
+    # The residual logic sees nothing: the tuner, still acquiring, takes a bias common to
+    # both channels into the health within about 2 s (texh +8.6 K, 10 sigma_a, is back
+    # under 1 sigma_a by then), and the cross-check cannot see it. Telling a sensor from the
+    # engine is the coefficient monitor's part.
+    assert all(st == ("ok", "ok") for st in run["states"][signal]), run["states"][signal]
 
 
 @pytest.mark.parametrize(
