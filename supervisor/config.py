@@ -135,6 +135,12 @@ class CoefficientConfig:
     - ``delta_window``: δ is averaged over this many latest steady points (eq. 15).
     - ``min_points``: no call other than healthy before this many steady points (δ of the
       first one or two is the noise of one 2 s average).
+    - ``baseline_load_band``: the change since the engine as found is tested only at the
+      load it was found at: the sqrt(corrected electrical power [MW]) of every point behind
+      the baseline and behind δ̄ within this of each other (0.4: about 3 MW at 12 MW,
+      1.3 MW at 2 MW).
+      Fault-free worn engines across large load changes read as a small bias otherwise
+      (docs/coefficients.md).
     - ``detect_sigma``, ``bias_sigma``, ``signature_error``: the cross-model call's
       thresholds in units of the calibrated spread of δ̄
       (``supervisor.coefficients.components.CallConfig``).
@@ -158,6 +164,7 @@ class CoefficientConfig:
     forgetting: float = 0.9997
     delta_window: int = 6
     min_points: int = 3
+    baseline_load_band: float = 0.4
     detect_sigma: float = 6.0
     bias_sigma: float = 6.0
     signature_error: float = 0.03
@@ -172,7 +179,8 @@ class CoefficientConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v}")
-        for name in ("tolerance", "min_move", "detect_sigma", "bias_sigma", "signature_error"):
+        for name in ("tolerance", "min_move", "detect_sigma", "bias_sigma", "signature_error",
+                     "baseline_load_band"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v}")

@@ -209,6 +209,11 @@ class MonitorConfig:
       (:class:`supervisor.coefficients.components.CallConfig`).
     - ``baseline_points``: δ̄ after this many points is the engine as found, against which
       the cross-model call also tests the change (0: no baseline).
+    - ``baseline_load_band``: the change since the baseline is tested only while the load
+      inputs of the points behind the baseline and behind δ̄ all lie within this of each
+      other (same units as the sensitivities' input; 0: always). The sensitivities' load
+      dependence is fitted, not exact: across a large load change the same engine reads as
+      a small change of one model.
     - ``delta_floor``: a model counts as detected only when, besides ‖E‖ > τ, its mean |δ|
       exceeds this (0: ‖E‖ alone). On models whose small coefficients make E large after a
       single update, this keeps one marginal adaptation from making a call on its own.
@@ -225,6 +230,7 @@ class MonitorConfig:
     steady_band: dict[str, float] = field(default_factory=dict)
     call: CallConfig = field(default_factory=CallConfig)
     baseline_points: int = 3
+    baseline_load_band: float = 0.0
     delta_floor: float = 0.0
     detect_delta: float = 0.0
 
@@ -285,6 +291,7 @@ class CoefficientMonitor:
         self.sigma = [c.delta_sigma or max(2.0 * c.fit_error, 2e-4) for c in calibrations]
         self._loads: deque[float] = deque(maxlen=self.config.delta_window)
         self.baseline: tuple[list[float], NDArray[np.float64]] | None = None
+        self._baseline_loads: list[float] = []
         names: list[str] = []
         for c in calibrations:
             names += [i for i in c.model.structure.inputs if i not in names]
@@ -387,8 +394,12 @@ class CoefficientMonitor:
             s = mean_matrix(sens, list(self._loads))
             if self.baseline is None and 0 < self.config.baseline_points <= self.points:
                 self.baseline = (list(deltas), s)
+                self._baseline_loads = list(self._loads)
+            band = self.config.baseline_load_band
+            both = [*self._baseline_loads, *self._loads]
+            near = band <= 0.0 or max(both) - min(both) <= band
             out.update(component_call(deltas, s, sens, self.sigma, self.config.call,
-                                      self.baseline),
+                                      self.baseline if near else None),
                        baseline=None if self.baseline is None else self.baseline[0])
             return out
         if not detected:

@@ -30,9 +30,9 @@ from supervisor.coefficients.rls import AdapterConfig
 from supervisor.config import CoefficientConfig
 
 INPUT_NAMES = ("pe", "spe", "t0", "p0")
+"""What a steady point offers the models: (corrected) power, its square root, ambient."""
 UNDETERMINED = "undetermined"
 """The call before ``min_points`` steady points: the monitor has not seen enough to say."""
-"""What a steady point offers the models: (corrected) power, its square root, ambient."""
 
 
 def monitor_config(cfg: CoefficientConfig) -> MonitorConfig:
@@ -42,6 +42,7 @@ def monitor_config(cfg: CoefficientConfig) -> MonitorConfig:
         delta_window=cfg.delta_window,
         call=CallConfig(cfg.detect_sigma, cfg.bias_sigma, cfg.signature_error),
         baseline_points=cfg.min_points,
+        baseline_load_band=cfg.baseline_load_band,
     )
 
 
