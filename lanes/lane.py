@@ -136,8 +136,8 @@ def accel_schedule(cfg: LaneConfig, mode: str = "normal") -> Table:
 def decel_schedule(cfg: LaneConfig, mode: str = "normal") -> Callable[[float], float]:
     """Deceleration schedule Wf/P3 [kg/s per MPa] versus corrected Ngg [rpm] of a set, at ISO
     (elsewhere :func:`decel_floor`: its blow-out floor does not scale like the rest)."""
-    p = _Params(cfg, getattr(cfg, mode))
-    return lambda ngc: p.decel(ngc, 1.0) * 1e6
+    floor = decel_floor(cfg, mode)
+    return lambda ngc: floor(ngc, 1e6, T_STD_K)
 
 
 def decel_floor(cfg: LaneConfig, mode: str = "normal") -> Callable[[float, float, float], float]:

@@ -167,9 +167,10 @@ class SignalDiagnoser:
         r_a = [NOT_AVAILABLE, NOT_AVAILABLE]
         r_soft = [NOT_AVAILABLE, NOT_AVAILABLE]
         r_hard = [NOT_AVAILABLE, NOT_AVAILABLE]
+        e_raw: list[float | None] = [None, None]
         for i in range(2):
             if valid[i] and have_virtual:
-                e = z[i] - z_virtual  # type: ignore[operator]
+                e_raw[i] = e = z[i] - z_virtual  # type: ignore[operator]
                 r_a[i] = abs(e) / th.sigma_a
                 r_soft[i] = abs(self._soft_filter[i].update(e)) / th.sigma_a
                 r_hard[i] = abs(self._hard_filter[i].update(e)) / th.sigma_a
@@ -190,7 +191,7 @@ class SignalDiagnoser:
             self._agreed = False
         elif valid[0] and valid[1] and r_soft[0] < th.tau_min and r_soft[1] < th.tau_min:
             self._agreed = True
-        q = self._noise.step(z, z_virtual, valid, have_virtual)
+        q = self._noise.step(e_raw[0], e_raw[1])
         # The channels' difference is noisier than two healthy channels' (its variance, free
         # of the model's error, 2 sigma^2 when healthy): a noise fault in one or both.
         noisy = q[0] + q[1] > cfg.noise_ratio + 1.0
@@ -383,13 +384,11 @@ class _NoiseSplit:
         self.q = [1.0, 1.0]
         self._last = None
 
-    def step(self, z: tuple[float | None, float | None], z_virtual: float | None,
-             valid: list[bool], have_virtual: bool) -> list[float]:
-        if not (valid[0] and valid[1] and have_virtual):
+    def step(self, e1: float | None, e2: float | None) -> list[float]:
+        """Add this frame's analytical residuals (None: not computable this frame)."""
+        if e1 is None or e2 is None:
             self._last = None
             return self.q
-        e1 = z[0] - z_virtual  # type: ignore[operator]
-        e2 = z[1] - z_virtual  # type: ignore[operator]
         last, self._last = self._last, (e1, e2)
         if last is not None:
             d1, d2 = e1 - last[0], e2 - last[1]

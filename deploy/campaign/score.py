@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from bus.signals import LANE_CHANNEL
+from supervisor.coefficients.online import UNDETERMINED
 
 ALARM_KINDS = ("fault_confirmed", "fault_isolated", "crosscheck_unresolved", "lane_switched",
                "mode_changed")
@@ -59,8 +60,6 @@ COMPONENT_LOSS = 0.01
 COEF_SIGNALS = ("p3", "texh", "wf", "ngg")
 """The signals the coefficient monitor models (supervisor/coefficients/online.py)."""
 OFFSET_KINDS = ("bias", "drift", "scale")
-UNDETERMINED = "undetermined"
-"""The coefficient monitor's call before it has enough steady points (online.py)."""
 WINDOW_NPT_S = 5.0
 SWITCH_FRAMES = 5
 DEFAULT_CRITICAL_S = 0.1
