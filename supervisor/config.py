@@ -257,6 +257,12 @@ class SupervisorConfig:
     """The witness's reference is a line fitted to the raw difference over this time after
     the first channel went hard (its slope kept when significant: a drifting hard channel);
     until then the model alone declares nothing in duplex."""
+    common_mode_abrupt_s: float = 0.5
+    """While another signal is degraded (a channel soft or hard, or out of the tuner), the
+    model is missing part of what tunes it: a common-mode indication then counts only when
+    it is abrupt and carried by the readings, not the model: within this time of the last
+    frame both channels agreed with the model, and the channels' mean moved further than the
+    model did since then (docs/diagnosis.md, "No cascades")."""
     coefficients: CoefficientConfig = field(default_factory=CoefficientConfig)
 
     def __post_init__(self) -> None:
@@ -272,6 +278,9 @@ class SupervisorConfig:
             raise ValueError("critical_time_s must be > 0")
         if not (math.isfinite(self.duplex_witness) and self.duplex_witness >= 0.0):
             raise ValueError(f"duplex_witness must be >= 0, got {self.duplex_witness}")
+        if not (math.isfinite(self.common_mode_abrupt_s) and self.common_mode_abrupt_s >= 0.0):
+            raise ValueError(
+                f"common_mode_abrupt_s must be >= 0 s, got {self.common_mode_abrupt_s}")
         if not (math.isfinite(self.witness_settle_s) and self.witness_settle_s >= 0.0):
             raise ValueError(f"witness_settle_s must be >= 0 s, got {self.witness_settle_s}")
         if not (math.isfinite(self.soft_cross_check) and self.soft_cross_check > 0.0):

@@ -124,18 +124,30 @@ class SignalDiagnoser:
                                                 * self.config.frame_rate_hz)))
         self._ccs_lag = 1.0 / lowpass_alpha(soft.filter_tau_s, dt) - 1.0  # frames
         self._agreed = False  # both channels agreed with the model since it last came back
+        # Duplex: how far the hard channel saw the live one move, over sigma (0 when no
+        # witness); the supervisor keeps a live channel that moved out of the tuner.
+        self.witness_gap = 0.0
+        # The channels' mean and the model at the last frame both channels agreed with the
+        # model, and the frames since (the cascade guard's abruptness test).
+        self._inband: tuple[float, float] | None = None
+        self._since_inband = 0
+        self._abrupt_frames = round(self.config.common_mode_abrupt_s
+                                    * self.config.frame_rate_hz)
         self._noise = _NoiseSplit(lowpass_alpha(self.config.noise_filter_s, dt),
                                   2.0 * self.th.sigma * self.th.sigma)
 
     # -- one frame ---------------------------------------------------------------------------
     def step(self, z: tuple[float | None, float | None], z_virtual: float | None,
-             model_unproven: bool = False) -> SignalStep:
+             model_unproven: bool = False, others_degraded: bool = False) -> SignalStep:
         """Diagnose one frame. ``z`` per channel (None = no reading this frame).
 
         ``model_unproven``: a disagreement with the model is no evidence against two agreeing
         channels now (the model disagrees with other signals too, or the engine runs outside
         the envelope the thresholds were measured over): common-mode indications are not
         counted, and in duplex the model alone declares only hard faults.
+        ``others_degraded``: another signal has a channel soft or hard or is out of the
+        tuner; a common-mode indication then counts only when abrupt and carried by the
+        readings (:attr:`SupervisorConfig.common_mode_abrupt_s`).
         """
         th, cfg = self.th, self.config
         isolated: list[Isolation] = []
@@ -187,10 +199,23 @@ class SignalDiagnoser:
                 e_soft[i] = y / th.sigma_a
         self.last_r_cc = r_cc_f
         self.last_r_soft = list(r_soft)
+        carried = False
         if not have_virtual:
             self._agreed = False
-        elif valid[0] and valid[1] and r_soft[0] < th.tau_min and r_soft[1] < th.tau_min:
-            self._agreed = True
+            self._inband = None
+        elif valid[0] and valid[1]:
+            mean = 0.5 * (z[0] + z[1])  # type: ignore[operator]
+            if r_soft[0] < th.tau_min and r_soft[1] < th.tau_min:
+                self._agreed = True
+            if r_hard[0] < th.tau_min and r_hard[1] < th.tau_min:
+                # Agreeing with the model by the fast filter, that a step crosses first.
+                self._inband = (mean, z_virtual)  # type: ignore[assignment]
+                self._since_inband = 0
+            elif self._inband is not None:
+                self._since_inband += 1
+                m0, v0 = self._inband
+                carried = (self._since_inband <= self._abrupt_frames
+                           and abs(mean - m0) > abs(z_virtual - v0))  # type: ignore[operator]
         q = self._noise.step(e_raw[0], e_raw[1])
         # The channels' difference is noisier than two healthy channels' (its variance, free
         # of the model's error, 2 sigma^2 when healthy): a noise fault in one or both.
@@ -203,8 +228,11 @@ class SignalDiagnoser:
         # model does not disagree with other signals at the same time, and only after both
         # channels were seen to agree with the model (a departure witnessed, not a model
         # that never fitted this signal; docs/diagnosis.md, "Common mode").
+        # While another signal is degraded the model lacks part of its tuning (or was just
+        # rolled back): only an abrupt departure of the readings themselves counts.
         common_ok = (not model_unproven and self._agreed
-                     and self.name not in cfg.common_mode_protected)
+                     and self.name not in cfg.common_mode_protected
+                     and (carried or not others_degraded))
         soft_cc = (cfg.soft_cross_check, th.sigma / th.sigma_a)
         hard_cand, soft_cand, reason = _candidates(
             r_cc_f, r_soft, r_hard, live, have_virtual,
@@ -311,6 +339,7 @@ class SignalDiagnoser:
         sigma_a, the sign of its own change): None when there is no witness (not duplex, or
         the hard channel reads nothing in range), NaN while the reference settles."""
         out: list[float | None] = [None, None]
+        self.witness_gap = 0.0
         if not (live[0] != live[1] and self.state.count("hard") == 1
                 and valid[0] and valid[1]):
             if self.state.count("hard") != 1:
@@ -320,11 +349,16 @@ class SignalDiagnoser:
         ref = self._witness_ref
         expected = ref.step(z[0] - z[1], math.sqrt(2.0) * self.th.sigma,  # type: ignore[operator]
                             self._ccs_lag)
+        if ref.n == ref.frames and expected is not None:
+            # The reference is set: the filtered difference starts on it, so the filter's
+            # own settling after the hard channel's step does not read as a move.
+            self._ccs_filter.y = expected
         y = self._ccs_filter.y
         if expected is None or y is None or math.isnan(e_soft[j]):
             out[j] = math.nan
             return out
         moved = y - expected  # of z1 - z2: +z1, -z2
+        self.witness_gap = abs(moved) / self.th.sigma
         out[j] = (moved if j == 0 else -moved) / self.th.sigma_a
         return out
 
@@ -356,6 +390,7 @@ class SignalDiagnoser:
         self._noise.clear()
         self._unplaced = 0
         self._witness_ref.clear()
+        self._inband = None
         if self.state == ["ok", "ok"]:
             self.fault_confirmed = False
             self.unresolved = False

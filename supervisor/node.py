@@ -143,6 +143,7 @@ class Supervisor:
         self.config = config
         self.thresholds = thresholds
         self.diag = {s: SignalDiagnoser(s, thresholds.signals[s], config) for s in SIGNALS}
+        self.kappa: dict[str, float] = {}  # the correction factors last published
         self.lanes = {lane: _LaneWatch() for lane in LANES}
         self.k = -1
         self.first_k = -1  # first frame stepped (a restarted supervisor's is not 0)
@@ -272,7 +273,7 @@ class Supervisor:
         self._check_lanes(inputs, events, t_wall)
         answers = self._handle_requests(inputs.requests, events, t_wall)
         self._decide(events, t_wall, virtual is not None)
-        kappa = self._kappa(virtual is not None)
+        self.kappa = kappa = self._kappa(virtual is not None)
         if self.coef is not None:
             self._feed_coefficients(inputs.sensors, events, t_wall)
 
@@ -400,10 +401,14 @@ class Supervisor:
         # not know), and no signal is declared common-mode on it (previous frame's patterns).
         model_wide = sum(d.common_pattern for d in self.diag.values()) >= 2
         unproven = model_wide or bool(self.outside)
+        # Signals with a channel soft or hard, or out of the tuner (previous frame): the
+        # others' common-mode indications need an abrupt departure of their readings.
+        degraded = {s for s, d in self.diag.items()
+                    if d.state[0] != "ok" or d.state[1] != "ok" or self.kappa.get(s, 1.0) < 1.0}
         for j, (s, d) in enumerate(self.diag.items()):
             zv = None if zvs is None else zvs[j]
             st = d.step((None if z1s is None else z1s[j], None if z2s is None else z2s[j]), zv,
-                        unproven)
+                        unproven, bool(degraded) and (len(degraded) > 1 or s not in degraded))
             # As _pub publishes them; the inline test passes what it returns unchanged.
             x = st.r_cc
             r_cc[s] = x if 0.0 <= x <= RESIDUAL_MAX else _pub(x)
@@ -754,6 +759,12 @@ class Supervisor:
                 # The channels disagree and isolation has not placed it yet: the tuner would
                 # follow their mean, move the model half-way to the bad one and leave both
                 # equally far from it. Out of the tuner until placed.
+                out[s] = 0.0
+                continue
+            if len(chans) == 1 and d.witness_gap > soft_cc:
+                # Duplex, and the hard channel saw the last one move: the same disagreement
+                # with one channel left. Tuned on, the model would follow the move and hide
+                # it from the only residual that can place it.
                 out[s] = 0.0
                 continue
             if not have_virtual:
