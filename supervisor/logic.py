@@ -347,6 +347,10 @@ class SignalDiagnoser:
             return out
         j = 0 if live[0] else 1
         ref = self._witness_ref
+        if ref.n == 0 and not abs(e_soft[j]) < self.th.tau_min:
+            # The live channel is off the model already (the hard one came back into range
+            # during a second fault): a reference set now would take that fault in.
+            return out
         expected = ref.step(z[0] - z[1], math.sqrt(2.0) * self.th.sigma,  # type: ignore[operator]
                             self._ccs_lag)
         if ref.n == ref.frames and expected is not None:
@@ -358,6 +362,11 @@ class SignalDiagnoser:
             out[j] = math.nan
             return out
         moved = y - expected  # of z1 - z2: +z1, -z2
+        if (abs(moved) < 0.25 * self.config.duplex_witness * self.th.tau_min * self.th.sigma_a
+                and abs(e_soft[j]) < 0.5 * self.th.tau_min):
+            ref.learn(z[0] - z[1])  # type: ignore[operator]
+        # Only what the reference's own error cannot explain counts.
+        moved = math.copysign(max(abs(moved) - ref.spread, 0.0), moved)
         self.witness_gap = abs(moved) / self.th.sigma
         out[j] = (moved if j == 0 else -moved) / self.th.sigma_a
         return out
@@ -451,34 +460,92 @@ class _Trend:
     """The duplex witness's reference: a straight line fitted to the raw channel difference
     over its first ``frames`` frames, so that a hard channel that keeps drifting does not
     read as a move of the live one. The slope is kept only when it is significant (3 x its
-    standard error for white noise of ``sigma``); a bias or noise fault has none."""
+    standard error for white noise of ``sigma``); a bias or noise fault has none.
+
+    A drifting hard channel's line keeps learning from the frames the caller vouches for
+    (:meth:`learn`: no move seen, the live channel on the model), and :attr:`spread` is 3
+    standard errors of its value now, which grows with the time since the frames fitted.
+
+    When one step explains the window clearly better than the line, the live channel moved
+    inside it (a second fault right after the first channel went hard): the reference is
+    then the level before the step, so the witness still sees that move."""
 
     frames: int
-    n: int = 0
-    sums: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0])  # m, m2, d, md
+    d: list[float] = field(default_factory=list)
     line: tuple[float, float] | None = None  # (d at m = 0, per frame)
+    n: int = 0
+    spread: float = 0.0
+    sums: list[float] = field(default_factory=list)  # count, m, m^2, d, m d of a drift's fit
 
     def clear(self) -> None:
-        self.n, self.sums, self.line = 0, [0.0, 0.0, 0.0, 0.0], None
+        self.d, self.line, self.n, self.spread, self.sums = [], None, 0, 0.0, []
 
     def step(self, d: float, sigma: float, lag: float) -> float | None:
         """Add frame ``d``; the line's value ``lag`` frames back, or None while fitting."""
         m = self.n
         self.n += 1
         if self.line is None:
-            sm, sm2, sd, smd = self.sums
-            self.sums = [sm + m, sm2 + m * m, sd + d, smd + m * d]
+            self.d.append(d)
             if self.n < self.frames:
                 return None
-            sm, sm2, sd, smd = self.sums
-            n = float(self.n)
-            sxx = sm2 - sm * sm / n
-            slope = (smd - sm * sd / n) / sxx
-            if abs(slope) < 3.0 * sigma / math.sqrt(sxx):
-                slope = 0.0
-            self.line = ((sd - slope * sm) / n, slope)
+            self.line = _fit_reference(self.d, sigma)
+            if self.line[1]:
+                self.sums = [float(len(self.d)), math.fsum(range(len(self.d))),
+                             math.fsum(k * k for k in range(len(self.d))), math.fsum(self.d),
+                             math.fsum(k * x for k, x in enumerate(self.d))]
+            self.d = []
         a, b = self.line
+        if self.sums:
+            c, sm, sm2, _, _ = self.sums
+            x = m - lag - sm / c
+            self.spread = 3.0 * sigma * math.sqrt(1.0 / c + x * x / (sm2 - sm * sm / c))
         return a + b * (m - lag)
+
+    def learn(self, d: float) -> None:
+        """Fit the last frame's ``d`` into a drifting channel's line."""
+        if not self.sums:
+            return
+        m = float(self.n - 1)
+        s = self.sums
+        s[0] += 1.0
+        s[1] += m
+        s[2] += m * m
+        s[3] += d
+        s[4] += m * d
+        c, sm, sm2, sd, smd = s
+        slope = (smd - sm * sd / c) / (sm2 - sm * sm / c)
+        self.line = ((sd - slope * sm) / c, slope)
+
+
+def _fit_reference(d: list[float], sigma: float) -> tuple[float, float]:
+    """The witness's reference line (offset, slope per frame) for the samples ``d`` of noise
+    ``sigma`` (see :class:`_Trend`)."""
+    n = len(d)
+    fn = float(n)
+    sm = fn * (fn - 1.0) / 2.0
+    sm2 = (fn - 1.0) * fn * (2.0 * fn - 1.0) / 6.0
+    sd = math.fsum(d)
+    smd = math.fsum(m * x for m, x in enumerate(d))
+    sxx = sm2 - sm * sm / fn
+    slope = (smd - sm * sd / fn) / sxx
+    if abs(slope) < 3.0 * sigma / math.sqrt(sxx):
+        slope = 0.0
+    offset = (sd - slope * sm) / fn
+    line_rss = math.fsum((x - offset - slope * m) ** 2 for m, x in enumerate(d))
+    # One step: the split with the least squares about the two levels.
+    total2 = math.fsum(x * x for x in d)
+    best, split, head = math.inf, 0, 0.0
+    for j in range(1, n):
+        head += d[j - 1]
+        tail = sd - head
+        rss = total2 - head * head / j - tail * tail / (n - j)
+        if rss < best:
+            best, split = rss, j
+    # The step when it explains the window clearly better (by 25 sigma^2, far more than the
+    # best split of pure noise gains) and leaves no more than 3 sigma rms.
+    if best + 25.0 * sigma * sigma < line_rss and best <= 9.0 * sigma * sigma * fn:
+        return math.fsum(d[:split]) / split, 0.0
+    return offset, slope
 
 
 def _candidates(

@@ -393,3 +393,53 @@ def test_common_mode_needs_a_witnessed_departure() -> None:
     _feed(d, 5, rng, virtual=False)
     steps = _feed_model(d, 400, rng, model_error=40.0)
     assert not any(s.isolated for s in steps)
+
+
+def _feed_degraded(d: SignalDiagnoser, n: int, rng, reading=lambda k: 0.0,
+                   model=lambda k: 0.0, level=700.0) -> list:
+    """Both channels read ``level + reading(k)`` (plus noise) against a model at
+    ``level + model(k)``, while another signal is degraded."""
+    return [d.step((level + reading(k) + rng.normal(), level + reading(k) + rng.normal()),
+                   level + model(k), False, True) for k in range(n)]
+
+
+def test_common_mode_while_another_signal_is_degraded_needs_a_step_of_the_readings() -> None:
+    rng = np.random.default_rng(43)
+    # A step of both readings (30 sigma_a): declared common-mode hard, as without the guard.
+    d = _diagnoser()
+    _feed_model(d, 100, rng)
+    steps = _feed_degraded(d, 100, rng, reading=lambda k: 60.0)
+    assert d.state == ["hard", "hard"]
+    assert {x.reason for s in steps for x in s.isolated} == {"common_mode"}
+    # The model jumps by the same amount with the readings steady (a roll-back): nothing.
+    d = _diagnoser()
+    _feed_model(d, 100, rng)
+    steps = _feed_degraded(d, 300, rng, model=lambda k: -60.0)
+    assert d.state == ["ok", "ok"] and not any(s.isolated for s in steps)
+    assert d.model_disagreement
+    # The model drifts away slowly (2 sigma_a/s): nothing while another signal is degraded,
+    # common-mode hard when none is.
+    for degraded, want in ((True, ["ok", "ok"]), (False, ["hard", "hard"])):
+        d = _diagnoser()
+        _feed_model(d, 100, rng)
+        for k in range(800):
+            z = (700.0 + rng.normal(), 700.0 + rng.normal())
+            d.step(z, 700.0 - 0.04 * k, False, degraded)
+        assert d.state == want, degraded
+
+
+def test_duplex_witness_gap_measures_a_move_of_the_last_channel() -> None:
+    # Channel 1 goes hard on a bias step; from the frame its reference is set the witness
+    # reads no move (under the 3 sigma that takes a signal out of the tuner: the filter's
+    # settling after the step is not a move) until channel 2 moves, and then about its size.
+    d = _diagnoser()
+    rng = np.random.default_rng(47)
+    _feed(d, 100, rng)
+    gaps = []
+    for _ in range(600):
+        d.step((760.0 + rng.normal(), 700.0 + rng.normal()), 700.0)
+        gaps.append(d.witness_gap)
+    assert d.state == ["hard", "ok"] and d._witness_ref.line is not None
+    assert max(gaps) < 3.0, max(gaps)
+    _feed(d, 300, rng, b1=60.0, b2=5.0)
+    assert 4.0 < d.witness_gap < 6.0, d.witness_gap
