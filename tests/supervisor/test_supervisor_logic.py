@@ -443,3 +443,37 @@ def test_duplex_witness_gap_measures_a_move_of_the_last_channel() -> None:
     assert max(gaps) < 3.0, max(gaps)
     _feed(d, 300, rng, b1=60.0, b2=5.0)
     assert 4.0 < d.witness_gap < 6.0, d.witness_gap
+
+
+def test_duplex_second_fault_inside_the_witness_window_is_seen() -> None:
+    # Channel 2 moves 0.2 s after channel 1 went hard, inside the second over which the
+    # witness's reference is set: the reference is the level before that step, so the move
+    # is witnessed and channel 2 is declared.
+    d = _diagnoser()
+    rng = np.random.default_rng(53)
+    _feed(d, 100, rng)
+    k_hard, iso = None, []
+    for k in range(600):
+        b2 = 12.0 if k_hard is not None and k >= k_hard + 20 else 0.0
+        st = d.step((760.0 + rng.normal(), 700.0 + b2 + rng.normal()), 700.0)
+        if k_hard is None and st.isolated:
+            k_hard = k
+        iso += [(x.channel, x.state, x.reason) for x in st.isolated]
+    assert iso[0][0] == 1 and (2, "soft", "duplex") in iso, iso
+
+
+def test_no_witness_reference_while_the_live_channel_is_off_the_model() -> None:
+    # Channel 1 out of range, channel 2 biased 15 sigma_a, then channel 1 reads in range
+    # again: a reference set now would hold channel 2's bias and hide it; with none, the
+    # model judges channel 2 alone, as without a witness.
+    d = _diagnoser()
+    rng = np.random.default_rng(59)
+    _feed(d, 100, rng)
+    _feed(d, 50, rng, b1=5000.0)
+    assert d.state == ["hard", "ok"]
+    steps = []
+    for k in range(600):
+        z1 = 5000.0 if k < 60 else 740.0 + rng.normal()
+        steps.append(d.step((z1, 730.0 + rng.normal()), 700.0))
+    iso = [(x.channel, x.state, x.reason) for s in steps for x in s.isolated]
+    assert (2, "hard", "duplex") in iso, iso
