@@ -125,8 +125,15 @@ class SignalDiagnoser:
         self._ccs_lag = 1.0 / lowpass_alpha(soft.filter_tau_s, dt) - 1.0  # frames
         self._agreed = False  # both channels agreed with the model since it last came back
         # Duplex: how far the hard channel saw the live one move, over sigma (0 when no
-        # witness); the supervisor keeps a live channel that moved out of the tuner.
+        # witness), and whether that move is one the model sees too (same way, over a quarter
+        # of tau_min) from a hard channel that is not stuck: the supervisor then keeps the
+        # live channel out of the tuner.
         self.witness_gap = 0.0
+        self.witness_moved = False
+        # Frames the hard channel has read exactly the same value (stuck: it then "sees"
+        # every move of the engine as a move of the live channel).
+        self._hard_still = 0
+        self._hard_last = math.nan
         # The channels' mean and the model at the last frame both channels agreed with the
         # model, and the frames since (the cascade guard's abruptness test).
         self._inband: tuple[float, float] | None = None
@@ -340,12 +347,16 @@ class SignalDiagnoser:
         the hard channel reads nothing in range), NaN while the reference settles."""
         out: list[float | None] = [None, None]
         self.witness_gap = 0.0
+        self.witness_moved = False
         if not (live[0] != live[1] and self.state.count("hard") == 1
                 and valid[0] and valid[1]):
             if self.state.count("hard") != 1:
                 self._witness_ref.clear()
             return out
         j = 0 if live[0] else 1
+        zh = z[1 - j]
+        self._hard_still = self._hard_still + 1 if zh == self._hard_last else 0
+        self._hard_last = zh  # type: ignore[assignment]
         ref = self._witness_ref
         if ref.n == 0 and not abs(e_soft[j]) < self.th.tau_min:
             # The live channel is off the model already (the hard one came back into range
@@ -368,6 +379,10 @@ class SignalDiagnoser:
         # Only what the reference's own error cannot explain counts.
         moved = math.copysign(max(abs(moved) - ref.spread, 0.0), moved)
         self.witness_gap = abs(moved) / self.th.sigma
+        e = e_soft[j] if j == 0 else -e_soft[j]  # as the sign of moved
+        self.witness_moved = (self.witness_gap > self.config.soft_cross_check
+                              and e * moved > 0.0 and abs(e) > 0.25 * self.th.tau_min
+                              and self._hard_still < 10)
         out[j] = (moved if j == 0 else -moved) / self.th.sigma_a
         return out
 

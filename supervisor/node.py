@@ -761,10 +761,12 @@ class Supervisor:
                 # equally far from it. Out of the tuner until placed.
                 out[s] = 0.0
                 continue
-            if len(chans) == 1 and d.witness_gap > soft_cc:
-                # Duplex, and the hard channel saw the last one move: the same disagreement
-                # with one channel left. Tuned on, the model would follow the move and hide
-                # it from the only residual that can place it.
+            if len(chans) == 1 and d.witness_moved:
+                # Duplex, and the hard channel saw the last one move the way the model does:
+                # the same disagreement with one channel left. Tuned on, the model would
+                # follow the move and hide it from the only residual that can place it. (A
+                # stuck or scaled hard channel "sees" every move of the engine; the model's
+                # agreement keeps those in the tuner.)
                 out[s] = 0.0
                 continue
             if not have_virtual:
