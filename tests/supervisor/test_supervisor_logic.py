@@ -477,3 +477,28 @@ def test_no_witness_reference_while_the_live_channel_is_off_the_model() -> None:
         steps.append(d.step((z1, 730.0 + rng.normal()), 700.0))
     iso = [(x.channel, x.state, x.reason) for s in steps for x in s.isolated]
     assert (2, "hard", "duplex") in iso, iso
+
+
+def test_witnessed_move_leaves_the_tuner_only_when_the_model_sees_it_too() -> None:
+    # After channel 1 went hard: a move of channel 2 that the model sees (its residual the
+    # same way) is a witnessed move; the engine moving under a stuck channel 1 is not, nor
+    # a move the model does not see (a scaled channel 1 as the level changes).
+    rng = np.random.default_rng(61)
+
+    def after_hard(ch1, ch2, level) -> list[bool]:
+        d = _diagnoser()
+        _feed(d, 100, rng)
+        _feed(d, 200, rng, b1=60.0)
+        assert d.state == ["hard", "ok"]
+        moved = []
+        for k in range(400):
+            x = level(k)
+            d.step((ch1(x), ch2(k, x) + rng.normal()), x)
+            moved.append(d.witness_moved)
+        return moved
+
+    assert any(after_hard(lambda x: x + 60.0 + rng.normal(), lambda k, x: x + 12.0 * (k > 50),
+                          lambda k: 700.0))
+    ramp = lambda k: 700.0 + 0.2 * k  # noqa: E731 - the engine moves 80 (40 sigma_a)
+    assert not any(after_hard(lambda x: 760.0, lambda k, x: x, ramp))
+    assert not any(after_hard(lambda x: 1.0857 * x + rng.normal(), lambda k, x: x, ramp))
