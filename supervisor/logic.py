@@ -134,6 +134,7 @@ class SignalDiagnoser:
         # every move of the engine as a move of the live channel).
         self._hard_still = 0
         self._hard_last = math.nan
+        self._witness_late = False  # duplex began with the hard channel out of range
         # The channels' mean and the model at the last frame both channels agreed with the
         # model, and the frames since (the cascade guard's abruptness test).
         self._inband: tuple[float, float] | None = None
@@ -352,15 +353,18 @@ class SignalDiagnoser:
                 and valid[0] and valid[1]):
             if self.state.count("hard") != 1:
                 self._witness_ref.clear()
+                self._witness_late = False
+            elif self._witness_ref.n == 0:
+                self._witness_late = True  # duplex, the hard channel reads nothing in range
             return out
         j = 0 if live[0] else 1
         zh = z[1 - j]
         self._hard_still = self._hard_still + 1 if zh == self._hard_last else 0
         self._hard_last = zh  # type: ignore[assignment]
         ref = self._witness_ref
-        if ref.n == 0 and not abs(e_soft[j]) < self.th.tau_min:
-            # The live channel is off the model already (the hard one came back into range
-            # during a second fault): a reference set now would take that fault in.
+        if ref.n == 0 and self._witness_late and not abs(e_soft[j]) < self.th.tau_min:
+            # The hard channel comes back into range while the live one is off the model
+            # (during a second fault): a reference set now would take that fault in.
             return out
         expected = ref.step(z[0] - z[1], math.sqrt(2.0) * self.th.sigma,  # type: ignore[operator]
                             self._ccs_lag)
