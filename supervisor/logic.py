@@ -157,36 +157,34 @@ class SignalDiagnoser:
             valid[i] = True
 
         # Residuals (raw for the record, filtered per class for the decisions).
-        r_cc = NOT_AVAILABLE
-        r_cc_f = NOT_AVAILABLE
+        sigma, sigma_a = th.sigma, th.sigma_a
+        r_cc = r_cc_f = NOT_AVAILABLE
+        # The channel difference low-passed like the soft class too: a slow disagreement that
+        # the per-sample cross-check threshold (set for raw noise) is too coarse to see.
+        r_ccs = NOT_AVAILABLE
         if valid[0] and valid[1]:
             d = z[0] - z[1]  # type: ignore[operator]
-            r_cc = abs(d) / th.sigma
-            r_cc_f = abs(self._cc_filter.update(d)) / th.sigma
+            r_cc = abs(d) / sigma
+            r_cc_f = abs(self._cc_filter.update(d)) / sigma
+            r_ccs = abs(self._ccs_filter.update(d)) / sigma
         have_virtual = z_virtual is not None
         r_a = [NOT_AVAILABLE, NOT_AVAILABLE]
         r_soft = [NOT_AVAILABLE, NOT_AVAILABLE]
         r_hard = [NOT_AVAILABLE, NOT_AVAILABLE]
+        e_soft = [NOT_AVAILABLE, NOT_AVAILABLE]  # signed soft-filtered, over sigma_a
         e_raw: list[float | None] = [None, None]
-        for i in range(2):
-            if valid[i] and have_virtual:
-                e_raw[i] = e = z[i] - z_virtual  # type: ignore[operator]
-                r_a[i] = abs(e) / th.sigma_a
-                r_soft[i] = abs(self._soft_filter[i].update(e)) / th.sigma_a
-                r_hard[i] = abs(self._hard_filter[i].update(e)) / th.sigma_a
-        # The channel difference low-passed like the soft class: a slow disagreement that
-        # the per-sample cross-check threshold (set for raw noise) is too coarse to see.
-        r_ccs = NOT_AVAILABLE
-        e_soft = [NOT_AVAILABLE, NOT_AVAILABLE]
-        if valid[0] and valid[1]:
-            r_ccs = abs(self._ccs_filter.update(z[0] - z[1])) / th.sigma  # type: ignore[operator]
+        if have_virtual:
+            for i in range(2):
+                if valid[i]:
+                    e_raw[i] = e = z[i] - z_virtual  # type: ignore[operator]
+                    r_a[i] = abs(e) / sigma_a
+                    y = self._soft_filter[i].update(e)
+                    r_soft[i] = abs(y) / sigma_a
+                    e_soft[i] = y / sigma_a
+                    r_hard[i] = abs(self._hard_filter[i].update(e)) / sigma_a
         self.last_r_ccs = r_ccs
-        for i in range(2):
-            y = self._soft_filter[i].y
-            if valid[i] and have_virtual and y is not None:
-                e_soft[i] = y / th.sigma_a
         self.last_r_cc = r_cc_f
-        self.last_r_soft = list(r_soft)
+        self.last_r_soft = r_soft  # read only from here on
         if not have_virtual:
             self._agreed = False
         elif valid[0] and valid[1] and r_soft[0] < th.tau_min and r_soft[1] < th.tau_min:
