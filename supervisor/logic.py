@@ -59,7 +59,7 @@ class SignalStep(Struct, frozen=True):
     unresolved: bool = False  # cross-check confirmed without a virtual value (first time)
 
 
-@dataclass
+@dataclass(slots=True)
 class _Counter:
     """Consecutive-frame persistence with hysteresis on the release."""
 
@@ -73,7 +73,7 @@ class _Counter:
         return self.count
 
 
-@dataclass
+@dataclass(slots=True)
 class _Filter:
     """First-order low-pass on a signed residual; starts at the first sample."""
 
@@ -81,8 +81,9 @@ class _Filter:
     y: float | None = None
 
     def update(self, x: float) -> float:
-        self.y = x if self.y is None else self.y + self.alpha * (x - self.y)
-        return self.y
+        y = self.y
+        self.y = y = x if y is None else y + self.alpha * (x - y)
+        return y
 
     def clear(self) -> None:
         self.y = None
