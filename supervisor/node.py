@@ -49,7 +49,9 @@ from bus.messages import (
     ResetRequest,
     SensorFrame,
     SignalChannels,
+    SignalKappa,
     SignalSources,
+    SignalStates,
     VirtualEstimate,
 )
 from bus.requests import Answer
@@ -174,6 +176,11 @@ class Supervisor:
         # The assignment's per-signal structs, kept while the maps they were made of hold.
         self._sources_msg: dict[str, tuple[dict[str, str], SignalSources]] = {}
         self._channels_msg: tuple[dict[str, tuple[int, ...]], SignalChannels] | None = None
+        # Likewise the diagnosis's states, the lanes' faults, the monitor's summary and kappa.
+        self._states_msg: tuple[list[list[str]], SignalStates] | None = None
+        self._lane_fault_msg: tuple[list[str], dict[str, str]] | None = None
+        self._coef_msg: dict[str, Any] | None = None
+        self._kappa_msg: tuple[dict[str, float], SignalKappa] | None = None
         self._fed_index: tuple[int, ...] = ()  # per monitored signal its index in SIGNALS
         self._start_coefficients()
 
@@ -277,33 +284,26 @@ class Supervisor:
             self._feed_coefficients(inputs.sensors, events, t_wall)
 
         t = self.k / cfg.frame_rate_hz
-        state: dict[str, tuple[str, str]] = {}
-        unresolved: list[str] = []
-        for s, d in self.diag.items():
-            state[s] = (d.state[0], d.state[1])
-            if d.unresolved:
-                unresolved.append(s)
+        unresolved = [s for s, d in self.diag.items() if d.unresolved]
         diagnosis = Diagnosis(
-            k=self.k, t=t, src=SRC, t_wall=t_wall, r_cc=r_cc, r_a=r_a, state=state,
+            k=self.k, t=t, src=SRC, t_wall=t_wall, r_cc=r_cc, r_a=r_a,
+            state=self._states_struct(),
             extra={
                 "virtual": virtual is not None,
                 "settling": settling,
                 "r_a_filtered": r_a_filtered,
-                "lane_fault": {lane: w.fault for lane, w in self.lanes.items()},
+                "lane_fault": self._lane_faults(),
                 "unresolved": unresolved,
                 "model_disagreement": list(self.model_disagreement),
                 "outside_envelope": sorted(self.outside),
-                # A copy: the monitor updates its counters in the summary in place, and a
-                # published message must keep the values of its frame.
-                "coefficients": dict(self.coef_status if self.coef is None
-                                     else self.coef.summary),
+                "coefficients": self._coefficients_copy(),
             },
         )
         assignment = Assignment(
             k=self.k, t=t, src=SRC, t_wall=t_wall, epoch=self.epoch,
             active_lane=self.active_lane, mode=self.mode,
             sources={lane: self._sources_struct(lane, src) for lane, src in self.sources.items()},
-            kappa=kappa, channels=self._channels_struct(),
+            kappa=self._kappa_struct(kappa), channels=self._channels_struct(),
         )
         return SupervisorOutputs(diagnosis, assignment, events, answers)
 
@@ -313,6 +313,41 @@ class Supervisor:
         held = self._sources_msg.get(lane)
         if held is None or held[0] != sources:
             held = self._sources_msg[lane] = (dict(sources), SignalSources(**sources))
+        return held[1]
+
+    def _states_struct(self) -> SignalStates:
+        """Every signal's channel states as the diagnosis's struct, kept while they hold."""
+        states = [d.state for d in self.diag.values()]
+        held = self._states_msg
+        if held is None or held[0] != states:
+            held = self._states_msg = ([list(st) for st in states], SignalStates(**{
+                s: (st[0], st[1]) for s, st in zip(self.diag, states, strict=True)}))
+        return held[1]
+
+    def _lane_faults(self) -> dict[str, str]:
+        """Each lane's fault for the diagnosis, the same map while they hold (nothing
+        changes a published map)."""
+        faults = [w.fault for w in self.lanes.values()]
+        held = self._lane_fault_msg
+        if held is None or held[0] != faults:
+            held = self._lane_fault_msg = (faults, dict(zip(self.lanes, faults, strict=True)))
+        return held[1]
+
+    def _coefficients_copy(self) -> dict[str, Any]:
+        """The monitor's summary for the diagnosis: a copy, since the monitor updates its
+        counters in it in place and a published message keeps the values of its frame; the
+        previous frame's copy while the summary equals it."""
+        summary = self.coef_status if self.coef is None else self.coef.summary
+        held = self._coef_msg
+        if held is None or held != summary:
+            held = self._coef_msg = dict(summary)
+        return held
+
+    def _kappa_struct(self, kappa: dict[str, float]) -> SignalKappa:
+        """The factors as the assignment's struct, the previous one while they are equal."""
+        held = self._kappa_msg
+        if held is None or held[0] != kappa:
+            held = self._kappa_msg = (kappa, SignalKappa(**kappa))
         return held[1]
 
     def _channels_struct(self) -> SignalChannels:
