@@ -413,25 +413,27 @@ class VirtualSensor:
                 self.status = self._status(avg)
         self.values = dict(zip(SIGNALS, map(float, v), strict=True))
         health, indices = self._health_maps()
+        # self.kappa is a new map every frame (_factors): published as it is.
         return VirtualEstimate(
             k=k, t=self._t, src=SRC, t_wall=t_wall, values=self.values, health=health,
-            indices=indices, kappa=dict(self.kappa), status=self.status)
+            indices=indices, kappa=self.kappa, status=self.status)
 
     def _health_maps(self) -> tuple[dict[str, float], dict[str, float]]:
         """The tuned health and its indices as published (rebuilt only when the health moved:
-        it changes at tuner updates, a tenth of the frames or fewer)."""
+        it changes at tuner updates, a tenth of the frames or fewer). The same maps go out
+        while it holds: they are never changed once made."""
         psi = self.tuner.psi.tolist()
         last, health, indices = self._published
         if psi != last:
             health = dict(zip(HEALTH_PARAMS, psi, strict=True))
             indices = {p: 100.0 * (h - 1.0) for p, h in health.items()}
             self._published = (psi, health, indices)
-        return dict(health), dict(indices)
+        return health, indices
 
     def _status(self, avg: Mapping[str, float]) -> str:
         if self._frozen:
             return "frozen"
-        if any(s not in avg for s in TUNED_SIGNALS) or any(
-                self.kappa[s] < 1.0 for s in SIGNALS):
+        # kappa holds every signal, each a finite factor (_factors).
+        if not all(map(avg.__contains__, TUNED_SIGNALS)) or min(self.kappa.values()) < 1.0:
             return "degraded"
         return "tuning"
