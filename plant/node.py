@@ -397,8 +397,9 @@ class Plant:
         values["load_w"] = frac * self.params.rated_power_w
         health, _ = self._health_now(t)
         faults = self.active_faults(t) if self.sensor_faults or self.component_faults else []
+        # The cached map itself: it is replaced when the health changes, never changed.
         truth = Truth(k=k, t=t, src=SRC, t_wall=t_wall, values=values,
-                      health=dict(health), faults=faults)
+                      health=health, faults=faults)
         return PlantOutputs(sensors=frames, actuator=actuator, truth=truth, events=events,
                             answers=answers)
 
