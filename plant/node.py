@@ -166,7 +166,8 @@ class Plant:
             readings = self._sample(t, advance=False)
             actuator = Actuator(k=0, t=0.0, src=SRC, t_wall=t_wall, wf_demand=self.demand_kgps,
                                 wf_applied=self.wf_kgps, lane="", epoch=0, source="trim")
-            return self._outputs(readings, actuator, t, t_wall, events, answers)
+            return self._outputs(readings, actuator, t, t_wall, events, answers,
+                                 self._health_now(t)[0])
         self.k += 1
         t = self.t_s
         answers = self._requests(inputs.requests, t, t_wall, events)
@@ -186,10 +187,10 @@ class Plant:
         load_w = self._load_frac * self.params.rated_power_w
         if self.scenario.ambient.changes:
             self._set_ambient(t)
-        _, health = self._health_now(t)
+        health_map, health = self._health_now(t)
         self.x, out = self.model.step(self.x, self.wf_kgps, load_w, self.ambient, health,
                                       self.dt_s)
-        self.outputs = dict(out)
+        self.outputs = out  # a new map each step
         if out.get("flameout") and not self._flameout_said:
             events.append(self._event("flameout", t, t_wall, wf=self.wf_kgps))
             self._flameout_said = True
@@ -200,7 +201,7 @@ class Plant:
         t_sample = self.clock()
         actuator = Actuator(k=self.k, t=t, src=SRC, t_wall=t_sample, wf_demand=demand,
                             wf_applied=self.wf_kgps, lane=lane, epoch=epoch, source=source)
-        return self._outputs(readings, actuator, t, t_sample, events, answers)
+        return self._outputs(readings, actuator, t, t_sample, events, answers, health_map)
 
     def _set_ambient(self, t: float) -> None:
         t0, p0 = ambient_at(t, self.scenario.ambient)
@@ -382,7 +383,9 @@ class Plant:
         return self.sensors.sample(self._true_vector(), effects, advance=advance)
 
     def _outputs(self, rows: list[list[float]], actuator: Actuator, t: float, t_wall: float,
-                 events: list[Event], answers: list[Answer]) -> PlantOutputs:
+                 events: list[Event], answers: list[Answer],
+                 health: dict[str, float]) -> PlantOutputs:
+        """The frame's messages; ``health`` the true health map of the frame (as cached)."""
         k = self.k
         frames = (SensorFrame(k=k, t=t, src=SRC, t_wall=t_wall, channel=1,
                               values=dict(zip(MEASURED, rows[0], strict=True))),
@@ -395,7 +398,6 @@ class Plant:
         frac = self._load_frac
         values["load_frac"] = frac
         values["load_w"] = frac * self.params.rated_power_w
-        health, _ = self._health_now(t)
         faults = self.active_faults(t) if self.sensor_faults or self.component_faults else []
         # The cached map itself: it is replaced when the health changes, never changed.
         truth = Truth(k=k, t=t, src=SRC, t_wall=t_wall, values=values,
