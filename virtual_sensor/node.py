@@ -125,6 +125,7 @@ class VirtualSensor:
         self._checks = tuple((s, lo, hi, s in SIGNAL_SPECS, s in AUX_RANGES)
                              for s, (lo, hi) in self._ranges.items())
         self._read_checked = attrgetter(*self._ranges)
+        self._absent = (UNSET,) * len(self._checks)  # the row of a channel without a frame
         # The assignment's channels object last seen, and the channels per check it gives.
         self._allowed: tuple[object, tuple[object, ...]] = (None, ())
         self.rejected: dict[str, int] = dict.fromkeys((*SIGNALS, *AUX_RANGES, "actuator"), 0)
@@ -147,15 +148,20 @@ class VirtualSensor:
         avg: dict[str, float] = {}
         count: dict[str, int] = {}
         rejected = self.rejected
-        by_channel = ((1, rows[0]), (2, rows[1]))
-        for (s, lo, hi, _, aux), chans, j in zip(self._checks, self._channels_of(inputs),
-                                                range(len(self._checks)), strict=True):
+        absent = self._absent
+        row1 = absent if rows[0] is None else rows[0]
+        row2 = absent if rows[1] is None else rows[1]
+        for (s, lo, hi, _, aux), chans, v1, v2 in zip(self._checks, self._channels_of(inputs),
+                                                      row1, row2, strict=True):
+            if (type(v1) is float and type(v2) is float and lo <= v1 <= hi and lo <= v2 <= hi
+                    and chans == _BOTH):
+                # The usual case, both channels valid and allowed: the loop below's sum.
+                avg[s] = (0.0 + v1 + v2) / 2
+                count[s] = 1 if aux else 2
+                continue
             total, n = 0.0, 0
-            for c, row in by_channel:
-                if row is None or c not in chans:
-                    continue
-                v = row[j]
-                if v is UNSET:
+            for c, v in ((1, v1), (2, v2)):
+                if v is UNSET or c not in chans:
                     continue
                 if type(v) is not float and (isinstance(v, bool) or not isinstance(
                         v, int | float)):
