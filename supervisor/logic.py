@@ -125,18 +125,37 @@ class SignalDiagnoser:
                                                 * self.config.frame_rate_hz)))
         self._ccs_lag = 1.0 / lowpass_alpha(soft.filter_tau_s, dt) - 1.0  # frames
         self._agreed = False  # both channels agreed with the model since it last came back
+        # Duplex: how far the hard channel saw the live one move, over sigma (0 when no
+        # witness), and whether that move is one the model sees too (same way, over a quarter
+        # of tau_min) from a hard channel that is not stuck: the supervisor then keeps the
+        # live channel out of the tuner.
+        self.witness_gap = 0.0
+        self.witness_moved = False
+        # Frames the hard channel has read exactly the same value (stuck: it then "sees"
+        # every move of the engine as a move of the live channel).
+        self._hard_still = 0
+        self._hard_last = math.nan
+        # The channels' mean and the model at the last frame both channels agreed with the
+        # model, and the frames since (the cascade guard's abruptness test).
+        self._inband: tuple[float, float] | None = None
+        self._since_inband = 0
+        self._abrupt_frames = round(self.config.common_mode_abrupt_s
+                                    * self.config.frame_rate_hz)
         self._noise = _NoiseSplit(lowpass_alpha(self.config.noise_filter_s, dt),
                                   2.0 * self.th.sigma * self.th.sigma)
 
     # -- one frame ---------------------------------------------------------------------------
     def step(self, z: tuple[float | None, float | None], z_virtual: float | None,
-             model_unproven: bool = False) -> SignalStep:
+             model_unproven: bool = False, others_degraded: bool = False) -> SignalStep:
         """Diagnose one frame. ``z`` per channel (None = no reading this frame).
 
         ``model_unproven``: a disagreement with the model is no evidence against two agreeing
         channels now (the model disagrees with other signals too, or the engine runs outside
         the envelope the thresholds were measured over): common-mode indications are not
         counted, and in duplex the model alone declares only hard faults.
+        ``others_degraded``: another signal has a channel soft or hard or is out of the
+        tuner; a common-mode indication then counts only when abrupt and carried by the
+        readings (:attr:`SupervisorConfig.common_mode_abrupt_s`).
         """
         th, cfg = self.th, self.config
         isolated: list[Isolation] = []
@@ -186,10 +205,23 @@ class SignalDiagnoser:
         self.last_r_ccs = r_ccs
         self.last_r_cc = r_cc_f
         self.last_r_soft = r_soft  # read only from here on
+        carried = False
         if not have_virtual:
             self._agreed = False
-        elif valid[0] and valid[1] and r_soft[0] < th.tau_min and r_soft[1] < th.tau_min:
-            self._agreed = True
+            self._inband = None
+        elif valid[0] and valid[1]:
+            mean = 0.5 * (z[0] + z[1])  # type: ignore[operator]
+            if r_soft[0] < th.tau_min and r_soft[1] < th.tau_min:
+                self._agreed = True
+            if r_hard[0] < th.tau_min and r_hard[1] < th.tau_min:
+                # Agreeing with the model by the fast filter, that a step crosses first.
+                self._inband = (mean, z_virtual)  # type: ignore[assignment]
+                self._since_inband = 0
+            elif self._inband is not None:
+                self._since_inband += 1
+                m0, v0 = self._inband
+                carried = (self._since_inband <= self._abrupt_frames
+                           and abs(mean - m0) > abs(z_virtual - v0))  # type: ignore[operator]
         q = self._noise.step(e_raw[0], e_raw[1])
         # The channels' difference is noisier than two healthy channels' (its variance, free
         # of the model's error, 2 sigma^2 when healthy): a noise fault in one or both.
@@ -202,8 +234,11 @@ class SignalDiagnoser:
         # model does not disagree with other signals at the same time, and only after both
         # channels were seen to agree with the model (a departure witnessed, not a model
         # that never fitted this signal; docs/diagnosis.md, "Common mode").
+        # While another signal is degraded the model lacks part of its tuning (or was just
+        # rolled back): only an abrupt departure of the readings themselves counts.
         common_ok = (not model_unproven and self._agreed
-                     and self.name not in cfg.common_mode_protected)
+                     and self.name not in cfg.common_mode_protected
+                     and (carried or not others_degraded))
         soft_cc = (cfg.soft_cross_check, th.sigma / th.sigma_a)
         hard_cand, soft_cand, reason = _candidates(
             r_cc_f, r_soft, r_hard, live, have_virtual,
@@ -310,20 +345,43 @@ class SignalDiagnoser:
         sigma_a, the sign of its own change): None when there is no witness (not duplex, or
         the hard channel reads nothing in range), NaN while the reference settles."""
         out: list[float | None] = [None, None]
+        self.witness_gap = 0.0
+        self.witness_moved = False
         if not (live[0] != live[1] and self.state.count("hard") == 1
                 and valid[0] and valid[1]):
             if self.state.count("hard") != 1:
                 self._witness_ref.clear()
             return out
         j = 0 if live[0] else 1
+        zh = z[1 - j]
+        self._hard_still = self._hard_still + 1 if zh == self._hard_last else 0
+        self._hard_last = zh  # type: ignore[assignment]
         ref = self._witness_ref
+        if ref.n == 0 and not abs(e_soft[j]) < self.th.tau_min:
+            # The live channel is off the model already (the hard one came back into range
+            # during a second fault): a reference set now would take that fault in.
+            return out
         expected = ref.step(z[0] - z[1], math.sqrt(2.0) * self.th.sigma,  # type: ignore[operator]
                             self._ccs_lag)
+        if ref.n == ref.frames and expected is not None:
+            # The reference is set: the filtered difference starts on it, so the filter's
+            # own settling after the hard channel's step does not read as a move.
+            self._ccs_filter.y = expected
         y = self._ccs_filter.y
         if expected is None or y is None or math.isnan(e_soft[j]):
             out[j] = math.nan
             return out
         moved = y - expected  # of z1 - z2: +z1, -z2
+        if (abs(moved) < 0.25 * self.config.duplex_witness * self.th.tau_min * self.th.sigma_a
+                and abs(e_soft[j]) < 0.5 * self.th.tau_min):
+            ref.learn(z[0] - z[1])  # type: ignore[operator]
+        # Only what the reference's own error cannot explain counts.
+        moved = math.copysign(max(abs(moved) - ref.spread, 0.0), moved)
+        self.witness_gap = abs(moved) / self.th.sigma
+        e = e_soft[j] if j == 0 else -e_soft[j]  # as the sign of moved
+        self.witness_moved = (self.witness_gap > self.config.soft_cross_check
+                              and e * moved > 0.0 and abs(e) > 0.25 * self.th.tau_min
+                              and self._hard_still < 10)
         out[j] = (moved if j == 0 else -moved) / self.th.sigma_a
         return out
 
@@ -355,6 +413,7 @@ class SignalDiagnoser:
         self._noise.clear()
         self._unplaced = 0
         self._witness_ref.clear()
+        self._inband = None
         if self.state == ["ok", "ok"]:
             self.fault_confirmed = False
             self.unresolved = False
@@ -415,34 +474,92 @@ class _Trend:
     """The duplex witness's reference: a straight line fitted to the raw channel difference
     over its first ``frames`` frames, so that a hard channel that keeps drifting does not
     read as a move of the live one. The slope is kept only when it is significant (3 x its
-    standard error for white noise of ``sigma``); a bias or noise fault has none."""
+    standard error for white noise of ``sigma``); a bias or noise fault has none.
+
+    A drifting hard channel's line keeps learning from the frames the caller vouches for
+    (:meth:`learn`: no move seen, the live channel on the model), and :attr:`spread` is 3
+    standard errors of its value now, which grows with the time since the frames fitted.
+
+    When one step explains the window clearly better than the line, the live channel moved
+    inside it (a second fault right after the first channel went hard): the reference is
+    then the level before the step, so the witness still sees that move."""
 
     frames: int
-    n: int = 0
-    sums: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0])  # m, m2, d, md
+    d: list[float] = field(default_factory=list)
     line: tuple[float, float] | None = None  # (d at m = 0, per frame)
+    n: int = 0
+    spread: float = 0.0
+    sums: list[float] = field(default_factory=list)  # count, m, m^2, d, m d of a drift's fit
 
     def clear(self) -> None:
-        self.n, self.sums, self.line = 0, [0.0, 0.0, 0.0, 0.0], None
+        self.d, self.line, self.n, self.spread, self.sums = [], None, 0, 0.0, []
 
     def step(self, d: float, sigma: float, lag: float) -> float | None:
         """Add frame ``d``; the line's value ``lag`` frames back, or None while fitting."""
         m = self.n
         self.n += 1
         if self.line is None:
-            sm, sm2, sd, smd = self.sums
-            self.sums = [sm + m, sm2 + m * m, sd + d, smd + m * d]
+            self.d.append(d)
             if self.n < self.frames:
                 return None
-            sm, sm2, sd, smd = self.sums
-            n = float(self.n)
-            sxx = sm2 - sm * sm / n
-            slope = (smd - sm * sd / n) / sxx
-            if abs(slope) < 3.0 * sigma / math.sqrt(sxx):
-                slope = 0.0
-            self.line = ((sd - slope * sm) / n, slope)
+            self.line = _fit_reference(self.d, sigma)
+            if self.line[1]:
+                self.sums = [float(len(self.d)), math.fsum(range(len(self.d))),
+                             math.fsum(k * k for k in range(len(self.d))), math.fsum(self.d),
+                             math.fsum(k * x for k, x in enumerate(self.d))]
+            self.d = []
         a, b = self.line
+        if self.sums:
+            c, sm, sm2, _, _ = self.sums
+            x = m - lag - sm / c
+            self.spread = 3.0 * sigma * math.sqrt(1.0 / c + x * x / (sm2 - sm * sm / c))
         return a + b * (m - lag)
+
+    def learn(self, d: float) -> None:
+        """Fit the last frame's ``d`` into a drifting channel's line."""
+        if not self.sums:
+            return
+        m = float(self.n - 1)
+        s = self.sums
+        s[0] += 1.0
+        s[1] += m
+        s[2] += m * m
+        s[3] += d
+        s[4] += m * d
+        c, sm, sm2, sd, smd = s
+        slope = (smd - sm * sd / c) / (sm2 - sm * sm / c)
+        self.line = ((sd - slope * sm) / c, slope)
+
+
+def _fit_reference(d: list[float], sigma: float) -> tuple[float, float]:
+    """The witness's reference line (offset, slope per frame) for the samples ``d`` of noise
+    ``sigma`` (see :class:`_Trend`)."""
+    n = len(d)
+    fn = float(n)
+    sm = fn * (fn - 1.0) / 2.0
+    sm2 = (fn - 1.0) * fn * (2.0 * fn - 1.0) / 6.0
+    sd = math.fsum(d)
+    smd = math.fsum(m * x for m, x in enumerate(d))
+    sxx = sm2 - sm * sm / fn
+    slope = (smd - sm * sd / fn) / sxx
+    if abs(slope) < 3.0 * sigma / math.sqrt(sxx):
+        slope = 0.0
+    offset = (sd - slope * sm) / fn
+    line_rss = math.fsum((x - offset - slope * m) ** 2 for m, x in enumerate(d))
+    # One step: the split with the least squares about the two levels.
+    total2 = math.fsum(x * x for x in d)
+    best, split, head = math.inf, 0, 0.0
+    for j in range(1, n):
+        head += d[j - 1]
+        tail = sd - head
+        rss = total2 - head * head / j - tail * tail / (n - j)
+        if rss < best:
+            best, split = rss, j
+    # The step when it explains the window clearly better (by 25 sigma^2, far more than the
+    # best split of pure noise gains) and leaves no more than 3 sigma rms.
+    if best + 25.0 * sigma * sigma < line_rss and best <= 9.0 * sigma * sigma * fn:
+        return math.fsum(d[:split]) / split, 0.0
+    return offset, slope
 
 
 def _candidates(

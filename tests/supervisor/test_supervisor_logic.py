@@ -393,3 +393,112 @@ def test_common_mode_needs_a_witnessed_departure() -> None:
     _feed(d, 5, rng, virtual=False)
     steps = _feed_model(d, 400, rng, model_error=40.0)
     assert not any(s.isolated for s in steps)
+
+
+def _feed_degraded(d: SignalDiagnoser, n: int, rng, reading=lambda k: 0.0,
+                   model=lambda k: 0.0, level=700.0) -> list:
+    """Both channels read ``level + reading(k)`` (plus noise) against a model at
+    ``level + model(k)``, while another signal is degraded."""
+    return [d.step((level + reading(k) + rng.normal(), level + reading(k) + rng.normal()),
+                   level + model(k), False, True) for k in range(n)]
+
+
+def test_common_mode_while_another_signal_is_degraded_needs_a_step_of_the_readings() -> None:
+    rng = np.random.default_rng(43)
+    # A step of both readings (30 sigma_a): declared common-mode hard, as without the guard.
+    d = _diagnoser()
+    _feed_model(d, 100, rng)
+    steps = _feed_degraded(d, 100, rng, reading=lambda k: 60.0)
+    assert d.state == ["hard", "hard"]
+    assert {x.reason for s in steps for x in s.isolated} == {"common_mode"}
+    # The model jumps by the same amount with the readings steady (a roll-back): nothing.
+    d = _diagnoser()
+    _feed_model(d, 100, rng)
+    steps = _feed_degraded(d, 300, rng, model=lambda k: -60.0)
+    assert d.state == ["ok", "ok"] and not any(s.isolated for s in steps)
+    assert d.model_disagreement
+    # The model drifts away slowly (2 sigma_a/s): nothing while another signal is degraded,
+    # common-mode hard when none is.
+    for degraded, want in ((True, ["ok", "ok"]), (False, ["hard", "hard"])):
+        d = _diagnoser()
+        _feed_model(d, 100, rng)
+        for k in range(800):
+            z = (700.0 + rng.normal(), 700.0 + rng.normal())
+            d.step(z, 700.0 - 0.04 * k, False, degraded)
+        assert d.state == want, degraded
+
+
+def test_duplex_witness_gap_measures_a_move_of_the_last_channel() -> None:
+    # Channel 1 goes hard on a bias step; from the frame its reference is set the witness
+    # reads no move (under the 3 sigma that takes a signal out of the tuner: the filter's
+    # settling after the step is not a move) until channel 2 moves, and then about its size.
+    d = _diagnoser()
+    rng = np.random.default_rng(47)
+    _feed(d, 100, rng)
+    gaps = []
+    for _ in range(600):
+        d.step((760.0 + rng.normal(), 700.0 + rng.normal()), 700.0)
+        gaps.append(d.witness_gap)
+    assert d.state == ["hard", "ok"] and d._witness_ref.line is not None
+    assert max(gaps) < 3.0, max(gaps)
+    _feed(d, 300, rng, b1=60.0, b2=5.0)
+    assert 4.0 < d.witness_gap < 6.0, d.witness_gap
+
+
+def test_duplex_second_fault_inside_the_witness_window_is_seen() -> None:
+    # Channel 2 moves 0.2 s after channel 1 went hard, inside the second over which the
+    # witness's reference is set: the reference is the level before that step, so the move
+    # is witnessed and channel 2 is declared.
+    d = _diagnoser()
+    rng = np.random.default_rng(53)
+    _feed(d, 100, rng)
+    k_hard, iso = None, []
+    for k in range(600):
+        b2 = 12.0 if k_hard is not None and k >= k_hard + 20 else 0.0
+        st = d.step((760.0 + rng.normal(), 700.0 + b2 + rng.normal()), 700.0)
+        if k_hard is None and st.isolated:
+            k_hard = k
+        iso += [(x.channel, x.state, x.reason) for x in st.isolated]
+    assert iso[0][0] == 1 and (2, "soft", "duplex") in iso, iso
+
+
+def test_no_witness_reference_while_the_live_channel_is_off_the_model() -> None:
+    # Channel 1 out of range, channel 2 biased 15 sigma_a, then channel 1 reads in range
+    # again: a reference set now would hold channel 2's bias and hide it; with none, the
+    # model judges channel 2 alone, as without a witness.
+    d = _diagnoser()
+    rng = np.random.default_rng(59)
+    _feed(d, 100, rng)
+    _feed(d, 50, rng, b1=5000.0)
+    assert d.state == ["hard", "ok"]
+    steps = []
+    for k in range(600):
+        z1 = 5000.0 if k < 60 else 740.0 + rng.normal()
+        steps.append(d.step((z1, 730.0 + rng.normal()), 700.0))
+    iso = [(x.channel, x.state, x.reason) for s in steps for x in s.isolated]
+    assert (2, "hard", "duplex") in iso, iso
+
+
+def test_witnessed_move_leaves_the_tuner_only_when_the_model_sees_it_too() -> None:
+    # After channel 1 went hard: a move of channel 2 that the model sees (its residual the
+    # same way) is a witnessed move; the engine moving under a stuck channel 1 is not, nor
+    # a move the model does not see (a scaled channel 1 as the level changes).
+    rng = np.random.default_rng(61)
+
+    def after_hard(ch1, ch2, level) -> list[bool]:
+        d = _diagnoser()
+        _feed(d, 100, rng)
+        _feed(d, 200, rng, b1=60.0)
+        assert d.state == ["hard", "ok"]
+        moved = []
+        for k in range(400):
+            x = level(k)
+            d.step((ch1(x), ch2(k, x) + rng.normal()), x)
+            moved.append(d.witness_moved)
+        return moved
+
+    assert any(after_hard(lambda x: x + 60.0 + rng.normal(), lambda k, x: x + 12.0 * (k > 50),
+                          lambda k: 700.0))
+    ramp = lambda k: 700.0 + 0.2 * k  # noqa: E731 - the engine moves 80 (40 sigma_a)
+    assert not any(after_hard(lambda x: 760.0, lambda k, x: x, ramp))
+    assert not any(after_hard(lambda x: 1.0857 * x + rng.normal(), lambda k, x: x, ramp))
