@@ -220,7 +220,12 @@ def score_case(events: Sequence[dict[str, Any]], truth: Truth,
             "isolation_latency_s": round(iso[0]["t"] - t0, 4) if iso else None,
         }
         lane = active_lane_at(sup, t0, initial_lane)
-        if exp == "hard" and LANE_CHANNEL[lane] == ch:
+        # A switch is needed only to a lane whose own channel has no hard fault declared
+        # yet (with both lanes' channels faulty, each takes the signal from the other).
+        other = 3 - LANE_CHANNEL[lane]
+        other_ok = not any(e["t"] < t0 and e["detail"].get("state") == "hard"
+                           and int(e["detail"]["channel"]) == other for e in isolations)
+        if exp == "hard" and LANE_CHANNEL[lane] == ch and other_ok:
             sw = [e for e in _of(sup, "lane_switched") if e["t"] >= t0
                   and e["detail"].get("frm") == lane]
             lat = round(sw[0]["t"] - t0, 4) if sw else None

@@ -218,3 +218,18 @@ def test_a_fault_on_a_channel_isolated_before_it_is_masked():
     s = summarise([r])
     assert s["headline"]["masked_faults"] == 1
     assert s["headline"]["unmasked_detection_rate"] is None
+
+
+def test_no_switch_needed_when_the_other_lane_channel_is_already_hard():
+    # ngg channel 2 (lane B's) hard first; a hard p3 fault on channel 1 (lane A's, active)
+    # then has no healthy lane to switch to.
+    first = {"signal": "ngg", "channel": 2, "kind": "bias", "start_s": 15.0, "size_tau": 10.0}
+    events = stream(
+        ev(15.02, "fault_isolated", signal="ngg", channel=2, state="hard", reason="triplex"),
+        ev(20.02, "fault_isolated", signal="p3", channel=1, state="hard", reason="triplex"),
+    )
+    r = score_case(events, TRUTH, info([first, hard_p3_ch1()], cls="two_signals"))
+    assert [f["switch_needed"] for f in r["faults"]] == [False, False]
+    # Without the earlier hard channel the same p3 fault needs its switch (and misses it).
+    r = score_case(stream(events[-1]), TRUTH, info([hard_p3_ch1()]))
+    assert r["faults"][0]["switch_needed"] and r["faults"][0]["switch_in_time"] is False
