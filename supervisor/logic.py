@@ -506,11 +506,10 @@ class _Trend:
             self.d.append(d)
             if self.n < self.frames:
                 return None
-            self.line = _fit_reference(self.d, sigma)
+            sums = _window_sums(self.d)
+            self.line = _fit_reference(self.d, sums, sigma)
             if self.line[1]:
-                self.sums = [float(len(self.d)), math.fsum(range(len(self.d))),
-                             math.fsum(k * k for k in range(len(self.d))), math.fsum(self.d),
-                             math.fsum(k * x for k, x in enumerate(self.d))]
+                self.sums = sums
             self.d = []
         a, b = self.line
         if self.sums:
@@ -530,25 +529,31 @@ class _Trend:
         s[2] += m * m
         s[3] += d
         s[4] += m * d
-        c, sm, sm2, sd, smd = s
-        slope = (smd - sm * sd / c) / (sm2 - sm * sm / c)
-        self.line = ((sd - slope * sm) / c, slope)
+        self.line = _line(s)
 
 
-def _fit_reference(d: list[float], sigma: float) -> tuple[float, float]:
-    """The witness's reference line (offset, slope per frame) for the samples ``d`` of noise
-    ``sigma`` (see :class:`_Trend`)."""
+def _window_sums(d: list[float]) -> list[float]:
+    """count, sum m, sum m^2, sum d, sum m d of the samples ``d`` at frames m = 0, 1, ..."""
     n = len(d)
-    fn = float(n)
-    sm = fn * (fn - 1.0) / 2.0
-    sm2 = (fn - 1.0) * fn * (2.0 * fn - 1.0) / 6.0
-    sd = math.fsum(d)
-    smd = math.fsum(m * x for m, x in enumerate(d))
-    sxx = sm2 - sm * sm / fn
-    slope = (smd - sm * sd / fn) / sxx
-    if abs(slope) < 3.0 * sigma / math.sqrt(sxx):
-        slope = 0.0
-    offset = (sd - slope * sm) / fn
+    return [float(n), math.fsum(range(n)), math.fsum(m * m for m in range(n)), math.fsum(d),
+            math.fsum(m * x for m, x in enumerate(d))]
+
+
+def _line(sums: list[float]) -> tuple[float, float]:
+    """The least-squares line (d at m = 0, slope per frame) of :func:`_window_sums`."""
+    c, sm, sm2, sd, smd = sums
+    slope = (smd - sm * sd / c) / (sm2 - sm * sm / c)
+    return (sd - slope * sm) / c, slope
+
+
+def _fit_reference(d: list[float], sums: list[float], sigma: float) -> tuple[float, float]:
+    """The witness's reference line (offset, slope per frame) for the samples ``d`` of noise
+    ``sigma``, ``sums`` their :func:`_window_sums` (see :class:`_Trend`)."""
+    n = len(d)
+    fn, sm, sm2, sd, _ = sums
+    offset, slope = _line(sums)
+    if abs(slope) < 3.0 * sigma / math.sqrt(sm2 - sm * sm / fn):
+        offset, slope = sd / fn, 0.0
     line_rss = math.fsum((x - offset - slope * m) ** 2 for m, x in enumerate(d))
     # One step: the split with the least squares about the two levels.
     total2 = math.fsum(x * x for x in d)
