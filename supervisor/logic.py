@@ -24,6 +24,7 @@ Out-of-range (or non-finite) readings are hard faults at once. States latch unti
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from msgspec import Struct
@@ -59,18 +60,31 @@ class SignalStep(Struct, frozen=True):
     unresolved: bool = False  # cross-check confirmed without a virtual value (first time)
 
 
-@dataclass(slots=True)
-class _Counter:
-    """Consecutive-frame persistence with hysteresis on the release."""
+def _persist(count: int, candidate: bool, release: bool) -> int:
+    """A consecutive-frame persistence count, with hysteresis on the release: one more while
+    the indication holds, kept between the release and the indication's threshold."""
+    if candidate:
+        return count + 1
+    return 0 if release else count
 
-    count: int = 0
 
-    def update(self, candidate: bool, release: bool) -> int:
-        if candidate:
-            self.count += 1
-        elif release:
-            self.count = 0
-        return self.count
+@dataclass(frozen=True, slots=True)
+class _Rules:
+    """One set of the isolation rules' thresholds (:func:`_candidates`): the confirming ones,
+    or the release ones (each times its class's hysteresis, so never higher)."""
+
+    cc: float  # filtered cross-check residual
+    tau_min: float
+    tau_max: float
+    soft_cc: float  # soft-filtered channel difference over sigma
+    noise: float  # a channel's noise variance over sigma^2 (:func:`_place_noise`)
+
+
+Pattern = tuple[list[bool], list[bool], list[str]]
+"""Where the isolation rules point this frame: (hard, soft, reason) per channel."""
+PatternView = tuple[Sequence[bool], Sequence[bool], Sequence[str]]
+_NOWHERE: PatternView = ((False, False), (False, False), ("", ""))
+_NO_WITNESS = (None, None)
 
 
 @dataclass(slots=True)
@@ -105,7 +119,8 @@ class SignalDiagnoser:
 
     def __post_init__(self) -> None:
         dt = 1.0 / self.config.frame_rate_hz
-        cc, soft, hard = self.config.cross_check, self.config.soft, self.config.hard
+        cfg = self.config
+        cc, soft, hard = cfg.cross_check, cfg.soft, cfg.hard
         self._cc_filter = _Filter(lowpass_alpha(cc.filter_tau_s, dt))
         self._ccs_filter = _Filter(lowpass_alpha(soft.filter_tau_s, dt))
         self._unplaced = 0
@@ -115,9 +130,9 @@ class SignalDiagnoser:
         self.model_disagreement = False  # ... and that was not counted as a fault
         self._soft_filter = [_Filter(lowpass_alpha(soft.filter_tau_s, dt)) for _ in range(2)]
         self._hard_filter = [_Filter(lowpass_alpha(hard.filter_tau_s, dt)) for _ in range(2)]
-        self._cc_count = _Counter()
-        self._soft_count = [_Counter(), _Counter()]
-        self._hard_count = [_Counter(), _Counter()]
+        self._cc_count = 0  # persistence counts (see _persist)
+        self._soft_count = [0, 0]
+        self._hard_count = [0, 0]
         self._hard_reason = ["", ""]  # isolation rule behind each running count
         self._soft_reason = ["", ""]
         self._spec = SIGNAL_SPECS[self.name]
@@ -144,6 +159,14 @@ class SignalDiagnoser:
                                     * self.config.frame_rate_hz)
         self._noise = _NoiseSplit(lowpass_alpha(self.config.noise_filter_s, dt),
                                   2.0 * self.th.sigma * self.th.sigma)
+        th = self.th
+        self._confirm = _Rules(th.cc_threshold, th.tau_min, th.tau_max, cfg.soft_cross_check,
+                               cfg.noise_ratio)
+        self._release = _Rules(cc.hysteresis * th.cc_threshold, soft.hysteresis * th.tau_min,
+                               hard.hysteresis * th.tau_max,
+                               soft.hysteresis * cfg.soft_cross_check,
+                               soft.hysteresis * cfg.noise_ratio)
+        self._sigma_ratio = th.sigma / th.sigma_a  # a difference over sigma -> over sigma_a
 
     # -- one frame ---------------------------------------------------------------------------
     def step(self, z: tuple[float | None, float | None], z_virtual: float | None,
@@ -228,7 +251,9 @@ class SignalDiagnoser:
         # of the model's error, 2 sigma^2 when healthy): a noise fault in one or both.
         noisy = q[0] + q[1] > cfg.noise_ratio + 1.0
 
-        live = [valid[i] and self.state[i] != "hard" for i in range(2)]
+        state = self.state
+        live = [valid[0] and state[0] != "hard", valid[1] and state[1] != "hard"]
+        both = live[0] and live[1]
         witness = self._witness(z, valid, live, e_soft)
         # Two agreeing channels beat the model: a common-mode indication counts only for a
         # signal whose virtual replacement leaves the control law alone, only when the
@@ -240,90 +265,58 @@ class SignalDiagnoser:
         common_ok = (not model_unproven and self._agreed
                      and self.name not in cfg.common_mode_protected
                      and (carried or not others_degraded))
-        soft_cc = (cfg.soft_cross_check, th.sigma / th.sigma_a)
-        hard_cand, soft_cand, reason = _candidates(
-            r_cc_f, r_soft, r_hard, live, have_virtual,
-            th.cc_threshold, th.tau_min, th.tau_max, r_ccs, e_soft, soft_cc, not model_unproven,
-            witness, cfg.duplex_witness)
-        # The same pattern with the release thresholds: while it holds, counts are kept.
-        hard_hold, soft_hold, hold_reason = _candidates(
-            r_cc_f, r_soft, r_hard, live, have_virtual,
-            cfg.cross_check.hysteresis * th.cc_threshold,
-            cfg.soft.hysteresis * th.tau_min, cfg.hard.hysteresis * th.tau_max,
-            r_ccs, e_soft, (cfg.soft.hysteresis * cfg.soft_cross_check, soft_cc[1]),
-            not model_unproven, witness, cfg.duplex_witness)
-        if live[0] and live[1] and noisy:
-            _place_noise(q, cfg.noise_ratio, hard_cand, soft_cand, reason)
-            _place_noise(q, cfg.soft.hysteresis * cfg.noise_ratio, hard_hold, soft_hold,
-                         hold_reason)
-        self.common_pattern = reason[0] == "common_mode"
+        # The rules at the confirming thresholds, and the same pattern at the release ones:
+        # while it holds, counts are kept. None: the rules point nowhere.
+        cand: Pattern | None = None
+        hold: Pattern | None = None
+        if have_virtual and not (both and _quiet(self._release, r_cc_f, r_soft, r_hard, r_ccs)):
+            cand, hold = (_candidates(rules, r_cc_f, r_soft, r_hard, live, r_ccs, e_soft,
+                                      self._sigma_ratio, not model_unproven, witness,
+                                      cfg.duplex_witness)
+                          for rules in (self._confirm, self._release))
+        if both and noisy:
+            cand = _place_noise(q, self._confirm.noise, cand)
+            hold = _place_noise(q, self._release.noise, hold)
+        self.common_pattern = cand is not None and cand[2][0] == "common_mode"
         self.model_disagreement = self.common_pattern and not common_ok
         if not common_ok:
-            for cand, why in ((hard_cand, reason), (soft_cand, reason),
-                              (hard_hold, hold_reason), (soft_hold, hold_reason)):
-                if why[0] == "common_mode":
-                    cand[0] = cand[1] = False
-        cc_over = r_cc_f > th.cc_threshold
+            for pattern in (cand, hold):
+                if pattern is not None and pattern[2][0] == "common_mode":
+                    pattern[0][:] = pattern[1][:] = [False, False]
 
         # Cross-check persistence: confirms that the signal has a fault (which channel is the
         # analytical residual's job, or impossible without a virtual value).
         unresolved_now = False
-        cc_conf = cfg.cross_check
-        if live[0] and live[1]:
-            n = self._cc_count.update(cc_over, r_cc_f < cc_conf.hysteresis * th.cc_threshold)
-            if n >= cc_conf.persistence:
+        if both:
+            self._cc_count = n = _persist(self._cc_count, r_cc_f > th.cc_threshold,
+                                          r_cc_f < self._release.cc)
+            if n >= cfg.cross_check.persistence:
                 confirmed_by = confirmed_by or "cross_check"
                 if not have_virtual and not self.unresolved:
                     self.unresolved = unresolved_now = True
         else:
-            self._cc_count.count = 0
+            self._cc_count = 0
 
-        for i in range(2):
-            if not live[i]:
-                self._hard_count[i].count = 0
-                self._soft_count[i].count = 0
-                continue
-            # A count is held only while the relaxed pattern points the same way (same rule):
-            # otherwise isolated cross-check noise crossings during a common-mode drift
-            # would add up to a one-channel fault.
-            for counter, cand, hold, last in (
-                    (self._hard_count[i], hard_cand[i], hard_hold[i] and
-                     hold_reason[i] == self._hard_reason[i], self._hard_reason),
-                    (self._soft_count[i], soft_cand[i] or hard_cand[i],
-                     (soft_hold[i] or hard_hold[i]) and hold_reason[i] == self._soft_reason[i],
-                     self._soft_reason)):
-                counter.update(cand, not hold)
-                if cand:
-                    last[i] = reason[i]
-        if reason[0] == reason[1] == "common_mode":
-            # One fault seen by both channels: confirm them together.
-            for counters in (self._hard_count, self._soft_count):
-                n = max(c.count for c in counters)
-                for c in counters:
-                    c.count = n
-        for i in range(2):
-            if not live[i]:
-                continue
-            nh, ns = self._hard_count[i].count, self._soft_count[i].count
-            if nh >= cfg.hard.persistence:
-                self.state[i] = "hard"
-                isolated.append(Isolation(i + 1, "hard", reason[i], r_hard[i]))
-                confirmed_by = confirmed_by or "hard"
-            elif ns >= cfg.soft.persistence and self.state[i] == "ok":
-                self.state[i] = "soft"
-                isolated.append(Isolation(i + 1, "soft", reason[i], r_soft[i]))
-                confirmed_by = confirmed_by or "soft"
+        if cand is None and hold is None:
+            # Nothing points anywhere (most frames): every count is released.
+            self._hard_count = [0, 0]
+            self._soft_count = [0, 0]
+        else:
+            isolated_by = self._count(live, cand or _NOWHERE, hold or _NOWHERE, r_soft, r_hard,
+                                      isolated)
+            confirmed_by = confirmed_by or isolated_by
 
         # A disagreement of the channels that isolation cannot place (both channels still
         # ok), slow (the filtered difference) or noisy: after ``unplaced_s`` it is reported,
         # never left silent.
-        unplaced = (have_virtual and live[0] and live[1] and self.state == ["ok", "ok"]
+        healthy = state[0] == "ok" and state[1] == "ok"
+        unplaced = (have_virtual and both and healthy
                     and (r_ccs > cfg.soft_cross_check or noisy))
         self._unplaced = self._unplaced + 1 if unplaced else 0
         if self._unplaced >= self._unplaced_frames and not self.unresolved:
             self.unresolved = unresolved_now = True
             confirmed_by = confirmed_by or "cross_check"
-        if self.unresolved and have_virtual and self.state != ["ok", "ok"]:
+        if self.unresolved and have_virtual and not healthy:
             self.unresolved = False  # placed after all: the isolation says where
 
         confirmed_now = bool(confirmed_by) and not self.fault_confirmed
@@ -333,29 +326,74 @@ class SignalDiagnoser:
             r_cc=r_cc,
             r_a=(r_a[0], r_a[1]),
             r_a_soft=(r_soft[0], r_soft[1]),
-            state=(self.state[0], self.state[1]),
+            state=(state[0], state[1]),
             confirmed=confirmed_now,
             confirmed_by=confirmed_by if confirmed_now else "",
             isolated=tuple(isolated),
             unresolved=unresolved_now,
         )
 
+    def _count(self, live: list[bool], cand: PatternView, hold: PatternView,
+               r_soft: list[float], r_hard: list[float], isolated: list[Isolation]) -> str:
+        """Advance the per-channel persistence counts on this frame's patterns (at the
+        confirming and at the release thresholds) and declare the channels whose count reached
+        its persistence (appended to ``isolated``); the class of the first one, or ""."""
+        cfg = self.config
+        hard_cand, soft_cand, reason = cand
+        hard_hold, soft_hold, hold_reason = hold
+        hc, sc = self._hard_count, self._soft_count
+        for i in range(2):
+            if not live[i]:
+                hc[i] = sc[i] = 0
+                continue
+            # A count is held only while the relaxed pattern points the same way (same rule):
+            # otherwise isolated cross-check noise crossings during a common-mode drift
+            # would add up to a one-channel fault.
+            hard_i = hard_cand[i]
+            soft_i = soft_cand[i] or hard_i
+            hc[i] = _persist(hc[i], hard_i,
+                             not (hard_hold[i] and hold_reason[i] == self._hard_reason[i]))
+            if hard_i:
+                self._hard_reason[i] = reason[i]
+            sc[i] = _persist(sc[i], soft_i, not ((soft_hold[i] or hard_hold[i])
+                                                 and hold_reason[i] == self._soft_reason[i]))
+            if soft_i:
+                self._soft_reason[i] = reason[i]
+        if reason[0] == reason[1] == "common_mode":
+            # One fault seen by both channels: confirm them together.
+            hc[0] = hc[1] = max(hc)
+            sc[0] = sc[1] = max(sc)
+        by = ""
+        for i in range(2):
+            if not live[i]:
+                continue
+            if hc[i] >= cfg.hard.persistence:
+                self.state[i] = "hard"
+                isolated.append(Isolation(i + 1, "hard", reason[i], r_hard[i]))
+                by = by or "hard"
+            elif sc[i] >= cfg.soft.persistence and self.state[i] == "ok":
+                self.state[i] = "soft"
+                isolated.append(Isolation(i + 1, "soft", reason[i], r_soft[i]))
+                by = by or "soft"
+        return by
+
     def _witness(self, z: tuple[float | None, float | None], valid: list[bool],
-                 live: list[bool], e_soft: list[float]) -> list[float | None]:
+                 live: list[bool], e_soft: list[float]) -> Sequence[float | None]:
         """Per live channel in duplex, how far the hard channel saw it move (signed, over
         sigma_a, the sign of its own change): None when there is no witness (not duplex, or
         the hard channel reads nothing in range), NaN while the reference settles."""
-        out: list[float | None] = [None, None]
         self.witness_gap = 0.0
         self.witness_moved = False
-        if not (live[0] != live[1] and self.state.count("hard") == 1
-                and valid[0] and valid[1]):
-            if self.state.count("hard") != 1:
-                self._witness_ref.clear()
+        one_hard = (self.state[0] == "hard") != (self.state[1] == "hard")
+        if not (one_hard and live[0] != live[1] and valid[0] and valid[1]):
+            if not one_hard:
+                if self._witness_ref.n:  # (n = 0: clear already)
+                    self._witness_ref.clear()
                 self._witness_late = False
             elif self._witness_ref.n == 0:
                 self._witness_late = True  # duplex, the hard channel reads nothing in range
-            return out
+            return _NO_WITNESS
+        out: list[float | None] = [None, None]
         j = 0 if live[0] else 1
         zh = z[1 - j]
         self._hard_still = self._hard_still + 1 if zh == self._hard_last else 0
@@ -408,11 +446,11 @@ class SignalDiagnoser:
         """Clear one channel's latched state, counters and filters (caller checked in_band)."""
         i = channel - 1
         self.state[i] = "ok"
-        self._soft_count[i].count = 0
-        self._hard_count[i].count = 0
+        self._soft_count[i] = 0
+        self._hard_count[i] = 0
         self._soft_filter[i].clear()
         self._hard_filter[i].clear()
-        self._cc_count.count = 0
+        self._cc_count = 0
         self._ccs_filter.clear()
         self._noise.clear()
         self._unplaced = 0
@@ -461,16 +499,19 @@ class _NoiseSplit:
         return self.q
 
 
-def _place_noise(q: list[float], ratio: float, hard: list[bool], soft: list[bool],
-                 reason: list[str]) -> None:
-    """A noisy channel as a soft candidate (reason ``noise``) when no other rule points at
-    either channel: its variance over ``ratio`` sigma^2 and the other's under half of it."""
-    if any(hard) or any(soft):
-        return
+def _place_noise(q: list[float], ratio: float, pattern: Pattern | None) -> Pattern | None:
+    """``pattern`` with a noisy channel as a soft candidate (reason ``noise``) when no other
+    rule points at either channel: its variance over ``ratio`` sigma^2 and the other's under
+    half of it (None: the rules point nowhere)."""
+    if pattern is not None and (any(pattern[0]) or any(pattern[1])):
+        return pattern
     for i in range(2):
         if q[i] > ratio and q[1 - i] < 0.5 * ratio:
-            soft[i] = True
-            reason[i] = "noise"
+            if pattern is None:
+                pattern = [False, False], [False, False], ["", ""]
+            pattern[1][i] = True
+            pattern[2][i] = "noise"
+    return pattern
 
 
 @dataclass
@@ -571,32 +612,43 @@ def _fit_reference(d: list[float], sums: list[float], sigma: float) -> tuple[flo
     return offset, slope
 
 
-def _candidates(
-    r_cc: float, r_soft: list[float], r_hard: list[float], live: list[bool],
-    have_virtual: bool, cc_thr: float, tau_min: float, tau_max: float,
-    r_ccs: float = NOT_AVAILABLE, e_soft: list[float] | None = None,
-    soft_cc: tuple[float, float] = (math.inf, 1.0), duplex_soft: bool = True,
-    witness: list[float | None] | None = None, witness_frac: float = 0.5,
-) -> tuple[list[bool], list[bool], list[str]]:
-    """Which channels the isolation rules point at this frame: (hard, soft, reason).
+def _quiet(rules: _Rules, r_cc: float, r_soft: list[float], r_hard: list[float],
+           r_ccs: float) -> bool:
+    """Whether the triplex rules of :func:`_candidates` point nowhere at ``rules``: the
+    cross-check and the soft-filtered channel difference within their thresholds, and
+    neither residual over its threshold on both channels. At the release thresholds this
+    holds on most frames, and then the rules point nowhere at the confirming ones either
+    (they are at least as high)."""
+    return (r_cc <= rules.cc and r_ccs <= rules.soft_cc
+            and (r_hard[0] <= rules.tau_max or r_hard[1] <= rules.tau_max)
+            and (r_soft[0] <= rules.tau_min or r_soft[1] <= rules.tau_min))
 
-    ``r_ccs`` is the soft-filtered channel difference over sigma, ``e_soft`` the signed
-    soft-filtered analytical residuals over sigma_a, ``soft_cc`` the threshold on ``r_ccs``
-    and sigma / sigma_a (see :func:`_place_soft`). ``duplex_soft``: whether the model alone
-    may declare a soft fault on the last channel (not while the model is unproven).
-    ``witness``: per channel, how far the hard channel saw the live one move (over sigma_a;
-    None: no witness, NaN: not settled); in duplex a threshold counts only when the witness
-    saw at least ``witness_frac`` of it, the same way (:meth:`SignalDiagnoser._witness`).
+
+def _candidates(
+    rules: _Rules, r_cc: float, r_soft: list[float], r_hard: list[float], live: list[bool],
+    r_ccs: float, e_soft: list[float], sigma_ratio: float, duplex_soft: bool,
+    witness: Sequence[float | None], witness_frac: float,
+) -> Pattern:
+    """Which channels the isolation rules point at this frame, with a virtual value:
+    (hard, soft, reason) at the thresholds ``rules``.
+
+    ``r_cc`` is the filtered cross-check residual, ``r_ccs`` the soft-filtered channel
+    difference over sigma, ``e_soft`` the signed soft-filtered analytical residuals over
+    sigma_a, ``sigma_ratio`` sigma / sigma_a (see :func:`_place_soft`). ``duplex_soft``:
+    whether the model alone may declare a soft fault on the last channel (not while the model
+    is unproven). ``witness``: per channel, how far the hard channel saw the live one move
+    (over sigma_a; None: no witness, NaN: not settled); in duplex a threshold counts only when
+    the witness saw at least ``witness_frac`` of it, the same way
+    (:meth:`SignalDiagnoser._witness`).
     """
     hard = [False, False]
     soft = [False, False]
     reason = ["", ""]
-    if not have_virtual:
-        return hard, soft, reason
+    tau_min, tau_max = rules.tau_min, rules.tau_max
     if live[0] and live[1]:
-        over_h = [r_hard[i] > tau_max for i in range(2)]
-        over_s = [r_soft[i] > tau_min for i in range(2)]
-        if r_cc > cc_thr:
+        over_h = [r_hard[0] > tau_max, r_hard[1] > tau_max]
+        over_s = [r_soft[0] > tau_min, r_soft[1] > tau_min]
+        if r_cc > rules.cc:
             if over_h[0] or over_h[1]:
                 hard = over_h
             elif over_s[0] and over_s[1]:
@@ -610,10 +662,10 @@ def _candidates(
         elif over_s[0] and over_s[1]:
             soft = [True, True]
             reason = ["common_mode", "common_mode"]
-        if not any(hard) and not any(soft) and e_soft is not None and r_ccs > soft_cc[0]:
+        if not any(hard) and not any(soft) and r_ccs > rules.soft_cc:
             # A slow disagreement with no residual over tau_min: the channel further from
             # the model, when that is clear.
-            i = _place_soft(r_ccs * soft_cc[1], e_soft, tau_min)
+            i = _place_soft(r_ccs * sigma_ratio, e_soft, tau_min)
             if i is not None:
                 soft[i] = True
                 reason = ["triplex", "triplex"]
@@ -624,7 +676,7 @@ def _candidates(
         # hangs on this: the other channel is already hard.
         for i in range(2):
             if live[i]:
-                w = None if witness is None else witness[i]
+                w = witness[i]
                 hard[i] = r_soft[i] > tau_max and _witnessed(w, e_soft, i, witness_frac * tau_max)
                 soft[i] = (r_soft[i] > tau_min and duplex_soft
                            and _witnessed(w, e_soft, i, witness_frac * tau_min))
@@ -632,11 +684,11 @@ def _candidates(
     return hard, soft, reason
 
 
-def _witnessed(w: float | None, e_soft: list[float] | None, i: int, least: float) -> bool:
+def _witnessed(w: float | None, e_soft: list[float], i: int, least: float) -> bool:
     """Whether the witness allows a duplex declaration of channel ``i`` (see _candidates)."""
     if w is None:
         return True
-    if math.isnan(w) or e_soft is None or math.isnan(e_soft[i]):
+    if math.isnan(w) or math.isnan(e_soft[i]):
         return False
     return abs(w) >= least and w * e_soft[i] > 0.0
 
