@@ -133,6 +133,7 @@ def _readings(values: Any, missing: float | None) -> tuple[float | None, ...] | 
                   for x in raw])
 
 
+_NO_READINGS = (None,) * len(SIGNALS)
 _ALL_OWN = dict.fromkeys(SIGNALS, "own")
 _BOTH_CHANNELS = dict.fromkeys(SIGNALS, (1, 2))
 _INF = math.inf
@@ -223,10 +224,12 @@ class Supervisor:
         return e
 
     def _frame_index(self, inputs: SupervisorInputs) -> tuple[int, float]:
-        ks = [f.k for f in inputs.sensors if f is not None]
-        walls = [f.t_wall for f in inputs.sensors if f is not None]
-        k = max(ks) if ks else self.k + 1
-        return max(k, self.k + 1), (max(walls) if walls else 0.0)
+        k, wall = self.k + 1, None  # the newest of the frames, at least the next one
+        for f in inputs.sensors:
+            if f is not None:
+                k = max(k, f.k)
+                wall = f.t_wall if wall is None else max(wall, f.t_wall)
+        return k, 0.0 if wall is None else wall
 
     # -- restart -----------------------------------------------------------------------------
     def resume(self, retained: Assignment) -> None:
@@ -423,9 +426,10 @@ class Supervisor:
         """Step every signal's diagnoser; its events; the published residuals (r_cc, r_a and
         the soft-filtered r_a per signal)."""
         frames = inputs.sensors
-        values = [f.values if f is not None else None
-                  for f in (frames[i] if i < len(frames) else None for i in range(2))]
-        self._z = z1s, z2s = _readings(values[0], math.nan), _readings(values[1], math.nan)
+        f1 = frames[0] if len(frames) > 0 else None
+        f2 = frames[1] if len(frames) > 1 else None
+        self._z = z1s, z2s = (_readings(None if f1 is None else f1.values, math.nan),
+                              _readings(None if f2 is None else f2.values, math.nan))
         zvs = _readings(virtual.values if virtual is not None else None, None)
         r_cc: dict[str, float] = {}
         r_a: dict[str, tuple[float, float]] = {}
@@ -434,16 +438,18 @@ class Supervisor:
         # The model disagrees with more than one signal on both (agreeing) channels: that is
         # the model's error (an unsettled or rolled-back estimate, an operating point it does
         # not know), and no signal is declared common-mode on it (previous frame's patterns).
-        model_wide = sum(d.common_pattern for d in self.diag.values()) >= 2
+        diag = self.diag
+        model_wide = sum([d.common_pattern for d in diag.values()]) >= 2
         unproven = model_wide or bool(self.outside)
         # Signals with a channel soft or hard, or out of the tuner (previous frame): the
         # others' common-mode indications need an abrupt departure of their readings.
-        degraded = {s for s, d in self.diag.items()
-                    if d.state[0] != "ok" or d.state[1] != "ok" or self.kappa.get(s, 1.0) < 1.0}
-        for j, (s, d) in enumerate(self.diag.items()):
-            zv = None if zvs is None else zvs[j]
-            st = d.step((None if z1s is None else z1s[j], None if z2s is None else z2s[j]), zv,
-                        unproven, bool(degraded) and (len(degraded) > 1 or s not in degraded))
+        kappa = self.kappa
+        degraded = [s for s, d in diag.items()
+                    if d.state[0] != "ok" or d.state[1] != "ok" or kappa.get(s, 1.0) < 1.0]
+        for s, d, z1, z2, zv in zip(diag, diag.values(), z1s or _NO_READINGS,
+                                    z2s or _NO_READINGS, zvs or _NO_READINGS, strict=True):
+            st = d.step((z1, z2), zv, unproven,
+                        bool(degraded) and (len(degraded) > 1 or s not in degraded))
             # As _pub publishes them; the inline test passes what it returns unchanged.
             x = st.r_cc
             r_cc[s] = x if 0.0 <= x <= RESIDUAL_MAX else _pub(x)
@@ -487,10 +493,10 @@ class Supervisor:
         pe = t0 = p0 = math.nan
         for f in frames:  # non-redundant: both frames carry the same reading
             if f is not None:
-                v, w, x = f.values.get("pe"), f.values.get("t0"), f.values.get("p0")
-                if _finite(v) and _finite(w):
-                    pe, t0 = float(v), float(w)  # type: ignore[arg-type]
-                    p0 = float(x) if _finite(x) else math.nan  # type: ignore[arg-type]
+                values = f.values
+                v, w = _number(values.get("pe"), None), _number(values.get("t0"), None)
+                if v is not None and w is not None:
+                    pe, t0, p0 = v, w, _number(values.get("p0"), math.nan)  # type: ignore[assignment]
                     break
         ys: list[float | None] = []
         common = self.config.coefficients.common_mode
@@ -502,7 +508,7 @@ class Supervisor:
                 chans = (1, 2)  # both flagged but agreeing (filtered cross-check): common mode
             total, n = 0.0, 0
             for c in chans:
-                zc = z[c - 1] if c - 1 < len(z) else None
+                zc = z[c - 1]
                 v = None if zc is None else zc[j]
                 if v is not None and v == v:
                     total += v
@@ -698,13 +704,13 @@ class Supervisor:
         soft: list[str] = []
         unresolved: list[str] = []
         for s, d in self.diag.items():
-            st = d.state
-            if "hard" in st:
-                any_hard = True
-            if "soft" in st:
-                soft.append(s)
-            if all_ok and st != ["ok", "ok"]:
+            a, b = d.state
+            if a != "ok" or b != "ok":
                 all_ok = False
+                if a == "hard" or b == "hard":
+                    any_hard = True
+                if a == "soft" or b == "soft":
+                    soft.append(s)
             if d.unresolved:
                 unresolved.append(s)
 
