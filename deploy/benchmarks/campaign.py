@@ -119,6 +119,8 @@ def measure(jobs: list[dict[str, Any]], out: Path, *, workers: int | None = None
             "run_s": run_s, "case_wall_s": case_wall,
             "case_cpu_s": sum(r["cpu_s"] for r in rows),
             "processes": len({r["worker_pid"] for r in rows}),
+            # the collecting process (with local workers the Dask scheduler too), in cores
+            "collector_cores": ses.get("collector_cpu_s", 0.0) / ses["wall_s"],
             "engine_hours_per_wall_hour": sim_h / (run_s / 3600.0),
             "engine_hours_per_wall_hour_with_startup": sim_h / (ses["wall_s"] / 3600.0),
             # one worker's own rate while busy (its cases' wall time), and how much of the
@@ -178,11 +180,11 @@ def main(args: argparse.Namespace) -> int:
           f"({runs['local_1']['engine_hours']:.3f} engine-h per configuration); "
           f"machine {res['machine']}")
     print(f"  {'configuration':<26}{'wall s':>8}{'start s':>9}{'eng-h/wall-h':>14}"
-          f"{'per worker':>12}{'busy':>7}{'vs 1 local':>12}")
+          f"{'per worker':>12}{'busy':>7}{'collector':>11}{'vs 1 local':>12}")
     for name, r in runs.items():
         print(f"  {labels[name]:<26}{r['run_s']:>8.1f}{r['startup_s']:>9.1f}"
               f"{r['engine_hours_per_wall_hour']:>14.1f}{r['per_worker']:>12.1f}"
-              f"{r['busy']:>7.0%}{ratios[name]:>11.2f}x")
+              f"{r['busy']:>7.0%}{r['collector_cores']:>11.2f}{ratios[name]:>11.2f}x")
     print(f"  projection, {proj['cores']} cores: {proj['engine_hours_per_wall_hour']:.0f} "
           f"engine-h per wall-h\n    assuming {proj['assumptions']}")
     write_json(res, args.out)

@@ -177,28 +177,33 @@ def execute(jobs: list[dict[str, Any]], out: Path, *, workers: int | None = None
     if not pending:
         session.update(workers=0, wall_s=0.0)
         return session
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     client, cluster = open_client(workers, scheduler)
-    futures: list[Any] = []
+    futures: dict[str, Any] = {}  # by key, until the row is written
     stop = threading.Event()
     old_handlers = _stop_on_signals(stop)
     try:
-        from distributed import wait
+        from distributed import as_completed
 
         session["workers"] = len(client.scheduler_info()["workers"])
         session["startup_s"] = round(time.perf_counter() - t0, 3)
-        futures = [client.submit(task, j, key=f"case-{j['name']}-{j['sha']}", pure=False)
-                   for j in pending]
-        remaining = set(futures)
+        order = {}
+        for i, j in enumerate(pending):
+            fut = client.submit(task, j, key=f"case-{j['name']}-{j['sha']}", pure=False)
+            futures[fut.key], order[fut.key] = fut, i
+        done_q = as_completed(list(futures.values()))
         with (out / RESULTS).open("a") as fh:
-            while remaining and not stop.is_set():
-                try:
-                    finished_now, remaining = wait(list(remaining), timeout=0.2,
-                                                   return_when="FIRST_COMPLETED")
-                except TimeoutError:
+            while futures and not stop.is_set():
+                batch = done_q.next_batch(block=False)
+                if not batch:
+                    stop.wait(0.2)  # a poll, not a block: Ctrl-C is seen within 0.2 s
                     continue
-                for fut in sorted(finished_now, key=futures.index):
+                for fut in sorted(batch, key=lambda f: order[f.key]):
                     row = fut.result()
+                    # Released once written: neither the worker nor this process keeps
+                    # a finished case's row for the rest of the campaign.
+                    del futures[fut.key]
+                    fut.release()
                     if store is not None:
                         row = store(row)
                     fh.write(json.dumps(row) + "\n")
@@ -212,11 +217,13 @@ def execute(jobs: list[dict[str, Any]], out: Path, *, workers: int | None = None
     finally:
         if stop.is_set():
             session["interrupted"] = True
-            for f in futures:
+            for f in futures.values():
                 f.cancel()
         for sig, handler in old_handlers.items():
             signal.signal(sig, handler)
         session["wall_s"] = round(time.perf_counter() - t0, 3)
+        # This process's CPU: the collector, and with local workers the Dask scheduler too.
+        session["collector_cpu_s"] = round(time.process_time() - cpu0, 3)
         client.close()
         if cluster is not None:
             cluster.close()

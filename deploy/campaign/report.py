@@ -335,13 +335,13 @@ def markdown(s: dict[str, Any]) -> str:
     lines += [f"| {w['name']} | {w['class']} | {w['why']} | `{w['rerun']}` |"
               for w in s["worst"]]
     lines += ["", "## Throughput", "", "| started (UTC) | workers | scheduler | cases | "
-              "engine-h | wall [s] | engine-h per wall-h |",
-              "| --- | --- | --- | --- | --- | --- | --- |"]
+              "engine-h | wall [s] | engine-h per wall-h | collector CPU [s] |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for ses in tp["sessions"]:
         ratio = ses["sim_s"] / ses["wall_s"] if ses.get("wall_s") else None
         lines.append(f"| {ses['started_utc']} | {ses.get('workers', 0)} | {ses['scheduler']} | "
                      f"{ses['cases_run']} | {ses['sim_s'] / 3600:.4f} | {ses['wall_s']:.1f} | "
-                     f"{_f(ratio)} |")
+                     f"{_f(ratio)} | {_f(ses.get('collector_cpu_s'))} |")
     return "\n".join(lines) + "\n"
 
 
