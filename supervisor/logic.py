@@ -266,10 +266,11 @@ class SignalDiagnoser:
                      and self.name not in cfg.common_mode_protected
                      and (carried or not others_degraded))
         # The rules at the confirming thresholds, and the same pattern at the release ones:
-        # while it holds, counts are kept. None: the rules point nowhere.
+        # while it holds, counts are kept. None: the rules point nowhere (their reasons
+        # count only with a candidate).
         cand: Pattern | None = None
         hold: Pattern | None = None
-        if have_virtual and not (both and _quiet(self._release, r_cc_f, r_soft, r_hard, r_ccs)):
+        if have_virtual and not _quiet(self._release, live, r_cc_f, r_soft, r_hard, r_ccs):
             cand, hold = (_candidates(rules, r_cc_f, r_soft, r_hard, live, r_ccs, e_soft,
                                       self._sigma_ratio, not model_unproven, witness,
                                       cfg.duplex_witness)
@@ -612,16 +613,20 @@ def _fit_reference(d: list[float], sums: list[float], sigma: float) -> tuple[flo
     return offset, slope
 
 
-def _quiet(rules: _Rules, r_cc: float, r_soft: list[float], r_hard: list[float],
-           r_ccs: float) -> bool:
-    """Whether the triplex rules of :func:`_candidates` point nowhere at ``rules``: the
-    cross-check and the soft-filtered channel difference within their thresholds, and
-    neither residual over its threshold on both channels. At the release thresholds this
-    holds on most frames, and then the rules point nowhere at the confirming ones either
-    (they are at least as high)."""
-    return (r_cc <= rules.cc and r_ccs <= rules.soft_cc
-            and (r_hard[0] <= rules.tau_max or r_hard[1] <= rules.tau_max)
-            and (r_soft[0] <= rules.tau_min or r_soft[1] <= rules.tau_min))
+def _quiet(rules: _Rules, live: list[bool], r_cc: float, r_soft: list[float],
+           r_hard: list[float], r_ccs: float) -> bool:
+    """Whether the rules of :func:`_candidates` point nowhere at ``rules`` (no candidate,
+    whatever the reasons say). Triplex: the cross-check and the soft-filtered channel
+    difference within their thresholds, and neither residual over its threshold on both
+    channels; duplex: the live channel's soft-filtered residual within tau_min and tau_max.
+    At the release thresholds this holds on most frames, and then the rules point nowhere at
+    the confirming ones either (they are at least as high)."""
+    if live[0] and live[1]:
+        return (r_cc <= rules.cc and r_ccs <= rules.soft_cc
+                and (r_hard[0] <= rules.tau_max or r_hard[1] <= rules.tau_max)
+                and (r_soft[0] <= rules.tau_min or r_soft[1] <= rules.tau_min))
+    return all(r_soft[i] <= rules.tau_min and r_soft[i] <= rules.tau_max
+               for i in range(2) if live[i])
 
 
 def _candidates(
