@@ -19,7 +19,7 @@ How it works:
   queue counts an ``overflow`` reject); the loop decodes (:func:`bus.codec.decode`, against
   the key's origin), filters order (:class:`bus.codec.Freshness`), counts every rejection
   (:class:`bus.codec.RejectCounter`) and never lets bad input reach the node.
-- Requests (``Wiring.request_keys``: the plant's ``inject/fault`` and ``inject/load``, the
+- Requests (``NodeSpec.request_keys``: the plant's ``inject/fault`` and ``inject/load``, the
   supervisor's ``inject/reset``): a subscriber for bare puts and a queryable for gets on
   each. The query callback only enqueues the ``Query`` (kept referenced until replied); the
   loop decodes it, the next step gets the request, and the reply (the node's answer) goes
@@ -28,7 +28,7 @@ How it works:
   ``alive/<node>``. The plant waits until every other node of the run (``nodes``) and
   ``wait_for`` show a token, so no frame is published before its readers exist.
 - ``lockstep``: each node waits, with ``RunnerConfig.lockstep_timeout_s``, for exactly the
-  inputs of :mod:`bus.adapters` (frame order of docs/architecture.md). A node whose token
+  inputs of :mod:`bus.graph` (frame order of docs/architecture.md). A node whose token
   is gone is not waited for, nor one that let a wait time out until it is heard from
   again. ``realtime``: an inputs dataclass with an ``alive`` field also gets
   ``{node: token present}`` for the other nodes of the run; the plant paces frame k at
@@ -73,12 +73,12 @@ from typing import Any, Final, Literal
 
 import zenoh
 
-from bus.adapters import Store, Wiring, missing, wiring
 from bus.codec import ENCODING, Freshness, RejectCounter, Rejected, decode, encode
 from bus.config import read_toml
 from bus.errors import ConfigError
+from bus.graph import NodeBinding, NodeSpec, rig_graph
 from bus.keys import Keys, KeySpec
-from bus.messages import Assignment, Event
+from bus.messages import Assignment, Envelope, Event
 from bus.requests import RequestDesk
 from bus.signals import LANES, NODES
 
@@ -139,14 +139,6 @@ class RunnerConfig:
             raise ValueError("queue_size, history_frames and max_requests must be positive")
 
 
-@dataclass(frozen=True, slots=True)
-class NodeBinding:
-    """A node object and the constructor of its inputs (``make_inputs(**kwargs)``)."""
-
-    node: Any
-    make_inputs: Callable[..., Any]
-
-
 @dataclass
 class NodeReport:
     """What one node did; the launcher writes it into ``summary.json``."""
@@ -184,6 +176,53 @@ class NodeReport:
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+class Store:
+    """The messages a node has admitted over zenoh, per key and frame (a short history);
+    what :meth:`bus.graph.NodeSpec.assemble` reads from."""
+
+    def __init__(self, history: int = 32) -> None:
+        self._history = history
+        self._by_key: dict[str, dict[int, Envelope]] = {}
+        self._newest: dict[str, int] = {}
+
+    def add(self, key: str, msg: Envelope) -> None:
+        frames = self._by_key.setdefault(key, {})
+        if msg.k in frames:
+            return  # the first message of a frame wins; duplicates change nothing
+        frames[msg.k] = msg
+        if msg.k > self._newest.get(key, -1):
+            self._newest[key] = msg.k
+        if len(frames) > self._history:
+            del frames[min(frames)]
+
+    def has(self, key: str, k: int) -> bool:
+        return k in self._by_key.get(key, ())
+
+    def at(self, key: str, k: int) -> Envelope | None:
+        return self._by_key.get(key, {}).get(k)
+
+    def newest_frame(self, key: str) -> int:
+        return self._newest.get(key, -1)
+
+    def latest(self, key: str, at_most: int | None = None) -> Envelope | None:
+        """The message of the highest frame on ``key`` (no higher than ``at_most``)."""
+        frames = self._by_key.get(key)
+        if not frames:
+            return None
+        if at_most is None or self._newest[key] <= at_most:
+            return frames[self._newest[key]]
+        best = max((f for f in frames if f <= at_most), default=None)
+        return None if best is None else frames[best]
+
+    def frames(self, key: str) -> list[int]:
+        return sorted(self._by_key.get(key, ()))
+
+
+def missing(store: Store, needs: Sequence[tuple[str, int]]) -> list[tuple[str, int]]:
+    """The ``(key, frame)`` pairs of ``needs`` not in ``store`` yet."""
+    return [(key, k) for key, k in needs if not store.has(key, k)]
 
 
 def scenario_timing(path: str | Path) -> tuple[int, float]:
@@ -292,8 +331,9 @@ class _Runner:
         self.wait_for = tuple(wait_for)
         # Without a supervisor in the run the nodes act on the rig's fixed assignment, as
         # the in-process rig does; with one, on what it publishes.
-        self.default_assignment = None if "supervisor" in self.nodes else default_assignment
-        self.wiring: Wiring = wiring(name, keys)
+        self.defaults = ({} if "supervisor" in self.nodes or default_assignment is None
+                         else {keys.assignment: default_assignment})
+        self.spec: NodeSpec = rig_graph(keys).node(name)
         self.specs: dict[str, KeySpec] = {s.key: s for s in keys.catalog()}
         self.store = Store(config.history_frames)
         self.fresh = Freshness()
@@ -362,7 +402,7 @@ class _Runner:
             self.rejects.count("overflow", self.keys.alive("*"))
 
     def open(self) -> None:
-        w = self.wiring
+        w = self.spec
         for key in dict.fromkeys((*w.subscriptions, *w.request_keys)):
             self._entities.append(self.session.declare_subscriber(key, self._data_cb(key)))
         for key in w.request_keys:  # the reliable path: a get, answered by a reply
@@ -480,7 +520,7 @@ class _Runner:
         spec = self.specs.get(key)
         if spec is None:
             return
-        if key in self.wiring.request_keys:
+        if key in self.spec.request_keys:
             self._admit_request(key, spec, payload, query)
             return
         assert payload is not None
@@ -498,7 +538,7 @@ class _Runner:
         self.store.add(key, msg)
         if key == self.keys.assignment:
             self.retained = payload
-        if key == self.wiring.trigger:
+        if key == self.spec.trigger:
             self._triggered[msg.k] = t_arrival
             if len(self._triggered) > self.config.history_frames:
                 del self._triggered[min(self._triggered)]
@@ -553,9 +593,8 @@ class _Runner:
 
     def step(self, k: int) -> None:
         batch = self.desk.take()
-        kwargs = self.wiring.assemble(self.store, k, self.lockstep, [p.msg for p in batch])
-        if self.default_assignment is not None and kwargs.get("assignment", 0) is None:
-            kwargs["assignment"] = self.default_assignment
+        kwargs = self.spec.assemble(self.store, k, self.lockstep, [p.msg for p in batch],
+                                      self.defaults)
         if self._wants_alive and not self.lockstep:
             # Realtime only: when a node's token goes is a matter of wall-clock timing, which
             # lockstep must not depend on (its waits and timeouts find a dead node anyway).
@@ -567,7 +606,7 @@ class _Runner:
             outputs = self.binding.node.step(self.binding.make_inputs(**kwargs))
             # Encode and put one message at a time, in publication order (critical path
             # first): the lanes get the sensors without waiting for the truth to be encoded.
-            for key, msg in self.wiring.publications(outputs):
+            for key, msg in self.spec.publications(outputs, self.spec.put_order):
                 payload = encode(msg)
                 t_put = time.perf_counter()
                 self._pubs[key].put(payload)
@@ -650,7 +689,7 @@ class _Runner:
         self.report.stopped_by = "end"
 
     def _needs(self, k: int) -> list[tuple[str, int]]:
-        needs = self.wiring.needs(k, self.present())
+        needs = self.spec.needs(k, self.present())
         if self.lockstep:
             return needs
         # Realtime never waits for an earlier frame's input (the newest one is used): only
@@ -669,7 +708,7 @@ class _Runner:
         # A node that let a wait time out (hung, or far behind) is not waited for again
         # until something from it arrives: a hung lane costs one timeout, not one per frame.
         gone = set(missing(self.store, self._needs(k)))
-        for need in self.wiring.need_list:
+        for need in self.spec.need_list:
             if (need.key, k + need.offset) in gone:
                 self.late.add(need.node)
 
@@ -678,7 +717,7 @@ class _Runner:
         if not self.wait_until(lambda: self.plant_seen, self.clock() + cfg.startup_timeout_s):
             self.report.stopped_by = "stop" if self.stop.is_set() else "no_plant"
             return
-        trigger = self.wiring.trigger
+        trigger = self.spec.trigger
         assert trigger is not None
         last = -1
         while True:

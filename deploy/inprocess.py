@@ -1,14 +1,12 @@
-"""The in-process rig: every node in one process, stepped in the frame order of
-docs/architecture.md "One frame", each publication handed to a sink ``(key, msg) -> None``.
+"""The in-process rig: every node in one process, run by :class:`bus.graph.Scheduler` over
+the rig's frame graph (:func:`bus.graph.rig_graph`, docs/architecture.md "One frame"), each
+publication handed to a sink ``(key, msg) -> None``.
 
 :func:`build_rig` composes the plant and its lanes (both by default), and the virtual sensor
 and supervisor when asked for (``duallane run`` asks for the full rig unless ``--nodes``
-names a part of it). Those two are *slots*: a callable that takes the :class:`RigFrame` built so
-far and returns its node's output, so wiring a node in is a few lines in
-:func:`_virtual_slot` / :func:`_supervisor_slot`. Without a supervisor the rig uses a fixed
-assignment (lane A active, normal mode, own sources, epoch 0) that every node applies locally
-and nobody publishes (as in a distributed run without a supervisor, so both give the same
-stream).
+names a part of it). Without a supervisor the rig uses a fixed assignment (lane A active,
+normal mode, own sources, epoch 0) that every node applies locally and nobody publishes (as
+in a distributed run without a supervisor, so both give the same stream).
 """
 
 from __future__ import annotations
@@ -22,12 +20,12 @@ from typing import Any
 import msgspec
 from msgspec import Struct
 
+from bus.graph import NodeBinding, Scheduler, Sink, rig_graph
 from bus.keys import Keys
 from bus.messages import (
     Actuator,
     Assignment,
     Diagnosis,
-    Envelope,
     Event,
     FaultRequest,
     LaneCommand,
@@ -37,17 +35,15 @@ from bus.messages import (
     Truth,
     VirtualEstimate,
 )
-from bus.signals import LANE_CHANNEL, LANES, SIGNALS
+from bus.signals import LANES, SIGNALS
 from deploy.nodes import make_node
-from plant.node import Plant, PlantInputs
+from plant.node import Plant
 from plant.scenario import Scenario
-
-Sink = Callable[[str, Envelope], None]
 
 
 class RigFrame(Struct):
-    """Everything published in one frame so far, plus the latest earlier messages (a struct:
-    one is built every frame)."""
+    """Everything published in one frame, plus the latest earlier messages the lanes and the
+    plant acted on (a struct: one is built every frame)."""
 
     k: int
     sensors: tuple[SensorFrame, SensorFrame]
@@ -64,11 +60,6 @@ class RigFrame(Struct):
     events: list[Event] = msgspec.field(default_factory=list)
 
 
-LaneSlot = Callable[[RigFrame], tuple[LaneCommand, LaneStatus]]
-VirtualSlot = Callable[[RigFrame], VirtualEstimate | None]
-SupervisorSlot = Callable[[RigFrame], tuple[Diagnosis | None, Assignment | None, list[Event]]]
-
-
 def fixed_assignment(t_wall: float = 0.0) -> Assignment:
     """Lane A active, normal mode, every lane on its own channel, epoch 0."""
     own = {s: "own" for s in SIGNALS}
@@ -78,36 +69,17 @@ def fixed_assignment(t_wall: float = 0.0) -> Assignment:
 
 
 class Rig:
-    """Steps the nodes of one rig in frame order; see the module docstring."""
+    """Runs the rig's frame graph (:func:`bus.graph.rig_graph`) over ``nodes`` (node id ->
+    :class:`NodeBinding`, replaceable between frames); see the module docstring."""
 
-    def __init__(
-        self,
-        scenario: Scenario,
-        plant: Plant,
-        lanes: dict[str, LaneSlot],
-        *,
-        virtual: VirtualSlot | None = None,
-        supervisor: SupervisorSlot | None = None,
-        keys: Keys | None = None,
-        sink: Sink | None = None,
-    ) -> None:
+    def __init__(self, scenario: Scenario, nodes: dict[str, NodeBinding], *,
+                 keys: Keys | None = None, sink: Sink | None = None) -> None:
         self.scenario = scenario
-        self.plant = plant
-        self.lanes = lanes
-        self.virtual = virtual
-        self.supervisor = supervisor
         self.keys = keys or Keys()
-        k = self.keys
-        # The keys a frame publishes on, formed once.
-        self._sensor_keys = (k.sensors(1), k.sensors(2))
-        self._lane_keys = {name: (k.lane_command(name), k.lane_status(name)) for name in lanes}
-        self._actuator_key, self._truth_key, self._event_key = k.actuator, k.truth, k.event
-        self._virtual_key, self._diagnosis_key = k.virtual, k.diagnosis
-        self._assignment_key = k.assignment
         self.sink: Sink = sink or (lambda key, msg: None)
-        self.assignment: Assignment | None = None if supervisor else fixed_assignment()
-        self.virtual_estimate: VirtualEstimate | None = None
-        self.commands: dict[str, LaneCommand | None] = {}
+        defaults = {} if "supervisor" in nodes else {self.keys.assignment: fixed_assignment()}
+        self.scheduler = Scheduler(rig_graph(self.keys), nodes, self.sink, defaults)
+        self.nodes = self.scheduler.nodes
         self._plant_requests: list[FaultRequest | LoadRequest] = []
         self._other_requests: list[Any] = []
         self.frame: RigFrame | None = None
@@ -115,7 +87,23 @@ class Rig:
     @property
     def k(self) -> int:
         """Index of the next frame to run."""
-        return 0 if self.frame is None else self.frame.k + 1
+        return self.scheduler.k
+
+    @property
+    def plant(self) -> Plant:
+        return self.nodes["plant"].node
+
+    @property
+    def assignment(self) -> Assignment | None:
+        """The latest assignment (what the next frame's plant and lanes act on)."""
+        key = self.keys.assignment
+        latest = self.scheduler.store.latest(key)
+        return self.scheduler.defaults.get(key) if latest is None else latest
+
+    @assignment.setter
+    def assignment(self, value: Assignment) -> None:
+        """A stand-in for the supervisor: the assignment of a run without one."""
+        self.scheduler.defaults[self.keys.assignment] = value
 
     def inject(self, request: Any) -> None:
         """Queue a request for the next frame: fault/load requests go to the plant, the rest
@@ -126,53 +114,27 @@ class Rig:
             self._other_requests.append(request)
 
     def step(self) -> RigFrame:
-        """Run one frame: plant, lanes, virtual sensor, supervisor."""
-        keys, sink, event_key = self.keys, self.sink, self._event_key
+        """Run one frame of the graph: plant, lanes, virtual sensor, supervisor."""
+        keys, store = self.keys, self.scheduler.store
         plant_requests, self._plant_requests = self._plant_requests, []
         other_requests, self._other_requests = self._other_requests, []
         for req in plant_requests:
-            sink(keys.inject_load if isinstance(req, LoadRequest) else keys.inject_fault, req)
-        # 1. plant, on the frame-(k-1) commands and assignment
-        out = self.plant.step(PlantInputs(commands=self.commands, assignment=self.assignment,
-                                          requests=plant_requests))
-        fr = RigFrame(k=out.actuator.k, sensors=out.sensors, actuator=out.actuator,
-                      truth=out.truth, assignment=self.assignment,
-                      virtual_prev=self.virtual_estimate, requests=other_requests)
-        sink(self._sensor_keys[0], out.sensors[0])
-        sink(self._sensor_keys[1], out.sensors[1])
-        sink(self._actuator_key, out.actuator)
-        sink(self._truth_key, out.truth)
-        for ev in out.events:
-            sink(event_key, ev)
-        fr.events.extend(out.events)
-        # 2. lanes, on sensors(k), assignment and estimate of frame <= k-1
-        for name, lane in self.lanes.items():
-            cmd, status = lane(fr)
-            fr.commands[name] = cmd
-            fr.statuses[name] = status
-            command_key, status_key = self._lane_keys[name]
-            sink(command_key, cmd)
-            sink(status_key, status)
-        # 3. virtual sensor, on sensors(k), actuator(k), latest assignment
-        if self.virtual is not None:
-            fr.virtual = self.virtual(fr)
-            if fr.virtual is not None:
-                sink(self._virtual_key, fr.virtual)
-                self.virtual_estimate = fr.virtual
-        # 4. supervisor, on sensors(k), estimate(k), lane commands and status (k)
-        if self.supervisor is not None:
-            diagnosis, assignment, events = self.supervisor(fr)
-            fr.diagnosis, fr.new_assignment = diagnosis, assignment
-            if diagnosis is not None:
-                sink(self._diagnosis_key, diagnosis)
-            if assignment is not None:
-                sink(self._assignment_key, assignment)
-                self.assignment = assignment
-            for ev in events:
-                sink(event_key, ev)
-            fr.events.extend(events)
-        # 5. the plant's next step applies command(k) of the lane assignment(k) names
-        self.commands = dict(fr.commands)
+            self.sink(keys.inject_load if isinstance(req, LoadRequest) else keys.inject_fault,
+                      req)
+        assignment, virtual_prev = self.assignment, store.latest(keys.virtual)
+        outs = self.scheduler.step({"plant": plant_requests, "supervisor": other_requests})
+        p, sup = outs["plant"], outs.get("supervisor")
+        lanes = [(x, outs[f"lane_{x}"]) for x in LANES if f"lane_{x}" in outs]
+        fr = RigFrame(k=p.actuator.k, sensors=p.sensors, actuator=p.actuator, truth=p.truth,
+                      assignment=assignment, virtual_prev=virtual_prev, requests=other_requests,
+                      commands={x: o.command for x, o in lanes},
+                      statuses={x: o.status for x, o in lanes},
+                      virtual=outs.get("virtual_sensor"), events=list(p.events))
+        for _, o in lanes:
+            fr.events.extend(getattr(o, "events", ()))
+        if sup is not None:
+            fr.diagnosis, fr.new_assignment = sup.diagnosis, sup.assignment
+            fr.events.extend(sup.events)
         self.frame = fr
         return fr
 
@@ -228,57 +190,11 @@ def build_rig(
     clock: Callable[[], float] = time.time,
 ) -> Rig:
     """The rig for ``scenario``: plant, ``lanes`` (default A and B), and optionally the
-    virtual sensor and the supervisor (their slots are built by :func:`_virtual_slot` /
-    :func:`_supervisor_slot`).
-    """
-    plant = make_node("plant", scenario, clock=clock).node
-    slots = {name: _lane_slot(name, scenario) for name in LANES if name in lanes}
-    virtual = _virtual_slot(scenario) if with_virtual else None
-    supervisor = _supervisor_slot(scenario) if with_supervisor else None
-    return Rig(scenario, plant, slots, virtual=virtual, supervisor=supervisor, keys=keys,
-               sink=sink)
-
-
-def _lane_slot(name: str, scenario: Scenario) -> LaneSlot:
-    """Lane ``name`` on sensors(k), actuator(k), assignment and estimate of frame <= k-1."""
-    b = make_node(f"lane_{name}", scenario)
-    lane, make_inputs = b.node, b.make_inputs
-    own_i = LANE_CHANNEL[name] - 1
-
-    def step(fr: RigFrame) -> tuple[LaneCommand, LaneStatus]:
-        out = lane.step(make_inputs(own=fr.sensors[own_i], other=fr.sensors[1 - own_i],
-                                    virtual=fr.virtual_prev, assignment=fr.assignment,
-                                    actuator=fr.actuator))
-        return out.command, out.status
-
-    return step
-
-
-def _virtual_slot(scenario: Scenario) -> VirtualSlot:
-    """The virtual sensor on sensors(k), actuator(k) and the assignment of frame <= k-1."""
-    b = make_node("virtual_sensor", scenario)
-    vs, make_inputs = b.node, b.make_inputs
-
-    def step(fr: RigFrame) -> VirtualEstimate | None:
-        return vs.step(make_inputs(sensors=fr.sensors, actuator=fr.actuator,
-                                   assignment=fr.assignment))
-
-    return step
-
-
-def _supervisor_slot(scenario: Scenario) -> SupervisorSlot:
-    """The supervisor on sensors(k), estimate(k), lane commands and status of frame k."""
-    b = make_node("supervisor", scenario)
-    sup, make_inputs = b.node, b.make_inputs
-
-    def step(fr: RigFrame) -> tuple[Diagnosis | None, Assignment | None, list[Event]]:
-        # The frame's maps as they are: nothing changes them after the lanes' step.
-        out = sup.step(make_inputs(sensors=fr.sensors, virtual=fr.virtual,
-                                   lane_commands=fr.commands, lane_status=fr.statuses,
-                                   actuator=fr.actuator, requests=fr.requests))
-        return out.diagnosis, out.assignment, out.events
-
-    return step
+    virtual sensor and the supervisor, each built by :func:`deploy.nodes.make_node`."""
+    names = ["plant", *(f"lane_{x}" for x in LANES if x in lanes)]
+    names += ["virtual_sensor"] * with_virtual + ["supervisor"] * with_supervisor
+    nodes = {n: make_node(n, scenario, clock=clock) for n in names}
+    return Rig(scenario, nodes, keys=keys, sink=sink)
 
 
 def run_scenario(

@@ -22,7 +22,7 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 from bus.errors import UserError
-from bus.runner import NodeBinding
+from bus.graph import NodeBinding
 from bus.signals import NODES
 
 

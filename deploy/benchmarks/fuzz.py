@@ -49,11 +49,11 @@ COMPARED: Final = ("plant/actuator", "supervisor/assignment", "lane/A/command",
 
 def subscribers(keys: Keys, nodes: tuple[str, ...]) -> dict[str, list[str]]:
     """Full key -> the nodes of the run that decode it (subscriptions and request keys)."""
-    from bus.adapters import wiring
+    from bus.graph import rig_graph
 
     out: dict[str, list[str]] = {}
     for n in nodes:
-        w = wiring(n, keys)
+        w = rig_graph(keys).node(n)
         for key in dict.fromkeys((*w.subscriptions, *w.request_keys)):
             out.setdefault(key, []).append(n)
     return out

@@ -11,9 +11,10 @@ import bus_toy as toy
 import zenoh
 
 from bus.codec import Rejected, decode
+from bus.graph import NodeBinding
 from bus.keys import Keys
 from bus.messages import Envelope
-from bus.runner import NodeBinding, NodeReport, RunnerConfig, run_node
+from bus.runner import NodeReport, RunnerConfig, run_node
 from bus.session import free_port, open_session
 
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import types
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -70,24 +69,9 @@ def make_rig(sc: Scenario) -> tuple[Rig, Tape]:
     return build_rig(sc, with_virtual=True, with_supervisor=True, sink=tape), tape
 
 
-def _copy_function(f: types.FunctionType, memo: dict[int, Any]) -> types.FunctionType:
-    cells = None
-    if f.__closure__:
-        cells = tuple(types.CellType(copy.deepcopy(c.cell_contents, memo))
-                      for c in f.__closure__)
-    g = types.FunctionType(f.__code__, f.__globals__, f.__name__, f.__defaults__, cells)
-    g.__kwdefaults__ = f.__kwdefaults__
-    return g
-
-
 def fork(rig: Rig) -> tuple[Rig, Tape]:
-    """An independent copy of ``rig`` (node state, RNGs, slots) with an empty tape."""
-    memo: dict[int, Any] = {}
-    slots = [*rig.lanes.values(), rig.virtual, rig.supervisor]
-    for f in slots:
-        if isinstance(f, types.FunctionType):
-            memo[id(f)] = _copy_function(f, memo)
-    new = copy.deepcopy(rig, memo)
+    """An independent copy of ``rig`` (node state, RNGs) with an empty tape."""
+    new = copy.deepcopy(rig)
     tape = new.sink
     assert isinstance(tape, Tape)
     tape.clear()

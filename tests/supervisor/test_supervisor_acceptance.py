@@ -23,6 +23,7 @@ from supervisor_campaign import (
     scenario,
 )
 
+from bus.graph import NodeBinding
 from bus.signals import SIGNALS
 from supervisor.config import SupervisorConfig
 
@@ -138,17 +139,18 @@ def _lane_fault_run(kind: str) -> tuple[list, list, int]:
     for _ in range(k_fault):
         rig.step()
     rig, tape = fork(rig)
-    slot = rig.lanes["A"]
+    lane = rig.nodes["lane_A"]
     last: dict[str, object] = {}
 
-    def broken(fr):  # type: ignore[no-untyped-def]
-        cmd, status = slot(fr)
-        if kind == "stop":  # keeps repeating its last command and heartbeat
-            last.setdefault("out", (cmd, status))
-            return last["out"]
-        return msgspec.structs.replace(cmd, wf_demand=math.nan), status
+    class Broken:
+        def step(self, inputs):  # type: ignore[no-untyped-def]
+            out = lane.node.step(inputs)
+            if kind == "stop":  # keeps repeating its last command and heartbeat
+                return last.setdefault("out", out)
+            return msgspec.structs.replace(
+                out, command=msgspec.structs.replace(out.command, wf_demand=math.nan))
 
-    rig.lanes["A"] = broken
+    rig.nodes["lane_A"] = NodeBinding(Broken(), lane.make_inputs)
     for _ in range(200):
         rig.step()
     return tape.kinds("lane_fault"), tape.actuator, k_fault

@@ -1,0 +1,303 @@
+"""The frame graph, declared once: for each node its inputs (key, frame offset, producer), its
+outputs and its trigger (:func:`rig_graph`). Every mode runs it:
+
+- ``inprocess``: :class:`Scheduler` steps the nodes in the graph's order over an in-memory
+  transport (:class:`Latest`) and hands each publication to a sink;
+- ``lockstep`` / ``realtime``: :mod:`bus.runner` subscribes a node to its inputs' keys,
+  waits for :meth:`NodeSpec.needs` (lockstep) or its trigger (realtime), then assembles and
+  publishes with the same :meth:`NodeSpec.assemble` and :meth:`NodeSpec.publications`.
+
+Both read through one interface (``latest(key, at_most)``, ``at(key, k)``), so ``inprocess``
+and ``lockstep`` hand every node the same inputs by construction. The rig's frame order
+(docs/architecture.md, "One frame"):
+
+====================  =========================================================  =============
+node                  frame k reads                                              trigger
+====================  =========================================================  =============
+plant                 commands(k-1) of both lanes, assignment(k-1)               (the clock)
+lane X                own sensors(k), other sensors(k), actuator(k);             own sensors(k)
+                      assignment(k-1), estimate(k-1)
+virtual_sensor        sensors(k) 1 + 2, actuator(k); assignment(k-1)             actuator(k)
+supervisor            sensors(k) 1 + 2, actuator(k), estimate(k), lane           actuator(k)
+                      commands(k) and status(k)
+====================  =========================================================  =============
+
+"(k-1)" is the latest message of a frame <= k-1: in ``realtime`` the newest one the node has.
+Lockstep waits only for inputs whose producer is in the run and alive.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Final, Literal, Protocol
+
+from bus.keys import Keys
+from bus.messages import Envelope
+from bus.signals import LANE_CHANNEL, LANES
+
+CURRENT: Final = 0
+"""Frame offset of an input of the frame being computed."""
+PREVIOUS: Final = -1
+"""Frame offset of an input taken from an earlier frame (assignment, estimate, commands)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Input:
+    """Field ``field`` of a node's inputs: the latest message on ``keys`` of a frame no later
+    than ``k + offset``, made by ``producers`` (one per key). ``shape``: ``"one"`` key, a
+    ``"tuple"`` of keys, or a ``"map"`` ``names[i] -> keys[i]``. ``exact``: the message of
+    frame k itself (the trigger)."""
+
+    field: str
+    keys: tuple[str, ...]
+    producers: tuple[str, ...]
+    offset: int = CURRENT
+    shape: Literal["one", "tuple", "map"] = "one"
+    names: tuple[str, ...] = ()
+    exact: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class Output:
+    """Attribute ``attr`` of a node's outputs (``""``: the outputs themselves; ``index``: an
+    element of a tuple; ``many``: a list of messages) goes to ``key``. ``first``: put before
+    the others over zenoh (what the next node waits for)."""
+
+    attr: str
+    key: str
+    index: int = -1
+    many: bool = False
+    first: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class Need:
+    """Input ``key`` of frame ``k + offset``, awaited only when ``node`` is in the run."""
+
+    key: str
+    offset: int
+    node: str
+
+
+class Source(Protocol):
+    """What :meth:`NodeSpec.assemble` reads from (:class:`Latest`, ``bus.runner.Store``)."""
+
+    def latest(self, key: str, at_most: int | None = None) -> Envelope | None: ...
+
+    def at(self, key: str, k: int) -> Envelope | None: ...
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node of the graph: its inputs, outputs, trigger and request keys (the requests
+    arrive in the inputs' ``requests`` field)."""
+
+    node: str
+    inputs: tuple[Input, ...]
+    outputs: tuple[Output, ...]
+    trigger: str | None = None
+    request_keys: tuple[str, ...] = ()
+    subscriptions: tuple[str, ...] = field(init=False)
+    need_list: tuple[Need, ...] = field(init=False)
+    put_order: tuple[Output, ...] = field(init=False)
+
+    def __post_init__(self) -> None:
+        subs = dict.fromkeys(key for i in self.inputs for key in i.keys)
+        needs = tuple(Need(key, i.offset, p) for i in self.inputs
+                      for key, p in zip(i.keys, i.producers, strict=True) if key != self.trigger)
+        order = sorted(self.outputs, key=lambda o: not o.first)
+        object.__setattr__(self, "subscriptions", tuple(subs))
+        object.__setattr__(self, "need_list", needs)
+        object.__setattr__(self, "put_order", tuple(order))
+
+    def needs(self, k: int, present: Iterable[str]) -> list[tuple[str, int]]:
+        """``(key, frame)`` pairs frame k waits for, given the nodes in the run and alive."""
+        alive = set(present)
+        return [(n.key, k + n.offset) for n in self.need_list
+                if n.node in alive and k + n.offset >= 0]
+
+    def assemble(self, store: Source, k: int, lockstep: bool, requests: Sequence[Any],
+                 defaults: Mapping[str, Envelope]) -> dict[str, Any]:
+        """Keyword arguments of the node's inputs for frame k. ``lockstep``: the frame
+        offsets hold (realtime: the newest of everything). ``defaults``: a single-key input's
+        message when none arrived (the fixed assignment of a run without a supervisor)."""
+        kw: dict[str, Any] = {}
+        latest = store.latest
+        for i in self.inputs:
+            at_most = k + i.offset if lockstep else k
+            if i.exact:
+                kw[i.field] = store.at(i.keys[0], k)
+            elif i.shape == "one":
+                v = latest(i.keys[0], at_most)
+                kw[i.field] = defaults.get(i.keys[0]) if v is None else v
+            elif i.shape == "tuple":
+                kw[i.field] = tuple(latest(key, at_most) for key in i.keys)
+            else:
+                pairs = zip(i.names, i.keys, strict=True)
+                kw[i.field] = {n: latest(key, at_most) for n, key in pairs}
+        if self.request_keys:
+            kw["requests"] = list(requests)
+        return kw
+
+    def publications(self, outputs: Any, order: Sequence[Output] | None = None
+                     ) -> list[tuple[str, Envelope]]:
+        """``(key, message)`` for every message in ``outputs``, in ``order`` (default: the
+        declared order, the in-process one; ``put_order`` over zenoh)."""
+        out: list[tuple[str, Envelope]] = []
+        for o in self.outputs if order is None else order:
+            v = getattr(outputs, o.attr, None) if o.attr else outputs
+            if o.many:
+                out.extend((o.key, e) for e in v or ())
+            elif o.index >= 0:
+                out.append((o.key, v[o.index]))
+            elif v is not None:
+                out.append((o.key, v))
+        return out
+
+
+@dataclass(frozen=True)
+class FrameGraph:
+    """Nodes in frame order: every current-frame input is made by an earlier node."""
+
+    nodes: tuple[NodeSpec, ...]
+
+    def __post_init__(self) -> None:
+        seen: set[str] = set()
+        for spec in self.nodes:
+            for i in spec.inputs:
+                late = [p for p in i.producers if i.offset == CURRENT and p not in seen]
+                if late:
+                    raise ValueError(f"{spec.node}.{i.field}: produced later in the frame by "
+                                     f"{', '.join(late)}")
+            seen.add(spec.node)
+
+    def node(self, name: str) -> NodeSpec:
+        for spec in self.nodes:
+            if spec.node == name:
+                return spec
+        known = ", ".join(s.node for s in self.nodes)
+        raise ValueError(f"unknown node {name!r}; expected one of {known}")
+
+
+def rig_graph(keys: Keys | None = None) -> FrameGraph:
+    """The rig's frame graph (the table of the module docstring)."""
+    k = keys or Keys()
+    s12, sensors = (k.sensors(1), k.sensors(2)), ("plant", "plant")
+    lane_ids = tuple(f"lane_{x}" for x in LANES)
+    cmd = tuple(k.lane_command(x) for x in LANES)
+    status = tuple(k.lane_status(x) for x in LANES)
+    actuator = Input("actuator", (k.actuator,), ("plant",))
+    assignment = Input("assignment", (k.assignment,), ("supervisor",), PREVIOUS)
+
+    def lane(x: str) -> NodeSpec:
+        own, other = k.sensors(LANE_CHANNEL[x]), k.sensors(3 - LANE_CHANNEL[x])
+        return NodeSpec(
+            f"lane_{x}",
+            inputs=(Input("own", (own,), ("plant",), exact=True),
+                    Input("other", (other,), ("plant",)), actuator, assignment,
+                    Input("virtual", (k.virtual,), ("virtual_sensor",), PREVIOUS)),
+            outputs=(Output("command", k.lane_command(x)), Output("status", k.lane_status(x)),
+                     Output("events", k.event, many=True)),
+            trigger=own)
+
+    plant = NodeSpec(
+        "plant",
+        inputs=(Input("commands", cmd, lane_ids, PREVIOUS, "map", LANES), assignment),
+        # the actuator first over zenoh: a lane needs it and both channels, and steps when
+        # its own channel (the trigger) is in, so this order wakes it with the most in hand
+        outputs=(Output("sensors", s12[0], index=0), Output("sensors", s12[1], index=1),
+                 Output("actuator", k.actuator, first=True), Output("truth", k.truth),
+                 Output("events", k.event, many=True)),
+        request_keys=(k.inject_fault, k.inject_load))
+    virtual = NodeSpec(
+        "virtual_sensor",
+        inputs=(Input("sensors", s12, sensors, shape="tuple"),
+                Input("actuator", (k.actuator,), ("plant",), exact=True), assignment),
+        outputs=(Output("", k.virtual),),
+        trigger=k.actuator)
+    supervisor = NodeSpec(
+        "supervisor",
+        inputs=(Input("sensors", s12, sensors, shape="tuple"),
+                Input("virtual", (k.virtual,), ("virtual_sensor",)),
+                Input("lane_commands", cmd, lane_ids, shape="map", names=LANES),
+                Input("lane_status", status, lane_ids, shape="map", names=LANES),
+                Input("actuator", (k.actuator,), ("plant",), exact=True)),
+        outputs=(Output("diagnosis", k.diagnosis), Output("assignment", k.assignment, first=True),
+                 Output("events", k.event, many=True)),
+        trigger=k.actuator,
+        request_keys=(k.inject_reset,))
+    return FrameGraph((plant, *(lane(x) for x in LANES), virtual, supervisor))
+
+
+@dataclass(frozen=True, slots=True)
+class NodeBinding:
+    """A node object and the constructor of its inputs (``make_inputs(**kwargs)``)."""
+
+    node: Any
+    make_inputs: Callable[..., Any]
+
+
+class Latest:
+    """The in-memory transport: per key the newest message and the newest of an earlier
+    frame, which is all a frame in graph order reads (offsets 0 and -1)."""
+
+    __slots__ = ("_new", "_old")
+
+    def __init__(self) -> None:
+        self._new: dict[str, Envelope] = {}
+        self._old: dict[str, Envelope] = {}
+
+    def add(self, key: str, msg: Envelope) -> None:
+        cur = self._new.get(key)
+        if cur is not None and cur.k != msg.k:
+            self._old[key] = cur
+        self._new[key] = msg
+
+    def latest(self, key: str, at_most: int | None = None) -> Envelope | None:
+        m = self._new.get(key)
+        if m is None or at_most is None or m.k <= at_most:
+            return m
+        m = self._old.get(key)
+        return m if m is not None and m.k <= at_most else None
+
+    def at(self, key: str, k: int) -> Envelope | None:
+        m = self._new.get(key)
+        return m if m is not None and m.k == k else None
+
+
+Sink = Callable[[str, Envelope], None]
+
+
+class Scheduler:
+    """Steps ``nodes`` (node id -> :class:`NodeBinding`, a subset of ``graph``) one frame at
+    a time in the graph's order over :class:`Latest`, each publication handed to ``sink``.
+    ``nodes`` may be replaced between frames (a stand-in for a node)."""
+
+    def __init__(self, graph: FrameGraph, nodes: Mapping[str, NodeBinding], sink: Sink,
+                 defaults: Mapping[str, Envelope] | None = None) -> None:
+        unknown = set(nodes) - {s.node for s in graph.nodes}
+        if unknown:
+            raise ValueError(f"not in the frame graph: {', '.join(sorted(unknown))}")
+        self.nodes = dict(nodes)
+        self.specs = tuple(s for s in graph.nodes if s.node in nodes)
+        self.sink = sink
+        self.defaults = dict(defaults or {})
+        self.store = Latest()
+        self.k = 0
+
+    def step(self, requests: Mapping[str, Sequence[Any]] | None = None) -> dict[str, Any]:
+        """Run frame ``k``; ``requests`` per node id. Returns each node's outputs."""
+        k, store, sink, defaults = self.k, self.store, self.sink, self.defaults
+        reqs = requests or {}
+        outs: dict[str, Any] = {}
+        for spec in self.specs:
+            b = self.nodes[spec.node]
+            out = b.node.step(b.make_inputs(**spec.assemble(store, k, True,
+                                                             reqs.get(spec.node, ()), defaults)))
+            outs[spec.node] = out
+            for key, msg in spec.publications(out):
+                store.add(key, msg)
+                sink(key, msg)
+        self.k = k + 1
+        return outs
