@@ -14,6 +14,7 @@ from typing import Any
 
 from msgspec.structs import replace
 
+from bus.graph import NodeBinding, Scheduler, rig_graph
 from bus.keys import Keys
 from bus.messages import (
     Actuator,
@@ -277,57 +278,12 @@ def build(name: str) -> tuple[Any, type]:
 
 
 def reference_run(frames: int, nodes: tuple[str, ...], keys: Keys) -> list[tuple[str, Envelope]]:
-    """The in-process frame order of docs/architecture.md over the toy nodes."""
-    plant = ToyPlant()
-    lanes = {x: ToyLane(x) for x in LANES if f"lane_{x}" in nodes}
-    virtual = ToyVirtual() if "virtual_sensor" in nodes else None
-    sup = ToySupervisor() if "supervisor" in nodes else None
+    """The toy nodes run in process over the rig's frame graph (docs/architecture.md)."""
     out: list[tuple[str, Envelope]] = []
-    commands: dict[str, LaneCommand | None] = {}
-    assignment: Assignment | None = None
-    estimate: VirtualEstimate | None = None
+    bindings = {name: NodeBinding(*build(name)) for name in nodes}
+    scheduler = Scheduler(rig_graph(keys), bindings, lambda key, msg: out.append((key, msg)))
     for _ in range(frames):
-        po = plant.step(PlantIn(commands=dict(commands), assignment=assignment))
-        out += [
-            (keys.sensors(1), po.sensors[0]),
-            (keys.sensors(2), po.sensors[1]),
-            (keys.actuator, po.actuator),
-            (keys.truth, po.truth),
-        ]
-        out += [(keys.event, e) for e in po.events]
-        cmds, stats = {}, {}
-        for x, lane in lanes.items():
-            own, other = po.sensors if x == "A" else po.sensors[::-1]
-            lo = lane.step(
-                LaneIn(
-                    own=own,
-                    other=other,
-                    virtual=estimate,
-                    assignment=assignment,
-                    actuator=po.actuator,
-                )
-            )
-            cmds[x], stats[x] = lo.command, lo.status
-            out += [(keys.lane_command(x), lo.command), (keys.lane_status(x), lo.status)]
-        if virtual is not None:
-            estimate = virtual.step(
-                VirtualIn(sensors=po.sensors, actuator=po.actuator, assignment=assignment)
-            )
-            out.append((keys.virtual, estimate))
-        if sup is not None:
-            so = sup.step(
-                SupIn(
-                    sensors=po.sensors,
-                    virtual=estimate,
-                    lane_commands=cmds,
-                    lane_status=stats,
-                    actuator=po.actuator,
-                )
-            )
-            assignment = so.assignment
-            out += [(keys.assignment, so.assignment), (keys.diagnosis, so.diagnosis)]
-            out += [(keys.event, e) for e in so.events]
-        commands = cmds
+        scheduler.step()
     return out
 
 
