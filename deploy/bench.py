@@ -6,7 +6,8 @@ import argparse
 import importlib
 
 BENCHMARKS: dict[str, tuple[str, str]] = {
-    "plant": ("plant.bench", "cost of one frame (plant + one lane), real-time factor at 100 Hz"),
+    "plant": ("deploy.benchmarks.plant",
+              "cost of one frame (plant + one lane), real-time factor at 100 Hz"),
     "virtual": ("virtual_sensor.bench", "cost of one RTM-plus-tuner frame"),
     "lane": ("lanes.bench", "cost of one controller lane step (target <= 30 us)"),
     "bus": ("bus.bench", "codec CPU cost per message type and per frame of the rig"),

@@ -1,9 +1,10 @@
 """``duallane bench plant``: the cost of one frame (plant + one lane) and the real-time factor.
 
-The frame is what the in-process rig does for one lane: ``Plant.step`` (fallback chain, valve,
-engine step, both sensor channels, message construction) then ``Lane.step`` on channel 1,
-whose command feeds the next plant step. The run follows the ``no_fault`` manoeuvre (a block
-load rejection and acceptance) so transients are in the numbers, not only steady frames.
+The frame is one step of the in-process rig of the plant and lane A (:func:`build_rig`):
+``Plant.step`` (fallback chain, valve, engine step, both sensor channels, message
+construction) then ``Lane.step`` on channel 1, whose command feeds the next plant step. The
+run follows the ``no_fault`` manoeuvre (a block load rejection and acceptance) so transients
+are in the numbers, not only steady frames.
 """
 
 from __future__ import annotations
@@ -40,23 +41,15 @@ def bench_scenario(frames: int) -> Scenario:
 
 def run_bench(frames: int) -> dict[str, Any]:
     """Time ``frames`` frames; returns the statistics (microseconds per frame)."""
-    from bus.messages import LaneCommand
-    from lanes.lane import Lane, LaneInputs
-    from plant.node import Plant, PlantInputs
+    from deploy.inprocess import build_rig
 
-    sc = bench_scenario(frames)
-    plant = Plant(sc)
-    lane = Lane("A")
-    commands: dict[str, LaneCommand | None] = {}
+    rig = build_rig(bench_scenario(frames), lanes=("A",))
     per_frame = np.empty(frames)
     clock = time.perf_counter_ns
     cpu0 = time.process_time_ns()
     for i in range(frames):
         t0 = clock()
-        out = plant.step(PlantInputs(commands=commands))
-        lo = lane.step(LaneInputs(own=out.sensors[0], other=out.sensors[1],
-                                  actuator=out.actuator))
-        commands = {"A": lo.command}
+        rig.step()
         per_frame[i] = clock() - t0
     cpu_us = (time.process_time_ns() - cpu0) / 1000.0 / frames
     us = per_frame[1:] / 1000.0  # frame 0 is the trim, not a frame of the loop
