@@ -2,16 +2,21 @@
 
 The engine is passed in (``lanes`` does not import ``plant``): anything with the
 ``plant.engine.EngineModel`` methods ``trim(load_w, ambient, health)`` and
-``step(x, wf_kgps, load_w, ambient, health, dt_s) -> (x, out)``. The loop is deliberately
-small: both lanes, a first-order fuel valve with a slew limit (the plant's default valve),
-first-order sensor lags (DESIGN.md defaults) and an identical reading on both channels unless
-``channel_offsets`` says otherwise.
+``step(x, wf_kgps, load_w, ambient, health, dt_s) -> (x, out)``, and so is the plant's fuel
+valve. The loop is the rig's frame graph over both lanes and a deliberately small plant: the
+engine behind that valve, first-order sensor lags (DESIGN.md defaults) and an identical
+reading on both channels unless ``channel_offsets`` says otherwise.
 
 Example (the numbers in docs/control.md)::
 
+    from plant.actuator import ActuatorConfig, FuelValve
     from plant.engine import Ambient, EngineModel, EngineParams, Health
+    from lanes import LaneConfig
     from lanes.evaluation import load_step_response
-    r = load_step_response(EngineModel(EngineParams()), Ambient(), Health(), 1.0, 0.1)
+    cfg = LaneConfig()
+    valve = FuelValve.build(ActuatorConfig(), cfg.wf_full_load_kgps, 1 / cfg.frame_rate_hz)
+    r = load_step_response(EngineModel(EngineParams()), Ambient(), Health(), 1.0, 0.1,
+                           valve=valve)
     print(r.summary())
 """
 
@@ -20,26 +25,29 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from types import SimpleNamespace
+from typing import Any, Protocol
+
+import msgspec
+from msgspec import Struct
 
 from bus.corrected import T_STD_K
+from bus.graph import NodeBinding, Scheduler, rig_graph
+from bus.keys import Keys
 from bus.messages import Actuator, Assignment, SensorFrame
 from bus.signals import LANES, SIGNALS
 from lanes.config import LaneConfig
-from lanes.lane import Lane, LaneInputs, LaneOutputs, decel_floor
+from lanes.lane import Lane, LaneInputs, decel_floor
 
 SENSOR_LAG_S: dict[str, float] = {"ngg": 0.02, "npt": 0.02, "p3": 0.04, "t3": 0.7,
                                   "texh": 0.7, "wf": 0.04}
 """First-order sensor lags [s] (DESIGN.md defaults: speed 0.02, pressure 0.04, TC 0.7)."""
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class ValveModel:
-    """Fuel valve: first-order lag then slew limit, in fractions of full-load fuel flow."""
+class Valve(Protocol):
+    """The plant's fuel valve (``plant.actuator.FuelValve``: built for the frame period)."""
 
-    tau_s: float = 0.05
-    rate_frac_per_s: float = 4.0
-    wf_max_frac: float = 1.5
+    def step(self, wf_kgps: float, demand_kgps: float) -> float: ...
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -72,6 +80,70 @@ class Trace:
     transfer_frames: dict[str, int] = field(default_factory=dict)  # per lane, see Lane
 
 
+class _LoopOutputs(Struct):
+    sensors: tuple[SensorFrame, SensorFrame]
+    actuator: Actuator
+    out: dict[str, Any]  # the engine's true outputs (the trace's; not published)
+
+
+class _LoopPlant:
+    """The loop's plant: the engine behind the plant's valve and first-order sensor lags; it
+    applies the previous frame's command of the assignment's active lane."""
+
+    def __init__(self, model: Any, ambient: Any, health: Any, load_w: Callable[[float], float],
+                 op: Any, valve: Valve, dt_s: float, offsets: Mapping[str, float]) -> None:
+        self.model, self.ambient, self.health, self.load_w = model, ambient, health, load_w
+        self.valve, self.dt, self.offs = valve, dt_s, dict(offsets)
+        self.x, self.out, self.wf, self.k = op.x, dict(op.outputs), float(op.wf_kgps), -1
+        self.meas = {s: float(self.out[s]) for s in SIGNALS}
+        self.lag = {n: (1.0 - math.exp(-dt_s / lag)) for n, lag in SENSOR_LAG_S.items()}
+        self.amb = {"t0": float(ambient.t0_k), "p0": float(ambient.p0_pa)}
+
+    def step(self, i: SimpleNamespace) -> _LoopOutputs:
+        self.k += 1
+        k, t = self.k, self.k * self.dt
+        act = Actuator(k=0, t=0.0, src="plant", wf_demand=self.wf, wf_applied=self.wf, lane="",
+                       epoch=0, source="hold")
+        if k > 0:
+            lane = i.assignment.active_lane
+            demand = i.commands[lane].wf_demand
+            self.wf = self.valve.step(self.wf, demand)
+            self.x, self.out = self.model.step(self.x, self.wf, self.load_w(t), self.ambient,
+                                               self.health, self.dt)
+            for s in SIGNALS:
+                self.meas[s] += self.lag[s] * (float(self.out[s]) - self.meas[s])
+            act = Actuator(k=k, t=t, src="plant", wf_demand=demand, wf_applied=self.wf,
+                           lane=lane, epoch=i.assignment.epoch, source="assigned")
+        ch1 = dict(self.meas, **self.amb, pe=float(self.out.get("pe", 0.0)))
+        ch2 = {s: v * (1.0 + self.offs.get(s, 0.0)) for s, v in ch1.items()}
+        return _LoopOutputs((SensorFrame(k=k, t=t, src="plant", channel=1, values=ch1),
+                             SensorFrame(k=k, t=t, src="plant", channel=2, values=ch2)),
+                            act, self.out)
+
+
+class _Switches:
+    """The supervisor's stand-in: the scheduled switches take effect from the decision of
+    the frame they fall in. Its assignments are the rig's (``src="rig"``), so the lanes'
+    supervisor watch (``bus.supervision``) does not take them for a supervisor that stopped
+    publishing."""
+
+    def __init__(self, switches: Sequence[Switch], first: Assignment, dt_s: float) -> None:
+        self.pending = sorted(switches, key=lambda s: s.t_s)
+        self.assignment, self.dt, self.k = first, dt_s, -1
+
+    def step(self, i: SimpleNamespace) -> SimpleNamespace:
+        self.k += 1
+        k, t, a, changed = self.k, self.k * self.dt, self.assignment, False
+        while self.pending and self.pending[0].t_s <= t + 1e-9:
+            sw = self.pending.pop(0)
+            a = msgspec.structs.replace(a, k=k, t=t, epoch=a.epoch + 1,
+                                        active_lane=sw.active_lane or a.active_lane,
+                                        mode=sw.mode or a.mode)
+            changed = True
+        self.assignment = a
+        return SimpleNamespace(assignment=a if changed else None, diagnosis=None, events=())
+
+
 def closed_loop(
     model: Any,
     ambient: Any,
@@ -79,96 +151,58 @@ def closed_loop(
     load_frac: Callable[[float], float],
     duration_s: float,
     *,
+    valve: Valve,
     config: LaneConfig | None = None,
     load0_frac: float | None = None,
     mode: str = "normal",
     switches: Sequence[Switch] = (),
-    valve: ValveModel | None = None,
     channel_offsets: Mapping[str, float] | None = None,
     rated_power_w: float | None = None,
 ) -> Trace:
-    """Run lanes A and B on ``model`` for ``duration_s`` with load ``load_frac(t)`` [pu].
+    """Run lanes A and B on ``model`` for ``duration_s`` with load ``load_frac(t)`` [pu]: the
+    rig's frame graph (:func:`bus.graph.rig_graph`) over the loop's plant, both lanes and
+    the scheduled ``switches`` standing in for the supervisor.
 
-    The engine is trimmed at ``load0_frac`` (default ``load_frac(0)``). The plant applies the
-    command of the assignment's active lane from the previous frame, as in
-    docs/architecture.md. ``channel_offsets`` adds a fraction to every channel-2 reading
-    (e.g. ``{"p3": 0.002}``) so the two lanes do not see identical values. The scheduled
-    switches stand in for the supervisor; their assignments are the rig's (``src="rig"``),
-    so the lanes' supervisor watch (``bus.supervision``) does not take them for a supervisor
-    that stopped publishing.
+    The engine is trimmed at ``load0_frac`` (default ``load_frac(0)``); ``valve`` is the
+    plant's fuel valve for the frame period. ``channel_offsets`` adds a fraction to every
+    channel-2 reading (e.g. ``{"p3": 0.002}``) so the two lanes do not see identical values.
     """
     cfg = config if config is not None else LaneConfig()
-    valve = valve if valve is not None else ValveModel()
     params = getattr(model, "params", None)
     rated = rated_power_w if rated_power_w is not None else float(params.rated_power_w)
     dt = 1.0 / cfg.frame_rate_hz
-    wf_full = cfg.wf_full_load_kgps
-    a_valve = math.exp(-dt / valve.tau_s) if valve.tau_s > 0 else 0.0
-    step_max = valve.rate_frac_per_s * wf_full * dt
-    wf_top = valve.wf_max_frac * wf_full
-    offs = dict(channel_offsets or {})
     floor = decel_floor(cfg, mode)
-
     l0 = load_frac(0.0) if load0_frac is None else load0_frac
     op = model.trim(l0 * rated, ambient, health)
-    x = op.x
-    out = dict(op.outputs)
-    wf = float(op.wf_kgps)
-    meas = {s: float(out[s]) for s in SIGNALS}
+    plant = _LoopPlant(model, ambient, health, lambda t: load_frac(t) * rated, op, valve, dt,
+                       channel_offsets or {})
+    first = Assignment(k=0, t=0.0, src="rig", epoch=0, active_lane=cfg.default_active,
+                       mode=mode, sources={}, kappa={}, channels={})
+    switcher = _Switches(switches, first, dt)
     lanes = {n: Lane(n, cfg) for n in LANES}
-    active, cur_mode, epoch = cfg.default_active, mode, 0
-    pending = sorted(switches, key=lambda s: s.t_s)
-    lane_a = {n: (1.0 - math.exp(-dt / lag)) for n, lag in SENSOR_LAG_S.items()}
-    amb = {"t0": float(ambient.t0_k), "p0": float(ambient.p0_pa)}
-    act = Actuator(k=0, t=0.0, src="plant", wf_demand=wf, wf_applied=wf, lane="", epoch=0,
-                   source="hold")
-    assignment = Assignment(k=0, t=0.0, src="rig", epoch=epoch, active_lane=active,
-                            mode=cur_mode, sources={}, kappa={}, channels={})
+    nodes = {"plant": NodeBinding(plant, SimpleNamespace),
+             **{f"lane_{n}": NodeBinding(lane, LaneInputs) for n, lane in lanes.items()},
+             "supervisor": NodeBinding(switcher, SimpleNamespace)}
+    keys = Keys()
+    scheduler = Scheduler(rig_graph(keys), nodes, lambda key, msg: None,
+                          {keys.assignment: first})
     tr = Trace()
-    n_frames = round(duration_s * cfg.frame_rate_hz)
-    demand = wf
-    outs: dict[str, LaneOutputs] = {}
-    for k in range(n_frames + 1):
+    for k in range(round(duration_s * cfg.frame_rate_hz) + 1):
         t = k * dt
-        if k > 0:
-            # Plant: apply the previous frame's command of the assigned lane, then advance.
-            demand = min(max(outs[active].command.wf_demand, 0.0), wf_top)
-            target = a_valve * wf + (1.0 - a_valve) * demand
-            wf = min(max(wf + min(max(target - wf, -step_max), step_max), 0.0), wf_top)
-            x, out = model.step(x, wf, load_frac(t) * rated, ambient, health, dt)
-            for s in SIGNALS:
-                meas[s] += lane_a[s] * (float(out[s]) - meas[s])
-            act = Actuator(k=k, t=t, src="plant", wf_demand=demand, wf_applied=wf, lane=active,
-                           epoch=epoch, source="assigned")
-        ch1 = dict(meas, **amb, pe=float(out.get("pe", 0.0)))
-        ch2 = {s: v * (1.0 + offs.get(s, 0.0)) for s, v in ch1.items()}
-        frames = {"A": SensorFrame(k=k, t=t, src="plant", channel=1, values=ch1),
-                  "B": SensorFrame(k=k, t=t, src="plant", channel=2, values=ch2)}
-        outs = {}
-        for n, lane in lanes.items():
-            other = frames["B" if n == "A" else "A"]
-            outs[n] = lane.step(LaneInputs(own=frames[n], other=other, virtual=None,
-                                           assignment=assignment, actuator=act))
-        # Supervisor stand-in: scheduled switches take effect from this frame's decision.
-        while pending and pending[0].t_s <= t + 1e-9:
-            sw = pending.pop(0)
-            active = sw.active_lane or active
-            cur_mode = sw.mode or cur_mode
-            epoch += 1
-            assignment = Assignment(k=k, t=t, src="rig", epoch=epoch,
-                                    active_lane=active, mode=cur_mode, sources={}, kappa={},
-                                    channels={})
+        outs = scheduler.step()
+        out, act, active = plant.out, outs["plant"].actuator, switcher.assignment.active_lane
+        cmds = {n: outs[f"lane_{n}"].command for n in LANES}
         tr.t_s.append(t)
         tr.load_w.append(load_frac(t) * rated)
         tr.npt_rpm.append(float(out["npt"]))
         tr.ngg_rpm.append(float(out["ngg"]))
         tr.p3_pa.append(float(out["p3"]))
         tr.texh_k.append(float(out["texh"]))
-        tr.wf_applied.append(wf)
-        tr.wf_demand.append(demand)
+        tr.wf_applied.append(act.wf_applied)
+        tr.wf_demand.append(act.wf_demand)
         for n in LANES:
-            tr.wf_cmd[n].append(outs[n].command.wf_demand)
-        tr.limiter.append(outs[active].command.limiter)
+            tr.wf_cmd[n].append(cmds[n].wf_demand)
+        tr.limiter.append(cmds[active].limiter)
         tr.active.append(active)
         tr.flameout.append(bool(out.get("flameout", False)))
         tr.decel_floor.append(floor(float(out["ngg"]), float(out["p3"]), float(ambient.t0_k)))
@@ -212,6 +246,7 @@ def load_step_response(
     load_from: float,
     load_to: float,
     *,
+    valve: Valve,
     config: LaneConfig | None = None,
     mode: str = "normal",
     t_step_s: float = 1.0,
@@ -228,8 +263,8 @@ def load_step_response(
     def load(t: float) -> float:
         return load_from if t < t_step_s else load_to
 
-    tr = closed_loop(model, ambient, health, load, duration_s, config=cfg, mode=mode,
-                     rated_power_w=rated_power_w)
+    tr = closed_loop(model, ambient, health, load, duration_s, valve=valve, config=cfg,
+                     mode=mode, rated_power_w=rated_power_w)
     dt = 1.0 / cfg.frame_rate_hz
     i0 = next(i for i, t in enumerate(tr.t_s) if t >= t_step_s)
     npt = [v / n_rated for v in tr.npt_rpm[i0:]]
@@ -335,7 +370,8 @@ def lbo_line(model: Any, ambient: Any, health: Any, ngc_rpm: Sequence[float], *,
     return tuple(result)
 
 
-def step_table(model: Any, ambient: Any, health: Any, config: LaneConfig | None = None) -> str:
+def step_table(model: Any, ambient: Any, health: Any, valve: Valve,
+               config: LaneConfig | None = None) -> str:
     """The load-step figures of docs/control.md as a markdown table (both setting sets)."""
     rows = ["| set | step | Npt peak [%] | Npt dip [%] | back within 1 % [s] | flame-out "
             "| min fuel over decel [% Wf_full] | min FAR / FAR_lbo | max Ngg [rpm] | max P3 [MPa] "
@@ -343,7 +379,8 @@ def step_table(model: Any, ambient: Any, health: Any, config: LaneConfig | None 
             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for mode in ("normal", "conservative"):
         for a, b in ((1.0, 0.1), (0.1, 1.0)):
-            r = load_step_response(model, ambient, health, a, b, config=config, mode=mode)
+            r = load_step_response(model, ambient, health, a, b, valve=valve, config=config,
+                                   mode=mode)
             tr = r.trace
             lim = ", ".join(f"{k} {v:.1f}" for k, v in sorted(r.limiters.items()) if v >= 0.05)
             rows.append(

@@ -15,6 +15,7 @@ import pytest
 
 from lanes import LaneConfig
 from lanes.evaluation import StepResponse, Switch, Trace, closed_loop, load_step_response
+from plant.actuator import ActuatorConfig, FuelValve
 from plant.engine import Ambient, EngineModel, EngineParams, Health
 
 CFG = LaneConfig()
@@ -22,6 +23,7 @@ W_FULL = CFG.wf_full_load_kgps
 BUMP_MAX = 0.005 * W_FULL  # 0.5 % of full-load fuel flow
 RAMP = CFG.transfer_rate_per_s * W_FULL / CFG.frame_rate_hz  # standby offer, per frame
 NPT_DEV_MAX = 0.002 * CFG.npt_rated_rpm  # what a switch may cost in speed
+VALVE = FuelValve.build(ActuatorConfig(), W_FULL, 1.0 / CFG.frame_rate_hz)  # the plant's
 # Channel 2 reads slightly differently from channel 1, as two healthy channels do.
 OFFSETS = {"npt": 0.0005, "ngg": -0.001, "p3": 0.003, "texh": 0.004}
 
@@ -34,7 +36,7 @@ def model() -> EngineModel:
 @functools.cache
 def step(mode: str, load_from: float, load_to: float) -> StepResponse:
     return load_step_response(model(), Ambient(), Health(), load_from, load_to, mode=mode,
-                              config=CFG, duration_s=20.0)
+                              valve=VALVE, config=CFG, duration_s=20.0)
 
 
 def load_step(load_from: float, load_to: float, t_step: float = 1.0):
@@ -44,7 +46,7 @@ def load_step(load_from: float, load_to: float, t_step: float = 1.0):
 @functools.cache
 def reference(load_from: float, load_to: float) -> Trace:
     return closed_loop(model(), Ambient(), Health(), load_step(load_from, load_to), 12.0,
-                       config=CFG, channel_offsets=OFFSETS)
+                       valve=VALVE, config=CFG, channel_offsets=OFFSETS)
 
 
 def test_load_rejection_overspeed_flameout_and_recovery() -> None:
@@ -107,7 +109,7 @@ def test_lane_switch_is_bumpless(load_from: float, load_to: float, t_switch: flo
     ks = round(t_switch * CFG.frame_rate_hz)
     assert ref.limiter[ks] in expect  # the moment is what the case says it is
     tr = closed_loop(model(), Ambient(), Health(), load_step(load_from, load_to),
-                     t_switch + 1.0, config=CFG, channel_offsets=OFFSETS,
+                     t_switch + 1.0, valve=VALVE, config=CFG, channel_offsets=OFFSETS,
                      switches=[Switch(t_s=t_switch, active_lane="B")])
     assert tr.active[ks] == "B" and tr.active[ks - 1] == "A"
     # The applied demand steps by at most 0.5 % of full-load fuel at the switch (the plant
@@ -123,7 +125,7 @@ def test_lane_switch_is_bumpless(load_from: float, load_to: float, t_switch: flo
     assert npt_dev(tr, ref, ks) <= NPT_DEV_MAX
     # Switching back is bumpless too.
     tr2 = closed_loop(model(), Ambient(), Health(), load_step(load_from, load_to),
-                      t_switch + 1.0, config=CFG, channel_offsets=OFFSETS,
+                      t_switch + 1.0, valve=VALVE, config=CFG, channel_offsets=OFFSETS,
                       switches=[Switch(t_s=t_switch, active_lane="B"),
                                 Switch(t_s=t_switch + 0.5, active_lane="A")])
     kb = ks + round(0.5 * CFG.frame_rate_hz)
@@ -140,9 +142,9 @@ def npt_dev(tr: Trace, ref: Trace, k0: int) -> float:
                          [(1.0, 0.1, 0.5), (1.0, 0.1, 1.6), (0.1, 1.0, 1.3), (0.1, 1.0, 8.0)])
 def test_mode_switch_is_bumpless(load_from: float, load_to: float, t_switch: float) -> None:
     ref = closed_loop(model(), Ambient(), Health(), load_step(load_from, load_to),
-                      t_switch + 0.5, config=CFG)
+                      t_switch + 0.5, valve=VALVE, config=CFG)
     tr = closed_loop(model(), Ambient(), Health(), load_step(load_from, load_to),
-                     t_switch + 0.5, config=CFG, switches=[Switch(t_s=t_switch,
+                     t_switch + 0.5, valve=VALVE, config=CFG, switches=[Switch(t_s=t_switch,
                                                                   mode="conservative")])
     ks = round(t_switch * CFG.frame_rate_hz)
     for k in range(ks, ks + 10):
@@ -154,7 +156,7 @@ def test_mode_switch_is_bumpless(load_from: float, load_to: float, t_switch: flo
 def test_droop_option_settles_speed_on_the_droop_line() -> None:
     droop = 0.04
     cfg = dataclasses.replace(CFG, droop=droop)
-    tr = closed_loop(model(), Ambient(), Health(), lambda t: 0.6, 30.0, config=cfg,
+    tr = closed_loop(model(), Ambient(), Health(), lambda t: 0.6, 30.0, valve=VALVE, config=cfg,
                      load0_frac=0.6)
     u = tr.wf_demand[-1]
     expected = 1.0 - droop * (u - cfg.wf_no_load_kgps) / (W_FULL - cfg.wf_no_load_kgps)
