@@ -1,0 +1,102 @@
+"""The frame graph: what it derives for the zenoh runner, what it refuses, how the in-memory
+scheduler reads frame offsets, and the package layering it lets the runtime keep."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+from bus.graph import (
+    PREVIOUS,
+    FrameGraph,
+    Input,
+    NodeBinding,
+    NodeSpec,
+    Output,
+    Scheduler,
+    rig_graph,
+)
+from bus.keys import Keys
+from bus.messages import Event
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_rig_graph_derives_what_lockstep_waits_for() -> None:
+    k = Keys("t")
+    g = rig_graph(k)
+    lane = g.node("lane_A")
+    assert lane.trigger == k.sensors(1)
+    # the trigger is not waited for; the previous frame's inputs only when their node runs
+    assert set(lane.needs(5, ["plant", "supervisor"])) == {
+        (k.sensors(2), 5), (k.actuator, 5), (k.assignment, 4)}
+    assert g.node("plant").needs(0, ["lane_A", "supervisor"]) == []  # nothing before frame 0
+    assert set(g.node("plant").needs(3, ["lane_A"])) == {(k.lane_command("A"), 2)}
+    sup = g.node("supervisor")
+    assert k.virtual in sup.subscriptions and sup.request_keys == (k.inject_reset,)
+    # over zenoh the plant puts the actuator first; in process the declared order holds
+    assert [o.key for o in g.node("plant").put_order][:2] == [k.actuator, k.sensors(1)]
+    assert [o.key for o in g.node("plant").outputs][:2] == [k.sensors(1), k.sensors(2)]
+    with pytest.raises(ValueError, match="unknown node"):
+        g.node("lane_C")
+
+
+def test_a_current_frame_input_made_later_in_the_frame_is_refused() -> None:
+    a = NodeSpec("a", inputs=(Input("x", ("kb",), ("b",)),), outputs=(Output("", "ka"),))
+    b = NodeSpec("b", inputs=(), outputs=(Output("", "kb"),))
+    with pytest.raises(ValueError, match=r"a\.x: produced later in the frame by b"):
+        FrameGraph((a, b))
+    late = NodeSpec("a", inputs=(Input("x", ("kb",), ("b",), PREVIOUS),), outputs=a.outputs)
+    FrameGraph((late, b))  # the previous frame's: fine
+
+
+class _Counter:
+    def __init__(self) -> None:
+        self.k = -1
+
+    def step(self, inputs: dict) -> Event:
+        self.k += 1
+        return Event(k=self.k, t=0.0, src="b", kind="tick", detail=dict(inputs))
+
+
+def test_scheduler_hands_each_node_its_frame_offsets() -> None:
+    b = NodeSpec("b", inputs=(), outputs=(Output("", "kb"),))
+    now = Input("now", ("kb",), ("b",))
+    before = Input("before", ("kb",), ("b",), PREVIOUS)
+    a = NodeSpec("a", inputs=(now, before), outputs=(Output("", "ka"),))
+    seen: list[tuple[int, int]] = []
+
+    class Reader:
+        def step(self, inputs: dict) -> None:
+            seen.append((inputs["now"].k, -1 if inputs["before"] is None else inputs["before"].k))
+
+    sink: list[str] = []
+    s = Scheduler(FrameGraph((b, a)), {"a": NodeBinding(Reader(), dict),
+                                       "b": NodeBinding(_Counter(), dict)},
+                  lambda key, msg: sink.append(key))
+    for _ in range(3):
+        s.step()
+    assert seen == [(0, -1), (1, 0), (2, 1)]
+    assert sink == ["kb"] * 3  # a's None output publishes nothing
+    with pytest.raises(ValueError, match="not in the frame graph: c"):
+        Scheduler(FrameGraph((b,)), {"c": NodeBinding(_Counter(), dict)}, print)
+
+
+def _imports(package: str) -> set[str]:
+    found: set[str] = set()
+    for path in (ROOT / package).rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                found.add(node.module.split(".")[0])
+            elif isinstance(node, ast.Import):
+                found.update(a.name.split(".")[0] for a in node.names)
+    return found
+
+
+@pytest.mark.parametrize("package,allowed", [("bus", {"bus"}), ("plant", {"bus", "plant"}),
+                                             ("lanes", {"bus", "lanes"})])
+def test_packages_import_only_what_the_readme_allows(package: str, allowed: set[str]) -> None:
+    project = {"bus", "plant", "lanes", "virtual_sensor", "supervisor", "deploy", "studies"}
+    assert _imports(package) & project <= allowed
