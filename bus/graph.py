@@ -58,6 +58,10 @@ class Input:
     exact: bool = False
 
 
+_ONE, _TUPLE, _MAP, _EXACT = range(4)
+_SHAPES: Final = {"one": _ONE, "tuple": _TUPLE, "map": _MAP}
+
+
 @dataclass(frozen=True, slots=True)
 class Output:
     """Attribute ``attr`` of a node's outputs (``""``: the outputs themselves; ``index``: an
@@ -101,6 +105,7 @@ class NodeSpec:
     subscriptions: tuple[str, ...] = field(init=False)
     need_list: tuple[Need, ...] = field(init=False)
     put_order: tuple[Output, ...] = field(init=False)
+    _plan: tuple[tuple[Any, ...], ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         subs = dict.fromkeys(key for i in self.inputs for key in i.keys)
@@ -110,6 +115,10 @@ class NodeSpec:
         object.__setattr__(self, "subscriptions", tuple(subs))
         object.__setattr__(self, "need_list", needs)
         object.__setattr__(self, "put_order", tuple(order))
+        plan = tuple((i.field, _EXACT if i.exact else _SHAPES[i.shape], i.keys, i.offset,
+                      tuple(zip(i.names, i.keys, strict=True)) if i.shape == "map" else ())
+                     for i in self.inputs)
+        object.__setattr__(self, "_plan", plan)
 
     def needs(self, k: int, present: Iterable[str]) -> list[tuple[str, int]]:
         """``(key, frame)`` pairs frame k waits for, given the nodes in the run and alive."""
@@ -124,18 +133,17 @@ class NodeSpec:
         message when none arrived (the fixed assignment of a run without a supervisor)."""
         kw: dict[str, Any] = {}
         latest = store.latest
-        for i in self.inputs:
-            at_most = k + i.offset if lockstep else k
-            if i.exact:
-                kw[i.field] = store.at(i.keys[0], k)
-            elif i.shape == "one":
-                v = latest(i.keys[0], at_most)
-                kw[i.field] = defaults.get(i.keys[0]) if v is None else v
-            elif i.shape == "tuple":
-                kw[i.field] = tuple(latest(key, at_most) for key in i.keys)
+        for name, shape, keys, offset, names in self._plan:
+            at_most = k + offset if lockstep else k
+            if shape == _EXACT:
+                kw[name] = store.at(keys[0], k)
+            elif shape == _ONE:
+                v = latest(keys[0], at_most)
+                kw[name] = defaults.get(keys[0]) if v is None else v
+            elif shape == _TUPLE:
+                kw[name] = tuple([latest(key, at_most) for key in keys])
             else:
-                pairs = zip(i.names, i.keys, strict=True)
-                kw[i.field] = {n: latest(key, at_most) for n, key in pairs}
+                kw[name] = {n: latest(key, at_most) for n, key in names}
         if self.request_keys:
             kw["requests"] = list(requests)
         return kw
@@ -147,12 +155,12 @@ class NodeSpec:
         out: list[tuple[str, Envelope]] = []
         for o in self.outputs if order is None else order:
             v = getattr(outputs, o.attr, None) if o.attr else outputs
+            if v is None:
+                continue
             if o.many:
-                out.extend((o.key, e) for e in v or ())
-            elif o.index >= 0:
-                out.append((o.key, v[o.index]))
-            elif v is not None:
-                out.append((o.key, v))
+                out.extend([(o.key, e) for e in v])
+            else:
+                out.append((o.key, v[o.index] if o.index >= 0 else v))
         return out
 
 
@@ -285,10 +293,11 @@ class Scheduler:
         self.defaults = dict(defaults or {})
         self.store = Latest()
         self.k = 0
+        self._read = frozenset(key for spec in self.specs for key in spec.subscriptions)
 
     def step(self, requests: Mapping[str, Sequence[Any]] | None = None) -> dict[str, Any]:
         """Run frame ``k``; ``requests`` per node id. Returns each node's outputs."""
-        k, store, sink, defaults = self.k, self.store, self.sink, self.defaults
+        k, store, sink, defaults, read = self.k, self.store, self.sink, self.defaults, self._read
         reqs = requests or {}
         outs: dict[str, Any] = {}
         for spec in self.specs:
@@ -297,7 +306,8 @@ class Scheduler:
                                                              reqs.get(spec.node, ()), defaults)))
             outs[spec.node] = out
             for key, msg in spec.publications(out):
-                store.add(key, msg)
+                if key in read:
+                    store.add(key, msg)
                 sink(key, msg)
         self.k = k + 1
         return outs

@@ -139,12 +139,17 @@ class Rig:
         return fr
 
     def run(self, frames: int | None = None,
-            progress: Callable[[int, int], None] | None = None) -> int:
-        """Run ``frames`` frames (default: the whole scenario); ``progress(done, total)`` is
-        called about every 10 % of the frames. Returns the number of frames run."""
+            progress: Callable[[int, int], None] | None = None,
+            requests: Sequence[tuple[int, Any]] = ()) -> int:
+        """Run ``frames`` frames (default: the whole scenario); ``requests`` are ``(frame,
+        request)`` injections; ``progress(done, total)`` is called about every 10 % of the
+        frames. Returns the number of frames run."""
         total = self.scenario.frames if frames is None else frames
+        pending = sorted(requests, key=lambda r: r[0])[::-1]  # popped from the end
         with rare_collections():
             for i in range(total):
+                while pending and pending[-1][0] <= self.k:
+                    self.inject(pending.pop()[1])
                 self.step()
                 if progress is not None and _tenth(i + 1, total):
                     progress(i + 1, total)
@@ -211,17 +216,7 @@ def run_scenario(
     """Run the whole scenario in process; ``requests`` are ``(frame, request)`` injections."""
     rig = build_rig(scenario, with_virtual=with_virtual, with_supervisor=with_supervisor,
                     lanes=lanes, sink=sink, keys=keys)
-    pending = sorted(requests, key=lambda r: r[0])
-    total = scenario.frames
-    i = 0
-    with rare_collections():
-        for k in range(total):
-            while i < len(pending) and pending[i][0] <= k:
-                rig.inject(pending[i][1])
-                i += 1
-            rig.step()
-            if progress is not None and _tenth(k + 1, total):
-                progress(k + 1, total)
+    rig.run(progress=progress, requests=requests)
     return rig
 
 
