@@ -2,7 +2,7 @@
 outputs and its trigger (:func:`rig_graph`). Every mode runs it:
 
 - ``inprocess``: :class:`Scheduler` steps the nodes in the graph's order over an in-memory
-  transport (:class:`Latest`) and hands each publication to a sink;
+  transport and hands each publication to a sink;
 - ``lockstep`` / ``realtime``: :mod:`bus.runner` subscribes a node to its inputs' keys,
   waits for :meth:`NodeSpec.needs` (lockstep) or its trigger (realtime), then assembles and
   publishes with the same :meth:`NodeSpec.assemble` and :meth:`NodeSpec.publications`.
@@ -85,7 +85,7 @@ class Need:
 
 
 class Source(Protocol):
-    """What :meth:`NodeSpec.assemble` reads from (:class:`Latest`, ``bus.runner.Store``)."""
+    """What :meth:`NodeSpec.assemble` reads from (``bus.runner.Store``)."""
 
     def latest(self, key: str, at_most: int | None = None) -> Envelope | None: ...
 
@@ -246,32 +246,45 @@ class NodeBinding:
     make_inputs: Callable[..., Any]
 
 
-class Latest:
-    """The in-memory transport: per key the newest message and the newest of an earlier
-    frame, which is all a frame in graph order reads (offsets 0 and -1)."""
+class _Reads:
+    """A node's inputs on the in-memory transport, read in a few passes formed once: ``now``
+    holds the newest message per key, ``before`` the same at the frame's start. In graph
+    order this is what :meth:`NodeSpec.assemble` reads for frame offsets 0 and -1."""
 
-    __slots__ = ("_new", "_old")
+    def __init__(self, spec: NodeSpec) -> None:
+        bad = [i.field for i in spec.inputs if i.offset not in (CURRENT, PREVIOUS)]
+        if bad:
+            raise ValueError(f"{spec.node}.{bad[0]}: in process a frame offset is 0 or -1")
+        one = [i for i in spec.inputs if i.exact or i.shape == "one"]
+        self.now = tuple((i.field, i.keys[0]) for i in one if i.offset == CURRENT)
+        self.before = tuple((i.field, i.keys[0]) for i in one if i.offset == PREVIOUS)
+        self.exact = tuple(i.field for i in one if i.exact)
+        self.defaults = tuple((i.field, i.keys[0]) for i in one if not i.exact)
+        self.many = tuple((i.field, i.offset == PREVIOUS, i.shape == "map",
+                           tuple(zip(i.names, i.keys, strict=True)) if i.shape == "map" else i.keys)
+                          for i in spec.inputs if not i.exact and i.shape != "one")
+        self.requests = bool(spec.request_keys)
 
-    def __init__(self) -> None:
-        self._new: dict[str, Envelope] = {}
-        self._old: dict[str, Envelope] = {}
-
-    def add(self, key: str, msg: Envelope) -> None:
-        cur = self._new.get(key)
-        if cur is not None and cur.k != msg.k:
-            self._old[key] = cur
-        self._new[key] = msg
-
-    def latest(self, key: str, at_most: int | None = None) -> Envelope | None:
-        m = self._new.get(key)
-        if m is None or at_most is None or m.k <= at_most:
-            return m
-        m = self._old.get(key)
-        return m if m is not None and m.k <= at_most else None
-
-    def at(self, key: str, k: int) -> Envelope | None:
-        m = self._new.get(key)
-        return m if m is not None and m.k == k else None
+    def kwargs(self, now: dict[str, Envelope], before: dict[str, Envelope], k: int,
+               defaults: Mapping[str, Envelope], requests: Sequence[Any]) -> dict[str, Any]:
+        kw = {f: now.get(key) for f, key in self.now}
+        for f, key in self.before:
+            kw[f] = before.get(key)
+        for f in self.exact:
+            m = kw[f]
+            if m is not None and m.k != k:
+                kw[f] = None
+        if defaults:
+            for f, key in self.defaults:
+                if kw[f] is None:
+                    kw[f] = defaults.get(key)
+        for f, prev, is_map, keys in self.many:
+            src = before if prev else now
+            kw[f] = ({n: src.get(x) for n, x in keys} if is_map
+                     else tuple([src.get(x) for x in keys]))
+        if self.requests:
+            kw["requests"] = list(requests)
+        return kw
 
 
 Sink = Callable[[str, Envelope], None]
@@ -279,8 +292,9 @@ Sink = Callable[[str, Envelope], None]
 
 class Scheduler:
     """Steps ``nodes`` (node id -> :class:`NodeBinding`, a subset of ``graph``) one frame at
-    a time in the graph's order over :class:`Latest`, each publication handed to ``sink``.
-    ``nodes`` may be replaced between frames (a stand-in for a node)."""
+    a time in the graph's order over an in-memory transport (the newest message per key),
+    each publication handed to ``sink``. ``nodes`` may be replaced
+    between frames (a stand-in for a node); ``defaults`` between frames too."""
 
     def __init__(self, graph: FrameGraph, nodes: Mapping[str, NodeBinding], sink: Sink,
                  defaults: Mapping[str, Envelope] | None = None) -> None:
@@ -291,23 +305,25 @@ class Scheduler:
         self.specs = tuple(s for s in graph.nodes if s.node in nodes)
         self.sink = sink
         self.defaults = dict(defaults or {})
-        self.store = Latest()
         self.k = 0
-        self._read = frozenset(key for spec in self.specs for key in spec.subscriptions)
+        self._now: dict[str, Envelope] = {}
+        self._plan = tuple((s, _Reads(s)) for s in self.specs)
+
+    def latest(self, key: str) -> Envelope | None:
+        """The newest message on ``key`` (of the frames run so far)."""
+        return self._now.get(key)
 
     def step(self, requests: Mapping[str, Sequence[Any]] | None = None) -> dict[str, Any]:
         """Run frame ``k``; ``requests`` per node id. Returns each node's outputs."""
-        k, store, sink, defaults, read = self.k, self.store, self.sink, self.defaults, self._read
-        reqs = requests or {}
+        k, now, sink, defaults = self.k, self._now, self.sink, self.defaults
+        before, reqs = now.copy(), requests or {}
         outs: dict[str, Any] = {}
-        for spec in self.specs:
+        for spec, reads in self._plan:
+            kw = reads.kwargs(now, before, k, defaults, reqs.get(spec.node, ()))
             b = self.nodes[spec.node]
-            out = b.node.step(b.make_inputs(**spec.assemble(store, k, True,
-                                                             reqs.get(spec.node, ()), defaults)))
-            outs[spec.node] = out
+            out = outs[spec.node] = b.node.step(b.make_inputs(**kw))
             for key, msg in spec.publications(out):
-                if key in read:
-                    store.add(key, msg)
+                now[key] = msg
                 sink(key, msg)
         self.k = k + 1
         return outs

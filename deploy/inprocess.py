@@ -80,9 +80,10 @@ class Rig:
         defaults = {} if "supervisor" in nodes else {self.keys.assignment: fixed_assignment()}
         self.scheduler = Scheduler(rig_graph(self.keys), nodes, self.sink, defaults)
         self.nodes = self.scheduler.nodes
+        self._lanes = tuple((x, f"lane_{x}") for x in LANES if f"lane_{x}" in nodes)
+        self._assignment_key, self._virtual_key = self.keys.assignment, self.keys.virtual
         self._plant_requests: list[FaultRequest | LoadRequest] = []
         self._other_requests: list[Any] = []
-        self.frame: RigFrame | None = None
 
     @property
     def k(self) -> int:
@@ -96,14 +97,13 @@ class Rig:
     @property
     def assignment(self) -> Assignment | None:
         """The latest assignment (what the next frame's plant and lanes act on)."""
-        key = self.keys.assignment
-        latest = self.scheduler.store.latest(key)
-        return self.scheduler.defaults.get(key) if latest is None else latest
+        latest = self.scheduler.latest(self._assignment_key)
+        return self.scheduler.defaults.get(self._assignment_key) if latest is None else latest
 
     @assignment.setter
     def assignment(self, value: Assignment) -> None:
         """A stand-in for the supervisor: the assignment of a run without one."""
-        self.scheduler.defaults[self.keys.assignment] = value
+        self.scheduler.defaults[self._assignment_key] = value
 
     def inject(self, request: Any) -> None:
         """Queue a request for the next frame: fault/load requests go to the plant, the rest
@@ -113,20 +113,25 @@ class Rig:
         else:
             self._other_requests.append(request)
 
-    def step(self) -> RigFrame:
-        """Run one frame of the graph: plant, lanes, virtual sensor, supervisor."""
-        keys, store = self.keys, self.scheduler.store
+    def _advance(self) -> tuple[dict[str, Any], list[Any]]:
+        """Run one frame of the graph: each node's outputs, and the supervisor's requests."""
         plant_requests, self._plant_requests = self._plant_requests, []
         other_requests, self._other_requests = self._other_requests, []
         for req in plant_requests:
+            keys = self.keys
             self.sink(keys.inject_load if isinstance(req, LoadRequest) else keys.inject_fault,
                       req)
-        assignment, virtual_prev = self.assignment, store.latest(keys.virtual)
-        outs = self.scheduler.step({"plant": plant_requests, "supervisor": other_requests})
+        return (self.scheduler.step({"plant": plant_requests, "supervisor": other_requests}),
+                other_requests)
+
+    def step(self) -> RigFrame:
+        """Run one frame (plant, lanes, virtual sensor, supervisor) and return its record."""
+        assignment, virtual_prev = self.assignment, self.scheduler.latest(self._virtual_key)
+        outs, requests = self._advance()
         p, sup = outs["plant"], outs.get("supervisor")
-        lanes = [(x, outs[f"lane_{x}"]) for x in LANES if f"lane_{x}" in outs]
+        lanes = [(x, outs[n]) for x, n in self._lanes]
         fr = RigFrame(k=p.actuator.k, sensors=p.sensors, actuator=p.actuator, truth=p.truth,
-                      assignment=assignment, virtual_prev=virtual_prev, requests=other_requests,
+                      assignment=assignment, virtual_prev=virtual_prev, requests=requests,
                       commands={x: o.command for x, o in lanes},
                       statuses={x: o.status for x, o in lanes},
                       virtual=outs.get("virtual_sensor"), events=list(p.events))
@@ -135,7 +140,6 @@ class Rig:
         if sup is not None:
             fr.diagnosis, fr.new_assignment = sup.diagnosis, sup.assignment
             fr.events.extend(sup.events)
-        self.frame = fr
         return fr
 
     def run(self, frames: int | None = None,
@@ -150,7 +154,7 @@ class Rig:
             for i in range(total):
                 while pending and pending[-1][0] <= self.k:
                     self.inject(pending.pop()[1])
-                self.step()
+                self._advance()  # the frame's record is the sink's
                 if progress is not None and _tenth(i + 1, total):
                     progress(i + 1, total)
         return total

@@ -10,14 +10,13 @@ are in the numbers, not only steady frames.
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from deploy.benchmarks import write_json
 from plant.scenario import LoadChange, LoadSchedule, Scenario
 
 FRAME_RATE_HZ = 100.0
@@ -101,9 +100,5 @@ def main(args: argparse.Namespace) -> int:
           f"x{res['realtime_factor_p50']:.0f} (p50), x{res['realtime_factor_cpu']:.0f} (CPU)")
     if args.profile:
         print(profile(min(frames, 3000)))
-    if args.out:
-        Path(args.out).write_text(json.dumps(res, indent=2) + "\n", encoding="utf-8")
+    write_json(res, args.out)
     return 0
-
-
-__all__ = ["bench_scenario", "run_bench"]

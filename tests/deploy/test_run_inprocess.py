@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -194,16 +195,16 @@ def test_recorder_packs_chunks_without_changing_the_columns(
 
 def test_interrupted_run_keeps_the_frames_so_far(tmp_path: Path,
                                                  monkeypatch: pytest.MonkeyPatch) -> None:
-    import deploy.inprocess as inprocess
+    from bus.graph import Scheduler
 
-    real_step = inprocess.Rig.step
+    real_step = Scheduler.step
 
-    def step(self: inprocess.Rig) -> inprocess.RigFrame:
+    def step(self: Scheduler, requests: Any = None) -> dict[str, Any]:
         if self.k == 40:
             raise KeyboardInterrupt
-        return real_step(self)
+        return real_step(self, requests)
 
-    monkeypatch.setattr(inprocess.Rig, "step", step)
+    monkeypatch.setattr(Scheduler, "step", step)
     sc = tmp_path / "short.toml"
     sc.write_text(SHORT)
     out = tmp_path / "o"
