@@ -4,12 +4,13 @@ outputs and its trigger (:func:`rig_graph`). Every mode runs it:
 - ``inprocess``: :class:`Scheduler` steps the nodes in the graph's order over an in-memory
   transport and hands each publication to a sink;
 - ``lockstep`` / ``realtime``: :mod:`bus.runner` subscribes a node to its inputs' keys,
-  waits for :meth:`NodeSpec.needs` (lockstep) or its trigger (realtime), then assembles and
-  publishes with the same :meth:`NodeSpec.assemble` and :meth:`NodeSpec.publications`.
+  waits for :meth:`NodeSpec.needs` (lockstep) or its trigger (realtime), then reads its
+  store by frame index (:meth:`NodeSpec.assemble`).
 
-Both read through one interface (``latest(key, at_most)``, ``at(key, k)``), so ``inprocess``
-and ``lockstep`` hand every node the same inputs by construction. The rig's frame order
-(docs/architecture.md, "One frame"):
+Both read the same :class:`Input` declarations with the same meaning of a frame offset and
+publish with the same :meth:`NodeSpec.publications`, so ``inprocess`` and ``lockstep`` hand
+every node the same inputs by construction (``tests/bus/test_runner.py`` compares them
+message for message). The rig's frame order (docs/architecture.md, "One frame"):
 
 ====================  =========================================================  =============
 node                  frame k reads                                              trigger
