@@ -203,9 +203,6 @@ class Store:
     def at(self, key: str, k: int) -> Envelope | None:
         return self._by_key.get(key, {}).get(k)
 
-    def newest_frame(self, key: str) -> int:
-        return self._newest.get(key, -1)
-
     def latest(self, key: str, at_most: int | None = None) -> Envelope | None:
         """The message of the highest frame on ``key`` (no higher than ``at_most``)."""
         frames = self._by_key.get(key)

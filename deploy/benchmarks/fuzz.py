@@ -52,8 +52,9 @@ def subscribers(keys: Keys, nodes: tuple[str, ...]) -> dict[str, list[str]]:
     from bus.graph import rig_graph
 
     out: dict[str, list[str]] = {}
+    graph = rig_graph(keys)
     for n in nodes:
-        w = rig_graph(keys).node(n)
+        w = graph.node(n)
         for key in dict.fromkeys((*w.subscriptions, *w.request_keys)):
             out.setdefault(key, []).append(n)
     return out
