@@ -84,6 +84,7 @@ class Rig:
         self._assignment_key, self._virtual_key = self.keys.assignment, self.keys.virtual
         self._plant_requests: list[FaultRequest | LoadRequest] = []
         self._other_requests: list[Any] = []
+        self.frame: RigFrame | None = None  # the record of the latest frame run by step()
 
     @property
     def k(self) -> int:
@@ -140,6 +141,7 @@ class Rig:
         if sup is not None:
             fr.diagnosis, fr.new_assignment = sup.diagnosis, sup.assignment
             fr.events.extend(sup.events)
+        self.frame = fr
         return fr
 
     def run(self, frames: int | None = None,
