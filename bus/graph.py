@@ -248,19 +248,18 @@ class NodeBinding:
 
 
 class _Reads:
-    """A node's inputs on the in-memory transport, read in a few passes formed once: ``now``
-    holds the newest message per key, ``before`` the same at the frame's start. In graph
-    order this is what :meth:`NodeSpec.assemble` reads for frame offsets 0 and -1."""
+    """A node's inputs on the in-memory transport, read by a plan formed once: ``now`` holds
+    the newest message per key, ``before`` the same at the frame's start. In graph order
+    this is what :meth:`NodeSpec.assemble` reads for frame offsets 0 and -1."""
 
     def __init__(self, spec: NodeSpec) -> None:
         bad = [i.field for i in spec.inputs if i.offset not in (CURRENT, PREVIOUS)]
         if bad:
             raise ValueError(f"{spec.node}.{bad[0]}: in process a frame offset is 0 or -1")
-        one = [i for i in spec.inputs if i.exact or i.shape == "one"]
-        self.now = tuple((i.field, i.keys[0]) for i in one if i.offset == CURRENT)
-        self.before = tuple((i.field, i.keys[0]) for i in one if i.offset == PREVIOUS)
-        self.exact = tuple(i.field for i in one if i.exact)
-        self.defaults = tuple((i.field, i.keys[0]) for i in one if not i.exact)
+        # (field, previous frame, key, exact) of single-key inputs; (field, previous frame,
+        # map, names and keys) of the others
+        self.one = tuple((i.field, i.offset == PREVIOUS, i.keys[0], i.exact)
+                         for i in spec.inputs if i.exact or i.shape == "one")
         self.many = tuple((i.field, i.offset == PREVIOUS, i.shape == "map",
                            tuple(zip(i.names, i.keys, strict=True)) if i.shape == "map" else i.keys)
                           for i in spec.inputs if not i.exact and i.shape != "one")
@@ -268,17 +267,15 @@ class _Reads:
 
     def kwargs(self, now: dict[str, Envelope], before: dict[str, Envelope], k: int,
                defaults: Mapping[str, Envelope], requests: Sequence[Any]) -> dict[str, Any]:
-        kw = {f: now.get(key) for f, key in self.now}
-        for f, key in self.before:
-            kw[f] = before.get(key)
-        for f in self.exact:
-            m = kw[f]
-            if m is not None and m.k != k:
-                kw[f] = None
-        if defaults:
-            for f, key in self.defaults:
-                if kw[f] is None:
-                    kw[f] = defaults.get(key)
+        kw: dict[str, Any] = {}
+        for f, prev, key, exact in self.one:
+            m = (before if prev else now).get(key)
+            if exact:
+                if m is not None and m.k != k:
+                    m = None
+            elif m is None and defaults:
+                m = defaults.get(key)
+            kw[f] = m
         for f, prev, is_map, keys in self.many:
             src = before if prev else now
             kw[f] = ({n: src.get(x) for n, x in keys} if is_map
@@ -286,7 +283,6 @@ class _Reads:
         if self.requests:
             kw["requests"] = list(requests)
         return kw
-
 
 Sink = Callable[[str, Envelope], None]
 
@@ -308,7 +304,10 @@ class Scheduler:
         self.defaults = dict(defaults or {})
         self.k = 0
         self._now: dict[str, Envelope] = {}
-        self._plan = tuple((s, _Reads(s)) for s in self.specs)
+        # per node: its id, its inputs' reads, and its outputs as (attr, key, index, many)
+        self._plan = tuple((s.node, _Reads(s), tuple((o.attr, o.key, o.index, o.many)
+                                                      for o in s.outputs))
+                           for s in self.specs)
 
     def latest(self, key: str) -> Envelope | None:
         """The newest message on ``key`` (of the frames run so far)."""
@@ -316,15 +315,26 @@ class Scheduler:
 
     def step(self, requests: Mapping[str, Sequence[Any]] | None = None) -> dict[str, Any]:
         """Run frame ``k``; ``requests`` per node id. Returns each node's outputs."""
-        k, now, sink, defaults = self.k, self._now, self.sink, self.defaults
+        k, now, sink, defaults, nodes = self.k, self._now, self.sink, self.defaults, self.nodes
         before, reqs = now.copy(), requests or {}
         outs: dict[str, Any] = {}
-        for spec, reads in self._plan:
-            kw = reads.kwargs(now, before, k, defaults, reqs.get(spec.node, ()))
-            b = self.nodes[spec.node]
-            out = outs[spec.node] = b.node.step(b.make_inputs(**kw))
-            for key, msg in spec.publications(out):
-                now[key] = msg
-                sink(key, msg)
+        for node_id, reads, outputs in self._plan:
+            b = nodes[node_id]
+            out = outs[node_id] = b.node.step(b.make_inputs(
+                **reads.kwargs(now, before, k, defaults, reqs.get(node_id, ()))))
+            # NodeSpec.publications, in the declared order, without the list
+            for attr, key, index, many in outputs:
+                v = getattr(out, attr, None) if attr else out
+                if v is None:
+                    continue
+                if many:
+                    for msg in v:
+                        now[key] = msg
+                        sink(key, msg)
+                    continue
+                if index >= 0:
+                    v = v[index]
+                now[key] = v
+                sink(key, v)
         self.k = k + 1
         return outs
