@@ -174,14 +174,17 @@ Mapping.register(PerSignal)  # isinstance(x, Mapping) holds, as it did for the d
 
 
 def _per_signal(name: str, doc: str, types: Mapping[str, Any]) -> type[PerSignal]:
-    """A per-signal struct ``name``: one optional field per key of ``types``, of that type."""
+    """A per-signal struct ``name``: one optional field per key of ``types``, of that type.
+
+    Values may also be given by position, in field order (``Measurements(*row)``): a node
+    that forms a frame's readings in that order builds the struct without a map first."""
     cls = defstruct(
         name,
         [(signal, kind | UnsetType, UNSET) for signal, kind in types.items()],
         bases=(PerSignal,),
         module=__name__,
         frozen=True,
-        kw_only=True,
+        kw_only=False,
         forbid_unknown_fields=True,
     )
     cls.__doc__ = doc

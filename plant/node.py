@@ -27,6 +27,7 @@ from bus.messages import (
     FaultRequest,
     LaneCommand,
     LoadRequest,
+    Measurements,
     SensorFrame,
     Truth,
 )
@@ -47,6 +48,8 @@ from plant.scenario import LOAD_FRAC_MAX, LoadChange, Scenario, ambient_at, load
 from plant.sensors import MEASURED, SLOT, SensorBank
 
 SRC = "plant"
+if Measurements.__struct_fields__[:len(MEASURED)] != MEASURED:
+    raise ImportError("plant.sensors.MEASURED must lead bus.messages.Measurements' fields")
 HEALTH_LO, HEALTH_HI = 0.3, 1.5  # the engine model's accepted range of health multipliers
 
 
@@ -387,11 +390,14 @@ class Plant:
                  health: dict[str, float]) -> PlantOutputs:
         """The frame's messages; ``health`` the true health map of the frame (as cached)."""
         k = self.k
+        # The rows are in MEASURED order, the leading fields of Measurements.
         frames = (SensorFrame(k=k, t=t, src=SRC, t_wall=t_wall, channel=1,
-                              values=dict(zip(MEASURED, rows[0], strict=True))),
+                              values=Measurements(*rows[0])),
                   SensorFrame(k=k, t=t, src=SRC, t_wall=t_wall, channel=2,
-                              values=dict(zip(MEASURED, rows[1], strict=True))))
-        values = dict(self.outputs)  # the engine model's outputs are all floats
+                              values=Measurements(*rows[1])))
+        # The engine model's outputs (all floats) are a new map each step, kept by no one
+        # else: completed in place.
+        values = self.outputs
         values["wf"] = self.wf_kgps
         values["t0"] = self.ambient.t0_k
         values["p0"] = self.ambient.p0_pa

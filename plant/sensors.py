@@ -49,6 +49,7 @@ import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from operator import add, mul
 from types import MappingProxyType
 from typing import Any, Literal
 
@@ -201,6 +202,7 @@ class SensorBank:
         self._b = [1.0 - a for a in self._a]
         self._delay = [round(s.dead_s / dt_s) for s in specs]
         self._depth = max(self._delay) + 1
+        self._slots = range(n)
         self._bias = [[s.bias[c] for s in specs] for c in (0, 1)]
         self._gain = [1.0 + s.scale for s in specs]
         spans = [SIGNAL_SPECS[s] for s in SIGNALS]
@@ -253,8 +255,8 @@ class SensorBank:
             delayed = [buf[(ptr - d) % depth][i] for i, d in enumerate(self._delay)]
         else:
             delayed = true
-        self._y = [a * y + b * u for a, b, y, u in zip(self._a, self._b, self._y, delayed,
-                                                       strict=True)]
+        a, b, y = self._a, self._b, self._y
+        self._y = [a[i] * y[i] + b[i] * delayed[i] for i in self._slots]
         return self._y
 
     def noise(self) -> tuple[list[float], list[float]]:
@@ -277,7 +279,7 @@ class SensorBank:
         """
         y = self.clean(true) if advance else self._y
         # Fewest passes over the lists: this is the plant's per-frame hot path.
-        base = y if self._unit_gain else [g * v for g, v in zip(self._gain, y, strict=True)]
+        base = y if self._unit_gain else list(map(mul, self._gain, y))
         if self._temp:
             base = list(base)
             for i, j, k, t_ref in self._temp:
@@ -285,17 +287,17 @@ class SensorBank:
         v1, v2 = self.noise()
         b1, b2 = self._bias
         if effects is None and self._no_bias:
-            out1 = [x + v for x, v in zip(base, v1, strict=True)]
-            out2 = [x + v for x, v in zip(base, v2, strict=True)]
+            out1 = list(map(add, base, v1))
+            out2 = list(map(add, base, v2))
         elif effects is None:
-            out1 = [x + b + v for x, b, v in zip(base, b1, v1, strict=True)]
-            out2 = [x + b + v for x, b, v in zip(base, b2, v2, strict=True)]
+            out1 = list(map(add, map(add, base, b1), v1))  # (x + b) + v
+            out2 = list(map(add, map(add, base, b2), v2))
         else:
             rows = []
             for c, bias, v in ((0, b1, v1), (1, b2, v2)):
-                row = [x * (1.0 + s) + b + a + n * f for x, s, b, a, n, f in zip(
-                    base, effects.scale[c], bias, effects.add[c], v, effects.noise_factor[c],
-                    strict=True)]
+                s, a, f = effects.scale[c], effects.add[c], effects.noise_factor[c]
+                row = [base[i] * (1.0 + s[i]) + bias[i] + a[i] + v[i] * f[i]
+                       for i in self._slots]
                 for j, val in effects.override[c].items():
                     row[j] = val
                 rows.append(row)

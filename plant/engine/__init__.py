@@ -3,10 +3,18 @@
 See docs/engine.md for the structure, equations, design point and operating line.
 """
 
-from plant.engine.model import OUTPUT_KEYS, STATE_NAMES, EngineModel, Sizing, TrimError
+from plant.engine.model import (
+    OUTPUT_INDEX,
+    OUTPUT_KEYS,
+    STATE_NAMES,
+    EngineModel,
+    Sizing,
+    TrimError,
+)
 from plant.engine.params import Ambient, EngineParams, Health, OperatingPoint
 
 __all__ = [
+    "OUTPUT_INDEX",
     "OUTPUT_KEYS",
     "STATE_NAMES",
     "Ambient",

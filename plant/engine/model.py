@@ -42,6 +42,8 @@ OUTPUT_KEYS: Final = (
     "pw_comp", "pw_ct", "pw_pt", "pw_loss", "pe", "load_w", "flameout",
 )
 """Keys of :meth:`EngineModel.outputs` (SI; speeds in rpm; powers in W; 'pr' = p3/p2)."""
+OUTPUT_INDEX: Final = {k: i for i, k in enumerate(OUTPUT_KEYS)}
+"""Position of each output in the tuple of :meth:`EngineModel.advance`."""
 
 _DESIGN_AMBIENT: Final = Ambient()
 _NOMINAL: Final = Health()
@@ -300,6 +302,14 @@ class EngineModel:
         linearly implicit Euler, (I - h J) dp = h f(p). The flame, once out (fuel-air ratio
         below ``far_lbo`` or no fuel), stays out.
         """
+        x, out = self.advance(x, wf_kgps, load_w, ambient, health, dt_s)
+        return x, dict(zip(OUTPUT_KEYS, out, strict=True))
+
+    def advance(self, x: tuple[float, ...], wf_kgps: float, load_w: float,
+                ambient: Ambient = _DESIGN_AMBIENT, health: Health = _NOMINAL,
+                dt_s: float = 0.01) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """:meth:`step` with the outputs as a tuple in :data:`OUTPUT_KEYS` order (index
+        them with :data:`OUTPUT_INDEX`), for a caller that reads a few of them."""
         if not (0.0 < dt_s <= 10.0):
             raise ValueError(f"dt_s must be in (0, 10] s, got {dt_s!r}")
         n_sub = max(1, math.ceil(dt_s / self.params.max_substep_s - 1e-9))
@@ -332,7 +342,7 @@ class EngineModel:
                 npt = 0.0
             x = (ngg, npt, p3, p45, flame)
             e = ev(x, wf_kgps, load_w, ambient, health)
-        return x, self._outputs(e)
+        return x, e[8:]
 
     def shaft_power_errors(self, out: dict[str, float]) -> tuple[float, float]:
         """Relative shaft power balance errors of ``outputs`` (gas generator, PT train):
