@@ -29,7 +29,7 @@ from msgspec import UNSET, Struct
 
 from bus.messages import Actuator, Assignment, PerSignal, SensorFrame, VirtualEstimate
 from bus.signals import HEALTH_PARAMS, SIGNAL_SPECS, SIGNALS
-from plant.engine import Ambient, EngineModel, EngineParams, Health, TrimError
+from plant.engine import OUTPUT_INDEX, Ambient, EngineModel, EngineParams, Health, TrimError
 from virtual_sensor.compensation import parameter_factors
 from virtual_sensor.config import TUNED_SIGNALS, VirtualConfig
 from virtual_sensor.observability import informs_table
@@ -44,6 +44,8 @@ _BOTH = (1, 2)
 _TUNED_IDX = np.array([SIGNALS.index(s) for s in TUNED_SIGNALS], dtype=np.intp)
 _TUNED_POS = tuple(enumerate((s, SIGNALS.index(s)) for s in TUNED_SIGNALS))
 """(i, (signal, index in SIGNALS)) per tuned signal, for the per-frame accumulation."""
+_OUT_SIGNALS = tuple(OUTPUT_INDEX[s] for s in SIGNALS)
+_OUT_FLAMEOUT = OUTPUT_INDEX["flameout"]
 _WF = SIGNALS.index("wf")
 _P3 = SIGNALS.index("p3")
 _T3 = SIGNALS.index("t3")
@@ -270,13 +272,13 @@ class VirtualSensor:
 
     def _step_rtm(self) -> list[float] | None:
         try:
-            x, out = self.model.step(self.x, self._wf, self._load_w, self._ambient,
-                                     self.health, self.dt_s)
+            x, out = self.model.advance(self.x, self._wf, self._load_w, self._ambient,
+                                        self.health, self.dt_s)
         except (ValueError, ZeroDivisionError, OverflowError):
             return None
-        raw = [out[s] for s in SIGNALS]
+        raw = [out[i] for i in _OUT_SIGNALS]
         raw[_WF] = self._wf
-        if out["flameout"] > 0.5 or not all(map(math.isfinite, raw)) or not all(
+        if out[_OUT_FLAMEOUT] > 0.5 or not all(map(math.isfinite, raw)) or not all(
                 map(math.isfinite, x)):
             return None
         self._ngg_rate = (x[0] - self.x[0]) / self.dt_s

@@ -110,6 +110,7 @@ class SensorLags:
         self._delay = [round(dead_s[s] / dt_s) for s in self.signals]
         self._depth = max(self._delay) + 1
         n = len(self.signals)
+        self._slots = range(n)
         self._buf = [[0.0] * n for _ in range(self._depth)]
         self._ptr = 0
         self.y: list[float] = [0.0] * n
@@ -124,8 +125,8 @@ class SensorLags:
         depth, buf = self._depth, self._buf
         self._ptr = ptr = (self._ptr + 1) % depth
         buf[ptr] = [float(v) for v in u]
-        self.y = [a * y + b * buf[(ptr - d) % depth][j] for j, (a, b, d, y) in
-                  enumerate(zip(self._a, self._b, self._delay, self.y, strict=True))]
+        a, b, delay, y = self._a, self._b, self._delay, self.y
+        self.y = [a[j] * y[j] + b[j] * buf[(ptr - delay[j]) % depth][j] for j in self._slots]
         return self.y
 
     def shift(self, delta: Sequence[float]) -> None:
