@@ -27,7 +27,15 @@ from operator import attrgetter
 import numpy as np
 from msgspec import UNSET, Struct
 
-from bus.messages import Actuator, Assignment, PerSignal, SensorFrame, VirtualEstimate
+from bus.messages import (
+    Actuator,
+    Assignment,
+    Measurements,
+    PerSignal,
+    SensorFrame,
+    SignalKappa,
+    VirtualEstimate,
+)
 from bus.signals import HEALTH_PARAMS, SIGNAL_SPECS, SIGNALS
 from plant.engine import OUTPUT_INDEX, Ambient, EngineModel, EngineParams, Health, TrimError
 from virtual_sensor.compensation import parameter_factors
@@ -44,6 +52,8 @@ _BOTH = (1, 2)
 _TUNED_IDX = np.array([SIGNALS.index(s) for s in TUNED_SIGNALS], dtype=np.intp)
 _TUNED_POS = tuple(enumerate((s, SIGNALS.index(s)) for s in TUNED_SIGNALS))
 """(i, (signal, index in SIGNALS)) per tuned signal, for the per-frame accumulation."""
+if Measurements.__struct_fields__[:len(SIGNALS)] != SIGNALS:
+    raise ImportError("bus.signals.SIGNALS must lead bus.messages.Measurements' fields")
 _OUT_SIGNALS = tuple(OUTPUT_INDEX[s] for s in SIGNALS)
 _OUT_FLAMEOUT = OUTPUT_INDEX["flameout"]
 _WF = SIGNALS.index("wf")
@@ -110,6 +120,10 @@ class VirtualSensor:
         self._acc_rate2 = 0.0
         self._frames_in_block = 0
         self.kappa: dict[str, float] = dict.fromkeys(SIGNALS, 1.0)
+        # The source of the factors last seen (an immutable struct, else None), the factors
+        # as a map and as published.
+        self._kappa_from: tuple[object, dict[str, float], PerSignal] = (
+            None, self.kappa, SignalKappa(**self.kappa))
         self.lam = np.ones(len(HEALTH_PARAMS))
         self._frozen = False  # no parameter left to tune (every lambda is 0)
         self._published: tuple[list[float], dict[str, float], dict[str, float]] = (
@@ -119,7 +133,7 @@ class VirtualSensor:
         self._history: deque[np.ndarray] = deque(
             maxlen=max(1, round(cfg.rollback_s / period_s)) + 1)
         self.rollbacks = 0
-        self.values: dict[str, float] = {}
+        self.values: Mapping[str, float] = {}
         self.status = "init"
         self._ranges: dict[str, tuple[float, float]] = {
             **{s: (SIGNAL_SPECS[s].range_min, SIGNAL_SPECS[s].range_max) for s in SIGNALS},
@@ -207,10 +221,16 @@ class VirtualSensor:
             self._allowed = (allowed if isinstance(allowed, PerSignal) else None, chans)
         return chans
 
-    def _factors(self, inputs: VirtualInputs) -> dict[str, float]:
+    def _factors(self, inputs: VirtualInputs) -> tuple[dict[str, float], PerSignal]:
+        """The correction factors in use, as a map and as published; worked out again only
+        when their source changes (the assignment's immutable struct is kept while the same
+        object comes: the result is then the same)."""
         source = inputs.kappa
         if source is None and inputs.assignment is not None:
             source = inputs.assignment.kappa
+        seen, kappa, published = self._kappa_from
+        if source is seen and seen is not None:
+            return kappa, published
         kappa = dict.fromkeys(SIGNALS, 1.0)
         if isinstance(source, Mapping):
             for s, v in source.items():
@@ -220,7 +240,10 @@ class VirtualSensor:
                         continue
                     f = _finite_in(v, -math.inf, math.inf)
                     kappa[s] = 0.0 if f is None else min(1.0, max(0.0, f))
-        return kappa
+        published = SignalKappa(**kappa)
+        # A dict may change in place: only an immutable per-signal struct is kept.
+        self._kappa_from = (source if isinstance(source, PerSignal) else None, kappa, published)
+        return kappa, published
 
     def _fuel(self, inputs: VirtualInputs, avg: Mapping[str, float]) -> float:
         act = inputs.actuator
@@ -392,7 +415,7 @@ class VirtualSensor:
             else k * self.dt_s
         t_wall = float(getattr(ref, "t_wall", 0.0)) if ref is not None else 0.0
         avg, count = self._measure(inputs)
-        self.kappa = self._factors(inputs)
+        self.kappa, kappa = self._factors(inputs)
         if "t0" in avg and "p0" in avg:
             self._ambient = Ambient(t0_k=avg["t0"], p0_pa=avg["p0"])
         self._wf = self._fuel(inputs, avg)
@@ -419,12 +442,12 @@ class VirtualSensor:
                     self._tune()
                 self._refresh_sensitivity()
                 self.status = self._status(avg)
-        self.values = dict(zip(SIGNALS, map(float, v), strict=True))
+        # SIGNALS lead the fields of Measurements: the values by position.
+        self.values = Measurements(*map(float, v))
         health, indices = self._health_maps()
-        # self.kappa is a new map every frame (_factors): published as it is.
         return VirtualEstimate(
             k=k, t=self._t, src=SRC, t_wall=t_wall, values=self.values, health=health,
-            indices=indices, kappa=self.kappa, status=self.status)
+            indices=indices, kappa=kappa, status=self.status)
 
     def _health_maps(self) -> tuple[dict[str, float], dict[str, float]]:
         """The tuned health and its indices as published (rebuilt only when the health moved:
