@@ -315,8 +315,9 @@ class LaneStatus(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True
     # empty = none
 
     def __post_init__(self) -> None:
-        _convert(self, "sources", SignalSources)
-        _convert(self, "fallbacks", SignalFallbacks)
+        if type(self.sources) is dict or type(self.fallbacks) is dict:  # one test a message
+            _convert(self, "sources", SignalSources)
+            _convert(self, "fallbacks", SignalFallbacks)
 
 
 class VirtualEstimate(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -329,8 +330,9 @@ class VirtualEstimate(Envelope, frozen=True, kw_only=True, forbid_unknown_fields
     status: VirtualStatus
 
     def __post_init__(self) -> None:
-        _convert(self, "values", Measurements)
-        _convert(self, "kappa", SignalKappa)
+        if type(self.values) is dict or type(self.kappa) is dict:  # one test a message
+            _convert(self, "values", Measurements)
+            _convert(self, "kappa", SignalKappa)
 
 
 class Diagnosis(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -342,9 +344,10 @@ class Diagnosis(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True)
     extra: FreeForm = field(default_factory=dict)  # e.g. coefficient diagnostics
 
     def __post_init__(self) -> None:
-        _convert(self, "r_cc", SignalResiduals)
-        _convert(self, "r_a", SignalResidualPairs)
-        _convert(self, "state", SignalStates)
+        if dict in (type(self.r_cc), type(self.r_a), type(self.state)):  # one test a message
+            _convert(self, "r_cc", SignalResiduals)
+            _convert(self, "r_a", SignalResidualPairs)
+            _convert(self, "state", SignalStates)
 
 
 class Assignment(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):

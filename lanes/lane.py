@@ -125,7 +125,7 @@ class _Params:
         sqrt(theta). In corrected units it is 1 / theta higher on a cold day: 20 % at 240 K,
         twice the margin kept above it, and cold-day load rejections blew the flame out.
         """
-        return max(self.dec(ngc) * root_theta, self.lbo(ngc) / root_theta)
+        return max(self.dec.at(ngc) * root_theta, self.lbo.at(ngc) / root_theta)
 
 
 def accel_schedule(cfg: LaneConfig, mode: str = "normal") -> Table:
@@ -170,8 +170,7 @@ class Lane:
         self._npt_inv = 1.0 / cfg.npt_rated_rpm
         self._droop = cfg.droop
         self._taus = (cfg.npt_filter_s, cfg.ngg_filter_s, cfg.p3_filter_s, cfg.texh_filter_s)
-        self._coef_dt = -1.0
-        self._coef: tuple[float, ...] = ()
+        self._coefs: dict[float, tuple[float, ...]] = {}  # filter coefficients per dt
         self._wf_nl = cfg.wf_no_load_kgps
         self._wf_span_inv = 1.0 / (cfg.wf_full_load_kgps - cfg.wf_no_load_kgps)
         self._wf_min, self._wf_max = cfg.wf_min_kgps, cfg.wf_max_kgps
@@ -333,11 +332,15 @@ class Lane:
         filt = self._filt
         stage = self._stage
         held = self._was_held  # updated in place: previous frame's on entry, this frame's after
-        if dt != self._coef_dt:
-            self._coef_dt = dt
-            self._coef = tuple(dt / (0.5 * tau + dt) if tau > 0.0 and dt > 0.0 else
-                               (1.0 if tau <= 0.0 else 0.0) for tau in self._taus)
-        coef = self._coef
+        # Frame times k / rate give a few distinct differences (last bits): their filter
+        # coefficients are kept, not formed again each frame.
+        coef = self._coefs.get(dt)
+        if coef is None:
+            if len(self._coefs) >= 64:
+                self._coefs.clear()
+            coef = self._coefs[dt] = tuple(
+                dt / (0.5 * tau + dt) if tau > 0.0 and dt > 0.0 else
+                (1.0 if tau <= 0.0 else 0.0) for tau in self._taus)
         used: list[str] = []
         for i, name, lo, hi, chain in self._plan:
             for idx in chain:
@@ -470,7 +473,7 @@ class Lane:
         if ngg_raw is not None and p3_raw is not None:
             root_theta = math.sqrt(t0 / T_STD_K)
             ngc = ngg_raw / root_theta
-            acc = p.acc(ngc) * root_theta * p3  # filtered: lags a rising P3, errs low (safe)
+            acc = p.acc.at(ngc) * root_theta * p3  # filtered: lags a rising P3, errs low (safe)
             dec = p.decel(ngc, root_theta) * p3_raw  # unfiltered: a filtered fall errs high
             bf = self._blend_from
             if bf is not None:
@@ -480,7 +483,7 @@ class Lane:
                     self._blend_w = 1.0
                 else:
                     self._blend_w = w
-                    acc = bf.acc(ngc) * root_theta * p3 * (1.0 - w) + acc * w
+                    acc = bf.acc.at(ngc) * root_theta * p3 * (1.0 - w) + acc * w
                     dec = bf.decel(ngc, root_theta) * p3_raw * (1.0 - w) + dec * w
             if acc < cmd:
                 cmd, limiter = acc, "accel"

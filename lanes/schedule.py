@@ -41,7 +41,8 @@ class Table:
     def y(self) -> tuple[float, ...]:
         return self._y
 
-    def __call__(self, x: float) -> float:
+    def at(self, x: float) -> float:
+        """``y(x)``; also ``table(x)``. (A method call costs less than an instance call.)"""
         i = bisect_right(self._x, x)
         if i <= 0:
             return self._y[0]
@@ -49,6 +50,8 @@ class Table:
             return self._y[-1]
         i -= 1
         return self._y[i] + self._slope[i] * (x - self._x[i])
+
+    __call__ = at
 
     def scaled(self, factor: float) -> Table:
         """The same breakpoints with every value multiplied by ``factor``."""
