@@ -95,8 +95,8 @@ class VirtualSensor:
                                  cfg.gate)
         self.health = Health()
         self.lags = SensorLags(cfg.lag_s, cfg.dead_s, self.dt_s)
-        self._sigma2 = np.array([cfg.sigma[s] ** 2 for s in TUNED_SIGNALS])
-        self._model2 = np.array([cfg.model_sigma[s] ** 2 for s in TUNED_SIGNALS])
+        self._sigma2 = [cfg.sigma[s] ** 2 for s in TUNED_SIGNALS]
+        self._model2 = [cfg.model_sigma[s] ** 2 for s in TUNED_SIGNALS]
         design = self.model.outputs(self.model.design_state(),
                                     self.model.params.wf_full_load_kgps,
                                     self.model.params.rated_power_w)
@@ -356,29 +356,35 @@ class VirtualSensor:
         cfg = self.config
         assert self.sens is not None
         lam = parameter_factors(self.kappa, self.informs)
-        onset = (lam < 1.0) & (self.lam >= 1.0)
+        # Per-element arithmetic on six values in plain floats (numpy's per-call cost is
+        # most of it at this size; the same IEEE operations, so the same bits).
+        lam_l = lam.tolist()
+        onset = [a < 1.0 and b >= 1.0 for a, b in zip(lam_l, self.lam.tolist(), strict=True)]
         self.lam = lam
-        self._frozen = not np.any(lam > 0.0)
-        if cfg.rollback_s > 0.0 and onset.any() and self._history:
+        self._frozen = not any(v > 0.0 for v in lam_l)
+        if cfg.rollback_s > 0.0 and any(onset) and self._history:
+            mask = np.array(onset)
             before = self.tuner.psi.copy()
-            self.tuner.psi[onset] = self._history[0][onset]
+            self.tuner.psi[mask] = self._history[0][mask]
             self.rollbacks += 1
             self._correct(self.tuner.psi - before)
         acquiring = self._t - self._t_start < cfg.acquire_s
         self.tuner.predict(self.lam, cfg.acquire_q_factor ** 2 if acquiring else 1.0)
-        kap = np.array([self.kappa[s] for s in TUNED_SIGNALS])
-        acc_n = np.array(self._acc_n)
-        use = (acc_n > 0) & (kap > 0.0)
-        if use.any():
-            n = np.where(use, acc_n, 1.0)
-            nu = np.array(self._acc) / n
-            n_ch = np.array(self._acc_ch) / n
+        kappa, acc_n = self.kappa, self._acc_n
+        kap = [kappa[s] for s in TUNED_SIGNALS]
+        use = [i for i, (n, k) in enumerate(zip(acc_n, kap, strict=True)) if n > 0 and k > 0.0]
+        if use:
             rate2 = self._acc_rate2 / max(self._frames_in_block, 1)
             transient = 1.0 + rate2 / cfg.transient_ngg_rpm_per_s ** 2
-            R = (self._sigma2 / np.maximum(n_ch, 1.0) / n + self._model2) * transient
-            R = R / np.where(use, kap, 1.0) ** 2
+            acc, acc_ch, sigma2, model2 = self._acc, self._acc_ch, self._sigma2, self._model2
+            nu, R = [], []
+            for i in use:
+                n = acc_n[i]
+                nu.append(acc[i] / n)
+                r = (sigma2[i] / max(acc_ch[i] / n, 1.0) / n + model2[i]) * transient
+                R.append(r / (kap[i] * kap[i]))
             before = self.tuner.psi.copy()
-            self.tuner.update(nu[use], self.sens.H[use], R[use], self.lam)
+            self.tuner.update(np.array(nu), self.sens.H[use], np.array(R), self.lam)
             self._correct(self.tuner.psi - before)
         if self._t - self._t_start >= cfg.acquire_s:
             # No roll-back target from the acquisition: the tuner is then still moving from
