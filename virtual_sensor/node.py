@@ -49,6 +49,12 @@ AUX_RANGES: Mapping[str, tuple[float, float]] = {
     "t0": (200.0, 350.0), "p0": (3.0e4, 1.2e5), "pe": (0.0, 1.0e9)}
 """Accepted ranges of the non-redundant readings the RTM uses (ambient, electrical power)."""
 _BOTH = (1, 2)
+# isinstance targets as tuples: a union written in the call is a new object each time, and
+# the Mapping ABC is the slow test, so the per-signal struct comes first.
+_NUMBER = (int, float)
+_SEQUENCE = (tuple, list)
+_MAPS = (PerSignal, Mapping)
+_FRAME_REF = (SensorFrame, Actuator)
 _TUNED_IDX = np.array([SIGNALS.index(s) for s in TUNED_SIGNALS], dtype=np.intp)
 _TUNED_POS = tuple(enumerate((s, SIGNALS.index(s)) for s in TUNED_SIGNALS))
 """(i, (signal, index in SIGNALS)) per tuned signal, for the per-frame accumulation."""
@@ -72,7 +78,7 @@ class VirtualInputs(Struct, frozen=True, kw_only=True):
 
 
 def _finite_in(v: object, lo: float, hi: float) -> float | None:
-    if isinstance(v, bool) or not isinstance(v, int | float):
+    if isinstance(v, bool) or not isinstance(v, _NUMBER):
         return None
     v = float(v)
     return v if math.isfinite(v) and lo <= v <= hi else None
@@ -155,11 +161,11 @@ class VirtualSensor:
         A reading is valid when it is a real number within the signal's range (NaN and
         infinities fail the range test); anything else is rejected and counted.
         """
-        frames = inputs.sensors if isinstance(inputs.sensors, tuple | list) else ()
+        frames = inputs.sensors if isinstance(inputs.sensors, _SEQUENCE) else ()
         # Per channel the checked readings in _checks order, UNSET where there is none.
         rows: list[tuple[object, ...] | None] = [None, None]
         for c, frame in enumerate(frames[:2]):
-            if isinstance(frame, SensorFrame) and isinstance(frame.values, Mapping):
+            if isinstance(frame, SensorFrame) and isinstance(frame.values, _MAPS):
                 rows[c] = self._row(frame.values)
         avg: dict[str, float] = {}
         count: dict[str, int] = {}
@@ -180,7 +186,7 @@ class VirtualSensor:
                 if v is UNSET or c not in chans:
                     continue
                 if type(v) is not float and (isinstance(v, bool) or not isinstance(
-                        v, int | float)):
+                        v, _NUMBER)):
                     rejected[s] += 1
                     continue
                 if not lo <= v <= hi:  # type: ignore[operator]
@@ -210,12 +216,14 @@ class VirtualSensor:
         when the assignment's channels object changes."""
         allowed = inputs.assignment.channels if isinstance(inputs.assignment, Assignment) \
             else None
+        seen, chans = self._allowed
+        if allowed is seen and seen is not None:
+            return chans
         if not isinstance(allowed, Mapping):
             allowed = {}
-        seen, chans = self._allowed
         if allowed is not seen or not chans:
             chans = tuple(_BOTH if not assignable else ch if isinstance(
-                ch := allowed.get(s, _BOTH), tuple | list) else _BOTH
+                ch := allowed.get(s, _BOTH), _SEQUENCE) else _BOTH
                 for s, _, _, assignable, _ in self._checks)
             # A dict may change in place: only an immutable per-signal struct is kept.
             self._allowed = (allowed if isinstance(allowed, PerSignal) else None, chans)
@@ -412,12 +420,12 @@ class VirtualSensor:
     # ------------------------------------------------------------------ frame
     def step(self, inputs: VirtualInputs) -> VirtualEstimate:
         """One frame: see the module docstring."""
-        sensors = inputs.sensors if isinstance(inputs.sensors, tuple | list) else ()
+        sensors = inputs.sensors if isinstance(inputs.sensors, _SEQUENCE) else ()
         ref = next((f for f in (*sensors[:2], inputs.actuator)
-                    if isinstance(f, SensorFrame | Actuator)), None)
+                    if isinstance(f, _FRAME_REF)), None)
         k = int(ref.k) if ref is not None and isinstance(ref.k, int) else self._k + 1
         self._k = k
-        self._t = float(ref.t) if ref is not None and isinstance(ref.t, int | float) \
+        self._t = float(ref.t) if ref is not None and isinstance(ref.t, _NUMBER) \
             else k * self.dt_s
         t_wall = float(getattr(ref, "t_wall", 0.0)) if ref is not None else 0.0
         avg, count = self._measure(inputs)
