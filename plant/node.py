@@ -134,6 +134,8 @@ class Plant:
         self._health_cache: tuple[dict[str, float], Health] = ({}, Health())
         self._load_frac = scenario.load.initial_frac
         self._fault_dicts: dict[SensorFault | ComponentFault, dict[str, Any]] = {}
+        self._truth_faults_of: tuple[tuple[SensorFault | ComponentFault, ...],
+                                     list[dict[str, Any]]] = ((), [])
 
     # ----------------------------------------------------------------------- frame logic
 
@@ -357,10 +359,20 @@ class Plant:
 
     def active_faults(self, t: float) -> list[dict[str, Any]]:
         """The faults acting at ``t``, as specified (sensor faults in signal units)."""
-        out = [self._as_dict(f) for f in self.sensor_faults if f.active(t)]
-        out += [self._as_dict(f) for f in self.component_faults if t >= f.start_s and (
-            f.kind == "deterioration" or f.end_s is None or t < f.end_s)]
-        return out
+        return [self._as_dict(f) for f in self._acting(t)]
+
+    def _acting(self, t: float) -> tuple[SensorFault | ComponentFault, ...]:
+        return (*(f for f in self.sensor_faults if f.active(t)),
+                *(f for f in self.component_faults if t >= f.start_s and (
+                    f.kind == "deterioration" or f.end_s is None or t < f.end_s)))
+
+    def _truth_faults(self, t: float) -> list[dict[str, Any]]:
+        """:meth:`active_faults` as the truth messages carry it: the same list while the same
+        faults act (it is never changed once made)."""
+        acting = self._acting(t)
+        if acting != self._truth_faults_of[0]:
+            self._truth_faults_of = (acting, [self._as_dict(f) for f in acting])
+        return self._truth_faults_of[1]
 
     def _as_dict(self, f: SensorFault | ComponentFault) -> dict[str, Any]:
         d = self._fault_dicts.get(f)
@@ -404,7 +416,7 @@ class Plant:
         frac = self._load_frac
         values["load_frac"] = frac
         values["load_w"] = frac * self.params.rated_power_w
-        faults = self.active_faults(t) if self.sensor_faults or self.component_faults else []
+        faults = self._truth_faults(t) if self.sensor_faults or self.component_faults else []
         # The cached map itself: it is replaced when the health changes, never changed.
         truth = Truth(k=k, t=t, src=SRC, t_wall=t_wall, values=values,
                       health=health, faults=faults)

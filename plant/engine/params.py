@@ -19,6 +19,9 @@ HEALTH_MAX = 1.5
 
 
 def _check_finite(owner: str, name: str, value: float, lo: float, hi: float) -> None:
+    """A number within the finite bounds [lo, hi], or a ValueError naming it."""
+    if type(value) is float and lo <= value <= hi:  # the usual case (NaN fails the range)
+        return
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ValueError(f"{owner}.{name}: expected a number, got {value!r}")
     if not math.isfinite(value) or not lo <= value <= hi:
