@@ -83,7 +83,8 @@ class KalmanTuner:
 
     def _limit(self) -> None:
         """Clip the state to its bounds and cap the variances at the prior (keeps P PSD)."""
-        np.clip(self.psi, self._low, self._high, out=self.psi)
+        # np.clip's own result, without its Python-level wrappers (a tenth of an update).
+        np.minimum(np.maximum(self.psi, self._low, out=self.psi), self._high, out=self.psi)
         d = self.P[self._diag]  # a copy (fancy indexing)
         big = d > self._p0_diag
         neg = ~(d > 0)
