@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from operator import attrgetter
 from typing import Any
 
 import msgspec
@@ -72,6 +73,22 @@ LIMITERS = ("speed", "ngg_max", "p3_max", "texh_max", "accel", "decel", "wf_min"
 holding the last command). A standby lane names the loop its own law selects."""
 
 _SRC_INDEX = {"own": 0, "other": 1, "virtual": 2}
+_ROW = (*CONTROL_SIGNALS, "t0")
+_T0_POS = len(CONTROL_SIGNALS)
+_read_struct = attrgetter(*_ROW)
+
+
+def _read_row(values: Any) -> tuple[Any, ...]:
+    """The readings of ``_ROW`` in one source's values (UNSET or None where absent): one
+    call for a per-signal struct; () when the values cannot be read (every reading fails)."""
+    try:
+        return _read_struct(values)  # type: ignore[no-any-return]
+    except AttributeError:  # a plain map, or a struct without some of the fields
+        pass
+    try:
+        return tuple(values.get(s) for s in _ROW)
+    except (AttributeError, TypeError, ValueError):
+        return ()
 _T0_RANGE = (180.0, 340.0)  # K, plausible ambient for the correction; else hold
 _WF_TRACK_MAX = SIGNAL_SPECS["wf"].range_max
 
@@ -342,16 +359,20 @@ class Lane:
                 dt / (0.5 * tau + dt) if tau > 0.0 and dt > 0.0 else
                 (1.0 if tau <= 0.0 else 0.0) for tau in self._taus)
         used: list[str] = []
-        for i, name, lo, hi, chain in self._plan:
+        rows: list[tuple[Any, ...] | None] = [None, None, None]  # each source read once
+        for i, _, lo, hi, chain in self._plan:
             for idx in chain:
                 vals = tables[idx]
                 if vals is None:
                     continue
+                row = rows[idx]
+                if row is None:
+                    row = rows[idx] = _read_row(vals)
                 try:
-                    x = vals.get(name)
+                    x = row[i]  # UNSET (absent) fails the comparison, as anything not a number
                     if x is not None and lo <= x <= hi:
                         break
-                except (AttributeError, TypeError, ValueError):
+                except (TypeError, ValueError, IndexError):
                     pass
                 self.rejected_readings += 1
             else:
@@ -376,14 +397,18 @@ class Lane:
         npt, p3 = filt[0], filt[2]
         ngg_raw, p3_raw = good[1], good[2]
         t0 = None
-        for vals in (own_vals, other_vals):
+        for idx in (0, 1):
+            vals = tables[idx]
             if vals is not None:
+                row = rows[idx]
+                if row is None:
+                    row = rows[idx] = _read_row(vals)
                 try:
-                    x = vals.get("t0")
+                    x = row[_T0_POS]
                     if x is not None and _T0_RANGE[0] <= x <= _T0_RANGE[1]:
                         t0 = float(x)
                         break
-                except (AttributeError, TypeError, ValueError):
+                except (TypeError, ValueError, IndexError):
                     pass
         if t0 is None:
             t0 = self._t0_good
