@@ -15,7 +15,8 @@ runs stay deterministic.
 Per-signal values are structs with one field per signal of :data:`bus.signals.SIGNALS`
 (absent fields are :data:`msgspec.UNSET` and are not sent); they read like the maps they
 are on the wire (``v["p3"]``, ``v.get``, ``in``, ``items()``, ``len``), and a constructor
-given a plain dict for one of them converts it. Per-lane maps are keyed by ``"A"``/``"B"``;
+given a plain dict for one of them converts it; they are built by name or by position in
+field order (``Measurements(*row)``, SIGNALS first). Per-lane maps are keyed by ``"A"``/``"B"``;
 per-channel pairs are ``(channel 1, channel 2)``.
 """
 
