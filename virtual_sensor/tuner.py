@@ -14,6 +14,8 @@ covariance update uses the Joseph form, which stays consistent for any (scaled) 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -35,6 +37,7 @@ class KalmanTuner:
     ) -> None:
         self.psi = np.array(psi0, dtype=float)
         self._p0_diag = np.asarray(p0_std, dtype=float) ** 2
+        self._p0_list = self._p0_diag.tolist()
         self.P = np.diag(self._p0_diag)
         self._q_diag = np.asarray(q_std, dtype=float) ** 2
         self._diag = np.diag_indices(len(self.psi))
@@ -85,13 +88,14 @@ class KalmanTuner:
         """Clip the state to its bounds and cap the variances at the prior (keeps P PSD)."""
         # np.clip's own result, without its Python-level wrappers (a tenth of an update).
         np.minimum(np.maximum(self.psi, self._low, out=self.psi), self._high, out=self.psi)
-        d = self.P[self._diag]  # a copy (fancy indexing)
-        big = d > self._p0_diag
-        neg = ~(d > 0)
-        if big.any() or neg.any():
-            scale = np.ones_like(d)
-            scale[big] = np.sqrt(self._p0_diag[big] / d[big])
-            scale[neg] = 0.0
+        # The six variances in plain floats (numpy's per-call cost is most of it at this
+        # size; the same IEEE operations, so the same bits); a negative or NaN one restarts
+        # at a millionth of the prior.
+        p0 = self._p0_list
+        scale = [0.0 if not v > 0 else math.sqrt(p / v) if v > p else 1.0
+                 for v, p in zip(self.P.diagonal().tolist(), p0, strict=True)]
+        if any(c != 1.0 for c in scale):
             self.P = self.P * np.outer(scale, scale)
-            diag = np.where(neg, self._p0_diag * 1e-6, np.diag(self.P))
-            self.P[self._diag] = diag
+            for i, c in enumerate(scale):
+                if c == 0.0:
+                    self.P[i, i] = p0[i] * 1e-6
