@@ -55,7 +55,7 @@ _NUMBER = (int, float)
 _SEQUENCE = (tuple, list)
 _MAPS = (PerSignal, Mapping)
 _FRAME_REF = (SensorFrame, Actuator)
-_TUNED_IDX = np.array([SIGNALS.index(s) for s in TUNED_SIGNALS], dtype=np.intp)
+_TUNED_IDX = tuple(SIGNALS.index(s) for s in TUNED_SIGNALS)
 _TUNED_POS = tuple(enumerate((s, SIGNALS.index(s)) for s in TUNED_SIGNALS))
 """(i, (signal, index in SIGNALS)) per tuned signal, for the per-frame accumulation."""
 if Measurements.__struct_fields__[:len(SIGNALS)] != SIGNALS:
@@ -408,13 +408,14 @@ class VirtualSensor:
             return
         assert self.sens is not None
         self.health = Health.from_tuple(tuple(self.tuner.psi.tolist()))
-        dx = self.sens.Sx @ dpsi
+        dx = (self.sens.Sx @ dpsi).tolist()
         x = list(self.x)
         for i in range(N_CORRECTED_STATES):
-            x[i] = max(x[i] + float(dx[i]), 1.0)
+            x[i] = max(x[i] + dx[i], 1.0)
         self.x = tuple(x)
-        dy = np.zeros(len(SIGNALS))
-        dy[_TUNED_IDX] = self.sens.H @ dpsi
+        dy = [0.0] * len(SIGNALS)
+        for j, d in zip(_TUNED_IDX, (self.sens.H @ dpsi).tolist(), strict=True):
+            dy[j] = d
         self.lags.shift(dy)
 
     # ------------------------------------------------------------------ frame
