@@ -15,7 +15,8 @@ runs stay deterministic.
 Per-signal values are structs with one field per signal of :data:`bus.signals.SIGNALS`
 (absent fields are :data:`msgspec.UNSET` and are not sent); they read like the maps they
 are on the wire (``v["p3"]``, ``v.get``, ``in``, ``items()``, ``len``), and a constructor
-given a plain dict for one of them converts it. Per-lane maps are keyed by ``"A"``/``"B"``;
+given a plain dict for one of them converts it; they are built by name or by position in
+field order (``Measurements(*row)``, SIGNALS first). Per-lane maps are keyed by ``"A"``/``"B"``;
 per-channel pairs are ``(channel 1, channel 2)``.
 """
 
@@ -174,14 +175,17 @@ Mapping.register(PerSignal)  # isinstance(x, Mapping) holds, as it did for the d
 
 
 def _per_signal(name: str, doc: str, types: Mapping[str, Any]) -> type[PerSignal]:
-    """A per-signal struct ``name``: one optional field per key of ``types``, of that type."""
+    """A per-signal struct ``name``: one optional field per key of ``types``, of that type.
+
+    Values may also be given by position, in field order (``Measurements(*row)``): a node
+    that forms a frame's readings in that order builds the struct without a map first."""
     cls = defstruct(
         name,
         [(signal, kind | UnsetType, UNSET) for signal, kind in types.items()],
         bases=(PerSignal,),
         module=__name__,
         frozen=True,
-        kw_only=True,
+        kw_only=False,
         forbid_unknown_fields=True,
     )
     cls.__doc__ = doc
@@ -312,8 +316,9 @@ class LaneStatus(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True
     # empty = none
 
     def __post_init__(self) -> None:
-        _convert(self, "sources", SignalSources)
-        _convert(self, "fallbacks", SignalFallbacks)
+        if type(self.sources) is dict or type(self.fallbacks) is dict:  # one test a message
+            _convert(self, "sources", SignalSources)
+            _convert(self, "fallbacks", SignalFallbacks)
 
 
 class VirtualEstimate(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -326,8 +331,9 @@ class VirtualEstimate(Envelope, frozen=True, kw_only=True, forbid_unknown_fields
     status: VirtualStatus
 
     def __post_init__(self) -> None:
-        _convert(self, "values", Measurements)
-        _convert(self, "kappa", SignalKappa)
+        if type(self.values) is dict or type(self.kappa) is dict:  # one test a message
+            _convert(self, "values", Measurements)
+            _convert(self, "kappa", SignalKappa)
 
 
 class Diagnosis(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -339,9 +345,10 @@ class Diagnosis(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True)
     extra: FreeForm = field(default_factory=dict)  # e.g. coefficient diagnostics
 
     def __post_init__(self) -> None:
-        _convert(self, "r_cc", SignalResiduals)
-        _convert(self, "r_a", SignalResidualPairs)
-        _convert(self, "state", SignalStates)
+        if dict in (type(self.r_cc), type(self.r_a), type(self.state)):  # one test a message
+            _convert(self, "r_cc", SignalResiduals)
+            _convert(self, "r_a", SignalResidualPairs)
+            _convert(self, "state", SignalStates)
 
 
 class Assignment(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):

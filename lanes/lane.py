@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from operator import attrgetter
 from typing import Any
 
 import msgspec
@@ -72,6 +73,22 @@ LIMITERS = ("speed", "ngg_max", "p3_max", "texh_max", "accel", "decel", "wf_min"
 holding the last command). A standby lane names the loop its own law selects."""
 
 _SRC_INDEX = {"own": 0, "other": 1, "virtual": 2}
+_ROW = (*CONTROL_SIGNALS, "t0")
+_T0_POS = len(CONTROL_SIGNALS)
+_read_struct = attrgetter(*_ROW)
+
+
+def _read_row(values: Any) -> tuple[Any, ...]:
+    """The readings of ``_ROW`` in one source's values (UNSET or None where absent): one
+    call for a per-signal struct; () when the values cannot be read (every reading fails)."""
+    try:
+        return _read_struct(values)  # type: ignore[no-any-return]
+    except AttributeError:  # a plain map, or a struct without some of the fields
+        pass
+    try:
+        return tuple(values.get(s) for s in _ROW)
+    except (AttributeError, TypeError, ValueError):
+        return ()
 _T0_RANGE = (180.0, 340.0)  # K, plausible ambient for the correction; else hold
 _WF_TRACK_MAX = SIGNAL_SPECS["wf"].range_max
 
@@ -125,7 +142,7 @@ class _Params:
         sqrt(theta). In corrected units it is 1 / theta higher on a cold day: 20 % at 240 K,
         twice the margin kept above it, and cold-day load rejections blew the flame out.
         """
-        return max(self.dec(ngc) * root_theta, self.lbo(ngc) / root_theta)
+        return max(self.dec.at(ngc) * root_theta, self.lbo.at(ngc) / root_theta)
 
 
 def accel_schedule(cfg: LaneConfig, mode: str = "normal") -> Table:
@@ -170,8 +187,7 @@ class Lane:
         self._npt_inv = 1.0 / cfg.npt_rated_rpm
         self._droop = cfg.droop
         self._taus = (cfg.npt_filter_s, cfg.ngg_filter_s, cfg.p3_filter_s, cfg.texh_filter_s)
-        self._coef_dt = -1.0
-        self._coef: tuple[float, ...] = ()
+        self._coefs: dict[float, tuple[float, ...]] = {}  # filter coefficients per dt
         self._wf_nl = cfg.wf_no_load_kgps
         self._wf_span_inv = 1.0 / (cfg.wf_full_load_kgps - cfg.wf_no_load_kgps)
         self._wf_min, self._wf_max = cfg.wf_min_kgps, cfg.wf_max_kgps
@@ -333,22 +349,30 @@ class Lane:
         filt = self._filt
         stage = self._stage
         held = self._was_held  # updated in place: previous frame's on entry, this frame's after
-        if dt != self._coef_dt:
-            self._coef_dt = dt
-            self._coef = tuple(dt / (0.5 * tau + dt) if tau > 0.0 and dt > 0.0 else
-                               (1.0 if tau <= 0.0 else 0.0) for tau in self._taus)
-        coef = self._coef
+        # Frame times k / rate give a few distinct differences (last bits): their filter
+        # coefficients are kept, not formed again each frame.
+        coef = self._coefs.get(dt)
+        if coef is None:
+            if len(self._coefs) >= 64:
+                self._coefs.clear()
+            coef = self._coefs[dt] = tuple(
+                dt / (0.5 * tau + dt) if tau > 0.0 and dt > 0.0 else
+                (1.0 if tau <= 0.0 else 0.0) for tau in self._taus)
         used: list[str] = []
-        for i, name, lo, hi, chain in self._plan:
+        rows: list[tuple[Any, ...] | None] = [None, None, None]  # each source read once
+        for i, _, lo, hi, chain in self._plan:
             for idx in chain:
                 vals = tables[idx]
                 if vals is None:
                     continue
+                row = rows[idx]
+                if row is None:
+                    row = rows[idx] = _read_row(vals)
                 try:
-                    x = vals.get(name)
+                    x = row[i]  # UNSET (absent) fails the comparison, as anything not a number
                     if x is not None and lo <= x <= hi:
                         break
-                except (AttributeError, TypeError, ValueError):
+                except (TypeError, ValueError, IndexError):
                     pass
                 self.rejected_readings += 1
             else:
@@ -373,14 +397,18 @@ class Lane:
         npt, p3 = filt[0], filt[2]
         ngg_raw, p3_raw = good[1], good[2]
         t0 = None
-        for vals in (own_vals, other_vals):
+        for idx in (0, 1):
+            vals = tables[idx]
             if vals is not None:
+                row = rows[idx]
+                if row is None:
+                    row = rows[idx] = _read_row(vals)
                 try:
-                    x = vals.get("t0")
+                    x = row[_T0_POS]
                     if x is not None and _T0_RANGE[0] <= x <= _T0_RANGE[1]:
                         t0 = float(x)
                         break
-                except (AttributeError, TypeError, ValueError):
+                except (TypeError, ValueError, IndexError):
                     pass
         if t0 is None:
             t0 = self._t0_good
@@ -470,7 +498,7 @@ class Lane:
         if ngg_raw is not None and p3_raw is not None:
             root_theta = math.sqrt(t0 / T_STD_K)
             ngc = ngg_raw / root_theta
-            acc = p.acc(ngc) * root_theta * p3  # filtered: lags a rising P3, errs low (safe)
+            acc = p.acc.at(ngc) * root_theta * p3  # filtered: lags a rising P3, errs low (safe)
             dec = p.decel(ngc, root_theta) * p3_raw  # unfiltered: a filtered fall errs high
             bf = self._blend_from
             if bf is not None:
@@ -480,7 +508,7 @@ class Lane:
                     self._blend_w = 1.0
                 else:
                     self._blend_w = w
-                    acc = bf.acc(ngc) * root_theta * p3 * (1.0 - w) + acc * w
+                    acc = bf.acc.at(ngc) * root_theta * p3 * (1.0 - w) + acc * w
                     dec = bf.decel(ngc, root_theta) * p3_raw * (1.0 - w) + dec * w
             if acc < cmd:
                 cmd, limiter = acc, "accel"

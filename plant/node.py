@@ -27,6 +27,7 @@ from bus.messages import (
     FaultRequest,
     LaneCommand,
     LoadRequest,
+    Measurements,
     SensorFrame,
     Truth,
 )
@@ -47,6 +48,8 @@ from plant.scenario import LOAD_FRAC_MAX, LoadChange, Scenario, ambient_at, load
 from plant.sensors import MEASURED, SLOT, SensorBank
 
 SRC = "plant"
+if Measurements.__struct_fields__[:len(MEASURED)] != MEASURED:
+    raise ImportError("plant.sensors.MEASURED must lead bus.messages.Measurements' fields")
 HEALTH_LO, HEALTH_HI = 0.3, 1.5  # the engine model's accepted range of health multipliers
 
 
@@ -131,6 +134,8 @@ class Plant:
         self._health_cache: tuple[dict[str, float], Health] = ({}, Health())
         self._load_frac = scenario.load.initial_frac
         self._fault_dicts: dict[SensorFault | ComponentFault, dict[str, Any]] = {}
+        self._truth_faults_of: tuple[tuple[SensorFault | ComponentFault, ...],
+                                     list[dict[str, Any]]] = ((), [])
 
     # ----------------------------------------------------------------------- frame logic
 
@@ -354,10 +359,20 @@ class Plant:
 
     def active_faults(self, t: float) -> list[dict[str, Any]]:
         """The faults acting at ``t``, as specified (sensor faults in signal units)."""
-        out = [self._as_dict(f) for f in self.sensor_faults if f.active(t)]
-        out += [self._as_dict(f) for f in self.component_faults if t >= f.start_s and (
-            f.kind == "deterioration" or f.end_s is None or t < f.end_s)]
-        return out
+        return [self._as_dict(f) for f in self._acting(t)]
+
+    def _acting(self, t: float) -> tuple[SensorFault | ComponentFault, ...]:
+        return (*(f for f in self.sensor_faults if f.active(t)),
+                *(f for f in self.component_faults if t >= f.start_s and (
+                    f.kind == "deterioration" or f.end_s is None or t < f.end_s)))
+
+    def _truth_faults(self, t: float) -> list[dict[str, Any]]:
+        """:meth:`active_faults` as the truth messages carry it: the same list while the same
+        faults act (it is never changed once made)."""
+        acting = self._acting(t)
+        if acting != self._truth_faults_of[0]:
+            self._truth_faults_of = (acting, [self._as_dict(f) for f in acting])
+        return self._truth_faults_of[1]
 
     def _as_dict(self, f: SensorFault | ComponentFault) -> dict[str, Any]:
         d = self._fault_dicts.get(f)
@@ -387,18 +402,21 @@ class Plant:
                  health: dict[str, float]) -> PlantOutputs:
         """The frame's messages; ``health`` the true health map of the frame (as cached)."""
         k = self.k
+        # The rows are in MEASURED order, the leading fields of Measurements.
         frames = (SensorFrame(k=k, t=t, src=SRC, t_wall=t_wall, channel=1,
-                              values=dict(zip(MEASURED, rows[0], strict=True))),
+                              values=Measurements(*rows[0])),
                   SensorFrame(k=k, t=t, src=SRC, t_wall=t_wall, channel=2,
-                              values=dict(zip(MEASURED, rows[1], strict=True))))
-        values = dict(self.outputs)  # the engine model's outputs are all floats
+                              values=Measurements(*rows[1])))
+        # The engine model's outputs (all floats) are a new map each step, kept by no one
+        # else: completed in place.
+        values = self.outputs
         values["wf"] = self.wf_kgps
         values["t0"] = self.ambient.t0_k
         values["p0"] = self.ambient.p0_pa
         frac = self._load_frac
         values["load_frac"] = frac
         values["load_w"] = frac * self.params.rated_power_w
-        faults = self.active_faults(t) if self.sensor_faults or self.component_faults else []
+        faults = self._truth_faults(t) if self.sensor_faults or self.component_faults else []
         # The cached map itself: it is replaced when the health changes, never changed.
         truth = Truth(k=k, t=t, src=SRC, t_wall=t_wall, values=values,
                       health=health, faults=faults)
