@@ -27,9 +27,17 @@ from operator import attrgetter
 import numpy as np
 from msgspec import UNSET, Struct
 
-from bus.messages import Actuator, Assignment, PerSignal, SensorFrame, VirtualEstimate
+from bus.messages import (
+    Actuator,
+    Assignment,
+    Measurements,
+    PerSignal,
+    SensorFrame,
+    SignalKappa,
+    VirtualEstimate,
+)
 from bus.signals import HEALTH_PARAMS, SIGNAL_SPECS, SIGNALS
-from plant.engine import Ambient, EngineModel, EngineParams, Health, TrimError
+from plant.engine import OUTPUT_INDEX, Ambient, EngineModel, EngineParams, Health, TrimError
 from virtual_sensor.compensation import parameter_factors
 from virtual_sensor.config import TUNED_SIGNALS, VirtualConfig
 from virtual_sensor.observability import informs_table
@@ -41,9 +49,19 @@ AUX_RANGES: Mapping[str, tuple[float, float]] = {
     "t0": (200.0, 350.0), "p0": (3.0e4, 1.2e5), "pe": (0.0, 1.0e9)}
 """Accepted ranges of the non-redundant readings the RTM uses (ambient, electrical power)."""
 _BOTH = (1, 2)
-_TUNED_IDX = np.array([SIGNALS.index(s) for s in TUNED_SIGNALS], dtype=np.intp)
+# isinstance targets as tuples: a union written in the call is a new object each time, and
+# the Mapping ABC is the slow test, so the per-signal struct comes first.
+_NUMBER = (int, float)
+_SEQUENCE = (tuple, list)
+_MAPS = (PerSignal, Mapping)
+_FRAME_REF = (SensorFrame, Actuator)
+_TUNED_IDX = tuple(SIGNALS.index(s) for s in TUNED_SIGNALS)
 _TUNED_POS = tuple(enumerate((s, SIGNALS.index(s)) for s in TUNED_SIGNALS))
 """(i, (signal, index in SIGNALS)) per tuned signal, for the per-frame accumulation."""
+if Measurements.__struct_fields__[:len(SIGNALS)] != SIGNALS:
+    raise ImportError("bus.signals.SIGNALS must lead bus.messages.Measurements' fields")
+_OUT_SIGNALS = tuple(OUTPUT_INDEX[s] for s in SIGNALS)
+_OUT_FLAMEOUT = OUTPUT_INDEX["flameout"]
 _WF = SIGNALS.index("wf")
 _P3 = SIGNALS.index("p3")
 _T3 = SIGNALS.index("t3")
@@ -60,7 +78,7 @@ class VirtualInputs(Struct, frozen=True, kw_only=True):
 
 
 def _finite_in(v: object, lo: float, hi: float) -> float | None:
-    if isinstance(v, bool) or not isinstance(v, int | float):
+    if isinstance(v, bool) or not isinstance(v, _NUMBER):
         return None
     v = float(v)
     return v if math.isfinite(v) and lo <= v <= hi else None
@@ -83,8 +101,8 @@ class VirtualSensor:
                                  cfg.gate)
         self.health = Health()
         self.lags = SensorLags(cfg.lag_s, cfg.dead_s, self.dt_s)
-        self._sigma2 = np.array([cfg.sigma[s] ** 2 for s in TUNED_SIGNALS])
-        self._model2 = np.array([cfg.model_sigma[s] ** 2 for s in TUNED_SIGNALS])
+        self._sigma2 = [cfg.sigma[s] ** 2 for s in TUNED_SIGNALS]
+        self._model2 = [cfg.model_sigma[s] ** 2 for s in TUNED_SIGNALS]
         design = self.model.outputs(self.model.design_state(),
                                     self.model.params.wf_full_load_kgps,
                                     self.model.params.rated_power_w)
@@ -108,6 +126,10 @@ class VirtualSensor:
         self._acc_rate2 = 0.0
         self._frames_in_block = 0
         self.kappa: dict[str, float] = dict.fromkeys(SIGNALS, 1.0)
+        # The source of the factors last seen (an immutable struct, else None), the factors
+        # as a map and as published.
+        self._kappa_from: tuple[object, dict[str, float], PerSignal] = (
+            None, self.kappa, SignalKappa(**self.kappa))
         self.lam = np.ones(len(HEALTH_PARAMS))
         self._frozen = False  # no parameter left to tune (every lambda is 0)
         self._published: tuple[list[float], dict[str, float], dict[str, float]] = (
@@ -117,7 +139,7 @@ class VirtualSensor:
         self._history: deque[np.ndarray] = deque(
             maxlen=max(1, round(cfg.rollback_s / period_s)) + 1)
         self.rollbacks = 0
-        self.values: dict[str, float] = {}
+        self.values: Mapping[str, float] = {}
         self.status = "init"
         self._ranges: dict[str, tuple[float, float]] = {
             **{s: (SIGNAL_SPECS[s].range_min, SIGNAL_SPECS[s].range_max) for s in SIGNALS},
@@ -139,11 +161,11 @@ class VirtualSensor:
         A reading is valid when it is a real number within the signal's range (NaN and
         infinities fail the range test); anything else is rejected and counted.
         """
-        frames = inputs.sensors if isinstance(inputs.sensors, tuple | list) else ()
+        frames = inputs.sensors if isinstance(inputs.sensors, _SEQUENCE) else ()
         # Per channel the checked readings in _checks order, UNSET where there is none.
         rows: list[tuple[object, ...] | None] = [None, None]
         for c, frame in enumerate(frames[:2]):
-            if isinstance(frame, SensorFrame) and isinstance(frame.values, Mapping):
+            if isinstance(frame, SensorFrame) and isinstance(frame.values, _MAPS):
                 rows[c] = self._row(frame.values)
         avg: dict[str, float] = {}
         count: dict[str, int] = {}
@@ -164,7 +186,7 @@ class VirtualSensor:
                 if v is UNSET or c not in chans:
                     continue
                 if type(v) is not float and (isinstance(v, bool) or not isinstance(
-                        v, int | float)):
+                        v, _NUMBER)):
                     rejected[s] += 1
                     continue
                 if not lo <= v <= hi:  # type: ignore[operator]
@@ -194,21 +216,29 @@ class VirtualSensor:
         when the assignment's channels object changes."""
         allowed = inputs.assignment.channels if isinstance(inputs.assignment, Assignment) \
             else None
+        seen, chans = self._allowed
+        if allowed is seen and seen is not None:
+            return chans
         if not isinstance(allowed, Mapping):
             allowed = {}
-        seen, chans = self._allowed
         if allowed is not seen or not chans:
             chans = tuple(_BOTH if not assignable else ch if isinstance(
-                ch := allowed.get(s, _BOTH), tuple | list) else _BOTH
+                ch := allowed.get(s, _BOTH), _SEQUENCE) else _BOTH
                 for s, _, _, assignable, _ in self._checks)
             # A dict may change in place: only an immutable per-signal struct is kept.
             self._allowed = (allowed if isinstance(allowed, PerSignal) else None, chans)
         return chans
 
-    def _factors(self, inputs: VirtualInputs) -> dict[str, float]:
+    def _factors(self, inputs: VirtualInputs) -> tuple[dict[str, float], PerSignal]:
+        """The correction factors in use, as a map and as published; worked out again only
+        when their source changes (the assignment's immutable struct is kept while the same
+        object comes: the result is then the same)."""
         source = inputs.kappa
         if source is None and inputs.assignment is not None:
             source = inputs.assignment.kappa
+        seen, kappa, published = self._kappa_from
+        if source is seen and seen is not None:
+            return kappa, published
         kappa = dict.fromkeys(SIGNALS, 1.0)
         if isinstance(source, Mapping):
             for s, v in source.items():
@@ -218,7 +248,10 @@ class VirtualSensor:
                         continue
                     f = _finite_in(v, -math.inf, math.inf)
                     kappa[s] = 0.0 if f is None else min(1.0, max(0.0, f))
-        return kappa
+        published = SignalKappa(**kappa)
+        # A dict may change in place: only an immutable per-signal struct is kept.
+        self._kappa_from = (source if isinstance(source, PerSignal) else None, kappa, published)
+        return kappa, published
 
     def _fuel(self, inputs: VirtualInputs, avg: Mapping[str, float]) -> float:
         act = inputs.actuator
@@ -270,13 +303,13 @@ class VirtualSensor:
 
     def _step_rtm(self) -> list[float] | None:
         try:
-            x, out = self.model.step(self.x, self._wf, self._load_w, self._ambient,
-                                     self.health, self.dt_s)
+            x, out = self.model.advance(self.x, self._wf, self._load_w, self._ambient,
+                                        self.health, self.dt_s)
         except (ValueError, ZeroDivisionError, OverflowError):
             return None
-        raw = [out[s] for s in SIGNALS]
+        raw = [out[i] for i in _OUT_SIGNALS]
         raw[_WF] = self._wf
-        if out["flameout"] > 0.5 or not all(map(math.isfinite, raw)) or not all(
+        if out[_OUT_FLAMEOUT] > 0.5 or not all(map(math.isfinite, raw)) or not all(
                 map(math.isfinite, x)):
             return None
         self._ngg_rate = (x[0] - self.x[0]) / self.dt_s
@@ -331,29 +364,35 @@ class VirtualSensor:
         cfg = self.config
         assert self.sens is not None
         lam = parameter_factors(self.kappa, self.informs)
-        onset = (lam < 1.0) & (self.lam >= 1.0)
+        # Per-element arithmetic on six values in plain floats (numpy's per-call cost is
+        # most of it at this size; the same IEEE operations, so the same bits).
+        lam_l = lam.tolist()
+        onset = [a < 1.0 and b >= 1.0 for a, b in zip(lam_l, self.lam.tolist(), strict=True)]
         self.lam = lam
-        self._frozen = not np.any(lam > 0.0)
-        if cfg.rollback_s > 0.0 and onset.any() and self._history:
+        self._frozen = not any(v > 0.0 for v in lam_l)
+        if cfg.rollback_s > 0.0 and any(onset) and self._history:
+            mask = np.array(onset)
             before = self.tuner.psi.copy()
-            self.tuner.psi[onset] = self._history[0][onset]
+            self.tuner.psi[mask] = self._history[0][mask]
             self.rollbacks += 1
             self._correct(self.tuner.psi - before)
         acquiring = self._t - self._t_start < cfg.acquire_s
         self.tuner.predict(self.lam, cfg.acquire_q_factor ** 2 if acquiring else 1.0)
-        kap = np.array([self.kappa[s] for s in TUNED_SIGNALS])
-        acc_n = np.array(self._acc_n)
-        use = (acc_n > 0) & (kap > 0.0)
-        if use.any():
-            n = np.where(use, acc_n, 1.0)
-            nu = np.array(self._acc) / n
-            n_ch = np.array(self._acc_ch) / n
+        kappa, acc_n = self.kappa, self._acc_n
+        kap = [kappa[s] for s in TUNED_SIGNALS]
+        use = [i for i, (n, k) in enumerate(zip(acc_n, kap, strict=True)) if n > 0 and k > 0.0]
+        if use:
             rate2 = self._acc_rate2 / max(self._frames_in_block, 1)
             transient = 1.0 + rate2 / cfg.transient_ngg_rpm_per_s ** 2
-            R = (self._sigma2 / np.maximum(n_ch, 1.0) / n + self._model2) * transient
-            R = R / np.where(use, kap, 1.0) ** 2
+            acc, acc_ch, sigma2, model2 = self._acc, self._acc_ch, self._sigma2, self._model2
+            nu, R = [], []
+            for i in use:
+                n = acc_n[i]
+                nu.append(acc[i] / n)
+                r = (sigma2[i] / max(acc_ch[i] / n, 1.0) / n + model2[i]) * transient
+                R.append(r / (kap[i] * kap[i]))
             before = self.tuner.psi.copy()
-            self.tuner.update(nu[use], self.sens.H[use], R[use], self.lam)
+            self.tuner.update(np.array(nu), self.sens.H[use], np.array(R), self.lam)
             self._correct(self.tuner.psi - before)
         if self._t - self._t_start >= cfg.acquire_s:
             # No roll-back target from the acquisition: the tuner is then still moving from
@@ -369,28 +408,29 @@ class VirtualSensor:
             return
         assert self.sens is not None
         self.health = Health.from_tuple(tuple(self.tuner.psi.tolist()))
-        dx = self.sens.Sx @ dpsi
+        dx = (self.sens.Sx @ dpsi).tolist()
         x = list(self.x)
         for i in range(N_CORRECTED_STATES):
-            x[i] = max(x[i] + float(dx[i]), 1.0)
+            x[i] = max(x[i] + dx[i], 1.0)
         self.x = tuple(x)
-        dy = np.zeros(len(SIGNALS))
-        dy[_TUNED_IDX] = self.sens.H @ dpsi
+        dy = [0.0] * len(SIGNALS)
+        for j, d in zip(_TUNED_IDX, (self.sens.H @ dpsi).tolist(), strict=True):
+            dy[j] = d
         self.lags.shift(dy)
 
     # ------------------------------------------------------------------ frame
     def step(self, inputs: VirtualInputs) -> VirtualEstimate:
         """One frame: see the module docstring."""
-        sensors = inputs.sensors if isinstance(inputs.sensors, tuple | list) else ()
+        sensors = inputs.sensors if isinstance(inputs.sensors, _SEQUENCE) else ()
         ref = next((f for f in (*sensors[:2], inputs.actuator)
-                    if isinstance(f, SensorFrame | Actuator)), None)
+                    if isinstance(f, _FRAME_REF)), None)
         k = int(ref.k) if ref is not None and isinstance(ref.k, int) else self._k + 1
         self._k = k
-        self._t = float(ref.t) if ref is not None and isinstance(ref.t, int | float) \
+        self._t = float(ref.t) if ref is not None and isinstance(ref.t, _NUMBER) \
             else k * self.dt_s
         t_wall = float(getattr(ref, "t_wall", 0.0)) if ref is not None else 0.0
         avg, count = self._measure(inputs)
-        self.kappa = self._factors(inputs)
+        self.kappa, kappa = self._factors(inputs)
         if "t0" in avg and "p0" in avg:
             self._ambient = Ambient(t0_k=avg["t0"], p0_pa=avg["p0"])
         self._wf = self._fuel(inputs, avg)
@@ -417,12 +457,12 @@ class VirtualSensor:
                     self._tune()
                 self._refresh_sensitivity()
                 self.status = self._status(avg)
-        self.values = dict(zip(SIGNALS, map(float, v), strict=True))
+        # SIGNALS lead the fields of Measurements: the values by position.
+        self.values = Measurements(*map(float, v))
         health, indices = self._health_maps()
-        # self.kappa is a new map every frame (_factors): published as it is.
         return VirtualEstimate(
             k=k, t=self._t, src=SRC, t_wall=t_wall, values=self.values, health=health,
-            indices=indices, kappa=self.kappa, status=self.status)
+            indices=indices, kappa=kappa, status=self.status)
 
     def _health_maps(self) -> tuple[dict[str, float], dict[str, float]]:
         """The tuned health and its indices as published (rebuilt only when the health moved:
