@@ -131,6 +131,7 @@ def finished(rows: dict[str, dict[str, Any]], job: dict[str, Any],
 def open_client(workers: int | None, scheduler: str | None) -> tuple[Any, Any]:
     """A Dask client and the LocalCluster it owns (None with ``scheduler``)."""
     try:
+        import dask
         from distributed import Client, LocalCluster
     except ImportError:
         raise UserError("duallane campaign needs the 'cluster' extra: "
@@ -147,8 +148,11 @@ def open_client(workers: int | None, scheduler: str | None) -> tuple[Any, Any]:
     main = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=":0", scheduler_port=0, host="127.0.0.1")
+        # The workers' statistical profiler samples the running case's stack every 10 ms:
+        # about 8 % of a worker's CPU on a campaign case, and the GIL taken from it each time.
+        with dask.config.set({"distributed.worker.profile.enabled": False}):
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                   dashboard_address=":0", scheduler_port=0, host="127.0.0.1")
     finally:
         if old is not None:
             signal.signal(signal.SIGINT, old)
