@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import shutil
 import socket
 import subprocess
@@ -80,8 +81,10 @@ def loopback_cluster(n_workers: int) -> Iterator[str]:
                                "--no-dashboard"], **quiet)]
     try:
         _wait_port(port)
+        # as the campaign's local workers: no statistical profiler (docs/campaigns.md)
+        env = {**os.environ, "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED": "False"}
         procs += [subprocess.Popen([dask, "worker", addr, "--nworkers", "1", "--nthreads", "1",
-                                    "--no-dashboard", "--host", "127.0.0.1"], **quiet)
+                                    "--no-dashboard", "--host", "127.0.0.1"], env=env, **quiet)
                   for _ in range(n_workers)]
         with Client(addr, timeout="30s") as c:
             c.wait_for_workers(n_workers, timeout=120)
