@@ -29,7 +29,7 @@ Lockstep waits only for inputs whose producer is in the run and alive.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Final, Literal, Protocol
 
@@ -150,19 +150,18 @@ class NodeSpec:
         return kw
 
     def publications(self, outputs: Any, order: Sequence[Output] | None = None
-                     ) -> list[tuple[str, Envelope]]:
+                     ) -> Iterator[tuple[str, Envelope]]:
         """``(key, message)`` for every message in ``outputs``, in ``order`` (default: the
         declared order, the in-process one; ``put_order`` over zenoh)."""
-        out: list[tuple[str, Envelope]] = []
         for o in self.outputs if order is None else order:
             v = getattr(outputs, o.attr, None) if o.attr else outputs
             if v is None:
                 continue
             if o.many:
-                out.extend([(o.key, e) for e in v])
+                for e in v:
+                    yield o.key, e
             else:
-                out.append((o.key, v[o.index] if o.index >= 0 else v))
-        return out
+                yield o.key, (v[o.index] if o.index >= 0 else v)
 
 
 @dataclass(frozen=True)
@@ -304,10 +303,7 @@ class Scheduler:
         self.defaults = dict(defaults or {})
         self.k = 0
         self._now: dict[str, Envelope] = {}
-        # per node: its id, its inputs' reads, and its outputs as (attr, key, index, many)
-        self._plan = tuple((s.node, _Reads(s), tuple((o.attr, o.key, o.index, o.many)
-                                                      for o in s.outputs))
-                           for s in self.specs)
+        self._plan = tuple((s, _Reads(s)) for s in self.specs)
 
     def latest(self, key: str) -> Envelope | None:
         """The newest message on ``key`` (of the frames run so far)."""
@@ -318,23 +314,13 @@ class Scheduler:
         k, now, sink, defaults, nodes = self.k, self._now, self.sink, self.defaults, self.nodes
         before, reqs = now.copy(), requests or {}
         outs: dict[str, Any] = {}
-        for node_id, reads, outputs in self._plan:
+        for spec, reads in self._plan:
+            node_id = spec.node
             b = nodes[node_id]
             out = outs[node_id] = b.node.step(b.make_inputs(
                 **reads.kwargs(now, before, k, defaults, reqs.get(node_id, ()))))
-            # NodeSpec.publications, in the declared order, without the list
-            for attr, key, index, many in outputs:
-                v = getattr(out, attr, None) if attr else out
-                if v is None:
-                    continue
-                if many:
-                    for msg in v:
-                        now[key] = msg
-                        sink(key, msg)
-                    continue
-                if index >= 0:
-                    v = v[index]
-                now[key] = v
-                sink(key, v)
+            for key, msg in spec.publications(out):
+                now[key] = msg
+                sink(key, msg)
         self.k = k + 1
         return outs
