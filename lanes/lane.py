@@ -89,6 +89,8 @@ def _read_row(values: Any) -> tuple[Any, ...]:
         return tuple(values.get(s) for s in _ROW)
     except (AttributeError, TypeError, ValueError):
         return ()
+
+
 _T0_RANGE = (180.0, 340.0)  # K, plausible ambient for the correction; else hold
 _WF_TRACK_MAX = SIGNAL_SPECS["wf"].range_max
 
