@@ -5,12 +5,13 @@ outputs and its trigger (:func:`rig_graph`). Every mode runs it:
   transport and hands each publication to a sink;
 - ``lockstep`` / ``realtime``: :mod:`bus.runner` subscribes a node to its inputs' keys,
   waits for :meth:`NodeSpec.needs` (lockstep) or its trigger (realtime), then reads its
-  store by frame index (:meth:`NodeSpec.assemble`).
+  store by frame index.
 
-Both read the same :class:`Input` declarations with the same meaning of a frame offset and
-publish with the same :meth:`NodeSpec.publications`, so ``inprocess`` and ``lockstep`` hand
-every node the same inputs by construction (``tests/bus/test_runner.py`` compares them
-message for message). The rig's frame order (docs/architecture.md, "One frame"):
+Both read a node's inputs with the one :meth:`NodeSpec.assemble` (over a :class:`Source`:
+the runner's store, the scheduler's in-memory frame) and publish with the same
+:meth:`NodeSpec.publications`, so ``inprocess`` and ``lockstep`` hand every node the same
+inputs by construction (``tests/bus/test_runner.py`` compares them message for message).
+The rig's frame order (docs/architecture.md, "One frame"):
 
 ====================  =========================================================  =============
 node                  frame k reads                                              trigger
@@ -86,11 +87,13 @@ class Need:
 
 
 class Source(Protocol):
-    """What :meth:`NodeSpec.assemble` reads from (``bus.runner.Store``)."""
+    """What :meth:`NodeSpec.assemble` reads from: ``bus.runner.Store`` over zenoh, the
+    in-memory transport of :class:`Scheduler` in process."""
 
-    def latest(self, key: str, at_most: int | None = None) -> Envelope | None: ...
-
-    def at(self, key: str, k: int) -> Envelope | None: ...
+    def reader(self, at_most: int) -> Callable[[str], Envelope | None]:
+        """``key ->`` the message of the highest frame on ``key`` no higher than ``at_most``
+        (None: none yet). Asked once per frame offset and frame, so its calls are cheap."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -116,10 +119,13 @@ class NodeSpec:
         object.__setattr__(self, "subscriptions", tuple(subs))
         object.__setattr__(self, "need_list", needs)
         object.__setattr__(self, "put_order", tuple(order))
-        plan = tuple((i.field, _EXACT if i.exact else _SHAPES[i.shape], i.keys, i.offset,
-                      tuple(zip(i.names, i.keys, strict=True)) if i.shape == "map" else ())
-                     for i in self.inputs)
-        object.__setattr__(self, "_plan", plan)
+        # grouped by frame offset, one Source.reader each; the trigger is of frame k itself
+        plan: dict[int, list[tuple[Any, ...]]] = {}
+        for i in self.inputs:
+            plan.setdefault(CURRENT if i.exact else i.offset, []).append(
+                (i.field, _EXACT if i.exact else _SHAPES[i.shape], i.keys,
+                 tuple(zip(i.names, i.keys, strict=True)) if i.shape == "map" else ()))
+        object.__setattr__(self, "_plan", tuple((o, tuple(e)) for o, e in plan.items()))
 
     def needs(self, k: int, present: Iterable[str]) -> list[tuple[str, int]]:
         """``(key, frame)`` pairs frame k waits for, given the nodes in the run and alive."""
@@ -133,18 +139,19 @@ class NodeSpec:
         offsets hold (realtime: the newest of everything). ``defaults``: a single-key input's
         message when none arrived (the fixed assignment of a run without a supervisor)."""
         kw: dict[str, Any] = {}
-        latest = store.latest
-        for name, shape, keys, offset, names in self._plan:
-            at_most = k + offset if lockstep else k
-            if shape == _EXACT:
-                kw[name] = store.at(keys[0], k)
-            elif shape == _ONE:
-                v = latest(keys[0], at_most)
-                kw[name] = defaults.get(keys[0]) if v is None else v
-            elif shape == _TUPLE:
-                kw[name] = tuple([latest(key, at_most) for key in keys])
-            else:
-                kw[name] = {n: latest(key, at_most) for n, key in names}
+        for offset, inputs in self._plan:
+            get = store.reader(k + offset if lockstep else k)
+            for name, shape, keys, names in inputs:
+                if shape == _ONE:
+                    v = get(keys[0])
+                    kw[name] = defaults.get(keys[0]) if v is None else v
+                elif shape == _EXACT:
+                    v = get(keys[0])
+                    kw[name] = v if v is not None and v.k == k else None
+                elif shape == _TUPLE:
+                    kw[name] = tuple([get(key) for key in keys])
+                else:
+                    kw[name] = {n: get(key) for n, key in names}
         if self.request_keys:
             kw["requests"] = list(requests)
         return kw
@@ -246,42 +253,28 @@ class NodeBinding:
     make_inputs: Callable[..., Any]
 
 
-class _Reads:
-    """A node's inputs on the in-memory transport, read by a plan formed once: ``now`` holds
-    the newest message per key, ``before`` the same at the frame's start. In graph order
-    this is what :meth:`NodeSpec.assemble` reads for frame offsets 0 and -1."""
+class _Frame:
+    """The in-memory transport as a :class:`Source` for frame ``k``: ``now`` holds the newest
+    message per key, ``before`` the same at the frame's start. In graph order an offset of -1
+    reads ``before`` and 0 reads ``now`` (so in process an offset is 0 or -1). The readers
+    are bound once per frame: a node's inputs cost a dict lookup each."""
 
-    def __init__(self, spec: NodeSpec) -> None:
-        bad = [i.field for i in spec.inputs if i.offset not in (CURRENT, PREVIOUS)]
-        if bad:
-            raise ValueError(f"{spec.node}.{bad[0]}: in process a frame offset is 0 or -1")
-        # (field, previous frame, key, exact) of single-key inputs; (field, previous frame,
-        # map, names and keys) of the others
-        self.one = tuple((i.field, i.offset == PREVIOUS, i.keys[0], i.exact)
-                         for i in spec.inputs if i.exact or i.shape == "one")
-        self.many = tuple((i.field, i.offset == PREVIOUS, i.shape == "map",
-                           tuple(zip(i.names, i.keys, strict=True)) if i.shape == "map" else i.keys)
-                          for i in spec.inputs if not i.exact and i.shape != "one")
-        self.requests = bool(spec.request_keys)
+    __slots__ = ("_before", "_now", "k")
 
-    def kwargs(self, now: dict[str, Envelope], before: dict[str, Envelope], k: int,
-               defaults: Mapping[str, Envelope], requests: Sequence[Any]) -> dict[str, Any]:
-        kw: dict[str, Any] = {}
-        for f, prev, key, exact in self.one:
-            m = (before if prev else now).get(key)
-            if exact:
-                if m is not None and m.k != k:
-                    m = None
-            elif m is None and defaults:
-                m = defaults.get(key)
-            kw[f] = m
-        for f, prev, is_map, keys in self.many:
-            src = before if prev else now
-            kw[f] = ({n: src.get(x) for n, x in keys} if is_map
-                     else tuple([src.get(x) for x in keys]))
-        if self.requests:
-            kw["requests"] = list(requests)
-        return kw
+    def __init__(self, now: dict[str, Envelope], before: dict[str, Envelope], k: int) -> None:
+        self._now, self._before, self.k = now.get, before.get, k
+
+    def reader(self, at_most: int) -> Callable[[str], Envelope | None]:
+        return self._before if at_most < self.k else self._now
+
+
+def _inprocess(spec: NodeSpec) -> NodeSpec:
+    """``spec``, checked for what :class:`_Frame` can serve."""
+    bad = [i.field for i in spec.inputs if i.offset not in (CURRENT, PREVIOUS)]
+    if bad:
+        raise ValueError(f"{spec.node}.{bad[0]}: in process a frame offset is 0 or -1")
+    return spec
+
 
 Sink = Callable[[str, Envelope], None]
 
@@ -303,7 +296,7 @@ class Scheduler:
         self.defaults = dict(defaults or {})
         self.k = 0
         self._now: dict[str, Envelope] = {}
-        self._plan = tuple((s, _Reads(s)) for s in self.specs)
+        self._plan = tuple(_inprocess(s) for s in self.specs)
 
     def latest(self, key: str) -> Envelope | None:
         """The newest message on ``key`` (of the frames run so far)."""
@@ -312,13 +305,13 @@ class Scheduler:
     def step(self, requests: Mapping[str, Sequence[Any]] | None = None) -> dict[str, Any]:
         """Run frame ``k``; ``requests`` per node id. Returns each node's outputs."""
         k, now, sink, defaults, nodes = self.k, self._now, self.sink, self.defaults, self.nodes
-        before, reqs = now.copy(), requests or {}
+        frame, reqs = _Frame(now, now.copy(), k), requests or {}
         outs: dict[str, Any] = {}
-        for spec, reads in self._plan:
+        for spec in self._plan:
             node_id = spec.node
             b = nodes[node_id]
             out = outs[node_id] = b.node.step(b.make_inputs(
-                **reads.kwargs(now, before, k, defaults, reqs.get(node_id, ()))))
+                **spec.assemble(frame, k, True, reqs.get(node_id, ()), defaults)))
             for key, msg in spec.publications(out):
                 now[key] = msg
                 sink(key, msg)

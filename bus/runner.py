@@ -200,9 +200,6 @@ class Store:
     def has(self, key: str, k: int) -> bool:
         return k in self._by_key.get(key, ())
 
-    def at(self, key: str, k: int) -> Envelope | None:
-        return self._by_key.get(key, {}).get(k)
-
     def latest(self, key: str, at_most: int | None = None) -> Envelope | None:
         """The message of the highest frame on ``key`` (no higher than ``at_most``)."""
         frames = self._by_key.get(key)
@@ -212,6 +209,9 @@ class Store:
             return frames[self._newest[key]]
         best = max((f for f in frames if f <= at_most), default=None)
         return None if best is None else frames[best]
+
+    def reader(self, at_most: int) -> Callable[[str], Envelope | None]:
+        return lambda key: self.latest(key, at_most)
 
     def frames(self, key: str) -> list[int]:
         return sorted(self._by_key.get(key, ()))

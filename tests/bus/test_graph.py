@@ -16,10 +16,12 @@ from bus.graph import (
     NodeSpec,
     Output,
     Scheduler,
+    _Frame,
     rig_graph,
 )
 from bus.keys import Keys
 from bus.messages import Event
+from bus.runner import Store
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -82,6 +84,28 @@ def test_scheduler_hands_each_node_its_frame_offsets() -> None:
     assert sink == ["kb"] * 3  # a's None output publishes nothing
     with pytest.raises(ValueError, match="not in the frame graph: c"):
         Scheduler(FrameGraph((b,)), {"c": NodeBinding(_Counter(), dict)}, print)
+
+
+def test_store_and_in_memory_frame_give_assemble_the_same_inputs() -> None:
+    trig = Input("trig", ("kt",), ("t",), exact=True)
+    prev = Input("prev", ("kp",), ("p",), PREVIOUS)
+    pair = Input("pair", ("kt", "kp"), ("t", "p"), shape="map", names=("t", "p"))
+    spec = NodeSpec("a", inputs=(trig, prev, pair), outputs=(Output("", "ka"),))
+    store, now = Store(), {}
+    for key, k in (("kp", 0), ("kt", 0), ("kp", 1)):  # frame 1: no trigger yet
+        m = Event(k=k, t=0.0, src=key, kind="x")
+        store.add(key, m)
+        before = dict(now)
+        now[key] = m
+    zenoh_side = spec.assemble(store, 1, True, (), {})
+    assert zenoh_side == spec.assemble(_Frame(now, before, 1), 1, True, (), {})
+    assert zenoh_side["trig"] is None  # frame 0's trigger is not frame 1's
+    assert zenoh_side["prev"].k == 0 and zenoh_side["pair"]["p"].k == 1
+    assert spec.assemble(store, 1, False, (), {})["prev"].k == 1  # realtime: the newest
+    far = NodeSpec("f", inputs=(Input("x", ("kp",), ("p",), -2),), outputs=spec.outputs)
+    p = NodeSpec("p", inputs=(), outputs=(Output("", "kp"),))
+    with pytest.raises(ValueError, match=r"f\.x: in process a frame offset is 0 or -1"):
+        Scheduler(FrameGraph((p, far)), {"f": NodeBinding(_Counter(), dict)}, print)
 
 
 def _imports(package: str) -> set[str]:
