@@ -38,12 +38,15 @@ How it works:
   earlier frame's) and use the newest of everything else; a follower a few frames behind
   steps each of them in order (``catch_up_frames``), one further behind skips to the newest
   frame.
-- Timing: outputs are encoded and put one at a time in publication order (critical path
-  first). Every arrival is stamped (wall clock) in zenoh's callback: the plant's
-  :class:`LoopLatency` times each applied lane command from its frame's sample
-  (``NodeReport.loop_latency_us``, ``loop_misses``), a follower the time from its trigger's
-  arrival to its first put (``react_us``). In realtime the node's start-up objects are moved
-  out of the garbage collector's scans (``gc.freeze``) and the GIL switch interval is 0.5 ms.
+- Timing: a step is its inputs read, ``node.step`` timed as one span (``step_us``), then
+  its outputs encoded and put one at a time in put order (critical path first), timed as
+  one span (``publish_us``, encoding included), then the observers. Every arrival is
+  stamped (wall clock) in zenoh's callback: the plant's :class:`LoopLatency` times each
+  applied lane command from its frame's sample (``NodeReport.loop_latency_us``,
+  ``loop_misses``), a follower the time from its trigger's arrival to just after its first
+  put (``react_us``). A step that raised is counted (``step_errors``), not timed. In
+  realtime the node's start-up objects are moved out of the garbage collector's scans
+  (``gc.freeze``) and the GIL switch interval is 0.5 ms.
 - Restarts: the plant answers zenoh queries on ``supervisor/assignment`` with the newest
   assignment it admitted (:meth:`_Runner.serve_retained`); a supervisor asks for it before
   its first frame and hands it to ``node.resume`` (:meth:`_Runner.fetch_retained`), so a
@@ -155,8 +158,8 @@ class NodeReport:
     max_lateness_ms: float = 0.0  # plant, realtime: worst publish time after the deadline
     loop_latency_us: dict[str, float] = field(default_factory=dict)  # plant: sample -> command
     loop_misses: int = 0  # plant: frames applied without the assigned lane's previous command
-    step_us: dict[str, float] = field(default_factory=dict)  # step + encode: mean/p50/p99/p99_9/max
-    publish_us: dict[str, float] = field(default_factory=dict)  # one frame's puts: mean/p50/...
+    step_us: dict[str, float] = field(default_factory=dict)  # node.step: mean/p50/p99/p99_9/max
+    publish_us: dict[str, float] = field(default_factory=dict)  # one frame's encodes + puts
     decode_us: dict[str, float] = field(default_factory=dict)  # one received message: mean/p50/...
     react_us: dict[str, float] = field(default_factory=dict)  # trigger arrived -> first put
     cpu_s: float = 0.0  # CPU time of the whole process (all threads) during the run [s]
@@ -597,22 +600,11 @@ class _Runner:
             # lockstep must not depend on (its waits and timeouts find a dead node anyway).
             kwargs["alive"] = {n: n in self.alive for n in self.nodes if n != self.name}
         t_start = time.perf_counter()
-        put_s = 0.0
-        pubs: list[tuple[str, bytes]] = []
         try:
             outputs = self.binding.node.step(self.binding.make_inputs(**kwargs))
-            # Encode and put one message at a time, in publication order (critical path
-            # first): the lanes get the sensors without waiting for the truth to be encoded.
-            for key, msg in self.spec.publications(outputs, self.spec.put_order):
-                payload = encode(msg)
-                t_put = time.perf_counter()
-                self._pubs[key].put(payload)
-                put_s += time.perf_counter() - t_put
-                if not pubs and k in self._triggered:
-                    self.react_times.add(time.time() - self._triggered.pop(k))
-                pubs.append((key, payload))
-                if self.loop is not None and key == self.keys.actuator:
-                    self.loop.applied(msg)
+            t_step = time.perf_counter()
+            pubs, t_first = self._publish(outputs)
+            t_end = time.perf_counter()
         except Exception as exc:  # a node bug must not take the rig's transport down
             self.report.step_errors += 1
             if not self.report.first_error:
@@ -622,20 +614,44 @@ class _Runner:
                 )
             self.desk.answer(batch, None, k, k * self.dt, missing=f"the node failed at frame {k}")
             return
-        finally:
-            self.step_times.add(time.perf_counter() - t_start - put_s)
-            self.put_times.add(put_s)
+        self.step_times.add(t_step - t_start)
+        self.put_times.add(t_end - t_step)
+        if pubs and k in self._triggered:
+            self.react_times.add(t_first - self._triggered.pop(k))
+        if self.loop is not None:
+            for key, msg, _ in pubs:
+                if key == self.keys.actuator:
+                    self.loop.applied(msg)
         if batch:  # after the frame's publications: the control loop does not wait for them
             self.desk.answer(batch, getattr(outputs, "answers", None), k, k * self.dt)
         if self._checks_outputs():
             self._check_outputs(pubs)
         r = self.report
-        for key, _ in pubs:
+        for key, _, _ in pubs:
             rel = key.removeprefix(self.keys.prefix + "/")
             r.published[rel] = r.published.get(rel, 0) + 1
         r.frames_stepped += 1
         r.first_frame = k if r.first_frame is None else r.first_frame
         r.last_frame = k
+
+    def _publish(self, outputs: Any) -> tuple[list[tuple[str, Any, bytes]], float]:
+        """Encode and put ``outputs`` one message at a time in put order (critical path
+        first: the lanes get the sensors without waiting for the truth to be encoded).
+        Returns ``(key, message, payload)`` per put and the wall time right after the first
+        put (what ``react_us`` ends at; 0.0 when nothing was put)."""
+        pubs = self.spec.publications(outputs, self.spec.put_order)
+        head = next(pubs, None)
+        if head is None:
+            return [], 0.0
+        sent = [self._put(*head)]
+        t_first = time.time()
+        sent += [self._put(key, msg) for key, msg in pubs]
+        return sent, t_first
+
+    def _put(self, key: str, msg: Any) -> tuple[str, Any, bytes]:
+        payload = encode(msg)
+        self._pubs[key].put(payload)
+        return key, msg, payload
 
     def _checks_outputs(self) -> bool:
         cfg = self.config
@@ -644,8 +660,8 @@ class _Runner:
         n = self.report.frames_stepped  # before this frame is counted
         return self.lockstep or n < cfg.check_frames or n % cfg.check_frames == 0
 
-    def _check_outputs(self, pubs: list[tuple[str, bytes]]) -> None:
-        for key, payload in pubs:
+    def _check_outputs(self, pubs: list[tuple[str, Any, bytes]]) -> None:
+        for key, _, payload in pubs:
             spec = self.specs[key]
             try:
                 decode(payload, spec.msg_type, spec.origin)

@@ -95,8 +95,8 @@ def loop_deadlines(sample_wall: dict[int, float], cmd_arrival: dict[tuple[str, i
 
 def node_costs(reports: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """Per node, from its report: CPU used (share of one core over the run), the step's
-    p50/p99, one frame's puts and one message's decode (p50) [us], frames skipped: what the
-    rate asks of the machine, node by node."""
+    p50/p99, one frame's encodes and puts and one message's decode (p50) [us], frames
+    skipped: what the rate asks of the machine, node by node."""
     out: dict[str, dict[str, Any]] = {}
     for name, r in sorted(reports.items()):
         if not isinstance(r, dict):

@@ -338,6 +338,37 @@ def test_a_bad_output_is_counted_by_sender_and_receiver() -> None:
     assert result.reports["plant"].frames_stepped == 12
 
 
+class SlowFailingLane(toy.ToyLane):
+    """A lane whose step takes ``STEP_S`` and raises at frames 3 and 7."""
+
+    STEP_S = 0.02
+
+    def step(self, i: toy.LaneIn) -> toy.LaneOut:
+        time.sleep(self.STEP_S)
+        if i.own.k in (3, 7):
+            raise RuntimeError(f"bug at {i.own.k}")
+        return super().step(i)
+
+
+def test_reports_time_step_and_publish_apart_and_count_a_failing_step() -> None:
+    config = RunnerConfig(lockstep_timeout_s=0.3, startup_timeout_s=10.0, linger_s=0.1)
+    keys = Keys(f"test/spans{free_port()}")
+    result = run_toy_rig(12, ("plant", "lane_A", "lane_B"), "lockstep", keys=keys,
+                         config=config, overrides={"lane_B": (SlowFailingLane("B"), toy.LaneIn)})
+    spans = {"mean", "p50", "p99", "p99_9", "max"}
+    for name, rep in result.reports.items():
+        assert set(rep.step_us) == spans and set(rep.publish_us) == spans, name
+        assert rep.publish_us["max"] > 0.0, name
+    a, b = result.reports["lane_A"], result.reports["lane_B"]
+    assert set(a.react_us) == spans and a.step_errors == 0
+    assert b.step_errors == 2 and b.first_error == "frame 3: RuntimeError: bug at 3"
+    assert b.frames_stepped == 10 and b.published[
+        keys.lane_command("B").removeprefix(keys.prefix + "/")] == 10
+    # the step span is node.step alone, the publish span the encodes and puts after it
+    assert b.step_us["p50"] >= SlowFailingLane.STEP_S * 1e6 > b.publish_us["p50"]
+    assert a.step_us["p50"] < SlowFailingLane.STEP_S * 1e6
+
+
 def test_step_times_keep_exact_mean_and_max_and_bounded_memory() -> None:
     from bus.runner import StepTimes
 
