@@ -30,9 +30,7 @@ SOURCES: Final[tuple[str, ...]] = get_args(Source)
 Mode = Literal["normal", "conservative"]
 MODES: Final[tuple[str, ...]] = get_args(Mode)
 Role = Literal["active", "standby"]
-ROLES: Final[tuple[str, ...]] = get_args(Role)
 SensorState = Literal["ok", "soft", "hard"]
-SENSOR_STATES: Final[tuple[str, ...]] = get_args(SensorState)
 
 NODES: Final = ("plant", "lane_A", "lane_B", "virtual_sensor", "supervisor")
 

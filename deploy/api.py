@@ -34,7 +34,6 @@ from deploy.nodes import parse_nodes
 from plant.scenario import Scenario, load_scenario
 
 MODES = ("inprocess", "lockstep", "realtime")
-LANE_NODES = ("lane_A", "lane_B")
 
 
 @dataclass(frozen=True)

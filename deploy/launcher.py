@@ -31,7 +31,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -51,6 +51,7 @@ from deploy.exitcodes import ExitCode
 from deploy.nodes import nodes_from_args, parse_nodes
 from deploy.priority import NODE_PRIORITY, POLICIES, RECORDER_PRIORITY, use_fifo, use_normal
 from deploy.recording import ENCODINGS, BusRecorder, RecordedMessage, recorded_run
+from deploy.stopping import on_stop_signals
 
 MODES = ("lockstep", "realtime")
 DRIVER = "plant"  # the node whose exit ends the run
@@ -319,22 +320,9 @@ class Launcher:
         }
 
 
-@contextlib.contextmanager
-def _signals_raise_interrupt() -> Iterator[None]:
-    """Treat SIGTERM like Ctrl-C so both shut the rig down the same way.
-
-    SIGINT is set explicitly too: a process started with SIGINT ignored (inherited from its
-    parent, e.g. a shell's background job or a test runner) would otherwise never see Ctrl-C.
-    """
-    def handler(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
-
-    old = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+def _raise_interrupt(signum: int, frame: object) -> None:
+    """SIGTERM like Ctrl-C: both shut the rig down the same way."""
+    raise KeyboardInterrupt
 
 
 def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions) -> int:
@@ -372,7 +360,7 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
     completed = interrupted = False
     recorder_priority = "normal"
     left_out: dict[str, int] = {}
-    with _signals_raise_interrupt():
+    with on_stop_signals(_raise_interrupt):
         try:
             launcher.spawn()
             launcher.say(f"rig {opts.prefix} on {opts.endpoint}: "

@@ -22,12 +22,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import threading
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +36,7 @@ from bus.signals import NODES
 from deploy.exitcodes import ExitCode
 from deploy.nodes import make_node, parse_nodes
 from deploy.priority import use_fifo
+from deploy.stopping import on_stop_signals
 
 
 def build_binding(name: str, scenario: Any) -> NodeBinding:
@@ -105,19 +103,6 @@ def _parse_nodes(text: str | None, name: str) -> tuple[str, ...]:
     return tuple(n for n in NODES if n in nodes or n == name)
 
 
-@contextmanager
-def _stop_on_signals(stop: threading.Event) -> Iterator[None]:
-    def handler(signum: int, frame: object) -> None:
-        stop.set()
-
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-
-
 def main(args: argparse.Namespace) -> int:
     name = args.name
     if name not in NODES:
@@ -166,7 +151,7 @@ def main(args: argparse.Namespace) -> int:
             raise UserError(f"--report {args.report!r}: cannot write it ({exc.strerror})") from None
 
     stop = threading.Event()
-    with _stop_on_signals(stop):
+    with on_stop_signals(lambda *_: stop.set()):
         session = open_session(
             profile="local",
             endpoint=args.endpoint,

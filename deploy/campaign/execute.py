@@ -29,6 +29,7 @@ from bus.errors import UserError
 from bus.keys import Keys
 from deploy.campaign.generate import Case
 from deploy.campaign.score import COMPONENT_LOSS, first_fault_s, truth_from_series
+from deploy.stopping import on_stop_signals
 from plant.scenario import scenario_from_table
 
 RESULTS = "results.jsonl"
@@ -186,62 +187,53 @@ def execute(jobs: list[dict[str, Any]], out: Path, *, workers: int | None = None
     client, cluster = open_client(workers, scheduler)
     futures: dict[str, Any] = {}  # by key, until the row is written
     stop = threading.Event()
-    old_handlers = _stop_on_signals(stop)
-    try:
-        from distributed import as_completed
+    # Ctrl-C and SIGTERM (a batch system, ``kill``) set ``stop``; the loop checks it between
+    # waits, so the interrupt is never lost inside the cluster client's own calls.
+    with on_stop_signals(lambda *_: stop.set()):
+        try:
+            from distributed import as_completed
 
-        session["workers"] = len(client.scheduler_info()["workers"])
-        session["startup_s"] = round(time.perf_counter() - t0, 3)
-        order = {}
-        for i, j in enumerate(pending):
-            fut = client.submit(task, j, key=f"case-{j['name']}-{j['sha']}", pure=False)
-            futures[fut.key], order[fut.key] = fut, i
-        done_q = as_completed(list(futures.values()))
-        with (out / RESULTS).open("a") as fh:
-            while futures and not stop.is_set():
-                batch = done_q.next_batch(block=False)
-                if not batch:
-                    stop.wait(0.2)  # a poll, not a block: Ctrl-C is seen within 0.2 s
-                    continue
-                for fut in sorted(batch, key=lambda f: order[f.key]):
-                    row = fut.result()
-                    # Released once written: neither the worker nor this process keeps
-                    # a finished case's row for the rest of the campaign.
-                    del futures[fut.key]
-                    fut.release()
-                    if store is not None:
-                        row = store(row)
-                    fh.write(json.dumps(row) + "\n")
-                    fh.flush()
-                    session["cases_run"] += 1
-                    session["sim_s"] += row["sim_s"]
-                    if on_done is not None:
-                        on_done(row)
-    except KeyboardInterrupt:
-        stop.set()
-    finally:
-        if stop.is_set():
-            session["interrupted"] = True
-            for f in futures.values():
-                f.cancel()
-        for sig, handler in old_handlers.items():
-            signal.signal(sig, handler)
-        session["wall_s"] = round(time.perf_counter() - t0, 3)
-        # This process's CPU: the collector, and with local workers the Dask scheduler too.
-        session["collector_cpu_s"] = round(time.process_time() - cpu0, 3)
-        client.close()
-        if cluster is not None:
-            cluster.close()
+            session["workers"] = len(client.scheduler_info()["workers"])
+            session["startup_s"] = round(time.perf_counter() - t0, 3)
+            order = {}
+            for i, j in enumerate(pending):
+                fut = client.submit(task, j, key=f"case-{j['name']}-{j['sha']}", pure=False)
+                futures[fut.key], order[fut.key] = fut, i
+            done_q = as_completed(list(futures.values()))
+            with (out / RESULTS).open("a") as fh:
+                while futures and not stop.is_set():
+                    batch = done_q.next_batch(block=False)
+                    if not batch:
+                        stop.wait(0.2)  # a poll, not a block: Ctrl-C is seen within 0.2 s
+                        continue
+                    for fut in sorted(batch, key=lambda f: order[f.key]):
+                        row = fut.result()
+                        # Released once written: neither the worker nor this process keeps
+                        # a finished case's row for the rest of the campaign.
+                        del futures[fut.key]
+                        fut.release()
+                        if store is not None:
+                            row = store(row)
+                        fh.write(json.dumps(row) + "\n")
+                        fh.flush()
+                        session["cases_run"] += 1
+                        session["sim_s"] += row["sim_s"]
+                        if on_done is not None:
+                            on_done(row)
+        except KeyboardInterrupt:
+            stop.set()
+        finally:
+            if stop.is_set():
+                session["interrupted"] = True
+                for f in futures.values():
+                    f.cancel()
+            session["wall_s"] = round(time.perf_counter() - t0, 3)
+            # This process's CPU: the collector, and with local workers the Dask scheduler too.
+            session["collector_cpu_s"] = round(time.process_time() - cpu0, 3)
+            client.close()
+            if cluster is not None:
+                cluster.close()
     with (out / SESSIONS).open("a") as fh:
         fh.write(json.dumps(session) + "\n")
     return session
 
-
-def _stop_on_signals(stop: threading.Event) -> dict[int, Any]:
-    """Ctrl-C and SIGTERM (a batch system, ``kill``) set ``stop``; the loop checks it between
-    waits, so the interrupt is never lost inside the cluster client's own calls. Returns the
-    old handlers (none off the main thread, where handlers cannot be set)."""
-    if threading.current_thread() is not threading.main_thread():
-        return {}
-    return {sig: signal.signal(sig, lambda *_: stop.set())
-            for sig in (signal.SIGINT, signal.SIGTERM)}

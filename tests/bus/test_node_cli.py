@@ -152,10 +152,21 @@ def test_sigint_stops_a_node_cleanly_and_its_token_goes_away() -> None:
 def test_sigterm_sets_the_stop_event() -> None:
     import threading
 
-    from deploy.node import _stop_on_signals
+    from deploy.stopping import on_stop_signals
 
     stop = threading.Event()
-    with _stop_on_signals(stop):
+    with on_stop_signals(lambda *_: stop.set()):
         os.kill(os.getpid(), signal.SIGTERM)
         assert stop.wait(5.0)
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    # off the main thread the handlers stay as they are (and nothing raises)
+    seen: list[object] = []
+
+    def off_main() -> None:
+        with on_stop_signals(lambda *_: stop.set()):
+            seen.append(signal.getsignal(signal.SIGTERM))
+
+    t = threading.Thread(target=off_main)
+    t.start()
+    t.join()
+    assert seen == [signal.SIG_DFL]
