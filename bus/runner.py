@@ -433,8 +433,8 @@ class _Runner:
                 if block
                 else zenoh.CongestionControl.DROP,
                 # Not ``express``: an express put writes to every peer link from the calling
-                # thread (about 1 ms for a frame's four puts to five peers on a busy 2-core
-                # machine, against 0.1 ms batched) and the round trip is no faster.
+                # thread, several times the cost of a batched put, and the round trip is no
+                # faster.
                 priority=CONTROL_KEYS_PRIORITY if key in control else zenoh.Priority.DATA,
             )
         self._token = self.session.liveliness().declare_token(self.keys.alive(self.name))

@@ -149,9 +149,8 @@ def open_client(workers: int | None, scheduler: str | None) -> tuple[Any, Any]:
     main = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
-        # The workers' statistical profiler samples the running case's stack every 10 ms and
-        # takes the GIL from it each time: with it a worker's other threads used 8 % of its
-        # CPU during a campaign, 3 % without (per-thread CPU from /proc).
+        # Without the workers' statistical profiler: it samples the running case's stack
+        # every 10 ms and takes the GIL from the case each time.
         with dask.config.set({"distributed.worker.profile.enabled": False}):
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                    dashboard_address=":0", scheduler_port=0, host="127.0.0.1")
