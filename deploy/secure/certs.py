@@ -39,6 +39,12 @@ REUSE_MARGIN_S = 3600.0
 """A certificate that expires within this is made again rather than reused."""
 
 
+def _new_key(keyout: str) -> list[str]:
+    """``openssl req`` arguments of a new unencrypted EC P-256 key written to ``keyout``."""
+    return ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
+            "-keyout", keyout]
+
+
 def _openssl(args: Sequence[str], cwd: Path, openssl: str) -> None:
     proc = subprocess.run([openssl, *args], cwd=cwd, capture_output=True, text=True)
     if proc.returncode != 0:
@@ -61,13 +67,7 @@ def make_ca(out: Path, name: str = "duallane-test-ca", days: int = 30) -> None:
         [
             "req",
             "-x509",
-            "-newkey",
-            "ec",
-            "-pkeyopt",
-            "ec_paramgen_curve:prime256v1",
-            "-nodes",
-            "-keyout",
-            "ca.key",
+            *_new_key("ca.key"),
             "-out",
             "ca.pem",
             "-days",
@@ -102,13 +102,7 @@ def make_cert(
     _openssl(
         [
             "req",
-            "-newkey",
-            "ec",
-            "-pkeyopt",
-            "ec_paramgen_curve:prime256v1",
-            "-nodes",
-            "-keyout",
-            f"{identity}.key",
+            *_new_key(f"{identity}.key"),
             "-out",
             f"{identity}.csr",
             "-subj",
