@@ -256,16 +256,14 @@ class NodeBinding:
 class _Frame:
     """The in-memory transport as a :class:`Source` for frame ``k``: ``now`` holds the newest
     message per key, ``before`` the same at the frame's start. In graph order an offset of -1
-    reads ``before`` and 0 reads ``now`` (so in process an offset is 0 or -1). The readers
-    are bound once per frame: a node's inputs cost a dict lookup each."""
+    reads ``before`` and 0 reads ``now`` (so in process an offset is 0 or -1). ``reader`` is
+    bound once per frame: a node's inputs cost a dict lookup each."""
 
-    __slots__ = ("_before", "_now", "k")
+    __slots__ = ("reader",)
 
     def __init__(self, now: dict[str, Envelope], before: dict[str, Envelope], k: int) -> None:
-        self._now, self._before, self.k = now.get, before.get, k
-
-    def reader(self, at_most: int) -> Callable[[str], Envelope | None]:
-        return self._before if at_most < self.k else self._now
+        readers: dict[int, Callable[[str], Envelope | None]] = {k: now.get, k - 1: before.get}
+        self.reader: Callable[[int], Callable[[str], Envelope | None]] = readers.__getitem__
 
 
 def _inprocess(spec: NodeSpec) -> NodeSpec:
