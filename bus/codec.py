@@ -34,6 +34,11 @@ bounded, arrays as tuples). Every failure raises :class:`Rejected` with one of
 The reason is read from the decoder's error (its message and the path of the field); the
 detail is that message.
 
+A rejected payload never reaches node logic as a message. On the keys whose readers ask for
+it (the lane commands: :attr:`bus.graph.Input.verdicts`) the decoder's verdict does, in band:
+an :class:`Invalid` for the frame the payload names (:func:`verdict`), standing where the
+message would be, so a lane that sends garbage is told apart from one that sends nothing.
+
 Ordering is checked by :class:`Freshness` (``stale_frame``, ``stale_epoch``), which keeps
 per-key state and so lives in each node. :class:`RejectCounter` counts rejections by reason
 and key; callers count, they never let :class:`Rejected` escape a zenoh callback.
@@ -85,6 +90,18 @@ class Rejected(Exception):
     def __init__(self, reason: str, detail: str = "") -> None:
         self.reason, self.detail = reason, detail
         super().__init__(f"{reason}: {detail}" if detail else reason)
+
+
+@dataclass(frozen=True, slots=True)
+class Invalid:
+    """The edge's verdict on frame ``k`` of a key: its payload was rejected for ``reason``
+    (one of :data:`REASONS`, ``detail`` the decoder's message). ``src``: the node the key
+    belongs to. Handed to inputs that ask for verdicts in place of the message."""
+
+    k: int
+    src: str
+    reason: str
+    detail: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -146,6 +163,25 @@ def decode(
         raise Rejected("malformed", str(exc)) from None
     _post_check(msg, payload, origin)
     return msg
+
+
+def verdict(payload: bytes | bytearray | memoryview, rejected: Rejected,
+            origin: KeyOrigin | None = None, frames: int | None = None) -> Invalid | None:
+    """The :class:`Invalid` for a rejected payload, or None when its frame cannot be read (not
+    a msgpack map, ``k`` not an integer in ``[0, frames)``). ``src`` is the key's producer
+    (``origin``), else the payload's ``src`` when it is a short string."""
+    try:
+        obj = unpack(payload)
+    except Rejected:
+        return None
+    k = obj.get("k")
+    if type(k) is not int or k < 0 or k > (MAX_INT if frames is None else frames - 1):
+        return None
+    src = origin.src if origin is not None else None
+    if src is None:
+        s = obj.get("src")
+        src = s if isinstance(s, str) and len(s) <= MAX_STRING else ""
+    return Invalid(k, src, rejected.reason, rejected.detail[:MAX_STRING])
 
 
 def _post_check(msg: Envelope, payload: bytes, origin: KeyOrigin | None) -> None:
@@ -302,6 +338,15 @@ class RejectCounter:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._counts: dict[tuple[str, str], int] = {}
+
+    # copied and pickled with what holds it (an in-process rig forked or sent to a worker)
+    def __getstate__(self) -> dict[tuple[str, str], int]:
+        with self._lock:
+            return dict(self._counts)
+
+    def __setstate__(self, counts: dict[tuple[str, str], int]) -> None:
+        self._lock = threading.Lock()
+        self._counts = dict(counts)
 
     def count(self, reason: str, key: str, n: int = 1) -> None:
         with self._lock:

@@ -373,7 +373,8 @@ REASON_TEXT: Final[dict[str, str]] = {
     "not a string, ...)",
     "non_finite": "NaN or infinity anywhere, nested maps included",
     "out_of_range": "beyond the bounds in the tables (negative frame/time/epoch, a signal "
-    "10 spans outside its sensor range, kappa outside [0, 1], a frame beyond the run, "
+    "10 spans outside its sensor range, a lane command outside [0, "
+    f"{m.WF_COMMAND_MAX_KGPS:g}] kg/s, kappa outside [0, 1], a frame beyond the run, "
     "oversize strings, maps, arrays or nesting)",
     "unknown_signal": "a per-signal map key that is not a known signal or health parameter",
     "wrong_lane": "a lane name other than A/B, or not the lane of the key",
@@ -437,7 +438,10 @@ def markdown(prefix: str = DEFAULT_PREFIX) -> str:
         "## Rejection reasons",
         "",
         "Counted per reason and key by every node (`NodeReport.rejects`, the "
-        "`node_report` event); a rejected message never reaches node logic. When a "
+        "`node_report` event); a rejected message never reaches node logic. On the lane "
+        "command keys the plant and the supervisor are told of it in band: the frame's "
+        "verdict (`bus.codec.Invalid`: frame, sender, reason, detail) stands where the "
+        "command would be, when the payload is a map with a frame `k` of the run. When a "
         "payload has several faults, the first field the decoder meets names the reason.",
         "",
         "| reason | when |",

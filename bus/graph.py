@@ -25,6 +25,13 @@ supervisor            sensors(k) 1 + 2, actuator(k), estimate(k), lane          
 
 "(k-1)" is the latest message of a frame <= k-1: in ``realtime`` the newest one the node has.
 Lockstep waits only for inputs whose producer is in the run and alive.
+
+Validation happens once, at the edge: over zenoh every payload is decoded against its key
+(:func:`bus.codec.decode`); in process the nodes are the project's own code and are trusted,
+except those bound ``checked`` (a stand-in for a broken process), whose publications go
+through the same decoder. Inputs marked ``verdicts`` (the lane commands the plant and the
+supervisor read) get the decoder's :class:`bus.codec.Invalid` for a frame whose payload was
+rejected, in place of the message; every other input gets only valid messages.
 """
 
 from __future__ import annotations
@@ -33,7 +40,8 @@ from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Final, Literal, Protocol
 
-from bus.keys import Keys
+from bus.codec import Invalid, RejectCounter, Rejected, decode, encode, verdict
+from bus.keys import Keys, KeySpec
 from bus.messages import Envelope
 from bus.signals import LANE_CHANNEL, LANES
 
@@ -48,7 +56,9 @@ class Input:
     """Field ``field`` of a node's inputs: the latest message on ``keys`` of a frame no later
     than ``k + offset``, made by ``producers`` (one per key). ``shape``: ``"one"`` key, a
     ``"tuple"`` of keys, or a ``"map"`` ``names[i] -> keys[i]``. ``exact``: the message of
-    frame k itself (the trigger)."""
+    frame k itself (the trigger). ``verdicts``: a frame whose payload the edge rejected
+    arrives as its :class:`bus.codec.Invalid` (else nothing arrives for it); every input
+    reading a key asks the same."""
 
     field: str
     keys: tuple[str, ...]
@@ -57,6 +67,7 @@ class Input:
     shape: Literal["one", "tuple", "map"] = "one"
     names: tuple[str, ...] = ()
     exact: bool = False
+    verdicts: bool = False
 
 
 _ONE, _TUPLE, _MAP, _EXACT = range(4)
@@ -88,9 +99,9 @@ class Need:
 class Source(Protocol):
     """What :meth:`NodeSpec.assemble` reads from (``bus.runner.Store``)."""
 
-    def latest(self, key: str, at_most: int | None = None) -> Envelope | None: ...
+    def latest(self, key: str, at_most: int | None = None) -> Envelope | Invalid | None: ...
 
-    def at(self, key: str, k: int) -> Envelope | None: ...
+    def at(self, key: str, k: int) -> Envelope | Invalid | None: ...
 
 
 @dataclass(frozen=True)
@@ -104,6 +115,7 @@ class NodeSpec:
     trigger: str | None = None
     request_keys: tuple[str, ...] = ()
     subscriptions: tuple[str, ...] = field(init=False)
+    verdict_keys: frozenset[str] = field(init=False)
     need_list: tuple[Need, ...] = field(init=False)
     put_order: tuple[Output, ...] = field(init=False)
     _plan: tuple[tuple[Any, ...], ...] = field(init=False, repr=False)
@@ -114,6 +126,8 @@ class NodeSpec:
                       for key, p in zip(i.keys, i.producers, strict=True) if key != self.trigger)
         order = sorted(self.outputs, key=lambda o: not o.first)
         object.__setattr__(self, "subscriptions", tuple(subs))
+        object.__setattr__(self, "verdict_keys",
+                           frozenset(key for i in self.inputs if i.verdicts for key in i.keys))
         object.__setattr__(self, "need_list", needs)
         object.__setattr__(self, "put_order", tuple(order))
         plan = tuple((i.field, _EXACT if i.exact else _SHAPES[i.shape], i.keys, i.offset,
@@ -166,19 +180,31 @@ class NodeSpec:
 
 @dataclass(frozen=True)
 class FrameGraph:
-    """Nodes in frame order: every current-frame input is made by an earlier node."""
+    """Nodes in frame order: every current-frame input is made by an earlier node. ``keys``:
+    the rig's keys (the decoder's origin of each, for checked nodes in process)."""
 
     nodes: tuple[NodeSpec, ...]
+    keys: Keys = field(default_factory=Keys)
 
     def __post_init__(self) -> None:
         seen: set[str] = set()
+        wants: dict[str, bool] = {}
         for spec in self.nodes:
             for i in spec.inputs:
                 late = [p for p in i.producers if i.offset == CURRENT and p not in seen]
                 if late:
                     raise ValueError(f"{spec.node}.{i.field}: produced later in the frame by "
                                      f"{', '.join(late)}")
+                for key in i.keys:
+                    # in process one newest message per key serves every reader
+                    if wants.setdefault(key, i.verdicts) != i.verdicts:
+                        raise ValueError(f"{spec.node}.{i.field}: {key} is read with and "
+                                         "without verdicts")
             seen.add(spec.node)
+
+    def verdict_keys(self) -> frozenset[str]:
+        """The keys whose readers get verdicts."""
+        return frozenset().union(*(s.verdict_keys for s in self.nodes))
 
     def node(self, name: str) -> NodeSpec:
         for spec in self.nodes:
@@ -211,7 +237,8 @@ def rig_graph(keys: Keys | None = None) -> FrameGraph:
 
     plant = NodeSpec(
         "plant",
-        inputs=(Input("commands", cmd, lane_ids, PREVIOUS, "map", LANES), assignment),
+        inputs=(Input("commands", cmd, lane_ids, PREVIOUS, "map", LANES, verdicts=True),
+                assignment),
         # the actuator first over zenoh: a lane needs it and both channels, and steps when
         # its own channel (the trigger) is in, so this order wakes it with the most in hand
         outputs=(Output("sensors", s12[0], index=0), Output("sensors", s12[1], index=1),
@@ -228,22 +255,25 @@ def rig_graph(keys: Keys | None = None) -> FrameGraph:
         "supervisor",
         inputs=(Input("sensors", s12, sensors, shape="tuple"),
                 Input("virtual", (k.virtual,), ("virtual_sensor",)),
-                Input("lane_commands", cmd, lane_ids, shape="map", names=LANES),
+                Input("lane_commands", cmd, lane_ids, shape="map", names=LANES, verdicts=True),
                 Input("lane_status", status, lane_ids, shape="map", names=LANES),
                 Input("actuator", (k.actuator,), ("plant",), exact=True)),
         outputs=(Output("diagnosis", k.diagnosis), Output("assignment", k.assignment, first=True),
                  Output("events", k.event, many=True)),
         trigger=k.actuator,
         request_keys=(k.inject_reset,))
-    return FrameGraph((plant, *(lane(x) for x in LANES), virtual, supervisor))
+    return FrameGraph((plant, *(lane(x) for x in LANES), virtual, supervisor), k)
 
 
 @dataclass(frozen=True, slots=True)
 class NodeBinding:
-    """A node object and the constructor of its inputs (``make_inputs(**kwargs)``)."""
+    """A node object and the constructor of its inputs (``make_inputs(**kwargs)``).
+    ``checked``: in process, its publications go through the decoder as over zenoh (a
+    stand-in for a broken process); over zenoh everything is."""
 
     node: Any
     make_inputs: Callable[..., Any]
+    checked: bool = False
 
 
 class _Reads:
@@ -264,7 +294,7 @@ class _Reads:
                           for i in spec.inputs if not i.exact and i.shape != "one")
         self.requests = bool(spec.request_keys)
 
-    def kwargs(self, now: dict[str, Envelope], before: dict[str, Envelope], k: int,
+    def kwargs(self, now: dict[str, Any], before: dict[str, Any], k: int,
                defaults: Mapping[str, Envelope], requests: Sequence[Any]) -> dict[str, Any]:
         kw: dict[str, Any] = {}
         for f, prev, key, exact in self.one:
@@ -290,7 +320,11 @@ class Scheduler:
     """Steps ``nodes`` (node id -> :class:`NodeBinding`, a subset of ``graph``) one frame at
     a time in the graph's order over an in-memory transport (the newest message per key),
     each publication handed to ``sink``. ``nodes`` may be replaced
-    between frames (a stand-in for a node); ``defaults`` between frames too."""
+    between frames (a stand-in for a node); ``defaults`` between frames too.
+
+    A ``checked`` node's publications are encoded and decoded against their key: a rejected
+    one is counted in ``rejects``, goes to no sink and, on a key read with verdicts, leaves
+    its :class:`bus.codec.Invalid` as the key's newest message. The others are trusted."""
 
     def __init__(self, graph: FrameGraph, nodes: Mapping[str, NodeBinding], sink: Sink,
                  defaults: Mapping[str, Envelope] | None = None) -> None:
@@ -302,10 +336,13 @@ class Scheduler:
         self.sink = sink
         self.defaults = dict(defaults or {})
         self.k = 0
-        self._now: dict[str, Envelope] = {}
+        self.rejects = RejectCounter()
+        self._now: dict[str, Any] = {}  # key -> newest Envelope (or Invalid)
         self._plan = tuple((s, _Reads(s)) for s in self.specs)
+        self._catalog: dict[str, KeySpec] = {s.key: s for s in graph.keys.catalog()}
+        self._verdict_keys = graph.verdict_keys()
 
-    def latest(self, key: str) -> Envelope | None:
+    def latest(self, key: str) -> Envelope | Invalid | None:
         """The newest message on ``key`` (of the frames run so far)."""
         return self._now.get(key)
 
@@ -319,8 +356,31 @@ class Scheduler:
             b = nodes[node_id]
             out = outs[node_id] = b.node.step(b.make_inputs(
                 **reads.kwargs(now, before, k, defaults, reqs.get(node_id, ()))))
+            if b.checked:
+                self._through_edge(spec, out)
+                continue
             for key, msg in spec.publications(out):
                 now[key] = msg
                 sink(key, msg)
         self.k = k + 1
         return outs
+
+    def _through_edge(self, spec: NodeSpec, out: Any) -> None:
+        """A checked node's publications, as a receiver over zenoh admits them."""
+        now = self._now
+        for key, msg in spec.publications(out):
+            ks = self._catalog[key]
+            payload = encode(msg)
+            try:
+                admitted = decode(payload, ks.msg_type, ks.origin)
+            except Rejected as r:
+                self.rejects.count(r.reason, key)
+                if key in self._verdict_keys:
+                    v = verdict(payload, r, ks.origin)
+                    held = now.get(key)
+                    if v is not None and (held is None or type(held) is Invalid
+                                          or held.k != v.k):
+                        now[key] = v
+                continue
+            now[key] = admitted
+            self.sink(key, admitted)

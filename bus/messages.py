@@ -98,6 +98,10 @@ MEASUREMENT_BOUNDS: Final[dict[str, tuple[float, float]]] = {
 HEALTH_BOUNDS: Final = (0.0, 10.0)
 INDEX_BOUNDS: Final = (-100.0, 900.0)  # I = 100*(h - 1) over HEALTH_BOUNDS
 RESIDUAL_MAX: Final = 1.0e9
+WF_COMMAND_MAX_KGPS: Final = 2.0
+"""The fuel system's command limit [kg/s]: a lane command outside [0, this] is not a command
+but garbage, rejected by the codec (the valve's own, lower position limit then clamps what
+it is told, plant/actuator.py)."""
 
 # Field types: the bounds every decoded value is checked against (NaN and inf fail them all).
 Finite = Annotated[float, Meta(ge=-FLOAT_MAX, le=FLOAT_MAX)]
@@ -109,6 +113,7 @@ Residual = Annotated[float, Meta(ge=0.0, le=RESIDUAL_MAX)]
 Health = Annotated[float, Meta(ge=HEALTH_BOUNDS[0], le=HEALTH_BOUNDS[1])]
 HealthIndex = Annotated[float, Meta(ge=INDEX_BOUNDS[0], le=INDEX_BOUNDS[1])]
 FuelFlow = Annotated[float, Meta(ge=MEASUREMENT_BOUNDS["wf"][0], le=MEASUREMENT_BOUNDS["wf"][1])]
+FuelCommand = Annotated[float, Meta(ge=0.0, le=WF_COMMAND_MAX_KGPS)]
 ChannelNo = Annotated[int, Meta(ge=1, le=2)]
 Fallback = Literal["other", "virtual", "hold"]
 ActuatorSource = Literal["trim", "assigned", "other_lane", "hold", "shed"]
@@ -294,7 +299,7 @@ class LaneCommand(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=Tru
     """A lane's fuel demand for frame k (key ``lane/<A|B>/command``)."""
 
     lane: Lane
-    wf_demand: FuelFlow  # kg/s
+    wf_demand: FuelCommand  # kg/s, within the fuel system's command limit
     mode: Mode
     role: Role
     epoch: Count  # assignment epoch this lane last acted on

@@ -18,7 +18,10 @@ How it works:
 - Zenoh callbacks only enqueue ``(key, bytes)`` on a bounded :class:`queue.Queue` (a full
   queue counts an ``overflow`` reject); the loop decodes (:func:`bus.codec.decode`, against
   the key's origin), filters order (:class:`bus.codec.Freshness`), counts every rejection
-  (:class:`bus.codec.RejectCounter`) and never lets bad input reach the node.
+  (:class:`bus.codec.RejectCounter`) and never lets bad input reach the node. On a key read
+  with verdicts (``Input.verdicts``: the lane commands) a payload the decoder rejects whose
+  frame can be read leaves its :class:`bus.codec.Invalid` for that frame (a valid message of
+  the frame wins; order state is not advanced), so the node is told the frame was bad.
 - Requests (``NodeSpec.request_keys``: the plant's ``inject/fault`` and ``inject/load``, the
   supervisor's ``inject/reset``): a subscriber for bare puts and a queryable for gets on
   each. The query callback only enqueues the ``Query`` (kept referenced until replied); the
@@ -73,7 +76,16 @@ from typing import Any, Final, Literal
 
 import zenoh
 
-from bus.codec import ENCODING, Freshness, RejectCounter, Rejected, decode, encode
+from bus.codec import (
+    ENCODING,
+    Freshness,
+    Invalid,
+    RejectCounter,
+    Rejected,
+    decode,
+    encode,
+    verdict,
+)
 from bus.config import read_toml
 from bus.errors import ConfigError
 from bus.graph import NodeBinding, NodeSpec, rig_graph
@@ -179,18 +191,29 @@ class NodeReport:
 
 
 class Store:
-    """The messages a node has admitted over zenoh, per key and frame (a short history);
-    what :meth:`bus.graph.NodeSpec.assemble` reads from."""
+    """The messages a node has admitted over zenoh, per key and frame (a short history), and
+    the verdicts on frames rejected (:meth:`add_verdict`); what
+    :meth:`bus.graph.NodeSpec.assemble` reads from."""
 
     def __init__(self, history: int = 32) -> None:
         self._history = history
-        self._by_key: dict[str, dict[int, Envelope]] = {}
+        self._by_key: dict[str, dict[int, Envelope | Invalid]] = {}
         self._newest: dict[str, int] = {}
 
     def add(self, key: str, msg: Envelope) -> None:
         frames = self._by_key.setdefault(key, {})
-        if msg.k in frames:
+        if msg.k in frames and type(frames[msg.k]) is not Invalid:
             return  # the first message of a frame wins; duplicates change nothing
+        self._put(key, frames, msg)
+
+    def add_verdict(self, key: str, v: Invalid) -> None:
+        """The edge's verdict on frame ``v.k`` of ``key``, unless that frame is already in."""
+        frames = self._by_key.setdefault(key, {})
+        if v.k not in frames:
+            self._put(key, frames, v)
+
+    def _put(self, key: str, frames: dict[int, Envelope | Invalid],
+             msg: Envelope | Invalid) -> None:
         frames[msg.k] = msg
         if msg.k > self._newest.get(key, -1):
             self._newest[key] = msg.k
@@ -200,10 +223,10 @@ class Store:
     def has(self, key: str, k: int) -> bool:
         return k in self._by_key.get(key, ())
 
-    def at(self, key: str, k: int) -> Envelope | None:
+    def at(self, key: str, k: int) -> Envelope | Invalid | None:
         return self._by_key.get(key, {}).get(k)
 
-    def latest(self, key: str, at_most: int | None = None) -> Envelope | None:
+    def latest(self, key: str, at_most: int | None = None) -> Envelope | Invalid | None:
         """The message of the highest frame on ``key`` (no higher than ``at_most``)."""
         frames = self._by_key.get(key)
         if not frames:
@@ -331,6 +354,7 @@ class _Runner:
         self.defaults = ({} if "supervisor" in self.nodes or default_assignment is None
                          else {keys.assignment: default_assignment})
         self.spec: NodeSpec = rig_graph(keys).node(name)
+        self.verdict_keys = self.spec.verdict_keys
         self.specs: dict[str, KeySpec] = {s.key: s for s in keys.catalog()}
         self.store = Store(config.history_frames)
         self.fresh = Freshness()
@@ -524,7 +548,15 @@ class _Runner:
         t_start = time.perf_counter()
         try:
             msg = decode(payload, spec.msg_type, spec.origin)
-            self.decode_times.add(time.perf_counter() - t_start)
+        except Rejected as r:
+            self.rejects.count(r.reason, key)
+            if key in self.verdict_keys:
+                v = verdict(payload, r, spec.origin, self.frames)
+                if v is not None:
+                    self.store.add_verdict(key, v)
+            return
+        self.decode_times.add(time.perf_counter() - t_start)
+        try:
             if msg.k >= self.frames:
                 raise Rejected("out_of_range", f"frame {msg.k} beyond the run's {self.frames}")
             self.fresh.admit(key, msg)

@@ -11,8 +11,9 @@ field                         default  meaning
 ``rate_frac_per_s``           4.0      slew limit, full-load flows per second (full stroke
                                        from zero to full-load flow in 0.25 s)
 ``wf_min_frac``               0.0      position limit, closed
-``wf_max_frac``               1.6      position limit, fully open (also the largest valid
-                                       fuel demand a lane may send)
+``wf_max_frac``               1.6      position limit, fully open (a larger demand, up
+                                       to the command limit of bus/messages.py, opens
+                                       it fully)
 ============================  =======  ==================================================
 """
 

@@ -19,6 +19,7 @@ from typing import Any
 import msgspec
 from msgspec import Struct
 
+from bus.codec import Invalid
 from bus.errors import ConfigError
 from bus.messages import (
     Actuator,
@@ -56,7 +57,8 @@ HEALTH_LO, HEALTH_HI = 0.3, 1.5  # the engine model's accepted range of health m
 class PlantInputs(Struct, frozen=True, kw_only=True):
     """One frame's inputs (a struct: one is built every frame)."""
 
-    commands: Mapping[str, LaneCommand | None] = msgspec.field(default_factory=dict)
+    # a frame whose command the edge rejected arrives as its verdict (bus.codec.Invalid)
+    commands: Mapping[str, LaneCommand | Invalid | None] = msgspec.field(default_factory=dict)
     assignment: Assignment | None = None
     requests: Sequence[FaultRequest | LoadRequest] = ()
     alive: Mapping[str, bool] | None = None  # other nodes' liveliness (realtime over zenoh)
@@ -235,7 +237,7 @@ class Plant:
             cmd = inputs.commands.get(lane)
             why = self._reject_reason(cmd)
             if why is None:
-                assert cmd is not None
+                assert isinstance(cmd, LaneCommand)
                 self.last_good_kgps = cmd.wf_demand
                 self.last_good_k = self.k
                 self.last_epoch = cmd.epoch
@@ -251,17 +253,18 @@ class Plant:
                      min(self.wf_shed_kgps, self.demand_kgps))
         return demand, "", self.last_epoch, "shed", why
 
-    def _reject_reason(self, cmd: LaneCommand | None) -> str | None:
-        """Why a lane's command cannot be applied now (its shape was checked when decoded)."""
+    def _reject_reason(self, cmd: LaneCommand | Invalid | None) -> str | None:
+        """Why a lane's command cannot be applied now: its frame's age (this node's state);
+        its shape and range were checked at the edge, which may have rejected it. A demand
+        beyond the valve's travel is applied as far as the valve goes."""
         if cmd is None:
             return "no command"
         if cmd.k > self.k - 1:
             return f"frame {cmd.k} from the future"
         if self.k - 1 - cmd.k > self.max_age_frames:
             return f"stale (frame {cmd.k}, expected {self.k - 1})"
-        wf = cmd.wf_demand
-        if not 0.0 <= wf <= self.wf_max_kgps:  # NaN, from a node in this process, fails too
-            return f"fuel demand {wf} outside [0, {self.wf_max_kgps:.4g}] kg/s"
+        if type(cmd) is Invalid:
+            return f"rejected at the edge ({cmd.reason})"
         return None
 
     # ------------------------------------------------------------------ faults and loads

@@ -212,7 +212,6 @@ class SupervisorConfig:
     lane: LaneHealthConfig = field(default_factory=LaneHealthConfig)
     virtual_stale_frames: int = 5
     virtual_ready_status: tuple[str, ...] = ("tuning", "frozen", "degraded")
-    wf_command_max: float = 2.0  # kg/s, a command above this is invalid
     initial_lane: str = "A"
     conservative_on_virtual: bool = True
     critical_time_s: float = 0.1  # fault confirmation + switching budget, hard faults
@@ -272,8 +271,6 @@ class SupervisorConfig:
             raise ValueError(f"initial_lane must be 'A' or 'B', got {self.initial_lane!r}")
         if self.virtual_stale_frames < 1:
             raise ValueError("virtual_stale_frames must be >= 1")
-        if not self.wf_command_max > 0.0:
-            raise ValueError("wf_command_max must be > 0")
         if not self.critical_time_s > 0.0:
             raise ValueError("critical_time_s must be > 0")
         if not (math.isfinite(self.duplex_witness) and self.duplex_witness >= 0.0):

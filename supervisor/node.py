@@ -36,6 +36,7 @@ from typing import Any
 import msgspec
 from msgspec import Struct
 
+from bus.codec import Invalid
 from bus.errors import UserError
 from bus.messages import (
     RESIDUAL_MAX,
@@ -71,7 +72,8 @@ class SupervisorInputs(Struct, frozen=True):
 
     sensors: tuple[SensorFrame | None, SensorFrame | None]
     virtual: VirtualEstimate | None = None
-    lane_commands: dict[str, LaneCommand | None] = msgspec.field(default_factory=dict)
+    # a frame whose command the edge rejected arrives as its verdict (bus.codec.Invalid)
+    lane_commands: dict[str, LaneCommand | Invalid | None] = msgspec.field(default_factory=dict)
     lane_status: dict[str, LaneStatus | None] = msgspec.field(default_factory=dict)
     actuator: Actuator | None = None
     requests: list[Any] = msgspec.field(default_factory=list)  # ResetRequest; others ignored
@@ -572,7 +574,7 @@ class Supervisor:
                 events.append(self._event("lane_fault", t_wall, lane=lane, fault=fault,
                                           detail=detail, active=(lane == self.active_lane)))
 
-    def _count_misses(self, lane: str, w: _LaneWatch, cmd: LaneCommand | None,
+    def _count_misses(self, lane: str, w: _LaneWatch, cmd: LaneCommand | Invalid | None,
                       events: list[Event], t_wall: float) -> None:
         """A healthy lane whose frame-k command is not in the supervisor's frame k (which
         gathers it, as the plant does for frame k+1) missed its deadline;
@@ -616,11 +618,11 @@ class Supervisor:
             w.fault, w.fresh_since = "", -1
             self.no_healthy_lane_reported = False
 
-    def _invalid_command(self, cmd: LaneCommand, w: _LaneWatch) -> str:
-        """Why a fresh command is invalid, or '' when it is fine (its shape was checked when
-        it was decoded; these are the limits and the state it must agree with)."""
-        if not 0.0 <= cmd.wf_demand <= self.config.wf_command_max:  # NaN fails too
-            return f"wf_demand {cmd.wf_demand:g} kg/s out of range"
+    def _invalid_command(self, cmd: LaneCommand | Invalid, w: _LaneWatch) -> str:
+        """Why a fresh command is invalid, or '' when it is fine: the edge's verdict on its
+        shape and range, else the order and epochs it must agree with (this node's state)."""
+        if type(cmd) is Invalid:
+            return f"rejected at the edge ({cmd.reason}): {cmd.detail}"
         if cmd.k > self.k:
             return f"frame {cmd.k} from the future (now {self.k})"
         if cmd.k < w.last_cmd_k:

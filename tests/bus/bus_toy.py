@@ -14,6 +14,7 @@ from typing import Any
 
 from msgspec.structs import replace
 
+from bus.codec import Invalid
 from bus.graph import NodeBinding, Scheduler, rig_graph
 from bus.keys import Keys
 from bus.messages import (
@@ -39,7 +40,7 @@ def _k(msg: Envelope | None) -> int:
 
 @dataclass(frozen=True)
 class PlantIn:
-    commands: dict[str, LaneCommand | None] = field(default_factory=dict)
+    commands: dict[str, LaneCommand | Invalid | None] = field(default_factory=dict)
     assignment: Assignment | None = None
     requests: list[Any] = field(default_factory=list)
 
@@ -66,7 +67,7 @@ class ToyPlant:
         lane = a.active_lane if a is not None else "A"
         cmd = inputs.commands.get(lane)
         source = "assigned"
-        if cmd is None or cmd.k != k - 1:
+        if cmd is None or type(cmd) is Invalid or cmd.k != k - 1:
             lane, source = "", "hold"
         else:
             self.wf = cmd.wf_demand
@@ -204,7 +205,7 @@ class ToyVirtual:
 class SupIn:
     sensors: tuple[SensorFrame | None, SensorFrame | None]
     virtual: VirtualEstimate | None = None
-    lane_commands: dict[str, LaneCommand | None] = field(default_factory=dict)
+    lane_commands: dict[str, LaneCommand | Invalid | None] = field(default_factory=dict)
     lane_status: dict[str, LaneStatus | None] = field(default_factory=dict)
     actuator: Actuator | None = None
     requests: list[Any] = field(default_factory=list)

@@ -14,14 +14,16 @@ from collections import defaultdict
 from pathlib import Path
 
 import bus_toy as toy
+import msgpack
 import pytest
 from bus_harness import RigResult, run_toy_rig
 from bus_rogue import MARK, Rogue
 from msgspec.structs import replace
 
+from bus.codec import Invalid, encode
 from bus.keys import Keys
-from bus.messages import Envelope, Event
-from bus.runner import RunnerConfig, _Runner, scenario_timing
+from bus.messages import Envelope, Event, LaneCommand, SensorFrame
+from bus.runner import RunnerConfig, _Runner, missing, scenario_timing
 from bus.session import free_port
 from bus.signals import NODES
 
@@ -204,6 +206,52 @@ def test_garbage_from_a_rogue_changes_nothing_but_the_counters() -> None:
     } <= reasons
     plant = result.reports["plant"].rejects["by_key"]
     assert keys.inject_fault in plant and keys.lane_command("A") in plant
+
+
+def _command(k: int, wf: float, lane: str = "A") -> LaneCommand:
+    return LaneCommand(k=k, t=k * 0.01, src=f"lane_{lane}", lane=lane, wf_demand=wf,
+                       mode="normal", role="active", epoch=0, limiter="speed")
+
+
+def test_a_rejected_command_with_a_readable_frame_leaves_its_verdict() -> None:
+    """The plant's lane command inputs want verdicts: a rejected payload whose frame can be
+    read (a map, an integer k of the run) stands for that frame, counted as before; garbage
+    leaves nothing; a valid message of the frame wins; order state stays with the valid."""
+    r = _runner("plant", "lockstep")
+    key, now = r.keys.lane_command("A"), time.time()
+    r._admit(key, encode(_command(3, 0.5)), now)
+    r._admit(key, encode(_command(4, math.nan)), now)  # NaN: a verdict for frame 4
+    r._admit(key, encode(_command(3, 9.0)), now)  # frame 3 is in: counted, changes nothing
+    r._admit(key, b"\xc1garbage", now)
+    r._admit(key, msgpack.packb([1, 2]), now)
+    r._admit(key, msgpack.packb({"k": "seven", "wf_demand": 0.5}), now)
+    r._admit(key, encode(_command(250, math.nan)), now)  # beyond the run's 100 frames
+    assert r.rejects.as_dict()["by_key"] == {key: {
+        "malformed": 1, "non_finite": 2, "not_a_map": 1, "out_of_range": 1, "wrong_type": 1}}
+    v = r.store.at(key, 4)
+    assert isinstance(v, Invalid) and (v.k, v.src, v.reason) == (4, "lane_A", "non_finite")
+    assert r.store.frames(key) == [3, 4]
+    assert r.store.at(key, 3) == _command(3, 0.5)
+    # frame 4 is in for lockstep, and the plant's frame 5 is handed the verdict
+    assert missing(r.store, [(key, 4)]) == []
+    assert r.spec.assemble(r.store, 5, True, [], {})["commands"]["A"] == v
+    # a valid command of frame 4 takes the verdict's place, and is not stale
+    r._admit(key, encode(_command(4, 0.6)), now)
+    assert r.store.at(key, 4) == _command(4, 0.6)
+    r._admit(key, encode(_command(9, math.inf)), now)
+    r._admit(key, encode(_command(6, 0.7)), now)  # the verdict of 9 did not advance order
+    assert r.store.at(key, 6) == _command(6, 0.7) and isinstance(r.store.at(key, 9), Invalid)
+    assert "stale_frame" not in r.rejects.by_reason()
+
+
+def test_inputs_without_verdicts_get_only_valid_messages() -> None:
+    r = _runner("supervisor", "lockstep")
+    key = r.keys.sensors(1)
+    assert key not in r.verdict_keys and r.keys.lane_command("B") in r.verdict_keys
+    frame = SensorFrame(k=2, t=0.02, src="plant", channel=1, values={"ngg": math.nan})
+    r._admit(key, encode(frame), time.time())
+    assert r.rejects.as_dict()["by_key"] == {key: {"non_finite": 1}}
+    assert r.store.frames(key) == []
 
 
 def test_scenario_timing_reads_frames_and_rate(tmp_path: Path) -> None:

@@ -10,7 +10,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from bus.messages import Assignment, FaultRequest, LaneCommand, LoadRequest
+from bus.codec import Invalid, KeyOrigin, Rejected, decode, encode, verdict
+from bus.messages import WF_COMMAND_MAX_KGPS, Assignment, FaultRequest, LaneCommand, LoadRequest
 from bus.signals import SIGNALS
 from plant.node import Plant, PlantInputs, PlantOutputs
 from plant.scenario import PlantConfig, scenario_from_table
@@ -24,6 +25,18 @@ def scenario(**extra: Any):
 def cmd(lane: str, k: int, wf: float, epoch: int = 0) -> LaneCommand:
     return LaneCommand(k=k, t=k * 0.01, src=f"lane_{lane}", lane=lane, wf_demand=wf,
                        mode="normal", role="active", epoch=epoch, limiter="speed")
+
+
+def edge(c: LaneCommand) -> LaneCommand | Invalid:
+    """The command as the plant is handed it: through the decoder, a rejection as its
+    verdict."""
+    payload, origin = encode(c), KeyOrigin(src=c.src, lane=c.lane)
+    try:
+        return decode(payload, LaneCommand, origin)
+    except Rejected as r:
+        v = verdict(payload, r, origin)
+        assert v is not None
+        return v
 
 
 def assignment(lane: str, epoch: int = 1) -> Assignment:
@@ -72,12 +85,13 @@ def test_fallback_chain_assigned_other_hold_shed_and_back() -> None:
     assert out.actuator.wf_demand == wf0 * 0.99
     ev = [e for e in out.events if e.kind == "fuel_source_changed"]
     assert len(ev) == 1 and "lane A: no command" in ev[0].detail["reason"]
-    # A NaN, B stale -> hold the last good demand (B's)
-    out = p.step(PlantInputs(commands={"A": cmd("A", 2, math.nan), "B": cmd("B", 0, wf0)}))
+    # A NaN (rejected at the edge), B stale -> hold the last good demand (B's)
+    out = p.step(PlantInputs(commands={"A": edge(cmd("A", 2, math.nan)),
+                                       "B": cmd("B", 0, wf0)}))
     assert out.actuator.source == "hold" and out.actuator.lane == ""
     assert out.actuator.wf_demand == wf0 * 0.99
     reason = next(e for e in out.events if e.kind == "fuel_source_changed").detail["reason"]
-    assert "outside" in reason and "stale" in reason
+    assert "lane A: rejected at the edge (non_finite)" in reason and "stale" in reason
     # no command for longer than hold_s (5 frames) -> shed to the safe minimum
     sources = [p.step(PlantInputs()).actuator for _ in range(15)]
     assert [a.source for a in sources[:4]] == ["hold"] * 4
@@ -114,15 +128,45 @@ def test_assignment_selects_lane_b_and_epoch_is_reported() -> None:
 
 
 @pytest.mark.parametrize("bad, why", [
-    (-0.1, "outside"), (100.0, "outside"), (math.nan, "outside"),
+    (-0.1, "out_of_range"), (WF_COMMAND_MAX_KGPS * 1.01, "out_of_range"),
+    (math.nan, "non_finite"), (math.inf, "non_finite"),
 ])
-def test_invalid_demand_is_rejected(bad: Any, why: str) -> None:
+def test_a_demand_rejected_at_the_edge_is_not_applied(bad: Any, why: str) -> None:
     p = Plant(scenario())
     p.step(PlantInputs())
     wf0 = p.wf_kgps
-    out = p.step(PlantInputs(commands={"A": cmd("A", 0, bad), "B": cmd("B", 0, wf0)}))
-    assert out.actuator.source == "other_lane"
-    assert why in next(e for e in out.events if e.kind == "fuel_source_changed").detail["reason"]
+    out = p.step(PlantInputs(commands={"A": edge(cmd("A", 0, bad)), "B": cmd("B", 0, wf0)}))
+    assert (out.actuator.source, out.actuator.wf_demand) == ("other_lane", wf0)
+    reason = next(e for e in out.events if e.kind == "fuel_source_changed").detail["reason"]
+    assert f"lane A: rejected at the edge ({why})" in reason
+
+
+def test_a_stale_verdict_is_stale() -> None:
+    """The frame-age checks are the plant's own: they apply to a verdict too."""
+    p = Plant(scenario())
+    p.step(PlantInputs())
+    for _ in range(p.max_age_frames + 2):
+        p.step(PlantInputs(commands={"B": cmd("B", p.k, p.wf_kgps)}))
+    out = p.step(PlantInputs(commands={"A": edge(cmd("A", 0, math.nan))}))
+    assert out.actuator.source == "hold"
+    reason = next(e for e in out.events if e.kind == "fuel_source_changed").detail["reason"]
+    assert reason.startswith("lane A: stale (frame 0, ")
+
+
+def test_a_demand_beyond_the_valve_opens_it_fully() -> None:
+    """Within the command limit but beyond the valve's travel: applied, the valve clamps."""
+    p = Plant(scenario())
+    p.step(PlantInputs())
+    demand = 0.5 * (p.valve.wf_max_kgps + WF_COMMAND_MAX_KGPS)
+    assert p.valve.wf_max_kgps < demand <= WF_COMMAND_MAX_KGPS
+    applied = []
+    for _ in range(60):
+        out = p.step(PlantInputs(commands={"A": edge(cmd("A", p.k, demand))}))
+        assert (out.actuator.source, out.actuator.wf_demand) == ("assigned", demand)
+        applied.append(out.actuator.wf_applied)
+    # the lag settles on the fully open valve, never beyond it
+    assert max(applied) <= p.valve.wf_max_kgps
+    assert applied[-1] == pytest.approx(p.valve.wf_max_kgps, abs=1e-4)
 
 
 def test_future_commands_are_not_used() -> None:

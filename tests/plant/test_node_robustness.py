@@ -9,8 +9,9 @@ import msgpack
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bus.codec import Rejected, decode, encode
+from bus.codec import Invalid, Rejected, decode, encode, verdict
 from bus.messages import (
+    WF_COMMAND_MAX_KGPS,
     Actuator,
     Event,
     FaultRequest,
@@ -56,15 +57,16 @@ requests = st.lists(st.one_of(
     anything), max_size=4)
 
 
-def command(k: Any, wf: Any, lane: Any, epoch: Any) -> LaneCommand | None:
-    """A command as a node gets it: through the decoder, so garbage never arrives (None)."""
+def command(k: Any, wf: Any, lane: Any, epoch: Any) -> LaneCommand | Invalid | None:
+    """A command as a node gets it: through the decoder, garbage as its verdict (None when
+    not even its frame can be read)."""
     payload = msgpack.packb({"v": 1, "k": k, "t": 0.0, "src": "fuzz", "lane": lane,
                              "wf_demand": wf, "mode": "normal", "role": "active",
                              "epoch": epoch, "limiter": "speed"})
     try:
         return decode(payload, LaneCommand)
-    except Rejected:
-        return None
+    except Rejected as r:
+        return verdict(payload, r)
 
 
 commands = st.dictionaries(
@@ -90,7 +92,7 @@ def test_arbitrary_requests_and_commands_never_raise(frames: list) -> None:
             assert ans.accepted or (ans.why and ans.event is not None
                                     and ans.event.kind == "request_rejected")
         a = out.actuator
-        assert math.isfinite(a.wf_demand) and 0.0 <= a.wf_demand <= p.wf_max_kgps
+        assert math.isfinite(a.wf_demand) and 0.0 <= a.wf_demand <= WF_COMMAND_MAX_KGPS
         assert p.valve.wf_min_kgps <= a.wf_applied <= p.valve.wf_max_kgps
         assert a.source in ("assigned", "other_lane", "hold", "shed")
         assert all(math.isfinite(v) for ch in out.sensors for v in ch.values.values())

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bus.codec import Invalid, KeyOrigin, Rejected, decode, encode, verdict
 from bus.messages import Actuator, Event, LaneCommand, LaneStatus, SensorFrame, VirtualEstimate
 from bus.signals import SIGNALS
 from supervisor.config import SignalThresholds, SupervisorConfig, Thresholds
@@ -40,6 +41,16 @@ def step_fault(k0: int, size: float) -> Fault:
 
 def ramp_fault(k0: int, per_frame: float) -> Fault:
     return lambda k: per_frame * (k - k0) if k >= k0 else 0.0
+
+
+def through_edge(cmd: LaneCommand) -> LaneCommand | Invalid | None:
+    """A lane command as the supervisor is handed it: decoded against its key, a rejected
+    one as its verdict."""
+    payload, origin = encode(cmd), KeyOrigin(src=cmd.src, lane=cmd.lane)
+    try:
+        return decode(payload, LaneCommand, origin)
+    except Rejected as r:
+        return verdict(payload, r, origin)
 
 
 @dataclass
@@ -83,7 +94,7 @@ class SynthRig:
             virtual = VirtualEstimate(k=k, t=t, src="virtual_sensor", t_wall=1000.0 + t,
                                       values=values, health={}, indices={},
                                       kappa=dict.fromkeys(SIGNALS, 1.0), status="tuning")
-        commands: dict[str, LaneCommand | None] = {}
+        commands: dict[str, LaneCommand | Invalid | None] = {}
         status: dict[str, LaneStatus | None] = {}
         for lane in ("A", "B"):
             if not self.lane_alive.get(lane, lambda k: True)(k):
@@ -92,9 +103,9 @@ class SynthRig:
                 continue
             wf = self.lane_wf.get(lane, lambda k: 1.1)(k)
             epoch = self.last_epoch + self.epoch_offset.get(lane, 0)
-            commands[lane] = LaneCommand(k=k, t=t, src=f"lane_{lane}", lane=lane,
-                                         wf_demand=wf, mode="normal", role="active",
-                                         epoch=epoch, limiter="speed")
+            commands[lane] = through_edge(LaneCommand(
+                k=k, t=t, src=f"lane_{lane}", lane=lane, wf_demand=wf, mode="normal",
+                role="active", epoch=epoch, limiter="speed"))
             hb = min(k, self.heartbeat_stuck.get(lane, k))
             status[lane] = LaneStatus(k=k, t=t, src=f"lane_{lane}", lane=lane, role="active",
                                       mode="normal", epoch=epoch,

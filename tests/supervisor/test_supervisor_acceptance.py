@@ -132,7 +132,7 @@ def test_cdp_texh_abrupt_both_replaced_in_order() -> None:
     assert final.channels["p3"] == final.channels["texh"] == ()
 
 
-def _lane_fault_run(kind: str) -> tuple[list, list, int]:
+def _lane_fault_run(kind: str) -> tuple[list, list, int, list]:
     sc = scenario(7, 8.0)
     rig, tape = make_rig(sc)
     k_fault = 500
@@ -150,15 +150,19 @@ def _lane_fault_run(kind: str) -> tuple[list, list, int]:
             return msgspec.structs.replace(
                 out, command=msgspec.structs.replace(out.command, wf_demand=math.nan))
 
-    rig.nodes["lane_A"] = NodeBinding(Broken(), lane.make_inputs)
+    # a stand-in for a broken process: what it publishes goes through the edge
+    rig.nodes["lane_A"] = NodeBinding(Broken(), lane.make_inputs, checked=True)
     for _ in range(200):
         rig.step()
-    return tape.kinds("lane_fault"), tape.actuator, k_fault
+    rejects = rig.scheduler.rejects.as_dict()["by_key"]
+    assert rejects == ({} if kind == "stop" else {rig.keys.lane_command("A"): {"non_finite": 200}})
+    return (tape.kinds("lane_fault"), tape.actuator, k_fault,
+            tape.kinds("fuel_source_changed", src="plant"))
 
 
 @pytest.mark.parametrize("kind", ["stop", "nan"])
 def test_lane_that_stops_or_returns_nan_is_replaced(kind: str) -> None:
-    faults, actuator, k_fault = _lane_fault_run(kind)
+    faults, actuator, k_fault, fuel = _lane_fault_run(kind)
     assert [(e.detail["lane"], e.detail["fault"]) for e in faults] == [
         ("A", "stopped" if kind == "stop" else "invalid")]
     cfg = SupervisorConfig()
@@ -169,3 +173,8 @@ def test_lane_that_stops_or_returns_nan_is_replaced(kind: str) -> None:
     assert switched.k == faults[0].k + 1
     assert all(a.lane == "B" for a in actuator if a.k > switched.k)
     assert all(math.isfinite(a.wf_demand) for a in actuator)
+    if kind == "nan":  # the plant falls back at once: the edge's verdict reached it
+        first = next(a for a in actuator if a.k == k_fault + 1)
+        assert (first.source, first.lane) == ("other_lane", "B")
+        why = next(e for e in fuel if e.k == k_fault + 1).detail["reason"]
+        assert why.startswith("lane A: rejected at the edge (non_finite)")

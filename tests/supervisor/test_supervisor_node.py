@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from supervisor_synth import LEVEL, SIGMA_A, SynthRig, ramp_fault, step_fault, thresholds
 
 from bus import codec
-from bus.messages import ResetRequest, SensorFrame
+from bus.messages import WF_COMMAND_MAX_KGPS, ResetRequest, SensorFrame
 from bus.signals import SIGNALS
 from supervisor.config import SupervisorConfig
 from supervisor.node import Supervisor, SupervisorInputs
@@ -145,7 +145,20 @@ def test_lane_that_returns_nan_is_replaced() -> None:
     out = rig.run(300)
     f = rig.events("lane_fault")
     assert [(e.detail["lane"], e.detail["fault"]) for e in f] == [("A", "invalid")]
-    assert "nan kg/s out of range" in f[0].detail["detail"]
+    assert f[0].detail["detail"].startswith("rejected at the edge (non_finite): ")
+    assert "wf_demand" in f[0].detail["detail"]
+    assert f[0].k == 250 + SupervisorConfig().lane.invalid_persistence - 1
+    assert out[-1].assignment.active_lane == "B"
+
+
+def test_lane_over_the_command_limit_is_replaced() -> None:
+    """Beyond the contract's command limit the edge rejects the command: invalid, as NaN."""
+    over = WF_COMMAND_MAX_KGPS + 0.5
+    rig = SynthRig(seed=8, lane_wf={"A": lambda k: over if k >= 250 else 1.1})
+    out = rig.run(300)
+    f = rig.events("lane_fault")
+    assert [(e.detail["lane"], e.detail["fault"]) for e in f] == [("A", "invalid")]
+    assert f[0].detail["detail"].startswith("rejected at the edge (out_of_range): ")
     assert f[0].k == 250 + SupervisorConfig().lane.invalid_persistence - 1
     assert out[-1].assignment.active_lane == "B"
 
