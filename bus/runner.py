@@ -21,7 +21,8 @@ How it works:
   (:class:`bus.codec.RejectCounter`) and never lets bad input reach the node. On a key read
   with verdicts (``Input.verdicts``: the lane commands) a payload the decoder rejects whose
   frame can be read leaves its :class:`bus.codec.Invalid` for that frame (a valid message of
-  the frame wins; order state is not advanced), so the node is told the frame was bad.
+  the frame wins, and lockstep still waits for one; order state is not advanced), so a node
+  that steps without a valid message of the frame is told the frame was bad.
 - Requests (``NodeSpec.request_keys``: the plant's ``inject/fault`` and ``inject/load``, the
   supervisor's ``inject/reset``): a subscriber for bare puts and a queryable for gets on
   each. The query callback only enqueues the ``Query`` (kept referenced until replied); the
@@ -221,7 +222,11 @@ class Store:
             del frames[min(frames)]
 
     def has(self, key: str, k: int) -> bool:
-        return k in self._by_key.get(key, ())
+        """Whether a valid message of frame ``k`` is in: lockstep waits on for one even when
+        the frame has a verdict, so garbage published on a key (by anyone) never pre-empts
+        the real message of that frame."""
+        m = self._by_key.get(key, {}).get(k)
+        return m is not None and type(m) is not Invalid
 
     def at(self, key: str, k: int) -> Envelope | Invalid | None:
         return self._by_key.get(key, {}).get(k)

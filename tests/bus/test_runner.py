@@ -232,12 +232,13 @@ def test_a_rejected_command_with_a_readable_frame_leaves_its_verdict() -> None:
     assert isinstance(v, Invalid) and (v.k, v.src, v.reason) == (4, "lane_A", "non_finite")
     assert r.store.frames(key) == [3, 4]
     assert r.store.at(key, 3) == _command(3, 0.5)
-    # frame 4 is in for lockstep, and the plant's frame 5 is handed the verdict
-    assert missing(r.store, [(key, 4)]) == []
+    # lockstep still waits for a valid frame 4; stepping without one, the plant's frame 5
+    # is handed the verdict
+    assert missing(r.store, [(key, 3), (key, 4)]) == [(key, 4)]
     assert r.spec.assemble(r.store, 5, True, [], {})["commands"]["A"] == v
     # a valid command of frame 4 takes the verdict's place, and is not stale
     r._admit(key, encode(_command(4, 0.6)), now)
-    assert r.store.at(key, 4) == _command(4, 0.6)
+    assert r.store.at(key, 4) == _command(4, 0.6) and missing(r.store, [(key, 4)]) == []
     r._admit(key, encode(_command(9, math.inf)), now)
     r._admit(key, encode(_command(6, 0.7)), now)  # the verdict of 9 did not advance order
     assert r.store.at(key, 6) == _command(6, 0.7) and isinstance(r.store.at(key, 9), Invalid)
