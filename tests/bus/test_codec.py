@@ -7,7 +7,9 @@ by bus.contract), not from the codec, so a decoder and a schema that disagree fa
 
 from __future__ import annotations
 
+import copy
 import math
+import pickle
 from typing import Any
 
 import msgpack
@@ -22,11 +24,13 @@ from bus.codec import (
     MAX_PAYLOAD_BYTES,
     REASONS,
     Freshness,
+    Invalid,
     KeyOrigin,
     RejectCounter,
     Rejected,
     decode,
     encode,
+    verdict,
 )
 from bus.contract import schema_document
 from bus.keys import Keys
@@ -295,3 +299,28 @@ def test_reject_counter_by_reason_and_key() -> None:
     assert sum(d["by_key"]["k2"].values()) == len(CASES)
     assert d["by_reason"]["non_finite"] >= 5
     assert d["by_key"]["k2"]["wrong_lane"] == 4
+
+
+def test_a_reject_counter_is_copied_with_its_counts_and_a_lock_of_its_own() -> None:
+    """An in-process rig holds one (checked nodes): it is forked and sent to workers."""
+    c = RejectCounter()
+    c.count("non_finite", "k")
+    for twin in (copy.deepcopy(c), pickle.loads(pickle.dumps(c))):
+        assert twin.as_dict() == c.as_dict()
+        twin.count("malformed", "k")
+        assert (twin.total, c.total) == (2, 1)
+
+
+def test_a_verdict_names_the_frame_of_a_rejected_map() -> None:
+    cmd = m.LaneCommand(k=7, t=0.07, src="lane_A", lane="A", wf_demand=math.nan,
+                        mode="normal", role="active", epoch=0, limiter="speed")
+    payload = encode(cmd)
+    with pytest.raises(Rejected) as e:
+        decode(payload, m.LaneCommand, KeyOrigin(src="lane_A", lane="A"))
+    v = verdict(payload, e.value, KeyOrigin(src="lane_A", lane="A"), frames=10)
+    assert v == Invalid(7, "lane_A", "non_finite", e.value.detail)
+    assert verdict(payload, e.value, frames=7) is None  # beyond the run
+    spoofed = encode(msgspec.structs.replace(cmd, src="x" * 2000))
+    assert verdict(spoofed, e.value).src == ""  # no origin, an oversize src: none
+    for junk in (b"\xc1", pack([7]), pack({"k": True}), pack({"k": -1}), pack({"k": 7.0})):
+        assert verdict(junk, e.value) is None
