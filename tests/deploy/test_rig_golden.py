@@ -4,14 +4,21 @@ column and every event, bit for bit, against a digest taken before the rig was s
 A speed-up must leave this digest alone. Only a change meant to alter results (a physics,
 controller, tuner or diagnosis change, new thresholds or a new message field) may update it;
 regenerate it with ``.venv/bin/python tests/deploy/test_rig_golden.py`` and say in the commit
-why the numbers moved. The digest covers floats to the last bit, so it holds for one platform
-(numpy build and libm); on another, regenerate it from the commit before the change under test.
+why the numbers moved. The digest covers floats to the last bit. The run takes place in a fresh
+interpreter with OpenBLAS's kernels fixed (:data:`BLAS`): the virtual sensor's matrix products go
+through BLAS, whose default kernel depends on the CPU (an AVX-512 machine and an AVX2 one differ
+in the last bits), so without the pin the digest would follow the CI machine's CPU. It still
+holds for one architecture (x86-64 with AVX2 and FMA), numpy build and libm; on another,
+regenerate it from the commit before the change under test.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -53,7 +60,9 @@ start_s = 14.0
 value_pct = 0.1
 """
 
-DIGEST = "6c45f15b588ecaf62178c5d911cf64954845b11070ef63a955d54b7e19efceaf"
+DIGEST = "d44cb8318fbed005b5957281dedd4085dbf81b0380bc312ce4a0f622c386b920"
+BLAS = {"OPENBLAS_CORETYPE": "Haswell", "OPENBLAS_NUM_THREADS": "1"}
+"""OpenBLAS's kernel and thread count for the golden run (read when numpy loads)."""
 
 
 def digest() -> str:
@@ -77,8 +86,16 @@ def digest() -> str:
     return h.hexdigest()
 
 
+def golden_digest() -> str:
+    """:func:`digest` in a fresh interpreter with :data:`BLAS` set."""
+    proc = subprocess.run([sys.executable, __file__], cwd=ROOT, env={**os.environ, **BLAS},
+                          capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout.split()[-1]
+
+
 def test_full_rig_numbers_are_unchanged() -> None:
-    assert digest() == DIGEST
+    assert golden_digest() == DIGEST
 
 
 if __name__ == "__main__":
