@@ -87,8 +87,9 @@ def digest() -> str:
 
 
 def golden_digest() -> str:
-    """:func:`digest` in a fresh interpreter with :data:`BLAS` set."""
-    proc = subprocess.run([sys.executable, __file__], cwd=ROOT, env={**os.environ, **BLAS},
+    """:func:`digest` in a fresh interpreter with :data:`BLAS` set, importing this tree."""
+    env = {**os.environ, **BLAS, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([sys.executable, __file__], cwd=ROOT, env=env,
                           capture_output=True, text=True, check=False)
     assert proc.returncode == 0, proc.stderr
     return proc.stdout.split()[-1]
