@@ -303,7 +303,14 @@ def test_shipped_calibration_is_what_the_documented_command_writes(tmp_path: Pat
         assert a.output == b.output and a.tau == pytest.approx(b.tau, rel=1e-9)
         assert a.model.coefficients == pytest.approx(b.model.coefficients, rel=1e-9)
         assert a.delta_sigma == 0.0 < b.delta_sigma
-    assert new.sensitivities == shipped.sensitivities
+    # least squares through BLAS: the last bits follow the CPU's kernel
+    ns, ss = new.sensitivities, shipped.sensitivities
+    assert (ns.params, ns.outputs, ns.input, ns.bounds, ns.modules) == (
+        ss.params, ss.outputs, ss.input, ss.bounds, ss.modules)
+    assert (ns.offset, ns.scale) == pytest.approx((ss.offset, ss.scale), rel=1e-12)
+    for row_new, row_shipped in zip(ns.coefficients, ss.coefficients, strict=True):
+        for c_new, c_shipped in zip(row_new, row_shipped, strict=True):
+            assert c_new == pytest.approx(c_shipped, rel=1e-9, abs=1e-12)
     assert new.envelope == shipped.envelope and new.conditions == shipped.conditions
     assert "--campaign" in shipped.meta["generated_by"]
     # Asked to write into a directory: a clear error, exit code 2; so is a campaign
