@@ -10,6 +10,9 @@ its messages are encoded one of two ways (:data:`ENCODINGS`):
 - ``msgpack``: the payload exactly as it went over zenoh, garbage included, so a recording
   replays byte for byte. A key outside the contract gets a schema-less channel.
 
+A live recording (:class:`BusRecorder`) keeps the payloads as they came while the run goes,
+and writes a ``json`` file from them when it closes.
+
 :func:`read_recording` gives the bus (msgpack) payload for either encoding, so replay, report
 and export read both. Each message has two clocks (epoch nanoseconds):
 
@@ -159,6 +162,13 @@ def json_message(msg: Any) -> bytes:
     return msgspec.json.encode(msg)
 
 
+def check_encoding(encoding: str) -> None:
+    """Raise :class:`UserError` unless ``encoding`` is one of :data:`ENCODINGS`."""
+    if encoding not in ENCODINGS:
+        raise UserError(f"--encoding: expected one of {', '.join(ENCODINGS)}, "
+                        f"got {encoding!r}")
+
+
 class McapWriter:
     """Append bus messages to an MCAP file, one channel per key, with its JSON Schema.
 
@@ -170,9 +180,7 @@ class McapWriter:
 
     def __init__(self, path: str | Path, *, metadata: dict[str, str] | None = None,
                  encoding: str = ENCODINGS[0]) -> None:
-        if encoding not in ENCODINGS:
-            raise UserError(f"--encoding: expected one of {', '.join(ENCODINGS)}, "
-                            f"got {encoding!r}")
+        check_encoding(encoding)
         self.path = Path(path)
         self.encoding = encoding
         self._prefix = (metadata or {}).get("prefix", DEFAULT_PREFIX)
@@ -189,20 +197,26 @@ class McapWriter:
         if metadata:
             self._writer.add_metadata(METADATA_NAME, dict(metadata))
         self._channels: dict[str, int] = {}
-        self._schemas: dict[str, dict[str, Any]] | None = None  # built with the first channel
+        self._schemas: dict[str, dict[str, Any]] | None = None  # see prepare()
         self._sequence = 0
         self.count = 0
         self.rejected: dict[str, int] = {}
         """json: messages left out, per full key (outside the contract, or not admitted)."""
         self._closed = False
 
+    def prepare(self) -> None:
+        """Build the channels' schemas now rather than with the first message (about a
+        second of CPU, holding the GIL: a live recorder does it before it subscribes)."""
+        if self._schemas is None:
+            self._schemas = key_schemas(self._prefix)
+
     def _channel(self, key: str, spec: KeySpec | None) -> int:
         channel = self._channels.get(key)
         if channel is None:
             schema_id = 0  # schema-less: only a msgpack recording keeps keys outside the contract
             if spec is not None:
-                if self._schemas is None:
-                    self._schemas = key_schemas(self._prefix)
+                self.prepare()
+                assert self._schemas is not None
                 name, schema = channel_schema(spec, self._schemas)
                 schema_id = self._writer.register_schema(name, SCHEMA_ENCODING, schema)
             channel = self._writer.register_channel(key, self.encoding, schema_id=schema_id)
@@ -259,8 +273,10 @@ def read_metadata(path: str | Path) -> dict[str, str]:
     return {}
 
 
-def read_recording(path: str | Path) -> Iterator[RecordedMessage]:
-    """Every message of a recording in log-time order, with its bus (msgpack) payload.
+def read_recording(path: str | Path, *, log_time_order: bool = True
+                   ) -> Iterator[RecordedMessage]:
+    """Every message of a recording in log-time order (``log_time_order=False``: in the
+    order they were written), with its bus (msgpack) payload.
 
     A ``json`` message becomes the msgpack map of the same JSON map, which is the bytes the
     bus carried; JSON that does not parse is passed on as it is, for the bus decoder to reject.
@@ -270,13 +286,24 @@ def read_recording(path: str | Path) -> Iterator[RecordedMessage]:
     with _open(path) as fh:
         reader = make_reader(fh)
         try:
-            for _schema, channel, message in reader.iter_messages(log_time_order=True):
+            for _schema, channel, message in reader.iter_messages(log_time_order=log_time_order):
                 data = bytes(message.data)
                 if channel.message_encoding == "json":
                     data = _json_to_msgpack(data)
                 yield RecordedMessage(channel.topic, data, message.log_time, message.publish_time)
         except Exception as exc:  # mcap raises assorted errors on a damaged file
             raise UserError(f"{path}: not a readable MCAP recording ({exc})") from None
+
+
+def transcode(src: str | Path, dst: str | Path, *, metadata: dict[str, str] | None = None,
+              encoding: str = ENCODINGS[0]) -> McapWriter:
+    """Write recording ``src`` again as ``dst`` in ``encoding``, message for message in the
+    order written, both clocks kept. Returns the closed writer (its ``count`` and
+    ``rejected``)."""
+    with McapWriter(dst, metadata=metadata, encoding=encoding) as out:
+        for msg in read_recording(src, log_time_order=False):
+            out.write(msg)
+    return out
 
 
 def _json_to_msgpack(data: bytes) -> bytes:
@@ -310,8 +337,10 @@ class BusRecorder:
     """Subscribe to ``key_expr`` on an open zenoh session and write every sample to MCAP.
 
     The zenoh callback only stamps and enqueues; a writer thread does the file work, so a slow
-    disk never stalls the session. ``on_message`` (optional) sees every message in the writer
-    thread, e.g. to follow a run's progress.
+    disk never stalls the session. The writer keeps the payloads as they came (``PATH.part``
+    for a ``json`` recording, which :meth:`close` makes from it with :func:`transcode`).
+    ``on_message`` (optional) sees every message in the writer thread, e.g. to follow a run's
+    progress.
     """
 
     def __init__(
@@ -324,8 +353,23 @@ class BusRecorder:
         on_message: Callable[[RecordedMessage], None] | None = None,
         encoding: str = ENCODINGS[0],
     ) -> None:
+        check_encoding(encoding)
+        self.path = Path(path)
+        self._metadata = metadata
+        self._encoding = encoding
+        # The run is recorded as it went over the bus (msgpack) and a JSON recording made
+        # from that file at close: decoding and encoding every message live would hold the
+        # GIL in the writer thread, which runs below the nodes under a real-time launcher; the
+        # session's threads, which stamp every sample and need the GIL, wait behind it, the
+        # nodes' links to this process fill, and their puts wait too (at 500 Hz on 2 cores:
+        # a JSON recording written live cost the lanes several times more skipped frames,
+        # docs/performance.md).
+        self._live = self.path if encoding == "msgpack" else self.path.with_name(
+            self.path.name + ".part")
         self._queue: queue.SimpleQueue[RecordedMessage | None] = queue.SimpleQueue()
-        self._writer = McapWriter(path, metadata=metadata, encoding=encoding)
+        self._writer = McapWriter(self._live, metadata=metadata, encoding="msgpack")
+        self._writer.prepare()
+        self._final: McapWriter | None = None  # the JSON recording, after close
         self._on_message = on_message
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
@@ -334,12 +378,14 @@ class BusRecorder:
 
     @property
     def count(self) -> int:
-        return self._writer.count
+        """Messages recorded: received so far; after :meth:`close`, those in the file."""
+        return (self._final or self._writer).count
 
     @property
     def rejected(self) -> dict[str, int]:
-        """Messages a ``json`` recording left out, per full key (:attr:`McapWriter.rejected`)."""
-        return self._writer.rejected
+        """Messages a ``json`` recording left out, per full key (:attr:`McapWriter.rejected`;
+        known after :meth:`close`)."""
+        return self._final.rejected if self._final is not None else {}
 
     def _enqueue(self, sample: Any) -> None:
         self._queue.put(sample_to_message(sample, time.time_ns()))
@@ -367,6 +413,10 @@ class BusRecorder:
         self._writer.close()
         if self._error is not None:
             raise self._error
+        if self._live != self.path and self._final is None:
+            self._final = transcode(self._live, self.path, metadata=self._metadata,
+                                    encoding=self._encoding)
+            self._live.unlink()
 
     def __enter__(self) -> BusRecorder:
         return self

@@ -22,6 +22,7 @@ from deploy.recording import (
     decoded_stream,
     read_metadata,
     read_recording,
+    transcode,
 )
 from deploy.tools import replay
 
@@ -53,6 +54,27 @@ def test_file_round_trip_keeps_payloads_clocks_and_metadata(tmp_path: Path,
             w.write(m)
     assert read_metadata(path) == {"prefix": "lab/r1"}
     assert list(read_recording(path)) == msgs
+
+
+def test_transcode_keeps_order_and_clocks_and_leaves_out_what_json_cannot_hold(
+        tmp_path: Path) -> None:
+    keys = Keys("lab/r1")
+    msgs = _messages(keys, 5)
+    # written out of log-time order, as two session threads may stamp them
+    msgs[2], msgs[3] = msgs[3], msgs[2]
+    garbage = RecordedMessage(keys.sensors(2), b"\xc1garbage", 2_000_000_000, 2_000_000_000)
+    src, dst = tmp_path / "bus.mcap", tmp_path / "plot.mcap"
+    with McapWriter(src, metadata={"prefix": keys.prefix}, encoding="msgpack") as w:
+        for m in [*msgs, garbage]:
+            w.write(m)
+    out = transcode(src, dst, metadata={"prefix": keys.prefix}, encoding="json")
+    assert out.count == len(msgs) and out.rejected == {keys.sensors(2): 1}
+    assert list(read_recording(dst, log_time_order=False)) == msgs
+    assert read_metadata(dst) == {"prefix": keys.prefix}
+    with dst.open("rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    assert {c.message_encoding for c in summary.channels.values()} == {"json"}
 
 
 def test_decoded_stream_strips_prefix_and_counts_garbage() -> None:
@@ -103,7 +125,12 @@ def test_bus_recorder_records_what_is_published(tmp_path: Path, encoding: str) -
             pub.undeclare()
         finally:
             talker.close()
+        # while the run goes, a json recording keeps the bus payloads beside the file
+        part = tmp_path / "r.mcap.part"
+        assert part.exists() == (encoding == "json")
         recorder.close()
+        assert not part.exists()
+        assert recorder.count == len(payloads) and recorder.rejected == {}
     finally:
         listener.close()
     recs = list(read_recording(tmp_path / "r.mcap"))
