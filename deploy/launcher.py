@@ -393,6 +393,9 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
                         completed = launcher.wait()
                     finally:
                         token.undeclare()
+                    if recorder.to_transcode:
+                        launcher.say(f"writing the JSON recording ({recorder.to_transcode} "
+                                     "messages)")
                 left_out = recorder.rejected
             finally:
                 session.close()

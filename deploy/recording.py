@@ -382,6 +382,12 @@ class BusRecorder:
         return (self._final or self._writer).count
 
     @property
+    def to_transcode(self) -> int:
+        """Messages :meth:`close` still has to write as JSON (0: none; about 20 us each):
+        for the caller to say so before a long one."""
+        return self._writer.count if self._live != self.path and self._final is None else 0
+
+    @property
     def rejected(self) -> dict[str, int]:
         """Messages a ``json`` recording left out, per full key (:attr:`McapWriter.rejected`;
         known after :meth:`close`)."""
@@ -413,10 +419,19 @@ class BusRecorder:
         self._writer.close()
         if self._error is not None:
             raise self._error
-        if self._live != self.path and self._final is None:
-            self._final = transcode(self._live, self.path, metadata=self._metadata,
-                                    encoding=self._encoding)
+        if self.to_transcode:
+            # Written aside and renamed: an interrupted transcode leaves the finished
+            # ``.part`` recording (msgpack, readable by every reader here), never half a file.
+            tmp = self.path.with_name(self.path.name + ".tmp")
+            try:
+                final = transcode(self._live, tmp, metadata=self._metadata,
+                                  encoding=self._encoding)
+            except BaseException:
+                tmp.unlink(missing_ok=True)
+                raise
+            tmp.replace(self.path)
             self._live.unlink()
+            self._final = final
 
     def __enter__(self) -> BusRecorder:
         return self

@@ -4,6 +4,7 @@ rig's messages to MCAP (see :mod:`deploy.recording`)."""
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -40,6 +41,9 @@ def main(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:
             pass
         finally:
+            if recorder.to_transcode:
+                print(f"{args.out}: writing the JSON recording ({recorder.to_transcode} "
+                      "messages)", file=sys.stderr, flush=True)
             recorder.close()
         left_out = sum(recorder.rejected.values())
         print(f"{args.out}: {recorder.count} messages"

@@ -6,6 +6,7 @@ import argparse
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from mcap.reader import make_reader
@@ -128,9 +129,11 @@ def test_bus_recorder_records_what_is_published(tmp_path: Path, encoding: str) -
         # while the run goes, a json recording keeps the bus payloads beside the file
         part = tmp_path / "r.mcap.part"
         assert part.exists() == (encoding == "json")
+        assert recorder.to_transcode == (len(payloads) if encoding == "json" else 0)
         recorder.close()
         assert not part.exists()
         assert recorder.count == len(payloads) and recorder.rejected == {}
+        assert recorder.to_transcode == 0
     finally:
         listener.close()
     recs = list(read_recording(tmp_path / "r.mcap"))
@@ -141,6 +144,45 @@ def test_bus_recorder_records_what_is_published(tmp_path: Path, encoding: str) -
     assert summary is not None
     assert [c.message_encoding for c in summary.channels.values()] == [encoding]
     assert all(r.log_time_ns > 0 and r.publish_time_ns > 0 for r in recs)
+
+
+class _Sample:
+    """What :func:`deploy.recording.sample_to_message` reads of a zenoh sample."""
+
+    def __init__(self, key: str, payload: bytes) -> None:
+        self.key_expr, self.timestamp = key, None
+        self.payload = type("Payload", (), {"to_bytes": lambda _: payload})()
+
+
+class _Session:
+    def declare_subscriber(self, key_expr: str, cb: Any) -> Any:
+        self.cb = cb
+        return type("Subscriber", (), {"undeclare": lambda _: None})()
+
+
+def test_an_interrupted_json_transcode_leaves_the_bus_recording_and_no_half_file(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    keys = Keys("lab/r1")
+    session = _Session()
+    path = tmp_path / "r.mcap"
+    recorder = BusRecorder(session, keys.everything, path, metadata={"prefix": keys.prefix})
+    payloads = [encode(_frame(k)) for k in range(5)]
+    for p in payloads:
+        session.cb(_Sample(keys.sensors(1), p))
+
+    def interrupted(src: Path, dst: Path, **_: Any) -> None:
+        dst.write_bytes(b"\x89MCAP0\r\n half")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("deploy.recording.transcode", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        recorder.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.mcap.part"]
+    assert [r.payload for r in read_recording(tmp_path / "r.mcap.part")] == payloads
+    monkeypatch.undo()
+    recorder.close()  # a second close finishes the job
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.mcap"]
+    assert [r.payload for r in read_recording(path)] == payloads
 
 
 def test_replay_republishes_with_original_spacing(tmp_path: Path) -> None:
