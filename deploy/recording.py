@@ -174,15 +174,17 @@ class McapWriter:
 
     ``encoding`` is ``json`` or ``msgpack`` (see the module docstring). The rig's key prefix,
     which the schemas and the JSON encoding need, is ``metadata["prefix"]`` (default
-    :data:`bus.keys.DEFAULT_PREFIX`). Not thread-safe: one thread writes (see
-    :class:`BusRecorder`).
+    :data:`bus.keys.DEFAULT_PREFIX`). ``with_schemas=False``: schema-less channels, for a
+    file only this module reads back (a live JSON recording's ``.part``). Not thread-safe: one
+    thread writes (see :class:`BusRecorder`).
     """
 
     def __init__(self, path: str | Path, *, metadata: dict[str, str] | None = None,
-                 encoding: str = ENCODINGS[0]) -> None:
+                 encoding: str = ENCODINGS[0], with_schemas: bool = True) -> None:
         check_encoding(encoding)
         self.path = Path(path)
         self.encoding = encoding
+        self._with_schemas = with_schemas
         self._prefix = (metadata or {}).get("prefix", DEFAULT_PREFIX)
         self._specs = {spec.key: spec for spec in Keys(self._prefix).catalog()}
         try:
@@ -204,20 +206,19 @@ class McapWriter:
         """json: messages left out, per full key (outside the contract, or not admitted)."""
         self._closed = False
 
-    def prepare(self) -> None:
-        """Build the channels' schemas now rather than with the first message (about a
-        second of CPU, holding the GIL: a live recorder does it before it subscribes)."""
+    def prepare(self) -> dict[str, dict[str, Any]]:
+        """The channels' schemas, built on the first call (about a second of CPU, holding
+        the GIL: a live recorder calls this before it subscribes)."""
         if self._schemas is None:
             self._schemas = key_schemas(self._prefix)
+        return self._schemas
 
     def _channel(self, key: str, spec: KeySpec | None) -> int:
         channel = self._channels.get(key)
         if channel is None:
-            schema_id = 0  # schema-less: only a msgpack recording keeps keys outside the contract
-            if spec is not None:
-                self.prepare()
-                assert self._schemas is not None
-                name, schema = channel_schema(spec, self._schemas)
+            schema_id = 0  # schema-less: a key outside the contract (msgpack only), or no schemas
+            if spec is not None and self._with_schemas:
+                name, schema = channel_schema(spec, self.prepare())
                 schema_id = self._writer.register_schema(name, SCHEMA_ENCODING, schema)
             channel = self._writer.register_channel(key, self.encoding, schema_id=schema_id)
             self._channels[key] = channel
@@ -364,11 +365,15 @@ class BusRecorder:
         # nodes' links to this process fill, and their puts wait too (at 500 Hz on 2 cores:
         # a JSON recording written live cost the lanes several times more skipped frames,
         # docs/performance.md).
-        self._live = self.path if encoding == "msgpack" else self.path.with_name(
-            self.path.name + ".part")
+        # msgpack: the live file is the recording, its schemas built before subscribing;
+        # json: a schema-less .part, the JSON file building its schemas at close, off the run
+        final = encoding == "msgpack"
+        self._live = self.path if final else self.path.with_name(self.path.name + ".part")
         self._queue: queue.SimpleQueue[RecordedMessage | None] = queue.SimpleQueue()
-        self._writer = McapWriter(self._live, metadata=metadata, encoding="msgpack")
-        self._writer.prepare()
+        self._writer = McapWriter(self._live, metadata=metadata, encoding="msgpack",
+                                  with_schemas=final)
+        if final:
+            self._writer.prepare()
         self._final: McapWriter | None = None  # the JSON recording, after close
         self._on_message = on_message
         self._error: BaseException | None = None

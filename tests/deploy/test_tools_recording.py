@@ -143,6 +143,7 @@ def test_bus_recorder_records_what_is_published(tmp_path: Path, encoding: str) -
         summary = make_reader(fh).get_summary()
     assert summary is not None
     assert [c.message_encoding for c in summary.channels.values()] == [encoding]
+    assert [s.name for s in summary.schemas.values()] == ["duallane.SensorFrame"]
     assert all(r.log_time_ns > 0 and r.publish_time_ns > 0 for r in recs)
 
 
@@ -179,6 +180,9 @@ def test_an_interrupted_json_transcode_leaves_the_bus_recording_and_no_half_file
         recorder.close()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.mcap.part"]
     assert [r.payload for r in read_recording(tmp_path / "r.mcap.part")] == payloads
+    with (tmp_path / "r.mcap.part").open("rb") as fh:
+        part = make_reader(fh).get_summary()
+    assert part is not None and part.schemas == {}  # the JSON file builds them at close
     monkeypatch.undo()
     recorder.close()  # a second close finishes the job
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.mcap"]
