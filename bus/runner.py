@@ -189,6 +189,7 @@ class NodeReport:
     priority: str = "normal"  # scheduling the process ran under (deploy/priority.py)
     resumed_epoch: int | None = None  # supervisor: epoch of the retained assignment it resumed
     published: dict[str, int] = field(default_factory=dict)  # puts per key (after the prefix)
+    node_stats: dict[str, Any] = field(default_factory=dict)  # the node's own (its ``stats()``)
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -911,6 +912,10 @@ def run_node(
         rep.output_rejects = runner.out_rejects.as_dict()
         rep.wall_s = round(time.monotonic() - t0, 3)
         rep.cpu_s = round(time.process_time() - cpu0, 3)
+        stats = getattr(binding.node, "stats", None)
+        if callable(stats):
+            with contextlib.suppress(Exception):  # reporting must not fail the shutdown
+                rep.node_stats = dict(stats())
         runner.publish_report()
         time.sleep(min(runner.config.linger_s, 0.05))
         runner.close()

@@ -199,12 +199,14 @@ def build_rig(
     sink: Sink | None = None,
     keys: Keys | None = None,
     clock: Callable[[], float] = time.time,
+    plant_fmu: Any = None,
 ) -> Rig:
     """The rig for ``scenario``: plant, ``lanes`` (default A and B), and optionally the
-    virtual sensor and the supervisor, each built by :func:`deploy.nodes.make_node`."""
+    virtual sensor and the supervisor, each built by :func:`deploy.nodes.make_node`
+    (``plant_fmu``: a :class:`plant.fmu.FmuPlant` as the plant's engine)."""
     names = ["plant", *(f"lane_{x}" for x in LANES if x in lanes)]
     names += ["virtual_sensor"] * with_virtual + ["supervisor"] * with_supervisor
-    nodes = {n: make_node(n, scenario, clock=clock) for n in names}
+    nodes = {n: make_node(n, scenario, clock=clock, plant_fmu=plant_fmu) for n in names}
     return Rig(scenario, nodes, keys=keys, sink=sink)
 
 
@@ -218,10 +220,11 @@ def run_scenario(
     requests: Sequence[tuple[int, Any]] = (),
     progress: Callable[[int, int], None] | None = None,
     keys: Keys | None = None,
+    plant_fmu: Any = None,
 ) -> Rig:
     """Run the whole scenario in process; ``requests`` are ``(frame, request)`` injections."""
     rig = build_rig(scenario, with_virtual=with_virtual, with_supervisor=with_supervisor,
-                    lanes=lanes, sink=sink, keys=keys)
+                    lanes=lanes, sink=sink, keys=keys, plant_fmu=plant_fmu)
     rig.run(progress=progress, requests=requests)
     return rig
 

@@ -86,6 +86,9 @@ class DistributedOptions:
     node_prefix: dict[str, tuple[str, ...]] = field(default_factory=dict)
     external: tuple[str, ...] = ()  # nodes left to outside processes (deploy/external.py)
     external_timeout_s: float = 60.0  # how long the run waits for them before it starts
+    # an FMU as the plant's engine, and its map (plant/fmu.py): passed to the plant only
+    plant_fmu: Path | None = None
+    fmu_map: Path | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -132,6 +135,9 @@ class DistributedOptions:
         if getattr(args, "duration", None) is not None:
             kw["duration_s"] = float(args.duration)
         kw["nodes"] = nodes_from_args(args)
+        if getattr(args, "plant_fmu", None):
+            kw["plant_fmu"] = Path(args.plant_fmu).resolve()
+            kw["fmu_map"] = Path(args.fmu_map).resolve()
         if getattr(args, "external", None):
             from deploy.external import parse_external
 
@@ -175,6 +181,8 @@ def node_command(name: str, opts: DistributedOptions, nodes: Sequence[str]) -> l
         "--wait-for", RECORDER,
         "--report", str(opts.out / "nodes" / f"{name}.json"),
         *(("--duration", repr(opts.duration_s)) if opts.duration_s is not None else ()),
+        *(("--plant-fmu", str(opts.plant_fmu), "--fmu-map", str(opts.fmu_map))
+          if name == DRIVER and opts.plant_fmu is not None else ()),
         *(("--rt-priority", str(NODE_PRIORITY[name])) if opts.fifo else ()),
         *(("--zenoh-config", opts.zenoh_config) if opts.zenoh_config else ()),
         # the plant starts once the recorder is there, which waits for the external nodes
@@ -410,7 +418,9 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
     run_meta = {"scenario": sc.name, "description": sc.description,
                 "scenario_path": sc.path, "seed": sc.seed, "mode": opts.mode,
                 "duration_s": sc.duration_s, "frame_rate_hz": sc.frame_rate_hz,
-                "wall_s": time.monotonic() - launcher.t0}
+                "wall_s": time.monotonic() - launcher.t0,
+                **({"plant_fmu": str(opts.plant_fmu), "fmu_map": str(opts.fmu_map)}
+                   if opts.plant_fmu is not None else {})}
     extra = {"endpoint": opts.endpoint, "prefix": opts.prefix, "nodes": codes,
              "secure": str(opts.secure) if opts.secure else None,
              "priority": {"asked": opts.priority if opts.fifo else "normal",

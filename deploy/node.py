@@ -34,17 +34,18 @@ from bus.runner import MODES, NodeBinding, RunnerConfig, run_node
 from bus.session import DEFAULT_ENDPOINT, file_config, open_session
 from bus.signals import NODES
 from deploy.exitcodes import ExitCode
-from deploy.nodes import make_node, parse_nodes
+from deploy.nodes import add_fmu_arguments, fmu_from_args, make_node, parse_nodes
 from deploy.priority import use_fifo
 from deploy.stopping import on_stop_signals
 
 
-def build_binding(name: str, scenario: Any) -> NodeBinding:
-    """The node object for ``name`` built from a loaded scenario, with its inputs class."""
+def build_binding(name: str, scenario: Any, plant_fmu: Any = None) -> NodeBinding:
+    """The node object for ``name`` built from a loaded scenario, with its inputs class
+    (``plant_fmu``: a :class:`plant.fmu.FmuPlant` as the plant's engine)."""
     if name not in NODES:
         raise UserError(f"unknown node {name!r}; expected one of {', '.join(NODES)}")
     try:
-        return make_node(name, scenario, clock=time.time)
+        return make_node(name, scenario, clock=time.time, plant_fmu=plant_fmu)
     except ModuleNotFoundError as exc:
         raise UserError(f"node {name}: its package is not installed ({exc.name})") from None
 
@@ -85,6 +86,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="run under SCHED_FIFO at priority N (1-99; Linux, needs CAP_SYS_NICE); "
         "refused -> normal priority, said on stderr and in the report",
     )
+    add_fmu_arguments(parser)  # the plant only
 
 
 def _check_prefix(prefix: str) -> str:
@@ -140,7 +142,9 @@ def main(args: argparse.Namespace) -> int:
                 raise UserError(f"--{opt.replace('_', '-')}: expected seconds >= 0, got {value}")
             overrides[field_name] = value
     config = RunnerConfig(**overrides)  # type: ignore[arg-type]
-    binding = build_binding(name, scenario)
+    if name != "plant" and (args.plant_fmu or args.fmu_map):
+        raise UserError(f"--plant-fmu, --fmu-map: for the plant only, not {name}")
+    binding = build_binding(name, scenario, fmu_from_args(args))
     default_assignment = fixed_assignment() if "supervisor" not in nodes else None
     report_path = Path(args.report) if args.report else None
     if report_path is not None:  # fail before the run, not after it

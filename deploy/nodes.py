@@ -26,10 +26,14 @@ from bus.graph import NodeBinding
 from bus.signals import NODES
 
 
-def _plant(scenario: Any, clock: Callable[[], float]) -> NodeBinding:
+def _plant(scenario: Any, clock: Callable[[], float], plant_fmu: Any = None) -> NodeBinding:
     from plant.node import Plant, PlantInputs
 
-    return NodeBinding(Plant(scenario, clock=clock), PlantInputs)
+    if plant_fmu is None:
+        return NodeBinding(Plant(scenario, clock=clock), PlantInputs)
+    # the engine core from an FMU (plant/fmu.py); the rest of the plant node stays
+    return NodeBinding(Plant(scenario, params=plant_fmu.engine_params(),
+                             model=plant_fmu.engine(), clock=clock), PlantInputs)
 
 
 def _lane(lane: str) -> Callable[[Any, Callable[[], float]], NodeBinding]:
@@ -77,15 +81,42 @@ _MAKERS: dict[str, Callable[[Any, Callable[[], float]], NodeBinding]] = {
 }
 
 
-def make_node(name: str, scenario: Any, *, clock: Callable[[], float] = time.time) -> NodeBinding:
+def make_node(name: str, scenario: Any, *, clock: Callable[[], float] = time.time,
+              plant_fmu: Any = None) -> NodeBinding:
     """Node ``name`` (one of :data:`bus.signals.NODES`) built from a loaded scenario, with the
     constructor of its inputs dataclass. ``clock`` is the wall clock stamped into ``t_wall``
-    (used by the plant). Raises ``ValueError`` for an unknown name, ``ModuleNotFoundError``
-    when the node's package is not installed, ``ConfigError`` for a bad scenario table."""
+    (used by the plant); ``plant_fmu`` a checked :class:`plant.fmu.FmuPlant` whose FMU is
+    the plant's engine (other nodes ignore it). Raises ``ValueError`` for an unknown name,
+    ``ModuleNotFoundError`` when the node's package is not installed, ``ConfigError`` for a
+    bad scenario table."""
     maker = _MAKERS.get(name)
     if maker is None:
         raise ValueError(f"unknown node {name!r}; expected one of {', '.join(NODES)}")
+    if name == "plant" and plant_fmu is not None:
+        return _plant(scenario, clock, plant_fmu)
     return maker(scenario, clock)
+
+
+def add_fmu_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--plant-fmu FILE --fmu-map FILE``: an FMU as the plant's engine (plant/fmu.py)."""
+    parser.add_argument("--plant-fmu", default=None, metavar="ENGINE.fmu",
+                        help="an FMI 2.0 co-simulation FMU as the plant's engine (needs "
+                        "duallane[fmi]; docs/running.md \"Your own engine\")")
+    parser.add_argument("--fmu-map", default=None, metavar="MAP.toml",
+                        help="with --plant-fmu: the map of the FMU's variables (TOML)")
+
+
+def fmu_from_args(args: argparse.Namespace) -> Any:
+    """The checked :class:`plant.fmu.FmuPlant` of ``--plant-fmu``/``--fmu-map``, or None;
+    a bad FMU or map is a UserError (one line, exit 2) before anything starts."""
+    fmu, fmap = getattr(args, "plant_fmu", None), getattr(args, "fmu_map", None)
+    if fmu is None and fmap is None:
+        return None
+    if fmu is None or fmap is None:
+        raise UserError("--plant-fmu and --fmu-map: expected both (the FMU and its map)")
+    from plant.fmu import open_fmu_plant
+
+    return open_fmu_plant(fmu, fmap)
 
 
 def parse_nodes(text: str | Iterable[str], *, rig: bool = True) -> tuple[str, ...]:

@@ -25,7 +25,13 @@ from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX, Keys
 from bus.signals import LANES, NODES
 from deploy.external import add_external_arguments
-from deploy.nodes import add_nodes_argument, nodes_from_args, parse_nodes
+from deploy.nodes import (
+    add_fmu_arguments,
+    add_nodes_argument,
+    fmu_from_args,
+    nodes_from_args,
+    parse_nodes,
+)
 from deploy.plots import FORMATS
 from deploy.priority import add_priority_argument
 from deploy.recording import ENCODINGS, add_encoding_argument
@@ -69,6 +75,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     add_priority_argument(parser)
     add_external_arguments(parser)
+    add_fmu_arguments(parser)
 
 
 def prepare_scenario(args: argparse.Namespace) -> Scenario:
@@ -93,6 +100,7 @@ def with_overrides(sc: Scenario, duration: float | None, seed: int | None,
 
 def main(args: argparse.Namespace) -> int:
     scenario = prepare_scenario(args)
+    plant_fmu = fmu_from_args(args)  # a bad FMU or map stops here, before anything starts
     if args.mode != "inprocess":
         from deploy.launcher import run_distributed
 
@@ -106,7 +114,7 @@ def main(args: argparse.Namespace) -> int:
     result = run_inprocess(scenario, out_dir, nodes=nodes_from_args(args), plots=not args.no_plots,
                            progress=not args.quiet, prefix=args.prefix or DEFAULT_PREFIX,
                            csv=args.csv, record=args.record, plot_format=args.plot_format,
-                           encoding=args.encoding)
+                           encoding=args.encoding, plant_fmu=plant_fmu)
     print(f"{scenario.name}: {result['frames']} frames in {result['wall_s']:.2f} s "
           f"(x{result['realtime_factor']:.1f} real time) -> {out_dir}")
     return 0
@@ -159,12 +167,14 @@ def simulate_inprocess(
     prefix: str = DEFAULT_PREFIX,
     recording: Path | None = None,
     encoding: str = ENCODINGS[0],
+    plant_fmu: Any = None,
 ) -> tuple[Any, dict[str, Any]]:
     """Run ``scenario`` in process with ``nodes`` (default the full rig; checked by
     :func:`deploy.nodes.parse_nodes`) into memory: the :class:`deploy.outputs.RunRecorder` that
     kept the stream, and the run's facts (the ``meta`` of its summary). With ``recording``,
     the stream also goes to that MCAP file, its messages ``encoding`` (json or msgpack,
-    :data:`deploy.recording.ENCODINGS`). Ctrl-C stops the run and keeps the
+    :data:`deploy.recording.ENCODINGS`). ``plant_fmu``: a :class:`plant.fmu.FmuPlant` as
+    the plant's engine. Ctrl-C stops the run and keeps the
     frames so far (``meta["interrupted"]``)."""
     from deploy.inprocess import run_scenario
     from deploy.outputs import RunRecorder
@@ -182,7 +192,8 @@ def simulate_inprocess(
         run_scenario(scenario, sink, with_virtual="virtual_sensor" in nodes,
                      with_supervisor="supervisor" in nodes,
                      lanes=[lane for lane in LANES if f"lane_{lane}" in nodes],
-                     progress=_progress(scenario.name, t0) if progress else None, keys=keys)
+                     progress=_progress(scenario.name, t0) if progress else None, keys=keys,
+                     plant_fmu=plant_fmu)
     except KeyboardInterrupt:
         interrupted = True
     finally:
@@ -193,6 +204,8 @@ def simulate_inprocess(
             "duration_s": scenario.duration_s, "frame_rate_hz": scenario.frame_rate_hz,
             "prefix": prefix, "lanes": dict(scenario.lanes),
             "nodes": list(nodes),
+            **({"plant_fmu": plant_fmu.fmu_path, "fmu_map": plant_fmu.map_path}
+               if plant_fmu is not None else {}),
             "wall_s": time.perf_counter() - t0, "interrupted": interrupted}
     return rec, meta
 
@@ -209,6 +222,7 @@ def run_inprocess(
     record: bool = False,
     plot_format: str = "png",
     encoding: str = ENCODINGS[0],
+    plant_fmu: Any = None,
 ) -> dict[str, Any]:
     """Run ``scenario`` in process with ``nodes`` and write its outputs to ``out_dir``.
 
@@ -218,7 +232,7 @@ def run_inprocess(
 
     rec, meta = simulate_inprocess(scenario, nodes=nodes, progress=progress, prefix=prefix,
                                    recording=out_dir / "recording.mcap" if record else None,
-                                   encoding=encoding)
+                                   encoding=encoding, plant_fmu=plant_fmu)
     paths: dict[str, Any] = dict(write_outputs(rec, out_dir, meta))
     if meta["interrupted"]:
         # the outputs of the frames so far are written; the interrupt goes on (exit code 130)

@@ -36,7 +36,7 @@ from bus.requests import Answer
 from bus.signals import SIGNALS
 from bus.supervision import SupervisorWatch
 from plant.actuator import FuelValve
-from plant.engine import Ambient, EngineModel, EngineParams, Health, TrimError
+from plant.engine import Ambient, EngineCore, EngineModel, EngineParams, Health, TrimError
 from plant.faults import (
     ComponentFault,
     SensorFault,
@@ -79,8 +79,10 @@ def _other(lane: str) -> str:
 class Plant:
     """The "real" engine and its instrumentation; see the module docstring.
 
-    ``model``/``params`` default to ``EngineModel(EngineParams())``; ``clock`` gives ``t_wall``
-    (never used by the logic).
+    ``model``/``params`` default to ``EngineModel(EngineParams())``: ``model`` is any
+    :class:`plant.engine.EngineCore` (e.g. :class:`plant.fmu.FmuEngine`), ``params`` gives
+    the rating the fuel and load fractions refer to. ``clock`` gives ``t_wall`` (never used by
+    the logic).
     """
 
     def __init__(
@@ -88,12 +90,13 @@ class Plant:
         scenario: Scenario,
         *,
         params: EngineParams | None = None,
-        model: Any = None,
+        model: EngineCore | None = None,
         clock: Callable[[], float] = time.time,
     ) -> None:
         self.scenario = scenario
         self.params = params or EngineParams()
-        self.model = model if model is not None else EngineModel(self.params)
+        self.model: EngineCore = model if model is not None else EngineModel(self.params)
+        self._check_health_params(scenario)
         self.clock = clock
         self.dt_s = scenario.dt_s
         self.ambient = Ambient(t0_k=scenario.ambient.t0_k, p0_pa=scenario.ambient.p0_pa)
@@ -138,6 +141,31 @@ class Plant:
         self._fault_dicts: dict[SensorFault | ComponentFault, dict[str, Any]] = {}
         self._truth_faults_of: tuple[tuple[SensorFault | ComponentFault, ...],
                                      list[dict[str, Any]]] = ((), [])
+
+    def _check_health_params(self, scenario: Scenario) -> None:
+        """A scenario that changes a health multiplier the engine does not take is refused
+        (an FMU plant takes those its map names)."""
+        accepted = self.model.health_params
+        where = scenario.path or scenario.name
+        for name, value in scenario.health.as_dict().items():
+            if name not in accepted and value != 1.0:
+                raise ConfigError(where, f"health.{name}", "1.0: the engine takes only "
+                                  f"{', '.join(sorted(accepted)) or 'no health parameter'}",
+                                  value)
+        for i, cf in enumerate(scenario.component_faults):
+            if cf.param not in accepted:
+                raise ConfigError(where, f"component_faults[{i}].param", "a health parameter "
+                                  f"the engine takes ({', '.join(sorted(accepted)) or 'none'})",
+                                  cf.param)
+
+    def stats(self) -> dict[str, Any]:
+        """What the node report adds for the plant: the engine core's cost per step, when the
+        core measures it (an FMU does)."""
+        steps = getattr(self.model, "steps", 0)
+        if not steps:
+            return {}
+        return {"engine": type(self.model).__name__, "engine_steps": steps,
+                "engine_step_mean_us": round(getattr(self.model, "step_ns", 0) / steps / 1e3, 3)}
 
     # ----------------------------------------------------------------------- frame logic
 
@@ -356,6 +384,11 @@ class Plant:
             self._announce(("s", i), self.sensor_faults[i], fault.start_s, fault.end_s, t,
                            t_wall, events)
         else:
+            if fault.param not in self.model.health_params:
+                raise ValueError(f"inject/fault: field 'fault.param': expected a health "
+                                 f"parameter the engine takes "
+                                 f"({', '.join(sorted(self.model.health_params)) or 'none'}), "
+                                 f"got {fault.param!r}")
             self.component_faults.append(fault)
             i = len(self.component_faults) - 1
             self._announce(("c", i), fault, fault.start_s, fault.end_s, t, t_wall, events)

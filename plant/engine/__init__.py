@@ -3,6 +3,7 @@
 See docs/engine.md for the structure, equations, design point and operating line.
 """
 
+from plant.engine.core import EngineCore
 from plant.engine.model import (
     OUTPUT_INDEX,
     OUTPUT_KEYS,
@@ -18,6 +19,7 @@ __all__ = [
     "OUTPUT_KEYS",
     "STATE_NAMES",
     "Ambient",
+    "EngineCore",
     "EngineModel",
     "EngineParams",
     "Health",

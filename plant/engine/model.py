@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import Final
 
 from bus.errors import UserError
+from bus.signals import HEALTH_PARAMS
 from plant.engine.components import (
     P_REF_PA,
     T_REF_K,
@@ -157,6 +158,7 @@ class EngineModel:
 
     state_names: tuple[str, ...] = STATE_NAMES
     output_keys: tuple[str, ...] = OUTPUT_KEYS
+    health_params: frozenset[str] = frozenset(HEALTH_PARAMS)  # plant.engine.EngineCore
 
     def __init__(self, params: EngineParams | None = None) -> None:
         self.params = params if params is not None else EngineParams()
