@@ -101,6 +101,8 @@ def with_overrides(sc: Scenario, duration: float | None, seed: int | None,
 def main(args: argparse.Namespace) -> int:
     scenario = prepare_scenario(args)
     plant_fmu = fmu_from_args(args)  # a bad FMU or map stops here, before anything starts
+    if plant_fmu is not None:
+        plant_fmu.check_scenario(scenario)
     if args.mode != "inprocess":
         from deploy.launcher import run_distributed
 

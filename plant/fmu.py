@@ -285,6 +285,13 @@ class FmuPlant:
     def engine(self) -> FmuEngine:
         return FmuEngine(self)
 
+    def check_scenario(self, scenario: Any) -> None:
+        """Refuse (ConfigError) a scenario whose health or component faults act on a health
+        multiplier the map gives the FMU no variable for."""
+        from plant.node import check_health_params
+
+        check_health_params(scenario, self.health_params)
+
 
 def open_fmu_plant(fmu_path: str | Path, map_path: str | Path) -> FmuPlant:
     """Check ``fmu_path`` against the map at ``map_path``: a co-simulation FMU with a binary

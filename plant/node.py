@@ -72,6 +72,21 @@ class PlantOutputs(Struct, frozen=True, kw_only=True):
     answers: list[Answer] = msgspec.field(default_factory=list)  # one per request, in order
 
 
+def check_health_params(scenario: Scenario, accepted: frozenset[str]) -> None:
+    """A scenario that changes a health multiplier the engine does not take is refused (a
+    ConfigError naming the field): an FMU plant takes those its map names."""
+    where = scenario.path or scenario.name
+    for name, value in scenario.health.as_dict().items():
+        if name not in accepted and value != 1.0:
+            raise ConfigError(where, f"health.{name}", "1.0: the engine takes only "
+                              f"{', '.join(sorted(accepted)) or 'no health parameter'}", value)
+    for i, cf in enumerate(scenario.component_faults):
+        if cf.param not in accepted:
+            raise ConfigError(where, f"component_faults[{i}].param", "a health parameter "
+                              f"the engine takes ({', '.join(sorted(accepted)) or 'none'})",
+                              cf.param)
+
+
 def _other(lane: str) -> str:
     return "B" if lane == "A" else "A"
 
@@ -96,7 +111,7 @@ class Plant:
         self.scenario = scenario
         self.params = params or EngineParams()
         self.model: EngineCore = model if model is not None else EngineModel(self.params)
-        self._check_health_params(scenario)
+        check_health_params(scenario, self.model.health_params)
         self.clock = clock
         self.dt_s = scenario.dt_s
         self.ambient = Ambient(t0_k=scenario.ambient.t0_k, p0_pa=scenario.ambient.p0_pa)
@@ -141,22 +156,6 @@ class Plant:
         self._fault_dicts: dict[SensorFault | ComponentFault, dict[str, Any]] = {}
         self._truth_faults_of: tuple[tuple[SensorFault | ComponentFault, ...],
                                      list[dict[str, Any]]] = ((), [])
-
-    def _check_health_params(self, scenario: Scenario) -> None:
-        """A scenario that changes a health multiplier the engine does not take is refused
-        (an FMU plant takes those its map names)."""
-        accepted = self.model.health_params
-        where = scenario.path or scenario.name
-        for name, value in scenario.health.as_dict().items():
-            if name not in accepted and value != 1.0:
-                raise ConfigError(where, f"health.{name}", "1.0: the engine takes only "
-                                  f"{', '.join(sorted(accepted)) or 'no health parameter'}",
-                                  value)
-        for i, cf in enumerate(scenario.component_faults):
-            if cf.param not in accepted:
-                raise ConfigError(where, f"component_faults[{i}].param", "a health parameter "
-                                  f"the engine takes ({', '.join(sorted(accepted)) or 'none'})",
-                                  cf.param)
 
     def stats(self) -> dict[str, Any]:
         """What the node report adds for the plant: the engine core's cost per step, when the
@@ -500,4 +499,4 @@ def _describe(req: Any) -> dict[str, Any]:
     return {"type": type(req).__name__, "repr": repr(req)[:200]}
 
 
-__all__ = ["Plant", "PlantInputs", "PlantOutputs"]
+__all__ = ["Plant", "PlantInputs", "PlantOutputs", "check_health_params"]
