@@ -56,7 +56,12 @@ def calibration_case(job: dict[str, Any]) -> dict[str, Any]:
     """
     t_wall = time.perf_counter()
     sc = scenario_from_table(tomllib.loads(job["toml"]), f"{job['name']}.toml")
-    rig = build_rig(sc, with_virtual=True)
+    plant_fmu = None
+    if job.get("plant_fmu"):  # (FMU, map): the plant's engine (checked again in the worker)
+        from plant.fmu import open_fmu_plant
+
+        plant_fmu = open_fmu_plant(*job["plant_fmu"])
+    rig = build_rig(sc, with_virtual=True, plant_fmu=plant_fmu)
     ready_status = SupervisorConfig().virtual_ready_status
     n = sc.frames
     z = np.full((n, 2, len(SIGNALS)), np.nan)
@@ -161,10 +166,12 @@ def run_envelope(runs: list[dict[str, Any]]) -> dict[str, tuple[float, float]]:
 
 def calibrate(spec: CampaignSpec, data: Path, n_cases: int | None = None,
               workers: int | None = 2, scheduler: str | None = None,
-              ) -> tuple[Thresholds, dict[str, Any]]:
+              plant_fmu: Any = None) -> tuple[Thresholds, dict[str, Any]]:
     """Run the spec's cases not stored in ``data`` yet, then derive the thresholds from all
     stored cases of the first ``n_cases``. The file records the envelope drawn (the spec's)
-    and the one the frames used covered."""
+    and the one the frames used covered. ``plant_fmu``: a :class:`plant.fmu.FmuPlant` as the
+    plant's engine (docs/running.md "Your own engine"); its cases are stored apart from the
+    built-in engine's (their ``sha`` covers the FMU and the map)."""
     data.mkdir(parents=True, exist_ok=True)
     cases = generate(spec, n_cases)
     if any(c.fault_class != "fault_free" for c in cases):
@@ -172,6 +179,8 @@ def calibrate(spec: CampaignSpec, data: Path, n_cases: int | None = None,
                         "for a calibration")
     write_cases(cases, data)
     jobs = [case_job(c) for c in cases]
+    if plant_fmu is not None:
+        jobs = [_fmu_job(j, plant_fmu) for j in jobs]
     session = execute(jobs, data, workers=workers, scheduler=scheduler,
                       task=calibration_case, store=_store(data), row_version=ROW_VERSION)
     runs = load_runs(data, jobs)
@@ -194,6 +203,7 @@ def calibrate(spec: CampaignSpec, data: Path, n_cases: int | None = None,
         "hours": round(report["hours"], 4),
         "margin": MARGIN, "tau_min_floor": TAU_MIN_FLOOR, "tau_max_ratio": TAU_MAX_RATIO,
         "warmup_s": WARMUP_S,
+        **({"plant_fmu": Path(plant_fmu.fmu_path).name} if plant_fmu is not None else {}),
         "false_alarms_per_engine_hour": report["false_alarms_per_engine_hour"],
         "replay_faults_confirmed": sum(report["replay_confirmed"].values()),
         "envelope_drawn": {"t0_k": list(a.t0_k), "p0_kpa": list(a.p0_kpa),
@@ -205,6 +215,21 @@ def calibrate(spec: CampaignSpec, data: Path, n_cases: int | None = None,
     }
     report["session"] = session
     return Thresholds(signals=th.signals, settle_s=th.settle_s, envelope=env, meta=meta), report
+
+
+def _fmu_job(job: dict[str, Any], plant_fmu: Any) -> dict[str, Any]:
+    """``job`` run with the FMU as the plant's engine: its scenario checked against the map
+    now (a health the map cannot pass is refused before anything runs), its ``sha`` made
+    from the case, the FMU's bytes and the map's text."""
+    import hashlib
+
+    plant_fmu.check_scenario(scenario_from_table(tomllib.loads(job["toml"]),
+                                                 f"{job['name']}.toml"))
+    h = hashlib.sha256(job["sha"].encode())
+    h.update(Path(plant_fmu.fmu_path).read_bytes())
+    h.update(Path(plant_fmu.map_path).read_bytes())
+    return {**job, "sha": h.hexdigest()[:16],
+            "plant_fmu": (plant_fmu.fmu_path, plant_fmu.map_path)}
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -221,6 +246,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="a running Dask scheduler instead of local workers")
     parser.add_argument("--out", default=str(DEFAULT_THRESHOLDS_PATH),
                         help="thresholds file to write (default supervisor/thresholds.toml)")
+    from deploy.nodes import add_fmu_arguments
+
+    add_fmu_arguments(parser)  # calibrate against an FMU plant (model-plant mismatch)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -232,8 +260,12 @@ def main(args: argparse.Namespace) -> int:
     if out.exists() and out.is_dir():
         raise UserError(f"--out: {out} is a directory")
     spec = load_spec(args.spec)
+    from deploy.nodes import fmu_from_args
+
+    plant_fmu = fmu_from_args(args)
     t0 = time.monotonic()
-    th, report = calibrate(spec, Path(args.data), args.cases, args.workers, args.scheduler)
+    th, report = calibrate(spec, Path(args.data), args.cases, args.workers, args.scheduler,
+                           plant_fmu=plant_fmu)
     tmp = out.with_name(out.name + ".tmp")
     tmp.write_text(thresholds_to_toml(th), encoding="utf-8")
     tmp.replace(out)  # never leave a half-written thresholds file

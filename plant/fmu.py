@@ -353,7 +353,8 @@ def open_fmu_plant(fmu_path: str | Path, map_path: str | Path) -> FmuPlant:
             convs.append(resolve(entry, fmu, declared, int(v.valueReference)))
         resolved[section] = tuple(convs)
     outputs = tuple(sorted(resolved["outputs"], key=lambda c: OUTPUT_INDEX[c.quantity]))
-    return FmuPlant(fmu_path=str(Path(fmu).resolve()), map_path=fmap.path, guid=md.guid,
+    return FmuPlant(fmu_path=str(Path(fmu).resolve()), map_path=str(Path(fmap.path).resolve()),
+                    guid=md.guid,
                     model_identifier=md.coSimulation.modelIdentifier,
                     rated_power_w=fmap.rated_power_w,
                     wf_full_load_kgps=fmap.wf_full_load_kgps, inputs=resolved["inputs"],

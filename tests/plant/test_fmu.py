@@ -312,3 +312,29 @@ def test_half_of_the_options_or_a_missing_extra_is_one_line(
     monkeypatch.setitem(sys.modules, "pythonfmu.builder", None)
     err = _one_line_error(capsys, ["fmu", "export", "--out", "x.fmu"])
     assert "pip install 'duallane[fmi]'" in err
+
+
+def test_calibrate_on_the_fmu_plant_gives_the_native_thresholds(engine_fmu: Path,
+                                                                 tmp_path: Path) -> None:
+    """The thresholds of fault-free cases on the exported FMU are the built-in engine's (the
+    same engine), and its cases are stored apart from the built-in engine's."""
+    from deploy.calibrate import calibrate
+    from deploy.campaign.spec import spec_from_table
+
+    table = {"name": "calfmu", "description": "one short case", "n_cases": 1, "seed": 7,
+             "duration_s": 16.0, "ambient": {"t0_k": [250.0, 310.0], "p0_kpa": [88.0, 102.0]},
+             "load": {"initial_frac": [0.3, 0.7], "steps": [1, 1], "ramps": [0, 0],
+                      "start_s": 12.0, "spacing_s": 2.0, "capability_cap": True},
+             "deterioration": {"comp_eff": [0.0, 4.0], "pt_eff": [0.0, 4.0]},
+             "timing": {"start_s": [13.0, 14.0]}, "faults": {"fault_free": {"weight": 1}}}
+    spec = spec_from_table(table, "calfmu.toml")
+    data = tmp_path / "cal"
+    native, _ = calibrate(spec, data, workers=1)
+    fmu, report = calibrate(spec, data, workers=1,
+                            plant_fmu=open_fmu_plant(engine_fmu, MAP))
+    assert report["session"]["cases_run"] == 1  # not the built-in engine's stored case
+    assert fmu.signals == native.signals
+    assert fmu.meta["plant_fmu"] == engine_fmu.name and "plant_fmu" not in native.meta
+    no_health = _map(tmp_path, ('comp_eff = "comp_eff"\n', ""))
+    with pytest.raises(ConfigError, match=r"component_faults|health.comp_eff"):
+        calibrate(spec, data, workers=1, plant_fmu=open_fmu_plant(engine_fmu, no_health))
