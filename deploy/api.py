@@ -17,6 +17,7 @@ realtime run needs its node processes to write their recording and reports somew
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import tempfile
 from collections.abc import Mapping, Sequence
@@ -30,7 +31,7 @@ from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX
 from bus.signals import NODES
 from deploy.exitcodes import ExitCode, RunFailed
-from deploy.nodes import parse_nodes
+from deploy.nodes import fmu_from_args, parse_nodes
 from plant.scenario import Scenario, load_scenario
 
 MODES = ("inprocess", "lockstep", "realtime")
@@ -83,6 +84,8 @@ def run(
     prefix: str = DEFAULT_PREFIX,
     priority: str = "normal",
     progress: bool = False,
+    plant_fmu: str | Path | None = None,
+    fmu_map: str | Path | None = None,
 ) -> RunResult:
     """Run ``scenario`` (a name, a TOML path or a loaded :class:`plant.scenario.Scenario`).
 
@@ -94,7 +97,9 @@ def run(
       ``realtime`` (one process per node over zenoh on a free loopback port);
     - ``out``: write the run's outputs there, with ``plots`` (``plot_format`` png or svg),
       ``csv`` and, inprocess, ``record`` (``recording.mcap``; distributed runs always record);
-    - ``priority``: realtime scheduling of the node processes (``fifo`` or ``normal``).
+    - ``priority``: realtime scheduling of the node processes (``fifo`` or ``normal``);
+    - ``plant_fmu`` and ``fmu_map``: an FMI 2.0 co-simulation FMU as the plant's engine and
+      its map (docs/running.md "Your own engine"), checked before anything starts.
 
     A run that does not complete raises :class:`deploy.exitcodes.RunFailed`; Ctrl-C raises
     ``KeyboardInterrupt`` (with ``out``, the outputs of the frames so far are written first).
@@ -109,9 +114,13 @@ def run(
     out_dir = None if out is None else Path(out)
     if out_dir is None and (plots or csv or record):
         raise UserError("plots, csv and record write files: give out=DIR")
+    fmu = fmu_from_args(argparse.Namespace(plant_fmu=plant_fmu, fmu_map=fmu_map))
+    if fmu is not None:
+        fmu.check_scenario(sc)
     if mode == "inprocess":
         return _run_inprocess(sc, wanted, out_dir, plots=plots, plot_format=plot_format,
-                              csv=csv, record=record, prefix=prefix, progress=progress)
+                              csv=csv, record=record, prefix=prefix, progress=progress,
+                              plant_fmu=fmu)
     if seed is not None:
         raise UserError("seed: the node processes read the seed from the scenario file; set "
                         "`seed` there for a lockstep or realtime run")
@@ -121,17 +130,17 @@ def run(
     if out_dir is not None:
         return _run_distributed(sc, wanted, mode, out_dir, plots=plots,
                                 plot_format=plot_format, csv=csv, prefix=prefix,
-                                priority=priority, quiet=not progress)
+                                priority=priority, quiet=not progress, plant_fmu=fmu)
     with tempfile.TemporaryDirectory(prefix="duallane-run-") as tmp:
         result = _run_distributed(sc, wanted, mode, Path(tmp), plots=False,
                                   plot_format=plot_format, csv=False, prefix=prefix,
-                                  priority=priority, quiet=not progress)
+                                  priority=priority, quiet=not progress, plant_fmu=fmu)
         return dataclasses.replace(result, out=None)
 
 
 def _run_inprocess(sc: Scenario, nodes: tuple[str, ...], out: Path | None, *, plots: bool,
                    plot_format: str, csv: bool, record: bool, prefix: str,
-                   progress: bool) -> RunResult:
+                   progress: bool, plant_fmu: Any = None) -> RunResult:
     from deploy.outputs import RunData, build_summary, load_run
     from deploy.run import make_out_dir, run_inprocess, simulate_inprocess
 
@@ -139,9 +148,10 @@ def _run_inprocess(sc: Scenario, nodes: tuple[str, ...], out: Path | None, *, pl
         make_out_dir(out)
         run_inprocess(sc, out, nodes=nodes, plots=plots, progress=progress, prefix=prefix,
                       csv=csv, record=record,
-                      plot_format=plot_format)
+                      plot_format=plot_format, plant_fmu=plant_fmu)
         return _result(load_run(out), out)
-    rec, meta = simulate_inprocess(sc, nodes=nodes, progress=progress, prefix=prefix)
+    rec, meta = simulate_inprocess(sc, nodes=nodes, progress=progress, prefix=prefix,
+                                   plant_fmu=plant_fmu)
     if meta["interrupted"]:
         raise KeyboardInterrupt
     ts = rec.timeseries()
@@ -151,7 +161,7 @@ def _run_inprocess(sc: Scenario, nodes: tuple[str, ...], out: Path | None, *, pl
 
 def _run_distributed(sc: Scenario, nodes: tuple[str, ...], mode: str, out: Path, *,
                      plots: bool, plot_format: str, csv: bool, prefix: str, priority: str,
-                     quiet: bool) -> RunResult:
+                     quiet: bool, plant_fmu: Any = None) -> RunResult:
     from bus.session import free_port
     from deploy.launcher import DistributedOptions, run_distributed
     from deploy.outputs import load_run
@@ -159,7 +169,9 @@ def _run_distributed(sc: Scenario, nodes: tuple[str, ...], mode: str, out: Path,
     opts = DistributedOptions(scenario=Path(sc.path), mode=mode, out=out,
                               endpoint=f"tcp/127.0.0.1:{free_port()}", prefix=prefix,
                               nodes=nodes, duration_s=sc.duration_s, quiet=quiet, plots=plots,
-                              csv=csv, plot_format=plot_format, priority=priority)
+                              csv=csv, plot_format=plot_format, priority=priority,
+                              plant_fmu=None if plant_fmu is None else Path(plant_fmu.fmu_path),
+                              fmu_map=None if plant_fmu is None else Path(plant_fmu.map_path))
     rc = run_distributed(sc, opts)
     if rc == ExitCode.INTERRUPTED:
         raise KeyboardInterrupt

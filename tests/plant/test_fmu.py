@@ -21,7 +21,7 @@ import pytest
 pytest.importorskip("fmpy")
 pytest.importorskip("pythonfmu")
 
-from bus.errors import ConfigError
+from bus.errors import ConfigError, UserError
 from bus.messages import FaultRequest
 from bus.session import free_port
 from deploy.cli import main as cli
@@ -338,3 +338,16 @@ def test_calibrate_on_the_fmu_plant_gives_the_native_thresholds(engine_fmu: Path
     no_health = _map(tmp_path, ('comp_eff = "comp_eff"\n', ""))
     with pytest.raises(ConfigError, match=r"component_faults|health.comp_eff"):
         calibrate(spec, data, workers=1, plant_fmu=open_fmu_plant(engine_fmu, no_health))
+
+
+def test_the_notebook_api_runs_the_fmu_plant(engine_fmu: Path) -> None:
+    from deploy.api import run
+
+    native = run("no_fault", duration=2.0)
+    fmu = run("no_fault", duration=2.0, plant_fmu=engine_fmu, fmu_map=MAP)
+    col = ("plant/truth", "values.texh")
+    assert fmu.series(*col).tolist() == native.series(*col).tolist()
+    assert fmu.summary["plant_fmu"] == str(engine_fmu.resolve())
+    assert "plant_fmu" not in native.summary
+    with pytest.raises(UserError, match="expected both"):
+        run("no_fault", duration=1.0, plant_fmu=engine_fmu)
