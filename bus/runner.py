@@ -189,7 +189,7 @@ class NodeReport:
     priority: str = "normal"  # scheduling the process ran under (deploy/priority.py)
     resumed_epoch: int | None = None  # supervisor: epoch of the retained assignment it resumed
     published: dict[str, int] = field(default_factory=dict)  # puts per key (after the prefix)
-    node_stats: dict[str, Any] = field(default_factory=dict)  # the node's own (its ``stats()``)
+    node_stats: dict[str, Any] = field(default_factory=dict)  # node.stats(): plant, FMU step cost
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
