@@ -162,6 +162,26 @@ def test_the_rig_on_the_exported_fmu_is_the_native_rig(engine_fmu: Path) -> None
         _close(a, b, f"{key}#{i}")
 
 
+def test_component_faults_reach_the_fmu_through_its_health_inputs(engine_fmu: Path) -> None:
+    """combined_component_sensor's compressor-efficiency step at 20 s, plant and lanes: the
+    FMU plant's truth follows the native one through the step (it would not if the health
+    change did not reach the FMU)."""
+    scenario = load_scenario("combined_component_sensor").with_duration(21.0)
+
+    def truth(plant_fmu: Any) -> list[dict[str, Any]]:
+        rows: list[dict[str, Any]] = []
+        run_scenario(scenario, lambda key, msg: rows.append(msgspec.to_builtins(msg))
+                     if key.endswith("plant/truth") else None, plant_fmu=plant_fmu)
+        return rows
+
+    native, fmu = truth(None), truth(open_fmu_plant(engine_fmu, MAP))
+    assert native[-1]["health"]["comp_eff"] == pytest.approx(0.98)
+    before, after = native[1999]["values"]["t3"], native[-1]["values"]["t3"]
+    assert abs(after - before) > 0.5  # the step moved the engine
+    for a, b in zip(native, fmu, strict=True):
+        _close({**a, "t_wall": 0.0}, {**b, "t_wall": 0.0}, f"truth k={a['k']}")
+
+
 def test_a_lockstep_rig_on_the_fmu_isolates_and_switches_as_the_native_one(
         engine_fmu: Path, tmp_path: Path) -> None:
     """single_channel_hard to just after its fault (30 s), one process per node."""
