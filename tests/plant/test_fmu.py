@@ -371,3 +371,15 @@ def test_the_notebook_api_runs_the_fmu_plant(engine_fmu: Path) -> None:
     assert "plant_fmu" not in native.summary
     with pytest.raises(UserError, match="expected both"):
         run("no_fault", duration=1.0, plant_fmu=engine_fmu)
+
+
+def test_bench_plant_times_the_fmu_plant_against_the_native_one(
+        engine_fmu: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "bench.json"
+    assert cli(["bench", "plant", "--quick", "--plant-fmu", str(engine_fmu), "--fmu-map",
+                str(MAP), "--out", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res["engine"] == "native" and res["fmu_plant"]["engine"] == "fmu"
+    assert res["fmu_plant"]["frames"] == res["frames"] == 600
+    assert 0 < res["fmu_plant"]["fmu_step_mean_us"] < res["fmu_plant"]["mean_us"]
+    assert "FMU frame / native frame" in capsys.readouterr().out
