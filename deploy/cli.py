@@ -74,6 +74,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UserError as exc:
         print(f"duallane {args.command}: error: {exc}", file=sys.stderr)
         return exit_code_of(exc)
+    except ModuleNotFoundError as exc:
+        from deploy.extras import missing_extra
+
+        # an optional extra's module imported without a guard: still one line, never a
+        # traceback; any other missing module is a bug and surfaces as one
+        err = missing_extra(exc)
+        if err is None:
+            raise
+        print(f"duallane {args.command}: error: {err}", file=sys.stderr)
+        return exit_code_of(err)
     except KeyboardInterrupt:
         print(f"duallane {args.command}: interrupted", file=sys.stderr)
         return ExitCode.INTERRUPTED

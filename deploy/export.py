@@ -97,11 +97,10 @@ def save_events_csv(events: list[Mapping[str, Any]], path: Path) -> Path:
 
 def save_parquet(run: RunData, folder: Path) -> list[Path]:
     """One Parquet file per key, and ``events.parquet``."""
-    try:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-    except ModuleNotFoundError:
-        raise UserError("--to parquet needs pyarrow: pip install 'duallane[parquet]'") from None
+    from deploy.extras import require
+
+    pa = require("pyarrow", "--to parquet")
+    pq = require("pyarrow.parquet", "--to parquet")
     paths = []
     for key, cols in run.ts.items():
         table = pa.table({name: pa.array(arr) for name, arr in cols.items()},

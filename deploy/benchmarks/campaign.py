@@ -71,9 +71,10 @@ def loopback_cluster(n_workers: int) -> Iterator[str]:
     """A Dask scheduler and ``n_workers`` one-thread worker processes on 127.0.0.1, started
     with the ``dask`` command and stopped on exit; yields the scheduler's address once every
     worker has joined."""
-    from distributed import Client
-
     dask = _dask()
+    from deploy.extras import require
+
+    Client = require("distributed", "bench campaign").Client
     port = free_port()
     addr = f"tcp://127.0.0.1:{port}"
     quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}

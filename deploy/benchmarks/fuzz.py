@@ -85,11 +85,12 @@ def bases(recording: Path, keys: Keys, subscribed: dict[str, list[str]]) -> dict
 
 def payloads(n: int, base: dict[str, dict]) -> list[tuple[str, bytes, str]]:
     """``n`` rejected payloads ``(key, bytes, reason)`` from hypothesis (module docstring)."""
-    try:
-        from hypothesis import HealthCheck, Phase, given, settings
-        from hypothesis import strategies as st
-    except ModuleNotFoundError:
-        raise UserError("bench fuzz needs hypothesis: pip install 'duallane[test]'") from None
+    from deploy.extras import require
+
+    require("hypothesis", "bench fuzz")
+    from hypothesis import HealthCheck, Phase, given, settings
+    from hypothesis import strategies as st
+
     from bus.keys import Keys as _Keys
 
     specs = {s.key: s for s in _Keys(_prefix_of(base)).catalog()}

@@ -131,12 +131,11 @@ def finished(rows: dict[str, dict[str, Any]], job: dict[str, Any],
 
 def open_client(workers: int | None, scheduler: str | None) -> tuple[Any, Any]:
     """A Dask client and the LocalCluster it owns (None with ``scheduler``)."""
-    try:
-        import dask
-        from distributed import Client, LocalCluster
-    except ImportError:
-        raise UserError("duallane campaign needs the 'cluster' extra: "
-                        "pip install 'duallane[cluster]'") from None
+    from deploy.extras import require
+
+    dask = require("dask", "duallane campaign")
+    dist = require("distributed", "duallane campaign")
+    Client, LocalCluster = dist.Client, dist.LocalCluster
     if scheduler:
         try:
             return Client(scheduler, timeout="10s"), None

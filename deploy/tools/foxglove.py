@@ -44,12 +44,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def _sdk() -> Any:
-    try:
-        import foxglove
-    except ImportError:
-        raise UserError("the Foxglove bridge needs foxglove-sdk: "
-                        "pip install 'duallane[foxglove]'") from None
-    return foxglove
+    from deploy.extras import require
+
+    return require("foxglove", "the Foxglove bridge (foxglove-sdk)")
 
 
 class FoxgloveBridge:
