@@ -86,13 +86,39 @@ def free_port(host: str = "127.0.0.1") -> int:
         return int(s.getsockname()[1])
 
 
+def reserve_port(endpoint: str) -> tuple[str, socket.socket | None]:
+    """``endpoint`` with port 0 replaced by a free port, and the socket that holds it.
+
+    Port 0 means "pick a free port": every node must be told the real one before the
+    listener opens, so the port is picked here by binding to it, with ``SO_REUSEADDR``
+    (as zenoh's listener binds) and without listening. While the caller keeps the socket,
+    no other program is handed the port or can bind it without ``SO_REUSEADDR``, yet the
+    zenoh listener binds and listens on it; close it once the listener is open. Other
+    endpoints come back as they are, with no socket.
+    """
+    proto, host, port = parse_endpoint(endpoint)
+    if port != 0 or proto not in ("tcp", "tls"):
+        return endpoint, None
+    bare = host.strip("[]")
+    s = socket.socket(socket.AF_INET6 if ":" in bare else socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind((bare, 0))
+    except OSError as exc:
+        s.close()
+        raise UserError(f"endpoint {endpoint}: cannot pick a free port ({exc.strerror})"
+                        ) from None
+    return f"{proto}/{host}:{s.getsockname()[1]}", s
+
+
 def check_port_free(endpoint: str, *, loopback_only: bool = False) -> None:
     """Raise a one-line :class:`UserError` if something listens on ``endpoint``'s TCP port.
 
     The probe binds with ``SO_REUSEADDR``, as zenoh's own listener does: a TIME_WAIT socket
     left by the previous run on that port does not block it, a listening socket does (Linux
-    refuses the bind then, whatever the options). Port 0 and UDP-based endpoints are not
-    checked (zenoh picks the port, or nothing listens).
+    refuses the bind then, whatever the options), nor does the socket of
+    :func:`reserve_port`. Port 0 and UDP-based endpoints are not checked (zenoh picks the
+    port, or nothing listens).
     """
     proto, host, port = parse_endpoint(endpoint, loopback_only=loopback_only)
     if port == 0 or proto not in ("tcp", "tls"):

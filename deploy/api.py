@@ -163,7 +163,7 @@ def _run_distributed(sc: Scenario, nodes: tuple[str, ...], mode: str, out: Path,
     rc = run_distributed(sc, opts)
     if rc == ExitCode.INTERRUPTED:
         raise KeyboardInterrupt
-    if rc != ExitCode.OK:
+    if rc not in (ExitCode.OK, ExitCode.NODE_DIED):  # a node death: in the summary
         raise RunFailed(f"the {mode} run of {sc.name} failed (exit code {rc}); node logs in "
                         f"{out / 'logs'}" + (" (a temporary folder: give out=DIR to keep "
                                               "them)" if out.name.startswith("duallane-run-")

@@ -26,6 +26,12 @@ class ExitCode(enum.IntEnum):
     """No rig answers at the endpoint and prefix (no plant alive, no answer in time)."""
     REJECTED = 4
     """The rig answered and refused the request (``request_rejected``)."""
+    NODE_DIED = 5
+    """A multi-process run completed, but a node died before the plant finished (the rig
+    ran on without it; ``distributed.node_deaths`` of summary.json)."""
+    TARGET_MISSED = 6
+    """A benchmark ran, and at least one of its targets was not met (each printed as
+    ``target: ... NOT met`` with the measure it reads)."""
     INTERRUPTED = 130
     """Stopped by Ctrl-C or SIGTERM (128 + SIGINT, the shell's convention)."""
 

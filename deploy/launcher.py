@@ -42,9 +42,9 @@ from bus.runner import REALTIME_SWITCH_INTERVAL_S
 from bus.session import (
     DEFAULT_ENDPOINT,
     check_port_free,
-    free_port,
     open_session,
     parse_endpoint,
+    reserve_port,
 )
 from bus.signals import NODES
 from deploy.exitcodes import ExitCode
@@ -341,12 +341,30 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
         sc = sc.with_duration(opts.duration_s)
     if opts.timeout_s is None:
         opts = replace(opts, timeout_s=run_timeout_s(opts.mode, sc.duration_s, sc.frames))
-    opts.out.mkdir(parents=True, exist_ok=True)
     if opts.secure:
         opts = replace(opts, endpoint=secure_endpoint(opts.endpoint))
     # fail before spawning anything: on a taken port the nodes would join whatever listens
     # there (another rig, perhaps on the same prefix)
     check_port_free(opts.endpoint, loopback_only=not (opts.secure or opts.zenoh_config))
+    asked = opts.endpoint
+    # port 0: a free port, held until the rendezvous peer listens on it, so that every node
+    # is given the real one (bus.session.reserve_port)
+    endpoint, reservation = reserve_port(opts.endpoint)
+    try:
+        return _run_reserved(sc, replace(opts, endpoint=endpoint), reservation, asked)
+    finally:
+        if reservation is not None:
+            reservation.close()
+
+
+def _run_reserved(sc: Any, opts: DistributedOptions, reservation: Any, asked: str) -> int:
+    """:func:`run_distributed` once the endpoint is settled (``reservation``: the socket
+    that holds a picked port until the launcher's session listens on it)."""
+    opts.out.mkdir(parents=True, exist_ok=True)
+    if asked != opts.endpoint and opts.quiet:
+        # the tools need it to join the rig: said even when quiet (else the rig's line says it)
+        print(f"endpoint {opts.endpoint} (a free port for {asked})", file=sys.stderr,
+              flush=True)
     recorder_config = opts.zenoh_config
     if opts.secure:
         from deploy.secure.certs import RECORDER_CONFIG, rig_configs
@@ -377,6 +395,8 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
             # (the secure profile's recorder config listens on it already)
             session = open_session(endpoint=None if opts.secure else opts.endpoint,
                                    listen=True, config_file=recorder_config)
+            if reservation is not None:
+                reservation.close()  # the listener holds the port now
             try:
                 meta = {"prefix": opts.prefix, "mode": opts.mode, "scenario": str(opts.scenario),
                         "endpoint": opts.endpoint}
@@ -427,6 +447,12 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
         launcher.say(f"run failed: plant exit code {codes[DRIVER]['returncode']}; "
                      f"see {opts.out / 'logs'}")
         return ExitCode.RUN_FAILED
+    if launcher.deaths:
+        # the rig ran on without them (a fault it handles), but the run is not clean
+        died = ", ".join(d["node"] for d in launcher.deaths)
+        print(f"run completed, but nodes died: {died}; see {opts.out / 'logs'}",
+              file=sys.stderr, flush=True)
+        return ExitCode.NODE_DIED
     return ExitCode.OK
 
 
@@ -440,7 +466,7 @@ def demo_distributed(scenario: Any, out: Path, mode: str, nodes: Sequence[str],
     plots."""
     opts = DistributedOptions(
         scenario=Path(scenario.path), mode=mode, out=out, duration_s=scenario.duration_s,
-        nodes=tuple(nodes), endpoint=f"tcp/127.0.0.1:{free_port()}", priority=priority)
+        nodes=tuple(nodes), endpoint="tcp/127.0.0.1:0", priority=priority)
     t0 = time.monotonic()
     rc = run_distributed(scenario, opts)
     wall = time.monotonic() - t0

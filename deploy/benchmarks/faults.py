@@ -52,6 +52,7 @@ from typing import Any, Final
 from bus.errors import UserError
 from bus.session import free_port
 from deploy.benchmarks import full_rig, machine, rig_scenario, wait_for_pids, workdir, write_json
+from deploy.exitcodes import ExitCode
 from deploy.netns import Layout, NetnsRig, unavailable
 from deploy.priority import add_priority_argument
 
@@ -552,4 +553,5 @@ def main(args: argparse.Namespace) -> int:
         print(f"  restarted {node}: frames {r['first_frame']}..{r['last_frame']}, "
               f"resumed epoch {r['resumed_epoch']}, stopped by {r['stopped_by']}")
     write_json(res, args.out)
-    return 0 if res["exit_code"] == 0 else 1
+    # the nodes it kills on purpose are deaths of the run (ExitCode.NODE_DIED)
+    return 0 if res["exit_code"] in (ExitCode.OK, ExitCode.NODE_DIED) else 1

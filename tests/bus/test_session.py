@@ -9,7 +9,14 @@ from pathlib import Path
 import pytest
 
 from bus.errors import UserError
-from bus.session import CONFIG_DIR, check_port_free, free_port, open_session, parse_endpoint
+from bus.session import (
+    CONFIG_DIR,
+    check_port_free,
+    free_port,
+    open_session,
+    parse_endpoint,
+    reserve_port,
+)
 
 
 def test_endpoint_taken_is_a_clear_error() -> None:
@@ -171,3 +178,25 @@ def test_shipped_profiles_load(tmp_path: Path) -> None:
     port = free_port()
     with pytest.raises(UserError):
         open_session(profile="router-per-host", endpoint=f"tcp/127.0.0.1:{port}")
+
+
+def test_port_zero_is_reserved_for_the_listener() -> None:
+    """reserve_port: a real port for :0, which no other program can bind while it is held,
+    and on which a zenoh listener still opens; a given port comes back as it is."""
+    assert reserve_port("tcp/127.0.0.1:7447") == ("tcp/127.0.0.1:7447", None)
+    endpoint, held = reserve_port("tcp/127.0.0.1:0")
+    assert held is not None
+    try:
+        port = parse_endpoint(endpoint)[2]
+        assert port != 0 and endpoint == f"tcp/127.0.0.1:{port}"
+        with socket.socket() as other, pytest.raises(OSError):
+            other.bind(("127.0.0.1", port))
+        check_port_free(endpoint)  # not taken for the listener
+        session = open_session(endpoint=endpoint, listen=True)
+    finally:
+        held.close()
+    try:
+        with socket.socket() as probe:
+            probe.connect(("127.0.0.1", port))  # the listener holds it now
+    finally:
+        session.close()

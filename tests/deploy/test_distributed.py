@@ -18,6 +18,7 @@ from test_launcher_process import _reap, _wait_gone
 from bus.keys import Keys
 from bus.session import free_port
 from bus.signals import NODES
+from deploy.exitcodes import ExitCode
 from deploy.recording import decoded_stream, read_recording
 
 TRANSPORT_EVENTS = {"node_report"}
@@ -275,7 +276,7 @@ def test_killing_the_virtual_sensor_in_realtime(tmp_path: Path) -> None:
         output, _ = proc.communicate(timeout=120)
     finally:
         killed = _reap(proc)
-    assert proc.returncode == 0 and killed == [], output
+    assert proc.returncode == ExitCode.NODE_DIED and killed == [], output
     assert "node virtual_sensor died (exit code -9" in output
     events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
     lost = [e for e in events if e["kind"] == "virtual_lost"]
@@ -308,7 +309,7 @@ def test_killing_a_lane_in_realtime(tmp_path: Path, victim: str) -> None:
         output, _ = proc.communicate(timeout=120)
     finally:
         killed = _reap(proc)
-    assert proc.returncode == 0 and killed == [], output
+    assert proc.returncode == ExitCode.NODE_DIED and killed == [], output
     assert f"node {lane} died (exit code -9" in output
     events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
     faults = [e for e in events if e["kind"] == "lane_fault"]

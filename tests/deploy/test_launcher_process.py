@@ -22,6 +22,7 @@ import pytest
 
 from bus.errors import UserError
 from bus.session import free_port
+from deploy.exitcodes import ExitCode
 from deploy.launcher import DistributedOptions, run_distributed
 from deploy.recording import read_recording
 
@@ -128,7 +129,8 @@ def test_a_node_that_dies_is_reported_and_the_run_goes_on(
     monkeypatch.setenv("STUB_FRAMES", "60")
     monkeypatch.setenv("STUB_DIE", "lane_B")
     opts = _opts(tmp_path, quiet=False)
-    assert run_distributed(None, opts) == 0
+    # the run completes, and its exit code says that a node died
+    assert run_distributed(None, opts) == ExitCode.NODE_DIED
     dist = json.loads((opts.out / "summary.json").read_text())["distributed"]
     assert [d["node"] for d in dist["node_deaths"]] == ["lane_B"]
     assert dist["node_deaths"][0]["returncode"] == 3

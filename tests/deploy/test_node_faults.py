@@ -10,6 +10,7 @@ from typing import Any
 import pytest
 
 from deploy.benchmarks import faults, fuzz
+from deploy.exitcodes import ExitCode
 
 pytestmark = pytest.mark.slow
 
@@ -30,7 +31,7 @@ def _row(res: dict[str, Any], name: str) -> dict[str, Any]:
 
 
 def test_the_rig_runs_on_and_the_summary_says_what_died(fault_run: dict[str, Any]) -> None:
-    assert fault_run["exit_code"] == 0 and fault_run["completed"]
+    assert fault_run["exit_code"] == ExitCode.NODE_DIED and fault_run["completed"]
     deaths = fault_run["node_deaths"]
     assert [(d["node"], d["returncode"]) for d in deaths] == [("supervisor", -9)]
     assert deaths[0]["at_s"] > faults.FIRST_S

@@ -23,6 +23,7 @@ from bus.errors import UserError
 from bus.messages import Actuator, Assignment, Event, LaneCommand, SensorFrame
 from bus.session import free_port
 from bus.signals import NODES, SIGNALS
+from deploy.exitcodes import ExitCode
 from deploy.external import parse_external
 from deploy.tools.monitor import RigView
 
@@ -188,7 +189,8 @@ def test_an_outside_lane_takes_lane_b_and_is_supervised_like_any_lane(tmp_path: 
         lane_out = lane.communicate(timeout=10)[0] if lane.poll() is not None else ""
         _reap(lane)
         killed = _reap(proc)
-    assert proc.returncode == 0 and killed == [], err + lane_out
+    # lane A, killed, is a death of the run: exit code 5 (the run itself completed)
+    assert proc.returncode == ExitCode.NODE_DIED and killed == [], err + lane_out
     assert "lane_B joined from outside" in err
     events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
     switch = next(e for e in events if e["kind"] == "lane_switched")
