@@ -361,6 +361,8 @@ class _Runner:
         self.frames, self.dt = frames, 1.0 / rate_hz
         self.nodes = tuple(dict.fromkeys(nodes))
         self.wait_for = tuple(wait_for)
+        # plant: progress(frames done, late frames), about once a second of frames
+        self.on_progress: Callable[[int, int], None] | None = None
         # Without a supervisor in the run the nodes act on the rig's fixed assignment, as
         # the in-process rig does; with one, on what it publishes.
         self.defaults = ({} if "supervisor" in self.nodes or default_assignment is None
@@ -718,6 +720,7 @@ class _Runner:
             lambda: all(n in self.alive for n in wanted), self.clock() + cfg.startup_timeout_s
         )
         self.report.missing_peers = [n for n in wanted if n not in self.alive]
+        every = max(1, round(1.0 / self.dt))
         t0 = self.clock()
         for k in range(self.frames):
             if self.stop.is_set():
@@ -738,6 +741,8 @@ class _Runner:
                 self.report.max_lateness_ms = max(
                     self.report.max_lateness_ms, round(lateness * 1e3, 3)
                 )
+            if self.on_progress is not None and ((k + 1) % every == 0 or k + 1 == self.frames):
+                self.on_progress(k + 1, self.report.late_frames)
         if self.lockstep:  # let the last frame's replies arrive before leaving
             self._wait_inputs(self.frames, cfg.lockstep_timeout_s, count=False)
         self.report.stopped_by = "end"
@@ -836,13 +841,16 @@ def run_node(
     wait_for: Sequence[str] = (),
     clock: Callable[[], float] = time.monotonic,
     default_assignment: Assignment | None = None,
+    on_progress: Callable[[int, int], None] | None = None,
 ) -> NodeReport:
     """Run node ``name`` until the run ends, ``stop`` is set or the plant goes away.
 
     ``nodes``: the node ids in this run (lockstep waits only for them; the plant waits for
     their tokens before frame 0). ``wait_for``: more liveliness names the plant waits for
     (e.g. a recorder's ``alive/recorder``). ``default_assignment``: what the nodes act on
-    when no supervisor is in the run (the in-process rig's fixed assignment). Returns the
+    when no supervisor is in the run (the in-process rig's fixed assignment).
+    ``on_progress(frames_done, late_frames)``: the plant calls it about once per second of
+    frames and after the last (``duallane node --progress``). Returns the
     :class:`NodeReport`; never raises for bad bus input.
     """
     if name not in NODES:
@@ -870,6 +878,7 @@ def run_node(
         clock,
         default_assignment,
     )
+    runner.on_progress = on_progress
     t0, cpu0 = time.monotonic(), time.process_time()
     switch = sys.getswitchinterval()
     runner.report.priority = _policy()

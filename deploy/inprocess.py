@@ -148,16 +148,18 @@ class Rig:
             progress: Callable[[int, int], None] | None = None,
             requests: Sequence[tuple[int, Any]] = ()) -> int:
         """Run ``frames`` frames (default: the whole scenario); ``requests`` are ``(frame,
-        request)`` injections; ``progress(done, total)`` is called about every 10 % of the
-        frames. Returns the number of frames run."""
+        request)`` injections; ``progress(done, total)`` is called about every 1 % of the
+        frames and after the last (:class:`deploy.progress.RunProgress` decides what to
+        show). Returns the number of frames run."""
         total = self.scenario.frames if frames is None else frames
         pending = sorted(requests, key=lambda r: r[0])[::-1]  # popped from the end
+        every = max(1, total // 100)
         with rare_collections():
             for i in range(total):
                 while pending and pending[-1][0] <= self.k:
                     self.inject(pending.pop()[1])
                 self._advance()  # the frame's record is the sink's
-                if progress is not None and _tenth(i + 1, total):
+                if progress is not None and ((i + 1) % every == 0 or i + 1 == total):
                     progress(i + 1, total)
         return total
 
@@ -225,7 +227,3 @@ def run_scenario(
     rig.run(progress=progress, requests=requests)
     return rig
 
-
-def _tenth(done: int, total: int) -> bool:
-    """True when ``done`` frames first reach another tenth of ``total``."""
-    return done * 10 // total != (done - 1) * 10 // total

@@ -50,6 +50,7 @@ from bus.signals import NODES
 from deploy.exitcodes import ExitCode
 from deploy.nodes import nodes_from_args, parse_nodes
 from deploy.priority import NODE_PRIORITY, POLICIES, RECORDER_PRIORITY, use_fifo, use_normal
+from deploy.progress import FrameWatch, RunProgress
 from deploy.recording import ENCODINGS, BusRecorder, RecordedMessage, recorded_run
 from deploy.stopping import on_stop_signals
 
@@ -174,12 +175,19 @@ def node_command(name: str, opts: DistributedOptions, nodes: Sequence[str]) -> l
         "--nodes", ",".join(nodes),
         "--wait-for", RECORDER,
         "--report", str(opts.out / "nodes" / f"{name}.json"),
+        *(("--progress", str(progress_file(opts))) if name == DRIVER and not opts.quiet
+          else ()),
         *(("--duration", repr(opts.duration_s)) if opts.duration_s is not None else ()),
         *(("--rt-priority", str(NODE_PRIORITY[name])) if opts.fifo else ()),
         *(("--zenoh-config", opts.zenoh_config) if opts.zenoh_config else ()),
         # the plant starts once the recorder is there, which waits for the external nodes
         *(("--startup-timeout", repr(opts.external_timeout_s + 30.0)) if opts.external else ()),
     ]
+
+
+def progress_file(opts: DistributedOptions) -> Path:
+    """Where the plant keeps its frames done and late frames (``duallane node --progress``)."""
+    return opts.out / "nodes" / f"{DRIVER}.progress"
 
 
 @dataclass
@@ -227,7 +235,7 @@ class Launcher:
         logs.mkdir(parents=True, exist_ok=True)
         reports = self.opts.out / "nodes"
         reports.mkdir(exist_ok=True)
-        for stale in reports.glob("*.json"):  # an earlier run's, in the same directory
+        for stale in [*reports.glob("*.json"), *reports.glob("*.progress")]:  # an earlier run's
             stale.unlink()
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.t0 = time.monotonic()
@@ -274,14 +282,18 @@ class Launcher:
         self.poll()
         return [c for c in self.children.values() if c.returncode is None]
 
-    def wait(self, poll_s: float = 0.05) -> bool:
-        """Wait for the plant to finish, then for the others (up to the grace period).
+    def wait(self, poll_s: float = 0.05,
+             on_poll: Callable[[], None] | None = None) -> bool:
+        """Wait for the plant to finish, then for the others (up to the grace period);
+        ``on_poll`` is called every ``poll_s`` meanwhile (progress).
 
         Returns False on the run's timeout.
         """
         deadline = self.t0 + (self.opts.timeout_s or float("inf"))
         while self.children[DRIVER].poll(self.t0) is None:
             self.poll()
+            if on_poll is not None:
+                on_poll()
             if time.monotonic() > deadline:
                 self.say(f"run timed out after {self.opts.timeout_s:g} s")
                 return False
@@ -400,8 +412,12 @@ def _run_reserved(sc: Any, opts: DistributedOptions, reservation: Any, asked: st
             try:
                 meta = {"prefix": opts.prefix, "mode": opts.mode, "scenario": str(opts.scenario),
                         "endpoint": opts.endpoint}
+                # the plant's frames, from the stream the recorder writes (its writer thread)
+                watch = FrameWatch(opts.prefix, progress_file(opts), opts.mode == "realtime")
                 with BusRecorder(session, f"{opts.prefix}/**", recording, metadata=meta,
-                                 encoding=opts.encoding) as recorder:
+                                 encoding=opts.encoding,
+                                 on_message=None if opts.quiet else watch.on_message
+                                 ) as recorder:
                     if opts.external:
                         from deploy.external import wait_for_external
 
@@ -409,10 +425,16 @@ def _run_reserved(sc: Any, opts: DistributedOptions, reservation: Any, asked: st
                                           opts.external_timeout_s,
                                           f"{opts.endpoint}, prefix {opts.prefix}")
                     token = session.liveliness().declare_token(Keys(opts.prefix).alive(RECORDER))
+                    shown = None if opts.quiet else RunProgress(sc.name, sc.frames,
+                                                                sc.frame_rate_hz)
                     try:
-                        completed = launcher.wait()
+                        completed = launcher.wait(
+                            on_poll=None if shown is None else lambda: watch.report(shown))
                     finally:
                         token.undeclare()
+                        if shown is not None:
+                            watch.report(shown, force=True)
+                            shown.close()
                     if recorder.to_transcode:
                         launcher.say(f"writing the JSON recording ({recorder.to_transcode} "
                                      "messages)")

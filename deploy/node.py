@@ -25,6 +25,7 @@ import json
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -80,11 +81,38 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--timeout", type=float, default=None, help="lockstep wait per frame [s]")
     parser.add_argument("--startup-timeout", type=float, default=None, help="wait for peers [s]")
     parser.add_argument("--report", default=None, help="write the JSON report to this file")
+    parser.add_argument("--progress", default=None, metavar="FILE",
+                        help="plant only: keep FILE up to date, about once a second, with "
+                             "'FRAMES_DONE LATE_FRAMES' (the launcher's progress line)")
     parser.add_argument(
         "--rt-priority", type=int, default=None, metavar="N",
         help="run under SCHED_FIFO at priority N (1-99; Linux, needs CAP_SYS_NICE); "
         "refused -> normal priority, said on stderr and in the report",
     )
+
+
+def progress_writer(path: Path) -> Callable[[int, int], None]:
+    """``on_progress`` of the plant's runner: ``"FRAMES LATE\n"`` to ``path``, replaced
+    whole (a reader never sees half a line); a write that fails is skipped (progress only)."""
+    tmp = path.with_name(path.name + ".tmp")
+
+    def write(done: int, late: int) -> None:
+        try:
+            tmp.write_text(f"{done} {late}\n")
+            tmp.replace(path)
+        except OSError:
+            pass
+
+    return write
+
+
+def read_progress(path: Path) -> tuple[int, int] | None:
+    """What :func:`progress_writer` wrote last: (frames done, late frames), or None."""
+    try:
+        done, late = path.read_text().split()
+        return int(done), int(late)
+    except (OSError, ValueError):
+        return None
 
 
 def _check_prefix(prefix: str) -> str:
@@ -173,6 +201,7 @@ def main(args: argparse.Namespace) -> int:
                 config=config,
                 wait_for=tuple(args.wait_for),
                 default_assignment=default_assignment,
+                on_progress=progress_writer(Path(args.progress)) if args.progress else None,
             )
         finally:
             session.close()

@@ -28,6 +28,7 @@ from deploy.external import add_external_arguments
 from deploy.nodes import add_nodes_argument, nodes_from_args, parse_nodes
 from deploy.plots import FORMATS
 from deploy.priority import add_priority_argument
+from deploy.progress import RunProgress
 from deploy.recording import ENCODINGS, add_encoding_argument
 from plant.scenario import Scenario, load_scenario
 
@@ -142,15 +143,6 @@ def _recording_sink(path: Path, rec: Callable[[str, Any], None], prefix: str,
     return writer, sink
 
 
-def _progress(name: str, t_start: float):  # type: ignore[no-untyped-def]
-    def report(done: int, total: int) -> None:
-        pct = 100.0 * done / total
-        print(f"{name}: {pct:5.1f} % ({done}/{total} frames, {time.perf_counter() - t_start:.1f}"
-              " s)", file=sys.stderr, flush=True)
-
-    return report
-
-
 def simulate_inprocess(
     scenario: Scenario,
     *,
@@ -178,14 +170,18 @@ def simulate_inprocess(
         writer, sink = _recording_sink(recording, rec, prefix, scenario, encoding)
     t0 = time.perf_counter()
     interrupted = False
+    shown = RunProgress(scenario.name, scenario.frames, scenario.frame_rate_hz) if progress \
+        else None
     try:
         run_scenario(scenario, sink, with_virtual="virtual_sensor" in nodes,
                      with_supervisor="supervisor" in nodes,
                      lanes=[lane for lane in LANES if f"lane_{lane}" in nodes],
-                     progress=_progress(scenario.name, t0) if progress else None, keys=keys)
+                     progress=shown, keys=keys)
     except KeyboardInterrupt:
         interrupted = True
     finally:
+        if shown is not None:
+            shown.close()
         if writer is not None:
             writer.close()
     meta = {"scenario": scenario.name, "description": scenario.description,

@@ -233,7 +233,7 @@ def _stub(argv: list[str]) -> int:
     p = argparse.ArgumentParser()
     p.add_argument("name")
     for opt in ("--scenario", "--mode", "--endpoint", "--prefix", "--nodes", "--wait-for",
-                "--report", "--rt-priority"):
+                "--report", "--rt-priority", "--progress"):
         p.add_argument(opt)
     args = p.parse_args(argv)
     if args.name == os.environ.get("STUB_DIE"):
