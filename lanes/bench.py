@@ -119,12 +119,27 @@ def main(args: argparse.Namespace) -> int:
         from bus.errors import UserError
 
         raise UserError(f"--frames must be > 0, got {frames}")
+    from deploy.benchmarks import targets_exit_code
+
     r = run_bench(frames)
+    target = step_target(r)
+    r["targets"] = {target.name: target.as_dict()}
     print(f"lane step: CPU {r['cpu_us_per_step']:.1f} us; wall p50 {r['us_per_step_p50']:.1f} us, "
           f"p90 {r['us_per_step_p90']:.1f} us, "
           f"p99 {r['us_per_step_p99']:.1f} us, mean {r['us_per_step_mean']:.1f} us, "
-          f"max {r['us_per_step_max']:.1f} us "
-          f"(target <= {r['target_us']:.0f} us; {frames} frames x 2 lanes)")
+          f"max {r['us_per_step_max']:.1f} us ({frames} frames x 2 lanes)")
+    name, verdict = target.row()
+    print(f"{name}: {verdict}")
     if args.out:
         Path(args.out).write_text(json.dumps(r, indent=2) + "\n")
-    return 0
+    return targets_exit_code([target])
+
+
+def step_target(r: dict[str, Any]) -> Any:
+    """The target, judged on the CPU time per step (what a step costs; wall-clock samples on
+    a shared machine include waiting for a core)."""
+    from deploy.benchmarks import Target
+
+    cpu = r["cpu_us_per_step"]
+    return Target(f"step <= {r['target_us']:.0f} us", "CPU per step [us]", round(cpu, 2),
+                  cpu <= r["target_us"])

@@ -2,7 +2,9 @@
 
 Each module has ``configure(parser)`` and ``main(args)`` (registered in ``deploy/bench.py``),
 prints a table and writes its result as JSON with ``--out``. Results carry the machine's CPU
-count and load average: on a shared machine the numbers are pessimistic.
+count and load average: on a shared machine the numbers are pessimistic. A benchmark with
+targets (:class:`Target`) prints each with the measure it reads and exits with
+:attr:`deploy.exitcodes.ExitCode.TARGET_MISSED` when one is not met.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import os
 import tempfile
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +57,35 @@ def print_table(title: str, rows: Sequence[tuple[str, Any]]) -> None:
     width = max(len(name) for name, _ in rows)
     for name, value in rows:
         print(f"  {name:<{width}}  {value}")
+
+
+@dataclass(frozen=True, slots=True)
+class Target:
+    """One target of a benchmark, judged on one measure the table prints.
+
+    ``measure`` names that row ("plant late frames"), ``value`` is what it read, ``met`` the
+    verdict (None: nothing to judge, e.g. no samples)."""
+
+    name: str
+    measure: str
+    value: Any
+    met: bool | None
+
+    def row(self) -> tuple[str, str]:
+        """The table row: the target, the measure it reads and its value, met or not."""
+        verdict = "-" if self.met is None else ("met" if self.met else "NOT met")
+        return (f"target: {self.name}", f"{verdict} ({self.measure}: {self.value})")
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"measure": self.measure, "value": self.value, "met": self.met}
+
+
+def targets_exit_code(targets: Sequence[Target]) -> int:
+    """:attr:`ExitCode.TARGET_MISSED` when a target was judged and not met, else 0 (a
+    target with nothing to judge does not fail the benchmark)."""
+    from deploy.exitcodes import ExitCode
+
+    return ExitCode.TARGET_MISSED if any(t.met is False for t in targets) else ExitCode.OK
 
 
 def fmt_ms(x: float | None) -> str:

@@ -35,12 +35,14 @@ from typing import Any
 from bus.errors import UserError
 from bus.session import free_port
 from deploy.benchmarks import (
+    Target,
     fmt_ms,
     full_rig,
     machine,
     png_path,
     print_table,
     rig_scenario,
+    targets_exit_code,
     workdir,
     write_json,
 )
@@ -200,8 +202,8 @@ def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None,
         },
         "ping_pong": floors,
         "ratios": ratios,
-        "targets": targets(rate_hz, at_plant if at_plant.get("n") else lat, deadlines,
-                           dist["late_frames"], ratios),
+        "targets": {t.name: t.as_dict() for t in targets(
+            rate_hz, at_plant, lat, deadlines, dist["late_frames"], ratios)},
     }
 
 
@@ -216,13 +218,27 @@ def plant_view(dist: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def targets(rate_hz: float, lat: dict[str, Any], deadlines: dict[str, Any],
-            plant_late: int | None, ratios: dict[str, float | None]) -> dict[str, bool | None]:
-    """The issue's targets (stated for 100 Hz; judged at any rate, for the record)."""
-    r = ratios.get("p50_to_paced")
-    return {"no_late_frame": deadlines["missed"] == 0 and not plant_late,
-            "p99_at_most_1_ms": None if lat["p99"] is None else lat["p99"] <= P99_TARGET_MS,
-            "ratio_at_most_3": None if r is None else r <= RATIO_TARGET}
+def targets(rate_hz: float, at_plant: dict[str, Any], at_recorder: dict[str, Any],
+            deadlines: dict[str, Any], plant_late: int | None,
+            ratios: dict[str, float | None]) -> list[Target]:
+    """The rig's latency targets (stated for 100 Hz; judged at any rate), each on the one
+    measure the table prints under the name it gives: the plant's late frames, the loop
+    deadline misses, p99 of the loop at the plant (at the recorder when the plant's view is
+    empty) and the ratio of the loop's p50 to the paced ping-pong's."""
+    where, lat = ("at the plant", at_plant) if at_plant.get("n") else (
+        "at the recorder", at_recorder)
+    p99, r = lat.get("p99"), ratios.get("p50_to_paced")
+    return [
+        Target("no plant late frame", "plant late frames", plant_late,
+               None if plant_late is None else plant_late == 0),
+        Target("no loop deadline miss", "loop deadline misses", deadlines["missed"],
+               deadlines["missed"] == 0),
+        Target(f"p99 <= {P99_TARGET_MS:g} ms", f"sensor -> command {where} p99",
+               None if p99 is None else round(p99, 3),
+               None if p99 is None else p99 <= P99_TARGET_MS),
+        Target(f"ratio p50 / paced RTT p50 <= {RATIO_TARGET:g}", "ratio rig / paced p50",
+               None if r is None else round(r, 2), None if r is None else r <= RATIO_TARGET),
+    ]
 
 
 def plot(res: dict[str, Any], path: Path) -> None:
@@ -270,9 +286,6 @@ def main(args: argparse.Namespace) -> int:
     def ratio(name: str) -> str:
         r = ratios[name]
         return "-" if r is None else f"{r:.1f}"
-
-    def yes(x: bool | None) -> str:
-        return "-" if x is None else ("met" if x else "NOT met")
 
     plant = rig["at_plant_ms"]
     rows: list[tuple[str, Any]] = [
@@ -323,10 +336,9 @@ def main(args: argparse.Namespace) -> int:
                                       f"{_us(c['publish_p50_us'])}, decode p50 "
                                       f"{_us(c['decode_p50_us'])}, skipped {c['skipped']}, "
                                       f"{c.get('priority', 'normal')}"))
-    t = res["targets"]
-    rows += [("target: no late frame", yes(t["no_late_frame"])),
-             ("target: p99 <= 1 ms", yes(t["p99_at_most_1_ms"])),
-             ("target: ratio p50 / paced RTT p50 <= 3", yes(t["ratio_at_most_3"]))]
+    judged = [Target(name, t["measure"], t["value"], t["met"])
+              for name, t in res["targets"].items()]
+    rows += [t.row() for t in judged]
     print_table(
         f"bench latency: realtime, {args.rate:g} Hz, {duration:g} s, {len(res['nodes'])} "
         f"processes ({', '.join(res['nodes'])}); machine {res['machine']}", rows)
@@ -334,7 +346,7 @@ def main(args: argparse.Namespace) -> int:
     if png is not None:
         plot(res, png)
         print(f"histogram: {png}")
-    return 0
+    return targets_exit_code(judged)
 
 
 def _react(cost: dict[str, Any]) -> str:

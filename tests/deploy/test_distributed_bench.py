@@ -3,18 +3,25 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
 import pytest
 
 from deploy.cli import main as duallane
+from deploy.exitcodes import ExitCode
 
 
 def _bench(tmp_path: Path, name: str, *extra: str) -> dict:
+    """Run a quick benchmark; its exit code is 0, or 6 exactly when a target it wrote was
+    judged not met (the numbers of a shared machine are not asserted)."""
     out = tmp_path / f"{name}.json"
-    assert duallane(["bench", name, "--quick", "--out", str(out), *extra]) == 0
-    return json.loads(out.read_text())
+    rc = duallane(["bench", name, "--quick", "--out", str(out), *extra])
+    res = json.loads(out.read_text())
+    missed = any(t["met"] is False for t in res.get("targets", {}).values())
+    assert rc == (ExitCode.TARGET_MISSED if missed else ExitCode.OK)
+    return res
 
 
 def test_latency_quick_reports_the_loop_both_floors_and_a_histogram(
@@ -51,6 +58,73 @@ def test_latency_quick_reports_the_loop_both_floors_and_a_histogram(
     assert "loop deadline misses" in text and "plant late frames" in text
     assert "sensor -> command at the plant" in text
     assert "ping-pong paced 100 Hz" in text
+
+
+def _latency_report(plant_late: int, missed: int, p99: float, ratio: float) -> dict:
+    """A ``bench latency`` result as :func:`deploy.benchmarks.latency.run` returns it, made
+    from the measures its targets read."""
+    from deploy.benchmarks.latency import targets
+
+    at_plant = {"n": 100, "p50": 0.4, "p99": p99, "p99_9": p99, "max": p99, "misses": 0}
+    deadlines = {"judged": 100, "missed": missed, "never_arrived": 0, "max_overrun_ms": 0.0}
+    ts = targets(100.0, at_plant, {"n": 0, "p99": None}, deadlines, plant_late,
+                 {"p50_to_paced": ratio})
+    pct = {"n": 100, "p50": 0.4, "p99": 0.9, "p99_9": 0.9, "max": 0.9}
+    floor = {"round_trips": 10, "lost": 0, "payload_bytes": 200, "rtt_ms": pct,
+             "rate_hz": 100.0, "samples_ms": [0.2]}
+    return {
+        "rate_hz": 100.0, "nodes": ["plant", "lane_A"], "machine": {"cpus": 2},
+        "rig": {"latency_ms": pct, "latency_split": {"sample_to_sensors_ms": pct,
+                                                     "sensors_to_command_ms": pct},
+                "frames": 101, "at_plant_ms": at_plant, "loop_deadline": deadlines,
+                "fallback_frames": 0, "plant_late_frames": plant_late,
+                "plant_max_lateness_ms": 1.0, "lost_messages": {}, "out_of_order": {},
+                "skipped_frames": {}, "node_costs": {}, "samples_ms": [0.4]},
+        "ping_pong": {"back_to_back": floor, "paced": floor},
+        "ratios": {"p50_to_back_to_back": ratio, "p99_to_back_to_back": ratio,
+                   "p50_to_paced": ratio, "p99_to_paced": ratio},
+        "targets": {t.name: t.as_dict() for t in ts},
+    }
+
+
+@pytest.mark.parametrize("plant_late, missed, p99, ratio, failed", [
+    (0, 0, 0.5, 1.5, []),
+    # the case the table once contradicted: no plant late frame, but deadline misses
+    (0, 3, 0.5, 1.5, ["no loop deadline miss"]),
+    (2, 0, 0.5, 1.5, ["no plant late frame"]),
+    (0, 0, 1.7, 4.0, ["p99 <= 1 ms", "ratio p50 / paced RTT p50 <= 3"]),
+])
+def test_latency_targets_read_the_measure_they_print_and_set_the_exit_code(
+        plant_late: int, missed: int, p99: float, ratio: float, failed: list[str],
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    from deploy.benchmarks import latency
+
+    res = _latency_report(plant_late, missed, p99, ratio)
+    monkeypatch.setattr(latency, "run", lambda *a, **k: res)
+    rc = duallane(["bench", "latency", "--duration", "1", "--pings", "10"])
+    out = capsys.readouterr().out
+    assert rc == (ExitCode.TARGET_MISSED if failed else ExitCode.OK)
+    rows = {line.split(":", 1)[1].split("  ")[0].strip(): line
+            for line in out.splitlines() if line.strip().startswith("target:")}
+    assert sorted(n for n, line in rows.items() if "NOT met" in line) == sorted(failed)
+    table = {line.strip().split("  ")[0]: line for line in out.splitlines()}
+    # each target names its measure, and that measure's row in the table shows its value
+    for name, t in res["targets"].items():
+        assert f"({t['measure']}: {t['value']})" in rows[name]
+    assert "plant late frames (outputs after the period)" in table
+    assert re.search(rf"period\) +{plant_late} \(max lateness",
+                     table["plant late frames (outputs after the period)"])
+    assert f"{missed} of 100" in table["loop deadline misses (cmd k after sample k+1)"]
+    assert res["targets"]["no plant late frame"]["value"] == plant_late
+    assert res["targets"]["no loop deadline miss"]["value"] == missed
+
+
+def test_the_lane_target_reads_the_cpu_per_step() -> None:
+    from lanes.bench import step_target
+
+    assert step_target({"cpu_us_per_step": 29.0, "target_us": 30.0}).met is True
+    t = step_target({"cpu_us_per_step": 31.0, "target_us": 30.0, "us_per_step_p50": 5.0})
+    assert (t.met, t.measure, t.value) == (False, "CPU per step [us]", 31.0)
 
 
 def test_loop_deadline_counts_late_and_missing_commands() -> None:

@@ -10,8 +10,11 @@ from deploy.cli import main
 
 def test_bench_lane_writes_json(tmp_path: Path, capsys) -> None:
     out = tmp_path / "lane.json"
-    assert main(["bench", "lane", "--frames", "200", "--out", str(out)]) == 0
+    rc = main(["bench", "lane", "--frames", "200", "--out", str(out)])
     r = json.loads(out.read_text())
+    # 6 (TARGET_MISSED) exactly when the CPU per step it wrote is over the target
+    assert rc == (6 if r["cpu_us_per_step"] > r["target_us"] else 0)
+    assert r["targets"]["step <= 30 us"]["value"] == round(r["cpu_us_per_step"], 2)
     assert r["frames_per_lane"] == 200
     assert r["us_per_step_p50"] > 0.0
     assert "lane step" in capsys.readouterr().out
