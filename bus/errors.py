@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import difflib
+from collections.abc import Iterable
+
 
 class UserError(Exception):
     """Bad input from the user: a file, a field, a command-line argument."""
@@ -19,3 +22,11 @@ class ConfigError(UserError):
         if got is not None:
             msg += f", got {got!r}"
         super().__init__(msg)
+
+
+def did_you_mean(name: str, choices: Iterable[str]) -> str:
+    """``"; did you mean 'no_fault'?"`` for the closest of ``choices`` (difflib), else ``""``:
+    to append to an "unknown name" message."""
+    by_lower = {c.lower(): c for c in choices}  # lane_a -> lane_A before lane_B
+    close = difflib.get_close_matches(name.lower(), list(by_lower), n=1, cutoff=0.6)
+    return f"; did you mean {by_lower[close[0]]!r}?" if close else ""

@@ -219,8 +219,23 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=2, help="local processes (default 2)")
     parser.add_argument("--scheduler", default=None, metavar="ADDR",
                         help="a running Dask scheduler instead of local workers")
-    parser.add_argument("--out", default=str(DEFAULT_THRESHOLDS_PATH),
-                        help="thresholds file to write (default supervisor/thresholds.toml)")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--out", default=None, metavar="FILE",
+                       help="thresholds file to write (default DATA/thresholds.toml)")
+    where.add_argument("--install", action="store_true",
+                       help="write the shipped supervisor/thresholds.toml, which every run "
+                       "reads by default (then commit it)")
+
+
+def thresholds_out(args: argparse.Namespace) -> Path:
+    """Where the thresholds go: ``--out FILE``; the shipped file with ``--install``; else
+    ``DATA/thresholds.toml`` beside the calibration's cases, so that a calibration never
+    replaces the thresholds every run reads unless asked."""
+    if getattr(args, "install", False):
+        return Path(DEFAULT_THRESHOLDS_PATH)
+    if getattr(args, "out", None):
+        return Path(args.out)
+    return Path(args.data) / "thresholds.toml"
 
 
 def main(args: argparse.Namespace) -> int:
@@ -228,9 +243,11 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(f"--cases: expected an integer >= 1, got {args.cases}")
     if args.workers < 1:
         raise UserError(f"--workers: expected an integer >= 1, got {args.workers}")
-    out = Path(args.out)
+    out = thresholds_out(args)
     if out.exists() and out.is_dir():
         raise UserError(f"--out: {out} is a directory")
+    if not out.parent.is_dir() and out.parent != Path(args.data):
+        raise UserError(f"--out: folder {out.parent} does not exist")
     spec = load_spec(args.spec)
     t0 = time.monotonic()
     th, report = calibrate(spec, Path(args.data), args.cases, args.workers, args.scheduler)
@@ -252,5 +269,7 @@ def main(args: argparse.Namespace) -> int:
           f"{time.monotonic() - t0:.0f} s")
     print("envelope covered: " + ", ".join(f"{k} {lo:.6g}..{hi:.6g}"
                                            for k, (lo, hi) in th.envelope.items()))
-    print(f"wrote {out}")
+    print(f"wrote {out}" + ("" if args.install or args.out else
+                            " (use it: a scenario's [supervisor] thresholds = PATH; "
+                            "--install writes the shipped supervisor/thresholds.toml)"))
     return 0

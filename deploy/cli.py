@@ -11,18 +11,28 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.metadata
+import re
 import sys
 import types
 from collections.abc import Sequence
+from typing import NoReturn
 
-from bus.errors import UserError
+from bus.errors import UserError, did_you_mean
+from deploy.bench import BENCHMARKS
 from deploy.exitcodes import ExitCode, exit_code_of
+
+DESCRIPTION = (
+    "duallane: a dual-lane gas-turbine controller emulation over Eclipse Zenoh. Run a "
+    "scenario in one process or as one process per node (plant, two lanes, virtual sensor, "
+    "supervisor), benchmark and calibrate the rig, and join a running rig with its tools.")
+EPILOG = ("`duallane COMMAND --help` gives a command's options; exit codes and the modes: "
+          "docs/running.md.")
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("deploy.run", "run a scenario (inprocess, lockstep or realtime) and write its outputs"),
     "demo": ("deploy.demo", "the reference lab run with a summary table and plots"),
     "engine": ("plant.cli", "engine model: design point and steady operating line"),
-    "bench": ("deploy.bench", "benchmarks: plant, virtual, latency, switching, throughput"),
+    "bench": ("deploy.bench", f"benchmarks: {', '.join(BENCHMARKS)}"),
     "campaign": ("deploy.campaign.cli", "Monte-Carlo campaign over an envelope, scored diagnosis"),
     "calibrate": ("deploy.calibrate", "measure fault-free residuals and write thresholds"),
     "coefficients": ("deploy.coefficients", "coefficient diagnostics (seed 2)"),
@@ -50,8 +60,20 @@ def version() -> str:
         return "unknown (not installed)"
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse's parser, with "did you mean" on a mistyped choice (a command, a benchmark,
+    a mode). Sub-command parsers are of this class too."""
+
+    def error(self, message: str) -> NoReturn:
+        bad = re.search(r"invalid choice: '(.*?)' \(choose from (.*)\)$", message)
+        if bad:
+            choices = re.findall(r"'([^']*)'", bad[2]) or bad[2].split(", ")
+            message += did_you_mean(bad[1], choices)
+        super().error(message)
+
+
 def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="duallane", description=__doc__.splitlines()[0])
+    parser = Parser(prog="duallane", description=DESCRIPTION, epilog=EPILOG)
     parser.add_argument("--version", action="version", version=f"duallane {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     wanted = next((a for a in argv if not a.startswith("-")), None)

@@ -8,11 +8,13 @@ other tools.
   column per field) and ``events.csv``;
 - ``parquet``: the same as Parquet files (the optional extra ``parquet``: pyarrow), columns
   named as in ``timeseries.npz``, the key in each file's metadata;
-- ``mat``: one MATLAB file ``OUT`` (``scipy.io.savemat``): a struct per key
-  (``plant_truth.values_npt``), columns as column vectors, text columns as char matrices
-  (``cellstr`` makes them cell arrays); a struct ``events`` (text as cell arrays); and
+- ``mat``: one MATLAB file ``OUT``, a name ending in ``.mat`` (``scipy.io.savemat``): a
+  struct per key (``plant_truth.values_npt``), columns as column vectors, text columns as
+  char matrices (``cellstr`` makes them cell arrays); a struct ``events`` (text as cell arrays); and
   ``duallane``: ``names``, a two-column cell array from each MATLAB name to the key and
   column it holds, and ``summary_json``, the run's summary.
+
+``OUT``'s folder must exist: missing parent folders are a usage error, not made.
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    check_out(args.to, args.out)  # before reading the run: a wrong OUT costs nothing
     run = load_run(args.source, args.prefix)
     if not run.ts:
         raise UserError(f"{args.source}: the run has no time series")
@@ -56,19 +59,42 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
+def check_out(fmt: str, out: Path) -> None:
+    """A one-line UserError unless ``out`` can take ``fmt``: a ``.mat`` file for ``mat``, a
+    folder (made here if missing) for ``csv`` and ``parquet``, in a folder that exists
+    (missing parent folders are not made: a typo would scatter files)."""
+    if fmt not in FORMATS:
+        raise UserError(f"--to: expected one of {', '.join(FORMATS)}, got {fmt!r}")
+    if fmt == "mat":
+        if out.suffix.lower() != ".mat":
+            raise UserError(f"{out}: --to mat writes a MATLAB file; expected a name ending "
+                            f"in .mat (e.g. {out.with_suffix('.mat').name})")
+        if out.is_dir():
+            raise UserError(f"{out}: is a folder; expected a .mat file name")
+    elif out.exists() and not out.is_dir():
+        raise UserError(f"{out}: --to {fmt} writes a folder; this is a file")
+    parent = out.absolute().parent
+    if not parent.is_dir():
+        raise UserError(f"{out}: folder {parent} does not exist (make it first)")
+    if fmt == "parquet":
+        from deploy.extras import require
+
+        require("pyarrow", "--to parquet")
+
+
 def export(run: RunData, fmt: str, out: Path) -> list[Path]:
-    """Write ``run`` as ``fmt`` to ``out``; returns the files written."""
+    """Write ``run`` as ``fmt`` to ``out`` (checked by :func:`check_out`); returns the files
+    written."""
+    check_out(fmt, out)
     if fmt == "mat":
         return [save_mat(run, out)]
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        out.mkdir(exist_ok=True)
     except OSError as exc:
         raise UserError(f"{out}: cannot create the folder ({exc.strerror})") from None
     if fmt == "csv":
         return [*save_csv(run.ts, out), save_events_csv(run.events, out / "events.csv")]
-    if fmt == "parquet":
-        return save_parquet(run, out)
-    raise UserError(f"--to: expected one of {', '.join(FORMATS)}, got {fmt!r}")
+    return save_parquet(run, out)
 
 
 def event_columns(events: list[Mapping[str, Any]]) -> dict[str, list[Any]]:
@@ -157,8 +183,6 @@ def save_mat(run: RunData, path: Path) -> Path:
     """The run as one MATLAB file (see the module docstring)."""
     import scipy.io
 
-    if path.suffix != ".mat":
-        path = path.with_name(path.name + ".mat")
     taken = {"events", "duallane"}
     variables: dict[str, Any] = {}
     names: list[tuple[str, str]] = []
@@ -182,7 +206,6 @@ def save_mat(run: RunData, path: Path) -> Path:
     variables["duallane"] = {"names": table,
                              "summary_json": json.dumps(dict(run.meta), default=str)}
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
         scipy.io.savemat(path, variables, long_field_names=True, do_compression=True,
                          oned_as="column")
     except OSError as exc:

@@ -362,11 +362,24 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
     # port 0: a free port, held until the rendezvous peer listens on it, so that every node
     # is given the real one (bus.session.reserve_port)
     endpoint, reservation = reserve_port(opts.endpoint)
+    made = not opts.out.exists()
     try:
         return _run_reserved(sc, replace(opts, endpoint=endpoint), reservation, asked)
+    except UserError:
+        if made:
+            remove_if_empty(opts.out)  # a refused run leaves no empty output folder
+        raise
     finally:
         if reservation is not None:
             reservation.close()
+
+
+def remove_if_empty(folder: Path) -> None:
+    """Remove ``folder`` when it holds no file (only empty folders, or nothing)."""
+    import shutil
+
+    if folder.is_dir() and not any(p.is_file() for p in folder.rglob("*")):
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def _run_reserved(sc: Any, opts: DistributedOptions, reservation: Any, asked: str) -> int:
@@ -390,6 +403,7 @@ def _run_reserved(sc: Any, opts: DistributedOptions, reservation: Any, asked: st
     completed = interrupted = False
     recorder_priority = "normal"
     left_out: dict[str, int] = {}
+    recorder: BusRecorder | None = None
     with on_stop_signals(_raise_interrupt):
         try:
             launcher.spawn()
@@ -462,7 +476,8 @@ def _run_reserved(sc: Any, opts: DistributedOptions, reservation: Any, asked: st
              "interrupted": interrupted}
     if recording.exists():
         facts = write_outputs(recording, opts, run_meta, extra, left_out)
-        launcher.say(f"outputs in {opts.out} ({facts['messages']} messages recorded)")
+        received = recorder.received if recorder is not None else 0
+        launcher.say(f"outputs in {opts.out} ({messages_said(received, facts)})")
     if interrupted:
         return ExitCode.INTERRUPTED
     if not completed or codes[DRIVER]["returncode"] != 0:
@@ -575,6 +590,24 @@ def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str,
 
         plot_run(paths["timeseries"], opts.out, events=sink.events, fmt=opts.plot_format)
     return distributed
+
+
+def messages_said(received: int, facts: dict[str, Any]) -> str:
+    """What became of the ``received`` messages the recorder got (``facts``: the
+    ``distributed`` part of the summary): those in the outputs, the nodes' reports (which go
+    to ``summary.json`` under ``node_reports``, not into the outputs' stream) and those
+    rejected (``recorder_rejects``): the only three fates of a recorded message."""
+    rejected = sum((facts.get("recorder_rejects") or {}).values())
+    outputs = facts["messages"]
+    if received < outputs + rejected:  # not known (the recorder never opened)
+        return f"{outputs} messages in the outputs"
+    reports = max(0, received - outputs - rejected)
+    parts = [f"{outputs} in the outputs"]
+    if reports:
+        parts.append(f"{reports} node report{'s' if reports != 1 else ''}")
+    if rejected:
+        parts.append(f"{rejected} rejected")
+    return f"{received} messages recorded: {', '.join(parts)}"
 
 
 def _ms_of_us(summary: dict[str, Any]) -> dict[str, Any]:

@@ -7,9 +7,10 @@
                   [--wait-for NAME ...] [--duration S] [--report FILE]
 
 The node runs until the scenario's last frame, SIGINT/SIGTERM, or (not the plant) the
-plant's liveliness token going away; then it exits 0 and prints its report as JSON (to
-stdout, or to ``--report FILE``). Exit 1 when the node could not do its job (no plant
-seen, or a step raised); 2 for bad input (name, file, config) with one line on stderr.
+plant's liveliness token going away; then it exits 0, writes its report as JSON to
+``--report FILE`` (``-``: stdout) and prints a one-line summary. Exit 1 when the node could
+not do its job (no plant seen, or a step raised); 2 for bad input (name, file, config) with
+one line on stderr.
 
 ``--nodes`` names the nodes of the run (default: the full rig, :data:`bus.signals.NODES`);
 the plant waits for their tokens before frame 0 and lockstep waits only for them.
@@ -29,7 +30,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from bus.errors import UserError
+from bus.errors import UserError, did_you_mean
 from bus.keys import DEFAULT_PREFIX, Keys
 from bus.runner import MODES, NodeBinding, RunnerConfig, run_node
 from bus.session import DEFAULT_ENDPOINT, file_config, open_session
@@ -43,7 +44,8 @@ from deploy.stopping import on_stop_signals
 def build_binding(name: str, scenario: Any) -> NodeBinding:
     """The node object for ``name`` built from a loaded scenario, with its inputs class."""
     if name not in NODES:
-        raise UserError(f"unknown node {name!r}; expected one of {', '.join(NODES)}")
+        raise UserError(f"unknown node {name!r}{did_you_mean(name, NODES)} (expected one of "
+                        f"{', '.join(NODES)})")
     try:
         return make_node(name, scenario, clock=time.time)
     except ModuleNotFoundError as exc:
@@ -80,7 +82,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=None, help="override duration_s")
     parser.add_argument("--timeout", type=float, default=None, help="lockstep wait per frame [s]")
     parser.add_argument("--startup-timeout", type=float, default=None, help="wait for peers [s]")
-    parser.add_argument("--report", default=None, help="write the JSON report to this file")
+    parser.add_argument("--report", default=None, metavar="FILE",
+                        help="write the full JSON report to FILE ('-': to stdout); without "
+                             "it, only a one-line summary is printed")
     parser.add_argument("--progress", default=None, metavar="FILE",
                         help="plant only: keep FILE up to date, about once a second, with "
                              "'FRAMES_DONE LATE_FRAMES' (the launcher's progress line)")
@@ -89,6 +93,19 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="run under SCHED_FIFO at priority N (1-99; Linux, needs CAP_SYS_NICE); "
         "refused -> normal priority, said on stderr and in the report",
     )
+
+
+def summary_line(data: dict[str, Any]) -> str:
+    """One line of a node's report: frames, how it stopped, errors, rejects, late frames."""
+    parts = [f"{data.get('frames_stepped', 0)} of {data.get('frames_total', 0)} frames "
+             f"stepped, stopped by {data.get('stopped_by') or '-'}",
+             f"{data.get('step_errors', 0)} step errors",
+             f"{(data.get('rejects') or {}).get('total', 0)} messages rejected"]
+    if data.get("late_frames"):
+        parts.append(f"{data['late_frames']} late frames")
+    if data.get("skipped"):
+        parts.append(f"{data['skipped']} frames skipped")
+    return f"duallane node {data.get('node', '?')}: " + ", ".join(parts)
 
 
 def progress_writer(path: Path) -> Callable[[int, int], None]:
@@ -134,7 +151,8 @@ def _parse_nodes(text: str | None, name: str) -> tuple[str, ...]:
 def main(args: argparse.Namespace) -> int:
     name = args.name
     if name not in NODES:
-        raise UserError(f"unknown node {name!r}; expected one of {', '.join(NODES)}")
+        raise UserError(f"unknown node {name!r}{did_you_mean(name, NODES)} (expected one of "
+                        f"{', '.join(NODES)})")
     if args.mode not in MODES:
         raise UserError(f"--mode {args.mode!r}: expected lockstep or realtime")
     prefix = _check_prefix(args.prefix)
@@ -170,7 +188,8 @@ def main(args: argparse.Namespace) -> int:
     config = RunnerConfig(**overrides)  # type: ignore[arg-type]
     binding = build_binding(name, scenario)
     default_assignment = fixed_assignment() if "supervisor" not in nodes else None
-    report_path = Path(args.report) if args.report else None
+    to_stdout = args.report == "-"
+    report_path = Path(args.report) if args.report and not to_stdout else None
     if report_path is not None:  # fail before the run, not after it
         try:
             report_path.parent.mkdir(parents=True, exist_ok=True)
@@ -207,17 +226,20 @@ def main(args: argparse.Namespace) -> int:
             session.close()
     data = report.as_dict()
     text = json.dumps(data, indent=2, sort_keys=True)
-    written = False
+    where = ""
     if report_path is not None:
         try:
             report_path.write_text(text + "\n")
-            written = True
+            where = f"; report in {report_path}"
         except OSError as exc:  # keep the report: print it instead
             print(
                 f"duallane node {name}: --report: {exc.strerror}; report on stdout", file=sys.stderr
             )
-    if not written:
+            to_stdout = True
+    if to_stdout:
         print(text)
+    else:
+        print(summary_line(data) + where)
     if report.stopped_by == "no_plant":
         print(f"duallane node {name}: no plant seen on {prefix}", file=sys.stderr)
         return ExitCode.UNREACHABLE

@@ -21,7 +21,7 @@ import time
 from collections.abc import Callable, Iterable
 from typing import Any
 
-from bus.errors import UserError
+from bus.errors import UserError, did_you_mean
 from bus.graph import NodeBinding
 from bus.signals import NODES
 
@@ -84,7 +84,8 @@ def make_node(name: str, scenario: Any, *, clock: Callable[[], float] = time.tim
     when the node's package is not installed, ``ConfigError`` for a bad scenario table."""
     maker = _MAKERS.get(name)
     if maker is None:
-        raise ValueError(f"unknown node {name!r}; expected one of {', '.join(NODES)}")
+        raise ValueError(f"unknown node {name!r}{did_you_mean(name, NODES)} (expected one of "
+                         f"{', '.join(NODES)})")
     return maker(scenario, clock)
 
 
@@ -98,7 +99,8 @@ def parse_nodes(text: str | Iterable[str], *, rig: bool = True) -> tuple[str, ..
     names = [n for n in names if n]
     unknown = [n for n in names if n not in NODES]
     if unknown:
-        raise UserError(f"unknown {', '.join(unknown)}; known: {', '.join(NODES)}")
+        hint = did_you_mean(unknown[0], NODES) if len(unknown) == 1 else ""
+        raise UserError(f"unknown {', '.join(unknown)}; known: {', '.join(NODES)}{hint}")
     if rig and ("plant" not in names or not {"lane_A", "lane_B"} & set(names)):
         raise UserError(f"{','.join(names) or 'no node'}: a rig needs the plant and at least "
                         "one lane (e.g. plant,lane_A,lane_B)")

@@ -387,6 +387,12 @@ class BusRecorder:
         return (self._final or self._writer).count
 
     @property
+    def received(self) -> int:
+        """Messages received and written to the live file, garbage included (a JSON
+        recording then leaves out what the contract rejects: :attr:`rejected`)."""
+        return self._writer.count
+
+    @property
     def to_transcode(self) -> int:
         """Messages :meth:`close` still has to write as JSON (0: none; about 20 us each):
         for the caller to say so before a long one."""

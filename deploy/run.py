@@ -103,11 +103,20 @@ def main(args: argparse.Namespace) -> int:
                         ("--external", args.external)):
         if value:
             raise UserError(f"{flag}: only for --mode lockstep or realtime")
+    made = not out_dir.exists()
+    nodes = nodes_from_args(args)
     make_out_dir(out_dir)
-    result = run_inprocess(scenario, out_dir, nodes=nodes_from_args(args), plots=not args.no_plots,
-                           progress=not args.quiet, prefix=args.prefix or DEFAULT_PREFIX,
-                           csv=args.csv, record=args.record, plot_format=args.plot_format,
-                           encoding=args.encoding)
+    try:
+        result = run_inprocess(scenario, out_dir, nodes=nodes, plots=not args.no_plots,
+                               progress=not args.quiet, prefix=args.prefix or DEFAULT_PREFIX,
+                               csv=args.csv, record=args.record, plot_format=args.plot_format,
+                               encoding=args.encoding)
+    except UserError:
+        if made:
+            from deploy.launcher import remove_if_empty
+
+            remove_if_empty(out_dir)  # a refused run leaves no empty output folder
+        raise
     print(f"{scenario.name}: {result['frames']} frames in {result['wall_s']:.2f} s "
           f"(x{result['realtime_factor']:.1f} real time) -> {out_dir}")
     return 0

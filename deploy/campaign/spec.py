@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from bus.config import load_dataclass, read_toml
-from bus.errors import ConfigError
+from bus.errors import ConfigError, UserError, did_you_mean
 from bus.signals import HEALTH_PARAMS, SIGNALS
 from plant.faults import SENSOR_FAULT_KINDS
 from plant.scenario import LOAD_FRAC_MAX
@@ -135,8 +135,17 @@ _TABLES = {"ambient", "load", "deterioration", "timing", "faults", "supervisor"}
 
 
 def load_spec(path: str | Path) -> CampaignSpec:
-    """Read and validate a campaign spec file."""
+    """Read and validate a campaign spec file (a missing one: a UserError naming the
+    closest spec beside it or in ``campaigns/``)."""
     p = str(path)
+    if not Path(p).exists():
+        near = {str(f) for d in {Path(p).parent, Path("campaigns")} if d.is_dir()
+                for f in d.glob("*.toml")}
+        by_stem = {Path(f).stem: f for f in sorted(near)}
+        hint = did_you_mean(p, near) or did_you_mean(Path(p).stem, by_stem)
+        for stem, f in by_stem.items():  # name the file, not its stem
+            hint = hint.replace(repr(stem), repr(f))
+        raise UserError(f"campaign spec {p!r} not found{hint}")
     return spec_from_table(read_toml(path), p)
 
 

@@ -9,7 +9,7 @@ isolation, decision, applied; :func:`supervisor.timing.fault_timing`) and the la
 terminal it prints plain text (the last view only).
 
 :class:`RigView` is the state, fed message by message with no I/O; :meth:`RigView.render`
-is a pure function of it. Needs ``rich`` (``pip install 'duallane[monitor]'``).
+is a pure function of it. Drawn with ``rich`` (a core dependency).
 """
 
 from __future__ import annotations
@@ -51,10 +51,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def _rich() -> Any:
-    try:
-        import rich.console
-    except ImportError:
-        raise UserError("the monitor needs rich: pip install 'duallane[monitor]'") from None
+    import rich.console  # a core dependency (the progress display uses it too)
+
     return rich
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -92,11 +93,14 @@ def test_plant_alone_runs_to_the_end_and_reports(tmp_path: Path) -> None:
         "--report",
         str(report),
     )
-    _, err = proc.communicate(timeout=60)
+    out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
     data = json.loads(report.read_text())
     assert data["node"] == "plant" and data["stopped_by"] == "end"
     assert data["frames_stepped"] == data["frames_total"] == 21
+    # stdout: the summary and where the report went, not the report
+    assert out == (f"duallane node plant: 21 of 21 frames stepped, stopped by end, 0 step "
+                   f"errors, 0 messages rejected; report in {report}\n")
     assert data["rejects"]["total"] == 0
 
 
@@ -144,8 +148,11 @@ def test_sigint_stops_a_node_cleanly_and_its_token_goes_away() -> None:
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, err
-    data = json.loads(out)
-    assert data["stopped_by"] == "stop" and 0 < data["frames_stepped"] < data["frames_total"]
+    # one summary line, not the whole report (that is --report FILE's)
+    (line,) = out.splitlines()
+    found = re.fullmatch(r"duallane node plant: (\d+) of (\d+) frames stepped, stopped by "
+                         r"stop, 0 step errors, \d+ messages rejected.*", line)
+    assert found and 0 < int(found[1]) < int(found[2]), line
     assert changes == [True, False]
 
 

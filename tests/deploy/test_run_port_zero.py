@@ -32,6 +32,13 @@ def test_port_zero_runs_on_a_picked_port(mode: str, tmp_path: Path,
     assert dist["endpoint"] == f"tcp/127.0.0.1:{port}"
     assert dist["completed"] and dist["node_deaths"] == []
     assert dist["frames"] == 51  # every node joined the launcher's port and the plant ran
+    # the two counts the launcher prints agree, and say where every message went
+    written = re.search(r"writing the JSON recording \((\d+) messages\)", printed.out)
+    said = re.search(r"\((\d+) messages recorded: (\d+) in the outputs, (\d+) node reports\)",
+                     printed.out)
+    assert written and said, printed.out
+    assert written[1] == said[1] and int(said[2]) == dist["messages"]
+    assert int(said[2]) + int(said[3]) == int(said[1]) and int(said[3]) == 3  # one per node
 
 
 def test_port_zero_is_said_even_when_quiet(tmp_path: Path,
