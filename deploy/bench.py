@@ -9,7 +9,7 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "plant": ("deploy.benchmarks.plant",
               "cost of one frame (plant + one lane), real-time factor at 100 Hz"),
     "virtual": ("virtual_sensor.bench", "cost of one RTM-plus-tuner frame"),
-    "lane": ("lanes.bench", "cost of one controller lane step (target <= 30 us)"),
+    "lane": ("deploy.benchmarks.lane", "cost of one controller lane step (target <= 30 us)"),
     "bus": ("bus.bench", "codec CPU cost per message type and per frame of the rig"),
     "latency": ("deploy.benchmarks.latency", "sensor-to-actuator loop latency, five processes"),
     "switching": ("deploy.benchmarks.switching", "fault onset to new lane's command applied"),

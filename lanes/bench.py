@@ -1,4 +1,5 @@
-"""``duallane bench lane``: the cost of one ``Lane.step`` (target: at most 30 us).
+"""The cost of one ``Lane.step`` (target: at most 30 us), measured for ``duallane bench lane``
+(its command line and target: ``deploy/benchmarks/lane.py``).
 
 The inputs are synthetic bus messages, built before timing: two noisy channels moving through
 a transient that brings every loop into play (governor, the limiter bands, the schedules), a
@@ -11,13 +12,10 @@ include waiting for a core).
 
 from __future__ import annotations
 
-import argparse
 import gc
-import json
 import math
 import platform
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -26,11 +24,6 @@ from bus.messages import Actuator, Assignment, SensorFrame, VirtualEstimate
 from bus.signals import LANES, SIGNALS
 from lanes.config import LaneConfig
 from lanes.lane import Lane, LaneInputs
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--frames", type=int, default=None,
-                        help="frames per lane (default 20000, 2000 with --quick)")
 
 
 def _inputs(cfg: LaneConfig, frames: int, seed: int = 1) -> list[dict[str, Any]]:
@@ -111,35 +104,3 @@ def _timed(data: list[dict[str, Any]], lanes: dict[str, Lane],
             lane.step(LaneInputs(own=own, other=other, virtual=d["virtual"],
                                  assignment=d["assignment"], actuator=d["actuator"]))
             per_step[n][k] = clock() - t0
-
-
-def main(args: argparse.Namespace) -> int:
-    frames = args.frames if args.frames is not None else (2000 if args.quick else 20000)
-    if frames <= 0:
-        from bus.errors import UserError
-
-        raise UserError(f"--frames must be > 0, got {frames}")
-    from deploy.benchmarks import targets_exit_code
-
-    r = run_bench(frames)
-    target = step_target(r)
-    r["targets"] = {target.name: target.as_dict()}
-    print(f"lane step: CPU {r['cpu_us_per_step']:.1f} us; wall p50 {r['us_per_step_p50']:.1f} us, "
-          f"p90 {r['us_per_step_p90']:.1f} us, "
-          f"p99 {r['us_per_step_p99']:.1f} us, mean {r['us_per_step_mean']:.1f} us, "
-          f"max {r['us_per_step_max']:.1f} us ({frames} frames x 2 lanes)")
-    name, verdict = target.row()
-    print(f"{name}: {verdict}")
-    if args.out:
-        Path(args.out).write_text(json.dumps(r, indent=2) + "\n")
-    return targets_exit_code([target])
-
-
-def step_target(r: dict[str, Any]) -> Any:
-    """The target, judged on the CPU time per step (what a step costs; wall-clock samples on
-    a shared machine include waiting for a core)."""
-    from deploy.benchmarks import Target
-
-    cpu = r["cpu_us_per_step"]
-    return Target(f"step <= {r['target_us']:.0f} us", "CPU per step [us]", round(cpu, 2),
-                  cpu <= r["target_us"])

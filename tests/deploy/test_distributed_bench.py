@@ -120,7 +120,7 @@ def test_latency_targets_read_the_measure_they_print_and_set_the_exit_code(
 
 
 def test_the_lane_target_reads_the_cpu_per_step() -> None:
-    from lanes.bench import step_target
+    from deploy.benchmarks.lane import step_target
 
     assert step_target({"cpu_us_per_step": 29.0, "target_us": 30.0}).met is True
     t = step_target({"cpu_us_per_step": 31.0, "target_us": 30.0, "us_per_step_p50": 5.0})
