@@ -67,7 +67,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_encoding_argument(parser)
     parser.add_argument("--csv", action="store_true",
                         help="also write the time series as CSV, one file per key (csv/)")
-    parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    parser.add_argument("--quiet", action="store_true",
+                        help="no progress on stderr (a live line on a terminal, else a line "
+                        "per tenth of the run)")
     add_priority_argument(parser)
     add_external_arguments(parser)
 
