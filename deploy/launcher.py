@@ -42,14 +42,15 @@ from bus.runner import REALTIME_SWITCH_INTERVAL_S
 from bus.session import (
     DEFAULT_ENDPOINT,
     check_port_free,
-    free_port,
     open_session,
     parse_endpoint,
+    reserve_port,
 )
 from bus.signals import NODES
 from deploy.exitcodes import ExitCode
 from deploy.nodes import nodes_from_args, parse_nodes
 from deploy.priority import NODE_PRIORITY, POLICIES, RECORDER_PRIORITY, use_fifo, use_normal
+from deploy.progress import FrameWatch, RunProgress
 from deploy.recording import ENCODINGS, BusRecorder, RecordedMessage, recorded_run
 from deploy.stopping import on_stop_signals
 
@@ -180,6 +181,8 @@ def node_command(name: str, opts: DistributedOptions, nodes: Sequence[str]) -> l
         "--nodes", ",".join(nodes),
         "--wait-for", RECORDER,
         "--report", str(opts.out / "nodes" / f"{name}.json"),
+        *(("--progress", str(progress_file(opts))) if name == DRIVER and not opts.quiet
+          else ()),
         *(("--duration", repr(opts.duration_s)) if opts.duration_s is not None else ()),
         *(("--plant-fmu", str(opts.plant_fmu), "--fmu-map", str(opts.fmu_map))
           if name == DRIVER and opts.plant_fmu is not None else ()),
@@ -188,6 +191,11 @@ def node_command(name: str, opts: DistributedOptions, nodes: Sequence[str]) -> l
         # the plant starts once the recorder is there, which waits for the external nodes
         *(("--startup-timeout", repr(opts.external_timeout_s + 30.0)) if opts.external else ()),
     ]
+
+
+def progress_file(opts: DistributedOptions) -> Path:
+    """Where the plant keeps its frames done and late frames (``duallane node --progress``)."""
+    return opts.out / "nodes" / f"{DRIVER}.progress"
 
 
 @dataclass
@@ -235,7 +243,7 @@ class Launcher:
         logs.mkdir(parents=True, exist_ok=True)
         reports = self.opts.out / "nodes"
         reports.mkdir(exist_ok=True)
-        for stale in reports.glob("*.json"):  # an earlier run's, in the same directory
+        for stale in [*reports.glob("*.json"), *reports.glob("*.progress")]:  # an earlier run's
             stale.unlink()
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.t0 = time.monotonic()
@@ -282,14 +290,18 @@ class Launcher:
         self.poll()
         return [c for c in self.children.values() if c.returncode is None]
 
-    def wait(self, poll_s: float = 0.05) -> bool:
-        """Wait for the plant to finish, then for the others (up to the grace period).
+    def wait(self, poll_s: float = 0.05,
+             on_poll: Callable[[], None] | None = None) -> bool:
+        """Wait for the plant to finish, then for the others (up to the grace period);
+        ``on_poll`` is called every ``poll_s`` meanwhile (progress).
 
         Returns False on the run's timeout.
         """
         deadline = self.t0 + (self.opts.timeout_s or float("inf"))
         while self.children[DRIVER].poll(self.t0) is None:
             self.poll()
+            if on_poll is not None:
+                on_poll()
             if time.monotonic() > deadline:
                 self.say(f"run timed out after {self.opts.timeout_s:g} s")
                 return False
@@ -349,12 +361,43 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
         sc = sc.with_duration(opts.duration_s)
     if opts.timeout_s is None:
         opts = replace(opts, timeout_s=run_timeout_s(opts.mode, sc.duration_s, sc.frames))
-    opts.out.mkdir(parents=True, exist_ok=True)
     if opts.secure:
         opts = replace(opts, endpoint=secure_endpoint(opts.endpoint))
     # fail before spawning anything: on a taken port the nodes would join whatever listens
     # there (another rig, perhaps on the same prefix)
     check_port_free(opts.endpoint, loopback_only=not (opts.secure or opts.zenoh_config))
+    asked = opts.endpoint
+    # port 0: a free port, held until the rendezvous peer listens on it, so that every node
+    # is given the real one (bus.session.reserve_port)
+    endpoint, reservation = reserve_port(opts.endpoint)
+    made = not opts.out.exists()
+    try:
+        return _run_reserved(sc, replace(opts, endpoint=endpoint), reservation, asked)
+    except UserError:
+        if made:
+            remove_if_empty(opts.out)  # a refused run leaves no empty output folder
+        raise
+    finally:
+        if reservation is not None:
+            reservation.close()
+
+
+def remove_if_empty(folder: Path) -> None:
+    """Remove ``folder`` when it holds no file (only empty folders, or nothing)."""
+    import shutil
+
+    if folder.is_dir() and not any(p.is_file() for p in folder.rglob("*")):
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _run_reserved(sc: Any, opts: DistributedOptions, reservation: Any, asked: str) -> int:
+    """:func:`run_distributed` once the endpoint is settled (``reservation``: the socket
+    that holds a picked port until the launcher's session listens on it)."""
+    opts.out.mkdir(parents=True, exist_ok=True)
+    if asked != opts.endpoint and opts.quiet:
+        # the tools need it to join the rig: said even when quiet (else the rig's line says it)
+        print(f"endpoint {opts.endpoint} (a free port for {asked})", file=sys.stderr,
+              flush=True)
     recorder_config = opts.zenoh_config
     if opts.secure:
         from deploy.secure.certs import RECORDER_CONFIG, rig_configs
@@ -368,6 +411,7 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
     completed = interrupted = False
     recorder_priority = "normal"
     left_out: dict[str, int] = {}
+    recorder: BusRecorder | None = None
     with on_stop_signals(_raise_interrupt):
         try:
             launcher.spawn()
@@ -385,11 +429,17 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
             # (the secure profile's recorder config listens on it already)
             session = open_session(endpoint=None if opts.secure else opts.endpoint,
                                    listen=True, config_file=recorder_config)
+            if reservation is not None:
+                reservation.close()  # the listener holds the port now
             try:
                 meta = {"prefix": opts.prefix, "mode": opts.mode, "scenario": str(opts.scenario),
                         "endpoint": opts.endpoint}
+                # the plant's frames, from the stream the recorder writes (its writer thread)
+                watch = FrameWatch(opts.prefix, progress_file(opts), opts.mode == "realtime")
                 with BusRecorder(session, f"{opts.prefix}/**", recording, metadata=meta,
-                                 encoding=opts.encoding) as recorder:
+                                 encoding=opts.encoding,
+                                 on_message=None if opts.quiet else watch.on_message
+                                 ) as recorder:
                     if opts.external:
                         from deploy.external import wait_for_external
 
@@ -397,10 +447,16 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
                                           opts.external_timeout_s,
                                           f"{opts.endpoint}, prefix {opts.prefix}")
                     token = session.liveliness().declare_token(Keys(opts.prefix).alive(RECORDER))
+                    shown = None if opts.quiet else RunProgress(sc.name, sc.frames,
+                                                                sc.frame_rate_hz)
                     try:
-                        completed = launcher.wait()
+                        completed = launcher.wait(
+                            on_poll=None if shown is None else lambda: watch.report(shown))
                     finally:
                         token.undeclare()
+                        if shown is not None:
+                            watch.report(shown, force=True)
+                            shown.close()
                     if recorder.to_transcode:
                         launcher.say(f"writing the JSON recording ({recorder.to_transcode} "
                                      "messages)")
@@ -430,13 +486,20 @@ def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions
              "interrupted": interrupted}
     if recording.exists():
         facts = write_outputs(recording, opts, run_meta, extra, left_out)
-        launcher.say(f"outputs in {opts.out} ({facts['messages']} messages recorded)")
+        received = recorder.received if recorder is not None else 0
+        launcher.say(f"outputs in {opts.out} ({messages_said(received, facts)})")
     if interrupted:
         return ExitCode.INTERRUPTED
     if not completed or codes[DRIVER]["returncode"] != 0:
         launcher.say(f"run failed: plant exit code {codes[DRIVER]['returncode']}; "
                      f"see {opts.out / 'logs'}")
         return ExitCode.RUN_FAILED
+    if launcher.deaths:
+        # the rig ran on without them (a fault it handles), but the run is not clean
+        died = ", ".join(d["node"] for d in launcher.deaths)
+        print(f"run completed, but nodes died: {died}; see {opts.out / 'logs'}",
+              file=sys.stderr, flush=True)
+        return ExitCode.NODE_DIED
     return ExitCode.OK
 
 
@@ -450,7 +513,7 @@ def demo_distributed(scenario: Any, out: Path, mode: str, nodes: Sequence[str],
     plots."""
     opts = DistributedOptions(
         scenario=Path(scenario.path), mode=mode, out=out, duration_s=scenario.duration_s,
-        nodes=tuple(nodes), endpoint=f"tcp/127.0.0.1:{free_port()}", priority=priority)
+        nodes=tuple(nodes), endpoint="tcp/127.0.0.1:0", priority=priority)
     t0 = time.monotonic()
     rc = run_distributed(scenario, opts)
     wall = time.monotonic() - t0
@@ -537,6 +600,24 @@ def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str,
 
         plot_run(paths["timeseries"], opts.out, events=sink.events, fmt=opts.plot_format)
     return distributed
+
+
+def messages_said(received: int, facts: dict[str, Any]) -> str:
+    """What became of the ``received`` messages the recorder got (``facts``: the
+    ``distributed`` part of the summary): those in the outputs, the nodes' reports (which go
+    to ``summary.json`` under ``node_reports``, not into the outputs' stream) and those
+    rejected (``recorder_rejects``): the only three fates of a recorded message."""
+    rejected = sum((facts.get("recorder_rejects") or {}).values())
+    outputs = facts["messages"]
+    if received < outputs + rejected:  # not known (the recorder never opened)
+        return f"{outputs} messages in the outputs"
+    reports = max(0, received - outputs - rejected)
+    parts = [f"{outputs} in the outputs"]
+    if reports:
+        parts.append(f"{reports} node report{'s' if reports != 1 else ''}")
+    if rejected:
+        parts.append(f"{rejected} rejected")
+    return f"{received} messages recorded: {', '.join(parts)}"
 
 
 def _ms_of_us(summary: dict[str, Any]) -> dict[str, Any]:

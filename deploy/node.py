@@ -7,9 +7,10 @@
                   [--wait-for NAME ...] [--duration S] [--report FILE]
 
 The node runs until the scenario's last frame, SIGINT/SIGTERM, or (not the plant) the
-plant's liveliness token going away; then it exits 0 and prints its report as JSON (to
-stdout, or to ``--report FILE``). Exit 1 when the node could not do its job (no plant
-seen, or a step raised); 2 for bad input (name, file, config) with one line on stderr.
+plant's liveliness token going away; then it exits 0, writes its report as JSON to
+``--report FILE`` (``-``: stdout) and prints a one-line summary. Exit 1 when the node could
+not do its job (no plant seen, or a step raised); 2 for bad input (name, file, config) with
+one line on stderr.
 
 ``--nodes`` names the nodes of the run (default: the full rig, :data:`bus.signals.NODES`);
 the plant waits for their tokens before frame 0 and lockstep waits only for them.
@@ -25,10 +26,11 @@ import json
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from bus.errors import UserError
+from bus.errors import UserError, did_you_mean
 from bus.keys import DEFAULT_PREFIX, Keys
 from bus.runner import MODES, NodeBinding, RunnerConfig, run_node
 from bus.session import DEFAULT_ENDPOINT, file_config, open_session
@@ -43,7 +45,8 @@ def build_binding(name: str, scenario: Any, plant_fmu: Any = None) -> NodeBindin
     """The node object for ``name`` built from a loaded scenario, with its inputs class
     (``plant_fmu``: a :class:`plant.fmu.FmuPlant` as the plant's engine)."""
     if name not in NODES:
-        raise UserError(f"unknown node {name!r}; expected one of {', '.join(NODES)}")
+        raise UserError(f"unknown node {name!r}{did_you_mean(name, NODES)} (expected one of "
+                        f"{', '.join(NODES)})")
     try:
         return make_node(name, scenario, clock=time.time, plant_fmu=plant_fmu)
     except ModuleNotFoundError as exc:
@@ -80,13 +83,55 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=None, help="override duration_s")
     parser.add_argument("--timeout", type=float, default=None, help="lockstep wait per frame [s]")
     parser.add_argument("--startup-timeout", type=float, default=None, help="wait for peers [s]")
-    parser.add_argument("--report", default=None, help="write the JSON report to this file")
+    parser.add_argument("--report", default=None, metavar="FILE",
+                        help="write the full JSON report to FILE ('-': to stdout); without "
+                             "it, only a one-line summary is printed")
+    parser.add_argument("--progress", default=None, metavar="FILE",
+                        help="plant only: keep FILE up to date, about once a second, with "
+                             "'FRAMES_DONE LATE_FRAMES' (the launcher's progress line)")
     parser.add_argument(
         "--rt-priority", type=int, default=None, metavar="N",
         help="run under SCHED_FIFO at priority N (1-99; Linux, needs CAP_SYS_NICE); "
         "refused -> normal priority, said on stderr and in the report",
     )
     add_fmu_arguments(parser)  # the plant only
+
+
+def summary_line(data: dict[str, Any]) -> str:
+    """One line of a node's report: frames, how it stopped, errors, rejects, late frames."""
+    parts = [f"{data.get('frames_stepped', 0)} of {data.get('frames_total', 0)} frames "
+             f"stepped, stopped by {data.get('stopped_by') or '-'}",
+             f"{data.get('step_errors', 0)} step errors",
+             f"{(data.get('rejects') or {}).get('total', 0)} messages rejected"]
+    if data.get("late_frames"):
+        parts.append(f"{data['late_frames']} late frames")
+    if data.get("skipped"):
+        parts.append(f"{data['skipped']} frames skipped")
+    return f"duallane node {data.get('node', '?')}: " + ", ".join(parts)
+
+
+def progress_writer(path: Path) -> Callable[[int, int], None]:
+    """``on_progress`` of the plant's runner: ``"FRAMES LATE\n"`` to ``path``, replaced
+    whole (a reader never sees half a line); a write that fails is skipped (progress only)."""
+    tmp = path.with_name(path.name + ".tmp")
+
+    def write(done: int, late: int) -> None:
+        try:
+            tmp.write_text(f"{done} {late}\n")
+            tmp.replace(path)
+        except OSError:
+            pass
+
+    return write
+
+
+def read_progress(path: Path) -> tuple[int, int] | None:
+    """What :func:`progress_writer` wrote last: (frames done, late frames), or None."""
+    try:
+        done, late = path.read_text().split()
+        return int(done), int(late)
+    except (OSError, ValueError):
+        return None
 
 
 def _check_prefix(prefix: str) -> str:
@@ -108,7 +153,8 @@ def _parse_nodes(text: str | None, name: str) -> tuple[str, ...]:
 def main(args: argparse.Namespace) -> int:
     name = args.name
     if name not in NODES:
-        raise UserError(f"unknown node {name!r}; expected one of {', '.join(NODES)}")
+        raise UserError(f"unknown node {name!r}{did_you_mean(name, NODES)} (expected one of "
+                        f"{', '.join(NODES)})")
     if args.mode not in MODES:
         raise UserError(f"--mode {args.mode!r}: expected lockstep or realtime")
     prefix = _check_prefix(args.prefix)
@@ -146,7 +192,8 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(f"--plant-fmu, --fmu-map: for the plant only, not {name}")
     binding = build_binding(name, scenario, fmu_from_args(args))
     default_assignment = fixed_assignment() if "supervisor" not in nodes else None
-    report_path = Path(args.report) if args.report else None
+    to_stdout = args.report == "-"
+    report_path = Path(args.report) if args.report and not to_stdout else None
     if report_path is not None:  # fail before the run, not after it
         try:
             report_path.parent.mkdir(parents=True, exist_ok=True)
@@ -177,22 +224,26 @@ def main(args: argparse.Namespace) -> int:
                 config=config,
                 wait_for=tuple(args.wait_for),
                 default_assignment=default_assignment,
+                on_progress=progress_writer(Path(args.progress)) if args.progress else None,
             )
         finally:
             session.close()
     data = report.as_dict()
     text = json.dumps(data, indent=2, sort_keys=True)
-    written = False
+    where = ""
     if report_path is not None:
         try:
             report_path.write_text(text + "\n")
-            written = True
+            where = f"; report in {report_path}"
         except OSError as exc:  # keep the report: print it instead
             print(
                 f"duallane node {name}: --report: {exc.strerror}; report on stdout", file=sys.stderr
             )
-    if not written:
+            to_stdout = True
+    if to_stdout:
         print(text)
+    else:
+        print(summary_line(data) + where)
     if report.stopped_by == "no_plant":
         print(f"duallane node {name}: no plant seen on {prefix}", file=sys.stderr)
         return ExitCode.UNREACHABLE

@@ -34,6 +34,7 @@ from deploy.nodes import (
 )
 from deploy.plots import FORMATS
 from deploy.priority import add_priority_argument
+from deploy.progress import RunProgress
 from deploy.recording import ENCODINGS, add_encoding_argument
 from plant.scenario import Scenario, load_scenario
 
@@ -72,7 +73,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_encoding_argument(parser)
     parser.add_argument("--csv", action="store_true",
                         help="also write the time series as CSV, one file per key (csv/)")
-    parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    parser.add_argument("--quiet", action="store_true",
+                        help="no progress on stderr (a live line on a terminal, else a line "
+                        "per tenth of the run)")
     add_priority_argument(parser)
     add_external_arguments(parser)
     add_fmu_arguments(parser)
@@ -112,11 +115,20 @@ def main(args: argparse.Namespace) -> int:
                         ("--external", args.external)):
         if value:
             raise UserError(f"{flag}: only for --mode lockstep or realtime")
+    made = not out_dir.exists()
+    nodes = nodes_from_args(args)
     make_out_dir(out_dir)
-    result = run_inprocess(scenario, out_dir, nodes=nodes_from_args(args), plots=not args.no_plots,
-                           progress=not args.quiet, prefix=args.prefix or DEFAULT_PREFIX,
-                           csv=args.csv, record=args.record, plot_format=args.plot_format,
-                           encoding=args.encoding, plant_fmu=plant_fmu)
+    try:
+        result = run_inprocess(scenario, out_dir, nodes=nodes, plots=not args.no_plots,
+                               progress=not args.quiet, prefix=args.prefix or DEFAULT_PREFIX,
+                               csv=args.csv, record=args.record, plot_format=args.plot_format,
+                               encoding=args.encoding, plant_fmu=plant_fmu)
+    except UserError:
+        if made:
+            from deploy.launcher import remove_if_empty
+
+            remove_if_empty(out_dir)  # a refused run leaves no empty output folder
+        raise
     print(f"{scenario.name}: {result['frames']} frames in {result['wall_s']:.2f} s "
           f"(x{result['realtime_factor']:.1f} real time) -> {out_dir}")
     return 0
@@ -152,15 +164,6 @@ def _recording_sink(path: Path, rec: Callable[[str, Any], None], prefix: str,
     return writer, sink
 
 
-def _progress(name: str, t_start: float):  # type: ignore[no-untyped-def]
-    def report(done: int, total: int) -> None:
-        pct = 100.0 * done / total
-        print(f"{name}: {pct:5.1f} % ({done}/{total} frames, {time.perf_counter() - t_start:.1f}"
-              " s)", file=sys.stderr, flush=True)
-
-    return report
-
-
 def simulate_inprocess(
     scenario: Scenario,
     *,
@@ -190,15 +193,18 @@ def simulate_inprocess(
         writer, sink = _recording_sink(recording, rec, prefix, scenario, encoding)
     t0 = time.perf_counter()
     interrupted = False
+    shown = RunProgress(scenario.name, scenario.frames, scenario.frame_rate_hz) if progress \
+        else None
     try:
         run_scenario(scenario, sink, with_virtual="virtual_sensor" in nodes,
                      with_supervisor="supervisor" in nodes,
                      lanes=[lane for lane in LANES if f"lane_{lane}" in nodes],
-                     progress=_progress(scenario.name, t0) if progress else None, keys=keys,
-                     plant_fmu=plant_fmu)
+                     progress=shown, keys=keys, plant_fmu=plant_fmu)
     except KeyboardInterrupt:
         interrupted = True
     finally:
+        if shown is not None:
+            shown.close()
         if writer is not None:
             writer.close()
     meta = {"scenario": scenario.name, "description": scenario.description,
