@@ -17,7 +17,7 @@ from typing import Any
 from bus.errors import UserError
 from deploy.campaign.execute import SESSIONS, case_job, execute, finished, read_results
 from deploy.campaign.generate import generate, write_cases
-from deploy.campaign.report import summarise, write_report
+from deploy.campaign.report import frac, summarise, write_report
 from deploy.campaign.score import score_row
 from deploy.campaign.spec import load_spec
 from deploy.exitcodes import ExitCode
@@ -69,8 +69,10 @@ def main(args: argparse.Namespace) -> int:
     write_report(out, summary, scored)
     h = summary["headline"]
     print(f"duallane campaign: {len(rows)}/{len(jobs)} cases, "
-          f"{summary['campaign']['engine_hours']:.3f} engine-h; detection "
-          f"{h['detection_rate']}, isolation {h['isolation_accuracy']}, kappa {h['kappa']}; "
+          f"{summary['campaign']['engine_hours']:.3f} engine-h; detected "
+          f"{frac(h['detected_faults'], h['sensor_faults'])}, isolated "
+          f"{frac(h['isolated_faults'], h['sensor_faults'])}, wrong isolations "
+          f"{h['wrong_isolations']}, kappa {h['kappa']}; "
           f"report {out / 'report.md'}", file=sys.stderr)
     if session.get("interrupted"):
         print("duallane campaign: interrupted; rerun the same command to continue",

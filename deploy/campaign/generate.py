@@ -3,7 +3,9 @@
 Case ``i`` draws everything from its own generator, ``numpy.random.default_rng(
 SeedSequence(spec.seed, spawn_key=(i,)))`` (the i-th child of the master seed), in a fixed
 order, so a case does not depend on ``n_cases`` or on any other case: the same spec gives the
-same files, and ``--cases N`` runs the first N of them. Each case is written to
+same files, and ``--cases N`` runs the first N of them. The first K cases (K the number of
+classes with a weight > 0) cover every such class, by construction (:func:`class_plan`).
+Each case is written to
 ``OUT/cases/<name>.toml``; ``duallane run OUT/cases/<name>.toml --full`` reruns it alone.
 Beside the scenario, :class:`Case` keeps what the scorer needs: the fault class and each
 injected fault's size in multiples of tau_min*sigma_a.
@@ -62,7 +64,34 @@ def generate(spec: CampaignSpec, n: int | None = None) -> list[Case]:
     """The first ``n`` cases of the spec (default ``spec.n_cases``)."""
     th = thresholds_of(spec)
     full = iso_full_load()
-    return [make_case(spec, i, th, full) for i in range(spec.n_cases if n is None else n)]
+    n = spec.n_cases if n is None else n
+    plan = class_plan(spec, th, full)
+    return [make_case(spec, i, th, full, plan.get(i)) for i in range(n)]
+
+
+def class_plan(spec: CampaignSpec, th: Thresholds, full: dict[str, float]) -> dict[int, str]:
+    """The cases among the first K whose drawn class is replaced, so that the first K cover
+    all K classes with a weight > 0.
+
+    Each case first draws its class by weight, as any case does. Among cases 0..K-1, a case
+    whose class an earlier one already drew is a repeat; the classes none of them drew go to
+    the repeats, in an order shuffled by the master seed. A spec whose first K draws cover
+    every class keeps them all, cases from K on are never touched, and the plan depends on
+    the spec alone (not on ``n_cases`` or ``--cases``), so a large campaign is statistically
+    the same and any run of at least K cases contains every class it names.
+    """
+    named = [c.name for c in spec.classes if c.weight > 0.0]
+    k = min(len(named), spec.n_cases)
+    drawn = [make_case(spec, i, th, full).fault_class for i in range(k)]
+    repeats = [i for i in range(k) if drawn[i] in drawn[:i]]
+    missing = [c for c in named if c not in drawn]
+    rng = np.random.default_rng(np.random.SeedSequence(spec.seed, spawn_key=(_PLAN_KEY,)))
+    rng.shuffle(missing)
+    return dict(zip(repeats, missing, strict=False))
+
+
+_PLAN_KEY = 2**32
+"""The spawn key of the class plan's generator: above any case index, so it is its own."""
 
 
 def write_cases(cases: list[Case], out: Path) -> list[Path]:
@@ -86,8 +115,13 @@ def _sig(x: float) -> float:
     return float(f"{x:.6g}")
 
 
-def make_case(spec: CampaignSpec, i: int, th: Thresholds, full: dict[str, float]) -> Case:
-    """Case ``i``: ambient, health, load profile, fault class and faults, scenario seed."""
+def make_case(spec: CampaignSpec, i: int, th: Thresholds, full: dict[str, float],
+              fault_class: str | None = None) -> Case:
+    """Case ``i``: ambient, health, load profile, fault class and faults, scenario seed.
+
+    ``fault_class`` replaces the class drawn by weight (the draw is still made, so the
+    ambient, health and load of the case stay those of its generator).
+    """
     rng = np.random.default_rng(np.random.SeedSequence(spec.seed, spawn_key=(i,)))
     name = f"{spec.name}_{i:05d}"
     amb = spec.ambient
@@ -110,6 +144,8 @@ def make_case(spec: CampaignSpec, i: int, th: Thresholds, full: dict[str, float]
 
     weights = spec.weights()
     fc = spec.classes[int(rng.choice(len(weights), p=weights))]
+    if fault_class is not None:
+        fc = next(c for c in spec.classes if c.name == fault_class)
     t_f = round(_u(rng, spec.timing.start_s), 2)
     sensor: list[dict[str, Any]] = []
     component: list[dict[str, Any]] = []

@@ -72,6 +72,26 @@ def _coef_accuracy(rows: Sequence[dict[str, Any]]) -> float | None:
     return _ratio(sum(r["coef_ok"] for r in called), len(called))
 
 
+COMPONENT_FAULT_CLASSES = ("component", "component_sensor")
+
+
+def coef_cause(r: dict[str, Any]) -> str:
+    """Why the coefficient monitor's truth of a case is what it is (the report's column).
+
+    ``component`` comes from a component fault injected in the case, or else from the wear
+    the engine brings to it (a health parameter >= 1 % below new, ``[deterioration]``).
+    """
+    truth = str(r.get("coef_expected", ""))
+    if truth == "component":
+        return ("component fault" if r.get("fault_class") in COMPONENT_FAULT_CLASSES
+                else "engine wear (health >= 1 % below new)")
+    if truth == "both":
+        return "bias on both channels + component fault"
+    if truth.startswith("sensor_bias"):
+        return "offset fault on both channels"
+    return "-"
+
+
 def summarise(rows: Sequence[dict[str, Any]], sessions: Sequence[dict[str, Any]] = (),
               meta: dict[str, Any] | None = None) -> dict[str, Any]:
     """The report as a dict (see the module docstring)."""
@@ -88,11 +108,15 @@ def summarise(rows: Sequence[dict[str, Any]], sessions: Sequence[dict[str, Any]]
     for (cls, band), fs in sorted(groups.items(), key=lambda kv: (order.get(kv[0][0], 99),
                                                                   _band_key(kv[0][1]))):
         scored = [f for f in fs if f["class_ok"] is not None]
+        n_det, n_iso = sum(f["detected"] for f in fs), sum(f["isolated"] for f in fs)
+        n_right = sum(bool(f["class_ok"]) for f in scored)
         by_band.append({
             "class": cls, "band": band, "faults": len(fs),
-            "detection_rate": _ratio(sum(f["detected"] for f in fs), len(fs)),
-            "isolation_accuracy": _ratio(sum(f["isolated"] for f in fs), len(fs)),
-            "class_accuracy": _ratio(sum(bool(f["class_ok"]) for f in scored), len(scored)),
+            "detected": n_det, "isolated": n_iso, "class_scored": len(scored),
+            "class_right": n_right,
+            "detection_rate": _ratio(n_det, len(fs)),
+            "isolation_accuracy": _ratio(n_iso, len(fs)),
+            "class_accuracy": _ratio(n_right, len(scored)),
             "detection_p50_s": _pct([f["detection_latency_s"] for f in fs])["p50"],
         })
     by_class = []
@@ -100,14 +124,18 @@ def summarise(rows: Sequence[dict[str, Any]], sessions: Sequence[dict[str, Any]]
         rs = [r for r in ok if r["fault_class"] == cls]
         if not rs:
             continue
+        with_faults = [r for r in rs if r["faults"]]
+        called = [r for r in rs if _determined(r)]
+        n_det = sum(bool(r["detected"]) for r in with_faults)
+        n_iso = sum(bool(r["isolated"]) for r in with_faults)
         by_class.append({
-            "class": cls, "cases": len(rs),
-            "detected": _ratio(sum(bool(r["detected"]) for r in rs if r["faults"]),
-                               sum(1 for r in rs if r["faults"])),
-            "isolated": _ratio(sum(bool(r["isolated"]) for r in rs if r["faults"]),
-                               sum(1 for r in rs if r["faults"])),
+            "class": cls, "cases": len(rs), "cases_with_sensor_faults": len(with_faults),
+            "cases_all_detected": n_det, "cases_all_isolated": n_iso,
+            "detected": _ratio(n_det, len(with_faults)),
+            "isolated": _ratio(n_iso, len(with_faults)),
             "wrong_isolations": sum(r["wrong_isolations"] for r in rs),
             "false_alarms": sum(r["false_alarms"] for r in rs),
+            "coef_called": len(called), "coef_right": sum(bool(r["coef_ok"]) for r in called),
             "coef_ok": _coef_accuracy(rs),
         })
 
@@ -121,30 +149,50 @@ def summarise(rows: Sequence[dict[str, Any]], sessions: Sequence[dict[str, Any]]
     for a, b in pairs:
         matrix[idx[a]][idx[b]] += 1
 
-    coef = Counter((r["coef_expected"], r["coef_call"]) for r in ok)
+    coef = Counter((r["coef_expected"], coef_cause(r), r["coef_call"]) for r in ok)
     sensor = [f for _, f in faults]
     hard = [f for f in sensor if f["expected_class"] == "hard"]
     soft = [f for f in sensor if f["expected_class"] == "soft"]
     needed = [f for f in sensor if f["switch_needed"]]
     masked = [f for f in sensor if f.get("masked")]
     unmasked = [f for f in sensor if not f.get("masked")]
+    n_iso = sum(f["isolated"] for f in sensor)
+    # Signal/channel pairs wrongly isolated, per case (a pair can be isolated soft, then hard).
+    wrong_pairs = sum(len(r.get("wrong", ())) for r in ok)
+    called = [r for r in ok if _determined(r)]
     summary: dict[str, Any] = {
         "campaign": {**(meta or {}), "cases": len(rows), "errors": len(rows) - len(ok),
                      "engine_hours": round(hours, 5),
                      "error_cases": [r["name"] for r in rows if "error" in r]},
         "headline": {
             "sensor_faults": len(sensor),
+            "detected_faults": sum(f["detected"] for f in sensor),
             "detection_rate": _ratio(sum(f["detected"] for f in sensor), len(sensor)),
-            "isolation_accuracy": _ratio(sum(f["isolated"] for f in sensor), len(sensor)),
+            # Of the sensor faults, those whose signal and channel were isolated (a recall).
+            "isolated_faults": n_iso,
+            "isolation_accuracy": _ratio(n_iso, len(sensor)),
             "masked_faults": len(masked),
+            "unmasked_faults": len(unmasked),
+            "unmasked_detected": sum(f["detected"] for f in unmasked),
             "unmasked_detection_rate": _ratio(sum(f["detected"] for f in unmasked),
                                               len(unmasked)),
+            "hard_faults": len(hard),
+            "hard_detected": sum(f["detected"] for f in hard),
             "hard_detection_rate": _ratio(sum(f["detected"] for f in hard), len(hard)),
+            "soft_faults": len(soft),
+            "soft_detected": sum(f["detected"] for f in soft),
             "soft_detection_rate": _ratio(sum(f["detected"] for f in soft), len(soft)),
+            # fault_isolated events on a signal/channel without a fault, after the first fault
             "wrong_isolations": sum(r["wrong_isolations"] for r in ok),
+            "wrong_isolation_pairs": wrong_pairs,
+            "cases_with_wrong_isolations": sum(bool(r["wrong_isolations"]) for r in ok),
+            # Of the signal/channel pairs isolated after a fault, those that carry one.
+            "isolation_precision": _ratio(n_iso, n_iso + wrong_pairs),
             "kappa": None if (k := cohen_kappa(matrix)) is None else round(k, 4),
             "switches_needed": len(needed),
             "switches_in_time": sum(bool(f["switch_in_time"]) for f in needed),
+            "coef_called": len(called),
+            "coef_right": sum(bool(r["coef_ok"]) for r in called),
             "coef_accuracy": _coef_accuracy(ok),
             "coef_undetermined": sum(not _determined(r) for r in ok),
             "coef_wrong_bias_calls": sum(r.get("coef_wrong_bias_calls", 0) for r in ok),
@@ -167,8 +215,8 @@ def summarise(rows: Sequence[dict[str, Any]], sessions: Sequence[dict[str, Any]]
             "coefficient_monitor": _rate(sum(r["coef_false_alarms"] for r in ok),
                                          sum(r["coef_healthy_s"] for r in ok) / 3600.0),
         },
-        "coefficient_calls": [{"truth": t, "call": c, "cases": n}
-                              for (t, c), n in sorted(coef.items())],
+        "coefficient_calls": [{"truth": t, "cause": why, "call": c, "cases": n}
+                              for (t, why, c), n in sorted(coef.items())],
         "control": {
             "fuel_step_at_switch_pct": _pct([r["fuel_step_pct"] for r in ok]),
             "npt_excursion_pct": _pct([r["npt_excursion_pct"] for r in ok]),
@@ -232,18 +280,30 @@ def worst_cases(rows: Sequence[dict[str, Any]], out: str) -> list[dict[str, Any]
 
 def throughput(rows: Sequence[dict[str, Any]],
                sessions: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """Engine-hours per wall-hour of the sessions, and per worker from the case timings."""
+    """Engine-hours per wall-hour of the sessions, and per worker from the case timings.
+
+    The three rates read different clocks: the sessions' wall time (start-up, imports and
+    idle workers included, all workers together), the workers' wall time inside the cases,
+    and the workers' CPU time inside the cases. ``worker_busy`` ties the first two: the
+    case wall time over the worker-seconds the sessions offered, so that
+    ``per session = per worker x busy x workers`` with one worker count throughout.
+    """
     sim = sum(s.get("sim_s", 0.0) for s in sessions)
     wall = sum(s.get("wall_s", 0.0) for s in sessions)
+    offered = sum(s.get("wall_s", 0.0) * max(int(s.get("workers", 0) or 0), 1)
+                  for s in sessions)
+    ran = [s for s in sessions if s.get("cases_run")]
     case_sim = sum(r.get("sim_s", 0.0) for r in rows)
     case_wall = sum(r.get("wall_s", 0.0) for r in rows)
     case_cpu = sum(r.get("cpu_s", 0.0) for r in rows)
     return {
         "sessions": list(sessions),
+        "workers": sorted({int(s.get("workers", 0) or 0) for s in ran}),
         "engine_hours_per_wall_hour": round(sim / wall, 3) if wall > 0 else None,
         "engine_hours_per_worker_hour": round(case_sim / case_wall, 3) if case_wall else None,
         # CPU time of the worker processes: what a free core would give (load-independent)
         "engine_hours_per_cpu_hour": round(case_sim / case_cpu, 3) if case_cpu else None,
+        "worker_busy": round(min(case_wall / offered, 1.0), 4) if offered > 0 else None,
     }
 
 
@@ -264,54 +324,78 @@ def _f(x: Any, digits: int = 3) -> str:
     return str(x)
 
 
+def frac(n: int | None, of: int | None) -> str:
+    """A count and its rate in one cell, e.g. ``5/5 (100 %)``; ``-`` with nothing to count."""
+    if n is None or not of:
+        return "-"
+    return f"{n}/{of} ({100.0 * n / of:.3g} %)"
+
+
 def markdown(s: dict[str, Any]) -> str:
     c, h, fa = s["campaign"], s["headline"], s["false_alarms"]
     lat = s["latency_s"]
     tp = s["throughput"]
     res, coef = fa["residual_logic"], fa["coefficient_monitor"]
+    right_or_wrong = h["isolated_faults"] + h["wrong_isolation_pairs"]
+    busy = "-" if tp["worker_busy"] is None else f"{100.0 * tp['worker_busy']:.3g} %"
     lines = [
         f"# Campaign {c.get('name', '')}", "",
         f"{c['cases']} cases ({c['errors']} failed), {c['engine_hours']:.3f} engine-hours; "
         f"spec `{c.get('spec', '')}`.", "",
         "| metric | value |", "| --- | --- |",
         f"| sensor faults | {h['sensor_faults']} |",
-        f"| detection rate (all / hard / soft) | {_f(h['detection_rate'])} / "
-        f"{_f(h['hard_detection_rate'])} / {_f(h['soft_detection_rate'])} |",
-        f"| faults masked (channel isolated before the fault) / detection rate of the "
-        f"others | {h['masked_faults']} / {_f(h['unmasked_detection_rate'])} |",
-        f"| isolation accuracy (signal + channel) | {_f(h['isolation_accuracy'])} |",
-        f"| wrong isolations | {h['wrong_isolations']} |",
+        f"| detected: all / hard / soft | {frac(h['detected_faults'], h['sensor_faults'])} / "
+        f"{frac(h['hard_detected'], h['hard_faults'])} / "
+        f"{frac(h['soft_detected'], h['soft_faults'])} |",
+        f"| masked (channel isolated before the fault); detected among the others | "
+        f"{h['masked_faults']}; {frac(h['unmasked_detected'], h['unmasked_faults'])} |",
+        f"| isolated: faults whose signal and channel were isolated | "
+        f"{frac(h['isolated_faults'], h['sensor_faults'])} |",
+        f"| wrong isolations: isolation events on a signal/channel without a fault, after "
+        f"the first fault (signal/channel pairs; cases) | {h['wrong_isolations']} "
+        f"({h['wrong_isolation_pairs']}; {h['cases_with_wrong_isolations']}) |",
+        f"| isolations right: of the signal/channel pairs isolated after a fault, those "
+        f"with one | {frac(h['isolated_faults'], right_or_wrong)} |",
         f"| Cohen's kappa (one-channel + fault-free cases) | {_f(h['kappa'])} |",
         f"| detection latency p50 / p90 / max [s] | {_f(lat['detection_all']['p50'])} / "
         f"{_f(lat['detection_all']['p90'])} / {_f(lat['detection_all']['max'])} |",
-        f"| needed switches in critical time | {h['switches_in_time']} / "
-        f"{h['switches_needed']} |",
+        f"| needed switches in the critical time | "
+        f"{frac(h['switches_in_time'], h['switches_needed'])} |",
         f"| false alarms, residual logic [/engine-h] | {res['count']} in "
         f"{res['exposure_h']:.3f} h: {_f(res['per_h'])} (95 % upper {_f(res['upper95_per_h'])}) |",
         f"| false alarms, coefficient monitor [/engine-h] | {coef['count']} in "
         f"{coef['exposure_h']:.3f} h: {_f(coef['per_h'])} (95 % upper "
         f"{_f(coef['upper95_per_h'])}) |",
-        f"| coefficient-monitor calls right (of the cases with a call; undetermined) | "
-        f"{_f(h['coef_accuracy'])} ({h['coef_undetermined']}) |",
+        f"| coefficient-monitor calls right, of the cases with a call (undetermined cases) | "
+        f"{frac(h['coef_right'], h['coef_called'])} ({h['coef_undetermined']}) |",
         f"| coefficient-monitor bias calls naming a signal without a bias on both channels "
         f"(cases) | {h['coef_wrong_bias_calls']} ({h['coef_cases_with_wrong_bias_calls']}) |",
-        f"| engine-hours per wall-hour (per worker; per worker CPU-hour) | "
-        f"{_f(tp['engine_hours_per_wall_hour'])} ({_f(tp['engine_hours_per_worker_hour'])}; "
-        f"{_f(tp['engine_hours_per_cpu_hour'])}) |",
+        f"| engine-hours per session wall-hour, all workers (workers: "
+        f"{', '.join(map(str, tp['workers'])) or '-'}; start-up included) | "
+        f"{_f(tp['engine_hours_per_wall_hour'])} |",
+        f"| engine-hours per worker wall-hour, inside the cases | "
+        f"{_f(tp['engine_hours_per_worker_hour'])} |",
+        f"| engine-hours per worker CPU-hour, inside the cases | "
+        f"{_f(tp['engine_hours_per_cpu_hour'])} |",
+        f"| workers busy (case wall time / session wall time x workers) | "
+        f"{busy} |",
         "", "## Per fault class and size band", "",
         "Size bands in multiples of each signal's tau_min*sigma_a.", "",
         "| class | band | faults | detected | isolated | class right | detection p50 [s] |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
-    lines += [f"| {b['class']} | {b['band']} | {b['faults']} | {_f(b['detection_rate'])} | "
-              f"{_f(b['isolation_accuracy'])} | {_f(b['class_accuracy'])} | "
+    lines += [f"| {b['class']} | {b['band']} | {b['faults']} | "
+              f"{frac(b['detected'], b['faults'])} | {frac(b['isolated'], b['faults'])} | "
+              f"{frac(b['class_right'], b['class_scored'])} | "
               f"{_f(b['detection_p50_s'])} |" for b in s["by_class_band"]]
     lines += ["", "## Per case class", "",
               "| class | cases | all detected | all isolated | wrong isolations | false alarms "
               "| coefficient call right |", "| --- | --- | --- | --- | --- | --- | --- |"]
-    lines += [f"| {b['class']} | {b['cases']} | {_f(b['detected'])} | {_f(b['isolated'])} | "
-              f"{b['wrong_isolations']} | {b['false_alarms']} | {_f(b['coef_ok'])} |"
-              for b in s["by_class"]]
+    lines += [f"| {b['class']} | {b['cases']} | "
+              f"{frac(b['cases_all_detected'], b['cases_with_sensor_faults'])} | "
+              f"{frac(b['cases_all_isolated'], b['cases_with_sensor_faults'])} | "
+              f"{b['wrong_isolations']} | {b['false_alarms']} | "
+              f"{frac(b['coef_right'], b['coef_called'])} |" for b in s["by_class"]]
     labels, m = s["confusion"]["labels"], s["confusion"]["matrix"]
     lines += ["", "## Confusion matrix (rows: true signal/channel, columns: first isolation)",
               "", "| true \\ isolated | " + " | ".join(labels) + " |",
@@ -327,13 +411,21 @@ def markdown(s: dict[str, Any]) -> str:
               "| --- | --- | --- | --- | --- |"]
     lines += [f"| {k} | {v['n']} | {_f(v['p50'])} | {_f(v['p90'])} | {_f(v['max'])} |"
               for k, v in ctl.items()]
-    lines += ["", "## Coefficient monitor calls", "", "| truth | final call | cases |",
-              "| --- | --- | --- |"]
-    lines += [f"| {x['truth']} | {x['call']} | {x['cases']} |" for x in s["coefficient_calls"]]
-    lines += ["", "## Worst cases", "", "| case | class | why | rerun |",
-              "| --- | --- | --- | --- |"]
-    lines += [f"| {w['name']} | {w['class']} | {w['why']} | `{w['rerun']}` |"
-              for w in s["worst"]]
+    lines += ["", "## Coefficient monitor calls", "",
+              "The truth is the monitor's expected call at the end of the case; "
+              "`component` comes from a component fault of the case or from the wear the "
+              "engine starts with.", "",
+              "| truth | why | final call | cases |", "| --- | --- | --- | --- |"]
+    lines += [f"| {x['truth']} | {x['cause']} | {x['call']} | {x['cases']} |"
+              for x in s["coefficient_calls"]]
+    lines += ["", "## Worst cases", ""]
+    if s["worst"]:
+        lines += ["| case | class | why | rerun |", "| --- | --- | --- | --- |"]
+        lines += [f"| {w['name']} | {w['class']} | {w['why']} | `{w['rerun']}` |"
+                  for w in s["worst"]]
+    else:
+        lines.append("none: no case missed a fault, left one unisolated, isolated a healthy "
+                     "channel, raised a false alarm, switched late or failed.")
     lines += ["", "## Throughput", "", "| started (UTC) | workers | scheduler | cases | "
               "engine-h | wall [s] | engine-h per wall-h | collector CPU [s] |",
               "| --- | --- | --- | --- | --- | --- | --- | --- |"]

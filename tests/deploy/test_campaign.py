@@ -108,6 +108,27 @@ def test_cases_are_deterministic_and_do_not_depend_on_n_cases(tmp_path):
     assert len(generate(more)) == 9
 
 
+def test_the_first_cases_cover_every_class_the_spec_names(tmp_path):
+    from deploy.campaign.generate import iso_full_load, make_case
+
+    smoke = load_spec(ROOT / "campaigns" / "smoke.toml")
+    named = {c.name for c in smoke.classes if c.weight > 0}
+    assert len(named) == smoke.n_cases == 4
+    assert {c.fault_class for c in generate(smoke)} == named
+    # Any seed: K cases cover the K classes; cases from K on keep the class drawn by weight.
+    spec = load_spec(write(tmp_path, TINY.replace("n_cases = 4", "n_cases = 12")))
+    th, full = thresholds_of(spec), iso_full_load()
+    for seed in range(12):
+        s = load_spec(write(tmp_path, TINY.replace("seed = 11", f"seed = {seed}")
+                            .replace("n_cases = 4", "n_cases = 12"), f"s{seed}.toml"))
+        cases = generate(s)
+        assert {c.fault_class for c in cases[:3]} == {"fault_free", "out_of_range", "bias"}
+        assert [c.toml() for c in cases[3:]] == [make_case(s, i, th, full).toml()
+                                                 for i in range(3, 12)]
+        assert [c.toml() for c in generate(s, 2)] == [c.toml() for c in cases[:2]]
+    assert generate(spec)[0].toml() == generate(spec)[0].toml()
+
+
 def test_generated_cases_are_scenarios_with_the_drawn_faults(tmp_path):
     spec = load_spec(ROOT / "campaigns" / "envelope.toml")
     cases = generate(spec, 40)

@@ -233,3 +233,105 @@ def test_no_switch_needed_when_the_other_lane_channel_is_already_hard():
     # Without the earlier hard channel the same p3 fault needs its switch (and misses it).
     r = score_case(stream(events[-1]), TRUTH, info([hard_p3_ch1()]))
     assert r["faults"][0]["switch_needed"] and r["faults"][0]["switch_in_time"] is False
+
+
+# ------------------------------------------------------------------------ the report's text
+
+
+def _table_row(md: str, first: str, section: str = "") -> list[str]:
+    """The cells of the markdown table row whose first cell is ``first`` (after the
+    heading ``section``)."""
+    md = md.split(f"## {section}", 1)[1] if section else md
+    row = next(line for line in md.splitlines() if line.startswith(f"| {first} |"))
+    return [c.strip() for c in row.strip("|").split("|")]
+
+
+def _two_bias_cases() -> list[dict]:
+    """p3/1 isolated (and switched), then a miss: one of two detected."""
+    ok = score_case(stream(ev(20.02, "fault_isolated", signal="p3", channel=1, state="hard",
+                              reason="triplex"), ev(20.02, "lane_switched", frm="A", to="B")),
+                    TRUTH, info([hard_p3_ch1()]))
+    miss = dict(score_case(start(), TRUTH, info([hard_p3_ch1()])), index=1, name="m")
+    return [ok, miss]
+
+
+def test_counts_and_rates_share_a_cell_as_n_of_m():
+    from deploy.campaign.report import markdown
+
+    md = markdown(summarise(_two_bias_cases(), meta={"out": "OUT"}))
+    band = _table_row(md, "bias")  # class | band | faults | detected | isolated | class right
+    assert band[2:6] == ["2", "1/2 (50 %)", "1/2 (50 %)", "1/1 (100 %)"]
+    # class | cases | all detected | all isolated | wrong isolations | ...
+    assert _table_row(md, "bias", "Per case class")[1:4] == ["2", "1/2 (50 %)", "1/2 (50 %)"]
+    assert "1/2 (50 %)" in _table_row(md, "detected: all / hard / soft")[1]
+    assert _table_row(md, "needed switches in the critical time")[1] == "1/2 (50 %)"
+
+
+def test_isolated_faults_and_wrong_isolations_are_defined_and_add_up():
+    from deploy.campaign.report import markdown
+
+    # p3/1 faulty and isolated; t3/2 healthy and isolated soft, then hard: two wrong events
+    # on one wrong signal/channel pair.
+    events = stream(
+        ev(20.02, "fault_isolated", signal="p3", channel=1, state="hard", reason="triplex"),
+        ev(21.0, "fault_isolated", signal="t3", channel=2, state="soft", reason="triplex"),
+        ev(22.0, "fault_isolated", signal="t3", channel=2, state="hard", reason="triplex"),
+    )
+    r = score_case(events, TRUTH, info([hard_p3_ch1()]))
+    h = summarise([r])["headline"]
+    assert h["isolation_accuracy"] == 1.0 and h["isolated_faults"] == 1
+    assert h["wrong_isolations"] == 2 and h["wrong_isolation_pairs"] == 1
+    assert h["cases_with_wrong_isolations"] == 1
+    assert h["isolation_precision"] == 0.5
+    md = markdown(summarise([r]))
+    assert _table_row(md, "isolated: faults whose signal and channel were isolated")[1] \
+        == "1/1 (100 %)"
+    assert _table_row(md, "isolations right: of the signal/channel pairs isolated after a "
+                          "fault, those with one")[1] == "1/2 (50 %)"
+    wrong = next(line for line in md.splitlines() if line.startswith("| wrong isolations"))
+    assert wrong.endswith("| 2 (1; 1) |")
+
+
+def test_the_coefficient_truth_says_whether_wear_or_a_component_fault_made_it():
+    worn = Truth(duration_s=40.0, dt_s=0.01, t_component=0.0)
+    free = score_case(start(), worn, info([], cls="fault_free"))
+    comp_info = dict(info([], cls="component"), t_component_fault=20.0, index=1)
+    comp = score_case(start(), Truth(duration_s=40.0, dt_s=0.01, t_component=21.0), comp_info)
+    calls = summarise([free, comp])["coefficient_calls"]
+    assert {(c["truth"], c["cause"], c["cases"]) for c in calls} == {
+        ("component", "engine wear (health >= 1 % below new)", 1),
+        ("component", "component fault", 1)}
+
+
+def test_throughput_figures_are_labelled_and_consistent():
+    from deploy.campaign.report import markdown, throughput
+
+    rows = [{"index": i, "sim_s": 50.0, "wall_s": 20.0, "cpu_s": 10.0} for i in range(2)]
+    sessions = [{"started_utc": "x", "workers": 2, "scheduler": "local", "cases_run": 2,
+                 "sim_s": 100.0, "wall_s": 50.0}]
+    tp = throughput(rows, sessions)
+    assert tp["engine_hours_per_wall_hour"] == 2.0  # 100 s simulated in 50 s
+    assert tp["engine_hours_per_worker_hour"] == 2.5  # in 40 s of case wall time
+    assert tp["engine_hours_per_cpu_hour"] == 5.0
+    assert tp["worker_busy"] == 0.4  # 40 s of 2 x 50 s
+    per_session = tp["engine_hours_per_worker_hour"] * tp["worker_busy"] * 2
+    assert per_session == pytest.approx(tp["engine_hours_per_wall_hour"])
+    ok = score_case(start(), TRUTH, info([], cls="fault_free"))
+    md = markdown(summarise([ok | rows[0], dict(ok, index=1) | rows[1]], sessions))
+    assert _table_row(md, "engine-hours per session wall-hour, all workers (workers: 2; "
+                          "start-up included)")[1] == "2"
+    assert _table_row(md, "engine-hours per worker wall-hour, inside the cases")[1] == "2.5"
+    assert _table_row(md, "engine-hours per worker CPU-hour, inside the cases")[1] == "5"
+    assert "(2.5; 5)" not in md
+
+
+def test_worst_cases_say_none_when_there_are_none():
+    from deploy.campaign.report import markdown
+
+    clean = score_case(start(), TRUTH, info([], cls="fault_free"))
+    md = markdown(summarise([clean]))
+    after = md.split("## Worst cases", 1)[1].split("##", 1)[0].strip()
+    assert after.startswith("none: ")
+    md = markdown(summarise(_two_bias_cases(), meta={"out": "OUT"}))
+    after = md.split("## Worst cases", 1)[1].split("##", 1)[0]
+    assert "| m | bias | missed bias p3/1; switch missing |" in after
