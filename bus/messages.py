@@ -419,7 +419,8 @@ class RequestReply(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=Tr
     node that answered. ``event``: the event the request produced (``fault_injected``,
     ``load_change``, ``reset_accepted``; ``request_rejected`` / ``reset_rejected`` when the node
     refused it), an empty map when there is none (a fault that starts later, a request
-    rejected before it reached the node).
+    rejected before it reached the node). ``repeat``: the node knew the id (a retry, or the
+    same request sent again), so it did not apply it again and this is the first answer.
     """
 
     id: RequestId = ""  # the request's id, echoed ("" when it had none)
@@ -427,6 +428,8 @@ class RequestReply(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=Tr
     reason: Literal["", RejectReason] = ""  # "" when accepted, else a rejection reason
     why: Text = ""  # the rejection in words
     event: FreeForm = field(default_factory=dict)
+    # true: the id was known, so this is the first request's answer again (not applied again)
+    repeat: bool = False
 
 
 MESSAGE_TYPES: tuple[type[Envelope], ...] = (

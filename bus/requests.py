@@ -12,18 +12,25 @@ the bookkeeping in a :class:`RequestDesk`: zenoh's callback only enqueues the qu
 decodes it, hands the request to the next step, and after that step's publications replies
 and drops the query. A request carrying an ``id`` is remembered (the last
 ``RequestDesk.remember`` ids per key): the same id again is not applied again, it is answered
-with the first answer (or joins the first one while that is still pending).
+with the first answer (or joins the first one while that is still pending), marked
+``repeat``.
 
-Tool side: :func:`request` sends one request by ``get`` and returns the decoded reply.
+Tool side: :func:`request` sends one request by ``get`` and returns the decoded reply. It
+gets through a querier that first waits until a queryable matches the key: a peer session
+learns of the node's queryable only once gossip has linked it to the node, and a get sent
+before that is finalized at once with no reply.
 """
 
 from __future__ import annotations
 
 import contextlib
+import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
+
+import msgspec
 
 from bus.codec import ENCODING, RejectCounter, decode, encode, to_map
 from bus.messages import Envelope, Event, RequestReply
@@ -46,6 +53,7 @@ class _Pending:
     key: str
     msg: Envelope
     queries: list[Any] = field(default_factory=list)
+    joined: list[Any] = field(default_factory=list)  # queries of repeats while pending
 
 
 class RequestDesk:
@@ -86,7 +94,7 @@ class RequestDesk:
         if rid and ident in self._by_id:
             self.repeated += 1
             if query is not None:
-                self._by_id[ident].queries.append(query)
+                self._by_id[ident].joined.append(query)
             return True
         if len(self.pending) >= self.max_pending:
             return False
@@ -119,14 +127,17 @@ class RequestDesk:
                 event=to_map(a.event) if a.event is not None else {},
             )
             payload = encode(reply)
+            again = encode(msgspec.structs.replace(reply, repeat=True))
             if rid:
                 ident = (item.key, rid)
                 self._by_id.pop(ident, None)
-                self._answered[ident] = payload
+                self._answered[ident] = again  # whatever is sent from here is a repeat
                 while len(self._answered) > self.remember:
                     self._answered.popitem(last=False)
             for q in item.queries:
                 self._send(q, item.key, payload)
+            for q in item.joined:
+                self._send(q, item.key, again)
 
     def reject(self, query: Any, key: str, reason: str, why: str, k: int, t: float,
                rid: str = "") -> None:
@@ -153,22 +164,58 @@ class RequestDesk:
                 query.drop()
 
 
+@dataclass(frozen=True, slots=True)
+class Outcome:
+    """What :func:`send_request` got: the reply (``None``: none in time), the gets it sent,
+    and whether a queryable ever matched the key."""
+
+    reply: RequestReply | None
+    attempts: int
+    matched: bool
+
+
 def request(session: Any, key: str, payload: bytes, timeout_s: float,
             retry_s: float = 0.2, attempt_s: float = 2.0) -> RequestReply | None:
     """Send one request by ``get`` on ``key``; the node's decoded reply, or ``None`` if none
-    came within ``timeout_s``.
+    came within ``timeout_s`` (:func:`send_request`)."""
+    return send_request(session, key, payload, timeout_s, retry_s, attempt_s).reply
 
-    A session that has just opened may not yet know the node's queryable (zenoh finalizes
-    such a get at once, with no reply): the get is then repeated every ``retry_s``, and one
-    that has no reply after ``attempt_s`` is repeated too. Give the request an ``id`` so
-    that a repeat can never apply it twice (a repeat of a request still pending joins it).
-    Raises :class:`bus.codec.Rejected` when the reply does not decode.
+
+def send_request(session: Any, key: str, payload: bytes, timeout_s: float,
+                 retry_s: float = 0.2, attempt_s: float = 2.0) -> Outcome:
+    """Send one request by ``get`` on ``key``, in peer and client mode alike.
+
+    The get goes through a querier (``Session.declare_querier``) and is sent only once a
+    queryable matches the key (the querier's matching status): a peer session that has just
+    opened knows of the node's queryable only once gossip has linked it to the node, and
+    zenoh finalizes a get that matches nothing at once, with no reply. A get that still has
+    no reply (the match was lost, the node was busy) is repeated every ``retry_s``, and one
+    with no reply after ``attempt_s`` too, until ``timeout_s``. Give the request an ``id``
+    so that a repeat can never apply it twice (a repeat of a request still pending joins
+    it). Raises :class:`bus.codec.Rejected` when the reply does not decode.
     """
     end = time.monotonic() + timeout_s
-    while (left := end - time.monotonic()) > 0:
-        for reply in session.get(key, payload=payload, encoding=ENCODING,
-                                 timeout=min(left, attempt_s)):
-            if reply.ok is not None:
-                return decode(reply.ok.payload.to_bytes(), RequestReply)
-        time.sleep(max(0.0, min(retry_s, end - time.monotonic())))
-    return None
+    attempts, matched = 0, False
+    querier = session.declare_querier(key, timeout=max(0.01, min(attempt_s, timeout_s)))
+    seen = threading.Event()
+    listener = querier.declare_matching_listener(
+        lambda status: seen.set() if status.matching else seen.clear())
+    try:
+        while (left := end - time.monotonic()) > 0:
+            if querier.matching_status.matching:
+                seen.set()
+            if not seen.wait(min(left, retry_s)):
+                continue  # nothing matches yet: a get now would be finalized unanswered
+            matched = True
+            attempts += 1
+            for reply in querier.get(payload=payload, encoding=ENCODING):
+                if reply.ok is not None:
+                    return Outcome(decode(reply.ok.payload.to_bytes(), RequestReply),
+                                   attempts, matched)
+            time.sleep(max(0.0, min(retry_s, end - time.monotonic())))
+        return Outcome(None, attempts, matched)
+    finally:
+        with contextlib.suppress(Exception):
+            listener.undeclare()
+        with contextlib.suppress(Exception):
+            querier.undeclare()

@@ -6,10 +6,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import pytest
 from bus_harness import run_toy_rig
 
-from bus.codec import ENCODING, RejectCounter, decode, encode
+from bus.codec import ENCODING, RejectCounter, decode, encode, to_map
 from bus.keys import Keys
 from bus.messages import Event, LoadRequest, RequestReply
 from bus.requests import Answer, RequestDesk, request
@@ -77,7 +78,11 @@ def test_a_known_id_is_answered_again_and_never_applied_again() -> None:
     desk.answer(batch, [Answer(True, _event(0.2))], 7, 0.07)
     desk.offer(KEY, _load(0.2, "x"), q3)  # after the answer: the same answer at once
     assert desk.take() == []
-    assert q1.replies == q2.replies == q3.replies and len(q1.replies) == 1
+    assert len(q1.replies) == len(q2.replies) == len(q3.replies) == 1
+    # the repeats get the first answer, marked as a repeat (a tool can say it was a replay)
+    assert not q1.replies[0].repeat and q2.replies[0].repeat and q3.replies[0].repeat
+    first = to_map(q1.replies[0])
+    assert to_map(q2.replies[0]) == to_map(q3.replies[0]) == dict(first, repeat=True)
     assert desk.repeated == 3
     desk.offer("rig/inject/fault", _load(0.2, "x"))  # ids are per key
     assert len(desk.take()) == 1
@@ -139,7 +144,8 @@ def test_the_plant_answers_gets_applies_an_id_once_and_counts_rejections(
     good, again = answers["good"], answers["again"]
     assert good is not None and good.accepted and good.id == "once"
     assert good.event["kind"] == "load_change" and good.event["detail"]["frac"] == 0.55
-    assert again == good
+    assert not good.repeat and again.repeat  # the first answer again, marked as a repeat
+    assert again == msgspec.structs.replace(good, repeat=True)
     assert (answers["garbage"].accepted, answers["garbage"].reason) == (False, "not_a_map")
     refused = answers["refused"]
     assert (refused.accepted, refused.reason) == (False, "refused")

@@ -153,11 +153,83 @@ def test_a_repeated_id_is_applied_once_and_answered_twice(rig: Rig) -> None:
     req = _request(id="twice-1", load_frac=0.91)
     first = _answer(_get(rig, "inject/load", req))
     second = _answer(_get(rig, "inject/load", req))
-    assert first is not None and first["accepted"]
-    assert second == first  # the same answer: same frame, same event
+    assert first is not None and first["accepted"] and not first.get("repeat")
+    assert second == dict(first, repeat=True)  # the same answer (frame, event), a repeat
     time.sleep(0.5)
     applied = rig.seen(lambda e: e["kind"] == "load_change" and e["detail"]["frac"] == 0.91)
     assert len(applied) == 1
+
+
+def _inject(rig: Rig, *argv: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "deploy.cli", "inject", *argv, "--timeout-s", "30",
+         "--endpoint", rig.endpoint, "--prefix", rig.prefix],
+        capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, cwd=ROOT,
+        timeout=90)
+
+
+def test_inject_says_a_repeated_id_was_a_replay(rig: Rig) -> None:
+    first = _inject(rig, "load", "--frac", "0.92", "--id", "replay-1")
+    second = _inject(rig, "load", "--frac", "0.92", "--id", "replay-1")
+    assert first.returncode == second.returncode == 0, first.stderr + second.stderr
+    assert first.stdout.startswith("accepted: load_change"), first.stdout
+    assert second.stdout.startswith("accepted (a replay: request id 'replay-1' was answered "
+                                    "before; not applied again"), second.stdout
+    # the same frame and event as the first answer
+    assert first.stdout.split(": ", 1)[1] == second.stdout.split("): ", 1)[1]
+    time.sleep(0.5)
+    assert len(rig.seen(lambda e: e["kind"] == "load_change"
+                        and e["detail"]["frac"] == 0.92)) == 1
+
+
+def test_inject_warns_that_a_start_in_the_past_became_now(rig: Rig) -> None:
+    out = _inject(rig, "fault", "--signal", "t3", "--channel", "2", "--type", "noise",
+                  "--value", "1.5", "--start-s", "0.5")
+    assert out.returncode == 0, out.stderr
+    started = json.loads(out.stdout.split(") ", 1)[1])["fault"]["start_s"]
+    assert started > 0.5
+    assert (f"warning: --start-s 0.5 was in the past (the rig was at t = {started:.3f} s): "
+            f"the fault starts now, at {started:.3f} s") in out.stderr
+
+
+PEER_TRIES = 10
+
+
+def test_peer_mode_requests_are_answered_every_time(rig: Rig) -> None:
+    """A peer session (the local profile `duallane inject` opens) sends its get once a
+    queryable matches: each fresh session is answered, on its first get."""
+    from bus.codec import encode
+    from bus.messages import LoadRequest
+    from bus.requests import send_request
+    from bus.session import open_session
+
+    outcomes = []
+    for i in range(PEER_TRIES):
+        session = open_session(profile="local", endpoint=rig.endpoint)
+        try:
+            req = LoadRequest(k=0, t=0.0, src="peer-test", load_frac=0.60 + 0.01 * i,
+                              id=f"peer-{i}")
+            outcomes.append(send_request(session, rig.key("inject/load"), encode(req), 20.0))
+        finally:
+            session.close()
+    assert [o.reply is not None and o.reply.accepted for o in outcomes] == [True] * PEER_TRIES
+    assert [o.attempts for o in outcomes] == [1] * PEER_TRIES  # no get went unanswered
+
+
+def test_the_hook_example_as_a_peer_is_answered_every_time(rig: Rig, tmp_path: Path) -> None:
+    """docs/examples/hook.py with a peer config (zenoh's default mode): 10 of 10."""
+    conf = tmp_path / "peer.json5"
+    conf.write_text(json.dumps({"mode": "peer", "scouting": {"multicast": {"enabled": False}},
+                                "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
+                                "connect": {"endpoints": [rig.endpoint]}}))
+    answers = []
+    for _ in range(PEER_TRIES):
+        hook = subprocess.run(
+            [sys.executable, str(ROOT / "docs" / "examples" / "hook.py"), rig.endpoint,
+             rig.prefix, "--zenoh-config", str(conf)],
+            capture_output=True, text=True, timeout=90, cwd=ROOT)
+        answers.append(hook.stdout.strip().splitlines()[-1] if hook.stdout.strip() else "")
+    assert answers == ["answer: fault_injected"] * PEER_TRIES, answers
 
 
 def test_zenoh_cli_get_is_answered(rig: Rig) -> None:

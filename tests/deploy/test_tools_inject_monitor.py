@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import re
 
 import pytest
 
@@ -33,7 +34,7 @@ def test_fault_request_follows_the_fault_schema() -> None:
 
 @pytest.mark.parametrize("argv, match", [
     (("fault", "--signal", "p3", "--type", "bias"), "value"),  # a bias needs a size
-    (("fault", "--signal", "p3", "--type", "wobble", "--value", "1"), "kind"),
+    (("fault", "--signal", "p3", "--type", "wobble", "--value", "1"), "--type"),
     (("fault", "--signal", "p3", "--type", "bias", "--factor", "2"), "--factor"),
     (("fault", "--param", "comp_eff", "--type", "step"), "factor"),
     (("load", "--frac", "7"), "--frac"),
@@ -96,3 +97,82 @@ def test_monitor_view_shows_lane_states_fallback_frames_and_rejects() -> None:
     assert "12.50" in p3 and "hard/ok" in p3 and "-/virtual" in p3
     assert view.frame_rate(now=0.09) == pytest.approx(100.0)
     assert "\x1b[" not in text and "\x1b[" in view.render(now=0.09, colour=True)
+
+
+@pytest.mark.parametrize("argv, flag, wire", [
+    (("fault", "--signal", "p3", "--type", "bias"), "--value or --value-pct: expected a number",
+     "fault.value"),
+    (("fault", "--param", "comp_eff", "--type", "step"), "--factor: expected exactly one of "
+     "--factor or --value, got neither", "fault.factor"),
+    (("fault", "--param", "comp_eff", "--type", "deterioration"), "--rate-per-h",
+     "rate_per_h"),
+    (("fault", "--signal", "p3", "--type", "bias", "--value", "1", "--start-s", "4",
+      "--end-s", "2"), "--end-s: expected a time after --start-s (4.0 s), got 2.0",
+     "fault.end_s"),
+    (("fault", "--signal", "p3", "--type", "wobble", "--value", "1"), "--type: expected one of",
+     "fault.kind"),
+])
+def test_fault_errors_name_the_command_options_not_the_wire_fields(
+        argv: tuple[str, ...], flag: str, wire: str) -> None:
+    with pytest.raises(UserError) as err:
+        inject.main(_parse(*argv))
+    text = str(err.value)
+    assert flag in text and wire not in text and "field '" not in text
+    assert len(text.splitlines()) == 1
+
+
+def test_channel_with_a_component_fault_is_refused() -> None:
+    with pytest.raises(UserError, match=r"--channel applies to a sensor fault \(--signal\), "
+                                        r"not to a component fault \(--param comp_eff\)"):
+        inject.main(_parse("fault", "--param", "comp_eff", "--type", "step", "--factor",
+                           "0.97", "--channel", "1"))
+    # without --channel a sensor fault is on both channels, as before
+    req = inject.build_request(_parse("fault", "--signal", "p3", "--type", "bias",
+                                      "--value", "1"))
+    assert req.fault["channel"] == "both"
+
+
+def test_the_load_range_of_the_help_and_of_the_error_is_the_plant_s() -> None:
+    from plant.scenario import LOAD_FRAC_MAX
+
+    parser = build_parser(["inject", "load"])
+    sub = next(a for a in parser._actions if a.dest == "command").choices["inject"]
+    load = next(a for a in sub._actions if a.dest == "what").choices["load"]
+    frac_help = next(a.help for a in load._actions if a.dest == "frac")
+    span = f"[0, {LOAD_FRAC_MAX:g}]"
+    assert span in frac_help
+    over = LOAD_FRAC_MAX + 0.05
+    with pytest.raises(UserError, match=re.escape(span)):
+        inject.build_request(_parse("load", "--frac", str(over)))
+    assert inject.build_request(_parse("load", "--frac", str(LOAD_FRAC_MAX))).load_frac \
+        == LOAD_FRAC_MAX
+
+
+def test_a_repeated_id_is_reported_as_a_replay() -> None:
+    ev = Event(k=5, t=0.05, src="plant", kind="load_change", detail={"frac": 0.2})
+    first = RequestReply(k=5, t=0.05, src="plant", id="r-1", accepted=True, event=to_map(ev))
+    again = RequestReply(k=5, t=0.05, src="plant", id="r-1", accepted=True, event=to_map(ev),
+                         repeat=True)
+    assert "replay" not in inject.describe(first)
+    line = inject.describe(again)
+    assert line.startswith("accepted (a replay: request id 'r-1' was answered before; "
+                           "not applied again")
+    assert "load_change at frame 5" in line
+    # after retries of its own, the command cannot tell: it says the request applied once
+    assert "applied once" in inject.describe(again, attempts=2)
+    assert "replay" not in inject.describe(again, attempts=2)
+
+
+def test_a_start_in_the_past_gives_a_warning_that_it_starts_now() -> None:
+    req = inject.build_request(_parse("fault", "--signal", "p3", "--type", "bias",
+                                      "--value", "1", "--start-s", "5"))
+    fault = {**req.fault, "start_s": 17.04, "value_pct": None}
+    ev = Event(k=1704, t=17.04, src="plant", kind="fault_injected", detail={"fault": fault})
+    reply = RequestReply(k=1704, t=17.04, src="plant", accepted=True, event=to_map(ev))
+    warning = inject.moved_start(req, reply)
+    assert warning == ("warning: --start-s 5 was in the past (the rig was at t = 17.040 s): "
+                       "the fault starts now, at 17.040 s")
+    on_time = {**fault, "start_s": 5.0}
+    ev = Event(k=500, t=5.0, src="plant", kind="fault_injected", detail={"fault": on_time})
+    assert inject.moved_start(req, RequestReply(k=500, t=5.0, src="plant", accepted=True,
+                                                event=to_map(ev))) is None
