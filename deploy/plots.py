@@ -10,8 +10,10 @@ any time, ``duallane report``).
 - the supervisor's plots (``supervisor.plots``).
 
 Channels are drawn above the truth (thin, dashed, black), so a channel that leaves the true
-value shows. The npt, fuel, signal and health plots mark injected faults (red, dotted), load
-changes (green, dash-dot) and lane switches (blue, dashed).
+value shows. Every plot marks injected faults (red, dotted), load changes (green, dash-dot)
+and lane switches (blue, dashed, wide) with a numbered tag above the axes and a key under
+the figure (``bus.plotmarks``); legends stand beside the axes, not over the traces. Pressures
+are drawn in kPa (:data:`DISPLAY`).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from bus import plotmarks
 from bus.errors import UserError
 from bus.signals import HEALTH_PARAMS, SIGNAL_SPECS, SIGNALS
 from deploy.outputs import load_events, load_timeseries
@@ -45,6 +48,24 @@ def _pyplot():  # type: ignore[no-untyped-def]
 
 FORMATS = ("png", "svg")
 """The file formats of the plots (``--format``)."""
+
+DISPLAY: dict[str, tuple[float, str]] = {"p3": (1e-3, "kPa")}
+"""Signals drawn in another unit than the bus's (factor, unit): p3 in kPa, not Pa x 1e6."""
+
+
+def display(signal: str, values: Any) -> Any:
+    """``values`` of ``signal`` in the unit the plots use (:data:`DISPLAY`)."""
+    factor = DISPLAY.get(signal, (1.0, ""))[0]
+    return np.asarray(values, dtype=float) * factor if factor != 1.0 else values
+
+
+def display_unit(signal: str) -> str:
+    return DISPLAY.get(signal, (1.0, SIGNAL_SPECS[signal].unit))[1]
+
+
+LEGEND_BESIDE = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "fontsize": 8,
+                 "borderaxespad": 0.0}
+"""A legend beside its axes (right), where it covers no trace."""
 
 
 def plot_run(timeseries: str | Path | Series, out_dir: str | Path | None = None, *,
@@ -88,32 +109,13 @@ def plot_run(timeseries: str | Path | Series, out_dir: str | Path | None = None,
 _CHANNEL_LW = {1: 1.6, 2: 0.8}
 """Channel 1 wide under channel 2, so where both agree both still show."""
 
-_MARKS = {  # event kind -> line style and colour of its marker
-    "fault_injected": (":", "tab:red"),
-    "load_change": ("-.", "tab:green"),
-    "lane_switched": ("--", "tab:blue"),
-}
-
-
-def _mark_label(e: Mapping[str, Any]) -> str:
-    d = e.get("detail", {})
-    if e["kind"] == "fault_injected":
-        f = d.get("fault", {})
-        what = f.get("signal") or f.get("param") or "?"
-        ch = f" ch{f['channel']}" if f.get("channel") not in (None, "", "both") else ""
-        return f"{f.get('kind', 'fault')} {what}{ch}"
-    if e["kind"] == "load_change":
-        return f"load {100.0 * float(d.get('frac') or 0.0):.0f} %"
-    return f"lane {d.get('frm', '?')}→{d.get('to', '?')}"
-
-
 def marked_events(events: list[Mapping[str, Any]],
                   signal: str | None = None) -> list[Mapping[str, Any]]:
     """The events a plot marks: faults (with ``signal``, only those on that signal and the
     component faults), load changes, lane switches."""
     out = []
     for e in events:
-        if e.get("kind") not in _MARKS:
+        if e.get("kind") not in plotmarks.RUN_KINDS:
             continue
         if signal is not None and e["kind"] == "fault_injected":
             f = e.get("detail", {}).get("fault", {})
@@ -123,31 +125,12 @@ def marked_events(events: list[Mapping[str, Any]],
     return out
 
 
-def mark_events(ax: Any, events: list[Mapping[str, Any]], *, signal: str | None = None,
-                text: bool = True) -> None:
-    """Vertical lines at the marked events (:func:`marked_events`), labelled at the top of
-    the axes when ``text``; labels of events close in time are set side by side."""
-    lo, hi = ax.get_xlim()
-    near = 0.015 * (hi - lo)
-    last_t, offset = -np.inf, 0.0
-    for e in sorted(marked_events(events, signal), key=lambda e: float(e["t"])):
-        style, colour = _MARKS[e["kind"]]
-        t = float(e["t"])
-        ax.axvline(t, color=colour, ls=style, lw=1.0, zorder=4)
-        if text:
-            offset = offset + 9.0 if t - last_t < near else 2.0
-            last_t = t
-            ax.annotate(_mark_label(e), (t, 0.98), xycoords=("data", "axes fraction"),
-                        xytext=(offset, 0), textcoords="offset points", fontsize=7,
-                        color=colour, rotation=90, va="top", ha="left", zorder=5,
-                        bbox={"fc": "white", "ec": "none", "alpha": 0.7, "pad": 0.5})
-
-
 def _plot_npt(plt, ts: Series, events):  # type: ignore[no-untyped-def]
     truth = ts.get("plant/truth", {})
     if "values.npt" not in truth:
         return None
-    fig, ax = plt.subplots(figsize=(10, 4.5))
+    marks = plotmarks.markers(events)
+    fig, ax = plt.subplots(figsize=(11, 5.0))
     t = truth["t"]
     ax.plot(t, truth["values.npt"], "k--", lw=0.8, zorder=1, label="true")
     for ch, style in ((1, "C0"), (2, "C1")):
@@ -158,17 +141,19 @@ def _plot_npt(plt, ts: Series, events):  # type: ignore[no-untyped-def]
     ax.set_xlabel("time [s]")
     ax.set_ylabel("power-turbine speed Npt [rpm]")
     ax.grid(True, alpha=0.3)
+    handles, _ = ax.get_legend_handles_labels()
     if "values.load_frac" in truth:
         ax2 = ax.twinx()
-        ax2.plot(t, 100.0 * truth["values.load_frac"], color="C2", lw=0.8, alpha=0.6)
+        handles += ax2.plot(t, 100.0 * truth["values.load_frac"], color="C2", lw=0.8,
+                            alpha=0.6, label="load (right axis)")
         ax2.set_ylabel("load [% rated]", color="C2")
         ax2.set_ylim(0, 130)
         ax.set_zorder(ax2.get_zorder() + 1)  # the speed traces above the load
         ax.patch.set_visible(False)
-    mark_events(ax, events)
-    ax.legend(loc="lower right", fontsize=8)
-    ax.set_title("Power-turbine speed (markers: fault red, load green, lane switch blue)")
-    fig.tight_layout()
+    plotmarks.draw(ax, marks)
+    ax.legend(handles=handles, **{**LEGEND_BESIDE, "bbox_to_anchor": (1.07, 1.0)})
+    ax.set_title("Power-turbine speed")
+    plotmarks.finish(fig, marks)
     return fig
 
 
@@ -195,7 +180,8 @@ def _plot_fuel(plt, ts: Series, events):  # type: ignore[no-untyped-def]
     act = ts.get("plant/actuator", {})
     if "wf_demand" not in act:
         return None
-    fig, ax = plt.subplots(figsize=(10, 4.5))
+    marks = plotmarks.markers(events)
+    fig, ax = plt.subplots(figsize=(11, 5.0))
     t = act["t"]
     lim = _applied_limiter(ts)
     if lim is not None and len(t) > 1:
@@ -209,13 +195,13 @@ def _plot_fuel(plt, ts: Series, events):  # type: ignore[no-untyped-def]
                             transform=ax.get_xaxis_transform())
     ax.plot(t, act["wf_demand"], "k", lw=1.0, label="demand")
     ax.plot(t, act["wf_applied"], "C3", lw=0.8, label="applied (valve)")
-    mark_events(ax, events)
+    plotmarks.draw(ax, marks)
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("fuel flow [kg/s]")
+    ax.set_ylabel("fuel flow Wf [kg/s]")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8, title="limiter in charge", title_fontsize=8)
+    ax.legend(**LEGEND_BESIDE, title="bands: limiter in charge", title_fontsize=8)
     ax.set_title("Fuel demand and the limiter in charge")
-    fig.tight_layout()
+    plotmarks.finish(fig, marks)
     return fig
 
 
@@ -223,31 +209,27 @@ def _plot_signals(plt, ts: Series, events):  # type: ignore[no-untyped-def]
     truth = ts.get("plant/truth", {})
     if "t" not in truth:
         return None
-    fig, axes = plt.subplots(len(SIGNALS), 1, figsize=(10, 2.0 * len(SIGNALS)), sharex=True)
-    for i, (ax, sig) in enumerate(zip(axes, SIGNALS, strict=True)):
+    marks = plotmarks.markers(events)
+    fig, axes = plt.subplots(len(SIGNALS), 1, figsize=(11, 2.1 * len(SIGNALS) + 1.0),
+                             sharex=True)
+    for ax, sig in zip(axes, SIGNALS, strict=True):
         if f"values.{sig}" in truth:
-            ax.plot(truth["t"], truth[f"values.{sig}"], "k--", lw=0.8, zorder=1, label="true")
+            ax.plot(truth["t"], display(sig, truth[f"values.{sig}"]), "k--", lw=0.8, zorder=1,
+                    label="true")
         for ch, style in ((1, "C0"), (2, "C1")):
             s = ts.get(f"plant/sensors/{ch}", {})
             if f"values.{sig}" in s:
-                ax.plot(s["t"], s[f"values.{sig}"], style, lw=_CHANNEL_LW[ch], zorder=1 + ch,
-                        label=f"channel {ch}")
-        mark_events(ax, events, signal=sig, text=i == 0 or _has_fault(events, sig))
-        spec = SIGNAL_SPECS[sig]
-        ax.set_ylabel(f"{sig} [{spec.unit}]")
+                ax.plot(s["t"], display(sig, s[f"values.{sig}"]), style, lw=_CHANNEL_LW[ch],
+                        zorder=1 + ch, label=f"channel {ch}")
+        plotmarks.draw(ax, plotmarks.for_signal(marks, sig))
+        ax.set_ylabel(f"{sig} [{display_unit(sig)}]")
         ax.grid(True, alpha=0.3)
-    axes[0].legend(loc="lower left", fontsize=8, ncol=3)
+        ax.legend(**LEGEND_BESIDE)
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle("Measured signals: both channels over the true value (black, dashed)\n"
-                 "markers: fault (red, dotted), load change (green, dash-dot), "
-                 "lane switch (blue, dashed)", fontsize=10)
-    fig.tight_layout()
+    fig.suptitle("Measured signals: both channels over the true value (black, dashed)",
+                 fontsize=10)
+    plotmarks.finish(fig, marks)
     return fig
-
-
-def _has_fault(events: list[Mapping[str, Any]], signal: str) -> bool:
-    return any(e.get("kind") == "fault_injected"
-               and e.get("detail", {}).get("fault", {}).get("signal") == signal for e in events)
 
 
 def _plot_health(plt, ts: Series, events):  # type: ignore[no-untyped-def]
@@ -262,16 +244,17 @@ def _plot_health(plt, ts: Series, events):  # type: ignore[no-untyped-def]
     true = {p: 100.0 * (truth[f"health.{p}"] - 1.0) for p in indices
             if f"health.{p}" in truth}
     kappa = {s: est[f"kappa.{s}"] for s in SIGNALS if f"kappa.{s}" in est}
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 7), sharex=True,
+    marks = plotmarks.markers(events)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(11, 8), sharex=True,
                                  gridspec_kw={"height_ratios": [3, 2]})
     draw_health_indices(a1, est["t"], indices, true, t_true=truth.get("t"))
-    mark_events(a1, events)
+    plotmarks.draw(a1, marks)
     a1.set_xlabel("")
-    a1.legend(loc="lower left", fontsize=8, ncol=3)
-    a1.set_title("Estimated health indices (solid) against the true ones (dashed)")
+    a1.legend(**LEGEND_BESIDE, title="solid: estimated\ndashed: true", title_fontsize=8)
+    a1.set_title("Estimated health indices against the true ones")
     draw_kappa(a2, est["t"], kappa)
-    mark_events(a2, events, text=False)
-    a2.legend(loc="lower left", fontsize=8, ncol=6)
+    plotmarks.draw(a2, marks)
+    a2.legend(**LEGEND_BESIDE)
     a2.set_title("Tuner correction factor κ per signal")
-    fig.tight_layout()
+    plotmarks.finish(fig, marks)
     return fig

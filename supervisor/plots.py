@@ -1,10 +1,15 @@
 """Supervisor plots of a run, from its flattened time series and events (run outputs).
 
 - ``residuals.png``: per signal, the cross-check residual against its threshold and each
-  channel's filtered analytical residual against tau_min and tau_max;
+  channel's filtered analytical residual against tau_min and tau_max, in multiples of the
+  signal's sigma (a panel whose residuals go far above its thresholds is linear up to
+  :data:`LINEAR_TO` and logarithmic above, and says so on its axis);
 - ``states.png``: per signal and channel, ok / soft / hard over time;
 - ``decisions.png``: active lane, control mode and assignment epoch over time, with lane
   faults and lane switches marked.
+
+Every plot marks the injected faults, load changes and lane switches (decisions: and lane
+faults) with numbered tags and a key (``bus.plotmarks``).
 
 ``plot_supervisor(ts, events, out_dir, fmt)`` returns the paths (PNG, or SVG); it draws
 nothing when the run had no supervisor. Thresholds come from the supervisor's
@@ -19,10 +24,16 @@ from typing import Any
 
 import numpy as np
 
+from bus import plotmarks
 from bus.signals import SIGNALS
 
 Series = Mapping[str, Mapping[str, np.ndarray]]
 STATE_CODE = {"ok": 0, "soft": 1, "hard": 2}
+LINEAR_TO = 10.0
+"""A residual panel is linear up to here and logarithmic above (symlog) when its residuals
+exceed 3 times its highest threshold; otherwise linear."""
+LEGEND_BESIDE = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "fontsize": 8,
+                 "borderaxespad": 0.0}
 
 
 def _pyplot():  # type: ignore[no-untyped-def]
@@ -65,44 +76,51 @@ def plot_supervisor(ts: Series, events: list[Mapping[str, Any]],
     return paths
 
 
-def _mark_faults(ax, events: list[Mapping[str, Any]], signal: str | None = None) -> None:  # type: ignore[no-untyped-def]
-    for e in events:
-        if e.get("kind") == "fault_injected":
-            f = e.get("detail", {}).get("fault", {})
-            if signal is None or f.get("signal") == signal:
-                ax.axvline(float(e["t"]), color="k", ls=":", lw=0.8)
-
-
 def _residuals(plt, ts: Series, events, th):  # type: ignore[no-untyped-def]
     from matplotlib.ticker import FixedLocator, FormatStrFormatter
 
     d = ts["supervisor/diagnosis"]
     t = d["t"]
-    fig, axes = plt.subplots(len(SIGNALS), 1, figsize=(10, 2.0 * len(SIGNALS)), sharex=True)
+    marks = plotmarks.markers(events)
+    fig, axes = plt.subplots(len(SIGNALS), 1, figsize=(11, 2.1 * len(SIGNALS) + 1.0),
+                             sharex=True)
     for ax, s in zip(axes, SIGNALS, strict=True):
+        peak = 0.0
         for c, colour in ((0, "tab:blue"), (1, "tab:orange")):
             col = d.get(f"extra.r_a_filtered.{s}.{c}", d.get(f"r_a.{s}.{c}"))
             if col is not None:
-                ax.plot(t, col, color=colour, lw=0.9, label=f"r_a ch{c + 1}")
+                ax.plot(t, col, color=colour, lw=0.9, label=f"r_a ch{c + 1}: |z{c + 1} − z_v|/σ_a")
+                peak = max(peak, float(np.nanmax(col, initial=0.0)))
         if f"r_cc.{s}" in d:
-            ax.plot(t, d[f"r_cc.{s}"], color="0.5", lw=0.6, alpha=0.7, label="r_cc")
+            ax.plot(t, d[f"r_cc.{s}"], color="0.5", lw=0.6, alpha=0.7, label="r_cc: |z1 − z2|/σ")
+            peak = max(peak, float(np.nanmax(d[f"r_cc.{s}"], initial=0.0)))
         ts_ = th.get(s, {})
         for key, style in (("tau_min", "--"), ("tau_max", "-")):
             if key in ts_:
                 ax.axhline(ts_[key], color="tab:red", ls=style, lw=0.9, label=key)
         if "cc_threshold" in ts_:
             ax.axhline(ts_["cc_threshold"], color="0.3", ls="-.", lw=0.8, label="cc threshold")
-        _mark_faults(ax, events, s)
-        ax.set_yscale("symlog", linthresh=10.0)  # linear up to 10, so thresholds read well
-        ax.set_ylim(bottom=0.0)
-        ax.yaxis.set_major_locator(FixedLocator([0, 2, 4, 6, 8, 10, 100, 1000, 10000]))
-        ax.yaxis.set_major_formatter(FormatStrFormatter("%g"))
-        ax.set_ylabel(s)
+        plotmarks.draw(ax, plotmarks.for_signal(marks, s))
+        top = max([float(ts_[k]) for k in ("tau_min", "tau_max", "cc_threshold") if k in ts_],
+                  default=LINEAR_TO)
+        if peak > 3.0 * max(top, LINEAR_TO):
+            # linear up to LINEAR_TO, so the thresholds read well; logarithmic above
+            ax.set_yscale("symlog", linthresh=LINEAR_TO)
+            ax.set_ylim(bottom=0.0)
+            ticks = [0, 2, 4, 6, 8, 10, 100, 1000, 10000, 100000]
+            ax.yaxis.set_major_locator(FixedLocator(ticks))
+            ax.yaxis.set_major_formatter(FormatStrFormatter("%g"))
+            ax.axhspan(LINEAR_TO, ax.get_ylim()[1], color="0.93", zorder=0, lw=0)
+            ax.set_ylabel(f"{s} residual [σ]\nlog above {LINEAR_TO:g}")
+        else:
+            ax.set_ylim(bottom=0.0)
+            ax.set_ylabel(f"{s} residual [σ]")
         ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper left", fontsize=7, ncol=6)
-    axes[0].set_title("Residuals (normalised) against thresholds")
-    axes[-1].set_xlabel("t [s]")
-    fig.tight_layout()
+        ax.legend(**LEGEND_BESIDE)
+    fig.suptitle("Residuals in multiples of each signal's σ (channel noise for r_cc, model "
+                 "and noise σ_a for r_a) against the thresholds", fontsize=10)
+    axes[-1].set_xlabel("time [s]")
+    plotmarks.finish(fig, marks)
     return fig
 
 
@@ -120,17 +138,23 @@ def _states(plt, ts: Series, events, th):  # type: ignore[no-untyped-def]
     if not rows:
         return None
     from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
 
-    fig, ax = plt.subplots(figsize=(10, 0.35 * len(rows) + 1.5))
+    marks = plotmarks.markers(events)
+    fig, ax = plt.subplots(figsize=(11, 0.35 * len(rows) + 2.5))
     img = np.vstack(rows)
+    colours = ["#cfe8cf", "#f6d5a8", "#e06666"]
     ax.imshow(img, aspect="auto", interpolation="nearest", vmin=0, vmax=2,
-              cmap=ListedColormap(["#cfe8cf", "#f6d5a8", "#e06666"]),
+              cmap=ListedColormap(colours),
               extent=(float(t[0]), float(t[-1]), len(rows) - 0.5, -0.5))
     ax.set_yticks(range(len(rows)), labels, fontsize=8)
-    _mark_faults(ax, events)
-    ax.set_xlabel("t [s]")
-    ax.set_title("Sensor states: green ok, orange soft, red hard")
-    fig.tight_layout()
+    plotmarks.draw(ax, marks)
+    ax.legend(handles=[Patch(color=c, label=n) for c, n in zip(colours, STATE_CODE,
+                                                                  strict=True)],
+              title="state", title_fontsize=8, **LEGEND_BESIDE)
+    ax.set_xlabel("time [s]")
+    ax.set_title("Sensor states per signal and channel")
+    plotmarks.finish(fig, marks)
     return fig
 
 
@@ -138,30 +162,28 @@ def _decisions(plt, ts: Series, events, th):  # type: ignore[no-untyped-def]
     a = ts.get("supervisor/assignment", {})
     if "t" not in a:
         return None
+    from matplotlib.ticker import MaxNLocator
+
     t = a["t"]
-    fig, axes = plt.subplots(3, 1, figsize=(10, 5.5), sharex=True)
-    axes[0].step(t, [1 if v == "B" else 0 for v in a["active_lane"]], where="post")
+    marks = plotmarks.markers(events, (*plotmarks.RUN_KINDS, "lane_fault"))
+    fig, axes = plt.subplots(3, 1, figsize=(11, 7.0), sharex=True)
+    axes[0].step(t, [1 if v == "B" else 0 for v in a["active_lane"]], where="post",
+                 color="0.2")
     axes[0].set_yticks([0, 1], ["A", "B"])
+    axes[0].set_ylim(-0.3, 1.3)
     axes[0].set_ylabel("active lane")
     axes[1].step(t, [1 if v == "conservative" else 0 for v in a["mode"]], where="post",
                  color="tab:orange")
     axes[1].set_yticks([0, 1], ["normal", "conservative"])
-    axes[1].set_ylabel("mode")
+    axes[1].set_ylim(-0.3, 1.3)
+    axes[1].set_ylabel("control mode")
     axes[2].step(t, a["epoch"], where="post", color="tab:green")
-    axes[2].set_ylabel("epoch")
-    for e in events:
-        if e.get("src") != "supervisor":
-            continue
-        if e.get("kind") == "lane_fault":
-            axes[0].axvline(float(e["t"]), color="tab:red", lw=0.8)
-            axes[0].annotate(f"lane {e['detail'].get('lane')} {e['detail'].get('fault')}",
-                             (float(e["t"]), 0.5), fontsize=7, color="tab:red")
-        elif e.get("kind") == "lane_switched":
-            axes[0].axvline(float(e["t"]), color="tab:blue", ls="--", lw=0.8)
+    axes[2].yaxis.set_major_locator(MaxNLocator(integer=True))
+    axes[2].set_ylabel("assignment epoch")
     for ax in axes:
-        _mark_faults(ax, events)
+        plotmarks.draw(ax, marks, tags=ax is axes[0])
         ax.grid(alpha=0.3)
-    axes[0].set_title("Decisions (dotted: fault injected; red: lane fault; dashed: switch)")
-    axes[-1].set_xlabel("t [s]")
-    fig.tight_layout()
+    axes[0].set_title("Decisions of the supervisor")
+    axes[-1].set_xlabel("time [s]")
+    plotmarks.finish(fig, marks)
     return fig

@@ -76,7 +76,7 @@ def draw_kappa(ax: Any, t: Sequence[float], kappa: Mapping[str, Sequence[float]]
         ax.plot(tt, np.asarray(values, dtype=float), label=name)
     ax.set_ylim(-0.05, 1.05)
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("correction factor κ")
+    ax.set_ylabel("correction factor κ [-]")
     ax.grid(True, alpha=0.3)
 
 
