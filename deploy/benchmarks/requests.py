@@ -8,7 +8,8 @@ request and close:
 
 - ``put``, as a peer or as a client: the bare put of ``inject/load``;
 - ``get``, as a peer or as a client: the request as the payload of one get (no repeat);
-- ``duallane inject``: the command (a peer that repeats its get, same id, until answered).
+- ``duallane inject``: the command (a peer whose querier waits for the plant's queryable to
+  match, then gets, repeating with the same id until answered).
 
 A request counts as applied when the plant's ``load_change`` event with its tag (a unique
 ``ramp_s``) is seen, as answered when the process got a reply. The same module is the
