@@ -195,13 +195,16 @@ def test_inject_warns_that_a_start_in_the_past_became_now(rig: Rig) -> None:
 PEER_TRIES = 10
 
 
-def test_peer_mode_requests_are_answered_every_time(rig: Rig) -> None:
+def test_peer_mode_requests_are_answered_every_time(
+        rig: Rig, capsys: pytest.CaptureFixture[str]) -> None:
     """A peer session (the local profile `duallane inject` opens) sends its get once a
-    queryable matches: each fresh session is answered, on its first get."""
+    queryable matches: each fresh session is answered, on its first get; and so is
+    `duallane inject` (in this process, a session of its own each time)."""
     from bus.codec import encode
     from bus.messages import LoadRequest
     from bus.requests import send_request
     from bus.session import open_session
+    from deploy.cli import main
 
     outcomes = []
     for i in range(PEER_TRIES):
@@ -214,6 +217,12 @@ def test_peer_mode_requests_are_answered_every_time(rig: Rig) -> None:
             session.close()
     assert [o.reply is not None and o.reply.accepted for o in outcomes] == [True] * PEER_TRIES
     assert [o.attempts for o in outcomes] == [1] * PEER_TRIES  # no get went unanswered
+    codes = [main(["inject", "load", "--frac", f"{0.70 + 0.01 * i:.2f}", "--timeout-s", "20",
+                   "--endpoint", rig.endpoint, "--prefix", rig.prefix])
+             for i in range(PEER_TRIES)]
+    lines = capsys.readouterr().out.splitlines()
+    assert codes == [0] * PEER_TRIES
+    assert [x.split(" at frame")[0] for x in lines] == ["accepted: load_change"] * PEER_TRIES
 
 
 def test_the_hook_example_as_a_peer_is_answered_every_time(rig: Rig, tmp_path: Path) -> None:
