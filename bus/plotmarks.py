@@ -19,6 +19,10 @@ from typing import Any
 TAG_GID = "event-tag"
 """The gid of every marker tag (tests and :func:`declutter` find them by it)."""
 KEY_GID = "event-key"
+TAG_PAD = 0.2
+"""The pad of a tag's box, in font sizes."""
+MAX_ROWS = 5
+"""Rows of tags above an axes at most; a tag with no room in them is hidden."""
 GAP_PX = 2.0
 """The least gap between two tags of a row [px]."""
 KEY_MAX = 40
@@ -103,7 +107,8 @@ def draw(ax: Any, marks: Sequence[Marker], *, tags: bool = True) -> None:
                         xytext=(0.0, 2.0), textcoords="offset points", ha="center",
                         va="bottom", fontsize=7, color="white", fontweight="bold",
                         zorder=6, annotation_clip=False, gid=TAG_GID,
-                        bbox={"boxstyle": "round,pad=0.2", "fc": st.colour, "ec": "none"})
+                        bbox={"boxstyle": f"round,pad={TAG_PAD}", "fc": st.colour,
+                              "ec": "none"})
 
 
 def tags_of(ax: Any) -> list[Any]:
@@ -131,7 +136,8 @@ def key(fig: Any, marks: Sequence[Marker], ncol: int = 4) -> Any:
 
 def declutter(fig: Any) -> None:
     """Set the tags of each axes in rows so that no two overlap (renderer bounding boxes):
-    each tag goes to the lowest row where it clears the tags already there. The axes'
+    each tag goes to the lowest row where it clears the tags already there (at most
+    :data:`MAX_ROWS`; a tag with no room is hidden, its line and key entry stay). The axes'
     title moves above the top row."""
     renderer = fig.canvas.get_renderer()
     pt_per_px = 72.0 / fig.dpi
@@ -139,21 +145,27 @@ def declutter(fig: Any) -> None:
         tags = tags_of(ax)
         if not tags:
             continue
-        for tag in tags:
+        for tag in tags:  # measured where they start (a hidden text measures as nothing)
             tag.xyann = (0.0, 2.0)
+            tag.set_visible(True)
         placed: list[list[Any]] = []
         top = 0.0
         for tag in sorted(tags, key=lambda t: t.get_window_extent(renderer).x0):
-            bb = tag.get_window_extent(renderer)
+            # the text's box and the rounded patch around it (pad in font sizes)
+            pad = TAG_PAD * tag.get_fontsize() / pt_per_px
+            bb = tag.get_window_extent(renderer).padded(pad)
             row = 0
             while row < len(placed) and any(
                     bb.x0 < o.x1 + GAP_PX and o.x0 < bb.x1 + GAP_PX for o in placed[row]):
                 row += 1
+            tag.set_visible(row < MAX_ROWS)  # beyond: the line and the key still show it
+            if row >= MAX_ROWS:
+                continue
             if row == len(placed):
                 placed.append([])
             up = row * (bb.height + GAP_PX)
             placed[row].append(bb.translated(0.0, up))
-            tag.xyann = (0.0, 2.0 + up * pt_per_px)
+            tag.xyann = (0.0, 2.0 + (up + pad) * pt_per_px)
             top = max(top, 2.0 + (up + bb.height) * pt_per_px)
         if ax.get_title():
             ax.set_title(ax.get_title(), pad=top + 3.0, fontsize=ax.title.get_fontsize())

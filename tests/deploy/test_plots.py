@@ -171,9 +171,17 @@ def close_all():
     plots._pyplot().close("all")
 
 
-def test_every_plot_numbers_its_markers_and_keys_them(full_run: dict[str, Any],
-                                                      close_all: None) -> None:
-    for name, fig in _figures(full_run, PILE).items():
+@pytest.fixture(scope="module")
+def pile(full_run: dict[str, Any]) -> Any:
+    """Every plot kind of the run with the :data:`PILE` of events (read, not changed)."""
+    figs = _figures(full_run, PILE)
+    yield figs
+    for fig in figs.values():
+        plots._pyplot().close(fig)
+
+
+def test_every_plot_numbers_its_markers_and_keys_them(pile: dict[str, Any]) -> None:
+    for name, fig in pile.items():
         key = _key_texts(fig)
         kinds = ("fault_injected", "load_change", "lane_switched",
                  *(("lane_fault",) if name == "decisions" else ()))
@@ -187,18 +195,18 @@ def test_every_plot_numbers_its_markers_and_keys_them(full_run: dict[str, Any],
         # every marker line of every kind carries its number, at its time
         assert {n: pytest.approx(t) for n, t in tagged.items()} == {
             str(i): e["t"] for i, e in enumerate(want, start=1)}, name
-    dec = _key_texts(_figures(full_run, PILE)["decisions"])
+    dec = _key_texts(pile["decisions"])
     assert any(k.endswith("lane A invalid") for k in dec)
     assert any(k.endswith("lane B invalid") for k in dec)
 
 
-def test_a_switch_is_drawn_unlike_a_fault(full_run: dict[str, Any], close_all: None) -> None:
+def test_a_switch_is_drawn_unlike_a_fault(pile: dict[str, Any]) -> None:
     from bus.plotmarks import STYLES
 
     fault, switch = STYLES["fault_injected"], STYLES["lane_switched"]
     assert (fault.ls, fault.colour) != (switch.ls, switch.colour)
     assert switch.lw >= fault.lw + 0.4  # the switch wide, the fault thin
-    fig = _figures(full_run, PILE)["decisions"]
+    fig = pile["decisions"]
     lines = {round(float(ln.get_xdata()[0]), 3): ln for ln in fig.axes[0].get_lines()
              if len(ln.get_xdata()) == 2 and ln.get_xdata()[0] == ln.get_xdata()[1]}
     assert lines[0.209].get_linestyle() == "--" and lines[0.203].get_linestyle() == ":"
@@ -206,12 +214,25 @@ def test_a_switch_is_drawn_unlike_a_fault(full_run: dict[str, Any], close_all: N
     assert lines[0.209].get_linewidth() > lines[0.203].get_linewidth()
 
 
-def test_labels_and_legends_do_not_overlap(full_run: dict[str, Any], close_all: None) -> None:
-    for name, fig in _figures(full_run, PILE).items():
+# A crowd: 30 load changes within 0.05 s besides the pile (more than the rows of tags hold).
+CROWD = PILE + [{"k": 25, "t": round(0.25 + 0.0017 * i, 4), "src": "plant",
+                 "kind": "load_change", "detail": {"frac": 0.5}} for i in range(30)]
+
+
+def _box(t: Any, r: Any) -> Any:
+    """A text's box as drawn: its rounded patch when it has one."""
+    patch = t.get_bbox_patch()
+    return patch.get_window_extent(r) if patch is not None else t.get_window_extent(r)
+
+
+@pytest.mark.parametrize("crowd", [False, True], ids=["pile", "crowd"])
+def test_labels_and_legends_do_not_overlap(full_run: dict[str, Any], pile: dict[str, Any],
+                                           close_all: None, crowd: bool) -> None:
+    for name, fig in (_figures(full_run, CROWD) if crowd else pile).items():
         fig.canvas.draw()
         r = fig.canvas.get_renderer()
         texts = [t for ax in fig.axes for t in ax.texts if t.get_visible() and t.get_text()]
-        boxes = [t.get_window_extent(r) for t in texts]
+        boxes = [_box(t, r) for t in texts]
         legends = [lg.get_window_extent(r) for lg in fig.legends] + [
             ax.get_legend().get_window_extent(r) for ax in fig.axes if ax.get_legend()]
         for i, a in enumerate(boxes):
@@ -226,9 +247,8 @@ def test_labels_and_legends_do_not_overlap(full_run: dict[str, Any], close_all: 
                 assert not ax.get_window_extent(r).overlaps(lg), name
 
 
-def test_every_axis_names_its_quantity_and_unit(full_run: dict[str, Any],
-                                                close_all: None) -> None:
-    figs = _figures(full_run, PILE)
+def test_every_axis_names_its_quantity_and_unit(pile: dict[str, Any]) -> None:
+    figs = pile
     for name in ("npt", "fuel", "signals", "health", "residuals"):
         for ax in figs[name].axes:
             assert "[" in ax.get_ylabel() and "]" in ax.get_ylabel(), (name, ax.get_ylabel())
@@ -242,9 +262,8 @@ def test_every_axis_names_its_quantity_and_unit(full_run: dict[str, Any],
         assert ax.get_yscale() in ("linear", "symlog")
 
 
-def test_the_residual_plot_has_a_legend_on_every_panel(full_run: dict[str, Any],
-                                                       close_all: None) -> None:
-    res = _figures(full_run, PILE)["residuals"]
+def test_the_residual_plot_has_a_legend_on_every_panel(pile: dict[str, Any]) -> None:
+    res = pile["residuals"]
     for ax in res.axes:
         legend = ax.get_legend()
         assert legend is not None
@@ -273,7 +292,7 @@ def test_a_residual_far_above_its_thresholds_gets_a_labelled_log_scale() -> None
 
 
 def test_p3_is_drawn_in_kpa(full_run: dict[str, Any], close_all: None) -> None:
-    fig = _figures(full_run, EVENTS)["signals"]
+    fig = plots._plot_signals(plots._pyplot(), full_run["ts"], EVENTS)
     ax = fig.axes[SIGNALS.index("p3")]
     assert ax.get_ylabel() == "p3 [kPa]"
     ch1 = next(ln for ln in ax.get_lines() if ln.get_label() == "channel 1")
