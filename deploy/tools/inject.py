@@ -174,12 +174,18 @@ def describe(reply: RequestReply, attempts: int = 1) -> str:
         what = ev.get("kind", "accepted, no event yet (it starts later)")
         detail = json.dumps(ev.get("detail", {}), sort_keys=True, default=str)
         return f"{verdict}: {what} {at} {detail}"
-    return f"{verdict} {at}: {reply.why}"
+    return f"{verdict} {at}: {in_options(reply.why)}"
+
+
+def in_options(why: str) -> str:
+    """A refusal of the plant (``inject/fault: field 'fault.value_pct': ...``, checks only the
+    plant can make, such as a reading's range after % of full load) with the options named."""
+    return re.sub(r"field 'fault\.(\w+)'", lambda m: FLAGS.get(m.group(1), m.group(0)), why)
 
 
 def moved_start(req: Any, reply: RequestReply) -> str | None:
     """The warning when the fault asked for a start the rig had passed: the plant starts
-    such a fault at its current frame (docs/running.md, "Injecting")."""
+    such a fault at its current frame (docs/running.md, "Tools for a running rig")."""
     asked = req.fault.get("start_s") if isinstance(req, FaultRequest) else None
     started = reply.event.get("detail", {}).get("fault", {}).get("start_s")
     if asked is None or started is None or not reply.accepted or reply.repeat:

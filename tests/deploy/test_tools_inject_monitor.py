@@ -176,3 +176,12 @@ def test_a_start_in_the_past_gives_a_warning_that_it_starts_now() -> None:
     ev = Event(k=500, t=5.0, src="plant", kind="fault_injected", detail={"fault": on_time})
     assert inject.moved_start(req, RequestReply(k=500, t=5.0, src="plant", accepted=True,
                                                 event=to_map(ev))) is None
+
+
+def test_a_refusal_by_the_plant_names_the_options_too() -> None:
+    no = RequestReply(k=5, t=0.05, src="plant", accepted=False, reason="refused",
+                      why="inject/fault: field 'fault.value_pct': expected a reading outside "
+                          "the sensor range [0.0, 900.0] (after % of full load), got 5.0")
+    assert inject.describe(no) == (
+        "rejected (refused) at frame 5 (t = 0.050 s): inject/fault: --value-pct: expected a "
+        "reading outside the sensor range [0.0, 900.0] (after % of full load), got 5.0")
