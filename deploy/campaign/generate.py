@@ -2,11 +2,12 @@
 
 Case ``i`` draws everything from its own generator, ``numpy.random.default_rng(
 SeedSequence(spec.seed, spawn_key=(i,)))`` (the i-th child of the master seed), in a fixed
-order, so a case does not depend on ``n_cases`` or on any other case: the same spec gives the
-same files, and ``--cases N`` runs the first N of them. The first K cases (K the number of
-classes with a weight > 0) cover every such class, by construction (:func:`class_plan`).
-Each case is written to
-``OUT/cases/<name>.toml``; ``duallane run OUT/cases/<name>.toml --full`` reruns it alone.
+order, so a case does not depend on ``n_cases``: the same spec gives the same files, and
+``--cases N`` runs the first N of them. The first K cases (K the number of classes with a
+weight > 0) cover every such class, by construction: their classes are planned together from
+their draws (:func:`class_plan`); every later case depends on its own generator alone. Each
+case is written to ``OUT/cases/<name>.toml``; ``duallane run OUT/cases/<name>.toml --full``
+reruns it alone.
 Beside the scenario, :class:`Case` keeps what the scorer needs: the fault class and each
 injected fault's size in multiples of tau_min*sigma_a.
 """
@@ -81,7 +82,7 @@ def class_plan(spec: CampaignSpec, th: Thresholds, full: dict[str, float]) -> di
     the same and any run of at least K cases contains every class it names.
     """
     named = [c.name for c in spec.classes if c.weight > 0.0]
-    k = min(len(named), spec.n_cases)
+    k = len(named)
     drawn = [make_case(spec, i, th, full).fault_class for i in range(k)]
     repeats = [i for i in range(k) if drawn[i] in drawn[:i]]
     missing = [c for c in named if c not in drawn]

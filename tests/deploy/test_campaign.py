@@ -126,7 +126,9 @@ def test_the_first_cases_cover_every_class_the_spec_names(tmp_path):
         assert [c.toml() for c in cases[3:]] == [make_case(s, i, th, full).toml()
                                                  for i in range(3, 12)]
         assert [c.toml() for c in generate(s, 2)] == [c.toml() for c in cases[:2]]
-    assert generate(spec)[0].toml() == generate(spec)[0].toml()
+    # the plan is the spec's, whatever its n_cases: a spec of 2 cases run with --cases 3
+    two = load_spec(write(tmp_path, TINY.replace("n_cases = 4", "n_cases = 2"), "two.toml"))
+    assert [c.toml() for c in generate(two, 3)] == [c.toml() for c in generate(spec, 3)]
 
 
 def test_generated_cases_are_scenarios_with_the_drawn_faults(tmp_path):
