@@ -196,7 +196,8 @@ def send_request(session: Any, key: str, payload: bytes, timeout_s: float,
     """
     end = time.monotonic() + timeout_s
     attempts, matched = 0, False
-    querier = session.declare_querier(key, timeout=max(0.01, min(attempt_s, timeout_s)))
+    attempt_s = max(0.01, min(attempt_s, timeout_s))
+    querier = session.declare_querier(key, timeout=attempt_s)
     seen = threading.Event()
     listener = querier.declare_matching_listener(
         lambda status: seen.set() if status.matching else seen.clear())
@@ -208,7 +209,12 @@ def send_request(session: Any, key: str, payload: bytes, timeout_s: float,
                 continue  # nothing matches yet: a get now would be finalized unanswered
             matched = True
             attempts += 1
-            for reply in querier.get(payload=payload, encoding=ENCODING):
+            left = end - time.monotonic()
+            # the querier's own timeout is attempt_s; a last, shorter get ends at the deadline
+            replies = (querier.get(payload=payload, encoding=ENCODING) if left >= attempt_s
+                       else session.get(key, payload=payload, encoding=ENCODING,
+                                        timeout=max(left, 0.01)))
+            for reply in replies:
                 if reply.ok is not None:
                     return Outcome(decode(reply.ok.payload.to_bytes(), RequestReply),
                                    attempts, matched)

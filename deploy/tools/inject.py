@@ -218,7 +218,9 @@ def main(args: argparse.Namespace) -> int:
     finally:
         session.close()
     if reply is None:
-        why = ("it is alive but did not answer" if owner in alive else
+        why = ((f"it is alive, but no queryable on {key} was seen (access control?)"
+                if not outcome.matched else "it is alive but did not answer")
+               if owner in alive else
                f"no rig at {keys.prefix} (no {owner} alive); is `duallane run ... --mode "
                "realtime` running with the same --endpoint and --prefix?")
         raise RigUnreachable(f"no answer from the {owner} within {args.timeout_s:g} s on {key}: "
