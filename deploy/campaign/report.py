@@ -352,8 +352,8 @@ def markdown(s: dict[str, Any]) -> str:
         f"| isolated: faults whose signal and channel were isolated | "
         f"{frac(h['isolated_faults'], h['sensor_faults'])} |",
         f"| wrong isolations: isolation events on a signal/channel without a fault, after "
-        f"the first fault (signal/channel pairs; cases) | {h['wrong_isolations']} "
-        f"({h['wrong_isolation_pairs']}; {h['cases_with_wrong_isolations']}) |",
+        f"the first fault | {h['wrong_isolations']} on {h['wrong_isolation_pairs']} "
+        f"signal/channel pair(s) in {h['cases_with_wrong_isolations']} case(s) |",
         f"| isolations right: of the signal/channel pairs isolated after a fault, those "
         f"with one | {frac(h['isolated_faults'], right_or_wrong)} |",
         f"| Cohen's kappa (one-channel + fault-free cases) | {_f(h['kappa'])} |",
@@ -366,10 +366,11 @@ def markdown(s: dict[str, Any]) -> str:
         f"| false alarms, coefficient monitor [/engine-h] | {coef['count']} in "
         f"{coef['exposure_h']:.3f} h: {_f(coef['per_h'])} (95 % upper "
         f"{_f(coef['upper95_per_h'])}) |",
-        f"| coefficient-monitor calls right, of the cases with a call (undetermined cases) | "
-        f"{frac(h['coef_right'], h['coef_called'])} ({h['coef_undetermined']}) |",
-        f"| coefficient-monitor bias calls naming a signal without a bias on both channels "
-        f"(cases) | {h['coef_wrong_bias_calls']} ({h['coef_cases_with_wrong_bias_calls']}) |",
+        f"| coefficient-monitor calls right, of the cases with a call | "
+        f"{frac(h['coef_right'], h['coef_called'])}; {h['coef_undetermined']} case(s) "
+        f"undetermined |",
+        f"| coefficient-monitor bias calls naming a signal without a bias on both channels | "
+        f"{h['coef_wrong_bias_calls']} in {h['coef_cases_with_wrong_bias_calls']} case(s) |",
         f"| engine-hours per session wall-hour, all workers (workers: "
         f"{', '.join(map(str, tp['workers'])) or '-'}; start-up included) | "
         f"{_f(tp['engine_hours_per_wall_hour'])} |",

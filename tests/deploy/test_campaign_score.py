@@ -289,7 +289,7 @@ def test_isolated_faults_and_wrong_isolations_are_defined_and_add_up():
     assert _table_row(md, "isolations right: of the signal/channel pairs isolated after a "
                           "fault, those with one")[1] == "1/2 (50 %)"
     wrong = next(line for line in md.splitlines() if line.startswith("| wrong isolations"))
-    assert wrong.endswith("| 2 (1; 1) |")
+    assert wrong.endswith("| 2 on 1 signal/channel pair(s) in 1 case(s) |")
 
 
 def test_the_coefficient_truth_says_whether_wear_or_a_component_fault_made_it():
