@@ -254,6 +254,13 @@ def test_every_axis_names_its_quantity_and_unit(pile: dict[str, Any]) -> None:
             assert "[" in ax.get_ylabel() and "]" in ax.get_ylabel(), (name, ax.get_ylabel())
             if ax.get_xlabel():
                 assert ax.get_xlabel() == "time [s]"
+    # a legend on every panel with more than one trace (the decision panels have one each),
+    # beside it (test_labels_and_legends_do_not_overlap), in a readable size
+    for name in ("npt", "fuel", "signals", "health", "residuals", "states"):
+        panels = [ax for ax in figs[name].axes if ax.get_ylabel() != "load [% rated]"]
+        for ax in panels:
+            assert ax.get_legend() is not None, name
+            assert min(t.get_fontsize() for t in ax.get_legend().get_texts()) >= 8, name
     res = figs["residuals"]
     assert [ax.get_ylabel().split("\n")[0] for ax in res.axes] == [
         f"{s} residual [σ]" for s in SIGNALS]
