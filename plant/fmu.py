@@ -32,12 +32,13 @@ starts; each failure is one line naming the file, the variable and what was expe
 
 from __future__ import annotations
 
-import atexit
+import contextlib
 import ctypes
 import math
 import shutil
 import time
 import tomllib
+import weakref
 import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -361,6 +362,70 @@ def open_fmu_plant(fmu_path: str | Path, map_path: str | Path) -> FmuPlant:
                     outputs=outputs, health=resolved["health"])
 
 
+FMI2_FATAL = 4  # fmi2Fatal: no FMI call of the instance is allowed after it (FMI 2.0, 2.1.3)
+
+
+def _reset_pythonfmu(library: str) -> None:
+    """Drop the interpreter handle a pythonfmu FMU's library keeps in a static, if it is one.
+
+    pythonfmu 0.7's library keeps ``std::shared_ptr<PyState> pyState`` and resets it in an
+    ``__attribute__((destructor))`` (``finalizePythonInterpreter``). Its C++ objects make the
+    library unique-symbol, hence never unloaded by ``dlclose``, so both run in ``exit()``: the
+    static's destructor first (it frees the state), then the ``.fini`` destructor, which
+    releases the freed block again -- an atomic decrement inside a freed heap chunk, which
+    glibc later reports as ``corrupted double-linked list`` once enough library copies (one
+    per extracted FMU) are loaded. Resetting it here, before exit, leaves both empty."""
+    from fmpy import freeLibrary
+
+    try:
+        lib = ctypes.CDLL(library)  # the copy already loaded (same path): no new load
+    except OSError:
+        return
+    try:
+        reset = getattr(lib, "finalizePythonInterpreter", None)  # pythonfmu's FMUs only
+        if reset is not None:
+            reset.argtypes, reset.restype = [], None
+            reset()
+    finally:
+        freeLibrary(lib._handle)
+
+
+class _Unpacked:
+    """An extracted FMU, the instance living in it (at most one) and its release."""
+
+    def __init__(self, folder: str, library: str) -> None:
+        self.dir = folder
+        self.library = str(Path(folder) / library)
+        self.slave: Any = None
+        self.loaded = False  # its library has been loaded (instantiated at least once)
+        self.fatal = False  # the instance returned fmi2Fatal
+
+    def free_instance(self) -> None:
+        slave, self.slave = self.slave, None
+        if slave is None:
+            return
+        if self.fatal:
+            # No call after fmi2Fatal; pythonfmu has already dropped the instance's Python
+            # objects then, and its fmi2FreeInstance would drop them a second time.
+            self.fatal = False
+            return
+        try:
+            slave.terminate()
+        finally:
+            slave.freeInstance()
+
+    def release(self) -> None:
+        """Instance freed, library state reset, folder removed: while Python still runs, so
+        nothing is left for the library's exit-time destructors (see _reset_pythonfmu)."""
+        try:
+            with contextlib.suppress(Exception):  # an FMU refusing terminate must not stop exit
+                self.free_instance()
+            if self.loaded:
+                _reset_pythonfmu(self.library)
+        finally:
+            shutil.rmtree(self.dir, ignore_errors=True)
+
+
 class FmuEngine:
     """:class:`plant.engine.EngineCore` over an FMU instance (fmpy).
 
@@ -370,14 +435,17 @@ class FmuEngine:
     the time spent in the FMU calls of the steps (set inputs, do step, get outputs)."""
 
     def __init__(self, spec: FmuPlant) -> None:
-        _fmpy()
-        from fmpy import extract
+        fmpy = _fmpy()
 
         self.spec = spec
         self.health_params = spec.health_params
-        self._dir = extract(spec.fmu_path)
-        atexit.register(shutil.rmtree, self._dir, True)
-        self._slave: Any = None
+        library = (f"binaries/{fmpy.platform}/{spec.model_identifier}"
+                   f"{fmpy.sharedLibraryExtension}")
+        self._unpacked = _Unpacked(fmpy.extract(spec.fmu_path), library)
+        self._dir = self._unpacked.dir
+        # Freed when the engine goes, else at exit while Python still runs (before the folder
+        # is removed): see _Unpacked.release.
+        self._finalizer = weakref.finalize(self, self._unpacked.release)
         self._t = 0.0
         self._n = 0
         inputs = {c.quantity: c for c in spec.inputs}
@@ -396,27 +464,31 @@ class FmuEngine:
         self.steps = 0
 
     # -------------------------------------------------------------------------- lifecycle
+    @property
+    def _slave(self) -> Any:
+        return self._unpacked.slave
+
     def _instance(self) -> Any:
         from fmpy.fmi2 import FMU2Slave
 
-        if self._slave is not None:
-            self.close()
+        self.close()
         self._n += 1
         slave = FMU2Slave(guid=self.spec.guid, unzipDirectory=self._dir,
                           modelIdentifier=self.spec.model_identifier,
                           instanceName=f"plant{self._n}")
+        self._unpacked.loaded = True
         slave.instantiate()
-        self._slave = slave
+        self._unpacked.slave = slave
         return slave
 
     def close(self) -> None:
         """Terminate and free the FMU instance (a later :meth:`trim` makes a new one)."""
-        slave, self._slave = self._slave, None
-        if slave is not None:
-            try:
-                slave.terminate()
-            finally:
-                slave.freeInstance()
+        self._unpacked.free_instance()
+
+    def release(self) -> None:
+        """Free the instance and remove the extracted FMU; the engine is unusable after.
+        Runs by itself when the engine is garbage-collected, or at exit."""
+        self._finalizer()
 
     def _set(self, conv: Conversion, value: float) -> None:
         self._slave.setReal([conv.value_reference], [conv.to_fmu(value)])
@@ -455,6 +527,8 @@ class FmuEngine:
             self._set_conditions(ambient, health)
             s.exitInitializationMode()
         except FMICallException as exc:
+            if getattr(exc, "status", None) == FMI2_FATAL:
+                self._unpacked.fatal = True
             raise TrimError(f"{self.spec.fmu_path}: initialisation at load {load_w:g} W, "
                             f"{ambient}, {health} failed ({exc})") from None
         self._t = 0.0

@@ -209,6 +209,87 @@ def test_a_lockstep_rig_on_the_fmu_isolates_and_switches_as_the_native_one(
     assert report["node_stats"]["engine_step_mean_us"] > 0
 
 
+# ------------------------------------------------------------------------------ lifecycle
+
+EXIT_SCRIPT = """
+import gc, sys, weakref
+from pathlib import Path
+
+class Sentinel:
+    pass
+
+sentinel, dirs = Sentinel(), []
+
+
+def check() -> None:  # made before the engines' finalizers, so it runs after them at exit
+    gc.collect()  # a slave object is in reference cycles (its variables' getters)
+    alive = [o for o in gc.get_objects() if type(o).__name__ == "DuallaneEngine"
+             and type(o).__module__ == "duallane_engine"]
+    print(f"alive={len(alive)} left={sum(Path(d).exists() for d in dirs)}", flush=True)
+
+
+weakref.finalize(sentinel, check)
+
+from plant.engine import Ambient, Health
+from plant.engine.model import TrimError
+from plant.fmu import open_fmu_plant
+
+spec = open_fmu_plant(sys.argv[1], sys.argv[2])
+engines = [spec.engine() for _ in range(4)]
+dirs += [e._dir for e in engines]
+for e in engines:
+    for load in (5e6, 10e6):
+        e.trim(load, Ambient(), Health())
+try:
+    engines[0].trim(1e12, Ambient(), Health())  # no steady state: fmi2Fatal
+except TrimError as exc:
+    print("trim error:", exc, flush=True)
+op = engines[0].trim(7.5e6, Ambient(), Health())
+engines[0].step(op.x, op.wf_kgps, 7.5e6, Ambient(), Health(), 0.01)
+print("end", flush=True)  # exits with four engines holding an instance each
+"""
+
+
+def test_a_process_with_fmu_engines_frees_them_before_it_exits(engine_fmu: Path) -> None:
+    """Several engines (one library copy each), re-trimmed, one after a failed
+    initialisation, never closed: the process exits 0, having freed every FMU instance (no
+    slave object left) and removed every extracted folder while Python still ran. Left
+    loaded at exit, pythonfmu's library corrupts the heap in exit() (plant/fmu.py
+    _reset_pythonfmu); after fmi2Fatal, freeing the instance drops its objects twice."""
+    for _ in range(2):
+        proc = subprocess.run([sys.executable, "-c", EXIT_SCRIPT, str(engine_fmu), str(MAP)],
+                              capture_output=True, text=True, timeout=120, cwd=ROOT)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert "corrupted" not in proc.stderr and "free()" not in proc.stderr
+        assert "fmi2ExitInitializationMode failed with status 4 (fatal)" in proc.stdout
+        assert proc.stdout.splitlines()[-2:] == ["end", "alive=0 left=0"], proc.stdout
+
+
+def test_an_engine_is_freed_when_it_goes_and_release_is_final(engine_fmu: Path) -> None:
+    import gc
+
+    from plant.engine import Ambient, Health
+
+    def slaves() -> int:
+        gc.collect()
+        return sum(type(o).__name__ == "DuallaneEngine" and type(o).__module__ ==
+                   "duallane_engine" for o in gc.get_objects())
+
+    before = slaves()
+    engine = open_fmu_plant(engine_fmu, MAP).engine()
+    folder = Path(engine._dir)
+    engine.trim(7.5e6, Ambient(), Health())
+    assert slaves() == before + 1 and folder.is_dir()
+    engine.release()
+    assert slaves() == before and not folder.exists()
+    engine.release()  # once only
+    other = open_fmu_plant(engine_fmu, MAP).engine()
+    other.trim(7.5e6, Ambient(), Health())
+    folder = Path(other._dir)
+    del other  # the last reference: freed at once
+    assert slaves() == before and not folder.exists()
+
+
 # ------------------------------------------------------------------------------ bad input
 
 
