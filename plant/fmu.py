@@ -432,7 +432,8 @@ class FmuEngine:
     Stateful, unlike :class:`plant.engine.EngineModel`: the FMU holds the engine's state, so
     ``x`` is only the FMU's time. :meth:`trim` (re)initialises a fresh instance at a load,
     ambient and health; :meth:`step` is one ``fmi2DoStep`` of ``dt_s``. ``step_ns`` counts
-    the time spent in the FMU calls of the steps (set inputs, do step, get outputs)."""
+    the time spent in the FMU calls of the steps (set inputs, do step, get outputs). The
+    instance and the extracted FMU are released when the engine goes, or at exit."""
 
     def __init__(self, spec: FmuPlant) -> None:
         fmpy = _fmpy()
