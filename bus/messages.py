@@ -293,6 +293,11 @@ class Truth(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
     values: TrueValues  # true signals plus extra stations (t4, t45, p45, power_w, load_w)
     health: dict[HealthParam, Health]  # true health multipliers
     faults: FaultList = field(default_factory=list)  # active faults, as specified
+    surge_margin_pct: Finite | None = None  # compressor surge margin (PR_surge - PR) / PR x 100
+    # at the operating point's corrected flow [%] (docs/engine.md "Surge line"); none: the
+    # engine gives none (an FMU without it)
+    surged: bool = False  # the compressor has crossed its surge line (margin <= 0) in this
+    # run; latched (event `surge`)
 
 
 class LaneCommand(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -334,6 +339,8 @@ class VirtualEstimate(Envelope, frozen=True, kw_only=True, forbid_unknown_fields
     indices: dict[HealthParam, HealthIndex]  # health indices I = 100*(h - 1) [%] (seed 1 eq. 33)
     kappa: SignalKappa  # correction factor in use per signal (seed 1 eq. 28)
     status: VirtualStatus
+    surge_margin_pct: Finite | None = None  # the real-time model's compressor surge margin,
+    # (PR_surge - PR) / PR x 100 [%]; none before the model is initialised
 
     def __post_init__(self) -> None:
         if type(self.values) is dict or type(self.kappa) is dict:  # one test a message

@@ -458,6 +458,20 @@ def summary_decel_margin(d: RunData) -> dict[str, Any]:
     return {"decel_margin_min_pct": float(margin[i]), "decel_margin_min_t_s": float(act["t"][i])}
 
 
+def summary_surge(d: RunData) -> dict[str, Any]:
+    """The compressor's smallest surge margin (truth) and the run's outcome: ``surged`` when
+    the plant reported a ``surge`` event, ``flameout`` after a flame-out, else ``ok``."""
+    kinds = {e["kind"] for e in d.events}
+    out: dict[str, Any] = {"outcome": "surged" if "surge" in kinds else
+                           "flameout" if "flameout" in kinds else "ok"}
+    t, sm = d.col("plant/truth", "t"), d.col("plant/truth", "surge_margin_pct")
+    if t is not None and sm is not None and len(sm) and sm.dtype != object:
+        i = int(np.argmin(sm))
+        out["surge_margin_min_pct"] = float(sm[i])
+        out["surge_margin_min_t_s"] = float(t[i])
+    return out
+
+
 def summary_faults(d: RunData) -> dict[str, Any]:
     return {"faults": [{"t_s": e["t"], **e["detail"].get("fault", {})}
                        for e in d.events if e["kind"] == "fault_injected"]}
@@ -481,7 +495,8 @@ def summary_fault_timing(d: RunData) -> dict[str, Any]:
 
 
 SUMMARY_PARTS: list[Callable[[RunData], dict[str, Any]]] = [
-    summary_run, summary_speed, summary_fuel, summary_decel_margin, summary_faults,
+    summary_run, summary_speed, summary_fuel, summary_decel_margin, summary_surge,
+    summary_faults,
     summary_events,
     summary_fault_timing]
 """The summary is the union of these functions' dicts, in order."""

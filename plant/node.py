@@ -52,6 +52,9 @@ SRC = "plant"
 if Measurements.__struct_fields__[:len(MEASURED)] != MEASURED:
     raise ImportError("plant.sensors.MEASURED must lead bus.messages.Measurements' fields")
 HEALTH_LO, HEALTH_HI = 0.3, 1.5  # the engine model's accepted range of health multipliers
+SURGE_CLEAR_PCT = 2.0
+"""A surge episode ends when the margin is back above this [%]: the next crossing of the
+line is a new ``surge`` event (no chatter of events on a margin hovering at 0)."""
 
 
 class PlantInputs(Struct, frozen=True, kw_only=True):
@@ -151,6 +154,9 @@ class Plant:
         self.source = ("trim", "")
         self.outputs: dict[str, float] = {}
         self._flameout_said = False
+        self.surged = False  # latched at the first crossing of the surge line
+        self.surges = 0  # surge episodes (events) in the run
+        self._in_surge = False
         self._health_cache: tuple[dict[str, float], Health] = ({}, Health())
         self._load_frac = scenario.load.initial_frac
         self._fault_dicts: dict[SensorFault | ComponentFault, dict[str, Any]] = {}
@@ -228,6 +234,9 @@ class Plant:
         if out.get("flameout") and not self._flameout_said:
             events.append(self._event("flameout", t, t_wall, wf=self.wf_kgps))
             self._flameout_said = True
+        sm = out.get("surge_margin_pct")
+        if sm is not None:
+            self._surge_check(sm, out, t, t_wall, events)
         readings = self._sample(t, advance=True)
         # The frame's messages carry the moment the readings were formed: the time the
         # emulation spends integrating the engine up to frame k is not part of a real loop's
@@ -236,6 +245,20 @@ class Plant:
         actuator = Actuator(k=self.k, t=t, src=SRC, t_wall=t_sample, wf_demand=demand,
                             wf_applied=self.wf_kgps, lane=lane, epoch=epoch, source=source)
         return self._outputs(readings, actuator, t, t_sample, events, answers, health_map)
+
+    def _surge_check(self, sm: float, out: Mapping[str, float], t: float, t_wall: float,
+                     events: list[Event]) -> None:
+        """Crossing the surge line (margin <= 0) is a ``surge`` event and marks the run
+        surged (``Truth.surged``, latched); an episode ends above ``SURGE_CLEAR_PCT``."""
+        if sm <= 0.0 and not self._in_surge:
+            self._in_surge = self.surged = True
+            self.surges += 1
+            events.append(self._event(
+                "surge", t, t_wall, surge_margin_pct=sm, pr=out.get("pr"),
+                pr_surge=out.get("pr_surge"), wc_rel=out.get("wc_rel"), ngg=out.get("ngg"),
+                wf=self.wf_kgps, episode=self.surges))
+        elif self._in_surge and sm > SURGE_CLEAR_PCT:
+            self._in_surge = False
 
     def _set_ambient(self, t: float) -> None:
         t0, p0 = ambient_at(t, self.scenario.ambient)
@@ -451,10 +474,11 @@ class Plant:
         frac = self._load_frac
         values["load_frac"] = frac
         values["load_w"] = frac * self.params.rated_power_w
+        sm = values.pop("surge_margin_pct", None)  # a field of its own (the contract names it)
         faults = self._truth_faults(t) if self.sensor_faults or self.component_faults else []
         # The cached map itself: it is replaced when the health changes, never changed.
         truth = Truth(k=k, t=t, src=SRC, t_wall=t_wall, values=values,
-                      health=health, faults=faults)
+                      health=health, faults=faults, surge_margin_pct=sm, surged=self.surged)
         return PlantOutputs(sensors=frames, actuator=actuator, truth=truth, events=events,
                             answers=answers)
 

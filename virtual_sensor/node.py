@@ -62,6 +62,7 @@ if Measurements.__struct_fields__[:len(SIGNALS)] != SIGNALS:
     raise ImportError("bus.signals.SIGNALS must lead bus.messages.Measurements' fields")
 _OUT_SIGNALS = tuple(OUTPUT_INDEX[s] for s in SIGNALS)
 _OUT_FLAMEOUT = OUTPUT_INDEX["flameout"]
+_OUT_SM = OUTPUT_INDEX["surge_margin_pct"]
 _WF = SIGNALS.index("wf")
 _P3 = SIGNALS.index("p3")
 _T3 = SIGNALS.index("t3")
@@ -119,6 +120,7 @@ class VirtualSensor:
         self._pe_prev = math.nan
         self._pe_a = math.exp(-self.dt_s / cfg.pe_lag_s) if cfg.pe_lag_s > 0.0 else 0.0
         self._ngg_rate = 0.0
+        self.surge_margin_pct: float | None = None  # the RTM's, at its latest step
         # Block sums per tuned signal, as float lists (added to every frame, read per block).
         self._acc = [0.0] * len(TUNED_SIGNALS)
         self._acc_n = [0.0] * len(TUNED_SIGNALS)
@@ -291,6 +293,7 @@ class VirtualSensor:
         except TrimError:
             return False
         self.x = tuple(op.x)
+        self.surge_margin_pct = float(op.outputs["surge_margin_pct"])
         self.sens = sens
         self._sens_t = self._t
         if not math.isfinite(self._t_start):
@@ -314,6 +317,8 @@ class VirtualSensor:
             return None
         self._ngg_rate = (x[0] - self.x[0]) / self.dt_s
         self.x = x
+        sm = out[_OUT_SM]
+        self.surge_margin_pct = sm if math.isfinite(sm) else None
         return self._sensor_model(self.lags.step(raw))
 
     def _sensor_model(self, lagged: Sequence[float]) -> list[float]:
@@ -462,7 +467,8 @@ class VirtualSensor:
         health, indices = self._health_maps()
         return VirtualEstimate(
             k=k, t=self._t, src=SRC, t_wall=t_wall, values=self.values, health=health,
-            indices=indices, kappa=kappa, status=self.status)
+            indices=indices, kappa=kappa, status=self.status,
+            surge_margin_pct=self.surge_margin_pct if self.x else None)
 
     def _health_maps(self) -> tuple[dict[str, float], dict[str, float]]:
         """The tuned health and its indices as published (rebuilt only when the health moved:

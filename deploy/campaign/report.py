@@ -196,6 +196,8 @@ def summarise(rows: Sequence[dict[str, Any]], sessions: Sequence[dict[str, Any]]
             "coef_accuracy": _coef_accuracy(ok),
             "coef_undetermined": sum(not _determined(r) for r in ok),
             "coef_wrong_bias_calls": sum(r.get("coef_wrong_bias_calls", 0) for r in ok),
+            "surge_events": sum(r.get("surge_events", 0) for r in ok),
+            "cases_with_surge": sum(bool(r.get("surge_events")) for r in ok),
             "coef_cases_with_wrong_bias_calls": sum(bool(r.get("coef_wrong_bias_calls"))
                                                     for r in ok),
         },

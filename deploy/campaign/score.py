@@ -273,6 +273,7 @@ def score_case(events: Sequence[dict[str, Any]], truth: Truth,
         "coef_wrong_bias_calls": sum(_wrong_bias_call(e, faults) for e in calls),
         "coef_healthy_s": round(coef_exposure, 6),
         "lane_switches": len(_of(sup, "lane_switched")),
+        "surge_events": len(_of(events, "surge")),  # the plant's, docs/engine.md "Surge line"
         "fuel_step_pct": max(fuel_steps) if fuel_steps else None,
         "npt_excursion_pct": _npt_excursion(truth, t_first),
         "critical_time_s": critical,

@@ -56,6 +56,28 @@ def compressor_map(n_rel: float, pr: float, wch_design: float, przero_design_m1:
     return w, dw_dpr, eta_rel
 
 
+def surge_pressure_ratio(wc_rel: float, pr_surge_design: float, exponent: float) -> float:
+    """Pressure ratio on the surge line at the corrected flow ``wc_rel`` = Wc / Wc_design of
+    the compressor (its ``comp_flow`` health multiplier included: the line is fixed in corrected
+    flow and pressure ratio, deterioration moves the speed lines, not the line; docs/engine.md
+    "Surge line").
+
+        PR_surge - 1 = (PR_surge,design - 1) wc_rel^b
+
+    a power law in corrected flow through the design point's surge point
+    PR_surge,design = PR_design (1 + SM_design / 100). At zero flow PR_surge = 1, so a
+    compressor pushed past its zero-flow pressure ratio has a negative margin.
+    """
+    w = wc_rel if wc_rel > 0.0 else 0.0
+    return 1.0 + (pr_surge_design - 1.0) * w ** exponent
+
+
+def surge_margin_pct(pr_surge: float, pr: float) -> float:
+    """Surge margin [%] at constant corrected flow, SM = (PR_surge - PR) / PR x 100 (the
+    definition of T-MATS's compressor block). 0 or less: on or beyond the surge line."""
+    return (pr_surge - pr) / (pr if pr > 1e-9 else 1e-9) * 100.0
+
+
 def compression_t_out_k(t_in_k: float, pr: float, eta: float) -> tuple[float, float]:
     """Exit total temperature [K] and mean cp [J/(kg K)] of a compression of air.
 

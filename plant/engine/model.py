@@ -30,6 +30,8 @@ from plant.engine.components import (
     compression_t_out_k,
     compressor_map,
     stodola_flow_kgps,
+    surge_margin_pct,
+    surge_pressure_ratio,
     turbine_t_out_k,
 )
 from plant.engine.gas import R_J_PER_KG_K, T_MAX_K
@@ -40,9 +42,12 @@ STATE_NAMES: Final = ("ngg_rpm", "npt_rpm", "p3_pa", "p45_pa", "flame")
 OUTPUT_KEYS: Final = (
     "ngg", "npt", "p0", "p2", "p3", "p4", "p45", "p5", "t0", "t2", "t3", "t4", "t45", "texh",
     "wf", "w_air", "w4", "w45", "far", "pr", "nc_rel", "eta_comp", "eta_ct", "eta_pt",
-    "pw_comp", "pw_ct", "pw_pt", "pw_loss", "pe", "load_w", "flameout",
+    "pw_comp", "pw_ct", "pw_pt", "pw_loss", "pe", "load_w", "wc_rel", "pr_surge",
+    "surge_margin_pct", "flameout",
 )
-"""Keys of :meth:`EngineModel.outputs` (SI; speeds in rpm; powers in W; 'pr' = p3/p2)."""
+"""Keys of :meth:`EngineModel.outputs` (SI; speeds in rpm; powers in W; 'pr' = p3/p2;
+'wc_rel' the compressor's corrected flow over its design value, 'pr_surge' the surge
+line's pressure ratio at that flow, 'surge_margin_pct' (pr_surge - pr) / pr x 100)."""
 OUTPUT_INDEX: Final = {k: i for i, k in enumerate(OUTPUT_KEYS)}
 """Position of each output in the tuple of :meth:`EngineModel.advance`."""
 
@@ -71,6 +76,8 @@ class Sizing:
     p3_pa: float
     p45_pa: float
     t4_k: float
+    wc_design: float  # compressor corrected flow at design [kg/s]
+    pr_surge_design: float  # surge line's pressure ratio at the design corrected flow
 
 
 def _brentq(f, lo: float, hi: float) -> float:
@@ -145,6 +152,8 @@ def size_engine(p: EngineParams) -> Sizing:
         p3_pa=p3,
         p45_pa=p45,
         t4_k=t4,
+        wc_design=w2c,
+        pr_surge_design=p.pr_design * (1.0 + 0.01 * p.surge_margin_design_pct),
     )
 
 
@@ -179,6 +188,7 @@ class EngineModel:
             R_J_PER_KG_K / p.v_itd_m3, 0.05 * p.ngg_design_rpm * RPM_TO_RAD_S,
             0.05 * p.npt_rated_rpm * RPM_TO_RAD_S,
         )
+        self._surge = (1.0 / s.wc_design, s.pr_surge_design, p.surge_line_exponent)
 
     # ------------------------------------------------------------------ hot path
     def _eval(self, x: tuple[float, ...], wf: float, load_w: float, amb: Ambient,
@@ -272,11 +282,14 @@ class EngineModel:
         j43 = c45 * dw4_dp3
         j44 = c45 * (dw4_dp45 - dw45_dp45)
         flameout = 0.0 if lit else 1.0
+        inv_wc_d, pr_s_d, b_surge = self._surge
+        wc_rel = h.comp_flow * wc * inv_wc_d  # the flow through the machine, corrected
+        pr_s = surge_pressure_ratio(wc_rel, pr_s_d, b_surge)
         # Derivatives, Jacobian terms, then the outputs in OUTPUT_KEYS order.
         return (dngg, dnpt, dp3, dp45, j33, j34, j43, j44,
                 ngg, npt, p0, p2, p3, p4, p45, p5, t0, t2, t3, t4, t45, t5, wf, w2, w4, w45,
                 far, pr, n_rel, eta_c, eta_ct, eta_pt, pw_comp, pw_ct, pw_pt, pw_loss, pe,
-                load_w, flameout)
+                load_w, wc_rel, pr_s, surge_margin_pct(pr_s, pr), flameout)
 
     def derivatives(self, x: tuple[float, ...], wf_kgps: float, load_w: float,
                     ambient: Ambient = _DESIGN_AMBIENT, health: Health = _NOMINAL

@@ -122,6 +122,12 @@ class EngineParams:
     """Efficiency fall-off with speed: eta = eta_d / (1 + a (n-1)^2 + b (r-r_d)^2), this is a."""
     comp_eff_line_coeff: float = 0.8
     """... and this is b."""
+    surge_margin_design_pct: float = 22.0
+    """Surge margin (PR_surge - PR) / PR x 100 at the design point [%]; fixes the surge line's
+    design point (docs/engine.md "Surge line": 20-25 % is typical of industrial compressors)."""
+    surge_line_exponent: float = 1.3
+    """Surge line PR_surge - 1 ~ (Wc / Wc_design)^b in corrected flow; this is b (the ISO
+    operating line runs about ^1.37, so the steady margin grows slowly towards idle)."""
 
     # --- ducts and combustor
     inlet_loss_frac: float = 0.01
@@ -178,7 +184,8 @@ class EngineParams:
             "eta_comp_design": (0.5, 0.98), "comp_r_design": (0.05, 0.95),
             "comp_line_exponent": (1.5, 10.0), "comp_flow_speed_exponent": (0.5, 4.0),
             "comp_pr_speed_exponent": (1.0, 4.0), "comp_eff_speed_coeff": (0.0, 10.0),
-            "comp_eff_line_coeff": (0.0, 10.0), "inlet_loss_frac": (0.0, 0.2),
+            "comp_eff_line_coeff": (0.0, 10.0), "surge_margin_design_pct": (1.0, 100.0),
+            "surge_line_exponent": (0.3, 4.0), "inlet_loss_frac": (0.0, 0.2),
             "exhaust_loss_frac": (0.0, 0.2), "comb_loss_design_frac": (0.0, 0.2),
             "comb_eff_design": (0.5, 1.0), "far_lbo": (0.0, 0.05),
             "far_stoich": (0.03, 0.1),

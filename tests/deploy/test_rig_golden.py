@@ -60,7 +60,9 @@ start_s = 14.0
 value_pct = 0.1
 """
 
-DIGEST = "d44cb8318fbed005b5957281dedd4085dbf81b0380bc312ce4a0f622c386b920"
+DIGEST = "44601f7cc4faa9f6053891f9834204bd25940fe7da268d46fea692a49db1808c"
+# Moved only by new columns (truth: values.wc_rel, values.pr_surge, surge_margin_pct, surged;
+# virtual/estimate: surge_margin_pct): without them the digest is the one before, d44cb831...
 BLAS = {"OPENBLAS_CORETYPE": "Haswell", "OPENBLAS_NUM_THREADS": "1"}
 """OpenBLAS's kernel and thread count for the golden run (read when numpy loads)."""
 
