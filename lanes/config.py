@@ -148,6 +148,16 @@ class LaneConfig:
     a deceleration (``lanes.evaluation.lbo_line``); the decel schedule never goes below it."""
     lbo_margin: float = 0.10
     """Margin kept above the lean blow-out line by the decel schedule (fraction)."""
+    sm_min_pct: float = 11.0
+    """Compressor surge margin the acceleration protection holds [%] (TTECTrA's 11 %,
+    docs/control.md "Surge protection"); ``surge_wf_p3`` is derived for it."""
+    surge_wf_p3: tuple[float, ...] = (
+        0.513, 0.535, 0.567, 0.607, 0.668, 0.716, 0.757, 0.793, 0.827, 0.856, 0.882, 0.906,
+        0.930, 0.950, 0.970)
+    """Surge-margin ceiling of the acceleration schedule, Wf/P3 [kg/s per MPa, corrected
+    units] at the ``op_line_ngc_rpm`` breakpoints: the ratio unit at which an acceleration
+    holds ``sm_min_pct`` (``lanes.evaluation.surge_limit_line``, ISO, new engine)."""
+    """Margin kept above the lean blow-out line by the decel schedule (fraction)."""
     normal: LaneSettings = field(default_factory=LaneSettings)
     conservative: ConservativeSettings = field(default_factory=ConservativeSettings)
     transfer_rate_per_s: float = 0.4
@@ -156,6 +166,10 @@ class LaneConfig:
     applied demand, so a switch at any moment steps the fuel by at most that much (the limit is
     0.5 %); what the new lane's law moved beyond it is taken out at this rate after the
     switch."""
+    surge_protection: bool = True
+    """Apply the acceleration schedule and its surge-margin ceiling. ``False`` removes both
+    (the schedule alone already holds the margin on the seed-1 manoeuvre), so a run shows what
+    the acceleration protection prevents (docs/control.md "Surge protection")."""
     mode_blend_s: float = 2.0
     """Time over which the schedules move to the other set's after a mode change [s]."""
     default_active: str = "A"
@@ -213,6 +227,14 @@ class LaneConfig:
             raise ValueError("lbo_wf_p3 values must be finite and > 0")
         if any(b >= v for b, v in zip(lbo, y, strict=True)):
             raise ValueError("the lean blow-out line must lie below the steady operating line")
+        if not (0.0 <= self.sm_min_pct < 50.0):
+            raise ValueError(f"sm_min_pct must be in [0, 50) %, got {self.sm_min_pct!r}")
+        if len(self.surge_wf_p3) != len(x):
+            raise ValueError("surge_wf_p3 needs one value per op_line_ngc_rpm breakpoint")
+        if any(not (math.isfinite(v) and v > w) for v, w in zip(self.surge_wf_p3, y,
+                                                                   strict=True)):
+            raise ValueError("surge_wf_p3 values must be finite and above the steady "
+                             "operating line op_line_wf_p3")
         for mode in MODES:
             s: LaneSettings = getattr(self, mode)
             for v, b in zip(y, lbo, strict=True):

@@ -38,6 +38,7 @@ from bus.messages import Actuator, Assignment, SensorFrame
 from bus.signals import LANES, SIGNALS
 from lanes.config import LaneConfig
 from lanes.lane import Lane, LaneInputs, decel_floor
+from lanes.schedule import Table
 
 SENSOR_LAG_S: dict[str, float] = {"ngg": 0.02, "npt": 0.02, "p3": 0.04, "t3": 0.7,
                                   "texh": 0.7, "wf": 0.04}
@@ -368,6 +369,83 @@ def lbo_line(model: Any, ambient: Any, health: Any, ngc_rpm: Sequence[float], *,
             f = (n - xs[i - 1]) / (xs[i] - xs[i - 1]) if xs[i] > xs[i - 1] else 0.0
             result.append(ys[i - 1] + f * (ys[i] - ys[i - 1]))
     return tuple(result)
+
+
+SURGE_SWEEP_K = tuple(1.0 + 0.1 * i for i in range(3, 21))
+"""Multiples of the steady line's Wf/P3 swept by :func:`surge_limit_line` (1.3 ... 3.0)."""
+
+
+def surge_sweep(model: Any, ambient: Any, health: Any, wf_p3_ss: Table, k: float, *,
+                ngc_max_rpm: float, dt_s: float = 0.01, max_s: float = 40.0
+                ) -> list[tuple[float, float]]:
+    """(corrected Ngg [rpm], surge margin [%]) along an acceleration from no load with the fuel
+    held at ``k`` times the steady line's Wf/P3 (``wf_p3_ss`` in kg/s per Pa, corrected units),
+    fuel applied without lag, the power turbine held at rated speed."""
+    p = model.params
+    corr = math.sqrt(T_STD_K / float(ambient.t0_k))
+    root_theta = 1.0 / corr
+    op = model.trim(0.0, ambient, health)
+    x, out = op.x, op.outputs
+    path: list[tuple[float, float]] = []
+    t = 0.0
+    while t < max_s:
+        ngc = float(out["ngg"]) * corr
+        path.append((ngc, float(out["surge_margin_pct"])))
+        if ngc >= ngc_max_rpm or out["flameout"] > 0.5:
+            break
+        wf = k * wf_p3_ss.at(ngc) * root_theta * float(out["p3"])
+        x, out = model.step(x, wf, 0.0, ambient, health, dt_s)
+        x = (x[0], p.npt_rated_rpm, *x[2:])
+        t += dt_s
+    return path
+
+
+def surge_limit_line(model: Any, ambient: Any, health: Any, ngc_rpm: Sequence[float],
+                     wf_p3_ss: Sequence[float], sm_min_pct: float,
+                     ks: Sequence[float] = SURGE_SWEEP_K) -> tuple[float, ...]:
+    """Surge-margin ceiling of the acceleration schedule, Wf/P3 [kg/s per MPa, corrected
+    units] at the breakpoints ``ngc_rpm``: the ratio unit at which an acceleration keeps the
+    compressor's margin at ``sm_min_pct``.
+
+    For each multiple k of the steady line ``wf_p3_ss`` (same breakpoints, kg/s per MPa) an
+    acceleration from no load is run with Wf = k (Wf/P3)_ss P3 (:func:`surge_sweep`); the
+    margin it gives at each breakpoint falls with k, and the ceiling there is the k where it
+    crosses ``sm_min_pct`` (linear between the swept k), times the steady value. The spool's
+    acceleration is part of it: P3 lags its quasi-steady value by about 3 % while the spool
+    accelerates, which is worth 4-5 points of margin against a frozen-spool estimate. The
+    breakpoint at or below the no-load speed (where the sweeps start) takes the next one's k.
+    """
+    ss = Table(ngc_rpm, [v * 1e-6 for v in wf_p3_ss])
+    top = max(ngc_rpm)
+    sweeps = [surge_sweep(model, ambient, health, ss, k, ngc_max_rpm=top + 50.0) for k in ks]
+    k_at: list[float | None] = []
+    for n in ngc_rpm:
+        margins = []
+        for path in sweeps:
+            xs = [a for a, _ in path]
+            if not xs or not (xs[0] < n <= xs[-1]):
+                margins.append(None)
+                continue
+            i = next(j for j, a in enumerate(xs) if a >= n)
+            f = (n - xs[i - 1]) / (xs[i] - xs[i - 1]) if xs[i] > xs[i - 1] else 0.0
+            margins.append(path[i - 1][1] + f * (path[i][1] - path[i - 1][1]))
+        found = None
+        for j in range(len(ks) - 1):
+            m0, m1 = margins[j], margins[j + 1]
+            if m0 is not None and m1 is not None and m0 >= sm_min_pct > m1:
+                found = ks[j] + (ks[j + 1] - ks[j]) * (m0 - sm_min_pct) / (m0 - m1)
+                break
+        k_at.append(found)
+    known = [k for k in k_at if k is not None]
+    if not known:
+        raise ValueError(f"surge_limit_line: no swept k gives {sm_min_pct} % margin")
+    out = []
+    for i in range(len(ngc_rpm)):
+        k = k_at[i]
+        if k is None:  # below the sweeps' start, or above their reach: the nearest known k
+            k = next((v for v in k_at[i:] if v is not None), known[-1])
+        out.append(round(k * wf_p3_ss[i], 3))
+    return tuple(out)
 
 
 def step_table(model: Any, ambient: Any, health: Any, valve: Valve,

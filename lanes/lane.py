@@ -15,9 +15,10 @@ Control law (``docs/control.md`` has the block diagram in words and the numbers)
   from its limit never slows the governor down;
 * schedules: acceleration and deceleration Wf/(P3 sqrt(theta)) versus corrected speed
   Ngg/sqrt(theta), theta = T0/288.15 K, built from the steady operating line with margins;
-* selection: ``u = min(gov, ngg_max, p3_max, texh_max, accel)``, then ``max(u, decel)`` (the
-  decel schedule, which prevents flame-out, overrides the max limiters), then the absolute
-  ``wf_min``/``wf_max`` clamps. ``LaneCommand.limiter`` names the winner;
+* selection: ``u = min(gov, ngg_max, p3_max, texh_max, accel, surge_margin)``, then
+  ``max(u, decel)`` (the decel schedule, which prevents flame-out, overrides the max
+  limiters), then the absolute ``wf_min``/``wf_max`` clamps. ``LaneCommand.limiter`` names
+  the winner;
 * inputs: per signal the assignment's source (own channel, other channel, virtual), falling
   down own -> other -> virtual from there, then holding the last good value; readings are
   accepted only finite and inside the transducer range. The loops see them through a
@@ -67,8 +68,8 @@ CONTROL_SIGNALS = ("npt", "ngg", "p3", "texh")
 LIMIT_LOOPS = ("ngg_max", "p3_max", "texh_max")
 """Max-limiter loops, on CONTROL_SIGNALS[1:] in this order."""
 
-LIMITERS = ("speed", "ngg_max", "p3_max", "texh_max", "accel", "decel", "wf_min", "wf_max",
-            "hold")
+LIMITERS = ("speed", "ngg_max", "p3_max", "texh_max", "accel", "surge_margin", "decel",
+            "wf_min", "wf_max", "hold")
 """Values of ``LaneCommand.limiter``: the loop in charge ("hold" = no valid speed reading,
 holding the last command). A standby lane names the loop its own law selects."""
 
@@ -195,6 +196,9 @@ class Lane:
         self._wf_min, self._wf_max = cfg.wf_min_kgps, cfg.wf_max_kgps
         self._transfer_rate = cfg.transfer_rate_per_s * cfg.wf_full_load_kgps
         self._offset = 0.0  # published command minus the law's, during a take-over
+        self._accel_on = cfg.surge_protection
+        # Surge-margin ceiling on the accel schedule, kg/s per Pa (one for both sets).
+        self._surge = Table(cfg.op_line_ngc_rpm, [v * 1e-6 for v in cfg.surge_wf_p3])
         self._blend_rate = 1.0 / cfg.mode_blend_s if cfg.mode_blend_s > 0.0 else math.inf
         self._max_other_age = cfg.max_other_age_frames
         self._max_virtual_age = cfg.max_virtual_age_frames
@@ -512,8 +516,15 @@ class Lane:
                     self._blend_w = w
                     acc = bf.acc.at(ngc) * root_theta * p3 * (1.0 - w) + acc * w
                     dec = bf.decel(ngc, root_theta) * p3_raw * (1.0 - w) + dec * w
-            if acc < cmd:
-                cmd, limiter = acc, "accel"
+            if self._accel_on:
+                # The ceiling that holds sm_min_pct; it lies above both sets' schedules on the
+                # defaults, so it acts only on a schedule set beyond what the surge line allows.
+                cap = self._surge.at(ngc) * root_theta * p3
+                if cap < acc:
+                    if cap < cmd:
+                        cmd, limiter = cap, "surge_margin"
+                elif acc < cmd:
+                    cmd, limiter = acc, "accel"
             if dec > cmd:
                 cmd, limiter = dec, "decel"
         if cmd < self._wf_min:

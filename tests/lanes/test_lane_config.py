@@ -12,7 +12,7 @@ from bus.config import load_dataclass
 from bus.errors import ConfigError
 from lanes import LaneConfig, LaneSettings, load_lane_config
 from lanes.config import ConservativeSettings
-from lanes.evaluation import lbo_line, operating_line
+from lanes.evaluation import lbo_line, operating_line, surge_limit_line
 from lanes.lane import accel_schedule, decel_schedule
 from lanes.schedule import Table
 from plant.engine import Ambient, EngineModel, EngineParams, Health
@@ -103,6 +103,24 @@ def test_schedule_tables_match_the_engine_operating_line() -> None:
         assert steady(ngc) == pytest.approx(wf_p3, rel=0.02)
     for mine, engine in zip(CFG.lbo_wf_p3, lbo, strict=True):
         assert mine == pytest.approx(engine, rel=0.03)
+
+
+def test_surge_ceiling_is_the_engine_s_and_lies_above_both_schedules() -> None:
+    """The ratio unit that holds sm_min_pct on an acceleration (the engine's surge line), and
+    the defaults leave it to the schedules: it acts only on a schedule set beyond it."""
+    model, _, _ = engine_line()
+    line = surge_limit_line(model, Ambient(), Health(), CFG.op_line_ngc_rpm, CFG.op_line_wf_p3,
+                            CFG.sm_min_pct)
+    for mine, engine in zip(CFG.surge_wf_p3, line, strict=True):
+        assert mine == pytest.approx(engine, rel=0.01)
+    cap = Table(CFG.op_line_ngc_rpm, CFG.surge_wf_p3)
+    for mode in ("normal", "conservative"):
+        acc = accel_schedule(CFG, mode)
+        assert all(cap(n) > acc(n) * 1.1 for n in CFG.op_line_ngc_rpm)
+    # A stricter minimum margin is a lower ceiling.
+    strict_line = surge_limit_line(model, Ambient(), Health(), CFG.op_line_ngc_rpm,
+                                   CFG.op_line_wf_p3, 15.0)
+    assert all(a < b for a, b in zip(strict_line, line, strict=True))
 
 
 @pytest.mark.parametrize("mode", ["normal", "conservative"])
