@@ -92,8 +92,8 @@ def _operating_line_text(model: EngineModel, ops: Sequence[OperatingPoint],
                          markdown: bool) -> str:
     p = model.params
     header = ("load %", "load MW", "Ngg rpm", "Npt rpm", "Wf kg/s", "W_air kg/s", "PR",
-              "T3 K", "T4 K", "T45 K", "Texh K", "P3 kPa", "pe MW", "eta_th %",
-              "GG bal. %", "PT bal. %")
+              "PR surge", "SM %", "T3 K", "T4 K", "T45 K", "Texh K", "P3 kPa", "pe MW",
+              "eta_th %", "GG bal. %", "PT bal. %")
     rows = []
     for op in ops:
         o = op.outputs
@@ -102,7 +102,8 @@ def _operating_line_text(model: EngineModel, ops: Sequence[OperatingPoint],
         rows.append((
             f"{100 * op.load_w / p.rated_power_w:.1f}", f"{op.load_w / 1e6:.2f}",
             f"{o['ngg']:.0f}", f"{o['npt']:.0f}", f"{op.wf_kgps:.4f}", f"{o['w_air']:.2f}",
-            f"{o['pr']:.2f}", f"{o['t3']:.1f}", f"{o['t4']:.1f}", f"{o['t45']:.1f}",
+            f"{o['pr']:.2f}", f"{o['pr_surge']:.2f}", f"{o['surge_margin_pct']:.1f}",
+            f"{o['t3']:.1f}", f"{o['t4']:.1f}", f"{o['t45']:.1f}",
             f"{o['texh']:.1f}", f"{o['p3'] / 1e3:.1f}", f"{o['pe'] / 1e6:.3f}",
             f"{100 * eta:.2f}", _pct6(gg), _pct6(pt),
         ))
@@ -125,6 +126,8 @@ def _design_point_text(model: EngineModel, markdown: bool) -> str:
         ("air flow", f"{o['w_air']:.2f}", "kg/s"),
         ("fuel-air ratio", f"{o['far']:.5f}", "-"),
         ("compressor pressure ratio", f"{o['pr']:.2f}", "-"),
+        ("surge line pressure ratio (design flow)", f"{o['pr_surge']:.2f}", "-"),
+        ("surge margin (PR_surge - PR) / PR", f"{o['surge_margin_pct']:.1f}", "%"),
         ("Ngg (design)", f"{o['ngg']:.0f}", "rpm"),
         ("Npt (rated)", f"{o['npt']:.0f}", "rpm"),
         ("p3 (CDP)", f"{o['p3'] / 1e3:.1f}", "kPa"),

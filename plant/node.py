@@ -52,6 +52,13 @@ SRC = "plant"
 if Measurements.__struct_fields__[:len(MEASURED)] != MEASURED:
     raise ImportError("plant.sensors.MEASURED must lead bus.messages.Measurements' fields")
 HEALTH_LO, HEALTH_HI = 0.3, 1.5  # the engine model's accepted range of health multipliers
+POWER_LIMITS = ("ngg_max", "p3_max", "texh_max", "surge_margin", "wf_max")
+"""Lane limiters that cap the power (the acceleration schedule only delays it)."""
+POWER_LIMITED_S = 1.0
+"""A limiter holding the delivered power under 99 % of the demand this long is a
+``power_limited`` event (once per episode; the episode ends after as long without)."""
+_LOAD_LAW = {"island_generator": 1.0, "mechanical_drive": 3.0, "grid": 0.0}
+"""Exponent k of P_e = load_w (Npt / Npt_rated)^k per load kind."""
 SURGE_CLEAR_PCT = 2.0
 """A surge episode ends when the margin is back above this [%]: the next crossing of the
 line is a new ``surge`` event (no chatter of events on a margin hovering at 0)."""
@@ -113,7 +120,26 @@ class Plant:
     ) -> None:
         self.scenario = scenario
         self.params = params or EngineParams()
-        self.model: EngineCore = model if model is not None else EngineModel(self.params)
+        load = scenario.load
+        self.load_kind = load.kind
+        if model is None:
+            model = EngineModel(dataclasses.replace(
+                self.params, load_speed_exponent=_LOAD_LAW[load.kind],
+                grid_stiffness_pu=load.grid_stiffness_pu if load.kind == "grid" else 0.0))
+        elif load.kind != "island_generator":
+            raise ConfigError(scenario.path or scenario.name, "load.kind",
+                              "island_generator with an outside engine (its load is its own)",
+                              load.kind)
+        self.model: EngineCore = model
+        # Under-frequency protection (island): connected fraction of the scheduled load.
+        self.connected_frac = 1.0
+        self._shed_rpm = load.shed_speed_frac * self.params.npt_rated_rpm
+        self._under_s = 0.0
+        self.sheds = 0
+        self._applied_limiter = ""
+        self._limited_s = 0.0  # time the applied limiter has held the power under the demand
+        self._free_s = 0.0
+        self._limited = False
         check_health_params(scenario, self.model.health_params)
         self.clock = clock
         self.dt_s = scenario.dt_s
@@ -224,7 +250,7 @@ class Plant:
         self.demand_kgps = demand
         self.wf_kgps = self.valve.step(self.wf_kgps, demand)
         self._load_frac = self.load_frac(t)
-        load_w = self._load_frac * self.params.rated_power_w
+        load_w = self._load_frac * self.params.rated_power_w * self.connected_frac
         if self.scenario.ambient.changes:
             self._set_ambient(t)
         health_map, health = self._health_now(t)
@@ -237,6 +263,9 @@ class Plant:
         sm = out.get("surge_margin_pct")
         if sm is not None:
             self._surge_check(sm, out, t, t_wall, events)
+        if self.load_kind == "island_generator":
+            self._under_frequency(out, load_w, t, t_wall, events)
+        self._power_limit(out, load_w, lane, t, t_wall, events)
         readings = self._sample(t, advance=True)
         # The frame's messages carry the moment the readings were formed: the time the
         # emulation spends integrating the engine up to frame k is not part of a real loop's
@@ -259,6 +288,46 @@ class Plant:
                 wf=self.wf_kgps, episode=self.surges))
         elif self._in_surge and sm > SURGE_CLEAR_PCT:
             self._in_surge = False
+
+    def _under_frequency(self, out: Mapping[str, float], load_w: float, t: float, t_wall: float,
+                         events: list[Event]) -> None:
+        """Island under-frequency protection: ``shed_delay_s`` under ``shed_speed_frac`` of
+        rated PT speed sheds ``shed_step_frac`` of the connected load (event ``load_shed``);
+        each further delay under it sheds again. Shed load stays off for the run."""
+        if out["npt"] >= self._shed_rpm or load_w <= 0.0:
+            self._under_s = 0.0
+            return
+        self._under_s += self.dt_s
+        if self._under_s < self.scenario.load.shed_delay_s - 1e-9:
+            return
+        self._under_s = 0.0
+        before = self.connected_frac
+        self.connected_frac = before * (1.0 - self.scenario.load.shed_step_frac)
+        self.sheds += 1
+        events.append(self._event(
+            "load_shed", t, t_wall, npt=out["npt"], shed_speed_rpm=self._shed_rpm,
+            connected_frac=self.connected_frac, previous_connected_frac=before,
+            load_w=load_w * self.connected_frac / before, stage=self.sheds))
+
+    def _power_limit(self, out: Mapping[str, float], load_w: float, lane: str, t: float,
+                     t_wall: float, events: list[Event]) -> None:
+        """``power_limited`` (the limit's name) when a lane limiter in ``POWER_LIMITS`` has
+        held the delivered power under 99 % of the demand for ``POWER_LIMITED_S``."""
+        limit = self._applied_limiter if lane else ""
+        if limit in POWER_LIMITS and out.get("pe", 0.0) < 0.99 * load_w:
+            self._free_s = 0.0
+            self._limited_s += self.dt_s
+            if not self._limited and self._limited_s >= POWER_LIMITED_S - 1e-9:
+                self._limited = True
+                events.append(self._event(
+                    "power_limited", t, t_wall, limit=limit, lane=lane, pe_w=out.get("pe"),
+                    demand_w=load_w, npt=out.get("npt")))
+            return
+        self._limited_s = 0.0
+        if self._limited:
+            self._free_s += self.dt_s
+            if self._free_s >= POWER_LIMITED_S - 1e-9:
+                self._limited = False
 
     def _set_ambient(self, t: float) -> None:
         t0, p0 = ambient_at(t, self.scenario.ambient)
@@ -289,6 +358,7 @@ class Plant:
             if why is None:
                 assert isinstance(cmd, LaneCommand)
                 self.last_good_kgps = cmd.wf_demand
+                self._applied_limiter = cmd.limiter
                 self.last_good_k = self.k
                 self.last_epoch = cmd.epoch
                 why = "; ".join(reasons) or (f"assignment names lane {lane}"
@@ -473,7 +543,7 @@ class Plant:
         values["p0"] = self.ambient.p0_pa
         frac = self._load_frac
         values["load_frac"] = frac
-        values["load_w"] = frac * self.params.rated_power_w
+        values["load_w"] = frac * self.params.rated_power_w * self.connected_frac
         sm = values.pop("surge_margin_pct", None)  # a field of its own (the contract names it)
         faults = self._truth_faults(t) if self.sensor_faults or self.component_faults else []
         # The cached map itself: it is replaced when the health changes, never changed.

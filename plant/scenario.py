@@ -74,10 +74,29 @@ class LoadChange:
     ramp_s: float = 0.0
 
 
+LOAD_KINDS = ("island_generator", "mechanical_drive", "grid")
+"""Values of ``[load] kind`` (docs/scenarios.md "Loads")."""
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class LoadSchedule:
+    """The load the power turbine drives and its schedule (fractions of rated power).
+
+    ``kind``: ``island_generator`` (power ~ speed, constant torque; with an under-frequency
+    protection: below ``shed_speed_frac`` of rated PT speed for ``shed_delay_s`` it sheds
+    ``shed_step_frac`` of the connected load, again after every further ``shed_delay_s``
+    under it); ``mechanical_drive`` (torque ~ speed^2, power ~ speed^3: a pump or compressor);
+    ``grid`` (the schedule is the power dispatched, the grid holds the speed with a
+    synchronising power of ``grid_stiffness_pu`` per pu speed).
+    """
+
     initial_frac: float = 1.0
     changes: tuple[LoadChange, ...] = ()
+    kind: str = "island_generator"
+    shed_speed_frac: float = 0.60
+    shed_delay_s: float = 2.0
+    shed_step_frac: float = 0.5
+    grid_stiffness_pu: float = 50.0
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -300,6 +319,19 @@ def _check_scenario(sc: Scenario, path: str) -> None:
         v = getattr(sc.health, p)
         if not 0.5 <= v <= 1.5:
             raise ConfigError(path, f"health.{p}", "a health multiplier in [0.5, 1.5]", v)
+    ld = sc.load
+    if ld.kind not in LOAD_KINDS:
+        raise ConfigError(path, "load.kind", f"one of {', '.join(LOAD_KINDS)}", ld.kind)
+    if not 0.0 < ld.shed_speed_frac < 1.0:
+        raise ConfigError(path, "load.shed_speed_frac", "a fraction of rated PT speed in (0, 1)",
+                          ld.shed_speed_frac)
+    if not 0.0 < ld.shed_delay_s <= 600.0:
+        raise ConfigError(path, "load.shed_delay_s", "a delay in (0, 600] s", ld.shed_delay_s)
+    if not 0.0 < ld.shed_step_frac <= 1.0:
+        raise ConfigError(path, "load.shed_step_frac", "a fraction in (0, 1]", ld.shed_step_frac)
+    if not 1.0 <= ld.grid_stiffness_pu <= 1000.0:
+        raise ConfigError(path, "load.grid_stiffness_pu", "a stiffness in [1, 1000] pu/pu",
+                          ld.grid_stiffness_pu)
     _check_load_frac(sc.load.initial_frac, path, "load.initial_frac")
     _check_schedule(sc.load.changes, path, "load.changes")
     for i, c in enumerate(sc.load.changes):

@@ -158,7 +158,7 @@ def size_engine(p: EngineParams) -> Sizing:
 
 
 class EngineModel:
-    """Twin-shaft industrial gas turbine driving an island-mode generator.
+    """Twin-shaft industrial gas turbine driving a load (an island generator by default).
 
     Pure: no method mutates the model or its arguments; every call with the same arguments
     returns the same result. ``derivatives``, ``outputs`` and ``step`` are scalar ``math``
@@ -189,6 +189,7 @@ class EngineModel:
             0.05 * p.npt_rated_rpm * RPM_TO_RAD_S,
         )
         self._surge = (1.0 / s.wc_design, s.pr_surge_design, p.surge_line_exponent)
+        self._grid_w = p.grid_stiffness_pu * p.rated_power_w  # synchronising power per pu speed
 
     # ------------------------------------------------------------------ hot path
     def _eval(self, x: tuple[float, ...], wf: float, load_w: float, amb: Ambient,
@@ -263,6 +264,8 @@ class EngineModel:
         pw_pt = (w45 if w45 > 0.0 else 0.0) * cp_pt * (t45 - t5)
         # Island load and train losses.
         pe = load_w * u_pt if k_load == 1.0 else load_w * u_pt ** k_load
+        if self._grid_w:  # on the grid: the bus's synchronising power holds the speed
+            pe += self._grid_w * (u_pt - 1.0)
         pw_loss = loss_r * u_pt * u_pt
         # Shaft dynamics: J w dw/dt = net power.
         om_gg = ngg * RPM_TO_RAD_S

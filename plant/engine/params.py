@@ -161,7 +161,11 @@ class EngineParams:
     """No-load losses of the PT train (windage, bearings, excitation) at rated speed, as a
     fraction of rated power, scaling with speed squared."""
     load_speed_exponent: float = 1.0
-    """Island load: P_e = load_w (Npt / Npt_rated)^k; 1 = constant torque."""
+    """Load law P_e = load_w (Npt / Npt_rated)^k: 1 = a constant-torque island load (the
+    ``island_generator``), 3 = torque ~ speed^2 (a ``mechanical_drive``), 0 on the grid."""
+    grid_stiffness_pu: float = 0.0
+    """Synchronising power of the grid [pu rated power per pu PT speed]: P_e gains
+    K P_rated (Npt / Npt_rated - 1), so the grid holds the speed; 0 = no grid (island)."""
 
     # --- dynamics
     j_gg_kgm2: float = 14.0
@@ -193,6 +197,7 @@ class EngineParams:
             "stodola_linear_frac": (1e-4, 0.5), "eta_mech_gg": (0.8, 1.0),
             "eta_gearbox": (0.8, 1.0), "eta_generator": (0.8, 1.0),
             "train_loss_rated_frac": (0.0, 0.1), "load_speed_exponent": (0.0, 3.0),
+            "grid_stiffness_pu": (0.0, 1000.0),
             "j_gg_kgm2": (0.01, 1e4), "h_pt_train_s": (0.05, 30.0),
             "v_comb_m3": (1e-3, 100.0), "v_itd_m3": (1e-3, 100.0),
             "max_substep_s": (1e-4, 0.1),
