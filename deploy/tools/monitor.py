@@ -80,6 +80,7 @@ class RigView:
     _all_events: deque[Any] = field(default_factory=lambda: deque(maxlen=TIMING_HISTORY))
     _started: Any = None  # the supervisor's supervisor_started event (thresholds, rates)
     _switches: int = 0
+    power_limited: Any = None  # the plant's latest power_limited event
     _chain: tuple[int, dict[str, Any] | None] = (0, None)  # (switches seen, cached chain)
 
     def update(self, key: str, msg: Any, now: float) -> None:
@@ -102,6 +103,8 @@ class RigView:
                 self._all_events.append(msg)
             if msg.kind in SWITCH_EVENTS:
                 self._switches += 1
+            if msg.kind == "power_limited":
+                self.power_limited = msg
 
     def reject(self, key: str) -> None:
         self.rejects[key] = self.rejects.get(key, 0) + 1
@@ -113,6 +116,22 @@ class RigView:
         if act is not None and act.lane:
             return str(act.lane)
         return str(asg.active_lane) if asg is not None else "A"
+
+    def limits_text(self) -> str:
+        """The applied lane's loop in charge, the surge margin (truth and the model's) and
+        whether a limit caps the power (the plant's ``power_limited`` event, while the lane
+        still rests on that limit)."""
+        cmd = self.latest.get(f"lane/{self.applied_lane}/command")
+        limiter = str(cmd.limiter) if cmd is not None else "-"
+        truth, virt = self.latest.get("plant/truth"), self.latest.get("virtual/estimate")
+        sm_t = getattr(truth, "surge_margin_pct", None)
+        sm_v = getattr(virt, "surge_margin_pct", None)
+        text = (f"in charge: {limiter}   surge margin {_fmt(sm_t)} % (model {_fmt(sm_v)} %)"
+                + ("  SURGED" if getattr(truth, "surged", False) else ""))
+        pl = self.power_limited
+        if pl is not None and pl.detail.get("limit") == limiter:
+            text += f"   power limited by {limiter} (since k={pl.k})"
+        return text
 
     def rate(self, key: str, now: float, window_s: float = RATE_WINDOW_S) -> float:
         """Messages per second on ``key`` over the last ``window_s``."""
@@ -185,6 +204,7 @@ class RigView:
         if act is not None:
             lines.append(Text(f"fuel applied {act.wf_applied:.4f} kg/s from lane "
                               f"{act.lane or '-'} ({act.source})"))
+        lines.append(Text(self.limits_text()))
         lat = self.latency()
         lines.append(Text("loop latency sensor -> command: " + (
             "-" if lat is None else f"p50 {lat['p50']:.1f} ms  p99 {lat['p99']:.1f} ms  "

@@ -9,7 +9,16 @@ import pytest
 
 from bus.codec import to_map
 from bus.errors import UserError
-from bus.messages import Actuator, Assignment, Diagnosis, Event, RequestReply, SensorFrame
+from bus.messages import (
+    Actuator,
+    Assignment,
+    Diagnosis,
+    Event,
+    LaneCommand,
+    RequestReply,
+    SensorFrame,
+    Truth,
+)
 from bus.signals import SIGNALS
 from deploy.cli import build_parser
 from deploy.tools import inject
@@ -185,3 +194,26 @@ def test_a_refusal_by_the_plant_names_the_options_too() -> None:
     assert inject.describe(no) == (
         "rejected (refused) at frame 5 (t = 0.050 s): inject/fault: --value-pct: expected a "
         "reading outside the sensor range [0.0, 900.0] (after % of full load), got 5.0")
+
+
+def test_monitor_names_the_limit_that_caps_the_power_and_the_surge_margin() -> None:
+    view = RigView("duallane/rig0")
+    view.update("plant/actuator", Actuator(k=5, t=0.1, src="plant", wf_demand=1.0,
+                                           wf_applied=1.0, lane="A", epoch=1,
+                                           source="assigned"), now=0.1)
+    view.update("plant/truth", Truth(k=5, t=0.1, src="plant", values={}, health={},
+                                     surge_margin_pct=14.25), now=0.1)
+
+    def command(limiter: str) -> LaneCommand:
+        return LaneCommand(k=5, t=0.1, src="lane_A", lane="A", wf_demand=1.0, mode="normal",
+                           role="active", epoch=1, limiter=limiter)
+
+    view.update("lane/A/command", command("texh_max"), now=0.1)
+    assert "in charge: texh_max" in view.render(now=0.1)
+    assert "surge margin 14.25 %" in view.render(now=0.1)
+    assert "power limited" not in view.render(now=0.1)
+    view.update("supervisor/event", Event(k=5, t=0.1, src="plant", kind="power_limited",
+                                          detail={"limit": "texh_max"}), now=0.1)
+    assert "power limited by texh_max (since k=5)" in view.render(now=0.1)
+    view.update("lane/A/command", command("speed"), now=0.1)  # the limit let go
+    assert "power limited" not in view.render(now=0.1)
