@@ -34,6 +34,7 @@ Series = Mapping[str, Mapping[str, np.ndarray]]
 _LIMITER_COLOURS = {
     "speed": "#cfe8cf", "ngg_max": "#f6d5a8", "accel": "#f4b6b6", "decel": "#b6cdf4",
     "p3_max": "#e3c6f0", "texh_max": "#f4e7a1", "wf_min": "#d9d9d9", "wf_max": "#bfbfbf",
+    "surge_margin": "#f08080",
 }
 
 
@@ -92,8 +93,8 @@ def plot_run(timeseries: str | Path | Series, out_dir: str | Path | None = None,
     out.mkdir(parents=True, exist_ok=True)
     plt = _pyplot()
     paths = []
-    for name, draw in (("npt", _plot_npt), ("fuel", _plot_fuel), ("signals", _plot_signals),
-                       ("health", _plot_health)):
+    for name, draw in (("npt", _plot_npt), ("fuel", _plot_fuel), ("surge", _plot_surge),
+                       ("signals", _plot_signals), ("health", _plot_health)):
         fig = draw(plt, ts, events)
         if fig is None:
             continue
@@ -201,6 +202,40 @@ def _plot_fuel(plt, ts: Series, events):  # type: ignore[no-untyped-def]
     ax.grid(True, alpha=0.3)
     ax.legend(**LEGEND_BESIDE, title="bands: limiter in charge", title_fontsize=8)
     ax.set_title("Fuel demand and the limiter in charge")
+    plotmarks.finish(fig, marks)
+    return fig
+
+
+def _plot_surge(plt, ts: Series, events):  # type: ignore[no-untyped-def]
+    """The compressor's surge margin through the run (both block load steps of the seed-1
+    manoeuvre): the truth, the real-time model's estimate, the lanes' minimum and the line."""
+    from lanes.config import LaneConfig
+
+    truth = ts.get("plant/truth", {})
+    if "surge_margin_pct" not in truth or truth["surge_margin_pct"].dtype == object:
+        return None
+    marks = plotmarks.markers(events)
+    fig, ax = plt.subplots(figsize=(11, 5.0))
+    ax.plot(truth["t"], truth["surge_margin_pct"], "k", lw=1.4, zorder=3, label="true")
+    est = ts.get("virtual/estimate", {})
+    sm_v = est.get("surge_margin_pct")
+    if sm_v is not None and sm_v.dtype != object:
+        ax.plot(est["t"], sm_v, "C0", lw=0.7, zorder=2, label="model (virtual sensor)")
+    sm_min = LaneConfig().sm_min_pct
+    ax.axhline(sm_min, color="C1", ls="--", lw=1.0, label=f"lanes' minimum {sm_min:g} %")
+    ax.axhline(0.0, color="C3", ls="-", lw=1.0, label="surge line (0 %)")
+    for e in events:
+        if e.get("kind") == "surge":
+            ax.plot([e["t"]], [e["detail"].get("surge_margin_pct", 0.0)], "rx", ms=8,
+                    label="surge (plant event)")
+    plotmarks.draw(ax, marks)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("surge margin (PR_surge - PR) / PR [%]")
+    ax.grid(True, alpha=0.3)
+    handles, labels = ax.get_legend_handles_labels()
+    unique = dict(zip(labels, handles, strict=True))
+    ax.legend(unique.values(), unique.keys(), **LEGEND_BESIDE)
+    ax.set_title("Compressor surge margin")
     plotmarks.finish(fig, marks)
     return fig
 

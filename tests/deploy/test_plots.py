@@ -104,7 +104,7 @@ def test_health_figure_estimates_against_truth_and_kappa(full_run: dict[str, Any
 def test_every_plot_as_svg_and_png(full_run: dict[str, Any], tmp_path: Path) -> None:
     svg = plots.plot_run(full_run["ts"], tmp_path / "svg", events=full_run["events"],
                          fmt="svg")
-    names = ["npt", "fuel", "signals", "health", "residuals", "states", "decisions"]
+    names = ["npt", "fuel", "surge", "signals", "health", "residuals", "states", "decisions"]
     assert [p.name for p in svg] == [f"{n}.svg" for n in names]
     assert all(p.read_text(encoding="utf-8").startswith("<?xml") for p in svg)
     with pytest.raises(UserError, match="--format"):
@@ -142,6 +142,7 @@ def _figures(full_run: dict[str, Any], events: list[dict[str, Any]]) -> dict[str
     ts = full_run["ts"]
     th = sup._thresholds(full_run["events"])
     figs = {"npt": plots._plot_npt(plt, ts, events), "fuel": plots._plot_fuel(plt, ts, events),
+            "surge": plots._plot_surge(plt, ts, events),
             "signals": plots._plot_signals(plt, ts, events),
             "health": plots._plot_health(plt, ts, events),
             "residuals": sup._residuals(plt, ts, events, th),
@@ -249,14 +250,14 @@ def test_labels_and_legends_do_not_overlap(full_run: dict[str, Any], pile: dict[
 
 def test_every_axis_names_its_quantity_and_unit(pile: dict[str, Any]) -> None:
     figs = pile
-    for name in ("npt", "fuel", "signals", "health", "residuals"):
+    for name in ("npt", "fuel", "surge", "signals", "health", "residuals"):
         for ax in figs[name].axes:
             assert "[" in ax.get_ylabel() and "]" in ax.get_ylabel(), (name, ax.get_ylabel())
             if ax.get_xlabel():
                 assert ax.get_xlabel() == "time [s]"
     # a legend on every panel with more than one trace (the decision panels have one each),
     # beside it (test_labels_and_legends_do_not_overlap), in a readable size
-    for name in ("npt", "fuel", "signals", "health", "residuals", "states"):
+    for name in ("npt", "fuel", "surge", "signals", "health", "residuals", "states"):
         panels = [ax for ax in figs[name].axes if ax.get_ylabel() != "load [% rated]"]
         for ax in panels:
             assert ax.get_legend() is not None, name
