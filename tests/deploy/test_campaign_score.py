@@ -335,3 +335,15 @@ def test_worst_cases_say_none_when_there_are_none():
     md = markdown(summarise(_two_bias_cases(), meta={"out": "OUT"}))
     after = md.split("## Worst cases", 1)[1].split("##", 1)[0]
     assert "| m | bias | missed bias p3/1; switch missing |" in after
+
+
+def test_the_plant_s_surge_events_are_counted_per_case_and_in_the_headline():
+    surge = ev(30.0, "surge", src="plant", surge_margin_pct=-1.2, episode=1)
+    again = ev(31.0, "surge", src="plant", surge_margin_pct=-0.4, episode=2)
+    surged = dict(score_case(stream(surge, again), TRUTH, info([], cls="fault_free")),
+                  index=0, name="s")
+    calm = dict(score_case(start(), TRUTH, info([], cls="fault_free")), index=1, name="c")
+    assert surged["surge_events"] == 2 and calm["surge_events"] == 0
+    assert surged["false_alarms"] == 0  # a plant event is not the supervisor's alarm
+    h = summarise([surged, calm])["headline"]
+    assert h["surge_events"] == 2 and h["cases_with_surge"] == 1
