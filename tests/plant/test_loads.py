@@ -102,7 +102,7 @@ def test_grid_holds_the_speed_and_the_power_follows_the_dispatch() -> None:
 
 
 def test_bad_load_kind_is_one_clear_error() -> None:
-    with pytest.raises(ConfigError, match=r"load\.kind"):
+    with pytest.raises(ConfigError, match=r"load\.kind.*island_generator, mechanical_drive, grid"):
         scenario_from_table(tomllib.loads(
             'name = "x"\ndescription = ""\nduration_s = 1.0\nseed = 1\n[load]\nkind = "pump"\n'),
             "bad.toml")
