@@ -122,6 +122,12 @@ class EngineParams:
     """Efficiency fall-off with speed: eta = eta_d / (1 + a (n-1)^2 + b (r-r_d)^2), this is a."""
     comp_eff_line_coeff: float = 0.8
     """... and this is b."""
+    surge_margin_design_pct: float = 22.0
+    """Surge margin (PR_surge - PR) / PR x 100 at the design point [%]; fixes the surge line's
+    design point (docs/engine.md "Surge line": 20-25 % is typical of industrial compressors)."""
+    surge_line_exponent: float = 1.3
+    """Surge line PR_surge - 1 ~ (Wc / Wc_design)^b in corrected flow; this is b (the ISO
+    operating line runs about ^1.37, so the steady margin grows slowly towards idle)."""
 
     # --- ducts and combustor
     inlet_loss_frac: float = 0.01
@@ -155,7 +161,11 @@ class EngineParams:
     """No-load losses of the PT train (windage, bearings, excitation) at rated speed, as a
     fraction of rated power, scaling with speed squared."""
     load_speed_exponent: float = 1.0
-    """Island load: P_e = load_w (Npt / Npt_rated)^k; 1 = constant torque."""
+    """Load law P_e = load_w (Npt / Npt_rated)^k: 1 = a constant-torque island load (the
+    ``island_generator``), 3 = torque ~ speed^2 (a ``mechanical_drive``), 0 on the grid."""
+    grid_stiffness_pu: float = 0.0
+    """Synchronising power of the grid [pu rated power per pu PT speed]: P_e gains
+    K P_rated (Npt / Npt_rated - 1), so the grid holds the speed; 0 = no grid (island)."""
 
     # --- dynamics
     j_gg_kgm2: float = 14.0
@@ -178,7 +188,8 @@ class EngineParams:
             "eta_comp_design": (0.5, 0.98), "comp_r_design": (0.05, 0.95),
             "comp_line_exponent": (1.5, 10.0), "comp_flow_speed_exponent": (0.5, 4.0),
             "comp_pr_speed_exponent": (1.0, 4.0), "comp_eff_speed_coeff": (0.0, 10.0),
-            "comp_eff_line_coeff": (0.0, 10.0), "inlet_loss_frac": (0.0, 0.2),
+            "comp_eff_line_coeff": (0.0, 10.0), "surge_margin_design_pct": (1.0, 100.0),
+            "surge_line_exponent": (0.3, 4.0), "inlet_loss_frac": (0.0, 0.2),
             "exhaust_loss_frac": (0.0, 0.2), "comb_loss_design_frac": (0.0, 0.2),
             "comb_eff_design": (0.5, 1.0), "far_lbo": (0.0, 0.05),
             "far_stoich": (0.03, 0.1),
@@ -186,6 +197,7 @@ class EngineParams:
             "stodola_linear_frac": (1e-4, 0.5), "eta_mech_gg": (0.8, 1.0),
             "eta_gearbox": (0.8, 1.0), "eta_generator": (0.8, 1.0),
             "train_loss_rated_frac": (0.0, 0.1), "load_speed_exponent": (0.0, 3.0),
+            "grid_stiffness_pu": (0.0, 1000.0),
             "j_gg_kgm2": (0.01, 1e4), "h_pt_train_s": (0.05, 30.0),
             "v_comb_m3": (1e-3, 100.0), "v_itd_m3": (1e-3, 100.0),
             "max_substep_s": (1e-4, 0.1),
