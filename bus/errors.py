@@ -16,12 +16,13 @@ class ConfigError(UserError):
     The message names the file, the field and what was expected.
     """
 
-    def __init__(self, path: str, field: str, expected: str, got: object = None) -> None:
+    def __init__(self, path: str, field: str, expected: str, got: object = None,
+                 hint: str = "") -> None:
         self.path, self.field, self.expected, self.got = path, field, expected, got
         msg = f"{path}: field '{field}': expected {expected}"
         if got is not None:
             msg += f", got {got!r}"
-        super().__init__(msg)
+        super().__init__(msg + hint)
 
 
 def did_you_mean(name: str, choices: Iterable[str]) -> str:

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from bus.config import load_dataclass, read_toml
-from bus.errors import ConfigError, UserError, did_you_mean
+from bus.errors import ConfigError, did_you_mean
 from bus.resources import package_file
 from bus.signals import HEALTH_PARAMS
 from plant.actuator import ActuatorConfig
@@ -188,8 +188,9 @@ def resolve_scenario_path(name_or_path: str) -> Path:
     shipped = SCENARIO_DIR / f"{name_or_path}.toml"
     if not shipped.is_file():
         known = sorted(f.stem for f in SCENARIO_DIR.glob("*.toml"))
-        raise UserError(f"scenario {name_or_path!r} not found{did_you_mean(name_or_path, known)}"
-                        f" (expected a TOML path or a shipped scenario: {', '.join(known)})")
+        raise ConfigError(name_or_path, "<scenario>",
+                          f"a TOML path or a shipped scenario: {', '.join(known)}", "not found",
+                          hint=did_you_mean(name_or_path, known))
     return shipped
 
 
