@@ -56,7 +56,13 @@ def from_schema(prop: dict[str, Any], top: bool = False) -> st.SearchStrategy[An
         return st.just(prop["const"])
     if "enum" in prop:
         return st.sampled_from(prop["enum"])
+    if "anyOf" in prop:  # an optional field: float | None
+        return st.one_of(*(from_schema(p) for p in prop["anyOf"]))
     kind = prop.get("type")
+    if kind == "null":
+        return st.none()
+    if kind == "boolean":
+        return st.booleans()
     if kind == "integer":
         return st.integers(prop.get("minimum", -(2**53)), prop.get("maximum", 2**53))
     if kind == "number":
