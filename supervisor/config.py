@@ -195,6 +195,58 @@ class CoefficientConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class ComponentConfig:
+    """The component-fault test (``[supervisor.component]``, ``supervisor.component``;
+    docs/diagnosis.md "Component faults"). Residuals over sigma_a.
+
+    - ``filter_s``: low-pass of both channels' mean analytical residual per signal.
+    - ``significant_sigma``, ``significant_tau``: a signal has departed when its filtered
+      residual is over the larger of this many sigma_a and this fraction of its tau_min.
+    - ``noise_sigma``, ``rel_tol``: the fit's misfit scale per signal, sqrt(noise^2 +
+      (rel_tol * predicted)^2): the filtered residual's spread at steady state, and the share
+      of a predicted move that the quasi-steady sensitivity leaves to the dynamics.
+    - ``every_s``: the fit runs this often while a test is open (not every frame).
+    - ``single_s``: a test is closed as a sensor's pattern when one signal alone has
+      departed this long after it opened, every other within half its level.
+    - ``window_s``: a test that health has not explained by then is closed (the sensor rules
+      as before).
+    - ``settled_s``, ``reacquire_s``: after a component fault the tuner re-acquires until
+      every residual is within half tau_min for ``settled_s``, or at most ``reacquire_s``.
+    - ``anchor_s``: while it re-acquires, each signal's residuals are taken against the
+      offset both channels show from the model, low-passed with this time constant while
+      they agree (frozen while they disagree).
+    - ``fit_exclude``: signals left out of the fit: the power-turbine speed, governed in the
+      plant and free in the model, departs over the power turbine's seconds-long time
+      constant, so during the test it is not near its quasi-steady value.
+    """
+
+    enabled: bool = True
+    filter_s: float = 0.3
+    significant_sigma: float = 2.0
+    significant_tau: float = 0.5
+    noise_sigma: float = 1.0
+    rel_tol: float = 0.3
+    every_s: float = 0.1
+    single_s: float = 0.5
+    window_s: float = 4.0
+    settled_s: float = 2.0
+    reacquire_s: float = 20.0
+    anchor_s: float = 0.3
+    fit_exclude: tuple[str, ...] = ("npt",)
+
+    def __post_init__(self) -> None:
+        for name in ("filter_s", "significant_sigma", "noise_sigma", "every_s", "window_s",
+                     "settled_s", "reacquire_s", "anchor_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"component.{name} must be a finite number > 0, got {v}")
+        for name in ("significant_tau", "rel_tol", "single_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"component.{name} must be a finite number >= 0, got {v}")
+
+
+@dataclass(frozen=True, slots=True)
 class SupervisorConfig:
     """Everything about the supervisor that is not a measured threshold.
 
@@ -263,6 +315,7 @@ class SupervisorConfig:
     frame both channels agreed with the model, and the channels' mean moved further than the
     model did since then (docs/diagnosis.md, "No cascades")."""
     coefficients: CoefficientConfig = field(default_factory=CoefficientConfig)
+    component: ComponentConfig = field(default_factory=ComponentConfig)
 
     def __post_init__(self) -> None:
         if not (self.frame_rate_hz > 0.0 and math.isfinite(self.frame_rate_hz)):

@@ -157,6 +157,9 @@ class SignalDiagnoser:
         self._since_inband = 0
         self._abrupt_frames = round(self.config.common_mode_abrupt_s
                                     * self.config.frame_rate_hz)
+        # Offset of the stale model while the tuner re-acquires (None: not anchored).
+        self._anchor: float | None = None
+        self._anchor_alpha = lowpass_alpha(cfg.component.anchor_s, dt)
         self._noise = _NoiseSplit(lowpass_alpha(self.config.noise_filter_s, dt),
                                   2.0 * self.th.sigma * self.th.sigma)
         th = self.th
@@ -170,7 +173,8 @@ class SignalDiagnoser:
 
     # -- one frame ---------------------------------------------------------------------------
     def step(self, z: tuple[float | None, float | None], z_virtual: float | None,
-             model_unproven: bool = False, others_degraded: bool = False) -> SignalStep:
+             model_unproven: bool = False, others_degraded: bool = False,
+             hold_common: bool = False, anchored: bool = False) -> SignalStep:
         """Diagnose one frame. ``z`` per channel (None = no reading this frame).
 
         ``model_unproven``: a disagreement with the model is no evidence against two agreeing
@@ -180,6 +184,12 @@ class SignalDiagnoser:
         ``others_degraded``: another signal has a channel soft or hard or is out of the
         tuner; a common-mode indication then counts only when abrupt and carried by the
         readings (:attr:`SupervisorConfig.common_mode_abrupt_s`).
+        ``hold_common``: a component-fault test is open, or the tuner re-acquires after one
+        (:mod:`supervisor.component`): common-mode indications are not counted.
+        ``anchored``: the tuner re-acquires after a component fault, so the model is stale:
+        the analytical residuals are taken against the channels' own agreement (the model
+        plus the offset both channels showed while they last agreed), and a one-channel fault
+        is placed by which channel left it, never by the stale model.
         """
         th, cfg = self.th, self.config
         isolated: list[Isolation] = []
@@ -212,6 +222,9 @@ class SignalDiagnoser:
             r_cc_f = abs(self._cc_filter.update(d)) / sigma
             r_ccs = abs(self._ccs_filter.update(d)) / sigma
         have_virtual = z_virtual is not None
+        anchor = self._anchor_offset(anchored and have_virtual)
+        if have_virtual and anchor:
+            z_virtual = z_virtual + anchor  # type: ignore[operator]
         r_a = [NOT_AVAILABLE, NOT_AVAILABLE]
         r_soft = [NOT_AVAILABLE, NOT_AVAILABLE]
         r_hard = [NOT_AVAILABLE, NOT_AVAILABLE]
@@ -226,6 +239,10 @@ class SignalDiagnoser:
                     r_soft[i] = abs(y) / sigma_a
                     e_soft[i] = y / sigma_a
                     r_hard[i] = abs(self._hard_filter[i].update(e)) / sigma_a
+        if (self._anchor is not None and e_raw[0] is not None and e_raw[1] is not None
+                and r_cc <= th.cc_threshold and r_ccs <= cfg.soft_cross_check):
+            # The channels agree: the anchor follows their mean (the stale model's offset).
+            self._anchor += self._anchor_alpha * (0.5 * (e_raw[0] + e_raw[1]))
         self.last_r_ccs = r_ccs
         self.last_r_cc = r_cc_f
         self.last_r_soft = r_soft  # read only from here on
@@ -262,7 +279,7 @@ class SignalDiagnoser:
         # that never fitted this signal; docs/diagnosis.md, "Common mode").
         # While another signal is degraded the model lacks part of its tuning (or was just
         # rolled back): only an abrupt departure of the readings themselves counts.
-        common_ok = (not model_unproven and self._agreed
+        common_ok = (not model_unproven and not hold_common and self._agreed
                      and self.name not in cfg.common_mode_protected
                      and (carried or not others_degraded))
         # The rules at the confirming thresholds, and the same pattern at the release ones:
@@ -427,6 +444,27 @@ class SignalDiagnoser:
                               and self._hard_still < 10)
         out[j] = (moved if j == 0 else -moved) / self.th.sigma_a
         return out
+
+    def _anchor_offset(self, on: bool) -> float:
+        """The anchor in force this frame (0 when off). On its first frame it starts at the
+        channels' soft-filtered mean residual and the filters are moved by it, so the
+        anchored residuals start where the channels agree; when it ends the filters are
+        moved back."""
+        filters = (*self._soft_filter, *self._hard_filter)
+        if on:
+            if self._anchor is None:
+                ys = [f.y for f in self._soft_filter if f.y is not None]
+                self._anchor = a0 = sum(ys) / len(ys) if ys else 0.0
+                for f in filters:
+                    if f.y is not None:
+                        f.y -= a0
+            return self._anchor
+        if self._anchor is not None:
+            for f in filters:
+                if f.y is not None:
+                    f.y += self._anchor
+            self._anchor = None
+        return 0.0
 
     # -- reset ------------------------------------------------------------------------------
     def in_band(self, channel: int) -> tuple[bool, str]:

@@ -59,6 +59,7 @@ from bus.requests import Answer
 from bus.signals import LANE_CHANNEL, LANES, SIGNALS
 from supervisor.coefficients.engine import DEFAULT_CALIBRATION_PATH, load_engine_calibration
 from supervisor.coefficients.online import OnlineCoefficients
+from supervisor.component import FIT_SIGNALS, ComponentTest
 from supervisor.config import SupervisorConfig, Thresholds
 from supervisor.logic import STATE_RANK, SignalDiagnoser
 from supervisor.residuals import correction_factor, lowpass_alpha
@@ -187,6 +188,16 @@ class Supervisor:
         self._kappa_msg: tuple[dict[str, float], SignalKappa] | None = None
         self._fed_index: tuple[int, ...] = ()  # per monitored signal its index in SIGNALS
         self._start_coefficients()
+        # The component-fault test (supervisor/component.py), and this frame's mean residual
+        # of both channels per fit signal (None: not two agreeing readings and a model value).
+        self.component: ComponentTest | None = None
+        if config.component.enabled:
+            th = thresholds.signals
+            self.component = ComponentTest(
+                [th[s].sigma_a for s in FIT_SIGNALS], [th[s].tau_min for s in FIT_SIGNALS],
+                config.frame_rate_hz, config.component)
+        self._fit_index = tuple(SIGNALS.index(s) for s in FIT_SIGNALS)
+        self._e_mean: list[float | None] = [None] * len(FIT_SIGNALS)
 
     def _start_coefficients(self) -> None:
         """Load the calibration and build the monitor; any failure turns it off (an event)."""
@@ -282,6 +293,7 @@ class Supervisor:
             self.k < self.virtual_ready_k + self.settle_frames)
         r_cc, r_a, r_a_filtered = self._diagnose(inputs, None if settling else virtual,
                                                  events, t_wall)
+        self._test_component(inputs, None if settling else virtual, events, t_wall)
         self._check_lanes(inputs, events, t_wall)
         answers = self._handle_requests(inputs.requests, events, t_wall)
         self._decide(events, t_wall, virtual is not None)
@@ -448,10 +460,14 @@ class Supervisor:
         kappa = self.kappa
         degraded = [s for s, d in diag.items()
                     if d.state[0] != "ok" or d.state[1] != "ok" or kappa.get(s, 1.0) < 1.0]
+        ct = self.component
+        hold = ct is not None and ct.phase != "idle"
+        anchored = ct is not None and ct.phase == "reacquiring"
         for s, d, z1, z2, zv in zip(diag, diag.values(), z1s or _NO_READINGS,
                                     z2s or _NO_READINGS, zvs or _NO_READINGS, strict=True):
             st = d.step((z1, z2), zv, unproven,
-                        bool(degraded) and (len(degraded) > 1 or s not in degraded))
+                        bool(degraded) and (len(degraded) > 1 or s not in degraded),
+                        hold, anchored)
             # As _pub publishes them; the inline test passes what it returns unchanged.
             x = st.r_cc
             r_cc[s] = x if 0.0 <= x <= RESIDUAL_MAX else _pub(x)
@@ -485,6 +501,55 @@ class Supervisor:
                         "channels agree; a protected signal is not overruled by the model")))
         self.model_disagreement = disagreeing
         return r_cc, r_a, r_f
+
+    # -- component faults ------------------------------------------------------------------
+    def _test_component(self, inputs: SupervisorInputs, virtual: VirtualEstimate | None,
+                        events: list[Event], t_wall: float) -> None:
+        """One frame of the component-fault test (docs/diagnosis.md "Component faults"):
+        both channels' mean residual per fit signal into its filter, and the test's step; a
+        ``component_fault`` event when health explains a departure."""
+        ct = self.component
+        if ct is None:
+            return
+        z1s, z2s = self._z
+        e = self._e_mean
+        zvs = None if virtual is None else _readings(virtual.values, None)
+        for n, j in enumerate(self._fit_index):
+            d = self.diag[SIGNALS[j]]
+            x = None
+            if zvs is not None and z1s is not None and z2s is not None:
+                a, b, v = z1s[j], z2s[j], zvs[j]
+                st = d.state
+                if v is None:
+                    pass
+                elif st[0] != "hard" and st[1] != "hard":
+                    # Two readings that agree (a disagreement is the one-channel rules').
+                    if (a == a and b == b and d.last_r_cc <= d.th.cc_threshold
+                            and not d.last_r_ccs > self.config.soft_cross_check):
+                        x = 0.5 * (a + b) - v
+                elif st[0] != "hard" and a == a:
+                    x = a - v
+                elif st[1] != "hard" and b == b:
+                    x = b - v
+            e[n] = x
+        ct.filter(e)
+        judged = virtual is not None and not self.outside
+        operating = None
+        health: dict[str, float] = {}
+        if judged:
+            f = next((f for f in inputs.sensors if f is not None), None)
+            if f is not None:
+                pe = _number(f.values.get("pe"), None)
+                t0 = _number(f.values.get("t0"), None)
+                p0 = _number(f.values.get("p0"), None)
+                if pe is not None and t0 is not None and p0 is not None:
+                    operating = (pe, t0, p0)
+            health = dict(virtual.health) if virtual is not None else {}
+        common = [n for n, j in enumerate(self._fit_index)
+                  if self.diag[SIGNALS[j]].common_pattern]
+        detail = ct.step(self.k, common, judged, operating, health)
+        if detail is not None:
+            events.append(self._event("component_fault", t_wall, **detail))
 
     # -- coefficient monitor ---------------------------------------------------------------
     def _feed_coefficients(self, frames: tuple[SensorFrame | None, SensorFrame | None],
@@ -793,6 +858,11 @@ class Supervisor:
         """Correction factor per signal (seed 1 eq. 28) over the tuner's usable channels."""
         out: dict[str, float] = {}
         soft_cc = self.config.soft_cross_check
+        held: set[str] = set()
+        ct = self.component
+        if ct is not None and ct.phase == "testing":
+            held = {FIT_SIGNALS[i] for i in ct.departed()}
+            held.update(s for s in FIT_SIGNALS if self.diag[s].common_pattern)
         for s, d in self.diag.items():
             chans = self.channels[s]
             if not chans:
@@ -810,6 +880,12 @@ class Supervisor:
                 # follow the move and hide it from the only residual that can place it. (A
                 # stuck or scaled hard channel "sees" every move of the engine; the model's
                 # agreement keeps those in the tuner.)
+                out[s] = 0.0
+                continue
+            if s in held:
+                # A component-fault test is open on this departure: the tuner does not
+                # learn it until it is decided (a component fault is then re-acquired with
+                # the anchored residuals; a sensor fault keeps its residual intact).
                 out[s] = 0.0
                 continue
             if not have_virtual:

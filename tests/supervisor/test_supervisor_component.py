@@ -1,0 +1,98 @@
+"""Component faults told from sensor faults (supervisor/component.py): the bounded fit, and
+the rig on a component step and on a bias common to both channels."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from scipy.optimize import lsq_linear
+
+from deploy.inprocess import build_rig
+from plant.scenario import load_scenario, scenario_from_table
+from supervisor.component import BOUNDS, FIT_SIGNALS, Jacobian, bounded_lsq, fit_health
+from supervisor.config import load_thresholds
+
+SENSOR_EVENTS = ("fault_confirmed", "fault_isolated", "lane_switched")
+
+
+def test_bounded_lsq_is_lsq_linear() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        n = int(rng.integers(1, 3))
+        A = rng.normal(size=(5, n))
+        r = rng.normal(size=5) * 3
+        bounds = [tuple(sorted(rng.uniform(-2, 2, size=2))) for _ in range(n)]
+        x, rss = bounded_lsq([list(A[:, j]) for j in range(n)], list(r), bounds)
+        ref = lsq_linear(A, r, bounds=([b[0] for b in bounds], [b[1] for b in bounds]))
+        assert rss == pytest.approx(float(np.sum((A @ ref.x - r) ** 2)), rel=1e-6, abs=1e-9)
+        assert x == pytest.approx(list(ref.x), abs=1e-5)
+
+
+def _jacobian() -> list[list[float]]:
+    th = load_thresholds()
+    J = Jacobian().at(0.6 * 15e6, 288.15, 101325.0, {}, [th.signals[s].sigma_a
+                                                         for s in FIT_SIGNALS])
+    assert J is not None
+    return J
+
+
+def test_a_health_change_is_explained_and_a_single_signal_is_not() -> None:
+    J = _jacobian()
+    rows = [0, 2, 3, 4]  # npt out, as the supervisor fits
+    sig = [2.0] * 4
+    for pair in itertools.combinations(range(6), 2):
+        params = [("comp_eff", "comp_flow", "ct_eff", "ct_flow", "comb_eff", "pt_eff")[j]
+                  for j in pair]
+        if "comb_eff" in params:
+            continue
+        dh = [max(BOUNDS[p][0], -0.02) for p in params]
+        r = [sum(J[i][j] * d for j, d in zip(pair, dh, strict=True)) for i in rows]
+        fit = fit_health([J[i] for i in rows], r, [1.0] * 4, 0.3, sig, rows=rows)
+        assert fit.explained, (params, fit)
+    # One signal alone (a bias both channels share), 12 sigma_a: not a health change.
+    for i in range(4):
+        r = [0.0] * 4
+        r[i] = 12.0
+        fit = fit_health([J[j] for j in rows], r, [1.0] * 4, 0.3, sig, rows=rows)
+        assert not fit.explained, (FIT_SIGNALS[rows[i]], fit)
+
+
+HOT_DAY = load_scenario("component_hot_day")
+
+
+def _run(sc: object) -> list:
+    rig = build_rig(sc, with_virtual=True, with_supervisor=True)  # type: ignore[arg-type]
+    events = []
+    for _ in range(rig.scenario.frames):
+        events += rig.step().events
+    return events
+
+
+def test_a_component_step_is_a_component_fault_and_no_sensor_is_blamed() -> None:
+    sc = HOT_DAY.with_duration(30.0)
+    events = _run(sc)
+    assert not [e for e in events if e.kind in SENSOR_EVENTS], [
+        (e.t, e.kind, e.detail) for e in events if e.kind in SENSOR_EVENTS]
+    assert not [e for e in events if e.kind == "mode_changed"]
+    calls = [e for e in events if e.kind == "component_fault"]
+    assert calls and 20.0 <= calls[0].t <= 25.0
+    d = calls[0].detail
+    assert set(d["losses_pct"]) <= {"comp_eff", "ct_flow", "comp_flow"}
+    assert all(v > 0 for v in d["losses_pct"].values())
+    assert d["evidence"]["chi2"] <= d["evidence"]["gate"]
+
+
+def test_a_bias_on_both_channels_stays_a_sensor_fault() -> None:
+    table = {"name": "cm_p3", "description": "p3 -1.5 % on both channels", "duration_s": 24.0,
+             "seed": 31, "ambient": {"t0_k": 305.0, "p0_pa": 97000.0},
+             "health": {"comp_eff": 0.98, "ct_eff": 0.98}, "load": {"initial_frac": 0.65},
+             "sensor_faults": [{"signal": "p3", "channel": "both", "kind": "bias",
+                                "start_s": 20.0, "value_pct": -1.5}]}
+    events = _run(scenario_from_table(table, "cm_p3"))
+    assert not [e for e in events if e.kind == "component_fault"]
+    iso = [e for e in events if e.kind == "fault_isolated"]
+    assert {(e.detail["signal"], e.detail["channel"], e.detail["reason"]) for e in iso} == {
+        ("p3", 1, "common_mode"), ("p3", 2, "common_mode")}
+    assert iso[0].t <= 21.0
