@@ -365,6 +365,7 @@ class Assignment(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True
     sources: dict[Lane, SignalSources]  # lane -> signal -> "own" | "other" | "virtual"
     kappa: SignalKappa  # tuner correction factor per signal, 0..1
     channels: SignalChannels  # signal -> hardware channels the tuner may use
+    reacquire: bool = False  # a component fault was called: the tuner re-acquires (larger Q)
 
     def __post_init__(self) -> None:
         _convert(self, "kappa", SignalKappa)

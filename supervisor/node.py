@@ -322,6 +322,7 @@ class Supervisor:
             active_lane=self.active_lane, mode=self.mode,
             sources={lane: self._sources_struct(lane, src) for lane, src in self.sources.items()},
             kappa=self._kappa_struct(kappa), channels=self._channels_struct(),
+            reacquire=self.component is not None and self.component.phase == "reacquiring",
         )
         return SupervisorOutputs(diagnosis, assignment, events, answers)
 

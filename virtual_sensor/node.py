@@ -153,6 +153,7 @@ class VirtualSensor:
         self.rejected: dict[str, int] = dict.fromkeys((*SIGNALS, *AUX_RANGES, "actuator"), 0)
         self.reinits = 0
         self.sens_failures = 0
+        self._reacquire = False  # the latest assignment asks the tuner to re-acquire
 
     # ------------------------------------------------------------------ inputs
     def _measure(self, inputs: VirtualInputs) -> tuple[dict[str, float], dict[str, int]]:
@@ -376,7 +377,10 @@ class VirtualSensor:
             self.tuner.psi[mask] = self._history[0][mask]
             self.rollbacks += 1
             self._correct(self.tuner.psi - before)
-        acquiring = self._t - self._t_start < cfg.acquire_s
+        # Acquisition after start-up, and re-acquisition after a component fault (the
+        # supervisor's assignment says so: docs/diagnosis.md "Component faults"): the
+        # process noise Q is acquire_q_factor^2 larger, so the tuner follows the new engine.
+        acquiring = self._t - self._t_start < cfg.acquire_s or self._reacquire
         self.tuner.predict(self.lam, cfg.acquire_q_factor ** 2 if acquiring else 1.0)
         kappa, acc_n = self.kappa, self._acc_n
         kap = [kappa[s] for s in TUNED_SIGNALS]
@@ -431,6 +435,8 @@ class VirtualSensor:
         t_wall = float(getattr(ref, "t_wall", 0.0)) if ref is not None else 0.0
         avg, count = self._measure(inputs)
         self.kappa, kappa = self._factors(inputs)
+        a = inputs.assignment
+        self._reacquire = isinstance(a, Assignment) and a.reacquire is True
         if "t0" in avg and "p0" in avg:
             self._ambient = Ambient(t0_k=avg["t0"], p0_pa=avg["p0"])
         self._wf = self._fuel(inputs, avg)

@@ -83,6 +83,7 @@ class RigView:
     _started: Any = None  # the supervisor's supervisor_started event (thresholds, rates)
     _switches: int = 0
     _chain: tuple[int, dict[str, Any] | None] = (0, None)  # (switches seen, cached chain)
+    component_fault: Any = None  # the latest component_fault event
 
     def update(self, key: str, msg: Any, now: float) -> None:
         self.latest[key] = msg
@@ -104,6 +105,8 @@ class RigView:
                 self._all_events.append(msg)
             if msg.kind in SWITCH_EVENTS:
                 self._switches += 1
+            if msg.kind == "component_fault":
+                self.component_fault = msg
 
     def reject(self, key: str) -> None:
         self.rejects[key] = self.rejects.get(key, 0) + 1
@@ -216,6 +219,7 @@ class RigView:
         tail = [Text(f"rejected messages: {total}" + (
             "  (" + ", ".join(f"{k} {n}" for k, n in sorted(self.rejects.items())) + ")"
             if total else "")), Text("last switch: " + _switch_text(self.last_switch())),
+            Text("component fault: " + _component_text(self.component_fault)),
             Text("events:")]
         tail += [Text(f"  k={e.k:<6} {e.kind} {_short(e.detail)}") for e in self.events] or [
             Text("  -")]
@@ -261,6 +265,18 @@ def _num(msg: Any, sig: str) -> str:
     if v is None or not math.isfinite(v):
         return "-"
     return f"{v:.5g}"
+
+
+def _component_text(e: Any) -> str:
+    """The latest ``component_fault`` event in one line: module, losses, when."""
+    if e is None:
+        return "-"
+    d = e.detail if isinstance(e.detail, dict) else {}
+    losses = d.get("losses_pct") or {}
+    loss = ", ".join(f"{p} -{v:.1f} %" for p, v in losses.items()
+                     if isinstance(v, int | float)) or "-"
+    revised = " (revised)" if d.get("revised") else ""
+    return f"{d.get('module', '?')}{revised}: {loss} at t={e.t:.2f} s"
 
 
 def _short(detail: dict[str, Any], width: int = 70) -> str:

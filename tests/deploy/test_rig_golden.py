@@ -60,7 +60,7 @@ start_s = 14.0
 value_pct = 0.1
 """
 
-DIGEST = "d44cb8318fbed005b5957281dedd4085dbf81b0380bc312ce4a0f622c386b920"
+DIGEST = "fffb36903e9dba9bfd9abd9dce7264f04fddcc765f0e69037271afd64cf46e9a"
 BLAS = {"OPENBLAS_CORETYPE": "Haswell", "OPENBLAS_NUM_THREADS": "1"}
 """OpenBLAS's kernel and thread count for the golden run (read when numpy loads)."""
 
