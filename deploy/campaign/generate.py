@@ -142,8 +142,10 @@ def make_case(spec: CampaignSpec, i: int, th: Thresholds, full: dict[str, float]
         s, ch = signals[int(rng.integers(len(signals)))], int(rng.integers(1, 3))
         add(_kind(fc, rng), s, ch, t_f)
         add(_kind(fc, rng), s, 3 - ch, round(t_f + delay, 2))
+    comp_truth: dict[str, Any] = {}
     if fc.name in ("component", "component_sensor"):
-        component.append(_component_fault(fc, t_f, rng))
+        faults_c, comp_truth = _component_faults(fc, t_f, rng)
+        component += faults_c
         if fc.name == "component_sensor":
             add(_kind(fc, rng), signals[int(rng.integers(len(signals)))],
                 int(rng.integers(1, 3)), round(t_f + delay, 2))
@@ -173,6 +175,7 @@ def make_case(spec: CampaignSpec, i: int, th: Thresholds, full: dict[str, float]
             "band_edges_tau": list(spec.timing.band_edges_tau), "wf_full_kgps": full["wf"]}
     if component:
         meta["t_component_fault"] = t_f
+        meta["component"] = comp_truth
     return Case(index=i, name=name, fault_class=fc.name, table=table, faults=infos, meta=meta)
 
 
@@ -205,15 +208,40 @@ def _sensor_fault(spec: CampaignSpec, fc: FaultClass, kind: str, signal: str, ch
     return f, info
 
 
-def _component_fault(fc: FaultClass, t_f: float, rng: np.random.Generator) -> dict[str, Any]:
+def _component_faults(fc: FaultClass, t_f: float, rng: np.random.Generator
+                      ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """The scenario entries of a component fault and its truth record: parameters, losses
+    [%], kind, end of the change [s] and the module (``supervisor.component.module_of``).
+    The draws for ``step`` and ``deterioration`` are those of the first version, so the
+    specs written before ``pair`` and ``fod`` give the same cases."""
+    from supervisor.component import module_of
+
     param = fc.params[int(rng.integers(len(fc.params)))]
     loss = _u(rng, fc.loss_pct) / 100.0
     kind = fc.component_kinds[int(rng.integers(len(fc.component_kinds)))]
+    steps: list[tuple[str, float]] = []
+    out: list[dict[str, Any]] = []
+    t_end = t_f
     if kind == "step":
-        return {"param": param, "kind": "step", "start_s": t_f, "factor": round(1.0 - loss, 5)}
-    span = max(_u(rng, fc.deterioration_s), 0.01)
-    return {"param": param, "kind": "deterioration", "start_s": t_f,
-            "end_s": round(t_f + span, 2), "rate_per_s": _sig(-loss / round(span, 2))}
+        steps = [(param, loss)]
+    elif kind == "deterioration":
+        span = max(_u(rng, fc.deterioration_s), 0.01)
+        t_end = round(t_f + span, 2)
+        out.append({"param": param, "kind": "deterioration", "start_s": t_f,
+                    "end_s": t_end, "rate_per_s": _sig(-loss / round(span, 2))})
+    elif kind == "pair":
+        others = [p for p in fc.params if p != param] or [param]
+        second = others[int(rng.integers(len(others)))]
+        steps = [(param, loss), (second, _u(rng, fc.loss_pct) / 100.0)]
+    else:  # fod: compressor flow capacity and efficiency fall together
+        steps = [("comp_flow", loss), ("comp_eff", loss * _u(rng, (0.4, 1.0)))]
+    for p, x in steps:
+        out.append({"param": p, "kind": "step", "start_s": t_f, "factor": round(1.0 - x, 5)})
+    losses = {f["param"]: round(100.0 * (1.0 - f["factor"]), 4) if "factor" in f
+              else round(100.0 * loss, 4) for f in out}
+    truth = {"kind": kind, "losses_pct": losses, "t_end": t_end,
+             "module": module_of(list(losses))}
+    return out, truth
 
 
 def capability(t0_k: float, p0_pa: float, health: dict[str, float]) -> float:

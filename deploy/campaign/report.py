@@ -173,10 +173,80 @@ def summarise(rows: Sequence[dict[str, Any]], sessions: Sequence[dict[str, Any]]
             "fuel_step_at_switch_pct": _pct([r["fuel_step_pct"] for r in ok]),
             "npt_excursion_pct": _pct([r["npt_excursion_pct"] for r in ok]),
         },
+        "component": component_summary(ok),
         "worst": worst_cases(rows, (meta or {}).get("out", "OUT")),
         "throughput": throughput(rows, sessions),
     }
     return summary
+
+
+def component_summary(rows: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
+    """Component faults (docs/campaigns.md "Component faults"): for the component-only
+    cases the sensor declarations, switches and conservative entries it caused (all must be
+    0), the call's module and latency; for the component-then-sensor cases the sensor
+    fault's isolation. None without component cases."""
+    comp = [r for r in rows if r.get("component_kind")]
+    if not comp:
+        return None
+    only = [r for r in comp if not r["faults"]]
+    both = [r for r in comp if r["faults"]]
+    timed = [r for r in comp if r.get("component_timed")]
+    sensor = [f for r in both for f in r["faults"]]
+    by_kind: dict[str, dict[str, Any]] = {}
+    for kind in sorted({r["component_kind"] for r in comp}):
+        rs = [r for r in comp if r["component_kind"] == kind]
+        by_kind[kind] = {"cases": len(rs), "module_ok": sum(r["component_ok"] for r in rs),
+                         "called": sum(r["component_call"] is not None for r in rs)}
+    return {
+        "cases": len(comp), "component_only": len(only), "combined": len(both),
+        "only_with_sensor_declarations": sum(bool(r["component_sensor_declarations"])
+                                             for r in only),
+        "only_with_switches": sum(bool(r["component_switches"]) for r in only),
+        "only_with_conservative": sum(bool(r["component_conservative"]) for r in only),
+        "module_ok": sum(r["component_ok"] for r in comp),
+        "called": sum(r["component_call"] is not None for r in comp),
+        "timed": len(timed), "in_time": sum(bool(r["component_in_time"]) for r in timed),
+        "latency_s": _pct([r["component_latency_s"] for r in comp]),
+        "combined_faults": len(sensor),
+        "combined_isolated": sum(f["isolated"] for f in sensor),
+        "combined_wrong": sum(r["wrong_isolations"] for r in both),
+        "combined_declared_before_sensor": sum(bool(r["component_sensor_declarations"])
+                                               for r in both),
+        "by_kind": by_kind,
+        "declared_cases": [r["name"] for r in only if r["component_sensor_declarations"]],
+    }
+
+
+def component_lines(c: dict[str, Any] | None) -> list[str]:
+    """The report's section on component faults (none without component cases)."""
+    if not c:
+        return []
+    lat = c["latency_s"]
+    only = c["component_only"]
+    lines = [
+        "", "## Component faults", "",
+        "| what | value |", "| --- | --- |",
+        f"| cases: component only, then a sensor fault | {only}, {c['combined']} |",
+        f"| component-only cases with a sensor declared | "
+        f"{c['only_with_sensor_declarations']} / {only} |",
+        f"| component-only cases with a lane switch | {c['only_with_switches']} / {only} |",
+        f"| component-only cases entering conservative mode | "
+        f"{c['only_with_conservative']} / {only} |",
+        f"| `component_fault` called | {c['called']} / {c['cases']} |",
+        f"| module right | {c['module_ok']} / {c['cases']} |",
+        f"| in time (step of 1.5 % or more: 5 s; ramp: 15 s after its end) | "
+        f"{c['in_time']} / {c['timed']} |",
+        f"| latency p50 / max [s] | {_f(lat.get('p50'))} / {_f(lat.get('max'))} |",
+        f"| then a sensor fault: isolated | {c['combined_isolated']} / "
+        f"{c['combined_faults']} |",
+        f"| then a sensor fault: wrong isolations | {c['combined_wrong']} |",
+        "", "| kind | cases | called | module right |", "| --- | --- | --- | --- |"]
+    lines += [f"| {k} | {v['cases']} | {v['called']} | {v['module_ok']} |"
+              for k, v in c["by_kind"].items()]
+    if c["declared_cases"]:
+        lines += ["", "Component-only cases with a sensor declared: "
+                  + ", ".join(c["declared_cases"][:20])]
+    return lines
 
 
 def _band_key(band: str) -> float:
@@ -330,6 +400,7 @@ def markdown(s: dict[str, Any]) -> str:
     lines += ["", "## Coefficient monitor calls", "", "| truth | final call | cases |",
               "| --- | --- | --- |"]
     lines += [f"| {x['truth']} | {x['call']} | {x['cases']} |" for x in s["coefficient_calls"]]
+    lines += component_lines(s.get("component"))
     lines += ["", "## Worst cases", "", "| case | class | why | rerun |",
               "| --- | --- | --- | --- |"]
     lines += [f"| {w['name']} | {w['class']} | {w['why']} | `{w['rerun']}` |"

@@ -249,6 +249,7 @@ def score_case(events: Sequence[dict[str, Any]], truth: Truth,
     coef_call = calls[-1]["detail"].get("call", UNDETERMINED) if calls else UNDETERMINED
     coef_expected = coefficient_truth(truth.duration_s, faults, truth.t_component, t_cf)
 
+    component = _component_score(sup, info, faults)
     fuel_steps = [_fuel_step(truth, e["k"]) for e in _of(sup, "lane_switched")]
     fuel_steps = [x for x in fuel_steps if x is not None]
     return {
@@ -276,6 +277,59 @@ def score_case(events: Sequence[dict[str, Any]], truth: Truth,
         "fuel_step_pct": max(fuel_steps) if fuel_steps else None,
         "npt_excursion_pct": _npt_excursion(truth, t_first),
         "critical_time_s": critical,
+        **component,
+    }
+
+
+STEP_KINDS = ("step", "pair", "fod")
+"""Abrupt component faults: the call is due within :data:`COMPONENT_STEP_S` of the step
+(when its largest loss is at least :data:`COMPONENT_TIMED_PCT`); a ramp's within
+:data:`COMPONENT_RAMP_S` of its end."""
+COMPONENT_STEP_S = 5.0
+COMPONENT_RAMP_S = 15.0
+COMPONENT_TIMED_PCT = 1.5
+
+
+def _component_score(sup: Sequence[dict[str, Any]], info: dict[str, Any],
+                     faults: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """A component fault's scores (docs/campaigns.md "Component faults"): the sensor
+    declarations, lane switches and conservative-mode entries it caused (from its onset to
+    the first sensor fault, if any), the first ``component_fault`` call, its module against
+    the truth, and its latency."""
+    comp = info.get("component")
+    if not comp:
+        return {}
+    t_cf = float(info["t_component_fault"])
+    t_sensor = min((float(f["start_s"]) for f in faults), default=math.inf)
+
+    def during(kinds: Sequence[str]) -> list[dict[str, Any]]:
+        return [e for e in sup if e["kind"] in kinds and t_cf <= e["t"] < t_sensor]
+
+    decl = during(("fault_confirmed", "fault_isolated"))
+    modes = [e for e in during(("mode_changed",)) if e["detail"].get("to") == "conservative"]
+    calls = [e for e in _of(sup, "component_fault") if e["t"] >= t_cf
+             and not e["detail"].get("revised")]
+    first = calls[0] if calls else None
+    kind = comp.get("kind", "step")
+    due_from = float(comp.get("t_end", t_cf))
+    limit = COMPONENT_STEP_S if kind in STEP_KINDS else COMPONENT_RAMP_S
+    losses = comp.get("losses_pct") or {"": 0.0}
+    timed = kind not in STEP_KINDS or max(losses.values()) >= COMPONENT_TIMED_PCT
+    latency = None if first is None else round(first["t"] - due_from, 4)
+    module = None if first is None else first["detail"].get("module")
+    return {
+        "component_kind": kind,
+        "component_expected": comp.get("module"),
+        "component_call": module,
+        "component_ok": module is not None and module == comp.get("module"),
+        "component_latency_s": latency,
+        "component_timed": timed,
+        "component_in_time": (None if not timed else
+                              latency is not None and latency <= limit + 1e-9),
+        "component_sensor_declarations": len(decl),
+        "component_declared": sorted({str(e["detail"]["signal"]) for e in decl}),
+        "component_switches": len(during(("lane_switched",))),
+        "component_conservative": len(modes),
     }
 
 

@@ -28,6 +28,10 @@ COMMON = ("common_mode",)
 """One offset fault, the same on both channels of one signal at once (what the coefficient
 monitor tells from a component fault)."""
 COMPONENT = ("component", "component_sensor")
+COMPONENT_KINDS = ("step", "deterioration", "pair", "fod")
+"""Component fault kinds: a step of one parameter, a loss ramped over ``deterioration_s``
+(one parameter), a step of two parameters at once, foreign-object damage (compressor flow
+capacity and efficiency falling together)."""
 FAULT_CLASSES = ("fault_free", *ONE_CHANNEL, *MULTI, *COMMON, *COMPONENT)
 SIZED = ("bias", "drift", "scale")
 """Sensor fault kinds that take a size (``size_pct`` or ``size_tau``)."""
@@ -218,8 +222,9 @@ def _fault_class(name: str, value: Any, path: str) -> FaultClass:
             raise ConfigError(path, f"{where}.params", "parameters from "
                               + ", ".join(HEALTH_PARAMS), p)
     for k in fc.component_kinds:
-        if k not in ("step", "deterioration"):
-            raise ConfigError(path, f"{where}.component_kinds", "'step' or 'deterioration'", k)
+        if k not in COMPONENT_KINDS:
+            raise ConfigError(path, f"{where}.component_kinds",
+                              "kinds from " + ", ".join(COMPONENT_KINDS), k)
     for fld, lo, hi in (("noise_factor", 1.0, 1e3), ("load_move_frac", 0.0, LOAD_FRAC_MAX),
                         ("load_delay_s", 0.0, 1e6), ("loss_pct", 0.0, 50.0),
                         ("deterioration_s", 0.0, 1e6)):
