@@ -218,6 +218,8 @@ class ComponentConfig:
     - ``fit_exclude``: signals left out of the fit: the power-turbine speed, governed in the
       plant and free in the model, departs over the power turbine's seconds-long time
       constant, so during the test it is not near its quasi-steady value.
+    - ``confirm_points``: the coefficient monitor confirms or revises a component fault once
+      it has this many steady points taken after the call.
     """
 
     enabled: bool = True
@@ -233,6 +235,7 @@ class ComponentConfig:
     reacquire_s: float = 20.0
     anchor_s: float = 0.3
     fit_exclude: tuple[str, ...] = ("npt",)
+    confirm_points: int = 3
 
     def __post_init__(self) -> None:
         for name in ("filter_s", "significant_sigma", "noise_sigma", "every_s", "window_s",
@@ -240,6 +243,8 @@ class ComponentConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"component.{name} must be a finite number > 0, got {v}")
+        if self.confirm_points < 1:
+            raise ValueError(f"component.confirm_points must be >= 1, got {self.confirm_points}")
         for name in ("significant_tau", "rel_tol", "single_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):

@@ -552,6 +552,28 @@ class Supervisor:
         if detail is not None:
             events.append(self._event("component_fault", t_wall, **detail))
 
+    def _confirm_component(self, events: list[Event], t_wall: float) -> None:
+        """The coefficient monitor's steady-state call on a component fault called from the
+        fast residuals: once it has ``confirm_points`` steady points taken after the call, a
+        second ``component_fault`` says whether it confirms it (its call is ``component``,
+        naming the same module or ``several``: a worn engine's losses with the new one) or
+        revises it (``revised``: another module, or a sensor bias)."""
+        ct = self.component
+        pend = None if ct is None else ct.pending_confirm
+        if ct is None or pend is None or self.coef is None:
+            return
+        pend["points"] = pend.get("points", 0) + 1
+        if pend["points"] < self.config.component.confirm_points:
+            return
+        ct.pending_confirm = None
+        r = self.coef.summary
+        call, module = str(r.get("call")), r.get("component")
+        confirmed = call == "component" and module in (pend["module"], "several")
+        events.append(self._event(
+            "component_fault", t_wall, module=module if call == "component" else pend["module"],
+            revised=not confirmed, call=call, fast_module=pend["module"],
+            by="coefficient_monitor", health=r.get("health"), points=r.get("points")))
+
     # -- coefficient monitor ---------------------------------------------------------------
     def _feed_coefficients(self, frames: tuple[SensorFrame | None, SensorFrame | None],
                            events: list[Event], t_wall: float) -> None:
@@ -587,6 +609,8 @@ class Supervisor:
         point = coef.take_point()
         if point is not None:
             events.append(self._event("coefficient_point", t_wall, **point))
+            if point.get("status") == "used":
+                self._confirm_component(events, t_wall)
         if changed:
             r = coef.summary
             events.append(self._event(
