@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -230,6 +231,7 @@ class ComponentTest:
     rejected: int = 0
     last_fit: HealthFit | None = None  # the latest fit of an open test (for the record)
     declined: set[int] = field(default_factory=set)  # signals of the declined departure
+    _hist: deque[tuple[int, dict[str, float]]] = field(default_factory=deque)
 
     def __post_init__(self) -> None:
         self._alpha = 1.0 - math.exp(-1.0 / (self.frame_rate_hz * self.config.filter_s))
@@ -312,7 +314,7 @@ class ComponentTest:
                                  [c.noise_sigma] * len(rows), c.rel_tol,
                                  [self._sig[i] for i in rows], rows=rows)
                 self.last_fit = fit
-                if fit.explained:
+                if fit.explained and age >= self._frames(c.decide_s):
                     self.fit = fit
                     self._to("reacquiring", k)
                     self.k_settled = -1
@@ -332,6 +334,49 @@ class ComponentTest:
             self._to("idle", k)
         return None
 
+    def drift(self, k: int, judged: bool, health: Mapping[str, float]) -> dict[str, Any] | None:
+        """A slow loss the tuner follows (the residuals never depart: a ramp over tens of
+        seconds): the tuned health, sampled every second, has lost more than ``drift_pct``
+        on a parameter since the oldest sample of the last ``drift_window_s``, while no test
+        was open (from ``drift_after_s`` on: the tuner has acquired the engine as found). A
+        ``component_fault`` event detail, the module from the parameters that moved by at
+        least half as much as the largest; the window then restarts."""
+        c = self.config
+        every = self._frames(1.0)
+        if not judged or self.phase != "idle" or not health:
+            self._hist.clear()
+            return None
+        if k % every:
+            return None
+        if k < self._frames(c.drift_after_s):
+            return None
+        self._hist.append((k, {p: float(health.get(p, 1.0)) for p in HEALTH_PARAMS}))
+        n = round(c.drift_window_s) + 1
+        while len(self._hist) > n:
+            self._hist.popleft()
+        if len(self._hist) < min(n, 11):
+            return None
+        k0, old = self._hist[0]
+        now = self._hist[-1][1]
+        moved = {p: now[p] - old[p] for p in HEALTH_PARAMS}
+        lo, hi = {p: BOUNDS[p][0] for p in moved}, {p: BOUNDS[p][1] for p in moved}
+        limit = c.drift_pct / 100.0
+        loss = {p: d for p, d in moved.items()
+                if (d < -limit and lo[p] < 0.0) or (d > limit and hi[p] > 0.0)}
+        if not loss:
+            return None
+        top = max(abs(d) for d in loss.values())
+        part = [p for p, d in moved.items() if abs(d) >= 0.5 * top
+                and ((d < 0.0 and lo[p] < 0.0) or (d > 0.0 and hi[p] > 0.0))]
+        self._hist.clear()
+        dt = 1.0 / self.frame_rate_hz
+        detail = {"module": module_of(part), "by": "tuner_drift",
+                  "losses_pct": {p: round(-100.0 * moved[p], 3) for p in part},
+                  "onset_t": round(k0 * dt, 3), "revised": False,
+                  "evidence": {"window_s": c.drift_window_s, "drift_pct": c.drift_pct}}
+        self.pending_confirm = {"module": detail["module"], "k": k}
+        return detail
+
     def _decline(self, k: int, dep: Sequence[int]) -> None:
         self.rejected += 1
         self.declined = set(dep) | self.declined
@@ -347,7 +392,7 @@ class ComponentTest:
                                                              strict=True)}
         dt = 1.0 / self.frame_rate_hz
         detail = {
-            "module": module_of(fit.params), "losses_pct": losses,
+            "module": module_of(fit.params), "by": "residual_fit", "losses_pct": losses,
             "onset_t": round(self.k_onset * dt, 3), "revised": False,
             "evidence": {"chi2": round(fit.chi2, 3), "dof": fit.dof,
                          "gate": CHI2_999[fit.dof],

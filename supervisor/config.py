@@ -218,6 +218,13 @@ class ComponentConfig:
     - ``fit_exclude``: signals left out of the fit: the power-turbine speed, governed in the
       plant and free in the model, departs over the power turbine's seconds-long time
       constant, so during the test it is not near its quasi-steady value.
+    - ``decide_s``: a fit explains a departure only once the test has been open this long
+      (the shafts and the thermocouples have then moved most of the way, and the fit can
+      tell one parameter from two; the sensor rules are held meanwhile, the one-channel
+      rules are not).
+    - ``drift_pct``, ``drift_window_s``, ``drift_after_s``: a loss the tuner follows (a
+      ramp): the tuned health lost more than ``drift_pct`` % on a parameter within
+      ``drift_window_s``, from ``drift_after_s`` on (after the tuner's acquisition).
     - ``confirm_points``: the coefficient monitor confirms or revises a component fault once
       it has this many steady points taken after the call.
     """
@@ -236,16 +243,20 @@ class ComponentConfig:
     anchor_s: float = 0.3
     fit_exclude: tuple[str, ...] = ("npt",)
     confirm_points: int = 3
+    decide_s: float = 1.5
+    drift_pct: float = 1.0
+    drift_window_s: float = 20.0
+    drift_after_s: float = 30.0
 
     def __post_init__(self) -> None:
         for name in ("filter_s", "significant_sigma", "noise_sigma", "every_s", "window_s",
-                     "settled_s", "reacquire_s", "anchor_s"):
+                     "settled_s", "reacquire_s", "anchor_s", "drift_pct", "drift_window_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"component.{name} must be a finite number > 0, got {v}")
         if self.confirm_points < 1:
             raise ValueError(f"component.confirm_points must be >= 1, got {self.confirm_points}")
-        for name in ("significant_tau", "rel_tol", "single_s"):
+        for name in ("significant_tau", "rel_tol", "single_s", "decide_s", "drift_after_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"component.{name} must be a finite number >= 0, got {v}")

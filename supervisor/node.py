@@ -549,6 +549,8 @@ class Supervisor:
         common = [n for n, j in enumerate(self._fit_index)
                   if self.diag[SIGNALS[j]].common_pattern]
         detail = ct.step(self.k, common, judged, operating, health)
+        if detail is None:
+            detail = ct.drift(self.k, judged, health)
         if detail is not None:
             events.append(self._event("component_fault", t_wall, **detail))
 
