@@ -209,7 +209,8 @@ class ComponentTest:
     a larger Q) -> ``idle`` once the residuals are back within half tau_min for
     ``settled_s``, or after ``reacquire_s``. A test that health cannot explain releases the
     hold (the sensor rules as before); so does a one-signal departure once ``single_s`` has
-    passed with every other signal quiet."""
+    passed with every other signal quiet. A departure of one signal with every other quiet
+    opens no test: the sensor rules judge it at once."""
 
     sigma_a: Sequence[float]  # per FIT_SIGNALS
     tau_min: Sequence[float]
@@ -282,6 +283,12 @@ class ComponentTest:
             # A departure the test has declined is not tested again until it is gone or
             # another signal leaves the model.
             new = [i for i in (*dep, *common_indication) if i not in self.declined]
+            if new and self._single(dep, common_indication):
+                # One signal alone, every other quiet: a sensor's pattern, judged by the
+                # sensor rules at once (a step on both channels is declared as fast as
+                # before the test existed).
+                self.declined = set(dep) | set(common_indication) | self.declined
+                return None
             if new and (common_indication or len(dep) >= 2) and operating is not None:
                 self.tests += 1
                 self.J = self.jacobian.at(*operating, health, self.sigma_a)
@@ -294,10 +301,7 @@ class ComponentTest:
             return None
         if self.phase == "testing":
             age = k - self.k_start
-            others_quiet = len(dep) <= 1 and all(
-                y is None or abs(y) <= 0.5 * self._sig[i] for i, y in enumerate(self.y)
-                if i not in dep)
-            if age >= self._frames(c.single_s) and dep and others_quiet:
+            if age >= self._frames(c.single_s) and dep and self._single(dep, ()):
                 self._decline(k, dep)  # one signal alone: a sensor's pattern
                 return None
             rows = [i for i, y in enumerate(self.y) if y is not None and i not in self._skip]
@@ -376,6 +380,15 @@ class ComponentTest:
                   "evidence": {"window_s": c.drift_window_s, "drift_pct": c.drift_pct}}
         self.pending_confirm = {"module": detail["module"], "k": k}
         return detail
+
+    def _single(self, dep: Sequence[int], common: Sequence[int]) -> bool:
+        """Whether one signal alone has left the model: at most one departed or showing the
+        common-mode pattern, every other within half its level."""
+        moved = set(dep) | set(common)
+        if len(moved) != 1:
+            return False
+        return all(y is None or abs(y) <= 0.5 * self._sig[i] for i, y in enumerate(self.y)
+                   if i not in moved)
 
     def _decline(self, k: int, dep: Sequence[int]) -> None:
         self.rejected += 1

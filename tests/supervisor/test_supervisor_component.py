@@ -95,4 +95,4 @@ def test_a_bias_on_both_channels_stays_a_sensor_fault() -> None:
     iso = [e for e in events if e.kind == "fault_isolated"]
     assert {(e.detail["signal"], e.detail["channel"], e.detail["reason"]) for e in iso} == {
         ("p3", 1, "common_mode"), ("p3", 2, "common_mode")}
-    assert iso[0].t <= 21.0
+    assert iso[0].t <= 20.1  # as fast as without the test: one signal alone opens none
