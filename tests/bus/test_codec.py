@@ -57,6 +57,8 @@ def from_schema(prop: dict[str, Any], top: bool = False) -> st.SearchStrategy[An
     if "enum" in prop:
         return st.sampled_from(prop["enum"])
     kind = prop.get("type")
+    if kind == "boolean":
+        return st.booleans()
     if kind == "integer":
         return st.integers(prop.get("minimum", -(2**53)), prop.get("maximum", 2**53))
     if kind == "number":
