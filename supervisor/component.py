@@ -56,6 +56,11 @@ BOUNDS: Mapping[str, tuple[float, float]] = {
 1-4 %); combustion efficiency degrades least (2 %); the compressor-turbine flow capacity
 falls with fouling and rises with erosion."""
 
+ABRUPT_FRAMES = 5
+ABRUPT_SHARE = 0.6
+"""A reading stepped when one frame's change, within the last ``ABRUPT_FRAMES``, is at least
+``ABRUPT_SHARE`` of its departure (:meth:`ComponentTest.abrupt`)."""
+
 CHI2_999 = {1: 10.83, 2: 13.82, 3: 16.27, 4: 18.47, 5: 20.52}
 """Chi-square quantiles at 0.999 by degrees of freedom (measurements minus parameters)."""
 
@@ -132,7 +137,7 @@ class HealthFit:
 def fit_health(J: Sequence[Sequence[float]], r: Sequence[float | None],
                noise: Sequence[float], rel_tol: float, significant: Sequence[float],
                params: Sequence[str] = HEALTH_PARAMS,
-               rows: Sequence[int] | None = None) -> HealthFit:
+               rows: Sequence[int] | None = None, min_moved: int = 2) -> HealthFit:
     """Fit ``r`` (per signal, over sigma_a) with at most two health parameters.
 
     ``J[i][j]``: signal i per unit change of parameter j (over sigma_a). Each signal's
@@ -142,8 +147,8 @@ def fit_health(J: Sequence[Sequence[float]], r: Sequence[float | None],
     thermocouples follow a step over seconds). The fit itself weighs by the same spread with
     the observed residual in place of the prediction. Best: least ``chi2 + 2 k`` over the
     single parameters and the pairs. ``explained``: chi2 within the 0.999 chi-square
-    quantile of n - k degrees of freedom (n signals) and at least two predicted moves over
-    ``significant``. ``rows``: the :data:`FIT_SIGNALS` index of each row (for the
+    quantile of n - k degrees of freedom (n signals) and at least ``min_moved`` predicted
+    moves over ``significant``. ``rows``: the :data:`FIT_SIGNALS` index of each row (for the
     prediction published per signal; default all)."""
     r = [0.0 if x is None else x for x in r]
     n = len(r)
@@ -169,7 +174,7 @@ def fit_health(J: Sequence[Sequence[float]], r: Sequence[float | None],
             for i, v in zip(rows, pred, strict=True):
                 full[i] = v
             fit = HealthFit(tuple(params[j] for j in s), tuple(x), chi2, dof, tuple(full),
-                            chi2 <= CHI2_999[dof] and moved >= 2)
+                            chi2 <= CHI2_999[dof] and moved >= min_moved)
             best = (score, fit)
     assert best is not None
     return best[1]
@@ -209,8 +214,8 @@ class ComponentTest:
     a larger Q) -> ``idle`` once the residuals are back within half tau_min for
     ``settled_s``, or after ``reacquire_s``. A test that health cannot explain releases the
     hold (the sensor rules as before); so does a one-signal departure once ``single_s`` has
-    passed with every other signal quiet. A departure of one signal with every other quiet
-    opens no test: the sensor rules judge it at once."""
+    passed with every other signal quiet. A step of one signal's readings with every other
+    quiet opens no test: the sensor rules judge it at once."""
 
     sigma_a: Sequence[float]  # per FIT_SIGNALS
     tau_min: Sequence[float]
@@ -232,11 +237,13 @@ class ComponentTest:
     rejected: int = 0
     last_fit: HealthFit | None = None  # the latest fit of an open test (for the record)
     declined: set[int] = field(default_factory=set)  # signals of the declined departure
+    single_ok: bool = False  # the open test is on one signal alone, which did not step
     _hist: deque[tuple[int, dict[str, float]]] = field(default_factory=deque)
 
     def __post_init__(self) -> None:
         self._alpha = 1.0 - math.exp(-1.0 / (self.frame_rate_hz * self.config.filter_s))
         self.y = [None] * len(FIT_SIGNALS)
+        self._raw: list[deque[float | None]] = [deque() for _ in FIT_SIGNALS]
         c = self.config
         self._sig = [max(c.significant_sigma, c.significant_tau * t) for t in self.tau_min]
         self._every = max(1, round(c.every_s * self.frame_rate_hz))
@@ -250,6 +257,10 @@ class ComponentTest:
         readings or no virtual value), low-passed; over sigma_a."""
         a = self._alpha
         for i, x in enumerate(e):
+            raw = self._raw[i]
+            raw.append(None if x is None else x / self.sigma_a[i])
+            if len(raw) > ABRUPT_FRAMES + 1:
+                raw.popleft()
             if x is None:
                 self.y[i] = None
                 continue
@@ -283,13 +294,20 @@ class ComponentTest:
             # A departure the test has declined is not tested again until it is gone or
             # another signal leaves the model.
             new = [i for i in (*dep, *common_indication) if i not in self.declined]
-            if new and self._single(dep, common_indication):
-                # One signal alone, every other quiet: a sensor's pattern, judged by the
-                # sensor rules at once (a step on both channels is declared as fast as
-                # before the test existed).
+            moved = sorted(set(dep) | set(common_indication))
+            if new and self._single(dep, common_indication) and self.abrupt(moved[0]):
+                # One signal alone stepped, every other quiet: a sensor's pattern, judged
+                # by the sensor rules at once (a step on both channels is declared as fast
+                # as before the test existed). One that moves with the engine's dynamics
+                # opens a test: the other signals may follow within single_s.
                 self.declined = set(dep) | set(common_indication) | self.declined
                 return None
-            if new and (common_indication or len(dep) >= 2) and operating is not None:
+            fresh = k - self.last_quiet_k <= self._frames(c.onset_s)
+            if (new and fresh and (common_indication or len(dep) >= 2)
+                    and operating is not None):
+                # (A departure that has grown for longer than onset_s is not a step of the
+                # engine's health: a slow loss is the tuner's to follow, and is called from
+                # the tuned health's drift; a slow one on both channels is a sensor's drift.)
                 self.tests += 1
                 self.J = self.jacobian.at(*operating, health, self.sigma_a)
                 if self.J is None:
@@ -301,11 +319,18 @@ class ComponentTest:
             return None
         if self.phase == "testing":
             age = k - self.k_start
-            if age >= self._frames(c.single_s) and dep and self._single(dep, ()):
+            single = bool(dep) and self._single(dep, ())
+            # One signal alone that moves with the engine's dynamics: a health change that
+            # shows in one signal (a compressor flow-capacity loss in ngg) may explain it; the
+            # coefficient monitor's steady call confirms or revises that later. One whose
+            # readings stepped is a sensor's pattern.
+            self.single_ok = single and not self.abrupt(dep[0])
+            if age >= self._frames(c.single_s) and single and not self.single_ok:
                 self._decline(k, dep)  # one signal alone: a sensor's pattern
                 return None
             rows = [i for i, y in enumerate(self.y) if y is not None and i not in self._skip]
-            if (age % self._every == 0 and len(dep) >= 2 and len(rows) >= 3
+            least = 1 if single and self.single_ok else 2
+            if (age % self._every == 0 and len(dep) >= least and len(rows) >= 3
                     and self.J is not None):
                 # What the residuals would be had the tuner not moved since the test began:
                 # its corrections moved the model by J dpsi (seed 1 eq. 13).
@@ -316,7 +341,7 @@ class ComponentTest:
                      for i in rows]
                 fit = fit_health([J[i] for i in rows], r,
                                  [c.noise_sigma] * len(rows), c.rel_tol,
-                                 [self._sig[i] for i in rows], rows=rows)
+                                 [self._sig[i] for i in rows], rows=rows, min_moved=least)
                 self.last_fit = fit
                 if fit.explained and age >= self._frames(c.decide_s):
                     self.fit = fit
@@ -380,6 +405,20 @@ class ComponentTest:
                   "evidence": {"window_s": c.drift_window_s, "drift_pct": c.drift_pct}}
         self.pending_confirm = {"module": detail["module"], "k": k}
         return detail
+
+    def abrupt(self, i: int) -> bool:
+        """Whether signal ``i``'s readings stepped: within the last :data:`ABRUPT_FRAMES`
+        frames one frame's change of both channels' mean residual is at least
+        :data:`ABRUPT_SHARE` of the departure now (over its level). An instrument's bias
+        steps in one frame; the engine's response to a health step reaches a reading
+        through the shafts, the volumes and the instrument's own lag (at most 22 % of a
+        step in a frame through the 0.04 s pressure lag, 1.4 % through a 0.7 s
+        thermocouple)."""
+        raw = [x for x in self._raw[i] if x is not None]
+        if len(raw) < 2 or abs(raw[-1]) <= self._sig[i]:
+            return False
+        step = max(abs(b - a) for a, b in itertools.pairwise(raw))
+        return step >= ABRUPT_SHARE * abs(raw[-1])
 
     def _single(self, dep: Sequence[int], common: Sequence[int]) -> bool:
         """Whether one signal alone has left the model: at most one departed or showing the

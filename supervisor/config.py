@@ -222,6 +222,9 @@ class ComponentConfig:
       (the shafts and the thermocouples have then moved most of the way, and the fit can
       tell one parameter from two; the sensor rules are held meanwhile, the one-channel
       rules are not).
+    - ``onset_s``: a test opens only on a departure that began (every signal last within
+      its level) at most this long ago: a health step's signature develops within a second
+      or two; what grows slower is a drift, a sensor's or one the tuner follows.
     - ``drift_pct``, ``drift_window_s``, ``drift_after_s``: a loss the tuner follows (a
       ramp): the tuned health lost more than ``drift_pct`` % on a parameter within
       ``drift_window_s``, from ``drift_after_s`` on (after the tuner's acquisition).
@@ -244,6 +247,7 @@ class ComponentConfig:
     fit_exclude: tuple[str, ...] = ("npt",)
     confirm_points: int = 3
     decide_s: float = 1.5
+    onset_s: float = 3.0
     drift_pct: float = 1.0
     drift_window_s: float = 20.0
     drift_after_s: float = 30.0
@@ -256,7 +260,8 @@ class ComponentConfig:
                 raise ValueError(f"component.{name} must be a finite number > 0, got {v}")
         if self.confirm_points < 1:
             raise ValueError(f"component.confirm_points must be >= 1, got {self.confirm_points}")
-        for name in ("significant_tau", "rel_tol", "single_s", "decide_s", "drift_after_s"):
+        for name in ("significant_tau", "rel_tol", "single_s", "decide_s", "drift_after_s",
+                     "onset_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"component.{name} must be a finite number >= 0, got {v}")
