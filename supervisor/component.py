@@ -214,8 +214,8 @@ class ComponentTest:
     a larger Q) -> ``idle`` once the residuals are back within half tau_min for
     ``settled_s``, or after ``reacquire_s``. A test that health cannot explain releases the
     hold (the sensor rules as before); so does a one-signal departure once ``single_s`` has
-    passed with every other signal quiet. A step of one signal's readings with every other
-    quiet opens no test: the sensor rules judge it at once."""
+    passed with every other signal quiet and its readings stepped (:meth:`abrupt`), and
+    that after a few frames already."""
 
     sigma_a: Sequence[float]  # per FIT_SIGNALS
     tau_min: Sequence[float]
@@ -294,14 +294,6 @@ class ComponentTest:
             # A departure the test has declined is not tested again until it is gone or
             # another signal leaves the model.
             new = [i for i in (*dep, *common_indication) if i not in self.declined]
-            moved = sorted(set(dep) | set(common_indication))
-            if new and self._single(dep, common_indication) and self.abrupt(moved[0]):
-                # One signal alone stepped, every other quiet: a sensor's pattern, judged
-                # by the sensor rules at once (a step on both channels is declared as fast
-                # as before the test existed). One that moves with the engine's dynamics
-                # opens a test: the other signals may follow within single_s.
-                self.declined = set(dep) | set(common_indication) | self.declined
-                return None
             fresh = k - self.last_quiet_k <= self._frames(c.onset_s)
             if (new and fresh and (common_indication or len(dep) >= 2)
                     and operating is not None):
@@ -319,17 +311,24 @@ class ComponentTest:
             return None
         if self.phase == "testing":
             age = k - self.k_start
-            single = bool(dep) and self._single(dep, ())
-            # One signal alone that moves with the engine's dynamics: a health change that
-            # shows in one signal (a compressor flow-capacity loss in ngg) may explain it; the
-            # coefficient monitor's steady call confirms or revises that later. One whose
-            # readings stepped is a sensor's pattern.
-            self.single_ok = single and not self.abrupt(dep[0])
+            moved = sorted(set(dep) | set(common_indication))
+            single = bool(moved) and self._single(dep, common_indication)
+            # One signal alone whose readings stepped, every other quiet: a sensor's pattern,
+            # left to the sensor rules after ABRUPT_FRAMES (a step on both channels is then
+            # declared within 10 frames, as before the test). One that moves with the
+            # engine's dynamics may be a health change that shows in one signal (a
+            # compressor flow-capacity loss in ngg); the coefficient monitor's steady call
+            # confirms or revises that later.
+            stepped = single and self.abrupt(moved[0])
+            if stepped and age >= ABRUPT_FRAMES - 2:
+                self._decline(k, moved)
+                return None
+            self.single_ok = single and not stepped
             if age >= self._frames(c.single_s) and single and not self.single_ok:
-                self._decline(k, dep)  # one signal alone: a sensor's pattern
+                self._decline(k, moved)  # one signal alone: a sensor's pattern
                 return None
             rows = [i for i, y in enumerate(self.y) if y is not None and i not in self._skip]
-            least = 1 if single and self.single_ok else 2
+            least = 1 if self.single_ok else 2
             if (age % self._every == 0 and len(dep) >= least and len(rows) >= 3
                     and self.J is not None):
                 # What the residuals would be had the tuner not moved since the test began:

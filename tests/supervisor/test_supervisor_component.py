@@ -96,3 +96,48 @@ def test_a_bias_on_both_channels_stays_a_sensor_fault() -> None:
     assert {(e.detail["signal"], e.detail["channel"], e.detail["reason"]) for e in iso} == {
         ("p3", 1, "common_mode"), ("p3", 2, "common_mode")}
     assert iso[0].t <= 20.1  # as fast as without the test: one signal alone opens none
+
+
+def _diagnose_stale_model(anchored: bool) -> set[int]:
+    """t3 on both channels 8 sigma_a above a stale model (a component fault the tuner is
+    re-acquiring), then a hard bias on channel 1: the channels declared."""
+    from supervisor.config import SupervisorConfig
+    from supervisor.logic import SignalDiagnoser
+
+    th = load_thresholds().signals["t3"]
+    d = SignalDiagnoser("t3", th, SupervisorConfig())
+    rng = np.random.default_rng(5)
+    declared: set[int] = set()
+    for k in range(900):
+        offset = 8.0 * th.sigma_a if k >= 200 else 0.0
+        bias = 20.0 * th.sigma_a if k >= 600 else 0.0
+        z = 650.0 + offset
+        st = d.step((z + bias + rng.normal(0, th.sigma), z + rng.normal(0, th.sigma)), 650.0,
+                    hold_common=k >= 200, anchored=anchored and k >= 200)
+        declared |= {i.channel for i in st.isolated}
+    return declared
+
+
+def test_a_stale_model_does_not_place_a_one_channel_fault_when_anchored() -> None:
+    assert _diagnose_stale_model(anchored=True) == {1}
+    # Judged against the stale model, the healthy channel is over tau_max too.
+    assert _diagnose_stale_model(anchored=False) == {1, 2}
+
+
+def test_a_step_of_the_readings_is_abrupt_and_a_lagged_move_is_not() -> None:
+    from supervisor.component import ComponentTest
+    from supervisor.config import ComponentConfig
+
+    th = load_thresholds()
+    sa = [th.signals[s].sigma_a for s in FIT_SIGNALS]
+    tm = [th.signals[s].tau_min for s in FIT_SIGNALS]
+    for lag_frames, abrupt in ((0.0, True), (4.0, False), (70.0, False)):
+        ct = ComponentTest(sa, tm, 100.0, ComponentConfig())
+        y = 0.0
+        for k in range(60):
+            target = 12.0 * sa[3] if k >= 50 else 0.0  # t3, 12 sigma_a
+            y = target if lag_frames == 0.0 else y + (target - y) / lag_frames
+            ct.filter([0.0, 0.0, 0.0, y, 0.0])
+            if k == 53:  # three frames after the change began: when the test judges it
+                break
+        assert ct.abrupt(3) is abrupt, lag_frames
