@@ -237,6 +237,7 @@ class ComponentTest:
     rejected: int = 0
     last_fit: HealthFit | None = None  # the latest fit of an open test (for the record)
     declined: set[int] = field(default_factory=set)  # signals of the declined departure
+    k_call: int = -1  # the frame of the latest call
     single_ok: bool = False  # the open test is on one signal alone, which did not step
     _hist: deque[tuple[int, dict[str, float]]] = field(default_factory=deque)
 
@@ -376,7 +377,9 @@ class ComponentTest:
             return None
         if k % every:
             return None
-        if k < self._frames(c.drift_after_s):
+        if k < self._frames(c.drift_after_s) or (
+                self.k_call >= 0 and k - self.k_call < self._frames(2.0 * c.drift_window_s)):
+            # (After a call the tuner goes on settling on the new engine for a while.)
             return None
         self._hist.append((k, {p: float(health.get(p, 1.0)) for p in HEALTH_PARAMS}))
         n = round(c.drift_window_s) + 1
@@ -403,6 +406,7 @@ class ComponentTest:
                   "onset_t": round(k0 * dt, 3), "revised": False,
                   "evidence": {"window_s": c.drift_window_s, "drift_pct": c.drift_pct}}
         self.pending_confirm = {"module": detail["module"], "k": k}
+        self.k_call = k
         return detail
 
     def abrupt(self, i: int) -> bool:
@@ -454,4 +458,5 @@ class ComponentTest:
                          "test_s": round((k - self.k_start) * dt, 3)},
         }
         self.pending_confirm = {"module": detail["module"], "k": k}
+        self.k_call = k
         return detail

@@ -138,6 +138,7 @@ def _readings(values: Any, missing: float | None) -> tuple[float | None, ...] | 
 
 _NO_READINGS = (None,) * len(SIGNALS)
 _ALL_OWN = dict.fromkeys(SIGNALS, "own")
+_BOTH_HARD = ["hard", "hard"]
 _BOTH_CHANNELS = dict.fromkeys(SIGNALS, (1, 2))
 _INF = math.inf
 
@@ -534,7 +535,10 @@ class Supervisor:
                     x = b - v
             e[n] = x
         ct.filter(e)
-        judged = virtual is not None and not self.outside
+        # Not while a signal is on its virtual copy (both channels hard): the model has lost
+        # what tunes it there, and its other residuals move with it.
+        judged = (virtual is not None and not self.outside
+                  and not any(d.state == _BOTH_HARD for d in self.diag.values()))
         operating = None
         health: dict[str, float] = {}
         if judged:
