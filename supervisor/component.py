@@ -295,12 +295,12 @@ class ComponentTest:
             # A departure the test has declined is not tested again until it is gone or
             # another signal leaves the model.
             new = [i for i in (*dep, *common_indication) if i not in self.declined]
-            fresh = k - self.last_quiet_k <= self._frames(c.onset_s)
+            # One signal alone that has grown for longer than onset_s is a drift (a
+            # sensor's on both channels); several that grow slowly are a loss the tuner
+            # does not keep up with.
+            fresh = (len(dep) >= 2 or k - self.last_quiet_k <= self._frames(c.onset_s))
             if (new and fresh and (common_indication or len(dep) >= 2)
                     and operating is not None):
-                # (A departure that has grown for longer than onset_s is not a step of the
-                # engine's health: a slow loss is the tuner's to follow, and is called from
-                # the tuned health's drift; a slow one on both channels is a sensor's drift.)
                 self.tests += 1
                 self.J = self.jacobian.at(*operating, health, self.sigma_a)
                 if self.J is None:

@@ -222,9 +222,11 @@ class ComponentConfig:
       (the shafts and the thermocouples have then moved most of the way, and the fit can
       tell one parameter from two; the sensor rules are held meanwhile, the one-channel
       rules are not).
-    - ``onset_s``: a test opens only on a departure that began (every signal last within
-      its level) at most this long ago: a health step's signature develops within a second
-      or two; what grows slower is a drift, a sensor's or one the tuner follows.
+    - ``onset_s``: a test opens on one signal's departure only when it began (every signal
+      last within its level) at most this long ago: a health step's signature develops
+      within a second or two; one signal growing slower is a drift (a sensor's on both
+      channels). Several signals growing slowly are a loss the tuner does not keep up with,
+      tested whenever.
     - ``drift_pct``, ``drift_window_s``, ``drift_after_s``: a loss the tuner follows (a
       ramp): the tuned health lost more than ``drift_pct`` % on a parameter within
       ``drift_window_s``, from ``drift_after_s`` on (after the tuner's acquisition).
