@@ -381,7 +381,7 @@ class ComponentTest:
                 self.k_call >= 0 and k - self.k_call < self._frames(2.0 * c.drift_window_s)):
             # (After a call the tuner goes on settling on the new engine for a while.)
             return None
-        self._hist.append((k, {p: float(health.get(p, 1.0)) for p in HEALTH_PARAMS}))
+        self._hist.append((k, {p: float(health.get(p, 1.0)) for p in c.drift_params}))
         n = round(c.drift_window_s) + 1
         while len(self._hist) > n:
             self._hist.popleft()
@@ -389,7 +389,7 @@ class ComponentTest:
             return None
         k0, old = self._hist[0]
         now = self._hist[-1][1]
-        moved = {p: now[p] - old[p] for p in HEALTH_PARAMS}
+        moved = {p: now[p] - old[p] for p in c.drift_params}
         lo, hi = {p: BOUNDS[p][0] for p in moved}, {p: BOUNDS[p][1] for p in moved}
         limit = c.drift_pct / 100.0
         loss = {p: d for p, d in moved.items()

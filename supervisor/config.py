@@ -21,7 +21,7 @@ from typing import Any
 from bus.config import load_dataclass, read_toml
 from bus.errors import ConfigError
 from bus.resources import package_file
-from bus.signals import SIGNALS
+from bus.signals import HEALTH_PARAMS, SIGNALS
 
 DEFAULT_THRESHOLDS_PATH = package_file("supervisor", "thresholds.toml")
 ENVELOPE_READINGS = ("t0", "p0", "pe")  # non-redundant readings that place the operating point
@@ -229,7 +229,10 @@ class ComponentConfig:
       tested whenever.
     - ``drift_pct``, ``drift_window_s``, ``drift_after_s``: a loss the tuner follows (a
       ramp): the tuned health lost more than ``drift_pct`` % on a parameter within
-      ``drift_window_s``, from ``drift_after_s`` on (after the tuner's acquisition).
+      ``drift_window_s``, from ``drift_after_s`` on (after the tuner's acquisition), on the
+      parameters ``drift_params``: not the power-turbine efficiency, whose tuned value takes
+      up the model's power-turbine and load errors (on fault-free worn engines it moved by
+      1.1-2.2 % within 10 s after 30 s in 5 of 70 acceptance cases), nor combustion.
     - ``confirm_points``: the coefficient monitor confirms or revises a component fault once
       it has this many steady points taken after the call.
     """
@@ -253,6 +256,7 @@ class ComponentConfig:
     drift_pct: float = 1.0
     drift_window_s: float = 20.0
     drift_after_s: float = 30.0
+    drift_params: tuple[str, ...] = ("comp_eff", "comp_flow", "ct_eff", "ct_flow")
 
     def __post_init__(self) -> None:
         for name in ("filter_s", "significant_sigma", "noise_sigma", "every_s", "window_s",
@@ -262,6 +266,9 @@ class ComponentConfig:
                 raise ValueError(f"component.{name} must be a finite number > 0, got {v}")
         if self.confirm_points < 1:
             raise ValueError(f"component.confirm_points must be >= 1, got {self.confirm_points}")
+        bad = [p for p in self.drift_params if p not in HEALTH_PARAMS]
+        if bad:
+            raise ValueError(f"component.drift_params: unknown health parameters {bad}")
         for name in ("significant_tau", "rel_tol", "single_s", "decide_s", "drift_after_s",
                      "onset_s"):
             v = getattr(self, name)
