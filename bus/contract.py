@@ -51,7 +51,8 @@ FIELD_NOTES: Final[dict[str, str]] = {
     "role": "the lane's role",
     "source": "where the applied fuel came from",
     "status": "tuner state",
-    "kind": "event kind (e.g. `fault_injected`, `lane_switched`, `node_report`)",
+    "kind": "event kind (e.g. `fault_injected`, `lane_switched`, `component_fault`, `node_report`; "
+    "the supervisor's kinds and their details: docs/diagnosis.md)",
     "detail": "event details (free-form map)",
     "fault": "a fault in the scenario file's fault schema (see docs/scenarios.md)",
     "load_frac": "target load, fraction of rated power",
