@@ -21,7 +21,7 @@ from typing import Any
 from bus.config import load_dataclass, read_toml
 from bus.errors import ConfigError
 from bus.resources import package_file
-from bus.signals import SIGNALS
+from bus.signals import HEALTH_PARAMS, SIGNALS
 
 DEFAULT_THRESHOLDS_PATH = package_file("supervisor", "thresholds.toml")
 ENVELOPE_READINGS = ("t0", "p0", "pe")  # non-redundant readings that place the operating point
@@ -195,6 +195,88 @@ class CoefficientConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class ComponentConfig:
+    """The component-fault test (``[supervisor.component]``, ``supervisor.component``;
+    docs/diagnosis.md "Component faults"). Residuals over sigma_a.
+
+    - ``filter_s``: low-pass of both channels' mean analytical residual per signal.
+    - ``significant_sigma``, ``significant_tau``: a signal has departed when its filtered
+      residual is over the larger of this many sigma_a and this fraction of its tau_min.
+    - ``noise_sigma``, ``rel_tol``: the fit's misfit scale per signal, sqrt(noise^2 +
+      (rel_tol * predicted)^2): the filtered residual's spread at steady state, and the share
+      of a predicted move that the quasi-steady sensitivity leaves to the dynamics.
+    - ``every_s``: the fit runs this often while a test is open (not every frame).
+    - ``single_s``: a test is closed as a sensor's pattern when one signal alone has
+      departed this long after it opened, every other within half its level.
+    - ``window_s``: a test that health has not explained by then is closed (the sensor rules
+      as before).
+    - ``settled_s``, ``reacquire_s``: after a component fault the tuner re-acquires until
+      every residual is within half tau_min for ``settled_s``, or at most ``reacquire_s``.
+    - ``anchor_s``: while it re-acquires, each signal's residuals are taken against the
+      offset both channels show from the model, low-passed with this time constant while
+      they agree (frozen while they disagree).
+    - ``fit_exclude``: signals left out of the fit: the power-turbine speed, governed in the
+      plant and free in the model, departs over the power turbine's seconds-long time
+      constant, so during the test it is not near its quasi-steady value.
+    - ``decide_s``: a fit explains a departure only once the test has been open this long
+      (the shafts and the thermocouples have then moved most of the way, and the fit can
+      tell one parameter from two; the sensor rules are held meanwhile, the one-channel
+      rules are not).
+    - ``onset_s``: a test opens on one signal's departure only when it began (every signal
+      last within its level) at most this long ago: a health step's signature develops
+      within a second or two; one signal growing slower is a drift (a sensor's on both
+      channels). Several signals growing slowly are a loss the tuner does not keep up with,
+      tested whenever.
+    - ``drift_pct``, ``drift_window_s``, ``drift_after_s``: a loss the tuner follows (a
+      ramp): the tuned health lost more than ``drift_pct`` % on a parameter within
+      ``drift_window_s``, from ``drift_after_s`` on (after the tuner's acquisition), on the
+      parameters ``drift_params``: not the power-turbine efficiency, whose tuned value takes
+      up the model's power-turbine and load errors (on fault-free worn engines it moved by
+      1.1-2.2 % within 10 s after 30 s in 5 of 70 acceptance cases), nor combustion.
+    - ``confirm_points``: the coefficient monitor confirms or revises a component fault once
+      it has this many steady points taken after the call.
+    """
+
+    enabled: bool = True
+    filter_s: float = 0.3
+    significant_sigma: float = 2.0
+    significant_tau: float = 0.5
+    noise_sigma: float = 1.0
+    rel_tol: float = 0.3
+    every_s: float = 0.1
+    single_s: float = 0.5
+    window_s: float = 4.0
+    settled_s: float = 2.0
+    reacquire_s: float = 20.0
+    anchor_s: float = 0.3
+    fit_exclude: tuple[str, ...] = ("npt",)
+    confirm_points: int = 3
+    decide_s: float = 1.5
+    onset_s: float = 3.0
+    drift_pct: float = 1.0
+    drift_window_s: float = 20.0
+    drift_after_s: float = 30.0
+    drift_params: tuple[str, ...] = ("comp_eff", "comp_flow", "ct_eff", "ct_flow")
+
+    def __post_init__(self) -> None:
+        for name in ("filter_s", "significant_sigma", "noise_sigma", "every_s", "window_s",
+                     "settled_s", "reacquire_s", "anchor_s", "drift_pct", "drift_window_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"component.{name} must be a finite number > 0, got {v}")
+        if self.confirm_points < 1:
+            raise ValueError(f"component.confirm_points must be >= 1, got {self.confirm_points}")
+        bad = [p for p in self.drift_params if p not in HEALTH_PARAMS]
+        if bad:
+            raise ValueError(f"component.drift_params: unknown health parameters {bad}")
+        for name in ("significant_tau", "rel_tol", "single_s", "decide_s", "drift_after_s",
+                     "onset_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"component.{name} must be a finite number >= 0, got {v}")
+
+
+@dataclass(frozen=True, slots=True)
 class SupervisorConfig:
     """Everything about the supervisor that is not a measured threshold.
 
@@ -263,6 +345,7 @@ class SupervisorConfig:
     frame both channels agreed with the model, and the channels' mean moved further than the
     model did since then (docs/diagnosis.md, "No cascades")."""
     coefficients: CoefficientConfig = field(default_factory=CoefficientConfig)
+    component: ComponentConfig = field(default_factory=ComponentConfig)
 
     def __post_init__(self) -> None:
         if not (self.frame_rate_hz > 0.0 and math.isfinite(self.frame_rate_hz)):

@@ -60,9 +60,10 @@ start_s = 14.0
 value_pct = 0.1
 """
 
-DIGEST = "44601f7cc4faa9f6053891f9834204bd25940fe7da268d46fea692a49db1808c"
+DIGEST = "e3dc83bec2f6ea94bc541a5adac777422a3699b9b98eb36e6e953ff5c91ed9e6"
 # Moved only by new columns (truth: values.wc_rel, values.pr_surge, surge_margin_pct, surged;
-# virtual/estimate: surge_margin_pct): without them the digest is the one before, d44cb831...
+# virtual/estimate: surge_margin_pct; supervisor/assignment: reacquire): without them the digest
+# is the one before, d44cb831...
 BLAS = {"OPENBLAS_CORETYPE": "Haswell", "OPENBLAS_NUM_THREADS": "1"}
 """OpenBLAS's kernel and thread count for the golden run (read when numpy loads)."""
 
