@@ -76,12 +76,12 @@ class LaneHealthConfig:
       the first assignment can reach the lanes several frames after the supervisor's frame 0).
       Counted from the supervisor's first frame, so a supervisor restarted into a running rig
       gets the same grace.
-    - ``rejoin_holdoff_frames``: a *stopped* or *hung* lane whose commands and heartbeat are
-      fresh again (and whose token, where known, is back) for this many consecutive frames
-      rejoins: its fault clears (event ``lane_rejoined``) and it is the standby (control only
-      moves on a fault, never back by itself). 100 frames (1 s at 100 Hz): a link or process
-      that flaps faster never gets its lane back, so control cannot flap with it. An
-      *invalid* lane stays latched until a reset (``inject/reset``).
+    - ``rejoin_holdoff_frames``: a *stopped*, *hung* or *invalid* lane whose commands (all
+      valid) and heartbeat are fresh again (and whose token, where known, is back) for this
+      many consecutive frames rejoins: its fault clears (event ``lane_rejoined``) and it is
+      the standby (control only moves on a fault, never back by itself). 100 frames (1 s at
+      100 Hz): a link or process that flaps faster, or a lane whose commands stay invalid,
+      never gets its lane back, so control cannot flap with it.
     - ``late_alarm_frames``: a healthy lane whose frame-k command is not in the
       supervisor's frame k (gathered as the plant gathers it for frame k+1) this many
       times within one

@@ -599,11 +599,14 @@ class Supervisor:
 
     def _maybe_rejoin(self, lane: str, w: _LaneWatch, up: bool | None, events: list[Event],
                       t_wall: float) -> None:
-        """A stopped or hung lane that is fresh again for the hold-off rejoins as standby."""
+        """A faulted lane that is fresh again for the hold-off rejoins as standby: stopped,
+        hung, or invalid for a reason that has passed (a stale epoch after a stall); one
+        invalid command restarts the hold-off, so a lane whose fault persists stays out."""
         cfg = self.config.lane
         # Fresh: a new command and a heartbeat rise within the last 2 frames (realtime lets
-        # a frame's command miss the supervisor's gather now and then).
-        fresh = (w.fault in ("stopped", "hung") and up is not False and w.invalid_run == 0
+        # a frame's command miss the supervisor's gather now and then), every command valid.
+        fresh = (w.fault in ("stopped", "hung", "invalid") and up is not False
+                 and w.invalid_run == 0
                  and self.k - w.last_cmd_frame_seen <= 2
                  and self.k - w.last_hb_rise <= 2)
         if not fresh:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Iterable
 
 import msgspec
 from hypothesis import given, settings
@@ -330,3 +331,47 @@ def test_each_diagnosis_keeps_the_coefficient_counters_of_its_frame() -> None:
     counts = [d.extra["coefficients"]["outside_envelope"] + d.extra["coefficients"]["off_map"]
               + d.extra["coefficients"]["points"] for d in diagnoses]
     assert counts == sorted(counts) and counts[0] < counts[-1]
+
+
+def _stale_epoch_run(stale: Iterable[int], frames: int) -> SynthRig:
+    """Lane A sends the epoch of frame 0 over ``stale`` (as after a stall), its own else;
+    the virtual estimate drops out for frames 50-59, so the epoch rises twice before."""
+    rig = SynthRig(seed=12, virtual_alive=lambda k: not 50 <= k < 60)
+    stale = set(stale)
+    for _ in range(frames):
+        inp = rig.frame_inputs(rig.k)
+        if rig.k in stale:
+            inp.lane_commands["A"] = msgspec.structs.replace(inp.lane_commands["A"], epoch=1)
+            inp.lane_status["A"] = msgspec.structs.replace(inp.lane_status["A"], epoch=1)
+        o = rig.sup.step(inp)
+        rig.last_epoch = o.assignment.epoch
+        rig.outputs.append(o)
+        rig.k += 1
+    return rig
+
+
+def test_a_lane_latched_on_a_stale_epoch_rejoins_as_standby_after_the_hold_off() -> None:
+    holdoff = SupervisorConfig().lane.rejoin_holdoff_frames
+    rig = _stale_epoch_run(range(100, 120), 400)
+    f = rig.events("lane_fault")
+    assert [(e.detail["lane"], e.detail["fault"]) for e in f] == [("A", "invalid")]
+    assert "outdated" in f[0].detail["detail"]
+    back = rig.events("lane_rejoined")
+    assert [(e.detail["lane"], e.detail["fault"], e.detail["role"]) for e in back] == [
+        ("A", "invalid", "standby")]
+    # the hold-off counts from the first valid command (frame 120), as for a restarted lane
+    assert back[0].k == 120 + holdoff
+    assert rig.events("lane_switched")[0].detail["to"] == "B"
+    assert rig.outputs[-1].assignment.active_lane == "B"  # control does not move back
+    assert rig.outputs[119].diagnosis.extra["lane_fault"]["A"] == "invalid"
+    assert rig.outputs[-1].diagnosis.extra["lane_fault"]["A"] == ""
+
+
+def test_a_lane_whose_invalid_commands_persist_stays_out() -> None:
+    rig = _stale_epoch_run(range(100, 400), 400)
+    assert [e.detail["fault"] for e in rig.events("lane_fault")] == ["invalid"]
+    assert rig.events("lane_rejoined") == []
+    # one stale command inside the hold-off restarts it: a lane that flaps stays out
+    rig = _stale_epoch_run([100, 101, 160, 220, 280, 340], 430)
+    assert [e.detail["fault"] for e in rig.events("lane_fault")] == ["invalid"]
+    assert rig.events("lane_rejoined") == []
