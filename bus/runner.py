@@ -35,7 +35,8 @@ How it works:
   inputs of :mod:`bus.graph` (frame order of docs/architecture.md). A node whose token
   is gone is not waited for, nor one that let a wait time out until it is heard from
   again. ``realtime``: an inputs dataclass with an ``alive`` field also gets
-  ``{node: token present}`` for the other nodes of the run; the plant paces frame k at
+  ``{node: token present}`` for the other nodes of the run, one with a ``now_wall`` field
+  the wall-clock time of the step (how late the host made it); the plant paces frame k at
   ``t0 + k/rate`` on the monotonic clock and counts late frames (outputs published after
   the frame's period ended); the others step on their trigger, wait at most
   ``gather_frac`` of a frame for the rest of that frame's upstream outputs (never for an
@@ -380,6 +381,7 @@ class _Runner:
         fields = (getattr(binding.make_inputs, "__struct_fields__", ())
                   or getattr(binding.make_inputs, "__dataclass_fields__", {}))
         self._wants_alive = "alive" in fields
+        self._wants_now = "now_wall" in fields
         self.plant_seen = False
         self.plant_gone = False
         self.report = NodeReport(node=name, mode=mode, frames_total=frames)
@@ -641,6 +643,8 @@ class _Runner:
             # Realtime only: when a node's token goes is a matter of wall-clock timing, which
             # lockstep must not depend on (its waits and timeouts find a dead node anyway).
             kwargs["alive"] = {n: n in self.alive for n in self.nodes if n != self.name}
+        if self._wants_now and not self.lockstep:
+            kwargs["now_wall"] = time.time()  # realtime: when the host let it step the frame
         t_start = time.perf_counter()
         try:
             outputs = self.binding.node.step(self.binding.make_inputs(**kwargs))

@@ -477,6 +477,11 @@ def demo_distributed(scenario: Any, out: Path, mode: str, nodes: Sequence[str],
     print(f"  late frames (plant)  {d.get('late_frames')}; fallback frames "
           f"{d.get('fallback_frames')}; rejected messages "
           f"{sum(v or 0 for v in d.get('node_rejects', {}).values())}")
+    rig = d.get("rig_timing") or {}
+    if rig.get("rig_marked_frames"):
+        print(f"  rig overloaded  {rig['rig_overloaded_episodes']} episode(s), "
+              f"{rig['rig_marked_frames']} frames marked ({rig['rig_late_frames']} late): "
+              "no sensor or lane fault confirmed on them")
     for death in d.get("node_deaths", []):
         print(f"  node {death['node']} died: exit code {death['returncode']}")
     print(f"  {summary.get('frames', 0)} frames in {wall:.1f} s wall clock")
@@ -519,6 +524,9 @@ def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str,
         "loop_misses": plant.get("loop_misses"),
         "late_frames": plant.get("late_frames"),  # realtime: plant outputs after their period
         "max_lateness_ms": plant.get("max_lateness_ms"),
+        # realtime: frames the supervisor marked because the host made them late
+        # (supervisor/rig_timing.py); None without a supervisor's report
+        "rig_timing": (reports.get("supervisor") or {}).get("node_stats") or None,
         "lockstep_timeouts": {n: r.get("timeouts") for n, r in sorted(reports.items())},
         "skipped_frames": {n: r.get("skipped") for n, r in sorted(reports.items())},
         "node_rejects": {n: r.get("rejects", {}).get("total") for n, r in sorted(reports.items())},

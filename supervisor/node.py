@@ -62,6 +62,7 @@ from supervisor.coefficients.online import OnlineCoefficients
 from supervisor.config import SupervisorConfig, Thresholds
 from supervisor.logic import STATE_RANK, SignalDiagnoser
 from supervisor.residuals import correction_factor, lowpass_alpha
+from supervisor.rig_timing import RigTimingWatch, hold_diagnosers, restart_lane_deadlines
 
 SRC = "supervisor"
 
@@ -81,6 +82,9 @@ class SupervisorInputs(Struct, frozen=True):
     """Liveliness of the other nodes (``lane_A`` ...) over zenoh; None in process. A token
     that was seen and is gone means the process died: a lane fault at once, without waiting
     for the command deadline (a hung process keeps its token: the deadlines catch that)."""
+    now_wall: float | None = None
+    """Wall-clock time at which the runner stepped the frame (realtime only; None in process
+    and lockstep): how the host's own lateness is seen (supervisor/rig_timing.py)."""
 
 
 class SupervisorOutputs(Struct, frozen=True):
@@ -186,6 +190,7 @@ class Supervisor:
         self._coef_msg: dict[str, Any] | None = None
         self._kappa_msg: tuple[dict[str, float], SignalKappa] | None = None
         self._fed_index: tuple[int, ...] = ()  # per monitored signal its index in SIGNALS
+        self.rig_timing = RigTimingWatch(config.frame_rate_hz)  # frames the host made late
         self._start_coefficients()
 
     def _start_coefficients(self) -> None:
@@ -210,6 +215,10 @@ class Supervisor:
         self._fed_index = tuple(SIGNALS.index(s) for s in self.coef.fed)
         self.coef_status = {"state": "on", "calibration": path,
                             "outputs": list(self.coef.outputs)}
+
+    def stats(self) -> dict[str, int]:
+        """Counts for the node's report: the frames the host made late (rig_timing)."""
+        return self.rig_timing.stats()
 
     # -- helpers -------------------------------------------------------------------------
     def _event(self, kind: str, t_wall: float, **detail: Any) -> Event:
@@ -276,17 +285,29 @@ class Supervisor:
                 critical_time_s=cfg.critical_time_s, frame_rate_hz=cfg.frame_rate_hz))
             events.append(self._event("coefficient_monitor", t_wall, **self.coef_status))
 
+        # A frame the host made late is marked: nothing of it is confirmed or kept.
+        events += self.rig_timing.step(self.k, t_wall, inputs.now_wall)
+        marked = self.rig_timing.marked
         self._check_envelope(inputs.sensors, events, t_wall)
-        virtual = self._check_virtual(inputs.virtual, events, t_wall)
+        virtual = (self._check_virtual(inputs.virtual, events, t_wall) if not marked
+                   else inputs.virtual if self.virtual_ok else None)
         settling = self.virtual_ready_k is None or (
             self.k < self.virtual_ready_k + self.settle_frames)
+        held = (hold_diagnosers(self.diag, (self.config, self.thresholds))
+                if marked else None)
+        disagreement = self.model_disagreement
         r_cc, r_a, r_a_filtered = self._diagnose(inputs, None if settling else virtual,
-                                                 events, t_wall)
+                                                 [] if marked else events, t_wall)
+        if held is not None:
+            self.diag, self.model_disagreement = held, disagreement
+            restart_lane_deadlines(self.lanes, self.k)
         self._check_lanes(inputs, events, t_wall)
+        if marked:
+            restart_lane_deadlines(self.lanes, self.k)
         answers = self._handle_requests(inputs.requests, events, t_wall)
         self._decide(events, t_wall, virtual is not None)
         self.kappa = kappa = self._kappa(virtual is not None)
-        if self.coef is not None:
+        if self.coef is not None and not marked:
             self._feed_coefficients(inputs.sensors, events, t_wall)
 
         t = self.k / cfg.frame_rate_hz

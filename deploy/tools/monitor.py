@@ -75,6 +75,9 @@ class RigView:
     counts: dict[str, int] = field(default_factory=dict)
     fallback_frames: int = 0
     frames: int = 0
+    rig_episodes: int = 0  # rig_overloaded events (supervisor/rig_timing.py)
+    rig_marked_frames: int = 0  # frames of the episodes that ended (rig_timing_ok)
+    rig_overloaded_k: int | None = None  # frame the open episode started at
     events: deque[Any] = field(default_factory=lambda: deque(maxlen=6))
     latency_ms: deque[float] = field(default_factory=lambda: deque(maxlen=LATENCY_WINDOW))
     _arrivals: dict[str, deque[float]] = field(default_factory=dict)
@@ -104,6 +107,12 @@ class RigView:
                 self._all_events.append(msg)
             if msg.kind in SWITCH_EVENTS:
                 self._switches += 1
+            if msg.kind == "rig_overloaded":
+                self.rig_episodes += 1
+                self.rig_overloaded_k = msg.k
+            elif msg.kind == "rig_timing_ok":
+                self.rig_marked_frames += int(msg.detail.get("marked_frames", 0))
+                self.rig_overloaded_k = None
 
     def reject(self, key: str) -> None:
         self.rejects[key] = self.rejects.get(key, 0) + 1
@@ -181,6 +190,13 @@ class RigView:
                               f"{self.fallback_frames}"))
         else:
             lines.append(Text("no sensor frame yet"))
+        if self.rig_episodes:
+            now_k = s1.k if s1 is not None else 0
+            open_ = ("" if self.rig_overloaded_k is None else
+                     f", overloaded now: {now_k - self.rig_overloaded_k + 1} frames marked")
+            lines.append(Text(f"rig timing: {self.rig_episodes} overload episode(s), "
+                              f"{self.rig_marked_frames} frames marked{open_}",
+                              style="bold red" if self.rig_overloaded_k is not None else ""))
         if asg is not None:
             lines.append(Text.assemble("active lane ", (asg.active_lane, "bold"),
                                        f"  mode {asg.mode}  epoch {asg.epoch}"))

@@ -96,3 +96,27 @@ def test_monitor_view_shows_lane_states_fallback_frames_and_rejects() -> None:
     assert "12.50" in p3 and "hard/ok" in p3 and "-/virtual" in p3
     assert view.frame_rate(now=0.09) == pytest.approx(100.0)
     assert "\x1b[" not in text and "\x1b[" in view.render(now=0.09, colour=True)
+
+
+def test_monitor_view_counts_the_frames_the_host_made_late() -> None:
+    view = RigView("duallane/rig0")
+    vals = {s: 1.0 for s in SIGNALS}
+
+    def frame(k: int) -> None:
+        view.update("plant/sensors/1", SensorFrame(k=k, t=k / 100, src="plant", channel=1,
+                                                   values=vals), now=k / 100)
+
+    def event(k: int, kind: str, **detail: object) -> None:
+        view.update("supervisor/event", Event(k=k, t=k / 100, src="supervisor", kind=kind,
+                                              detail=detail), now=k / 100)
+
+    frame(0)
+    assert "rig timing" not in view.render(now=0.0)
+    event(10, "rig_overloaded", late_frames=1)
+    frame(14)
+    assert "1 overload episode(s), 0 frames marked, overloaded now: 5 frames marked" in (
+        view.render(now=0.14))
+    event(40, "rig_timing_ok", marked_frames=31, late_frames=11)
+    frame(41)
+    text = view.render(now=0.41)
+    assert "1 overload episode(s), 31 frames marked" in text and "overloaded now" not in text

@@ -1,0 +1,171 @@
+"""Is the host failing the rig? Frames with late or stale inputs, marked (realtime only).
+
+A realtime rig on a loaded or stalled machine gets frames whose inputs come late: the plant
+sampled them late (it paces frame k at ``t0 + k / rate`` and bursts to catch up after a
+stall), or the supervisor steps them long after their sample, or it never sees some frames
+at all (it skips to the newest when far behind). A lane then misses its deadlines, an
+estimate looks stale and residuals compare readings of different moments, none of which is
+a fault of a sensor or a lane. :class:`RigTimingWatch` is plain logic (no I/O, no clock of
+its own), fed once per frame with what the messages carry and the wall-clock time at which
+the runner stepped the frame (``now_wall``: None in process and in lockstep, where no frame
+is ever marked, so those runs are unchanged):
+
+- *plant lateness*: sensors(k) carry their sample time ``t_wall``; on time,
+  ``t_wall - k / rate`` is constant, so its rise above its minimum over the last
+  ``window_frames`` is how late the plant sampled frame k;
+- *supervisor lag*: ``now_wall - t_wall``, the sample's age when the supervisor steps it;
+- *skipped frames*: the frames between the supervisor's previous frame and this one.
+
+A frame is **late** when the plant's lateness or the supervisor's lag exceeds
+``late_frames`` frame periods, or more than ``late_frames`` frames were passed over. The
+first late frame opens an episode, ``rig_overloaded`` (the late-frame counts so far); it
+ends after ``clear_frames`` consecutive frames on time, ``rig_timing_ok`` (the episode's
+counts). Every frame of an episode is **marked**: the supervisor confirms no sensor or lane
+fault on it, and keeps nothing of it for later (the diagnosers' state of a marked frame is
+dropped, the lanes' deadlines and persistence counts restart at its end), so diagnosis
+resumes with no leftover (docs/reliability.md "The host's own timing").
+"""
+
+from __future__ import annotations
+
+import copy
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Final
+
+from bus.messages import Event
+
+OVERLOADED: Final = "rig_overloaded"
+TIMING_OK: Final = "rig_timing_ok"
+
+
+@dataclass(frozen=True, slots=True)
+class RigTimingConfig:
+    """Bounds of a late frame (in frame periods) and the end of an episode."""
+
+    late_frames: float = 3.0
+    """A frame is late beyond this many frame periods of plant lateness or supervisor lag,
+    or this many frames passed over (3: 30 ms at 100 Hz, well above a loaded machine's
+    scheduling jitter under SCHED_FIFO, well below the 7-frame command deadline)."""
+    clear_frames: int = 20
+    """Consecutive frames on time that end an episode (200 ms at 100 Hz: the nodes that
+    were behind have caught up by then)."""
+    window_frames: int = 500
+    """Frames over which the plant's on-time schedule (the minimum of ``t_wall - k/rate``)
+    is kept; a wall-clock step is forgotten after it."""
+
+    def __post_init__(self) -> None:
+        if not self.late_frames > 0 or self.clear_frames < 1 or self.window_frames < 2:
+            raise ValueError("late_frames must be > 0, clear_frames >= 1, window_frames >= 2")
+
+
+@dataclass
+class RigTimingWatch:
+    """Marks frames whose inputs the host made late; see the module docstring."""
+
+    frame_rate_hz: float
+    config: RigTimingConfig = field(default_factory=RigTimingConfig)
+    src: str = "supervisor"
+    marked: bool = False  # the frame of the latest step is marked
+    in_episode: bool = False
+    marked_frames: int = 0  # every frame of every episode
+    late_frames: int = 0  # the frames over a bound
+    episodes: int = 0
+    skipped_frames: int = 0  # frames passed over (in episodes)
+    _prev_k: int = -1
+    _on_time: int = 0
+    _episode: dict[str, Any] = field(default_factory=dict)
+    _schedule: deque[tuple[int, float]] = field(default_factory=deque)  # sliding minimum
+
+    def step(self, k: int, sample_wall: float, now_wall: float | None) -> list[Event]:
+        """Frame ``k`` (sensors sampled at ``sample_wall``), stepped at ``now_wall``:
+        ``[]`` or the event of an episode's start or end; :attr:`marked` says whether
+        frame ``k`` is marked."""
+        prev, self._prev_k = self._prev_k, k
+        if now_wall is None or sample_wall <= 0.0:
+            self.marked = False
+            return []
+        dt = 1.0 / self.frame_rate_hz
+        plant_late = self._plant_lateness(k, sample_wall - k * dt)
+        lag = now_wall - sample_wall
+        skipped = max(0, k - prev - 1) if prev >= 0 else 0
+        bound = self.config.late_frames
+        late = plant_late > bound * dt or lag > bound * dt or skipped > bound
+        events: list[Event] = []
+        if late:
+            self.late_frames += 1
+            self._on_time = 0
+            if not self.in_episode:
+                self.in_episode = True
+                self.episodes += 1
+                self._episode = {"from_k": k, "late_frames": 0, "marked_frames": 0,
+                                 "skipped_frames": 0, "plant_late_ms_max": 0.0,
+                                 "lag_ms_max": 0.0}
+                events.append(self._event(
+                    OVERLOADED, k, sample_wall, plant_late_ms=round(plant_late * 1e3, 1),
+                    lag_ms=round(lag * 1e3, 1), skipped_frames=skipped,
+                    late_frames=1, late_frames_total=self.late_frames,
+                    bound_ms=round(bound * dt * 1e3, 1),
+                    action="no sensor or lane fault confirmed until timing is back"))
+            ep = self._episode
+            ep["late_frames"] += 1
+            ep["plant_late_ms_max"] = max(ep["plant_late_ms_max"], round(plant_late * 1e3, 1))
+            ep["lag_ms_max"] = max(ep["lag_ms_max"], round(lag * 1e3, 1))
+        elif self.in_episode:
+            self._on_time += 1
+        self.marked = self.in_episode
+        if self.in_episode:
+            self.marked_frames += 1
+            self.skipped_frames += skipped
+            self._episode["marked_frames"] += 1
+            self._episode["skipped_frames"] += skipped
+            if self._on_time >= self.config.clear_frames:
+                self.in_episode = False
+                ep = self._episode
+                events.append(self._event(TIMING_OK, k, sample_wall, **ep,
+                                          episode_frames=k - ep["from_k"] + 1,
+                                          late_frames_total=self.late_frames,
+                                          marked_frames_total=self.marked_frames))
+        return events
+
+    def _plant_lateness(self, k: int, offset: float) -> float:
+        """How far ``offset`` (``t_wall - k/rate``) is above its minimum over the window."""
+        sched = self._schedule
+        while sched and sched[-1][1] >= offset:
+            sched.pop()
+        sched.append((k, offset))
+        while sched[0][0] <= k - self.config.window_frames:
+            sched.popleft()
+        return offset - sched[0][1]
+
+    def stats(self) -> dict[str, int]:
+        """The counts for the node's report (``summary.json``)."""
+        return {"rig_marked_frames": self.marked_frames, "rig_late_frames": self.late_frames,
+                "rig_overloaded_episodes": self.episodes,
+                "rig_skipped_frames": self.skipped_frames}
+
+    def _event(self, kind: str, k: int, t_wall: float, **detail: Any) -> Event:
+        return Event(k=k, t=k / self.frame_rate_hz, src=self.src, t_wall=t_wall, kind=kind,
+                     detail=detail)
+
+
+def hold_diagnosers(diag: dict[str, Any], keep: tuple[Any, ...]) -> dict[str, Any]:
+    """A copy of the diagnosers to put back after a marked frame (its state is not kept);
+    ``keep`` (configuration, thresholds) is shared, not copied."""
+    return copy.deepcopy(diag, {id(x): x for x in keep})
+
+
+def restart_lane_deadlines(lanes: dict[str, Any], k: int) -> None:
+    """On a marked frame: every healthy lane's deadlines count from frame ``k`` and its
+    persistence counts (invalid commands, late frames) start again, so nothing of the
+    marked frames is carried into the lane checks after them. A faulted lane is left as
+    it is (its rejoin needs fresh frames anyway)."""
+    for w in lanes.values():
+        if w.fault:
+            continue
+        if w.last_cmd_frame_seen >= 0:
+            w.last_cmd_frame_seen = max(w.last_cmd_frame_seen, k)
+        if w.last_hb_rise >= 0:
+            w.last_hb_rise = max(w.last_hb_rise, k)
+        w.invalid_run = 0
+        w.misses.clear()
