@@ -17,7 +17,8 @@ is ever marked, so those runs are unchanged):
 - *skipped frames*: the frames between the supervisor's previous frame and this one.
 
 A frame is **late** when the plant's lateness or the supervisor's lag exceeds
-``late_frames`` frame periods, or more than ``late_frames`` frames were passed over. The
+``late_frames`` frame periods, or more than ``late_frames`` frames were passed over (not
+in the supervisor's first ``startup_frames``: its own start-up is slow by itself). The
 first late frame opens an episode, ``rig_overloaded`` (the late-frame counts so far); it
 ends after ``clear_frames`` consecutive frames on time, ``rig_timing_ok`` (the episode's
 counts). Every frame of an episode is **marked**: the supervisor confirms no sensor or lane
@@ -50,13 +51,19 @@ class RigTimingConfig:
     clear_frames: int = 20
     """Consecutive frames on time that end an episode (200 ms at 100 Hz: the nodes that
     were behind have caught up by then)."""
+    startup_frames: int = 20
+    """Frames from the supervisor's first during which nothing is late: its first steps are
+    slow by themselves (set-up, first decodes), and the lanes' deadlines have the same
+    start-up grace (``startup_grace_frames``)."""
     window_frames: int = 500
     """Frames over which the plant's on-time schedule (the minimum of ``t_wall - k/rate``)
     is kept; a wall-clock step is forgotten after it."""
 
     def __post_init__(self) -> None:
-        if not self.late_frames > 0 or self.clear_frames < 1 or self.window_frames < 2:
-            raise ValueError("late_frames must be > 0, clear_frames >= 1, window_frames >= 2")
+        if (not self.late_frames > 0 or self.clear_frames < 1 or self.window_frames < 2
+                or self.startup_frames < 0):
+            raise ValueError("late_frames must be > 0, clear_frames >= 1, window_frames >= 2, "
+                             "startup_frames >= 0")
 
 
 @dataclass
@@ -73,6 +80,7 @@ class RigTimingWatch:
     episodes: int = 0
     skipped_frames: int = 0  # frames passed over (in episodes)
     _prev_k: int = -1
+    _first_k: int = -1
     _on_time: int = 0
     _episode: dict[str, Any] = field(default_factory=dict)
     _schedule: deque[tuple[int, float]] = field(default_factory=deque)  # sliding minimum
@@ -82,6 +90,8 @@ class RigTimingWatch:
         ``[]`` or the event of an episode's start or end; :attr:`marked` says whether
         frame ``k`` is marked."""
         prev, self._prev_k = self._prev_k, k
+        if self._first_k < 0:
+            self._first_k = k
         if now_wall is None or sample_wall <= 0.0:
             self.marked = False
             return []
@@ -90,7 +100,8 @@ class RigTimingWatch:
         lag = now_wall - sample_wall
         skipped = max(0, k - prev - 1) if prev >= 0 else 0
         bound = self.config.late_frames
-        late = plant_late > bound * dt or lag > bound * dt or skipped > bound
+        late = (k >= self._first_k + self.config.startup_frames
+                and (plant_late > bound * dt or lag > bound * dt or skipped > bound))
         events: list[Event] = []
         if late:
             self.late_frames += 1

@@ -46,6 +46,16 @@ def test_on_time_frames_are_not_marked() -> None:
                          "rig_overloaded_episodes": 0, "rig_skipped_frames": 0}
 
 
+def test_the_first_frames_are_a_start_up_not_an_overload() -> None:
+    """A supervisor's first steps are slow by themselves (set-up): no episode for them."""
+    w = RigTimingWatch(100.0)
+    grace = RigTimingConfig().startup_frames
+    for k in range(500, 700):  # a restarted supervisor's first frame is not 0
+        lag = 0.065 if k < 500 + grace else LAG
+        assert w.step(k, on_time(k), on_time(k) + lag) == []
+    assert w.step(700, on_time(700), on_time(700) + 0.065)[0].kind == OVERLOADED
+
+
 def test_a_plant_stall_is_one_episode_raised_then_cleared() -> None:
     cfg = RigTimingConfig()
     w = RigTimingWatch(100.0, cfg)
