@@ -23,6 +23,8 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "tls": ("deploy.benchmarks.tls", "sensor-to-command latency and node CPU, TLS against "
             "plain TCP, back to back"),
     "faults": ("deploy.benchmarks.faults", "node hangs, kills and restarts on a realtime rig"),
+    "soak": ("deploy.benchmarks.soak", "a fault-free realtime rig beside busy loops: false "
+             "faults, switches, recording gaps, rig_overloaded episodes, latency"),
 }
 
 
