@@ -2,7 +2,9 @@
 
 One realtime five-process run (``duallane run`` through the launcher). A controller thread
 watches the rig's frames on its own zenoh session and, at planned frames, acts on the node
-processes: ``hang`` (SIGSTOP, then SIGCONT after the hang), ``kill`` (SIGKILL) and
+processes: ``hang`` (SIGSTOP, then SIGCONT after the hang; of every node at once for
+``rig_stall``, a host stall, whose row counts the lane and sensor faults and switches
+of its slot), ``kill`` (SIGKILL) and
 ``restart`` (``duallane node NAME`` started into the running rig, the command the launcher
 gives that node), or on their links: ``cut`` (nft drop-all on the node's host, then
 restored) and ``loss`` (nft random loss in both directions). With a link fault in the run
@@ -55,6 +57,8 @@ from deploy.benchmarks import full_rig, machine, rig_scenario, wait_for_pids, wo
 from deploy.netns import Layout, NetnsRig, unavailable
 from deploy.priority import add_priority_argument
 
+RIG: Final = "rig"
+"""A fault's target meaning every node of the rig at once (a host stall)."""
 FIRST_S: Final = 3.0  # first fault: after the virtual sensor settled
 SLOT_S: Final = 3.5  # one fault, its recovery and the lane rejoin hold-off (1 s)
 RESTART_S: Final = 12.0
@@ -117,6 +121,9 @@ FAULTS: Final = {f.name: f for f in (
           percent=5.0),
     Fault("virtual_partition", "cut", "virtual_sensor", 1.0,
           "virtual_lost, conservative mode, cross-check only; virtual_restored after it"),
+    Fault("rig_stall", "hang", RIG, 0.3,
+          "a host stall (every node stopped at once): rig_overloaded, then rig_timing_ok; "
+          "no lane fault, no sensor fault, no switch"),
 )}
 QUICK: Final = ("supervisor_hang", "supervisor_kill_restart", "active_lane_hang")
 LINK_FAULTS: Final = tuple(n for n, f in FAULTS.items() if f.on_link)
@@ -196,16 +203,22 @@ class Controller:
                         t_done = time.time()  # the rule is in, from some time before
                     else:
                         sig = signal.SIGSTOP if fault.action == "hang" else signal.SIGKILL
-                        self._signal(pids[node], sig)
-                    # the hold counts from the fault being in (an nft call takes its time)
-                    todo.append((self.k + round(fault.hold_s * self.rate), 1, fault, node))
+                        for pid in self._pids_of(node, pids):
+                            self._signal(pid, sig)
+                    # the hold counts from the fault being in (an nft call takes its time);
+                    # a stopped rig has no frames to count: its end is due in wall time
+                    todo.append((-1 if node == RIG else self.k + round(fault.hold_s * self.rate),
+                                 1, fault, node))
+                    if node == RIG:
+                        self.stop.wait(fault.hold_s)
                 elif fault.on_link and self.hosts is not None:
                     self.hosts.restore(node)
                     self.faulted.discard(node)
                     t_done = time.time()
                     what = "restore"
                 elif fault.action == "hang":
-                    self._signal(pids[node], signal.SIGCONT)
+                    for pid in self._pids_of(node, pids):
+                        self._signal(pid, signal.SIGCONT)
                     what = "cont"
                 else:
                     # The child execs at once (no preexec hook: subprocess uses vfork), so the
@@ -231,6 +244,11 @@ class Controller:
             for node in list(self.faulted):  # nor a link cut
                 if self.hosts is not None:
                     self.hosts.restore(node)
+
+    @staticmethod
+    def _pids_of(node: str, pids: dict[str, int]) -> list[int]:
+        """The node's process; for :data:`RIG` every node's (not the launcher: this one)."""
+        return [p for n, p in pids.items() if n != "launcher"] if node == RIG else [pids[node]]
 
     def _resolve(self, target: str) -> str:
         if target == "active_lane":
@@ -365,6 +383,12 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
             after = [ep for k, ep in epochs if k1 is not None and k >= k1]
             row.update(epoch_before=max(before) if before else None,
                        epoch_after=min(after) if after else None)
+        elif node == RIG:
+            det_e = first("rig_overloaded")
+            back = first("rig_timing_ok", after_end)
+            row["lane_faults"] = sum(1 for e in in_slot if e.kind == "lane_fault")
+            row["sensor_faults"] = sum(1 for e in in_slot if e.kind == "fault_isolated")
+            row["switches"] = sum(1 for e in in_slot if e.kind == "lane_switched")
         elif node == "virtual_sensor":
             det_e = first("virtual_lost")
             back = first("virtual_restored", after_end)

@@ -39,7 +39,7 @@ def stalled_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
         while not pids_file.exists() and launcher.poll() is None:
             time.sleep(0.05)
         assert launcher.poll() is None, "the rig never started"
-        pids = [*json.loads(pids_file.read_text()).values(), launcher.pid]
+        pids = list(json.loads(pids_file.read_text()).values())  # the launcher's too
         time.sleep(8.0)  # start-up (a few s on a loaded machine) and the estimate's settling
         for pid in pids:
             os.kill(pid, signal.SIGSTOP)
