@@ -62,7 +62,7 @@ from supervisor.coefficients.online import OnlineCoefficients
 from supervisor.config import SupervisorConfig, Thresholds
 from supervisor.logic import STATE_RANK, SignalDiagnoser
 from supervisor.residuals import correction_factor, lowpass_alpha
-from supervisor.rig_timing import RigTimingWatch, hold_diagnosers, restart_lane_deadlines
+from supervisor.rig_timing import RigTimingWatch, hold_diagnosers, hold_lanes, release_lanes
 
 SRC = "supervisor"
 
@@ -300,10 +300,10 @@ class Supervisor:
                                                  [] if marked else events, t_wall)
         if held is not None:
             self.diag, self.model_disagreement = held, disagreement
-            restart_lane_deadlines(self.lanes, self.k)
+        lanes_held = hold_lanes(self.lanes, self.k) if marked else None
         self._check_lanes(inputs, events, t_wall)
-        if marked:
-            restart_lane_deadlines(self.lanes, self.k)
+        if lanes_held is not None:
+            release_lanes(self.lanes, self.k, lanes_held)
         answers = self._handle_requests(inputs.requests, events, t_wall)
         self._decide(events, t_wall, virtual is not None)
         self.kappa = kappa = self._kappa(virtual is not None)

@@ -23,8 +23,8 @@ first late frame opens an episode, ``rig_overloaded`` (the late-frame counts so 
 ends after ``clear_frames`` consecutive frames on time, ``rig_timing_ok`` (the episode's
 counts). Every frame of an episode is **marked**: the supervisor confirms no sensor or lane
 fault on it, and keeps nothing of it for later (the diagnosers' state of a marked frame is
-dropped, the lanes' deadlines and persistence counts restart at its end), so diagnosis
-resumes with no leftover (docs/reliability.md "The host's own timing").
+dropped, the lanes' deadlines count from its end, its invalid or late commands are not
+counted), so diagnosis resumes with no leftover (docs/reliability.md "The host's own timing").
 """
 
 from __future__ import annotations
@@ -166,17 +166,36 @@ def hold_diagnosers(diag: dict[str, Any], keep: tuple[Any, ...]) -> dict[str, An
     return copy.deepcopy(diag, {id(x): x for x in keep})
 
 
-def restart_lane_deadlines(lanes: dict[str, Any], k: int) -> None:
-    """On a marked frame: every healthy lane's deadlines count from frame ``k`` and its
-    persistence counts (invalid commands, late frames) start again, so nothing of the
-    marked frames is carried into the lane checks after them. A faulted lane is left as
-    it is (its rejoin needs fresh frames anyway)."""
-    for w in lanes.values():
+def hold_lanes(lanes: dict[str, Any], k: int) -> dict[str, tuple[int, Any, bool]]:
+    """Before the lane checks of a marked frame ``k``: every healthy lane's command and
+    heartbeat deadlines count from ``k`` (its silence in the episode is not its own), and its
+    counts (invalid run, late frames, the late flag) are set aside (returned, for
+    :func:`release_lanes`), so the frame confirms no lane fault and raises no lane_late.
+    A faulted lane is left as it is."""
+    held = {}
+    for name, w in lanes.items():
         if w.fault:
             continue
-        if w.last_cmd_frame_seen >= 0:
-            w.last_cmd_frame_seen = max(w.last_cmd_frame_seen, k)
-        if w.last_hb_rise >= 0:
-            w.last_hb_rise = max(w.last_hb_rise, k)
-        w.invalid_run = 0
-        w.misses.clear()
+        _restart_deadlines(w, k)
+        held[name] = (w.invalid_run, w.misses, w.late_flagged)
+        w.invalid_run, w.misses = 0, deque()
+    return held
+
+
+def release_lanes(lanes: dict[str, Any], k: int,
+                  held: dict[str, tuple[int, Any, bool]]) -> None:
+    """After the lane checks of marked frame ``k``: the counts set aside are back, and
+    nothing of the frame is added to them (its invalid or late command does not count)."""
+    for name, (run, misses, flagged) in held.items():
+        w = lanes[name]
+        if w.fault:  # its token went on this frame: that is no timing matter
+            continue
+        _restart_deadlines(w, k)
+        w.invalid_run, w.misses, w.late_flagged = run, misses, flagged
+
+
+def _restart_deadlines(w: Any, k: int) -> None:
+    if w.last_cmd_frame_seen >= 0:
+        w.last_cmd_frame_seen = max(w.last_cmd_frame_seen, k)
+    if w.last_hb_rise >= 0:
+        w.last_hb_rise = max(w.last_hb_rise, k)

@@ -95,10 +95,11 @@ def test_a_lagging_or_skipping_supervisor_marks_its_frames() -> None:
 
 def _run(frames: int, sample: Callable[[int], float], *, lanes_silent: range = range(0),
          glitch: range = range(0), realtime: bool = True,
-         rig: SynthRig | None = None) -> SynthRig:
+         rig: SynthRig | None = None, a_late: frozenset[int] = frozenset()) -> SynthRig:
     """SynthRig frames with the sample times ``sample(k)``, stepped ``LAG`` after them
     (``realtime``), lane commands missing over ``lanes_silent`` (both lanes behind the
-    stall) and a hard-sized glitch on p3/1 over ``glitch`` (readings of the stall)."""
+    stall), lane A's command late at the frames ``a_late`` (a lossy link: its previous one
+    is the newest) and a hard-sized glitch on p3/1 over ``glitch`` (readings of the stall)."""
     rig = rig or SynthRig(seed=21, faults={("p3", 1): lambda k: (
         15.0 * SIGMA_A["p3"] if k in glitch else 0.0)})
     prev: tuple[dict, dict] = ({}, {})
@@ -110,6 +111,8 @@ def _run(frames: int, sample: Callable[[int], float], *, lanes_silent: range = r
         if k in lanes_silent:  # their newest is what they sent before the stall
             cmds, status = dict(prev[0]), dict(prev[1])
         else:
+            if k in a_late:
+                cmds["A"] = prev[0]["A"]
             prev = (cmds, status)
         inp = msgspec.structs.replace(inp, sensors=sensors, lane_commands=cmds,
                                       lane_status=status,
@@ -167,3 +170,17 @@ def test_a_lane_that_stays_silent_after_the_episode_is_a_fault() -> None:
     assert sorted(e.detail["lane"] for e in faults) == ["A", "B"]
     deadline = SupervisorConfig().lane.command_deadline_frames
     assert all(e.k == end + deadline + 1 for e in faults)
+
+
+def test_late_commands_before_an_episode_still_count_after_it() -> None:
+    """Only the marked frames' own counts go: a lossy lane late twice before an episode
+    and once after it is flagged (3 in the window), the misses of the episode do not count."""
+    late = frozenset({100, 110, 121, 122, 123, 124, 150})  # 121-124: inside the episode
+    rig = _run(200, stalled(120, 0.1), a_late=late)
+    ep = [(e.kind, e.k) for e in rig.events() if e.kind in (OVERLOADED, TIMING_OK)]
+    assert ep[0] == (OVERLOADED, 120) and ep[1][0] == TIMING_OK and ep[1][1] < 150
+    assert [(e.detail["lane"], e.k, e.detail["missed"]) for e in rig.events("lane_late")] == [
+        ("A", 150, 3)]
+    # with the episode's misses counted, the lane would have been flagged inside it
+    blind = _run(200, stalled(120, 0.1), a_late=late, realtime=False)
+    assert [e.k for e in blind.events("lane_late")] == [121]
