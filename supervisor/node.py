@@ -63,6 +63,7 @@ from supervisor.component import FIT_SIGNALS, ComponentTest
 from supervisor.config import SupervisorConfig, Thresholds
 from supervisor.logic import STATE_RANK, SignalDiagnoser
 from supervisor.residuals import correction_factor, lowpass_alpha
+from supervisor.rig_timing import RigTimingWatch, hold_diagnosers, hold_lanes, release_lanes
 
 SRC = "supervisor"
 
@@ -82,6 +83,9 @@ class SupervisorInputs(Struct, frozen=True):
     """Liveliness of the other nodes (``lane_A`` ...) over zenoh; None in process. A token
     that was seen and is gone means the process died: a lane fault at once, without waiting
     for the command deadline (a hung process keeps its token: the deadlines catch that)."""
+    now_wall: float | None = None
+    """Wall-clock time at which the runner stepped the frame (realtime only; None in process
+    and lockstep): how the host's own lateness is seen (supervisor/rig_timing.py)."""
 
 
 class SupervisorOutputs(Struct, frozen=True):
@@ -188,6 +192,7 @@ class Supervisor:
         self._coef_msg: dict[str, Any] | None = None
         self._kappa_msg: tuple[dict[str, float], SignalKappa] | None = None
         self._fed_index: tuple[int, ...] = ()  # per monitored signal its index in SIGNALS
+        self.rig_timing = RigTimingWatch(config.frame_rate_hz)  # frames the host made late
         self._start_coefficients()
         # The component-fault test (supervisor/component.py), and this frame's mean residual
         # of both channels per fit signal (None: not two agreeing readings and a model value).
@@ -222,6 +227,10 @@ class Supervisor:
         self._fed_index = tuple(SIGNALS.index(s) for s in self.coef.fed)
         self.coef_status = {"state": "on", "calibration": path,
                             "outputs": list(self.coef.outputs)}
+
+    def stats(self) -> dict[str, int]:
+        """Counts for the node's report: the frames the host made late (rig_timing)."""
+        return self.rig_timing.stats()
 
     # -- helpers -------------------------------------------------------------------------
     def _event(self, kind: str, t_wall: float, **detail: Any) -> Event:
@@ -288,18 +297,31 @@ class Supervisor:
                 critical_time_s=cfg.critical_time_s, frame_rate_hz=cfg.frame_rate_hz))
             events.append(self._event("coefficient_monitor", t_wall, **self.coef_status))
 
+        # A frame the host made late is marked: nothing of it is confirmed or kept.
+        events += self.rig_timing.step(self.k, t_wall, inputs.now_wall)
+        marked = self.rig_timing.marked
         self._check_envelope(inputs.sensors, events, t_wall)
-        virtual = self._check_virtual(inputs.virtual, events, t_wall)
+        virtual = (self._check_virtual(inputs.virtual, events, t_wall) if not marked
+                   else inputs.virtual if self.virtual_ok else None)
         settling = self.virtual_ready_k is None or (
             self.k < self.virtual_ready_k + self.settle_frames)
+        held = (hold_diagnosers(self.diag, (self.config, self.thresholds))
+                if marked else None)
+        disagreement = self.model_disagreement
         r_cc, r_a, r_a_filtered = self._diagnose(inputs, None if settling else virtual,
-                                                 events, t_wall)
-        self._test_component(inputs, None if settling else virtual, events, t_wall)
+                                                 [] if marked else events, t_wall)
+        if held is not None:
+            self.diag, self.model_disagreement = held, disagreement
+        else:  # a component test neither opens nor advances on a frame the host made late
+            self._test_component(inputs, None if settling else virtual, events, t_wall)
+        lanes_held = hold_lanes(self.lanes, self.k) if marked else None
         self._check_lanes(inputs, events, t_wall)
+        if lanes_held is not None:
+            release_lanes(self.lanes, self.k, lanes_held)
         answers = self._handle_requests(inputs.requests, events, t_wall)
         self._decide(events, t_wall, virtual is not None)
         self.kappa = kappa = self._kappa(virtual is not None)
-        if self.coef is not None:
+        if self.coef is not None and not marked:
             self._feed_coefficients(inputs.sensors, events, t_wall)
 
         t = self.k / cfg.frame_rate_hz
@@ -695,11 +717,14 @@ class Supervisor:
 
     def _maybe_rejoin(self, lane: str, w: _LaneWatch, up: bool | None, events: list[Event],
                       t_wall: float) -> None:
-        """A stopped or hung lane that is fresh again for the hold-off rejoins as standby."""
+        """A faulted lane that is fresh again for the hold-off rejoins as standby: stopped,
+        hung, or invalid for a reason that has passed (a stale epoch after a stall); one
+        invalid command restarts the hold-off, so a lane whose fault persists stays out."""
         cfg = self.config.lane
         # Fresh: a new command and a heartbeat rise within the last 2 frames (realtime lets
-        # a frame's command miss the supervisor's gather now and then).
-        fresh = (w.fault in ("stopped", "hung") and up is not False and w.invalid_run == 0
+        # a frame's command miss the supervisor's gather now and then), every command valid.
+        fresh = (w.fault in ("stopped", "hung", "invalid") and up is not False
+                 and w.invalid_run == 0
                  and self.k - w.last_cmd_frame_seen <= 2
                  and self.k - w.last_hb_rise <= 2)
         if not fresh:
