@@ -238,7 +238,7 @@ def test_tools_against_a_running_rig_and_ctrl_c(tmp_path: Path) -> None:
         late = _duallane("inject", "fault", "--signal", "t3", "--type", "bias", "--value", "1",
                          "--end-s", "0.01", "--timeout-s", "20", *bus, timeout=60)
         assert late.returncode == 4 and late.stdout.startswith("rejected (refused)")
-        assert "end_s" in late.stdout
+        assert "--end-s" in late.stdout  # the command's option, not the wire field
         load = _duallane("inject", "load", "--frac", "0.8", "--ramp-s", "1", *bus, timeout=60)
         assert load.returncode == 0 and "load_change" in load.stdout
         mon = _duallane("monitor", "--once", *bus, timeout=60)

@@ -38,7 +38,7 @@ def test_report_rebuilds_the_run_time_series_and_plots(tmp_path: Path) -> None:
         for col, arr in want[key].items():
             np.testing.assert_array_equal(ts[key][col], arr, err_msg=f"{key}:{col}")
     assert sorted(p.name for p in run_dir.glob("*.png")) == ["fuel.png", "npt.png",
-                                                             "signals.png"]
+                                                             "signals.png", "surge.png"]
 
 
 def test_report_without_a_recording_is_a_user_error(tmp_path: Path) -> None:
