@@ -12,8 +12,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[all]'
 	@touch $(STAMP)
 
+# Exit 9 (RIG_OVERLOADED) alone does not fail `make demo`: it says the host was too busy
+# for the realtime rig (warned on stderr), not that the rig misbehaved (docs/running.md).
 demo: $(STAMP)
-	$(BIN)/duallane demo --mode realtime
+	$(BIN)/duallane demo --mode realtime || test $$? -eq 9
 
 test: $(STAMP)
 	$(BIN)/ruff check .

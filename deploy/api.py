@@ -8,6 +8,7 @@
     r.summary["fault_timing"]                                 # what summary.json holds
     t, npt = r.series("plant/truth", "t"), r.series("plant/truth", "values.npt")
     [e["kind"] for e in r.events]                             # what events.jsonl holds
+    r.problems                    # [] or e.g. [{"kind": "lanes_lost", "exit_code": 7, ...}]
 
 Nothing is written to disk unless asked: ``out=DIR`` writes the outputs ``duallane run`` writes
 (time series, events, summary, and plots, CSV or a recording when asked for). A lockstep or
@@ -41,12 +42,16 @@ MODES = ("inprocess", "lockstep", "realtime")
 class RunResult:
     """A run's time series (``{key: {column: array}}``, as in ``timeseries.npz``), events
     (as in ``events.jsonl``), summary (as in ``summary.json``), and the folder its outputs
-    were written to (None: in memory only)."""
+    were written to (None: in memory only); ``problems``: how the run was degraded, each
+    ``{"kind", "exit_code", "message"}`` (:func:`deploy.runreport.problems_of`: lanes lost,
+    a node died, critical time missed, the host overloading a realtime rig), most severe
+    first; the exit code ``duallane run`` would end with, instead of an exception."""
 
     timeseries: Mapping[str, Mapping[str, np.ndarray]]
     events: list[dict[str, Any]]
     summary: dict[str, Any]
     out: Path | None = None
+    problems: list[dict[str, Any]] = dataclasses.field(default_factory=list)
 
     def series(self, key: str, column: str) -> np.ndarray:
         """One column of one key (``"plant/truth"``, ``"values.npt"``)."""
@@ -101,7 +106,9 @@ def run(
     - ``plant_fmu`` and ``fmu_map``: an FMI 2.0 co-simulation FMU as the plant's engine and
       its map (docs/running.md "Your own engine"), checked before anything starts.
 
-    A run that does not complete raises :class:`deploy.exitcodes.RunFailed`; Ctrl-C raises
+    A run that completed degraded returns normally, with ``problems`` saying how (see
+    :class:`RunResult`). A run that does not complete raises
+    :class:`deploy.exitcodes.RunFailed`; Ctrl-C raises
     ``KeyboardInterrupt`` (with ``out``, the outputs of the frames so far are written first).
     """
     if mode not in MODES:
@@ -155,8 +162,9 @@ def _run_inprocess(sc: Scenario, nodes: tuple[str, ...], out: Path | None, *, pl
     if meta["interrupted"]:
         raise KeyboardInterrupt
     ts = rec.timeseries()
-    return RunResult(timeseries=ts, events=rec.events,
-                     summary=build_summary(RunData(ts=ts, events=rec.events, meta=meta)))
+    summary = build_summary(RunData(ts=ts, events=rec.events, meta=meta))
+    return RunResult(timeseries=ts, events=rec.events, summary=summary,
+                     problems=_problems(summary, rec.events))
 
 
 def _run_distributed(sc: Scenario, nodes: tuple[str, ...], mode: str, out: Path, *,
@@ -183,6 +191,14 @@ def _run_distributed(sc: Scenario, nodes: tuple[str, ...], mode: str, out: Path,
     return _result(load_run(out), out)
 
 
+def _problems(summary: dict[str, Any], events: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    from deploy.runreport import problems_of
+
+    return [p.as_dict() for p in problems_of(summary, events)]
+
+
 def _result(data: Any, out: Path) -> RunResult:
-    return RunResult(timeseries=data.ts, events=list(data.events), summary=dict(data.meta),
-                     out=out)
+    events = list(data.events)
+    summary = dict(data.meta)
+    return RunResult(timeseries=data.ts, events=events, summary=summary, out=out,
+                     problems=_problems(summary, events))

@@ -32,8 +32,27 @@ class ExitCode(enum.IntEnum):
     TARGET_MISSED = 6
     """A benchmark ran, and at least one of its targets was not met (each printed as
     ``target: ... NOT met`` with the measure it reads)."""
+    LANES_LOST = 7
+    """A run completed, but the rig lost its lanes: the supervisor found no healthy lane to
+    give control to (a ``no_healthy_lane`` event)."""
+    CRITICAL_TIME_MISSED = 8
+    """A run completed, but a hard fault's lane decision was not applied within the critical
+    time (``fits_critical_time`` false in ``summary.json`` ``fault_timing``)."""
+    RIG_OVERLOADED = 9
+    """A realtime run completed, but its host made frames late: the supervisor marked them
+    (``rig_overloaded`` episodes, ``distributed.rig_timing`` of summary.json) and confirmed no
+    fault on them, so what the run measured on those frames is not the rig's own."""
     INTERRUPTED = 130
     """Stopped by Ctrl-C or SIGTERM (128 + SIGINT, the shell's convention)."""
+
+
+DEGRADED_PRECEDENCE: tuple[ExitCode, ...] = (
+    ExitCode.LANES_LOST, ExitCode.NODE_DIED, ExitCode.CRITICAL_TIME_MISSED,
+    ExitCode.RIG_OVERLOADED)
+"""The codes of a run that completed degraded, most severe first; when several apply, the
+run ends with the first (docs/running.md "Exit codes"): the engine left without a healthy
+lane before a node that died (the rig ran on without it), before a decision that came too
+late, before a host that made frames late."""
 
 
 class RigUnreachable(UserError):

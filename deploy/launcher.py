@@ -510,48 +510,29 @@ def demo_distributed(scenario: Any, out: Path, mode: str, nodes: Sequence[str],
                      table: Callable[[dict[str, Any]], list[str]], priority: str = "fifo") -> int:
     """``duallane demo --mode lockstep|realtime``: the reference run as one process per node
     on loopback, then the demo's summary table (``table``), the distributed facts and the
-    plots."""
+    plots; its exit code is judged as ``duallane run``'s (:func:`deploy.runreport.conclude`)."""
+    from deploy.runreport import conclude, distributed_lines, read_run
+
     opts = DistributedOptions(
         scenario=Path(scenario.path), mode=mode, out=out, duration_s=scenario.duration_s,
         nodes=tuple(nodes), endpoint="tcp/127.0.0.1:0", priority=priority)
     t0 = time.monotonic()
     rc = run_distributed(scenario, opts)
     wall = time.monotonic() - t0
-    summary_path = out / "summary.json"
-    if not summary_path.exists():
+    run = read_run(out)
+    if run is None:
         return rc or 1
-    summary = json.loads(summary_path.read_text(encoding="utf-8"))
+    summary, events = run
     d = summary.get("distributed", {})
-    lat = d.get("latency_ms", {})
-    at_plant = d.get("loop_latency_ms") or {}
     print(f"duallane demo: {scenario.name} ({scenario.description}), {mode}, "
           f"{len(d.get('nodes', {}))} processes")
     print("\n".join(table(summary)))
-
-    def ms(x: float | None) -> str:
-        return "-" if x is None else f"{x:.1f}"
-
-    if at_plant:
-        print(f"  sensor -> command at the plant [ms]  p50 {ms(at_plant.get('p50'))}, "
-              f"p99 {ms(at_plant.get('p99'))}, max {ms(at_plant.get('max'))} over "
-              f"{at_plant.get('n', 0)} frames ({d.get('loop_misses')} without the lane's command)")
-    print(f"  sensor -> command at the recorder [ms]  p50 {ms(lat.get('p50'))}, "
-          f"p99 {ms(lat.get('p99'))}, max {ms(lat.get('max'))} over {lat.get('n', 0)} frames")
-    print(f"  late frames (plant)  {d.get('late_frames')}; fallback frames "
-          f"{d.get('fallback_frames')}; rejected messages "
-          f"{sum(v or 0 for v in d.get('node_rejects', {}).values())}")
-    rig = d.get("rig_timing") or {}
-    if rig.get("rig_marked_frames"):
-        print(f"  rig overloaded  {rig['rig_overloaded_episodes']} episode(s), "
-              f"{rig['rig_marked_frames']} frames marked ({rig['rig_late_frames']} late): "
-              "no sensor or lane fault confirmed on them")
-    for death in d.get("node_deaths", []):
-        print(f"  node {death['node']} died: exit code {death['returncode']}")
+    print("\n".join(distributed_lines(summary)))
     print(f"  {summary.get('frames', 0)} frames in {wall:.1f} s wall clock")
     for png in sorted(out.glob("*.png")):
         print(f"  plot: {png}")
     print(f"  outputs: {out}")
-    return rc
+    return conclude("demo", summary, events, rc)
 
 
 # --- outputs -----------------------------------------------------------------------------

@@ -8,6 +8,10 @@ per key (every mode).
 
 ``--mode lockstep|realtime`` hands over to :func:`deploy.launcher.run_distributed`
 (``run_distributed(scenario, args) -> int``), which runs the nodes as processes over zenoh.
+
+Every mode ends with the run's summary table (not with ``--quiet``) and is judged by
+:mod:`deploy.runreport`: lanes lost, critical time missed and (realtime) the host overloading
+the rig are each a warning line on stderr and an exit code (docs/running.md "Exit codes").
 """
 
 from __future__ import annotations
@@ -107,9 +111,11 @@ def main(args: argparse.Namespace) -> int:
     if plant_fmu is not None:
         plant_fmu.check_scenario(scenario)
     if args.mode != "inprocess":
-        from deploy.launcher import run_distributed
+        from deploy.launcher import DistributedOptions, run_distributed
 
-        return int(run_distributed(scenario, args) or 0)
+        opts = DistributedOptions.from_args(scenario, args)
+        rc = int(run_distributed(scenario, opts) or 0)
+        return report_run(opts.out, rc, args.mode, quiet=args.quiet)
     out_dir = Path(args.out) if args.out else Path("runs") / scenario.name
     for flag, value in (("--endpoint", args.endpoint), ("--secure", args.secure),
                         ("--external", args.external)):
@@ -129,9 +135,32 @@ def main(args: argparse.Namespace) -> int:
 
             remove_if_empty(out_dir)  # a refused run leaves no empty output folder
         raise
+    rc = report_run(out_dir, 0, "inprocess", quiet=args.quiet)
     print(f"{scenario.name}: {result['frames']} frames in {result['wall_s']:.2f} s "
           f"(x{result['realtime_factor']:.1f} real time) -> {out_dir}")
-    return 0
+    return rc
+
+
+def report_run(out_dir: Path, rc: int, mode: str, *, quiet: bool = False) -> int:
+    """After a run that ended with ``rc``: its summary table on stdout (not when ``quiet``),
+    one warning line on stderr per problem (even when quiet), and the run's exit code
+    (:mod:`deploy.runreport`; docs/running.md "Exit codes"). A run that did not complete
+    keeps its own code."""
+    from deploy.exitcodes import ExitCode
+    from deploy.runreport import conclude, distributed_lines, read_run, summary_table
+
+    if rc not in (ExitCode.OK, ExitCode.NODE_DIED):
+        return rc
+    run = read_run(out_dir)
+    if run is None:
+        return rc
+    summary, events = run
+    if not quiet:
+        lines = summary_table(summary)
+        if mode != "inprocess":
+            lines += distributed_lines(summary)
+        print("\n".join(lines), flush=True)
+    return conclude("run", summary, events, rc)
 
 
 def make_out_dir(out_dir: Path) -> None:
