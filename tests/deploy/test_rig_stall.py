@@ -19,6 +19,7 @@ from typing import Any
 import pytest
 
 from bus.session import free_port
+from deploy.exitcodes import ExitCode
 
 pytestmark = pytest.mark.slow
 RATE_HZ = 100.0
@@ -53,7 +54,9 @@ def stalled_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
         if launcher.poll() is None:
             launcher.kill()
             launcher.wait()
-    assert launcher.returncode == 0, err[-2000:]
+    # the stall is the host's: the run completes and says so (one warning, exit code 9)
+    assert launcher.returncode == ExitCode.RIG_OVERLOADED, err[-2000:]
+    assert "warning: the host overloaded the rig" in err, err[-2000:]
     summary = json.loads((out / "summary.json").read_text())
     events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
     return {"out": out, "summary": summary, "events": events}
