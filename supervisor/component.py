@@ -38,7 +38,7 @@ from typing import Any
 
 from bus.signals import HEALTH_PARAMS
 from plant.engine import Ambient, EngineModel, EngineParams, Health, TrimError
-from virtual_sensor.rtm import sensitivity
+from plant.engine.sensitivity import sensitivity
 
 FIT_SIGNALS: tuple[str, ...] = ("ngg", "npt", "p3", "t3", "texh")
 """The measured outputs of the engine (wf is the input: both the plant and the model run on

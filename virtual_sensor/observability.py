@@ -1,6 +1,6 @@
 """Which health parameters the sensor set can estimate, and which sensors inform which.
 
-From the quasi-steady sensitivity H (:func:`virtual_sensor.rtm.sensitivity`), rows scaled to
+From the quasi-steady sensitivity H (:func:`plant.engine.sensitivity`), rows scaled to
 "standard deviations of the channel-average measurement per 1 % change" and the parameters held
 by a tight prior (``p0_std <= pin_std``, combustion efficiency by default) taken as known:
 
@@ -23,9 +23,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from bus.signals import HEALTH_PARAMS
-from plant.engine import Ambient, EngineModel, EngineParams, Health
+from plant.engine import Ambient, EngineModel, EngineParams, Health, sensitivity
 from virtual_sensor.config import TUNED_SIGNALS, VirtualConfig
-from virtual_sensor.rtm import sensitivity
 
 PIN_STD = 0.005
 """Parameters whose prior standard deviation is at most this are treated as known."""

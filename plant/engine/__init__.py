@@ -13,6 +13,7 @@ from plant.engine.model import (
     TrimError,
 )
 from plant.engine.params import Ambient, EngineParams, Health, OperatingPoint
+from plant.engine.sensitivity import Sensitivity, sensitivity, sensitivity_steps
 
 __all__ = [
     "OUTPUT_INDEX",
@@ -24,6 +25,9 @@ __all__ = [
     "EngineParams",
     "Health",
     "OperatingPoint",
+    "Sensitivity",
     "Sizing",
     "TrimError",
+    "sensitivity",
+    "sensitivity_steps",
 ]

@@ -168,8 +168,8 @@ def test_bench_virtual_runs_and_writes_json(tmp_path) -> None:
 
 
 def test_linearised_sensitivity_matches_trimmed_differences() -> None:
-    from plant.engine import Ambient, EngineModel, Health
-    from virtual_sensor.rtm import linear_sensitivity, sensitivity
+    from plant.engine import Ambient, EngineModel, Health, sensitivity
+    from virtual_sensor.rtm import linear_sensitivity
 
     model = EngineModel()
     h = Health(comp_eff=0.98, ct_flow=1.01, pt_eff=0.99)
