@@ -189,8 +189,10 @@ def test_an_outside_lane_takes_lane_b_and_is_supervised_like_any_lane(tmp_path: 
         lane_out = lane.communicate(timeout=10)[0] if lane.poll() is not None else ""
         _reap(lane)
         killed = _reap(proc)
-    # lane A, killed, is a death of the run: exit code 5 (the run itself completed)
-    assert proc.returncode == ExitCode.NODE_DIED and killed == [], err + lane_out
+    # lane A, killed, is a death of the run (5), and with lane B killed too the rig lost its
+    # lanes, which ranks first (7; docs/running.md "Exit codes"); the run itself completed
+    assert proc.returncode == ExitCode.LANES_LOST and killed == [], err + lane_out
+    assert "node lane_A died" in err and "the rig lost its lanes" in err
     assert "lane_B joined from outside" in err
     events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
     switch = next(e for e in events if e["kind"] == "lane_switched")
