@@ -19,6 +19,11 @@ cannot separate six parameters; one or two can be fitted, and the fit is accepte
 at least two signals have departed and the fitted change predicts a departure of two
 signals or more: a single signal's jump is what a sensor does.
 
+A step the tuner took up before the residuals departed (in its acquisition) is fitted the
+same way from the tuned health's move held against its trend, mapped back to the residuals
+through J (:meth:`ComponentTest.absorbed`); a loss the tuner follows over tens of seconds
+is called from the tuned health's drift (:meth:`ComponentTest.drift`).
+
 J is the quasi-steady sensitivity of :func:`virtual_sensor.rtm.sensitivity` (the tuner's H,
 seed 1 eq. 19), computed once per test by trimming the engine model at the measured ambient
 and load under the virtual sensor's tuned health (8 trims, about 3 ms, only when a test
@@ -60,6 +65,12 @@ ABRUPT_FRAMES = 5
 ABRUPT_SHARE = 0.6
 """A reading stepped when one frame's change, within the last ``ABRUPT_FRAMES``, is at least
 ``ABRUPT_SHARE`` of its departure (:meth:`ComponentTest.abrupt`)."""
+
+STEP_SAMPLE_S = 0.5
+STEP_LOAD_EXTRA_S = 1.0
+"""The tuned health is sampled every ``STEP_SAMPLE_S`` for :meth:`ComponentTest.absorbed`;
+the load is held steady over its window and ``STEP_LOAD_EXTRA_S`` before (the tuned health
+answers a load change's transient model error a second or more later)."""
 
 CHI2_999 = {1: 10.83, 2: 13.82, 3: 16.27, 4: 18.47, 5: 20.52}
 """Chi-square quantiles at 0.999 by degrees of freedom (measurements minus parameters)."""
@@ -238,8 +249,10 @@ class ComponentTest:
     last_fit: HealthFit | None = None  # the latest fit of an open test (for the record)
     declined: set[int] = field(default_factory=set)  # signals of the declined departure
     k_call: int = -1  # the frame of the latest call
+    k_declined: int = -1  # the frame the latest test was declined
     single_ok: bool = False  # the open test is on one signal alone, which did not step
     _hist: deque[tuple[int, dict[str, float]]] = field(default_factory=deque)
+    _steps: deque[tuple[int, dict[str, float], float]] = field(default_factory=deque)
 
     def __post_init__(self) -> None:
         self._alpha = 1.0 - math.exp(-1.0 / (self.frame_rate_hz * self.config.filter_s))
@@ -409,6 +422,75 @@ class ComponentTest:
         self.k_call = k
         return detail
 
+    def absorbed(self, k: int, judged: bool, operating: tuple[float, float, float] | None,
+                 health: Mapping[str, float]) -> dict[str, Any] | None:
+        """A health step the tuner took up before the residuals departed (its acquisition's
+        large Q follows a loss of 1-2 % within a second or two): the tuned health, sampled
+        every ``STEP_SAMPLE_S``, moved over the last ``step_s`` by more than ``step_pct`` on
+        a parameter of ``drift_params`` beyond the trend of the ``step_trend_s`` before it
+        (the acquisition's own convergence, nearly linear over seconds), with the load
+        steady (a load change moves the tuned health through the model's transient error).
+        The change held against the trend, dpsi, is what the residuals would have shown had
+        the tuner not moved: r = y + J dpsi (seed 1 eq. 13), fitted like a departure
+        (:func:`fit_health`, at least two signals predicted over their level). A
+        ``component_fault`` event detail with ``by`` = ``tuner_step`` when it is explained."""
+        c = self.config
+        every = self._frames(STEP_SAMPLE_S)
+        if (not judged or self.phase != "idle" or not health or operating is None
+                or k < self._frames(c.step_after_s)):
+            self._steps.clear()
+            return None
+        if k % every:
+            return None
+        if ((self.k_call >= 0 and k - self.k_call < self._frames(c.reacquire_s))
+                or (self.k_declined >= 0 and k - self.k_declined < self._frames(
+                    c.step_s + c.step_trend_s + STEP_LOAD_EXTRA_S))):
+            # (A test the residuals opened and declined: a sensor's pattern, which the
+            # tuner may have taken up meanwhile.)
+            self._steps.clear()
+            return None
+        self._steps.append((k, {p: float(health.get(p, 1.0)) for p in HEALTH_PARAMS},
+                            float(operating[0])))
+        s_n = max(1, round(c.step_s / STEP_SAMPLE_S))
+        t_n = max(1, round(c.step_trend_s / STEP_SAMPLE_S))
+        n = s_n + t_n + 1 + round(STEP_LOAD_EXTRA_S / STEP_SAMPLE_S)
+        while len(self._steps) > n:
+            self._steps.popleft()
+        if len(self._steps) < n:
+            return None
+        loads = [x[2] for x in self._steps]
+        if max(loads) - min(loads) > c.step_load_pct / 100.0 * max(abs(v) for v in loads):
+            return None
+        a = self._steps[-1 - s_n - t_n][1]
+        kb, b = self._steps[-1 - s_n][:2]
+        now = self._steps[-1][1]
+        dpsi = [(now[p] - b[p]) - (b[p] - a[p]) * s_n / t_n for p in HEALTH_PARAMS]
+        dev = dict(zip(HEALTH_PARAMS, dpsi, strict=True))
+        limit = c.step_pct / 100.0
+        if not any((dev[p] < -limit and BOUNDS[p][0] < 0.0)
+                   or (dev[p] > limit and BOUNDS[p][1] > 0.0) for p in c.drift_params):
+            return None
+        # (Tried at every sample while the move is over the limit: the step grows over a
+        # second or two, and the fit needs its full size to tell two signals moved.)
+        rows = [i for i, y in enumerate(self.y) if y is not None and i not in self._skip]
+        J = self.jacobian.at(*operating, health, self.sigma_a)
+        if J is None or len(rows) < 3:
+            return None
+        r = [self.y[i] + sum(x * d for x, d in zip(J[i], dpsi, strict=True))  # type: ignore[operator]
+             for i in rows]
+        fit = fit_health([J[i] for i in rows], r, [c.noise_sigma] * len(rows), c.rel_tol,
+                         [self._sig[i] for i in rows], rows=rows, min_moved=1)
+        self.last_fit = fit
+        if not fit.explained:
+            return None
+        self._steps.clear()
+        detail = self._detail(k, fit, health)
+        detail["by"] = "tuner_step"
+        detail["onset_t"] = round(kb / self.frame_rate_hz, 3)
+        detail["evidence"]["tuner_step_pct"] = {p: round(-100.0 * v, 3) for p, v in dev.items()}
+        detail["evidence"].pop("test_s", None)
+        return detail
+
     def abrupt(self, i: int) -> bool:
         """Whether signal ``i``'s readings stepped: within the last :data:`ABRUPT_FRAMES`
         frames one frame's change of both channels' mean residual is at least
@@ -434,6 +516,7 @@ class ComponentTest:
 
     def _decline(self, k: int, dep: Sequence[int]) -> None:
         self.rejected += 1
+        self.k_declined = k
         self.declined = set(dep) | self.declined
         self._to("idle", k)
 

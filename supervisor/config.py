@@ -233,6 +233,13 @@ class ComponentConfig:
       parameters ``drift_params``: not the power-turbine efficiency, whose tuned value takes
       up the model's power-turbine and load errors (on fault-free worn engines it moved by
       1.1-2.2 % within 10 s after 30 s in 5 of 70 acceptance cases), nor combustion.
+    - ``step_pct``, ``step_s``, ``step_trend_s``, ``step_after_s``, ``step_load_pct``: a
+      health step the tuner took up (in its acquisition) before the residuals departed: the
+      tuned health moved by more than ``step_pct`` % on a parameter of ``drift_params``
+      within ``step_s`` beyond the trend of the ``step_trend_s`` before, from
+      ``step_after_s`` on (the acquisition's first seconds move it by more), the load within
+      ``step_load_pct`` % meanwhile; fitted like a departure (fault-free acceptance runs:
+      at most 0.25 % from 10 s on, foreign-object damage of 1.4-2 % flow: 0.7-1 %).
     - ``confirm_points``: the coefficient monitor confirms or revises a component fault once
       it has this many steady points taken after the call.
     """
@@ -257,10 +264,16 @@ class ComponentConfig:
     drift_window_s: float = 20.0
     drift_after_s: float = 30.0
     drift_params: tuple[str, ...] = ("comp_eff", "comp_flow", "ct_eff", "ct_flow")
+    step_pct: float = 0.5
+    step_s: float = 1.0
+    step_trend_s: float = 3.0
+    step_after_s: float = 10.0
+    step_load_pct: float = 5.0
 
     def __post_init__(self) -> None:
         for name in ("filter_s", "significant_sigma", "noise_sigma", "every_s", "window_s",
-                     "settled_s", "reacquire_s", "anchor_s", "drift_pct", "drift_window_s"):
+                     "settled_s", "reacquire_s", "anchor_s", "drift_pct", "drift_window_s",
+                     "step_pct", "step_s", "step_trend_s", "step_load_pct"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"component.{name} must be a finite number > 0, got {v}")
@@ -270,7 +283,7 @@ class ComponentConfig:
         if bad:
             raise ValueError(f"component.drift_params: unknown health parameters {bad}")
         for name in ("significant_tau", "rel_tol", "single_s", "decide_s", "drift_after_s",
-                     "onset_s"):
+                     "onset_s", "step_after_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"component.{name} must be a finite number >= 0, got {v}")

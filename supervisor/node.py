@@ -554,6 +554,8 @@ class Supervisor:
                   if self.diag[SIGNALS[j]].common_pattern]
         detail = ct.step(self.k, common, judged, operating, health)
         if detail is None:
+            detail = ct.absorbed(self.k, judged, operating, health)
+        if detail is None:
             detail = ct.drift(self.k, judged, health)
         if detail is not None:
             events.append(self._event("component_fault", t_wall, **detail))

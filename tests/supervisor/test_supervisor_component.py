@@ -141,3 +141,48 @@ def test_a_step_of_the_readings_is_abrupt_and_a_lagged_move_is_not() -> None:
             if k == 53:  # three frames after the change began: when the test judges it
                 break
         assert ct.abrupt(3) is abrupt, lag_frames
+
+
+def _absorbed_calls(step_at_s: float | None, load_step_at_s: float | None = None,
+                    declined_at_s: float | None = None) -> list[dict]:
+    """The tuned health of an engine the tuner is still acquiring (comp_flow recovering
+    0.1 %/s, ct_flow 0.08 %/s, pt_eff falling 0.3 %/s, as fault-free acquisitions do),
+    residuals quiet (the tuner follows), and optionally a foreign-object step it takes up
+    within a second (comp_flow -1.4 %, comp_eff -0.7 %), a load step, or a declined test."""
+    from supervisor.component import ComponentTest
+    from supervisor.config import ComponentConfig
+
+    th = load_thresholds()
+    sa = [th.signals[s].sigma_a for s in FIT_SIGNALS]
+    tm = [th.signals[s].tau_min for s in FIT_SIGNALS]
+    ct = ComponentTest(sa, tm, 100.0, ComponentConfig())
+    calls = []
+    for k in range(3000):
+        t = k / 100.0
+        f = 0.0 if step_at_s is None else min(max((t - step_at_s) / 1.0, 0.0), 1.0)
+        health = {"comp_eff": 0.98 - 0.007 * f, "comp_flow": 0.97 + 0.001 * t - 0.014 * f,
+                  "ct_eff": 0.99, "ct_flow": 0.99 + 0.0008 * t, "comb_eff": 1.0,
+                  "pt_eff": 1.0 - 0.003 * t}
+        load = 0.6 * 15e6 if load_step_at_s is None or t < load_step_at_s else 0.4 * 15e6
+        ct.filter([0.0] * len(FIT_SIGNALS))
+        if declined_at_s is not None and k == round(declined_at_s * 100):
+            ct._decline(k, [0])
+        d = ct.absorbed(k, True, (load, 288.15, 101325.0), health)
+        if d is not None:
+            calls.append({"t": t, **d})
+    return calls
+
+
+def test_a_step_the_tuner_took_up_is_called_and_its_trend_is_not() -> None:
+    calls = _absorbed_calls(15.0)
+    assert len(calls) == 1, calls
+    c = calls[0]
+    assert c["module"] == "compressor" and c["by"] == "tuner_step"
+    assert 15.0 < c["t"] <= 17.0
+    assert c["losses_pct"].get("comp_flow", 0.0) > 0.7
+    # The acquisition's own trend (1.5 % of pt_eff in 5 s, comp_flow back 0.1 %/s) is not.
+    assert _absorbed_calls(None) == []
+    # Nor a step that follows a load change (the model's transient error), nor one right
+    # after a test the residuals declined (a sensor's pattern the tuner may have taken up).
+    assert _absorbed_calls(15.0, load_step_at_s=14.0) == []
+    assert _absorbed_calls(15.0, declined_at_s=14.5) == []
