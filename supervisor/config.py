@@ -239,7 +239,7 @@ class ComponentConfig:
       within ``step_s`` beyond the trend of the ``step_trend_s`` before, from
       ``step_after_s`` on (the acquisition's first seconds move it by more), the load within
       ``step_load_pct`` % meanwhile; fitted like a departure (fault-free acceptance runs:
-      at most 0.25 % from 10 s on, foreign-object damage of 1.4-2 % flow: 0.7-1 %).
+      at most 0.25 % from 10 s on, foreign-object damage of 1.2-2.1 % flow: 0.47-1 %).
     - ``confirm_points``: the coefficient monitor confirms or revises a component fault once
       it has this many steady points taken after the call.
     """
@@ -264,7 +264,7 @@ class ComponentConfig:
     drift_window_s: float = 20.0
     drift_after_s: float = 30.0
     drift_params: tuple[str, ...] = ("comp_eff", "comp_flow", "ct_eff", "ct_flow")
-    step_pct: float = 0.5
+    step_pct: float = 0.4
     step_s: float = 1.0
     step_trend_s: float = 3.0
     step_after_s: float = 10.0
