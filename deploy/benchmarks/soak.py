@@ -35,6 +35,7 @@ from typing import Any, Final
 from bus.errors import UserError
 from bus.session import free_port
 from deploy.benchmarks import full_rig, machine, rig_scenario, wait_for_pids, workdir, write_json
+from deploy.exitcodes import ExitCode
 from deploy.priority import add_priority_argument
 
 LOAD_STEPS: Final = (0.6, 0.9, 0.5, 1.0)
@@ -168,4 +169,5 @@ def main(args: argparse.Namespace) -> int:
     print(f"  verdict: {'clean' if res['clean'] else 'NOT clean'} (exit code of the run "
           f"{res['exit_code']})")
     write_json(res, args.out)
-    return 0 if res["clean"] and res["exit_code"] == 0 else 1
+    clean = res["clean"] and res["exit_code"] == 0
+    return ExitCode.OK if clean else ExitCode.TARGET_MISSED
