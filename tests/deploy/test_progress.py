@@ -34,7 +34,9 @@ def test_a_lockstep_run_prints_progress_lines(quiet: bool, tmp_path: Path,
     if quiet:
         assert lines == [] and err == ""
         return
-    assert len(lines) >= 2
+    # how many tenths show depends on when the launcher polls against how fast 51 frames run
+    # (a 0.5 s lockstep run may end between two polls); the last state is always said
+    assert len(lines) >= 1
     assert [int(m[2]) for m in lines] == sorted(int(m[2]) for m in lines)
     assert lines[-1][1] == "100.0" and lines[-1][2] == "51" and lines[-1][3] == "0.5"
     assert "late" not in err  # lockstep has no deadlines
