@@ -18,7 +18,6 @@ from collections.abc import Sequence
 from typing import NoReturn
 
 from bus.errors import UserError, did_you_mean
-from deploy.bench import BENCHMARKS
 from deploy.exitcodes import ExitCode, exit_code_of
 
 DESCRIPTION = (
@@ -32,10 +31,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("deploy.run", "run a scenario (inprocess, lockstep or realtime) and write its outputs"),
     "demo": ("deploy.demo", "the reference lab run with a summary table and plots"),
     "engine": ("plant.cli", "engine model: design point and steady operating line"),
-    "bench": ("deploy.bench", f"benchmarks: {', '.join(BENCHMARKS)}"),
-    "campaign": ("deploy.campaign.cli", "Monte-Carlo campaign over an envelope, scored diagnosis"),
-    "calibrate": ("deploy.calibrate", "measure fault-free residuals and write thresholds"),
-    "coefficients": ("deploy.coefficients", "coefficient diagnostics (seed 2)"),
+    "bench": ("instruments.bench", "benchmarks: {benchmarks}"),
+    "campaign": ("instruments.campaign.cli",
+                 "Monte-Carlo campaign over an envelope, scored diagnosis"),
+    "calibrate": ("instruments.calibrate", "measure fault-free residuals and write thresholds"),
+    "coefficients": ("instruments.coefficients", "coefficient diagnostics (seed 2)"),
     "node": ("deploy.node", "run one node of the rig against a zenoh config"),
     "inject": ("deploy.tools.inject", "send a fault, load or reset request to a running rig"),
     "monitor": ("deploy.tools.monitor", "live terminal view of a running rig"),
@@ -46,6 +46,20 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("deploy.tools.replay", "republish a recording with its original timing"),
     "fmu": ("deploy.fmu", "FMI: export the engine as a co-simulation FMU (pythonfmu)"),
 }
+
+
+# The commands of instruments/ (bench, campaign, calibrate, coefficients) measure the runtime
+# and are not part of it: no module of deploy imports instruments (the import-linter contract
+# "the runtime never imports instruments"); this entry point reaches them by module name only,
+# when one of them runs or the help lists the benchmarks.
+
+
+def _help(name: str) -> str:
+    _, help_text = COMMANDS[name]
+    if "{benchmarks}" in help_text:
+        names = importlib.import_module("instruments.bench").BENCHMARKS
+        help_text = help_text.format(benchmarks=", ".join(names))
+    return help_text
 
 
 def _load(name: str) -> types.ModuleType:
@@ -78,7 +92,8 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"duallane {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     wanted = next((a for a in argv if not a.startswith("-")), None)
-    for name, (_, help_text) in COMMANDS.items():
+    for name in COMMANDS:
+        help_text = _help(name)
         p = sub.add_parser(name, help=help_text, description=help_text)
         if name == wanted:
             _load(name).configure(p)

@@ -1,9 +1,9 @@
-"""Thresholds from measured fault-free residuals (the campaign itself is ``deploy.calibrate``).
+"""Thresholds from measured fault-free residuals (the campaign itself is ``instruments.calibrate``).
 
 The analytical residual's spread sigma_a is not a sensor property: it is noise plus the model
 error of the tuned real-time model (seed 1 eq. 6, y = y_mdl + Delta y + epsilon), and model
 error is not white: it grows in transients and with the operating point. So it is measured.
-The campaign (``duallane calibrate``, ``deploy/calibrate.py``) runs the in-process rig
+The campaign (``duallane calibrate``, ``instruments/calibrate.py``) runs the in-process rig
 (plant, lanes, virtual sensor; no supervisor, so nothing reconfigures the tuner) fault-free
 over cases drawn by the campaign engine from the operating envelope
 (``campaigns/calibration.toml``: ambient, load steps and ramps, deterioration).
@@ -83,7 +83,7 @@ def derive(runs: list[dict[str, Any]], config: SupervisorConfig | None = None,
 
     A run is a mapping with ``e`` (frames, 2, signals): z - z_v per channel, ``zv`` (frames,
     signals), ``frames``, ``rate`` [Hz], ``sigmas`` and ``full_load`` per signal (what
-    ``deploy.calibrate.calibration_case`` stores)."""
+    ``instruments.calibrate.calibration_case`` stores)."""
     cfg = config or SupervisorConfig()
     if not runs or sum(r["frames"] for r in runs) == 0:
         raise UserError("calibration produced no usable frames (is the virtual sensor ready?)")

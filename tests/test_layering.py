@@ -1,5 +1,5 @@
 """The layering of the README's "Layout" table holds: the import-linter contracts of
-pyproject.toml pass, and the only import circle between top-level packages is the known one."""
+pyproject.toml pass, and no two top-level packages import each other."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("bus", "plant", "lanes", "virtual_sensor", "supervisor", "deploy", "studies",
+PACKAGES = ("bus", "plant", "lanes", "virtual_sensor", "supervisor", "deploy", "instruments",
             "scenarios")
 
 
@@ -23,7 +23,7 @@ def test_lint_imports_keeps_every_contract() -> None:
     assert "0 broken" in done.stdout
 
 
-def test_only_deploy_and_studies_import_each_other() -> None:
+def test_no_two_top_level_packages_import_each_other() -> None:
     grimp = pytest.importorskip("grimp", reason="grimp missing: pip install duallane[test]")
     graph = grimp.build_graph(*PACKAGES)
     mutual = {
@@ -31,6 +31,5 @@ def test_only_deploy_and_studies_import_each_other() -> None:
         if graph.direct_import_exists(importer=a, imported=b, as_packages=True)
         and graph.direct_import_exists(importer=b, imported=a, as_packages=True)
     }
-    # deploy/coefficients.py runs the studies; the studies drive deploy's calibration and
-    # campaigns (pyproject.toml, the studies contract).
-    assert mutual == {frozenset(("deploy", "studies"))}
+    # the instruments (studies among them) drive deploy; deploy never imports them
+    assert mutual == set()

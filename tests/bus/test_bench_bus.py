@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from bus.bench import READERS
 from deploy.cli import main
+from instruments.benchmarks.bus import READERS
 
 
 def test_bench_bus_quick_reports_every_key(

@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from bus.bench import READERS, _Flush
 from deploy.cli import main
+from instruments.benchmarks.bus import READERS, _Flush
 
 
 def test_bench_bus_cold_reports_every_key(tmp_path: Path) -> None:

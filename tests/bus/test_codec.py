@@ -19,7 +19,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bus import messages as m
-from bus.bench import sample_messages
 from bus.codec import (
     MAX_PAYLOAD_BYTES,
     REASONS,
@@ -34,6 +33,7 @@ from bus.codec import (
 )
 from bus.contract import schema_document
 from bus.keys import Keys
+from instruments.benchmarks.bus import sample_messages
 
 DOC = schema_document()
 DEFS = DOC["$defs"]

@@ -10,10 +10,10 @@ from pathlib import Path
 
 from bus import codec
 from bus import messages as m
-from bus.bench import sample_messages
 from bus.contract import json_schema, markdown, schema_document, stale_files
 from bus.keys import Keys
 from bus.session import free_port
+from instruments.benchmarks.bus import sample_messages
 
 ROOT = Path(__file__).resolve().parent.parent.parent
 DOC = ROOT / "docs" / "interfaces.md"

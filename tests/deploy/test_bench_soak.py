@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from deploy.benchmarks.soak import LOAD_STEPS, scenario_text, verdict
+from instruments.benchmarks.soak import LOAD_STEPS, scenario_text, verdict
 
 pytestmark = pytest.mark.slow
 

@@ -14,11 +14,11 @@ from pathlib import Path
 
 import pytest
 
-from deploy.campaign.execute import ROW_VERSION
-from deploy.campaign.generate import generate, thresholds_of, write_cases
-from deploy.campaign.score import score_row
-from deploy.campaign.spec import load_spec
 from deploy.cli import main
+from instruments.campaign.execute import ROW_VERSION
+from instruments.campaign.generate import generate, thresholds_of, write_cases
+from instruments.campaign.score import score_row
+from instruments.campaign.spec import load_spec
 from plant.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -109,7 +109,7 @@ def test_cases_are_deterministic_and_do_not_depend_on_n_cases(tmp_path):
 
 
 def test_the_first_cases_cover_every_class_the_spec_names(tmp_path):
-    from deploy.campaign.generate import iso_full_load, make_case
+    from instruments.campaign.generate import iso_full_load, make_case
 
     smoke = load_spec(ROOT / "campaigns" / "smoke.toml")
     named = {c.name for c in smoke.classes if c.weight > 0}
@@ -205,7 +205,7 @@ def test_a_rerun_with_nothing_left_gives_the_same_report(local_run):
 
 
 def test_the_same_campaign_on_a_dask_scheduler_with_two_workers(local_run, tmp_path):
-    from deploy.benchmarks.campaign import loopback_cluster
+    from instruments.benchmarks.campaign import loopback_cluster
 
     _, spec, local = local_run
     with loopback_cluster(2) as addr:

@@ -1,11 +1,12 @@
-"""Scoring of campaign cases on synthetic event streams (deploy/campaign/score.py, report.py)."""
+"""Scoring of campaign cases on synthetic event streams (instruments/campaign/score.py,
+report.py)."""
 
 from __future__ import annotations
 
 import pytest
 
-from deploy.campaign.report import badness, cohen_kappa, poisson_upper, summarise
-from deploy.campaign.score import (
+from instruments.campaign.report import badness, cohen_kappa, poisson_upper, summarise
+from instruments.campaign.score import (
     Truth,
     coefficient_truth,
     score_case,
@@ -150,7 +151,7 @@ def test_coefficient_truth_and_false_alarms():
 
 
 def test_an_undetermined_coefficient_call_is_neither_right_nor_a_false_alarm():
-    from deploy.campaign.report import summarise
+    from instruments.campaign.report import summarise
 
     worn = Truth(duration_s=40.0, dt_s=0.01, t_component=0.0)
     none = score_case(stream(), worn, info([], cls="fault_free"))
@@ -256,7 +257,7 @@ def _two_bias_cases() -> list[dict]:
 
 
 def test_counts_and_rates_share_a_cell_as_n_of_m():
-    from deploy.campaign.report import markdown
+    from instruments.campaign.report import markdown
 
     md = markdown(summarise(_two_bias_cases(), meta={"out": "OUT"}))
     band = _table_row(md, "bias")  # class | band | faults | detected | isolated | class right
@@ -268,7 +269,7 @@ def test_counts_and_rates_share_a_cell_as_n_of_m():
 
 
 def test_isolated_faults_and_wrong_isolations_are_defined_and_add_up():
-    from deploy.campaign.report import markdown
+    from instruments.campaign.report import markdown
 
     # p3/1 faulty and isolated; t3/2 healthy and isolated soft, then hard: two wrong events
     # on one wrong signal/channel pair.
@@ -304,7 +305,7 @@ def test_the_coefficient_truth_says_whether_wear_or_a_component_fault_made_it():
 
 
 def test_throughput_figures_are_labelled_and_consistent():
-    from deploy.campaign.report import markdown, throughput
+    from instruments.campaign.report import markdown, throughput
 
     rows = [{"index": i, "sim_s": 50.0, "wall_s": 20.0, "cpu_s": 10.0} for i in range(2)]
     sessions = [{"started_utc": "x", "workers": 2, "scheduler": "local", "cases_run": 2,
@@ -326,7 +327,7 @@ def test_throughput_figures_are_labelled_and_consistent():
 
 
 def test_worst_cases_say_none_when_there_are_none():
-    from deploy.campaign.report import markdown
+    from instruments.campaign.report import markdown
 
     clean = score_case(start(), TRUTH, info([], cls="fault_free"))
     md = markdown(summarise([clean]))

@@ -61,9 +61,9 @@ def test_latency_quick_reports_the_loop_both_floors_and_a_histogram(
 
 
 def _latency_report(plant_late: int, missed: int, p99: float, ratio: float) -> dict:
-    """A ``bench latency`` result as :func:`deploy.benchmarks.latency.run` returns it, made
+    """A ``bench latency`` result as :func:`instruments.benchmarks.latency.run` returns it, made
     from the measures its targets read."""
-    from deploy.benchmarks.latency import targets
+    from instruments.benchmarks.latency import targets
 
     at_plant = {"n": 100, "p50": 0.4, "p99": p99, "p99_9": p99, "max": p99, "misses": 0}
     deadlines = {"judged": 100, "missed": missed, "never_arrived": 0, "max_overrun_ms": 0.0}
@@ -97,7 +97,7 @@ def _latency_report(plant_late: int, missed: int, p99: float, ratio: float) -> d
 def test_latency_targets_read_the_measure_they_print_and_set_the_exit_code(
         plant_late: int, missed: int, p99: float, ratio: float, failed: list[str],
         monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
-    from deploy.benchmarks import latency
+    from instruments.benchmarks import latency
 
     res = _latency_report(plant_late, missed, p99, ratio)
     monkeypatch.setattr(latency, "run", lambda *a, **k: res)
@@ -120,7 +120,7 @@ def test_latency_targets_read_the_measure_they_print_and_set_the_exit_code(
 
 
 def test_the_lane_target_reads_the_cpu_per_step() -> None:
-    from deploy.benchmarks.lane import step_target
+    from instruments.benchmarks.lane import step_target
 
     assert step_target({"cpu_us_per_step": 29.0, "target_us": 30.0}).met is True
     t = step_target({"cpu_us_per_step": 31.0, "target_us": 30.0, "us_per_step_p50": 5.0})
@@ -128,7 +128,7 @@ def test_the_lane_target_reads_the_cpu_per_step() -> None:
 
 
 def test_loop_deadline_counts_late_and_missing_commands() -> None:
-    from deploy.benchmarks.latency import loop_deadlines
+    from instruments.benchmarks.latency import loop_deadlines
 
     sample = {k: k * 0.01 for k in range(6)}  # 100 Hz
     applied = {k: ("A", "assigned") for k in range(6)}
@@ -172,7 +172,7 @@ def test_switching_quick_times_a_random_sensor_fault_and_a_lane_kill(
 def test_switching_draws_differ_but_repeat_with_the_seed() -> None:
     import numpy as np
 
-    from deploy.benchmarks.switching import draw_fault
+    from instruments.benchmarks.switching import draw_fault
 
     def draws(seed: int) -> list[dict]:
         rng = np.random.default_rng(seed)

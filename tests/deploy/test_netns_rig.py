@@ -14,7 +14,7 @@ from typing import Any
 
 import pytest
 
-from deploy.benchmarks import faults
+from instruments.benchmarks import faults
 
 pytestmark = pytest.mark.slow
 FAULTS = ("active_lane_partition", "standby_lane_partition", "standby_lane_loss")

@@ -9,8 +9,8 @@ from typing import Any
 
 import pytest
 
-from deploy.benchmarks import faults, fuzz
 from deploy.exitcodes import ExitCode
+from instruments.benchmarks import faults, fuzz
 
 pytestmark = pytest.mark.slow
 

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from deploy.bench import BENCHMARKS
 from deploy.cli import main as cli
 from deploy.exitcodes import ExitCode
+from instruments.bench import BENCHMARKS
 
 
 @pytest.fixture(scope="module")
@@ -126,7 +126,7 @@ def test_bench_help_lists_every_benchmark(capsys: pytest.CaptureFixture[str]) ->
 def test_calibrate_writes_to_its_data_folder_unless_asked(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
         capsys: pytest.CaptureFixture[str]) -> None:
-    import deploy.calibrate as cal
+    import instruments.calibrate as cal
     from bus.signals import SIGNALS
     from supervisor.config import DEFAULT_THRESHOLDS_PATH, load_thresholds
 

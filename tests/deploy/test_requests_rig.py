@@ -4,7 +4,7 @@ The rig is ``duallane run --nodes plant,lane_A,lane_B`` in realtime (launcher, p
 lanes; at 20 Hz, which is light on a shared machine and leaves little recording to turn into
 outputs at the end: a request is applied at the next frame whatever the rate). Every tool here is a
 separate process that opens a zenoh session, sends one request as the payload of a get and
-closes, as a zenoh client (the one-shot tool of ``deploy/benchmarks/requests.py``: plain
+closes, as a zenoh client (the one-shot tool of ``instruments/benchmarks/requests.py``: plain
 zenoh and msgpack, as docs/interfaces.md shows). A watcher process records
 ``supervisor/event``, so what was applied is checked from the plant's own events, not from
 the replies alone.
@@ -28,10 +28,10 @@ import pytest
 from test_launcher_process import _reap
 
 from bus.session import free_port
-from deploy.benchmarks import rig_scenario
+from instruments.benchmarks import rig_scenario
 
 ROOT = Path(__file__).resolve().parent.parent.parent
-TOOL = [sys.executable, "-m", "deploy.benchmarks.requests"]
+TOOL = [sys.executable, "-m", "instruments.benchmarks.requests"]
 AT_ONCE = 5  # one-shot processes running at a time (the machine has 2 cores)
 
 

@@ -419,8 +419,8 @@ def test_calibrate_on_the_fmu_plant_gives_the_native_thresholds(engine_fmu: Path
                                                                  tmp_path: Path) -> None:
     """The thresholds of fault-free cases on the exported FMU are the built-in engine's (the
     same engine), and its cases are stored apart from the built-in engine's."""
-    from deploy.calibrate import calibrate
-    from deploy.campaign.spec import spec_from_table
+    from instruments.calibrate import calibrate
+    from instruments.campaign.spec import spec_from_table
 
     table = {"name": "calfmu", "description": "one short case", "n_cases": 1, "seed": 7,
              "duration_s": 16.0, "ambient": {"t0_k": [250.0, 310.0], "p0_kpa": [88.0, 102.0]},

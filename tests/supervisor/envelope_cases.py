@@ -8,7 +8,7 @@ Kinds of case (:func:`make_case`):
 
 - ``fault_free``: :func:`envelope_case`: t0 240-320 K, p0 85-105 kPa, load 10-100 % with
   steps and ramps (at most what the engine can carry there,
-  :func:`deploy.campaign.generate.capability`), each tracked health parameter 0-4 % worse
+  :func:`instruments.campaign.generate.capability`), each tracked health parameter 0-4 % worse
   than new (combustion efficiency 0-1 %, as in the campaign specs and the calibration);
 - ``soft``: the same plus a bias of 1.3-2.5 x tau_min * sigma_a on one channel of texh, ngg
   or t3;
@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 
 from bus.messages import Event
-from deploy.campaign.generate import capability
 from deploy.inprocess import run_scenario
+from instruments.campaign.generate import capability
 from plant.scenario import Scenario, scenario_from_table
 from supervisor.config import Thresholds, load_thresholds
 

@@ -10,10 +10,10 @@ import pytest
 
 from bus.errors import UserError
 from bus.signals import SIGNALS
-from deploy.calibrate import calibrate, configure, load_runs, main
-from deploy.campaign.execute import case_job, read_results
-from deploy.campaign.generate import capability, generate
-from deploy.campaign.spec import load_spec, spec_from_table
+from instruments.calibrate import calibrate, configure, load_runs, main
+from instruments.campaign.execute import case_job, read_results
+from instruments.campaign.generate import capability, generate
+from instruments.campaign.spec import load_spec, spec_from_table
 from supervisor.calibrate import MARGIN, TAU_MIN_FLOOR, derive
 from supervisor.config import SupervisorConfig, load_thresholds, thresholds_to_toml
 
@@ -163,7 +163,7 @@ def test_a_one_frame_model_jump_does_not_set_tau_max() -> None:
 
 
 def test_settle_time_restarts_after_a_dropout_and_unheld_engines_are_left_out() -> None:
-    from deploy.calibrate import engine_held, settled
+    from instruments.calibrate import engine_held, settled
 
     ready = np.r_[np.zeros(5), np.ones(20), np.zeros(3), np.ones(20)].astype(bool)
     use = settled(ready, 10)

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from deploy.campaign.execute import RESULTS, case_job, run_case
-from deploy.campaign.generate import generate
-from deploy.campaign.score import score_row
-from deploy.campaign.spec import spec_from_table
-from deploy.coefficients import replay
+from instruments.campaign.execute import RESULTS, case_job, run_case
+from instruments.campaign.generate import generate
+from instruments.campaign.score import score_row
+from instruments.campaign.spec import spec_from_table
+from instruments.coefficients import replay
 
 # Worn engines (every parameter 2-3 % down), hot and cold days, one load level each: two
 # fault-free, and texh reading 2 % of full load low on both channels from 12 s (a direction

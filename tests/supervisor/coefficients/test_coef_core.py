@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from bus.errors import UserError
-from studies.paper import EQ17
+from instruments.studies.paper import EQ17
 from supervisor.coefficients import (
     BIAS,
     AdapterConfig,

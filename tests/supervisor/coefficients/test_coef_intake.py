@@ -7,15 +7,15 @@ from typing import Any
 import numpy as np
 import pytest
 
-from studies.intake import (
+from instruments.studies.intake import (
     IntakeAirPath,
     IntakeFaults,
     IntakeParams,
     Sensors,
     flow_function,
 )
-from studies.paper import EQ17, LEAK_AFTER, LEAK_BEFORE, TABLE1_NORMAL
-from studies.reproduce import (
+from instruments.studies.paper import EQ17, LEAK_AFTER, LEAK_BEFORE, TABLE1_NORMAL
+from instruments.studies.reproduce import (
     IntakeStudy,
     batch_calls,
     cycle_steady,

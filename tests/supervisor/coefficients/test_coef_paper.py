@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from studies.paper import (
+from instruments.studies.paper import (
     EQ17,
     LEAK_AFTER,
     LEAK_BEFORE,
