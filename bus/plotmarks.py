@@ -7,7 +7,7 @@ together (a fault during a load step, a switch right after it). Tags that would 
 set in rows (:func:`declutter`, from the renderer's bounding boxes). Line styles differ by
 kind and colour, so a switch (blue, dashed, wide) never reads as a fault (red, dotted).
 The event kinds and fields read here are those of ``supervisor/event`` (docs/interfaces.md).
-Used by ``deploy.plots`` and ``supervisor.plots``; matplotlib is imported by the caller.
+Used by ``deploy.outputs.plots`` and ``supervisor.plots``; matplotlib is imported by the caller.
 """
 
 from __future__ import annotations

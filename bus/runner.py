@@ -9,7 +9,7 @@ Public API (stable; ``duallane node`` and the launcher use it)::
     report.as_dict()   # JSON-ready: frames, timeouts, late frames, step times, rejects, ...
 
 ``binding`` pairs the node object (``step(inputs) -> outputs``, docs/architecture.md) with
-the constructor of its inputs dataclass; ``deploy.node.build_binding`` builds it from a
+the constructor of its inputs dataclass; ``deploy.cli.node.build_binding`` builds it from a
 scenario the way the in-process rig does. ``scenario_path`` gives the run's length and frame
 rate (``duration_s``, ``frame_rate_hz``) unless ``frames``/``frame_rate_hz`` are passed.
 
@@ -59,7 +59,7 @@ How it works:
 - Stop: after the last frame, on ``stop`` (SIGINT/SIGTERM), or when the plant's token goes
   away. The node publishes a ``node_report`` event (its counters) on ``supervisor/event``,
   then undeclares the token, publishers and subscribers. The session belongs to the caller,
-  who closes it (``deploy.node`` does).
+  who closes it (``deploy.cli.node`` does).
 """
 
 from __future__ import annotations

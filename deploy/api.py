@@ -32,7 +32,7 @@ from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX
 from bus.signals import NODES
 from deploy.exitcodes import ExitCode, RunFailed
-from deploy.nodes import fmu_from_args, parse_nodes
+from deploy.rig.build import fmu_from_args, parse_nodes
 from plant.scenario import Scenario, load_scenario
 
 MODES = ("inprocess", "lockstep", "realtime")
@@ -114,7 +114,7 @@ def run(
     if mode not in MODES:
         raise UserError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
     wanted = _nodes(nodes)
-    from deploy.run import with_overrides
+    from deploy.cli.run import with_overrides
 
     sc = with_overrides(scenario if isinstance(scenario, Scenario) else load_scenario(scenario),
                         duration, seed)
@@ -148,8 +148,8 @@ def run(
 def _run_inprocess(sc: Scenario, nodes: tuple[str, ...], out: Path | None, *, plots: bool,
                    plot_format: str, csv: bool, record: bool, prefix: str,
                    progress: bool, plant_fmu: Any = None) -> RunResult:
-    from deploy.outputs import RunData, build_summary, load_run
-    from deploy.run import make_out_dir, run_inprocess, simulate_inprocess
+    from deploy.cli.run import make_out_dir, run_inprocess, simulate_inprocess
+    from deploy.outputs.files import RunData, build_summary, load_run
 
     if out is not None:
         make_out_dir(out)
@@ -171,8 +171,8 @@ def _run_distributed(sc: Scenario, nodes: tuple[str, ...], mode: str, out: Path,
                      plots: bool, plot_format: str, csv: bool, prefix: str, priority: str,
                      quiet: bool, plant_fmu: Any = None) -> RunResult:
     from bus.session import free_port
-    from deploy.launcher import DistributedOptions, run_distributed
-    from deploy.outputs import load_run
+    from deploy.outputs.files import load_run
+    from deploy.rig.launcher import DistributedOptions, run_distributed
 
     opts = DistributedOptions(scenario=Path(sc.path), mode=mode, out=out,
                               endpoint=f"tcp/127.0.0.1:{free_port()}", prefix=prefix,

@@ -128,7 +128,7 @@ class FrameWatch:
         self._read_at = 0.0
 
     def on_message(self, msg: Any) -> None:
-        """For :class:`deploy.recording.BusRecorder`'s ``on_message`` (a RecordedMessage)."""
+        """For :class:`deploy.stream.mcap.BusRecorder`'s ``on_message`` (a RecordedMessage)."""
         if msg.key != self.key:
             return
         try:
@@ -144,7 +144,7 @@ class FrameWatch:
         now = time.monotonic()
         if self.file is not None and (force or now - self._read_at >= 0.25):
             self._read_at = now
-            from deploy.node import read_progress
+            from deploy.cli.node import read_progress
 
             got = read_progress(self.file)
             if got is not None:

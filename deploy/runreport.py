@@ -150,7 +150,7 @@ def problems_of(summary: dict[str, Any], events: Iterable[dict[str, Any]] = ()
 
 
 def exit_code(rc: int, problems: Sequence[Problem]) -> int:
-    """The exit code of a run that ended with ``rc`` (:func:`deploy.launcher.run_distributed`'s,
+    """The exit code of a run that ended with ``rc`` (:func:`deploy.rig.launcher.run_distributed`'s,
     or OK in process) and had ``problems``: a run that did not complete keeps its own code
     (RUN_FAILED, INTERRUPTED, ...); otherwise the most severe of NODE_DIED and the problems'
     codes (:data:`deploy.exitcodes.DEGRADED_PRECEDENCE`), or OK."""

@@ -8,5 +8,5 @@
 
 Instruments import the runtime (``deploy``, the domain rooms, ``bus``); no runtime module
 imports them (``pyproject.toml``, the import-linter contracts). The ``duallane`` entry point
-reaches their commands by module name only (``deploy/cli.py``).
+reaches their commands by module name only (``deploy/cli/__init__.py``).
 """

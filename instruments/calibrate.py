@@ -26,7 +26,7 @@ import numpy as np
 
 from bus.errors import UserError
 from bus.signals import SIGNALS
-from deploy.inprocess import build_rig
+from deploy.rig.inprocess import build_rig
 from instruments.campaign.execute import case_job, execute, finished, read_results
 from instruments.campaign.generate import generate, write_cases
 from instruments.campaign.spec import CampaignSpec, load_spec
@@ -250,7 +250,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     where.add_argument("--install", action="store_true",
                        help="write the shipped supervisor/thresholds.toml, which every run "
                        "reads by default (then commit it)")
-    from deploy.nodes import add_fmu_arguments
+    from deploy.rig.build import add_fmu_arguments
 
     add_fmu_arguments(parser)  # calibrate against an FMU plant (model-plant mismatch)
 
@@ -277,7 +277,7 @@ def main(args: argparse.Namespace) -> int:
     if not out.parent.is_dir() and out.parent != Path(args.data):
         raise UserError(f"--out: folder {out.parent} does not exist")
     spec = load_spec(args.spec)
-    from deploy.nodes import fmu_from_args
+    from deploy.rig.build import fmu_from_args
 
     plant_fmu = fmu_from_args(args)
     t0 = time.monotonic()

@@ -44,7 +44,7 @@ def add_zenoh_config_option(parser: argparse.ArgumentParser) -> None:
 
 def check_prefix(prefix: str) -> str:
     """The prefix, if it is a valid rig prefix (the rule of ``duallane node``)."""
-    from deploy.node import _check_prefix
+    from deploy.cli.node import _check_prefix
 
     return _check_prefix(prefix)
 

@@ -4,7 +4,7 @@ One Foxglove channel per key of the bus contract (topic: the full key, as in a r
 message encoding ``json``, schema the key's JSON Schema from the contract
 (:func:`bus.contract.key_schemas`, schema name ``duallane.<MessageType>``): the same channels
 as a ``recording.mcap``, so a Foxglove layout made for a recording works on the live rig.
-Only messages the contract admits are forwarded (:func:`deploy.recording.decode_bus`); the
+Only messages the contract admits are forwarded (:func:`deploy.stream.mcap.decode_bus`); the
 rest are counted and printed at the end. Needs the ``foxglove`` extra
 (``pip install 'duallane[foxglove]'``, the ``foxglove-sdk`` package).
 
@@ -26,7 +26,7 @@ from bus.codec import Rejected
 from bus.contract import key_schemas
 from bus.errors import UserError
 from bus.keys import Keys
-from deploy.recording import SCHEMA_ENCODING, channel_schema, decode_bus, json_message
+from deploy.stream.mcap import SCHEMA_ENCODING, channel_schema, decode_bus, json_message
 from deploy.tools.common import add_bus_options, add_run_options, open_tool_session, wait_for_rig
 
 DEFAULT_WS_HOST = "127.0.0.1"

@@ -28,7 +28,7 @@ from bus.codec import Rejected
 from bus.errors import UserError
 from bus.keys import Keys
 from bus.signals import SIGNALS
-from deploy.recording import decode_bus
+from deploy.stream.mcap import decode_bus
 from deploy.tools.common import add_bus_options, open_tool_session, wait_for_rig
 
 STATE_STYLE = {"ok": "green", "soft": "yellow", "hard": "bold red"}

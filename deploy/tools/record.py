@@ -1,5 +1,5 @@
 """``duallane record OUT.mcap [--duration S] [--encoding json|msgpack]``: record a running
-rig's messages to MCAP (see :mod:`deploy.recording`)."""
+rig's messages to MCAP (see :mod:`deploy.stream.mcap`)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 from bus.errors import UserError
 from bus.keys import Keys
 from bus.session import DEFAULT_ENDPOINT
-from deploy.recording import BusRecorder, add_encoding_argument
+from deploy.stream.mcap import BusRecorder, add_encoding_argument
 from deploy.tools.common import add_bus_options, add_run_options, open_tool_session, wait_for_rig
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from bus.errors import UserError
-from deploy.recording import read_metadata, read_recording
+from deploy.stream.mcap import read_metadata, read_recording
 from deploy.tools.common import (
     DEFAULT_ENDPOINT,
     add_zenoh_config_option,

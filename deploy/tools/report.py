@@ -2,9 +2,9 @@
 
 ``DIR`` is a run directory (its ``recording.mcap`` is read) or an MCAP file from
 ``duallane record``. The time series is rebuilt from the recorded stream exactly as a run
-builds it (``deploy.outputs.run_from_recording``), written as ``timeseries.npz`` next to the
-plots, and drawn by ``deploy.plots`` with the recorded events marked. A run directory without
-a recording (an in-process run without ``--record``) is drawn from its ``timeseries.npz``
+builds it (``deploy.outputs.files.run_from_recording``), written as ``timeseries.npz`` next to the
+plots, and drawn by ``deploy.outputs.plots`` with the recorded events marked. A run directory
+without a recording (an in-process run without ``--record``) is drawn from its ``timeseries.npz``
 and ``events.jsonl``, as ``duallane export`` reads it.
 """
 
@@ -14,7 +14,7 @@ import argparse
 from pathlib import Path
 
 from bus.errors import UserError
-from deploy.plots import FORMATS
+from deploy.outputs.plots import FORMATS
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -37,8 +37,8 @@ def recording_path(source: Path) -> Path:
 
 
 def main(args: argparse.Namespace) -> int:
-    from deploy.outputs import load_run, run_from_recording, save_timeseries
-    from deploy.plots import plot_run
+    from deploy.outputs.files import load_run, run_from_recording, save_timeseries
+    from deploy.outputs.plots import plot_run
 
     src = args.source
     if src.is_dir() and not (src / "recording.mcap").is_file() and (

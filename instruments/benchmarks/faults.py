@@ -9,7 +9,7 @@ of its slot), ``kill`` (SIGKILL) and
 gives that node), or on their links: ``cut`` (nft drop-all on the node's host, then
 restored) and ``loss`` (nft random loss in both directions). With a link fault in the run
 the whole rig runs on four hosts, network namespaces made for it and removed after it
-(:mod:`deploy.netns`: plant and supervisor on one, each lane and the virtual sensor on its
+(:mod:`deploy.rig.netns`: plant and supervisor on one, each lane and the virtual sensor on its
 own; the ``peers`` zenoh profile, the launcher listening on the plant host's address), and
 this process on the plant's host; without root the link faults are left out of the default
 list, and named ones refused. The faults run one after the other, one slot of
@@ -54,8 +54,8 @@ from typing import Any, Final
 from bus.errors import UserError
 from bus.session import free_port
 from deploy.exitcodes import ExitCode
-from deploy.netns import Layout, NetnsRig, unavailable
 from deploy.priority import add_priority_argument
+from deploy.rig.netns import Layout, NetnsRig, unavailable
 from instruments.benchmarks import (
     full_rig,
     machine,
@@ -84,7 +84,7 @@ class Fault:
     """A planned fault: ``action`` on ``target`` for ``hold_s``, and what the rig must do."""
 
     name: str
-    action: str  # "hang" | "kill_restart" | "cut" | "loss" (the last two: deploy/netns.py)
+    action: str  # "hang" | "kill_restart" | "cut" | "loss" (the last two: deploy/rig/netns.py)
     target: str  # node id, or "active_lane" / "standby_lane" (resolved at the fault)
     hold_s: float  # hang length, kill -> restart, or cut/loss -> restore
     expected: str
@@ -301,7 +301,7 @@ def _frame_of(wall: dict[int, float], t: float) -> int | None:
 def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
             plan: list[tuple[int, Fault]]) -> list[dict[str, Any]]:
     """One row per fault from the recording and the controller's log (module docstring)."""
-    from deploy.recording import decoded_stream, read_recording
+    from deploy.stream.mcap import decoded_stream, read_recording
 
     wall: dict[int, float] = {}
     arrived: dict[str, dict[int, float]] = {}  # node output key -> frame -> arrival [s]
@@ -441,10 +441,10 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
 def run(names: list[str], rate_hz: float, keep: str | None,
         priority: str = "fifo", hold_s: float | None = None) -> dict[str, Any]:
     """The run and its rows. With a link fault among ``names`` the whole rig runs on hosts
-    in network namespaces (:mod:`deploy.netns`, the default layout, peers profile), and this
+    in network namespaces (:mod:`deploy.rig.netns`, the default layout, peers profile), and this
     process on the plant's host: call it in a process that has opened no zenoh session yet
     (the CLI), so that zenoh's threads start there too."""
-    from deploy.launcher import DistributedOptions, node_command, run_distributed
+    from deploy.rig.launcher import DistributedOptions, node_command, run_distributed
 
     plan, duration = plan_faults(names, rate_hz, hold_s)
     on_hosts = any(FAULTS[n].on_link for n in names)

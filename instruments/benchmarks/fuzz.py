@@ -63,7 +63,7 @@ def subscribers(keys: Keys, nodes: tuple[str, ...]) -> dict[str, list[str]]:
 def bases(recording: Path, keys: Keys, subscribed: dict[str, list[str]]) -> dict[str, dict]:
     """One message map per subscribed key: from the clean run (frame 10 or the first after),
     or made up for the request keys nobody published on."""
-    from deploy.recording import read_recording
+    from deploy.stream.mcap import read_recording
 
     found: dict[str, dict] = {}
     for rec in read_recording(recording):
@@ -267,7 +267,7 @@ def _own_stream(recording: Path, prefix: str) -> dict[str, list[Any]]:
     """The rig's own messages on the compared keys (what a node admits: the rogue's are all
     rejected), wall-clock stamps left out."""
     from bus.codec import to_map
-    from deploy.recording import decoded_stream, read_recording
+    from deploy.stream.mcap import decoded_stream, read_recording
 
     out: dict[str, list[Any]] = {k: [] for k in COMPARED}
     for key, msg, _ in decoded_stream(read_recording(recording), prefix):
@@ -285,7 +285,7 @@ def _run_rig(scenario: Path, out: Path, nodes: tuple[str, ...],
              tails: list[tuple[str, bytes, str]], frames: int) -> dict[str, Any]:
     """One lockstep run on a prefix of its own; ``tails``: payloads keyed after the prefix
     (``/plant/actuator``), none for the clean run."""
-    from deploy.launcher import DistributedOptions, run_distributed
+    from deploy.rig.launcher import DistributedOptions, run_distributed
 
     prefix, endpoint = f"bench/fuzz{free_port()}", f"tcp/127.0.0.1:{free_port()}"
     opts = DistributedOptions(scenario=scenario, mode="lockstep", out=out, nodes=nodes,

@@ -31,7 +31,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="frames to time (default 6000, 600 with --quick)")
     parser.add_argument("--profile", action="store_true",
                         help="also print the top functions of a cProfile of the frame")
-    from deploy.nodes import add_fmu_arguments
+    from deploy.rig.build import add_fmu_arguments
 
     add_fmu_arguments(parser)
 
@@ -48,7 +48,7 @@ def bench_scenario(frames: int) -> Scenario:
 def run_bench(frames: int, plant_fmu: Any = None) -> dict[str, Any]:
     """Time ``frames`` frames; returns the statistics (microseconds per frame).
     ``plant_fmu``: a :class:`plant.fmu.FmuPlant` as the plant's engine."""
-    from deploy.inprocess import build_rig
+    from deploy.rig.inprocess import build_rig
 
     rig = build_rig(bench_scenario(frames), lanes=("A",), plant_fmu=plant_fmu)
     per_frame = np.empty(frames)
@@ -106,7 +106,7 @@ def main(args: argparse.Namespace) -> int:
     frames = args.frames if args.frames is not None else (600 if args.quick else 6000)
     if frames < 10:
         raise UserError(f"--frames: expected at least 10 frames, got {frames}")
-    from deploy.nodes import fmu_from_args
+    from deploy.rig.build import fmu_from_args
 
     plant_fmu = fmu_from_args(args)
     res = run_bench(frames)

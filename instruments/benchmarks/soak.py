@@ -101,7 +101,7 @@ def verdict(events: list[dict[str, Any]], dist: dict[str, Any]) -> dict[str, Any
 def run(duration_s: float, load: int, rate_hz: float = 100.0, keep: str | None = None,
         priority: str = "fifo") -> dict[str, Any]:
     """The soak run and its verdict (module docstring)."""
-    from deploy.launcher import DistributedOptions, run_distributed
+    from deploy.rig.launcher import DistributedOptions, run_distributed
 
     with workdir(keep) as folder:
         scenario = rig_scenario(folder, "bench_soak", duration_s=duration_s, rate_hz=rate_hz,

@@ -105,7 +105,7 @@ def fuel_step(acts: dict[int, Any], applied_k: int | None, onset_k: int | None =
 
 
 def _stream_of_run(out: Path, prefix: str) -> list[tuple[str, Any]]:
-    from deploy.recording import decoded_stream, read_recording
+    from deploy.stream.mcap import decoded_stream, read_recording
 
     return [(key, msg) for key, msg, _ in
             decoded_stream(read_recording(out / "recording.mcap"), prefix)]
@@ -131,14 +131,14 @@ def sensor_trial(i: int, fault: dict[str, Any], mode: str, rate_hz: float, folde
                             extra=FAULT.format(**fault))
     trial: dict[str, Any] = {"trial": i, "seed": seed, "mode": mode, **fault}
     if mode == "inprocess":
-        from deploy.inprocess import run_scenario
+        from deploy.rig.inprocess import run_scenario
         from plant.scenario import load_scenario
 
         stream: list[tuple[str, Any]] = []
         run_scenario(load_scenario(scenario), lambda key, msg: stream.append((key, msg)),
                      with_virtual=True, with_supervisor=True)
     else:
-        from deploy.launcher import DistributedOptions, run_distributed
+        from deploy.rig.launcher import DistributedOptions, run_distributed
 
         out, prefix = folder / f"trial{i}", f"bench/switching{free_port()}"
         rc = run_distributed(None, DistributedOptions(
@@ -228,7 +228,7 @@ class _Killer:
 
 def kill_trial(i: int, rng: np.random.Generator, rate_hz: float, folder: Path,
                priority: str = "fifo") -> dict[str, Any]:
-    from deploy.launcher import DistributedOptions, run_distributed
+    from deploy.rig.launcher import DistributedOptions, run_distributed
     from plant.scenario import load_scenario
     from supervisor.config import load_supervisor_config
     from supervisor.timing import fault_timing

@@ -64,8 +64,13 @@ def timed_run(scenario: str, duration_s: float, warm_up: bool = False) -> dict[s
     import gc
     import time
 
-    from deploy.inprocess import build_rig
-    from deploy.outputs import RunRecorder
+    try:
+        from deploy.outputs.files import RunRecorder
+        from deploy.rig.inprocess import build_rig
+    except ImportError:  # a --baseline tree from before deploy/ was split by role
+        from deploy.inprocess import build_rig  # type: ignore[no-redef]
+
+        from deploy.outputs import RunRecorder  # type: ignore[no-redef]
     from plant.scenario import load_scenario
 
     kw = {"with_virtual": True, "with_supervisor": True}
@@ -98,8 +103,8 @@ def timed_run(scenario: str, duration_s: float, warm_up: bool = False) -> dict[s
 
 
 def inprocess(duration_s: float, profile_top: int, repeat: int = 1) -> dict[str, Any]:
-    from deploy.inprocess import build_rig
-    from deploy.outputs import RunRecorder
+    from deploy.outputs.files import RunRecorder
+    from deploy.rig.inprocess import build_rig
     from plant.scenario import load_scenario
 
     sc = load_scenario(REFERENCE).with_duration(duration_s)
@@ -179,7 +184,7 @@ def load_rate() -> float:
     return load_scenario(REFERENCE).frame_rate_hz
 
 
-PARTS = ("bus", "plant", "lanes", "virtual_sensor", "supervisor", "deploy")
+PARTS = ("bus", "plant", "lanes", "virtual_sensor", "supervisor", "deploy", "instruments")
 
 
 def where(path: str) -> str:
@@ -197,8 +202,8 @@ def where(path: str) -> str:
 
 
 def lockstep(duration_s: float, keep: str | None) -> dict[str, Any]:
-    from deploy.launcher import DistributedOptions, run_distributed
-    from deploy.recording import read_recording
+    from deploy.rig.launcher import DistributedOptions, run_distributed
+    from deploy.stream.mcap import read_recording
     from plant.scenario import load_scenario
 
     sc = load_scenario(REFERENCE)
@@ -232,9 +237,10 @@ def main(args: argparse.Namespace) -> int:
     baseline = None
     if args.baseline is not None:
         baseline = Path(args.baseline).resolve()
-        if not (baseline / "deploy" / "inprocess.py").is_file():
+        if not any((baseline / "deploy" / p).is_file()
+                   for p in ("rig/inprocess.py", "inprocess.py")):
             raise UserError(f"--baseline {args.baseline}: expected a source tree of the "
-                            "project (no deploy/inprocess.py there)")
+                            "project (no deploy/rig/inprocess.py there)")
     ip = inprocess(duration, args.top, args.repeat)
     ls = None if args.inprocess_only else lockstep(duration, args.keep)
     vs = None if baseline is None else against_baseline(baseline, duration, max(2, args.repeat))

@@ -58,8 +58,8 @@ def ping_pongs(rate_hz: float, pings: int, priority: str) -> dict[str, Any]:
     """RTT percentiles [ms] of the raw ping-pong, back to back and paced, TCP and TLS."""
     import tempfile
 
-    from deploy.launcher import percentiles_ms
     from deploy.priority import NODE_PRIORITY
+    from deploy.rig.launcher import percentiles_ms
     from instruments.benchmarks.pingpong import ping_pong
 
     rt = NODE_PRIORITY["lane_A"] if priority == "fifo" else None

@@ -74,7 +74,7 @@ class _Recorder:
 def simulate(scenario: Any, sink: Callable[[str, Any], None]) -> None:
     """The one call into the rig: the full in-process rig (plant, lanes, virtual sensor,
     supervisor) of ``duallane run --full``."""
-    from deploy.inprocess import run_scenario
+    from deploy.rig.inprocess import run_scenario
 
     run_scenario(scenario, sink, with_virtual=True, with_supervisor=True)
 

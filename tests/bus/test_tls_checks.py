@@ -1,5 +1,5 @@
 """The secure profile's files checked before a session opens (bus/tls.py), and the test PKI
-that ``duallane run --secure DIR`` makes or reuses (deploy/secure/certs.py)."""
+that ``duallane run --secure DIR`` makes or reuses (deploy/rig/secure/certs.py)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 
 from bus.tls import cert_dates, cert_problem, key_problem
 from deploy.cli import main
-from deploy.secure.certs import generate, make_cert, rig_configs
+from deploy.rig.secure.certs import generate, make_cert, rig_configs
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")
 

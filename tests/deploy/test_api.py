@@ -11,7 +11,7 @@ import pytest
 from bus.errors import UserError
 from deploy.api import run
 from deploy.cli import main as cli
-from deploy.outputs import load_events, load_timeseries
+from deploy.outputs.files import load_events, load_timeseries
 
 SCENARIO = """\
 name = "api_short"

@@ -119,7 +119,7 @@ def test_a_plant_that_fails_is_a_run_failure(tmp_path: Path,
                                              monkeypatch: pytest.MonkeyPatch) -> None:
     from test_launcher_process import _opts
 
-    from deploy.launcher import run_distributed
+    from deploy.rig.launcher import run_distributed
 
     monkeypatch.setenv("STUB_DIE", "plant")  # the stand-in plant exits 3 before frame 0
     assert run_distributed(None, _opts(tmp_path)) == ExitCode.RUN_FAILED

@@ -19,7 +19,7 @@ from bus.keys import Keys
 from bus.session import free_port
 from bus.signals import NODES
 from deploy.exitcodes import ExitCode
-from deploy.recording import decoded_stream, read_recording
+from deploy.stream.mcap import decoded_stream, read_recording
 
 TRANSPORT_EVENTS = {"node_report"}
 

@@ -17,8 +17,8 @@ import scipy.io
 from bus.session import free_port
 from deploy.cli import main as cli
 from deploy.exitcodes import ExitCode
-from deploy.export import MATLAB_NAME_MAX, matlab_name
-from deploy.outputs import load_events, load_run, load_timeseries
+from deploy.outputs.export import MATLAB_NAME_MAX, matlab_name
+from deploy.outputs.files import load_events, load_run, load_timeseries
 
 SCENARIO = """\
 name = "export_short"

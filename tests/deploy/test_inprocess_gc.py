@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import gc
 
-from deploy.inprocess import YOUNG_THRESHOLD, rare_collections
+from deploy.rig.inprocess import YOUNG_THRESHOLD, rare_collections
 
 
 def test_a_run_freezes_and_raises_the_threshold_then_restores_both() -> None:

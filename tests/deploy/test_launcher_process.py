@@ -23,8 +23,8 @@ import pytest
 from bus.errors import UserError
 from bus.session import free_port
 from deploy.exitcodes import ExitCode
-from deploy.launcher import DistributedOptions, run_distributed
-from deploy.recording import read_recording
+from deploy.rig.launcher import DistributedOptions, run_distributed
+from deploy.stream.mcap import read_recording
 
 HERE = Path(__file__).resolve()
 
@@ -143,7 +143,7 @@ def _start_stub_launcher(opts: DistributedOptions
     deaf to SIGTERM; returns it once every stand-in has its signal handling in place, with
     the stand-ins' pids by name."""
     code = (
-        "import sys; from pathlib import Path; from deploy.launcher import *; "
+        "import sys; from pathlib import Path; from deploy.rig.launcher import *; "
         f"sys.exit(run_distributed(None, DistributedOptions(scenario=Path({str(opts.scenario)!r}), "
         f"mode='realtime', out=Path({str(opts.out)!r}), endpoint={opts.endpoint!r}, "
         f"prefix={opts.prefix!r}, node_program={opts.node_program!r}, grace_s=0.5, "

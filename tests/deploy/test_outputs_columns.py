@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from bus.messages import Diagnosis
-from deploy import outputs
+from deploy.outputs import files as outputs
 
 
 def _general(msgs: list[Any]) -> dict[str, np.ndarray]:

@@ -24,7 +24,7 @@ from bus.messages import Actuator, Assignment, Event, LaneCommand, SensorFrame
 from bus.session import free_port
 from bus.signals import NODES, SIGNALS
 from deploy.exitcodes import ExitCode
-from deploy.external import parse_external
+from deploy.rig.external import parse_external
 from deploy.tools.monitor import RigView
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -82,7 +82,7 @@ def test_a_missing_extra_is_one_line_naming_it(run_dir: Path, tmp_path: Path,
 
 def test_the_cli_names_the_extra_of_an_unguarded_optional_import(
         monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
-    import deploy.run
+    import deploy.cli.run
 
     def needs_distributed(args: argparse.Namespace) -> int:
         import distributed  # noqa: F401
@@ -90,7 +90,7 @@ def test_the_cli_names_the_extra_of_an_unguarded_optional_import(
         return 0
 
     monkeypatch.setitem(sys.modules, "distributed", None)
-    monkeypatch.setattr(deploy.run, "main", needs_distributed)
+    monkeypatch.setattr(deploy.cli.run, "main", needs_distributed)
     assert cli(["run", "no_fault"]) == ExitCode.USAGE
     assert "install duallane[cluster]" in _one_line(capsys)
 
@@ -177,7 +177,7 @@ def test_unknown_names_get_did_you_mean(argv: list[str], suggestion: str,
 
 
 def test_the_message_counts_add_up() -> None:
-    from deploy.launcher import messages_said
+    from deploy.rig.launcher import messages_said
 
     facts = {"messages": 1115, "recorder_rejects": {"lane/A/command": 2}}
     assert messages_said(1122, facts) == ("1122 messages recorded: 1115 in the outputs, "

@@ -11,9 +11,9 @@ from matplotlib.colors import to_hex
 
 from bus.errors import UserError
 from bus.signals import HEALTH_PARAMS, SIGNALS
-from deploy import plots
-from deploy.inprocess import run_scenario
-from deploy.outputs import RunRecorder
+from deploy.outputs import plots
+from deploy.outputs.files import RunRecorder
+from deploy.rig.inprocess import run_scenario
 from plant.scenario import scenario_from_table
 
 EVENTS: list[dict[str, Any]] = [

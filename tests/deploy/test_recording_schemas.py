@@ -21,8 +21,8 @@ from bus.keys import Keys
 from bus.messages import Event, SensorFrame
 from bus.session import free_port
 from deploy.cli import main as cli
-from deploy.outputs import load_events, load_run, load_timeseries
-from deploy.recording import ENCODINGS, McapWriter, RecordedMessage, read_recording
+from deploy.outputs.files import load_events, load_run, load_timeseries
+from deploy.stream.mcap import ENCODINGS, McapWriter, RecordedMessage, read_recording
 
 SCENARIO = """\
 name = "schemas_short"

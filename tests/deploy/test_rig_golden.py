@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from deploy.inprocess import run_scenario
-from deploy.outputs import RunRecorder
+from deploy.outputs.files import RunRecorder
+from deploy.rig.inprocess import run_scenario
 from plant.scenario import scenario_from_table
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -11,9 +11,9 @@ import pytest
 from bus.signals import NODES
 from deploy.cli import build_parser
 from deploy.cli import main as cli
-from deploy.launcher import DistributedOptions
-from deploy.node import _parse_nodes
-from deploy.outputs import load_timeseries
+from deploy.cli.node import _parse_nodes
+from deploy.outputs.files import load_timeseries
+from deploy.rig.launcher import DistributedOptions
 from plant.scenario import load_scenario
 
 

@@ -63,7 +63,7 @@ def stalled_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 
 
 def _sample_walls(out: Path) -> dict[int, float]:
-    from deploy.recording import decoded_stream, read_recording
+    from deploy.stream.mcap import decoded_stream, read_recording
 
     prefix = json.loads((out / "summary.json").read_text())["distributed"]["prefix"]
     return {msg.k: msg.t_wall for key, msg, _ in decoded_stream(

@@ -12,8 +12,8 @@ import pytest
 from bus.keys import Keys
 from bus.messages import FaultRequest
 from deploy.cli import main as cli
-from deploy.inprocess import build_rig, run_scenario
-from deploy.outputs import RunRecorder, load_step_recovery, load_timeseries
+from deploy.outputs.files import RunRecorder, load_step_recovery, load_timeseries
+from deploy.rig.inprocess import build_rig, run_scenario
 from plant.scenario import load_scenario, scenario_from_table
 
 SHORT = """\
@@ -167,7 +167,7 @@ def test_shipped_scenario_runs_a_few_frames() -> None:
 
 def test_recorder_packs_chunks_without_changing_the_columns(
         monkeypatch: pytest.MonkeyPatch) -> None:
-    import deploy.outputs as outputs
+    import deploy.outputs.files as outputs
     from bus.messages import Actuator, SensorFrame
 
     def feed(rec: RunRecorder) -> dict[str, dict[str, np.ndarray]]:
@@ -214,7 +214,7 @@ def test_interrupted_run_keeps_the_frames_so_far(tmp_path: Path,
 
 
 def test_record_writes_the_stream_as_the_bus_carries_it(tmp_path: Path) -> None:
-    from deploy.recording import decode_bus, read_metadata, read_recording
+    from deploy.stream.mcap import decode_bus, read_metadata, read_recording
 
     sc = tmp_path / "short.toml"
     sc.write_text(SHORT)

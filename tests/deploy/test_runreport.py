@@ -12,8 +12,8 @@ from typing import Any
 import pytest
 
 from deploy.cli import main as cli
+from deploy.cli.run import report_run
 from deploy.exitcodes import ExitCode
-from deploy.run import report_run
 from deploy.runreport import exit_code, problems_of, warning_lines
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"

@@ -19,9 +19,9 @@ from test_distributed import _scenario
 
 from bus.keys import Keys
 from bus.signals import NODES
-from deploy.netns import NetnsRig
-from deploy.recording import decoded_stream, read_recording
-from deploy.secure.certs import generate, render_config
+from deploy.rig.netns import NetnsRig
+from deploy.rig.secure.certs import generate, render_config
+from deploy.stream.mcap import decoded_stream, read_recording
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")
 
@@ -87,7 +87,7 @@ def _decisions(stream: list[tuple[str, Any]]) -> dict[str, list[Any]]:
 
 
 def _reference(scenario: Path) -> dict[str, list[Any]]:
-    from deploy.inprocess import run_scenario
+    from deploy.rig.inprocess import run_scenario
     from plant.scenario import load_scenario
 
     keys = Keys(PREFIX)

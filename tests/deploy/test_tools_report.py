@@ -11,9 +11,9 @@ import pytest
 
 from bus.codec import encode
 from bus.errors import UserError
-from deploy.inprocess import run_scenario
-from deploy.outputs import RunRecorder, load_timeseries
-from deploy.recording import McapWriter, RecordedMessage
+from deploy.outputs.files import RunRecorder, load_timeseries
+from deploy.rig.inprocess import run_scenario
+from deploy.stream.mcap import McapWriter, RecordedMessage
 from deploy.tools import report
 from plant.scenario import scenario_from_table
 

@@ -16,7 +16,7 @@ import pytest
 
 from bus import codec
 from bus.messages import Actuator, LaneCommand, LaneStatus
-from deploy.inprocess import build_rig, fixed_assignment
+from deploy.rig.inprocess import build_rig, fixed_assignment
 from lanes import LaneConfig
 from lanes.lane import decel_schedule
 from plant.engine import EngineParams

@@ -25,7 +25,7 @@ from bus.errors import ConfigError, UserError
 from bus.messages import FaultRequest
 from bus.session import free_port
 from deploy.cli import main as cli
-from deploy.inprocess import run_scenario
+from deploy.rig.inprocess import run_scenario
 from plant.fmu import open_fmu_plant
 from plant.node import Plant, PlantInputs
 from plant.scenario import load_scenario

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from bus.errors import ConfigError
-from deploy.inprocess import run_scenario
-from deploy.outputs import RunRecorder
+from deploy.outputs.files import RunRecorder
+from deploy.rig.inprocess import run_scenario
 from plant.scenario import scenario_from_table
 
 RATED_W, NPT_RATED = 15.0e6, 7500.0

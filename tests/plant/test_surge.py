@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deploy.inprocess import run_scenario
-from deploy.outputs import RunData, RunRecorder, build_summary
+from deploy.outputs.files import RunData, RunRecorder, build_summary
+from deploy.rig.inprocess import run_scenario
 from lanes.config import LaneConfig
 from plant.engine import Ambient, EngineModel, EngineParams, Health
 from plant.engine.components import surge_margin_pct, surge_pressure_ratio

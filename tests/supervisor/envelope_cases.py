@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from bus.messages import Event
-from deploy.inprocess import run_scenario
+from deploy.rig.inprocess import run_scenario
 from instruments.campaign.generate import capability
 from plant.scenario import Scenario, scenario_from_table
 from supervisor.config import Thresholds, load_thresholds

@@ -17,7 +17,7 @@ import numpy as np
 from bus.config import read_toml
 from bus.messages import Actuator, Event, FaultRequest, Truth
 from bus.signals import SIGNALS
-from deploy.inprocess import Rig, build_rig
+from deploy.rig.inprocess import Rig, build_rig
 from plant.scenario import Scenario, resolve_scenario_path, scenario_from_table
 
 MANOEUVRE = {"initial_frac": 1.0, "changes": [{"t_s": 11.0, "frac": 0.1},

@@ -21,7 +21,7 @@ from bus.corrected import P_STD_PA, divisor
 from bus.errors import ConfigError
 from bus.messages import Diagnosis, Event, SensorFrame
 from bus.signals import SIGNALS
-from deploy.inprocess import build_rig
+from deploy.rig.inprocess import build_rig
 from plant.scenario import load_scenario
 from supervisor.coefficients.engine import (
     DEFAULT_CALIBRATION_PATH,

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
 
-from deploy.inprocess import build_rig
+from deploy.rig.inprocess import build_rig
 from plant.scenario import load_scenario, scenario_from_table
 from supervisor.component import BOUNDS, FIT_SIGNALS, Jacobian, bounded_lsq, fit_health
 from supervisor.config import load_thresholds

@@ -321,7 +321,7 @@ def test_each_diagnosis_keeps_the_coefficient_counters_of_its_frame() -> None:
     # The monitor counts rejected steady windows in its summary in place; a published
     # message must keep the count of its own frame (as an encoded one does).
     from bus.messages import Diagnosis
-    from deploy.inprocess import run_scenario
+    from deploy.rig.inprocess import run_scenario
     from plant.scenario import load_scenario
 
     diagnoses: list[Diagnosis] = []

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from supervisor_synth import SIGMA_A, SynthRig, bus_stream, step_fault
 
-from deploy.outputs import RunRecorder
+from deploy.outputs.files import RunRecorder
 from supervisor.plots import plot_supervisor
 
 

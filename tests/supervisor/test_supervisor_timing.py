@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from supervisor_synth import SIGMA_A, SynthRig, bus_stream, step_fault
 
-from deploy.outputs import RunRecorder
+from deploy.outputs.files import RunRecorder
 from supervisor.timing import fault_timing, fault_timing_from_run, summary_lines
 
 
@@ -73,7 +73,7 @@ def test_run_outputs_carry_the_timing_chain_and_plots(tmp_path) -> None:
     import json
 
     from bus.config import read_toml
-    from deploy.run import run_inprocess
+    from deploy.cli.run import run_inprocess
     from plant.scenario import resolve_scenario_path, scenario_from_table
 
     table = dict(read_toml(resolve_scenario_path("single_channel_hard")))

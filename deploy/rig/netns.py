@@ -5,7 +5,7 @@ and the supervisor on one host and each lane and the virtual sensor on a host of
 :class:`NetnsRig` makes the layout (root only), lets commands run on its hosts, cuts and
 restores their links, adds random loss, and always removes it again::
 
-    from deploy.netns import Layout, NetnsRig, unavailable
+    from deploy.rig.netns import Layout, NetnsRig, unavailable
 
     why = unavailable()                 # None, or why this machine cannot (not root, ...)
     with NetnsRig(Layout(name="dlt", extra=("tool",))) as rig:

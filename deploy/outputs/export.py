@@ -2,7 +2,7 @@
 other tools.
 
 ``SOURCE`` is a run directory of any mode (``timeseries.npz`` and ``events.jsonl``, or its
-``recording.mcap``), a ``timeseries.npz``, or an MCAP recording (``deploy.outputs.load_run``).
+``recording.mcap``), a ``timeseries.npz``, or an MCAP recording (``deploy.outputs.files.load_run``).
 
 - ``csv``: folder ``OUT`` with one file per key (``plant/truth`` -> ``plant_truth.csv``, a
   column per field) and ``events.csv``;
@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from bus.errors import UserError
-from deploy.outputs import RunData, load_run, save_csv
+from deploy.outputs.files import RunData, load_run, save_csv
 
 FORMATS = ("csv", "parquet", "mat")
 EVENT_COLUMNS = ("k", "t", "t_wall", "src", "kind", "detail")

@@ -36,8 +36,8 @@ from bus.runner import MODES, NodeBinding, RunnerConfig, run_node
 from bus.session import DEFAULT_ENDPOINT, file_config, open_session
 from bus.signals import NODES
 from deploy.exitcodes import ExitCode
-from deploy.nodes import add_fmu_arguments, fmu_from_args, make_node, parse_nodes
 from deploy.priority import use_fifo
+from deploy.rig.build import add_fmu_arguments, fmu_from_args, make_node, parse_nodes
 from deploy.stopping import on_stop_signals
 
 
@@ -55,7 +55,7 @@ def build_binding(name: str, scenario: Any, plant_fmu: Any = None) -> NodeBindin
 
 def fixed_assignment() -> Any:
     """The in-process rig's assignment when no supervisor runs (lane A, normal, own)."""
-    from deploy.inprocess import fixed_assignment as rig_fixed
+    from deploy.rig.inprocess import fixed_assignment as rig_fixed
 
     return rig_fixed()
 

@@ -36,7 +36,7 @@ from bus.messages import (
     VirtualEstimate,
 )
 from bus.signals import LANES, SIGNALS
-from deploy.nodes import make_node
+from deploy.rig.build import make_node
 from plant.node import Plant
 from plant.scenario import Scenario
 
@@ -204,7 +204,7 @@ def build_rig(
     plant_fmu: Any = None,
 ) -> Rig:
     """The rig for ``scenario``: plant, ``lanes`` (default A and B), and optionally the
-    virtual sensor and the supervisor, each built by :func:`deploy.nodes.make_node`
+    virtual sensor and the supervisor, each built by :func:`deploy.rig.build.make_node`
     (``plant_fmu``: a :class:`plant.fmu.FmuPlant` as the plant's engine)."""
     names = ["plant", *(f"lane_{x}" for x in LANES if x in lanes)]
     names += ["virtual_sensor"] * with_virtual + ["supervisor"] * with_supervisor

@@ -513,7 +513,7 @@ def run_from_recording(path: str | Path, prefix: str | None = None) -> RunData:
     """A run rebuilt from its MCAP recording, as the run built it (``meta``: the recording's
     metadata, the path and what was left out); ``prefix`` defaults to the recording's own."""
     from bus.errors import UserError
-    from deploy.recording import read_metadata, recorded_run
+    from deploy.stream.mcap import read_metadata, recorded_run
 
     metadata = read_metadata(path)
     prefix = prefix or metadata.get("prefix")

@@ -9,7 +9,7 @@
    in the launcher's session;
 2. opens its own zenoh session listening on the endpoint: on one machine it is the rendezvous
    peer every node connects to (no router binary, multicast scouting off);
-3. records every message on ``<prefix>/**`` to ``DIR/recording.mcap`` (:mod:`deploy.recording`;
+3. records every message on ``<prefix>/**`` to ``DIR/recording.mcap`` (:mod:`deploy.stream.mcap`;
    JSON messages by default, ``--encoding msgpack`` for the bus payloads);
 4. waits for the plant to finish the scenario, lets the other nodes finish, then derives the
    same outputs as an inprocess run from the recorded stream, plus what only a distributed run
@@ -48,11 +48,11 @@ from bus.session import (
 )
 from bus.signals import NODES
 from deploy.exitcodes import ExitCode
-from deploy.nodes import nodes_from_args, parse_nodes
 from deploy.priority import NODE_PRIORITY, POLICIES, RECORDER_PRIORITY, use_fifo, use_normal
 from deploy.progress import FrameWatch, RunProgress
-from deploy.recording import ENCODINGS, BusRecorder, RecordedMessage, recorded_run
+from deploy.rig.build import nodes_from_args, parse_nodes
 from deploy.stopping import on_stop_signals
+from deploy.stream.mcap import ENCODINGS, BusRecorder, RecordedMessage, recorded_run
 
 MODES = ("lockstep", "realtime")
 DRIVER = "plant"  # the node whose exit ends the run
@@ -68,24 +68,24 @@ class DistributedOptions:
     out: Path
     endpoint: str = DEFAULT_ENDPOINT
     prefix: str = DEFAULT_PREFIX
-    nodes: tuple[str, ...] = NODES  # the full rig; a part: see deploy.nodes.parse_nodes
+    nodes: tuple[str, ...] = NODES  # the full rig; a part: see deploy.rig.build.parse_nodes
     duration_s: float | None = None  # override of the scenario file, passed to every node
     grace_s: float = 3.0  # SIGTERM -> SIGKILL, and how long nodes may linger after the plant
     timeout_s: float | None = None  # wall-clock limit of the run; None: see run_timeout_s
     quiet: bool = False
     plots: bool = True
     csv: bool = False  # also the time series as CSV, one file per key (DIR/csv/)
-    plot_format: str = "png"  # png or svg (deploy.plots.FORMATS)
+    plot_format: str = "png"  # png or svg (deploy.outputs.plots.FORMATS)
     node_program: tuple[str, ...] = ()  # replaces ``python -m deploy.cli node`` (wrappers, tests)
     priority: str = "normal"  # "fifo": realtime runs under SCHED_FIFO (deploy/priority.py)
-    encoding: str = "json"  # message encoding of recording.mcap (deploy.recording.ENCODINGS)
-    secure: Path | None = None  # the secure profile: the PKI folder (deploy.secure.certs)
-    # Several hosts (deploy/netns.py): a zenoh config file or profile for the launcher's
+    encoding: str = "json"  # message encoding of recording.mcap (deploy.stream.mcap.ENCODINGS)
+    secure: Path | None = None  # the secure profile: the PKI folder (deploy.rig.secure.certs)
+    # Several hosts (deploy/rig/netns.py): a zenoh config file or profile for the launcher's
     # session and every node, ``endpoint`` then the launcher's listen address on any host;
     # and per node a command its own goes after (``ip netns exec NS``: the node's host).
     zenoh_config: str | None = None
     node_prefix: dict[str, tuple[str, ...]] = field(default_factory=dict)
-    external: tuple[str, ...] = ()  # nodes left to outside processes (deploy/external.py)
+    external: tuple[str, ...] = ()  # nodes left to outside processes (deploy/rig/external.py)
     external_timeout_s: float = 60.0  # how long the run waits for them before it starts
     # an FMU as the plant's engine, and its map (plant/fmu.py): passed to the plant only
     plant_fmu: Path | None = None
@@ -140,7 +140,7 @@ class DistributedOptions:
             kw["plant_fmu"] = Path(args.plant_fmu).resolve()
             kw["fmu_map"] = Path(args.fmu_map).resolve()
         if getattr(args, "external", None):
-            from deploy.external import parse_external
+            from deploy.rig.external import parse_external
 
             kw["external"] = parse_external(args.external, kw["nodes"])
             kw["external_timeout_s"] = float(args.external_timeout)
@@ -400,7 +400,7 @@ def _run_reserved(sc: Any, opts: DistributedOptions, reservation: Any, asked: st
               flush=True)
     recorder_config = opts.zenoh_config
     if opts.secure:
-        from deploy.secure.certs import RECORDER_CONFIG, rig_configs
+        from deploy.rig.secure.certs import RECORDER_CONFIG, rig_configs
 
         configs = rig_configs(opts.secure, parse_nodes(opts.nodes), endpoint=opts.endpoint,
                               prefix=opts.prefix)
@@ -441,7 +441,7 @@ def _run_reserved(sc: Any, opts: DistributedOptions, reservation: Any, asked: st
                                  on_message=None if opts.quiet else watch.on_message
                                  ) as recorder:
                     if opts.external:
-                        from deploy.external import wait_for_external
+                        from deploy.rig.external import wait_for_external
 
                         wait_for_external(session, Keys(opts.prefix).alive, opts.external,
                                           opts.external_timeout_s,
@@ -550,7 +550,7 @@ def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str,
     because the contract rejects it; it counts in ``recorder_rejects`` with what reading
     the recording rejects.
     """
-    from deploy.outputs import write_outputs as write_run_outputs
+    from deploy.outputs.files import write_outputs as write_run_outputs
 
     rejects: dict[str, int] = {}
     stats = StreamStats()
@@ -581,11 +581,11 @@ def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str,
     meta = {**run_meta, "distributed": distributed}
     paths = write_run_outputs(sink, opts.out, meta)
     if opts.csv:
-        from deploy.outputs import load_timeseries, save_csv
+        from deploy.outputs.files import load_timeseries, save_csv
 
         save_csv(load_timeseries(paths["timeseries"]), opts.out / "csv")
     if opts.plots:
-        from deploy.plots import plot_run
+        from deploy.outputs.plots import plot_run
 
         plot_run(paths["timeseries"], opts.out, events=sink.events, fmt=opts.plot_format)
     return distributed

@@ -120,7 +120,7 @@ def recorded_run(
     rejects: dict[str, int] | None = None,
     on_message: Callable[[str, Any, RecordedMessage], None] | None = None,
 ) -> tuple[Any, dict[str, Any]]:
-    """A recording read back as a run's stream: a :class:`deploy.outputs.RunRecorder` fed
+    """A recording read back as a run's stream: a :class:`deploy.outputs.files.RunRecorder` fed
     every admitted message (:func:`decoded_stream`), and the nodes' ``node_report`` events
     (``{node: detail}``), which are transport facts, not the run's events.
 
@@ -130,7 +130,7 @@ def recorded_run(
     every other admitted message, in arrival order.
     """
     from bus.keys import Keys
-    from deploy.outputs import RunRecorder
+    from deploy.outputs.files import RunRecorder
 
     sink = RunRecorder(Keys(prefix))
     reports: dict[str, Any] = {}

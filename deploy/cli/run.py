@@ -2,11 +2,11 @@
 
 Outputs in DIR (default ``runs/<scenario name>``): ``timeseries.npz``, ``events.jsonl``,
 ``summary.json`` and PNG plots (``npt.png``, ``fuel.png``, ``signals.png``), all derived from
-the run's message stream by :mod:`deploy.outputs` and :mod:`deploy.plots`; with ``--record``
-also ``recording.mcap`` (the stream; ``--encoding json|msgpack``), with ``--csv`` a CSV file
-per key (every mode).
+the run's message stream by :mod:`deploy.outputs.files` and :mod:`deploy.outputs.plots`; with
+``--record`` also ``recording.mcap`` (the stream; ``--encoding json|msgpack``), with ``--csv`` a
+CSV file per key (every mode).
 
-``--mode lockstep|realtime`` hands over to :func:`deploy.launcher.run_distributed`
+``--mode lockstep|realtime`` hands over to :func:`deploy.rig.launcher.run_distributed`
 (``run_distributed(scenario, args) -> int``), which runs the nodes as processes over zenoh.
 
 Every mode ends with the run's summary table (not with ``--quiet``) and is judged by
@@ -28,18 +28,18 @@ from typing import Any
 from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX, Keys
 from bus.signals import LANES, NODES
-from deploy.external import add_external_arguments
-from deploy.nodes import (
+from deploy.outputs.plots import FORMATS
+from deploy.priority import add_priority_argument
+from deploy.progress import RunProgress
+from deploy.rig.build import (
     add_fmu_arguments,
     add_nodes_argument,
     fmu_from_args,
     nodes_from_args,
     parse_nodes,
 )
-from deploy.plots import FORMATS
-from deploy.priority import add_priority_argument
-from deploy.progress import RunProgress
-from deploy.recording import ENCODINGS, add_encoding_argument
+from deploy.rig.external import add_external_arguments
+from deploy.stream.mcap import ENCODINGS, add_encoding_argument
 from plant.scenario import Scenario, load_scenario
 
 MODES = ("inprocess", "lockstep", "realtime")
@@ -111,7 +111,7 @@ def main(args: argparse.Namespace) -> int:
     if plant_fmu is not None:
         plant_fmu.check_scenario(scenario)
     if args.mode != "inprocess":
-        from deploy.launcher import DistributedOptions, run_distributed
+        from deploy.rig.launcher import DistributedOptions, run_distributed
 
         opts = DistributedOptions.from_args(scenario, args)
         rc = int(run_distributed(scenario, opts) or 0)
@@ -131,7 +131,7 @@ def main(args: argparse.Namespace) -> int:
                                encoding=args.encoding, plant_fmu=plant_fmu)
     except UserError:
         if made:
-            from deploy.launcher import remove_if_empty
+            from deploy.rig.launcher import remove_if_empty
 
             remove_if_empty(out_dir)  # a refused run leaves no empty output folder
         raise
@@ -176,7 +176,7 @@ def _recording_sink(path: Path, rec: Callable[[str, Any], None], prefix: str,
                     scenario: Scenario, encoding: str) -> tuple[Any, Callable[[str, Any], None]]:
     """An MCAP writer (message ``encoding``) and a sink that feeds both it and ``rec``."""
     from bus.codec import encode
-    from deploy.recording import McapWriter, RecordedMessage
+    from deploy.stream.mcap import McapWriter, RecordedMessage
 
     writer = McapWriter(path, metadata={"prefix": prefix, "mode": "inprocess",
                                         "scenario": scenario.path or scenario.name},
@@ -204,14 +204,15 @@ def simulate_inprocess(
     plant_fmu: Any = None,
 ) -> tuple[Any, dict[str, Any]]:
     """Run ``scenario`` in process with ``nodes`` (default the full rig; checked by
-    :func:`deploy.nodes.parse_nodes`) into memory: the :class:`deploy.outputs.RunRecorder` that
+    :func:`deploy.rig.build.parse_nodes`) into memory: the
+    :class:`deploy.outputs.files.RunRecorder` that
     kept the stream, and the run's facts (the ``meta`` of its summary). With ``recording``,
     the stream also goes to that MCAP file, its messages ``encoding`` (json or msgpack,
-    :data:`deploy.recording.ENCODINGS`). ``plant_fmu``: a :class:`plant.fmu.FmuPlant` as
+    :data:`deploy.stream.mcap.ENCODINGS`). ``plant_fmu``: a :class:`plant.fmu.FmuPlant` as
     the plant's engine. Ctrl-C stops the run and keeps the
     frames so far (``meta["interrupted"]``)."""
-    from deploy.inprocess import run_scenario
-    from deploy.outputs import RunRecorder
+    from deploy.outputs.files import RunRecorder
+    from deploy.rig.inprocess import run_scenario
 
     nodes = parse_nodes(nodes)
     keys = Keys(prefix)
@@ -265,7 +266,7 @@ def run_inprocess(
 
     Returns facts about the run (frames, wall time, real-time factor, output paths).
     """
-    from deploy.outputs import write_outputs
+    from deploy.outputs.files import write_outputs
 
     rec, meta = simulate_inprocess(scenario, nodes=nodes, progress=progress, prefix=prefix,
                                    recording=out_dir / "recording.mcap" if record else None,
@@ -277,11 +278,11 @@ def run_inprocess(
               file=sys.stderr)
         raise KeyboardInterrupt
     if csv:
-        from deploy.outputs import load_timeseries, save_csv
+        from deploy.outputs.files import load_timeseries, save_csv
 
         paths["csv"] = save_csv(load_timeseries(paths["timeseries"]), out_dir / "csv")
     if plots:
-        from deploy.plots import plot_run
+        from deploy.outputs.plots import plot_run
 
         paths["plots"] = plot_run(paths["timeseries"], out_dir, events=rec.events,
                                   fmt=plot_format)

@@ -1,9 +1,9 @@
 """The one place that builds a rig's node objects from a scenario.
 
-Both the in-process rig (:mod:`deploy.inprocess`) and a node process (:mod:`deploy.node`)
+Both the in-process rig (:mod:`deploy.rig.inprocess`) and a node process (:mod:`deploy.cli.node`)
 call :func:`make_node`, so a node is configured the same way whatever the run mode::
 
-    from deploy.nodes import make_node
+    from deploy.rig.build import make_node
     binding = make_node("lane_A", scenario)      # NodeBinding(node, make_inputs)
     out = binding.node.step(binding.make_inputs(own=..., other=..., ...))
 

@@ -27,7 +27,7 @@ import numpy as np
 from bus import plotmarks
 from bus.errors import UserError
 from bus.signals import HEALTH_PARAMS, SIGNAL_SPECS, SIGNALS
-from deploy.outputs import load_events, load_timeseries
+from deploy.outputs.files import load_events, load_timeseries
 
 Series = Mapping[str, Mapping[str, np.ndarray]]
 

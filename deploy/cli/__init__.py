@@ -28,23 +28,24 @@ EPILOG = ("`duallane COMMAND --help` gives a command's options; exit codes and t
           "docs/running.md.")
 
 COMMANDS: dict[str, tuple[str, str]] = {
-    "run": ("deploy.run", "run a scenario (inprocess, lockstep or realtime) and write its outputs"),
-    "demo": ("deploy.demo", "the reference lab run with a summary table and plots"),
+    "run": ("deploy.cli.run",
+            "run a scenario (inprocess, lockstep or realtime) and write its outputs"),
+    "demo": ("deploy.cli.demo", "the reference lab run with a summary table and plots"),
     "engine": ("plant.cli", "engine model: design point and steady operating line"),
     "bench": ("instruments.bench", "benchmarks: {benchmarks}"),
     "campaign": ("instruments.campaign.cli",
                  "Monte-Carlo campaign over an envelope, scored diagnosis"),
     "calibrate": ("instruments.calibrate", "measure fault-free residuals and write thresholds"),
     "coefficients": ("instruments.coefficients", "coefficient diagnostics (seed 2)"),
-    "node": ("deploy.node", "run one node of the rig against a zenoh config"),
+    "node": ("deploy.cli.node", "run one node of the rig against a zenoh config"),
     "inject": ("deploy.tools.inject", "send a fault, load or reset request to a running rig"),
     "monitor": ("deploy.tools.monitor", "live terminal view of a running rig"),
     "foxglove": ("deploy.tools.foxglove", "serve a running rig to Foxglove (WebSocket protocol)"),
     "record": ("deploy.tools.record", "record a running rig's messages to MCAP"),
     "report": ("deploy.tools.report", "redraw a run's plots from its recording"),
-    "export": ("deploy.export", "export a run or recording to CSV, Parquet or MATLAB"),
+    "export": ("deploy.outputs.export", "export a run or recording to CSV, Parquet or MATLAB"),
     "replay": ("deploy.tools.replay", "republish a recording with its original timing"),
-    "fmu": ("deploy.fmu", "FMI: export the engine as a co-simulation FMU (pythonfmu)"),
+    "fmu": ("deploy.cli.fmu", "FMI: export the engine as a co-simulation FMU (pythonfmu)"),
 }
 
 
@@ -125,7 +126,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"duallane {args.command}: interrupted", file=sys.stderr)
         return ExitCode.INTERRUPTED
-
-
-if __name__ == "__main__":
-    sys.exit(main())

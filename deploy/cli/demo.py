@@ -16,9 +16,9 @@ from pathlib import Path
 
 from bus.errors import UserError
 from bus.signals import NODES
-from deploy.nodes import add_nodes_argument
+from deploy.cli.run import run_inprocess
 from deploy.priority import add_priority_argument
-from deploy.run import run_inprocess
+from deploy.rig.build import add_nodes_argument
 from deploy.runreport import conclude, read_run, summary_table
 from plant.scenario import load_scenario
 
@@ -51,7 +51,7 @@ def main(args: argparse.Namespace) -> int:
             raise UserError("--plant-only and --nodes: give one of them")
         nodes = ("plant", "lane_A", "lane_B")
     if args.mode != "inprocess":
-        from deploy.launcher import demo_distributed
+        from deploy.rig.launcher import demo_distributed
 
         return demo_distributed(sc, out_dir, args.mode, nodes, summary_table, args.priority)
     res = run_inprocess(sc, out_dir, nodes=nodes, plots=True, progress=True)
