@@ -11,8 +11,8 @@ from typing import Final
 
 from bus.signals import LANES, NODES
 
-__all__ = ["DISTRIBUTED_MODES", "DRIVER", "LANE_NODES", "NODES", "RESUMER", "RUN_MODES",
-           "lane_node"]
+__all__ = ["DISTRIBUTED_MODES", "DRIVER", "LANE_NODES", "NODES", "PLANT", "RESUMER", "RUN_MODES",
+           "SUPERVISOR", "VIRTUAL_SENSOR", "lane_node"]
 
 RUN_MODES: Final = ("inprocess", "lockstep", "realtime")
 """How a run executes (docs/running.md): one process, or one process per node stepping in
@@ -21,11 +21,15 @@ lockstep or in real time. Not the lanes' control mode (:data:`bus.signals.MODES`
 DISTRIBUTED_MODES: Final = RUN_MODES[1:]
 """The run modes with one process per node over zenoh."""
 
-DRIVER: Final = "plant"
+PLANT: Final = "plant"
+SUPERVISOR: Final = "supervisor"
+VIRTUAL_SENSOR: Final = "virtual_sensor"
+
+DRIVER: Final = PLANT
 """The node that paces the frames and whose exit ends a run; it waits for every other node's
 liveliness token before frame 0 and answers for the retained assignment."""
 
-RESUMER: Final = "supervisor"
+RESUMER: Final = SUPERVISOR
 """The node that owns the lane assignment: it resumes the retained one on a restart, and a
 run without it uses a fixed assignment instead."""
 

@@ -149,7 +149,8 @@ def _run_inprocess(sc: Scenario, nodes: tuple[str, ...], out: Path | None, *, pl
                    plot_format: str, csv: bool, record: bool, prefix: str,
                    progress: bool, plant_fmu: Any = None) -> RunResult:
     from deploy.cli.run import make_out_dir, run_inprocess, simulate_inprocess
-    from deploy.outputs.files import RunData, build_summary, load_run
+    from deploy.outputs.files import RunData, load_run
+    from deploy.outputs.summary import build_summary
 
     if out is not None:
         make_out_dir(out)

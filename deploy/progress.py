@@ -128,7 +128,7 @@ class FrameWatch:
         self._read_at = 0.0
 
     def on_message(self, msg: Any) -> None:
-        """For :class:`deploy.stream.mcap.BusRecorder`'s ``on_message`` (a RecordedMessage)."""
+        """For :class:`deploy.stream.recorder.BusRecorder`'s ``on_message`` (a RecordedMessage)."""
         if msg.key != self.key:
             return
         try:

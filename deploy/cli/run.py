@@ -266,7 +266,7 @@ def run_inprocess(
 
     Returns facts about the run (frames, wall time, real-time factor, output paths).
     """
-    from deploy.outputs.files import write_outputs
+    from deploy.outputs.summary import write_outputs
 
     rec, meta = simulate_inprocess(scenario, nodes=nodes, progress=progress, prefix=prefix,
                                    recording=out_dir / "recording.mcap" if record else None,

@@ -29,6 +29,7 @@ from msgspec import UNSET, Struct
 
 from bus.keys import Keys
 from bus.messages import Envelope, Event, PerSignal
+from deploy.stream.mcap import RecordedMessage, decoded_stream, read_metadata, read_recording
 
 SEP = ":"
 """Separator between key and column in ``timeseries.npz`` names."""
@@ -344,17 +345,6 @@ def _json_default(obj: Any) -> Any:
     return repr(obj)
 
 
-def _finite(x: Any) -> Any:
-    """JSON has no NaN: non-finite floats become None, recursively."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
-    return x
-
-
 # ---------------------------------------------------------------------------------- summary
 
 
@@ -370,150 +360,10 @@ class RunData:
         return self.ts.get(key, {}).get(column)
 
 
-RECOVERY_BAND_FRAC = 0.005
-"""Speed recovery: Npt back within this fraction of its pre-step value, and staying there."""
-
-
-def summary_run(d: RunData) -> dict[str, Any]:
-    t = d.col("plant/truth", "t")
-    return {**dict(d.meta), "frames": 0 if t is None else len(t),
-            "simulated_s": 0.0 if t is None or len(t) == 0 else float(t[-1])}
-
-
-def summary_speed(d: RunData) -> dict[str, Any]:
-    t, npt = d.col("plant/truth", "t"), d.col("plant/truth", "values.npt")
-    if t is None or npt is None or len(npt) == 0:
-        return {}
-    return {"npt_peak_rpm": float(np.max(npt)), "npt_min_rpm": float(np.min(npt)),
-            "load_steps": load_step_recovery(t, npt, d.events)}
-
-
-def load_step_recovery(t: np.ndarray, npt: np.ndarray, events: list[dict[str, Any]],
-                       band_frac: float = RECOVERY_BAND_FRAC) -> list[dict[str, Any]]:
-    """Per load change: the Npt excursion and the time until Npt is back within ``band_frac``
-    of its value just before the change (and stays there until the next change or the end);
-    ``recovery_s`` is None when it never settles."""
-    steps = [e for e in events if e["kind"] == "load_change"]
-    out = []
-    for i, e in enumerate(steps):
-        t0 = float(e["t"])
-        t1 = float(steps[i + 1]["t"]) if i + 1 < len(steps) else float(t[-1]) + 1.0
-        before = (t < t0) & (t >= t0 - 1.0)
-        i0 = int(np.searchsorted(t, t0))
-        ref = float(np.mean(npt[before])) if np.any(before) else float(npt[max(i0 - 1, 0)])
-        window = (t >= t0) & (t < t1)
-        tw, nw = t[window], npt[window]
-        if len(nw) == 0:
-            continue
-        dev = nw - ref
-        outside = np.abs(dev) > band_frac * abs(ref)
-        if not np.any(outside):
-            rec: float | None = 0.0
-        elif outside[-1]:
-            rec = None
-        else:
-            last = int(np.nonzero(outside)[0][-1])
-            rec = float(tw[last + 1] - t0)
-        j = int(np.argmax(np.abs(dev)))
-        out.append({"t_s": t0, "frac": e["detail"].get("frac"), "npt_ref_rpm": ref,
-                    "peak_deviation_rpm": float(dev[j]),
-                    "peak_deviation_pct": float(100.0 * dev[j] / ref) if ref else None,
-                    "recovery_s": rec})
-    return out
-
-
-def summary_fuel(d: RunData) -> dict[str, Any]:
-    src = d.col("plant/actuator", "source")
-    out: dict[str, Any] = {}
-    if src is not None:
-        names, counts = np.unique(src, return_counts=True)
-        out["fuel_source_frames"] = {str(n): int(c) for n, c in zip(names, counts, strict=True)}
-    for lane in ("A", "B"):
-        lim = d.col(f"lane/{lane}/command", "limiter")
-        if lim is not None:
-            names, counts = np.unique(lim, return_counts=True)
-            out.setdefault("limiter_frames", {})[lane] = {
-                str(n): int(c) for n, c in zip(names, counts, strict=True)}
-    return out
-
-
-def summary_decel_margin(d: RunData) -> dict[str, Any]:
-    """Smallest margin of the applied fuel demand over the lanes' deceleration schedule
-    (normal settings, the flame-out side), ``(wf - wf_decel) / wf_decel`` in %, with the
-    schedule evaluated on the true Ngg, T0 and P3 of each frame."""
-    truth, act = d.ts.get("plant/truth", {}), d.ts.get("plant/actuator", {})
-    need = ("values.ngg", "values.t0", "values.p3")
-    if not all(c in truth for c in need) or "wf_demand" not in act or len(act["t"]) < 2:
-        return {}
-    from bus.config import load_dataclass
-    from lanes.config import LaneConfig
-    from lanes.lane import decel_floor
-
-    cfg = load_dataclass(LaneConfig, dict(d.meta.get("lanes", {})), "lanes", prefix="lanes")
-    floor = decel_floor(cfg, "normal")
-    wf_dec = np.array([floor(float(n), float(p), float(t)) for n, p, t in zip(
-        truth["values.ngg"], truth["values.p3"], truth["values.t0"], strict=True)])
-    margin = 100.0 * (act["wf_demand"] - wf_dec) / wf_dec
-    i = int(np.argmin(margin[1:])) + 1  # frame 0 is the trim, not a lane's command
-    return {"decel_margin_min_pct": float(margin[i]), "decel_margin_min_t_s": float(act["t"][i])}
-
-
-def summary_surge(d: RunData) -> dict[str, Any]:
-    """The compressor's smallest surge margin (truth) and the run's outcome: ``surged`` when
-    the plant reported a ``surge`` event, ``flameout`` after a flame-out, else ``ok``."""
-    kinds = {e["kind"] for e in d.events}
-    out: dict[str, Any] = {"outcome": "surged" if "surge" in kinds else
-                           "flameout" if "flameout" in kinds else "ok"}
-    t, sm = d.col("plant/truth", "t"), d.col("plant/truth", "surge_margin_pct")
-    if t is not None and sm is not None and len(sm) and sm.dtype != object:
-        i = int(np.argmin(sm))
-        out["surge_margin_min_pct"] = float(sm[i])
-        out["surge_margin_min_t_s"] = float(t[i])
-    return out
-
-
-def summary_faults(d: RunData) -> dict[str, Any]:
-    return {"faults": [{"t_s": e["t"], **e["detail"].get("fault", {})}
-                       for e in d.events if e["kind"] == "fault_injected"]}
-
-
-def summary_events(d: RunData) -> dict[str, Any]:
-    counts: dict[str, int] = {}
-    for e in d.events:
-        counts[e["kind"]] = counts.get(e["kind"], 0) + 1
-    return {"event_counts": counts}
-
-
-def summary_fault_timing(d: RunData) -> dict[str, Any]:
-    """Per injected fault: onset, crossing, confirmation, isolation, decision, applied
-    (``supervisor.timing``); only for runs with a supervisor."""
-    if "supervisor/diagnosis" not in d.ts:
-        return {}
-    from supervisor.timing import fault_timing_from_run
-
-    return {"fault_timing": fault_timing_from_run(d.ts, d.events)}
-
-
-SUMMARY_PARTS: list[Callable[[RunData], dict[str, Any]]] = [
-    summary_run, summary_speed, summary_fuel, summary_decel_margin, summary_surge,
-    summary_faults,
-    summary_events,
-    summary_fault_timing]
-"""The summary is the union of these functions' dicts, in order."""
-
-
-def build_summary(d: RunData) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for part in SUMMARY_PARTS:
-        out.update(part(d))
-    return _finite(out)
-
-
 def run_from_recording(path: str | Path, prefix: str | None = None) -> RunData:
     """A run rebuilt from its MCAP recording, as the run built it (``meta``: the recording's
     metadata, the path and what was left out); ``prefix`` defaults to the recording's own."""
     from bus.errors import UserError
-    from deploy.stream.mcap import read_metadata, recorded_run
 
     metadata = read_metadata(path)
     prefix = prefix or metadata.get("prefix")
@@ -563,15 +413,49 @@ def load_run(source: str | Path, prefix: str | None = None) -> RunData:
     return RunData(ts=ts, events=load_events(src.parent / "events.jsonl"), meta=meta)
 
 
-def write_outputs(rec: RunRecorder, out_dir: Path, meta: Mapping[str, Any]) -> dict[str, Path]:
-    """Write ``timeseries.npz``, ``events.jsonl`` and ``summary.json`` into ``out_dir``."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    ts = rec.timeseries()
-    paths = {"timeseries": out_dir / "timeseries.npz", "events": out_dir / "events.jsonl",
-             "summary": out_dir / "summary.json"}
-    save_timeseries(ts, paths["timeseries"])
-    save_events(rec.events, paths["events"])
-    summary = build_summary(RunData(ts=ts, events=rec.events, meta=meta))
-    paths["summary"].write_text(json.dumps(summary, indent=2, default=_json_default) + "\n",
-                                encoding="utf-8")
-    return paths
+NODE_REPORT = "node_report"
+"""Event kind of a node's counters, published by the runner as the node stops."""
+
+
+def recorded_run(
+    path: str | Path,
+    prefix: str,
+    rejects: dict[str, int] | None = None,
+    on_message: Callable[[str, Any, RecordedMessage], None] | None = None,
+) -> tuple[Any, dict[str, Any]]:
+    """A recording read back as a run's stream: a :class:`deploy.outputs.files.RunRecorder` fed
+    every admitted message (:func:`decoded_stream`), and the nodes' ``node_report`` events
+    (``{node: detail}``), which are transport facts, not the run's events.
+
+    Events are fed in frame order: arrival order is causal within a frame, but a node may
+    publish frame k+1's events before a slower node's frame-k ones arrive, so a stable sort by
+    frame restores the order an in-process run has. ``on_message(key, msg, record)`` sees
+    every other admitted message, in arrival order.
+    """
+    sink = RunRecorder(Keys(prefix))
+    reports: dict[str, Any] = {}
+    events: list[tuple[str, Any]] = []
+    for key, msg, rec in decoded_stream(read_recording(path), prefix, rejects):
+        if key == "supervisor/event":
+            if msg.kind == NODE_REPORT:
+                reports[msg.src] = msg.detail
+            else:
+                events.append((rec.key, msg))
+            continue
+        sink(rec.key, msg)
+        if on_message is not None:
+            on_message(key, msg, rec)
+    for full_key, ev in sorted(events, key=lambda e: e[1].k):
+        sink(full_key, ev)
+    return sink, reports
+
+
+def _finite(x: Any) -> Any:
+    """JSON has no NaN: non-finite floats become None, recursively."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite(v) for v in x]
+    return x

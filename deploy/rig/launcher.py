@@ -48,11 +48,13 @@ from bus.session import (
 )
 from bus.signals import NODES
 from deploy.exitcodes import ExitCode
+from deploy.outputs.recorded import messages_said, write_recorded_outputs
 from deploy.priority import NODE_PRIORITY, POLICIES, RECORDER_PRIORITY, use_fifo, use_normal
 from deploy.progress import FrameWatch, RunProgress
 from deploy.rig.build import nodes_from_args, parse_nodes
 from deploy.stopping import on_stop_signals
-from deploy.stream.mcap import ENCODINGS, BusRecorder, RecordedMessage, recorded_run
+from deploy.stream.mcap import ENCODINGS
+from deploy.stream.recorder import BusRecorder
 
 MODES = ("lockstep", "realtime")
 DRIVER = "plant"  # the node whose exit ends the run
@@ -485,7 +487,7 @@ def _run_reserved(sc: Any, opts: DistributedOptions, reservation: Any, asked: st
              "external": list(opts.external),
              "interrupted": interrupted}
     if recording.exists():
-        facts = write_outputs(recording, opts, run_meta, extra, left_out)
+        facts = write_recorded_outputs(recording, opts, run_meta, extra, left_out)
         received = recorder.received if recorder is not None else 0
         launcher.say(f"outputs in {opts.out} ({messages_said(received, facts)})")
     if interrupted:
@@ -538,182 +540,3 @@ def demo_distributed(scenario: Any, out: Path, mode: str, nodes: Sequence[str],
 # --- outputs -----------------------------------------------------------------------------
 
 
-def write_outputs(recording: Path, opts: DistributedOptions, run_meta: dict[str, Any],
-                  extra: dict[str, Any], left_out: dict[str, int] | None = None) -> dict:
-    """Derive the run's outputs from its recording, as an inprocess run does from its sink.
-
-    The nodes' reports (``DIR/nodes/<node>.json``, or their ``node_report`` events for a node
-    that could not write one) are transport facts, not the run's events: they go to
-    ``summary.json`` under ``distributed`` (with latency, late frames, rejects, exit codes)
-    rather than into ``events.jsonl``, so that both modes give the same events. Returns the
-    ``distributed`` part. ``left_out`` (per full key) is what a JSON recording did not write
-    because the contract rejects it; it counts in ``recorder_rejects`` with what reading
-    the recording rejects.
-    """
-    from deploy.outputs.files import write_outputs as write_run_outputs
-
-    rejects: dict[str, int] = {}
-    stats = StreamStats()
-    sink, reports = recorded_run(recording, opts.prefix, rejects, on_message=stats.add)
-    for key, n in (left_out or {}).items():
-        rel = key.removeprefix(opts.prefix.rstrip("/") + "/")
-        rejects[rel] = rejects.get(rel, 0) + n
-    reports.update(read_node_reports(opts.out / "nodes"))
-    plant = reports.get(DRIVER, {})
-    distributed = {
-        **extra,
-        "messages": sink.messages,
-        **stats.result(),
-        "loop_latency_ms": _ms_of_us(plant.get("loop_latency_us") or {}),  # the plant's view
-        "loop_misses": plant.get("loop_misses"),
-        "late_frames": plant.get("late_frames"),  # realtime: plant outputs after their period
-        "max_lateness_ms": plant.get("max_lateness_ms"),
-        # realtime: frames the supervisor marked because the host made them late
-        # (supervisor/rig_timing.py); None without a supervisor's report
-        "rig_timing": (reports.get("supervisor") or {}).get("node_stats") or None,
-        "lockstep_timeouts": {n: r.get("timeouts") for n, r in sorted(reports.items())},
-        "skipped_frames": {n: r.get("skipped") for n, r in sorted(reports.items())},
-        "node_rejects": {n: r.get("rejects", {}).get("total") for n, r in sorted(reports.items())},
-        "recorder_rejects": rejects,
-        "recording_gaps": recording_gaps(reports, stats.recorded),
-        "node_reports": reports,
-    }
-    meta = {**run_meta, "distributed": distributed}
-    paths = write_run_outputs(sink, opts.out, meta)
-    if opts.csv:
-        from deploy.outputs.files import load_timeseries, save_csv
-
-        save_csv(load_timeseries(paths["timeseries"]), opts.out / "csv")
-    if opts.plots:
-        from deploy.outputs.plots import plot_run
-
-        plot_run(paths["timeseries"], opts.out, events=sink.events, fmt=opts.plot_format)
-    return distributed
-
-
-def messages_said(received: int, facts: dict[str, Any]) -> str:
-    """What became of the ``received`` messages the recorder got (``facts``: the
-    ``distributed`` part of the summary): those in the outputs, the nodes' reports (which go
-    to ``summary.json`` under ``node_reports``, not into the outputs' stream) and those
-    rejected (``recorder_rejects``): the only three fates of a recorded message."""
-    rejected = sum((facts.get("recorder_rejects") or {}).values())
-    outputs = facts["messages"]
-    if received < outputs + rejected:  # not known (the recorder never opened)
-        return f"{outputs} messages in the outputs"
-    reports = max(0, received - outputs - rejected)
-    parts = [f"{outputs} in the outputs"]
-    if reports:
-        parts.append(f"{reports} node report{'s' if reports != 1 else ''}")
-    if rejected:
-        parts.append(f"{rejected} rejected")
-    return f"{received} messages recorded: {', '.join(parts)}"
-
-
-def _ms_of_us(summary: dict[str, Any]) -> dict[str, Any]:
-    """A runner timing summary in µs (``bus.runner.StepTimes``) in ms, ``n`` kept."""
-    return {q: (v if q == "n" else round(v * 1e-3, 4)) for q, v in summary.items()}
-
-
-def percentiles_ms(values: list[float]) -> dict[str, float | int | None]:
-    """``n``, ``p50``, ``p99``, ``p99_9`` and ``max`` of a list of durations [ms]."""
-    if not values:
-        return {"n": 0, "p50": None, "p99": None, "p99_9": None, "max": None}
-    import numpy as np
-
-    a = np.asarray(values)
-    p50, p99, p999 = (float(x) for x in np.percentile(a, [50.0, 99.0, 99.9]))
-    return {"n": len(values), "p50": p50, "p99": p99, "p99_9": p999, "max": float(a.max())}
-
-
-SEQUENCED = ("plant/sensors/1", "plant/sensors/2", "plant/actuator", "plant/truth")
-"""The plant publishes these once per frame: a missing frame is a lost message. (In
-realtime the other nodes skip frames to catch up; their reports count those.)"""
-
-
-class StreamStats:
-    """Latency, late frames, lost and out-of-order messages of a recorded stream.
-
-    Latency of frame k: from the wall time at which sensors(k) were sampled (``t_wall``) to
-    the arrival, at the recorder (the launcher's session, same host), of the frame-k command
-    of the lane whose command the plant applied next (``actuator(k+1).lane``, or the last
-    lane it applied when it had to hold), however late it came. A fallback
-    frame is one in which the plant did not apply the assigned lane's command
-    (``source != "assigned"``): it used the other lane's, held or shed.
-    """
-
-    def __init__(self) -> None:
-        self.sample_wall: dict[int, float] = {}
-        self.cmd_arrival: dict[tuple[str, int], float] = {}
-        self.applied: dict[int, tuple[str, str]] = {}  # k -> (lane, source)
-        self._last_k: dict[str, int] = {}
-        self._frames: dict[str, set[int]] = {}
-        self.out_of_order: dict[str, int] = {}
-        self.recorded: dict[str, int] = {}  # messages per key
-
-    def add(self, key: str, msg: Any, rec: RecordedMessage) -> None:
-        k = msg.k
-        self.recorded[key] = self.recorded.get(key, 0) + 1
-        if key == "plant/sensors/1":
-            self.sample_wall[k] = msg.t_wall
-        elif key.endswith("/command"):
-            self.cmd_arrival.setdefault((msg.lane, k), rec.log_time_ns * 1e-9)
-        elif key == "plant/actuator":
-            self.applied[k] = (msg.lane, msg.source)
-        if key in SEQUENCED:
-            if k < self._last_k.get(key, -1):
-                self.out_of_order[key] = self.out_of_order.get(key, 0) + 1
-            self._last_k[key] = max(k, self._last_k.get(key, -1))
-            self._frames.setdefault(key, set()).add(k)
-
-    def latencies_ms(self) -> list[float]:
-        out = []
-        lane = ""
-        for k, (applied_lane, _) in sorted(self.applied.items()):
-            # when the plant held or shed, the lane in charge is still the last one it used
-            lane = applied_lane or lane
-            arrival = self.cmd_arrival.get((lane, k - 1))
-            sampled = self.sample_wall.get(k - 1, 0.0)
-            if arrival is not None and sampled > 0.0:
-                out.append((arrival - sampled) * 1e3)
-        return out
-
-    def result(self) -> dict[str, Any]:
-        # frame 0 is the trimmed initial state: nothing was commanded yet
-        fallback = sum(1 for k, (_, src) in self.applied.items() if k > 0 and src != "assigned")
-        lost = {key: (max(ks) - min(ks) + 1) - len(ks) for key, ks in self._frames.items()}
-        return {
-            "latency_ms": percentiles_ms(self.latencies_ms()),
-            "fallback_frames": fallback,
-            "frames": len(self.applied),
-            "lost_messages": {k: n for k, n in sorted(lost.items()) if n},
-            "out_of_order": dict(sorted(self.out_of_order.items())),
-        }
-
-
-CONTROL_KEYS = ("plant/sensors/1", "plant/sensors/2", "plant/actuator", "lane/A/command",
-                "lane/B/command", "supervisor/assignment", "virtual/estimate")
-
-
-def recording_gaps(reports: dict[str, Any], recorded: dict[str, int]) -> dict[str, int | None]:
-    """Per control key: messages its node says it published (``published`` of its report)
-    that the recording does not have; None when no report says (a node killed mid-run).
-    More recorded than reported (a restarted node's, reported elsewhere) is no gap."""
-    published: dict[str, int] = {}
-    for report in reports.values():
-        for key, n in (report.get("published") or {}).items():
-            published[key] = published.get(key, 0) + n
-    return {key: (max(0, published[key] - recorded.get(key, 0)) if key in published else None)
-            for key in CONTROL_KEYS}
-
-
-def read_node_reports(folder: Path) -> dict[str, Any]:
-    """The JSON reports the nodes wrote on exit (``duallane node --report FILE``)."""
-    found: dict[str, Any] = {}
-    for path in sorted(folder.glob("*.json")):
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, ValueError):
-            continue  # a node killed while writing: its event, if any, stands
-        if isinstance(data, dict):
-            found[path.stem] = data
-    return found

@@ -11,7 +11,8 @@ from pathlib import Path
 from bus.errors import UserError
 from bus.keys import Keys
 from bus.session import DEFAULT_ENDPOINT
-from deploy.stream.mcap import BusRecorder, add_encoding_argument
+from deploy.stream.mcap import add_encoding_argument
+from deploy.stream.recorder import BusRecorder
 from deploy.tools.common import add_bus_options, add_run_options, open_tool_session, wait_for_rig
 
 

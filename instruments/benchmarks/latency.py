@@ -119,7 +119,7 @@ def split_latency(stats: Any, sensors_in: dict[int, float]) -> dict[str, Any]:
     """The loop's latency in two parts, both seen at the recorder: sample -> sensors arrive
     (the plant's step, publish and one hop) and sensors arrive -> the applied lane's command
     arrives (the lane's receive, wait for its inputs, step, publish and one hop)."""
-    from deploy.rig.launcher import percentiles_ms
+    from deploy.stream.stats import percentiles_ms
 
     plant_part, lane_part = [], []
     lane = ""
@@ -139,8 +139,9 @@ def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None,
     """One realtime run of the full rig and (``pings`` > 0) the ping-pong floors; with
     ``secure`` the rig runs under the secure profile (mTLS and access control, a test PKI
     made in the run's folder)."""
-    from deploy.rig.launcher import DistributedOptions, StreamStats, percentiles_ms, run_distributed
+    from deploy.rig.launcher import DistributedOptions, run_distributed
     from deploy.stream.mcap import decoded_stream, read_recording
+    from deploy.stream.stats import StreamStats, percentiles_ms
     from instruments.benchmarks.pingpong import ping_pong
 
     with workdir(keep) as folder:

@@ -59,7 +59,7 @@ def ping_pongs(rate_hz: float, pings: int, priority: str) -> dict[str, Any]:
     import tempfile
 
     from deploy.priority import NODE_PRIORITY
-    from deploy.rig.launcher import percentiles_ms
+    from deploy.stream.stats import percentiles_ms
     from instruments.benchmarks.pingpong import ping_pong
 
     rt = NODE_PRIORITY["lane_A"] if priority == "fifo" else None

@@ -63,7 +63,7 @@ def _sees_plant(session: zenoh.Session, keys: Keys) -> bool:
 
 
 def record(config: str, prefix: str, out: str) -> dict[str, Any]:
-    from deploy.stream.mcap import BusRecorder
+    from deploy.stream.recorder import BusRecorder
 
     keys = Keys(prefix)
     session = _open(config)

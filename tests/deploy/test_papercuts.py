@@ -177,7 +177,7 @@ def test_unknown_names_get_did_you_mean(argv: list[str], suggestion: str,
 
 
 def test_the_message_counts_add_up() -> None:
-    from deploy.rig.launcher import messages_said
+    from deploy.outputs.recorded import messages_said
 
     facts = {"messages": 1115, "recorder_rejects": {"lane/A/command": 2}}
     assert messages_said(1122, facts) == ("1122 messages recorded: 1115 in the outputs, "

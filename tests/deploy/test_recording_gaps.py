@@ -3,7 +3,7 @@ rig beside a busy loop per core: tests/deploy/test_netns_rig.py)."""
 
 from __future__ import annotations
 
-from deploy.rig.launcher import CONTROL_KEYS, recording_gaps
+from deploy.stream.stats import CONTROL_KEYS, recording_gaps
 
 
 def test_gaps_are_what_the_nodes_published_and_the_recording_lacks() -> None:

@@ -12,7 +12,8 @@ import pytest
 from bus.keys import Keys
 from bus.messages import FaultRequest
 from deploy.cli import main as cli
-from deploy.outputs.files import RunRecorder, load_step_recovery, load_timeseries
+from deploy.outputs.files import RunRecorder, load_timeseries
+from deploy.outputs.summary import load_step_recovery
 from deploy.rig.inprocess import build_rig, run_scenario
 from plant.scenario import load_scenario, scenario_from_table
 

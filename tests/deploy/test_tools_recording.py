@@ -17,7 +17,6 @@ from bus.keys import Keys
 from bus.messages import Event, SensorFrame
 from bus.session import free_port, open_session
 from deploy.stream.mcap import (
-    BusRecorder,
     McapWriter,
     RecordedMessage,
     decoded_stream,
@@ -25,6 +24,7 @@ from deploy.stream.mcap import (
     read_recording,
     transcode,
 )
+from deploy.stream.recorder import BusRecorder
 from deploy.tools import replay
 
 
@@ -148,7 +148,7 @@ def test_bus_recorder_records_what_is_published(tmp_path: Path, encoding: str) -
 
 
 class _Sample:
-    """What :func:`deploy.stream.mcap.sample_to_message` reads of a zenoh sample."""
+    """What :func:`deploy.stream.recorder.sample_to_message` reads of a zenoh sample."""
 
     def __init__(self, key: str, payload: bytes) -> None:
         self.key_expr, self.timestamp = key, None
@@ -175,7 +175,7 @@ def test_an_interrupted_json_transcode_leaves_the_bus_recording_and_no_half_file
         dst.write_bytes(b"\x89MCAP0\r\n half")
         raise KeyboardInterrupt
 
-    monkeypatch.setattr("deploy.stream.mcap.transcode", interrupted)
+    monkeypatch.setattr("deploy.stream.recorder.transcode", interrupted)
     with pytest.raises(KeyboardInterrupt):
         recorder.close()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.mcap.part"]

@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deploy.outputs.files import RunData, RunRecorder, build_summary
+from deploy.outputs.files import RunData, RunRecorder
+from deploy.outputs.summary import build_summary
 from deploy.rig.inprocess import run_scenario
 from lanes.config import LaneConfig
 from plant.engine import Ambient, EngineModel, EngineParams, Health
