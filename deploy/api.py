@@ -30,12 +30,11 @@ import numpy as np
 
 from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX
+from bus.rig import RUN_MODES
 from bus.signals import NODES
 from deploy.exitcodes import ExitCode, RunFailed
 from deploy.rig.build import fmu_from_args, parse_nodes
 from plant.scenario import Scenario, load_scenario
-
-MODES = ("inprocess", "lockstep", "realtime")
 
 
 @dataclass(frozen=True)
@@ -111,8 +110,8 @@ def run(
     :class:`deploy.exitcodes.RunFailed`; Ctrl-C raises
     ``KeyboardInterrupt`` (with ``out``, the outputs of the frames so far are written first).
     """
-    if mode not in MODES:
-        raise UserError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
+    if mode not in RUN_MODES:
+        raise UserError(f"mode: expected one of {', '.join(RUN_MODES)}, got {mode!r}")
     wanted = _nodes(nodes)
     from deploy.cli.run import with_overrides
 

@@ -32,7 +32,8 @@ from typing import Any
 
 from bus.errors import UserError, did_you_mean
 from bus.keys import DEFAULT_PREFIX, Keys
-from bus.runner import MODES, NodeBinding, RunnerConfig, run_node
+from bus.rig import DISTRIBUTED_MODES
+from bus.runner import NodeBinding, RunnerConfig, run_node
 from bus.session import DEFAULT_ENDPOINT, file_config, open_session
 from bus.signals import NODES
 from deploy.exitcodes import ExitCode
@@ -155,7 +156,7 @@ def main(args: argparse.Namespace) -> int:
     if name not in NODES:
         raise UserError(f"unknown node {name!r}{did_you_mean(name, NODES)} (expected one of "
                         f"{', '.join(NODES)})")
-    if args.mode not in MODES:
+    if args.mode not in DISTRIBUTED_MODES:
         raise UserError(f"--mode {args.mode!r}: expected lockstep or realtime")
     prefix = _check_prefix(args.prefix)
     nodes = _parse_nodes(args.nodes, name)

@@ -27,6 +27,7 @@ from typing import Any
 
 from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX, Keys
+from bus.rig import RUN_MODES
 from bus.signals import LANES, NODES
 from deploy.outputs.plots import FORMATS
 from deploy.priority import add_priority_argument
@@ -42,12 +43,10 @@ from deploy.rig.external import add_external_arguments
 from deploy.stream.mcap import ENCODINGS, add_encoding_argument
 from plant.scenario import Scenario, load_scenario
 
-MODES = ("inprocess", "lockstep", "realtime")
-
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", help="scenario name (scenarios/<name>.toml) or a TOML path")
-    parser.add_argument("--mode", choices=MODES, default="inprocess",
+    parser.add_argument("--mode", choices=RUN_MODES, default="inprocess",
                         help="inprocess (default, one process), lockstep or realtime (zenoh)")
     parser.add_argument("--out", default=None, help="output directory (default runs/<name>)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",

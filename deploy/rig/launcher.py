@@ -38,6 +38,7 @@ from typing import Any
 
 from bus.errors import UserError
 from bus.keys import DEFAULT_PREFIX, Keys
+from bus.rig import DISTRIBUTED_MODES, DRIVER
 from bus.runner import REALTIME_SWITCH_INTERVAL_S
 from bus.session import (
     DEFAULT_ENDPOINT,
@@ -56,8 +57,6 @@ from deploy.stopping import on_stop_signals
 from deploy.stream.mcap import ENCODINGS
 from deploy.stream.recorder import BusRecorder
 
-MODES = ("lockstep", "realtime")
-DRIVER = "plant"  # the node whose exit ends the run
 RECORDER = "recorder"  # the launcher's liveliness name: the plant waits for it before frame 0
 
 
@@ -94,8 +93,9 @@ class DistributedOptions:
     fmu_map: Path | None = None
 
     def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise UserError(f"mode: expected one of {', '.join(MODES)}, got {self.mode!r}")
+        if self.mode not in DISTRIBUTED_MODES:
+            raise UserError(f"mode: expected one of {', '.join(DISTRIBUTED_MODES)}, got "
+                            f"{self.mode!r}")
         if not (self.grace_s > 0 and (self.timeout_s is None or self.timeout_s > 0)):
             raise UserError("grace and timeout must be positive")
         if not self.external_timeout_s > 0:
