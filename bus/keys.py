@@ -94,6 +94,20 @@ class Keys:
         return None
 
 
+class RelativeKeys(Keys):
+    """The same keys relative to the prefix, as a run's outputs and recordings name them once
+    the prefix is stripped: ``REL.truth == "plant/truth"``."""
+
+    __slots__ = ()
+
+    def _k(self, rest: str) -> str:
+        return rest
+
+
+REL: Final = RelativeKeys("")
+"""The keys relative to any prefix (``timeseries.npz`` names, a recording's stream)."""
+
+
 @dataclass(frozen=True, slots=True)
 class KeySpec:
     """One key of the contract. ``key`` is relative to the prefix in :data:`KEY_TABLE`."""

@@ -21,6 +21,7 @@ from msgspec import Struct
 
 from bus.codec import Invalid
 from bus.errors import ConfigError
+from bus.keys import REL
 from bus.messages import (
     Actuator,
     Assignment,
@@ -464,14 +465,14 @@ class Plant:
             raise TypeError(f"inject/fault: 'fault' must be a table, got {type(spec).__name__}")
         spec = dict(spec)
         spec.setdefault("start_s", t)
-        fault = parse_fault(spec, "inject/fault", "fault")
+        fault = parse_fault(spec, REL.inject_fault, "fault")
         if fault.start_s < t - 0.5 * self.dt_s:
             fault = dataclasses.replace(fault, start_s=t)
             if fault.end_s is not None and fault.end_s <= t:
                 raise ValueError("inject/fault: field 'fault.end_s': expected a time after "
                                  f"the current time {t} s, got {fault.end_s!r}")
         if isinstance(fault, SensorFault):
-            self.sensor_faults.append(resolve_sensor_fault(fault, self.full_load, "inject/fault"))
+            self.sensor_faults.append(resolve_sensor_fault(fault, self.full_load, REL.inject_fault))
             i = len(self.sensor_faults) - 1
             self._announce(("s", i), self.sensor_faults[i], fault.start_s, fault.end_s, t,
                            t_wall, events)

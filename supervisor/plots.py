@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from bus import plotmarks
+from bus.keys import REL
 from bus.signals import SIGNALS
 
 Series = Mapping[str, Mapping[str, np.ndarray]]
@@ -56,7 +57,7 @@ def plot_supervisor(ts: Series, events: list[Mapping[str, Any]],
                     out_dir: str | Path, fmt: str = "png") -> list[Path]:
     """Draw the supervisor's plots into ``out_dir`` as ``fmt`` files (png, svg); see the
     module docstring."""
-    diag = ts.get("supervisor/diagnosis", {})
+    diag = ts.get(REL.diagnosis, {})
     if "t" not in diag or len(diag["t"]) == 0:
         return []
     out = Path(out_dir)
@@ -79,7 +80,7 @@ def plot_supervisor(ts: Series, events: list[Mapping[str, Any]],
 def _residuals(plt, ts: Series, events, th):  # type: ignore[no-untyped-def]
     from matplotlib.ticker import FixedLocator, FormatStrFormatter
 
-    d = ts["supervisor/diagnosis"]
+    d = ts[REL.diagnosis]
     t = d["t"]
     marks = plotmarks.markers(events)
     fig, axes = plt.subplots(len(SIGNALS), 1, figsize=(11, 2.1 * len(SIGNALS) + 1.0),
@@ -125,7 +126,7 @@ def _residuals(plt, ts: Series, events, th):  # type: ignore[no-untyped-def]
 
 
 def _states(plt, ts: Series, events, th):  # type: ignore[no-untyped-def]
-    d = ts["supervisor/diagnosis"]
+    d = ts[REL.diagnosis]
     t = d["t"]
     rows, labels = [], []
     for s in SIGNALS:
@@ -159,7 +160,7 @@ def _states(plt, ts: Series, events, th):  # type: ignore[no-untyped-def]
 
 
 def _decisions(plt, ts: Series, events, th):  # type: ignore[no-untyped-def]
-    a = ts.get("supervisor/assignment", {})
+    a = ts.get(REL.assignment, {})
     if "t" not in a:
         return None
     from matplotlib.ticker import MaxNLocator

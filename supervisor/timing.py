@@ -27,6 +27,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from bus.keys import REL
 from bus.messages import Actuator, Assignment, Diagnosis, Event, Truth
 
 DEFAULT_CRITICAL_TIME_S = 0.1
@@ -113,7 +114,7 @@ def fault_timing_from_run(ts: Mapping[str, Mapping[str, Any]], events: Iterable[
     from bus.signals import SIGNALS
 
     diags: list[_Diag] = []
-    d = ts.get("supervisor/diagnosis", {})
+    d = ts.get(REL.diagnosis, {})
     if "k" in d:
         cols = {s: (d.get(f"r_cc.{s}"), d.get(f"r_a.{s}.0"), d.get(f"r_a.{s}.1"))
                 for s in SIGNALS}
@@ -122,11 +123,11 @@ def fault_timing_from_run(ts: Mapping[str, Mapping[str, Any]], events: Iterable[
             r_a = {s: (float(c[1][i]), float(c[2][i])) for s, c in cols.items()
                    if c[1] is not None and c[2] is not None}
             diags.append(_Diag(int(k), r_cc, r_a))
-    a = ts.get("supervisor/assignment", {})
+    a = ts.get(REL.assignment, {})
     assigns = [_Assign(int(k), int(e), str(lane), str(mode)) for k, e, lane, mode in zip(
         a.get("k", ()), a.get("epoch", ()), a.get("active_lane", ()), a.get("mode", ()),
         strict=False)]
-    x = ts.get("plant/actuator", {})
+    x = ts.get(REL.actuator, {})
     acts = [_Act(int(k), int(e), str(lane), float(tw)) for k, e, lane, tw in zip(
         x.get("k", ()), x.get("epoch", ()), x.get("lane", ()), x.get("t_wall", ()),
         strict=False)]

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from msgspec import UNSET, Struct
 
-from bus.keys import Keys
+from bus.keys import REL, Keys
 from bus.messages import Envelope, Event, PerSignal
 from deploy.stream.mcap import RecordedMessage, decoded_stream, read_metadata, read_recording
 
@@ -436,7 +436,7 @@ def recorded_run(
     reports: dict[str, Any] = {}
     events: list[tuple[str, Any]] = []
     for key, msg, rec in decoded_stream(read_recording(path), prefix, rejects):
-        if key == "supervisor/event":
+        if key == REL.event:
             if msg.kind == NODE_REPORT:
                 reports[msg.src] = msg.detail
             else:

@@ -26,6 +26,7 @@ import numpy as np
 
 from bus import plotmarks
 from bus.errors import UserError
+from bus.keys import REL
 from bus.signals import HEALTH_PARAMS, SIGNAL_SPECS, SIGNALS
 from deploy.outputs.files import load_events, load_timeseries
 
@@ -127,7 +128,7 @@ def marked_events(events: list[Mapping[str, Any]],
 
 
 def _plot_npt(plt, ts: Series, events):  # type: ignore[no-untyped-def]
-    truth = ts.get("plant/truth", {})
+    truth = ts.get(REL.truth, {})
     if "values.npt" not in truth:
         return None
     marks = plotmarks.markers(events)
@@ -135,7 +136,7 @@ def _plot_npt(plt, ts: Series, events):  # type: ignore[no-untyped-def]
     t = truth["t"]
     ax.plot(t, truth["values.npt"], "k--", lw=0.8, zorder=1, label="true")
     for ch, style in ((1, "C0"), (2, "C1")):
-        s = ts.get(f"plant/sensors/{ch}", {})
+        s = ts.get(REL.sensors(ch), {})
         if "values.npt" in s:
             ax.plot(s["t"], s["values.npt"], style, lw=_CHANNEL_LW[ch], zorder=1 + ch,
                     label=f"channel {ch}")
@@ -160,13 +161,13 @@ def _plot_npt(plt, ts: Series, events):  # type: ignore[no-untyped-def]
 
 def _applied_limiter(ts: Series) -> tuple[np.ndarray, np.ndarray] | None:
     """Time and the limiter of the lane whose command the plant applied at each frame."""
-    act = ts.get("plant/actuator", {})
+    act = ts.get(REL.actuator, {})
     if "lane" not in act:
         return None
     t, lanes = act["t"], act["lane"]
     lim = np.array([""] * len(t), dtype=object)
     for name in ("A", "B"):
-        cmd = ts.get(f"lane/{name}/command", {})
+        cmd = ts.get(REL.lane_command(name), {})
         if "limiter" not in cmd:
             continue
         # Actuator k applies the command of frame k-1.
@@ -178,7 +179,7 @@ def _applied_limiter(ts: Series) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def _plot_fuel(plt, ts: Series, events):  # type: ignore[no-untyped-def]
-    act = ts.get("plant/actuator", {})
+    act = ts.get(REL.actuator, {})
     if "wf_demand" not in act:
         return None
     marks = plotmarks.markers(events)
@@ -211,13 +212,13 @@ def _plot_surge(plt, ts: Series, events):  # type: ignore[no-untyped-def]
     manoeuvre): the truth, the real-time model's estimate, the lanes' minimum and the line."""
     from lanes.config import LaneConfig
 
-    truth = ts.get("plant/truth", {})
+    truth = ts.get(REL.truth, {})
     if "surge_margin_pct" not in truth or truth["surge_margin_pct"].dtype == object:
         return None
     marks = plotmarks.markers(events)
     fig, ax = plt.subplots(figsize=(11, 5.0))
     ax.plot(truth["t"], truth["surge_margin_pct"], "k", lw=1.4, zorder=3, label="true")
-    est = ts.get("virtual/estimate", {})
+    est = ts.get(REL.virtual, {})
     sm_v = est.get("surge_margin_pct")
     if sm_v is not None and sm_v.dtype != object:
         ax.plot(est["t"], sm_v, "C0", lw=0.7, zorder=2, label="model (virtual sensor)")
@@ -241,7 +242,7 @@ def _plot_surge(plt, ts: Series, events):  # type: ignore[no-untyped-def]
 
 
 def _plot_signals(plt, ts: Series, events):  # type: ignore[no-untyped-def]
-    truth = ts.get("plant/truth", {})
+    truth = ts.get(REL.truth, {})
     if "t" not in truth:
         return None
     marks = plotmarks.markers(events)
@@ -252,7 +253,7 @@ def _plot_signals(plt, ts: Series, events):  # type: ignore[no-untyped-def]
             ax.plot(truth["t"], display(sig, truth[f"values.{sig}"]), "k--", lw=0.8, zorder=1,
                     label="true")
         for ch, style in ((1, "C0"), (2, "C1")):
-            s = ts.get(f"plant/sensors/{ch}", {})
+            s = ts.get(REL.sensors(ch), {})
             if f"values.{sig}" in s:
                 ax.plot(s["t"], display(sig, s[f"values.{sig}"]), style, lw=_CHANNEL_LW[ch],
                         zorder=1 + ch, label=f"channel {ch}")
@@ -272,7 +273,7 @@ def _plot_health(plt, ts: Series, events):  # type: ignore[no-untyped-def]
     (I = 100 (h - 1), eq. 33), and the correction factors κ it used (eq. 28)."""
     from virtual_sensor.plots import draw_health_indices, draw_kappa
 
-    est, truth = ts.get("virtual/estimate", {}), ts.get("plant/truth", {})
+    est, truth = ts.get(REL.virtual, {}), ts.get(REL.truth, {})
     indices = {p: est[f"indices.{p}"] for p in HEALTH_PARAMS if f"indices.{p}" in est}
     if "t" not in est or not indices:
         return None

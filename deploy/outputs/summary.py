@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from bus.keys import REL
 from deploy.outputs.files import (
     RunData,
     RunRecorder,
@@ -25,13 +26,13 @@ RECOVERY_BAND_FRAC = 0.005
 
 
 def summary_run(d: RunData) -> dict[str, Any]:
-    t = d.col("plant/truth", "t")
+    t = d.col(REL.truth, "t")
     return {**dict(d.meta), "frames": 0 if t is None else len(t),
             "simulated_s": 0.0 if t is None or len(t) == 0 else float(t[-1])}
 
 
 def summary_speed(d: RunData) -> dict[str, Any]:
-    t, npt = d.col("plant/truth", "t"), d.col("plant/truth", "values.npt")
+    t, npt = d.col(REL.truth, "t"), d.col(REL.truth, "values.npt")
     if t is None or npt is None or len(npt) == 0:
         return {}
     return {"npt_peak_rpm": float(np.max(npt)), "npt_min_rpm": float(np.min(npt)),
@@ -73,13 +74,13 @@ def load_step_recovery(t: np.ndarray, npt: np.ndarray, events: list[dict[str, An
 
 
 def summary_fuel(d: RunData) -> dict[str, Any]:
-    src = d.col("plant/actuator", "source")
+    src = d.col(REL.actuator, "source")
     out: dict[str, Any] = {}
     if src is not None:
         names, counts = np.unique(src, return_counts=True)
         out["fuel_source_frames"] = {str(n): int(c) for n, c in zip(names, counts, strict=True)}
     for lane in ("A", "B"):
-        lim = d.col(f"lane/{lane}/command", "limiter")
+        lim = d.col(REL.lane_command(lane), "limiter")
         if lim is not None:
             names, counts = np.unique(lim, return_counts=True)
             out.setdefault("limiter_frames", {})[lane] = {
@@ -91,7 +92,7 @@ def summary_decel_margin(d: RunData) -> dict[str, Any]:
     """Smallest margin of the applied fuel demand over the lanes' deceleration schedule
     (normal settings, the flame-out side), ``(wf - wf_decel) / wf_decel`` in %, with the
     schedule evaluated on the true Ngg, T0 and P3 of each frame."""
-    truth, act = d.ts.get("plant/truth", {}), d.ts.get("plant/actuator", {})
+    truth, act = d.ts.get(REL.truth, {}), d.ts.get(REL.actuator, {})
     need = ("values.ngg", "values.t0", "values.p3")
     if not all(c in truth for c in need) or "wf_demand" not in act or len(act["t"]) < 2:
         return {}
@@ -114,7 +115,7 @@ def summary_surge(d: RunData) -> dict[str, Any]:
     kinds = {e["kind"] for e in d.events}
     out: dict[str, Any] = {"outcome": "surged" if "surge" in kinds else
                            "flameout" if "flameout" in kinds else "ok"}
-    t, sm = d.col("plant/truth", "t"), d.col("plant/truth", "surge_margin_pct")
+    t, sm = d.col(REL.truth, "t"), d.col(REL.truth, "surge_margin_pct")
     if t is not None and sm is not None and len(sm) and sm.dtype != object:
         i = int(np.argmin(sm))
         out["surge_margin_min_pct"] = float(sm[i])
@@ -137,7 +138,7 @@ def summary_events(d: RunData) -> dict[str, Any]:
 def summary_fault_timing(d: RunData) -> dict[str, Any]:
     """Per injected fault: onset, crossing, confirmation, isolation, decision, applied
     (``supervisor.timing``); only for runs with a supervisor."""
-    if "supervisor/diagnosis" not in d.ts:
+    if REL.diagnosis not in d.ts:
         return {}
     from supervisor.timing import fault_timing_from_run
 

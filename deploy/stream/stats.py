@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from bus.keys import REL
 from deploy.stream.mcap import RecordedMessage
 
 
@@ -29,7 +30,7 @@ def percentiles_ms(values: list[float]) -> dict[str, float | int | None]:
 
 
 
-SEQUENCED = ("plant/sensors/1", "plant/sensors/2", "plant/actuator", "plant/truth")
+SEQUENCED = (REL.sensors(1), REL.sensors(2), REL.actuator, REL.truth)
 """The plant publishes these once per frame: a missing frame is a lost message. (In
 realtime the other nodes skip frames to catch up; their reports count those.)"""
 
@@ -58,11 +59,11 @@ class StreamStats:
     def add(self, key: str, msg: Any, rec: RecordedMessage) -> None:
         k = msg.k
         self.recorded[key] = self.recorded.get(key, 0) + 1
-        if key == "plant/sensors/1":
+        if key == REL.sensors(1):
             self.sample_wall[k] = msg.t_wall
         elif key.endswith("/command"):
             self.cmd_arrival.setdefault((msg.lane, k), rec.log_time_ns * 1e-9)
-        elif key == "plant/actuator":
+        elif key == REL.actuator:
             self.applied[k] = (msg.lane, msg.source)
         if key in SEQUENCED:
             if k < self._last_k.get(key, -1):
@@ -96,8 +97,8 @@ class StreamStats:
 
 
 
-CONTROL_KEYS = ("plant/sensors/1", "plant/sensors/2", "plant/actuator", "lane/A/command",
-                "lane/B/command", "supervisor/assignment", "virtual/estimate")
+CONTROL_KEYS = (REL.sensors(1), REL.sensors(2), REL.actuator, REL.lane_command("A"),
+                REL.lane_command("B"), REL.assignment, REL.virtual)
 
 
 

@@ -26,7 +26,7 @@ from typing import Any
 
 from bus.codec import Rejected
 from bus.errors import UserError
-from bus.keys import Keys
+from bus.keys import REL, Keys
 from bus.signals import SIGNALS
 from deploy.stream.mcap import decode_bus
 from deploy.tools.common import add_bus_options, open_tool_session, wait_for_rig
@@ -34,7 +34,7 @@ from deploy.tools.common import add_bus_options, open_tool_session, wait_for_rig
 STATE_STYLE = {"ok": "green", "soft": "yellow", "hard": "bold red"}
 LATENCY_WINDOW = 500  # frames of sensor -> command latency kept for p50/p99
 RATE_WINDOW_S = 2.0  # per-key rates: messages over the last this many seconds
-TIMING_KEYS = ("supervisor/diagnosis", "supervisor/assignment", "plant/actuator")
+TIMING_KEYS = (REL.diagnosis, REL.assignment, REL.actuator)
 TIMING_HISTORY = 3000  # messages of each TIMING_KEYS kept for the last switch's chain
 SWITCH_EVENTS = ("lane_switched",)
 
@@ -93,13 +93,13 @@ class RigView:
         self._arrivals.setdefault(key, deque(maxlen=2000)).append(now)
         if key in TIMING_KEYS:
             self._history.setdefault(key, deque(maxlen=TIMING_HISTORY)).append(msg)
-        if key == "plant/sensors/1":
+        if key == REL.sensors(1):
             self.frames += 1
-        elif key == "plant/actuator" and msg.k > 0 and msg.source != "assigned":
+        elif key == REL.actuator and msg.k > 0 and msg.source != "assigned":
             self.fallback_frames += 1
         elif key.endswith("/command") and msg.lane == self.applied_lane and msg.t_wall > 0:
             self.latency_ms.append((now - msg.t_wall) * 1e3)
-        elif key == "supervisor/event":
+        elif key == REL.event:
             self.events.append(msg)
             if msg.kind == "supervisor_started":
                 self._started = msg
@@ -124,7 +124,7 @@ class RigView:
     @property
     def applied_lane(self) -> str:
         """The lane whose commands the plant applies: the actuator's, else the assignment's."""
-        act, asg = self.latest.get("plant/actuator"), self.latest.get("supervisor/assignment")
+        act, asg = self.latest.get(REL.actuator), self.latest.get(REL.assignment)
         if act is not None and act.lane:
             return str(act.lane)
         return str(asg.active_lane) if asg is not None else "A"
@@ -133,9 +133,9 @@ class RigView:
         """The applied lane's loop in charge, the surge margin (truth and the model's) and
         whether a limit caps the power (the plant's ``power_limited`` event, while the lane
         still rests on that limit)."""
-        cmd = self.latest.get(f"lane/{self.applied_lane}/command")
+        cmd = self.latest.get(REL.lane_command(self.applied_lane))
         limiter = str(cmd.limiter) if cmd is not None else "-"
-        truth, virt = self.latest.get("plant/truth"), self.latest.get("virtual/estimate")
+        truth, virt = self.latest.get(REL.truth), self.latest.get(REL.virtual)
         sm_t = getattr(truth, "surge_margin_pct", None)
         sm_v = getattr(virt, "surge_margin_pct", None)
         text = (f"in charge: {limiter}   surge margin {_fmt(sm_t)} % (model {_fmt(sm_v)} %)"
@@ -153,7 +153,7 @@ class RigView:
         return (len(recent) - 1) / max(recent[-1] - recent[0], 1e-9)
 
     def frame_rate(self, now: float, window_s: float = RATE_WINDOW_S) -> float:
-        return self.rate("plant/sensors/1", now, window_s)
+        return self.rate(REL.sensors(1), now, window_s)
 
     def latency(self) -> dict[str, float] | None:
         """``n``, ``p50``, ``p99`` [ms] of the sensor -> command latency window."""
@@ -177,10 +177,10 @@ class RigView:
             return chain
         from supervisor.timing import fault_timing
 
-        s1 = self.latest.get("plant/sensors/1")
+        s1 = self.latest.get(REL.sensors(1))
         rate = s1.k / s1.t if s1 is not None and s1.t > 0 else None
         events = ([self._started] if self._started is not None else []) + list(self._all_events)
-        stream = [("supervisor/event", e) for e in events]
+        stream = [(REL.event, e) for e in events]
         for key in TIMING_KEYS:
             stream += [(key, m) for m in self._history.get(key, ())]
         timing = fault_timing(stream, frame_rate_hz=rate)
@@ -196,11 +196,11 @@ class RigView:
         from rich.table import Table
         from rich.text import Text
 
-        s1, s2 = self.latest.get("plant/sensors/1"), self.latest.get("plant/sensors/2")
-        virt = self.latest.get("virtual/estimate")
-        diag = self.latest.get("supervisor/diagnosis")
-        asg = self.latest.get("supervisor/assignment")
-        act = self.latest.get("plant/actuator")
+        s1, s2 = self.latest.get(REL.sensors(1)), self.latest.get(REL.sensors(2))
+        virt = self.latest.get(REL.virtual)
+        diag = self.latest.get(REL.diagnosis)
+        asg = self.latest.get(REL.assignment)
+        act = self.latest.get(REL.actuator)
         head = Text.assemble((f"duallane rig {self.prefix}", "bold"),
                              f"   alive: {', '.join(sorted(self.alive)) or '-'}")
         lines: list[Any] = [head]

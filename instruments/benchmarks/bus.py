@@ -28,21 +28,21 @@ from typing import Any
 
 from bus import messages as m
 from bus.codec import decode, encode
-from bus.keys import Keys
+from bus.keys import REL, Keys
 from bus.signals import HEALTH_PARAMS, LANES, SIGNALS
 
 READERS: dict[str, int] = {
-    "plant/sensors/1": 4,  # both lanes, virtual sensor, supervisor
-    "plant/sensors/2": 4,
-    "plant/actuator": 4,
-    "plant/truth": 0,
-    "lane/A/command": 2,  # plant, supervisor
-    "lane/B/command": 2,
-    "lane/A/status": 1,
-    "lane/B/status": 1,
-    "virtual/estimate": 3,  # both lanes, supervisor
-    "supervisor/diagnosis": 0,
-    "supervisor/assignment": 3,  # plant, both lanes (and the virtual sensor)
+    REL.sensors(1): 4,  # both lanes, virtual sensor, supervisor
+    REL.sensors(2): 4,
+    REL.actuator: 4,
+    REL.truth: 0,
+    REL.lane_command("A"): 2,  # plant, supervisor
+    REL.lane_command("B"): 2,
+    REL.lane_status("A"): 1,
+    REL.lane_status("B"): 1,
+    REL.virtual: 3,  # both lanes, supervisor
+    REL.diagnosis: 0,
+    REL.assignment: 3,  # plant, both lanes (and the virtual sensor)
 }
 """Subscribers of each key inside the rig (tools not counted)."""
 
@@ -63,12 +63,12 @@ def sample_messages() -> dict[str, m.Envelope]:
     }
     own = {s: "own" for s in SIGNALS}
     out: dict[str, m.Envelope] = {
-        f"plant/sensors/{c}": m.SensorFrame(
+        REL.sensors(c): m.SensorFrame(
             k=k, t=t, src="plant", t_wall=tw, channel=c, values=values
         )
         for c in (1, 2)
     }
-    out["plant/actuator"] = m.Actuator(
+    out[REL.actuator] = m.Actuator(
         k=k,
         t=t,
         src="plant",
@@ -79,7 +79,7 @@ def sample_messages() -> dict[str, m.Envelope]:
         epoch=3,
         source="assigned",
     )
-    out["plant/truth"] = m.Truth(
+    out[REL.truth] = m.Truth(
         k=k,
         t=t,
         src="plant",
@@ -90,7 +90,7 @@ def sample_messages() -> dict[str, m.Envelope]:
     )
     for lane in LANES:
         src = f"lane_{lane}"
-        out[f"lane/{lane}/command"] = m.LaneCommand(
+        out[REL.lane_command(lane)] = m.LaneCommand(
             k=k,
             t=t,
             src=src,
@@ -102,7 +102,7 @@ def sample_messages() -> dict[str, m.Envelope]:
             epoch=3,
             limiter="speed",
         )
-        out[f"lane/{lane}/status"] = m.LaneStatus(
+        out[REL.lane_status(lane)] = m.LaneStatus(
             k=k,
             t=t,
             src=src,
@@ -115,7 +115,7 @@ def sample_messages() -> dict[str, m.Envelope]:
             heartbeat=k,
             limiter="speed",
         )
-    out["virtual/estimate"] = m.VirtualEstimate(
+    out[REL.virtual] = m.VirtualEstimate(
         k=k,
         t=t,
         src="virtual_sensor",
@@ -126,7 +126,7 @@ def sample_messages() -> dict[str, m.Envelope]:
         kappa={s: 1.0 for s in SIGNALS},
         status="tuning",
     )
-    out["supervisor/diagnosis"] = m.Diagnosis(
+    out[REL.diagnosis] = m.Diagnosis(
         k=k,
         t=t,
         src="supervisor",
@@ -135,7 +135,7 @@ def sample_messages() -> dict[str, m.Envelope]:
         r_a={s: (0.4, 0.6) for s in SIGNALS},
         state={s: ("ok", "ok") for s in SIGNALS},
     )
-    out["supervisor/assignment"] = m.Assignment(
+    out[REL.assignment] = m.Assignment(
         k=k,
         t=t,
         src="supervisor",

@@ -52,6 +52,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from bus.errors import UserError
+from bus.keys import REL
 from bus.session import free_port
 from deploy.exitcodes import ExitCode
 from deploy.priority import add_priority_argument
@@ -136,8 +137,8 @@ FAULTS: Final = {f.name: f for f in (
 QUICK: Final = ("supervisor_hang", "supervisor_kill_restart", "active_lane_hang")
 LINK_FAULTS: Final = tuple(n for n, f in FAULTS.items() if f.on_link)
 RENDEZVOUS_PORT: Final = 7447  # the launcher's, on the plant's host (a namespace of the run)
-NODE_OUTPUT: Final = {"supervisor": "supervisor/assignment", "virtual_sensor": "virtual/estimate",
-                      "lane_A": "lane/A/command", "lane_B": "lane/B/command"}
+NODE_OUTPUT: Final = {"supervisor": REL.assignment, "virtual_sensor": REL.virtual,
+                      "lane_A": REL.lane_command("A"), "lane_B": REL.lane_command("B")}
 OUTPUT_KEYS: Final = frozenset(NODE_OUTPUT.values())
 
 
@@ -313,14 +314,14 @@ def analyse(out: Path, prefix: str, rate_hz: float, log: list[dict[str, Any]],
     for key, msg, rec in decoded_stream(read_recording(out / "recording.mcap"), prefix, {}):
         if key in OUTPUT_KEYS:
             arrived.setdefault(key, {}).setdefault(msg.k, rec.log_time_ns * 1e-9)
-        if key == "plant/sensors/1":
+        if key == REL.sensors(1):
             wall[msg.k] = msg.t_wall
-        elif key == "plant/actuator":
+        elif key == REL.actuator:
             acts[msg.k] = msg
-        elif key == "supervisor/event":
+        elif key == REL.event:
             events.append(msg)
             continue
-        if key == "supervisor/assignment":
+        if key == REL.assignment:
             epochs.append((msg.k, msg.epoch))
             active.append((msg.k, msg.active_lane))
         frames.setdefault(key, set()).add(msg.k)

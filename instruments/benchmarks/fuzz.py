@@ -36,15 +36,15 @@ import msgpack
 
 from bus.codec import Rejected, decode
 from bus.errors import UserError
-from bus.keys import Keys
+from bus.keys import REL, Keys
 from bus.session import free_port
 from instruments.benchmarks import full_rig, machine, rig_scenario, workdir, write_json
 
 START_FRAME: Final = 20
 END_MARGIN: Final = 100  # frames before the end at which the rogue stops (in-flight margin)
 BATCH: Final = 20  # payloads per hypothesis example
-COMPARED: Final = ("plant/actuator", "supervisor/assignment", "lane/A/command",
-                   "lane/B/command", "virtual/estimate", "supervisor/event")
+COMPARED: Final = (REL.actuator, REL.assignment, REL.lane_command("A"),
+                   REL.lane_command("B"), REL.virtual, REL.event)
 
 
 def subscribers(keys: Keys, nodes: tuple[str, ...]) -> dict[str, list[str]]:

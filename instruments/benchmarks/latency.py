@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from bus.errors import UserError
+from bus.keys import REL
 from bus.session import free_port
 from deploy.priority import NODE_PRIORITY, add_priority_argument
 from instruments.benchmarks import (
@@ -163,7 +164,7 @@ def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None,
         sensors_in: dict[int, float] = {}  # frame -> arrival of sensors/1 at the recorder [s]
         for key, msg, rec in decoded_stream(read_recording(out / "recording.mcap"), prefix):
             stats.add(key, msg, rec)
-            if key == "plant/sensors/1":
+            if key == REL.sensors(1):
                 sizes.append(len(rec.payload))
                 sensors_in.setdefault(msg.k, rec.log_time_ns * 1e-9)
     latencies = stats.latencies_ms()

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from bus.errors import UserError
+from bus.keys import REL
 from bus.session import free_port
 from bus.signals import SIGNALS
 from deploy.priority import add_priority_argument
@@ -118,7 +119,7 @@ def _actuators(stream: list[tuple[str, Any]]) -> dict[int, Any]:
 
 
 def _wall(stream: list[tuple[str, Any]]) -> dict[int, float]:
-    return {m.k: m.t_wall for key, m in stream if key.endswith("plant/sensors/1")}
+    return {m.k: m.t_wall for key, m in stream if key.endswith(REL.sensors(1))}
 
 
 def sensor_trial(i: int, fault: dict[str, Any], mode: str, rate_hz: float, folder: Path,
