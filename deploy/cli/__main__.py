@@ -4,4 +4,5 @@ import sys
 
 from deploy.cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # not on a mere import (a walk over the package's modules)
+    sys.exit(main())
