@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: demo test lint clean
+.PHONY: demo test test-fast lint clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -21,6 +21,11 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -q
+
+# The unit tests only (tests/conftest.py tells them apart): no processes, sessions or slow
+# campaigns.
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "unit and not slow"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

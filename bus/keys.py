@@ -13,6 +13,7 @@ from typing import Final
 
 from bus import messages as msg
 from bus.codec import KeyOrigin
+from bus.errors import UserError
 from bus.messages import Envelope
 from bus.signals import CHANNELS, LANES
 
@@ -222,3 +223,12 @@ KEY_TABLE: Final = (
     ),
 )
 """The data keys of the public contract, relative to the prefix (DESIGN.md "The bus")."""
+
+
+def check_prefix(prefix: str) -> str:
+    """``prefix``, if it is a valid rig prefix: chunks like ``duallane/rig0``, no wildcards
+    (:class:`bus.errors.UserError` otherwise)."""
+    chunks = prefix.split("/")
+    if not prefix or any(not c or c in ("*", "**") or any(x in c for x in "*$?#") for c in chunks):
+        raise UserError(f"prefix {prefix!r}: expected chunks like 'duallane/rig0', no wildcards")
+    return prefix

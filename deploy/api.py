@@ -172,7 +172,8 @@ def _run_distributed(sc: Scenario, nodes: tuple[str, ...], mode: str, out: Path,
                      quiet: bool, plant_fmu: Any = None) -> RunResult:
     from bus.session import free_port
     from deploy.outputs.files import load_run
-    from deploy.rig.launcher import DistributedOptions, run_distributed
+    from deploy.rig.launcher import run_distributed
+    from deploy.rig.options import DistributedOptions
 
     opts = DistributedOptions(scenario=Path(sc.path), mode=mode, out=out,
                               endpoint=f"tcp/127.0.0.1:{free_port()}", prefix=prefix,

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -144,11 +145,34 @@ class FrameWatch:
         now = time.monotonic()
         if self.file is not None and (force or now - self._read_at >= 0.25):
             self._read_at = now
-            from deploy.cli.node import read_progress
-
             got = read_progress(self.file)
             if got is not None:
                 self.frames = max(self.frames, got[0])
                 if self.realtime:
                     self.late = got[1]
         progress.update(self.frames, self.late)
+
+
+def progress_writer(path: Path) -> Callable[[int, int], None]:
+    """``on_progress`` of the plant's runner: ``"FRAMES LATE\n"`` to ``path``, replaced
+    whole (a reader never sees half a line); a write that fails is skipped (progress only)."""
+    tmp = path.with_name(path.name + ".tmp")
+
+    def write(done: int, late: int) -> None:
+        try:
+            tmp.write_text(f"{done} {late}\n")
+            tmp.replace(path)
+        except OSError:
+            pass
+
+    return write
+
+
+
+def read_progress(path: Path) -> tuple[int, int] | None:
+    """What :func:`progress_writer` wrote last: (frames done, late frames), or None."""
+    try:
+        done, late = path.read_text().split()
+        return int(done), int(late)
+    except (OSError, ValueError):
+        return None

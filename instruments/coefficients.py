@@ -102,7 +102,8 @@ def main(args: argparse.Namespace) -> int:
         print(replay_table([replay(Path(o)) for o in args.replay]))
     if not (args.reproduce or args.engine):
         return 0
-    from instruments.studies.reproduce import IntakeStudy, intake_study, write_outputs
+    from instruments.studies.reproduce import IntakeStudy, intake_study
+    from instruments.studies.reproduce_report import write_study_outputs
 
     for target in (args.reproduce, args.engine):
         if target is not None and Path(target).exists() and not Path(target).is_dir():
@@ -116,12 +117,12 @@ def main(args: argparse.Namespace) -> int:
 
         engine = engine_cases(_engine_steady(), n_points=args.points or 40, progress=say)
     if args.reproduce:
-        files = write_outputs(Path(args.reproduce), intake,
+        files = write_study_outputs(Path(args.reproduce), intake,
                               engine if args.engine == args.reproduce else None)
         say(f"wrote {len(files)} files to {args.reproduce}")
         print(Path(args.reproduce, "summary.md").read_text())
     if args.engine and args.engine != args.reproduce:
-        files = write_outputs(Path(args.engine), None, engine)
+        files = write_study_outputs(Path(args.engine), None, engine)
         say(f"wrote {len(files)} files to {args.engine}")
         print(Path(args.engine, "summary.md").read_text())
     return 0

@@ -33,3 +33,55 @@ def test_no_two_top_level_packages_import_each_other() -> None:
     }
     # the instruments (studies among them) drive deploy; deploy never imports them
     assert mutual == set()
+
+
+def import_circles(graph: object, modules: set[str]) -> list[list[str]]:
+    """The strongly connected sets of more than one module of the import graph (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    circles: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in graph.find_modules_directly_imported_by(v):  # type: ignore[attr-defined]
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            part = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                part.append(w)
+                if w == v:
+                    break
+            if len(part) > 1:
+                circles.append(sorted(part))
+
+    for m in sorted(modules):
+        if m not in index:
+            visit(m)
+    return circles
+
+
+def test_the_circle_finder_finds_one() -> None:
+    imports = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
+
+    class Graph:
+        def find_modules_directly_imported_by(self, m: str) -> set[str]:
+            return imports.get(m, set())
+
+    assert import_circles(Graph(), {"a", "b", "c", "d"}) == [["a", "b", "c"]]
+
+
+def test_no_import_circle_between_modules() -> None:
+    grimp = pytest.importorskip("grimp", reason="grimp missing: pip install duallane[test]")
+    sys.setrecursionlimit(max(sys.getrecursionlimit(), 10_000))
+    graph = grimp.build_graph(*PACKAGES)
+    assert import_circles(graph, set(graph.modules)) == []

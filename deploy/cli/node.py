@@ -26,18 +26,18 @@ import json
 import sys
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from bus.errors import UserError, did_you_mean
-from bus.keys import DEFAULT_PREFIX, Keys
+from bus.keys import DEFAULT_PREFIX, Keys, check_prefix
 from bus.rig import DISTRIBUTED_MODES
 from bus.runner import NodeBinding, RunnerConfig, run_node
 from bus.session import DEFAULT_ENDPOINT, file_config, open_session
 from bus.signals import NODES
 from deploy.exitcodes import ExitCode
 from deploy.priority import use_fifo
+from deploy.progress import progress_writer
 from deploy.rig.build import add_fmu_arguments, fmu_from_args, make_node, parse_nodes
 from deploy.stopping import on_stop_signals
 
@@ -111,37 +111,6 @@ def summary_line(data: dict[str, Any]) -> str:
     return f"duallane node {data.get('node', '?')}: " + ", ".join(parts)
 
 
-def progress_writer(path: Path) -> Callable[[int, int], None]:
-    """``on_progress`` of the plant's runner: ``"FRAMES LATE\n"`` to ``path``, replaced
-    whole (a reader never sees half a line); a write that fails is skipped (progress only)."""
-    tmp = path.with_name(path.name + ".tmp")
-
-    def write(done: int, late: int) -> None:
-        try:
-            tmp.write_text(f"{done} {late}\n")
-            tmp.replace(path)
-        except OSError:
-            pass
-
-    return write
-
-
-def read_progress(path: Path) -> tuple[int, int] | None:
-    """What :func:`progress_writer` wrote last: (frames done, late frames), or None."""
-    try:
-        done, late = path.read_text().split()
-        return int(done), int(late)
-    except (OSError, ValueError):
-        return None
-
-
-def _check_prefix(prefix: str) -> str:
-    chunks = prefix.split("/")
-    if not prefix or any(not c or c in ("*", "**") or any(x in c for x in "*$?#") for c in chunks):
-        raise UserError(f"prefix {prefix!r}: expected chunks like 'duallane/rig0', no wildcards")
-    return prefix
-
-
 def _parse_nodes(text: str | None, name: str) -> tuple[str, ...]:
     """The run's nodes from ``--nodes`` (default the full rig), this node among them."""
     try:
@@ -158,7 +127,7 @@ def main(args: argparse.Namespace) -> int:
                         f"{', '.join(NODES)})")
     if args.mode not in DISTRIBUTED_MODES:
         raise UserError(f"--mode {args.mode!r}: expected lockstep or realtime")
-    prefix = _check_prefix(args.prefix)
+    prefix = check_prefix(args.prefix)
     nodes = _parse_nodes(args.nodes, name)
     if args.rt_priority is not None and not 1 <= args.rt_priority <= 99:
         raise UserError(f"--rt-priority: expected 1..99, got {args.rt_priority}")

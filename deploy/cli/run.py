@@ -110,7 +110,8 @@ def main(args: argparse.Namespace) -> int:
     if plant_fmu is not None:
         plant_fmu.check_scenario(scenario)
     if args.mode != "inprocess":
-        from deploy.rig.launcher import DistributedOptions, run_distributed
+        from deploy.rig.launcher import run_distributed
+        from deploy.rig.options import DistributedOptions
 
         opts = DistributedOptions.from_args(scenario, args)
         rc = int(run_distributed(scenario, opts) or 0)

@@ -6,7 +6,7 @@ import argparse
 import time
 from typing import Any
 
-from bus.keys import DEFAULT_PREFIX, Keys
+from bus.keys import DEFAULT_PREFIX, Keys, check_prefix
 from bus.session import DEFAULT_ENDPOINT, open_session
 from deploy.exitcodes import RigUnreachable
 
@@ -42,11 +42,6 @@ def add_zenoh_config_option(parser: argparse.ArgumentParser) -> None:
                              "e.g. DIR/tool.json5 of the secure profile")
 
 
-def check_prefix(prefix: str) -> str:
-    """The prefix, if it is a valid rig prefix (the rule of ``duallane node``)."""
-    from deploy.cli.node import _check_prefix
-
-    return _check_prefix(prefix)
 
 
 def open_tool_session(args: argparse.Namespace) -> Any:

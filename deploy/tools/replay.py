@@ -13,13 +13,9 @@ from pathlib import Path
 from typing import Any
 
 from bus.errors import UserError
+from bus.keys import check_prefix
 from deploy.stream.mcap import read_metadata, read_recording
-from deploy.tools.common import (
-    DEFAULT_ENDPOINT,
-    add_zenoh_config_option,
-    check_prefix,
-    open_tool_session,
-)
+from deploy.tools.common import DEFAULT_ENDPOINT, add_zenoh_config_option, open_tool_session
 
 ENCODING = "application/msgpack"
 

@@ -285,7 +285,8 @@ def _run_rig(scenario: Path, out: Path, nodes: tuple[str, ...],
              tails: list[tuple[str, bytes, str]], frames: int) -> dict[str, Any]:
     """One lockstep run on a prefix of its own; ``tails``: payloads keyed after the prefix
     (``/plant/actuator``), none for the clean run."""
-    from deploy.rig.launcher import DistributedOptions, run_distributed
+    from deploy.rig.launcher import run_distributed
+    from deploy.rig.options import DistributedOptions
 
     prefix, endpoint = f"bench/fuzz{free_port()}", f"tcp/127.0.0.1:{free_port()}"
     opts = DistributedOptions(scenario=scenario, mode="lockstep", out=out, nodes=nodes,

@@ -140,7 +140,8 @@ def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None,
     """One realtime run of the full rig and (``pings`` > 0) the ping-pong floors; with
     ``secure`` the rig runs under the secure profile (mTLS and access control, a test PKI
     made in the run's folder)."""
-    from deploy.rig.launcher import DistributedOptions, run_distributed
+    from deploy.rig.launcher import run_distributed
+    from deploy.rig.options import DistributedOptions
     from deploy.stream.mcap import decoded_stream, read_recording
     from deploy.stream.stats import StreamStats, percentiles_ms
     from instruments.benchmarks.pingpong import ping_pong

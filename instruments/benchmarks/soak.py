@@ -101,7 +101,8 @@ def verdict(events: list[dict[str, Any]], dist: dict[str, Any]) -> dict[str, Any
 def run(duration_s: float, load: int, rate_hz: float = 100.0, keep: str | None = None,
         priority: str = "fifo") -> dict[str, Any]:
     """The soak run and its verdict (module docstring)."""
-    from deploy.rig.launcher import DistributedOptions, run_distributed
+    from deploy.rig.launcher import run_distributed
+    from deploy.rig.options import DistributedOptions
 
     with workdir(keep) as folder:
         scenario = rig_scenario(folder, "bench_soak", duration_s=duration_s, rate_hz=rate_hz,

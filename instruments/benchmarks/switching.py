@@ -139,7 +139,8 @@ def sensor_trial(i: int, fault: dict[str, Any], mode: str, rate_hz: float, folde
         run_scenario(load_scenario(scenario), lambda key, msg: stream.append((key, msg)),
                      with_virtual=True, with_supervisor=True)
     else:
-        from deploy.rig.launcher import DistributedOptions, run_distributed
+        from deploy.rig.launcher import run_distributed
+        from deploy.rig.options import DistributedOptions
 
         out, prefix = folder / f"trial{i}", f"bench/switching{free_port()}"
         rc = run_distributed(None, DistributedOptions(
@@ -229,7 +230,8 @@ class _Killer:
 
 def kill_trial(i: int, rng: np.random.Generator, rate_hz: float, folder: Path,
                priority: str = "fifo") -> dict[str, Any]:
-    from deploy.rig.launcher import DistributedOptions, run_distributed
+    from deploy.rig.launcher import run_distributed
+    from deploy.rig.options import DistributedOptions
     from plant.scenario import load_scenario
     from supervisor.config import load_supervisor_config
     from supervisor.timing import fault_timing

@@ -202,7 +202,8 @@ def where(path: str) -> str:
 
 
 def lockstep(duration_s: float, keep: str | None) -> dict[str, Any]:
-    from deploy.rig.launcher import DistributedOptions, run_distributed
+    from deploy.rig.launcher import run_distributed
+    from deploy.rig.options import DistributedOptions
     from deploy.stream.mcap import read_recording
     from plant.scenario import load_scenario
 

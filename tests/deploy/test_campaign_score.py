@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from instruments.campaign.report import badness, cohen_kappa, poisson_upper, summarise
+from instruments.campaign.report import summarise
 from instruments.campaign.score import (
     Truth,
     coefficient_truth,
@@ -13,6 +13,7 @@ from instruments.campaign.score import (
     size_band,
     truth_from_series,
 )
+from instruments.campaign.tally import badness, cohen_kappa, poisson_upper
 
 TAU_RATIO = {"ngg": 1.79, "npt": 1.78, "p3": 1.72, "t3": 1.78, "texh": 2.22, "wf": 1.75}
 
@@ -305,7 +306,8 @@ def test_the_coefficient_truth_says_whether_wear_or_a_component_fault_made_it():
 
 
 def test_throughput_figures_are_labelled_and_consistent():
-    from instruments.campaign.report import markdown, throughput
+    from instruments.campaign.report import markdown
+    from instruments.campaign.tally import throughput
 
     rows = [{"index": i, "sim_s": 50.0, "wall_s": 20.0, "cpu_s": 10.0} for i in range(2)]
     sessions = [{"started_utc": "x", "workers": 2, "scheduler": "local", "cases_run": 2,

@@ -23,7 +23,8 @@ import pytest
 from bus.errors import UserError
 from bus.session import free_port
 from deploy.exitcodes import ExitCode
-from deploy.rig.launcher import DistributedOptions, run_distributed
+from deploy.rig.launcher import run_distributed
+from deploy.rig.options import DistributedOptions
 from deploy.stream.mcap import read_recording
 
 HERE = Path(__file__).resolve()

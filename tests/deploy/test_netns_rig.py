@@ -14,7 +14,7 @@ from typing import Any
 
 import pytest
 
-from instruments.benchmarks import faults
+from instruments.benchmarks import fault_trials
 
 pytestmark = pytest.mark.slow
 FAULTS = ("active_lane_partition", "standby_lane_partition", "standby_lane_loss")
@@ -99,7 +99,7 @@ def test_a_cut_standby_lane_is_an_alarm_and_rejoins(hosts_run: dict[str, Any]) -
 
 def test_a_lossy_lane_misses_deadlines_and_is_flagged(hosts_run: dict[str, Any]) -> None:
     row = _row(hosts_run, "standby_lane_loss")
-    slot_frames = round(faults.slot_s(faults.FAULTS["standby_lane_loss"]) * 100)
+    slot_frames = round(fault_trials.slot_s(fault_trials.FAULTS["standby_lane_loss"]) * 100)
     assert row["late_outputs"] > 0  # retransmissions made some commands miss their frame
     assert row["detected_ms"] is not None and row["detected_ms"] < 1000.0 * row["hold_s"], row
     assert "supervisor:lane_switched" not in row["events"]

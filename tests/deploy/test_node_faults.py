@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 
 from deploy.exitcodes import ExitCode
-from instruments.benchmarks import faults, fuzz
+from instruments.benchmarks import fault_trials, faults, fuzz
 
 pytestmark = pytest.mark.slow
 
@@ -23,7 +23,8 @@ def fault_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 
 def test_the_rig_before_the_faults(fault_run: dict[str, Any]) -> None:
     base = fault_run["rows"][0]
-    assert base["frames"] == round((faults.FIRST_S - 1.0) * 100) and base["plant_frames_lost"] == 0
+    assert base["frames"] == round((fault_trials.FIRST_S - 1.0) * 100)
+    assert base["plant_frames_lost"] == 0
 
 
 def _row(res: dict[str, Any], name: str) -> dict[str, Any]:
@@ -34,7 +35,7 @@ def test_the_rig_runs_on_and_the_summary_says_what_died(fault_run: dict[str, Any
     assert fault_run["exit_code"] == ExitCode.NODE_DIED and fault_run["completed"]
     deaths = fault_run["node_deaths"]
     assert [(d["node"], d["returncode"]) for d in deaths] == [("supervisor", -9)]
-    assert deaths[0]["at_s"] > faults.FIRST_S
+    assert deaths[0]["at_s"] > fault_trials.FIRST_S
     assert fault_run["lost_messages"] == {}
 
 

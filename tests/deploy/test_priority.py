@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 
 from deploy.priority import NODE_PRIORITY, RECORDER_PRIORITY, use_fifo, use_normal
-from deploy.rig.launcher import DistributedOptions, node_command
+from deploy.rig.launcher import node_command
+from deploy.rig.options import DistributedOptions
 
 NODES = ("plant", "lane_A", "lane_B", "virtual_sensor", "supervisor")
 

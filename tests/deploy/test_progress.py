@@ -14,9 +14,8 @@ import pytest
 
 from bus.session import free_port
 from deploy.cli import main as cli
-from deploy.cli.node import progress_writer
 from deploy.exitcodes import ExitCode
-from deploy.progress import FrameWatch, RunProgress
+from deploy.progress import FrameWatch, RunProgress, progress_writer
 
 LINE = re.compile(r"^no_fault: +(\d+\.\d) % \((\d+)/51 frames, t (\d+\.\d) s, ")
 

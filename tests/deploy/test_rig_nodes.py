@@ -13,7 +13,7 @@ from deploy.cli import build_parser
 from deploy.cli import main as cli
 from deploy.cli.node import _parse_nodes
 from deploy.outputs.files import load_timeseries
-from deploy.rig.launcher import DistributedOptions
+from deploy.rig.options import DistributedOptions
 from plant.scenario import load_scenario
 
 

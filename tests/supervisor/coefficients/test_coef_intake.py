@@ -7,13 +7,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from instruments.studies.intake import (
-    IntakeAirPath,
-    IntakeFaults,
-    IntakeParams,
-    Sensors,
-    flow_function,
-)
+from instruments.studies.intake import IntakeAirPath
+from instruments.studies.intake_parts import IntakeFaults, IntakeParams, Sensors, flow_function
 from instruments.studies.paper import EQ17, LEAK_AFTER, LEAK_BEFORE, TABLE1_NORMAL
 from instruments.studies.reproduce import (
     IntakeStudy,
