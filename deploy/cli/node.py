@@ -31,7 +31,7 @@ from typing import Any
 
 from bus.errors import UserError, did_you_mean
 from bus.keys import DEFAULT_PREFIX, Keys, check_prefix
-from bus.rig import DISTRIBUTED_MODES
+from bus.rig import DISTRIBUTED_MODES, RESUMER
 from bus.runner import NodeBinding, RunnerConfig, run_node
 from bus.session import DEFAULT_ENDPOINT, file_config, open_session
 from bus.signals import NODES
@@ -39,6 +39,7 @@ from deploy.exitcodes import ExitCode
 from deploy.priority import use_fifo
 from deploy.progress import progress_writer
 from deploy.rig.build import add_fmu_arguments, fmu_from_args, make_node, parse_nodes
+from deploy.rig.inprocess import fixed_assignment
 from deploy.stopping import on_stop_signals
 
 
@@ -52,13 +53,6 @@ def build_binding(name: str, scenario: Any, plant_fmu: Any = None) -> NodeBindin
         return make_node(name, scenario, clock=time.time, plant_fmu=plant_fmu)
     except ModuleNotFoundError as exc:
         raise UserError(f"node {name}: its package is not installed ({exc.name})") from None
-
-
-def fixed_assignment() -> Any:
-    """The in-process rig's assignment when no supervisor runs (lane A, normal, own)."""
-    from deploy.rig.inprocess import fixed_assignment as rig_fixed
-
-    return rig_fixed()
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -161,7 +155,8 @@ def main(args: argparse.Namespace) -> int:
     if name != "plant" and (args.plant_fmu or args.fmu_map):
         raise UserError(f"--plant-fmu, --fmu-map: for the plant only, not {name}")
     binding = build_binding(name, scenario, fmu_from_args(args))
-    default_assignment = fixed_assignment() if "supervisor" not in nodes else None
+    # without a supervisor the nodes act on the in-process rig's fixed assignment
+    default_assignment = fixed_assignment() if RESUMER not in nodes else None
     to_stdout = args.report == "-"
     report_path = Path(args.report) if args.report and not to_stdout else None
     if report_path is not None:  # fail before the run, not after it

@@ -35,6 +35,7 @@ from bus.messages import (
     Truth,
     VirtualEstimate,
 )
+from bus.rig import PLANT, RESUMER, SUPERVISOR, VIRTUAL_SENSOR, lane_node
 from bus.signals import LANES, SIGNALS
 from deploy.rig.build import make_node
 from plant.node import Plant
@@ -77,10 +78,10 @@ class Rig:
         self.scenario = scenario
         self.keys = keys or Keys()
         self.sink: Sink = sink or (lambda key, msg: None)
-        defaults = {} if "supervisor" in nodes else {self.keys.assignment: fixed_assignment()}
+        defaults = {} if RESUMER in nodes else {self.keys.assignment: fixed_assignment()}
         self.scheduler = Scheduler(rig_graph(self.keys), nodes, self.sink, defaults)
         self.nodes = self.scheduler.nodes
-        self._lanes = tuple((x, f"lane_{x}") for x in LANES if f"lane_{x}" in nodes)
+        self._lanes = tuple((x, lane_node(x)) for x in LANES if lane_node(x) in nodes)
         self._assignment_key, self._virtual_key = self.keys.assignment, self.keys.virtual
         self._plant_requests: list[FaultRequest | LoadRequest] = []
         self._other_requests: list[Any] = []
@@ -93,7 +94,7 @@ class Rig:
 
     @property
     def plant(self) -> Plant:
-        return self.nodes["plant"].node
+        return self.nodes[PLANT].node
 
     @property
     def assignment(self) -> Assignment | None:
@@ -122,14 +123,14 @@ class Rig:
             keys = self.keys
             self.sink(keys.inject_load if isinstance(req, LoadRequest) else keys.inject_fault,
                       req)
-        return (self.scheduler.step({"plant": plant_requests, "supervisor": other_requests}),
+        return (self.scheduler.step({PLANT: plant_requests, SUPERVISOR: other_requests}),
                 other_requests)
 
     def step(self) -> RigFrame:
         """Run one frame (plant, lanes, virtual sensor, supervisor) and return its record."""
         assignment, virtual_prev = self.assignment, self.scheduler.latest(self._virtual_key)
         outs, requests = self._advance()
-        p, sup = outs["plant"], outs.get("supervisor")
+        p, sup = outs[PLANT], outs.get(SUPERVISOR)
         lanes = [(x, outs[n]) for x, n in self._lanes]
         fr = RigFrame(k=p.actuator.k, sensors=p.sensors, actuator=p.actuator, truth=p.truth,
                       assignment=assignment, virtual_prev=virtual_prev, requests=requests,
@@ -206,8 +207,8 @@ def build_rig(
     """The rig for ``scenario``: plant, ``lanes`` (default A and B), and optionally the
     virtual sensor and the supervisor, each built by :func:`deploy.rig.build.make_node`
     (``plant_fmu``: a :class:`plant.fmu.FmuPlant` as the plant's engine)."""
-    names = ["plant", *(f"lane_{x}" for x in LANES if x in lanes)]
-    names += ["virtual_sensor"] * with_virtual + ["supervisor"] * with_supervisor
+    names = [PLANT, *(lane_node(x) for x in LANES if x in lanes)]
+    names += [VIRTUAL_SENSOR] * with_virtual + [SUPERVISOR] * with_supervisor
     nodes = {n: make_node(n, scenario, clock=clock, plant_fmu=plant_fmu) for n in names}
     return Rig(scenario, nodes, keys=keys, sink=sink)
 
