@@ -205,18 +205,18 @@ def simulate_inprocess(
 ) -> tuple[Any, dict[str, Any]]:
     """Run ``scenario`` in process with ``nodes`` (default the full rig; checked by
     :func:`deploy.rig.build.parse_nodes`) into memory: the
-    :class:`deploy.outputs.files.RunRecorder` that
+    :class:`deploy.outputs.files.ColumnSink` that
     kept the stream, and the run's facts (the ``meta`` of its summary). With ``recording``,
     the stream also goes to that MCAP file, its messages ``encoding`` (json or msgpack,
     :data:`deploy.stream.mcap.ENCODINGS`). ``plant_fmu``: a :class:`plant.fmu.FmuPlant` as
     the plant's engine. Ctrl-C stops the run and keeps the
     frames so far (``meta["interrupted"]``)."""
-    from deploy.outputs.files import RunRecorder
+    from deploy.outputs.files import ColumnSink
     from deploy.rig.inprocess import run_scenario
 
     nodes = parse_nodes(nodes)
     keys = Keys(prefix)
-    rec = RunRecorder(keys)
+    rec = ColumnSink(keys)
     sink: Callable[[str, Any], None] = rec
     writer = None
     if recording is not None:

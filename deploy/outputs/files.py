@@ -1,6 +1,6 @@
 """A run's outputs, derived from its message stream (docs/architecture.md "A run's output").
 
-:class:`RunRecorder` is a sink ``(key, msg)``: it flattens every message into columns per key
+:class:`ColumnSink` is a sink ``(key, msg)``: it flattens every message into columns per key
 (envelope ``k``, ``t``, ``t_wall``, then every scalar field; maps become ``field.name``,
 tuples ``field.name.0``) and keeps events apart. From it:
 
@@ -66,7 +66,7 @@ the objects held stay few: the garbage collector's full passes walk every one of
 2048 they were a fifth of a long in-process run), and a chunk is packed while in cache."""
 
 
-class RunRecorder:
+class ColumnSink:
     """The sink that keeps a run's stream: columns per key, and the events.
 
     Messages are kept as they come and packed into column arrays every
@@ -423,7 +423,7 @@ def recorded_run(
     rejects: dict[str, int] | None = None,
     on_message: Callable[[str, Any, RecordedMessage], None] | None = None,
 ) -> tuple[Any, dict[str, Any]]:
-    """A recording read back as a run's stream: a :class:`deploy.outputs.files.RunRecorder` fed
+    """A recording read back as a run's stream: a :class:`deploy.outputs.files.ColumnSink` fed
     every admitted message (:func:`decoded_stream`), and the nodes' ``node_report`` events
     (``{node: detail}``), which are transport facts, not the run's events.
 
@@ -432,7 +432,7 @@ def recorded_run(
     frame restores the order an in-process run has. ``on_message(key, msg, record)`` sees
     every other admitted message, in arrival order.
     """
-    sink = RunRecorder(Keys(prefix))
+    sink = ColumnSink(Keys(prefix))
     reports: dict[str, Any] = {}
     events: list[tuple[str, Any]] = []
     for key, msg, rec in decoded_stream(read_recording(path), prefix, rejects):

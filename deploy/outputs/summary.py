@@ -13,8 +13,8 @@ import numpy as np
 
 from bus.keys import REL
 from deploy.outputs.files import (
+    ColumnSink,
     RunData,
-    RunRecorder,
     _finite,
     _json_default,
     save_events,
@@ -160,7 +160,7 @@ def build_summary(d: RunData) -> dict[str, Any]:
     return _finite(out)
 
 
-def write_outputs(rec: RunRecorder, out_dir: Path, meta: Mapping[str, Any]) -> dict[str, Path]:
+def write_outputs(rec: ColumnSink, out_dir: Path, meta: Mapping[str, Any]) -> dict[str, Path]:
     """Write ``timeseries.npz``, ``events.jsonl`` and ``summary.json`` into ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     ts = rec.timeseries()

@@ -65,19 +65,19 @@ def timed_run(scenario: str, duration_s: float, warm_up: bool = False) -> dict[s
     import time
 
     try:
-        from deploy.outputs.files import RunRecorder
+        from deploy.outputs.files import ColumnSink
         from deploy.rig.inprocess import build_rig
     except ImportError:  # a --baseline tree from before deploy/ was split by role
         from deploy.inprocess import build_rig  # type: ignore[no-redef]
 
-        from deploy.outputs import RunRecorder  # type: ignore[no-redef]
+        from deploy.outputs import RunRecorder as ColumnSink  # type: ignore[no-redef]
     from plant.scenario import load_scenario
 
     kw = {"with_virtual": True, "with_supervisor": True}
     if warm_up:
         build_rig(load_scenario(scenario).with_duration(0.1), **kw).run()
     sc = load_scenario(scenario).with_duration(duration_s)
-    rec = RunRecorder()
+    rec = ColumnSink()
     passes, gc_s, started = [0, 0, 0], [0.0], [0.0]
 
     def count(phase: str, info: dict) -> None:
@@ -103,7 +103,7 @@ def timed_run(scenario: str, duration_s: float, warm_up: bool = False) -> dict[s
 
 
 def inprocess(duration_s: float, profile_top: int, repeat: int = 1) -> dict[str, Any]:
-    from deploy.outputs.files import RunRecorder
+    from deploy.outputs.files import ColumnSink
     from deploy.rig.inprocess import build_rig
     from plant.scenario import load_scenario
 
@@ -113,7 +113,7 @@ def inprocess(duration_s: float, profile_top: int, repeat: int = 1) -> dict[str,
     runs = [timed_run(REFERENCE, duration_s, warm_up=i == 0) for i in range(repeat)]
     best = min(runs, key=lambda r: r["cpu_s"])
     prof = cProfile.Profile()
-    rec = RunRecorder()
+    rec = ColumnSink()
     rig = build_rig(sc, sink=rec, **kw)
     prof.enable()
     rig.run()

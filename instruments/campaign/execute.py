@@ -48,7 +48,7 @@ def _sha(text: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-class _Recorder:
+class _CaseSink:
     """The sink of one in-process run: events, and the truth series the scorer cuts from."""
 
     def __init__(self, keys: Keys) -> None:
@@ -93,7 +93,7 @@ def run_case(job: dict[str, Any]) -> dict[str, Any]:
     try:
         sc = scenario_from_table(tomllib.loads(job["toml"]), f"{job['name']}.toml")
         t_first = first_fault_s(info)
-        rec = _Recorder(Keys())
+        rec = _CaseSink(Keys())
         simulate(sc, rec)
         truth = truth_from_series(sc.duration_s, sc.dt_s, rec.t_component, rec.npt, rec.wf,
                                   info.get("wf_full_kgps", 1.0), rec.events, t_first)

@@ -12,7 +12,7 @@ from matplotlib.colors import to_hex
 from bus.errors import UserError
 from bus.signals import HEALTH_PARAMS, SIGNALS
 from deploy.outputs import plots
-from deploy.outputs.files import RunRecorder
+from deploy.outputs.files import ColumnSink
 from deploy.rig.inprocess import run_scenario
 from plant.scenario import scenario_from_table
 
@@ -32,7 +32,7 @@ def full_run() -> dict[str, Any]:
     """The full rig in process for 0.6 s, kept in memory."""
     sc = scenario_from_table({"name": "p", "description": "plots", "duration_s": 0.6,
                               "seed": 2}, "p")
-    rec = RunRecorder()
+    rec = ColumnSink()
     run_scenario(sc, rec, with_virtual=True, with_supervisor=True)
     return {"ts": rec.timeseries(), "events": rec.events}
 

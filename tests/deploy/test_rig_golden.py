@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from deploy.outputs.files import RunRecorder
+from deploy.outputs.files import ColumnSink
 from deploy.rig.inprocess import run_scenario
 from plant.scenario import scenario_from_table
 
@@ -73,7 +73,7 @@ def digest() -> str:
     them (wall-clock stamps left out) and every event (its wall-clock stamp left out, file
     paths relative to the repository)."""
     sc = scenario_from_table(tomllib.loads(GOLDEN), "golden.toml")
-    rec = RunRecorder()
+    rec = ColumnSink()
     run_scenario(sc, rec, with_virtual=True, with_supervisor=True)
     h = hashlib.sha256()
     for key, cols in rec.timeseries().items():

@@ -12,7 +12,7 @@ import pytest
 from bus.keys import Keys
 from bus.messages import FaultRequest
 from deploy.cli import main as cli
-from deploy.outputs.files import RunRecorder, load_timeseries
+from deploy.outputs.files import ColumnSink, load_timeseries
 from deploy.outputs.summary import load_step_recovery
 from deploy.rig.inprocess import build_rig, run_scenario
 from plant.scenario import load_scenario, scenario_from_table
@@ -109,7 +109,7 @@ def test_csv_export_matches_the_timeseries(tmp_path: Path) -> None:
 def stream(seed: int, frames: int = 60) -> dict[str, dict[str, np.ndarray]]:
     sc = scenario_from_table({"name": "d", "description": "", "duration_s": 0.59,
                               "seed": seed}, "d")
-    rec = RunRecorder()
+    rec = ColumnSink()
     run_scenario(sc, rec, requests=[(20, FaultRequest(k=0, t=0.0, src="t", fault={
         "signal": "ngg", "kind": "noise", "value": 3.0}))])
     assert rec.counts["plant/truth"] == frames
@@ -161,7 +161,7 @@ def test_recovery_measures_time_back_in_band() -> None:
 
 def test_shipped_scenario_runs_a_few_frames() -> None:
     sc = load_scenario("single_channel_hard").with_duration(0.05)
-    rec = RunRecorder()
+    rec = ColumnSink()
     run_scenario(sc, rec)
     assert rec.counts["plant/truth"] == 6
 
@@ -171,7 +171,7 @@ def test_recorder_packs_chunks_without_changing_the_columns(
     import deploy.outputs.files as outputs
     from bus.messages import Actuator, SensorFrame
 
-    def feed(rec: RunRecorder) -> dict[str, dict[str, np.ndarray]]:
+    def feed(rec: ColumnSink) -> dict[str, dict[str, np.ndarray]]:
         for k in range(25):
             values = {"ngg": float(k)} if k < 12 else {"ngg": float(k), "npt": 2.0 * k}
             rec("duallane/rig0/plant/sensors/1", SensorFrame(k=k, t=k / 100, src="plant",
@@ -181,9 +181,9 @@ def test_recorder_packs_chunks_without_changing_the_columns(
                 lane="A" if k % 3 else "", epoch=k, source="assigned"))
         return rec.timeseries()
 
-    whole = feed(RunRecorder())
+    whole = feed(ColumnSink())
     monkeypatch.setattr(outputs, "CHUNK_MESSAGES", 5)
-    chunked = feed(RunRecorder())
+    chunked = feed(ColumnSink())
     for key in whole:
         assert whole[key].keys() == chunked[key].keys()
         for col in whole[key]:

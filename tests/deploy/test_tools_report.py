@@ -11,7 +11,7 @@ import pytest
 
 from bus.codec import encode
 from bus.errors import UserError
-from deploy.outputs.files import RunRecorder, load_timeseries
+from deploy.outputs.files import ColumnSink, load_timeseries
 from deploy.rig.inprocess import run_scenario
 from deploy.stream.mcap import McapWriter, RecordedMessage
 from deploy.tools import report
@@ -21,7 +21,7 @@ from plant.scenario import scenario_from_table
 def test_report_rebuilds_the_run_time_series_and_plots(tmp_path: Path) -> None:
     sc = scenario_from_table({"name": "t", "description": "report test", "duration_s": 0.3,
                               "seed": 3}, "t.toml")
-    direct = RunRecorder()
+    direct = ColumnSink()
     run_dir = tmp_path / "run"
     with McapWriter(run_dir / "recording.mcap", metadata={"prefix": direct.keys.prefix}) as w:
         def sink(key: str, msg: object) -> None:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from bus.errors import ConfigError
-from deploy.outputs.files import RunRecorder
+from deploy.outputs.files import ColumnSink
 from deploy.rig.inprocess import run_scenario
 from plant.scenario import scenario_from_table
 
@@ -30,7 +30,7 @@ initial_frac = 0.4
 changes = [{{ t_s = 5.0, frac = {to} }}]
 {load}
 """ + extra
-    rec = RunRecorder()
+    rec = ColumnSink()
     run_scenario(scenario_from_table(tomllib.loads(text), "loads.toml"), rec)
     return rec.timeseries()["plant/truth"], rec.events
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deploy.outputs.files import RunData, RunRecorder
+from deploy.outputs.files import ColumnSink, RunData
 from deploy.outputs.summary import build_summary
 from deploy.rig.inprocess import run_scenario
 from lanes.config import LaneConfig
@@ -58,7 +58,7 @@ def _run(name: str, extra: str = "") -> tuple[dict[str, np.ndarray], list[dict],
     path = str(ROOT / "scenarios" / f"{name}.toml")
     table = tomllib.loads(Path(path).read_text() + extra)
     sc: Scenario = scenario_from_table(table, path)
-    rec = RunRecorder()
+    rec = ColumnSink()
     run_scenario(sc, rec, with_virtual=True, with_supervisor=True)
     ts = rec.timeseries()
     summary = build_summary(RunData(ts=ts, events=rec.events, meta={}))

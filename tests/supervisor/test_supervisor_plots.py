@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from supervisor_synth import SIGMA_A, SynthRig, bus_stream, step_fault
 
-from deploy.outputs.files import RunRecorder
+from deploy.outputs.files import ColumnSink
 from supervisor.plots import plot_supervisor
 
 
 def test_plots_from_a_run(tmp_path) -> None:
     rig = SynthRig(seed=31, faults={("t3", 1): step_fault(100, 20 * SIGMA_A["t3"])})
-    rec = RunRecorder()
+    rec = ColumnSink()
     for key, msg in bus_stream(rig, 200, {"signal": "t3", "channel": "1", "kind": "bias",
                                           "start_s": 1.0}, 100):
         rec(key, msg)

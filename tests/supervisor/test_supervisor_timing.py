@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from supervisor_synth import SIGMA_A, SynthRig, bus_stream, step_fault
 
-from deploy.outputs.files import RunRecorder
+from deploy.outputs.files import ColumnSink
 from supervisor.timing import fault_timing, fault_timing_from_run, summary_lines
 
 
@@ -32,7 +32,7 @@ def test_same_chain_from_the_flattened_run() -> None:
                    lane_alive={"A": lambda k: k < 300})
     fault = {"signal": "wf", "kind": "bias", "channel": "2", "start_s": 2.0}
     stream = bus_stream(rig, 400, fault, k0)
-    rec = RunRecorder()
+    rec = ColumnSink()
     for key, msg in stream:
         rec(key, msg)
     a, b = fault_timing(stream), fault_timing_from_run(rec.timeseries(), rec.events)
