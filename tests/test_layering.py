@@ -1,5 +1,5 @@
 """The layering of the README's "Layout" table holds: the import-linter contracts of
-pyproject.toml pass, and the only import circle between top-level packages is the known one."""
+pyproject.toml pass, and no two top-level packages import each other."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("bus", "plant", "lanes", "virtual_sensor", "supervisor", "deploy", "studies",
+PACKAGES = ("bus", "plant", "lanes", "virtual_sensor", "supervisor", "deploy", "instruments",
             "scenarios")
 
 
@@ -23,7 +23,7 @@ def test_lint_imports_keeps_every_contract() -> None:
     assert "0 broken" in done.stdout
 
 
-def test_only_deploy_and_studies_import_each_other() -> None:
+def test_no_two_top_level_packages_import_each_other() -> None:
     grimp = pytest.importorskip("grimp", reason="grimp missing: pip install duallane[test]")
     graph = grimp.build_graph(*PACKAGES)
     mutual = {
@@ -31,6 +31,57 @@ def test_only_deploy_and_studies_import_each_other() -> None:
         if graph.direct_import_exists(importer=a, imported=b, as_packages=True)
         and graph.direct_import_exists(importer=b, imported=a, as_packages=True)
     }
-    # deploy/coefficients.py runs the studies; the studies drive deploy's calibration and
-    # campaigns (pyproject.toml, the studies contract).
-    assert mutual == {frozenset(("deploy", "studies"))}
+    # the instruments (studies among them) drive deploy; deploy never imports them
+    assert mutual == set()
+
+
+def import_circles(graph: object, modules: set[str]) -> list[list[str]]:
+    """The strongly connected sets of more than one module of the import graph (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    circles: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in graph.find_modules_directly_imported_by(v):  # type: ignore[attr-defined]
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            part = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                part.append(w)
+                if w == v:
+                    break
+            if len(part) > 1:
+                circles.append(sorted(part))
+
+    for m in sorted(modules):
+        if m not in index:
+            visit(m)
+    return circles
+
+
+def test_the_circle_finder_finds_one() -> None:
+    imports = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
+
+    class Graph:
+        def find_modules_directly_imported_by(self, m: str) -> set[str]:
+            return imports.get(m, set())
+
+    assert import_circles(Graph(), {"a", "b", "c", "d"}) == [["a", "b", "c"]]
+
+
+def test_no_import_circle_between_modules() -> None:
+    grimp = pytest.importorskip("grimp", reason="grimp missing: pip install duallane[test]")
+    sys.setrecursionlimit(max(sys.getrecursionlimit(), 10_000))
+    graph = grimp.build_graph(*PACKAGES)
+    assert import_circles(graph, set(graph.modules)) == []

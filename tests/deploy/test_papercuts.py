@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from deploy.bench import BENCHMARKS
 from deploy.cli import main as cli
 from deploy.exitcodes import ExitCode
+from instruments.bench import BENCHMARKS
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +82,7 @@ def test_a_missing_extra_is_one_line_naming_it(run_dir: Path, tmp_path: Path,
 
 def test_the_cli_names_the_extra_of_an_unguarded_optional_import(
         monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
-    import deploy.run
+    import deploy.cli.run
 
     def needs_distributed(args: argparse.Namespace) -> int:
         import distributed  # noqa: F401
@@ -90,7 +90,7 @@ def test_the_cli_names_the_extra_of_an_unguarded_optional_import(
         return 0
 
     monkeypatch.setitem(sys.modules, "distributed", None)
-    monkeypatch.setattr(deploy.run, "main", needs_distributed)
+    monkeypatch.setattr(deploy.cli.run, "main", needs_distributed)
     assert cli(["run", "no_fault"]) == ExitCode.USAGE
     assert "install duallane[cluster]" in _one_line(capsys)
 
@@ -126,7 +126,7 @@ def test_bench_help_lists_every_benchmark(capsys: pytest.CaptureFixture[str]) ->
 def test_calibrate_writes_to_its_data_folder_unless_asked(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
         capsys: pytest.CaptureFixture[str]) -> None:
-    import deploy.calibrate as cal
+    import instruments.calibrate as cal
     from bus.signals import SIGNALS
     from supervisor.config import DEFAULT_THRESHOLDS_PATH, load_thresholds
 
@@ -177,7 +177,7 @@ def test_unknown_names_get_did_you_mean(argv: list[str], suggestion: str,
 
 
 def test_the_message_counts_add_up() -> None:
-    from deploy.launcher import messages_said
+    from deploy.outputs.recorded import messages_said
 
     facts = {"messages": 1115, "recorder_rejects": {"lane/A/command": 2}}
     assert messages_said(1122, facts) == ("1122 messages recorded: 1115 in the outputs, "
