@@ -72,6 +72,12 @@ STEP_LOAD_EXTRA_S = 1.0
 the load is held steady over its window and ``STEP_LOAD_EXTRA_S`` before (the tuned health
 answers a load change's transient model error a second or more later)."""
 
+PAIR_MIN = 0.005
+"""A pair's change under this (0.5 %) is not told from the fit's error: the single wins."""
+
+BOUND_MARGIN = 1e-4
+"""A fitted change within this of a bound other than zero is pinned there (not explained)."""
+
 CHI2_999 = {1: 10.83, 2: 13.82, 3: 16.27, 4: 18.47, 5: 20.52}
 """Chi-square quantiles at 0.999 by degrees of freedom (measurements minus parameters)."""
 
@@ -163,6 +169,7 @@ def fit_health(J: Sequence[Sequence[float]], r: Sequence[float | None],
     prediction published per signal; default all)."""
     r = [0.0 if x is None else x for x in r]
     n = len(r)
+    singles: dict[int, HealthFit] = {}
     rows = list(range(n)) if rows is None else list(rows)
     w = [1.0 / math.sqrt(noise[i] ** 2 + (rel_tol * r[i]) ** 2) for i in range(n)]
     rw = [r[i] * w[i] for i in range(n)]
@@ -184,11 +191,46 @@ def fit_health(J: Sequence[Sequence[float]], r: Sequence[float | None],
             full = [0.0] * len(FIT_SIGNALS)
             for i, v in zip(rows, pred, strict=True):
                 full[i] = v
+            # A change pinned at a bound of the box is not an explanation: the departure asks
+            # for more than a plausible change of that parameter.
+            inside = all(BOUNDS[params[j]][0] + BOUND_MARGIN < v
+                         or BOUNDS[params[j]][0] == 0.0 for j, v in zip(s, x, strict=True)) \
+                and all(v < BOUNDS[params[j]][1] - BOUND_MARGIN or BOUNDS[params[j]][1] == 0.0
+                        for j, v in zip(s, x, strict=True))
             fit = HealthFit(tuple(params[j] for j in s), tuple(x), chi2, dof, tuple(full),
-                            chi2 <= CHI2_999[dof] and moved >= min_moved)
+                            chi2 <= CHI2_999[dof] and moved >= min_moved and inside)
             best = (score, fit)
+        if len(s) == 1:
+            singles[s[0]] = _fit_of(params, s, x, chi2, n, J, rows, significant, min_moved)
     assert best is not None
-    return best[1]
+    fit = best[1]
+    if len(fit.params) == 2:
+        # A pair whose smaller change is under PAIR_MIN is the larger one alone, when that
+        # explains the departure too: with four signals the second parameter of a pair is
+        # fitted to the dynamics the quasi-steady J leaves out as readily as to a loss.
+        small = min(range(2), key=lambda m: abs(fit.change[m]))
+        if abs(fit.change[small]) < PAIR_MIN:
+            one = singles.get(list(params).index(fit.params[1 - small]))
+            if one is not None and one.explained:
+                return one
+    return fit
+
+
+def _fit_of(params: Sequence[str], s: Sequence[int], x: Sequence[float], chi2: float,
+            n: int, J: Sequence[Sequence[float]], rows: Sequence[int],
+            significant: Sequence[float], min_moved: int) -> HealthFit:
+    """The :class:`HealthFit` of one parameter set's solution (as in :func:`fit_health`)."""
+    pred = [sum(J[i][j] * v for j, v in zip(s, x, strict=True)) for i in range(n)]
+    moved = sum(abs(pred[i]) > significant[i] for i in range(n))
+    full = [0.0] * len(FIT_SIGNALS)
+    for i, v in zip(rows, pred, strict=True):
+        full[i] = v
+    inside = all((BOUNDS[params[j]][0] == 0.0 or BOUNDS[params[j]][0] + BOUND_MARGIN < v)
+                 and (BOUNDS[params[j]][1] == 0.0 or v < BOUNDS[params[j]][1] - BOUND_MARGIN)
+                 for j, v in zip(s, x, strict=True))
+    dof = n - len(s)
+    return HealthFit(tuple(params[j] for j in s), tuple(x), chi2, dof, tuple(full),
+                     chi2 <= CHI2_999[dof] and moved >= min_moved and inside)
 
 
 class Jacobian:
@@ -251,7 +293,16 @@ class ComponentTest:
     k_call: int = -1  # the frame of the latest call
     k_declined: int = -1  # the frame the latest test was declined
     single_ok: bool = False  # the open test is on one signal alone, which did not step
-    _hist: deque[tuple[int, dict[str, float]]] = field(default_factory=deque)
+    multi: bool = False  # the open test has seen two signals departed at once
+    small: bool = False  # ... has been explained, by a change too small at a new point
+    quiet: int = 0  # tests closed by a re-acquisition without an event
+    _hist: deque[tuple[int, dict[str, float], tuple[float, float, float], bool]] = field(
+        default_factory=deque)
+    _k_unsteady: int = -(10 ** 9)
+    _seen: tuple[float, float] | None = None  # loads seen since the (re-)acquisition [W]
+    k_new: int = -1  # the latest frame at a load outside the seen range
+    _load_lp: float = 0.0
+    _op_acc: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0])
     _steps: deque[tuple[int, dict[str, float], float]] = field(default_factory=deque)
 
     def __post_init__(self) -> None:
@@ -296,6 +347,7 @@ class ComponentTest:
         this frame; ``judged``: the analytical residuals are judged this frame (a settled virtual
         estimate, inside the envelope); ``operating``: (load [W], t0 [K], p0 [Pa]) now."""
         c = self.config
+        self.visit(k, operating)
         dep = self.departed()
         if not dep and not common_indication:
             self.last_quiet_k = k
@@ -319,6 +371,7 @@ class ComponentTest:
                 if self.J is None:
                     return None
                 self._to("testing", k)
+                self.multi = self.small = False
                 self.k_start = k
                 self.k_onset = max(self.last_quiet_k, 0)
                 self.health0 = dict(health)
@@ -341,9 +394,14 @@ class ComponentTest:
             if age >= self._frames(c.single_s) and single and not self.single_ok:
                 self._decline(k, moved)  # one signal alone: a sensor's pattern
                 return None
+            # A test that has seen two signals depart at once is an engine's pattern from
+            # then on: a flow-capacity loss goes on showing in one signal (ngg) once the
+            # lagged others have come back under their level, so the fit then needs one
+            # predicted move (a sensor's step on one signal never has two departed).
+            self.multi = self.multi or len(dep) >= 2
             rows = [i for i, y in enumerate(self.y) if y is not None and i not in self._skip]
-            least = 1 if self.single_ok else 2
-            if (age % self._every == 0 and len(dep) >= least and len(rows) >= 3
+            least = 1 if self.single_ok or self.multi else 2
+            if (age % self._every == 0 and len(dep) >= 1 and len(rows) >= 3
                     and self.J is not None):
                 # What the residuals would be had the tuner not moved since the test began:
                 # its corrections moved the model by J dpsi (seed 1 eq. 13).
@@ -357,12 +415,24 @@ class ComponentTest:
                                  [self._sig[i] for i in rows], rows=rows, min_moved=least)
                 self.last_fit = fit
                 if fit.explained and age >= self._frames(c.decide_s):
-                    self.fit = fit
+                    if self.plausible(k, fit):
+                        self.fit = fit
+                        self._to("reacquiring", k)
+                        self.k_settled = -1
+                        return self._detail(k, fit, health)
+                    self.small = True
+            if age >= self._frames(c.window_s):
+                if self.small:
+                    # Health explains it, but at a new operating point and too small to be
+                    # told from what the tuner had not yet seen: the tuner re-acquires, no
+                    # event, no sensor judged on it.
                     self._to("reacquiring", k)
                     self.k_settled = -1
-                    return self._detail(k, fit, health)
-            if age >= self._frames(c.window_s):
-                self._decline(k, dep)
+                    self.k_call = k
+                    self._seen = None
+                    self.quiet += 1
+                else:
+                    self._decline(k, dep)
             return None
         # reacquiring
         settled = all(y is None or abs(y) <= 0.5 * t for y, t in zip(self.y, self.tau_min,
@@ -376,50 +446,98 @@ class ComponentTest:
             self._to("idle", k)
         return None
 
-    def drift(self, k: int, judged: bool, health: Mapping[str, float]) -> dict[str, Any] | None:
+    def drift(self, k: int, judged: bool, operating: tuple[float, float, float] | None,
+              health: Mapping[str, float]) -> dict[str, Any] | None:
         """A slow loss the tuner follows (the residuals never depart: a ramp over tens of
-        seconds): the tuned health, sampled every second, has lost more than ``drift_pct``
-        on a parameter since the oldest sample of the last ``drift_window_s``, while no test
-        was open (from ``drift_after_s`` on: the tuner has acquired the engine as found). A
-        ``component_fault`` event detail, the module from the parameters that moved by at
-        least half as much as the largest; the window then restarts."""
+        seconds), told from the tuner's own moves on a healthy engine.
+
+        The tuned health is sampled every second. Its move is summed over the steady
+        seconds of the last ``drift_window_s`` only: a second over which the load moved by
+        more than ``drift_load_pct`` % of rated, the ambient temperature by more than
+        ``drift_t0_k`` or its pressure by more than ``drift_p0_pct`` %, and the
+        ``drift_settle_s`` after it, do not count (at a new operating point the tuner takes
+        up the model's error along directions the last one did not observe: 1-4 % of the
+        compressor-turbine flow capacity within 10 s on fault-free worn engines). The
+        summed move dpsi is what the residuals would show had the tuner not followed,
+        r = y + J dpsi (seed 1 eq. 13), fitted as a departure is (:func:`fit_health`, the
+        same bounds and chi-square gate, at least ``drift_moved`` signals predicted over
+        their level): a move of the tuned health the measurements do not see is not a
+        change of the engine. A call needs a parameter of ``drift_params`` to have moved by
+        more than ``drift_pct`` % in a plausible direction over at least
+        ``drift_steady_s`` steady seconds (from ``drift_after_s`` on: the tuner has
+        acquired the engine as found). A ``component_fault`` event detail, the module that
+        of the fit; the window then restarts."""
         c = self.config
         every = self._frames(1.0)
-        if not judged or self.phase != "idle" or not health:
+        if not judged or self.phase != "idle" or not health or operating is None:
             self._hist.clear()
+            self._op_acc = [0.0, 0.0, 0.0, 0.0]
             return None
+        # The operating point averaged over the second (the readings' noise, 0.2 % of rated
+        # load and 0.3 K, is over the steadiness limits per frame).
+        acc = self._op_acc
+        for i, v in enumerate(operating):
+            acc[i] += float(v)
+        acc[3] += 1.0
         if k % every:
             return None
+        load, t0, p0 = (v / acc[3] for v in acc[:3])
+        self._op_acc = [0.0, 0.0, 0.0, 0.0]
         if k < self._frames(c.drift_after_s) or (
                 self.k_call >= 0 and k - self.k_call < self._frames(2.0 * c.drift_window_s)):
             # (After a call the tuner goes on settling on the new engine for a while.)
+            self._hist.clear()
             return None
-        self._hist.append((k, {p: float(health.get(p, 1.0)) for p in c.drift_params}))
+        h = {p: float(health.get(p, 1.0)) for p in HEALTH_PARAMS}
+        steady = True
+        if self._hist:
+            _, _, (l1, t1, q1), _ = self._hist[-1]
+            rated = self.jacobian.model.params.rated_power_w
+            steady = (abs(load - l1) <= c.drift_load_pct / 100.0 * rated
+                      and abs(t0 - t1) <= c.drift_t0_k
+                      and abs(p0 - q1) <= c.drift_p0_pct / 100.0 * max(abs(q1), 1.0))
+        if not steady:
+            self._k_unsteady = k
+        settled = steady and k - self._k_unsteady > self._frames(c.drift_settle_s)
+        self._hist.append((k, h, (load, t0, p0), settled))
         n = round(c.drift_window_s) + 1
         while len(self._hist) > n:
             self._hist.popleft()
-        if len(self._hist) < min(n, 11):
+        # The move over the steady seconds: each second both ends of which are settled.
+        dpsi = dict.fromkeys(HEALTH_PARAMS, 0.0)
+        steady_s = 0
+        for (_, a, _, sa), (_, b, _, sb) in itertools.pairwise(self._hist):
+            if sa and sb:
+                steady_s += 1
+                for p in HEALTH_PARAMS:
+                    dpsi[p] += b[p] - a[p]
+        if steady_s < c.drift_steady_s:
             return None
-        k0, old = self._hist[0]
-        now = self._hist[-1][1]
-        moved = {p: now[p] - old[p] for p in c.drift_params}
-        lo, hi = {p: BOUNDS[p][0] for p in moved}, {p: BOUNDS[p][1] for p in moved}
         limit = c.drift_pct / 100.0
-        loss = {p: d for p, d in moved.items()
-                if (d < -limit and lo[p] < 0.0) or (d > limit and hi[p] > 0.0)}
-        if not loss:
+        if not any((dpsi[p] < -limit and BOUNDS[p][0] < 0.0)
+                   or (dpsi[p] > limit and BOUNDS[p][1] > 0.0) for p in c.drift_params):
             return None
-        top = max(abs(d) for d in loss.values())
-        part = [p for p, d in moved.items() if abs(d) >= 0.5 * top
-                and ((d < 0.0 and lo[p] < 0.0) or (d > 0.0 and hi[p] > 0.0))]
+        rows = [i for i, y in enumerate(self.y) if y is not None and i not in self._skip]
+        J = self.jacobian.at(load, t0, p0, health, self.sigma_a)
+        if J is None or len(rows) < 3:
+            return None
+        d = [dpsi[p] for p in HEALTH_PARAMS]
+        r = [self.y[i] + sum(x * v for x, v in zip(J[i], d, strict=True))  # type: ignore[operator]
+             for i in rows]
+        fit = fit_health([J[i] for i in rows], r, [c.noise_sigma] * len(rows), c.rel_tol,
+                         [self._sig[i] for i in rows], rows=rows, min_moved=c.drift_moved)
+        self.last_fit = fit
+        if not (fit.explained and self.plausible(k, fit)):
+            return None
+        k0 = next(kk for kk, _, _, st in self._hist if st)
         self._hist.clear()
-        dt = 1.0 / self.frame_rate_hz
-        detail = {"module": module_of(part), "by": "tuner_drift",
-                  "losses_pct": {p: round(-100.0 * moved[p], 3) for p in part},
-                  "onset_t": round(k0 * dt, 3), "revised": False,
-                  "evidence": {"window_s": c.drift_window_s, "drift_pct": c.drift_pct}}
-        self.pending_confirm = {"module": detail["module"], "k": k}
-        self.k_call = k
+        detail = self._detail(k, fit, health)
+        detail["by"] = "tuner_drift"
+        detail["onset_t"] = round(k0 / self.frame_rate_hz, 3)
+        detail["evidence"].pop("test_s", None)
+        detail["evidence"]["tuner_drift_pct"] = {p: round(-100.0 * v, 3)
+                                                 for p, v in dpsi.items()}
+        detail["evidence"]["steady_s"] = steady_s
         return detail
 
     def absorbed(self, k: int, judged: bool, operating: tuple[float, float, float] | None,
@@ -481,7 +599,7 @@ class ComponentTest:
         fit = fit_health([J[i] for i in rows], r, [c.noise_sigma] * len(rows), c.rel_tol,
                          [self._sig[i] for i in rows], rows=rows, min_moved=1)
         self.last_fit = fit
-        if not fit.explained:
+        if not (fit.explained and self.plausible(k, fit)):
             return None
         self._steps.clear()
         detail = self._detail(k, fit, health)
@@ -490,6 +608,41 @@ class ComponentTest:
         detail["evidence"]["tuner_step_pct"] = {p: round(-100.0 * v, 3) for p, v in dev.items()}
         detail["evidence"].pop("test_s", None)
         return detail
+
+    def visit(self, k: int, operating: tuple[float, float, float] | None) -> None:
+        """The loads the tuner has seen since it acquired the engine (or re-acquired it after
+        a call): a load more than ``new_load_pct`` % of rated outside that range is a new
+        operating point, for ``new_point_s`` after it was last reached."""
+        if operating is None:
+            return
+        load = float(operating[0])
+        m = self.config.new_load_pct / 100.0 * self.jacobian.model.params.rated_power_w
+        if self._seen is None:
+            self._seen = (load, load)
+            self._load_lp = load
+            return
+        # The range grows with the load low-passed over half new_point_s (a ramp, however
+        # slow, is a move to loads not seen), the load now is judged against it.
+        a = 1.0 - math.exp(-2.0 / (self.frame_rate_hz * self.config.new_point_s))
+        self._load_lp += a * (load - self._load_lp)
+        lo, hi = self._seen
+        if load < lo - m or load > hi + m:
+            self.k_new = k
+        self._seen = (min(lo, self._load_lp), max(hi, self._load_lp))
+
+    def plausible(self, k: int, fit: HealthFit) -> bool:
+        """Whether an explained fit is called: at a new operating point (:meth:`visit`) only
+        a change of at least ``new_point_loss_pct`` % on a parameter. Acquired at one load,
+        the tuned health is uncertain along what that load does not observe; at a new load
+        that error shows as a small health-like departure, and the tuner takes it up (on
+        fault-free worn engines acquired at 10-40 % load: fits of 0.3-0.6 % within 10 s of
+        the first step to a higher load)."""
+        c = self.config
+        if self.k_new < 0 or k - self.k_new > self._frames(c.new_point_s):
+            return True
+        return all(abs(v) * 100.0 >= (c.new_point_pt_pct if p == "pt_eff"
+                                      else c.new_point_loss_pct)
+                   for p, v in zip(fit.params, fit.change, strict=True))
 
     def abrupt(self, i: int) -> bool:
         """Whether signal ``i``'s readings stepped: within the last :data:`ABRUPT_FRAMES`
@@ -542,4 +695,5 @@ class ComponentTest:
         }
         self.pending_confirm = {"module": detail["module"], "k": k}
         self.k_call = k
+        self._seen = None  # the tuner re-acquires the engine here
         return detail

@@ -264,6 +264,16 @@ class ComponentConfig:
     drift_window_s: float = 20.0
     drift_after_s: float = 30.0
     drift_params: tuple[str, ...] = ("comp_eff", "comp_flow", "ct_eff", "ct_flow")
+    drift_load_pct: float = 0.5
+    drift_t0_k: float = 0.1
+    drift_p0_pct: float = 0.05
+    drift_settle_s: float = 3.0
+    drift_steady_s: int = 10
+    drift_moved: int = 1
+    new_load_pct: float = 10.0
+    new_point_s: float = 10.0
+    new_point_loss_pct: float = 1.0
+    new_point_pt_pct: float = 3.0
     step_pct: float = 0.4
     step_s: float = 1.0
     step_trend_s: float = 3.0

@@ -578,7 +578,7 @@ class Supervisor:
         if detail is None:
             detail = ct.absorbed(self.k, judged, operating, health)
         if detail is None:
-            detail = ct.drift(self.k, judged, health)
+            detail = ct.drift(self.k, judged, operating, health)
         if detail is not None:
             events.append(self._event("component_fault", t_wall, **detail))
 
