@@ -227,12 +227,29 @@ class ComponentConfig:
       within a second or two; one signal growing slower is a drift (a sensor's on both
       channels). Several signals growing slowly are a loss the tuner does not keep up with,
       tested whenever.
-    - ``drift_pct``, ``drift_window_s``, ``drift_after_s``: a loss the tuner follows (a
-      ramp): the tuned health lost more than ``drift_pct`` % on a parameter within
-      ``drift_window_s``, from ``drift_after_s`` on (after the tuner's acquisition), on the
-      parameters ``drift_params``: not the power-turbine efficiency, whose tuned value takes
-      up the model's power-turbine and load errors (on fault-free worn engines it moved by
-      1.1-2.2 % within 10 s after 30 s in 5 of 70 acceptance cases), nor combustion.
+    - ``drift_pct``, ``drift_window_s``, ``drift_after_s``, ``drift_params``: a loss the
+      tuner follows (a ramp): the tuned health moved by more than ``drift_pct`` % on a
+      parameter of ``drift_params`` (not the power-turbine efficiency, whose tuned value
+      takes up the model's power-turbine and load errors, nor combustion), summed over the
+      steady seconds of the last ``drift_window_s``, from ``drift_after_s`` on (after the
+      tuner's acquisition).
+    - ``drift_load_pct``, ``drift_t0_k``, ``drift_p0_pct``, ``drift_settle_s``,
+      ``drift_steady_s``: a second is steady when the load (averaged over it) moved by at
+      most ``drift_load_pct`` % of rated, t0 by ``drift_t0_k`` K and p0 by
+      ``drift_p0_pct`` %, and none was unsteady in the ``drift_settle_s`` before; a drift
+      call needs ``drift_steady_s`` steady seconds in its window (at a new load the tuner
+      takes up the model's error along what the last load did not observe: 1-4 % of the
+      compressor-turbine flow capacity within 10 s on 32 of 900 fault-free cases).
+    - ``drift_moved``: the summed move, mapped to the residuals through J, is fitted like a
+      departure and needs this many signals predicted over their level (a move of the
+      tuned health that the measurements do not see is not a change of the engine).
+    - ``new_load_pct``, ``new_point_s``, ``new_point_loss_pct``, ``new_point_pt_pct``: a
+      load more than ``new_load_pct`` % of rated outside the loads seen since the tuner's
+      (re-)acquisition is a new operating point for ``new_point_s``; a call there needs
+      every fitted change of at least ``new_point_loss_pct`` % (the PT efficiency
+      ``new_point_pt_pct`` %), and a departure explained only by smaller ones closes with
+      a re-acquisition of the tuner, no event (fault-free cases acquired at 10-40 % load:
+      fits of 0.3-0.6 %, PT efficiency 1-2 %, within 10 s of the first step up).
     - ``step_pct``, ``step_s``, ``step_trend_s``, ``step_after_s``, ``step_load_pct``: a
       health step the tuner took up (in its acquisition) before the residuals departed: the
       tuned health moved by more than ``step_pct`` % on a parameter of ``drift_params``
@@ -265,8 +282,8 @@ class ComponentConfig:
     drift_after_s: float = 30.0
     drift_params: tuple[str, ...] = ("comp_eff", "comp_flow", "ct_eff", "ct_flow")
     drift_load_pct: float = 0.5
-    drift_t0_k: float = 0.1
-    drift_p0_pct: float = 0.05
+    drift_t0_k: float = 1.0
+    drift_p0_pct: float = 0.5
     drift_settle_s: float = 3.0
     drift_steady_s: int = 10
     drift_moved: int = 1
@@ -283,17 +300,22 @@ class ComponentConfig:
     def __post_init__(self) -> None:
         for name in ("filter_s", "significant_sigma", "noise_sigma", "every_s", "window_s",
                      "settled_s", "reacquire_s", "anchor_s", "drift_pct", "drift_window_s",
-                     "step_pct", "step_s", "step_trend_s", "step_load_pct"):
+                     "step_pct", "step_s", "step_trend_s", "step_load_pct", "drift_load_pct",
+                     "drift_t0_k", "drift_p0_pct", "new_load_pct", "new_point_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"component.{name} must be a finite number > 0, got {v}")
+        if self.drift_steady_s < 1 or self.drift_moved < 1:
+            raise ValueError("component.drift_steady_s and component.drift_moved must be >= 1, "
+                             f"got {self.drift_steady_s} and {self.drift_moved}")
         if self.confirm_points < 1:
             raise ValueError(f"component.confirm_points must be >= 1, got {self.confirm_points}")
         bad = [p for p in self.drift_params if p not in HEALTH_PARAMS]
         if bad:
             raise ValueError(f"component.drift_params: unknown health parameters {bad}")
         for name in ("significant_tau", "rel_tol", "single_s", "decide_s", "drift_after_s",
-                     "onset_s", "step_after_s"):
+                     "onset_s", "step_after_s", "drift_settle_s", "new_point_loss_pct",
+                     "new_point_pt_pct"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"component.{name} must be a finite number >= 0, got {v}")

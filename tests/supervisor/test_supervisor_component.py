@@ -186,3 +186,107 @@ def test_a_step_the_tuner_took_up_is_called_and_its_trend_is_not() -> None:
     # after a test the residuals declined (a sensor's pattern the tuner may have taken up).
     assert _absorbed_calls(15.0, load_step_at_s=14.0) == []
     assert _absorbed_calls(15.0, declined_at_s=14.5) == []
+
+
+def test_a_change_beyond_its_bound_is_not_explained_and_a_tiny_partner_is_dropped() -> None:
+    J = _jacobian()
+    rows = [0, 2, 3, 4]
+    sig = [2.0] * 4
+    ct_eff = 2  # HEALTH_PARAMS index
+
+    def fit_of(loss: float, partner: float = 0.0) -> object:
+        r = [J[i][ct_eff] * -loss + J[i][0] * -partner for i in rows]
+        return fit_health([J[i] for i in rows], r, [1.0] * 4, 0.3, sig, rows=rows)
+
+    fit = fit_of(0.03)
+    assert fit.explained and fit.params == ("ct_eff",), fit
+    # 9 % of ct_eff: the box (6 %) pins the fit at its bound, which explains nothing.
+    assert not fit_of(0.09).explained
+    # ct_eff 3 % with comp_eff 0.2 %: the single parameter, not `several`.
+    fit = fit_of(0.03, 0.002)
+    assert fit.explained and fit.params == ("ct_eff",), fit
+
+
+class _FixedJacobian:
+    """J of the real model at one operating point, for every call (no trims per call)."""
+
+    def __init__(self, J: list[list[float]]) -> None:
+        self.J = J
+        self.model = Jacobian().model
+
+    def at(self, *args: object) -> list[list[float]]:
+        return self.J
+
+
+def _drift_calls(move: dict[str, float], load_ramp: bool = False) -> list[dict]:
+    """60 s of a quiet engine (residuals 0: the tuner follows) whose tuned health moves
+    linearly by ``move`` (multiplier units) from 30 s to 50 s, at a steady load or with
+    the load ramped from 30 % to 90 % of rated over the same 20 s."""
+    from supervisor.component import ComponentTest
+    from supervisor.config import ComponentConfig
+
+    th = load_thresholds()
+    sa = [th.signals[s].sigma_a for s in FIT_SIGNALS]
+    tm = [th.signals[s].tau_min for s in FIT_SIGNALS]
+    ct = ComponentTest(sa, tm, 100.0, ComponentConfig(), jacobian=_FixedJacobian(_jacobian()))
+    calls = []
+    base = {"comp_eff": 0.98, "comp_flow": 0.98, "ct_eff": 0.98, "ct_flow": 0.98,
+            "comb_eff": 1.0, "pt_eff": 0.98}
+    for k in range(6000):
+        t = k / 100.0
+        f = min(max((t - 30.0) / 20.0, 0.0), 1.0)
+        health = {p: v + f * move.get(p, 0.0) for p, v in base.items()}
+        load = (0.3 + 0.6 * f if load_ramp else 0.6) * 15e6
+        op = (load, 288.15, 101325.0)
+        ct.filter([0.0] * len(FIT_SIGNALS))
+        d = ct.step(k, [], True, op, health)
+        if d is None:
+            d = ct.drift(k, True, op, health)
+        if d is not None:
+            calls.append({"t": t, **d})
+    return calls
+
+
+def test_a_drift_is_called_when_the_measurements_see_it_and_not_otherwise() -> None:
+    # A ct_eff loss of 2 % over 20 s: the residuals it would have shown are explained by
+    # ct_eff alone.
+    calls = _drift_calls({"ct_eff": -0.02})
+    assert [c["by"] for c in calls] == ["tuner_drift"], calls
+    assert calls[0]["module"] == "gas_generator_turbine"
+    assert 40.0 <= calls[0]["t"] <= 51.0
+    assert calls[0]["losses_pct"]["ct_eff"] >= 0.99  # drift_pct, 10 s into the ramp
+    # The same move of the tuned health along what the four fit signals do not see (the
+    # null space of J's rows): 2 % of ct_flow and more, no call.
+    J = np.array(_jacobian())[[0, 2, 3, 4]]
+    null = np.linalg.svd(J)[2][-1]
+    null = null * (0.02 / abs(null[3])) * (1.0 if null[3] > 0 else -1.0)
+    move = dict(zip(("comp_eff", "comp_flow", "ct_eff", "ct_flow", "comb_eff", "pt_eff"),
+                    null.tolist(), strict=True))
+    assert abs(J @ null).max() < 1e-6 and move["ct_flow"] > 0.01
+    assert _drift_calls(move) == []
+    # The ct_eff loss while the load ramps: no steady second, no drift call.
+    assert _drift_calls({"ct_eff": -0.02}, load_ramp=True) == []
+
+
+def test_at_a_new_operating_point_a_small_change_is_not_called() -> None:
+    from supervisor.component import ComponentTest, HealthFit
+    from supervisor.config import ComponentConfig
+
+    ct = ComponentTest([1.0] * 5, [1.0] * 5, 100.0, ComponentConfig())
+    rated = ct.jacobian.model.params.rated_power_w
+
+    def fit(p: str, loss_pct: float) -> HealthFit:
+        return HealthFit((p,), (-loss_pct / 100.0,), 0.0, 3, (0.0,) * 5, True)
+
+    for k in range(1000):  # 10 s at 20 % load, then a step to 60 %
+        ct.visit(k, (0.2 * rated, 288.15, 101325.0))
+    assert ct.plausible(999, fit("ct_flow", 0.5))
+    for k in range(1000, 1500):
+        ct.visit(k, (0.6 * rated, 288.15, 101325.0))
+    assert not ct.plausible(1499, fit("ct_flow", 0.5))
+    assert ct.plausible(1499, fit("ct_flow", 1.5))
+    assert not ct.plausible(1499, fit("pt_eff", 2.0))
+    # Once the load has been held there for new_point_s: any change.
+    for k in range(1500, 4000):
+        ct.visit(k, (0.6 * rated, 288.15, 101325.0))
+    assert ct.plausible(3999, fit("ct_flow", 0.5)) and ct.plausible(3999, fit("pt_eff", 2.0))
