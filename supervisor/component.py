@@ -632,17 +632,18 @@ class ComponentTest:
 
     def plausible(self, k: int, fit: HealthFit) -> bool:
         """Whether an explained fit is called: at a new operating point (:meth:`visit`) only
-        a change of at least ``new_point_loss_pct`` % on a parameter. Acquired at one load,
-        the tuned health is uncertain along what that load does not observe; at a new load
-        that error shows as a small health-like departure, and the tuner takes it up (on
-        fault-free worn engines acquired at 10-40 % load: fits of 0.3-0.6 % within 10 s of
-        the first step to a higher load)."""
+        with a change of at least ``new_point_loss_pct`` % and a PT-efficiency change, if
+        any, of at least ``new_point_pt_pct`` %. Acquired at one load, the tuned health is
+        uncertain along what that load does not observe; at a new load that error shows as
+        a small health-like departure, and the tuner takes it up (on fault-free worn
+        engines acquired at 10-40 % load: fits of 0.3-0.6 %, PT efficiency 1-2 %, within
+        10 s of the first step to a higher load)."""
         c = self.config
         if self.k_new < 0 or k - self.k_new > self._frames(c.new_point_s):
             return True
-        return all(abs(v) * 100.0 >= (c.new_point_pt_pct if p == "pt_eff"
-                                      else c.new_point_loss_pct)
-                   for p, v in zip(fit.params, fit.change, strict=True))
+        pct = {p: abs(v) * 100.0 for p, v in zip(fit.params, fit.change, strict=True)}
+        return (max(pct.values(), default=0.0) >= c.new_point_loss_pct
+                and pct.get("pt_eff", math.inf) >= c.new_point_pt_pct)
 
     def abrupt(self, i: int) -> bool:
         """Whether signal ``i``'s readings stepped: within the last :data:`ABRUPT_FRAMES`

@@ -246,10 +246,11 @@ class ComponentConfig:
     - ``new_load_pct``, ``new_point_s``, ``new_point_loss_pct``, ``new_point_pt_pct``: a
       load more than ``new_load_pct`` % of rated outside the loads seen since the tuner's
       (re-)acquisition is a new operating point for ``new_point_s``; a call there needs
-      every fitted change of at least ``new_point_loss_pct`` % (the PT efficiency
-      ``new_point_pt_pct`` %), and a departure explained only by smaller ones closes with
-      a re-acquisition of the tuner, no event (fault-free cases acquired at 10-40 % load:
-      fits of 0.3-0.6 %, PT efficiency 1-2 %, within 10 s of the first step up).
+      a fitted change of at least ``new_point_loss_pct`` % and a PT-efficiency change, if
+      fitted, of at least ``new_point_pt_pct`` %; a departure explained only otherwise
+      closes with a re-acquisition of the tuner, no event (fault-free cases acquired at
+      10-40 % load: fits of 0.3-0.6 %, PT efficiency 1-2 %, within 10 s of the first step
+      up).
     - ``step_pct``, ``step_s``, ``step_trend_s``, ``step_after_s``, ``step_load_pct``: a
       health step the tuner took up (in its acquisition) before the residuals departed: the
       tuned health moved by more than ``step_pct`` % on a parameter of ``drift_params``
