@@ -295,12 +295,30 @@ class Lane:
     # -- one frame ----------------------------------------------------------------------------
 
     def step(self, inputs: LaneInputs) -> LaneOutputs:
-        own = inputs.own
+        """One frame: time, supervisor watch, inputs, the law, the transfer ramp, the status."""
         a = inputs.assignment
         if a is not None and a is not self._assignment:
             self._take_assignment(a)
+        k, t, t_wall, own_vals, dt = self._frame_time(inputs.own)
+        events = self._watch_supervisor(k, a, inputs.alive, t_wall)
+        tables = (own_vals, *self._cross_lane_sources(k, inputs.other, inputs.virtual))
+        rows: list[tuple[Any, ...] | None] = [None, None, None]  # each source read once
+        used = self._select_inputs(tables, rows, dt)
+        t0 = self._ambient_t0(tables, rows)
+        track, controlling = self._tracking(inputs.actuator)
+        first = self._u is None
+        u = self._law_state(track, controlling, own_vals)
+        cmd, limiter = self._governor(u, first, dt)
+        cmd, limiter = self._limiter_loops(u, cmd, limiter, dt)
+        cmd, limiter = self._schedules(cmd, limiter, t0, dt)
+        cmd, limiter = self._clamp(u, cmd, limiter)
+        out = self._transfer(u, cmd, track, controlling, dt)
+        command, status = self._publish(k, t, t_wall, used, out, limiter)
+        return LaneOutputs(command, status, events)
 
-        # Time.
+    def _frame_time(self, own: Any) -> tuple[int, float, float, Any, float]:
+        """Frame index, time, wall stamp and values of the own frame, and dt from the frame
+        times: a repeated frame integrates nothing, a gap at most ``_dt_max``."""
         try:
             k, t, t_wall = own.k, own.t, own.t_wall
             own_vals = own.values
@@ -320,43 +338,38 @@ class Lane:
                 dt = 0.0  # the same frame again: no integration
         self._t_prev = t
         self._k = k
-        # Supervisor lost: hold its last assignment, on the conservative settings; its next
-        # assignment (taken above) sets the mode again.
-        events = self.watch.step(k, a if a is not None else self._assignment, inputs.alive,
-                                 t_wall)
+        return k, t, t_wall, own_vals, dt
+
+    def _watch_supervisor(self, k: int, a: Assignment | None, alive: dict[str, bool] | None,
+                          t_wall: float) -> list[Event]:
+        """Supervisor lost: hold its last assignment, on the conservative settings; its next
+        assignment (taken at the top of the frame) sets the mode again."""
+        events = self.watch.step(k, a if a is not None else self._assignment, alive, t_wall)
         if self.watch.lost and self._mode != "conservative":
             self._switch_mode("conservative")
+        return events
 
-        # Sources: own, the other channel (cross-lane link), the virtual estimate.
+    def _cross_lane_sources(self, k: int, o: SensorFrame | None,
+                            v: VirtualEstimate | None) -> tuple[Any, Any]:
+        """The other channel (cross-lane link) and the virtual estimate, when fresh enough."""
         other_vals = virt_vals = None
-        o = inputs.other
         if o is not None:
             try:
                 if 0 <= k - o.k <= self._max_other_age:
                     other_vals = o.values
             except (AttributeError, TypeError):
                 pass
-        v = inputs.virtual
         if v is not None:
             try:
                 if 0 <= k - v.k <= self._max_virtual_age:
                     virt_vals = v.values
             except (AttributeError, TypeError):
                 pass
-        tables = (own_vals, other_vals, virt_vals)
+        return other_vals, virt_vals
 
-        # Per-signal selection with fallback; validated readings only. Each selected reading
-        # goes through a filter for the loops: two cascaded first-order stages of tau/2, about
-        # the lag of one stage of tau but half the noise on frame-to-frame increments, which
-        # keeps probe noise out of the proportional terms (out of the fuel, out of the
-        # lane-to-lane bump). A filter restarts on the first reading after a hold.
-        good = self._good
-        good_src = self._good_src
-        filt = self._filt
-        stage = self._stage
-        held = self._was_held  # updated in place: previous frame's on entry, this frame's after
-        # Frame times k / rate give a few distinct differences (last bits): their filter
-        # coefficients are kept, not formed again each frame.
+    def _filter_coefficients(self, dt: float) -> tuple[float, ...]:
+        """Each filter stage's gain for this dt. Frame times k / rate give a few distinct
+        differences (last bits): their coefficients are kept, not formed again each frame."""
         coef = self._coefs.get(dt)
         if coef is None:
             if len(self._coefs) >= 64:
@@ -364,8 +377,25 @@ class Lane:
             coef = self._coefs[dt] = tuple(
                 dt / (0.5 * tau + dt) if tau > 0.0 and dt > 0.0 else
                 (1.0 if tau <= 0.0 else 0.0) for tau in self._taus)
+        return coef
+
+    def _select_inputs(self, tables: tuple[Any, Any, Any], rows: list[tuple[Any, ...] | None],
+                       dt: float) -> list[str]:
+        """Per-signal selection with fallback; validated readings only. Returns the source
+        used per control signal ("hold" when none is valid).
+
+        Each selected reading goes through a filter for the loops: two cascaded first-order
+        stages of tau/2, about the lag of one stage of tau but half the noise on
+        frame-to-frame increments, which keeps probe noise out of the proportional terms (out
+        of the fuel, out of the lane-to-lane bump). A filter restarts on the first reading
+        after a hold."""
+        good = self._good
+        good_src = self._good_src
+        filt = self._filt
+        stage = self._stage
+        held = self._was_held  # updated in place: previous frame's on entry, this frame's after
+        coef = self._filter_coefficients(dt)
         used: list[str] = []
-        rows: list[tuple[Any, ...] | None] = [None, None, None]  # each source read once
         for i, _, lo, hi, chain in self._plan:
             for idx in chain:
                 vals = tables[idx]
@@ -399,9 +429,12 @@ class Lane:
                 stage[i] = m
                 filt[i] = f + (m - f) * c
             held[i] = False
-        npt_h = held[0]
-        npt, p3 = filt[0], filt[2]
-        ngg_raw, p3_raw = good[1], good[2]
+        return used
+
+    def _ambient_t0(self, tables: tuple[Any, Any, Any],
+                    rows: list[tuple[Any, ...] | None]) -> float:
+        """Ambient temperature for the corrections: own channel, else the other, else the
+        last plausible one."""
         t0 = None
         for idx in (0, 1):
             vals = tables[idx]
@@ -417,12 +450,13 @@ class Lane:
                 except (TypeError, ValueError, IndexError):
                     pass
         if t0 is None:
-            t0 = self._t0_good
-        else:
-            self._t0_good = t0
+            return self._t0_good
+        self._t0_good = t0
+        return t0
 
-        # Tracking: the applied demand, unless the plant is applying this lane's command.
-        act = inputs.actuator
+    def _tracking(self, act: Actuator | None) -> tuple[float | None, bool]:
+        """The applied demand (None when unreadable) and whether the plant is applying this
+        lane's command."""
         track: float | None = None
         controlling = True
         if act is not None:
@@ -433,30 +467,37 @@ class Lane:
                 controlling = act.lane == self.name
             except (AttributeError, TypeError):
                 controlling = True
+        return track, controlling
 
+    def _law_state(self, track: float | None, controlling: bool, own_vals: Any) -> float:
+        """The loops' shared state ``u`` for this frame."""
         u = self._u
-        first = u is None
         if not controlling and track is not None:
             # Back-calculation: the state of every loop is the applied demand, so this lane's
             # law continues from what the plant applies (bumpless take-over, even from a
             # faulty lane's excursion: the loops then bring the fuel back at their own rate).
-            u = min(max(track, self._wf_min), self._wf_max)
-        elif u is None:  # first frame: start from what the plant applies, else the fuel meter
-            u = track
-            if u is None and own_vals is not None:
-                try:
-                    x = own_vals.get("wf")
-                    if x is not None and 0.0 <= x <= _WF_TRACK_MAX:
-                        u = float(x)
-                except (AttributeError, TypeError, ValueError):
-                    pass
-            if u is None:
-                u = self._wf_min
-            u = min(max(u, self._wf_min), self._wf_max)
+            return min(max(track, self._wf_min), self._wf_max)
+        if u is not None:
+            return u
+        # First frame: start from what the plant applies, else the fuel meter.
+        u = track
+        if u is None and own_vals is not None:
+            try:
+                x = own_vals.get("wf")
+                if x is not None and 0.0 <= x <= _WF_TRACK_MAX:
+                    u = float(x)
+            except (AttributeError, TypeError, ValueError):
+                pass
+        if u is None:
+            u = self._wf_min
+        return min(max(u, self._wf_min), self._wf_max)
 
+    def _governor(self, u: float, first: bool, dt: float) -> tuple[float, str]:
+        """Speed governor on Npt; a held (unverifiable) speed holds the fuel: fail-fixed."""
+        npt_h = self._was_held[0]
+        npt = self._filt[0]
         p = self._p
         limiter = "speed"
-        # Speed governor; a held (unverifiable) speed holds the fuel: fail-fixed.
         if npt is not None and not npt_h:
             restart = first or self._npt_was_held
             e = (self._npt_ref - npt) * self._npt_inv
@@ -472,14 +513,21 @@ class Lane:
             cmd = u
             limiter = "hold"
         self._npt_was_held = npt_h
-        # Limiter loops (velocity-form PI). A loop competes within its band of the limit, and
-        # keeps competing while it is in charge, so it never drops out of the selection while
-        # the fuel rests on it (that would step the fuel to the next candidate). A loop that
-        # just started competing contributes no proportional step. On a held reading a loop
-        # near its limit only forbids more fuel.
+        return cmd, limiter
+
+    def _limiter_loops(self, u: float, cmd: float, limiter: str,
+                       dt: float) -> tuple[float, str]:
+        """Max-limiter loops (velocity-form PI), the lowest wins.
+
+        A loop competes within its band of the limit, and keeps competing while it is in
+        charge, so it never drops out of the selection while the fuel rests on it (that would
+        step the fuel to the next candidate). A loop that just started competing contributes
+        no proportional step. On a held reading a loop near its limit only forbids more
+        fuel."""
         prev = self._own_limiter
+        filt, held = self._filt, self._was_held
         e_lim, on_lim = self._e_lim, self._on_lim
-        for j, (inv, band, kp, ki) in enumerate(p.limits):
+        for j, (inv, band, kp, ki) in enumerate(self._p.limits):
             x = filt[j + 1]
             if x is None:
                 continue
@@ -498,35 +546,48 @@ class Lane:
             else:
                 on_lim[j] = False
             e_lim[j] = e
-        # Acceleration / deceleration schedules in corrected quantities:
-        # Wf / (delta sqrt(theta)) over P3 / delta = Wf / (P3 sqrt(theta)) versus
-        # Ngg / sqrt(theta), so the limit on Wf is table(Ngc) * sqrt(theta) * P3.
-        if ngg_raw is not None and p3_raw is not None:
-            root_theta = math.sqrt(t0 / T_STD_K)
-            ngc = ngg_raw / root_theta
-            acc = p.acc.at(ngc) * root_theta * p3  # filtered: lags a rising P3, errs low (safe)
-            dec = p.decel(ngc, root_theta) * p3_raw  # unfiltered: a filtered fall errs high
-            bf = self._blend_from
-            if bf is not None:
-                w = self._blend_w + self._blend_rate * dt
-                if w >= 1.0:
-                    self._blend_from = None
-                    self._blend_w = 1.0
-                else:
-                    self._blend_w = w
-                    acc = bf.acc.at(ngc) * root_theta * p3 * (1.0 - w) + acc * w
-                    dec = bf.decel(ngc, root_theta) * p3_raw * (1.0 - w) + dec * w
-            if self._accel_on:
-                # The ceiling that holds sm_min_pct; it lies above both sets' schedules on the
-                # defaults, so it acts only on a schedule set beyond what the surge line allows.
-                cap = self._surge.at(ngc) * root_theta * p3
-                if cap < acc:
-                    if cap < cmd:
-                        cmd, limiter = cap, "surge_margin"
-                elif acc < cmd:
-                    cmd, limiter = acc, "accel"
-            if dec > cmd:
-                cmd, limiter = dec, "decel"
+        return cmd, limiter
+
+    def _schedules(self, cmd: float, limiter: str, t0: float,
+                   dt: float) -> tuple[float, str]:
+        """Acceleration (and surge-margin) ceiling and deceleration floor, in corrected
+        quantities: Wf / (delta sqrt(theta)) over P3 / delta = Wf / (P3 sqrt(theta)) versus
+        Ngg / sqrt(theta), so the limit on Wf is table(Ngc) * sqrt(theta) * P3. A mode change
+        blends the two sets' schedules over ``mode_blend_s``."""
+        ngg_raw, p3_raw = self._good[1], self._good[2]
+        if ngg_raw is None or p3_raw is None:
+            return cmd, limiter
+        p = self._p
+        p3 = self._filt[2]
+        root_theta = math.sqrt(t0 / T_STD_K)
+        ngc = ngg_raw / root_theta
+        acc = p.acc.at(ngc) * root_theta * p3  # filtered: lags a rising P3, errs low (safe)
+        dec = p.decel(ngc, root_theta) * p3_raw  # unfiltered: a filtered fall errs high
+        bf = self._blend_from
+        if bf is not None:
+            w = self._blend_w + self._blend_rate * dt
+            if w >= 1.0:
+                self._blend_from = None
+                self._blend_w = 1.0
+            else:
+                self._blend_w = w
+                acc = bf.acc.at(ngc) * root_theta * p3 * (1.0 - w) + acc * w
+                dec = bf.decel(ngc, root_theta) * p3_raw * (1.0 - w) + dec * w
+        if self._accel_on:
+            # The ceiling that holds sm_min_pct; it lies above both sets' schedules on the
+            # defaults, so it acts only on a schedule set beyond what the surge line allows.
+            cap = self._surge.at(ngc) * root_theta * p3
+            if cap < acc:
+                if cap < cmd:
+                    cmd, limiter = cap, "surge_margin"
+            elif acc < cmd:
+                cmd, limiter = acc, "accel"
+        if dec > cmd:
+            cmd, limiter = dec, "decel"
+        return cmd, limiter
+
+    def _clamp(self, u: float, cmd: float, limiter: str) -> tuple[float, str]:
+        """The absolute clamps; the result is the law's new state."""
         if cmd < self._wf_min:
             cmd, limiter = self._wf_min, "wf_min"
         elif cmd > self._wf_max:
@@ -535,12 +596,15 @@ class Lane:
         if cmd != cmd:  # unreachable with validated inputs; never publish NaN
             cmd, limiter = u, "hold"
         self._u = cmd
+        return cmd, limiter
 
-        # Transfer: a standby offers its law's command limited to one frame's ramp from the
-        # applied demand, so a switch at any moment steps the fuel by at most that ramp (a
-        # fast transient, or a law far from a faulty lane's excursion, moves it by more).
-        # Once in charge, the part its law moved beyond the ramp is an offset that the ramp
-        # takes down frame by frame, while the law itself keeps its normal rate.
+    def _transfer(self, u: float, cmd: float, track: float | None, controlling: bool,
+                  dt: float) -> float:
+        """The published command: a standby offers its law's command limited to one frame's
+        ramp from the applied demand, so a switch at any moment steps the fuel by at most that
+        ramp (a fast transient, or a law far from a faulty lane's excursion, moves it by
+        more). Once in charge, the part its law moved beyond the ramp is an offset that the
+        ramp takes down frame by frame, while the law itself keeps its normal rate."""
         r = self._transfer_rate * dt
         out = cmd
         if not controlling and track is not None:
@@ -553,7 +617,12 @@ class Lane:
             out = min(max(cmd + d, self._wf_min), self._wf_max)
         if out != cmd:
             self.transfer_frames += 1
+        return out
 
+    def _publish(self, k: int, t: float, t_wall: float, used: list[str], out: float,
+                 limiter: str) -> tuple[LaneCommand, LaneStatus]:
+        """The command and the heartbeat status; the sources in use are published as structs
+        made once per change (not by every status message)."""
         self._heartbeat += 1
         key = (tuple(used), self._assign_version)
         if key != self._used:
@@ -562,10 +631,9 @@ class Lane:
             srcs = dict(self._assigned)
             fb: dict[str, str] = {}
             for i, s in enumerate(CONTROL_SIGNALS):
-                srcs[s] = good_src[i] if used_t[i] == "hold" else used_t[i]
+                srcs[s] = self._good_src[i] if used_t[i] == "hold" else used_t[i]
                 if used_t[i] != self._assigned[s]:
                     fb[s] = used_t[i]
-            # Published as structs, made once per change (not by every status message).
             self._sources, self._fallbacks = SignalSources(**srcs), SignalFallbacks(**fb)
         role = "active" if self._active == self.name else "standby"
         src = self._src
@@ -578,4 +646,4 @@ class Lane:
             epoch=self._epoch, sources=self._sources, heartbeat=self._heartbeat,
             limiter=limiter, fallbacks=self._fallbacks,
         )
-        return LaneOutputs(command, status, events)
+        return command, status
