@@ -342,6 +342,12 @@ def report_table() -> list[str]:
     return rows
 
 
+_ACTUATOR_READINGS = {
+    "lvdt": "fuel valve position on this channel's LVDT, fraction of stroke (plant/actuator.py)",
+    "coil": "this channel's lane's torque-motor coil current, as its driver monitors it",
+}
+
+
 def measurements_table() -> list[str]:
     rows = [
         "| name | unit | what | sensor range | accepted on the bus |",
@@ -357,7 +363,8 @@ def measurements_table() -> list[str]:
             )
         else:
             unit, elo, ehi = m.EXTRA_MEASUREMENTS[name]
-            what, rng = "non-redundant measurement / extra station", f"{elo:g} … {ehi:g}"
+            what = _ACTUATOR_READINGS.get(name, "non-redundant measurement / extra station")
+            rng = f"{elo:g} … {ehi:g}"
         rows.append(f"| `{name}` | {unit} | {what} | {rng} | {lo:g} … {hi:g} |")
     return rows
 

@@ -79,8 +79,12 @@ EXTRA_MEASUREMENTS: Final = {
     "t4": ("K", 200.0, 2000.0),
     "t45": ("K", 200.0, 1600.0),
     "p45": ("Pa", 0.0, 1.0e6),
+    "lvdt": ("1", 0.0, 1.0),
+    "coil": ("mA", -50.0, 50.0),
 }
-"""Non-redundant measurements (docs/architecture.md "Sensor frames") and extra stations."""
+"""Non-redundant measurements (docs/architecture.md "Sensor frames"), extra stations, and each
+channel's own actuator loop readings: ``lvdt`` the fuel valve position on that channel's LVDT
+(fraction of stroke), ``coil`` that lane's torque-motor coil current (plant/actuator.py)."""
 
 
 def _bounds(lo: float, hi: float) -> tuple[float, float]:
@@ -373,6 +377,9 @@ class Assignment(Envelope, frozen=True, kw_only=True, forbid_unknown_fields=True
     kappa: SignalKappa  # tuner correction factor per signal, 0..1
     channels: SignalChannels  # signal -> hardware channels the tuner may use
     reacquire: bool = False  # a component fault was called: the tuner re-acquires (larger Q)
+    lvdt: dict[Lane, Source] = field(default_factory=dict)  # lane -> the valve position its
+    # servo loop closes on: "own" LVDT channel (absent: own), the "other" lane's, "virtual"
+    # (the valve model); set when an LVDT channel is isolated (plant/actuator.py)
 
     def __post_init__(self) -> None:
         _convert(self, "kappa", SignalKappa)

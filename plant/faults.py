@@ -41,6 +41,7 @@ from typing import Any, Literal
 from bus.config import load_dataclass
 from bus.errors import ConfigError
 from bus.signals import HEALTH_PARAMS, SIGNAL_SPECS, SIGNALS
+from plant.actuator import ACTUATOR_FAULT_KINDS, ActuatorFault, parse_actuator_fault
 
 SensorFaultKind = Literal["bias", "drift", "stuck", "scale", "noise", "out_of_range"]
 SENSOR_FAULT_KINDS: tuple[str, ...] = ("bias", "drift", "stuck", "scale", "noise", "out_of_range")
@@ -95,7 +96,7 @@ class ComponentFault:
         return {"type": "component", **dataclasses.asdict(self)}
 
 
-Fault = SensorFault | ComponentFault
+Fault = SensorFault | ComponentFault | ActuatorFault
 
 
 # ---------------------------------------------------------------------------------- validation
@@ -181,7 +182,8 @@ def parse_component_fault(table: Mapping[str, Any], path: str, where: str) -> Co
 
 
 def parse_fault(table: Mapping[str, Any], path: str, where: str) -> Fault:
-    """A fault of either family: ``signal`` makes it a sensor fault, ``param`` a component one."""
+    """A fault of any family: ``signal`` makes it a sensor fault, ``param`` a component one,
+    ``type = "actuator"`` (or an actuator kind without either) an actuator one."""
     if not isinstance(table, Mapping):
         raise ConfigError(path, where, "a table (fault)", table)
     kind = table.get("type")
@@ -189,8 +191,11 @@ def parse_fault(table: Mapping[str, Any], path: str, where: str) -> Fault:
         return parse_sensor_fault(table, path, where)
     if kind == "component" or (kind is None and "param" in table):
         return parse_component_fault(table, path, where)
-    raise ConfigError(path, where, "a sensor fault (with 'signal') or a component fault "
-                      "(with 'param')", dict(table))
+    if kind == "actuator" or (kind is None and table.get("kind") in ACTUATOR_FAULT_KINDS):
+        return parse_actuator_fault(table, path, where)
+    raise ConfigError(path, where, "a sensor fault (with 'signal'), a component fault "
+                      "(with 'param') or an actuator fault (type = \"actuator\", kind one of "
+                      + ", ".join(ACTUATOR_FAULT_KINDS) + ")", dict(table))
 
 
 # ------------------------------------------------------------------------------- resolution

@@ -35,10 +35,11 @@ from bus.messages import (
 from bus.requests import Answer
 from bus.signals import SIGNALS
 from bus.supervision import SupervisorWatch
-from plant.actuator import FuelValve
+from plant.actuator import ActuatorFault, ServoValve, feedback_channel
 from plant.engine import Ambient, EngineCore, EngineModel, EngineParams, Health, TrimError
 from plant.faults import (
     ComponentFault,
+    Fault,
     SensorFault,
     health_at,
     parse_fault,
@@ -147,7 +148,9 @@ class Plant:
         self.base_health = scenario.health.as_dict()
         cfg = scenario.plant
         wf_full = self.params.wf_full_load_kgps
-        self.valve = FuelValve.build(scenario.actuator, wf_full, self.dt_s)
+        self.servo = ServoValve(scenario.actuator, wf_full, self.dt_s, scenario.seed)
+        self.servo.faults = list(scenario.actuator_faults)
+        self.valve = self.servo.valve
         self.wf_max_kgps = self.valve.wf_max_kgps
         self.wf_shed_kgps = cfg.shed_frac * wf_full
         self.shed_step_kgps = cfg.shed_rate_frac_per_s * wf_full * self.dt_s
@@ -172,7 +175,8 @@ class Plant:
         self._announced_loads: set[int] = set()
         self.k = 0
         self.x: tuple[float, ...] = ()
-        self.wf_kgps = 0.0  # valve output
+        self.wf_kgps = 0.0  # the flow the valve delivers
+        self.valve_kgps = 0.0  # the valve position, in flow units (plant/actuator.py)
         self.demand_kgps = 0.0
         self.last_good_kgps = 0.0
         self.last_good_k = 0
@@ -185,8 +189,8 @@ class Plant:
         self._in_surge = False
         self._health_cache: tuple[dict[str, float], Health] = ({}, Health())
         self._load_frac = scenario.load.initial_frac
-        self._fault_dicts: dict[SensorFault | ComponentFault, dict[str, Any]] = {}
-        self._truth_faults_of: tuple[tuple[SensorFault | ComponentFault, ...],
+        self._fault_dicts: dict[Fault, dict[str, Any]] = {}
+        self._truth_faults_of: tuple[tuple[Fault, ...],
                                      list[dict[str, Any]]] = ((), [])
 
     def stats(self) -> dict[str, Any]:
@@ -248,7 +252,7 @@ class Plant:
                 wf_demand=demand))
             self.source = (source, lane)
         self.demand_kgps = demand
-        self.wf_kgps = self.valve.step(self.wf_kgps, demand)
+        self._move_valve(inputs.assignment, lane, demand, t)
         self._load_frac = self.load_frac(t)
         load_w = self._load_frac * self.params.rated_power_w * self.connected_frac
         if self.scenario.ambient.changes:
@@ -345,8 +349,20 @@ class Plant:
                               "a load and health the engine can be trimmed at", str(exc)) from None
         self.x = tuple(op.x)
         self.wf_kgps = self.demand_kgps = self.last_good_kgps = float(op.wf_kgps)
+        self.valve_kgps = self.servo.demand_kgps = self.wf_kgps
         self.outputs = dict(op.outputs)
         self.sensors.reset(self._true_vector())
+
+    def _move_valve(self, assignment: Assignment | None, lane: str, demand: float,
+                    t: float) -> None:
+        """The actuator loop for frame ``t``: the coil of the lane whose command is applied
+        drives (on a hold or shed, the assigned lane's), its loop closed on the LVDT the
+        assignment names for it."""
+        drive = lane or ("A" if assignment is None else assignment.active_lane)
+        source = "own" if assignment is None else assignment.lvdt.get(drive, "own")
+        self.valve_kgps = self.servo.step(t, self.valve_kgps, demand, drive,
+                                          feedback_channel(drive, source))
+        self.wf_kgps = self.servo.flow(t, self.valve_kgps)
 
     def _choose(self, inputs: PlantInputs) -> tuple[float, str, int, str, str]:
         """Fuel demand, lane, epoch, source and the reason for it (the fallback chain)."""
@@ -403,6 +419,8 @@ class Plant:
                 self._latched[i] = (last[0][j], last[1][j])
         for i, cf in enumerate(self.component_faults):
             self._announce(("c", i), cf, cf.start_s, cf.end_s, t, t_wall, events)
+        for i, af in enumerate(self.servo.faults):
+            self._announce(("a", i), af, af.start_s, af.end_s, t, t_wall, events)
         for i, c in enumerate(self.load_changes):
             if i not in self._announced_loads and c.t_s <= t + eps:
                 self._announced_loads.add(i)
@@ -410,7 +428,7 @@ class Plant:
                     events.append(self._event("load_change", t, t_wall, t_s=c.t_s, frac=c.frac,
                                               ramp_s=c.ramp_s))
 
-    def _announce(self, key: tuple[str, int], f: SensorFault | ComponentFault, start: float,
+    def _announce(self, key: tuple[str, int], f: Fault, start: float,
                   end: float | None, t: float, t_wall: float, events: list[Event]) -> None:
         if key not in self._announced and f.active(t):
             self._announced.add(key)
@@ -470,7 +488,11 @@ class Plant:
             if fault.end_s is not None and fault.end_s <= t:
                 raise ValueError("inject/fault: field 'fault.end_s': expected a time after "
                                  f"the current time {t} s, got {fault.end_s!r}")
-        if isinstance(fault, SensorFault):
+        if isinstance(fault, ActuatorFault):
+            self.servo.faults.append(fault)
+            i = len(self.servo.faults) - 1
+            self._announce(("a", i), fault, fault.start_s, fault.end_s, t, t_wall, events)
+        elif isinstance(fault, SensorFault):
             self.sensor_faults.append(resolve_sensor_fault(fault, self.full_load, "inject/fault"))
             i = len(self.sensor_faults) - 1
             self._announce(("s", i), self.sensor_faults[i], fault.start_s, fault.end_s, t,
@@ -489,10 +511,11 @@ class Plant:
         """The faults acting at ``t``, as specified (sensor faults in signal units)."""
         return [self._as_dict(f) for f in self._acting(t)]
 
-    def _acting(self, t: float) -> tuple[SensorFault | ComponentFault, ...]:
+    def _acting(self, t: float) -> tuple[Fault, ...]:
         return (*(f for f in self.sensor_faults if f.active(t)),
                 *(f for f in self.component_faults if t >= f.start_s and (
-                    f.kind == "deterioration" or f.end_s is None or t < f.end_s)))
+                    f.kind == "deterioration" or f.end_s is None or t < f.end_s)),
+                *(f for f in self.servo.faults if f.active(t)))
 
     def _truth_faults(self, t: float) -> list[dict[str, Any]]:
         """:meth:`active_faults` as the truth messages carry it: the same list while the same
@@ -502,7 +525,7 @@ class Plant:
             self._truth_faults_of = (acting, [self._as_dict(f) for f in acting])
         return self._truth_faults_of[1]
 
-    def _as_dict(self, f: SensorFault | ComponentFault) -> dict[str, Any]:
+    def _as_dict(self, f: Fault) -> dict[str, Any]:
         d = self._fault_dicts.get(f)
         if d is None:
             d = self._fault_dicts[f] = f.as_dict()
@@ -530,22 +553,26 @@ class Plant:
                  health: dict[str, float]) -> PlantOutputs:
         """The frame's messages; ``health`` the true health map of the frame (as cached)."""
         k = self.k
-        # The rows are in MEASURED order, the leading fields of Measurements.
+        # The rows are in MEASURED order, the leading fields of Measurements; each channel
+        # adds its own LVDT and coil readings (plant/actuator.py).
+        (x1, x2), (i1, i2) = self.servo.readings(t, self.valve_kgps)
         frames = (SensorFrame(k=k, t=t, src=SRC, t_wall=t_wall, channel=1,
-                              values=Measurements(*rows[0])),
+                              values=Measurements(*rows[0], lvdt=x1, coil=i1)),
                   SensorFrame(k=k, t=t, src=SRC, t_wall=t_wall, channel=2,
-                              values=Measurements(*rows[1])))
+                              values=Measurements(*rows[1], lvdt=x2, coil=i2)))
         # The engine model's outputs (all floats) are a new map each step, kept by no one
         # else: completed in place.
         values = self.outputs
         values["wf"] = self.wf_kgps
+        values["valve_pos"] = self.valve_kgps / self.servo.stroke_kgps
         values["t0"] = self.ambient.t0_k
         values["p0"] = self.ambient.p0_pa
         frac = self._load_frac
         values["load_frac"] = frac
         values["load_w"] = frac * self.params.rated_power_w * self.connected_frac
         sm = values.pop("surge_margin_pct", None)  # a field of its own (the contract names it)
-        faults = self._truth_faults(t) if self.sensor_faults or self.component_faults else []
+        faults = (self._truth_faults(t) if self.sensor_faults or self.component_faults
+                  or self.servo.faults else [])
         # The cached map itself: it is replaced when the health changes, never changed.
         truth = Truth(k=k, t=t, src=SRC, t_wall=t_wall, values=values,
                       health=health, faults=faults, surge_margin_pct=sm, surged=self.surged)

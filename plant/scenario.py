@@ -20,7 +20,7 @@ from bus.config import load_dataclass, read_toml
 from bus.errors import ConfigError, did_you_mean
 from bus.resources import package_file
 from bus.signals import HEALTH_PARAMS
-from plant.actuator import ActuatorConfig
+from plant.actuator import ActuatorConfig, ActuatorFault, parse_actuator_fault
 from plant.faults import ComponentFault, SensorFault, parse_component_fault, parse_sensor_fault
 from plant.sensors import SensorConfig, load_sensor_config
 
@@ -146,6 +146,7 @@ class Scenario:
     load: LoadSchedule = field(default_factory=LoadSchedule)
     sensor_faults: tuple[SensorFault, ...] = ()
     component_faults: tuple[ComponentFault, ...] = ()
+    actuator_faults: tuple[ActuatorFault, ...] = ()
     sensors: SensorConfig = field(default_factory=SensorConfig)
     actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
     plant: PlantConfig = field(default_factory=PlantConfig)
@@ -175,7 +176,7 @@ _TABLES = {"ambient": AmbientConfig, "health": HealthConfig, "actuator": Actuato
            "plant": PlantConfig}
 _NODE_TABLES = {"lanes", "virtual_sensor", "supervisor"}
 _KNOWN = _SIMPLE | set(_TABLES) | _NODE_TABLES | {"load", "sensor_faults", "component_faults",
-                                                  "sensors"}
+                                                  "actuator_faults", "sensors"}
 
 
 def resolve_scenario_path(name_or_path: str) -> Path:
@@ -252,6 +253,10 @@ def scenario_from_table(table: Mapping[str, Any], path: str) -> Scenario:
         items = _array_of_tables(table["component_faults"], path, "component_faults")
         kw["component_faults"] = tuple(parse_component_fault(t, path, f"component_faults[{i}]")
                                        for i, t in enumerate(items))
+    if "actuator_faults" in table:
+        items = _array_of_tables(table["actuator_faults"], path, "actuator_faults")
+        kw["actuator_faults"] = tuple(parse_actuator_fault(t, path, f"actuator_faults[{i}]")
+                                      for i, t in enumerate(items))
     # The simple fields go through load_dataclass for type checks; tables are already built.
     sc = load_dataclass(Scenario, simple, path)
     sc = dataclasses.replace(sc, path=path, **kw)

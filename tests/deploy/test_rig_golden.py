@@ -60,8 +60,11 @@ start_s = 14.0
 value_pct = 0.1
 """
 
-DIGEST = "e3dc83bec2f6ea94bc541a5adac777422a3699b9b98eb36e6e953ff5c91ed9e6"
-# Moved only by new columns (truth: values.wc_rel, values.pr_surge, surge_margin_pct, surged;
+DIGEST = "1a7b1a0834b29b3e8a800ca8769a6ef8575939de9fab44a14a62e5b88376d880"
+# Moved only by new columns (plant/sensors/1 and /2: values.lvdt, values.coil; plant/truth:
+# values.valve_pos): without them the digest is the one before, e3dc83be...
+# Before that, moved only by new columns
+# (truth: values.wc_rel, values.pr_surge, surge_margin_pct, surged;
 # virtual/estimate: surge_margin_pct; supervisor/assignment: reacquire): without them the digest
 # is the one before, d44cb831...
 BLAS = {"OPENBLAS_CORETYPE": "Haswell", "OPENBLAS_NUM_THREADS": "1"}
