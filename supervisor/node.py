@@ -57,6 +57,7 @@ from bus.messages import (
 )
 from bus.requests import Answer
 from bus.signals import LANE_CHANNEL, LANES, SIGNALS
+from supervisor.actuator import ActuatorCheck
 from supervisor.coefficients.engine import DEFAULT_CALIBRATION_PATH, load_engine_calibration
 from supervisor.coefficients.online import OnlineCoefficients
 from supervisor.component import FIT_SIGNALS, ComponentTest
@@ -204,6 +205,7 @@ class Supervisor:
                 config.frame_rate_hz, config.component)
         self._fit_index = tuple(SIGNALS.index(s) for s in FIT_SIGNALS)
         self._e_mean: list[float | None] = [None] * len(FIT_SIGNALS)
+        self.actuator = ActuatorCheck(config.frame_rate_hz)  # supervisor/actuator.py
 
     def _start_coefficients(self) -> None:
         """Load the calibration and build the monitor; any failure turns it off (an event)."""
@@ -318,6 +320,10 @@ class Supervisor:
         self._check_lanes(inputs, events, t_wall)
         if lanes_held is not None:
             release_lanes(self.lanes, self.k, lanes_held)
+        if not marked:
+            events += [self._event("actuator_fault", t_wall, **d) for d in self.actuator.step(
+                self.k, inputs.sensors, inputs.actuator, self.active_lane,
+                self.actuator.lvdt_sources())]
         answers = self._handle_requests(inputs.requests, events, t_wall)
         self._decide(events, t_wall, virtual is not None)
         self.kappa = kappa = self._kappa(virtual is not None)
@@ -338,6 +344,7 @@ class Supervisor:
                 "model_disagreement": list(self.model_disagreement),
                 "outside_envelope": sorted(self.outside),
                 "coefficients": self._coefficients_copy(),
+                "actuator": self.actuator.summary(),
             },
         )
         assignment = Assignment(
@@ -346,6 +353,7 @@ class Supervisor:
             sources={lane: self._sources_struct(lane, src) for lane, src in self.sources.items()},
             kappa=self._kappa_struct(kappa), channels=self._channels_struct(),
             reacquire=self.component is not None and self.component.phase == "reacquiring",
+            lvdt=self.actuator.lvdt_sources(),
         )
         return SupervisorOutputs(diagnosis, assignment, events, answers)
 
@@ -847,8 +855,11 @@ class Supervisor:
         elif any_hard and not self._channel_clean(active):
             hard = [s for s, d in self.diag.items() if d.state[LANE_CHANNEL[active] - 1] == "hard"]
             reason = f"hard fault on channel {LANE_CHANNEL[active]}: " + ", ".join(hard)
+        elif self.actuator.drive_failed(active):
+            reason = f"lane {active}'s valve driver open (actuator_fault)"
         if reason:
-            if (self._lane_usable(other) and self._channel_clean(other)) or (
+            if (self._lane_usable(other) and self._channel_clean(other)
+                    and not self.actuator.drive_failed(other)) or (
                     self.lanes[active].fault and self._lane_usable(other)):
                 self.active_lane = other
                 changed = True
@@ -895,6 +906,7 @@ class Supervisor:
         if not have_virtual and (self.virtual_seen or not startup):
             why.append("no virtual estimate")
         why += [f"cross-check {s} unresolved" for s in unresolved]
+        why += self.actuator.mode_reasons()
         if cfg.conservative_on_virtual and any_hard:
             why += [f"{s} on virtual" for s, src in self.sources[self.active_lane].items()
                     if src == "virtual"]

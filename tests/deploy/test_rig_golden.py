@@ -60,9 +60,10 @@ start_s = 14.0
 value_pct = 0.1
 """
 
-DIGEST = "1a7b1a0834b29b3e8a800ca8769a6ef8575939de9fab44a14a62e5b88376d880"
+DIGEST = "8c220355e39cdf7eb8825748d940aa6fa9317895d5c7d723e08d3597269c657d"
 # Moved only by new columns (plant/sensors/1 and /2: values.lvdt, values.coil; plant/truth:
-# values.valve_pos): without them the digest is the one before, e3dc83be...
+# values.valve_pos; supervisor/diagnosis: extra.actuator.*): without them the digest is the
+# one before, e3dc83be...
 # Before that, moved only by new columns
 # (truth: values.wc_rel, values.pr_surge, surge_margin_pct, surged;
 # virtual/estimate: surge_margin_pct; supervisor/assignment: reacquire): without them the digest
