@@ -10,6 +10,12 @@ Two kinds of trial, both timed with the supervisor's fault timing chain
   crossing -> confirmed -> isolated -> decision (the assignment with the new epoch) -> new
   lane's command applied by the plant, against the critical time. In process by default
   (fast, deterministic); ``--mode lockstep|realtime`` runs them as five processes.
+- **actuator trials** (``--actuator-trials N``: N of each): ``driver_open`` on the active
+  lane's coil (lane A) at a random frame 2-4 s into the run (chain: onset -> the supervisor's
+  ``actuator_fault`` (class ``driver``) -> decision -> lane B's command applied, against the
+  critical time, and the fuel step at the switch, which must be <= 0.5 %); and ``stuck`` (the
+  valve holds): an ``actuator_fault`` of class ``valve`` and no lane switch. Same modes as
+  the sensor trials.
 - **kill trials** (``--kills``): a realtime five-process run in which the active lane's node
   process gets SIGKILL at a random frame (2-4 s into the run). Chain: kill -> the
   supervisor's ``lane_fault`` (stopped) -> decision -> the other lane's command applied, in
@@ -63,6 +69,14 @@ SIZE_PCT = (5.0, 15.0)  # hard fault sizes, % of the full-load value
 ONSET_AFTER_SETTLE_S = (1.0, 3.0)
 KILL_WINDOW_S = (2.0, 4.0)
 AFTER_S = 1.5  # run time after the onset (the chain ends within the critical time)
+ACTUATOR_FAULT = """
+[[actuator_faults]]
+kind = "{kind}"
+start_s = {start_s!r}
+{more}"""
+ACTUATOR_ONSET_S = (2.0, 4.0)
+STUCK_AFTER_S = 3.0  # a stuck valve shows when the demand moves: the governor's own moves
+FUEL_STEP_MAX_PCT = 0.5
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -70,6 +84,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="sensor-fault trials (default 10, --quick 1)")
     parser.add_argument("--kills", type=int, default=None,
                         help="trials killing the active lane's process (default 3, --quick 1)")
+    parser.add_argument("--actuator-trials", type=int, default=None,
+                        help="actuator trials of each kind, driver_open on the active lane "
+                             "and stuck (default 10, --quick 1)")
     parser.add_argument("--mode", choices=SENSOR_MODES, default="inprocess",
                         help="how sensor trials run (default inprocess; kills are realtime)")
     parser.add_argument("--rate", type=float, default=100.0, help="frame rate [Hz] (default 100)")
@@ -130,28 +147,9 @@ def sensor_trial(i: int, fault: dict[str, Any], mode: str, rate_hz: float, folde
                             rate_hz=rate_hz, seed=seed, load_step=False,
                             extra=FAULT.format(**fault))
     trial: dict[str, Any] = {"trial": i, "seed": seed, "mode": mode, **fault}
-    if mode == "inprocess":
-        from deploy.inprocess import run_scenario
-        from plant.scenario import load_scenario
-
-        stream: list[tuple[str, Any]] = []
-        run_scenario(load_scenario(scenario), lambda key, msg: stream.append((key, msg)),
-                     with_virtual=True, with_supervisor=True)
-    else:
-        from deploy.launcher import DistributedOptions, run_distributed
-
-        out, prefix = folder / f"trial{i}", f"bench/switching{free_port()}"
-        rc = run_distributed(None, DistributedOptions(
-            scenario=scenario, mode=mode, out=out, nodes=full_rig(), prefix=prefix,
-            endpoint=f"tcp/127.0.0.1:{free_port()}", quiet=True, plots=False,
-            priority=priority))
-        trial["exit_code"] = rc
-        if not (out / "recording.mcap").exists():
-            return {**trial, "switched": False, "why": f"no recording (exit code {rc})"}
-        stream = _stream_of_run(out, prefix)
-        summary = out / "summary.json"
-        if summary.exists():
-            trial["late_frames"] = json.loads(summary.read_text())["distributed"]["late_frames"]
+    stream = _run_trial(scenario, mode, folder / f"trial{i}", priority, trial)
+    if stream is None:
+        return {**trial, "switched": False}
     timing = fault_timing(stream, frame_rate_hz=rate_hz)
     trial["critical_time_s"] = timing["critical_time_s"]
     if not timing["faults"]:
@@ -172,6 +170,111 @@ def sensor_trial(i: int, fault: dict[str, Any], mode: str, rate_hz: float, folde
     if mode == "realtime" and chain.get("applied_wall_s") is not None:
         trial["applied_wall_ms"] = chain["applied_wall_s"] * 1e3
     return trial
+
+
+def _run_trial(scenario: Path, mode: str, out: Path, priority: str,
+               trial: dict[str, Any]) -> list[tuple[str, Any]] | None:
+    """Run one trial's scenario; its message stream (None, with ``trial["why"]``, when a
+    multi-process run left no recording). Exit code and late frames go into ``trial``."""
+    if mode == "inprocess":
+        from deploy.inprocess import run_scenario
+        from plant.scenario import load_scenario
+
+        stream: list[tuple[str, Any]] = []
+        run_scenario(load_scenario(scenario), lambda key, msg: stream.append((key, msg)),
+                     with_virtual=True, with_supervisor=True)
+        return stream
+    from deploy.launcher import DistributedOptions, run_distributed
+
+    prefix = f"bench/switching{free_port()}"
+    rc = run_distributed(None, DistributedOptions(
+        scenario=scenario, mode=mode, out=out, nodes=full_rig(), prefix=prefix,
+        endpoint=f"tcp/127.0.0.1:{free_port()}", quiet=True, plots=False,
+        priority=priority))
+    trial["exit_code"] = rc
+    if not (out / "recording.mcap").exists():
+        trial["why"] = f"no recording (exit code {rc})"
+        return None
+    summary = out / "summary.json"
+    if summary.exists():
+        trial["late_frames"] = json.loads(summary.read_text())["distributed"]["late_frames"]
+    return _stream_of_run(out, prefix)
+
+
+def actuator_trial(i: int, kind: str, start_s: float, mode: str, rate_hz: float,
+                   folder: Path, seed: int, priority: str = "fifo") -> dict[str, Any]:
+    """One actuator trial (``driver_open`` on lane A, or ``stuck``); see the module
+    docstring."""
+    more = 'lane = "A"\n' if kind == "driver_open" else ""
+    after = AFTER_S if kind == "driver_open" else STUCK_AFTER_S
+    scenario = rig_scenario(folder, f"bench_switching_{kind}_{i}", duration_s=start_s + after,
+                            rate_hz=rate_hz, seed=seed, load_step=False,
+                            extra=ACTUATOR_FAULT.format(kind=kind, start_s=start_s, more=more))
+    trial: dict[str, Any] = {"trial": i, "seed": seed, "mode": mode, "kind": kind,
+                             "start_s": start_s}
+    stream = _run_trial(scenario, mode, folder / f"{kind}{i}", priority, trial)
+    if stream is None:
+        return {**trial, "ok": False}
+    return {**trial, **actuator_chain(stream, rate_hz, kind)}
+
+
+def actuator_chain(stream: list[tuple[str, Any]], rate_hz: float, kind: str,
+                   critical_time_s: float = 0.1) -> dict[str, Any]:
+    """Onset -> ``actuator_fault`` -> ``lane_switched`` -> the new lane's command applied
+    (frames, as ms), the fuel step at the switch and the verdict ``ok``: a driver fault
+    switched to B and applied within the critical time, the fuel step <= 0.5 %; a stuck
+    valve alarmed as ``valve`` with no switch."""
+    from bus.messages import Event
+
+    events = [m for _, m in stream if isinstance(m, Event)]
+    acts = _actuators(stream)
+    for ev in events:
+        if ev.kind == "supervisor_started":
+            critical_time_s = float(ev.detail.get("critical_time_s") or critical_time_s)
+    onset = next((ev.k for ev in events if ev.kind == "fault_injected"
+                  and dict(ev.detail.get("fault") or {}).get("type") == "actuator"), None)
+    if onset is None:
+        return {"ok": False, "why": "the fault was not injected"}
+
+    def ms(k: int | None) -> float | None:
+        return None if k is None else (k - onset) * 1e3 / rate_hz
+
+    found = next((ev for ev in events if ev.kind == "actuator_fault" and ev.k >= onset), None)
+    switches = [ev for ev in events if ev.kind == "lane_switched" and ev.k >= onset]
+    out: dict[str, Any] = {
+        "onset_k": onset, "critical_time_s": critical_time_s,
+        "found_class": None if found is None else found.detail.get("class"),
+        "found_lane": None if found is None else found.detail.get("lane"),
+        "found_ms": ms(None if found is None else found.k),
+        "switches": len(switches), "decision_ms": ms(switches[0].k if switches else None)}
+    if kind != "driver_open":
+        out["ok"] = out["found_class"] == "valve" and not switches
+        return out
+    applied = next((k for k in sorted(acts) if k >= onset and acts[k].lane == "B"), None)
+    out["applied_ms"] = ms(applied)
+    out["fuel_step"] = fuel_step(acts, applied, onset)
+    if applied is not None and onset in acts and acts[onset].t_wall and acts[applied].t_wall:
+        out["applied_wall_ms"] = (acts[applied].t_wall - acts[onset].t_wall) * 1e3
+    step = out["fuel_step"]
+    out["ok"] = bool(out["found_class"] == "driver" and out["found_lane"] == "A" and applied
+                     is not None and out["applied_ms"] <= critical_time_s * 1e3 + 1e-6
+                     and step is not None and abs(step["pct"]) <= FUEL_STEP_MAX_PCT)
+    return out
+
+
+def summarize_actuator(trials: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per kind: trials, verdicts ok, alarms, switches; for driver_open the chain's stats."""
+    out: dict[str, Any] = {}
+    for kind in ("driver_open", "stuck"):
+        ts = [t for t in trials if t["kind"] == kind]
+        row: dict[str, Any] = {"trials": len(ts), "ok": sum(1 for t in ts if t.get("ok")),
+                               "alarmed": sum(1 for t in ts if t.get("found_class")),
+                               "switched": sum(1 for t in ts if t.get("switches"))}
+        for name in ("found_ms", "decision_ms", "applied_ms", "applied_wall_ms"):
+            row[name] = stats([t[name] for t in ts if t.get(name) is not None])
+        row["fuel_step_pct"] = stats([t["fuel_step"]["pct"] for t in ts if t.get("fuel_step")])
+        out[kind] = row
+    return out
 
 
 class _Killer:
@@ -336,7 +439,7 @@ KILL_STEPS = ("detected", "decision", "applied")
 
 
 def run(trials: int, kills: int, mode: str, rate_hz: float, seed: int, keep: str | None,
-        priority: str = "fifo") -> dict[str, Any]:
+        priority: str = "fifo", actuator_trials: int = 0) -> dict[str, Any]:
     from supervisor.config import load_thresholds
 
     settle_s = load_thresholds().settle_s
@@ -345,12 +448,19 @@ def run(trials: int, kills: int, mode: str, rate_hz: float, seed: int, keep: str
         sensor = [sensor_trial(i, draw_fault(rng, settle_s, rate_hz), mode, rate_hz, folder,
                                seed * 1000 + i, priority) for i in range(trials)]
         killed = [kill_trial(i, rng, rate_hz, folder, priority) for i in range(kills)]
+        actuator = []
+        for i in range(actuator_trials):
+            for kind in ("driver_open", "stuck"):
+                start = round(round(rng.uniform(*ACTUATOR_ONSET_S) * rate_hz) / rate_hz, 6)
+                actuator.append(actuator_trial(i, kind, start, mode, rate_hz, folder,
+                                               seed * 1000 + 500 + i, priority))
     return {"benchmark": "switching", "mode": mode, "rate_hz": rate_hz, "seed": seed,
             "priority": priority,
             "settle_s": settle_s, "machine": machine(),
-            "sensor_trials": sensor, "kill_trials": killed,
+            "sensor_trials": sensor, "kill_trials": killed, "actuator_trials": actuator,
             "summary": {"sensor": summarize(sensor, SENSOR_STEPS),
-                        "kill": summarize(killed, KILL_STEPS)}}
+                        "kill": summarize(killed, KILL_STEPS),
+                        "actuator": summarize_actuator(actuator)}}
 
 
 def plot(res: dict[str, Any], path: Path) -> None:
@@ -396,16 +506,21 @@ def _fmt(d: dict[str, float] | None) -> str:
 def main(args: argparse.Namespace) -> int:
     trials = args.trials if args.trials is not None else (1 if args.quick else 10)
     kills = args.kills if args.kills is not None else (1 if args.quick else 3)
-    if not 0 <= trials <= 200 or not 0 <= kills <= 50 or trials + kills == 0:
-        raise UserError(f"--trials 0..200 and --kills 0..50, not both 0; got {trials}, {kills}")
+    act = (args.actuator_trials if args.actuator_trials is not None
+           else (1 if args.quick else 10))
+    if (not 0 <= trials <= 200 or not 0 <= kills <= 50 or not 0 <= act <= 200
+            or trials + kills + act == 0):
+        raise UserError("--trials 0..200, --kills 0..50 and --actuator-trials 0..200, not all "
+                        f"0; got {trials}, {kills}, {act}")
     if not 10.0 <= args.rate <= 1000.0:
         raise UserError(f"--rate: expected 10..1000 Hz, got {args.rate}")
     png = png_path(args)
-    res = run(trials, kills, args.mode, args.rate, args.seed, args.keep, args.priority)
+    res = run(trials, kills, args.mode, args.rate, args.seed, args.keep, args.priority, act)
     s, kk = res["summary"]["sensor"], res["summary"]["kill"]
     crit = s.get("critical_time_s") or kk.get("critical_time_s")
     rows = _chain_rows("sensor trials: switched to B", args.mode, "onset", SENSOR_STEPS, s)
     rows += _chain_rows("kill trials: switched", "realtime", "kill", KILL_STEPS, kk)
+    rows += _actuator_rows(res["summary"]["actuator"], args.mode)
     rows += [("  supervisor's lane command deadline", "-" if kk["command_deadline_ms"] is None
               else f"{kk['command_deadline_ms']:.0f} ms"),
              ("critical time", "-" if crit is None else f"{crit * 1e3:.0f} ms")]
@@ -423,6 +538,13 @@ def main(args: argparse.Namespace) -> int:
               f", detected {_ms(t.get('detected_ms'))}, applied {_ms(t.get('applied_ms'))}"
               f" (wall {_ms(t.get('applied_wall_ms'))}), fuel step {_pct(t.get('fuel_step'))}"
               f"{_why(t)}")
+    for t in res["actuator_trials"]:
+        print(f"  actuator {t['trial']:>2}: {t['kind']:>11} at {t['start_s']:.2f} s: found "
+              f"{t.get('found_class') or '-'} {t.get('found_lane') or ''} "
+              f"{_ms(t.get('found_ms'))}, switches {t.get('switches', '-')}"
+              + (f", applied {_ms(t.get('applied_ms'))}, fuel step {_pct(t.get('fuel_step'))}"
+                 if t["kind"] == "driver_open" else "")
+              + f": {'ok' if t.get('ok') else 'NOT ok'}{_why(t)}")
     write_json(res, args.out)
     if png is not None:
         plot(res, png)
@@ -441,6 +563,24 @@ def _chain_rows(title: str, mode: str, start: str, steps: tuple[str, ...],
             (f"  new lane's fuel vs before {start} [%]", _fmt(x["new_lane_vs_onset_pct"])),
             ("  within the critical time", f"{x.get('within_critical_time', '-')} of "
                                            f"{x['timed']}")]
+
+
+def _actuator_rows(summary: dict[str, Any], mode: str) -> list[tuple[str, Any]]:
+    """The table rows of the actuator trials."""
+    d, s = summary["driver_open"], summary["stuck"]
+    if not d["trials"] and not s["trials"]:
+        return []
+    return [("actuator trials: driver_open on lane A",
+             f"{d['ok']} of {d['trials']} switched and applied in the critical time with a fuel "
+             f"step <= {FUEL_STEP_MAX_PCT} % ({mode})"),
+            ("  onset -> actuator_fault", _fmt(d["found_ms"])),
+            ("  onset -> applied", _fmt(d["applied_ms"])),
+            ("  onset -> applied (wall)", _fmt(d["applied_wall_ms"])),
+            ("  fuel step at the switch [%]", _fmt(d["fuel_step_pct"])),
+            ("actuator trials: stuck valve",
+             f"{s['ok']} of {s['trials']} alarmed (valve) without a switch; switched "
+             f"{s['switched']}"),
+            ("  onset -> actuator_fault", _fmt(s["found_ms"]))]
 
 
 def _ms(x: float | None) -> str:

@@ -169,6 +169,23 @@ def test_switching_quick_times_a_random_sensor_fault_and_a_lane_kill(
     assert "onset -> applied" in text and "kill -> applied" in text
 
 
+def test_switching_actuator_trials_switch_on_an_open_driver_and_not_on_a_stuck_valve(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    res = _bench(tmp_path, "switching", "--trials", "0", "--kills", "0",
+                 "--actuator-trials", "1", "--seed", "4")
+    driver, stuck = res["actuator_trials"]
+    assert (driver["kind"], stuck["kind"]) == ("driver_open", "stuck")
+    assert 2.0 <= driver["start_s"] <= 4.0 and driver["onset_k"] == round(driver["start_s"] * 100)
+    # in process the chain is deterministic: the open coil is found, lane B applied in time
+    assert (driver["found_class"], driver["found_lane"], driver["switches"]) == ("driver", "A", 1)
+    assert driver["found_ms"] <= driver["decision_ms"] < driver["applied_ms"] <= 100.0
+    assert abs(driver["fuel_step"]["pct"]) <= 0.5 and driver["ok"]
+    assert (stuck["found_class"], stuck["switches"], stuck["ok"]) == ("valve", 0, True)
+    s = res["summary"]["actuator"]
+    assert (s["driver_open"]["ok"], s["stuck"]["ok"], s["stuck"]["switched"]) == (1, 1, 0)
+    assert "actuator trials: driver_open on lane A" in capsys.readouterr().out
+
+
 def test_switching_draws_differ_but_repeat_with_the_seed() -> None:
     import numpy as np
 
@@ -212,7 +229,9 @@ def test_requests_quick_counts_applied_and_answered_per_way(tmp_path: Path) -> N
 
 
 @pytest.mark.parametrize("argv", [["latency", "--rate", "0"], ["campaign", "--cases", "0"],
-                                  ["switching", "--trials", "0", "--kills", "0"],
+                                  ["switching", "--trials", "0", "--kills", "0",
+                                   "--actuator-trials", "0"],
+                                  ["switching", "--actuator-trials", "-1"],
                                   ["switching", "--out", "/nonexistent/dir/x.json"],
                                   ["throughput", "--duration", "-1"],
                                   ["requests", "--n", "0"], ["requests", "--rate", "0"]])
