@@ -11,11 +11,13 @@ the plant's applied demand (``plant/actuator``):
   nominal valve driven by the applied demand (the same first-order lag, slew and limits).
 - **LVDT cross-check**: channel 1 against channel 2.
 - **analytical flow check**, per channel: the flow its LVDT position gives through the flow law
-  (and the flow meter's lag) against the measured fuel flow, both flow channels agreeing.
+  (and the flow meter's lag) against the measured fuel flow, both flow channels agreeing (a
+  flow channel off the other, a ``wf`` sensor fault, stops it for ``wf_disagree_hold_s``).
 
 Every residual is a difference over its noise sigma, the sigma formed from the instruments'
 noise (``ActuatorCheckConfig``), low-passed over ``filter_frames``; a residual over
-``k_sigma`` for ``persistence`` frames (``coil_persistence`` for the coils) is confirmed. What
+``k_sigma`` for ``persistence`` frames (``coil_persistence`` for the coils,
+``flow_persistence`` for the flow) is confirmed. What
 is found:
 
 ==============================================  ==========  ==================================
@@ -70,6 +72,8 @@ class ActuatorCheckConfig:
     filter_frames: float = 5.0
     persistence: int = 10
     coil_persistence: int = 3
+    flow_persistence: int = 50  # a flow loss is no emergency: half a second of evidence
+    wf_disagree_hold_s: float = 2.0  # the flow channels disagreed: no flow check this long
     resync_s: float = 0.5  # after a finding or a lane change the valve model follows the LVDT
 
 
@@ -101,6 +105,8 @@ class ActuatorCheck:
         self._sig_wf_cross = math.sqrt(2.0) * c.wf_sigma * g
         self._sig_coil_drive = math.hypot(c.coil_sigma_ma, c.coil_gain_ma * c.lvdt_sigma)
         self._resync_frames = round(c.resync_s * frame_rate_hz)
+        self._wf_hold = round(c.wf_disagree_hold_s * frame_rate_hz)
+        self._wf_ok_from = 0  # first frame the flow channels count as agreeing again
         self.x_model: float | None = None  # valve model position [kg/s units]
         self._meter: list[float | None] = [None, None]  # lagged LVDT flow per channel
         self._f: dict[str, list[float]] = {n: [0.0, 0.0] for n in ("track", "flow")}
@@ -183,6 +189,10 @@ class ActuatorCheck:
         events: list[dict[str, Any]] = []
         self._coil_check(k, drive, demand, x, coil, lvdt_source, events)
         r_track, r_cross, r_flow, wf_agree = self._residuals(x, pos, wf)
+        # A flow channel off the other (a wf sensor fault) stops the flow check for a while.
+        if not wf_agree:
+            self._wf_ok_from = k + self._wf_hold
+        wf_agree = k >= self._wf_ok_from
         self.residuals = {"track": r_track, "cross": r_cross, "flow": r_flow,
                           "coil": self._coil_r}
         # a coil going open moves the valve off the model: the coil check has the word
@@ -221,7 +231,7 @@ class ActuatorCheck:
             events.append(self._found("valve", k, finding=self.valve_failed))
         # Flow: both positions' flow off the measured flow, the flow channels agreeing.
         flow_over = wf_agree and all(r > over for r in r_flow) and lvdt_quiet
-        if self._persist("flow", flow_over) and not self.flow_failed:
+        if self._persist("flow", flow_over, c.flow_persistence) and not self.flow_failed:
             self.flow_failed = True
             ratio = self._wf_mean / (measured * 1.0) if measured > 0.0 else math.nan
             events.append(self._found("flow", k, finding="measured flow "

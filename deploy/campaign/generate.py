@@ -22,6 +22,7 @@ import numpy as np
 
 from bus.corrected import P_STD_PA, T_STD_K
 from bus.signals import HEALTH_PARAMS
+from deploy.campaign.actuator import actuator_fault
 from deploy.campaign.spec import SIZED, CampaignSpec, FaultClass
 from plant.engine import Ambient, EngineModel, EngineParams, Health
 from supervisor.config import DEFAULT_THRESHOLDS_PATH, Thresholds, load_thresholds, toml_value
@@ -179,6 +180,13 @@ def make_case(spec: CampaignSpec, i: int, th: Thresholds, full: dict[str, float]
         s, ch = signals[int(rng.integers(len(signals)))], int(rng.integers(1, 3))
         add(_kind(fc, rng), s, ch, t_f)
         add(_kind(fc, rng), s, 3 - ch, round(t_f + delay, 2))
+    actuator: list[dict[str, Any]] = []
+    act_truth: dict[str, Any] = {}
+    if fc.name == "actuator":
+        af, act_truth = actuator_fault(fc, t_f, rng)
+        actuator.append(af)
+        if af["kind"] in ("stuck", "sluggish"):
+            _load_move(spec, fc, load, t_f, rng, top)
     comp_truth: dict[str, Any] = {}
     if fc.name in ("component", "component_sensor"):
         faults_c, comp_truth = _component_faults(fc, t_f, rng)
@@ -202,6 +210,8 @@ def make_case(spec: CampaignSpec, i: int, th: Thresholds, full: dict[str, float]
         table["sensor_faults"] = sensor
     if component:
         table["component_faults"] = component
+    if actuator:
+        table["actuator_faults"] = actuator
     if spec.supervisor:
         table["supervisor"] = dict(spec.supervisor)
     # Each sensor's tau_min*sigma_a, for the scorer's size bands.
@@ -213,6 +223,8 @@ def make_case(spec: CampaignSpec, i: int, th: Thresholds, full: dict[str, float]
     if component:
         meta["t_component_fault"] = t_f
         meta["component"] = comp_truth
+    if actuator:
+        meta["actuator"] = act_truth
     return Case(index=i, name=name, fault_class=fc.name, table=table, faults=infos, meta=meta)
 
 

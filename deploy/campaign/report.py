@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from scipy.stats import chi2
 
+from deploy.campaign.actuator import actuator_lines, actuator_summary
 from deploy.campaign.score import UNDETERMINED
 from deploy.campaign.spec import FAULT_CLASSES, ONE_CHANNEL
 
@@ -224,6 +225,7 @@ def summarise(rows: Sequence[dict[str, Any]], sessions: Sequence[dict[str, Any]]
             "npt_excursion_pct": _pct([r["npt_excursion_pct"] for r in ok]),
         },
         "component": component_summary(ok),
+        "actuator": actuator_summary(ok),
         "worst": worst_cases(rows, (meta or {}).get("out", "OUT")),
         "throughput": throughput(rows, sessions),
     }
@@ -492,6 +494,7 @@ def markdown(s: dict[str, Any]) -> str:
     lines += [f"| {x['truth']} | {x['cause']} | {x['call']} | {x['cases']} |"
               for x in s["coefficient_calls"]]
     lines += component_lines(s.get("component"))
+    lines += actuator_lines(s.get("actuator"))
     lines += ["", "## Worst cases", ""]
     if s["worst"]:
         lines += ["| case | class | why | rerun |", "| --- | --- | --- | --- |"]

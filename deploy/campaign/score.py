@@ -50,10 +50,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from bus.signals import LANE_CHANNEL
+from deploy.campaign.actuator import actuator_score
 from supervisor.coefficients.online import UNDETERMINED
 
 ALARM_KINDS = ("fault_confirmed", "fault_isolated", "crosscheck_unresolved", "lane_switched",
-               "mode_changed")
+               "mode_changed", "actuator_fault")
 EPISODE_GAP_S = 1.0
 COMPONENT_LOSS = 0.01
 """Health loss (fraction of new) from which the coefficient monitor's truth is ``component``."""
@@ -102,8 +103,10 @@ def truth_from_json(d: dict[str, Any]) -> Truth:
 
 def first_fault_s(info: dict[str, Any]) -> float:
     """Start of the case's first fault (sensor or component), inf without any."""
+    act = info.get("actuator")
     return min([float(f["start_s"]) for f in info.get("faults", ())]
-               + [float(info.get("t_component_fault", math.inf))])
+               + [float(info.get("t_component_fault", math.inf)),
+                  float(act["start_s"]) if act else math.inf])
 
 
 def expected_class(fault: dict[str, Any], tau_ratio: dict[str, float]) -> str | None:
@@ -279,6 +282,7 @@ def score_case(events: Sequence[dict[str, Any]], truth: Truth,
         "npt_excursion_pct": _npt_excursion(truth, t_first),
         "critical_time_s": critical,
         **component,
+        **actuator_score(sup, info),
     }
 
 

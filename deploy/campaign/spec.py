@@ -17,6 +17,7 @@ from typing import Any
 from bus.config import load_dataclass, read_toml
 from bus.errors import ConfigError, UserError, did_you_mean
 from bus.signals import HEALTH_PARAMS, SIGNALS
+from plant.actuator import ACTUATOR_FAULT_KINDS as ACTUATOR_KINDS
 from plant.faults import SENSOR_FAULT_KINDS
 from plant.scenario import LOAD_FRAC_MAX
 
@@ -32,7 +33,9 @@ COMPONENT_KINDS = ("step", "deterioration", "pair", "fod")
 """Component fault kinds: a step of one parameter, a loss ramped over ``deterioration_s``
 (one parameter), a step of two parameters at once, foreign-object damage (compressor flow
 capacity and efficiency falling together)."""
-FAULT_CLASSES = ("fault_free", *ONE_CHANNEL, *MULTI, *COMMON, *COMPONENT)
+ACTUATOR = ("actuator",)
+"""One fault of the fuel actuator loop (deploy/campaign/actuator.py)."""
+FAULT_CLASSES = ("fault_free", *ONE_CHANNEL, *MULTI, *COMMON, *COMPONENT, *ACTUATOR)
 SIZED = ("bias", "drift", "scale")
 """Sensor fault kinds that take a size (``size_pct`` or ``size_tau``)."""
 
@@ -54,6 +57,8 @@ CLASS_FIELDS: dict[str, set[str]] = {
     "common_mode": _COMMON | _SENSOR | _SIZE | {"kinds"},
     "component": _COMMON | _COMP,
     "component_sensor": _COMMON | _SENSOR | _SIZE | _KINDS | _COMP,
+    "actuator": _COMMON | {"actuator_kinds", "sluggish_factor", "flow_factor", "lvdt_bias_pct",
+                           "lvdt_drift_pct_s", "load_move_frac", "load_delay_s"},
 }
 """The fields each fault class accepts (anything else is an error)."""
 
@@ -103,6 +108,11 @@ class FaultClass:
     loss_pct: tuple[float, ...] = (1.0, 4.0)  # component: health loss, % of new
     component_kinds: tuple[str, ...] = ("step", "deterioration")
     deterioration_s: tuple[float, ...] = (5.0, 15.0)  # deterioration: time to reach the loss
+    actuator_kinds: tuple[str, ...] = ACTUATOR_KINDS  # actuator: the kinds drawn from
+    sluggish_factor: tuple[float, ...] = (3.0, 8.0)  # actuator: on the servo time constant
+    flow_factor: tuple[float, ...] = (0.85, 0.97)  # actuator: flow delivered, of the position's
+    lvdt_bias_pct: tuple[float, ...] = (0.5, 3.0)  # actuator: % of stroke, either sign
+    lvdt_drift_pct_s: tuple[float, ...] = (0.05, 0.5)  # actuator: % of stroke per second
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -234,6 +244,15 @@ def _fault_class(name: str, value: Any, path: str) -> FaultClass:
         if k not in COMPONENT_KINDS:
             raise ConfigError(path, f"{where}.component_kinds",
                               "kinds from " + ", ".join(COMPONENT_KINDS), k)
+    for k in fc.actuator_kinds:
+        if k not in ACTUATOR_KINDS:
+            raise ConfigError(path, f"{where}.actuator_kinds",
+                              "kinds from " + ", ".join(ACTUATOR_KINDS), k)
+    if not fc.actuator_kinds:
+        raise ConfigError(path, f"{where}.actuator_kinds", "at least one kind", [])
+    for fld, lo, hi in (("sluggish_factor", 1.0001, 100.0), ("flow_factor", 0.0001, 0.9999),
+                        ("lvdt_bias_pct", 0.0, 100.0), ("lvdt_drift_pct_s", 0.0, 100.0)):
+        _range(getattr(fc, fld), path, f"{where}.{fld}", lo=lo, hi=hi)
     for fld, lo, hi in (("noise_factor", 1.0, 1e3), ("load_move_frac", 0.0, LOAD_FRAC_MAX),
                         ("load_delay_s", 0.0, 1e6), ("loss_pct", 0.0, 50.0),
                         ("deterioration_s", 0.0, 1e6)):
