@@ -3,12 +3,17 @@
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 import tomllib
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
+from bus.session import free_port
 from deploy.inprocess import run_scenario
 from deploy.outputs import RunRecorder
 from plant.scenario import scenario_from_table
@@ -117,3 +122,30 @@ def test_an_lvdt_fault_is_isolated_and_the_loop_closes_on_the_other_channel(
     else:
         assert abs(before) < 0.25 * bias_kgps
     assert ts["supervisor/assignment"]["lvdt.A" if channel == 1 else "lvdt.B"][-1] == "other"
+
+
+def test_lockstep_gives_the_inprocess_actuator_events_at_the_same_frames(
+        tmp_path: Path) -> None:
+    """Five processes over zenoh, frame for frame as in process: the open coil found, the
+    lanes switched (the new message fields go through the codec both ways)."""
+    scenario = tmp_path / "act.toml"
+    scenario.write_text(BASE.replace("duration_s = 3.5", "duration_s = 1.0")
+                        + fault("driver_open", onset_s=0.5, lane="A"))
+
+    def events(mode: str) -> list[tuple[int, str, str, str]]:
+        out = tmp_path / mode
+        argv = [sys.executable, "-m", "deploy.cli", "run", str(scenario), "--mode", mode,
+                "--out", str(out), "--no-plots", "--quiet"]
+        if mode != "inprocess":
+            argv += ["--endpoint", f"tcp/127.0.0.1:{free_port()}",
+                     "--prefix", f"test/act{free_port()}"]
+        proc = subprocess.run(argv, capture_output=True, text=True, timeout=180, check=False)
+        assert proc.returncode == 0, proc.stderr
+        rows = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
+        return [(e["k"], e["src"], e["kind"], json.dumps(e["detail"], sort_keys=True))
+                for e in rows if e["kind"] != "node_report"]
+
+    ref = events("inprocess")
+    assert [kind for _, src, kind, _ in ref if src == "supervisor"].count("actuator_fault") == 1
+    assert any(kind == "lane_switched" for _, _, kind, _ in ref)
+    assert events("lockstep") == ref
