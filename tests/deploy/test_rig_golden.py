@@ -60,8 +60,12 @@ start_s = 14.0
 value_pct = 0.1
 """
 
-DIGEST = "e3dc83bec2f6ea94bc541a5adac777422a3699b9b98eb36e6e953ff5c91ed9e6"
-# Moved only by new columns (truth: values.wc_rel, values.pr_surge, surge_margin_pct, surged;
+DIGEST = "8c220355e39cdf7eb8825748d940aa6fa9317895d5c7d723e08d3597269c657d"
+# Moved only by new columns (plant/sensors/1 and /2: values.lvdt, values.coil; plant/truth:
+# values.valve_pos; supervisor/diagnosis: extra.actuator.*): without them the digest is the
+# one before, e3dc83be...
+# Before that, moved only by new columns
+# (truth: values.wc_rel, values.pr_surge, surge_margin_pct, surged;
 # virtual/estimate: surge_margin_pct; supervisor/assignment: reacquire): without them the digest
 # is the one before, d44cb831...
 BLAS = {"OPENBLAS_CORETYPE": "Haswell", "OPENBLAS_NUM_THREADS": "1"}
