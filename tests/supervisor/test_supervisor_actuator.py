@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from bus.session import free_port
-from deploy.rig.inprocess import run_scenario
 from deploy.outputs.files import ColumnSink
+from deploy.rig.inprocess import run_scenario
 from plant.scenario import scenario_from_table
 
 ONSET_S = 1.5
