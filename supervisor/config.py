@@ -290,6 +290,53 @@ class ComponentConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class SequentialConfig:
+    """The sequential test on the channels' difference (``supervisor.sequential``;
+    docs/diagnosis.md "Small faults: the sequential test").
+
+    - ``enabled``: run it at all.
+    - ``shift_sigma``: the one-channel bias the CUSUM is designed for, in multiples of the
+      channel's noise sigma (the test's nu is ``shift_sigma`` / sqrt 2: the difference's noise
+      is sqrt 2 sigma).
+    - ``threshold``: the CUSUM threshold h, in log-likelihood units: the one-sided false-alarm
+      run length (Siegmund) at the default is 4e10 frames (13 years at 100 Hz per signal and
+      side), and the largest decision function over the fault-free calibration frames is
+      well under it (``python -m deploy.calibrate_sequential``, docs/diagnosis.md).
+    - ``before_s``, ``after_s``, ``guard_s``: the placing windows: the mean residuals of
+      ``after_s`` of the latest frames against those of ``before_s`` ending ``guard_s`` before
+      the estimated onset; nothing is placed before ``after_s`` has passed since it.
+    - ``near_frac``: the healthy channel's residual may have changed by at most this fraction
+      of the change of the channels' difference (the model's own change across the onset).
+    - ``history_s``: how far back the residuals are kept (an onset older than this, a slow
+      drift's, is placed from what is kept).
+    - ``duplex``: also in duplex, the hard channel (still in range) as the witness.
+    """
+
+    enabled: bool = True
+    shift_sigma: float = 2.0
+    threshold: float = 23.0
+    before_s: float = 1.0
+    after_s: float = 0.5
+    guard_s: float = 0.1
+    near_frac: float = 0.25
+    history_s: float = 20.0
+    duplex: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("shift_sigma", "threshold", "before_s", "after_s", "history_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"sequential.{name} must be a finite number > 0, got {v}")
+        if not (math.isfinite(self.guard_s) and self.guard_s >= 0.0):
+            raise ValueError(f"sequential.guard_s must be a finite number >= 0, got {self.guard_s}")
+        if not 0.0 < self.near_frac < 0.5:
+            raise ValueError(f"sequential.near_frac must be in (0, 0.5), got {self.near_frac}")
+        if self.history_s < self.before_s + self.after_s + self.guard_s:
+            raise ValueError("sequential.history_s must be >= before_s + after_s + guard_s, "
+                             f"got {self.history_s}")
+
+
+@dataclass(frozen=True, slots=True)
 class SupervisorConfig:
     """Everything about the supervisor that is not a measured threshold.
 
@@ -359,6 +406,7 @@ class SupervisorConfig:
     model did since then (docs/diagnosis.md, "No cascades")."""
     coefficients: CoefficientConfig = field(default_factory=CoefficientConfig)
     component: ComponentConfig = field(default_factory=ComponentConfig)
+    sequential: SequentialConfig = field(default_factory=SequentialConfig)
 
     def __post_init__(self) -> None:
         if not (self.frame_rate_hz > 0.0 and math.isfinite(self.frame_rate_hz)):

@@ -32,6 +32,7 @@ from msgspec import Struct
 from bus.signals import SIGNAL_SPECS
 from supervisor.config import SignalThresholds, SupervisorConfig
 from supervisor.residuals import in_range, lowpass_alpha
+from supervisor.sequential import SequentialTest
 
 STATE_RANK = {"ok": 0, "soft": 1, "hard": 2}
 NOT_AVAILABLE = math.nan  # a residual that cannot be computed (no reading, no virtual value)
@@ -170,6 +171,18 @@ class SignalDiagnoser:
                                soft.hysteresis * cfg.soft_cross_check,
                                soft.hysteresis * cfg.noise_ratio)
         self._sigma_ratio = th.sigma / th.sigma_a  # a difference over sigma -> over sigma_a
+        # The sequential test on the channels' difference (docs/diagnosis.md "Small faults").
+        sq = cfg.sequential
+        fr = cfg.frame_rate_hz
+        self._seq = (SequentialTest(sq.shift_sigma / math.sqrt(2.0), sq.threshold,
+                                    round(sq.before_s * fr), round(sq.after_s * fr),
+                                    round(sq.guard_s * fr), sq.near_frac,
+                                    round(sq.history_s * fr), _place_soft)
+                     if sq.enabled else None)
+        self._seq_scale = 1.0 / (math.sqrt(2.0) * th.sigma)
+        self._seq_mode = -1  # -1 off, 2 triplex, 0/1 duplex with that channel live
+        self._seq_last: int | None = None  # the channel the test placed the change on last
+        self.sequential_alarm = False  # in alarm and not placed: the signal leaves the tuner
 
     # -- one frame ---------------------------------------------------------------------------
     def step(self, z: tuple[float | None, float | None], z_virtual: float | None,
@@ -295,6 +308,12 @@ class SignalDiagnoser:
         if both and noisy:
             cand = _place_noise(q, self._confirm.noise, cand)
             hold = _place_noise(q, self._release.noise, hold)
+        seq = self._sequential(z, valid, live, e_raw, z_virtual)
+        if seq is not None:
+            cand = _place_at(cand, seq, "sequential")
+            hold = _place_at(hold, seq, "sequential")
+        elif self._seq_last is not None:
+            hold = _place_at(hold, self._seq_last, "sequential")
         self.common_pattern = cand is not None and cand[2][0] == "common_mode"
         self.model_disagreement = self.common_pattern and not common_ok
         if not common_ok:
@@ -329,7 +348,7 @@ class SignalDiagnoser:
         # never left silent.
         healthy = state[0] == "ok" and state[1] == "ok"
         unplaced = (have_virtual and both and healthy
-                    and (r_ccs > cfg.soft_cross_check or noisy))
+                    and (r_ccs > cfg.soft_cross_check or noisy or self.sequential_alarm))
         self._unplaced = self._unplaced + 1 if unplaced else 0
         if self._unplaced >= self._unplaced_frames and not self.unresolved:
             self.unresolved = unresolved_now = True
@@ -337,6 +356,10 @@ class SignalDiagnoser:
         if self.unresolved and have_virtual and not healthy:
             self.unresolved = False  # placed after all: the isolation says where
 
+        if self.sequential_alarm and not r_cc_f > th.cc_threshold:
+            # A disagreement too small for the per-sample cross-check (a large one is the
+            # cross-check's to confirm, a few frames later, as before).
+            confirmed_by = confirmed_by or "sequential"
         confirmed_now = bool(confirmed_by) and not self.fault_confirmed
         if confirmed_now:
             self.fault_confirmed = True
@@ -350,6 +373,50 @@ class SignalDiagnoser:
             isolated=tuple(isolated),
             unresolved=unresolved_now,
         )
+
+    def _sequential(self, z: tuple[float | None, float | None], valid: list[bool],
+                    live: list[bool], e_raw: list[float | None],
+                    z_virtual: float | None) -> int | None:
+        """One frame of the sequential test (:mod:`supervisor.sequential`): the channel it
+        places a change of the channels' difference on this frame, or None.
+
+        Triplex (both channels live and ok): either channel. Duplex (one channel hard but
+        reading in range, not stuck, the other live and ok; ``sequential.duplex``): the hard
+        channel is the witness and only the live one can be named; a change placed on the
+        hard channel (it drifts, or reads a stuck value while the engine moves) restarts the
+        test. The test restarts whenever the mode changes.
+        """
+        test = self._seq
+        if test is None:
+            return None
+        st = self.state
+        mode = -1
+        if live[0] and live[1]:
+            if st[0] == "ok" and st[1] == "ok":
+                mode = 2
+        elif (self.config.sequential.duplex and valid[0] and valid[1] and self._hard_still < 10
+              and (st[0] == "hard") != (st[1] == "hard")):
+            j = 0 if live[0] else 1
+            if st[j] == "ok":
+                mode = j
+        if mode != self._seq_mode:
+            self._seq_mode = mode
+            self._seq_last = None
+            test.clear()
+        if mode < 0:
+            self.sequential_alarm = False
+            return None
+        ch = test.step((z[0] - z[1]) * self._seq_scale,  # type: ignore[operator]
+                       e_raw[0], e_raw[1], z_virtual)
+        if mode < 2 and ch is not None and ch != mode:
+            ch = self._seq_last = None
+            test.clear()  # the witness moved, not the live channel
+        if ch is not None:
+            self._seq_last = ch
+        elif not test.alarm:
+            self._seq_last = None
+        self.sequential_alarm = test.alarm
+        return ch
 
     def _count(self, live: list[bool], cand: PatternView, hold: PatternView,
                r_soft: list[float], r_hard: list[float], isolated: list[Isolation]) -> str:
@@ -495,6 +562,10 @@ class SignalDiagnoser:
         self._unplaced = 0
         self._witness_ref.clear()
         self._inband = None
+        if self._seq is not None:
+            self._seq.clear()
+        self._seq_last = None
+        self.sequential_alarm = False
         if self.state == ["ok", "ok"]:
             self.fault_confirmed = False
             self.unresolved = False
@@ -550,6 +621,18 @@ def _place_noise(q: list[float], ratio: float, pattern: Pattern | None) -> Patte
                 pattern = [False, False], [False, False], ["", ""]
             pattern[1][i] = True
             pattern[2][i] = "noise"
+    return pattern
+
+
+def _place_at(pattern: Pattern | None, channel: int, reason: str) -> Pattern:
+    """``pattern`` with ``channel`` a soft candidate for ``reason`` when no other rule points
+    at either channel (None: the rules point nowhere)."""
+    if pattern is not None and (any(pattern[0]) or any(pattern[1])):
+        return pattern
+    if pattern is None:
+        pattern = [False, False], [False, False], ["", ""]
+    pattern[1][channel] = True
+    pattern[2][channel] = reason
     return pattern
 
 

@@ -209,7 +209,8 @@ def make_case(spec: CampaignSpec, i: int, th: Thresholds, full: dict[str, float]
     meta = {"tau_sigma": tau_sigma, "tau_ratio": {s: t.tau_max / t.tau_min
                                                    for s, t in th.signals.items()},
             "drift_ramp_s": spec.timing.drift_ramp_s,
-            "band_edges_tau": list(spec.timing.band_edges_tau), "wf_full_kgps": full["wf"]}
+            "band_edges_tau": list(spec.timing.band_edges_tau),
+            "band_edges_sigma": list(spec.timing.band_edges_sigma), "wf_full_kgps": full["wf"]}
     if component:
         meta["t_component_fault"] = t_f
         meta["component"] = comp_truth
@@ -225,9 +226,10 @@ def _sensor_fault(spec: CampaignSpec, fc: FaultClass, kind: str, signal: str, ch
                   full: dict[str, float]) -> tuple[dict[str, Any], dict[str, Any]]:
     """The scenario entry of one sensor fault and its truth record (size in tau units)."""
     f: dict[str, Any] = {"signal": signal, "channel": channel, "kind": kind, "start_s": start}
-    tau_sigma = th.signals[signal].tau_min * th.signals[signal].sigma_a
+    sig = th.signals[signal]
+    tau_sigma = sig.tau_min * sig.sigma_a
     info: dict[str, Any] = {"signal": signal, "channel": channel, "kind": kind,
-                            "start_s": start, "size_tau": None}
+                            "start_s": start, "size_tau": None, "size_sigma": None}
     if kind in SIZED:
         sign = 1.0 if rng.random() < 0.5 else -1.0
         ramp = spec.timing.drift_ramp_s if kind == "drift" else 1.0
@@ -235,11 +237,17 @@ def _sensor_fault(spec: CampaignSpec, fc: FaultClass, kind: str, signal: str, ch
             size = _u(rng, fc.size_pct)
             f["value_pct"] = _sig(sign * size / ramp)
             size_tau = size / 100.0 * full[signal] / tau_sigma
+        elif fc.sizes_sigma is not None:
+            pick = fc.sizes_sigma[int(rng.integers(len(fc.sizes_sigma)))]
+            size_tau = pick * sig.sigma / tau_sigma
+            units = sign * size_tau * tau_sigma
+            f["value"] = _sig(units / full[signal] if kind == "scale" else units / ramp)
         else:
             size_tau = _u(rng, fc.size_tau)  # type: ignore[arg-type]
             units = sign * size_tau * tau_sigma
             f["value"] = _sig(units / full[signal] if kind == "scale" else units / ramp)
         info["size_tau"] = round(size_tau, 4)
+        info["size_sigma"] = round(size_tau * tau_sigma / sig.sigma, 4)
     elif kind == "noise":
         f["value"] = round(_u(rng, fc.noise_factor), 3)
     return f, info

@@ -119,6 +119,7 @@ def summarise(rows: Sequence[dict[str, Any]], sessions: Sequence[dict[str, Any]]
             "class_accuracy": _ratio(n_right, len(scored)),
             "detection_p50_s": _pct([f["detection_latency_s"] for f in fs])["p50"],
         })
+    by_sigma = sigma_bands(faults, order)
     by_class = []
     for cls in FAULT_CLASSES:
         rs = [r for r in ok if r["fault_class"] == cls]
@@ -203,6 +204,7 @@ def summarise(rows: Sequence[dict[str, Any]], sessions: Sequence[dict[str, Any]]
         },
         "by_class": by_class,
         "by_class_band": by_band,
+        "by_class_band_sigma": by_sigma,
         "confusion": {"labels": labels, "matrix": matrix},
         "latency_s": {
             "detection_all": _pct([f["detection_latency_s"] for f in sensor]),
@@ -228,6 +230,41 @@ def summarise(rows: Sequence[dict[str, Any]], sessions: Sequence[dict[str, Any]]
         "throughput": throughput(rows, sessions),
     }
     return summary
+
+
+SIGMA_DEADLINES_S = (5.0, 10.0)
+"""The sigma-band table counts the faults isolated within these times of their onset."""
+
+
+def sigma_bands(faults: Sequence[tuple[str, dict[str, Any]]],
+                order: dict[str, int]) -> list[dict[str, Any]]:
+    """Per fault class and size band in multiples of the channel's noise sigma
+    (``band_sigma``, docs/campaigns.md): detection, isolation, isolation latency and the
+    faults isolated within each of :data:`SIGMA_DEADLINES_S`; for drifts also those isolated
+    before the drift reached 5 sigma (from its rate: ``size_sigma`` after the ramp time)."""
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
+    for cls, f in faults:
+        if f.get("band_sigma", "n/a") != "n/a":
+            groups[(cls, f["band_sigma"])].append(f)
+    out = []
+    for (cls, band), fs in sorted(groups.items(), key=lambda kv: (order.get(kv[0][0], 99),
+                                                                  _band_key(kv[0][1]))):
+        lat = [f["isolation_latency_s"] for f in fs if f["isolated"]]
+        row: dict[str, Any] = {
+            "class": cls, "band": band, "faults": len(fs),
+            "detected": sum(f["detected"] for f in fs),
+            "isolated": sum(f["isolated"] for f in fs),
+            "isolation_latency_s": _pct(lat),
+        }
+        for d in SIGMA_DEADLINES_S:
+            row[f"within_{d:g}s"] = sum(x <= d for x in lat)
+        if cls == "drift":
+            row["before_5_sigma"] = sum(
+                f["isolated"] and f.get("drift_ramp_s") is not None
+                and f["isolation_latency_s"] <= 5.0 / f["size_sigma"] * f["drift_ramp_s"]
+                for f in fs)
+        out.append(row)
+    return out
 
 
 def component_summary(rows: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
@@ -461,6 +498,19 @@ def markdown(s: dict[str, Any]) -> str:
               f"{frac(b['detected'], b['faults'])} | {frac(b['isolated'], b['faults'])} | "
               f"{frac(b['class_right'], b['class_scored'])} | "
               f"{_f(b['detection_p50_s'])} |" for b in s["by_class_band"]]
+    lines += ["", "## Per fault class and size band in sigma", "",
+              "Size bands in multiples of each signal's channel noise sigma; isolated within "
+              "5 s and 10 s of the onset (drifts: before they reach 5 sigma).", "",
+              "| class | band [sigma] | faults | detected | isolated | isolation p50 / p90 / max "
+              "[s] | within 5 s | within 10 s | drift before 5 sigma |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines += [f"| {b['class']} | {b['band']} | {b['faults']} | "
+              f"{frac(b['detected'], b['faults'])} | {frac(b['isolated'], b['faults'])} | "
+              f"{_f(b['isolation_latency_s']['p50'])} / {_f(b['isolation_latency_s']['p90'])}"
+              f" / {_f(b['isolation_latency_s']['max'])} | "
+              f"{frac(b['within_5s'], b['faults'])} | {frac(b['within_10s'], b['faults'])} | "
+              f"{frac(b['before_5_sigma'], b['faults']) if 'before_5_sigma' in b else '-'} |"
+              for b in s.get("by_class_band_sigma", [])]
     lines += ["", "## Per case class", "",
               "| class | cases | all detected | all isolated | wrong isolations | false alarms "
               "| coefficient call right |", "| --- | --- | --- | --- | --- | --- | --- |"]

@@ -7,7 +7,8 @@
 - ``truth``: what the run's ``plant/truth`` and ``plant/actuator`` streams say that the events
   do not (:class:`Truth`, cut from the run's series by :func:`truth_from_series`);
 - ``info``: the case record of :meth:`deploy.campaign.generate.Case.info` (fault class,
-  each sensor fault with signal, channel, kind, start and size in tau_min*sigma_a);
+  each sensor fault with signal, channel, kind, start and size in tau_min*sigma_a and in
+  the channel's noise sigma);
 
 and returns one JSON-ready result row. Definitions (docs/campaigns.md "Scoring"):
 
@@ -118,7 +119,8 @@ def expected_class(fault: dict[str, Any], tau_ratio: dict[str, float]) -> str | 
 
 
 def size_band(size_tau: float | None, edges: Sequence[float]) -> str:
-    """The size band label of a fault size in multiples of tau_min*sigma_a."""
+    """The size band label of a fault size in multiples of tau_min*sigma_a (or, with the
+    sigma edges, of the channel's sigma)."""
     if size_tau is None:
         return "n/a"
     lo = 0.0
@@ -187,6 +189,7 @@ def score_case(events: Sequence[dict[str, Any]], truth: Truth,
     faults = list(info.get("faults", ()))
     tau_ratio = info.get("tau_ratio", {})
     edges = info.get("band_edges_tau", (1.0, 2.0, 5.0, 20.0))
+    edges_sigma = info.get("band_edges_sigma", (1.5, 2.0, 3.0, 5.0, 10.0))
     sup = [e for e in events if e.get("src", "supervisor") == "supervisor"]
     started = _of(sup, "supervisor_started")
     critical = float(started[0]["detail"].get("critical_time_s", DEFAULT_CRITICAL_S)
@@ -213,6 +216,9 @@ def score_case(events: Sequence[dict[str, Any]], truth: Truth,
         row: dict[str, Any] = {
             "signal": s, "channel": ch, "kind": f["kind"], "start_s": t0, "masked": masked,
             "size_tau": f.get("size_tau"), "band": size_band(f.get("size_tau"), edges),
+            "size_sigma": f.get("size_sigma"),
+            "drift_ramp_s": info.get("drift_ramp_s") if f["kind"] == "drift" else None,
+            "band_sigma": size_band(f.get("size_sigma"), edges_sigma),
             "expected_class": exp, "detected": det_t is not None,
             "isolated": bool(iso), "isolated_class": got,
             "class_ok": None if exp is None or got is None else got == exp,

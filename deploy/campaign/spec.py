@@ -38,7 +38,7 @@ SIZED = ("bias", "drift", "scale")
 
 _COMMON = {"weight"}
 _SENSOR = {"signals"}
-_SIZE = {"size_pct", "size_tau"}
+_SIZE = {"size_pct", "size_tau", "sizes_sigma"}
 _KINDS = {"kinds", "noise_factor"}
 _COMP = {"params", "loss_pct", "component_kinds", "deterioration_s"}
 CLASS_FIELDS: dict[str, set[str]] = {
@@ -95,6 +95,7 @@ class FaultClass:
     signals: tuple[str, ...] = SIGNALS
     size_pct: tuple[float, ...] | None = None  # % of the signal's full-load value
     size_tau: tuple[float, ...] | None = None  # multiples of tau_min * sigma_a
+    sizes_sigma: tuple[float, ...] | None = None  # multiples of the channel's sigma, one drawn
     kinds: tuple[str, ...] = ("bias", "drift")  # sensor kinds of the multi/combined classes
     noise_factor: tuple[float, ...] = (3.0, 10.0)
     load_move_frac: tuple[float, ...] = (0.1, 0.3)  # stuck: the load move after it
@@ -111,6 +112,7 @@ class FaultTiming:
     second_delay_s: tuple[float, ...] = (3.0, 8.0)  # second fault after the first
     drift_ramp_s: float = 10.0  # a drift's size is what it reaches after this long
     band_edges_tau: tuple[float, ...] = (1.0, 2.0, 5.0, 20.0)  # size bands, tau_min*sigma_a
+    band_edges_sigma: tuple[float, ...] = (1.5, 2.0, 3.0, 5.0, 10.0)  # size bands, sigma
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -243,11 +245,17 @@ def _fault_class(name: str, value: Any, path: str) -> FaultClass:
                           list(fc.kinds))
     sized = name in SIZED or (name in (*MULTI, *COMMON, "component_sensor")
                               and any(k in SIZED for k in fc.kinds))
-    if fc.size_pct is not None and fc.size_tau is not None:
-        raise ConfigError(path, f"{where}.size_tau", "size_pct or size_tau, not both", "both")
-    if sized and fc.size_pct is None and fc.size_tau is None:
-        raise ConfigError(path, f"{where}.size_pct", "a size range (size_pct or size_tau)",
-                          "missing")
+    given = [f for f in ("size_pct", "size_tau", "sizes_sigma") if getattr(fc, f) is not None]
+    if len(given) > 1:
+        raise ConfigError(path, f"{where}.{given[1]}",
+                          "one of size_pct, size_tau or sizes_sigma", " and ".join(given))
+    if sized and not given:
+        raise ConfigError(path, f"{where}.size_pct",
+                          "a size range (size_pct or size_tau) or sizes_sigma", "missing")
+    if fc.sizes_sigma is not None and not (
+            fc.sizes_sigma and all(math.isfinite(x) and x > 0.0 for x in fc.sizes_sigma)):
+        raise ConfigError(path, f"{where}.sizes_sigma", "a list of sizes > 0 (sigma)",
+                          list(fc.sizes_sigma))
     for fld in ("size_pct", "size_tau"):
         if getattr(fc, fld) is not None:
             _range(getattr(fc, fld), path, f"{where}.{fld}", lo=0.0)
@@ -290,9 +298,10 @@ def _check(spec: CampaignSpec, path: str) -> None:
     _range(tm.second_delay_s, path, "timing.second_delay_s", lo=0.0)
     if not tm.drift_ramp_s > 0.0:
         raise ConfigError(path, "timing.drift_ramp_s", "a time > 0 s", tm.drift_ramp_s)
-    edges = list(tm.band_edges_tau)
-    if not edges or edges != sorted(edges) or edges[0] <= 0.0:
-        raise ConfigError(path, "timing.band_edges_tau", "rising numbers > 0", edges)
+    for fld in ("band_edges_tau", "band_edges_sigma"):
+        edges = list(getattr(tm, fld))
+        if not edges or edges != sorted(edges) or edges[0] <= 0.0:
+            raise ConfigError(path, f"timing.{fld}", "rising numbers > 0", edges)
     if not spec.classes or not sum(c.weight for c in spec.classes) > 0.0:
         raise ConfigError(path, "faults", "at least one fault class with weight > 0",
                           [c.name for c in spec.classes])

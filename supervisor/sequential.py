@@ -1,0 +1,267 @@
+"""Sequential change detection on the two channels' difference, and placing the change.
+
+The difference of two healthy hardware channels of one signal holds no model error: the
+channels share the true value and the sensor lag (``plant.sensors``), so d = z1 - z2 is their
+noises' difference, white and N(0, 2 sigma^2). A one-channel bias b moves its mean to +-b. A
+threshold on single samples (r_cc > 4.5, seed 1 eq. 9) needs b of several sigma; a sequential
+test accumulates the evidence of every frame, at a rate that grows with b^2, and finds a
+2 sigma bias in a fraction of a second (Basseville & Nikiforov, *Detection of Abrupt Changes*,
+1993, ch. 2.2).
+
+- :class:`Cusum`: Page's two-sided CUSUM for a change of the mean of x = d / (sqrt(2) sigma)
+  from 0 to +-nu (B&N eqs. 2.2.9-2.2.11), with the change time's estimate (the last frame the
+  decision function was 0, B&N eq. 2.2.12).
+- :class:`History`: the two channels' analytical residuals e_c = z_c - z_v over the last
+  frames, with window means in O(1) (running sums).
+- :func:`place_change`: which channel moved, from the change of each channel's residual
+  against the model between a window before the estimated onset and the latest window. The
+  model's error is common to both residuals and slow, so it changes little across the onset,
+  and the channel that moved is the one whose residual changed by (nearly) the whole change
+  of d. It is the rule of :func:`supervisor.logic._place_soft` applied to the *changes* of
+  the residuals rather than to the residuals themselves.
+- :class:`SequentialTest`: the three in one object with :meth:`SequentialTest.step`, as the
+  residual logic (``supervisor.logic.SignalDiagnoser``) uses it.
+
+Pure computation, no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+PlaceRule = Callable[[float, list[float], float], "int | None"]
+
+ARL_CORRECTION = 1.166
+"""Siegmund's overshoot correction of a Gaussian CUSUM's threshold (B&N eq. 5.2.44)."""
+
+
+MODEL_MOVE = 3.0
+"""The placing waits while the model's value moved by more than this many times the change
+of the channels' difference between the windows (:func:`place_change`)."""
+
+
+def arl(h: float, nu: float, mu: float = 0.0) -> float:
+    """Average run length [frames] of a one-sided CUSUM of threshold ``h`` (log-likelihood
+    units) designed for a mean change ``nu`` of unit-variance Gaussian samples, when their
+    mean is ``mu`` (Siegmund's approximation, B&N eq. 5.2.44):
+
+        ARL(mu) = (exp(-2 m b) + 2 m b - 1) / (2 m^2),   m = mu - nu/2,   b = h/nu + 1.166
+
+    ``mu = 0`` gives the mean time between false alarms of one side, ``mu = nu`` the mean
+    detection delay of the design change.
+    """
+    m, b = mu - 0.5 * nu, h / nu + ARL_CORRECTION
+    if abs(m) < 1e-12:
+        return b * b
+    return (math.exp(-2.0 * m * b) + 2.0 * m * b - 1.0) / (2.0 * m * m)
+
+
+def threshold_for_arl(arl0: float, nu: float) -> float:
+    """The least threshold ``h`` whose one-sided false-alarm ARL (:func:`arl` at mu = 0) is
+    at least ``arl0`` frames (bisection; ARL grows monotonically with h)."""
+    lo, hi = 0.0, 1.0
+    while arl(hi, nu) < arl0:
+        hi *= 2.0
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if arl(mid, nu) < arl0 else (lo, mid)
+    return hi
+
+
+class Cusum:
+    """Page's two-sided CUSUM for a change of mean 0 -> +-nu of unit-variance samples x_k.
+
+    The log-likelihood ratio of one sample is s_k = nu (x_k - nu/2) for the rise, and
+    -nu (x_k + nu/2) for the fall (B&N eq. 2.2.9); the decision functions are
+
+        g+_k = max(0, g+_{k-1} + nu (x_k - nu/2))       g-_k = max(0, g-_{k-1} - nu (x_k + nu/2))
+
+    (eq. 2.2.11), and an alarm is raised while either is at least ``h``. The change time is
+    estimated as the frame after the last at which the alarming side was 0 (eq. 2.2.12).
+    The functions are not reset at an alarm: while the change holds they keep rising, and a
+    change that goes away takes them back to 0 (:attr:`alarm` falls).
+    """
+
+    __slots__ = ("_since_neg", "_since_pos", "g_neg", "g_pos", "h", "nu")
+
+    def __init__(self, nu: float, h: float) -> None:
+        if not (math.isfinite(nu) and nu > 0.0 and math.isfinite(h) and h > 0.0):
+            raise ValueError(f"Cusum needs nu > 0 and h > 0, got nu={nu}, h={h}")
+        self.nu, self.h = nu, h
+        self.g_pos = self.g_neg = 0.0
+        self._since_pos = self._since_neg = 0  # frames since that side was last 0
+
+    def clear(self) -> None:
+        self.g_pos = self.g_neg = 0.0
+        self._since_pos = self._since_neg = 0
+
+    def step(self, x: float) -> bool:
+        """Add sample ``x``; whether the test is in alarm after it."""
+        nu = self.nu
+        half = 0.5 * nu * nu
+        g = self.g_pos + nu * x - half
+        if g > 0.0:
+            self.g_pos, self._since_pos = g, self._since_pos + 1
+        else:
+            self.g_pos, self._since_pos = 0.0, 0
+        g = self.g_neg - nu * x - half
+        if g > 0.0:
+            self.g_neg, self._since_neg = g, self._since_neg + 1
+        else:
+            self.g_neg, self._since_neg = 0.0, 0
+        return self.g_pos >= self.h or self.g_neg >= self.h
+
+    @property
+    def alarm(self) -> bool:
+        return self.g_pos >= self.h or self.g_neg >= self.h
+
+    @property
+    def statistic(self) -> float:
+        """max(g+, g-): the decision function compared with ``h``."""
+        return max(self.g_pos, self.g_neg)
+
+    @property
+    def onset_age(self) -> int:
+        """Frames since the estimated change time of the larger side: the first frame of its
+        current run above 0 (0 when that is this frame, or when both sides are at 0)."""
+        since = self._since_pos if self.g_pos >= self.g_neg else self._since_neg
+        return max(since - 1, 0)
+
+
+class History:
+    """The last ``frames`` frames of a few series (the residuals, the model's value), a frame
+    without values allowed, and the mean of each over any window of them in O(1): running
+    sums of the values and of the valid-frame count, kept in a ring."""
+
+    __slots__ = ("_i", "_n", "_sums", "_zero", "frames", "width")
+
+    def __init__(self, frames: int, width: int = 3) -> None:
+        self.frames, self.width = max(2, int(frames)), width
+        # Entry j holds the running sums (series..., valid count) up to and including a frame.
+        self._zero = (0.0,) * width + (0,)
+        self._sums: list[tuple[float, ...]] = [self._zero] * (self.frames + 1)
+        self._i = 0  # ring index of the newest entry
+        self._n = 0  # frames added since clear (capped at self.frames)
+
+    def clear(self) -> None:
+        self._sums = [self._zero] * (self.frames + 1)
+        self._i = self._n = 0
+
+    @property
+    def length(self) -> int:
+        return self._n
+
+    def add(self, values: tuple[float, ...] | None) -> None:
+        """One frame: a value per series, or None (no values this frame)."""
+        last = self._sums[self._i]
+        if values is not None:
+            last = (*(a + b for a, b in zip(last, values, strict=False)), last[-1] + 1)
+        self._i = (self._i + 1) % (self.frames + 1)
+        self._sums[self._i] = last
+        self._n = min(self._n + 1, self.frames)
+
+    def means(self, start_age: int, end_age: int, least: int = 1) -> tuple[float, ...] | None:
+        """The means of the series over the frames from ``start_age`` frames back
+        (exclusive) to ``end_age`` frames back (inclusive; 0 = the newest frame), or None when
+        fewer than ``least`` of them had values or the window is not held."""
+        if not 0 <= end_age < start_age <= self._n:
+            return None
+        m = self.frames + 1
+        a = self._sums[(self._i - start_age) % m]
+        b = self._sums[(self._i - end_age) % m]
+        n = b[-1] - a[-1]
+        if n < max(1, least):
+            return None
+        return tuple((y - x) / n for x, y in zip(a[:-1], b[:-1], strict=True))
+
+
+def place_change(before: tuple[float, ...], after: tuple[float, ...], near_frac: float,
+                 rule: PlaceRule) -> int | None:
+    """The channel (0 or 1) whose residual against the model changed across the onset, or
+    None when it cannot be told.
+
+    With D_c = mean_after(e_c) - mean_before(e_c), a change of channel c's own reading adds to
+    D_c alone, while a change of the model's error m adds the same Dm to both: D_1 - D_2 is
+    the change of d, free of the model. The healthy channel is the one that did not move:
+    ``rule`` (``supervisor.logic._place_soft``) is called with the change of d as the gap, the
+    D_c as the residuals and ``near_frac`` x the gap as the bound of the healthy one, so a
+    channel is named only when the model moved by less than ``near_frac`` of the change
+    across the onset (it would have to move by about the whole change, the other way, to
+    name the wrong one).
+
+    A third value in each window, the model's own value z_v, guards it: when the model moved
+    more than :data:`MODEL_MOVE` times the change of d between the windows, the engine was
+    moving (a load step or ramp), and the model's error, which follows the engine's moves,
+    may have changed by as much as the fault: nothing is placed then. (Not 1 x: a bias on
+    the governed speed's active channel moves the true speed, and the model with it, by the
+    bias itself.)
+    """
+    d = [after[0] - before[0], after[1] - before[1]]
+    gap = abs(d[0] - d[1])
+    if not gap > 0.0:
+        return None
+    if len(before) > 2 and abs(after[2] - before[2]) > MODEL_MOVE * gap:
+        return None
+    return rule(gap, d, near_frac * gap)
+
+
+class SequentialTest:
+    """One signal's sequential test on its channels' difference, and the placing.
+
+    Every frame :meth:`step` takes the difference over its noise, x = (z1 - z2) / (sqrt(2)
+    sigma), the two analytical residuals e_c = z_c - z_v and z_v (None without a virtual
+    value). While the :class:`Cusum` is in alarm, once ``after`` frames have passed since the
+    estimated onset, it compares the mean residuals of the latest ``after`` frames with
+    those of the ``before`` frames that end ``guard`` frames before the onset
+    (:func:`place_change`). The first channel named is kept (:attr:`placed`) while the alarm
+    holds, unless a later window names the other one: the first window after the onset is
+    the closest to it, so the model has had the least time to move (a governed speed's bias
+    moves the engine, and the model with it, over the next seconds).
+    """
+
+    __slots__ = ("after", "before", "cusum", "guard", "history", "near_frac", "placed", "rule")
+
+    def __init__(self, nu: float, h: float, before: int, after: int, guard: int,
+                 near_frac: float, history: int, rule: PlaceRule) -> None:
+        self.cusum = Cusum(nu, h)
+        self.before, self.after, self.guard = max(1, before), max(1, after), max(0, guard)
+        self.near_frac = near_frac
+        self.history = History(max(history, before + after + guard + 1))
+        self.rule = rule
+        self.placed: int | None = None
+
+    def clear(self) -> None:
+        self.cusum.clear()
+        self.history.clear()
+        self.placed = None
+
+    @property
+    def alarm(self) -> bool:
+        return self.cusum.alarm
+
+    def step(self, x: float, e1: float | None, e2: float | None,
+             zv: float | None) -> int | None:
+        """Add one frame (``zv`` the model's value); the channel (0/1) the change is placed
+        on, or None."""
+        self.history.add(None if e1 is None or e2 is None or zv is None else (e1, e2, zv))
+        if not self.cusum.step(x):
+            self.placed = None
+            return None
+        age = self.cusum.onset_age  # the onset was ``age`` frames ago (0: this frame)
+        if age < self.after:
+            return self.placed
+        h = self.history
+        start = min(age + self.guard + self.before, h.length)
+        end = age + self.guard
+        ch = None
+        if start - end >= max(1, self.before // 2):
+            before = h.means(start, end, least=self.before // 2)
+            after = h.means(self.after, 0, least=self.after // 2)
+            if before is not None and after is not None:
+                ch = place_change(before, after, self.near_frac, self.rule)
+        if self.placed is None:
+            self.placed = ch
+        elif ch is not None and ch != self.placed:
+            self.placed = None  # contradicted: start again
+        return self.placed
