@@ -183,6 +183,7 @@ class SignalDiagnoser:
         self._seq_mode = -1  # -1 off, 2 triplex, 0/1 duplex with that channel live
         self._seq_last: int | None = None  # the channel the test placed the change on last
         self.sequential_alarm = False  # in alarm and not placed: the signal leaves the tuner
+        self._witness_now: float | None = None  # duplex: the witness's reference, this frame
 
     # -- one frame ---------------------------------------------------------------------------
     def step(self, z: tuple[float | None, float | None], z_virtual: float | None,
@@ -382,9 +383,11 @@ class SignalDiagnoser:
 
         Triplex (both channels live and ok): either channel. Duplex (one channel hard but
         reading in range, not stuck, the other live and ok; ``sequential.duplex``): the hard
-        channel is the witness and only the live one can be named; a change placed on the
-        hard channel (it drifts, or reads a stuck value while the engine moves) restarts the
-        test. The test restarts whenever the mode changes.
+        channel is the witness, the difference is taken from the witness's reference
+        (:class:`_Trend`, the line fitted after the first channel went hard, so a hard
+        channel's bias or drift is not a change), and only the live one can be named; a
+        change placed on the hard channel (it drifts, or reads a stuck value while the engine
+        moves) restarts the test. The test restarts whenever the mode changes.
         """
         test = self._seq
         if test is None:
@@ -395,7 +398,7 @@ class SignalDiagnoser:
             if st[0] == "ok" and st[1] == "ok":
                 mode = 2
         elif (self.config.sequential.duplex and valid[0] and valid[1] and self._hard_still < 10
-              and (st[0] == "hard") != (st[1] == "hard")):
+              and self._witness_now is not None and (st[0] == "hard") != (st[1] == "hard")):
             j = 0 if live[0] else 1
             if st[j] == "ok":
                 mode = j
@@ -406,8 +409,10 @@ class SignalDiagnoser:
         if mode < 0:
             self.sequential_alarm = False
             return None
-        ch = test.step((z[0] - z[1]) * self._seq_scale,  # type: ignore[operator]
-                       e_raw[0], e_raw[1], z_virtual)
+        d = z[0] - z[1]  # type: ignore[operator]
+        if mode < 2:
+            d -= self._witness_now  # type: ignore[operator]
+        ch = test.step(d * self._seq_scale, e_raw[0], e_raw[1], z_virtual)
         if mode < 2 and ch is not None and ch != mode:
             ch = self._seq_last = None
             test.clear()  # the witness moved, not the live channel
@@ -469,6 +474,7 @@ class SignalDiagnoser:
         the hard channel reads nothing in range), NaN while the reference settles."""
         self.witness_gap = 0.0
         self.witness_moved = False
+        self._witness_now = None
         one_hard = (self.state[0] == "hard") != (self.state[1] == "hard")
         if not (one_hard and live[0] != live[1] and valid[0] and valid[1]):
             if not one_hard:
@@ -490,6 +496,8 @@ class SignalDiagnoser:
             return out
         expected = ref.step(z[0] - z[1], math.sqrt(2.0) * self.th.sigma,  # type: ignore[operator]
                             self._ccs_lag)
+        if ref.line is not None:  # the reference at this frame (the sequential test's)
+            self._witness_now = ref.line[0] + ref.line[1] * (ref.n - 1)
         if ref.n == ref.frames and expected is not None:
             # The reference is set: the filtered difference starts on it, so the filter's
             # own settling after the hard channel's step does not read as a move.
