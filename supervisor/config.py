@@ -298,10 +298,12 @@ class SequentialConfig:
     - ``shift_sigma``: the one-channel bias the CUSUM is designed for, in multiples of the
       channel's noise sigma (the test's nu is ``shift_sigma`` / sqrt 2: the difference's noise
       is sqrt 2 sigma).
-    - ``threshold``: the CUSUM threshold h, in log-likelihood units: the one-sided false-alarm
-      run length (Siegmund) at the default is 4e10 frames (13 years at 100 Hz per signal and
-      side), and the largest decision function over the fault-free calibration frames is
-      well under it (``python -m deploy.calibrate_sequential``, docs/diagnosis.md).
+    - ``threshold``: the CUSUM threshold h, in log-likelihood units. The default, 27, gives a
+      one-sided false-alarm run length (Siegmund) of 2.8e12 frames: 1.6e-6 false alarms per
+      engine-hour over 6 signals x 2 sides at 100 Hz, a hundredth of the residual logic's
+      budget; the largest decision function over the fault-free campaigns' difference
+      sequences stays well under it (``python -m deploy.calibrate_sequential``,
+      docs/diagnosis.md "Small faults: the sequential test").
     - ``before_s``, ``after_s``, ``guard_s``: the placing windows: the mean residuals of
       ``after_s`` of the latest frames against those of ``before_s`` ending ``guard_s`` before
       the estimated onset; nothing is placed before ``after_s`` has passed since it.
@@ -314,7 +316,7 @@ class SequentialConfig:
 
     enabled: bool = True
     shift_sigma: float = 2.0
-    threshold: float = 23.0
+    threshold: float = 27.0
     before_s: float = 1.0
     after_s: float = 0.5
     guard_s: float = 0.1
