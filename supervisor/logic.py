@@ -16,6 +16,10 @@ changed. Isolation follows DESIGN.md "Diagnosis":
   analytical residual alone, low-passed with the soft filter for both classes.
 - no virtual estimate: cross-check only; a confirmed disagreement is detected but cannot be
   isolated (``unresolved``).
+- small faults, in triplex and (with the hard channel as witness) in duplex: a sequential
+  test on the channels' difference (:mod:`supervisor.sequential`) detects them, and the
+  change each channel shows against the model across the estimated onset places them; the
+  channel is a soft candidate (reason ``sequential``) when no other rule points anywhere.
 
 Out-of-range (or non-finite) readings are hard faults at once. States latch until
 :meth:`SignalDiagnoser.reset`, which is refused while the residuals are out of band.
@@ -44,7 +48,7 @@ class Isolation:
 
     channel: int
     state: str  # "soft" | "hard"
-    reason: str  # "triplex" | "common_mode" | "noise" | "duplex" | "out_of_range"
+    reason: str  # "triplex" | "common_mode" | "noise" | "sequential" | "duplex" | "out_of_range"
     r_a: float  # residual that was compared (filtered for its class)
 
 
@@ -56,7 +60,7 @@ class SignalStep(Struct, frozen=True):
     r_a_soft: tuple[float, float]  # residual after the soft-class filter (drives kappa)
     state: tuple[str, str]
     confirmed: bool = False  # a fault in this signal was confirmed this frame (first time)
-    confirmed_by: str = ""  # "cross_check" | "soft" | "hard" | "out_of_range"
+    confirmed_by: str = ""  # "cross_check" | "sequential" | "soft" | "hard" | "out_of_range"
     isolated: tuple[Isolation, ...] = ()
     unresolved: bool = False  # cross-check confirmed without a virtual value (first time)
 
