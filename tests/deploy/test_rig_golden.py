@@ -60,7 +60,13 @@ start_s = 14.0
 value_pct = 0.1
 """
 
-DIGEST = "e3dc83bec2f6ea94bc541a5adac777422a3699b9b98eb36e6e953ff5c91ed9e6"
+DIGEST = "78a002277280d96046ddd0ee6dcdcf4741cb9edd1510d5506880d15de93e7692"
+# Moved by the sequential test on the channels' difference (docs/diagnosis.md "Small
+# faults"): the texh drift on channel 2 is confirmed at 15.39 s (by "sequential"; before:
+# 16.84 s by the cross-check) and isolated soft on channel 2 at 16.38 s (reason
+# "sequential"; before: 18.41 s, "triplex"), so the conservative mode and everything it
+# moves (lane commands, fuel, the engine, sensors, the estimate) start 2.03 s earlier. Before
+# it, e3dc83be...;
 # Moved only by new columns (truth: values.wc_rel, values.pr_surge, surge_margin_pct, surged;
 # virtual/estimate: surge_margin_pct; supervisor/assignment: reacquire): without them the digest
 # is the one before, d44cb831...
