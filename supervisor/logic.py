@@ -314,6 +314,10 @@ class SignalDiagnoser:
             cand = _place_noise(q, self._confirm.noise, cand)
             hold = _place_noise(q, self._release.noise, hold)
         seq = self._sequential(z, valid, live, e_raw, z_virtual)
+        if noisy:
+            # A noise fault (a variance change, the noise rule's) also moves a test of the
+            # mean: it neither confirms nor takes the signal out of the tuner then.
+            self.sequential_alarm = False
         if seq is not None:
             cand = _place_at(cand, seq, "sequential")
             hold = _place_at(hold, seq, "sequential")

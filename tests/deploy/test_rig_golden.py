@@ -60,7 +60,7 @@ start_s = 14.0
 value_pct = 0.1
 """
 
-DIGEST = "78a002277280d96046ddd0ee6dcdcf4741cb9edd1510d5506880d15de93e7692"
+DIGEST = "88ec0730484a622e7e68ec129cdf76e5f63a33e82e389630b48882a5386829e8"
 # Moved by the sequential test on the channels' difference (docs/diagnosis.md "Small
 # faults"): the texh drift on channel 2 is confirmed at 15.39 s (by "sequential"; before:
 # 16.84 s by the cross-check) and isolated soft on channel 2 at 16.38 s (reason
