@@ -16,6 +16,10 @@ changed. Isolation follows DESIGN.md "Diagnosis":
   analytical residual alone, low-passed with the soft filter for both classes.
 - no virtual estimate: cross-check only; a confirmed disagreement is detected but cannot be
   isolated (``unresolved``).
+- small faults, in triplex and (with the hard channel as witness) in duplex: a sequential
+  test on the channels' difference (:mod:`supervisor.sequential`) detects them, and the
+  change each channel shows against the model across the estimated onset places them; the
+  channel is a soft candidate (reason ``sequential``) when no other rule points anywhere.
 
 Out-of-range (or non-finite) readings are hard faults at once. States latch until
 :meth:`SignalDiagnoser.reset`, which is refused while the residuals are out of band.
@@ -32,6 +36,7 @@ from msgspec import Struct
 from bus.signals import SIGNAL_SPECS
 from supervisor.config import SignalThresholds, SupervisorConfig
 from supervisor.residuals import in_range, lowpass_alpha
+from supervisor.sequential import SequentialTest
 
 STATE_RANK = {"ok": 0, "soft": 1, "hard": 2}
 NOT_AVAILABLE = math.nan  # a residual that cannot be computed (no reading, no virtual value)
@@ -43,7 +48,7 @@ class Isolation:
 
     channel: int
     state: str  # "soft" | "hard"
-    reason: str  # "triplex" | "common_mode" | "noise" | "duplex" | "out_of_range"
+    reason: str  # "triplex" | "common_mode" | "noise" | "sequential" | "duplex" | "out_of_range"
     r_a: float  # residual that was compared (filtered for its class)
 
 
@@ -55,7 +60,7 @@ class SignalStep(Struct, frozen=True):
     r_a_soft: tuple[float, float]  # residual after the soft-class filter (drives kappa)
     state: tuple[str, str]
     confirmed: bool = False  # a fault in this signal was confirmed this frame (first time)
-    confirmed_by: str = ""  # "cross_check" | "soft" | "hard" | "out_of_range"
+    confirmed_by: str = ""  # "cross_check" | "sequential" | "soft" | "hard" | "out_of_range"
     isolated: tuple[Isolation, ...] = ()
     unresolved: bool = False  # cross-check confirmed without a virtual value (first time)
 
@@ -170,6 +175,19 @@ class SignalDiagnoser:
                                soft.hysteresis * cfg.soft_cross_check,
                                soft.hysteresis * cfg.noise_ratio)
         self._sigma_ratio = th.sigma / th.sigma_a  # a difference over sigma -> over sigma_a
+        # The sequential test on the channels' difference (docs/diagnosis.md "Small faults").
+        sq = cfg.sequential
+        fr = cfg.frame_rate_hz
+        self._seq = (SequentialTest(sq.shift_sigma / math.sqrt(2.0), sq.threshold,
+                                    round(sq.before_s * fr), round(sq.after_s * fr),
+                                    round(sq.guard_s * fr), sq.near_frac,
+                                    round(sq.history_s * fr), _place_soft)
+                     if sq.enabled else None)
+        self._seq_scale = 1.0 / (math.sqrt(2.0) * th.sigma)
+        self._seq_mode = -1  # -1 off, 2 triplex, 0/1 duplex with that channel live
+        self._seq_last: int | None = None  # the channel the test placed the change on last
+        self.sequential_alarm = False  # in alarm and not placed: the signal leaves the tuner
+        self._witness_now: float | None = None  # duplex: the witness's reference, this frame
 
     # -- one frame ---------------------------------------------------------------------------
     def step(self, z: tuple[float | None, float | None], z_virtual: float | None,
@@ -295,6 +313,16 @@ class SignalDiagnoser:
         if both and noisy:
             cand = _place_noise(q, self._confirm.noise, cand)
             hold = _place_noise(q, self._release.noise, hold)
+        seq = self._sequential(z, valid, live, e_raw, z_virtual)
+        if noisy:
+            # A noise fault (a variance change, the noise rule's) also moves a test of the
+            # mean: it neither confirms nor takes the signal out of the tuner then.
+            self.sequential_alarm = False
+        if seq is not None:
+            cand = _place_at(cand, seq, "sequential")
+            hold = _place_at(hold, seq, "sequential")
+        elif self._seq_last is not None:
+            hold = _place_at(hold, self._seq_last, "sequential")
         self.common_pattern = cand is not None and cand[2][0] == "common_mode"
         self.model_disagreement = self.common_pattern and not common_ok
         if not common_ok:
@@ -329,7 +357,7 @@ class SignalDiagnoser:
         # never left silent.
         healthy = state[0] == "ok" and state[1] == "ok"
         unplaced = (have_virtual and both and healthy
-                    and (r_ccs > cfg.soft_cross_check or noisy))
+                    and (r_ccs > cfg.soft_cross_check or noisy or self.sequential_alarm))
         self._unplaced = self._unplaced + 1 if unplaced else 0
         if self._unplaced >= self._unplaced_frames and not self.unresolved:
             self.unresolved = unresolved_now = True
@@ -337,6 +365,10 @@ class SignalDiagnoser:
         if self.unresolved and have_virtual and not healthy:
             self.unresolved = False  # placed after all: the isolation says where
 
+        if self.sequential_alarm and not r_cc_f > th.cc_threshold:
+            # A disagreement too small for the per-sample cross-check (a large one is the
+            # cross-check's to confirm, a few frames later, as before).
+            confirmed_by = confirmed_by or "sequential"
         confirmed_now = bool(confirmed_by) and not self.fault_confirmed
         if confirmed_now:
             self.fault_confirmed = True
@@ -350,6 +382,54 @@ class SignalDiagnoser:
             isolated=tuple(isolated),
             unresolved=unresolved_now,
         )
+
+    def _sequential(self, z: tuple[float | None, float | None], valid: list[bool],
+                    live: list[bool], e_raw: list[float | None],
+                    z_virtual: float | None) -> int | None:
+        """One frame of the sequential test (:mod:`supervisor.sequential`): the channel it
+        places a change of the channels' difference on this frame, or None.
+
+        Triplex (both channels live and ok): either channel. Duplex (one channel hard but
+        reading in range, not stuck, the other live and ok; ``sequential.duplex``): the hard
+        channel is the witness, the difference is taken from the witness's reference
+        (:class:`_Trend`, the line fitted after the first channel went hard, so a hard
+        channel's bias or drift is not a change), and only the live one can be named; a
+        change placed on the hard channel (it drifts, or reads a stuck value while the engine
+        moves) restarts the test. The test restarts whenever the mode changes.
+        """
+        test = self._seq
+        if test is None:
+            return None
+        st = self.state
+        mode = -1
+        if live[0] and live[1]:
+            if st[0] == "ok" and st[1] == "ok":
+                mode = 2
+        elif (self.config.sequential.duplex and valid[0] and valid[1] and self._hard_still < 10
+              and self._witness_now is not None and (st[0] == "hard") != (st[1] == "hard")):
+            j = 0 if live[0] else 1
+            if st[j] == "ok":
+                mode = j
+        if mode != self._seq_mode:
+            self._seq_mode = mode
+            self._seq_last = None
+            test.clear()
+        if mode < 0:
+            self.sequential_alarm = False
+            return None
+        d = z[0] - z[1]  # type: ignore[operator]
+        if mode < 2:
+            d -= self._witness_now  # type: ignore[operator]
+        ch = test.step(d * self._seq_scale, e_raw[0], e_raw[1], z_virtual)
+        if mode < 2 and ch is not None and ch != mode:
+            ch = self._seq_last = None
+            test.clear()  # the witness moved, not the live channel
+        if ch is not None:
+            self._seq_last = ch
+        elif not test.alarm:
+            self._seq_last = None
+        self.sequential_alarm = test.alarm
+        return ch
 
     def _count(self, live: list[bool], cand: PatternView, hold: PatternView,
                r_soft: list[float], r_hard: list[float], isolated: list[Isolation]) -> str:
@@ -402,6 +482,7 @@ class SignalDiagnoser:
         the hard channel reads nothing in range), NaN while the reference settles."""
         self.witness_gap = 0.0
         self.witness_moved = False
+        self._witness_now = None
         one_hard = (self.state[0] == "hard") != (self.state[1] == "hard")
         if not (one_hard and live[0] != live[1] and valid[0] and valid[1]):
             if not one_hard:
@@ -423,6 +504,8 @@ class SignalDiagnoser:
             return out
         expected = ref.step(z[0] - z[1], math.sqrt(2.0) * self.th.sigma,  # type: ignore[operator]
                             self._ccs_lag)
+        if ref.line is not None:  # the reference at this frame (the sequential test's)
+            self._witness_now = ref.line[0] + ref.line[1] * (ref.n - 1)
         if ref.n == ref.frames and expected is not None:
             # The reference is set: the filtered difference starts on it, so the filter's
             # own settling after the hard channel's step does not read as a move.
@@ -495,6 +578,10 @@ class SignalDiagnoser:
         self._unplaced = 0
         self._witness_ref.clear()
         self._inband = None
+        if self._seq is not None:
+            self._seq.clear()
+        self._seq_last = None
+        self.sequential_alarm = False
         if self.state == ["ok", "ok"]:
             self.fault_confirmed = False
             self.unresolved = False
@@ -550,6 +637,18 @@ def _place_noise(q: list[float], ratio: float, pattern: Pattern | None) -> Patte
                 pattern = [False, False], [False, False], ["", ""]
             pattern[1][i] = True
             pattern[2][i] = "noise"
+    return pattern
+
+
+def _place_at(pattern: Pattern | None, channel: int, reason: str) -> Pattern:
+    """``pattern`` with ``channel`` a soft candidate for ``reason`` when no other rule points
+    at either channel (None: the rules point nowhere)."""
+    if pattern is not None and (any(pattern[0]) or any(pattern[1])):
+        return pattern
+    if pattern is None:
+        pattern = [False, False], [False, False], ["", ""]
+    pattern[1][channel] = True
+    pattern[2][channel] = reason
     return pattern
 
 
