@@ -135,7 +135,8 @@ def test_sequential_test_places_nothing_on_two_agreeing_channels() -> None:
 
 def _diagnoser(**seq) -> SignalDiagnoser:
     th = SignalThresholds(sigma=1.0, sigma_a=2.0, tau_min=4.0, tau_max=10.0)
-    return SignalDiagnoser("texh", th, SupervisorConfig(sequential=SequentialConfig(**{"enabled": True, **seq})))
+    seq = {"enabled": True, **seq}  # off by default in the rig
+    return SignalDiagnoser("texh", th, SupervisorConfig(sequential=SequentialConfig(**seq)))
 
 
 def _feed(d: SignalDiagnoser, n: int, rng, b1=0.0, b2=0.0):
