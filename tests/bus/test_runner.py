@@ -342,21 +342,47 @@ def test_a_hung_node_costs_one_timeout_not_one_per_frame() -> None:
     assert result.reports["lane_B"].frames_stepped == frames
 
 
+class BehindLane(toy.ToyLane):
+    """A lane whose step blocks once until the plant is ``behind`` frames further (and at
+    least ``hang_s``): however the host schedules the threads, it wakes that many frames
+    behind, the frames it missed already sent."""
+
+    def __init__(self, name: str, at_frame: int, behind: int, plant: toy.ToyPlant,
+                 hang_s: float) -> None:
+        super().__init__(name)
+        self.at_frame, self.behind, self.plant, self.hang_s = at_frame, behind, plant, hang_s
+
+    def step(self, i: toy.LaneIn) -> toy.LaneOut:
+        if i.own.k == self.at_frame:
+            time.sleep(self.hang_s)
+            end = time.monotonic() + 10.0
+            while self.plant.k < self.at_frame + self.behind and time.monotonic() < end:
+                time.sleep(0.005)
+            time.sleep(0.02)  # the plant's last puts on their way to this lane
+        return super().step(i)
+
+
 @pytest.mark.parametrize("catch_up", [30, 1])
 def test_a_realtime_follower_a_few_frames_behind_steps_each_of_them(catch_up: int) -> None:
-    """Lane B stalls for 40 ms (4 frames at 100 Hz): it then steps every frame it missed, in
-    order, so its logic loses no time; with ``catch_up_frames=1`` it skips to the newest."""
+    """Lane B stalls until it is 5 frames behind (at 100 Hz, 50 ms): it then steps every
+    frame it missed, in order, so its logic loses no time; with ``catch_up_frames=1`` it
+    skips to the newest. Counted from its first frame: on a loaded host the plant's first
+    frames can come out before the lane looks, and one that skips starts at the newest."""
     frames = 40
     config = RunnerConfig(startup_timeout_s=10.0, linger_s=0.1, catch_up_frames=catch_up)
-    hang = HangingLane("B", at_frame=10, hang_s=0.04)
+    plant = toy.ToyPlant()
+    hang = BehindLane("B", at_frame=10, behind=5, plant=plant, hang_s=0.04)
     result = run_toy_rig(frames, ("plant", "lane_A", "lane_B"), "realtime", config=config,
-                         overrides={"lane_B": (hang, toy.LaneIn)})
+                         overrides={"plant": (plant, toy.PlantIn),
+                                    "lane_B": (hang, toy.LaneIn)})
     rep = result.reports["lane_B"]
     assert rep.step_errors == 0 and rep.last_frame == frames - 1
+    assert rep.first_frame is not None and rep.first_frame <= 10
+    assert rep.frames_stepped + rep.skipped == frames - rep.first_frame
     if catch_up > 1:
-        assert rep.skipped == 0 and rep.frames_stepped == frames
+        assert rep.skipped == 0
     else:
-        assert rep.skipped >= 2 and rep.frames_stepped + rep.skipped == frames
+        assert rep.skipped >= 2
 
 
 class NaNLane(toy.ToyLane):

@@ -86,22 +86,44 @@ def test_a_time_wait_leftover_is_not_a_taken_port() -> None:
     session.close()
 
 
+ESTABLISHED = "01"
+
+
+def _wait_for_state(port: int, state: str, timeout_s: float) -> bool:
+    end = time.monotonic() + timeout_s
+    while state not in _tcp_states(port):
+        if time.monotonic() >= end:
+            return False
+        time.sleep(0.01)
+    return True
+
+
 @pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="needs Linux /proc/net/tcp")
 def test_the_next_run_listens_where_the_last_rendezvous_peer_closed_first() -> None:
     """The run-after-run case with zenoh itself: the launcher's listening session closes
-    before a node's, so the TIME_WAIT stays on the rig's port; the check and zenoh's own
-    listener take the port all the same."""
+    before a node's, and the TIME_WAIT stays on the rig's port; the check and zenoh's own
+    listener take the port all the same.
+
+    Which end of the link TCP leaves in TIME_WAIT is a race, even with the hub closed
+    first: zenoh's close message can make the node close its socket before the hub closes
+    its own (about one time in three here), and then the TIME_WAIT is on the node's port.
+    So the run is repeated on the same port until the TIME_WAIT is the rig's (each repeat
+    listens beside the TIME_WAIT of the one before: what is tested, too)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    hub = open_session(endpoint=endpoint, listen=True)
-    node = open_session(endpoint=endpoint)
-    time.sleep(0.3)  # the link is up
-    hub.close()
-    time.sleep(0.3)
-    node.close()
     port = parse_endpoint(endpoint)[2]
-    end = time.monotonic() + 5.0
-    while TIME_WAIT not in _tcp_states(port) and time.monotonic() < end:
-        time.sleep(0.01)
+    for _ in range(30):
+        check_port_free(endpoint, loopback_only=True)
+        hub = open_session(endpoint=endpoint, listen=True)
+        node = open_session(endpoint=endpoint)
+        try:
+            # the link is up: the hub's accepted socket, on the rig's port
+            assert _wait_for_state(port, ESTABLISHED, 10.0), _tcp_states(port)
+        finally:
+            hub.close()
+            time.sleep(0.1)
+            node.close()
+        if _wait_for_state(port, TIME_WAIT, 1.0):
+            break
     assert TIME_WAIT in _tcp_states(port)
     check_port_free(endpoint, loopback_only=True)
     open_session(endpoint=endpoint, listen=True).close()
