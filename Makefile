@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: demo test lint clean
+.PHONY: demo test test-loop lint clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -21,6 +21,12 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -q
+
+# The realtime, process and namespace tests N times in a row, the pass count per test
+# (tests/loop.py; docs/running.md "Flaky tests").
+N ?= 20
+test-loop: $(STAMP)
+	$(BIN)/python tests/loop.py --runs $(N)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -22,6 +22,7 @@ from bus.config import load_dataclass, read_toml
 from bus.errors import ConfigError
 from bus.resources import package_file
 from bus.signals import HEALTH_PARAMS, SIGNALS
+from supervisor.rig_timing import RigTimingConfig
 
 DEFAULT_THRESHOLDS_PATH = package_file("supervisor", "thresholds.toml")
 ENVELOPE_READINGS = ("t0", "p0", "pe")  # non-redundant readings that place the operating point
@@ -359,6 +360,10 @@ class SupervisorConfig:
     model did since then (docs/diagnosis.md, "No cascades")."""
     coefficients: CoefficientConfig = field(default_factory=CoefficientConfig)
     component: ComponentConfig = field(default_factory=ComponentConfig)
+    rig_timing: RigTimingConfig = field(default_factory=RigTimingConfig)
+    """When the host made a frame late (``[supervisor.rig_timing]``: ``late_frames``,
+    ``clear_frames``, ``startup_frames``, ``window_frames``; supervisor/rig_timing.py,
+    docs/reliability.md "The host's own timing"). Realtime only."""
 
     def __post_init__(self) -> None:
         if not (self.frame_rate_hz > 0.0 and math.isfinite(self.frame_rate_hz)):

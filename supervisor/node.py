@@ -192,7 +192,8 @@ class Supervisor:
         self._coef_msg: dict[str, Any] | None = None
         self._kappa_msg: tuple[dict[str, float], SignalKappa] | None = None
         self._fed_index: tuple[int, ...] = ()  # per monitored signal its index in SIGNALS
-        self.rig_timing = RigTimingWatch(config.frame_rate_hz)  # frames the host made late
+        # frames the host made late ([supervisor.rig_timing])
+        self.rig_timing = RigTimingWatch(config.frame_rate_hz, config.rig_timing)
         self._start_coefficients()
         # The component-fault test (supervisor/component.py), and this frame's mean residual
         # of both channels per fit signal (None: not two agreeing readings and a model value).

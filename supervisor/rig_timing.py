@@ -30,6 +30,7 @@ counted), so diagnosis resumes with no leftover (docs/reliability.md "The host's
 from __future__ import annotations
 
 import copy
+import math
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Final
@@ -60,10 +61,11 @@ class RigTimingConfig:
     is kept; a wall-clock step is forgotten after it."""
 
     def __post_init__(self) -> None:
-        if (not self.late_frames > 0 or self.clear_frames < 1 or self.window_frames < 2
-                or self.startup_frames < 0):
-            raise ValueError("late_frames must be > 0, clear_frames >= 1, window_frames >= 2, "
-                             "startup_frames >= 0")
+        if not (math.isfinite(self.late_frames) and self.late_frames > 0):
+            raise ValueError(f"late_frames must be a finite number > 0, got {self.late_frames}")
+        for name, least in (("clear_frames", 1), ("startup_frames", 0), ("window_frames", 2)):
+            if getattr(self, name) < least:
+                raise ValueError(f"{name} must be >= {least}, got {getattr(self, name)}")
 
 
 @dataclass

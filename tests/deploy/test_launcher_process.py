@@ -244,17 +244,21 @@ def _stub(argv: list[str]) -> int:
     Path(args.report).with_suffix(".ready").touch()  # signal handling is in place
     keys = Keys(args.prefix)
     session = open_session(endpoint=args.endpoint)
+    if args.name == "lane_A":
+        from bus.codec import decode
+
+        def answer(sample: object) -> None:
+            f = decode(sample.payload.to_bytes(), SensorFrame)  # type: ignore[attr-defined]
+            session.put(keys.lane_command("A"), encode(LaneCommand(
+                k=f.k, t=f.t, src="lane_A", t_wall=f.t_wall, lane="A", wf_demand=0.5,
+                mode="normal", role="active", epoch=0, limiter="speed")))
+
+        # before its token: the plant, which starts once it sees the token, never sends a
+        # frame this lane is not yet subscribed to (a loaded host may pause it in between)
+        session.declare_subscriber(keys.sensors(1), answer)
     token = session.liveliness().declare_token(keys.alive(args.name))
     try:
         if args.name == "lane_A":
-            def answer(sample: object) -> None:
-                from bus.codec import decode
-                f = decode(sample.payload.to_bytes(), SensorFrame)  # type: ignore[attr-defined]
-                session.put(keys.lane_command("A"), encode(LaneCommand(
-                    k=f.k, t=f.t, src="lane_A", t_wall=f.t_wall, lane="A", wf_demand=0.5,
-                    mode="normal", role="active", epoch=0, limiter="speed")))
-
-            session.declare_subscriber(keys.sensors(1), answer)
             while True:
                 time.sleep(0.1)
         if args.name != "plant":

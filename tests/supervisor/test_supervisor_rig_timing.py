@@ -6,9 +6,11 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import msgspec
+import pytest
 from supervisor_synth import SIGMA_A, SynthRig, step_fault
 
-from supervisor.config import SupervisorConfig
+from bus.errors import ConfigError
+from supervisor.config import SupervisorConfig, load_supervisor_config
 from supervisor.node import SupervisorOutputs
 from supervisor.rig_timing import OVERLOADED, TIMING_OK, RigTimingConfig, RigTimingWatch
 
@@ -184,3 +186,22 @@ def test_late_commands_before_an_episode_still_count_after_it() -> None:
     # with the episode's misses counted, the lane would have been flagged inside it
     blind = _run(200, stalled(120, 0.1), a_late=late, realtime=False)
     assert [e.k for e in blind.events("lane_late")] == [121]
+
+
+def test_the_bounds_come_from_the_supervisor_table() -> None:
+    """``[supervisor.rig_timing]`` reaches the supervisor's watch: a longer ``clear_frames``
+    ends the same episode later; a bad value is a one-line error naming the field."""
+    def cleared_at(table: dict[str, object]) -> int:
+        cfg = load_supervisor_config({"rig_timing": table}, "scenario.toml")
+        rig = _run(600, stalled(300, 0.5), rig=SynthRig(seed=21, config=cfg))
+        return next(e.k for e in rig.events() if e.kind == TIMING_OK)
+
+    assert load_supervisor_config({}, "s.toml").rig_timing == RigTimingConfig()
+    assert cleared_at({"clear_frames": 60}) == cleared_at({}) + 40
+    for table, field in (({"late_frames": 0.0}, "late_frames"),
+                         ({"clear_frames": 0}, "clear_frames"),
+                         ({"window_frames": 1}, "window_frames"),
+                         ({"late_frame": 3.0}, "late_frame")):
+        with pytest.raises(ConfigError, match=f"scenario.toml.*{field}") as info:
+            load_supervisor_config({"rig_timing": table}, "scenario.toml")
+        assert "\n" not in str(info.value)
