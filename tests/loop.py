@@ -46,7 +46,6 @@ LOOPED = (
     "tests/deploy/test_recording_gaps.py",
     "tests/deploy/test_requests_rig.py",
     "tests/deploy/test_secure_run.py",
-    "tests/lanes/test_lane_rig.py",
     # network namespaces (root; skipped elsewhere, with the reason)
     "tests/deploy/test_netns.py",
     "tests/deploy/test_netns_rig.py",

@@ -25,15 +25,18 @@ pytestmark = pytest.mark.slow
 RATE_HZ = 100.0
 STALL_S = 0.5
 RECOVERY_FRAMES = 200  # 2 s at 100 Hz (the bound of the rig's recovery)
+STALL_FRAME = 1200  # 12 s in: past the settle time (10 s) before analytical residuals count
+ON_TIME_RUN = 20  # frames on time in a row that end a recovery (rig_timing's clear_frames)
 
 
 @pytest.fixture(scope="module")
 def stalled_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     out = tmp_path_factory.mktemp("stall") / "run"
+    prefix, endpoint = f"test/stall{os.getpid()}", f"tcp/127.0.0.1:{free_port()}"
     launcher = subprocess.Popen(
         [sys.executable, "-m", "deploy.cli", "run", "no_fault", "--mode", "realtime",
-         "--duration", "16", "--out", str(out), "--no-plots", "--quiet",
-         "--prefix", f"test/stall{os.getpid()}", "--endpoint", f"tcp/127.0.0.1:{free_port()}"],
+         "--duration", "20", "--out", str(out), "--no-plots", "--quiet",
+         "--prefix", prefix, "--endpoint", endpoint],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     pids_file = out / "pids.json"
     try:
@@ -41,7 +44,10 @@ def stalled_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
             time.sleep(0.05)
         assert launcher.poll() is None, "the rig never started"
         pids = list(json.loads(pids_file.read_text()).values())  # the launcher's too
-        time.sleep(8.0)  # start-up (a few s on a loaded machine) and the estimate's settling
+        # past the estimate's settling (the analytical residuals count from then on),
+        # counted in the plant's frames: the start-up takes from a few seconds to over ten
+        # on a loaded machine, and a stall inside it is no overload (nor a test of them)
+        _wait_for_frame(endpoint, prefix, STALL_FRAME, launcher)
         for pid in pids:
             os.kill(pid, signal.SIGSTOP)
         try:
@@ -62,12 +68,44 @@ def stalled_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     return {"out": out, "summary": summary, "events": events}
 
 
-def _sample_walls(out: Path) -> dict[int, float]:
+def _wait_for_frame(endpoint: str, prefix: str, k: int, launcher: subprocess.Popen[str],
+                    timeout_s: float = 120.0) -> None:
+    """Block until the running rig's plant has published frame ``k``."""
+    from bus.codec import decode
+    from bus.keys import Keys
+    from bus.messages import SensorFrame
+    from bus.session import open_session
+
+    seen: list[int] = []
+    session = open_session(endpoint=endpoint)
+    try:
+        session.declare_subscriber(Keys(prefix).sensors(1), lambda s: seen.append(
+            decode(s.payload.to_bytes(), SensorFrame).k))
+        end = time.monotonic() + timeout_s
+        while not (seen and seen[-1] >= k):
+            assert launcher.poll() is None, "the run ended before the stall"
+            assert time.monotonic() < end, f"no frame {k} within {timeout_s} s"
+            time.sleep(0.02)
+    finally:
+        session.close()
+
+
+def _stream(out: Path) -> tuple[dict[int, float], dict[int, str]]:
+    """The plant's sample time of each frame, and the source of the command it applied."""
     from deploy.recording import decoded_stream, read_recording
 
     prefix = json.loads((out / "summary.json").read_text())["distributed"]["prefix"]
-    return {msg.k: msg.t_wall for key, msg, _ in decoded_stream(
-        read_recording(out / "recording.mcap"), prefix, {}) if key == "plant/sensors/1"}
+    walls, sources = {}, {}
+    for key, msg, _ in decoded_stream(read_recording(out / "recording.mcap"), prefix, {}):
+        if key == "plant/sensors/1":
+            walls[msg.k] = msg.t_wall
+        elif key == "plant/actuator":
+            sources[msg.k] = msg.source
+    return walls, sources
+
+
+def _sample_walls(out: Path) -> dict[int, float]:
+    return _stream(out)[0]
 
 
 def test_a_stall_latches_no_lane_and_declares_no_sensor(stalled_run: dict[str, Any]) -> None:
@@ -99,16 +137,39 @@ def test_the_stall_is_raised_as_rig_overloaded_and_cleared(stalled_run: dict[str
         cleared["detail"]["marked_frames"])
 
 
-def test_the_plant_is_back_on_its_schedule_within_two_seconds(
+def _back(ks: list[int], after: int, on_time: Any) -> int | None:
+    """The first frame after ``after`` that opens ``ON_TIME_RUN`` frames on time in a row."""
+    run = 0
+    for k in (k for k in ks if k > after):
+        run = run + 1 if on_time(k) else 0
+        if run == ON_TIME_RUN:
+            return k - ON_TIME_RUN + 1
+    return None
+
+
+def test_the_rig_is_back_to_no_late_frame_within_two_seconds(
         stalled_run: dict[str, Any]) -> None:
-    """Frames sampled more than a frame period behind the plant's schedule after the
-    stall: the plant's catch-up burst, over within 2 s (200 frames) of the stall."""
-    walls = _sample_walls(stalled_run["out"])
+    """After the stall the plant bursts frames sampled behind its schedule, and the lanes'
+    commands of those frames come late (the plant applies the other lane's or holds). Both
+    are over within 2 s (200 frames) of the stall: from there the plant samples on its
+    schedule and applies the assigned lane's command, ``ON_TIME_RUN`` frames in a row (one
+    stray late frame of a loaded host is not the stall's). Prints the measured figures."""
+    walls, sources = _stream(stalled_run["out"])
     ks = sorted(walls)
     offset = {k: walls[k] - k / RATE_HZ for k in ks}
     base = min(offset.values())
     gaps = [(walls[b] - walls[a], a) for a, b in itertools.pairwise(ks)]
     k_stall = max(gaps)[1]
-    back = next((k for k in ks if k > k_stall and offset[k] - base <= 1.0 / RATE_HZ), None)
-    assert back is not None and back > k_stall + 1  # the stall made frames late, then none
-    assert back - k_stall <= RECOVERY_FRAMES, (k_stall, back)
+    plant_back = _back(ks, k_stall, lambda k: offset[k] - base <= 1.0 / RATE_HZ)
+    lanes_back = _back(sorted(sources), k_stall, lambda k: sources[k] == "assigned")
+    late_after = sum(1 for k in ks if k > k_stall and offset[k] - base > 1.0 / RATE_HZ)
+    def later(k: int | None) -> str:
+        return "never" if k is None else f"{k - k_stall} frames"
+
+    print(f"stall at frame {k_stall}: the plant on its schedule again {later(plant_back)} "
+          f"later, on the assigned lane's command {later(lanes_back)} later; {late_after} "
+          "plant frames sampled late after the stall")
+    assert plant_back is not None and plant_back > k_stall + 1  # the stall made frames late
+    assert plant_back - k_stall <= RECOVERY_FRAMES, (k_stall, plant_back)
+    assert lanes_back is not None and lanes_back - k_stall <= RECOVERY_FRAMES, (
+        k_stall, lanes_back)
