@@ -103,8 +103,10 @@ def main(argv: list[str] | None = None) -> int:
             if outcome == "failed":
                 failed_in[test_id].append(run)
         bad = sorted(t for t, o in results.items() if o == "failed")
-        print(f"run {run}/{args.runs}: {len(results) - len(bad)} of {len(results)} green in "
-              f"{time.monotonic() - t0:.0f} s, load average {loads[-1]:.1f}"
+        skipped = sum(1 for o in results.values() if o == "skipped")
+        print(f"run {run}/{args.runs}: {len(results) - len(bad) - skipped} of {len(results)} "
+              f"passed" + (f", {skipped} skipped" if skipped else "")
+              + f" in {time.monotonic() - t0:.0f} s, load average {loads[-1]:.1f}"
               + (f"; failed: {', '.join(bad)}" if bad else ""), flush=True)
     print(f"\n{args.runs} runs in {time.monotonic() - t_start:.0f} s; 1-min load average "
           f"{min(loads):.1f}-{max(loads):.1f} (mean {sum(loads) / len(loads):.1f})")
