@@ -351,12 +351,14 @@ class BehindLane(toy.ToyLane):
                  hang_s: float) -> None:
         super().__init__(name)
         self.at_frame, self.behind, self.plant, self.hang_s = at_frame, behind, plant, hang_s
+        self.hung_at: int | None = None
 
     def step(self, i: toy.LaneIn) -> toy.LaneOut:
-        if i.own.k == self.at_frame:
+        if self.hung_at is None and i.own.k >= self.at_frame:  # once, at its first from there
+            self.hung_at = i.own.k
             time.sleep(self.hang_s)
             end = time.monotonic() + 10.0
-            while self.plant.k < self.at_frame + self.behind and time.monotonic() < end:
+            while self.plant.k < self.hung_at + self.behind and time.monotonic() < end:
                 time.sleep(0.005)
             time.sleep(0.02)  # the plant's last puts on their way to this lane
         return super().step(i)
@@ -377,7 +379,7 @@ def test_a_realtime_follower_a_few_frames_behind_steps_each_of_them(catch_up: in
                                     "lane_B": (hang, toy.LaneIn)})
     rep = result.reports["lane_B"]
     assert rep.step_errors == 0 and rep.last_frame == frames - 1
-    assert rep.first_frame is not None and rep.first_frame <= 10
+    assert hang.hung_at is not None and hang.hung_at < frames - 5
     assert rep.frames_stepped + rep.skipped == frames - rep.first_frame
     if catch_up > 1:
         assert rep.skipped == 0

@@ -74,7 +74,9 @@ def test_fuzzed_lockstep_run_is_the_clean_run(tmp_path: Path) -> None:
     res = fuzz.run(2000, str(tmp_path))
     assert res["sent"] == 2000 and res["keys"] == 12
     assert res["crashes"] == 0, res["nodes_exit"]
-    assert res["decisions_identical"], res["identical"]
+    # a lockstep run is the clean run's only while no node lets a frame's wait time out
+    assert res["decisions_identical"], (res["identical"], res["lockstep_timeouts"],
+                                        res["frames"], res["exit_codes"])
     assert res["all_counted"], (res["expected_rejects"], res["counted_rejects"])
     assert set(res["clean_run_rejects"].values()) == {0}
     assert len(res["sent_by_reason"]) >= 6  # the payloads reach many different checks
