@@ -451,11 +451,19 @@ def summary_decel_margin(d: RunData) -> dict[str, Any]:
 
     cfg = load_dataclass(LaneConfig, dict(d.meta.get("lanes", {})), "lanes", prefix="lanes")
     floor = decel_floor(cfg, "normal")
+    wf, t_act = act["wf_demand"], act["t"]
+    cols = [truth[c] for c in ("values.ngg", "values.p3", "values.t0")]  # decel_floor's order
+    if "k" in truth and "k" in act and not np.array_equal(truth["k"], act["k"]):
+        # a recording with a gap (a loaded host): compare the frames both keys have
+        _, it, ia = np.intersect1d(truth["k"], act["k"], return_indices=True)
+        wf, t_act, cols = wf[ia], t_act[ia], [c[it] for c in cols]
+        if len(wf) < 2:
+            return {}
     wf_dec = np.array([floor(float(n), float(p), float(t)) for n, p, t in zip(
-        truth["values.ngg"], truth["values.p3"], truth["values.t0"], strict=True)])
-    margin = 100.0 * (act["wf_demand"] - wf_dec) / wf_dec
+        *cols, strict=True)])
+    margin = 100.0 * (wf - wf_dec) / wf_dec
     i = int(np.argmin(margin[1:])) + 1  # frame 0 is the trim, not a lane's command
-    return {"decel_margin_min_pct": float(margin[i]), "decel_margin_min_t_s": float(act["t"][i])}
+    return {"decel_margin_min_pct": float(margin[i]), "decel_margin_min_t_s": float(t_act[i])}
 
 
 def summary_surge(d: RunData) -> dict[str, Any]:

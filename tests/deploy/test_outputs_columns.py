@@ -60,3 +60,21 @@ def test_per_signal_structs_with_entries_unset_in_some_messages() -> None:
     for name in fast:
         assert fast[name].dtype == general[name].dtype, name
         np.testing.assert_array_equal(fast[name], general[name])
+
+
+def test_the_decel_margin_of_a_recording_with_a_gap_compares_the_same_frames() -> None:
+    """A loaded host can leave a recording one key's message short (the plant's truth of a
+    frame lost, its actuator message kept): the summary compares frame with frame instead
+    of failing on two series of different lengths."""
+    k = np.arange(10)
+    truth = {"k": k, "t": k * 0.01, "values.ngg": np.full(10, 11000.0),
+             "values.t0": np.full(10, 288.15), "values.p3": np.full(10, 1.7e6)}
+    wf = np.full(10, 0.9)
+    wf[7] = 0.5  # the smallest margin, at frame 7
+    act = {"k": k, "t": k * 0.01, "wf_demand": wf}
+    whole = outputs.summary_decel_margin(outputs.RunData({"plant/truth": truth,
+                                                          "plant/actuator": act}, []))
+    gap = {c: np.delete(v, 4) for c, v in truth.items()}  # frame 4's truth lost
+    short = outputs.summary_decel_margin(outputs.RunData({"plant/truth": gap,
+                                                          "plant/actuator": act}, []))
+    assert short == whole and whole["decel_margin_min_t_s"] == 0.07
