@@ -233,7 +233,10 @@ def test_tools_against_a_running_rig_and_ctrl_c(tmp_path: Path) -> None:
         ok = _duallane("inject", "fault", "--signal", "t3", "--channel", "2", "--type", "bias",
                        "--value", "3.0", "--timeout-s", "20", *bus, timeout=60)
         assert ok.returncode == 0, ok.stdout + ok.stderr
-        assert ok.stdout.startswith("accepted: fault_injected")
+        # inject repeats its get (same id) until answered: on a loaded host the answer can
+        # be to a repeat, applied once all the same
+        assert ok.stdout.startswith(("accepted: fault_injected", "accepted (answered on a "
+                                     "repeat of this request; applied once): fault_injected"))
         # passes the local checks, but its end lies before the rig's current time
         late = _duallane("inject", "fault", "--signal", "t3", "--type", "bias", "--value", "1",
                          "--end-s", "0.01", "--timeout-s", "20", *bus, timeout=60)
