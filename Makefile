@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: demo test test-fast lint clean
+.PHONY: demo test test-fast test-loop lint clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,12 @@ test: $(STAMP)
 # campaigns.
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "unit and not slow"
+
+# The realtime, process and namespace tests N times in a row, the pass count per test
+# (tests/loop.py; docs/running.md "Flaky tests").
+N ?= 20
+test-loop: $(STAMP)
+	$(BIN)/python tests/loop.py --runs $(N)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from bus.keys import REL
 from bus.signals import SIGNALS
 from supervisor.config import SequentialConfig, load_thresholds
 from supervisor.sequential import arl, threshold_for_arl
@@ -105,8 +106,8 @@ def check_against_rig(table: dict[str, Any], name: str, seconds: float = 5.0) ->
     d = noise_differences(t, name)
     worst = 0.0
     for j, s in enumerate(SIGNALS):
-        z1 = np.asarray(res.series("plant/sensors/1", f"values.{s}"))
-        z2 = np.asarray(res.series("plant/sensors/2", f"values.{s}"))
+        z1 = np.asarray(res.series(REL.sensors(1), f"values.{s}"))
+        z2 = np.asarray(res.series(REL.sensors(2), f"values.{s}"))
         m = min(len(z1), len(d))
         worst = max(worst, float(np.max(np.abs((z1 - z2)[:m] - d[:m, j]))))
     return worst
