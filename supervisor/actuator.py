@@ -49,23 +49,15 @@ from typing import Any
 
 from bus.signals import LANE_CHANNEL, LANES
 from plant.engine import EngineParams
+from plant.engine.valve import FuelValve, ValveParams
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
-class ActuatorCheckConfig:
-    """The nominal actuator loop and instrument noise the checks assume (the defaults of
-    ``plant.actuator.ActuatorConfig`` and of the ``wf`` flow meter, plant/sensors.py)."""
+class ActuatorCheckConfig(ValveParams):
+    """The nominal actuator loop the checks assume (``plant.engine.valve.ValveParams``, the
+    plant's own), the ``wf`` flow meter's noise and lag (plant/sensors.py) and the checks'
+    own settings."""
 
-    tau_s: float = 0.05
-    rate_frac_per_s: float = 4.0
-    wf_min_frac: float = 0.0
-    wf_max_frac: float = 1.6
-    lvdt_sigma: float = 0.0005
-    coil_gain_ma: float = 500.0
-    coil_null_ma: float = 5.0
-    coil_test_ma: float = 5.0
-    coil_max_ma: float = 50.0
-    coil_sigma_ma: float = 0.1
     wf_sigma: float = 0.001
     wf_lag_s: float = 0.05
     k_sigma: float = 6.0
@@ -89,9 +81,8 @@ class ActuatorCheck:
         self.cfg = c = config or ActuatorCheckConfig()
         wf_full = wf_full_load_kgps or EngineParams().wf_full_load_kgps
         dt = 1.0 / frame_rate_hz
-        self._a = math.exp(-dt / c.tau_s) if c.tau_s > 0.0 else 0.0
-        self._max_step = c.rate_frac_per_s * wf_full * dt
-        self._lo, self._hi = c.wf_min_frac * wf_full, c.wf_max_frac * wf_full
+        self._valve_model = FuelValve.build(c, wf_full, dt)
+        self._lo, self._hi = self._valve_model.wf_min_kgps, self._valve_model.wf_max_kgps
         self.stroke = self._hi
         self._meter_a = math.exp(-dt / c.wf_lag_s) if c.wf_lag_s > 0.0 else 0.0
         self._alpha = al = _alpha(c.filter_frames)
@@ -240,10 +231,7 @@ class ActuatorCheck:
 
     # -- pieces ---------------------------------------------------------------------------
     def _valve(self, x: float, demand: float) -> float:
-        d = min(max(demand, self._lo), self._hi)
-        target = self._a * x + (1.0 - self._a) * d
-        delta = min(max(target - x, -self._max_step), self._max_step)
-        return min(max(x + delta, self._lo), self._hi)
+        return self._valve_model.step(x, demand)
 
     def _coil_check(self, k: int, drive: str, demand: float, x: list[float],
                     coil: list[float | None], lvdt_source: Mapping[str, str],
