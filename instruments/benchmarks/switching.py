@@ -486,7 +486,7 @@ def plot(res: dict[str, Any], path: Path) -> None:
         if crit:
             ax.axvline(crit * 1e3, color="k", ls="--", lw=1, label="critical time")
         ax.set(title=title, xlabel="ms (frames / rate)", ylabel="fraction of trials")
-        ax.legend(fontsize=7)
+        _legend_or_none(ax)
     switches = [t["fuel_step"] for t in res["sensor_trials"] + res["kill_trials"]
                 if t.get("fuel_step")]
     for name, label in (("pct", "step at the switch"), ("vs_onset_pct", "new lane vs before")):
@@ -495,10 +495,18 @@ def plot(res: dict[str, Any], path: Path) -> None:
             axes[2].hist(v, bins=max(5, len(v) // 2), histtype="step", label=label)
     axes[2].set(title="fuel demand at the switch", xlabel="% of the demand before",
                 ylabel="switches")
-    axes[2].legend(fontsize=7)
+    _legend_or_none(axes[2])
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def _legend_or_none(ax: Any) -> None:
+    """A legend, or "no trials" on a panel with nothing drawn (``--trials 0``)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
+    else:
+        ax.text(0.5, 0.5, "no trials", ha="center", va="center", transform=ax.transAxes)
 
 
 def _fmt(d: dict[str, float] | None) -> str:
