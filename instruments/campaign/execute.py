@@ -30,11 +30,12 @@ from bus.keys import Keys
 from deploy.stopping import on_stop_signals
 from instruments.campaign.generate import Case
 from instruments.campaign.score import COMPONENT_LOSS, first_fault_s, truth_from_series
+from plant.engine import EngineParams
 from plant.scenario import scenario_from_table
 
 RESULTS = "results.jsonl"
 SESSIONS = "sessions.jsonl"
-ROW_VERSION = 2
+ROW_VERSION = 3
 """Rows of another version (or of another case file) are run again."""
 
 
@@ -57,10 +58,14 @@ class _CaseSink:
         self.npt: list[float] = []
         self.wf: list[float] = []
         self.t_component: float | None = None
+        self.sm_min: float | None = None
 
     def __call__(self, key: str, msg: Any) -> None:
         if key == self.truth_key:
             self.npt.append(float(msg.values["npt"]))
+            sm = msg.surge_margin_pct
+            if sm is not None and (self.sm_min is None or sm < self.sm_min):
+                self.sm_min = float(sm)
             if self.t_component is None and min(msg.health.values()) <= 1.0 - COMPONENT_LOSS:
                 self.t_component = float(msg.t)
         elif key == self.act_key:
@@ -95,8 +100,12 @@ def run_case(job: dict[str, Any]) -> dict[str, Any]:
         t_first = first_fault_s(info)
         rec = _CaseSink(Keys())
         simulate(sc, rec)
+        shed_rpm = (sc.load.shed_speed_frac * EngineParams().npt_rated_rpm
+                    if sc.load.kind == "island_generator" else 0.0)
         truth = truth_from_series(sc.duration_s, sc.dt_s, rec.t_component, rec.npt, rec.wf,
-                                  info.get("wf_full_kgps", 1.0), rec.events, t_first)
+                                  info.get("wf_full_kgps", 1.0), rec.events, t_first,
+                                  surge_margin_min_pct=rec.sm_min, shed_rpm=shed_rpm,
+                                  shed_delay_s=sc.load.shed_delay_s)
         row.update(info=info, events=rec.events, truth=dataclasses.asdict(truth),
                    sim_s=sc.duration_s)
     except Exception as exc:  # a broken case is a result, not the end of the campaign

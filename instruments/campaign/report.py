@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from instruments.campaign.actuator import actuator_lines, actuator_summary
+from instruments.campaign.limits import limits_lines, limits_summary
 from instruments.campaign.spec import FAULT_CLASSES, ONE_CHANNEL
 from instruments.campaign.tally import (
     _band_key,
@@ -191,6 +192,7 @@ def summarise(rows: Sequence[dict[str, Any]], sessions: Sequence[dict[str, Any]]
         },
         "component": component_summary(ok),
         "actuator": actuator_summary(ok),
+        "engine_limits": limits_summary(ok),
         "worst": worst_cases(rows, (meta or {}).get("out", "OUT")),
         "throughput": throughput(rows, sessions),
     }
@@ -428,6 +430,7 @@ def markdown(s: dict[str, Any]) -> str:
               for x in s["coefficient_calls"]]
     lines += component_lines(s.get("component"))
     lines += actuator_lines(s.get("actuator"))
+    lines += limits_lines(s.get("engine_limits"))
     lines += ["", "## Worst cases", ""]
     if s["worst"]:
         lines += ["| case | class | why | rerun |", "| --- | --- | --- | --- |"]

@@ -39,6 +39,9 @@ and returns one JSON-ready result row. Definitions (docs/campaigns.md "Scoring")
   5 frames from the switch, % of full-load fuel flow; the *Npt excursion*: the largest
   deviation of the true power-turbine speed within 5 s of the first fault's start, % of its
   value at the start;
+- the *engine limits* of a case: the lowest true surge margin, the longest time the true
+  power-turbine speed spent under the load's shed speed, its ``load_shed`` events, and a
+  *run-down not shed* when that time reached the shed delay with no ``load_shed``;
 - a fault is *masked* when its signal and channel were isolated before it started (states
   latch, so the supervisor cannot report it again).
 """
@@ -80,12 +83,31 @@ class Truth:
     wf_windows: dict[int, Sequence[float]] = field(default_factory=dict)
     """Per lane-switch frame k, the fuel demand [kg/s] of frames k-1 .. k+SWITCH_FRAMES."""
     wf_full_kgps: float = 1.0
+    surge_margin_min_pct: float | None = None
+    """Lowest true compressor surge margin of the run [%] (plant/truth), None without one."""
+    npt_below_shed_s: float = 0.0
+    """Longest stretch the true power-turbine speed spent under the load's shed speed [s]."""
+    shed_delay_s: float = 2.0
+    """The load's under-frequency delay [s]: a stretch this long under the shed speed is a
+    run-down the protection must answer (``load_shed``)."""
+
+
+def longest_below(values: Sequence[float], level: float, dt_s: float) -> float:
+    """Longest run of consecutive samples strictly below ``level``, in seconds."""
+    best = run = 0
+    for v in values:
+        run = run + 1 if v < level else 0
+        best = max(best, run)
+    return round(best * dt_s, 6)
 
 
 def truth_from_series(duration_s: float, dt_s: float, t_component: float | None,
                       npt: Sequence[float], wf_demand: Sequence[float], wf_full_kgps: float,
-                      events: Sequence[dict[str, Any]], t_first: float) -> Truth:
-    """The :class:`Truth` of a run from its whole Npt and fuel-demand series (one per frame)."""
+                      events: Sequence[dict[str, Any]], t_first: float, *,
+                      surge_margin_min_pct: float | None = None, shed_rpm: float = 0.0,
+                      shed_delay_s: float = 2.0) -> Truth:
+    """The :class:`Truth` of a run from its whole Npt and fuel-demand series (one per frame);
+    ``shed_rpm``: the load's shed speed (0: none), for :attr:`Truth.npt_below_shed_s`."""
     windows = {}
     for e in events:
         if e["kind"] == "lane_switched":
@@ -94,7 +116,10 @@ def truth_from_series(duration_s: float, dt_s: float, t_component: float | None,
     k0 = round(t_first / dt_s) if math.isfinite(t_first) else len(npt)
     return Truth(duration_s=duration_s, dt_s=dt_s, t_component=t_component,
                  npt=list(npt[k0:k0 + round(WINDOW_NPT_S / dt_s) + 1]), npt_k0=k0,
-                 wf_windows=windows, wf_full_kgps=wf_full_kgps)
+                 wf_windows=windows, wf_full_kgps=wf_full_kgps,
+                 surge_margin_min_pct=surge_margin_min_pct,
+                 npt_below_shed_s=longest_below(npt, shed_rpm, dt_s),
+                 shed_delay_s=shed_delay_s)
 
 
 def truth_from_json(d: dict[str, Any]) -> Truth:
@@ -284,6 +309,12 @@ def score_case(events: Sequence[dict[str, Any]], truth: Truth,
         "coef_healthy_s": round(coef_exposure, 6),
         "lane_switches": len(_of(sup, "lane_switched")),
         "surge_events": len(_of(events, "surge")),  # the plant's, docs/engine.md "Surge line"
+        "surge_margin_min_pct": truth.surge_margin_min_pct,
+        "npt_below_shed_s": truth.npt_below_shed_s,
+        "load_sheds": len(_of(events, "load_shed")),
+        # Under the shed speed for the protection's delay and nothing shed: a run-down.
+        "rundown_unshed": (truth.npt_below_shed_s >= truth.shed_delay_s - 1e-9
+                           and not _of(events, "load_shed")),
         "fuel_step_pct": max(fuel_steps) if fuel_steps else None,
         "npt_excursion_pct": _npt_excursion(truth, t_first),
         "critical_time_s": critical,

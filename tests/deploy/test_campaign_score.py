@@ -350,3 +350,36 @@ def test_the_plant_s_surge_events_are_counted_per_case_and_in_the_headline():
     assert surged["false_alarms"] == 0  # a plant event is not the supervisor's alarm
     h = summarise([surged, calm])["headline"]
     assert h["surge_events"] == 2 and h["cases_with_surge"] == 1
+
+
+def _limits_truth(npt: list[float], sm_min: float) -> Truth:
+    return truth_from_series(10.0, 0.5, None, npt, [0.1] * len(npt), 1.0, [], float("inf"),
+                             surge_margin_min_pct=sm_min, shed_rpm=4500.0, shed_delay_s=2.0)
+
+
+def test_a_run_down_under_the_shed_speed_counts_unless_the_load_was_shed():
+    # 0.5 s frames: 5 frames (2.5 s) under 4500 rpm in a row, then a 1-frame dip (0.5 s).
+    npt = [7500.0] * 4 + [4400.0] * 5 + [7000.0] * 3 + [4000.0] + [7400.0] * 7
+    truth = _limits_truth(npt, 9.5)
+    assert truth.npt_below_shed_s == pytest.approx(2.5)
+    shed = ev(5.0, "load_shed", src="plant", npt=4400.0, stage=1)
+    unshed = dict(score_case(start(), truth, info([], cls="fault_free")), index=0, name="u")
+    answered = dict(score_case(stream(shed), truth, info([], cls="fault_free")), index=1,
+                    name="a")
+    brief = _limits_truth([7500.0] * 4 + [4400.0] * 3 + [7500.0] * 13, 14.0)
+    dip = dict(score_case(start(), brief, info([], cls="fault_free")), index=2, name="d")
+    assert unshed["rundown_unshed"] and not answered["rundown_unshed"]
+    assert not dip["rundown_unshed"]  # 1.5 s under it: shorter than the protection's delay
+    assert answered["load_sheds"] == 1 and answered["false_alarms"] == 0
+    lim = summarise([unshed, answered, dip])["engine_limits"]
+    assert lim["rundowns_unshed"] == ["u"]
+    assert lim["cases_under_shed_speed"] == 3 and lim["cases_with_load_shed"] == 1
+    assert lim["surge_margin_min_pct"]["min"] == pytest.approx(9.5)
+    assert lim["cases_below_sm_min"] == 2  # 9.5 % twice, under the lanes' 11 %
+    assert lim["lowest"][0]["surge_margin_min_pct"] == pytest.approx(9.5)
+
+
+def test_rows_without_the_engine_limits_leave_the_section_out():
+    old = dict(score_case(start(), TRUTH, info([], cls="fault_free")), index=0, name="o")
+    assert old["surge_margin_min_pct"] is None
+    assert summarise([old])["engine_limits"] is None
