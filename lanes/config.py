@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from bus.config import load_dataclass, read_toml
-from bus.signals import LANES, MODES
+from bus.signals import HEALTH_PARAMS, LANES, MODES
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -102,6 +102,41 @@ class ConservativeSettings(LaneSettings):
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class SurgeHealth:
+    """How the surge-margin ceiling falls with the engine's wear: per health parameter
+    s = -d ln(ceiling) / d(loss) at the ``op_line_ngc_rpm`` breakpoints
+    (``lanes.evaluation.surge_health_sensitivity``: ISO, 2 % loss of one parameter). The lane
+    scales the ceiling by ``exp(-sum_i s_i (1 - h_i))`` with the virtual sensor's estimated
+    health, clamped to [``floor``, 1] (docs/control.md "Surge protection")."""
+
+    comp_eff: tuple[float, ...] = (
+        1.04, 1.04, 1.25, 1.42, 1.67, 1.85, 1.95, 2.06, 2.23, 2.33, 2.44, 2.49, 2.59, 2.65, 2.75)
+    comp_flow: tuple[float, ...] = (
+        0.19, 0.19, 0.27, 0.25, 0.3, 0.28, 0.33, 0.32, 0.36, 0.35, 0.34, 0.33, 0.38, 0.32, 0.31)
+    ct_eff: tuple[float, ...] = (
+        0.85, 0.85, 1.07, 1.25, 1.6, 1.78, 1.95, 2.06, 2.23, 2.39, 2.5, 2.61, 2.71, 2.81, 2.92)
+    ct_flow: tuple[float, ...] = (
+        4.39, 4.39, 4.71, 4.84, 5.04, 5.14, 5.29, 5.39, 5.49, 5.62, 5.7, 5.79, 5.87, 5.97, 6.08)
+    comb_eff: tuple[float, ...] = (
+        -1.02, -1.02, -0.96, -0.98, -0.96, -0.97, -0.98, -1.0, -0.96, -0.93, -0.95, -0.93,
+        -0.91, -0.94, -0.92)
+    pt_eff: tuple[float, ...] = (0.0,) * 15
+    floor: float = 0.6
+    """Lowest factor on the ceiling, whatever the estimate says (a wrong estimate cannot take
+    the acceleration away)."""
+    enabled: bool = True
+    """``False``: the new engine's ceiling whatever the wear (as without an estimate)."""
+
+    def __post_init__(self) -> None:
+        for name in HEALTH_PARAMS:
+            v = getattr(self, name)
+            if any(not (math.isfinite(x) and abs(x) <= 50.0) for x in v):
+                raise ValueError(f"surge_health.{name}: values must be finite, |s| <= 50")
+        if not (0.0 < self.floor <= 1.0):
+            raise ValueError(f"surge_health.floor must be in (0, 1], got {self.floor!r}")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class LaneConfig:
     """Everything a lane needs; ``normal`` and ``conservative`` are the two setting sets."""
 
@@ -156,7 +191,9 @@ class LaneConfig:
         0.930, 0.950, 0.970)
     """Surge-margin ceiling of the acceleration schedule, Wf/P3 [kg/s per MPa, corrected
     units] at the ``op_line_ngc_rpm`` breakpoints: the ratio unit at which an acceleration
-    holds ``sm_min_pct`` (``lanes.evaluation.surge_limit_line``, ISO, new engine)."""
+    holds ``sm_min_pct`` (``lanes.evaluation.surge_limit_line``, ISO, new engine); scaled
+    for the estimated wear by ``surge_health``."""
+    surge_health: SurgeHealth = field(default_factory=SurgeHealth)
     """Margin kept above the lean blow-out line by the decel schedule (fraction)."""
     normal: LaneSettings = field(default_factory=LaneSettings)
     conservative: ConservativeSettings = field(default_factory=ConservativeSettings)
@@ -235,6 +272,10 @@ class LaneConfig:
                                                                    strict=True)):
             raise ValueError("surge_wf_p3 values must be finite and above the steady "
                              "operating line op_line_wf_p3")
+        for name in HEALTH_PARAMS:
+            if len(getattr(self.surge_health, name)) != len(x):
+                raise ValueError(f"surge_health.{name} needs one value per op_line_ngc_rpm "
+                                 "breakpoint")
         for mode in MODES:
             s: LaneSettings = getattr(self, mode)
             for v, b in zip(y, lbo, strict=True):

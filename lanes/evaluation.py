@@ -22,6 +22,7 @@ Example (the numbers in docs/control.md)::
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -446,6 +447,32 @@ def surge_limit_line(model: Any, ambient: Any, health: Any, ngc_rpm: Sequence[fl
             k = next((v for v in k_at[i:] if v is not None), known[-1])
         out.append(round(k * wf_p3_ss[i], 3))
     return tuple(out)
+
+
+SURGE_HEALTH_LOSS = 0.02
+"""Loss of one health parameter (fraction of new) at which :func:`surge_health_sensitivity`
+differentiates the ceiling."""
+
+
+def surge_health_sensitivity(model: Any, ambient: Any, health: Any, ngc_rpm: Sequence[float],
+                             wf_p3_ss: Sequence[float], sm_min_pct: float, params: Sequence[str],
+                             loss: float = SURGE_HEALTH_LOSS) -> dict[str, tuple[float, ...]]:
+    """Per health parameter, how fast the surge-margin ceiling falls as it is lost:
+    s = -d ln(ceiling) / d(loss) at each breakpoint (a finite difference at ``loss`` below
+    ``health``, a dataclass of multipliers), so a worn engine's ceiling is
+    ``ceiling_new * exp(-sum_i s_i (1 - h_i))``. A lost turbine flow capacity (ct_flow) or
+    efficiency raises the pressure ratio at a flow and costs the most; a less efficient
+    combustor needs more fuel for the same P3 and raises it (s < 0). The breakpoint below the
+    sweeps' start takes the next one's value, as in :func:`surge_limit_line`."""
+    base = surge_limit_line(model, ambient, health, ngc_rpm, wf_p3_ss, sm_min_pct)
+    out: dict[str, tuple[float, ...]] = {}
+    for name in params:
+        worn = dataclasses.replace(health, **{name: getattr(health, name) - loss})
+        line = surge_limit_line(model, ambient, worn, ngc_rpm, wf_p3_ss, sm_min_pct)
+        s = [-math.log(w / b) / loss for w, b in zip(line, base, strict=True)]
+        s[0] = s[1]
+        out[name] = tuple(round(v, 2) + 0.0 for v in s)
+    return out
 
 
 def step_table(model: Any, ambient: Any, health: Any, valve: Valve,

@@ -57,7 +57,7 @@ from bus.messages import (
     SignalSources,
     VirtualEstimate,
 )
-from bus.signals import LANE_CHANNEL, LANES, MODES, SIGNAL_SPECS, SIGNALS, SOURCES
+from bus.signals import HEALTH_PARAMS, LANE_CHANNEL, LANES, MODES, SIGNAL_SPECS, SIGNALS, SOURCES
 from bus.supervision import SupervisorWatch
 from lanes.config import LaneConfig, LaneSettings
 from lanes.schedule import Table
@@ -199,6 +199,12 @@ class Lane:
         self._accel_on = cfg.surge_protection
         # Surge-margin ceiling on the accel schedule, kg/s per Pa (one for both sets).
         self._surge = Table(cfg.op_line_ngc_rpm, [v * 1e-6 for v in cfg.surge_wf_p3])
+        sh = cfg.surge_health
+        self._surge_sens = tuple((name, Table(cfg.op_line_ngc_rpm, getattr(sh, name)))
+                                 for name in HEALTH_PARAMS if any(getattr(sh, name)))
+        self._surge_floor = sh.floor
+        self._surge_health_on = sh.enabled
+        self._health: Any = None  # the virtual sensor's estimated health, when fresh
         self._blend_rate = 1.0 / cfg.mode_blend_s if cfg.mode_blend_s > 0.0 else math.inf
         self._max_other_age = cfg.max_other_age_frames
         self._max_virtual_age = cfg.max_virtual_age_frames
@@ -365,6 +371,7 @@ class Lane:
                     virt_vals = v.values
             except (AttributeError, TypeError):
                 pass
+        self._health = None if virt_vals is None else getattr(v, "health", None)
         return other_vals, virt_vals
 
     def _filter_coefficients(self, dt: float) -> tuple[float, ...]:
@@ -576,7 +583,7 @@ class Lane:
         if self._accel_on:
             # The ceiling that holds sm_min_pct; it lies above both sets' schedules on the
             # defaults, so it acts only on a schedule set beyond what the surge line allows.
-            cap = self._surge.at(ngc) * root_theta * p3
+            cap = self._surge.at(ngc) * root_theta * p3 * self._wear_factor(ngc)
             if cap < acc:
                 if cap < cmd:
                     cmd, limiter = cap, "surge_margin"
@@ -585,6 +592,22 @@ class Lane:
         if dec > cmd:
             cmd, limiter = dec, "decel"
         return cmd, limiter
+
+    def _wear_factor(self, ngc: float) -> float:
+        """The surge ceiling's factor for the estimated wear, exp(-sum_i s_i (1 - h_i)) in
+        [floor, 1]; 1 without a fresh estimate (``LaneConfig.surge_health``)."""
+        h = self._health
+        if h is None or not self._surge_health_on:
+            return 1.0
+        x = 0.0
+        try:
+            for name, sens in self._surge_sens:
+                x += sens.at(ngc) * (1.0 - float(h[name]))
+        except (KeyError, TypeError, ValueError):
+            return 1.0
+        if not x > 0.0:  # better than new, or NaN: never above the new engine's ceiling
+            return 1.0
+        return max(self._surge_floor, math.exp(-x))
 
     def _clamp(self, u: float, cmd: float, limiter: str) -> tuple[float, str]:
         """The absolute clamps; the result is the law's new state."""

@@ -4,15 +4,22 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from pathlib import Path
 
 import pytest
 
 from bus.config import load_dataclass
 from bus.errors import ConfigError
+from bus.signals import HEALTH_PARAMS
 from lanes import LaneConfig, LaneSettings, load_lane_config
 from lanes.config import ConservativeSettings
-from lanes.evaluation import lbo_line, operating_line, surge_limit_line
+from lanes.evaluation import (
+    lbo_line,
+    operating_line,
+    surge_health_sensitivity,
+    surge_limit_line,
+)
 from lanes.lane import accel_schedule, decel_schedule
 from lanes.schedule import Table
 from plant.engine import Ambient, EngineModel, EngineParams, Health
@@ -65,6 +72,8 @@ def test_load_from_toml_partial_tables_keep_set_defaults(tmp_path: Path) -> None
         ({"conservative": {"decel_margin": 1.5}}, "conservative"),
         ({"default_active": "C"}, "<table>"),
         ({"no_such_field": 1}, "no_such_field"),
+        ({"surge_health": {"floor": 0.0}}, "surge_health"),
+        ({"surge_health": {"ct_flow": [1.0, 2.0]}}, "<table>"),
     ],
 )
 def test_bad_config_names_file_and_field(table: dict, field: str) -> None:
@@ -121,6 +130,27 @@ def test_surge_ceiling_is_the_engine_s_and_lies_above_both_schedules() -> None:
     strict_line = surge_limit_line(model, Ambient(), Health(), CFG.op_line_ngc_rpm,
                                    CFG.op_line_wf_p3, 15.0)
     assert all(a < b for a, b in zip(strict_line, line, strict=True))
+
+
+def test_the_ceiling_s_wear_sensitivity_is_the_engine_s_and_predicts_a_worn_ceiling() -> None:
+    """The shipped table is the engine's (ISO, 2 % loss of one parameter), and its log-linear
+    sum predicts the ceiling of an engine worn in several components at once."""
+    model, _, _ = engine_line()
+    sens = surge_health_sensitivity(model, Ambient(), Health(), CFG.op_line_ngc_rpm,
+                                    CFG.op_line_wf_p3, CFG.sm_min_pct, HEALTH_PARAMS)
+    for name in HEALTH_PARAMS:
+        assert getattr(CFG.surge_health, name) == pytest.approx(sens[name], abs=0.03)
+    assert all(v > 3.0 for v in sens["ct_flow"])  # turbine capacity costs the most margin
+    loss = {"comp_eff": 0.03, "comp_flow": 0.02, "ct_eff": 0.01, "ct_flow": 0.025}
+    worn = Health(**{k: 1.0 - v for k, v in loss.items()})
+    new = surge_limit_line(model, Ambient(), Health(), CFG.op_line_ngc_rpm, CFG.op_line_wf_p3,
+                           CFG.sm_min_pct)
+    true = surge_limit_line(model, Ambient(), worn, CFG.op_line_ngc_rpm, CFG.op_line_wf_p3,
+                            CFG.sm_min_pct)
+    for i in range(1, len(new)):
+        pred = new[i] * math.exp(-sum(sens[k][i] * v for k, v in loss.items()))
+        assert pred == pytest.approx(true[i], rel=0.02)
+        assert true[i] < 0.9 * new[i]  # the wear matters: 10 % and more off the ceiling
 
 
 @pytest.mark.parametrize("mode", ["normal", "conservative"])

@@ -127,3 +127,40 @@ def test_the_ceiling_holds_sm_min_on_a_schedule_too_aggressive_for_the_surge_lin
     for t0, t1 in BLOCK_STEPS:
         assert _min_margin(ts, t0, t1) >= SM_MIN
     assert "surge_margin" in set(ts["lane/A/command"]["limiter"])
+
+
+WORN = """
+[health]
+comp_eff = 0.97
+comp_flow = 0.97
+ct_eff = 0.97
+ct_flow = 0.97
+pt_eff = 0.97
+"""
+"""An engine worn 3 % in five components: its surge line has moved, so the new engine's
+ceiling lets a block load take the margin under sm_min_pct."""
+
+
+@cache
+def _worn(extra: str = "") -> tuple[dict[str, np.ndarray], list[dict], dict]:
+    path = str(ROOT / "scenarios" / "demo.toml")
+    text = (Path(path).read_text().replace("initial_frac = 1.0", "initial_frac = 0.9")
+            .replace("frac = 1.0 }", "frac = 0.9 }"))
+    sc = scenario_from_table(tomllib.loads(text + WORN + extra), path)
+    rec = ColumnSink()
+    run_scenario(sc, rec, with_virtual=True, with_supervisor=True)
+    return rec.timeseries(), rec.events, {}
+
+
+def test_on_a_worn_engine_the_ceiling_follows_the_estimated_wear_and_holds_sm_min() -> None:
+    ts, events, _ = _worn()
+    assert _min_margin(ts, 45.0, 60.0) >= SM_MIN
+    assert not any(e["kind"] in ("surge", "fault_isolated") and e["t"] < 30.0 for e in events)
+    assert "surge_margin" in set(ts["lane/B/command"]["limiter"])
+    # The virtual sensor's tuned health is what the lanes scaled the ceiling by.
+    est = ts["virtual/estimate"]
+    assert est["health.ct_flow"][-1] == pytest.approx(0.97, abs=0.01)
+    # The new engine's ceiling, whatever the wear: the same block load goes under sm_min.
+    blind, _, _ = _worn("\n[lanes.surge_health]\nenabled = false\n")
+    assert _min_margin(blind, 45.0, 60.0) < SM_MIN - 0.5
+    assert "surge_margin" not in set(blind["lane/B/command"]["limiter"])
