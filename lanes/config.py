@@ -104,23 +104,55 @@ class ConservativeSettings(LaneSettings):
 @dataclass(frozen=True, slots=True, kw_only=True)
 class SurgeHealth:
     """How the surge-margin ceiling falls with the engine's wear: per health parameter
-    s = -d ln(ceiling) / d(loss) at the ``op_line_ngc_rpm`` breakpoints
-    (``lanes.evaluation.surge_health_sensitivity``: ISO, 2 % loss of one parameter). The lane
-    scales the ceiling by ``exp(-sum_i s_i (1 - h_i))`` with the virtual sensor's estimated
-    health, clamped to [``floor``, 1] (docs/control.md "Surge protection")."""
+    s = -d ln(ceiling) / d(loss), one row per ambient ``t0_k`` and one value per
+    ``op_line_ngc_rpm`` breakpoint (``lanes.evaluation.surge_health_sensitivity``: 2 % loss of
+    one parameter; cold days cost more). The lane takes s at its Ngc and T0 (linear in both,
+    held at the ends) and scales the ceiling by ``exp(-sum_i s_i (1 - h_i))`` with the
+    virtual sensor's estimated health, clamped to [``floor``, 1] (docs/control.md "Surge
+    protection")."""
 
-    comp_eff: tuple[float, ...] = (
-        1.04, 1.04, 1.25, 1.42, 1.67, 1.85, 1.95, 2.06, 2.23, 2.33, 2.44, 2.49, 2.59, 2.65, 2.75)
-    comp_flow: tuple[float, ...] = (
-        0.19, 0.19, 0.27, 0.25, 0.3, 0.28, 0.33, 0.32, 0.36, 0.35, 0.34, 0.33, 0.38, 0.32, 0.31)
-    ct_eff: tuple[float, ...] = (
-        0.85, 0.85, 1.07, 1.25, 1.6, 1.78, 1.95, 2.06, 2.23, 2.39, 2.5, 2.61, 2.71, 2.81, 2.92)
-    ct_flow: tuple[float, ...] = (
-        4.39, 4.39, 4.71, 4.84, 5.04, 5.14, 5.29, 5.39, 5.49, 5.62, 5.7, 5.79, 5.87, 5.97, 6.08)
-    comb_eff: tuple[float, ...] = (
-        -1.02, -1.02, -0.96, -0.98, -0.96, -0.97, -0.98, -1.0, -0.96, -0.93, -0.95, -0.93,
-        -0.91, -0.94, -0.92)
-    pt_eff: tuple[float, ...] = (0.0,) * 15
+    t0_k: tuple[float, ...] = (240.0, 288.15, 320.0)
+    comp_eff: tuple[tuple[float, ...], ...] = (
+        (1.23, 1.23, 1.51, 1.74, 2.02, 2.22, 2.49, 2.61,
+         2.79, 2.98, 3.1, 3.22, 3.4, 3.52, 3.69),
+        (1.04, 1.04, 1.25, 1.42, 1.67, 1.85, 1.95, 2.06,
+         2.23, 2.33, 2.44, 2.49, 2.59, 2.65, 2.75),
+        (1.03, 1.03, 1.16, 1.25, 1.53, 1.71, 1.76, 1.88,
+         2.0, 2.06, 2.12, 2.18, 2.3, 2.31, 2.43),
+    )
+    comp_flow: tuple[tuple[float, ...], ...] = (
+        (0.19, 0.19, 0.26, 0.33, 0.37, 0.34, 0.32, 0.36,
+         0.35, 0.39, 0.38, 0.37, 0.35, 0.4, 0.39),
+        (0.19, 0.19, 0.27, 0.25, 0.3, 0.28, 0.33, 0.32,
+         0.36, 0.35, 0.34, 0.33, 0.38, 0.32, 0.31),
+        (0.19, 0.19, 0.18, 0.25, 0.3, 0.35, 0.33, 0.32,
+         0.31, 0.3, 0.29, 0.28, 0.33, 0.27, 0.32),
+    )
+    ct_eff: tuple[tuple[float, ...], ...] = (
+        (1.13, 1.13, 1.33, 1.57, 2.02, 2.29, 2.49, 2.68,
+         2.92, 3.15, 3.33, 3.45, 3.61, 3.83, 4.0),
+        (0.85, 0.85, 1.07, 1.25, 1.6, 1.78, 1.95, 2.06,
+         2.23, 2.39, 2.5, 2.61, 2.71, 2.81, 2.92),
+        (0.84, 0.84, 0.98, 1.08, 1.37, 1.57, 1.7, 1.82,
+         1.94, 2.06, 2.12, 2.24, 2.3, 2.36, 2.48),
+    )
+    ct_flow: tuple[tuple[float, ...], ...] = (
+        (4.69, 4.69, 4.88, 5.14, 5.42, 5.6, 5.82, 5.98,
+         6.14, 6.33, 6.46, 6.61, 6.75, 6.9, 7.06),
+        (4.39, 4.39, 4.71, 4.84, 5.04, 5.14, 5.29, 5.39,
+         5.49, 5.62, 5.7, 5.79, 5.87, 5.97, 6.08),
+        (4.37, 4.37, 4.51, 4.66, 4.81, 4.94, 5.05, 5.1,
+         5.23, 5.31, 5.29, 5.39, 5.5, 5.56, 5.62),
+    )
+    comb_eff: tuple[tuple[float, ...], ...] = (
+        (-0.92, -0.92, -0.96, -0.97, -0.95, -0.94, -0.95, -0.96,
+         -0.92, -0.94, -0.9, -0.93, -0.9, -0.93, -0.9),
+        (-1.02, -1.02, -0.96, -0.98, -0.96, -0.97, -0.98, -1.0,
+         -0.96, -0.93, -0.95, -0.93, -0.91, -0.94, -0.92),
+        (-1.01, -1.01, -0.96, -0.98, -0.97, -0.9, -0.99, -0.95,
+         -0.91, -0.94, -0.97, -0.95, -0.92, -0.9, -0.89),
+    )
+    pt_eff: tuple[tuple[float, ...], ...] = ((0.0,) * 15,) * 3
     floor: float = 0.6
     """Lowest factor on the ceiling, whatever the estimate says (a wrong estimate cannot take
     the acceleration away)."""
@@ -128,9 +160,15 @@ class SurgeHealth:
     """``False``: the new engine's ceiling whatever the wear (as without an estimate)."""
 
     def __post_init__(self) -> None:
+        t = self.t0_k
+        if len(t) < 1 or any(not (b > a) for a, b in pairwise(t)):
+            raise ValueError("surge_health.t0_k must be one or more strictly increasing "
+                             "temperatures [K]")
         for name in HEALTH_PARAMS:
-            v = getattr(self, name)
-            if any(not (math.isfinite(x) and abs(x) <= 50.0) for x in v):
+            rows = getattr(self, name)
+            if len(rows) != len(t):
+                raise ValueError(f"surge_health.{name} needs one row per t0_k ({len(t)})")
+            if any(not (math.isfinite(x) and abs(x) <= 50.0) for r in rows for x in r):
                 raise ValueError(f"surge_health.{name}: values must be finite, |s| <= 50")
         if not (0.0 < self.floor <= 1.0):
             raise ValueError(f"surge_health.floor must be in (0, 1], got {self.floor!r}")
@@ -273,9 +311,9 @@ class LaneConfig:
             raise ValueError("surge_wf_p3 values must be finite and above the steady "
                              "operating line op_line_wf_p3")
         for name in HEALTH_PARAMS:
-            if len(getattr(self.surge_health, name)) != len(x):
+            if any(len(r) != len(x) for r in getattr(self.surge_health, name)):
                 raise ValueError(f"surge_health.{name} needs one value per op_line_ngc_rpm "
-                                 "breakpoint")
+                                 "breakpoint in each row")
         for mode in MODES:
             s: LaneSettings = getattr(self, mode)
             for v, b in zip(y, lbo, strict=True):

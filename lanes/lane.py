@@ -200,8 +200,12 @@ class Lane:
         # Surge-margin ceiling on the accel schedule, kg/s per Pa (one for both sets).
         self._surge = Table(cfg.op_line_ngc_rpm, [v * 1e-6 for v in cfg.surge_wf_p3])
         sh = cfg.surge_health
-        self._surge_sens = tuple((name, Table(cfg.op_line_ngc_rpm, getattr(sh, name)))
-                                 for name in HEALTH_PARAMS if any(getattr(sh, name)))
+        self._surge_t0 = Table(sh.t0_k, tuple(range(len(sh.t0_k)))) if len(sh.t0_k) > 1 \
+            else None  # T0 -> fractional row index
+        self._surge_n_t0 = len(sh.t0_k)
+        self._surge_sens = tuple(
+            (name, tuple(Table(cfg.op_line_ngc_rpm, row) for row in getattr(sh, name)))
+            for name in HEALTH_PARAMS if any(any(row) for row in getattr(sh, name)))
         self._surge_floor = sh.floor
         self._surge_health_on = sh.enabled
         self._health: Any = None  # the virtual sensor's estimated health, when fresh
@@ -583,7 +587,9 @@ class Lane:
         if self._accel_on:
             # The ceiling that holds sm_min_pct; it lies above both sets' schedules on the
             # defaults, so it acts only on a schedule set beyond what the surge line allows.
-            cap = self._surge.at(ngc) * root_theta * p3 * self._wear_factor(ngc)
+            cap = self._surge.at(ngc) * root_theta * p3
+            if cap * self._surge_floor < min(acc, cmd):  # else the wear cannot make it act
+                cap *= self._wear_factor(ngc, t0)
             if cap < acc:
                 if cap < cmd:
                     cmd, limiter = cap, "surge_margin"
@@ -593,16 +599,25 @@ class Lane:
             cmd, limiter = dec, "decel"
         return cmd, limiter
 
-    def _wear_factor(self, ngc: float) -> float:
+    def _wear_factor(self, ngc: float, t0: float) -> float:
         """The surge ceiling's factor for the estimated wear, exp(-sum_i s_i (1 - h_i)) in
-        [floor, 1]; 1 without a fresh estimate (``LaneConfig.surge_health``)."""
+        [floor, 1], s at this Ngc and T0; 1 without a fresh estimate
+        (``LaneConfig.surge_health``)."""
         h = self._health
         if h is None or not self._surge_health_on:
             return 1.0
+        i, w = 0, 0.0
+        if self._surge_t0 is not None:  # between rows i and i + 1 of the T0 rows
+            r = self._surge_t0.at(t0)
+            i = min(int(r), self._surge_n_t0 - 2)
+            w = r - i
         x = 0.0
         try:
-            for name, sens in self._surge_sens:
-                x += sens.at(ngc) * (1.0 - float(h[name]))
+            for name, rows in self._surge_sens:
+                s = rows[i].at(ngc)
+                if w:
+                    s += w * (rows[i + 1].at(ngc) - s)
+                x += s * (1.0 - float(h[name]))
         except (KeyError, TypeError, ValueError):
             return 1.0
         if not x > 0.0:  # better than new, or NaN: never above the new engine's ceiling

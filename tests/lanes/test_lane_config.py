@@ -73,7 +73,8 @@ def test_load_from_toml_partial_tables_keep_set_defaults(tmp_path: Path) -> None
         ({"default_active": "C"}, "<table>"),
         ({"no_such_field": 1}, "no_such_field"),
         ({"surge_health": {"floor": 0.0}}, "surge_health"),
-        ({"surge_health": {"ct_flow": [1.0, 2.0]}}, "<table>"),
+        ({"surge_health": {"ct_flow": [[1.0, 2.0]] * 3}}, "<table>"),
+        ({"surge_health": {"t0_k": [300.0, 250.0]}}, "surge_health"),
     ],
 )
 def test_bad_config_names_file_and_field(table: dict, field: str) -> None:
@@ -133,22 +134,29 @@ def test_surge_ceiling_is_the_engine_s_and_lies_above_both_schedules() -> None:
 
 
 def test_the_ceiling_s_wear_sensitivity_is_the_engine_s_and_predicts_a_worn_ceiling() -> None:
-    """The shipped table is the engine's (ISO, 2 % loss of one parameter), and its log-linear
-    sum predicts the ceiling of an engine worn in several components at once."""
+    """The shipped rows are the engine's (2 % loss of one parameter, at each row's T0), and
+    their log-linear sum, taken between the rows at 265 K, predicts the ceiling of an engine
+    worn in several components at once."""
     model, _, _ = engine_line()
-    sens = surge_health_sensitivity(model, Ambient(), Health(), CFG.op_line_ngc_rpm,
-                                    CFG.op_line_wf_p3, CFG.sm_min_pct, HEALTH_PARAMS)
-    for name in HEALTH_PARAMS:
-        assert getattr(CFG.surge_health, name) == pytest.approx(sens[name], abs=0.03)
-    assert all(v > 3.0 for v in sens["ct_flow"])  # turbine capacity costs the most margin
+    sh = CFG.surge_health
+    for r, t0 in enumerate(sh.t0_k):
+        sens = surge_health_sensitivity(model, Ambient(t0_k=t0), Health(), CFG.op_line_ngc_rpm,
+                                        CFG.op_line_wf_p3, CFG.sm_min_pct, HEALTH_PARAMS)
+        for name in HEALTH_PARAMS:
+            assert getattr(sh, name)[r] == pytest.approx(sens[name], abs=0.03)
+        assert all(v > 3.0 for v in sens["ct_flow"])  # turbine capacity costs the most
+    assert sh.comp_eff[0][-1] > 1.2 * sh.comp_eff[-1][-1]  # a cold day costs more
+    t0 = 265.0
+    w = (t0 - sh.t0_k[0]) / (sh.t0_k[1] - sh.t0_k[0])
     loss = {"comp_eff": 0.03, "comp_flow": 0.02, "ct_eff": 0.01, "ct_flow": 0.025}
     worn = Health(**{k: 1.0 - v for k, v in loss.items()})
-    new = surge_limit_line(model, Ambient(), Health(), CFG.op_line_ngc_rpm, CFG.op_line_wf_p3,
-                           CFG.sm_min_pct)
-    true = surge_limit_line(model, Ambient(), worn, CFG.op_line_ngc_rpm, CFG.op_line_wf_p3,
-                            CFG.sm_min_pct)
+    new = surge_limit_line(model, Ambient(t0_k=t0), Health(), CFG.op_line_ngc_rpm,
+                           CFG.op_line_wf_p3, CFG.sm_min_pct)
+    true = surge_limit_line(model, Ambient(t0_k=t0), worn, CFG.op_line_ngc_rpm,
+                            CFG.op_line_wf_p3, CFG.sm_min_pct)
     for i in range(1, len(new)):
-        pred = new[i] * math.exp(-sum(sens[k][i] * v for k, v in loss.items()))
+        s = {k: (1 - w) * getattr(sh, k)[0][i] + w * getattr(sh, k)[1][i] for k in loss}
+        pred = new[i] * math.exp(-sum(s[k] * v for k, v in loss.items()))
         assert pred == pytest.approx(true[i], rel=0.02)
         assert true[i] < 0.9 * new[i]  # the wear matters: 10 % and more off the ceiling
 
