@@ -169,7 +169,7 @@ def file_config(
     if "@CA@" in path.read_text(errors="replace"):
         raise UserError(
             f"zenoh config {str(path)!r} is the secure template: generate certificates and "
-            "per-identity configs with `python -m deploy.rig.secure.certs DIR`, then pass "
+            "per-identity configs with `python -m bus.secure DIR`, then pass "
             "--zenoh-config DIR/<identity>.json5"
         )
     try:

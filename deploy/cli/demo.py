@@ -12,14 +12,16 @@ exit code per problem (lanes lost, critical time missed, the host overloading th
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from bus.errors import UserError
 from bus.signals import NODES
-from deploy.cli.run import run_inprocess
 from deploy.priority import add_priority_argument
 from deploy.rig.build import add_nodes_argument
-from deploy.runreport import conclude, read_run, summary_table
+from deploy.rig.options import RunOptions
+from deploy.rig.run import run
+from deploy.runreport import conclude, distributed_lines, read_run, summary_table
 from plant.scenario import load_scenario
 
 REFERENCE = "demo"
@@ -50,17 +52,26 @@ def main(args: argparse.Namespace) -> int:
         if nodes != NODES:
             raise UserError("--plant-only and --nodes: give one of them")
         nodes = ("plant", "lane_A", "lane_B")
-    if args.mode != "inprocess":
-        from deploy.rig.launcher import demo_distributed
-
-        return demo_distributed(sc, out_dir, args.mode, nodes, summary_table, args.priority)
-    res = run_inprocess(sc, out_dir, nodes=nodes, plots=True, progress=True)
-    summary, events = read_run(out_dir) or ({}, [])
-    print(f"duallane demo: {sc.name} ({sc.description})")
+    distributed = args.mode != "inprocess"
+    # one process per node on loopback: a free port
+    res = run(sc, RunOptions(mode=args.mode, out=out_dir, nodes=nodes, plots=True, quiet=False,
+                             **({"duration_s": sc.duration_s, "endpoint": "tcp/127.0.0.1:0",
+                                 "priority": args.priority} if distributed else {})))
+    run_ = read_run(out_dir)
+    if run_ is None:
+        return res.exit_code or 1
+    summary, events = run_
+    how = f", {args.mode}, {len(summary.get('distributed', {}).get('nodes', {}))} processes" \
+        if distributed else ""
+    print(f"duallane demo: {sc.name} ({sc.description}){how}")
     print("\n".join(summary_table(summary)))
-    print(f"  {res['frames']} frames in {res['wall_s']:.1f} s "
-          f"(x{res['realtime_factor']:.1f} real time)")
-    for p in res["paths"].get("plots", []):
-        print(f"  plot: {p}")
+    if distributed:
+        print("\n".join(distributed_lines(summary)))
+        print(f"  {summary.get('frames', 0)} frames in {res.wall_s:.1f} s wall clock")
+    else:
+        print(f"  {sc.frames} frames in {res.wall_s:.1f} s "
+              f"(x{sc.duration_s / res.wall_s if res.wall_s > 0 else math.inf:.1f} real time)")
+    for png in sorted(out_dir.glob("*.png")) if distributed else res.paths.get("plots", []):
+        print(f"  plot: {png}")
     print(f"  outputs: {out_dir}")
-    return conclude("demo", summary, events, 0)
+    return conclude("demo", summary, events, res.exit_code)

@@ -1,7 +1,7 @@
 """The multi-process rig: one OS process per node, a recorder, and the run's outputs.
 
-``duallane run SCENARIO --mode lockstep|realtime --out DIR`` comes here
-(:func:`run_distributed`). The launcher
+``duallane run SCENARIO --mode lockstep|realtime --out DIR`` comes here through
+:func:`deploy.rig.run.run` (:func:`run_distributed`). The launcher
 
 1. checks that nothing listens on the endpoint's port, then spawns one ``duallane node NAME``
    process per node of the run (the full rig unless ``nodes`` names a part of it; spawn
@@ -22,7 +22,6 @@ left behind. ``DIR/pids.json`` lists the children while the rig runs (for tests 
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import ctypes
 import json
@@ -256,17 +255,12 @@ def _raise_interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
 
-def run_distributed(scenario: Any, args: argparse.Namespace | DistributedOptions) -> int:
-    """Run a scenario with one process per node; write the run's outputs to the out dir.
-
-    ``scenario`` is the loaded :class:`plant.scenario.Scenario` (its file is what the nodes
-    load) and ``args`` the parsed ``duallane run`` arguments, or ready
-    :class:`DistributedOptions` (then ``scenario`` is not used).
-    """
+def run_distributed(opts: DistributedOptions) -> int:
+    """Run ``opts.scenario`` with one process per node; write the run's outputs to
+    ``opts.out``; the run's exit code (:class:`deploy.exitcodes.ExitCode`). Callers come
+    through :func:`deploy.rig.run.run`, which makes the options."""
     from plant.scenario import load_scenario
 
-    opts = args if isinstance(args, DistributedOptions) else DistributedOptions.from_args(
-        scenario, args)
     sc = load_scenario(opts.scenario)  # what every node will load: fail here, not five times
     if opts.duration_s is not None:
         sc = sc.with_duration(opts.duration_s)
@@ -311,7 +305,7 @@ def _run_reserved(sc: Any, opts: DistributedOptions, reservation: Any, asked: st
               flush=True)
     recorder_config = opts.zenoh_config
     if opts.secure:
-        from deploy.rig.secure.certs import RECORDER_CONFIG, rig_configs
+        from bus.secure import RECORDER_CONFIG, rig_configs
 
         configs = rig_configs(opts.secure, parse_nodes(opts.nodes), endpoint=opts.endpoint,
                               prefix=opts.prefix)
@@ -412,40 +406,3 @@ def _run_reserved(sc: Any, opts: DistributedOptions, reservation: Any, asked: st
               file=sys.stderr, flush=True)
         return ExitCode.NODE_DIED
     return ExitCode.OK
-
-
-# --- demo ------------------------------------------------------------------------------
-
-
-def demo_distributed(scenario: Any, out: Path, mode: str, nodes: Sequence[str],
-                     table: Callable[[dict[str, Any]], list[str]], priority: str = "fifo") -> int:
-    """``duallane demo --mode lockstep|realtime``: the reference run as one process per node
-    on loopback, then the demo's summary table (``table``), the distributed facts and the
-    plots; its exit code is judged as ``duallane run``'s (:func:`deploy.runreport.conclude`)."""
-    from deploy.runreport import conclude, distributed_lines, read_run
-
-    opts = DistributedOptions(
-        scenario=Path(scenario.path), mode=mode, out=out, duration_s=scenario.duration_s,
-        nodes=tuple(nodes), endpoint="tcp/127.0.0.1:0", priority=priority)
-    t0 = time.monotonic()
-    rc = run_distributed(scenario, opts)
-    wall = time.monotonic() - t0
-    run = read_run(out)
-    if run is None:
-        return rc or 1
-    summary, events = run
-    d = summary.get("distributed", {})
-    print(f"duallane demo: {scenario.name} ({scenario.description}), {mode}, "
-          f"{len(d.get('nodes', {}))} processes")
-    print("\n".join(table(summary)))
-    print("\n".join(distributed_lines(summary)))
-    print(f"  {summary.get('frames', 0)} frames in {wall:.1f} s wall clock")
-    for png in sorted(out.glob("*.png")):
-        print(f"  plot: {png}")
-    print(f"  outputs: {out}")
-    return conclude("demo", summary, events, rc)
-
-
-# --- outputs -----------------------------------------------------------------------------
-
-

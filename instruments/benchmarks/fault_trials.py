@@ -15,10 +15,10 @@ from pathlib import Path
 from typing import Any, Final
 
 from bus.keys import REL
-from deploy.rig.netns import NetnsRig
 from instruments.benchmarks import (
     wait_for_pids,
 )
+from instruments.netns import NetnsRig
 
 RIG: Final = "rig"
 """A fault's target meaning every node of the rig at once (a host stall)."""
@@ -55,7 +55,7 @@ class Fault:
     """A planned fault: ``action`` on ``target`` for ``hold_s``, and what the rig must do."""
 
     name: str
-    action: str  # "hang" | "kill_restart" | "cut" | "loss" (the last two: deploy/rig/netns.py)
+    action: str  # "hang" | "kill_restart" | "cut" | "loss" (the last two: instruments/netns.py)
     target: str  # node id, or "active_lane" / "standby_lane" (resolved at the fault)
     hold_s: float  # hang length, kill -> restart, or cut/loss -> restore
     expected: str

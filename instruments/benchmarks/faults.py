@@ -9,7 +9,7 @@ of its slot), ``kill`` (SIGKILL) and
 gives that node), or on their links: ``cut`` (nft drop-all on the node's host, then
 restored) and ``loss`` (nft random loss in both directions). With a link fault in the run
 the whole rig runs on four hosts, network namespaces made for it and removed after it
-(:mod:`deploy.rig.netns`: plant and supervisor on one, each lane and the virtual sensor on its
+(:mod:`instruments.netns`: plant and supervisor on one, each lane and the virtual sensor on its
 own; the ``peers`` zenoh profile, the launcher listening on the plant host's address), and
 this process on the plant's host; without root the link faults are left out of the default
 list, and named ones refused. The faults run one after the other, one slot of
@@ -49,7 +49,6 @@ from bus.errors import UserError
 from bus.session import free_port
 from deploy.exitcodes import ExitCode
 from deploy.priority import add_priority_argument
-from deploy.rig.netns import Layout, NetnsRig, unavailable
 from instruments.benchmarks import (
     full_rig,
     machine,
@@ -66,16 +65,18 @@ from instruments.benchmarks.fault_trials import (
     analyse,
     plan_faults,
 )
+from instruments.netns import Layout, NetnsRig, unavailable
 
 
 def run(names: list[str], rate_hz: float, keep: str | None,
         priority: str = "fifo", hold_s: float | None = None) -> dict[str, Any]:
     """The run and its rows. With a link fault among ``names`` the whole rig runs on hosts
-    in network namespaces (:mod:`deploy.rig.netns`, the default layout, peers profile), and this
+    in network namespaces (:mod:`instruments.netns`, the default layout, peers profile), and this
     process on the plant's host: call it in a process that has opened no zenoh session yet
     (the CLI), so that zenoh's threads start there too."""
-    from deploy.rig.launcher import node_command, run_distributed
-    from deploy.rig.options import DistributedOptions
+    from deploy.rig.launcher import node_command
+    from deploy.rig.options import RunOptions
+    from deploy.rig.run import distributed_options, run
 
     plan, duration = plan_faults(names, rate_hz, hold_s)
     on_hosts = any(FAULTS[n].on_link for n in names)
@@ -92,12 +93,11 @@ def run(names: list[str], rate_hz: float, keep: str | None,
             rig_kw = {"zenoh_config": "peers", "node_prefix": hosts.node_prefixes()}
         else:
             endpoint = f"tcp/127.0.0.1:{free_port()}"
-        opts = DistributedOptions(scenario=scenario, mode="realtime", out=out, nodes=full_rig(),
-                                  prefix=prefix, endpoint=endpoint, quiet=True, plots=False,
-                                  priority=priority, **rig_kw)
+        opts = RunOptions(mode="realtime", out=out, nodes=full_rig(), prefix=prefix,
+                          endpoint=endpoint, priority=priority, collect=False, **rig_kw)
 
         def restart_command(node: str) -> list[str]:
-            cmd = node_command(node, opts, full_rig())
+            cmd = node_command(node, distributed_options(scenario, opts, out), full_rig())
             i = cmd.index("--report")
             cmd[i + 1] = str(out / "restarts" / f"{node}.json")
             return cmd
@@ -106,7 +106,7 @@ def run(names: list[str], rate_hz: float, keep: str | None,
                          rig_kw.get("zenoh_config"))
         ctl.thread.start()
         try:
-            rc = run_distributed(None, opts)
+            rc = run(scenario, opts).exit_code
         finally:
             ctl.stop.set()
             ctl.thread.join(timeout=10)

@@ -285,12 +285,12 @@ def _run_rig(scenario: Path, out: Path, nodes: tuple[str, ...],
              tails: list[tuple[str, bytes, str]], frames: int) -> dict[str, Any]:
     """One lockstep run on a prefix of its own; ``tails``: payloads keyed after the prefix
     (``/plant/actuator``), none for the clean run."""
-    from deploy.rig.launcher import run_distributed
-    from deploy.rig.options import DistributedOptions
+    from deploy.rig.options import RunOptions
+    from deploy.rig.run import run
 
     prefix, endpoint = f"bench/fuzz{free_port()}", f"tcp/127.0.0.1:{free_port()}"
-    opts = DistributedOptions(scenario=scenario, mode="lockstep", out=out, nodes=nodes,
-                              prefix=prefix, endpoint=endpoint, quiet=True, plots=False)
+    opts = RunOptions(mode="lockstep", out=out, nodes=nodes, prefix=prefix, endpoint=endpoint,
+                      collect=False)
     items = [(prefix + tail, p, r) for tail, p, r in tails]
     result = out.parent / f"{out.name}.sent.json"
     rogue = None
@@ -299,7 +299,7 @@ def _run_rig(scenario: Path, out: Path, nodes: tuple[str, ...],
             target=_rogue_main, args=(endpoint, prefix, items, frames, str(result)))
         rogue.start()
     try:
-        rc = run_distributed(None, opts)
+        rc = run(scenario, opts).exit_code
     finally:
         if rogue is not None:
             rogue.terminate()  # SIGTERM: it stops publishing and writes what it sent

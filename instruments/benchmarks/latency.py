@@ -140,8 +140,8 @@ def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None,
     """One realtime run of the full rig and (``pings`` > 0) the ping-pong floors; with
     ``secure`` the rig runs under the secure profile (mTLS and access control, a test PKI
     made in the run's folder)."""
-    from deploy.rig.launcher import run_distributed
-    from deploy.rig.options import DistributedOptions
+    from deploy.rig.options import RunOptions
+    from deploy.rig.run import run
     from deploy.stream.mcap import decoded_stream, read_recording
     from deploy.stream.stats import StreamStats, percentiles_ms
     from instruments.benchmarks.pingpong import ping_pong
@@ -150,12 +150,11 @@ def run(rate_hz: float, duration_s: float, pings: int, keep: str | None = None,
         scenario = rig_scenario(folder, "bench_latency", duration_s=duration_s, rate_hz=rate_hz)
         out = folder / "run"
         prefix = f"bench/latency{free_port()}"
-        opts = DistributedOptions(
-            scenario=scenario, mode="realtime", out=out, nodes=full_rig(),
+        opts = RunOptions(
+            mode="realtime", out=out, nodes=full_rig(),
             endpoint=f"{'tls' if secure else 'tcp'}/127.0.0.1:{free_port()}", prefix=prefix,
-            quiet=True, plots=False, priority=priority,
-            secure=folder / "pki" if secure else None)
-        rc = run_distributed(None, opts)
+            priority=priority, secure=folder / "pki" if secure else None, collect=False)
+        rc = run(scenario, opts).exit_code
         if not (out / "summary.json").exists():
             raise UserError(f"the benchmark run wrote no summary (exit code {rc}); "
                             f"see {out / 'logs'}")

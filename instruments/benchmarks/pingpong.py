@@ -71,7 +71,7 @@ def ping_pong(count: int, payload_bytes: int, timeout_s: float = 1.0,
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         own, echo_at = {"endpoint": endpoint, "listen": True}, endpoint
     else:
-        from deploy.rig.secure.certs import generate
+        from bus.secure import generate
 
         configs = generate(secure, ("plant", "lane_A"), endpoint=f"tls/127.0.0.1:{free_port()}",
                            prefix=base, reuse=True)

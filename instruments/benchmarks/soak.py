@@ -101,8 +101,8 @@ def verdict(events: list[dict[str, Any]], dist: dict[str, Any]) -> dict[str, Any
 def run(duration_s: float, load: int, rate_hz: float = 100.0, keep: str | None = None,
         priority: str = "fifo") -> dict[str, Any]:
     """The soak run and its verdict (module docstring)."""
-    from deploy.rig.launcher import run_distributed
-    from deploy.rig.options import DistributedOptions
+    from deploy.rig.options import RunOptions
+    from deploy.rig.run import run as run_rig
 
     with workdir(keep) as folder:
         scenario = rig_scenario(folder, "bench_soak", duration_s=duration_s, rate_hz=rate_hz,
@@ -111,15 +111,15 @@ def run(duration_s: float, load: int, rate_hz: float = 100.0, keep: str | None =
             "initial_frac = 1.0", f"initial_frac = 1.0\n{scenario_text(duration_s)}", 1)
         scenario.write_text(text, encoding="utf-8")
         out = folder / "soak"
-        opts = DistributedOptions(scenario=scenario, mode="realtime", out=out, nodes=full_rig(),
-                                  prefix=f"bench/soak{free_port()}",
-                                  endpoint=f"tcp/127.0.0.1:{free_port()}", quiet=True,
-                                  plots=False, priority=priority)
+        opts = RunOptions(mode="realtime", out=out, nodes=full_rig(),
+                          prefix=f"bench/soak{free_port()}",
+                          endpoint=f"tcp/127.0.0.1:{free_port()}", priority=priority,
+                          collect=False)
         stop, busy = threading.Event(), []  # type: ignore[var-annotated]
         starter = threading.Thread(target=busy_loops, args=(out, load, stop, busy), daemon=True)
         starter.start()
         try:
-            rc = run_distributed(None, opts)
+            rc = run_rig(scenario, opts).exit_code
         finally:
             stop.set()
             starter.join(timeout=10)

@@ -177,22 +177,17 @@ def _run_trial(scenario: Path, mode: str, out: Path, priority: str,
                trial: dict[str, Any]) -> list[tuple[str, Any]] | None:
     """Run one trial's scenario; its message stream (None, with ``trial["why"]``, when a
     multi-process run left no recording). Exit code and late frames go into ``trial``."""
+    from deploy.rig.options import RunOptions
+    from deploy.rig.run import run
+
     if mode == "inprocess":
-        from deploy.rig.inprocess import run_scenario
-        from plant.scenario import load_scenario
-
         stream: list[tuple[str, Any]] = []
-        run_scenario(load_scenario(scenario), lambda key, msg: stream.append((key, msg)),
-                     with_virtual=True, with_supervisor=True)
+        run(scenario, RunOptions(observer=lambda key, msg: stream.append((key, msg)),
+                                 collect=False))
         return stream
-    from deploy.rig.launcher import run_distributed
-    from deploy.rig.options import DistributedOptions
-
     prefix = f"bench/switching{free_port()}"
-    rc = run_distributed(None, DistributedOptions(
-        scenario=scenario, mode=mode, out=out, nodes=full_rig(), prefix=prefix,
-        endpoint=f"tcp/127.0.0.1:{free_port()}", quiet=True, plots=False,
-        priority=priority))
+    rc = run(scenario, RunOptions(mode=mode, out=out, nodes=full_rig(), prefix=prefix,
+                                  priority=priority, collect=False)).exit_code
     trial["exit_code"] = rc
     if not (out / "recording.mcap").exists():
         trial["why"] = f"no recording (exit code {rc})"
@@ -333,8 +328,8 @@ class _Killer:
 
 def kill_trial(i: int, rng: np.random.Generator, rate_hz: float, folder: Path,
                priority: str = "fifo") -> dict[str, Any]:
-    from deploy.rig.launcher import run_distributed
-    from deploy.rig.options import DistributedOptions
+    from deploy.rig.options import RunOptions
+    from deploy.rig.run import run
     from plant.scenario import load_scenario
     from supervisor.config import load_supervisor_config
     from supervisor.timing import fault_timing
@@ -349,9 +344,9 @@ def kill_trial(i: int, rng: np.random.Generator, rate_hz: float, folder: Path,
     killer = _Killer(out, endpoint, prefix, kill_k)
     killer.thread.start()
     try:
-        rc = run_distributed(None, DistributedOptions(
-            scenario=scenario, mode="realtime", out=out, nodes=full_rig(), prefix=prefix,
-            endpoint=endpoint, quiet=True, plots=False, priority=priority))
+        rc = run(scenario, RunOptions(mode="realtime", out=out, nodes=full_rig(),
+                                      prefix=prefix, endpoint=endpoint, priority=priority,
+                                      collect=False)).exit_code
     finally:
         killer.stop.set()
         killer.thread.join(timeout=10)

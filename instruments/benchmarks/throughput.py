@@ -202,8 +202,8 @@ def where(path: str) -> str:
 
 
 def lockstep(duration_s: float, keep: str | None) -> dict[str, Any]:
-    from deploy.rig.launcher import run_distributed
-    from deploy.rig.options import DistributedOptions
+    from deploy.rig.options import RunOptions
+    from deploy.rig.run import run
     from deploy.stream.mcap import read_recording
     from plant.scenario import load_scenario
 
@@ -211,11 +211,10 @@ def lockstep(duration_s: float, keep: str | None) -> dict[str, Any]:
     with workdir(keep) as folder:
         out = folder / "lockstep"
         prefix = f"bench/throughput{free_port()}"
-        opts = DistributedOptions(
-            scenario=Path(sc.path), mode="lockstep", out=out,
-            nodes=full_rig(), duration_s=duration_s, prefix=prefix,
-            endpoint=f"tcp/127.0.0.1:{free_port()}", quiet=True, plots=False)
-        rc = run_distributed(None, opts)
+        rc = run(sc, RunOptions(mode="lockstep", out=out, nodes=full_rig(),
+                                duration_s=duration_s, prefix=prefix,
+                                endpoint=f"tcp/127.0.0.1:{free_port()}",
+                                collect=False)).exit_code
         times = [r.log_time_ns for r in read_recording(out / "recording.mcap")
                  if r.key == f"{prefix}/plant/sensors/1"]
     if len(times) < 2:

@@ -74,9 +74,10 @@ class _CaseSink:
 def simulate(scenario: Any, sink: Callable[[str, Any], None]) -> None:
     """The one call into the rig: the full in-process rig (plant, lanes, virtual sensor,
     supervisor) of ``duallane run --full``."""
-    from deploy.rig.inprocess import run_scenario
+    from deploy.rig.options import RunOptions
+    from deploy.rig.run import run
 
-    run_scenario(scenario, sink, with_virtual=True, with_supervisor=True)
+    run(scenario, RunOptions(observer=sink, collect=False))
 
 
 def run_case(job: dict[str, Any]) -> dict[str, Any]:

@@ -13,8 +13,8 @@ import zenoh
 
 from bus.errors import UserError
 from bus.keys import Keys
+from bus.secure import generate
 from bus.session import free_port, open_session
-from deploy.rig.secure.certs import generate
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")
 

@@ -1,5 +1,5 @@
 """The secure profile's files checked before a session opens (bus/tls.py), and the test PKI
-that ``duallane run --secure DIR`` makes or reuses (deploy/rig/secure/certs.py)."""
+that ``duallane run --secure DIR`` makes or reuses (bus/secure.py)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
+from bus.secure import generate, make_cert, rig_configs
 from bus.tls import cert_dates, cert_problem, key_problem
 from deploy.cli import main
-from deploy.rig.secure.certs import generate, make_cert, rig_configs
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")
 

@@ -8,7 +8,7 @@ from collections.abc import Iterator
 import pytest
 
 from bus.errors import UserError
-from deploy.rig.netns import Layout, NetnsRig, ensure_nft, unavailable
+from instruments.netns import Layout, NetnsRig, ensure_nft, unavailable
 
 
 def netns_or_skip() -> None:

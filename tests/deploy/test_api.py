@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from bus.errors import UserError
+from bus.keys import DEFAULT_PREFIX, Keys
 from deploy.api import run
 from deploy.cli import main as cli
 from deploy.outputs.files import load_events, load_timeseries
@@ -110,3 +111,57 @@ def test_lockstep_in_memory(scenario: Path, tmp_path: Path,
 def test_bad_arguments_are_user_errors(scenario: Path, kw: dict, match: str) -> None:
     with pytest.raises(UserError, match=match):
         run(scenario, **kw)
+
+
+def _comparable(summary: dict) -> dict:
+    """A summary as summary.json holds it, without what the wall clock decides."""
+    from deploy.outputs.files import _json_default
+
+    out = json.loads(json.dumps(summary, default=_json_default))
+    for key in ("wall_s", "realtime_factor"):
+        out.pop(key, None)
+    return out
+
+
+def test_the_cli_and_the_api_give_the_same_summary(scenario: Path, tmp_path: Path) -> None:
+    api = run(scenario, duration=0.4, nodes=["plant", "lane_A", "lane_B", "supervisor"])
+    out = tmp_path / "cli"
+    assert cli(["run", str(scenario), "--out", str(out), "--no-plots", "--quiet",
+                "--duration", "0.4", "--nodes", "plant,lane_A,lane_B,supervisor"]) == 0
+    saved = json.loads((out / "summary.json").read_text())
+    assert saved["frames"] == 41 and saved["nodes"] == ["plant", "lane_A", "lane_B",
+                                                        "supervisor"]
+    assert _comparable(api.summary) == _comparable(saved)
+
+
+def test_an_observer_sees_the_stream_the_outputs_keep(scenario: Path) -> None:
+    from deploy import RunOptions
+    from deploy import run as run_rig
+
+    seen: dict[str, int] = {}
+
+    def count(key: str, msg: object) -> None:
+        seen[key] = seen.get(key, 0) + 1
+
+    only = run_rig(scenario, RunOptions(duration_s=0.3, observer=count, collect=False))
+    assert only.timeseries == {} and only.events == []  # nothing kept but the facts
+    assert only.summary["scenario"] == "api_short" and not only.summary["interrupted"]
+    kept = run_rig(scenario, RunOptions(duration_s=0.3))
+    assert seen[Keys(DEFAULT_PREFIX).truth] == 31 == kept.summary["frames"]
+    events = Keys(DEFAULT_PREFIX).event
+    assert seen.pop(events) == len(kept.events) > 0  # the events are kept apart
+    assert {k.removeprefix(DEFAULT_PREFIX + "/") for k in seen} == set(kept.timeseries)
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"endpoint": "tcp/127.0.0.1:7447"}, "endpoint: only for mode lockstep or realtime"),
+    ({"mode": "lockstep", "observer": print}, "observer: only for an inprocess run"),
+    ({"collect": False, "out": Path("x")}, "collect=False"),
+    ({"encoding": "xml"}, "encoding: expected one of json, msgpack"),
+    ({"plant_fmu": Path("e.fmu")}, "expected both"),
+])
+def test_run_options_are_checked_where_they_are_made(kw: dict, match: str) -> None:
+    from deploy.rig.options import RunOptions
+
+    with pytest.raises(UserError, match=match):
+        RunOptions(**kw)

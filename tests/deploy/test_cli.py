@@ -122,4 +122,4 @@ def test_a_plant_that_fails_is_a_run_failure(tmp_path: Path,
     from deploy.rig.launcher import run_distributed
 
     monkeypatch.setenv("STUB_DIE", "plant")  # the stand-in plant exits 3 before frame 0
-    assert run_distributed(None, _opts(tmp_path)) == ExitCode.RUN_FAILED
+    assert run_distributed(_opts(tmp_path)) == ExitCode.RUN_FAILED

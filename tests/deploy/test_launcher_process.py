@@ -105,7 +105,7 @@ def test_run_completes_records_and_stops_lingering_nodes(tmp_path: Path,
                                                          monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("STUB_FRAMES", "30")
     opts = _opts(tmp_path)
-    assert run_distributed(None, opts) == 0
+    assert run_distributed(opts) == 0
     out = opts.out
     summary = json.loads((out / "summary.json").read_text())
     dist = summary["distributed"]
@@ -131,7 +131,7 @@ def test_a_node_that_dies_is_reported_and_the_run_goes_on(
     monkeypatch.setenv("STUB_DIE", "lane_B")
     opts = _opts(tmp_path, quiet=False)
     # the run completes, and its exit code says that a node died
-    assert run_distributed(None, opts) == ExitCode.NODE_DIED
+    assert run_distributed(opts) == ExitCode.NODE_DIED
     dist = json.loads((opts.out / "summary.json").read_text())["distributed"]
     assert [d["node"] for d in dist["node_deaths"]] == ["lane_B"]
     assert dist["node_deaths"][0]["returncode"] == 3
@@ -145,7 +145,7 @@ def _start_stub_launcher(opts: DistributedOptions
     the stand-ins' pids by name."""
     code = (
         "import sys; from pathlib import Path; from deploy.rig.launcher import *; "
-        f"sys.exit(run_distributed(None, DistributedOptions(scenario=Path({str(opts.scenario)!r}), "
+        f"sys.exit(run_distributed(DistributedOptions(scenario=Path({str(opts.scenario)!r}), "
         f"mode='realtime', out=Path({str(opts.out)!r}), endpoint={opts.endpoint!r}, "
         f"prefix={opts.prefix!r}, node_program={opts.node_program!r}, grace_s=0.5, "
         "nodes=('plant', 'lane_A', 'lane_B'))))"
@@ -193,7 +193,7 @@ def test_a_taken_port_is_a_clear_error_and_starts_nothing(tmp_path: Path) -> Non
         port = s.getsockname()[1]
         opts = _opts(tmp_path, endpoint=f"tcp/127.0.0.1:{port}")
         with pytest.raises(UserError, match="taken"):
-            run_distributed(None, opts)
+            run_distributed(opts)
     assert not (opts.out / "logs").exists()
 
 
@@ -217,7 +217,7 @@ def test_reaping_a_launcher_killed_mid_run_leaves_no_stand_in(tmp_path: Path) ->
 ])
 def test_bad_options_are_user_errors(tmp_path: Path, kw: dict[str, object], match: str) -> None:
     with pytest.raises(UserError, match=match):
-        run_distributed(None, _opts(tmp_path, **kw))
+        run_distributed(_opts(tmp_path, **kw))
 
 
 # --------------------------------------------------------------------- the stand-in nodes

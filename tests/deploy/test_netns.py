@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from bus.errors import UserError
-from deploy.rig.netns import OWNERS, Layout, NetnsRig, sweep_stale
+from instruments.netns import OWNERS, Layout, NetnsRig, sweep_stale
 
 ACCEPT = ("import socket\ns = socket.socket()\n"
           "s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)\n"
@@ -73,7 +73,7 @@ def test_leftovers_of_a_killed_run_are_removed(netns_rig: NetnsRig) -> None:
 
 def test_without_root_it_says_why_and_layouts_check_their_names(
         monkeypatch: pytest.MonkeyPatch) -> None:
-    import deploy.rig.netns as netns
+    import instruments.netns as netns
 
     monkeypatch.setattr(netns.os, "geteuid", lambda: 1000)
     assert netns.unavailable() == "network namespaces need root"

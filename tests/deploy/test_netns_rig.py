@@ -48,7 +48,7 @@ def hosts_run(netns_ready: None, tmp_path_factory: pytest.TempPathFactory) -> di
     try:
         _, err = bench.communicate(timeout=300)
     except subprocess.TimeoutExpired:
-        bench.kill()  # its layout goes with the next one's start (deploy.rig.netns.sweep_stale)
+        bench.kill()  # its layout goes with the next one's start (instruments.netns.sweep_stale)
         raise
     assert busy, "the rig never started"
     assert out.exists(), err[-2000:]

@@ -13,8 +13,7 @@ from deploy.cli import build_parser
 from deploy.cli import main as cli
 from deploy.cli.node import _parse_nodes
 from deploy.outputs.files import load_timeseries
-from deploy.rig.options import DistributedOptions
-from plant.scenario import load_scenario
+from deploy.rig.options import RunOptions
 
 
 def _events(out: Path) -> list[dict]:
@@ -75,7 +74,7 @@ def test_the_multi_process_modes_get_the_same_nodes(mode: str, flags: list[str],
                                                     nodes: tuple[str, ...]) -> None:
     argv = ["run", "single_channel_hard", "--mode", mode, *flags]
     args = build_parser(argv).parse_args(argv)
-    opts = DistributedOptions.from_args(load_scenario("single_channel_hard"), args)
+    opts = RunOptions.from_args(args, "single_channel_hard")
     assert opts.nodes == nodes
 
 

@@ -18,10 +18,10 @@ import pytest
 from test_distributed import _scenario
 
 from bus.keys import Keys
+from bus.secure import generate, render_config
 from bus.signals import NODES
-from deploy.rig.netns import NetnsRig
-from deploy.rig.secure.certs import generate, render_config
 from deploy.stream.mcap import decoded_stream, read_recording
+from instruments.netns import NetnsRig
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")
 

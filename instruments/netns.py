@@ -1,11 +1,14 @@
-"""Hosts of the rig as Linux network namespaces: a multi-host layout on one machine.
+"""Hosts of the rig as Linux network namespaces: a multi-host layout on one machine, for the
+instruments that measure a rig spread over hosts (``bench faults``, the namespace tests); the
+rig itself only takes the per-node command prefixes and zenoh profile it gives
+(:class:`deploy.rig.options.RunOptions` ``node_prefix``, ``zenoh_config``).
 
 A :class:`Layout` names the hosts and the nodes each one runs; the default puts the plant
 and the supervisor on one host and each lane and the virtual sensor on a host of its own.
 :class:`NetnsRig` makes the layout (root only), lets commands run on its hosts, cuts and
 restores their links, adds random loss, and always removes it again::
 
-    from deploy.rig.netns import Layout, NetnsRig, unavailable
+    from instruments.netns import Layout, NetnsRig, unavailable
 
     why = unavailable()                 # None, or why this machine cannot (not root, ...)
     with NetnsRig(Layout(name="dlt", extra=("tool",))) as rig:

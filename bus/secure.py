@@ -1,6 +1,7 @@
-"""Test certificates and per-identity zenoh configs for the secure profile.
+"""The transport's secure profile: test certificates and per-identity zenoh configs (the
+checks of a site's own certificates are :mod:`bus.tls`'s).
 
-``python -m deploy.rig.secure.certs DIR [--endpoint tls/127.0.0.1:7447] [--prefix P]`` writes
+``python -m bus.secure DIR [--endpoint tls/127.0.0.1:7447] [--prefix P]`` writes
 into DIR: a test CA (``ca.pem``, ``ca.key``), one key and certificate per identity
 (``<identity>.pem``, ``<identity>.key``; the common name is the identity, with
 ``localhost``/``127.0.0.1`` as subject alternative names and both server and client use),
@@ -267,7 +268,7 @@ def rig_configs(out: str | Path, nodes: Sequence[str], *, endpoint: str,
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m deploy.rig.secure.certs", description=__doc__.splitlines()[0]
+        prog="python -m bus.secure", description=__doc__.splitlines()[0]
     )
     parser.add_argument("dir", help="output directory")
     parser.add_argument("--endpoint", default=DEFAULT_ENDPOINT)
