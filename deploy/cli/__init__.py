@@ -45,7 +45,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "report": ("deploy.tools.report", "redraw a run's plots from its recording"),
     "export": ("deploy.outputs.export", "export a run or recording to CSV, Parquet or MATLAB"),
     "replay": ("deploy.tools.replay", "republish a recording with its original timing"),
-    "fmu": ("deploy.cli.fmu", "FMI: export the engine as a co-simulation FMU (pythonfmu)"),
+    "fmu": ("plant.fmu.export", "FMI: export the engine as a co-simulation FMU (pythonfmu)"),
 }
 
 

@@ -31,7 +31,7 @@ def _plant(scenario: Any, clock: Callable[[], float], plant_fmu: Any = None) -> 
 
     if plant_fmu is None:
         return NodeBinding(Plant(scenario, clock=clock), PlantInputs)
-    # the engine core from an FMU (plant/fmu.py); the rest of the plant node stays
+    # the engine core from an FMU (plant/fmu/); the rest of the plant node stays
     return NodeBinding(Plant(scenario, params=plant_fmu.engine_params(),
                              model=plant_fmu.engine(), clock=clock), PlantInputs)
 
@@ -99,7 +99,7 @@ def make_node(name: str, scenario: Any, *, clock: Callable[[], float] = time.tim
 
 
 def add_fmu_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--plant-fmu FILE --fmu-map FILE``: an FMU as the plant's engine (plant/fmu.py)."""
+    """``--plant-fmu FILE --fmu-map FILE``: an FMU as the plant's engine (plant/fmu/)."""
     parser.add_argument("--plant-fmu", default=None, metavar="ENGINE.fmu",
                         help="an FMI 2.0 co-simulation FMU as the plant's engine (needs "
                         "duallane[fmi]; docs/running.md \"Your own engine\")")

@@ -46,7 +46,7 @@ class RunOptions:
     prefix: str = DEFAULT_PREFIX
     quiet: bool = True  # no progress, no rig lines
     priority: str = "normal"  # "fifo": realtime runs under SCHED_FIFO (deploy/priority.py)
-    # an FMU as the plant's engine, and its map (plant/fmu.py): checked before anything starts
+    # an FMU as the plant's engine, and its map (plant/fmu/): checked before anything starts
     plant_fmu: Path | None = None
     fmu_map: Path | None = None
     # --- lockstep and realtime only

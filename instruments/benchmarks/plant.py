@@ -7,7 +7,7 @@ run follows the ``no_fault`` manoeuvre (a block load rejection and acceptance) s
 are in the numbers, not only steady frames.
 
 With ``--plant-fmu ENGINE.fmu --fmu-map MAP.toml`` the same frames run twice, back to back:
-the native engine, then the FMU as the plant's engine (plant/fmu.py); the result gives both,
+the native engine, then the FMU as the plant's engine (plant/fmu/); the result gives both,
 the FMU's own cost per ``fmi2DoStep`` (inputs set, step, outputs read) and the ratio.
 """
 

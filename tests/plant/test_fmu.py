@@ -254,7 +254,7 @@ def test_a_process_with_fmu_engines_frees_them_before_it_exits(engine_fmu: Path)
     """Several engines (one library copy each), re-trimmed, one after a failed
     initialisation, never closed: the process exits 0, having freed every FMU instance (no
     slave object left) and removed every extracted folder while Python still ran. Left
-    loaded at exit, pythonfmu's library corrupts the heap in exit() (plant/fmu.py
+    loaded at exit, pythonfmu's library corrupts the heap in exit() (plant/fmu/engine.py
     _reset_pythonfmu); after fmi2Fatal, freeing the instance drops its objects twice."""
     for _ in range(2):
         proc = subprocess.run([sys.executable, "-c", EXIT_SCRIPT, str(engine_fmu), str(MAP)],

@@ -4,7 +4,7 @@ The FMU is an FMI 2.0 co-simulation FMU built by pythonfmu's builder around
 :class:`plant.fmu_slave.DuallaneEngine` (the engine of plant/engine, its health multipliers
 and ambient as inputs). Like every pythonfmu FMU it runs Python: the machine that loads it
 needs a Python that can import this package (``pip install duallane``). The other direction,
-an FMU as the rig's plant, is ``duallane run --plant-fmu`` (plant/fmu.py).
+an FMU as the rig's plant, is ``duallane run --plant-fmu`` (plant/fmu/).
 """
 
 from __future__ import annotations
