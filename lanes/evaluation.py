@@ -37,7 +37,8 @@ from bus.keys import Keys
 from bus.messages import Actuator, Assignment, SensorFrame
 from bus.signals import LANES, SIGNALS
 from lanes.config import LaneConfig
-from lanes.lane import Lane, LaneInputs, decel_floor
+from lanes.lane import Lane, LaneInputs
+from lanes.law import decel_floor
 from lanes.schedule import Table
 
 SENSOR_LAG_S: dict[str, float] = {"ngg": 0.02, "npt": 0.02, "p3": 0.04, "t3": 0.7,

@@ -33,13 +33,15 @@ applied demand: a switch at any moment steps the fuel by at most that ramp. Afte
 the new lane's loops act at their normal rate, from the applied demand (a faulty lane's
 excursion included); only what its law moved beyond the ramp in the switching frame is kept
 as an offset, taken out at the ramp rate.
+
+:class:`Lane` holds the frame's order and the lane's state; two of its roles live in modules
+of their own, as mixins: reading the inputs (:mod:`lanes.inputs`) and the fuel law
+(:mod:`lanes.law`).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from operator import attrgetter
 from typing import Any
 
 import msgspec
@@ -57,43 +59,14 @@ from bus.messages import (
     SignalSources,
     VirtualEstimate,
 )
-from bus.signals import LANE_CHANNEL, LANES, MODES, SIGNAL_SPECS, SIGNALS, SOURCES
+from bus.signals import LANE_CHANNEL, LANES, MODES, SIGNAL_SPECS, SIGNALS
 from bus.supervision import SupervisorWatch
-from lanes.config import LaneConfig, LaneSettings
+from lanes.config import LaneConfig
+from lanes.inputs import CONTROL_SIGNALS, InputSelection
+from lanes.law import LIMIT_LOOPS, FuelLaw, LawParams
 from lanes.schedule import Table
 
-CONTROL_SIGNALS = ("npt", "ngg", "p3", "texh")
-"""Signals the control law uses; each is selected per the assignment with fallback."""
-
-LIMIT_LOOPS = ("ngg_max", "p3_max", "texh_max")
-"""Max-limiter loops, on CONTROL_SIGNALS[1:] in this order."""
-
-LIMITERS = ("speed", "ngg_max", "p3_max", "texh_max", "accel", "surge_margin", "decel",
-            "wf_min", "wf_max", "hold")
-"""Values of ``LaneCommand.limiter``: the loop in charge ("hold" = no valid speed reading,
-holding the last command). A standby lane names the loop its own law selects."""
-
 _SRC_INDEX = {"own": 0, "other": 1, "virtual": 2}
-_ROW = (*CONTROL_SIGNALS, "t0")
-_T0_POS = len(CONTROL_SIGNALS)
-_read_struct = attrgetter(*_ROW)
-
-
-def _read_row(values: Any) -> tuple[Any, ...]:
-    """The readings of ``_ROW`` in one source's values (UNSET or None where absent): one
-    call for a per-signal struct; () when the values cannot be read (every reading fails)."""
-    try:
-        return _read_struct(values)  # type: ignore[no-any-return]
-    except AttributeError:  # a plain map, or a struct without some of the fields
-        pass
-    try:
-        return tuple(values.get(s) for s in _ROW)
-    except (AttributeError, TypeError, ValueError):
-        return ()
-
-
-_T0_RANGE = (180.0, 340.0)  # K, plausible ambient for the correction; else hold
-_WF_TRACK_MAX = SIGNAL_SPECS["wf"].range_max
 
 
 class LaneInputs(Struct, frozen=True):
@@ -114,65 +87,7 @@ class LaneOutputs(Struct, frozen=True):
     events: list[Event] = msgspec.field(default_factory=list)  # supervisor_lost / _back
 
 
-class _Params:
-    """One setting set turned into absolute units for the hot path."""
-
-    __slots__ = ("acc", "dec", "gov_ki", "gov_kp", "lbo", "limits")
-
-    def __init__(self, cfg: LaneConfig, s: LaneSettings) -> None:
-        w = cfg.wf_full_load_kgps
-        self.gov_kp, self.gov_ki = s.gov_kp * w, s.gov_ki * w
-        # Max-limiter loops in LIMIT_LOOPS order: (1 / limit, band, kp, ki).
-        self.limits = (
-            (1.0 / s.ngg_max_rpm, s.ngg_band, s.ngg_kp * w, s.ngg_ki * w),
-            (1.0 / s.p3_max_pa, s.p3_band, s.p3_kp * w, s.p3_ki * w),
-            (1.0 / s.texh_max_k, s.texh_band, s.texh_kp * w, s.texh_ki * w),
-        )
-        # Schedules in kg/s per Pa so that limit = table(ngc) * p3 directly.
-        x, y, lbo = cfg.op_line_ngc_rpm, cfg.op_line_wf_p3, cfg.lbo_wf_p3
-        k_lbo = 1.0 + cfg.lbo_margin
-        self.acc = Table(x, [v * (1.0 + s.accel_margin) * 1e-6 for v in y])
-        self.dec = Table(x, [v * (1.0 - s.decel_margin) * 1e-6 for v in y])
-        self.lbo = Table(x, [b * k_lbo * 1e-6 for b in lbo])
-
-    def decel(self, ngc: float, root_theta: float) -> float:
-        """Deceleration floor on Wf / P3 [kg/s per Pa] at corrected speed ``ngc``.
-
-        The margin below the steady line is in corrected ratio units (times sqrt(theta),
-        as the steady line itself). The blow-out floor is not: blow-out is a fixed fuel-air
-        ratio, Wf = far_lbo W, and at a given corrected speed W / P3 goes as 1 / sqrt(theta)
-        (W sqrt(theta) / delta and P3 / delta are fixed), so the ISO line is divided by
-        sqrt(theta). In corrected units it is 1 / theta higher on a cold day: 20 % at 240 K,
-        twice the margin kept above it, and cold-day load rejections blew the flame out.
-        """
-        return max(self.dec.at(ngc) * root_theta, self.lbo.at(ngc) / root_theta)
-
-
-def accel_schedule(cfg: LaneConfig, mode: str = "normal") -> Table:
-    """Acceleration schedule Wf/P3 [kg/s per MPa] versus corrected Ngg [rpm] of a set."""
-    return _Params(cfg, getattr(cfg, mode)).acc.scaled(1e6)
-
-
-def decel_schedule(cfg: LaneConfig, mode: str = "normal") -> Callable[[float], float]:
-    """Deceleration schedule Wf/P3 [kg/s per MPa] versus corrected Ngg [rpm] of a set, at ISO
-    (elsewhere :func:`decel_floor`: its blow-out floor does not scale like the rest)."""
-    floor = decel_floor(cfg, mode)
-    return lambda ngc: floor(ngc, 1e6, T_STD_K)
-
-
-def decel_floor(cfg: LaneConfig, mode: str = "normal") -> Callable[[float, float, float], float]:
-    """The deceleration schedule of a set as the lane applies it: ``floor(ngg_rpm, p3_pa,
-    t0_k)`` -> the fuel floor [kg/s] (``_Params.decel``)."""
-    p = _Params(cfg, getattr(cfg, mode))
-
-    def floor(ngg_rpm: float, p3_pa: float, t0_k: float) -> float:
-        root_theta = math.sqrt(t0_k / T_STD_K)
-        return p.decel(ngg_rpm / root_theta, root_theta) * p3_pa
-
-    return floor
-
-
-class Lane:
+class Lane(InputSelection, FuelLaw):
     """One controller lane. ``Lane("A", LaneConfig())`` reads channel 1."""
 
     def __init__(self, name: str, config: LaneConfig | None = None) -> None:
@@ -182,7 +97,7 @@ class Lane:
         self.channel = LANE_CHANNEL[name]
         self.config = cfg = config if config is not None else LaneConfig()
         self._src = f"lane_{name}"
-        self._params = {m: _Params(cfg, getattr(cfg, m)) for m in MODES}
+        self._params = {m: LawParams(cfg, getattr(cfg, m)) for m in MODES}
         self._dt_nom = 1.0 / cfg.frame_rate_hz
         # Frame times decide dt; a gap (late or lost frames) integrates at most this much.
         self._dt_max = max(5.0 * self._dt_nom, 0.1)
@@ -216,7 +131,7 @@ class Lane:
         self.watch = SupervisorWatch(self._src, cfg.frame_rate_hz, cfg.supervisor_deadline_frames)
         # Control state.
         self._p = self._params["normal"]
-        self._blend_from: _Params | None = None
+        self._blend_from: LawParams | None = None
         self._blend_w = 1.0
         self._u: float | None = None
         self._e_gov = 0.0
@@ -349,275 +264,6 @@ class Lane:
             self._switch_mode("conservative")
         return events
 
-    def _cross_lane_sources(self, k: int, o: SensorFrame | None,
-                            v: VirtualEstimate | None) -> tuple[Any, Any]:
-        """The other channel (cross-lane link) and the virtual estimate, when fresh enough."""
-        other_vals = virt_vals = None
-        if o is not None:
-            try:
-                if 0 <= k - o.k <= self._max_other_age:
-                    other_vals = o.values
-            except (AttributeError, TypeError):
-                pass
-        if v is not None:
-            try:
-                if 0 <= k - v.k <= self._max_virtual_age:
-                    virt_vals = v.values
-            except (AttributeError, TypeError):
-                pass
-        return other_vals, virt_vals
-
-    def _filter_coefficients(self, dt: float) -> tuple[float, ...]:
-        """Each filter stage's gain for this dt. Frame times k / rate give a few distinct
-        differences (last bits): their coefficients are kept, not formed again each frame."""
-        coef = self._coefs.get(dt)
-        if coef is None:
-            if len(self._coefs) >= 64:
-                self._coefs.clear()
-            coef = self._coefs[dt] = tuple(
-                dt / (0.5 * tau + dt) if tau > 0.0 and dt > 0.0 else
-                (1.0 if tau <= 0.0 else 0.0) for tau in self._taus)
-        return coef
-
-    def _select_inputs(self, tables: tuple[Any, Any, Any], rows: list[tuple[Any, ...] | None],
-                       dt: float) -> list[str]:
-        """Per-signal selection with fallback; validated readings only. Returns the source
-        used per control signal ("hold" when none is valid).
-
-        Each selected reading goes through a filter for the loops: two cascaded first-order
-        stages of tau/2, about the lag of one stage of tau but half the noise on
-        frame-to-frame increments, which keeps probe noise out of the proportional terms (out
-        of the fuel, out of the lane-to-lane bump). A filter restarts on the first reading
-        after a hold."""
-        good = self._good
-        good_src = self._good_src
-        filt = self._filt
-        stage = self._stage
-        held = self._was_held  # updated in place: previous frame's on entry, this frame's after
-        coef = self._filter_coefficients(dt)
-        used: list[str] = []
-        for i, _, lo, hi, chain in self._plan:
-            for idx in chain:
-                vals = tables[idx]
-                if vals is None:
-                    continue
-                row = rows[idx]
-                if row is None:
-                    row = rows[idx] = _read_row(vals)
-                try:
-                    x = row[i]  # UNSET (absent) fails the comparison, as anything not a number
-                    if x is not None and lo <= x <= hi:
-                        break
-                except (TypeError, ValueError, IndexError):
-                    pass
-                self.rejected_readings += 1
-            else:
-                used.append("hold")
-                held[i] = True
-                continue
-            x = float(x)
-            src = SOURCES[idx]
-            good[i] = x
-            good_src[i] = src
-            used.append(src)
-            f = filt[i]
-            c = coef[i]
-            if f is None or held[i] or c >= 1.0:
-                filt[i] = stage[i] = x
-            else:
-                m = stage[i] + (x - stage[i]) * c
-                stage[i] = m
-                filt[i] = f + (m - f) * c
-            held[i] = False
-        return used
-
-    def _ambient_t0(self, tables: tuple[Any, Any, Any],
-                    rows: list[tuple[Any, ...] | None]) -> float:
-        """Ambient temperature for the corrections: own channel, else the other, else the
-        last plausible one."""
-        t0 = None
-        for idx in (0, 1):
-            vals = tables[idx]
-            if vals is not None:
-                row = rows[idx]
-                if row is None:
-                    row = rows[idx] = _read_row(vals)
-                try:
-                    x = row[_T0_POS]
-                    if x is not None and _T0_RANGE[0] <= x <= _T0_RANGE[1]:
-                        t0 = float(x)
-                        break
-                except (TypeError, ValueError, IndexError):
-                    pass
-        if t0 is None:
-            return self._t0_good
-        self._t0_good = t0
-        return t0
-
-    def _tracking(self, act: Actuator | None) -> tuple[float | None, bool]:
-        """The applied demand (None when unreadable) and whether the plant is applying this
-        lane's command."""
-        track: float | None = None
-        controlling = True
-        if act is not None:
-            try:
-                wd = act.wf_demand
-                if 0.0 <= wd <= _WF_TRACK_MAX:
-                    track = float(wd)
-                controlling = act.lane == self.name
-            except (AttributeError, TypeError):
-                controlling = True
-        return track, controlling
-
-    def _law_state(self, track: float | None, controlling: bool, own_vals: Any) -> float:
-        """The loops' shared state ``u`` for this frame."""
-        u = self._u
-        if not controlling and track is not None:
-            # Back-calculation: the state of every loop is the applied demand, so this lane's
-            # law continues from what the plant applies (bumpless take-over, even from a
-            # faulty lane's excursion: the loops then bring the fuel back at their own rate).
-            return min(max(track, self._wf_min), self._wf_max)
-        if u is not None:
-            return u
-        # First frame: start from what the plant applies, else the fuel meter.
-        u = track
-        if u is None and own_vals is not None:
-            try:
-                x = own_vals.get("wf")
-                if x is not None and 0.0 <= x <= _WF_TRACK_MAX:
-                    u = float(x)
-            except (AttributeError, TypeError, ValueError):
-                pass
-        if u is None:
-            u = self._wf_min
-        return min(max(u, self._wf_min), self._wf_max)
-
-    def _governor(self, u: float, first: bool, dt: float) -> tuple[float, str]:
-        """Speed governor on Npt; a held (unverifiable) speed holds the fuel: fail-fixed."""
-        npt_h = self._was_held[0]
-        npt = self._filt[0]
-        p = self._p
-        limiter = "speed"
-        if npt is not None and not npt_h:
-            restart = first or self._npt_was_held
-            e = (self._npt_ref - npt) * self._npt_inv
-            ep = e if restart else self._e_gov
-            self._e_gov = e
-            ei = e
-            if self._droop:
-                # Droop through the integral term only: fed through kp the command would
-                # feed back on itself within the frame (unstable for kp * droop > ~1).
-                ei -= self._droop * (u - self._wf_nl) * self._wf_span_inv
-            cmd = u + p.gov_kp * (e - ep) + p.gov_ki * dt * ei
-        else:
-            cmd = u
-            limiter = "hold"
-        self._npt_was_held = npt_h
-        return cmd, limiter
-
-    def _limiter_loops(self, u: float, cmd: float, limiter: str,
-                       dt: float) -> tuple[float, str]:
-        """Max-limiter loops (velocity-form PI), the lowest wins.
-
-        A loop competes within its band of the limit, and keeps competing while it is in
-        charge, so it never drops out of the selection while the fuel rests on it (that would
-        step the fuel to the next candidate). A loop that just started competing contributes
-        no proportional step. On a held reading a loop near its limit only forbids more
-        fuel."""
-        prev = self._own_limiter
-        filt, held = self._filt, self._was_held
-        e_lim, on_lim = self._e_lim, self._on_lim
-        for j, (inv, band, kp, ki) in enumerate(self._p.limits):
-            x = filt[j + 1]
-            if x is None:
-                continue
-            name = LIMIT_LOOPS[j]
-            e = 1.0 - x * inv
-            if e <= band or prev == name:
-                if held[j + 1]:
-                    c = u
-                else:
-                    c = u + ki * dt * e
-                    if on_lim[j]:
-                        c += kp * (e - e_lim[j])
-                on_lim[j] = True
-                if c < cmd:
-                    cmd, limiter = c, name
-            else:
-                on_lim[j] = False
-            e_lim[j] = e
-        return cmd, limiter
-
-    def _schedules(self, cmd: float, limiter: str, t0: float,
-                   dt: float) -> tuple[float, str]:
-        """Acceleration (and surge-margin) ceiling and deceleration floor, in corrected
-        quantities: Wf / (delta sqrt(theta)) over P3 / delta = Wf / (P3 sqrt(theta)) versus
-        Ngg / sqrt(theta), so the limit on Wf is table(Ngc) * sqrt(theta) * P3. A mode change
-        blends the two sets' schedules over ``mode_blend_s``."""
-        ngg_raw, p3_raw = self._good[1], self._good[2]
-        if ngg_raw is None or p3_raw is None:
-            return cmd, limiter
-        p = self._p
-        p3 = self._filt[2]
-        root_theta = math.sqrt(t0 / T_STD_K)
-        ngc = ngg_raw / root_theta
-        acc = p.acc.at(ngc) * root_theta * p3  # filtered: lags a rising P3, errs low (safe)
-        dec = p.decel(ngc, root_theta) * p3_raw  # unfiltered: a filtered fall errs high
-        bf = self._blend_from
-        if bf is not None:
-            w = self._blend_w + self._blend_rate * dt
-            if w >= 1.0:
-                self._blend_from = None
-                self._blend_w = 1.0
-            else:
-                self._blend_w = w
-                acc = bf.acc.at(ngc) * root_theta * p3 * (1.0 - w) + acc * w
-                dec = bf.decel(ngc, root_theta) * p3_raw * (1.0 - w) + dec * w
-        if self._accel_on:
-            # The ceiling that holds sm_min_pct; it lies above both sets' schedules on the
-            # defaults, so it acts only on a schedule set beyond what the surge line allows.
-            cap = self._surge.at(ngc) * root_theta * p3
-            if cap < acc:
-                if cap < cmd:
-                    cmd, limiter = cap, "surge_margin"
-            elif acc < cmd:
-                cmd, limiter = acc, "accel"
-        if dec > cmd:
-            cmd, limiter = dec, "decel"
-        return cmd, limiter
-
-    def _clamp(self, u: float, cmd: float, limiter: str) -> tuple[float, str]:
-        """The absolute clamps; the result is the law's new state."""
-        if cmd < self._wf_min:
-            cmd, limiter = self._wf_min, "wf_min"
-        elif cmd > self._wf_max:
-            cmd, limiter = self._wf_max, "wf_max"
-        self._own_limiter = limiter
-        if cmd != cmd:  # unreachable with validated inputs; never publish NaN
-            cmd, limiter = u, "hold"
-        self._u = cmd
-        return cmd, limiter
-
-    def _transfer(self, u: float, cmd: float, track: float | None, controlling: bool,
-                  dt: float) -> float:
-        """The published command: a standby offers its law's command limited to one frame's
-        ramp from the applied demand, so a switch at any moment steps the fuel by at most that
-        ramp (a fast transient, or a law far from a faulty lane's excursion, moves it by
-        more). Once in charge, the part its law moved beyond the ramp is an offset that the
-        ramp takes down frame by frame, while the law itself keeps its normal rate."""
-        r = self._transfer_rate * dt
-        out = cmd
-        if not controlling and track is not None:
-            out = min(max(cmd, u - r), u + r)
-            self._offset = out - cmd
-        elif controlling and self._offset != 0.0:
-            d = self._offset
-            d = d - r if d > r else (d + r if d < -r else 0.0)
-            self._offset = d
-            out = min(max(cmd + d, self._wf_min), self._wf_max)
-        if out != cmd:
-            self.transfer_frames += 1
-        return out
 
     def _publish(self, k: int, t: float, t_wall: float, used: list[str], out: float,
                  limiter: str) -> tuple[LaneCommand, LaneStatus]:

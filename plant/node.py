@@ -6,12 +6,15 @@ later frame k chooses the fuel demand from the frame-(k-1) lane commands and the
 assignment -- the assigned lane's fresh, valid command, else the other lane's, else the last
 good demand held (fail-fixed) for ``PlantConfig.hold_s``, else the safe minimum -- moves the
 valve, advances the engine from t(k-1) to t(k) and samples both channels at t(k).
+
+Two of its roles live in modules of their own, as mixins of :class:`Plant`: the faults and
+loads it applies, scheduled or requested (:mod:`plant.injection`), and the protections it
+watches itself with (:mod:`plant.protection`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -21,7 +24,6 @@ from msgspec import Struct
 
 from bus.codec import Invalid
 from bus.errors import ConfigError
-from bus.keys import REL
 from bus.messages import (
     Actuator,
     Assignment,
@@ -36,34 +38,27 @@ from bus.messages import (
 from bus.requests import Answer
 from bus.signals import SIGNALS
 from bus.supervision import SupervisorWatch
-from plant.actuator import ActuatorFault, ServoValve, feedback_channel
+from plant.actuator import ServoValve, feedback_channel
 from plant.engine import Ambient, EngineCore, EngineModel, EngineParams, Health, TrimError
 from plant.faults import (
     ComponentFault,
     Fault,
     SensorFault,
     health_at,
-    parse_fault,
     resolve_sensor_fault,
     sensor_fault_effects,
 )
-from plant.scenario import LOAD_FRAC_MAX, LoadChange, Scenario, ambient_at, load_at
+from plant.injection import FaultInjection, safe_detail
+from plant.protection import Protections
+from plant.scenario import LoadChange, Scenario, ambient_at, load_at
 from plant.sensors import MEASURED, SLOT, SensorBank
 
 SRC = "plant"
 if Measurements.__struct_fields__[:len(MEASURED)] != MEASURED:
     raise ImportError("plant.sensors.MEASURED must lead bus.messages.Measurements' fields")
 HEALTH_LO, HEALTH_HI = 0.3, 1.5  # the engine model's accepted range of health multipliers
-POWER_LIMITS = ("ngg_max", "p3_max", "texh_max", "surge_margin", "wf_max")
-"""Lane limiters that cap the power (the acceleration schedule only delays it)."""
-POWER_LIMITED_S = 1.0
-"""A limiter holding the delivered power under 99 % of the demand this long is a
-``power_limited`` event (once per episode; the episode ends after as long without)."""
 _LOAD_LAW = {"island_generator": 1.0, "mechanical_drive": 3.0, "grid": 0.0}
 """Exponent k of P_e = load_w (Npt / Npt_rated)^k per load kind."""
-SURGE_CLEAR_PCT = 2.0
-"""A surge episode ends when the margin is back above this [%]: the next crossing of the
-line is a new ``surge`` event (no chatter of events on a margin hovering at 0)."""
 
 
 class PlantInputs(Struct, frozen=True, kw_only=True):
@@ -103,7 +98,7 @@ def _other(lane: str) -> str:
     return "B" if lane == "A" else "A"
 
 
-class Plant:
+class Plant(Protections, FaultInjection):
     """The "real" engine and its instrumentation; see the module docstring.
 
     ``model``/``params`` default to ``EngineModel(EngineParams())``: ``model`` is any
@@ -280,59 +275,6 @@ class Plant:
                             wf_applied=self.wf_kgps, lane=lane, epoch=epoch, source=source)
         return self._outputs(readings, actuator, t, t_sample, events, answers, health_map)
 
-    def _surge_check(self, sm: float, out: Mapping[str, float], t: float, t_wall: float,
-                     events: list[Event]) -> None:
-        """Crossing the surge line (margin <= 0) is a ``surge`` event and marks the run
-        surged (``Truth.surged``, latched); an episode ends above ``SURGE_CLEAR_PCT``."""
-        if sm <= 0.0 and not self._in_surge:
-            self._in_surge = self.surged = True
-            self.surges += 1
-            events.append(self._event(
-                "surge", t, t_wall, surge_margin_pct=sm, pr=out.get("pr"),
-                pr_surge=out.get("pr_surge"), wc_rel=out.get("wc_rel"), ngg=out.get("ngg"),
-                wf=self.wf_kgps, episode=self.surges))
-        elif self._in_surge and sm > SURGE_CLEAR_PCT:
-            self._in_surge = False
-
-    def _under_frequency(self, out: Mapping[str, float], load_w: float, t: float, t_wall: float,
-                         events: list[Event]) -> None:
-        """Island under-frequency protection: ``shed_delay_s`` under ``shed_speed_frac`` of
-        rated PT speed sheds ``shed_step_frac`` of the connected load (event ``load_shed``);
-        each further delay under it sheds again. Shed load stays off for the run."""
-        if out["npt"] >= self._shed_rpm or load_w <= 0.0:
-            self._under_s = 0.0
-            return
-        self._under_s += self.dt_s
-        if self._under_s < self.scenario.load.shed_delay_s - 1e-9:
-            return
-        self._under_s = 0.0
-        before = self.connected_frac
-        self.connected_frac = before * (1.0 - self.scenario.load.shed_step_frac)
-        self.sheds += 1
-        events.append(self._event(
-            "load_shed", t, t_wall, npt=out["npt"], shed_speed_rpm=self._shed_rpm,
-            connected_frac=self.connected_frac, previous_connected_frac=before,
-            load_w=load_w * self.connected_frac / before, stage=self.sheds))
-
-    def _power_limit(self, out: Mapping[str, float], load_w: float, lane: str, t: float,
-                     t_wall: float, events: list[Event]) -> None:
-        """``power_limited`` (the limit's name) when a lane limiter in ``POWER_LIMITS`` has
-        held the delivered power under 99 % of the demand for ``POWER_LIMITED_S``."""
-        limit = self._applied_limiter if lane else ""
-        if limit in POWER_LIMITS and out.get("pe", 0.0) < 0.99 * load_w:
-            self._free_s = 0.0
-            self._limited_s += self.dt_s
-            if not self._limited and self._limited_s >= POWER_LIMITED_S - 1e-9:
-                self._limited = True
-                events.append(self._event(
-                    "power_limited", t, t_wall, limit=limit, lane=lane, pe_w=out.get("pe"),
-                    demand_w=load_w, npt=out.get("npt")))
-            return
-        self._limited_s = 0.0
-        if self._limited:
-            self._free_s += self.dt_s
-            if self._free_s >= POWER_LIMITED_S - 1e-9:
-                self._limited = False
 
     def _set_ambient(self, t: float) -> None:
         t0, p0 = ambient_at(t, self.scenario.ambient)
@@ -404,134 +346,6 @@ class Plant:
             return f"rejected at the edge ({cmd.reason})"
         return None
 
-    # ------------------------------------------------------------------ faults and loads
-
-    def _scheduled(self, t: float, t_wall: float, events: list[Event]) -> None:
-        """Announce faults and load changes that start or end at this frame."""
-        eps = 0.5 * self.dt_s
-        for i, f in enumerate(self.sensor_faults):
-            self._announce(("s", i), f, f.start_s, f.end_s, t, t_wall, events)
-            # Stuck at the current value: hold the latest reading (from frame 1 on, frame 0
-            # being the first reading there is).
-            if (f.kind == "stuck" and f.value is None and f.active(t) and self.k > 0
-                    and i not in self._latched):
-                last = self.sensors.last
-                j = SLOT[f.signal]
-                self._latched[i] = (last[0][j], last[1][j])
-        for i, cf in enumerate(self.component_faults):
-            self._announce(("c", i), cf, cf.start_s, cf.end_s, t, t_wall, events)
-        for i, af in enumerate(self.servo.faults):
-            self._announce(("a", i), af, af.start_s, af.end_s, t, t_wall, events)
-        for i, c in enumerate(self.load_changes):
-            if i not in self._announced_loads and c.t_s <= t + eps:
-                self._announced_loads.add(i)
-                if c.t_s > 0.0 or self.k > 0:
-                    events.append(self._event("load_change", t, t_wall, t_s=c.t_s, frac=c.frac,
-                                              ramp_s=c.ramp_s))
-
-    def _announce(self, key: tuple[str, int], f: Fault, start: float,
-                  end: float | None, t: float, t_wall: float, events: list[Event]) -> None:
-        if key not in self._announced and f.active(t):
-            self._announced.add(key)
-            events.append(self._event("fault_injected", t, t_wall, fault=f.as_dict()))
-        elif key in self._announced and end is not None and t >= end:
-            self._announced.discard(key)
-            self._announced.add((key[0] + "_ended", key[1]))
-            events.append(self._event("fault_cleared", t, t_wall, fault=f.as_dict()))
-
-    def _requests(self, requests: Sequence[Any], t: float, t_wall: float,
-                  events: list[Event]) -> list[Answer]:
-        """Apply the frame's requests; one answer each, with the event it produced (a fault
-        that starts later produces none yet)."""
-        answers = []
-        for req in requests:
-            before = len(events)
-            try:
-                self._apply_request(req, t, t_wall, events)
-            except (ConfigError, ValueError, TypeError, KeyError) as exc:
-                events.append(self._event("request_rejected", t, t_wall, reason=str(exc),
-                                          request=_describe(req)))
-                answers.append(Answer(False, events[-1], str(exc)))
-                continue
-            answers.append(Answer(True, events[before] if len(events) > before else None))
-        return answers
-
-    def _apply_request(self, req: Any, t: float, t_wall: float, events: list[Event]) -> None:
-        if isinstance(req, LoadRequest):
-            frac, ramp = req.load_frac, req.ramp_s
-            for name, v in (("load_frac", frac), ("ramp_s", ramp)):
-                if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                    raise ValueError(f"inject/load: field '{name}': expected a finite number, "
-                                     f"got {v!r}")
-            if not 0.0 <= frac <= LOAD_FRAC_MAX:
-                raise ValueError(f"inject/load: field 'load_frac': expected a fraction in "
-                                 f"[0, {LOAD_FRAC_MAX}], got {frac!r}")
-            if ramp < 0.0:
-                raise ValueError(f"inject/load: field 'ramp_s': expected >= 0 s, got {ramp!r}")
-            # Insert after every change already started so the schedule stays sorted.
-            change = LoadChange(t_s=t, frac=float(frac), ramp_s=float(ramp))
-            later = [c for c in self.load_changes if c.t_s > t]
-            self.load_changes = [c for c in self.load_changes if c.t_s <= t] + [change] + later
-            self._announced_loads = set(range(len(self.load_changes) - len(later)))
-            events.append(self._event("load_change", t, t_wall, t_s=t, frac=float(frac),
-                                      ramp_s=float(ramp), requested=True))
-            return
-        if not isinstance(req, FaultRequest):
-            raise TypeError(f"expected a FaultRequest or LoadRequest, got {type(req).__name__}")
-        spec = req.fault
-        if not isinstance(spec, Mapping):
-            raise TypeError(f"inject/fault: 'fault' must be a table, got {type(spec).__name__}")
-        spec = dict(spec)
-        spec.setdefault("start_s", t)
-        fault = parse_fault(spec, REL.inject_fault, "fault")
-        if fault.start_s < t - 0.5 * self.dt_s:
-            fault = dataclasses.replace(fault, start_s=t)
-            if fault.end_s is not None and fault.end_s <= t:
-                raise ValueError("inject/fault: field 'fault.end_s': expected a time after "
-                                 f"the current time {t} s, got {fault.end_s!r}")
-        if isinstance(fault, ActuatorFault):
-            self.servo.faults.append(fault)
-            i = len(self.servo.faults) - 1
-            self._announce(("a", i), fault, fault.start_s, fault.end_s, t, t_wall, events)
-        elif isinstance(fault, SensorFault):
-            self.sensor_faults.append(resolve_sensor_fault(fault, self.full_load, REL.inject_fault))
-            i = len(self.sensor_faults) - 1
-            self._announce(("s", i), self.sensor_faults[i], fault.start_s, fault.end_s, t,
-                           t_wall, events)
-        else:
-            if fault.param not in self.model.health_params:
-                raise ValueError(f"inject/fault: field 'fault.param': expected a health "
-                                 f"parameter the engine takes "
-                                 f"({', '.join(sorted(self.model.health_params)) or 'none'}), "
-                                 f"got {fault.param!r}")
-            self.component_faults.append(fault)
-            i = len(self.component_faults) - 1
-            self._announce(("c", i), fault, fault.start_s, fault.end_s, t, t_wall, events)
-
-    def active_faults(self, t: float) -> list[dict[str, Any]]:
-        """The faults acting at ``t``, as specified (sensor faults in signal units)."""
-        return [self._as_dict(f) for f in self._acting(t)]
-
-    def _acting(self, t: float) -> tuple[Fault, ...]:
-        return (*(f for f in self.sensor_faults if f.active(t)),
-                *(f for f in self.component_faults if t >= f.start_s and (
-                    f.kind == "deterioration" or f.end_s is None or t < f.end_s)),
-                *(f for f in self.servo.faults if f.active(t)))
-
-    def _truth_faults(self, t: float) -> list[dict[str, Any]]:
-        """:meth:`active_faults` as the truth messages carry it: the same list while the same
-        faults act (it is never changed once made)."""
-        acting = self._acting(t)
-        if acting != self._truth_faults_of[0]:
-            self._truth_faults_of = (acting, [self._as_dict(f) for f in acting])
-        return self._truth_faults_of[1]
-
-    def _as_dict(self, f: Fault) -> dict[str, Any]:
-        d = self._fault_dicts.get(f)
-        if d is None:
-            d = self._fault_dicts[f] = f.as_dict()
-        return dict(d)
-
     # ------------------------------------------------------------------- sensors, output
 
     def _true_vector(self) -> list[float]:
@@ -581,44 +395,7 @@ class Plant:
                             answers=answers)
 
     def _event(self, kind: str, t: float, t_wall: float, **detail: Any) -> Event:
-        return Event(k=self.k, t=t, src=SRC, t_wall=t_wall, kind=kind, detail=_safe(detail))
-
-
-_MAX_TEXT = 300
-_MAX_ITEMS = 32
-
-
-def _safe(value: Any, depth: int = 0) -> Any:
-    """Event details fit any transport: finite numbers, short strings, small shallow maps.
-
-    A rejected request's detail echoes untrusted input (NaN, huge strings, odd types), so it
-    is reduced here rather than refused by the codec later."""
-    if value is None or isinstance(value, bool):
-        return value
-    if isinstance(value, int):
-        return value if abs(value) <= 2**53 else repr(value)[:_MAX_TEXT]
-    if isinstance(value, float):
-        return value if math.isfinite(value) else repr(value)
-    if isinstance(value, str):
-        return value[:_MAX_TEXT]
-    if depth >= 4:
-        return repr(value)[:_MAX_TEXT]
-    if isinstance(value, Mapping):
-        return {str(k)[:_MAX_TEXT]: _safe(v, depth + 1)
-                for k, v in list(value.items())[:_MAX_ITEMS]}
-    if isinstance(value, list | tuple):
-        return [_safe(v, depth + 1) for v in value[:_MAX_ITEMS]]
-    return repr(value)[:_MAX_TEXT]
-
-
-def _describe(req: Any) -> dict[str, Any]:
-    """A JSON-friendly picture of a (possibly malformed) request for the rejection event."""
-    if isinstance(req, FaultRequest):
-        return {"type": "fault", "fault": req.fault if isinstance(req.fault, dict) else
-                repr(req.fault)}
-    if isinstance(req, LoadRequest):
-        return {"type": "load", "load_frac": repr(req.load_frac), "ramp_s": repr(req.ramp_s)}
-    return {"type": type(req).__name__, "repr": repr(req)[:200]}
+        return Event(k=self.k, t=t, src=SRC, t_wall=t_wall, kind=kind, detail=safe_detail(detail))
 
 
 __all__ = ["Plant", "PlantInputs", "PlantOutputs", "check_health_params"]

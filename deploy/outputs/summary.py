@@ -98,7 +98,7 @@ def summary_decel_margin(d: RunData) -> dict[str, Any]:
         return {}
     from bus.config import load_dataclass
     from lanes.config import LaneConfig
-    from lanes.lane import decel_floor
+    from lanes.law import decel_floor
 
     cfg = load_dataclass(LaneConfig, dict(d.meta.get("lanes", {})), "lanes", prefix="lanes")
     floor = decel_floor(cfg, "normal")

@@ -18,7 +18,8 @@ from bus.errors import UserError
 from deploy.exitcodes import ExitCode
 from instruments.campaign.execute import SESSIONS, case_job, execute, finished, read_results
 from instruments.campaign.generate import generate, write_cases
-from instruments.campaign.report import frac, summarise, write_report
+from instruments.campaign.report import summarise
+from instruments.campaign.report_files import frac, write_report
 from instruments.campaign.score import score_row
 from instruments.campaign.spec import load_spec
 

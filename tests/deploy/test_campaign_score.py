@@ -258,7 +258,7 @@ def _two_bias_cases() -> list[dict]:
 
 
 def test_counts_and_rates_share_a_cell_as_n_of_m():
-    from instruments.campaign.report import markdown
+    from instruments.campaign.report_files import markdown
 
     md = markdown(summarise(_two_bias_cases(), meta={"out": "OUT"}))
     band = _table_row(md, "bias")  # class | band | faults | detected | isolated | class right
@@ -270,7 +270,7 @@ def test_counts_and_rates_share_a_cell_as_n_of_m():
 
 
 def test_isolated_faults_and_wrong_isolations_are_defined_and_add_up():
-    from instruments.campaign.report import markdown
+    from instruments.campaign.report_files import markdown
 
     # p3/1 faulty and isolated; t3/2 healthy and isolated soft, then hard: two wrong events
     # on one wrong signal/channel pair.
@@ -306,7 +306,7 @@ def test_the_coefficient_truth_says_whether_wear_or_a_component_fault_made_it():
 
 
 def test_throughput_figures_are_labelled_and_consistent():
-    from instruments.campaign.report import markdown
+    from instruments.campaign.report_files import markdown
     from instruments.campaign.tally import throughput
 
     rows = [{"index": i, "sim_s": 50.0, "wall_s": 20.0, "cpu_s": 10.0} for i in range(2)]
@@ -329,7 +329,7 @@ def test_throughput_figures_are_labelled_and_consistent():
 
 
 def test_worst_cases_say_none_when_there_are_none():
-    from instruments.campaign.report import markdown
+    from instruments.campaign.report_files import markdown
 
     clean = score_case(start(), TRUTH, info([], cls="fault_free"))
     md = markdown(summarise([clean]))

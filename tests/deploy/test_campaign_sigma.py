@@ -7,7 +7,8 @@ import pytest
 
 from bus.errors import ConfigError
 from instruments.campaign.generate import generate
-from instruments.campaign.report import markdown, summarise
+from instruments.campaign.report import summarise
+from instruments.campaign.report_files import markdown
 from instruments.campaign.score import Truth, score_case
 from instruments.campaign.spec import load_spec, spec_from_table
 from supervisor.config import load_thresholds

@@ -13,7 +13,7 @@ from bus.errors import ConfigError
 from lanes import LaneConfig, LaneSettings, load_lane_config
 from lanes.config import ConservativeSettings
 from lanes.evaluation import lbo_line, operating_line, surge_limit_line
-from lanes.lane import accel_schedule, decel_schedule
+from lanes.law import accel_schedule, decel_schedule
 from lanes.schedule import Table
 from plant.engine import Ambient, EngineModel, EngineParams, Health
 

@@ -18,7 +18,7 @@ from bus import codec
 from bus.messages import Actuator, LaneCommand, LaneStatus
 from deploy.rig.inprocess import build_rig, fixed_assignment
 from lanes import LaneConfig
-from lanes.lane import decel_schedule
+from lanes.law import decel_schedule
 from plant.engine import EngineParams
 from plant.scenario import scenario_from_table
 

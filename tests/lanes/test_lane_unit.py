@@ -308,7 +308,7 @@ def test_dt_comes_from_frame_times(rate: float) -> None:
 
 
 def _schedules(ngg: float, p3: float, mode: str = "normal") -> tuple[float, float]:
-    from lanes.lane import accel_schedule, decel_schedule
+    from lanes.law import accel_schedule, decel_schedule
 
     return (accel_schedule(CFG, mode)(ngg) * p3 * 1e-6, decel_schedule(CFG, mode)(ngg) * p3 * 1e-6)
 
@@ -340,7 +340,7 @@ def test_blow_out_floor_is_a_fuel_air_ratio(t0: float) -> None:
     # corrected ratio units (times sqrt(theta)) the fuel went to the floor and the flame blew
     # out (it is 1 / theta higher in those units). At a corrected speed the floor is the ISO
     # line divided by sqrt(theta).
-    from lanes.lane import decel_floor
+    from lanes.law import decel_floor
 
     root = math.sqrt(t0 / 288.15)
     ngg, p3 = 0.6 * CFG.ngg_design_rpm * root, 0.5e6
