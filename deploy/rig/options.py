@@ -98,14 +98,14 @@ class RunOptions:
                             f"got {self.external_timeout_s}")
         if self.secure and self.zenoh_config:
             raise UserError("--secure makes each node's zenoh config: no --zenoh-config with it")
-        for name in ("endpoint", "secure", "external", "zenoh_config", "node_prefix",
-                     "node_program") if not distributed else ():
-            if getattr(self, name):
-                raise UserError(f"{name}: only for mode lockstep or realtime")
-        for name in ("observer",) if distributed else ():
-            if getattr(self, name) is not None:
-                raise UserError(f"{name}: only for an inprocess run (a lockstep or realtime "
-                                "run's stream is its recording)")
+        if not distributed:
+            for name in ("endpoint", "secure", "external", "zenoh_config", "node_prefix",
+                         "node_program"):
+                if getattr(self, name):
+                    raise UserError(f"{name}: only for mode lockstep or realtime")
+        elif self.observer is not None:
+            raise UserError("observer: only for an inprocess run (a lockstep or realtime run's "
+                            "stream is its recording)")
         if not self.collect and (self.out is None) == distributed:
             raise UserError("collect=False keeps no outputs: inprocess without out, or "
                             "lockstep/realtime with out=DIR")
