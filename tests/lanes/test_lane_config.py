@@ -20,7 +20,7 @@ from lanes.evaluation import (
     surge_health_sensitivity,
     surge_limit_line,
 )
-from lanes.lane import accel_schedule, decel_schedule
+from lanes.law import accel_schedule, decel_schedule
 from lanes.schedule import Table
 from plant.engine import Ambient, EngineModel, EngineParams, Health
 
