@@ -56,6 +56,7 @@ class InputSelection:
                     virt_vals = v.values
             except (AttributeError, TypeError):
                 pass
+        self._health = None if virt_vals is None else getattr(v, "health", None)
         return other_vals, virt_vals
 
     def _filter_coefficients(self, dt: float) -> tuple[float, ...]:

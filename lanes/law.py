@@ -214,6 +214,8 @@ class FuelLaw:
             # The ceiling that holds sm_min_pct; it lies above both sets' schedules on the
             # defaults, so it acts only on a schedule set beyond what the surge line allows.
             cap = self._surge.at(ngc) * root_theta * p3
+            if cap * self._surge_floor < min(acc, cmd):  # else the wear cannot make it act
+                cap *= self._wear_factor(ngc, t0)
             if cap < acc:
                 if cap < cmd:
                     cmd, limiter = cap, "surge_margin"
@@ -222,6 +224,31 @@ class FuelLaw:
         if dec > cmd:
             cmd, limiter = dec, "decel"
         return cmd, limiter
+
+    def _wear_factor(self, ngc: float, t0: float) -> float:
+        """The surge ceiling's factor for the estimated wear, exp(-sum_i s_i (1 - h_i)) in
+        [floor, 1], s at this Ngc and T0; 1 without a fresh estimate
+        (``LaneConfig.surge_health``)."""
+        h = self._health
+        if h is None or not self._surge_health_on:
+            return 1.0
+        i, w = 0, 0.0
+        if self._surge_t0 is not None:  # between rows i and i + 1 of the T0 rows
+            r = self._surge_t0.at(t0)
+            i = min(int(r), self._surge_n_t0 - 2)
+            w = r - i
+        x = 0.0
+        try:
+            for name, rows in self._surge_sens:
+                s = rows[i].at(ngc)
+                if w:
+                    s += w * (rows[i + 1].at(ngc) - s)
+                x += s * (1.0 - float(h[name]))
+        except (KeyError, TypeError, ValueError):
+            return 1.0
+        if not x > 0.0:  # better than new, or NaN: never above the new engine's ceiling
+            return 1.0
+        return max(self._surge_floor, math.exp(-x))
 
     def _clamp(self, u: float, cmd: float, limiter: str) -> tuple[float, str]:
         """The absolute clamps; the result is the law's new state."""

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from instruments.campaign.actuator import actuator_lines
+from instruments.campaign.limits import limits_lines
 
 
 def component_lines(c: dict[str, Any] | None) -> list[str]:
@@ -171,6 +172,7 @@ def markdown(s: dict[str, Any]) -> str:
               for x in s["coefficient_calls"]]
     lines += component_lines(s.get("component"))
     lines += actuator_lines(s.get("actuator"))
+    lines += limits_lines(s.get("engine_limits"))
     lines += ["", "## Worst cases", ""]
     if s["worst"]:
         lines += ["| case | class | why | rerun |", "| --- | --- | --- | --- |"]
