@@ -196,7 +196,7 @@ class Supervisor:
         # frames the host made late ([supervisor.rig_timing])
         self.rig_timing = RigTimingWatch(config.frame_rate_hz, config.rig_timing)
         self._start_coefficients()
-        # The component-fault test (supervisor/component.py), and this frame's mean residual
+        # The component-fault test (supervisor/component/), and this frame's mean residual
         # of both channels per fit signal (None: not two agreeing readings and a model value).
         self.component: ComponentTest | None = None
         if config.component.enabled:

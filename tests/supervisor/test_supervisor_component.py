@@ -1,4 +1,4 @@
-"""Component faults told from sensor faults (supervisor/component.py): the bounded fit, and
+"""Component faults told from sensor faults (supervisor/component/): the bounded fit, and
 the rig on a component step and on a bias common to both channels."""
 
 from __future__ import annotations
