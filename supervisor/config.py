@@ -230,10 +230,13 @@ class ComponentConfig:
       tested whenever.
     - ``drift_pct``, ``drift_window_s``, ``drift_after_s``, ``drift_params``: a loss the
       tuner follows (a ramp): the tuned health moved by more than ``drift_pct`` % on a
-      parameter of ``drift_params`` (not the power-turbine efficiency, whose tuned value
-      takes up the model's power-turbine and load errors, nor combustion), summed over the
-      steady seconds of the last ``drift_window_s``, from ``drift_after_s`` on (after the
-      tuner's acquisition).
+      parameter of ``drift_params`` (not combustion), summed over the steady seconds of
+      the last ``drift_window_s``, from ``drift_after_s`` on (after the tuner's
+      acquisition).
+    - ``drift_fit_exclude``: signals left out of the drift's fit (none: over steady seconds
+      the power-turbine speed is at its quasi-steady value, and it is the one signal that
+      sees the power-turbine efficiency, 1.6-2.4 times its level per 1 % of loss against
+      texh's 0.2-0.9).
     - ``drift_load_pct``, ``drift_t0_k``, ``drift_p0_pct``, ``drift_settle_s``,
       ``drift_steady_s``: a second is steady when the load (averaged over it) moved by at
       most ``drift_load_pct`` % of rated, t0 by ``drift_t0_k`` K and p0 by
@@ -251,14 +254,29 @@ class ComponentConfig:
       fitted, of at least ``new_point_pt_pct`` %; a departure explained only otherwise
       closes with a re-acquisition of the tuner, no event (fault-free cases acquired at
       10-40 % load: fits of 0.3-0.6 %, PT efficiency 1-2 %, within 10 s of the first step
-      up).
-    - ``step_pct``, ``step_s``, ``step_trend_s``, ``step_after_s``, ``step_load_pct``: a
-      health step the tuner took up (in its acquisition) before the residuals departed: the
-      tuned health moved by more than ``step_pct`` % on a parameter of ``drift_params``
+      up; worn engines stepped to about 52 %: PT efficiency 3.2-4.4 % in the governor's
+      transient, where only texh of the fit's signals sees it).
+    - ``step_pct``, ``step_s``, ``step_trend_s``, ``step_after_s``, ``step_load_pct``,
+      ``step_params``: a health step the tuner took up (in its acquisition) before the
+      residuals departed: the tuned health moved by more than ``step_pct`` % on a parameter
+      of ``step_params`` (not the power-turbine efficiency, whose tuned value takes up the
+      model's power-turbine and load errors in the seconds after a load change)
       within ``step_s`` beyond the trend of the ``step_trend_s`` before, from
       ``step_after_s`` on (the acquisition's first seconds move it by more), the load within
       ``step_load_pct`` % meanwhile; fitted like a departure (fault-free acceptance runs:
       at most 0.25 % from 10 s on, foreign-object damage of 1.2-2.1 % flow: 0.47-1 %).
+    - ``pair_penalty``, ``pair_min_pct``, ``pair_several_min_pct``, ``pair_losses_only``: the
+      fit's choice between one parameter and two (:func:`supervisor.component.fit_health`):
+      a pair's score carries ``pair_penalty`` more than a single's; a pair whose smaller
+      change is under ``pair_min_pct`` % (one module) or ``pair_several_min_pct`` % (two
+      modules: a partner that small is what the quasi-steady sensitivity leaves to the
+      dynamics, e.g. 0.3-0.7 % of ct_eff or pt_eff beside a compressor flow loss of 2-4 %)
+      is the larger change alone when that explains the departure; a pair is of losses only
+      (the compressor-turbine flow capacity rises, erosion, on its own: a rise fitted
+      beside another loss is the tuner's split of a compressor flow loss).
+    - ``defer_pair_pct``, ``defer_s``: a departure explained by two modules, one of them by
+      less than ``defer_pair_pct`` %, is called after up to ``defer_s`` more (the shafts and
+      the thermocouples settle, and the fit with them), unless it becomes clear earlier.
     - ``confirm_points``: the coefficient monitor confirms or revises a component fault once
       it has this many steady points taken after the call.
     """
@@ -282,7 +300,15 @@ class ComponentConfig:
     drift_pct: float = 1.0
     drift_window_s: float = 20.0
     drift_after_s: float = 30.0
-    drift_params: tuple[str, ...] = ("comp_eff", "comp_flow", "ct_eff", "ct_flow")
+    drift_params: tuple[str, ...] = ("comp_eff", "comp_flow", "ct_eff", "ct_flow", "pt_eff")
+    drift_fit_exclude: tuple[str, ...] = ()
+    step_params: tuple[str, ...] = ("comp_eff", "comp_flow", "ct_eff", "ct_flow")
+    pair_penalty: float = 2.0
+    pair_min_pct: float = 0.5
+    pair_several_min_pct: float = 1.0
+    defer_pair_pct: float = 1.0
+    pair_losses_only: bool = True
+    defer_s: float = 2.0
     drift_load_pct: float = 0.5
     drift_t0_k: float = 1.0
     drift_p0_pct: float = 0.5
@@ -292,7 +318,7 @@ class ComponentConfig:
     new_load_pct: float = 10.0
     new_point_s: float = 10.0
     new_point_loss_pct: float = 1.0
-    new_point_pt_pct: float = 3.0
+    new_point_pt_pct: float = 5.0
     step_pct: float = 0.4
     step_s: float = 1.0
     step_trend_s: float = 3.0
@@ -312,12 +338,13 @@ class ComponentConfig:
                              f"got {self.drift_steady_s} and {self.drift_moved}")
         if self.confirm_points < 1:
             raise ValueError(f"component.confirm_points must be >= 1, got {self.confirm_points}")
-        bad = [p for p in self.drift_params if p not in HEALTH_PARAMS]
+        bad = [p for p in (*self.drift_params, *self.step_params) if p not in HEALTH_PARAMS]
         if bad:
             raise ValueError(f"component.drift_params: unknown health parameters {bad}")
         for name in ("significant_tau", "rel_tol", "single_s", "decide_s", "drift_after_s",
                      "onset_s", "step_after_s", "drift_settle_s", "new_point_loss_pct",
-                     "new_point_pt_pct"):
+                     "new_point_pt_pct", "pair_penalty", "pair_min_pct", "pair_several_min_pct",
+                     "defer_pair_pct", "defer_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"component.{name} must be a finite number >= 0, got {v}")

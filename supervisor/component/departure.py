@@ -67,6 +67,7 @@ class ComponentTest(TunerWatch):
     single_ok: bool = False  # the open test is on one signal alone, which did not step
     multi: bool = False  # the open test has seen two signals departed at once
     small: bool = False  # ... has been explained, by a change too small at a new point
+    held: HealthFit | None = None  # ... by a weak pair whose call is deferred
     quiet: int = 0  # tests closed by a re-acquisition without an event
     _hist: deque[tuple[int, dict[str, float], tuple[float, float, float], bool]] = field(
         default_factory=deque)
@@ -85,6 +86,8 @@ class ComponentTest(TunerWatch):
         self._sig = [max(c.significant_sigma, c.significant_tau * t) for t in self.tau_min]
         self._every = max(1, round(c.every_s * self.frame_rate_hz))
         self._skip = {FIT_SIGNALS.index(x) for x in c.fit_exclude if x in FIT_SIGNALS}
+        self._skip_drift = {FIT_SIGNALS.index(x) for x in c.drift_fit_exclude
+                            if x in FIT_SIGNALS}
 
     def _frames(self, s: float) -> int:
         return round(s * self.frame_rate_hz)
@@ -144,6 +147,7 @@ class ComponentTest(TunerWatch):
                     return None
                 self._to("testing", k)
                 self.multi = self.small = False
+                self.held = None
                 self.k_start = k
                 self.k_onset = max(self.last_quiet_k, 0)
                 self.health0 = dict(health)
@@ -184,15 +188,25 @@ class ComponentTest(TunerWatch):
                      for i in rows]
                 fit = fit_health([J[i] for i in rows], r,
                                  [c.noise_sigma] * len(rows), c.rel_tol,
-                                 [self._sig[i] for i in rows], rows=rows, min_moved=least)
+                                 [self._sig[i] for i in rows], rows=rows, min_moved=least,
+                                 pair_penalty=c.pair_penalty,
+                                 pair_min=c.pair_min_pct / 100.0,
+                         pair_min_several=c.pair_several_min_pct / 100.0,
+                         pair_losses_only=c.pair_losses_only)
                 self.last_fit = fit
+                late = age >= self._frames(c.decide_s + c.defer_s)
                 if fit.explained and age >= self._frames(c.decide_s):
                     if self.plausible(k, fit):
-                        self.fit = fit
-                        self._to("reacquiring", k)
-                        self.k_settled = -1
-                        return self._detail(k, fit, health)
-                    self.small = True
+                        if self._weak(fit) and not late:
+                            # Two modules, one of them barely: the shafts and thermocouples
+                            # are still moving and the fit may yet settle on one parameter.
+                            self.held = fit
+                        else:
+                            return self._call(k, fit, health)
+                    else:
+                        self.small = True
+                elif self.held is not None and late:
+                    return self._call(k, self.held, health)
             if age >= self._frames(c.window_s):
                 if self.small:
                     # Health explains it, but at a new operating point and too small to be
@@ -217,6 +231,18 @@ class ComponentTest(TunerWatch):
                 or k - self.k_phase >= self._frames(c.reacquire_s)):
             self._to("idle", k)
         return None
+    def _call(self, k: int, fit: HealthFit, health: Mapping[str, float]) -> dict[str, Any]:
+        self.fit, self.held = fit, None
+        self._to("reacquiring", k)
+        self.k_settled = -1
+        return self._detail(k, fit, health)
+
+    def _weak(self, fit: HealthFit) -> bool:
+        """Whether a fit is a pair over two modules whose smaller change is under
+        ``defer_pair_pct`` % (its call is deferred for up to ``defer_s``)."""
+        return (len(fit.params) == 2 and module_of(fit.params) == "several"
+                and 100.0 * min(abs(v) for v in fit.change) < self.config.defer_pair_pct)
+
     def abrupt(self, i: int) -> bool:
         """Whether signal ``i``'s readings stepped: within the last :data:`ABRUPT_FRAMES`
         frames one frame's change of both channels' mean residual is at least

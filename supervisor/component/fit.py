@@ -111,7 +111,10 @@ class HealthFit:
 def fit_health(J: Sequence[Sequence[float]], r: Sequence[float | None],
                noise: Sequence[float], rel_tol: float, significant: Sequence[float],
                params: Sequence[str] = HEALTH_PARAMS,
-               rows: Sequence[int] | None = None, min_moved: int = 2) -> HealthFit:
+               rows: Sequence[int] | None = None, min_moved: int = 2,
+               pair_penalty: float = 2.0, pair_min: float = PAIR_MIN,
+               pair_min_several: float = PAIR_MIN, pair_losses_only: bool = False
+               ) -> HealthFit:
     """Fit ``r`` (per signal, over sigma_a) with at most two health parameters.
 
     ``J[i][j]``: signal i per unit change of parameter j (over sigma_a). Each signal's
@@ -119,11 +122,15 @@ def fit_health(J: Sequence[Sequence[float]], r: Sequence[float | None],
     filtered residual's spread when the engine is steady, plus a share of the predicted
     move for the dynamics a quasi-steady J does not describe (the shafts and the
     thermocouples follow a step over seconds). The fit itself weighs by the same spread with
-    the observed residual in place of the prediction. Best: least ``chi2 + 2 k`` over the
-    single parameters and the pairs. ``explained``: chi2 within the 0.999 chi-square
-    quantile of n - k degrees of freedom (n signals) and at least ``min_moved`` predicted
-    moves over ``significant``. ``rows``: the :data:`FIT_SIGNALS` index of each row (for the
-    prediction published per signal; default all)."""
+    the observed residual in place of the prediction. Best: least ``chi2 + 2`` over the
+    single parameters, ``chi2 + 2 + pair_penalty`` over the pairs (``pair_penalty`` = 2:
+    Akaike's 2 per parameter); a pair whose smaller change is under ``pair_min`` (one
+    module) or ``pair_min_several`` (two modules) is the larger one alone when that explains
+    the departure too; with ``pair_losses_only`` a pair's changes are losses (the
+    compressor-turbine flow capacity rises, erosion, alone). ``explained``: chi2 within the
+    0.999 chi-square quantile of n - k degrees of freedom (n signals) and at least
+    ``min_moved`` predicted moves over ``significant``. ``rows``: the :data:`FIT_SIGNALS`
+    index of each row (for the prediction published per signal; default all)."""
     r = [0.0 if x is None else x for x in r]
     n = len(r)
     singles: dict[int, HealthFit] = {}
@@ -137,36 +144,28 @@ def fit_health(J: Sequence[Sequence[float]], r: Sequence[float | None],
     for s in sets:
         if n - len(s) < 1:
             continue
-        x, _ = bounded_lsq([cols[j] for j in s], rw, [BOUNDS[params[j]] for j in s])
+        box = [BOUNDS[params[j]] for j in s]
+        if pair_losses_only and len(s) == 2:
+            box = [(lo, min(hi, 0.0)) for lo, hi in box]
+        x, _ = bounded_lsq([cols[j] for j in s], rw, box)
         pred = [sum(J[i][j] * v for j, v in zip(s, x, strict=True)) for i in range(n)]
         chi2 = sum((r[i] - pred[i]) ** 2 / (noise[i] ** 2 + (rel_tol * pred[i]) ** 2)
                    for i in range(n))
-        score = chi2 + 2.0 * len(s)
+        score = chi2 + 2.0 + pair_penalty * (len(s) - 1)
         if best is None or score < best[0]:
-            dof = n - len(s)
-            moved = sum(abs(pred[i]) > significant[i] for i in range(n))
-            full = [0.0] * len(FIT_SIGNALS)
-            for i, v in zip(rows, pred, strict=True):
-                full[i] = v
-            # A change pinned at a bound of the box is not an explanation: the departure asks
-            # for more than a plausible change of that parameter.
-            inside = all(BOUNDS[params[j]][0] + BOUND_MARGIN < v
-                         or BOUNDS[params[j]][0] == 0.0 for j, v in zip(s, x, strict=True)) \
-                and all(v < BOUNDS[params[j]][1] - BOUND_MARGIN or BOUNDS[params[j]][1] == 0.0
-                        for j, v in zip(s, x, strict=True))
-            fit = HealthFit(tuple(params[j] for j in s), tuple(x), chi2, dof, tuple(full),
-                            chi2 <= CHI2_999[dof] and moved >= min_moved and inside)
-            best = (score, fit)
+            best = (score, _fit_of(params, s, x, chi2, n, J, rows, significant, min_moved))
         if len(s) == 1:
             singles[s[0]] = _fit_of(params, s, x, chi2, n, J, rows, significant, min_moved)
     assert best is not None
     fit = best[1]
     if len(fit.params) == 2:
-        # A pair whose smaller change is under PAIR_MIN is the larger one alone, when that
+        # A pair whose smaller change is under pair_min is the larger one alone, when that
         # explains the departure too: with four signals the second parameter of a pair is
         # fitted to the dynamics the quasi-steady J leaves out as readily as to a loss.
         small = min(range(2), key=lambda m: abs(fit.change[m]))
-        if abs(fit.change[small]) < PAIR_MIN:
+        least = pair_min if module_of(fit.params) != "several" else max(pair_min,
+                                                                         pair_min_several)
+        if abs(fit.change[small]) < least:
             one = singles.get(list(params).index(fit.params[1 - small]))
             if one is not None and one.explained:
                 return one

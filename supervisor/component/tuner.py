@@ -95,7 +95,7 @@ class TunerWatch:
         if not any((dpsi[p] < -limit and BOUNDS[p][0] < 0.0)
                    or (dpsi[p] > limit and BOUNDS[p][1] > 0.0) for p in c.drift_params):
             return None
-        rows = [i for i, y in enumerate(self.y) if y is not None and i not in self._skip]
+        rows = [i for i, y in enumerate(self.y) if y is not None and i not in self._skip_drift]
         J = self.jacobian.at(load, t0, p0, health, self.sigma_a)
         if J is None or len(rows) < 3:
             return None
@@ -103,7 +103,11 @@ class TunerWatch:
         r = [self.y[i] + sum(x * v for x, v in zip(J[i], d, strict=True))  # type: ignore[operator]
              for i in rows]
         fit = fit_health([J[i] for i in rows], r, [c.noise_sigma] * len(rows), c.rel_tol,
-                         [self._sig[i] for i in rows], rows=rows, min_moved=c.drift_moved)
+                         [self._sig[i] for i in rows], rows=rows, min_moved=c.drift_moved,
+                         pair_penalty=c.pair_penalty,
+                         pair_min=c.pair_min_pct / 100.0,
+                         pair_min_several=c.pair_several_min_pct / 100.0,
+                         pair_losses_only=c.pair_losses_only)
         self.last_fit = fit
         if not (fit.explained and self.plausible(k, fit)):
             return None
@@ -164,7 +168,7 @@ class TunerWatch:
         dev = dict(zip(HEALTH_PARAMS, dpsi, strict=True))
         limit = c.step_pct / 100.0
         if not any((dev[p] < -limit and BOUNDS[p][0] < 0.0)
-                   or (dev[p] > limit and BOUNDS[p][1] > 0.0) for p in c.drift_params):
+                   or (dev[p] > limit and BOUNDS[p][1] > 0.0) for p in c.step_params):
             return None
         # (Tried at every sample while the move is over the limit: the step grows over a
         # second or two, and the fit needs its full size to tell two signals moved.)
@@ -175,7 +179,11 @@ class TunerWatch:
         r = [self.y[i] + sum(x * d for x, d in zip(J[i], dpsi, strict=True))  # type: ignore[operator]
              for i in rows]
         fit = fit_health([J[i] for i in rows], r, [c.noise_sigma] * len(rows), c.rel_tol,
-                         [self._sig[i] for i in rows], rows=rows, min_moved=1)
+                         [self._sig[i] for i in rows], rows=rows, min_moved=1,
+                         pair_penalty=c.pair_penalty,
+                         pair_min=c.pair_min_pct / 100.0,
+                         pair_min_several=c.pair_several_min_pct / 100.0,
+                         pair_losses_only=c.pair_losses_only)
         self.last_fit = fit
         if not (fit.explained and self.plausible(k, fit)):
             return None

@@ -218,7 +218,8 @@ class _FixedJacobian:
         return self.J
 
 
-def _drift_calls(move: dict[str, float], load_ramp: bool = False) -> list[dict]:
+def _drift_calls(move: dict[str, float], load_ramp: bool = False,
+                 config: object = None) -> list[dict]:
     """60 s of a quiet engine (residuals 0: the tuner follows) whose tuned health moves
     linearly by ``move`` (multiplier units) from 30 s to 50 s, at a steady load or with
     the load ramped from 30 % to 90 % of rated over the same 20 s."""
@@ -228,7 +229,8 @@ def _drift_calls(move: dict[str, float], load_ramp: bool = False) -> list[dict]:
     th = load_thresholds()
     sa = [th.signals[s].sigma_a for s in FIT_SIGNALS]
     tm = [th.signals[s].tau_min for s in FIT_SIGNALS]
-    ct = ComponentTest(sa, tm, 100.0, ComponentConfig(), jacobian=_FixedJacobian(_jacobian()))
+    ct = ComponentTest(sa, tm, 100.0, config or ComponentConfig(),
+                       jacobian=_FixedJacobian(_jacobian()))
     calls = []
     base = {"comp_eff": 0.98, "comp_flow": 0.98, "ct_eff": 0.98, "ct_flow": 0.98,
             "comb_eff": 1.0, "pt_eff": 0.98}
@@ -255,9 +257,9 @@ def test_a_drift_is_called_when_the_measurements_see_it_and_not_otherwise() -> N
     assert calls[0]["module"] == "gas_generator_turbine"
     assert 40.0 <= calls[0]["t"] <= 51.0
     assert calls[0]["losses_pct"]["ct_eff"] >= 0.99  # drift_pct, 10 s into the ramp
-    # The same move of the tuned health along what the four fit signals do not see (the
-    # null space of J's rows): 2 % of ct_flow and more, no call.
-    J = np.array(_jacobian())[[0, 2, 3, 4]]
+    # The same move of the tuned health along what the five signals do not see (the null
+    # space of J's rows): 2 % of ct_flow and more, no call.
+    J = np.array(_jacobian())
     null = np.linalg.svd(J)[2][-1]
     null = null * (0.02 / abs(null[3])) * (1.0 if null[3] > 0 else -1.0)
     move = dict(zip(("comp_eff", "comp_flow", "ct_eff", "ct_flow", "comb_eff", "pt_eff"),
@@ -290,3 +292,34 @@ def test_at_a_new_operating_point_a_small_change_is_not_called() -> None:
     for k in range(1500, 4000):
         ct.visit(k, (0.6 * rated, 288.15, 101325.0))
     assert ct.plausible(3999, fit("ct_flow", 0.5)) and ct.plausible(3999, fit("pt_eff", 2.0))
+
+
+def test_a_power_turbine_loss_the_tuner_follows_is_called_from_npt() -> None:
+    # pt_eff moves only npt (and texh a little): the drift is fitted on npt too (over a
+    # steady load npt is at its quasi-steady value) and pt_eff is one of the drift
+    # parameters; a 1.5 % loss over 20 s is the power turbine's.
+    from supervisor.config import ComponentConfig
+
+    calls = _drift_calls({"pt_eff": -0.015})
+    assert [(c["by"], c["module"]) for c in calls] == [("tuner_drift", "power_turbine")], calls
+    assert calls[0]["losses_pct"]["pt_eff"] >= 0.99
+    # Without npt in the drift fit, texh alone does not see it (under its level): no call.
+    assert _drift_calls({"pt_eff": -0.015}, config=ComponentConfig(
+        drift_fit_exclude=("npt",))) == []
+
+
+def test_a_pair_over_two_modules_with_a_small_partner_is_the_single_loss() -> None:
+    # comp_eff 2 % with ct_flow 0.7 % (a partner the quasi-steady J barely tells from the
+    # dynamics it leaves out): over two modules a partner under pair_several_min is
+    # dropped when the single explains it; at 0.5 % (one module's threshold) it is kept.
+    J = _jacobian()
+    rows = [0, 2, 3, 4]
+    r = [J[i][0] * -0.02 + J[i][3] * -0.007 for i in rows]
+
+    def fit(several_min: float) -> object:
+        return fit_health([J[i] for i in rows], r, [1.0] * 4, 0.3, [2.0] * 4, rows=rows,
+                          pair_min_several=several_min)
+
+    assert fit(0.005).params == ("comp_eff", "ct_flow")
+    f = fit(0.01)
+    assert f.params == ("comp_eff",) and f.explained, f
