@@ -298,7 +298,7 @@ class ComponentConfig:
     decide_s: float = 1.5
     onset_s: float = 3.0
     drift_pct: float = 1.0
-    drift_window_s: float = 20.0
+    drift_window_s: float = 40.0
     drift_after_s: float = 30.0
     drift_params: tuple[str, ...] = ("comp_eff", "comp_flow", "ct_eff", "ct_flow", "pt_eff")
     drift_fit_exclude: tuple[str, ...] = ()
