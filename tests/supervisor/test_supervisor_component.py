@@ -288,6 +288,8 @@ def test_at_a_new_operating_point_a_small_change_is_not_called() -> None:
     assert not ct.plausible(1499, fit("ct_flow", 0.5))
     assert ct.plausible(1499, fit("ct_flow", 1.5))
     assert not ct.plausible(1499, fit("pt_eff", 2.0))
+    # Nor 4 % of PT efficiency there (worn engines in a governor transient fit 3.2-4.4 %).
+    assert not ct.plausible(1499, fit("pt_eff", 4.0))
     # Once the load has been held there for new_point_s: any change.
     for k in range(1500, 4000):
         ct.visit(k, (0.6 * rated, 288.15, 101325.0))
@@ -323,3 +325,72 @@ def test_a_pair_over_two_modules_with_a_small_partner_is_the_single_loss() -> No
     assert fit(0.005).params == ("comp_eff", "ct_flow")
     f = fit(0.01)
     assert f.params == ("comp_eff",) and f.explained, f
+
+
+def test_a_pair_of_losses_has_no_rise() -> None:
+    # A compressor flow loss of 2.5 % that the tuner split with a ct_flow rise of 0.4 %:
+    # fitted as is, the rise is a partner; a pair of losses only has none.
+    J = _jacobian()
+    rows = [0, 2, 3, 4]
+    r = [J[i][1] * -0.025 + J[i][3] * 0.004 for i in rows]
+
+    def fit(losses_only: bool) -> object:
+        return fit_health([J[i] for i in rows], r, [1.0] * 4, 0.3, [2.0] * 4, rows=rows,
+                          min_moved=1, pair_losses_only=losses_only)
+
+    assert fit(False).params == ("comp_flow", "ct_flow")
+    f = fit(True)
+    assert f.explained and "comp_flow" in f.params and all(v <= 0.0 for v in f.change), f
+
+
+def _deferred_call(fits: list) -> tuple[float, tuple[str, ...]]:
+    """The time [s] after the test opened and the parameters of the call of a departure
+    (ngg and p3 over their levels from 1 s) whose successive fits are ``fits`` (the last
+    repeated)."""
+    import supervisor.component.departure as dep
+    from supervisor.component import ComponentTest
+    from supervisor.config import ComponentConfig
+
+    th = load_thresholds()
+    sa = [th.signals[s].sigma_a for s in FIT_SIGNALS]
+    tm = [th.signals[s].tau_min for s in FIT_SIGNALS]
+    ct = ComponentTest(sa, tm, 100.0, ComponentConfig(), jacobian=_FixedJacobian(_jacobian()))
+    seq = iter(fits)
+    last = [fits[-1]]
+
+    def fake(*args: object, **kw: object) -> object:
+        last[0] = next(seq, last[0])
+        return last[0]
+
+    orig, dep.fit_health = dep.fit_health, fake
+    try:
+        health = dict.fromkeys(("comp_eff", "comp_flow", "ct_eff", "ct_flow", "comb_eff",
+                                "pt_eff"), 1.0)
+        for k in range(1000):
+            e = [0.0] * 5 if k < 100 else [10.0 * sa[0], 0.0, 10.0 * sa[2], 0.0, 0.0]
+            ct.filter(e)
+            d = ct.step(k, [], True, (0.6 * 15e6, 288.15, 101325.0), health)
+            if d is not None:
+                return (k - ct.k_start) / 100.0, tuple(d["losses_pct"])
+    finally:
+        dep.fit_health = orig
+    raise AssertionError("no call")
+
+
+def test_a_weak_pair_over_two_modules_is_deferred_until_it_settles() -> None:
+    from supervisor.component import HealthFit
+
+    def fit(params: tuple[str, ...], change: tuple[float, ...]) -> HealthFit:
+        return HealthFit(params, change, 1.0, 4 - len(params), (0.0,) * 5, True)
+
+    weak = fit(("comp_flow", "ct_eff"), (-0.03, -0.005))
+    single = fit(("comp_flow",), (-0.03,))
+    # Weak for the first 25 fits (2.5 s): the call waits and is the single.
+    t, params = _deferred_call([weak] * 25 + [single])
+    assert params == ("comp_flow",) and 2.4 <= t <= 2.7, (t, params)
+    # Weak throughout: called as it is once decide_s + defer_s (3.5 s) have passed.
+    t, params = _deferred_call([weak])
+    assert params == ("comp_flow", "ct_eff") and 3.4 <= t <= 3.6, (t, params)
+    # A clear pair (both changes over defer_pair_pct) is called at decide_s (1.5 s).
+    t, params = _deferred_call([fit(("comp_flow", "ct_eff"), (-0.03, -0.015))])
+    assert params == ("comp_flow", "ct_eff") and 1.4 <= t <= 1.6, (t, params)
