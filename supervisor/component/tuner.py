@@ -43,7 +43,7 @@ class TunerWatch:
         change of the engine. A call needs a parameter of ``drift_params`` to have moved by
         more than ``drift_pct`` % in a plausible direction over at least
         ``drift_steady_s`` steady seconds (from ``drift_after_s`` on: the tuner has
-        acquired the engine as found). A ``component_fault`` event detail, the module that
+        acquired the engine as found), and the fit to name one of those parameters. A ``component_fault`` event detail, the module that
         of the fit; the window then restarts."""
         c = self.config
         every = self._frames(1.0)
@@ -92,8 +92,9 @@ class TunerWatch:
         if steady_s < c.drift_steady_s:
             return None
         limit = c.drift_pct / 100.0
-        if not any((dpsi[p] < -limit and BOUNDS[p][0] < 0.0)
-                   or (dpsi[p] > limit and BOUNDS[p][1] > 0.0) for p in c.drift_params):
+        moved = {p for p in c.drift_params if (dpsi[p] < -limit and BOUNDS[p][0] < 0.0)
+                 or (dpsi[p] > limit and BOUNDS[p][1] > 0.0)}
+        if not moved:
             return None
         rows = [i for i, y in enumerate(self.y) if y is not None and i not in self._skip_drift]
         J = self.jacobian.at(load, t0, p0, health, self.sigma_a)
@@ -109,7 +110,11 @@ class TunerWatch:
                          pair_min_several=c.pair_several_min_pct / 100.0,
                          pair_losses_only=c.pair_losses_only)
         self.last_fit = fit
-        if not (fit.explained and self.plausible(k, fit)):
+        # The explanation names a parameter the tuner moved: a move of 1-2 % of PT
+        # efficiency with the others' smaller moves, fitted as 0.3-0.7 % of ct_flow with
+        # comb_eff, is the tuner still acquiring a worn engine (fault-free and sensor-fault
+        # cases at 40 s), not a loss.
+        if not (fit.explained and moved.intersection(fit.params) and self.plausible(k, fit)):
             return None
         k0 = next(kk for kk, _, _, st in self._hist if st)
         self._hist.clear()
