@@ -43,7 +43,8 @@ class TunerWatch:
         change of the engine. A call needs a parameter of ``drift_params`` to have moved by
         more than ``drift_pct`` % in a plausible direction over at least
         ``drift_steady_s`` steady seconds (from ``drift_after_s`` on: the tuner has
-        acquired the engine as found), and the fit to name one of those parameters. A ``component_fault`` event detail, the module that
+        acquired the engine as found), and the fit to name one of those parameters. A
+        ``component_fault`` event detail, the module that
         of the fit; the window then restarts."""
         c = self.config
         every = self._frames(1.0)
