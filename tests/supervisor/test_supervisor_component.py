@@ -394,3 +394,22 @@ def test_a_weak_pair_over_two_modules_is_deferred_until_it_settles() -> None:
     # A clear pair (both changes over defer_pair_pct) is called at decide_s (1.5 s).
     t, params = _deferred_call([fit(("comp_flow", "ct_eff"), (-0.03, -0.015))])
     assert params == ("comp_flow", "ct_eff") and 1.4 <= t <= 1.6, (t, params)
+
+
+def test_a_drift_the_fit_explains_by_other_parameters_is_not_called() -> None:
+    # The tuner still acquiring a worn engine at 40 s (fault-free and sensor-fault cases):
+    # PT efficiency down 1.5 % with the flows and efficiencies up 0.5-1 % along what no
+    # signal sees (the null space of J), and a small rest the fit explains by ct_flow
+    # 0.4 % and comb_eff 0.5 %, neither of which the tuner moved by drift_pct: no call.
+    J = np.array(_jacobian())
+    null = np.linalg.svd(J)[2][-1]
+    null = null * (-0.015 / null[5])
+    names = ("comp_eff", "comp_flow", "ct_eff", "ct_flow", "comb_eff", "pt_eff")
+    rest = {"ct_flow": -0.004, "comb_eff": -0.005}
+    move = {p: float(null[i]) + rest.get(p, 0.0) for i, p in enumerate(names)}
+    assert _drift_calls(move) == []
+    # The same rest alone is under drift_pct: no call either; 1.5 % of ct_flow alone is
+    # called, as the loss of the parameter the tuner moved.
+    assert _drift_calls(rest) == []
+    calls = _drift_calls({"ct_flow": -0.015})
+    assert [c["module"] for c in calls] == ["gas_generator_turbine"], calls
