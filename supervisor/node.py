@@ -585,7 +585,10 @@ class Supervisor:
                   if self.diag[SIGNALS[j]].common_pattern]
         detail = ct.step(self.k, common, judged, operating, health)
         if detail is None:
-            detail = ct.absorbed(self.k, judged, operating, health)
+            # (The fit signals left with one channel: no cross-check under the tuner's move.)
+            single = frozenset(n for n, s in enumerate(FIT_SIGNALS)
+                               if len(self.channels.get(s, ())) < 2)
+            detail = ct.absorbed(self.k, judged, operating, health, single)
         if detail is None:
             detail = ct.drift(self.k, judged, operating, health)
         if detail is not None:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from typing import Any
 
 from bus.signals import HEALTH_PARAMS
@@ -129,7 +129,8 @@ class TunerWatch:
         return detail
 
     def absorbed(self, k: int, judged: bool, operating: tuple[float, float, float] | None,
-                 health: Mapping[str, float]) -> dict[str, Any] | None:
+                 health: Mapping[str, float], single: Collection[int] = ()
+                 ) -> dict[str, Any] | None:
         """A health step the tuner took up before the residuals departed (its acquisition's
         large Q follows a loss of 1-2 % within a second or two): the tuned health, sampled
         every ``STEP_SAMPLE_S``, moved over the last ``step_s`` by more than ``step_pct`` on
@@ -139,7 +140,10 @@ class TunerWatch:
         The change held against the trend, dpsi, is what the residuals would have shown had
         the tuner not moved: r = y + J dpsi (seed 1 eq. 13), fitted like a departure
         (:func:`fit_health`, at least two signals predicted over their level). A
-        ``component_fault`` event detail with ``by`` = ``tuner_step`` when it is explained."""
+        ``component_fault`` event detail with ``by`` = ``tuner_step`` when it is explained,
+        and not by signals of ``single`` alone (the :data:`FIT_SIGNALS` indices left with one
+        channel: a bias of the last channel, which nothing cross-checks, is taken up by the
+        tuner as a health step, an ngg bias as a compressor flow-capacity loss)."""
         c = self.config
         every = self._frames(STEP_SAMPLE_S)
         if (not judged or self.phase != "idle" or not health or operating is None
@@ -192,6 +196,9 @@ class TunerWatch:
                          pair_losses_only=c.pair_losses_only)
         self.last_fit = fit
         if not (fit.explained and self.plausible(k, fit)):
+            return None
+        seen = {i for i in rows if abs(fit.predicted[i]) > self._sig[i]}
+        if seen and seen <= set(single):
             return None
         self._steps.clear()
         detail = self._detail(k, fit, health)

@@ -144,7 +144,8 @@ def test_a_step_of_the_readings_is_abrupt_and_a_lagged_move_is_not() -> None:
 
 
 def _absorbed_calls(step_at_s: float | None, load_step_at_s: float | None = None,
-                    declined_at_s: float | None = None) -> list[dict]:
+                    declined_at_s: float | None = None, eff_share: float = 0.5,
+                    single: frozenset[int] = frozenset()) -> list[dict]:
     """The tuned health of an engine the tuner is still acquiring (comp_flow recovering
     0.1 %/s, ct_flow 0.08 %/s, pt_eff falling 0.3 %/s, as fault-free acquisitions do),
     residuals quiet (the tuner follows), and optionally a foreign-object step it takes up
@@ -160,14 +161,14 @@ def _absorbed_calls(step_at_s: float | None, load_step_at_s: float | None = None
     for k in range(3000):
         t = k / 100.0
         f = 0.0 if step_at_s is None else min(max((t - step_at_s) / 1.0, 0.0), 1.0)
-        health = {"comp_eff": 0.98 - 0.007 * f, "comp_flow": 0.97 + 0.001 * t - 0.014 * f,
+        health = {"comp_eff": 0.98 - 0.014 * eff_share * f, "comp_flow": 0.97 + 0.001 * t - 0.014 * f,
                   "ct_eff": 0.99, "ct_flow": 0.99 + 0.0008 * t, "comb_eff": 1.0,
                   "pt_eff": 1.0 - 0.003 * t}
         load = 0.6 * 15e6 if load_step_at_s is None or t < load_step_at_s else 0.4 * 15e6
         ct.filter([0.0] * len(FIT_SIGNALS))
         if declined_at_s is not None and k == round(declined_at_s * 100):
             ct._decline(k, [0])
-        d = ct.absorbed(k, True, (load, 288.15, 101325.0), health)
+        d = ct.absorbed(k, True, (load, 288.15, 101325.0), health, single)
         if d is not None:
             calls.append({"t": t, **d})
     return calls
@@ -413,3 +414,15 @@ def test_a_drift_the_fit_explains_by_other_parameters_is_not_called() -> None:
     assert _drift_calls(rest) == []
     calls = _drift_calls({"ct_flow": -0.015})
     assert [c["module"] for c in calls] == ["gas_generator_turbine"], calls
+
+
+def test_a_step_seen_only_by_a_signal_left_with_one_channel_is_not_called() -> None:
+    # A compressor flow-capacity step of 1.4 % the tuner took up moves ngg alone: called.
+    calls = _absorbed_calls(15.0, eff_share=0.0)
+    assert [c["module"] for c in calls] == ["compressor"], calls
+    # The same move with ngg down to one channel is what a bias of that channel does (the
+    # tuner takes it up, nothing cross-checks it): not called.
+    assert _absorbed_calls(15.0, eff_share=0.0, single=frozenset({0})) == []
+    # Foreign-object damage moves p3, t3 and texh too: called with ngg on one channel.
+    calls = _absorbed_calls(15.0, single=frozenset({0}))
+    assert [c["module"] for c in calls] == ["compressor"], calls
