@@ -161,7 +161,8 @@ def _absorbed_calls(step_at_s: float | None, load_step_at_s: float | None = None
     for k in range(3000):
         t = k / 100.0
         f = 0.0 if step_at_s is None else min(max((t - step_at_s) / 1.0, 0.0), 1.0)
-        health = {"comp_eff": 0.98 - 0.014 * eff_share * f, "comp_flow": 0.97 + 0.001 * t - 0.014 * f,
+        health = {"comp_eff": 0.98 - 0.014 * eff_share * f,
+                  "comp_flow": 0.97 + 0.001 * t - 0.014 * f,
                   "ct_eff": 0.99, "ct_flow": 0.99 + 0.0008 * t, "comb_eff": 1.0,
                   "pt_eff": 1.0 - 0.003 * t}
         load = 0.6 * 15e6 if load_step_at_s is None or t < load_step_at_s else 0.4 * 15e6
