@@ -22,7 +22,12 @@ signals or more: a single signal's jump is what a sensor does.
 A step the tuner took up before the residuals departed (in its acquisition) is fitted the
 same way from the tuned health's move held against its trend, mapped back to the residuals
 through J (:meth:`ComponentTest.absorbed`); a loss the tuner follows over tens of seconds
-is called from the tuned health's drift (:meth:`ComponentTest.drift`).
+is called from the tuned health's drift (:meth:`ComponentTest.drift`), fitted on npt too
+(over steady seconds it is at its quasi-steady value, and it alone sees the power-turbine
+efficiency).
+
+Modules: :mod:`.fit` (J and the bounded fit), :mod:`.departure` (the test of a departure,
+:class:`ComponentTest`), :mod:`.tuner` (the step and drift calls from the tuned health).
 
 J is the quasi-steady sensitivity of :func:`virtual_sensor.rtm.sensitivity` (the tuner's H,
 seed 1 eq. 19), computed once per test by trimming the engine model at the measured ambient
