@@ -196,7 +196,7 @@ class Supervisor:
         # frames the host made late ([supervisor.rig_timing])
         self.rig_timing = RigTimingWatch(config.frame_rate_hz, config.rig_timing)
         self._start_coefficients()
-        # The component-fault test (supervisor/component.py), and this frame's mean residual
+        # The component-fault test (supervisor/component/), and this frame's mean residual
         # of both channels per fit signal (None: not two agreeing readings and a model value).
         self.component: ComponentTest | None = None
         if config.component.enabled:
@@ -585,7 +585,10 @@ class Supervisor:
                   if self.diag[SIGNALS[j]].common_pattern]
         detail = ct.step(self.k, common, judged, operating, health)
         if detail is None:
-            detail = ct.absorbed(self.k, judged, operating, health)
+            # (The fit signals left with one channel: no cross-check under the tuner's move.)
+            single = frozenset(n for n, s in enumerate(FIT_SIGNALS)
+                               if len(self.channels.get(s, ())) < 2)
+            detail = ct.absorbed(self.k, judged, operating, health, single)
         if detail is None:
             detail = ct.drift(self.k, judged, operating, health)
         if detail is not None:

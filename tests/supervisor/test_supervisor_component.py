@@ -1,4 +1,4 @@
-"""Component faults told from sensor faults (supervisor/component.py): the bounded fit, and
+"""Component faults told from sensor faults (supervisor/component/): the bounded fit, and
 the rig on a component step and on a bias common to both channels."""
 
 from __future__ import annotations
@@ -144,7 +144,8 @@ def test_a_step_of_the_readings_is_abrupt_and_a_lagged_move_is_not() -> None:
 
 
 def _absorbed_calls(step_at_s: float | None, load_step_at_s: float | None = None,
-                    declined_at_s: float | None = None) -> list[dict]:
+                    declined_at_s: float | None = None, eff_share: float = 0.5,
+                    single: frozenset[int] = frozenset()) -> list[dict]:
     """The tuned health of an engine the tuner is still acquiring (comp_flow recovering
     0.1 %/s, ct_flow 0.08 %/s, pt_eff falling 0.3 %/s, as fault-free acquisitions do),
     residuals quiet (the tuner follows), and optionally a foreign-object step it takes up
@@ -160,14 +161,15 @@ def _absorbed_calls(step_at_s: float | None, load_step_at_s: float | None = None
     for k in range(3000):
         t = k / 100.0
         f = 0.0 if step_at_s is None else min(max((t - step_at_s) / 1.0, 0.0), 1.0)
-        health = {"comp_eff": 0.98 - 0.007 * f, "comp_flow": 0.97 + 0.001 * t - 0.014 * f,
+        health = {"comp_eff": 0.98 - 0.014 * eff_share * f,
+                  "comp_flow": 0.97 + 0.001 * t - 0.014 * f,
                   "ct_eff": 0.99, "ct_flow": 0.99 + 0.0008 * t, "comb_eff": 1.0,
                   "pt_eff": 1.0 - 0.003 * t}
         load = 0.6 * 15e6 if load_step_at_s is None or t < load_step_at_s else 0.4 * 15e6
         ct.filter([0.0] * len(FIT_SIGNALS))
         if declined_at_s is not None and k == round(declined_at_s * 100):
             ct._decline(k, [0])
-        d = ct.absorbed(k, True, (load, 288.15, 101325.0), health)
+        d = ct.absorbed(k, True, (load, 288.15, 101325.0), health, single)
         if d is not None:
             calls.append({"t": t, **d})
     return calls
@@ -218,7 +220,8 @@ class _FixedJacobian:
         return self.J
 
 
-def _drift_calls(move: dict[str, float], load_ramp: bool = False) -> list[dict]:
+def _drift_calls(move: dict[str, float], load_ramp: bool = False,
+                 config: object = None) -> list[dict]:
     """60 s of a quiet engine (residuals 0: the tuner follows) whose tuned health moves
     linearly by ``move`` (multiplier units) from 30 s to 50 s, at a steady load or with
     the load ramped from 30 % to 90 % of rated over the same 20 s."""
@@ -228,7 +231,8 @@ def _drift_calls(move: dict[str, float], load_ramp: bool = False) -> list[dict]:
     th = load_thresholds()
     sa = [th.signals[s].sigma_a for s in FIT_SIGNALS]
     tm = [th.signals[s].tau_min for s in FIT_SIGNALS]
-    ct = ComponentTest(sa, tm, 100.0, ComponentConfig(), jacobian=_FixedJacobian(_jacobian()))
+    ct = ComponentTest(sa, tm, 100.0, config or ComponentConfig(),
+                       jacobian=_FixedJacobian(_jacobian()))
     calls = []
     base = {"comp_eff": 0.98, "comp_flow": 0.98, "ct_eff": 0.98, "ct_flow": 0.98,
             "comb_eff": 1.0, "pt_eff": 0.98}
@@ -255,9 +259,9 @@ def test_a_drift_is_called_when_the_measurements_see_it_and_not_otherwise() -> N
     assert calls[0]["module"] == "gas_generator_turbine"
     assert 40.0 <= calls[0]["t"] <= 51.0
     assert calls[0]["losses_pct"]["ct_eff"] >= 0.99  # drift_pct, 10 s into the ramp
-    # The same move of the tuned health along what the four fit signals do not see (the
-    # null space of J's rows): 2 % of ct_flow and more, no call.
-    J = np.array(_jacobian())[[0, 2, 3, 4]]
+    # The same move of the tuned health along what the five signals do not see (the null
+    # space of J's rows): 2 % of ct_flow and more, no call.
+    J = np.array(_jacobian())
     null = np.linalg.svd(J)[2][-1]
     null = null * (0.02 / abs(null[3])) * (1.0 if null[3] > 0 else -1.0)
     move = dict(zip(("comp_eff", "comp_flow", "ct_eff", "ct_flow", "comb_eff", "pt_eff"),
@@ -286,7 +290,140 @@ def test_at_a_new_operating_point_a_small_change_is_not_called() -> None:
     assert not ct.plausible(1499, fit("ct_flow", 0.5))
     assert ct.plausible(1499, fit("ct_flow", 1.5))
     assert not ct.plausible(1499, fit("pt_eff", 2.0))
+    # Nor 4 % of PT efficiency there (worn engines in a governor transient fit 3.2-4.4 %).
+    assert not ct.plausible(1499, fit("pt_eff", 4.0))
     # Once the load has been held there for new_point_s: any change.
     for k in range(1500, 4000):
         ct.visit(k, (0.6 * rated, 288.15, 101325.0))
     assert ct.plausible(3999, fit("ct_flow", 0.5)) and ct.plausible(3999, fit("pt_eff", 2.0))
+
+
+def test_a_power_turbine_loss_the_tuner_follows_is_called_from_npt() -> None:
+    # pt_eff moves only npt (and texh a little): the drift is fitted on npt too (over a
+    # steady load npt is at its quasi-steady value) and pt_eff is one of the drift
+    # parameters; a 1.5 % loss over 20 s is the power turbine's.
+    from supervisor.config import ComponentConfig
+
+    calls = _drift_calls({"pt_eff": -0.015})
+    assert [(c["by"], c["module"]) for c in calls] == [("tuner_drift", "power_turbine")], calls
+    assert calls[0]["losses_pct"]["pt_eff"] >= 0.99
+    # Without npt in the drift fit, texh alone does not see it (under its level): no call.
+    assert _drift_calls({"pt_eff": -0.015}, config=ComponentConfig(
+        drift_fit_exclude=("npt",))) == []
+
+
+def test_a_pair_over_two_modules_with_a_small_partner_is_the_single_loss() -> None:
+    # comp_eff 2 % with ct_flow 0.7 % (a partner the quasi-steady J barely tells from the
+    # dynamics it leaves out): over two modules a partner under pair_several_min is
+    # dropped when the single explains it; at 0.5 % (one module's threshold) it is kept.
+    J = _jacobian()
+    rows = [0, 2, 3, 4]
+    r = [J[i][0] * -0.02 + J[i][3] * -0.007 for i in rows]
+
+    def fit(several_min: float) -> object:
+        return fit_health([J[i] for i in rows], r, [1.0] * 4, 0.3, [2.0] * 4, rows=rows,
+                          pair_min_several=several_min)
+
+    assert fit(0.005).params == ("comp_eff", "ct_flow")
+    f = fit(0.01)
+    assert f.params == ("comp_eff",) and f.explained, f
+
+
+def test_a_pair_of_losses_has_no_rise() -> None:
+    # A compressor flow loss of 2.5 % that the tuner split with a ct_flow rise of 0.4 %:
+    # fitted as is, the rise is a partner; a pair of losses only has none.
+    J = _jacobian()
+    rows = [0, 2, 3, 4]
+    r = [J[i][1] * -0.025 + J[i][3] * 0.004 for i in rows]
+
+    def fit(losses_only: bool) -> object:
+        return fit_health([J[i] for i in rows], r, [1.0] * 4, 0.3, [2.0] * 4, rows=rows,
+                          min_moved=1, pair_losses_only=losses_only)
+
+    assert fit(False).params == ("comp_flow", "ct_flow")
+    f = fit(True)
+    assert f.explained and "comp_flow" in f.params and all(v <= 0.0 for v in f.change), f
+
+
+def _deferred_call(fits: list) -> tuple[float, tuple[str, ...]]:
+    """The time [s] after the test opened and the parameters of the call of a departure
+    (ngg and p3 over their levels from 1 s) whose successive fits are ``fits`` (the last
+    repeated)."""
+    import supervisor.component.departure as dep
+    from supervisor.component import ComponentTest
+    from supervisor.config import ComponentConfig
+
+    th = load_thresholds()
+    sa = [th.signals[s].sigma_a for s in FIT_SIGNALS]
+    tm = [th.signals[s].tau_min for s in FIT_SIGNALS]
+    ct = ComponentTest(sa, tm, 100.0, ComponentConfig(), jacobian=_FixedJacobian(_jacobian()))
+    seq = iter(fits)
+    last = [fits[-1]]
+
+    def fake(*args: object, **kw: object) -> object:
+        last[0] = next(seq, last[0])
+        return last[0]
+
+    orig, dep.fit_health = dep.fit_health, fake
+    try:
+        health = dict.fromkeys(("comp_eff", "comp_flow", "ct_eff", "ct_flow", "comb_eff",
+                                "pt_eff"), 1.0)
+        for k in range(1000):
+            e = [0.0] * 5 if k < 100 else [10.0 * sa[0], 0.0, 10.0 * sa[2], 0.0, 0.0]
+            ct.filter(e)
+            d = ct.step(k, [], True, (0.6 * 15e6, 288.15, 101325.0), health)
+            if d is not None:
+                return (k - ct.k_start) / 100.0, tuple(d["losses_pct"])
+    finally:
+        dep.fit_health = orig
+    raise AssertionError("no call")
+
+
+def test_a_weak_pair_over_two_modules_is_deferred_until_it_settles() -> None:
+    from supervisor.component import HealthFit
+
+    def fit(params: tuple[str, ...], change: tuple[float, ...]) -> HealthFit:
+        return HealthFit(params, change, 1.0, 4 - len(params), (0.0,) * 5, True)
+
+    weak = fit(("comp_flow", "ct_eff"), (-0.03, -0.005))
+    single = fit(("comp_flow",), (-0.03,))
+    # Weak for the first 25 fits (2.5 s): the call waits and is the single.
+    t, params = _deferred_call([weak] * 25 + [single])
+    assert params == ("comp_flow",) and 2.4 <= t <= 2.7, (t, params)
+    # Weak throughout: called as it is once decide_s + defer_s (3.5 s) have passed.
+    t, params = _deferred_call([weak])
+    assert params == ("comp_flow", "ct_eff") and 3.4 <= t <= 3.6, (t, params)
+    # A clear pair (both changes over defer_pair_pct) is called at decide_s (1.5 s).
+    t, params = _deferred_call([fit(("comp_flow", "ct_eff"), (-0.03, -0.015))])
+    assert params == ("comp_flow", "ct_eff") and 1.4 <= t <= 1.6, (t, params)
+
+
+def test_a_drift_the_fit_explains_by_other_parameters_is_not_called() -> None:
+    # The tuner still acquiring a worn engine at 40 s (fault-free and sensor-fault cases):
+    # PT efficiency down 1.5 % with the flows and efficiencies up 0.5-1 % along what no
+    # signal sees (the null space of J), and a small rest the fit explains by ct_flow
+    # 0.4 % and comb_eff 0.5 %, neither of which the tuner moved by drift_pct: no call.
+    J = np.array(_jacobian())
+    null = np.linalg.svd(J)[2][-1]
+    null = null * (-0.015 / null[5])
+    names = ("comp_eff", "comp_flow", "ct_eff", "ct_flow", "comb_eff", "pt_eff")
+    rest = {"ct_flow": -0.004, "comb_eff": -0.005}
+    move = {p: float(null[i]) + rest.get(p, 0.0) for i, p in enumerate(names)}
+    assert _drift_calls(move) == []
+    # The same rest alone is under drift_pct: no call either; 1.5 % of ct_flow alone is
+    # called, as the loss of the parameter the tuner moved.
+    assert _drift_calls(rest) == []
+    calls = _drift_calls({"ct_flow": -0.015})
+    assert [c["module"] for c in calls] == ["gas_generator_turbine"], calls
+
+
+def test_a_step_seen_only_by_a_signal_left_with_one_channel_is_not_called() -> None:
+    # A compressor flow-capacity step of 1.4 % the tuner took up moves ngg alone: called.
+    calls = _absorbed_calls(15.0, eff_share=0.0)
+    assert [c["module"] for c in calls] == ["compressor"], calls
+    # The same move with ngg down to one channel is what a bias of that channel does (the
+    # tuner takes it up, nothing cross-checks it): not called.
+    assert _absorbed_calls(15.0, eff_share=0.0, single=frozenset({0})) == []
+    # Foreign-object damage moves p3, t3 and texh too: called with ngg on one channel.
+    calls = _absorbed_calls(15.0, single=frozenset({0}))
+    assert [c["module"] for c in calls] == ["compressor"], calls
