@@ -181,12 +181,15 @@ class SignalDiagnoser:
         self._seq = (SequentialTest(sq.shift_sigma / math.sqrt(2.0), sq.threshold,
                                     round(sq.before_s * fr), round(sq.after_s * fr),
                                     round(sq.guard_s * fr), sq.near_frac,
-                                    round(sq.history_s * fr), _place_soft)
+                                    round(sq.history_s * fr), _place_soft, sq.hold_level,
+                                    round(sq.hold_settle_s * fr), sq.min_gap_sigma * th.sigma,
+                                    round(sq.hold_release_s * fr))
                      if sq.enabled else None)
         self._seq_scale = 1.0 / (math.sqrt(2.0) * th.sigma)
         self._seq_mode = -1  # -1 off, 2 triplex, 0/1 duplex with that channel live
         self._seq_last: int | None = None  # the channel the test placed the change on last
-        self.sequential_alarm = False  # in alarm and not placed: the signal leaves the tuner
+        self.sequential_alarm = False  # the sequential test is in alarm
+        self.sequential_hold = False  # ... or on its way to it: the signal leaves the tuner
         self._witness_now: float | None = None  # duplex: the witness's reference, this frame
 
     # -- one frame ---------------------------------------------------------------------------
@@ -317,7 +320,7 @@ class SignalDiagnoser:
         if noisy:
             # A noise fault (a variance change, the noise rule's) also moves a test of the
             # mean: it neither confirms nor takes the signal out of the tuner then.
-            self.sequential_alarm = False
+            self.sequential_alarm = self.sequential_hold = False
         if seq is not None:
             cand = _place_at(cand, seq, "sequential")
             hold = _place_at(hold, seq, "sequential")
@@ -415,7 +418,7 @@ class SignalDiagnoser:
             self._seq_last = None
             test.clear()
         if mode < 0:
-            self.sequential_alarm = False
+            self.sequential_alarm = self.sequential_hold = False
             return None
         d = z[0] - z[1]  # type: ignore[operator]
         if mode < 2:
@@ -429,6 +432,7 @@ class SignalDiagnoser:
         elif not test.alarm:
             self._seq_last = None
         self.sequential_alarm = test.alarm
+        self.sequential_hold = test.held
         return ch
 
     def _count(self, live: list[bool], cand: PatternView, hold: PatternView,
@@ -581,7 +585,7 @@ class SignalDiagnoser:
         if self._seq is not None:
             self._seq.clear()
         self._seq_last = None
-        self.sequential_alarm = False
+        self.sequential_alarm = self.sequential_hold = False
         if self.state == ["ok", "ok"]:
             self.fault_confirmed = False
             self.unresolved = False

@@ -934,16 +934,22 @@ class Supervisor:
         if ct is not None and ct.phase == "testing":
             held = {FIT_SIGNALS[i] for i in ct.departed()}
             held.update(s for s in FIT_SIGNALS if self.diag[s].common_pattern)
+        if any(d.sequential_hold for d in self.diag.values()):
+            # A sequential test holds (docs/diagnosis.md "Small faults"): the whole health
+            # estimate is held, since the other signals' parameters move the held signal's
+            # model value too, and its placing compares the channels with that value.
+            return dict.fromkeys(self.diag, 0.0)
         for s, d in self.diag.items():
             chans = self.channels[s]
             if not chans:
                 out[s] = 0.0
                 continue
-            if (len(chans) == 2 and d.last_r_ccs > soft_cc) or d.sequential_alarm:
+            if (len(chans) == 2 and d.last_r_ccs > soft_cc) or d.sequential_hold:
                 # The channels disagree and isolation has not placed it yet: the tuner would
                 # follow their mean, move the model half-way to the bad one and leave both
                 # equally far from it. Out of the tuner until placed (and while the
-                # sequential test on the difference is in alarm, in duplex too).
+                # sequential test on the difference holds, from below its alarm on, in
+                # duplex too).
                 out[s] = 0.0
                 continue
             if len(chans) == 1 and d.witness_moved:

@@ -20,7 +20,10 @@ test accumulates the evidence of every frame, at a rate that grows with b^2, and
   of d. It is the rule of :func:`supervisor.logic._place_soft` applied to the *changes* of
   the residuals rather than to the residuals themselves.
 - :class:`SequentialTest`: the three in one object with :meth:`SequentialTest.step`, as the
-  residual logic (``supervisor.logic.SignalDiagnoser``) uses it.
+  residual logic (``supervisor.logic.SignalDiagnoser``) uses it, and the hold
+  (:attr:`SequentialTest.held`): from below the alarm on, the tuner's health estimate is held
+  (``supervisor.node``), so the latest window compares the channels with a model the fault
+  has stopped moving.
 
 Pure computation, no I/O.
 """
@@ -218,50 +221,126 @@ class SequentialTest:
     holds, unless a later window names the other one: the first window after the onset is
     the closest to it, so the model has had the least time to move (a governed speed's bias
     moves the engine, and the model with it, over the next seconds).
+
+    The hold: from the frame the decision function first reaches ``hold_level`` (at most
+    ``h``) until it has stayed at 0 for ``release`` frames, :attr:`held` is true, and the
+    tuner's health estimate is held for it (``supervisor.node``): until then the tuner
+    follows both channels' mean, so the model moves with the faulty channel by half its
+    change. The latest window is taken only from frames at least ``settle`` after the hold
+    began, so it compares the channels with a model that the fault no longer moves. What the
+    model followed between the before-window and the hold, a (at most half the change of d
+    over that time), adds -a to the healthy channel's change and to the faulty one's: it can
+    leave the call open (a slow drift's onset lies seconds before the hold), never turn it
+    round, because the change of d keeps growing after the hold while a does not.
+
+    Two more guards: a change of d under ``min_gap`` is not placed (a slow drift's first
+    seconds: the model's own wander over them is as large), nor one across which the model's
+    value left :data:`MODEL_MOVE` x the change anywhere between the windows (a load ramp
+    that turned round). When the window before the onset names nothing, a change that went
+    on after the hold (a drift) is placed from the window that starts ``settle`` after the
+    hold began, the model held across it (only with ``min_gap`` > 0: after the hold a step's
+    change is over and the windows differ by their noise).
     """
 
-    __slots__ = ("after", "before", "cusum", "guard", "history", "near_frac", "placed", "rule")
+    __slots__ = ("_held_age", "_zero_run", "after", "before", "cusum", "guard", "history",
+                 "hold_level", "min_gap", "near_frac", "placed", "release", "rule", "settle")
 
     def __init__(self, nu: float, h: float, before: int, after: int, guard: int,
-                 near_frac: float, history: int, rule: PlaceRule) -> None:
+                 near_frac: float, history: int, rule: PlaceRule,
+                 hold_level: float | None = None, settle: int = 0,
+                 min_gap: float = 0.0, release: int = 1) -> None:
         self.cusum = Cusum(nu, h)
         self.before, self.after, self.guard = max(1, before), max(1, after), max(0, guard)
         self.near_frac = near_frac
         self.history = History(max(history, before + after + guard + 1))
         self.rule = rule
+        self.hold_level = h if hold_level is None else min(hold_level, h)
+        self.settle = max(0, settle)
+        # The least change of d that is placed (the readings' unit); 0: any, and then only
+        # the window before the onset is a reference (after the hold, a step's change is
+        # over, and the windows' difference is their noise).
+        self.min_gap = min_gap
+        self._held_age = -1  # frames since the hold began (-1: not held)
+        self._zero_run = 0  # frames in a row the decision function was 0, while held
+        self.release = max(1, release)
         self.placed: int | None = None
 
     def clear(self) -> None:
         self.cusum.clear()
         self.history.clear()
         self.placed = None
+        self._held_age = -1
+        self._zero_run = 0
 
     @property
     def alarm(self) -> bool:
         return self.cusum.alarm
+
+    @property
+    def held(self) -> bool:
+        """The decision function reached the hold level and has not stayed at 0 since for
+        ``release`` frames."""
+        return self._held_age >= 0
 
     def step(self, x: float, e1: float | None, e2: float | None,
              zv: float | None) -> int | None:
         """Add one frame (``zv`` the model's value); the channel (0/1) the change is placed
         on, or None."""
         self.history.add(None if e1 is None or e2 is None or zv is None else (e1, e2, zv))
-        if not self.cusum.step(x):
+        alarm = self.cusum.step(x)
+        g = self.cusum.statistic
+        if self._held_age >= 0:
+            # Released after ``release`` frames at 0 in a row: a slow drift's decision
+            # function touches 0 now and then on its way up, and each new hold would roll
+            # the tuner back again (``virtual_sensor``: the roll-back on compensation onset).
+            self._zero_run = self._zero_run + 1 if g <= 0.0 else 0
+            self._held_age = -1 if self._zero_run >= self.release else self._held_age + 1
+        elif g >= self.hold_level:
+            self._held_age, self._zero_run = 0, 0  # the hold's first frame
+        if not alarm:
             self.placed = None
             return None
         age = self.cusum.onset_age  # the onset was ``age`` frames ago (0: this frame)
-        if age < self.after:
+        if age < self.after or self._held_age < self.settle + self.after:
             return self.placed
-        h = self.history
-        start = min(age + self.guard + self.before, h.length)
-        end = age + self.guard
+        after = self.history.means(self.after, 0, least=self.after // 2)
         ch = None
-        if start - end >= max(1, self.before // 2):
-            before = h.means(start, end, least=self.before // 2)
-            after = h.means(self.after, 0, least=self.after // 2)
-            if before is not None and after is not None:
-                ch = place_change(before, after, self.near_frac, self.rule)
+        if after is not None:
+            # The window before the onset (a step's whole change), else, for a change that
+            # went on after the hold (a drift), the window that starts ``settle`` after it.
+            ch = self._place(age + self.guard, after)
+            if ch is None and self.min_gap > 0.0:
+                ch = self._place(self._held_age - self.settle - self.before, after)
         if self.placed is None:
             self.placed = ch
         elif ch is not None and ch != self.placed:
             self.placed = None  # contradicted: start again
         return self.placed
+
+    def _place(self, end: int, after: tuple[float, ...]) -> int | None:
+        """The channel named by the reference window of ``before`` frames that ends ``end``
+        frames back and the latest window (:func:`place_change`), or None; also None when
+        the change of d is under ``min_gap`` or the model's value left the bound of
+        :data:`MODEL_MOVE` x the change anywhere between the windows."""
+        h = self.history
+        start = min(end + self.before, h.length)
+        if end < self.after or start - end < max(1, self.before // 2):
+            return None
+        before = h.means(start, end, least=self.before // 2)
+        if before is None:
+            return None
+        gap = abs((after[0] - before[0]) - (after[1] - before[1]))
+        if not gap >= self.min_gap:
+            return None
+        ch = place_change(before, after, self.near_frac, self.rule)
+        if ch is None:
+            return None
+        # The engine's excursion between the windows, not only their net move: a load ramp
+        # that turned round leaves the model where it was, its error not (it follows the
+        # engine's moves), by as much as a small fault.
+        bound = MODEL_MOVE * gap
+        for age in range(end, self.after, -self.after):
+            w = h.means(age, max(age - self.after, 0), least=1)
+            if w is not None and abs(w[2] - before[2]) > bound:
+                return None
+        return ch

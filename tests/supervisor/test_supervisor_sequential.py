@@ -133,9 +133,44 @@ def test_sequential_test_places_nothing_on_two_agreeing_channels() -> None:
     assert all(x is None for x in out) and not t.alarm
 
 
+def _drift_run(seed: int, hold_level: float, settle: int, min_gap: float) -> list[int | None]:
+    """A drift of 0.1 sigma/s on channel 2 from frame 500, at 100 Hz, noise sigma 1, and a
+    model that follows the channels' mean (as the tuner does) until the test holds."""
+    rng = np.random.default_rng(seed)
+    t = SequentialTest(NU, H, 100, 50, 10, 0.25, 2000, _place_soft, hold_level, settle,
+                       min_gap, 100)
+    out, zv = [], 500.0
+    for k in range(4000):
+        b = max(k - 500, 0) * 0.001
+        z1, z2 = 500.0 + rng.normal(), 500.0 + b + rng.normal()
+        if not t.held:
+            zv = 500.0 + 0.5 * b  # the model follows the mean of the two channels
+        out.append(t.step((z1 - z2) / math.sqrt(2.0), z1 - zv, z2 - zv, zv))
+    return out
+
+
+@pytest.mark.parametrize("seed", [41, 42, 43])
+def test_a_drift_is_placed_on_its_channel_against_a_held_model(seed: int) -> None:
+    out = _drift_run(seed, 13.5, 12, 1.0)
+    placed = [k for k, x in enumerate(out) if x is not None]
+    assert placed, "never placed"
+    assert {out[k] for k in placed} == {1}
+    assert placed[0] < 500 + 3000  # before the drift reached 3 sigma
+
+
+def test_a_drift_against_a_model_that_follows_it_is_a_coin_toss() -> None:
+    # The same drift, the model held only at the alarm and the change placed at once, as
+    # before the hold: across seeds the healthy channel is named too.
+    named = set()
+    for seed in range(41, 53):
+        out = _drift_run(seed, H, 0, 0.0)
+        named |= {x for x in out if x is not None}
+    assert 0 in named
+
+
 def _diagnoser(**seq) -> SignalDiagnoser:
     th = SignalThresholds(sigma=1.0, sigma_a=2.0, tau_min=4.0, tau_max=10.0)
-    seq = {"enabled": True, **seq}  # off by default in the rig
+    seq = {"enabled": True, **seq}  # the default, said here
     return SignalDiagnoser("texh", th, SupervisorConfig(sequential=SequentialConfig(**seq)))
 
 
@@ -206,6 +241,8 @@ def test_duplex_the_hard_channel_witnesses_a_small_fault_of_the_live_one() -> No
     ("near_frac", 0.6, r"sequential.near_frac must be in \(0, 0.5\)"),
     ("history_s", 0.5, "sequential.history_s must be >= before_s"),
     ("shift_sigma", "x", "a number"),
+    ("hold_level", 30.0, r"sequential.hold_level must be <= threshold \(27.0\)"),
+    ("min_gap_sigma", -1.0, "sequential.min_gap_sigma must be a finite number >= 0"),
 ])
 def test_sequential_settings_in_a_scenario_are_validated(field, value, expected) -> None:
     with pytest.raises(ConfigError, match=rf"scen\.toml.*sequential.*{expected}"):
