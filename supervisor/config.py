@@ -356,6 +356,9 @@ class SequentialConfig:
     - ``min_gap_sigma``: the least change of the channels' difference between the windows
       that is placed, in multiples of sigma: under it the model's own wander over a few
       seconds (a thermocouple's engine noise, the tuner) is as large as the change.
+    - ``moving_s``: while the engine moves (the model's value by more than 3 x the change of
+      the difference between the windows), a channel is named only after every window named
+      it for this long; a model value that went round (up and back) names nothing.
     - ``duplex``: also in duplex, the hard channel (still in range) as the witness.
     """
 
@@ -371,6 +374,7 @@ class SequentialConfig:
     hold_settle_s: float = 0.12
     hold_release_s: float = 1.0
     min_gap_sigma: float = 1.0
+    moving_s: float = 1.0
     duplex: bool = True
 
     def __post_init__(self) -> None:
@@ -384,6 +388,9 @@ class SequentialConfig:
         if not (math.isfinite(self.min_gap_sigma) and self.min_gap_sigma >= 0.0):
             raise ValueError("sequential.min_gap_sigma must be a finite number >= 0, "
                              f"got {self.min_gap_sigma}")
+        if not (math.isfinite(self.moving_s) and self.moving_s >= 0.0):
+            raise ValueError("sequential.moving_s must be a finite number >= 0, "
+                             f"got {self.moving_s}")
         if not (math.isfinite(self.hold_release_s) and self.hold_release_s >= 0.0):
             raise ValueError("sequential.hold_release_s must be a finite number >= 0, "
                              f"got {self.hold_release_s}")

@@ -183,13 +183,13 @@ class SignalDiagnoser:
                                     round(sq.guard_s * fr), sq.near_frac,
                                     round(sq.history_s * fr), _place_soft, sq.hold_level,
                                     round(sq.hold_settle_s * fr), sq.min_gap_sigma * th.sigma,
-                                    round(sq.hold_release_s * fr))
+                                    round(sq.hold_release_s * fr), round(sq.moving_s * fr))
                      if sq.enabled else None)
         self._seq_scale = 1.0 / (math.sqrt(2.0) * th.sigma)
         self._seq_mode = -1  # -1 off, 2 triplex, 0/1 duplex with that channel live
         self._seq_last: int | None = None  # the channel the test placed the change on last
         self.sequential_alarm = False  # the sequential test is in alarm
-        self.sequential_hold = False  # ... or on its way to it: the signal leaves the tuner
+        self.sequential_hold = False  # triplex, in alarm or on its way: the tuner is held
         self._witness_now: float | None = None  # duplex: the witness's reference, this frame
 
     # -- one frame ---------------------------------------------------------------------------
@@ -423,7 +423,7 @@ class SignalDiagnoser:
         d = z[0] - z[1]  # type: ignore[operator]
         if mode < 2:
             d -= self._witness_now  # type: ignore[operator]
-        ch = test.step(d * self._seq_scale, e_raw[0], e_raw[1], z_virtual)
+        ch = test.step(d * self._seq_scale, e_raw[0], e_raw[1], z_virtual, mode == 2)
         if mode < 2 and ch is not None and ch != mode:
             ch = self._seq_last = None
             test.clear()  # the witness moved, not the live channel
@@ -432,7 +432,10 @@ class SignalDiagnoser:
         elif not test.alarm:
             self._seq_last = None
         self.sequential_alarm = test.alarm
-        self.sequential_hold = test.held
+        # Triplex only: in duplex the one live channel is what the tuner follows, and a
+        # witness whose reference errs can hold for long (the signal is out of the tuner
+        # while in alarm, as before).
+        self.sequential_hold = test.held and mode == 2
         return ch
 
     def _count(self, live: list[bool], cand: PatternView, hold: PatternView,

@@ -944,12 +944,11 @@ class Supervisor:
             if not chans:
                 out[s] = 0.0
                 continue
-            if (len(chans) == 2 and d.last_r_ccs > soft_cc) or d.sequential_hold:
+            if (len(chans) == 2 and d.last_r_ccs > soft_cc) or d.sequential_alarm:
                 # The channels disagree and isolation has not placed it yet: the tuner would
                 # follow their mean, move the model half-way to the bad one and leave both
                 # equally far from it. Out of the tuner until placed (and while the
-                # sequential test on the difference holds, from below its alarm on, in
-                # duplex too).
+                # sequential test on the difference is in alarm, in duplex too).
                 out[s] = 0.0
                 continue
             if len(chans) == 1 and d.witness_moved:

@@ -242,13 +242,14 @@ class SequentialTest:
     change is over and the windows differ by their noise).
     """
 
-    __slots__ = ("_held_age", "_zero_run", "after", "before", "cusum", "guard", "history",
-                 "hold_level", "min_gap", "near_frac", "placed", "release", "rule", "settle")
+    __slots__ = ("_held_age", "_streak", "_streak_ch", "_zero_run", "after", "before",
+                 "cusum", "guard", "history", "hold_level", "min_gap", "near_frac", "placed",
+                 "release", "rule", "settle", "steady")
 
     def __init__(self, nu: float, h: float, before: int, after: int, guard: int,
                  near_frac: float, history: int, rule: PlaceRule,
                  hold_level: float | None = None, settle: int = 0,
-                 min_gap: float = 0.0, release: int = 1) -> None:
+                 min_gap: float = 0.0, release: int = 1, steady: int = 0) -> None:
         self.cusum = Cusum(nu, h)
         self.before, self.after, self.guard = max(1, before), max(1, after), max(0, guard)
         self.near_frac = near_frac
@@ -263,6 +264,8 @@ class SequentialTest:
         self._held_age = -1  # frames since the hold began (-1: not held)
         self._zero_run = 0  # frames in a row the decision function was 0, while held
         self.release = max(1, release)
+        self.steady = max(0, steady)
+        self._streak, self._streak_ch = 0, None  # frames in a row the same channel was named
         self.placed: int | None = None
 
     def clear(self) -> None:
@@ -271,6 +274,7 @@ class SequentialTest:
         self.placed = None
         self._held_age = -1
         self._zero_run = 0
+        self._streak, self._streak_ch = 0, None
 
     @property
     def alarm(self) -> bool:
@@ -283,9 +287,11 @@ class SequentialTest:
         return self._held_age >= 0
 
     def step(self, x: float, e1: float | None, e2: float | None,
-             zv: float | None) -> int | None:
+             zv: float | None, late: bool = True) -> int | None:
         """Add one frame (``zv`` the model's value); the channel (0/1) the change is placed
-        on, or None."""
+        on, or None. ``late``: a change may be placed from the window after the hold, and
+        while the engine moves (off when the difference is taken from a fitted reference,
+        whose own error is a slow change that the engine's moves show: duplex)."""
         self.history.add(None if e1 is None or e2 is None or zv is None else (e1, e2, zv))
         alarm = self.cusum.step(x)
         g = self.cusum.statistic
@@ -304,43 +310,51 @@ class SequentialTest:
         if age < self.after or self._held_age < self.settle + self.after:
             return self.placed
         after = self.history.means(self.after, 0, least=self.after // 2)
-        ch = None
+        ch, moving = None, False
         if after is not None:
             # The window before the onset (a step's whole change), else, for a change that
             # went on after the hold (a drift), the window that starts ``settle`` after it.
-            ch = self._place(age + self.guard, after)
-            if ch is None and self.min_gap > 0.0:
-                ch = self._place(self._held_age - self.settle - self.before, after)
+            ch, moving = self._place(age + self.guard, after)
+            if ch is None and late and self.min_gap > 0.0:
+                ch, moving = self._place(self._held_age - self.settle - self.before, after)
+        # While the engine moves, a channel is named only once every frame for ``steady``
+        # frames in a row named it: a model error that follows the engine's move changes
+        # from window to window, a channel's fault does not.
+        self._streak = self._streak + 1 if ch is not None and ch == self._streak_ch else 0
+        self._streak_ch = ch
+        if moving and (self._streak < self.steady or not late):
+            ch = None
         if self.placed is None:
             self.placed = ch
         elif ch is not None and ch != self.placed:
             self.placed = None  # contradicted: start again
         return self.placed
 
-    def _place(self, end: int, after: tuple[float, ...]) -> int | None:
+    def _place(self, end: int, after: tuple[float, ...]) -> tuple[int | None, bool]:
         """The channel named by the reference window of ``before`` frames that ends ``end``
-        frames back and the latest window (:func:`place_change`), or None; also None when
-        the change of d is under ``min_gap`` or the model's value left the bound of
-        :data:`MODEL_MOVE` x the change anywhere between the windows."""
+        frames back and the latest window (:func:`place_change`), or None, and whether the
+        engine moved between them (the model's value by more than :data:`MODEL_MOVE` x the
+        change of d). None when the change of d is under ``min_gap``, or when the model's
+        value went outside the span between the windows' values by more than that bound on
+        the way (a load ramp that turned round leaves the model where it was, its error not:
+        it follows the engine's rate, by as much as a small fault)."""
         h = self.history
         start = min(end + self.before, h.length)
         if end < self.after or start - end < max(1, self.before // 2):
-            return None
+            return None, False
         before = h.means(start, end, least=self.before // 2)
         if before is None:
-            return None
+            return None, False
         gap = abs((after[0] - before[0]) - (after[1] - before[1]))
         if not gap >= self.min_gap:
-            return None
-        ch = place_change(before, after, self.near_frac, self.rule)
+            return None, False
+        ch = place_change(before[:2], after[:2], self.near_frac, self.rule)
         if ch is None:
-            return None
-        # The engine's excursion between the windows, not only their net move: a load ramp
-        # that turned round leaves the model where it was, its error not (it follows the
-        # engine's moves), by as much as a small fault.
+            return None, False
         bound = MODEL_MOVE * gap
+        lo, hi = min(before[2], after[2]), max(before[2], after[2])
         for age in range(end, self.after, -self.after):
             w = h.means(age, max(age - self.after, 0), least=1)
-            if w is not None and abs(w[2] - before[2]) > bound:
-                return None
-        return ch
+            if w is not None and (w[2] > hi + bound or w[2] < lo - bound):
+                return None, False
+        return ch, hi - lo > bound

@@ -168,6 +168,48 @@ def test_a_drift_against_a_model_that_follows_it_is_a_coin_toss() -> None:
     assert 0 in named
 
 
+def _moving_run(seed: int, path, err, b2: float = 2.0) -> list[int | None]:
+    """A bias b2 on channel 2 from frame 400; the engine's value ``path(k)`` (the model's
+    value moves with it) and a common model error ``err(k)``; 100 Hz, noise sigma 1."""
+    rng = np.random.default_rng(seed)
+    t = SequentialTest(NU, H, 100, 50, 10, 0.25, 2000, _place_soft, 13.5, 12, 1.0, 100, 100)
+    out = []
+    for k in range(1400):
+        y = path(k)
+        z1, z2 = y + rng.normal(), y + rng.normal() + (b2 if k >= 400 else 0.0)
+        zv = y - err(k)
+        out.append(t.step((z1 - z2) / math.sqrt(2.0), z1 - zv, z2 - zv, zv))
+    return out
+
+
+def test_a_bias_during_a_monotonic_move_is_placed_once_every_window_names_it() -> None:
+    # The engine rises by 60 sigma over 4 s from frame 300: far more than 3x the bias.
+    ramp = lambda k: 500.0 + 60.0 * min(max(k - 300, 0), 400) / 400  # noqa: E731
+    out = _moving_run(51, ramp, lambda k: 0.0)
+    placed = [k for k, x in enumerate(out) if x is not None]
+    assert placed and {out[k] for k in placed} == {1}
+    # Not before the hold (~14 frames after the onset) + settle + the latest window +
+    # moving_s of windows that all named it.
+    assert 400 + 12 + 50 + 100 <= placed[0] < 400 + 400
+
+
+def test_nothing_is_placed_when_the_engine_went_up_and_back() -> None:
+    # Up by 60 sigma and back down in 6 s, and a model error that follows the engine's rate
+    # (-1.5 sigma on the way up, +1.5 on the way down): against a window before the onset it
+    # would name channel 1 on the way down.
+    def path(k: int) -> float:
+        u = min(max(k - 300, 0), 600)
+        return 500.0 + 60.0 * (u / 300 if u < 300 else 2.0 - u / 300)
+
+    def err(k: int) -> float:
+        return 0.0 if not 300 <= k < 900 else (-1.5 if k < 600 else 1.5)
+
+    out = _moving_run(52, path, err, b2=0.0)
+    assert all(x is None for x in out)
+    out = _moving_run(52, path, err, b2=2.0)
+    assert 0 not in out
+
+
 def _diagnoser(**seq) -> SignalDiagnoser:
     th = SignalThresholds(sigma=1.0, sigma_a=2.0, tau_min=4.0, tau_max=10.0)
     seq = {"enabled": True, **seq}  # the default, said here
