@@ -39,6 +39,10 @@ from supervisor.residuals import in_range, lowpass_alpha
 from supervisor.sequential import SequentialTest
 
 STATE_RANK = {"ok": 0, "soft": 1, "hard": 2}
+_ECHOED = ("wf",)
+"""Signals whose virtual value is not the engine model's but a measured input echoed through
+the sensor's lag (the virtual fuel flow is the applied flow, ``virtual_sensor.node``): their
+model error does not follow the engine's moves."""
 NOT_AVAILABLE = math.nan  # a residual that cannot be computed (no reading, no virtual value)
 
 
@@ -183,7 +187,8 @@ class SignalDiagnoser:
                                     round(sq.guard_s * fr), sq.near_frac,
                                     round(sq.history_s * fr), _place_soft, sq.hold_level,
                                     round(sq.hold_settle_s * fr), sq.min_gap_sigma * th.sigma,
-                                    round(sq.hold_release_s * fr), round(sq.moving_s * fr))
+                                    round(sq.hold_release_s * fr), round(sq.moving_s * fr),
+                                    self.name not in _ECHOED)
                      if sq.enabled else None)
         self._seq_scale = 1.0 / (math.sqrt(2.0) * th.sigma)
         self._seq_mode = -1  # -1 off, 2 triplex, 0/1 duplex with that channel live

@@ -243,13 +243,14 @@ class SequentialTest:
     """
 
     __slots__ = ("_held_age", "_streak", "_streak_ch", "_zero_run", "after", "before",
-                 "cusum", "guard", "history", "hold_level", "min_gap", "near_frac", "placed",
-                 "release", "rule", "settle", "steady")
+                 "cusum", "engine_model", "guard", "history", "hold_level", "min_gap",
+                 "near_frac", "placed", "release", "rule", "settle", "steady")
 
     def __init__(self, nu: float, h: float, before: int, after: int, guard: int,
                  near_frac: float, history: int, rule: PlaceRule,
                  hold_level: float | None = None, settle: int = 0,
-                 min_gap: float = 0.0, release: int = 1, steady: int = 0) -> None:
+                 min_gap: float = 0.0, release: int = 1, steady: int = 0,
+                 engine_model: bool = True) -> None:
         self.cusum = Cusum(nu, h)
         self.before, self.after, self.guard = max(1, before), max(1, after), max(0, guard)
         self.near_frac = near_frac
@@ -265,6 +266,10 @@ class SequentialTest:
         self._zero_run = 0  # frames in a row the decision function was 0, while held
         self.release = max(1, release)
         self.steady = max(0, steady)
+        # Whether the model's value comes from the engine model, whose error follows the
+        # engine's moves (the guards on the model's value); not so for a value the model
+        # echoes (the fuel flow: the applied flow through the sensor's lag).
+        self.engine_model = engine_model
         self._streak, self._streak_ch = 0, None  # frames in a row the same channel was named
         self.placed: int | None = None
 
@@ -351,6 +356,8 @@ class SequentialTest:
         ch = place_change(before[:2], after[:2], self.near_frac, self.rule)
         if ch is None:
             return None, False
+        if not self.engine_model:
+            return ch, False
         bound = MODEL_MOVE * gap
         lo, hi = min(before[2], after[2]), max(before[2], after[2])
         for age in range(end, self.after, -self.after):

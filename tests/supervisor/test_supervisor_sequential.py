@@ -210,6 +210,25 @@ def test_nothing_is_placed_when_the_engine_went_up_and_back() -> None:
     assert 0 not in out
 
 
+def test_an_echoed_value_places_a_bias_whatever_the_engine_does() -> None:
+    # The fuel flow's virtual value is the applied flow (no engine model, no model error
+    # that follows the engine): a bias during the same up-and-back move is placed.
+    def path(k: int) -> float:
+        u = min(max(k - 300, 0), 600)
+        return 500.0 + 60.0 * (u / 300 if u < 300 else 2.0 - u / 300)
+
+    rng = np.random.default_rng(53)
+    t = SequentialTest(NU, H, 100, 50, 10, 0.25, 2000, _place_soft, 13.5, 12, 1.0, 100, 100,
+                       engine_model=False)
+    out = []
+    for k in range(1400):
+        y = path(k)
+        z1, z2 = y + rng.normal(), y + rng.normal() + (2.0 if k >= 400 else 0.0)
+        out.append(t.step((z1 - z2) / math.sqrt(2.0), z1 - y, z2 - y, y))
+    placed = [k for k, x in enumerate(out) if x is not None]
+    assert placed and {out[k] for k in placed} == {1} and placed[0] < 400 + 200
+
+
 def _diagnoser(**seq) -> SignalDiagnoser:
     th = SignalThresholds(sigma=1.0, sigma_a=2.0, tau_min=4.0, tau_max=10.0)
     seq = {"enabled": True, **seq}  # the default, said here
