@@ -43,6 +43,12 @@ _ECHOED = ("wf",)
 """Signals whose virtual value is not the engine model's but a measured input echoed through
 the sensor's lag (the virtual fuel flow is the applied flow, ``virtual_sensor.node``): their
 model error does not follow the engine's moves."""
+_LOAD_LED = ("npt",)
+"""Signals whose model follows the load the virtual sensor infers from the readings (the
+governed power-turbine speed, ``virtual_sensor.node._load``): during a load move its error
+changes by as much as a small fault, the same way in every window, so the sequential test
+places nothing on them while the engine moves (``acceptance_small_00048``: a 5 sigma npt
+bias 0.2 s before a load step had the healthy channel named)."""
 NOT_AVAILABLE = math.nan  # a residual that cannot be computed (no reading, no virtual value)
 
 
@@ -188,7 +194,7 @@ class SignalDiagnoser:
                                     round(sq.history_s * fr), _place_soft, sq.hold_level,
                                     round(sq.hold_settle_s * fr), sq.min_gap_sigma * th.sigma,
                                     round(sq.hold_release_s * fr), round(sq.moving_s * fr),
-                                    self.name not in _ECHOED)
+                                    self.name not in _ECHOED, self.name not in _LOAD_LED)
                      if sq.enabled else None)
         self._seq_scale = 1.0 / (math.sqrt(2.0) * th.sigma)
         self._seq_mode = -1  # -1 off, 2 triplex, 0/1 duplex with that channel live

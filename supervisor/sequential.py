@@ -244,13 +244,14 @@ class SequentialTest:
 
     __slots__ = ("_held_age", "_streak", "_streak_ch", "_zero_run", "after", "before",
                  "cusum", "engine_model", "guard", "history", "hold_level", "min_gap",
-                 "near_frac", "placed", "release", "rule", "settle", "steady")
+                 "near_frac", "placed", "release", "rule", "settle", "steady",
+                 "while_moving")
 
     def __init__(self, nu: float, h: float, before: int, after: int, guard: int,
                  near_frac: float, history: int, rule: PlaceRule,
                  hold_level: float | None = None, settle: int = 0,
                  min_gap: float = 0.0, release: int = 1, steady: int = 0,
-                 engine_model: bool = True) -> None:
+                 engine_model: bool = True, while_moving: bool = True) -> None:
         self.cusum = Cusum(nu, h)
         self.before, self.after, self.guard = max(1, before), max(1, after), max(0, guard)
         self.near_frac = near_frac
@@ -270,6 +271,7 @@ class SequentialTest:
         # engine's moves (the guards on the model's value); not so for a value the model
         # echoes (the fuel flow: the applied flow through the sensor's lag).
         self.engine_model = engine_model
+        self.while_moving = while_moving  # False: nothing is placed while the engine moves
         self._streak, self._streak_ch = 0, None  # frames in a row the same channel was named
         self.placed: int | None = None
 
@@ -327,7 +329,7 @@ class SequentialTest:
         # from window to window, a channel's fault does not.
         self._streak = self._streak + 1 if ch is not None and ch == self._streak_ch else 0
         self._streak_ch = ch
-        if moving and (self._streak < self.steady or not late):
+        if moving and (self._streak < self.steady or not late or not self.while_moving):
             ch = None
         if self.placed is None:
             self.placed = ch

@@ -168,11 +168,13 @@ def test_a_drift_against_a_model_that_follows_it_is_a_coin_toss() -> None:
     assert 0 in named
 
 
-def _moving_run(seed: int, path, err, b2: float = 2.0) -> list[int | None]:
+def _moving_run(seed: int, path, err, b2: float = 2.0,
+                while_moving: bool = True) -> list[int | None]:
     """A bias b2 on channel 2 from frame 400; the engine's value ``path(k)`` (the model's
     value moves with it) and a common model error ``err(k)``; 100 Hz, noise sigma 1."""
     rng = np.random.default_rng(seed)
-    t = SequentialTest(NU, H, 100, 50, 10, 0.25, 2000, _place_soft, 13.5, 12, 1.0, 100, 100)
+    t = SequentialTest(NU, H, 100, 50, 10, 0.25, 2000, _place_soft, 13.5, 12, 1.0, 100, 100,
+                       while_moving=while_moving)
     out = []
     for k in range(1400):
         y = path(k)
@@ -191,6 +193,8 @@ def test_a_bias_during_a_monotonic_move_is_placed_once_every_window_names_it() -
     # Not before the hold (~14 frames after the onset) + settle + the latest window +
     # moving_s of windows that all named it.
     assert 400 + 12 + 50 + 100 <= placed[0] < 400 + 400
+    # A load-led signal (npt) names nothing while the engine moves.
+    assert all(x is None for x in _moving_run(51, ramp, lambda k: 0.0, while_moving=False))
 
 
 def test_nothing_is_placed_when_the_engine_went_up_and_back() -> None:
