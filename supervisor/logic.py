@@ -39,6 +39,16 @@ from supervisor.residuals import in_range, lowpass_alpha
 from supervisor.sequential import SequentialTest
 
 STATE_RANK = {"ok": 0, "soft": 1, "hard": 2}
+_ECHOED = ("wf",)
+"""Signals whose virtual value is not the engine model's but a measured input echoed through
+the sensor's lag (the virtual fuel flow is the applied flow, ``virtual_sensor.node``): their
+model error does not follow the engine's moves."""
+_LOAD_LED = ("npt",)
+"""Signals whose model follows the load the virtual sensor infers from the readings (the
+governed power-turbine speed, ``virtual_sensor.node._load``): during a load move its error
+changes by as much as a small fault, the same way in every window, so the sequential test
+places nothing on them while the engine moves (``acceptance_small_00048``: a 5 sigma npt
+bias 0.2 s before a load step had the healthy channel named)."""
 NOT_AVAILABLE = math.nan  # a residual that cannot be computed (no reading, no virtual value)
 
 
@@ -181,12 +191,16 @@ class SignalDiagnoser:
         self._seq = (SequentialTest(sq.shift_sigma / math.sqrt(2.0), sq.threshold,
                                     round(sq.before_s * fr), round(sq.after_s * fr),
                                     round(sq.guard_s * fr), sq.near_frac,
-                                    round(sq.history_s * fr), _place_soft)
+                                    round(sq.history_s * fr), _place_soft, sq.hold_level,
+                                    round(sq.hold_settle_s * fr), sq.min_gap_sigma * th.sigma,
+                                    round(sq.hold_release_s * fr), round(sq.moving_s * fr),
+                                    self.name not in _ECHOED, self.name not in _LOAD_LED)
                      if sq.enabled else None)
         self._seq_scale = 1.0 / (math.sqrt(2.0) * th.sigma)
         self._seq_mode = -1  # -1 off, 2 triplex, 0/1 duplex with that channel live
         self._seq_last: int | None = None  # the channel the test placed the change on last
-        self.sequential_alarm = False  # in alarm and not placed: the signal leaves the tuner
+        self.sequential_alarm = False  # the sequential test is in alarm
+        self.sequential_hold = False  # triplex, in alarm or on its way: the tuner is held
         self._witness_now: float | None = None  # duplex: the witness's reference, this frame
 
     # -- one frame ---------------------------------------------------------------------------
@@ -317,7 +331,7 @@ class SignalDiagnoser:
         if noisy:
             # A noise fault (a variance change, the noise rule's) also moves a test of the
             # mean: it neither confirms nor takes the signal out of the tuner then.
-            self.sequential_alarm = False
+            self.sequential_alarm = self.sequential_hold = False
         if seq is not None:
             cand = _place_at(cand, seq, "sequential")
             hold = _place_at(hold, seq, "sequential")
@@ -415,12 +429,12 @@ class SignalDiagnoser:
             self._seq_last = None
             test.clear()
         if mode < 0:
-            self.sequential_alarm = False
+            self.sequential_alarm = self.sequential_hold = False
             return None
         d = z[0] - z[1]  # type: ignore[operator]
         if mode < 2:
             d -= self._witness_now  # type: ignore[operator]
-        ch = test.step(d * self._seq_scale, e_raw[0], e_raw[1], z_virtual)
+        ch = test.step(d * self._seq_scale, e_raw[0], e_raw[1], z_virtual, mode == 2)
         if mode < 2 and ch is not None and ch != mode:
             ch = self._seq_last = None
             test.clear()  # the witness moved, not the live channel
@@ -429,6 +443,10 @@ class SignalDiagnoser:
         elif not test.alarm:
             self._seq_last = None
         self.sequential_alarm = test.alarm
+        # Triplex only: in duplex the one live channel is what the tuner follows, and a
+        # witness whose reference errs can hold for long (the signal is out of the tuner
+        # while in alarm, as before).
+        self.sequential_hold = test.held and mode == 2
         return ch
 
     def _count(self, live: list[bool], cand: PatternView, hold: PatternView,
@@ -581,7 +599,7 @@ class SignalDiagnoser:
         if self._seq is not None:
             self._seq.clear()
         self._seq_last = None
-        self.sequential_alarm = False
+        self.sequential_alarm = self.sequential_hold = False
         if self.state == ["ok", "ok"]:
             self.fault_confirmed = False
             self.unresolved = False

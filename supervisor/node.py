@@ -937,6 +937,11 @@ class Supervisor:
         if ct is not None and ct.phase == "testing":
             held = {FIT_SIGNALS[i] for i in ct.departed()}
             held.update(s for s in FIT_SIGNALS if self.diag[s].common_pattern)
+        if any(d.sequential_hold for d in self.diag.values()):
+            # A sequential test holds (docs/diagnosis.md "Small faults"): the whole health
+            # estimate is held, since the other signals' parameters move the held signal's
+            # model value too, and its placing compares the channels with that value.
+            return dict.fromkeys(self.diag, 0.0)
         for s, d in self.diag.items():
             chans = self.channels[s]
             if not chans:

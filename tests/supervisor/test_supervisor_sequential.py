@@ -133,9 +133,109 @@ def test_sequential_test_places_nothing_on_two_agreeing_channels() -> None:
     assert all(x is None for x in out) and not t.alarm
 
 
+def _drift_run(seed: int, hold_level: float, settle: int, min_gap: float) -> list[int | None]:
+    """A drift of 0.1 sigma/s on channel 2 from frame 500, at 100 Hz, noise sigma 1, and a
+    model that follows the channels' mean (as the tuner does) until the test holds."""
+    rng = np.random.default_rng(seed)
+    t = SequentialTest(NU, H, 100, 50, 10, 0.25, 2000, _place_soft, hold_level, settle,
+                       min_gap, 100)
+    out, zv = [], 500.0
+    for k in range(4000):
+        b = max(k - 500, 0) * 0.001
+        z1, z2 = 500.0 + rng.normal(), 500.0 + b + rng.normal()
+        if not t.held:
+            zv = 500.0 + 0.5 * b  # the model follows the mean of the two channels
+        out.append(t.step((z1 - z2) / math.sqrt(2.0), z1 - zv, z2 - zv, zv))
+    return out
+
+
+@pytest.mark.parametrize("seed", [41, 42, 43])
+def test_a_drift_is_placed_on_its_channel_against_a_held_model(seed: int) -> None:
+    out = _drift_run(seed, 13.5, 12, 1.0)
+    placed = [k for k, x in enumerate(out) if x is not None]
+    assert placed, "never placed"
+    assert {out[k] for k in placed} == {1}
+    assert placed[0] < 500 + 3000  # before the drift reached 3 sigma
+
+
+def test_a_drift_against_a_model_that_follows_it_is_a_coin_toss() -> None:
+    # The same drift, the model held only at the alarm and the change placed at once, as
+    # before the hold: across seeds the healthy channel is named too.
+    named = set()
+    for seed in range(41, 53):
+        out = _drift_run(seed, H, 0, 0.0)
+        named |= {x for x in out if x is not None}
+    assert 0 in named
+
+
+def _moving_run(seed: int, path, err, b2: float = 2.0,
+                while_moving: bool = True) -> list[int | None]:
+    """A bias b2 on channel 2 from frame 400; the engine's value ``path(k)`` (the model's
+    value moves with it) and a common model error ``err(k)``; 100 Hz, noise sigma 1."""
+    rng = np.random.default_rng(seed)
+    t = SequentialTest(NU, H, 100, 50, 10, 0.25, 2000, _place_soft, 13.5, 12, 1.0, 100, 100,
+                       while_moving=while_moving)
+    out = []
+    for k in range(1400):
+        y = path(k)
+        z1, z2 = y + rng.normal(), y + rng.normal() + (b2 if k >= 400 else 0.0)
+        zv = y - err(k)
+        out.append(t.step((z1 - z2) / math.sqrt(2.0), z1 - zv, z2 - zv, zv))
+    return out
+
+
+def test_a_bias_during_a_monotonic_move_is_placed_once_every_window_names_it() -> None:
+    # The engine rises by 60 sigma over 4 s from frame 300: far more than 3x the bias.
+    ramp = lambda k: 500.0 + 60.0 * min(max(k - 300, 0), 400) / 400  # noqa: E731
+    out = _moving_run(51, ramp, lambda k: 0.0)
+    placed = [k for k, x in enumerate(out) if x is not None]
+    assert placed and {out[k] for k in placed} == {1}
+    # Not before the hold (~14 frames after the onset) + settle + the latest window +
+    # moving_s of windows that all named it.
+    assert 400 + 12 + 50 + 100 <= placed[0] < 400 + 400
+    # A load-led signal (npt) names nothing while the engine moves.
+    assert all(x is None for x in _moving_run(51, ramp, lambda k: 0.0, while_moving=False))
+
+
+def test_nothing_is_placed_when_the_engine_went_up_and_back() -> None:
+    # Up by 60 sigma and back down in 6 s, and a model error that follows the engine's rate
+    # (-1.5 sigma on the way up, +1.5 on the way down): against a window before the onset it
+    # would name channel 1 on the way down.
+    def path(k: int) -> float:
+        u = min(max(k - 300, 0), 600)
+        return 500.0 + 60.0 * (u / 300 if u < 300 else 2.0 - u / 300)
+
+    def err(k: int) -> float:
+        return 0.0 if not 300 <= k < 900 else (-1.5 if k < 600 else 1.5)
+
+    out = _moving_run(52, path, err, b2=0.0)
+    assert all(x is None for x in out)
+    out = _moving_run(52, path, err, b2=2.0)
+    assert 0 not in out
+
+
+def test_an_echoed_value_places_a_bias_whatever_the_engine_does() -> None:
+    # The fuel flow's virtual value is the applied flow (no engine model, no model error
+    # that follows the engine): a bias during the same up-and-back move is placed.
+    def path(k: int) -> float:
+        u = min(max(k - 300, 0), 600)
+        return 500.0 + 60.0 * (u / 300 if u < 300 else 2.0 - u / 300)
+
+    rng = np.random.default_rng(53)
+    t = SequentialTest(NU, H, 100, 50, 10, 0.25, 2000, _place_soft, 13.5, 12, 1.0, 100, 100,
+                       engine_model=False)
+    out = []
+    for k in range(1400):
+        y = path(k)
+        z1, z2 = y + rng.normal(), y + rng.normal() + (2.0 if k >= 400 else 0.0)
+        out.append(t.step((z1 - z2) / math.sqrt(2.0), z1 - y, z2 - y, y))
+    placed = [k for k, x in enumerate(out) if x is not None]
+    assert placed and {out[k] for k in placed} == {1} and placed[0] < 400 + 200
+
+
 def _diagnoser(**seq) -> SignalDiagnoser:
     th = SignalThresholds(sigma=1.0, sigma_a=2.0, tau_min=4.0, tau_max=10.0)
-    seq = {"enabled": True, **seq}  # off by default in the rig
+    seq = {"enabled": True, **seq}  # the default, said here
     return SignalDiagnoser("texh", th, SupervisorConfig(sequential=SequentialConfig(**seq)))
 
 
@@ -206,6 +306,8 @@ def test_duplex_the_hard_channel_witnesses_a_small_fault_of_the_live_one() -> No
     ("near_frac", 0.6, r"sequential.near_frac must be in \(0, 0.5\)"),
     ("history_s", 0.5, "sequential.history_s must be >= before_s"),
     ("shift_sigma", "x", "a number"),
+    ("hold_level", 30.0, r"sequential.hold_level must be <= threshold \(27.0\)"),
+    ("min_gap_sigma", -1.0, "sequential.min_gap_sigma must be a finite number >= 0"),
 ])
 def test_sequential_settings_in_a_scenario_are_validated(field, value, expected) -> None:
     with pytest.raises(ConfigError, match=rf"scen\.toml.*sequential.*{expected}"):
