@@ -28,26 +28,16 @@ channels' mean and adapted at steady points; its summary goes in
 from __future__ import annotations
 
 import math
-from collections import deque
-from dataclasses import dataclass, field
 from operator import attrgetter
 from typing import Any
 
-import msgspec
-from msgspec import Struct
-
-from bus.codec import Invalid
 from bus.errors import UserError
 from bus.messages import (
     RESIDUAL_MAX,
-    Actuator,
     Assignment,
     Diagnosis,
     Event,
-    LaneCommand,
-    LaneStatus,
     PerSignal,
-    ResetRequest,
     SensorFrame,
     SignalChannels,
     SignalKappa,
@@ -55,63 +45,23 @@ from bus.messages import (
     SignalStates,
     VirtualEstimate,
 )
-from bus.requests import Answer
-from bus.signals import LANE_CHANNEL, LANES, SIGNALS
+from bus.signals import LANES, SIGNALS
 from supervisor.actuator import ActuatorCheck
 from supervisor.coefficients.engine import DEFAULT_CALIBRATION_PATH, load_engine_calibration
 from supervisor.coefficients.online import OnlineCoefficients
 from supervisor.component import FIT_SIGNALS, ComponentTest
 from supervisor.config import SupervisorConfig, Thresholds
-from supervisor.logic import STATE_RANK, SignalDiagnoser
-from supervisor.residuals import correction_factor, lowpass_alpha
+from supervisor.decisions import Decisions
+from supervisor.frame import SupervisorInputs, SupervisorOutputs
+from supervisor.lane_health import LaneHealth, LaneWatch
+from supervisor.logic import SignalDiagnoser
+from supervisor.resets import ResetDesk
+from supervisor.residuals import lowpass_alpha
 from supervisor.rig_timing import RigTimingWatch, hold_diagnosers, hold_lanes, release_lanes
 
 SRC = "supervisor"
 
-
-class SupervisorInputs(Struct, frozen=True):
-    """What the supervisor sees at frame k (the latest of each, None when nothing arrived).
-    (A struct: one is built every frame.)"""
-
-    sensors: tuple[SensorFrame | None, SensorFrame | None]
-    virtual: VirtualEstimate | None = None
-    # a frame whose command the edge rejected arrives as its verdict (bus.codec.Invalid)
-    lane_commands: dict[str, LaneCommand | Invalid | None] = msgspec.field(default_factory=dict)
-    lane_status: dict[str, LaneStatus | None] = msgspec.field(default_factory=dict)
-    actuator: Actuator | None = None
-    requests: list[Any] = msgspec.field(default_factory=list)  # ResetRequest; others ignored
-    alive: dict[str, bool] | None = None
-    """Liveliness of the other nodes (``lane_A`` ...) over zenoh; None in process. A token
-    that was seen and is gone means the process died: a lane fault at once, without waiting
-    for the command deadline (a hung process keeps its token: the deadlines catch that)."""
-    now_wall: float | None = None
-    """Wall-clock time at which the runner stepped the frame (realtime only; None in process
-    and lockstep): how the host's own lateness is seen (supervisor/rig_timing.py)."""
-
-
-class SupervisorOutputs(Struct, frozen=True):
-    diagnosis: Diagnosis
-    assignment: Assignment
-    events: list[Event]
-    answers: list[Answer] = msgspec.field(default_factory=list)  # one per request, in order
-
-
-@dataclass
-class _LaneWatch:
-    """Liveliness, heartbeat and command validity of one lane."""
-
-    last_cmd_k: int = -1
-    last_cmd_frame_seen: int = -1  # supervisor frame at which a fresh command last arrived
-    last_hb: int = -1
-    last_hb_rise: int = -1
-    invalid_run: int = 0
-    last_invalid: str = ""
-    fault: str = ""  # "" | "stopped" | "hung" | "invalid"
-    token_seen: bool = False  # its liveliness token was seen (zenoh runs only)
-    fresh_since: int = -1  # faulted lane: frame since which it is fresh again (-1: it is not)
-    checked_k: int = -1  # the frame of the previous check
-    misses: deque[int] = field(default_factory=deque)  # frames its command was late at
-    late_flagged: bool = False  # lane_late raised for the misses in the window
+__all__ = ["Supervisor", "SupervisorInputs", "SupervisorOutputs", "make_supervisor"]
 
 
 def _finite(x: Any) -> bool:
@@ -148,7 +98,7 @@ _BOTH_CHANNELS = dict.fromkeys(SIGNALS, (1, 2))
 _INF = math.inf
 
 
-class Supervisor:
+class Supervisor(LaneHealth, ResetDesk, Decisions):
     """Residuals, isolation, lane health and the assignment; see the module docstring."""
 
     def __init__(self, config: SupervisorConfig, thresholds: Thresholds) -> None:
@@ -156,7 +106,7 @@ class Supervisor:
         self.thresholds = thresholds
         self.diag = {s: SignalDiagnoser(s, thresholds.signals[s], config) for s in SIGNALS}
         self.kappa: dict[str, float] = {}  # the correction factors last published
-        self.lanes = {lane: _LaneWatch() for lane in LANES}
+        self.lanes = {lane: LaneWatch() for lane in LANES}
         self.k = -1
         self.first_k = -1  # first frame stepped (a restarted supervisor's is not 0)
         self.epoch = 0
@@ -660,343 +610,6 @@ class Supervisor:
                 signal=r["signal"], delta=r["delta"], component=r["component"],
                 detected=r["detected"], points=r["points"],
                 deltas={o: m["delta"] for o, m in r["models"].items()}))
-
-    # -- lane health -----------------------------------------------------------------------
-    def _check_lanes(self, inputs: SupervisorInputs, events: list[Event],
-                     t_wall: float) -> None:
-        cfg = self.config.lane
-        for lane in LANES:
-            w = self.lanes[lane]
-            cmd = inputs.lane_commands.get(lane)
-            status = inputs.lane_status.get(lane)
-            if cmd is not None and cmd.k != w.last_cmd_k:
-                why = self._invalid_command(cmd, w)
-                w.last_cmd_k = max(w.last_cmd_k, cmd.k)
-                w.last_cmd_frame_seen = self.k
-                if why:
-                    w.invalid_run += 1
-                    w.last_invalid = why
-                else:
-                    w.invalid_run = 0
-            if status is not None and status.heartbeat != w.last_hb:
-                w.last_hb = status.heartbeat
-                w.last_hb_rise = self.k
-            up = None if inputs.alive is None else inputs.alive.get(f"lane_{lane}")
-            if up:
-                w.token_seen = True
-            if w.fault:
-                self._maybe_rejoin(lane, w, up, events, t_wall)
-                continue
-            self._count_misses(lane, w, cmd, events, t_wall)
-            if self.k < self.first_k + cfg.startup_grace_frames:
-                continue
-            fault, detail = "", ""
-            if up is False and w.token_seen:
-                fault, detail = "stopped", "liveliness token gone (process ended)"
-            elif w.invalid_run >= cfg.invalid_persistence:
-                fault, detail = "invalid", w.last_invalid
-            elif self.k - w.last_cmd_frame_seen > cfg.command_deadline_frames:
-                fault = "stopped"
-                detail = f"no command since frame {w.last_cmd_k}"
-            elif self.k - w.last_hb_rise > cfg.heartbeat_deadline_frames:
-                fault = "hung"
-                detail = f"heartbeat {w.last_hb} unchanged since frame {w.last_hb_rise}"
-            if fault:
-                w.fault = fault
-                events.append(self._event("lane_fault", t_wall, lane=lane, fault=fault,
-                                          detail=detail, active=(lane == self.active_lane)))
-
-    def _count_misses(self, lane: str, w: _LaneWatch, cmd: LaneCommand | Invalid | None,
-                      events: list[Event], t_wall: float) -> None:
-        """A healthy lane whose frame-k command is not in the supervisor's frame k (which
-        gathers it, as the plant does for frame k+1) missed its deadline;
-        ``late_alarm_frames`` misses within ``rejoin_holdoff_frames`` raise
-        ``lane_late`` (an alarm: control moves only at the command deadline). Only frames
-        that follow the supervisor's previous one count: after its own skip every lane
-        looks late."""
-        cfg = self.config.lane
-        contiguous, w.checked_k = self.k == w.checked_k + 1, self.k
-        if (contiguous and self.k >= self.first_k + cfg.startup_grace_frames
-                and (cmd is None or cmd.k < self.k)):
-            w.misses.append(self.k)
-        while w.misses and w.misses[0] <= self.k - cfg.rejoin_holdoff_frames:
-            w.misses.popleft()
-        if len(w.misses) >= cfg.late_alarm_frames and not w.late_flagged:
-            w.late_flagged = True
-            events.append(self._event("lane_late", t_wall, lane=lane, missed=len(w.misses),
-                                      window_frames=cfg.rejoin_holdoff_frames,
-                                      active=(lane == self.active_lane)))
-        elif not w.misses:
-            w.late_flagged = False
-
-    def _maybe_rejoin(self, lane: str, w: _LaneWatch, up: bool | None, events: list[Event],
-                      t_wall: float) -> None:
-        """A faulted lane that is fresh again for the hold-off rejoins as standby: stopped,
-        hung, or invalid for a reason that has passed (a stale epoch after a stall); one
-        invalid command restarts the hold-off, so a lane whose fault persists stays out."""
-        cfg = self.config.lane
-        # Fresh: a new command and a heartbeat rise within the last 2 frames (realtime lets
-        # a frame's command miss the supervisor's gather now and then), every command valid.
-        fresh = (w.fault in ("stopped", "hung", "invalid") and up is not False
-                 and w.invalid_run == 0
-                 and self.k - w.last_cmd_frame_seen <= 2
-                 and self.k - w.last_hb_rise <= 2)
-        if not fresh:
-            w.fresh_since = -1
-            return
-        if w.fresh_since < 0:
-            w.fresh_since = self.k
-        if self.k - w.fresh_since >= cfg.rejoin_holdoff_frames:
-            events.append(self._event("lane_rejoined", t_wall, lane=lane, fault=w.fault,
-                                      fresh_frames=self.k - w.fresh_since,
-                                      role="active" if lane == self.active_lane else "standby"))
-            w.fault, w.fresh_since = "", -1
-            self.no_healthy_lane_reported = False
-
-    def _invalid_command(self, cmd: LaneCommand | Invalid, w: _LaneWatch) -> str:
-        """Why a fresh command is invalid, or '' when it is fine: the edge's verdict on its
-        shape and range, else the order and epochs it must agree with (this node's state)."""
-        if type(cmd) is Invalid:
-            return f"rejected at the edge ({cmd.reason}): {cmd.detail}"
-        if cmd.k > self.k:
-            return f"frame {cmd.k} from the future (now {self.k})"
-        if cmd.k < w.last_cmd_k:
-            return f"frame {cmd.k} older than the previous command ({w.last_cmd_k})"
-        # The lane acts on the assignment of an earlier frame: accept any epoch in force
-        # within the grace window, never one not issued yet.
-        newest = self.epoch
-        oldest = self._epoch_at(self.steps - 2 - self.config.lane.epoch_grace_frames)
-        if cmd.epoch > newest:
-            return f"epoch {cmd.epoch} not issued (current {newest})"
-        if self.epoch_history and cmd.epoch < oldest:
-            return f"epoch {cmd.epoch} outdated (oldest accepted {oldest})"
-        return ""
-
-    def _lane_usable(self, lane: str) -> bool:
-        return not self.lanes[lane].fault
-
-    def _channel_clean(self, lane: str) -> bool:
-        i = LANE_CHANNEL[lane] - 1
-        return all(d.state[i] != "hard" for d in self.diag.values())
-
-    # -- reset requests --------------------------------------------------------------------
-    def _handle_requests(self, requests: list[Any], events: list[Event],
-                         t_wall: float) -> list[Answer]:
-        """Reset requests: one answer each (accepted when something could be cleared or
-        nothing needed it; refused when every latched fault it names stays)."""
-        answers = []
-        for req in requests:
-            if not isinstance(req, ResetRequest):
-                answers.append(Answer(False, why=f"not a reset request ({type(req).__name__})"))
-                continue
-            what, ch = req.what, req.channel
-            if what not in ("all", "sensors", "lanes", *SIGNALS) or ch not in (0, 1, 2):
-                events.append(self._event("reset_rejected", t_wall, what=what, channel=ch,
-                                          reason="unknown target"))
-                answers.append(Answer(False, events[-1], f"unknown target {what!r}/{ch!r}"))
-                continue
-            accepted: list[str] = []
-            rejected: dict[str, str] = {}
-            if what != "lanes":
-                signals = SIGNALS if what in ("all", "sensors") else (what,)
-                for s in signals:
-                    d = self.diag[s]
-                    for c in (1, 2) if ch == 0 else (ch,):
-                        if d.state[c - 1] == "ok":
-                            continue
-                        ok, why = d.in_band(c)
-                        if ok:
-                            d.reset(c)
-                            accepted.append(f"{s}/{c}")
-                        else:
-                            rejected[f"{s}/{c}"] = why
-                    if d.unresolved and d.state == ["ok", "ok"]:
-                        d.unresolved = False
-                        accepted.append(f"{s}/cross_check")
-            if what in ("all", "lanes"):
-                for lane, w in self.lanes.items():
-                    if not w.fault:
-                        continue
-                    fresh = (self.k - w.last_cmd_frame_seen <= self.config.lane.
-                             command_deadline_frames and w.invalid_run == 0 and
-                             self.k - w.last_hb_rise <= self.config.lane.heartbeat_deadline_frames)
-                    if fresh:
-                        w.fault = ""
-                        accepted.append(f"lane_{lane}")
-                    else:
-                        rejected[f"lane_{lane}"] = f"lane still {w.fault}"
-            kind = "reset_rejected" if rejected and not accepted else "reset_accepted"
-            events.append(self._event(kind, t_wall, what=what, channel=ch,
-                                      cleared=accepted, refused=rejected))
-            refused = "; ".join(f"{n}: {why}" for n, why in rejected.items())
-            answers.append(Answer(kind == "reset_accepted", events[-1],
-                                  "" if kind == "reset_accepted" else refused))
-        return answers
-
-    # -- decisions -------------------------------------------------------------------------
-    def _decide(self, events: list[Event], t_wall: float, have_virtual: bool) -> None:
-        cfg = self.config
-        changed = False  # active lane, mode, a source or a tuner channel set
-        any_hard, all_ok = False, True
-        soft: list[str] = []
-        unresolved: list[str] = []
-        for s, d in self.diag.items():
-            a, b = d.state
-            if a != "ok" or b != "ok":
-                all_ok = False
-                if a == "hard" or b == "hard":
-                    any_hard = True
-                if a == "soft" or b == "soft":
-                    soft.append(s)
-            if d.unresolved:
-                unresolved.append(s)
-
-        # Active lane.
-        active, other = self.active_lane, "B" if self.active_lane == "A" else "A"
-        reason = ""
-        if self.lanes[active].fault:
-            reason = f"lane {active} {self.lanes[active].fault}"
-        elif any_hard and not self._channel_clean(active):
-            hard = [s for s, d in self.diag.items() if d.state[LANE_CHANNEL[active] - 1] == "hard"]
-            reason = f"hard fault on channel {LANE_CHANNEL[active]}: " + ", ".join(hard)
-        elif self.actuator.drive_failed(active):
-            reason = f"lane {active}'s valve driver open (actuator_fault)"
-        if reason:
-            if (self._lane_usable(other) and self._channel_clean(other)
-                    and not self.actuator.drive_failed(other)) or (
-                    self.lanes[active].fault and self._lane_usable(other)):
-                self.active_lane = other
-                changed = True
-                self.no_healthy_lane_reported = False
-                events.append(self._event("lane_switched", t_wall, frm=active, to=other,
-                                          reason=reason, epoch=self.epoch + 1))
-            elif self.lanes[active].fault and not self.no_healthy_lane_reported:
-                self.no_healthy_lane_reported = True
-                events.append(self._event("no_healthy_lane", t_wall, active=active,
-                                          reason=reason, other=self.lanes[other].fault or
-                                          "hard faults on its channel"))
-
-        # Per-signal sources and tuner channels (with no hard channel every source is "own",
-        # and with every channel ok every signal tunes on both: nothing to look at signal by
-        # signal when that is what they are).
-        for lane in LANES:
-            if not any_hard and self.sources[lane] == _ALL_OWN:
-                continue
-            own = LANE_CHANNEL[lane] - 1
-            for s, d in self.diag.items():
-                if d.state[own] != "hard":
-                    src = "own"
-                elif d.state[1 - own] != "hard":
-                    src = "other"
-                elif have_virtual:
-                    src = "virtual"
-                else:
-                    src = self.sources[lane][s]  # nothing better: keep what it had
-                if src != self.sources[lane][s]:
-                    events.append(self._event("source_changed", t_wall, lane=lane, signal=s,
-                                              frm=self.sources[lane][s], to=src))
-                    self.sources[lane][s] = src
-                    changed = True
-        if not (all_ok and self.channels == _BOTH_CHANNELS):
-            for s, d in self.diag.items():
-                chans = _TUNER_CHANNELS[d.state[0], d.state[1]]
-                if chans != self.channels[s]:
-                    self.channels[s] = chans
-                    changed = True
-
-        # Mode.
-        why: list[str] = [f"soft fault {s}" for s in soft]
-        startup = self.k <= max(cfg.lane.startup_grace_frames, cfg.virtual_stale_frames)
-        if not have_virtual and (self.virtual_seen or not startup):
-            why.append("no virtual estimate")
-        why += [f"cross-check {s} unresolved" for s in unresolved]
-        why += self.actuator.mode_reasons()
-        if cfg.conservative_on_virtual and any_hard:
-            why += [f"{s} on virtual" for s, src in self.sources[self.active_lane].items()
-                    if src == "virtual"]
-        mode = "conservative" if why else "normal"
-        if mode != self.mode:
-            events.append(self._event("mode_changed", t_wall, frm=self.mode, to=mode,
-                                      reason="; ".join(why) or "faults cleared"))
-            self.mode = mode
-            changed = True
-
-        if changed or not self.epoch_history:
-            self.epoch += 1
-            self.epoch_history.append((self.k, self.epoch))
-            self._epoch_steps.append((self.steps - 1, self.epoch))
-            events.append(self._event("decision", t_wall, epoch=self.epoch,
-                                      active_lane=self.active_lane, mode=self.mode))
-
-    def _kappa(self, have_virtual: bool) -> dict[str, float]:
-        """Correction factor per signal (seed 1 eq. 28) over the tuner's usable channels."""
-        out: dict[str, float] = {}
-        soft_cc = self.config.soft_cross_check
-        held: set[str] = set()
-        ct = self.component
-        if ct is not None and ct.phase == "testing":
-            held = {FIT_SIGNALS[i] for i in ct.departed()}
-            held.update(s for s in FIT_SIGNALS if self.diag[s].common_pattern)
-        if any(d.sequential_hold for d in self.diag.values()):
-            # A sequential test holds (docs/diagnosis.md "Small faults"): the whole health
-            # estimate is held, since the other signals' parameters move the held signal's
-            # model value too, and its placing compares the channels with that value.
-            return dict.fromkeys(self.diag, 0.0)
-        for s, d in self.diag.items():
-            chans = self.channels[s]
-            if not chans:
-                out[s] = 0.0
-                continue
-            if (len(chans) == 2 and d.last_r_ccs > soft_cc) or d.sequential_alarm:
-                # The channels disagree and isolation has not placed it yet: the tuner would
-                # follow their mean, move the model half-way to the bad one and leave both
-                # equally far from it. Out of the tuner until placed (and while the
-                # sequential test on the difference is in alarm, in duplex too).
-                out[s] = 0.0
-                continue
-            if len(chans) == 1 and d.witness_moved:
-                # Duplex, and the hard channel saw the last one move the way the model does:
-                # the same disagreement with one channel left. Tuned on, the model would
-                # follow the move and hide it from the only residual that can place it. (A
-                # stuck or scaled hard channel "sees" every move of the engine; the model's
-                # agreement keeps those in the tuner.)
-                out[s] = 0.0
-                continue
-            if s in held:
-                # A component-fault test is open on this departure: the tuner does not
-                # learn it until it is decided (a component fault is then re-acquired with
-                # the anchored residuals; a sensor fault keeps its residual intact).
-                out[s] = 0.0
-                continue
-            if not have_virtual:
-                out[s] = 1.0
-                continue
-            # The least factor over the channels with a residual (1 when none has one);
-            # a residual within tau_min gives 1 without the call.
-            tau_min, tau_max = d.th.tau_min, d.th.tau_max
-            least = 1.0
-            for c in chans:
-                r = d.last_r_soft[c - 1]
-                if r != r or -_INF < r <= tau_min:
-                    continue
-                f = correction_factor(r, tau_min, tau_max)
-                if f < least:
-                    least = f
-            out[s] = least
-        return out
-
-
-def _tuner_channels(states: tuple[str, str]) -> tuple[int, ...]:
-    """The channels the tuner may use for a signal: the clean ones, else the usable ones."""
-    clean = tuple(c for c in (1, 2) if states[c - 1] == "ok")
-    usable = tuple(c for c in (1, 2) if states[c - 1] != "hard")
-    return clean or usable
-
-
-_TUNER_CHANNELS = {(a, b): _tuner_channels((a, b)) for a in STATE_RANK for b in STATE_RANK}
-""":func:`_tuner_channels` of every pair of channel states, looked up once per signal and
-frame."""
-
 
 def _pub(x: float) -> float:
     """A residual as published: the codec wants finite, non-negative numbers (0 = not computed)."""
