@@ -258,8 +258,10 @@ class SignalDiagnoser:
                     e_soft[i] = y / sigma_a
                     r_hard[i] = abs(self._hard_filter[i].update(e)) / sigma_a
         if (self._anchor is not None and e_raw[0] is not None and e_raw[1] is not None
+                and self.state[0] != "hard" and self.state[1] != "hard"
                 and r_cc <= th.cc_threshold and r_ccs <= cfg.soft_cross_check):
             # The channels agree: the anchor follows their mean (the stale model's offset).
+            # (Never with an isolated channel in it: its reading is not the engine's.)
             self._anchor += self._anchor_alpha * (0.5 * (e_raw[0] + e_raw[1]))
         self.last_r_ccs = r_ccs
         self.last_r_cc = r_cc_f
@@ -536,7 +538,11 @@ class SignalDiagnoser:
         filters = (*self._soft_filter, *self._hard_filter)
         if on:
             if self._anchor is None:
-                ys = [f.y for f in self._soft_filter if f.y is not None]
+                # The live channels' offset only: an isolated channel's residual (a stuck
+                # or scaled reading, tens of sigma_a) would move the anchor half-way to it
+                # and push the healthy channel's anchored residual over tau_max.
+                ys = [f.y for f, st in zip(self._soft_filter, self.state, strict=True)
+                      if f.y is not None and st != "hard"]
                 self._anchor = a0 = sum(ys) / len(ys) if ys else 0.0
                 for f in filters:
                     if f.y is not None:

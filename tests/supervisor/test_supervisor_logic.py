@@ -502,3 +502,26 @@ def test_witnessed_move_leaves_the_tuner_only_when_the_model_sees_it_too() -> No
     ramp = lambda k: 700.0 + 0.2 * k  # noqa: E731 - the engine moves 80 (40 sigma_a)
     assert not any(after_hard(lambda x: 760.0, lambda k, x: x, ramp))
     assert not any(after_hard(lambda x: 1.0857 * x + rng.normal(), lambda k, x: x, ramp))
+
+
+def test_anchor_after_one_channel_isolated_leaves_the_healthy_channel_alone() -> None:
+    # Channel 1 isolated hard on a stuck-like offset of 60 (r_a 30), channel 2 healthy on an
+    # exact model; then the tuner re-acquires after a component call (anchored residuals).
+    # The anchor is the live channel's offset, not the mean with the isolated one: half of
+    # 60 would put channel 2's anchored residual at 15 sigma_a, over tau_max.
+    d = _diagnoser()
+    rng = np.random.default_rng(21)
+    _feed(d, 100, rng)
+    _feed(d, 100, rng, b1=60.0)
+    assert d.state == ["hard", "ok"]
+    iso = []
+    for _ in range(500):
+        st = d.step((760.0 + rng.normal(), 700.0 + rng.normal()), 700.0,
+                    hold_common=True, anchored=True)
+        iso += st.isolated
+        assert d.last_r_soft[1] < 4.0
+    assert iso == [] and d.state == ["hard", "ok"]
+    # Released, the residuals are back against the model itself.
+    for _ in range(50):
+        d.step((760.0 + rng.normal(), 700.0 + rng.normal()), 700.0)
+    assert d.state == ["hard", "ok"] and d.last_r_soft[1] < 4.0
