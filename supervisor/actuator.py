@@ -13,6 +13,10 @@ the plant's applied demand (``plant/actuator``):
 - **analytical flow check**, per channel: the flow its LVDT position gives through the flow law
   (and the flow meter's lag) against the measured fuel flow, both flow channels agreeing (a
   flow channel off the other, a ``wf`` sensor fault, stops it for ``wf_disagree_hold_s``).
+  It needs both ``wf`` channels sound by the sensor logic: a channel isolated stops it (one
+  flow channel alone cannot tell its own bias from a flow loss), and a channel under
+  suspicion (off the model, or the channels' disagreement not yet placed) holds it as a
+  disagreement does.
 
 Every residual is a difference over its noise sigma, the sigma formed from the instruments'
 noise (``ActuatorCheckConfig``), low-passed over ``filter_frames``; a residual over
@@ -117,6 +121,8 @@ class ActuatorCheck:
         self._x_at_onset: tuple[float, float] | None = None
         self._wf_mean = 0.0
         self._coil_r = [0.0, 0.0]
+        self.flow_wf: tuple[int, ...] = (1, 2)  # the wf channels the flow check may read
+        self.flow_notice: dict[str, Any] | None = None  # this frame's change of flow_wf
 
     # -- what the decision reads ----------------------------------------------------------
     def drive_failed(self, lane: str) -> bool:
@@ -145,8 +151,15 @@ class ActuatorCheck:
 
     # -- one frame ------------------------------------------------------------------------
     def step(self, k: int, frames: Sequence[Any], actuator: Any, active_lane: str,
-             lvdt_source: Mapping[str, str]) -> list[dict[str, Any]]:
-        """The frame's checks; returns the details of new ``actuator_fault`` events."""
+             lvdt_source: Mapping[str, str],
+             wf_channels: Sequence[str] = ("use", "use")) -> list[dict[str, Any]]:
+        """The frame's checks; returns the details of new ``actuator_fault`` events.
+
+        ``wf_channels``: per ``wf`` channel the sensor logic's word, ``use``, ``suspect``
+        (off the model, or a disagreement not placed yet) or ``isolated``. The flow check
+        reads the flow only with both channels in use; a change of the isolated ones is
+        left in :attr:`flow_notice` (the detail of an ``actuator_check`` event)."""
+        self._flow_channels(wf_channels)
         vals = [getattr(f, "values", None) if f is not None else None for f in frames]
         x = [_reading(v, "lvdt") for v in vals]
         coil = [_reading(v, "coil") for v in vals]
@@ -180,8 +193,10 @@ class ActuatorCheck:
         events: list[dict[str, Any]] = []
         self._coil_check(k, drive, demand, x, coil, lvdt_source, events)
         r_track, r_cross, r_flow, wf_agree = self._residuals(x, pos, wf)
-        # A flow channel off the other (a wf sensor fault) stops the flow check for a while.
-        if not wf_agree:
+        # A flow channel off the other (a wf sensor fault), or one the sensor logic isolated
+        # or suspects, stops the flow check for a while.
+        if not (wf_agree and len(self.flow_wf) == 2
+                and wf_channels[0] == wf_channels[1] == "use"):
             self._wf_ok_from = k + self._wf_hold
         wf_agree = k >= self._wf_ok_from
         self.residuals = {"track": r_track, "cross": r_cross, "flow": r_flow,
@@ -230,6 +245,23 @@ class ActuatorCheck:
         return events
 
     # -- pieces ---------------------------------------------------------------------------
+    def _flow_channels(self, wf_channels: Sequence[str]) -> None:
+        """The wf channels not isolated, and the notice of a change of them."""
+        sound = tuple(i + 1 for i, w in enumerate(wf_channels) if w != "isolated")
+        self.flow_notice = None
+        if sound == self.flow_wf:
+            return
+        was_on = len(self.flow_wf) == 2
+        self.flow_wf = sound
+        on = len(sound) == 2
+        if on != was_on or not on:
+            self.flow_notice = {
+                "check": "flow", "state": "on" if on else "off", "wf_channels": list(sound),
+                "reason": ("both wf channels sound again" if on else
+                           "no wf channel left: no flow verdict" if not sound else
+                           f"wf channel {3 - sound[0]} isolated: one flow channel cannot "
+                           "tell its own bias from a flow loss")}
+
     def _valve(self, x: float, demand: float) -> float:
         return self._valve_model.step(x, demand)
 

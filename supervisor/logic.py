@@ -187,6 +187,7 @@ class SignalDiagnoser:
         self._seq_mode = -1  # -1 off, 2 triplex, 0/1 duplex with that channel live
         self._seq_last: int | None = None  # the channel the test placed the change on last
         self.sequential_alarm = False  # in alarm and not placed: the signal leaves the tuner
+        self.disagreeing = False  # the cross-check over its threshold for its persistence
         self._witness_now: float | None = None  # duplex: the witness's reference, this frame
 
     # -- one frame ---------------------------------------------------------------------------
@@ -338,12 +339,14 @@ class SignalDiagnoser:
         if both:
             self._cc_count = n = _persist(self._cc_count, r_cc_f > th.cc_threshold,
                                           r_cc_f < self._release.cc)
-            if n >= cfg.cross_check.persistence:
+            self.disagreeing = n >= cfg.cross_check.persistence
+            if self.disagreeing:
                 confirmed_by = confirmed_by or "cross_check"
                 if not have_virtual and not self.unresolved:
                     self.unresolved = unresolved_now = True
         else:
             self._cc_count = 0
+            self.disagreeing = False
 
         if cand is None and hold is None:
             # Nothing points anywhere (most frames): every count is released.

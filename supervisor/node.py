@@ -322,9 +322,12 @@ class Supervisor:
         if lanes_held is not None:
             release_lanes(self.lanes, self.k, lanes_held)
         if not marked:
-            events += [self._event("actuator_fault", t_wall, **d) for d in self.actuator.step(
-                self.k, inputs.sensors, inputs.actuator, self.active_lane,
-                self.actuator.lvdt_sources())]
+            act = self.actuator
+            found = act.step(self.k, inputs.sensors, inputs.actuator, self.active_lane,
+                             act.lvdt_sources(), self._wf_channels())
+            if act.flow_notice is not None:
+                events.append(self._event("actuator_check", t_wall, **act.flow_notice))
+            events += [self._event("actuator_fault", t_wall, **d) for d in found]
         answers = self._handle_requests(inputs.requests, events, t_wall)
         self._decide(events, t_wall, virtual is not None)
         self.kappa = kappa = self._kappa(virtual is not None)
@@ -534,6 +537,25 @@ class Supervisor:
                         "channels agree; a protected signal is not overruled by the model")))
         self.model_disagreement = disagreeing
         return r_cc, r_a, r_f
+
+    def _wf_channels(self) -> tuple[str, str]:
+        """The sensor logic's word on each wf channel for the actuator's flow check
+        (:meth:`ActuatorCheck.step`): ``isolated`` (soft or hard), ``suspect`` (its
+        analytical residual over tau_min, or the channels' disagreement not placed yet: the
+        cross-check confirmed, the filtered difference over ``soft_cross_check``, the
+        sequential test in alarm, unresolved) or ``use``."""
+        d = self.diag["wf"]
+        th = d.th
+        both = d.state[0] == "ok" and d.state[1] == "ok"
+        unplaced = d.unresolved or d.sequential_alarm or (both and (
+            d.disagreeing or d.last_r_ccs > self.config.soft_cross_check))
+        out = ["use", "use"]
+        for i in range(2):
+            if d.state[i] != "ok":
+                out[i] = "isolated"
+            elif unplaced or d.last_r_soft[i] > th.tau_min:
+                out[i] = "suspect"
+        return out[0], out[1]
 
     # -- component faults ------------------------------------------------------------------
     def _test_component(self, inputs: SupervisorInputs, virtual: VirtualEstimate | None,

@@ -42,3 +42,25 @@ def test_the_healthy_wf_channel_is_not_isolated_when_the_tuner_reacquires() -> N
         "sensor_faults": [{"signal": "wf", "channel": 1, "kind": "stuck", "start_s": 14.57}]})
     assert _isolated(events) == {("wf", 1)}
     assert not [e for e in events if e.kind == "mode_changed"]
+
+
+def test_no_flow_verdict_from_a_flow_meter_known_bad() -> None:
+    # acceptance_two_faults 00038: wf biased on channel 2, then on channel 1 by as much;
+    # both isolated, the two bad channels agree again, and the flow check once compared the
+    # valve with them (actuator_fault class flow at 22.2 s).
+    events = _run({
+        "name": "two_faults_00038", "description": "wf biased on both channels in turn",
+        "duration_s": 24.0, "frame_rate_hz": 100.0, "seed": 2116226119,
+        "ambient": {"t0_k": 306.05, "p0_pa": 104125.0},
+        "health": {"comp_eff": 0.97253, "comp_flow": 0.97709, "ct_eff": 0.99207,
+                   "ct_flow": 0.96128, "comb_eff": 0.99892, "pt_eff": 0.97235},
+        "load": {"initial_frac": 0.378},
+        "sensor_faults": [
+            {"signal": "wf", "channel": 2, "kind": "bias", "start_s": 15.45, "value": 0.0394835},
+            {"signal": "wf", "channel": 1, "kind": "bias", "start_s": 19.56,
+             "value": 0.0399149}]})
+    assert _isolated(events) == {("wf", 1), ("wf", 2)}
+    assert not [e for e in events if e.kind == "actuator_fault"]
+    checks = [(e.detail["state"], e.detail["wf_channels"]) for e in events
+              if e.kind == "actuator_check"]
+    assert checks == [("off", [1]), ("off", [])]
