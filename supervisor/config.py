@@ -443,6 +443,15 @@ class SupervisorConfig:
     it is abrupt and carried by the readings, not the model: within this time of the last
     frame both channels agreed with the model, and the channels' mean moved further than the
     model did since then (docs/diagnosis.md, "No cascades")."""
+    model_step_sigma: float = 4.0
+    model_step_hold_s: float = 1.0
+    """A step of the model: the virtual value of a fit signal moved in one frame by more
+    than ``model_step_sigma`` x sigma_a, and by as much beyond the move of its channels'
+    mean (a tuner roll-back or state correction, seed 1 eq. 13: the model jumped, the
+    readings did not).
+    For ``model_step_hold_s`` after it no common-mode indication counts, as while the model
+    disagrees with several signals: a component test may open on what the step shows
+    (docs/diagnosis.md, "A step of the model")."""
     coefficients: CoefficientConfig = field(default_factory=CoefficientConfig)
     component: ComponentConfig = field(default_factory=ComponentConfig)
     sequential: SequentialConfig = field(default_factory=SequentialConfig)
@@ -462,6 +471,10 @@ class SupervisorConfig:
             raise ValueError("critical_time_s must be > 0")
         if not (math.isfinite(self.duplex_witness) and self.duplex_witness >= 0.0):
             raise ValueError(f"duplex_witness must be >= 0, got {self.duplex_witness}")
+        if not (math.isfinite(self.model_step_sigma) and self.model_step_sigma > 0.0):
+            raise ValueError(f"model_step_sigma must be > 0, got {self.model_step_sigma}")
+        if not (math.isfinite(self.model_step_hold_s) and self.model_step_hold_s >= 0.0):
+            raise ValueError(f"model_step_hold_s must be >= 0 s, got {self.model_step_hold_s}")
         if not (math.isfinite(self.common_mode_abrupt_s) and self.common_mode_abrupt_s >= 0.0):
             raise ValueError(
                 f"common_mode_abrupt_s must be >= 0 s, got {self.common_mode_abrupt_s}")

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from operator import attrgetter
 from typing import Any
@@ -206,6 +207,11 @@ class Supervisor:
                 config.frame_rate_hz, config.component)
         self._fit_index = tuple(SIGNALS.index(s) for s in FIT_SIGNALS)
         self._e_mean: list[float | None] = [None] * len(FIT_SIGNALS)
+        # The last frame's (virtual, live channels' mean) per fit signal, and the latest
+        # frame the model stepped (Supervisor._model_stepped).
+        self._step_ref: tuple[int, list[tuple[float, float] | None]] | None = None
+        self._k_model_step = -(10 ** 9)
+        self._step_hold = round(config.model_step_hold_s * config.frame_rate_hz)
         self.actuator = ActuatorCheck(config.frame_rate_hz)  # supervisor/actuator.py
 
     def _start_coefficients(self) -> None:
@@ -490,7 +496,7 @@ class Supervisor:
         # not know), and no signal is declared common-mode on it (previous frame's patterns).
         diag = self.diag
         model_wide = sum([d.common_pattern for d in diag.values()]) >= 2
-        unproven = model_wide or bool(self.outside)
+        unproven = model_wide or bool(self.outside) or self._model_stepped(z1s, z2s, zvs)
         # Signals with a channel soft or hard, or out of the tuner (previous frame): the
         # others' common-mode indications need an abrupt departure of their readings.
         kappa = self.kappa
@@ -537,6 +543,41 @@ class Supervisor:
                         "channels agree; a protected signal is not overruled by the model")))
         self.model_disagreement = disagreeing
         return r_cc, r_a, r_f
+
+    def _model_stepped(self, z1s: Sequence[float | None] | None,
+                       z2s: Sequence[float | None] | None,
+                       zvs: Sequence[float | None] | None) -> bool:
+        """Whether the model stepped within ``model_step_hold_s``: the virtual value of a fit
+        signal moved in one frame by more than ``model_step_sigma`` x sigma_a, and by as
+        much beyond its live channels' mean. A tuner roll-back moves the model at once
+        (seed 1 eq. 13: 0.8 % of compressor and 1.1 % of compressor-turbine efficiency
+        moved ngg, npt, p3, t3, texh by 6-12 sigma_a in one frame on
+        ``acceptance_component`` 00224), and the engine's readings do not: that departure
+        is the model's, not the sensors'."""
+        cfg = self.config
+        prev, self._step_ref = self._step_ref, None
+        if z1s is None or z2s is None or zvs is None:
+            return self.k - self._k_model_step <= self._step_hold
+        ref: list[tuple[float, float] | None] = []
+        for j in self._fit_index:
+            d = self.diag[SIGNALS[j]]
+            zs = [z for z, st in ((z1s[j], d.state[0]), (z2s[j], d.state[1]))
+                  if st != "hard" and z == z]
+            v = zvs[j]
+            ref.append(None if v is None or not zs else (v, sum(zs) / len(zs)))
+        if prev is not None and prev[0] == self.k - 1:
+            for n, j in enumerate(self._fit_index):
+                a, b = prev[1][n], ref[n]
+                if a is None or b is None:
+                    continue
+                # The model moved, and not with the readings (a step of both channels'
+                # readings is theirs: a common-mode sensor fault, never held here).
+                dv, limit = b[0] - a[0], cfg.model_step_sigma * self.diag[SIGNALS[j]].th.sigma_a
+                if abs(dv) > limit and abs(dv - (b[1] - a[1])) > limit:
+                    self._k_model_step = self.k
+                    break
+        self._step_ref = (self.k, ref)
+        return self.k - self._k_model_step <= self._step_hold
 
     def _wf_channels(self) -> tuple[str, str]:
         """The sensor logic's word on each wf channel for the actuator's flow check

@@ -525,3 +525,39 @@ def test_anchor_after_one_channel_isolated_leaves_the_healthy_channel_alone() ->
     for _ in range(50):
         d.step((760.0 + rng.normal(), 700.0 + rng.normal()), 700.0)
     assert d.state == ["hard", "ok"] and d.last_r_soft[1] < 4.0
+
+
+def _model_step_rig(virtual_step: float, reading_step: float, k0: int = 1500):
+    """A SynthRig whose t3 model (virtual value) steps by ``virtual_step`` and whose t3
+    readings (both channels) step by ``reading_step`` at frame ``k0``; the frames of its
+    isolations of t3."""
+    import msgspec
+    from supervisor_synth import SynthRig, step_fault
+
+    class Rig(SynthRig):
+        def frame_inputs(self, k: int):  # type: ignore[no-untyped-def]
+            inp = super().frame_inputs(k)
+            if inp.virtual is None or k < k0:
+                return inp
+            v = msgspec.structs.replace(inp.virtual, values={
+                **msgspec.structs.asdict(inp.virtual.values),
+                "t3": inp.virtual.values.t3 + virtual_step})
+            return msgspec.structs.replace(inp, virtual=v)
+
+    rig = Rig(seed=4, common={"t3": step_fault(k0, reading_step)})
+    rig.run(k0 + 400)
+    return [e.k for e in rig.events("fault_isolated") if e.detail["signal"] == "t3"]
+
+
+def test_a_step_of_the_model_is_not_a_common_mode_fault_of_the_sensors() -> None:
+    # The model jumps 12 sigma_a (a tuner roll-back, seed 1 eq. 13), the readings do not:
+    # no common-mode declaration for model_step_hold_s; the offset that stays is then
+    # judged as before (a component test, had it explained it, would have taken it).
+    from supervisor_synth import SIGMA_A
+
+    hold = 100  # model_step_hold_s, 1 s at 100 Hz
+    ks = _model_step_rig(-12.0 * SIGMA_A["t3"], 0.0)
+    assert ks and min(ks) > 1500 + hold
+    # Both channels' readings stepping by as much are a sensor fault, declared at once.
+    ks = _model_step_rig(0.0, 12.0 * SIGMA_A["t3"])
+    assert ks and max(ks) <= 1500 + 10

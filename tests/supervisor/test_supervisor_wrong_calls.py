@@ -64,3 +64,23 @@ def test_no_flow_verdict_from_a_flow_meter_known_bad() -> None:
     checks = [(e.detail["state"], e.detail["wf_channels"]) for e in events
               if e.kind == "actuator_check"]
     assert checks == [("off", [1]), ("off", [])]
+
+
+def test_a_compressor_efficiency_ramp_during_a_load_ramp_blames_no_sensor() -> None:
+    # acceptance_component 00224: comp_eff loses 0.14 %/s from 15.9 s while the load ramps
+    # up from 29.7 s. The tuner follows the loss into t3 alone; when t3 leaves the tuner,
+    # its roll-back steps the model (ngg, npt, p3, t3, texh by 6-12 sigma_a in one frame),
+    # which was once declared a common-mode t3 fault (35.43 s) and conservative mode.
+    events = _run({
+        "name": "component_00224", "description": "comp_eff ramp during a load ramp",
+        "duration_s": 38.0, "frame_rate_hz": 100.0, "seed": 200694633,
+        "ambient": {"t0_k": 268.87, "p0_pa": 103972.0},
+        "health": {"comp_eff": 0.99036, "comp_flow": 0.99845, "ct_eff": 0.97727,
+                   "ct_flow": 0.98841, "comb_eff": 0.99752, "pt_eff": 0.9749},
+        "load": {"initial_frac": 0.152, "changes": [
+            {"t_s": 18.28, "frac": 0.436, "ramp_s": 3.31},
+            {"t_s": 29.69, "frac": 0.93, "ramp_s": 11.75}]},
+        "component_faults": [{"param": "comp_eff", "kind": "deterioration", "start_s": 15.9,
+                              "end_s": 43.62, "rate_per_s": -0.00135571}]})
+    assert not [(e.t, e.kind) for e in events if e.kind in (
+        "fault_confirmed", "fault_isolated", "lane_switched", "mode_changed")]
