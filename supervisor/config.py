@@ -443,6 +443,15 @@ class SupervisorConfig:
     it is abrupt and carried by the readings, not the model: within this time of the last
     frame both channels agreed with the model, and the channels' mean moved further than the
     model did since then (docs/diagnosis.md, "No cascades")."""
+    beyond_range_cc: float = 3.0
+    """A reading outside its transducer's span is the engine's (not isolated, an
+    ``overspeed`` or ``engine_out_of_range`` event) when the other live channel agrees with
+    it within this many cross-check thresholds (x sigma: never missed by noise; a forced
+    out-of-range reading is 10 % of the span off) and the model within tau_max x sigma_a
+    (docs/diagnosis.md, "Beyond the range: the engine, not the sensors")."""
+    beyond_range_end_s: float = 1.0
+    """... and the episode ends (``state`` ``ended``) once every reading of the signal has
+    been back inside its span for this long."""
     model_step_sigma: float = 4.0
     model_step_hold_s: float = 1.0
     """A step of the model: the virtual value of a fit signal moved in one frame by more
@@ -471,6 +480,10 @@ class SupervisorConfig:
             raise ValueError("critical_time_s must be > 0")
         if not (math.isfinite(self.duplex_witness) and self.duplex_witness >= 0.0):
             raise ValueError(f"duplex_witness must be >= 0, got {self.duplex_witness}")
+        if not (math.isfinite(self.beyond_range_cc) and self.beyond_range_cc >= 0.0):
+            raise ValueError(f"beyond_range_cc must be >= 0, got {self.beyond_range_cc}")
+        if not (math.isfinite(self.beyond_range_end_s) and self.beyond_range_end_s >= 0.0):
+            raise ValueError(f"beyond_range_end_s must be >= 0 s, got {self.beyond_range_end_s}")
         if not (math.isfinite(self.model_step_sigma) and self.model_step_sigma > 0.0):
             raise ValueError(f"model_step_sigma must be > 0, got {self.model_step_sigma}")
         if not (math.isfinite(self.model_step_hold_s) and self.model_step_hold_s >= 0.0):

@@ -188,6 +188,9 @@ class SignalDiagnoser:
         self._seq_last: int | None = None  # the channel the test placed the change on last
         self.sequential_alarm = False  # in alarm and not placed: the signal leaves the tuner
         self.disagreeing = False  # the cross-check over its threshold for its persistence
+        # Channels reading outside the span that the other channel and the model corroborate
+        # (the engine beyond the transducer's range: not isolated), this frame.
+        self.beyond_range: tuple[int, ...] = ()
         self._witness_now: float | None = None  # duplex: the witness's reference, this frame
 
     # -- one frame ---------------------------------------------------------------------------
@@ -215,12 +218,18 @@ class SignalDiagnoser:
         confirmed_by = ""
 
         valid = [False, False]
+        beyond: list[int] = []
         for i in range(2):
             zi = z[i]
             if zi is None:
                 continue
             if not in_range(zi, self._spec.range_min, self._spec.range_max):
                 self.last_in_range[i] = False
+                if self._engine_beyond_range(i, z, z_virtual):
+                    # The engine, not the sensor: the reading is judged as any other.
+                    beyond.append(i + 1)
+                    valid[i] = True
+                    continue
                 if self.state[i] != "hard":
                     self.state[i] = "hard"
                     isolated.append(Isolation(i + 1, "hard", "out_of_range", NOT_AVAILABLE))
@@ -228,6 +237,7 @@ class SignalDiagnoser:
                 continue
             self.last_in_range[i] = True
             valid[i] = True
+        self.beyond_range = tuple(beyond)
 
         # Residuals (raw for the record, filtered per class for the decisions).
         sigma, sigma_a = th.sigma, th.sigma_a
@@ -532,6 +542,26 @@ class SignalDiagnoser:
                               and self._hard_still < 10)
         out[j] = (moved if j == 0 else -moved) / self.th.sigma_a
         return out
+
+    def _engine_beyond_range(self, i: int, z: tuple[float | None, float | None],
+                             z_virtual: float | None) -> bool:
+        """Whether channel ``i``'s reading outside the transducer's span is the engine's
+        (a real overspeed, say) rather than a sensor fault: a finite reading that the other
+        channel, when live, agrees with within ``beyond_range_cc`` x the cross-check
+        threshold (sigma), and the model, when there is one, within tau_max (x sigma_a).
+        A channel alone out of range, the other reading elsewhere or the model
+        disagreeing, stays a sensor fault. (Never on a channel already hard.)"""
+        zi = z[i]
+        if self.state[i] == "hard" or zi is None or not math.isfinite(zi):
+            return False
+        th = self.th
+        zj = z[1 - i]
+        if zj is not None and math.isfinite(zj) and self.state[1 - i] != "hard":
+            if abs(zi - zj) > self.config.beyond_range_cc * th.cc_threshold * th.sigma:
+                return False
+        elif z_virtual is None:
+            return False  # nothing corroborates it
+        return z_virtual is None or abs(zi - z_virtual) <= th.tau_max * th.sigma_a
 
     def _anchor_offset(self, on: bool) -> float:
         """The anchor in force this frame (0 when off). On its first frame it starts at the

@@ -57,7 +57,7 @@ from bus.messages import (
     VirtualEstimate,
 )
 from bus.requests import Answer
-from bus.signals import LANE_CHANNEL, LANES, SIGNALS
+from bus.signals import LANE_CHANNEL, LANES, SIGNAL_SPECS, SIGNALS
 from supervisor.actuator import ActuatorCheck
 from supervisor.coefficients.engine import DEFAULT_CALIBRATION_PATH, load_engine_calibration
 from supervisor.coefficients.online import OnlineCoefficients
@@ -212,6 +212,9 @@ class Supervisor:
         self._step_ref: tuple[int, list[tuple[float, float] | None]] | None = None
         self._k_model_step = -(10 ** 9)
         self._step_hold = round(config.model_step_hold_s * config.frame_rate_hz)
+        # Signals whose engine is beyond the transducer's span: [event kind, extreme value,
+        # frames back inside] (Supervisor._beyond_range).
+        self._beyond: dict[str, list[Any]] = {}
         self.actuator = ActuatorCheck(config.frame_rate_hz)  # supervisor/actuator.py
 
     def _start_coefficients(self) -> None:
@@ -534,6 +537,8 @@ class Supervisor:
                                           r_cc=_pub(st.r_cc), note=note))
             if d.common_pattern and (model_wide or d.model_disagreement):
                 disagreeing.append(s)
+            if d.beyond_range or s in self._beyond:
+                self._beyond_range(s, d, z1, z2, zv, events, t_wall)
         disagreeing.sort()
         if disagreeing and any(s not in self.model_disagreement for s in disagreeing):
             events.append(self._event(
@@ -543,6 +548,38 @@ class Supervisor:
                         "channels agree; a protected signal is not overruled by the model")))
         self.model_disagreement = disagreeing
         return r_cc, r_a, r_f
+
+    def _beyond_range(self, s: str, d: SignalDiagnoser, z1: float | None, z2: float | None,
+                      zv: float | None, events: list[Event], t_wall: float) -> None:
+        """An engine beyond a transducer's span, both channels and the model agreeing
+        (:meth:`SignalDiagnoser._engine_beyond_range`): ``overspeed`` for a speed above its
+        span, ``engine_out_of_range`` otherwise, when it begins and (``state`` ``ended``)
+        once every reading has been back inside for ``beyond_range_end_s``."""
+        spec = SIGNAL_SPECS[s]
+        if d.beyond_range:
+            zs = [z for c, z in ((1, z1), (2, z2)) if c in d.beyond_range and z is not None]
+            value = sum(zs) / len(zs)
+            held = self._beyond.get(s)
+            if held is None:
+                above = value > spec.range_max
+                kind = "overspeed" if above and s in ("ngg", "npt") else "engine_out_of_range"
+                events.append(self._event(
+                    kind, t_wall, signal=s, state="begun", value=value,
+                    limit=spec.range_max if above else spec.range_min,
+                    channels=list(d.beyond_range), virtual=zv,
+                    action="no sensor isolated, no lane switched: both channels and the "
+                           "model agree"))
+                held = [kind, value, 0]
+            held[1] = max(held[1], value) if value > spec.range_max else min(held[1], value)
+            held[2] = 0
+            self._beyond[s] = held
+            return
+        held = self._beyond[s]
+        held[2] += 1
+        if held[2] >= round(self.config.beyond_range_end_s * self.config.frame_rate_hz):
+            del self._beyond[s]
+            events.append(self._event(held[0], t_wall, signal=s, state="ended",
+                                      extreme=held[1]))
 
     def _model_stepped(self, z1s: Sequence[float | None] | None,
                        z2s: Sequence[float | None] | None,

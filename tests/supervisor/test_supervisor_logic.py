@@ -561,3 +561,33 @@ def test_a_step_of_the_model_is_not_a_common_mode_fault_of_the_sensors() -> None
     # Both channels' readings stepping by as much are a sensor fault, declared at once.
     ks = _model_step_rig(0.0, 12.0 * SIGMA_A["t3"])
     assert ks and max(ks) <= 1500 + 10
+
+
+def _beyond(z1: float, z2: float, zv: float | None, n: int = 50) -> SignalDiagnoser:
+    d = SignalDiagnoser("npt", SignalThresholds(sigma=3.0, sigma_a=4.5, tau_min=14.0,
+                                                tau_max=58.0), SupervisorConfig())
+    rng = np.random.default_rng(8)
+    for _ in range(100):
+        d.step((8000.0 + 3 * rng.normal(), 8000.0 + 3 * rng.normal()), 8000.0)
+    for k in range(n):
+        d.step((z1 + 10 * k + 3 * rng.normal(), z2 + 10 * k + 3 * rng.normal()),
+               None if zv is None else zv + 10 * k)
+    return d
+
+
+def test_an_engine_beyond_the_span_is_not_a_sensor_fault() -> None:
+    # npt span 0-9000 rpm. Both channels and the model over it together: the engine.
+    d = _beyond(9005.0, 9002.0, 9010.0)
+    assert d.state == ["ok", "ok"] and d.beyond_range == (1, 2)
+    # One channel over the span, the other just inside and agreeing: the same.
+    d = _beyond(9001.0, 8996.0, 9000.0, n=1)
+    assert d.state == ["ok", "ok"] and d.beyond_range == (1,)
+    # Without a model, the two agreeing channels corroborate each other.
+    assert _beyond(9005.0, 9002.0, None).state == ["ok", "ok"]
+    # A channel alone out of the span, the other where the model is: a sensor fault.
+    d = _beyond(9900.0, 8000.0, 8000.0, n=1)
+    assert d.state == ["hard", "ok"] and d.beyond_range == ()
+    # Both channels forced to the same reading out of the span, the model elsewhere: both
+    # are sensor faults (a common out-of-range fault, not the engine).
+    d = _beyond(9900.0, 9900.0, 8000.0, n=1)
+    assert d.state == ["hard", "hard"]

@@ -84,3 +84,25 @@ def test_a_compressor_efficiency_ramp_during_a_load_ramp_blames_no_sensor() -> N
                               "end_s": 43.62, "rate_per_s": -0.00135571}]})
     assert not [(e.t, e.kind) for e in events if e.kind in (
         "fault_confirmed", "fault_isolated", "lane_switched", "mode_changed")]
+
+
+def test_a_real_overspeed_is_the_engine_not_two_failed_npt_sensors() -> None:
+    # acceptance_actuator 00145: the valve sticks at 14.4 s, the load drops at 15.5 s, the
+    # power turbine runs up through the npt span (9000 rpm) at 17.7 s. Both channels and
+    # the model read it; npt was isolated on both channels and the lanes switched, which
+    # cures nothing.
+    events = _run({
+        "name": "actuator_00145", "description": "stuck valve, load drop: overspeed",
+        "duration_s": 19.0, "frame_rate_hz": 100.0, "seed": 585163099,
+        "ambient": {"t0_k": 271.43, "p0_pa": 95733.0, "changes": [
+            {"t_s": 1.41, "t0_k": 265.06, "p0_pa": 95733.0, "ramp_s": 12.19}]},
+        "health": {"comp_eff": 0.99761, "comp_flow": 0.98949, "ct_eff": 0.98268,
+                   "ct_flow": 0.97163, "comb_eff": 0.99098, "pt_eff": 0.97815},
+        "load": {"initial_frac": 0.14, "changes": [{"t_s": 12.63, "frac": 0.494},
+                                                   {"t_s": 15.46, "frac": 0.263}]},
+        "actuator_faults": [{"kind": "stuck", "start_s": 14.42}]})
+    assert [e.detail["class"] for e in events if e.kind == "actuator_fault"] == ["valve"]
+    assert not [e for e in events if e.kind in ("fault_isolated", "lane_switched")]
+    over = [e for e in events if e.kind == "overspeed"]
+    assert [(e.detail["signal"], e.detail["state"]) for e in over] == [("npt", "begun")]
+    assert 9000.0 < over[0].detail["value"] < 9100.0 and 17.0 < over[0].t < 18.5
