@@ -287,8 +287,12 @@ class ActuatorCheck:
                 i_exp, sig = c.coil_test_ma, c.coil_sigma_ma
             r = abs(i_meas - i_exp) / sig
             self._coil_r[i] = r
-            # an open coil reads 0: only a current near 0 where one is expected counts
-            is_open = r > c.k_sigma and abs(i_meas) < abs(i_exp) and abs(i_exp) > c.k_sigma * sig
+            # an open coil reads 0: only a current near 0 (within k_sigma of the monitor's
+            # noise) where one is expected counts; a current off the expected one but not
+            # near 0 is the expectation's error (both LVDTs failed: the loop closes on the
+            # valve model)
+            is_open = (r > c.k_sigma and abs(i_meas) < c.k_sigma * c.coil_sigma_ma
+                       and abs(i_exp) > c.k_sigma * sig)
             if (self._persist(f"coil{i}", is_open, c.coil_persistence)
                     and not self.driver_failed[lane]):
                 self.driver_failed[lane] = True

@@ -106,3 +106,24 @@ def test_a_real_overspeed_is_the_engine_not_two_failed_npt_sensors() -> None:
     over = [e for e in events if e.kind == "overspeed"]
     assert [(e.detail["signal"], e.detail["state"]) for e in over] == [("npt", "begun")]
     assert 9000.0 < over[0].detail["value"] < 9100.0 and 17.0 < over[0].t < 18.5
+
+
+def test_both_lvdts_failed_is_no_open_coil() -> None:
+    # acceptance_actuator 00247: an LVDT drift on channel 1 during a load ramp; both LVDTs
+    # end up failed and the loops close on the valve model, whose position is not the
+    # valve's: the driving coil's current (4.4 mA) was then off the expected one (6.2 mA)
+    # and taken for an open coil of lane A, then of lane B, and the lanes switched. An
+    # open coil reads 0.
+    events = _run({
+        "name": "actuator_00247", "description": "LVDT drift on channel 1",
+        "duration_s": 18.0, "frame_rate_hz": 100.0, "seed": 165816969,
+        "ambient": {"t0_k": 241.76, "p0_pa": 98262.0},
+        "health": {"comp_eff": 0.98734, "comp_flow": 0.97734, "ct_eff": 0.99692,
+                   "ct_flow": 0.99464, "comb_eff": 0.99389, "pt_eff": 0.97634},
+        "load": {"initial_frac": 0.622, "changes": [{"t_s": 15.32, "frac": 0.445,
+                                                     "ramp_s": 4.95}]},
+        "actuator_faults": [{"kind": "lvdt_drift", "start_s": 15.7, "channel": 1,
+                             "value_pct": -0.4773}]})
+    found = [e.detail["class"] for e in events if e.kind == "actuator_fault"]
+    assert found and set(found) == {"lvdt"}
+    assert not [e for e in events if e.kind == "lane_switched"]
