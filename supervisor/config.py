@@ -453,11 +453,12 @@ class SupervisorConfig:
     """... and the episode ends (``state`` ``ended``) once every reading of the signal has
     been back inside its span for this long."""
     model_step_sigma: float = 4.0
+    model_step_signals: int = 2
     model_step_hold_s: float = 1.0
-    """A step of the model: the virtual value of a fit signal moved in one frame by more
-    than ``model_step_sigma`` x sigma_a, and by as much beyond the move of its channels'
-    mean (a tuner roll-back or state correction, seed 1 eq. 13: the model jumped, the
-    readings did not).
+    """A step of the model: the virtual values of at least ``model_step_signals`` fit
+    signals moved in one frame by more than ``model_step_sigma`` x sigma_a, by as much
+    beyond the move of their channels' mean, and away from it (a tuner roll-back or state
+    correction, seed 1 eq. 13: the model jumped, the readings did not).
     For ``model_step_hold_s`` after it no common-mode indication counts, as while the model
     disagrees with several signals: a component test may open on what the step shows
     (docs/diagnosis.md, "A step of the model")."""
@@ -486,6 +487,8 @@ class SupervisorConfig:
             raise ValueError(f"beyond_range_end_s must be >= 0 s, got {self.beyond_range_end_s}")
         if not (math.isfinite(self.model_step_sigma) and self.model_step_sigma > 0.0):
             raise ValueError(f"model_step_sigma must be > 0, got {self.model_step_sigma}")
+        if self.model_step_signals < 1:
+            raise ValueError(f"model_step_signals must be >= 1, got {self.model_step_signals}")
         if not (math.isfinite(self.model_step_hold_s) and self.model_step_hold_s >= 0.0):
             raise ValueError(f"model_step_hold_s must be >= 0 s, got {self.model_step_hold_s}")
         if not (math.isfinite(self.common_mode_abrupt_s) and self.common_mode_abrupt_s >= 0.0):

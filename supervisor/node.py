@@ -584,13 +584,16 @@ class Supervisor:
     def _model_stepped(self, z1s: Sequence[float | None] | None,
                        z2s: Sequence[float | None] | None,
                        zvs: Sequence[float | None] | None) -> bool:
-        """Whether the model stepped within ``model_step_hold_s``: the virtual value of a fit
-        signal moved in one frame by more than ``model_step_sigma`` x sigma_a, and by as
-        much beyond its live channels' mean. A tuner roll-back moves the model at once
+        """Whether the model stepped within ``model_step_hold_s``: the virtual values of at
+        least ``model_step_signals`` fit signals moved in one frame by more than
+        ``model_step_sigma`` x sigma_a, by as much beyond their live channels' mean, and
+        away from it. A tuner roll-back moves the model at once
         (seed 1 eq. 13: 0.8 % of compressor and 1.1 % of compressor-turbine efficiency
         moved ngg, npt, p3, t3, texh by 6-12 sigma_a in one frame on
         ``acceptance_component`` 00224), and the engine's readings do not: that departure
-        is the model's, not the sensors'."""
+        is the model's, not the sensors'. (The roll-back that undoes a common-mode sensor
+        fault's absorption moved one signal that far: ``coefficients_common`` 00009,
+        00010.)"""
         cfg = self.config
         prev, self._step_ref = self._step_ref, None
         if z1s is None or z2s is None or zvs is None:
@@ -603,16 +606,20 @@ class Supervisor:
             v = zvs[j]
             ref.append(None if v is None or not zs else (v, sum(zs) / len(zs)))
         if prev is not None and prev[0] == self.k - 1:
+            away = 0
             for n, j in enumerate(self._fit_index):
                 a, b = prev[1][n], ref[n]
                 if a is None or b is None:
                     continue
-                # The model moved, and not with the readings (a step of both channels'
-                # readings is theirs: a common-mode sensor fault, never held here).
+                # The model moved, not with the readings (a step of both channels'
+                # readings is theirs: a common-mode sensor fault, never held here), and
+                # away from them.
                 dv, limit = b[0] - a[0], cfg.model_step_sigma * self.diag[SIGNALS[j]].th.sigma_a
-                if abs(dv) > limit and abs(dv - (b[1] - a[1])) > limit:
-                    self._k_model_step = self.k
-                    break
+                if (abs(dv) > limit and abs(dv - (b[1] - a[1])) > limit
+                        and abs(b[1] - b[0]) > abs(a[1] - a[0])):
+                    away += 1
+            if away >= cfg.model_step_signals:
+                self._k_model_step = self.k
         self._step_ref = (self.k, ref)
         return self.k - self._k_model_step <= self._step_hold
 

@@ -527,22 +527,26 @@ def test_anchor_after_one_channel_isolated_leaves_the_healthy_channel_alone() ->
     assert d.state == ["hard", "ok"] and d.last_r_soft[1] < 4.0
 
 
-def _model_step_rig(virtual_step: float, reading_step: float, k0: int = 1500):
-    """A SynthRig whose t3 model (virtual value) steps by ``virtual_step`` and whose t3
-    readings (both channels) step by ``reading_step`` at frame ``k0``; the frames of its
-    isolations of t3."""
+def _model_step_rig(virtual_step: float, reading_step: float, also_p3: bool = True,
+                    k0: int = 1500):
+    """A SynthRig whose t3 model (virtual value) steps by ``virtual_step`` (with
+    ``also_p3`` the p3 model too, by as many sigma_a, for that frame) and whose t3 readings
+    (both channels) step by ``reading_step`` at frame ``k0``; the frames of its isolations
+    of t3."""
     import msgspec
-    from supervisor_synth import SynthRig, step_fault
+    from supervisor_synth import SIGMA_A, SynthRig, step_fault
 
     class Rig(SynthRig):
         def frame_inputs(self, k: int):  # type: ignore[no-untyped-def]
             inp = super().frame_inputs(k)
             if inp.virtual is None or k < k0:
                 return inp
-            v = msgspec.structs.replace(inp.virtual, values={
-                **msgspec.structs.asdict(inp.virtual.values),
-                "t3": inp.virtual.values.t3 + virtual_step})
-            return msgspec.structs.replace(inp, virtual=v)
+            vals = msgspec.structs.asdict(inp.virtual.values)
+            vals["t3"] += virtual_step
+            if also_p3 and k == k0:  # one frame: p3's filtered residuals hardly move
+                vals["p3"] += virtual_step / SIGMA_A["t3"] * SIGMA_A["p3"]
+            return msgspec.structs.replace(inp, virtual=msgspec.structs.replace(
+                inp.virtual, values=vals))
 
     rig = Rig(seed=4, common={"t3": step_fault(k0, reading_step)})
     rig.run(k0 + 400)
@@ -550,15 +554,20 @@ def _model_step_rig(virtual_step: float, reading_step: float, k0: int = 1500):
 
 
 def test_a_step_of_the_model_is_not_a_common_mode_fault_of_the_sensors() -> None:
-    # The model jumps 12 sigma_a (a tuner roll-back, seed 1 eq. 13), the readings do not:
-    # no common-mode declaration for model_step_hold_s; the offset that stays is then
-    # judged as before (a component test, had it explained it, would have taken it).
+    # The model jumps 12 sigma_a away from two signals' readings at once (a tuner roll-back,
+    # seed 1 eq. 13; p3 comes back the next frame), the readings do not: no common-mode
+    # declaration for
+    # model_step_hold_s; the offset that stays is then judged as before (a component test,
+    # had it explained it, would have taken it).
     from supervisor_synth import SIGMA_A
 
     hold = 100  # model_step_hold_s, 1 s at 100 Hz
     ks = _model_step_rig(-12.0 * SIGMA_A["t3"], 0.0)
     assert ks and min(ks) > 1500 + hold
-    # Both channels' readings stepping by as much are a sensor fault, declared at once.
+    # The model stepping on t3 alone (a roll-back undoing a sensor's absorption) and both
+    # channels' readings stepping are sensor faults, declared at once.
+    ks = _model_step_rig(-12.0 * SIGMA_A["t3"], 0.0, also_p3=False)
+    assert ks and max(ks) <= 1500 + 10
     ks = _model_step_rig(0.0, 12.0 * SIGMA_A["t3"])
     assert ks and max(ks) <= 1500 + 10
 
