@@ -201,6 +201,10 @@ class SignalDiagnoser:
         self._seq_last: int | None = None  # the channel the test placed the change on last
         self.sequential_alarm = False  # the sequential test is in alarm
         self.sequential_hold = False  # triplex, in alarm or on its way: the tuner is held
+        self.disagreeing = False  # the cross-check over its threshold for its persistence
+        # Channels reading outside the span that the other channel and the model corroborate
+        # (the engine beyond the transducer's range: not isolated), this frame.
+        self.beyond_range: tuple[int, ...] = ()
         self._witness_now: float | None = None  # duplex: the witness's reference, this frame
 
     # -- one frame ---------------------------------------------------------------------------
@@ -228,12 +232,18 @@ class SignalDiagnoser:
         confirmed_by = ""
 
         valid = [False, False]
+        beyond: list[int] = []
         for i in range(2):
             zi = z[i]
             if zi is None:
                 continue
             if not in_range(zi, self._spec.range_min, self._spec.range_max):
                 self.last_in_range[i] = False
+                if self._engine_beyond_range(i, z, z_virtual):
+                    # The engine, not the sensor: the reading is judged as any other.
+                    beyond.append(i + 1)
+                    valid[i] = True
+                    continue
                 if self.state[i] != "hard":
                     self.state[i] = "hard"
                     isolated.append(Isolation(i + 1, "hard", "out_of_range", NOT_AVAILABLE))
@@ -241,6 +251,7 @@ class SignalDiagnoser:
                 continue
             self.last_in_range[i] = True
             valid[i] = True
+        self.beyond_range = tuple(beyond)
 
         # Residuals (raw for the record, filtered per class for the decisions).
         sigma, sigma_a = th.sigma, th.sigma_a
@@ -272,8 +283,10 @@ class SignalDiagnoser:
                     e_soft[i] = y / sigma_a
                     r_hard[i] = abs(self._hard_filter[i].update(e)) / sigma_a
         if (self._anchor is not None and e_raw[0] is not None and e_raw[1] is not None
+                and self.state[0] != "hard" and self.state[1] != "hard"
                 and r_cc <= th.cc_threshold and r_ccs <= cfg.soft_cross_check):
             # The channels agree: the anchor follows their mean (the stale model's offset).
+            # (Never with an isolated channel in it: its reading is not the engine's.)
             self._anchor += self._anchor_alpha * (0.5 * (e_raw[0] + e_raw[1]))
         self.last_r_ccs = r_ccs
         self.last_r_cc = r_cc_f
@@ -350,12 +363,14 @@ class SignalDiagnoser:
         if both:
             self._cc_count = n = _persist(self._cc_count, r_cc_f > th.cc_threshold,
                                           r_cc_f < self._release.cc)
-            if n >= cfg.cross_check.persistence:
+            self.disagreeing = n >= cfg.cross_check.persistence
+            if self.disagreeing:
                 confirmed_by = confirmed_by or "cross_check"
                 if not have_virtual and not self.unresolved:
                     self.unresolved = unresolved_now = True
         else:
             self._cc_count = 0
+            self.disagreeing = False
 
         if cand is None and hold is None:
             # Nothing points anywhere (most frames): every count is released.
@@ -546,6 +561,26 @@ class SignalDiagnoser:
         out[j] = (moved if j == 0 else -moved) / self.th.sigma_a
         return out
 
+    def _engine_beyond_range(self, i: int, z: tuple[float | None, float | None],
+                             z_virtual: float | None) -> bool:
+        """Whether channel ``i``'s reading outside the transducer's span is the engine's
+        (a real overspeed, say) rather than a sensor fault: a finite reading that the other
+        channel, when live, agrees with within ``beyond_range_cc`` x the cross-check
+        threshold (sigma), and the model, when there is one, within tau_max (x sigma_a).
+        A channel alone out of range, the other reading elsewhere or the model
+        disagreeing, stays a sensor fault. (Never on a channel already hard.)"""
+        zi = z[i]
+        if self.state[i] == "hard" or zi is None or not math.isfinite(zi):
+            return False
+        th = self.th
+        zj = z[1 - i]
+        if zj is not None and math.isfinite(zj) and self.state[1 - i] != "hard":
+            if abs(zi - zj) > self.config.beyond_range_cc * th.cc_threshold * th.sigma:
+                return False
+        elif z_virtual is None:
+            return False  # nothing corroborates it
+        return z_virtual is None or abs(zi - z_virtual) <= th.tau_max * th.sigma_a
+
     def _anchor_offset(self, on: bool) -> float:
         """The anchor in force this frame (0 when off). On its first frame it starts at the
         channels' soft-filtered mean residual and the filters are moved by it, so the
@@ -554,7 +589,11 @@ class SignalDiagnoser:
         filters = (*self._soft_filter, *self._hard_filter)
         if on:
             if self._anchor is None:
-                ys = [f.y for f in self._soft_filter if f.y is not None]
+                # The live channels' offset only: an isolated channel's residual (a stuck
+                # or scaled reading, tens of sigma_a) would move the anchor half-way to it
+                # and push the healthy channel's anchored residual over tau_max.
+                ys = [f.y for f, st in zip(self._soft_filter, self.state, strict=True)
+                      if f.y is not None and st != "hard"]
                 self._anchor = a0 = sum(ys) / len(ys) if ys else 0.0
                 for f in filters:
                     if f.y is not None:

@@ -28,6 +28,7 @@ channels' mean and adapted at steady points; its summary goes in
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from operator import attrgetter
 from typing import Any
 
@@ -45,7 +46,7 @@ from bus.messages import (
     SignalStates,
     VirtualEstimate,
 )
-from bus.signals import LANES, SIGNALS
+from bus.signals import LANES, SIGNAL_SPECS, SIGNALS
 from supervisor.actuator import ActuatorCheck
 from supervisor.coefficients.engine import DEFAULT_CALIBRATION_PATH, load_engine_calibration
 from supervisor.coefficients.online import OnlineCoefficients
@@ -156,6 +157,14 @@ class Supervisor(LaneHealth, ResetDesk, Decisions):
                 config.frame_rate_hz, config.component)
         self._fit_index = tuple(SIGNALS.index(s) for s in FIT_SIGNALS)
         self._e_mean: list[float | None] = [None] * len(FIT_SIGNALS)
+        # The last frame's (virtual, live channels' mean) per fit signal, and the latest
+        # frame the model stepped (Supervisor._model_stepped).
+        self._step_ref: tuple[int, list[tuple[float, float] | None]] | None = None
+        self._k_model_step = -(10 ** 9)
+        self._step_hold = round(config.model_step_hold_s * config.frame_rate_hz)
+        # Signals whose engine is beyond the transducer's span: [event kind, extreme value,
+        # frames back inside] (Supervisor._beyond_range).
+        self._beyond: dict[str, list[Any]] = {}
         self.actuator = ActuatorCheck(config.frame_rate_hz)  # supervisor/actuator.py
 
     def _start_coefficients(self) -> None:
@@ -272,9 +281,12 @@ class Supervisor(LaneHealth, ResetDesk, Decisions):
         if lanes_held is not None:
             release_lanes(self.lanes, self.k, lanes_held)
         if not marked:
-            events += [self._event("actuator_fault", t_wall, **d) for d in self.actuator.step(
-                self.k, inputs.sensors, inputs.actuator, self.active_lane,
-                self.actuator.lvdt_sources())]
+            act = self.actuator
+            found = act.step(self.k, inputs.sensors, inputs.actuator, self.active_lane,
+                             act.lvdt_sources(), self._wf_channels())
+            if act.flow_notice is not None:
+                events.append(self._event("actuator_check", t_wall, **act.flow_notice))
+            events += [self._event("actuator_fault", t_wall, **d) for d in found]
         answers = self._handle_requests(inputs.requests, events, t_wall)
         self._decide(events, t_wall, virtual is not None)
         self.kappa = kappa = self._kappa(virtual is not None)
@@ -437,7 +449,7 @@ class Supervisor(LaneHealth, ResetDesk, Decisions):
         # not know), and no signal is declared common-mode on it (previous frame's patterns).
         diag = self.diag
         model_wide = sum([d.common_pattern for d in diag.values()]) >= 2
-        unproven = model_wide or bool(self.outside)
+        unproven = model_wide or bool(self.outside) or self._model_stepped(z1s, z2s, zvs)
         # Signals with a channel soft or hard, or out of the tuner (previous frame): the
         # others' common-mode indications need an abrupt departure of their readings.
         kappa = self.kappa
@@ -475,6 +487,8 @@ class Supervisor(LaneHealth, ResetDesk, Decisions):
                                           r_cc=_pub(st.r_cc), note=note))
             if d.common_pattern and (model_wide or d.model_disagreement):
                 disagreeing.append(s)
+            if d.beyond_range or s in self._beyond:
+                self._beyond_range(s, d, z1, z2, zv, events, t_wall)
         disagreeing.sort()
         if disagreeing and any(s not in self.model_disagreement for s in disagreeing):
             events.append(self._event(
@@ -484,6 +498,99 @@ class Supervisor(LaneHealth, ResetDesk, Decisions):
                         "channels agree; a protected signal is not overruled by the model")))
         self.model_disagreement = disagreeing
         return r_cc, r_a, r_f
+
+    def _beyond_range(self, s: str, d: SignalDiagnoser, z1: float | None, z2: float | None,
+                      zv: float | None, events: list[Event], t_wall: float) -> None:
+        """An engine beyond a transducer's span, both channels and the model agreeing
+        (:meth:`SignalDiagnoser._engine_beyond_range`): ``overspeed`` for a speed above its
+        span, ``engine_out_of_range`` otherwise, when it begins and (``state`` ``ended``)
+        once every reading has been back inside for ``beyond_range_end_s``."""
+        spec = SIGNAL_SPECS[s]
+        if d.beyond_range:
+            zs = [z for c, z in ((1, z1), (2, z2)) if c in d.beyond_range and z is not None]
+            value = sum(zs) / len(zs)
+            held = self._beyond.get(s)
+            if held is None:
+                above = value > spec.range_max
+                kind = "overspeed" if above and s in ("ngg", "npt") else "engine_out_of_range"
+                events.append(self._event(
+                    kind, t_wall, signal=s, state="begun", value=value,
+                    limit=spec.range_max if above else spec.range_min,
+                    channels=list(d.beyond_range), virtual=zv,
+                    action="no sensor isolated, no lane switched: both channels and the "
+                           "model agree"))
+                held = [kind, value, 0]
+            held[1] = max(held[1], value) if value > spec.range_max else min(held[1], value)
+            held[2] = 0
+            self._beyond[s] = held
+            return
+        held = self._beyond[s]
+        held[2] += 1
+        if held[2] >= round(self.config.beyond_range_end_s * self.config.frame_rate_hz):
+            del self._beyond[s]
+            events.append(self._event(held[0], t_wall, signal=s, state="ended",
+                                      extreme=held[1]))
+
+    def _model_stepped(self, z1s: Sequence[float | None] | None,
+                       z2s: Sequence[float | None] | None,
+                       zvs: Sequence[float | None] | None) -> bool:
+        """Whether the model stepped within ``model_step_hold_s``: the virtual values of at
+        least ``model_step_signals`` fit signals moved in one frame by more than
+        ``model_step_sigma`` x sigma_a, by as much beyond their live channels' mean, and
+        away from it. A tuner roll-back moves the model at once
+        (seed 1 eq. 13: 0.8 % of compressor and 1.1 % of compressor-turbine efficiency
+        moved ngg, npt, p3, t3, texh by 6-12 sigma_a in one frame on
+        ``acceptance_component`` 00224), and the engine's readings do not: that departure
+        is the model's, not the sensors'. (The roll-back that undoes a common-mode sensor
+        fault's absorption moved one signal that far: ``coefficients_common`` 00009,
+        00010.)"""
+        cfg = self.config
+        prev, self._step_ref = self._step_ref, None
+        if z1s is None or z2s is None or zvs is None:
+            return self.k - self._k_model_step <= self._step_hold
+        ref: list[tuple[float, float] | None] = []
+        for j in self._fit_index:
+            d = self.diag[SIGNALS[j]]
+            zs = [z for z, st in ((z1s[j], d.state[0]), (z2s[j], d.state[1]))
+                  if st != "hard" and z == z]
+            v = zvs[j]
+            ref.append(None if v is None or not zs else (v, sum(zs) / len(zs)))
+        if prev is not None and prev[0] == self.k - 1:
+            away = 0
+            for n, j in enumerate(self._fit_index):
+                a, b = prev[1][n], ref[n]
+                if a is None or b is None:
+                    continue
+                # The model moved, not with the readings (a step of both channels'
+                # readings is theirs: a common-mode sensor fault, never held here), and
+                # away from them.
+                dv, limit = b[0] - a[0], cfg.model_step_sigma * self.diag[SIGNALS[j]].th.sigma_a
+                if (abs(dv) > limit and abs(dv - (b[1] - a[1])) > limit
+                        and abs(b[1] - b[0]) > abs(a[1] - a[0])):
+                    away += 1
+            if away >= cfg.model_step_signals:
+                self._k_model_step = self.k
+        self._step_ref = (self.k, ref)
+        return self.k - self._k_model_step <= self._step_hold
+
+    def _wf_channels(self) -> tuple[str, str]:
+        """The sensor logic's word on each wf channel for the actuator's flow check
+        (:meth:`ActuatorCheck.step`): ``isolated`` (soft or hard), ``suspect`` (its
+        analytical residual over tau_min, or the channels' disagreement not placed yet: the
+        cross-check confirmed, the filtered difference over ``soft_cross_check``, the
+        sequential test in alarm, unresolved) or ``use``."""
+        d = self.diag["wf"]
+        th = d.th
+        both = d.state[0] == "ok" and d.state[1] == "ok"
+        unplaced = d.unresolved or d.sequential_alarm or (both and (
+            d.disagreeing or d.last_r_ccs > self.config.soft_cross_check))
+        out = ["use", "use"]
+        for i in range(2):
+            if d.state[i] != "ok":
+                out[i] = "isolated"
+            elif unplaced or d.last_r_soft[i] > th.tau_min:
+                out[i] = "suspect"
+        return out[0], out[1]
 
     # -- component faults ------------------------------------------------------------------
     def _test_component(self, inputs: SupervisorInputs, virtual: VirtualEstimate | None,

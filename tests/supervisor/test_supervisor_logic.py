@@ -502,3 +502,101 @@ def test_witnessed_move_leaves_the_tuner_only_when_the_model_sees_it_too() -> No
     ramp = lambda k: 700.0 + 0.2 * k  # noqa: E731 - the engine moves 80 (40 sigma_a)
     assert not any(after_hard(lambda x: 760.0, lambda k, x: x, ramp))
     assert not any(after_hard(lambda x: 1.0857 * x + rng.normal(), lambda k, x: x, ramp))
+
+
+def test_anchor_after_one_channel_isolated_leaves_the_healthy_channel_alone() -> None:
+    # Channel 1 isolated hard on a stuck-like offset of 60 (r_a 30), channel 2 healthy on an
+    # exact model; then the tuner re-acquires after a component call (anchored residuals).
+    # The anchor is the live channel's offset, not the mean with the isolated one: half of
+    # 60 would put channel 2's anchored residual at 15 sigma_a, over tau_max.
+    d = _diagnoser()
+    rng = np.random.default_rng(21)
+    _feed(d, 100, rng)
+    _feed(d, 100, rng, b1=60.0)
+    assert d.state == ["hard", "ok"]
+    iso = []
+    for _ in range(500):
+        st = d.step((760.0 + rng.normal(), 700.0 + rng.normal()), 700.0,
+                    hold_common=True, anchored=True)
+        iso += st.isolated
+        assert d.last_r_soft[1] < 4.0
+    assert iso == [] and d.state == ["hard", "ok"]
+    # Released, the residuals are back against the model itself.
+    for _ in range(50):
+        d.step((760.0 + rng.normal(), 700.0 + rng.normal()), 700.0)
+    assert d.state == ["hard", "ok"] and d.last_r_soft[1] < 4.0
+
+
+def _model_step_rig(virtual_step: float, reading_step: float, also_p3: bool = True,
+                    k0: int = 1500):
+    """A SynthRig whose t3 model (virtual value) steps by ``virtual_step`` (with
+    ``also_p3`` the p3 model too, by as many sigma_a, for that frame) and whose t3 readings
+    (both channels) step by ``reading_step`` at frame ``k0``; the frames of its isolations
+    of t3."""
+    import msgspec
+    from supervisor_synth import SIGMA_A, SynthRig, step_fault
+
+    class Rig(SynthRig):
+        def frame_inputs(self, k: int):  # type: ignore[no-untyped-def]
+            inp = super().frame_inputs(k)
+            if inp.virtual is None or k < k0:
+                return inp
+            vals = msgspec.structs.asdict(inp.virtual.values)
+            vals["t3"] += virtual_step
+            if also_p3 and k == k0:  # one frame: p3's filtered residuals hardly move
+                vals["p3"] += virtual_step / SIGMA_A["t3"] * SIGMA_A["p3"]
+            return msgspec.structs.replace(inp, virtual=msgspec.structs.replace(
+                inp.virtual, values=vals))
+
+    rig = Rig(seed=4, common={"t3": step_fault(k0, reading_step)})
+    rig.run(k0 + 400)
+    return [e.k for e in rig.events("fault_isolated") if e.detail["signal"] == "t3"]
+
+
+def test_a_step_of_the_model_is_not_a_common_mode_fault_of_the_sensors() -> None:
+    # The model jumps 12 sigma_a away from two signals' readings at once (a tuner roll-back,
+    # seed 1 eq. 13; p3 comes back the next frame), the readings do not: no common-mode
+    # declaration for
+    # model_step_hold_s; the offset that stays is then judged as before (a component test,
+    # had it explained it, would have taken it).
+    from supervisor_synth import SIGMA_A
+
+    hold = 100  # model_step_hold_s, 1 s at 100 Hz
+    ks = _model_step_rig(-12.0 * SIGMA_A["t3"], 0.0)
+    assert ks and min(ks) > 1500 + hold
+    # The model stepping on t3 alone (a roll-back undoing a sensor's absorption) and both
+    # channels' readings stepping are sensor faults, declared at once.
+    ks = _model_step_rig(-12.0 * SIGMA_A["t3"], 0.0, also_p3=False)
+    assert ks and max(ks) <= 1500 + 10
+    ks = _model_step_rig(0.0, 12.0 * SIGMA_A["t3"])
+    assert ks and max(ks) <= 1500 + 10
+
+
+def _beyond(z1: float, z2: float, zv: float | None, n: int = 50) -> SignalDiagnoser:
+    d = SignalDiagnoser("npt", SignalThresholds(sigma=3.0, sigma_a=4.5, tau_min=14.0,
+                                                tau_max=58.0), SupervisorConfig())
+    rng = np.random.default_rng(8)
+    for _ in range(100):
+        d.step((8000.0 + 3 * rng.normal(), 8000.0 + 3 * rng.normal()), 8000.0)
+    for k in range(n):
+        d.step((z1 + 10 * k + 3 * rng.normal(), z2 + 10 * k + 3 * rng.normal()),
+               None if zv is None else zv + 10 * k)
+    return d
+
+
+def test_an_engine_beyond_the_span_is_not_a_sensor_fault() -> None:
+    # npt span 0-9000 rpm. Both channels and the model over it together: the engine.
+    d = _beyond(9005.0, 9002.0, 9010.0)
+    assert d.state == ["ok", "ok"] and d.beyond_range == (1, 2)
+    # One channel over the span, the other just inside and agreeing: the same.
+    d = _beyond(9001.0, 8996.0, 9000.0, n=1)
+    assert d.state == ["ok", "ok"] and d.beyond_range == (1,)
+    # Without a model, the two agreeing channels corroborate each other.
+    assert _beyond(9005.0, 9002.0, None).state == ["ok", "ok"]
+    # A channel alone out of the span, the other where the model is: a sensor fault.
+    d = _beyond(9900.0, 8000.0, 8000.0, n=1)
+    assert d.state == ["hard", "ok"] and d.beyond_range == ()
+    # Both channels forced to the same reading out of the span, the model elsewhere: both
+    # are sensor faults (a common out-of-range fault, not the engine).
+    d = _beyond(9900.0, 9900.0, 8000.0, n=1)
+    assert d.state == ["hard", "hard"]
