@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+from operator import attrgetter
 from typing import Any
 
 import msgspec
@@ -15,10 +17,12 @@ from bus.messages import (
     Event,
     LaneCommand,
     LaneStatus,
+    PerSignal,
     SensorFrame,
     VirtualEstimate,
 )
 from bus.requests import Answer
+from bus.signals import SIGNALS
 
 
 class SupervisorInputs(Struct, frozen=True):
@@ -46,3 +50,30 @@ class SupervisorOutputs(Struct, frozen=True):
     assignment: Assignment
     events: list[Event]
     answers: list[Answer] = msgspec.field(default_factory=list)  # one per request, in order
+
+
+def _finite(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def number(x: Any, missing: float | None) -> float | None:
+    """``x`` as a float when it is a finite number (not a bool), else ``missing``."""
+    if type(x) is float:  # what the plant sends: the check of _finite in one test
+        return x if math.isfinite(x) else missing
+    return float(x) if _finite(x) else missing
+
+
+_SIGNAL_FIELDS = attrgetter(*SIGNALS)
+
+
+def readings(values: Any, missing: float | None) -> tuple[float | None, ...] | None:
+    """Every signal of SIGNALS in a frame's values, each as :func:`number` reads it (None
+    without values). A per-signal struct is read in one call (absent fields are UNSET, which
+    :func:`number` turns into ``missing`` like an absent key)."""
+    if values is None:
+        return None
+    raw = (_SIGNAL_FIELDS(values) if isinstance(values, PerSignal)
+           else [values.get(s) for s in SIGNALS])
+    # x - x == 0.0: a finite float, returned as it is (the float path of _number inline).
+    return tuple([x if type(x) is float and x - x == 0.0 else number(x, missing)
+                  for x in raw])

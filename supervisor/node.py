@@ -28,34 +28,30 @@ channels' mean and adapted at steady points; its summary goes in
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from operator import attrgetter
 from typing import Any
 
-from bus.errors import UserError
 from bus.messages import (
     RESIDUAL_MAX,
     Assignment,
     Diagnosis,
     Event,
-    PerSignal,
-    SensorFrame,
     SignalChannels,
     SignalKappa,
     SignalSources,
     SignalStates,
     VirtualEstimate,
 )
-from bus.signals import LANES, SIGNAL_SPECS, SIGNALS
+from bus.signals import LANES, SIGNALS
 from supervisor.actuator import ActuatorCheck
-from supervisor.coefficients.engine import DEFAULT_CALIBRATION_PATH, load_engine_calibration
 from supervisor.coefficients.online import OnlineCoefficients
 from supervisor.component import FIT_SIGNALS, ComponentTest
 from supervisor.config import SupervisorConfig, Thresholds
 from supervisor.decisions import Decisions
-from supervisor.frame import SupervisorInputs, SupervisorOutputs
+from supervisor.engine_faults import EngineFaults
+from supervisor.frame import SupervisorInputs, SupervisorOutputs, readings
 from supervisor.lane_health import LaneHealth, LaneWatch
 from supervisor.logic import SignalDiagnoser
+from supervisor.plausibility import Plausibility
 from supervisor.resets import ResetDesk
 from supervisor.residuals import lowpass_alpha
 from supervisor.rig_timing import RigTimingWatch, hold_diagnosers, hold_lanes, release_lanes
@@ -65,41 +61,10 @@ SRC = "supervisor"
 __all__ = ["Supervisor", "SupervisorInputs", "SupervisorOutputs", "make_supervisor"]
 
 
-def _finite(x: Any) -> bool:
-    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
-
-
-def _number(x: Any, missing: float | None) -> float | None:
-    """``x`` as a float when it is a finite number (not a bool), else ``missing``."""
-    if type(x) is float:  # what the plant sends: the check of _finite in one test
-        return x if math.isfinite(x) else missing
-    return float(x) if _finite(x) else missing
-
-
-_SIGNAL_FIELDS = attrgetter(*SIGNALS)
-
-
-def _readings(values: Any, missing: float | None) -> tuple[float | None, ...] | None:
-    """Every signal of SIGNALS in a frame's values, each as :func:`_number` reads it (None
-    without values). A per-signal struct is read in one call (absent fields are UNSET, which
-    :func:`_number` turns into ``missing`` like an absent key)."""
-    if values is None:
-        return None
-    raw = (_SIGNAL_FIELDS(values) if isinstance(values, PerSignal)
-           else [values.get(s) for s in SIGNALS])
-    # x - x == 0.0: a finite float, returned as it is (the float path of _number inline).
-    return tuple([x if type(x) is float and x - x == 0.0 else _number(x, missing)
-                  for x in raw])
-
-
 _NO_READINGS = (None,) * len(SIGNALS)
-_ALL_OWN = dict.fromkeys(SIGNALS, "own")
-_BOTH_HARD = ["hard", "hard"]
-_BOTH_CHANNELS = dict.fromkeys(SIGNALS, (1, 2))
-_INF = math.inf
 
 
-class Supervisor(LaneHealth, ResetDesk, Decisions):
+class Supervisor(Plausibility, EngineFaults, LaneHealth, ResetDesk, Decisions):
     """Residuals, isolation, lane health and the assignment; see the module docstring."""
 
     def __init__(self, config: SupervisorConfig, thresholds: Thresholds) -> None:
@@ -166,29 +131,6 @@ class Supervisor(LaneHealth, ResetDesk, Decisions):
         # frames back inside] (Supervisor._beyond_range).
         self._beyond: dict[str, list[Any]] = {}
         self.actuator = ActuatorCheck(config.frame_rate_hz)  # supervisor/actuator.py
-
-    def _start_coefficients(self) -> None:
-        """Load the calibration and build the monitor; any failure turns it off (an event)."""
-        cc = self.config.coefficients
-        path = cc.calibration or str(DEFAULT_CALIBRATION_PATH)
-        if not cc.enabled:
-            self.coef_status = {"state": "off", "reason": "disabled in the configuration"}
-            return
-        try:
-            cal = load_engine_calibration(path)
-            self.coef = OnlineCoefficients(cal, cc, self.config.frame_rate_hz)
-        except (UserError, ValueError) as exc:
-            self.coef_status = {"state": "off", "reason": str(exc), "calibration": path}
-            return
-        unknown = [s for s in self.coef.fed if s not in self.diag]
-        if unknown:
-            self.coef = None
-            self.coef_status = {"state": "off", "calibration": path,
-                                "reason": f"models need unmeasured signals {unknown}"}
-            return
-        self._fed_index = tuple(SIGNALS.index(s) for s in self.coef.fed)
-        self.coef_status = {"state": "on", "calibration": path,
-                            "outputs": list(self.coef.outputs)}
 
     def stats(self) -> dict[str, int]:
         """Counts for the node's report: the frames the host made late (rig_timing)."""
@@ -370,63 +312,6 @@ class Supervisor(LaneHealth, ResetDesk, Decisions):
             held = self._channels_msg = (dict(self.channels), SignalChannels(**self.channels))
         return held[1]
 
-    # -- operating envelope ----------------------------------------------------------------
-    def _check_envelope(self, frames: tuple[SensorFrame | None, SensorFrame | None],
-                        events: list[Event], t_wall: float) -> None:
-        """Low-passed t0, p0, pe against the calibrated envelope: an event on leaving it.
-
-        A reading is outside once its filtered value is beyond the range by more than
-        ``envelope_margin`` of the range's width, and back inside once within the range.
-        """
-        env = self.thresholds.envelope
-        if not env:
-            return
-        margin = self.config.envelope_margin
-        for name, (lo, hi) in env.items():
-            x = None
-            for f in frames:  # non-redundant: both frames carry the same reading
-                x = None if f is None else _number(f.values.get(name), None)
-                if x is not None:
-                    break
-            if x is None:
-                continue
-            y = self._env_y.get(name)
-            y = x if y is None else y + self._env_alpha * (x - y)
-            self._env_y[name] = y
-            tol = margin * (hi - lo)
-            if name not in self.outside and not lo - tol <= y <= hi + tol:
-                self.outside[name] = y
-                events.append(self._event(
-                    "outside_envelope", t_wall, reading=name, value=y, low=lo, high=hi,
-                    action="no common-mode declarations until back inside"))
-            elif name in self.outside and lo <= y <= hi:
-                del self.outside[name]
-                events.append(self._event("inside_envelope", t_wall, reading=name, value=y,
-                                          low=lo, high=hi))
-
-    # -- virtual estimate ------------------------------------------------------------------
-    def _check_virtual(self, v: VirtualEstimate | None, events: list[Event],
-                       t_wall: float) -> VirtualEstimate | None:
-        cfg = self.config
-        ok = (v is not None and self.k - v.k <= cfg.virtual_stale_frames
-              and v.status in cfg.virtual_ready_status)
-        if ok and not self.virtual_ok:
-            # (Re)start the settle time: after a dropout the estimate may have been
-            # re-initialised from a nominal engine.
-            self.virtual_ready_k = self.k
-            self.virtual_seen = True
-            if self.k > cfg.lane.startup_grace_frames or self.epoch_history:
-                events.append(self._event("virtual_restored", t_wall,
-                                          status=v.status))  # type: ignore[union-attr]
-        elif not ok and self.virtual_ok:
-            why = ("no estimate" if v is None else
-                   f"stale (frame {v.k})" if self.k - v.k > cfg.virtual_stale_frames else
-                   f"status {v.status}")
-            events.append(self._event("virtual_lost", t_wall, reason=why,
-                                      fallback="cross-check only, conservative mode"))
-        self.virtual_ok = ok
-        return v if ok else None
-
     # -- sensor diagnosis ------------------------------------------------------------------
     def _diagnose(self, inputs: SupervisorInputs, virtual: VirtualEstimate | None,
                   events: list[Event], t_wall: float
@@ -437,9 +322,9 @@ class Supervisor(LaneHealth, ResetDesk, Decisions):
         frames = inputs.sensors
         f1 = frames[0] if len(frames) > 0 else None
         f2 = frames[1] if len(frames) > 1 else None
-        self._z = z1s, z2s = (_readings(None if f1 is None else f1.values, math.nan),
-                              _readings(None if f2 is None else f2.values, math.nan))
-        zvs = _readings(virtual.values if virtual is not None else None, None)
+        self._z = z1s, z2s = (readings(None if f1 is None else f1.values, math.nan),
+                              readings(None if f2 is None else f2.values, math.nan))
+        zvs = readings(virtual.values if virtual is not None else None, None)
         r_cc: dict[str, float] = {}
         r_a: dict[str, tuple[float, float]] = {}
         r_f: dict[str, tuple[float, float]] = {}
@@ -498,225 +383,6 @@ class Supervisor(LaneHealth, ResetDesk, Decisions):
                         "channels agree; a protected signal is not overruled by the model")))
         self.model_disagreement = disagreeing
         return r_cc, r_a, r_f
-
-    def _beyond_range(self, s: str, d: SignalDiagnoser, z1: float | None, z2: float | None,
-                      zv: float | None, events: list[Event], t_wall: float) -> None:
-        """An engine beyond a transducer's span, both channels and the model agreeing
-        (:meth:`SignalDiagnoser._engine_beyond_range`): ``overspeed`` for a speed above its
-        span, ``engine_out_of_range`` otherwise, when it begins and (``state`` ``ended``)
-        once every reading has been back inside for ``beyond_range_end_s``."""
-        spec = SIGNAL_SPECS[s]
-        if d.beyond_range:
-            zs = [z for c, z in ((1, z1), (2, z2)) if c in d.beyond_range and z is not None]
-            value = sum(zs) / len(zs)
-            held = self._beyond.get(s)
-            if held is None:
-                above = value > spec.range_max
-                kind = "overspeed" if above and s in ("ngg", "npt") else "engine_out_of_range"
-                events.append(self._event(
-                    kind, t_wall, signal=s, state="begun", value=value,
-                    limit=spec.range_max if above else spec.range_min,
-                    channels=list(d.beyond_range), virtual=zv,
-                    action="no sensor isolated, no lane switched: both channels and the "
-                           "model agree"))
-                held = [kind, value, 0]
-            held[1] = max(held[1], value) if value > spec.range_max else min(held[1], value)
-            held[2] = 0
-            self._beyond[s] = held
-            return
-        held = self._beyond[s]
-        held[2] += 1
-        if held[2] >= round(self.config.beyond_range_end_s * self.config.frame_rate_hz):
-            del self._beyond[s]
-            events.append(self._event(held[0], t_wall, signal=s, state="ended",
-                                      extreme=held[1]))
-
-    def _model_stepped(self, z1s: Sequence[float | None] | None,
-                       z2s: Sequence[float | None] | None,
-                       zvs: Sequence[float | None] | None) -> bool:
-        """Whether the model stepped within ``model_step_hold_s``: the virtual values of at
-        least ``model_step_signals`` fit signals moved in one frame by more than
-        ``model_step_sigma`` x sigma_a, by as much beyond their live channels' mean, and
-        away from it. A tuner roll-back moves the model at once
-        (seed 1 eq. 13: 0.8 % of compressor and 1.1 % of compressor-turbine efficiency
-        moved ngg, npt, p3, t3, texh by 6-12 sigma_a in one frame on
-        ``acceptance_component`` 00224), and the engine's readings do not: that departure
-        is the model's, not the sensors'. (The roll-back that undoes a common-mode sensor
-        fault's absorption moved one signal that far: ``coefficients_common`` 00009,
-        00010.)"""
-        cfg = self.config
-        prev, self._step_ref = self._step_ref, None
-        if z1s is None or z2s is None or zvs is None:
-            return self.k - self._k_model_step <= self._step_hold
-        ref: list[tuple[float, float] | None] = []
-        for j in self._fit_index:
-            d = self.diag[SIGNALS[j]]
-            zs = [z for z, st in ((z1s[j], d.state[0]), (z2s[j], d.state[1]))
-                  if st != "hard" and z == z]
-            v = zvs[j]
-            ref.append(None if v is None or not zs else (v, sum(zs) / len(zs)))
-        if prev is not None and prev[0] == self.k - 1:
-            away = 0
-            for n, j in enumerate(self._fit_index):
-                a, b = prev[1][n], ref[n]
-                if a is None or b is None:
-                    continue
-                # The model moved, not with the readings (a step of both channels'
-                # readings is theirs: a common-mode sensor fault, never held here), and
-                # away from them.
-                dv, limit = b[0] - a[0], cfg.model_step_sigma * self.diag[SIGNALS[j]].th.sigma_a
-                if (abs(dv) > limit and abs(dv - (b[1] - a[1])) > limit
-                        and abs(b[1] - b[0]) > abs(a[1] - a[0])):
-                    away += 1
-            if away >= cfg.model_step_signals:
-                self._k_model_step = self.k
-        self._step_ref = (self.k, ref)
-        return self.k - self._k_model_step <= self._step_hold
-
-    def _wf_channels(self) -> tuple[str, str]:
-        """The sensor logic's word on each wf channel for the actuator's flow check
-        (:meth:`ActuatorCheck.step`): ``isolated`` (soft or hard), ``suspect`` (its
-        analytical residual over tau_min, or the channels' disagreement not placed yet: the
-        cross-check confirmed, the filtered difference over ``soft_cross_check``, the
-        sequential test in alarm, unresolved) or ``use``."""
-        d = self.diag["wf"]
-        th = d.th
-        both = d.state[0] == "ok" and d.state[1] == "ok"
-        unplaced = d.unresolved or d.sequential_alarm or (both and (
-            d.disagreeing or d.last_r_ccs > self.config.soft_cross_check))
-        out = ["use", "use"]
-        for i in range(2):
-            if d.state[i] != "ok":
-                out[i] = "isolated"
-            elif unplaced or d.last_r_soft[i] > th.tau_min:
-                out[i] = "suspect"
-        return out[0], out[1]
-
-    # -- component faults ------------------------------------------------------------------
-    def _test_component(self, inputs: SupervisorInputs, virtual: VirtualEstimate | None,
-                        events: list[Event], t_wall: float) -> None:
-        """One frame of the component-fault test (docs/diagnosis.md "Component faults"):
-        both channels' mean residual per fit signal into its filter, and the test's step; a
-        ``component_fault`` event when health explains a departure."""
-        ct = self.component
-        if ct is None:
-            return
-        z1s, z2s = self._z
-        e = self._e_mean
-        zvs = None if virtual is None else _readings(virtual.values, None)
-        for n, j in enumerate(self._fit_index):
-            d = self.diag[SIGNALS[j]]
-            x = None
-            if zvs is not None and z1s is not None and z2s is not None:
-                a, b, v = z1s[j], z2s[j], zvs[j]
-                st = d.state
-                if v is None:
-                    pass
-                elif st[0] != "hard" and st[1] != "hard":
-                    # Two readings that agree (a disagreement is the one-channel rules').
-                    if (a == a and b == b and d.last_r_cc <= d.th.cc_threshold
-                            and not d.last_r_ccs > self.config.soft_cross_check):
-                        x = 0.5 * (a + b) - v
-                elif st[0] != "hard" and a == a:
-                    x = a - v
-                elif st[1] != "hard" and b == b:
-                    x = b - v
-            e[n] = x
-        ct.filter(e)
-        # Not while a signal is on its virtual copy (both channels hard): the model has lost
-        # what tunes it there, and its other residuals move with it.
-        judged = (virtual is not None and not self.outside
-                  and not any(d.state == _BOTH_HARD for d in self.diag.values()))
-        operating = None
-        health: dict[str, float] = {}
-        if judged:
-            f = next((f for f in inputs.sensors if f is not None), None)
-            if f is not None:
-                pe = _number(f.values.get("pe"), None)
-                t0 = _number(f.values.get("t0"), None)
-                p0 = _number(f.values.get("p0"), None)
-                if pe is not None and t0 is not None and p0 is not None:
-                    operating = (pe, t0, p0)
-            health = dict(virtual.health) if virtual is not None else {}
-        common = [n for n, j in enumerate(self._fit_index)
-                  if self.diag[SIGNALS[j]].common_pattern]
-        detail = ct.step(self.k, common, judged, operating, health)
-        if detail is None:
-            # (The fit signals left with one channel: no cross-check under the tuner's move.)
-            single = frozenset(n for n, s in enumerate(FIT_SIGNALS)
-                               if len(self.channels.get(s, ())) < 2)
-            detail = ct.absorbed(self.k, judged, operating, health, single)
-        if detail is None:
-            detail = ct.drift(self.k, judged, operating, health)
-        if detail is not None:
-            events.append(self._event("component_fault", t_wall, **detail))
-
-    def _confirm_component(self, events: list[Event], t_wall: float) -> None:
-        """The coefficient monitor's steady-state call on a component fault called from the
-        fast residuals: once it has ``confirm_points`` steady points taken after the call, a
-        second ``component_fault`` says whether it confirms it (its call is ``component``,
-        naming the same module or ``several``: a worn engine's losses with the new one) or
-        revises it (``revised``: another module, or a sensor bias)."""
-        ct = self.component
-        pend = None if ct is None else ct.pending_confirm
-        if ct is None or pend is None or self.coef is None:
-            return
-        pend["points"] = pend.get("points", 0) + 1
-        if pend["points"] < self.config.component.confirm_points:
-            return
-        ct.pending_confirm = None
-        r = self.coef.summary
-        call, module = str(r.get("call")), r.get("component")
-        confirmed = call == "component" and module in (pend["module"], "several")
-        events.append(self._event(
-            "component_fault", t_wall, module=module if call == "component" else pend["module"],
-            revised=not confirmed, call=call, fast_module=pend["module"],
-            by="coefficient_monitor", health=r.get("health"), points=r.get("points")))
-
-    # -- coefficient monitor ---------------------------------------------------------------
-    def _feed_coefficients(self, frames: tuple[SensorFrame | None, SensorFrame | None],
-                           events: list[Event], t_wall: float) -> None:
-        """One frame into the monitor: pe, t0 and each model's usable-channel mean."""
-        coef = self.coef
-        assert coef is not None
-        pe = t0 = p0 = math.nan
-        for f in frames:  # non-redundant: both frames carry the same reading
-            if f is not None:
-                values = f.values
-                v, w = _number(values.get("pe"), None), _number(values.get("t0"), None)
-                if v is not None and w is not None:
-                    pe, t0, p0 = v, w, _number(values.get("p0"), math.nan)  # type: ignore[assignment]
-                    break
-        ys: list[float | None] = []
-        common = self.config.coefficients.common_mode
-        z = self._z  # the frame's readings (NaN: none), as _diagnose read them
-        for s, j in zip(coef.fed, self._fed_index, strict=True):
-            chans = self.channels.get(s, ())
-            if (not chans and common
-                    and self.diag[s].last_r_cc <= self.thresholds.signals[s].cc_threshold):
-                chans = (1, 2)  # both flagged but agreeing (filtered cross-check): common mode
-            total, n = 0.0, 0
-            for c in chans:
-                zc = z[c - 1]
-                v = None if zc is None else zc[j]
-                if v is not None and v == v:
-                    total += v
-                    n += 1
-            ys.append(total / n if n else None)
-        before = coef.call
-        changed = coef.push(pe, t0, ys, p0) and coef.call != before
-        point = coef.take_point()
-        if point is not None:
-            events.append(self._event("coefficient_point", t_wall, **point))
-            if point.get("status") == "used":
-                self._confirm_component(events, t_wall)
-        if changed:
-            r = coef.summary
-            events.append(self._event(
-                "coefficient_call", t_wall, call=r["call"], previous=before,
-                signal=r["signal"], delta=r["delta"], component=r["component"],
-                detected=r["detected"], points=r["points"],
-                deltas={o: m["delta"] for o, m in r["models"].items()}))
 
 def _pub(x: float) -> float:
     """A residual as published: the codec wants finite, non-negative numbers (0 = not computed)."""

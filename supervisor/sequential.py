@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 
 PlaceRule = Callable[[float, list[float], float], "int | None"]
 
@@ -367,3 +368,87 @@ class SequentialTest:
             if w is not None and (w[2] > hi + bound or w[2] < lo - bound):
                 return None, False
         return ch, hi - lo > bound
+
+
+@dataclass(frozen=True, slots=True)
+class SequentialConfig:
+    """The sequential test on the channels' difference (``supervisor.sequential``;
+    docs/diagnosis.md "Small faults: the sequential test").
+
+    - ``enabled``: run it at all (on by default; ``[supervisor.sequential] enabled = false``
+      turns it off).
+    - ``shift_sigma``: the one-channel bias the CUSUM is designed for, in multiples of the
+      channel's noise sigma (the test's nu is ``shift_sigma`` / sqrt 2: the difference's noise
+      is sqrt 2 sigma).
+    - ``threshold``: the CUSUM threshold h, in log-likelihood units. The default, 27, gives a
+      one-sided false-alarm run length (Siegmund) of 2.8e12 frames: 1.6e-6 false alarms per
+      engine-hour over 6 signals x 2 sides at 100 Hz, a hundredth of the residual logic's
+      budget; the largest decision function over the fault-free campaigns' difference
+      sequences stays well under it (``python -m instruments.calibrate_sequential``,
+      docs/diagnosis.md "Small faults: the sequential test").
+    - ``before_s``, ``after_s``, ``guard_s``: the placing windows: the mean residuals of
+      ``after_s`` of the latest frames against those of ``before_s`` ending ``guard_s`` before
+      the estimated onset; nothing is placed before ``after_s`` has passed since it.
+    - ``near_frac``: the healthy channel's residual may have changed by at most this fraction
+      of the change of the channels' difference (the model's own change across the onset).
+    - ``history_s``: how far back the residuals are kept (an onset older than this, a slow
+      drift's, is placed from what is kept).
+    - ``hold_level``: from the frame the decision function reaches this level (log-likelihood
+      units, at most ``threshold``) until it is back at 0 for good, the tuner's health
+      estimate is held (every signal's kappa 0), so the model stops following the faulty
+      channel before the alarm; ``hold_settle_s``: the latest window of the placing starts
+      at least this long after the hold began (the assignment's frame and the tuner's next
+      update, which then leaves every parameter as it was);
+      ``hold_release_s``: the hold ends after the decision function was 0 this long in a row.
+    - ``min_gap_sigma``: the least change of the channels' difference between the windows
+      that is placed, in multiples of sigma: under it the model's own wander over a few
+      seconds (a thermocouple's engine noise, the tuner) is as large as the change.
+    - ``moving_s``: while the engine moves (the model's value by more than 3 x the change of
+      the difference between the windows), a channel is named only after every window named
+      it for this long; a model value that went round (up and back) names nothing.
+    - ``duplex``: also in duplex, the hard channel (still in range) as the witness.
+    """
+
+    enabled: bool = True
+    shift_sigma: float = 2.0
+    threshold: float = 27.0
+    before_s: float = 1.0
+    after_s: float = 0.5
+    guard_s: float = 0.1
+    near_frac: float = 0.25
+    history_s: float = 20.0
+    hold_level: float = 13.5
+    hold_settle_s: float = 0.12
+    hold_release_s: float = 1.0
+    min_gap_sigma: float = 1.0
+    moving_s: float = 1.0
+    duplex: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("shift_sigma", "threshold", "before_s", "after_s", "history_s",
+                     "hold_level"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"sequential.{name} must be a finite number > 0, got {v}")
+        if not (math.isfinite(self.guard_s) and self.guard_s >= 0.0):
+            raise ValueError(f"sequential.guard_s must be a finite number >= 0, got {self.guard_s}")
+        if not (math.isfinite(self.min_gap_sigma) and self.min_gap_sigma >= 0.0):
+            raise ValueError("sequential.min_gap_sigma must be a finite number >= 0, "
+                             f"got {self.min_gap_sigma}")
+        if not (math.isfinite(self.moving_s) and self.moving_s >= 0.0):
+            raise ValueError("sequential.moving_s must be a finite number >= 0, "
+                             f"got {self.moving_s}")
+        if not (math.isfinite(self.hold_release_s) and self.hold_release_s >= 0.0):
+            raise ValueError("sequential.hold_release_s must be a finite number >= 0, "
+                             f"got {self.hold_release_s}")
+        if not (math.isfinite(self.hold_settle_s) and self.hold_settle_s >= 0.0):
+            raise ValueError("sequential.hold_settle_s must be a finite number >= 0, "
+                             f"got {self.hold_settle_s}")
+        if self.hold_level > self.threshold:
+            raise ValueError(f"sequential.hold_level must be <= threshold ({self.threshold}), "
+                             f"got {self.hold_level}")
+        if not 0.0 < self.near_frac < 0.5:
+            raise ValueError(f"sequential.near_frac must be in (0, 0.5), got {self.near_frac}")
+        if self.history_s < self.before_s + self.after_s + self.guard_s:
+            raise ValueError("sequential.history_s must be >= before_s + after_s + guard_s, "
+                             f"got {self.history_s}")
