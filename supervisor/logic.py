@@ -28,13 +28,26 @@ Out-of-range (or non-finite) readings are hard faults at once. States latch unti
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from msgspec import Struct
 
 from bus.signals import SIGNAL_SPECS
 from supervisor.config import SignalThresholds, SupervisorConfig
+from supervisor.isolation import (
+    NOWHERE,
+    NoiseSplit,
+    Pattern,
+    PatternView,
+    Rules,
+    Trend,
+    candidates,
+    place_at,
+    place_noise,
+    place_soft,
+    quiet,
+)
+from supervisor.references import References
 from supervisor.residuals import in_range, lowpass_alpha
 from supervisor.sequential import SequentialTest
 
@@ -83,23 +96,6 @@ def _persist(count: int, candidate: bool, release: bool) -> int:
     return 0 if release else count
 
 
-@dataclass(frozen=True, slots=True)
-class _Rules:
-    """One set of the isolation rules' thresholds (:func:`_candidates`): the confirming ones,
-    or the release ones (each times its class's hysteresis, so never higher)."""
-
-    cc: float  # filtered cross-check residual
-    tau_min: float
-    tau_max: float
-    soft_cc: float  # soft-filtered channel difference over sigma
-    noise: float  # a channel's noise variance over sigma^2 (:func:`_place_noise`)
-
-
-Pattern = tuple[list[bool], list[bool], list[str]]
-"""Where the isolation rules point this frame: (hard, soft, reason) per channel."""
-PatternView = tuple[Sequence[bool], Sequence[bool], Sequence[str]]
-_NOWHERE: PatternView = ((False, False), (False, False), ("", ""))
-_NO_WITNESS = (None, None)
 
 
 @dataclass(slots=True)
@@ -119,7 +115,7 @@ class _Filter:
 
 
 @dataclass
-class SignalDiagnoser:
+class SignalDiagnoser(References):
     """Diagnosis state of one signal across both channels; call :meth:`step` every frame."""
 
     name: str
@@ -151,7 +147,7 @@ class SignalDiagnoser:
         self._hard_reason = ["", ""]  # isolation rule behind each running count
         self._soft_reason = ["", ""]
         self._spec = SIGNAL_SPECS[self.name]
-        self._witness_ref = _Trend(max(2, round(self.config.witness_settle_s
+        self._witness_ref = Trend(max(2, round(self.config.witness_settle_s
                                                 * self.config.frame_rate_hz)))
         self._ccs_lag = 1.0 / lowpass_alpha(soft.filter_tau_s, dt) - 1.0  # frames
         self._agreed = False  # both channels agreed with the model since it last came back
@@ -175,12 +171,12 @@ class SignalDiagnoser:
         # Offset of the stale model while the tuner re-acquires (None: not anchored).
         self._anchor: float | None = None
         self._anchor_alpha = lowpass_alpha(cfg.component.anchor_s, dt)
-        self._noise = _NoiseSplit(lowpass_alpha(self.config.noise_filter_s, dt),
+        self._noise = NoiseSplit(lowpass_alpha(self.config.noise_filter_s, dt),
                                   2.0 * self.th.sigma * self.th.sigma)
         th = self.th
-        self._confirm = _Rules(th.cc_threshold, th.tau_min, th.tau_max, cfg.soft_cross_check,
+        self._confirm = Rules(th.cc_threshold, th.tau_min, th.tau_max, cfg.soft_cross_check,
                                cfg.noise_ratio)
-        self._release = _Rules(cc.hysteresis * th.cc_threshold, soft.hysteresis * th.tau_min,
+        self._release = Rules(cc.hysteresis * th.cc_threshold, soft.hysteresis * th.tau_min,
                                hard.hysteresis * th.tau_max,
                                soft.hysteresis * cfg.soft_cross_check,
                                soft.hysteresis * cfg.noise_ratio)
@@ -191,7 +187,7 @@ class SignalDiagnoser:
         self._seq = (SequentialTest(sq.shift_sigma / math.sqrt(2.0), sq.threshold,
                                     round(sq.before_s * fr), round(sq.after_s * fr),
                                     round(sq.guard_s * fr), sq.near_frac,
-                                    round(sq.history_s * fr), _place_soft, sq.hold_level,
+                                    round(sq.history_s * fr), place_soft, sq.hold_level,
                                     round(sq.hold_settle_s * fr), sq.min_gap_sigma * th.sigma,
                                     round(sq.hold_release_s * fr), round(sq.moving_s * fr),
                                     self.name not in _ECHOED, self.name not in _LOAD_LED)
@@ -332,24 +328,24 @@ class SignalDiagnoser:
         # count only with a candidate).
         cand: Pattern | None = None
         hold: Pattern | None = None
-        if have_virtual and not _quiet(self._release, live, r_cc_f, r_soft, r_hard, r_ccs):
-            cand, hold = (_candidates(rules, r_cc_f, r_soft, r_hard, live, r_ccs, e_soft,
+        if have_virtual and not quiet(self._release, live, r_cc_f, r_soft, r_hard, r_ccs):
+            cand, hold = (candidates(rules, r_cc_f, r_soft, r_hard, live, r_ccs, e_soft,
                                       self._sigma_ratio, not model_unproven, witness,
                                       cfg.duplex_witness)
                           for rules in (self._confirm, self._release))
         if both and noisy:
-            cand = _place_noise(q, self._confirm.noise, cand)
-            hold = _place_noise(q, self._release.noise, hold)
+            cand = place_noise(q, self._confirm.noise, cand)
+            hold = place_noise(q, self._release.noise, hold)
         seq = self._sequential(z, valid, live, e_raw, z_virtual)
         if noisy:
             # A noise fault (a variance change, the noise rule's) also moves a test of the
             # mean: it neither confirms nor takes the signal out of the tuner then.
             self.sequential_alarm = self.sequential_hold = False
         if seq is not None:
-            cand = _place_at(cand, seq, "sequential")
-            hold = _place_at(hold, seq, "sequential")
+            cand = place_at(cand, seq, "sequential")
+            hold = place_at(hold, seq, "sequential")
         elif self._seq_last is not None:
-            hold = _place_at(hold, self._seq_last, "sequential")
+            hold = place_at(hold, self._seq_last, "sequential")
         self.common_pattern = cand is not None and cand[2][0] == "common_mode"
         self.model_disagreement = self.common_pattern and not common_ok
         if not common_ok:
@@ -377,7 +373,7 @@ class SignalDiagnoser:
             self._hard_count = [0, 0]
             self._soft_count = [0, 0]
         else:
-            isolated_by = self._count(live, cand or _NOWHERE, hold or _NOWHERE, r_soft, r_hard,
+            isolated_by = self._count(live, cand or NOWHERE, hold or NOWHERE, r_soft, r_hard,
                                       isolated)
             confirmed_by = confirmed_by or isolated_by
 
@@ -411,58 +407,6 @@ class SignalDiagnoser:
             isolated=tuple(isolated),
             unresolved=unresolved_now,
         )
-
-    def _sequential(self, z: tuple[float | None, float | None], valid: list[bool],
-                    live: list[bool], e_raw: list[float | None],
-                    z_virtual: float | None) -> int | None:
-        """One frame of the sequential test (:mod:`supervisor.sequential`): the channel it
-        places a change of the channels' difference on this frame, or None.
-
-        Triplex (both channels live and ok): either channel. Duplex (one channel hard but
-        reading in range, not stuck, the other live and ok; ``sequential.duplex``): the hard
-        channel is the witness, the difference is taken from the witness's reference
-        (:class:`_Trend`, the line fitted after the first channel went hard, so a hard
-        channel's bias or drift is not a change), and only the live one can be named; a
-        change placed on the hard channel (it drifts, or reads a stuck value while the engine
-        moves) restarts the test. The test restarts whenever the mode changes.
-        """
-        test = self._seq
-        if test is None:
-            return None
-        st = self.state
-        mode = -1
-        if live[0] and live[1]:
-            if st[0] == "ok" and st[1] == "ok":
-                mode = 2
-        elif (self.config.sequential.duplex and valid[0] and valid[1] and self._hard_still < 10
-              and self._witness_now is not None and (st[0] == "hard") != (st[1] == "hard")):
-            j = 0 if live[0] else 1
-            if st[j] == "ok":
-                mode = j
-        if mode != self._seq_mode:
-            self._seq_mode = mode
-            self._seq_last = None
-            test.clear()
-        if mode < 0:
-            self.sequential_alarm = self.sequential_hold = False
-            return None
-        d = z[0] - z[1]  # type: ignore[operator]
-        if mode < 2:
-            d -= self._witness_now  # type: ignore[operator]
-        ch = test.step(d * self._seq_scale, e_raw[0], e_raw[1], z_virtual, mode == 2)
-        if mode < 2 and ch is not None and ch != mode:
-            ch = self._seq_last = None
-            test.clear()  # the witness moved, not the live channel
-        if ch is not None:
-            self._seq_last = ch
-        elif not test.alarm:
-            self._seq_last = None
-        self.sequential_alarm = test.alarm
-        # Triplex only: in duplex the one live channel is what the tuner follows, and a
-        # witness whose reference errs can hold for long (the signal is out of the tuner
-        # while in alarm, as before).
-        self.sequential_hold = test.held and mode == 2
-        return ch
 
     def _count(self, live: list[bool], cand: PatternView, hold: PatternView,
                r_soft: list[float], r_hard: list[float], isolated: list[Isolation]) -> str:
@@ -508,105 +452,6 @@ class SignalDiagnoser:
                 by = by or "soft"
         return by
 
-    def _witness(self, z: tuple[float | None, float | None], valid: list[bool],
-                 live: list[bool], e_soft: list[float]) -> Sequence[float | None]:
-        """Per live channel in duplex, how far the hard channel saw it move (signed, over
-        sigma_a, the sign of its own change): None when there is no witness (not duplex, or
-        the hard channel reads nothing in range), NaN while the reference settles."""
-        self.witness_gap = 0.0
-        self.witness_moved = False
-        self._witness_now = None
-        one_hard = (self.state[0] == "hard") != (self.state[1] == "hard")
-        if not (one_hard and live[0] != live[1] and valid[0] and valid[1]):
-            if not one_hard:
-                if self._witness_ref.n:  # (n = 0: clear already)
-                    self._witness_ref.clear()
-                self._witness_late = False
-            elif self._witness_ref.n == 0:
-                self._witness_late = True  # duplex, the hard channel reads nothing in range
-            return _NO_WITNESS
-        out: list[float | None] = [None, None]
-        j = 0 if live[0] else 1
-        zh = z[1 - j]
-        self._hard_still = self._hard_still + 1 if zh == self._hard_last else 0
-        self._hard_last = zh  # type: ignore[assignment]
-        ref = self._witness_ref
-        if ref.n == 0 and self._witness_late and not abs(e_soft[j]) < self.th.tau_min:
-            # The hard channel comes back into range while the live one is off the model
-            # (during a second fault): a reference set now would take that fault in.
-            return out
-        expected = ref.step(z[0] - z[1], math.sqrt(2.0) * self.th.sigma,  # type: ignore[operator]
-                            self._ccs_lag)
-        if ref.line is not None:  # the reference at this frame (the sequential test's)
-            self._witness_now = ref.line[0] + ref.line[1] * (ref.n - 1)
-        if ref.n == ref.frames and expected is not None:
-            # The reference is set: the filtered difference starts on it, so the filter's
-            # own settling after the hard channel's step does not read as a move.
-            self._ccs_filter.y = expected
-        y = self._ccs_filter.y
-        if expected is None or y is None or math.isnan(e_soft[j]):
-            out[j] = math.nan
-            return out
-        moved = y - expected  # of z1 - z2: +z1, -z2
-        if (abs(moved) < 0.25 * self.config.duplex_witness * self.th.tau_min * self.th.sigma_a
-                and abs(e_soft[j]) < 0.5 * self.th.tau_min):
-            ref.learn(z[0] - z[1])  # type: ignore[operator]
-        # Only what the reference's own error cannot explain counts.
-        moved = math.copysign(max(abs(moved) - ref.spread, 0.0), moved)
-        self.witness_gap = abs(moved) / self.th.sigma
-        e = e_soft[j] if j == 0 else -e_soft[j]  # as the sign of moved
-        self.witness_moved = (self.witness_gap > self.config.soft_cross_check
-                              and e * moved > 0.0 and abs(e) > 0.25 * self.th.tau_min
-                              and self._hard_still < 10)
-        out[j] = (moved if j == 0 else -moved) / self.th.sigma_a
-        return out
-
-    def _engine_beyond_range(self, i: int, z: tuple[float | None, float | None],
-                             z_virtual: float | None) -> bool:
-        """Whether channel ``i``'s reading outside the transducer's span is the engine's
-        (a real overspeed, say) rather than a sensor fault: a finite reading that the other
-        channel, when live, agrees with within ``beyond_range_cc`` x the cross-check
-        threshold (sigma), and the model, when there is one, within tau_max (x sigma_a).
-        A channel alone out of range, the other reading elsewhere or the model
-        disagreeing, stays a sensor fault. (Never on a channel already hard.)"""
-        zi = z[i]
-        if self.state[i] == "hard" or zi is None or not math.isfinite(zi):
-            return False
-        th = self.th
-        zj = z[1 - i]
-        if zj is not None and math.isfinite(zj) and self.state[1 - i] != "hard":
-            if abs(zi - zj) > self.config.beyond_range_cc * th.cc_threshold * th.sigma:
-                return False
-        elif z_virtual is None:
-            return False  # nothing corroborates it
-        return z_virtual is None or abs(zi - z_virtual) <= th.tau_max * th.sigma_a
-
-    def _anchor_offset(self, on: bool) -> float:
-        """The anchor in force this frame (0 when off). On its first frame it starts at the
-        channels' soft-filtered mean residual and the filters are moved by it, so the
-        anchored residuals start where the channels agree; when it ends the filters are
-        moved back."""
-        filters = (*self._soft_filter, *self._hard_filter)
-        if on:
-            if self._anchor is None:
-                # The live channels' offset only: an isolated channel's residual (a stuck
-                # or scaled reading, tens of sigma_a) would move the anchor half-way to it
-                # and push the healthy channel's anchored residual over tau_max.
-                ys = [f.y for f, st in zip(self._soft_filter, self.state, strict=True)
-                      if f.y is not None and st != "hard"]
-                self._anchor = a0 = sum(ys) / len(ys) if ys else 0.0
-                for f in filters:
-                    if f.y is not None:
-                        f.y -= a0
-            return self._anchor
-        if self._anchor is not None:
-            for f in filters:
-                if f.y is not None:
-                    f.y += self._anchor
-            self._anchor = None
-        return 0.0
-
-    # -- reset ------------------------------------------------------------------------------
     def in_band(self, channel: int) -> tuple[bool, str]:
         """Whether a latched channel may be cleared now, and why not."""
         i = channel - 1
@@ -644,270 +489,3 @@ class SignalDiagnoser:
             self.unresolved = False
 
 
-class _NoiseSplit:
-    """Each channel's noise variance over sigma^2, with the model's error cancelled.
-
-    With e_i = z_i - z_v = n_i + m (m the model's error, common to both channels) and
-    frame-to-frame changes De_i, the difference Dd = De_1 - De_2 = Dn_1 - Dn_2 holds no m, and
-    E[De_1 Dd] = 2 var(n_1), E[-De_2 Dd] = 2 var(n_2) for white noise: the part of m's change
-    that enters is uncorrelated with the channels' noise and averages out. Frame changes
-    rather than the deviation from a low-passed residual, because a model error that moves
-    quickly (the estimate snapping back after a transient) then enters for one frame, not
-    for the filter's time constant. Both estimates start at 1 (healthy).
-    """
-
-    __slots__ = ("_last", "alpha", "norm", "q")
-
-    def __init__(self, alpha: float, norm: float) -> None:
-        self.alpha, self.norm = alpha, norm  # norm = 2 sigma^2
-        self.q = [1.0, 1.0]
-        self._last: tuple[float, float] | None = None
-
-    def clear(self) -> None:
-        self.q = [1.0, 1.0]
-        self._last = None
-
-    def step(self, e1: float | None, e2: float | None) -> list[float]:
-        """Add this frame's analytical residuals (None: not computable this frame)."""
-        if e1 is None or e2 is None:
-            self._last = None
-            return self.q
-        last, self._last = self._last, (e1, e2)
-        if last is not None:
-            d1, d2 = e1 - last[0], e2 - last[1]
-            dd = d1 - d2
-            a, q = self.alpha, self.q
-            q[0] += a * (d1 * dd / self.norm - q[0])
-            q[1] += a * (-d2 * dd / self.norm - q[1])
-        return self.q
-
-
-def _place_noise(q: list[float], ratio: float, pattern: Pattern | None) -> Pattern | None:
-    """``pattern`` with a noisy channel as a soft candidate (reason ``noise``) when no other
-    rule points at either channel: its variance over ``ratio`` sigma^2 and the other's under
-    half of it (None: the rules point nowhere)."""
-    if pattern is not None and (any(pattern[0]) or any(pattern[1])):
-        return pattern
-    for i in range(2):
-        if q[i] > ratio and q[1 - i] < 0.5 * ratio:
-            if pattern is None:
-                pattern = [False, False], [False, False], ["", ""]
-            pattern[1][i] = True
-            pattern[2][i] = "noise"
-    return pattern
-
-
-def _place_at(pattern: Pattern | None, channel: int, reason: str) -> Pattern:
-    """``pattern`` with ``channel`` a soft candidate for ``reason`` when no other rule points
-    at either channel (None: the rules point nowhere)."""
-    if pattern is not None and (any(pattern[0]) or any(pattern[1])):
-        return pattern
-    if pattern is None:
-        pattern = [False, False], [False, False], ["", ""]
-    pattern[1][channel] = True
-    pattern[2][channel] = reason
-    return pattern
-
-
-@dataclass
-class _Trend:
-    """The duplex witness's reference: a straight line fitted to the raw channel difference
-    over its first ``frames`` frames, so that a hard channel that keeps drifting does not
-    read as a move of the live one. The slope is kept only when it is significant (3 x its
-    standard error for white noise of ``sigma``); a bias or noise fault has none.
-
-    A drifting hard channel's line keeps learning from the frames the caller vouches for
-    (:meth:`learn`: no move seen, the live channel on the model), and :attr:`spread` is 3
-    standard errors of its value now, which grows with the time since the frames fitted.
-
-    When one step explains the window clearly better than the line, the live channel moved
-    inside it (a second fault right after the first channel went hard): the reference is
-    then the level before the step, so the witness still sees that move."""
-
-    frames: int
-    d: list[float] = field(default_factory=list)
-    line: tuple[float, float] | None = None  # (d at m = 0, per frame)
-    n: int = 0
-    spread: float = 0.0
-    sums: list[float] = field(default_factory=list)  # count, m, m^2, d, m d of a drift's fit
-
-    def clear(self) -> None:
-        self.d, self.line, self.n, self.spread, self.sums = [], None, 0, 0.0, []
-
-    def step(self, d: float, sigma: float, lag: float) -> float | None:
-        """Add frame ``d``; the line's value ``lag`` frames back, or None while fitting."""
-        m = self.n
-        self.n += 1
-        if self.line is None:
-            self.d.append(d)
-            if self.n < self.frames:
-                return None
-            sums = _window_sums(self.d)
-            self.line = _fit_reference(self.d, sums, sigma)
-            if self.line[1]:
-                self.sums = sums
-            self.d = []
-        a, b = self.line
-        if self.sums:
-            c, sm, sm2, _, _ = self.sums
-            x = m - lag - sm / c
-            self.spread = 3.0 * sigma * math.sqrt(1.0 / c + x * x / (sm2 - sm * sm / c))
-        return a + b * (m - lag)
-
-    def learn(self, d: float) -> None:
-        """Fit the last frame's ``d`` into a drifting channel's line."""
-        if not self.sums:
-            return
-        m = float(self.n - 1)
-        s = self.sums
-        s[0] += 1.0
-        s[1] += m
-        s[2] += m * m
-        s[3] += d
-        s[4] += m * d
-        self.line = _line(s)
-
-
-def _window_sums(d: list[float]) -> list[float]:
-    """count, sum m, sum m^2, sum d, sum m d of the samples ``d`` at frames m = 0, 1, ..."""
-    n = len(d)
-    return [float(n), math.fsum(range(n)), math.fsum(m * m for m in range(n)), math.fsum(d),
-            math.fsum(m * x for m, x in enumerate(d))]
-
-
-def _line(sums: list[float]) -> tuple[float, float]:
-    """The least-squares line (d at m = 0, slope per frame) of :func:`_window_sums`."""
-    c, sm, sm2, sd, smd = sums
-    slope = (smd - sm * sd / c) / (sm2 - sm * sm / c)
-    return (sd - slope * sm) / c, slope
-
-
-def _fit_reference(d: list[float], sums: list[float], sigma: float) -> tuple[float, float]:
-    """The witness's reference line (offset, slope per frame) for the samples ``d`` of noise
-    ``sigma``, ``sums`` their :func:`_window_sums` (see :class:`_Trend`)."""
-    n = len(d)
-    fn, sm, sm2, sd, _ = sums
-    offset, slope = _line(sums)
-    if abs(slope) < 3.0 * sigma / math.sqrt(sm2 - sm * sm / fn):
-        offset, slope = sd / fn, 0.0
-    line_rss = math.fsum((x - offset - slope * m) ** 2 for m, x in enumerate(d))
-    # One step: the split with the least squares about the two levels.
-    total2 = math.fsum(x * x for x in d)
-    best, split, head = math.inf, 0, 0.0
-    for j in range(1, n):
-        head += d[j - 1]
-        tail = sd - head
-        rss = total2 - head * head / j - tail * tail / (n - j)
-        if rss < best:
-            best, split = rss, j
-    # The step when it explains the window clearly better (by 25 sigma^2, far more than the
-    # best split of pure noise gains) and leaves no more than 3 sigma rms.
-    if best + 25.0 * sigma * sigma < line_rss and best <= 9.0 * sigma * sigma * fn:
-        return math.fsum(d[:split]) / split, 0.0
-    return offset, slope
-
-
-def _quiet(rules: _Rules, live: list[bool], r_cc: float, r_soft: list[float],
-           r_hard: list[float], r_ccs: float) -> bool:
-    """Whether the rules of :func:`_candidates` point nowhere at ``rules`` (no candidate,
-    whatever the reasons say). Triplex: the cross-check and the soft-filtered channel
-    difference within their thresholds, and neither residual over its threshold on both
-    channels; duplex: the live channel's soft-filtered residual within tau_min and tau_max.
-    At the release thresholds this holds on most frames, and then the rules point nowhere at
-    the confirming ones either (they are at least as high)."""
-    if live[0] and live[1]:
-        return (r_cc <= rules.cc and r_ccs <= rules.soft_cc
-                and (r_hard[0] <= rules.tau_max or r_hard[1] <= rules.tau_max)
-                and (r_soft[0] <= rules.tau_min or r_soft[1] <= rules.tau_min))
-    return all(r_soft[i] <= rules.tau_min and r_soft[i] <= rules.tau_max
-               for i in range(2) if live[i])
-
-
-def _candidates(
-    rules: _Rules, r_cc: float, r_soft: list[float], r_hard: list[float], live: list[bool],
-    r_ccs: float, e_soft: list[float], sigma_ratio: float, duplex_soft: bool,
-    witness: Sequence[float | None], witness_frac: float,
-) -> Pattern:
-    """Which channels the isolation rules point at this frame, with a virtual value:
-    (hard, soft, reason) at the thresholds ``rules``.
-
-    ``r_cc`` is the filtered cross-check residual, ``r_ccs`` the soft-filtered channel
-    difference over sigma, ``e_soft`` the signed soft-filtered analytical residuals over
-    sigma_a, ``sigma_ratio`` sigma / sigma_a (see :func:`_place_soft`). ``duplex_soft``:
-    whether the model alone may declare a soft fault on the last channel (not while the model
-    is unproven). ``witness``: per channel, how far the hard channel saw the live one move
-    (over sigma_a; None: no witness, NaN: not settled); in duplex a threshold counts only when
-    the witness saw at least ``witness_frac`` of it, the same way
-    (:meth:`SignalDiagnoser._witness`).
-    """
-    hard = [False, False]
-    soft = [False, False]
-    reason = ["", ""]
-    tau_min, tau_max = rules.tau_min, rules.tau_max
-    if live[0] and live[1]:
-        over_h = [r_hard[0] > tau_max, r_hard[1] > tau_max]
-        over_s = [r_soft[0] > tau_min, r_soft[1] > tau_min]
-        if r_cc > rules.cc:
-            if over_h[0] or over_h[1]:
-                hard = over_h
-            elif over_s[0] and over_s[1]:
-                soft[0 if r_soft[0] >= r_soft[1] else 1] = True
-            else:
-                soft = over_s
-            reason = ["triplex", "triplex"]
-        elif over_h[0] and over_h[1]:
-            hard = [True, True]
-            reason = ["common_mode", "common_mode"]
-        elif over_s[0] and over_s[1]:
-            soft = [True, True]
-            reason = ["common_mode", "common_mode"]
-        if not any(hard) and not any(soft) and r_ccs > rules.soft_cc:
-            # A slow disagreement with no residual over tau_min: the channel further from
-            # the model, when that is clear.
-            i = _place_soft(r_ccs * sigma_ratio, e_soft, tau_min)
-            if i is not None:
-                soft[i] = True
-                reason = ["triplex", "triplex"]
-    else:
-        # Duplex: only the model judges, and its error peaks for a few frames in fast
-        # transients; both classes use the filtered residual (a real hard step is many
-        # tau_max high and gets through the filter within a few frames). No lane switch
-        # hangs on this: the other channel is already hard.
-        for i in range(2):
-            if live[i]:
-                w = witness[i]
-                hard[i] = r_soft[i] > tau_max and _witnessed(w, e_soft, i, witness_frac * tau_max)
-                soft[i] = (r_soft[i] > tau_min and duplex_soft
-                           and _witnessed(w, e_soft, i, witness_frac * tau_min))
-                reason[i] = "duplex"
-    return hard, soft, reason
-
-
-def _witnessed(w: float | None, e_soft: list[float], i: int, least: float) -> bool:
-    """Whether the witness allows a duplex declaration of channel ``i`` (see _candidates)."""
-    if w is None:
-        return True
-    if math.isnan(w) or math.isnan(e_soft[i]):
-        return False
-    return abs(w) >= least and w * e_soft[i] > 0.0
-
-
-def _place_soft(gap: float, e: list[float], tau_min: float) -> int | None:
-    """The channel a slow two-channel disagreement belongs to, or None when it cannot be placed.
-
-    ``gap`` is the filtered channel difference and ``e`` the signed filtered analytical
-    residuals, all over sigma_a. The model error is common to both channels' residuals, so it
-    does not change their difference: the healthy channel is the one that agrees with the
-    model (within tau_min, the calibrated bound of the filtered model error) and the faulty
-    one stands at least a quarter of the disagreement further off. A model displaced
-    towards the faulty channel by more than 3/8 of the bias leaves the call open; it would
-    take 5/8 to place it wrongly, more than a tuner that follows both channels' mean can
-    move it (1/2).
-    """
-    if any(math.isnan(x) for x in e):
-        return None
-    i = 0 if abs(e[0]) >= abs(e[1]) else 1
-    far, near = abs(e[i]), abs(e[1 - i])
-    if near <= tau_min and far - near >= 0.25 * gap:
-        return i
-    return None

@@ -17,7 +17,7 @@ test accumulates the evidence of every frame, at a rate that grows with b^2, and
   against the model between a window before the estimated onset and the latest window. The
   model's error is common to both residuals and slow, so it changes little across the onset,
   and the channel that moved is the one whose residual changed by (nearly) the whole change
-  of d. It is the rule of :func:`supervisor.logic._place_soft` applied to the *changes* of
+  of d. It is the rule of :func:`supervisor.isolation.place_soft` applied to the *changes* of
   the residuals rather than to the residuals themselves.
 - :class:`SequentialTest`: the three in one object with :meth:`SequentialTest.step`, as the
   residual logic (``supervisor.logic.SignalDiagnoser``) uses it, and the hold
@@ -188,7 +188,7 @@ def place_change(before: tuple[float, ...], after: tuple[float, ...], near_frac:
     With D_c = mean_after(e_c) - mean_before(e_c), a change of channel c's own reading adds to
     D_c alone, while a change of the model's error m adds the same Dm to both: D_1 - D_2 is
     the change of d, free of the model. The healthy channel is the one that did not move:
-    ``rule`` (``supervisor.logic._place_soft``) is called with the change of d as the gap, the
+    ``rule`` (``supervisor.isolation.place_soft``) is called with the change of d as the gap, the
     D_c as the residuals and ``near_frac`` x the gap as the bound of the healthy one, so a
     channel is named only when the model moved by less than ``near_frac`` of the change
     across the onset (it would have to move by about the whole change, the other way, to

@@ -17,6 +17,7 @@ from bus.codec import Invalid, KeyOrigin, Rejected, decode, encode, verdict
 from bus.messages import Actuator, Event, LaneCommand, LaneStatus, SensorFrame, VirtualEstimate
 from bus.signals import SIGNALS
 from supervisor.config import SignalThresholds, SupervisorConfig, Thresholds
+from supervisor.logic import SignalDiagnoser
 from supervisor.node import Supervisor, SupervisorInputs, SupervisorOutputs
 
 LEVEL = {"ngg": 10_000.0, "npt": 6_000.0, "p3": 1.5e6, "t3": 700.0, "texh": 760.0, "wf": 1.1}
@@ -153,3 +154,29 @@ def bus_stream(rig: SynthRig, n: int, fault: dict, k0: int, actuator_delay: int 
         stream.append(("duallane/rig0/supervisor/assignment", o.assignment))
         stream += [("duallane/rig0/supervisor/event", e) for e in o.events]
     return stream
+
+
+# One signal's diagnoser on synthetic readings (texh-like thresholds, sigma 1).
+def diagnoser(**cfg) -> SignalDiagnoser:
+    th = SignalThresholds(sigma=1.0, sigma_a=2.0, tau_min=4.0, tau_max=10.0)
+    return SignalDiagnoser("texh", th, SupervisorConfig(**cfg))
+
+
+def feed(d: SignalDiagnoser, n: int, rng, b1=0.0, b2=0.0, level=700.0, virtual=True):
+    steps = []
+    for _ in range(n):
+        z1 = level + rng.normal() + (b1(len(steps)) if callable(b1) else b1)
+        z2 = level + rng.normal() + (b2(len(steps)) if callable(b2) else b2)
+        steps.append(d.step((z1, z2), level if virtual else None))
+    return steps
+
+
+def feed_model(d: SignalDiagnoser, n: int, rng, b1=0.0, b2=0.0, model_error=0.0,
+                model_wide=False, level=700.0):
+    """Channels with biases b1, b2 against a virtual value off by ``model_error``."""
+    steps = []
+    for _ in range(n):
+        z1 = level + rng.normal() + b1
+        z2 = level + rng.normal() + b2
+        steps.append(d.step((z1, z2), level - model_error, model_wide))
+    return steps

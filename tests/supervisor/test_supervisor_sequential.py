@@ -10,7 +10,8 @@ import pytest
 
 from bus.errors import ConfigError
 from supervisor.config import SequentialConfig, SignalThresholds, SupervisorConfig
-from supervisor.logic import SignalDiagnoser, _place_soft
+from supervisor.isolation import place_soft
+from supervisor.logic import SignalDiagnoser
 from supervisor.node import make_supervisor
 from supervisor.sequential import (
     Cusum,
@@ -90,20 +91,20 @@ def test_history_window_means() -> None:
 
 def test_place_change_names_the_channel_that_moved_not_the_model() -> None:
     # Channel 2 moves by +2; the model's error moved by +0.3 on both: channel 2.
-    assert place_change((0.0, 0.0, 100.0), (0.3, 2.3, 100.0), 0.25, _place_soft) == 1
+    assert place_change((0.0, 0.0, 100.0), (0.3, 2.3, 100.0), 0.25, place_soft) == 1
     # Channel 1 by -2, model error +0.3: channel 1.
-    assert place_change((0.0, 0.0, 100.0), (-1.7, 0.3, 100.0), 0.25, _place_soft) == 0
+    assert place_change((0.0, 0.0, 100.0), (-1.7, 0.3, 100.0), 0.25, place_soft) == 0
     # The model moved by about the change (-1 with channel 1 +2): not placeable.
-    assert place_change((0.0, 0.0, 100.0), (1.0, -1.0, 100.0), 0.25, _place_soft) is None
+    assert place_change((0.0, 0.0, 100.0), (1.0, -1.0, 100.0), 0.25, place_soft) is None
     # The engine (the model's value) moved by far more than the change: wait.
-    assert place_change((0.0, 0.0, 100.0), (0.0, 2.0, 110.0), 0.25, _place_soft) is None
+    assert place_change((0.0, 0.0, 100.0), (0.0, 2.0, 110.0), 0.25, place_soft) is None
 
 
 def _residual_run(seed: int, b1: float, b2: float, model=lambda k: 0.0, n0: int = 400,
                   n1: int = 300) -> tuple[list[int | None], SequentialTest]:
     """A sequential test fed a bias from frame n0, noise sigma 1, a common model error."""
     rng = np.random.default_rng(seed)
-    t = SequentialTest(NU, H, 100, 50, 10, 0.25, 2000, _place_soft)
+    t = SequentialTest(NU, H, 100, 50, 10, 0.25, 2000, place_soft)
     out = []
     for k in range(n0 + n1):
         on = k >= n0
@@ -137,7 +138,7 @@ def _drift_run(seed: int, hold_level: float, settle: int, min_gap: float) -> lis
     """A drift of 0.1 sigma/s on channel 2 from frame 500, at 100 Hz, noise sigma 1, and a
     model that follows the channels' mean (as the tuner does) until the test holds."""
     rng = np.random.default_rng(seed)
-    t = SequentialTest(NU, H, 100, 50, 10, 0.25, 2000, _place_soft, hold_level, settle,
+    t = SequentialTest(NU, H, 100, 50, 10, 0.25, 2000, place_soft, hold_level, settle,
                        min_gap, 100)
     out, zv = [], 500.0
     for k in range(4000):
@@ -173,7 +174,7 @@ def _moving_run(seed: int, path, err, b2: float = 2.0,
     """A bias b2 on channel 2 from frame 400; the engine's value ``path(k)`` (the model's
     value moves with it) and a common model error ``err(k)``; 100 Hz, noise sigma 1."""
     rng = np.random.default_rng(seed)
-    t = SequentialTest(NU, H, 100, 50, 10, 0.25, 2000, _place_soft, 13.5, 12, 1.0, 100, 100,
+    t = SequentialTest(NU, H, 100, 50, 10, 0.25, 2000, place_soft, 13.5, 12, 1.0, 100, 100,
                        while_moving=while_moving)
     out = []
     for k in range(1400):
@@ -222,7 +223,7 @@ def test_an_echoed_value_places_a_bias_whatever_the_engine_does() -> None:
         return 500.0 + 60.0 * (u / 300 if u < 300 else 2.0 - u / 300)
 
     rng = np.random.default_rng(53)
-    t = SequentialTest(NU, H, 100, 50, 10, 0.25, 2000, _place_soft, 13.5, 12, 1.0, 100, 100,
+    t = SequentialTest(NU, H, 100, 50, 10, 0.25, 2000, place_soft, 13.5, 12, 1.0, 100, 100,
                        engine_model=False)
     out = []
     for k in range(1400):
