@@ -63,7 +63,10 @@ class LaneHealth:
             if self.k < self.first_k + cfg.startup_grace_frames:
                 continue
             fault, detail = "", ""
-            if up is False and w.token_seen:
+            # A token gone is a process that ended; it stopped before this frame only if
+            # this frame's command is not in (a lane that ran to its last frame and exited
+            # while the supervisor, late, still steps that frame has not stopped).
+            if up is False and w.token_seen and w.last_cmd_k < self.k:
                 fault, detail = "stopped", "liveliness token gone (process ended)"
             elif w.invalid_run >= cfg.invalid_persistence:
                 fault, detail = "invalid", w.last_invalid

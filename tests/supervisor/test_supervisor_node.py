@@ -128,6 +128,23 @@ def test_a_lane_whose_liveliness_token_goes_is_replaced_at_once() -> None:
     assert rig.outputs[-1].assignment.active_lane == "B"
 
 
+def test_a_lane_that_ended_after_this_frame_s_command_has_not_stopped() -> None:
+    """A lane that ran to its last frame and exited: the supervisor, stepping that frame
+    late, has its command and sees its token gone. The command says it lived through the
+    frame; the next frame's missing command is the one that counts."""
+
+    rig = SynthRig(seed=7, lane_alive={"A": lambda k: k <= 300})
+    for _ in range(302):
+        inp = rig.frame_inputs(rig.k)
+        alive = {"lane_A": rig.k < 300, "lane_B": True, "plant": True}
+        o = rig.sup.step(msgspec.structs.replace(inp, alive=alive))
+        rig.last_epoch = o.assignment.epoch
+        rig.outputs.append(o)
+        rig.k += 1
+    f = rig.events("lane_fault")
+    assert [(e.detail["lane"], e.detail["fault"], e.k) for e in f] == [("A", "stopped", 301)]
+
+
 def test_a_token_never_seen_is_not_a_fault() -> None:
     """Before a lane's token first shows (slow start), only the deadlines apply."""
 
