@@ -409,7 +409,7 @@ class SequentialConfig:
     - ``duplex``: also in duplex, the hard channel (still in range) as the witness.
     """
 
-    enabled: bool = True
+    enabled: bool = False
     shift_sigma: float = 2.0
     threshold: float = 27.0
     before_s: float = 1.0

@@ -60,13 +60,11 @@ start_s = 14.0
 value_pct = 0.1
 """
 
-DIGEST = "7634da7c1e4b567f58de185d73880df802ba0c614407206549ee1181b627d222"
-# Moved by the sequential test on by default (docs/diagnosis.md "Small faults"): the texh
-# drift on channel 2 is confirmed at 15.39 s by the test (before: 16.84 s by the
-# cross-check) and isolated soft on channel 2 at 17.15 s, reason "sequential" (before:
-# 18.41 s, "triplex"), conservative mode with it; while the test holds, every kappa of
-# supervisor/assignment and virtual/estimate is 0 and the tuned health stays where it was.
-# With ``[supervisor.sequential] enabled = false`` the digest is the one before, 8c220355...
+DIGEST = "8c220355e39cdf7eb8825748d940aa6fa9317895d5c7d723e08d3597269c657d"
+# The sequential test is off by default (docs/diagnosis.md "Small faults"). Turned on
+# (``[supervisor.sequential] enabled = true``) the digest is 7634da7c...: the texh drift on
+# channel 2 is confirmed at 15.39 s by the test (off: 16.84 s by the cross-check) and isolated
+# soft on channel 2 at 17.15 s, reason "sequential" (off: 18.41 s, "triplex").
 # Moved only by new columns (plant/sensors/1 and /2: values.lvdt, values.coil; plant/truth:
 # values.valve_pos; supervisor/diagnosis: extra.actuator.*): without them the digest is the
 # one before, e3dc83be...
