@@ -110,17 +110,22 @@ def test_lane_that_stops_is_replaced() -> None:
     assert rig.events("lane_switched")[0].k == f[0].k
 
 
-def test_a_lane_whose_liveliness_token_goes_is_replaced_at_once() -> None:
-    """Over zenoh a killed process's token vanishes in milliseconds: no command deadline."""
-
-    rig = SynthRig(seed=7, lane_alive={"A": lambda k: k < 300})
-    for _ in range(400):
+def _run_with_lane_a_token_until(rig: SynthRig, frames: int, k_gone: int) -> None:
+    """Step the rig over zenoh-like liveliness: lane A's token is gone from ``k_gone``."""
+    for _ in range(frames):
         inp = rig.frame_inputs(rig.k)
-        alive = {"lane_A": rig.k < 300, "lane_B": True, "plant": True}
+        alive = {"lane_A": rig.k < k_gone, "lane_B": True, "plant": True}
         o = rig.sup.step(msgspec.structs.replace(inp, alive=alive))
         rig.last_epoch = o.assignment.epoch
         rig.outputs.append(o)
         rig.k += 1
+
+
+def test_a_lane_whose_liveliness_token_goes_is_replaced_at_once() -> None:
+    """Over zenoh a killed process's token vanishes in milliseconds: no command deadline."""
+
+    rig = SynthRig(seed=7, lane_alive={"A": lambda k: k < 300})
+    _run_with_lane_a_token_until(rig, 400, 300)
     f = rig.events("lane_fault")
     assert [(e.detail["lane"], e.detail["fault"], e.k) for e in f] == [("A", "stopped", 300)]
     assert "liveliness" in f[0].detail["detail"]
@@ -134,13 +139,7 @@ def test_a_lane_that_ended_after_this_frame_s_command_has_not_stopped() -> None:
     frame; the next frame's missing command is the one that counts."""
 
     rig = SynthRig(seed=7, lane_alive={"A": lambda k: k <= 300})
-    for _ in range(302):
-        inp = rig.frame_inputs(rig.k)
-        alive = {"lane_A": rig.k < 300, "lane_B": True, "plant": True}
-        o = rig.sup.step(msgspec.structs.replace(inp, alive=alive))
-        rig.last_epoch = o.assignment.epoch
-        rig.outputs.append(o)
-        rig.k += 1
+    _run_with_lane_a_token_until(rig, 302, 300)
     f = rig.events("lane_fault")
     assert [(e.detail["lane"], e.detail["fault"], e.k) for e in f] == [("A", "stopped", 301)]
 
